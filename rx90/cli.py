@@ -1,0 +1,169 @@
+"""The ``rx90`` command line: one command per stage, no physics here.
+
+Each command parses its options, calls one stage or library function, prints a short human
+summary (or ``--json``), and turns the project's own :class:`~rx90.errors.Rx90Error` into one
+line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import sys
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from rx90 import __version__
+from rx90.errors import Rx90Error
+
+app = typer.Typer(
+    name="rx90",
+    help="Dynamic modelling, identification and closed-loop simulation of industrial robots "
+    "(Staubli RX90B laser welding).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+config_app = typer.Typer(help="Validate and summarise config files.", no_args_is_help=True)
+artefacts_app = typer.Typer(help="Inspect artefacts (schema, provenance, contents).", no_args_is_help=True)
+app.add_typer(config_app, name="config")
+app.add_typer(artefacts_app, name="artefacts")
+
+console = Console(highlight=False, soft_wrap=True)
+err_console = Console(stderr=True, highlight=False, soft_wrap=True)
+
+JsonOption = typer.Option(False, "--json", help="Print a machine-readable summary on stdout.")
+OutOption = typer.Option(None, "--out", help="Folder for the artefacts this command writes.")
+ForceOption = typer.Option(False, "--force", help="Recompute even when the outputs are up to date.")
+
+
+def _version_callback(value: bool) -> None:
+    if value:
+        typer.echo(f"rx90 {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: bool = typer.Option(
+        False, "--version", callback=_version_callback, is_eager=True, help="Print the version and exit."
+    ),
+) -> None:
+    """rx90: will the laser's focal point stay within tolerance of the seam at this speed?"""
+
+
+def handles_errors(command: Callable) -> Callable:
+    """Turn Rx90Error into one line on stderr and exit status 2 (never a traceback)."""
+
+    @functools.wraps(command)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return command(*args, **kwargs)
+        except Rx90Error as exc:
+            err_console.print(f"error: {exc.one_line()}", markup=False, highlight=False, soft_wrap=True)
+            raise typer.Exit(code=2) from None
+
+    return wrapper
+
+
+def emit_json(summary: Any) -> None:
+    """Print a JSON summary on stdout (plain, no colour codes)."""
+    sys.stdout.write(json.dumps(summary, indent=2, default=_json_default) + "\n")
+
+
+def _json_default(obj: Any) -> Any:
+    try:
+        import numpy as np
+
+        if isinstance(obj, np.generic):
+            return obj.item()
+        if isinstance(obj, np.ndarray):
+            return obj.tolist()
+    except ImportError:  # pragma: no cover
+        pass
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def write_summary(out: Optional[Path], name: str, summary: dict) -> Optional[Path]:
+    """Write the summary JSON next to the command's artefacts, atomically."""
+    if out is None:
+        return None
+    from rx90.artefacts import save_json
+
+    path = Path(out) / name
+    save_json(path, summary)
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# rx90 config check
+# --------------------------------------------------------------------------------------------
+
+
+@config_app.command("check")
+@handles_errors
+def config_check(
+    file: Path = typer.Argument(..., help="Robot, seam or experiment config (YAML)."),
+    as_json: bool = JsonOption,
+    out: Optional[Path] = OutOption,
+    force: bool = ForceOption,
+) -> None:
+    """Validate a config file and print its summary (robot: joints, limits, parameter count)."""
+    from rx90.config import load_config, summarise_config
+
+    cfg = load_config(file)
+    summary = {"file": str(file), **summarise_config(cfg)}
+    write_summary(out, f"{summary['name']}.config-check.json", summary)
+    if as_json:
+        emit_json(summary)
+        return
+    console.print(f"[bold]{file}[/bold]: valid {summary['kind']} config [cyan]{summary['name']}[/cyan]")
+    if summary["kind"] == "robot":
+        table = Table("joint", escape("q_min [deg]"), escape("q_max [deg]"), escape("qd_max [deg/s]"), box=None)
+        for j, ((lo, hi), vmax) in enumerate(zip(summary["limits_deg"], summary["qd_max_deg_s"]), start=1):
+            table.add_row(str(j), f"{lo:g}", f"{hi:g}", f"{vmax:g}")
+        console.print(table)
+        console.print(
+            f"kinematics {summary['kinematics']} DH, payload {summary['payload_kg']:g} kg, "
+            f"friction {summary['friction']}, spring {'yes' if summary['spring'] else 'no'}, "
+            f"{summary['parameter_count']} parameters"
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# rx90 artefacts show
+# --------------------------------------------------------------------------------------------
+
+
+@artefacts_app.command("show")
+@handles_errors
+def artefacts_show(
+    file: Path = typer.Argument(..., help="A Parquet, HDF5 or JSON artefact written by rx90."),
+    as_json: bool = JsonOption,
+    out: Optional[Path] = OutOption,
+    force: bool = ForceOption,
+) -> None:
+    """Show an artefact's schema, provenance and a summary of its contents."""
+    from rx90.artefacts import describe
+
+    info = describe(file)
+    write_summary(out, f"{Path(file).name}.describe.json", info)
+    if as_json:
+        emit_json(info)
+        return
+    console.print(f"[bold]{file}[/bold]  schema [cyan]{info.get('schema')}[/cyan]")
+    for key, value in info.items():
+        if key in {"schema", "contents"}:
+            continue
+        console.print(f"  {key}: {value}", markup=False, highlight=False)
+    contents = info.get("contents")
+    if contents:
+        console.print("  contents:")
+        console.print(json.dumps(contents, indent=2, default=_json_default), markup=False, highlight=False)

@@ -1,0 +1,525 @@
+"""Validated configuration files: robot, seam and experiment configs (YAML).
+
+Every user-facing file is parsed here with pydantic and turned into a :class:`ConfigError` that
+names the file, the field and what was expected; nothing downstream sees an unvalidated value.
+
+Units: SI inside (rad, s, m, kg, N·m). A scalar may be written with an explicit unit as a string,
+``"137.5 deg"``, ``"90 mm"``, ``"356 deg/s"``; a bare number is SI. Lists accept the same per
+element.
+
+Public API
+----------
+``load_config(path) -> RobotConfig | SeamConfig | ExperimentConfig`` (kind from the top-level
+``kind`` key), ``load_robot_config(path)``, ``parse_robot_config(data, source)``,
+``RobotConfig``, ``summarise_config(cfg) -> dict``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+import yaml
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
+
+from rx90.errors import ConfigError
+
+# --------------------------------------------------------------------------------------------
+# Quantities with explicit units
+# --------------------------------------------------------------------------------------------
+
+_UNIT_FACTORS = {
+    "": 1.0,
+    "rad": 1.0,
+    "deg": math.pi / 180.0,
+    "m": 1.0,
+    "mm": 1e-3,
+    "rad/s": 1.0,
+    "deg/s": math.pi / 180.0,
+    "rad/s^2": 1.0,
+    "deg/s^2": math.pi / 180.0,
+    "m/s": 1.0,
+    "mm/s": 1e-3,
+    "m/s^2": 1.0,
+    "mm/s^2": 1e-3,
+    "kg": 1.0,
+    "g": 1e-3,
+    "hz": 1.0,
+    "khz": 1e3,
+    "s": 1.0,
+    "ms": 1e-3,
+    "n": 1.0,
+    "n/m": 1.0,
+    "n.m": 1.0,
+    "nm": 1.0,
+}
+_QUANTITY = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([A-Za-z/^.0-9]*)\s*$")
+
+
+def _to_si(value: Any) -> Any:
+    """Convert ``"137.5 deg"``-style strings to SI floats; leave numbers and others alone."""
+    if isinstance(value, bool):
+        raise ValueError("expected a number, got a boolean")
+    if isinstance(value, str):
+        match = _QUANTITY.match(value)
+        if not match:
+            raise ValueError(f"expected a number with an optional unit (e.g. '90 deg'), got {value!r}")
+        number, unit = match.groups()
+        factor = _UNIT_FACTORS.get(unit.lower())
+        if factor is None:
+            raise ValueError(f"unknown unit {unit!r} in {value!r}; known: {', '.join(sorted(k for k in _UNIT_FACTORS if k))}")
+        return float(number) * factor
+    return value
+
+
+def _finite(value: float) -> float:
+    if not math.isfinite(value):
+        raise ValueError("expected a finite number")
+    return value
+
+
+Quantity = Annotated[float, BeforeValidator(_to_si)]
+Vec3 = Annotated[list[Quantity], Field(min_length=3, max_length=3)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    @field_validator("*", mode="after")
+    @classmethod
+    def _no_nan(cls, value: Any) -> Any:
+        if isinstance(value, float):
+            return _finite(value)
+        if isinstance(value, list):
+            for item in value:
+                if isinstance(item, float):
+                    _finite(item)
+        return value
+
+
+def _six(name: str):
+    return Field(min_length=6, max_length=6, description=name)
+
+
+# --------------------------------------------------------------------------------------------
+# Robot config
+# --------------------------------------------------------------------------------------------
+
+
+class Transform(_Strict):
+    """A rigid transform: translation [m] and roll-pitch-yaw angles [rad] (R = Rz(y) Ry(p) Rx(r))."""
+
+    xyz: Vec3 = [0.0, 0.0, 0.0]
+    rpy: Vec3 = [0.0, 0.0, 0.0]
+
+
+class Kinematics(_Strict):
+    """Denavit-Hartenberg table (modified: Khalil-Kleinfinger/Craig, or standard) or a URDF file.
+
+    Modified rows: T_{j-1,j} = Rx(alpha_{j-1}) Tx(a_{j-1}) Rz(q_j + theta_offset_j) Tz(d_j).
+    Standard rows: T_{j-1,j} = Rz(q_j + theta_offset_j) Tz(d_j) Tx(a_j) Rx(alpha_j).
+    """
+
+    convention: Literal["modified", "standard", "urdf"]
+    alpha: list[Quantity] | None = None
+    a: list[Quantity] | None = None
+    d: list[Quantity] | None = None
+    theta_offset: list[Quantity] = [0.0] * 6
+    urdf: str | None = None
+    base: Transform = Transform()
+
+    @model_validator(mode="after")
+    def _complete(self) -> "Kinematics":
+        if self.convention == "urdf":
+            if not self.urdf:
+                raise ValueError("convention 'urdf' needs the field 'urdf' (path to the URDF file)")
+        else:
+            for name in ("alpha", "a", "d", "theta_offset"):
+                values = getattr(self, name)
+                if values is None or len(values) != 6:
+                    raise ValueError(f"field '{name}' needs 6 values (one per joint) for a DH table")
+        return self
+
+
+class Inertia(_Strict):
+    """Rotational inertia about the centre of mass, axes of the link frame [kg·m²].
+
+    Products are inertia-matrix elements (J_xy = -∫xy dm), the convention of thesis (4.17).
+    Priors need only be positive semi-definite: published sets such as the PUMA 560's give just
+    the inertia about the joint axis for link 1, which violates the triangle inequality; physical
+    realisability is checked on identified values (``rx90 identify``).
+    """
+
+    xx: Quantity
+    yy: Quantity
+    zz: Quantity
+    xy: Quantity = 0.0
+    xz: Quantity = 0.0
+    yz: Quantity = 0.0
+
+    @model_validator(mode="after")
+    def _physical(self) -> "Inertia":
+        import numpy as np
+
+        matrix = np.array([[self.xx, self.xy, self.xz], [self.xy, self.yy, self.yz], [self.xz, self.yz, self.zz]])
+        eig = np.linalg.eigvalsh(matrix)
+        if eig.min() < -1e-12:
+            raise ValueError("inertia about the centre of mass must be positive semi-definite")
+        return self
+
+
+class Body(_Strict):
+    """Mass [kg], centre of mass [m] and inertia about the centre of mass, in the link frame."""
+
+    mass: Quantity = Field(ge=0.0)
+    com: Vec3 = [0.0, 0.0, 0.0]
+    inertia: Inertia
+
+
+class Payload(Body):
+    """A rigid payload (laser head) fixed to the flange; com and inertia in the flange frame."""
+
+
+class Tool(_Strict):
+    """Flange -> tool centre point (the laser focal point; z along the beam) and the payload."""
+
+    T_flange_tool: Transform = Transform()
+    payload: Payload | None = None
+
+
+class Drive(_Strict):
+    """Drives (thesis 2.1-2.6): phi = T q with T = diag(n) plus the 5-6 coupling n56 (2.3)."""
+
+    gear_ratio: list[float] = _six("n_j")
+    n56: float = 0.0
+    motor_inertia: list[Quantity] = _six("J_m [kg·m²], motor side")
+    motor_constant: list[Quantity] = _six("k_m [N·m/A], motor side")
+    max_current: list[Quantity] = _six("i_max [A]")
+    max_joint_torque: list[Quantity] = _six("T_max [N·m], joint side")
+
+    @field_validator("gear_ratio")
+    @classmethod
+    def _nonzero(cls, values: list[float]) -> list[float]:
+        if any(v == 0 for v in values):
+            raise ValueError("gear ratios must be non-zero")
+        return values
+
+    @field_validator("motor_inertia", "motor_constant", "max_current", "max_joint_torque")
+    @classmethod
+    def _positive(cls, values: list[float]) -> list[float]:
+        if any(v < 0 for v in values):
+            raise ValueError("must be non-negative")
+        return values
+
+
+class Spring(_Strict):
+    """Gravity-compensation spring: a slider truss from a point on link 1 to one on link 2.
+
+    Elongation e_c = |B - A| - reference_length (thesis 4.4b); internal force
+    sigma = sigma0 + k_c e_c [N], tension positive (4.14); joint torque (de_c/dq2) sigma (4.12).
+    """
+
+    point_link1: Vec3
+    point_link2: Vec3
+    reference_length: Quantity | None = None  # default: |B - A| at q = 0
+    sigma0: Quantity
+    stiffness: Quantity = Field(ge=0.0)
+
+
+class GearModel(_Strict):
+    """Tribological gear model, thesis (3.48): magnitudes in N·m (joint side)."""
+
+    kind: Literal["gear"]
+    T_aBL: Quantity = Field(ge=0.0)
+    qd_s: Quantity = Field(gt=0.0)
+    delta_a: float = Field(gt=0.0)
+    c_v: Quantity = Field(ge=0.0)
+    delta_v: float = Field(lt=1.0)
+
+
+class BearingModel(_Strict):
+    """Tribological prestressed-bearing model, thesis (3.46)/(3.50b)."""
+
+    kind: Literal["bearing"]
+    T_aBL: Quantity = Field(ge=0.0)
+    qd_s: Quantity = Field(gt=0.0)
+    delta_a: float = Field(gt=0.0)
+    T_vl: Quantity = Field(ge=0.0)
+    qd_l: Quantity = Field(gt=0.0)
+
+
+class ClassicModel(_Strict):
+    """Classic Coulomb + viscous (+ Stribeck) model, thesis (3.1)-(3.5); optional asymmetry.
+
+    ``coulomb`` is the level for positive velocity, ``coulomb_neg`` the magnitude for negative
+    velocity (default: the same).
+    """
+
+    kind: Literal["classic"]
+    coulomb: Quantity = Field(ge=0.0)
+    coulomb_neg: Quantity | None = Field(default=None, ge=0.0)
+    viscous: Quantity = Field(ge=0.0)
+    stribeck: Quantity = Field(default=0.0, ge=0.0)
+    qd_s: Quantity = Field(default=0.1, gt=0.0)
+    delta: float = Field(default=2.0, gt=0.0)
+
+
+FrictionModel = Annotated[Union[GearModel, BearingModel, ClassicModel], Field(discriminator="kind")]
+
+
+class PreSliding(_Strict):
+    """Pre-sliding model for simulation: LuGre (3.70) with c1 from a damping ratio (3.79), or arctan (3.69)."""
+
+    model: Literal["lugre", "arctan", "switching"] = "lugre"
+    stiffness: list[Quantity] = Field(default=[5e4] * 7, description="c0 [N·m/rad] per friction model")
+    damping_ratio: float = Field(default=0.1, gt=0.0)
+    arctan_scale: Quantity = Field(default=1e6, gt=0.0)
+
+
+class Friction(_Strict):
+    """Friction model per joint ("1".."6") or per wrist model ("1".."4", "a", "b", "c")."""
+
+    models: dict[str, FrictionModel]
+    presliding: PreSliding = PreSliding()
+
+    @model_validator(mode="after")
+    def _keys(self) -> "Friction":
+        keys = set(self.models)
+        per_joint = {"1", "2", "3", "4", "5", "6"}
+        coupled = {"1", "2", "3", "4", "a", "b", "c"}
+        if keys != per_joint and keys != coupled:
+            raise ValueError(
+                f"friction models must be keyed 1..6 (per joint) or 1..4,a,b,c (coupled wrist, thesis 3.50); got {sorted(keys)}"
+            )
+        return self
+
+    @property
+    def coupled_wrist(self) -> bool:
+        return "a" in self.models
+
+
+class Limits(_Strict):
+    """Joint limits: position [rad], velocity [rad/s], acceleration [rad/s²]."""
+
+    q_min: list[Quantity] = _six("q_min")
+    q_max: list[Quantity] = _six("q_max")
+    qd_max: list[Quantity] = _six("qd_max")
+    qdd_max: list[Quantity] = _six("qdd_max")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> "Limits":
+        for j, (lo, hi) in enumerate(zip(self.q_min, self.q_max), start=1):
+            if not lo < hi:
+                raise ValueError(f"joint {j}: q_min must be below q_max")
+        if any(v <= 0 for v in self.qd_max + self.qdd_max):
+            raise ValueError("velocity and acceleration limits must be positive")
+        return self
+
+
+class Controller(_Strict):
+    """Cascaded motion controller (thesis 2.3, figs 2.4/2.5), per joint on the motor side.
+
+    Position loop: PI, gains kp [1/s] and ki [1/s²] (velocity command per position error);
+    velocity loop: proportional gain kv [A·s/rad] with first-order input/feedback/output filters
+    [s]; feed-forwards: velocity k_vf [A·s/rad], acceleration k_af [A·s²/rad] routed to the
+    current through G_ff (``afc``) or to the velocity loop input (``afv``).
+    """
+
+    setpoint_rate_hz: Quantity = 250.0
+    position_rate_hz: Quantity = 2000.0
+    velocity_rate_hz: Quantity = 4000.0
+    kp: list[float] = _six("kp [1/s]")
+    ki: list[float] = _six("ki [1/s^2]")
+    kv: list[float] = _six("kv [A·s/rad]")
+    tau_in: list[Quantity] = _six("input filter time constant [s]")
+    tau_fb: list[Quantity] = _six("feedback filter time constant [s]")
+    tau_out: list[Quantity] = _six("output filter time constant [s]")
+    tau_ff: list[Quantity] = _six("feed-forward filter time constant [s]")
+    k_vf: list[float] = _six("velocity feed-forward [A·s/rad]")
+    k_af: list[float] = _six("acceleration feed-forward [A·s^2/rad]")
+    acceleration_feedforward: Literal["afc", "afv", "off"] = "afc"
+    following_error_limit: list[Quantity] = _six("following-error limit [rad], joint side")
+
+
+class Sensors(_Strict):
+    """Sensor resolution: resolver counts per motor revolution, current LSB [A] and noise [A]."""
+
+    resolver_counts_per_rev: int = Field(default=65536, gt=0)
+    current_lsb: list[Quantity] = [0.001] * 6
+    current_noise_std: list[Quantity] = [0.002] * 6
+
+
+class RobotConfig(_Strict):
+    """A robot: kinematics, tool, link priors, drives, spring, friction, limits, controller, sensors."""
+
+    kind: Literal["robot"] = "robot"
+    name: str
+    description: str = ""
+    kinematics: Kinematics
+    tool: Tool = Tool()
+    links: list[Body] = _six("link inertia priors, link frames")
+    drive: Drive
+    spring: Spring | None = None
+    friction: Friction
+    limits: Limits
+    controller: Controller
+    sensors: Sensors = Sensors()
+    gravity: Vec3 = [0.0, 0.0, -9.81]
+
+    source: str | None = Field(default=None, exclude=True)  # path it was read from
+
+
+# --------------------------------------------------------------------------------------------
+# Seam and experiment configs: minimal shared envelope here; their stages extend them.
+# --------------------------------------------------------------------------------------------
+
+
+class SeamConfig(BaseModel):
+    """Seam files are validated in full by the seam module; here only the envelope."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+    kind: Literal["seam"]
+    name: str
+
+
+class ExperimentConfig(BaseModel):
+    """Experiment files are validated in full by their stage; here only the envelope."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+    kind: Literal["experiment"]
+    name: str
+
+
+# --------------------------------------------------------------------------------------------
+# Loading
+# --------------------------------------------------------------------------------------------
+
+
+def _location(loc: tuple) -> str:
+    parts: list[str] = []
+    for item in loc:
+        if isinstance(item, int):
+            parts.append(f"[{item}]")
+        elif item in {"gear", "bearing", "classic"} and parts and parts[-1].startswith("models"):
+            continue  # discriminator tag: not a field the user wrote
+        else:
+            parts.append(("." if parts else "") + str(item))
+    return "".join(parts).replace(".[", "[")
+
+
+def _validation_error(exc: ValidationError, source: str) -> ConfigError:
+    err = exc.errors()[0]
+    field = _location(tuple(p for p in err["loc"] if p not in ("gear", "bearing", "classic"))) or "(top level)"
+    message = err["msg"]
+    if message.startswith("Value error, "):
+        message = message[len("Value error, "):]
+    if err["type"] == "missing":
+        message = "required field is missing"
+    elif err["type"] == "extra_forbidden":
+        message = "unknown field (typo?)"
+    elif err["type"] == "union_tag_invalid" or err["type"] == "union_tag_not_found":
+        message = "unknown friction model kind; expected one of gear, bearing, classic"
+    extra = len(exc.errors()) - 1
+    if extra:
+        message += f" (and {extra} more error{'s' if extra > 1 else ''})"
+    return ConfigError(message, file=source, field=field)
+
+
+def read_yaml(path: str | Path) -> dict:
+    """Read a YAML mapping, with a ConfigError for a missing, unreadable or non-mapping file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError("file not found", file=path)
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise ConfigError(f"not valid YAML{where}", file=path) from None
+    except UnicodeDecodeError:
+        raise ConfigError("not a UTF-8 text file", file=path) from None
+    if not isinstance(data, dict):
+        raise ConfigError("expected a YAML mapping at the top level", file=path)
+    return data
+
+
+def parse_robot_config(data: dict, source: str = "<robot config>") -> RobotConfig:
+    """Validate a robot-config mapping; raise ConfigError naming the field on failure."""
+    try:
+        cfg = RobotConfig.model_validate(data)
+    except ValidationError as exc:
+        raise _validation_error(exc, source) from None
+    except (TypeError, ValueError) as exc:  # defensive: validators raising outside pydantic
+        raise ConfigError(str(exc), file=source) from None
+    return cfg.model_copy(update={"source": source})
+
+
+def load_robot_config(path: str | Path) -> RobotConfig:
+    """Load and validate a robot config file."""
+    data = read_yaml(path)
+    kind = data.get("kind", "robot")
+    if kind != "robot":
+        raise ConfigError(f"expected a robot config (kind: robot), got kind: {kind}", file=path, field="kind")
+    cfg = parse_robot_config(data, str(path))
+    if cfg.kinematics.convention == "urdf":
+        urdf = Path(cfg.kinematics.urdf)
+        if not urdf.is_absolute():
+            urdf = Path(path).parent / urdf
+        if not urdf.is_file():
+            raise ConfigError(f"URDF file {urdf} not found", file=path, field="kinematics.urdf")
+    return cfg
+
+
+def load_config(path: str | Path) -> RobotConfig | SeamConfig | ExperimentConfig:
+    """Load any config; the top-level ``kind`` key (robot, seam, experiment) selects the schema."""
+    data = read_yaml(path)
+    kind = data.get("kind", "robot")
+    if kind == "robot":
+        return load_robot_config(path)
+    models = {"seam": SeamConfig, "experiment": ExperimentConfig}
+    if kind not in models:
+        raise ConfigError(f"unknown config kind {kind!r}; expected robot, seam or experiment", file=path, field="kind")
+    try:
+        return models[kind].model_validate(data)
+    except ValidationError as exc:
+        raise _validation_error(exc, str(path)) from None
+
+
+def parameter_count(cfg: RobotConfig) -> int:
+    """Length of the parameter vector (thesis 4.30): 10 per link, motors, spring, friction magnitudes."""
+    n_friction = 0
+    for model in cfg.friction.models.values():
+        if isinstance(model, (GearModel, BearingModel)):
+            n_friction += 2
+        else:
+            n_friction += (3 if model.coulomb_neg is not None else 2) + (1 if model.stribeck > 0 else 0)
+    return 60 + 6 + (2 if cfg.spring is not None else 0) + n_friction
+
+
+def summarise_config(cfg: RobotConfig | SeamConfig | ExperimentConfig) -> dict:
+    """A JSON-able summary for ``rx90 config check``."""
+    if isinstance(cfg, RobotConfig):
+        deg = 180.0 / math.pi
+        return {
+            "kind": "robot",
+            "name": cfg.name,
+            "joints": 6,
+            "kinematics": cfg.kinematics.convention,
+            "limits_deg": [[round(lo * deg, 3), round(hi * deg, 3)] for lo, hi in zip(cfg.limits.q_min, cfg.limits.q_max)],
+            "qd_max_deg_s": [round(v * deg, 3) for v in cfg.limits.qd_max],
+            "payload_kg": cfg.tool.payload.mass if cfg.tool.payload else 0.0,
+            "friction": "coupled wrist (1-4, a, b, c)" if cfg.friction.coupled_wrist else "per joint",
+            "spring": cfg.spring is not None,
+            "parameter_count": parameter_count(cfg),
+        }
+    return {"kind": cfg.kind, "name": cfg.name}

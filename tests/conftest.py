@@ -1,0 +1,25 @@
+"""Shared fixtures: the shipped configs and robots built from them (built once per session)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+RX90B = ROOT / "configs" / "robots" / "rx90b.yaml"
+PUMA560 = ROOT / "configs" / "robots" / "puma560.yaml"
+
+
+@pytest.fixture(scope="session")
+def rx90b():
+    from rx90.model.robot import load_robot
+
+    return load_robot(RX90B)
+
+
+@pytest.fixture(scope="session")
+def puma560():
+    from rx90.model.robot import load_robot
+
+    return load_robot(PUMA560)
