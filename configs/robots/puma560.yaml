@@ -10,7 +10,7 @@ kinematics:
   convention: standard
   alpha: ["90 deg", "0 deg", "-90 deg", "90 deg", "-90 deg", "0 deg"]   # [doc]
   a: [0.0, 0.4318, 0.0203, 0.0, 0.0, 0.0]                              # [doc]
-  d: [0.6718, 0.0, 0.15005, 0.4318, 0.0, 0.0]                          # [doc] (d1 as in the Toolbox)
+  d: [0.67183, 0.0, 0.15005, 0.4318, 0.0, 0.0]                         # [doc] (d1 as in the Toolbox)
   theta_offset: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
 
 tool:

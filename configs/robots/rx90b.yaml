@@ -51,12 +51,14 @@ drive:
   max_joint_torque: [318.0, 166.0, 76.0, 34.0, 29.0, 11.0]
 
 spring:
-  # [est] compression spring inside link 2: from 0.10 m above the J2 axis on link 1 (along z1) to
-  # 0.30 m along the upper arm; pre-stress and stiffness balance most of the unloaded arm's gravity.
+  # [est] balancing spring inside link 2, acting as a tension member from 0.10 m above the J2 axis
+  # on link 1 (along z1) to 0.30 m along the upper arm; it lengthens as the arm tilts away from the
+  # candle, so its force pulls the arm back. Pre-stress and stiffness balance the unloaded arm's
+  # gravity torque on J2 (about 160 N m at 45 deg of tilt).
   point_link1: [0.0, 0.0, 0.10]
   point_link2: [0.30, 0.0, 0.0]
-  sigma0: -2000.0       # [est] N, compression at q = 0 (tension positive)
-  stiffness: 5000.0     # [est] N/m
+  sigma0: 1500.0        # [est] N at q = 0 (tension positive)
+  stiffness: 8000.0     # [est] N/m
 
 friction:
   # [doc] thesis Table 3.1 (normalised), times the [est] maximum joint torques above; models 1-4

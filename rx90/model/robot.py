@@ -1,0 +1,542 @@
+"""The robot model: kinematics, Pinocchio rigid-body dynamics, drives, spring, friction, regressor.
+
+Thesis chapters 2 and 4. Conventions (DESIGN.md "Physics conventions"): SI units; joint-side
+motor torque T^(m) = T^T K^(m) i^(m) (2.6); rotor inertia T^T J^(m) T (2.5, 4.13), not diagonal with
+the 5-6 coupling n56 of the gear matrix T (2.3); the gravity-compensation spring is a slider truss
+between a point on link 1 and one on link 2 with internal force sigma = sigma0 + k_c e_c (4.14)
+and joint torque (de_c/dq) sigma (4.12).
+
+Equation of motion, thesis (4.12)-(4.13) with (2.5)::
+
+    M^N(q) qdd + c(q, qd) + g(q) + (de_c/dq)^T sigma(q) + T^(f)(qd) = T^(m),
+    M^N = M(q) + T^T J^(m) T.
+
+(The thesis prints ``- T^(f)`` in (4.12); substituting (2.5) into (4.9) gives ``+ T^(f)`` on the
+left, consistent with the parameter-linear form (4.24), which is what is implemented.)
+
+Parameter vector, thesis (4.20)-(4.30), in this order: per link k = 1..6 the ten
+``m, msx, msy, msz, Jxx, Jyy, Jzz, Jxy, Jxz, Jyz`` (link frame, inertia about its origin, products
+as matrix elements); the six motor inertias ``Jm1..Jm6`` (motor side); spring ``sigma0, k_c`` (if the
+robot has a spring); then the friction magnitudes of the configured friction models (RX90B: the 14
+of (4.28)). The payload (laser head) is fixed to link 6, so link 6's parameters include it.
+
+Public API: ``load_robot(path) -> Robot``, ``Robot`` (fk, jacobian, ik, ik_path, inverse_dynamics,
+forward_dynamics, mass_matrix, spring_torque, regressor, linearise, with_parameters, energies),
+``Linearisation``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from rx90.config import Body, ClassicModel, Friction, RobotConfig, Transform, load_robot_config
+from rx90.errors import Rx90Error
+from rx90.model import kinematics as kin
+from rx90.model.friction import JointFriction, model_from_dict
+
+LINK_PARAMETER_NAMES = ("m", "msx", "msy", "msz", "Jxx", "Jyy", "Jzz", "Jxy", "Jxz", "Jyz")
+# Pinocchio's dynamic parameters are [m, mx, my, mz, Ixx, Ixy, Iyy, Ixz, Iyz, Izz]; this maps the
+# DESIGN.md order onto Pinocchio's: design[i] = pin[_PIN_FROM_DESIGN[i]].
+_PIN_FROM_DESIGN = np.array([0, 1, 2, 3, 4, 6, 9, 5, 7, 8])
+N_JOINTS = 6
+_PIN_FROM_DESIGN_ALL = np.concatenate([10 * j + _PIN_FROM_DESIGN for j in range(N_JOINTS)])
+
+
+def transform_matrix(t: Transform) -> np.ndarray:
+    """4x4 homogeneous matrix of a config transform (R = Rz(yaw) Ry(pitch) Rx(roll))."""
+    out = np.eye(4)
+    out[:3, :3] = pin.rpy.rpyToMatrix(*t.rpy)
+    out[:3, 3] = t.xyz
+    return out
+
+
+def _se3(T: np.ndarray) -> pin.SE3:
+    return pin.SE3(np.asarray(T[:3, :3], dtype=float), np.asarray(T[:3, 3], dtype=float))
+
+
+def body_parameters(body: Body) -> np.ndarray:
+    """The ten inertial parameters (DESIGN.md order) of a body given by mass, com, inertia about the com."""
+    i = body.inertia
+    inertia_com = np.array([[i.xx, i.xy, i.xz], [i.xy, i.yy, i.yz], [i.xz, i.yz, i.zz]])
+    return inertial_parameters(body.mass, np.asarray(body.com, float), inertia_com)
+
+
+def inertial_parameters(mass: float, com: np.ndarray, inertia_com: np.ndarray) -> np.ndarray:
+    """[m, m s, J_origin] in the DESIGN.md order, J_origin = J_com + m (|s|^2 1 - s s^T) (Steiner)."""
+    s = np.asarray(com, float)
+    J = inertia_com + mass * (s @ s * np.eye(3) - np.outer(s, s))
+    return np.array([mass, *(mass * s), J[0, 0], J[1, 1], J[2, 2], J[0, 1], J[0, 2], J[1, 2]])
+
+
+def frame_change_matrix(T_a_b: np.ndarray) -> np.ndarray:
+    """10x10 matrix L mapping inertial parameters expressed in frame b to frame a (p_a = L p_b).
+
+    With x_a = R x_b + t: m' = m; h' = R h + m t; J'_a = R J_b R^T + 2 (t.Rh) 1 - (Rh) t^T - t (Rh)^T
+    + m (|t|^2 1 - t t^T) (parallel-axis theorem for the first moment). Linear in (m, h, J).
+    """
+    L = np.zeros((10, 10))
+    for k in range(10):
+        e = np.zeros(10)
+        e[k] = 1.0
+        L[:, k] = _apply_frame_change(T_a_b, e)
+    return L
+
+
+def _apply_frame_change(T_a_b: np.ndarray, p: np.ndarray) -> np.ndarray:
+    R, t = T_a_b[:3, :3], T_a_b[:3, 3]
+    m, h = p[0], p[1:4]
+    J = np.array([[p[4], p[7], p[8]], [p[7], p[5], p[9]], [p[8], p[9], p[6]]])
+    Rh = R @ h
+    Ja = R @ J @ R.T + 2.0 * (t @ Rh) * np.eye(3) - np.outer(Rh, t) - np.outer(t, Rh) + m * (t @ t * np.eye(3) - np.outer(t, t))
+    ha = Rh + m * t
+    return np.array([m, *ha, Ja[0, 0], Ja[1, 1], Ja[2, 2], Ja[0, 1], Ja[0, 2], Ja[1, 2]])
+
+
+@dataclass(frozen=True)
+class Linearisation:
+    """Linearised dynamics at (q0, qd0, qdd0), thesis (5.3)-(5.5), (5.11).
+
+    ``mass`` M0 = M^N(q0) [kg·m²]; ``damping`` C0 = dT/dqd [N·m·s/rad]; ``stiffness`` = dT/dq
+    [N·m/rad] (geometric, gravity and spring: N0 + G0 + K0 of (5.5)); ``tau0`` nominal torque
+    without friction; ``T_world_tcp`` nominal tip pose; ``tip_jacobian`` DF (6x6, world axes,
+    linear then angular); ``tip_hessian`` D²F (6x6x6): d(DF[:, j])/dq_i = tip_hessian[:, i, j].
+    """
+
+    mass: np.ndarray
+    damping: np.ndarray
+    stiffness: np.ndarray
+    tau0: np.ndarray
+    T_world_tcp: np.ndarray
+    tip_jacobian: np.ndarray
+    tip_hessian: np.ndarray
+
+
+class Robot:
+    """A robot built from a validated config: Pinocchio arm + drives + spring + friction.
+
+    Vectorised methods take q, qd, qdd of shape (6,) or (N, 6) and return the same leading shape.
+    """
+
+    def __init__(self, config: RobotConfig, *, parameters: np.ndarray | None = None):
+        self.config = config
+        self.name = config.name
+        self.chain = _build_chain(config)
+        self.gear_matrix = gear_matrix(config)
+        self.max_joint_torque = np.asarray(config.drive.max_joint_torque, float)
+        self.friction: JointFriction = joint_friction_from_config(config.friction)
+        self.has_spring = config.spring is not None
+        self._L_link = self._link_frame_changes()
+        self.motor_inertia = np.asarray(config.drive.motor_inertia, float)
+        self.motor_constant = np.asarray(config.drive.motor_constant, float)
+        if self.has_spring:
+            sp = config.spring
+            self.spring_point_link1 = np.asarray(sp.point_link1, float)
+            self.spring_point_link2 = np.asarray(sp.point_link2, float)
+            self.spring_sigma0 = float(sp.sigma0)
+            self.spring_stiffness = float(sp.stiffness)
+            if sp.reference_length is None:
+                self.spring_reference_length = 0.0
+                self.spring_reference_length = float(self._spring_length(np.zeros(1))[0][0])
+            else:
+                self.spring_reference_length = float(sp.reference_length)
+        self.model = self._build_pinocchio_model(config)
+        self.data = self.model.createData()
+        self.tcp_frame = self.model.getFrameId("tcp")
+        self.parameter_names, self.parameter_groups = self._parameter_names()
+        self.p_prior = self._current_parameters()
+        if parameters is not None:
+            self._set_parameters(np.asarray(parameters, float))
+
+    # ---------------------------------------------------------------------------- construction
+    def _link_frame_changes(self) -> list[np.ndarray | None]:
+        """Per link: L mapping parameters in the config's link frame to the Pinocchio joint frame."""
+        out: list[np.ndarray | None] = []
+        for T_joint_link in self.chain.T_joint_link:
+            out.append(None if np.allclose(T_joint_link, np.eye(4)) else frame_change_matrix(T_joint_link))
+        return out
+
+    def _build_pinocchio_model(self, config: RobotConfig) -> pin.Model:
+        model = pin.Model()
+        model.name = config.name
+        model.gravity = pin.Motion(np.asarray(config.gravity, float), np.zeros(3))
+        parent = 0
+        c = self.chain
+        # Joint j's placement in joint j-1: Rx(alpha) Tx(a) Rz(offset) Tz(d); Pinocchio's RZ joint
+        # then rotates by q_j (Rz and Tz commute).
+        placements = kin.modified_dh_transforms(c.alpha, c.a, c.d, c.theta_offset)
+        for j in range(N_JOINTS):
+            placement = placements[j]
+            if j == 0:
+                placement = c.T_world_base @ placement
+            joint = model.addJoint(
+                parent,
+                pin.JointModelRZ(),
+                _se3(placement),
+                f"joint{j + 1}",
+                np.array([1e6]),
+                np.array([1e6]),
+                np.array([config.limits.q_min[j]]),
+                np.array([config.limits.q_max[j]]),
+            )
+            p_link = body_parameters(config.links[j])
+            if j == N_JOINTS - 1 and config.tool.payload is not None:
+                p_link = p_link + body_parameters(config.tool.payload)
+            model.appendBodyToJoint(joint, self._inertia_in_joint_frame(j, p_link), pin.SE3.Identity())
+            parent = joint
+        model.addFrame(pin.Frame("tcp", parent, 0, _se3(c.T_flange_tool), pin.FrameType.OP_FRAME))
+        return model
+
+    def _inertia_in_joint_frame(self, j: int, p_link: np.ndarray) -> pin.Inertia:
+        L = self._L_link[j]
+        p_joint = p_link if L is None else L @ p_link
+        if p_joint[0] <= 0.0:
+            # A massless link (e.g. PUMA link 1) still has rotational inertia: Pinocchio needs m > 0
+            # to hold a lever arm, so a massless body must also have a zero first moment.
+            if np.any(np.abs(p_joint[1:4]) > 1e-12) or p_joint[0] < 0.0:
+                raise Rx90Error(
+                    f"link {j + 1}: mass {p_joint[0]:.4g} kg with first moment {p_joint[1:4]} is not a physical body",
+                    field=f"links[{j}]",
+                )
+        pin_vector = np.empty(10)
+        pin_vector[_PIN_FROM_DESIGN] = p_joint
+        if p_joint[0] == 0.0:
+            J = np.array([[p_joint[4], p_joint[7], p_joint[8]], [p_joint[7], p_joint[5], p_joint[9]], [p_joint[8], p_joint[9], p_joint[6]]])
+            return pin.Inertia(0.0, np.zeros(3), J)
+        return pin.Inertia.FromDynamicParameters(pin_vector)
+
+    def _parameter_names(self) -> tuple[list[str], list[str]]:
+        names: list[str] = []
+        groups: list[str] = []
+        for k in range(1, N_JOINTS + 1):
+            names += [f"{n}{k}" for n in LINK_PARAMETER_NAMES]
+            groups += ["link"] * 10
+        names += [f"Jm{k}" for k in range(1, N_JOINTS + 1)]
+        groups += ["motor"] * N_JOINTS
+        if self.has_spring:
+            names += ["sigma0", "k_c"]
+            groups += ["spring", "spring"]
+        names += list(self.friction.linear_names)
+        groups += ["friction"] * len(self.friction.linear_names)
+        return names, groups
+
+    @property
+    def n_parameters(self) -> int:
+        return len(self.parameter_names)
+
+    def _link_parameters_from_model(self, j: int) -> np.ndarray:
+        pin_vector = self.model.inertias[j + 1].toDynamicParameters()
+        p_joint = pin_vector[_PIN_FROM_DESIGN]
+        L = self._L_link[j]
+        return p_joint if L is None else np.linalg.solve(L, p_joint)
+
+    def _current_parameters(self) -> np.ndarray:
+        parts = [self._link_parameters_from_model(j) for j in range(N_JOINTS)]
+        parts.append(self.motor_inertia.copy())
+        if self.has_spring:
+            parts.append(np.array([self.spring_sigma0, self.spring_stiffness]))
+        parts.append(np.asarray(self.friction.linear_values, float))
+        return np.concatenate(parts)
+
+    def _set_parameters(self, p: np.ndarray) -> None:
+        if p.shape != (self.n_parameters,):
+            raise Rx90Error(f"parameter vector has {p.shape} entries, this robot has {self.n_parameters}", field="parameters")
+        for j in range(N_JOINTS):
+            self.model.inertias[j + 1] = self._inertia_in_joint_frame(j, p[10 * j : 10 * j + 10])
+        self.data = self.model.createData()
+        offset = 10 * N_JOINTS
+        self.motor_inertia = p[offset : offset + N_JOINTS].copy()
+        offset += N_JOINTS
+        if self.has_spring:
+            self.spring_sigma0, self.spring_stiffness = float(p[offset]), float(p[offset + 1])
+            offset += 2
+        self.friction = self.friction.with_linear_values(p[offset:])
+
+    def with_parameters(self, p: np.ndarray) -> "Robot":
+        """A copy of this robot whose inertias, motor inertias, spring and friction magnitudes are ``p``."""
+        return Robot(self.config, parameters=p)
+
+    @property
+    def parameters(self) -> np.ndarray:
+        """The robot's current parameter vector (DESIGN.md order)."""
+        return self._current_parameters()
+
+    # ---------------------------------------------------------------------------- kinematics
+    def fk(self, q: np.ndarray) -> np.ndarray:
+        """World pose of the tool centre point (laser focal point), (..., 4, 4)."""
+        return kin.fk(self.chain, q)
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray:
+        """Geometric Jacobian of the TCP, 6x6: rows (v_x, v_y, v_z, w_x, w_y, w_z) in world axes."""
+        q = np.asarray(q, float)
+        pin.computeJointJacobians(self.model, self.data, q)
+        pin.updateFramePlacements(self.model, self.data)
+        return pin.getFrameJacobian(self.model, self.data, self.tcp_frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED).copy()
+
+    def ik(self, T_world_tool: np.ndarray, **kwargs):
+        """All (up to 8) closed-form inverse-kinematic solutions within the joint limits."""
+        return kin.ik(self.chain, T_world_tool, **kwargs)
+
+    def ik_path(self, poses: np.ndarray, q_start: np.ndarray, **kwargs) -> np.ndarray:
+        """Joint path following one IK branch continuously along ``poses`` (N, 4, 4)."""
+        return kin.ik_path(self.chain, poses, q_start, **kwargs)
+
+    # ---------------------------------------------------------------------------- drives
+    def rotor_inertia(self) -> np.ndarray:
+        """T^T J^(m) T, joint side [kg·m²] (thesis 2.5, 4.13)."""
+        return self.gear_matrix.T @ np.diag(self.motor_inertia) @ self.gear_matrix
+
+    def motor_torque_from_current(self, current: np.ndarray) -> np.ndarray:
+        """T^(m) = T^T K^(m) i^(m) [N·m], thesis (2.6); current (..., 6) [A]."""
+        return np.asarray(current, float) @ (np.diag(self.motor_constant) @ self.gear_matrix)
+
+    def current_from_motor_torque(self, torque: np.ndarray) -> np.ndarray:
+        """Inverse of (2.6): i^(m) = K^-1 T^-T T^(m) [A]."""
+        A = self.gear_matrix.T @ np.diag(self.motor_constant)
+        return np.linalg.solve(A, np.asarray(torque, float).T).T
+
+    # ---------------------------------------------------------------------------- spring
+    def _spring_length(self, q2: np.ndarray):
+        """Spring length and its first two derivatives in q2: (L, dL, d2L) [m, m/rad, m/rad²]."""
+        q2 = np.atleast_1d(np.asarray(q2, float))
+        c = self.chain
+        A = self.spring_point_link1
+        B = self.spring_point_link2
+        zero_to_one = kin.modified_dh_transforms(c.alpha[1:2], c.a[1:2], np.zeros(1), np.zeros(1))[0]  # Rx(alpha1) Tx(a1)
+        R0, t0 = zero_to_one[:3, :3], zero_to_one[:3, 3]
+        theta = q2 + c.theta_offset[1]
+        cos, sin = np.cos(theta), np.sin(theta)
+        # B in frame 1: R0 Rz(theta) (B + d2 z) + t0, and its q2-derivatives
+        Bz = B + np.array([0.0, 0.0, c.d[1]])
+        rot = np.stack([cos * Bz[0] - sin * Bz[1], sin * Bz[0] + cos * Bz[1], np.full_like(cos, Bz[2])], axis=-1)
+        drot = np.stack([-sin * Bz[0] - cos * Bz[1], cos * Bz[0] - sin * Bz[1], np.zeros_like(cos)], axis=-1)
+        ddrot = np.stack([-cos * Bz[0] + sin * Bz[1], -sin * Bz[0] - cos * Bz[1], np.zeros_like(cos)], axis=-1)
+        r = rot @ R0.T + t0 - A
+        dr = drot @ R0.T
+        ddr = ddrot @ R0.T
+        length = np.linalg.norm(r, axis=-1)
+        u = r / length[..., None]
+        dlength = np.einsum("...i,...i->...", u, dr)
+        ddlength = (np.einsum("...i,...i->...", dr, dr) - dlength**2) / length + np.einsum("...i,...i->...", u, ddr)
+        return length, dlength, ddlength
+
+    def spring_elongation(self, q: np.ndarray):
+        """Elongation e_c(q2) [m] and de_c/dq2 [m/rad], thesis (4.4b), (4.5b)."""
+        q = np.asarray(q, float)
+        length, dlength, _ = self._spring_length(q[..., 1])
+        shape = q.shape[:-1]
+        return (length - self.spring_reference_length).reshape(shape), dlength.reshape(shape)
+
+    def spring_torque(self, q: np.ndarray) -> np.ndarray:
+        """Joint torque of the spring (de_c/dq)^T sigma, sigma = sigma0 + k_c e_c [N·m], thesis (4.12), (4.14)."""
+        q = np.asarray(q, float)
+        out = np.zeros_like(q)
+        if not self.has_spring:
+            return out
+        e, de = self.spring_elongation(q)
+        out[..., 1] = (self.spring_sigma0 + self.spring_stiffness * e) * de
+        return out
+
+    def spring_energy(self, q: np.ndarray) -> np.ndarray:
+        """Potential energy of the spring, V = sigma0 e + k_c e²/2 [J] (its q-gradient is the spring torque)."""
+        if not self.has_spring:
+            return np.zeros(np.asarray(q).shape[:-1])
+        e, _ = self.spring_elongation(q)
+        return self.spring_sigma0 * e + 0.5 * self.spring_stiffness * e**2
+
+    def _spring_stiffness_matrix(self, q: np.ndarray) -> np.ndarray:
+        K = np.zeros((N_JOINTS, N_JOINTS))
+        if self.has_spring:
+            length, dlength, ddlength = self._spring_length(np.array([q[1]]))
+            e = length[0] - self.spring_reference_length
+            sigma = self.spring_sigma0 + self.spring_stiffness * e
+            K[1, 1] = self.spring_stiffness * dlength[0] ** 2 + sigma * ddlength[0]
+        return K
+
+    # ---------------------------------------------------------------------------- dynamics
+    def mass_matrix(self, q: np.ndarray) -> np.ndarray:
+        """M^N(q) = M(q) + T^T J^(m) T [kg·m²], thesis (4.13)."""
+        M = pin.crba(self.model, self.data, np.asarray(q, float))
+        M = np.triu(M) + np.triu(M, 1).T
+        return M + self.rotor_inertia()
+
+    def rigid_inverse_dynamics(self, q, qd, qdd) -> np.ndarray:
+        """Arm-only torques by Pinocchio RNEA (payload included, no rotor, spring or friction) [N·m]."""
+        q, qd, qdd = _as_samples(q, qd, qdd)
+        out = np.empty_like(q)
+        for k in range(q.shape[0]):
+            out[k] = pin.rnea(self.model, self.data, q[k], qd[k], qdd[k])
+        return out
+
+    def inverse_dynamics(self, q, qd, qdd, friction: bool = True) -> np.ndarray:
+        """Joint-side motor torque T^(m) [N·m] for (q, qd, qdd), thesis (4.12)/(4.29).
+
+        Rigid arm (RNEA, payload included) + rotor inertia T^T J^(m) T qdd + spring + sliding
+        friction (odd extension, the switching model (3.68)) when ``friction``.
+        """
+        q_s, qd_s, qdd_s = _as_samples(q, qd, qdd)
+        tau = self.rigid_inverse_dynamics(q_s, qd_s, qdd_s)
+        tau += qdd_s @ self.rotor_inertia().T
+        tau += self.spring_torque(q_s)
+        if friction:
+            tau += self.friction.torque(qd_s)
+        return tau.reshape(np.shape(q))
+
+    def forward_dynamics(self, q: np.ndarray, qd: np.ndarray, tau_net: np.ndarray) -> np.ndarray:
+        """Joint acceleration [rad/s²] for the net drive torque tau_net = T^(m) - T^(f) [N·m].
+
+        Solves M^N(q) qdd = tau_net - c(q, qd) - g(q) - spring(q), thesis (4.12)-(4.13).
+        """
+        q, qd, tau_net = (np.asarray(x, float) for x in (q, qd, tau_net))
+        if q.ndim == 2:
+            return np.stack([self.forward_dynamics(q[k], qd[k], tau_net[k]) for k in range(q.shape[0])])
+        bias = pin.nonLinearEffects(self.model, self.data, q, qd)
+        M = self.mass_matrix(q)
+        return np.linalg.solve(M, tau_net - bias - self.spring_torque(q))
+
+    def kinetic_energy(self, q: np.ndarray, qd: np.ndarray) -> float:
+        """Kinetic energy of arm and rotors, qd^T M^N qd / 2 [J]."""
+        qd = np.asarray(qd, float)
+        return 0.5 * float(qd @ self.mass_matrix(q) @ qd)
+
+    def potential_energy(self, q: np.ndarray) -> float:
+        """Gravity plus spring potential energy [J]."""
+        q = np.asarray(q, float)
+        return float(pin.computePotentialEnergy(self.model, self.data, q)) + float(self.spring_energy(q))
+
+    # ---------------------------------------------------------------------------- regressor
+    def regressor(self, q, qd, qdd) -> np.ndarray:
+        """Parameter-linear form Phi(q, qd, qdd) p = T^(m), thesis (4.29)-(4.30).
+
+        Returns (6N, n_parameters): rows 6k..6k+5 belong to sample k; columns in the order of
+        ``parameter_names``. Links: Pinocchio's joint-torque regressor (moved to the config's link
+        frames where they differ from the joint frames); motors (4.25a) T^T diag(T qdd); spring
+        (4.22)-(4.23) (de_c/dq)^T [1, e_c]; friction (4.26)-(4.27) with the fixed nonlinear
+        friction parameters.
+        """
+        q, qd, qdd = _as_samples(q, qd, qdd)
+        n = q.shape[0]
+        links = np.empty((n, N_JOINTS, 10 * N_JOINTS))
+        model, data, joint_torque_regressor = self.model, self.data, pin.computeJointTorqueRegressor
+        for k in range(n):
+            links[k] = joint_torque_regressor(model, data, q[k], qd[k], qdd[k])
+        Y = np.empty((n, N_JOINTS, self.n_parameters))
+        Y[:, :, : 10 * N_JOINTS] = links[:, :, _PIN_FROM_DESIGN_ALL]
+        for j, L in enumerate(self._L_link):
+            if L is not None:
+                Y[:, :, 10 * j : 10 * j + 10] = Y[:, :, 10 * j : 10 * j + 10] @ L
+        col = 10 * N_JOINTS
+        motor_acc = qdd @ self.gear_matrix.T  # (n, 6): T qdd
+        Y[:, :, col : col + N_JOINTS] = self.gear_matrix.T[None, :, :] * motor_acc[:, None, :]
+        col += N_JOINTS
+        if self.has_spring:
+            e, de = self.spring_elongation(q)
+            Y[:, :, col : col + 2] = 0.0
+            Y[:, 1, col] = de
+            Y[:, 1, col + 1] = e * de
+            col += 2
+        Y[:, :, col:] = self.friction.linear_columns(qd)
+        return Y.reshape(n * N_JOINTS, self.n_parameters)
+
+    # ---------------------------------------------------------------------------- linearisation
+    def linearise(self, q0: np.ndarray, qd0: np.ndarray, qdd0: np.ndarray) -> Linearisation:
+        """Mass, damping and stiffness sensitivities and tip derivatives, thesis (5.3)-(5.5), (5.11).
+
+        Uses Pinocchio's analytical RNEA derivatives; adds rotor inertia and the spring; friction
+        excluded (the simulation keeps it as a nonlinear block).
+        """
+        q0, qd0, qdd0 = (np.asarray(x, float) for x in (q0, qd0, qdd0))
+        dtau_dq, dtau_dv, _ = pin.computeRNEADerivatives(self.model, self.data, q0, qd0, qdd0)
+        dtau_dq, dtau_dv = np.array(dtau_dq), np.array(dtau_dv)
+        tau0 = pin.rnea(self.model, self.data, q0, qd0, qdd0) + self.rotor_inertia() @ qdd0 + self.spring_torque(q0)
+        stiffness = dtau_dq + self._spring_stiffness_matrix(q0)
+        J, H = self.tip_derivatives(q0)
+        return Linearisation(
+            mass=self.mass_matrix(q0),
+            damping=dtau_dv,
+            stiffness=stiffness,
+            tau0=np.array(tau0),
+            T_world_tcp=self.fk(q0),
+            tip_jacobian=J,
+            tip_hessian=H,
+        )
+
+    def tip_derivatives(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """First and second geometric transfer functions of the TCP, thesis (4.5a), (4.6).
+
+        DF (6x6): linear and angular velocity of the TCP per joint rate, world axes. D²F (6x6x6):
+        for revolute joints with world axes z_i, d(J_v,j)/dq_i = z_min(i,j) x J_v,max(i,j) and
+        d(z_j)/dq_i = z_i x z_j for i < j, else 0.
+        """
+        J = self.jacobian(q)
+        axes = np.array([self.data.oMi[j + 1].rotation[:, 2] for j in range(N_JOINTS)])
+        H = np.zeros((6, N_JOINTS, N_JOINTS))
+        for i in range(N_JOINTS):
+            for j in range(N_JOINTS):
+                lo, hi = min(i, j), max(i, j)
+                H[:3, i, j] = np.cross(axes[lo], J[:3, hi])
+                if i < j:
+                    H[3:, i, j] = np.cross(axes[i], axes[j])
+        return J, H
+
+
+def gear_matrix(config: RobotConfig) -> np.ndarray:
+    """The gear matrix T of thesis (2.3): diag(n_j) with the 5-6 coupling n56 at T[5, 4]."""
+    T = np.diag(np.asarray(config.drive.gear_ratio, float))
+    T[5, 4] = config.drive.n56
+    return T
+
+
+def joint_friction_from_config(friction: Friction) -> JointFriction:
+    """The robot's sliding friction from its config (thesis 3.48, 3.50 or 3.5 per model)."""
+    models = {}
+    for key, cfg in friction.models.items():
+        row = cfg.model_dump()
+        if isinstance(cfg, ClassicModel):
+            # config: magnitude for negative velocity; friction model: signed level
+            row["coulomb_neg"] = None if cfg.coulomb_neg is None else -cfg.coulomb_neg
+            if cfg.stribeck == 0.0:
+                row["qd_s"] = None
+        models[key] = model_from_dict(row)
+    return JointFriction(models)
+
+
+def _build_chain(config: RobotConfig) -> kin.DHChain:
+    k = config.kinematics
+    if k.convention == "urdf":
+        raise Rx90Error(
+            "URDF kinematics are not supported by this version's closed-form kinematics; give a DH table",
+            file=config.source,
+            field="kinematics.convention",
+        )
+    common = dict(
+        alpha=np.asarray(k.alpha, float),
+        a=np.asarray(k.a, float),
+        d=np.asarray(k.d, float),
+        theta_offset=np.asarray(k.theta_offset, float),
+        T_world_base=transform_matrix(k.base),
+        T_flange_tool=transform_matrix(config.tool.T_flange_tool),
+        q_min=np.asarray(config.limits.q_min, float),
+        q_max=np.asarray(config.limits.q_max, float),
+    )
+    if k.convention == "standard":
+        return kin.DHChain.from_standard_dh(**common)
+    return kin.DHChain(**common)
+
+
+def _as_samples(*arrays):
+    out = []
+    for x in arrays:
+        x = np.asarray(x, float)
+        if x.shape[-1] != N_JOINTS:
+            raise Rx90Error(f"expected arrays with {N_JOINTS} joint columns, got shape {x.shape}")
+        out.append(x.reshape(-1, N_JOINTS))
+    return out
+
+
+def load_robot(path: str | Path, *, parameters: np.ndarray | None = None) -> Robot:
+    """Load a robot config (validated) and build the model; optionally set a parameter vector."""
+    return Robot(load_robot_config(path), parameters=parameters)
