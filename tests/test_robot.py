@@ -163,3 +163,45 @@ def test_rotor_inertia_is_coupled(rx90b):
     R = rx90b.rotor_inertia()
     assert R[4, 5] != 0.0 and R[4, 5] == R[5, 4]  # the 5-6 coupling of thesis (2.3)
     np.testing.assert_allclose(np.diag(R)[:4], np.array(rx90b.config.drive.gear_ratio[:4]) ** 2 * rx90b.motor_inertia[:4])
+
+
+@pytest.mark.parametrize("name", ["rx90b", "puma560"])
+def test_ik_of_shipped_robots_reproduces_the_pose(name, request):
+    """FK(IK(x)) = x with the configured tool and limits, and the generating q is among the solutions."""
+    from rx90.model.kinematics import pose_error
+
+    robot = request.getfixturevalue(name)
+    rng = np.random.default_rng(9)
+    lo, hi = np.asarray(robot.config.limits.q_min), np.asarray(robot.config.limits.q_max)
+    for q in rng.uniform(lo, hi, size=(200, 6)):
+        target = robot.fk(q)
+        solutions = robot.ik(target)
+        assert solutions
+        for sol in solutions:
+            dp, dr = pose_error(robot.fk(sol.q), target)
+            assert dp < 1e-9 and dr < 1e-9
+        wrapped = [np.angle(np.exp(1j * (sol.q - q))) for sol in solutions]
+        assert min(np.abs(w).max() for w in wrapped) < 1e-8
+
+
+def _structural_rank(robot, seed=0, n=300):
+    q, qd, qdd = random_states(robot, n, seed)
+    Y = robot.regressor(q, qd, qdd)
+    norms = np.linalg.norm(Y, axis=0)
+    zero = [name for name, v in zip(robot.parameter_names, norms) if v < 1e-9]
+    s = np.linalg.svd(Y[:, norms >= 1e-9] / norms[norms >= 1e-9], compute_uv=False)
+    return int((s > s[0] * 1e-9).sum()), zero
+
+
+def test_rx90b_regressor_rank_is_the_thesis_55(rx90b):
+    """Thesis 4.4.2: 55 of the 82 parameters are identifiable (in combinations)."""
+    rank, zero = _structural_rank(rx90b)
+    assert rank == 55
+    # no column at all: link 1 only turns about the vertical axis, link 2's m and msz act along its axis
+    assert zero == ["m1", "msx1", "msy1", "msz1", "Jxx1", "Jyy1", "Jxy1", "Jxz1", "Jyz1", "m2", "msz2"]
+
+
+def test_puma560_regressor_rank(puma560):
+    rank, zero = _structural_rank(puma560)
+    assert rank == 58  # 36 inertial base parameters + 4 motor + 18 friction (classic, asymmetric)
+    assert len(zero) == 9
