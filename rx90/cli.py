@@ -167,3 +167,48 @@ def artefacts_show(
     if contents:
         console.print("  contents:")
         console.print(json.dumps(contents, indent=2, default=_json_default), markup=False, highlight=False)
+
+
+# --------------------------------------------------------------------------------------------
+# rx90 fit-friction
+# --------------------------------------------------------------------------------------------
+
+
+@app.command("fit-friction")
+@handles_errors
+def fit_friction(
+    data: Path = typer.Option(..., "--data", help="Stribeck plateaus (stribeck/1 Parquet)."),
+    robot: Optional[Path] = typer.Option(None, "--robot", help="Robot config: which model each joint gets."),
+    out: Path = typer.Option(Path("artefacts/friction"), "--out", help="Folder for friction.parquet and figures."),
+    fast_velocity: float = typer.Option(0.5, "--fast-velocity", help="Plateaus at least this fast [rad/s] fix the viscous part (thesis 3.54)."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Fit the tribological friction models (thesis 3.48/3.50) and the classic model on Stribeck curves."""
+    from rich.progress import Progress
+
+    from rx90.pipeline.fit_friction import run_fit_friction
+
+    with Progress(console=err_console, transient=True, disable=as_json) as bar:
+        task = bar.add_task("fitting friction models", total=None)
+        result = run_fit_friction(
+            data=data, out=out, robot=robot, fast_velocity=fast_velocity, force=force,
+            progress=lambda key: bar.update(task, description=f"fitting model {key}"),
+        )
+    if as_json:
+        emit_json({"models": result.summary["models"], "friction": str(result.friction_path), "skipped": result.skipped})
+        return
+    state = " (up to date, not recomputed)" if result.skipped else ""
+    console.print(f"friction models -> {result.friction_path}{state}")
+    table = Table("model", "kind", "T_aBL [N·m]", "qd_s [rad/s]", "delta_a", escape("c_v | T_vl"), escape("delta_v | qd_l"),
+                  "rms log err", "classic", box=None)
+    for key, m in result.summary["models"].items():
+        viscous = m.get("c_v", m.get("T_vl"))
+        power = m.get("delta_v", m.get("qd_l"))
+        table.add_row(key, m["kind"], f"{m['T_aBL']:.4g}", f"{m['qd_s']:.4g}", f"{m['delta_a']:.3g}", f"{viscous:.4g}",
+                      f"{power:.4g}", f"{m['rms_log_error']:.4f}", f"{m['classic_rms_log_error']:.4f}")
+    console.print(table)
+    for key, m in result.summary["models"].items():
+        if "beta_K" in m:
+            console.print(f"model {key}: c_v ∝ exp(β/T) with β = {m['beta_K']:.0f} ± {m['beta_std_K']:.0f} K")
+    console.print(f"figures: {', '.join(Path(p).name for p in result.figures)}")
