@@ -212,3 +212,73 @@ def fit_friction(
         if "beta_K" in m:
             console.print(f"model {key}: c_v ∝ exp(β/T) with β = {m['beta_K']:.0f} ± {m['beta_std_K']:.0f} K")
     console.print(f"figures: {', '.join(Path(p).name for p in result.figures)}")
+
+
+# --------------------------------------------------------------------------------------------
+# rx90 identify, rx90 validate
+# --------------------------------------------------------------------------------------------
+
+
+@app.command("identify")
+@handles_errors
+def identify(
+    robot: Path = typer.Option(..., "--robot", help="Robot config (priors, drives, friction models)."),
+    data: list[Path] = typer.Option(..., "--data", help="measurement/1 file(s); repeat the option for several."),
+    friction: Optional[Path] = typer.Option(None, "--friction", help="friction/1 from rx90 fit-friction (fixed nonlinear friction parameters)."),
+    shape_toward: Optional[Path] = typer.Option(None, "--shape-toward", help="params/1 model to shape the null space toward (default: the priors)."),
+    n_singular: Optional[int] = typer.Option(None, "--singular-values", help="Number of singular values (default: the sigma >= 10 s rule)."),
+    threshold: float = typer.Option(10.0, "--threshold", help="Keep singular values at least this many residual std (thesis: 10)."),
+    out: Path = typer.Option(Path("artefacts/identify"), "--out", help="Folder for params.parquet, svd.h5 and figures."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Identify the 82 parameters by scaled truncated SVD with null-space shaping (thesis 4.3)."""
+    from rich.progress import Progress
+
+    from rx90.pipeline.identify import run_identify
+
+    with Progress(console=err_console, transient=True, disable=as_json) as bar:
+        task = bar.add_task("identifying", total=None)
+        result = run_identify(robot_path=robot, data=data, out=out, friction=friction, shape_toward=shape_toward,
+                              n_singular=n_singular, threshold=threshold, force=force,
+                              progress=lambda what: bar.update(task, description=what))
+    s = result.summary
+    if as_json:
+        emit_json({k: v for k, v in s.items() if k != "figures"} | {"skipped": result.skipped})
+        return
+    console.print(f"identified {s['n_parameters']} parameters of {s['robot']} -> {result.params_path}"
+                  + (" (up to date, not recomputed)" if result.skipped else ""))
+    console.print(f"numerical rank {s['rank']}, singular values used {s['n_singular']} (sigma >= {threshold:g} s), "
+                  f"condition number {s['condition_number']:.3g}")
+    table = Table("joint", "rms residual [N·m]", "relative rms", box=None)
+    for row in s["joints"]:
+        table.add_row(str(row["joint"]), f"{row['rms_residual']:.4g}", f"{row['relative_rms']:.4f}")
+    console.print(table)
+    if s.get("payload_mass_kg") is not None:
+        console.print(f"payload mass {s['payload_mass_kg']:.3f} kg (prior {s['payload_mass_prior_kg']:.3f} kg)")
+    for link, reason in s["not_realisable"].items():
+        console.print(f"[yellow]link {link} is not physically realisable: {escape(reason)}[/yellow]")
+
+
+@app.command("validate")
+@handles_errors
+def validate(
+    robot: Path = typer.Option(..., "--robot", help="Robot config."),
+    params: Path = typer.Option(..., "--params", help="Identified model (params/1)."),
+    data: Path = typer.Option(..., "--data", help="Another measurement (measurement/1)."),
+    out: Optional[Path] = OutOption,
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Predicted versus measured torques of an identified model on another measurement."""
+    from rx90.pipeline.identify import run_validate
+
+    result = run_validate(robot_path=robot, params=params, data=data, out=out)
+    if as_json:
+        emit_json({"joints": result.summary["joints"]})
+        return
+    table = Table("joint", "rms residual [N·m]", "relative rms", box=None)
+    for row in result.summary["joints"]:
+        table.add_row(str(row["joint"]), f"{row['rms_residual']:.4g}", f"{row['relative_rms']:.4f}")
+    console.print(f"validation of {params} on {data}")
+    console.print(table)

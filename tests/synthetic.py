@@ -53,3 +53,55 @@ def stribeck_frame(*, seed=0, noise=0.02, repeats=3, n_speeds=20, temperatures=N
 def write_stribeck(path, df):
     save_table(path, df, Provenance.new("stribeck/1", "tests.synthetic", {}))
     return path
+
+
+def random_fourier(robot, seed=0, harmonics=5, omega0=np.pi / 4, fraction=0.5):
+    """A random periodic Fourier trajectory (thesis 4.75) scaled inside a fraction of the limits."""
+    rng = np.random.default_rng(seed)
+    lim = robot.config.limits
+    lo, hi = np.asarray(lim.q_min), np.asarray(lim.q_max)
+    centre = np.clip(0.0, lo + 0.1, hi - 0.1) + 0.5 * (np.clip(0.0, lo, hi) - np.clip(0.0, lo, hi))
+    a = rng.standard_normal((6, harmonics)) / np.arange(1, harmonics + 1)
+    b = rng.standard_normal((6, harmonics)) / np.arange(1, harmonics + 1)
+    t = np.linspace(0, 2 * np.pi / omega0, 2001)
+
+    def evaluate(tt, scale):
+        l = np.arange(1, harmonics + 1)
+        w = omega0 * l
+        s, c = np.sin(np.outer(tt, w)), np.cos(np.outer(tt, w))
+        q = centre + scale * (s @ (a / w).T - c @ (b / w).T)
+        qd = scale * (c @ a.T + s @ b.T)
+        qdd = scale * (-s @ (a * w).T + c @ (b * w).T)
+        return q, qd, qdd
+
+    q, qd, qdd = evaluate(t, np.ones(6))
+    half_range = np.minimum(hi - centre, centre - lo)
+    scale = fraction * np.min(np.stack([
+        half_range / np.abs(q - centre).max(axis=0),
+        np.asarray(lim.qd_max) / np.abs(qd).max(axis=0),
+        np.asarray(lim.qdd_max) / np.abs(qdd).max(axis=0),
+    ]), axis=0)
+    return lambda tt: evaluate(tt, scale), {"omega0": omega0, "harmonics": harmonics}
+
+
+def excitation_measurement(path, truth, *, seed=0, repeats=2, periods=4, rate=250.0, noise_std=None, robot_name=None, harmonics=5):
+    """measurement/1 from inverse dynamics of ``truth`` along a random Fourier trajectory, with noise."""
+    rng = np.random.default_rng(seed + 1000)
+    trajectory, fourier = random_fourier(truth, seed=seed, harmonics=harmonics)
+    period_s = 2 * np.pi / fourier["omega0"]
+    n = int(round(period_s * rate))
+    t = np.arange(n * periods) / rate
+    q, qd, qdd = trajectory(t)
+    tau = truth.inverse_dynamics(q, qd, qdd)
+    noise = 0.002 * truth.max_joint_torque if noise_std is None else np.asarray(noise_std)
+    frames = []
+    for r in range(repeats):
+        frame = {"t": t + r * t[-1] * 2, "period": np.repeat(np.arange(periods), n), "repeat": np.full(t.size, r)}
+        for j in range(6):
+            frame[f"q{j + 1}"] = q[:, j]
+            frame[f"tau{j + 1}"] = tau[:, j] + noise[j] * rng.standard_normal(t.size)
+        frames.append(pd.DataFrame(frame))
+    df = pd.concat(frames, ignore_index=True)
+    extra = {"robot": robot_name or truth.name, "experiment": "excitation", "sample_rate_hz": rate, "period_s": period_s, "fourier": fourier}
+    save_table(path, df, Provenance.new("measurement/1", "tests.synthetic", {}, extra=extra))
+    return path

@@ -121,13 +121,15 @@ class Robot:
     Vectorised methods take q, qd, qdd of shape (6,) or (N, 6) and return the same leading shape.
     """
 
-    def __init__(self, config: RobotConfig, *, parameters: np.ndarray | None = None):
+    def __init__(self, config: RobotConfig, *, parameters: np.ndarray | None = None, friction: JointFriction | None = None):
         self.config = config
         self.name = config.name
         self.chain = _build_chain(config)
         self.gear_matrix = gear_matrix(config)
         self.max_joint_torque = np.asarray(config.drive.max_joint_torque, float)
-        self.friction: JointFriction = joint_friction_from_config(config.friction)
+        self.friction: JointFriction = joint_friction_from_config(config.friction) if friction is None else friction
+        if self.friction.n_joints != N_JOINTS:
+            raise Rx90Error(f"friction models act on {self.friction.n_joints} joints, the robot has {N_JOINTS}", field="friction")
         self.has_spring = config.spring is not None
         self._L_link = self._link_frame_changes()
         self.motor_inertia = np.asarray(config.drive.motor_inertia, float)
@@ -257,7 +259,22 @@ class Robot:
 
     def with_parameters(self, p: np.ndarray) -> "Robot":
         """A copy of this robot whose inertias, motor inertias, spring and friction magnitudes are ``p``."""
-        return Robot(self.config, parameters=p)
+        robot = Robot(self.config, parameters=p, friction=self.friction)
+        robot.p_prior = self.p_prior.copy()
+        return robot
+
+    def with_friction(self, friction: JointFriction) -> "Robot":
+        """A copy with other friction models (e.g. fitted by ``rx90 fit-friction``); same model keys."""
+        if tuple(friction.model_keys) != tuple(self.friction.model_keys):
+            raise Rx90Error(
+                f"friction models {list(friction.model_keys)} do not match the robot's {list(self.friction.model_keys)}",
+                field="friction",
+            )
+        n_rigid = self.n_parameters - len(self.friction.linear_values)
+        robot = Robot(self.config, friction=friction)
+        robot._set_parameters(np.concatenate([self.parameters[:n_rigid], friction.linear_values]))
+        robot.p_prior = np.concatenate([self.p_prior[:n_rigid], friction.linear_values])
+        return robot
 
     @property
     def parameters(self) -> np.ndarray:

@@ -1,0 +1,166 @@
+"""Parameter identification by scaled, truncated SVD with null-space shaping (thesis 4.3).
+
+The linear least-squares problem A p = b (4.35) with A the regressor of the robot (4.29), b the
+measured joint-side motor torques, is scaled by rows with the maximum joint torques (4.67, 4.68)
+and by columns with the prior values (4.69-4.73, zeros replaced by a small value), decomposed
+A = U S V^T (4.40), and solved with the r largest singular values (4.54, truncated SVD), r chosen
+by the thesis's rule: sigma_i at least ``threshold`` (10) times the residual standard deviation
+s (4.65, 4.66; a 10 % relative error on each essential parameter). The null space (the columns of
+V beyond r) is shaped toward the priors, or toward another identified model (4.58-4.60).
+
+Fitted in scikit-learn's shape: ``TruncatedSVDIdentifier(...).fit(A, b, ...)`` sets attributes
+ending in ``_``.
+
+Public API: ``TruncatedSVDIdentifier``, ``scaled_problem``, ``structural_rank``,
+``link_realisability``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from rx90.errors import Rx90Error
+
+ZERO_PRIOR_SCALE = 1e-3  # thesis 4.73: zero priors are replaced by 1e-3 in the column scaling
+
+
+def column_scale(prior: np.ndarray, zero_replacement: float = ZERO_PRIOR_SCALE) -> np.ndarray:
+    """Diagonal of H^(P) (4.73): |prior|, zeros (and tiny values) replaced by ``zero_replacement``."""
+    h = np.abs(np.asarray(prior, float))
+    return np.where(h > zero_replacement, h, zero_replacement)
+
+
+def scaled_problem(A: np.ndarray, b: np.ndarray, row_scale: np.ndarray, col_scale: np.ndarray):
+    """L A H and L b of (4.67)-(4.71); ``row_scale`` per row (1/T_max of its joint)."""
+    row_scale = np.asarray(row_scale, float)
+    return A * row_scale[:, None] * col_scale[None, :], b * row_scale
+
+
+def structural_rank(singular_values: np.ndarray, rtol: float = 1e-9) -> int:
+    """Numerical rank: singular values above ``rtol`` times the largest (thesis fig 4.3 uses 1e-8 absolute)."""
+    s = np.asarray(singular_values)
+    return int(np.sum(s > rtol * s[0])) if s.size and s[0] > 0 else 0
+
+
+@dataclass(frozen=True)
+class LinkRealisability:
+    """Physical realisability of one link's ten inertial parameters."""
+
+    link: int
+    mass: float
+    principal_inertias: np.ndarray
+    realisable: bool
+    reason: str
+
+
+def link_realisability(p_link: np.ndarray, link: int) -> LinkRealisability:
+    """Positive mass, positive-definite inertia about the centre of mass obeying the triangle inequality.
+
+    ``p_link`` = [m, msx, msy, msz, Jxx, Jyy, Jzz, Jxy, Jxz, Jyz] (inertia about the link origin).
+    """
+    m = float(p_link[0])
+    J = np.array([[p_link[4], p_link[7], p_link[8]], [p_link[7], p_link[5], p_link[9]], [p_link[8], p_link[9], p_link[6]]])
+    if m <= 0.0:
+        return LinkRealisability(link, m, np.full(3, np.nan), False, f"mass {m:.4g} kg is not positive")
+    c = np.asarray(p_link[1:4], float) / m
+    J_com = J - m * (c @ c * np.eye(3) - np.outer(c, c))
+    eig = np.sort(np.linalg.eigvalsh(J_com))
+    if eig[0] <= 0.0:
+        return LinkRealisability(link, m, eig, False, f"inertia about the centre of mass is not positive definite (smallest {eig[0]:.3g} kg·m²)")
+    if eig[0] + eig[1] < eig[2] * (1 - 1e-9):
+        return LinkRealisability(link, m, eig, False, "principal inertias violate the triangle inequality")
+    return LinkRealisability(link, m, eig, True, "")
+
+
+class TruncatedSVDIdentifier:
+    """Scaled truncated-SVD least squares with null-space shaping, thesis (4.40)-(4.73).
+
+    Parameters
+    ----------
+    n_singular:
+        Number r of singular values to use; ``None`` chooses it by the thesis's rule.
+    threshold:
+        The rule: keep sigma_i >= ``threshold`` * s, s the residual standard deviation (4.65) of
+        the full-rank estimate (10: a 10 % relative error per essential parameter, thesis 4.4.2).
+    rank_rtol:
+        Relative tolerance for the numerical (structural) rank.
+    identifiable_tol:
+        A parameter counts as identifiable when the norm of its row of the unused right singular
+        vectors V2 (in the scaled space) is below this: the data, not the prior, fix its value.
+    """
+
+    def __init__(self, *, n_singular: int | None = None, threshold: float = 10.0, rank_rtol: float = 1e-9,
+                 identifiable_tol: float = 0.1):
+        self.n_singular = n_singular
+        self.threshold = threshold
+        self.rank_rtol = rank_rtol
+        self.identifiable_tol = identifiable_tol
+
+    def fit(self, A: np.ndarray, b: np.ndarray, *, row_scale: np.ndarray, prior: np.ndarray,
+            shape_toward: np.ndarray | None = None) -> "TruncatedSVDIdentifier":
+        """Solve for p; ``prior`` scales the columns, ``shape_toward`` (default the prior) shapes the null space."""
+        A = np.asarray(A, float)
+        b = np.asarray(b, float)
+        prior = np.asarray(prior, float)
+        if A.ndim != 2 or A.shape[0] != b.shape[0] or A.shape[1] != prior.shape[0]:
+            raise Rx90Error(f"inconsistent problem: A {A.shape}, b {b.shape}, prior {prior.shape}")
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
+            raise Rx90Error("the regressor or the torques contain NaN or inf", field="tau")
+        target = prior if shape_toward is None else np.asarray(shape_toward, float)
+        h = column_scale(prior)
+        As, bs = scaled_problem(A, b, row_scale, h)
+        U, s, Vt = np.linalg.svd(As, full_matrices=False)
+        g = U.T @ bs
+        rank = structural_rank(s, self.rank_rtol)
+        n_rows = As.shape[0]
+        if n_rows <= rank:
+            raise Rx90Error(f"only {n_rows} torque samples for {rank} identifiable combinations; measure longer", field="t")
+        total = float(bs @ bs)
+        residual_sq = np.maximum(total - np.concatenate([[0.0], np.cumsum(g[:rank] ** 2)]), 0.0)  # ||rho_r||^2, r = 0..rank
+        s_full = float(np.sqrt(residual_sq[rank] / (n_rows - rank)))  # (4.65)
+        if self.n_singular is None:
+            r = int(np.sum(s[:rank] >= self.threshold * s_full))
+        else:
+            r = int(self.n_singular)
+            if not 0 < r <= rank:
+                raise Rx90Error(f"n_singular must be in 1..{rank} (the numerical rank), got {r}", field="n_singular")
+        r = max(r, 1)
+        V = Vt.T
+        V1, V2 = V[:, :r], V[:, r:]
+        alpha_E = g[:r] / s[:r]  # (4.54)
+        p_bar_E = V1 @ alpha_E  # (4.57), scaled
+        target_bar = target / h
+        alpha_N = V2.T @ (target_bar - p_bar_E)  # (4.60)
+        p_bar = p_bar_E + V2 @ alpha_N  # (4.56)
+        s_r = float(np.sqrt(residual_sq[r] / (n_rows - r)))
+        cov_bar = (V1 * (s_r**2 / s[:r] ** 2)) @ V1.T  # (4.66) mapped by V1
+        null_share = np.linalg.norm(V2, axis=1)
+        identifiable = null_share < self.identifiable_tol
+
+        self.singular_values_ = s
+        self.g_ = g
+        self.rank_ = rank
+        self.n_singular_ = r
+        self.residual_norm_sq_ = residual_sq  # per r = 0..rank, scaled units
+        self.residual_std_ = s_r
+        self.residual_std_full_rank_ = s_full
+        self.V_ = V
+        self.column_scale_ = h
+        self.parameters_ = h * p_bar
+        self.parameters_essential_ = h * p_bar_E
+        self.std_ = np.where(identifiable, h * np.sqrt(np.maximum(np.diag(cov_bar), 0.0)), np.nan)
+        self.identifiable_ = identifiable
+        self.null_share_ = null_share
+        self.condition_number_ = float(s[0] / s[rank - 1])
+        return self
+
+    def _check(self) -> None:
+        if not hasattr(self, "parameters_"):
+            raise Rx90Error("the identifier is not fitted yet; call fit first")
+
+    def predict(self, A: np.ndarray) -> np.ndarray:
+        """Torques A p for the identified parameters."""
+        self._check()
+        return np.asarray(A, float) @ self.parameters_
