@@ -2,7 +2,9 @@
 
 Prints samples/s of ``Robot.regressor`` (links + motors + spring + friction columns, 82 for the
 RX90B) and its ratio to the floor: the same number of bare ``pin.computeJointTorqueRegressor``
-calls. Target ratio <= 2. Run: ``.venv/bin/python benchmarks/bench_model.py``.
+calls (results discarded), and to the same loop storing its 6x60 outputs in an array (the
+regressor must store its output; on this machine writing fresh memory is slow, page faults).
+Target ratio <= 2. Run: ``.venv/bin/python benchmarks/bench_model.py``.
 """
 
 from __future__ import annotations
@@ -40,10 +42,16 @@ def main(n: int = 8000) -> dict:
         for k in range(n):
             pin.computeJointTorqueRegressor(model, data, q[k], qd[k], qdd[k])
 
+    def floor_stored():
+        out = np.empty((n, 6, 60))
+        for k in range(n):
+            out[k] = pin.computeJointTorqueRegressor(model, data, q[k], qd[k], qdd[k])
+
     def ours():
         robot.regressor(q, qd, qdd)
 
     t_floor = best_of(floor)
+    t_floor_stored = best_of(floor_stored)
     t_ours = best_of(ours)
     t_rnea = best_of(lambda: robot.inverse_dynamics(q, qd, qdd))
     result = {
@@ -51,6 +59,7 @@ def main(n: int = 8000) -> dict:
         "regressor_samples_per_s": n / t_ours,
         "floor_samples_per_s": n / t_floor,
         "ratio_to_floor": t_ours / t_floor,
+        "ratio_to_floor_that_stores_its_output": t_ours / t_floor_stored,
         "inverse_dynamics_samples_per_s": n / t_rnea,
     }
     print(json.dumps(result, indent=2))

@@ -43,6 +43,7 @@ LINK_PARAMETER_NAMES = ("m", "msx", "msy", "msz", "Jxx", "Jyy", "Jzz", "Jxy", "J
 # DESIGN.md order onto Pinocchio's: design[i] = pin[_PIN_FROM_DESIGN[i]].
 _PIN_FROM_DESIGN = np.array([0, 1, 2, 3, 4, 6, 9, 5, 7, 8])
 N_JOINTS = 6
+_REGRESSOR_CHUNK = 1024  # samples per block of the regressor (cache-sized)
 _PIN_FROM_DESIGN_ALL = np.concatenate([10 * j + _PIN_FROM_DESIGN for j in range(N_JOINTS)])
 
 
@@ -436,11 +437,18 @@ class Robot:
         """
         q, qd, qdd = _as_samples(q, qd, qdd)
         n = q.shape[0]
-        links = np.empty((n, N_JOINTS, 10 * N_JOINTS))
+        Y = np.empty((n, N_JOINTS, self.n_parameters))
+        links = np.empty((min(n, _REGRESSOR_CHUNK), N_JOINTS, 10 * N_JOINTS))  # reused: no fresh pages per chunk
+        for start in range(0, n, _REGRESSOR_CHUNK):  # chunks keep the working set in cache
+            stop = min(start + _REGRESSOR_CHUNK, n)
+            self._regressor_chunk(q[start:stop], qd[start:stop], qdd[start:stop], Y[start:stop], links[: stop - start])
+        return Y.reshape(n * N_JOINTS, self.n_parameters)
+
+    def _regressor_chunk(self, q, qd, qdd, Y, links) -> None:
+        n = q.shape[0]
         model, data, joint_torque_regressor = self.model, self.data, pin.computeJointTorqueRegressor
         for k in range(n):
             links[k] = joint_torque_regressor(model, data, q[k], qd[k], qdd[k])
-        Y = np.empty((n, N_JOINTS, self.n_parameters))
         Y[:, :, : 10 * N_JOINTS] = links[:, :, _PIN_FROM_DESIGN_ALL]
         for j, L in enumerate(self._L_link):
             if L is not None:
@@ -456,7 +464,6 @@ class Robot:
             Y[:, 1, col + 1] = e * de
             col += 2
         Y[:, :, col:] = self.friction.linear_columns(qd)
-        return Y.reshape(n * N_JOINTS, self.n_parameters)
 
     # ---------------------------------------------------------------------------- linearisation
     def linearise(self, q0: np.ndarray, qd0: np.ndarray, qdd0: np.ndarray) -> Linearisation:
