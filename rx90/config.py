@@ -384,12 +384,86 @@ class RobotConfig(_Strict):
 # --------------------------------------------------------------------------------------------
 
 
-class SeamConfig(BaseModel):
-    """Seam files are validated in full by the seam module; here only the envelope."""
+class SeamProfile(_Strict):
+    """Speed profile along the seam: rest, ramped-sine acceleration (thesis 5.4), constant speed."""
 
-    model_config = ConfigDict(extra="allow", frozen=True)
+    kind: Literal["ramped_sine"] = "ramped_sine"
+    acceleration_time: Quantity = Field(default=0.25, gt=0.0)
+    rest_before: Quantity = Field(default=1.0, ge=0.0)
+    rest_after: Quantity = Field(default=1.0, ge=0.0)
+
+
+class Tolerance(_Strict):
+    """Allowed path error of the focal point in the seam frame (thesis 1.1): lateral y, vertical z [m]."""
+
+    lateral: Quantity = Field(default=1e-4, gt=0.0)
+    vertical: Quantity = Field(default=1e-4, gt=0.0)
+
+
+class IKBranch(_Strict):
+    """Which of the 8 inverse-kinematic solutions the seam is welded in."""
+
+    shoulder: Literal["left", "right"] = "right"
+    elbow: Literal["up", "down"] = "up"
+    wrist: Literal["flip", "noflip"] = "noflip"
+
+
+class SeamConfig(_Strict):
+    """A weld seam (thesis 5.5): points in a workpiece frame, its placement, speed and orientation.
+
+    ``type``: ``line`` (two points), ``corner`` (three points, one blend of ``radius``: a cubic
+    close to a circular arc, thesis 5.5.2) or ``polyline`` (points with ``radii`` per interior
+    corner). ``orientation``: ``follow`` (tool x along the seam tangent) or ``fixed`` (tool x kept
+    along the first tangent). ``beam``: laser direction in the workpiece frame (default -z, onto
+    the workpiece).
+    """
+
     kind: Literal["seam"]
     name: str
+    description: str = ""
+    type: Literal["line", "corner", "polyline"]
+    workpiece: Transform = Transform()
+    points: list[Vec3] = Field(min_length=2)
+    radius: Quantity | None = Field(default=None, ge=0.0)
+    radii: list[Quantity] | None = None
+    speed: Quantity = Field(gt=0.0)
+    profile: SeamProfile = SeamProfile()
+    orientation: Literal["follow", "fixed"] = "follow"
+    beam: Vec3 = [0.0, 0.0, -1.0]
+    tool: Tool | None = None
+    tolerance: Tolerance = Tolerance()
+    ik: IKBranch = IKBranch()
+    rate_hz: Quantity = Field(default=250.0, gt=0.0)
+
+    @model_validator(mode="after")
+    def _shape(self) -> "SeamConfig":
+        n = len(self.points)
+        if self.type == "line" and n != 2:
+            raise ValueError(f"a line seam needs exactly 2 points, got {n}")
+        if self.type == "corner":
+            if n != 3:
+                raise ValueError(f"a corner seam needs exactly 3 points, got {n}")
+            if self.radius is None:
+                raise ValueError("a corner seam needs 'radius'")
+        if self.type == "polyline":
+            if n < 3:
+                raise ValueError(f"a polyline seam needs at least 3 points, got {n}")
+            if self.radii is None or len(self.radii) != n - 2:
+                raise ValueError(f"a polyline with {n} points needs 'radii' with {n - 2} values (one per interior corner)")
+            if any(r < 0 for r in self.radii):
+                raise ValueError("radii must be non-negative")
+        import numpy as np
+
+        pts = np.asarray(self.points, float)
+        segments = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        if np.any(segments < 1e-6):
+            k = int(np.argmin(segments))
+            raise ValueError(f"points {k} and {k + 1} coincide")
+        if np.linalg.norm(self.beam) < 1e-9:
+            raise ValueError("beam direction must be non-zero")
+        return self
+
+    source: str | None = Field(default=None, exclude=True)
 
 
 class ExperimentConfig(BaseModel):
@@ -487,12 +561,26 @@ def load_config(path: str | Path) -> RobotConfig | SeamConfig | ExperimentConfig
     if kind == "robot":
         return load_robot_config(path)
     models = {"seam": SeamConfig, "experiment": ExperimentConfig}
+    if kind == "seam":
+        return load_seam_config(path)
     if kind not in models:
         raise ConfigError(f"unknown config kind {kind!r}; expected robot, seam or experiment", file=path, field="kind")
     try:
         return models[kind].model_validate(data)
     except ValidationError as exc:
         raise _validation_error(exc, str(path)) from None
+
+
+def load_seam_config(path: str | Path) -> SeamConfig:
+    """Load and validate a seam file."""
+    data = read_yaml(path)
+    if data.get("kind") != "seam":
+        raise ConfigError(f"expected a seam file (kind: seam), got kind: {data.get('kind')}", file=path, field="kind")
+    try:
+        cfg = SeamConfig.model_validate(data)
+    except ValidationError as exc:
+        raise _validation_error(exc, str(path)) from None
+    return cfg.model_copy(update={"source": str(path)})
 
 
 def parameter_count(cfg: RobotConfig) -> int:
@@ -521,5 +609,15 @@ def summarise_config(cfg: RobotConfig | SeamConfig | ExperimentConfig) -> dict:
             "friction": "coupled wrist (1-4, a, b, c)" if cfg.friction.coupled_wrist else "per joint",
             "spring": cfg.spring is not None,
             "parameter_count": parameter_count(cfg),
+        }
+    if isinstance(cfg, SeamConfig):
+        return {
+            "kind": "seam",
+            "name": cfg.name,
+            "type": cfg.type,
+            "points": len(cfg.points),
+            "speed_mm_s": cfg.speed * 1e3,
+            "orientation": cfg.orientation,
+            "tolerance_mm": [cfg.tolerance.lateral * 1e3, cfg.tolerance.vertical * 1e3],
         }
     return {"kind": cfg.kind, "name": cfg.name}

@@ -1,0 +1,94 @@
+"""Seam files and their Cartesian references: geometry, blend close to an arc, profile, errors."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+import yaml
+
+from rx90.config import load_config, load_seam_config
+from rx90.errors import ConfigError
+from rx90.model.cartesian import joint_reference
+from rx90.model.seam import SeamGeometry, _bezier, seam_path
+
+from conftest import ROOT
+
+SEAMS = ROOT / "configs" / "seams"
+
+
+@pytest.mark.parametrize("name", ["line", "corner_follow", "corner_fixed"])
+def test_shipped_seams_reach_and_are_smooth(name, rx90b):
+    seam = load_seam_config(SEAMS / f"{name}.yaml")
+    sp = seam_path(seam)
+    path = sp.path
+    assert path.rate_hz == pytest.approx(250.0)
+    assert path.speed.max() == pytest.approx(0.1, rel=1e-6)
+    assert path.distance[-1] == pytest.approx(sp.geometry.length, abs=1e-9)
+    q, qd = joint_reference(rx90b, path)
+    poses = rx90b.fk(q)
+    assert np.abs(poses[:, :3, 3] - path.T_world_tcp[:, :3, 3]).max() < 1e-9
+    # positions continuous: no step larger than speed x dt
+    steps = np.linalg.norm(np.diff(path.T_world_tcp[:, :3, 3], axis=0), axis=1)
+    assert steps.max() <= 0.1 / 250 * (1 + 1e-4)
+    # the twist is the derivative of the pose
+    dp = np.gradient(path.T_world_tcp[:, :3, 3], path.t, axis=0)
+    assert np.abs(dp - path.twist[:, :3]).max() < 2e-3
+    assert load_config(SEAMS / f"{name}.yaml").name == name
+
+
+def test_corner_blend_is_close_to_the_arc_and_tangent_continuous():
+    r = 0.1
+    geometry = SeamGeometry(np.array([[0.0, 0, 0], [0, 1.0, 0], [1.0, 1.0, 0]]), [r])
+    blend = next(p for p in geometry.pieces if p.kind == "blend")
+    point, _ = _bezier(blend.control, np.linspace(0, 1, 2001))
+    distance = np.linalg.norm(point - np.array([r, 1.0 - r, 0.0]), axis=1)
+    assert np.abs(distance - r).max() < 3e-4 * r
+    assert blend.length == pytest.approx(np.pi / 2 * r, rel=1e-3)
+    s = np.linspace(0, geometry.length, 5001)
+    _, tangent = geometry.evaluate(s)
+    assert np.abs(np.diff(tangent, axis=0)).max() < 5e-3  # no kink
+    assert geometry.length == pytest.approx(2 * (1 - r) + np.pi / 2 * r, rel=1e-4)
+
+
+def test_fixed_orientation_keeps_the_tool_rotation():
+    seam = load_seam_config(SEAMS / "corner_fixed.yaml")
+    sp = seam_path(seam)
+    R = sp.path.T_world_tcp[:, :3, :3]
+    assert np.abs(R - R[0]).max() < 1e-12
+    # but the seam frame turns by 90 degrees
+    assert sp.R_world_seam[0][:, 0] @ sp.R_world_seam[-1][:, 0] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_radius_override_and_too_large_radius():
+    seam = load_seam_config(SEAMS / "corner_follow.yaml")
+    small = seam_path(seam, radius=0.01)
+    assert small.geometry.length > seam_path(seam).geometry.length
+    from rx90.errors import Rx90Error
+
+    with pytest.raises(Rx90Error, match="too short"):
+        seam_path(seam, radius=0.5)
+
+
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        (lambda d: d.update(points=[[0, 0, 0]]), "points"),
+        (lambda d: d.update(type="corner", radius=None), "corner"),
+        (lambda d: d.update(speed="-5 mm/s"), "speed"),
+        (lambda d: d.update(orientation="sideways"), "orientation"),
+        (lambda d: d.update(points=[[0, 0, 0], [0, 0, 0]]), "coincide"),
+        (lambda d: d.update(tolerance={"lateral": "0.1 furlong"}), "tolerance.lateral"),
+    ],
+)
+def test_broken_seam_files_name_the_field(tmp_path, change, field):
+    data = yaml.safe_load((SEAMS / "line.yaml").read_text())
+    data = copy.deepcopy(data)
+    change(data)
+    path = tmp_path / "bad_seam.yaml"
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError) as info:
+        load_seam_config(path)
+    line = info.value.one_line()
+    assert "bad_seam.yaml" in line and field in line, line
