@@ -282,3 +282,70 @@ def validate(
         table.add_row(str(row["joint"]), f"{row['rms_residual']:.4g}", f"{row['relative_rms']:.4f}")
     console.print(f"validation of {params} on {data}")
     console.print(table)
+
+
+# --------------------------------------------------------------------------------------------
+# rx90 simulate
+# --------------------------------------------------------------------------------------------
+
+
+def _number_list(text: Optional[str], option: str) -> Optional[list[float]]:
+    if text is None:
+        return None
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise Rx90Error(f"expected comma-separated numbers, got {text!r}", field=option) from None
+    if not values or any(v <= 0 for v in values):
+        raise Rx90Error(f"expected positive numbers, got {text!r}", field=option)
+    return values
+
+
+@app.command("simulate")
+@handles_errors
+def simulate_seam(
+    seam: Path = typer.Option(..., "--seam", help="Seam file (configs/seams/*.yaml)."),
+    robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config."),
+    params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the config's priors."),
+    method: str = typer.Option("nonlinear", "--method", help="Arm model: nonlinear."),
+    speed: Optional[str] = typer.Option(None, "--speed", help="Speed sweep [mm/s], e.g. 100,200,300."),
+    radius: Optional[str] = typer.Option(None, "--radius", help="Corner radius sweep [mm], e.g. 100,50,25."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise."),
+    out: Path = typer.Option(Path("artefacts/simulate"), "--out", help="Folder for simulation/1 files and figures."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Predict the focal point's path error along a seam against the tolerance (thesis 5.4-5.5)."""
+    from rich.progress import Progress
+
+    from rx90.pipeline.simulate import run_simulate
+
+    speeds, radii = _number_list(speed, "--speed"), _number_list(radius, "--radius")
+    with Progress(console=err_console, transient=True, disable=as_json) as bar:
+        task = bar.add_task("simulating", total=None)
+        result = run_simulate(seam_path_file=seam, robot_path=robot, out=out, params=params, method=method,
+                              speeds_mm_s=speeds, radii_mm=radii, seed=seed, force=force,
+                              progress=lambda what: bar.update(task, description=what))
+    if as_json:
+        emit_json(result.summary)
+        return
+    for run in result.runs:
+        s = run.summary
+        head = f"{s['seam']} at {s['speed_mm_s']:.0f} mm/s" + (f", r = {s['radius_mm']:g} mm" if s["radius_mm"] else "")
+        verdict = "[green]within tolerance[/green]" if s["within_tolerance"] else "[red]OUT OF TOLERANCE[/red]"
+        console.print(f"{head}: {verdict}; peak |y| {s['max_abs_error_y_mm']:.4f} mm, |z| {s['max_abs_error_z_mm']:.4f} mm "
+                      f"(tolerance ±{s['tolerance_mm'][0]:g}/±{s['tolerance_mm'][1]:g} mm)")
+        if s["emergency_stop"]:
+            e = s["emergency_stop"]
+            console.print(f"  [red]emergency stop[/red]: joint {e['joint']} following-error limit at t = {e['t']:.3f} s, {e['distance_mm']:.1f} mm along the seam")
+        for st in s["stretches"]:
+            why = []
+            if st["reversing_joints"]:
+                why.append("joints " + ", ".join(map(str, st["reversing_joints"])) + " reverse velocity")
+            if st["joints_at_limit"]:
+                why.append("joints " + ", ".join(map(str, st["joints_at_limit"])) + " at a limit")
+            console.print(f"  out of tolerance {st['from_mm']:.1f}-{st['to_mm']:.1f} mm: peak y {st['peak_y_mm']:.3f} mm, "
+                          f"z {st['peak_z_mm']:.3f} mm" + (f" ({'; '.join(why)})" if why else ""))
+    if result.skipped:
+        console.print("(up to date, not recomputed)")
+    console.print(f"figures: {', '.join(p.name for p in result.figures)}")

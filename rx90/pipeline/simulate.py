@@ -1,0 +1,305 @@
+"""Stage ``rx90 simulate --seam S.yaml``: will the focal point stay within tolerance? (thesis 5.4-5.5)
+
+Seam file -> 250 Hz Cartesian reference (:mod:`rx90.model.seam`) -> checks before any simulation
+(reachable, within joint position and velocity limits, away from the wrist singularity) ->
+``ik_path`` -> closed-loop simulation (:func:`rx90.model.closed_loop.simulate`) with the identified
+model (params/1) or the config's priors -> path error of the focal point in the seam frame (x along
+the travel, y lateral, z along the beam) against the tolerance band; stretches out of tolerance
+with their peak and the joints that reverse velocity or reach a limit there; sweeps over speed and
+corner radius.
+
+Writes simulation/1 (``<name>.parquet``, one row per 1 kHz sample) with the events in its
+metadata, a summary JSON and figures (path error against travelled distance with the tolerance
+band, thesis figs 5.6, 5.10, 5.12, 5.14; joint errors; torques); a sweep adds ``sweep.parquet``
+and an overlay figure.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+import pandas as pd
+
+from rx90.artefacts import Provenance, is_up_to_date, load_json, save_figure, save_json, save_table
+from rx90.config import SeamConfig, load_seam_config
+from rx90.errors import Rx90Error
+from rx90.model.cartesian import path_frame
+from rx90.model.closed_loop import simulate
+from rx90.model.robot import Robot
+from rx90.model.seam import SeamPath, seam_path
+from rx90.pipeline.models import robot_from_params
+
+SIMULATION_SCHEMA = "simulation/1"
+RECORD_RATE_HZ = 1000.0
+SINGULARITY_MARGIN = math.radians(2.0)  # |q5| closer to 0 than this counts as crossing the wrist singularity
+N = 6
+
+
+@dataclass
+class SimulationRun:
+    """One seam simulated at one speed and radius: the table written and its summary."""
+
+    speed: float
+    radius: float | None
+    table: pd.DataFrame
+    summary: dict
+    path: Path | None = None
+
+
+@dataclass
+class SimulateResult:
+    runs: list[SimulationRun]
+    figures: list[Path] = field(default_factory=list)
+    summary_path: Path | None = None
+    skipped: bool = False
+
+    @property
+    def summary(self):
+        summaries = [run.summary for run in self.runs]
+        return summaries[0] if len(summaries) == 1 else summaries
+
+
+def _ik_start(robot: Robot, seam: SeamConfig, sp: SeamPath) -> np.ndarray:
+    try:
+        solutions = robot.ik(sp.path.T_world_tcp[0])
+    except Rx90Error as exc:
+        raise Rx90Error(f"the seam's start point is not reachable: {exc.message}", file=seam.source, field="points[0]") from None
+    wanted = (seam.ik.shoulder, seam.ik.elbow, seam.ik.wrist)
+    for sol in solutions:
+        if (sol.shoulder, sol.elbow, sol.wrist) == wanted:
+            return sol.q
+    have = ", ".join(f"{s.shoulder}/{s.elbow}/{s.wrist}" for s in solutions)
+    raise Rx90Error(f"the start point has no solution {'/'.join(wanted)} within the joint limits (available: {have})",
+                    file=seam.source, field="ik")
+
+
+def joint_path(robot: Robot, seam: SeamConfig, sp: SeamPath) -> tuple[np.ndarray, np.ndarray]:
+    """Joint reference along the seam, checked before any simulation; errors name the seam point and joint."""
+    path = sp.path
+    q_start = _ik_start(robot, seam, sp)
+
+    def where(k: int) -> str:
+        return f"seam point at {path.distance[k] * 1e3:.1f} mm (t = {path.t[k]:.3f} s)"
+
+    try:
+        q_ref = robot.ik_path(path.T_world_tcp, q_start)
+    except Rx90Error as exc:
+        match = re.search(r"pose (\d+)", exc.message)
+        prefix = where(int(match.group(1))) + ": " if match else ""
+        raise Rx90Error(prefix + exc.message, file=seam.source, field="points") from None
+    if q_ref.shape[0] != path.t.shape[0]:
+        raise Rx90Error(f"{where(q_ref.shape[0])}: leaves the workspace", file=seam.source, field="points")
+    near = np.flatnonzero(np.abs(np.sin(q_ref[:, 4])) < math.sin(SINGULARITY_MARGIN))
+    if near.size:
+        k = int(near[0])
+        raise Rx90Error(f"{where(k)}: crosses the wrist singularity (joint 5 at {math.degrees(q_ref[k, 4]):.2f} deg)",
+                        file=seam.source, field="points")
+    qd_ref = np.gradient(q_ref, path.t, axis=0)
+    qd_max = np.asarray(robot.config.limits.qd_max)
+    over = np.argwhere(np.abs(qd_ref) > qd_max)
+    if over.size:
+        k, j = (int(v) for v in over[0])
+        raise Rx90Error(f"{where(k)}: joint {j + 1} at {math.degrees(abs(qd_ref[k, j])):.0f} deg/s exceeds its "
+                        f"{math.degrees(qd_max[j]):.0f} deg/s limit", file=seam.source, field="speed")
+    return q_ref, qd_ref
+
+
+def _seam_frames(sp: SeamPath, t: np.ndarray) -> np.ndarray:
+    """Seam frame at times t, from the tangent interpolated between set-points."""
+    tangent = np.stack([np.interp(t, sp.path.t, sp.R_world_seam[:, i, 0]) for i in range(3)], axis=-1)
+    beam = np.stack([np.interp(t, sp.path.t, sp.R_world_seam[:, i, 2]) for i in range(3)], axis=-1)
+    return np.stack([path_frame(x, z) for x, z in zip(tangent, beam)])
+
+
+def _intervals(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Index ranges [start, stop] (inclusive) where mask is true."""
+    edges = np.diff(np.concatenate([[0], mask.astype(int), [0]]))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    return list(zip(starts.tolist(), stops.tolist()))
+
+
+def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radius: float | None = None,
+            seed: int = 0) -> SimulationRun:
+    """Simulate one seam at one speed/radius and evaluate the path error against the tolerance."""
+    sp = seam_path(seam, speed=speed, radius=radius)
+    q_ref, qd_ref = joint_path(robot, seam, sp)
+    result = simulate(robot=robot, q_ref=q_ref, t_ref=sp.path.t, qd_ref=qd_ref, seed=seed)
+    step = max(int(round(1.0 / (RECORD_RATE_HZ * (result.t[1] - result.t[0])))), 1)
+    rows = np.arange(0, result.t.size, step)
+    t = result.t[rows]
+    q = result.q[rows]
+    q_ref_fine = result["q_ref"][rows]
+    tcp = robot.fk(q)[:, :3, 3]
+    tcp_ref = robot.fk(q_ref_fine)[:, :3, 3]
+    R = _seam_frames(sp, t)
+    error = np.einsum("nji,nj->ni", R, tcp - tcp_ref)  # seam frame: x along, y lateral, z beam
+    distance = np.interp(t, sp.path.t, sp.path.distance)
+    table = pd.DataFrame({"t": t, "distance": distance})
+    for axis, k in zip("xyz", range(3)):
+        table[f"ref_{axis}"] = tcp_ref[:, k]
+        table[f"tcp_{axis}"] = tcp[:, k]
+    for axis, k in zip("xyz", range(3)):
+        table[f"error_{axis}"] = error[:, k]
+    for j in range(N):
+        table[f"joint_error{j + 1}"] = result.joint_error[rows, j]
+        table[f"tau{j + 1}"] = result.motor_torque[rows, j]
+        table[f"q{j + 1}"] = q[:, j]
+    tol_y, tol_z = seam.tolerance.lateral, seam.tolerance.vertical
+    outside = (np.abs(error[:, 1]) > tol_y) | (np.abs(error[:, 2]) > tol_z)
+    qd_fine = np.interp(t, sp.path.t, np.arange(sp.path.t.size))
+    stretches = []
+    for start, stop in _intervals(outside):
+        span = slice(start, stop + 1)
+        k0, k1 = int(math.floor(qd_fine[start])), int(math.ceil(qd_fine[stop]))
+        window = qd_ref[max(k0 - 25, 0) : min(k1 + 25, qd_ref.shape[0])]  # +-0.1 s around the stretch
+        reversing = [j + 1 for j in range(N) if window.size and np.any(np.diff(np.sign(window[:, j][np.abs(window[:, j]) > 1e-6])) != 0)]
+        lim = robot.config.limits
+        q_window = q[span]
+        at_limit = [j + 1 for j in range(N) if np.any(q_window[:, j] < lim.q_min[j] + 1e-3) or np.any(q_window[:, j] > lim.q_max[j] - 1e-3)]
+        peak_y, peak_z = float(np.abs(error[span, 1]).max()), float(np.abs(error[span, 2]).max())
+        stretches.append({"from_mm": float(distance[start] * 1e3), "to_mm": float(distance[stop] * 1e3),
+                          "peak_y_mm": peak_y * 1e3, "peak_z_mm": peak_z * 1e3,
+                          "reversing_joints": reversing, "joints_at_limit": at_limit})
+    estop = result.emergency_stop
+    if estop is not None:
+        estop = {"joint": int(estop["joint"]), "t": float(estop["t"]),
+                 "distance_mm": float(np.interp(estop["t"], sp.path.t, sp.path.distance) * 1e3)}
+    length_out = float(sum(s["to_mm"] - s["from_mm"] for s in stretches))
+    summary = {
+        "seam": seam.name,
+        "speed_mm_s": sp.speed * 1e3,
+        "radius_mm": None if sp.radius is None else float(sp.radius) * 1e3,
+        "max_abs_error_y_mm": float(np.abs(error[:, 1]).max() * 1e3),
+        "max_abs_error_z_mm": float(np.abs(error[:, 2]).max() * 1e3),
+        "max_abs_error_x_mm": float(np.abs(error[:, 0]).max() * 1e3),
+        "tolerance_mm": [tol_y * 1e3, tol_z * 1e3],
+        "within_tolerance": not stretches and estop is None,
+        "length_out_of_tolerance_mm": length_out,
+        "out_of_tolerance": [[s["from_mm"], s["to_mm"]] for s in stretches],
+        "stretches": stretches,
+        "emergency_stop": estop,
+        "seam_length_mm": sp.geometry.length * 1e3,
+        "max_abs_joint_error_rad": np.abs(result.joint_error).max(axis=0).tolist(),
+    }
+    return SimulationRun(sp.speed, sp.radius, table, summary)
+
+
+def _values(values: Sequence[float] | None, default) -> list:
+    return [default] if not values else list(values)
+
+
+def run_simulate(
+    *,
+    seam_path_file: Path,
+    robot_path: Path,
+    out: Path,
+    params: Path | None = None,
+    method: str = "nonlinear",
+    speeds_mm_s: Sequence[float] | None = None,
+    radii_mm: Sequence[float] | None = None,
+    seed: int = 0,
+    force: bool = False,
+    command: str = "rx90 simulate",
+    progress: Callable[[str], None] | None = None,
+) -> SimulateResult:
+    """Simulate a seam (and a sweep over speed and radius) and write simulation/1 artefacts."""
+    if method != "nonlinear":
+        raise Rx90Error(f"unknown method {method!r}; expected 'nonlinear'", field="--method")
+    seam_path_file, robot_path, out = Path(seam_path_file), Path(robot_path), Path(out)
+    seam = load_seam_config(seam_path_file)
+    if radii_mm and seam.type == "line":
+        raise Rx90Error("a line seam has no corner radius to sweep", file=seam_path_file, field="--radius")
+    inputs = [seam_path_file] + ([params] if params is not None else [])
+    arguments = {"method": method, "speeds_mm_s": list(speeds_mm_s or []), "radii_mm": list(radii_mm or []), "seed": seed}
+    summary_path = out / f"{seam.name}.summary.json"
+    if not force and summary_path.exists() and is_up_to_date(summary_path, inputs, [robot_path], arguments):
+        stored = load_json(summary_path)
+        runs = [SimulationRun(r["speed_mm_s"] * 1e-3, r["radius_mm"], pd.DataFrame(), r) for r in stored["runs"]]
+        return SimulateResult(runs, [Path(p) for p in stored.get("figures", [])], summary_path, skipped=True)
+    robot = robot_from_params(robot_path, params)
+    speeds = [None] if not speeds_mm_s else [v * 1e-3 for v in speeds_mm_s]
+    radii = [None] if not radii_mm else [r * 1e-3 for r in radii_mm]
+    combos = list(itertools.product(speeds, radii))
+    # check every combination before simulating any (an unreachable sweep point fails fast)
+    for speed, radius in combos:
+        joint_path(robot, seam, seam_path(seam, speed=speed, radius=radius))
+    runs = []
+    out.mkdir(parents=True, exist_ok=True)
+    model = "identified model " + str(params) if params is not None else "config priors"
+    for speed, radius in combos:
+        if progress:
+            progress(f"{seam.name}: {(speed or seam.speed) * 1e3:.0f} mm/s" + (f", r = {radius * 1e3:g} mm" if radius else ""))
+        run = run_one(robot, seam, speed=speed, radius=radius, seed=seed)
+        run.summary["model"] = model
+        tag = seam.name if len(combos) == 1 else f"{seam.name}_v{run.speed * 1e3:.0f}" + (f"_r{run.radius * 1e3:g}" if radius else "")
+        prov = Provenance.new(SIMULATION_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path],
+                              extra={"robot": robot.name, "seam": seam.name, "summary": run.summary})
+        run.path = save_table(out / f"{tag}.parquet", run.table, prov)
+        runs.append(run)
+    figures = [_path_error_figure(out / f"{seam.name}_path_error.png", runs, seam)]
+    figures.append(_joint_figure(out / f"{seam.name}_joints.png", runs[0], "joint_error", "joint error [rad]"))
+    figures.append(_joint_figure(out / f"{seam.name}_torques.png", runs[0], "tau", "motor torque [N·m]"))
+    if len(runs) > 1:
+        sweep = pd.DataFrame([{k: v for k, v in r.summary.items() if not isinstance(v, (list, dict))} | {"emergency_stop": r.summary["emergency_stop"] is not None} for r in runs])
+        save_table(out / f"{seam.name}_sweep.parquet", sweep, Provenance.new(SIMULATION_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path], extra={"seam": seam.name}))
+    prov = Provenance.new(SIMULATION_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path], extra={"seam": seam.name})
+    save_json(summary_path, {"runs": [r.summary for r in runs], "figures": [str(f) for f in figures]}, prov)
+    return SimulateResult(runs, figures, summary_path)
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _label(run: SimulationRun) -> str:
+    text = f"{run.speed * 1e3:.0f} mm/s"
+    return text + (f", r = {run.radius * 1e3:g} mm" if run.radius is not None else "")
+
+
+def _path_error_figure(path: Path, runs: list[SimulationRun], seam: SeamConfig) -> Path:
+    plt = _plt()
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    for ax, axis, tol, name in ((axes[0], "y", seam.tolerance.lateral, "lateral y"), (axes[1], "z", seam.tolerance.vertical, "vertical z")):
+        for run in runs:
+            ax.plot(run.table["distance"] * 1e3, run.table[f"error_{axis}"] * 1e3, lw=0.9, label=_label(run))
+            for from_mm, to_mm in run.summary["out_of_tolerance"]:
+                ax.axvspan(from_mm, to_mm, color="red", alpha=0.08)
+        ax.axhline(tol * 1e3, color="k", ls="--", lw=0.8)
+        ax.axhline(-tol * 1e3, color="k", ls="--", lw=0.8, label=f"tolerance ±{tol * 1e3:g} mm")
+        ax.set_ylabel(f"{name} error [mm]")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=7, ncol=2)
+    axes[1].set_xlabel("travelled distance along the seam [mm]")
+    verdict = "within tolerance" if all(r.summary["within_tolerance"] for r in runs) else "OUT OF TOLERANCE"
+    fig.suptitle(f"Seam {seam.name}: focal-point path error ({verdict})")
+    fig.tight_layout()
+    saved = save_figure(path, fig)
+    plt.close(fig)
+    return saved
+
+
+def _joint_figure(path: Path, run: SimulationRun, prefix: str, ylabel: str) -> Path:
+    plt = _plt()
+    fig, axes = plt.subplots(3, 2, figsize=(10, 7), sharex=True)
+    for j, ax in enumerate(axes.T.flat):
+        ax.plot(run.table["t"], run.table[f"{prefix}{j + 1}"], lw=0.8)
+        ax.set_ylabel(f"joint {j + 1}")
+        ax.grid(True, alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    fig.suptitle(f"{ylabel}, {_label(run)}")
+    fig.tight_layout()
+    saved = save_figure(path, fig)
+    plt.close(fig)
+    return saved

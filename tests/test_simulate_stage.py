@@ -1,0 +1,91 @@
+"""Stage rx90 simulate: seam -> checks -> closed loop -> path error in the seam frame, events, sweeps."""
+
+from __future__ import annotations
+
+import copy
+import json
+
+import numpy as np
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from rx90.artefacts import load_table
+from rx90.cli import app
+from rx90.pipeline.simulate import run_simulate
+
+from conftest import ROOT, RX90B
+
+SEAMS = ROOT / "configs" / "seams"
+runner = CliRunner()
+
+
+def _short_line(tmp_path, **changes):
+    data = yaml.safe_load((SEAMS / "line.yaml").read_text())
+    data["points"][1] = ["0 mm", "300 mm", "0 mm"]
+    data["profile"] = {"acceleration_time": "0.25 s", "rest_before": "0.2 s", "rest_after": "0.3 s"}
+    data.update(changes)
+    path = tmp_path / f"{data['name']}.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+@pytest.fixture(scope="module")
+def line_sweep(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("sim")
+    seam = _short_line(tmp)
+    return tmp, seam, run_simulate(seam_path_file=seam, robot_path=RX90B, out=tmp / "out", speeds_mm_s=[100, 400])
+
+
+def test_path_error_grows_with_speed_and_is_reported(line_sweep):
+    tmp, _, result = line_sweep
+    slow, fast = (run.summary for run in result.runs)
+    assert slow["within_tolerance"] and slow["max_abs_error_y_mm"] < 0.1
+    assert fast["max_abs_error_y_mm"] > slow["max_abs_error_y_mm"]
+    table, prov = load_table(result.runs[0].path, "simulation/1")
+    assert {"t", "distance", "error_y", "error_z", "joint_error1", "tau6"} <= set(table.columns)
+    assert prov.extra["summary"]["seam"] == "line"
+    assert table["distance"].iloc[-1] == pytest.approx(0.3, abs=1e-6)
+    assert (tmp / "out" / "line_sweep.parquet").exists()
+    assert {p.name for p in result.figures} >= {"line_path_error.png", "line_joints.png", "line_torques.png"}
+
+
+def test_out_of_tolerance_stretches_match_the_error(line_sweep):
+    _, _, result = line_sweep
+    run = result.runs[1]
+    error = np.maximum(np.abs(run.table["error_y"]), np.abs(run.table["error_z"])).to_numpy()
+    outside = error > 1e-4
+    total = sum(to - fr for fr, to in run.summary["out_of_tolerance"])
+    assert (total > 0) == bool(outside.any())
+    assert run.summary["length_out_of_tolerance_mm"] == pytest.approx(total)
+
+
+def test_unreachable_seam_fails_before_simulating(tmp_path):
+    seam = _short_line(tmp_path, name="far", workpiece={"xyz": [1.4, -0.15, 0.3], "rpy": [0, 0, 0]})
+    result = runner.invoke(app, ["simulate", "--seam", str(seam), "--robot", str(RX90B), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 2, result.output
+    assert "far.yaml" in result.stderr and "not reachable" in result.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_joint_limit_names_point_and_joint(tmp_path):
+    data = yaml.safe_load((SEAMS / "line.yaml").read_text())
+    data["name"] = "long"
+    data["points"][1] = ["-900 mm", "400 mm", "0 mm"]  # swings joint 1 past -160 deg behind the robot
+    data["workpiece"]["xyz"] = [0.3, -0.5, 0.3]
+    path = tmp_path / "long.yaml"
+    path.write_text(yaml.safe_dump(data))
+    result = runner.invoke(app, ["simulate", "--seam", str(path), "--robot", str(RX90B), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 2, result.output
+    assert "long.yaml" in result.stderr and "seam point at" in result.stderr and "joint 1" in result.stderr, result.stderr
+
+
+def test_cli_json_single_run(tmp_path):
+    seam = _short_line(tmp_path)
+    result = runner.invoke(app, ["simulate", "--seam", str(seam), "--robot", str(RX90B), "--out", str(tmp_path / "o"), "--json"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    for key in ("max_abs_error_y_mm", "max_abs_error_z_mm", "length_out_of_tolerance_mm", "out_of_tolerance", "emergency_stop"):
+        assert key in summary
+    again = runner.invoke(app, ["simulate", "--seam", str(seam), "--robot", str(RX90B), "--out", str(tmp_path / "o")])
+    assert "up to date" in again.stdout
