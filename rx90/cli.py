@@ -349,3 +349,41 @@ def simulate_seam(
     if result.skipped:
         console.print("(up to date, not recomputed)")
     console.print(f"figures: {', '.join(p.name for p in result.figures)}")
+
+
+# --------------------------------------------------------------------------------------------
+# rx90 excite
+# --------------------------------------------------------------------------------------------
+
+
+@app.command("excite")
+@handles_errors
+def excite(
+    robot: Path = typer.Option(..., "--robot", help="Robot config (limits, T_max, priors)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the random trajectories (same seed, same trajectory)."),
+    starts: int = typer.Option(4, "--starts", help="Optimiser starts (the best feasible random trajectories)."),
+    harmonics: int = typer.Option(10, "--harmonics", help="Fourier harmonics per joint (thesis 4.75)."),
+    omega0: float = typer.Option(0.7853981633974483, "--omega0", help="Base angular frequency [rad/s] (pi/4: 8 s period)."),
+    random_count: int = typer.Option(100, "--random-count", help="Feasible random trajectories to compare against."),
+    max_iterations: int = typer.Option(80, "--max-iterations", help="SLSQP iterations per start."),
+    floor_z: float = typer.Option(0.05, "--floor-z", help="TCP and wrist stay above this height [m]."),
+    keep_out: Optional[list[str]] = typer.Option(None, "--keep-out", help="Keep-out box 'xmin,ymin,zmin,xmax,ymax,zmax' [m], repeatable."),
+    out: Path = typer.Option(Path("artefacts/excite"), "--out", help="Folder for trajectory.parquet and figures."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Design an excitation trajectory maximising the smallest scaled singular value (thesis 4.74)."""
+    from rx90.pipeline.excite import parse_keep_out_boxes, run_excite
+
+    result = run_excite(robot_path=robot, out_dir=out, seed=seed, starts=starts, harmonics=harmonics, omega0=omega0,
+                        random_count=random_count, max_iterations=max_iterations, floor_z=floor_z,
+                        keep_out_boxes=parse_keep_out_boxes(keep_out) if keep_out else None, force=force,
+                        progress=not as_json)
+    if as_json:
+        emit_json(result.to_json())
+        return
+    s = result.summary
+    console.print(f"excitation trajectory -> {result.trajectory_path}" + (" (up to date, not recomputed)" if result.skipped else ""))
+    console.print(f"sigma_r {s['sigma_min']:.4g} (random: median {s['random_sigma_min_median']:.4g}, best "
+                  f"{s['random_sigma_min_best']:.4g}); condition number {s['condition_number']:.4g}; "
+                  f"log-det {s['log_det']:.4g}; rank {s['rank']}")

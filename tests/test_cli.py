@@ -63,3 +63,11 @@ def test_artefacts_show(tmp_path):
     broken.write_bytes(path.read_bytes()[:40])
     result = runner.invoke(app, ["artefacts", "show", str(broken)])
     assert result.exit_code == 2 and "broken.parquet" in result.stderr
+
+
+def test_excite_infeasible_exits_2(tmp_path):
+    result = runner.invoke(app, ["excite", "--robot", str(RX90B), "--out", str(tmp_path / "e"), "--random-count", "3",
+                                 "--starts", "1", "--keep-out", "-5,-5,-5,5,5,5"])
+    assert result.exit_code == 2, result.output
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "keep-out" in lines[0], result.stderr
