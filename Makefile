@@ -28,13 +28,25 @@ demo: $(STAMP)
 	$(MAKE) --no-print-directory all
 	@echo "demo: artefacts and figures in $(OUT)/"
 
-all: $(OUT)/configs/rx90b.config-check.json $(OUT)/configs/puma560.config-check.json
+SEAMS := line corner_follow corner_fixed
+
+all: $(OUT)/configs/rx90b.config-check.json $(OUT)/configs/puma560.config-check.json \
+     $(OUT)/excite/trajectory.parquet \
+     $(foreach s,$(SEAMS),$(OUT)/simulate/$(s).summary.json)
 
 $(OUT)/configs/%.config-check.json: configs/robots/%.yaml $(STAMP)
 	$(RX90) config check $< --out $(OUT)/configs
 
+# excitation trajectory (thesis 4.4.1): about 2 minutes
+$(OUT)/excite/trajectory.parquet: $(ROBOT) $(STAMP)
+	$(RX90) excite --robot $(ROBOT) --out $(OUT)/excite
+
+# seams of thesis 5.5 on the model (config priors until identification is in the demo)
+$(OUT)/simulate/%.summary.json: configs/seams/%.yaml $(ROBOT) $(STAMP)
+	$(RX90) simulate --seam $< --robot $(ROBOT) --out $(OUT)/simulate
+
 bench: $(STAMP)
-	$(PY) benchmarks/bench_model.py
+	for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b; done
 
 clean:
 	rm -rf $(OUT)
