@@ -24,6 +24,7 @@ import pandas as pd
 from rx90.artefacts import Provenance, is_up_to_date, load_json, load_table, save_figure, save_json, save_table
 from rx90.config import BearingModel, load_robot_config
 from rx90.errors import Rx90Error
+from rx90.pipeline.figures import pyplot
 from rx90.model.friction_fit import ClassicFit, StribeckFit, WristStribeckFit, fit_temperature
 
 STRIBECK_SCHEMA = "stribeck/1"
@@ -284,11 +285,7 @@ def _plateau_statistics(qd: np.ndarray, tau: np.ndarray):
 
 
 def _grid(n: int):
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     cols = min(n, 4)
     rows = int(math.ceil(n / cols))
     fig, axes = plt.subplots(rows, cols, figsize=(4.0 * cols, 3.2 * rows), squeeze=False)
@@ -299,7 +296,7 @@ def _grid(n: int):
 
 def write_figures(fits: dict, out: Path) -> list[Path]:
     """Stribeck curves linear and log-log, classic fits full/low range, relative error, temperature."""
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     paths = []
     keys = list(fits)

@@ -18,6 +18,7 @@ import numpy as np
 
 from rx90.artefacts import Provenance, is_up_to_date, load_json, save_figure, save_hdf5, save_json
 from rx90.errors import Rx90Error
+from rx90.pipeline.figures import pyplot
 from rx90.model.identification import TruncatedSVDIdentifier, link_realisability
 from rx90.model.robot import Robot
 from rx90.pipeline.measurements import Samples, load_measurement, to_samples
@@ -152,17 +153,8 @@ def run_identify(
     return IdentifyResult(params_path, svd_path, figures, summary)
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _identify_figures(out: Path, robot: Robot, ident: TruncatedSVDIdentifier, samples, predicted, measured) -> list[Path]:
-    plt = _plt()
+    plt = pyplot()
     paths = []
     r_all = np.arange(ident.residual_norm_sq_.size)
     fig, ax = plt.subplots(figsize=(6, 4))
@@ -219,7 +211,7 @@ def _identify_figures(out: Path, robot: Robot, ident: TruncatedSVDIdentifier, sa
 
 
 def torque_figure(path: Path, samples, predicted, measured, title: str) -> Path:
-    plt = _plt()
+    plt = pyplot()
     times, offset = [], 0.0
     for s in samples:  # several measurements are shown one after the other
         times.append(s.t + offset)

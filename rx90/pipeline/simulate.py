@@ -29,6 +29,7 @@ import pandas as pd
 from rx90.artefacts import Provenance, is_up_to_date, load_json, save_figure, save_json, save_table
 from rx90.config import SeamConfig, load_seam_config
 from rx90.errors import Rx90Error
+from rx90.pipeline.figures import pyplot
 from rx90.model.cartesian import path_frame
 from rx90.model.closed_loop import simulate
 from rx90.model.robot import Robot
@@ -253,22 +254,13 @@ def run_simulate(
     return SimulateResult(runs, figures, summary_path)
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _label(run: SimulationRun) -> str:
     text = f"{run.speed * 1e3:.0f} mm/s"
     return text + (f", r = {run.radius * 1e3:g} mm" if run.radius is not None else "")
 
 
 def _path_error_figure(path: Path, runs: list[SimulationRun], seam: SeamConfig) -> Path:
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     for ax, axis, tol, name in ((axes[0], "y", seam.tolerance.lateral, "lateral y"), (axes[1], "z", seam.tolerance.vertical, "vertical z")):
         for run in runs:
@@ -290,7 +282,7 @@ def _path_error_figure(path: Path, runs: list[SimulationRun], seam: SeamConfig) 
 
 
 def _joint_figure(path: Path, run: SimulationRun, prefix: str, ylabel: str) -> Path:
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(3, 2, figsize=(10, 7), sharex=True)
     for j, ax in enumerate(axes.T.flat):
         ax.plot(run.table["t"], run.table[f"{prefix}{j + 1}"], lw=0.8)
