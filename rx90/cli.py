@@ -307,7 +307,9 @@ def simulate_seam(
     seam: Path = typer.Option(..., "--seam", help="Seam file (configs/seams/*.yaml)."),
     robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config."),
     params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the config's priors."),
-    method: str = typer.Option("nonlinear", "--method", help="Arm model: nonlinear."),
+    method: str = typer.Option("nonlinear", "--method", help="Arm model: nonlinear, or ltv (perturbation method, thesis 5.3)."),
+    ltv: Optional[Path] = typer.Option(None, "--ltv", help="ltv/1 file from rx90 preprocess (with --method ltv; default: linearise now)."),
+    check: bool = typer.Option(False, "--check", help="With --method ltv: also run the nonlinear model and report the differences."),
     speed: Optional[str] = typer.Option(None, "--speed", help="Speed sweep [mm/s], e.g. 100,200,300."),
     radius: Optional[str] = typer.Option(None, "--radius", help="Corner radius sweep [mm], e.g. 100,50,25."),
     seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise."),
@@ -324,7 +326,7 @@ def simulate_seam(
     with Progress(console=err_console, transient=True, disable=as_json) as bar:
         task = bar.add_task("simulating", total=None)
         result = run_simulate(seam_path_file=seam, robot_path=robot, out=out, params=params, method=method,
-                              speeds_mm_s=speeds, radii_mm=radii, seed=seed, force=force,
+                              speeds_mm_s=speeds, radii_mm=radii, seed=seed, ltv_file=ltv, check=check, force=force,
                               progress=lambda what: bar.update(task, description=what))
     if as_json:
         emit_json(result.summary)
@@ -338,6 +340,13 @@ def simulate_seam(
         if s["emergency_stop"]:
             e = s["emergency_stop"]
             console.print(f"  [red]emergency stop[/red]: joint {e['joint']} following-error limit at t = {e['t']:.3f} s, {e['distance_mm']:.1f} mm along the seam")
+        for warning in s.get("linearisation_warnings", []):
+            console.print(f"  [yellow]warning[/yellow]: {escape(warning)}")
+        if s.get("check"):
+            c = s["check"]
+            console.print(f"  check against the nonlinear model: path-error difference max {c['path_error_difference_max_um']:.3f} um, "
+                          f"median {c['path_error_difference_median_um']:.3f} um; torque difference p95 "
+                          f"{max(c['torque_difference_p95_percent_of_max']):.3f} % of T_max; speed-up {c['speed_up']:.1f}x")
         for st in s["stretches"]:
             why = []
             if st["reversing_joints"]:
@@ -387,3 +396,33 @@ def excite(
     console.print(f"sigma_r {s['sigma_min']:.4g} (random: median {s['random_sigma_min_median']:.4g}, best "
                   f"{s['random_sigma_min_best']:.4g}); condition number {s['condition_number']:.4g}; "
                   f"log-det {s['log_det']:.4g}; rank {s['rank']}")
+
+
+# --------------------------------------------------------------------------------------------
+# rx90 preprocess
+# --------------------------------------------------------------------------------------------
+
+
+@app.command("preprocess")
+@handles_errors
+def preprocess(
+    seam: Path = typer.Option(..., "--seam", help="Seam file (configs/seams/*.yaml)."),
+    robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config."),
+    params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the config's priors."),
+    points: int = typer.Option(300, "--points", help="Linearisation points along the nominal trajectory."),
+    speed: Optional[float] = typer.Option(None, "--speed", help="Speed [mm/s] (default: the seam's)."),
+    radius: Optional[float] = typer.Option(None, "--radius", help="Corner radius [mm] (default: the seam's)."),
+    out: Path = typer.Option(Path("artefacts/ltv"), "--out", help="Folder for the ltv/1 HDF5 file."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Linearise the arm along the seam's nominal trajectory into ltv/1 (thesis 5.3)."""
+    from rx90.pipeline.preprocess import run_preprocess
+
+    result = run_preprocess(seam_path_file=seam, robot_path=robot, out=out, params=params, points=points,
+                            speed_mm_s=speed, radius_mm=radius, force=force)
+    if as_json:
+        emit_json({**result.summary, "ltv": str(result.path), "skipped": result.skipped})
+        return
+    console.print(f"LTV model -> {result.path}" + (" (up to date, not recomputed)" if result.skipped else ""))
+    console.print(", ".join(f"{k}: {v}" for k, v in result.summary.items() if not isinstance(v, (list, dict))), markup=False)

@@ -89,3 +89,20 @@ def test_cli_json_single_run(tmp_path):
         assert key in summary
     again = runner.invoke(app, ["simulate", "--seam", str(seam), "--robot", str(RX90B), "--out", str(tmp_path / "o")])
     assert "up to date" in again.stdout
+
+
+def test_cli_ltv_with_check_and_stale_file(tmp_path):
+    seam = _short_line(tmp_path)
+    pre = runner.invoke(app, ["preprocess", "--seam", str(seam), "--robot", str(RX90B), "--out", str(tmp_path / "ltv")])
+    assert pre.exit_code == 0, pre.output
+    ltv_file = tmp_path / "ltv" / "line.ltv.h5"
+    result = runner.invoke(app, ["simulate", "--seam", str(seam), "--robot", str(RX90B), "--method", "ltv", "--ltv", str(ltv_file),
+                                 "--check", "--out", str(tmp_path / "o"), "--json"])
+    assert result.exit_code == 0, result.output
+    check = json.loads(result.stdout)["check"]
+    assert check["path_error_difference_max_um"] < 10 and check["path_error_difference_median_um"] < 2
+    # the LTV file belongs to the 100 mm/s nominal trajectory: another speed is refused as stale
+    faster = _short_line(tmp_path, speed="150 mm/s")
+    stale = runner.invoke(app, ["simulate", "--seam", str(faster), "--robot", str(RX90B), "--method", "ltv", "--ltv", str(ltv_file),
+                                "--out", str(tmp_path / "o2")])
+    assert stale.exit_code == 2 and "stale" in stale.stderr, stale.output

@@ -84,6 +84,7 @@ KIND_FRICTION = 20
 KIND_SPRING = 21
 KIND_ARM = 22
 KIND_EXTRA_TORQUE = 23
+KIND_TRANSMISSION = 24
 
 # friction block parameter rows (columns: friction models)
 FR_LEVEL_POS, FR_LEVEL_NEG, FR_STRIBECK, FR_QD_S, FR_DELTA = 0, 1, 2, 3, 4
@@ -103,6 +104,8 @@ W_FLOOR = 1e-9
 SP_A, SP_BZ, SP_R0, SP_T0, SP_SCALARS = 0, 1, 2, 5, 6  # R0 rows 2..4; scalars: offset, L_ref, sigma0, k_c, on
 # drive block parameter rows: 0..5 gear matrix T, 6 motor constants
 DR_K = 6
+# transmission block parameter rows (elastic joints, two-mass): stiffness, damping, on, rotor inertia
+TR_K, TR_D, TR_ON, TR_JR = 0, 1, 2, 3
 
 
 # --------------------------------------------------------------------------------------------
@@ -128,11 +131,12 @@ def drive_torque_block(robot: Robot) -> Block:
 
 
 def friction_block(robot: Robot, *, presliding: str, q0: np.ndarray, stiffness=None, damping_ratio=None,
-                   arctan_scale=None) -> Block:
+                   arctan_scale=None, mass_matrix=None) -> Block:
     """Joint friction with pre-sliding (thesis 3.48-3.52, 3.68-3.70, 3.79); one column per model.
 
     The LuGre damping c1 = 2 zeta sqrt(c0 J_k) (3.79) uses the effective inertia of model k at q0,
-    J_k = 1 / (c_k M^N(q0)^-1 c_k^T) [kg·m²] (c_k: row k of the coupling matrix).
+    J_k = 1 / (c_k M^N(q0)^-1 c_k^T) [kg·m²] (c_k: row k of the coupling matrix); ``mass_matrix``
+    replaces M^N(q0) (elastic joints: the friction sits on the rotor, so their rows are the rotor's).
     """
     friction = robot.friction
     cfg = robot.config.friction.presliding
@@ -145,7 +149,7 @@ def friction_block(robot: Robot, *, presliding: str, q0: np.ndarray, stiffness=N
                         field="friction.presliding.stiffness")
     zeta = cfg.damping_ratio if damping_ratio is None else float(damping_ratio)
     C = np.asarray(friction.coupling_matrix, float)
-    M = robot.mass_matrix(q0)
+    M = robot.mass_matrix(q0) if mass_matrix is None else np.asarray(mass_matrix, float)
     effective_inertia = 1.0 / np.einsum("kj,ji,ki->k", C, np.linalg.inv(M), C)
     c1 = lugre_damping_from_ratio(stiffness, effective_inertia, zeta)
     p = np.zeros((len(_FR_ROWS), BUS_WIDTH))
@@ -199,16 +203,76 @@ def _dh_constant_part(alpha: float, a: float) -> np.ndarray:
     return np.array([[1.0, 0.0, 0.0, a], [0.0, ca, -sa, 0.0], [0.0, sa, ca, 0.0], [0.0, 0.0, 0.0, 1.0]])
 
 
-def arm_block(robot: Robot, q0: np.ndarray, qd0: np.ndarray) -> Block:
-    """The arm, thesis (4.12)-(4.13): states q, qd; rotor inertia T^T J^(m) T in its parameters."""
+def arm_block(robot: Robot, q0: np.ndarray, qd0: np.ndarray, elastic: np.ndarray | None = None) -> Block:
+    """The arm, thesis (4.12)-(4.13): states q, qd; rotor inertia T^T J^(m) T in its parameters.
+
+    ``elastic`` (6 booleans): joints whose rotor sits behind an elastic transmission; their rotor
+    inertia moves to the :func:`transmission_block` (rows and columns zero here).
+    """
     params = np.zeros((6, BUS_WIDTH))
-    params[:, :6] = robot.rotor_inertia()
+    rotor = robot.rotor_inertia()
+    if elastic is not None:
+        rotor[np.asarray(elastic, bool), :] = 0.0
+        rotor[:, np.asarray(elastic, bool)] = 0.0
+    params[:, :6] = rotor
     state = np.zeros((2, BUS_WIDTH))
     state[0, :6], state[1, :6] = q0, qd0
     return Block("arm", KIND_ARM, inputs=("motor_torque", "friction_torque", "spring_torque", "extra_torque"),
                  outputs=("q", "qd", "qdd"), states=("q", "qd"),
                  param_rows=tuple(f"rotor_inertia_row{j + 1}" for j in range(6)), params=params,
                  initial_state=state, divider=0, description="M^N(q) qdd = T^(m) + T^(x) - c - g - spring - T^(f)")
+
+
+def transmission_block(robot: Robot, stiffness: np.ndarray, damping: np.ndarray, q_motor0: np.ndarray,
+                       qd0: np.ndarray) -> Block:
+    """Elastic transmissions, two-mass model per joint j with stiffness k_j > 0 (joint side).
+
+    States theta_j, omega_j: the motor angle and velocity referred to the joint side, phi_j / n_j
+    [rad, rad/s]. The rotor J_r,j = n_j² J^(m)_j [kg·m²] carries the motor torque and the joint's
+    friction; the link sees the transmission torque::
+
+        J_r omega' = T^(m)_j - T^(f)_j(omega) - tau_t,     tau_t = k (theta - q_j) + d (omega - qd_j),
+        link j:  ... = tau_t + T^(x)_j   (instead of T^(m)_j - T^(f)_j)
+
+    Outputs: q_motor, qd_motor (theta, omega on elastic joints, q, qd on rigid ones) for the
+    resolver and the friction; transmission_torque [N·m] (zero on rigid joints). Elastic joints
+    must be uncoupled in the gear matrix and in the friction models (RX90B: joints 2, 3).
+    """
+    stiffness = np.asarray(stiffness, float)
+    damping = np.asarray(damping, float)
+    elastic = stiffness > 0.0
+    T = robot.gear_matrix
+    p = np.zeros((4, BUS_WIDTH))
+    p[TR_K, :6] = stiffness
+    p[TR_D, :6] = np.where(elastic, damping, 0.0)
+    p[TR_ON, :6] = elastic.astype(float)
+    p[TR_JR, :6] = np.where(elastic, np.diag(T) ** 2 * robot.motor_inertia, 0.0)
+    state = np.zeros((2, BUS_WIDTH))
+    state[0, :6], state[1, :6] = q_motor0, qd0
+    return Block("transmission", KIND_TRANSMISSION, inputs=("motor_torque", "q", "qd"),
+                 outputs=("q_motor", "qd_motor", "transmission_torque"), states=("theta", "omega"),
+                 param_rows=("stiffness", "damping", "elastic", "rotor_inertia"), params=p, initial_state=state,
+                 divider=0, description="two-mass elastic transmissions: rotor (motor torque, friction) - spring - link")
+
+
+def check_elasticity(robot: Robot, stiffness, damping) -> tuple[np.ndarray, np.ndarray]:
+    """Validate per-joint transmission stiffness [N·m/rad] (0: rigid) and damping [N·m·s/rad]."""
+    stiffness = np.broadcast_to(np.asarray(stiffness, float), (N_JOINTS,)).copy()
+    damping = np.zeros(N_JOINTS) if damping is None else np.broadcast_to(np.asarray(damping, float), (N_JOINTS,)).copy()
+    if not (np.all(np.isfinite(stiffness)) and np.all(stiffness >= 0) and np.all(np.isfinite(damping))
+            and np.all(damping >= 0)):
+        raise Rx90Error(f"joint stiffness and damping must be finite and >= 0, got {stiffness}, {damping}",
+                        field="joint_stiffness")
+    T = robot.gear_matrix
+    C = np.asarray(robot.friction.coupling_matrix, float)
+    for j in np.flatnonzero(stiffness > 0):
+        off_diagonal = np.abs(np.delete(T[j], j)).max() + np.abs(np.delete(T[:, j], j)).max()
+        models = np.flatnonzero(C[:, j] != 0.0)
+        shared = any(np.count_nonzero(C[m]) > 1 for m in models)
+        if off_diagonal > 0 or shared:
+            raise Rx90Error(f"joint {j + 1} is coupled to other joints (gear matrix or friction models); "
+                            "only uncoupled joints may be elastic", field="joint_stiffness")
+    return stiffness, damping
 
 
 def extra_torque_block() -> Block:
@@ -224,6 +288,14 @@ class ExtraTorque(Protocol):
     ``torque(t, q, qd)`` is evaluated at both integrator stages (it must not change state);
     blocks with their own state (e.g. a thermal state) may define ``advance(t, h, q, qd)``,
     called once after each step with the new state. A plain callable ``f(t, q, qd)`` works too.
+
+    Optional ``bind(loop, bus)`` is called once before the first step with the wired
+    :class:`ClosedLoop` and the signal bus (rows: ``loop.row("block.output")``): a block may read
+    signals there in ``advance`` (e.g. ``amplifier.current`` for a load-dependent friction) and
+    change slowly varying plant parameters in ``loop.params`` between steps (e.g. the friction
+    block's rows ``FR_VISC_MAG``, ``FR_STRIBECK``, ``FR_LEVEL_POS``/``FR_LEVEL_NEG``). A block
+    without ``torque`` (``torque = None``) only binds and advances; one with neither
+    ``torque`` nor ``advance`` keeps the fast loop.
     """
 
     def torque(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray: ...
@@ -285,6 +357,9 @@ def build_closed_loop(
     lugre_stiffness=None,
     lugre_damping_ratio: float | None = None,
     arctan_scale: float | None = None,
+    joint_stiffness=None,
+    joint_damping=None,
+    q_motor0: np.ndarray | None = None,
 ) -> ClosedLoop:
     """Wire the closed-loop robot model of thesis figs 2.3, 2.4, 2.5 and 5.1 (one place).
 
@@ -315,6 +390,12 @@ def build_closed_loop(
     the amplifier (afc) or the velocity-loop input (afv), or nothing (off); without the
     controller (``controlled=False``) the arm's motor torque is the constant zero signal.
     ``q0``, ``qd0``: initial arm state [rad, rad/s] (default zeros).
+
+    ``joint_stiffness`` (6 values, 0 = rigid) [N·m/rad] and ``joint_damping`` [N·m·s/rad] make
+    joints elastic (two-mass, :func:`transmission_block`, initial motor angles ``q_motor0``)::
+
+        drive_torque ─► transmission: rotor J_r (T^(m), friction) ─ k, d ─► arm link (tau_t)
+        transmission.q_motor, qd_motor ─► drive_sense (resolver) and friction
     """
     if presliding not in PRESLIDING_MODELS:
         raise Rx90Error(f"presliding must be one of {PRESLIDING_MODELS}, got {presliding!r}", field="presliding")
@@ -322,20 +403,41 @@ def build_closed_loop(
         settings = ControllerSettings.from_config(robot.config)
     q0 = np.zeros(N_JOINTS) if q0 is None else np.asarray(q0, float)
     qd0 = np.zeros(N_JOINTS) if qd0 is None else np.asarray(qd0, float)
+    elastic = None
+    friction_inertia = None
+    if joint_stiffness is not None:
+        joint_stiffness, joint_damping = check_elasticity(robot, joint_stiffness, joint_damping)
+        if np.any(joint_stiffness > 0):
+            elastic = joint_stiffness > 0
+            if not controlled:
+                raise Rx90Error("elastic joints need the controlled robot", field="joint_stiffness")
+            friction_inertia = robot.mass_matrix(q0)
+            rotor = np.diag(robot.gear_matrix) ** 2 * robot.motor_inertia
+            friction_inertia[elastic, :] = 0.0
+            friction_inertia[:, elastic] = 0.0
+            friction_inertia[elastic, elastic] = rotor[elastic]
     blocks = [
-        arm_block(robot, q0, qd0),
+        arm_block(robot, q0, qd0, elastic),
         friction_block(robot, presliding=presliding, q0=q0, stiffness=lugre_stiffness,
-                       damping_ratio=lugre_damping_ratio, arctan_scale=arctan_scale),
+                       damping_ratio=lugre_damping_ratio, arctan_scale=arctan_scale, mass_matrix=friction_inertia),
         spring_block(robot),
         extra_torque_block(),
     ]
+    side = "arm"  # where the resolver and the friction see the joint motion
+    if elastic is not None:
+        q_motor0 = q0 if q_motor0 is None else np.asarray(q_motor0, float)
+        blocks.append(transmission_block(robot, joint_stiffness, joint_damping, q_motor0, qd0))
+        side = "transmission"
     connections = [
-        ("arm.qd", "friction.qd"),
+        (f"{side}.{'qd_motor' if elastic is not None else 'qd'}", "friction.qd"),
         ("arm.q", "spring.q"),
         ("friction.friction_torque", "arm.friction_torque"),
         ("spring.spring_torque", "arm.spring_torque"),
         ("extra_torque.extra_torque", "arm.extra_torque"),
     ]
+    if elastic is not None:
+        connections += [("drive_torque.motor_torque", "transmission.motor_torque"), ("arm.q", "transmission.q"),
+                        ("arm.qd", "transmission.qd")]
     if controlled:
         mode = settings.acceleration_feedforward
         blocks += [
@@ -351,8 +453,8 @@ def build_closed_loop(
             drive_torque_block(robot),
         ]
         connections += [
-            ("arm.q", "drive_sense.q"),
-            ("arm.qd", "drive_sense.qd"),
+            ("transmission.q_motor" if elastic is not None else "arm.q", "drive_sense.q"),
+            ("transmission.qd_motor" if elastic is not None else "arm.qd", "drive_sense.qd"),
             ("drive_sense.phi", "resolver.phi"),
             ("drive_sense.phid", "resolver.phid"),
             ("micro_interpolator.phi_i", "position_loop.phi_ref"),
@@ -689,15 +791,17 @@ SCHED_KIND, SCHED_DIVIDER, SCHED_ORDER = 0, 1, 2
 # scratch (float64, (5, N_SCRATCH, BUS_WIDTH)): [0] stage vectors, [1] M^N, [2] chol(W), [3] chol(M^N), [4] W
 S_VECTORS, S_MASS, S_W_FACTOR, S_MASS_FACTOR, S_W = 0, 1, 2, 3, 4
 # rows of scratch[S_VECTORS]: stage point q*, qd*, k1, z*, rhs, joint friction, model torques, slopes,
-# asperity levels at stage 1 and stage 2, model velocities at stage 1
+# asperity levels at stage 1 and stage 2, model velocities at stage 1; elastic transmissions: the
+# velocities the friction sees (motor side), stage point theta*, omega*, rotor k1, rotor rhs, rotor W
 Y_Q, Y_QD, Y_K1, Y_Z, Y_RHS, Y_FRICTION, Y_MODEL, Y_SLOPE, Y_G0, Y_G1, Y_W0 = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10
-N_SCRATCH = 11
+Y_VM, Y_TH, Y_OM, Y_K1M, Y_RM, Y_WM = 11, 12, 13, 14, 15, 16
+N_SCRATCH = 17
 
 
 @numba.njit(cache=True)
 def _plant_blocks(schedule):
-    """Indices of the arm, friction and spring blocks."""
-    arm = friction = spring = -1
+    """Indices of the arm, friction, spring and transmission blocks (-1: absent)."""
+    arm = friction = spring = transmission = -1
     for b in range(schedule.shape[1]):
         kind = schedule[SCHED_KIND, b]
         if kind == KIND_ARM:
@@ -706,7 +810,9 @@ def _plant_blocks(schedule):
             friction = b
         elif kind == KIND_SPRING:
             spring = b
-    return arm, friction, spring
+        elif kind == KIND_TRANSMISSION:
+            transmission = b
+    return arm, friction, spring, transmission
 
 
 @numba.njit(cache=True)
@@ -719,16 +825,24 @@ def step_begin(k_tick, h, bus, ports, params, states, schedule, interpolator_tab
     instant (written to the bus), W = M^N + gamma h C^T diag(dT_model/dw) C, k1 = W^-1 (...),
     the stage point q* = q0 + h qd0, qd* = qd0 + h k1; records
     the bus rows ``record_rows`` in ``record[:, k_record]`` (k_record >= 0).
+
+    Elastic joints (transmission block): the motor torque and the friction (at the rotor
+    velocity omega) act on the rotor J_r, the link gets tau_t = k (theta - q) + d (omega - qd); the
+    rotor's W = J_r + gamma h (friction slope + d + h k) and the link's W gains gamma h (d + h k)
+    on the diagonal (the transmission's own slopes, positions moving by ~h v within the step:
+    any W keeps ROS2 second order, these keep stiff transmissions stable).
     """
     tripped = -1
     if k_tick >= 0:
         tripped = controller_tick(k_tick, schedule, bus, ports, params, states, interpolator_table, noise_table)
-    arm, fr, sp = _plant_blocks(schedule)
+    arm, fr, sp, tr = _plant_blocks(schedule)
     io_arm, io_fr, io_sp = ports[arm], ports[fr], ports[sp]
     pa, pf, ps = params[arm], params[fr], params[sp]
     q = states[arm, 0]
     v = states[arm, 1]
     z = states[fr, 0]
+    b_tr = tr if tr >= 0 else arm  # (unused unless there is a transmission block)
+    pt, io_tr, theta, omega = params[b_tr], ports[b_tr], states[b_tr, 0], states[b_tr, 1]
     Y = scratch[S_VECTORS]
     MN = scratch[S_MASS]
     W = scratch[S_W]
@@ -738,7 +852,14 @@ def step_begin(k_tick, h, bus, ports, params, states, schedule, interpolator_tab
     spring2 = _spring_torque_joint2(ps, q[1])
     friction = Y[Y_FRICTION]
     w0 = Y[Y_W0]
-    _model_velocities(pf, v, w0)
+    vm = Y[Y_VM]
+    for j in range(N_JOINTS):
+        vm[j] = v[j]
+    if tr >= 0:
+        for j in range(N_JOINTS):
+            if pt[TR_ON, j] != 0.0:
+                vm[j] = omega[j]
+    _model_velocities(pf, vm, w0)
     for m in range(BUS_WIDTH):
         g, stribeck_term = _asperity_level(pf, m, w0[m])
         Y[Y_G0, m] = g
@@ -751,6 +872,13 @@ def step_begin(k_tick, h, bus, ports, params, states, schedule, interpolator_tab
         rhs[j] = bus[io_arm[0], j] + bus[io_arm[3], j] - bias[j] - friction[j]
     bus[io_sp[1], 1] = spring2
     rhs[1] -= spring2
+    if tr >= 0:
+        for j in range(N_JOINTS):
+            if pt[TR_ON, j] != 0.0:
+                tau_t = pt[TR_K, j] * (theta[j] - q[j]) + pt[TR_D, j] * (omega[j] - v[j])
+                bus[io_tr[5], j] = tau_t
+                Y[Y_RM, j] = bus[io_tr[0], j] - friction[j] - tau_t
+                rhs[j] += tau_t - bus[io_arm[0], j] + friction[j]
     for m in range(BUS_WIDTH):
         bus[io_fr[2], m] = z[m]
     _cholesky(MN, scratch[S_MASS_FACTOR])
@@ -762,12 +890,29 @@ def step_begin(k_tick, h, bus, ports, params, states, schedule, interpolator_tab
             for m in range(BUS_WIDTH):
                 extra += pf[FR_CT + i, m] * slope[m] * pf[FR_CT + j, m]
             W[i, j] = MN[i, j] + ROS2_GAMMA * h * extra
+    if tr >= 0:
+        for j in range(N_JOINTS):
+            if pt[TR_ON, j] != 0.0:  # the friction slope belongs to the rotor (uncoupled joint)
+                rotor_slope = W[j, j] - MN[j, j]
+                spring = ROS2_GAMMA * h * (pt[TR_D, j] + h * pt[TR_K, j])  # d tau_t / d(velocity), q ~ q0 + h v
+                W[j, j] = MN[j, j] + spring
+                Y[Y_WM, j] = pt[TR_JR, j] + rotor_slope + spring
     _cholesky(W, scratch[S_W_FACTOR])
     k1 = Y[Y_K1]
     _cholesky_solve(scratch[S_W_FACTOR], rhs, k1)
     for j in range(N_JOINTS):
         Y[Y_Q, j] = q[j] + h * v[j]
         Y[Y_QD, j] = v[j] + h * k1[j]
+    if tr >= 0:
+        for j in range(N_JOINTS):
+            if pt[TR_ON, j] != 0.0:
+                Y[Y_K1M, j] = Y[Y_RM, j] / Y[Y_WM, j]
+                Y[Y_TH, j] = theta[j] + h * omega[j]
+                Y[Y_OM, j] = omega[j] + h * Y[Y_K1M, j]
+            else:
+                Y[Y_K1M, j] = k1[j]
+                Y[Y_TH, j] = Y[Y_Q, j]
+                Y[Y_OM, j] = Y[Y_QD, j]
     if k_record >= 0:
         for r in range(record_rows.shape[0]):
             for j in range(BUS_WIDTH):
@@ -781,21 +926,24 @@ def step_end(h, bus, ports, params, states, schedule, tau_rnea, scratch):
 
     Stage point: z* = LuGre relaxation over h C qd0 towards the levels g(w0), g(w*); friction and
     spring at (q*, qd*, z*). Update: qd1 = qd0 + 3/2 h k1 + 1/2 h k2, q1 = q0 + h qd0 + h²/2 k1,
-    z1 = LuGre relaxation over C (q1 - q0). Writes the new state and the bus rows q, qd.
+    z1 = LuGre relaxation over C (q1 - q0). Writes the new state and the bus rows q, qd (and the
+    transmission's q_motor, qd_motor). Elastic joints: the same stages for the rotor states.
     """
-    arm, fr, sp = _plant_blocks(schedule)
+    arm, fr, sp, tr = _plant_blocks(schedule)
     io_arm = ports[arm]
     pa, pf, ps = params[arm], params[fr], params[sp]
     q = states[arm, 0]
     v = states[arm, 1]
     z = states[fr, 0]
+    b_tr = tr if tr >= 0 else arm  # (unused unless there is a transmission block)
+    pt, io_tr, theta, omega = params[b_tr], ports[b_tr], states[b_tr, 0], states[b_tr, 1]
     Y = scratch[S_VECTORS]
     MN = scratch[S_MASS]
     k1 = Y[Y_K1]
     friction = Y[Y_FRICTION]
     w0 = Y[Y_W0]
     w_stage = Y[Y_SLOPE]  # scratch: model velocities at the stage point
-    _model_velocities(pf, Y[Y_QD], w_stage)
+    _model_velocities(pf, Y[Y_OM] if tr >= 0 else Y[Y_QD], w_stage)
     for m in range(BUS_WIDTH):
         g, stribeck_term = _asperity_level(pf, m, w_stage[m])
         Y[Y_G1, m] = g
@@ -810,24 +958,50 @@ def step_end(h, bus, ports, params, states, schedule, tau_rnea, scratch):
             residual -= (pa[i, j] + MN[i, j]) * k1[j]
         rhs[i] = residual
     rhs[1] -= spring2
+    if tr >= 0:
+        for j in range(N_JOINTS):
+            if pt[TR_ON, j] != 0.0:
+                tau_t = pt[TR_K, j] * (Y[Y_TH, j] - Y[Y_Q, j]) + pt[TR_D, j] * (Y[Y_OM, j] - Y[Y_QD, j])
+                rhs[j] += tau_t - bus[io_arm[0], j] + friction[j]
+                rotor_rhs = bus[io_tr[0], j] - friction[j] - tau_t - 2.0 * pt[TR_JR, j] * Y[Y_K1M, j]
+                Y[Y_RM, j] = rotor_rhs / Y[Y_WM, j]  # k2 of the rotor
     k2 = Y[Y_MODEL]  # scratch (6 of 7 entries)
     _cholesky_solve(scratch[S_W_FACTOR], rhs, k2)
     for m in range(BUS_WIDTH):
         displacement = 0.0
         for j in range(N_JOINTS):
-            displacement += pf[FR_CT + j, m] * (h * v[j] + 0.5 * h * h * k1[j])
+            if tr >= 0 and pt[TR_ON, j] != 0.0:
+                rate, acceleration = omega[j], Y[Y_K1M, j]
+            else:
+                rate, acceleration = v[j], k1[j]
+            displacement += pf[FR_CT + j, m] * (h * rate + 0.5 * h * h * acceleration)
         z[m] = _lugre_relax(pf, m, z[m], displacement, Y[Y_G0, m], Y[Y_G1, m])
+    if tr >= 0:
+        for j in range(N_JOINTS):
+            if pt[TR_ON, j] != 0.0:
+                theta[j] += h * omega[j] + 0.5 * h * h * Y[Y_K1M, j]
+                omega[j] += 1.5 * h * Y[Y_K1M, j] + 0.5 * h * Y[Y_RM, j]
     for j in range(N_JOINTS):
         q[j] += h * v[j] + 0.5 * h * h * k1[j]
         v[j] += 1.5 * h * k1[j] + 0.5 * h * k2[j]
         bus[io_arm[4], j] = q[j]
         bus[io_arm[5], j] = v[j]
+    if tr >= 0:
+        for j in range(N_JOINTS):
+            if pt[TR_ON, j] != 0.0:
+                bus[io_tr[3], j] = theta[j]
+                bus[io_tr[4], j] = omega[j]
+            else:
+                theta[j] = q[j]
+                omega[j] = v[j]
+                bus[io_tr[3], j] = q[j]
+                bus[io_tr[4], j] = v[j]
 
 
 @numba.njit(cache=True)
 def arm_acceleration(bus, ports, params, schedule, M_pin, bias, q, scratch, qdd):
     """Smooth-arm acceleration M^N^-1 (T^(m) + T^(x) - c - g - spring) (frictionless; for RK4)."""
-    arm, fr, sp = _plant_blocks(schedule)
+    arm, fr, sp, tr = _plant_blocks(schedule)
     io_arm, io_sp = ports[arm], ports[sp]
     pa, ps = params[arm], params[sp]
     MN = scratch[S_MASS]
@@ -875,6 +1049,11 @@ RECORDED_CONTROLLER_SIGNALS = {
     "current_command": "amplifier.current_command",
     "current": "amplifier.current",
     "motor_torque": "drive_torque.motor_torque",
+}
+RECORDED_TRANSMISSION_SIGNALS = {
+    "q_motor": "transmission.q_motor",
+    "qd_motor": "transmission.qd_motor",
+    "transmission_torque": "transmission.transmission_torque",
 }
 _MODEL_WIDE = {"presliding_state"}
 
@@ -984,6 +1163,9 @@ def simulate(
     lugre_stiffness: Sequence[float] | None = None,
     lugre_damping_ratio: float | None = None,
     arctan_scale: float | None = None,
+    joint_stiffness: Sequence[float] | None = None,
+    joint_damping: Sequence[float] | None = None,
+    arm: Any = None,
 ) -> SimulationResult:
     """Simulate the closed-loop robot (thesis 5.2) on a joint reference; keyword-only.
 
@@ -1026,6 +1208,18 @@ def simulate(
     lugre_stiffness, lugre_damping_ratio, arctan_scale:
         Override the config's c0 per friction model [N·m/rad], zeta (3.79) and the arctan
         scale c [s/rad] (3.69).
+    joint_stiffness, joint_damping:
+        Elastic transmissions (two-mass, :func:`transmission_block`): per joint k [N·m/rad]
+        (0: rigid) and d [N·m·s/rad], joint side; uncoupled joints only (RX90B: 2, 3). ``q0`` is
+        then the motor side (what the resolver measures); with ``initial_state="steady"`` the
+        links start deflected by the held gravity, k (theta - q) = g(q) + spring(q). Adds the
+        signals q_motor, qd_motor and transmission_torque; "q" stays the link angles.
+    arm:
+        None: the nonlinear Pinocchio arm (4.12). Otherwise an arm model that integrates the plant
+        in its place with the same blocks, ``arm.run(loop, bus, record, record_rows, n_ticks, h, t0,
+        substeps, table, noise_table) -> (last sample, e-stop or None)``, e.g. the LTV arm of the
+        perturbation method (:class:`rx90.model.ltv.LTVArm`, thesis 5.3); scheme "ros2", no
+        per-step extra-torque hook.
 
     The extra-torque hook is not known to the controller: with ``initial_state="steady"`` the
     integrator takes it over after a transient, as on the real robot.
@@ -1035,6 +1229,9 @@ def simulate(
         raise Rx90Error(f"scheme must be 'ros2' or 'rk4', got {scheme!r}", field="scheme")
     if scheme == "rk4" and presliding != "off":
         raise Rx90Error("scheme 'rk4' is for the smooth, frictionless arm (presliding='off')", field="scheme")
+    elastic = joint_stiffness is not None and np.any(np.asarray(joint_stiffness, float) > 0)
+    if elastic and scheme == "rk4":
+        raise Rx90Error("scheme 'rk4' has no elastic joints", field="scheme")
     if int(substeps) != substeps or substeps < 1:
         raise Rx90Error(f"substeps must be a positive integer, got {substeps!r}", field="substeps")
     if initial_state not in ("steady", "zero"):
@@ -1062,14 +1259,25 @@ def simulate(
     n_ticks = int(round((end - t0) / h)) + 1
     if n_ticks < 2:
         raise Rx90Error("nothing to simulate: duration shorter than one velocity-loop tick", field="duration")
+    q_motor0 = None
+    if elastic:
+        stiffness, _ = check_elasticity(robot, joint_stiffness, joint_damping)
+        q_motor0 = q0
+        if initial_state == "steady":
+            q0 = _deflected_links(robot, q_motor0, stiffness)
     loop = build_closed_loop(robot, settings=settings, presliding=presliding, controlled=controlled, q0=q0,
                              qd0=qd0, lugre_stiffness=lugre_stiffness, lugre_damping_ratio=lugre_damping_ratio,
-                             arctan_scale=arctan_scale)
+                             arctan_scale=arctan_scale, joint_stiffness=joint_stiffness if elastic else None,
+                             joint_damping=joint_damping, q_motor0=q_motor0)
     bus = np.zeros((len(loop.signals), BUS_WIDTH))
     bus[loop.row("arm.q"), :6] = q0
     bus[loop.row("arm.qd"), :6] = qd0
 
     recorded = dict(RECORDED_SIGNALS)
+    if elastic:
+        bus[loop.row("transmission.q_motor"), :6] = q_motor0
+        bus[loop.row("transmission.qd_motor"), :6] = qd0
+        recorded.update(RECORDED_TRANSMISSION_SIGNALS)
     if controlled:
         recorded.update(RECORDED_CONTROLLER_SIGNALS)
         phi_r = q_ref @ robot.gear_matrix.T
@@ -1084,6 +1292,11 @@ def simulate(
             noise_table[:, :6] = rng.standard_normal((n_ticks, N_JOINTS)) * np.asarray(robot.config.sensors.current_noise_std, float)
         if initial_state == "steady":
             _preset_holding(loop, robot, q0, qd0, phid_r[0])
+            if elastic:  # the motors hold the link through the deflected transmissions
+                tr = loop.block_index("transmission")
+                gravity = pin.computeGeneralizedGravity(robot.model, robot.data, q0) + robot.spring_torque(q0)
+                on = loop.params[tr, TR_ON, :6] > 0
+                bus[loop.row("transmission.transmission_torque"), :6] = np.where(on, gravity, 0.0)
     else:
         table = np.zeros((1, 3, BUS_WIDTH))
         noise_table = np.zeros((1, BUS_WIDTH))
@@ -1091,7 +1304,14 @@ def simulate(
     record = np.zeros((len(record_rows), n_ticks, BUS_WIDTH))  # (signal, sample, column)
 
     hook = _as_hook(extra_torque)
-    if scheme == "rk4":
+    if hook is not None and hook.bind is not None:
+        hook.bind(loop, bus)
+    if arm is not None:
+        if scheme != "ros2" or (hook is not None and hook.per_step):
+            raise Rx90Error("an arm model (e.g. the LTV arm) runs with scheme 'ros2' and no per-step extra-torque hook",
+                            field="arm")
+        last, stop = arm.run(loop, bus, record, record_rows, n_ticks, h, t0, substeps, table, noise_table)
+    elif scheme == "rk4":
         last, stop = _run_rk4(loop, bus, record, record_rows, n_ticks, h, t0, substeps, hook)
     else:
         last, stop = _run_ros2(loop, bus, record, record_rows, n_ticks, h, t0, substeps, hook, table, noise_table)
@@ -1158,17 +1378,34 @@ def _preset_holding(loop: ClosedLoop, robot: Robot, q0, qd0, phid_ref0) -> None:
     loop.state("velocity_loop")[2, :6] = settings.kv * (velocity_command + phid_ref0 - phid)
 
 
+def _deflected_links(robot: Robot, q_motor: np.ndarray, stiffness: np.ndarray, iterations: int = 8) -> np.ndarray:
+    """Link angles at rest behind elastic transmissions: k (q_motor - q) = g(q) + spring(q) on elastic joints."""
+    elastic = stiffness > 0
+    q = np.array(q_motor, float)
+    for _ in range(iterations):  # fixed point; the deflection is ~1e-3 rad, the gravity slope << k
+        held = pin.computeGeneralizedGravity(robot.model, robot.data, q) + robot.spring_torque(q)
+        q[elastic] = q_motor[elastic] - held[elastic] / stiffness[elastic]
+    return q
+
+
 class _Hook:
-    def __init__(self, torque, advance):
+    def __init__(self, torque, advance, bind=None):
         self.torque = torque
         self.advance = advance
+        self.bind = bind
+
+    @property
+    def per_step(self) -> bool:
+        """Does the hook need Python work at every step?"""
+        return self.torque is not None or self.advance is not None
 
 
 def _as_hook(extra_torque) -> _Hook | None:
     if extra_torque is None:
         return None
-    if hasattr(extra_torque, "torque"):
-        return _Hook(extra_torque.torque, getattr(extra_torque, "advance", None))
+    if hasattr(extra_torque, "torque") or hasattr(extra_torque, "bind") or hasattr(extra_torque, "advance"):
+        return _Hook(getattr(extra_torque, "torque", None), getattr(extra_torque, "advance", None),
+                     getattr(extra_torque, "bind", None))
     if callable(extra_torque):
         return _Hook(extra_torque, None)
     raise Rx90Error("extra_torque must be a callable f(t, q, qd) or have a torque(t, q, qd) method", field="extra_torque")
@@ -1195,7 +1432,7 @@ def _run_ros2(loop, bus, record, record_rows, n_ticks, h, t0, substeps, hook, ta
     def stop(k, joint):
         return k, {"joint": int(joint) + 1, "t": float(t0 + k * h)}
 
-    if hook is None and substeps == 1:  # the fast path: no Python work besides the five calls
+    if (hook is None or not hook.per_step) and substeps == 1:  # the fast path: no Python work besides the five calls
         for k in range(last):
             joint = step_begin(k if ticking else -1, h, bus, ports, params, states, schedule, table, noise_table,
                                crba(model, data, q), rnea(model, data, q, v, zero), scratch, record, record_rows, k)
@@ -1205,23 +1442,25 @@ def _run_ros2(loop, bus, record, record_rows, n_ticks, h, t0, substeps, hook, ta
     else:
         extra_row = bus[loop.row("extra_torque.extra_torque"), :6]
         hs = h / substeps
+        torque = None if hook is None else hook.torque
+        advance = None if hook is None else hook.advance
         for k in range(last):
             for s in range(substeps):
                 t = t0 + k * h + s * hs
-                if hook is not None:
-                    extra_row[:] = hook.torque(t, q, v)
+                if torque is not None:
+                    extra_row[:] = torque(t, q, v)
                 joint = step_begin(k if (ticking and s == 0) else -1, hs, bus, ports, params, states, schedule, table,
                                    noise_table, crba(model, data, q), rnea(model, data, q, v, zero), scratch, record,
                                    record_rows, k if s == 0 else -1)
                 if joint >= 0:
                     return stop(k, joint)
-                if hook is not None:
-                    extra_row[:] = hook.torque(t + hs, q_stage, v_stage)
+                if torque is not None:
+                    extra_row[:] = torque(t + hs, q_stage, v_stage)
                 step_end(hs, bus, ports, params, states, schedule, rnea(model, data, q_stage, v_stage, k1), scratch)
-                if hook is not None and hook.advance is not None:
-                    hook.advance(t, hs, q, v)
-        if hook is not None:
-            extra_row[:] = hook.torque(t0 + last * h, q, v)
+                if advance is not None:
+                    advance(t, hs, q, v)
+        if torque is not None:
+            extra_row[:] = torque(t0 + last * h, q, v)
     # the final sample: controller and plant outputs recorded, no step beyond the end
     joint = step_begin(last if ticking else -1, h / substeps, bus, ports, params, states, schedule, table, noise_table,
                        crba(model, data, q), rnea(model, data, q, v, zero), scratch, record, record_rows, last)
@@ -1243,7 +1482,7 @@ def _run_rk4(loop, bus, record, record_rows, n_ticks, h, t0, substeps, hook):
     hs = h / substeps
 
     def acceleration(t, q_s, v_s):
-        if hook is not None:
+        if hook is not None and hook.torque is not None:
             extra_row[:] = hook.torque(t, q_s, v_s)
         out = np.empty(N_JOINTS)
         arm_acceleration(bus, ports, params, schedule, pin.crba(model, data, q_s), pin.rnea(model, data, q_s, v_s, zero),

@@ -11,7 +11,8 @@ corner radius.
 Writes simulation/1 (``<name>.parquet``, one row per 1 kHz sample) with the events in its
 metadata, a summary JSON and figures (path error against travelled distance with the tolerance
 band, thesis figs 5.6, 5.10, 5.12, 5.14; joint errors; torques); a sweep adds ``sweep.parquet``
-and an overlay figure.
+and an overlay figure. ``--method ltv`` replaces the arm by the linear time-varying model of
+thesis 5.3 (:mod:`rx90.pipeline.preprocess`); ``--check`` runs the nonlinear model beside it.
 """
 
 from __future__ import annotations
@@ -125,21 +126,57 @@ def _intervals(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(starts.tolist(), stops.tolist()))
 
 
+def seam_path_error(robot: Robot, sp: SeamPath, result, rows: np.ndarray) -> np.ndarray:
+    """Path error [m] (rows, 3) in the seam frame (x along the travel, y lateral, z along the beam).
+
+    The simulated focal point ``result.tcp_position`` (forward kinematics of the nonlinear arm, or
+    the LTV output equation (5.11)-(5.13)) minus the reference point fk(q_ref) of the
+    micro-interpolated joint reference, expressed in the seam frame at that instant.
+    """
+    tcp, tcp_ref = _focal_points(robot, result, rows)
+    return _in_seam_frame(sp, result.t[rows], tcp - tcp_ref)
+
+
+def _focal_points(robot: Robot, result, rows: np.ndarray):
+    """Simulated and reference focal point [m], (rows, 3) each, world frame."""
+    return result.tcp_position[rows], robot.fk(result["q_ref"][rows])[:, :3, 3]
+
+
+def _in_seam_frame(sp: SeamPath, t: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    return np.einsum("nji,nj->ni", _seam_frames(sp, t), delta)
+
+
 def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radius: float | None = None,
-            seed: int = 0) -> SimulationRun:
-    """Simulate one seam at one speed/radius and evaluate the path error against the tolerance."""
+            seed: int = 0, method: str = "nonlinear", ltv_file: Path | None = None, check: bool = False) -> SimulationRun:
+    """Simulate one seam at one speed/radius and evaluate the path error against the tolerance.
+
+    ``method``: "nonlinear" (Pinocchio arm) or "ltv" (the perturbation method of thesis 5.3,
+    linearised along this run's nominal trajectory or read from ``ltv_file``; ``check`` runs the
+    nonlinear model beside it and adds the differences to the summary).
+    """
     sp = seam_path(seam, speed=speed, radius=radius)
     q_ref, qd_ref = joint_path(robot, seam, sp)
-    result = simulate(robot=robot, q_ref=q_ref, t_ref=sp.path.t, qd_ref=qd_ref, seed=seed)
+    check_summary = None
+    if method == "ltv":
+        import warnings
+
+        from rx90.model.ltv import LinearisationWarning
+        from rx90.pipeline.preprocess import simulate_ltv
+
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", LinearisationWarning)
+            result = simulate_ltv(robot, seam, sp, q_ref, qd_ref, ltv_file=ltv_file, check=check, seed=seed)
+        check_summary = getattr(result, "check", None)
+        linearisation_warnings = [str(w.message) for w in caught if issubclass(w.category, LinearisationWarning)]
+    else:
+        result = simulate(robot=robot, q_ref=q_ref, t_ref=sp.path.t, qd_ref=qd_ref, seed=seed)
+        linearisation_warnings = []
     step = max(int(round(1.0 / (RECORD_RATE_HZ * (result.t[1] - result.t[0])))), 1)
     rows = np.arange(0, result.t.size, step)
     t = result.t[rows]
     q = result.q[rows]
-    q_ref_fine = result["q_ref"][rows]
-    tcp = robot.fk(q)[:, :3, 3]
-    tcp_ref = robot.fk(q_ref_fine)[:, :3, 3]
-    R = _seam_frames(sp, t)
-    error = np.einsum("nji,nj->ni", R, tcp - tcp_ref)  # seam frame: x along, y lateral, z beam
+    tcp, tcp_ref = _focal_points(robot, result, rows)
+    error = _in_seam_frame(sp, t, tcp - tcp_ref)
     distance = np.interp(t, sp.path.t, sp.path.distance)
     table = pd.DataFrame({"t": t, "distance": distance})
     for axis, k in zip("xyz", range(3)):
@@ -187,7 +224,12 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
         "emergency_stop": estop,
         "seam_length_mm": sp.geometry.length * 1e3,
         "max_abs_joint_error_rad": np.abs(result.joint_error).max(axis=0).tolist(),
+        "method": method,
     }
+    if linearisation_warnings:
+        summary["linearisation_warnings"] = linearisation_warnings
+    if check_summary is not None:
+        summary["check"] = check_summary
     return SimulationRun(sp.speed, sp.radius, table, summary)
 
 
@@ -205,19 +247,26 @@ def run_simulate(
     speeds_mm_s: Sequence[float] | None = None,
     radii_mm: Sequence[float] | None = None,
     seed: int = 0,
+    ltv_file: Path | None = None,
+    check: bool = False,
     force: bool = False,
     command: str = "rx90 simulate",
     progress: Callable[[str], None] | None = None,
 ) -> SimulateResult:
     """Simulate a seam (and a sweep over speed and radius) and write simulation/1 artefacts."""
-    if method != "nonlinear":
-        raise Rx90Error(f"unknown method {method!r}; expected 'nonlinear'", field="--method")
+    if method not in ("nonlinear", "ltv"):
+        raise Rx90Error(f"unknown method {method!r}; expected 'nonlinear' or 'ltv'", field="--method")
+    if (check or ltv_file is not None) and method != "ltv":
+        raise Rx90Error("--check and --ltv compare or use the perturbation method; add --method ltv", field="--method")
     seam_path_file, robot_path, out = Path(seam_path_file), Path(robot_path), Path(out)
     seam = load_seam_config(seam_path_file)
     if radii_mm and seam.type == "line":
         raise Rx90Error("a line seam has no corner radius to sweep", file=seam_path_file, field="--radius")
-    inputs = [seam_path_file] + ([params] if params is not None else [])
-    arguments = {"method": method, "speeds_mm_s": list(speeds_mm_s or []), "radii_mm": list(radii_mm or []), "seed": seed}
+    inputs = [seam_path_file] + [p for p in (params, ltv_file) if p is not None]
+    arguments = {"method": method, "speeds_mm_s": list(speeds_mm_s or []), "radii_mm": list(radii_mm or []), "seed": seed,
+                 "check": check}
+    if ltv_file is not None and (speeds_mm_s or radii_mm):
+        raise Rx90Error("an LTV file holds one nominal trajectory; sweep without --ltv (it linearises each run)", field="--ltv")
     summary_path = out / f"{seam.name}.summary.json"
     if not force and summary_path.exists() and is_up_to_date(summary_path, inputs, [robot_path], arguments):
         stored = load_json(summary_path)
@@ -236,7 +285,7 @@ def run_simulate(
     for speed, radius in combos:
         if progress:
             progress(f"{seam.name}: {(speed or seam.speed) * 1e3:.0f} mm/s" + (f", r = {radius * 1e3:g} mm" if radius else ""))
-        run = run_one(robot, seam, speed=speed, radius=radius, seed=seed)
+        run = run_one(robot, seam, speed=speed, radius=radius, seed=seed, method=method, ltv_file=ltv_file, check=check)
         run.summary["model"] = model
         tag = seam.name if len(combos) == 1 else f"{seam.name}_v{run.speed * 1e3:.0f}" + (f"_r{run.radius * 1e3:g}" if radius else "")
         prov = Provenance.new(SIMULATION_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path],

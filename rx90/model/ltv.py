@@ -1,0 +1,945 @@
+"""The perturbation method: a linear time-varying (LTV) arm along the nominal trajectory (thesis 5.3).
+
+The motion is split into the nominal motion and a first-order perturbation, thesis (5.1)::
+
+    q = q0 + dq,   qd = qd0 + dqd,   qdd = qdd0 + dqdd.
+
+Preprocessing (:func:`linearise_trajectory`) computes, at n instants t_i along the nominal
+trajectory, the nominal net joint torque T0^(N) by inverse dynamics (5.4) and the matrices of the
+linearised equations of motion (5.5)::
+
+    M0 dqdd + C0 dqd + (K0 + N0 + G0) dq = dT^(N) = T^(N) - T0^(N)          (5.5, 5.6)
+
+with M0 = M^N(q0) [kg·m²] (arm and rotors, 4.13), C0 = dT/dqd [N·m·s/rad] and the stiffness
+K0 + N0 + G0 = dT/dq [N·m/rad] (gravity, dynamic stiffening and the compensation spring), from
+:meth:`rx90.model.robot.Robot.linearise` (Pinocchio's analytical RNEA derivatives). Friction is not
+linearised: it stays a nonlinear block acting on the actual velocity, so the net torque is
+T^(N) = T^(m) + T^(x) - T^(f). With x_ss = (dq, dqd) and u_ss = dT^(N) the state space (5.7)-(5.10)::
+
+    A_ss = [[0, I], [-M0^-1 (K0 + N0 + G0), -M0^-1 C0]],   B_ss = [[0], [M0^-1]],
+
+and the tip output with its second-order term (5.11)-(5.13)::
+
+    dx^(E) = DF dq + 1/2 (D²F dq) dq,   C_ss = [DF 0],   G_ss = [[D²F, 0], [0, 0]],
+
+DF the TCP's geometric Jacobian (linear then angular, world axes) and D²F its derivative,
+D²F[:, i, j] = d(DF[:, j])/dq_i. The angular part of dx^(E) is the rotation vector of
+R R0^T (to second order, Baker-Campbell-Hausdorff for world-axis joint rotations).
+
+Nominal motion. q0(t) is the C² cubic spline through the 250 Hz joint set-points, clamped to the
+set-point velocities at both ends (:class:`NominalTrajectory`) - the reference motion of the
+closed loop, as the thesis prescribes below (5.4) - with qd0, qdd0, qddd0 its derivatives.
+
+Where to linearise (:func:`linearisation_times`): at set-point instants (the spline's knots).
+Half the points are nearest to equidistant in a measure that mixes time and the joint-space arc
+length of q0(t) (the configuration, hence the matrices, changes with the arc length); the other
+half refine, by splitting at the middle knot, the intervals where the cubic interpolants of
+T0^(N) and of the nominal tip position x0^(E) deviate most from the exact inverse dynamics and
+forward kinematics of q0(t) (checked at the knots and half-way between them). Ramps, corner
+blends and velocity kinks of the reference thus get dense points - down to every set-point
+where the reference turns within a few set-points (the corner blend's entry).
+
+Interpolation in the simulation (thesis 5.3, below (5.13)): the matrices M0, C0, K0 (and DF,
+D²F) linearly; T0^(N) and x0^(E) cubically - Hermite cubics on their exact time derivatives,
+dT0/dt = K qd0 + C qdd0 + M qddd0 and dx0/dt = DF qd0. The spline is C² only, so qddd0 and
+dT0/dt jump at the knots: each point keeps both one-sided rates, and the cubic between two
+points uses the rates facing the interval. Interpolating M0 (rather than its inverse inside
+A_ss, B_ss) keeps it symmetric positive definite, as the implicit friction step of the engine
+needs; the two differ by O(dt²) x perturbation.
+
+The LTV arm block (:class:`LTVArm`) replaces the Pinocchio arm of
+:mod:`rx90.model.closed_loop` inside the same engine: same controller, drive, friction blocks and
+ROS2 integrator, fed with the LTV inverse dynamics::
+
+    T_ltv(t, q, qd, qdd) = T0^(N)(t) + M0(t) (qdd - qdd0(t)) + C0(t) (qd - qd0(t)) + K0(t) (q - q0(t)),
+
+which is (5.5) written in the absolute coordinates the engine integrates; its mass matrix for
+the stage solves is M0(t). The spring is part of T0^(N) and K0 here, so the engine's own spring
+block is switched off for an LTV run. The rotor inertia T^T J^(m) T is taken out of M0 and T_ltv
+and the engine adds back its arm block's rotor rows, so elastic transmissions of the engine work
+unchanged. The whole time loop runs in one numba function: no Pinocchio call and no Python per
+step. Per step it costs the engine's shared controller, friction and ROS2-stage kernels plus
+one interpolation and two evaluations of T_ltv (``benchmarks/bench_ltv.py`` measures both).
+
+Validity (:func:`validity`): the linearisation holds while dq is small against the joint-angle
+scale over which the matrices change (estimated from the change of M0 along the trajectory per
+radian of configuration change) and while the second-order tip term stays a small correction to
+the first; :class:`LinearisationWarning` is issued beyond :data:`MAX_PERTURBATION_RATIO` or
+:data:`MAX_SECOND_ORDER_RATIO`.
+
+Public API
+----------
+``NominalTrajectory``, ``nominal_hash(t_ref, q_ref, qd_ref)``, ``model_hash(robot)``,
+``linearisation_times(robot, nominal, n_points)``, ``linearise_trajectory(robot, *, t_ref, q_ref,
+qd_ref, n_points=300) -> LTVModel``, ``LTVModel`` (``interpolate``, ``tip_output``, ``arm``,
+``A_ss``, ``B_ss``, ``C_ss``, ``G_ss``, ``to_arrays``, ``from_arrays``), ``LTVArm``,
+``simulate_perturbation(*, robot, ltv, q_ref, t_ref, qd_ref, ...) -> LTVSimulationResult``,
+``validity(result)``, ``LinearisationWarning``, ``DEFAULT_POINTS``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import math
+import warnings
+from typing import Any
+
+import numba
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from rx90.errors import Rx90Error
+from rx90.model.closed_loop import (
+    KIND_SPRING,
+    N_SCRATCH,
+    S_VECTORS,
+    SP_SCALARS,
+    Y_K1,
+    Y_Q,
+    Y_QD,
+    SimulationResult,
+    _plant_blocks,
+    simulate,
+    step_begin,
+    step_end,
+)
+from rx90.model.controller import BUS_WIDTH, N_JOINTS
+from rx90.model.robot import Robot
+
+#: Default number of linearisation points (thesis 5.4.2).
+DEFAULT_POINTS = 300
+#: Fraction of the points placed equidistant in the time/arc-length measure; the rest refine.
+BASE_FRACTION = 0.5
+#: Scales of the refinement indicator: torque error relative to T_max, tip position error [m].
+TORQUE_ERROR_SCALE = 1e-3
+POSITION_ERROR_SCALE = 1e-6
+#: Warn when |dq| exceeds this fraction of the configuration scale of the matrices.
+MAX_PERTURBATION_RATIO = 0.02
+#: Warn when the second-order tip term exceeds this fraction of the first-order term.
+MAX_SECOND_ORDER_RATIO = 0.05
+#: Configuration scale [rad] used when the nominal motion does not move (M0 constant).
+DEFAULT_CONFIGURATION_SCALE = 1.0
+#: First-order tip displacements below this [m] are not used for the second-order ratio.
+_RATIO_FLOOR = 1e-6
+
+_ARRAY_FIELDS = ("t", "q0", "qd0", "qdd0", "qddd0", "mass", "damping", "stiffness", "T0", "T0_rate",
+                 "T_world_tcp", "tip_twist", "tip_jacobian", "tip_hessian")
+
+
+class LinearisationWarning(UserWarning):
+    """The perturbation grew beyond the range where the linearisation (5.5), (5.11) holds."""
+
+
+# --------------------------------------------------------------------------------------------
+# nominal trajectory
+
+
+def nominal_hash(t_ref: np.ndarray, q_ref: np.ndarray, qd_ref: np.ndarray) -> str:
+    """SHA-256 (hex) of the nominal trajectory: t_ref (N,) [s], q_ref, qd_ref (N, 6), as float64.
+
+    Ties an LTV file to the reference it was linearised along (a changed seam, speed, radius,
+    IK branch or robot geometry changes it).
+    """
+    digest = hashlib.sha256()
+    for name, array in (("t_ref", t_ref), ("q_ref", q_ref), ("qd_ref", qd_ref)):
+        a = np.ascontiguousarray(np.asarray(array, dtype="<f8"))
+        digest.update(f"{name}{a.shape}".encode())
+        digest.update(a.tobytes())
+    return digest.hexdigest()
+
+
+def model_hash(robot: Robot) -> str:
+    """SHA-256 (hex) of what the LTV matrices depend on: kinematics, gravity, inertias, rotors, spring.
+
+    Friction is left out: it is not linearised (it stays a nonlinear block in the simulation).
+    """
+    n_rigid = robot.n_parameters - len(robot.friction.linear_values)
+    chain = robot.chain
+    parts = [chain.alpha, chain.a, chain.d, chain.theta_offset, chain.T_world_base, chain.T_flange_tool,
+             robot.gear_matrix, np.asarray(robot.config.gravity, float), robot.parameters[:n_rigid]]
+    digest = hashlib.sha256(robot.name.encode())
+    for part in parts:
+        digest.update(np.ascontiguousarray(np.asarray(part, dtype="<f8")).tobytes())
+    return digest.hexdigest()
+
+
+class NominalTrajectory:
+    """q0(t): the C² cubic spline through the joint set-points, clamped to qd_ref at both ends.
+
+    ``t_ref`` (N,) uniform [s], ``q_ref``, ``qd_ref`` (N, 6) [rad, rad/s]. Before t_ref[0] and
+    after t_ref[-1] the set-point is held at rest. ``coefficients`` (4, N-1, 6): per interval
+    the cubic c0 x³ + c1 x² + c2 x + c3 in x = t - t_k (scipy's PPoly layout), for the kernels.
+    """
+
+    def __init__(self, t_ref: np.ndarray, q_ref: np.ndarray, qd_ref: np.ndarray):
+        t_ref = np.asarray(t_ref, float)
+        q_ref = np.asarray(q_ref, float)
+        qd_ref = np.asarray(qd_ref, float)
+        if q_ref.ndim != 2 or q_ref.shape[1] != N_JOINTS or q_ref.shape[0] < 4:
+            raise Rx90Error(f"the nominal trajectory needs q_ref of shape (N >= 4, 6), got {q_ref.shape}",
+                            field="q_ref")
+        if t_ref.shape != (q_ref.shape[0],) or qd_ref.shape != q_ref.shape:
+            raise Rx90Error(f"t_ref {t_ref.shape}, q_ref {q_ref.shape} and qd_ref {qd_ref.shape} do not match",
+                            field="t_ref")
+        if not (np.all(np.isfinite(t_ref)) and np.all(np.isfinite(q_ref)) and np.all(np.isfinite(qd_ref))):
+            raise Rx90Error("the nominal trajectory has non-finite values", field="q_ref")
+        steps = np.diff(t_ref)
+        period = float(steps.mean())
+        if period <= 0 or np.max(np.abs(steps - period)) > 1e-9:
+            raise Rx90Error("t_ref must be uniform and increasing", field="t_ref")
+        self.t_ref, self.q_ref, self.qd_ref = t_ref, q_ref, qd_ref
+        self.period = period
+        self.spline = CubicSpline(t_ref, q_ref, axis=0, bc_type=((1, qd_ref[0]), (1, qd_ref[-1])))
+        self.coefficients = np.ascontiguousarray(self.spline.c)
+        self.sha256 = nominal_hash(t_ref, q_ref, qd_ref)
+
+    @property
+    def start(self) -> float:
+        return float(self.t_ref[0])
+
+    @property
+    def end(self) -> float:
+        return float(self.t_ref[-1])
+
+    def knot_jerks(self, index: np.ndarray) -> np.ndarray:
+        """q⃛0 at set-point knots ``index`` (n,) from the left and from the right, (n, 2, 6) [rad/s³].
+
+        The spline is C² (q⃛0 jumps at the knots); at the first and last knot both sides are the
+        inner one's.
+        """
+        index = np.asarray(index, int)
+        jerk = 6.0 * self.coefficients[0]  # (N - 1, 6): q⃛0 on each interval
+        left = jerk[np.clip(index - 1, 0, jerk.shape[0] - 1)]
+        right = jerk[np.clip(index, 0, jerk.shape[0] - 1)]
+        return np.stack([left, right], axis=1)
+
+    def motion(self, t: np.ndarray, derivatives: int = 3) -> list[np.ndarray]:
+        """[q0, qd0, qdd0, qddd0][: derivatives + 1] at times t (n,), each (n, 6); held outside."""
+        t = np.atleast_1d(np.asarray(t, float))
+        inside = np.clip(t, self.start, self.end)
+        out = [self.spline(inside, nu) for nu in range(derivatives + 1)]
+        outside = (t < self.start) | (t > self.end)
+        if np.any(outside):
+            out[0][t < self.start] = self.q_ref[0]
+            out[0][t > self.end] = self.q_ref[-1]
+            for d in out[1:]:
+                d[outside] = 0.0
+        return out
+
+
+# --------------------------------------------------------------------------------------------
+# linearisation along the trajectory
+
+
+def _hermite_weights(s: np.ndarray):
+    s2, s3 = s * s, s * s * s
+    return 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
+
+
+def _hermite(grid: np.ndarray, values: np.ndarray, rates: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Cubic Hermite interpolation of ``values`` (n, ...) at t; held outside.
+
+    ``rates``: time derivatives, (n, ...) or one-sided (n, 2, ...) ([:, 0] from the left, [:, 1]
+    from the right): interval i uses the right rate at node i and the left rate at node i + 1.
+    """
+    t = np.clip(np.asarray(t, float), grid[0], grid[-1])
+    i = np.clip(np.searchsorted(grid, t, side="right") - 1, 0, grid.size - 2)
+    if rates.ndim == values.ndim + 1:
+        rate_start, rate_end = rates[i, 1], rates[i + 1, 0]
+    else:
+        rate_start, rate_end = rates[i], rates[i + 1]
+    dt = grid[i + 1] - grid[i]
+    s = (t - grid[i]) / dt
+    h00, h10, h01, h11 = (w.reshape(w.shape + (1,) * (values.ndim - 1)) for w in _hermite_weights(s))
+    dts = dt.reshape(dt.shape + (1,) * (values.ndim - 1))
+    return h00 * values[i] + h10 * dts * rate_start + h01 * values[i + 1] + h11 * dts * rate_end
+
+
+def _linear(grid: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Linear interpolation of ``values`` (n, ...) at t; held outside."""
+    t = np.clip(np.asarray(t, float), grid[0], grid[-1])
+    i = np.clip(np.searchsorted(grid, t, side="right") - 1, 0, grid.size - 2)
+    w = ((t - grid[i]) / (grid[i + 1] - grid[i])).reshape((-1,) + (1,) * (values.ndim - 1))
+    return (1.0 - w) * values[i] + w * values[i + 1]
+
+
+def _linearise_points(robot: Robot, nominal: NominalTrajectory, index: np.ndarray) -> dict[str, np.ndarray]:
+    """Nominal motion, (5.4) torque and (5.5), (5.11) matrices at the set-point knots ``index`` (n,)."""
+    index = np.asarray(index, int)
+    times = nominal.t_ref[index]
+    q0, qd0, qdd0 = nominal.motion(times, 2)
+    qddd0 = nominal.knot_jerks(index)
+    n = times.size
+    out = {"t": times, "q0": q0, "qd0": qd0, "qdd0": qdd0, "qddd0": qddd0,
+           "mass": np.empty((n, 6, 6)), "damping": np.empty((n, 6, 6)), "stiffness": np.empty((n, 6, 6)),
+           "T0": np.empty((n, 6)), "T0_rate": np.empty((n, 2, 6)), "T_world_tcp": np.empty((n, 4, 4)),
+           "tip_twist": np.empty((n, 6)), "tip_jacobian": np.empty((n, 6, 6)), "tip_hessian": np.empty((n, 6, 6, 6))}
+    for k in range(n):
+        lin = robot.linearise(q0[k], qd0[k], qdd0[k])
+        out["mass"][k] = lin.mass
+        out["damping"][k] = lin.damping
+        out["stiffness"][k] = lin.stiffness
+        out["T0"][k] = lin.tau0
+        # d/dt T(q0, qd0, qdd0) = (dT/dq) qd0 + (dT/dqd) qdd0 + (dT/dqdd) qddd0, from either side
+        smooth = lin.stiffness @ qd0[k] + lin.damping @ qdd0[k]
+        out["T0_rate"][k] = smooth + qddd0[k] @ lin.mass.T
+        out["T_world_tcp"][k] = lin.T_world_tcp
+        out["tip_twist"][k] = lin.tip_jacobian @ qd0[k]
+        out["tip_jacobian"][k] = lin.tip_jacobian
+        out["tip_hessian"][k] = lin.tip_hessian
+    return out
+
+
+def _base_knots(nominal: NominalTrajectory, n_base: int) -> np.ndarray:
+    """Knots nearest to n_base instants equidistant in m(t) = (t/T + s(t)/S) / 2 (s: arc length of q0)."""
+    t = nominal.t_ref
+    speed = np.linalg.norm(nominal.motion(t, 1)[1], axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * np.diff(t))])
+    measure = (t - t[0]) / (t[-1] - t[0])
+    if arc[-1] > 1e-12:
+        measure = 0.5 * measure + 0.5 * arc / arc[-1]
+    times = np.interp(np.linspace(0.0, 1.0, n_base), measure, t)
+    return np.unique(np.round((times - t[0]) / nominal.period).astype(int).clip(0, t.size - 1))
+
+
+class _ExactNominal:
+    """Exact T0^(N) = inverse dynamics of q0(t) (no friction) and tip position fk(q0(t)).
+
+    At the check instants: the set-point knots and half-way between them (fine sample 2k is
+    knot k).
+    """
+
+    def __init__(self, robot: Robot, nominal: NominalTrajectory):
+        t = nominal.t_ref
+        self.t = np.empty(2 * t.size - 1)
+        self.t[0::2] = t
+        self.t[1::2] = 0.5 * (t[1:] + t[:-1])
+        q, qd, qdd = nominal.motion(self.t, 2)
+        self.torque = robot.inverse_dynamics(q, qd, qdd, friction=False)
+        self.position = robot.fk(q)[:, :3, 3]
+        self.torque_scale = TORQUE_ERROR_SCALE * np.maximum(np.asarray(robot.max_joint_torque, float), 1e-9)
+
+    def interval_error(self, a: dict, b: dict) -> float:
+        """Largest normalised cubic-interpolation error of T0 and x0 strictly between two knots a, b.
+
+        -1 for adjacent knots (an interval that cannot be split).
+        """
+        if b["index"] - a["index"] < 2:
+            return -1.0
+        inside = slice(2 * a["index"] + 1, 2 * b["index"])
+        t = self.t[inside]
+        grid = np.array([a["t"], b["t"]])
+        torque = _hermite(grid, np.stack([a["T0"], b["T0"]]), np.stack([a["T0_rate"], b["T0_rate"]]), t)
+        position = _hermite(grid, np.stack([a["x"], b["x"]]), np.stack([a["v"], b["v"]]), t)
+        e_torque = np.max(np.abs(torque - self.torque[inside]) / self.torque_scale)
+        e_position = np.max(np.linalg.norm(position - self.position[inside], axis=1)) / POSITION_ERROR_SCALE
+        return float(max(e_torque, e_position))
+
+
+def linearisation_times(robot: Robot, nominal: NominalTrajectory, n_points: int = DEFAULT_POINTS) -> np.ndarray:
+    """The n instants t_i [s] at which to linearise: set-point knots, the first and the last included.
+
+    ``BASE_FRACTION`` of them nearest to equidistant in the time/arc-length measure of
+    :func:`_base_knots`; the rest by repeatedly splitting (at the middle knot) the interval whose
+    cubic interpolants of T0^(N) (relative to ``TORQUE_ERROR_SCALE`` T_max) and x0^(E) (relative
+    to ``POSITION_ERROR_SCALE``) deviate most from the exact values. Points sit on knots because
+    the nominal spline is C² only: dT0/dt jumps there, and each point keeps both one-sided rates.
+    """
+    return _refined_points(robot, nominal, n_points)["t"]
+
+
+def _refined_points(robot: Robot, nominal: NominalTrajectory, n_points: int) -> dict[str, np.ndarray]:
+    n_points = int(n_points)
+    n_knots = nominal.t_ref.size
+    if not 4 <= n_points <= n_knots:
+        raise Rx90Error(f"need between 4 and {n_knots} linearisation points (one per set-point at most), "
+                        f"got {n_points}", field="points")
+    base = _base_knots(nominal, max(2, int(round(BASE_FRACTION * n_points))))
+    base = np.unique(np.concatenate([[0, n_knots - 1], base]))
+
+    def linearised(index: np.ndarray) -> list[dict]:
+        data = _linearise_points(robot, nominal, index)
+        points = [{k: v[i] for k, v in data.items()} for i in range(index.size)]
+        for p, i in zip(points, index):
+            p["index"] = int(i)
+            p["x"], p["v"] = p["T_world_tcp"][:3, 3], p["tip_twist"][:3]
+        return points
+
+    points = linearised(base)
+    exact = _ExactNominal(robot, nominal)
+    errors = [exact.interval_error(points[i], points[i + 1]) for i in range(len(points) - 1)]
+    while len(points) < n_points:
+        worst = int(np.argmax(errors))
+        if errors[worst] <= 0.0:  # nothing left to resolve: split the longest splittable interval
+            gaps = np.diff([p["index"] for p in points])
+            worst = int(np.argmax(gaps))
+        a, b = points[worst], points[worst + 1]
+        new = linearised(np.array([(a["index"] + b["index"]) // 2]))[0]
+        points.insert(worst + 1, new)
+        errors[worst : worst + 1] = [exact.interval_error(a, new), exact.interval_error(new, b)]
+    return {k: np.stack([p[k] for p in points]) for k in _ARRAY_FIELDS}
+
+
+# --------------------------------------------------------------------------------------------
+# the LTV model
+
+
+@dataclasses.dataclass(eq=False)
+class LTVModel:
+    """Linearisations along a nominal trajectory, thesis (5.4)-(5.13); arrays over the n points.
+
+    ``t`` (n,) [s] (set-point knots); nominal motion ``q0, qd0, qdd0`` (n, 6) [rad, rad/s, rad/s²]
+    and ``qddd0`` (n, 2, 6) [rad/s³] from the left and from the right of each knot;
+    ``mass`` M0, ``damping`` C0, ``stiffness`` K0 + N0 + G0 (n, 6, 6) [kg·m², N·m·s/rad, N·m/rad];
+    ``T0`` nominal net joint torque T0^(N) (5.4) (n, 6) [N·m] and ``T0_rate`` its time derivative
+    (n, 2, 6) [N·m/s] from the left and from the right; ``T_world_tcp`` x0^(E) (n, 4, 4) [m] and
+    ``tip_twist`` its rate DF qd0 (n, 6)
+    [m/s, rad/s]; ``tip_jacobian`` DF (n, 6, 6), ``tip_hessian`` D²F (n, 6, 6, 6) [m/rad, m/rad²].
+    ``rotor_inertia`` T^T J^(m) T (6, 6) [kg·m²], the part of M0 the engine's arm block carries;
+    ``nominal`` the trajectory they belong to; ``model_sha256`` the robot model's hash.
+    """
+
+    t: np.ndarray
+    q0: np.ndarray
+    qd0: np.ndarray
+    qdd0: np.ndarray
+    qddd0: np.ndarray
+    mass: np.ndarray
+    damping: np.ndarray
+    stiffness: np.ndarray
+    T0: np.ndarray
+    T0_rate: np.ndarray
+    T_world_tcp: np.ndarray
+    tip_twist: np.ndarray
+    tip_jacobian: np.ndarray
+    tip_hessian: np.ndarray
+    rotor_inertia: np.ndarray
+    nominal: NominalTrajectory
+    model_sha256: str
+    robot_name: str = ""
+
+    @property
+    def n_points(self) -> int:
+        return int(self.t.size)
+
+    @property
+    def nominal_sha256(self) -> str:
+        return self.nominal.sha256
+
+    # ------------------------------------------------------------------ state space (5.7)-(5.13)
+    @functools.cached_property
+    def A_ss(self) -> np.ndarray:
+        """(n, 12, 12) [[0, I], [-M0^-1 K, -M0^-1 C0]], thesis (5.9)."""
+        n = self.n_points
+        A = np.zeros((n, 12, 12))
+        A[:, :6, 6:] = np.eye(6)
+        A[:, 6:, :6] = -np.linalg.solve(self.mass, self.stiffness)
+        A[:, 6:, 6:] = -np.linalg.solve(self.mass, self.damping)
+        return A
+
+    @functools.cached_property
+    def B_ss(self) -> np.ndarray:
+        """(n, 12, 6) [[0], [M0^-1]] [1/(kg·m²)], thesis (5.10)."""
+        B = np.zeros((self.n_points, 12, 6))
+        B[:, 6:, :] = np.linalg.inv(self.mass)
+        return B
+
+    @functools.cached_property
+    def C_ss(self) -> np.ndarray:
+        """(n, 6, 12) [DF 0], thesis (5.12)."""
+        C = np.zeros((self.n_points, 6, 12))
+        C[:, :, :6] = self.tip_jacobian
+        return C
+
+    @functools.cached_property
+    def G_ss(self) -> np.ndarray:
+        """(n, 6, 12, 12) [[D²F, 0], [0, 0]], thesis (5.13): y = C x + 1/2 (G x) x."""
+        G = np.zeros((self.n_points, 6, 12, 12))
+        G[:, :, :6, :6] = self.tip_hessian
+        return G
+
+    # ------------------------------------------------------------------ interpolation
+    def interpolate(self, t: np.ndarray) -> dict[str, np.ndarray]:
+        """M0, C0, K0 (linear) and T0^(N), x0^(E) position (cubic Hermite) at times t (thesis 5.3)."""
+        t = np.atleast_1d(np.asarray(t, float))
+        return {
+            "mass": _linear(self.t, self.mass, t),
+            "damping": _linear(self.t, self.damping, t),
+            "stiffness": _linear(self.t, self.stiffness, t),
+            "T0": _hermite(self.t, self.T0, self.T0_rate, t),
+            "tcp_position": _hermite(self.t, self.T_world_tcp[:, :3, 3], self.tip_twist[:, :3], t),
+        }
+
+    def tip_output(self, t: np.ndarray, q: np.ndarray) -> dict[str, np.ndarray]:
+        """TCP pose from the LTV output equation (5.11)-(5.13) for arm positions q (n, 6) at t (n,).
+
+        x^(E) = x0^(E)(t) + DF dq + 1/2 (D²F dq) dq with dq = q - q0(t); position cubic, rotation
+        R = exp(theta) R0(t), theta the angular part. Returns ``T_world_tcp`` (n, 4, 4) and, per
+        sample, ``dq`` (n, 6) and the norms of the first- and second-order position terms [m].
+        """
+        t = np.ascontiguousarray(np.asarray(t, float))
+        order = np.argsort(t, kind="stable")
+        dq = np.asarray(q, float) - self.nominal.motion(t, 0)[0]
+        pose = np.empty((t.size, 4, 4))
+        norms = np.empty((t.size, 2))
+        _tip_output_kernel(self.t, np.ascontiguousarray(self.T_world_tcp), np.ascontiguousarray(self.tip_twist),
+                           np.ascontiguousarray(self.tip_jacobian), np.ascontiguousarray(self.tip_hessian),
+                           t, np.ascontiguousarray(dq), order.astype(np.int64), pose, norms)
+        return {"T_world_tcp": pose, "dq": dq, "first_order": norms[:, 0], "second_order": norms[:, 1]}
+
+    @functools.cached_property
+    def configuration_scale(self) -> float:
+        """Joint-angle scale [rad] over which M0 changes by 100 %: min |dq0|_inf ||M|| / ||dM|| along the path."""
+        dq0 = np.abs(np.diff(self.q0, axis=0)).max(axis=1)
+        dM = np.linalg.norm(np.diff(self.mass, axis=0), axis=(1, 2))
+        M = np.linalg.norm(self.mass[:-1], axis=(1, 2))
+        moving = (dq0 > 1e-4) & (dM > 0)
+        if not np.any(moving):
+            return DEFAULT_CONFIGURATION_SCALE
+        return float(np.min(dq0[moving] * M[moving] / dM[moving]))
+
+    def arm(self) -> "LTVArm":
+        """The LTV arm block for :func:`rx90.model.closed_loop.simulate` (``arm=``)."""
+        return LTVArm(self)
+
+    # ------------------------------------------------------------------ arrays (for the ltv/1 file)
+    def to_arrays(self) -> dict[str, Any]:
+        """Nested arrays of the ltv/1 layout (see :mod:`rx90.pipeline.preprocess`)."""
+        return {
+            "grid": {"t": self.t},
+            "nominal": {"q0": self.q0, "qd0": self.qd0, "qdd0": self.qdd0, "qddd0": self.qddd0, "T0": self.T0,
+                        "T0_rate": self.T0_rate, "T_world_tcp": self.T_world_tcp, "tip_twist": self.tip_twist},
+            "matrices": {"M0": self.mass, "C0": self.damping, "K0": self.stiffness,
+                         "rotor_inertia": self.rotor_inertia},
+            "output": {"DF": self.tip_jacobian, "D2F": self.tip_hessian},
+            "state_space": {"A": self.A_ss, "B": self.B_ss, "C": self.C_ss, "G": self.G_ss},
+            "reference": {"t_ref": self.nominal.t_ref, "q_ref": self.nominal.q_ref, "qd_ref": self.nominal.qd_ref},
+        }
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, Any], *, model_sha256: str, robot_name: str = "") -> "LTVModel":
+        """Rebuild from :meth:`to_arrays`' layout, checking shapes, finiteness and the grid."""
+        try:
+            ref = arrays["reference"]
+            nominal = NominalTrajectory(ref["t_ref"], ref["q_ref"], ref["qd_ref"])
+            nom, mat, out = arrays["nominal"], arrays["matrices"], arrays["output"]
+            fields = {"t": arrays["grid"]["t"], "q0": nom["q0"], "qd0": nom["qd0"], "qdd0": nom["qdd0"],
+                      "qddd0": nom["qddd0"], "mass": mat["M0"], "damping": mat["C0"], "stiffness": mat["K0"],
+                      "T0": nom["T0"], "T0_rate": nom["T0_rate"], "T_world_tcp": nom["T_world_tcp"],
+                      "tip_twist": nom["tip_twist"], "tip_jacobian": out["DF"], "tip_hessian": out["D2F"],
+                      "rotor_inertia": mat["rotor_inertia"]}
+        except (KeyError, TypeError) as exc:
+            raise Rx90Error(f"the LTV data lack {exc}", field="ltv") from None
+        fields = {k: np.ascontiguousarray(np.asarray(v, float)) for k, v in fields.items()}
+        n = fields["t"].shape[0] if fields["t"].ndim == 1 else -1
+        shapes = {"t": (n,), "q0": (n, 6), "qd0": (n, 6), "qdd0": (n, 6), "qddd0": (n, 2, 6), "mass": (n, 6, 6),
+                  "damping": (n, 6, 6), "stiffness": (n, 6, 6), "T0": (n, 6), "T0_rate": (n, 2, 6),
+                  "T_world_tcp": (n, 4, 4), "tip_twist": (n, 6), "tip_jacobian": (n, 6, 6), "tip_hessian": (n, 6, 6, 6),
+                  "rotor_inertia": (6, 6)}
+        for k, shape in shapes.items():
+            if n < 2 or fields[k].shape != shape:
+                raise Rx90Error(f"{k} has shape {fields[k].shape}, expected {shape}", field=k)
+            if not np.all(np.isfinite(fields[k])):
+                raise Rx90Error(f"{k} has non-finite values", field=k)
+        if np.any(np.diff(fields["t"]) <= 0):
+            raise Rx90Error("the linearisation instants are not increasing", field="grid/t")
+        return cls(**fields, nominal=nominal, model_sha256=model_sha256, robot_name=robot_name)
+
+
+def linearise_trajectory(robot: Robot, *, t_ref: np.ndarray, q_ref: np.ndarray, qd_ref: np.ndarray,
+                         n_points: int = DEFAULT_POINTS) -> LTVModel:
+    """Preprocessing stage of the perturbation method (thesis 5.3): linearise at ``n_points`` instants.
+
+    The nominal trajectory is the reference (t_ref (N,) [s], q_ref, qd_ref (N, 6) [rad, rad/s]);
+    see :func:`linearisation_times` for where. Cost: n x (RNEA derivatives + crba + tip derivatives).
+    """
+    nominal = NominalTrajectory(t_ref, q_ref, qd_ref)
+    points = _refined_points(robot, nominal, n_points)
+    return LTVModel(**points, rotor_inertia=robot.rotor_inertia(), nominal=nominal, model_sha256=model_hash(robot),
+                    robot_name=robot.name)
+
+
+# --------------------------------------------------------------------------------------------
+# numba kernels: interpolation, LTV inverse dynamics, the time loop, the tip output
+
+
+@numba.njit(cache=True)
+def _locate(grid, t, cursor):
+    """Index i with grid[i] <= t < grid[i+1] (clamped to [0, n-2]), searching forward from ``cursor``."""
+    n = grid.shape[0]
+    i = cursor
+    if i > n - 2:
+        i = n - 2
+    while i > 0 and t < grid[i]:
+        i -= 1
+    while i < n - 2 and t >= grid[i + 1]:
+        i += 1
+    return i
+
+
+@numba.njit(cache=True)
+def _nominal_motion(coef, knot_start, knot_period, q_start, q_end, t, out):
+    """q0, qd0, qdd0 (rows of ``out``) of the spline (PPoly coefficients (4, N-1, 6)) at t; held outside."""
+    n_int = coef.shape[1]
+    if t <= knot_start:
+        for j in range(N_JOINTS):
+            out[0, j] = q_start[j]
+            out[1, j] = 0.0
+            out[2, j] = 0.0
+        return
+    k = int((t - knot_start) / knot_period)
+    if k >= n_int:
+        for j in range(N_JOINTS):
+            out[0, j] = q_end[j]
+            out[1, j] = 0.0
+            out[2, j] = 0.0
+        return
+    x = t - (knot_start + k * knot_period)
+    for j in range(N_JOINTS):
+        c0, c1, c2, c3 = coef[0, k, j], coef[1, k, j], coef[2, k, j], coef[3, k, j]
+        out[0, j] = ((c0 * x + c1) * x + c2) * x + c3
+        out[1, j] = (3.0 * c0 * x + 2.0 * c1) * x + c2
+        out[2, j] = 6.0 * c0 * x + 2.0 * c1
+
+
+@numba.njit(cache=True)
+def ltv_interpolate(grid, mass, damping, stiffness, torque, torque_rate, coef, knot_start, knot_period, q_start,
+                    q_end, i, t, matrices, vectors):
+    """The LTV terms at time t [s] in grid interval i (thesis 5.3, clamped outside the grid).
+
+    ``matrices`` (3, 6, 6) <- M0, C0, K0 (linear); ``vectors`` (4, 6) <- q0, qd0, qdd0 (the
+    nominal spline) and T0^(N) (cubic Hermite on T0 and the one-sided dT0/dt, ``torque_rate``
+    (n, 2, 6): the right rate at grid[i], the left rate at grid[i + 1]).
+    """
+    _nominal_motion(coef, knot_start, knot_period, q_start, q_end, t, vectors)
+    dt = grid[i + 1] - grid[i]
+    s = (t - grid[i]) / dt
+    if s < 0.0:
+        s = 0.0
+    elif s > 1.0:
+        s = 1.0
+    s2 = s * s
+    s3 = s2 * s
+    h00 = 2.0 * s3 - 3.0 * s2 + 1.0
+    h10 = (s3 - 2.0 * s2 + s) * dt
+    h01 = -2.0 * s3 + 3.0 * s2
+    h11 = (s3 - s2) * dt
+    r = 1.0 - s
+    for a in range(N_JOINTS):
+        vectors[3, a] = (h00 * torque[i, a] + h10 * torque_rate[i, 1, a] + h01 * torque[i + 1, a]
+                         + h11 * torque_rate[i + 1, 0, a])
+        for b in range(N_JOINTS):
+            matrices[0, a, b] = r * mass[i, a, b] + s * mass[i + 1, a, b]
+            matrices[1, a, b] = r * damping[i, a, b] + s * damping[i + 1, a, b]
+            matrices[2, a, b] = r * stiffness[i, a, b] + s * stiffness[i + 1, a, b]
+
+
+@numba.njit(cache=True)
+def ltv_inverse_dynamics(matrices, vectors, q, qd, qdd, rotor, tau):
+    """LTV inverse dynamics (5.5) in absolute coordinates, minus the rotor term the engine adds [N·m].
+
+    tau = T0 + M0 (qdd - qdd0) + C0 (qd - qd0) + K0 (q - q0) - rotor qdd with the terms of
+    :func:`ltv_interpolate`: the stand-in for Pinocchio's rnea in the ROS2 stages
+    (:func:`rx90.model.closed_loop.step_begin`, :func:`~rx90.model.closed_loop.step_end`).
+    """
+    for a in range(N_JOINTS):
+        total = vectors[3, a]
+        for b in range(N_JOINTS):
+            total += (matrices[0, a, b] * (qdd[b] - vectors[2, b]) + matrices[1, a, b] * (qd[b] - vectors[1, b])
+                      + matrices[2, a, b] * (q[b] - vectors[0, b]) - rotor[a, b] * qdd[b])
+        tau[a] = total
+
+
+def _kernel_sources_digest() -> int:
+    """A number that changes with the sources of the engine kernels :func:`_ltv_loop` links in.
+
+    numba's cache checks only the time stamp of this file, not of closed_loop.py and
+    controller.py whose kernels it compiles in; as a closure constant this number is part of the
+    cache key (numba hashes closure variables), so an edited engine recompiles the loop.
+    """
+    from rx90.model import closed_loop, controller
+
+    digest = hashlib.sha256()
+    for module in (closed_loop, controller):
+        with open(module.__file__, "rb") as handle:
+            digest.update(handle.read())
+    return int(digest.hexdigest()[:15], 16)
+
+
+def _make_ltv_loop(engine_digest: int):
+    @numba.njit(cache=True)
+    def ltv_loop(n_ticks, h, t_start, substeps, ticking, bus, ports, params, states, schedule, table, noise_table,
+                 scratch, record, record_rows, grid, mass, damping, stiffness, torque, torque_rate, coef, knot_start,
+                 knot_period, q_start, q_end, rotor):
+        """The fixed-step loop with the LTV arm; returns (last sample, tripped joint or -1).
+
+        Per step: the engine's controller tick and ROS2 stages with M0(t) - rotor for crba and
+        :func:`ltv_inverse_dynamics` for rnea; the stage-2 interpolation (at t + h) is the next
+        step's stage-1 one. ``rotor`` = T^T J^(m) T, the full rotor inertia inside M0 and T0: it
+        is taken out, and the engine adds back the arm block's own rotor rows.
+        """
+        if engine_digest < 0:  # never: keeps the engine digest in the closure (cache key)
+            return -1, -1
+        arm = _plant_blocks(schedule)[0]
+        q = states[arm, 0]
+        v = states[arm, 1]
+        Y = scratch[S_VECTORS]
+        matrices = np.zeros((3, N_JOINTS, N_JOINTS))
+        vectors = np.zeros((4, N_JOINTS))
+        mass_pin = np.zeros((N_JOINTS, N_JOINTS))
+        bias = np.zeros(N_JOINTS)
+        tau_stage = np.zeros(N_JOINTS)
+        zero = np.zeros(N_JOINTS)
+        hs = h / substeps
+        last = n_ticks - 1
+        cursor = _locate(grid, t_start, 0)
+        ltv_interpolate(grid, mass, damping, stiffness, torque, torque_rate, coef, knot_start, knot_period, q_start,
+                        q_end, cursor, t_start, matrices, vectors)
+        for k in range(last + 1):
+            for s in range(substeps):
+                # stage 1 at t = t(k, s): the interpolation is already in matrices, vectors
+                for a in range(N_JOINTS):
+                    for b in range(N_JOINTS):
+                        mass_pin[a, b] = matrices[0, a, b] - rotor[a, b]
+                ltv_inverse_dynamics(matrices, vectors, q, v, zero, rotor, bias)
+                if k == last:  # the final sample: outputs recorded, no step beyond the end
+                    joint = step_begin(last if ticking else -1, hs, bus, ports, params, states, schedule, table,
+                                       noise_table, mass_pin, bias, scratch, record, record_rows, last)
+                    return last, joint
+                joint = step_begin(k if (ticking and s == 0) else -1, hs, bus, ports, params, states, schedule,
+                                   table, noise_table, mass_pin, bias, scratch, record, record_rows,
+                                   k if s == 0 else -1)
+                if joint >= 0:
+                    return k, joint
+                # stage 2 at t(k, s + 1), the same number as the next stage 1's t
+                t_next = t_start + (k + 1) * h if s + 1 == substeps else t_start + k * h + (s + 1) * hs
+                cursor = _locate(grid, t_next, cursor)
+                ltv_interpolate(grid, mass, damping, stiffness, torque, torque_rate, coef, knot_start, knot_period,
+                                q_start, q_end, cursor, t_next, matrices, vectors)
+                ltv_inverse_dynamics(matrices, vectors, Y[Y_Q], Y[Y_QD], Y[Y_K1], rotor, tau_stage)
+                step_end(hs, bus, ports, params, states, schedule, tau_stage, scratch)
+        return last, -1
+
+    return ltv_loop
+
+
+_ltv_loop = _make_ltv_loop(_kernel_sources_digest())
+
+
+@numba.njit(cache=True)
+def _tip_output_kernel(grid, pose, twist, jac, hess, t, dq, order, out_pose, out_norms):
+    """Output equation (5.11)-(5.13) per sample (visited in time ``order``); see LTVModel.tip_output."""
+    x0 = np.zeros(3)
+    R0 = np.zeros((3, 3))
+    first = np.zeros(6)
+    second = np.zeros(6)
+    cursor = 0
+    for idx in range(order.shape[0]):
+        m = order[idx]
+        tm = t[m]
+        cursor = _locate(grid, tm, cursor)
+        i = cursor
+        dt = grid[i + 1] - grid[i]
+        s = (tm - grid[i]) / dt
+        if s < 0.0:
+            s = 0.0
+        elif s > 1.0:
+            s = 1.0
+        s2 = s * s
+        s3 = s2 * s
+        h00 = 2.0 * s3 - 3.0 * s2 + 1.0
+        h10 = (s3 - 2.0 * s2 + s) * dt
+        h01 = -2.0 * s3 + 3.0 * s2
+        h11 = (s3 - s2) * dt
+        for a in range(3):
+            x0[a] = h00 * pose[i, a, 3] + h10 * twist[i, a] + h01 * pose[i + 1, a, 3] + h11 * twist[i + 1, a]
+        # rotation: Hermite on the entries with dR/dt = [w]x R (column b: w x R[:, b]), re-orthonormalised
+        wi0, wi1, wi2 = twist[i, 3], twist[i, 4], twist[i, 5]
+        wj0, wj1, wj2 = twist[i + 1, 3], twist[i + 1, 4], twist[i + 1, 5]
+        for b in range(3):
+            ri0, ri1, ri2 = pose[i, 0, b], pose[i, 1, b], pose[i, 2, b]
+            rj0, rj1, rj2 = pose[i + 1, 0, b], pose[i + 1, 1, b], pose[i + 1, 2, b]
+            R0[0, b] = h00 * ri0 + h10 * (wi1 * ri2 - wi2 * ri1) + h01 * rj0 + h11 * (wj1 * rj2 - wj2 * rj1)
+            R0[1, b] = h00 * ri1 + h10 * (wi2 * ri0 - wi0 * ri2) + h01 * rj1 + h11 * (wj2 * rj0 - wj0 * rj2)
+            R0[2, b] = h00 * ri2 + h10 * (wi0 * ri1 - wi1 * ri0) + h01 * rj2 + h11 * (wj0 * rj1 - wj1 * rj0)
+        _orthonormalise(R0)
+        r = 1.0 - s
+        for a in range(6):
+            f = 0.0
+            g = 0.0
+            for p in range(N_JOINTS):
+                dqp = dq[m, p]
+                f += (r * jac[i, a, p] + s * jac[i + 1, a, p]) * dqp
+                inner = 0.0
+                for u in range(N_JOINTS):
+                    inner += (r * hess[i, a, p, u] + s * hess[i + 1, a, p, u]) * dq[m, u]
+                g += inner * dqp
+            first[a] = f
+            second[a] = 0.5 * g
+        n1 = 0.0
+        n2 = 0.0
+        for a in range(3):
+            out_pose[m, a, 3] = x0[a] + first[a] + second[a]
+            n1 += first[a] * first[a]
+            n2 += second[a] * second[a]
+        out_norms[m, 0] = math.sqrt(n1)
+        out_norms[m, 1] = math.sqrt(n2)
+        _rotate(first[3] + second[3], first[4] + second[4], first[5] + second[5], R0, out_pose[m])
+        out_pose[m, 3, 0] = 0.0
+        out_pose[m, 3, 1] = 0.0
+        out_pose[m, 3, 2] = 0.0
+        out_pose[m, 3, 3] = 1.0
+
+
+@numba.njit(cache=True)
+def _orthonormalise(R):
+    """Gram-Schmidt on the columns x, y of R; z = x x y (in place)."""
+    norm = math.sqrt(R[0, 0] ** 2 + R[1, 0] ** 2 + R[2, 0] ** 2)
+    for a in range(3):
+        R[a, 0] /= norm
+    dot = R[0, 0] * R[0, 1] + R[1, 0] * R[1, 1] + R[2, 0] * R[2, 1]
+    for a in range(3):
+        R[a, 1] -= dot * R[a, 0]
+    norm = math.sqrt(R[0, 1] ** 2 + R[1, 1] ** 2 + R[2, 1] ** 2)
+    for a in range(3):
+        R[a, 1] /= norm
+    R[0, 2] = R[1, 0] * R[2, 1] - R[2, 0] * R[1, 1]
+    R[1, 2] = R[2, 0] * R[0, 1] - R[0, 0] * R[2, 1]
+    R[2, 2] = R[0, 0] * R[1, 1] - R[1, 0] * R[0, 1]
+
+
+@numba.njit(cache=True)
+def _rotate(tx, ty, tz, R0, out):
+    """out[:3, :3] = exp([theta]x) R0 (Rodrigues: I + a [theta]x + b [theta]x²)."""
+    angle2 = tx * tx + ty * ty + tz * tz
+    if angle2 < 1e-24:
+        a_coef, b_coef = 1.0, 0.5
+    else:
+        angle = math.sqrt(angle2)
+        a_coef = math.sin(angle) / angle
+        b_coef = (1.0 - math.cos(angle)) / angle2
+    E = np.empty((3, 3))
+    E[0, 0] = 1.0 - b_coef * (ty * ty + tz * tz)
+    E[1, 1] = 1.0 - b_coef * (tx * tx + tz * tz)
+    E[2, 2] = 1.0 - b_coef * (tx * tx + ty * ty)
+    E[0, 1] = -a_coef * tz + b_coef * tx * ty
+    E[1, 0] = a_coef * tz + b_coef * tx * ty
+    E[0, 2] = a_coef * ty + b_coef * tx * tz
+    E[2, 0] = -a_coef * ty + b_coef * tx * tz
+    E[1, 2] = -a_coef * tx + b_coef * ty * tz
+    E[2, 1] = a_coef * tx + b_coef * ty * tz
+    for a in range(3):
+        for b in range(3):
+            out[a, b] = E[a, 0] * R0[0, b] + E[a, 1] * R0[1, b] + E[a, 2] * R0[2, b]
+
+
+# --------------------------------------------------------------------------------------------
+# the LTV arm block and the simulation
+
+
+class LTVArm:
+    """The LTV arm (thesis fig 5.2) as the ``arm=`` of :func:`rx90.model.closed_loop.simulate`.
+
+    Holds the interpolation tables as contiguous arrays; :meth:`run` integrates the closed loop
+    with the engine's controller, drive and friction blocks and the ROS2 stages
+    (``step_begin``/``step_end``) fed by :func:`ltv_inverse_dynamics` instead of Pinocchio.
+    """
+
+    def __init__(self, model: LTVModel):
+        self.model = model
+        c = np.ascontiguousarray
+        self._tables = (c(model.t), c(model.mass), c(model.damping), c(model.stiffness), c(model.T0),
+                        c(model.T0_rate), c(model.nominal.coefficients), float(model.nominal.start),
+                        float(model.nominal.period), c(model.nominal.q_ref[0]), c(model.nominal.q_ref[-1]),
+                        c(model.rotor_inertia))
+
+    def run(self, loop, bus, record, record_rows, n_ticks, h, t0, substeps, table, noise_table):
+        """Integrate ``n_ticks`` velocity-loop ticks; returns (last sample, e-stop dict or None).
+
+        The loop's spring block is switched off: the LTV arm's T0^(N) and K0 contain the spring.
+        """
+        spring = int(np.flatnonzero(loop.schedule[0] == KIND_SPRING)[0])
+        loop.params[spring, SP_SCALARS, 4] = 0.0
+        scratch = np.zeros((5, N_SCRATCH, BUS_WIDTH))
+        last, joint = _ltv_loop(int(n_ticks), float(h), float(t0), int(substeps), bool(loop.controlled), bus,
+                                loop.ports, loop.params, loop.states, loop.schedule, table, noise_table, scratch,
+                                record, record_rows, *self._tables)
+        if joint >= 0:
+            return int(last), {"joint": int(joint) + 1, "t": float(t0 + last * h)}
+        return int(last), None
+
+
+@dataclasses.dataclass(eq=False)
+class LTVSimulationResult(SimulationResult):
+    """A closed-loop run with the LTV arm: the TCP comes from the output equation (5.11)-(5.13).
+
+    ``T_world_tcp`` / ``tcp_position`` use x0^(E)(t) + DF dq + 1/2 (D²F dq) dq, not forward
+    kinematics; ``validity`` holds :func:`validity`'s numbers; ``ltv`` the model; ``check`` the
+    comparison with the nonlinear model when one was run (:func:`rx90.pipeline.preprocess.simulate_ltv`).
+    The spring has no signal of its own here: it is inside the LTV arm (T0^(N), K0).
+    """
+
+    ltv: LTVModel | None = dataclasses.field(default=None, repr=False)
+    validity: dict = dataclasses.field(default_factory=dict)
+    check: dict | None = None
+
+    @functools.cached_property
+    def tip(self) -> dict[str, np.ndarray]:
+        return self.ltv.tip_output(self.t, self.q)
+
+    @functools.cached_property
+    def T_world_tcp(self) -> np.ndarray:
+        """Simulated TCP poses (n, 4, 4) by the LTV output equation (5.11)-(5.13)."""
+        return self.tip["T_world_tcp"]
+
+
+def validity(result: LTVSimulationResult) -> dict[str, float]:
+    """How far the run stayed within the linearisation's range (thesis 5.3).
+
+    ``max_abs_dq_rad``: max |q - q0(t)|; ``configuration_scale_rad``: the joint-angle scale over
+    which M0 changes by 100 % (:attr:`LTVModel.configuration_scale`); ``perturbation_ratio`` their
+    ratio (relative error of the linearised matrices, to first order); ``second_order_ratio``: max
+    |1/2 (D²F dq) dq| / |DF dq| of the tip position (where |DF dq| > 1 µm).
+    """
+    tip = result.tip
+    max_dq = float(np.max(np.abs(tip["dq"]))) if tip["dq"].size else 0.0
+    scale = result.ltv.configuration_scale
+    big = tip["first_order"] > _RATIO_FLOOR
+    ratio = float(np.max(tip["second_order"][big] / tip["first_order"][big])) if np.any(big) else 0.0
+    return {"max_abs_dq_rad": max_dq, "configuration_scale_rad": scale, "perturbation_ratio": max_dq / scale,
+            "second_order_ratio": ratio, "max_second_order_m": float(np.max(tip["second_order"], initial=0.0))}
+
+
+def simulate_perturbation(*, robot: Robot, ltv: LTVModel, q_ref: np.ndarray, t_ref: np.ndarray,
+                          qd_ref: np.ndarray, warn: bool = True, **simulate_kwargs) -> LTVSimulationResult:
+    """Simulation stage of the perturbation method (thesis 5.3, fig 5.2) on the same closed loop.
+
+    ``ltv`` must belong to this reference (same :func:`nominal_hash`) and robot model (same
+    :func:`model_hash`), else :class:`Rx90Error`. ``simulate_kwargs`` go to
+    :func:`rx90.model.closed_loop.simulate` (seed, noise, quantisation, presliding, controller,
+    duration, substeps, ...; no extra-torque hook). With ``warn``, a :class:`LinearisationWarning`
+    when :func:`validity` exceeds :data:`MAX_PERTURBATION_RATIO` or :data:`MAX_SECOND_ORDER_RATIO`.
+    """
+    expected = nominal_hash(t_ref, q_ref, qd_ref)
+    if ltv.nominal_sha256 != expected:
+        raise Rx90Error(f"the LTV model was linearised along another nominal trajectory "
+                        f"({ltv.nominal_sha256[:12]}, this reference {expected[:12]}): preprocess again", field="ltv")
+    if ltv.model_sha256 != model_hash(robot):
+        raise Rx90Error("the LTV model was linearised for another robot model (inertias, spring or kinematics "
+                        "differ): preprocess again", field="ltv")
+    base = simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, arm=ltv.arm(), **simulate_kwargs)
+    fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(SimulationResult)}
+    result = LTVSimulationResult(**fields, ltv=ltv)
+    del result.signals["spring_torque"]  # the spring is inside the LTV arm (T0^(N), K0), not a block of its own
+    result.validity = validity(result)
+    if warn and (result.validity["perturbation_ratio"] > MAX_PERTURBATION_RATIO
+                 or result.validity["second_order_ratio"] > MAX_SECOND_ORDER_RATIO):
+        v = result.validity
+        warnings.warn(f"the perturbation left the range of the linearisation: |dq| up to "
+                      f"{v['max_abs_dq_rad']:.3g} rad ({100 * v['perturbation_ratio']:.1f} % of the "
+                      f"{v['configuration_scale_rad']:.3g} rad over which M0 changes), second-order tip term "
+                      f"{100 * v['second_order_ratio']:.1f} % of the first; compare with the nonlinear model "
+                      "(--check)", LinearisationWarning, stacklevel=2)
+    return result
