@@ -31,7 +31,10 @@ app = typer.Typer(
 )
 config_app = typer.Typer(help="Validate and summarise config files.", no_args_is_help=True)
 artefacts_app = typer.Typer(help="Inspect artefacts (schema, provenance, contents).", no_args_is_help=True)
+measure_app = typer.Typer(help="Measure on the virtual RX90B (truth plant, hidden effects, sensors).",
+                          invoke_without_command=True)
 app.add_typer(config_app, name="config")
+app.add_typer(measure_app, name="measure")
 app.add_typer(artefacts_app, name="artefacts")
 
 console = Console(highlight=False, soft_wrap=True)
@@ -426,3 +429,101 @@ def preprocess(
         return
     console.print(f"LTV model -> {result.path}" + (" (up to date, not recomputed)" if result.skipped else ""))
     console.print(", ".join(f"{k}: {v}" for k, v in result.summary.items() if not isinstance(v, (list, dict))), markup=False)
+
+
+# --------------------------------------------------------------------------------------------
+# rx90 measure stribeck | excitation | seam (the virtual robot)
+# --------------------------------------------------------------------------------------------
+
+EffectsOption = typer.Option(None, "--effects", help="Hidden effects NAME=VALUE,... (see rx90 measure --list-effects).")
+SeedOption = typer.Option(0, "--seed", help="Seed of the sensor noise (same seed, same file).")
+
+
+@measure_app.callback()
+def measure(
+    ctx: typer.Context,
+    list_effects: bool = typer.Option(False, "--list-effects", help="List the hidden-effect catalogue and exit."),
+    as_json: bool = JsonOption,
+) -> None:
+    """Measure on the virtual robot; files look exactly like a real robot's converted logs."""
+    if list_effects:
+        from rx90.pipeline.measure import list_effects as catalogue
+
+        effects = catalogue()
+        if as_json:
+            emit_json(effects)
+        else:
+            table = Table("effect", "default", "unit", "mechanism", box=None)
+            for e in effects:
+                table.add_row(e["name"], f"{e['default']:g}", escape(str(e.get("unit", ""))), escape(str(e.get("mechanism", e.get("description", "")))))
+            console.print(table)
+        raise typer.Exit()
+    if ctx.invoked_subcommand is None:
+        console.print(ctx.get_help())
+        raise typer.Exit()
+
+
+def _print_measure(result, as_json: bool) -> None:
+    if as_json:
+        emit_json({**result.summary, "skipped": result.skipped})
+        return
+    s = result.summary
+    console.print(f"{s.get('experiment')} measurement -> {result.measurement_path}" + (" (up to date, not recomputed)" if result.skipped else ""))
+    console.print(", ".join(f"{k}: {v}" for k, v in s.items() if k not in ("measurement", "truth", "experiment") and not isinstance(v, (list, dict))), markup=False)
+
+
+@measure_app.command("stribeck")
+@handles_errors
+def measure_stribeck(
+    robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config (the nominal robot)."),
+    effects: Optional[str] = EffectsOption,
+    seed: int = SeedOption,
+    quick: bool = typer.Option(False, "--quick", help="Fewer velocities and repeats (tests, previews)."),
+    out: Path = typer.Option(Path("artefacts/measure"), "--out", help="Folder for stribeck.parquet."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Constant-velocity plateaus per joint and the wrist combinations of thesis (3.53) -> stribeck/1."""
+    from rx90.pipeline.measure import run_measure_stribeck
+
+    _print_measure(run_measure_stribeck(robot=robot, out=out, effects=effects, seed=seed, quick=quick, force=force), as_json)
+
+
+@measure_app.command("excitation")
+@handles_errors
+def measure_excitation(
+    robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config (the nominal robot)."),
+    trajectory: Optional[Path] = typer.Option(None, "--trajectory", help="trajectory/1 from rx90 excite (default: a documented Fourier trajectory)."),
+    repeats: int = typer.Option(8, "--repeats", help="Repeats of the 4-period run (thesis: 8)."),
+    effects: Optional[str] = EffectsOption,
+    seed: int = SeedOption,
+    out: Path = typer.Option(Path("artefacts/measure"), "--out", help="Folder for excitation.parquet."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Run an excitation trajectory in closed loop (4 periods x repeats) -> measurement/1."""
+    from rx90.pipeline.measure import run_measure_excitation
+
+    _print_measure(run_measure_excitation(robot=robot, out=out, trajectory=trajectory, effects=effects, seed=seed,
+                                          repeats=repeats, force=force), as_json)
+
+
+@measure_app.command("seam")
+@handles_errors
+def measure_seam(
+    seam: Path = typer.Option(..., "--seam", help="Seam file."),
+    robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config (the nominal robot)."),
+    speed: Optional[float] = typer.Option(None, "--speed", help="Speed [mm/s] (default: the seam's)."),
+    radius: Optional[float] = typer.Option(None, "--radius", help="Corner radius [mm] (default: the seam's)."),
+    effects: Optional[str] = EffectsOption,
+    seed: int = SeedOption,
+    out: Path = typer.Option(Path("artefacts/measure"), "--out", help="Folder for seam_<name>.parquet."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Weld a seam on the virtual robot: measured joints, currents and focal-point path -> measurement/1."""
+    from rx90.pipeline.measure import run_measure_seam
+
+    _print_measure(run_measure_seam(robot=robot, seam=seam, out=out, effects=effects, seed=seed,
+                                    speed=None if speed is None else speed * 1e-3,
+                                    radius=None if radius is None else radius * 1e-3, force=force), as_json)

@@ -14,7 +14,15 @@ with the friction T^(f) = C^T T_model(w, z) of the friction models (RX90B: 1-4, 
 model velocities w = C qd, q̇7 = q̇5 + q̇6, thesis 3.49-3.52), each with pre-sliding: LuGre
 (3.70, bristle state z per model, c1 from the damping ratio (3.79) and the model's effective
 inertia 1 / (c_k M^N(q0)^-1 c_k^T)), arctan (3.69), switching (3.68) or off. T^(x) is the hook
-for extra torques (the virtual robot's hidden effects).
+for extra torques (the virtual robot's hidden effects); a hook may also ``bind`` to the wired
+loop to read signals (e.g. the motor currents) and to change slowly varying plant parameters
+between steps (e.g. a viscosity that follows a thermal state), see :class:`ExtraTorque`.
+
+Optional elastic transmissions (``joint_stiffness``, ``joint_damping``; uncoupled joints, the
+virtual robot's joints 2 and 3): a two-mass model per joint, the rotor n_j² J^(m)_j carrying the
+motor torque and the joint friction, a spring-damper to the link (:func:`transmission_block`);
+the resolver and the friction see the rotor. Integrated by the same ROS2 stages, the rotor's W
+including the friction slope and the transmission's own d + h k.
 
 Integration scheme (one step h = 250 µs per velocity-loop tick, optionally ``substeps``):
 
@@ -52,8 +60,10 @@ crba plus a 6x6 Cholesky (0.1 µs in numba) is exact and cheaper.
 Public API
 ----------
 ``build_closed_loop(robot, *, settings, presliding, controlled, ...) -> ClosedLoop``;
-``simulate(*, robot, q_ref, t_ref, ...) -> SimulationResult``; ``SimulationResult``;
-``ExtraTorque`` (protocol of the extra-torque hook); ``PRESLIDING_MODELS``.
+``simulate(*, robot, q_ref, t_ref, ..., joint_stiffness=None, joint_damping=None) ->
+SimulationResult``; ``SimulationResult``; ``ExtraTorque`` (protocol of the extra-torque hook);
+``transmission_block``, ``check_elasticity``; ``PRESLIDING_MODELS``; the friction block's
+parameter rows ``FR_*`` (what a binding hook may change).
 """
 
 from __future__ import annotations

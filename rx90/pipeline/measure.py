@@ -1,0 +1,334 @@
+"""Stage ``rx90 measure stribeck|excitation|seam``: "measured" data from the virtual robot.
+
+The only stage that imports :mod:`rx90.virtual` (DESIGN.md): it builds the truth plant from the
+robot config, switches on the requested hidden effects, runs the experiment in closed loop and
+writes what a real robot's log would hold. Identification, simulation and diagnosis then work on
+the files alone.
+
+Outputs in ``out``
+------------------
+``stribeck.parquet`` (stribeck/1)
+    One row per plateau: ``joint``, ``qd`` [rad/s], ``tau`` [N·m], ``qd5``, ``qd6``, ``repeat``,
+    ``tau_std`` [N·m], ``temperature`` [°C] (procedure: :mod:`rx90.virtual.experiments`).
+``excitation.parquet`` (measurement/1)
+    ``t``, ``q1..6`` (resolver), ``tau1..6`` (T^T K_nominal i_measured), ``qr1..6``,
+    ``period`` (0..3), ``repeat``, ``temperature1..6``; metadata ``robot``, ``experiment``,
+    ``sample_rate_hz`` (250), ``period_s``, ``fourier`` {omega0, harmonics, coefficients}.
+``seam_<name>.parquet`` (measurement/1)
+    As above without ``period``, plus ``distance``, ``tcp_x/y/z`` (fk of the measured q) and
+    ``path_error_x/y/z`` (seam frame) [m]; metadata ``emergency_stop`` (null or joint and time).
+``<measurement>.truth.json``
+    The hidden truth for scoring tests only: truth parameters by name, friction, effects and their
+    settings, seed. The measurement file itself never records it, nor which effects were on
+    (its provenance arguments hold the experiment settings and the seed only).
+
+Same robot config, experiment settings, effects and seed give the same numbers (and, with
+``SOURCE_DATE_EPOCH`` set, byte-identical files).
+
+Public API
+----------
+``run_measure_stribeck(*, robot, out, effects=None, seed=0, quick=False, repeats=None,
+velocities=None, warmup_cycles=None, force=False, command=..., progress=None) -> MeasureResult``;
+``run_measure_excitation(*, robot, out, trajectory=None, effects=None, seed=0, repeats=8,
+force=False, command=..., progress=None) -> MeasureResult``;
+``run_measure_seam(*, robot, seam, out, effects=None, seed=0, speed=None, radius=None,
+force=False, command=..., progress=None) -> MeasureResult``; ``list_effects() -> list[dict]``;
+``MeasureResult`` (``measurement_path``, ``truth_path``, ``summary``, ``skipped``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from rx90.artefacts import Provenance, is_up_to_date, load_json, load_table, save_json, save_table
+from rx90.config import load_seam_config
+from rx90.errors import Rx90Error
+from rx90.model.robot import load_robot
+from rx90.virtual.effects import CATALOGUE, VirtualRobot, parse_effects
+from rx90.virtual.experiments import (
+    ExcitationReference,
+    StribeckSettings,
+    run_excitation,
+    run_seam,
+    run_stribeck,
+)
+from rx90.virtual.truth import truth_plant
+
+MEASUREMENT_SCHEMA = "measurement/1"
+STRIBECK_SCHEMA = "stribeck/1"
+TRAJECTORY_SCHEMA = "trajectory/1"
+TRUTH_SCHEMA = "truth/1"
+
+Progress = Callable[[str], None] | None
+
+
+@dataclass
+class MeasureResult:
+    """What a measure stage wrote: the measurement, its truth sidecar and a short summary."""
+
+    measurement_path: Path
+    truth_path: Path
+    summary: dict
+    skipped: bool = False
+    table: object = field(default=None, repr=False)
+
+
+def list_effects() -> list[dict]:
+    """The hidden-effect catalogue: name, default magnitude, unit, what VALUE sets, mechanism."""
+    return [spec.as_dict() for spec in CATALOGUE.values()]
+
+
+def truth_path_for(measurement: Path) -> Path:
+    """``<dir>/<stem>.truth.json`` next to ``<dir>/<stem>.parquet``."""
+    measurement = Path(measurement)
+    return measurement.with_name(measurement.stem + ".truth.json")
+
+
+def _virtual(robot_path: Path, effects) -> VirtualRobot:
+    robot_path = Path(robot_path)
+    nominal = load_robot(robot_path)
+    return VirtualRobot(truth_plant(nominal), parse_effects(effects))
+
+
+def _up_to_date(measurement: Path, inputs, configs, arguments, effects: dict, seed: int) -> dict | None:
+    """The stored summary when the measurement and its truth match these inputs, else None."""
+    truth = truth_path_for(measurement)
+    if not (measurement.exists() and truth.exists()):
+        return None
+    if not is_up_to_date(measurement, inputs, configs, arguments):
+        return None
+    try:
+        document = load_json(truth, TRUTH_SCHEMA)
+    except Rx90Error:
+        return None
+    if document.get("effects") != effects or document.get("seed") != seed:
+        return None
+    return document.get("summary")
+
+
+def _write(measurement: Path, table, schema: str, command: str, arguments: dict, inputs, configs, extra: dict,
+           virtual: VirtualRobot, seed: int, summary: dict) -> Path:
+    provenance = Provenance.new(schema, command, arguments, inputs=inputs, configs=configs, extra=extra)
+    truth = truth_path_for(measurement)
+    record = virtual.truth_record()
+    stored = {k: v for k, v in summary.items() if k != "wall_s"}  # the wall time is not reproducible
+    record.update(seed=seed, measurement=measurement.name, experiment=extra.get("experiment"), summary=stored)
+    truth_provenance = Provenance.new(TRUTH_SCHEMA, command, arguments, inputs=inputs, configs=configs,
+                                      extra={"robot": virtual.robot.name, "measurement": measurement.name})
+    measurement.parent.mkdir(parents=True, exist_ok=True)
+    save_json(truth, record, truth_provenance)  # the truth first, the measurement last (marks completion)
+    save_table(measurement, table, provenance)
+    return truth
+
+
+def _effects_summary(virtual: VirtualRobot) -> dict:
+    return dict(virtual.effects)
+
+
+def run_measure_stribeck(
+    *,
+    robot: Path,
+    out: Path,
+    effects=None,
+    seed: int = 0,
+    quick: bool = False,
+    repeats: int | None = None,
+    velocities: int | None = None,
+    warmup_cycles: int | None = None,
+    force: bool = False,
+    command: str = "rx90 measure stribeck",
+    progress: Progress = None,
+) -> MeasureResult:
+    """Stribeck plateaus on the virtual robot (thesis 3.2.2, 3.53) -> ``out/stribeck.parquet``.
+
+    ``quick``: 12 velocities, one series, one warm-up cycle (tests); ``repeats``, ``velocities``,
+    ``warmup_cycles`` override (defaults 3, 20, 5).
+    """
+    robot, out = Path(robot), Path(out)
+    effects = parse_effects(effects)
+    settings = StribeckSettings.quick() if quick else StribeckSettings()
+    overrides = {k: v for k, v in (("repeats", repeats), ("velocities", velocities), ("warmup_cycles", warmup_cycles))
+                 if v is not None}
+    if overrides:
+        from dataclasses import replace
+
+        settings = replace(settings, **{k: int(v) for k, v in overrides.items()})
+    settings.check()
+    measurement = out / "stribeck.parquet"
+    arguments = {"experiment": "stribeck", "seed": int(seed), "velocities": settings.velocities,
+                 "repeats": settings.repeats, "warmup_cycles": settings.warmup_cycles, "window_s": settings.window_s}
+    if not force:
+        summary = _up_to_date(measurement, [], [robot], arguments, effects, int(seed))
+        if summary is not None:
+            return MeasureResult(measurement, truth_path_for(measurement), summary, skipped=True)
+    virtual = _virtual(robot, effects)
+    start = time.perf_counter()
+    result = run_stribeck(virtual, settings=settings, seed=int(seed), progress=progress)
+    elapsed = time.perf_counter() - start
+    table = result.table
+    extra = {
+        "robot": virtual.nominal.name,
+        "experiment": "stribeck",
+        "base_pose_rad": result.base_pose.tolist(),
+        "groups": [{"name": g.name, "direction": g.direction.tolist(), "half_travel_rad": g.half_travel,
+                    "acceleration_rad_s2": g.acceleration, "max_velocity_rad_s": g.velocity_cap}
+                   for g in result.groups],
+        "procedure": "warm-up, then per joint (1-4) and wrist combination (thesis 3.53) constant-velocity plateaus "
+                     "of a trapezoidal profile in both directions, centred on the gravity-neutral pose; tau = mean "
+                     "torque over the window minus the mean of both directions (position-dependent torques "
+                     "removed); wrist q6 = -q5 rows: model c's held torque made equal at all velocities",
+        "settings": {"velocities": settings.velocities, "v_min": settings.v_min, "v_max": settings.v_max,
+                     "repeats": settings.repeats, "warmup_cycles": settings.warmup_cycles,
+                     "settle_s": settings.settle_s, "window_s": settings.window_s},
+    }
+    summary = {
+        "experiment": "stribeck",
+        "measurement": str(measurement),
+        "truth": str(truth_path_for(measurement)),
+        "plateaus": int(len(table)),
+        "repeats": settings.repeats,
+        "velocities": settings.velocities,
+        "simulated_s": round(result.simulated_s, 3),
+        "wall_s": round(elapsed, 2),
+        "effects": _effects_summary(virtual),
+        "seed": int(seed),
+        "temperature_range_degC": [float(table["temperature"].min()), float(table["temperature"].max())],
+    }
+    _write(measurement, table, STRIBECK_SCHEMA, command, arguments, [], [robot], extra, virtual, int(seed), summary)
+    return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
+
+
+def _trajectory(path: Path | None, nominal) -> ExcitationReference:
+    if path is None:
+        return ExcitationReference.default(nominal)
+    columns = ["t", *(f"q{j}" for j in range(1, 7))]
+    df, provenance = load_table(path, TRAJECTORY_SCHEMA, required_columns=columns,
+                                numeric_columns=columns + [f"qd{j}" for j in range(1, 7)])
+    robot_name = provenance.extra.get("robot")
+    if robot_name is not None and robot_name != nominal.name:
+        raise Rx90Error(f"trajectory designed for robot {robot_name!r}, not {nominal.name!r}", file=path, field="robot")
+    reference = ExcitationReference.from_table(df, provenance.extra, source=str(path))
+    lim = nominal.config.limits
+    lo, hi = np.asarray(lim.q_min), np.asarray(lim.q_max)
+    bad = np.argwhere((reference.q < lo) | (reference.q > hi))
+    if bad.size:
+        k, j = (int(v) for v in bad[0])
+        raise Rx90Error(f"set-point {k} (t = {reference.t[k]:.3f} s): joint {j + 1} outside its limits", file=path,
+                        field=f"q{j + 1}")
+    return reference
+
+
+def run_measure_excitation(
+    *,
+    robot: Path,
+    out: Path,
+    trajectory: Path | None = None,
+    effects=None,
+    seed: int = 0,
+    repeats: int = 8,
+    force: bool = False,
+    command: str = "rx90 measure excitation",
+    progress: Progress = None,
+) -> MeasureResult:
+    """An excitation trajectory (trajectory/1, or the default) run ``repeats`` times -> ``out/excitation.parquet``."""
+    robot, out = Path(robot), Path(out)
+    effects = parse_effects(effects)
+    if int(repeats) < 1:
+        raise Rx90Error(f"need at least one repeat, got {repeats}", field="repeats")
+    measurement = out / "excitation.parquet"
+    inputs = [Path(trajectory)] if trajectory is not None else []
+    arguments = {"experiment": "excitation", "seed": int(seed), "repeats": int(repeats),
+                 "trajectory": None if trajectory is None else str(trajectory)}
+    if not force:
+        summary = _up_to_date(measurement, inputs, [robot], arguments, effects, int(seed))
+        if summary is not None:
+            return MeasureResult(measurement, truth_path_for(measurement), summary, skipped=True)
+    virtual = _virtual(robot, effects)
+    reference = _trajectory(None if trajectory is None else Path(trajectory), virtual.nominal)
+    start = time.perf_counter()
+    result = run_excitation(virtual, reference, repeats=int(repeats), seed=int(seed), progress=progress)
+    elapsed = time.perf_counter() - start
+    extra = {"robot": virtual.nominal.name, **result.meta,
+             "decimation": "q sampled at the 250 Hz set-point instants; tau = centred 4 ms average of the 4 kHz "
+                           "current (17 samples, half weights at the ends) x T^T K_nominal"}
+    table = result.table
+    summary = {
+        "experiment": "excitation",
+        "measurement": str(measurement),
+        "truth": str(truth_path_for(measurement)),
+        "samples": int(len(table)),
+        "repeats": int(repeats),
+        "periods": reference.n_periods,
+        "period_s": reference.period,
+        "trajectory": reference.source,
+        "simulated_s": round(result.simulated_s, 3),
+        "wall_s": round(elapsed, 2),
+        "effects": _effects_summary(virtual),
+        "seed": int(seed),
+        "rms_tracking_error_rad": np.sqrt(np.mean((table[[f"qr{j}" for j in range(1, 7)]].to_numpy()
+                                                   - table[[f"q{j}" for j in range(1, 7)]].to_numpy()) ** 2,
+                                                  axis=0)).tolist(),
+    }
+    _write(measurement, table, MEASUREMENT_SCHEMA, command, arguments, inputs, [robot], extra, virtual, int(seed),
+           summary)
+    return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
+
+
+def run_measure_seam(
+    *,
+    robot: Path,
+    seam: Path,
+    out: Path,
+    effects=None,
+    seed: int = 0,
+    speed: float | None = None,
+    radius: float | None = None,
+    force: bool = False,
+    command: str = "rx90 measure seam",
+    progress: Progress = None,
+) -> MeasureResult:
+    """Weld a seam file on the virtual robot -> ``out/seam_<name>.parquet`` with the measured TCP path.
+
+    ``speed`` [m/s] and ``radius`` [m] override the seam's. An emergency stop is not an error:
+    the file ends at the stop and its metadata and the summary report it.
+    """
+    robot, seam, out = Path(robot), Path(seam), Path(out)
+    effects = parse_effects(effects)
+    seam_config = load_seam_config(seam)
+    measurement = out / f"seam_{seam_config.name}.parquet"
+    arguments = {"experiment": "seam", "seed": int(seed), "speed": speed, "radius": radius}
+    if not force:
+        summary = _up_to_date(measurement, [seam], [robot], arguments, effects, int(seed))
+        if summary is not None:
+            return MeasureResult(measurement, truth_path_for(measurement), summary, skipped=True)
+    virtual = _virtual(robot, effects)
+    start = time.perf_counter()
+    result = run_seam(virtual, seam_config, speed=speed, radius=radius, seed=int(seed))
+    elapsed = time.perf_counter() - start
+    if progress is not None:
+        progress(f"seam {seam_config.name}")
+    table = result.table
+    extra = {"robot": virtual.nominal.name, **result.meta}
+    error = table[["path_error_y", "path_error_z"]].to_numpy()
+    summary = {
+        "experiment": "seam",
+        "seam": seam_config.name,
+        "measurement": str(measurement),
+        "truth": str(truth_path_for(measurement)),
+        "samples": int(len(table)),
+        "simulated_s": round(result.simulated_s, 3),
+        "wall_s": round(elapsed, 2),
+        "emergency_stop": result.emergency_stop,
+        "max_abs_path_error_mm": {"lateral": float(np.max(np.abs(error[:, 0])) * 1e3),
+                                  "vertical": float(np.max(np.abs(error[:, 1])) * 1e3)},
+        "effects": _effects_summary(virtual),
+        "seed": int(seed),
+    }
+    _write(measurement, table, MEASUREMENT_SCHEMA, command, arguments, [seam], [robot], extra, virtual, int(seed),
+           summary)
+    return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)

@@ -1,0 +1,737 @@
+"""Experiments on the virtual robot: Stribeck plateaus, excitation runs, seams (no file I/O).
+
+Every experiment drives the virtual robot's closed loop (:func:`rx90.model.closed_loop.simulate`
+on the truth plant with its hidden effects) and reads it only through its sensors, as on the real
+robot:
+
+* joint angles q = T^-1 phi_meas from the quantised resolvers (motor side);
+* joint-side torque tau = T^T K^(m)_nominal i^(m) from the actual (quantised, noisy) motor
+  current with the *nominal* motor constants of the robot config (thesis 2.6);
+* drive temperatures [°C], quantised to 0.1 K (constant at 20 °C unless the thermal effect
+  warms the joints).
+
+Logging at 250 Hz (the set-point rate, thesis 4.4.1) from the 4 kHz signals: positions are
+sampled at the set-point instants (what the controller reports); currents are averaged over the
+4 ms centred on each instant (17 velocity-loop samples, half weights at both ends: a zero-phase
+boxcar anti-alias filter), which also lowers the current noise by about 4.
+
+Stribeck procedure (thesis 3.2.2, 3.5.2, 3.6)
+---------------------------------------------
+1. Warm-up (thesis 3.7: "the joint is moved from -0.5 pi to 0.5 pi and back"): ``warmup_cycles``
+   cosine cycles of 5 s of all joints together, from the base pose out and back (joints 1, 4, 6
+   by 0.5 pi, 5 by 1.2 rad, 2 by +0.8 rad and 3 by -0.8 rad so that the forearm stays upright).
+2. Base pose: the gravity-neutral pose of the *nominal* model near the candle (g + spring = 0 on
+   joints 2, 3, 5; joints 1, 4, 6 at 0), found by Newton iterations: what the engineer can
+   compute before measuring. Every sweep is centred on it, so the gravity and spring torques of
+   joints 2, 3, 5 are odd about the centre of each constant-velocity stretch and average out;
+   pooling both directions (sign(qd) tau) removes the rest of any constant offset.
+3. Per group (joints 1..4 alone; the wrist combinations of thesis 3.53, q̇6 = -q̇5 and
+   q̇6 = +q̇5) and velocity v (``velocities`` log-spaced from 1e-3 rad/s to 4.5 rad/s, capped by
+   0.9 q̇_max and by the travel): one run from rest at centre - L/2: a trapezoidal velocity
+   profile with ramped-sine acceleration (peak: q̈_max, or less so that the nominal inertial
+   torque stays below 35 % of every joint's T_max and, with the sweep's gravity, below 90 %;
+   at least 0.1 s) to +v, a constant part of
+   ``settle_s`` + window, down to rest at centre + L/2, 0.2 s rest, and the same back at -v.
+   The window is ``window_s`` long, shorter (down to ``min_window_s``) where the travel does not
+   allow more, centred on the sweep centre between two ``settle_s`` stretches; L = v (T_acc +
+   2 settle + window). A 1e-3 rad/s plateau run (both directions, rests) takes about 4 s.
+4. Each plateau row: the mean of the 250 Hz torque over its window minus the mean of the two
+   directions' windows. The windows of the +v and -v runs cover the same positions (centred on
+   the sweep centre, after ``settle_s`` at speed), so the position-dependent torques (gravity and
+   spring of the real robot, which is not exactly neutral where the model says, ripple) are the
+   same in both and this removes them; what stays is the odd part, the friction (and, for the
+   wrist combination q̇6 = -q̇5, half the difference of model c's held torque per direction,
+   which the wrist fit estimates). ``tau_std``: the sample std of the window's samples (thesis
+   3.65 with n - 1); ``qd`` the commanded velocity of the row's joint
+   (the position loop's integrator makes the measured mean velocity equal to it), ``qd5``,
+   ``qd6`` the wrist velocities (0 outside the wrist groups), the joint's mean temperature.
+   Wrist rows q̇6 = -q̇5: model c's held torque is made the same at every velocity (it
+   varies with the velocity in the closed loop, see ``_hold_wrist_offset``); both wrist
+   combinations use the same velocities.
+5. ``repeats`` series of all groups (thesis 3.6: three series).
+
+Public API: ``StribeckSettings`` (``quick()``), ``run_stribeck``, ``ExcitationReference``
+(``from_table``, ``default``), ``run_excitation``, ``run_seam``, ``run_reference``,
+``MeasuredRun``, ``neutral_pose``, ``log_samples``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import pandas as pd
+import pinocchio as pin
+
+from rx90.errors import Rx90Error
+from rx90.model.cartesian import joint_reference, ramped_sine_profile
+from rx90.model.closed_loop import SimulationResult, simulate
+from rx90.model.robot import Robot
+from rx90.virtual.effects import TEMPERATURE_RESOLUTION_K, VirtualRobot
+
+N_JOINTS = 6
+SETPOINT_RATE_HZ = 250.0
+SETPOINT_PERIOD = 1.0 / SETPOINT_RATE_HZ
+Q = [f"q{j}" for j in range(1, 7)]
+TAU = [f"tau{j}" for j in range(1, 7)]
+QR = [f"qr{j}" for j in range(1, 7)]
+TEMPERATURE = [f"temperature{j}" for j in range(1, 7)]
+
+
+# --------------------------------------------------------------------------------------------
+# running the closed loop and reading the sensors
+
+
+@dataclass
+class MeasuredRun:
+    """One closed-loop run read through the sensors, at the 4 kHz velocity-loop rate.
+
+    ``t`` (n,) [s] run time (from the reference's first set-point); ``q`` (n, 6) resolver joint
+    angles [rad]; ``tau`` (n, 6) joint-side torque from the measured currents with the nominal
+    motor constants [N·m]; ``temperature`` (n, 6) drive temperatures [°C]; ``clock0`` the
+    experiment time [s] at the run's start; ``emergency_stop`` None or {"joint", "t"};
+    ``result`` the engine's full result (truth side; for tests and diagnostics only).
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    tau: np.ndarray
+    temperature: np.ndarray
+    clock0: float
+    emergency_stop: dict | None
+    result: SimulationResult = field(repr=False)
+
+
+def _seed(seed: int, index: int) -> int:
+    """A per-run seed derived from the experiment seed (independent streams, reproducible)."""
+    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
+
+
+def run_reference(virtual: VirtualRobot, *, t_ref: np.ndarray, q_ref: np.ndarray, qd_ref: np.ndarray | None = None,
+                  seed: int = 0, noise: bool = True, duration: float | None = None) -> MeasuredRun:
+    """Run a 250 Hz joint reference on the virtual robot from rest and read its sensors."""
+    hook = virtual.hook
+    clock0 = hook.elapsed if hook is not None else 0.0
+    result = simulate(robot=virtual.robot, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, seed=seed, noise=noise,
+                      extra_torque=hook, duration=duration, **virtual.simulate_kwargs)
+    if hook is not None:
+        hook.finish_run()
+    nominal = virtual.nominal
+    phi = result["motor_position_measured"]
+    q = np.linalg.solve(nominal.gear_matrix, phi.T).T
+    tau = nominal.motor_torque_from_current(result["current"])
+    t = result.t - result.t[0]
+    if hook is not None and hook.thermal is not None:
+        log_t, log_temperature = hook.temperature_history()
+        clock = clock0 + t
+        temperature = np.column_stack([np.interp(clock, log_t, log_temperature[:, j]) for j in range(N_JOINTS)])
+    else:
+        temperature = np.broadcast_to(virtual.temperatures_degC(), (t.size, N_JOINTS))
+    temperature = TEMPERATURE_RESOLUTION_K * np.round(temperature / TEMPERATURE_RESOLUTION_K)
+    return MeasuredRun(t=t, q=q, tau=tau, temperature=temperature, clock0=clock0, emergency_stop=result.emergency_stop,
+                       result=result)
+
+
+def _boxcar_weights(ticks_per_sample: int) -> np.ndarray:
+    w = np.ones(ticks_per_sample + 1)
+    w[0] = w[-1] = 0.5
+    return w / ticks_per_sample
+
+
+def log_samples(run: MeasuredRun, rate_hz: float = SETPOINT_RATE_HZ) -> dict[str, np.ndarray]:
+    """The 250 Hz log of a run: t, q (sampled), tau (centred 4 ms average), temperature (sampled)."""
+    h = float(run.result.t[1] - run.result.t[0])
+    ticks = int(round(1.0 / (rate_hz * h)))
+    if abs(ticks * h * rate_hz - 1.0) > 1e-9:
+        raise Rx90Error(f"the log rate {rate_hz:g} Hz must divide the velocity-loop rate {1 / h:g} Hz", field="rate")
+    n = (run.t.size - 1) // ticks + 1
+    index = np.arange(n) * ticks
+    weights = _boxcar_weights(ticks)
+    half = ticks // 2
+    padded = np.concatenate([np.repeat(run.tau[:1], half, axis=0), run.tau, np.repeat(run.tau[-1:], half, axis=0)])
+    tau = np.zeros((n, N_JOINTS))
+    for k, w in enumerate(weights):
+        tau += w * padded[index + k]
+    return {"t": run.t[index], "q": run.q[index], "tau": tau, "temperature": run.temperature[index]}
+
+
+def _check_stop(run: MeasuredRun, what: str) -> None:
+    if run.emergency_stop is not None:
+        stop = run.emergency_stop
+        raise Rx90Error(f"emergency stop during {what}: following error of joint {stop['joint']} over its limit "
+                        f"at t = {stop['t']:.3f} s", field="following_error_limit")
+
+
+# --------------------------------------------------------------------------------------------
+# poses
+
+
+def neutral_pose(robot: Robot, joints=(1, 2, 4), q_start=None, iterations: int = 20) -> np.ndarray:
+    """Pose near ``q_start`` (default the candle q = 0) where g + spring vanish on ``joints`` (0-based).
+
+    Newton iterations with a finite-difference Jacobian on the given robot (the nominal model:
+    the engineer plans with what is known).
+    """
+    q = np.zeros(N_JOINTS) if q_start is None else np.array(q_start, float)
+    joints = list(joints)
+
+    def holding(x):
+        return (pin.computeGeneralizedGravity(robot.model, robot.data, x) + robot.spring_torque(x))[joints]
+
+    for _ in range(iterations):
+        residual = holding(q)
+        if np.max(np.abs(residual)) < 1e-9:
+            break
+        J = np.empty((len(joints), len(joints)))
+        for k, j in enumerate(joints):
+            step = np.zeros(N_JOINTS)
+            step[j] = 1e-6
+            J[:, k] = (holding(q + step) - residual) / 1e-6
+        try:
+            delta = np.linalg.solve(J, -residual)
+        except np.linalg.LinAlgError:
+            break
+        q[joints] += np.clip(delta, -0.2, 0.2)
+    return q
+
+
+# --------------------------------------------------------------------------------------------
+# Stribeck plateaus (thesis 3.2.2, 3.53)
+
+
+@dataclass(frozen=True)
+class StribeckSettings:
+    """Stribeck experiment settings (see the module docstring)."""
+
+    velocities: int = 20
+    v_min: float = 1e-3
+    v_max: float = 4.5
+    repeats: int = 3
+    warmup_cycles: int = 5
+    settle_s: float = 0.3
+    window_s: float = 1.0
+    min_window_s: float = 0.3
+    min_acceleration_time_s: float = 0.1
+    rest_s: float = 0.2
+    groups: tuple[str, ...] | None = None  # e.g. ("joint1", "wrist"): only these (prefix match); None: all
+
+    @classmethod
+    def quick(cls, **overrides) -> "StribeckSettings":
+        """For tests: 12 velocities, one series, one warm-up cycle, 0.6 s windows."""
+        settings = cls(velocities=12, repeats=1, warmup_cycles=1, window_s=0.6)
+        return replace(settings, **overrides)
+
+    def check(self) -> "StribeckSettings":
+        if self.velocities < 2 or self.repeats < 1 or self.warmup_cycles < 0:
+            raise Rx90Error("need >= 2 velocities, >= 1 repeat and >= 0 warm-up cycles", field="velocities")
+        if not (0 < self.v_min < self.v_max):
+            raise Rx90Error(f"need 0 < v_min < v_max, got {self.v_min:g}, {self.v_max:g} rad/s", field="v_min")
+        if self.window_s < self.min_window_s or self.min_window_s <= 0 or self.settle_s < 0:
+            raise Rx90Error("need window_s >= min_window_s > 0 and settle_s >= 0", field="window_s")
+        return self
+
+
+#: Preferred half travel of a sweep about the base pose [rad] (within the limits minus a margin,
+#: and shortened where the nominal gravity + spring torque would load a joint too much).
+_HALF_TRAVEL = (2.6, 1.2, 1.2, 4.0, 1.6, 1.6)
+_LIMIT_MARGIN = 0.15  # rad
+_WARMUP_AMPLITUDE = (0.5 * math.pi, 0.8, -0.8, 0.5 * math.pi, 1.2, 0.5 * math.pi)
+_WARMUP_PERIOD_S = 5.0
+_TORQUE_SHARE = 0.35  # of T_max for the plateau acceleration
+_GRAVITY_SHARE_MOVING = 0.6  # of T_max for gravity and spring over the sweep, moving joints
+_GRAVITY_SHARE_HELD = 0.7  # the same for the joints held still
+_TOTAL_SHARE = 0.9  # gravity + inertial torque of any joint
+
+
+def _holding(robot: Robot, q: np.ndarray) -> np.ndarray:
+    return pin.computeGeneralizedGravity(robot.model, robot.data, q) + robot.spring_torque(q)
+
+
+def _gravity_limited_travel(robot: Robot, centre: np.ndarray, direction: np.ndarray, half: float) -> float:
+    """Largest half travel <= ``half`` over which the nominal gravity + spring torque stays within
+    60 % of T_max on the moving joints and 70 % on the held ones (joint 3 about the upright
+    forearm: ~0.9 rad; joint 2 is limited by joint 3's holding torque: ~1.1 rad)."""
+    limit = np.where(direction != 0, _GRAVITY_SHARE_MOVING, _GRAVITY_SHARE_HELD) * robot.max_joint_torque
+    for s in np.linspace(0.0, half, 61)[1:]:
+        for sign in (1.0, -1.0):
+            if np.any(np.abs(_holding(robot, centre + sign * s * direction)) > limit):
+                return float(s - half / 60.0)
+    return float(half)
+
+
+def _sweep_gravity(robot: Robot, centre: np.ndarray, direction: np.ndarray, half: float) -> np.ndarray:
+    """Largest |gravity + spring| per joint over the sweep [N·m] (nominal model)."""
+    return np.max([np.abs(_holding(robot, centre + s * direction)) for s in np.linspace(-half, half, 41)], axis=0)
+
+
+@dataclass(frozen=True)
+class PlateauGroup:
+    """Joints moved together in a Stribeck run: direction d (q̇ = v d), centre pose, travel, limits."""
+
+    name: str
+    direction: np.ndarray
+    centre: np.ndarray
+    half_travel: float
+    acceleration: float
+    velocity_cap: float
+
+    @property
+    def joints(self) -> list[int]:
+        return [int(j) for j in np.flatnonzero(self.direction)]
+
+
+def plateau_groups(robot: Robot, centre: np.ndarray, settings: StribeckSettings) -> list[PlateauGroup]:
+    """Joints 1-4 alone, then the wrist combinations of thesis (3.53) (or joints 5, 6 alone)."""
+    lim = robot.config.limits
+    q_min, q_max = np.asarray(lim.q_min), np.asarray(lim.q_max)
+    qd_max, qdd_max = np.asarray(lim.qd_max), np.asarray(lim.qdd_max)
+    directions = []
+    for j in range(4):
+        d = np.zeros(N_JOINTS)
+        d[j] = 1.0
+        directions.append((f"joint{j + 1}", d))
+    if robot.friction.coupled:
+        directions.append(("wrist q6=-q5", np.array([0, 0, 0, 0, 1.0, -1.0])))
+        directions.append(("wrist q6=+q5", np.array([0, 0, 0, 0, 1.0, 1.0])))
+    else:
+        for j in (4, 5):
+            d = np.zeros(N_JOINTS)
+            d[j] = 1.0
+            directions.append((f"joint{j + 1}", d))
+    groups = []
+    wrist_cap = math.inf
+    for name, d in directions:
+        moving = np.flatnonzero(d)
+        room = min(min(q_max[j] - centre[j], centre[j] - q_min[j]) - _LIMIT_MARGIN for j in moving)
+        half = _gravity_limited_travel(robot, centre, d, min(min(_HALF_TRAVEL[j] for j in moving), room))
+        if half <= 0.05:
+            raise Rx90Error(f"{name}: no room to sweep about the base pose", field="limits")
+        # acceleration: the joint limit, and an inertial torque M^N(centre) d a of the nominal
+        # model within 35 % of every joint's T_max and within 90 % together with the sweep's
+        # gravity (joint 2 at the candle: ~3 rad/s²)
+        inertial = np.abs(robot.mass_matrix(centre) @ d)
+        T_max = robot.max_joint_torque
+        room_torque = np.minimum(_TORQUE_SHARE * T_max, _TOTAL_SHARE * T_max - _sweep_gravity(robot, centre, d, half))
+        budget = np.maximum(room_torque, 0.05 * T_max) / np.maximum(inertial, 1e-12)
+        a = float(min(min(qdd_max[j] for j in moving), budget.min()))
+        t_min = 2.0 * settings.settle_s + settings.min_window_s
+        # 2 v²/a + v t_min <= 2 half (ramped-sine acceleration at peak a)
+        travel_cap = (-t_min + math.sqrt(t_min**2 + 16.0 * half / a)) * a / 4.0
+        cap = min(settings.v_max, 0.9 * float(min(qd_max[j] for j in moving)), travel_cap)
+        groups.append(PlateauGroup(name, d, centre.copy(), half, a, cap))
+        if name.startswith("wrist"):
+            wrist_cap = min(wrist_cap, cap)
+    # both wrist combinations at the same velocities (thesis 3.53 pairs them per velocity)
+    return [replace(g, velocity_cap=wrist_cap) if g.name.startswith("wrist") else g for g in groups]
+
+
+def _hold_wrist_offset(table: pd.DataFrame) -> None:
+    """Make model c's held torque in the q̇6 = -q̇5 rows the same at every velocity (in place).
+
+    In (3.53a) q̇7 = 0: model c is held in pre-sliding at a torque Tc0 "anywhere in between
+    -T_aBL7 and T_aBL7" (thesis 3.5.2). In the closed loop it depends on the velocity (the
+    servo-6 position error under the wrist's varying load moves q7 by 1e-5..1e-4 rad, ~c0 x that
+    in torque: +-0.1 N·m at 1e-3 rad/s, +-0.33 N·m, saturated, above ~0.3 rad/s), while the
+    torques of model b are only 0.1-0.2 N·m. Per velocity it follows without a model from the
+    four plateaus of thesis (3.53), D(v) = (T5a + T6a - T5b + T6b) / 2 (odd parts, q̇5 > 0); its
+    variation about the mean over the velocities is removed from the (3.53a) rows of both
+    joints, so that the rows carry one held torque per direction.
+    """
+    wrist = table["joint"].isin([5, 6]).to_numpy()
+    if not wrist.any():
+        return
+    qd5, qd6, joint = (table[c].to_numpy(float) for c in ("qd5", "qd6", "joint"))
+    opposite = wrist & np.isclose(qd5, -qd6) & (qd5 != 0)
+    equal = wrist & np.isclose(qd5, qd6) & (qd5 != 0)
+    speed = np.round(np.abs(qd5), 12)
+    for repeat in np.unique(table["repeat"].to_numpy()):
+        rows_r = table["repeat"].to_numpy() == repeat
+        held = {}
+        for v in np.unique(speed[wrist & rows_r]):
+            at = rows_r & (speed == v) & (qd5 > 0)
+            parts = [table["tau"].to_numpy()[at & combo & (joint == j)] for combo, j in
+                     ((opposite, 5), (opposite, 6), (equal, 5), (equal, 6))]
+            if all(part.size == 1 for part in parts):
+                held[v] = 0.5 * (parts[0][0] + parts[1][0] - parts[2][0] + parts[3][0])
+        if not held:
+            continue
+        mean = float(np.mean(list(held.values())))
+        for v, value in held.items():
+            at = rows_r & opposite & (speed == v)
+            table.loc[at, "tau"] -= np.sign(qd5[at]) * (value - mean)
+
+
+@dataclass(frozen=True)
+class Plateau:
+    """Timing of one plateau run: velocity, acceleration time, window, length, reference."""
+
+    velocity: float
+    acceleration_time: float
+    window: float
+    length: float
+
+
+def _plateau(group: PlateauGroup, v: float, settings: StribeckSettings) -> Plateau:
+    """Constant part: settle, window centred on the sweep centre, settle; L = v (T_acc + 2 settle + window)."""
+    t_acc = max(2.0 * v / group.acceleration, settings.min_acceleration_time_s)
+    available = (2.0 * group.half_travel - v * t_acc) / v - 2.0 * settings.settle_s
+    window = float(np.clip(available, settings.min_window_s, settings.window_s))
+    return Plateau(v, t_acc, window, v * (t_acc + 2.0 * settings.settle_s + window))
+
+
+def _plateau_reference(group: PlateauGroup, plateau: Plateau, settings: StribeckSettings):
+    """250 Hz reference: rest, +v plateau, rest, -v plateau, rest; and the two windows [s]."""
+    v, L, t_acc = plateau.velocity, plateau.length, plateau.acceleration_time
+    move = L / v + t_acc
+    rest = settings.rest_s
+    start_forward = rest
+    start_backward = rest + move + rest
+    end = start_backward + move + 0.5 * rest
+    n = int(math.ceil(end / SETPOINT_PERIOD)) + 1
+    t = np.arange(n) * SETPOINT_PERIOD
+    s_f, sd_f, _ = ramped_sine_profile(t, length=L, speed=v, acceleration_time=t_acc, start_time=start_forward)
+    s_b, sd_b, _ = ramped_sine_profile(t, length=L, speed=v, acceleration_time=t_acc, start_time=start_backward)
+    s = s_f - s_b - 0.5 * L
+    sd = sd_f - sd_b
+    q = group.centre + np.outer(s, group.direction)
+    qd = np.outer(sd, group.direction)
+    windows = []
+    for start in (start_forward, start_backward):  # both windows cover the same positions
+        w_start = start + t_acc + settings.settle_s
+        windows.append((w_start, w_start + plateau.window))
+    return t, q, qd, windows
+
+
+def _warmup(virtual: VirtualRobot, centre: np.ndarray, settings: StribeckSettings, seed: int, counter: list) -> float:
+    """The warm-up cycles; returns the simulated time [s]."""
+    simulated = 0.0
+    amplitude = np.asarray(_WARMUP_AMPLITUDE)
+    for _ in range(settings.warmup_cycles):
+        t = np.arange(int(round(_WARMUP_PERIOD_S / SETPOINT_PERIOD)) + 1) * SETPOINT_PERIOD
+        phase = 2.0 * math.pi * t / _WARMUP_PERIOD_S
+        q = centre + np.outer(0.5 * (1.0 - np.cos(phase)), amplitude)
+        qd = np.outer(0.5 * np.sin(phase) * 2.0 * math.pi / _WARMUP_PERIOD_S, amplitude)
+        run = run_reference(virtual, t_ref=t, q_ref=q, qd_ref=qd, seed=_seed(seed, counter[0]))
+        counter[0] += 1
+        simulated += float(t[-1])
+        _check_stop(run, "the warm-up")
+    return simulated
+
+
+@dataclass
+class StribeckMeasurement:
+    """The plateau table (stribeck/1 rows) and what the experiment did."""
+
+    table: pd.DataFrame
+    base_pose: np.ndarray
+    groups: list[PlateauGroup]
+    settings: StribeckSettings
+    simulated_s: float
+
+
+def run_stribeck(virtual: VirtualRobot, *, settings: StribeckSettings | None = None, seed: int = 0,
+                 progress=None) -> StribeckMeasurement:
+    """Stribeck plateaus per joint and the wrist combinations of thesis (3.53), after a warm-up."""
+    settings = (settings or StribeckSettings()).check()
+    nominal = virtual.nominal
+    centre = neutral_pose(nominal, joints=(1, 2, 4))
+    groups = plateau_groups(nominal, centre, settings)
+    if settings.groups is not None:
+        groups = [g for g in groups if any(g.name.startswith(prefix) for prefix in settings.groups)]
+        if not groups:
+            raise Rx90Error(f"no plateau group matches {settings.groups}", field="groups")
+    counter = [0]
+    simulated = _warmup(virtual, centre, settings, seed, counter)
+    rows = []
+    for repeat in range(settings.repeats):
+        for group in groups:
+            velocities = np.geomspace(settings.v_min, group.velocity_cap, settings.velocities)
+            for v in velocities:
+                plateau = _plateau(group, float(v), settings)
+                t, q, qd, windows = _plateau_reference(group, plateau, settings)
+                run = run_reference(virtual, t_ref=t, q_ref=q, qd_ref=qd, seed=_seed(seed, counter[0]))
+                counter[0] += 1
+                simulated += float(t[-1])
+                _check_stop(run, f"the {group.name} plateau at {v:.4g} rad/s")
+                log = log_samples(run)
+                inside = [(log["t"] >= w0 - 1e-9) & (log["t"] <= w1 + 1e-9) for w0, w1 in windows]
+                for j in group.joints:
+                    means = [float(np.mean(log["tau"][rows_in, j])) for rows_in in inside]
+                    offset = 0.5 * (means[0] + means[1])  # gravity, spring, ripple: same in both directions
+                    for sign, rows_in, mean in zip((1.0, -1.0), inside, means):
+                        rows.append({
+                            "joint": j + 1,
+                            "qd": sign * v * group.direction[j],
+                            "tau": mean - offset,
+                            "qd5": sign * v * group.direction[4],
+                            "qd6": sign * v * group.direction[5],
+                            "repeat": repeat,
+                            "tau_std": float(np.std(log["tau"][rows_in, j], ddof=1)),
+                            "temperature": float(np.mean(log["temperature"][rows_in, j])),
+                        })
+                if progress is not None:
+                    progress(f"repeat {repeat + 1}/{settings.repeats} {group.name} {v:.4g} rad/s")
+    table = pd.DataFrame(rows, columns=["joint", "qd", "tau", "qd5", "qd6", "repeat", "tau_std", "temperature"])
+    if nominal.friction.coupled:
+        _hold_wrist_offset(table)
+    table["joint"] = table["joint"].astype(np.int64)
+    table["repeat"] = table["repeat"].astype(np.int64)
+    return StribeckMeasurement(table, centre, groups, settings, simulated)
+
+
+# --------------------------------------------------------------------------------------------
+# excitation (thesis 4.4.2)
+
+
+#: Default excitation: base pulsation pi/4 rad/s (8 s period, thesis 4.4.1), 5 harmonics.
+DEFAULT_OMEGA0 = math.pi / 4.0
+DEFAULT_HARMONICS = 5
+DEFAULT_PERIODS = 4
+#: Default offset pose [rad]: upper arm 0.2 rad forward, elbow bent 1 rad, wrist away from q5 = 0.
+DEFAULT_OFFSET = (0.0, 0.2, 1.0, 0.0, 0.8, 0.0)
+#: Default peak deviation from the offset per joint [rad].
+DEFAULT_AMPLITUDE = (0.9, 0.45, 0.5, 1.2, 0.7, 1.5)
+DEFAULT_SEED = 4412  # fixed: the default trajectory is part of the documented procedure
+
+
+@dataclass(frozen=True)
+class ExcitationReference:
+    """A periodic excitation reference at 250 Hz over ``n_periods`` periods (with fade-in/out).
+
+    ``t`` (N,) [s] from 0; ``q``, ``qd`` (N, 6) [rad, rad/s]; ``period`` [s]; ``fourier``:
+    {"omega0", "harmonics", "coefficients"} for the measurement's metadata; ``source``.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    period: float
+    n_periods: int
+    fourier: dict
+    source: str
+
+    @classmethod
+    def from_table(cls, df: pd.DataFrame, extra: dict, source: str = "trajectory/1") -> "ExcitationReference":
+        """From a trajectory/1 table (t, q1..6, qd1..6 at 250 Hz) and its provenance extra metadata."""
+        t = df["t"].to_numpy(float)
+        if t.size < 3:
+            raise Rx90Error(f"only {t.size} set-points", file=source, field="t")
+        if np.max(np.abs(np.diff(t) - SETPOINT_PERIOD)) > 1e-6:
+            raise Rx90Error(f"set-points must be uniform at {SETPOINT_RATE_HZ:g} Hz (the controller's rate)",
+                            file=source, field="t")
+        omega0 = extra.get("omega0", (extra.get("fourier") or {}).get("omega0"))
+        period = extra.get("period", None if omega0 is None else 2 * math.pi / float(omega0))
+        if period is None:
+            raise Rx90Error("not a periodic excitation trajectory: no period or omega0 in the metadata",
+                            file=source, field="rx90.extra")
+        period = float(period)
+        duration = float(t[-1] - t[0])
+        n_periods = int(extra.get("n_periods", round(duration / period)))
+        if n_periods < 1 or duration < n_periods * period - 1e-6:
+            raise Rx90Error(f"trajectory of {duration:.3f} s is shorter than {n_periods} periods of {period:.3f} s",
+                            file=source, field="t")
+        harmonics = extra.get("harmonics", (extra.get("fourier") or {}).get("harmonics"))
+        coefficients = {k: v for k, v in (extra.get("fourier") or {}).items() if k not in ("omega0", "harmonics")}
+        fourier = {"omega0": float(omega0) if omega0 is not None else 2 * math.pi / period,
+                   "harmonics": None if harmonics is None else int(harmonics), "coefficients": coefficients}
+        qd_columns = [f"qd{j}" for j in range(1, 7)]
+        qd = df[qd_columns].to_numpy(float) if all(c in df.columns for c in qd_columns) else None
+        q = df[Q].to_numpy(float)
+        if qd is None:
+            qd = np.gradient(q, t, axis=0)
+        return cls(t - t[0], q, qd, period, n_periods, fourier, source)
+
+    @classmethod
+    def default(cls, robot: Robot) -> "ExcitationReference":
+        """The documented default: a faded Fourier trajectory (thesis 4.75), 5 harmonics, 8 s period.
+
+        q_j = q0_j + w(t) sum_l (a_jl sin(l w0 t) + b_jl cos(l w0 t) - b_jl), coefficients drawn
+        once with a fixed seed (``DEFAULT_SEED``), ~1/l, scaled per joint to the peak deviation
+        ``DEFAULT_AMPLITUDE`` and to at most half the velocity and acceleration limits; the
+        window w rises over the first period and falls over the last (septic smoothstep), so the
+        run starts and ends at rest at q0.
+        """
+        rng = np.random.default_rng(DEFAULT_SEED)
+        h = DEFAULT_HARMONICS
+        harmonic = np.arange(1, h + 1)
+        a = rng.standard_normal((N_JOINTS, h)) / harmonic
+        b = rng.standard_normal((N_JOINTS, h)) / harmonic
+        omega0 = DEFAULT_OMEGA0
+        period = 2 * math.pi / omega0
+        lim = robot.config.limits
+        t_one = np.arange(int(round(period / SETPOINT_PERIOD))) * SETPOINT_PERIOD
+        d, dd, ddd = _fourier(t_one, a, b, omega0)
+        scale = np.asarray(DEFAULT_AMPLITUDE) / np.abs(d).max(axis=0)
+        scale = np.minimum(scale, 0.5 * np.asarray(lim.qd_max) / np.abs(dd).max(axis=0))
+        scale = np.minimum(scale, 0.5 * np.asarray(lim.qdd_max) / np.abs(ddd).max(axis=0))
+        a, b = a * scale[:, None], b * scale[:, None]
+        n = int(round(DEFAULT_PERIODS * period / SETPOINT_PERIOD)) + 1
+        t = np.arange(n) * SETPOINT_PERIOD
+        d, dd, _ = _fourier(t, a, b, omega0)
+        w, dw = _fade(t, period, DEFAULT_PERIODS)
+        q0 = np.asarray(DEFAULT_OFFSET, float)
+        q = q0 + w[:, None] * d
+        qd = w[:, None] * dd + dw[:, None] * d
+        fourier = {"omega0": omega0, "harmonics": h, "coefficients": {
+            "offset": q0.tolist(), "sine": a.tolist(), "cosine": b.tolist(),
+            "form": "q = q0 + w(t) sum_l (sine sin(l omega0 t) + cosine (cos(l omega0 t) - 1)), "
+                    "w: septic smoothstep over the first and last period"}}
+        return cls(t, q, qd, period, DEFAULT_PERIODS, fourier, "default")
+
+
+def _fourier(t, a, b, omega0):
+    """Deviation d = sum a sin + b (cos - 1), its first two time derivatives."""
+    harmonic = np.arange(1, a.shape[1] + 1)
+    angle = np.outer(t, harmonic * omega0)
+    s, c = np.sin(angle), np.cos(angle)
+    w = harmonic * omega0
+    d = s @ a.T + (c - 1.0) @ b.T
+    dd = c @ (a * w).T - s @ (b * w).T
+    ddd = -s @ (a * w**2).T - c @ (b * w**2).T
+    return d, dd, ddd
+
+
+def _fade(t, period, n_periods):
+    """Window rising over the first period and falling over the last, septic smoothstep, and its rate."""
+
+    def smooth(x):
+        x = np.clip(x, 0.0, 1.0)
+        return x**4 * (35 - 84 * x + 70 * x**2 - 20 * x**3), 140 * x**3 * (1 - x) ** 3
+
+    rise, drise = smooth(t / period)
+    fall, dfall = smooth((n_periods * period - t) / period)
+    w = np.minimum(rise, fall)
+    dw = np.where(t > 0.5 * n_periods * period, -dfall, drise) / period
+    return w, dw
+
+
+@dataclass
+class ExcitationMeasurement:
+    """measurement/1 rows of an excitation experiment and its metadata."""
+
+    table: pd.DataFrame
+    meta: dict
+    simulated_s: float
+
+
+def run_excitation(virtual: VirtualRobot, reference: ExcitationReference, *, repeats: int = 8, seed: int = 0,
+                   progress=None) -> ExcitationMeasurement:
+    """Run the excitation reference ``repeats`` times (thesis 4.4.2: 4 periods, 8 repeats).
+
+    Each repeat starts from rest at the reference's first set-point; repeats follow each other
+    on one clock (``t`` continues), the thermal state carries over. Rows: the 250 Hz log from
+    t = 0 up to (not including) n_periods x period, ``period`` = floor(t / period).
+    """
+    if repeats < 1:
+        raise Rx90Error(f"need at least one repeat, got {repeats}", field="repeats")
+    n_keep = int(round(reference.n_periods * reference.period / SETPOINT_PERIOD))
+    frames = []
+    clock = 0.0
+    for r in range(repeats):
+        run = run_reference(virtual, t_ref=reference.t, q_ref=reference.q, qd_ref=reference.qd, seed=_seed(seed, r))
+        _check_stop(run, f"excitation repeat {r}")
+        log = log_samples(run)
+        keep = slice(0, min(n_keep, log["t"].size))
+        t = log["t"][keep]
+        frame = {"t": clock + t}
+        frame.update({name: log["q"][keep, j] for j, name in enumerate(Q)})
+        frame.update({name: log["tau"][keep, j] for j, name in enumerate(TAU)})
+        qr = reference.q[: t.size]
+        frame.update({name: qr[:, j] for j, name in enumerate(QR)})
+        frame["period"] = np.minimum(np.floor(t / reference.period + 1e-9), reference.n_periods - 1).astype(np.int64)
+        frame["repeat"] = np.full(t.size, r, np.int64)
+        frame.update({name: log["temperature"][keep, j] for j, name in enumerate(TEMPERATURE)})
+        frames.append(pd.DataFrame(frame))
+        clock += n_keep * SETPOINT_PERIOD
+        if progress is not None:
+            progress(f"repeat {r + 1}/{repeats}")
+    table = pd.concat(frames, ignore_index=True)
+    meta = {
+        "experiment": "excitation",
+        "sample_rate_hz": SETPOINT_RATE_HZ,
+        "period_s": reference.period,
+        "n_periods": reference.n_periods,
+        "n_repeats": repeats,
+        "fourier": reference.fourier,
+        "trajectory": reference.source,
+    }
+    return ExcitationMeasurement(table, meta, float(repeats * reference.t[-1]))
+
+
+# --------------------------------------------------------------------------------------------
+# seam (thesis 5.4, 5.5)
+
+
+@dataclass
+class SeamMeasurement:
+    table: pd.DataFrame
+    meta: dict
+    emergency_stop: dict | None
+    simulated_s: float
+
+
+def seam_start(robot: Robot, seam, path) -> np.ndarray:
+    """The IK solution of the seam's branch (shoulder, elbow, wrist) at its first pose."""
+    try:
+        solutions = [s for s in robot.ik(path.T_world_tcp[0]) if s.within_limits]
+    except Rx90Error as exc:
+        raise Rx90Error(f"the seam's start is not reachable: {exc.message}", file=seam.source, field="points") from None
+    wanted = (seam.ik.shoulder, seam.ik.elbow, seam.ik.wrist)
+    for solution in solutions:
+        if (solution.shoulder, solution.elbow, solution.wrist) == wanted:
+            return solution.q
+    raise Rx90Error(f"the seam's start has no {'/'.join(wanted)} solution within the joint limits",
+                    file=seam.source, field="ik")
+
+
+def run_seam(virtual: VirtualRobot, seam, *, speed: float | None = None, radius: float | None = None,
+             seed: int = 0) -> SeamMeasurement:
+    """Weld a seam on the virtual robot: measurement/1 rows plus the measured TCP path.
+
+    The joint reference comes from the nominal model (the controller's kinematics); the measured
+    TCP is fk(q) of the resolver angles; its error in the seam frame (x along the travel, y
+    lateral, z along the beam) against the reference focal point at each set-point. An
+    emergency stop ends the table at the stop and is reported in the metadata.
+    """
+    from rx90.model.seam import seam_path
+
+    if abs(float(seam.rate_hz) - SETPOINT_RATE_HZ) > 1e-9:
+        raise Rx90Error(f"the seam must be sampled at the controller's {SETPOINT_RATE_HZ:g} Hz, "
+                        f"got {seam.rate_hz:g} Hz", file=seam.source, field="rate_hz")
+    sp = seam_path(seam, speed=speed, radius=radius)
+    path = sp.path
+    nominal = virtual.nominal
+    q_ref, qd_ref = joint_reference(nominal, path, q_start=seam_start(nominal, seam, path))
+    run = run_reference(virtual, t_ref=path.t, q_ref=q_ref, qd_ref=qd_ref, seed=_seed(seed, 0))
+    log = log_samples(run)
+    n = log["t"].size
+    frame = {"t": log["t"]}
+    frame.update({name: log["q"][:, j] for j, name in enumerate(Q)})
+    frame.update({name: log["tau"][:, j] for j, name in enumerate(TAU)})
+    frame.update({name: q_ref[:n, j] for j, name in enumerate(QR)})
+    frame.update({name: log["temperature"][:, j] for j, name in enumerate(TEMPERATURE)})
+    tcp = nominal.fk(log["q"])[:, :3, 3]
+    reference_point = path.T_world_tcp[:n, :3, 3]
+    error = np.einsum("nji,nj->ni", sp.R_world_seam[:n], tcp - reference_point)
+    frame["distance"] = path.distance[:n]
+    for i, axis in enumerate("xyz"):
+        frame[f"tcp_{axis}"] = tcp[:, i]
+    for i, axis in enumerate("xyz"):
+        frame[f"path_error_{axis}"] = error[:, i]
+    frame["repeat"] = np.zeros(n, np.int64)
+    table = pd.DataFrame(frame)
+    meta = {
+        "experiment": "seam",
+        "sample_rate_hz": SETPOINT_RATE_HZ,
+        "seam": seam.name,
+        "speed_m_per_s": sp.speed,
+        "radius_m": sp.radius,
+        "orientation": seam.orientation,
+        "tolerance_m": {"lateral": seam.tolerance.lateral, "vertical": seam.tolerance.vertical},
+        "emergency_stop": run.emergency_stop,
+        "columns": {"tcp_x..z": "fk(q) of the measured joint angles, world frame [m]",
+                    "path_error_x..z": "measured minus reference focal point in the seam frame [m]",
+                    "distance": "travelled reference path length [m]"},
+    }
+    return SeamMeasurement(table, meta, run.emergency_stop, float(run.t[-1]))
