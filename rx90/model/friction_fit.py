@@ -505,8 +505,10 @@ class WristStribeckFit:
 
     Procedure:
 
-    1. Tc0 per run direction (sign of q̇5): the inverse-variance weighted mean of Tc0(v) over the
-       matched velocities (variance from ``tau_std``, else 2 % of each |tau|: only the ratios
+    1. Tc0 at each matched velocity from the four plateaus (in closed loop model c's held torque
+       depends on the velocity: the servo-6 error under the varying wrist load moves q7), and
+       per run direction (sign of q̇5) the inverse-variance weighted mean of Tc0(v) over the
+       matched velocities, used for rows without all four plateaus (variance from ``tau_std``, else 2 % of each |tau|: only the ratios
        matter). It is assumed constant per direction (the c bristles rest where the previous
        motion left them); ``presliding_offsets_std_`` gives its spread-based std.
     2. a: :class:`StribeckFit` (``kinds["a"]``) on the joint-5 (3.53a) rows minus Tc0, at q̇5.
@@ -561,10 +563,32 @@ class WristStribeckFit:
                                 "for both qd6 = -qd5 and qd6 = qd5", field="joint")
 
         presliding = self._presliding_offsets(joint, qd5, opposite, tau, tau_std)
+        per_velocity = presliding.pop("per_velocity")
         self.presliding_offsets_ = {key: value for key, (value, _) in presliding.items()}
         self.presliding_offsets_std_ = {key: std for key, (_, std) in presliding.items()}
-        tc0 = np.where(qd5 > 0.0, self.presliding_offsets_.get("qd5>0", math.nan),
-                       self.presliding_offsets_.get("qd5<0", math.nan))
+        # In closed loop model c's held torque can vary with the velocity (the servo-6 error under
+        # the varying wrist load moves q7). Per direction, the von Neumann ratio of the estimates
+        # ordered by speed (sum of squared successive differences over the sum of squared
+        # deviations; about 2 for scatter about a constant, small for a trend) decides: below 0.5,
+        # each plateau uses its own velocity's Tc0, else the (less noisy) mean. No noise model
+        # is needed, so it holds whatever a file's tau_std means.
+        self.presliding_offset_varies_ = {}
+        for direction, sign in (("qd5>0", 1.0), ("qd5<0", -1.0)):
+            items = sorted((abs(v), e) for v, (e, _) in per_velocity.items() if np.sign(v) == sign)
+            if len(items) < 4 or direction not in self.presliding_offsets_:
+                self.presliding_offset_varies_[direction] = False
+                continue
+            est = np.array([e for _, e in items])
+            spread = float(np.sum((est - est.mean()) ** 2))
+            ratio = float(np.sum(np.diff(est) ** 2)) / spread if spread > 0 else 2.0
+            self.presliding_offset_varies_[direction] = ratio < 0.5  # H0 (constant): mean 2, std ~ 2/sqrt(n)
+        self.presliding_offset_per_velocity_ = {v: e for v, (e, _) in per_velocity.items()}
+        tc0 = np.empty(qd5.shape)
+        for k, v in enumerate(np.round(qd5, 9)):
+            direction = "qd5>0" if v > 0.0 else "qd5<0"
+            mean = self.presliding_offsets_.get(direction, math.nan)
+            own = self.presliding_offset_per_velocity_.get(float(v))
+            tc0[k] = own if own is not None and self.presliding_offset_varies_.get(direction) else mean
 
         def sub_fit(key, velocity, torque, std, what):
             try:
@@ -587,6 +611,11 @@ class WristStribeckFit:
         fit_c = sub_fit("c", qd5[rows_c] + qd6[rows_c], tau[rows_c] - own_torque,
                         weights_c, "qd6 = qd5 plateaus minus Ta(qd5) or Tb(qd6), at qd7 = 2 qd5")
 
+        self.curves_ = {  # the derived Stribeck curves each model was fitted on: (velocity, torque, rows)
+            "a": (qd5[rows_a], tau[rows_a] - tc0[rows_a], rows_a),
+            "b": (qd6[rows_b], tau[rows_b] - tc0[rows_b], rows_b),
+            "c": (qd5[rows_c] + qd6[rows_c], tau[rows_c] - own_torque, rows_c),
+        }
         self.fits_ = {"a": fit_a, "b": fit_b, "c": fit_c}
         self.models_ = {key: fit.model_ for key, fit in self.fits_.items()}
         self.params_ = {key: fit.params_ for key, fit in self.fits_.items()}
@@ -605,6 +634,7 @@ class WristStribeckFit:
         table = {(bool(row[0]), int(row[1]), float(row[2])): (mean, var)
                  for row, mean, var in zip(unique, means, variances)}
         estimates = {"qd5>0": [], "qd5<0": []}
+        per_velocity: dict[float, tuple[float, float]] = {}
         for (is_opposite, joint_number, velocity) in table:
             if not (is_opposite and joint_number == 5):
                 continue
@@ -616,7 +646,8 @@ class WristStribeckFit:
             direction = "qd5>0" if velocity > 0.0 else "qd5<0"
             estimates[direction].append(((t5a + t6a - t5b + t6b) / 2.0,
                                          (v5a + v6a + v5b + v6b) / 4.0))
-        result = {}
+            per_velocity[velocity] = ((t5a + t6a - t5b + t6b) / 2.0, (v5a + v6a + v5b + v6b) / 4.0)
+        result = {"per_velocity": per_velocity}
         for direction, values in estimates.items():
             has_rows = np.any(opposite & (joint == 5) & ((qd5 > 0) == (direction == "qd5>0")))
             if not values:

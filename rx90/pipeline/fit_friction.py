@@ -115,46 +115,55 @@ def _split_models(df: pd.DataFrame, kinds: dict[str, str], wrist_fit: WristStrib
             out.append(ModelData(key, kind, df.loc[rows, "qd"].to_numpy(float), df.loc[rows, "tau"].to_numpy(float),
                                  _column(df, "tau_std", rows), _column(df, "temperature", rows)))
     if wrist_fit is not None:
-        joint = df["joint"].to_numpy()
-        wrist = np.isin(joint, [5, 6])
-        qd5, qd6, tau = (df[c].to_numpy(float) for c in ("qd5", "qd6", "tau"))
-        tc0 = np.where(qd5 > 0, wrist_fit.presliding_offsets_.get("qd5>0", np.nan), wrist_fit.presliding_offsets_.get("qd5<0", np.nan))
-        scale = np.maximum(np.abs(qd5), np.abs(qd6))
-        opposite = wrist & (np.abs(qd5 + qd6) <= 1e-3 * scale)
-        equal = wrist & (np.abs(qd5 - qd6) <= 1e-3 * scale)
-        models = wrist_fit.models_
-        own = np.where(joint == 5, models["a"].torque(qd5), models["b"].torque(qd6))
-        derived = {
-            "a": (opposite & (joint == 5), qd5, tau - tc0),
-            "b": (opposite & (joint == 6), qd6, tau - tc0),
-            "c": (equal, qd5 + qd6, tau - own),
-        }
-        for key, (rows, velocity, torque) in derived.items():
-            out.append(ModelData(key, kinds[key], velocity[rows], torque[rows], _column(df, "tau_std", rows), _column(df, "temperature", rows)))
+        wrist_rows = np.flatnonzero(df["joint"].isin([5, 6]).to_numpy())
+        for key, (velocity, torque, rows) in wrist_fit.curves_.items():
+            index = wrist_rows[rows]
+            out.append(ModelData(key, kinds[key], velocity, torque, _column(df, "tau_std", df.index[index]),
+                                 _column(df, "temperature", df.index[index])))
     return out
 
 
-def _temperature_groups(temperature: np.ndarray | None, tolerance: float = 1.0) -> int:
+MIN_PLATEAUS_PER_TEMPERATURE = 8  # a temperature series needs more plateaus than the 2 magnitudes, with margin
+
+
+def _temperature_series(temperature: np.ndarray | None, tolerance: float = 1.0) -> np.ndarray | None:
+    """Each plateau's temperature series, as the series' mean temperature [°C]; None for one series.
+
+    Sorted temperatures split where they jump by more than ``tolerance``; a series with fewer
+    than MIN_PLATEAUS_PER_TEMPERATURE plateaus (a joint warming by a kelvin during its fastest
+    plateaus) is merged into the neighbouring series nearest in temperature.
+    """
     if temperature is None:
-        return 1
-    values = np.sort(temperature)
-    return 1 + int(np.sum(np.diff(values) > tolerance))
-
-
-def _base_rows(temperature: np.ndarray | None, tolerance: float = 1.0) -> np.ndarray | None:
-    """Rows of the temperature series with the most plateaus (ties: the coldest)."""
-    if temperature is None or _temperature_groups(temperature, tolerance) < 2:
         return None
     order = np.argsort(temperature)
     labels = np.empty(temperature.size, int)
     labels[order] = np.concatenate([[0], np.cumsum(np.diff(temperature[order]) > tolerance)])
-    counts = np.bincount(labels)
-    return labels == int(np.argmax(counts))
+    while True:
+        groups = np.unique(labels)
+        if groups.size < 2:
+            return None
+        counts = np.array([np.sum(labels == g) for g in groups])
+        if counts.min() >= MIN_PLATEAUS_PER_TEMPERATURE:
+            break
+        small = groups[int(np.argmin(counts))]
+        means = {g: temperature[labels == g].mean() for g in groups}
+        nearest = min((g for g in groups if g != small), key=lambda g: abs(means[g] - means[small]))
+        labels[labels == small] = nearest
+    return np.array([temperature[labels == g].mean() for g in labels])
+
+
+def _base_rows(series: np.ndarray | None) -> np.ndarray | None:
+    """Rows of the temperature series with the most plateaus (ties: the coldest)."""
+    if series is None:
+        return None
+    values, counts = np.unique(series, return_counts=True)
+    return series == values[int(np.argmax(counts))]
 
 
 def _fit_one(data: ModelData, fast_velocity: float) -> dict:
     """Tribological fit, classic fits (full and low range), temperature law for one model."""
-    base = _base_rows(data.temperature)
+    series = _temperature_series(data.temperature)
+    base = _base_rows(series)
     rows = slice(None) if base is None else base
     std = None if data.tau_std is None else data.tau_std[rows]
     try:
@@ -166,9 +175,10 @@ def _fit_one(data: ModelData, fast_velocity: float) -> dict:
         low = ClassicFit(stribeck=True, max_velocity=LOW_RANGE).fit(data.qd[rows], data.tau[rows], std)
     except Rx90Error:
         low = None  # too few low-velocity plateaus for the low-range variant: reported as NaN
-    result = {"data": data, "fit": fit, "classic": classic, "classic_low": low, "temperature": None, "base_rows": base}
+    result = {"data": data, "fit": fit, "classic": classic, "classic_low": low, "temperature": None, "base_rows": base,
+              "series": series}
     if base is not None:
-        result["temperature"] = fit_temperature(data.qd, data.tau, data.temperature, fit.model_)
+        result["temperature"] = fit_temperature(data.qd, data.tau, series, fit.model_)
     return result
 
 
@@ -368,7 +378,7 @@ def write_figures(fits: dict, out: Path) -> list[Path]:
             t = r["temperature"]
             d = r["data"]
             for model, temperature_K in zip(t.models(), t.temperatures_K):
-                rows = np.abs(d.temperature + 273.15 - temperature_K) <= 1.0
+                rows = np.abs(r["series"] + 273.15 - temperature_K) <= 1e-6
                 speed, mean, _ = _plateau_statistics(d.qd[rows], d.tau[rows])
                 line = ax_curve.loglog(speed, mean, "o", ms=3)[0]
                 grid = np.geomspace(speed.min(), speed.max(), 200)

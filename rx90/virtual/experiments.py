@@ -45,9 +45,8 @@ Stribeck procedure (thesis 3.2.2, 3.5.2, 3.6)
    3.65 with n - 1); ``qd`` the commanded velocity of the row's joint
    (the position loop's integrator makes the measured mean velocity equal to it), ``qd5``,
    ``qd6`` the wrist velocities (0 outside the wrist groups), the joint's mean temperature.
-   Wrist rows q̇6 = -q̇5: model c's held torque is made the same at every velocity (it
-   varies with the velocity in the closed loop, see ``_hold_wrist_offset``); both wrist
-   combinations use the same velocities.
+   Both wrist combinations use the same velocities, so the fit can separate model c's held
+   torque at each velocity (it varies with the velocity in the closed loop; the rows are raw).
 5. ``repeats`` series of all groups (thesis 3.6: three series).
 
 Public API: ``StribeckSettings`` (``quick()``), ``run_stribeck``, ``ExcitationReference``
@@ -326,42 +325,6 @@ def plateau_groups(robot: Robot, centre: np.ndarray, settings: StribeckSettings)
     return [replace(g, velocity_cap=wrist_cap) if g.name.startswith("wrist") else g for g in groups]
 
 
-def _hold_wrist_offset(table: pd.DataFrame) -> None:
-    """Make model c's held torque in the q̇6 = -q̇5 rows the same at every velocity (in place).
-
-    In (3.53a) q̇7 = 0: model c is held in pre-sliding at a torque Tc0 "anywhere in between
-    -T_aBL7 and T_aBL7" (thesis 3.5.2). In the closed loop it depends on the velocity (the
-    servo-6 position error under the wrist's varying load moves q7 by 1e-5..1e-4 rad, ~c0 x that
-    in torque: +-0.1 N·m at 1e-3 rad/s, +-0.33 N·m, saturated, above ~0.3 rad/s), while the
-    torques of model b are only 0.1-0.2 N·m. Per velocity it follows without a model from the
-    four plateaus of thesis (3.53), D(v) = (T5a + T6a - T5b + T6b) / 2 (odd parts, q̇5 > 0); its
-    variation about the mean over the velocities is removed from the (3.53a) rows of both
-    joints, so that the rows carry one held torque per direction.
-    """
-    wrist = table["joint"].isin([5, 6]).to_numpy()
-    if not wrist.any():
-        return
-    qd5, qd6, joint = (table[c].to_numpy(float) for c in ("qd5", "qd6", "joint"))
-    opposite = wrist & np.isclose(qd5, -qd6) & (qd5 != 0)
-    equal = wrist & np.isclose(qd5, qd6) & (qd5 != 0)
-    speed = np.round(np.abs(qd5), 12)
-    for repeat in np.unique(table["repeat"].to_numpy()):
-        rows_r = table["repeat"].to_numpy() == repeat
-        held = {}
-        for v in np.unique(speed[wrist & rows_r]):
-            at = rows_r & (speed == v) & (qd5 > 0)
-            parts = [table["tau"].to_numpy()[at & combo & (joint == j)] for combo, j in
-                     ((opposite, 5), (opposite, 6), (equal, 5), (equal, 6))]
-            if all(part.size == 1 for part in parts):
-                held[v] = 0.5 * (parts[0][0] + parts[1][0] - parts[2][0] + parts[3][0])
-        if not held:
-            continue
-        mean = float(np.mean(list(held.values())))
-        for v, value in held.items():
-            at = rows_r & opposite & (speed == v)
-            table.loc[at, "tau"] -= np.sign(qd5[at]) * (value - mean)
-
-
 @dataclass(frozen=True)
 class Plateau:
     """Timing of one plateau run: velocity, acceleration time, window, length, reference."""
@@ -473,8 +436,6 @@ def run_stribeck(virtual: VirtualRobot, *, settings: StribeckSettings | None = N
                 if progress is not None:
                     progress(f"repeat {repeat + 1}/{settings.repeats} {group.name} {v:.4g} rad/s")
     table = pd.DataFrame(rows, columns=["joint", "qd", "tau", "qd5", "qd6", "repeat", "tau_std", "temperature"])
-    if nominal.friction.coupled:
-        _hold_wrist_offset(table)
     table["joint"] = table["joint"].astype(np.int64)
     table["repeat"] = table["repeat"].astype(np.int64)
     return StribeckMeasurement(table, centre, groups, settings, simulated)
