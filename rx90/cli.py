@@ -313,6 +313,7 @@ def simulate_seam(
     method: str = typer.Option("nonlinear", "--method", help="Arm model: nonlinear, or ltv (perturbation method, thesis 5.3)."),
     ltv: Optional[Path] = typer.Option(None, "--ltv", help="ltv/1 file from rx90 preprocess (with --method ltv; default: linearise now)."),
     check: bool = typer.Option(False, "--check", help="With --method ltv: also run the nonlinear model and report the differences."),
+    compare: Optional[Path] = typer.Option(None, "--compare", help="A measured run of this seam (rx90 measure seam) to compare the prediction with."),
     speed: Optional[str] = typer.Option(None, "--speed", help="Speed sweep [mm/s], e.g. 100,200,300."),
     radius: Optional[str] = typer.Option(None, "--radius", help="Corner radius sweep [mm], e.g. 100,50,25."),
     seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise."),
@@ -329,7 +330,7 @@ def simulate_seam(
     with Progress(console=err_console, transient=True, disable=as_json) as bar:
         task = bar.add_task("simulating", total=None)
         result = run_simulate(seam_path_file=seam, robot_path=robot, out=out, params=params, method=method,
-                              speeds_mm_s=speeds, radii_mm=radii, seed=seed, ltv_file=ltv, check=check, force=force,
+                              speeds_mm_s=speeds, radii_mm=radii, seed=seed, ltv_file=ltv, check=check, compare=compare, force=force,
                               progress=lambda what: bar.update(task, description=what))
     if as_json:
         emit_json(result.summary)
@@ -343,6 +344,11 @@ def simulate_seam(
         if s["emergency_stop"]:
             e = s["emergency_stop"]
             console.print(f"  [red]emergency stop[/red]: joint {e['joint']} following-error limit at t = {e['t']:.3f} s, {e['distance_mm']:.1f} mm along the seam")
+        if s.get("comparison"):
+            c = s["comparison"]
+            console.print(f"  predicted vs measured: max difference y {c['max_abs_difference_mm'][0] * 1e3:.1f} um, "
+                          f"z {c['max_abs_difference_mm'][1] * 1e3:.1f} um (rms {c['rms_difference_mm'][0] * 1e3:.1f}, "
+                          f"{c['rms_difference_mm'][1] * 1e3:.1f} um)")
         for warning in s.get("linearisation_warnings", []):
             console.print(f"  [yellow]warning[/yellow]: {escape(warning)}")
         if s.get("check"):

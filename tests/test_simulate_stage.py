@@ -106,3 +106,16 @@ def test_cli_ltv_with_check_and_stale_file(tmp_path):
     stale = runner.invoke(app, ["simulate", "--seam", str(faster), "--robot", str(RX90B), "--method", "ltv", "--ltv", str(ltv_file),
                                 "--out", str(tmp_path / "o2")])
     assert stale.exit_code == 2 and "stale" in stale.stderr, stale.output
+
+
+def test_compare_with_a_measured_seam_run(tmp_path):
+    from rx90.pipeline.measure import run_measure_seam
+
+    seam = _short_line(tmp_path)
+    measured = run_measure_seam(robot=RX90B, seam=seam, out=tmp_path / "m", seed=5).measurement_path
+    result = run_simulate(seam_path_file=seam, robot_path=RX90B, out=tmp_path / "o", compare=measured)
+    comparison = result.summary["comparison"]
+    assert len(comparison["max_abs_difference_mm"]) == 2
+    # the prior model is not the truth plant, but both stay well inside a tenth of a millimetre
+    assert max(comparison["max_abs_difference_mm"]) < 0.1
+    assert (tmp_path / "o" / "line_predicted_vs_measured.png").exists()

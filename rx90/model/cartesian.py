@@ -13,7 +13,8 @@ Public API
 ``ramped_sine_profile(t, *, length, speed, acceleration_time, start_time) -> (s, sd, sdd)``,
 ``path_frame(tangent, beam) -> R_world_path``, ``straight_line(*, start, direction, ...) ->
 CartesianPath``, ``thesis_straight_line(**overrides) -> CartesianPath``,
-``joint_reference(robot, path, *, q_start=None) -> (q_ref, qd_ref)``, ``CartesianPath``,
+``joint_reference(robot, path, *, q_start=None) -> (q_ref, qd_ref)``,
+``joint_velocities(robot, q_ref, twist) -> qd_ref``, ``CartesianPath``,
 ``THESIS_LINE_START``, ``THESIS_LINE_DIRECTION``.
 """
 
@@ -189,7 +190,16 @@ def joint_reference(robot, path: CartesianPath, *, q_start=None) -> tuple[np.nda
     if q_ref.shape[0] != path.t.shape[0]:
         raise Rx90Error(f"the path leaves the workspace at sample {q_ref.shape[0]} (t = {path.t[q_ref.shape[0]]:.3f} s)",
                         field="path")
+    return q_ref, joint_velocities(robot, q_ref, path.twist)
+
+
+def joint_velocities(robot, q_ref: np.ndarray, twist: np.ndarray) -> np.ndarray:
+    """Joint velocities [rad/s] of a joint path for the TCP twist (N, 6): qd = J(q)^-1 twist.
+
+    The exact derivative of the IK path (what the robot's motion generator sends with the
+    set-points), not a finite difference of the sampled angles.
+    """
     qd_ref = np.empty_like(q_ref)
     for k in range(q_ref.shape[0]):
-        qd_ref[k] = np.linalg.solve(robot.jacobian(q_ref[k]), path.twist[k])
-    return q_ref, qd_ref
+        qd_ref[k] = np.linalg.solve(robot.jacobian(q_ref[k]), twist[k])
+    return qd_ref

@@ -9,7 +9,8 @@ beam; ``fixed``: tool x kept along the first tangent (thesis 5.5.3). The seam fr
 path error is always the tangent frame (DESIGN.md: x along the travel, z along the beam, y = z x x).
 
 Public API: ``SeamGeometry`` (``from_config``, ``position``, ``tangent``, ``length``),
-``seam_path(seam, *, speed=None, radius=None) -> SeamPath``, ``SeamPath``.
+``seam_path(seam, *, speed=None, radius=None) -> SeamPath``, ``SeamPath``,
+``seam_start(robot, seam, path) -> q`` (the IK solution of the seam's branch at its first pose).
 """
 
 from __future__ import annotations
@@ -188,3 +189,22 @@ def seam_path(seam: SeamConfig, *, speed: float | None = None, radius: float | N
         twist[:, 3:] = sd[:, None] * omega_per_s
     path = CartesianPath(t=t, T_world_tcp=poses, distance=s, speed=sd, acceleration=sdd, twist=twist)
     return SeamPath(seam, geometry, path, R_seam, speed, None if seam.type == "line" else (radius if radius is not None else seam.radius))
+
+
+def seam_start(robot, seam: SeamConfig, path: CartesianPath) -> np.ndarray:
+    """Joint angles [rad] of the seam's IK branch (shoulder, elbow, wrist) at its first pose.
+
+    Raises Rx90Error naming the seam file when the start is unreachable or has no solution of
+    that branch within the joint limits.
+    """
+    try:
+        solutions = robot.ik(path.T_world_tcp[0])
+    except Rx90Error as exc:
+        raise Rx90Error(f"the seam's start point is not reachable: {exc.message}", file=seam.source, field="points[0]") from None
+    wanted = (seam.ik.shoulder, seam.ik.elbow, seam.ik.wrist)
+    for sol in solutions:
+        if (sol.shoulder, sol.elbow, sol.wrist) == wanted:
+            return sol.q
+    have = ", ".join(f"{s.shoulder}/{s.elbow}/{s.wrist}" for s in solutions)
+    raise Rx90Error(f"the start point has no solution {'/'.join(wanted)} within the joint limits (available: {have})",
+                    file=seam.source, field="ik")

@@ -31,10 +31,10 @@ from rx90.artefacts import Provenance, is_up_to_date, load_json, save_figure, sa
 from rx90.config import SeamConfig, load_seam_config
 from rx90.errors import Rx90Error
 from rx90.pipeline.figures import pyplot
-from rx90.model.cartesian import path_frame
+from rx90.model.cartesian import joint_velocities, path_frame
 from rx90.model.closed_loop import simulate
 from rx90.model.robot import Robot
-from rx90.model.seam import SeamPath, seam_path
+from rx90.model.seam import SeamPath, seam_path, seam_start
 from rx90.pipeline.models import robot_from_params
 
 SIMULATION_SCHEMA = "simulation/1"
@@ -67,24 +67,10 @@ class SimulateResult:
         return summaries[0] if len(summaries) == 1 else summaries
 
 
-def _ik_start(robot: Robot, seam: SeamConfig, sp: SeamPath) -> np.ndarray:
-    try:
-        solutions = robot.ik(sp.path.T_world_tcp[0])
-    except Rx90Error as exc:
-        raise Rx90Error(f"the seam's start point is not reachable: {exc.message}", file=seam.source, field="points[0]") from None
-    wanted = (seam.ik.shoulder, seam.ik.elbow, seam.ik.wrist)
-    for sol in solutions:
-        if (sol.shoulder, sol.elbow, sol.wrist) == wanted:
-            return sol.q
-    have = ", ".join(f"{s.shoulder}/{s.elbow}/{s.wrist}" for s in solutions)
-    raise Rx90Error(f"the start point has no solution {'/'.join(wanted)} within the joint limits (available: {have})",
-                    file=seam.source, field="ik")
-
-
 def joint_path(robot: Robot, seam: SeamConfig, sp: SeamPath) -> tuple[np.ndarray, np.ndarray]:
     """Joint reference along the seam, checked before any simulation; errors name the seam point and joint."""
     path = sp.path
-    q_start = _ik_start(robot, seam, sp)
+    q_start = seam_start(robot, seam, path)
 
     def where(k: int) -> str:
         return f"seam point at {path.distance[k] * 1e3:.1f} mm (t = {path.t[k]:.3f} s)"
@@ -102,7 +88,7 @@ def joint_path(robot: Robot, seam: SeamConfig, sp: SeamPath) -> tuple[np.ndarray
         k = int(near[0])
         raise Rx90Error(f"{where(k)}: crosses the wrist singularity (joint 5 at {math.degrees(q_ref[k, 4]):.2f} deg)",
                         file=seam.source, field="points")
-    qd_ref = np.gradient(q_ref, path.t, axis=0)
+    qd_ref = joint_velocities(robot, q_ref, path.twist)
     qd_max = np.asarray(robot.config.limits.qd_max)
     over = np.argwhere(np.abs(qd_ref) > qd_max)
     if over.size:
@@ -249,6 +235,7 @@ def run_simulate(
     seed: int = 0,
     ltv_file: Path | None = None,
     check: bool = False,
+    compare: Path | None = None,
     force: bool = False,
     command: str = "rx90 simulate",
     progress: Callable[[str], None] | None = None,
@@ -262,7 +249,9 @@ def run_simulate(
     seam = load_seam_config(seam_path_file)
     if radii_mm and seam.type == "line":
         raise Rx90Error("a line seam has no corner radius to sweep", file=seam_path_file, field="--radius")
-    inputs = [seam_path_file] + [p for p in (params, ltv_file) if p is not None]
+    inputs = [seam_path_file] + [p for p in (params, ltv_file, compare) if p is not None]
+    if compare is not None and (speeds_mm_s or radii_mm):
+        raise Rx90Error("a measured seam run is compared with one simulation; drop the sweep", field="--compare")
     arguments = {"method": method, "speeds_mm_s": list(speeds_mm_s or []), "radii_mm": list(radii_mm or []), "seed": seed,
                  "check": check}
     if ltv_file is not None and (speeds_mm_s or radii_mm):
@@ -293,6 +282,9 @@ def run_simulate(
         run.path = save_table(out / f"{tag}.parquet", run.table, prov)
         runs.append(run)
     figures = [_path_error_figure(out / f"{seam.name}_path_error.png", runs, seam)]
+    if compare is not None:
+        runs[0].summary["comparison"] = compare_with_measured(runs[0], Path(compare), seam)
+        figures.append(_comparison_figure(out / f"{seam.name}_predicted_vs_measured.png", runs[0], Path(compare), seam))
     figures.append(_joint_figure(out / f"{seam.name}_joints.png", runs[0], "joint_error", "joint error [rad]"))
     figures.append(_joint_figure(out / f"{seam.name}_torques.png", runs[0], "tau", "motor torque [N·m]"))
     if len(runs) > 1:
@@ -306,6 +298,55 @@ def run_simulate(
 def _label(run: SimulationRun) -> str:
     text = f"{run.speed * 1e3:.0f} mm/s"
     return text + (f", r = {run.radius * 1e3:g} mm" if run.radius is not None else "")
+
+
+def _measured_path_error(path: Path, seam: SeamConfig):
+    """A measured seam run (measurement/1 with t and path_error_y/z [m], e.g. rx90 measure seam)."""
+    from rx90.artefacts import load_table
+
+    df, prov = load_table(path, "measurement/1", required_columns=("t", "path_error_y", "path_error_z"),
+                          numeric_columns=("t", "path_error_y", "path_error_z"))
+    measured_seam = prov.extra.get("seam")
+    if measured_seam is not None and measured_seam != seam.name:
+        raise Rx90Error(f"measured on seam {measured_seam!r}, not {seam.name!r}", file=path, field="seam")
+    return df["t"].to_numpy(float), df[["path_error_y", "path_error_z"]].to_numpy(float)
+
+
+def compare_with_measured(run: SimulationRun, measured: Path, seam: SeamConfig) -> dict:
+    """Predicted minus measured path error (lateral y, vertical z) at the measured instants [mm]."""
+    t_meas, e_meas = _measured_path_error(measured, seam)
+    t_sim = run.table["t"].to_numpy()
+    inside = (t_meas >= t_sim[0]) & (t_meas <= t_sim[-1])
+    predicted = np.column_stack([np.interp(t_meas[inside], t_sim, run.table[f"error_{a}"]) for a in "yz"])
+    difference = predicted - e_meas[inside]
+    return {
+        "measured": str(measured),
+        "max_abs_difference_mm": (np.abs(difference).max(axis=0) * 1e3).tolist(),
+        "rms_difference_mm": (np.sqrt(np.mean(difference**2, axis=0)) * 1e3).tolist(),
+        "max_abs_measured_mm": (np.abs(e_meas).max(axis=0) * 1e3).tolist(),
+    }
+
+
+def _comparison_figure(path: Path, run: SimulationRun, measured: Path, seam: SeamConfig) -> Path:
+    plt = pyplot()
+    t_meas, e_meas = _measured_path_error(measured, seam)
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    for k, (ax, axis, tol) in enumerate(zip(axes, "yz", (seam.tolerance.lateral, seam.tolerance.vertical))):
+        ax.plot(t_meas, e_meas[:, k] * 1e3, lw=0.9, label="measured (virtual robot)")
+        ax.plot(run.table["t"], run.table[f"error_{axis}"] * 1e3, lw=0.9, label="predicted (model)")
+        for sign in (1, -1):
+            ax.axhline(sign * tol * 1e3, color="k", ls="--", lw=0.8)
+        ax.set_ylabel(f"{axis} error [mm]")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=8)
+    axes[1].set_xlabel("t [s]")
+    c = run.summary["comparison"]
+    fig.suptitle(f"Seam {seam.name}: predicted vs measured path error (max difference y {c['max_abs_difference_mm'][0] * 1e3:.0f} µm, "
+                 f"z {c['max_abs_difference_mm'][1] * 1e3:.0f} µm; thesis fig 5.6)")
+    fig.tight_layout()
+    saved = save_figure(path, fig)
+    plt.close(fig)
+    return saved
 
 
 def _path_error_figure(path: Path, runs: list[SimulationRun], seam: SeamConfig) -> Path:

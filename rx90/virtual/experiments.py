@@ -632,20 +632,6 @@ class SeamMeasurement:
     simulated_s: float
 
 
-def seam_start(robot: Robot, seam, path) -> np.ndarray:
-    """The IK solution of the seam's branch (shoulder, elbow, wrist) at its first pose."""
-    try:
-        solutions = [s for s in robot.ik(path.T_world_tcp[0]) if s.within_limits]
-    except Rx90Error as exc:
-        raise Rx90Error(f"the seam's start is not reachable: {exc.message}", file=seam.source, field="points") from None
-    wanted = (seam.ik.shoulder, seam.ik.elbow, seam.ik.wrist)
-    for solution in solutions:
-        if (solution.shoulder, solution.elbow, solution.wrist) == wanted:
-            return solution.q
-    raise Rx90Error(f"the seam's start has no {'/'.join(wanted)} solution within the joint limits",
-                    file=seam.source, field="ik")
-
-
 def run_seam(virtual: VirtualRobot, seam, *, speed: float | None = None, radius: float | None = None,
              seed: int = 0) -> SeamMeasurement:
     """Weld a seam on the virtual robot: measurement/1 rows plus the measured TCP path.
@@ -655,7 +641,7 @@ def run_seam(virtual: VirtualRobot, seam, *, speed: float | None = None, radius:
     lateral, z along the beam) against the reference focal point at each set-point. An
     emergency stop ends the table at the stop and is reported in the metadata.
     """
-    from rx90.model.seam import seam_path
+    from rx90.model.seam import seam_path, seam_start
 
     if abs(float(seam.rate_hz) - SETPOINT_RATE_HZ) > 1e-9:
         raise Rx90Error(f"the seam must be sampled at the controller's {SETPOINT_RATE_HZ:g} Hz, "
