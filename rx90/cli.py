@@ -533,3 +533,64 @@ def measure_seam(
     _print_measure(run_measure_seam(robot=robot, seam=seam, out=out, effects=effects, seed=seed,
                                     speed=None if speed is None else speed * 1e-3,
                                     radius=None if radius is None else radius * 1e-3, force=force), as_json)
+
+
+# --------------------------------------------------------------------------------------------
+# rx90 diagnose
+# --------------------------------------------------------------------------------------------
+
+
+@app.command("diagnose")
+@handles_errors
+def diagnose(
+    robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config."),
+    params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the priors."),
+    data: Optional[list[Path]] = typer.Option(None, "--data", help="measurement/1 file(s) to diagnose; repeat the option."),
+    max_effects: int = typer.Option(3, "--max-effects", help="Greedy passes: at most this many effects are named."),
+    list_candidates: bool = typer.Option(False, "--list", help="List the catalogue of candidate effects and exit."),
+    out: Path = typer.Option(Path("artefacts/diagnose"), "--out", help="Folder for diagnosis.json, params_augmented.parquet, figures."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Find where model and measurement disagree, name the missing effect, add it, show the gap shrink."""
+    from rx90.pipeline.diagnose import list_candidates as catalogue
+    from rx90.pipeline.diagnose import run_diagnose
+
+    if list_candidates:
+        entries = catalogue()
+        if as_json:
+            emit_json(entries)
+            return
+        table = Table("candidate", "joints", "description", box=None)
+        for e in entries:
+            table.add_row(e["name"], escape(str(e.get("joints", ""))), escape(str(e.get("description", ""))))
+        console.print(table)
+        return
+    if not data:
+        raise Rx90Error("give at least one measurement (--data) or --list", field="--data")
+    from rich.progress import Progress
+
+    with Progress(console=err_console, transient=True, disable=as_json) as bar:
+        task = bar.add_task("diagnosing", total=None)
+        result = run_diagnose(robot_path=robot, params=params, data=data, out=out, force=force, max_effects=max_effects,
+                              progress=lambda what: bar.update(task, description=str(what)))
+    s = result.summary
+    if as_json:
+        emit_json(s)
+        return
+    if result.skipped:
+        console.print("(up to date, not recomputed)")
+    console.print(s.get("conclusion", ""), markup=False)
+    for e in s["effects"]:
+        console.print(f"  {e['name']} on joints {', '.join(map(str, e['joints']))}: magnitude "
+                      f"{', '.join(f'{m:.4g}' for m in e['magnitude'])} {e.get('unit', '')}", markup=False)
+    before, after = s["residual_rms_before"], s["residual_rms_after"]
+    table = Table("joint", "residual rms before [N·m]", "after [N·m]", box=None)
+    for j, (b, a) in enumerate(zip(before, after), start=1):
+        table.add_row(str(j), f"{b:.4g}", f"{a:.4g}")
+    console.print(table)
+    for u in s.get("unexplained", []):
+        windows = ", ".join(f"{w['t_start']:.2f}-{w['t_end']:.2f} s ({w['regime']})" for w in u.get("windows", [])[:3])
+        console.print(f"  joint {u['joint']}: unexplained structured residual, rms {u['rms']:.3g} N·m "
+                      f"(noise {u['noise']:.3g}); worst windows {windows}", markup=False)
+    console.print(f"augmented model -> {result.params_path}; figures: {', '.join(Path(p).name for p in result.figures)}")

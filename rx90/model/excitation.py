@@ -91,6 +91,10 @@ OPTIMISER_SAMPLES_PER_PERIOD = OPTIMISER_SAMPLES_PER_HARMONIC * HARMONICS_DEFAUL
 REPORT_SAMPLES_PER_PERIOD = 2000
 #: Rate [Hz] at which every returned trajectory is checked against every constraint.
 VERIFICATION_RATE_HZ = 1000.0
+#: Motor torque limit of excitation trajectories, as a fraction of T_max (prior model, friction included).
+TORQUE_FRACTION_DEFAULT = 0.7
+#: Sharpness of the log-sum-exp maximum of the torque ratios in the optimiser's constraint.
+TORQUE_SOFT_MAX_SHARPNESS = 200.0
 #: Exponent p of the soft minimum sigma_p = (sum sigma_i^-p)^(-1/p) the optimiser maximises.
 SOFT_MIN_EXPONENT = 20.0
 #: Forward-difference step of the regressor's sensitivity to q [rad] and qd [rad/s].
@@ -390,6 +394,12 @@ class ExcitationConstraints:
         Height [m] in the world frame that the TCP and the wrist centre must stay above.
     keep_out_boxes:
         Boxes the TCP and the wrist centre must stay out of.
+    tau_max:
+        (6,) joint-side motor torque limits [N·m] for the prior model's inverse dynamics along
+        the trajectory (friction included), or None for no torque limit. The default from the
+        robot is ``torque_fraction`` (0.7) of T_max: the rest is headroom for the controller and
+        for what the prior model gets wrong (a trajectory the drives cannot follow trips the
+        following-error limit and measures nothing).
     """
 
     q_min: np.ndarray
@@ -398,6 +408,7 @@ class ExcitationConstraints:
     qdd_max: np.ndarray
     floor_z: float = 0.05
     keep_out_boxes: tuple[KeepOutBox, ...] = ()
+    tau_max: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         for name in ("q_min", "q_max", "qd_max", "qdd_max"):
@@ -416,6 +427,12 @@ class ExcitationConstraints:
             raise Rx90Error(f"floor height must be finite, got {self.floor_z}", field="floor_z")
         object.__setattr__(self, "floor_z", float(self.floor_z))
         object.__setattr__(self, "keep_out_boxes", tuple(self.keep_out_boxes))
+        if self.tau_max is not None:
+            value = np.array(self.tau_max, dtype=float).reshape(-1)
+            if value.shape != (N_JOINTS,) or not np.all(value > 0.0):
+                raise Rx90Error(f"tau_max needs 6 positive entries, got {value.tolist()}", field="tau_max")
+            value.setflags(write=False)
+            object.__setattr__(self, "tau_max", value)
 
     @classmethod
     def from_robot(
@@ -424,8 +441,10 @@ class ExcitationConstraints:
         *,
         floor_z: float = 0.05,
         keep_out_boxes: Sequence[KeepOutBox] | None = None,
+        torque_fraction: float | None = TORQUE_FRACTION_DEFAULT,
     ) -> "ExcitationConstraints":
-        """The robot's joint limits, a floor ``floor_z`` [m] and keep-out boxes (default: the base column)."""
+        """The robot's joint limits, a floor ``floor_z`` [m], keep-out boxes (default: the base
+        column) and motor torques up to ``torque_fraction`` of T_max (None: no torque limit)."""
         limits = robot.config.limits
         return cls(
             q_min=np.asarray(limits.q_min, float),
@@ -434,6 +453,7 @@ class ExcitationConstraints:
             qdd_max=np.asarray(limits.qdd_max, float),
             floor_z=floor_z,
             keep_out_boxes=default_keep_out_boxes(robot) if keep_out_boxes is None else tuple(keep_out_boxes),
+            tau_max=None if torque_fraction is None else float(torque_fraction) * np.asarray(robot.max_joint_torque, float),
         )
 
     def cartesian_names(self) -> list[str]:
@@ -456,6 +476,7 @@ class ExcitationConstraints:
             "keep_out_boxes": [
                 {"name": box.name, "lower": list(box.lower), "upper": list(box.upper)} for box in self.keep_out_boxes
             ],
+            "tau_max": None if self.tau_max is None else self.tau_max.tolist(),
         }
 
 
@@ -542,6 +563,14 @@ def _joint_margins(constraints: ExcitationConstraints, q, qd, qdd) -> dict[str, 
     return out
 
 
+def _torque_margins(robot: Robot, constraints: ExcitationConstraints, q, qd, qdd) -> dict[str, np.ndarray]:
+    """Normalised per-sample margins of the motor torque limits (prior model), name -> (N,)."""
+    if constraints.tau_max is None:
+        return {}
+    tau = robot.inverse_dynamics(q, qd, qdd)
+    return {f"joint {j + 1} torque limit": 1.0 - np.abs(tau[:, j]) / constraints.tau_max[j] for j in range(N_JOINTS)}
+
+
 def check_constraints(
     robot: Robot,
     constraints: ExcitationConstraints,
@@ -553,7 +582,7 @@ def check_constraints(
     n = int(round(trajectory.duration * rate_hz)) + 1
     t = np.linspace(0.0, trajectory.duration, n)
     q, qd, qdd = trajectory.evaluate(t)
-    per_sample = _joint_margins(constraints, q, qd, qdd)
+    per_sample = _joint_margins(constraints, q, qd, qdd) | _torque_margins(robot, constraints, q, qd, qdd)
     clearances = _cartesian_clearances(robot, constraints, q)
     for name, values in zip(constraints.cartesian_names(), clearances):
         per_sample[name] = values
@@ -706,9 +735,10 @@ def _fit_into_joint_limits(
     all periods scale linearly with the amplitudes.
     """
     coefficients = np.column_stack([np.zeros(N_JOINTS), sine, cosine]).T  # (2h+1, 6), q0 = 0
-    deviation = grid.basis_q @ coefficients
-    speed = np.abs(grid.basis_qd @ coefficients).max(axis=0)
-    acceleration = np.abs(grid.basis_qdd @ coefficients).max(axis=0)
+    rows = slice(None, None, 4)  # 250 Hz: ~200 samples per period of the highest harmonic, well inside `fill`
+    deviation = grid.basis_q[rows] @ coefficients
+    speed = np.abs(grid.basis_qd[rows] @ coefficients).max(axis=0)
+    acceleration = np.abs(grid.basis_qdd[rows] @ coefficients).max(axis=0)
     low, high = deviation.min(axis=0), deviation.max(axis=0)
     span = constraints.q_max - constraints.q_min
     scale = fill * np.minimum.reduce([span / (high - low), constraints.qd_max / speed, constraints.qdd_max / acceleration])
@@ -728,7 +758,7 @@ def random_feasible_trajectories(
     omega0: float = OMEGA0_DEFAULT,
     n_periods: int = N_PERIODS_MEASURED,
     fill: float = 0.98,
-    shrink_steps: Sequence[float] = (1.0, 0.7, 0.5, 0.35, 0.25),
+    shrink_steps: Sequence[float] = (1.0, 0.7, 0.5, 0.35, 0.25, 0.18),
     max_attempts: int | None = None,
     progress: Callable[[int], None] | None = None,
 ) -> list[FourierTrajectory]:
@@ -761,6 +791,16 @@ def random_feasible_trajectories(
             q = grid.basis_q @ coefficients.T
             # screen at 1/20 of the rate first (cheap rejections), then check at the full rate
             worst = _cartesian_clearances(robot, constraints, q[::20]).min(axis=1)
+            if np.all(worst >= 0.0) and constraints.tau_max is not None:
+                # motor torques of the prior model, screened at 1/16 of the rate (final check: 1 kHz)
+                rows = slice(None, None, 16)
+                margins = _torque_margins(robot, constraints, q[rows], grid.basis_qd[rows] @ coefficients.T,
+                                          grid.basis_qdd[rows] @ coefficients.T)
+                torque_worst = {name: float(v.min()) for name, v in margins.items()}
+                binding = min(torque_worst, key=torque_worst.get)
+                if torque_worst[binding] < 0.0:
+                    rejected_by[binding] += 1
+                    continue
             if np.all(worst >= 0.0):
                 worst = _cartesian_clearances(robot, constraints, q).min(axis=1)
             if np.all(worst >= 0.0):
@@ -806,6 +846,8 @@ def _raise_infeasible(constraints, rejected_by: Counter, attempts: int) -> None:
 
 
 def _constraint_field(name: str) -> str:
+    if "torque" in name:
+        return "max_joint_torque"
     if name.startswith("floor"):
         return "floor_z"
     if name.startswith("keep-out"):
@@ -894,6 +936,7 @@ class _Problem:
             # (plus a little for the slowly varying fade window) so the grid implies the limits.
             joint_margin = 1.0 - math.cos(math.pi * harmonics / constraint_samples) + 0.002
         self.joint_margin = joint_margin
+        self.torque_margin = joint_margin
         self.cartesian_margin = cartesian_margin
         self.soft_min_exponent = soft_min_exponent
         self.index = _parameter_index(harmonics)
@@ -938,6 +981,7 @@ class _Problem:
         self.linear_matrix = np.vstack(rows)
         self.linear_bound = np.concatenate(bounds)
         self.cartesian_basis_q = bq
+        self.constraint_basis = (bq, bqd, bqdd)
 
     def add_constraint_times(self, times: np.ndarray) -> None:
         self._build_constraint_rows(np.concatenate([self.constraint_times, times]))
@@ -963,6 +1007,46 @@ class _Problem:
         for j in range(N_JOINTS):
             jacobian[:, :, self.index[j]] = gradient[:, :, j, None] * self.cartesian_basis_q[None, :, :]
         return jacobian.reshape(m * n, -1) / 0.1
+
+    def _constraint_states(self, theta: np.ndarray):
+        coefficients = self._joint_coefficients(theta).T
+        return tuple(basis @ coefficients for basis in self.constraint_basis)
+
+    def _torque_ratios(self, theta: np.ndarray):
+        """|tau| / tau_max on the constraint grid (prior model), its Jacobian per sample and the sign."""
+        states = self._constraint_states(theta)
+        tau = self.robot.inverse_dynamics(*states)
+        n = tau.shape[0]
+        jacobian = np.zeros((n, N_JOINTS, self.index.size))
+        for which, (basis, step) in enumerate(zip(self.constraint_basis, (FINITE_DIFFERENCE_STEP, FINITE_DIFFERENCE_STEP, 1e-3))):
+            for j in range(N_JOINTS):
+                perturbed = [x.copy() if k == which else x for k, x in enumerate(states)]
+                perturbed[which][:, j] += step  # sample k's torque depends on sample k only
+                dtau = (self.robot.inverse_dynamics(*perturbed) - tau) / step  # (n, 6)
+                jacobian[:, :, self.index[j]] += dtau[:, :, None] * basis[:, None, :]
+        ratio = np.abs(tau) / self.constraints.tau_max
+        jacobian *= np.sign(tau)[:, :, None] / self.constraints.tau_max[None, :, None]
+        return ratio, jacobian
+
+    def _torque_soft_max(self, theta: np.ndarray):
+        """Per joint a smooth maximum over the grid of |tau|/tau_max (log-sum-exp, sharpness
+        TORQUE_SOFT_MAX_SHARPNESS: at most ln(n)/sharpness above the true maximum, so the
+        constraint is conservative) and its gradient: 6 constraint rows instead of 6 per sample."""
+        ratio, jacobian = self._torque_ratios(theta)
+        beta = TORQUE_SOFT_MAX_SHARPNESS
+        peak = ratio.max(axis=0)
+        weights = np.exp(beta * (ratio - peak))
+        total = weights.sum(axis=0)
+        soft_max = peak + np.log(total) / beta
+        weights /= total
+        return soft_max, np.einsum("nj,njk->jk", weights, jacobian)
+
+    def torque_constraint(self, theta: np.ndarray) -> np.ndarray:
+        """(1 - margin) - softmax_k |tau_kj| / tau_max_j >= 0 per joint (prior model's inverse dynamics)."""
+        return (1.0 - self.torque_margin) - self._torque_soft_max(theta)[0]
+
+    def torque_jacobian(self, theta: np.ndarray) -> np.ndarray:
+        return -self._torque_soft_max(theta)[1]
 
     # ---- objective
     def _states(self, theta: np.ndarray):
@@ -1036,6 +1120,8 @@ def _slsqp(problem: _Problem, theta0: np.ndarray, maxiter: int, on_iteration: Ca
         {"type": "ineq", "fun": problem.linear_constraint, "jac": problem.linear_jacobian},
         {"type": "ineq", "fun": problem.cartesian_constraint, "jac": problem.cartesian_jacobian},
     ]
+    if problem.constraints.tau_max is not None:
+        constraints.append({"type": "ineq", "fun": problem.torque_constraint, "jac": problem.torque_jacobian})
     def objective(theta: np.ndarray) -> tuple[float, np.ndarray]:
         value, gradient = problem.objective_and_gradient(theta)
         return OBJECTIVE_SCALE * value, OBJECTIVE_SCALE * gradient
@@ -1059,7 +1145,9 @@ def _violated_times(
     n = int(round(trajectory.duration * rate_hz)) + 1
     t = np.linspace(0.0, trajectory.duration, n)
     q, qd, qdd = trajectory.evaluate(t)
-    per_sample = list(_joint_margins(constraints, q, qd, qdd).values()) + list(_cartesian_clearances(robot, constraints, q))
+    per_sample = (list(_joint_margins(constraints, q, qd, qdd).values())
+                  + list(_torque_margins(robot, constraints, q, qd, qdd).values())
+                  + list(_cartesian_clearances(robot, constraints, q)))
     times = []
     for values in per_sample:
         bad = values < 0.0

@@ -1,0 +1,467 @@
+"""rx90 diagnose: the candidate library, the selector's statistics, and end to end on the virtual robot.
+
+Two kinds of tests, kept apart:
+
+* **Unit tests of the machinery** (first half) use residuals made here from the candidates' own
+  columns plus noise. They check the library (names and columns from one generator, pure torque
+  functions, specs that round-trip) and the statistics (Holm, effective sample size, the HAC test's
+  level under autocorrelated noise, the greedy selection) — not physics: a test whose truth is the
+  candidate's own formula proves only that the fit works.
+* **End to end** (second half): virtual-robot measurements (``rx90.pipeline.measure``) whose hidden
+  effects are physical mechanisms written independently of the candidates (``rx90.virtual``: a
+  thermal state warmed by friction power, worm-gear asperities growing with the motor current,
+  LuGre bristles, cogging through T^T, ...). The model comes from the pipeline: Stribeck plateaus
+  -> ``fit-friction`` -> ``identify`` (``n_singular=40``) on an excitation run *without* effects,
+  then ``diagnose`` on another run *with* the effect. Measurements are short (one repeat of the
+  default 4 x 8 s excitation) and made once per module, two at a time.
+
+The false-positive rate (no effect switched on, 20 seeds) is tested on a cheaper equivalent of 20
+virtual-robot seeds: the deterministic part of the virtual robot's no-effect residual, (r_A + r_B)/2
+of two seeds, plus 20 realisations of its sensor noise, (r_A - r_B)/2 circularly shifted (same
+shift on all joints). Every set goes through the full selector with the full catalogue.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rx90.artefacts import Provenance, load_json, load_table, read_provenance, save_table
+from rx90.errors import Rx90Error
+from rx90.model import effect_terms as et
+from rx90.model.diagnosis import (
+    EffectSelector,
+    contiguous_blocks,
+    effective_sample_size,
+    fit_candidate,
+    holm_adjust,
+    noise_floor,
+    regime_masks,
+    reversal_guard,
+)
+
+from conftest import RX90B
+
+N = 6
+
+
+# ============================================================================================
+# unit tests of the machinery (synthetic residuals made from the candidates' own columns)
+
+
+@pytest.fixture(scope="module")
+def synthetic_context(rx90b):
+    """Context along a random periodic trajectory (tests/synthetic.py), 4 periods of 8 s at 250 Hz."""
+    from synthetic import random_fourier
+
+    trajectory, fourier = random_fourier(rx90b, seed=3, harmonics=5)
+    t = np.arange(int(4 * 2 * np.pi / fourier["omega0"] * 250)) / 250.0
+    q, qd, qdd = trajectory(t)
+    return et.effect_context(rx90b, t=t, q=q, qd=qd, qdd=qdd)
+
+
+def test_catalogue_lists_the_required_kinds():
+    kinds = {c["name"] for c in et.list_candidates()}
+    assert kinds >= {"coulomb", "asymmetric_friction", "viscous_drift", "load_friction", "presliding", "elasticity",
+                     "payload", "motor_constant", "ripple"}
+    for row in et.list_candidates():
+        assert row["description"] and row["joints"] and set(row["joints"]) <= set(range(1, 7))
+    load = next(c for c in et.list_candidates() if c["name"] == "load_friction")
+    assert load["joints"] == [5, 6]
+
+
+def test_names_and_columns_come_from_one_generator(synthetic_context, rx90b):
+    ctx = synthetic_context
+    terms = et.candidate_terms(ctx)
+    assert len(terms) > 100
+    rng = np.random.default_rng(0)
+    for term in terms:
+        X = term.columns(ctx)
+        assert X.shape == (ctx.n_samples, N, len(term.names)) == (ctx.n_samples, N, term.n_values)
+        assert len(set(term.names)) == len(term.names)
+        assert np.all(np.isfinite(X)), term
+        values = rng.standard_normal(term.n_values)
+        assert np.allclose(term.torque(ctx, values), X @ values)
+        # only the joints the term says it acts on
+        silent = [j for j in range(1, N + 1) if j not in term.joints]
+        assert np.all(X[:, [j - 1 for j in silent], :] == 0.0), term
+        # the spec rebuilds the same term (as the augmented params/1 metadata does)
+        again = et.term_from_spec(json.loads(json.dumps(term.spec())), rx90b.gear_matrix)
+        assert again == term and again.names == term.names
+        assert np.array_equal(again.columns(ctx), X)
+    names = [n for t in terms for n in t.names]
+    assert "coulomb_5" in names and "ripple_6_sin_k3" in names
+
+
+def test_term_from_spec_rejects_bad_specs(rx90b):
+    with pytest.raises(Rx90Error, match="unknown effect kind"):
+        et.term_from_spec({"kind": "gremlins"})
+    with pytest.raises(Rx90Error, match="names"):
+        et.term_from_spec({"kind": "coulomb", "joint": 2, "names": ["coulomb_3"]})
+    with pytest.raises(Rx90Error, match="joint"):
+        et.CoulombFriction(7)
+    with pytest.raises(Rx90Error):
+        et.LoadFriction(2)
+
+
+def test_motor_terms_follow_the_gear_matrix(synthetic_context, rx90b):
+    """Motor 6 drives joints 5 and 6 (n56): its motor-constant and ripple terms act on both (thesis 2.3)."""
+    T = rx90b.gear_matrix
+    assert et.MotorConstantError(6, T).joints == (5, 6)
+    assert et.TransmissionRipple(6, 3, T).joints == (5, 6)
+    assert et.MotorConstantError(2, T).joints == (2,)
+    # a motor-constant error of motor 6 is the torque of motor 6 scaled: eps T^T e_6 (T^-T tau)_6
+    tau = synthetic_context.tau_model
+    X = et.MotorConstantError(6, T).columns(synthetic_context)[:, :, 0]
+    motor = np.linalg.solve(T.T, tau.T).T
+    assert np.allclose(X, motor[:, 5:6] * T[5][None, :])
+
+
+def test_holm_and_effective_sample_size():
+    adjusted = holm_adjust([0.01, 0.04, 0.03, 0.5])
+    assert np.allclose(adjusted, [0.04, 0.09, 0.09, 0.5])
+    rng = np.random.default_rng(1)
+    white = rng.standard_normal(20000)
+    assert effective_sample_size(white) == pytest.approx(20000, rel=0.15)
+    ar = np.zeros(20000)
+    for k in range(1, ar.size):
+        ar[k] = 0.9 * ar[k - 1] + white[k]
+    # tau_int of AR(1) with rho 0.9 is (1 + rho)/(1 - rho) = 19
+    assert effective_sample_size(ar) == pytest.approx(20000 / 19, rel=0.3)
+
+
+def test_hac_test_keeps_its_level_under_autocorrelated_noise(synthetic_context):
+    """Batch-means Wald test: about alpha false rejections on AR(1) residuals (a naive test has many)."""
+    ctx = synthetic_context
+    term = et.CoulombFriction(2)
+    X = term.columns(ctx)
+    rng = np.random.default_rng(2)
+    n = ctx.n_samples
+    blocks = contiguous_blocks(n, 20)
+    rejections, naive = 0, 0
+    trials = 200
+    for _ in range(trials):
+        e = np.zeros((n, N))
+        w = rng.standard_normal(n)
+        for k in range(1, n):
+            e[k, 1] = 0.95 * e[k - 1, 1] + w[k]
+        fit = fit_candidate(term, X, e, np.ones(N), blocks, 20, 5)
+        rejections += fit.p_value < 0.05
+        x = X[:, 1, 0]
+        beta = x @ e[:, 1] / (x @ x)
+        s = np.std(e[:, 1] - beta * x) / math.sqrt(x @ x)
+        naive += abs(beta / s) > 1.96
+    assert rejections / trials < 0.1
+    assert naive / trials > 0.3
+
+
+def test_reversal_guard_and_regimes(synthetic_context):
+    ctx = synthetic_context
+    guard = reversal_guard(ctx, 1, 3)
+    flips = np.flatnonzero(np.sign(ctx.qd[1:, 0]) * np.sign(ctx.qd[:-1, 0]) < 0) + 1
+    assert flips.size > 0 and all(guard[i - 1 : i + 3, 0].all() for i in flips)
+    assert guard[:, 0].mean() < 0.05
+    masks = regime_masks(ctx)
+    for name in ("velocity_reversal", "standstill", "constant_velocity", "acceleration", "high_load", "early", "late"):
+        assert masks[name].shape == (ctx.n_samples, N)
+    assert masks["velocity_reversal"][flips, 0].all()
+    assert not (masks["acceleration"] & masks["constant_velocity"]).any()
+
+
+def _synthetic_noise(ctx, rng, scale):
+    return rng.standard_normal((ctx.n_samples, N)) * scale
+
+
+def test_selector_names_a_synthetic_effect_with_its_magnitude(synthetic_context, rx90b):
+    """Machinery: residual = ripple of motor 2 (the candidate's own formula) + white noise."""
+    ctx = synthetic_context
+    rng = np.random.default_rng(3)
+    noise = 0.002 * rx90b.max_joint_torque
+    truth = et.TransmissionRipple(2, 4, rx90b.gear_matrix)
+    residual = _synthetic_noise(ctx, rng, noise) + truth.torque(ctx, [0.8, 0.5, 0, 0, 0, 0])
+    selector = EffectSelector().fit(residual, ctx, et.candidate_terms(ctx))
+    rows = selector.effects_summary()
+    assert [r["name"] for r in rows] == ["ripple"]
+    term = rows[0]["terms"][0]
+    assert term["spec"]["motor"] == 2 and term["spec"]["order"] == 4
+    assert term["magnitude"] == pytest.approx(math.hypot(0.8, 0.5), abs=4 * term["std"] + 0.02)
+    assert rows[0]["evidence"]["window_reduction"] > 0.3
+
+
+def test_selector_on_noise_alone_names_nothing(synthetic_context, rx90b):
+    ctx = synthetic_context
+    rng = np.random.default_rng(4)
+    named = 0
+    for _ in range(3):
+        residual = _synthetic_noise(ctx, rng, 0.002 * rx90b.max_joint_torque)
+        named += bool(EffectSelector().fit(residual, ctx, et.candidate_terms(ctx)).effects_)
+    assert named == 0
+
+
+def test_noise_floor_ignores_smooth_structure():
+    rng = np.random.default_rng(5)
+    t = np.arange(5000) / 250
+    r = np.sin(2 * np.pi * 0.3 * t)[:, None] * np.ones(6) * 5 + 0.1 * rng.standard_normal((5000, 6))
+    assert noise_floor(r) == pytest.approx(np.full(6, 0.1), rel=0.1)
+
+
+# ============================================================================================
+# end to end on the virtual robot
+
+#: effect (virtual robot name, default magnitude) -> (named kind, joints that must be named,
+#: joints that may be named)
+EXPECTED = {
+    "coulomb": ("coulomb", {1, 2, 3, 4}, set(range(1, 7))),
+    "ripple": ("ripple", {1, 2}, set(range(1, 7))),
+    "payload_error": ("payload", {2, 3}, set(range(1, 7))),
+    "motor_constant": ("motor_constant", {2}, {2}),
+    "load_friction": ("load_friction", set(), {5, 6}),
+    "thermal": ("viscous_drift", {1}, set(range(1, 7))),
+}
+TWO_EFFECTS = "payload_error,ripple"  # the heavier head (3 N·m on joint 2) is the larger
+DIAGNOSED_SEED = 2
+SECOND_NULL_SEED = 3
+OUTSIDE_TIMES = (12.3, 20.9)  # s: bursts injected into the no-effect measurement (joint 3)
+
+
+def _measure_job(args):
+    """Worker: one virtual-robot measurement (the only place the tests make data with the virtual robot)."""
+    kind, out, effects, seed = args
+    from rx90.pipeline.fit_friction import run_fit_friction
+    from rx90.pipeline.measure import run_measure_excitation, run_measure_stribeck
+
+    if kind == "stribeck":
+        m = run_measure_stribeck(robot=RX90B, out=Path(out), quick=True, seed=seed)
+        run_fit_friction(data=m.measurement_path, out=Path(out) / "friction", robot=RX90B)
+        return str(Path(out) / "friction" / "friction.parquet")
+    m = run_measure_excitation(robot=RX90B, out=Path(out), effects=effects, seed=seed, repeats=1)
+    return str(m.measurement_path)
+
+
+def _diagnose_job(args):
+    out, params, data = args
+    from rx90.pipeline.diagnose import run_diagnose
+
+    result = run_diagnose(robot_path=RX90B, params=Path(params), data=[Path(d) for d in data], out=Path(out))
+    return str(result.diagnosis_path)
+
+
+def _inject_outside_effect(source: Path, target: Path) -> Path:
+    """An effect outside the catalogue: decaying 31 Hz bursts on joint 3 (a loose cable, a knock)."""
+    df, prov = load_table(source, "measurement/1")
+    t = df["t"].to_numpy()
+    burst = np.zeros_like(t)
+    for t0 in OUTSIDE_TIMES:
+        s = t - t0
+        burst += np.where(s >= 0, 1.5 * np.exp(-s / 0.15) * np.sin(2 * np.pi * 31.0 * s), 0.0)
+    df["tau3"] = df["tau3"] + burst
+    target.parent.mkdir(parents=True, exist_ok=True)
+    save_table(target, df, Provenance.new("measurement/1", "tests.inject", {}, extra=prov.extra))
+    return target
+
+
+@pytest.fixture(scope="module")
+def virtual(tmp_path_factory):
+    """Friction fit, identification without effects, and the diagnosed measurements (two at a time)."""
+    from rx90.pipeline.identify import run_identify
+
+    root = tmp_path_factory.mktemp("virtual")
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=2, mp_context=context) as pool:
+        friction_job = pool.submit(_measure_job, ("stribeck", str(root / "stribeck"), None, 0))
+        ident_job = pool.submit(_measure_job, ("excitation", str(root / "ident"), None, 1))
+        effects = {"none": None, **{name: name for name in EXPECTED}, "two": TWO_EFFECTS}
+        jobs = {name: pool.submit(_measure_job, ("excitation", str(root / name), eff, DIAGNOSED_SEED))
+                for name, eff in effects.items()}
+        jobs["none_b"] = pool.submit(_measure_job, ("excitation", str(root / "none_b"), None, SECOND_NULL_SEED))
+        friction = Path(friction_job.result())
+        ident = Path(ident_job.result())
+        identified = run_identify(robot_path=RX90B, data=[ident], friction=friction, out=root / "identify", n_singular=40)
+        params = identified.params_path
+        measurements = {name: Path(job.result()) for name, job in jobs.items()}
+        measurements["outside"] = _inject_outside_effect(measurements["none"], root / "outside" / "excitation.parquet")
+        names = [n for n in measurements if n != "none_b"]
+        diagnosed = pool.map(_diagnose_job, [(str(root / f"diag_{n}"), str(params), [str(measurements[n])]) for n in names])
+        diagnoses = {n: Path(p) for n, p in zip(names, diagnosed)}
+    return {"root": root, "params": params, "measurements": measurements, "diagnoses": diagnoses, "friction": friction}
+
+
+def _summary(virtual, name):
+    return load_json(virtual["diagnoses"][name], "diagnosis/1")
+
+
+def _truth(measurement: Path) -> dict:
+    return load_json(measurement.with_name(measurement.stem + ".truth.json"))
+
+
+def test_no_effect_switched_on_names_nothing(virtual):
+    summary = _summary(virtual, "none")
+    assert summary["effects"] == []
+    assert summary["conclusion"] == "no significant missing effect found"
+    assert summary["residual_rms_after"] == pytest.approx(summary["residual_rms_before"])
+
+
+@pytest.mark.parametrize("effect", sorted(EXPECTED))
+def test_hidden_effect_is_named_first_on_its_joints(virtual, effect):
+    kind, required, allowed = EXPECTED[effect]
+    summary = _summary(virtual, effect)
+    assert summary["effects"], f"{effect}: nothing named; passes {summary['passes'][0]['ranking'][:3]}"
+    first = summary["effects"][0]
+    assert first["name"] == kind, [e["name"] for e in summary["effects"]]
+    joints = set(first["joints"])
+    assert required <= joints <= allowed and joints, (effect, first["joints"])
+    # the residual in the located windows shrinks by at least half
+    evidence = first["evidence"]
+    assert evidence["window_reduction"] >= 0.5, evidence["windows"]
+    assert evidence["windows"] and all(w["joint"] in joints for w in evidence["windows"])
+    # the evidence: Holm-adjusted significance, held-out reduction, stable over the splits
+    assert all(t["p_adjusted"] < 0.01 for t in evidence["terms"])
+    assert evidence["cv_reduction"] > 0.1 and evidence["sign_agreement"] >= 0.8
+    before, after = summary["residual_rms_before"], summary["residual_rms_after"]
+    assert sum(a**2 for a in after) < sum(b**2 for b in before)
+
+
+def test_named_magnitudes_agree_with_the_hidden_truth(virtual):
+    """The fitted magnitudes against the virtual robot's truth (its *.truth.json, scoring only)."""
+    t_max = np.array([318.0, 166.0, 76.0, 34.0, 29.0, 11.0])
+
+    def terms(effect):
+        return {t["term"]: t for t in _summary(virtual, effect)["effects"][0]["terms"]}
+
+    coulomb = terms("coulomb")
+    assert coulomb["coulomb(joint=1)"]["magnitude"] == pytest.approx(0.01 * t_max[0], rel=0.15)
+    assert coulomb["coulomb(joint=2)"]["magnitude"] == pytest.approx(0.01 * t_max[1], rel=0.15)
+    truth = _truth(virtual["measurements"]["ripple"])
+    ripple = terms("ripple")
+    assert all(t["spec"]["order"] == 3 for t in ripple.values())  # 3 periods per motor revolution
+    assert ripple["ripple(motor=1, order=3)"]["magnitude"] == pytest.approx(0.2 * truth["friction"]["1"]["T_aBL"], rel=0.15)
+    payload = terms("payload_error")["payload()"]
+    head = _truth(virtual["measurements"]["payload_error"])["payload"]["mass"]
+    assert payload["magnitude"] == pytest.approx(head - head / 1.1, rel=0.2)  # the head is 10 % heavier
+    motor = terms("motor_constant")["motor_constant(motor=2)"]
+    assert motor["magnitude"] == pytest.approx(1 / 0.95 - 1, rel=0.2)  # measured with the nominal K2
+    drift = list(terms("thermal").values())[0]
+    assert drift["magnitude"] < 0  # warmer oil, less viscous friction (thesis 3.66)
+
+
+def test_two_effects_larger_first_second_on_a_second_pass(virtual):
+    summary = _summary(virtual, "two")
+    names = [e["name"] for e in summary["effects"]]
+    assert names[:2] == ["payload", "ripple"], names
+    assert summary["effects"][0]["passes"] == [1] and summary["effects"][1]["passes"][0] == 2
+    assert summary["passes"][0]["named"] == "payload" and summary["passes"][1]["named"] == "ripple"
+
+
+def test_effect_outside_the_catalogue_is_reported_unexplained(virtual):
+    summary = _summary(virtual, "outside")
+    assert not any(3 in e["joints"] for e in summary["effects"]), summary["effects"]
+    rows = [u for u in summary["unexplained"] if u["joint"] == 3]
+    assert rows, summary["unexplained"]
+    windows = rows[0]["windows"]
+    for t0 in OUTSIDE_TIMES:
+        assert any(w["t_start"] - 0.05 <= t0 + 0.3 and w["t_end"] >= t0 for w in windows[:4]), (t0, windows)
+
+
+def test_false_positive_rate_over_20_noise_realisations(virtual, rx90b):
+    """No effect in >= 19 of 20 residual sets: the virtual robot's no-effect structure + 20 noise draws."""
+    from rx90.pipeline.diagnose import model_torque, prepare_samples
+    from rx90.pipeline.models import robot_from_params
+
+    robot = robot_from_params(RX90B, virtual["params"])
+    residuals, context = [], None
+    for name in ("none", "none_b"):
+        samples = prepare_samples(robot, [virtual["measurements"][name]])
+        ctx = et.effect_context(robot, t=samples.t, q=samples.q, qd=samples.qd, qdd=samples.qdd, segment=samples.segment,
+                                q_measured=samples.q_measured, qdd_wide=samples.qdd_wide, temperature=samples.temperature,
+                                sample_rate_hz=samples.sample_rate_hz)
+        residuals.append(samples.tau - model_torque(robot, ctx))
+        context = context or ctx
+    structure = 0.5 * (residuals[0] + residuals[1])
+    noise = 0.5 * (residuals[0] - residuals[1])
+    terms = et.candidate_terms(context)
+    rng = np.random.default_rng(20)
+    shifts = rng.choice(np.arange(200, context.n_samples - 200), size=20, replace=False)
+    named = []
+    for shift in shifts:
+        residual = structure + np.roll(noise, int(shift), axis=0)
+        selector = EffectSelector().fit(residual, context, terms)
+        named.append([e.kind for e in selector.effects_])
+    false_positives = sum(bool(n) for n in named)
+    assert false_positives <= 1, named
+
+
+def test_augmented_params_evaluate_the_appended_effect(virtual):
+    """params_augmented: identified rows, then group-"effect" rows; the effect re-evaluates from the file."""
+    from rx90.pipeline.diagnose import load_appended_effects, model_torque, prepare_samples
+    from rx90.pipeline.models import robot_from_params
+
+    out = virtual["diagnoses"]["coulomb"].parent
+    base, _ = load_table(virtual["params"], "params/1")
+    aug, prov = load_table(out / "params_augmented.parquet", "params/1")
+    assert list(aug["name"][: len(base)]) == list(base["name"])
+    extra = aug.iloc[len(base):]
+    assert set(extra["group"]) == {"effect"} and "coulomb_1" in set(extra["name"])
+    assert list(aug["index"]) == list(range(len(aug)))
+    assert "coulomb" in prov.extra["model_version"] and prov.extra["diagnosis"].endswith("diagnosis.json")
+    assert prov.command == "rx90 diagnose"
+    robot = robot_from_params(RX90B, out / "params_augmented.parquet")
+    assert np.allclose(robot.parameters, robot_from_params(RX90B, virtual["params"]).parameters)
+    effects = load_appended_effects(out / "params_augmented.parquet", robot)
+    assert [t.kind for t, _ in effects] == ["coulomb"] * len(effects) and len(effects) >= 4
+    samples = prepare_samples(robot, [virtual["measurements"]["coulomb"]])
+    ctx = et.effect_context(robot, t=samples.t, q=samples.q, qd=samples.qd, qdd=samples.qdd, segment=samples.segment,
+                            sample_rate_hz=samples.sample_rate_hz)
+    augmented = model_torque(robot, ctx, effects)
+    summary = load_json(out / "diagnosis.json")
+    rms = np.sqrt(np.mean((samples.tau - augmented) ** 2, axis=0))
+    assert np.allclose(rms, summary["residual_rms_after"], rtol=1e-6)
+    # a second diagnosis of the augmented model on the same data finds nothing more of that kind
+    from rx90.pipeline.diagnose import run_diagnose
+
+    again = run_diagnose(robot_path=RX90B, params=out / "params_augmented.parquet",
+                         data=[virtual["measurements"]["coulomb"]], out=virtual["root"] / "again", figures=False)
+    assert not any(e["name"] == "coulomb" and set(e["joints"]) & {1, 2, 3} for e in again.summary["effects"])
+    assert again.summary["model"]["appended_before"]
+
+
+def test_diagnosis_artefacts_and_summary_shape(virtual):
+    out = virtual["diagnoses"]["payload_error"].parent
+    prov = read_provenance(out / "diagnosis.json")
+    assert prov.schema == "diagnosis/1" and prov.command == "rx90 diagnose"
+    summary = _summary(virtual, "payload_error")
+    for key in ("effects", "residual_rms_before", "residual_rms_after", "regimes", "worst_windows", "whiteness_before",
+                "whiteness_after", "unexplained", "bands", "drift"):
+        assert key in summary
+    assert len(summary["residual_rms_before"]) == len(summary["residual_rms_after"]) == 6
+    effect = summary["effects"][0]
+    assert {"name", "joints", "magnitude", "std", "evidence"} <= set(effect)
+    assert len(effect["magnitude"]) == len(effect["std"]) == len(effect["terms"])
+    assert set(summary["regimes"]) >= {"velocity_reversal", "standstill", "constant_velocity", "acceleration",
+                                       "high_load", "early", "late"}
+    assert summary["worst_windows"] and {"joint", "t_start", "t_end", "rms", "regime", "file"} <= set(summary["worst_windows"][0])
+    for name in ("residuals.png", "rms_before_after.png", "whiteness.png"):
+        assert (out / name).stat().st_size > 10_000
+
+
+def test_run_diagnose_skips_when_up_to_date_and_rejects_bad_input(virtual, tmp_path):
+    from rx90.pipeline.diagnose import run_diagnose
+
+    out = virtual["diagnoses"]["none"].parent
+    again = run_diagnose(robot_path=RX90B, params=virtual["params"], data=[virtual["measurements"]["none"]], out=out)
+    assert again.skipped and again.summary["effects"] == []
+    with pytest.raises(Rx90Error, match="at least one measurement"):
+        run_diagnose(robot_path=RX90B, params=virtual["params"], data=[], out=tmp_path)
+    bad = tmp_path / "bad.parquet"
+    df, prov = load_table(virtual["measurements"]["none"], "measurement/1")
+    df.loc[5, "tau2"] = np.nan
+    save_table(bad, df, prov)
+    with pytest.raises(Rx90Error, match="NaN"):
+        run_diagnose(robot_path=RX90B, params=virtual["params"], data=[bad], out=tmp_path)
+    with pytest.raises(Rx90Error):
+        run_diagnose(robot_path=RX90B, params=virtual["friction"], data=[virtual["measurements"]["none"]], out=tmp_path)
