@@ -29,21 +29,64 @@ demo: $(STAMP)
 	@echo "demo: artefacts and figures in $(OUT)/"
 
 SEAMS := line corner_follow corner_fixed
+MEAS := $(OUT)/measure
+PARAMS := $(OUT)/identify/params.parquet
 
+# The pipeline on the virtual RX90B, in the order an engineer would run it on the real robot:
+# Stribeck plateaus -> friction fit; excitation design -> excitation measurement -> identification
+# -> validation on another trajectory; seams simulated on the identified model and "welded" on the
+# virtual robot; then the LTV check and a diagnosis of a measurement with a hidden effect.
 all: $(OUT)/configs/rx90b.config-check.json $(OUT)/configs/puma560.config-check.json \
-     $(OUT)/excite/trajectory.parquet \
-     $(foreach s,$(SEAMS),$(OUT)/simulate/$(s).summary.json)
+     $(OUT)/friction/friction.parquet $(PARAMS) $(OUT)/validate/validation.json \
+     $(foreach s,$(SEAMS),$(OUT)/simulate/$(s).summary.json $(MEAS)/seams/seam_$(s).parquet) \
+     $(OUT)/ltv/line.summary.json $(OUT)/diagnose/diagnosis.json
 
 $(OUT)/configs/%.config-check.json: configs/robots/%.yaml $(STAMP)
 	$(RX90) config check $< --out $(OUT)/configs
 
-# excitation trajectory (thesis 4.4.1): about 2 minutes
-$(OUT)/excite/trajectory.parquet: $(ROBOT) $(STAMP)
-	$(RX90) excite --robot $(ROBOT) --out $(OUT)/excite
+# joint friction (thesis 3.6): about 1 minute to measure, 15 s to fit
+$(MEAS)/stribeck/stribeck.parquet: $(ROBOT) $(STAMP)
+	$(RX90) measure stribeck --robot $(ROBOT) --seed 1 --out $(MEAS)/stribeck
 
-# seams of thesis 5.5 on the model (config priors until identification is in the demo)
-$(OUT)/simulate/%.summary.json: configs/seams/%.yaml $(ROBOT) $(STAMP)
-	$(RX90) simulate --seam $< --robot $(ROBOT) --out $(OUT)/simulate
+$(OUT)/friction/friction.parquet: $(MEAS)/stribeck/stribeck.parquet $(ROBOT)
+	$(RX90) fit-friction --data $< --robot $(ROBOT) --out $(OUT)/friction
+
+# excitation trajectory (thesis 4.4.1); the demo compares with 30 random trajectories and runs 2
+# starts (the default 100 and 4 take about 5-10 minutes on 2 cores)
+$(OUT)/excite/trajectory.parquet: $(ROBOT) $(STAMP)
+	$(RX90) excite --robot $(ROBOT) --random-count 30 --starts 2 --out $(OUT)/excite
+
+# 4 periods x 8 repeats on the virtual robot (thesis 4.4.2), and a different trajectory to validate on
+$(MEAS)/excitation/excitation.parquet: $(OUT)/excite/trajectory.parquet $(ROBOT)
+	$(RX90) measure excitation --robot $(ROBOT) --trajectory $< --repeats 8 --seed 2 --out $(MEAS)/excitation
+
+$(MEAS)/validation/excitation.parquet: $(ROBOT) $(STAMP)
+	$(RX90) measure excitation --robot $(ROBOT) --repeats 4 --seed 3 --out $(MEAS)/validation
+
+$(PARAMS): $(MEAS)/excitation/excitation.parquet $(OUT)/friction/friction.parquet $(ROBOT)
+	$(RX90) identify --robot $(ROBOT) --data $< --friction $(OUT)/friction/friction.parquet --singular-values 40 --out $(OUT)/identify
+
+$(OUT)/validate/validation.json: $(PARAMS) $(MEAS)/validation/excitation.parquet
+	$(RX90) validate --robot $(ROBOT) --params $(PARAMS) --data $(MEAS)/validation/excitation.parquet --out $(OUT)/validate
+
+# seams of thesis 5.5: predicted on the identified model, and measured on the virtual robot
+$(OUT)/simulate/%.summary.json: configs/seams/%.yaml $(PARAMS) $(MEAS)/seams/seam_%.parquet
+	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(PARAMS) --compare $(MEAS)/seams/seam_$*.parquet --out $(OUT)/simulate
+
+$(MEAS)/seams/seam_%.parquet: configs/seams/%.yaml $(ROBOT) $(STAMP)
+	$(RX90) measure seam --seam $< --robot $(ROBOT) --seed 4 --out $(MEAS)/seams
+
+# the perturbation method (thesis 5.3) against the nonlinear model on the line
+$(OUT)/ltv/line.summary.json: configs/seams/line.yaml $(PARAMS)
+	$(RX90) preprocess --seam $< --robot $(ROBOT) --params $(PARAMS) --out $(OUT)/ltv
+	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(PARAMS) --method ltv --ltv $(OUT)/ltv/line.ltv.h5 --check --out $(OUT)/ltv
+
+# a measurement with a hidden effect (Coulomb friction) that the identified model lacks
+$(MEAS)/hidden/excitation.parquet: $(ROBOT) $(STAMP)
+	$(RX90) measure excitation --robot $(ROBOT) --repeats 2 --seed 5 --effects coulomb --out $(MEAS)/hidden
+
+$(OUT)/diagnose/diagnosis.json: $(MEAS)/hidden/excitation.parquet $(PARAMS)
+	$(RX90) diagnose --robot $(ROBOT) --params $(PARAMS) --data $< --out $(OUT)/diagnose
 
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b; done
