@@ -222,6 +222,14 @@ def fit_friction(
 # --------------------------------------------------------------------------------------------
 
 
+def _residual_table(joints: list[dict]) -> Table:
+    """Per-joint rms and relative rms residual (identify, validate)."""
+    table = Table("joint", escape("rms residual [N·m]"), "relative rms", box=None)
+    for row in joints:
+        table.add_row(str(row["joint"]), f"{row['rms_residual']:.4g}", f"{row['relative_rms']:.4f}")
+    return table
+
+
 @app.command("identify")
 @handles_errors
 def identify(
@@ -253,10 +261,7 @@ def identify(
                   + (" (up to date, not recomputed)" if result.skipped else ""))
     console.print(f"numerical rank {s['rank']}, singular values used {s['n_singular']} (sigma >= {threshold:g} s), "
                   f"condition number {s['condition_number']:.3g}")
-    table = Table("joint", "rms residual [N·m]", "relative rms", box=None)
-    for row in s["joints"]:
-        table.add_row(str(row["joint"]), f"{row['rms_residual']:.4g}", f"{row['relative_rms']:.4f}")
-    console.print(table)
+    console.print(_residual_table(s["joints"]))
     if s.get("payload_mass_kg") is not None:
         console.print(f"payload mass {s['payload_mass_kg']:.3f} kg (prior {s['payload_mass_prior_kg']:.3f} kg)")
     for link, reason in s["not_realisable"].items():
@@ -280,11 +285,8 @@ def validate(
     if as_json:
         emit_json({"joints": result.summary["joints"]})
         return
-    table = Table("joint", "rms residual [N·m]", "relative rms", box=None)
-    for row in result.summary["joints"]:
-        table.add_row(str(row["joint"]), f"{row['rms_residual']:.4g}", f"{row['relative_rms']:.4f}")
     console.print(f"validation of {params} on {data}")
-    console.print(table)
+    console.print(_residual_table(result.summary["joints"]))
 
 
 # --------------------------------------------------------------------------------------------
