@@ -160,3 +160,32 @@ def test_cli_identify_and_validate_json(identified, cad_prior):
     assert result.exit_code == 0, result.output
     joints = json.loads(result.stdout)["joints"]
     assert [j["joint"] for j in joints] == [1, 2, 3, 4, 5, 6] and all("relative_rms" in j for j in joints)
+
+
+def test_validate_evaluates_appended_effects(tmp_path, rx90b):
+    """A params/1 model with an effect appended (as rx90 diagnose writes it) is used by validate."""
+    from rx90.model.effect_terms import CoulombFriction
+    from rx90.pipeline.models import load_params
+
+    clean = excitation_measurement(tmp_path / "clean.parquet", rx90b, seed=6, repeats=1)
+    model = run_identify(robot_path=RX90B, data=[clean], out=tmp_path / "ident").params_path
+    # the "measured" robot has 2 N·m of extra Coulomb friction on joint 1
+    df, prov = load_table(clean, "measurement/1")
+    qd1 = np.gradient(df["q1"].to_numpy(), df["t"].to_numpy())
+    df["tau1"] = df["tau1"] + 2.0 * np.sign(qd1)
+    dragged = tmp_path / "dragged.parquet"
+    save_table(dragged, df, Provenance.new("measurement/1", "test", {}, extra=dict(prov.extra)))
+    # append the effect as diagnose does: a row of group "effect" and its spec in the metadata
+    table, params_prov = load_params(model)
+    term = CoulombFriction(1)
+    row = {"index": len(table), "name": term.names[0], "group": "effect", "value": 2.0, "prior": 0.0, "std": 0.1, "identifiable": True}
+    augmented = tmp_path / "augmented.parquet"
+    extra = dict(params_prov.extra) | {"effects": [{"spec": term.spec(), "kind": term.kind, "values": [2.0]}]}
+    save_table(augmented, pd.concat([table, pd.DataFrame([row])], ignore_index=True),
+               Provenance.new("params/1", "test", {}, extra=extra))
+    plain = run_validate(robot_path=RX90B, params=model, data=dragged).summary
+    with_effect = run_validate(robot_path=RX90B, params=augmented, data=dragged).summary
+    assert with_effect["effects"] and not plain["effects"]
+    assert with_effect["joints"][0]["rms_residual"] < 0.3 * plain["joints"][0]["rms_residual"]
+    for j in range(1, 6):
+        assert with_effect["joints"][j]["rms_residual"] == pytest.approx(plain["joints"][j]["rms_residual"], rel=1e-9)
