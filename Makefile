@@ -52,7 +52,7 @@ $(OUT)/friction/friction.parquet: $(MEAS)/stribeck/stribeck.parquet $(ROBOT)
 	$(RX90) fit-friction --data $< --robot $(ROBOT) --out $(OUT)/friction
 
 # excitation trajectory (thesis 4.4.1); the demo compares with 30 random trajectories and runs 2
-# starts (the default 100 and 4 take about 5-10 minutes on 2 cores)
+# starts (the default 100 and 4 take about 2.5 minutes on a quiet 2-core machine)
 $(OUT)/excite/trajectory.parquet: $(ROBOT) $(STAMP)
 	$(RX90) excite --robot $(ROBOT) --random-count 30 --starts 2 --out $(OUT)/excite
 
