@@ -459,7 +459,21 @@ def _check_joint(joint: int, allowed: Iterable[int] | None = None) -> int:
 # the catalogue
 
 
-class CoulombFriction(EffectTerm):
+class _SingleJointTerm(EffectTerm):
+    """A term acting on one joint j (1..6): ``joint``, ``joints`` = (j,), settings {"joint": j}."""
+
+    def __init__(self, joint: int):
+        self.joint = _check_joint(joint)
+
+    def _settings(self):
+        return {"joint": self.joint}
+
+    @property
+    def joints(self):
+        return (self.joint,)
+
+
+class CoulombFriction(_SingleJointTerm):
     """Coulomb friction missing from joint j: T_c sgn(q̇_j), thesis (3.1).
 
     Stands for a constant sliding-friction level the model lacks (seal or brake drag, a friction
@@ -470,16 +484,6 @@ class CoulombFriction(EffectTerm):
     description = "Coulomb friction T_c sgn(qd_j) missing from joint j (constant sliding level, thesis 3.1)"
     magnitude_unit = "N·m"
 
-    def __init__(self, joint: int):
-        self.joint = _check_joint(joint)
-
-    def _settings(self):
-        return {"joint": self.joint}
-
-    @property
-    def joints(self):
-        return (self.joint,)
-
     def _columns(self):
         j = self.joint
         return (EffectColumn(f"coulomb_{j}", lambda c: _on_joint(direction(c.qd[:, j - 1]), j)),)
@@ -489,7 +493,7 @@ class CoulombFriction(EffectTerm):
         return RELEVANCE["coulomb"] * float(context.max_joint_torque[self.joint - 1])
 
 
-class AsymmetricFriction(EffectTerm):
+class AsymmetricFriction(_SingleJointTerm):
     """Direction-dependent friction level on joint j: T_+ H(q̇_j) + T_- H(-q̇_j).
 
     H(±q̇) = (1 ± sgn_ε q̇)/2. Symmetric Coulomb friction is T_+ = -T_-; the headline magnitude is
@@ -500,16 +504,6 @@ class AsymmetricFriction(EffectTerm):
     kind = "asymmetric_friction"
     description = "direction-dependent friction level T+ (qd_j > 0), T- (qd_j < 0) on joint j; magnitude (T+ + T-)/2"
     magnitude_unit = "N·m"
-
-    def __init__(self, joint: int):
-        self.joint = _check_joint(joint)
-
-    def _settings(self):
-        return {"joint": self.joint}
-
-    @property
-    def joints(self):
-        return (self.joint,)
 
     def _columns(self):
         j = self.joint
@@ -529,7 +523,7 @@ class AsymmetricFriction(EffectTerm):
                 "unit": self.magnitude_unit, "T_pos": float(values[0]), "T_neg": float(values[1])}
 
 
-class ViscousDrift(EffectTerm):
+class ViscousDrift(_SingleJointTerm):
     """Viscous friction of joint j changing with time or temperature, thesis (3.66), (3.67), 5.6.
 
     c_v(T) = c_v(T_ref)·exp(β(1/T - 1/T_ref)): warmer oil, less viscous friction. Without a
@@ -553,10 +547,6 @@ class ViscousDrift(EffectTerm):
 
     def _settings(self):
         return {"joint": self.joint, "signal": self.signal, "reference": self.reference}
-
-    @property
-    def joints(self):
-        return (self.joint,)
 
     def drift_signal(self, context: EffectContext) -> np.ndarray:
         """s(t): elapsed minutes since ``reference`` [s], or (T_j - reference)/10 K."""
@@ -666,7 +656,7 @@ class LoadFriction(EffectTerm):
         return out
 
 
-class PreslidingStiffness(EffectTerm):
+class PreslidingStiffness(_SingleJointTerm):
     """Pre-sliding at velocity reversals of joint j, kinematic (Dahl-like) form of thesis (3.78).
 
     After a reversal the friction does not jump from -F to +F but follows the travel d since the
@@ -689,10 +679,6 @@ class PreslidingStiffness(EffectTerm):
     def _settings(self):
         return {"joint": self.joint, "length": self.length}
 
-    @property
-    def joints(self):
-        return (self.joint,)
-
     def _columns(self):
         j = self.joint
 
@@ -714,7 +700,7 @@ class PreslidingStiffness(EffectTerm):
         return out
 
 
-class JointElasticity(EffectTerm):
+class JointElasticity(_SingleJointTerm):
     """Elastic transmission of joint j (two-mass, thesis 4.5, 5.6: joint flexibility at speed).
 
     The resolver measures the motor; the link lags by δ = H_ω[τ_link]/k with the second-order
@@ -740,10 +726,6 @@ class JointElasticity(EffectTerm):
 
     def _settings(self):
         return {"joint": self.joint, "frequency_hz": self.frequency_hz, "damping": self.damping}
-
-    @property
-    def joints(self):
-        return (self.joint,)
 
     def _columns(self):
         j = self.joint
