@@ -239,6 +239,9 @@ def identify(
     shape_toward: Optional[Path] = typer.Option(None, "--shape-toward", help="params/1 model to shape the null space toward (default: the priors)."),
     n_singular: Optional[int] = typer.Option(None, "--singular-values", help="Number of singular values (default: the sigma >= 10 s rule)."),
     threshold: float = typer.Option(10.0, "--threshold", help="Keep singular values at least this many residual std (thesis: 10)."),
+    presliding: str = typer.Option("config", "--presliding",
+                                   help="Friction at reversals in the regressor: config (its friction.presliding), lugre, arctan, "
+                                        "or switching (the thesis's static model 3.68)."),
     out: Path = typer.Option(Path("artefacts/identify"), "--out", help="Folder for params.parquet, svd.h5 and figures."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
@@ -251,7 +254,7 @@ def identify(
     with Progress(console=err_console, transient=True, disable=as_json) as bar:
         task = bar.add_task("identifying", total=None)
         result = run_identify(robot_path=robot, data=data, out=out, friction=friction, shape_toward=shape_toward,
-                              n_singular=n_singular, threshold=threshold, force=force,
+                              n_singular=n_singular, threshold=threshold, presliding=presliding, force=force,
                               progress=lambda what: bar.update(task, description=what))
     s = result.summary
     if as_json:
@@ -260,7 +263,7 @@ def identify(
     console.print(f"identified {s['n_parameters']} parameters of {s['robot']} -> {result.params_path}"
                   + (" (up to date, not recomputed)" if result.skipped else ""))
     console.print(f"numerical rank {s['rank']}, singular values used {s['n_singular']} (sigma >= {threshold:g} s), "
-                  f"condition number {s['condition_number']:.3g}")
+                  f"condition number {s['condition_number']:.3g}, {s['presliding']} friction at reversals")
     console.print(_residual_table(s["joints"]))
     if s.get("payload_mass_kg") is not None:
         console.print(f"payload mass {s['payload_mass_kg']:.3f} kg (prior {s['payload_mass_prior_kg']:.3f} kg)")

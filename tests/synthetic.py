@@ -85,14 +85,17 @@ def random_fourier(robot, seed=0, harmonics=5, omega0=np.pi / 4, fraction=0.5):
 
 
 def excitation_measurement(path, truth, *, seed=0, repeats=2, periods=4, rate=250.0, noise_std=None, robot_name=None, harmonics=5):
-    """measurement/1 from inverse dynamics of ``truth`` along a random Fourier trajectory, with noise."""
+    """measurement/1 from inverse dynamics of ``truth`` along a random Fourier trajectory, with noise.
+
+    The friction has the config's pre-sliding along the (periodic) motion, as the model has.
+    """
     rng = np.random.default_rng(seed + 1000)
     trajectory, fourier = random_fourier(truth, seed=seed, harmonics=harmonics)
     period_s = 2 * np.pi / fourier["omega0"]
     n = int(round(period_s * rate))
     t = np.arange(n * periods) / rate
     q, qd, qdd = trajectory(t)
-    tau = truth.inverse_dynamics(q, qd, qdd)
+    tau = truth.inverse_dynamics(q, qd, qdd, presliding=truth.presliding_factor(q, qd, qdd, rate, periodic=True))
     noise = 0.002 * truth.max_joint_torque if noise_std is None else np.asarray(noise_std)
     frames = []
     for r in range(repeats):

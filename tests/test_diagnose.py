@@ -370,16 +370,15 @@ def test_effect_outside_the_catalogue_is_reported_unexplained(virtual):
 
 def test_false_positive_rate_over_20_noise_realisations(virtual, rx90b):
     """No effect in >= 19 of 20 residual sets: the virtual robot's no-effect structure + 20 noise draws."""
-    from rx90.pipeline.diagnose import model_torque, prepare_samples
-    from rx90.pipeline.models import robot_from_params
+    from rx90.pipeline.diagnose import context_of, model_torque, prepare_samples
+    from rx90.pipeline.models import model_presliding, robot_from_params
 
     robot = robot_from_params(RX90B, virtual["params"])
+    mode = model_presliding(robot, virtual["params"])
     residuals, context = [], None
     for name in ("none", "none_b"):
-        samples = prepare_samples(robot, [virtual["measurements"][name]])
-        ctx = et.effect_context(robot, t=samples.t, q=samples.q, qd=samples.qd, qdd=samples.qdd, segment=samples.segment,
-                                q_measured=samples.q_measured, qdd_wide=samples.qdd_wide, temperature=samples.temperature,
-                                sample_rate_hz=samples.sample_rate_hz)
+        samples = prepare_samples(robot, [virtual["measurements"][name]], presliding=mode)
+        ctx = context_of(robot, samples)
         residuals.append(samples.tau - model_torque(robot, ctx))
         context = context or ctx
     structure = 0.5 * (residuals[0] + residuals[1])
@@ -398,8 +397,8 @@ def test_false_positive_rate_over_20_noise_realisations(virtual, rx90b):
 
 def test_augmented_params_evaluate_the_appended_effect(virtual):
     """params_augmented: identified rows, then group-"effect" rows; the effect re-evaluates from the file."""
-    from rx90.pipeline.diagnose import load_appended_effects, model_torque, prepare_samples
-    from rx90.pipeline.models import robot_from_params
+    from rx90.pipeline.diagnose import context_of, load_appended_effects, model_torque, prepare_samples
+    from rx90.pipeline.models import model_presliding, robot_from_params
 
     out = virtual["diagnoses"]["coulomb"].parent
     base, _ = load_table(virtual["params"], "params/1")
@@ -414,9 +413,9 @@ def test_augmented_params_evaluate_the_appended_effect(virtual):
     assert np.allclose(robot.parameters, robot_from_params(RX90B, virtual["params"]).parameters)
     effects = load_appended_effects(out / "params_augmented.parquet", robot)
     assert [t.kind for t, _ in effects] == ["coulomb"] * len(effects) and len(effects) >= 4
-    samples = prepare_samples(robot, [virtual["measurements"]["coulomb"]])
-    ctx = et.effect_context(robot, t=samples.t, q=samples.q, qd=samples.qd, qdd=samples.qdd, segment=samples.segment,
-                            sample_rate_hz=samples.sample_rate_hz)
+    samples = prepare_samples(robot, [virtual["measurements"]["coulomb"]],
+                              presliding=model_presliding(robot, out / "params_augmented.parquet"))
+    ctx = context_of(robot, samples)
     augmented = model_torque(robot, ctx, effects)
     summary = load_json(out / "diagnosis.json")
     rms = np.sqrt(np.mean((samples.tau - augmented) ** 2, axis=0))

@@ -24,6 +24,7 @@ from rx90.model.friction import (
     lugre_step,
     lugre_torque,
     model_from_dict,
+    presliding_factor,
     table31_joint_friction,
     viscosity_temperature_factor,
 )
@@ -398,3 +399,80 @@ def test_property_joint_columns_identity(qd):
         friction.torque(qd), rtol=1e-12, atol=1e-12)
     power = np.sum(friction.torque(qd) * qd, axis=-1)
     assert np.all(power >= -1e-12)  # friction dissipates: qdᵀ T >= 0
+
+
+# ------------------------------------------------------------------------------ pre-sliding in the regressor
+
+def _sine_motion(n=500, rate=250.0, amplitude=0.4, frequency=0.5):
+    t = np.arange(n) / rate
+    w = 2 * np.pi * frequency
+    qd = amplitude * w * np.cos(w * t)
+    qdd = -amplitude * w * w * np.sin(w * t)
+    return t, qd, qdd
+
+
+def test_presliding_factor_against_fine_lugre_integration(rx90b):
+    """φ from the Hermite/ETD scheme equals (c0 z + c1 ż)/g of a 100x finer exact-step integration."""
+    model = rx90b.models["1"]
+    single = JointFriction({"1": model})
+    rate, c0, c1 = 250.0, 1e5, 50.0
+    t, qd, qdd = _sine_motion(n=300, rate=rate)  # two reversals, one period is 500 samples
+    phi = presliding_factor(qd[:, None], qdd[:, None], rate, friction=single, mode="lugre", stiffness=[c0],
+                            damping=[c1])[:, 0]
+    sub = 1600  # fine reference: the true sine velocity, constant over 2.5 µs steps
+    h = 1.0 / rate / sub
+    z = float(lugre_steady_state(qd[0], friction=model, stiffness=c0))
+    expected = [phi[0]]
+    w = 2 * np.pi * 0.5
+    for k in range(1, t.size):
+        for i in range(sub):
+            v_mid = 0.4 * w * math.cos(w * (t[k - 1] + (i + 0.5) * h))
+            z = float(lugre_step(z, v_mid, h, friction=model, stiffness=c0))
+        g = float(model.asperity_torque(qd[k]))
+        z_rate = qd[k] - c0 * abs(qd[k]) / g * z
+        expected.append((c0 * z + c1 * z_rate) / g)
+    g = model.asperity_torque(qd)  # compared as torques phi g: at speed g -> 0 (Stribeck decay)
+    np.testing.assert_allclose(phi * g, np.array(expected) * g, atol=2e-3 * model.T_aBL)
+    # the reversals are where it matters: phi passes through zero smoothly, not a sign jump
+    reversal = np.argmin(np.abs(qd[100:200])) + 100
+    assert np.all(np.abs(phi[reversal - 1 : reversal + 2]) < 1.0)
+    assert np.abs(np.diff(phi[reversal - 5 : reversal + 5])).max() < 1.0
+    sliding = np.abs(qd) > 0.2
+    np.testing.assert_allclose((phi * g)[sliding], (np.sign(qd) * g)[sliding], atol=1e-3 * model.T_aBL)
+
+
+def test_presliding_columns_identities(rx90b):
+    """Columns with φ = sgn(v) are the switching ones; torque == columns @ values with any φ."""
+    rng = np.random.default_rng(4)
+    qd = rng.normal(scale=0.5, size=(50, 6))
+    velocity = rx90b.model_velocities(qd)
+    np.testing.assert_allclose(rx90b.linear_columns(qd, np.sign(velocity)), rx90b.linear_columns(qd), atol=1e-15)
+    phi = rng.uniform(-1.2, 1.2, size=velocity.shape)
+    columns = rx90b.linear_columns(qd, phi)
+    np.testing.assert_allclose(rx90b.torque(qd, phi), np.einsum("njk,k->nj", columns, rx90b.linear_values))
+    # the asperity part is phi g(v), the viscous part unchanged (3.70b)
+    models = [rx90b.models[k] for k in rx90b.model_keys]
+    g = np.stack([m.asperity_torque(velocity[:, i]) for i, m in enumerate(models)], axis=-1)
+    f = np.stack([m.viscous_torque(velocity[:, i]) for i, m in enumerate(models)], axis=-1)
+    np.testing.assert_allclose(rx90b.torque(qd, phi), (phi * g + f) @ rx90b.coupling_matrix, rtol=1e-12, atol=1e-12)
+    # an asymmetric classic model takes the level of the bristles' direction, even at rest
+    asym = puma_like_classic()
+    at_rest = np.zeros((2, 6))
+    half = np.array([[0.5] * 6, [-0.5] * 6])
+    levels = asym.torque(at_rest, half)
+    np.testing.assert_allclose(levels[0], 0.5 * np.array([0.395, 0.126, 0.132, 11.2e-3, 9.26e-3, 3.96e-3]))
+    np.testing.assert_allclose(levels[1], 0.5 * np.array([-0.435, -0.071, -0.105, -16.9e-3, -14.5e-3, -10.5e-3]))
+
+
+def test_presliding_factor_periodic_orbit(rx90b):
+    """periodic=True starts z on its orbit: the factor of one period equals a long run's last period."""
+    single = JointFriction({"1": rx90b.models["1"]})
+    _, qd, qdd = _sine_motion(n=500)
+    kwargs = dict(friction=single, mode="lugre", stiffness=[2e4], damping=[20.0])
+    periodic = presliding_factor(qd[:, None], qdd[:, None], 250.0, periodic=True, **kwargs)
+    three = presliding_factor(np.tile(qd, 3)[:, None], np.tile(qdd, 3)[:, None], 250.0, **kwargs)
+    np.testing.assert_allclose(periodic, three[-500:], atol=1e-9)
+    with pytest.raises(Rx90Error, match="shape"):
+        presliding_factor(qd, qdd, 250.0, **kwargs)
+    with pytest.raises(Rx90Error, match="lugre, arctan or switching"):
+        presliding_factor(qd[:, None], qdd[:, None], 250.0, friction=single, mode="stick")

@@ -43,15 +43,8 @@ def test_identified_model_beats_the_priors(virtual_identification):
     measured = b.reshape(-1, 6)
     prior_rms = per_joint_rms(measured - (A @ robot.p_prior).reshape(-1, 6), measured)
     for before, after in zip(prior_rms, result.summary["joints"]):
-        # joint 6 (T_max 11 N·m) keeps a residual of ~13 % that the rigid model with switching
-        # friction does not explain (pre-sliding at its many reversals and model c on q5 + q6):
-        # recorded in the issue notes as the open item on the wrist
-        factor = 0.5 if after["joint"] != 6 else 0.8
+        factor = 0.5
         assert after["relative_rms"] < factor * before["relative_rms"], (before, after)
-    # the laser head's mass is not a base parameter (m6 is grouped with m3..m5 through the link
-    # lengths): its estimate comes through the null-space shaping, so the truth's +-5 % link-mass
-    # deviations leak into it; the summary still reports it
-    assert 3.0 < result.summary["payload_mass_kg"] < 5.5
 
 
 def _noise_floor(path):
@@ -67,15 +60,44 @@ def _noise_floor(path):
     return averaged / np.sqrt(np.mean(stacks.mean(axis=0) ** 2, axis=0))
 
 
-def test_validation_on_another_trajectory(virtual_identification):
-    tmp, cad, _, result = virtual_identification
-    # another seed's run of the default excitation (its noise and quantisation differ)
-    second = run_measure_excitation(robot=RX90B, out=tmp / "m2", repeats=4, seed=12).measurement_path
-    validation = run_validate(robot_path=cad, params=result.params_path, data=second)
-    floor = _noise_floor(second)
+@pytest.fixture(scope="module")
+def second_trajectory(virtual_identification):
+    """A different excitation: the best of a few random Fourier trajectories of rx90 excite (seed 5)."""
+    from rx90.pipeline.excite import run_excite
+
+    tmp = virtual_identification[0]
+    design = run_excite(robot_path=RX90B, out_dir=tmp / "trajectory_b", seed=5, starts=0, random_count=6)
+    return run_measure_excitation(robot=RX90B, out=tmp / "m2", trajectory=design.trajectory_path, repeats=4,
+                                  seed=13).measurement_path
+
+
+def test_validation_on_another_trajectory(virtual_identification, second_trajectory):
+    """Validated on a different trajectory, with the LuGre friction columns and with the thesis's switching ones.
+
+    The noise floor (what averaging the repeats leaves) is 0.02-0.14 % of the rms torque; the
+    residual is 10-30x that (recorded in the issue notes): the band-limited measured motion
+    cannot follow the bristle dynamics at the reversals, and the truncated SVD leaves a bias.
+    """
+    tmp, cad, first, result = virtual_identification
+    validation = run_validate(robot_path=cad, params=result.params_path, data=second_trajectory)
+    assert validation.summary["presliding"] == "lugre"
+    floor = _noise_floor(second_trajectory)
     summary = {row["joint"]: row["relative_rms"] for row in validation.summary["joints"]}
-    print(json.dumps({"relative_rms": summary, "noise_floor": floor.tolist()}))
-    for j in (1, 2, 3, 5):
-        assert summary[j] < 0.05, (j, summary[j])
-    for j in (4, 6):  # the light wrist joints: LuGre reversals and model c's coupling dominate their residual
-        assert summary[j] < 0.2, (j, summary[j])
+    switching = run_identify(robot_path=cad, data=[first], out=tmp / "ident_switching", presliding="switching")
+    assert switching.summary["presliding"] == "switching"
+    plain = run_validate(robot_path=cad, params=switching.params_path, data=second_trajectory)
+    assert plain.summary["presliding"] == "switching"  # what the params were identified with
+    before = {row["joint"]: row["relative_rms"] for row in plain.summary["joints"]}
+    print(json.dumps({"relative_rms": summary, "switching": before, "noise_floor": floor.tolist()}))
+    limits = {1: 0.03, 2: 0.05, 3: 0.01, 4: 0.03, 5: 0.015, 6: 0.05}
+    for j, limit in limits.items():
+        assert summary[j] < limit, (j, summary[j])
+        assert summary[j] < before[j], (j, summary[j], before[j])
+    for j in (1, 6):  # the reversals of joint 1 and of the wrist's model c dominate the switching residual
+        assert summary[j] < 0.35 * before[j], (j, summary[j], before[j])
+
+
+def test_payload_mass_within_three_percent(virtual_identification):
+    """Thesis 4.4.4: the laser head's mass (4.12 kg, CAD prior 10 % off) identified within 3 %."""
+    result = virtual_identification[3]
+    assert abs(result.summary["payload_mass_kg"] - 4.12) < 0.03 * 4.12, result.summary["payload_mass_kg"]

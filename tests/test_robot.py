@@ -34,6 +34,30 @@ def test_regressor_times_parameters_is_inverse_dynamics(name, friction, request)
     assert Y.shape == (6 * 50, robot.n_parameters)
 
 
+@pytest.mark.parametrize("name", ["rx90b", "puma560"])
+def test_presliding_regressor_is_inverse_dynamics(name, request):
+    """With the configured LuGre pre-sliding along a smooth motion: Y(φ) p == ID(φ); sliding -> switching."""
+    robot = request.getfixturevalue(name)
+    t = np.arange(1000) / 250.0
+    w = 2 * np.pi * np.array([0.25, 0.5, 0.75, 0.5, 0.25, 0.75])  # whole periods in 4 s
+    amplitude = np.array([0.6, 0.3, 0.4, 0.8, 0.6, 1.0])
+    q = amplitude * np.sin(w * t[:, None])
+    qd = amplitude * w * np.cos(w * t[:, None])
+    qdd = -amplitude * w**2 * np.sin(w * t[:, None])
+    phi = robot.presliding_factor(q, qd, qdd, 250.0, periodic=True)
+    assert phi.shape == (t.size, len(robot.friction.model_keys))
+    tau = robot.inverse_dynamics(q, qd, qdd, presliding=phi)
+    predicted = (robot.regressor(q, qd, qdd, presliding=phi) @ robot.p_prior).reshape(-1, 6)
+    assert np.abs(predicted - tau).max() <= 1e-10 * np.abs(tau).max()
+    switching = robot.inverse_dynamics(q, qd, qdd)
+    velocity = qd @ robot.friction.coupling_matrix.T
+    sliding = np.all(np.abs(velocity) > 0.3, axis=1)
+    reversal = np.any(np.abs(velocity) < 0.01, axis=1)
+    difference = np.abs(tau - switching) / np.asarray(robot.max_joint_torque)
+    assert difference[sliding].max() < 1e-3  # the same friction in sliding
+    assert difference[reversal].max() > 1e-3  # and a different one at the reversals
+
+
 def test_rx90b_parameter_vector_is_the_thesis_order(rx90b):
     names = rx90b.parameter_names
     assert len(names) == 82  # thesis (4.30)

@@ -82,7 +82,7 @@ from scipy.interpolate import CubicSpline
 from rx90.errors import Rx90Error
 from rx90.model import controller as ctl
 from rx90.model.controller import BUS_WIDTH, N_JOINTS, Block, ControllerSettings
-from rx90.model.friction import BearingFriction, ClassicFriction, GearFriction, lugre_damping_from_ratio
+from rx90.model.friction import BearingFriction, ClassicFriction, GearFriction
 from rx90.model.robot import Robot
 
 PRESLIDING_MODELS = ("lugre", "arctan", "switching", "off")
@@ -153,15 +153,9 @@ def friction_block(robot: Robot, *, presliding: str, q0: np.ndarray, stiffness=N
     n_models = len(friction.model_keys)
     if n_models > BUS_WIDTH:
         raise Rx90Error(f"at most {BUS_WIDTH} friction models are supported, got {n_models}", field="friction")
-    stiffness = np.asarray(cfg.stiffness if stiffness is None else stiffness, float).reshape(-1)
-    if stiffness.shape[0] != n_models or np.any(stiffness <= 0):
-        raise Rx90Error(f"need {n_models} positive pre-sliding stiffnesses c0 [N·m/rad], got {stiffness}",
-                        field="friction.presliding.stiffness")
-    zeta = cfg.damping_ratio if damping_ratio is None else float(damping_ratio)
+    stiffness = robot.presliding_stiffness(stiffness)
     C = np.asarray(friction.coupling_matrix, float)
-    M = robot.mass_matrix(q0) if mass_matrix is None else np.asarray(mass_matrix, float)
-    effective_inertia = 1.0 / np.einsum("kj,ji,ki->k", C, np.linalg.inv(M), C)
-    c1 = lugre_damping_from_ratio(stiffness, effective_inertia, zeta)
+    c1 = robot.lugre_damping(q0, stiffness=stiffness, damping_ratio=damping_ratio, mass_matrix=mass_matrix)
     p = np.zeros((len(_FR_ROWS), BUS_WIDTH))
     p[FR_QD_S, :] = 1.0
     for m, key in enumerate(friction.model_keys):

@@ -213,12 +213,14 @@ def _as_2d(x, n: int | None = None, name: str = "array") -> np.ndarray:
 
 
 def effect_context(robot, *, t, q, qd, qdd, segment=None, q_measured=None, qdd_wide=None, temperature=None,
-                   sample_rate_hz: float | None = None) -> EffectContext:
+                   sample_rate_hz: float | None = None, presliding=None) -> EffectContext:
     """Build the context of the base model ``robot`` (a :class:`~rx90.model.robot.Robot`) along a motion.
 
     ``t`` (N,) [s]; ``q``, ``qd``, ``qdd`` (N, 6); ``segment`` (N,) ints (default one segment);
     ``q_measured`` defaults to ``q``, ``qdd_wide`` to ``qdd``; ``temperature`` (N, 6) [°C] or None;
-    ``sample_rate_hz`` defaults to 1 / median(dt).
+    ``sample_rate_hz`` defaults to 1 / median(dt); ``presliding`` (N, n_models) is the pre-sliding
+    factor of the model's friction along the motion (:meth:`Robot.presliding_factor`), None for
+    the switching model.
     """
     t = np.asarray(t, float).reshape(-1)
     n = t.shape[0]
@@ -232,14 +234,14 @@ def effect_context(robot, *, t, q, qd, qdd, segment=None, q_measured=None, qdd_w
         dt = np.diff(t)
         dt = dt[dt > 0]
         sample_rate_hz = float(1.0 / np.median(dt)) if dt.size else 1.0
-    Y = robot.regressor(q, qd, qdd).reshape(n, N_JOINTS, robot.n_parameters)
+    Y = robot.regressor(q, qd, qdd, presliding=presliding).reshape(n, N_JOINTS, robot.n_parameters)
     p = robot.parameters
     tau_model = Y @ p
     names = robot.parameter_names
     i6 = names.index("m6")
     link6 = Y[:, :, i6 : i6 + 10].copy()
     tau_link = Y[:, :, : 10 * N_JOINTS] @ p[: 10 * N_JOINTS] + robot.spring_torque(q)
-    asperity, viscous = _friction_parts(robot.friction, qd)
+    asperity, viscous = _friction_parts(robot.friction, qd, presliding)
     rotor = np.diag(robot.rotor_inertia())
     mass_diagonal = np.empty((n, N_JOINTS))
     for k in range(n):
@@ -260,11 +262,12 @@ def _crba(robot, q):
     return pin.crba(robot.model, robot.data, q)
 
 
-def _friction_parts(friction, qd) -> tuple[np.ndarray, np.ndarray]:
-    """Signed asperity part sgn(w) g(w) and viscous part f(w) per joint, thesis (3.72), Cᵀ-mapped."""
+def _friction_parts(friction, qd, presliding=None) -> tuple[np.ndarray, np.ndarray]:
+    """Signed asperity part φ g(w) (φ = sgn(w) when switching) and viscous part f(w) per joint, thesis (3.72), Cᵀ-mapped."""
     velocity = friction.model_velocities(qd)
+    factor = np.sign(velocity) if presliding is None else np.asarray(presliding, float)
     models = [friction.models[key] for key in friction.model_keys]
-    g = np.stack([np.sign(velocity[:, i]) * m.asperity_torque(velocity[:, i]) for i, m in enumerate(models)], axis=-1)
+    g = np.stack([factor[:, i] * m.asperity_torque(velocity[:, i]) for i, m in enumerate(models)], axis=-1)
     f = np.stack([m.viscous_torque(velocity[:, i]) for i, m in enumerate(models)], axis=-1)
     C = np.asarray(friction.coupling_matrix, float)
     return g @ C, f @ C

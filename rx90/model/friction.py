@@ -1,6 +1,6 @@
 """Joint friction models of the Staubli RX90B (thesis chapter 3): sliding, pre-sliding, temperature.
 
-Pure numpy, no I/O. Units are SI on the joint side: velocities in rad/s, torques in N·m,
+Pure numpy (one numba loop), no I/O. Units are SI on the joint side: velocities in rad/s, torques in N·m,
 temperatures in kelvin inside (degrees Celsius only at the edges, via :func:`celsius_to_kelvin`).
 
 The sliding models are written for q̇ > 0 and extended by odd symmetry, zero at q̇ = 0 (the
@@ -52,6 +52,11 @@ Pre-sliding (simulation)::
     lugre_presliding_torque(displacement, asperity_torque, stiffness, initial_torque=0.0)  (3.78)
     lugre_damping_from_ratio(stiffness, inertia, zeta=0.1)         thesis (3.79)
 
+Pre-sliding in the regressor (identification, validation, diagnosis)::
+
+    presliding_factor(model_velocity, model_acceleration, rate, *, friction, mode, ...)
+                                  φ = T_asperity/g along a sampled motion; linear_columns(qd, φ)
+
 Temperature (thesis 3.66, 3.67)::
 
     celsius_to_kelvin(temperature_degC)
@@ -67,6 +72,7 @@ from collections.abc import Callable, Mapping
 from types import MappingProxyType
 from typing import Union
 
+import numba
 import numpy as np
 
 from rx90.errors import Rx90Error
@@ -87,6 +93,7 @@ __all__ = [
     "lugre_step",
     "lugre_presliding_torque",
     "lugre_damping_from_ratio",
+    "presliding_factor",
     "celsius_to_kelvin",
     "viscosity_temperature_factor",
 ]
@@ -132,6 +139,7 @@ class _LinearTerm:
     name: str
     field: str
     column: Callable[[np.ndarray], np.ndarray]  # signed q̇ [rad/s] -> torque per unit magnitude
+    asperity: bool = False  # part of g(q̇), the level pre-sliding saturates to (3.72a)
 
 
 class _LinearInMagnitudes(abc.ABC):
@@ -153,13 +161,30 @@ class _LinearInMagnitudes(abc.ABC):
         """The magnitudes [N·m or N·m·(s/rad)^(1-δv)], in the order of ``linear_names``."""
         return np.array([getattr(self, term.field) for term in self._terms()], dtype=float)
 
-    def linear_columns(self, qd) -> np.ndarray:
+    def linear_columns(self, qd, presliding=None) -> np.ndarray:
         """Regressor columns, shape ``qd.shape + (n_linear,)``: torque == columns @ linear_values.
 
         ``qd`` is the signed velocity [rad/s]; the columns already carry the odd extension (3.68).
+        ``presliding`` (shape of ``qd``, optional) is the pre-sliding factor φ = T_asperity / g(q̇)
+        along a motion (:func:`presliding_factor`; LuGre: φ = (c0 z + c1 ż)/g, thesis 3.70b): the
+        asperity columns become |φ|·column(sgn(φ)·|q̇|), which is φ·s(|q̇|) for the odd models and
+        picks the direction of the bristle force for an asymmetric one. φ = sgn(q̇) gives the
+        switching model back; the viscous columns f(q̇) are the same in both (3.70b).
         """
         velocity = _velocity_array(qd)
-        return np.stack([term.column(velocity) for term in self._terms()], axis=-1)
+        if presliding is None:
+            return np.stack([term.column(velocity) for term in self._terms()], axis=-1)
+        factor = np.broadcast_to(np.asarray(presliding, dtype=float), velocity.shape)
+        direction = np.where(factor < 0.0, -1.0, 1.0)
+        # the bristles' direction at the magnitude of q̇ (a tiny one at rest: the level at q̇ -> 0)
+        bristle_velocity = direction * np.maximum(np.abs(velocity), np.finfo(float).tiny)
+        columns = []
+        for term in self._terms():
+            if term.asperity:
+                columns.append(np.abs(factor) * term.column(bristle_velocity))
+            else:
+                columns.append(term.column(velocity))
+        return np.stack(columns, axis=-1)
 
     def with_linear_values(self, values):
         """A copy with the magnitudes replaced by ``values`` (order of ``linear_names``)."""
@@ -174,9 +199,12 @@ class _LinearInMagnitudes(abc.ABC):
             self, **{term.field: float(value) for term, value in zip(terms, values)}
         )
 
-    def torque(self, qd) -> np.ndarray:
-        """Friction torque [N·m] at signed velocity ``qd`` [rad/s], odd, 0 at q̇ = 0 (3.68)."""
-        return self.linear_columns(qd) @ self.linear_values
+    def torque(self, qd, presliding=None) -> np.ndarray:
+        """Friction torque [N·m] at signed velocity ``qd`` [rad/s], odd, 0 at q̇ = 0 (3.68).
+
+        With ``presliding`` (see :meth:`linear_columns`) the asperity part is φ·g(q̇) (3.70b).
+        """
+        return self.linear_columns(qd, presliding) @ self.linear_values
 
     def sliding(self, qd_abs) -> np.ndarray:
         """Sliding friction torque [N·m] at speed |qd_abs| [rad/s], the curve written for q̇ > 0."""
@@ -239,7 +267,7 @@ class GearFriction(_LinearInMagnitudes):
     def _terms(self):
         return (
             _LinearTerm("T_aBL", "T_aBL",
-                        lambda v: np.sign(v) * _stribeck_shape(np.abs(v), self.qd_s, self.delta_a)),
+                        lambda v: np.sign(v) * _stribeck_shape(np.abs(v), self.qd_s, self.delta_a), asperity=True),
             _LinearTerm("c_v", "c_v",
                         lambda v: np.sign(v) * _power_shape(np.abs(v), 1.0 - self.delta_v)),
         )
@@ -302,7 +330,7 @@ class BearingFriction(_LinearInMagnitudes):
     def _terms(self):
         return (
             _LinearTerm("T_aBL", "T_aBL",
-                        lambda v: np.sign(v) * _stribeck_shape(np.abs(v), self.qd_s, self.delta_a)),
+                        lambda v: np.sign(v) * _stribeck_shape(np.abs(v), self.qd_s, self.delta_a), asperity=True),
             _LinearTerm("T_vl", "T_vl",
                         lambda v: np.sign(v) * -np.expm1(-np.abs(v) / self.qd_l)),
         )
@@ -394,14 +422,14 @@ class ClassicFriction(_LinearInMagnitudes):
     def _terms(self):
         if self.asymmetric:
             terms = [
-                _LinearTerm("T_c_pos", "coulomb", lambda v: (v > 0.0).astype(float)),
-                _LinearTerm("T_c_neg", "coulomb_neg", lambda v: (v < 0.0).astype(float)),
+                _LinearTerm("T_c_pos", "coulomb", lambda v: (v > 0.0).astype(float), asperity=True),
+                _LinearTerm("T_c_neg", "coulomb_neg", lambda v: (v < 0.0).astype(float), asperity=True),
             ]
         else:
-            terms = [_LinearTerm("T_c", "coulomb", lambda v: np.sign(v))]
+            terms = [_LinearTerm("T_c", "coulomb", lambda v: np.sign(v), asperity=True)]
         terms.append(_LinearTerm("c_v", "viscous", lambda v: v * 1.0))
         if self.has_stribeck:
-            terms.append(_LinearTerm("T_stribeck", "stribeck", self._stribeck_column))
+            terms.append(_LinearTerm("T_stribeck", "stribeck", self._stribeck_column, asperity=True))
         return tuple(terms)
 
     def asperity_torque(self, qd) -> np.ndarray:
@@ -585,9 +613,14 @@ class JointFriction:
         return np.stack([self._models[key].torque(velocity[..., i])
                          for i, key in enumerate(self._order)], axis=-1)
 
-    def torque(self, qd) -> np.ndarray:
-        """Joint friction torques [N·m], (..., n_joints) -> (..., n_joints) (3.48, 3.51, 3.52)."""
-        return self.model_torques(self.model_velocities(qd)) @ self._coupling
+    def torque(self, qd, presliding=None) -> np.ndarray:
+        """Joint friction torques [N·m], (..., n_joints) -> (..., n_joints) (3.48, 3.51, 3.52).
+
+        ``presliding`` (..., n_models): the pre-sliding factor φ of each model (:func:`presliding_factor`).
+        """
+        if presliding is None:
+            return self.model_torques(self.model_velocities(qd)) @ self._coupling
+        return np.einsum("...jk,k->...j", self.linear_columns(qd, presliding), self.linear_values)
 
     # linear parametrisation ----------------------------------------------------------------
     @property
@@ -599,12 +632,22 @@ class JointFriction:
     def linear_values(self) -> np.ndarray:
         return np.concatenate([self._models[key].linear_values for key, _, _ in self._library])
 
-    def linear_columns(self, qd) -> np.ndarray:
-        """Regressor, shape (..., n_joints, n_linear): torque == einsum('...jk,k', cols, values)."""
+    def linear_columns(self, qd, presliding=None) -> np.ndarray:
+        """Regressor, shape (..., n_joints, n_linear): torque == einsum('...jk,k', cols, values).
+
+        ``presliding`` (..., n_models), optional: each model's pre-sliding factor φ along the
+        motion (:func:`presliding_factor`), see :meth:`GearFriction.linear_columns`.
+        """
         model_velocity = self.model_velocities(qd)
+        if presliding is not None:
+            presliding = np.asarray(presliding, dtype=float)
+            if presliding.shape != model_velocity.shape:
+                raise Rx90Error(f"expected pre-sliding factors of shape {model_velocity.shape}, got {presliding.shape}",
+                                field="presliding")
         out = np.zeros(model_velocity.shape[:-1] + (self._n_joints, self._n_linear))
         for i, (key, _, block) in enumerate(self._library):
-            columns = self._models[key].linear_columns(model_velocity[..., i])  # (..., n_i)
+            phi = None if presliding is None else presliding[..., i]
+            columns = self._models[key].linear_columns(model_velocity[..., i], phi)  # (..., n_i)
             out[..., :, block] = self._coupling[i][:, None] * columns[..., None, :]
         return out
 
@@ -763,6 +806,98 @@ def lugre_step(z, qd, h: float, *, friction: Friction, stiffness) -> np.ndarray:
     decay_rate = stiffness * np.abs(velocity) / g
     steady = np.sign(velocity) * g / stiffness
     return steady + (z - steady) * np.exp(-decay_rate * h)
+
+
+@numba.njit(cache=True)
+def _relax_recurrence(decay, forcing, z0):
+    """z[i+1] = decay[i]·z[i] + forcing[i] along the first axis, z[0] = z0 (one column per model)."""
+    n, m = decay.shape
+    z = np.empty((n + 1, m))
+    z[0] = z0
+    for i in range(n):
+        for k in range(m):
+            z[i + 1, k] = decay[i, k] * z[i, k] + forcing[i, k]
+    return z
+
+
+def presliding_factor(model_velocity, model_acceleration, sample_rate_hz: float, *, friction: JointFriction, mode: str,
+                      stiffness=None, damping=None, arctan_scale: float = 1e6, periodic: bool = False,
+                      substeps: int = 16) -> np.ndarray:
+    """Pre-sliding factor φ = T_asperity/g(v) of each friction model along a sampled motion.
+
+    The regressor's friction columns take it (:meth:`JointFriction.linear_columns`), so that the
+    identification model carries the same pre-sliding as the closed loop, not the switching model
+    (3.68) the thesis identifies with (4.26): at a reversal the friction does not jump from -g to
+    +g between two samples, it follows the bristles over c0-stiff pre-sliding travel (3.78).
+
+    ``model_velocity``, ``model_acceleration`` (n, n_models) [rad/s, rad/s²] at a uniform rate
+    ``sample_rate_hz``; ``mode`` "lugre" (3.70), "arctan" (3.69) or "switching" (3.68, φ = sgn v).
+
+    LuGre: the velocity between samples is the cubic Hermite interpolant of (v, a) on ``substeps``
+    sub-steps; the bristle state z (3.70a) follows by exponential time differencing along the
+    travel (exact for a constant level g, second order otherwise, stable for any c0: the scheme
+    of the closed loop's friction block); at the samples φ = (c0 z + c1 ż)/g(v), ż = v - c0|v|z/g.
+    ``stiffness`` c0 and ``damping`` c1 (one per model, see :func:`lugre_damping_from_ratio`).
+    ``periodic``: the samples are one or more whole periods (the motion wraps around), and z
+    starts on its periodic orbit (solved in closed form); otherwise z starts at its steady state
+    for the first velocity (0 at rest). In steady sliding φ -> sgn(v): the columns are then the
+    switching model's. The parameters are linear at the fixed levels g of ``friction``, as the
+    nonlinear ones (4.26, 4.27) are.
+    """
+    v = np.asarray(model_velocity, dtype=float)
+    a = np.asarray(model_acceleration, dtype=float)
+    if v.ndim != 2 or v.shape != a.shape or v.shape[1] != len(friction.model_keys):
+        raise Rx90Error(f"expected model velocities and accelerations of shape (n, {len(friction.model_keys)}), "
+                        f"got {v.shape} and {a.shape}", field="presliding")
+    if mode == "switching":
+        return np.sign(v)
+    if mode == "arctan":
+        return (2.0 / np.pi) * np.arctan(arctan_scale * v)
+    if mode != "lugre":
+        raise Rx90Error(f"pre-sliding mode must be lugre, arctan or switching, got {mode!r}", field="presliding")
+    n, n_models = v.shape
+    c0 = np.broadcast_to(np.asarray(stiffness, dtype=float), (n_models,))
+    c1 = np.broadcast_to(np.asarray(damping, dtype=float), (n_models,))
+    h = 1.0 / float(sample_rate_hz)
+    models = [friction.models[key] for key in friction.model_keys]
+
+    def level(w):
+        return np.maximum(np.stack([m.asperity_torque(w[..., i]) for i, m in enumerate(models)], axis=-1), 1e-12)
+
+    if n < 2:
+        return np.sign(v)
+    if periodic:  # the last interval runs back to the first sample
+        v_next, a_next = np.roll(v, -1, axis=0), np.roll(a, -1, axis=0)
+        intervals = n
+    else:
+        v_next, a_next = v[1:], a[1:]
+        intervals = n - 1
+    s = np.arange(substeps + 1) / substeps
+    h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
+    h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
+    v0, a0 = v[:intervals], a[:intervals]
+    fine = (h00[None, :, None] * v0[:, None] + h10[None, :, None] * h * a0[:, None]
+            + h01[None, :, None] * v_next[:, None] + h11[None, :, None] * h * a_next[:, None])  # (intervals, S+1, m)
+    start, end = fine[:, :-1].reshape(-1, n_models), fine[:, 1:].reshape(-1, n_models)
+    displacement = 0.5 * (start + end) * (h / substeps)
+    g_start, g_end = level(start), level(end)
+    direction = np.sign(displacement)
+    x = c0 * np.abs(displacement) / (0.5 * (g_start + g_end))
+    decay = np.exp(-x)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        phi1 = np.where(x > 1e-8, -np.expm1(-x) / x, 1.0 - 0.5 * x)
+    target_start, target_end = direction * g_start / c0, direction * g_end / c0
+    forcing = target_end - target_start * decay - (target_end - target_start) * phi1
+    if periodic:
+        orbit = _relax_recurrence(decay, forcing, np.zeros(n_models))[-1]
+        transfer = np.exp(-x.sum(axis=0))
+        z0 = np.where(transfer < 1.0 - 1e-12, orbit / np.maximum(1.0 - transfer, 1e-300), 0.0)
+    else:
+        z0 = np.sign(v[0]) * level(v[0]) / c0
+    z = _relax_recurrence(decay, forcing, z0)[:: substeps][:n]
+    g = level(v)
+    z_rate = v - c0 * np.abs(v) / g * z
+    return (c0 * z + c1 * z_rate) / g
 
 
 def lugre_presliding_torque(displacement, asperity_torque, stiffness, initial_torque=0.0):

@@ -36,7 +36,7 @@ import pinocchio as pin
 from rx90.config import Body, ClassicModel, Friction, RobotConfig, Transform, load_robot_config
 from rx90.errors import Rx90Error
 from rx90.model import kinematics as kin
-from rx90.model.friction import JointFriction, model_from_dict
+from rx90.model.friction import JointFriction, lugre_damping_from_ratio, model_from_dict, presliding_factor
 
 LINK_PARAMETER_NAMES = ("m", "msx", "msy", "msz", "Jxx", "Jyy", "Jzz", "Jxy", "Jxz", "Jyz")
 # Pinocchio's dynamic parameters are [m, mx, my, mz, Ixx, Ixy, Iyy, Ixz, Iyz, Izz]; this maps the
@@ -389,19 +389,72 @@ class Robot:
             out[k] = pin.rnea(self.model, self.data, q[k], qd[k], qdd[k])
         return out
 
-    def inverse_dynamics(self, q, qd, qdd, friction: bool = True) -> np.ndarray:
+    def inverse_dynamics(self, q, qd, qdd, friction: bool = True, presliding=None) -> np.ndarray:
         """Joint-side motor torque T^(m) [N·m] for (q, qd, qdd), thesis (4.12)/(4.29).
 
         Rigid arm (RNEA, payload included) + rotor inertia T^T J^(m) T qdd + spring + sliding
-        friction (odd extension, the switching model (3.68)) when ``friction``.
+        friction when ``friction``: the switching model (3.68), or with ``presliding`` (N, n_models)
+        the pre-sliding along the motion (:meth:`presliding_factor`).
         """
         q_s, qd_s, qdd_s = _as_samples(q, qd, qdd)
         tau = self.rigid_inverse_dynamics(q_s, qd_s, qdd_s)
         tau += qdd_s @ self.rotor_inertia().T
         tau += self.spring_torque(q_s)
         if friction:
-            tau += self.friction.torque(qd_s)
+            tau += self.friction.torque(qd_s, presliding)
         return tau.reshape(np.shape(q))
+
+    # ---------------------------------------------------------------------------- pre-sliding
+    def lugre_damping(self, q0, *, stiffness=None, damping_ratio: float | None = None, mass_matrix=None) -> np.ndarray:
+        """LuGre micro-damping c1 per friction model [N·m·s/rad], thesis (3.79) at the pose ``q0``.
+
+        c1 = 2 zeta sqrt(c0 J_k) with the effective inertia of model k, J_k = 1 / (c_k M^N(q0)^-1 c_k^T)
+        (c_k: row k of the coupling matrix); ``mass_matrix`` replaces M^N(q0). c0 and zeta default
+        to the config's ``friction.presliding``.
+        """
+        cfg = self.config.friction.presliding
+        c0 = self.presliding_stiffness(stiffness)
+        zeta = cfg.damping_ratio if damping_ratio is None else float(damping_ratio)
+        C = np.asarray(self.friction.coupling_matrix, float)
+        M = self.mass_matrix(q0) if mass_matrix is None else np.asarray(mass_matrix, float)
+        effective_inertia = 1.0 / np.einsum("kj,ji,ki->k", C, np.linalg.inv(M), C)
+        return lugre_damping_from_ratio(c0, effective_inertia, zeta)
+
+    def presliding_stiffness(self, stiffness=None) -> np.ndarray:
+        """The LuGre bristle stiffness c0 per friction model [N·m/rad] (config ``friction.presliding``)."""
+        n_models = len(self.friction.model_keys)
+        c0 = np.asarray(self.config.friction.presliding.stiffness if stiffness is None else stiffness, float).reshape(-1)
+        if c0.shape[0] != n_models or np.any(c0 <= 0):
+            raise Rx90Error(f"need {n_models} positive pre-sliding stiffnesses c0 [N·m/rad], got {c0}",
+                            field="friction.presliding.stiffness")
+        return c0
+
+    def presliding_factor(self, q, qd, qdd, sample_rate_hz: float, *, periodic: bool = False, mode: str | None = None,
+                          segment=None) -> np.ndarray:
+        """Pre-sliding factor φ (N, n_models) of the friction models along a sampled motion.
+
+        The configured pre-sliding (``friction.presliding.model``, or ``mode``) of the closed loop,
+        for the regressor and inverse dynamics (:func:`rx90.model.friction.presliding_factor`);
+        c1 from (3.79) at each stretch's first pose, as the closed loop takes it at its start.
+        ``segment`` (N,) ints splits the samples into contiguous stretches (each periodic when
+        ``periodic``).
+        """
+        q, qd, qdd = _as_samples(q, qd, qdd)
+        cfg = self.config.friction.presliding
+        mode = cfg.model if mode is None else mode
+        C = np.asarray(self.friction.coupling_matrix, float)
+        segment = np.zeros(q.shape[0], int) if segment is None else np.asarray(segment).reshape(-1)
+        out = np.empty((q.shape[0], C.shape[0]))
+        for label in np.unique(segment):
+            rows = np.flatnonzero(segment == label)
+            stiffness = damping = None
+            if mode == "lugre":
+                stiffness = self.presliding_stiffness()
+                damping = self.lugre_damping(q[rows[0]], stiffness=stiffness)
+            out[rows] = presliding_factor(qd[rows] @ C.T, qdd[rows] @ C.T, sample_rate_hz, friction=self.friction,
+                                          mode=mode, stiffness=stiffness, damping=damping,
+                                          arctan_scale=cfg.arctan_scale, periodic=periodic)
+        return out
 
     def forward_dynamics(self, q: np.ndarray, qd: np.ndarray, tau_net: np.ndarray) -> np.ndarray:
         """Joint acceleration [rad/s²] for the net drive torque tau_net = T^(m) - T^(f) [N·m].
@@ -426,14 +479,15 @@ class Robot:
         return float(pin.computePotentialEnergy(self.model, self.data, q)) + float(self.spring_energy(q))
 
     # ---------------------------------------------------------------------------- regressor
-    def regressor(self, q, qd, qdd) -> np.ndarray:
+    def regressor(self, q, qd, qdd, presliding=None) -> np.ndarray:
         """Parameter-linear form Phi(q, qd, qdd) p = T^(m), thesis (4.29)-(4.30).
 
         Returns (6N, n_parameters): rows 6k..6k+5 belong to sample k; columns in the order of
         ``parameter_names``. Links: Pinocchio's joint-torque regressor (moved to the config's link
         frames where they differ from the joint frames); motors (4.25a) T^T diag(T qdd); spring
         (4.22)-(4.23) (de_c/dq)^T [1, e_c]; friction (4.26)-(4.27) with the fixed nonlinear
-        friction parameters.
+        friction parameters: the switching model (3.68), or with ``presliding`` (N, n_models,
+        from :meth:`presliding_factor`) the pre-sliding friction along the motion.
         """
         q, qd, qdd = _as_samples(q, qd, qdd)
         n = q.shape[0]
@@ -442,6 +496,8 @@ class Robot:
         for start in range(0, n, _REGRESSOR_CHUNK):  # chunks keep the working set in cache
             stop = min(start + _REGRESSOR_CHUNK, n)
             self._regressor_chunk(q[start:stop], qd[start:stop], qdd[start:stop], Y[start:stop], links[: stop - start])
+        if presliding is not None:
+            Y[:, :, self.n_parameters - len(self.friction.linear_names):] = self.friction.linear_columns(qd, presliding)
         return Y.reshape(n * N_JOINTS, self.n_parameters)
 
     def _regressor_chunk(self, q, qd, qdd, Y, links) -> None:

@@ -49,10 +49,9 @@ from rx90.artefacts import Provenance, is_up_to_date, load_json, save_figure, sa
 from rx90.errors import Rx90Error
 from rx90.model import effect_terms as et
 from rx90.model.diagnosis import REGIMES, EffectSelector
-from rx90.model.friction import JointFriction
 from rx90.model.robot import Robot
 from rx90.pipeline.measurements import FILTER_CUTOFF_HZ, filtered_derivatives, fourier_derivatives, load_measurement
-from rx90.pipeline.models import friction_to_records, load_params, params_frame, robot_from_params
+from rx90.pipeline.models import friction_to_records, load_params, model_presliding, params_frame, robot_from_params
 
 N = 6
 DEFAULT_MAX_EFFECTS = 3
@@ -87,6 +86,7 @@ class DiagnosisSamples:
     temperature: np.ndarray | None
     sample_rate_hz: float
     sources: list[dict] = field(default_factory=list)
+    presliding: np.ndarray | None = None  # (N, n_models) pre-sliding factor of the model's friction, None: switching
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -116,8 +116,14 @@ def _stretches(m) -> list[tuple[np.ndarray, str]]:
     return out
 
 
-def prepare_samples(robot: Robot, paths: Sequence[Path], bandwidth_hz: float | None = None) -> DiagnosisSamples:
-    """Read measurements and build the samples the residuals are computed on (module docstring)."""
+def prepare_samples(robot: Robot, paths: Sequence[Path], bandwidth_hz: float | None = None,
+                    presliding: str = "switching") -> DiagnosisSamples:
+    """Read measurements and build the samples the residuals are computed on (module docstring).
+
+    ``presliding``: the friction at reversals of the model (:func:`rx90.pipeline.models.model_presliding`);
+    other than "switching", its factor along each stretch (whole periods wrap around) is kept in
+    ``presliding`` for :func:`context_of`.
+    """
     parts = {k: [] for k in ("t", "q", "q_measured", "qd", "qdd", "qdd_wide", "tau", "segment", "temperature")}
     sources, rates = [], []
     segment = 0
@@ -165,6 +171,7 @@ def prepare_samples(robot: Robot, paths: Sequence[Path], bandwidth_hz: float | N
             else:
                 parts["temperature"].append(temperature[idx])
             sources.append({"file": str(path), "segment": segment, "samples": int(idx.size), "derivatives": how,
+                            "periodic": method == "fourier",
                             "experiment": m.meta.get("experiment"), "t_start": float(m.t[idx[0]]), "t_end": float(m.t[idx[-1]])})
             segment += 1
     if not parts["t"]:
@@ -173,57 +180,33 @@ def prepare_samples(robot: Robot, paths: Sequence[Path], bandwidth_hz: float | N
         raise Rx90Error(f"measurements have different sample rates {sorted(set(rates))} Hz", field="sample_rate_hz")
     cat = {k: np.concatenate(v) for k, v in parts.items() if k != "temperature" and v}
     temperature = np.concatenate(parts["temperature"]) if have_temperature and parts["temperature"] else None
+    factor = None
+    if presliding != "switching":
+        factor = np.empty((cat["t"].size, len(robot.friction.model_keys)))
+        for source in sources:
+            rows = cat["segment"] == source["segment"]
+            factor[rows] = robot.presliding_factor(cat["q"][rows], cat["qd"][rows], cat["qdd"][rows], float(rates[0]),
+                                                   periodic=source["periodic"], mode=presliding)
     return DiagnosisSamples(t=cat["t"], q=cat["q"], q_measured=cat["q_measured"], qd=cat["qd"], qdd=cat["qdd"],
                             qdd_wide=cat["qdd_wide"], tau=cat["tau"], segment=cat["segment"], temperature=temperature,
-                            sample_rate_hz=float(rates[0]), sources=sources)
+                            sample_rate_hz=float(rates[0]), sources=sources, presliding=factor)
+
+
+def context_of(robot: Robot, samples: DiagnosisSamples) -> et.EffectContext:
+    """The effect context of the model ``robot`` along the samples (its friction with the samples' pre-sliding)."""
+    return et.effect_context(robot, t=samples.t, q=samples.q, qd=samples.qd, qdd=samples.qdd, segment=samples.segment,
+                             q_measured=samples.q_measured, qdd_wide=samples.qdd_wide, temperature=samples.temperature,
+                             sample_rate_hz=samples.sample_rate_hz, presliding=samples.presliding)
 
 
 # --------------------------------------------------------------------------------------------
 # the model's torque along the measured motion
 
 
-def presliding_correction(robot: Robot, context: et.EffectContext) -> np.ndarray:
-    """The model's configured pre-sliding at reversals, kinematic form of thesis (3.78) [N·m] (N, 6).
-
-    After a reversal of joint j the model's LuGre friction (config ``friction.presliding``,
-    stiffness c0 of the joint's own model) rises from -F to +F over the travel d with
-    T = F (1 - 2 exp(-d c0/F)); relative to the switching friction that is
-    -2 F sgn(q̇_j) exp(-d c0/F), F the joint's friction level at rest (its asperity levels).
-    Zero when the config has no LuGre pre-sliding.
-    """
-    cfg = robot.config.friction.presliding
-    if getattr(cfg, "model", None) != "lugre":
-        return np.zeros((context.n_samples, N))
-    stiffness = np.asarray(cfg.stiffness, float).reshape(-1)
-    friction: JointFriction = robot.friction
-    keys = list(friction.model_keys)
-    own = [keys.index(k) for k in ("1", "2", "3", "4", "a", "b")] if friction.coupled else list(range(N))
-    C = np.asarray(friction.coupling_matrix, float)
-    level = np.zeros(N)
-    for i, key in enumerate(keys):
-        g0 = float(np.abs(friction.models[key].asperity_torque(np.array([0.0])))[0])
-        level += C[i] * g0
-    out = np.zeros((context.n_samples, N))
-    for j in range(N):
-        c0 = stiffness[own[j]] if own[j] < stiffness.size else stiffness[-1]
-        F = level[j]
-        if F <= 0 or c0 <= 0:
-            continue
-        d = et.travel_since_reversal(context, j + 1)
-        out[:, j] = -2.0 * F * np.sign(context.qd[:, j]) * np.exp(-d * c0 / F)
-    return out
-
-
-def model_torque(robot: Robot, context: et.EffectContext, effects=(), presliding: bool = False) -> np.ndarray:
-    """The model's joint torque [N·m] (N, 6) along the context's motion: inverse dynamics + appended effects.
-
-    ``presliding`` adds :func:`presliding_correction` (off by default: at 250 Hz the configured
-    transition lasts a sample or two, which the selector leaves out of the fits anyway).
-    """
-    tau = context.tau_model.copy()
-    if presliding:
-        tau += presliding_correction(robot, context)
-    return tau + et.appended_effect_torque(context, effects)
+def model_torque(robot: Robot, context: et.EffectContext, effects=()) -> np.ndarray:
+    """The model's joint torque [N·m] (N, 6) along the context's motion: inverse dynamics (with the
+    context's pre-sliding friction) + appended effects."""
+    return context.tau_model + et.appended_effect_torque(context, effects)
 
 
 def load_appended_effects(params_path: str | Path, robot: Robot | None = None) -> list[tuple[et.EffectTerm, np.ndarray]]:
@@ -303,12 +286,11 @@ def run_diagnose(
     existing = load_appended_effects(params, robot) if params is not None else []
     if progress:
         progress("reading measurements")
-    samples = prepare_samples(robot, data, bandwidth_hz)
+    mode = model_presliding(robot, params)
+    samples = prepare_samples(robot, data, bandwidth_hz, presliding=mode)
     if progress:
-        progress(f"model torques along {len(samples)} samples")
-    context = et.effect_context(robot, t=samples.t, q=samples.q, qd=samples.qd, qdd=samples.qdd, segment=samples.segment,
-                                q_measured=samples.q_measured, qdd_wide=samples.qdd_wide, temperature=samples.temperature,
-                                sample_rate_hz=samples.sample_rate_hz)
+        progress(f"model torques along {len(samples)} samples ({mode} friction at reversals)")
+    context = context_of(robot, samples)
     predicted = model_torque(robot, context, existing)
     residual = samples.tau - predicted
     terms = et.candidate_terms(context, kinds=kinds)
@@ -397,7 +379,7 @@ def _write_params(path: Path, robot: Robot, params, existing, selector: EffectSe
         extra = dict(prov.extra)
     else:
         base = params_frame(robot, robot.parameters, np.full(robot.n_parameters, np.nan), np.zeros(robot.n_parameters, bool))
-        extra = {}
+        extra = {"presliding": model_presliding(robot, None)}
     rows = []
     records = list(extra.get("effects") or [])
     start = int(base["index"].max()) + 1 if len(base) else 0

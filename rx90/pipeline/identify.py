@@ -22,7 +22,7 @@ from rx90.pipeline.figures import pyplot
 from rx90.model.identification import TruncatedSVDIdentifier, link_realisability
 from rx90.model.robot import Robot
 from rx90.pipeline.measurements import Samples, load_measurement, to_samples
-from rx90.pipeline.models import load_friction, load_params, robot_from_params, save_params
+from rx90.pipeline.models import load_friction, load_params, model_presliding, presliding_mode, robot_from_params, save_params
 
 N = 6
 
@@ -44,8 +44,19 @@ def _samples(robot: Robot, paths: Sequence[Path]) -> list[Samples]:
     return out
 
 
-def _stack(robot: Robot, samples: list[Samples]):
-    A = np.concatenate([robot.regressor(s.q, s.qd, s.qdd) for s in samples])
+def _stack(robot: Robot, samples: list[Samples], presliding: str = "switching"):
+    """Regressor and measured torques of the samples, the friction with ``presliding`` (thesis 4.29-4.30).
+
+    "switching" is the thesis's static model (3.68, 4.26); "lugre" or "arctan" put the closed
+    loop's pre-sliding (3.69, 3.70) into the friction columns along each measured motion
+    (:meth:`Robot.presliding_factor`), which removes most of the residual at velocity reversals.
+    """
+    blocks = []
+    for s in samples:
+        phi = None if presliding == "switching" else robot.presliding_factor(
+            s.q, s.qd, s.qdd, s.sample_rate_hz, periodic=s.periodic, mode=presliding)
+        blocks.append(robot.regressor(s.q, s.qd, s.qdd, presliding=phi))
+    A = np.concatenate(blocks)
     b = np.concatenate([s.tau.reshape(-1) for s in samples])
     return A, b
 
@@ -69,6 +80,7 @@ def run_identify(
     shape_toward: Path | None = None,
     n_singular: int | None = None,
     threshold: float = 10.0,
+    presliding: str | None = None,
     force: bool = False,
     command: str = "rx90 identify",
     progress: Callable[[str], None] | None = None,
@@ -80,7 +92,7 @@ def run_identify(
         raise Rx90Error("give at least one measurement (--data)", field="--data")
     params_path, svd_path, summary_path = out / "params.parquet", out / "svd.h5", out / "identify.summary.json"
     inputs = data + [p for p in (friction, shape_toward) if p is not None]
-    arguments = {"n_singular": n_singular, "threshold": threshold, "data": [str(p) for p in data],
+    arguments = {"n_singular": n_singular, "threshold": threshold, "presliding": presliding, "data": [str(p) for p in data],
                  "friction": str(friction) if friction else None, "shape_toward": str(shape_toward) if shape_toward else None}
     if not force and summary_path.exists() and is_up_to_date(params_path, inputs, [robot_path], arguments):
         summary = load_json(summary_path)
@@ -92,9 +104,10 @@ def run_identify(
     if progress:
         progress("reading measurements")
     samples = _samples(robot, data)
+    mode = presliding_mode(robot, presliding)
     if progress:
-        progress("building the regressor")
-    A, b = _stack(robot, samples)
+        progress(f"building the regressor ({mode} friction)")
+    A, b = _stack(robot, samples, mode)
     row_scale = np.tile(1.0 / robot.max_joint_torque, A.shape[0] // N)
     target = None
     if shape_toward is not None:
@@ -121,6 +134,7 @@ def run_identify(
         "n_parameters": robot.n_parameters,
         "residual_std_scaled": ident.residual_std_,
         "condition_number": ident.condition_number_,
+        "presliding": mode,
         "joints": rms,
         "payload_mass_kg": payload_estimate,
         "payload_mass_prior_kg": float(payload.mass) if payload is not None else None,
@@ -135,7 +149,7 @@ def run_identify(
     provenance = Provenance.new(
         "params/1", command, arguments, inputs=inputs, configs=[robot_path],
         extra={"robot": robot.name, "rank": ident.rank_, "n_singular": ident.n_singular_, "residual_std_scaled": ident.residual_std_,
-               "joints": rms, "payload_mass_kg": payload_estimate},
+               "joints": rms, "payload_mass_kg": payload_estimate, "presliding": mode},
     )
     out.mkdir(parents=True, exist_ok=True)
     save_params(params_path, robot, p, ident.std_, ident.identifiable_, provenance)
@@ -246,8 +260,9 @@ def run_validate(*, robot_path: Path, params: Path, data: Path, out: Path | None
     from rx90.pipeline.diagnose import load_appended_effects
 
     robot = robot_from_params(robot_path, params)
+    mode = model_presliding(robot, params)
     samples = _samples(robot, [Path(data)])
-    A, b = _stack(robot, samples)
+    A, b = _stack(robot, samples, mode)
     measured = b.reshape(-1, N)
     predicted = (A @ robot.parameters).reshape(-1, N)
     effects = load_appended_effects(params, robot)  # appended by rx90 diagnose (empty for a plain model)
@@ -256,7 +271,7 @@ def run_validate(*, robot_path: Path, params: Path, data: Path, out: Path | None
             appended_effect_torque(effect_context(robot, t=s.t, q=s.q, qd=s.qd, qdd=s.qdd), effects) for s in samples])
     rows = per_joint_rms(measured - predicted, measured)
     summary = {"joints": rows, "params": str(params), "data": str(data), "samples": int(measured.shape[0]),
-               "effects": [term.label for term, _ in effects]}
+               "presliding": mode, "effects": [term.label for term, _ in effects]}
     report = None
     if out is not None:
         out = Path(out)

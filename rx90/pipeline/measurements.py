@@ -71,6 +71,8 @@ class Samples:
     tau: np.ndarray
     method: str
     n_averaged: int
+    sample_rate_hz: float = 250.0
+    periodic: bool = False  # one whole period (the motion wraps around)
 
     def __len__(self) -> int:
         return self.t.shape[0]
@@ -208,7 +210,7 @@ def to_samples(m: Measurement, *, drop_edge_periods: bool = True) -> Samples:
                 f_max = FILTER_CUTOFF_HZ
             q, qd, qdd = fourier_derivatives(q, m.sample_rate_hz, f_max)
             method = f"fourier (<= {f_max:.3g} Hz)"
-        return Samples(t, q, qd, qdd, tau, method, len(stacks_q))
+        return Samples(t, q, qd, qdd, tau, method, len(stacks_q), m.sample_rate_hz, periodic=True)
     # non-periodic
     if m.repeat is not None and np.unique(m.repeat).size > 1:
         groups = [np.flatnonzero(m.repeat == r) for r in np.unique(m.repeat)]
@@ -222,6 +224,7 @@ def to_samples(m: Measurement, *, drop_edge_periods: bool = True) -> Samples:
     else:
         q, tau, t, qd_file, qdd_file, count = m.q, m.tau, m.t - m.t[0], m.qd, m.qdd, 1
     if qd_file is not None and qdd_file is not None:
-        return Samples(t, q, qd_file, qdd_file, tau, "file", count)
+        return Samples(t, q, qd_file, qdd_file, tau, "file", count, m.sample_rate_hz)
     q_f, qd, qdd = filtered_derivatives(q, m.sample_rate_hz)
-    return Samples(t, q_f, qd, qdd, tau, f"zero-phase Butterworth {FILTER_CUTOFF_HZ:g} Hz + central differences", count)
+    return Samples(t, q_f, qd, qdd, tau, f"zero-phase Butterworth {FILTER_CUTOFF_HZ:g} Hz + central differences", count,
+                   m.sample_rate_hz)

@@ -108,3 +108,25 @@ def robot_from_params(robot_path: str | Path, params_path: str | Path | None) ->
 
 def nan_to_none(value: float):
     return None if value is None or (isinstance(value, float) and math.isnan(value)) else value
+
+
+PRESLIDING_CHOICES = ("config", "lugre", "arctan", "switching")
+
+
+def presliding_mode(robot: Robot, presliding: str | None) -> str:
+    """The pre-sliding friction the regressor uses: the config's (``None``/"config") or the one named."""
+    if presliding is None or presliding == "config":
+        return robot.config.friction.presliding.model
+    if presliding not in PRESLIDING_CHOICES:
+        raise Rx90Error(f"pre-sliding must be one of {list(PRESLIDING_CHOICES)}, got {presliding!r}", field="--presliding")
+    return presliding
+
+
+def model_presliding(robot: Robot, params: Path | None) -> str:
+    """The pre-sliding friction a params/1 model was identified with (its metadata), else the config's."""
+    if params is not None:
+        _, provenance = load_params(params)
+        recorded = provenance.extra.get("presliding")
+        if recorded in PRESLIDING_CHOICES[1:]:
+            return recorded
+    return robot.config.friction.presliding.model
