@@ -119,3 +119,73 @@ def test_compare_with_a_measured_seam_run(tmp_path):
     # the prior model is not the truth plant, but both stay well inside a tenth of a millimetre
     assert max(comparison["max_abs_difference_mm"]) < 0.1
     assert (tmp_path / "o" / "line_predicted_vs_measured.png").exists()
+
+
+# --------------------------------------------------------------------------------------------
+# a model with effects appended by rx90 diagnose is simulated unchanged
+
+
+def _tau(table, prefix="tau"):
+    return table[[f"{prefix}{j}" for j in range(1, 7)]].to_numpy()
+
+
+def test_appended_effects_change_the_simulated_torques_and_path_error(tmp_path, rx90b):
+    """Coulomb friction appended on joints 1 and 2: the motors supply it, the path error changes; a plain model is unchanged."""
+    from rx90.model.closed_loop import simulate
+    from rx90.model.effect_terms import CoulombFriction
+    from rx90.model.seam import seam_path
+    from rx90.pipeline.diagnose import append_effects, load_appended_effects
+    from rx90.pipeline.models import save_params
+    from rx90.pipeline.simulate import joint_path, seam_path_error
+    from rx90.artefacts import Provenance
+
+    seam_file = _short_line(tmp_path)
+    plain = save_params(tmp_path / "plain.parquet", rx90b, rx90b.parameters, np.full(rx90b.n_parameters, np.nan),
+                        np.ones(rx90b.n_parameters, bool), Provenance.new("params/1", "test", {}, extra={"robot": rx90b.name}))
+    effects = [(CoulombFriction(1), [5.0]), (CoulombFriction(2), [3.0])]
+    augmented = append_effects(tmp_path / "augmented.parquet", rx90b, effects, params=plain)
+    assert [t.label for t, _ in load_appended_effects(augmented, rx90b)] == [t.label for t, _ in effects]
+    without = run_simulate(seam_path_file=seam_file, robot_path=RX90B, out=tmp_path / "plain", params=plain).runs[0]
+    with_effects = run_simulate(seam_path_file=seam_file, robot_path=RX90B, out=tmp_path / "aug", params=augmented).runs[0]
+    # a model without effects: exactly the engine's result without any extra torque
+    from rx90.config import load_seam_config
+
+    seam = load_seam_config(seam_file)
+    sp = seam_path(seam)
+    q_ref, qd_ref = joint_path(rx90b, seam, sp)
+    bare = simulate(robot=rx90b, q_ref=q_ref, t_ref=sp.path.t, qd_ref=qd_ref, seed=0)
+    rows = np.arange(0, bare.t.size, 4)
+    assert np.array_equal(without.table[["error_x", "error_y", "error_z"]].to_numpy(), seam_path_error(rx90b, sp, bare, rows))
+    assert "extra_tau1" not in without.table and "effects" not in without.summary
+    # with effects: the motors supply the effect torque (after the integrator's transient at reversals)
+    effect = -_tau(with_effects.table, "extra_tau")
+    assert np.abs(effect[:, 0]).max() == pytest.approx(5.0, rel=1e-3) and np.abs(effect[:, 1]).max() == pytest.approx(3.0, rel=1e-3)
+    assert np.all(effect[:, 2:] == 0.0)
+    extra_motor_torque = _tau(with_effects.table) - _tau(without.table)
+    mismatch = np.sqrt(np.mean((extra_motor_torque - effect) ** 2, axis=0))
+    size = np.sqrt(np.mean(effect**2, axis=0))
+    assert np.all(mismatch[:2] < 0.1 * size[:2]), (mismatch, size)
+    moving = np.abs(with_effects.table["distance"].diff()) > 0
+    assert np.allclose(extra_motor_torque[moving, 0], effect[moving, 0], atol=0.5 * 5.0)
+    # ... and the path error changes by micrometres (joints 1, 2 lag more where the friction steps)
+    change = np.abs(with_effects.table[["error_y", "error_z"]].to_numpy() - without.table[["error_y", "error_z"]].to_numpy())
+    assert change.max() > 5e-6
+    assert with_effects.summary["effects"] == ["coulomb(joint=1)", "coulomb(joint=2)"]
+    assert "appended effects" in with_effects.summary["model"]
+
+
+def test_ltv_takes_the_appended_effects_as_an_input(tmp_path, rx90b):
+    """--method ltv gets the same disturbance table: its path-error change matches the nonlinear model's."""
+    from rx90.config import load_seam_config
+    from rx90.model.effect_terms import CoulombFriction, TransmissionRipple
+    from rx90.pipeline.simulate import run_one
+
+    seam = load_seam_config(_short_line(tmp_path))
+    effects = [(CoulombFriction(1), np.array([5.0])), (TransmissionRipple(3, 3, rx90b.gear_matrix), np.array([0.3, 0.2, 0, 0, 0, 0]))]
+    runs = {(method, bool(e)): run_one(rx90b, seam, method=method, effects=e)
+            for method in ("nonlinear", "ltv") for e in ((), effects)}
+    columns = ["error_y", "error_z"]
+    change = {m: runs[(m, True)].table[columns].to_numpy() - runs[(m, False)].table[columns].to_numpy() for m in ("nonlinear", "ltv")}
+    assert np.abs(change["nonlinear"]).max() > 5e-6
+    assert np.abs(change["ltv"] - change["nonlinear"]).max() < 0.05 * np.abs(change["nonlinear"]).max()
+    assert np.allclose(_tau(runs[("ltv", True)].table, "extra_tau"), _tau(runs[("nonlinear", True)].table, "extra_tau"))

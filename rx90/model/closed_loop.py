@@ -62,6 +62,7 @@ Public API
 ``build_closed_loop(robot, *, settings, presliding, controlled, ...) -> ClosedLoop``;
 ``simulate(*, robot, q_ref, t_ref, ..., joint_stiffness=None, joint_damping=None) ->
 SimulationResult``; ``SimulationResult``; ``ExtraTorque`` (protocol of the extra-torque hook);
+``TimeSeriesTorque`` (a time-indexed extra torque, e.g. appended model effects along the reference);
 ``transmission_block``, ``check_elasticity``; ``PRESLIDING_MODELS``; the friction block's
 parameter rows ``FR_*`` (what a binding hook may change).
 """
@@ -309,6 +310,58 @@ class ExtraTorque(Protocol):
     """
 
     def torque(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray: ...
+
+
+class TimeSeriesTorque:
+    """A time-indexed extra torque T^(x)(t) [N·m] (N, 6): the hook for a known disturbance.
+
+    ``values`` (n, 6) [N·m] at the uniform times ``t0 + dt * arange(n)`` [s]; linear in between,
+    held at the first/last value outside. It ignores the arm state (``torque(t, q, qd)`` depends
+    on t only), so the nonlinear arm and the LTV arm (:class:`rx90.model.ltv.LTVArm`, which
+    reads ``t0``, ``dt``, ``values`` in its numba loop) see exactly the same disturbance.
+    """
+
+    def __init__(self, t0: float, dt: float, values):
+        values = np.ascontiguousarray(np.asarray(values, float))
+        if values.ndim != 2 or values.shape[1] != N_JOINTS or values.shape[0] < 1 or not np.all(np.isfinite(values)):
+            raise Rx90Error(f"a time-series torque needs finite values of shape (n, 6), got {values.shape}",
+                            field="extra_torque")
+        if not (dt > 0 and math.isfinite(t0)):
+            raise Rx90Error(f"a time-series torque needs a finite start and a step > 0 s, got {t0}, {dt}",
+                            field="extra_torque")
+        self.t0, self.dt, self.values = float(t0), float(dt), values
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.t0 + self.dt * np.arange(self.values.shape[0])
+
+    def sample(self, t) -> np.ndarray:
+        """The torque at times t (m,) -> (m, 6) [N·m]."""
+        return np.stack([np.interp(np.asarray(t, float), self.t, self.values[:, j]) for j in range(N_JOINTS)], axis=-1)
+
+    def torque(self, t: float, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
+        return time_series_value(self.t0, self.dt, self.values, t)
+
+
+@numba.njit(cache=True)
+def time_series_value(t0, dt, values, t):
+    """Linear interpolation of a uniform (n, 6) table at time t, held outside (:class:`TimeSeriesTorque`)."""
+    out = np.empty(N_JOINTS)
+    n = values.shape[0]
+    x = (t - t0) / dt
+    if n == 1 or x <= 0.0:
+        for j in range(N_JOINTS):
+            out[j] = values[0, j]
+        return out
+    if x >= n - 1:
+        for j in range(N_JOINTS):
+            out[j] = values[n - 1, j]
+        return out
+    i = int(math.floor(x))
+    w = x - i
+    for j in range(N_JOINTS):
+        out[j] = (1.0 - w) * values[i, j] + w * values[i + 1, j]
+    return out
 
 
 # --------------------------------------------------------------------------------------------

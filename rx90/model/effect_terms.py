@@ -59,8 +59,9 @@ Public API
 ``PreslidingStiffness``, ``JointElasticity``, ``PayloadChange``, ``MotorConstantError``,
 ``TransmissionRipple``; ``CATALOGUE`` (kind -> class), ``RELEVANCE``,
 ``term_from_spec(spec, gear_matrix)``, ``list_candidates()``, ``candidate_terms(context, ...)``
-(the default search grid), ``appended_effect_torque(context, effects)``, ``travel_since_reversal``,
-``resonance_column``.
+(the default search grid), ``appended_effect_torque(context, effects)``,
+``effect_torque_along_motion(robot, effects, *, t, q, qd, qdd)`` (a planned motion: simulate),
+``travel_since_reversal``, ``resonance_column``.
 """
 
 from __future__ import annotations
@@ -995,3 +996,23 @@ def appended_effect_torque(context: EffectContext, effects: Iterable[tuple[Effec
     for term, values in effects:
         total += term.torque(context, values)
     return total
+
+
+def effect_torque_along_motion(robot, effects: Sequence[tuple[EffectTerm, Sequence[float]]], *, t, q, qd, qdd,
+                               temperature=None) -> np.ndarray:
+    """Torque [N·m] (N, 6) of appended effects along a planned motion (no measurement behind it).
+
+    The context is the base model ``robot``'s along ``t, q, qd, qdd`` (one segment; filters and
+    reversal detection start at t[0]). Without logged ``temperature``, a temperature-driven
+    viscous drift is evaluated at its own reference temperature (s = 0: only its offset a acts);
+    a time-driven drift uses ``t`` as its elapsed time (as if the motion started when the
+    diagnosed measurement did). Sign as everywhere here: measured = model + this torque.
+    """
+    effects = list(effects)
+    if temperature is None and any(isinstance(term, ViscousDrift) and term.signal == "temperature" for term, _ in effects):
+        temperature = np.full((np.shape(t)[0], N_JOINTS), 20.0)
+        for term, _ in effects:
+            if isinstance(term, ViscousDrift) and term.signal == "temperature":
+                temperature[:, term.joint - 1] = term.reference
+    context = effect_context(robot, t=t, q=q, qd=qd, qdd=qdd, temperature=temperature)
+    return appended_effect_torque(context, effects)

@@ -100,10 +100,12 @@ from rx90.model.closed_loop import (
     Y_Q,
     Y_QD,
     SimulationResult,
+    TimeSeriesTorque,
     _plant_blocks,
     simulate,
     step_begin,
     step_end,
+    time_series_value,
 )
 from rx90.model.controller import BUS_WIDTH, N_JOINTS
 from rx90.model.robot import Robot
@@ -500,9 +502,10 @@ class LTVModel:
             return DEFAULT_CONFIGURATION_SCALE
         return float(np.min(dq0[moving] * M[moving] / dM[moving]))
 
-    def arm(self) -> "LTVArm":
-        """The LTV arm block for :func:`rx90.model.closed_loop.simulate` (``arm=``)."""
-        return LTVArm(self)
+    def arm(self, extra_torque: TimeSeriesTorque | None = None) -> "LTVArm":
+        """The LTV arm block for :func:`rx90.model.closed_loop.simulate` (``arm=``), optionally
+        with a time-indexed extra torque T^(x) (:class:`~rx90.model.closed_loop.TimeSeriesTorque`)."""
+        return LTVArm(self, extra_torque)
 
     # ------------------------------------------------------------------ arrays (for the ltv/1 file)
     def to_arrays(self) -> dict[str, Any]:
@@ -672,8 +675,12 @@ def _make_ltv_loop(engine_digest: int):
     @numba.njit(cache=True)
     def ltv_loop(n_ticks, h, t_start, substeps, ticking, bus, ports, params, states, schedule, table, noise_table,
                  scratch, record, record_rows, grid, mass, damping, stiffness, torque, torque_rate, coef, knot_start,
-                 knot_period, q_start, q_end, rotor):
+                 knot_period, q_start, q_end, rotor, extra_row, extra_t0, extra_dt, extra_values):
         """The fixed-step loop with the LTV arm; returns (last sample, tripped joint or -1).
+
+        ``extra_row`` >= 0: the bus row of the extra torque T^(x), set at each stage from the
+        uniform table ``extra_values`` (n, 6) at ``extra_t0 + i extra_dt`` (:func:`time_series_value`,
+        the same as :class:`~rx90.model.closed_loop.TimeSeriesTorque` on the nonlinear arm).
 
         Per step: the engine's controller tick and ROS2 stages with M0(t) - rotor for crba and
         :func:`ltv_inverse_dynamics` for rnea; the stage-2 interpolation (at t + h) is the next
@@ -704,6 +711,9 @@ def _make_ltv_loop(engine_digest: int):
                     for b in range(N_JOINTS):
                         mass_pin[a, b] = matrices[0, a, b] - rotor[a, b]
                 ltv_inverse_dynamics(matrices, vectors, q, v, zero, rotor, bias)
+                if extra_row >= 0:
+                    bus[extra_row, :N_JOINTS] = time_series_value(extra_t0, extra_dt, extra_values,
+                                                                  t_start + k * h + s * hs)
                 if k == last:  # the final sample: outputs recorded, no step beyond the end
                     joint = step_begin(last if ticking else -1, hs, bus, ports, params, states, schedule, table,
                                        noise_table, mass_pin, bias, scratch, record, record_rows, last)
@@ -719,6 +729,8 @@ def _make_ltv_loop(engine_digest: int):
                 ltv_interpolate(grid, mass, damping, stiffness, torque, torque_rate, coef, knot_start, knot_period,
                                 q_start, q_end, cursor, t_next, matrices, vectors)
                 ltv_inverse_dynamics(matrices, vectors, Y[Y_Q], Y[Y_QD], Y[Y_K1], rotor, tau_stage)
+                if extra_row >= 0:
+                    bus[extra_row, :N_JOINTS] = time_series_value(extra_t0, extra_dt, extra_values, t_next)
                 step_end(hs, bus, ports, params, states, schedule, tau_stage, scratch)
         return last, -1
 
@@ -847,8 +859,12 @@ class LTVArm:
     (``step_begin``/``step_end``) fed by :func:`ltv_inverse_dynamics` instead of Pinocchio.
     """
 
-    def __init__(self, model: LTVModel):
+    def __init__(self, model: LTVModel, extra_torque: TimeSeriesTorque | None = None):
         self.model = model
+        if extra_torque is not None and not isinstance(extra_torque, TimeSeriesTorque):
+            raise Rx90Error("the LTV arm takes a time-indexed extra torque (TimeSeriesTorque) only, "
+                            "not a state-dependent hook", field="extra_torque")
+        self.extra_torque = extra_torque
         c = np.ascontiguousarray
         self._tables = (c(model.t), c(model.mass), c(model.damping), c(model.stiffness), c(model.T0),
                         c(model.T0_rate), c(model.nominal.coefficients), float(model.nominal.start),
@@ -863,9 +879,14 @@ class LTVArm:
         spring = int(np.flatnonzero(loop.schedule[0] == KIND_SPRING)[0])
         loop.params[spring, SP_SCALARS, 4] = 0.0
         scratch = np.zeros((5, N_SCRATCH, BUS_WIDTH))
+        extra = self.extra_torque
+        if extra is None:
+            extra_args = (-1, 0.0, 1.0, np.zeros((1, N_JOINTS)))
+        else:
+            extra_args = (int(loop.row("extra_torque.extra_torque")), extra.t0, extra.dt, extra.values)
         last, joint = _ltv_loop(int(n_ticks), float(h), float(t0), int(substeps), bool(loop.controlled), bus,
                                 loop.ports, loop.params, loop.states, loop.schedule, table, noise_table, scratch,
-                                record, record_rows, *self._tables)
+                                record, record_rows, *self._tables, *extra_args)
         if joint >= 0:
             return int(last), {"joint": int(joint) + 1, "t": float(t0 + last * h)}
         return int(last), None
@@ -913,13 +934,16 @@ def validity(result: LTVSimulationResult) -> dict[str, float]:
 
 
 def simulate_perturbation(*, robot: Robot, ltv: LTVModel, q_ref: np.ndarray, t_ref: np.ndarray,
-                          qd_ref: np.ndarray, warn: bool = True, **simulate_kwargs) -> LTVSimulationResult:
+                          qd_ref: np.ndarray, warn: bool = True, extra_torque: TimeSeriesTorque | None = None,
+                          **simulate_kwargs) -> LTVSimulationResult:
     """Simulation stage of the perturbation method (thesis 5.3, fig 5.2) on the same closed loop.
 
     ``ltv`` must belong to this reference (same :func:`nominal_hash`) and robot model (same
     :func:`model_hash`), else :class:`Rx90Error`. ``simulate_kwargs`` go to
     :func:`rx90.model.closed_loop.simulate` (seed, noise, quantisation, presliding, controller,
-    duration, substeps, ...; no extra-torque hook). With ``warn``, a :class:`LinearisationWarning`
+    duration, substeps, ...; no state-dependent extra-torque hook). ``extra_torque``: a time-indexed
+    disturbance T^(x)(t) (:class:`~rx90.model.closed_loop.TimeSeriesTorque`), an input u of the
+    linearised system like the motor torque (5.6). With ``warn``, a :class:`LinearisationWarning`
     when :func:`validity` exceeds :data:`MAX_PERTURBATION_RATIO` or :data:`MAX_SECOND_ORDER_RATIO`.
     """
     expected = nominal_hash(t_ref, q_ref, qd_ref)
@@ -929,7 +953,7 @@ def simulate_perturbation(*, robot: Robot, ltv: LTVModel, q_ref: np.ndarray, t_r
     if ltv.model_sha256 != model_hash(robot):
         raise Rx90Error("the LTV model was linearised for another robot model (inertias, spring or kinematics "
                         "differ): preprocess again", field="ltv")
-    base = simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, arm=ltv.arm(), **simulate_kwargs)
+    base = simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, arm=ltv.arm(extra_torque), **simulate_kwargs)
     fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(SimulationResult)}
     result = LTVSimulationResult(**fields, ltv=ltv)
     del result.signals["spring_torque"]  # the spring is inside the LTV arm (T0^(N), K0), not a block of its own

@@ -32,7 +32,7 @@ path) are not diagnosed by this version; a seam measurement's torque columns are
 measurement's (non-periodic path).
 
 Public API: ``run_diagnose``, ``DiagnoseResult``, ``prepare_samples``, ``DiagnosisSamples``,
-``model_torque``, ``load_appended_effects``, ``list_candidates``, ``DEFAULT_MAX_EFFECTS``.
+``model_torque``, ``load_appended_effects``, ``append_effects``, ``list_candidates``, ``DEFAULT_MAX_EFFECTS``.
 """
 
 from __future__ import annotations
@@ -245,6 +245,42 @@ def load_appended_effects(params_path: str | Path, robot: Robot | None = None) -
             raise Rx90Error(f"effect {term.label}: row {exc.args[0]!r} missing", file=params_path, field="name") from None
         out.append((term, values))
     return out
+
+
+def append_effects(path: str | Path, robot: Robot, effects, *, params: str | Path | None = None,
+                   command: str = COMMAND) -> Path:
+    """Write a params/1 model ``path``: ``params`` (None: the config's priors) with effects appended.
+
+    ``effects`` [(term, values)]: one row per magnitude (group ``effect``, the term's names) and
+    the spec in the metadata ``effects``, as :func:`run_diagnose` writes them (existing effects of
+    ``params`` are kept); :func:`load_appended_effects` reads them back. For a model an engineer
+    augments by hand, and for tests.
+    """
+    if params is not None:
+        df, prov = load_params(params)
+        base = df.reset_index(drop=True)
+        extra = dict(prov.extra)
+    else:
+        base = params_frame(robot, robot.parameters, np.full(robot.n_parameters, np.nan), np.zeros(robot.n_parameters, bool))
+        extra = {"friction_models": friction_to_records(robot.friction)}
+    records = list(extra.get("effects") or [])
+    rows = []
+    start = int(base["index"].max()) + 1 if len(base) else 0
+    for term, values in effects:
+        values = np.asarray(values, float).reshape(-1)
+        if values.shape[0] != term.n_values:
+            raise Rx90Error(f"{term.label}: expected {term.n_values} values {list(term.names)}, got {values.shape[0]}",
+                            field="values")
+        for name, value in zip(term.names, values):
+            rows.append({"index": start + len(rows), "name": name, "group": "effect", "value": float(value), "prior": 0.0,
+                         "std": math.nan, "identifiable": True})
+        records.append({"spec": term.spec(), "kind": term.kind, "values": values.tolist()})
+    frame = pd.concat([base, pd.DataFrame(rows, columns=base.columns)], ignore_index=True) if rows else base
+    frame = frame.astype({"index": int, "identifiable": bool})
+    extra.update({"effects": records, "robot": robot.name})
+    inputs = [Path(params)] if params is not None else []
+    provenance = Provenance.new("params/1", command, {"effects": [t.label for t, _ in effects]}, inputs=inputs, extra=extra)
+    return save_table(Path(path), frame, provenance)
 
 
 # --------------------------------------------------------------------------------------------

@@ -283,7 +283,7 @@ def compare_with_nonlinear(robot: Robot, sp: SeamPath, ltv_result: LTVSimulation
 
 def simulate_ltv(robot: Robot, seam: SeamConfig, sp: SeamPath, q_ref: np.ndarray, qd_ref: np.ndarray,
                  ltv_file: str | Path | None = None, check: bool = False, seed: int = 0,
-                 points: int = DEFAULT_POINTS) -> LTVSimulationResult:
+                 points: int = DEFAULT_POINTS, extra_torque=None) -> LTVSimulationResult:
     """``rx90 simulate --method ltv``: the closed loop with the LTV arm on a checked seam reference.
 
     ``q_ref``, ``qd_ref`` from :func:`rx90.pipeline.simulate.joint_path` for ``sp``. With
@@ -294,7 +294,9 @@ def simulate_ltv(robot: Robot, seam: SeamConfig, sp: SeamPath, q_ref: np.ndarray
     LTV output equation. With ``check`` the nonlinear model runs on the same reference and seed:
     ``result.check`` holds :func:`compare_with_nonlinear`'s numbers plus both run times [s].
     A :class:`~rx90.model.ltv.LinearisationWarning` is issued when the perturbation leaves the
-    linearisation's range.
+    linearisation's range. ``extra_torque``: a time-indexed disturbance T^(x)(t)
+    (:class:`~rx90.model.closed_loop.TimeSeriesTorque`, e.g. the effects a diagnosis appended to the
+    model, evaluated along the reference), an input of the LTV arm and of the ``check`` run alike.
     """
     t_ref = sp.path.t
     if ltv_file is not None:
@@ -307,11 +309,12 @@ def simulate_ltv(robot: Robot, seam: SeamConfig, sp: SeamPath, q_ref: np.ndarray
         simulate(robot=robot, q_ref=q_ref[short], t_ref=t_ref[short], qd_ref=qd_ref[short])
         model.tip_output(t_ref[short], q_ref[short])
     start = time.perf_counter()
-    result = simulate_perturbation(robot=robot, ltv=model, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, seed=seed)
+    result = simulate_perturbation(robot=robot, ltv=model, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, seed=seed,
+                                   extra_torque=extra_torque)
     ltv_time = time.perf_counter() - start
     if check:
         start = time.perf_counter()
-        nonlinear = simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, seed=seed)
+        nonlinear = simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, seed=seed, extra_torque=extra_torque)
         nonlinear_time = time.perf_counter() - start
         result.check = compare_with_nonlinear(robot, sp, result, nonlinear) | {
             "ltv_simulate_s": ltv_time, "nonlinear_simulate_s": nonlinear_time,

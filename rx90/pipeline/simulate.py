@@ -13,6 +13,11 @@ metadata, a summary JSON and figures (path error against travelled distance with
 band, thesis figs 5.6, 5.10, 5.12, 5.14; joint errors; torques); a sweep adds ``sweep.parquet``
 and an overlay figure. ``--method ltv`` replaces the arm by the linear time-varying model of
 thesis 5.3 (:mod:`rx90.pipeline.preprocess`); ``--check`` runs the nonlinear model beside it.
+
+Effects appended to the model by ``rx90 diagnose`` (params/1 rows of group ``effect``,
+:func:`rx90.pipeline.diagnose.load_appended_effects`) are simulated unchanged: the plant gets
+their torque as the extra torque T^(x) = -τ_effect (the motors must supply it: measured = model +
+τ_effect), unknown to the controller, with both methods (:func:`effect_disturbance`).
 """
 
 from __future__ import annotations
@@ -32,7 +37,10 @@ from rx90.config import SeamConfig, load_seam_config
 from rx90.errors import Rx90Error
 from rx90.pipeline.figures import pyplot
 from rx90.model.cartesian import joint_velocities, path_frame
-from rx90.model.closed_loop import simulate
+from rx90.model import effect_terms as et
+from rx90.model.closed_loop import TimeSeriesTorque, simulate
+from rx90.model.controller import ControllerSettings
+from rx90.model.ltv import NominalTrajectory
 from rx90.model.robot import Robot
 from rx90.model.seam import SeamPath, seam_path, seam_start
 from rx90.pipeline.models import robot_from_params
@@ -132,16 +140,59 @@ def _in_seam_frame(sp: SeamPath, t: np.ndarray, delta: np.ndarray) -> np.ndarray
     return np.einsum("nji,nj->ni", _seam_frames(sp, t), delta)
 
 
+def effect_disturbance(robot: Robot, effects, t_ref: np.ndarray, q_ref: np.ndarray,
+                       qd_ref: np.ndarray) -> TimeSeriesTorque | None:
+    """Appended model effects as a time-indexed plant disturbance T^(x)(t) = -τ_effect(t) [N·m].
+
+    ``effects`` [(term, values)] (:func:`rx90.pipeline.diagnose.load_appended_effects`); None when
+    empty (the simulation then runs exactly as for a plain model). τ_effect is evaluated once,
+    before the simulation, along the *reference motion*: the nominal spline q0(t) through the
+    250 Hz set-points (:class:`rx90.model.ltv.NominalTrajectory`, the reference of the
+    perturbation method) with its q̇0, q̈0, at the 4 kHz velocity-loop instants
+    (:func:`rx90.model.effect_terms.effect_torque_along_motion`, the base model's context); in
+    between it is linear in t. Sign: the terms are fitted as measured = model + τ_effect, so the
+    motors must supply τ_effect on top of the model: the plant gets -τ_effect.
+
+    Why along the reference and not from the simulated state inside the hook: the terms are
+    functions of a whole motion, not of a running state (q, q̇) — the motor-constant,
+    load-friction and payload terms need q̈ and the model torque (a one-step-delayed q̈ in the
+    hook would be an explicit algebraic loop on an inertia term), the elasticity and pre-sliding
+    terms are filters and reversal detectors over the time series, the drift needs time or a
+    temperature the simulation has no state for, and the sgn_ε(q̇) of the friction terms has a
+    slope T_c/ε that the explicit hook would add outside the integrator's implicit friction
+    Jacobian. Along the reference every term is evaluated exactly as ``diagnose`` fitted it, and
+    the same table drives the LTV arm as an input of the linearised system (thesis 5.3, (5.6)).
+    The price is second order in the tracking error (|q - q_ref| ≲ 1e-3 rad on a seam): the
+    torque of an effect that depends steeply on the motion is taken where the robot should be,
+    not where it is — a Coulomb or pre-sliding step switches when the *reference* reverses, a few
+    ms before the lagging joint does.
+    """
+    effects = list(effects or [])
+    if not effects:
+        return None
+    dt = ControllerSettings.from_config(robot.config).velocity_period
+    t_ref = np.asarray(t_ref, float)
+    n = int(round((t_ref[-1] - t_ref[0]) / dt)) + 1
+    t = t_ref[0] + dt * np.arange(n)
+    q, qd, qdd = NominalTrajectory(t_ref, q_ref, qd_ref).motion(t, derivatives=2)
+    tau_effect = et.effect_torque_along_motion(robot, effects, t=t, q=q, qd=qd, qdd=qdd)
+    return TimeSeriesTorque(float(t[0]), dt, -tau_effect)
+
+
 def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radius: float | None = None,
-            seed: int = 0, method: str = "nonlinear", ltv_file: Path | None = None, check: bool = False) -> SimulationRun:
+            seed: int = 0, method: str = "nonlinear", ltv_file: Path | None = None, check: bool = False,
+            effects=()) -> SimulationRun:
     """Simulate one seam at one speed/radius and evaluate the path error against the tolerance.
 
     ``method``: "nonlinear" (Pinocchio arm) or "ltv" (the perturbation method of thesis 5.3,
     linearised along this run's nominal trajectory or read from ``ltv_file``; ``check`` runs the
-    nonlinear model beside it and adds the differences to the summary).
+    nonlinear model beside it and adds the differences to the summary). ``effects``: appended
+    model effects [(term, values)], simulated as the disturbance of :func:`effect_disturbance`
+    with either method; the table then has their plant torque ``extra_tau1..6`` [N·m].
     """
     sp = seam_path(seam, speed=speed, radius=radius)
     q_ref, qd_ref = joint_path(robot, seam, sp)
+    disturbance = effect_disturbance(robot, effects, sp.path.t, q_ref, qd_ref)
     check_summary = None
     if method == "ltv":
         import warnings
@@ -151,11 +202,12 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
 
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", LinearisationWarning)
-            result = simulate_ltv(robot, seam, sp, q_ref, qd_ref, ltv_file=ltv_file, check=check, seed=seed)
+            result = simulate_ltv(robot, seam, sp, q_ref, qd_ref, ltv_file=ltv_file, check=check, seed=seed,
+                                  extra_torque=disturbance)
         check_summary = getattr(result, "check", None)
         linearisation_warnings = [str(w.message) for w in caught if issubclass(w.category, LinearisationWarning)]
     else:
-        result = simulate(robot=robot, q_ref=q_ref, t_ref=sp.path.t, qd_ref=qd_ref, seed=seed)
+        result = simulate(robot=robot, q_ref=q_ref, t_ref=sp.path.t, qd_ref=qd_ref, seed=seed, extra_torque=disturbance)
         linearisation_warnings = []
     step = max(int(round(1.0 / (RECORD_RATE_HZ * (result.t[1] - result.t[0])))), 1)
     rows = np.arange(0, result.t.size, step)
@@ -174,6 +226,9 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
         table[f"joint_error{j + 1}"] = result.joint_error[rows, j]
         table[f"tau{j + 1}"] = result.motor_torque[rows, j]
         table[f"q{j + 1}"] = q[:, j]
+    if disturbance is not None:
+        for j in range(N):
+            table[f"extra_tau{j + 1}"] = result["extra_torque"][rows, j]
     tol_y, tol_z = seam.tolerance.lateral, seam.tolerance.vertical
     outside = (np.abs(error[:, 1]) > tol_y) | (np.abs(error[:, 2]) > tol_z)
     qd_fine = np.interp(t, sp.path.t, np.arange(sp.path.t.size))
@@ -212,6 +267,10 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
         "max_abs_joint_error_rad": np.abs(result.joint_error).max(axis=0).tolist(),
         "method": method,
     }
+    if disturbance is not None:
+        summary["effects"] = [term.label for term, _ in effects]
+        summary["effect_torque_max_abs_Nm"] = np.abs(disturbance.values).max(axis=0).tolist()
+        summary["effect_evaluation"] = "along the reference motion, as a time-indexed plant torque -tau_effect"
     if linearisation_warnings:
         summary["linearisation_warnings"] = linearisation_warnings
     if check_summary is not None:
@@ -262,6 +321,11 @@ def run_simulate(
         runs = [SimulationRun(r["speed_mm_s"] * 1e-3, r["radius_mm"], pd.DataFrame(), r) for r in stored["runs"]]
         return SimulateResult(runs, [Path(p) for p in stored.get("figures", [])], summary_path, skipped=True)
     robot = robot_from_params(robot_path, params)
+    effects = []
+    if params is not None:
+        from rx90.pipeline.diagnose import load_appended_effects
+
+        effects = load_appended_effects(params, robot)  # appended by rx90 diagnose (empty for a plain model)
     speeds = [None] if not speeds_mm_s else [v * 1e-3 for v in speeds_mm_s]
     radii = [None] if not radii_mm else [r * 1e-3 for r in radii_mm]
     combos = list(itertools.product(speeds, radii))
@@ -271,10 +335,13 @@ def run_simulate(
     runs = []
     out.mkdir(parents=True, exist_ok=True)
     model = "identified model " + str(params) if params is not None else "config priors"
+    if effects:
+        model += " with appended effects " + ", ".join(term.label for term, _ in effects)
     for speed, radius in combos:
         if progress:
             progress(f"{seam.name}: {(speed or seam.speed) * 1e3:.0f} mm/s" + (f", r = {radius * 1e3:g} mm" if radius else ""))
-        run = run_one(robot, seam, speed=speed, radius=radius, seed=seed, method=method, ltv_file=ltv_file, check=check)
+        run = run_one(robot, seam, speed=speed, radius=radius, seed=seed, method=method, ltv_file=ltv_file, check=check,
+                      effects=effects)
         run.summary["model"] = model
         tag = seam.name if len(combos) == 1 else f"{seam.name}_v{run.speed * 1e3:.0f}" + (f"_r{run.radius * 1e3:g}" if radius else "")
         prov = Provenance.new(SIMULATION_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path],
