@@ -551,6 +551,10 @@ def diagnose(
     max_effects: int = typer.Option(3, "--max-effects", help="Greedy passes: at most this many effects are named."),
     list_candidates: bool = typer.Option(False, "--list", help="List the catalogue of candidate effects and exit."),
     out: Path = typer.Option(Path("artefacts/diagnose"), "--out", help="Folder for diagnosis.json, params_augmented.parquet, figures."),
+    tracking: bool = typer.Option(True, "--tracking/--no-tracking",
+                                  help="Seam measurements: also diagnose the tracking error (closed loop on their references)."),
+    tracking_names: bool = typer.Option(True, "--tracking-names/--no-tracking-names",
+                                        help="Name effects in the tracking error (one closed-loop run per candidate column)."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
@@ -575,6 +579,7 @@ def diagnose(
     with Progress(console=err_console, transient=True, disable=as_json) as bar:
         task = bar.add_task("diagnosing", total=None)
         result = run_diagnose(robot_path=robot, params=params, data=data, out=out, force=force, max_effects=max_effects,
+                              tracking=tracking, tracking_names=tracking_names,
                               progress=lambda what: bar.update(task, description=str(what)))
     s = result.summary
     if as_json:
@@ -595,4 +600,11 @@ def diagnose(
         windows = ", ".join(f"{w['t_start']:.2f}-{w['t_end']:.2f} s ({w['regime']})" for w in u.get("windows", [])[:3])
         console.print(f"  joint {u['joint']}: unexplained structured residual, rms {u['rms']:.3g} N·m "
                       f"(noise {u['noise']:.3g}); worst windows {windows}", markup=False)
+    for seam in s.get("tracking", {}).get("seams", []):
+        worst = ", ".join(f"joint {w['joint']} {w['t_start']:.2f}-{w['t_end']:.2f} s" for w in seam["worst_windows"][:3])
+        line = f"tracking {seam['file']}: {seam['conclusion']}; worst windows {worst}"
+        if "path_error_difference" in seam:
+            y, z = seam["path_error_difference"]["max_abs_mm"][1:3]
+            line += f"; path error measured - simulated up to {y:.3f} mm (y), {z:.3f} mm (z)"
+        console.print(line, markup=False)
     console.print(f"augmented model -> {result.params_path}; figures: {', '.join(Path(p).name for p in result.figures)}")

@@ -27,9 +27,14 @@ the excitation's highest harmonic. Other data (Stribeck-like runs, seams) use a 
 10 Hz Butterworth filter and central differences, per repeat. Temperatures ``temperature1..6``
 are used when logged.
 
-Tracking-error residuals of seam measurements (closed-loop simulation against the measured
-path) are not diagnosed by this version; a seam measurement's torque columns are, like any
-measurement's (non-periodic path).
+Seam measurements (``experiment: seam`` with references ``qr1..6``) are diagnosed twice: their
+torque columns like any measurement's (non-periodic path), and their *tracking error* (section
+``tracking`` of ``diagnosis.json``, figure ``tracking.png``; :func:`diagnose_tracking`): the
+model's closed loop (with its appended effects, as ``rx90 simulate`` runs them) follows the
+measured references, e = q_measured - q_simulated is located per joint, regime and worst window,
+with the focal-point difference in the seam frame [mm]; then each candidate column is pushed
+through the closed loop (one sensitivity run per column) and the same selector fits magnitudes
+to e. Effects named from the tracking error are reported there, not appended to the model.
 
 Public API: ``run_diagnose``, ``DiagnoseResult``, ``prepare_samples``, ``DiagnosisSamples``,
 ``model_torque``, ``load_appended_effects``, ``append_effects``, ``list_candidates``, ``DEFAULT_MAX_EFFECTS``.
@@ -37,6 +42,7 @@ Public API: ``run_diagnose``, ``DiagnoseResult``, ``prepare_samples``, ``Diagnos
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -247,6 +253,285 @@ def load_appended_effects(params_path: str | Path, robot: Robot | None = None) -
     return out
 
 
+# --------------------------------------------------------------------------------------------
+# tracking-error residuals of seam measurements (closed loop against the measured path)
+
+QR = [f"qr{j}" for j in range(1, 7)]
+#: Candidate kinds pushed through the closed loop for the tracking residual by default: the
+#: per-sample terms with few columns (one closed-loop run per column). Ripple (6 columns x 12
+#: orders x 6 motors), pre-sliding and elasticity grids are left to the torque residual.
+TRACKING_KINDS = ("coulomb", "asymmetric_friction", "viscous_drift", "load_friction", "payload", "motor_constant")
+#: Probe size of a sensitivity run: the column scaled to this share of T_max on its strongest joint.
+PROBE_FRACTION = 0.01
+#: A column's response counts on a joint when its rms there reaches this share of its largest.
+RESPONSE_SHARE = 0.05
+
+
+def is_seam_measurement(m) -> bool:
+    """A seam run with its joint references (``rx90 measure seam`` or a robot's seam log)."""
+    return m.meta.get("experiment") == "seam" and all(c in m.frame.columns for c in QR)
+
+
+@dataclass
+class TrackingResidual:
+    """Measured minus simulated joint angles along one seam measurement (its samples, 250 Hz)."""
+
+    file: Path
+    t: np.ndarray
+    residual: np.ndarray  # (N, 6) [rad] q_measured - q_simulated
+    q_simulated: np.ndarray  # (N, 6) [rad]
+    path_error_difference: np.ndarray | None  # (N, 3) [m] measured - simulated focal point, seam frame
+    reference: tuple[np.ndarray, np.ndarray, np.ndarray]  # t_ref, q_ref, qd_ref
+    seam: str | None = None
+
+
+def _seam_frames_from_reference(robot: Robot, q_ref: np.ndarray) -> np.ndarray:
+    """Seam frames (N, 3, 3) estimated from the reference: x along the reference focal point's travel,
+    z along the tool's beam axis made perpendicular (the frame of :func:`rx90.model.cartesian.path_frame`).
+
+    The measurement does not carry the seam frame; at rest the nearest travelling sample's tangent is held.
+    """
+    from rx90.model.cartesian import path_frame
+
+    T = robot.fk(q_ref)
+    position, beam = T[:, :3, 3], T[:, :3, 2]
+    velocity = np.gradient(position, axis=0)
+    speed = np.linalg.norm(velocity, axis=1)
+    moving = np.flatnonzero(speed > 1e-3 * max(float(speed.max()), 1e-300))
+    if moving.size == 0:
+        return np.tile(np.eye(3), (q_ref.shape[0], 1, 1))
+    nearest = moving[np.clip(np.searchsorted(moving, np.arange(q_ref.shape[0])), 0, moving.size - 1)]
+    return np.stack([path_frame(velocity[k], beam[i]) for i, k in enumerate(nearest)])
+
+
+def tracking_residual(robot: Robot, path: Path, effects=()) -> TrackingResidual:
+    """Simulate the model's closed loop on a seam measurement's references and subtract it.
+
+    The model ``robot`` with its appended ``effects`` (as ``rx90 simulate`` runs them,
+    :func:`rx90.pipeline.simulate.effect_disturbance`) follows the measured references ``qr1..6``
+    (the 250 Hz set-points; velocities from their cubic spline); e = q_measured - q_simulated at
+    the logged instants. With ``tcp_x..z`` (fk of the measured angles), the focal-point
+    difference fk(q_measured) - fk(q_simulated) in the seam frame estimated from the reference
+    (:func:`_seam_frames_from_reference`) = measured minus simulated path error.
+    """
+    from scipy.interpolate import CubicSpline
+
+    from rx90.model.closed_loop import simulate
+    from rx90.pipeline.simulate import effect_disturbance
+
+    m = load_measurement(path, robot)
+    if not is_seam_measurement(m):
+        raise Rx90Error("not a seam measurement with references qr1..qr6", file=path, field="qr1")
+    q_ref = m.frame[QR].to_numpy(float)
+    if not np.all(np.isfinite(q_ref)):
+        raise Rx90Error("references qr1..qr6 contain NaN or non-numeric values", file=path, field="qr1")
+    t_ref = m.t
+    qd_ref = CubicSpline(t_ref, q_ref, axis=0)(t_ref, 1)
+    try:
+        disturbance = effect_disturbance(robot, effects, t_ref, q_ref, qd_ref)
+        result = simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, seed=0, extra_torque=disturbance)
+    except Rx90Error as exc:
+        raise Rx90Error(f"closed-loop simulation on the seam references: {exc.message}", file=path, field=exc.field) from None
+    q_sim = _at(result, t_ref)
+    difference = None
+    if all(f"tcp_{a}" in m.frame.columns for a in "xyz"):
+        frames = _seam_frames_from_reference(robot, q_ref)
+        delta = robot.fk(m.q)[:, :3, 3] - robot.fk(q_sim)[:, :3, 3]
+        difference = np.einsum("nji,nj->ni", frames, delta)
+    return TrackingResidual(file=Path(path), t=t_ref, residual=m.q - q_sim, q_simulated=q_sim,
+                            path_error_difference=difference, reference=(t_ref, q_ref, qd_ref), seam=m.meta.get("seam"))
+
+
+def _at(result, t: np.ndarray) -> np.ndarray:
+    """Simulated joint angles at the logged instants (the 4 kHz samples that coincide with them)."""
+    h = result.t[1] - result.t[0]
+    index = np.clip(np.rint((t - result.t[0]) / h).astype(int), 0, result.t.size - 1)
+    return result.q[index]
+
+
+class _TrackingResponse:
+    """Mixin: a candidate term whose columns are its closed-loop joint-angle responses [rad per unit magnitude]."""
+
+    def columns(self, context):
+        return self._response
+
+
+_RESPONSE_CLASSES: dict[type, type] = {}
+
+
+def response_term(term: et.EffectTerm, response: np.ndarray) -> et.EffectTerm:
+    """``term`` with ``columns`` replaced by ``response`` (N, 6, k): names, spec, summary and margins unchanged."""
+    cls = type(term)
+    sub = _RESPONSE_CLASSES.setdefault(cls, type(f"{cls.__name__}Response", (_TrackingResponse, cls), {}))
+    out = sub.__new__(sub)
+    out.__dict__.update(term.__dict__)
+    out._response = np.asarray(response, float)
+    return out
+
+
+def closed_loop_responses(robot: Robot, columns: np.ndarray, reference, effects=(), t_out=None) -> np.ndarray:
+    """Joint-angle responses (N_out, 6, k) [rad per unit] of the closed loop to torque columns (n, 6, k).
+
+    ``columns`` on the 4 kHz grid of :func:`rx90.pipeline.simulate.effect_disturbance` along
+    ``reference`` (t_ref, q_ref, qd_ref). Column i enters the plant as T^(x) = -ε_i c_i (the
+    sign of an appended effect), ε_i so that its largest torque is ``PROBE_FRACTION`` of T_max;
+    response = (q(ε_i) - q(0))/ε_i at ``t_out``. The runs have no quantisation (rounding is not
+    continuous in the state), so the differences are the loop's first-order sensitivity.
+    """
+    from rx90.model.closed_loop import TimeSeriesTorque, simulate
+    from rx90.pipeline.simulate import effect_disturbance
+
+    t_ref, q_ref, qd_ref = reference
+    t_out = t_ref if t_out is None else t_out
+    base = effect_disturbance(robot, effects, t_ref, q_ref, qd_ref)
+    dt = robot_velocity_period(robot)
+    offset = np.zeros((columns.shape[0], N)) if base is None else base.values
+    kwargs = {"robot": robot, "q_ref": q_ref, "t_ref": t_ref, "qd_ref": qd_ref, "quantisation": False}
+    nominal = simulate(**kwargs, extra_torque=TimeSeriesTorque(float(t_ref[0]), dt, offset))
+    q0 = _at(nominal, t_out)
+    t_max = np.asarray(robot.max_joint_torque, float)
+    out = np.zeros((t_out.shape[0], N, columns.shape[2]))
+    for i in range(columns.shape[2]):
+        c = columns[:, :, i]
+        peak = np.abs(c).max(axis=0)
+        if not np.any(peak > 0):
+            continue
+        j = int(np.argmax(peak / t_max))
+        eps = PROBE_FRACTION * t_max[j] / peak[j]
+        run = simulate(**kwargs, extra_torque=TimeSeriesTorque(float(t_ref[0]), dt, offset - eps * c))
+        out[:, :, i] = (_at(run, t_out) - q0) / eps
+    return out
+
+
+def robot_velocity_period(robot: Robot) -> float:
+    from rx90.model.controller import ControllerSettings
+
+    return ControllerSettings.from_config(robot.config).velocity_period
+
+
+def _localise(response: np.ndarray) -> np.ndarray:
+    """Zero the joints a response hardly reaches (below ``RESPONSE_SHARE`` of its largest rms)."""
+    out = response.copy()
+    rms = np.sqrt(np.mean(response**2, axis=0))  # (6, k)
+    for i in range(response.shape[2]):
+        out[:, rms[:, i] < RESPONSE_SHARE * max(float(rms[:, i].max()), 1e-300), i] = 0.0
+    return out
+
+
+def diagnose_tracking(robot: Robot, path: Path, effects=(), *, kinds: Sequence[str] | None = None, alpha: float = 0.01,
+                      max_effects: int = DEFAULT_MAX_EFFECTS, name: bool = True, progress=None) -> tuple[dict, dict]:
+    """The tracking section of one seam measurement: locate (and name) what the model's closed loop misses.
+
+    Locates: the residual e = q_measured - q_simulated (:func:`tracking_residual`) per joint,
+    per regime and in its worst windows (the torque diagnosis's machinery,
+    :func:`~rx90.model.diagnosis.worst_windows`, along the measured motion); the focal-point
+    difference in the seam frame [mm] with its worst windows. Names (``name``): every candidate
+    column (kinds ``kinds``, default :data:`TRACKING_KINDS`) is pushed through the closed loop
+    (:func:`closed_loop_responses`, one run per column, along the reference), and the same
+    :class:`EffectSelector` fits magnitudes to e with these responses as columns (the model's
+    asperity levels re-fitted through their responses as well). Returns (JSON section, arrays
+    for the figure).
+    """
+    from rx90.model.diagnosis import regime_masks, regime_rms, worst_windows, noise_floor
+    from rx90.model.ltv import NominalTrajectory
+
+    if progress:
+        progress(f"tracking: closed loop on the references of {Path(path).name}")
+    tr = tracking_residual(robot, path, effects)
+    samples = prepare_samples(robot, [path])
+    if len(samples) != tr.t.size or not np.allclose(samples.t, tr.t):
+        raise Rx90Error("a seam measurement must be one contiguous run (one repeat)", file=path, field="repeat")
+    context = et.effect_context(robot, t=samples.t, q=samples.q, qd=samples.qd, qdd=samples.qdd, segment=samples.segment,
+                                q_measured=samples.q_measured, qdd_wide=samples.qdd_wide, temperature=samples.temperature,
+                                sample_rate_hz=samples.sample_rate_hz)
+    residual = tr.residual
+    # the floor: first-difference noise, at least the resolver's quantisation (a joint at rest reads one count)
+    quantum = 2.0 * math.pi / (robot.config.sensors.resolver_counts_per_rev * np.abs(np.diag(robot.gear_matrix)))
+    noise = np.maximum(noise_floor(residual, context.segment), quantum / math.sqrt(12.0))
+    masks = regime_masks(context)
+    section: dict = {
+        "file": str(path), "seam": tr.seam, "samples": int(tr.t.size), "unit": "rad",
+        "what": "q_measured - q_simulated: the model's closed loop (with its appended effects) on the measured references",
+        "rms_rad": _rms(residual), "max_abs_rad": [float(v) for v in np.abs(residual).max(axis=0)],
+        "noise_floor_rad": [float(v) for v in noise],
+        "regimes": {k: {"rms_rad": v["rms"], "samples": v["samples"]} for k, v in regime_rms(residual, masks).items()},
+        "worst_windows": [w | {"file": str(path)} for w in worst_windows(residual, context, noise, window_s=0.15, masks=masks)],
+    }
+    arrays = {"t": tr.t, "residual": residual, "path_error_difference": tr.path_error_difference, "windows": section["worst_windows"]}
+    if tr.path_error_difference is not None:
+        d = tr.path_error_difference
+        section["path_error_difference"] = {
+            "what": "measured minus simulated focal point in the seam frame (x travel, y lateral, z beam), "
+                    "frame estimated from the reference",
+            "max_abs_mm": (np.abs(d).max(axis=0) * 1e3).tolist(), "rms_mm": (np.sqrt(np.mean(d**2, axis=0)) * 1e3).tolist(),
+            "worst_windows": _path_windows(d, tr.t, context.sample_rate_hz)}
+    if not name:
+        section["named"] = None
+        section["conclusion"] = "located only (naming off)"
+        return section, arrays
+    kinds = list(TRACKING_KINDS) if kinds is None else [k for k in kinds]
+    t_ref, q_ref, qd_ref = tr.reference
+    dt = robot_velocity_period(robot)
+    n_fine = int(round((t_ref[-1] - t_ref[0]) / dt)) + 1
+    t_fine = t_ref[0] + dt * np.arange(n_fine)
+    q, qd, qdd = NominalTrajectory(t_ref, q_ref, qd_ref).motion(t_fine, derivatives=2)
+    fine = et.effect_context(robot, t=t_fine, q=q, qd=qd, qdd=qdd)
+    # along the reference (no temperature state): a viscous drift is a drift in time
+    terms = et.candidate_terms(fine, kinds=kinds, presliding_lengths=(1e-3,), elasticity_frequencies=(), ripple_orders=(3,))
+    existing = [t.spec() for t, _ in effects]
+    terms = [t for t in terms if t.spec() not in existing]
+    asperity = [i for i, n in enumerate(fine.friction_names) if n.startswith("T_aBL")]
+    blocks = [t.columns(fine) for t in terms] + [fine.friction_columns[:, :, asperity]]
+    sizes = [b.shape[2] for b in blocks]
+    if progress:
+        progress(f"tracking: {sum(sizes)} closed-loop sensitivity runs ({len(terms)} candidates)")
+    responses = closed_loop_responses(robot, np.concatenate(blocks, axis=2), tr.reference, effects, t_out=tr.t)
+    split = np.cumsum(sizes)[:-1]
+    parts = np.split(responses, split, axis=2)
+    tracking_terms = [response_term(t, _localise(r)) for t, r in zip(terms, parts[:-1])]
+    tracking_context = dataclasses.replace(context, friction_columns=_localise(parts[-1]),
+                                           friction_names=tuple(context.friction_names[i] for i in asperity))
+    selector = EffectSelector(alpha=alpha, max_effects=max_effects).fit(residual, tracking_context, tracking_terms)
+    effects_found = selector.effects_summary()
+    for e in effects_found:
+        for w in e["evidence"]["windows"]:
+            w["file"] = str(path)
+    section.update({
+        "named": effects_found,
+        "conclusion": ("named: " + ", ".join(f"{e['name']} (joints {e['joints']})" for e in effects_found)) if effects_found
+        else "no significant missing effect found in the tracking residual",
+        "candidates": [t.label for t in terms], "sensitivity_runs": int(sum(sizes)) + 1,
+        "rms_after_rad": _rms(selector.residual_after_),
+        "unexplained": selector.unexplained_,
+        "passes": [{k: v for k, v in p.items() if k != "ranking"} | {"ranking": p["ranking"][:5]} for p in selector.passes_],
+    })
+    arrays["after"] = selector.residual_after_
+    arrays["named"] = sum((e.torque for e in selector.effects_), np.zeros_like(residual))
+    return section, arrays
+
+
+def _path_windows(d: np.ndarray, t: np.ndarray, rate_hz: float, window_s: float = 0.15, n: int = 5) -> list[dict]:
+    """Worst windows of the lateral (y) and vertical (z) focal-point difference [mm], non-overlapping per axis."""
+    from rx90.model.diagnosis import window_rms
+
+    length = max(4, int(round(window_s * rate_hz)))
+    starts, rms = window_rms(d[:, 1:3], np.zeros(t.size, int), length, max(1, length // 2))
+    rows = []
+    for k, axis in enumerate("yz"):
+        chosen = []
+        for w in np.argsort(-rms[:, k]):
+            a = int(starts[w])
+            if any(abs(a - c) < length for c in chosen):
+                continue
+            chosen.append(a)
+            b = min(a + length, t.size)
+            rows.append({"axis": axis, "t_start": float(t[a]), "t_end": float(t[b - 1]), "rms_mm": float(rms[w, k] * 1e3),
+                         "max_abs_mm": float(np.abs(d[a:b, k + 1]).max() * 1e3)})
+            if len(chosen) >= n:
+                break
+    return sorted(rows, key=lambda r: -r["rms_mm"])
+
+
 def append_effects(path: str | Path, robot: Robot, effects, *, params: str | Path | None = None,
                    command: str = COMMAND) -> Path:
     """Write a params/1 model ``path``: ``params`` (None: the config's priors) with effects appended.
@@ -313,6 +598,8 @@ def run_diagnose(
     kinds: Sequence[str] | None = None,
     bandwidth_hz: float | None = None,
     figures: bool = True,
+    tracking: bool = True,
+    tracking_names: bool = True,
     command: str = COMMAND,
     progress: Callable[[str], None] | None = None,
 ) -> DiagnoseResult:
@@ -320,6 +607,8 @@ def run_diagnose(
 
     Returns the summary (``effects`` empty when no significant missing effect is found) and writes
     ``diagnosis.json``, ``params_augmented.parquet`` and figures to ``out`` (module docstring).
+    ``tracking``: seam measurements among ``data`` also get the tracking-error section
+    (:func:`diagnose_tracking`; ``tracking_names`` fits the candidates' closed-loop responses).
     """
     robot_path, out = Path(robot_path), Path(out)
     data = [Path(p) for p in data]
@@ -330,7 +619,7 @@ def run_diagnose(
     diagnosis_path, params_out = out / DIAGNOSIS_FILE, out / PARAMS_FILE
     inputs = data + ([Path(params)] if params is not None else [])
     arguments = {"params": str(params) if params else None, "data": [str(p) for p in data], "max_effects": max_effects,
-                 "alpha": alpha, "kinds": list(kinds) if kinds else None}
+                 "alpha": alpha, "kinds": list(kinds) if kinds else None, "tracking": tracking, "tracking_names": tracking_names}
     if not force and diagnosis_path.exists() and params_out.exists() and is_up_to_date(diagnosis_path, inputs, [robot_path], arguments):
         summary = load_json(diagnosis_path)
         return DiagnoseResult(diagnosis_path, params_out, [Path(p) for p in summary.get("figures", [])], summary, skipped=True)
@@ -355,6 +644,15 @@ def run_diagnose(
     selector = EffectSelector(alpha=alpha, max_effects=max_effects).fit(residual, context, terms, progress=progress)
     summary = _summary(selector, samples, residual, robot)
     summary["model"] = {"params": str(params) if params else None, "appended_before": [t.label for t, _ in existing]}
+    tracked = []
+    if tracking:
+        for path in data:
+            if is_seam_measurement(load_measurement(path, robot)):
+                tracked.append(diagnose_tracking(robot, path, existing, kinds=kinds, alpha=alpha, max_effects=max_effects,
+                                                 name=tracking_names, progress=progress))
+    summary["tracking"] = {"seams": [section for section, _ in tracked],
+                           "note": ("tracking-error residuals of the seam measurements; effects named there are "
+                                    "reported, not appended to the model") if tracked else "no seam measurement among the data"}
 
     out.mkdir(parents=True, exist_ok=True)
     provenance = Provenance.new("diagnosis/1", command, arguments, inputs=inputs, configs=[robot_path],
@@ -364,6 +662,9 @@ def run_diagnose(
     _write_params(params_out, robot, params, existing, selector, command, arguments, inputs, robot_path, diagnosis_path, version)
     summary["params_augmented"] = str(params_out)
     figure_paths = _figures(out, samples, context, selector) if figures else []
+    if figures:
+        for k, (section, arrays) in enumerate(tracked):
+            figure_paths.append(_tracking_figure(out / f"tracking{'' if len(tracked) == 1 else k + 1}.png", section, arrays))
     summary["figures"] = [str(p) for p in figure_paths]
     save_json(diagnosis_path, summary, provenance)
     return DiagnoseResult(diagnosis_path, params_out, figure_paths, summary, selector=selector)
@@ -464,6 +765,37 @@ def _plt():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def _tracking_figure(path: Path, section: dict, arrays: dict) -> Path:
+    """Tracking residual per joint [µrad] with its worst windows (and named effects), focal-point difference [mm]."""
+    plt = _plt()
+    t, residual = arrays["t"], arrays["residual"]
+    d = arrays.get("path_error_difference")
+    fig, axes = plt.subplots(4 if d is not None else 3, 2, figsize=(13, 9.5), sharex=True)
+    for j, ax in enumerate(axes[:3].T.flat):
+        ax.plot(t, residual[:, j] * 1e6, lw=0.7, color="0.4", label="q measured - q simulated")
+        if "named" in arrays and np.any(arrays["named"]):
+            ax.plot(t, arrays["named"][:, j] * 1e6, lw=0.8, color="C1", label="named effects (closed-loop response)")
+        for w in arrays["windows"]:
+            if w["joint"] == j + 1:
+                ax.axvspan(w["t_start"], w["t_end"], color="r", alpha=0.15)
+        ax.set_ylabel(f"joint {j + 1} [µrad]")
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].legend(fontsize=7, loc="upper right")
+    if d is not None:
+        for ax, k, axis in ((axes[3, 0], 1, "lateral y"), (axes[3, 1], 2, "vertical z")):
+            ax.plot(t, d[:, k] * 1e3, lw=0.8)
+            ax.set_ylabel(f"{axis} [mm]")
+            ax.set_title("measured - simulated path error", fontsize=8)
+            ax.grid(True, alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    fig.suptitle(f"Tracking residual of {Path(section['file']).name}, worst windows shaded; {section['conclusion']}")
+    fig.tight_layout()
+    saved = save_figure(path, fig)
+    plt.close(fig)
+    return saved
 
 
 def _figures(out: Path, samples: DiagnosisSamples, context: et.EffectContext, selector: EffectSelector) -> list[Path]:

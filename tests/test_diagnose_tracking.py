@@ -1,0 +1,63 @@
+"""rx90 diagnose on tracking-error residuals of seam measurements (closed loop on the measured references).
+
+A short line seam welded on the virtual robot without and with a hidden extra Coulomb friction
+(5 % of T_max per joint, inside the LuGre friction of the truth plant: rx90.virtual.effects); the
+model is the config's priors. The tracking section must locate the larger residual and not name
+an effect where none was switched on.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+
+from rx90.artefacts import load_json
+
+from conftest import ROOT, RX90B
+
+
+@pytest.fixture(scope="module")
+def seams(tmp_path_factory):
+    from rx90.pipeline.measure import run_measure_seam
+
+    tmp = tmp_path_factory.mktemp("tracking")
+    data = yaml.safe_load((ROOT / "configs" / "seams" / "line.yaml").read_text())
+    data["points"][1] = ["0 mm", "300 mm", "0 mm"]
+    data["profile"] = {"acceleration_time": "0.25 s", "rest_before": "0.2 s", "rest_after": "0.3 s"}
+    seam = tmp / "line.yaml"
+    seam.write_text(yaml.safe_dump(data))
+    return {name: run_measure_seam(robot=RX90B, seam=seam, out=tmp / name, effects=effects, seed=5).measurement_path
+            for name, effects in (("none", None), ("coulomb", "coulomb=0.05"))} | {"tmp": tmp}
+
+
+def test_tracking_residual_is_measured_minus_simulated(seams, rx90b):
+    from rx90.pipeline.diagnose import tracking_residual
+
+    tr = tracking_residual(rx90b, seams["none"])
+    assert tr.residual.shape == (tr.t.size, 6) and tr.path_error_difference.shape == (tr.t.size, 3)
+    # the priors model is not the truth plant, yet its closed loop follows the same references within micro-radians
+    assert np.abs(tr.residual).max() < 1e-4
+    assert np.abs(tr.path_error_difference).max() < 0.02e-3
+
+
+def test_tracking_section_locates_the_hidden_friction(seams, rx90b):
+    from rx90.pipeline.diagnose import diagnose_tracking, run_diagnose
+
+    none_tracking, _ = diagnose_tracking(rx90b, seams["none"])
+    assert none_tracking["named"] == []  # nothing switched on: nothing named from the tracking error
+    result = run_diagnose(robot_path=RX90B, params=None, data=[seams["coulomb"]], out=seams["tmp"] / "diag", max_effects=1)
+    summary = load_json(result.diagnosis_path, "diagnosis/1")
+    section = summary["tracking"]["seams"][0]
+    assert section["file"] == str(seams["coulomb"]) and section["unit"] == "rad"
+    # the extra friction of joints 1-3 shows as a larger tracking residual there ...
+    ratio = np.array(section["rms_rad"][:3]) / np.array(none_tracking["rms_rad"][:3])
+    assert np.all(ratio > 2.0), ratio
+    # ... located in windows while the joints move (not at rest), and in the path error (mm, seam frame)
+    windows = section["worst_windows"]
+    assert windows and {"joint", "t_start", "t_end", "rms", "regime", "file"} <= set(windows[0])
+    assert all(w["regime"] != "standstill" for w in windows[:5]), windows[:5]
+    assert max(section["path_error_difference"]["max_abs_mm"][1:]) > 3 * max(none_tracking["path_error_difference"]["max_abs_mm"][1:])
+    assert section["path_error_difference"]["worst_windows"][0]["axis"] in ("y", "z")
+    assert section["sensitivity_runs"] > 20 and "named" in section and section["conclusion"]
+    assert (seams["tmp"] / "diag" / "tracking.png").stat().st_size > 10_000
