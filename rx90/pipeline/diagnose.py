@@ -402,7 +402,8 @@ def _localise(response: np.ndarray) -> np.ndarray:
 
 
 def diagnose_tracking(robot: Robot, path: Path, effects=(), *, kinds: Sequence[str] | None = None, alpha: float = 0.01,
-                      max_effects: int = DEFAULT_MAX_EFFECTS, name: bool = True, progress=None) -> tuple[dict, dict]:
+                      max_effects: int = DEFAULT_MAX_EFFECTS, name: bool = True, progress=None,
+                      presliding: str = "switching") -> tuple[dict, dict]:
     """The tracking section of one seam measurement: locate (and name) what the model's closed loop misses.
 
     Locates: the residual e = q_measured - q_simulated (:func:`tracking_residual`) per joint,
@@ -421,12 +422,10 @@ def diagnose_tracking(robot: Robot, path: Path, effects=(), *, kinds: Sequence[s
     if progress:
         progress(f"tracking: closed loop on the references of {Path(path).name}")
     tr = tracking_residual(robot, path, effects)
-    samples = prepare_samples(robot, [path])
+    samples = prepare_samples(robot, [path], presliding=presliding)
     if len(samples) != tr.t.size or not np.allclose(samples.t, tr.t):
         raise Rx90Error("a seam measurement must be one contiguous run (one repeat)", file=path, field="repeat")
-    context = et.effect_context(robot, t=samples.t, q=samples.q, qd=samples.qd, qdd=samples.qdd, segment=samples.segment,
-                                q_measured=samples.q_measured, qdd_wide=samples.qdd_wide, temperature=samples.temperature,
-                                sample_rate_hz=samples.sample_rate_hz)
+    context = context_of(robot, samples)
     residual = tr.residual
     # the floor: first-difference noise, at least the resolver's quantisation (a joint at rest reads one count)
     quantum = 2.0 * math.pi / (robot.config.sensors.resolver_counts_per_rev * np.abs(np.diag(robot.gear_matrix)))
@@ -515,14 +514,12 @@ def _path_windows(d: np.ndarray, t: np.ndarray, rate_hz: float, window_s: float 
     return sorted(rows, key=lambda r: -r["rms_mm"])
 
 
-def append_effects(path: str | Path, robot: Robot, effects, *, params: str | Path | None = None,
-                   command: str = COMMAND) -> Path:
-    """Write a params/1 model ``path``: ``params`` (None: the config's priors) with effects appended.
+def _params_with_effects(robot: Robot, params, effects) -> tuple[pd.DataFrame, dict]:
+    """params/1 rows and metadata: ``params`` (None: the config's priors) with ``effects`` appended.
 
-    ``effects`` [(term, values)]: one row per magnitude (group ``effect``, the term's names) and
-    the spec in the metadata ``effects``, as :func:`run_diagnose` writes them (existing effects of
-    ``params`` are kept); :func:`load_appended_effects` reads them back. For a model an engineer
-    augments by hand, and for tests.
+    ``effects`` [(term, values, std, record)]: one row per magnitude (group ``effect``, the term's
+    names) and ``record`` (the spec and values, plus whatever the caller records) appended to the
+    metadata ``effects``; existing effects of ``params`` are kept.
     """
     if params is not None:
         df, prov = load_params(params)
@@ -530,22 +527,37 @@ def append_effects(path: str | Path, robot: Robot, effects, *, params: str | Pat
         extra = dict(prov.extra)
     else:
         base = params_frame(robot, robot.parameters, np.full(robot.n_parameters, np.nan), np.zeros(robot.n_parameters, bool))
-        extra = {"friction_models": friction_to_records(robot.friction)}
+        extra = {"presliding": model_presliding(robot, None)}
+    extra.setdefault("friction_models", friction_to_records(robot.friction))
     records = list(extra.get("effects") or [])
     rows = []
     start = int(base["index"].max()) + 1 if len(base) else 0
-    for term, values in effects:
+    for term, values, std, record in effects:
         values = np.asarray(values, float).reshape(-1)
         if values.shape[0] != term.n_values:
             raise Rx90Error(f"{term.label}: expected {term.n_values} values {list(term.names)}, got {values.shape[0]}",
                             field="values")
-        for name, value in zip(term.names, values):
+        std = np.full(values.shape, math.nan) if std is None else np.asarray(std, float).reshape(-1)
+        for name, value, sd in zip(term.names, values, std):
             rows.append({"index": start + len(rows), "name": name, "group": "effect", "value": float(value), "prior": 0.0,
-                         "std": math.nan, "identifiable": True})
-        records.append({"spec": term.spec(), "kind": term.kind, "values": values.tolist()})
+                         "std": float(sd), "identifiable": True})
+        records.append({"spec": term.spec(), "kind": term.kind, "values": values.tolist(), **record})
     frame = pd.concat([base, pd.DataFrame(rows, columns=base.columns)], ignore_index=True) if rows else base
     frame = frame.astype({"index": int, "identifiable": bool})
     extra.update({"effects": records, "robot": robot.name})
+    return frame, extra
+
+
+def append_effects(path: str | Path, robot: Robot, effects, *, params: str | Path | None = None,
+                   command: str = COMMAND) -> Path:
+    """Write a params/1 model ``path``: ``params`` (None: the config's priors) with effects appended.
+
+    ``effects`` [(term, values)], written as :func:`run_diagnose` writes them;
+    :func:`load_appended_effects` reads them back. For a model an engineer augments by hand, and
+    for tests.
+    """
+    effects = list(effects)
+    frame, extra = _params_with_effects(robot, params, [(term, values, None, {}) for term, values in effects])
     inputs = [Path(params)] if params is not None else []
     provenance = Provenance.new("params/1", command, {"effects": [t.label for t, _ in effects]}, inputs=inputs, extra=extra)
     return save_table(Path(path), frame, provenance)
@@ -631,7 +643,7 @@ def run_diagnose(
         for path in data:
             if is_seam_measurement(load_measurement(path, robot)):
                 tracked.append(diagnose_tracking(robot, path, existing, kinds=kinds, alpha=alpha, max_effects=max_effects,
-                                                 name=tracking_names, progress=progress))
+                                                 name=tracking_names, progress=progress, presliding=mode))
     summary["tracking"] = {"seams": [section for section, _ in tracked],
                            "note": ("tracking-error residuals of the seam measurements; effects named there are "
                                     "reported, not appended to the model") if tracked else "no seam measurement among the data"}
@@ -710,29 +722,14 @@ def _summary(selector: EffectSelector, samples: DiagnosisSamples, residual: np.n
 
 def _write_params(path: Path, robot: Robot, params, existing, selector: EffectSelector, command, arguments, inputs,
                   robot_path, diagnosis_path, version) -> None:
-    if params is not None:
-        df, prov = load_params(params)
-        base = df.reset_index(drop=True)
-        extra = dict(prov.extra)
-    else:
-        base = params_frame(robot, robot.parameters, np.full(robot.n_parameters, np.nan), np.zeros(robot.n_parameters, bool))
-        extra = {"presliding": model_presliding(robot, None)}
-    rows = []
-    records = list(extra.get("effects") or [])
-    start = int(base["index"].max()) + 1 if len(base) else 0
+    found = []
     for effect in selector.effects_:
         for summary, term in zip(effect.term_summaries(), effect.terms):
-            for name, value, std in zip(term.names, summary["values"], summary["values_std"]):
-                rows.append({"index": start + len(rows), "name": name, "group": "effect", "value": value, "prior": 0.0,
-                             "std": std, "identifiable": True})
-            records.append({"spec": term.spec(), "kind": effect.kind, "values": summary["values"], "std": summary["values_std"],
-                            "diagnosis": str(diagnosis_path), "pass": effect.pass_index + 1})
-    frame = pd.concat([base, pd.DataFrame(rows, columns=base.columns)], ignore_index=True) if rows else base
-    frame = frame.astype({"index": int, "identifiable": bool})
-    extra.update({"effects": records, "model_version": version, "diagnosis": str(diagnosis_path), "robot": robot.name})
+            found.append((term, summary["values"], summary["values_std"],
+                          {"std": summary["values_std"], "diagnosis": str(diagnosis_path), "pass": effect.pass_index + 1}))
+    frame, extra = _params_with_effects(robot, params, found)
+    extra.update({"model_version": version, "diagnosis": str(diagnosis_path)})
     provenance = Provenance.new("params/1", command, arguments, inputs=inputs, configs=[robot_path], extra=extra)
-    if "friction_models" not in extra:
-        provenance.extra["friction_models"] = friction_to_records(robot.friction)
     save_table(path, frame, provenance)
 
 

@@ -44,19 +44,24 @@ def _samples(robot: Robot, paths: Sequence[Path]) -> list[Samples]:
     return out
 
 
-def _stack(robot: Robot, samples: list[Samples], presliding: str = "switching"):
+def _presliding_factors(robot: Robot, samples: list[Samples], presliding: str) -> list:
+    """Each sample set's pre-sliding factor (None for the switching model), see :func:`_stack`."""
+    if presliding == "switching":
+        return [None] * len(samples)
+    return [robot.presliding_factor(s.q, s.qd, s.qdd, s.sample_rate_hz, periodic=s.periodic, mode=presliding)
+            for s in samples]
+
+
+def _stack(robot: Robot, samples: list[Samples], presliding: str = "switching", factors=None):
     """Regressor and measured torques of the samples, the friction with ``presliding`` (thesis 4.29-4.30).
 
     "switching" is the thesis's static model (3.68, 4.26); "lugre" or "arctan" put the closed
     loop's pre-sliding (3.69, 3.70) into the friction columns along each measured motion
     (:meth:`Robot.presliding_factor`), which removes most of the residual at velocity reversals.
+    ``factors``: precomputed :func:`_presliding_factors`.
     """
-    blocks = []
-    for s in samples:
-        phi = None if presliding == "switching" else robot.presliding_factor(
-            s.q, s.qd, s.qdd, s.sample_rate_hz, periodic=s.periodic, mode=presliding)
-        blocks.append(robot.regressor(s.q, s.qd, s.qdd, presliding=phi))
-    A = np.concatenate(blocks)
+    factors = _presliding_factors(robot, samples, presliding) if factors is None else factors
+    A = np.concatenate([robot.regressor(s.q, s.qd, s.qdd, presliding=phi) for s, phi in zip(samples, factors)])
     b = np.concatenate([s.tau.reshape(-1) for s in samples])
     return A, b
 
@@ -262,13 +267,15 @@ def run_validate(*, robot_path: Path, params: Path, data: Path, out: Path | None
     robot = robot_from_params(robot_path, params)
     mode = model_presliding(robot, params)
     samples = _samples(robot, [Path(data)])
-    A, b = _stack(robot, samples, mode)
+    factors = _presliding_factors(robot, samples, mode)
+    A, b = _stack(robot, samples, mode, factors)
     measured = b.reshape(-1, N)
     predicted = (A @ robot.parameters).reshape(-1, N)
     effects = load_appended_effects(params, robot)  # appended by rx90 diagnose (empty for a plain model)
     if effects:
         predicted += np.concatenate([
-            appended_effect_torque(effect_context(robot, t=s.t, q=s.q, qd=s.qd, qdd=s.qdd), effects) for s in samples])
+            appended_effect_torque(effect_context(robot, t=s.t, q=s.q, qd=s.qd, qdd=s.qdd, presliding=phi), effects)
+            for s, phi in zip(samples, factors)])
     rows = per_joint_rms(measured - predicted, measured)
     summary = {"joints": rows, "params": str(params), "data": str(data), "samples": int(measured.shape[0]),
                "presliding": mode, "effects": [term.label for term, _ in effects]}
