@@ -24,14 +24,17 @@ Catalogue (``CATALOGUE``; ``list_candidates()`` for ``rx90 diagnose --list``), j
     asymmetric_friction  T_+ H(q̇_j) + T_- H(-q̇_j)                                  per joint
     viscous_drift        (b s + a) f_j(q̇),  s = (t - t0)/60 s or (T_j - T_ref)/10 K  per joint
     load_friction        (ΔT_a ĝ_k(w_k) + ΔT_c sgn w_k) |τ_out,m|/T_max,m            worm motors 5, 6
-    presliding           -A sgn(q̇_j) exp(-d_j/q_p), q_p on a grid                    per joint
+    presliding           LuGre base model: A (φ_k - φ) g_j, c0 x k on a grid          per joint
+                         switching base model: -A sgn(q̇_j) exp(-d_j/q_p), q_p on a grid
     elasticity           -(μ/ω²) d²/dt² H_ω[τ_link,j], f_n on a grid                 per joint
     payload              Φ_link6 Δp (m, msx, msy, msz, Jxx..Jyz of link 6)           all joints
     motor_constant       ε_m T^T e_m (T^-T τ_model)_m                                joints of motor m
     ripple               (a + a1 w + a2 w²) sin kφ_m + (b + ...) cos kφ_m, on        joints of motor m
                          T^T e_m / T_mm; φ = T q, w = k φ̇_m · 1 ms, k on a grid
 
-with sgn_ε(q̇) = tanh(q̇/1e-3 rad/s), H(±q̇) = (1 ± sgn_ε q̇)/2, f_j the model's viscous
+with sgn_ε(q̇) the sign a friction level acts with: the base model's LuGre bristle factor φ of
+joint j's own friction model (thesis 3.70; tanh(q̇/1e-3 rad/s) for a switching base model),
+H(±q̇) = max(±sgn_ε q̇, 0), φ_k that factor with the bristle stiffness c0 x k, f_j the model's viscous
 friction of joint j, ĝ_k the Stribeck shape of friction model k (its T_aBL column, thesis 4.26),
 w_k = C_k q̇ its velocity (3.49), τ_out,m the worm's output torque T_mm (T^-T τ_model)_m, d_j the
 travel since joint j's last velocity reversal, H_ω = ω²/(s² + 2ζωs + ω²), τ_link the torque the
@@ -91,7 +94,8 @@ MIN_TEMPERATURE_SPAN_K = 0.3
 #: Default search grids of the nonlinear settings.
 RIPPLE_ORDERS = tuple(range(1, 13))  # periods per motor revolution
 RIPPLE_FILTER_TIME_S = 1e-3  # time scale of the ripple's filter columns [s]
-PRESLIDING_LENGTHS = (1e-4, 3e-4, 1e-3, 3e-3)  # q_p [rad], joint side
+PRESLIDING_LENGTHS = (1e-4, 3e-4, 1e-3, 3e-3)  # q_p [rad], joint side (switching base model)
+PRESLIDING_FACTORS = (0.25, 0.5, 2.0, 4.0)  # c0 / c0_model (base model with LuGre pre-sliding)
 ELASTICITY_FREQUENCIES_HZ = (5.0, 7.0, 10.0, 14.0, 20.0)
 ELASTICITY_DAMPING = 0.1
 #: Relevance margins per kind (``minimum_magnitude``): fractions of T_max,j for torque levels,
@@ -99,6 +103,7 @@ ELASTICITY_DAMPING = 0.1
 RELEVANCE: Mapping[str, float] = {
     "coulomb": 0.002, "asymmetric_friction": 0.01, "viscous_drift": 0.01, "load_friction": 0.005, "presliding": 0.005,
     "elasticity": 0.05, "payload": 0.1, "motor_constant": 0.02, "ripple": 0.001,
+    "presliding_scale": 0.3,
 }
 #: Wrist joints with worm gears (load-dependent friction, thesis 4.4.4, 5.6).
 WORM_GEAR_JOINTS = (5, 6)
@@ -150,6 +155,15 @@ class EffectContext:
     friction_columns : (N, 6, n_f) or None, friction_names : (n_f,)
         The regressor's friction columns (thesis 4.26-4.27) and their parameter names: the model's
         own friction magnitudes (the selector re-fits the asperity levels as nuisance parameters).
+    presliding_own : (N, 6) or None
+        The sign a missing friction level of each joint acts with: for a LuGre base model the
+        derivative d(φ g)/dF of its own friction model's asperity torque with respect to a constant
+        level F added to g (through the same bristles, thesis 3.70; :meth:`Robot.presliding_factor`);
+        φ = T_asperity/g itself for the kinematic arctan model; None for a switching base model.
+    presliding_delta : (N, 6, len(PRESLIDING_FACTORS)) or None [N·m]
+        Change of that model's asperity torque (φ_k - φ) g when its bristle stiffness is c0 x k.
+    presliding_stiffness : (6,) or None [N·m/rad]
+        c0 of each joint's own friction model.
     """
 
     t: np.ndarray
@@ -172,6 +186,9 @@ class EffectContext:
     friction_coupling: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(N_JOINTS))
     friction_columns: np.ndarray | None = None
     friction_names: tuple[str, ...] = ()
+    presliding_own: np.ndarray | None = None
+    presliding_delta: np.ndarray | None = None
+    presliding_stiffness: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -200,7 +217,7 @@ class EffectContext:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == self.n_samples \
-                    and f.name not in ("gear_matrix", "max_joint_torque", "friction_coupling"):
+                    and f.name not in ("gear_matrix", "max_joint_torque", "friction_coupling", "presliding_stiffness"):
                 value = value[index]
             fields[f.name] = value
         return EffectContext(**fields)
@@ -214,14 +231,17 @@ def _as_2d(x, n: int | None = None, name: str = "array") -> np.ndarray:
 
 
 def effect_context(robot, *, t, q, qd, qdd, segment=None, q_measured=None, qdd_wide=None, temperature=None,
-                   sample_rate_hz: float | None = None, presliding=None) -> EffectContext:
+                   sample_rate_hz: float | None = None, presliding=None,
+                   presliding_at: Callable[..., np.ndarray] | None = None) -> EffectContext:
     """Build the context of the base model ``robot`` (a :class:`~rx90.model.robot.Robot`) along a motion.
 
     ``t`` (N,) [s]; ``q``, ``qd``, ``qdd`` (N, 6); ``segment`` (N,) ints (default one segment);
     ``q_measured`` defaults to ``q``, ``qdd_wide`` to ``qdd``; ``temperature`` (N, 6) [°C] or None;
     ``sample_rate_hz`` defaults to 1 / median(dt); ``presliding`` (N, n_models) is the pre-sliding
     factor of the model's friction along the motion (:meth:`Robot.presliding_factor`), None for
-    the switching model.
+    the switching model; ``presliding_at(k, level_offset=None)`` gives it for the bristle
+    stiffness c0 x k and levels g + offset (LuGre: for the friction-level and pre-sliding
+    candidates; default: the kinematic φ itself).
     """
     t = np.asarray(t, float).reshape(-1)
     n = t.shape[0]
@@ -248,13 +268,74 @@ def effect_context(robot, *, t, q, qd, qdd, segment=None, q_measured=None, qdd_w
     for k in range(n):
         mass_diagonal[k] = np.diag(_crba(robot, q[k]))
     mass_diagonal += rotor[None, :]
+    own_phi = own_delta = own_c0 = None
+    if presliding is not None:
+        presliding = np.asarray(presliding, float)
+        own = own_models(robot.friction.coupling_matrix)
+        level = _asperity_levels(robot.friction, qd)
+        own_phi = presliding[:, own]
+        if presliding_at is not None:
+            own_delta = np.stack([(np.asarray(presliding_at(k), float)[:, own] - own_phi) * level[:, own]
+                                  for k in PRESLIDING_FACTORS], axis=-1)
+            own_c0 = robot.presliding_stiffness()[own]
+            # d(φ g)/dF by a forward difference with a level step of 1e-3 of each model's level at rest
+            rest = _asperity_levels(robot.friction, np.zeros((1, N_JOINTS)))[0]
+            step = 1e-3 * np.maximum(rest, 1e-6)
+            raised = np.asarray(presliding_at(1.0, level_offset=step), float) * (level + step)
+            own_phi = ((raised - presliding * level) / step)[:, own]
     return EffectContext(t=t, segment=segment, q=q, qd=qd, qdd=qdd, q_measured=q_measured, qdd_wide=qdd_wide,
                          tau_model=tau_model, tau_link=tau_link, friction_asperity=asperity, friction_viscous=viscous,
                          link6_columns=link6, mass_diagonal=mass_diagonal, gear_matrix=np.asarray(robot.gear_matrix, float),
                          max_joint_torque=np.asarray(robot.max_joint_torque, float), sample_rate_hz=float(sample_rate_hz),
                          temperature=temperature, friction_coupling=np.asarray(robot.friction.coupling_matrix, float),
                          friction_columns=Y[:, :, robot.n_parameters - len(robot.friction.linear_names):].copy(),
-                         friction_names=tuple(robot.friction.linear_names))
+                         friction_names=tuple(robot.friction.linear_names), presliding_own=own_phi,
+                         presliding_delta=own_delta, presliding_stiffness=own_c0)
+
+
+def model_context(robot, *, t, q, qd, qdd, presliding: str = "switching", periodic=False, segment=None,
+                  **kwargs) -> EffectContext:
+    """:func:`effect_context` of the model ``robot`` with its friction at reversals ``presliding``.
+
+    "switching" (3.68) or the closed loop's "lugre"/"arctan" along the motion
+    (:meth:`Robot.presliding_factor`; ``periodic``: bool or segment label -> bool); for LuGre
+    also the stiffness variants the pre-sliding candidates search. ``kwargs`` go to
+    :func:`effect_context` (``q_measured``, ``qdd_wide``, ``temperature``, ``sample_rate_hz``).
+    """
+    if presliding == "switching":
+        return effect_context(robot, t=t, q=q, qd=qd, qdd=qdd, segment=segment, **kwargs)
+    t = np.asarray(t, float).reshape(-1)
+    rate = kwargs.get("sample_rate_hz")
+    if rate is None:
+        dt = np.diff(t)
+        dt = dt[dt > 0]
+        rate = float(1.0 / np.median(dt)) if dt.size else 1.0
+
+    def factor(k: float = 1.0, level_offset=None):
+        return robot.presliding_factor(q, qd, qdd, rate, periodic=periodic, mode=presliding, segment=segment,
+                                       stiffness_factor=k, level_offset=level_offset)
+
+    return effect_context(robot, t=t, q=q, qd=qd, qdd=qdd, segment=segment, presliding=factor(),
+                          presliding_at=factor if presliding == "lugre" else None, **kwargs)
+
+
+def own_models(coupling) -> np.ndarray:
+    """Index of each joint's own friction model: the one acting on that joint alone (RX90B: 1-4, a, b)."""
+    C = np.asarray(coupling, float)
+    own = []
+    for j in range(C.shape[1]):
+        alone = [m for m in range(C.shape[0]) if C[m, j] != 0 and np.count_nonzero(C[m]) == 1]
+        if not alone:
+            raise Rx90Error(f"joint {j + 1} has no friction model of its own", field="friction")
+        own.append(alone[0])
+    return np.array(own)
+
+
+def _asperity_levels(friction, qd) -> np.ndarray:
+    """g(w) >= 0 of each friction model at its velocity w = C q̇ (thesis 3.72a), (N, n_models)."""
+    velocity = friction.model_velocities(qd)
+    return np.stack([friction.models[key].asperity_torque(velocity[:, i]) for i, key in enumerate(friction.model_keys)],
+                    axis=-1)
 
 
 def _crba(robot, q):
@@ -281,6 +362,15 @@ def _friction_parts(friction, qd, presliding=None) -> tuple[np.ndarray, np.ndarr
 def direction(qd: np.ndarray) -> np.ndarray:
     """Smooth sgn(q̇) = tanh(q̇/ε), ε = DIRECTION_VELOCITY [rad/s]."""
     return np.tanh(np.asarray(qd, float) / DIRECTION_VELOCITY)
+
+
+def sliding_direction(context: EffectContext, joint: int) -> np.ndarray:
+    """The sign a friction level of joint ``joint`` acts with: the model's bristle factor φ of the
+    joint's own friction model (LuGre, thesis 3.70: a missing level goes through the same bristles),
+    or the smooth sgn(q̇) of :func:`direction` for a switching base model."""
+    if context.presliding_own is not None:
+        return context.presliding_own[:, joint - 1]
+    return direction(context.qd[:, joint - 1])
 
 
 def travel_since_reversal(context: EffectContext, joint: int) -> np.ndarray:
@@ -481,7 +571,8 @@ class CoulombFriction(_SingleJointTerm):
     """Coulomb friction missing from joint j: T_c sgn(q̇_j), thesis (3.1).
 
     Stands for a constant sliding-friction level the model lacks (seal or brake drag, a friction
-    level that is not the decaying asperity term of (3.48)). Magnitude T_c [N·m].
+    level that is not the decaying asperity term of (3.48)). Magnitude T_c [N·m]. With a LuGre
+    base model the level goes through the joint's bristles: T_c φ (:func:`sliding_direction`).
     """
 
     kind = "coulomb"
@@ -490,7 +581,7 @@ class CoulombFriction(_SingleJointTerm):
 
     def _columns(self):
         j = self.joint
-        return (EffectColumn(f"coulomb_{j}", lambda c: _on_joint(direction(c.qd[:, j - 1]), j)),)
+        return (EffectColumn(f"coulomb_{j}", lambda c: _on_joint(sliding_direction(c, j), j)),)
 
     def minimum_magnitude(self, context):
         """0.2 % of T_max,j (Table 3.1 friction levels are 1-4.5 % of T_max)."""
@@ -500,7 +591,7 @@ class CoulombFriction(_SingleJointTerm):
 class AsymmetricFriction(_SingleJointTerm):
     """Direction-dependent friction level on joint j: T_+ H(q̇_j) + T_- H(-q̇_j).
 
-    H(±q̇) = (1 ± sgn_ε q̇)/2. Symmetric Coulomb friction is T_+ = -T_-; the headline magnitude is
+    H(±q̇) = max(±sgn_ε q̇, 0), through the model's bristles (:func:`sliding_direction`). Symmetric Coulomb friction is T_+ = -T_-; the headline magnitude is
     the direction-independent offset (T_+ + T_-)/2 [N·m] (e.g. a preload or gravity-like drag that
     only acts while the joint slides).
     """
@@ -512,8 +603,8 @@ class AsymmetricFriction(_SingleJointTerm):
     def _columns(self):
         j = self.joint
         return (
-            EffectColumn(f"asym_pos_{j}", lambda c: _on_joint(0.5 * (1.0 + direction(c.qd[:, j - 1])), j)),
-            EffectColumn(f"asym_neg_{j}", lambda c: _on_joint(0.5 * (1.0 - direction(c.qd[:, j - 1])), j)),
+            EffectColumn(f"asym_pos_{j}", lambda c: _on_joint(np.maximum(sliding_direction(c, j), 0.0), j)),
+            EffectColumn(f"asym_neg_{j}", lambda c: _on_joint(np.maximum(-sliding_direction(c, j), 0.0), j)),
         )
 
     def minimum_magnitude(self, context):
@@ -661,30 +752,50 @@ class LoadFriction(EffectTerm):
 
 
 class PreslidingStiffness(_SingleJointTerm):
-    """Pre-sliding at velocity reversals of joint j, kinematic (Dahl-like) form of thesis (3.78).
+    """Pre-sliding at velocity reversals of joint j other than the model's (thesis 3.70, 3.78).
 
-    After a reversal the friction does not jump from -F to +F but follows the travel d since the
-    reversal, T = F (1 - 2 exp(-d/q_p)), q_p = F/c0. Relative to the model's switching friction
-    (3.68) that adds -A sgn(q̇_j) exp(-d_j/q_p), A ≈ 2F [N·m]. The pre-sliding length q_p [rad] is
-    searched on a grid; the fitted stiffness is c0 = (A/2)/q_p [N·m/rad].
+    With a LuGre base model (``factor``): the bristles of joint j's own friction model are stiffer
+    or softer, c0 x k; column (φ_k - φ) g_j, the change of the model's asperity torque along the
+    motion, magnitude A [-] (A = 1: exactly c0 x k; the searched k nearest A = 1 is the estimate).
+    With a switching base model (``length``): the kinematic (Dahl-like) form of (3.78): after a
+    reversal the friction follows the travel d since it, T = F (1 - 2 exp(-d/q_p)), q_p = F/c0,
+    which adds -A sgn(q̇_j) exp(-d_j/q_p), A ≈ 2F [N·m], relative to the switching friction (3.68);
+    c0 = (A/2)/q_p.
     """
 
     kind = "presliding"
-    description = ("pre-sliding at velocity reversals of joint j: -A sgn(qd_j) exp(-d_j/q_p), d_j the travel since the "
-                   "reversal, c0 = (A/2)/q_p (thesis 3.78, 3.8)")
-    magnitude_unit = "N·m"
+    description = ("pre-sliding at velocity reversals of joint j: bristle stiffness c0 x k of the model's LuGre friction, "
+                   "A (phi_k - phi) g_j (switching model: -A sgn(qd_j) exp(-d_j/q_p), c0 = (A/2)/q_p; thesis 3.70, 3.78)")
+    magnitude_unit = "- (N·m for a switching model)"
 
-    def __init__(self, joint: int, length: float):
+    def __init__(self, joint: int, length: float | None = None, factor: float | None = None):
         self.joint = _check_joint(joint)
-        self.length = float(length)
-        if not self.length > 0:
+        if (length is None) == (factor is None):
+            raise Rx90Error("give the pre-sliding length q_p [rad] or the stiffness factor k, not both", field="presliding")
+        self.length = None if length is None else float(length)
+        self.factor = None if factor is None else float(factor)
+        if self.length is not None and not self.length > 0:
             raise Rx90Error(f"pre-sliding length must be > 0 rad, got {length}", field="length")
+        if self.factor is not None and self.factor not in PRESLIDING_FACTORS:
+            raise Rx90Error(f"pre-sliding stiffness factor must be one of {list(PRESLIDING_FACTORS)}, got {factor}",
+                            field="factor")
 
     def _settings(self):
+        if self.factor is not None:
+            return {"joint": self.joint, "factor": self.factor}
         return {"joint": self.joint, "length": self.length}
 
     def _columns(self):
         j = self.joint
+        if self.factor is not None:
+            k = PRESLIDING_FACTORS.index(self.factor)
+
+            def column(c):
+                if c.presliding_delta is None:
+                    raise Rx90Error(f"{self.label}: needs a base model with LuGre pre-sliding", field="presliding")
+                return _on_joint(c.presliding_delta[:, j - 1, k], j)
+
+            return (EffectColumn(f"presliding_{j}", column),)
 
         def column(c):
             d = travel_since_reversal(c, j)
@@ -693,12 +804,17 @@ class PreslidingStiffness(_SingleJointTerm):
         return (EffectColumn(f"presliding_{j}", column),)
 
     def minimum_magnitude(self, context):
-        """0.5 % of T_max,j (amplitude of the missing pre-sliding torque)."""
+        """A >= 0.3 of the searched stiffness change (LuGre), else 0.5 % of T_max,j (amplitude)."""
+        if self.factor is not None:
+            return RELEVANCE["presliding_scale"]
         return RELEVANCE["presliding"] * float(context.max_joint_torque[self.joint - 1])
 
     def summary(self, values, covariance):
         out = super().summary(values, covariance)
         amplitude = float(np.asarray(values)[0])
+        if self.factor is not None:
+            out["stiffness_factor"] = self.factor
+            return out
         out["length_rad"] = self.length
         out["stiffness_Nm_per_rad"] = 0.5 * amplitude / self.length
         return out
@@ -936,7 +1052,8 @@ def term_from_spec(spec: Mapping[str, Any], gear_matrix=None) -> EffectTerm:
 
 def list_candidates() -> list[dict[str, Any]]:
     """The catalogue for ``rx90 diagnose --list``: name, description, joints, magnitude unit, searched settings."""
-    searched = {"presliding": {"length_rad": list(PRESLIDING_LENGTHS)},
+    searched = {"presliding": {"stiffness_factor": list(PRESLIDING_FACTORS),
+                               "length_rad (switching base model)": list(PRESLIDING_LENGTHS)},
                 "elasticity": {"frequency_hz": list(ELASTICITY_FREQUENCIES_HZ), "damping": ELASTICITY_DAMPING},
                 "ripple": {"order_per_rev": list(RIPPLE_ORDERS)}}
     out = []
@@ -983,7 +1100,10 @@ def candidate_terms(context: EffectContext, *, kinds: Sequence[str] | None = Non
                 if j in WORM_GEAR_JOINTS:
                     out.append(LoadFriction(j, T))
             elif kind == "presliding":
-                out.extend(PreslidingStiffness(j, length) for length in presliding_lengths)
+                if context.presliding_delta is not None:
+                    out.extend(PreslidingStiffness(j, factor=k) for k in PRESLIDING_FACTORS)
+                elif context.presliding_own is None:
+                    out.extend(PreslidingStiffness(j, length=length) for length in presliding_lengths)
             elif kind == "elasticity":
                 out.extend(JointElasticity(j, f) for f in elasticity_frequencies if f < 0.4 * context.sample_rate_hz)
             elif kind == "motor_constant":
@@ -1002,7 +1122,7 @@ def appended_effect_torque(context: EffectContext, effects: Iterable[tuple[Effec
 
 
 def effect_torque_along_motion(robot, effects: Sequence[tuple[EffectTerm, Sequence[float]]], *, t, q, qd, qdd,
-                               temperature=None) -> np.ndarray:
+                               temperature=None, presliding: str = "switching") -> np.ndarray:
     """Torque [N·m] (N, 6) of appended effects along a planned motion (no measurement behind it).
 
     The context is the base model ``robot``'s along ``t, q, qd, qdd`` (one segment; filters and
@@ -1017,5 +1137,5 @@ def effect_torque_along_motion(robot, effects: Sequence[tuple[EffectTerm, Sequen
         for term, _ in effects:
             if isinstance(term, ViscousDrift) and term.signal == "temperature":
                 temperature[:, term.joint - 1] = term.reference
-    context = effect_context(robot, t=t, q=q, qd=qd, qdd=qdd, temperature=temperature)
+    context = model_context(robot, t=t, q=q, qd=qd, qdd=qdd, temperature=temperature, presliding=presliding)
     return appended_effect_torque(context, effects)

@@ -822,7 +822,7 @@ def _relax_recurrence(decay, forcing, z0):
 
 def presliding_factor(model_velocity, model_acceleration, sample_rate_hz: float, *, friction: JointFriction, mode: str,
                       stiffness=None, damping=None, arctan_scale: float = 1e6, periodic: bool = False,
-                      substeps: int = 16) -> np.ndarray:
+                      substeps: int = 16, level_offset=None) -> np.ndarray:
     """Pre-sliding factor φ = T_asperity/g(v) of each friction model along a sampled motion.
 
     The regressor's friction columns take it (:meth:`JointFriction.linear_columns`), so that the
@@ -842,7 +842,8 @@ def presliding_factor(model_velocity, model_acceleration, sample_rate_hz: float,
     starts on its periodic orbit (solved in closed form); otherwise z starts at its steady state
     for the first velocity (0 at rest). In steady sliding φ -> sgn(v): the columns are then the
     switching model's. The parameters are linear at the fixed levels g of ``friction``, as the
-    nonlinear ones (4.26, 4.27) are.
+    nonlinear ones (4.26, 4.27) are. ``level_offset`` (one per model) [N·m] adds a constant to g
+    (a Coulomb level through the same bristles); φ is then relative to g + offset.
     """
     v = np.asarray(model_velocity, dtype=float)
     a = np.asarray(model_acceleration, dtype=float)
@@ -861,8 +862,10 @@ def presliding_factor(model_velocity, model_acceleration, sample_rate_hz: float,
     h = 1.0 / float(sample_rate_hz)
     models = [friction.models[key] for key in friction.model_keys]
 
+    offset = np.zeros(n_models) if level_offset is None else np.broadcast_to(np.asarray(level_offset, float), (n_models,))
+
     def level(w):
-        return np.maximum(np.stack([m.asperity_torque(w[..., i]) for i, m in enumerate(models)], axis=-1), 1e-12)
+        return np.maximum(np.stack([m.asperity_torque(w[..., i]) for i, m in enumerate(models)], axis=-1) + offset, 1e-12)
 
     if n < 2:
         return np.sign(v)

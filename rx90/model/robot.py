@@ -27,6 +27,7 @@ forward_dynamics, mass_matrix, spring_torque, regressor, linearise, with_paramet
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -429,15 +430,17 @@ class Robot:
                             field="friction.presliding.stiffness")
         return c0
 
-    def presliding_factor(self, q, qd, qdd, sample_rate_hz: float, *, periodic: bool = False, mode: str | None = None,
-                          segment=None) -> np.ndarray:
+    def presliding_factor(self, q, qd, qdd, sample_rate_hz: float, *, periodic=False, mode: str | None = None,
+                          segment=None, stiffness_factor: float = 1.0, level_offset=None) -> np.ndarray:
         """Pre-sliding factor φ (N, n_models) of the friction models along a sampled motion.
 
         The configured pre-sliding (``friction.presliding.model``, or ``mode``) of the closed loop,
         for the regressor and inverse dynamics (:func:`rx90.model.friction.presliding_factor`);
         c1 from (3.79) at each stretch's first pose, as the closed loop takes it at its start.
-        ``segment`` (N,) ints splits the samples into contiguous stretches (each periodic when
-        ``periodic``).
+        ``segment`` (N,) ints splits the samples into contiguous stretches; ``periodic`` (a bool,
+        or a mapping segment label -> bool) says which are whole periods. ``stiffness_factor``
+        scales the configured c0 (and c1 with it, 3.79); ``level_offset`` (n_models,) [N·m] adds
+        a constant level to each model's g (see :func:`rx90.model.friction.presliding_factor`).
         """
         q, qd, qdd = _as_samples(q, qd, qdd)
         cfg = self.config.friction.presliding
@@ -449,11 +452,12 @@ class Robot:
             rows = np.flatnonzero(segment == label)
             stiffness = damping = None
             if mode == "lugre":
-                stiffness = self.presliding_stiffness()
+                stiffness = self.presliding_stiffness() * float(stiffness_factor)
                 damping = self.lugre_damping(q[rows[0]], stiffness=stiffness)
+            wraps = bool(periodic.get(label, False)) if isinstance(periodic, Mapping) else bool(periodic)
             out[rows] = presliding_factor(qd[rows] @ C.T, qdd[rows] @ C.T, sample_rate_hz, friction=self.friction,
                                           mode=mode, stiffness=stiffness, damping=damping,
-                                          arctan_scale=cfg.arctan_scale, periodic=periodic)
+                                          arctan_scale=cfg.arctan_scale, periodic=wraps, level_offset=level_offset)
         return out
 
     def forward_dynamics(self, q: np.ndarray, qd: np.ndarray, tau_net: np.ndarray) -> np.ndarray:

@@ -92,7 +92,7 @@ class DiagnosisSamples:
     temperature: np.ndarray | None
     sample_rate_hz: float
     sources: list[dict] = field(default_factory=list)
-    presliding: np.ndarray | None = None  # (N, n_models) pre-sliding factor of the model's friction, None: switching
+    presliding: str = "switching"  # the model's friction at reversals (its pre-sliding along each segment)
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -126,9 +126,8 @@ def prepare_samples(robot: Robot, paths: Sequence[Path], bandwidth_hz: float | N
                     presliding: str = "switching") -> DiagnosisSamples:
     """Read measurements and build the samples the residuals are computed on (module docstring).
 
-    ``presliding``: the friction at reversals of the model (:func:`rx90.pipeline.models.model_presliding`);
-    other than "switching", its factor along each stretch (whole periods wrap around) is kept in
-    ``presliding`` for :func:`context_of`.
+    ``presliding``: the friction at reversals of the model (:func:`rx90.pipeline.models.model_presliding`),
+    kept for :func:`context_of` (whole periods wrap around).
     """
     parts = {k: [] for k in ("t", "q", "q_measured", "qd", "qdd", "qdd_wide", "tau", "segment", "temperature")}
     sources, rates = [], []
@@ -186,23 +185,18 @@ def prepare_samples(robot: Robot, paths: Sequence[Path], bandwidth_hz: float | N
         raise Rx90Error(f"measurements have different sample rates {sorted(set(rates))} Hz", field="sample_rate_hz")
     cat = {k: np.concatenate(v) for k, v in parts.items() if k != "temperature" and v}
     temperature = np.concatenate(parts["temperature"]) if have_temperature and parts["temperature"] else None
-    factor = None
-    if presliding != "switching":
-        factor = np.empty((cat["t"].size, len(robot.friction.model_keys)))
-        for source in sources:
-            rows = cat["segment"] == source["segment"]
-            factor[rows] = robot.presliding_factor(cat["q"][rows], cat["qd"][rows], cat["qdd"][rows], float(rates[0]),
-                                                   periodic=source["periodic"], mode=presliding)
     return DiagnosisSamples(t=cat["t"], q=cat["q"], q_measured=cat["q_measured"], qd=cat["qd"], qdd=cat["qdd"],
                             qdd_wide=cat["qdd_wide"], tau=cat["tau"], segment=cat["segment"], temperature=temperature,
-                            sample_rate_hz=float(rates[0]), sources=sources, presliding=factor)
+                            sample_rate_hz=float(rates[0]), sources=sources, presliding=presliding)
 
 
 def context_of(robot: Robot, samples: DiagnosisSamples) -> et.EffectContext:
     """The effect context of the model ``robot`` along the samples (its friction with the samples' pre-sliding)."""
-    return et.effect_context(robot, t=samples.t, q=samples.q, qd=samples.qd, qdd=samples.qdd, segment=samples.segment,
-                             q_measured=samples.q_measured, qdd_wide=samples.qdd_wide, temperature=samples.temperature,
-                             sample_rate_hz=samples.sample_rate_hz, presliding=samples.presliding)
+    return et.model_context(robot, t=samples.t, q=samples.q, qd=samples.qd, qdd=samples.qdd, segment=samples.segment,
+                            presliding=samples.presliding,
+                            periodic={source["segment"]: source["periodic"] for source in samples.sources},
+                            q_measured=samples.q_measured, qdd_wide=samples.qdd_wide, temperature=samples.temperature,
+                            sample_rate_hz=samples.sample_rate_hz)
 
 
 # --------------------------------------------------------------------------------------------
@@ -457,7 +451,7 @@ def diagnose_tracking(robot: Robot, path: Path, effects=(), *, kinds: Sequence[s
     n_fine = int(round((t_ref[-1] - t_ref[0]) / dt)) + 1
     t_fine = t_ref[0] + dt * np.arange(n_fine)
     q, qd, qdd = NominalTrajectory(t_ref, q_ref, qd_ref).motion(t_fine, derivatives=2)
-    fine = et.effect_context(robot, t=t_fine, q=q, qd=qd, qdd=qdd)
+    fine = et.model_context(robot, t=t_fine, q=q, qd=qd, qdd=qdd, presliding=presliding)
     # along the reference (no temperature state): a viscous drift is a drift in time
     terms = et.candidate_terms(fine, kinds=kinds, presliding_lengths=(1e-3,), elasticity_frequencies=(), ripple_orders=(3,))
     existing = [t.spec() for t, _ in effects]

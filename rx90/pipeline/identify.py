@@ -261,7 +261,7 @@ class ValidateResult:
 
 def run_validate(*, robot_path: Path, params: Path, data: Path, out: Path | None = None, command: str = "rx90 validate") -> ValidateResult:
     """Predicted versus measured torques of a params/1 model on another measurement."""
-    from rx90.model.effect_terms import appended_effect_torque, effect_context
+    from rx90.model.effect_terms import appended_effect_torque, model_context
     from rx90.pipeline.diagnose import load_appended_effects
 
     robot = robot_from_params(robot_path, params)
@@ -274,8 +274,9 @@ def run_validate(*, robot_path: Path, params: Path, data: Path, out: Path | None
     effects = load_appended_effects(params, robot)  # appended by rx90 diagnose (empty for a plain model)
     if effects:
         predicted += np.concatenate([
-            appended_effect_torque(effect_context(robot, t=s.t, q=s.q, qd=s.qd, qdd=s.qdd, presliding=phi), effects)
-            for s, phi in zip(samples, factors)])
+            appended_effect_torque(model_context(robot, t=s.t, q=s.q, qd=s.qd, qdd=s.qdd, presliding=mode, periodic=s.periodic,
+                                                 sample_rate_hz=s.sample_rate_hz), effects)
+            for s in samples])
     rows = per_joint_rms(measured - predicted, measured)
     summary = {"joints": rows, "params": str(params), "data": str(data), "samples": int(measured.shape[0]),
                "presliding": mode, "effects": [term.label for term, _ in effects]}

@@ -175,7 +175,9 @@ def effect_disturbance(robot: Robot, effects, t_ref: np.ndarray, q_ref: np.ndarr
     n = int(round((t_ref[-1] - t_ref[0]) / dt)) + 1
     t = t_ref[0] + dt * np.arange(n)
     q, qd, qdd = NominalTrajectory(t_ref, q_ref, qd_ref).motion(t, derivatives=2)
-    tau_effect = et.effect_torque_along_motion(robot, effects, t=t, q=q, qd=qd, qdd=qdd)
+    # the base model's friction at reversals as the closed loop has it (its configured pre-sliding)
+    tau_effect = et.effect_torque_along_motion(robot, effects, t=t, q=q, qd=qd, qdd=qdd,
+                                               presliding=robot.config.friction.presliding.model)
     return TimeSeriesTorque(float(t[0]), dt, -tau_effect)
 
 
