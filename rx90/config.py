@@ -385,12 +385,32 @@ class RobotConfig(_Strict):
 
 
 class SeamProfile(_Strict):
-    """Speed profile along the seam: rest, ramped-sine acceleration (thesis 5.4), constant speed."""
+    """Speed profile along the seam: rest, ramped-sine acceleration (thesis 5.4), constant speed.
+
+    The ramp is given either by its duration ``acceleration_time`` [s] (the same at every speed;
+    default 0.25 s, thesis 5.4 at 100 mm/s) or by the peak path acceleration ``max_acceleration``
+    [m/s²], as a robot program specifies it: the ramped sine peaks at 2 V / T_a, so the ramp
+    lasts T_a = 2 V / max_acceleration and grows with the speed V (0.8 m/s² gives the thesis's
+    0.25 s at 100 mm/s). Not both.
+    """
 
     kind: Literal["ramped_sine"] = "ramped_sine"
-    acceleration_time: Quantity = Field(default=0.25, gt=0.0)
+    acceleration_time: Quantity | None = Field(default=None, gt=0.0)
+    max_acceleration: Quantity | None = Field(default=None, gt=0.0)
     rest_before: Quantity = Field(default=1.0, ge=0.0)
     rest_after: Quantity = Field(default=1.0, ge=0.0)
+
+    @model_validator(mode="after")
+    def _one_ramp(self) -> "SeamProfile":
+        if self.acceleration_time is not None and self.max_acceleration is not None:
+            raise ValueError("give the ramp as acceleration_time or as max_acceleration, not both")
+        return self
+
+    def ramp_time(self, speed: float) -> float:
+        """Duration [s] of the acceleration (and of the deceleration) phase at path speed ``speed`` [m/s]."""
+        if self.max_acceleration is not None:
+            return 2.0 * float(speed) / self.max_acceleration
+        return 0.25 if self.acceleration_time is None else self.acceleration_time
 
 
 class Tolerance(_Strict):

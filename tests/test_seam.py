@@ -80,6 +80,8 @@ def test_radius_override_and_too_large_radius():
         (lambda d: d.update(orientation="sideways"), "orientation"),
         (lambda d: d.update(points=[[0, 0, 0], [0, 0, 0]]), "coincide"),
         (lambda d: d.update(tolerance={"lateral": "0.1 furlong"}), "tolerance.lateral"),
+        (lambda d: d["profile"].update(acceleration_time="0.25 s"), "not both"),
+        (lambda d: d["profile"].update(max_acceleration="-1 m/s^2"), "profile.max_acceleration"),
     ],
 )
 def test_broken_seam_files_name_the_field(tmp_path, change, field):
@@ -92,3 +94,18 @@ def test_broken_seam_files_name_the_field(tmp_path, change, field):
         load_seam_config(path)
     line = info.value.one_line()
     assert "bad_seam.yaml" in line and field in line, line
+
+
+def test_profile_by_peak_acceleration_lengthens_the_ramp_with_speed():
+    """A ramp set by its peak acceleration (the line seam, 0.8 m/s^2): 0.25 s at 100 mm/s as in
+    thesis 5.4, 1.25 s at 500 mm/s, and the peak acceleration the same at every speed."""
+    seam = load_seam_config(SEAMS / "line.yaml")
+    assert seam.profile.max_acceleration == pytest.approx(0.8)
+    for speed, ramp in ((0.1, 0.25), (0.5, 1.25)):
+        assert seam.profile.ramp_time(speed) == pytest.approx(ramp)
+        path = seam_path(seam, speed=speed).path
+        assert np.abs(path.acceleration).max() == pytest.approx(0.8, rel=1e-3)
+        moving = path.t[path.speed > 0]
+        assert moving[-1] - moving[0] == pytest.approx(seam_path(seam, speed=speed).geometry.length / speed + ramp, abs=0.01)
+    fixed = seam.model_copy(update={"profile": seam.profile.model_copy(update={"max_acceleration": None, "acceleration_time": 0.25})})
+    assert np.abs(seam_path(fixed, speed=0.5).path.acceleration).max() == pytest.approx(4.0, rel=1e-3)

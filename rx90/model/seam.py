@@ -4,7 +4,7 @@ A seam is a sequence of straight segments in a workpiece frame; each interior co
 by a cubic Bézier blend of radius r that is tangent to both segments and stays within 0.03 % of
 r from the circular arc (thesis 5.5.2: "a cubic spline close to a circular arc"). The focal point
 travels along it with the ramped-sine speed profile of thesis 5.4 (rest, accelerate, constant
-speed, decelerate, rest). Orientation ``follow``: tool x along the seam tangent, z along the
+speed, decelerate, rest), its ramp given by a duration or by a peak acceleration (``SeamProfile``). Orientation ``follow``: tool x along the seam tangent, z along the
 beam; ``fixed``: tool x kept along the first tangent (thesis 5.5.3). The seam frame used for the
 path error is always the tangent frame (DESIGN.md: x along the travel, z along the beam, y = z x x).
 
@@ -155,15 +155,17 @@ def seam_path(seam: SeamConfig, *, speed: float | None = None, radius: float | N
     geometry = SeamGeometry.from_config(seam, radius)
     speed = float(seam.speed if speed is None else speed)
     prof = seam.profile
-    if geometry.length < speed * prof.acceleration_time:
+    ramp = prof.ramp_time(speed)
+    if geometry.length < speed * ramp:
+        reach = f"in {ramp:g} s" + (f" at {prof.max_acceleration:g} m/s^2" if prof.max_acceleration is not None else "")
         raise Rx90Error(
-            f"seam of {geometry.length * 1e3:.1f} mm is too short to reach {speed * 1e3:.0f} mm/s in {prof.acceleration_time:g} s",
+            f"seam of {geometry.length * 1e3:.1f} mm is too short to reach {speed * 1e3:.0f} mm/s {reach}",
             file=seam.source, field="speed",
         )
-    duration = prof.rest_before + geometry.length / speed + prof.acceleration_time + prof.rest_after
+    duration = prof.rest_before + geometry.length / speed + ramp + prof.rest_after
     n = int(math.floor(duration * seam.rate_hz)) + 1
     t = np.arange(n) / seam.rate_hz
-    s, sd, sdd = ramped_sine_profile(t, length=geometry.length, speed=speed, acceleration_time=prof.acceleration_time,
+    s, sd, sdd = ramped_sine_profile(t, length=geometry.length, speed=speed, acceleration_time=ramp,
                                      start_time=prof.rest_before)
     position, tangent = geometry.evaluate(s)
     R_wp = _rpy_matrix(seam.workpiece.rpy)
