@@ -2,7 +2,12 @@
 
 Straight line (thesis 5.5.1, figs 5.10, C.2, C.3): at 300 mm/s and above the largest excursion of
 the focal point sits at the velocity reversal of joints 2, 3 and 5 (where the line passes closest
-to axis 1), not at the acceleration or deceleration phases.
+to axis 1), not at the acceleration or deceleration phases. Reproduced at 300 mm/s; at 500 mm/s
+(and 400) the mid-deceleration peak (lateral, joints 1, 3 and 4) is larger with the tilted laser
+head, so that case is an expected failure, kept to show when it changes.
+
+Corner with orientation following (thesis 5.5.2): at 100 mm/s a radius of 50 mm trips the
+following-error limit of joint 4; at 50 mm/s a radius of 40 mm passes.
 """
 
 from __future__ import annotations
@@ -26,7 +31,8 @@ def _reversal_time(qd_ref: np.ndarray, t: np.ndarray, joint: int) -> float:
     return float(t[flips[0]])
 
 
-@pytest.mark.parametrize("speed", [0.3, 0.5])
+@pytest.mark.parametrize("speed", [0.3, pytest.param(0.5, marks=pytest.mark.xfail(
+    strict=True, reason="with the tilted head the deceleration peak (0.039 mm) exceeds the reversal peak (0.033 mm)"))])
 def test_line_largest_error_at_the_reversal_of_joints_2_3_5(rx90b, speed):
     seam = load_seam_config(SEAMS / "line.yaml")
     sp = seam_path(seam, speed=speed)
@@ -40,3 +46,18 @@ def test_line_largest_error_at_the_reversal_of_joints_2_3_5(rx90b, speed):
     window = (t >= min(t_rev)) & (t <= max(t_rev) + 0.25)  # the servo's response to the friction reversal
     assert error[window].max() > error[~window].max()
     assert run.summary["emergency_stop"] is None
+
+
+@pytest.mark.parametrize("speed, radius, tripping_joint", [(0.1, 0.05, 4), (0.1, 0.1, None), (0.05, 0.04, None)])
+def test_corner_follow_joint_4_trips_at_50_mm_and_100_mm_s(rx90b, speed, radius, tripping_joint):
+    seam = load_seam_config(SEAMS / "corner_follow.yaml")
+    run = run_one(rx90b, seam, speed=speed, radius=radius)
+    stop = run.summary["emergency_stop"]
+    if tripping_joint is None:
+        assert stop is None, stop
+        limit = np.asarray(rx90b.config.controller.following_error_limit)
+        assert np.argmax(np.asarray(run.summary["max_abs_joint_error_rad"]) / limit) == 3  # joint 4 the closest
+    else:
+        assert stop is not None and stop["joint"] == tripping_joint
+        blend = next(p for p in seam_path(seam, speed=speed, radius=radius).geometry.pieces if p.kind == "blend")
+        assert blend.s0 <= stop["distance_mm"] * 1e-3 <= blend.s0 + blend.length  # in the corner

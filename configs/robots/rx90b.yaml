@@ -17,8 +17,12 @@ kinematics:
   theta_offset: ["0 deg", "90 deg", "-90 deg", "0 deg", "0 deg", "0 deg"]
 
 tool:
-  # [est] laser focal point 0.28 m in front of the flange on the flange axis; beam along z.
-  T_flange_tool: {xyz: [0.0, 0.0, 0.28], rpy: [0.0, 0.0, 0.0]}
+  # [est] laser focal point 0.28 m from the flange centre along a beam tilted 30 deg from the flange
+  # axis towards flange -y (tool z = (0, -sin 30, cos 30): rotation +30 deg about flange x), the
+  # head sitting on the flange's side as in thesis fig 1.4(b). Reason: a beam coaxial with joint 6
+  # (the earlier estimate) leaves joint 4 still (q4 = 0) through the orientation-following corner,
+  # where thesis C.7 has all six joints reversing and 5.5.2 has joint 4 tripping its limit.
+  T_flange_tool: {xyz: [0.0, -0.14, 0.2425], rpy: ["30 deg", 0.0, 0.0]}
   payload:
     mass: 4.12                        # [doc] laser head weighed on scales (thesis 4.4.4)
     com: [0.0, 0.03, 0.11]            # [est] CAD-like: head body beside the beam, 0.11 m from the flange
