@@ -374,14 +374,16 @@ def test_seam_measurement_has_the_measured_tcp_path(tmp_path, rx90b):
     tcp = m.frame[["tcp_x", "tcp_y", "tcp_z"]].to_numpy()
     np.testing.assert_allclose(tcp, rx90b.fk(m.q)[:, :3, 3])
     error = m.frame[["path_error_y", "path_error_z"]].to_numpy()
-    assert 1e-6 < np.abs(error).max() < 1e-4  # within the +-0.1 mm tolerance at 100 mm/s, but not zero
+    # r = 100 mm at 100 mm/s with the head following the seam: above the +-0.1 mm tolerance in the
+    # corner (thesis 5.5.2: "already just above the threshold"; here about 0.3 mm), but not wild
+    assert 1e-4 < np.abs(error).max() < 1e-3
     assert result.summary["max_abs_path_error_mm"]["lateral"] == pytest.approx(np.abs(error[:, 0]).max() * 1e3)
 
 
 def test_seam_emergency_stop_is_recorded(tmp_path):
     result = run_measure_seam(robot=RX90B, seam=SEAMS / "corner_follow.yaml", out=tmp_path, speed=0.5)
     stop = result.summary["emergency_stop"]
-    assert stop is not None and stop["joint"] == 6
+    assert stop is not None and stop["joint"] == 4  # joint 4 turns the tilted head (thesis 5.5.2)
     provenance = read_provenance(result.measurement_path)
     assert provenance.extra["emergency_stop"] == stop
     table, _ = load_table(result.measurement_path, "measurement/1")

@@ -25,7 +25,7 @@ tool:
   T_flange_tool: {xyz: [0.0, -0.14, 0.2425], rpy: ["30 deg", 0.0, 0.0]}
   payload:
     mass: 4.12                        # [doc] laser head weighed on scales (thesis 4.4.4)
-    com: [0.0, 0.03, 0.11]            # [est] CAD-like: head body beside the beam, 0.11 m from the flange
+    com: [0.0, 0.03, 0.11]            # [est] CAD-like: head body 0.03 m off the flange axis, 0.11 m from the flange (kept when the beam was tilted)
     inertia: {xx: 0.045, yy: 0.040, zz: 0.012}   # [est] 0.08 x 0.12 x 0.25 m box of 4.12 kg
 
 # Link inertia priors in the link (joint) frames: mass [kg], centre of mass [m], inertia about the
