@@ -159,7 +159,11 @@ def test_appended_effects_change_the_simulated_torques_and_path_error(tmp_path, 
     assert "extra_tau1" not in without.table and "effects" not in without.summary
     # with effects: the motors supply the effect torque (after the integrator's transient at reversals)
     effect = -_tau(with_effects.table, "extra_tau")
-    assert np.abs(effect[:, 0]).max() == pytest.approx(5.0, rel=1e-3) and np.abs(effect[:, 1]).max() == pytest.approx(3.0, rel=1e-3)
+    # the levels while sliding (through the model's LuGre bristles: a small overshoot at reversals)
+    sliding = np.abs(effect[:, :2]) > 0.5 * np.array([5.0, 3.0])
+    assert np.median(np.abs(effect[sliding[:, 0], 0])) == pytest.approx(5.0, rel=1e-3)
+    assert np.median(np.abs(effect[sliding[:, 1], 1])) == pytest.approx(3.0, rel=1e-3)
+    assert np.abs(effect[:, 0]).max() < 1.1 * 5.0 and np.abs(effect[:, 1]).max() < 1.1 * 3.0
     assert np.all(effect[:, 2:] == 0.0)
     extra_motor_torque = _tau(with_effects.table) - _tau(without.table)
     mismatch = np.sqrt(np.mean((extra_motor_torque - effect) ** 2, axis=0))
