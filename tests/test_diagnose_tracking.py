@@ -61,3 +61,44 @@ def test_tracking_section_locates_the_hidden_friction(seams, rx90b):
     assert section["path_error_difference"]["worst_windows"][0]["axis"] in ("y", "z")
     assert section["sensitivity_runs"] > 20 and "named" in section and section["conclusion"]
     assert (seams["tmp"] / "diag" / "tracking.png").stat().st_size > 10_000
+
+
+@pytest.fixture(scope="module")
+def reversing_seams(tmp_path_factory):
+    """The line seam across its point nearest to axis 1 (joints 2, 3, 5 reverse mid-way), with and
+    without the hidden Coulomb friction at its default magnitude (1 % of T_max per joint)."""
+    from rx90.pipeline.measure import run_measure_seam
+
+    tmp = tmp_path_factory.mktemp("tracking_reversal")
+    data = yaml.safe_load((ROOT / "configs" / "seams" / "line.yaml").read_text())
+    data["points"] = [["0 mm", "250 mm", "0 mm"], ["0 mm", "575 mm", "0 mm"]]
+    data["profile"] = {"acceleration_time": "0.25 s", "rest_before": "0.2 s", "rest_after": "0.3 s"}
+    seam = tmp / "line.yaml"
+    seam.write_text(yaml.safe_dump(data))
+    return {name: run_measure_seam(robot=RX90B, seam=seam, out=tmp / name, effects=effects, seed=5)
+            for name, effects in (("none", None), ("coulomb", "coulomb"))}
+
+
+def test_tracking_names_the_hidden_coulomb_friction(reversing_seams, rx90b):
+    """Native sensitivities (the level raised in the model's friction block) name Coulomb first, on the
+    joints where it shows, at the true magnitude within a factor of 2; nothing without a hidden effect."""
+    from rx90.pipeline.diagnose import diagnose_tracking
+
+    measured = reversing_seams["coulomb"]
+    truth = load_json(measured.measurement_path.with_name(measured.measurement_path.stem + ".truth.json"))
+    true_level = truth["effects"]["coulomb"] * np.asarray(rx90b.max_joint_torque)  # N·m per joint
+    section, _ = diagnose_tracking(rx90b, measured.measurement_path)
+    assert section["native_runs"] >= 20
+    named = section["named"]
+    assert named and named[0]["name"] == "coulomb", section["conclusion"]
+    terms = named[0]["terms"]
+    assert {2, 3} <= {t["spec"]["joint"] for t in terms}
+    for t in terms:
+        ratio = t["magnitude"] / true_level[t["spec"]["joint"] - 1]
+        assert 0.5 < ratio < 2.0, (t["term"], t["magnitude"], ratio)
+    # where it dominates, the residual shrinks (joint 3: about 4.8 -> 1.7 µrad)
+    before, after = np.array(section["rms_rad"]), np.array(section["rms_after_rad"])
+    assert set(named[0]["joints"]) >= {3} and all(after[j - 1] < before[j - 1] for j in named[0]["joints"])
+    assert after[2] < 0.5 * before[2]
+    none, _ = diagnose_tracking(rx90b, reversing_seams["none"].measurement_path)
+    assert none["named"] == [], none["conclusion"]

@@ -157,16 +157,16 @@ def test_appended_effects_change_the_simulated_torques_and_path_error(tmp_path, 
     rows = np.arange(0, bare.t.size, 4)
     assert np.array_equal(without.table[["error_x", "error_y", "error_z"]].to_numpy(), seam_path_error(rx90b, sp, bare, rows))
     assert "extra_tau1" not in without.table and "effects" not in without.summary
-    # with effects: the motors supply the effect torque (after the integrator's transient at reversals)
-    effect = -_tau(with_effects.table, "extra_tau")
-    assert np.abs(effect[:, 0]).max() == pytest.approx(5.0, rel=1e-3) and np.abs(effect[:, 1]).max() == pytest.approx(3.0, rel=1e-3)
-    assert np.all(effect[:, 2:] == 0.0)
+    # with effects: Coulomb levels act natively (friction block rows), no disturbance table
+    assert "extra_tau1" not in with_effects.table
+    assert with_effects.summary["native_friction_change"]["level_pos"] == {"1": 5.0, "2": 3.0}
+    # the motors supply the extra level while the joints slide (after the integrator's transient)
     extra_motor_torque = _tau(with_effects.table) - _tau(without.table)
-    mismatch = np.sqrt(np.mean((extra_motor_torque - effect) ** 2, axis=0))
-    size = np.sqrt(np.mean(effect**2, axis=0))
-    assert np.all(mismatch[:2] < 0.1 * size[:2]), (mismatch, size)
-    moving = np.abs(with_effects.table["distance"].diff()) > 0
-    assert np.allclose(extra_motor_torque[moving, 0], effect[moving, 0], atol=0.5 * 5.0)
+    qd = np.gradient(with_effects.table[["q1", "q2"]].to_numpy(), with_effects.table["t"].to_numpy(), axis=0)
+    for j, level in ((0, 5.0), (1, 3.0)):
+        sliding = np.abs(qd[:, j]) > 0.5 * np.abs(qd[:, j]).max()
+        assert np.median(extra_motor_torque[sliding, j] * np.sign(qd[sliding, j])) == pytest.approx(level, rel=0.1)
+    assert np.abs(extra_motor_torque[:, 3]).max() < 0.05
     # ... and the path error changes by micrometres (joints 1, 2 lag more where the friction steps)
     change = np.abs(with_effects.table[["error_y", "error_z"]].to_numpy() - without.table[["error_y", "error_z"]].to_numpy())
     assert change.max() > 5e-6
@@ -175,7 +175,8 @@ def test_appended_effects_change_the_simulated_torques_and_path_error(tmp_path, 
 
 
 def test_ltv_takes_the_appended_effects_as_an_input(tmp_path, rx90b):
-    """--method ltv gets the same disturbance table: its path-error change matches the nonlinear model's."""
+    """--method ltv gets the same effects (Coulomb natively, ripple as a disturbance table): its path-error
+    change matches the nonlinear model's."""
     from rx90.config import load_seam_config
     from rx90.model.effect_terms import CoulombFriction, TransmissionRipple
     from rx90.pipeline.simulate import run_one

@@ -50,6 +50,28 @@ Terms depend on the motion (and temperature/time for the drift), never on the me
 so they can be evaluated along a simulated motion too (as an extra torque T^(x)); the elasticity
 and pre-sliding terms need a time series (filters, reversals), the others are per sample.
 
+Native form in the closed loop (``EffectTerm.native_friction``, ``native_friction_split``)::
+
+    term (values)              friction block row change, model k = own_friction_model(C, j)   exact?
+    coulomb T_c >= 0           level_pos[k] += T_c, level_neg[k] += T_c  (3.1 in 3.72a)        sliding: yes
+    asymmetric T_+ >= 0        level_pos[k] += T_+                                             sliding: yes
+    asymmetric T_- <= 0        level_neg[k] += -T_-                                            sliding: yes
+    viscous_drift offset a     viscous magnitude of k times (1 + a)  (c_v, T_vl; 3.72b/c)      yes, if k alone acts on j
+    anything else              none: the reference-timed disturbance (rx90.pipeline.simulate)
+
+k is the friction model turning with joint j alone (C_k = e_j, thesis 3.49: RX90B models 1-4,
+a, b); the simulation's pre-sliding (LuGre 3.70, arctan 3.69) then shapes the added level at
+reversals, where the fitted column has sgn_ε(q̇) = tanh(q̇/1e-3 rad/s) — the two agree in
+sliding and differ only within the pre-sliding range, which is the point: the level acts on the
+simulated velocity, breaks away and sticks where the lagging joint does (the LuGre bristle
+deflection c0 z = g grows with the level; c0 unchanged). The sign limits keep every level >= 0
+(the block floors g at 1e-9 N·m, so a level pushed negative would not act as fitted): a negative
+Coulomb level stays a disturbance. The viscous offset multiplies f_k exactly, but a f_j is that
+change only when f_j = f_k (RX90B joints 1-4; joints 5, 6 also carry model c's viscous torque,
+so there it stays a disturbance); the drift b needs time or temperature inside the loop and
+stays a disturbance. Load friction (needs the transmitted torque), pre-sliding, elasticity,
+payload, motor constant and ripple have no friction-block form.
+
 Public API
 ----------
 ``EffectContext`` (fields documented on the class), ``effect_context(robot, *, t, q, qd, qdd, ...)``,
@@ -61,6 +83,7 @@ Public API
 ``term_from_spec(spec, gear_matrix)``, ``list_candidates()``, ``candidate_terms(context, ...)``
 (the default search grid), ``appended_effect_torque(context, effects)``,
 ``effect_torque_along_motion(robot, effects, *, t, q, qd, qdd)`` (a planned motion: simulate),
+``native_friction_split(effects, coupling)``, ``own_friction_model(coupling, joint)``,
 ``travel_since_reversal``, ``resonance_column``.
 """
 
@@ -78,6 +101,7 @@ import numpy as np
 from scipy.signal import bilinear, lfilter, lfilter_zi
 
 from rx90.errors import Rx90Error
+from rx90.model.closed_loop import FrictionChange
 
 N_JOINTS = 6
 #: Velocity scale of the smooth direction indicator sgn_ε(q̇) = tanh(q̇/ε) [rad/s].
@@ -426,6 +450,17 @@ class EffectTerm(abc.ABC):
         """JSON-able description; ``term_from_spec(spec)`` rebuilds the term."""
         return {"kind": self.kind, **self._settings(), "names": list(self.names)}
 
+    def native_friction(self, values, coupling) -> tuple[FrictionChange | None, np.ndarray]:
+        """The part of this term the model's own friction block carries in the closed loop.
+
+        ``values`` the term's magnitudes, ``coupling`` the friction models' C (n_models, 6,
+        thesis 3.49). Returns (change, rest): a :class:`~rx90.model.closed_loop.FrictionChange`
+        that realises ``values - rest`` (None: nothing), and the magnitudes left for the
+        reference-timed disturbance (see "Native form in the closed loop" above). Default: no
+        native form, everything is left.
+        """
+        return None, np.asarray(values, float).reshape(-1).copy()
+
     def minimum_magnitude(self, context: EffectContext) -> float:
         """Smallest headline magnitude worth reporting (engineering relevance margin), term units.
 
@@ -457,6 +492,29 @@ def _check_joint(joint: int, allowed: Iterable[int] | None = None) -> int:
     if joint not in allowed:
         raise Rx90Error(f"joint must be one of {list(allowed)}, got {joint}", field="joint")
     return joint
+
+
+def own_friction_model(coupling, joint: int, *, alone: bool = False) -> int | None:
+    """The friction model (index) turning with joint ``joint`` (1-based) alone: C_k = e_j (thesis 3.49).
+
+    Its velocity is w_k = q̇_j and its torque C_kᵀ T_k acts on joint j only (RX90B: models 1-4 for
+    joints 1-4, a for joint 5, b for joint 6). With ``alone``, it must also be the only model
+    acting on joint j (column j of C is e_k: not joints 5, 6 of the RX90B, which model c couples).
+    None when there is no such model.
+    """
+    C = np.asarray(coupling, float)
+    unit = np.zeros(C.shape[1])
+    unit[joint - 1] = 1.0
+    for k in range(C.shape[0]):
+        if np.array_equal(C[k], unit) and (not alone or np.count_nonzero(C[:, joint - 1]) == 1):
+            return k
+    return None
+
+
+def _model_row(coupling, model: int, value: float) -> np.ndarray:
+    out = np.zeros(np.asarray(coupling).shape[0])
+    out[model] = value
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -492,6 +550,15 @@ class CoulombFriction(_SingleJointTerm):
         j = self.joint
         return (EffectColumn(f"coulomb_{j}", lambda c: _on_joint(direction(c.qd[:, j - 1]), j)),)
 
+    def native_friction(self, values, coupling):
+        """T_c >= 0 on the level of joint j's own model, both directions; T_c < 0 stays a disturbance."""
+        values = np.asarray(values, float).reshape(-1)
+        k = own_friction_model(coupling, self.joint)
+        if k is None or not values[0] >= 0.0:
+            return super().native_friction(values, coupling)
+        level = _model_row(coupling, k, values[0])
+        return FrictionChange(level.size, level_pos=level, level_neg=level), np.zeros(1)
+
     def minimum_magnitude(self, context):
         """0.2 % of T_max,j (Table 3.1 friction levels are 1-4.5 % of T_max)."""
         return RELEVANCE["coulomb"] * float(context.max_joint_torque[self.joint - 1])
@@ -515,6 +582,19 @@ class AsymmetricFriction(_SingleJointTerm):
             EffectColumn(f"asym_pos_{j}", lambda c: _on_joint(0.5 * (1.0 + direction(c.qd[:, j - 1])), j)),
             EffectColumn(f"asym_neg_{j}", lambda c: _on_joint(0.5 * (1.0 - direction(c.qd[:, j - 1])), j)),
         )
+
+    def native_friction(self, values, coupling):
+        """T_+ >= 0 on the level of joint j's own model for w >= 0, -T_- >= 0 for w < 0; each other
+        sign stays a disturbance (its own column)."""
+        values = np.asarray(values, float).reshape(-1)
+        k = own_friction_model(coupling, self.joint)
+        native = np.array([values[0] >= 0.0, values[1] <= 0.0]) & (k is not None)
+        if not np.any(native):
+            return super().native_friction(values, coupling)
+        n = np.asarray(coupling).shape[0]
+        pos = _model_row(coupling, k, values[0] if native[0] else 0.0)
+        neg = _model_row(coupling, k, -values[1] if native[1] else 0.0)
+        return FrictionChange(n, level_pos=pos, level_neg=neg), np.where(native, 0.0, values)
 
     def minimum_magnitude(self, context):
         """1 % of T_max,j: an offset that only acts while moving, of the size of a friction level."""
@@ -566,6 +646,17 @@ class ViscousDrift(_SingleJointTerm):
             EffectColumn(f"viscous_drift_{j}", lambda c: _on_joint(c.friction_viscous[:, j - 1] * self.drift_signal(c), j)),
             EffectColumn(f"viscous_offset_{j}", lambda c: _on_joint(c.friction_viscous[:, j - 1], j)),
         )
+
+    def native_friction(self, values, coupling):
+        """The offset a > -1 as the viscous magnitude of joint j's model times (1 + a), when that
+        model alone acts on joint j (then a f_j is exactly that change); the drift b stays a
+        disturbance (a time- or temperature-driven c_v would need a state the simulation lacks)."""
+        values = np.asarray(values, float).reshape(-1)
+        k = own_friction_model(coupling, self.joint, alone=True)
+        if k is None or not values[1] > -1.0:
+            return super().native_friction(values, coupling)
+        n = np.asarray(coupling).shape[0]
+        return FrictionChange(n, viscous_relative=_model_row(coupling, k, values[1])), np.array([values[0], 0.0])
 
     def minimum_magnitude(self, context):
         """1 % of c_v per minute (or per 10 K)."""
@@ -991,6 +1082,26 @@ def candidate_terms(context: EffectContext, *, kinds: Sequence[str] | None = Non
             elif kind == "ripple":
                 out.extend(TransmissionRipple(j, k, T) for k in ripple_orders)
     return out
+
+
+def native_friction_split(effects: Iterable[tuple[EffectTerm, Sequence[float]]], coupling
+                          ) -> tuple[FrictionChange | None, list[tuple[EffectTerm, np.ndarray]]]:
+    """Appended effects split into the friction block's change and the rest [(term, values)].
+
+    ``coupling`` the friction models' C (``robot.friction.coupling_matrix``). The change is the
+    sum of every term's :meth:`~EffectTerm.native_friction` (None when no term has one); the rest
+    keeps each term with its remaining magnitudes, terms left with all zeros dropped (see
+    "Native form in the closed loop" in the module docstring).
+    """
+    change = None
+    rest = []
+    for term, values in effects:
+        native, left = term.native_friction(values, coupling)
+        if native is not None:
+            change = native if change is None else change + native
+        if np.any(left != 0.0):
+            rest.append((term, left))
+    return change, rest
 
 
 def appended_effect_torque(context: EffectContext, effects: Iterable[tuple[EffectTerm, Sequence[float]]]) -> np.ndarray:

@@ -99,6 +99,7 @@ from rx90.model.closed_loop import (
     Y_K1,
     Y_Q,
     Y_QD,
+    FrictionChange,
     SimulationResult,
     TimeSeriesTorque,
     _plant_blocks,
@@ -502,9 +503,10 @@ class LTVModel:
             return DEFAULT_CONFIGURATION_SCALE
         return float(np.min(dq0[moving] * M[moving] / dM[moving]))
 
-    def arm(self, extra_torque: TimeSeriesTorque | None = None) -> "LTVArm":
+    def arm(self, extra_torque: TimeSeriesTorque | FrictionChange | None = None) -> "LTVArm":
         """The LTV arm block for :func:`rx90.model.closed_loop.simulate` (``arm=``), optionally
-        with a time-indexed extra torque T^(x) (:class:`~rx90.model.closed_loop.TimeSeriesTorque`)."""
+        with a time-indexed extra torque T^(x) (:class:`~rx90.model.closed_loop.TimeSeriesTorque`) and/or a
+        change of the friction block (:class:`~rx90.model.closed_loop.FrictionChange`)."""
         return LTVArm(self, extra_torque)
 
     # ------------------------------------------------------------------ arrays (for the ltv/1 file)
@@ -859,11 +861,11 @@ class LTVArm:
     (``step_begin``/``step_end``) fed by :func:`ltv_inverse_dynamics` instead of Pinocchio.
     """
 
-    def __init__(self, model: LTVModel, extra_torque: TimeSeriesTorque | None = None):
+    def __init__(self, model: LTVModel, extra_torque: TimeSeriesTorque | FrictionChange | None = None):
         self.model = model
-        if extra_torque is not None and not isinstance(extra_torque, TimeSeriesTorque):
-            raise Rx90Error("the LTV arm takes a time-indexed extra torque (TimeSeriesTorque) only, "
-                            "not a state-dependent hook", field="extra_torque")
+        if extra_torque is not None and not isinstance(extra_torque, (TimeSeriesTorque, FrictionChange)):
+            raise Rx90Error("the LTV arm takes a time-indexed extra torque (TimeSeriesTorque) or a friction change "
+                            "(FrictionChange) only, not a state-dependent hook", field="extra_torque")
         self.extra_torque = extra_torque
         c = np.ascontiguousarray
         self._tables = (c(model.t), c(model.mass), c(model.damping), c(model.stiffness), c(model.T0),
@@ -875,12 +877,17 @@ class LTVArm:
         """Integrate ``n_ticks`` velocity-loop ticks; returns (last sample, e-stop dict or None).
 
         The loop's spring block is switched off: the LTV arm's T0^(N) and K0 contain the spring.
+        A friction change (a :class:`FrictionChange`, alone or with a time series) is bound to the
+        loop's friction block here, as :func:`~rx90.model.closed_loop.simulate` binds a hook: the
+        LTV arm keeps friction as that nonlinear block, so it acts on the actual motion.
         """
         spring = int(np.flatnonzero(loop.schedule[0] == KIND_SPRING)[0])
         loop.params[spring, SP_SCALARS, 4] = 0.0
         scratch = np.zeros((5, N_SCRATCH, BUS_WIDTH))
         extra = self.extra_torque
-        if extra is None:
+        if extra is not None:
+            extra.bind(loop, bus)
+        if not isinstance(extra, TimeSeriesTorque):
             extra_args = (-1, 0.0, 1.0, np.zeros((1, N_JOINTS)))
         else:
             extra_args = (int(loop.row("extra_torque.extra_torque")), extra.t0, extra.dt, extra.values)
@@ -934,7 +941,8 @@ def validity(result: LTVSimulationResult) -> dict[str, float]:
 
 
 def simulate_perturbation(*, robot: Robot, ltv: LTVModel, q_ref: np.ndarray, t_ref: np.ndarray,
-                          qd_ref: np.ndarray, warn: bool = True, extra_torque: TimeSeriesTorque | None = None,
+                          qd_ref: np.ndarray, warn: bool = True,
+                          extra_torque: TimeSeriesTorque | FrictionChange | None = None,
                           **simulate_kwargs) -> LTVSimulationResult:
     """Simulation stage of the perturbation method (thesis 5.3, fig 5.2) on the same closed loop.
 
@@ -943,8 +951,10 @@ def simulate_perturbation(*, robot: Robot, ltv: LTVModel, q_ref: np.ndarray, t_r
     :func:`rx90.model.closed_loop.simulate` (seed, noise, quantisation, presliding, controller,
     duration, substeps, ...; no state-dependent extra-torque hook). ``extra_torque``: a time-indexed
     disturbance T^(x)(t) (:class:`~rx90.model.closed_loop.TimeSeriesTorque`), an input u of the
-    linearised system like the motor torque (5.6). With ``warn``, a :class:`LinearisationWarning`
-    when :func:`validity` exceeds :data:`MAX_PERTURBATION_RATIO` or :data:`MAX_SECOND_ORDER_RATIO`.
+    linearised system like the motor torque (5.6), and/or a change of the friction block
+    (:class:`~rx90.model.closed_loop.FrictionChange`: it acts on the actual velocity, as all
+    friction does here). With ``warn``, a :class:`LinearisationWarning` when :func:`validity`
+    exceeds :data:`MAX_PERTURBATION_RATIO` or :data:`MAX_SECOND_ORDER_RATIO`.
     """
     expected = nominal_hash(t_ref, q_ref, qd_ref)
     if ltv.nominal_sha256 != expected:

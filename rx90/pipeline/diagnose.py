@@ -32,9 +32,9 @@ torque columns like any measurement's (non-periodic path), and their *tracking e
 ``tracking`` of ``diagnosis.json``, figure ``tracking.png``; :func:`diagnose_tracking`): the
 model's closed loop (with its appended effects, as ``rx90 simulate`` runs them) follows the
 measured references, e = q_measured - q_simulated is located per joint, regime and worst window,
-with the focal-point difference in the seam frame [mm]; then each candidate column is pushed
-through the closed loop (one sensitivity run per column) and the same selector fits magnitudes
-to e. Effects named from the tracking error are reported there, not appended to the model.
+with the focal-point difference in the seam frame [mm]; then each candidate magnitude is pushed
+through the closed loop (one finite-difference sensitivity run per magnitude, friction-type
+candidates natively in the friction block) and the same selector fits magnitudes to e. Effects named from the tracking error are reported there, not appended to the model.
 
 Public API: ``run_diagnose``, ``DiagnoseResult``, ``prepare_samples``, ``DiagnosisSamples``,
 ``model_torque``, ``load_appended_effects``, ``append_effects``, ``list_candidates``, ``DEFAULT_MAX_EFFECTS``.
@@ -291,7 +291,7 @@ def tracking_residual(robot: Robot, path: Path, effects=()) -> TrackingResidual:
     """Simulate the model's closed loop on a seam measurement's references and subtract it.
 
     The model ``robot`` with its appended ``effects`` (as ``rx90 simulate`` runs them,
-    :func:`rx90.pipeline.simulate.effect_disturbance`) follows the measured references ``qr1..6``
+    :func:`rx90.pipeline.simulate.effects_in_loop`) follows the measured references ``qr1..6``
     (the 250 Hz set-points; velocities from their cubic spline); e = q_measured - q_simulated at
     the logged instants. With ``tcp_x..z`` (fk of the measured angles), the focal-point
     difference fk(q_measured) - fk(q_simulated) in the seam frame estimated from the reference
@@ -300,7 +300,7 @@ def tracking_residual(robot: Robot, path: Path, effects=()) -> TrackingResidual:
     from scipy.interpolate import CubicSpline
 
     from rx90.model.closed_loop import simulate
-    from rx90.pipeline.simulate import effect_disturbance
+    from rx90.pipeline.simulate import effects_in_loop
 
     m = load_measurement(path, robot)
     if not is_seam_measurement(m):
@@ -311,7 +311,7 @@ def tracking_residual(robot: Robot, path: Path, effects=()) -> TrackingResidual:
     t_ref = m.t
     qd_ref = CubicSpline(t_ref, q_ref, axis=0)(t_ref, 1)
     try:
-        disturbance = effect_disturbance(robot, effects, t_ref, q_ref, qd_ref)
+        disturbance = effects_in_loop(robot, effects, t_ref, q_ref, qd_ref)
         result = simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, seed=0, extra_torque=disturbance)
     except Rx90Error as exc:
         raise Rx90Error(f"closed-loop simulation on the seam references: {exc.message}", file=path, field=exc.field) from None
@@ -352,37 +352,133 @@ def response_term(term: et.EffectTerm, response: np.ndarray) -> et.EffectTerm:
     return out
 
 
-def closed_loop_responses(robot: Robot, columns: np.ndarray, reference, effects=(), t_out=None) -> np.ndarray:
-    """Joint-angle responses (N_out, 6, k) [rad per unit] of the closed loop to torque columns (n, 6, k).
+@dataclass(frozen=True)
+class ResponseProbe:
+    """One magnitude pushed through the closed loop for :func:`closed_loop_responses`.
 
-    ``columns`` on the 4 kHz grid of :func:`rx90.pipeline.simulate.effect_disturbance` along
-    ``reference`` (t_ref, q_ref, qd_ref). Column i enters the plant as T^(x) = -ε_i c_i (the
-    sign of an appended effect), ε_i so that its largest torque is ``PROBE_FRACTION`` of T_max;
-    response = (q(ε_i) - q(0))/ε_i at ``t_out``. The runs have no quantisation (rounding is not
-    continuous in the state), so the differences are the loop's first-order sensitivity.
+    ``value``: the probe magnitude v (term units); realised either natively, ``change`` (a
+    :class:`~rx90.model.closed_loop.FrictionChange` at magnitude v, bound to the friction block),
+    or as the disturbance T^(x) = -v ``column`` ((n, 6) [N·m per unit] on the 4 kHz grid of the
+    reference, the sign of an appended effect). Exactly one of the two is set.
     """
-    from rx90.model.closed_loop import TimeSeriesTorque, simulate
-    from rx90.pipeline.simulate import effect_disturbance
 
-    t_ref, q_ref, qd_ref = reference
-    t_out = t_ref if t_out is None else t_out
-    base = effect_disturbance(robot, effects, t_ref, q_ref, qd_ref)
-    dt = robot_velocity_period(robot)
-    offset = np.zeros((columns.shape[0], N)) if base is None else base.values
-    kwargs = {"robot": robot, "q_ref": q_ref, "t_ref": t_ref, "qd_ref": qd_ref, "quantisation": False}
-    nominal = simulate(**kwargs, extra_torque=TimeSeriesTorque(float(t_ref[0]), dt, offset))
-    q0 = _at(nominal, t_out)
+    value: float
+    change: object = None
+    column: np.ndarray | None = None
+
+    @property
+    def native(self) -> bool:
+        return self.change is not None
+
+
+def response_probes(robot: Robot, term: et.EffectTerm, columns: np.ndarray) -> list[ResponseProbe]:
+    """The probes of the magnitudes of ``term`` (its ``columns`` (n, 6, k) along the reference).
+
+    Magnitude i gets v_i = ±``PROBE_FRACTION`` T_max,j / max|c_i,j| (j the column's strongest
+    joint relative to T_max: 1 % of T_max there) and is realised natively when the term's
+    :meth:`~rx90.model.effect_terms.EffectTerm.native_friction` carries v_i e_i wholly (the sign
+    the native form allows: a Coulomb level is probed upwards, a negative T_- downwards), else as
+    its torque column.
+    """
+    coupling = robot.friction.coupling_matrix
     t_max = np.asarray(robot.max_joint_torque, float)
-    out = np.zeros((t_out.shape[0], N, columns.shape[2]))
+    probes = []
     for i in range(columns.shape[2]):
         c = columns[:, :, i]
+        peak = np.abs(c).max(axis=0)
+        if not np.any(peak > 0):
+            probes.append(ResponseProbe(0.0, column=c))
+            continue
+        j = int(np.argmax(peak / t_max))
+        eps = PROBE_FRACTION * t_max[j] / peak[j]
+        probe = ResponseProbe(eps, column=c)
+        for value in (eps, -eps):
+            values = np.zeros(columns.shape[2])
+            values[i] = value
+            change, rest = term.native_friction(values, coupling)
+            if change is not None and not np.any(rest != 0.0):
+                probe = ResponseProbe(value, change=change)
+                break
+        probes.append(probe)
+    return probes
+
+
+def asperity_probes(robot: Robot, context: et.EffectContext) -> tuple[list[int], list[ResponseProbe]]:
+    """The model's own asperity magnitudes T_aBL (the selector's nuisance) as native probes.
+
+    Returns (indices into ``context.friction_names``, probes): model k's T_aBL column is C_kᵀ
+    sgn(w_k) ĝ_k(w_k) (thesis 4.26), realised as its Stribeck magnitude (row FR_STRIBECK) raised
+    by v = ``PROBE_FRACTION`` T_max,j / max|column| (exact in sliding, with the model's own
+    pre-sliding at reversals).
+    """
+    from rx90.model.closed_loop import FrictionChange
+
+    friction = robot.friction
+    n_models = len(friction.model_keys)
+    t_max = np.asarray(robot.max_joint_torque, float)
+    indices, probes = [], []
+    for k, key in enumerate(friction.model_keys):
+        model_names = friction.models[key].linear_names
+        if "T_aBL" not in model_names:
+            continue
+        index = _model_parameter_index(friction, k, "T_aBL")
+        c = context.friction_columns[:, :, index]
         peak = np.abs(c).max(axis=0)
         if not np.any(peak > 0):
             continue
         j = int(np.argmax(peak / t_max))
         eps = PROBE_FRACTION * t_max[j] / peak[j]
-        run = simulate(**kwargs, extra_torque=TimeSeriesTorque(float(t_ref[0]), dt, offset - eps * c))
-        out[:, :, i] = (_at(run, t_out) - q0) / eps
+        row = np.zeros(n_models)
+        row[k] = eps
+        indices.append(index)
+        probes.append(ResponseProbe(eps, change=FrictionChange(n_models, stribeck=row)))
+    return indices, probes
+
+
+def _model_parameter_index(friction, model: int, name: str) -> int:
+    """Index in ``friction.linear_names`` of friction model ``model``'s magnitude ``name``."""
+    start = sum(len(friction.models[key].linear_names) for key in friction.model_keys[:model])
+    return start + list(friction.models[friction.model_keys[model]].linear_names).index(name)
+
+
+def closed_loop_responses(robot: Robot, probes: Sequence[ResponseProbe], reference, effects=(), t_out=None) -> np.ndarray:
+    """Joint-angle responses (N_out, 6, k) [rad per unit magnitude] of the closed loop to ``probes``.
+
+    A finite-difference sensitivity to each probe's magnitude v: response = (q(v) - q(0))/v at
+    ``t_out``, q(0) one base run of the model with its appended ``effects`` (as
+    :func:`rx90.pipeline.simulate.effects_in_loop` makes them), q(v) the same with the probe
+    added — natively (its friction change on top of the base's) or as the disturbance -v c on top
+    of the base's table, along ``reference`` (t_ref, q_ref, qd_ref). The runs have no
+    quantisation (rounding is not continuous in the state). A native probe acts on the simulated
+    motion (break-away and sticking of the lagging joint), a disturbance along the reference.
+    """
+    from rx90.model.closed_loop import TimeSeriesTorque, simulate
+    from rx90.pipeline.simulate import effects_in_loop
+
+    t_ref, q_ref, qd_ref = reference
+    t_out = t_ref if t_out is None else t_out
+    base = effects_in_loop(robot, effects, t_ref, q_ref, qd_ref)
+    base_values = base.values if isinstance(base, TimeSeriesTorque) else None
+    base_change = base.friction if isinstance(base, TimeSeriesTorque) else base
+    dt = robot_velocity_period(robot)
+
+    def hook(change, values):
+        if values is None:
+            return change
+        return TimeSeriesTorque(float(t_ref[0]), dt, values, friction=change)
+
+    kwargs = {"robot": robot, "q_ref": q_ref, "t_ref": t_ref, "qd_ref": qd_ref, "quantisation": False}
+    q0 = _at(simulate(**kwargs, extra_torque=base), t_out)
+    out = np.zeros((t_out.shape[0], N, len(probes)))
+    for i, probe in enumerate(probes):
+        if probe.value == 0.0:
+            continue
+        if probe.native:
+            extra = hook(probe.change if base_change is None else base_change + probe.change, base_values)
+        else:
+            offset = 0.0 if base_values is None else base_values
+            extra = hook(base_change, offset - probe.value * probe.column)
+        out[:, :, i] = (_at(simulate(**kwargs, extra_torque=extra), t_out) - q0) / probe.value
     return out
 
 
@@ -409,12 +505,16 @@ def diagnose_tracking(robot: Robot, path: Path, effects=(), *, kinds: Sequence[s
     Locates: the residual e = q_measured - q_simulated (:func:`tracking_residual`) per joint,
     per regime and in its worst windows (the torque diagnosis's machinery,
     :func:`~rx90.model.diagnosis.worst_windows`, along the measured motion); the focal-point
-    difference in the seam frame [mm] with its worst windows. Names (``name``): every candidate
-    column (kinds ``kinds``, default :data:`TRACKING_KINDS`) is pushed through the closed loop
-    (:func:`closed_loop_responses`, one run per column, along the reference), and the same
-    :class:`EffectSelector` fits magnitudes to e with these responses as columns (the model's
-    asperity levels re-fitted through their responses as well). Returns (JSON section, arrays
-    for the figure).
+    difference in the seam frame [mm] with its worst windows. Names (``name``): every magnitude
+    of every candidate (kinds ``kinds``, default :data:`TRACKING_KINDS`) gets its closed-loop
+    response, the finite-difference sensitivity of the simulated joint angles to it
+    (:func:`closed_loop_responses`, one run per magnitude plus one shared base run): natively
+    in the friction block where the term has a native form (Coulomb, direction-dependent level,
+    viscous offset: :func:`response_probes`, the mapping of :mod:`rx90.model.effect_terms`), so
+    that break-away and sticking happen on the simulated motion as in the real joint; else as its
+    torque column along the reference. The same :class:`EffectSelector` fits magnitudes to e with
+    these responses as columns (the model's asperity levels T_aBL re-fitted through their native
+    responses as well, :func:`asperity_probes`). Returns (JSON section, arrays for the figure).
     """
     from rx90.model.diagnosis import regime_masks, regime_rms, worst_windows, noise_floor
     from rx90.model.ltv import NominalTrajectory
@@ -462,14 +562,14 @@ def diagnose_tracking(robot: Robot, path: Path, effects=(), *, kinds: Sequence[s
     terms = et.candidate_terms(fine, kinds=kinds, presliding_lengths=(1e-3,), elasticity_frequencies=(), ripple_orders=(3,))
     existing = [t.spec() for t, _ in effects]
     terms = [t for t in terms if t.spec() not in existing]
-    asperity = [i for i, n in enumerate(fine.friction_names) if n.startswith("T_aBL")]
-    blocks = [t.columns(fine) for t in terms] + [fine.friction_columns[:, :, asperity]]
-    sizes = [b.shape[2] for b in blocks]
+    term_probes = [response_probes(robot, t, t.columns(fine)) for t in terms]
+    asperity, nuisance_probes = asperity_probes(robot, fine)
+    probes = [p for group in term_probes for p in group] + nuisance_probes
+    n_native = sum(p.native for p in probes)
     if progress:
-        progress(f"tracking: {sum(sizes)} closed-loop sensitivity runs ({len(terms)} candidates)")
-    responses = closed_loop_responses(robot, np.concatenate(blocks, axis=2), tr.reference, effects, t_out=tr.t)
-    split = np.cumsum(sizes)[:-1]
-    parts = np.split(responses, split, axis=2)
+        progress(f"tracking: {len(probes)} closed-loop sensitivity runs ({len(terms)} candidates, {n_native} native)")
+    responses = closed_loop_responses(robot, probes, tr.reference, effects, t_out=tr.t)
+    parts = np.split(responses, np.cumsum([len(g) for g in term_probes]), axis=2)
     tracking_terms = [response_term(t, _localise(r)) for t, r in zip(terms, parts[:-1])]
     tracking_context = dataclasses.replace(context, friction_columns=_localise(parts[-1]),
                                            friction_names=tuple(context.friction_names[i] for i in asperity))
@@ -482,7 +582,7 @@ def diagnose_tracking(robot: Robot, path: Path, effects=(), *, kinds: Sequence[s
         "named": effects_found,
         "conclusion": ("named: " + ", ".join(f"{e['name']} (joints {e['joints']})" for e in effects_found)) if effects_found
         else "no significant missing effect found in the tracking residual",
-        "candidates": [t.label for t in terms], "sensitivity_runs": int(sum(sizes)) + 1,
+        "candidates": [t.label for t in terms], "sensitivity_runs": len(probes) + 1, "native_runs": n_native,
         "rms_after_rad": _rms(selector.residual_after_),
         "unexplained": selector.unexplained_,
         "passes": [{k: v for k, v in p.items() if k != "ranking"} | {"ranking": p["ranking"][:5]} for p in selector.passes_],

@@ -294,9 +294,11 @@ def simulate_ltv(robot: Robot, seam: SeamConfig, sp: SeamPath, q_ref: np.ndarray
     LTV output equation. With ``check`` the nonlinear model runs on the same reference and seed:
     ``result.check`` holds :func:`compare_with_nonlinear`'s numbers plus both run times [s].
     A :class:`~rx90.model.ltv.LinearisationWarning` is issued when the perturbation leaves the
-    linearisation's range. ``extra_torque``: a time-indexed disturbance T^(x)(t)
-    (:class:`~rx90.model.closed_loop.TimeSeriesTorque`, e.g. the effects a diagnosis appended to the
-    model, evaluated along the reference), an input of the LTV arm and of the ``check`` run alike.
+    linearisation's range. ``extra_torque``: the effects a diagnosis appended to the model
+    (:func:`rx90.pipeline.simulate.effects_in_loop`): a time-indexed disturbance T^(x)(t)
+    (:class:`~rx90.model.closed_loop.TimeSeriesTorque`, evaluated along the reference) and/or a
+    change of the friction block (:class:`~rx90.model.closed_loop.FrictionChange`, acting on the
+    actual motion), for the LTV arm and the ``check`` run alike.
     """
     t_ref = sp.path.t
     if ltv_file is not None:

@@ -15,9 +15,11 @@ and an overlay figure. ``--method ltv`` replaces the arm by the linear time-vary
 thesis 5.3 (:mod:`rx90.pipeline.preprocess`); ``--check`` runs the nonlinear model beside it.
 
 Effects appended to the model by ``rx90 diagnose`` (params/1 rows of group ``effect``,
-:func:`rx90.pipeline.diagnose.load_appended_effects`) are simulated unchanged: the plant gets
-their torque as the extra torque T^(x) = -τ_effect (the motors must supply it: measured = model +
-τ_effect), unknown to the controller, with both methods (:func:`effect_disturbance`).
+:func:`rx90.pipeline.diagnose.load_appended_effects`) are simulated with both methods
+(:func:`effects_in_loop`): friction-type effects natively, as changed rows of the model's friction
+block acting on the simulated motion (Coulomb and direction-dependent levels, a viscous offset
+where exact); the others as the extra torque T^(x) = -τ_effect along the reference (the motors
+must supply it: measured = model + τ_effect), unknown to the controller.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ from rx90.errors import Rx90Error
 from rx90.pipeline.figures import pyplot
 from rx90.model.cartesian import joint_velocities, path_frame
 from rx90.model import effect_terms as et
-from rx90.model.closed_loop import TimeSeriesTorque, simulate
+from rx90.model.closed_loop import FrictionChange, TimeSeriesTorque, simulate
 from rx90.model.controller import ControllerSettings
 from rx90.model.ltv import NominalTrajectory
 from rx90.model.robot import Robot
@@ -140,43 +142,77 @@ def _in_seam_frame(sp: SeamPath, t: np.ndarray, delta: np.ndarray) -> np.ndarray
     return np.einsum("nji,nj->ni", _seam_frames(sp, t), delta)
 
 
-def effect_disturbance(robot: Robot, effects, t_ref: np.ndarray, q_ref: np.ndarray,
-                       qd_ref: np.ndarray) -> TimeSeriesTorque | None:
-    """Appended model effects as a time-indexed plant disturbance T^(x)(t) = -τ_effect(t) [N·m].
+def effects_in_loop(robot: Robot, effects, t_ref: np.ndarray, q_ref: np.ndarray,
+                    qd_ref: np.ndarray) -> FrictionChange | TimeSeriesTorque | None:
+    """Appended model effects in the closed loop: native friction where they have it, else a disturbance.
 
     ``effects`` [(term, values)] (:func:`rx90.pipeline.diagnose.load_appended_effects`); None when
-    empty (the simulation then runs exactly as for a plain model). τ_effect is evaluated once,
-    before the simulation, along the *reference motion*: the nominal spline q0(t) through the
-    250 Hz set-points (:class:`rx90.model.ltv.NominalTrajectory`, the reference of the
-    perturbation method) with its q̇0, q̈0, at the 4 kHz velocity-loop instants
-    (:func:`rx90.model.effect_terms.effect_torque_along_motion`, the base model's context); in
-    between it is linear in t. Sign: the terms are fitted as measured = model + τ_effect, so the
-    motors must supply τ_effect on top of the model: the plant gets -τ_effect.
+    empty (the simulation then runs exactly as for a plain model). Two parts
+    (:func:`rx90.model.effect_terms.native_friction_split`, the mapping table in
+    :mod:`rx90.model.effect_terms`):
 
-    Why along the reference and not from the simulated state inside the hook: the terms are
-    functions of a whole motion, not of a running state (q, q̇) — the motor-constant,
+    * **native**: Coulomb and direction-dependent levels, and a viscous offset where the term's
+      shape is exactly a viscous magnitude, change the friction block's rows once when the loop
+      is wired (:class:`~rx90.model.closed_loop.FrictionChange`, the ``bind`` mechanism the
+      virtual robot's hidden friction effects use as well). They act on the *simulated* velocity
+      inside the implicit friction step with the model's pre-sliding: a raised level switches
+      when the lagging joint reverses and sticks with it. Returned alone when nothing else is
+      left: the loop keeps its fast path.
+    * **disturbance**: the rest as a time-indexed plant torque T^(x)(t) = -τ_effect(t) [N·m]
+      (:class:`~rx90.model.closed_loop.TimeSeriesTorque`, carrying the native change with it),
+      τ_effect evaluated once, before the simulation, along the *reference motion*: the nominal
+      spline q0(t) through the 250 Hz set-points (:class:`rx90.model.ltv.NominalTrajectory`, the
+      reference of the perturbation method) with its q̇0, q̈0, at the 4 kHz velocity-loop instants
+      (:func:`rx90.model.effect_terms.effect_torque_along_motion`, the base model's context),
+      linear in t in between. Sign: the terms are fitted as measured = model + τ_effect, so the
+      motors must supply τ_effect on top of the model: the plant gets -τ_effect.
+
+    Why the rest goes along the reference and not from the simulated state inside a hook: those
+    terms are functions of a whole motion, not of a running state (q, q̇) — the motor-constant,
     load-friction and payload terms need q̈ and the model torque (a one-step-delayed q̈ in the
     hook would be an explicit algebraic loop on an inertia term), the elasticity and pre-sliding
     terms are filters and reversal detectors over the time series, the drift needs time or a
-    temperature the simulation has no state for, and the sgn_ε(q̇) of the friction terms has a
-    slope T_c/ε that the explicit hook would add outside the integrator's implicit friction
-    Jacobian. Along the reference every term is evaluated exactly as ``diagnose`` fitted it, and
-    the same table drives the LTV arm as an input of the linearised system (thesis 5.3, (5.6)).
-    The price is second order in the tracking error (|q - q_ref| ≲ 1e-3 rad on a seam): the
-    torque of an effect that depends steeply on the motion is taken where the robot should be,
-    not where it is — a Coulomb or pre-sliding step switches when the *reference* reverses, a few
-    ms before the lagging joint does.
+    temperature the simulation has no state for. Along the reference every such term is
+    evaluated exactly as ``diagnose`` fitted it, and the same table drives the LTV arm as an input
+    of the linearised system (thesis 5.3, (5.6)); the LTV arm keeps friction as the engine's
+    nonlinear block, so the native part acts there the same way. The price is second order in
+    the tracking error (|q - q_ref| ≲ 1e-3 rad on a seam): such a torque is taken where the robot
+    should be, not where it is.
     """
     effects = list(effects or [])
     if not effects:
         return None
+    change, rest = et.native_friction_split(effects, robot.friction.coupling_matrix)
+    if not rest:
+        return change
     dt = ControllerSettings.from_config(robot.config).velocity_period
     t_ref = np.asarray(t_ref, float)
     n = int(round((t_ref[-1] - t_ref[0]) / dt)) + 1
     t = t_ref[0] + dt * np.arange(n)
     q, qd, qdd = NominalTrajectory(t_ref, q_ref, qd_ref).motion(t, derivatives=2)
-    tau_effect = et.effect_torque_along_motion(robot, effects, t=t, q=q, qd=qd, qdd=qdd)
-    return TimeSeriesTorque(float(t[0]), dt, -tau_effect)
+    tau_effect = et.effect_torque_along_motion(robot, rest, t=t, q=q, qd=qd, qdd=qdd)
+    return TimeSeriesTorque(float(t[0]), dt, -tau_effect, friction=change)
+
+
+def _effects_summary(robot: Robot, effects, hook) -> dict:
+    """How the appended effects entered the simulation (summary keys)."""
+    coupling = robot.friction.coupling_matrix
+    change, _ = et.native_friction_split(effects, coupling)
+    evaluation = {}
+    for term, values in effects:
+        native, left = term.native_friction(values, coupling)
+        parts = (["native: friction block rows"] if native is not None else []) + \
+            (["reference-timed plant torque -tau_effect"] if np.any(left != 0.0) else [])
+        evaluation[term.label] = " + ".join(parts)
+    out = {"effects": [term.label for term, _ in effects], "effect_evaluation": evaluation}
+    if change is not None:
+        keys = list(robot.friction.model_keys)
+        out["native_friction_change"] = {
+            name: {keys[m]: float(v) for m, v in enumerate(getattr(change, name)) if v != 0.0}
+            for name in ("level_pos", "level_neg", "stribeck", "viscous_relative")}
+    if isinstance(hook, TimeSeriesTorque):
+        out["effect_torque_max_abs_Nm"] = np.abs(hook.values).max(axis=0).tolist()
+    return out
 
 
 def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radius: float | None = None,
@@ -187,12 +223,13 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
     ``method``: "nonlinear" (Pinocchio arm) or "ltv" (the perturbation method of thesis 5.3,
     linearised along this run's nominal trajectory or read from ``ltv_file``; ``check`` runs the
     nonlinear model beside it and adds the differences to the summary). ``effects``: appended
-    model effects [(term, values)], simulated as the disturbance of :func:`effect_disturbance`
-    with either method; the table then has their plant torque ``extra_tau1..6`` [N·m].
+    model effects [(term, values)], simulated with either method as :func:`effects_in_loop`
+    makes them (native friction and/or a disturbance); with a disturbance the table has the
+    plant torque ``extra_tau1..6`` [N·m].
     """
     sp = seam_path(seam, speed=speed, radius=radius)
     q_ref, qd_ref = joint_path(robot, seam, sp)
-    disturbance = effect_disturbance(robot, effects, sp.path.t, q_ref, qd_ref)
+    disturbance = effects_in_loop(robot, effects, sp.path.t, q_ref, qd_ref)
     check_summary = None
     if method == "ltv":
         import warnings
@@ -226,7 +263,7 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
         table[f"joint_error{j + 1}"] = result.joint_error[rows, j]
         table[f"tau{j + 1}"] = result.motor_torque[rows, j]
         table[f"q{j + 1}"] = q[:, j]
-    if disturbance is not None:
+    if isinstance(disturbance, TimeSeriesTorque):
         for j in range(N):
             table[f"extra_tau{j + 1}"] = result["extra_torque"][rows, j]
     tol_y, tol_z = seam.tolerance.lateral, seam.tolerance.vertical
@@ -268,9 +305,7 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
         "method": method,
     }
     if disturbance is not None:
-        summary["effects"] = [term.label for term, _ in effects]
-        summary["effect_torque_max_abs_Nm"] = np.abs(disturbance.values).max(axis=0).tolist()
-        summary["effect_evaluation"] = "along the reference motion, as a time-indexed plant torque -tau_effect"
+        summary.update(_effects_summary(robot, effects, disturbance))
     if linearisation_warnings:
         summary["linearisation_warnings"] = linearisation_warnings
     if check_summary is not None:
