@@ -335,8 +335,9 @@ def test_named_magnitudes_agree_with_the_hidden_truth(virtual):
         return {t["term"]: t for t in _summary(virtual, effect)["effects"][0]["terms"]}
 
     coulomb = terms("coulomb")
-    assert coulomb["coulomb(joint=1)"]["magnitude"] == pytest.approx(0.01 * t_max[0], rel=0.15)
-    assert coulomb["coulomb(joint=2)"]["magnitude"] == pytest.approx(0.01 * t_max[1], rel=0.15)
+    # every joint: the level goes through the model's LuGre bristles as it does in the plant
+    for j in range(1, 7):
+        assert coulomb[f"coulomb(joint={j})"]["magnitude"] == pytest.approx(0.01 * t_max[j - 1], rel=0.1), j
     truth = _truth(virtual["measurements"]["ripple"])
     ripple = terms("ripple")
     assert all(t["spec"]["order"] == 3 for t in ripple.values())  # 3 periods per motor revolution

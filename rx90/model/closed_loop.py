@@ -312,8 +312,8 @@ class TimeSeriesTorque:
 
     ``values`` (n, 6) [N·m] at the uniform times ``t0 + dt * arange(n)`` [s]; linear in between,
     held at the first/last value outside. ``friction``: a :class:`FrictionChange` applied with it
-    when the loop is wired (``bind``), for effects split between the friction block and a table. It ignores the arm state (``torque(t, q, qd)`` depends
-    on t only), so the nonlinear arm and the LTV arm (:class:`rx90.model.ltv.LTVArm`, which
+    when the loop is wired (``bind``), for effects split between the friction block and a table.
+    It ignores the arm state (``torque(t, q, qd)`` depends on t only), so the nonlinear arm and the LTV arm (:class:`rx90.model.ltv.LTVArm`, which
     reads ``t0``, ``dt``, ``values`` in its numba loop) see exactly the same disturbance.
     """
 

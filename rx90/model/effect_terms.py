@@ -295,7 +295,10 @@ def effect_context(robot, *, t, q, qd, qdd, segment=None, q_measured=None, qdd_w
     own_phi = own_delta = own_c0 = None
     if presliding is not None:
         presliding = np.asarray(presliding, float)
-        own = own_models(robot.friction.coupling_matrix)
+        coupling = robot.friction.coupling_matrix
+        own = [own_friction_model(coupling, j + 1) for j in range(N_JOINTS)]
+        if None in own:
+            raise Rx90Error("pre-sliding candidates need a friction model of each joint's own", field="friction")
         level = _asperity_levels(robot.friction, qd)
         own_phi = presliding[:, own]
         if presliding_at is not None:
@@ -341,18 +344,6 @@ def model_context(robot, *, t, q, qd, qdd, presliding: str = "switching", period
 
     return effect_context(robot, t=t, q=q, qd=qd, qdd=qdd, segment=segment, presliding=factor(),
                           presliding_at=factor if presliding == "lugre" else None, **kwargs)
-
-
-def own_models(coupling) -> np.ndarray:
-    """Index of each joint's own friction model: the one acting on that joint alone (RX90B: 1-4, a, b)."""
-    C = np.asarray(coupling, float)
-    own = []
-    for j in range(C.shape[1]):
-        alone = [m for m in range(C.shape[0]) if C[m, j] != 0 and np.count_nonzero(C[m]) == 1]
-        if not alone:
-            raise Rx90Error(f"joint {j + 1} has no friction model of its own", field="friction")
-        own.append(alone[0])
-    return np.array(own)
 
 
 def _asperity_levels(friction, qd) -> np.ndarray:

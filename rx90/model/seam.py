@@ -4,9 +4,10 @@ A seam is a sequence of straight segments in a workpiece frame; each interior co
 by a cubic Bézier blend of radius r that is tangent to both segments and stays within 0.03 % of
 r from the circular arc (thesis 5.5.2: "a cubic spline close to a circular arc"). The focal point
 travels along it with the ramped-sine speed profile of thesis 5.4 (rest, accelerate, constant
-speed, decelerate, rest), its ramp given by a duration or by a peak acceleration (``SeamProfile``). Orientation ``follow``: tool x along the seam tangent, z along the
-beam; ``fixed``: tool x kept along the first tangent (thesis 5.5.3). The seam frame used for the
-path error is always the tangent frame (DESIGN.md: x along the travel, z along the beam, y = z x x).
+speed, decelerate, rest), its ramp given by a duration or by a peak acceleration
+(``SeamProfile``). Orientation ``follow``: tool x along the seam tangent, z along the beam;
+``fixed``: tool x kept along the first tangent (thesis 5.5.3). The seam frame used for the path
+error is always the tangent frame (DESIGN.md: x along the travel, z along the beam, y = z x x).
 
 Public API: ``SeamGeometry`` (``from_config``, ``position``, ``tangent``, ``length``),
 ``seam_path(seam, *, speed=None, radius=None) -> SeamPath``, ``SeamPath``,
