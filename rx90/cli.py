@@ -242,6 +242,7 @@ def identify(
     presliding: str = typer.Option("config", "--presliding",
                                    help="Friction at reversals in the regressor: config (its friction.presliding), lugre, arctan, "
                                         "or switching (the thesis's static model 3.68)."),
+    bandwidth: Optional[float] = typer.Option(None, "--bandwidth", help="Band limit [Hz] of the Fourier-domain q̇, q̈ of periodic data (default: the excitation's highest harmonic)."),
     out: Path = typer.Option(Path("artefacts/identify"), "--out", help="Folder for params.parquet, svd.h5 and figures."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
@@ -254,7 +255,8 @@ def identify(
     with Progress(console=err_console, transient=True, disable=as_json) as bar:
         task = bar.add_task("identifying", total=None)
         result = run_identify(robot_path=robot, data=data, out=out, friction=friction, shape_toward=shape_toward,
-                              n_singular=n_singular, threshold=threshold, presliding=presliding, force=force,
+                              n_singular=n_singular, threshold=threshold, presliding=presliding, bandwidth_hz=bandwidth,
+                              force=force,
                               progress=lambda what: bar.update(task, description=what))
     s = result.summary
     if as_json:
@@ -277,6 +279,7 @@ def validate(
     robot: Path = typer.Option(..., "--robot", help="Robot config."),
     params: Path = typer.Option(..., "--params", help="Identified model (params/1)."),
     data: Path = typer.Option(..., "--data", help="Another measurement (measurement/1)."),
+    bandwidth: Optional[float] = typer.Option(None, "--bandwidth", help="Band limit [Hz] of the Fourier-domain q̇, q̈ of periodic data (default: the excitation's highest harmonic)."),
     out: Optional[Path] = OutOption,
     as_json: bool = JsonOption,
     force: bool = ForceOption,
@@ -284,7 +287,7 @@ def validate(
     """Predicted versus measured torques of an identified model on another measurement."""
     from rx90.pipeline.identify import run_validate
 
-    result = run_validate(robot_path=robot, params=params, data=data, out=out)
+    result = run_validate(robot_path=robot, params=params, data=data, out=out, bandwidth_hz=bandwidth)
     if as_json:
         emit_json({"joints": result.summary["joints"]})
         return

@@ -162,6 +162,31 @@ def test_cli_identify_and_validate_json(identified, cad_prior):
     assert [j["joint"] for j in joints] == [1, 2, 3, 4, 5, 6] and all("relative_rms" in j for j in joints)
 
 
+@pytest.mark.parametrize("option, value, words", [
+    ("--bandwidth", "200", "Nyquist"),
+    ("--bandwidth", "-1", "Nyquist"),
+    ("--presliding", "stick", "lugre"),
+])
+def test_bad_identify_options_exit_2(identified, cad_prior, option, value, words):
+    tmp, m1, _, _ = identified
+    result = runner.invoke(app, ["identify", "--robot", str(cad_prior), "--data", str(m1), "--out", str(tmp / "bad_option"),
+                                 option, value])
+    assert result.exit_code == 2, result.output
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and words in lines[0] and option in lines[0], result.stderr
+    assert not (tmp / "bad_option" / "params.parquet").exists()
+
+
+def test_wider_derivative_band_and_switching_friction_are_options(identified, cad_prior):
+    """--bandwidth and --presliding reach the regressor and are recorded with the model."""
+    tmp, m1, m2, result = identified
+    wide = run_identify(robot_path=cad_prior, data=[m1], out=tmp / "wide", bandwidth_hz=20.0, presliding="switching")
+    assert wide.summary["presliding"] == "switching" and "20 Hz" in wide.summary["derivatives"][0]
+    assert result.summary["presliding"] == "lugre"
+    validation = run_validate(robot_path=cad_prior, params=wide.params_path, data=m2, bandwidth_hz=20.0)
+    assert validation.summary["presliding"] == "switching"
+
+
 def test_validate_evaluates_appended_effects(tmp_path, rx90b):
     """A params/1 model with an effect appended (as rx90 diagnose writes it) is used by validate."""
     from rx90.model.effect_terms import CoulombFriction

@@ -36,11 +36,11 @@ class IdentifyResult:
     skipped: bool = False
 
 
-def _samples(robot: Robot, paths: Sequence[Path]) -> list[Samples]:
+def _samples(robot: Robot, paths: Sequence[Path], bandwidth_hz: float | None = None) -> list[Samples]:
     out = []
     for path in paths:
         m = load_measurement(path, robot)
-        out.append(to_samples(m))
+        out.append(to_samples(m, bandwidth_hz=bandwidth_hz))
     return out
 
 
@@ -86,6 +86,7 @@ def run_identify(
     n_singular: int | None = None,
     threshold: float = 10.0,
     presliding: str | None = None,
+    bandwidth_hz: float | None = None,
     force: bool = False,
     command: str = "rx90 identify",
     progress: Callable[[str], None] | None = None,
@@ -97,7 +98,8 @@ def run_identify(
         raise Rx90Error("give at least one measurement (--data)", field="--data")
     params_path, svd_path, summary_path = out / "params.parquet", out / "svd.h5", out / "identify.summary.json"
     inputs = data + [p for p in (friction, shape_toward) if p is not None]
-    arguments = {"n_singular": n_singular, "threshold": threshold, "presliding": presliding, "data": [str(p) for p in data],
+    arguments = {"n_singular": n_singular, "threshold": threshold, "presliding": presliding, "bandwidth_hz": bandwidth_hz,
+                 "data": [str(p) for p in data],
                  "friction": str(friction) if friction else None, "shape_toward": str(shape_toward) if shape_toward else None}
     if not force and summary_path.exists() and is_up_to_date(params_path, inputs, [robot_path], arguments):
         summary = load_json(summary_path)
@@ -108,7 +110,7 @@ def run_identify(
         robot = robot.with_friction(load_friction(friction))
     if progress:
         progress("reading measurements")
-    samples = _samples(robot, data)
+    samples = _samples(robot, data, bandwidth_hz)
     mode = presliding_mode(robot, presliding)
     if progress:
         progress(f"building the regressor ({mode} friction)")
@@ -259,14 +261,15 @@ class ValidateResult:
     report_path: Path | None
 
 
-def run_validate(*, robot_path: Path, params: Path, data: Path, out: Path | None = None, command: str = "rx90 validate") -> ValidateResult:
+def run_validate(*, robot_path: Path, params: Path, data: Path, out: Path | None = None, bandwidth_hz: float | None = None,
+                 command: str = "rx90 validate") -> ValidateResult:
     """Predicted versus measured torques of a params/1 model on another measurement."""
     from rx90.model.effect_terms import appended_effect_torque, model_context
     from rx90.pipeline.diagnose import load_appended_effects
 
     robot = robot_from_params(robot_path, params)
     mode = model_presliding(robot, params)
-    samples = _samples(robot, [Path(data)])
+    samples = _samples(robot, [Path(data)], bandwidth_hz)
     factors = _presliding_factors(robot, samples, mode)
     A, b = _stack(robot, samples, mode, factors)
     measured = b.reshape(-1, N)

@@ -168,15 +168,20 @@ def filtered_derivatives(q: np.ndarray, sample_rate_hz: float, cutoff_hz: float 
     return q, qd, qdd
 
 
-def to_samples(m: Measurement, *, drop_edge_periods: bool = True) -> Samples:
+def to_samples(m: Measurement, *, drop_edge_periods: bool = True, bandwidth_hz: float | None = None) -> Samples:
     """Average repeats, drop the first and last period of periodic data, derive qd and qdd.
 
     Periodic data (metadata ``period_s`` and a ``period`` column): the kept periods of all repeats
-    are averaged into one period, then differentiated in the Fourier domain up to the excitation's
-    highest harmonic (metadata ``fourier.harmonics`` and ``omega0``), else up to 10 Hz.
+    are averaged into one period, then differentiated in the Fourier domain up to ``bandwidth_hz``
+    (default: the excitation's highest harmonic, metadata ``fourier.harmonics`` and ``omega0``,
+    else 10 Hz). A band above the excitation's keeps the closed loop's own motion (its response to
+    friction reversals), which the measured torque contains too.
     Otherwise repeats of equal length are averaged and a zero-phase filter gives the derivatives.
     Velocities and accelerations in the file take precedence over derived ones.
     """
+    if bandwidth_hz is not None and not 0.0 < float(bandwidth_hz) < 0.5 * m.sample_rate_hz:
+        raise Rx90Error(f"the derivative band limit must lie between 0 and the Nyquist frequency "
+                        f"{0.5 * m.sample_rate_hz:g} Hz, got {bandwidth_hz}", file=m.path, field="--bandwidth")
     period_s = m.period_s
     if period_s is not None and m.period_index is not None:
         periods = np.unique(m.period_index)
@@ -204,7 +209,9 @@ def to_samples(m: Measurement, *, drop_edge_periods: bool = True) -> Samples:
             method = "file"
         else:
             fourier = m.meta.get("fourier") or {}
-            if "omega0" in fourier and "harmonics" in fourier:
+            if bandwidth_hz is not None:
+                f_max = float(bandwidth_hz)
+            elif "omega0" in fourier and "harmonics" in fourier:
                 f_max = float(fourier["omega0"]) * float(fourier["harmonics"]) / (2 * np.pi) * 1.0001
             else:
                 f_max = FILTER_CUTOFF_HZ
