@@ -42,6 +42,11 @@ def main() -> dict:
         samples, t_read = timed(lambda: to_samples(load_measurement(path, robot)))
         m = load_measurement(path, robot)
     A, t_regressor = timed(lambda: robot.regressor(samples.q, samples.qd, samples.qdd))
+    # the LuGre friction columns (the default): the pre-sliding factor along the motion, then the regressor
+    robot.presliding_factor(samples.q[:10], samples.qd[:10], samples.qdd[:10], samples.sample_rate_hz)  # numba warm-up
+    phi, t_presliding = timed(lambda: robot.presliding_factor(samples.q, samples.qd, samples.qdd, samples.sample_rate_hz,
+                                                              periodic=True))
+    _, t_regressor_lugre = timed(lambda: robot.regressor(samples.q, samples.qd, samples.qdd, presliding=phi))
     b = samples.tau.reshape(-1)
     row_scale = np.tile(1.0 / robot.max_joint_torque, len(samples))
     _, t_solve = timed(lambda: TruncatedSVDIdentifier().fit(A, b, row_scale=row_scale, prior=robot.p_prior))
@@ -64,6 +69,8 @@ def main() -> dict:
         "regressor_s": t_regressor,
         "solve_s": t_solve,
         "regressor_ratio_to_bare_pinocchio": t_regressor / t_floor,
+        "presliding_factor_s": t_presliding,
+        "lugre_regressor_ratio_to_bare_pinocchio": (t_presliding + t_regressor_lugre) / t_floor,
         "raw_regressor_s": t_raw,
         "raw_regressor_ratio_to_bare_pinocchio": t_raw / t_raw_floor,
     }

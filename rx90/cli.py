@@ -595,8 +595,9 @@ def diagnose(
         console.print("(up to date, not recomputed)")
     console.print(s.get("conclusion", ""), markup=False)
     for e in s["effects"]:
-        console.print(f"  {e['name']} on joints {', '.join(map(str, e['joints']))}: magnitude "
-                      f"{', '.join(f'{m:.4g}' for m in e['magnitude'])} {e.get('unit', '')}", markup=False)
+        console.print(f"  {e['name']} on joints {', '.join(map(str, e['joints']))}:", markup=False)
+        for t in e["terms"]:
+            console.print(f"    {t['term']}: {t['magnitude']:.4g} ± {t['std']:.2g} {t.get('unit', '')}", markup=False)
     before, after = s["residual_rms_before"], s["residual_rms_after"]
     table = Table("joint", "residual rms before [N·m]", "after [N·m]", box=None)
     for j, (b, a) in enumerate(zip(before, after), start=1):

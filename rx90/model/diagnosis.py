@@ -995,14 +995,15 @@ class EffectSelector:
                 row = by_kind[e.kind]
                 row["terms"] += terms
                 row["joints"] = sorted(set(row["joints"]) | set(e.joints))
-                row["magnitude"] += [t["magnitude"] for t in terms]
-                row["std"] += [t["std"] for t in terms]
                 row["passes"].append(e.pass_index + 1)
                 row["evidence"].setdefault("later_passes", []).append(e.evidence)
                 continue
-            row = {"name": e.kind, "description": e.description, "joints": list(e.joints),
-                   "magnitude": [t["magnitude"] for t in terms], "std": [t["std"] for t in terms],
+            row = {"name": e.kind, "description": e.description, "joints": sorted(e.joints),
                    "unit": terms[0]["unit"], "terms": terms, "passes": [e.pass_index + 1], "evidence": e.evidence}
             by_kind[e.kind] = row
             rows.append(row)
+        for row in rows:  # terms in joint order; magnitude[i] and std[i] belong to terms[i]
+            row["terms"].sort(key=lambda t: (t["joints"], t["term"]))
+            row["magnitude"] = [t["magnitude"] for t in row["terms"]]
+            row["std"] = [t["std"] for t in row["terms"]]
         return rows
