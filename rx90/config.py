@@ -433,9 +433,11 @@ class SeamConfig(_Strict):
 
     ``type``: ``line`` (two points), ``corner`` (three points, one blend of ``radius``: a cubic
     close to a circular arc, thesis 5.5.2) or ``polyline`` (points with ``radii`` per interior
-    corner). ``orientation``: ``follow`` (tool x along the seam tangent) or ``fixed`` (tool x kept
-    along the first tangent). ``beam``: laser direction in the workpiece frame (default -z, onto
-    the workpiece).
+    corner). ``blend``: ``arc`` (the cubic within 0.03 % of the circular arc; its curvature jumps
+    to 1/r where it meets the lines) or ``g2`` (curvature continuous, peak curvature 1/r, see
+    :mod:`rx90.model.seam`). ``orientation``: ``follow`` (tool x along the seam tangent) or
+    ``fixed`` (tool x kept along the first tangent). ``beam``: laser direction in the workpiece
+    frame (default -z, onto the workpiece).
     """
 
     kind: Literal["seam"]
@@ -446,6 +448,7 @@ class SeamConfig(_Strict):
     points: list[Vec3] = Field(min_length=2)
     radius: Quantity | None = Field(default=None, ge=0.0)
     radii: list[Quantity] | None = None
+    blend: Literal["arc", "g2"] = "arc"
     speed: Quantity = Field(gt=0.0)
     profile: SeamProfile = SeamProfile()
     orientation: Literal["follow", "fixed"] = "follow"

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 import pytest
 import yaml
 
 from rx90.config import load_config, load_seam_config
-from rx90.errors import ConfigError
+from rx90.errors import ConfigError, Rx90Error
 from rx90.model.cartesian import joint_reference
 from rx90.model.seam import SeamGeometry, _bezier, seam_path
 
@@ -50,6 +51,38 @@ def test_corner_blend_is_close_to_the_arc_and_tangent_continuous():
     _, tangent = geometry.evaluate(s)
     assert np.abs(np.diff(tangent, axis=0)).max() < 5e-3  # no kink
     assert geometry.length == pytest.approx(2 * (1 - r) + np.pi / 2 * r, rel=1e-4)
+
+
+@pytest.mark.parametrize("turn_deg", [90.0, 45.0, 135.0])
+def test_g2_blend_is_curvature_continuous_with_peak_curvature_one_over_r(turn_deg):
+    """blend: g2 starts and ends with zero curvature (no step in a following head's yaw rate), peaks at 1/r."""
+    from rx90.model.seam import _curvature
+
+    r, turn = 0.05, math.radians(turn_deg)
+    out = np.array([math.sin(turn), math.cos(turn), 0.0])
+    pts = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 0.0], out])
+    arc = SeamGeometry(pts, [r], "arc")
+    g2 = SeamGeometry(pts, [r], "g2")
+    blend = next(p for p in g2.pieces if p.kind == "blend")
+    kappa = _curvature(blend.control, np.linspace(0.0, 1.0, 4001))
+    assert kappa[0] < 1e-9 and kappa[-1] < 1e-9
+    assert kappa.max() == pytest.approx(1.0 / r, rel=1e-3)
+    arc_blend = next(p for p in arc.pieces if p.kind == "blend")
+    arc_kappa = _curvature(arc_blend.control, np.array([0.0, 1.0]))
+    assert np.all(arc_kappa == pytest.approx(1.0 / r, rel=0.15))  # the arc blend jumps from 0 to about 1/r
+    # a longer, tangent-continuous blend whose curvature changes in small steps along the arc length
+    assert blend.length > arc_blend.length
+    def curvature_steps(geometry):
+        s = np.linspace(0.0, geometry.length, 20001)
+        _, tangent = geometry.evaluate(s)
+        heading = np.unwrap(np.arctan2(tangent[:, 1], tangent[:, 0]))
+        assert abs(heading[-1] - heading[0]) == pytest.approx(turn, abs=1e-9)
+        return np.abs(np.diff(np.abs(np.diff(heading)) / np.diff(s))).max()
+
+    assert curvature_steps(arc) > 0.5 / r  # from 0 to 1/r where the arc meets the lines
+    assert curvature_steps(g2) < 0.05 / r
+    with pytest.raises(Rx90Error, match="blend"):
+        SeamGeometry(pts, [r], "clothoid")
 
 
 def test_fixed_orientation_keeps_the_tool_rotation():

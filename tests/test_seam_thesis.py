@@ -61,3 +61,22 @@ def test_corner_follow_joint_4_trips_at_50_mm_and_100_mm_s(rx90b, speed, radius,
         assert stop is not None and stop["joint"] == tripping_joint
         blend = next(p for p in seam_path(seam, speed=speed, radius=radius).geometry.pieces if p.kind == "blend")
         assert blend.s0 <= stop["distance_mm"] * 1e-3 <= blend.s0 + blend.length  # in the corner
+
+
+def test_curvature_continuous_blend_lifts_the_corner_limit(rx90b):
+    """The corner limit comes from the curvature step where the arc blend meets the lines.
+
+    With the thesis's blend (a cubic close to the arc) the following head's yaw rate jumps from 0
+    to v/r at the corner's entry, and joint 4 trips there at r = 50 mm (the test above). A blend
+    whose curvature rises from 0 (``blend: g2``, peak curvature still 1/r) welds r = 50 mm at
+    100 mm/s inside the tolerance, with the peak error a fraction of the arc's at r = 100 mm.
+    """
+    seam = load_seam_config(SEAMS / "corner_follow.yaml")
+    smooth = seam.model_copy(update={"blend": "g2"})
+    run = run_one(rx90b, smooth, speed=0.1, radius=0.05)
+    assert run.summary["emergency_stop"] is None
+    assert run.summary["out_of_tolerance"] == []
+    arc_100 = run_one(rx90b, seam, speed=0.1, radius=0.1)
+    g2_100 = run_one(rx90b, smooth, speed=0.1, radius=0.1)
+    peak = lambda r: max(r.summary["max_abs_error_y_mm"], r.summary["max_abs_error_z_mm"])  # noqa: E731
+    assert peak(g2_100) < 0.5 * peak(arc_100)

@@ -49,18 +49,55 @@ class _Piece:
 
 
 def _bezier(control: np.ndarray, u: np.ndarray):
-    u = u[:, None]
-    b0, b1, b2, b3 = (1 - u) ** 3, 3 * u * (1 - u) ** 2, 3 * u**2 * (1 - u), u**3
-    point = b0 * control[0] + b1 * control[1] + b2 * control[2] + b3 * control[3]
-    d0, d1, d2 = 3 * (1 - u) ** 2, 6 * u * (1 - u), 3 * u**2
-    derivative = d0 * (control[1] - control[0]) + d1 * (control[2] - control[1]) + d2 * (control[3] - control[2])
+    """Point and derivative d/du of the Bézier curve with ``control`` points (any degree) at u (N,)."""
+    n = control.shape[0] - 1
+    u = np.asarray(u, float)[:, None]
+
+    def bernstein(points, degree):
+        return sum(math.comb(degree, i) * u**i * (1 - u) ** (degree - i) * points[i] for i in range(degree + 1))
+
+    point = bernstein(control, n)
+    derivative = bernstein(n * np.diff(control, axis=0), n - 1)
     return point, derivative
+
+
+def _curvature(control: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Curvature [1/m] of a Bézier curve at u (second derivative by differencing the first)."""
+    _, d1 = _bezier(control, u)
+    _, d2 = _bezier((control.shape[0] - 1) * np.diff(control, axis=0), u)
+    return np.linalg.norm(np.cross(d1, d2), axis=1) / np.linalg.norm(d1, axis=1) ** 3
+
+
+def _g2_spacing(turn: float) -> tuple[float, float]:
+    """(spacing a, peak curvature) of the unit quintic blend of a corner turning by ``turn`` [rad].
+
+    The quintic has its first three control points on the incoming line (at distances 1, 1 - a,
+    1 - 2a before the vertex) and its last three on the outgoing one: curvature 0 at both ends,
+    so the tangent (and a following head's yaw rate) changes without a step. The spacing a is the
+    one of smallest peak curvature; the blend for radius r is this one scaled by r x peak.
+    """
+    u = np.linspace(0.0, 1.0, 2001)
+    d1, d2 = np.array([1.0, 0.0, 0.0]), np.array([math.cos(turn), math.sin(turn), 0.0])
+    best = (math.inf, 0.3)
+    for a in np.linspace(0.1, 0.5, 81):
+        control = np.stack([-d1, -d1 * (1 - a), -d1 * (1 - 2 * a), d2 * (1 - 2 * a), d2 * (1 - a), d2])
+        peak = float(_curvature(control, u).max())
+        best = min(best, (peak, float(a)))
+    return best[1], best[0]
+
+
+#: Corner blends: ``arc`` the cubic Bézier within 0.03 % of the circular arc of radius r (curvature
+#: jumps from 0 to 1/r where it meets the lines); ``g2`` the quintic with zero curvature at both
+#: ends and peak curvature 1/r (curvature continuous: no step in a following head's yaw rate).
+BLENDS = ("arc", "g2")
 
 
 class SeamGeometry:
     """The seam's centre line in world coordinates as a function of the arc length s [m]."""
 
-    def __init__(self, points_world: np.ndarray, radii: list[float]):
+    def __init__(self, points_world: np.ndarray, radii: list[float], blend: str = "arc"):
+        if blend not in BLENDS:
+            raise Rx90Error(f"blend must be one of {list(BLENDS)}, got {blend!r}", field="blend")
         pts = np.asarray(points_world, float)
         self.points = pts
         directions = np.diff(pts, axis=0)
@@ -73,7 +110,11 @@ class SeamGeometry:
             turn = math.acos(cos_turn)
             if turn > math.radians(179.0):
                 raise Rx90Error(f"corner at point {k + 1} turns back on itself ({math.degrees(turn):.1f} deg)", field="points")
-            trims.append((r * math.tan(turn / 2.0), turn))
+            if blend == "arc":
+                trims.append((r * math.tan(turn / 2.0), turn, None))
+            else:
+                spacing, peak = _g2_spacing(turn)
+                trims.append((r * peak, turn, spacing))
         pieces: list[_Piece] = []
         s = 0.0
         for k in range(len(directions)):
@@ -89,12 +130,17 @@ class SeamGeometry:
                 pieces.append(_Piece("line", s, line_length, start, direction=directions[k]))
                 s += line_length
             if k < len(trims) and trims[k][0] > 1e-12:
-                d, turn = trims[k]
+                d, turn, spacing = trims[k]
                 radius = radii[k]
                 p0 = pts[k + 1] - d * directions[k]
                 p3 = pts[k + 1] + d * directions[k + 1]
-                handle = 4.0 / 3.0 * math.tan(turn / 4.0) * radius  # Bézier arc approximation
-                control = np.stack([p0, p0 + handle * directions[k], p3 - handle * directions[k + 1], p3])
+                if spacing is None:
+                    handle = 4.0 / 3.0 * math.tan(turn / 4.0) * radius  # Bézier arc approximation
+                    control = np.stack([p0, p0 + handle * directions[k], p3 - handle * directions[k + 1], p3])
+                else:
+                    a = spacing * d
+                    control = np.stack([p0, p0 + a * directions[k], p0 + 2 * a * directions[k],
+                                        p3 - 2 * a * directions[k + 1], p3 - a * directions[k + 1], p3])
                 u = np.linspace(0.0, 1.0, _SAMPLES_PER_BLEND + 1)
                 point, _ = _bezier(control, u)
                 seg = np.linalg.norm(np.diff(point, axis=0), axis=1)
@@ -114,7 +160,7 @@ class SeamGeometry:
             radii = [float(seam.radius if radius is None else radius)]
         else:
             radii = [float(r) for r in seam.radii] if radius is None else [float(radius)] * (len(seam.points) - 2)
-        return cls(pts, radii)
+        return cls(pts, radii, seam.blend)
 
     def evaluate(self, s: np.ndarray):
         """Position (N, 3) [m] and unit tangent (N, 3) at arc lengths s [m] (clipped to the seam)."""
