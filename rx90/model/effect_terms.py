@@ -616,6 +616,26 @@ class _SingleJointTerm(EffectTerm):
         return (self.joint,)
 
 
+class _MotorTerm(EffectTerm):
+    """A term of one motor m (1..6): ``motor``, ``joints`` = the joints it turns (row m of T,
+    thesis 2.3; (m,) without the gear matrix), settings {"motor": m}."""
+
+    possible_motors: tuple[int, ...] | None = None
+
+    def __init__(self, motor: int, gear_matrix=None):
+        self.motor = _check_joint(motor, self.possible_motors)
+        self._gear = None if gear_matrix is None else np.asarray(gear_matrix, float)
+
+    def _settings(self):
+        return {"motor": self.motor}
+
+    @property
+    def joints(self):
+        if self._gear is None:
+            return (self.motor,)
+        return tuple(int(j) + 1 for j in np.flatnonzero(self._gear[self.motor - 1] != 0.0))
+
+
 class CoulombFriction(_SingleJointTerm):
     """Coulomb friction missing from joint j: T_c sgn(q̇_j), thesis (3.1).
 
@@ -750,7 +770,7 @@ class ViscousDrift(_SingleJointTerm):
         return out
 
 
-class LoadFriction(EffectTerm):
+class LoadFriction(_MotorTerm):
     """Load-dependent friction of a worm-gear drive of the wrist (motors 5, 6; thesis 4.4.4, 5.6).
 
     The asperity contacts of a worm-wheel pair carry the torque the worm transmits, so their
@@ -770,19 +790,7 @@ class LoadFriction(EffectTerm):
                    "·|tau_out,m|/T_max,m on the friction models turning with motor m (thesis 4.4.4, 5.6)")
     magnitude_unit = "N·m at T_max"
     possible_joints = WORM_GEAR_JOINTS
-
-    def __init__(self, motor: int, gear_matrix=None):
-        self.motor = _check_joint(motor, WORM_GEAR_JOINTS)
-        self._gear = None if gear_matrix is None else np.asarray(gear_matrix, float)
-
-    def _settings(self):
-        return {"motor": self.motor}
-
-    @property
-    def joints(self):
-        if self._gear is None:
-            return (self.motor,)
-        return tuple(int(j) + 1 for j in np.flatnonzero(self._gear[self.motor - 1] != 0.0))
+    possible_motors = WORM_GEAR_JOINTS
 
     def _worm_models(self, c: EffectContext) -> list[int]:
         """Indices (into the T_aBL columns) of the friction models turning with motor m."""
@@ -987,7 +995,7 @@ class PayloadChange(EffectTerm):
         return out
 
 
-class MotorConstantError(EffectTerm):
+class MotorConstantError(_MotorTerm):
     """Motor-constant (torque-constant) error of motor m: the measured torque scaled by (1 + ε_m).
 
     The joint-side torque is T^T K i (thesis 2.6); a relative error ε_m of K_m changes it by
@@ -998,19 +1006,6 @@ class MotorConstantError(EffectTerm):
     kind = "motor_constant"
     description = "motor-constant error of motor m: eps_m T^T e_m (T^-T tau_model)_m (thesis 2.6)"
     magnitude_unit = "-"
-
-    def __init__(self, motor: int, gear_matrix=None):
-        self.motor = _check_joint(motor)
-        self._gear = None if gear_matrix is None else np.asarray(gear_matrix, float)
-
-    def _settings(self):
-        return {"motor": self.motor}
-
-    @property
-    def joints(self):
-        if self._gear is None:
-            return (self.motor,)
-        return tuple(int(j) + 1 for j in np.flatnonzero(self._gear[self.motor - 1] != 0.0))
 
     def _columns(self):
         m = self.motor - 1
@@ -1027,7 +1022,7 @@ class MotorConstantError(EffectTerm):
         return RELEVANCE["motor_constant"]
 
 
-class TransmissionRipple(EffectTerm):
+class TransmissionRipple(_MotorTerm):
     """Torque ripple periodic in the angle of motor m: (a sin kφ_m + b cos kφ_m) T^T e_m / T_mm.
 
     Cogging or gear-mesh ripple, k periods per motor revolution, φ = T q (thesis 2.3): it acts on
@@ -1044,20 +1039,13 @@ class TransmissionRipple(EffectTerm):
     magnitude_unit = "N·m"
 
     def __init__(self, motor: int, order: int, gear_matrix=None):
-        self.motor = _check_joint(motor)
+        super().__init__(motor, gear_matrix)
         self.order = int(order)
         if self.order < 1:
             raise Rx90Error(f"ripple order must be >= 1 per revolution, got {order}", field="order")
-        self._gear = None if gear_matrix is None else np.asarray(gear_matrix, float)
 
     def _settings(self):
         return {"motor": self.motor, "order": self.order}
-
-    @property
-    def joints(self):
-        if self._gear is None:
-            return (self.motor,)
-        return tuple(int(j) + 1 for j in np.flatnonzero(self._gear[self.motor - 1] != 0.0))
 
     def _basis(self, c: EffectContext) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """sin kφ_m, cos kφ_m, w = k φ̇_m τ and the joint map T_m/T_mm (kept for the last context)."""
