@@ -80,3 +80,16 @@ def test_curvature_continuous_blend_lifts_the_corner_limit(rx90b):
     g2_100 = run_one(rx90b, smooth, speed=0.1, radius=0.1)
     peak = lambda r: max(r.summary["max_abs_error_y_mm"], r.summary["max_abs_error_z_mm"])  # noqa: E731
     assert peak(g2_100) < 0.5 * peak(arc_100)
+
+
+def test_corner_fixed_vertical_error_in_the_corner_grows_as_the_radius_shrinks(rx90b):
+    """Thesis 5.5.3: fixed head orientation, 100 mm/s, r from 50 mm down to 2.5 mm."""
+    seam = load_seam_config(SEAMS / "corner_fixed.yaml")
+    peaks = []
+    for radius in (0.05, 0.01, 0.0025):
+        run = run_one(rx90b, seam, speed=0.1, radius=radius)
+        blend = next(p for p in seam_path(seam, radius=radius).geometry.pieces if p.kind == "blend")
+        distance = run.table["distance"].to_numpy()
+        corner = (distance >= blend.s0 - 0.02) & (distance <= blend.s0 + blend.length + 0.04)
+        peaks.append(np.abs(run.table["error_z"].to_numpy()[corner]).max())
+    assert peaks[0] < peaks[1] < peaks[2], peaks
