@@ -34,7 +34,8 @@ model's closed loop (with its appended effects, as ``rx90 simulate`` runs them) 
 measured references, e = q_measured - q_simulated is located per joint, regime and worst window,
 with the focal-point difference in the seam frame [mm]; then each candidate magnitude is pushed
 through the closed loop (one finite-difference sensitivity run per magnitude, friction-type
-candidates natively in the friction block) and the same selector fits magnitudes to e. Effects named from the tracking error are reported there, not appended to the model.
+candidates natively in the friction block) and the same selector fits magnitudes to e. Effects
+named from the tracking error are reported there, not appended to the model.
 
 Public API: ``run_diagnose``, ``DiagnoseResult``, ``prepare_samples``, ``DiagnosisSamples``,
 ``model_torque``, ``load_appended_effects``, ``append_effects``, ``list_candidates``, ``DEFAULT_MAX_EFFECTS``.
