@@ -28,7 +28,7 @@ demo: $(STAMP)
 	$(MAKE) --no-print-directory all
 	@echo "demo: artefacts and figures in $(OUT)/"
 
-SEAMS := line corner_follow corner_fixed
+SEAMS := line corner_follow corner_follow_g2 corner_fixed
 MEAS := $(OUT)/measure
 PARAMS := $(OUT)/identify/params.parquet
 

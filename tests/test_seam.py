@@ -19,7 +19,7 @@ from conftest import ROOT
 SEAMS = ROOT / "configs" / "seams"
 
 
-@pytest.mark.parametrize("name", ["line", "corner_follow", "corner_fixed"])
+@pytest.mark.parametrize("name", ["line", "corner_follow", "corner_follow_g2", "corner_fixed"])
 def test_shipped_seams_reach_and_are_smooth(name, rx90b):
     seam = load_seam_config(SEAMS / f"{name}.yaml")
     sp = seam_path(seam)
