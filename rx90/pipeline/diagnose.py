@@ -52,11 +52,12 @@ from typing import Callable, Sequence
 import numpy as np
 import pandas as pd
 
-from rx90.artefacts import Provenance, is_up_to_date, load_json, save_figure, save_json, save_table
+from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json, save_table
 from rx90.errors import Rx90Error
 from rx90.model import effect_terms as et
 from rx90.model.diagnosis import REGIMES, EffectSelector
 from rx90.model.robot import Robot
+from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.measurements import FILTER_CUTOFF_HZ, filtered_derivatives, fourier_derivatives, load_measurement
 from rx90.pipeline.models import friction_to_records, load_params, model_presliding, params_frame, robot_from_params
 
@@ -832,18 +833,9 @@ def _write_params(path: Path, robot: Robot, params, existing, selector: EffectSe
 # figures
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _tracking_figure(path: Path, section: dict, arrays: dict) -> Path:
     """Tracking residual per joint [µrad] with its worst windows (and named effects), focal-point difference [mm]."""
-    plt = _plt()
+    plt = pyplot()
     t, residual = arrays["t"], arrays["residual"]
     d = arrays.get("path_error_difference")
     fig, axes = plt.subplots(4 if d is not None else 3, 2, figsize=(13, 9.5), sharex=True)
@@ -866,14 +858,11 @@ def _tracking_figure(path: Path, section: dict, arrays: dict) -> Path:
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     fig.suptitle(f"Tracking residual of {Path(section['file']).name}, worst windows shaded; {section['conclusion']}")
-    fig.tight_layout()
-    saved = save_figure(path, fig)
-    plt.close(fig)
-    return saved
+    return finish_figure(path, fig)
 
 
 def _figures(out: Path, samples: DiagnosisSamples, context: et.EffectContext, selector: EffectSelector) -> list[Path]:
-    plt = _plt()
+    plt = pyplot()
     paths = []
     # a continuous plotting time: segments one after the other
     t_plot = np.empty(len(samples))
@@ -901,9 +890,7 @@ def _figures(out: Path, samples: DiagnosisSamples, context: et.EffectContext, se
         ax.set_xlabel("t [s] (segments one after the other)")
     title = ", ".join(f"{e.kind} {e.joints}" for e in selector.effects_) or "no significant missing effect"
     fig.suptitle(f"Torque residuals, worst windows shaded; named: {title}")
-    fig.tight_layout()
-    paths.append(save_figure(out / "residuals.png", fig))
-    plt.close(fig)
+    paths.append(finish_figure(out / "residuals.png", fig))
 
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.5), gridspec_kw={"width_ratios": [1, 2.2]})
     x = np.arange(N)
@@ -929,9 +916,7 @@ def _figures(out: Path, samples: DiagnosisSamples, context: et.EffectContext, se
     axes[1].set_ylabel("rms after / rms before")
     axes[1].set_title("per regime")
     axes[1].legend(fontsize=7, ncol=6)
-    fig.tight_layout()
-    paths.append(save_figure(out / "rms_before_after.png", fig))
-    plt.close(fig)
+    paths.append(finish_figure(out / "rms_before_after.png", fig))
 
     fig, axes = plt.subplots(2, 3, figsize=(13, 6), sharex=True, sharey=True)
     lags = np.arange(len(selector.whiteness_before_["joints"][0]["acf"])) / samples.sample_rate_hz
@@ -947,7 +932,5 @@ def _figures(out: Path, samples: DiagnosisSamples, context: et.EffectContext, se
     for ax in axes[-1]:
         ax.set_xlabel("lag [s]")
     fig.suptitle("Residual autocorrelation before/after (white noise stays in the grey band)")
-    fig.tight_layout()
-    paths.append(save_figure(out / "whiteness.png", fig))
-    plt.close(fig)
+    paths.append(finish_figure(out / "whiteness.png", fig))
     return paths

@@ -21,10 +21,10 @@ from typing import Callable
 import numpy as np
 import pandas as pd
 
-from rx90.artefacts import Provenance, is_up_to_date, load_json, load_table, save_figure, save_json, save_table
+from rx90.artefacts import Provenance, is_up_to_date, load_json, load_table, save_json, save_table
 from rx90.config import BearingModel, load_robot_config
 from rx90.errors import Rx90Error
-from rx90.pipeline.figures import pyplot
+from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.model.friction_fit import ClassicFit, StribeckFit, WristStribeckFit, fit_temperature
 
 STRIBECK_SCHEMA = "stribeck/1"
@@ -329,9 +329,7 @@ def write_figures(fits: dict, out: Path) -> list[Path]:
             ax.grid(True, which="both", alpha=0.3)
         axes[0].legend(fontsize=7)
         fig.suptitle("Stribeck curves" + (" (log-log, thesis fig 3.13)" if log else " (thesis fig 3.12)"))
-        fig.tight_layout()
-        paths.append(save_figure(out / name, fig))
-        plt.close(fig)
+        paths.append(finish_figure(out / name, fig))
 
     fig, axes = _grid(len(keys))
     for ax, key in zip(axes, keys):
@@ -349,9 +347,7 @@ def write_figures(fits: dict, out: Path) -> list[Path]:
         ax.grid(True, alpha=0.3)
     axes[0].legend(fontsize=7)
     fig.suptitle("Classic model fits, full and low range (thesis fig 3.3)")
-    fig.tight_layout()
-    paths.append(save_figure(out / "classic_fits.png", fig))
-    plt.close(fig)
+    paths.append(finish_figure(out / "classic_fits.png", fig))
 
     fig, axes = _grid(len(keys))
     for ax, key in zip(axes, keys):
@@ -366,9 +362,7 @@ def write_figures(fits: dict, out: Path) -> list[Path]:
         ax.grid(True, which="both", alpha=0.3)
     axes[0].legend(fontsize=7)
     fig.suptitle("Relative model error across velocity")
-    fig.tight_layout()
-    paths.append(save_figure(out / "relative_error.png", fig))
-    plt.close(fig)
+    paths.append(finish_figure(out / "relative_error.png", fig))
 
     with_temperature = [k for k in keys if fits[k]["temperature"] is not None]
     if with_temperature:
@@ -397,7 +391,5 @@ def write_figures(fits: dict, out: Path) -> list[Path]:
             ax_law.set_ylabel(t.viscous_name)
             ax_law.set_yscale("log")
             ax_law.legend(fontsize=7)
-        fig.tight_layout()
-        paths.append(save_figure(out / "temperature.png", fig))
-        plt.close(fig)
+        paths.append(finish_figure(out / "temperature.png", fig))
     return paths

@@ -16,9 +16,9 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from rx90.artefacts import Provenance, is_up_to_date, load_json, save_figure, save_hdf5, save_json
+from rx90.artefacts import Provenance, is_up_to_date, load_json, save_hdf5, save_json
 from rx90.errors import Rx90Error
-from rx90.pipeline.figures import pyplot
+from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.model.identification import TruncatedSVDIdentifier, link_realisability
 from rx90.model.robot import Robot
 from rx90.pipeline.measurements import Samples, load_measurement, to_samples
@@ -186,8 +186,7 @@ def _identify_figures(out: Path, robot: Robot, ident: TruncatedSVDIdentifier, sa
     ax.set_title("Residual versus r (thesis fig 4.6)")
     ax.legend()
     ax.grid(True, which="both", alpha=0.3)
-    paths.append(save_figure(out / "residual_vs_r.png", fig))
-    plt.close(fig)
+    paths.append(finish_figure(out / "residual_vs_r.png", fig, tight=False))
 
     fig, ax = plt.subplots(figsize=(7, 4))
     k = np.arange(1, ident.rank_ + 1)
@@ -199,8 +198,7 @@ def _identify_figures(out: Path, robot: Robot, ident: TruncatedSVDIdentifier, sa
     ax.set_title("Singular values, |g| and the 10 s threshold (thesis fig 4.7)")
     ax.legend()
     ax.grid(True, which="both", alpha=0.3)
-    paths.append(save_figure(out / "singular_values.png", fig))
-    plt.close(fig)
+    paths.append(finish_figure(out / "singular_values.png", fig, tight=False))
 
     fig, ax = plt.subplots(figsize=(12, 4))
     scaled = ident.parameters_ / ident.column_scale_
@@ -214,8 +212,7 @@ def _identify_figures(out: Path, robot: Robot, ident: TruncatedSVDIdentifier, sa
     ax.set_title("Parameters scaled by the priors (thesis fig 4.9)")
     ax.legend(fontsize=8)
     ax.grid(True, alpha=0.3)
-    paths.append(save_figure(out / "parameters.png", fig))
-    plt.close(fig)
+    paths.append(finish_figure(out / "parameters.png", fig, tight=False))
 
     fig, ax = plt.subplots(figsize=(12, 5))
     image = ax.imshow(np.abs(ident.V_[:, : ident.rank_]).T, aspect="auto", cmap="Greys", interpolation="nearest")
@@ -224,8 +221,7 @@ def _identify_figures(out: Path, robot: Robot, ident: TruncatedSVDIdentifier, sa
     ax.set_ylabel("singular vector")
     ax.set_title("|V^T|: which parameters each singular value estimates (thesis fig 4.13)")
     fig.colorbar(image, ax=ax)
-    paths.append(save_figure(out / "v_map.png", fig))
-    plt.close(fig)
+    paths.append(finish_figure(out / "v_map.png", fig, tight=False))
 
     paths.append(torque_figure(out / "torques.png", samples, predicted, measured, "identification trajectory (thesis fig 4.10)"))
     return paths
@@ -249,10 +245,7 @@ def torque_figure(path: Path, samples, predicted, measured, title: str) -> Path:
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     fig.suptitle(f"Measured, simulated and residual torques: {title}")
-    fig.tight_layout()
-    saved = save_figure(path, fig)
-    plt.close(fig)
-    return saved
+    return finish_figure(path, fig)
 
 
 @dataclass

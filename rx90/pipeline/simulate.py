@@ -34,10 +34,10 @@ from typing import Callable, Sequence
 import numpy as np
 import pandas as pd
 
-from rx90.artefacts import Provenance, is_up_to_date, load_json, save_figure, save_json, save_table
+from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json, save_table
 from rx90.config import SeamConfig, load_seam_config
 from rx90.errors import Rx90Error
-from rx90.pipeline.figures import pyplot
+from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.model.cartesian import joint_velocities, path_frame
 from rx90.model import effect_terms as et
 from rx90.model.closed_loop import FrictionChange, TimeSeriesTorque, simulate
@@ -447,10 +447,7 @@ def _comparison_figure(path: Path, run: SimulationRun, measured: Path, seam: Sea
     c = run.summary["comparison"]
     fig.suptitle(f"Seam {seam.name}: predicted vs measured path error (max difference y {c['max_abs_difference_mm'][0] * 1e3:.0f} µm, "
                  f"z {c['max_abs_difference_mm'][1] * 1e3:.0f} µm; thesis fig 5.6)")
-    fig.tight_layout()
-    saved = save_figure(path, fig)
-    plt.close(fig)
-    return saved
+    return finish_figure(path, fig)
 
 
 def _path_error_figure(path: Path, runs: list[SimulationRun], seam: SeamConfig) -> Path:
@@ -469,10 +466,7 @@ def _path_error_figure(path: Path, runs: list[SimulationRun], seam: SeamConfig) 
     axes[1].set_xlabel("travelled distance along the seam [mm]")
     verdict = "within tolerance" if all(r.summary["within_tolerance"] for r in runs) else "OUT OF TOLERANCE"
     fig.suptitle(f"Seam {seam.name}: focal-point path error ({verdict})")
-    fig.tight_layout()
-    saved = save_figure(path, fig)
-    plt.close(fig)
-    return saved
+    return finish_figure(path, fig)
 
 
 def _joint_figure(path: Path, run: SimulationRun, prefix: str, ylabel: str) -> Path:
@@ -485,7 +479,4 @@ def _joint_figure(path: Path, run: SimulationRun, prefix: str, ylabel: str) -> P
     for ax in axes[-1]:
         ax.set_xlabel("t [s]")
     fig.suptitle(f"{ylabel}, {_label(run)}")
-    fig.tight_layout()
-    saved = save_figure(path, fig)
-    plt.close(fig)
-    return saved
+    return finish_figure(path, fig)
