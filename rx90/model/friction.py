@@ -76,6 +76,7 @@ import numba
 import numpy as np
 
 from rx90.errors import Rx90Error
+from rx90.model.interpolation import hermite_weights
 
 __all__ = [
     "GearFriction",
@@ -875,9 +876,7 @@ def presliding_factor(model_velocity, model_acceleration, sample_rate_hz: float,
     else:
         v_next, a_next = v[1:], a[1:]
         intervals = n - 1
-    s = np.arange(substeps + 1) / substeps
-    h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
-    h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
+    h00, h10, h01, h11 = hermite_weights(np.arange(substeps + 1) / substeps)
     v0, a0 = v[:intervals], a[:intervals]
     fine = (h00[None, :, None] * v0[:, None] + h10[None, :, None] * h * a0[:, None]
             + h01[None, :, None] * v_next[:, None] + h11[None, :, None] * h * a_next[:, None])  # (intervals, S+1, m)

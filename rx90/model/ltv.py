@@ -109,6 +109,7 @@ from rx90.model.closed_loop import (
     time_series_value,
 )
 from rx90.model.controller import BUS_WIDTH, N_JOINTS
+from rx90.model.interpolation import hermite_weights
 from rx90.model.robot import Robot
 
 #: Default number of linearisation points (thesis 5.4.2).
@@ -236,11 +237,6 @@ class NominalTrajectory:
 # linearisation along the trajectory
 
 
-def _hermite_weights(s: np.ndarray):
-    s2, s3 = s * s, s * s * s
-    return 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s, -2 * s3 + 3 * s2, s3 - s2
-
-
 def _hermite(grid: np.ndarray, values: np.ndarray, rates: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Cubic Hermite interpolation of ``values`` (n, ...) at t; held outside.
 
@@ -255,7 +251,7 @@ def _hermite(grid: np.ndarray, values: np.ndarray, rates: np.ndarray, t: np.ndar
         rate_start, rate_end = rates[i], rates[i + 1]
     dt = grid[i + 1] - grid[i]
     s = (t - grid[i]) / dt
-    h00, h10, h01, h11 = (w.reshape(w.shape + (1,) * (values.ndim - 1)) for w in _hermite_weights(s))
+    h00, h10, h01, h11 = (w.reshape(w.shape + (1,) * (values.ndim - 1)) for w in hermite_weights(s))
     dts = dt.reshape(dt.shape + (1,) * (values.ndim - 1))
     return h00 * values[i] + h10 * dts * rate_start + h01 * values[i + 1] + h11 * dts * rate_end
 
@@ -571,6 +567,24 @@ def linearise_trajectory(robot: Robot, *, t_ref: np.ndarray, q_ref: np.ndarray, 
 
 
 @numba.njit(cache=True)
+def _hermite_basis(grid, i, t):
+    """Position s in [0, 1] of t in grid interval i (clamped) and the cubic Hermite basis there.
+
+    Returns (s, h00, h10, h01, h11), the derivative weights h10, h11 already times the interval
+    length: value = h00 y_i + h10 y'_i + h01 y_i+1 + h11 y'_i+1.
+    """
+    dt = grid[i + 1] - grid[i]
+    s = (t - grid[i]) / dt
+    if s < 0.0:
+        s = 0.0
+    elif s > 1.0:
+        s = 1.0
+    s2 = s * s
+    s3 = s2 * s
+    return s, 2.0 * s3 - 3.0 * s2 + 1.0, (s3 - 2.0 * s2 + s) * dt, -2.0 * s3 + 3.0 * s2, (s3 - s2) * dt
+
+
+@numba.njit(cache=True)
 def _locate(grid, t, cursor):
     """Index i with grid[i] <= t < grid[i+1] (clamped to [0, n-2]), searching forward from ``cursor``."""
     n = grid.shape[0]
@@ -619,18 +633,7 @@ def ltv_interpolate(grid, mass, damping, stiffness, torque, torque_rate, coef, k
     (n, 2, 6): the right rate at grid[i], the left rate at grid[i + 1]).
     """
     _nominal_motion(coef, knot_start, knot_period, q_start, q_end, t, vectors)
-    dt = grid[i + 1] - grid[i]
-    s = (t - grid[i]) / dt
-    if s < 0.0:
-        s = 0.0
-    elif s > 1.0:
-        s = 1.0
-    s2 = s * s
-    s3 = s2 * s
-    h00 = 2.0 * s3 - 3.0 * s2 + 1.0
-    h10 = (s3 - 2.0 * s2 + s) * dt
-    h01 = -2.0 * s3 + 3.0 * s2
-    h11 = (s3 - s2) * dt
+    s, h00, h10, h01, h11 = _hermite_basis(grid, i, t)
     r = 1.0 - s
     for a in range(N_JOINTS):
         vectors[3, a] = (h00 * torque[i, a] + h10 * torque_rate[i, 1, a] + h01 * torque[i + 1, a]
@@ -755,18 +758,7 @@ def _tip_output_kernel(grid, pose, twist, jac, hess, t, dq, order, out_pose, out
         tm = t[m]
         cursor = _locate(grid, tm, cursor)
         i = cursor
-        dt = grid[i + 1] - grid[i]
-        s = (tm - grid[i]) / dt
-        if s < 0.0:
-            s = 0.0
-        elif s > 1.0:
-            s = 1.0
-        s2 = s * s
-        s3 = s2 * s
-        h00 = 2.0 * s3 - 3.0 * s2 + 1.0
-        h10 = (s3 - 2.0 * s2 + s) * dt
-        h01 = -2.0 * s3 + 3.0 * s2
-        h11 = (s3 - s2) * dt
+        s, h00, h10, h01, h11 = _hermite_basis(grid, i, tm)
         for a in range(3):
             x0[a] = h00 * pose[i, a, 3] + h10 * twist[i, a] + h01 * pose[i + 1, a, 3] + h11 * twist[i + 1, a]
         # rotation: Hermite on the entries with dR/dt = [w]x R (column b: w x R[:, b]), re-orthonormalised
