@@ -276,9 +276,7 @@ def effect_context(robot, *, t, q, qd, qdd, segment=None, q_measured=None, qdd_w
     if temperature is not None:
         temperature = _as_2d(temperature, n, "temperature")
     if sample_rate_hz is None:
-        dt = np.diff(t)
-        dt = dt[dt > 0]
-        sample_rate_hz = float(1.0 / np.median(dt)) if dt.size else 1.0
+        sample_rate_hz = _sample_rate(t)
     Y = robot.regressor(q, qd, qdd, presliding=presliding).reshape(n, N_JOINTS, robot.n_parameters)
     p = robot.parameters
     tau_model = Y @ p
@@ -286,7 +284,8 @@ def effect_context(robot, *, t, q, qd, qdd, segment=None, q_measured=None, qdd_w
     i6 = names.index("m6")
     link6 = Y[:, :, i6 : i6 + 10].copy()
     tau_link = Y[:, :, : 10 * N_JOINTS] @ p[: 10 * N_JOINTS] + robot.spring_torque(q)
-    asperity, viscous = _friction_parts(robot.friction, qd, presliding)
+    level = _asperity_levels(robot.friction, qd)
+    asperity, viscous = _friction_parts(robot.friction, qd, level, presliding)
     rotor = np.diag(robot.rotor_inertia())
     mass_diagonal = np.empty((n, N_JOINTS))
     for k in range(n):
@@ -299,7 +298,6 @@ def effect_context(robot, *, t, q, qd, qdd, segment=None, q_measured=None, qdd_w
         own = [own_friction_model(coupling, j + 1) for j in range(N_JOINTS)]
         if None in own:
             raise Rx90Error("pre-sliding candidates need a friction model of each joint's own", field="friction")
-        level = _asperity_levels(robot.friction, qd)
         own_phi = presliding[:, own]
         if presliding_at is not None:
             own_delta = np.stack([(np.asarray(presliding_at(k), float)[:, own] - own_phi) * level[:, own]
@@ -334,9 +332,7 @@ def model_context(robot, *, t, q, qd, qdd, presliding: str = "switching", period
     t = np.asarray(t, float).reshape(-1)
     rate = kwargs.get("sample_rate_hz")
     if rate is None:
-        dt = np.diff(t)
-        dt = dt[dt > 0]
-        rate = float(1.0 / np.median(dt)) if dt.size else 1.0
+        rate = _sample_rate(t)
 
     def factor(k: float = 1.0, level_offset=None):
         return robot.presliding_factor(q, qd, qdd, rate, periodic=periodic, mode=presliding, segment=segment,
@@ -344,6 +340,13 @@ def model_context(robot, *, t, q, qd, qdd, presliding: str = "switching", period
 
     return effect_context(robot, t=t, q=q, qd=qd, qdd=qdd, segment=segment, presliding=factor(),
                           presliding_at=factor if presliding == "lugre" else None, **kwargs)
+
+
+def _sample_rate(t: np.ndarray) -> float:
+    """1 / median positive time step [Hz] (1 Hz for fewer than two distinct times)."""
+    dt = np.diff(t)
+    dt = dt[dt > 0]
+    return float(1.0 / np.median(dt)) if dt.size else 1.0
 
 
 def _asperity_levels(friction, qd) -> np.ndarray:
@@ -359,12 +362,13 @@ def _crba(robot, q):
     return pin.crba(robot.model, robot.data, q)
 
 
-def _friction_parts(friction, qd, presliding=None) -> tuple[np.ndarray, np.ndarray]:
-    """Signed asperity part φ g(w) (φ = sgn(w) when switching) and viscous part f(w) per joint, thesis (3.72), Cᵀ-mapped."""
+def _friction_parts(friction, qd, level, presliding=None) -> tuple[np.ndarray, np.ndarray]:
+    """Signed asperity part φ g(w) (φ = sgn(w) when switching; ``level`` g from :func:`_asperity_levels`)
+    and viscous part f(w) per joint, thesis (3.72), Cᵀ-mapped."""
     velocity = friction.model_velocities(qd)
     factor = np.sign(velocity) if presliding is None else np.asarray(presliding, float)
     models = [friction.models[key] for key in friction.model_keys]
-    g = np.stack([factor[:, i] * m.asperity_torque(velocity[:, i]) for i, m in enumerate(models)], axis=-1)
+    g = factor * level
     f = np.stack([m.viscous_torque(velocity[:, i]) for i, m in enumerate(models)], axis=-1)
     C = np.asarray(friction.coupling_matrix, float)
     return g @ C, f @ C
