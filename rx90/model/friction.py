@@ -222,8 +222,24 @@ class _LinearInMagnitudes(abc.ABC):
 # sliding models
 
 
+class _StribeckAsperity:
+    """Mixin of the gear and bearing models: the asperity term T_aBL·exp(-(|q̇|/q̇_s)^δa) (3.35)."""
+
+    T_aBL: float
+    qd_s: float
+    delta_a: float
+
+    def _asperity_term(self) -> _LinearTerm:
+        return _LinearTerm("T_aBL", "T_aBL",
+                           lambda v: np.sign(v) * _stribeck_shape(np.abs(v), self.qd_s, self.delta_a), asperity=True)
+
+    def asperity_torque(self, qd) -> np.ndarray:
+        """g(q̇) = T_aBL·exp(-(|q̇|/q̇_s)^δa) [N·m], even in q̇ (thesis 3.72a)."""
+        return self.T_aBL * _stribeck_shape(np.abs(_velocity_array(qd)), self.qd_s, self.delta_a)
+
+
 @dataclasses.dataclass(frozen=True)
-class GearFriction(_LinearInMagnitudes):
+class GearFriction(_StribeckAsperity, _LinearInMagnitudes):
     """Gear / joint friction, thesis (3.40), (3.48) and wrist models a, c (3.50a, 3.50c).
 
     For q̇ > 0::
@@ -267,15 +283,10 @@ class GearFriction(_LinearInMagnitudes):
 
     def _terms(self):
         return (
-            _LinearTerm("T_aBL", "T_aBL",
-                        lambda v: np.sign(v) * _stribeck_shape(np.abs(v), self.qd_s, self.delta_a), asperity=True),
+            self._asperity_term(),
             _LinearTerm("c_v", "c_v",
                         lambda v: np.sign(v) * _power_shape(np.abs(v), 1.0 - self.delta_v)),
         )
-
-    def asperity_torque(self, qd) -> np.ndarray:
-        """g(q̇) = T_aBL·exp(-(|q̇|/q̇_s)^δa) [N·m], even in q̇ (thesis 3.72a)."""
-        return self.T_aBL * _stribeck_shape(np.abs(_velocity_array(qd)), self.qd_s, self.delta_a)
 
     def viscous_torque(self, qd) -> np.ndarray:
         """f(q̇) = sign(q̇)·c_v·|q̇|^(1-δv) [N·m], odd in q̇ (thesis 3.72b)."""
@@ -289,7 +300,7 @@ class GearFriction(_LinearInMagnitudes):
 
 
 @dataclasses.dataclass(frozen=True)
-class BearingFriction(_LinearInMagnitudes):
+class BearingFriction(_StribeckAsperity, _LinearInMagnitudes):
     """Prestressed roller-bearing friction, thesis (3.46) and wrist model b (3.50b).
 
     For q̇ > 0::
@@ -330,15 +341,10 @@ class BearingFriction(_LinearInMagnitudes):
 
     def _terms(self):
         return (
-            _LinearTerm("T_aBL", "T_aBL",
-                        lambda v: np.sign(v) * _stribeck_shape(np.abs(v), self.qd_s, self.delta_a), asperity=True),
+            self._asperity_term(),
             _LinearTerm("T_vl", "T_vl",
                         lambda v: np.sign(v) * -np.expm1(-np.abs(v) / self.qd_l)),
         )
-
-    def asperity_torque(self, qd) -> np.ndarray:
-        """g(q̇) = T_aBL·exp(-(|q̇|/q̇_s)^δa) [N·m], even in q̇ (thesis 3.72a)."""
-        return self.T_aBL * _stribeck_shape(np.abs(_velocity_array(qd)), self.qd_s, self.delta_a)
 
     def viscous_torque(self, qd) -> np.ndarray:
         """f(q̇) = sign(q̇)·T_vl·(1 - exp(-|q̇|/q̇_l)) [N·m], odd in q̇ (thesis 3.72c)."""
