@@ -322,6 +322,8 @@ def simulate_seam(
     ltv: Optional[Path] = typer.Option(None, "--ltv", help="ltv/1 file from rx90 preprocess (with --method ltv; default: linearise now)."),
     check: bool = typer.Option(False, "--check", help="With --method ltv: also run the nonlinear model and report the differences."),
     compare: Optional[Path] = typer.Option(None, "--compare", help="A measured run of this seam (rx90 measure seam) to compare the prediction with."),
+    flexible: bool = typer.Option(False, "--flexible", help="Elastic joints from the robot config's 'flexibility' section; "
+                                  "the path error is then the link-side focal point's, the static sag reported apart."),
     speed: Optional[str] = typer.Option(None, "--speed", help="Speed sweep [mm/s], e.g. 100,200,300."),
     radius: Optional[str] = typer.Option(None, "--radius", help="Corner radius sweep [mm], e.g. 100,50,25."),
     seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise."),
@@ -339,7 +341,7 @@ def simulate_seam(
         task = bar.add_task("simulating", total=None)
         result = run_simulate(seam_path_file=seam, robot_path=robot, out=out, params=params, method=method,
                               speeds_mm_s=speeds, radii_mm=radii, seed=seed, ltv_file=ltv, check=check, compare=compare, force=force,
-                              progress=lambda what: bar.update(task, description=what))
+                              flexible=flexible, progress=lambda what: bar.update(task, description=what))
     if as_json:
         emit_json(result.summary)
         return
@@ -349,6 +351,12 @@ def simulate_seam(
         verdict = "[green]within tolerance[/green]" if s["within_tolerance"] else "[red]OUT OF TOLERANCE[/red]"
         console.print(f"{head}: {verdict}; peak |y| {s['max_abs_error_y_mm']:.4f} mm, |z| {s['max_abs_error_z_mm']:.4f} mm "
                       f"(tolerance ±{s['tolerance_mm'][0]:g}/±{s['tolerance_mm'][1]:g} mm)")
+        if s.get("flexible"):
+            sag = s["static_sag"]
+            console.print(f"  elastic joints: resolver-side peak |y| {s['max_abs_resolver_error_y_mm']:.4f} mm, "
+                          f"|z| {s['max_abs_resolver_error_z_mm']:.4f} mm; static sag up to {sag['max_abs_y_mm']:.3f} / "
+                          f"{sag['max_abs_z_mm']:.3f} mm (y/z), spread along the seam {sag['spread_y_mm']:.3f} / "
+                          f"{sag['spread_z_mm']:.3f} mm, not counted in the path error")
         if s["emergency_stop"]:
             e = s["emergency_stop"]
             console.print(f"  [red]emergency stop[/red]: joint {e['joint']} following-error limit at t = {e['t']:.3f} s, {e['distance_mm']:.1f} mm along the seam")

@@ -308,6 +308,29 @@ class Friction(_Strict):
         return "a" in self.models
 
 
+class Flexibility(_Strict):
+    """Elastic joints for simulation (two-mass: rotor - spring - link; thesis 5.4.1, 6).
+
+    The thesis's model is rigid; it names the arm's lowest natural frequency, about 10 Hz (5.4.1),
+    and joint flexibility as the cause of its high-speed deviations (C.1, fig 6.1). ``joints``
+    (1-based, uncoupled drives only: 1..4) are elastic; their stiffnesses follow
+    :meth:`rx90.model.robot.Robot.joint_elasticity`: k_j proportional to the link-side inertia
+    M_jj at the candle pose, scaled so that the lowest locked-rotor natural frequency is
+    ``frequency``; ``damping_ratio`` per joint.
+    """
+
+    joints: list[int] = Field(min_length=1, max_length=4)
+    frequency: Quantity = Field(gt=0.5, le=200.0, description="lowest locked-rotor natural frequency [Hz]")
+    damping_ratio: float = Field(default=0.02, gt=0.0, lt=1.0)
+
+    @field_validator("joints")
+    @classmethod
+    def _uncoupled(cls, joints: list[int]) -> list[int]:
+        if any(j not in (1, 2, 3, 4) for j in joints) or len(set(joints)) != len(joints):
+            raise ValueError(f"elastic joints must be distinct uncoupled joints among 1..4, got {joints}")
+        return sorted(joints)
+
+
 class Limits(_Strict):
     """Joint limits: position [rad], velocity [rad/s], acceleration [rad/s²]."""
 
@@ -374,6 +397,7 @@ class RobotConfig(_Strict):
     limits: Limits
     controller: Controller
     sensors: Sensors = Sensors()
+    flexibility: Flexibility | None = None
     gravity: Vec3 = [0.0, 0.0, -9.81]
 
     source: str | None = Field(default=None, exclude=True)  # path it was read from

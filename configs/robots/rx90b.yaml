@@ -81,6 +81,15 @@ friction:
     stiffness: [1.0e5, 1.0e5, 5.0e4, 2.0e4, 1.0e4, 1.0e4, 1.0e4]
     damping_ratio: 0.1   # [doc] thesis (3.79)
 
+flexibility:
+  # Elastic joints for `rx90 simulate --flexible` (two-mass: rotor - spring - link). [doc] thesis
+  # 5.4.1: the arm's lowest natural frequency is about 10 Hz; C.1 and 6: joint flexibility causes
+  # the deviations at 300-500 mm/s. [est] which joints (2 and 3, the shoulder and elbow that carry
+  # the arm), the stiffness rule (k_j ~ M_jj at the candle pose) and the 2 % damping.
+  joints: [2, 3]
+  frequency: "10 Hz"
+  damping_ratio: 0.02
+
 limits:
   q_min: ["-160 deg", "-137.5 deg", "-142.5 deg", "-270 deg", "-105 deg", "-270 deg"]   # [doc] third-party, unverified
   q_max: ["160 deg", "137.5 deg", "142.5 deg", "270 deg", "120 deg", "270 deg"]

@@ -317,6 +317,56 @@ class Robot:
         A = self.gear_matrix.T @ np.diag(self.motor_constant)
         return np.linalg.solve(A, np.asarray(torque, float).T).T
 
+    # ---------------------------------------------------------------------------- elastic joints
+    def joint_elasticity(self, frequency_hz: float, joints, damping_ratio: float) -> tuple[np.ndarray, np.ndarray]:
+        """Stiffness and damping of elastic ``joints`` (0-based) for a lowest locked-rotor frequency.
+
+        Locked rotors (the stiff velocity loop holds the motors): K v = omega² M_link v on the
+        elastic joints at the candle pose q = 0, M_link the link-side inertia (no rotor); k_j
+        proportional to M_jj, scaled so that the lowest omega = 2 pi ``frequency_hz``. Damping
+        d_j = 2 zeta sqrt(k_j M_jj). Returns two 6-vectors [N·m/rad], [N·m·s/rad], 0 on rigid joints.
+        """
+        elastic = sorted(int(j) for j in joints)
+        M = self.mass_matrix(np.zeros(N_JOINTS)) - self.rotor_inertia()
+        M_link = M[np.ix_(elastic, elastic)]
+        ratio = np.diag(M_link) / M_link[0, 0]
+        omega2 = np.min(np.linalg.eigvals(np.linalg.solve(M_link, np.diag(ratio))).real)
+        scale = (2.0 * np.pi * float(frequency_hz)) ** 2 / omega2
+        stiffness = np.zeros(N_JOINTS)
+        damping = np.zeros(N_JOINTS)
+        stiffness[elastic] = ratio * scale
+        damping[elastic] = 2.0 * float(damping_ratio) * np.sqrt(stiffness[elastic] * np.diag(M_link))
+        return stiffness, damping
+
+    def flexibility(self) -> tuple[np.ndarray, np.ndarray]:
+        """The config's elastic joints (``flexibility``) as (stiffness, damping) 6-vectors.
+
+        Raises a :class:`Rx90Error` naming the config file when it has no ``flexibility`` section.
+        """
+        cfg = self.config.flexibility
+        if cfg is None:
+            raise Rx90Error("the robot config has no 'flexibility' section (elastic joints); add e.g. "
+                            "flexibility: {joints: [2, 3], frequency: '10 Hz'}", file=self.config.source,
+                            field="flexibility")
+        return self.joint_elasticity(cfg.frequency, [j - 1 for j in cfg.joints], cfg.damping_ratio)
+
+    def static_deflection(self, theta: np.ndarray, stiffness: np.ndarray, iterations: int = 4) -> np.ndarray:
+        """Link angles q at rest behind elastic joints held at motor angles ``theta`` (N, 6) [rad].
+
+        Static equilibrium k_j (theta_j - q_j) = g_j(q) + spring_j(q) on the elastic joints (g by
+        Pinocchio's generalised gravity), solved by fixed-point iteration from q = theta; it
+        contracts while the gravity stiffness dg/dq is small against k (a relative step of about
+        |dg/dq| / k, below 1e-2 for the RX90B). Rigid joints keep q = theta.
+        """
+        theta = np.atleast_2d(np.asarray(theta, float))
+        k = np.asarray(stiffness, float)
+        elastic = k > 0.0
+        q = theta.copy()
+        for _ in range(iterations):
+            held = np.array([pin.computeGeneralizedGravity(self.model, self.data, x) for x in q]) + self.spring_torque(q)
+            q[:, elastic] = theta[:, elastic] - held[:, elastic] / k[elastic]
+        return q
+
     # ---------------------------------------------------------------------------- spring
     def _spring_length(self, q2: np.ndarray):
         """Spring length and its first two derivatives in q2: (L, dL, d2L) [m, m/rad, m/rad²]."""

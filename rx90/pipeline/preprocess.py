@@ -283,7 +283,8 @@ def compare_with_nonlinear(robot: Robot, sp: SeamPath, ltv_result: LTVSimulation
 
 def simulate_ltv(robot: Robot, seam: SeamConfig, sp: SeamPath, q_ref: np.ndarray, qd_ref: np.ndarray,
                  ltv_file: str | Path | None = None, check: bool = False, seed: int = 0,
-                 points: int = DEFAULT_POINTS, extra_torque=None) -> LTVSimulationResult:
+                 points: int = DEFAULT_POINTS, extra_torque=None, joint_stiffness=None,
+                 joint_damping=None) -> LTVSimulationResult:
     """``rx90 simulate --method ltv``: the closed loop with the LTV arm on a checked seam reference.
 
     ``q_ref``, ``qd_ref`` from :func:`rx90.pipeline.simulate.joint_path` for ``sp``. With
@@ -298,8 +299,10 @@ def simulate_ltv(robot: Robot, seam: SeamConfig, sp: SeamPath, q_ref: np.ndarray
     (:func:`rx90.pipeline.simulate.effects_in_loop`): a time-indexed disturbance T^(x)(t)
     (:class:`~rx90.model.closed_loop.TimeSeriesTorque`, evaluated along the reference) and/or a
     change of the friction block (:class:`~rx90.model.closed_loop.FrictionChange`, acting on the
-    actual motion), for the LTV arm and the ``check`` run alike.
+    actual motion), for the LTV arm and the ``check`` run alike. ``joint_stiffness``,
+    ``joint_damping``: elastic transmissions (:func:`rx90.model.closed_loop.simulate`), likewise.
     """
+    elastic = {"joint_stiffness": joint_stiffness, "joint_damping": joint_damping}
     t_ref = sp.path.t
     if ltv_file is not None:
         model = load_ltv(ltv_file, nominal_hash(t_ref, q_ref, qd_ref), robot=robot)
@@ -312,11 +315,12 @@ def simulate_ltv(robot: Robot, seam: SeamConfig, sp: SeamPath, q_ref: np.ndarray
         model.tip_output(t_ref[short], q_ref[short])
     start = time.perf_counter()
     result = simulate_perturbation(robot=robot, ltv=model, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, seed=seed,
-                                   extra_torque=extra_torque)
+                                   extra_torque=extra_torque, **elastic)
     ltv_time = time.perf_counter() - start
     if check:
         start = time.perf_counter()
-        nonlinear = simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, seed=seed, extra_torque=extra_torque)
+        nonlinear = simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, seed=seed, extra_torque=extra_torque,
+                             **elastic)
         nonlinear_time = time.perf_counter() - start
         result.check = compare_with_nonlinear(robot, sp, result, nonlinear) | {
             "ltv_simulate_s": ltv_time, "nonlinear_simulate_s": nonlinear_time,

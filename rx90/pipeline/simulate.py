@@ -122,20 +122,42 @@ def _intervals(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(starts.tolist(), stops.tolist()))
 
 
-def seam_path_error(robot: Robot, sp: SeamPath, result, rows: np.ndarray) -> np.ndarray:
+def seam_path_error(robot: Robot, sp: SeamPath, result, rows: np.ndarray, stiffness: np.ndarray | None = None) -> np.ndarray:
     """Path error [m] (rows, 3) in the seam frame (x along the travel, y lateral, z along the beam).
 
     The simulated focal point ``result.tcp_position`` (forward kinematics of the nonlinear arm, or
-    the LTV output equation (5.11)-(5.13)) minus the reference point fk(q_ref) of the
-    micro-interpolated joint reference, expressed in the seam frame at that instant.
+    the LTV output equation (5.11)-(5.13)) minus the reference point, expressed in the seam frame
+    at that instant; see :func:`_focal_points` for the reference with elastic joints (``stiffness``).
     """
-    tcp, tcp_ref = _focal_points(robot, result, rows)
+    tcp, tcp_ref = _focal_points(robot, result, rows, stiffness)
     return _in_seam_frame(sp, result.t[rows], tcp - tcp_ref)
 
 
-def _focal_points(robot: Robot, result, rows: np.ndarray):
-    """Simulated and reference focal point [m], (rows, 3) each, world frame."""
-    return result.tcp_position[rows], robot.fk(result["q_ref"][rows])[:, :3, 3]
+def _focal_points(robot: Robot, result, rows: np.ndarray, stiffness: np.ndarray | None = None):
+    """Simulated and reference focal point [m], (rows, 3) each, world frame.
+
+    Rigid joints: the reference is fk(q_ref) of the micro-interpolated joint reference. Elastic
+    joints (``stiffness``): the focal point is that of the link angles, and the reference is the
+    focal point of the same robot at rest at each reference pose, fk(q_static(q_ref))
+    (:meth:`Robot.static_deflection`): the static sag under gravity, which teach-in and
+    calibration absorb and which :func:`static_sag` reports apart, is not part of the path error;
+    what the motion adds to it is.
+    """
+    q_ref = result["q_ref"][rows]
+    if stiffness is not None and np.any(np.asarray(stiffness) > 0):
+        q_ref = robot.static_deflection(q_ref, stiffness)
+    return result.tcp_position[rows], robot.fk(q_ref)[:, :3, 3]
+
+
+def static_sag(robot: Robot, sp: SeamPath, t: np.ndarray, q_ref: np.ndarray, stiffness: np.ndarray) -> dict:
+    """The static deflection of the focal point along the seam [mm], elastic joints at rest.
+
+    fk(q_static(q_ref)) - fk(q_ref) in the seam frame: its largest size in y and z, and its
+    spread along the seam (max - min), which is what a seam taught at its ends still sees.
+    """
+    sag = _in_seam_frame(sp, t, robot.fk(robot.static_deflection(q_ref, stiffness))[:, :3, 3] - robot.fk(q_ref)[:, :3, 3])
+    return {"max_abs_y_mm": float(np.abs(sag[:, 1]).max() * 1e3), "max_abs_z_mm": float(np.abs(sag[:, 2]).max() * 1e3),
+            "spread_y_mm": float(np.ptp(sag[:, 1]) * 1e3), "spread_z_mm": float(np.ptp(sag[:, 2]) * 1e3)}
 
 
 def _in_seam_frame(sp: SeamPath, t: np.ndarray, delta: np.ndarray) -> np.ndarray:
@@ -219,7 +241,7 @@ def _effects_summary(robot: Robot, effects, hook) -> dict:
 
 def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radius: float | None = None,
             seed: int = 0, method: str = "nonlinear", ltv_file: Path | None = None, check: bool = False,
-            effects=()) -> SimulationRun:
+            effects=(), flexible: bool = False) -> SimulationRun:
     """Simulate one seam at one speed/radius and evaluate the path error against the tolerance.
 
     ``method``: "nonlinear" (Pinocchio arm) or "ltv" (the perturbation method of thesis 5.3,
@@ -227,11 +249,20 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
     nonlinear model beside it and adds the differences to the summary). ``effects``: appended
     model effects [(term, values)], simulated with either method as :func:`effects_in_loop`
     makes them (native friction and/or a disturbance); with a disturbance the table has the
-    plant torque ``extra_tau1..6`` [N·m].
+    plant torque ``extra_tau1..6`` [N·m]. ``flexible``: the config's elastic joints
+    (:meth:`Robot.flexibility`, two-mass transmissions in the closed loop, either method); the
+    path error is then that of the link-side focal point against the robot's static pose
+    (:func:`_focal_points`), the table adds the resolver-side view ``resolver_error_x..z`` (the
+    focal point of the motor angles, what a robot log shows) and ``q_motor1..6``, and the
+    summary the static sag (:func:`static_sag`).
     """
     sp = seam_path(seam, speed=speed, radius=radius)
     q_ref, qd_ref = joint_path(robot, seam, sp)
     disturbance = effects_in_loop(robot, effects, sp.path.t, q_ref, qd_ref)
+    stiffness, elastic = None, {}
+    if flexible:
+        stiffness, damping = robot.flexibility()
+        elastic = {"joint_stiffness": stiffness, "joint_damping": damping}
     check_summary = None
     if method == "ltv":
         import warnings
@@ -242,17 +273,18 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", LinearisationWarning)
             result = simulate_ltv(robot, seam, sp, q_ref, qd_ref, ltv_file=ltv_file, check=check, seed=seed,
-                                  extra_torque=disturbance)
+                                  extra_torque=disturbance, **elastic)
         check_summary = getattr(result, "check", None)
         linearisation_warnings = [str(w.message) for w in caught if issubclass(w.category, LinearisationWarning)]
     else:
-        result = simulate(robot=robot, q_ref=q_ref, t_ref=sp.path.t, qd_ref=qd_ref, seed=seed, extra_torque=disturbance)
+        result = simulate(robot=robot, q_ref=q_ref, t_ref=sp.path.t, qd_ref=qd_ref, seed=seed, extra_torque=disturbance,
+                          **elastic)
         linearisation_warnings = []
     step = max(int(round(1.0 / (RECORD_RATE_HZ * (result.t[1] - result.t[0])))), 1)
     rows = np.arange(0, result.t.size, step)
     t = result.t[rows]
     q = result.q[rows]
-    tcp, tcp_ref = _focal_points(robot, result, rows)
+    tcp, tcp_ref = _focal_points(robot, result, rows, stiffness)
     error = _in_seam_frame(sp, t, tcp - tcp_ref)
     distance = np.interp(t, sp.path.t, sp.path.distance)
     table = pd.DataFrame({"t": t, "distance": distance})
@@ -268,6 +300,13 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
     if isinstance(disturbance, TimeSeriesTorque):
         for j in range(N):
             table[f"extra_tau{j + 1}"] = result["extra_torque"][rows, j]
+    if flexible:
+        q_motor = result["q_motor"][rows]
+        resolver = _in_seam_frame(sp, t, robot.fk(q_motor)[:, :3, 3] - robot.fk(result["q_ref"][rows])[:, :3, 3])
+        for axis, k in zip("xyz", range(3)):
+            table[f"resolver_error_{axis}"] = resolver[:, k]
+        for j in range(N):
+            table[f"q_motor{j + 1}"] = q_motor[:, j]
     tol_y, tol_z = seam.tolerance.lateral, seam.tolerance.vertical
     outside = (np.abs(error[:, 1]) > tol_y) | (np.abs(error[:, 2]) > tol_z)
     qd_fine = np.interp(t, sp.path.t, np.arange(sp.path.t.size))
@@ -305,7 +344,13 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
         "seam_length_mm": sp.geometry.length * 1e3,
         "max_abs_joint_error_rad": np.abs(result.joint_error).max(axis=0).tolist(),
         "method": method,
+        "flexible": bool(flexible),
     }
+    if flexible:
+        summary["joint_stiffness_Nm_per_rad"] = stiffness.tolist()
+        summary["max_abs_resolver_error_y_mm"] = float(np.abs(resolver[:, 1]).max() * 1e3)
+        summary["max_abs_resolver_error_z_mm"] = float(np.abs(resolver[:, 2]).max() * 1e3)
+        summary["static_sag"] = static_sag(robot, sp, t, result["q_ref"][rows], stiffness)
     if disturbance is not None:
         summary.update(_effects_summary(robot, effects, disturbance))
     if linearisation_warnings:
@@ -332,6 +377,7 @@ def run_simulate(
     ltv_file: Path | None = None,
     check: bool = False,
     compare: Path | None = None,
+    flexible: bool = False,
     force: bool = False,
     command: str = "rx90 simulate",
     progress: Callable[[str], None] | None = None,
@@ -349,7 +395,7 @@ def run_simulate(
     if compare is not None and (speeds_mm_s or radii_mm):
         raise Rx90Error("a measured seam run is compared with one simulation; drop the sweep", field="--compare")
     arguments = {"method": method, "speeds_mm_s": list(speeds_mm_s or []), "radii_mm": list(radii_mm or []), "seed": seed,
-                 "check": check}
+                 "check": check, "flexible": flexible}
     if ltv_file is not None and (speeds_mm_s or radii_mm):
         raise Rx90Error("an LTV file holds one nominal trajectory; sweep without --ltv (it linearises each run)", field="--ltv")
     summary_path = out / f"{seam.name}.summary.json"
@@ -358,6 +404,8 @@ def run_simulate(
         runs = [SimulationRun(r["speed_mm_s"] * 1e-3, r["radius_mm"], pd.DataFrame(), r) for r in stored["runs"]]
         return SimulateResult(runs, [Path(p) for p in stored.get("figures", [])], summary_path, skipped=True)
     robot = robot_from_params(robot_path, params)
+    if flexible:
+        robot.flexibility()  # a config without elastic joints fails here, before any simulation
     effects = []
     if params is not None:
         from rx90.pipeline.diagnose import load_appended_effects
@@ -372,13 +420,16 @@ def run_simulate(
     runs = []
     out.mkdir(parents=True, exist_ok=True)
     model = "identified model " + str(params) if params is not None else "config priors"
+    if flexible:
+        cfg = robot.config.flexibility
+        model += f" with elastic joints {cfg.joints} ({cfg.frequency:g} Hz, config)"
     if effects:
         model += " with appended effects " + ", ".join(term.label for term, _ in effects)
     for speed, radius in combos:
         if progress:
             progress(f"{seam.name}: {(speed or seam.speed) * 1e3:.0f} mm/s" + (f", r = {radius * 1e3:g} mm" if radius else ""))
         run = run_one(robot, seam, speed=speed, radius=radius, seed=seed, method=method, ltv_file=ltv_file, check=check,
-                      effects=effects)
+                      effects=effects, flexible=flexible)
         run.summary["model"] = model
         tag = seam.name if len(combos) == 1 else f"{seam.name}_v{run.speed * 1e3:.0f}" + (f"_r{run.radius * 1e3:g}" if radius else "")
         prov = Provenance.new(SIMULATION_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path],
@@ -416,12 +467,26 @@ def _measured_path_error(path: Path, seam: SeamConfig):
     return df["t"].to_numpy(float), df[["path_error_y", "path_error_z"]].to_numpy(float)
 
 
+def _as_logged(run: SimulationRun) -> str:
+    """Column prefix of the path error a robot log shows: the resolver-side focal point.
+
+    Rigid joints: the path error itself; elastic joints: ``resolver_error_`` (the motor angles'
+    focal point, as ``rx90 measure seam`` and a real robot's log compute it).
+    """
+    return "resolver_error_" if "resolver_error_y" in run.table else "error_"
+
+
 def compare_with_measured(run: SimulationRun, measured: Path, seam: SeamConfig) -> dict:
-    """Predicted minus measured path error (lateral y, vertical z) at the measured instants [mm]."""
+    """Predicted minus measured path error (lateral y, vertical z) at the measured instants [mm].
+
+    The measurement is the focal point of the resolver angles, so with elastic joints the
+    prediction's resolver-side view is compared (:func:`_as_logged`).
+    """
     t_meas, e_meas = _measured_path_error(measured, seam)
     t_sim = run.table["t"].to_numpy()
     inside = (t_meas >= t_sim[0]) & (t_meas <= t_sim[-1])
-    predicted = np.column_stack([np.interp(t_meas[inside], t_sim, run.table[f"error_{a}"]) for a in "yz"])
+    prefix = _as_logged(run)
+    predicted = np.column_stack([np.interp(t_meas[inside], t_sim, run.table[f"{prefix}{a}"]) for a in "yz"])
     difference = predicted - e_meas[inside]
     return {
         "measured": str(measured),
@@ -437,7 +502,7 @@ def _comparison_figure(path: Path, run: SimulationRun, measured: Path, seam: Sea
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     for k, (ax, axis, tol) in enumerate(zip(axes, "yz", (seam.tolerance.lateral, seam.tolerance.vertical))):
         ax.plot(t_meas, e_meas[:, k] * 1e3, lw=0.9, label="measured (virtual robot)")
-        ax.plot(run.table["t"], run.table[f"error_{axis}"] * 1e3, lw=0.9, label="predicted (model)")
+        ax.plot(run.table["t"], run.table[f"{_as_logged(run)}{axis}"] * 1e3, lw=0.9, label="predicted (model)")
         for sign in (1, -1):
             ax.axhline(sign * tol * 1e3, color="k", ls="--", lw=0.8)
         ax.set_ylabel(f"{axis} error [mm]")
@@ -455,7 +520,10 @@ def _path_error_figure(path: Path, runs: list[SimulationRun], seam: SeamConfig) 
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     for ax, axis, tol, name in ((axes[0], "y", seam.tolerance.lateral, "lateral y"), (axes[1], "z", seam.tolerance.vertical, "vertical z")):
         for run in runs:
-            ax.plot(run.table["distance"] * 1e3, run.table[f"error_{axis}"] * 1e3, lw=0.9, label=_label(run))
+            line, = ax.plot(run.table["distance"] * 1e3, run.table[f"error_{axis}"] * 1e3, lw=0.9, label=_label(run))
+            if len(runs) == 1 and _as_logged(run) != "error_":
+                ax.plot(run.table["distance"] * 1e3, run.table[f"resolver_error_{axis}"] * 1e3, lw=0.7, ls="--",
+                        color=line.get_color(), alpha=0.7, label="resolver side (what the log shows)")
             for from_mm, to_mm in run.summary["out_of_tolerance"]:
                 ax.axvspan(from_mm, to_mm, color="red", alpha=0.08)
         ax.axhline(tol * 1e3, color="k", ls="--", lw=0.8)
@@ -465,7 +533,8 @@ def _path_error_figure(path: Path, runs: list[SimulationRun], seam: SeamConfig) 
     axes[0].legend(fontsize=7, ncol=2)
     axes[1].set_xlabel("travelled distance along the seam [mm]")
     verdict = "within tolerance" if all(r.summary["within_tolerance"] for r in runs) else "OUT OF TOLERANCE"
-    fig.suptitle(f"Seam {seam.name}: focal-point path error ({verdict})")
+    elastic = " with elastic joints, link side, static sag excluded" if runs[0].summary.get("flexible") else ""
+    fig.suptitle(f"Seam {seam.name}: focal-point path error{elastic} ({verdict})")
     return finish_figure(path, fig)
 
 

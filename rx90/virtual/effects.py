@@ -256,22 +256,10 @@ def _asperity_magnitude(model) -> float:
 def elastic_stiffness(robot: Robot, frequency_hz: float) -> tuple[np.ndarray, np.ndarray]:
     """Stiffness and damping of joints 2 and 3 for a lowest locked-rotor frequency ``frequency_hz``.
 
-    Locked rotors (the stiff velocity loop holds the motors): K v = omega² M_link v on joints 2,
-    3 in the candle pose q = 0, M_link the link-side inertia (no rotor); k2/k3 = M22/M33; scaled
-    so that the lowest omega = 2 pi f. Damping d_j = 2 zeta sqrt(k_j M_jj) with zeta = 2 %.
+    The rule of :meth:`rx90.model.robot.Robot.joint_elasticity` (k_j proportional to the link-side
+    M_jj at the candle pose) on the truth robot, with 2 % damping.
     """
-    elastic = list(ELASTIC_JOINTS)
-    M = robot.mass_matrix(np.zeros(N_JOINTS)) - robot.rotor_inertia()
-    M_link = M[np.ix_(elastic, elastic)]
-    ratio = np.diag(M_link) / M_link[0, 0]
-    K_unit = np.diag(ratio)
-    omega2 = np.min(np.linalg.eigvals(np.linalg.solve(M_link, K_unit)).real)
-    scale = (2.0 * math.pi * frequency_hz) ** 2 / omega2
-    stiffness = np.zeros(N_JOINTS)
-    damping = np.zeros(N_JOINTS)
-    stiffness[elastic] = ratio * scale
-    damping[elastic] = 2.0 * ELASTIC_DAMPING_RATIO * np.sqrt(stiffness[elastic] * np.diag(M_link))
-    return stiffness, damping
+    return robot.joint_elasticity(frequency_hz, ELASTIC_JOINTS, ELASTIC_DAMPING_RATIO)
 
 
 class EffectsHook:
