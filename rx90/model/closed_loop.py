@@ -345,6 +345,27 @@ class TimeSeriesTorque:
         return time_series_value(self.t0, self.dt, self.values, t)
 
 
+class SumTorque:
+    """Several extra-torque blocks acting together: torques add; each binds and advances.
+
+    E.g. a known test force (:class:`TimeSeriesTorque`) on a plant whose hidden effects are
+    another extra-torque block. Parts may be None (left out).
+    """
+
+    def __init__(self, *parts):
+        self.parts = [p for p in parts if p is not None]
+        with_torque = [p for p in self.parts if getattr(p, "torque", None) is not None]
+        self.torque = None if not with_torque else (lambda t, q, qd: sum(p.torque(t, q, qd) for p in with_torque))
+        advancing = [p.advance for p in self.parts if getattr(p, "advance", None) is not None]
+        if advancing:
+            self.advance = lambda t, h, q, qd: [a(t, h, q, qd) for a in advancing] and None
+
+    def bind(self, loop: "ClosedLoop", bus: np.ndarray) -> None:
+        for p in self.parts:
+            if getattr(p, "bind", None) is not None:
+                p.bind(loop, bus)
+
+
 class FrictionChange:
     """A change of the friction block's magnitudes, made once when the loop is wired (bind-only hook).
 

@@ -682,3 +682,118 @@ def run_seam(virtual: VirtualRobot, seam, *, speed: float | None = None, radius:
                     "distance": "travelled reference path length [m]"},
     }
     return SeamMeasurement(table, meta, run.emergency_stop, float(run.t[-1]))
+
+
+# --------------------------------------------------------------------------------------------
+# impact (tap) test: joint flexibility (rx90.model.flexibility)
+
+TAP_RATE_HZ = 2000.0
+#: [est] held poses [rad]: the candle and a welding pose in front of the robot (forearm forward).
+TAP_POSES = (np.zeros(N_JOINTS), np.radians([0.0, 30.0, 100.0, 0.0, 50.0, 0.0]))
+TAP_DIRECTIONS = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
+ACC = [f"acc_{axis}" for axis in "xyz"]
+
+
+@dataclass(frozen=True)
+class TapSettings:
+    """The impact test: poses, struck world axes, the blow and the record.
+
+    ``peak_force`` [N] and ``pulse_s`` of a half-sine blow (a rubber-tipped 1 kg hammer: about
+    4 ms, content to about 250 Hz); ``pre_s`` before and ``record_s`` after the blow; sensor noise
+    [est]: accelerometer 0.01 m/s² rms per sample (a 100 mV/g ICP sensor), load cell 0.3 N rms.
+    """
+
+    poses: tuple = TAP_POSES
+    directions: tuple = ("x", "y", "z")
+    peak_force: float = 150.0
+    pulse_s: float = 0.004
+    pre_s: float = 0.2
+    record_s: float = 2.3
+    accelerometer_noise: float = 0.01
+    force_noise: float = 0.3
+
+    def quick(self) -> "TapSettings":
+        """One pose, two axes, shorter records (tests)."""
+        return replace(self, poses=self.poses[1:], directions=("x", "z"), record_s=1.6)
+
+
+@dataclass
+class TapMeasurement:
+    table: pd.DataFrame
+    meta: dict
+    simulated_s: float
+
+
+def hammer_blow(settings: TapSettings, t: np.ndarray) -> np.ndarray:
+    """The half-sine force of the blow at times ``t`` [s] from the record's start [N]."""
+    u = (t - settings.pre_s) / settings.pulse_s
+    return np.where((u >= 0) & (u <= 1), settings.peak_force * np.sin(np.pi * np.clip(u, 0.0, 1.0)), 0.0)
+
+
+def run_tap(virtual: VirtualRobot, settings: TapSettings = TapSettings(), *, seed: int = 0, progress=None) -> TapMeasurement:
+    """Strike the held welding head along world axes and log hammer, accelerometer, resolvers, currents.
+
+    Per pose and axis one record (``repeat``): the controller holds the pose (a constant
+    reference), the blow J_v^T d F(t) acts on the truth arm (:func:`rx90.model.flexibility.impact_torque`)
+    together with the hidden effects; logged at 2 kHz: ``force`` [N] (the hammer's load cell),
+    ``acc_x..z`` [m/s²] (the head accelerometer, tool axes, referred to the focal point:
+    :func:`rx90.model.flexibility.accelerometer_reading` of the truth arm), q1..q6 (resolvers),
+    tau1..tau6 (currents, 0.5 ms centred average), qr1..qr6.
+    """
+    from rx90.model.flexibility import accelerometer_reading, impact_torque, resample_mean
+
+    for name in settings.directions:
+        if name not in TAP_DIRECTIONS:
+            raise Rx90Error(f"unknown tap direction {name!r}; expected x, y or z", field="directions")
+    rate = TAP_RATE_HZ
+    n = int(round((settings.pre_s + settings.record_s) * rate)) + 1
+    t_log = np.arange(n) / rate
+    duration = float(t_log[-1])
+    t_ref = np.arange(int(math.ceil(duration * SETPOINT_RATE_HZ)) + 2) / SETPOINT_RATE_HZ
+    frames, taps, index = [], [], 0
+    clock = 0.0
+    for p, pose in enumerate(settings.poses):
+        pose = np.asarray(pose, float)
+        q_ref = np.broadcast_to(pose, (t_ref.size, N_JOINTS)).copy()
+        for name in settings.directions:
+            direction = np.asarray(TAP_DIRECTIONS[name])
+            t_fine = np.arange(int(round(duration * 4000.0)) + 1) / 4000.0
+            blow = impact_torque(virtual.robot, pose, direction, t_fine, hammer_blow(settings, t_fine))
+            from rx90.model.closed_loop import SumTorque
+
+            result = simulate(robot=virtual.robot, q_ref=q_ref, t_ref=t_ref, qd_ref=np.zeros_like(q_ref),
+                              duration=duration, seed=_seed(seed, index), noise=True,
+                              extra_torque=SumTorque(blow, virtual.hook), **virtual.simulate_kwargs)
+            if virtual.hook is not None:
+                virtual.hook.finish_run()
+            rng = np.random.default_rng(_seed(seed, 1000 + index))
+            acc = resample_mean(result.t, accelerometer_reading(virtual.robot, result.q, result["qd"], result["qdd"]), t_log)
+            acc = acc + rng.standard_normal(acc.shape) * settings.accelerometer_noise
+            force = hammer_blow(settings, t_log) + rng.standard_normal(n) * settings.force_noise
+            nominal = virtual.nominal
+            phi = resample_mean(result.t, result["motor_position_measured"], t_log)
+            q = np.linalg.solve(nominal.gear_matrix, phi.T).T
+            tau = resample_mean(result.t, nominal.motor_torque_from_current(result["current"]), t_log)
+            frame = {"t": clock + t_log}
+            frame.update({c: q[:, j] for j, c in enumerate(Q)})
+            frame.update({c: tau[:, j] for j, c in enumerate(TAU)})
+            frame.update({c: np.full(n, pose[j]) for j, c in enumerate(QR)})
+            frame["force"] = force
+            frame.update({c: acc[:, k] for k, c in enumerate(ACC)})
+            frame["repeat"] = np.full(n, index, np.int64)
+            frames.append(pd.DataFrame(frame))
+            taps.append({"repeat": index, "pose": p, "direction": name, "direction_world": direction.tolist(),
+                         "q_pose_rad": pose.tolist()})
+            clock += duration + 1.0 / rate
+            index += 1
+            if progress is not None:
+                progress(f"tap {index}/{len(settings.poses) * len(settings.directions)}")
+    meta = {
+        "experiment": "tap",
+        "sample_rate_hz": rate,
+        "taps": taps,
+        "hammer": {"peak_force_N": settings.peak_force, "pulse_s": settings.pulse_s, "pre_s": settings.pre_s},
+        "columns": {"force": "hammer load cell, along the struck world axis [N]",
+                    "acc_x..z": "head accelerometer referred to the focal point, tool axes, specific force [m/s^2]"},
+    }
+    return TapMeasurement(pd.concat(frames, ignore_index=True), meta, float(index * duration))

@@ -1,0 +1,320 @@
+"""Joint flexibility from an impact (tap) test: sensor model, FRFs, modal frequencies, the fit.
+
+The thesis's model is rigid. It names the arm's lowest natural frequency, about 10 Hz (5.4.1),
+and joint flexibility as the cause of its deviations at 300-500 mm/s (C.1, fig 6.1), and leaves
+the extension to future work (6). A motor-side log cannot show it: the stiff velocity loop
+holds the rotors, and the link rings behind the transmission (in the virtual robot a 10 Hz
+two-mass joint moves the resolvers by 2-3 µrad on a 500 mm/s line, at their resolution). So the
+stiffness is measured as a structural engineer would: an impact test.
+
+Experiment (:func:`rx90.virtual.experiments.run_tap` on the virtual robot; the same log from a
+real one): the controller holds a pose; an instrumented hammer strikes the welding head along
+a world axis; the hammer's load cell gives the force F(t) [N], an accelerometer on the head the
+specific force in tool axes (:func:`accelerometer_reading`, referred to the focal point), both at
+2 kHz, with the resolvers and currents as in every measurement/1.
+
+Estimation (:func:`fit_flexibility`), output error through the closed loop:
+
+1. Accelerance FRF per tap, H1 = conj(F) A / |F|² along the struck axis
+   (:func:`accelerance_frf`), and its highest resonance peak in the band 2-40 Hz
+   (:func:`frf_peaks`, :data:`MAX_MODE_HZ`).
+2. Start: the model's stiffness rule (:meth:`rx90.model.robot.Robot.joint_elasticity`, k_j
+   proportional to M_jj at the candle pose) scaled so that the lowest locked-rotor frequency of
+   the identified arm (:func:`locked_rotor_frequencies`) at the pose of the tap with the lowest
+   measured peak equals that peak.
+3. Bounded trust-region least squares on (log k_j per elastic joint, log zeta): each residual
+   evaluation simulates every tap on the model's closed loop (same controller, friction,
+   drives; the measured force as input, :func:`simulate_tap`) and compares the predicted
+   accelerometer signals with the measured ones over ``window_s`` after the impact, both
+   low-passed at the band's top (zero-phase 4th-order Butterworth): the rotors' pre-sliding
+   rings above it belong to the friction model, not to the transmissions. The closed loop, not a
+   locked-rotor idealisation, so the velocity loop's damping of the rotor and the pose's
+   gravity are in the model. Std of the estimates from the Gauss-Newton covariance with the
+   residual's variance.
+
+Pure functions and small classes; no I/O (the stage is :mod:`rx90.pipeline.fit_flexibility`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+from scipy.optimize import least_squares
+from scipy.signal import butter, sosfiltfilt
+
+from rx90.errors import Rx90Error
+from rx90.model.closed_loop import SumTorque, TimeSeriesTorque, simulate
+from rx90.model.robot import N_JOINTS, Robot
+
+GRAVITY_WORLD = np.array([0.0, 0.0, -9.81])
+MIN_PEAK_HZ = 2.0  # below: the servo's own position-loop dynamics, not a structural mode
+#: Upper end of the band searched and fitted [Hz]: the arm's joint modes (thesis 5.4.1: about
+#: 10 Hz) sit below it; above it the stuck rotors' pre-sliding springs c0 ring (about 90 Hz on
+#: the wrist), a friction effect rather than the transmission's.
+MAX_MODE_HZ = 40.0
+DEFAULT_WINDOW_S = 1.5
+PRE_IMPACT_S = 0.01  # the fit window starts this long before the hammer's peak
+STIFFNESS_BOUNDS = (1e3, 1e8)  # N·m/rad
+DAMPING_RATIO_BOUNDS = (1e-3, 0.5)
+
+
+def accelerometer_reading(robot: Robot, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
+    """Specific force at the focal point in tool axes [m/s²], (n, 3): R^T (a - g).
+
+    a = J q̈ + J̇ q̇ of the TCP frame (Pinocchio's classical acceleration, world axes) for link
+    angles q; an accelerometer on the (rigid) welding head referred to the focal point. At rest
+    it reads R^T (0, 0, 9.81).
+    """
+    q, qd, qdd = (np.atleast_2d(np.asarray(x, float)) for x in (q, qd, qdd))
+    out = np.empty((q.shape[0], 3))
+    model, data, frame = robot.model, robot.data, robot.tcp_frame
+    for k in range(q.shape[0]):
+        pin.forwardKinematics(model, data, q[k], qd[k], qdd[k])
+        pin.updateFramePlacements(model, data)
+        a = pin.getFrameClassicalAcceleration(model, data, frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED).linear
+        R = data.oMf[frame].rotation
+        out[k] = R.T @ (a - GRAVITY_WORLD)
+    return out
+
+
+def impact_torque(robot: Robot, q_pose: np.ndarray, direction: np.ndarray, t: np.ndarray, force: np.ndarray) -> TimeSeriesTorque:
+    """The hammer force F(t) d at the focal point as joint torques J_v(q_pose)^T d F(t) [N·m].
+
+    ``t`` uniform [s], ``force`` (n,) [N]; the pose barely moves during a tap, so the Jacobian is
+    taken at the held pose.
+    """
+    J = robot.jacobian(np.asarray(q_pose, float))[:3]
+    values = np.outer(np.asarray(force, float), J.T @ np.asarray(direction, float))
+    return TimeSeriesTorque(float(t[0]), float(t[1] - t[0]), values)
+
+
+@dataclass
+class TapRecord:
+    """One tap as the fit needs it: times [s], hammer force [N], accelerometer (n, 3) [m/s²].
+
+    ``direction``: the struck world axis (unit vector); ``q_pose``: the held pose (the
+    controller's reference) [rad]; ``t_ref``, ``q_ref``: the 250 Hz reference held during the tap.
+    """
+
+    t: np.ndarray
+    force: np.ndarray
+    acceleration: np.ndarray
+    direction: np.ndarray
+    q_pose: np.ndarray
+    label: str = ""
+
+    @property
+    def sample_rate_hz(self) -> float:
+        return 1.0 / float(self.t[1] - self.t[0])
+
+    @property
+    def impact_time(self) -> float:
+        return float(self.t[int(np.argmax(self.force))])
+
+
+def simulate_tap(robot: Robot, tap: TapRecord, stiffness: np.ndarray, damping: np.ndarray, *,
+                 extra_torque=None, seed: int | None = None, noise: bool = False):
+    """The closed loop holding ``tap.q_pose`` and struck by ``tap.force``: (result, accelerometer).
+
+    The accelerometer (:func:`accelerometer_reading`) at the tap's sample instants (the engine's
+    4 kHz samples averaged over each sample period, centred). ``extra_torque``: another extra
+    torque block acting as well (the virtual robot's hidden effects).
+    """
+    rate = 250.0
+    duration = float(tap.t[-1] - tap.t[0])
+    t_ref = np.arange(int(math.ceil(duration * rate)) + 2) / rate
+    q_ref = np.broadcast_to(np.asarray(tap.q_pose, float), (t_ref.size, N_JOINTS)).copy()
+    hammer = impact_torque(robot, tap.q_pose, tap.direction, tap.t - tap.t[0], tap.force)
+    elastic = {} if stiffness is None else {"joint_stiffness": stiffness, "joint_damping": damping}
+    result = simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=np.zeros_like(q_ref), duration=duration,
+                      extra_torque=SumTorque(hammer, extra_torque), seed=seed, noise=noise, **elastic)
+    acc = accelerometer_reading(robot, result.q, result["qd"], result["qdd"])
+    return result, resample_mean(result.t, acc, tap.t - tap.t[0])
+
+
+def resample_mean(t_fine: np.ndarray, x: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``x`` sampled at ``t_fine`` averaged over one period of ``t`` centred on each instant."""
+    h = float(t_fine[1] - t_fine[0])
+    ticks = max(int(round(float(t[1] - t[0]) / h)), 1)
+    kernel = np.ones(ticks + 1)
+    kernel[0] = kernel[-1] = 0.5
+    kernel /= ticks
+    padded = np.concatenate([np.repeat(x[:1], ticks, 0), x, np.repeat(x[-1:], ticks, 0)])
+    smooth = np.column_stack([np.convolve(padded[:, k], kernel, mode="same")[ticks:-ticks] for k in range(x.shape[1])])
+    index = np.clip(np.rint(t / h).astype(int), 0, x.shape[0] - 1)
+    return smooth[index]
+
+
+def accelerance_frf(tap: TapRecord, axes: np.ndarray | None = None):
+    """H1 accelerance FRF of one tap, acceleration along the struck axis over force: (f [Hz], H).
+
+    The accelerometer's tool-axis signal is rotated to world axes with ``axes`` (3x3, tool axes in
+    world, the held pose's; identity if None) and projected on the struck direction; its pre-impact
+    mean (gravity) is removed; no window (the records decay to a few % by their end).
+    """
+    a = tap.acceleration if axes is None else tap.acceleration @ np.asarray(axes, float).T
+    before = tap.t < tap.impact_time - 0.02
+    a = a - a[before].mean(axis=0) if np.any(before) else a - a[0]
+    along = a @ np.asarray(tap.direction, float)
+    F = np.fft.rfft(tap.force - np.median(tap.force[before]) if np.any(before) else tap.force)
+    A = np.fft.rfft(along)
+    f = np.fft.rfftfreq(tap.t.size, 1.0 / tap.sample_rate_hz)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        H = np.conj(F) * A / np.abs(F) ** 2
+    return f, H
+
+
+def frf_peaks(f: np.ndarray, H: np.ndarray, *, fmin: float = MIN_PEAK_HZ, fmax: float = MAX_MODE_HZ, count: int = 3) -> list[float]:
+    """The ``count`` highest local maxima of |H| between fmin and fmax [Hz], lowest frequency first."""
+    mag = np.abs(H)
+    inside = np.where((f >= fmin) & (f <= fmax))[0]
+    if inside.size < 3:
+        return []
+    m = mag[inside]
+    local = np.where((m[1:-1] > m[:-2]) & (m[1:-1] >= m[2:]))[0] + 1
+    best = local[np.argsort(m[local])[::-1][:count]]
+    return sorted(float(f[inside[i]]) for i in best)
+
+
+def locked_rotor_frequencies(robot: Robot, q: np.ndarray, stiffness: np.ndarray) -> np.ndarray:
+    """Natural frequencies [Hz] of the elastic joints with locked rotors at pose ``q``.
+
+    K v = omega² M_link v on the joints with stiffness > 0 (M_link: the link-side mass matrix,
+    no rotor; rigid joints locked). Ascending.
+    """
+    k = np.asarray(stiffness, float)
+    elastic = np.where(k > 0)[0]
+    M = robot.mass_matrix(np.asarray(q, float)) - robot.rotor_inertia()
+    w2 = np.linalg.eigvals(np.linalg.solve(M[np.ix_(elastic, elastic)], np.diag(k[elastic]))).real
+    return np.sort(np.sqrt(np.maximum(w2, 0.0)) / (2.0 * math.pi))
+
+
+@dataclass
+class FlexibilityFit:
+    """Result of :func:`fit_flexibility`.
+
+    ``joints`` 1-based elastic joints; ``stiffness``, ``damping`` 6-vectors [N·m/rad],
+    [N·m·s/rad] (0 on rigid joints); ``damping_ratio``; ``stiffness_std`` (6,), ``damping_ratio_std``;
+    ``measured_peaks_hz`` / ``model_peaks_hz``: lowest FRF peaks per tap, measured and of the
+    fitted model's simulated taps; ``rms_residual``, ``rms_start_residual`` [m/s²]: fit residual
+    after and before (start values); ``start_stiffness``; ``frequency_hz``: the fitted model's
+    lowest locked-rotor frequency at the candle pose (the config's ``flexibility.frequency``
+    convention); ``predicted`` the fitted model's accelerometer signal per tap; ``evaluations``.
+    """
+
+    joints: list[int]
+    stiffness: np.ndarray
+    damping: np.ndarray
+    damping_ratio: float
+    stiffness_std: np.ndarray
+    damping_ratio_std: float
+    measured_peaks_hz: list[float]
+    model_peaks_hz: list[float]
+    rms_residual: float
+    rms_start_residual: float
+    rms_measured: float
+    start_stiffness: np.ndarray
+    frequency_hz: float
+    evaluations: int
+    predicted: list[np.ndarray] = field(repr=False, default_factory=list)
+
+
+def _peak(robot: Robot, tap: TapRecord, acceleration: np.ndarray) -> float:
+    """The highest FRF peak in the mode band of one tap's (measured or predicted) signal [Hz], NaN if none."""
+    record = TapRecord(tap.t, tap.force, acceleration, tap.direction, tap.q_pose)
+    peaks = frf_peaks(*accelerance_frf(record, robot.fk(tap.q_pose)[:3, :3]), count=1)
+    return peaks[0] if peaks else float("nan")
+
+
+def _window(tap: TapRecord, window_s: float) -> np.ndarray:
+    t0 = tap.impact_time - PRE_IMPACT_S
+    return (tap.t >= t0) & (tap.t <= t0 + window_s)
+
+
+def fit_flexibility(robot: Robot, taps: list[TapRecord], joints, *, damping_ratio: float = 0.02,
+                    window_s: float = DEFAULT_WINDOW_S, max_evaluations: int = 60,
+                    progress=None) -> FlexibilityFit:
+    """Stiffness of the elastic ``joints`` (1-based, uncoupled) and one damping ratio from taps.
+
+    ``robot``: the identified model (its inertia turns frequencies into stiffness);
+    ``damping_ratio``: the start value. See the module docstring for the method.
+    """
+    joints = sorted(int(j) for j in joints)
+    if not joints or any(j not in (1, 2, 3, 4) for j in joints):
+        raise Rx90Error(f"elastic joints must be among the uncoupled joints 1..4, got {joints}", field="--joints")
+    if not taps:
+        raise Rx90Error("no taps to fit", field="measurement")
+    idx = [j - 1 for j in joints]
+    measured_peaks = [_peak(robot, tap, tap.acceleration) for tap in taps]
+    if not np.any(np.isfinite(measured_peaks)):
+        raise Rx90Error(f"no tap shows a resonance between {MIN_PEAK_HZ:g} and {MAX_MODE_HZ:g} Hz: too weak a hammer "
+                        "blow or too much noise", field="measurement")
+    lowest = int(np.nanargmin(measured_peaks))
+    base, _ = robot.joint_elasticity(10.0, idx, damping_ratio)
+    f_model = locked_rotor_frequencies(robot, taps[lowest].q_pose, base)[0]
+    start = base * (measured_peaks[lowest] / f_model) ** 2
+    windows = [_window(tap, window_s) for tap in taps]
+    offsets = [tap.acceleration[tap.t < tap.impact_time - 0.02].mean(axis=0) for tap in taps]
+    sos = butter(4, MAX_MODE_HZ, fs=taps[0].sample_rate_hz, output="sos")
+    low = lambda a: sosfiltfilt(sos, a, axis=0)  # noqa: E731
+    measured = np.concatenate([low(tap.acceleration - off)[w].ravel() for tap, w, off in zip(taps, windows, offsets)])
+    candle = np.zeros(N_JOINTS)
+    M_candle = np.diag(robot.mass_matrix(candle) - robot.rotor_inertia())
+    evaluations = 0
+
+    def elastic(x):
+        k = np.zeros(N_JOINTS)
+        k[idx] = np.exp(x[:-1])
+        zeta = math.exp(x[-1])
+        d = np.zeros(N_JOINTS)
+        d[idx] = 2.0 * zeta * np.sqrt(k[idx] * M_candle[idx])
+        return k, d, zeta
+
+    def predict(x):
+        nonlocal evaluations
+        evaluations += 1
+        k, d, _ = elastic(x)
+        out = []
+        for tap in taps:
+            _, acc = simulate_tap(robot, tap, k, d)
+            out.append(acc)
+        if progress is not None:
+            progress(f"fit evaluation {evaluations}")
+        return out
+
+    def residual(x):
+        predicted = predict(x)
+        # the accelerometer's static reading (gravity through the model's pose) is matched per tap
+        return np.concatenate([low(p - p[tap.t < tap.impact_time - 0.02].mean(axis=0))[w].ravel()
+                               for p, tap, w in zip(predicted, taps, windows)]) - measured
+
+    x0 = np.concatenate([np.log(start[idx]), [math.log(damping_ratio)]])
+    lower = np.concatenate([np.full(len(idx), math.log(STIFFNESS_BOUNDS[0])), [math.log(DAMPING_RATIO_BOUNDS[0])]])
+    upper = np.concatenate([np.full(len(idx), math.log(STIFFNESS_BOUNDS[1])), [math.log(DAMPING_RATIO_BOUNDS[1])]])
+    x0 = np.clip(x0, lower + 1e-9, upper - 1e-9)
+    r0 = residual(x0)
+    solution = least_squares(residual, x0, bounds=(lower, upper), x_scale=1.0, diff_step=1e-3,
+                             max_nfev=max_evaluations, method="trf")
+    x = solution.x
+    k, d, zeta = elastic(x)
+    dof = max(solution.fun.size - x.size, 1)
+    sigma2 = float(solution.fun @ solution.fun) / dof
+    try:
+        cov = np.linalg.inv(solution.jac.T @ solution.jac) * sigma2
+        std_x = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    except np.linalg.LinAlgError:
+        std_x = np.full(x.size, np.inf)
+    k_std = np.zeros(N_JOINTS)
+    k_std[idx] = k[idx] * std_x[:-1]  # d(exp x) = exp(x) dx
+    predicted = predict(x)
+    model_peaks = [_peak(robot, tap, p) for tap, p in zip(taps, predicted)]
+    return FlexibilityFit(
+        joints=joints, stiffness=k, damping=d, damping_ratio=zeta, stiffness_std=k_std,
+        damping_ratio_std=float(zeta * std_x[-1]), measured_peaks_hz=measured_peaks, model_peaks_hz=model_peaks,
+        rms_residual=float(np.sqrt(np.mean(solution.fun**2))), rms_start_residual=float(np.sqrt(np.mean(r0**2))),
+        rms_measured=float(np.sqrt(np.mean(measured**2))),
+        start_stiffness=start, frequency_hz=float(locked_rotor_frequencies(robot, candle, k)[0]),
+        evaluations=evaluations, predicted=predicted)
