@@ -35,11 +35,13 @@ PARAMS := $(OUT)/identify/params.parquet
 # The pipeline on the virtual RX90B, in the order an engineer would run it on the real robot:
 # Stribeck plateaus -> friction fit; excitation design -> excitation measurement -> identification
 # -> validation on another trajectory; seams simulated on the identified model and "welded" on the
-# virtual robot; then the LTV check and a diagnosis of a measurement with a hidden effect.
+# virtual robot; then the LTV check, a diagnosis of a measurement with a hidden effect, and the
+# joint flexibility from an impact test with the line re-simulated on elastic joints.
 all: $(OUT)/configs/rx90b.config-check.json $(OUT)/configs/puma560.config-check.json \
      $(OUT)/friction/friction.parquet $(PARAMS) $(OUT)/validate/validation.json \
      $(foreach s,$(SEAMS),$(OUT)/simulate/$(s).summary.json $(MEAS)/seams/seam_$(s).parquet) \
-     $(OUT)/ltv/line.summary.json $(OUT)/diagnose/diagnosis.json
+     $(OUT)/ltv/line.summary.json $(OUT)/diagnose/diagnosis.json \
+     $(OUT)/simulate/line_speeds/line.summary.json $(OUT)/simulate/line_speeds_flexible/line.summary.json
 
 $(OUT)/configs/%.config-check.json: configs/robots/%.yaml $(STAMP)
 	$(RX90) config check $< --out $(OUT)/configs
@@ -87,6 +89,22 @@ $(MEAS)/hidden/excitation.parquet: $(ROBOT) $(STAMP)
 
 $(OUT)/diagnose/diagnosis.json: $(MEAS)/hidden/excitation.parquet $(PARAMS)
 	$(RX90) diagnose --robot $(ROBOT) --params $(PARAMS) --data $< --out $(OUT)/diagnose
+
+# joint flexibility (beyond the thesis's rigid model): an impact test on the virtual robot with elastic
+# joints (its hidden effect `elasticity`, 10 Hz), their stiffness fitted through the identified model's
+# closed loop (about a minute), and the line at 100-500 mm/s, rigid and with the identified elastic joints
+$(MEAS)/tap/tap.parquet: $(ROBOT) $(STAMP)
+	$(RX90) measure tap --robot $(ROBOT) --effects elasticity --seed 6 --out $(MEAS)/tap
+
+$(OUT)/flexibility/flexibility.json: $(MEAS)/tap/tap.parquet $(PARAMS)
+	$(RX90) fit-flexibility --data $< --robot $(ROBOT) --params $(PARAMS) --out $(OUT)/flexibility
+
+$(OUT)/simulate/line_speeds/line.summary.json: configs/seams/line.yaml $(PARAMS)
+	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(PARAMS) --speed 100,200,300,400,500 --out $(OUT)/simulate/line_speeds
+
+$(OUT)/simulate/line_speeds_flexible/line.summary.json: configs/seams/line.yaml $(PARAMS) $(OUT)/flexibility/flexibility.json
+	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(PARAMS) --flexibility $(OUT)/flexibility/flexibility.json \
+	  --speed 100,200,300,400,500 --out $(OUT)/simulate/line_speeds_flexible
 
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b; done

@@ -324,6 +324,8 @@ def simulate_seam(
     compare: Optional[Path] = typer.Option(None, "--compare", help="A measured run of this seam (rx90 measure seam) to compare the prediction with."),
     flexible: bool = typer.Option(False, "--flexible", help="Elastic joints from the robot config's 'flexibility' section; "
                                   "the path error is then the link-side focal point's, the static sag reported apart."),
+    flexibility: Optional[Path] = typer.Option(None, "--flexibility", help="Elastic joints identified by rx90 fit-flexibility "
+                                               "(flexibility/1); implies --flexible."),
     speed: Optional[str] = typer.Option(None, "--speed", help="Speed sweep [mm/s], e.g. 100,200,300."),
     radius: Optional[str] = typer.Option(None, "--radius", help="Corner radius sweep [mm], e.g. 100,50,25."),
     seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise."),
@@ -341,7 +343,7 @@ def simulate_seam(
         task = bar.add_task("simulating", total=None)
         result = run_simulate(seam_path_file=seam, robot_path=robot, out=out, params=params, method=method,
                               speeds_mm_s=speeds, radii_mm=radii, seed=seed, ltv_file=ltv, check=check, compare=compare, force=force,
-                              flexible=flexible, progress=lambda what: bar.update(task, description=what))
+                              flexible=flexible, flexibility=flexibility, progress=lambda what: bar.update(task, description=what))
     if as_json:
         emit_json(result.summary)
         return
@@ -454,6 +456,50 @@ def preprocess(
 
 
 # --------------------------------------------------------------------------------------------
+# rx90 fit-flexibility
+# --------------------------------------------------------------------------------------------
+
+
+@app.command("fit-flexibility")
+@handles_errors
+def fit_flexibility(
+    data: Path = typer.Option(..., "--data", help="Impact test (measurement/1 from rx90 measure tap or a real robot's log)."),
+    robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config."),
+    params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1): its inertia; default: the priors."),
+    joints: Optional[str] = typer.Option(None, "--joints", help="Elastic joints, e.g. 2,3 (uncoupled 1..4; default: the config's flexibility.joints, else 2,3)."),
+    out: Path = typer.Option(Path("artefacts/flexibility"), "--out", help="Folder for flexibility.json and figures."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Stiffness and damping of elastic joints from an impact test, by output error through the closed loop."""
+    from rich.progress import Progress
+
+    from rx90.pipeline.fit_flexibility import run_fit_flexibility
+
+    chosen = None if joints is None else [int(round(j)) for j in _number_list(joints, "--joints")]
+    with Progress(console=err_console, transient=True, disable=as_json) as bar:
+        task = bar.add_task("fitting joint stiffness", total=None)
+        result = run_fit_flexibility(data=data, robot_path=robot, out=out, params=params, joints=chosen, force=force,
+                                     progress=lambda what: bar.update(task, description=what))
+    if as_json:
+        emit_json({**result.summary, "flexibility": str(result.path), "skipped": result.skipped})
+        return
+    s = result.summary
+    console.print(f"joint flexibility -> {result.path}" + (" (up to date, not recomputed)" if result.skipped else ""))
+    for j in s["joints"]:
+        console.print(f"  joint {j}: k = {s['stiffness_Nm_per_rad'][j - 1]:.4g} ± {s['stiffness_std_Nm_per_rad'][j - 1]:.2g} N·m/rad, "
+                      f"d = {s['damping_Nm_s_per_rad'][j - 1]:.3g} N·m·s/rad")
+    console.print(f"  damping ratio {s['damping_ratio']:.4f}; lowest locked-rotor mode at the candle {s['frequency_hz_candle']:.2f} Hz")
+    for tap in s["taps"]:
+        console.print(f"  {tap['label']}: FRF peak measured {tap['measured_peak_hz']:.2f} Hz, model {tap['model_peak_hz']:.2f} Hz")
+    console.print(f"  rms residual {s['rms_residual_m_s2']:.3g} m/s² (start {s['rms_start_residual_m_s2']:.3g}, signal {s['rms_signal_m_s2']:.3g})")
+    if s.get("rigid_within_band"):
+        console.print(f"  [yellow]note[/yellow]: the fitted mode lies above the {s['band_hz'][1]:g} Hz band: no transmission mode "
+                      "was seen in it; the joints act as rigid at seam frequencies (simulate without --flexibility)")
+    console.print(f"figures: {', '.join(Path(p).name for p in result.figures)}")
+
+
+# --------------------------------------------------------------------------------------------
 # rx90 measure stribeck | excitation | seam (the virtual robot)
 # --------------------------------------------------------------------------------------------
 
@@ -549,6 +595,29 @@ def measure_seam(
     _print_measure(run_measure_seam(robot=robot, seam=seam, out=out, effects=effects, seed=seed,
                                     speed=None if speed is None else speed * 1e-3,
                                     radius=None if radius is None else radius * 1e-3, force=force), as_json)
+
+
+@measure_app.command("tap")
+@handles_errors
+def measure_tap(
+    robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config (the nominal robot)."),
+    effects: Optional[str] = EffectsOption,
+    seed: int = SeedOption,
+    quick: bool = typer.Option(False, "--quick", help="One pose, two axes, shorter records (tests, previews)."),
+    out: Path = typer.Option(Path("artefacts/measure"), "--out", help="Folder for tap.parquet."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Impact test: strike the held welding head, log hammer force and head accelerometer -> measurement/1."""
+    from rich.progress import Progress
+
+    from rx90.pipeline.measure import run_measure_tap
+
+    with Progress(console=err_console, transient=True, disable=as_json) as bar:
+        task = bar.add_task("tapping", total=None)
+        result = run_measure_tap(robot=robot, out=out, effects=effects, seed=seed, quick=quick, force=force,
+                                 progress=lambda what: bar.update(task, description=what))
+    _print_measure(result, as_json)
 
 
 # --------------------------------------------------------------------------------------------

@@ -281,6 +281,39 @@ def check_elasticity(robot: Robot, stiffness, damping) -> tuple[np.ndarray, np.n
     return stiffness, damping
 
 
+#: Largest omega h of a transmission's rotor-spring-link mode for the integrator: the ROS2 step
+#: with the transmissions' explicit position update stays stable to about 0.65 (the 500 mm/s
+#: line trips at 0.74 on the RX90B); 0.5 keeps a margin.
+MAX_TRANSMISSION_OMEGA_H = 0.5
+
+
+def _transmission_omega(robot: Robot, stiffness: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Rotor-spring-link mode of each elastic joint, omega = sqrt(k (1/J_rotor + 1/M_jj(q))) [rad/s] (0: rigid)."""
+    stiffness = np.asarray(stiffness, float)
+    rotor = np.diag(robot.gear_matrix) ** 2 * np.asarray(robot.motor_inertia, float)
+    M = np.diag(robot.mass_matrix(np.asarray(q, float)) - robot.rotor_inertia())
+    return np.sqrt(np.maximum(stiffness, 0.0) * (1.0 / rotor + 1.0 / M))
+
+
+def transmission_substeps(robot: Robot, stiffness, q) -> int:
+    """The fewest integrator substeps per 4 kHz tick that keep omega h <= MAX_TRANSMISSION_OMEGA_H at pose q."""
+    h = ControllerSettings.from_config(robot.config).velocity_period
+    return max(int(math.ceil(float(_transmission_omega(robot, stiffness, q).max()) * h / MAX_TRANSMISSION_OMEGA_H)), 1)
+
+
+def _check_transmission_step(robot: Robot, stiffness: np.ndarray, q: np.ndarray, h: float, substeps: int) -> None:
+    """Refuse elastic joints too stiff for the step h (see :data:`MAX_TRANSMISSION_OMEGA_H`)."""
+    elastic = np.flatnonzero(stiffness > 0)
+    omega = _transmission_omega(robot, stiffness, q)[elastic]
+    worst = int(np.argmax(omega * h))
+    if omega[worst] * h > MAX_TRANSMISSION_OMEGA_H:
+        need = int(math.ceil(omega[worst] * h * substeps / MAX_TRANSMISSION_OMEGA_H))
+        raise Rx90Error(f"joint {elastic[worst] + 1}'s transmission is too stiff for the integrator step: its rotor-spring "
+                        f"mode at {omega[worst] / (2 * math.pi):.0f} Hz gives omega h = {omega[worst] * h:.2f} > "
+                        f"{MAX_TRANSMISSION_OMEGA_H}; use substeps >= {need}, or treat the joint as rigid",
+                        field="joint_stiffness")
+
+
 def extra_torque_block() -> Block:
     """Source of the extra joint torques T^(x) [N·m] set by the hook at each integrator stage."""
     return Block("extra_torque", KIND_EXTRA_TORQUE, inputs=(), outputs=("extra_torque",), divider=0,
@@ -1417,9 +1450,10 @@ def simulate(
     q_motor0 = None
     if elastic:
         stiffness, _ = check_elasticity(robot, joint_stiffness, joint_damping)
+        _check_transmission_step(robot, stiffness, q0, h / substeps, substeps)
         q_motor0 = q0
         if initial_state == "steady":
-            q0 = _deflected_links(robot, q_motor0, stiffness)
+            q0 = robot.static_deflection(q_motor0, stiffness, iterations=8)[0]
     loop = build_closed_loop(robot, settings=settings, presliding=presliding, controlled=controlled, q0=q0,
                              qd0=qd0, lugre_stiffness=lugre_stiffness, lugre_damping_ratio=lugre_damping_ratio,
                              arctan_scale=arctan_scale, joint_stiffness=joint_stiffness if elastic else None,
@@ -1531,16 +1565,6 @@ def _preset_holding(loop: ClosedLoop, robot: Robot, q0, qd0, phid_ref0) -> None:
     loop.state("velocity_loop")[0, :6] = velocity_command + phid_ref0
     loop.state("velocity_loop")[1, :6] = phid
     loop.state("velocity_loop")[2, :6] = settings.kv * (velocity_command + phid_ref0 - phid)
-
-
-def _deflected_links(robot: Robot, q_motor: np.ndarray, stiffness: np.ndarray, iterations: int = 8) -> np.ndarray:
-    """Link angles at rest behind elastic transmissions: k (q_motor - q) = g(q) + spring(q) on elastic joints."""
-    elastic = stiffness > 0
-    q = np.array(q_motor, float)
-    for _ in range(iterations):  # fixed point; the deflection is ~1e-3 rad, the gravity slope << k
-        held = pin.computeGeneralizedGravity(robot.model, robot.data, q) + robot.spring_torque(q)
-        q[elastic] = q_motor[elastic] - held[elastic] / stiffness[elastic]
-    return q
 
 
 class _Hook:

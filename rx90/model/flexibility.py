@@ -46,7 +46,7 @@ from scipy.optimize import least_squares
 from scipy.signal import butter, sosfiltfilt
 
 from rx90.errors import Rx90Error
-from rx90.model.closed_loop import SumTorque, TimeSeriesTorque, simulate
+from rx90.model.closed_loop import SumTorque, TimeSeriesTorque, simulate, transmission_substeps
 from rx90.model.robot import N_JOINTS, Robot
 
 GRAVITY_WORLD = np.array([0.0, 0.0, -9.81])
@@ -96,7 +96,7 @@ class TapRecord:
     """One tap as the fit needs it: times [s], hammer force [N], accelerometer (n, 3) [m/s²].
 
     ``direction``: the struck world axis (unit vector); ``q_pose``: the held pose (the
-    controller's reference) [rad]; ``t_ref``, ``q_ref``: the 250 Hz reference held during the tap.
+    controller's constant reference) [rad]; ``label`` for reports.
     """
 
     t: np.ndarray
@@ -120,7 +120,8 @@ def simulate_tap(robot: Robot, tap: TapRecord, stiffness: np.ndarray, damping: n
     """The closed loop holding ``tap.q_pose`` and struck by ``tap.force``: (result, accelerometer).
 
     The accelerometer (:func:`accelerometer_reading`) at the tap's sample instants (the engine's
-    4 kHz samples averaged over each sample period, centred). ``extra_torque``: another extra
+    4 kHz samples averaged over each sample period, centred). Stiff candidate transmissions get
+    the integrator substeps they need (:func:`rx90.model.closed_loop.transmission_substeps`). ``extra_torque``: another extra
     torque block acting as well (the virtual robot's hidden effects).
     """
     rate = 250.0
@@ -128,7 +129,8 @@ def simulate_tap(robot: Robot, tap: TapRecord, stiffness: np.ndarray, damping: n
     t_ref = np.arange(int(math.ceil(duration * rate)) + 2) / rate
     q_ref = np.broadcast_to(np.asarray(tap.q_pose, float), (t_ref.size, N_JOINTS)).copy()
     hammer = impact_torque(robot, tap.q_pose, tap.direction, tap.t - tap.t[0], tap.force)
-    elastic = {} if stiffness is None else {"joint_stiffness": stiffness, "joint_damping": damping}
+    elastic = {} if stiffness is None else {"joint_stiffness": stiffness, "joint_damping": damping,
+                                            "substeps": transmission_substeps(robot, stiffness, tap.q_pose)}
     result = simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=np.zeros_like(q_ref), duration=duration,
                       extra_torque=SumTorque(hammer, extra_torque), seed=seed, noise=noise, **elastic)
     acc = accelerometer_reading(robot, result.q, result["qd"], result["qdd"])

@@ -1,4 +1,4 @@
-"""Stage ``rx90 measure stribeck|excitation|seam``: "measured" data from the virtual robot.
+"""Stage ``rx90 measure stribeck|excitation|seam|tap``: "measured" data from the virtual robot.
 
 The only stage that imports :mod:`rx90.virtual` (DESIGN.md): it builds the truth plant from the
 robot config, switches on the requested hidden effects, runs the experiment in closed loop and
@@ -17,6 +17,11 @@ Outputs in ``out``
 ``seam_<name>.parquet`` (measurement/1)
     As above without ``period``, plus ``distance``, ``tcp_x/y/z`` (fk of the measured q) and
     ``path_error_x/y/z`` (seam frame) [m]; metadata ``emergency_stop`` (null or joint and time).
+``tap.parquet`` (measurement/1)
+    An impact test (:func:`rx90.virtual.experiments.run_tap`) at 2 kHz: ``t``, ``q1..6``,
+    ``tau1..6``, ``qr1..6`` (the held pose), ``force`` [N] (hammer load cell), ``acc_x..z``
+    [m/s²] (head accelerometer, tool axes, referred to the focal point), ``repeat`` (one per
+    tap); metadata ``taps`` [{repeat, pose, direction, direction_world, q_pose_rad}], ``hammer``.
 ``<measurement>.truth.json``
     The hidden truth for scoring tests only: truth parameters by name, friction, effects and their
     settings, seed. The measurement file itself never records it, nor which effects were on
@@ -33,7 +38,9 @@ velocities=None, warmup_cycles=None, force=False, command=..., progress=None) ->
 force=False, command=..., progress=None) -> MeasureResult``;
 ``run_measure_seam(*, robot, seam, out, effects=None, seed=0, speed=None, radius=None,
 force=False, command=..., progress=None) -> MeasureResult``; ``list_effects() -> list[dict]``;
-``MeasureResult`` (``measurement_path``, ``truth_path``, ``summary``, ``skipped``).
+``run_measure_tap(*, robot, out, effects=None, seed=0, quick=False, force=False, command=...,
+progress=None) -> MeasureResult``; ``MeasureResult`` (``measurement_path``, ``truth_path``,
+``summary``, ``skipped``).
 """
 
 from __future__ import annotations
@@ -53,9 +60,11 @@ from rx90.virtual.effects import CATALOGUE, VirtualRobot, parse_effects
 from rx90.virtual.experiments import (
     ExcitationReference,
     StribeckSettings,
+    TapSettings,
     run_excitation,
     run_seam,
     run_stribeck,
+    run_tap,
 )
 from rx90.virtual.truth import truth_plant
 
@@ -331,4 +340,50 @@ def run_measure_seam(
     }
     _write(measurement, table, MEASUREMENT_SCHEMA, command, arguments, [seam], [robot], extra, virtual, int(seed),
            summary)
+    return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
+
+
+def run_measure_tap(
+    *,
+    robot: Path,
+    out: Path,
+    effects=None,
+    seed: int = 0,
+    quick: bool = False,
+    force: bool = False,
+    command: str = "rx90 measure tap",
+    progress: Progress = None,
+) -> MeasureResult:
+    """Impact test of the held welding head (joint flexibility) -> ``out/tap.parquet``.
+
+    Two poses (the candle and a welding pose) struck along world x, y and z; ``quick``: the welding
+    pose along x and z with shorter records (tests).
+    """
+    robot, out = Path(robot), Path(out)
+    effects = parse_effects(effects)
+    measurement = out / "tap.parquet"
+    arguments = {"experiment": "tap", "seed": int(seed), "quick": bool(quick)}
+    if not force:
+        summary = _up_to_date(measurement, [], [robot], arguments, effects, int(seed))
+        if summary is not None:
+            return MeasureResult(measurement, truth_path_for(measurement), summary, skipped=True)
+    virtual = _virtual(robot, effects)
+    settings = TapSettings().quick() if quick else TapSettings()
+    start = time.perf_counter()
+    result = run_tap(virtual, settings, seed=int(seed), progress=progress)
+    elapsed = time.perf_counter() - start
+    table = result.table
+    summary = {
+        "experiment": "tap",
+        "measurement": str(measurement),
+        "truth": str(truth_path_for(measurement)),
+        "samples": int(len(table)),
+        "taps": len(result.meta["taps"]),
+        "simulated_s": round(result.simulated_s, 3),
+        "wall_s": round(elapsed, 2),
+        "effects": _effects_summary(virtual),
+        "seed": int(seed),
+    }
+    extra = {"robot": virtual.nominal.name, **result.meta}
+    _write(measurement, table, MEASUREMENT_SCHEMA, command, arguments, [], [robot], extra, virtual, int(seed), summary)
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)

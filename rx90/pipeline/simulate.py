@@ -241,7 +241,7 @@ def _effects_summary(robot: Robot, effects, hook) -> dict:
 
 def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radius: float | None = None,
             seed: int = 0, method: str = "nonlinear", ltv_file: Path | None = None, check: bool = False,
-            effects=(), flexible: bool = False) -> SimulationRun:
+            effects=(), flexibility: tuple[np.ndarray, np.ndarray] | None = None) -> SimulationRun:
     """Simulate one seam at one speed/radius and evaluate the path error against the tolerance.
 
     ``method``: "nonlinear" (Pinocchio arm) or "ltv" (the perturbation method of thesis 5.3,
@@ -249,8 +249,9 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
     nonlinear model beside it and adds the differences to the summary). ``effects``: appended
     model effects [(term, values)], simulated with either method as :func:`effects_in_loop`
     makes them (native friction and/or a disturbance); with a disturbance the table has the
-    plant torque ``extra_tau1..6`` [N·m]. ``flexible``: the config's elastic joints
-    (:meth:`Robot.flexibility`, two-mass transmissions in the closed loop, either method); the
+    plant torque ``extra_tau1..6`` [N·m]. ``flexibility``: (stiffness, damping) of elastic joints
+    (the config's, :meth:`Robot.flexibility`, or identified, :mod:`rx90.pipeline.fit_flexibility`;
+    two-mass transmissions in the closed loop, either method); the
     path error is then that of the link-side focal point against the robot's static pose
     (:func:`_focal_points`), the table adds the resolver-side view ``resolver_error_x..z`` (the
     focal point of the motor angles, what a robot log shows) and ``q_motor1..6``, and the
@@ -259,9 +260,10 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
     sp = seam_path(seam, speed=speed, radius=radius)
     q_ref, qd_ref = joint_path(robot, seam, sp)
     disturbance = effects_in_loop(robot, effects, sp.path.t, q_ref, qd_ref)
+    flexible = flexibility is not None
     stiffness, elastic = None, {}
     if flexible:
-        stiffness, damping = robot.flexibility()
+        stiffness, damping = (np.asarray(x, float) for x in flexibility)
         elastic = {"joint_stiffness": stiffness, "joint_damping": damping}
     check_summary = None
     if method == "ltv":
@@ -378,11 +380,16 @@ def run_simulate(
     check: bool = False,
     compare: Path | None = None,
     flexible: bool = False,
+    flexibility: Path | None = None,
     force: bool = False,
     command: str = "rx90 simulate",
     progress: Callable[[str], None] | None = None,
 ) -> SimulateResult:
-    """Simulate a seam (and a sweep over speed and radius) and write simulation/1 artefacts."""
+    """Simulate a seam (and a sweep over speed and radius) and write simulation/1 artefacts.
+
+    ``flexible``: elastic joints from the robot config's ``flexibility``; ``flexibility``: from an
+    identified flexibility/1 file (implies ``flexible``).
+    """
     if method not in ("nonlinear", "ltv"):
         raise Rx90Error(f"unknown method {method!r}; expected 'nonlinear' or 'ltv'", field="--method")
     if (check or ltv_file is not None) and method != "ltv":
@@ -391,11 +398,11 @@ def run_simulate(
     seam = load_seam_config(seam_path_file)
     if radii_mm and seam.type == "line":
         raise Rx90Error("a line seam has no corner radius to sweep", file=seam_path_file, field="--radius")
-    inputs = [seam_path_file] + [p for p in (params, ltv_file, compare) if p is not None]
+    inputs = [seam_path_file] + [p for p in (params, ltv_file, compare, flexibility) if p is not None]
     if compare is not None and (speeds_mm_s or radii_mm):
         raise Rx90Error("a measured seam run is compared with one simulation; drop the sweep", field="--compare")
     arguments = {"method": method, "speeds_mm_s": list(speeds_mm_s or []), "radii_mm": list(radii_mm or []), "seed": seed,
-                 "check": check, "flexible": flexible}
+                 "check": check, "flexible": flexible or flexibility is not None}
     if ltv_file is not None and (speeds_mm_s or radii_mm):
         raise Rx90Error("an LTV file holds one nominal trajectory; sweep without --ltv (it linearises each run)", field="--ltv")
     summary_path = out / f"{seam.name}.summary.json"
@@ -404,8 +411,16 @@ def run_simulate(
         runs = [SimulationRun(r["speed_mm_s"] * 1e-3, r["radius_mm"], pd.DataFrame(), r) for r in stored["runs"]]
         return SimulateResult(runs, [Path(p) for p in stored.get("figures", [])], summary_path, skipped=True)
     robot = robot_from_params(robot_path, params)
-    if flexible:
-        robot.flexibility()  # a config without elastic joints fails here, before any simulation
+    elastic = None
+    if flexibility is not None:
+        from rx90.pipeline.fit_flexibility import load_flexibility
+
+        k, d, _ = load_flexibility(flexibility)
+        elastic, source = (k, d), f"identified, {flexibility}"
+    elif flexible:
+        elastic = robot.flexibility()  # a config without elastic joints fails here, before any simulation
+        cfg = robot.config.flexibility
+        source = f"config, {cfg.frequency:g} Hz"
     effects = []
     if params is not None:
         from rx90.pipeline.diagnose import load_appended_effects
@@ -420,16 +435,15 @@ def run_simulate(
     runs = []
     out.mkdir(parents=True, exist_ok=True)
     model = "identified model " + str(params) if params is not None else "config priors"
-    if flexible:
-        cfg = robot.config.flexibility
-        model += f" with elastic joints {cfg.joints} ({cfg.frequency:g} Hz, config)"
+    if elastic is not None:
+        model += f" with elastic joints {[j + 1 for j in np.flatnonzero(elastic[0] > 0)]} ({source})"
     if effects:
         model += " with appended effects " + ", ".join(term.label for term, _ in effects)
     for speed, radius in combos:
         if progress:
             progress(f"{seam.name}: {(speed or seam.speed) * 1e3:.0f} mm/s" + (f", r = {radius * 1e3:g} mm" if radius else ""))
         run = run_one(robot, seam, speed=speed, radius=radius, seed=seed, method=method, ltv_file=ltv_file, check=check,
-                      effects=effects, flexible=flexible)
+                      effects=effects, flexibility=elastic)
         run.summary["model"] = model
         tag = seam.name if len(combos) == 1 else f"{seam.name}_v{run.speed * 1e3:.0f}" + (f"_r{run.radius * 1e3:g}" if radius else "")
         prov = Provenance.new(SIMULATION_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path],

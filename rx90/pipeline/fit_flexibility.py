@@ -1,0 +1,194 @@
+"""Stage ``rx90 fit-flexibility``: an impact test (measurement/1, experiment ``tap``) -> flexibility/1.
+
+Beyond the thesis, whose model is rigid (it names the ~10 Hz lowest natural frequency, 5.4.1, and
+flexible joints as the cause of its 300-500 mm/s deviations, C.1, 6). The method is in
+:mod:`rx90.model.flexibility`: FRF peaks for a start, then the elastic joints' stiffness and one
+damping ratio by output error through the model's closed loop, with the identified model's
+inertia (``--params``).
+
+Writes ``flexibility.json`` (flexibility/1: ``joints`` 1-based, ``stiffness_Nm_per_rad`` and
+``damping_Nm_s_per_rad`` as 6-vectors, 0 on rigid joints, ``damping_ratio``, standard deviations,
+measured and fitted FRF peaks per tap, fit residuals, the lowest locked-rotor frequency at the
+candle pose) and two figures: accelerance FRFs measured against the fitted model
+(``flexibility_frf.png``) and the low-passed accelerometer signals after each blow
+(``flexibility_taps.png``). ``rx90 simulate --flexibility flexibility.json`` uses it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json
+from rx90.errors import Rx90Error
+from rx90.model.flexibility import MAX_MODE_HZ, TapRecord, accelerance_frf, fit_flexibility
+from rx90.pipeline.figures import finish_figure, pyplot
+from rx90.pipeline.measurements import load_measurement
+from rx90.pipeline.models import robot_from_params
+
+FLEXIBILITY_SCHEMA = "flexibility/1"
+ACC = ("acc_x", "acc_y", "acc_z")
+DEFAULT_JOINTS = (2, 3)
+
+
+@dataclass
+class FitFlexibilityResult:
+    path: Path
+    figures: list[Path]
+    summary: dict
+    skipped: bool = False
+
+
+def load_taps(path: Path, robot) -> list[TapRecord]:
+    """The taps of an impact-test measurement/1 file (clear errors for anything else)."""
+    m = load_measurement(path, robot)
+    if m.provenance.extra.get("experiment") != "tap":
+        raise Rx90Error(f"not an impact test (experiment {m.provenance.extra.get('experiment')!r}); "
+                        "measure one with rx90 measure tap", file=path, field="experiment")
+    df = m.frame
+    missing = [c for c in ("force", *ACC) if c not in df.columns]
+    if missing:
+        raise Rx90Error(f"an impact test needs the columns force and acc_x..z; missing {missing}", file=path, field=missing[0])
+    for column in ("force", *ACC):
+        values = df[column].to_numpy(float)
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            raise Rx90Error(f"NaN or non-numeric value at row {int(bad[0])}", file=path, field=column)
+    taps_meta = m.provenance.extra.get("taps")
+    if not isinstance(taps_meta, list) or not taps_meta:
+        raise Rx90Error("the metadata lists no taps (repeat, direction_world, q_pose_rad)", file=path, field="taps")
+    repeat = m.repeat if m.repeat is not None else np.zeros(m.t.size, int)
+    taps = []
+    for k, tap in enumerate(taps_meta):
+        try:
+            rows = repeat == int(tap["repeat"])
+            direction = np.asarray(tap["direction_world"], float)
+            q_pose = np.asarray(tap["q_pose_rad"], float)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise Rx90Error(f"tap {k}: expected repeat, direction_world and q_pose_rad ({exc})", file=path, field="taps") from None
+        if direction.shape != (3,) or q_pose.shape != (6,) or not np.isclose(np.linalg.norm(direction), 1.0, atol=1e-6):
+            raise Rx90Error(f"tap {k}: direction_world must be a unit 3-vector and q_pose_rad 6 angles", file=path, field="taps")
+        if np.count_nonzero(rows) < 100:
+            raise Rx90Error(f"tap {k} (repeat {tap['repeat']}) has {np.count_nonzero(rows)} samples", file=path, field="repeat")
+        t = m.t[rows] - m.t[rows][0]
+        taps.append(TapRecord(t, df["force"].to_numpy(float)[rows], df[list(ACC)].to_numpy(float)[rows], direction, q_pose,
+                              label=f"q = [{', '.join(f'{x:.0f}' for x in np.degrees(q_pose))}] deg, struck along "
+                                    f"{tap.get('direction', np.round(direction, 2).tolist())}"))
+    return taps
+
+
+def load_flexibility(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:
+    """(stiffness, damping, document) of a flexibility/1 file, checked."""
+    path = Path(path)
+    doc = load_json(path, FLEXIBILITY_SCHEMA)
+    try:
+        k = np.asarray(doc["stiffness_Nm_per_rad"], float)
+        d = np.asarray(doc["damping_Nm_s_per_rad"], float)
+    except (KeyError, TypeError, ValueError):
+        raise Rx90Error("expected stiffness_Nm_per_rad and damping_Nm_s_per_rad (6 numbers each)", file=path,
+                        field="stiffness_Nm_per_rad") from None
+    if k.shape != (6,) or d.shape != (6,) or not (np.all(np.isfinite(k)) and np.all(np.isfinite(d))) or np.any(k < 0) or np.any(d < 0):
+        raise Rx90Error("stiffness and damping must be 6 finite numbers >= 0", file=path, field="stiffness_Nm_per_rad")
+    return k, d, doc
+
+
+def run_fit_flexibility(
+    *,
+    data: Path,
+    robot_path: Path,
+    out: Path,
+    params: Path | None = None,
+    joints: Sequence[int] | None = None,
+    force: bool = False,
+    command: str = "rx90 fit-flexibility",
+    progress: Callable[[str], None] | None = None,
+) -> FitFlexibilityResult:
+    """Fit the elastic joints' stiffness on an impact test and write flexibility/1 and figures."""
+    data, robot_path, out = Path(data), Path(robot_path), Path(out)
+    robot = robot_from_params(robot_path, params)
+    if joints is None:
+        cfg = robot.config.flexibility
+        joints = cfg.joints if cfg is not None else DEFAULT_JOINTS
+    joints = sorted(int(j) for j in joints)
+    path = out / "flexibility.json"
+    inputs = [data] + ([Path(params)] if params is not None else [])
+    arguments = {"joints": joints}
+    if not force and path.exists() and is_up_to_date(path, inputs, [robot_path], arguments):
+        doc = load_json(path, FLEXIBILITY_SCHEMA)
+        return FitFlexibilityResult(path, [Path(p) for p in doc.get("figures", [])], doc, skipped=True)
+    taps = load_taps(data, robot)
+    fit = fit_flexibility(robot, taps, joints, progress=progress)
+    out.mkdir(parents=True, exist_ok=True)
+    figures = [_frf_figure(out / "flexibility_frf.png", robot, taps, fit), _taps_figure(out / "flexibility_taps.png", taps, fit)]
+    summary = {
+        "joints": fit.joints,
+        "stiffness_Nm_per_rad": fit.stiffness.tolist(),
+        "stiffness_std_Nm_per_rad": fit.stiffness_std.tolist(),
+        "damping_Nm_s_per_rad": fit.damping.tolist(),
+        "damping_ratio": fit.damping_ratio,
+        "damping_ratio_std": fit.damping_ratio_std,
+        "frequency_hz_candle": fit.frequency_hz,
+        "start_stiffness_Nm_per_rad": fit.start_stiffness.tolist(),
+        "taps": [{"label": tap.label, "measured_peak_hz": m, "model_peak_hz": p}
+                 for tap, m, p in zip(taps, fit.measured_peaks_hz, fit.model_peaks_hz)],
+        "rms_residual_m_s2": fit.rms_residual,
+        "rms_start_residual_m_s2": fit.rms_start_residual,
+        "rms_signal_m_s2": fit.rms_measured,
+        "band_hz": [2.0, MAX_MODE_HZ],
+        # a fitted mode above the band means no transmission mode was seen in it: rigid at seam frequencies
+        "rigid_within_band": bool(fit.frequency_hz > MAX_MODE_HZ),
+        "evaluations": fit.evaluations,
+        "model": "identified model " + str(params) if params is not None else "config priors",
+        "figures": [str(f) for f in figures],
+    }
+    save_json(path, summary, Provenance.new(FLEXIBILITY_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path],
+                                            extra={"robot": robot.name}))
+    return FitFlexibilityResult(path, figures, summary)
+
+
+def _frf_figure(path: Path, robot, taps: list[TapRecord], fit) -> Path:
+    plt = pyplot()
+    fig, axes = plt.subplots(len(taps), 1, figsize=(9, 2.2 * len(taps) + 0.8), sharex=True, squeeze=False)
+    for ax, tap, predicted in zip(axes[:, 0], taps, fit.predicted):
+        R = robot.fk(tap.q_pose)[:3, :3]
+        f, H = accelerance_frf(tap, R)
+        _, Hm = accelerance_frf(TapRecord(tap.t, tap.force, predicted, tap.direction, tap.q_pose), R)
+        band = (f > 0.5) & (f < 2.5 * MAX_MODE_HZ)
+        ax.semilogy(f[band], np.abs(H[band]), lw=0.9, label="measured")
+        ax.semilogy(f[band], np.abs(Hm[band]), lw=0.9, ls="--", label="fitted model")
+        ax.axvspan(MAX_MODE_HZ, f[band][-1], color="0.9", zorder=0)
+        ax.set_ylabel("|a/F| [1/kg]")
+        ax.set_title(tap.label, fontsize=9)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    axes[-1, 0].set_xlabel("frequency [Hz] (grey: above the fitted band, the rotors' pre-sliding springs)")
+    k = ", ".join(f"k{j} = {fit.stiffness[j - 1]:.3g}" for j in fit.joints)
+    fig.suptitle(f"Impact test: accelerance along the struck axis\n{k} N·m/rad, ζ = {fit.damping_ratio:.3f}, "
+                 f"lowest locked-rotor mode {fit.frequency_hz:.2f} Hz (candle)", fontsize=10)
+    return finish_figure(path, fig)
+
+
+def _taps_figure(path: Path, taps: list[TapRecord], fit) -> Path:
+    from scipy.signal import butter, sosfiltfilt
+
+    plt = pyplot()
+    fig, axes = plt.subplots(len(taps), 1, figsize=(9, 2.2 * len(taps) + 0.8), sharex=True, squeeze=False)
+    sos = butter(4, MAX_MODE_HZ, fs=taps[0].sample_rate_hz, output="sos")
+    for ax, tap, predicted in zip(axes[:, 0], taps, fit.predicted):
+        before = tap.t < tap.impact_time - 0.02
+        for k, axis in enumerate("xyz"):
+            measured = sosfiltfilt(sos, tap.acceleration[:, k] - tap.acceleration[before, k].mean())
+            model = sosfiltfilt(sos, predicted[:, k] - predicted[before, k].mean())
+            line, = ax.plot(tap.t, measured, lw=0.8, label=f"measured {axis}")
+            ax.plot(tap.t, model, lw=0.8, ls="--", color=line.get_color(), label=f"model {axis}")
+        ax.set_ylabel("acc [m/s²]")
+        ax.set_title(tap.label, fontsize=9)
+        ax.grid(True, alpha=0.3)
+    axes[0, 0].legend(fontsize=7, ncol=3)
+    axes[-1, 0].set_xlabel("t [s]")
+    fig.suptitle(f"Head accelerometer after each blow, low-passed at {MAX_MODE_HZ:g} Hz: measured and fitted model\n"
+                 f"(rms residual {fit.rms_residual:.3g} of {fit.rms_measured:.3g} m/s²)", fontsize=10)
+    return finish_figure(path, fig)

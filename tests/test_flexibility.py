@@ -1,0 +1,419 @@
+"""Joint flexibility: stiffness rule, static sag, head accelerometer, the impact test and the flexible seam.
+
+Physics, not snapshots: the stiffness rule puts the lowest locked-rotor mode where it is asked
+to; the static deflection is the equilibrium the closed loop settles to; the accelerometer reads
+the focal point's specific force; an impact test on the virtual robot (hidden 10 Hz elastic
+joints 2 and 3) fitted by ``rx90 fit-flexibility`` gives back the truth's stiffness and modal
+frequency; a rigid virtual robot is reported rigid within the band; the flexible seam simulation
+excludes the static sag, tends to the rigid one as the joints stiffen, shows the elastic link
+error growing with speed where the resolvers do not, and the LTV arm agrees with the nonlinear
+one. CLI errors exit 2 with one line naming the file and field.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pinocchio as pin
+import pytest
+import yaml
+from typer.testing import CliRunner
+
+from rx90.artefacts import Provenance, load_json, save_json, save_table
+from rx90.cli import app
+from rx90.config import load_seam_config
+from rx90.errors import Rx90Error
+from rx90.model.cartesian import ramped_sine_profile
+from rx90.model.closed_loop import simulate
+from rx90.model.flexibility import accelerometer_reading, locked_rotor_frequencies
+from rx90.pipeline.fit_flexibility import run_fit_flexibility
+from rx90.pipeline.measure import run_measure_tap
+from rx90.pipeline.simulate import run_one
+from rx90.virtual.experiments import TAP_POSES
+from rx90.virtual.truth import truth_plant
+
+from conftest import ROOT, RX90B
+
+SEAMS = ROOT / "configs" / "seams"
+LINE = SEAMS / "line.yaml"
+POSE = np.radians([20.0, 35.0, 80.0, -30.0, 45.0, 60.0])  # a non-trivial pose: arm forward, wrist turned
+runner = CliRunner()
+
+
+# ------------------------------------------------------------------------- stiffness rule, statics
+
+
+@pytest.mark.parametrize("frequency", [10.0, 17.3])
+def test_joint_elasticity_puts_the_lowest_locked_rotor_mode_at_the_frequency(rx90b, frequency):
+    """Locked rotors at the candle: lowest sqrt(eig(M_link^-1 K))/2pi = f, k_j ~ M_jj, d_j = 2 zeta sqrt(k_j M_jj)."""
+    zeta = 0.03
+    k, d = rx90b.joint_elasticity(frequency, [1, 2], zeta)
+    modes = locked_rotor_frequencies(rx90b, np.zeros(6), k)
+    assert modes.shape == (2,)
+    assert modes[0] == pytest.approx(frequency, rel=1e-9)
+    assert modes[1] > 2.0 * frequency  # the second (coupled) mode lies well above
+    M_link = rx90b.mass_matrix(np.zeros(6)) - rx90b.rotor_inertia()
+    assert k[1] / k[2] == pytest.approx(M_link[1, 1] / M_link[2, 2], rel=1e-12)
+    assert M_link[1, 1] / M_link[2, 2] > 2.0  # not a trivial equal split
+    np.testing.assert_allclose(d[1:3], 2.0 * zeta * np.sqrt(k[1:3] * np.diag(M_link)[1:3]), rtol=1e-12)
+    assert np.all(k[[0, 3, 4, 5]] == 0.0) and np.all(d[[0, 3, 4, 5]] == 0.0)
+    # the frequency scales as sqrt(k): doubling f quadruples the stiffness
+    k2, _ = rx90b.joint_elasticity(2.0 * frequency, [1, 2], zeta)
+    np.testing.assert_allclose(k2[1:3], 4.0 * k[1:3], rtol=1e-9)
+
+
+def test_config_flexibility_is_the_10_hz_rule(rx90b):
+    """Robot.flexibility(): the config's joints 2, 3 at 10 Hz with 2 % damping (the rule above)."""
+    k, d = rx90b.flexibility()
+    k_rule, d_rule = rx90b.joint_elasticity(10.0, [1, 2], 0.02)
+    np.testing.assert_allclose(k, k_rule, rtol=1e-12)
+    np.testing.assert_allclose(d, d_rule, rtol=1e-12)
+    assert locked_rotor_frequencies(rx90b, np.zeros(6), k)[0] == pytest.approx(10.0, rel=1e-9)
+
+
+def test_static_deflection_balances_gravity_and_spring(rx90b):
+    """k_j (theta_j - q_j) = g_j(q) + spring_j(q) on the elastic joints at rest; rigid joints keep q = theta."""
+    k, _ = rx90b.flexibility()
+    theta = np.stack([POSE, np.radians([-40.0, 10.0, 120.0, 15.0, -60.0, 10.0])])
+    q = rx90b.static_deflection(theta, k)
+    assert q.shape == (2, 6)
+    for th, qs in zip(theta, q):
+        held = pin.computeGeneralizedGravity(rx90b.model, rx90b.data, qs) + rx90b.spring_torque(qs)
+        np.testing.assert_allclose(k[1:3] * (th - qs)[1:3], held[1:3], rtol=1e-9)
+        np.testing.assert_array_equal(qs[[0, 3, 4, 5]], th[[0, 3, 4, 5]])
+        assert np.abs(th - qs)[1:3].max() > 1e-4  # a real sag (rad), not an unchanged pose
+
+
+def _hold_after_move(q_from, q_to):
+    """A 250 Hz reference moving q_from -> q_to in about 1.2 s, then held until 2.5 s."""
+    t = np.arange(int(2.5 * 250) + 1) / 250.0
+    s, sd, _ = ramped_sine_profile(t, length=1.0, speed=1 / 0.8, acceleration_time=0.4, start_time=0.1)
+    return t, q_from + np.outer(s, q_to - q_from), np.outer(sd, q_to - q_from)
+
+
+def test_static_deflection_is_the_closed_loops_rest_state(rx90b):
+    """After a move and a hold, the elastic closed loop's link angles at rest are static_deflection(q_ref)."""
+    k, d = rx90b.flexibility()
+    q_from = POSE + np.radians([0.0, -25.0, 10.0, 0.0, 0.0, 0.0])
+    t, q_ref, qd_ref = _hold_after_move(q_from, POSE)
+    result = simulate(robot=rx90b, q_ref=q_ref, t_ref=t, qd_ref=qd_ref, joint_stiffness=k, joint_damping=d,
+                      quantisation=False)
+    assert result.emergency_stop is None
+    q_rest = result.q[-1]
+    expected = rx90b.static_deflection(POSE, k)[0]
+    assert np.abs(POSE - expected)[1:3].max() > 1e-3  # the sag the comparison resolves (rad)
+    np.testing.assert_allclose(q_rest[1:3], expected[1:3], rtol=0, atol=1e-6)
+    # and exactly the equilibrium behind the motors where they stand
+    np.testing.assert_allclose(q_rest, rx90b.static_deflection(result["q_motor"][-1], k)[0], rtol=0, atol=1e-7)
+    assert np.abs(result["qd"][-1]).max() < 1e-4  # at rest
+
+
+# ------------------------------------------------------------------------------------ accelerometer
+
+
+def test_accelerometer_reads_gravity_at_rest(rx90b):
+    """At rest the head accelerometer reads the specific force R^T (0, 0, 9.81) in tool axes."""
+    for q in (np.zeros(6), POSE):
+        R = rx90b.fk(q)[:3, :3]
+        reading = accelerometer_reading(rx90b, q, np.zeros(6), np.zeros(6))
+        assert reading.shape == (1, 3)
+        np.testing.assert_allclose(reading[0], R.T @ np.array([0.0, 0.0, 9.81]), atol=1e-12)
+    assert np.abs(R.T @ np.array([0.0, 0.0, 9.81]) - [0.0, 0.0, 9.81]).max() > 1.0  # a rotated tool
+
+
+def test_accelerometer_is_the_second_derivative_of_the_focal_point(rx90b):
+    """Moving: reading - R^T g_up = R^T d²p/dt² of the focal point fk(q(t)) (incl. J̇q̇), central differences."""
+    A = np.radians([3.0, -2.0, 4.0, 5.0, -3.0, 6.0])
+    w = 2.0 * np.pi * 1.3
+
+    def q_of(t):
+        return POSE + np.outer(np.sin(w * t), A)
+
+    t = np.array([0.1, 0.3, 0.55, 0.8])
+    q, qd, qdd = q_of(t), np.outer(w * np.cos(w * t), A), np.outer(-w**2 * np.sin(w * t), A)
+    reading = accelerometer_reading(rx90b, q, qd, qdd)
+    h = 1e-3
+    p = lambda x: rx90b.fk(q_of(x))[:, :3, 3]  # noqa: E731
+    a_fd = (p(t + h) - 2.0 * p(t) + p(t - h)) / h**2
+    R = rx90b.fk(q)[:, :3, :3]
+    motion = reading - np.einsum("nji,j->ni", R, [0.0, 0.0, 9.81])
+    expected = np.einsum("nji,nj->ni", R, a_fd)
+    scale = np.abs(expected).max()
+    assert scale > 1.0
+    assert np.abs(motion - expected).max() < 1e-4 * scale
+    # the velocity product J̇ q̇ matters at this size: J q̈ alone is off by far more than the tolerance
+    Jqdd = np.stack([rx90b.jacobian(qk)[:3] @ ak for qk, ak in zip(q, qdd)])
+    assert np.abs(np.einsum("nji,nj->ni", R, Jqdd) - expected).max() > 1e-2 * scale
+
+
+# ------------------------------------------------------------------------ impact test and the fit
+
+
+@pytest.fixture(scope="module")
+def elastic_tap(tmp_path_factory):
+    """A quick impact test on the virtual robot with 10 Hz elastic joints, and its fit (priors model)."""
+    tmp = tmp_path_factory.mktemp("tap")
+    measured = run_measure_tap(robot=RX90B, out=tmp / "measure", effects={"elasticity": 10.0}, seed=1, quick=True)
+    fit = run_fit_flexibility(data=measured.measurement_path, robot_path=RX90B, out=tmp / "fit", params=None)
+    return tmp, measured, fit
+
+
+def test_tap_fit_recovers_the_truth_stiffness(elastic_tap, rx90b):
+    """Output-error fit of a 10 Hz elastic truth: k2, k3 near the truth and closer than the FRF-peak start."""
+    _, measured, fit = elastic_tap
+    s = fit.summary
+    truth = load_json(measured.truth_path)["effect_details"]["elasticity"]
+    k_true = np.asarray(truth["stiffness_Nm_per_rad"])
+    k_fit = np.asarray(s["stiffness_Nm_per_rad"])
+    k_start = np.asarray(s["start_stiffness_Nm_per_rad"])
+    assert s["joints"] == [2, 3] and s["model"] == "config priors"
+    assert np.all(k_fit[[0, 3, 4, 5]] == 0.0)
+    error, start_error = np.abs(k_fit[1:3] / k_true[1:3] - 1.0), np.abs(k_start[1:3] / k_true[1:3] - 1.0)
+    # measured: -4.9 % and -4.0 %, from a start 7.8 % low; the gap left is the priors' inertia error
+    assert np.all(error < 0.06), (k_fit, k_true)
+    assert np.all(error < 0.8 * start_error), (k_fit, k_start, k_true)
+    assert np.all(np.asarray(s["stiffness_std_Nm_per_rad"])[1:3] < 0.01 * k_fit[1:3])
+    assert 0.5 * truth["damping_ratio"] < s["damping_ratio"] < 2.0 * truth["damping_ratio"]  # measured 0.029 vs 0.02
+    np.testing.assert_allclose(np.asarray(s["damping_Nm_s_per_rad"])[1:3],
+                               2.0 * s["damping_ratio"] * np.sqrt(k_fit[1:3] * np.diag(
+                                   rx90b.mass_matrix(np.zeros(6)) - rx90b.rotor_inertia())[1:3]), rtol=1e-9)
+    assert s["frequency_hz_candle"] == pytest.approx(10.0, rel=0.03)
+    assert not s["rigid_within_band"]
+    # the residual: well below the start's and the signal
+    assert s["rms_residual_m_s2"] < 0.6 * s["rms_start_residual_m_s2"]  # measured 0.024 vs 0.055
+    assert s["rms_residual_m_s2"] < 0.1 * s["rms_signal_m_s2"]
+
+
+def test_tap_fit_reproduces_the_truths_modes_at_the_struck_pose(elastic_tap, rx90b):
+    """The fitted model's lowest locked-rotor mode at the tap pose equals the truth robot's; FRF peaks agree."""
+    _, measured, fit = elastic_tap
+    s = fit.summary
+    truth_robot = truth_plant(rx90b).robot
+    k_true = np.asarray(load_json(measured.truth_path)["effect_details"]["elasticity"]["stiffness_Nm_per_rad"])
+    pose = np.asarray(TAP_POSES[1])
+    f_true = locked_rotor_frequencies(truth_robot, pose, k_true)
+    f_fit = locked_rotor_frequencies(rx90b, pose, np.asarray(s["stiffness_Nm_per_rad"]))
+    f_start = locked_rotor_frequencies(rx90b, pose, np.asarray(s["start_stiffness_Nm_per_rad"]))
+    assert f_fit[0] == pytest.approx(f_true[0], rel=5e-3)  # measured 13.020 vs 13.020 Hz
+    assert abs(f_start[0] - f_true[0]) > 2.0 * abs(f_fit[0] - f_true[0])  # the start (12.77 Hz) was further
+    assert len(s["taps"]) == 2
+    bin_hz = 1.0 / 1.8  # the quick record's frequency resolution (pre 0.2 s + record 1.6 s)
+    for tap in s["taps"]:
+        assert abs(tap["measured_peak_hz"] - tap["model_peak_hz"]) < 0.5
+        assert abs(tap["measured_peak_hz"] - f_true[0]) < bin_hz  # the ringing is the elastic mode
+    assert {p.name for p in fit.figures} == {"flexibility_frf.png", "flexibility_taps.png"}
+    assert all(p.exists() for p in fit.figures)
+
+
+def test_rigid_virtual_robot_is_reported_rigid_within_the_band(tmp_path):
+    """No hidden elasticity: the fitted mode lies above the 40 Hz band (rigid at seam frequencies)."""
+    measured = run_measure_tap(robot=RX90B, out=tmp_path / "measure", seed=1, quick=True)
+    s = run_fit_flexibility(data=measured.measurement_path, robot_path=RX90B, out=tmp_path / "fit").summary
+    assert s["rigid_within_band"] is True
+    assert s["frequency_hz_candle"] > s["band_hz"][1]  # measured 140 Hz
+
+
+def test_fit_flexibility_cli_reports_the_stored_fit(elastic_tap):
+    """rx90 fit-flexibility on an up-to-date result prints the stiffness per joint without refitting."""
+    tmp, measured, fit = elastic_tap
+    result = runner.invoke(app, ["fit-flexibility", "--data", str(measured.measurement_path), "--robot", str(RX90B),
+                                 "--out", str(tmp / "fit")])
+    assert result.exit_code == 0, result.output
+    assert "up to date" in result.stdout, result.stdout
+    k = fit.summary["stiffness_Nm_per_rad"]
+    assert f"joint 2: k = {k[1]:.4g}" in result.stdout and f"joint 3: k = {k[2]:.4g}" in result.stdout, result.stdout
+    assert f"{fit.summary['frequency_hz_candle']:.2f} Hz" in result.stdout
+
+
+# ------------------------------------------------------------------------------- flexible seams
+
+
+@pytest.fixture(scope="module")
+def line():
+    return load_seam_config(LINE)
+
+
+@pytest.fixture(scope="module")
+def seam_runs(rx90b, line):
+    """The line seam at 100 and 500 mm/s, rigid and with the config's elastic joints (k, d)."""
+    k, d = rx90b.flexibility()
+    runs = {}
+    for speed in (0.1, 0.5):
+        runs["rigid", speed] = run_one(rx90b, line, speed=speed)
+        runs["flexible", speed] = run_one(rx90b, line, speed=speed, flexibility=(k, d))
+    return runs
+
+
+def _window(table, lo=0.30, hi=0.55):
+    return ((table["distance"] >= lo) & (table["distance"] <= hi)).to_numpy()
+
+
+def _max_yz(table, rows, prefix="error_"):
+    return float(np.maximum(np.abs(table[f"{prefix}y"].to_numpy()[rows]), np.abs(table[f"{prefix}z"].to_numpy()[rows])).max())
+
+
+def test_flexible_seam_excludes_the_static_sag_at_rest(seam_runs, rx90b):
+    """At rest before the motion the link-side path error is ~0 though the arm sags by over 0.5 mm."""
+    run = seam_runs["flexible", 0.5]
+    s, table = run.summary, run.table
+    assert s["flexible"] is True and s["method"] == "nonlinear"
+    np.testing.assert_allclose(s["joint_stiffness_Nm_per_rad"], rx90b.flexibility()[0])
+    assert s["static_sag"]["max_abs_z_mm"] > 0.5  # measured 1.28 mm
+    assert {"resolver_error_y", "resolver_error_z", "q_motor1", "q_motor6"} <= set(table.columns)
+    rest = (table["t"] < 0.5).to_numpy()
+    assert table["distance"].to_numpy()[rest].max() == 0.0  # the motion starts at 1 s
+    assert _max_yz(table, rest) < 2e-6  # measured 0.14 µm
+    # the sag is really there at those rows: link focal point against the motors'
+    q_link = table[[f"q{j}" for j in range(1, 7)]].to_numpy()[rest]
+    q_motor = table[[f"q_motor{j}" for j in range(1, 7)]].to_numpy()[rest]
+    sag = np.linalg.norm(rx90b.fk(q_link)[:, :3, 3] - rx90b.fk(q_motor)[:, :3, 3], axis=1)
+    assert sag.min() > 0.5e-3
+
+
+def test_stiff_joints_tend_to_the_rigid_path_error(seam_runs, rx90b, line):
+    """The elastic path error departs from the rigid one as 1/k: x10 stiffness -> /10; x50 -> within 3 µm.
+
+    (x50 stiffness: the locked-rotor mode at 70 Hz, the stiffest the 4 kHz step takes without
+    substeps, see the next test; damping scaled by sqrt of the stiffness factor keeps zeta.)
+    """
+    k, d = rx90b.flexibility()
+    rigid = seam_runs["rigid", 0.5].table
+
+    def gap(table):
+        assert len(table) == len(rigid)  # ran to the end (no emergency stop)
+        return max(np.abs(table[f"error_{a}"] - rigid[f"error_{a}"]).max() for a in "yz")
+
+    gaps = {1: gap(seam_runs["flexible", 0.5].table)}
+    for factor in (10, 50):
+        run = run_one(rx90b, line, speed=0.5, flexibility=(k * factor, d * math.sqrt(factor)))
+        assert run.summary["emergency_stop"] is None
+        gaps[factor] = gap(run.table)
+    assert gaps[1] > 20e-6  # measured 45 µm: elasticity is visible at all
+    assert 0.05 < gaps[10] / gaps[1] < 0.2  # measured 0.10 (~1/k)
+    assert gaps[50] < 3e-6  # about 1 µm of elasticity over the resolvers' 1.8 µm quantisation floor
+
+
+def test_a_transmission_too_stiff_for_the_step_is_refused_before_simulating(rx90b, line):
+    """x300 stiffness puts the rotor-spring mode at omega h = 0.9 (unstable, it e-stopped): a clear error instead."""
+    from rx90.model.closed_loop import transmission_substeps
+
+    k, d = rx90b.flexibility()
+    with pytest.raises(Rx90Error, match=r"joint 2's transmission is too stiff.*substeps >= 2"):
+        run_one(rx90b, line, speed=0.5, flexibility=(k * 300, d * math.sqrt(300)))
+    assert transmission_substeps(rx90b, k, np.zeros(6)) == 1
+    assert transmission_substeps(rx90b, k * 300, np.zeros(6)) == 2
+
+
+def test_elastic_link_error_grows_with_speed_where_the_resolvers_do_not(seam_runs):
+    """Joint 2/3/5 reversal (300-550 mm): the link error grows 100 -> 500 mm/s, the resolver side stays rigid-like."""
+    err = {}
+    for speed in (0.1, 0.5):
+        flexible, rigid = seam_runs["flexible", speed].table, seam_runs["rigid", speed].table
+        assert np.array_equal(flexible["t"].to_numpy(), rigid["t"].to_numpy())
+        w = _window(flexible)
+        assert w.sum() > 100
+        err[speed] = _max_yz(flexible, w)
+        # what the motor-side log shows follows the rigid model
+        for a in "yz":
+            assert np.abs(flexible[f"resolver_error_{a}"] - rigid[f"error_{a}"]).max() < 10e-6
+        err["excess", speed] = max(np.abs(flexible[f"error_{a}"].to_numpy()[w] - rigid[f"error_{a}"].to_numpy()[w]).max()
+                                   for a in "yz")
+    # measured: 0.036 -> 0.056 mm; link minus rigid 4.4 -> 28 µm
+    assert err[0.5] > 1.3 * err[0.1] and err[0.5] - err[0.1] > 10e-6
+    assert err["excess", 0.5] > 15e-6 and err["excess", 0.5] > 3.0 * err["excess", 0.1]
+    assert seam_runs["rigid", 0.5].summary["flexible"] is False
+    assert "resolver_error_y" not in seam_runs["rigid", 0.5].table
+
+
+def test_ltv_flexible_seam_agrees_with_the_nonlinear_one(rx90b, line):
+    """The perturbation method with elastic joints: path error within 1 µm of the nonlinear arm's at 300 mm/s."""
+    flexibility = rx90b.flexibility()
+    nonlinear = run_one(rx90b, line, speed=0.3, flexibility=flexibility)
+    ltv = run_one(rx90b, line, speed=0.3, method="ltv", flexibility=flexibility)
+    assert ltv.summary["method"] == "ltv" and ltv.summary["flexible"] is True
+    assert "linearisation_warnings" not in ltv.summary
+    a, b = nonlinear.table, ltv.table
+    assert len(a) == len(b)
+    assert max(np.abs(a[f"error_{x}"] - a[f"error_{x}"].mean()).max() for x in "yz") > 20e-6  # something to agree on
+    for x in "xyz":
+        assert np.abs(a[f"error_{x}"] - b[f"error_{x}"]).max() < 1e-6, x  # measured 0.12 µm
+    for x in "yz":
+        assert np.abs(a[f"resolver_error_{x}"] - b[f"resolver_error_{x}"]).max() < 1e-6, x
+
+
+# ------------------------------------------------------------------------------------------ CLI
+
+
+def test_simulate_flexible_without_a_flexibility_section_exits_2(tmp_path):
+    """--flexible on a robot config without 'flexibility': exit 2 naming the file and the section, nothing written."""
+    data = yaml.safe_load(RX90B.read_text())
+    assert "flexibility" in data
+    data.pop("flexibility")
+    robot = tmp_path / "rx90b_rigid.yaml"
+    robot.write_text(yaml.safe_dump(data, sort_keys=False))
+    out = tmp_path / "o"
+    result = runner.invoke(app, ["simulate", "--seam", str(LINE), "--flexible", "--robot", str(robot), "--out", str(out)])
+    assert result.exit_code == 2, result.output
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "rx90b_rigid.yaml" in lines[0] and "flexibility" in lines[0], result.stderr
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_fit_flexibility_refuses_a_measurement_that_is_not_a_tap_test(tmp_path, rx90b):
+    """A seam measurement/1 given to fit-flexibility: exit 2 naming the file and 'experiment'."""
+    n = 50
+    t = np.arange(n) / 250.0
+    frame = {"t": t}
+    frame.update({f"q{j}": np.full(n, 0.1 * j) for j in range(1, 7)})
+    frame.update({f"tau{j}": np.zeros(n) for j in range(1, 7)})
+    path = tmp_path / "seam_line.parquet"
+    save_table(path, pd.DataFrame(frame), Provenance.new("measurement/1", "test", {}, extra={
+        "experiment": "seam", "robot": rx90b.name, "sample_rate_hz": 250.0}))
+    out = tmp_path / "o"
+    result = runner.invoke(app, ["fit-flexibility", "--data", str(path), "--robot", str(RX90B), "--out", str(out)])
+    assert result.exit_code == 2, result.output
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "seam_line.parquet" in lines[0] and "experiment" in lines[0], result.stderr
+    assert "'seam'" in lines[0]
+    assert not (out / "flexibility.json").exists()
+
+
+@pytest.mark.parametrize("kind", ["other schema", "no provenance", "negative stiffness"])
+def test_simulate_refuses_a_file_that_is_not_flexibility_1(tmp_path, kind):
+    """--flexibility needs a valid flexibility/1 (6 stiffnesses and dampings >= 0): else exit 2, one line."""
+    path = tmp_path / "flex.json"
+    good = {"stiffness_Nm_per_rad": [0, 1e5, 2e4, 0, 0, 0], "damping_Nm_s_per_rad": [0, 50, 10, 0, 0, 0]}
+    if kind == "other schema":
+        save_json(path, good, Provenance.new("simulation/1", "test", {}))
+    elif kind == "no provenance":
+        path.write_text(json.dumps(good))
+    else:
+        save_json(path, {**good, "stiffness_Nm_per_rad": [0, -1e5, 2e4, 0, 0, 0]}, Provenance.new("flexibility/1", "test", {}))
+    out = tmp_path / "o"
+    result = runner.invoke(app, ["simulate", "--seam", str(LINE), "--flexibility", str(path), "--out", str(out)])
+    assert result.exit_code == 2, result.output
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "flex.json" in lines[0], result.stderr
+    expected = {"other schema": "flexibility/1", "no provenance": "rx90.schema", "negative stiffness": "stiffness_Nm_per_rad"}
+    assert expected[kind] in lines[0], lines[0]
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_simulate_with_the_identified_flexibility(elastic_tap, tmp_path):
+    """rx90 simulate --flexibility flexibility.json runs the seam with the fitted stiffness (link side, sag apart)."""
+    _, _, fit = elastic_tap
+    data = yaml.safe_load(LINE.read_text())
+    data["points"][1] = ["0 mm", "300 mm", "0 mm"]
+    data["profile"] = {"acceleration_time": "0.25 s", "rest_before": "0.2 s", "rest_after": "0.3 s"}
+    seam = tmp_path / "line.yaml"
+    seam.write_text(yaml.safe_dump(data))
+    result = runner.invoke(app, ["simulate", "--seam", str(seam), "--robot", str(RX90B), "--flexibility", str(fit.path),
+                                 "--out", str(tmp_path / "o"), "--json"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert summary["flexible"] is True
+    np.testing.assert_allclose(summary["joint_stiffness_Nm_per_rad"], fit.summary["stiffness_Nm_per_rad"])
+    assert "identified" in summary["model"] and summary["static_sag"]["max_abs_z_mm"] > 0.5
