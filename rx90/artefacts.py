@@ -968,7 +968,12 @@ def load_json(path: PathLike, schema: str | None = None) -> Any:
     file = Path(path)
     document = _read_json_document(file)
     if schema is not None:
-        _check_schema(_json_provenance(document, file), schema, file)
+        try:
+            provenance = _json_provenance(document, file)
+        except _NoProvenanceError:
+            raise ArtefactError(f"has no rx90.schema metadata: not an rx90 artefact (expected a {schema} file)",
+                                file=file, field=KEY_SCHEMA) from None
+        _check_schema(provenance, schema, file)
     if isinstance(document, dict):
         document = {k: v for k, v in document.items() if not k.startswith(_PREFIX)}
     return document
