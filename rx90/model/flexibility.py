@@ -200,8 +200,8 @@ class FlexibilityFit:
 
     ``joints`` 1-based elastic joints; ``stiffness``, ``damping`` 6-vectors [N·m/rad],
     [N·m·s/rad] (0 on rigid joints); ``damping_ratio``; ``stiffness_std`` (6,), ``damping_ratio_std``;
-    ``measured_peaks_hz`` / ``model_peaks_hz``: lowest FRF peaks per tap, measured and of the
-    fitted model's simulated taps; ``rms_residual``, ``rms_start_residual`` [m/s²]: fit residual
+    ``measured_peaks_hz``: the highest FRF peak in the band per tap; ``model_peaks_hz``: the
+    fitted model's simulated FRF peak nearest to it; ``rms_residual``, ``rms_start_residual`` [m/s²]: fit residual
     after and before (start values); ``start_stiffness``; ``frequency_hz``: the fitted model's
     lowest locked-rotor frequency at the candle pose (the config's ``flexibility.frequency``
     convention); ``predicted`` the fitted model's accelerometer signal per tap; ``evaluations``.
@@ -224,11 +224,19 @@ class FlexibilityFit:
     predicted: list[np.ndarray] = field(repr=False, default_factory=list)
 
 
-def _peak(robot: Robot, tap: TapRecord, acceleration: np.ndarray) -> float:
-    """The highest FRF peak in the mode band of one tap's (measured or predicted) signal [Hz], NaN if none."""
+def _peak(robot: Robot, tap: TapRecord, acceleration: np.ndarray, near: float | None = None) -> float:
+    """The highest FRF peak in the mode band of one tap's (measured or predicted) signal [Hz], NaN if none.
+
+    With ``near``: of the five highest peaks, the one closest to that frequency (the model's
+    counterpart of a measured peak).
+    """
+    if near is not None and not np.isfinite(near):
+        return float("nan")
     record = TapRecord(tap.t, tap.force, acceleration, tap.direction, tap.q_pose)
-    peaks = frf_peaks(*accelerance_frf(record, robot.fk(tap.q_pose)[:3, :3]), count=1)
-    return peaks[0] if peaks else float("nan")
+    peaks = frf_peaks(*accelerance_frf(record, robot.fk(tap.q_pose)[:3, :3]), count=1 if near is None else 5)
+    if not peaks:
+        return float("nan")
+    return peaks[0] if near is None else min(peaks, key=lambda f: abs(f - near))
 
 
 def _window(tap: TapRecord, window_s: float) -> np.ndarray:
@@ -312,7 +320,7 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints, *, damping_rati
     k_std = np.zeros(N_JOINTS)
     k_std[idx] = k[idx] * std_x[:-1]  # d(exp x) = exp(x) dx
     predicted = predict(x)
-    model_peaks = [_peak(robot, tap, p) for tap, p in zip(taps, predicted)]
+    model_peaks = [_peak(robot, tap, p, near=m) for tap, p, m in zip(taps, predicted, measured_peaks)]
     return FlexibilityFit(
         joints=joints, stiffness=k, damping=d, damping_ratio=zeta, stiffness_std=k_std,
         damping_ratio_std=float(zeta * std_x[-1]), measured_peaks_hz=measured_peaks, model_peaks_hz=model_peaks,
