@@ -29,14 +29,20 @@ demo: $(STAMP)
 	@echo "demo: artefacts and figures in $(OUT)/"
 
 SEAMS := line corner_follow corner_follow_g2 corner_fixed
+# The virtual RX90B's hidden effects in every measurement: elastic joints 2 and 3 (10 Hz), as the real
+# arm has (thesis 5.4.1); the identified model is rigid, as the thesis's, until fit-flexibility.
+PLANT ?= elasticity
+comma := ,
+PLANT_EFFECTS = $(if $(PLANT),--effects $(PLANT))
 MEAS := $(OUT)/measure
 PARAMS := $(OUT)/identify/params.parquet
+FLEX := $(OUT)/flexibility/flexibility.json
 
 # The pipeline on the virtual RX90B, in the order an engineer would run it on the real robot:
 # Stribeck plateaus -> friction fit; excitation design -> excitation measurement -> identification
-# -> validation on another trajectory; seams simulated on the identified model and "welded" on the
-# virtual robot; then the LTV check, a diagnosis of a measurement with a hidden effect, and the
-# joint flexibility from an impact test with the line re-simulated on elastic joints.
+# -> validation on another trajectory; an impact test -> joint flexibility; seams simulated on the
+# identified model with its elastic joints and "welded" on the virtual robot; then the LTV check, a
+# diagnosis of a measurement with a hidden effect, and the line at 100-500 mm/s rigid and elastic.
 all: $(OUT)/configs/rx90b.config-check.json $(OUT)/configs/puma560.config-check.json \
      $(OUT)/friction/friction.parquet $(PARAMS) $(OUT)/validate/validation.json \
      $(foreach s,$(SEAMS),$(OUT)/simulate/$(s).summary.json $(MEAS)/seams/seam_$(s).parquet) \
@@ -48,7 +54,7 @@ $(OUT)/configs/%.config-check.json: configs/robots/%.yaml $(STAMP)
 
 # joint friction (thesis 3.6): about 1 minute to measure, 15 s to fit
 $(MEAS)/stribeck/stribeck.parquet: $(ROBOT) $(STAMP)
-	$(RX90) measure stribeck --robot $(ROBOT) --seed 1 --out $(MEAS)/stribeck
+	$(RX90) measure stribeck --robot $(ROBOT) $(PLANT_EFFECTS) --seed 1 --out $(MEAS)/stribeck
 
 $(OUT)/friction/friction.parquet: $(MEAS)/stribeck/stribeck.parquet $(ROBOT)
 	$(RX90) fit-friction --data $< --robot $(ROBOT) --out $(OUT)/friction
@@ -60,10 +66,10 @@ $(OUT)/excite/trajectory.parquet: $(ROBOT) $(STAMP)
 
 # 4 periods x 8 repeats on the virtual robot (thesis 4.4.2), and a different trajectory to validate on
 $(MEAS)/excitation/excitation.parquet: $(OUT)/excite/trajectory.parquet $(ROBOT)
-	$(RX90) measure excitation --robot $(ROBOT) --trajectory $< --repeats 8 --seed 2 --out $(MEAS)/excitation
+	$(RX90) measure excitation --robot $(ROBOT) $(PLANT_EFFECTS) --trajectory $< --repeats 8 --seed 2 --out $(MEAS)/excitation
 
 $(MEAS)/validation/excitation.parquet: $(ROBOT) $(STAMP)
-	$(RX90) measure excitation --robot $(ROBOT) --repeats 4 --seed 3 --out $(MEAS)/validation
+	$(RX90) measure excitation --robot $(ROBOT) $(PLANT_EFFECTS) --repeats 4 --seed 3 --out $(MEAS)/validation
 
 $(PARAMS): $(MEAS)/excitation/excitation.parquet $(OUT)/friction/friction.parquet $(ROBOT)
 	$(RX90) identify --robot $(ROBOT) --data $< --friction $(OUT)/friction/friction.parquet --singular-values 40 --out $(OUT)/identify
@@ -71,39 +77,41 @@ $(PARAMS): $(MEAS)/excitation/excitation.parquet $(OUT)/friction/friction.parque
 $(OUT)/validate/validation.json: $(PARAMS) $(MEAS)/validation/excitation.parquet
 	$(RX90) validate --robot $(ROBOT) --params $(PARAMS) --data $(MEAS)/validation/excitation.parquet --out $(OUT)/validate
 
-# seams of thesis 5.5: predicted on the identified model, and measured on the virtual robot
-$(OUT)/simulate/%.summary.json: configs/seams/%.yaml $(PARAMS) $(MEAS)/seams/seam_%.parquet
-	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(PARAMS) --compare $(MEAS)/seams/seam_$*.parquet --out $(OUT)/simulate
+# seams of thesis 5.5: predicted on the identified model with its identified elastic joints (the focal
+# point on the link side), and measured on the virtual robot (resolver side, as a robot log is)
+$(OUT)/simulate/%.summary.json: configs/seams/%.yaml $(PARAMS) $(FLEX) $(MEAS)/seams/seam_%.parquet
+	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(PARAMS) --flexibility $(FLEX) --compare $(MEAS)/seams/seam_$*.parquet \
+	  --out $(OUT)/simulate
 
 $(MEAS)/seams/seam_%.parquet: configs/seams/%.yaml $(ROBOT) $(STAMP)
-	$(RX90) measure seam --seam $< --robot $(ROBOT) --seed 4 --out $(MEAS)/seams
+	$(RX90) measure seam --seam $< --robot $(ROBOT) $(PLANT_EFFECTS) --seed 4 --out $(MEAS)/seams
 
 # the perturbation method (thesis 5.3) against the nonlinear model on the line
 $(OUT)/ltv/line.summary.json: configs/seams/line.yaml $(PARAMS)
 	$(RX90) preprocess --seam $< --robot $(ROBOT) --params $(PARAMS) --out $(OUT)/ltv
 	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(PARAMS) --method ltv --ltv $(OUT)/ltv/line.ltv.h5 --check --out $(OUT)/ltv
 
-# a measurement with a hidden effect (Coulomb friction) that the identified model lacks
+# a measurement with a hidden effect (Coulomb friction) that the identified model lacks, on the same plant
 $(MEAS)/hidden/excitation.parquet: $(ROBOT) $(STAMP)
-	$(RX90) measure excitation --robot $(ROBOT) --repeats 2 --seed 5 --effects coulomb --out $(MEAS)/hidden
+	$(RX90) measure excitation --robot $(ROBOT) --repeats 2 --seed 5 --effects coulomb$(if $(PLANT),$(comma)$(PLANT)) --out $(MEAS)/hidden
 
 $(OUT)/diagnose/diagnosis.json: $(MEAS)/hidden/excitation.parquet $(PARAMS)
 	$(RX90) diagnose --robot $(ROBOT) --params $(PARAMS) --data $< --out $(OUT)/diagnose
 
-# joint flexibility (beyond the thesis's rigid model): an impact test on the virtual robot with elastic
-# joints (its hidden effect `elasticity`, 10 Hz), their stiffness fitted through the identified model's
+# joint flexibility (beyond the thesis's rigid model): an impact test on the virtual robot (its elastic
+# joints are invisible in the resolver logs above), their stiffness fitted through the identified model's
 # closed loop (about a minute), and the line at 100-500 mm/s, rigid and with the identified elastic joints
 $(MEAS)/tap/tap.parquet: $(ROBOT) $(STAMP)
-	$(RX90) measure tap --robot $(ROBOT) --effects elasticity --seed 6 --out $(MEAS)/tap
+	$(RX90) measure tap --robot $(ROBOT) $(PLANT_EFFECTS) --seed 6 --out $(MEAS)/tap
 
-$(OUT)/flexibility/flexibility.json: $(MEAS)/tap/tap.parquet $(PARAMS)
+$(FLEX): $(MEAS)/tap/tap.parquet $(PARAMS)
 	$(RX90) fit-flexibility --data $< --robot $(ROBOT) --params $(PARAMS) --out $(OUT)/flexibility
 
 $(OUT)/simulate/line_speeds/line.summary.json: configs/seams/line.yaml $(PARAMS)
 	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(PARAMS) --speed 100,200,300,400,500 --out $(OUT)/simulate/line_speeds
 
-$(OUT)/simulate/line_speeds_flexible/line.summary.json: configs/seams/line.yaml $(PARAMS) $(OUT)/flexibility/flexibility.json
-	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(PARAMS) --flexibility $(OUT)/flexibility/flexibility.json \
+$(OUT)/simulate/line_speeds_flexible/line.summary.json: configs/seams/line.yaml $(PARAMS) $(FLEX)
+	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(PARAMS) --flexibility $(FLEX) \
 	  --speed 100,200,300,400,500 --out $(OUT)/simulate/line_speeds_flexible
 
 bench: $(STAMP)

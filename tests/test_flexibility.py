@@ -417,3 +417,26 @@ def test_simulate_with_the_identified_flexibility(elastic_tap, tmp_path):
     assert summary["flexible"] is True
     np.testing.assert_allclose(summary["joint_stiffness_Nm_per_rad"], fit.summary["stiffness_Nm_per_rad"])
     assert "identified" in summary["model"] and summary["static_sag"]["max_abs_z_mm"] > 0.5
+
+
+def test_fitted_flexibility_predicts_the_logged_corner_of_an_elastic_robot(elastic_tap, tmp_path):
+    """Arc corner welded by the elastic virtual robot: the resolver-logged vertical error is predicted with the fit.
+
+    The arc blend's curvature step kicks the wrist and rings joints 2 and 3; the resolvers see a
+    little of it. With the priors model (inertia off by 5-20 %, so the lateral agreement is
+    limited by inertia, not elasticity) the rigid prediction misses the vertical error by about
+    0.11 mm; with the flexibility fitted on the tap test, by about 0.03 mm.
+    """
+    from rx90.pipeline.measure import run_measure_seam
+    from rx90.pipeline.simulate import run_simulate
+
+    _, _, fit = elastic_tap
+    seam = SEAMS / "corner_follow.yaml"
+    measured = run_measure_seam(robot=RX90B, seam=seam, out=tmp_path / "measure", effects={"elasticity": 10.0}, seed=4)
+    differences = {}
+    for name, flexibility in (("rigid", None), ("flexible", fit.path)):
+        result = run_simulate(seam_path_file=seam, robot_path=RX90B, out=tmp_path / name, compare=measured.measurement_path,
+                              flexibility=flexibility)
+        differences[name] = result.runs[0].summary["comparison"]["max_abs_difference_mm"]
+    assert differences["rigid"][1] > 0.06  # measured 0.114 mm
+    assert differences["flexible"][1] < 0.5 * differences["rigid"][1]  # measured 0.031 mm
