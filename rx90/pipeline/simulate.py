@@ -436,7 +436,7 @@ def run_simulate(
     out.mkdir(parents=True, exist_ok=True)
     model = "identified model " + str(params) if params is not None else "config priors"
     if elastic is not None:
-        model += f" with elastic joints {[j + 1 for j in np.flatnonzero(elastic[0] > 0)]} ({source})"
+        model += f" with elastic joints {[int(j) + 1 for j in np.flatnonzero(elastic[0] > 0)]} ({source})"
     if effects:
         model += " with appended effects " + ", ".join(term.label for term, _ in effects)
     for speed, radius in combos:
