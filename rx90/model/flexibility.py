@@ -58,6 +58,10 @@ MAX_MODE_HZ = 40.0
 DEFAULT_WINDOW_S = 1.5
 PRE_IMPACT_S = 0.01  # the fit window starts this long before the hammer's peak
 STIFFNESS_BOUNDS = (1e3, 1e8)  # N·m/rad
+#: A joint whose own mode (its link inertia at the candle on the spring) lies this far above the
+#: band is rigid to the 40 Hz low-passed accelerometer: the fit's stiffness stops there, so a rigid
+#: robot costs no stiffer (substep-hungry) candidates and is reported "rigid within the band".
+MAX_FITTED_MODE_HZ = 2.5 * MAX_MODE_HZ
 DAMPING_RATIO_BOUNDS = (1e-3, 0.5)
 
 
@@ -303,7 +307,8 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints, *, damping_rati
 
     x0 = np.concatenate([np.log(start[idx]), [math.log(damping_ratio)]])
     lower = np.concatenate([np.full(len(idx), math.log(STIFFNESS_BOUNDS[0])), [math.log(DAMPING_RATIO_BOUNDS[0])]])
-    upper = np.concatenate([np.full(len(idx), math.log(STIFFNESS_BOUNDS[1])), [math.log(DAMPING_RATIO_BOUNDS[1])]])
+    k_upper = np.minimum(STIFFNESS_BOUNDS[1], M_candle[idx] * (2.0 * math.pi * MAX_FITTED_MODE_HZ) ** 2)
+    upper = np.concatenate([np.log(k_upper), [math.log(DAMPING_RATIO_BOUNDS[1])]])
     x0 = np.clip(x0, lower + 1e-9, upper - 1e-9)
     r0 = residual(x0)
     solution = least_squares(residual, x0, bounds=(lower, upper), x_scale=1.0, diff_step=1e-3,
