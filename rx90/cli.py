@@ -491,7 +491,11 @@ def fit_flexibility(
                       f"d = {s['damping_Nm_s_per_rad'][j - 1]:.3g} N·m·s/rad")
     console.print(f"  damping ratio {s['damping_ratio']:.4f}; lowest locked-rotor mode at the candle {s['frequency_hz_candle']:.2f} Hz")
     for tap in s["taps"]:
-        console.print(f"  {tap['label']}: highest FRF peak in the band {tap['measured_peak_hz']:.2f} Hz, the model's nearest {tap['model_peak_hz']:.2f} Hz")
+        if tap.get("measured_peak_hz") is None:
+            console.print(f"  {tap['label']}: no response above the sensor noise ({tap['response_snr']:.1f}x): the blow excites no joint mode")
+        else:
+            console.print(f"  {tap['label']}: highest FRF peak in the band {tap['measured_peak_hz']:.2f} Hz, the model's nearest "
+                          f"{tap['model_peak_hz']:.2f} Hz")
     console.print(f"  rms residual {s['rms_residual_m_s2']:.3g} m/s² (start {s['rms_start_residual_m_s2']:.3g}, signal {s['rms_signal_m_s2']:.3g})")
     if s.get("rigid_within_band"):
         console.print(f"  [yellow]note[/yellow]: the fitted mode lies above the {s['band_hz'][1]:g} Hz band: no transmission mode "

@@ -28,7 +28,7 @@ from rx90.config import load_seam_config
 from rx90.errors import Rx90Error
 from rx90.model.cartesian import ramped_sine_profile
 from rx90.model.closed_loop import simulate
-from rx90.model.flexibility import accelerometer_reading, locked_rotor_frequencies
+from rx90.model.flexibility import MIN_RESPONSE_SNR, TapRecord, accelerometer_reading, locked_rotor_frequencies, response_snr
 from rx90.pipeline.fit_flexibility import run_fit_flexibility
 from rx90.pipeline.measure import run_measure_tap
 from rx90.pipeline.simulate import run_one
@@ -150,6 +150,25 @@ def test_accelerometer_is_the_second_derivative_of_the_focal_point(rx90b):
 
 
 # ------------------------------------------------------------------------ impact test and the fit
+
+
+def test_a_tap_that_excites_no_mode_is_told_from_one_that_rings():
+    """Sensor noise alone reads about 1x the noise; a 10 Hz ring 30x the in-band noise reads far above the threshold."""
+    rate, noise_std = 2000.0, 0.01
+    t = np.arange(int(1.8 * rate)) / rate
+    force = np.where(np.abs(t - 0.2) < 0.002, 150.0 * np.cos(np.pi * (t - 0.2) / 0.004), 0.0)
+    rng = np.random.default_rng(7)
+    quiet = np.column_stack([rng.normal(0.0, noise_std, t.size) for _ in range(3)]) + [0.0, 0.0, 9.81]
+    band_noise = noise_std * math.sqrt((40.0 - 2.0) / 1000.0)
+    ring = np.where(t >= 0.2, 30.0 * band_noise * math.sqrt(2.0) * np.exp(-(t - 0.2)) * np.sin(2 * np.pi * 10.0 * (t - 0.2)), 0.0)
+    x = np.array([1.0, 0.0, 0.0])
+    silent = response_snr(TapRecord(t, force, quiet, x, np.zeros(6)))
+    ringing = response_snr(TapRecord(t, force, quiet + np.outer(ring, x), x, np.zeros(6)))
+    assert 0.6 < silent < 1.6
+    assert 15.0 < ringing < 25.0  # 30x the noise times the decaying ring's rms over the 1 s window, 0.66
+    assert ringing > 2 * MIN_RESPONSE_SNR
+    # the gravity reading along another axis does not count as a response
+    assert response_snr(TapRecord(t, force, quiet, np.array([0.0, 0.0, 1.0]), np.zeros(6))) < 1.6
 
 
 @pytest.fixture(scope="module")

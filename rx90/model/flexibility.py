@@ -63,6 +63,11 @@ STIFFNESS_BOUNDS = (1e3, 1e8)  # N·m/rad
 #: robot costs no stiffer (substep-hungry) candidates and is reported "rigid within the band".
 MAX_FITTED_MODE_HZ = 2.5 * MAX_MODE_HZ
 DAMPING_RATIO_BOUNDS = (1e-3, 0.5)
+#: A tap whose in-band response after the blow is below this multiple of the sensor noise before
+#: it excites no joint mode (at the candle a blow along y or z loads the links along their length
+#: or about an axis no joint turns about): its FRF "peak" would be a noise peak, so none is reported.
+MIN_RESPONSE_SNR = 5.0
+RESPONSE_S = 1.0  # after the blow, the stretch whose in-band rms is compared with the noise before it
 
 
 def accelerometer_reading(robot: Robot, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:
@@ -204,7 +209,9 @@ class FlexibilityFit:
 
     ``joints`` 1-based elastic joints; ``stiffness``, ``damping`` 6-vectors [N·m/rad],
     [N·m·s/rad] (0 on rigid joints); ``damping_ratio``; ``stiffness_std`` (6,), ``damping_ratio_std``;
-    ``measured_peaks_hz``: the highest FRF peak in the band per tap; ``model_peaks_hz``: the
+    ``response_snr``: per tap, the in-band response over the sensor noise (:func:`response_snr`);
+    ``measured_peaks_hz``: the highest FRF peak in the band per tap, NaN for a tap whose response
+    is below ``MIN_RESPONSE_SNR`` x the noise; ``model_peaks_hz``: the
     fitted model's simulated FRF peak nearest to it; ``rms_residual``, ``rms_start_residual`` [m/s²]: fit residual
     after and before (start values); ``start_stiffness``; ``frequency_hz``: the fitted model's
     lowest locked-rotor frequency at the candle pose (the config's ``flexibility.frequency``
@@ -219,6 +226,7 @@ class FlexibilityFit:
     damping_ratio_std: float
     measured_peaks_hz: list[float]
     model_peaks_hz: list[float]
+    response_snr: list[float]
     rms_residual: float
     rms_start_residual: float
     rms_measured: float
@@ -226,6 +234,28 @@ class FlexibilityFit:
     frequency_hz: float
     evaluations: int
     predicted: list[np.ndarray] = field(repr=False, default_factory=list)
+
+
+def response_snr(tap: TapRecord, axes: np.ndarray | None = None) -> float:
+    """In-band (MIN_PEAK_HZ-MAX_MODE_HZ) rms acceleration along the struck axis in the
+    ``RESPONSE_S`` after the blow over its rms before the blow (the sensor noise); 1 for no response.
+
+    ``axes`` as in :func:`accelerance_frf`.
+    """
+    a = tap.acceleration if axes is None else tap.acceleration @ np.asarray(axes, float).T
+    along = a @ np.asarray(tap.direction, float)
+    t0 = tap.impact_time
+    before = tap.t < t0 - 0.02
+    after = (tap.t >= t0) & (tap.t < t0 + RESPONSE_S)
+    if before.sum() < 20 or after.sum() < 20:
+        raise Rx90Error(f"tap {tap.label!r}: the record needs at least 20 samples before and after the blow",
+                        field="measurement")
+    rest = along[before].mean()
+    sos = butter(4, [MIN_PEAK_HZ, MAX_MODE_HZ], btype="bandpass", fs=tap.sample_rate_hz, output="sos")
+    response = float(np.sqrt(np.mean(sosfiltfilt(sos, along - rest)[after] ** 2)))
+    # the held arm before the blow shows the sensor's white noise: its share in the band
+    noise = float(np.std(along[before])) * math.sqrt((MAX_MODE_HZ - MIN_PEAK_HZ) / (0.5 * tap.sample_rate_hz))
+    return response / noise if noise > 0 else float("inf")
 
 
 def _peak(robot: Robot, tap: TapRecord, acceleration: np.ndarray, near: float | None = None) -> float:
@@ -262,10 +292,13 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints, *, damping_rati
     if not taps:
         raise Rx90Error("no taps to fit", field="measurement")
     idx = [j - 1 for j in joints]
-    measured_peaks = [_peak(robot, tap, tap.acceleration) for tap in taps]
+    snr = [response_snr(tap, robot.fk(tap.q_pose)[:3, :3]) for tap in taps]
+    measured_peaks = [_peak(robot, tap, tap.acceleration) if ratio >= MIN_RESPONSE_SNR else float("nan")
+                      for tap, ratio in zip(taps, snr)]
     if not np.any(np.isfinite(measured_peaks)):
-        raise Rx90Error(f"no tap shows a resonance between {MIN_PEAK_HZ:g} and {MAX_MODE_HZ:g} Hz: too weak a hammer "
-                        "blow or too much noise", field="measurement")
+        raise Rx90Error(f"no tap shows a resonance between {MIN_PEAK_HZ:g} and {MAX_MODE_HZ:g} Hz above "
+                        f"{MIN_RESPONSE_SNR:g}x the sensor noise (best {max(snr):.3g}x): too weak a hammer blow or "
+                        "too much noise", field="measurement")
     lowest = int(np.nanargmin(measured_peaks))
     base, _ = robot.joint_elasticity(10.0, idx, damping_ratio)
     f_model = locked_rotor_frequencies(robot, taps[lowest].q_pose, base)[0]
@@ -329,6 +362,7 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints, *, damping_rati
     return FlexibilityFit(
         joints=joints, stiffness=k, damping=d, damping_ratio=zeta, stiffness_std=k_std,
         damping_ratio_std=float(zeta * std_x[-1]), measured_peaks_hz=measured_peaks, model_peaks_hz=model_peaks,
+        response_snr=snr,
         rms_residual=float(np.sqrt(np.mean(solution.fun**2))), rms_start_residual=float(np.sqrt(np.mean(r0**2))),
         rms_measured=float(np.sqrt(np.mean(measured**2))),
         start_stiffness=start, frequency_hz=float(locked_rotor_frequencies(robot, candle, k)[0]),

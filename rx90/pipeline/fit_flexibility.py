@@ -132,8 +132,10 @@ def run_fit_flexibility(
         "damping_ratio_std": fit.damping_ratio_std,
         "frequency_hz_candle": fit.frequency_hz,
         "start_stiffness_Nm_per_rad": fit.start_stiffness.tolist(),
-        "taps": [{"label": tap.label, "measured_peak_hz": m, "model_peak_hz": p}
-                 for tap, m, p in zip(taps, fit.measured_peaks_hz, fit.model_peaks_hz)],
+        # a tap below the noise criterion has no peak: null, not NaN
+        "taps": [{"label": tap.label, "response_snr": snr, "measured_peak_hz": m if np.isfinite(m) else None,
+                  "model_peak_hz": p if np.isfinite(p) else None}
+                 for tap, snr, m, p in zip(taps, fit.response_snr, fit.measured_peaks_hz, fit.model_peaks_hz)],
         "rms_residual_m_s2": fit.rms_residual,
         "rms_start_residual_m_s2": fit.rms_start_residual,
         "rms_signal_m_s2": fit.rms_measured,
@@ -149,10 +151,15 @@ def run_fit_flexibility(
     return FitFlexibilityResult(path, figures, summary)
 
 
+def _quiet(snr: float, peak: float) -> str:
+    """A panel title's note for a tap below the noise criterion (no peak)."""
+    return "" if np.isfinite(peak) else f": no response above the sensor noise ({snr:.1f}x), the blow excites no joint mode"
+
+
 def _frf_figure(path: Path, robot, taps: list[TapRecord], fit) -> Path:
     plt = pyplot()
     fig, axes = plt.subplots(len(taps), 1, figsize=(9, 2.2 * len(taps) + 0.8), sharex=True, squeeze=False)
-    for ax, tap, predicted in zip(axes[:, 0], taps, fit.predicted):
+    for ax, tap, predicted, snr, peak in zip(axes[:, 0], taps, fit.predicted, fit.response_snr, fit.measured_peaks_hz):
         R = robot.fk(tap.q_pose)[:3, :3]
         f, H = accelerance_frf(tap, R)
         _, Hm = accelerance_frf(TapRecord(tap.t, tap.force, predicted, tap.direction, tap.q_pose), R)
@@ -161,7 +168,7 @@ def _frf_figure(path: Path, robot, taps: list[TapRecord], fit) -> Path:
         ax.semilogy(f[band], np.abs(Hm[band]), lw=0.9, ls="--", label="fitted model")
         ax.axvspan(MAX_MODE_HZ, f[band][-1], color="0.9", zorder=0)
         ax.set_ylabel("|a/F| [1/kg]")
-        ax.set_title(tap.label, fontsize=9)
+        ax.set_title(tap.label + _quiet(snr, peak), fontsize=9)
         ax.grid(True, which="both", alpha=0.3)
     axes[0, 0].legend(fontsize=8)
     axes[-1, 0].set_xlabel("frequency [Hz] (grey: above the fitted band, the rotors' pre-sliding springs)")
@@ -177,7 +184,7 @@ def _taps_figure(path: Path, taps: list[TapRecord], fit) -> Path:
     plt = pyplot()
     fig, axes = plt.subplots(len(taps), 1, figsize=(9, 2.2 * len(taps) + 0.8), sharex=True, squeeze=False)
     sos = butter(4, MAX_MODE_HZ, fs=taps[0].sample_rate_hz, output="sos")
-    for ax, tap, predicted in zip(axes[:, 0], taps, fit.predicted):
+    for ax, tap, predicted, snr, peak in zip(axes[:, 0], taps, fit.predicted, fit.response_snr, fit.measured_peaks_hz):
         before = tap.t < tap.impact_time - 0.02
         for k, axis in enumerate("xyz"):
             measured = sosfiltfilt(sos, tap.acceleration[:, k] - tap.acceleration[before, k].mean())
@@ -185,7 +192,7 @@ def _taps_figure(path: Path, taps: list[TapRecord], fit) -> Path:
             line, = ax.plot(tap.t, measured, lw=0.8, label=f"measured {axis}")
             ax.plot(tap.t, model, lw=0.8, ls="--", color=line.get_color(), label=f"model {axis}")
         ax.set_ylabel("acc [m/s²]")
-        ax.set_title(tap.label, fontsize=9)
+        ax.set_title(tap.label + _quiet(snr, peak), fontsize=9)
         ax.grid(True, alpha=0.3)
     axes[0, 0].legend(fontsize=7, ncol=3)
     axes[-1, 0].set_xlabel("t [s]")
