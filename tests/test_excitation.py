@@ -277,21 +277,17 @@ def test_optimised_beats_random_trajectories(rx90b, design):
     assert design.quality.log_det > np.median([q.log_det for q in qualities])
 
 
-def test_same_seed_gives_the_same_trajectory(rx90b):
+def test_same_seed_gives_the_same_trajectory_and_progress_reports_every_phase(rx90b):
+    """Two runs with one seed agree bit for bit (one of them reporting progress); another seed differs."""
     budget = dict(starts=1, random_count=3, max_iterations=4, rank=55, report_samples_per_period=200)
-    runs = [ex.design_excitation(rx90b, seed=3, **budget) for _ in range(2)]
+    events = []
+    runs = [ex.design_excitation(rx90b, seed=3, progress=events.append, **budget),
+            ex.design_excitation(rx90b, seed=3, **budget)]
     assert runs[0].starts[0].iterations > 0
     np.testing.assert_array_equal(runs[0].trajectory.fourier.parameters, runs[1].trajectory.fourier.parameters)
     other = ex.design_excitation(rx90b, seed=4, **{**budget, "starts": 0})
     assert not np.array_equal(other.trajectory.fourier.parameters, runs[0].trajectory.fourier.parameters)
-
-
-def test_progress_reports_every_phase(rx90b):
-    events = []
-    budget = dict(starts=1, random_count=2, max_iterations=2, rank=55, report_samples_per_period=200)
-    ex.design_excitation(rx90b, seed=0, progress=events.append, **budget)
-    phases = {e.phase for e in events}
-    assert phases == {"random", "score", "optimise", "report"}
+    assert {e.phase for e in events} == {"random", "score", "optimise", "report"}
     assert all(0 <= e.completed <= e.total for e in events)
 
 
