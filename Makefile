@@ -21,10 +21,10 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test]'
 	touch $(STAMP)
 
-# The test files on both cores (one worker per file keeps the module fixtures shared), each with
-# single-threaded BLAS so the two workers do not oversubscribe the 2 cores: 4.9 min instead of 8.
+# The test files on both cores (one worker per file keeps the module fixtures shared): 4.9 min
+# instead of about 8 on 2 cores.
 test: $(STAMP)
-	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest -n 2 --dist loadfile
+	$(PY) -m pytest -n 2 --dist loadfile
 
 demo: $(STAMP)
 	$(MAKE) --no-print-directory all

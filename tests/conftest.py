@@ -6,6 +6,8 @@ from pathlib import Path
 
 import pytest
 
+import rx90  # noqa: F401  first, so its one-BLAS-thread default acts before any test module loads numpy
+
 ROOT = Path(__file__).resolve().parents[1]
 RX90B = ROOT / "configs" / "robots" / "rx90b.yaml"
 PUMA560 = ROOT / "configs" / "robots" / "puma560.yaml"
