@@ -238,7 +238,9 @@ class FlexibilityFit:
 
 def response_snr(tap: TapRecord, axes: np.ndarray | None = None) -> float:
     """In-band (MIN_PEAK_HZ-MAX_MODE_HZ) rms acceleration along the struck axis in the
-    ``RESPONSE_S`` after the blow over its rms before the blow (the sensor noise); 1 for no response.
+    ``RESPONSE_S`` after the blow over the sensor noise's share of that band (the white noise the
+    held arm shows before the blow, scaled by the band's fraction of the Nyquist range); about 1
+    for no response.
 
     ``axes`` as in :func:`accelerance_frf`.
     """
