@@ -32,9 +32,10 @@ def _reversal_time(qd_ref: np.ndarray, t: np.ndarray, joint: int) -> float:
 
 
 @pytest.mark.parametrize("speed", [0.3, pytest.param(0.5, marks=pytest.mark.xfail(
-    strict=True, reason="thesis behaviour not reproduced (issue #8): the model has no joint flexibility, so its "
-                        "reversal error does not grow with speed, and at 500 mm/s the deceleration peak (0.039 mm) "
-                        "exceeds the reversal peak (0.033 mm); strict, so a model change that reproduces it shows"))])
+    strict=True, reason="thesis behaviour not reproduced (issue #8): in this rigid model the reversal error does "
+                        "not grow with speed, and at 500 mm/s the deceleration peak (0.039 mm) exceeds the reversal "
+                        "peak (0.033 mm); with the elastic joints (--flexibility) the reversal error grows but the "
+                        "stop's 10 Hz ringing is larger below 500 mm/s; strict, so a model change that reproduces it shows"))])
 def test_line_largest_error_at_the_reversal_of_joints_2_3_5(rx90b, speed):
     seam = load_seam_config(SEAMS / "line.yaml")
     sp = seam_path(seam, speed=speed)

@@ -123,6 +123,17 @@ class TapRecord:
     def impact_time(self) -> float:
         return float(self.t[int(np.argmax(self.force))])
 
+    @property
+    def before_impact(self) -> np.ndarray:
+        """Mask of the samples of the held arm at rest, up to 20 ms before the hammer's peak."""
+        return self.t < self.impact_time - 0.02
+
+    def along_struck_axis(self, axes: np.ndarray | None = None) -> np.ndarray:
+        """The accelerometer's tool-axis signal rotated to world axes with ``axes`` (3x3, tool axes in
+        world, the held pose's; identity if None) and projected on the struck direction [m/s²]."""
+        a = self.acceleration if axes is None else self.acceleration @ np.asarray(axes, float).T
+        return a @ np.asarray(self.direction, float)
+
 
 def simulate_tap(robot: Robot, tap: TapRecord, stiffness: np.ndarray, damping: np.ndarray, *,
                  extra_torque=None, seed: int | None = None, noise: bool = False):
@@ -162,14 +173,12 @@ def resample_mean(t_fine: np.ndarray, x: np.ndarray, t: np.ndarray) -> np.ndarra
 def accelerance_frf(tap: TapRecord, axes: np.ndarray | None = None):
     """H1 accelerance FRF of one tap, acceleration along the struck axis over force: (f [Hz], H).
 
-    The accelerometer's tool-axis signal is rotated to world axes with ``axes`` (3x3, tool axes in
-    world, the held pose's; identity if None) and projected on the struck direction; its pre-impact
-    mean (gravity) is removed; no window (the records decay to a few % by their end).
+    The acceleration along the struck axis (:meth:`TapRecord.along_struck_axis`) less its
+    pre-impact mean (gravity); no window (the records decay to a few % by their end).
     """
-    a = tap.acceleration if axes is None else tap.acceleration @ np.asarray(axes, float).T
-    before = tap.t < tap.impact_time - 0.02
-    a = a - a[before].mean(axis=0) if np.any(before) else a - a[0]
-    along = a @ np.asarray(tap.direction, float)
+    along = tap.along_struck_axis(axes)
+    before = tap.before_impact
+    along = along - along[before].mean() if np.any(before) else along - along[0]
     F = np.fft.rfft(tap.force - np.median(tap.force[before]) if np.any(before) else tap.force)
     A = np.fft.rfft(along)
     f = np.fft.rfftfreq(tap.t.size, 1.0 / tap.sample_rate_hz)
@@ -242,12 +251,11 @@ def response_snr(tap: TapRecord, axes: np.ndarray | None = None) -> float:
     held arm shows before the blow, scaled by the band's fraction of the Nyquist range); about 1
     for no response.
 
-    ``axes`` as in :func:`accelerance_frf`.
+    ``axes`` as in :meth:`TapRecord.along_struck_axis`.
     """
-    a = tap.acceleration if axes is None else tap.acceleration @ np.asarray(axes, float).T
-    along = a @ np.asarray(tap.direction, float)
+    along = tap.along_struck_axis(axes)
     t0 = tap.impact_time
-    before = tap.t < t0 - 0.02
+    before = tap.before_impact
     after = (tap.t >= t0) & (tap.t < t0 + RESPONSE_S)
     if before.sum() < 20 or after.sum() < 20:
         raise Rx90Error(f"tap {tap.label!r}: the record needs at least 20 samples before and after the blow",
@@ -306,7 +314,7 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints, *, damping_rati
     f_model = locked_rotor_frequencies(robot, taps[lowest].q_pose, base)[0]
     start = base * (measured_peaks[lowest] / f_model) ** 2
     windows = [_window(tap, window_s) for tap in taps]
-    offsets = [tap.acceleration[tap.t < tap.impact_time - 0.02].mean(axis=0) for tap in taps]
+    offsets = [tap.acceleration[tap.before_impact].mean(axis=0) for tap in taps]
     sos = butter(4, MAX_MODE_HZ, fs=taps[0].sample_rate_hz, output="sos")
     low = lambda a: sosfiltfilt(sos, a, axis=0)  # noqa: E731
     measured = np.concatenate([low(tap.acceleration - off)[w].ravel() for tap, w, off in zip(taps, windows, offsets)])
@@ -337,7 +345,7 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints, *, damping_rati
     def residual(x):
         predicted = predict(x)
         # the accelerometer's static reading (gravity through the model's pose) is matched per tap
-        return np.concatenate([low(p - p[tap.t < tap.impact_time - 0.02].mean(axis=0))[w].ravel()
+        return np.concatenate([low(p - p[tap.before_impact].mean(axis=0))[w].ravel()
                                for p, tap, w in zip(predicted, taps, windows)]) - measured
 
     x0 = np.concatenate([np.log(start[idx]), [math.log(damping_ratio)]])

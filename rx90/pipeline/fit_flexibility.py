@@ -185,7 +185,7 @@ def _taps_figure(path: Path, taps: list[TapRecord], fit) -> Path:
     fig, axes = plt.subplots(len(taps), 1, figsize=(9, 2.2 * len(taps) + 0.8), sharex=True, squeeze=False)
     sos = butter(4, MAX_MODE_HZ, fs=taps[0].sample_rate_hz, output="sos")
     for ax, tap, predicted, snr, peak in zip(axes[:, 0], taps, fit.predicted, fit.response_snr, fit.measured_peaks_hz):
-        before = tap.t < tap.impact_time - 0.02
+        before = tap.before_impact
         for k, axis in enumerate("xyz"):
             measured = sosfiltfilt(sos, tap.acceleration[:, k] - tap.acceleration[before, k].mean())
             model = sosfiltfilt(sos, predicted[:, k] - predicted[before, k].mean())
