@@ -150,6 +150,7 @@ class TruncatedSVDIdentifier:
         self.column_scale_ = h
         self.parameters_ = h * p_bar
         self.parameters_essential_ = h * p_bar_E
+        self.covariance_ = cov_bar * h[:, None] * h[None, :]  # SI units, (4.66) in the essential subspace
         self.std_ = np.where(identifiable, h * np.sqrt(np.maximum(np.diag(cov_bar), 0.0)), np.nan)
         self.identifiable_ = identifiable
         self.null_share_ = null_share

@@ -165,6 +165,7 @@ def run_identify(
         "singular_values": ident.singular_values_, "g": ident.g_, "residual_norm_sq": ident.residual_norm_sq_,
         "V": ident.V_, "column_scale": ident.column_scale_, "parameters": p, "parameters_essential": ident.parameters_essential_,
         "prior": robot.p_prior, "parameter_names": np.array(robot.parameter_names),
+        "covariance": ident.covariance_,
     }, svd_prov, attrs={"rank": ident.rank_, "n_singular": ident.n_singular_, "residual_std": ident.residual_std_,
                         "residual_std_full_rank": ident.residual_std_full_rank_})
     figures = _identify_figures(out, robot, ident, samples, predicted, measured)
