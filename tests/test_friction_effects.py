@@ -92,7 +92,7 @@ def test_appended_coulomb_simulates_as_the_raised_friction_level(tmp_path, rx90b
     from rx90.config import load_seam_config
     from rx90.model import effect_terms as et
     from rx90.model.closed_loop import TimeSeriesTorque
-    from rx90.pipeline import simulate as sim
+    from rx90.model import seam_run as sim
     from rx90.pipeline.diagnose import append_effects, load_appended_effects
     from rx90.pipeline.models import robot_from_params
 

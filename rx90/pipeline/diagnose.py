@@ -59,7 +59,8 @@ from rx90.model.diagnosis import REGIMES, EffectSelector
 from rx90.model.robot import Robot
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.measurements import FILTER_CUTOFF_HZ, filtered_derivatives, fourier_derivatives, load_measurement
-from rx90.pipeline.models import friction_to_records, load_params, model_presliding, params_frame, robot_from_params
+from rx90.pipeline.models import (friction_to_records, load_appended_effects, load_params, model_presliding,  # noqa: F401
+                                  params_frame, robot_from_params)
 
 N = 6
 DEFAULT_MAX_EFFECTS = 3
@@ -211,27 +212,6 @@ def model_torque(robot: Robot, context: et.EffectContext, effects=()) -> np.ndar
     return context.tau_model + et.appended_effect_torque(context, effects)
 
 
-def load_appended_effects(params_path: str | Path, robot: Robot | None = None) -> list[tuple[et.EffectTerm, np.ndarray]]:
-    """The effects a diagnosis appended to a params/1 model: [(term, values)], empty for a plain model.
-
-    Evaluate them with ``term.torque(effect_context(robot, ...), values)`` or
-    :func:`~rx90.model.effect_terms.appended_effect_torque`.
-    """
-    df, prov = load_params(params_path)
-    records = prov.extra.get("effects") or []
-    gear = None if robot is None else robot.gear_matrix
-    values_by_name = dict(zip(df["name"], df["value"].to_numpy(float)))
-    out = []
-    for record in records:
-        term = et.term_from_spec(record["spec"], gear)
-        try:
-            values = np.array([values_by_name[n] for n in term.names], float)
-        except KeyError as exc:
-            raise Rx90Error(f"effect {term.label}: row {exc.args[0]!r} missing", file=params_path, field="name") from None
-        out.append((term, values))
-    return out
-
-
 # --------------------------------------------------------------------------------------------
 # tracking-error residuals of seam measurements (closed loop against the measured path)
 
@@ -287,7 +267,7 @@ def tracking_residual(robot: Robot, path: Path, effects=()) -> TrackingResidual:
     """Simulate the model's closed loop on a seam measurement's references and subtract it.
 
     The model ``robot`` with its appended ``effects`` (as ``rx90 simulate`` runs them,
-    :func:`rx90.pipeline.simulate.effects_in_loop`) follows the measured references ``qr1..6``
+    :func:`rx90.model.seam_run.effects_in_loop`) follows the measured references ``qr1..6``
     (the 250 Hz set-points; velocities from their cubic spline); e = q_measured - q_simulated at
     the logged instants. With ``tcp_x..z`` (fk of the measured angles), the focal-point
     difference fk(q_measured) - fk(q_simulated) in the seam frame estimated from the reference
@@ -296,7 +276,7 @@ def tracking_residual(robot: Robot, path: Path, effects=()) -> TrackingResidual:
     from scipy.interpolate import CubicSpline
 
     from rx90.model.closed_loop import simulate
-    from rx90.pipeline.simulate import effects_in_loop
+    from rx90.model.seam_run import effects_in_loop
 
     m = load_measurement(path, robot)
     if not is_seam_measurement(m):
@@ -442,14 +422,14 @@ def closed_loop_responses(robot: Robot, probes: Sequence[ResponseProbe], referen
 
     A finite-difference sensitivity to each probe's magnitude v: response = (q(v) - q(0))/v at
     ``t_out``, q(0) one base run of the model with its appended ``effects`` (as
-    :func:`rx90.pipeline.simulate.effects_in_loop` makes them), q(v) the same with the probe
+    :func:`rx90.model.seam_run.effects_in_loop` makes them), q(v) the same with the probe
     added — natively (its friction change on top of the base's) or as the disturbance -v c on top
     of the base's table, along ``reference`` (t_ref, q_ref, qd_ref). The runs have no
     quantisation (rounding is not continuous in the state). A native probe acts on the simulated
     motion (break-away and sticking of the lagging joint), a disturbance along the reference.
     """
     from rx90.model.closed_loop import TimeSeriesTorque, simulate
-    from rx90.pipeline.simulate import effects_in_loop
+    from rx90.model.seam_run import effects_in_loop
 
     t_ref, q_ref, qd_ref = reference
     t_out = t_ref if t_out is None else t_out

@@ -27,9 +27,8 @@ from rx90.errors import Rx90Error
 from rx90.model.flexibility import MAX_MODE_HZ, TapRecord, accelerance_frf, fit_flexibility
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.measurements import load_measurement
-from rx90.pipeline.models import robot_from_params
+from rx90.pipeline.models import FLEXIBILITY_SCHEMA, load_flexibility, robot_from_params  # noqa: F401  (API)
 
-FLEXIBILITY_SCHEMA = "flexibility/1"
 ACC = ("acc_x", "acc_y", "acc_z")
 DEFAULT_JOINTS = (2, 3)
 
@@ -78,21 +77,6 @@ def load_taps(path: Path, robot) -> list[TapRecord]:
                               label=f"q = [{', '.join(f'{x:.0f}' for x in np.degrees(q_pose))}] deg, struck along "
                                     f"{tap.get('direction', np.round(direction, 2).tolist())}"))
     return taps
-
-
-def load_flexibility(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:
-    """(stiffness, damping, document) of a flexibility/1 file, checked."""
-    path = Path(path)
-    doc = load_json(path, FLEXIBILITY_SCHEMA)
-    try:
-        k = np.asarray(doc["stiffness_Nm_per_rad"], float)
-        d = np.asarray(doc["damping_Nm_s_per_rad"], float)
-    except (KeyError, TypeError, ValueError):
-        raise Rx90Error("expected stiffness_Nm_per_rad and damping_Nm_s_per_rad (6 numbers each)", file=path,
-                        field="stiffness_Nm_per_rad") from None
-    if k.shape != (6,) or d.shape != (6,) or not (np.all(np.isfinite(k)) and np.all(np.isfinite(d))) or np.any(k < 0) or np.any(d < 0):
-        raise Rx90Error("stiffness and damping must be 6 finite numbers >= 0", file=path, field="stiffness_Nm_per_rad")
-    return k, d, doc
 
 
 def run_fit_flexibility(

@@ -22,7 +22,8 @@ from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.model.identification import TruncatedSVDIdentifier, link_realisability
 from rx90.model.robot import Robot
 from rx90.pipeline.measurements import Samples, load_measurement, to_samples
-from rx90.pipeline.models import load_friction, load_params, model_presliding, presliding_mode, robot_from_params, save_params
+from rx90.pipeline.models import (load_appended_effects, load_friction, load_params, model_presliding, presliding_mode,
+                                  robot_from_params, save_params)
 
 N = 6
 
@@ -259,7 +260,6 @@ def run_validate(*, robot_path: Path, params: Path, data: Path, out: Path | None
                  command: str = "rx90 validate") -> ValidateResult:
     """Predicted versus measured torques of a params/1 model on another measurement."""
     from rx90.model.effect_terms import appended_effect_torque, model_context
-    from rx90.pipeline.diagnose import load_appended_effects
 
     robot = robot_from_params(robot_path, params)
     mode = model_presliding(robot, params)

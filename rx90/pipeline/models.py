@@ -1,7 +1,8 @@
 """Model artefacts: friction/1 -> friction models, params/1 read/write, a robot built from them.
 
 The one place where an identified model becomes a :class:`~rx90.model.robot.Robot` again, so
-``validate``, ``simulate`` and ``diagnose`` use it unchanged.
+``validate``, ``simulate`` and ``diagnose`` use it unchanged; also the readers several stages share:
+the effects a diagnosis appended to a params/1 model, flexibility/1 and ltv/1 (read and write).
 """
 
 from __future__ import annotations
@@ -12,14 +13,19 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from rx90.artefacts import Provenance, load_table, save_table
-from rx90.errors import Rx90Error
+from typing import Any
+
+from rx90.artefacts import Provenance, load_hdf5, load_json, load_table, save_hdf5, save_table
+from rx90.errors import ArtefactError, Rx90Error
+from rx90.model import effect_terms as et
 from rx90.model.friction import JointFriction, model_from_dict
+from rx90.model.ltv import LTVModel, model_hash
 from rx90.model.robot import Robot, load_robot
 
 PARAMS_SCHEMA = "params/1"
 FRICTION_SCHEMA = "friction/1"
 PARAMS_COLUMNS = ("index", "name", "group", "value", "prior", "std", "identifiable")
+FLEXIBILITY_SCHEMA = "flexibility/1"
 
 
 def load_friction(path: str | Path) -> JointFriction:
@@ -130,3 +136,97 @@ def model_presliding(robot: Robot, params: Path | None) -> str:
         if recorded in PRESLIDING_CHOICES[1:]:
             return recorded
     return robot.config.friction.presliding.model
+
+
+def load_appended_effects(params_path: str | Path, robot: Robot | None = None) -> list[tuple[et.EffectTerm, np.ndarray]]:
+    """The effects a diagnosis appended to a params/1 model: [(term, values)], empty for a plain model.
+
+    Evaluate them with ``term.torque(effect_context(robot, ...), values)`` or
+    :func:`~rx90.model.effect_terms.appended_effect_torque`.
+    """
+    df, prov = load_params(params_path)
+    records = prov.extra.get("effects") or []
+    gear = None if robot is None else robot.gear_matrix
+    values_by_name = dict(zip(df["name"], df["value"].to_numpy(float)))
+    out = []
+    for record in records:
+        term = et.term_from_spec(record["spec"], gear)
+        try:
+            values = np.array([values_by_name[n] for n in term.names], float)
+        except KeyError as exc:
+            raise Rx90Error(f"effect {term.label}: row {exc.args[0]!r} missing", file=params_path, field="name") from None
+        out.append((term, values))
+    return out
+
+
+def load_flexibility(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:
+    """(stiffness, damping, document) of a flexibility/1 file, checked."""
+    path = Path(path)
+    doc = load_json(path, FLEXIBILITY_SCHEMA)
+    try:
+        k = np.asarray(doc["stiffness_Nm_per_rad"], float)
+        d = np.asarray(doc["damping_Nm_s_per_rad"], float)
+    except (KeyError, TypeError, ValueError):
+        raise Rx90Error("expected stiffness_Nm_per_rad and damping_Nm_s_per_rad (6 numbers each)", file=path,
+                        field="stiffness_Nm_per_rad") from None
+    if k.shape != (6,) or d.shape != (6,) or not (np.all(np.isfinite(k)) and np.all(np.isfinite(d))) or np.any(k < 0) or np.any(d < 0):
+        raise Rx90Error("stiffness and damping must be 6 finite numbers >= 0", file=path, field="stiffness_Nm_per_rad")
+    return k, d, doc
+
+
+LTV_SCHEMA = "ltv/1"
+#: Datasets every ltv/1 file must have.
+REQUIRED_DATASETS = ("grid/t", "nominal/q0", "nominal/qd0", "nominal/qdd0", "nominal/qddd0", "nominal/T0",
+                     "nominal/T0_rate", "nominal/T_world_tcp", "nominal/tip_twist", "matrices/M0", "matrices/C0",
+                     "matrices/K0", "matrices/rotor_inertia", "output/DF", "output/D2F", "reference/t_ref",
+                     "reference/q_ref", "reference/qd_ref")
+_UNITS = {"grid/t": "s", "nominal/q0": "rad", "nominal/qd0": "rad/s", "nominal/qdd0": "rad/s^2",
+          "nominal/qddd0": "rad/s^3", "nominal/T0": "N m", "nominal/T0_rate": "N m/s", "nominal/T_world_tcp": "m",
+          "nominal/tip_twist": "m/s, rad/s", "matrices/M0": "kg m^2", "matrices/C0": "N m s/rad",
+          "matrices/K0": "N m/rad", "matrices/rotor_inertia": "kg m^2", "output/DF": "m/rad",
+          "output/D2F": "m/rad^2", "reference/t_ref": "s", "reference/q_ref": "rad", "reference/qd_ref": "rad/s"}
+
+def save_ltv(path: Path, model: LTVModel, provenance: Provenance) -> Path:
+    """Write an LTV model as ltv/1 (layout in :mod:`rx90.pipeline.preprocess`), atomically."""
+    if provenance.extra.get("nominal_sha256") != model.nominal_sha256:
+        provenance.extra["nominal_sha256"] = model.nominal_sha256
+    provenance.extra.setdefault("model_sha256", model.model_sha256)
+    attrs: dict[str, Any] = {name: {"units": unit} for name, unit in _UNITS.items()}
+    attrs["state_space"] = {"x": "(dq [rad], dqd [rad/s])", "u": "dT^(N) [N m]", "y": "dx^(E) [m, rad]"}
+    return save_hdf5(path, model.to_arrays(), provenance, attrs=attrs)
+
+
+def load_ltv(path: str | Path, expected_nominal_hash: str, *, robot: Robot | None = None) -> LTVModel:
+    """Read an ltv/1 file for a run whose nominal trajectory hashes to ``expected_nominal_hash``.
+
+    Refused with :class:`Rx90Error` when the file is missing, unreadable or corrupt (truncated,
+    another schema, missing or malformed datasets, a stored reference that does not hash to the
+    recorded value), stale (linearised along another nominal trajectory: the seam, speed,
+    radius, IK branch or robot geometry changed) or, given ``robot``, made for another model.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise Rx90Error("no LTV file here: run `rx90 preprocess` for this seam first", file=path)
+    arrays, provenance = load_hdf5(path, LTV_SCHEMA, required=REQUIRED_DATASETS)
+    recorded = provenance.extra.get("nominal_sha256")
+    if not isinstance(recorded, str):
+        raise ArtefactError("has no nominal_sha256 in its metadata: not an rx90 LTV file, or corrupt", file=path,
+                            field="rx90.extra")
+    if recorded != expected_nominal_hash:
+        raise Rx90Error(f"stale: linearised along another nominal trajectory (recorded {recorded[:12]}, this run "
+                        f"{expected_nominal_hash[:12]}); the seam, speed, radius or robot changed: run "
+                        "`rx90 preprocess` again", file=path, field="nominal_sha256")
+    model_sha = provenance.extra.get("model_sha256", "")
+    try:
+        model = LTVModel.from_arrays(arrays, model_sha256=str(model_sha),
+                                     robot_name=str(provenance.extra.get("robot", "")))
+    except Rx90Error as exc:
+        raise ArtefactError(f"corrupt LTV data: {exc.message}", file=path, field=exc.field) from None
+    if model.nominal_sha256 != recorded:
+        raise ArtefactError("corrupt: the stored reference does not hash to the recorded nominal_sha256", file=path,
+                            field="reference")
+    if robot is not None and model.model_sha256 != model_hash(robot):
+        raise Rx90Error("stale: linearised for another robot model (inertias, rotors, spring or kinematics "
+                        "differ, e.g. other identified parameters): run `rx90 preprocess` again", file=path,
+                        field="model_sha256")
+    return model
