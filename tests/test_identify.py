@@ -72,8 +72,11 @@ def test_residual_at_noise_floor_and_validation(identified, cad_prior):
 
 
 def test_two_trajectories_agree_in_the_identifiable_subspace(identified, cad_prior, tmp_path):
-    _, _, m2, first = identified
-    second = run_identify(robot_path=cad_prior, data=[m2], out=tmp_path / "second")
+    """Same r on both (the thesis's 10 s rule with the repeats' noise gives 38 here): the property is
+    about the identifiable subspace, not the rank selection (tested below)."""
+    tmp, m1, m2, _ = identified
+    first = run_identify(robot_path=cad_prior, data=[m1], out=tmp_path / "first", n_singular=38)
+    second = run_identify(robot_path=cad_prior, data=[m2], out=tmp_path / "second", n_singular=38)
     a, _ = load_table(first.params_path, "params/1")
     b, _ = load_table(second.params_path, "params/1")
     both = (a["identifiable"] & b["identifiable"]).to_numpy()

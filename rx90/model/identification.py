@@ -108,16 +108,30 @@ class TruncatedSVDIdentifier:
             raise Rx90Error(f"inconsistent problem: A {A.shape}, b {b.shape}, prior {prior.shape}")
         if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
             raise Rx90Error("the regressor or the torques contain NaN or inf", field="tau")
+        problem = RunningLeastSquares(A.shape[1])
+        problem.add(A * np.asarray(row_scale, float)[:, None], b * np.asarray(row_scale, float))
+        return self.fit_problem(problem, prior=prior, shape_toward=shape_toward)
+
+    def fit_problem(self, problem: "RunningLeastSquares", *, prior: np.ndarray,
+                    shape_toward: np.ndarray | None = None) -> "TruncatedSVDIdentifier":
+        """Solve the row-scaled problem held as a running QR (:class:`RunningLeastSquares`).
+
+        The SVD of the n x n factor R H has the singular values and right singular vectors of the
+        scaled regressor L A H (4.67-4.71), and g = U_R^T z its projections of the torques (4.54):
+        the memory is that of R, whatever the number of samples.
+        """
+        prior = np.asarray(prior, float)
+        if problem.n_parameters != prior.shape[0]:
+            raise Rx90Error(f"inconsistent problem: {problem.n_parameters} columns, prior {prior.shape}")
         target = prior if shape_toward is None else np.asarray(shape_toward, float)
         h = column_scale(prior)
-        As, bs = scaled_problem(A, b, row_scale, h)
-        U, s, Vt = np.linalg.svd(As, full_matrices=False)
-        g = U.T @ bs
+        U, s, Vt = np.linalg.svd(problem.R * h[None, :], full_matrices=False)
+        g = U.T @ problem.z
         rank = structural_rank(s, self.rank_rtol)
-        n_rows = As.shape[0]
+        n_rows = problem.n_rows
         if n_rows <= rank:
             raise Rx90Error(f"only {n_rows} torque samples for {rank} identifiable combinations; measure longer", field="t")
-        total = float(bs @ bs)
+        total = problem.total_sum_of_squares
         residual_sq = np.maximum(total - np.concatenate([[0.0], np.cumsum(g[:rank] ** 2)]), 0.0)  # ||rho_r||^2, r = 0..rank
         s_full = float(np.sqrt(residual_sq[rank] / (n_rows - rank)))  # (4.65)
         if self.n_singular is None:
@@ -165,3 +179,111 @@ class TruncatedSVDIdentifier:
         """Torques A p for the identified parameters."""
         self._check()
         return np.asarray(A, float) @ self.parameters_
+
+
+class RunningLeastSquares:
+    """A least-squares problem ||A p - b||² accumulated block by block as a running QR.
+
+    ``add(A_block, b_block)`` re-factors [R; A_block] (and [z; b_block]): R (n x n, upper
+    triangular) and z = Q^T b hold everything the solution and the residual need, with
+    ||A p - b||² = ||R p - z||² + ``residual_offset``; memory and time per block do not grow with
+    the number of samples (issue #15: a 10-minute log at 5 kHz is 18 million torque rows). Blocks
+    combine (``merge``), which the time-block cross-validation uses.
+    """
+
+    def __init__(self, n_parameters: int):
+        self.n_parameters = int(n_parameters)
+        self.R = np.zeros((0, self.n_parameters))
+        self.z = np.zeros(0)
+        self.residual_offset = 0.0
+        self.n_rows = 0
+
+    def add(self, A: np.ndarray, b: np.ndarray) -> "RunningLeastSquares":
+        A = np.asarray(A, float)
+        b = np.asarray(b, float).reshape(-1)
+        if A.ndim != 2 or A.shape[1] != self.n_parameters or A.shape[0] != b.shape[0]:
+            raise Rx90Error(f"inconsistent block: A {A.shape}, b {b.shape}, {self.n_parameters} parameters")
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
+            raise Rx90Error("the regressor or the torques contain NaN or inf", field="tau")
+        if A.shape[0] == 0:
+            return self
+        stacked = np.vstack([self.R, A])
+        rhs = np.concatenate([self.z, b])
+        Q, R = np.linalg.qr(stacked, mode="reduced")
+        z = Q.T @ rhs
+        self.residual_offset = max(float(self.residual_offset + rhs @ rhs - z @ z), 0.0)
+        self.R, self.z = R, z
+        self.n_rows += A.shape[0]
+        return self
+
+    def merge(self, other: "RunningLeastSquares") -> "RunningLeastSquares":
+        """This problem with ``other``'s rows added (both unchanged)."""
+        out = RunningLeastSquares(self.n_parameters)
+        out.R, out.z, out.residual_offset, out.n_rows = self.R.copy(), self.z.copy(), self.residual_offset, self.n_rows
+        out.add(other.R, other.z)
+        out.residual_offset += other.residual_offset
+        out.n_rows = self.n_rows + other.n_rows
+        return out
+
+    @property
+    def total_sum_of_squares(self) -> float:
+        """||b||²."""
+        return float(self.z @ self.z + self.residual_offset)
+
+    def residual(self, p: np.ndarray) -> float:
+        """||A p - b||² for parameters p (n,) or each column of p (n, k)."""
+        d = self.R @ p - (self.z if np.ndim(p) == 1 else self.z[:, None])
+        return np.sum(d * d, axis=0) + self.residual_offset
+
+
+def truncated_solutions(s: np.ndarray, Vt: np.ndarray, g: np.ndarray, target_bar: np.ndarray, rank: int) -> np.ndarray:
+    """Scaled solutions p̄(r) for r = 1..rank at once (4.54-4.60): p̄(r) = t̄ + sum_{i<r} v_i (g_i/s_i - v_i·t̄).
+
+    Columns r-1 of the (n, rank) result; ``target_bar`` the null-space target in scaled units.
+    """
+    V = Vt[:rank].T
+    steps = V * (g[:rank] / s[:rank] - V.T @ target_bar)[None, :]
+    return target_bar[:, None] + np.cumsum(steps, axis=1)
+
+
+def cross_validated_rank(blocks: list[RunningLeastSquares], *, prior: np.ndarray, shape_toward: np.ndarray | None = None,
+                         rank_rtol: float = 1e-9) -> tuple[np.ndarray, int]:
+    """Held-out residual of time blocks against the number r of singular values kept.
+
+    Leave one block out: solve the truncated SVD with null-space shaping on the others for every r,
+    and take the squared residual each solution leaves on the held-out block (row-scaled units).
+    Returns (errors (n_blocks, r_max) with errors[k, r - 1] the residual on block k with r singular
+    values, r_max the smallest fold rank; the numerical rank of the whole problem).
+    """
+    if len(blocks) < 2:
+        raise Rx90Error("the cross-validation needs at least two time blocks; measure longer", field="t")
+    prior = np.asarray(prior, float)
+    target = prior if shape_toward is None else np.asarray(shape_toward, float)
+    h = column_scale(prior)
+    folds = []
+    for k, held_out in enumerate(blocks):
+        train = RunningLeastSquares(prior.shape[0])
+        for j, block in enumerate(blocks):
+            if j != k:
+                train = train.merge(block)
+        U, s, Vt = np.linalg.svd(train.R * h[None, :], full_matrices=False)
+        rank = structural_rank(s, rank_rtol)
+        solutions = truncated_solutions(s, Vt, U.T @ train.z, target / h, rank) * h[:, None]
+        folds.append(held_out.residual(solutions))
+    r_max = min(f.size for f in folds)
+    full = RunningLeastSquares(prior.shape[0])
+    for block in blocks:
+        full = full.merge(block)
+    s_full = np.linalg.svd(full.R * h[None, :], compute_uv=False)
+    return np.stack([f[:r_max] for f in folds]), structural_rank(s_full, rank_rtol)
+
+
+def choose_rank(cv_errors: np.ndarray, tolerance: float = 0.01) -> int:
+    """The smallest r whose summed held-out residual is within ``tolerance`` of the best (1-based).
+
+    A flat minimum is common (the last singular values change little): the smallest r there keeps
+    the estimate away from directions only the noise decides.
+    """
+    total = np.asarray(cv_errors, float).sum(axis=0)
+    best = float(total.min())
+    return int(np.flatnonzero(total <= best * (1.0 + tolerance))[0]) + 1

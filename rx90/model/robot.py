@@ -152,6 +152,8 @@ class Robot:
         self.tcp_frame = self.model.getFrameId("tcp")
         self.parameter_names, self.parameter_groups = self._parameter_names()
         self.p_prior = self._current_parameters()
+        #: factor on the config's pre-sliding stiffness c0 (identified from the data, params/1 metadata)
+        self.presliding_scale = 1.0
         if parameters is not None:
             self._set_parameters(np.asarray(parameters, float))
 
@@ -263,6 +265,7 @@ class Robot:
         """A copy of this robot whose inertias, motor inertias, spring and friction magnitudes are ``p``."""
         robot = Robot(self.config, parameters=p, friction=self.friction)
         robot.p_prior = self.p_prior.copy()
+        robot.presliding_scale = self.presliding_scale
         return robot
 
     def with_friction(self, friction: JointFriction) -> "Robot":
@@ -276,6 +279,7 @@ class Robot:
         robot = Robot(self.config, friction=friction)
         robot._set_parameters(np.concatenate([self.parameters[:n_rigid], friction.linear_values]))
         robot.p_prior = np.concatenate([self.p_prior[:n_rigid], friction.linear_values])
+        robot.presliding_scale = self.presliding_scale
         return robot
 
     @property
@@ -472,9 +476,12 @@ class Robot:
         return lugre_damping_from_ratio(c0, effective_inertia, zeta)
 
     def presliding_stiffness(self, stiffness=None) -> np.ndarray:
-        """The LuGre bristle stiffness c0 per friction model [N·m/rad] (config ``friction.presliding``)."""
+        """The LuGre bristle stiffness c0 per friction model [N·m/rad] (config ``friction.presliding``
+        times ``presliding_scale``, the factor identification chose from the data)."""
         n_models = len(self.friction.model_keys)
-        c0 = np.asarray(self.config.friction.presliding.stiffness if stiffness is None else stiffness, float).reshape(-1)
+        if stiffness is None:
+            stiffness = np.asarray(self.config.friction.presliding.stiffness, float) * self.presliding_scale
+        c0 = np.asarray(stiffness, float).reshape(-1)
         if c0.shape[0] != n_models or np.any(c0 <= 0):
             raise Rx90Error(f"need {n_models} positive pre-sliding stiffnesses c0 [N·m/rad], got {c0}",
                             field="friction.presliding.stiffness")

@@ -19,11 +19,12 @@ import numpy as np
 from rx90.artefacts import Provenance, is_up_to_date, load_json, save_hdf5, save_json
 from rx90.errors import Rx90Error
 from rx90.pipeline.figures import finish_figure, pyplot
-from rx90.model.identification import TruncatedSVDIdentifier, link_realisability
+from rx90.model.identification import TruncatedSVDIdentifier, choose_rank, cross_validated_rank, link_realisability
+from rx90.model.problem import build_problem, mode_label
 from rx90.model.robot import Robot
-from rx90.pipeline.measurements import Samples, load_measurement, to_samples
-from rx90.pipeline.models import (load_appended_effects, load_friction, load_params, model_presliding, presliding_mode,
-                                  robot_from_params, save_params)
+from rx90.pipeline.measurements import Samples, load_measurement, records_of, to_samples
+from rx90.pipeline.models import (load_appended_effects, load_friction, load_params, model_presliding, params_vector,
+                                  presliding_mode, robot_from_params, save_params)
 
 N = 6
 
@@ -77,6 +78,44 @@ def per_joint_rms(residual: np.ndarray, measured: np.ndarray) -> list[dict]:
     return rows
 
 
+#: Friction at velocity reversals compared by default (thesis 3.68-3.70): (model, factor on the
+#: config's LuGre bristle stiffness c0); the held-out residual of the reversal blocks decides.
+PRESLIDING_CANDIDATES = (("switching", 1.0), ("arctan", 1.0), ("lugre", 0.3), ("lugre", 1.0), ("lugre", 3.0))
+#: Time blocks of the cross-validation (leave one out).
+CV_BLOCKS = 8
+
+
+def _candidates(robot: Robot, presliding: str | None) -> list[tuple[str, float]]:
+    if presliding in (None, "auto"):
+        return list(PRESLIDING_CANDIDATES)
+    return [(presliding_mode(robot, presliding), 1.0)]
+
+
+def select_model(problem, *, prior: np.ndarray, shape_toward: np.ndarray | None, n_singular: int | None) -> tuple[tuple, int, list[dict]]:
+    """The friction mode at reversals and the number of singular values, from the held-out residual.
+
+    Per mode: the time-block cross-validation (:func:`~rx90.model.identification.cross_validated_rank`)
+    gives the held-out residual against r; r is the smallest within 1 % of the best
+    (:func:`~rx90.model.identification.choose_rank`) unless ``n_singular`` is given. The modes are
+    compared by the held-out residual of the blocks that contain reversals (all blocks if none do).
+    Returns (mode, r, the comparison rows).
+    """
+    rows = []
+    reversal = np.asarray(problem.reversal_blocks, bool)
+    if not reversal.any():
+        reversal[:] = True
+    for mode in problem.modes:
+        errors, rank = cross_validated_rank(problem.blocks[mode], prior=prior, shape_toward=shape_toward)
+        r = choose_rank(errors) if n_singular is None else min(int(n_singular), errors.shape[1])
+        total = problem.combined(mode).total_sum_of_squares
+        rows.append({"presliding": mode_label(mode), "model": mode[0], "stiffness_factor": mode[1], "n_singular": int(r),
+                     "rank": int(rank), "held_out_relative": float(np.sqrt(errors[:, r - 1].sum() / total)),
+                     "held_out_reversal_blocks": float(errors[reversal, r - 1].sum()),
+                     "cv_errors": errors.sum(axis=0).tolist()})
+    best = int(np.argmin([row["held_out_reversal_blocks"] for row in rows]))
+    return problem.modes[best], rows[best]["n_singular"], rows
+
+
 def run_identify(
     *,
     robot_path: Path,
@@ -88,11 +127,22 @@ def run_identify(
     threshold: float = 10.0,
     presliding: str | None = None,
     bandwidth_hz: float | None = None,
+    cutoff_hz: float | None = None,
+    decimation: int | None = None,
+    windows: Sequence[tuple[float, float]] | None = None,
     force: bool = False,
     command: str = "rx90 identify",
     progress: Callable[[str], None] | None = None,
 ) -> IdentifyResult:
-    """Identify the robot's parameters from measurements; write params/1, svd/1 and figures to ``out``."""
+    """Identify the robot's parameters from measurements; write params/1, svd/1 and figures to ``out``.
+
+    The torques and every regressor column pass through one zero-phase low-pass and decimation
+    (``cutoff_hz``/``decimation``, default from the motion's band: :func:`records_of`); the friction
+    at reversals (``presliding``: a mode, or None/"auto" to compare :data:`PRESLIDING_CANDIDATES`)
+    and the number of singular values (``n_singular``, default by cross-validation) are chosen
+    from the held-out residual of time blocks; ``threshold`` is the thesis's 10 s rule, reported
+    beside it with the noise estimated from the repeats or the spectrum.
+    """
     robot_path, out = Path(robot_path), Path(out)
     data = [Path(p) for p in data]
     if not data:
@@ -100,6 +150,7 @@ def run_identify(
     params_path, svd_path, summary_path = out / "params.parquet", out / "svd.h5", out / "identify.summary.json"
     inputs = data + [p for p in (friction, shape_toward) if p is not None]
     arguments = {"n_singular": n_singular, "threshold": threshold, "presliding": presliding, "bandwidth_hz": bandwidth_hz,
+                 "cutoff_hz": cutoff_hz, "decimation": decimation, "windows": [list(w) for w in windows or []],
                  "data": [str(p) for p in data],
                  "friction": str(friction) if friction else None, "shape_toward": str(shape_toward) if shape_toward else None}
     if not force and summary_path.exists() and is_up_to_date(params_path, inputs, [robot_path], arguments):
@@ -109,44 +160,58 @@ def run_identify(
     robot = robot_from_params(robot_path, None)
     if friction is not None:
         robot = robot.with_friction(load_friction(friction))
-    if progress:
-        progress("reading measurements")
-    samples = _samples(robot, data, bandwidth_hz)
-    mode = presliding_mode(robot, presliding)
-    if progress:
-        progress(f"building the regressor ({mode} friction)")
-    A, b = _stack(robot, samples, mode)
-    row_scale = np.tile(1.0 / robot.max_joint_torque, A.shape[0] // N)
     target = None
     if shape_toward is not None:
         df, _ = load_params(shape_toward)
-        if list(df["name"]) != robot.parameter_names:
+        if list(df["name"])[: robot.n_parameters] != robot.parameter_names:
             raise Rx90Error("its parameters do not match this robot's parameter vector", file=shape_toward, field="name")
-        target = df["value"].to_numpy(float)
+        target = df["value"].to_numpy(float)[: robot.n_parameters]
     if progress:
-        progress("solving (scaled truncated SVD)")
-    ident = TruncatedSVDIdentifier(n_singular=n_singular, threshold=threshold).fit(A, b, row_scale=row_scale, prior=robot.p_prior, shape_toward=target)
+        progress("reading measurements")
+    records, samples = records_of(robot, data, windows=windows, bandwidth_hz=bandwidth_hz, cutoff_hz=cutoff_hz,
+                                  decimation=decimation)
+    modes = _candidates(robot, presliding)
+    if progress:
+        progress(f"building the filtered regressor ({', '.join(mode_label(m) for m in modes)} friction at reversals)")
+    problem = build_problem(robot, records, modes, n_time_blocks=CV_BLOCKS, progress=progress)
+    if progress:
+        progress("choosing the friction at reversals and the rank by cross-validation")
+    mode, r, comparison = select_model(problem, prior=robot.p_prior, shape_toward=target, n_singular=n_singular)
+    robot.presliding_scale = float(mode[1])
+    if progress:
+        progress(f"solving (scaled truncated SVD, r = {r}, {mode_label(mode)})")
+    combined = problem.combined(mode)
+    ident = TruncatedSVDIdentifier(n_singular=r, threshold=threshold).fit_problem(combined, prior=robot.p_prior, shape_toward=target)
     p = ident.parameters_
-    predicted = (A @ p).reshape(-1, N)
-    measured = b.reshape(-1, N)
-    residual = measured - predicted
-    rms = per_joint_rms(residual, measured)
+    rms = problem.joint_residuals(mode, p)
+    rms_raw = problem.joint_residuals(mode, p, raw=True)
+    noise_std_scaled = None if problem.noise_variance_scaled is None else float(np.sqrt(problem.noise_variance_scaled / combined.n_rows))
+    rule_r = None if noise_std_scaled is None else int(np.sum(ident.singular_values_[: ident.rank_] >= threshold * noise_std_scaled))
     realisability = [link_realisability(p[10 * k : 10 * k + 10], k + 1) for k in range(N)]
     payload = robot.config.tool.payload
     link6_mass = robot.config.links[5].mass
     payload_estimate = float(p[50] - link6_mass) if payload is not None else None
+    filters = [{"record": rec.label, **rec.filter.as_dict()} for rec in records]
     summary = {
         "robot": robot.name,
         "rank": ident.rank_,
         "n_singular": ident.n_singular_,
+        "rank_selection": "given (--singular-values)" if n_singular is not None else "time-block cross-validation",
+        "n_singular_noise_rule": rule_r,
+        "noise_std_scaled": noise_std_scaled,
         "n_parameters": robot.n_parameters,
         "residual_std_scaled": ident.residual_std_,
         "condition_number": ident.condition_number_,
-        "presliding": mode,
+        "presliding": mode[0],
+        "presliding_stiffness_factor": float(mode[1]),
+        "presliding_comparison": [{k: v for k, v in row.items() if k != "cv_errors"} for row in comparison],
+        "filter": filters,
         "joints": rms,
+        "joints_raw": rms_raw,
         "payload_mass_kg": payload_estimate,
         "payload_mass_prior_kg": float(payload.mass) if payload is not None else None,
-        "samples": int(measured.shape[0]),
+        "samples": int(problem.n_samples),
+        "rows_after_decimation": int(combined.n_rows // N),
         "derivatives": sorted({s.method for s in samples}),
         "averaged": [s.n_averaged for s in samples],
         "realisable_links": [r.link for r in realisability if r.realisable],
@@ -157,7 +222,8 @@ def run_identify(
     provenance = Provenance.new(
         "params/1", command, arguments, inputs=inputs, configs=[robot_path],
         extra={"robot": robot.name, "rank": ident.rank_, "n_singular": ident.n_singular_, "residual_std_scaled": ident.residual_std_,
-               "joints": rms, "payload_mass_kg": payload_estimate, "presliding": mode},
+               "joints": rms, "payload_mass_kg": payload_estimate, "presliding": mode[0],
+               "presliding_stiffness_factor": float(mode[1]), "filter": filters, "method": "svd"},
     )
     out.mkdir(parents=True, exist_ok=True)
     save_params(params_path, robot, p, ident.std_, ident.identifiable_, provenance)
@@ -167,26 +233,34 @@ def run_identify(
         "V": ident.V_, "column_scale": ident.column_scale_, "parameters": p, "parameters_essential": ident.parameters_essential_,
         "prior": robot.p_prior, "parameter_names": np.array(robot.parameter_names),
         "covariance": ident.covariance_,
+        "cv_errors": np.asarray(next(row["cv_errors"] for row in comparison if row["presliding"] == mode_label(mode))),
     }, svd_prov, attrs={"rank": ident.rank_, "n_singular": ident.n_singular_, "residual_std": ident.residual_std_,
                         "residual_std_full_rank": ident.residual_std_full_rank_})
-    figures = _identify_figures(out, robot, ident, samples, predicted, measured)
+    figures = _identify_figures(out, robot, ident, problem, mode, comparison, noise_std_scaled, threshold)
     summary["figures"] = [str(f) for f in figures]
     summary["params"] = str(params_path)
     save_json(summary_path, summary, provenance)
     return IdentifyResult(params_path, svd_path, figures, summary)
 
 
-def _identify_figures(out: Path, robot: Robot, ident: TruncatedSVDIdentifier, samples, predicted, measured) -> list[Path]:
+def _identify_figures(out: Path, robot: Robot, ident: TruncatedSVDIdentifier, problem, mode, comparison,
+                      noise_std_scaled, threshold) -> list[Path]:
     plt = pyplot()
     paths = []
     r_all = np.arange(ident.residual_norm_sq_.size)
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.semilogy(r_all, ident.residual_norm_sq_, ".-")
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    ax.semilogy(r_all, ident.residual_norm_sq_, ".-", label="training residual")
+    for row in comparison:
+        cv = np.asarray(row["cv_errors"])
+        style = "-" if row["presliding"] == mode_label(mode) else ":"
+        ax.semilogy(np.arange(1, cv.size + 1), cv, style, lw=1, label=f"held out, {row['presliding']}")
+    if noise_std_scaled is not None:
+        ax.axhline(noise_std_scaled**2 * problem.combined(mode).n_rows, color="r", ls="--", lw=1, label="noise floor")
     ax.axvline(ident.n_singular_, ls=":", color="k", label=f"r = {ident.n_singular_}")
     ax.set_xlabel("number of singular values r")
     ax.set_ylabel("||rho_r||² (scaled)")
-    ax.set_title("Residual versus r (thesis fig 4.6)")
-    ax.legend()
+    ax.set_title("Residual versus r: training and time-block cross-validation (thesis fig 4.6)")
+    ax.legend(fontsize=7)
     ax.grid(True, which="both", alpha=0.3)
     paths.append(finish_figure(out / "residual_vs_r.png", fig, tight=False))
 
@@ -194,7 +268,10 @@ def _identify_figures(out: Path, robot: Robot, ident: TruncatedSVDIdentifier, sa
     k = np.arange(1, ident.rank_ + 1)
     ax.semilogy(k, ident.singular_values_[: ident.rank_], ".", label="sigma_i")
     ax.semilogy(k, np.abs(ident.g_[: ident.rank_]), "-", label="|g_i|")
-    ax.axhline(10 * ident.residual_std_full_rank_, ls="--", color="r", label="10 s")
+    if noise_std_scaled is not None:
+        ax.axhline(threshold * noise_std_scaled, ls="--", color="r", label=f"{threshold:g} x noise")
+    else:
+        ax.axhline(threshold * ident.residual_std_full_rank_, ls="--", color="r", label=f"{threshold:g} s")
     ax.axvline(ident.n_singular_, ls=":", color="k")
     ax.set_xlabel("i")
     ax.set_title("Singular values, |g| and the 10 s threshold (thesis fig 4.7)")
@@ -225,17 +302,17 @@ def _identify_figures(out: Path, robot: Robot, ident: TruncatedSVDIdentifier, sa
     fig.colorbar(image, ax=ax)
     paths.append(finish_figure(out / "v_map.png", fig, tight=False))
 
-    paths.append(torque_figure(out / "torques.png", samples, predicted, measured, "identification trajectory (thesis fig 4.10)"))
+    paths.append(torque_figure(out / "torques.png", problem, mode, ident.parameters_,
+                               "identification trajectory, filtered and decimated (thesis fig 4.10)"))
     return paths
 
 
-def torque_figure(path: Path, samples, predicted, measured, title: str) -> Path:
+def torque_figure(path: Path, problem, mode, p: np.ndarray, title: str) -> Path:
+    """Measured, model and residual torques of the filtered, decimated rows (records one after another)."""
     plt = pyplot()
-    times, offset = [], 0.0
-    for s in samples:  # several measurements are shown one after the other
-        times.append(s.t + offset)
-        offset = times[-1][-1] + (s.t[1] - s.t[0])
-    t = np.concatenate(times)
+    t = problem.figure["t"]
+    measured = problem.figure["b"]
+    predicted = problem.figure["A"][mode] @ p
     fig, axes = plt.subplots(3, 2, figsize=(12, 8), sharex=True)
     for j, ax in enumerate(axes.T.flat):
         ax.plot(t, measured[:, j], lw=0.8, label="measured")
@@ -257,30 +334,47 @@ class ValidateResult:
 
 
 def run_validate(*, robot_path: Path, params: Path, data: Path, out: Path | None = None, bandwidth_hz: float | None = None,
-                 command: str = "rx90 validate") -> ValidateResult:
-    """Predicted versus measured torques of a params/1 model on another measurement."""
+                 lowpass_hz: float | None = None, decimation: int | None = None,
+                 windows: Sequence[tuple[float, float]] | None = None, command: str = "rx90 validate") -> ValidateResult:
+    """Predicted versus measured torques of a params/1 model on another measurement.
+
+    Two figures per joint: the raw-rate residual (every sample, derivatives from the measured
+    motion) and the residual of the torques low-passed and decimated with the regressor columns
+    (``lowpass_hz``/``decimation``, default the rule identify uses: :func:`records_of`), the
+    figure identification toolkits publish. Any params/1 is accepted: the model is evaluated
+    through the regressor, which needs no realisable inertia.
+    """
     from rx90.model.effect_terms import appended_effect_torque, model_context
 
-    robot = robot_from_params(robot_path, params)
-    mode = model_presliding(robot, params)
-    samples = _samples(robot, [Path(data)], bandwidth_hz)
-    factors = _presliding_factors(robot, samples, mode)
-    A, b = _stack(robot, samples, mode, factors)
-    measured = b.reshape(-1, N)
-    predicted = (A @ robot.parameters).reshape(-1, N)
+    robot = robot_from_params(robot_path, params, realisable=False)
+    p = params_vector(params, robot)
+    mode = (model_presliding(robot, params), robot.presliding_scale)
+    robot_at_prior_scale = robot
+    records, samples = records_of(robot, [Path(data)], windows=windows, bandwidth_hz=bandwidth_hz, cutoff_hz=lowpass_hz,
+                                  decimation=decimation)
     effects = load_appended_effects(params, robot)  # appended by rx90 diagnose (empty for a plain model)
-    if effects:
-        predicted += np.concatenate([
-            appended_effect_torque(model_context(robot, t=s.t, q=s.q, qd=s.qd, qdd=s.qdd, presliding=mode, periodic=s.periodic,
-                                                 sample_rate_hz=s.sample_rate_hz), effects)
-            for s in samples])
-    rows = per_joint_rms(measured - predicted, measured)
-    summary = {"joints": rows, "params": str(params), "data": str(data), "samples": int(measured.shape[0]),
-               "presliding": mode, "effects": [term.label for term, _ in effects]}
+    for rec in records:  # measured = model + effects: the effects leave the measured torque first
+        if effects:
+            rec.tau = rec.tau - appended_effect_torque(model_context(robot, t=rec.t, q=rec.q, qd=rec.qd, qdd=rec.qdd,
+                                                                    presliding=mode[0], periodic=rec.periodic,
+                                                                    sample_rate_hz=rec.sample_rate_hz), effects)
+    # the candidate's factor is relative to the config's c0, which the robot already scales
+    problem = build_problem(robot_at_prior_scale, records, [(mode[0], 1.0)], n_time_blocks=1)
+    key = (mode[0], 1.0)
+    rows = problem.joint_residuals(key, p, raw=True)
+    filtered = problem.joint_residuals(key, p)
+    summary = {"joints": rows, "joints_filtered": filtered,
+               "filter": [{"record": rec.label, **rec.filter.as_dict()} for rec in records],
+               "params": str(params), "data": str(data), "samples": int(problem.n_samples),
+               "presliding": mode[0], "presliding_stiffness_factor": float(mode[1]),
+               "effects": [term.label for term, _ in effects]}
     report = None
     if out is not None:
         out = Path(out)
-        prov = Provenance.new("validation/1", command, {}, inputs=[params, data], configs=[robot_path], extra={"robot": robot.name})
+        prov = Provenance.new("validation/1", command, {"lowpass_hz": lowpass_hz, "decimation": decimation,
+                                                        "windows": [list(w) for w in windows or []]},
+                              inputs=[params, data], configs=[robot_path], extra={"robot": robot.name})
         report = save_json(out / "validation.json", summary, prov)
-        summary["figure"] = str(torque_figure(out / "validation_torques.png", samples, predicted, measured, f"validation on {Path(data).name}"))
+        summary["figure"] = str(torque_figure(out / "validation_torques.png", problem, key, p,
+                                              f"validation on {Path(data).name}, filtered and decimated"))
     return ValidateResult(summary, report)

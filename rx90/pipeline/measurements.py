@@ -73,6 +73,9 @@ class Samples:
     n_averaged: int
     sample_rate_hz: float = 250.0
     periodic: bool = False  # one whole period (the motion wraps around)
+    noise_std: np.ndarray | None = None  # (6,) [N·m] torque noise per sample after averaging (from repeats)
+    motion_band_hz: float | None = None  # highest frequency of the motion (periodic: the excitation's band)
+    label: str = ""
 
     def __len__(self) -> int:
         return self.t.shape[0]
@@ -168,7 +171,8 @@ def filtered_derivatives(q: np.ndarray, sample_rate_hz: float, cutoff_hz: float 
     return q, qd, qdd
 
 
-def to_samples(m: Measurement, *, drop_edge_periods: bool = True, bandwidth_hz: float | None = None) -> Samples:
+def to_samples(m: Measurement, *, drop_edge_periods: bool = True, bandwidth_hz: float | None = None,
+               window: tuple[float, float] | None = None) -> Samples:
     """Average repeats, drop the first and last period of periodic data, derive qd and qdd.
 
     Periodic data (metadata ``period_s`` and a ``period`` column): the kept periods of all repeats
@@ -176,9 +180,14 @@ def to_samples(m: Measurement, *, drop_edge_periods: bool = True, bandwidth_hz: 
     (default: the excitation's highest harmonic, metadata ``fourier.harmonics`` and ``omega0``,
     else 10 Hz). A band above the excitation's keeps the closed loop's own motion (its response to
     friction reversals), which the measured torque contains too.
-    Otherwise repeats of equal length are averaged and a zero-phase filter gives the derivatives.
+    Otherwise repeats of equal length are averaged and a zero-phase filter gives the derivatives
+    (cut-off ``bandwidth_hz``, default ``FILTER_CUTOFF_HZ``).
     Velocities and accelerations in the file take precedence over derived ones.
+    ``window`` (start, end) [s, the file's time axis]: only that stretch, as a record of its own
+    (non-periodic; no derivative or filter reaches outside it).
     """
+    if window is not None:
+        return _window_samples(m, window, bandwidth_hz)
     if bandwidth_hz is not None and not 0.0 < float(bandwidth_hz) < 0.5 * m.sample_rate_hz:
         raise Rx90Error(f"the derivative band limit must lie between 0 and the Nyquist frequency "
                         f"{0.5 * m.sample_rate_hz:g} Hz, got {bandwidth_hz}", file=m.path, field="--bandwidth")
@@ -203,10 +212,12 @@ def to_samples(m: Measurement, *, drop_edge_periods: bool = True, bandwidth_hz: 
                     stacks_qdd.append(m.qdd[idx])
         q = np.mean(stacks_q, axis=0)
         tau = np.mean(stacks_tau, axis=0)
+        noise = _repeat_noise(np.stack(stacks_tau))
         t = np.arange(n_per) / m.sample_rate_hz
         if stacks_qd:
             qd, qdd = np.mean(stacks_qd, axis=0), np.mean(stacks_qdd, axis=0)
             method = "file"
+            f_max = None
         else:
             fourier = m.meta.get("fourier") or {}
             if bandwidth_hz is not None:
@@ -217,7 +228,8 @@ def to_samples(m: Measurement, *, drop_edge_periods: bool = True, bandwidth_hz: 
                 f_max = FILTER_CUTOFF_HZ
             q, qd, qdd = fourier_derivatives(q, m.sample_rate_hz, f_max)
             method = f"fourier (<= {f_max:.3g} Hz)"
-        return Samples(t, q, qd, qdd, tau, method, len(stacks_q), m.sample_rate_hz, periodic=True)
+        return Samples(t, q, qd, qdd, tau, method, len(stacks_q), m.sample_rate_hz, periodic=True, noise_std=noise,
+                       motion_band_hz=f_max, label=m.path.name)
     # non-periodic
     if m.repeat is not None and np.unique(m.repeat).size > 1:
         groups = [np.flatnonzero(m.repeat == r) for r in np.unique(m.repeat)]
@@ -230,8 +242,110 @@ def to_samples(m: Measurement, *, drop_edge_periods: bool = True, bandwidth_hz: 
         count = len(groups)
     else:
         q, tau, t, qd_file, qdd_file, count = m.q, m.tau, m.t - m.t[0], m.qd, m.qdd, 1
+    return _non_periodic(m, t, q, tau, qd_file, qdd_file, count, bandwidth_hz, m.path.name)
+
+
+def _non_periodic(m: Measurement, t, q, tau, qd_file, qdd_file, count: int, bandwidth_hz, label: str) -> Samples:
     if qd_file is not None and qdd_file is not None:
-        return Samples(t, q, qd_file, qdd_file, tau, "file", count, m.sample_rate_hz)
-    q_f, qd, qdd = filtered_derivatives(q, m.sample_rate_hz)
-    return Samples(t, q_f, qd, qdd, tau, f"zero-phase Butterworth {FILTER_CUTOFF_HZ:g} Hz + central differences", count,
-                   m.sample_rate_hz)
+        return Samples(t, q, qd_file, qdd_file, tau, "file", count, m.sample_rate_hz, label=label)
+    cutoff = FILTER_CUTOFF_HZ if bandwidth_hz is None else float(bandwidth_hz)
+    cutoff = min(cutoff, 0.45 * m.sample_rate_hz)
+    q_f, qd, qdd = filtered_derivatives(q, m.sample_rate_hz, cutoff)
+    return Samples(t, q_f, qd, qdd, tau, f"zero-phase Butterworth {cutoff:g} Hz + central differences", count,
+                   m.sample_rate_hz, label=label)
+
+
+def parse_window(text: str) -> tuple[float, float]:
+    """``START:END`` in seconds (e.g. ``12.5:40``) -> (start, end), end > start >= 0."""
+    parts = str(text).split(":")
+    try:
+        start, end = (float(v) for v in parts)
+    except ValueError:
+        raise Rx90Error(f"expected START:END in seconds, e.g. 12.5:40, got {text!r}", field="--window") from None
+    if not (np.isfinite(start) and np.isfinite(end)) or start < 0 or end <= start:
+        raise Rx90Error(f"a window needs 0 <= START < END, got {text!r}", field="--window")
+    return start, end
+
+
+def _window_samples(m: Measurement, window: tuple[float, float], bandwidth_hz) -> Samples:
+    start, end = window
+    if m.repeat is not None and np.unique(m.repeat).size > 1:
+        raise Rx90Error("time windows select stretches of one continuous log; this file has repeats (their times "
+                        "restart), split it first", file=m.path, field="--window")
+    rows = np.flatnonzero((m.t >= start - 1e-9) & (m.t <= end + 1e-9))
+    if rows.size < 10:
+        raise Rx90Error(f"window {start:g}:{end:g} s holds {rows.size} samples; the log covers "
+                        f"{m.t[0]:g} to {m.t[-1]:g} s", file=m.path, field="--window")
+    sel = slice(rows[0], rows[-1] + 1)
+    qd = None if m.qd is None else m.qd[sel]
+    qdd = None if m.qdd is None else m.qdd[sel]
+    return _non_periodic(m, m.t[sel] - m.t[rows[0]], m.q[sel], m.tau[sel], qd, qdd, 1, bandwidth_hz,
+                         f"{m.path.name} [{start:g}, {end:g}] s")
+
+
+def _repeat_noise(stacks_tau: np.ndarray) -> np.ndarray | None:
+    """(6,) noise std per sample of the average of K stacked periods (K, n, 6), or None for K < 2."""
+    K = stacks_tau.shape[0]
+    if K < 2:
+        return None
+    deviation = stacks_tau - stacks_tau.mean(axis=0)
+    single = np.sqrt(np.sum(deviation**2, axis=(0, 1)) / ((K - 1) * stacks_tau.shape[1]))
+    return single / np.sqrt(K)
+
+
+def spectral_noise(tau: np.ndarray, sample_rate_hz: float, above_hz: float) -> np.ndarray | None:
+    """(6,) torque noise std per sample from the spectrum above ``above_hz`` (taken as white noise).
+
+    The median power density of the band [above_hz, 0.45 f_s] (the median ignores a few lines of
+    motion content), scaled to the whole band 0..f_s/2. None when that band is too narrow.
+    """
+    n = tau.shape[0]
+    freq = np.fft.rfftfreq(n, d=1.0 / sample_rate_hz)
+    band = (freq >= above_hz) & (freq <= 0.45 * sample_rate_hz)
+    if np.count_nonzero(band) < 16:
+        return None
+    spectrum = np.abs(np.fft.rfft(tau - tau.mean(axis=0), axis=0)) ** 2
+    density = np.median(spectrum[band], axis=0)  # per bin; white noise: E|X_k|^2 = n sigma^2
+    return np.sqrt(density / n)
+
+
+def records_of(robot, paths, *, windows=None, bandwidth_hz: float | None = None, cutoff_hz: float | None = None,
+               decimation: int | None = None) -> tuple[list, list[Samples]]:
+    """The records of measurements for identification: (records with their parallel filter, samples).
+
+    Every file gives one record (periodic: its averaged period), or with ``windows`` [(start, end)]
+    one record per window and file. The parallel filter (:func:`rx90.model.parallel_filter.default_filter`)
+    of a record: ``cutoff_hz`` or ``CUTOFF_FACTOR`` x the motion's band (periodic: the excitation's
+    highest harmonic; otherwise :func:`~rx90.model.parallel_filter.motion_bandwidth` of q̇),
+    decimated as far as the cut-off allows (or by ``decimation``). For non-periodic records the
+    derivatives are filtered at twice the cut-off (``bandwidth_hz`` overrides), so the parallel
+    filter, not the differentiation, sets the band. The torque noise: from the repeats where there
+    are any, else from the spectrum above the filter's band.
+    """
+    from rx90.model.parallel_filter import CUTOFF_FACTOR, default_filter, motion_bandwidth
+    from rx90.model.problem import Record
+
+    records, all_samples = [], []
+    for path in paths:
+        m = load_measurement(path, robot)
+        periodic_file = m.period_s is not None and m.period_index is not None and not windows
+        targets = [None] if not windows else list(windows)
+        for window in targets:
+            if periodic_file:
+                s = to_samples(m, bandwidth_hz=bandwidth_hz)
+                band = s.motion_band_hz or motion_bandwidth(s.qd, s.sample_rate_hz)
+            else:
+                rough = to_samples(m, window=window, bandwidth_hz=FILTER_CUTOFF_HZ if bandwidth_hz is None else bandwidth_hz)
+                band = motion_bandwidth(rough.qd, rough.sample_rate_hz)
+                cut = cutoff_hz if cutoff_hz is not None else CUTOFF_FACTOR * band
+                derivative_band = bandwidth_hz if bandwidth_hz is not None else min(2.0 * cut, 0.45 * m.sample_rate_hz)
+                s = to_samples(m, window=window, bandwidth_hz=derivative_band)
+            filt = default_filter(s.sample_rate_hz, periodic=s.periodic, motion_band_hz=band, cutoff_hz=cutoff_hz,
+                                  decimation=decimation)
+            noise = s.noise_std
+            if noise is None:
+                noise = spectral_noise(s.tau, s.sample_rate_hz, 2.0 * filt.cutoff_hz)
+            records.append(Record(s.t, s.q, s.qd, s.qdd, s.tau, s.sample_rate_hz, s.periodic, filt, noise, s.label))
+            all_samples.append(s)
+    return records, all_samples
+

@@ -19,6 +19,7 @@ from rx90.artefacts import Provenance, load_hdf5, load_json, load_table, save_hd
 from rx90.errors import ArtefactError, Rx90Error
 from rx90.model import effect_terms as et
 from rx90.model.friction import JointFriction, model_from_dict
+from rx90.model.identification import link_realisability
 from rx90.model.ltv import LTVModel, model_hash
 from rx90.model.robot import Robot, load_robot
 
@@ -82,8 +83,15 @@ def load_params(path: str | Path) -> tuple[pd.DataFrame, Provenance]:
     return df, prov
 
 
-def robot_from_params(robot_path: str | Path, params_path: str | Path | None) -> Robot:
-    """The robot of a config with, if given, an identified params/1 model's values and friction models."""
+def robot_from_params(robot_path: str | Path, params_path: str | Path | None, *, realisable: bool = True) -> Robot:
+    """The robot of a config with, if given, an identified params/1 model's values and friction models.
+
+    The pre-sliding stiffness factor identification chose (metadata ``presliding_stiffness_factor``)
+    scales the config's c0. A model with a link that is not physically realisable cannot be
+    simulated: refused with the link and what is wrong; with ``realisable=False`` the robot keeps
+    the config's inertias instead and the caller evaluates the identified vector through the
+    regressor (:func:`params_vector`), which needs no inertia.
+    """
     robot = load_robot(robot_path)
     if params_path is None:
         return robot
@@ -105,11 +113,34 @@ def robot_from_params(robot_path: str | Path, params_path: str | Path | None) ->
     model_robot = prov.extra.get("robot")
     if model_robot is not None and model_robot != robot.name:
         raise Rx90Error(f"identified for robot {model_robot!r}, the config is {robot.name!r}", file=params_path, field="robot")
+    robot.presliding_scale = float(prov.extra.get("presliding_stiffness_factor") or 1.0)
     values = df["value"].to_numpy(float)[: len(base_names)]
+    if not np.all(np.isfinite(values)):
+        bad = [n for n, v in zip(base_names, values) if not np.isfinite(v)]
+        raise Rx90Error(f"non-finite parameter values: {bad[:5]}", file=params_path, field="value")
+    problems = [r for r in (link_realisability(values[10 * k : 10 * k + 10], k + 1) for k in range(len(robot.config.links)))
+                if not r.realisable and not (r.mass == 0.0 and np.allclose(values[10 * (r.link - 1) + 1 : 10 * (r.link - 1) + 4], 0.0))]
+    if problems and not realisable:
+        return robot
     try:
+        if problems:
+            raise Rx90Error("")
         return robot.with_parameters(values)
-    except Rx90Error as exc:
-        raise Rx90Error(exc.message, file=params_path, field=exc.field) from None
+    except (Rx90Error, RuntimeError) as exc:
+        if problems:
+            what = "; ".join(f"link {r.link}: {r.reason}" for r in problems)
+            raise Rx90Error(f"not physically realisable ({what}): a simulation needs a realisable model; identify it with "
+                            "`rx90 identify --method consistent`", file=params_path, field="value") from None
+        raise Rx90Error(getattr(exc, "message", str(exc)), file=params_path, field=getattr(exc, "field", "value")) from None
+
+
+def params_vector(params_path: str | Path, robot: Robot) -> np.ndarray:
+    """The identified parameter vector of a params/1 file, in the robot's order (no realisability needed)."""
+    df, _ = load_params(params_path)
+    names = list(df["name"])
+    if names[: robot.n_parameters] != robot.parameter_names:
+        raise Rx90Error("its parameters do not match this robot's parameter vector", file=params_path, field="name")
+    return df["value"].to_numpy(float)[: robot.n_parameters]
 
 
 def nan_to_none(value: float):

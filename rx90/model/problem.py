@@ -1,0 +1,216 @@
+"""The identification problem of a set of records, in bounded memory (thesis 4.29-4.35, issue #15).
+
+A *record* is one contiguous, uniformly sampled stretch of motion with its measured torque: one
+averaged period of a periodic excitation, a point-to-point log, or one ``--window`` of a log. For
+each record and each candidate friction model at reversals (``modes``: "switching" 3.68,
+"arctan" 3.69, "lugre" 3.70 with a bristle-stiffness factor), :func:`build_problem`
+
+1. integrates the pre-sliding state along the whole record (:meth:`Robot.presliding_factor`),
+2. builds the regressor (4.29) block by block (overlapping blocks, :func:`filter_blocks`),
+3. passes the torque and every regressor column through the same zero-phase low-pass and
+   decimation (:class:`~rx90.model.parallel_filter.ParallelFilter`, Gautier's parallel filtering),
+4. scales the rows with 1/T_max of their joint (4.67) and accumulates them, per *time block* of the
+   record, into running QR factors (:class:`~rx90.model.identification.RunningLeastSquares`),
+5. keeps per-joint Gram statistics (filtered and at the raw rate) so that per-joint residuals of
+   any parameter vector follow without the samples, and a thinned copy of the filtered rows for the
+   figures.
+
+Memory: one block of regressor rows (``block_samples`` x 6 x n_parameters) plus per time block an
+n x n factor; time: linear in the number of samples.
+
+Public API: ``Record``, ``build_problem``, ``Problem`` (``modes``, ``blocks``, ``combined``,
+``joint_residuals``, ``figure_rows``), ``JointStatistics``, ``mode_label``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rx90.errors import Rx90Error
+from rx90.model.identification import RunningLeastSquares
+from rx90.model.parallel_filter import ParallelFilter, filter_blocks
+
+N = 6
+#: Regressor rows built at once (samples; x 6 x n_parameters x 8 bytes: 40 MB for the RX90B).
+BLOCK_SAMPLES = 10_000
+#: Filtered, decimated samples kept for the figures, per record at most.
+FIGURE_SAMPLES = 4_000
+
+
+@dataclass
+class Record:
+    """One contiguous record: joint motion [rad, rad/s, rad/s²], joint-side torque [N·m], its filter.
+
+    ``noise_std`` (6,) [N·m]: the standard deviation of the torque noise per sample at the raw
+    rate when known (repeats), else None; ``segment``: a label for figures.
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    tau: np.ndarray
+    sample_rate_hz: float
+    periodic: bool
+    filter: ParallelFilter
+    noise_std: np.ndarray | None = None
+    label: str = ""
+
+    def __len__(self) -> int:
+        return self.t.shape[0]
+
+
+def mode_label(mode: tuple[str, float]) -> str:
+    """ "lugre x0.3", "arctan", "switching"."""
+    name, factor = mode
+    return f"{name} x{factor:g}" if name == "lugre" else name
+
+
+@dataclass
+class JointStatistics:
+    """Per joint: Gram matrix A_j^T A_j, A_j^T b_j, b_j^T b_j and the sample count (unscaled rows)."""
+
+    gram: np.ndarray
+    cross: np.ndarray
+    energy: np.ndarray
+    count: int = 0
+
+    @classmethod
+    def empty(cls, n: int) -> "JointStatistics":
+        return cls(np.zeros((N, n, n)), np.zeros((N, n)), np.zeros(N), 0)
+
+    def add(self, A: np.ndarray, b: np.ndarray) -> None:
+        """A (samples, 6, n), b (samples, 6)."""
+        self.gram += np.einsum("kjp,kjq->jpq", A, A)
+        self.cross += np.einsum("kjp,kj->jp", A, b)
+        self.energy += np.einsum("kj,kj->j", b, b)
+        self.count += A.shape[0]
+
+    def residual_rms(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(rms residual, rms measured) per joint [N·m] for parameters p."""
+        sq = np.einsum("p,jpq,q->j", p, self.gram, p) - 2.0 * self.cross @ p + self.energy
+        count = max(self.count, 1)
+        return np.sqrt(np.maximum(sq, 0.0) / count), np.sqrt(self.energy / count)
+
+
+@dataclass
+class Problem:
+    """The accumulated problem: per mode, per time block a running QR of the row-scaled, filtered rows."""
+
+    names: list[str]
+    modes: list[tuple[str, float]]
+    blocks: dict[tuple[str, float], list[RunningLeastSquares]]
+    reversal_blocks: list[bool]
+    filtered_stats: dict[tuple[str, float], JointStatistics]
+    raw_stats: dict[tuple[str, float], JointStatistics]
+    figure: dict = field(default_factory=dict)
+    noise_variance_scaled: float | None = None  # expected ||noise||² of the scaled, filtered rows
+    n_samples: int = 0
+
+    def combined(self, mode) -> RunningLeastSquares:
+        out = RunningLeastSquares(len(self.names))
+        for block in self.blocks[mode]:
+            out = out.merge(block)
+        return out
+
+    def joint_residuals(self, mode, p: np.ndarray, raw: bool = False) -> list[dict]:
+        rms, ref = (self.raw_stats if raw else self.filtered_stats)[mode].residual_rms(np.asarray(p, float))
+        return [{"joint": j + 1, "rms_residual": float(rms[j]), "relative_rms": float(rms[j] / ref[j]) if ref[j] > 0 else float("nan")}
+                for j in range(N)]
+
+
+def _reverses(qd: np.ndarray, threshold: float) -> bool:
+    for j in range(qd.shape[1]):
+        moving = qd[:, j][np.abs(qd[:, j]) > threshold]
+        if moving.size and np.any(np.diff(np.sign(moving)) != 0):
+            return True
+    return False
+
+
+def build_problem(robot, records: list[Record], modes: list[tuple[str, float]], *, n_time_blocks: int = 8,
+                  block_samples: int = BLOCK_SAMPLES, progress=None) -> Problem:
+    """Accumulate the filtered, decimated, row-scaled problem of ``records`` for each friction ``mode``.
+
+    ``robot``: a :class:`~rx90.model.robot.Robot` (its regressor and pre-sliding factor). The decimated rows of all records are split into
+    ``n_time_blocks`` contiguous time blocks (none straddles two records) for the cross-validation.
+    """
+    if not records:
+        raise Rx90Error("no records to identify from", field="--data")
+    n_rigid = robot.n_parameters - len(robot.friction.linear_names)
+    kept = [r.filter.keep_rows(len(r)).size for r in records]
+    total = int(sum(kept))
+    per_block = max(total // max(int(n_time_blocks), 1), 1)
+    row_scale = 1.0 / np.asarray(robot.max_joint_torque, float)
+    n = robot.n_parameters
+    blocks = {m: [] for m in modes}
+    reversal_blocks: list[bool] = []
+    filtered_stats = {m: JointStatistics.empty(n) for m in modes}
+    raw_stats = {m: JointStatistics.empty(n) for m in modes}
+    fig_t, fig_b, fig_A = [], [], {m: [] for m in modes}
+    noise_scaled = 0.0
+    noise_known = True
+    offset_t = 0.0
+    threshold = 1e-3 * float(np.max(np.abs(np.concatenate([r.qd for r in records]))))
+    for index, rec in enumerate(records):
+        if progress:
+            progress(f"record {index + 1}/{len(records)}: {len(rec)} samples, {rec.filter.describe()}")
+        factors = {}
+        for mode in modes:
+            name, factor = mode
+            if name == "switching":
+                factors[mode] = None
+            else:
+                factors[mode] = robot.presliding_factor(rec.q, rec.qd, rec.qdd, rec.sample_rate_hz, periodic=rec.periodic,
+                                                        mode=name, stiffness_factor=factor)
+        n_kept = kept[index]
+        n_blocks_here = max(int(round(n_kept / per_block)), 1) if len(records) > 1 else max(int(n_time_blocks), 1)
+        n_blocks_here = min(n_blocks_here, max(n_kept // 4, 1))  # each held-out block a few samples at least
+        edges = np.linspace(0, n_kept, n_blocks_here + 1).round().astype(int)
+        first_block = len(reversal_blocks)
+        for m in modes:
+            blocks[m] += [RunningLeastSquares(n) for _ in range(n_blocks_here)]
+        keep_all = rec.filter.keep_rows(len(rec))
+        for k in range(n_blocks_here):
+            rows = keep_all[edges[k] : edges[k + 1]]
+            reversal_blocks.append(bool(rows.size and _reverses(rec.qd[rows[0] : rows[-1] + 1], threshold)))
+        thin = max(n_kept // FIGURE_SAMPLES, 1)
+        kept_so_far = 0
+        block = max(int(block_samples), 3 * rec.filter.margin_samples)
+        for load_start, load_stop, keep_start, keep_stop in filter_blocks(len(rec), rec.filter, block):
+            sl = slice(load_start, load_stop)
+            rigid = robot.regressor(rec.q[sl], rec.qd[sl], rec.qdd[sl]).reshape(-1, N, robot.n_parameters)[:, :, :n_rigid]
+            inner = slice(keep_start - load_start, keep_stop - load_start)
+            tau_f = rec.filter.lowpass(rec.tau[sl])[inner]
+            local_keep = rec.filter.keep_rows(keep_stop - keep_start, keep_start)
+            b = tau_f[local_keep]
+            global_rows = np.arange(kept_so_far, kept_so_far + local_keep.size)
+            kept_so_far += local_keep.size
+            for mode in modes:
+                phi = factors[mode]
+                friction_cols = robot.friction.linear_columns(rec.qd[sl], None if phi is None else phi[sl])
+                A_raw = np.concatenate([rigid, friction_cols], axis=2)
+                raw_stats[mode].add(A_raw[inner], rec.tau[keep_start:keep_stop])
+                A_f = rec.filter.lowpass(A_raw.reshape(A_raw.shape[0], -1))[inner].reshape(-1, N, n)[local_keep]
+                filtered_stats[mode].add(A_f, b)
+                for k in range(n_blocks_here):
+                    sel = (global_rows >= edges[k]) & (global_rows < edges[k + 1])
+                    if np.any(sel):
+                        rows_A = (A_f[sel] * row_scale[None, :, None]).reshape(-1, n)
+                        rows_b = (b[sel] * row_scale[None, :]).reshape(-1)
+                        blocks[mode][first_block + k].add(rows_A, rows_b)
+                thin_sel = (global_rows % thin) == 0
+                fig_A[mode].append(A_f[thin_sel])
+            fig_b.append(b[thin_sel])
+            fig_t.append(rec.t[keep_start:keep_stop][local_keep][thin_sel] - rec.t[0] + offset_t)
+        offset_t += float(rec.t[-1] - rec.t[0]) + 1.0 / rec.sample_rate_hz
+        if rec.noise_std is None:
+            noise_known = False
+        else:
+            # white noise through the filter keeps 2 f_c / f_s of its variance; the kept rows count it
+            band_share = min(2.0 * rec.filter.cutoff_hz / rec.sample_rate_hz, 1.0)
+            noise_scaled += float(n_kept * np.sum((np.asarray(rec.noise_std) * row_scale) ** 2) * band_share)
+    figure = {"t": np.concatenate(fig_t), "b": np.concatenate(fig_b), "A": {m: np.concatenate(v) for m, v in fig_A.items()}}
+    return Problem(list(robot.parameter_names), list(modes), blocks, reversal_blocks, filtered_stats, raw_stats, figure,
+                   noise_scaled if noise_known else None, int(sum(len(r) for r in records)))
