@@ -11,7 +11,7 @@ V beyond r) is shaped toward the priors, or toward another identified model (4.5
 Fitted in scikit-learn's shape: ``TruncatedSVDIdentifier(...).fit(A, b, ...)`` sets attributes
 ending in ``_``.
 
-Public API: ``TruncatedSVDIdentifier``, ``scaled_problem``, ``structural_rank``,
+Public API: ``TruncatedSVDIdentifier``, ``FittedParameters``, ``scaled_problem``, ``structural_rank``,
 ``link_realisability``.
 """
 
@@ -74,7 +74,23 @@ def link_realisability(p_link: np.ndarray, link: int) -> LinkRealisability:
     return LinkRealisability(link, m, eig, True, "")
 
 
-class TruncatedSVDIdentifier:
+class FittedParameters:
+    """Mixin of the identifiers: a fitted ``parameters_`` vector (SI) and ``predict(A)`` = A p."""
+
+    def _check(self) -> None:
+        if not hasattr(self, "parameters_"):
+            raise Rx90Error("the identifier is not fitted yet; call fit first")
+
+    def predict(self, A: np.ndarray) -> np.ndarray:
+        """Torques A p [N·m, or the row-scaled units of A] for the identified parameters."""
+        self._check()
+        A = np.asarray(A, float)
+        if A.ndim != 2 or A.shape[1] != self.parameters_.size:
+            raise Rx90Error(f"regressor has shape {A.shape}, expected (rows, {self.parameters_.size})", field="A")
+        return A @ self.parameters_
+
+
+class TruncatedSVDIdentifier(FittedParameters):
     """Scaled truncated-SVD least squares with null-space shaping, thesis (4.40)-(4.73).
 
     Parameters
@@ -156,12 +172,3 @@ class TruncatedSVDIdentifier:
         self.null_share_ = null_share
         self.condition_number_ = float(s[0] / s[rank - 1])
         return self
-
-    def _check(self) -> None:
-        if not hasattr(self, "parameters_"):
-            raise Rx90Error("the identifier is not fitted yet; call fit first")
-
-    def predict(self, A: np.ndarray) -> np.ndarray:
-        """Torques A p for the identified parameters."""
-        self._check()
-        return np.asarray(A, float) @ self.parameters_
