@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from rx90.errors import Rx90Error
-from rx90.model.consistent import (ConsistentIdentifier, RunningLeastSquares, constraint_layout, pseudo_inertia,
-                                   pseudo_inertia_scale)
+from rx90.model.consistent import (ConsistentIdentifier, RunningLeastSquares, consistent_prior, constraint_layout,
+                                   pseudo_inertia, pseudo_inertia_scale)
 from rx90.model.identification import TruncatedSVDIdentifier, column_scale, link_realisability
 
 from synthetic import random_fourier
@@ -80,6 +80,19 @@ def test_constraint_layout_of_both_robots(puma560, rx90b):
     assert np.all(np.isfinite(pseudo_inertia_scale(puma560.p_prior[20:30])))
 
 
+def test_consistent_prior_repairs_only_impossible_links(puma560, rx90b):
+    layout = constraint_layout(puma560.parameter_names, puma560.parameter_groups)
+    repaired, changed = consistent_prior(puma560.p_prior, layout.link_slices, margin=1e-3)
+    assert changed == [1, 3]
+    # link 1 (massless, only Jyy = 0.35 given): the thin disc about y, Jxx = Jzz = Jyy / 2
+    assert np.allclose(repaired[:4], 0.0) and np.allclose(repaired[7:10], 0.0, atol=1e-12)
+    assert repaired[5] == pytest.approx(0.35, rel=2e-3) and repaired[4] == pytest.approx(0.175, rel=2e-3) == repaired[6]
+    assert link_realisability(repaired[20:30], 3).realisable
+    assert np.allclose(np.delete(repaired, np.r_[0:10, 20:30]), np.delete(puma560.p_prior, np.r_[0:10, 20:30]))
+    same, none = consistent_prior(rx90b.p_prior, constraint_layout(rx90b.parameter_names, rx90b.parameter_groups).link_slices)
+    assert none == [] and np.array_equal(same, rx90b.p_prior)
+
+
 # ---------------------------------------------------------------------------------- (a) PUMA 560
 def test_puma_noisy_estimate_is_consistent_and_predicts_as_well_as_the_svd(puma560):
     A, b = row_scaled_problem(puma560, seed=1)
@@ -94,6 +107,11 @@ def test_puma_noisy_estimate_is_consistent_and_predicts_as_well_as_the_svd(puma5
         assert np.all(est.link_min_eigenvalues_ >= est.margin * (1 - 1e-3))
         assert np.all(rms_per_joint(A_held, b_held, est.parameters_) <= 1.05 * rms_per_joint(A_held, b_held, svd.parameters_))
         assert "link 1: massless like its prior (m = 0, first moment = 0)" in est.active_constraints_
+        assert est.prior_repaired_links_ == [1, 3]  # the published set's impossible links
+        # link 1's axial inertia stays itself (the pull's target is the consistent thin disc), not moved to the rotor
+        jyy1, jm1 = (puma560.parameter_names.index(n) for n in ("Jyy1", "Jm1"))
+        assert est.parameters_[jyy1] == pytest.approx(0.35, rel=0.01)
+        assert est.parameters_[jm1] == pytest.approx(puma560.p_prior[jm1], rel=0.1)
         assert est.solve_time_s_ < 5.0
         expected = np.sum((A @ est.parameters_ - b) ** 2)
         assert est.data_residual_ == pytest.approx(expected, rel=1e-9)
@@ -119,6 +137,10 @@ def test_consistent_well_posed_problem_returns_the_least_squares_solution(rx90b)
     rule = TruncatedSVDIdentifier().fit(A, b, row_scale=ones, prior=rx90b.p_prior)
     derived = consistent_fit(rx90b, A, b)
     assert derived.n_pulled_ == 82 - rule.n_singular_
+    acc = RunningLeastSquares(82).add(A, b)
+    structural = ConsistentIdentifier().fit(acc.R, acc.z, prior=rx90b.p_prior, column_scale=h,
+                                            **constraint_layout(rx90b.parameter_names, rx90b.parameter_groups).fit_kwargs())
+    assert structural.n_pulled_ == 82 - rank  # without n_rows only the numerical rank counts
     V1 = rule.V_[:, :rule.n_singular_]
     assert np.allclose(V1.T @ (derived.parameters_ / h), V1.T @ (rule.parameters_ / h), atol=1e-3)
 
@@ -137,6 +159,8 @@ def test_poorly_excited_problem_gives_a_realisable_model_and_names_the_active_co
     for k in on_boundary:
         assert est.link_min_eigenvalues_[k - 1] == pytest.approx(est.margin, abs=1e-5)
     assert est.data_residual_ >= np.sum((A @ ls.parameters_ - b) ** 2) * (1 - 1e-9)  # constraints cost data fit
+    again = consistent_fit(rx90b, A, b, null_basis=ls.V_[:, 40:])
+    assert np.array_equal(again.parameters_, est.parameters_)  # deterministic
     signs = [item for item in est.active_constraints_ if item.endswith("(non-negative)")]
     for item in signs:
         assert est.parameters_[rx90b.parameter_names.index(item.split(":")[0])] == 0.0

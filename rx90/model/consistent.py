@@ -41,7 +41,7 @@ Fitted in scikit-learn's shape: ``ConsistentIdentifier(...).fit(R, z, ...)`` set
 ending in ``_``.
 
 Public API: ``ConsistentIdentifier``, ``RunningLeastSquares``, ``ConstraintLayout``,
-``constraint_layout``, ``pseudo_inertia``, ``pseudo_inertia_scale``.
+``constraint_layout``, ``consistent_prior``, ``pseudo_inertia``, ``pseudo_inertia_scale``.
 """
 
 from __future__ import annotations
@@ -149,6 +149,47 @@ def pseudo_inertia_scale(prior_link: np.ndarray) -> np.ndarray:
     return np.sqrt(np.array([second_moment, second_moment, second_moment, mass]))
 
 
+def _link_from_pseudo_inertia(P: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`pseudo_inertia`: I = tr(Σ)·1 - Σ."""
+    sigma = P[:3, :3]
+    inertia = np.trace(sigma) * np.eye(3) - sigma
+    return np.array([P[3, 3], P[0, 3], P[1, 3], P[2, 3], inertia[0, 0], inertia[1, 1], inertia[2, 2],
+                     inertia[0, 1], inertia[0, 2], inertia[1, 2]])
+
+
+def consistent_prior(prior: np.ndarray, link_slices: Sequence, margin: float = 1e-3) -> tuple[np.ndarray, list[int]]:
+    """The prior with every link made physically consistent: (repaired prior, 1-based links changed).
+
+    A link whose scaled pseudo-inertia D⁻¹PD⁻¹ (:func:`pseudo_inertia_scale`) has an eigenvalue
+    below ``margin`` gets those eigenvalues raised to ``margin``: the nearest consistent body in
+    the Frobenius norm of D⁻¹PD⁻¹ (closed form). A massless link (prior mass <= 0) keeps m = 0 and
+    h = 0 and has its 3x3 Σ repaired alone. E.g. the published PUMA 560 link 1 (only Jyy = 0.35
+    kg·m² given, a body no mass distribution has) becomes the thin disc Jxx = Jzz = 0.175 kg·m²
+    about the same axis; consistent links are returned unchanged.
+    """
+    repaired = np.array(prior, float)
+    changed = []
+    for k, item in enumerate(link_slices):
+        idx = np.arange(repaired.size)[item] if isinstance(item, slice) else np.asarray(item, int)
+        link = repaired[idx]
+        massless = link[0] <= 0.0
+        D = pseudo_inertia_scale(link)
+        size = 3 if massless else 4
+        P = pseudo_inertia(link)
+        if massless:
+            P[3, :], P[:, 3] = 0.0, 0.0
+        M = (P / np.outer(D, D))[:size, :size]
+        eigenvalues, vectors = np.linalg.eigh(M)
+        if eigenvalues[0] >= margin:
+            continue
+        M = (vectors * np.maximum(eigenvalues, margin)) @ vectors.T
+        P_new = np.zeros((4, 4))
+        P_new[:size, :size] = M * np.outer(D, D)[:size, :size]
+        repaired[idx] = _link_from_pseudo_inertia(P_new)
+        changed.append(k + 1)
+    return repaired, changed
+
+
 class RunningLeastSquares:
     """||A p - b||² accumulated in blocks as ||R p - z||² + residual_offset, memory O(n²).
 
@@ -249,6 +290,23 @@ class ConsistentIdentifier(FittedParameters):
         it: the diagonal of H⁻¹W (the prior's resolution, H = R_sᵀR_s + W, W the prior weights).
     solver:
         The cvxpy solver (Clarabel by default, as DESIGN.md fixes).
+
+    Attributes (after ``fit``)
+    --------------------------
+    parameters_ (n,) SI; status_ the solver's status ('optimal' or 'optimal_inaccurate', checked:
+    every link realisable); solve_time_s_ cvxpy's compile + solve [s]; objective_ data residual plus
+    the prior terms (row-scaled torque units squared); data_residual_ ||R p - z||² + residual_offset
+    (= ||A p - b||²); active_constraints_ readable items: links on their pseudo-inertia boundary
+    (scaled smallest eigenvalue within ``active_tol`` of ``margin``), massless links, signed
+    parameters at 0, by name when ``names`` are given; link_min_eigenvalues_ (links,) scaled
+    smallest eigenvalues (>= margin); link_realisable_; prior_share_ (n,) the diagonal of H⁻¹W
+    (0: the data decide, 1: the prior); prior_decided_ names (or indices) with prior_share_ >=
+    ``prior_decided_share`` that no active constraint pins; prior_target_ the prior the pull aims
+    at (:func:`consistent_prior`: the given prior with impossible links repaired) and
+    prior_repaired_links_ (1-based); unconstrained_parameters_ the regularised least-squares
+    minimiser without constraints; null_basis_, n_pulled_ the pulled directions (scaled space);
+    sigma_kept_min_ σ_r; prior_weight_, ridge_weight_ w and ε; singular_values_ of R H^(P);
+    column_scale_.
     """
 
     def __init__(self, *, prior_weight: float = 1.0, ridge: float = 1e-6, margin: float = 1e-3,
@@ -357,7 +415,10 @@ class ConsistentIdentifier(FittedParameters):
 
         problem, residual_offset = self._validate(R, z, prior, column_scale, link_slices, nonnegative, nonpositive,
                                                   residual_offset, n_rows, names)
-        Rs, z, h, x0 = problem.R_scaled, problem.z, problem.scale, problem.prior_scaled
+        Rs, z, h = problem.R_scaled, problem.z, problem.scale
+        # the pull's target: the prior with its impossible links replaced by the nearest consistent bodies
+        target, repaired_links = consistent_prior(problem.prior_scaled * h, problem.links, self.margin)
+        x0 = target / h
         n = Rs.shape[1]
         N, sigma_kept, singular_values = self._pulled_directions(Rs, z, null_basis, residual_offset, n_rows)
         w_prior = self.prior_weight * sigma_kept**2
@@ -377,7 +438,7 @@ class ConsistentIdentifier(FittedParameters):
         link_info = []
         for k, idx in enumerate(problem.links):
             D = pseudo_inertia_scale(x0[idx] * h[idx])
-            massless = x0[idx][0] * h[idx][0] <= 0.0
+            massless = x0[idx][0] <= 0.0
             T = _PSEUDO_BASIS * h[idx][None, :]  # vec P (SI) from the scaled link slice
             T = T / np.outer(D, D).reshape(-1, order="F")[:, None]  # vec(D⁻¹ P D⁻¹)
             if massless:
@@ -456,6 +517,8 @@ class ConsistentIdentifier(FittedParameters):
         deviation = x_value - x0
         self.parameters_ = p
         self.unconstrained_parameters_ = h * x_center
+        self.prior_target_ = target
+        self.prior_repaired_links_ = repaired_links
         self.status_ = status
         self.solve_time_s_ = solve_time
         self.data_residual_ = data_residual
