@@ -1,7 +1,8 @@
 """The physically consistent estimator (pseudo-inertia LMIs, signs, prior pull) and the running QR.
 
-Data are inverse dynamics through the model's own regressor (identity checks: the question is what
-the estimator does with a given least-squares problem, not whether the model is right).
+PUMA 560 torques come from Robotics Toolbox for Python (independent Newton-Euler and friction);
+the other problems are inverse dynamics through the model's own regressor (identity checks: the
+question there is what the estimator does with a given least-squares problem).
 """
 
 from __future__ import annotations
@@ -17,10 +18,12 @@ from rx90.model.identification import TruncatedSVDIdentifier, column_scale, link
 from synthetic import random_fourier
 
 
-def row_scaled_problem(robot, *, seed, n_samples=400, duration=8.0, fraction=0.5, noise=0.01, hold=(), truth=None):
+def row_scaled_problem(robot, *, seed, n_samples=400, duration=8.0, fraction=0.5, noise=0.01, hold=(), truth=None,
+                       reference=None):
     """A and b of thesis (4.67)-(4.68): rows scaled by 1/T_max; noise ``noise``·T_max per joint.
 
-    Joints in ``hold`` stay at their mid position (no velocity, no acceleration).
+    Joints in ``hold`` stay at their first position (no velocity, no acceleration). Torques from
+    ``reference.rne`` (an independent library's robot) if given, else from the model's regressor.
     """
     trajectory, _ = random_fourier(robot, seed=seed, fraction=fraction)
     t = np.linspace(0.0, duration, n_samples, endpoint=False)
@@ -28,7 +31,10 @@ def row_scaled_problem(robot, *, seed, n_samples=400, duration=8.0, fraction=0.5
     for j in hold:
         q[:, j], qd[:, j], qdd[:, j] = q[0, j], 0.0, 0.0
     A = robot.regressor(q, qd, qdd)
-    tau = A @ (robot.p_prior if truth is None else truth)
+    if reference is not None:
+        tau = np.concatenate([reference.rne(q[k], qd[k], qdd[k]) for k in range(n_samples)])
+    else:
+        tau = A @ (robot.p_prior if truth is None else truth)
     t_max = np.asarray(robot.max_joint_torque, float)
     tau = tau + noise * np.tile(t_max, n_samples) * np.random.default_rng(seed + 100).standard_normal(tau.size)
     row_scale = np.tile(1.0 / t_max, n_samples)
@@ -93,10 +99,39 @@ def test_consistent_prior_repairs_only_impossible_links(puma560, rx90b):
     assert none == [] and np.array_equal(same, rx90b.p_prior)
 
 
+def test_pseudo_inertia_is_positive_definite_exactly_for_realisable_bodies():
+    """Wensing, Kim & Slotine (2017): P = [[Σ_c + m c cᵀ, m c], [m cᵀ, m]] ≻ 0 iff m > 0 and Σ_c ≻ 0.
+
+    Bodies built from mass, centre of mass and the second moments Σ_c about it (any rotation),
+    through Steiner's theorem (robot.inertial_parameters), checked against the principal-inertia
+    test of identification.link_realisability.
+    """
+    from rx90.model.robot import inertial_parameters
+
+    rng = np.random.default_rng(7)
+    for trial in range(300):
+        mass = rng.uniform(0.01, 50.0)
+        com = rng.uniform(-0.5, 0.5, 3)
+        rotation = np.linalg.qr(rng.standard_normal((3, 3)))[0]
+        second = rng.uniform(1e-4, 0.5, 3) * mass
+        if trial % 2:
+            second[rng.integers(3)] *= -0.1  # a body no mass distribution has
+        sigma_com = (rotation * second) @ rotation.T
+        inertia_com = np.trace(sigma_com) * np.eye(3) - sigma_com
+        p = inertial_parameters(mass, com, inertia_com)
+        P = pseudo_inertia(p)
+        expected = np.block([[sigma_com + mass * np.outer(com, com), mass * com[:, None]], [mass * com[None, :], np.array([[mass]])]])
+        assert np.allclose(P, expected, rtol=1e-12, atol=1e-12)
+        assert (np.linalg.eigvalsh(P)[0] > 0.0) == link_realisability(p, 1).realisable == (trial % 2 == 0)
+
+
 # ---------------------------------------------------------------------------------- (a) PUMA 560
 def test_puma_noisy_estimate_is_consistent_and_predicts_as_well_as_the_svd(puma560):
-    A, b = row_scaled_problem(puma560, seed=1)
-    A_held, b_held = row_scaled_problem(puma560, seed=2)
+    """Torques from Robotics Toolbox for Python's Puma560 (its own Newton-Euler, friction, armature), 1 % noise."""
+    rtb = pytest.importorskip("roboticstoolbox", reason="Robotics Toolbox is the independent reference (test extra)")
+    reference = rtb.models.DH.Puma560()
+    A, b = row_scaled_problem(puma560, seed=1, reference=reference)
+    A_held, b_held = row_scaled_problem(puma560, seed=2, reference=reference)
     svd = TruncatedSVDIdentifier().fit(A, b, row_scale=np.ones(b.size), prior=puma560.p_prior)
     svd_links = [link_realisability(svd.parameters_[10 * k:10 * k + 10], k + 1).realisable for k in range(1, 6)]
     assert not all(svd_links)  # like the published prior (link 3), the SVD estimate has an impossible link
@@ -129,6 +164,7 @@ def test_consistent_well_posed_problem_returns_the_least_squares_solution(rx90b)
     assert all(link_realisability(ls.parameters_[10 * k:10 * k + 10], k + 1).realisable for k in range(6))
     est = consistent_fit(rx90b, A, b, null_basis=ls.V_[:, rank:])
     h = column_scale(rx90b.p_prior)
+    assert est.n_pulled_ == 82 - rank
     assert np.max(np.abs(est.parameters_ - ls.parameters_) / h) < 1e-4
     assert est.active_constraints_ == []
     assert est.data_residual_ == pytest.approx(np.sum((A @ ls.parameters_ - b) ** 2), rel=1e-8)
@@ -264,5 +300,7 @@ def test_bad_input_raises_a_clear_error(puma560):
         est.fit(np.zeros((n, n)), z, **good)
     with pytest.raises(Rx90Error, match="solver"):
         ConsistentIdentifier(solver="NO_SUCH_SOLVER").fit(R, z, **good)
+    with pytest.raises(Rx90Error, match="margin must be a finite positive"):
+        ConsistentIdentifier(margin=0.0).fit(R, z, **good)
     with pytest.raises(Rx90Error, match="groups"):
         constraint_layout(["m1"], [])

@@ -323,6 +323,10 @@ class ConsistentIdentifier(FittedParameters):
 
     # ------------------------------------------------------------------------------ validation
     def _validate(self, R, z, prior, column_scale, link_slices, nonnegative, nonpositive, residual_offset, n_rows, names):
+        for label, value, lowest in (("prior_weight", self.prior_weight, 0.0), ("ridge", self.ridge, None),
+                                     ("margin", self.margin, None), ("threshold", self.threshold, None)):
+            if not np.isfinite(value) or value < 0.0 or (lowest is None and value == 0.0):
+                raise Rx90Error(f"{label} must be a finite {'non-negative' if lowest == 0.0 else 'positive'} number, got {value}", field=label)
         prior = np.asarray(prior, float)
         if prior.ndim != 1 or prior.size == 0:
             raise Rx90Error(f"prior must be a vector of parameters, got shape {prior.shape}", field="prior")
@@ -380,7 +384,7 @@ class ConsistentIdentifier(FittedParameters):
                 raise Rx90Error("null_basis contains NaN or inf", field="null_basis")
             if not np.allclose(N.T @ N, np.eye(N.shape[1]), atol=1e-8):
                 raise Rx90Error("null_basis columns are not orthonormal (expected right singular vectors, scaled space)", field="null_basis")
-            complement = np.linalg.svd(N, full_matrices=True)[0][:, N.shape[1]:]
+            complement = np.linalg.svd(N, full_matrices=True)[0][:, N.shape[1]:] if N.shape[1] else np.eye(n)
             sigma_kept = np.linalg.svd(R_scaled @ complement, compute_uv=False)
             return N, float(sigma_kept[-1]), s
         rank = structural_rank(s, self.rank_rtol)
