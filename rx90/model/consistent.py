@@ -21,7 +21,7 @@ variables p̄ = p / H^(P) (4.69-4.73) the objective is
 
     ||R_s p̄ - z||² + w ||Nᵀ(p̄ - p̄_prior)||² + ε ||p̄ - p̄_prior||²,   R_s = R H^(P),
 
-N the orthonormal directions the data cannot see (the right singular vectors the truncated SVD did
+p̄_prior the prior made consistent (:func:`consistent_prior`; unchanged when it already is), N the orthonormal directions the data cannot see (the right singular vectors the truncated SVD did
 not keep), w = ``prior_weight`` · σ_r², σ_r the smallest singular value of R_s that the data
 determine, and ε = ``ridge`` · σ_r² a tiny ridge that makes the problem strictly convex. With the
 default ``prior_weight`` = 1 a pulled direction is, in a Bayesian reading, given a prior as precise
@@ -53,7 +53,6 @@ from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
-from scipy.linalg import solve_triangular
 
 from rx90.errors import Rx90Error
 from rx90.model.identification import FittedParameters, link_realisability, structural_rank
