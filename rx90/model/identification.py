@@ -11,7 +11,7 @@ V beyond r) is shaped toward the priors, or toward another identified model (4.5
 Fitted in scikit-learn's shape: ``TruncatedSVDIdentifier(...).fit(A, b, ...)`` sets attributes
 ending in ``_``.
 
-Public API: ``TruncatedSVDIdentifier``, ``scaled_problem``, ``structural_rank``,
+Public API: ``TruncatedSVDIdentifier``, ``FittedParameters``, ``scaled_problem``, ``structural_rank``,
 ``link_realisability``.
 """
 
@@ -74,7 +74,23 @@ def link_realisability(p_link: np.ndarray, link: int) -> LinkRealisability:
     return LinkRealisability(link, m, eig, True, "")
 
 
-class TruncatedSVDIdentifier:
+class FittedParameters:
+    """Mixin of the identifiers: a fitted ``parameters_`` vector (SI) and ``predict(A)`` = A p."""
+
+    def _check(self) -> None:
+        if not hasattr(self, "parameters_"):
+            raise Rx90Error("the identifier is not fitted yet; call fit first")
+
+    def predict(self, A: np.ndarray) -> np.ndarray:
+        """Torques A p [N·m, or the row-scaled units of A] for the identified parameters."""
+        self._check()
+        A = np.asarray(A, float)
+        if A.ndim != 2 or A.shape[1] != self.parameters_.size:
+            raise Rx90Error(f"regressor has shape {A.shape}, expected (rows, {self.parameters_.size})", field="A")
+        return A @ self.parameters_
+
+
+class TruncatedSVDIdentifier(FittedParameters):
     """Scaled truncated-SVD least squares with null-space shaping, thesis (4.40)-(4.73).
 
     Parameters
@@ -171,14 +187,6 @@ class TruncatedSVDIdentifier:
         self.condition_number_ = float(s[0] / s[rank - 1])
         return self
 
-    def _check(self) -> None:
-        if not hasattr(self, "parameters_"):
-            raise Rx90Error("the identifier is not fitted yet; call fit first")
-
-    def predict(self, A: np.ndarray) -> np.ndarray:
-        """Torques A p for the identified parameters."""
-        self._check()
-        return np.asarray(A, float) @ self.parameters_
 
 
 class RunningLeastSquares:
@@ -192,35 +200,54 @@ class RunningLeastSquares:
     """
 
     def __init__(self, n_parameters: int):
+        if int(n_parameters) <= 0:
+            raise Rx90Error(f"the number of parameters must be positive, got {n_parameters}", field="n_parameters")
         self.n_parameters = int(n_parameters)
-        self.R = np.zeros((0, self.n_parameters))
-        self.z = np.zeros(0)
+        self._R = np.zeros((0, self.n_parameters))
+        self._z = np.zeros(0)
         self.residual_offset = 0.0
         self.n_rows = 0
 
+    @property
+    def R(self) -> np.ndarray:
+        """Square (n, n) upper-triangular factor, R^T R = A^T A (zero rows while fewer than n rows)."""
+        R = np.zeros((self.n_parameters, self.n_parameters))
+        R[: self._R.shape[0]] = self._R
+        return R
+
+    @property
+    def z(self) -> np.ndarray:
+        """Q^T b, (n,), zero-padded like ``R``."""
+        z = np.zeros(self.n_parameters)
+        z[: self._z.shape[0]] = self._z
+        return z
+
     def add(self, A: np.ndarray, b: np.ndarray) -> "RunningLeastSquares":
         A = np.asarray(A, float)
-        b = np.asarray(b, float).reshape(-1)
-        if A.ndim != 2 or A.shape[1] != self.n_parameters or A.shape[0] != b.shape[0]:
-            raise Rx90Error(f"inconsistent block: A {A.shape}, b {b.shape}, {self.n_parameters} parameters")
+        b = np.asarray(b, float)
+        if A.ndim != 2 or A.shape[1] != self.n_parameters:
+            raise Rx90Error(f"regressor block has shape {A.shape}, expected (rows, {self.n_parameters})", field="A")
+        if b.shape != (A.shape[0],):
+            raise Rx90Error(f"torque block has shape {b.shape}, expected ({A.shape[0]},) like the regressor block", field="b")
         if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
             raise Rx90Error("the regressor or the torques contain NaN or inf", field="tau")
         if A.shape[0] == 0:
             return self
-        stacked = np.vstack([self.R, A])
-        rhs = np.concatenate([self.z, b])
+        stacked = np.vstack([self._R, A])
+        rhs = np.concatenate([self._z, b])
         Q, R = np.linalg.qr(stacked, mode="reduced")
         z = Q.T @ rhs
-        self.residual_offset = max(float(self.residual_offset + rhs @ rhs - z @ z), 0.0)
-        self.R, self.z = R, z
+        outside = rhs - Q @ z  # the part of the torques no parameter vector reaches
+        self.residual_offset += float(outside @ outside)
+        self._R, self._z = R, z
         self.n_rows += A.shape[0]
         return self
 
     def merge(self, other: "RunningLeastSquares") -> "RunningLeastSquares":
         """This problem with ``other``'s rows added (both unchanged)."""
         out = RunningLeastSquares(self.n_parameters)
-        out.R, out.z, out.residual_offset, out.n_rows = self.R.copy(), self.z.copy(), self.residual_offset, self.n_rows
-        out.add(other.R, other.z)
+        out._R, out._z, out.residual_offset, out.n_rows = self._R.copy(), self._z.copy(), self.residual_offset, self.n_rows
+        out.add(other._R, other._z)
         out.residual_offset += other.residual_offset
         out.n_rows = self.n_rows + other.n_rows
         return out
@@ -228,11 +255,11 @@ class RunningLeastSquares:
     @property
     def total_sum_of_squares(self) -> float:
         """||b||²."""
-        return float(self.z @ self.z + self.residual_offset)
+        return float(self._z @ self._z + self.residual_offset)
 
     def residual(self, p: np.ndarray) -> float:
         """||A p - b||² for parameters p (n,) or each column of p (n, k)."""
-        d = self.R @ p - (self.z if np.ndim(p) == 1 else self.z[:, None])
+        d = self._R @ p - (self._z if np.ndim(p) == 1 else self._z[:, None])
         return np.sum(d * d, axis=0) + self.residual_offset
 
 
