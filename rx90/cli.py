@@ -237,26 +237,33 @@ def identify(
     data: list[Path] = typer.Option(..., "--data", help="measurement/1 file(s); repeat the option for several."),
     friction: Optional[Path] = typer.Option(None, "--friction", help="friction/1 from rx90 fit-friction (fixed nonlinear friction parameters)."),
     shape_toward: Optional[Path] = typer.Option(None, "--shape-toward", help="params/1 model to shape the null space toward (default: the priors)."),
-    n_singular: Optional[int] = typer.Option(None, "--singular-values", help="Number of singular values (default: the sigma >= 10 s rule)."),
-    threshold: float = typer.Option(10.0, "--threshold", help="Keep singular values at least this many residual std (thesis: 10)."),
-    presliding: str = typer.Option("config", "--presliding",
-                                   help="Friction at reversals in the regressor: config (its friction.presliding), lugre, arctan, "
-                                        "or switching (the thesis's static model 3.68)."),
-    bandwidth: Optional[float] = typer.Option(None, "--bandwidth", help="Band limit [Hz] of the Fourier-domain q̇, q̈ of periodic data (default: the excitation's highest harmonic)."),
+    method: str = typer.Option("consistent", "--method", help="consistent (every link physically realisable, signs enforced, "
+                                                             "pulled toward the priors where the data are blind) or svd (the thesis's scaled truncated SVD)."),
+    n_singular: Optional[int] = typer.Option(None, "--singular-values", help="Number of singular values (default: by time-block cross-validation)."),
+    threshold: float = typer.Option(10.0, "--threshold", help="The thesis's rule sigma >= this x noise std, reported beside the cross-validation (thesis: 10)."),
+    presliding: str = typer.Option("auto", "--presliding",
+                                   help="Friction at reversals in the regressor: auto (switching, arctan and LuGre compared by the "
+                                        "held-out residual), config (its friction.presliding), lugre, arctan, or switching (thesis 3.68)."),
+    bandwidth: Optional[float] = typer.Option(None, "--bandwidth", help="Band limit (Hz) of the derived q̇, q̈ (default: the excitation's highest harmonic; non-periodic: twice the cut-off)."),
+    cutoff: Optional[float] = typer.Option(None, "--cutoff", help="Cut-off (Hz) of the parallel low-pass on torques and regressor (default: 5 x the motion's band)."),
+    decimate: Optional[int] = typer.Option(None, "--decimate", help="Decimation after the parallel filter (default: as far as the cut-off allows)."),
+    window: list[str] = typer.Option([], "--window", help="START:END in seconds; repeat for several. Each window is a record of its own."),
     out: Path = typer.Option(Path("artefacts/identify"), "--out", help="Folder for params.parquet, svd.h5 and figures."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
-    """Identify the 82 parameters by scaled truncated SVD with null-space shaping (thesis 4.3)."""
+    """Identify the robot's parameters (link inertias, motor inertias, spring, friction; thesis 4.3)."""
     from rich.progress import Progress
 
     from rx90.pipeline.identify import run_identify
+    from rx90.pipeline.measurements import parse_window
 
+    windows = [parse_window(w) for w in window]
     with Progress(console=err_console, transient=True, disable=as_json) as bar:
         task = bar.add_task("identifying", total=None)
         result = run_identify(robot_path=robot, data=data, out=out, friction=friction, shape_toward=shape_toward,
                               n_singular=n_singular, threshold=threshold, presliding=presliding, bandwidth_hz=bandwidth,
-                              force=force,
+                              cutoff_hz=cutoff, decimation=decimate, windows=windows, method=method, force=force,
                               progress=lambda what: bar.update(task, description=what))
     s = result.summary
     if as_json:
@@ -264,13 +271,25 @@ def identify(
         return
     console.print(f"identified {s['n_parameters']} parameters of {s['robot']} -> {result.params_path}"
                   + (" (up to date, not recomputed)" if result.skipped else ""))
-    console.print(f"numerical rank {s['rank']}, singular values used {s['n_singular']} (sigma >= {threshold:g} s), "
-                  f"condition number {s['condition_number']:.3g}, {s['presliding']} friction at reversals")
+    rule = "" if s.get("n_singular_noise_rule") is None else f"; the {threshold:g} x noise rule: {s['n_singular_noise_rule']}"
+    console.print(f"numerical rank {s['rank']}, singular values used {s['n_singular']} ({s.get('rank_selection', '')}{rule}), "
+                  f"condition number {s['condition_number']:.3g}, {s['presliding']} friction at reversals"
+                  + (f" (bristle stiffness x{s['presliding_stiffness_factor']:g})" if s["presliding"] == "lugre" else ""))
+    for f in s.get("filter", []):
+        console.print(f"parallel filter: {escape(f['description'])}")
+    console.print("residual of the filtered, decimated torques:")
     console.print(_residual_table(s["joints"]))
     if s.get("payload_mass_kg") is not None:
         console.print(f"payload mass {s['payload_mass_kg']:.3f} kg (prior {s['payload_mass_prior_kg']:.3f} kg)")
     for link, reason in s["not_realisable"].items():
         console.print(f"[yellow]link {link} is not physically realisable: {escape(reason)}[/yellow]")
+    if s.get("advice"):
+        console.print(f"[yellow]{escape(s['advice'])}[/yellow]")
+    if s.get("consistency"):
+        c = s["consistency"]
+        console.print(f"consistent estimate ({c['status']}, {c['solve_time_s']:.2f} s): active constraints "
+                      + (escape(", ".join(c["active_constraints"])) or "none")
+                      + f"; {len(c['prior_decided'])} parameters decided by the priors")
 
 
 @app.command("validate")
@@ -279,20 +298,30 @@ def validate(
     robot: Path = typer.Option(..., "--robot", help="Robot config."),
     params: Path = typer.Option(..., "--params", help="Identified model (params/1)."),
     data: Path = typer.Option(..., "--data", help="Another measurement (measurement/1)."),
-    bandwidth: Optional[float] = typer.Option(None, "--bandwidth", help="Band limit [Hz] of the Fourier-domain q̇, q̈ of periodic data (default: the excitation's highest harmonic)."),
+    bandwidth: Optional[float] = typer.Option(None, "--bandwidth", help="Band limit (Hz) of the derived q̇, q̈ (default: the excitation's highest harmonic; non-periodic: twice the cut-off)."),
+    lowpass: Optional[float] = typer.Option(None, "--lowpass", help="Cut-off (Hz) of the low-pass on torques and regressor for the filtered residual (default: identify's rule)."),
+    decimate: Optional[int] = typer.Option(None, "--decimate", help="Decimation after that low-pass (default: as far as the cut-off allows)."),
+    window: list[str] = typer.Option([], "--window", help="START:END in seconds; repeat for several. Each window is a record of its own."),
     out: Optional[Path] = OutOption,
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
-    """Predicted versus measured torques of an identified model on another measurement."""
+    """Predicted versus measured torques of an identified model on another measurement, raw and filtered."""
     from rx90.pipeline.identify import run_validate
+    from rx90.pipeline.measurements import parse_window
 
-    result = run_validate(robot_path=robot, params=params, data=data, out=out, bandwidth_hz=bandwidth)
+    windows = [parse_window(w) for w in window]
+    result = run_validate(robot_path=robot, params=params, data=data, out=out, bandwidth_hz=bandwidth, lowpass_hz=lowpass,
+                          decimation=decimate, windows=windows)
     if as_json:
-        emit_json({"joints": result.summary["joints"]})
+        emit_json({k: result.summary[k] for k in ("joints", "joints_filtered", "filter", "presliding")})
         return
     console.print(f"validation of {params} on {data}")
+    console.print("raw rate:")
     console.print(_residual_table(result.summary["joints"]))
+    for f in result.summary["filter"]:
+        console.print(f"filtered ({escape(f['description'])}):")
+    console.print(_residual_table(result.summary["joints_filtered"]))
 
 
 # --------------------------------------------------------------------------------------------

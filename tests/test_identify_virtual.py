@@ -132,7 +132,21 @@ def test_validation_on_another_trajectory(virtual_identification, second_traject
         assert filtered[j] <= before[j] * 1.05, (j, filtered[j], before[j])
 
 
-def test_payload_mass_within_three_percent(virtual_identification):
-    """Thesis 4.4.4: the laser head's mass (4.12 kg, CAD prior 10 % off) identified within 3 %."""
+def test_consistent_estimate_validates_as_well_as_the_svd(virtual_identification, second_trajectory):
+    """The default estimator (consistent) has all six links realisable and validates at least as well
+    as the truncated SVD on another trajectory (within 2 % of its residual per joint)."""
+    tmp, cad, first, result = virtual_identification
+    assert result.summary["method"] == "consistent" and result.summary["realisable_links"] == [1, 2, 3, 4, 5, 6]
+    svd = run_identify(robot_path=cad, data=[first], out=tmp / "ident_svd", method="svd")
+    a = run_validate(robot_path=cad, params=result.params_path, data=second_trajectory).summary["joints_filtered"]
+    b = run_validate(robot_path=cad, params=svd.params_path, data=second_trajectory).summary["joints_filtered"]
+    print(json.dumps({"consistent": [r["relative_rms"] for r in a], "svd": [r["relative_rms"] for r in b],
+                      "svd_not_realisable": svd.summary["not_realisable"]}))
+    for x, y in zip(a, b):
+        assert x["relative_rms"] <= 1.02 * y["relative_rms"], (x, y)
+
+
+def test_payload_mass_within_two_percent(virtual_identification):
+    """Thesis 4.4.4 and issue #15: the laser head's mass (4.12 kg, CAD prior 10 % off) identified within 2 %."""
     result = virtual_identification[3]
-    assert abs(result.summary["payload_mass_kg"] - 4.12) < 0.03 * 4.12, result.summary["payload_mass_kg"]
+    assert abs(result.summary["payload_mass_kg"] - 4.12) < 0.02 * 4.12, result.summary["payload_mass_kg"]

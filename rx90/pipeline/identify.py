@@ -80,6 +80,7 @@ def per_joint_rms(residual: np.ndarray, measured: np.ndarray) -> list[dict]:
 
 #: Friction at velocity reversals compared by default (thesis 3.68-3.70): (model, factor on the
 #: config's LuGre bristle stiffness c0); the held-out residual of the reversal blocks decides.
+IDENTIFY_METHODS = ("svd", "consistent")
 PRESLIDING_CANDIDATES = (("switching", 1.0), ("arctan", 1.0), ("lugre", 0.3), ("lugre", 1.0), ("lugre", 3.0))
 #: Time blocks of the cross-validation (leave one out).
 CV_BLOCKS = 8
@@ -116,6 +117,21 @@ def select_model(problem, *, prior: np.ndarray, shape_toward: np.ndarray | None,
     return problem.modes[best], rows[best]["n_singular"], rows
 
 
+def _consistent(robot: Robot, combined, ident: TruncatedSVDIdentifier, target) -> tuple[np.ndarray, dict]:
+    """The consistent estimate on the accumulated problem, pulled toward the prior in the directions
+    the truncated SVD did not keep (its V2, scaled): the consistent form of (4.56)-(4.60)."""
+    from rx90.model.consistent import ConsistentIdentifier, constraint_layout
+
+    layout = constraint_layout(robot.parameter_names, robot.parameter_groups)
+    prior = robot.p_prior if target is None else target
+    fit = ConsistentIdentifier().fit(combined.R, combined.z, prior=prior, column_scale=ident.column_scale_,
+                                     null_basis=ident.V_[:, ident.n_singular_:], residual_offset=combined.residual_offset,
+                                     n_rows=combined.n_rows, names=robot.parameter_names, **layout.fit_kwargs())
+    return fit.parameters_, {"status": fit.status_, "solve_time_s": fit.solve_time_s_,
+                             "active_constraints": list(fit.active_constraints_), "prior_decided": list(fit.prior_decided_),
+                             "link_min_eigenvalues": [float(v) for v in fit.link_min_eigenvalues_]}
+
+
 def run_identify(
     *,
     robot_path: Path,
@@ -130,6 +146,7 @@ def run_identify(
     cutoff_hz: float | None = None,
     decimation: int | None = None,
     windows: Sequence[tuple[float, float]] | None = None,
+    method: str = "consistent",
     force: bool = False,
     command: str = "rx90 identify",
     progress: Callable[[str], None] | None = None,
@@ -141,15 +158,21 @@ def run_identify(
     at reversals (``presliding``: a mode, or None/"auto" to compare :data:`PRESLIDING_CANDIDATES`)
     and the number of singular values (``n_singular``, default by cross-validation) are chosen
     from the held-out residual of time blocks; ``threshold`` is the thesis's 10 s rule, reported
-    beside it with the noise estimated from the repeats or the spectrum.
+    beside it with the noise estimated from the repeats or the spectrum. ``method``: "svd" (the
+    thesis's scaled truncated SVD with null-space shaping) or "consistent" (default; the same problem with
+    every link's pseudo-inertia positive semidefinite, signs of motor inertias, friction and spring
+    stiffness, and the directions the SVD did not keep pulled toward the prior:
+    :class:`~rx90.model.consistent.ConsistentIdentifier`).
     """
+    if method not in IDENTIFY_METHODS:
+        raise Rx90Error(f"method must be one of {list(IDENTIFY_METHODS)}, got {method!r}", field="--method")
     robot_path, out = Path(robot_path), Path(out)
     data = [Path(p) for p in data]
     if not data:
         raise Rx90Error("give at least one measurement (--data)", field="--data")
     params_path, svd_path, summary_path = out / "params.parquet", out / "svd.h5", out / "identify.summary.json"
     inputs = data + [p for p in (friction, shape_toward) if p is not None]
-    arguments = {"n_singular": n_singular, "threshold": threshold, "presliding": presliding, "bandwidth_hz": bandwidth_hz,
+    arguments = {"method": method, "n_singular": n_singular, "threshold": threshold, "presliding": presliding, "bandwidth_hz": bandwidth_hz,
                  "cutoff_hz": cutoff_hz, "decimation": decimation, "windows": [list(w) for w in windows or []],
                  "data": [str(p) for p in data],
                  "friction": str(friction) if friction else None, "shape_toward": str(shape_toward) if shape_toward else None}
@@ -183,6 +206,11 @@ def run_identify(
     combined = problem.combined(mode)
     ident = TruncatedSVDIdentifier(n_singular=r, threshold=threshold).fit_problem(combined, prior=robot.p_prior, shape_toward=target)
     p = ident.parameters_
+    consistency = None
+    if method == "consistent":
+        if progress:
+            progress("solving with physical consistency (cvxpy + Clarabel)")
+        p, consistency = _consistent(robot, combined, ident, target)
     rms = problem.joint_residuals(mode, p)
     rms_raw = problem.joint_residuals(mode, p, raw=True)
     noise_std_scaled = None if problem.noise_variance_scaled is None else float(np.sqrt(problem.noise_variance_scaled / combined.n_rows))
@@ -218,12 +246,18 @@ def run_identify(
         "not_realisable": {str(r.link): r.reason for r in realisability if not r.realisable},
         "identifiable": [n for n, ok in zip(robot.parameter_names, ident.identifiable_) if ok],
         "not_identifiable": [n for n, ok in zip(robot.parameter_names, ident.identifiable_) if not ok],
+        "method": method,
     }
+    if consistency is not None:
+        summary["consistency"] = consistency
+    if summary["not_realisable"]:
+        summary["advice"] = ("links " + ", ".join(summary["not_realisable"]) + " are not physically realisable: identify with "
+                             "--method consistent, excite the weak directions more (rx90 excite), or check the payload prior")
     provenance = Provenance.new(
         "params/1", command, arguments, inputs=inputs, configs=[robot_path],
         extra={"robot": robot.name, "rank": ident.rank_, "n_singular": ident.n_singular_, "residual_std_scaled": ident.residual_std_,
                "joints": rms, "payload_mass_kg": payload_estimate, "presliding": mode[0],
-               "presliding_stiffness_factor": float(mode[1]), "filter": filters, "method": "svd"},
+               "presliding_stiffness_factor": float(mode[1]), "filter": filters, "method": method},
     )
     out.mkdir(parents=True, exist_ok=True)
     save_params(params_path, robot, p, ident.std_, ident.identifiable_, provenance)
