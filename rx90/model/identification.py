@@ -62,6 +62,10 @@ def link_realisability(p_link: np.ndarray, link: int) -> LinkRealisability:
     """
     m = float(p_link[0])
     J = np.array([[p_link[4], p_link[7], p_link[8]], [p_link[7], p_link[5], p_link[9]], [p_link[8], p_link[9], p_link[6]]])
+    if m == 0.0 and np.allclose(p_link[1:4], 0.0):  # a massless body (PUMA link 1): rotational inertia only
+        eig = np.sort(np.linalg.eigvalsh(J))
+        ok = eig[0] >= 0.0 and eig[0] + eig[1] >= eig[2] * (1 - 1e-9)
+        return LinkRealisability(link, m, eig, bool(ok), "" if ok else "massless body with an impossible rotational inertia")
     if m <= 0.0:
         return LinkRealisability(link, m, np.full(3, np.nan), False, f"mass {m:.4g} kg is not positive")
     c = np.asarray(p_link[1:4], float) / m

@@ -211,6 +211,7 @@ class Robot:
         pin_vector[_PIN_FROM_DESIGN] = p_joint
         if p_joint[0] == 0.0:
             J = np.array([[p_joint[4], p_joint[7], p_joint[8]], [p_joint[7], p_joint[5], p_joint[9]], [p_joint[8], p_joint[9], p_joint[6]]])
+            J[np.abs(J) < 1e-12 * max(float(np.abs(J).max()), 1.0)] = 0.0  # round-trip dust of a rotational-only body
             return pin.Inertia(0.0, np.zeros(3), J)
         return pin.Inertia.FromDynamicParameters(pin_vector)
 

@@ -119,7 +119,7 @@ def robot_from_params(robot_path: str | Path, params_path: str | Path | None, *,
         bad = [n for n, v in zip(base_names, values) if not np.isfinite(v)]
         raise Rx90Error(f"non-finite parameter values: {bad[:5]}", file=params_path, field="value")
     problems = [r for r in (link_realisability(values[10 * k : 10 * k + 10], k + 1) for k in range(len(robot.config.links)))
-                if not r.realisable and not (r.mass == 0.0 and np.allclose(values[10 * (r.link - 1) + 1 : 10 * (r.link - 1) + 4], 0.0))]
+                if not r.realisable]
     if problems and not realisable:
         return robot
     try:
