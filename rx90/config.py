@@ -128,6 +128,10 @@ class Kinematics(_Strict):
 
     Modified rows: T_{j-1,j} = Rx(alpha_{j-1}) Tx(a_{j-1}) Rz(q_j + theta_offset_j) Tz(d_j).
     Standard rows: T_{j-1,j} = Rz(q_j + theta_offset_j) Tz(d_j) Tx(a_j) Rx(alpha_j).
+    ``convention: urdf`` with ``urdf: FILE`` (relative to the YAML file): the arm (six revolute
+    joints, link frames and inertial elements) comes from the URDF; ``base`` places the URDF's
+    root link in the world. The link priors are then the URDF's ``<inertial>`` elements, in the
+    URDF link frames (the YAML has no ``links`` section), see :mod:`rx90.model.urdf`.
     """
 
     convention: Literal["modified", "standard", "urdf"]
@@ -277,11 +281,19 @@ class ClassicModel(_Strict):
 FrictionModel = Annotated[Union[GearModel, BearingModel, ClassicModel], Field(discriminator="kind")]
 
 
+#: Bristle stiffness c0 [N·m/rad] of every friction model when the config gives none (thesis 3.8.3: 1e4-1e5).
+DEFAULT_PRESLIDING_STIFFNESS = 5e4
+
+
 class PreSliding(_Strict):
-    """Pre-sliding model for simulation: LuGre (3.70) with c1 from a damping ratio (3.79), or arctan (3.69)."""
+    """Pre-sliding model for simulation: LuGre (3.70) with c1 from a damping ratio (3.79), or arctan (3.69).
+
+    ``stiffness``: c0 [N·m/rad], one per friction model in the order of ``friction.models``
+    (1..6, or 1..4, a, b, c); default :data:`DEFAULT_PRESLIDING_STIFFNESS` for each model.
+    """
 
     model: Literal["lugre", "arctan", "switching"] = "lugre"
-    stiffness: list[Quantity] = Field(default=[5e4] * 7, description="c0 [N·m/rad] per friction model")
+    stiffness: list[Quantity] | None = Field(default=None, description="c0 [N·m/rad] per friction model")
     damping_ratio: float = Field(default=0.1, gt=0.0)
     arctan_scale: Quantity = Field(default=1e6, gt=0.0)
 
@@ -292,6 +304,18 @@ class Friction(_Strict):
     models: dict[str, FrictionModel]
     presliding: PreSliding = PreSliding()
 
+    @model_validator(mode="before")
+    @classmethod
+    def _default_presliding_stiffness(cls, data: Any) -> Any:
+        """No ``presliding.stiffness``: one default c0 per friction model (6 or 7, from ``models``)."""
+        if isinstance(data, dict) and isinstance(data.get("models"), dict):
+            presliding = data.get("presliding")
+            if presliding is None:
+                presliding = {}
+            if isinstance(presliding, dict) and presliding.get("stiffness") is None:
+                data = {**data, "presliding": {**presliding, "stiffness": [DEFAULT_PRESLIDING_STIFFNESS] * len(data["models"])}}
+        return data
+
     @model_validator(mode="after")
     def _keys(self) -> "Friction":
         keys = set(self.models)
@@ -301,7 +325,25 @@ class Friction(_Strict):
             raise ValueError(
                 f"friction models must be keyed 1..6 (per joint) or 1..4,a,b,c (coupled wrist, thesis 3.50); got {sorted(keys)}"
             )
+        stiffness = self.presliding.stiffness
+        if stiffness is None:  # built in code from a PreSliding without stiffness
+            object.__setattr__(self.presliding, "stiffness", [DEFAULT_PRESLIDING_STIFFNESS] * len(keys))
+        else:
+            if len(stiffness) != len(keys):
+                raise ValueError(
+                    f"presliding.stiffness needs {len(keys)} values (one c0 per friction model "
+                    f"{', '.join(self.model_keys)}), got {len(stiffness)}"
+                )
+            if any(c0 <= 0 for c0 in stiffness):
+                raise ValueError("presliding.stiffness: every c0 must be positive [N·m/rad]")
         return self
+
+    @property
+    def model_keys(self) -> list[str]:
+        """The friction model keys in their canonical order: 1..6, or 1..4, a, b, c."""
+        order = ["1", "2", "3", "4", "5", "6", "a", "b", "c"]
+        return [k for k in order if k in self.models]
+
 
     @property
     def coupled_wrist(self) -> bool:
@@ -390,7 +432,8 @@ class RobotConfig(_Strict):
     description: str = ""
     kinematics: Kinematics
     tool: Tool = Tool()
-    links: list[Body] = _six("link inertia priors, link frames")
+    links: list[Body] | None = Field(default=None, min_length=6, max_length=6,
+                                     description="link inertia priors, link frames (from the URDF with convention urdf)")
     drive: Drive
     spring: Spring | None = None
     friction: Friction
@@ -401,6 +444,27 @@ class RobotConfig(_Strict):
     gravity: Vec3 = [0.0, 0.0, -9.81]
 
     source: str | None = Field(default=None, exclude=True)  # path it was read from
+    urdf_xml: str | None = Field(default=None, exclude=True)  # the URDF's text (convention urdf), read by the loader
+
+    @model_validator(mode="after")
+    def _links_source(self) -> "RobotConfig":
+        if self.kinematics.convention == "urdf":
+            if self.links is not None:
+                raise ValueError("with kinematics convention 'urdf' the link priors are the URDF's <inertial> elements; "
+                                 "remove the 'links' section")
+        elif self.links is None:
+            raise ValueError("'links' (six link inertia priors) is required with a DH table")
+        return self
+
+    @property
+    def urdf_path(self) -> Path | None:
+        """The URDF file (convention urdf), resolved against the folder of the YAML file."""
+        if self.kinematics.convention != "urdf":
+            return None
+        urdf = Path(self.kinematics.urdf)
+        if not urdf.is_absolute() and self.source:
+            urdf = Path(self.source).parent / urdf
+        return urdf
 
 
 # --------------------------------------------------------------------------------------------
@@ -582,7 +646,18 @@ def parse_robot_config(data: dict, source: str = "<robot config>") -> RobotConfi
         raise _validation_error(exc, source) from None
     except (TypeError, ValueError) as exc:  # defensive: validators raising outside pydantic
         raise ConfigError(str(exc), file=source) from None
-    return cfg.model_copy(update={"source": source})
+    cfg = cfg.model_copy(update={"source": source})
+    urdf = cfg.urdf_path
+    if urdf is not None:
+        if not urdf.is_file():
+            raise ConfigError(f"URDF file {urdf} not found (a relative path is taken from the YAML file's folder)",
+                              file=source, field="kinematics.urdf")
+        try:
+            text = urdf.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"cannot read the URDF file {urdf} ({exc})", file=source, field="kinematics.urdf") from None
+        cfg = cfg.model_copy(update={"urdf_xml": text})
+    return cfg
 
 
 def load_robot_config(path: str | Path) -> RobotConfig:
@@ -591,14 +666,7 @@ def load_robot_config(path: str | Path) -> RobotConfig:
     kind = data.get("kind", "robot")
     if kind != "robot":
         raise ConfigError(f"expected a robot config (kind: robot), got kind: {kind}", file=path, field="kind")
-    cfg = parse_robot_config(data, str(path))
-    if cfg.kinematics.convention == "urdf":
-        urdf = Path(cfg.kinematics.urdf)
-        if not urdf.is_absolute():
-            urdf = Path(path).parent / urdf
-        if not urdf.is_file():
-            raise ConfigError(f"URDF file {urdf} not found", file=path, field="kinematics.urdf")
-    return cfg
+    return parse_robot_config(data, str(path))
 
 
 def load_config(path: str | Path) -> RobotConfig | SeamConfig | ExperimentConfig:

@@ -200,11 +200,13 @@ class DHChain:
         (6,) [rad] joint limits; default -inf / +inf (no limits).
     convention:
         ``"modified"`` when built directly, ``"standard"`` when regrouped from standard DH by
-        :meth:`from_standard_dh`.
+        :meth:`from_standard_dh`, ``"urdf"`` when derived from link frames by
+        :meth:`from_joint_frames`.
     T_joint_link:
         (6, 4, 4) constant transforms from joint frame j to the frame in which link j's inertia
         data are given: identities for a modified chain, the standard-DH link frames
-        Tx(a_j) Rx(alpha_j) for a chain converted from standard DH.
+        Tx(a_j) Rx(alpha_j) for a chain converted from standard DH, the URDF link frames for a
+        chain derived from a URDF.
     require_closed_form_ik:
         If True (default) the constructor raises :class:`Rx90Error` naming the violated condition
         when the chain is not of the PUMA type that :func:`ik` solves. Pass False for chains used
@@ -219,7 +221,7 @@ class DHChain:
     T_flange_tool: np.ndarray | None = None
     q_min: np.ndarray | None = None
     q_max: np.ndarray | None = None
-    convention: Literal["modified", "standard"] = "modified"
+    convention: Literal["modified", "standard", "urdf"] = "modified"
     T_joint_link: np.ndarray | None = None
     require_closed_form_ik: bool = True
     _ik_geometry: "PumaGeometry | None" = field(init=False, repr=False, default=None)
@@ -240,8 +242,8 @@ class DHChain:
                 f"joint limits need q_min <= q_max, got q_min={self.q_min.tolist()}, q_max={self.q_max.tolist()}",
                 field="q_min",
             )
-        if self.convention not in ("modified", "standard"):
-            raise Rx90Error(f"convention must be 'modified' or 'standard', got {self.convention!r}", field="convention")
+        if self.convention not in ("modified", "standard", "urdf"):
+            raise Rx90Error(f"convention must be 'modified', 'standard' or 'urdf', got {self.convention!r}", field="convention")
         if self.T_joint_link is None:
             T_joint_link = np.broadcast_to(np.eye(4), (6, 4, 4)).copy()
         else:
@@ -302,6 +304,136 @@ class DHChain:
             convention="standard",
             T_joint_link=T_joint_link,
             require_closed_form_ik=require_closed_form_ik,
+        )
+
+    @classmethod
+    def from_joint_frames(
+        cls,
+        T_root_link,
+        joint_axes,
+        T_world_root=None,
+        T_flange_tool=None,
+        q_min=None,
+        q_max=None,
+    ) -> "DHChain":
+        """Derive the modified-DH chain of any serial 6R arm given by its link frames at q = 0.
+
+        ``T_root_link`` (6, 4, 4): pose of link frame j in the root frame at q = 0 (e.g. the URDF
+        link frames); ``joint_axes`` (6, 3): direction of joint axis j in link frame j, the axis
+        passing through the link frame's origin (a URDF revolute joint). ``T_world_root`` places
+        the root; ``T_flange_tool`` is given in link frame 6. Joint angles keep their zero and sign.
+
+        Construction (Khalil & Dombre 2002, section 3.2; Craig 2005, section 3.4): z_j along axis
+        j; x_j along the common normal from axis j to axis j+1 (where the axes
+        intersect, +-z_j x z_(j+1) with the sign that keeps |theta_offset_j| < 90 deg, or
+        gives -90 deg, so that the IK branch labels agree with a DH table written the usual way,
+        e.g. the RX90's and the PUMA 560's), frame j's origin at its foot on axis j; for parallel axes the origin is where
+        x_(j-1) meets axis j (d_j = 0). Frame 0 has z_0 = z_1, its origin at the root origin's
+        projection on axis 1 and x_0 along the root's x (so that a vertical axis 1 through the root
+        gives alpha_0 = a_0 = 0 and d_1 = the height of frame 1); frame 6 has its origin at the
+        projection of link frame 6's origin on axis 6 and x_6 along that frame's x. Then
+        alpha_(j-1), a_(j-1), d_j, theta_offset_j follow from the frames, T_world_base is
+        T_world_root T_root_0, and ``T_joint_link[j]`` = (DH frame j)^-1 (link frame j), constant.
+
+        Every 6R chain has such a table; closed-form IK needs the PUMA-type geometry, checked as
+        usual (the chain is built with ``require_closed_form_ik=False``: :func:`ik` then raises
+        the first violated condition).
+        """
+        T_root_link = np.array(T_root_link, dtype=float)
+        joint_axes = np.array(joint_axes, dtype=float)
+        if T_root_link.shape != (6, 4, 4) or joint_axes.shape != (6, 3):
+            raise Rx90Error(f"need six link frames (6, 4, 4) and six joint axes (6, 3), got {T_root_link.shape}, "
+                            f"{joint_axes.shape}", field="kinematics")
+        tol = 1e-9
+        z = np.einsum("jab,jb->ja", T_root_link[:, :3, :3], joint_axes)
+        norms = np.linalg.norm(z, axis=1)
+        if np.any(norms < tol):
+            raise Rx90Error(f"joint {int(np.argmin(norms)) + 1} has a zero axis", field="kinematics")
+        z = z / norms[:, None]
+        p = T_root_link[:, :3, 3]  # a point on each axis
+
+        def perpendicular(v: np.ndarray, axis: np.ndarray) -> np.ndarray:
+            return v - (v @ axis) * axis
+
+        def unit_perpendicular(candidates, axis: np.ndarray) -> np.ndarray:
+            for v in candidates:
+                w = perpendicular(np.asarray(v, float), axis)
+                if np.linalg.norm(w) > 1e-6:
+                    return w / np.linalg.norm(w)
+            raise Rx90Error("cannot place a DH x axis", field="kinematics")  # unreachable: three orthogonal candidates
+
+        origins = np.empty((7, 3))  # frames 0..6
+        x_axes = np.empty((7, 3))
+        z_axes = np.vstack([z[:1], z])
+        origins[0] = p[0] + ((np.zeros(3) - p[0]) @ z[0]) * z[0]
+        x_axes[0] = unit_perpendicular((np.eye(3)[0], np.eye(3)[1], np.eye(3)[2]), z[0])
+        hit = origins[0]  # where x_(j-1) meets axis j
+        hits = np.empty((6, 3))
+        for j in range(6):
+            hits[j] = hit
+            if j == 5:
+                origins[6] = p[5] + ((T_root_link[5, :3, 3] - p[5]) @ z[5]) * z[5]
+                x_axes[6] = unit_perpendicular((T_root_link[5, :3, 0], T_root_link[5, :3, 1], x_axes[5]), z[5])
+                break
+            normal = np.cross(z[j], z[j + 1])
+            if np.linalg.norm(normal) > tol:  # skew or intersecting: the unique common normal
+                w0 = p[j] - p[j + 1]
+                b = z[j] @ z[j + 1]
+                denominator = 1.0 - b * b
+                s = (b * (z[j + 1] @ w0) - (z[j] @ w0)) / denominator
+                t = ((z[j + 1] @ w0) - b * (z[j] @ w0)) / denominator
+                foot_j, foot_next = p[j] + s * z[j], p[j + 1] + t * z[j + 1]
+                gap = foot_next - foot_j
+                if np.linalg.norm(gap) > tol:
+                    x = gap / np.linalg.norm(gap)
+                else:  # intersecting: x = +-(z_j x z_j+1), the sign nearer x_(j-1) (|theta_offset| <= 90 deg)
+                    x = normal / np.linalg.norm(normal)
+                    along = x @ x_axes[j]
+                    if along < -tol or (abs(along) <= tol and np.cross(x_axes[j], x) @ z[j] > 0.0):
+                        x = -x  # nearer x_(j-1); at 90 deg, theta_offset = -90 deg
+                origins[j + 1], hit = foot_j, foot_next
+            else:  # parallel axes: origin where x_(j-1) meets axis j, so d_j = 0
+                offset = perpendicular(p[j + 1] - hit, z[j])
+                if np.linalg.norm(offset) > tol:
+                    x = offset / np.linalg.norm(offset)
+                else:  # coincident axes: keep the previous x
+                    x = unit_perpendicular((x_axes[j], np.eye(3)[0], np.eye(3)[1]), z[j])
+                origins[j + 1], hit = hits[j], hits[j] + offset
+            x_axes[j + 1] = x
+        frames = np.empty((7, 4, 4))
+        for k in range(7):
+            frames[k] = np.eye(4)
+            frames[k, :3, 0] = x_axes[k]
+            frames[k, :3, 1] = np.cross(z_axes[k], x_axes[k])
+            frames[k, :3, 2] = z_axes[k]
+            frames[k, :3, 3] = origins[k]
+        alpha, a, d, theta_offset = (np.empty(6) for _ in range(4))
+        for j in range(6):
+            x_prev, z_prev, z_j = x_axes[j], z_axes[j], z_axes[j + 1]
+            alpha[j] = math.atan2(np.cross(z_prev, z_j) @ x_prev, z_prev @ z_j)
+            a[j] = (hits[j] - origins[j]) @ x_prev
+            d[j] = (origins[j + 1] - hits[j]) @ z_j
+            theta_offset[j] = math.atan2(np.cross(x_prev, x_axes[j + 1]) @ z_j, x_prev @ x_axes[j + 1])
+        T = frames[0].copy()
+        for j, link in enumerate(modified_dh_transforms(alpha, a, d, theta_offset)):
+            T = T @ link
+            if np.abs(T - frames[j + 1]).max() > 1e-8:
+                raise Rx90Error(f"the joint axes give no consistent DH frame {j + 1} (degenerate geometry)", field="kinematics")
+        T_joint_link = np.stack([_inverse_transform(frames[j + 1]) @ T_root_link[j] for j in range(6)])
+        T_world_root = np.eye(4) if T_world_root is None else np.asarray(T_world_root, float)
+        T_flange_tool = np.eye(4) if T_flange_tool is None else np.asarray(T_flange_tool, float)
+        return cls(
+            alpha=alpha,
+            a=a,
+            d=d,
+            theta_offset=theta_offset,
+            T_world_base=T_world_root @ frames[0],
+            T_flange_tool=T_joint_link[5] @ T_flange_tool,
+            q_min=q_min,
+            q_max=q_max,
+            convention="urdf",
+            T_joint_link=T_joint_link,
+            require_closed_form_ik=False,
         )
 
     def within_limits(self, q) -> np.ndarray:

@@ -124,9 +124,11 @@ class Robot:
     """
 
     def __init__(self, config: RobotConfig, *, parameters: np.ndarray | None = None, friction: JointFriction | None = None):
+        self.chain, links = build_arm(config)
+        if config.links is None:  # URDF robot: the link priors are the URDF's inertial elements
+            config = config.model_copy(update={"links": links})
         self.config = config
         self.name = config.name
-        self.chain = _build_chain(config)
         self.gear_matrix = gear_matrix(config)
         self.max_joint_torque = np.asarray(config.drive.max_joint_torque, float)
         self.friction: JointFriction = joint_friction_from_config(config.friction) if friction is None else friction
@@ -138,8 +140,9 @@ class Robot:
         self.motor_constant = np.asarray(config.drive.motor_constant, float)
         if self.has_spring:
             sp = config.spring
-            self.spring_point_link1 = np.asarray(sp.point_link1, float)
-            self.spring_point_link2 = np.asarray(sp.point_link2, float)
+            # given in the link frames of links 1 and 2; the spring geometry works in joint frames
+            self.spring_point_link1 = _point_in_joint_frame(self.chain.T_joint_link[0], sp.point_link1)
+            self.spring_point_link2 = _point_in_joint_frame(self.chain.T_joint_link[1], sp.point_link2)
             self.spring_sigma0 = float(sp.sigma0)
             self.spring_stiffness = float(sp.stiffness)
             if sp.reference_length is None:
@@ -638,14 +641,41 @@ def joint_friction_from_config(friction: Friction) -> JointFriction:
     return JointFriction(models)
 
 
-def _build_chain(config: RobotConfig) -> kin.DHChain:
+def _point_in_joint_frame(T_joint_link: np.ndarray, point) -> np.ndarray:
+    return T_joint_link[:3, :3] @ np.asarray(point, float) + T_joint_link[:3, 3]
+
+
+def build_arm(config: RobotConfig) -> tuple[kin.DHChain, list[Body]]:
+    """The one construction of the arm: its chain and the six link bodies (in the link frames).
+
+    DH configs: the table (modified, or standard regrouped) and the config's ``links``. URDF
+    configs (``kinematics.convention: urdf``): the exact modified-DH description of the URDF's
+    joints and its inertial elements, in the URDF link frames (:mod:`rx90.model.urdf`); links given
+    in the config (a copy made by a Robot) take precedence. Closed-form IK is checked lazily: a
+    chain that is not of the PUMA type serves everything but seams (:func:`kin.ik` says why).
+    """
     k = config.kinematics
     if k.convention == "urdf":
-        raise Rx90Error(
-            "URDF kinematics are not supported by this version's closed-form kinematics; give a DH table",
-            file=config.source,
-            field="kinematics.convention",
+        from rx90.model.urdf import arm_from_urdf
+
+        if config.urdf_xml is None:
+            raise Rx90Error("the URDF has not been read; load the robot config with rx90.config.load_robot_config",
+                            file=config.source, field="kinematics.urdf")
+        chain, bodies = arm_from_urdf(
+            config.urdf_xml,
+            T_world_root=transform_matrix(k.base),
+            T_flange_tool=transform_matrix(config.tool.T_flange_tool),
+            q_min=np.asarray(config.limits.q_min, float),
+            q_max=np.asarray(config.limits.q_max, float),
+            source=str(config.urdf_path),
         )
+        return chain, list(config.links) if config.links is not None else bodies
+    return _build_chain(config), list(config.links)
+
+
+def _build_chain(config: RobotConfig) -> kin.DHChain:
+    """The chain of a DH config (modified, or standard regrouped into modified)."""
+    k = config.kinematics
     common = dict(
         alpha=np.asarray(k.alpha, float),
         a=np.asarray(k.a, float),
@@ -655,6 +685,7 @@ def _build_chain(config: RobotConfig) -> kin.DHChain:
         T_flange_tool=transform_matrix(config.tool.T_flange_tool),
         q_min=np.asarray(config.limits.q_min, float),
         q_max=np.asarray(config.limits.q_max, float),
+        require_closed_form_ik=False,
     )
     if k.convention == "standard":
         return kin.DHChain.from_standard_dh(**common)
