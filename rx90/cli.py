@@ -173,6 +173,55 @@ def artefacts_show(
 
 
 # --------------------------------------------------------------------------------------------
+# rx90 import
+# --------------------------------------------------------------------------------------------
+
+
+@app.command("import")
+@handles_errors
+def import_log(
+    robot: Path = typer.Option(..., "--robot", help="Robot config: its gear matrix and motor constants convert motor-side logs."),
+    positions: Path = typer.Option(..., "--positions", help="Log with the joint (or motor, --side motor) positions [rad]: CSV or Parquet."),
+    torques: Optional[Path] = typer.Option(None, "--torques", help="Log with the motor torques [N·m] (joint or motor side, --side); may be the positions file."),
+    currents: Optional[Path] = typer.Option(None, "--currents", help="Log with the motor currents [A] instead of torques (thesis 2.6); may be the positions file."),
+    velocities: Optional[Path] = typer.Option(None, "--velocities", help="Log with the joint (or motor) velocities [rad/s], optional."),
+    columns: Optional[list[str]] = typer.Option(None, "--columns",
+                                                help="[SIGNAL=]COLS: six names, 0-based indices or ranges A-B (e.g. Joint_1,...,Joint_6 or "
+                                                     "torques=7-12); repeat per signal. Default: q1..q6/tau1..tau6/i1..i6/qd1..qd6, "
+                                                     "else the first six numeric columns."),
+    time_column: Optional[str] = typer.Option(None, "--time-column", help="Time column [s] (name or 0-based index)."),
+    sample_rate: Optional[str] = typer.Option(None, "--sample-rate", help="Sample rate when there is no time column, e.g. 5000 or '5 kHz'."),
+    side: str = typer.Option("joint", "--side", help="motor: positions, velocities and torques are motor side (q = T^-1 phi, tau = T^T tau_m, thesis 2.3); joint: joint side."),
+    joint_offsets: Optional[str] = typer.Option(None, "--joint-offsets", help="Model angle at the controller's zero, per joint, e.g. 0,-90deg,90deg,0,0,0 (q = q_log + offset)."),
+    experiment: Optional[str] = typer.Option(None, "--experiment", help="Experiment name (metadata and file name; default: the file's metadata, else the positions file's stem)."),
+    out: Path = typer.Option(Path("artefacts/import"), "--out", help="Folder for <experiment>.parquet (measurement/1), its figure and summary."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Convert a robot controller's logs (CSV or Parquet, one file or one per signal) into measurement/1."""
+    from rx90.pipeline.import_log import run_import
+
+    result = run_import(robot_path=robot, positions=positions, torques=torques, currents=currents, velocities=velocities,
+                        columns=columns or (), time_column=time_column, sample_rate=sample_rate, side=side,
+                        joint_offsets=joint_offsets, experiment=experiment, out=out, force=force)
+    s = result.summary
+    if as_json:
+        emit_json({**s, "skipped": result.skipped})
+        return
+    console.print(f"{s['experiment']} measurement -> {result.measurement_path}" + (" (up to date, not recomputed)" if result.skipped else ""),
+                  markup=False)
+    console.print(f"{s['samples']} samples at {s['sample_rate_hz']:g} Hz ({s['duration_s']:.6g} s; time from {s['time']}), "
+                  f"{s['side']} side, torque from {s['torque_from']}", markup=False)
+    table = Table("joint", "columns", escape("q range [deg]"), escape("tau rms [N·m]"), box=None)
+    for j in range(6):
+        cols = ", ".join(str(s["columns"][k][j]) for k in s["columns"])
+        lo, hi = (v * 180.0 / 3.141592653589793 for v in s["q_range_rad"][j])
+        table.add_row(str(j + 1), escape(cols), f"{lo:.2f} .. {hi:.2f}", f"{s['tau_rms_Nm'][j]:.4g}")
+    console.print(table)
+    console.print(f"figures: {', '.join(Path(p).name for p in result.figures)}")
+
+
+# --------------------------------------------------------------------------------------------
 # rx90 fit-friction
 # --------------------------------------------------------------------------------------------
 

@@ -736,3 +736,14 @@ def summarise_config(cfg: RobotConfig | SeamConfig | ExperimentConfig) -> dict:
             "tolerance_mm": [cfg.tolerance.lateral * 1e3, cfg.tolerance.vertical * 1e3],
         }
     return {"kind": cfg.kind, "name": cfg.name}
+
+
+def parse_quantity(value: str | float) -> float:
+    """One number with an optional unit (``"-90 deg"``, ``"5 kHz"``, ``0.2``) in SI, as configs write them.
+
+    Raises ``ValueError`` naming what was expected (callers wrap it in their own error).
+    """
+    number = _to_si(value.strip() if isinstance(value, str) else value)
+    if isinstance(number, bool) or not isinstance(number, (int, float)):
+        raise ValueError(f"expected a number with an optional unit (e.g. '90 deg'), got {value!r}")
+    return _finite(float(number))
