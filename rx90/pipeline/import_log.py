@@ -273,7 +273,7 @@ def numeric_column(table: LogTable, column: str) -> np.ndarray:
     """The column as floats; a NaN, empty or non-numeric cell is an error naming the row and column."""
     series = table.frame[column]
     if pd.api.types.is_bool_dtype(series.dtype):
-        raise Rx90Error("holds booleans, expected numbers", file=table.path, field=column)
+        raise Rx90Error("holds booleans, expected numbers", file=table.path, field=f"column {column}")
     values = pd.to_numeric(series, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
     bad = np.flatnonzero(~np.isfinite(values))
     if bad.size:
@@ -287,7 +287,7 @@ def numeric_column(table: LogTable, column: str) -> np.ndarray:
         else:
             what = "NaN, infinite or empty value"
         raise Rx90Error(f"{table.where(row)}: {what} ({bad.size} bad row{'s' if bad.size > 1 else ''} in this column)",
-                        file=table.path, field=column)
+                        file=table.path, field=f"column {column}")
     return values
 
 
@@ -303,8 +303,22 @@ def _csv_fields(table: LogTable, row: int) -> int:
     return 0
 
 
+def _looks_numeric(series: pd.Series) -> bool:
+    """A numeric column, or a text column whose cells are numbers but for a few (<= 10 %: bad cells, reported later)."""
+    if pd.api.types.is_bool_dtype(series.dtype):
+        return False
+    if pd.api.types.is_numeric_dtype(series.dtype):
+        return True
+    values = pd.to_numeric(series, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
+    return values.size > 0 and np.count_nonzero(np.isfinite(values)) >= 0.9 * values.size
+
+
 def select_columns(table: LogTable, signal: str, items: list[str | int] | None, exclude: Sequence[str] = ()) -> list[str]:
-    """The six columns of ``signal`` in ``table``: ``items``, else the layout names, else the first six numeric."""
+    """The six columns of ``signal`` in ``table``: ``items``, else the layout names, else the first six numeric.
+
+    Numeric: a number column, or one whose cells are numbers but for at most 10 % (a status or
+    text column is skipped; a few bad cells are then reported with their row).
+    """
     option = "--columns"
     if items is not None:
         chosen = [_resolve(table, item, option) for item in items]
@@ -315,8 +329,7 @@ def select_columns(table: LogTable, signal: str, items: list[str | int] | None, 
     layout = LAYOUT[signal]
     if all(c in table.frame.columns for c in layout):
         return list(layout)
-    numeric = [c for c in table.frame.columns if c not in exclude and pd.api.types.is_numeric_dtype(table.frame[c].dtype)
-               and not pd.api.types.is_bool_dtype(table.frame[c].dtype)]
+    numeric = [c for c in table.frame.columns if c not in exclude and _looks_numeric(table.frame[c])]
     if len(numeric) < N_JOINTS:
         raise Rx90Error(f"{signal}: the file has {len(numeric)} numeric column(s) ({', '.join(numeric) or 'none'}) besides the "
                         f"time, expected {N_JOINTS} (one per joint); choose them with --columns", file=table.path, field=option)
@@ -340,7 +353,7 @@ def check_time(table: LogTable, t: np.ndarray, column: str, repeat: np.ndarray |
         if back.size:
             k = int(rows[back[0] + 1])
             raise Rx90Error(f"{table.where(k)}: time {t[k]:.9g} s does not increase (previous row {t[rows[back[0]]]:.9g} s)",
-                            file=table.path, field=column)
+                            file=table.path, field=f"column {column}")
         step = (t[rows[-1]] - t[rows[0]]) / (rows.size - 1)
         off = np.abs(dt - step) > UNIFORM_RELATIVE_TOL * step + 1e-9
         if np.any(off):
@@ -348,10 +361,10 @@ def check_time(table: LogTable, t: np.ndarray, column: str, repeat: np.ndarray |
             k = int(rows[i + 1])
             raise Rx90Error(f"{table.where(k)}: time step {dt[i]:.6g} s, the log's mean step is {step:.6g} s: the samples "
                             "are not uniform (measurement/1 needs one sample rate; resample the log first)",
-                            file=table.path, field=column)
+                            file=table.path, field=f"column {column}")
         rates.append(1.0 / step)
     if not rates:
-        raise Rx90Error(f"only {t.size} sample(s)", file=table.path, field=column)
+        raise Rx90Error(f"only {t.size} sample(s)", file=table.path, field=f"column {column}")
     rate = float(np.mean(rates))
     if any(abs(r - rate) > UNIFORM_RELATIVE_TOL * rate for r in rates):
         raise Rx90Error(f"the repeats have different sample rates ({min(rates):.6g} to {max(rates):.6g} Hz)", file=table.path,
@@ -388,7 +401,14 @@ def _check_out(out: Path, name: str) -> None:
 
 
 def _experiment_name(experiment: str | None, positions: Path) -> str:
-    name = experiment if experiment is not None else positions.stem
+    """``--experiment``, else a Parquet file's ``experiment`` metadata (schema only, no data read), else the file stem."""
+    name = experiment
+    if name is None and positions.suffix.lower() in _PARQUET_SUFFIXES and positions.is_file():
+        try:
+            name = _parquet_metadata(pq.read_schema(positions).metadata).get("experiment")
+        except (pa.ArrowException, OSError, ValueError):
+            name = None  # reported when the file is read
+    name = positions.stem if name is None else str(name)
     if not _NAME.match(name):
         raise Rx90Error(f"{name!r} is not usable as a file name: letters, digits, '_', '-', '.' only", field="--experiment")
     return name
@@ -491,10 +511,10 @@ def run_import(
         rate = check_time(main, t, time_name, repeat)
         if rate_option is not None and abs(rate - rate_option) > UNIFORM_RELATIVE_TOL * rate_option:
             raise Rx90Error(f"the time column gives {rate:.9g} Hz, --sample-rate says {rate_option:.9g} Hz", file=positions,
-                            field=time_name)
+                            field=f"column {time_name}")
         if meta.get("sample_rate_hz") is not None and abs(rate - float(meta["sample_rate_hz"])) > UNIFORM_RELATIVE_TOL * rate:
             raise Rx90Error(f"the time column gives {rate:.9g} Hz, the file's metadata sample_rate_hz {meta['sample_rate_hz']}",
-                            file=positions, field=time_name)
+                            file=positions, field=f"column {time_name}")
         time_source = f"column {time_name!r} of {positions}"
     else:
         rate = rate_option
@@ -520,7 +540,7 @@ def run_import(
             if np.abs(t_other - t).max() > UNIFORM_RELATIVE_TOL / rate:
                 k = int(np.argmax(np.abs(t_other - t)))
                 raise Rx90Error(f"{table.where(k)}: time {t_other[k]:.9g} s, the positions file has {t[k]:.9g} s: the files "
-                                "must hold the same samples", file=path, field=time_name)
+                                "must hold the same samples", file=path, field=f"column {time_name}")
         raw[signal] = np.column_stack([numeric_column(table, c) for c in chosen[signal]])
 
     # thesis 2.3 and 2.6: motor side -> joint side
@@ -562,7 +582,7 @@ def run_import(
         "carried_columns": carried,
     }
     extra = {k: meta[k] for k in CARRIED_METADATA if k in meta}
-    extra.update({"robot": robot.name, "experiment": extra.get("experiment", name) if experiment is None else experiment,
+    extra.update({"robot": robot.name, "experiment": name,
                   "sample_rate_hz": rate, "import": import_meta})
     provenance = Provenance.new(MEASUREMENT_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path], extra=extra)
     save_table(measurement_path, df, provenance)
