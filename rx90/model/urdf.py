@@ -72,17 +72,20 @@ def arm_from_urdf(
     names = list(model.names)[1:]
     movable = [(i, model.joints[i]) for i in range(1, model.njoints)]
     kinds = [j.shortname() for _, j in movable]
-    if len(movable) != N_JOINTS or model.nq != N_JOINTS or model.nv != N_JOINTS:
+    for (i, joint), name in zip(movable, names):
+        if _joint_axis(joint) is None:
+            kind = joint.shortname().removeprefix("JointModel")
+            kind = {"RUBX": "continuous", "RUBY": "continuous", "RUBZ": "continuous", "RevoluteUnboundedUnaligned": "continuous",
+                    "PX": "prismatic", "PY": "prismatic", "PZ": "prismatic", "PrismaticUnaligned": "prismatic"}.get(kind, kind)
+            raise ConfigError(f"joint {name!r} is {kind}, expected a revolute joint (type revolute, with limits; the joint "
+                              "limits used are the YAML's)", file=source, field=field)
+    if len(movable) != N_JOINTS:
         listing = ", ".join(f"{n} ({k.removeprefix('JointModel')})" for n, k in zip(names, kinds))
         raise ConfigError(f"the URDF must have exactly six revolute joints (the arm; fixed joints are fine), got "
-                          f"{len(movable)} movable joint(s): {listing or 'none'}", file=source, field=field)
+                          f"{len(movable)}: {listing or 'none'}", file=source, field=field)
     axes = []
     for (i, joint), name in zip(movable, names):
         axis = _joint_axis(joint)
-        if axis is None:
-            raise ConfigError(f"joint {name!r} is {joint.shortname().removeprefix('JointModel')}, expected a revolute joint "
-                              "(type revolute, with limits; continuous and prismatic joints are not supported)",
-                              file=source, field=field)
         if model.parents[i] != i - 1:
             raise ConfigError(f"joint {name!r} does not follow joint {names[i - 2]!r}: the six joints must form one chain",
                               file=source, field=field)
