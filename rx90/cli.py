@@ -118,11 +118,15 @@ def config_check(
     out: Optional[Path] = OutOption,
     force: bool = ForceOption,
 ) -> None:
-    """Validate a config file and print its summary (robot: joints, limits, parameter count)."""
-    from rx90.config import load_config, summarise_config
+    """Validate a config file and print its summary (robot: limits, parameters, what identify would refuse)."""
+    from rx90.config import RobotConfig, load_config, summarise_config
 
     cfg = load_config(file)
     summary = {"file": str(file), **summarise_config(cfg)}
+    if isinstance(cfg, RobotConfig):
+        from rx90.model.robot import config_report
+
+        summary.update(config_report(cfg))
     write_summary(out, f"{summary['name']}.config-check.json", summary)
     if as_json:
         emit_json(summary)
@@ -133,11 +137,16 @@ def config_check(
         for j, ((lo, hi), vmax) in enumerate(zip(summary["limits_deg"], summary["qd_max_deg_s"]), start=1):
             table.add_row(str(j), f"{lo:g}", f"{hi:g}", f"{vmax:g}")
         console.print(table)
+        kinematics = f"URDF {cfg.kinematics.urdf}" if summary["kinematics"] == "urdf" else f"{summary['kinematics']} DH"
         console.print(
-            f"kinematics {summary['kinematics']} DH, payload {summary['payload_kg']:g} kg, "
+            f"kinematics {kinematics}, payload {summary['payload_kg']:g} kg, "
             f"friction {summary['friction']}, spring {'yes' if summary['spring'] else 'no'}, "
-            f"{summary['parameter_count']} parameters"
+            f"closed-form IK {'yes' if summary['closed_form_ik'] else 'no'}",
+            markup=False,
         )
+        console.print(f"{summary['parameter_count']} parameters: {' '.join(summary['parameter_names'])}", markup=False)
+        for warning in summary["warnings"]:
+            console.print(f"[yellow]warning[/yellow]: {escape(warning)}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -212,11 +221,12 @@ def import_log(
                   markup=False)
     console.print(f"{s['samples']} samples at {s['sample_rate_hz']:g} Hz ({s['duration_s']:.6g} s; time from {s['time']}), "
                   f"{s['side']} side, torque from {s['torque_from']}", markup=False)
-    table = Table("joint", "columns", escape("q range [deg]"), escape("tau rms [N·m]"), box=None)
+    for signal, names in s["columns"].items():
+        console.print(f"  {signal}: {', '.join(map(str, names))}", markup=False)
+    table = Table("joint", escape("q range [deg]"), escape("tau rms [N·m]"), box=None)
     for j in range(6):
-        cols = ", ".join(str(s["columns"][k][j]) for k in s["columns"])
         lo, hi = (v * 180.0 / 3.141592653589793 for v in s["q_range_rad"][j])
-        table.add_row(str(j + 1), escape(cols), f"{lo:.2f} .. {hi:.2f}", f"{s['tau_rms_Nm'][j]:.4g}")
+        table.add_row(str(j + 1), f"{lo:.2f} .. {hi:.2f}", f"{s['tau_rms_Nm'][j]:.4g}")
     console.print(table)
     console.print(f"figures: {', '.join(Path(p).name for p in result.figures)}")
 
@@ -296,7 +306,8 @@ def identify(
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
-    """Identify the 82 parameters by scaled truncated SVD with null-space shaping (thesis 4.3)."""
+    """Identify the robot's parameters (links, motor inertias, spring, friction magnitudes; rx90 config check lists them)
+    by scaled truncated SVD with null-space shaping (thesis 4.3)."""
     from rich.progress import Progress
 
     from rx90.pipeline.identify import run_identify

@@ -126,3 +126,66 @@ def test_hypothesis_broken_configs_never_traceback(rx90b_data, data):
     except ConfigError as exc:
         assert "\n" not in exc.one_line()
         assert exc.one_line().startswith("fuzz.yaml")
+
+
+# --------------------------------------------------------------------------------------------
+# what rx90 config check reports (everything identify would refuse)
+# --------------------------------------------------------------------------------------------
+
+
+def _per_joint_friction(data):
+    data = copy.deepcopy(data)
+    data["friction"]["models"] = {str(j): {"kind": "classic", "coulomb": 1.0, "viscous": 0.5} for j in range(1, 7)}
+    del data["friction"]["presliding"]
+    return data
+
+
+def test_presliding_stiffness_defaults_to_one_per_friction_model(rx90b_data):
+    """Issue 16: a config without friction.presliding passed check, then identify refused 7 values for 6 models."""
+    import numpy as np
+
+    from rx90.config import DEFAULT_PRESLIDING_STIFFNESS
+    from rx90.model.robot import Robot
+
+    per_joint = parse_robot_config(_per_joint_friction(rx90b_data), "per_joint.yaml")
+    coupled = copy.deepcopy(rx90b_data)
+    del coupled["friction"]["presliding"]
+    for cfg, n_models in ((per_joint, 6), (parse_robot_config(coupled, "coupled.yaml"), 7)):
+        assert cfg.friction.presliding.stiffness == [DEFAULT_PRESLIDING_STIFFNESS] * n_models
+        robot = Robot(cfg)
+        assert robot.presliding_stiffness().shape == (n_models,)
+        q = np.zeros((40, 6))
+        qd = np.outer(np.sin(np.linspace(0, 2 * np.pi, 40)), np.ones(6))
+        assert np.all(np.isfinite(robot.presliding_factor(q, qd, np.zeros((40, 6)), 250.0)))
+    wrong = copy.deepcopy(rx90b_data)
+    wrong["friction"]["presliding"]["stiffness"] = [1e4] * 6
+    with pytest.raises(ConfigError) as info:
+        parse_robot_config(wrong, "robot.yaml")
+    assert "presliding.stiffness needs 7 values" in info.value.one_line() and "1, 2, 3, 4, a, b, c" in info.value.one_line()
+
+
+def test_config_check_reports_parameters_and_warnings(tmp_path, rx90b_data):
+    import json
+
+    from typer.testing import CliRunner
+
+    from rx90.cli import app
+
+    runner = CliRunner()
+    summary = json.loads(runner.invoke(app, ["config", "check", str(RX90B), "--json"]).stdout)
+    assert summary["parameter_count"] == 82 == len(summary["parameter_names"]) and summary["warnings"] == []
+    assert summary["parameter_names"][-2:] == ["T_aBL_7(c)", "c_v_7(c)"] and summary["closed_form_ik"] is True
+    path = tmp_path / "per_joint.yaml"
+    path.write_text(yaml.safe_dump(_per_joint_friction(rx90b_data)))
+    result = runner.invoke(app, ["config", "check", str(path), "--json"])
+    summary = json.loads(result.stdout)
+    assert summary["parameter_count"] == 80 and summary["presliding_stiffness"] == [5e4] * 6
+    assert len(summary["warnings"]) == 1 and "qd5 + qd6" in summary["warnings"][0] and "3.50" in summary["warnings"][0]
+    text = runner.invoke(app, ["config", "check", str(path)]).stdout
+    assert "80 parameters: m1 msx1" in text and "warning" in text
+    wrong = copy.deepcopy(rx90b_data)
+    wrong["friction"]["presliding"]["stiffness"] = [1e4] * 6
+    path.write_text(yaml.safe_dump(wrong))
+    result = runner.invoke(app, ["config", "check", str(path)])
+    assert result.exit_code == 2 and "presliding.stiffness needs 7 values" in result.stderr
+    assert "82 parameters" not in runner.invoke(app, ["identify", "--help"]).stdout  # the count depends on the robot

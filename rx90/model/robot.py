@@ -641,6 +641,42 @@ def joint_friction_from_config(friction: Friction) -> JointFriction:
     return JointFriction(models)
 
 
+def config_report(config: RobotConfig) -> dict:
+    """What ``rx90 config check`` adds for a robot: it builds the model as identify does.
+
+    Returns ``parameter_count`` and ``parameter_names`` (thesis 4.30, the order of params/1),
+    ``friction_models`` (keys, in order) and their ``presliding_stiffness`` c0 [N·m/rad], the
+    modified-DH table actually used (``dh``: alpha, a, d, theta_offset, derived from a URDF where
+    the config gives one), ``closed_form_ik`` (bool) and ``warnings`` (text): a coupled wrist
+    (n56 != 0) with per-joint friction models, whose motor 6 turns with q5 + q6 so that its
+    friction acts on qd5 + qd6 (thesis 3.49-3.50); models a, b, c without the coupling; no
+    closed-form IK (seams unavailable). Raises what the construction raises (:class:`Rx90Error`).
+    """
+    robot = Robot(config)
+    warnings = []
+    n56 = float(config.drive.n56)
+    if n56 != 0.0 and not config.friction.coupled_wrist:
+        warnings.append(f"coupled wrist (drive.n56 = {n56:g}) with per-joint friction models 1..6: motor 6 turns with q5 + q6, "
+                        "so its friction acts on qd5 + qd6 (thesis 3.49-3.50), which models 5 and 6 (on qd5, qd6) cannot "
+                        "represent; key the friction models 1, 2, 3, 4, a, b, c")
+    if n56 == 0.0 and config.friction.coupled_wrist:
+        warnings.append("friction models a, b, c (thesis 3.50) describe a coupled wrist, but drive.n56 = 0 (no 5-6 coupling)")
+    reason = robot.chain._ik_unsupported_reason
+    if reason is not None:
+        warnings.append(f"no closed-form inverse kinematics, so no seams (simulate --seam, measure seam): {reason}")
+    chain = robot.chain
+    return {
+        "parameter_count": robot.n_parameters,
+        "parameter_names": list(robot.parameter_names),
+        "friction_models": list(robot.friction.model_keys),
+        "presliding_stiffness": robot.presliding_stiffness().tolist(),
+        "dh": {"alpha": chain.alpha.tolist(), "a": chain.a.tolist(), "d": chain.d.tolist(),
+               "theta_offset": chain.theta_offset.tolist()},
+        "closed_form_ik": reason is None,
+        "warnings": warnings,
+    }
+
+
 def _point_in_joint_frame(T_joint_link: np.ndarray, point) -> np.ndarray:
     return T_joint_link[:3, :3] @ np.asarray(point, float) + T_joint_link[:3, 3]
 
