@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import json
 import math
+import re
+import shlex
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -17,10 +20,10 @@ from typer.testing import CliRunner
 from rx90.artefacts import read_provenance
 from rx90.cli import app
 from rx90.errors import Rx90Error
-from rx90.pipeline.import_log import parse_column_list, parse_columns, parse_joint_offsets, run_import
+from rx90.pipeline.import_log import parse_column_list, parse_columns, parse_joint_offsets, parse_sample_rate, run_import
 from rx90.pipeline.measurements import load_measurement
 
-from conftest import RX90B
+from conftest import ROOT, RX90B
 from synthetic import excitation_measurement
 
 JOINT_COLUMNS = [f"Joint_{j}" for j in range(1, 7)]
@@ -235,3 +238,42 @@ def test_parsers_fail_only_with_a_one_line_error(text):
             parse(text)
         except Rx90Error as exc:
             assert "\n" not in exc.one_line()
+
+
+# --------------------------------------------------------------------------------------------
+# the README's worked example, run as written
+# --------------------------------------------------------------------------------------------
+
+
+def _readme_commands():
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    section = text.split("## Bringing your own robot's logs", 1)[1].split("\n## ", 1)[0]
+    block = re.search(r"```console\n(.*?)```", section, re.S)
+    assert block, "the README section has no console block"
+    return [shlex.split(line) for line in block.group(1).splitlines() if line.strip()]
+
+
+def _options(args):
+    return {args[k]: args[k + 1] for k in range(len(args) - 1) if args[k].startswith("--") and not args[k + 1].startswith("--")}
+
+
+def test_readme_worked_example_runs_as_written(tmp_path, monkeypatch, rx90b):
+    commands = _readme_commands()
+    assert [c[:2] for c in commands][:2] == [["rx90", "config"], ["rx90", "import"]]
+    options = _options(commands[1])
+    rate, offsets = parse_sample_rate(options["--sample-rate"]), parse_joint_offsets(options["--joint-offsets"])
+    assert options["--side"] == "motor" and "--currents" in options
+    source = excitation_measurement(tmp_path / "source.parquet", rx90b, repeats=1, periods=1, rate=rate)
+    m = load_measurement(source, rx90b)
+    (tmp_path / Path(options["--positions"]).parent).mkdir(parents=True, exist_ok=True)
+    phi = (m.q - offsets) @ rx90b.gear_matrix.T  # the controller's zero differs by the offsets
+    pd.DataFrame(phi, columns=JOINT_COLUMNS).to_csv(tmp_path / options["--positions"], index=False)
+    pd.DataFrame(rx90b.current_from_motor_torque(m.tau), columns=JOINT_COLUMNS).to_csv(tmp_path / options["--currents"], index=False)
+    (tmp_path / "configs").symlink_to(ROOT / "configs", target_is_directory=True)
+    monkeypatch.chdir(tmp_path)
+    for command in commands:
+        result = runner.invoke(app, command[1:])
+        assert result.exit_code == 0, (command, result.output)
+    imported = load_measurement(Path(options["--out"]) / f"{options['--experiment']}.parquet", rx90b)
+    assert np.abs(imported.q - m.q).max() <= 1e-12 and np.abs(imported.tau - m.tau).max() <= 1e-12
+    assert imported.sample_rate_hz == pytest.approx(rate)
