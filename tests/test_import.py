@@ -143,7 +143,8 @@ def test_bad_rows_name_the_row_and_column(tmp_path, mutate, options, words):
     rows = _good_rows()
     mutate(rows)
     log = _headerless(tmp_path, rows)
-    result = invoke("import", "--robot", RX90B, "--positions", log, "--torques", log, "--time-column", "0", *options,
+    torques = _headerless(tmp_path, _good_rows(), "torques.csv")
+    result = invoke("import", "--robot", RX90B, "--positions", log, "--torques", torques, "--time-column", "0", *options,
                     "--out", tmp_path / "out")
     assert result.exit_code == 2, result.output
     message = result.stderr.strip()
@@ -165,6 +166,7 @@ def test_other_bad_inputs(tmp_path):
         (("--torques", log, "--joint-offsets", "0,0,0,0,0,10 furlongs"), ["joint 6", "unknown unit"]),
         (("--torques", log, "--sample-rate", "-5"), ["--sample-rate", "positive"]),
         ((), ["no torques"]),
+        (("--torques", log), ["positions and torques would both read column(s) 1, 2, 3, 4, 5, 6", "--columns positions="]),
     ]
     for options, words in cases:
         result = invoke("import", "--robot", RX90B, "--positions", log, "--time-column", "0", *options, "--out", tmp_path / "o")
@@ -257,6 +259,7 @@ def _options(args):
     return {args[k]: args[k + 1] for k in range(len(args) - 1) if args[k].startswith("--") and not args[k + 1].startswith("--")}
 
 
+@pytest.mark.slow
 def test_readme_worked_example_runs_as_written(tmp_path, monkeypatch, rx90b):
     commands = _readme_commands()
     assert [c[:2] for c in commands][:2] == [["rx90", "config"], ["rx90", "import"]]

@@ -543,6 +543,14 @@ def run_import(
                                 "must hold the same samples", file=path, field=f"column {time_name}")
         raw[signal] = np.column_stack([numeric_column(table, c) for c in chosen[signal]])
 
+    signals = list(sources)
+    for a_index, first in enumerate(signals):
+        for second in signals[a_index + 1:]:
+            shared = [c for c in chosen[first] if c in chosen[second]] if sources[first] == sources[second] else []
+            if shared:
+                raise Rx90Error(f"{first} and {second} would both read column(s) {', '.join(shared)}: name each signal's columns, "
+                                f"e.g. --columns {first}=... --columns {second}=...", file=sources[first], field="--columns")
+
     # thesis 2.3 and 2.6: motor side -> joint side
     T = robot.gear_matrix
     motor = side == "motor"
