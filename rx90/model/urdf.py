@@ -24,6 +24,9 @@ Public API: ``arm_from_urdf(xml, ...) -> (DHChain, [Body] * 6)``, ``urdf_from_co
 
 from __future__ import annotations
 
+import os
+import tempfile
+from contextlib import contextmanager
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
@@ -36,6 +39,26 @@ from rx90.model import kinematics as kin
 
 N_JOINTS = 6
 _REVOLUTE = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0), "JointModelRZ": (0.0, 0.0, 1.0)}
+
+
+@contextmanager
+def _captured_stderr():
+    """Hold the C++ URDF parser's messages (file descriptor 2) back; yields a function returning their lines."""
+    lines: list[str] = []
+    try:
+        saved = os.dup(2)
+    except OSError:  # no usable stderr: nothing to capture
+        yield lambda: lines
+        return
+    with tempfile.TemporaryFile(mode="w+b") as sink:
+        os.dup2(sink.fileno(), 2)
+        try:
+            yield lambda: lines
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            sink.seek(0)
+            lines.extend(sink.read().decode(errors="replace").splitlines())
 
 
 def _joint_axis(joint) -> np.ndarray:
@@ -65,10 +88,15 @@ def arm_from_urdf(
     non-physical inertial element.
     """
     field = "kinematics.urdf"
-    try:
-        model = pin.buildModelFromXML(xml)
-    except (RuntimeError, ValueError) as exc:
-        raise ConfigError(f"Pinocchio cannot read the URDF: {' '.join(str(exc).split())}", file=source, field=field) from None
+    with _captured_stderr() as parser_messages:
+        try:
+            model = pin.buildModelFromXML(xml)
+        except (RuntimeError, ValueError) as exc:
+            model, failure = None, " ".join(str(exc).split())
+    if model is None:
+        detail = next((line.strip() for line in parser_messages() if line.strip().startswith("Error")), "")
+        raise ConfigError(f"Pinocchio cannot read the URDF: {failure}" + (f" ({detail.removeprefix('Error:').strip()})" if detail else ""),
+                          file=source, field=field)
     names = list(model.names)[1:]
     movable = [(i, model.joints[i]) for i in range(1, model.njoints)]
     kinds = [j.shortname() for _, j in movable]
