@@ -177,6 +177,13 @@ def test_other_bad_inputs(tmp_path):
     assert no_time.exit_code == 2 and "--time-column" in no_time.stderr and "--sample-rate" in no_time.stderr
 
 
+def test_rows_longer_than_the_header(tmp_path):
+    log = tmp_path / "log.csv"
+    log.write_text("t,a,b,c,d,e,f\n" + "".join(f"{k / 100},1,2,3,4,5,6,7\n" for k in range(20)))
+    result = invoke("import", "--robot", RX90B, "--positions", log, "--torques", log, "--out", tmp_path / "out")
+    assert result.exit_code == 2 and "the header has 7 columns, the data rows 8" in result.stderr
+
+
 def test_output_folder_is_checked_before_any_log_is_read(tmp_path):
     blocker = tmp_path / "out"
     blocker.write_text("a file where the folder should be")

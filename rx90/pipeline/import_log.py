@@ -206,6 +206,8 @@ def _read_csv(path: Path) -> LogTable:
         raise Rx90Error(f"not a readable CSV file: {' '.join(str(exc).split())}", file=path) from None
     except (UnicodeDecodeError, ValueError) as exc:
         raise Rx90Error(f"not a readable CSV file: {exc}", file=path) from None
+    if not isinstance(frame.index, pd.RangeIndex):  # pandas took the first column as an index: rows longer than the header
+        raise Rx90Error(f"the header has {len(fields)} columns, the data rows {len(fields) + 1} (line 2 on)", file=path)
     frame.columns = [str(c).strip() for c in frame.columns]
     if len(set(frame.columns)) != len(frame.columns):
         raise Rx90Error(f"repeated column names in the header: {list(frame.columns)}", file=path)
