@@ -118,11 +118,15 @@ def config_check(
     out: Optional[Path] = OutOption,
     force: bool = ForceOption,
 ) -> None:
-    """Validate a config file and print its summary (robot: joints, limits, parameter count)."""
-    from rx90.config import load_config, summarise_config
+    """Validate a config file and print its summary (robot: limits, parameters, what identify would refuse)."""
+    from rx90.config import RobotConfig, load_config, summarise_config
 
     cfg = load_config(file)
     summary = {"file": str(file), **summarise_config(cfg)}
+    if isinstance(cfg, RobotConfig):
+        from rx90.model.robot import config_report
+
+        summary.update(config_report(cfg))
     write_summary(out, f"{summary['name']}.config-check.json", summary)
     if as_json:
         emit_json(summary)
@@ -133,11 +137,16 @@ def config_check(
         for j, ((lo, hi), vmax) in enumerate(zip(summary["limits_deg"], summary["qd_max_deg_s"]), start=1):
             table.add_row(str(j), f"{lo:g}", f"{hi:g}", f"{vmax:g}")
         console.print(table)
+        kinematics = f"URDF {cfg.kinematics.urdf}" if summary["kinematics"] == "urdf" else f"{summary['kinematics']} DH"
         console.print(
-            f"kinematics {summary['kinematics']} DH, payload {summary['payload_kg']:g} kg, "
+            f"kinematics {kinematics}, payload {summary['payload_kg']:g} kg, "
             f"friction {summary['friction']}, spring {'yes' if summary['spring'] else 'no'}, "
-            f"{summary['parameter_count']} parameters"
+            f"closed-form IK {'yes' if summary['closed_form_ik'] else 'no'}",
+            markup=False,
         )
+        console.print(f"{summary['parameter_count']} parameters: {' '.join(summary['parameter_names'])}", markup=False)
+        for warning in summary["warnings"]:
+            console.print(f"[yellow]warning[/yellow]: {escape(warning)}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -170,6 +179,56 @@ def artefacts_show(
     if contents:
         console.print("  contents:")
         console.print(json.dumps(contents, indent=2, default=_json_default), markup=False, highlight=False)
+
+
+# --------------------------------------------------------------------------------------------
+# rx90 import
+# --------------------------------------------------------------------------------------------
+
+
+@app.command("import")
+@handles_errors
+def import_log(
+    robot: Path = typer.Option(..., "--robot", help="Robot config: its gear matrix and motor constants convert motor-side logs."),
+    positions: Path = typer.Option(..., "--positions", help="Log with the joint (or motor, --side motor) positions [rad]: CSV or Parquet."),
+    torques: Optional[Path] = typer.Option(None, "--torques", help="Log with the motor torques [N·m] (joint or motor side, --side); may be the positions file."),
+    currents: Optional[Path] = typer.Option(None, "--currents", help="Log with the motor currents [A] instead of torques (thesis 2.6); may be the positions file."),
+    velocities: Optional[Path] = typer.Option(None, "--velocities", help="Log with the joint (or motor) velocities [rad/s], optional."),
+    columns: Optional[list[str]] = typer.Option(None, "--columns",
+                                                help="[SIGNAL=]COLS: six names, 0-based indices or ranges A-B (e.g. Joint_1,...,Joint_6 or "
+                                                     "torques=7-12); repeat per signal. Default: q1..q6/tau1..tau6/i1..i6/qd1..qd6, "
+                                                     "else the first six numeric columns."),
+    time_column: Optional[str] = typer.Option(None, "--time-column", help="Time column [s] (name or 0-based index)."),
+    sample_rate: Optional[str] = typer.Option(None, "--sample-rate", help="Sample rate when there is no time column, e.g. 5000 or '5 kHz'."),
+    side: str = typer.Option("joint", "--side", help="motor: positions, velocities and torques are motor side (q = T^-1 phi, tau = T^T tau_m, thesis 2.3); joint: joint side."),
+    joint_offsets: Optional[str] = typer.Option(None, "--joint-offsets", help="Model angle at the controller's zero, per joint, e.g. 0,-90deg,90deg,0,0,0 (q = q_log + offset)."),
+    experiment: Optional[str] = typer.Option(None, "--experiment", help="Experiment name (metadata and file name; default: the file's metadata, else the positions file's stem)."),
+    out: Path = typer.Option(Path("artefacts/import"), "--out", help="Folder for <experiment>.parquet (measurement/1), its figure and summary."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Convert a robot controller's logs (CSV or Parquet, one file or one per signal) into measurement/1."""
+    from rx90.pipeline.import_log import run_import
+
+    result = run_import(robot_path=robot, positions=positions, torques=torques, currents=currents, velocities=velocities,
+                        columns=columns or (), time_column=time_column, sample_rate=sample_rate, side=side,
+                        joint_offsets=joint_offsets, experiment=experiment, out=out, force=force)
+    s = result.summary
+    if as_json:
+        emit_json({**s, "skipped": result.skipped})
+        return
+    console.print(f"{s['experiment']} measurement -> {result.measurement_path}" + (" (up to date, not recomputed)" if result.skipped else ""),
+                  markup=False)
+    console.print(f"{s['samples']} samples at {s['sample_rate_hz']:g} Hz ({s['duration_s']:.6g} s; time from {s['time']}), "
+                  f"{s['side']} side, torque from {s['torque_from']}", markup=False)
+    for signal, names in s["columns"].items():
+        console.print(f"  {signal}: {', '.join(map(str, names))}", markup=False)
+    table = Table("joint", escape("q range [deg]"), escape("tau rms [N·m]"), box=None)
+    for j in range(6):
+        lo, hi = (v * 180.0 / 3.141592653589793 for v in s["q_range_rad"][j])
+        table.add_row(str(j + 1), f"{lo:.2f} .. {hi:.2f}", f"{s['tau_rms_Nm'][j]:.4g}")
+    console.print(table)
+    console.print(f"figures: {', '.join(Path(p).name for p in result.figures)}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -252,7 +311,8 @@ def identify(
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
-    """Identify the robot's parameters (link inertias, motor inertias, spring, friction; thesis 4.3)."""
+    """Identify the robot's parameters (links, motor inertias, spring, friction magnitudes; rx90 config check lists
+    them): parallel-filtered regressor, rank by cross-validation, physically consistent (thesis 4.3)."""
     from rich.progress import Progress
 
     from rx90.pipeline.identify import run_identify
