@@ -5,7 +5,10 @@ names the file, the field and what was expected; nothing downstream sees an unva
 
 Units: SI inside (rad, s, m, kg, N·m). A scalar may be written with an explicit unit as a string,
 ``"137.5 deg"``, ``"90 mm"``, ``"356 deg/s"``; a bare number is SI. Lists accept the same per
-element.
+element. Every field holding a quantity declares its kind (:data:`KINDS`: length, angle, mass,
+speed, angular speed, torque, time, frequency, ...) through its type (``Length``, ``Angle``,
+``Speed``, ... made by :func:`quantity`); a unit of another kind (``speed: "100 deg"``) is refused
+with the unit given and the units the field takes.
 
 Public API
 ----------
@@ -16,6 +19,7 @@ Public API
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from pathlib import Path
@@ -35,51 +39,99 @@ from pydantic import (
 from rx90.errors import ConfigError
 
 # --------------------------------------------------------------------------------------------
-# Quantities with explicit units
+# Quantities with explicit units, each field declaring its kind
 # --------------------------------------------------------------------------------------------
 
-_UNIT_FACTORS = {
-    "": 1.0,
-    "rad": 1.0,
-    "deg": math.pi / 180.0,
-    "m": 1.0,
-    "mm": 1e-3,
-    "rad/s": 1.0,
-    "deg/s": math.pi / 180.0,
-    "rad/s^2": 1.0,
-    "deg/s^2": math.pi / 180.0,
-    "m/s": 1.0,
-    "mm/s": 1e-3,
-    "m/s^2": 1.0,
-    "mm/s^2": 1e-3,
-    "kg": 1.0,
-    "g": 1e-3,
-    "hz": 1.0,
-    "khz": 1e3,
-    "s": 1.0,
-    "ms": 1e-3,
-    "n": 1.0,
-    "n/m": 1.0,
-    "n.m": 1.0,
-    "nm": 1.0,
-}
-_QUANTITY = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([A-Za-z/^.0-9]*)\s*$")
+
+class QuantityKind:
+    """A physical kind (length, angle, speed, ...): its SI unit and the units a config may use.
+
+    ``units`` maps each accepted unit (lower case, as matched) to its factor to SI. A kind with no
+    named units takes bare SI numbers only (e.g. the c_v of thesis (3.48), whose unit depends on
+    delta_v).
+    """
+
+    def __init__(self, name: str, si: str, units: dict[str, float]):
+        self.name, self.si, self.units = name, si, dict(units)
+
+    def __repr__(self) -> str:
+        return f"QuantityKind({self.name!r})"
+
+    def describe(self) -> str:
+        """``'a speed (m/s, mm/s; a bare number is m/s)'``: for error messages."""
+        article = "an" if self.name[0] in "aeiou" else "a"
+        if not self.units:
+            return f"{article} {self.name} (a bare number in {self.si}; no unit names)"
+        return f"{article} {self.name} ({', '.join(_UNIT_SPELLING[u] for u in self.units)}; a bare number is {self.si})"
 
 
-def _to_si(value: Any) -> Any:
-    """Convert ``"137.5 deg"``-style strings to SI floats; leave numbers and others alone."""
+_DEG = math.pi / 180.0
+#: Every kind a config field can declare (SI inside: rad, s, m, kg, N·m).
+KINDS: dict[str, QuantityKind] = {k.name: k for k in (
+    QuantityKind("length", "m", {"m": 1.0, "mm": 1e-3}),
+    QuantityKind("angle", "rad", {"rad": 1.0, "deg": _DEG}),
+    QuantityKind("mass", "kg", {"kg": 1.0, "g": 1e-3}),
+    QuantityKind("speed", "m/s", {"m/s": 1.0, "mm/s": 1e-3}),
+    QuantityKind("acceleration", "m/s^2", {"m/s^2": 1.0, "mm/s^2": 1e-3}),
+    QuantityKind("angular speed", "rad/s", {"rad/s": 1.0, "deg/s": _DEG}),
+    QuantityKind("angular acceleration", "rad/s^2", {"rad/s^2": 1.0, "deg/s^2": _DEG}),
+    QuantityKind("time", "s", {"s": 1.0, "ms": 1e-3}),
+    QuantityKind("frequency", "Hz", {"hz": 1.0, "khz": 1e3}),
+    QuantityKind("force", "N", {"n": 1.0}),
+    QuantityKind("torque", "N·m", {"n.m": 1.0, "nm": 1.0}),
+    QuantityKind("linear stiffness", "N/m", {"n/m": 1.0}),
+    QuantityKind("rotational stiffness", "N·m/rad", {"n.m/rad": 1.0}),
+    QuantityKind("rotational damping", "N·m·s/rad", {"n.m.s/rad": 1.0}),
+    QuantityKind("inertia", "kg·m^2", {"kg.m^2": 1.0}),
+    QuantityKind("current", "A", {"a": 1.0, "ma": 1e-3}),
+    QuantityKind("torque constant", "N·m/A", {"n.m/a": 1.0}),
+    QuantityKind("viscous friction coefficient", "N·m·(s/rad)^(1-delta_v)", {}),
+    QuantityKind("inverse angular speed", "s/rad", {}),
+    QuantityKind("direction", "a unit-free vector", {}),
+    QuantityKind("position-loop gain", "1/s", {}),
+    QuantityKind("integral gain", "1/s^2", {}),
+    QuantityKind("velocity-loop gain", "A·s/rad", {}),
+    QuantityKind("acceleration feed-forward gain", "A·s^2/rad", {}),
+)}
+#: How each unit is written in messages.
+_UNIT_SPELLING = {"hz": "Hz", "khz": "kHz", "n": "N", "n.m": "N.m", "nm": "Nm", "n/m": "N/m", "n.m/rad": "N.m/rad",
+                  "n.m.s/rad": "N.m.s/rad", "a": "A", "ma": "mA", "n.m/a": "N.m/A"}
+_UNIT_SPELLING = {u: _UNIT_SPELLING.get(u, u) for k in KINDS.values() for u in k.units}
+#: unit (lower case) -> the kind it measures; each unit belongs to exactly one kind.
+_UNIT_KIND = {u: k for k in KINDS.values() for u in k.units}
+_QUANTITY = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([A-Za-z/^.0-9·]*)\s*$")
+
+
+def to_si(value: Any, kind: QuantityKind) -> Any:
+    """A config value of ``kind`` in SI: ``"137.5 deg"`` -> 2.3998 (angle), ``"100 mm/s"`` -> 0.1 (speed).
+
+    A bare number (or a numeric string without unit) is taken as SI. A unit of another kind
+    (``"100 deg"`` for a speed) is refused, naming the unit given, its kind and the units expected.
+    Non-strings other than booleans pass through for pydantic to check.
+    """
     if isinstance(value, bool):
         raise ValueError("expected a number, got a boolean")
-    if isinstance(value, str):
-        match = _QUANTITY.match(value)
-        if not match:
-            raise ValueError(f"expected a number with an optional unit (e.g. '90 deg'), got {value!r}")
-        number, unit = match.groups()
-        factor = _UNIT_FACTORS.get(unit.lower())
-        if factor is None:
-            raise ValueError(f"unknown unit {unit!r} in {value!r}; known: {', '.join(sorted(k for k in _UNIT_FACTORS if k))}")
-        return float(number) * factor
-    return value
+    if not isinstance(value, str):
+        return value
+    match = _QUANTITY.match(value)
+    if not match:
+        raise ValueError(f"expected a number with an optional unit (e.g. '90 deg'), got {value!r}; this field is {kind.describe()}")
+    number, unit = match.groups()
+    key = unit.lower().replace("·", ".")
+    if not key:
+        return float(number)
+    if key in kind.units:
+        return float(number) * kind.units[key]
+    other = _UNIT_KIND.get(key)
+    if other is None:
+        raise ValueError(f"unknown unit {unit!r} in {value!r}; this field is {kind.describe()}")
+    raise ValueError(f"unit {unit!r} in {value!r} is {other.describe().split(' (')[0]}, but this field is {kind.describe()}")
+
+
+def quantity(kind: str):
+    """The pydantic type of a field holding a quantity of ``kind`` (a key of :data:`KINDS`)."""
+    declared = KINDS[kind]
+    return Annotated[float, BeforeValidator(functools.partial(to_si, kind=declared)), declared]
 
 
 def _finite(value: float) -> float:
@@ -88,8 +140,39 @@ def _finite(value: float) -> float:
     return value
 
 
-Quantity = Annotated[float, BeforeValidator(_to_si)]
-Vec3 = Annotated[list[Quantity], Field(min_length=3, max_length=3)]
+Length = quantity("length")
+Angle = quantity("angle")
+Mass = quantity("mass")
+Speed = quantity("speed")
+Acceleration = quantity("acceleration")
+AngularSpeed = quantity("angular speed")
+AngularAcceleration = quantity("angular acceleration")
+Time = quantity("time")
+Frequency = quantity("frequency")
+Force = quantity("force")
+Torque = quantity("torque")
+LinearStiffness = quantity("linear stiffness")
+RotationalStiffness = quantity("rotational stiffness")
+RotationalDamping = quantity("rotational damping")
+InertiaValue = quantity("inertia")
+Current = quantity("current")
+TorqueConstant = quantity("torque constant")
+ViscousCoefficient = quantity("viscous friction coefficient")
+InverseAngularSpeed = quantity("inverse angular speed")
+PositionGain = quantity("position-loop gain")
+IntegralGain = quantity("integral gain")
+VelocityGain = quantity("velocity-loop gain")
+AccelerationGain = quantity("acceleration feed-forward gain")
+
+
+def vec3(kind: str):
+    """Three quantities of ``kind`` (a position [m], roll-pitch-yaw angles [rad], a direction)."""
+    return Annotated[list[quantity(kind)], Field(min_length=3, max_length=3)]
+
+
+Position = vec3("length")
+Angles = vec3("angle")
+Direction = vec3("direction")
 
 
 class _Strict(BaseModel):
@@ -119,8 +202,8 @@ def _six(name: str):
 class Transform(_Strict):
     """A rigid transform: translation [m] and roll-pitch-yaw angles [rad] (R = Rz(y) Ry(p) Rx(r))."""
 
-    xyz: Vec3 = [0.0, 0.0, 0.0]
-    rpy: Vec3 = [0.0, 0.0, 0.0]
+    xyz: Position = [0.0, 0.0, 0.0]
+    rpy: Angles = [0.0, 0.0, 0.0]
 
 
 class Kinematics(_Strict):
@@ -131,10 +214,10 @@ class Kinematics(_Strict):
     """
 
     convention: Literal["modified", "standard", "urdf"]
-    alpha: list[Quantity] | None = None
-    a: list[Quantity] | None = None
-    d: list[Quantity] | None = None
-    theta_offset: list[Quantity] = [0.0] * 6
+    alpha: list[Angle] | None = None
+    a: list[Length] | None = None
+    d: list[Length] | None = None
+    theta_offset: list[Angle] = [0.0] * 6
     urdf: str | None = None
     base: Transform = Transform()
 
@@ -160,12 +243,12 @@ class Inertia(_Strict):
     realisability is checked on identified values (``rx90 identify``).
     """
 
-    xx: Quantity
-    yy: Quantity
-    zz: Quantity
-    xy: Quantity = 0.0
-    xz: Quantity = 0.0
-    yz: Quantity = 0.0
+    xx: InertiaValue
+    yy: InertiaValue
+    zz: InertiaValue
+    xy: InertiaValue = 0.0
+    xz: InertiaValue = 0.0
+    yz: InertiaValue = 0.0
 
     @model_validator(mode="after")
     def _physical(self) -> "Inertia":
@@ -181,8 +264,8 @@ class Inertia(_Strict):
 class Body(_Strict):
     """Mass [kg], centre of mass [m] and inertia about the centre of mass, in the link frame."""
 
-    mass: Quantity = Field(ge=0.0)
-    com: Vec3 = [0.0, 0.0, 0.0]
+    mass: Mass = Field(ge=0.0)
+    com: Position = [0.0, 0.0, 0.0]
     inertia: Inertia
 
 
@@ -202,10 +285,10 @@ class Drive(_Strict):
 
     gear_ratio: list[float] = _six("n_j")
     n56: float = 0.0
-    motor_inertia: list[Quantity] = _six("J_m [kg·m²], motor side")
-    motor_constant: list[Quantity] = _six("k_m [N·m/A], motor side")
-    max_current: list[Quantity] = _six("i_max [A]")
-    max_joint_torque: list[Quantity] = _six("T_max [N·m], joint side")
+    motor_inertia: list[InertiaValue] = _six("J_m [kg·m²], motor side")
+    motor_constant: list[TorqueConstant] = _six("k_m [N·m/A], motor side")
+    max_current: list[Current] = _six("i_max [A]")
+    max_joint_torque: list[Torque] = _six("T_max [N·m], joint side")
 
     @field_validator("gear_ratio")
     @classmethod
@@ -229,21 +312,21 @@ class Spring(_Strict):
     sigma = sigma0 + k_c e_c [N], tension positive (4.14); joint torque (de_c/dq2) sigma (4.12).
     """
 
-    point_link1: Vec3
-    point_link2: Vec3
-    reference_length: Quantity | None = None  # default: |B - A| at q = 0
-    sigma0: Quantity
-    stiffness: Quantity = Field(ge=0.0)
+    point_link1: Position
+    point_link2: Position
+    reference_length: Length | None = None  # default: |B - A| at q = 0
+    sigma0: Force
+    stiffness: LinearStiffness = Field(ge=0.0)
 
 
 class GearModel(_Strict):
     """Tribological gear model, thesis (3.48): magnitudes in N·m (joint side)."""
 
     kind: Literal["gear"]
-    T_aBL: Quantity = Field(ge=0.0)
-    qd_s: Quantity = Field(gt=0.0)
+    T_aBL: Torque = Field(ge=0.0)
+    qd_s: AngularSpeed = Field(gt=0.0)
     delta_a: float = Field(gt=0.0)
-    c_v: Quantity = Field(ge=0.0)
+    c_v: ViscousCoefficient = Field(ge=0.0)
     delta_v: float = Field(lt=1.0)
 
 
@@ -251,11 +334,11 @@ class BearingModel(_Strict):
     """Tribological prestressed-bearing model, thesis (3.46)/(3.50b)."""
 
     kind: Literal["bearing"]
-    T_aBL: Quantity = Field(ge=0.0)
-    qd_s: Quantity = Field(gt=0.0)
+    T_aBL: Torque = Field(ge=0.0)
+    qd_s: AngularSpeed = Field(gt=0.0)
     delta_a: float = Field(gt=0.0)
-    T_vl: Quantity = Field(ge=0.0)
-    qd_l: Quantity = Field(gt=0.0)
+    T_vl: Torque = Field(ge=0.0)
+    qd_l: AngularSpeed = Field(gt=0.0)
 
 
 class ClassicModel(_Strict):
@@ -266,11 +349,11 @@ class ClassicModel(_Strict):
     """
 
     kind: Literal["classic"]
-    coulomb: Quantity = Field(ge=0.0)
-    coulomb_neg: Quantity | None = Field(default=None, ge=0.0)
-    viscous: Quantity = Field(ge=0.0)
-    stribeck: Quantity = Field(default=0.0, ge=0.0)
-    qd_s: Quantity = Field(default=0.1, gt=0.0)
+    coulomb: Torque = Field(ge=0.0)
+    coulomb_neg: Torque | None = Field(default=None, ge=0.0)
+    viscous: RotationalDamping = Field(ge=0.0)
+    stribeck: Torque = Field(default=0.0, ge=0.0)
+    qd_s: AngularSpeed = Field(default=0.1, gt=0.0)
     delta: float = Field(default=2.0, gt=0.0)
 
 
@@ -281,9 +364,9 @@ class PreSliding(_Strict):
     """Pre-sliding model for simulation: LuGre (3.70) with c1 from a damping ratio (3.79), or arctan (3.69)."""
 
     model: Literal["lugre", "arctan", "switching"] = "lugre"
-    stiffness: list[Quantity] = Field(default=[5e4] * 7, description="c0 [N·m/rad] per friction model")
+    stiffness: list[RotationalStiffness] = Field(default=[5e4] * 7, description="c0 [N·m/rad] per friction model")
     damping_ratio: float = Field(default=0.1, gt=0.0)
-    arctan_scale: Quantity = Field(default=1e6, gt=0.0)
+    arctan_scale: InverseAngularSpeed = Field(default=1e6, gt=0.0)
 
 
 class Friction(_Strict):
@@ -320,7 +403,7 @@ class Flexibility(_Strict):
     """
 
     joints: list[int] = Field(min_length=1, max_length=4)
-    frequency: Quantity = Field(gt=0.5, le=200.0, description="lowest locked-rotor natural frequency [Hz]")
+    frequency: Frequency = Field(gt=0.5, le=200.0, description="lowest locked-rotor natural frequency [Hz]")
     damping_ratio: float = Field(default=0.02, gt=0.0, lt=1.0)
 
     @field_validator("joints")
@@ -334,10 +417,10 @@ class Flexibility(_Strict):
 class Limits(_Strict):
     """Joint limits: position [rad], velocity [rad/s], acceleration [rad/s²]."""
 
-    q_min: list[Quantity] = _six("q_min")
-    q_max: list[Quantity] = _six("q_max")
-    qd_max: list[Quantity] = _six("qd_max")
-    qdd_max: list[Quantity] = _six("qdd_max")
+    q_min: list[Angle] = _six("q_min")
+    q_max: list[Angle] = _six("q_max")
+    qd_max: list[AngularSpeed] = _six("qd_max")
+    qdd_max: list[AngularAcceleration] = _six("qdd_max")
 
     @model_validator(mode="after")
     def _ordered(self) -> "Limits":
@@ -358,28 +441,28 @@ class Controller(_Strict):
     current through G_ff (``afc``) or to the velocity loop input (``afv``).
     """
 
-    setpoint_rate_hz: Quantity = 250.0
-    position_rate_hz: Quantity = 2000.0
-    velocity_rate_hz: Quantity = 4000.0
-    kp: list[float] = _six("kp [1/s]")
-    ki: list[float] = _six("ki [1/s^2]")
-    kv: list[float] = _six("kv [A·s/rad]")
-    tau_in: list[Quantity] = _six("input filter time constant [s]")
-    tau_fb: list[Quantity] = _six("feedback filter time constant [s]")
-    tau_out: list[Quantity] = _six("output filter time constant [s]")
-    tau_ff: list[Quantity] = _six("feed-forward filter time constant [s]")
-    k_vf: list[float] = _six("velocity feed-forward [A·s/rad]")
-    k_af: list[float] = _six("acceleration feed-forward [A·s^2/rad]")
+    setpoint_rate_hz: Frequency = 250.0
+    position_rate_hz: Frequency = 2000.0
+    velocity_rate_hz: Frequency = 4000.0
+    kp: list[PositionGain] = _six("kp [1/s]")
+    ki: list[IntegralGain] = _six("ki [1/s^2]")
+    kv: list[VelocityGain] = _six("kv [A·s/rad]")
+    tau_in: list[Time] = _six("input filter time constant [s]")
+    tau_fb: list[Time] = _six("feedback filter time constant [s]")
+    tau_out: list[Time] = _six("output filter time constant [s]")
+    tau_ff: list[Time] = _six("feed-forward filter time constant [s]")
+    k_vf: list[VelocityGain] = _six("velocity feed-forward [A·s/rad]")
+    k_af: list[AccelerationGain] = _six("acceleration feed-forward [A·s^2/rad]")
     acceleration_feedforward: Literal["afc", "afv", "off"] = "afc"
-    following_error_limit: list[Quantity] = _six("following-error limit [rad], joint side")
+    following_error_limit: list[Angle] = _six("following-error limit [rad], joint side")
 
 
 class Sensors(_Strict):
     """Sensor resolution: resolver counts per motor revolution, current LSB [A] and noise [A]."""
 
     resolver_counts_per_rev: int = Field(default=65536, gt=0)
-    current_lsb: list[Quantity] = [0.001] * 6
-    current_noise_std: list[Quantity] = [0.002] * 6
+    current_lsb: list[Current] = [0.001] * 6
+    current_noise_std: list[Current] = [0.002] * 6
 
 
 class RobotConfig(_Strict):
@@ -398,7 +481,7 @@ class RobotConfig(_Strict):
     controller: Controller
     sensors: Sensors = Sensors()
     flexibility: Flexibility | None = None
-    gravity: Vec3 = [0.0, 0.0, -9.81]
+    gravity: vec3("acceleration") = [0.0, 0.0, -9.81]
 
     source: str | None = Field(default=None, exclude=True)  # path it was read from
 
@@ -419,10 +502,10 @@ class SeamProfile(_Strict):
     """
 
     kind: Literal["ramped_sine"] = "ramped_sine"
-    acceleration_time: Quantity | None = Field(default=None, gt=0.0)
-    max_acceleration: Quantity | None = Field(default=None, gt=0.0)
-    rest_before: Quantity = Field(default=1.0, ge=0.0)
-    rest_after: Quantity = Field(default=1.0, ge=0.0)
+    acceleration_time: Time | None = Field(default=None, gt=0.0)
+    max_acceleration: Acceleration | None = Field(default=None, gt=0.0)
+    rest_before: Time = Field(default=1.0, ge=0.0)
+    rest_after: Time = Field(default=1.0, ge=0.0)
 
     @model_validator(mode="after")
     def _one_ramp(self) -> "SeamProfile":
@@ -440,8 +523,8 @@ class SeamProfile(_Strict):
 class Tolerance(_Strict):
     """Allowed path error of the focal point in the seam frame (thesis 1.1): lateral y, vertical z [m]."""
 
-    lateral: Quantity = Field(default=1e-4, gt=0.0)
-    vertical: Quantity = Field(default=1e-4, gt=0.0)
+    lateral: Length = Field(default=1e-4, gt=0.0)
+    vertical: Length = Field(default=1e-4, gt=0.0)
 
 
 class IKBranch(_Strict):
@@ -469,18 +552,18 @@ class SeamConfig(_Strict):
     description: str = ""
     type: Literal["line", "corner", "polyline"]
     workpiece: Transform = Transform()
-    points: list[Vec3] = Field(min_length=2)
-    radius: Quantity | None = Field(default=None, ge=0.0)
-    radii: list[Quantity] | None = None
+    points: list[Position] = Field(min_length=2)
+    radius: Length | None = Field(default=None, ge=0.0)
+    radii: list[Length] | None = None
     blend: Literal["arc", "g2"] = "arc"
-    speed: Quantity = Field(gt=0.0)
+    speed: Speed = Field(gt=0.0)
     profile: SeamProfile = SeamProfile()
     orientation: Literal["follow", "fixed"] = "follow"
-    beam: Vec3 = [0.0, 0.0, -1.0]
+    beam: Direction = [0.0, 0.0, -1.0]
     tool: Tool | None = None
     tolerance: Tolerance = Tolerance()
     ik: IKBranch = IKBranch()
-    rate_hz: Quantity = Field(default=250.0, gt=0.0)
+    rate_hz: Frequency = Field(default=250.0, gt=0.0)
 
     @model_validator(mode="after")
     def _shape(self) -> "SeamConfig":
