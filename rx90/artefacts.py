@@ -14,6 +14,8 @@ key                content
 ``rx90.config``    JSON object: config file -> SHA-256 (hex), or ``null``
 ``rx90.created``   creation time, ISO-8601 UTC
 ``rx90.extra``     JSON object: free metadata (robot, experiment, sample_rate_hz, ...)
+``rx90.figures``   JSON object: figure file (same folder) -> SHA-256 (hex), for the figures
+                   this run wrote there before this artefact (optional; absent = none)
 =================  ======================================================================
 
 Where the keys live depends on the format, chosen by the file suffix:
@@ -27,6 +29,14 @@ All writes are atomic (:func:`atomic_write`): the file is written under a hidden
 the target folder, flushed to disk, then renamed onto the final name, so an interrupted run never
 leaves a half-written artefact there. :func:`is_up_to_date` gives make-style skipping based on the
 recorded content hashes. Nothing in this module knows any physics.
+
+Figures belong to their artefact: :func:`save_figure` remembers (in this process) the hash of each
+figure it writes, and every artefact written afterwards with a provenance into the same folder
+records those hashes under ``rx90.figures``. :func:`is_up_to_date` then refuses to skip when a
+recorded figure is missing or differs (e.g. an interrupted run replaced some figures before it could
+replace the artefact), so a rerun recomputes instead of reporting "up to date" beside figures from
+another input. When it does skip, it touches the output (make-style: the target becomes newer than
+its prerequisites, so ``make`` stops re-running an up-to-date stage).
 
 JSON here is Python's JSON: non-finite floats are written as ``NaN``/``Infinity`` so that they
 round-trip exactly.
@@ -110,7 +120,9 @@ KEY_INPUTS = "rx90.inputs"
 KEY_CONFIG = "rx90.config"
 KEY_CREATED = "rx90.created"
 KEY_EXTRA = "rx90.extra"
-_JSON_KEYS = (KEY_ARGUMENTS, KEY_INPUTS, KEY_CONFIG, KEY_EXTRA)
+KEY_FIGURES = "rx90.figures"
+_JSON_KEYS = (KEY_ARGUMENTS, KEY_INPUTS, KEY_CONFIG, KEY_EXTRA, KEY_FIGURES)
+_OPTIONAL_JSON_KEYS = (KEY_EXTRA, KEY_FIGURES)  # older files lack them: read as {}
 _TEXT_KEYS = (KEY_SCHEMA, KEY_VERSION, KEY_COMMAND, KEY_CREATED)
 
 _HASH_CHUNK = 1 << 20  # bytes read at a time when hashing
@@ -268,6 +280,9 @@ class Provenance:
     extra:
         Free metadata (robot, experiment, sample_rate_hz, Fourier coefficients, ...). numpy arrays
         are stored as (nested) lists.
+    figures:
+        Figure file name (in the artefact's folder) -> SHA-256 hex: the figures written with this
+        artefact. Filled in when the artefact is saved (see the module docstring).
 
     All dict fields are normalised with :func:`to_jsonable` on construction, so a provenance
     compares equal to itself after a write/read round trip.
@@ -281,6 +296,7 @@ class Provenance:
     config_sha256: dict[str, str] | None = None
     created: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
+    figures: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         parse_schema(self.schema)  # fail early on a malformed schema
@@ -290,6 +306,7 @@ class Provenance:
             None if self.config_sha256 is None else to_jsonable(dict(self.config_sha256))
         )
         self.extra = to_jsonable(dict(self.extra or {}))
+        self.figures = to_jsonable(dict(self.figures or {}))
 
     @classmethod
     def new(
@@ -360,6 +377,7 @@ class Provenance:
             KEY_CONFIG: _dumps(self.config_sha256),
             KEY_CREATED: self.created,
             KEY_EXTRA: _dumps(self.extra),
+            **({KEY_FIGURES: _dumps(self.figures)} if self.figures else {}),
         }
 
     def to_json_keys(self) -> dict[str, Any]:
@@ -373,6 +391,7 @@ class Provenance:
             KEY_CONFIG: self.config_sha256,
             KEY_CREATED: self.created,
             KEY_EXTRA: self.extra,
+            **({KEY_FIGURES: self.figures} if self.figures else {}),
         }
 
     @classmethod
@@ -410,7 +429,7 @@ class Provenance:
             values[key] = value
         for key in _JSON_KEYS:
             if key not in metadata:
-                if key == KEY_EXTRA:
+                if key in _OPTIONAL_JSON_KEYS:
                     values[key] = {}
                     continue
                 raise ArtefactError("missing provenance metadata", file=file, field=key)
@@ -431,7 +450,7 @@ class Provenance:
                     field=key,
                 )
             values[key] = value
-        for key in (KEY_INPUTS, KEY_CONFIG):
+        for key in (KEY_INPUTS, KEY_CONFIG, KEY_FIGURES):
             hashes = values[key] or {}
             if not all(isinstance(v, str) for v in hashes.values()):
                 raise ArtefactError("file hashes must be hex strings", file=file, field=key)
@@ -454,7 +473,26 @@ class Provenance:
             config_sha256=values[KEY_CONFIG],
             created=values[KEY_CREATED],
             extra=values[KEY_EXTRA],
+            figures=values[KEY_FIGURES],
         )
+
+
+#: Figures written by :func:`save_figure` in this process: folder -> {file name: SHA-256}.
+_FIGURES_WRITTEN: dict[Path, dict[str, str]] = {}
+
+
+def _folder_key(path: Path) -> Path:
+    return Path(os.path.abspath(path.parent))
+
+
+def _with_figures(provenance: Provenance, final: Path) -> Provenance:
+    """``provenance`` plus the figures this process wrote into ``final``'s folder (a copy; the
+    caller's object is left as it is)."""
+    written = _FIGURES_WRITTEN.get(_folder_key(final))
+    if not written or final.name.endswith(SIDECAR_SUFFIX):  # a sidecar is its own file's provenance
+        return provenance
+    merged = {**provenance.figures, **{name: sha for name, sha in written.items() if name != final.name}}
+    return Provenance(**{**provenance.to_dict(), "figures": merged})
 
 
 def _check_schema(provenance: Provenance, expected: str, file: PathLike) -> None:
@@ -570,6 +608,7 @@ def save_table(path: PathLike, df: pd.DataFrame, provenance: Provenance) -> Path
     if not isinstance(provenance, Provenance):
         raise TypeError(f"save_table expects a Provenance, got {type(provenance).__name__}")
     final = Path(path)
+    provenance = _with_figures(provenance, final)
     table = pa.Table.from_pandas(df)
     metadata = dict(table.schema.metadata or {})
     metadata.update({k.encode(): v.encode() for k, v in provenance.to_metadata().items()})
@@ -774,6 +813,7 @@ def save_hdf5(
     if not isinstance(arrays, Mapping):
         raise TypeError(f"save_hdf5 expects a mapping of arrays, got {type(arrays).__name__}")
     final = Path(path)
+    provenance = _with_figures(provenance, final)
     with atomic_write(final) as temporary:
         with h5py.File(temporary, "w", track_order=True) as handle:
             for key, value in provenance.to_metadata().items():
@@ -911,7 +951,9 @@ def save_json(path: PathLike, obj: Any, provenance: Provenance | None = None) ->
     :func:`to_jsonable`. Returns the final path.
     """
     document = to_jsonable(obj)
+    final = Path(path)
     if provenance is not None:
+        provenance = _with_figures(provenance, final)
         if not isinstance(document, dict):
             raise TypeError("save_json with a provenance needs a mapping at the top level")
         reserved = [k for k in document if k.startswith(_PREFIX)]
@@ -919,7 +961,6 @@ def save_json(path: PathLike, obj: Any, provenance: Provenance | None = None) ->
             raise ValueError(f"keys {reserved} are reserved for provenance")
         document = {**provenance.to_json_keys(), **document}
     text = _dumps(document, pretty=True)
-    final = Path(path)
     with atomic_write(final) as temporary:
         temporary.write_text(text, encoding="utf-8")
     return final
@@ -997,7 +1038,9 @@ def save_figure(
 
     matplotlib is imported here, and the headless Agg backend selected unless pyplot is already
     in use. Any stale sidecar is removed before the figure is replaced, so a figure is never
-    paired with another run's provenance. Returns the final path.
+    paired with another run's provenance. The figure's hash is remembered, so the artefacts
+    written after it into the same folder record it (``rx90.figures``, module docstring).
+    Returns the final path.
     """
     import matplotlib
 
@@ -1010,6 +1053,7 @@ def save_figure(
         sidecar.unlink(missing_ok=True)
     with atomic_write(final) as temporary:
         fig.savefig(temporary, **savefig_kwargs)
+    _FIGURES_WRITTEN.setdefault(_folder_key(final), {})[final.name] = sha256_file(final)
     if provenance is not None:
         save_sidecar(final, provenance)
     return final
@@ -1061,14 +1105,21 @@ def is_up_to_date(
     inputs: FileSet,
     configs: FileSet = (),
     arguments: Mapping[str, Any] | None = None,
+    *,
+    touch: bool = True,
 ) -> bool:
     """Make-style check: may the stage that writes ``output_path`` be skipped?
 
     True when the output exists and its provenance is readable, its schema major is the current
     one (:data:`SCHEMAS`), the recorded input and config hashes equal those of the current files
-    (same keys: normalised paths as given, or the mapping's names), and — when ``arguments`` is
-    given — the recorded arguments equal it. A missing input gives False (the stage then reports
+    (same keys: normalised paths as given, or the mapping's names), — when ``arguments`` is
+    given — the recorded arguments equal it, and every figure recorded with it (``rx90.figures``)
+    is still there with the recorded hash. A missing input gives False (the stage then reports
     it).
+
+    With ``touch`` (the default), an output found up to date gets its modification time set to
+    now, as ``make`` expects of a target that is current: a prerequisite touched without a change
+    of content then re-runs the stage once (which skips), not at every later ``make``.
     """
     try:
         provenance = read_provenance(output_path)
@@ -1081,8 +1132,18 @@ def is_up_to_date(
             return False
         if arguments is not None and provenance.arguments != json.loads(_dumps(dict(arguments))):
             return False
+        folder = Path(output_path).parent
+        for name, digest in provenance.figures.items():
+            figure = folder / name
+            if not figure.is_file() or sha256_file(figure) != digest:
+                return False
     except (ArtefactError, ValueError):
         return False
+    if touch:
+        try:
+            os.utime(output_path, None)
+        except OSError:
+            pass  # a read-only output is still up to date; make may then re-run the stage once more
     return True
 
 

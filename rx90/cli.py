@@ -2,26 +2,113 @@
 
 Each command parses its options, calls one stage or library function, prints a short human
 summary (or ``--json``), and turns the project's own :class:`~rx90.errors.Rx90Error` into one
-line on stderr and exit status 2.
+line on stderr and exit status 2 (:func:`handles_errors`, which also checks ``--out`` before any
+work and turns Ctrl-C into "interrupted" and exit status 130).
+
+Conventions every command follows (checked by ``tests/test_help.py``):
+
+* ``--robot`` defaults to the shipped ``configs/robots/rx90b.yaml`` (relative to the current
+  folder) in every command that takes it (:data:`RobotOption`);
+* ``--out`` states its default (a folder under ``artefacts/``, or "not written");
+* help text may write units in brackets, ``[mm/s]``: :class:`Rx90Command` escapes them, so Rich
+  does not take them for markup; flags show no ``<bool>``; long float defaults are rounded;
+* long commands report progress through :func:`stage_progress`: a Rich bar on a terminal, one line
+  per step on stderr otherwise.
+
+Commands import their stage (and with it numpy, scipy, matplotlib, Pinocchio) inside the command
+body, so ``rx90 --help`` and ``rx90 CMD --help`` cost only Typer and Rich.
 """
 
 from __future__ import annotations
 
 import functools
 import json
+import math
+import os
+import re
 import sys
+import time
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any, Callable, Iterator, Optional
 
 import typer
 from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
+from typer.core import TyperCommand, TyperGroup
 
 from rx90 import __version__
 from rx90.errors import Rx90Error
 
-app = typer.Typer(
+
+def _plain_help(command: Any) -> None:
+    """Make a command's help render as written (see :class:`Rx90Command`)."""
+    if command.help:
+        command.help = escape(command.help)
+    if command.short_help:
+        command.short_help = escape(command.short_help)
+    for param in command.params:
+        _plain_param(param)
+
+
+def _plain_param(param: Any) -> Any:
+    if getattr(param, "help", None) and not getattr(param, "_rx90_escaped", False):
+        param.help = escape(param.help)
+        param._rx90_escaped = True
+    if getattr(param, "is_flag", False) and param.metavar is None:
+        param.metavar = ""
+    elif param.metavar is None and getattr(param, "multiple", False):
+        listed = re.fullmatch(r"list\[(.+)\]", param.bare_type())
+        param.metavar = f"<{(listed.group(1) if listed else 'value').lower()}>..."
+    default = getattr(param, "default", None)
+    if isinstance(default, float) and getattr(param, "show_default", None) in (None, True) and len(repr(default)) > 8:
+        param.show_default = f"{default:.6g}"
+    return param
+
+
+class Rx90Command(TyperCommand):
+    """A Typer command whose help renders as written (see the module docstring).
+
+    Rich takes a lowercase ``[unit]`` for a markup tag and drops it; every help text is escaped
+    here once, for all commands. Flags get an empty type column instead of ``<bool>``, repeatable
+    options ``<type>...`` instead of ``<list[type]>``, and float defaults with a long
+    representation (``0.7853981633974483``) show rounded unless the option states its own.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        _plain_help(self)
+
+    def get_help_option(self, ctx: Any) -> Any:
+        option = super().get_help_option(ctx)
+        return None if option is None else _plain_param(option)
+
+
+class Rx90Group(TyperGroup):
+    """The same for a group's own options (``rx90 --version``, ``rx90 measure --list-effects``)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        _plain_help(self)
+
+    def get_help_option(self, ctx: Any) -> Any:
+        option = super().get_help_option(ctx)
+        return None if option is None else _plain_param(option)
+
+
+class Rx90Typer(typer.Typer):
+    """typer.Typer whose groups are :class:`Rx90Group` and commands :class:`Rx90Command`, unless
+    they name other classes (new commands get the help conventions without doing anything)."""
+
+    def __init__(self, *args: Any, cls: Any = None, **kwargs: Any) -> None:
+        super().__init__(*args, cls=cls or Rx90Group, **kwargs)
+
+    def command(self, *args: Any, cls: Any = None, **kwargs: Any) -> Callable:
+        return super().command(*args, cls=cls or Rx90Command, **kwargs)
+
+
+app = Rx90Typer(
     name="rx90",
     help="Dynamic modelling, identification and closed-loop simulation of industrial robots "
     "(Staubli RX90B laser welding).",
@@ -29,9 +116,9 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-config_app = typer.Typer(help="Validate and summarise config files.", no_args_is_help=True)
-artefacts_app = typer.Typer(help="Inspect artefacts (schema, provenance, contents).", no_args_is_help=True)
-measure_app = typer.Typer(help="Measure on the virtual RX90B (truth plant, hidden effects, sensors).",
+config_app = Rx90Typer(help="Validate and summarise config files.", no_args_is_help=True)
+artefacts_app = Rx90Typer(help="Inspect artefacts (schema, provenance, contents).", no_args_is_help=True)
+measure_app = Rx90Typer(help="Measure on the virtual RX90B (truth plant, hidden effects, sensors).",
                           invoke_without_command=True)
 app.add_typer(config_app, name="config")
 app.add_typer(measure_app, name="measure")
@@ -41,8 +128,15 @@ console = Console(highlight=False, soft_wrap=True)
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)
 
 JsonOption = typer.Option(False, "--json", help="Print a machine-readable summary on stdout.")
-OutOption = typer.Option(None, "--out", help="Folder for the artefacts this command writes.")
+OutOption = typer.Option(None, "--out", help="Folder for the artefacts this command writes.", show_default="not written")
 ForceOption = typer.Option(False, "--force", help="Recompute even when the outputs are up to date.")
+#: The robot config every command defaults to: the shipped RX90B, relative to the current folder.
+DEFAULT_ROBOT = Path("configs/robots/rx90b.yaml")
+
+
+def RobotOption(help: str = "Robot config.") -> Any:  # noqa: N802  (an option factory, used like typer.Option)
+    """``--robot`` with the one default every command shares (:data:`DEFAULT_ROBOT`)."""
+    return typer.Option(DEFAULT_ROBOT, "--robot", help=help)
 
 
 def _version_callback(value: bool) -> None:
@@ -60,18 +154,113 @@ def main(
     """rx90: will the laser's focal point stay within tolerance of the seam at this speed?"""
 
 
+def check_output_folder(out: Optional[Path], option: str = "--out") -> None:
+    """Refuse an output folder that cannot be created or written, before any work is done.
+
+    Checks without creating anything: ``out`` itself, or its nearest existing ancestor, must be a
+    folder this process may write into; a file anywhere on the way is named.
+
+    Raises
+    ------
+    Rx90Error
+        Naming the folder (or the file in the way) and the option.
+    """
+    if out is None:
+        return
+    target = Path(out)
+    probe = target
+    while not probe.exists():
+        if probe.is_symlink():
+            raise Rx90Error(f"{probe} is a broken symbolic link; cannot create the output folder there", file=target, field=option)
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        where = "is a file, not a folder" if probe == target else f"cannot be created: {probe} is a file, not a folder"
+        raise Rx90Error(where, file=target, field=option)
+    if not os.access(probe, os.W_OK | os.X_OK):
+        where = "is not writable" if probe == target else f"cannot be created: {probe} is not writable"
+        raise Rx90Error(f"{where} (permission denied)", file=target, field=option)
+
+
 def handles_errors(command: Callable) -> Callable:
-    """Turn Rx90Error into one line on stderr and exit status 2 (never a traceback)."""
+    """The shared error handling of every command.
+
+    * ``--out`` (the ``out`` argument) is checked before the command runs (:func:`check_output_folder`);
+    * :class:`Rx90Error` becomes one line on stderr and exit status 2 (never a traceback);
+    * an operating-system error that escapes a stage (disk full, permission lost mid-run) becomes
+      one line naming the file, exit status 2;
+    * Ctrl-C prints "interrupted" and exits with status 130 (the shell's 128 + SIGINT); artefact
+      writes are atomic, so no half-written file is left under a final name.
+    """
 
     @functools.wraps(command)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
+            check_output_folder(kwargs.get("out"))
             return command(*args, **kwargs)
         except Rx90Error as exc:
             err_console.print(f"error: {exc.one_line()}", markup=False, highlight=False, soft_wrap=True)
             raise typer.Exit(code=2) from None
+        except KeyboardInterrupt:
+            err_console.print("interrupted", markup=False, highlight=False)
+            raise typer.Exit(code=130) from None
+        except OSError as exc:
+            where = exc.filename or ""
+            line = Rx90Error(f"cannot read or write ({exc.strerror or exc})", file=where or None).one_line()
+            err_console.print(f"error: {line}", markup=False, highlight=False, soft_wrap=True)
+            raise typer.Exit(code=2) from None
 
     return wrapper
+
+
+_NUMBER = re.compile(r"[-+]?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?")
+
+
+def progress_mode() -> str:
+    """``bar`` (a terminal), ``lines`` (a log) or ``off``: ``RX90_PROGRESS``, else by the terminal."""
+    mode = os.environ.get("RX90_PROGRESS", "auto").strip().lower()
+    if mode not in ("auto", "bar", "lines", "off"):
+        raise Rx90Error(f"must be auto, bar, lines or off, got {mode!r}", field="RX90_PROGRESS")
+    if mode == "auto":
+        mode = "bar" if err_console.is_terminal else "lines"
+    return mode
+
+
+@contextmanager
+def stage_progress(title: str, *, quiet: bool = False, every_s: float = 30.0) -> Iterator[Callable[[Any], None]]:
+    """A progress callback for a stage: ``note(text)`` describes the current step.
+
+    On a terminal: a transient Rich bar (spinner, step, elapsed time) on stderr. Otherwise (a log,
+    a pipe, ``make``): one line ``title: step`` on stderr per new kind of step (the text with its
+    numbers blanked out changes), and the current step again at most every ``every_s`` seconds,
+    so a long run is never silent and a log is never flooded. ``quiet`` (``--json``): nothing.
+    The environment variable ``RX90_PROGRESS`` overrides the choice: ``bar``, ``lines`` or ``off``
+    (the test suite sets ``off``; ``auto``, the default, chooses by the terminal).
+    """
+    mode = progress_mode()
+    if quiet or mode == "off":
+        yield lambda note: None
+        return
+    if mode == "bar":
+        from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+        with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(), console=err_console,
+                      transient=True) as bar:
+            task = bar.add_task(title, total=None)
+            yield lambda note: bar.update(task, description=f"{title}: {note}")
+        return
+    state = {"kind": None, "printed": time.monotonic()}
+
+    def note(text: Any) -> None:
+        text = str(text)
+        kind, now = _NUMBER.sub("#", text), time.monotonic()
+        if kind != state["kind"] or now - state["printed"] >= every_s:
+            err_console.print(f"{title}: {text}", markup=False, highlight=False)
+            state.update(kind=kind, printed=now)
+
+    err_console.print(f"{title} ...", markup=False, highlight=False)
+    yield note
 
 
 def emit_json(summary: Any) -> None:
@@ -181,22 +370,19 @@ def artefacts_show(
 @handles_errors
 def fit_friction(
     data: Path = typer.Option(..., "--data", help="Stribeck plateaus (stribeck/1 Parquet)."),
-    robot: Optional[Path] = typer.Option(None, "--robot", help="Robot config: which model each joint gets."),
+    robot: Path = RobotOption("Robot config: which model each joint gets."),
     out: Path = typer.Option(Path("artefacts/friction"), "--out", help="Folder for friction.parquet and figures."),
     fast_velocity: float = typer.Option(0.5, "--fast-velocity", help="Plateaus at least this fast [rad/s] fix the viscous part (thesis 3.54)."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
     """Fit the tribological friction models (thesis 3.48/3.50) and the classic model on Stribeck curves."""
-    from rich.progress import Progress
-
     from rx90.pipeline.fit_friction import run_fit_friction
 
-    with Progress(console=err_console, transient=True, disable=as_json) as bar:
-        task = bar.add_task("fitting friction models", total=None)
+    with stage_progress("fit-friction", quiet=as_json) as note:
         result = run_fit_friction(
             data=data, out=out, robot=robot, fast_velocity=fast_velocity, force=force,
-            progress=lambda key: bar.update(task, description=f"fitting model {key}"),
+            progress=lambda key: note(f"fitting model {key}"),
         )
     if as_json:
         emit_json({"models": result.summary["models"], "friction": str(result.friction_path), "skipped": result.skipped})
@@ -230,10 +416,20 @@ def _residual_table(joints: list[dict]) -> Table:
     return table
 
 
+#: What to do when identified link parameters are not physically realisable (thesis 4.3: the data
+#: leave some combinations unconstrained; the SVD estimate is then free to leave the feasible set).
+NOT_REALISABLE_ADVICE = (
+    "  what to do: identify with --method consistent (per-link pseudo-inertia >= 0, pulled toward the priors "
+    "where the data are blind); or excite more (rx90 excite, more --repeats in rx90 measure excitation, or "
+    "several --data files); or check the payload prior (tool.payload in the robot config) and --friction; "
+    "fewer --singular-values keeps the priors where the data are weak"
+)
+
+
 @app.command("identify")
 @handles_errors
 def identify(
-    robot: Path = typer.Option(..., "--robot", help="Robot config (priors, drives, friction models)."),
+    robot: Path = RobotOption("Robot config (priors, drives, friction models)."),
     data: list[Path] = typer.Option(..., "--data", help="measurement/1 file(s); repeat the option for several."),
     friction: Optional[Path] = typer.Option(None, "--friction", help="friction/1 from rx90 fit-friction (fixed nonlinear friction parameters)."),
     shape_toward: Optional[Path] = typer.Option(None, "--shape-toward", help="params/1 model to shape the null space toward (default: the priors)."),
@@ -248,16 +444,13 @@ def identify(
     force: bool = ForceOption,
 ) -> None:
     """Identify the 82 parameters by scaled truncated SVD with null-space shaping (thesis 4.3)."""
-    from rich.progress import Progress
-
     from rx90.pipeline.identify import run_identify
 
-    with Progress(console=err_console, transient=True, disable=as_json) as bar:
-        task = bar.add_task("identifying", total=None)
+    with stage_progress("identify", quiet=as_json) as note:
         result = run_identify(robot_path=robot, data=data, out=out, friction=friction, shape_toward=shape_toward,
                               n_singular=n_singular, threshold=threshold, presliding=presliding, bandwidth_hz=bandwidth,
                               force=force,
-                              progress=lambda what: bar.update(task, description=what))
+                              progress=note)
     s = result.summary
     if as_json:
         emit_json({k: v for k, v in s.items() if k != "figures"} | {"skipped": result.skipped})
@@ -271,12 +464,14 @@ def identify(
         console.print(f"payload mass {s['payload_mass_kg']:.3f} kg (prior {s['payload_mass_prior_kg']:.3f} kg)")
     for link, reason in s["not_realisable"].items():
         console.print(f"[yellow]link {link} is not physically realisable: {escape(reason)}[/yellow]")
+    if s["not_realisable"]:
+        console.print(NOT_REALISABLE_ADVICE, markup=False)
 
 
 @app.command("validate")
 @handles_errors
 def validate(
-    robot: Path = typer.Option(..., "--robot", help="Robot config."),
+    robot: Path = RobotOption("Robot config."),
     params: Path = typer.Option(..., "--params", help="Identified model (params/1)."),
     data: Path = typer.Option(..., "--data", help="Another measurement (measurement/1)."),
     bandwidth: Optional[float] = typer.Option(None, "--bandwidth", help="Band limit [Hz] of the Fourier-domain q̇, q̈ of periodic data (default: the excitation's highest harmonic)."),
@@ -316,7 +511,7 @@ def _number_list(text: Optional[str], option: str) -> Optional[list[float]]:
 @handles_errors
 def simulate_seam(
     seam: Path = typer.Option(..., "--seam", help="Seam file (configs/seams/*.yaml)."),
-    robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config."),
+    robot: Path = RobotOption("Robot config."),
     params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the config's priors."),
     method: str = typer.Option("nonlinear", "--method", help="Arm model: nonlinear, or ltv (perturbation method, thesis 5.3)."),
     ltv: Optional[Path] = typer.Option(None, "--ltv", help="ltv/1 file from rx90 preprocess (with --method ltv; default: linearise now)."),
@@ -334,16 +529,13 @@ def simulate_seam(
     force: bool = ForceOption,
 ) -> None:
     """Predict the focal point's path error along a seam against the tolerance (thesis 5.4-5.5)."""
-    from rich.progress import Progress
-
     from rx90.pipeline.simulate import run_simulate
 
     speeds, radii = _number_list(speed, "--speed"), _number_list(radius, "--radius")
-    with Progress(console=err_console, transient=True, disable=as_json) as bar:
-        task = bar.add_task("simulating", total=None)
+    with stage_progress("simulate", quiet=as_json) as note:
         result = run_simulate(seam_path_file=seam, robot_path=robot, out=out, params=params, method=method,
                               speeds_mm_s=speeds, radii_mm=radii, seed=seed, ltv_file=ltv, check=check, compare=compare, force=force,
-                              flexible=flexible, flexibility=flexibility, progress=lambda what: bar.update(task, description=what))
+                              flexible=flexible, flexibility=flexibility, progress=note)
     if as_json:
         emit_json(result.summary)
         return
@@ -395,11 +587,12 @@ def simulate_seam(
 @app.command("excite")
 @handles_errors
 def excite(
-    robot: Path = typer.Option(..., "--robot", help="Robot config (limits, T_max, priors)."),
+    robot: Path = RobotOption("Robot config (limits, T_max, priors)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the random trajectories (same seed, same trajectory)."),
     starts: int = typer.Option(4, "--starts", help="Optimiser starts (the best feasible random trajectories)."),
     harmonics: int = typer.Option(10, "--harmonics", help="Fourier harmonics per joint (thesis 4.75)."),
-    omega0: float = typer.Option(0.7853981633974483, "--omega0", help="Base angular frequency [rad/s] (pi/4: 8 s period)."),
+    omega0: float = typer.Option(math.pi / 4, "--omega0", help="Base angular frequency [rad/s] (pi/4: 8 s period).",
+                                 show_default="pi/4 = 0.7854"),
     random_count: int = typer.Option(100, "--random-count", help="Feasible random trajectories to compare against."),
     max_iterations: int = typer.Option(80, "--max-iterations", help="SLSQP iterations per start."),
     floor_z: float = typer.Option(0.05, "--floor-z", help="TCP and wrist stay above this height [m]."),
@@ -411,10 +604,14 @@ def excite(
     """Design an excitation trajectory maximising the smallest scaled singular value (thesis 4.74)."""
     from rx90.pipeline.excite import parse_keep_out_boxes, run_excite
 
-    result = run_excite(robot_path=robot, out_dir=out, seed=seed, starts=starts, harmonics=harmonics, omega0=omega0,
-                        random_count=random_count, max_iterations=max_iterations, floor_z=floor_z,
-                        keep_out_boxes=parse_keep_out_boxes(keep_out) if keep_out else None, force=force,
-                        progress=not as_json)
+    bars = progress_mode() == "bar"
+    with stage_progress("excite", quiet=as_json or bars) as note:
+        # on a terminal the stage draws its own bars (one per phase); in a log one line per phase
+        report = (not as_json) if bars else (lambda e: note(f"{e.phase} {e.completed}/{e.total} {e.message}"))
+        result = run_excite(robot_path=robot, out_dir=out, seed=seed, starts=starts, harmonics=harmonics, omega0=omega0,
+                            random_count=random_count, max_iterations=max_iterations, floor_z=floor_z,
+                            keep_out_boxes=parse_keep_out_boxes(keep_out) if keep_out else None, force=force,
+                            progress=report)
     if as_json:
         emit_json(result.to_json())
         return
@@ -434,7 +631,7 @@ def excite(
 @handles_errors
 def preprocess(
     seam: Path = typer.Option(..., "--seam", help="Seam file (configs/seams/*.yaml)."),
-    robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config."),
+    robot: Path = RobotOption("Robot config."),
     params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the config's priors."),
     points: int = typer.Option(300, "--points", help="Linearisation points along the nominal trajectory."),
     speed: Optional[float] = typer.Option(None, "--speed", help="Speed [mm/s] (default: the seam's)."),
@@ -464,7 +661,7 @@ def preprocess(
 @handles_errors
 def fit_flexibility(
     data: Path = typer.Option(..., "--data", help="Impact test (measurement/1 from rx90 measure tap or a real robot's log)."),
-    robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config."),
+    robot: Path = RobotOption("Robot config."),
     params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1): its inertia; default: the priors."),
     joints: Optional[str] = typer.Option(None, "--joints", help="Elastic joints, e.g. 2,3 (uncoupled 1..4; default: the config's flexibility.joints, else 2,3)."),
     out: Path = typer.Option(Path("artefacts/flexibility"), "--out", help="Folder for flexibility.json and figures."),
@@ -472,15 +669,12 @@ def fit_flexibility(
     force: bool = ForceOption,
 ) -> None:
     """Stiffness and damping of elastic joints from an impact test, by output error through the closed loop."""
-    from rich.progress import Progress
-
     from rx90.pipeline.fit_flexibility import run_fit_flexibility
 
     chosen = None if joints is None else [int(round(j)) for j in _number_list(joints, "--joints")]
-    with Progress(console=err_console, transient=True, disable=as_json) as bar:
-        task = bar.add_task("fitting joint stiffness", total=None)
+    with stage_progress("fit-flexibility", quiet=as_json) as note:
         result = run_fit_flexibility(data=data, robot_path=robot, out=out, params=params, joints=chosen, force=force,
-                                     progress=lambda what: bar.update(task, description=what))
+                                     progress=note)
     if as_json:
         emit_json({**result.summary, "flexibility": str(result.path), "skipped": result.skipped})
         return
@@ -547,7 +741,7 @@ def _print_measure(result, as_json: bool) -> None:
 @measure_app.command("stribeck")
 @handles_errors
 def measure_stribeck(
-    robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config (the nominal robot)."),
+    robot: Path = RobotOption("Robot config (the nominal robot)."),
     effects: Optional[str] = EffectsOption,
     seed: int = SeedOption,
     quick: bool = typer.Option(False, "--quick", help="Fewer velocities and repeats (tests, previews)."),
@@ -558,13 +752,15 @@ def measure_stribeck(
     """Constant-velocity plateaus per joint and the wrist combinations of thesis (3.53) -> stribeck/1."""
     from rx90.pipeline.measure import run_measure_stribeck
 
-    _print_measure(run_measure_stribeck(robot=robot, out=out, effects=effects, seed=seed, quick=quick, force=force), as_json)
+    with stage_progress("measure stribeck", quiet=as_json) as note:
+        result = run_measure_stribeck(robot=robot, out=out, effects=effects, seed=seed, quick=quick, force=force, progress=note)
+    _print_measure(result, as_json)
 
 
 @measure_app.command("excitation")
 @handles_errors
 def measure_excitation(
-    robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config (the nominal robot)."),
+    robot: Path = RobotOption("Robot config (the nominal robot)."),
     trajectory: Optional[Path] = typer.Option(None, "--trajectory", help="trajectory/1 from rx90 excite (default: a documented Fourier trajectory)."),
     repeats: int = typer.Option(8, "--repeats", help="Repeats of the 4-period run (thesis: 8)."),
     effects: Optional[str] = EffectsOption,
@@ -576,15 +772,17 @@ def measure_excitation(
     """Run an excitation trajectory in closed loop (4 periods x repeats) -> measurement/1."""
     from rx90.pipeline.measure import run_measure_excitation
 
-    _print_measure(run_measure_excitation(robot=robot, out=out, trajectory=trajectory, effects=effects, seed=seed,
-                                          repeats=repeats, force=force), as_json)
+    with stage_progress("measure excitation", quiet=as_json) as note:
+        result = run_measure_excitation(robot=robot, out=out, trajectory=trajectory, effects=effects, seed=seed,
+                                        repeats=repeats, force=force, progress=note)
+    _print_measure(result, as_json)
 
 
 @measure_app.command("seam")
 @handles_errors
 def measure_seam(
     seam: Path = typer.Option(..., "--seam", help="Seam file."),
-    robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config (the nominal robot)."),
+    robot: Path = RobotOption("Robot config (the nominal robot)."),
     speed: Optional[float] = typer.Option(None, "--speed", help="Speed [mm/s] (default: the seam's)."),
     radius: Optional[float] = typer.Option(None, "--radius", help="Corner radius [mm] (default: the seam's)."),
     effects: Optional[str] = EffectsOption,
@@ -596,15 +794,17 @@ def measure_seam(
     """Weld a seam on the virtual robot: measured joints, currents and focal-point path -> measurement/1."""
     from rx90.pipeline.measure import run_measure_seam
 
-    _print_measure(run_measure_seam(robot=robot, seam=seam, out=out, effects=effects, seed=seed,
-                                    speed=None if speed is None else speed * 1e-3,
-                                    radius=None if radius is None else radius * 1e-3, force=force), as_json)
+    with stage_progress("measure seam", quiet=as_json) as note:
+        result = run_measure_seam(robot=robot, seam=seam, out=out, effects=effects, seed=seed,
+                                  speed=None if speed is None else speed * 1e-3,
+                                  radius=None if radius is None else radius * 1e-3, force=force, progress=note)
+    _print_measure(result, as_json)
 
 
 @measure_app.command("tap")
 @handles_errors
 def measure_tap(
-    robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config (the nominal robot)."),
+    robot: Path = RobotOption("Robot config (the nominal robot)."),
     effects: Optional[str] = EffectsOption,
     seed: int = SeedOption,
     quick: bool = typer.Option(False, "--quick", help="One pose, two axes, shorter records (tests, previews)."),
@@ -613,14 +813,11 @@ def measure_tap(
     force: bool = ForceOption,
 ) -> None:
     """Impact test: strike the held welding head, log hammer force and head accelerometer -> measurement/1."""
-    from rich.progress import Progress
-
     from rx90.pipeline.measure import run_measure_tap
 
-    with Progress(console=err_console, transient=True, disable=as_json) as bar:
-        task = bar.add_task("tapping", total=None)
+    with stage_progress("measure tap", quiet=as_json) as note:
         result = run_measure_tap(robot=robot, out=out, effects=effects, seed=seed, quick=quick, force=force,
-                                 progress=lambda what: bar.update(task, description=what))
+                                 progress=note)
     _print_measure(result, as_json)
 
 
@@ -632,7 +829,7 @@ def measure_tap(
 @app.command("diagnose")
 @handles_errors
 def diagnose(
-    robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config."),
+    robot: Path = RobotOption("Robot config."),
     params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the priors."),
     data: Optional[list[Path]] = typer.Option(None, "--data", help="measurement/1 file(s) to diagnose; repeat the option."),
     max_effects: int = typer.Option(3, "--max-effects", help="Greedy passes: at most this many effects are named."),
@@ -661,13 +858,10 @@ def diagnose(
         return
     if not data:
         raise Rx90Error("give at least one measurement (--data) or --list", field="--data")
-    from rich.progress import Progress
-
-    with Progress(console=err_console, transient=True, disable=as_json) as bar:
-        task = bar.add_task("diagnosing", total=None)
+    with stage_progress("diagnose", quiet=as_json) as note:
         result = run_diagnose(robot_path=robot, params=params, data=data, out=out, force=force, max_effects=max_effects,
                               tracking=tracking, tracking_names=tracking_names,
-                              progress=lambda what: bar.update(task, description=str(what)))
+                              progress=note)
     s = result.summary
     if as_json:
         emit_json(s)

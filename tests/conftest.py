@@ -6,7 +6,13 @@ from pathlib import Path
 
 import pytest
 
+import os
+
 import rx90  # noqa: F401  first, so its one-BLAS-thread default acts before any test module loads numpy
+
+# The CLI's progress notes (one line per step on stderr when not on a terminal) stay out of the tests'
+# stderr, where the one-line errors are checked; tests of the notes set RX90_PROGRESS themselves.
+os.environ.setdefault("RX90_PROGRESS", "off")
 
 ROOT = Path(__file__).resolve().parents[1]
 RX90B = ROOT / "configs" / "robots" / "rx90b.yaml"
