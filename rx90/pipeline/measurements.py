@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy.signal import butter, sosfiltfilt
 
 from rx90.artefacts import Provenance, load_table
 from rx90.errors import Rx90Error
@@ -159,6 +158,8 @@ def fourier_derivatives(q: np.ndarray, sample_rate_hz: float, max_frequency_hz: 
 
 def filtered_derivatives(q: np.ndarray, sample_rate_hz: float, cutoff_hz: float = FILTER_CUTOFF_HZ):
     """qd, qdd of non-periodic samples: zero-phase 4th-order Butterworth (filtfilt) then central differences."""
+    from scipy.signal import butter, sosfiltfilt  # here: scipy.signal costs 1-4 s to import, periodic data never need it
+
     dt = 1.0 / sample_rate_hz
     if q.shape[0] > 30 and cutoff_hz < 0.5 * sample_rate_hz:
         sos = butter(4, cutoff_hz, fs=sample_rate_hz, output="sos")
