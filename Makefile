@@ -1,8 +1,10 @@
 # rx90 — two commands a new user needs:
 #   make demo   set up .venv and run the whole pipeline on the virtual RX90B (artefacts/ and figures)
-#   make test   set up .venv and run the test suite
+#   make test   set up .venv and run the test suite (make test-fast: without the end-to-end tests)
 # `make all` runs the pipeline make-style: each stage is skipped when its outputs are recorded
-# against the same input and config hashes (rx90 checks the hashes; make checks timestamps).
+# against the same input and config hashes (rx90 checks the hashes; make checks timestamps). A
+# stage skipped by hash touches its output, so after `touch configs/...` one `make all` re-checks
+# the stages and the next one has nothing to do.
 
 PYTHON ?= python3
 VENV := .venv
@@ -12,7 +14,7 @@ STAMP := $(VENV)/.rx90-installed
 OUT := artefacts
 ROBOT := configs/robots/rx90b.yaml
 
-.PHONY: demo test all venv bench clean
+.PHONY: demo test test-fast all venv bench clean
 
 venv: $(STAMP)
 
@@ -25,6 +27,11 @@ $(STAMP): pyproject.toml
 # instead of about 8 on 2 cores.
 test: $(STAMP)
 	$(PY) -m pytest -n 2 --dist loadfile
+
+# Everything but the end-to-end tests (@pytest.mark.slow: the virtual robot or whole stages for
+# seconds each): under a minute on 2 cores, for the edit-test loop.
+test-fast: $(STAMP)
+	$(PY) -m pytest -n 2 --dist loadfile -m "not slow"
 
 demo: $(STAMP)
 	$(MAKE) --no-print-directory all
