@@ -67,7 +67,19 @@ def _plain_param(param: Any) -> Any:
     return param
 
 
-class Rx90Command(TyperCommand):
+class _PlainHelpMixin:
+    """Help rendered as written, for a command or a group (see :class:`Rx90Command`)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        _plain_help(self)
+
+    def get_help_option(self, ctx: Any) -> Any:
+        option = super().get_help_option(ctx)
+        return None if option is None else _plain_param(option)
+
+
+class Rx90Command(_PlainHelpMixin, TyperCommand):
     """A Typer command whose help renders as written (see the module docstring).
 
     Rich takes a lowercase ``[unit]`` for a markup tag and drops it; every help text is escaped
@@ -76,25 +88,9 @@ class Rx90Command(TyperCommand):
     representation (``0.7853981633974483``) show rounded unless the option states its own.
     """
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        _plain_help(self)
 
-    def get_help_option(self, ctx: Any) -> Any:
-        option = super().get_help_option(ctx)
-        return None if option is None else _plain_param(option)
-
-
-class Rx90Group(TyperGroup):
+class Rx90Group(_PlainHelpMixin, TyperGroup):
     """The same for a group's own options (``rx90 --version``, ``rx90 measure --list-effects``)."""
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        _plain_help(self)
-
-    def get_help_option(self, ctx: Any) -> Any:
-        option = super().get_help_option(ctx)
-        return None if option is None else _plain_param(option)
 
 
 class Rx90Typer(typer.Typer):
@@ -214,7 +210,8 @@ def handles_errors(command: Callable) -> Callable:
     return wrapper
 
 
-_NUMBER = re.compile(r"[-+]?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?")
+#: A number in a progress note (a count, a speed), not one inside a name (joint1, q5).
+_NUMBER = re.compile(r"(?<![A-Za-z_])[-+]?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?")
 
 
 def progress_mode() -> str:

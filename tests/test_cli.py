@@ -167,12 +167,13 @@ def test_progress_lines_when_not_a_terminal(monkeypatch, capsys):
 
     monkeypatch.setenv("RX90_PROGRESS", "lines")
     with stage_progress("measure stribeck") as note:
-        for text in ["repeat 1/3 joint 1 0.01 rad/s", "repeat 1/3 joint 1 0.02 rad/s", "repeat 2/3 joint 1 0.01 rad/s",
-                     "repeat 1/3 wrist a 0.01 rad/s", "solving"]:
+        for text in ["repeat 1/3 joint1 0.01 rad/s", "repeat 1/3 joint1 0.02 rad/s", "repeat 2/3 joint1 1e-3 rad/s",
+                     "repeat 1/3 joint2 0.01 rad/s", "repeat 1/3 wrist q6=-q5 0.01 rad/s", "solving"]:
             note(text)
     lines = capsys.readouterr().err.splitlines()
-    assert lines == ["measure stribeck ...", "measure stribeck: repeat 1/3 joint 1 0.01 rad/s",
-                     "measure stribeck: repeat 1/3 wrist a 0.01 rad/s", "measure stribeck: solving"]
+    assert lines == ["measure stribeck ...", "measure stribeck: repeat 1/3 joint1 0.01 rad/s",
+                     "measure stribeck: repeat 1/3 joint2 0.01 rad/s", "measure stribeck: repeat 1/3 wrist q6=-q5 0.01 rad/s",
+                     "measure stribeck: solving"]
     with stage_progress("identify", quiet=True) as note:  # --json: nothing on stderr
         note("reading")
     monkeypatch.setenv("RX90_PROGRESS", "off")
