@@ -8,7 +8,9 @@ work and turns Ctrl-C into "interrupted" and exit status 130).
 Conventions every command follows (checked by ``tests/test_help.py``):
 
 * ``--robot`` defaults to the shipped ``configs/robots/rx90b.yaml`` (relative to the current
-  folder) in every command that takes it (:data:`RobotOption`);
+  folder) in every command that models the robot (:data:`RobotOption`); ``fit-friction`` only
+  takes the friction model kinds from it and states its own default (none: the kinds follow
+  the data), so Stribeck plateaus of a few joints or of another robot fit without one;
 * ``--out`` states its default (a folder under ``artefacts/``, or "not written");
 * help text may write units in brackets, ``[mm/s]``: :class:`Rx90Command` escapes them, so Rich
   does not take them for markup; flags show no ``<bool>``; long float defaults are rounded;
@@ -367,7 +369,9 @@ def artefacts_show(
 @handles_errors
 def fit_friction(
     data: Path = typer.Option(..., "--data", help="Stribeck plateaus (stribeck/1 Parquet)."),
-    robot: Path = RobotOption("Robot config: which model each joint gets."),
+    robot: Optional[Path] = typer.Option(
+        None, "--robot", help="Robot config: which tribological model (gear or bearing) each friction model gets.",
+        show_default="none: gear models, the bearing model for wrist model b (thesis 3.50b)"),
     out: Path = typer.Option(Path("artefacts/friction"), "--out", help="Folder for friction.parquet and figures."),
     fast_velocity: float = typer.Option(0.5, "--fast-velocity", help="Plateaus at least this fast [rad/s] fix the viscous part (thesis 3.54)."),
     as_json: bool = JsonOption,

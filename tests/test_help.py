@@ -85,8 +85,13 @@ def test_robot_has_one_default_everywhere(rendered):
     assert len(with_robot) >= 12
     for prefix, command in with_robot:
         option = next(q for q in command.params if "--robot" in q.opts)
-        assert not option.required and option.default == DEFAULT_ROBOT, prefix
-        assert f"[default: {DEFAULT_ROBOT.as_posix()}]" in rendered[" ".join(prefix)], prefix
+        text = rendered[" ".join(prefix)]
+        assert not option.required, prefix
+        if prefix == ["fit-friction"]:  # only the friction model kinds come from it: its own stated default
+            assert option.default is None and "[default: (none: gear models" in text
+            continue
+        assert option.default == DEFAULT_ROBOT, prefix
+        assert f"[default: {DEFAULT_ROBOT.as_posix()}]" in text, prefix
 
 
 def test_out_states_its_default(rendered):
