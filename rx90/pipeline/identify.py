@@ -250,9 +250,6 @@ def run_identify(
     }
     if consistency is not None:
         summary["consistency"] = consistency
-    if summary["not_realisable"]:
-        summary["advice"] = ("links " + ", ".join(summary["not_realisable"]) + " are not physically realisable: identify with "
-                             "--method consistent, excite the weak directions more (rx90 excite), or check the payload prior")
     provenance = Provenance.new(
         "params/1", command, arguments, inputs=inputs, configs=[robot_path],
         extra={"robot": robot.name, "rank": ident.rank_, "n_singular": ident.n_singular_, "residual_std_scaled": ident.residual_std_,

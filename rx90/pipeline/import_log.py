@@ -128,7 +128,7 @@ def parse_joint_offsets(text: str | None) -> np.ndarray:
     values = []
     for j, part in enumerate(parts, start=1):
         try:
-            values.append(parse_quantity(part))
+            values.append(parse_quantity(part, "angle"))
         except ValueError as exc:
             raise Rx90Error(f"joint {j}: {exc}", field="--joint-offsets") from None
     return np.array(values)
@@ -139,7 +139,7 @@ def parse_sample_rate(text: str | float | None) -> float | None:
     if text is None:
         return None
     try:
-        rate = parse_quantity(text)
+        rate = parse_quantity(text, "frequency")
     except ValueError as exc:
         raise Rx90Error(str(exc), field="--sample-rate") from None
     if rate <= 0:
