@@ -85,7 +85,7 @@ SCHEMAS: dict[str, int] = {
     "params": 1,
     "trajectory": 1,
     "svd": 1,
-    "ltv": 1,
+    "ltv": 2,
     "simulation": 1,
     "diagnosis": 1,
     "validation": 1,

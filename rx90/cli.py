@@ -319,7 +319,7 @@ def simulate_seam(
     robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config."),
     params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the config's priors."),
     method: str = typer.Option("nonlinear", "--method", help="Arm model: nonlinear, or ltv (perturbation method, thesis 5.3)."),
-    ltv: Optional[Path] = typer.Option(None, "--ltv", help="ltv/1 file from rx90 preprocess (with --method ltv; default: linearise now)."),
+    ltv: Optional[Path] = typer.Option(None, "--ltv", help="ltv/2 file from rx90 preprocess (with --method ltv; default: linearise now)."),
     check: bool = typer.Option(False, "--check", help="With --method ltv: also run the nonlinear model and report the differences."),
     compare: Optional[Path] = typer.Option(None, "--compare", help="A measured run of this seam (rx90 measure seam) to compare the prediction with."),
     flexible: bool = typer.Option(False, "--flexible", help="Elastic joints from the robot config's 'flexibility' section; "
@@ -439,11 +439,11 @@ def preprocess(
     points: int = typer.Option(300, "--points", help="Linearisation points along the nominal trajectory."),
     speed: Optional[float] = typer.Option(None, "--speed", help="Speed [mm/s] (default: the seam's)."),
     radius: Optional[float] = typer.Option(None, "--radius", help="Corner radius [mm] (default: the seam's)."),
-    out: Path = typer.Option(Path("artefacts/ltv"), "--out", help="Folder for the ltv/1 HDF5 file."),
+    out: Path = typer.Option(Path("artefacts/ltv"), "--out", help="Folder for the ltv/2 HDF5 file."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
-    """Linearise the arm along the seam's nominal trajectory into ltv/1 (thesis 5.3)."""
+    """Linearise the arm along the seam's nominal trajectory into ltv/2 (thesis 5.3)."""
     from rx90.pipeline.preprocess import run_preprocess
 
     result = run_preprocess(seam_path_file=seam, robot_path=robot, out=out, params=params, points=points,

@@ -268,7 +268,7 @@ def test_the_cached_loop_is_keyed_on_the_engine_sources():
     assert ltv._kernel_sources_digest() in cells
 
 
-# -------------------------------------------------------------------------------- the ltv/1 file
+# -------------------------------------------------------------------------------- the ltv/2 file
 
 
 @pytest.fixture(scope="module")
@@ -277,12 +277,12 @@ def preprocessed(tmp_path_factory):
     return out, run_preprocess(seam_path_file=SEAMS / "line.yaml", robot_path=RX90B, out=out)
 
 
-def test_preprocess_writes_ltv_1_with_provenance_and_skips_when_up_to_date(preprocessed, rx90b, line, line_model):
+def test_preprocess_writes_ltv_2_with_provenance_and_skips_when_up_to_date(preprocessed, rx90b, line, line_model):
     out, first = preprocessed
     _, sp, q_ref, qd_ref = line
     assert first.path == out / "line.ltv.h5" and not first.skipped
     prov = read_provenance(first.path)
-    assert prov.schema == "ltv/1" and prov.command == "rx90 preprocess"
+    assert prov.schema == "ltv/2" and prov.command == "rx90 preprocess"
     assert prov.extra["nominal_sha256"] == ltv.nominal_hash(sp.path.t, q_ref, qd_ref)
     assert prov.extra["model_sha256"] == ltv.model_hash(rx90b)
     assert any(k.endswith("line.yaml") for k in prov.inputs) and prov.config_sha256
@@ -295,6 +295,41 @@ def test_preprocess_writes_ltv_1_with_provenance_and_skips_when_up_to_date(prepr
     model = load_ltv(first.path, ltv.nominal_hash(sp.path.t, q_ref, qd_ref), robot=rx90b)
     for name in ("t", "mass", "T0", "T0_rate", "tip_hessian"):
         np.testing.assert_array_equal(getattr(model, name), getattr(line_model, name))
+    assert model.tensors["mass"].shape == (300, 6, 6, 68) and model.parameter_names[-1] == "k_c"
+
+
+def test_contracting_the_tensors_equals_a_fresh_linearisation(rx90b, corner, corner_model):
+    """Issue 18 (1): M0, C0, K0, T0 and dT0/dt are linear in the parameters along the nominal, so a
+    perturbed parameter set is a contraction; it equals linearising again with it at the same points."""
+    _, sp, q_ref, qd_ref = corner
+    model = ltv.linearise_trajectory(rx90b, t_ref=sp.path.t, q_ref=q_ref, qd_ref=qd_ref, times=corner_model.t[::6],
+                                     tensors=True)
+    rng = np.random.default_rng(7)
+    p = rx90b.parameters.copy()
+    P = ltv.n_rigid_parameters(rx90b)
+    p[:P] *= 1.0 + 0.2 * rng.standard_normal(P)  # every link, motor and spring parameter moved
+    perturbed = rx90b.with_parameters(p)
+    contracted = model.with_parameters(perturbed)
+    fresh = ltv.linearise_trajectory(perturbed, t_ref=sp.path.t, q_ref=q_ref, qd_ref=qd_ref, times=model.t)
+    for name in ("mass", "damping", "stiffness", "T0", "T0_rate", "rotor_inertia"):
+        a, b = getattr(contracted, name), getattr(fresh, name)
+        assert np.abs(a - b).max() <= 1e-10 * np.abs(b).max(), name
+        assert np.abs(getattr(model, name) - b).max() > 1e-3 * np.abs(b).max(), name  # it did change
+    assert contracted.model_sha256 == fresh.model_sha256
+    np.testing.assert_array_equal(contracted.tip_hessian, model.tip_hessian)
+    assert model.with_parameters(rx90b) is model
+    with pytest.raises(Rx90Error, match="no per-parameter tensors"):
+        corner_model.with_parameters(perturbed)
+
+
+def test_vectorised_tip_terms_are_the_robot_s(rx90b, corner):
+    _, _, q_ref, _ = corner
+    pose, J, H = ltv.tip_terms(rx90b, q_ref[::400])
+    for k, q in enumerate(q_ref[::400]):
+        J_ref, H_ref = rx90b.tip_derivatives(q)
+        np.testing.assert_allclose(J[k], J_ref, atol=1e-14)
+        np.testing.assert_allclose(H[k], H_ref, atol=1e-14)
+        np.testing.assert_allclose(pose[k], rx90b.fk(q), atol=1e-14)
 
 
 def test_simulate_ltv_from_the_file_with_check(preprocessed, rx90b, line, line_runs):
@@ -325,10 +360,25 @@ def test_missing_stale_and_corrupt_ltv_files_are_refused(preprocessed, rx90b, li
         load_ltv(first.path, ltv.nominal_hash(sp_fast.path.t, q_fast, qd_fast))
     with pytest.raises(Rx90Error, match="stale"):
         simulate_ltv(rx90b, faster, sp_fast, q_fast, qd_fast, ltv_file=first.path)
-    # stale: another robot model (identified parameters changed)
+    # another robot model with the same kinematics (identified parameters changed): contracted, not refused
     heavier = rx90b.with_parameters(rx90b.parameters * np.where(np.arange(rx90b.n_parameters) == 50, 1.1, 1.0))
-    with pytest.raises(Rx90Error, match="stale: linearised for another robot model"):
-        load_ltv(first.path, expected, robot=heavier)
+    contracted = load_ltv(first.path, expected, robot=heavier)
+    assert contracted.model_sha256 == ltv.model_hash(heavier) != ltv.model_hash(rx90b)
+    # stale: other kinematics (a longer tool)
+    data = yaml.safe_load(RX90B.read_text())
+    data["tool"]["T_flange_tool"]["xyz"][2] = float(data["tool"]["T_flange_tool"]["xyz"][2]) + 0.01
+    longer = tmp_path / "longer_tool.yaml"
+    longer.write_text(yaml.safe_dump(data))
+    from rx90.model.robot import load_robot
+    with pytest.raises(Rx90Error, match="stale: linearised for another robot"):
+        load_ltv(first.path, expected, robot=load_robot(longer))
+    # an ltv/1 file (before the per-parameter tensors) is refused with the reason
+    old = tmp_path / "old.ltv.h5"
+    old.write_bytes(first.path.read_bytes())
+    with h5py.File(old, "a") as handle:
+        handle.attrs["rx90.schema"] = "ltv/1"
+    with pytest.raises(Rx90Error, match="ltv/1 file .no per-parameter tensors.*preprocess"):
+        load_ltv(old, expected)
     # corrupt: truncated
     truncated = tmp_path / "truncated.ltv.h5"
     truncated.write_bytes(first.path.read_bytes()[: first.path.stat().st_size // 2])

@@ -74,7 +74,22 @@ Public API
 qd_ref, n_points=300) -> LTVModel``, ``LTVModel`` (``interpolate``, ``tip_output``, ``arm``,
 ``A_ss``, ``B_ss``, ``C_ss``, ``G_ss``, ``to_arrays``, ``from_arrays``), ``LTVArm``,
 ``simulate_perturbation(*, robot, ltv, q_ref, t_ref, qd_ref, ...) -> LTVSimulationResult``,
-``validity(result)``, ``LinearisationWarning``, ``DEFAULT_POINTS``.
+``validity(result)``, ``LinearisationWarning``, ``DEFAULT_POINTS``; per-parameter tensors:
+``parameter_tensors(robot, q0, qd0, qdd0)``, ``LTVModel.with_parameters(robot)``,
+``kinematics_hash(robot)``, ``tip_terms(robot, q)``, ``dynamics_terms(model, data, q, qd, qdd)``.
+
+Per-parameter tensors (issue 18). Along a fixed nominal motion the matrices and the nominal
+torque are linear in the rigid-body, motor and spring parameters p (the first
+``n_rigid`` entries of the parameter vector, thesis 4.20-4.30; friction is not linearised)::
+
+    M0 = sum_k p_k dM0/dp_k,  C0 = sum_k p_k dC0/dp_k,  K0 = sum_k p_k dK0/dp_k,  T0 = sum_k p_k dT0/dp_k,
+
+the same linearity that makes the regressor (4.29) exact. :func:`parameter_tensors` computes the
+derivatives at the linearisation points once (Pinocchio's RNEA derivatives with one link
+parameter moved by one unit at a time - exact, the map is linear -, the rotor T^T e_k e_k^T T
+and the spring's (4.14) terms in closed form); :meth:`LTVModel.with_parameters` contracts them
+with another parameter set (an identified or perturbed model) instead of a new preprocessing.
+The tip output DF, D²F depends on the kinematics only.
 """
 
 from __future__ import annotations
@@ -88,6 +103,7 @@ from typing import Any
 
 import numba
 import numpy as np
+import pinocchio as pin
 from scipy.interpolate import CubicSpline
 
 from rx90.errors import Rx90Error
@@ -128,6 +144,10 @@ DEFAULT_CONFIGURATION_SCALE = 1.0
 #: First-order tip displacements below this [m] are not used for the second-order ratio.
 _RATIO_FLOOR = 1e-6
 
+#: Tensor fields: name in :attr:`LTVModel.tensors` -> the model field it contracts to.
+TENSOR_FIELDS = {"mass": "mass", "damping": "damping", "stiffness": "stiffness", "T0": "T0",
+                 "rotor_inertia": "rotor_inertia"}
+
 _ARRAY_FIELDS = ("t", "q0", "qd0", "qdd0", "qddd0", "mass", "damping", "stiffness", "T0", "T0_rate",
                  "T_world_tcp", "tip_twist", "tip_jacobian", "tip_hessian")
 
@@ -154,18 +174,35 @@ def nominal_hash(t_ref: np.ndarray, q_ref: np.ndarray, qd_ref: np.ndarray) -> st
     return digest.hexdigest()
 
 
+def n_rigid_parameters(robot: Robot) -> int:
+    """Number of leading parameters the LTV matrices depend on (links, motors, spring; no friction)."""
+    return robot.n_parameters - len(robot.friction.linear_values)
+
+
+def _kinematic_parts(robot: Robot) -> list:
+    chain = robot.chain
+    return [chain.alpha, chain.a, chain.d, chain.theta_offset, chain.T_world_base, chain.T_flange_tool,
+            robot.gear_matrix, np.asarray(robot.config.gravity, float)]
+
+
 def model_hash(robot: Robot) -> str:
     """SHA-256 (hex) of what the LTV matrices depend on: kinematics, gravity, inertias, rotors, spring.
 
     Friction is left out: it is not linearised (it stays a nonlinear block in the simulation).
     """
-    n_rigid = robot.n_parameters - len(robot.friction.linear_values)
-    chain = robot.chain
-    parts = [chain.alpha, chain.a, chain.d, chain.theta_offset, chain.T_world_base, chain.T_flange_tool,
-             robot.gear_matrix, np.asarray(robot.config.gravity, float), robot.parameters[:n_rigid]]
     digest = hashlib.sha256(robot.name.encode())
-    for part in parts:
+    for part in _kinematic_parts(robot) + [robot.parameters[: n_rigid_parameters(robot)]]:
         digest.update(np.ascontiguousarray(np.asarray(part, dtype="<f8")).tobytes())
+    return digest.hexdigest()
+
+
+def kinematics_hash(robot: Robot) -> str:
+    """SHA-256 (hex) of what the per-parameter tensors depend on: kinematics, gear matrix, gravity
+    and the names of the rigid parameters (not their values)."""
+    digest = hashlib.sha256(robot.name.encode())
+    for part in _kinematic_parts(robot):
+        digest.update(np.ascontiguousarray(np.asarray(part, dtype="<f8")).tobytes())
+    digest.update(",".join(robot.parameter_names[: n_rigid_parameters(robot)]).encode())
     return digest.hexdigest()
 
 
@@ -291,6 +328,112 @@ def _linearise_points(robot: Robot, nominal: NominalTrajectory, index: np.ndarra
     return out
 
 
+def dynamics_terms(model, data, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray):
+    """(dT/dq, dT/dqd, M, T) of the rigid arm (no rotor, spring, friction) at one state, by
+    Pinocchio's analytical RNEA derivatives (thesis 5.3-5.5): [N·m/rad], [N·m·s/rad], [kg·m²], [N·m]."""
+    dtau_dq, dtau_dv, mass = pin.computeRNEADerivatives(model, data, q, qd, qdd)
+    return np.array(dtau_dq), np.array(dtau_dv), np.array(mass), np.array(data.tau)
+
+
+def tip_terms(robot: Robot, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Tip pose, DF and D²F at each of q (n, 6): (n, 4, 4) [m], (n, 6, 6) [m/rad], (n, 6, 6, 6) [m/rad²].
+
+    The first and second geometric transfer functions of thesis (4.5a), (4.6), as
+    :meth:`Robot.tip_derivatives` computes them (D²F[:3, i, j] = z_min(i,j) x DF_v[:, max(i,j)],
+    D²F[3:, i, j] = z_i x z_j for i < j), vectorised over the joint pairs.
+    """
+    q = np.atleast_2d(np.asarray(q, float))
+    n = q.shape[0]
+    lo = np.minimum.outer(np.arange(N_JOINTS), np.arange(N_JOINTS))
+    hi = np.maximum.outer(np.arange(N_JOINTS), np.arange(N_JOINTS))
+    upper = np.triu(np.ones((N_JOINTS, N_JOINTS), bool), 1)
+    J = np.empty((n, 6, N_JOINTS))
+    H = np.zeros((n, 6, N_JOINTS, N_JOINTS))
+    model, data, frame = robot.model, robot.data, robot.tcp_frame
+    for k in range(n):
+        pin.computeJointJacobians(model, data, q[k])
+        pin.updateFramePlacements(model, data)
+        J[k] = pin.getFrameJacobian(model, data, frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        axes = np.array([data.oMi[j + 1].rotation[:, 2] for j in range(N_JOINTS)])
+        H[k, :3] = np.moveaxis(np.cross(axes[lo], J[k, :3].T[hi]), -1, 0)
+        H[k, 3:] = np.moveaxis(np.cross(axes[:, None, :], axes[None, :, :]) * upper[..., None], -1, 0)
+    return robot.fk(q), J, H
+
+
+def parameter_tensors(robot: Robot, q0: np.ndarray, qd0: np.ndarray, qdd0: np.ndarray) -> dict[str, np.ndarray]:
+    """Derivatives of M0, C0, K0, T0^(N) (5.4), (5.5) and of T^T J^(m) T with respect to the parameters.
+
+    At n states (q0, qd0, qdd0) (n, 6): ``mass``, ``damping``, ``stiffness`` (n, 6, 6, P), ``T0``
+    (n, 6, P), ``rotor_inertia`` (6, 6, P), P = :func:`n_rigid_parameters` (the link, motor and
+    spring parameters in the DESIGN.md order; friction is not linearised). Units: those of the
+    matrices per unit of the parameter. Contracting with p (``tensor @ p``) gives the matrices of
+    a robot with parameters p exactly (they are linear in p, thesis 4.29):
+
+    * links: Pinocchio's RNEA derivatives with the link's ten parameters moved by one unit each,
+      minus those without (linear, so the difference is exact; a massless link gets a unit mass
+      at its origin in both, which cancels);
+    * motors Jm_k: T^T e_k e_k^T T (rotor inertia, 2.5) in M0 and its torque in T0;
+    * spring (4.14): sigma0 -> (de_c/dq2, d²e_c/dq2²), k_c -> (e_c de_c/dq2, (de_c/dq2)² + e_c d²e_c/dq2²)
+      in T0 and K0 of joint 2.
+    """
+    q0, qd0, qdd0 = (np.atleast_2d(np.asarray(x, float)) for x in (q0, qd0, qdd0))
+    n = q0.shape[0]
+    P = n_rigid_parameters(robot)
+    out = {"mass": np.zeros((n, 6, 6, P)), "damping": np.zeros((n, 6, 6, P)), "stiffness": np.zeros((n, 6, 6, P)),
+           "T0": np.zeros((n, 6, P)), "rotor_inertia": np.zeros((6, 6, P))}
+    model = robot.model.copy()
+    data = model.createData()
+    p = robot.parameters
+
+    def terms() -> list[np.ndarray]:
+        rows = [dynamics_terms(model, data, q0[k], qd0[k], qdd0[k]) for k in range(n)]
+        return [np.stack(part) for part in zip(*rows)]
+
+    for j in range(N_JOINTS):
+        original = model.inertias[j + 1]
+        base = p[10 * j: 10 * j + 10].copy()
+        if base[0] <= 0.0:
+            base[0] = 1.0
+        model.inertias[j + 1] = robot._inertia_in_joint_frame(j, base)
+        reference = terms()
+        for i in range(10):
+            unit = base.copy()
+            unit[i] += 1.0
+            model.inertias[j + 1] = robot._inertia_in_joint_frame(j, unit)
+            moved = terms()
+            col = 10 * j + i
+            out["stiffness"][..., col], out["damping"][..., col], out["mass"][..., col], out["T0"][..., col] = (
+                a - b for a, b in zip(moved, reference))
+        model.inertias[j + 1] = original
+    gear = robot.gear_matrix
+    col = 10 * N_JOINTS
+    for k in range(N_JOINTS):
+        rotor = np.outer(gear[k], gear[k])
+        out["rotor_inertia"][..., col + k] = rotor
+        out["mass"][..., col + k] = rotor
+        out["T0"][..., col + k] = qdd0 @ rotor.T
+    if robot.has_spring:
+        col += N_JOINTS
+        length, dlength, ddlength = robot._spring_length(q0[:, 1])
+        length, dlength, ddlength = (np.asarray(x, float).reshape(n) for x in (length, dlength, ddlength))
+        elongation = length - robot.spring_reference_length
+        out["T0"][:, 1, col] = dlength
+        out["T0"][:, 1, col + 1] = elongation * dlength
+        out["stiffness"][:, 1, 1, col] = ddlength
+        out["stiffness"][:, 1, 1, col + 1] = dlength**2 + elongation * ddlength
+    return out
+
+
+def contract(tensors: dict[str, np.ndarray], p_rigid: np.ndarray, qd0: np.ndarray, qdd0: np.ndarray,
+             qddd0: np.ndarray) -> dict[str, np.ndarray]:
+    """M0, C0, K0, T0, rotor inertia and the one-sided dT0/dt for parameters ``p_rigid`` (P,)."""
+    p_rigid = np.asarray(p_rigid, float)
+    out = {name: tensors[name] @ p_rigid for name in TENSOR_FIELDS}
+    smooth = np.einsum("nij,nj->ni", out["stiffness"], qd0) + np.einsum("nij,nj->ni", out["damping"], qdd0)
+    out["T0_rate"] = smooth[:, None, :] + np.einsum("nij,nsj->nsi", out["mass"], qddd0)
+    return out
+
+
 def _base_knots(nominal: NominalTrajectory, n_base: int) -> np.ndarray:
     """Knots nearest to n_base instants equidistant in m(t) = (t/T + s(t)/S) / 2 (s: arc length of q0)."""
     t = nominal.t_ref
@@ -398,6 +541,9 @@ class LTVModel:
     [m/s, rad/s]; ``tip_jacobian`` DF (n, 6, 6), ``tip_hessian`` D²F (n, 6, 6, 6) [m/rad, m/rad²].
     ``rotor_inertia`` T^T J^(m) T (6, 6) [kg·m²], the part of M0 the engine's arm block carries;
     ``nominal`` the trajectory they belong to; ``model_sha256`` the robot model's hash.
+    ``tensors`` (optional, :func:`parameter_tensors`): the derivatives of mass, damping,
+    stiffness, T0 and rotor_inertia with respect to the ``parameter_names`` (last axis), valid for
+    robots of ``kinematics_sha256`` (:func:`kinematics_hash`); see :meth:`with_parameters`.
     """
 
     t: np.ndarray
@@ -418,6 +564,9 @@ class LTVModel:
     nominal: NominalTrajectory
     model_sha256: str
     robot_name: str = ""
+    tensors: dict | None = dataclasses.field(default=None, repr=False)
+    kinematics_sha256: str = ""
+    parameter_names: tuple = ()
 
     @property
     def n_points(self) -> int:
@@ -499,15 +648,34 @@ class LTVModel:
             return DEFAULT_CONFIGURATION_SCALE
         return float(np.min(dq0[moving] * M[moving] / dM[moving]))
 
+    def with_parameters(self, robot: Robot) -> "LTVModel":
+        """This linearisation for ``robot``'s parameters by contracting the per-parameter tensors.
+
+        Same nominal trajectory, points and tip output; M0, C0, K0, T0^(N), dT0/dt and the rotor
+        inertia of ``robot`` (exact: they are linear in the parameters). Refused (Rx90Error) when
+        the model has no tensors or ``robot`` has other kinematics, gravity or parameter names.
+        """
+        if self.tensors is None:
+            raise Rx90Error("this LTV model has no per-parameter tensors: preprocess again to use other parameters",
+                            field="tensors")
+        if kinematics_hash(robot) != self.kinematics_sha256:
+            raise Rx90Error("the per-parameter tensors belong to another robot (kinematics, gear matrix, gravity or "
+                            "parameter names differ): preprocess again", field="kinematics_sha256")
+        if model_hash(robot) == self.model_sha256:
+            return self
+        values = contract(self.tensors, robot.parameters[: n_rigid_parameters(robot)], self.qd0, self.qdd0, self.qddd0)
+        return dataclasses.replace(self, **{TENSOR_FIELDS[k]: v for k, v in values.items() if k in TENSOR_FIELDS},
+                                   T0_rate=values["T0_rate"], model_sha256=model_hash(robot))
+
     def arm(self, extra_torque: TimeSeriesTorque | FrictionChange | None = None) -> "LTVArm":
         """The LTV arm block for :func:`rx90.model.closed_loop.simulate` (``arm=``), optionally
         with a time-indexed extra torque T^(x) (:class:`~rx90.model.closed_loop.TimeSeriesTorque`) and/or a
         change of the friction block (:class:`~rx90.model.closed_loop.FrictionChange`)."""
         return LTVArm(self, extra_torque)
 
-    # ------------------------------------------------------------------ arrays (for the ltv/1 file)
+    # ------------------------------------------------------------------ arrays (for the ltv/2 file)
     def to_arrays(self) -> dict[str, Any]:
-        """Nested arrays of the ltv/1 layout (see :mod:`rx90.pipeline.preprocess`)."""
+        """Nested arrays of the ltv/2 layout (see :mod:`rx90.pipeline.preprocess`)."""
         return {
             "grid": {"t": self.t},
             "nominal": {"q0": self.q0, "qd0": self.qd0, "qdd0": self.qdd0, "qddd0": self.qddd0, "T0": self.T0,
@@ -517,10 +685,14 @@ class LTVModel:
             "output": {"DF": self.tip_jacobian, "D2F": self.tip_hessian},
             "state_space": {"A": self.A_ss, "B": self.B_ss, "C": self.C_ss, "G": self.G_ss},
             "reference": {"t_ref": self.nominal.t_ref, "q_ref": self.nominal.q_ref, "qd_ref": self.nominal.qd_ref},
-        }
+        } | ({} if self.tensors is None else {"tensors": {
+            "M0": self.tensors["mass"], "C0": self.tensors["damping"], "K0": self.tensors["stiffness"],
+            "T0": self.tensors["T0"], "rotor_inertia": self.tensors["rotor_inertia"],
+            "parameter_names": np.array(self.parameter_names)}})
 
     @classmethod
-    def from_arrays(cls, arrays: dict[str, Any], *, model_sha256: str, robot_name: str = "") -> "LTVModel":
+    def from_arrays(cls, arrays: dict[str, Any], *, model_sha256: str, robot_name: str = "",
+                    kinematics_sha256: str = "") -> "LTVModel":
         """Rebuild from :meth:`to_arrays`' layout, checking shapes, finiteness and the grid."""
         try:
             ref = arrays["reference"]
@@ -546,20 +718,54 @@ class LTVModel:
                 raise Rx90Error(f"{k} has non-finite values", field=k)
         if np.any(np.diff(fields["t"]) <= 0):
             raise Rx90Error("the linearisation instants are not increasing", field="grid/t")
-        return cls(**fields, nominal=nominal, model_sha256=model_sha256, robot_name=robot_name)
+        tensors, names = None, ()
+        if "tensors" in arrays:
+            raw = arrays["tensors"]
+            try:
+                names = tuple(str(x.decode() if isinstance(x, bytes) else x) for x in np.asarray(raw["parameter_names"]).ravel())
+                tensors = {"mass": raw["M0"], "damping": raw["C0"], "stiffness": raw["K0"], "T0": raw["T0"],
+                           "rotor_inertia": raw["rotor_inertia"]}
+            except (KeyError, TypeError) as exc:
+                raise Rx90Error(f"the per-parameter tensors lack {exc}", field="tensors") from None
+            P = len(names)
+            tensor_shapes = {"mass": (n, 6, 6, P), "damping": (n, 6, 6, P), "stiffness": (n, 6, 6, P), "T0": (n, 6, P),
+                             "rotor_inertia": (6, 6, P)}
+            for k, shape in tensor_shapes.items():
+                tensors[k] = np.ascontiguousarray(np.asarray(tensors[k], float))
+                if P == 0 or tensors[k].shape != shape:
+                    raise Rx90Error(f"tensors/{k} has shape {tensors[k].shape}, expected {shape}", field=f"tensors/{k}")
+                if not np.all(np.isfinite(tensors[k])):
+                    raise Rx90Error(f"tensors/{k} has non-finite values", field=f"tensors/{k}")
+        return cls(**fields, nominal=nominal, model_sha256=model_sha256, robot_name=robot_name, tensors=tensors,
+                   kinematics_sha256=kinematics_sha256, parameter_names=names)
 
 
 def linearise_trajectory(robot: Robot, *, t_ref: np.ndarray, q_ref: np.ndarray, qd_ref: np.ndarray,
-                         n_points: int = DEFAULT_POINTS) -> LTVModel:
+                         n_points: int = DEFAULT_POINTS, tensors: bool = False,
+                         times: np.ndarray | None = None) -> LTVModel:
     """Preprocessing stage of the perturbation method (thesis 5.3): linearise at ``n_points`` instants.
 
     The nominal trajectory is the reference (t_ref (N,) [s], q_ref, qd_ref (N, 6) [rad, rad/s]);
-    see :func:`linearisation_times` for where. Cost: n x (RNEA derivatives + crba + tip derivatives).
+    see :func:`linearisation_times` for where, or give the set-point instants ``times`` [s]
+    (e.g. another model's grid). Cost: n x (RNEA derivatives + crba + tip derivatives).
+    ``tensors``: also the per-parameter tensors (:func:`parameter_tensors`, about 66 RNEA
+    derivative calls per point), so that :meth:`LTVModel.with_parameters` works.
     """
     nominal = NominalTrajectory(t_ref, q_ref, qd_ref)
-    points = _refined_points(robot, nominal, n_points)
-    return LTVModel(**points, rotor_inertia=robot.rotor_inertia(), nominal=nominal, model_sha256=model_hash(robot),
-                    robot_name=robot.name)
+    if times is None:
+        points = _refined_points(robot, nominal, n_points)
+    else:
+        index = np.round((np.asarray(times, float) - nominal.start) / nominal.period).astype(int)
+        if index.size < 2 or np.any(np.diff(index) <= 0) or index[0] < 0 or index[-1] >= nominal.t_ref.size \
+                or np.max(np.abs(nominal.t_ref[index] - times)) > 1e-9:
+            raise Rx90Error("linearisation instants must be increasing set-point times of this reference", field="times")
+        points = {k: v for k, v in _linearise_points(robot, nominal, index).items() if k in _ARRAY_FIELDS}
+    model = LTVModel(**points, rotor_inertia=robot.rotor_inertia(), nominal=nominal, model_sha256=model_hash(robot),
+                     robot_name=robot.name, kinematics_sha256=kinematics_hash(robot))
+    if tensors:
+        model.tensors = parameter_tensors(robot, model.q0, model.qd0, model.qdd0)
+        model.parameter_names = tuple(robot.parameter_names[: n_rigid_parameters(robot)])
+    return model
 
 
 # --------------------------------------------------------------------------------------------

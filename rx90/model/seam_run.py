@@ -412,7 +412,7 @@ def simulate_ltv(robot: Robot, seam: SeamConfig, sp: SeamPath, q_ref: np.ndarray
 
     ``q_ref``, ``qd_ref`` from :func:`joint_path` for ``sp``. With ``ltv_loader`` the
     linearisation comes from it, called with this reference's nominal hash (the stages pass
-    :func:`rx90.pipeline.models.load_ltv` of an ltv/1 file: refused when missing, stale or
+    :func:`rx90.pipeline.models.load_ltv` of an ltv/2 file: refused when missing, stale or
     corrupt); without, it is computed here (``points``) and kept for reuse in this process. The result has the signals of :func:`rx90.model.closed_loop.simulate` (t, q,
     q_ref, joint_error, motor_torque, ..., emergency_stop); its ``tcp_position`` comes from the
     LTV output equation. With ``check`` the nonlinear model runs on the same reference and seed:

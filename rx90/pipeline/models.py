@@ -2,7 +2,7 @@
 
 The one place where an identified model becomes a :class:`~rx90.model.robot.Robot` again, so
 ``validate``, ``simulate`` and ``diagnose`` use it unchanged; also the readers several stages share:
-the effects a diagnosis appended to a params/1 model, flexibility/1 and ltv/1 (read and write).
+the effects a diagnosis appended to a params/1 model, flexibility/1 and ltv/2 (read and write).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from rx90.artefacts import Provenance, load_hdf5, load_json, load_table, save_hd
 from rx90.errors import ArtefactError, Rx90Error
 from rx90.model import effect_terms as et
 from rx90.model.friction import JointFriction, model_from_dict
-from rx90.model.ltv import LTVModel, model_hash
+from rx90.model.ltv import LTVModel, kinematics_hash, model_hash
 from rx90.model.robot import Robot, load_robot
 
 PARAMS_SCHEMA = "params/1"
@@ -174,30 +174,37 @@ def load_flexibility(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:
     return k, d, doc
 
 
-LTV_SCHEMA = "ltv/1"
-#: Datasets every ltv/1 file must have.
+LTV_SCHEMA = "ltv/2"
+#: Datasets every ltv/2 file must have (ltv/2 = ltv/1 plus the per-parameter tensors).
 REQUIRED_DATASETS = ("grid/t", "nominal/q0", "nominal/qd0", "nominal/qdd0", "nominal/qddd0", "nominal/T0",
                      "nominal/T0_rate", "nominal/T_world_tcp", "nominal/tip_twist", "matrices/M0", "matrices/C0",
                      "matrices/K0", "matrices/rotor_inertia", "output/DF", "output/D2F", "reference/t_ref",
-                     "reference/q_ref", "reference/qd_ref")
+                     "reference/q_ref", "reference/qd_ref", "tensors/M0", "tensors/C0", "tensors/K0", "tensors/T0",
+                     "tensors/rotor_inertia", "tensors/parameter_names")
 _UNITS = {"grid/t": "s", "nominal/q0": "rad", "nominal/qd0": "rad/s", "nominal/qdd0": "rad/s^2",
           "nominal/qddd0": "rad/s^3", "nominal/T0": "N m", "nominal/T0_rate": "N m/s", "nominal/T_world_tcp": "m",
           "nominal/tip_twist": "m/s, rad/s", "matrices/M0": "kg m^2", "matrices/C0": "N m s/rad",
           "matrices/K0": "N m/rad", "matrices/rotor_inertia": "kg m^2", "output/DF": "m/rad",
-          "output/D2F": "m/rad^2", "reference/t_ref": "s", "reference/q_ref": "rad", "reference/qd_ref": "rad/s"}
+          "output/D2F": "m/rad^2", "reference/t_ref": "s", "reference/q_ref": "rad", "reference/qd_ref": "rad/s",
+          "tensors/M0": "kg m^2 per parameter unit", "tensors/C0": "N m s/rad per parameter unit",
+          "tensors/K0": "N m/rad per parameter unit", "tensors/T0": "N m per parameter unit",
+          "tensors/rotor_inertia": "kg m^2 per parameter unit"}
 
 def save_ltv(path: Path, model: LTVModel, provenance: Provenance) -> Path:
-    """Write an LTV model as ltv/1 (layout in :mod:`rx90.pipeline.preprocess`), atomically."""
+    """Write an LTV model with its per-parameter tensors as ltv/2 (layout in :mod:`rx90.pipeline.preprocess`), atomically."""
+    if model.tensors is None:
+        raise Rx90Error("an ltv/2 file carries the per-parameter tensors: linearise with tensors=True", field="tensors")
     if provenance.extra.get("nominal_sha256") != model.nominal_sha256:
         provenance.extra["nominal_sha256"] = model.nominal_sha256
     provenance.extra.setdefault("model_sha256", model.model_sha256)
+    provenance.extra.setdefault("kinematics_sha256", model.kinematics_sha256)
     attrs: dict[str, Any] = {name: {"units": unit} for name, unit in _UNITS.items()}
     attrs["state_space"] = {"x": "(dq [rad], dqd [rad/s])", "u": "dT^(N) [N m]", "y": "dx^(E) [m, rad]"}
     return save_hdf5(path, model.to_arrays(), provenance, attrs=attrs)
 
 
 def load_ltv(path: str | Path, expected_nominal_hash: str, *, robot: Robot | None = None) -> LTVModel:
-    """Read an ltv/1 file for a run whose nominal trajectory hashes to ``expected_nominal_hash``.
+    """Read an ltv/2 file for a run whose nominal trajectory hashes to ``expected_nominal_hash``.
 
     Refused with :class:`Rx90Error` when the file is missing, unreadable or corrupt (truncated,
     another schema, missing or malformed datasets, a stored reference that does not hash to the
@@ -207,7 +214,13 @@ def load_ltv(path: str | Path, expected_nominal_hash: str, *, robot: Robot | Non
     path = Path(path)
     if not path.is_file():
         raise Rx90Error("no LTV file here: run `rx90 preprocess` for this seam first", file=path)
-    arrays, provenance = load_hdf5(path, LTV_SCHEMA, required=REQUIRED_DATASETS)
+    try:
+        arrays, provenance = load_hdf5(path, LTV_SCHEMA, required=REQUIRED_DATASETS)
+    except ArtefactError as exc:
+        if "ltv/1" in exc.message:
+            raise ArtefactError("an ltv/1 file (no per-parameter tensors); this rx90 reads ltv/2: run `rx90 preprocess` "
+                                "again", file=path, field="rx90.schema") from None
+        raise
     recorded = provenance.extra.get("nominal_sha256")
     if not isinstance(recorded, str):
         raise ArtefactError("has no nominal_sha256 in its metadata: not an rx90 LTV file, or corrupt", file=path,
@@ -219,14 +232,16 @@ def load_ltv(path: str | Path, expected_nominal_hash: str, *, robot: Robot | Non
     model_sha = provenance.extra.get("model_sha256", "")
     try:
         model = LTVModel.from_arrays(arrays, model_sha256=str(model_sha),
-                                     robot_name=str(provenance.extra.get("robot", "")))
+                                     robot_name=str(provenance.extra.get("robot", "")),
+                                     kinematics_sha256=str(provenance.extra.get("kinematics_sha256", "")))
     except Rx90Error as exc:
         raise ArtefactError(f"corrupt LTV data: {exc.message}", file=path, field=exc.field) from None
     if model.nominal_sha256 != recorded:
         raise ArtefactError("corrupt: the stored reference does not hash to the recorded nominal_sha256", file=path,
                             field="reference")
     if robot is not None and model.model_sha256 != model_hash(robot):
-        raise Rx90Error("stale: linearised for another robot model (inertias, rotors, spring or kinematics "
-                        "differ, e.g. other identified parameters): run `rx90 preprocess` again", file=path,
-                        field="model_sha256")
+        if model.kinematics_sha256 != kinematics_hash(robot):
+            raise Rx90Error("stale: linearised for another robot (kinematics, gear matrix, gravity or parameter "
+                            "names differ): run `rx90 preprocess` again", file=path, field="kinematics_sha256")
+        model = model.with_parameters(robot)  # other inertias, rotors or spring: a contraction of the tensors
     return model

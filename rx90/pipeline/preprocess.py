@@ -2,12 +2,12 @@
 
 Seam file -> 250 Hz Cartesian reference -> the same checked joint reference as ``rx90 simulate``
 (:func:`rx90.model.seam_run.joint_path`) -> nominal inverse dynamics (5.4) and linearisations
-(5.5)-(5.13) at ``--points`` instants (:func:`rx90.model.ltv.linearise_trajectory`) -> one ``ltv/1``
+(5.5)-(5.13) at ``--points`` instants (:func:`rx90.model.ltv.linearise_trajectory`) and the per-parameter tensors -> one ``ltv/2``
 HDF5 file. ``rx90 simulate --method ltv`` then runs the closed loop with the LTV arm
 (:func:`simulate_ltv`); ``--check`` runs the nonlinear model on the same reference beside it and
 reports the differences.
 
-``ltv/1`` layout (HDF5; n linearisation points, N set-points; SI units)
+``ltv/2`` layout (HDF5; n linearisation points, N set-points; SI units)
 ----------------------------------------------------------------------
 
 ====================================  ===============  ====================================================
@@ -33,16 +33,28 @@ dataset                               shape            content
 ``state_space/G``                     (n, 6, 12, 12)   G_ss = [[D2F, 0], [0, 0]] (5.13)
 ``reference/t_ref``                   (N,)             the nominal trajectory's set-point times [s]
 ``reference/q_ref``, ``qd_ref``       (N, 6)           its joint set-points [rad] and velocities [rad/s]
+``tensors/M0``, ``C0``, ``K0``        (n, 6, 6, P)     d(M0, C0, K0)/dp_k: per-parameter tensors (P = the
+                                                       link, motor and spring parameters, DESIGN order)
+``tensors/T0``                        (n, 6, P)        dT0^(N)/dp_k [N·m per parameter unit]
+``tensors/rotor_inertia``             (6, 6, P)        d(T^T J^(m) T)/dp_k
+``tensors/parameter_names``           (P,)             the parameters of the last axis
 ====================================  ===============  ====================================================
+
+The matrices are linear in p along the fixed nominal (as the regressor, thesis 4.29): another
+parameter set (an identified or perturbed model) is a contraction ``tensors @ p``, not a new
+preprocessing (:meth:`rx90.model.ltv.LTVModel.with_parameters`); :func:`load_ltv` contracts
+automatically when the robot's parameters differ but its kinematics (``kinematics_sha256``) match.
+ltv/1 files (without tensors) are refused: preprocess again.
 
 State x_ss = (dq, dq̇), input u_ss = dT^(N) = T^(N) - T0^(N), output y_ss = dx^(E) = C_ss x_ss +
 1/2 (G_ss x_ss) x_ss. The simulation interpolates M0, C0, K0 (and DF, D²F) linearly and T0,
 x0^(E) by cubic Hermite polynomials on their one-sided rates (thesis 5.3).
 
-Root attributes: the provenance (``rx90.schema`` = ``ltv/1``, command, arguments, SHA-256 of the
+Root attributes: the provenance (``rx90.schema`` = ``ltv/2``, command, arguments, SHA-256 of the
 seam and params files and of the robot config, time) and in ``rx90.extra``: ``nominal_sha256``
 (SHA-256 of t_ref, q_ref, qd_ref as float64, :func:`rx90.model.ltv.nominal_hash`),
 ``model_sha256`` (kinematics, inertias, rotors, spring: :func:`rx90.model.ltv.model_hash`),
+``kinematics_sha256`` (:func:`rx90.model.ltv.kinematics_hash`, what the tensors depend on),
 ``robot``, ``seam``, ``speed_mm_s``, ``radius_mm``, ``points``. A file whose nominal or model hash
 differs from the run's, or whose stored reference does not hash to its recorded
 ``nominal_sha256``, is refused (:func:`load_ltv`).
@@ -77,7 +89,7 @@ from rx90.pipeline.models import LTV_SCHEMA, load_ltv, robot_from_params, save_l
 
 @dataclass
 class PreprocessResult:
-    """The ltv/1 file written (or found up to date), its summary and, when computed, the model."""
+    """The ltv/2 file written (or found up to date), its summary and, when computed, the model."""
 
     path: Path
     summary: dict
@@ -114,7 +126,7 @@ def run_preprocess(
     force: bool = False,
     command: str = "rx90 preprocess",
 ) -> PreprocessResult:
-    """Linearise the closed-loop reference of a seam at ``points`` instants and write ltv/1 (thesis 5.3).
+    """Linearise the closed-loop reference of a seam at ``points`` instants and write ltv/2 (thesis 5.3).
 
     Make-style: skipped when ``out/<seam>.ltv.h5`` is recorded against the same seam, params and
     robot files (SHA-256) and arguments, unless ``force``.
@@ -135,7 +147,7 @@ def run_preprocess(
     robot = robot_from_params(robot_path, params)
     sp, q_ref, qd_ref = _nominal(robot, seam, speed, radius)
     start = time.perf_counter()
-    model = linearise_trajectory(robot, t_ref=sp.path.t, q_ref=q_ref, qd_ref=qd_ref, n_points=int(points))
+    model = linearise_trajectory(robot, t_ref=sp.path.t, q_ref=q_ref, qd_ref=qd_ref, n_points=int(points), tensors=True)
     elapsed = time.perf_counter() - start
     spacing = np.diff(model.t)
     summary = {
@@ -162,13 +174,13 @@ def run_preprocess(
 
 def simulate_ltv(robot: Robot, seam: SeamConfig, sp: SeamPath, q_ref: np.ndarray, qd_ref: np.ndarray,
                  ltv_file: str | Path | None = None, **options) -> LTVSimulationResult:
-    """:func:`rx90.model.seam_run.simulate_ltv` with the linearisation read from an ltv/1 file
+    """:func:`rx90.model.seam_run.simulate_ltv` with the linearisation read from an ltv/2 file
     (:func:`rx90.pipeline.models.load_ltv`: refused when missing, stale or corrupt), or computed."""
     return seam_run.simulate_ltv(robot, seam, sp, q_ref, qd_ref, ltv_loader=ltv_file_loader(ltv_file, robot), **options)
 
 
 def ltv_file_loader(ltv_file: str | Path | None, robot: Robot):
-    """The ``ltv_loader`` of :func:`rx90.model.seam_run.run_one` for an ltv/1 file (None: linearise)."""
+    """The ``ltv_loader`` of :func:`rx90.model.seam_run.run_one` for an ltv/2 file (None: linearise)."""
     if ltv_file is None:
         return None
     return lambda expected_nominal_hash: load_ltv(ltv_file, expected_nominal_hash, robot=robot)
