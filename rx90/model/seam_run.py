@@ -31,7 +31,7 @@ import pandas as pd
 from rx90.config import SeamConfig
 from rx90.errors import Rx90Error
 from rx90.model import effect_terms as et
-from rx90.model.cartesian import joint_velocities, path_frame
+from rx90.model.cartesian import joint_velocities
 from rx90.model.closed_loop import FrictionChange, SimulationResult, TimeSeriesTorque, simulate
 from rx90.model.controller import ControllerSettings
 from rx90.model.ltv import (
@@ -69,13 +69,25 @@ class SimulationRun:
 
 
 
+def _where(path, k: int) -> str:
+    return f"seam point at {path.distance[k] * 1e3:.1f} mm (t = {path.t[k]:.3f} s)"
+
+
 def joint_path(robot: Robot, seam: SeamConfig, sp: SeamPath) -> tuple[np.ndarray, np.ndarray]:
     """Joint reference along the seam, checked before any simulation; errors name the seam point and joint."""
+    q_ref = joint_positions(robot, seam, sp)
+    qd_ref = joint_velocities(robot, q_ref, sp.path.twist)
+    check_joint_speeds(robot, seam, sp, qd_ref)
+    return q_ref, qd_ref
+
+
+def joint_positions(robot: Robot, seam: SeamConfig, sp: SeamPath) -> np.ndarray:
+    """Joint angles along the seam by the seam's IK branch, checked for reach and the wrist singularity."""
     path = sp.path
     q_start = seam_start(robot, seam, path)
 
     def where(k: int) -> str:
-        return f"seam point at {path.distance[k] * 1e3:.1f} mm (t = {path.t[k]:.3f} s)"
+        return _where(path, k)
 
     try:
         q_ref = robot.ik_path(path.T_world_tcp, q_start)
@@ -90,21 +102,35 @@ def joint_path(robot: Robot, seam: SeamConfig, sp: SeamPath) -> tuple[np.ndarray
         k = int(near[0])
         raise Rx90Error(f"{where(k)}: crosses the wrist singularity (joint 5 at {math.degrees(q_ref[k, 4]):.2f} deg)",
                         file=seam.source, field="points")
-    qd_ref = joint_velocities(robot, q_ref, path.twist)
+    return q_ref
+
+
+def check_joint_speeds(robot: Robot, seam: SeamConfig, sp: SeamPath, qd_ref: np.ndarray) -> None:
+    """Refuse a joint reference faster than the joint speed limits, naming the seam point and the joint."""
     qd_max = np.asarray(robot.config.limits.qd_max)
     over = np.argwhere(np.abs(qd_ref) > qd_max)
     if over.size:
         k, j = (int(v) for v in over[0])
-        raise Rx90Error(f"{where(k)}: joint {j + 1} at {math.degrees(abs(qd_ref[k, j])):.0f} deg/s exceeds its "
+        raise Rx90Error(f"{_where(sp.path, k)}: joint {j + 1} at {math.degrees(abs(qd_ref[k, j])):.0f} deg/s exceeds its "
                         f"{math.degrees(qd_max[j]):.0f} deg/s limit", file=seam.source, field="speed")
-    return q_ref, qd_ref
+
+
+def path_frames(tangent: np.ndarray, beam: np.ndarray) -> np.ndarray:
+    """:func:`rx90.model.cartesian.path_frame` for many samples: (n, 3) tangents and beams -> (n, 3, 3)."""
+    x = tangent / np.linalg.norm(tangent, axis=1, keepdims=True)
+    z = beam - np.einsum("ni,ni->n", beam, x)[:, None] * x
+    norm = np.linalg.norm(z, axis=1, keepdims=True)
+    if np.any(norm < 1e-9):
+        raise Rx90Error("the laser beam must not be parallel to the path", field="beam")
+    z = z / norm
+    return np.stack([x, np.cross(z, x), z], axis=-1)
 
 
 def _seam_frames(sp: SeamPath, t: np.ndarray) -> np.ndarray:
     """Seam frame at times t, from the tangent interpolated between set-points."""
     tangent = np.stack([np.interp(t, sp.path.t, sp.R_world_seam[:, i, 0]) for i in range(3)], axis=-1)
     beam = np.stack([np.interp(t, sp.path.t, sp.R_world_seam[:, i, 2]) for i in range(3)], axis=-1)
-    return np.stack([path_frame(x, z) for x, z in zip(tangent, beam)])
+    return path_frames(tangent, beam)
 
 
 def _intervals(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -234,7 +260,8 @@ def _effects_summary(robot: Robot, effects, hook) -> dict:
 def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radius: float | None = None,
             seed: int = 0, method: str = "nonlinear", ltv_loader: Callable[[str], LTVModel] | None = None,
             check: bool = False,
-            effects=(), flexibility: tuple[np.ndarray, np.ndarray] | None = None) -> SimulationRun:
+            effects=(), flexibility: tuple[np.ndarray, np.ndarray] | None = None,
+            reference: tuple[SeamPath, np.ndarray, np.ndarray] | None = None) -> SimulationRun:
     """Simulate one seam at one speed/radius and evaluate the path error against the tolerance.
 
     ``method``: "nonlinear" (Pinocchio arm) or "ltv" (the perturbation method of thesis 5.3,
@@ -249,10 +276,15 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
     path error is then that of the link-side focal point against the robot's static pose
     (:func:`_focal_points`), the table adds the resolver-side view ``resolver_error_x..z`` (the
     focal point of the motor angles, what a robot log shows) and ``q_motor1..6``, and the
-    summary the static sag (:func:`static_sag`).
+    summary the static sag (:func:`static_sag`). ``reference``: (seam path, q_ref, qd_ref) made
+    elsewhere (e.g. the speed-scaled reference of :func:`rx90.model.speed.speed_reference`) instead
+    of :func:`joint_path` at ``speed``, ``radius``.
     """
-    sp = seam_path(seam, speed=speed, radius=radius)
-    q_ref, qd_ref = joint_path(robot, seam, sp)
+    if reference is None:
+        sp = seam_path(seam, speed=speed, radius=radius)
+        q_ref, qd_ref = joint_path(robot, seam, sp)
+    else:
+        sp, q_ref, qd_ref = reference
     disturbance = effects_in_loop(robot, effects, sp.path.t, q_ref, qd_ref)
     flexible = flexibility is not None
     stiffness, elastic = None, {}

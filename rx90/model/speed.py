@@ -1,0 +1,449 @@
+"""One linearisation along the path, any speed: speed-scaled LTV models and the highest feasible speed.
+
+Thesis 5.3 linearises along one nominal trajectory q0(t). Along a seam, q0(t) = q(s(t)) with the
+path parameter s (travelled distance [m]) and a speed profile s(t) (ramped sine, thesis 5.4), so
+q̇0 = q'(s) ṡ and q̈0 = q'(s) s̈ + q''(s) ṡ². The rigid-body terms then split into parts that
+depend on s only and parts that scale with the speed (c(q, q̇) is quadratic, dT/dq̇ linear in q̇)::
+
+    M0 = M^N(q(s))                                            geometry only
+    C0 = dT/dq̇ (q, q̇0)               = ṡ C1(s),               C1 = dT/dq̇ at q̇ = q'(s)
+    K0 = dT/dq (q, q̇0, q̈0)           = Kg(s) + sum_i q̈0_i Ka_i(s) + ṡ² Kv(s)
+    T0 = T(q, q̇0, q̈0)                = Tg(s) + M0 q̈0 + ṡ² Tv(s),  Tv = c(q, q'(s))
+
+with Kg, Tg the static (gravity, spring) stiffness and torque, Ka_i = d(M e_i)/dq and
+Kv = dc(q, q')/dq. :func:`linearise_path` evaluates these s-tables once (per seam and corner
+radius: ten Pinocchio RNEA-derivative calls per path point, no speed); :func:`speed_reference`
+time-scales the path for a speed (the set-point reference as ``rx90 simulate`` builds it, with
+q(s) from a cubic spline through one IK solution of the path) and :func:`speed_ltv_model` turns
+the tables into the LTV model of thesis 5.3 at that speed (matrices at every set-point knot by
+linear interpolation in s, the nominal motion q̈0, q⃛0 from the set-point spline as in
+:mod:`rx90.model.ltv`) - no dynamics call per speed. :func:`run_at_speed` simulates it in the
+closed loop (:func:`rx90.model.seam_run.run_one`, same controller, drive and friction blocks).
+
+:func:`find_max_speed`: the highest speed at which the seam stays within tolerance with no
+following-error trip, by a geometric scan then bisection on the fast path, confirmed by a
+nonlinear run; the search's upper bound is the seam's kinematic limit
+(:func:`kinematic_speed_limit`: joint speed limits, and a seam long enough to reach the speed).
+
+Public API: ``PathLinearisation``, ``linearise_path(robot, seam, *, radius=None, n_points=600)``,
+``speed_reference(path, robot, speed) -> (SeamPath, q_ref, qd_ref)``,
+``speed_ltv_model(path, robot, sp, q_ref, qd_ref) -> LTVModel``,
+``run_at_speed(robot, seam, path, speed, *, method="ltv", seed=0) -> SimulationRun``,
+``kinematic_speed_limit(path, robot) -> (speed, cause)``,
+``find_max_speed(robot, seam, *, path=None, radius=None, ...) -> MaxSpeedResult``, ``limiting_cause``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Callable
+
+import numpy as np
+from scipy.interpolate import CubicHermiteSpline
+
+from rx90.config import SeamConfig
+from rx90.errors import Rx90Error
+from rx90.model.cartesian import CartesianPath, joint_velocities, ramped_sine_profile
+from rx90.model.ltv import (
+    LTVModel,
+    NominalTrajectory,
+    dynamics_terms,
+    kinematics_hash,
+    model_hash,
+    tip_terms,
+)
+from rx90.model.robot import Robot
+from rx90.model.seam import SeamGeometry, SeamPath, seam_path
+from rx90.model.seam_run import SimulationRun, check_joint_speeds, joint_positions, path_frames, run_one
+
+#: Path points of :func:`linearise_path` (equidistant in a mix of path length and joint arc length).
+DEFAULT_PATH_POINTS = 600
+#: Relative width of the final bracket of the max-speed bisection.
+DEFAULT_SPEED_TOLERANCE = 0.005
+#: Factor between the speeds of the max-speed scan before the bisection.
+SCAN_FACTOR = 1.5
+N = 6
+
+
+@dataclasses.dataclass(eq=False)
+class PathLinearisation:
+    """Speed-independent linearisation of a seam's path (the s-tables of the module docstring).
+
+    ``s`` (m,) path points [m]; ``q``, ``dq_ds`` (m, 6) [rad, rad/m];
+    ``mass`` M^N (m, 6, 6) [kg·m²]; ``damping_per_speed`` C1 [N·m·s/rad per m/s];
+    ``stiffness_static`` Kg, ``stiffness_per_speed2`` Kv [N·m/rad, per (m/s)²];
+    ``stiffness_per_acceleration`` Ka (m, 6, 6, 6), [..., i] per rad/s² of q̈_i;
+    ``torque_static`` Tg, ``torque_per_speed2`` Tv (m, 6) [N·m, per (m/s)²]; ``tip_jacobian``,
+    ``tip_hessian`` DF, D²F. ``joint_spline`` q(s): cubic Hermite through one IK solution of the
+    path at ``frame_s`` with its exact slopes ``joint_slope`` q'(s) = J^-1 dx/ds [rad/m] (q' jumps
+    where the curvature of a following head's path does: interpolated linearly, not smoothed);
+    ``tangent``, ``beam`` the seam frame at ``frame_s``; ``geometry`` the seam's centre line.
+    """
+
+    seam: SeamConfig
+    radius: float | None
+    geometry: SeamGeometry
+    s: np.ndarray
+    q: np.ndarray
+    dq_ds: np.ndarray
+    mass: np.ndarray
+    damping_per_speed: np.ndarray
+    stiffness_static: np.ndarray
+    stiffness_per_acceleration: np.ndarray
+    stiffness_per_speed2: np.ndarray
+    torque_static: np.ndarray
+    torque_per_speed2: np.ndarray
+    tip_jacobian: np.ndarray
+    tip_hessian: np.ndarray
+    joint_spline: CubicHermiteSpline
+    joint_slope: np.ndarray
+    frame_s: np.ndarray
+    tangent: np.ndarray
+    beam: np.ndarray
+    rotor_inertia: np.ndarray
+    model_sha256: str
+    kinematics_sha256: str
+
+    @property
+    def length(self) -> float:
+        return float(self.geometry.length)
+
+    def slope(self, s: np.ndarray) -> np.ndarray:
+        """q'(s) [rad/m] at path positions s (n,), linear between the IK samples."""
+        return _lerp(self.frame_s, self.joint_slope, np.asarray(s, float))
+
+
+def _spring_terms(robot: Robot, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Spring torque (n, 6) [N·m] and its stiffness d/dq (n, 6, 6) [N·m/rad] (thesis 4.12, 4.14)."""
+    n = q.shape[0]
+    torque = np.zeros((n, N))
+    stiffness = np.zeros((n, N, N))
+    if robot.has_spring:
+        length, dlength, ddlength = (np.asarray(x, float).reshape(n) for x in robot._spring_length(q[:, 1]))
+        sigma = robot.spring_sigma0 + robot.spring_stiffness * (length - robot.spring_reference_length)
+        torque[:, 1] = sigma * dlength
+        stiffness[:, 1, 1] = robot.spring_stiffness * dlength**2 + sigma * ddlength
+    return torque, stiffness
+
+
+def _increasing(s: np.ndarray, minimum_step: float) -> np.ndarray:
+    """Indices of samples with s increasing by at least ``minimum_step`` (first and last kept)."""
+    keep = [0]
+    for k in range(1, s.size):
+        if s[k] - s[keep[-1]] >= minimum_step:
+            keep.append(k)
+    if keep[-1] != s.size - 1:
+        if len(keep) > 1 and s[-1] - s[keep[-1]] < minimum_step:
+            keep[-1] = s.size - 1
+        else:
+            keep.append(s.size - 1)
+    return np.asarray(keep)
+
+
+def linearise_path(robot: Robot, seam: SeamConfig, *, radius: float | None = None,
+                   n_points: int = DEFAULT_PATH_POINTS) -> PathLinearisation:
+    """The s-tables of a seam (module docstring), valid for every speed; ``radius`` [m] for corners.
+
+    q(s): the seam's IK branch (:func:`rx90.model.seam_run.joint_positions`, checked for reach and
+    the wrist singularity) at the set-points of the seam's own speed, with q'(s) = J^-1 dx/ds from
+    the set-point twist per unit of path (:func:`rx90.model.cartesian.joint_velocities`).
+    Path points: ``n_points`` equidistant in (s / L + joint arc length / total) / 2, so corners
+    get dense points. Cost: ten RNEA-derivative calls and one Jacobian per point.
+    """
+    if int(n_points) != n_points or n_points < 4:
+        raise Rx90Error(f"the path needs at least 4 points, got {n_points!r}", field="points")
+    sp = seam_path(seam, radius=radius)
+    q_set = joint_positions(robot, seam, sp)
+    s_set = sp.path.distance
+    keep = _increasing(s_set, 0.25 * sp.speed / seam.rate_hz)
+    sd = sp.path.speed[keep]
+    moving = sd > 1e-9 * sp.speed
+    per_s = np.zeros((keep.size, 6))  # dx/ds: the twist per unit path; at rest (seam ends, straight) the tangent
+    per_s[moving] = sp.path.twist[keep][moving] / sd[moving, None]
+    per_s[~moving, :3] = sp.R_world_seam[keep][~moving, :, 0]
+    slope = joint_velocities(robot, q_set[keep], per_s)
+    s_dense = s_set[keep]
+    spline = CubicHermiteSpline(s_dense, q_set[keep], slope, axis=0)
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q_set[keep], axis=0), axis=1))])
+    measure = 0.5 * s_dense / s_dense[-1] + (0.5 * arc / arc[-1] if arc[-1] > 1e-12 else 0.5 * s_dense / s_dense[-1])
+    s = np.unique(np.interp(np.linspace(0.0, 1.0, int(n_points)), measure, s_dense))
+    q, dq = spline(s), _lerp(s_dense, slope, s)
+    m = s.size
+    tables = {name: np.zeros(shape) for name, shape in (
+        ("mass", (m, N, N)), ("damping_per_speed", (m, N, N)), ("stiffness_static", (m, N, N)),
+        ("stiffness_per_acceleration", (m, N, N, N)), ("stiffness_per_speed2", (m, N, N)),
+        ("torque_static", (m, N)), ("torque_per_speed2", (m, N)))}
+    model, data = robot.model, robot.model.createData()
+    zero = np.zeros(N)
+    unit = np.eye(N)
+    for k in range(m):
+        Kg, _, M, Tg = dynamics_terms(model, data, q[k], zero, zero)
+        tables["mass"][k], tables["stiffness_static"][k], tables["torque_static"][k] = M, Kg, Tg
+        for i in range(N):
+            tables["stiffness_per_acceleration"][k, :, :, i] = dynamics_terms(model, data, q[k], zero, unit[i])[0] - Kg
+        Kq, C1, _, T = dynamics_terms(model, data, q[k], dq[k], zero)
+        tables["damping_per_speed"][k], tables["stiffness_per_speed2"][k], tables["torque_per_speed2"][k] = C1, Kq - Kg, T - Tg
+    rotor = robot.rotor_inertia()
+    tables["mass"] += rotor
+    spring_torque, spring_stiffness = _spring_terms(robot, q)
+    tables["torque_static"] += spring_torque
+    tables["stiffness_static"] += spring_stiffness
+    _, J, H = tip_terms(robot, q)
+    return PathLinearisation(seam=seam, radius=sp.radius, geometry=sp.geometry, s=s, q=q, dq_ds=dq,
+                             **tables, tip_jacobian=J, tip_hessian=H, joint_spline=spline, joint_slope=slope, frame_s=s_dense,
+                             tangent=sp.R_world_seam[keep, :, 0], beam=sp.R_world_seam[keep, :, 2], rotor_inertia=rotor,
+                             model_sha256=model_hash(robot), kinematics_sha256=kinematics_hash(robot))
+
+
+def _check_path(path: PathLinearisation, robot: Robot) -> None:
+    if path.model_sha256 != model_hash(robot):
+        raise Rx90Error("the path linearisation belongs to another robot model: linearise the path again",
+                        field="path")
+
+
+def speed_reference(path: PathLinearisation, robot: Robot, speed: float) -> tuple[SeamPath, np.ndarray, np.ndarray]:
+    """The seam's set-point reference at ``speed`` [m/s]: (seam path, q_ref, qd_ref) as ``rx90 simulate`` has it.
+
+    The ramped-sine profile of the seam file at this speed (thesis 5.4; the same timing as
+    :func:`rx90.model.seam.seam_path`), q_ref = q(s(t)) and qd_ref = q'(s) ṡ from the path's joint
+    Hermite spline and slopes, checked against the joint speed limits; the seam frame along s.
+    """
+    seam = path.seam
+    speed = float(speed)
+    if not speed > 0:
+        raise Rx90Error(f"the speed must be positive, got {speed * 1e3:g} mm/s", field="speed")
+    prof = seam.profile
+    ramp = prof.ramp_time(speed)
+    if path.length < speed * ramp:
+        raise Rx90Error(f"seam of {path.length * 1e3:.1f} mm is too short to reach {speed * 1e3:.0f} mm/s in {ramp:g} s",
+                        file=seam.source, field="speed")
+    duration = prof.rest_before + path.length / speed + ramp + prof.rest_after
+    t = np.arange(int(math.floor(duration * seam.rate_hz)) + 1) / seam.rate_hz
+    s, sd, sdd = ramped_sine_profile(t, length=path.length, speed=speed, acceleration_time=ramp,
+                                     start_time=prof.rest_before)
+    s = np.clip(s, 0.0, path.length)
+    q_ref = path.joint_spline(s)
+    qd_ref = path.slope(s) * sd[:, None]
+    tangent = np.stack([np.interp(s, path.frame_s, path.tangent[:, i]) for i in range(3)], axis=-1)
+    beam = np.stack([np.interp(s, path.frame_s, path.beam[:, i]) for i in range(3)], axis=-1)
+    R_seam = path_frames(tangent, beam)
+    twist = np.zeros((t.size, 6))
+    twist[:, :3] = sd[:, None] * R_seam[:, :, 0]
+    cartesian = CartesianPath(t=t, T_world_tcp=robot.fk(q_ref), distance=s, speed=sd, acceleration=sdd, twist=twist)
+    sp = SeamPath(seam, path.geometry, cartesian, R_seam, speed, path.radius)
+    check_joint_speeds(robot, seam, sp, qd_ref)
+    return sp, q_ref, qd_ref
+
+
+def _lerp(grid: np.ndarray, values: np.ndarray, x: np.ndarray) -> np.ndarray:
+    i = np.clip(np.searchsorted(grid, x, side="right") - 1, 0, grid.size - 2)
+    w = ((x - grid[i]) / (grid[i + 1] - grid[i])).clip(0.0, 1.0).reshape((-1,) + (1,) * (values.ndim - 1))
+    return (1.0 - w) * values[i] + w * values[i + 1]
+
+
+def speed_ltv_model(path: PathLinearisation, robot: Robot, sp: SeamPath, q_ref: np.ndarray,
+                    qd_ref: np.ndarray) -> LTVModel:
+    """The LTV model (thesis 5.3) of this seam reference from the s-tables: no dynamics call.
+
+    Points at every set-point knot; M0, C0, K0, T0^(N) from the module docstring's formulas with
+    ṡ from the profile and q̈0 from the nominal set-point spline (as the LTV arm uses it); the
+    one-sided dT0/dt = K0 q̇0 + C0 q̈0 + M0 q⃛0; the tip pose by forward kinematics of q0, DF and
+    D²F interpolated linearly in s.
+    """
+    _check_path(path, robot)
+    nominal = NominalTrajectory(sp.path.t, q_ref, qd_ref)
+    knots = np.arange(sp.path.t.size)
+    q0, qd0, qdd0 = nominal.motion(sp.path.t, 2)
+    qddd0 = nominal.knot_jerks(knots)
+    s = np.clip(sp.path.distance, path.s[0], path.s[-1])
+    sd = sp.path.speed
+    at = {name: _lerp(path.s, getattr(path, name), s) for name in (
+        "mass", "damping_per_speed", "stiffness_static", "stiffness_per_acceleration", "stiffness_per_speed2",
+        "torque_static", "torque_per_speed2", "tip_jacobian", "tip_hessian")}
+    mass = at["mass"]
+    damping = sd[:, None, None] * at["damping_per_speed"]
+    stiffness = (at["stiffness_static"] + np.einsum("nabi,ni->nab", at["stiffness_per_acceleration"], qdd0)
+                 + (sd**2)[:, None, None] * at["stiffness_per_speed2"])
+    torque = at["torque_static"] + np.einsum("nab,nb->na", mass, qdd0) + (sd**2)[:, None] * at["torque_per_speed2"]
+    smooth = np.einsum("nab,nb->na", stiffness, qd0) + np.einsum("nab,nb->na", damping, qdd0)
+    torque_rate = smooth[:, None, :] + np.einsum("nab,nsb->nsa", mass, qddd0)
+    jacobian = at["tip_jacobian"]
+    return LTVModel(t=sp.path.t.copy(), q0=q0, qd0=qd0, qdd0=qdd0, qddd0=qddd0, mass=mass, damping=damping,
+                    stiffness=stiffness, T0=torque, T0_rate=torque_rate, T_world_tcp=robot.fk(q0),
+                    tip_twist=np.einsum("nab,nb->na", jacobian, qd0), tip_jacobian=jacobian,
+                    tip_hessian=at["tip_hessian"], rotor_inertia=path.rotor_inertia.copy(), nominal=nominal,
+                    model_sha256=path.model_sha256, robot_name=robot.name, kinematics_sha256=path.kinematics_sha256)
+
+
+def run_at_speed(robot: Robot, seam: SeamConfig, path: PathLinearisation, speed: float, *, method: str = "ltv",
+                 seed: int = 0, check: bool = False) -> SimulationRun:
+    """One closed-loop seam run at ``speed`` [m/s] on the speed-scaled reference.
+
+    ``method`` "ltv": the LTV arm of :func:`speed_ltv_model` (the fast path); "nonlinear": the
+    Pinocchio arm on the same reference. Evaluated as ``rx90 simulate`` does
+    (:func:`rx90.model.seam_run.run_one`: path error, stretches, following-error trip).
+    """
+    reference = speed_reference(path, robot, speed)
+    loader = None
+    if method == "ltv":
+        model = speed_ltv_model(path, robot, *reference)
+        loader = lambda expected_nominal_hash: model  # noqa: E731  (checked by simulate_perturbation)
+    run = run_one(robot, seam, seed=seed, method=method, ltv_loader=loader, check=check, reference=reference)
+    run.summary["reference"] = "speed-scaled path (rx90.model.speed)"
+    return run
+
+
+# --------------------------------------------------------------------------------------------
+# the highest feasible speed
+
+
+def kinematic_speed_limit(path: PathLinearisation, robot: Robot) -> tuple[float, dict]:
+    """Highest speed [m/s] the seam admits before any dynamics, and what sets it.
+
+    The joint speed limits (|q'(s)| ṡ <= q̇_max with ṡ <= v) and the length needed to reach the
+    speed with the seam's ramp (L >= v T_a(v)). Cause: {"kind": "joint_speed_limit", "joint": j}
+    or {"kind": "seam_length"}.
+    """
+    rate = np.abs(path.joint_slope).max(axis=0)  # rad/m
+    qd_max = np.asarray(robot.config.limits.qd_max, float)
+    with np.errstate(divide="ignore"):
+        per_joint = np.where(rate > 1e-12, qd_max / rate, np.inf)
+    joint = int(np.argmin(per_joint))
+    v_joint = float(per_joint[joint]) * (1.0 - 1e-6)
+    prof = path.seam.profile
+    lo, hi = 0.0, max(v_joint, 1e-3) if math.isfinite(v_joint) else 10.0
+    while hi * prof.ramp_time(hi) <= path.length and hi < 1e3:
+        hi *= 2.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if mid * prof.ramp_time(mid) <= path.length else (lo, mid)
+    v_length = lo
+    if v_joint <= v_length:
+        return v_joint, {"kind": "joint_speed_limit", "joint": joint + 1}
+    return v_length, {"kind": "seam_length"}
+
+
+def limiting_cause(summary: dict) -> dict:
+    """Why a run failed: {"kind": "following_error", "joint", "distance_mm"} or
+    {"kind": "tolerance", "axis" ("y" lateral or "z" vertical), "peak_mm", "at_mm"}."""
+    stop = summary.get("emergency_stop")
+    if stop is not None:
+        return {"kind": "following_error", "joint": int(stop["joint"]), "distance_mm": stop.get("distance_mm")}
+    tol_y, tol_z = summary["tolerance_mm"]
+    ratio_y = summary["max_abs_error_y_mm"] / tol_y
+    ratio_z = summary["max_abs_error_z_mm"] / tol_z
+    axis = "y" if ratio_y >= ratio_z else "z"
+    stretches = summary.get("stretches") or []
+    worst = max(stretches, key=lambda st: st[f"peak_{axis}_mm"], default=None)
+    return {"kind": "tolerance", "axis": axis, "peak_mm": summary[f"max_abs_error_{axis}_mm"],
+            "at_mm": None if worst is None else 0.5 * (worst["from_mm"] + worst["to_mm"])}
+
+
+@dataclasses.dataclass
+class MaxSpeedResult:
+    """Outcome of :func:`find_max_speed` (speeds in m/s).
+
+    ``max_speed`` None when the seam fails at every speed down to ``min_speed``; ``cause`` what
+    limits it (:func:`limiting_cause` of the first failing speed, or the kinematic limit);
+    ``failing_speed`` the speed just above (None when the kinematic limit bounds it);
+    ``evaluations`` every run [{speed_mm_s, method, within_tolerance, max_abs_error_y_mm, ...}];
+    ``run`` the confirming nonlinear run at ``max_speed``; ``verdict`` one sentence.
+    """
+
+    max_speed: float | None
+    cause: dict
+    failing_speed: float | None
+    upper_bound: float
+    upper_bound_cause: dict
+    evaluations: list
+    run: SimulationRun | None
+    verdict: str
+    confirmed: bool
+
+
+def find_max_speed(robot: Robot, seam: SeamConfig, *, path: PathLinearisation | None = None,
+                   radius: float | None = None, min_speed: float = 0.01, max_speed: float | None = None,
+                   tolerance: float = DEFAULT_SPEED_TOLERANCE, seed: int = 0, confirm: bool = True,
+                   progress: Callable[[str], None] | None = None) -> MaxSpeedResult:
+    """Highest speed [m/s] with the path error within the seam's tolerance and no following-error trip.
+
+    Fast path (LTV arm on the speed-scaled path, :func:`run_at_speed`): from the seam's own speed
+    (clipped to [min_speed, upper bound]) up or down by :data:`SCAN_FACTOR` until the verdict
+    changes, then bisection (geometric) until the bracket is narrower than ``tolerance``; the
+    answer, the largest passing speed, is confirmed by a nonlinear run (stepping down by
+    ``tolerance`` while that fails). The upper bound is :func:`kinematic_speed_limit`, or
+    ``max_speed`` if lower. A seam that fails already at ``min_speed`` gets ``max_speed`` None and
+    the cause at ``min_speed``.
+    """
+    path = path if path is not None else linearise_path(robot, seam, radius=radius)
+    upper, upper_cause = kinematic_speed_limit(path, robot)
+    if max_speed is not None and max_speed < upper:
+        upper, upper_cause = float(max_speed), {"kind": "search_limit"}
+    if not 0 < min_speed < upper:
+        raise Rx90Error(f"the lowest speed to search ({min_speed * 1e3:g} mm/s) must be positive and below the upper "
+                        f"bound {upper * 1e3:.1f} mm/s ({upper_cause['kind']})", file=seam.source, field="--min-speed")
+    evaluations: list[dict] = []
+    runs: dict[tuple[float, str], SimulationRun] = {}
+
+    def evaluate(speed: float, method: str = "ltv") -> bool:
+        if progress:
+            progress(f"{seam.name}: {speed * 1e3:.1f} mm/s ({method})")
+        run = run_at_speed(robot, seam, path, speed, method=method, seed=seed)
+        runs[(speed, method)] = run
+        sm = run.summary
+        evaluations.append({"speed_mm_s": speed * 1e3, "method": method, "within_tolerance": bool(sm["within_tolerance"]),
+                            "max_abs_error_y_mm": sm["max_abs_error_y_mm"], "max_abs_error_z_mm": sm["max_abs_error_z_mm"],
+                            "emergency_stop": sm["emergency_stop"]})
+        return bool(sm["within_tolerance"])
+
+    start = min(max(float(seam.speed), min_speed), upper)
+    if evaluate(start):
+        low, high = start, None
+        while high is None and low < upper:
+            nxt = min(low * SCAN_FACTOR, upper)
+            if evaluate(nxt):
+                low = nxt
+            else:
+                high = nxt
+    else:
+        low, high = None, start
+        while low is None and high > min_speed:
+            nxt = max(high / SCAN_FACTOR, min_speed)
+            if evaluate(nxt):
+                low = nxt
+            else:
+                high = nxt
+    if low is None:
+        cause = limiting_cause(runs[(high, "ltv")].summary)
+        what = (f"trips the following-error limit of joint {cause['joint']}" if cause["kind"] == "following_error"
+                else f"leaves the ±{runs[(high, 'ltv')].summary['tolerance_mm'][0 if cause['axis'] == 'y' else 1]:g} mm "
+                     f"tolerance in {cause['axis']} (peak {cause['peak_mm']:.3f} mm)")
+        return MaxSpeedResult(None, cause, high, upper, upper_cause, evaluations, None,
+                              f"fails at every speed down to {min_speed * 1e3:g} mm/s: at that speed it {what}", False)
+    while high is not None and high / low - 1.0 > tolerance:
+        mid = math.sqrt(low * high)
+        if evaluate(mid):
+            low = mid
+        else:
+            high = mid
+    confirmed = True
+    run = None
+    if confirm:
+        while not evaluate(low, "nonlinear"):
+            high, low = low, low * (1.0 - tolerance)
+            if low < min_speed:
+                cause = limiting_cause(runs[(high, "nonlinear")].summary)
+                return MaxSpeedResult(None, cause, high, upper, upper_cause, evaluations, None,
+                                      f"fails at every speed down to {min_speed * 1e3:g} mm/s (nonlinear check)", False)
+        run = runs[(low, "nonlinear")]
+    if high is None:
+        cause = dict(upper_cause)
+        verdict = f"within tolerance up to the kinematic limit {low * 1e3:.1f} mm/s ({cause['kind']})"
+    else:
+        failing = runs.get((high, "nonlinear")) or runs[(high, "ltv")]
+        cause = limiting_cause(failing.summary)
+        verdict = (f"highest speed {low * 1e3:.1f} mm/s; above it "
+                   + (f"joint {cause['joint']} trips its following-error limit" if cause["kind"] == "following_error"
+                      else f"the path error leaves the tolerance in {cause['axis']}"))
+    return MaxSpeedResult(low, cause, high, upper, upper_cause, evaluations, run, verdict, confirmed)
