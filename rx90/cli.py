@@ -330,6 +330,8 @@ def simulate_seam(
     radius: Optional[str] = typer.Option(None, "--radius", help="Corner radius sweep [mm], e.g. 100,50,25."),
     seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise."),
     out: Path = typer.Option(Path("artefacts/simulate"), "--out", help="Folder for simulation/1 files and figures."),
+    bands: bool = typer.Option(False, "--bands", help="±2σ path-error band and probability of leaving the tolerance "
+                               "from the identification covariance (needs --params with svd.h5 beside it)."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
@@ -343,7 +345,8 @@ def simulate_seam(
         task = bar.add_task("simulating", total=None)
         result = run_simulate(seam_path_file=seam, robot_path=robot, out=out, params=params, method=method,
                               speeds_mm_s=speeds, radii_mm=radii, seed=seed, ltv_file=ltv, check=check, compare=compare, force=force,
-                              flexible=flexible, flexibility=flexibility, progress=lambda what: bar.update(task, description=what))
+                              flexible=flexible, flexibility=flexibility, bands=bands,
+                              progress=lambda what: bar.update(task, description=what))
     if as_json:
         emit_json(result.summary)
         return
@@ -369,6 +372,12 @@ def simulate_seam(
                           f"{c['rms_difference_mm'][1] * 1e3:.1f} um)")
         for warning in s.get("linearisation_warnings", []):
             console.print(f"  [yellow]warning[/yellow]: {escape(warning)}")
+        if s.get("band"):
+            b = s["band"]
+            console.print(f"  ±{b['sigmas']:g}σ band (identification covariance, {b['directions']} directions): "
+                          f"σ up to {b['max_sigma_y_mm'] * 1e3:.3f} / {b['max_sigma_z_mm'] * 1e3:.3f} um (y/z), band peak "
+                          f"|y| {b['max_abs_band_y_mm']:.4f} mm, |z| {b['max_abs_band_z_mm']:.4f} mm; probability of leaving "
+                          f"the tolerance {b['probability_outside_tolerance']:.3g}")
         if s.get("check"):
             c = s["check"]
             console.print(f"  check against the nonlinear model: path-error difference max {c['path_error_difference_max_um']:.3f} um, "
@@ -453,6 +462,56 @@ def preprocess(
         return
     console.print(f"LTV model -> {result.path}" + (" (up to date, not recomputed)" if result.skipped else ""))
     console.print(", ".join(f"{k}: {v}" for k, v in result.summary.items() if not isinstance(v, (list, dict))), markup=False)
+
+
+# --------------------------------------------------------------------------------------------
+# rx90 max-speed
+# --------------------------------------------------------------------------------------------
+
+
+@app.command("max-speed")
+@handles_errors
+def max_speed(
+    seam: Path = typer.Option(..., "--seam", help="Seam file (configs/seams/*.yaml)."),
+    robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config."),
+    params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the config's priors."),
+    radius: Optional[float] = typer.Option(None, "--radius", help="Corner radius [mm] (default: the seam's)."),
+    min_speed: float = typer.Option(10.0, "--min-speed", help="Lowest speed to search [mm/s]; failing there means failing at every speed."),
+    max_speed_mm_s: Optional[float] = typer.Option(None, "--max-speed", help="Highest speed to search [mm/s] (default: the seam's kinematic limit)."),
+    speed_tolerance: float = typer.Option(0.005, "--speed-tolerance", help="Relative width of the final bisection bracket."),
+    bands: bool = typer.Option(False, "--bands", help="Require the path-error band at the answer (needs --params with svd.h5 beside it)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise."),
+    out: Path = typer.Option(Path("artefacts/max_speed"), "--out", help="Folder for <seam>.max_speed.json and the figure."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Highest speed within tolerance with no following-error trip (fast LTV search, nonlinear check)."""
+    from rich.progress import Progress
+
+    from rx90.pipeline.max_speed import run_max_speed
+
+    with Progress(console=err_console, transient=True, disable=as_json) as bar:
+        task = bar.add_task("searching", total=None)
+        result = run_max_speed(seam_path_file=seam, robot_path=robot, out=out, params=params, radius_mm=radius,
+                               min_speed_mm_s=min_speed, max_speed_mm_s=max_speed_mm_s, tolerance=speed_tolerance,
+                               bands=bands, seed=seed, force=force,
+                               progress=lambda what: bar.update(task, description=what))
+    s = result.summary
+    if as_json:
+        emit_json(s)
+        return
+    if s["max_speed_mm_s"] is None:
+        console.print(f"{s['seam']}: [red]{escape(s['verdict'])}[/red]")
+    else:
+        console.print(f"{s['seam']}: max speed [green]{s['max_speed_mm_s']:.1f} mm/s[/green]; {escape(s['verdict'])} "
+                      f"(limiting: {s['limiting']}; {s['runs']['ltv']} LTV runs, {s['runs']['nonlinear']} nonlinear)")
+    if s.get("band"):
+        b = s["band"]
+        console.print(f"  band at that speed: σ up to {b['max_sigma_y_mm'] * 1e3:.3f} / {b['max_sigma_z_mm'] * 1e3:.3f} um (y/z), "
+                      f"probability of leaving the tolerance {b['probability_outside_tolerance']:.3g}")
+    elif s.get("band_note"):
+        console.print(f"  no band: {escape(s['band_note'])}")
+    console.print(f"-> {result.summary_path}" + (" (up to date, not recomputed)" if result.skipped else ""))
 
 
 # --------------------------------------------------------------------------------------------

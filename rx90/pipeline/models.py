@@ -245,3 +245,44 @@ def load_ltv(path: str | Path, expected_nominal_hash: str, *, robot: Robot | Non
                             "names differ): run `rx90 preprocess` again", file=path, field="kinematics_sha256")
         model = model.with_parameters(robot)  # other inertias, rotors or spring: a contraction of the tensors
     return model
+
+
+SVD_SCHEMA = "svd/1"
+SVD_FILE_NAME = "svd.h5"
+
+
+def load_covariance(params_path: str | Path | None, robot: Robot) -> np.ndarray:
+    """The identification covariance (thesis 4.66) of a params/1 model: (n, n) SI, n = robot's parameters.
+
+    Read from the svd/1 file ``svd.h5`` that ``rx90 identify`` writes beside params.parquet
+    (dataset ``covariance``). Refused with a message naming what is missing: no params file (the
+    config priors have no covariance), no svd.h5 beside it, no ``covariance`` dataset, or one of
+    the wrong shape or with non-finite values.
+    """
+    if params_path is None:
+        raise Rx90Error("a confidence band needs an identified model with its covariance: give --params "
+                        "P.parquet (from rx90 identify, with svd.h5 beside it); the config priors have none",
+                        field="--params")
+    params_path = Path(params_path)
+    svd_path = params_path.parent / SVD_FILE_NAME
+    if not svd_path.is_file():
+        raise Rx90Error(f"no covariance for this model: {SVD_FILE_NAME} (svd/1, written by rx90 identify) is missing "
+                        f"beside it", file=params_path, field="covariance")
+    arrays, _ = load_hdf5(svd_path, SVD_SCHEMA)
+    if "covariance" not in arrays:
+        raise Rx90Error("has no dataset 'covariance' (an older rx90 identify?): identify again for a band",
+                        file=svd_path, field="covariance")
+    covariance = np.asarray(arrays["covariance"], float)
+    n = robot.n_parameters
+    if covariance.ndim != 2 or covariance.shape[0] != covariance.shape[1] or covariance.shape[0] < n:
+        raise Rx90Error(f"covariance has shape {covariance.shape}, expected ({n}, {n}) for {robot.name}",
+                        file=svd_path, field="covariance")
+    if not np.all(np.isfinite(covariance[:n, :n])):
+        raise Rx90Error("covariance has non-finite values", file=svd_path, field="covariance")
+    names = arrays.get("parameter_names")
+    if names is not None:
+        names = [x.decode() if isinstance(x, bytes) else str(x) for x in np.asarray(names).ravel()]
+        if names[:n] != robot.parameter_names:
+            raise Rx90Error("its parameter names do not match the robot's parameter vector", file=svd_path,
+                            field="parameter_names")
+    return covariance[:n, :n]

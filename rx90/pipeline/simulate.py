@@ -13,6 +13,7 @@ metadata, a summary JSON and figures (path error against travelled distance with
 band, thesis figs 5.6, 5.10, 5.12, 5.14; joint errors; torques); a sweep adds ``sweep.parquet``
 and an overlay figure. ``--method ltv`` replaces the arm by the linear time-varying model of
 thesis 5.3 (:mod:`rx90.pipeline.preprocess`); ``--check`` runs the nonlinear model beside it.
+``--bands`` adds the ±2σ path-error band from the identification covariance (issue 18).
 
 Effects appended to the model by ``rx90 diagnose`` (params/1 rows of group ``effect``,
 :func:`rx90.pipeline.models.load_appended_effects`) are simulated with both methods
@@ -38,7 +39,10 @@ from rx90.errors import Rx90Error
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.model.seam import seam_path
 from rx90.model.seam_run import SimulationRun, joint_path, run_one, seam_path_error  # noqa: F401  (API)
-from rx90.pipeline.models import load_appended_effects, load_flexibility, load_ltv, robot_from_params
+from rx90.model.bands import path_error_band
+from rx90.model.speed import linearise_path, speed_ltv_model
+from rx90.pipeline.models import (SVD_FILE_NAME, load_appended_effects, load_covariance, load_flexibility, load_ltv,
+                                  robot_from_params)
 
 SIMULATION_SCHEMA = "simulation/1"
 
@@ -76,13 +80,20 @@ def run_simulate(
     flexible: bool = False,
     flexibility: Path | None = None,
     force: bool = False,
+    bands: bool = False,
     command: str = "rx90 simulate",
     progress: Callable[[str], None] | None = None,
 ) -> SimulateResult:
     """Simulate a seam (and a sweep over speed and radius) and write simulation/1 artefacts.
 
     ``flexible``: elastic joints from the robot config's ``flexibility``; ``flexibility``: from an
-    identified flexibility/1 file (implies ``flexible``).
+    identified flexibility/1 file (implies ``flexible``). ``bands``: the ±2σ path-error band of
+    each run from the identification covariance (``svd.h5`` beside ``params``,
+    :func:`rx90.pipeline.models.load_covariance`; refused without one) by the forward
+    sensitivities of :func:`rx90.model.bands.path_error_band` on the speed-scaled LTV model of the
+    run's reference (:mod:`rx90.model.speed`): table columns ``band_sigma_y``, ``band_sigma_z``
+    [m], summary ``band`` (σ, band peak, probability of leaving the tolerance), drawn on the
+    path-error figure.
     """
     if method not in ("nonlinear", "ltv"):
         raise Rx90Error(f"unknown method {method!r}; expected 'nonlinear' or 'ltv'", field="--method")
@@ -93,10 +104,12 @@ def run_simulate(
     if radii_mm and seam.type == "line":
         raise Rx90Error("a line seam has no corner radius to sweep", file=seam_path_file, field="--radius")
     inputs = [seam_path_file] + [p for p in (params, ltv_file, compare, flexibility) if p is not None]
+    if bands and params is not None and (Path(params).parent / SVD_FILE_NAME).is_file():
+        inputs.append(Path(params).parent / SVD_FILE_NAME)
     if compare is not None and (speeds_mm_s or radii_mm):
         raise Rx90Error("a measured seam run is compared with one simulation; drop the sweep", field="--compare")
     arguments = {"method": method, "speeds_mm_s": list(speeds_mm_s or []), "radii_mm": list(radii_mm or []), "seed": seed,
-                 "check": check, "flexible": flexible or flexibility is not None}
+                 "check": check, "flexible": flexible or flexibility is not None, "bands": bands}
     if ltv_file is not None and (speeds_mm_s or radii_mm):
         raise Rx90Error("an LTV file holds one nominal trajectory; sweep without --ltv (it linearises each run)", field="--ltv")
     summary_path = out / f"{seam.name}.summary.json"
@@ -105,6 +118,7 @@ def run_simulate(
         runs = [SimulationRun(r["speed_mm_s"] * 1e-3, r["radius_mm"], pd.DataFrame(), r) for r in stored["runs"]]
         return SimulateResult(runs, [Path(p) for p in stored.get("figures", [])], summary_path, skipped=True)
     robot = robot_from_params(robot_path, params)
+    covariance = load_covariance(params, robot) if bands else None  # refused here, before any simulation
     elastic = None
     if flexibility is not None:
         k, d, _ = load_flexibility(flexibility)
@@ -120,8 +134,11 @@ def run_simulate(
     radii = [None] if not radii_mm else [r * 1e-3 for r in radii_mm]
     combos = list(itertools.product(speeds, radii))
     # check every combination before simulating any (an unreachable sweep point fails fast)
+    references = {}
     for speed, radius in combos:
-        joint_path(robot, seam, seam_path(seam, speed=speed, radius=radius))
+        sp = seam_path(seam, speed=speed, radius=radius)
+        references[speed, radius] = (sp, *joint_path(robot, seam, sp))
+    path_models = {}
     runs = []
     out.mkdir(parents=True, exist_ok=True)
     ltv_loader = None if ltv_file is None else (lambda nominal: load_ltv(ltv_file, nominal, robot=robot))
@@ -134,8 +151,23 @@ def run_simulate(
         if progress:
             progress(f"{seam.name}: {(speed or seam.speed) * 1e3:.0f} mm/s" + (f", r = {radius * 1e3:g} mm" if radius else ""))
         run = run_one(robot, seam, speed=speed, radius=radius, seed=seed, method=method, ltv_loader=ltv_loader, check=check,
-                      effects=effects, flexibility=elastic)
+                      effects=effects, flexibility=elastic, reference=references[speed, radius])
         run.summary["model"] = model
+        if covariance is not None:
+            if progress:
+                progress(f"{seam.name}: path-error band")
+            if radius not in path_models:
+                path_models[radius] = linearise_path(robot, seam, radius=radius)
+            sp, q_ref, qd_ref = references[speed, radius]
+            elastic_kwargs = {} if elastic is None else {"joint_stiffness": elastic[0], "joint_damping": elastic[1]}
+            band = path_error_band(robot, sp, q_ref, qd_ref, covariance=covariance, seed=seed,
+                                   ltv_model=speed_ltv_model(path_models[radius], robot, sp, q_ref, qd_ref),
+                                   nominal_error=run.table[["error_x", "error_y", "error_z"]].to_numpy(), **elastic_kwargs)
+            for k, axis in enumerate("yz"):
+                column = np.full(len(run.table), np.nan)
+                column[: band.sigma.shape[0]] = band.sigma[:, k]
+                run.table[f"band_sigma_{axis}"] = column
+            run.summary["band"] = band.summary()
         tag = seam.name if len(combos) == 1 else f"{seam.name}_v{run.speed * 1e3:.0f}" + (f"_r{run.radius * 1e3:g}" if radius else "")
         prov = Provenance.new(SIMULATION_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path],
                               extra={"robot": robot.name, "seam": seam.name, "summary": run.summary})
@@ -226,6 +258,11 @@ def _path_error_figure(path: Path, runs: list[SimulationRun], seam: SeamConfig) 
     for ax, axis, tol, name in ((axes[0], "y", seam.tolerance.lateral, "lateral y"), (axes[1], "z", seam.tolerance.vertical, "vertical z")):
         for run in runs:
             line, = ax.plot(run.table["distance"] * 1e3, run.table[f"error_{axis}"] * 1e3, lw=0.9, label=_label(run))
+            if f"band_sigma_{axis}" in run.table:
+                sigmas = run.summary["band"]["sigmas"]
+                centre, half = run.table[f"error_{axis}"] * 1e3, sigmas * run.table[f"band_sigma_{axis}"] * 1e3
+                ax.fill_between(run.table["distance"] * 1e3, centre - half, centre + half, color=line.get_color(),
+                                alpha=0.3, lw=0, label=f"±{sigmas:g}σ (identification covariance)")
             if len(runs) == 1 and _as_logged(run) != "error_":
                 ax.plot(run.table["distance"] * 1e3, run.table[f"resolver_error_{axis}"] * 1e3, lw=0.7, ls="--",
                         color=line.get_color(), alpha=0.7, label="resolver side (what the log shows)")

@@ -1,0 +1,158 @@
+"""Stage ``rx90 max-speed --seam S.yaml``: the highest speed at which the seam stays within tolerance.
+
+Seam file + model (params/1 or the config's priors) -> one path linearisation
+(:func:`rx90.model.speed.linearise_path`) -> :func:`rx90.model.speed.find_max_speed`: scan and
+bisection on the fast path (the speed-scaled LTV closed loop), the answer confirmed by a
+nonlinear run -> ``<seam>.max_speed.json`` (provenance, the speed, the limiting cause, every
+evaluation, the band at that speed) and a figure of the peak path error against the speed.
+
+The limiting cause is ``tolerance`` (with the axis, ``y`` lateral or ``z`` vertical) or
+``following_error`` (with the joint) at the first failing speed, or the seam's kinematic limit
+(``joint_speed_limit`` with the joint, ``seam_length``: too short to reach a higher speed with its
+ramp) when the seam stays within tolerance up to it. A seam that fails at every speed down to
+``--min-speed`` is a result, not an error: ``max_speed_mm_s`` is null and the verdict says why
+(exit 0). Bad input (seam, robot, params, options) exits 2.
+
+The band at the highest speed (:func:`rx90.model.bands.path_error_band`) comes with an
+identified model whose covariance is beside it (``svd.h5``); ``bands=True`` requires one.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json
+from rx90.config import load_seam_config
+from rx90.errors import Rx90Error
+from rx90.model.bands import path_error_band
+from rx90.model.speed import DEFAULT_SPEED_TOLERANCE, find_max_speed, linearise_path, speed_ltv_model, speed_reference
+from rx90.pipeline.figures import finish_figure, pyplot
+from rx90.pipeline.models import SVD_FILE_NAME, load_covariance, robot_from_params
+
+MAX_SPEED_SCHEMA = "simulation/1"
+
+
+@dataclass
+class MaxSpeedStageResult:
+    summary: dict
+    summary_path: Path
+    figures: list[Path] = field(default_factory=list)
+    skipped: bool = False
+
+
+def run_max_speed(*, seam_path_file: Path, robot_path: Path, out: Path, params: Path | None = None,
+                  radius_mm: float | None = None, min_speed_mm_s: float = 10.0, max_speed_mm_s: float | None = None,
+                  tolerance: float = DEFAULT_SPEED_TOLERANCE, bands: bool = False, seed: int = 0, force: bool = False,
+                  command: str = "rx90 max-speed", progress: Callable[[str], None] | None = None) -> MaxSpeedStageResult:
+    """Find the seam's highest feasible speed and write ``<seam>.max_speed.json`` and a figure to ``out``."""
+    seam_path_file, robot_path, out = Path(seam_path_file), Path(robot_path), Path(out)
+    seam = load_seam_config(seam_path_file)
+    if radius_mm is not None and seam.type == "line":
+        raise Rx90Error("a line seam has no corner radius", file=seam_path_file, field="--radius")
+    if not min_speed_mm_s > 0:
+        raise Rx90Error(f"--min-speed must be positive, got {min_speed_mm_s:g} mm/s", field="--min-speed")
+    if max_speed_mm_s is not None and not max_speed_mm_s > min_speed_mm_s:
+        raise Rx90Error(f"--max-speed ({max_speed_mm_s:g} mm/s) must be above --min-speed ({min_speed_mm_s:g} mm/s)",
+                        field="--max-speed")
+    if not 0 < tolerance < 0.2:
+        raise Rx90Error(f"--speed-tolerance must be in (0, 0.2), got {tolerance:g}", field="--speed-tolerance")
+    svd = None if params is None else Path(params).parent / SVD_FILE_NAME
+    inputs = [seam_path_file] + [p for p in (params, svd) if p is not None and Path(p).is_file()]
+    arguments = {"radius_mm": radius_mm, "min_speed_mm_s": min_speed_mm_s, "max_speed_mm_s": max_speed_mm_s,
+                 "tolerance": tolerance, "bands": bands, "seed": seed}
+    summary_path = out / f"{seam.name}.max_speed.json"
+    if not force and summary_path.exists() and is_up_to_date(summary_path, inputs, [robot_path], arguments):
+        stored = load_json(summary_path)
+        return MaxSpeedStageResult(stored, summary_path, [Path(p) for p in stored.get("figures", [])], skipped=True)
+    robot = robot_from_params(robot_path, params)
+    covariance, band_note = None, "no covariance: config priors" if params is None else None
+    if bands or params is not None:
+        try:
+            covariance = load_covariance(params, robot)
+        except Rx90Error as exc:
+            if bands:
+                raise
+            band_note = exc.message
+    radius = None if radius_mm is None else float(radius_mm) * 1e-3
+    start = time.perf_counter()
+    path = linearise_path(robot, seam, radius=radius)
+    path_s = time.perf_counter() - start
+    result = find_max_speed(robot, seam, path=path, radius=radius, min_speed=min_speed_mm_s * 1e-3,
+                            max_speed=None if max_speed_mm_s is None else max_speed_mm_s * 1e-3, tolerance=tolerance,
+                            seed=seed, progress=progress)
+    search_s = time.perf_counter() - start
+    band = None
+    if result.max_speed is not None and covariance is not None:
+        if progress:
+            progress(f"{seam.name}: path-error band at {result.max_speed * 1e3:.1f} mm/s")
+        reference = speed_reference(path, robot, result.max_speed)
+        band = path_error_band(robot, *reference, ltv_model=speed_ltv_model(path, robot, *reference),
+                               covariance=covariance, seed=seed,
+                               nominal_error=result.run.table[["error_x", "error_y", "error_z"]].to_numpy()).summary()
+    confirm = None
+    if result.run is not None:
+        s = result.run.summary
+        confirm = {"method": "nonlinear", "within_tolerance": s["within_tolerance"],
+                   "max_abs_error_y_mm": s["max_abs_error_y_mm"], "max_abs_error_z_mm": s["max_abs_error_z_mm"]}
+    summary = {
+        "seam": seam.name,
+        "robot": robot.name,
+        "model": "identified model " + str(params) if params is not None else "config priors",
+        "radius_mm": None if path.radius is None else float(path.radius) * 1e3,
+        "max_speed_mm_s": None if result.max_speed is None else result.max_speed * 1e3,
+        "limiting": result.cause["kind"],
+        "cause": result.cause,
+        "failing_speed_mm_s": None if result.failing_speed is None else result.failing_speed * 1e3,
+        "upper_bound_mm_s": result.upper_bound * 1e3,
+        "upper_bound_cause": result.upper_bound_cause,
+        "verdict": result.verdict,
+        "tolerance_mm": [seam.tolerance.lateral * 1e3, seam.tolerance.vertical * 1e3],
+        "speed_tolerance": tolerance,
+        "confirmation": confirm,
+        "band": band,
+        "band_note": band_note,
+        "evaluations": result.evaluations,
+        "runs": {"ltv": sum(e["method"] == "ltv" for e in result.evaluations),
+                 "nonlinear": sum(e["method"] == "nonlinear" for e in result.evaluations)},
+        "path_linearisation_s": path_s,
+        "search_s": search_s,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    figures = [_speed_figure(out / f"{seam.name}_max_speed.png", summary)]
+    summary["figures"] = [str(f) for f in figures]
+    prov = Provenance.new(MAX_SPEED_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path],
+                          extra={"robot": robot.name, "seam": seam.name, "kind": "max_speed"})
+    save_json(summary_path, summary, prov)
+    return MaxSpeedStageResult(summary, summary_path, figures)
+
+
+def _speed_figure(path: Path, summary: dict) -> Path:
+    """Peak path error (y, z) of every evaluated speed, the tolerance and the answer."""
+    plt = pyplot()
+    fig, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    evaluations = sorted(summary["evaluations"], key=lambda e: e["speed_mm_s"])
+    for ax, axis, tol in zip(axes, "yz", summary["tolerance_mm"]):
+        for method, marker in (("ltv", "o"), ("nonlinear", "x")):
+            rows = [e for e in evaluations if e["method"] == method]
+            if not rows:
+                continue
+            speeds = np.array([e["speed_mm_s"] for e in rows])
+            peaks = np.array([e[f"max_abs_error_{axis}_mm"] for e in rows])
+            tripped = np.array([e["emergency_stop"] is not None for e in rows])
+            ax.plot(speeds[~tripped], peaks[~tripped], marker, ls="", label=f"{method} run")
+            if tripped.any():
+                ax.plot(speeds[tripped], peaks[tripped], marker, ls="", color="red", label=f"{method}: following-error trip")
+        ax.axhline(tol, color="k", ls="--", lw=0.8, label=f"tolerance {tol:g} mm")
+        if summary["max_speed_mm_s"] is not None:
+            ax.axvline(summary["max_speed_mm_s"], color="g", lw=1.0, label=f"max speed {summary['max_speed_mm_s']:.1f} mm/s")
+        ax.set_ylabel(f"peak |{axis}| error [mm]")
+        ax.grid(True, alpha=0.3)
+    axes[0].legend(fontsize=7)
+    axes[1].set_xlabel("speed along the seam [mm/s]")
+    fig.suptitle(f"Seam {summary['seam']}: {summary['verdict']}", fontsize=9)
+    return finish_figure(path, fig)
