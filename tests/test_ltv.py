@@ -418,3 +418,45 @@ def test_the_ltv_arm_runs_with_elastic_transmissions(rx90b, line, line_model):
     assert np.abs(nonlinear.q - rigid.q).max() > 1e-4  # the transmissions matter
     assert np.abs(result.q - nonlinear.q).max() < 1e-6
     assert compare_with_nonlinear(rx90b, sp, result, nonlinear)["path_error_difference_max_um"] < 1.0
+
+
+# -------------------------------------------------------------------------------- speed-scaled (issue 18)
+
+
+@pytest.mark.parametrize("seam", ["line", "corner"])
+def test_the_speed_scaled_reference_is_the_seam_reference(rx90b, seam, request):
+    """q(s) and q'(s) ṡ from one path linearisation reproduce the per-set-point IK reference."""
+    from rx90.model import speed
+
+    config, sp, q_ref, qd_ref = request.getfixturevalue(seam)
+    path = speed.linearise_path(rx90b, config, n_points=40)
+    sp_v, q_v, qd_v = speed.speed_reference(path, rx90b, config.speed)
+    np.testing.assert_array_equal(sp_v.path.t, sp.path.t)
+    np.testing.assert_allclose(sp_v.path.distance, sp.path.distance, atol=1e-12)
+    np.testing.assert_allclose(sp_v.R_world_seam, sp.R_world_seam, atol=1e-9)
+    assert np.abs(q_v - q_ref).max() < 1e-9 and np.abs(qd_v - qd_ref).max() < 1e-6
+
+
+@pytest.mark.parametrize("speed_mm_s", [40.0, 1000.0])
+def test_speed_scaled_ltv_matches_the_nonlinear_model_at_the_slowest_and_fastest_speed(rx90b, tmp_path, speed_mm_s):
+    """Issue 18 (3): geometry terms from s, velocity terms scaled by ṡ², no dynamics call per speed;
+    thesis 5.4.2's criterion against the nonlinear model on the same reference at both ends of a sweep."""
+    from rx90.model import speed
+    from test_bands import short_line
+
+    seam = load_seam_config(short_line(tmp_path))
+    path = speed.linearise_path(rx90b, seam)
+    sp, q_ref, qd_ref = speed.speed_reference(path, rx90b, speed_mm_s * 1e-3)
+    model = speed.speed_ltv_model(path, rx90b, sp, q_ref, qd_ref)
+    exact = ltv.linearise_trajectory(rx90b, t_ref=sp.path.t, q_ref=q_ref, qd_ref=qd_ref, times=sp.path.t[::97])
+    rows = np.searchsorted(model.t, exact.t)
+    for name in ("mass", "damping", "stiffness", "T0"):  # the s-tables against Pinocchio at the same instants
+        scale = np.abs(getattr(exact, name)).max()
+        assert np.abs(getattr(model, name)[rows] - getattr(exact, name)).max() < 2e-4 * scale, name
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ltv.LinearisationWarning)
+        result = ltv.simulate_perturbation(robot=rx90b, ltv=model, q_ref=q_ref, t_ref=sp.path.t, qd_ref=qd_ref)
+    nonlinear = simulate(robot=rx90b, q_ref=q_ref, t_ref=sp.path.t, qd_ref=qd_ref)
+    d = compare_with_nonlinear(rx90b, sp, result, nonlinear)
+    assert d["path_error_difference_max_um"] <= 10.0 and d["path_error_difference_median_um"] <= 2.0
+    assert max(d["torque_difference_p95_percent_of_max"]) <= 0.1
