@@ -602,7 +602,7 @@ def simulate_seam(
     robot: Path = RobotOption("Robot config."),
     params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the config's priors."),
     method: str = typer.Option("nonlinear", "--method", help="Arm model: nonlinear, or ltv (perturbation method, thesis 5.3)."),
-    ltv: Optional[Path] = typer.Option(None, "--ltv", help="ltv/1 file from rx90 preprocess (with --method ltv; default: linearise now)."),
+    ltv: Optional[Path] = typer.Option(None, "--ltv", help="ltv/2 file from rx90 preprocess (with --method ltv; default: linearise now)."),
     check: bool = typer.Option(False, "--check", help="With --method ltv: also run the nonlinear model and report the differences."),
     compare: Optional[Path] = typer.Option(None, "--compare", help="A measured run of this seam (rx90 measure seam) to compare the prediction with."),
     flexible: bool = typer.Option(False, "--flexible", help="Elastic joints from the robot config's 'flexibility' section; "
@@ -613,6 +613,8 @@ def simulate_seam(
     radius: Optional[str] = typer.Option(None, "--radius", help="Corner radius sweep [mm], e.g. 100,50,25."),
     seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise."),
     out: Path = typer.Option(Path("artefacts/simulate"), "--out", help="Folder for simulation/1 files and figures."),
+    bands: bool = typer.Option(False, "--bands", help="±2σ path-error band and probability of leaving the tolerance "
+                               "from the identification covariance (needs --params with svd.h5 beside it)."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
@@ -623,7 +625,7 @@ def simulate_seam(
     with stage_progress("simulate", quiet=as_json) as note:
         result = run_simulate(seam_path_file=seam, robot_path=robot, out=out, params=params, method=method,
                               speeds_mm_s=speeds, radii_mm=radii, seed=seed, ltv_file=ltv, check=check, compare=compare, force=force,
-                              flexible=flexible, flexibility=flexibility, progress=note)
+                              flexible=flexible, flexibility=flexibility, bands=bands, progress=note)
     if as_json:
         emit_json(result.summary)
         return
@@ -649,6 +651,12 @@ def simulate_seam(
                           f"{c['rms_difference_mm'][1] * 1e3:.1f} um)")
         for warning in s.get("linearisation_warnings", []):
             console.print(f"  [yellow]warning[/yellow]: {escape(warning)}")
+        if s.get("band"):
+            b = s["band"]
+            console.print(f"  ±{b['sigmas']:g}σ band (identification covariance, {b['directions']} directions): "
+                          f"σ up to {b['max_sigma_y_mm'] * 1e3:.3f} / {b['max_sigma_z_mm'] * 1e3:.3f} um (y/z), band peak "
+                          f"|y| {b['max_abs_band_y_mm']:.4f} mm, |z| {b['max_abs_band_z_mm']:.4f} mm; probability of leaving "
+                          f"the tolerance {b['probability_outside_tolerance']:.3g}")
         if s.get("check"):
             c = s["check"]
             console.print(f"  check against the nonlinear model: path-error difference max {c['path_error_difference_max_um']:.3f} um, "
@@ -724,11 +732,11 @@ def preprocess(
     points: int = typer.Option(300, "--points", help="Linearisation points along the nominal trajectory."),
     speed: Optional[float] = typer.Option(None, "--speed", help="Speed [mm/s] (default: the seam's)."),
     radius: Optional[float] = typer.Option(None, "--radius", help="Corner radius [mm] (default: the seam's)."),
-    out: Path = typer.Option(Path("artefacts/ltv"), "--out", help="Folder for the ltv/1 HDF5 file."),
+    out: Path = typer.Option(Path("artefacts/ltv"), "--out", help="Folder for the ltv/2 HDF5 file."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
-    """Linearise the arm along the seam's nominal trajectory into ltv/1 (thesis 5.3)."""
+    """Linearise the arm along the seam's nominal trajectory into ltv/2 (thesis 5.3)."""
     from rx90.pipeline.preprocess import run_preprocess
 
     result = run_preprocess(seam_path_file=seam, robot_path=robot, out=out, params=params, points=points,
@@ -738,6 +746,52 @@ def preprocess(
         return
     console.print(f"LTV model -> {result.path}" + (" (up to date, not recomputed)" if result.skipped else ""))
     console.print(", ".join(f"{k}: {v}" for k, v in result.summary.items() if not isinstance(v, (list, dict))), markup=False)
+
+
+# --------------------------------------------------------------------------------------------
+# rx90 max-speed
+# --------------------------------------------------------------------------------------------
+
+
+@app.command("max-speed")
+@handles_errors
+def max_speed(
+    seam: Path = typer.Option(..., "--seam", help="Seam file (configs/seams/*.yaml)."),
+    robot: Path = RobotOption("Robot config."),
+    params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the config's priors."),
+    radius: Optional[float] = typer.Option(None, "--radius", help="Corner radius (mm; default: the seam's)."),
+    min_speed: float = typer.Option(10.0, "--min-speed", help="Lowest speed to search (mm/s); failing there means failing at every speed."),
+    max_speed_mm_s: Optional[float] = typer.Option(None, "--max-speed", help="Highest speed to search (mm/s; default: the seam's kinematic limit)."),
+    speed_tolerance: float = typer.Option(0.005, "--speed-tolerance", help="Relative width of the final bisection bracket."),
+    bands: bool = typer.Option(False, "--bands", help="Require the path-error band at the answer (needs --params with svd.h5 beside it)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise."),
+    out: Path = typer.Option(Path("artefacts/max_speed"), "--out", help="Folder for <seam>.max_speed.json and the figure."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Highest speed within tolerance with no following-error trip (fast LTV search, nonlinear check)."""
+    from rx90.pipeline.max_speed import run_max_speed
+
+    with stage_progress("max-speed", quiet=as_json) as note:
+        result = run_max_speed(seam_path_file=seam, robot_path=robot, out=out, params=params, radius_mm=radius,
+                               min_speed_mm_s=min_speed, max_speed_mm_s=max_speed_mm_s, tolerance=speed_tolerance,
+                               bands=bands, seed=seed, force=force, progress=note)
+    s = result.summary
+    if as_json:
+        emit_json(s)
+        return
+    if s["max_speed_mm_s"] is None:
+        console.print(f"{s['seam']}: [red]{escape(s['verdict'])}[/red]")
+    else:
+        console.print(f"{s['seam']}: max speed [green]{s['max_speed_mm_s']:.1f} mm/s[/green]; {escape(s['verdict'])} "
+                      f"(limiting: {s['limiting']}; {s['runs']['ltv']} LTV runs, {s['runs']['nonlinear']} nonlinear)")
+    if s.get("band"):
+        b = s["band"]
+        console.print(f"  band at that speed: σ up to {b['max_sigma_y_mm'] * 1e3:.3f} / {b['max_sigma_z_mm'] * 1e3:.3f} um (y/z), "
+                      f"probability of leaving the tolerance {b['probability_outside_tolerance']:.3g}")
+    elif s.get("band_note"):
+        console.print(f"  no band: {escape(s['band_note'])}")
+    console.print(f"-> {result.summary_path}" + (" (up to date, not recomputed)" if result.skipped else ""))
 
 
 # --------------------------------------------------------------------------------------------
