@@ -108,3 +108,44 @@ def excitation_measurement(path, truth, *, seed=0, repeats=2, periods=4, rate=25
     extra = {"robot": robot_name or truth.name, "experiment": "excitation", "sample_rate_hz": rate, "period_s": period_s, "fourier": fourier}
     save_table(path, df, Provenance.new("measurement/1", "tests.synthetic", {}, extra=extra))
     return path
+
+
+def point_to_point_motion(robot, *, rate_hz=1000.0, moves=12, seed=0, fraction=0.4, dwell_s=0.4):
+    """A point-to-point record with standstills: quintic moves between random poses (all joints
+    together, each move 0.8-1.6 s), each followed by a rest of ``dwell_s``; (t, q, qd, qdd)."""
+    rng = np.random.default_rng(seed)
+    lim = robot.config.limits
+    lo, hi = np.asarray(lim.q_min), np.asarray(lim.q_max)
+    centre = np.clip(0.0, lo + 0.2, hi - 0.2)
+    half = fraction * np.minimum(hi - centre, centre - lo)
+    poses = [centre] + [centre + half * rng.uniform(-1, 1, 6) for _ in range(moves)]
+    pieces_q, pieces_qd, pieces_qdd = [], [], []
+    for a, b in zip(poses[:-1], poses[1:]):
+        T = float(rng.uniform(0.8, 1.6))
+        s = np.arange(int(round(T * rate_hz))) / rate_hz / T
+        shape = 10 * s**3 - 15 * s**4 + 6 * s**5
+        d_shape = (30 * s**2 - 60 * s**3 + 30 * s**4) / T
+        dd_shape = (60 * s - 180 * s**2 + 120 * s**3) / T**2
+        pieces_q.append(a + np.outer(shape, b - a))
+        pieces_qd.append(np.outer(d_shape, b - a))
+        pieces_qdd.append(np.outer(dd_shape, b - a))
+        rest = int(round(dwell_s * rate_hz))
+        pieces_q.append(np.tile(b, (rest, 1)))
+        pieces_qd.append(np.zeros((rest, 6)))
+        pieces_qdd.append(np.zeros((rest, 6)))
+    q, qd, qdd = (np.concatenate(p) for p in (pieces_q, pieces_qd, pieces_qdd))
+    return np.arange(q.shape[0]) / rate_hz, q, qd, qdd
+
+
+def point_to_point_measurement(path, truth, *, rate_hz=1000.0, moves=12, seed=0, noise=0.005, robot_name=None):
+    """measurement/1 of a point-to-point record (no period, no velocities in the file): inverse
+    dynamics of ``truth`` with switching friction, plus white noise ``noise`` x T_max."""
+    t, q, qd, qdd = point_to_point_motion(truth, rate_hz=rate_hz, moves=moves, seed=seed)
+    tau = truth.inverse_dynamics(q, qd, qdd)
+    tau = tau + noise * np.asarray(truth.max_joint_torque) * np.random.default_rng(seed + 5).standard_normal(tau.shape)
+    frame = {"t": t}
+    for j in range(6):
+        frame[f"q{j + 1}"], frame[f"tau{j + 1}"] = q[:, j], tau[:, j]
+    extra = {"robot": robot_name or truth.name, "experiment": "point_to_point", "sample_rate_hz": rate_hz}
+    save_table(path, pd.DataFrame(frame), Provenance.new("measurement/1", "tests.synthetic", {}, extra=extra))
+    return path

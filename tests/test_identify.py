@@ -217,3 +217,30 @@ def test_validate_evaluates_appended_effects(tmp_path, rx90b):
     assert with_effect["joints"][0]["rms_residual"] < 0.3 * plain["joints"][0]["rms_residual"]
     for j in range(1, 6):
         assert with_effect["joints"][j]["rms_residual"] == pytest.approx(plain["joints"][j]["rms_residual"], rel=1e-9)
+
+
+@pytest.mark.slow
+def test_point_to_point_record_identifies_and_validates_with_the_defaults(cad_prior, rx90b, tmp_path):
+    """Issue #15: a non-periodic record (point-to-point moves with standstills at 1 kHz, no velocities
+    in the file) identifies and validates with the defaults: the parallel filter's cut-off from the
+    motion's band, the noise from the spectrum above it; on another record the filtered residual is
+    within 2x that of the true parameters through the same filter, and the payload within 2 %."""
+    from synthetic import point_to_point_measurement
+
+    from rx90.model.parallel_filter import ParallelFilter
+    from rx90.model.problem import build_problem
+    from rx90.pipeline.measurements import records_of
+
+    train = point_to_point_measurement(tmp_path / "a.parquet", rx90b, seed=1, moves=8)
+    other = point_to_point_measurement(tmp_path / "b.parquet", rx90b, seed=2, moves=8)
+    result = run_identify(robot_path=cad_prior, data=[train], out=tmp_path / "out")
+    assert not result.summary["filter"][0]["periodic"] and result.summary["noise_std_scaled"] > 0
+    assert result.summary["payload_mass_kg"] == pytest.approx(4.12, rel=0.02)
+    validation = run_validate(robot_path=cad_prior, params=result.params_path, data=other)
+    records, _ = records_of(rx90b, [other])
+    f = validation.summary["filter"][0]
+    records[0].filter = ParallelFilter(f["cutoff_hz"], f["decimation"], f["sample_rate_hz"], f["periodic"])
+    mode = (validation.summary["presliding"], 1.0)
+    bound = build_problem(rx90b, records, [mode], n_time_blocks=1).joint_residuals(mode, rx90b.p_prior)
+    for row, truth in zip(validation.summary["joints_filtered"], bound):
+        assert row["relative_rms"] <= 2.0 * truth["relative_rms"], (row, truth)

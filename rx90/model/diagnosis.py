@@ -66,7 +66,6 @@ from typing import Any
 
 import numpy as np
 from scipy import stats
-from scipy.signal import welch
 
 from rx90.errors import Rx90Error
 from rx90.model.effect_terms import EffectContext, EffectTerm, N_JOINTS, _segment_slices, travel_since_reversal
@@ -455,6 +454,8 @@ def band_rms(residual: np.ndarray, context: EffectContext, bands=FREQUENCY_BANDS
         if x.shape[0] < 32:
             continue
         nper = int(min(x.shape[0], max(64, 2 ** int(math.log2(max(fs * 4.0, 64))))))
+        from scipy.signal import welch  # here, not at import: scipy.signal costs a second at start-up
+
         f, p = welch(x, fs=fs, nperseg=nper, axis=0, detrend="constant")
         if freqs is None:
             freqs, psd_sum = f, p * x.shape[0]

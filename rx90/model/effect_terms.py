@@ -101,7 +101,6 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Any, ClassVar
 
 import numpy as np
-from scipy.signal import bilinear, lfilter, lfilter_zi
 
 from rx90.errors import Rx90Error
 from rx90.model.closed_loop import FrictionChange
@@ -430,6 +429,8 @@ def resonance_column(signal: np.ndarray, segment: np.ndarray, sample_rate_hz: fl
     fs = float(sample_rate_hz)
     warped = 2.0 * fs * math.tan(min(omega / (2.0 * fs), 0.49 * math.pi))
     den = [1.0, 2.0 * damping * warped, warped * warped]
+    from scipy.signal import bilinear, lfilter, lfilter_zi  # here, not at import (start-up)
+
     b_y, a = bilinear([warped * warped], den, fs=fs)
     b_yd, _ = bilinear([warped * warped, 0.0], den, fs=fs)
     zi_y, zi_yd = lfilter_zi(b_y, a), lfilter_zi(b_yd, a)

@@ -43,7 +43,6 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 from scipy.optimize import least_squares
-from scipy.signal import butter, sosfiltfilt
 
 from rx90.errors import Rx90Error
 from rx90.model.closed_loop import SumTorque, TimeSeriesTorque, simulate, transmission_substeps
@@ -261,6 +260,8 @@ def response_snr(tap: TapRecord, axes: np.ndarray | None = None) -> float:
         raise Rx90Error(f"tap {tap.label!r}: the record needs at least 20 samples before and after the blow",
                         field="measurement")
     rest = along[before].mean()
+    from scipy.signal import butter, sosfiltfilt  # here, not at import (start-up)
+
     sos = butter(4, [MIN_PEAK_HZ, MAX_MODE_HZ], btype="bandpass", fs=tap.sample_rate_hz, output="sos")
     response = float(np.sqrt(np.mean(sosfiltfilt(sos, along - rest)[after] ** 2)))
     # the held arm before the blow shows the sensor's white noise: its share in the band
@@ -315,6 +316,8 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints, *, damping_rati
     start = base * (measured_peaks[lowest] / f_model) ** 2
     windows = [_window(tap, window_s) for tap in taps]
     offsets = [tap.acceleration[tap.before_impact].mean(axis=0) for tap in taps]
+    from scipy.signal import butter, sosfiltfilt  # here, not at import (start-up)
+
     sos = butter(4, MAX_MODE_HZ, fs=taps[0].sample_rate_hz, output="sos")
     low = lambda a: sosfiltfilt(sos, a, axis=0)  # noqa: E731
     measured = np.concatenate([low(tap.acceleration - off)[w].ravel() for tap, w, off in zip(taps, windows, offsets)])

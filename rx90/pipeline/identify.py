@@ -176,7 +176,7 @@ def run_identify(
                  "cutoff_hz": cutoff_hz, "decimation": decimation, "windows": [list(w) for w in windows or []],
                  "data": [str(p) for p in data],
                  "friction": str(friction) if friction else None, "shape_toward": str(shape_toward) if shape_toward else None}
-    if not force and summary_path.exists() and is_up_to_date(params_path, inputs, [robot_path], arguments):
+    if not force and params_path.exists() and is_up_to_date(summary_path, inputs, [robot_path], arguments):
         summary = load_json(summary_path)
         return IdentifyResult(params_path, svd_path, [Path(p) for p in summary.get("figures", [])], summary, skipped=True)
 
