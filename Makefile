@@ -81,7 +81,7 @@ $(MEAS)/validation/excitation.parquet: $(ROBOT) $(STAMP)
 	$(RX90) measure excitation --robot $(ROBOT) $(PLANT_EFFECTS) --repeats 4 --seed 3 --out $(MEAS)/validation
 
 $(PARAMS): $(MEAS)/excitation/excitation.parquet $(OUT)/friction/friction.parquet $(ROBOT)
-	$(RX90) identify --robot $(ROBOT) --data $< --friction $(OUT)/friction/friction.parquet --singular-values 40 --out $(OUT)/identify
+	$(RX90) identify --robot $(ROBOT) --data $< --friction $(OUT)/friction/friction.parquet --out $(OUT)/identify
 
 $(OUT)/validate/validation.json: $(PARAMS) $(MEAS)/validation/excitation.parquet
 	$(RX90) validate --robot $(ROBOT) --params $(PARAMS) --data $(MEAS)/validation/excitation.parquet --out $(OUT)/validate
