@@ -10,12 +10,38 @@ the Pinocchio calls of the nonlinear arm (crba + 2 rnea, measured bare), the LTV
 call for all steps), within it the LTV arm terms (interpolation + LTV inverse dynamics, measured
 bare) and the engine's shared controller, friction and ROS2-stage kernels (the rest). Numba
 kernels are loaded (or compiled) by a warm-up run first, not timed.
+
+Issue 18 (one linearisation, many answers), in the same run:
+
+* ``sweep``: a 10-speed sweep of the line (100-550 mm/s) from one path linearisation
+  (:func:`rx90.model.speed.linearise_path`, speed-scaled LTV models, no dynamics call per speed),
+  each speed evaluated as ``rx90 simulate`` does (path error, stretches, trips); ratios to one
+  nonlinear run of the line at 100 mm/s, bare (:func:`~rx90.model.closed_loop.simulate`) and as
+  ``rx90 simulate`` evaluates it (:func:`~rx90.model.seam_run.run_one`); the speed-scaled LTV
+  checked against nonlinear runs at the slowest and the fastest speed.
+* ``band``: the ±2σ path-error band of the line at 100 mm/s from the covariance of an
+  identification on synthetic data (1 % of T_max torque noise): its time against one nonlinear
+  run, and σ against the spread of 20 nonlinear runs with parameters drawn from the covariance
+  (quantisation off in both, at the peak of the path error and the largest σ).
+* ``max_speed``: :func:`rx90.model.speed.find_max_speed` on a 300 mm line (0.25 s ramps, ±0.05 mm
+  tolerance: the path error grows smoothly with the speed) against a brute-force scan of nonlinear
+  runs in 2 % steps from the seam's programmed speed until the verdict changes: the two answers
+  and times. (On ``corner_follow.yaml`` the verdict is not monotonic in the speed - it passes at
+  71 mm/s between failures at 59-68 and 74-110 mm/s - so "the highest speed" depends on where a
+  scan starts; see the report of issue 18.)
+
+Load on a shared machine changes every time; each ratio is the best of two interleaved repeats.
+
 Run: ``.venv/bin/python benchmarks/bench_ltv.py``.
 """
 
 from __future__ import annotations
 
+import rx90  # noqa: F401  first: its one-BLAS-thread default must act before numpy loads
+
 import json
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -24,10 +50,13 @@ import numpy as np
 import pinocchio as pin
 
 from rx90.config import load_seam_config
-from rx90.model import ltv
+from rx90.model import bands, ltv, speed
 from rx90.model.closed_loop import simulate
 from rx90.model.robot import load_robot
 from rx90.model.seam import seam_path
+from rx90.model.seam_run import check_rows, run_one, seam_path_error
+from rx90.pipeline.identify import run_identify
+from rx90.pipeline.models import load_covariance, robot_from_params
 from rx90.pipeline.preprocess import compare_with_nonlinear
 from rx90.pipeline.simulate import joint_path
 
@@ -140,8 +169,165 @@ def main(repeats: int = 5, points: int = ltv.DEFAULT_POINTS) -> dict:
         "path_error_difference_median_um": accuracy["path_error_difference_median_um"],
         "torque_difference_p95_percent_of_max": accuracy["torque_difference_p95_percent_of_max"],
     }
+    def nonlinear_once() -> float:
+        start = time.perf_counter()
+        simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref)
+        return time.perf_counter() - start
+
+    summary["sweep"] = sweep(robot, seam, nonlinear_once)
+    summary["band"] = band(seam, nonlinear_once)
+    summary["max_speed"] = max_speed(robot)
     print(json.dumps(summary, indent=2))
     return summary
+
+
+SWEEP_MM_S = tuple(100.0 + 50.0 * k for k in range(10))
+
+
+def _nonlinear_run_one(robot, seam) -> float:
+    start = time.perf_counter()
+    run_one(robot, seam)
+    return time.perf_counter() - start
+
+
+def sweep(robot, seam, nonlinear_once, repeats: int = 2) -> dict:
+    """10 speeds of the line from one path linearisation, against one nonlinear run (best of ``repeats``)."""
+    times, run_one_times, path_times = [], [], []
+    sweep_times = []
+    for _ in range(repeats):
+        times.append(nonlinear_once())
+        run_one_times.append(_nonlinear_run_one(robot, seam))
+        start = time.perf_counter()
+        path = speed.linearise_path(robot, seam)
+        path_times.append(time.perf_counter() - start)
+        runs = [speed.run_at_speed(robot, seam, path, v * 1e-3) for v in SWEEP_MM_S]
+        sweep_times.append(time.perf_counter() - start)
+    t_nonlinear, t_run_one, path_s, sweep_s = min(times), min(run_one_times), min(path_times), min(sweep_times)
+    checks = {}
+    for v in (SWEEP_MM_S[0], SWEEP_MM_S[-1]):  # validity at both ends: nonlinear on the same reference
+        sp, q_ref, qd_ref = speed.speed_reference(path, robot, v * 1e-3)
+        model = speed.speed_ltv_model(path, robot, sp, q_ref, qd_ref)
+        result = ltv.simulate_perturbation(robot=robot, ltv=model, q_ref=q_ref, t_ref=sp.path.t, qd_ref=qd_ref, warn=False)
+        nonlinear = simulate(robot=robot, q_ref=q_ref, t_ref=sp.path.t, qd_ref=qd_ref)
+        d = compare_with_nonlinear(robot, sp, result, nonlinear)
+        checks[f"{v:g}_mm_s"] = {k: d[k] for k in ("path_error_difference_max_um", "path_error_difference_median_um",
+                                                   "torque_difference_p95_percent_of_max")}
+    return {
+        "speeds_mm_s": list(SWEEP_MM_S),
+        "path_linearisation_s": path_s,
+        "sweep_total_s (path linearisation + 10 speed-scaled LTV runs, evaluated)": sweep_s,
+        "nonlinear_simulate_s": t_nonlinear,
+        "nonlinear_run_one_s (reference + simulate + evaluation)": t_run_one,
+        "ratio_sweep_to_nonlinear_simulate": sweep_s / t_nonlinear,
+        "ratio_sweep_to_nonlinear_run_one": sweep_s / t_run_one,
+        "target_ratio": 3.0,
+        "peak_error_y_mm": [r.summary["max_abs_error_y_mm"] for r in runs],
+        "peak_error_z_mm": [r.summary["max_abs_error_z_mm"] for r in runs],
+        "within_tolerance": [r.summary["within_tolerance"] for r in runs],
+        "ltv_vs_nonlinear_at_slowest_and_fastest": checks,
+    }
+
+
+def band(seam, nonlinear_once, monte_carlo: int = 20, repeats: int = 2) -> dict:
+    """The band of the line at 100 mm/s against one nonlinear run and against a Monte Carlo of nonlinear runs."""
+    sys.path.insert(0, str(ROOT / "tests"))
+    from synthetic import excitation_measurement
+
+    config = ROOT / "configs" / "robots" / "rx90b.yaml"
+    truth = load_robot(config)
+    with tempfile.TemporaryDirectory() as tmp:
+        data = excitation_measurement(Path(tmp) / "m.parquet", truth, seed=1, noise_std=0.01 * truth.max_joint_torque)
+        result = run_identify(robot_path=config, data=[data], out=Path(tmp) / "ident")
+        robot = robot_from_params(config, result.params_path)
+        covariance = load_covariance(result.params_path, robot)
+    sp = seam_path(seam)
+    q_ref, qd_ref = joint_path(robot, seam, sp)
+    nonlinear = simulate(robot=robot, q_ref=q_ref, t_ref=sp.path.t, qd_ref=qd_ref)
+    rows = check_rows(nonlinear)
+    nominal = seam_path_error(robot, sp, nonlinear, rows)
+    band_times, times = [], []
+    for _ in range(repeats):
+        times.append(nonlinear_once())
+        start = time.perf_counter()
+        path = speed.linearise_path(robot, seam, reference=(sp, q_ref))
+        model = speed.speed_ltv_model(path, robot, sp, q_ref, qd_ref)
+        result_band = bands.path_error_band(robot, sp, q_ref, qd_ref, ltv_model=model, covariance=covariance,
+                                            nominal_error=nominal)
+        band_times.append(time.perf_counter() - start)
+    band_s, t_nonlinear = min(band_times), min(times)
+    factor = bands.covariance_factor(covariance)
+    rng = np.random.default_rng(2026)
+    smooth = simulate(robot=robot, q_ref=q_ref, t_ref=sp.path.t, qd_ref=qd_ref, quantisation=False)
+    smooth_error = seam_path_error(robot, sp, smooth, rows)
+    draws = []
+    for _ in range(monte_carlo):
+        drawn = robot.with_parameters(robot.parameters + factor @ rng.standard_normal(factor.shape[1]))
+        run = simulate(robot=drawn, q_ref=q_ref, t_ref=sp.path.t, qd_ref=qd_ref, quantisation=False)
+        draws.append(seam_path_error(robot, sp, run, rows)[:, 1:])
+    spread = np.std(draws, axis=0, ddof=1)[: result_band.sigma.shape[0]]
+    comparison = {}
+    for k, axis in enumerate("yz"):
+        peak = int(np.argmax(np.abs(smooth_error[: spread.shape[0], 1 + k])))
+        comparison[axis] = {
+            "peak_at_mm": float(result_band.distance[peak] * 1e3),
+            "band_sigma_at_peak_um": float(result_band.sigma[peak, k] * 1e6),
+            "monte_carlo_std_at_peak_um": float(spread[peak, k] * 1e6),
+            "ratio_at_peak": float(result_band.sigma[peak, k] / spread[peak, k]),
+            "band_sigma_max_um": float(result_band.sigma[:, k].max() * 1e6),
+            "monte_carlo_std_max_um": float(spread[:, k].max() * 1e6),
+        }
+    return {
+        "seam": "line, 100 mm/s", "covariance_rank": result_band.rank, "directions": int(result_band.responses.shape[0]),
+        "captured_energy": result_band.captured_energy,
+        "band_s (path linearisation + speed model + sensitivities)": band_s,
+        "nonlinear_simulate_s": t_nonlinear, "ratio_band_to_nonlinear": band_s / t_nonlinear, "target_ratio": 3.0,
+        "monte_carlo_runs": monte_carlo, "band_vs_monte_carlo": comparison,
+        "probability_outside_tolerance": result_band.probability_outside,
+    }
+
+
+def _tight_line(folder: Path) -> Path:
+    """The 300 mm line of the tests (0.25 s ramps) with a ±0.05 mm tolerance."""
+    import yaml
+
+    data = yaml.safe_load((ROOT / "configs" / "seams" / "line.yaml").read_text())
+    data.update(name="tight_line", speed="200 mm/s", tolerance={"lateral": "0.05 mm", "vertical": "0.05 mm"},
+                profile={"acceleration_time": "0.25 s", "rest_before": "0.2 s", "rest_after": "0.3 s"})
+    data["points"][1] = ["0 mm", "300 mm", "0 mm"]
+    path = folder / "tight_line.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def max_speed(robot, tolerance: float = speed.DEFAULT_SPEED_TOLERANCE, step: float = 1.02) -> dict:
+    """find_max_speed on the tight 300 mm line against a brute-force nonlinear scan in 2 % steps."""
+    with tempfile.TemporaryDirectory() as tmp:
+        seam = load_seam_config(_tight_line(Path(tmp)))
+    start = time.perf_counter()
+    found = speed.find_max_speed(robot, seam, tolerance=tolerance)
+    search_s = time.perf_counter() - start
+    start = time.perf_counter()
+    v = float(seam.speed)
+    first = run_one(robot, seam, speed=v).summary["within_tolerance"]
+    runs = 1
+    while True:  # walk in 2 % steps until the verdict changes
+        nxt = v * step if first else v / step
+        ok = run_one(robot, seam, speed=nxt).summary["within_tolerance"]
+        runs += 1
+        if ok != first:
+            brute = v if first else nxt
+            break
+        v = nxt
+    brute_s = time.perf_counter() - start
+    return {
+        "seam": "300 mm line, 0.25 s ramps, ±0.05 mm", "max_speed_mm_s": found.max_speed * 1e3 if found.max_speed else None,
+        "cause": found.cause, "search_s": search_s,
+        "search_runs": {"ltv": sum(e["method"] == "ltv" for e in found.evaluations),
+                        "nonlinear": sum(e["method"] == "nonlinear" for e in found.evaluations)},
+        "brute_force_max_speed_mm_s": brute * 1e3, "brute_force_runs": runs, "brute_force_s": brute_s,
+        "relative_difference": (found.max_speed - brute) / brute if found.max_speed else None,
+        "time_ratio_search_to_brute_force": search_s / brute_s, "target": "within 2 %, at most 1/3 of the time",
+    }
 
 
 if __name__ == "__main__":

@@ -99,7 +99,7 @@ def test_schema_registry_holds_the_contract_versions() -> None:
         "measurement", "stribeck", "friction", "params", "trajectory",
         "svd", "ltv", "simulation", "diagnosis", "validation",
     ]  # fmt: skip
-    assert SCHEMAS == {name: 1 for name in expected}
+    assert SCHEMAS == {name: 2 if name == "ltv" else 1 for name in expected}  # ltv/2: per-parameter tensors (issue 18)
 
 
 def test_provenance_new_hashes_files_and_normalises(inputs: tuple[Path, Path]) -> None:

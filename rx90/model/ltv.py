@@ -348,15 +348,18 @@ def tip_terms(robot: Robot, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.n
     hi = np.maximum.outer(np.arange(N_JOINTS), np.arange(N_JOINTS))
     upper = np.triu(np.ones((N_JOINTS, N_JOINTS), bool), 1)
     J = np.empty((n, 6, N_JOINTS))
-    H = np.zeros((n, 6, N_JOINTS, N_JOINTS))
+    axes = np.empty((n, N_JOINTS, 3))
     model, data, frame = robot.model, robot.data, robot.tcp_frame
     for k in range(n):
         pin.computeJointJacobians(model, data, q[k])
         pin.updateFramePlacements(model, data)
         J[k] = pin.getFrameJacobian(model, data, frame, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-        axes = np.array([data.oMi[j + 1].rotation[:, 2] for j in range(N_JOINTS)])
-        H[k, :3] = np.moveaxis(np.cross(axes[lo], J[k, :3].T[hi]), -1, 0)
-        H[k, 3:] = np.moveaxis(np.cross(axes[:, None, :], axes[None, :, :]) * upper[..., None], -1, 0)
+        for j in range(N_JOINTS):
+            axes[k, j] = data.oMi[j + 1].rotation[:, 2]
+    H = np.zeros((n, 6, N_JOINTS, N_JOINTS))
+    linear = np.swapaxes(J[:, :3, :], 1, 2)  # (n, joint, 3)
+    H[:, :3] = np.moveaxis(np.cross(axes[:, lo], linear[:, hi]), -1, 1)
+    H[:, 3:] = np.moveaxis(np.cross(axes[:, :, None, :], axes[:, None, :, :]) * upper[None, ..., None], -1, 1)
     return robot.fk(q), J, H
 
 

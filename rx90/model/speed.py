@@ -142,7 +142,8 @@ def _increasing(s: np.ndarray, minimum_step: float) -> np.ndarray:
 
 
 def linearise_path(robot: Robot, seam: SeamConfig, *, radius: float | None = None,
-                   n_points: int = DEFAULT_PATH_POINTS) -> PathLinearisation:
+                   n_points: int = DEFAULT_PATH_POINTS,
+                   reference: tuple[SeamPath, np.ndarray] | None = None) -> PathLinearisation:
     """The s-tables of a seam (module docstring), valid for every speed; ``radius`` [m] for corners.
 
     q(s): the seam's IK branch (:func:`rx90.model.seam_run.joint_positions`, checked for reach and
@@ -150,11 +151,16 @@ def linearise_path(robot: Robot, seam: SeamConfig, *, radius: float | None = Non
     the set-point twist per unit of path (:func:`rx90.model.cartesian.joint_velocities`).
     Path points: ``n_points`` equidistant in (s / L + joint arc length / total) / 2, so corners
     get dense points. Cost: ten RNEA-derivative calls and one Jacobian per point.
+    ``reference``: (seam path, q_ref) of this seam and radius at any speed, already computed
+    (e.g. by ``rx90 simulate``), instead of the seam's own.
     """
     if int(n_points) != n_points or n_points < 4:
         raise Rx90Error(f"the path needs at least 4 points, got {n_points!r}", field="points")
-    sp = seam_path(seam, radius=radius)
-    q_set = joint_positions(robot, seam, sp)
+    if reference is None:
+        sp = seam_path(seam, radius=radius)
+        q_set = joint_positions(robot, seam, sp)
+    else:
+        sp, q_set = reference
     s_set = sp.path.distance
     keep = _increasing(s_set, 0.25 * sp.speed / seam.rate_hz)
     sd = sp.path.speed[keep]
@@ -270,10 +276,17 @@ def speed_ltv_model(path: PathLinearisation, robot: Robot, sp: SeamPath, q_ref: 
     torque_rate = smooth[:, None, :] + np.einsum("nab,nsb->nsa", mass, qddd0)
     jacobian = at["tip_jacobian"]
     return LTVModel(t=sp.path.t.copy(), q0=q0, qd0=qd0, qdd0=qdd0, qddd0=qddd0, mass=mass, damping=damping,
-                    stiffness=stiffness, T0=torque, T0_rate=torque_rate, T_world_tcp=robot.fk(q0),
+                    stiffness=stiffness, T0=torque, T0_rate=torque_rate, T_world_tcp=sp.path.T_world_tcp.copy()
+                    if np.array_equal(q0, q_ref) and _has_poses(sp, q_ref, robot) else robot.fk(q0),
                     tip_twist=np.einsum("nab,nb->na", jacobian, qd0), tip_jacobian=jacobian,
                     tip_hessian=at["tip_hessian"], rotor_inertia=path.rotor_inertia.copy(), nominal=nominal,
                     model_sha256=path.model_sha256, robot_name=robot.name, kinematics_sha256=path.kinematics_sha256)
+
+
+def _has_poses(sp: SeamPath, q_ref: np.ndarray, robot: Robot) -> bool:
+    """True when the seam path's poses are forward kinematics of q_ref (as :func:`speed_reference` makes them)."""
+    k = np.linspace(0, q_ref.shape[0] - 1, 3).astype(int)
+    return bool(np.allclose(sp.path.T_world_tcp[k], robot.fk(q_ref[k]), rtol=0.0, atol=1e-12))
 
 
 def run_at_speed(robot: Robot, seam: SeamConfig, path: PathLinearisation, speed: float, *, method: str = "ltv",

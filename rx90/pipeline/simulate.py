@@ -156,9 +156,9 @@ def run_simulate(
         if covariance is not None:
             if progress:
                 progress(f"{seam.name}: path-error band")
-            if radius not in path_models:
-                path_models[radius] = linearise_path(robot, seam, radius=radius)
             sp, q_ref, qd_ref = references[speed, radius]
+            if radius not in path_models:
+                path_models[radius] = linearise_path(robot, seam, radius=radius, reference=(sp, q_ref))
             elastic_kwargs = {} if elastic is None else {"joint_stiffness": elastic[0], "joint_damping": elastic[1]}
             band = path_error_band(robot, sp, q_ref, qd_ref, covariance=covariance, seed=seed,
                                    ltv_model=speed_ltv_model(path_models[radius], robot, sp, q_ref, qd_ref),
