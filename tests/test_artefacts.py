@@ -160,7 +160,7 @@ def test_hdf5_round_trip_with_groups_and_attrs(tmp_path: Path, inputs: tuple[Pat
     target = tmp_path / "ltv.h5"
     save_hdf5(target, arrays, prov, attrs={"method": "ltv", "t": {"units": "s"}})
 
-    back, back_prov = load_hdf5(target, "ltv/1", required=("t", "ltv/A", "ltv/inner/k"))
+    back, back_prov = load_hdf5(target, "ltv/2", required=("t", "ltv/A", "ltv/inner/k"))
     assert back_prov == prov
     assert back_prov.extra["poles"] == [1.0, 2.0]
     np.testing.assert_array_equal(back["t"], arrays["t"])
@@ -172,7 +172,7 @@ def test_hdf5_round_trip_with_groups_and_attrs(tmp_path: Path, inputs: tuple[Pat
     assert load_hdf5_attrs(target) == {"/": {"method": "ltv"}, "t": {"units": "s"}}
     with h5py.File(target, "r") as handle:
         assert handle["t"].compression == "gzip"
-        assert handle.attrs["rx90.schema"] == "ltv/1"
+        assert handle.attrs["rx90.schema"] == "ltv/2"
     assert read_provenance(target) == prov
 
 
@@ -445,7 +445,7 @@ def test_describe_parquet_and_hdf5(tmp_path: Path, inputs: tuple[Path, Path]) ->
                        make_provenance("ltv", measurement, robot))  # fmt: skip
     info = describe(arrays)
     json.dumps(info, allow_nan=False)
-    assert info["format"] == "hdf5" and info["schema"] == "ltv/1"
+    assert info["format"] == "hdf5" and info["schema"] == "ltv/2"
     datasets = {d["name"]: d for d in info["contents"]["datasets"]}
     assert datasets["ltv/A"] == {"name": "ltv/A", "shape": [5, 2, 2], "dtype": "float64"}
     assert datasets["t"]["shape"] == [5]

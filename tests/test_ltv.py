@@ -5,7 +5,7 @@ with the nonlinear model to second (third) order in the perturbation; the interp
 torque T0^(N) agrees with the inverse dynamics of the nominal motion between the points; and the
 thesis's stated result (5.4.2) on the shipped seams: the LTV closed loop's path error differs
 from the nonlinear one's by at most 10 µm (median 2 µm), the joint torques mostly by at most
-0.1 % of T_max, and 300 points agree with 600 to 1 µm. Plus the ltv/1 file: written with its
+0.1 % of T_max, and 300 points agree with 600 to 1 µm. Plus the ltv/2 file: written with its
 provenance, reused when up to date, and refused when missing, stale or corrupt.
 """
 

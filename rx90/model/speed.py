@@ -384,8 +384,11 @@ def find_max_speed(robot: Robot, seam: SeamConfig, *, path: PathLinearisation | 
     Fast path (LTV arm on the speed-scaled path, :func:`run_at_speed`): from the seam's own speed
     (clipped to [min_speed, upper bound]) up or down by :data:`SCAN_FACTOR` until the verdict
     changes, then bisection (geometric) until the bracket is narrower than ``tolerance``; the
-    answer, the largest passing speed, is confirmed by a nonlinear run (stepping down by
-    ``tolerance`` while that fails). The upper bound is :func:`kinematic_speed_limit`, or
+    answer, the largest passing speed, is confirmed by a nonlinear run (if that fails: stepping
+    down in doubling steps to a nonlinear pass, then bisecting with the nonlinear model). The
+    path error need not be monotonic in the speed (a corner can pass at a speed between two
+    failing ones): the answer is the boundary found from the seam's programmed speed, and
+    ``evaluations`` shows every speed tried. The upper bound is :func:`kinematic_speed_limit`, or
     ``max_speed`` if lower. A seam that fails already at ``min_speed`` gets ``max_speed`` None and
     the cause at ``min_speed``.
     """
@@ -440,15 +443,26 @@ def find_max_speed(robot: Robot, seam: SeamConfig, *, path: PathLinearisation | 
             low = mid
         else:
             high = mid
-    confirmed = True
     run = None
-    if confirm:
-        while not evaluate(low, "nonlinear"):
-            high, low = low, low * (1.0 - tolerance)
+    if confirm and not evaluate(low, "nonlinear"):
+        # the nonlinear model disagrees: step down (doubling steps) to a nonlinear pass, then bisect with it
+        step, high = tolerance, low
+        while True:
+            low = high * (1.0 - step)
             if low < min_speed:
                 cause = limiting_cause(runs[(high, "nonlinear")].summary)
                 return MaxSpeedResult(None, cause, high, upper, upper_cause, evaluations, None,
                                       f"fails at every speed down to {min_speed * 1e3:g} mm/s (nonlinear check)", False)
+            if evaluate(low, "nonlinear"):
+                break
+            high, step = low, 2.0 * step
+        while high / low - 1.0 > tolerance:
+            mid = math.sqrt(low * high)
+            if evaluate(mid, "nonlinear"):
+                low = mid
+            else:
+                high = mid
+    if confirm:
         run = runs[(low, "nonlinear")]
     if high is None:
         cause = dict(upper_cause)
@@ -459,4 +473,4 @@ def find_max_speed(robot: Robot, seam: SeamConfig, *, path: PathLinearisation | 
         verdict = (f"highest speed {low * 1e3:.1f} mm/s; above it "
                    + (f"joint {cause['joint']} trips its following-error limit" if cause["kind"] == "following_error"
                       else f"the path error leaves the tolerance in {cause['axis']}"))
-    return MaxSpeedResult(low, cause, high, upper, upper_cause, evaluations, run, verdict, confirmed)
+    return MaxSpeedResult(low, cause, high, upper, upper_cause, evaluations, run, verdict, confirm)

@@ -11,7 +11,9 @@ The limiting cause is ``tolerance`` (with the axis, ``y`` lateral or ``z`` verti
 (``joint_speed_limit`` with the joint, ``seam_length``: too short to reach a higher speed with its
 ramp) when the seam stays within tolerance up to it. A seam that fails at every speed down to
 ``--min-speed`` is a result, not an error: ``max_speed_mm_s`` is null and the verdict says why
-(exit 0). Bad input (seam, robot, params, options) exits 2.
+(exit 0). Bad input (seam, robot, params, options) exits 2. The path error need not grow
+monotonically with the speed; ``failures_below_mm_s`` lists any evaluated speed below the answer
+that failed (then the seam has windows, and the answer is the boundary found from its speed).
 
 The band at the highest speed (:func:`rx90.model.bands.path_error_band`) comes with an
 identified model whose covariance is beside it (``svd.h5``); ``bands=True`` requires one.
@@ -116,6 +118,8 @@ def run_max_speed(*, seam_path_file: Path, robot_path: Path, out: Path, params: 
         "confirmation": confirm,
         "band": band,
         "band_note": band_note,
+        "failures_below_mm_s": sorted(e["speed_mm_s"] for e in result.evaluations if not e["within_tolerance"]
+                                      and result.max_speed is not None and e["speed_mm_s"] < result.max_speed * 1e3),
         "evaluations": result.evaluations,
         "runs": {"ltv": sum(e["method"] == "ltv" for e in result.evaluations),
                  "nonlinear": sum(e["method"] == "nonlinear" for e in result.evaluations)},

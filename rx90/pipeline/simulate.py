@@ -13,7 +13,9 @@ metadata, a summary JSON and figures (path error against travelled distance with
 band, thesis figs 5.6, 5.10, 5.12, 5.14; joint errors; torques); a sweep adds ``sweep.parquet``
 and an overlay figure. ``--method ltv`` replaces the arm by the linear time-varying model of
 thesis 5.3 (:mod:`rx90.pipeline.preprocess`); ``--check`` runs the nonlinear model beside it.
-``--bands`` adds the ±2σ path-error band from the identification covariance (issue 18).
+``--bands`` adds the ±2σ path-error band from the identification covariance (issue 18). A speed
+or radius sweep with ``--method ltv`` linearises the path once per radius and time-scales it for
+each speed (:mod:`rx90.model.speed`) instead of preprocessing every run.
 
 Effects appended to the model by ``rx90 diagnose`` (params/1 rows of group ``effect``,
 :func:`rx90.pipeline.models.load_appended_effects`) are simulated with both methods
@@ -111,7 +113,7 @@ def run_simulate(
     arguments = {"method": method, "speeds_mm_s": list(speeds_mm_s or []), "radii_mm": list(radii_mm or []), "seed": seed,
                  "check": check, "flexible": flexible or flexibility is not None, "bands": bands}
     if ltv_file is not None and (speeds_mm_s or radii_mm):
-        raise Rx90Error("an LTV file holds one nominal trajectory; sweep without --ltv (it linearises each run)", field="--ltv")
+        raise Rx90Error("an LTV file holds one nominal trajectory; sweep without --ltv (it linearises the path once and scales it per speed)", field="--ltv")
     summary_path = out / f"{seam.name}.summary.json"
     if not force and summary_path.exists() and is_up_to_date(summary_path, inputs, [robot_path], arguments):
         stored = load_json(summary_path)
@@ -150,7 +152,14 @@ def run_simulate(
     for speed, radius in combos:
         if progress:
             progress(f"{seam.name}: {(speed or seam.speed) * 1e3:.0f} mm/s" + (f", r = {radius * 1e3:g} mm" if radius else ""))
-        run = run_one(robot, seam, speed=speed, radius=radius, seed=seed, method=method, ltv_loader=ltv_loader, check=check,
+        loader = ltv_loader
+        if method == "ltv" and ltv_loader is None and len(combos) > 1:  # a sweep: one path linearisation per radius
+            sp, q_ref, qd_ref = references[speed, radius]
+            if radius not in path_models:
+                path_models[radius] = linearise_path(robot, seam, radius=radius, reference=(sp, q_ref))
+            scaled = speed_ltv_model(path_models[radius], robot, sp, q_ref, qd_ref)
+            loader = lambda expected_nominal_hash, scaled=scaled: scaled  # noqa: E731  (hash checked downstream)
+        run = run_one(robot, seam, speed=speed, radius=radius, seed=seed, method=method, ltv_loader=loader, check=check,
                       effects=effects, flexibility=elastic, reference=references[speed, radius])
         run.summary["model"] = model
         if covariance is not None:
