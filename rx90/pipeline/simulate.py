@@ -263,7 +263,17 @@ def _comparison_figure(path: Path, run: SimulationRun, measured: Path, seam: Sea
 
 def _path_error_figure(path: Path, runs: list[SimulationRun], seam: SeamConfig) -> Path:
     plt = pyplot()
-    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    banded = [run for run in runs if "band_sigma_y" in run.table]
+    fig, axes = plt.subplots(3 if banded else 2, 1, figsize=(10, 8 if banded else 6), sharex=True)
+    if banded:  # the band is µm wide on a ±0.1 mm scale: its half-width gets a panel of its own
+        for run in banded:
+            sigmas = run.summary["band"]["sigmas"]
+            for axis, style in (("y", "-"), ("z", "--")):
+                axes[2].plot(run.table["distance"] * 1e3, sigmas * run.table[f"band_sigma_{axis}"] * 1e6, ls=style, lw=0.9,
+                             label=f"{_label(run)}, {axis}")
+        axes[2].set_ylabel(f"band half-width {sigmas:g}σ [µm]")
+        axes[2].grid(True, alpha=0.3)
+        axes[2].legend(fontsize=7, ncol=2)
     for ax, axis, tol, name in ((axes[0], "y", seam.tolerance.lateral, "lateral y"), (axes[1], "z", seam.tolerance.vertical, "vertical z")):
         for run in runs:
             line, = ax.plot(run.table["distance"] * 1e3, run.table[f"error_{axis}"] * 1e3, lw=0.9, label=_label(run))
@@ -282,7 +292,7 @@ def _path_error_figure(path: Path, runs: list[SimulationRun], seam: SeamConfig) 
         ax.set_ylabel(f"{name} error [mm]")
         ax.grid(True, alpha=0.3)
     axes[0].legend(fontsize=7, ncol=2)
-    axes[1].set_xlabel("travelled distance along the seam [mm]")
+    axes[-1].set_xlabel("travelled distance along the seam [mm]")
     verdict = "within tolerance" if all(r.summary["within_tolerance"] for r in runs) else "OUT OF TOLERANCE"
     elastic = " with elastic joints, link side, static sag excluded" if runs[0].summary.get("flexible") else ""
     fig.suptitle(f"Seam {seam.name}: focal-point path error{elastic} ({verdict})")
