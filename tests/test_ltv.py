@@ -460,3 +460,18 @@ def test_speed_scaled_ltv_matches_the_nonlinear_model_at_the_slowest_and_fastest
     d = compare_with_nonlinear(rx90b, sp, result, nonlinear)
     assert d["path_error_difference_max_um"] <= 10.0 and d["path_error_difference_median_um"] <= 2.0
     assert max(d["torque_difference_p95_percent_of_max"]) <= 0.1
+
+
+def test_an_ltv_sweep_of_rx90_simulate_scales_one_path_linearisation(tmp_path):
+    """``rx90 simulate --method ltv --speed a,b``: one path linearisation, the nonlinear sweep's answers."""
+    from rx90.pipeline.simulate import run_simulate
+    from test_bands import short_line
+
+    seam = short_line(tmp_path)
+    speeds = [100.0, 400.0]
+    fast = run_simulate(seam_path_file=seam, robot_path=RX90B, out=tmp_path / "ltv", method="ltv", speeds_mm_s=speeds)
+    slow = run_simulate(seam_path_file=seam, robot_path=RX90B, out=tmp_path / "nl", speeds_mm_s=speeds)
+    for a, b in zip(fast.runs, slow.runs):
+        assert a.summary["method"] == "ltv" and a.summary["within_tolerance"] == b.summary["within_tolerance"]
+        for axis in "yz":
+            assert abs(a.summary[f"max_abs_error_{axis}_mm"] - b.summary[f"max_abs_error_{axis}_mm"]) < 1e-3  # 1 µm
