@@ -237,7 +237,8 @@ def band(seam, nonlinear_once, monte_carlo: int = 20, repeats: int = 2) -> dict:
     truth = load_robot(config)
     with tempfile.TemporaryDirectory() as tmp:
         data = excitation_measurement(Path(tmp) / "m.parquet", truth, seed=1, noise_std=0.01 * truth.max_joint_torque)
-        result = run_identify(robot_path=config, data=[data], out=Path(tmp) / "ident")
+        # as tests/test_bands.py: the data come from the priors, so cross-validation alone would keep one direction
+        result = run_identify(robot_path=config, data=[data], out=Path(tmp) / "ident", n_singular=30)
         robot = robot_from_params(config, result.params_path)
         covariance = load_covariance(result.params_path, robot)
     sp = seam_path(seam)
