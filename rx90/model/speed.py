@@ -142,7 +142,8 @@ def _increasing(s: np.ndarray, minimum_step: float) -> np.ndarray:
 
 
 def linearise_path(robot: Robot, seam: SeamConfig, *, radius: float | None = None,
-                   n_points: int = DEFAULT_PATH_POINTS) -> PathLinearisation:
+                   n_points: int = DEFAULT_PATH_POINTS,
+                   reference: tuple[SeamPath, np.ndarray] | None = None) -> PathLinearisation:
     """The s-tables of a seam (module docstring), valid for every speed; ``radius`` [m] for corners.
 
     q(s): the seam's IK branch (:func:`rx90.model.seam_run.joint_positions`, checked for reach and
@@ -150,11 +151,16 @@ def linearise_path(robot: Robot, seam: SeamConfig, *, radius: float | None = Non
     the set-point twist per unit of path (:func:`rx90.model.cartesian.joint_velocities`).
     Path points: ``n_points`` equidistant in (s / L + joint arc length / total) / 2, so corners
     get dense points. Cost: ten RNEA-derivative calls and one Jacobian per point.
+    ``reference``: (seam path, q_ref) of this seam and radius at any speed, already computed
+    (e.g. by ``rx90 simulate``), instead of the seam's own.
     """
     if int(n_points) != n_points or n_points < 4:
         raise Rx90Error(f"the path needs at least 4 points, got {n_points!r}", field="points")
-    sp = seam_path(seam, radius=radius)
-    q_set = joint_positions(robot, seam, sp)
+    if reference is None:
+        sp = seam_path(seam, radius=radius)
+        q_set = joint_positions(robot, seam, sp)
+    else:
+        sp, q_set = reference
     s_set = sp.path.distance
     keep = _increasing(s_set, 0.25 * sp.speed / seam.rate_hz)
     sd = sp.path.speed[keep]
@@ -270,10 +276,17 @@ def speed_ltv_model(path: PathLinearisation, robot: Robot, sp: SeamPath, q_ref: 
     torque_rate = smooth[:, None, :] + np.einsum("nab,nsb->nsa", mass, qddd0)
     jacobian = at["tip_jacobian"]
     return LTVModel(t=sp.path.t.copy(), q0=q0, qd0=qd0, qdd0=qdd0, qddd0=qddd0, mass=mass, damping=damping,
-                    stiffness=stiffness, T0=torque, T0_rate=torque_rate, T_world_tcp=robot.fk(q0),
+                    stiffness=stiffness, T0=torque, T0_rate=torque_rate, T_world_tcp=sp.path.T_world_tcp.copy()
+                    if np.array_equal(q0, q_ref) and _has_poses(sp, q_ref, robot) else robot.fk(q0),
                     tip_twist=np.einsum("nab,nb->na", jacobian, qd0), tip_jacobian=jacobian,
                     tip_hessian=at["tip_hessian"], rotor_inertia=path.rotor_inertia.copy(), nominal=nominal,
                     model_sha256=path.model_sha256, robot_name=robot.name, kinematics_sha256=path.kinematics_sha256)
+
+
+def _has_poses(sp: SeamPath, q_ref: np.ndarray, robot: Robot) -> bool:
+    """True when the seam path's poses are forward kinematics of q_ref (as :func:`speed_reference` makes them)."""
+    k = np.linspace(0, q_ref.shape[0] - 1, 3).astype(int)
+    return bool(np.allclose(sp.path.T_world_tcp[k], robot.fk(q_ref[k]), rtol=0.0, atol=1e-12))
 
 
 def run_at_speed(robot: Robot, seam: SeamConfig, path: PathLinearisation, speed: float, *, method: str = "ltv",
@@ -371,8 +384,11 @@ def find_max_speed(robot: Robot, seam: SeamConfig, *, path: PathLinearisation | 
     Fast path (LTV arm on the speed-scaled path, :func:`run_at_speed`): from the seam's own speed
     (clipped to [min_speed, upper bound]) up or down by :data:`SCAN_FACTOR` until the verdict
     changes, then bisection (geometric) until the bracket is narrower than ``tolerance``; the
-    answer, the largest passing speed, is confirmed by a nonlinear run (stepping down by
-    ``tolerance`` while that fails). The upper bound is :func:`kinematic_speed_limit`, or
+    answer, the largest passing speed, is confirmed by a nonlinear run (if that fails: stepping
+    down in doubling steps to a nonlinear pass, then bisecting with the nonlinear model). The
+    path error need not be monotonic in the speed (a corner can pass at a speed between two
+    failing ones): the answer is the boundary found from the seam's programmed speed, and
+    ``evaluations`` shows every speed tried. The upper bound is :func:`kinematic_speed_limit`, or
     ``max_speed`` if lower. A seam that fails already at ``min_speed`` gets ``max_speed`` None and
     the cause at ``min_speed``.
     """
@@ -427,15 +443,26 @@ def find_max_speed(robot: Robot, seam: SeamConfig, *, path: PathLinearisation | 
             low = mid
         else:
             high = mid
-    confirmed = True
     run = None
-    if confirm:
-        while not evaluate(low, "nonlinear"):
-            high, low = low, low * (1.0 - tolerance)
+    if confirm and not evaluate(low, "nonlinear"):
+        # the nonlinear model disagrees: step down (doubling steps) to a nonlinear pass, then bisect with it
+        step, high = tolerance, low
+        while True:
+            low = high * (1.0 - step)
             if low < min_speed:
                 cause = limiting_cause(runs[(high, "nonlinear")].summary)
                 return MaxSpeedResult(None, cause, high, upper, upper_cause, evaluations, None,
                                       f"fails at every speed down to {min_speed * 1e3:g} mm/s (nonlinear check)", False)
+            if evaluate(low, "nonlinear"):
+                break
+            high, step = low, 2.0 * step
+        while high / low - 1.0 > tolerance:
+            mid = math.sqrt(low * high)
+            if evaluate(mid, "nonlinear"):
+                low = mid
+            else:
+                high = mid
+    if confirm:
         run = runs[(low, "nonlinear")]
     if high is None:
         cause = dict(upper_cause)
@@ -446,4 +473,4 @@ def find_max_speed(robot: Robot, seam: SeamConfig, *, path: PathLinearisation | 
         verdict = (f"highest speed {low * 1e3:.1f} mm/s; above it "
                    + (f"joint {cause['joint']} trips its following-error limit" if cause["kind"] == "following_error"
                       else f"the path error leaves the tolerance in {cause['axis']}"))
-    return MaxSpeedResult(low, cause, high, upper, upper_cause, evaluations, run, verdict, confirmed)
+    return MaxSpeedResult(low, cause, high, upper, upper_cause, evaluations, run, verdict, confirm)

@@ -13,7 +13,9 @@ metadata, a summary JSON and figures (path error against travelled distance with
 band, thesis figs 5.6, 5.10, 5.12, 5.14; joint errors; torques); a sweep adds ``sweep.parquet``
 and an overlay figure. ``--method ltv`` replaces the arm by the linear time-varying model of
 thesis 5.3 (:mod:`rx90.pipeline.preprocess`); ``--check`` runs the nonlinear model beside it.
-``--bands`` adds the ±2σ path-error band from the identification covariance (issue 18).
+``--bands`` adds the ±2σ path-error band from the identification covariance (issue 18). A speed
+or radius sweep with ``--method ltv`` linearises the path once per radius and time-scales it for
+each speed (:mod:`rx90.model.speed`) instead of preprocessing every run.
 
 Effects appended to the model by ``rx90 diagnose`` (params/1 rows of group ``effect``,
 :func:`rx90.pipeline.models.load_appended_effects`) are simulated with both methods
@@ -111,7 +113,7 @@ def run_simulate(
     arguments = {"method": method, "speeds_mm_s": list(speeds_mm_s or []), "radii_mm": list(radii_mm or []), "seed": seed,
                  "check": check, "flexible": flexible or flexibility is not None, "bands": bands}
     if ltv_file is not None and (speeds_mm_s or radii_mm):
-        raise Rx90Error("an LTV file holds one nominal trajectory; sweep without --ltv (it linearises each run)", field="--ltv")
+        raise Rx90Error("an LTV file holds one nominal trajectory; sweep without --ltv (it linearises the path once and scales it per speed)", field="--ltv")
     summary_path = out / f"{seam.name}.summary.json"
     if not force and summary_path.exists() and is_up_to_date(summary_path, inputs, [robot_path], arguments):
         stored = load_json(summary_path)
@@ -150,15 +152,22 @@ def run_simulate(
     for speed, radius in combos:
         if progress:
             progress(f"{seam.name}: {(speed or seam.speed) * 1e3:.0f} mm/s" + (f", r = {radius * 1e3:g} mm" if radius else ""))
-        run = run_one(robot, seam, speed=speed, radius=radius, seed=seed, method=method, ltv_loader=ltv_loader, check=check,
+        loader = ltv_loader
+        if method == "ltv" and ltv_loader is None and len(combos) > 1:  # a sweep: one path linearisation per radius
+            sp, q_ref, qd_ref = references[speed, radius]
+            if radius not in path_models:
+                path_models[radius] = linearise_path(robot, seam, radius=radius, reference=(sp, q_ref))
+            scaled = speed_ltv_model(path_models[radius], robot, sp, q_ref, qd_ref)
+            loader = lambda expected_nominal_hash, scaled=scaled: scaled  # noqa: E731  (hash checked downstream)
+        run = run_one(robot, seam, speed=speed, radius=radius, seed=seed, method=method, ltv_loader=loader, check=check,
                       effects=effects, flexibility=elastic, reference=references[speed, radius])
         run.summary["model"] = model
         if covariance is not None:
             if progress:
                 progress(f"{seam.name}: path-error band")
-            if radius not in path_models:
-                path_models[radius] = linearise_path(robot, seam, radius=radius)
             sp, q_ref, qd_ref = references[speed, radius]
+            if radius not in path_models:
+                path_models[radius] = linearise_path(robot, seam, radius=radius, reference=(sp, q_ref))
             elastic_kwargs = {} if elastic is None else {"joint_stiffness": elastic[0], "joint_damping": elastic[1]}
             band = path_error_band(robot, sp, q_ref, qd_ref, covariance=covariance, seed=seed,
                                    ltv_model=speed_ltv_model(path_models[radius], robot, sp, q_ref, qd_ref),
@@ -254,7 +263,17 @@ def _comparison_figure(path: Path, run: SimulationRun, measured: Path, seam: Sea
 
 def _path_error_figure(path: Path, runs: list[SimulationRun], seam: SeamConfig) -> Path:
     plt = pyplot()
-    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    banded = [run for run in runs if "band_sigma_y" in run.table]
+    fig, axes = plt.subplots(3 if banded else 2, 1, figsize=(10, 8 if banded else 6), sharex=True)
+    if banded:  # the band is µm wide on a ±0.1 mm scale: its half-width gets a panel of its own
+        for run in banded:
+            sigmas = run.summary["band"]["sigmas"]
+            for axis, style in (("y", "-"), ("z", "--")):
+                axes[2].plot(run.table["distance"] * 1e3, sigmas * run.table[f"band_sigma_{axis}"] * 1e6, ls=style, lw=0.9,
+                             label=f"{_label(run)}, {axis}")
+        axes[2].set_ylabel(f"band half-width {sigmas:g}σ [µm]")
+        axes[2].grid(True, alpha=0.3)
+        axes[2].legend(fontsize=7, ncol=2)
     for ax, axis, tol, name in ((axes[0], "y", seam.tolerance.lateral, "lateral y"), (axes[1], "z", seam.tolerance.vertical, "vertical z")):
         for run in runs:
             line, = ax.plot(run.table["distance"] * 1e3, run.table[f"error_{axis}"] * 1e3, lw=0.9, label=_label(run))
@@ -273,7 +292,7 @@ def _path_error_figure(path: Path, runs: list[SimulationRun], seam: SeamConfig) 
         ax.set_ylabel(f"{name} error [mm]")
         ax.grid(True, alpha=0.3)
     axes[0].legend(fontsize=7, ncol=2)
-    axes[1].set_xlabel("travelled distance along the seam [mm]")
+    axes[-1].set_xlabel("travelled distance along the seam [mm]")
     verdict = "within tolerance" if all(r.summary["within_tolerance"] for r in runs) else "OUT OF TOLERANCE"
     elastic = " with elastic joints, link side, static sag excluded" if runs[0].summary.get("flexible") else ""
     fig.suptitle(f"Seam {seam.name}: focal-point path error{elastic} ({verdict})")
