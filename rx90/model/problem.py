@@ -83,8 +83,9 @@ class JointStatistics:
 
     def add(self, A: np.ndarray, b: np.ndarray) -> None:
         """A (samples, 6, n), b (samples, 6)."""
-        self.gram += np.einsum("kjp,kjq->jpq", A, A)
-        self.cross += np.einsum("kjp,kj->jp", A, b)
+        At = np.ascontiguousarray(A.transpose(1, 2, 0))  # (6, n, samples): one BLAS product per joint
+        self.gram += At @ At.transpose(0, 2, 1)
+        self.cross += (At @ b.T[:, :, None])[:, :, 0]
         self.energy += np.einsum("kj,kj->j", b, b)
         self.count += A.shape[0]
 
