@@ -33,7 +33,7 @@ Bodies and coordinates (MJCF written by :func:`arm_mjcf`)
 No contacts, no joint limits, no joint damping: every dissipative or nonlinear torque (friction,
 backlash, cogging) is the cabinet kernel's (:mod:`rx90.virtual.plant`), applied as
 ``qfrc_applied``. Integrator: MuJoCo's ``implicitfast`` (implicit in the tendon damping), step
-``timestep`` (default 50 µs).
+``timestep`` (default 62.5 µs).
 
 Public API: ``ArmSpec`` (``from_config``), ``arm_mjcf(spec, *, timestep, rotors=True)``,
 ``ArmModel`` (``model``, ``data``, addresses, ``tcp_pose``, ``rigid_parameters``).
@@ -57,7 +57,7 @@ ROTOR_TRANSVERSE_FRACTION = 0.5
 ROTOR_CARRIER = (0, 1, 2, 3, 4, 4)
 #: Joint whose axis (fixed in the carrier) rotor j is parallel to, 1-based.
 ROTOR_AXIS_JOINT = (1, 2, 3, 4, 5, 5)
-DEFAULT_TIMESTEP_S = 5e-5
+DEFAULT_TIMESTEP_S = 6.25e-5  # 16 kHz: four steps per 4 kHz velocity-loop tick
 
 
 def _rot_x(angle: float) -> np.ndarray:
@@ -217,7 +217,7 @@ def _rotor_xml(spec: ArmSpec, j: int, placements: np.ndarray) -> str:
 
 
 def arm_mjcf(spec: ArmSpec, *, timestep: float = DEFAULT_TIMESTEP_S, rotors: bool = True, spring: bool = True,
-             integrator: str = "implicitfast", energy: bool = False) -> str:
+             integrator: str = "implicitfast", energy: bool = False, accelerometer: bool = False) -> str:
     """The MJCF document of the arm (module docstring); ``rotors=False``: the rigid arm alone."""
     P = spec.placements()
     carried = {c: [j for j in range(N_JOINTS) if ROTOR_CARRIER[j] == c] for c in range(N_JOINTS + 1)} if rotors else {}
@@ -265,12 +265,13 @@ def arm_mjcf(spec: ArmSpec, *, timestep: float = DEFAULT_TIMESTEP_S, rotors: boo
             raise Rx90Error("the virtual robot's spring needs a stiffness > 0", field="spring.stiffness")
         tendons.append(f'<spatial name="spring" stiffness="{s["stiffness"]:.17g}" springlength="{rest:.17g}">'
                        '<site site="spring_a"/><site site="spring_b"/></spatial>')
+    sensors = '<sensor><accelerometer name="head_accelerometer" site="tcp"/></sensor>' if accelerometer else ""
     actuators = "".join(f'<motor name="motor{j + 1}" joint="rotor{j + 1}" gear="1"/>' for j in range(N_JOINTS)) if rotors else ""
     return (f'<mujoco model="rx90_virtual"><compiler angle="radian" autolimits="true"/>'
             f'<option timestep="{timestep:.17g}" integrator="{integrator}" gravity="{_vec(spec.gravity)}">'
             f'<flag contact="disable" constraint="disable" energy="{"enable" if energy else "disable"}"/></option>'
             f'<worldbody>{"".join(body_xml)}</worldbody>'
-            f'<tendon>{"".join(tendons)}</tendon><actuator>{actuators}</actuator></mujoco>')
+            f'<tendon>{"".join(tendons)}</tendon><actuator>{actuators}</actuator>{sensors}</mujoco>')
 
 
 def _rotor_xml_in_link(spec: ArmSpec, j: int, carrier: int) -> str:
@@ -311,8 +312,9 @@ class ArmModel:
 
     @classmethod
     def build(cls, spec: ArmSpec, *, timestep: float = DEFAULT_TIMESTEP_S, rotors: bool = True, spring: bool = True,
-              integrator: str = "implicitfast", energy: bool = False) -> "ArmModel":
-        xml = arm_mjcf(spec, timestep=timestep, rotors=rotors, spring=spring, integrator=integrator, energy=energy)
+              integrator: str = "implicitfast", energy: bool = False, accelerometer: bool = False) -> "ArmModel":
+        xml = arm_mjcf(spec, timestep=timestep, rotors=rotors, spring=spring, integrator=integrator, energy=energy,
+                       accelerometer=accelerometer)
         model = mujoco.MjModel.from_xml_string(xml)
         data = mujoco.MjData(model)
         q_adr = np.array([model.joint(f"joint{j + 1}").qposadr[0] for j in range(N_JOINTS)])
