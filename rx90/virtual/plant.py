@@ -398,22 +398,28 @@ class Plant:
 
     # -------------------------------------------------------------------------------- running
     def _initial_state(self, q0: np.ndarray):
-        """Rest at q0 with the transmissions deflected to carry gravity + spring, the integrators holding it."""
+        """Rest with the motors at the first set-point phi = T q0 and the links where the deflected
+        transmissions carry gravity + spring (q = q0 - deflection, two fixed-point passes), the
+        position-loop integrators holding that current; friction elements relaxed."""
         arm, setup, T = self.arm, self.setup, self.T
-        arm.set_state(q0)
-        mujoco.mj_rne(arm.model, arm.data, 0, arm.data.qfrc_bias)
-        hold = arm.data.qfrc_bias[arm.qd_adr] - arm.data.qfrc_passive[arm.qd_adr]  # gravity - spring, joint side
         k = arm.spec.transmission_stiffness.copy()
         bj = setup.backlash_joint
         if bj >= 0:
             k[bj] = setup.backlash_stiffness[bj]
-        transmitted = hold.copy()  # joint-side torque each transmission carries (tendon 6 also loads joint 5)
-        transmitted[4] = hold[4] - T[5, 4] / T[5, 5] * hold[5]
-        deflection = transmitted / k
-        if bj >= 0:
-            deflection[bj] += math.copysign(0.5 * setup.backlash_gap[bj], transmitted[bj])
-        phi = T @ q0 + np.diag(T) * deflection
-        arm.set_state(q0, phi=phi)
+        q = np.array(q0, float)
+        for _ in range(3):
+            arm.set_state(q)
+            mujoco.mj_rne(arm.model, arm.data, 0, arm.data.qfrc_bias)
+            hold = arm.data.qfrc_bias[arm.qd_adr] - arm.data.qfrc_passive[arm.qd_adr]  # gravity - spring, joint side
+            transmitted = hold.copy()  # joint-side torque each transmission carries (tendon 6 also loads joint 5)
+            transmitted[4] = hold[4] - T[5, 4] / T[5, 5] * hold[5]
+            deflection = transmitted / k
+            if bj >= 0:
+                deflection[bj] += math.copysign(0.5 * setup.backlash_gap[bj], transmitted[bj])
+            # delta_j = phi_j / n_j - q_j (- n56/n6 q5 for 6) with phi = T q0: q = q0 - deflection
+            q = np.array(q0, float) - deflection
+        phi = T @ np.asarray(q0, float)
+        arm.set_state(q, phi=phi)
         current = transmitted / np.diag(T) / self.cp[C_KT]
         st = np.zeros((N_ST, N_JOINTS))
         st[S_INT] = current / (self.cp[C_KV] * self.cp[C_KI])
