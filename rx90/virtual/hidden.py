@@ -80,7 +80,7 @@ def draw_effects(spec, seed: int) -> dict[str, float]:
     their defaults (x U(0.6, 1.5), seeded by ``seed`` and the effect's name)."""
     out = {}
     for name, value in dict(spec or {}).items():
-        if name not in EFFECTS:
+        if name not in EFFECTS:  # parse_effects checks first; kept for direct callers
             raise Rx90Error(f"unknown hidden effect {name!r}; known: {', '.join(EFFECTS)}", field="effects")
         if value is None:
             key = int.from_bytes(name.encode()[:8].ljust(8, b"\0"), "little")
@@ -124,8 +124,12 @@ def _lowest_locked_rotor_hz(arm: ArmSpec, stiffness: np.ndarray) -> float:
     return float(np.sqrt(np.min(omega2)) / (2 * math.pi))
 
 
-def apply_effects(robot: ThisRobot, effects: dict[str, float], seed: int = 0) -> PlantSetup:
-    """This robot with ``effects`` (name -> magnitude, :func:`draw_effects`) as a :class:`PlantSetup`."""
+def apply_effects(robot: ThisRobot, effects: dict[str, float], seed: int = 0, *,
+                  thermal_time_constant: float | None = None) -> PlantSetup:
+    """This robot with ``effects`` (name -> magnitude, :func:`draw_effects`) as a :class:`PlantSetup`.
+
+    ``seed`` draws the effects' own ratios and phases; ``thermal_time_constant`` [s] replaces the
+    drawn thermal time constants (tests)."""
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 99]))
     arm = robot.arm
     sites = list(robot.sites)
@@ -191,6 +195,8 @@ def apply_effects(robot: ThisRobot, effects: dict[str, float], seed: int = 0) ->
             if where.coordinate == "joint" or where.key != "c":
                 power[where.index] += float(s.steady_torque(1.0))
         tau = rng.uniform(200.0, 450.0, N_JOINTS)
+        if thermal_time_constant is not None:
+            tau = np.full(N_JOINTS, float(thermal_time_constant))
         R = np.where(power > 0, rise / np.maximum(power, 1e-12), 0.0)
         setup.thermal_resistance = R
         setup.thermal_capacity = np.where(R > 0, tau / np.maximum(R, 1e-12), 1.0)

@@ -329,8 +329,8 @@ class Plant:
     the thermal state persists across runs (one experiment).
     """
 
-    def __init__(self, robot: ThisRobot, effects=None, *, timestep: float = DEFAULT_TIMESTEP_S,
-                 accelerometer: bool = False):
+    def __init__(self, robot: ThisRobot, effects=None, *, seed: int = 0, timestep: float = DEFAULT_TIMESTEP_S,
+                 accelerometer: bool = False, thermal_time_constant: float | None = None):
         from rx90.virtual.hidden import apply_effects
 
         self.robot = robot
@@ -342,7 +342,7 @@ class Plant:
             raise Rx90Error(f"the plant step {timestep:g} s must divide the velocity-loop period {self.h:g} s")
         self.divider = int(round(cab.velocity_rate_hz / cab.position_rate_hz))
         self.setpoint_sub = int(round(cab.position_rate_hz / cab.setpoint_rate_hz))
-        setup = apply_effects(robot, self.effects)
+        setup = apply_effects(robot, self.effects, seed, thermal_time_constant=thermal_time_constant)
         self.setup = setup
         self.arm = ArmModel.build(setup.arm, timestep=timestep, accelerometer=accelerometer)
         self._pack(setup)
