@@ -154,8 +154,6 @@ def neutral_pose(robot: Robot, joints=(1, 2, 4), q_start=None, iterations: int =
 #: and shortened where the nominal gravity + spring torque would load a joint too much).
 _HALF_TRAVEL = (2.6, 1.2, 1.2, 4.0, 1.6, 1.6)
 _LIMIT_MARGIN = 0.15  # rad
-_WARMUP_AMPLITUDE = (0.5 * math.pi, 0.8, -0.8, 0.5 * math.pi, 1.2, 0.5 * math.pi)
-_WARMUP_PERIOD_S = 5.0
 _TORQUE_SHARE = 0.35  # of T_max for the plateau acceleration
 _GRAVITY_SHARE_MOVING = 0.6  # of T_max for gravity and spring over the sweep, moving joints
 _GRAVITY_SHARE_HELD = 0.7  # the same for the joints held still

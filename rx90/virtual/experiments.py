@@ -280,6 +280,11 @@ def _plateau_reference(group: PlateauGroup, plateau: Plateau, settings: Stribeck
     return t, q, qd, windows
 
 
+#: Warm-up cycles (thesis 3.7): amplitudes about the base pose [rad] and period [s].
+_WARMUP_AMPLITUDE = (0.5 * math.pi, 0.8, -0.8, 0.5 * math.pi, 1.2, 0.5 * math.pi)
+_WARMUP_PERIOD_S = 5.0
+
+
 def _warmup(virtual: VirtualRobot, centre: np.ndarray, settings: StribeckSettings, seed: int, counter: list) -> float:
     """The warm-up cycles; returns the simulated time [s]."""
     simulated = 0.0
