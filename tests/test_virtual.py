@@ -98,7 +98,7 @@ def test_this_robot_differs_from_its_data_sheet_as_documented(rx90b):
     masses = np.array([arm.link_mass[j] / CONFIG.links[j].mass for j in range(6)])
     assert np.all(np.abs(masses - 1) <= 0.125 + 1e-9) and np.any(np.abs(masses - 1) > 0.02)
     assert arm.head[0] == pytest.approx(4.12)  # weighed
-    assert np.all((35 <= np.array(draws["transmission_frequency_hz"])) & (np.array(draws["transmission_frequency_hz"]) <= 70))
+    assert np.all((60 <= np.array(draws["transmission_frequency_hz"])) & (np.array(draws["transmission_frequency_hz"]) <= 110))
     # friction from another family: Maxwell-slip elements, its own pre-sliding stiffness and viscous law
     for site, where in zip(robot.sites, robot.site_maps):
         c0 = CONFIG.friction.presliding.stiffness[list(CONFIG.friction.models).index(where.key)]
@@ -210,7 +210,7 @@ def test_presliding_stiffness_changes_the_torque_rise_at_reversals():
 
 def test_elasticity_rings_at_its_frequency():
     """A quick joint-2 move and stop: the link rings at the drawn locked-rotor mode (VALUE Hz) while the
-    resolver (motor side) barely moves; without the effect the transmissions are 35-70 Hz stiff."""
+    resolver (motor side) barely moves; without the effect the transmissions are 60-110 Hz stiff."""
     t = np.arange(int(round(2.0 / SP)) + 1) * SP
     s, sd, _ = ex.ramped_sine_profile(t, length=0.3, speed=0.3 / 0.45, acceleration_time=0.15, start_time=0.2)
     d = np.array([0.0, 1.0, 0, 0, 0, 0])
@@ -274,7 +274,7 @@ def test_ripple_is_a_torque_at_three_and_six_periods_per_motor_revolution():
     for name, effects in (("off", {}), ("on", {"ripple": 0.2})):
         (f, amplitude), _ = _constant_speed_spectrum(effects, 0, v)
         amplitude_at[name] = (amplitude[np.abs(f - expected) < 1.0].max(), amplitude[np.abs(f - 2 * expected) < 1.0].max())
-    # joint-side amplitude n x motor amplitude (through the stiff transmission, well below its 35-70 Hz)
+    # joint-side amplitude n x motor amplitude (through the stiff transmission, well below its 60-110 Hz)
     assert amplitude_at["on"][0] == pytest.approx(n * details["motor_amplitude_Nm"][0], rel=0.25)
     assert amplitude_at["on"][1] == pytest.approx(n * details["second_amplitude_Nm"][0], rel=0.35)
     assert amplitude_at["off"][0] < 0.1 * amplitude_at["on"][0]

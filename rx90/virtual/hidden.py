@@ -15,8 +15,9 @@ name                       default   mechanism (VALUE)
 ``load_friction``          3.0       worm-gear wrist sites a, c: slip limits x (1 + VALUE (|tau_t|/T_max)^1.5)
 ``coulomb``                0.01      an extra plain Coulomb slip block per joint's own site, VALUE x T_max_j
 ``presliding_stiffness``   0.25      every site's pre-sliding (element) stiffness x VALUE
-``elasticity``             10 Hz     joints 1, 2, 3 soft (their own ratios and 2-6 % damping), scaled so that
-                                     the lowest locked-rotor frequency at the candle is VALUE [Hz]
+``elasticity``             10 Hz     joints 1, 2, 3 soft (their own ratios and 2-6 % damping): joint 1 at
+                                     U(1.2, 1.6) x VALUE locked-link with the arm stretched, joints 2, 3 scaled
+                                     so that the lowest locked-rotor frequency at the candle is VALUE [Hz]
 ``payload_error``          0.10      laser head (1 + VALUE) x as heavy (mass, first moment, inertia)
 ``motor_constant``         -0.05     motor 2's torque constant x (1 + VALUE)
 ``ripple``                 0.2       gear-mesh ripple on every motor, 3 and 6 periods per motor revolution
@@ -41,7 +42,7 @@ import numpy as np
 from rx90.errors import Rx90Error
 from rx90.virtual.arm import ArmSpec
 from rx90.virtual.gms import GmsSite
-from rx90.virtual.robot import ThisRobot, link_mass_matrix
+from rx90.virtual.robot import STRETCHED_POSE, ThisRobot, link_mass_matrix
 
 N_JOINTS = 6
 DRAW_RANGE = (0.6, 1.5)
@@ -170,23 +171,26 @@ def apply_effects(robot: ThisRobot, effects: dict[str, float], seed: int = 0, *,
     if "elasticity" in effects:
         target = effects["elasticity"]
         M = np.diag(link_mass_matrix(arm))
-        ratio = np.array([rng.uniform(1.1, 1.6), 1.0, rng.uniform(1.05, 1.5)])
+        M_stretched = np.diag(link_mass_matrix(arm, STRETCHED_POSE))
         k = arm.transmission_stiffness.copy()
+        k[0] = (2 * math.pi * target * rng.uniform(1.2, 1.6)) ** 2 * M_stretched[0]
+        ratio3 = rng.uniform(1.05, 1.5)
         base = (2 * math.pi * target) ** 2
-        for _ in range(30):
-            for i, j in enumerate(ELASTIC_JOINTS):
-                k[j] = base * ratio[i] ** 2 * M[j]
+        for _ in range(40):
+            k[1] = base * M[1]
+            k[2] = base * ratio3**2 * M[2]
             lowest = _lowest_locked_rotor_hz(arm, k)
-            base *= (target / lowest) ** 2
-            if abs(lowest - target) < 1e-6 * target:
+            if abs(lowest - target) < 1e-7 * target:
                 break
+            base *= (target / lowest) ** 2
         zeta = rng.uniform(0.02, 0.06, len(ELASTIC_JOINTS))
         d = arm.transmission_damping.copy()
         for i, j in enumerate(ELASTIC_JOINTS):
             d[j] = 2 * zeta[i] * math.sqrt(k[j] * M[j])
         arm = arm.with_(transmission_stiffness=k, transmission_damping=d)
         details["elasticity"] = {"joints": [j + 1 for j in ELASTIC_JOINTS], "stiffness_Nm_per_rad": k.tolist(),
-                                 "damping_Nms_per_rad": d.tolist(), "damping_ratio": zeta.tolist(),
+                                 "damping_Nms_per_rad": d.tolist(), "damping_ratios": zeta.tolist(),
+                                 "damping_ratio": float(zeta[1]),
                                  "lowest_locked_rotor_hz": _lowest_locked_rotor_hz(arm, k)}
     if "thermal" in effects:
         rise = effects["thermal"]

@@ -17,9 +17,10 @@ laser head               mass as weighed (4.12 kg); com + N(0, 5 mm); inertia x 
 rotor inertias           x U(1.15, 1.45) (thesis 4.4.2: the factory values were underestimated)
 motor constants          x (1 + N(0, 2 %)) (the cabinet converts with the nominal ones)
 spring                   sigma0 x (1 + N(0, 4 %)), k_c x (1 + N(0, 5 %)), attachment points + N(0, 1 mm)
-transmissions            every joint elastic: locked-link frequency f_j ~ U(35, 70) Hz, k_j = (2 pi f_j)²
-                         M_jj (candle), damping ratio U(3 %, 8 %) (not the prior's rule k ~ M_jj at
-                         one frequency on joints 2, 3; the ``elasticity`` effect softens joints 1-3)
+transmissions            every joint elastic: locked-link frequency f_j ~ U(60, 110) Hz, k_j = (2 pi f_j)²
+                         M_jj with M at the stretched pose (q2 = 90 deg, the largest M_11), damping
+                         ratio U(3 %, 8 %) (not the prior's rule k ~ M_jj at one frequency on joints
+                         2, 3; the ``elasticity`` effect softens joints 1-3)
 friction                 generalised Maxwell-slip (:mod:`rx90.virtual.gms`) per site 1-4, a, b, c:
                          static level W = T_aBL x U(0.85, 1.2), residual r ~ U(3 %, 12 %), v_s =
                          qd_s x U(0.7, 1.4), delta ~ U(1.2, 2.2), pre-sliding stiffness = c0 x
@@ -193,9 +194,14 @@ def link_mass_matrix(arm: ArmSpec, q=None) -> np.ndarray:
     return M[np.ix_(rigid.qd_adr, rigid.qd_adr)]
 
 
+#: Pose at which the transmissions' locked-link frequencies are defined: the arm stretched forward.
+STRETCHED_POSE = np.array([0.0, 0.5 * math.pi, 0.0, 0.0, 0.0, 0.0])
+
+
 def transmission_from_frequencies(arm: ArmSpec, frequency_hz, damping_ratio) -> tuple[np.ndarray, np.ndarray]:
-    """k_j = (2 pi f_j)² M_jj and d_j = 2 zeta_j sqrt(k_j M_jj), M the candle link-side mass matrix."""
-    M = np.diag(link_mass_matrix(arm))
+    """k_j = (2 pi f_j)² M_jj and d_j = 2 zeta_j sqrt(k_j M_jj), M the link-side mass matrix at the
+    stretched pose (where joint 1 carries the most inertia)."""
+    M = np.diag(link_mass_matrix(arm, STRETCHED_POSE))
     k = (2.0 * math.pi * np.asarray(frequency_hz, float)) ** 2 * M
     return k, 2.0 * np.asarray(damping_ratio, float) * np.sqrt(k * M)
 
@@ -361,7 +367,7 @@ def draw_robot(config: RobotConfig, seed: int = ROBOT_SEED) -> ThisRobot:
     arm = base.with_(a=base.a + da, d=base.d + dd, alpha=base.alpha + dalpha, theta_offset=base.theta_offset + doffset,
                      link_mass=mass, link_com=com, link_inertia=np.array(inertia), head=head, spring=spring,
                      rotor_inertia=base.rotor_inertia * rng.uniform(1.15, 1.45, N_JOINTS))
-    frequency = rng.uniform(35.0, 70.0, N_JOINTS)
+    frequency = rng.uniform(60.0, 110.0, N_JOINTS)
     zeta = rng.uniform(0.03, 0.08, N_JOINTS)
     k, d = transmission_from_frequencies(arm, frequency, zeta)
     arm = arm.with_(transmission_stiffness=k, transmission_damping=d)
