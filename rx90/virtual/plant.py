@@ -56,7 +56,7 @@ TEMPERATURE_RESOLUTION_K = 0.1
 # controller parameter rows (cp[row, joint])
 (C_KP, C_KI, C_KV, C_IN_A, C_IN_B, C_FB_A, C_FB_B, C_OUT_A, C_OUT_B, C_FF_A, C_FF_B, C_KVF, C_KAF, C_IMAX, C_DAC,
  C_FE, C_KT, C_CUR_A, C_RES, C_AFV, C_ADC, C_R_TH, C_C_TH, C_RIP_A, C_RIP_P, C_RIP2_A, C_RIP2_P, C_COG_A, C_COG_P,
- C_BL_GAP, C_BL_K, C_N) = range(32)
+ C_BL_GAP, C_BL_K, C_KTRANS) = range(32)
 N_CP = 32
 # state rows (st[row, joint])
 (S_INT, S_IN, S_IN_U, S_FB, S_FB_U, S_OUT, S_OUT_U, S_FF, S_FF_U, S_PEND, S_ACT, S_PHI_PREV, S_WCMD, S_IAF, S_IVF,
@@ -83,8 +83,8 @@ MJ_STEP = _load_mj_step()
 
 
 def _tustin(tau: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """First-order low-pass 1/(tau s + 1) by the bilinear rule: y = a y_ + b (u + u_); tau = 0: a = 0, b = 0.5
-    applied to (u + u) = u (pass-through, the kernel feeds u twice)."""
+    """First-order low-pass 1/(tau s + 1) by the bilinear (Tustin) rule, y_k = a y_(k-1) + b (u_k + u_(k-1)),
+    a = (2 tau - h) / (2 tau + h), b = h / (2 tau + h); tau = 0 is marked by b = 0.5 and passes u through."""
     tau = np.asarray(tau, float)
     a = np.where(tau > 0, (2 * tau - h) / (2 * tau + h), 0.0)
     b = np.where(tau > 0, h / (2 * tau + h), 0.5)
@@ -201,7 +201,7 @@ def cabinet_tick(k, qpos, qvel, ten_len, ten_vel, ctrl, qfrc, sensordata, cp, T,
             dz = delta - gap if delta > gap else (delta + gap if delta < -gap else 0.0)
             load[s] = cp[C_BL_K, j] * dz
         else:
-            load[s] = cp[C_N, j] * ten_len[t_id]
+            load[s] = cp[C_KTRANS, j] * ten_len[t_id]  # the torque the transmission carries
         temperature[s] = st[S_TEMP, j]
     from_gms = out
     _gms(gforce, gslip, dx, h, load, temperature, gp, gk, gW, from_gms)
@@ -369,7 +369,7 @@ class Plant:
         cp[C_RIP_A], cp[C_RIP_P], cp[C_RIP2_A], cp[C_RIP2_P] = setup.ripple
         cp[C_COG_A], cp[C_COG_P] = setup.cogging
         cp[C_BL_GAP], cp[C_BL_K] = setup.backlash_gap, setup.backlash_stiffness
-        cp[C_N] = arm.spec.transmission_stiffness
+        cp[C_KTRANS] = arm.spec.transmission_stiffness
         self.cp = cp
         self.T = robot.gear_matrix
         self.Tinv = np.linalg.inv(self.T)
