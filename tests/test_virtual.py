@@ -293,16 +293,19 @@ def test_cogging_is_outside_the_ripple_orders():
 
 
 def test_backlash_lets_the_link_lag_the_motor_by_the_gap():
-    """Joint 1 swept slowly both ways: the link (true angle) minus the motor (resolver) angle differs
-    between the two directions by the dead zone (friction drags the link to either side of it)."""
+    """Joint 1 accelerated and braked: the motor pushes the link on one flank of the dead zone while it
+    accelerates it and on the other while it brakes it, so the motor's lead over the link (resolver angle
+    minus true link angle) differs between the two phases by the gap plus the elastic part, which the run
+    without backlash measures alone. (At constant speed the free link may float anywhere in the gap.)"""
     gap = 4e-4
-    lags = {}
+    flank = {}
     for name, effects in (("off", {}), ("on", {"backlash": gap})):
-        run, windows = sweep(virtual(effects), 0, 0.05, 0.3, window=0.5)
-        lag = run.plant.q[:, 0] - run.q[:, 0]
-        means = [lag[(run.t >= a) & (run.t <= b)].mean() for a, b in windows]
-        lags[name] = means[1] - means[0]
-    assert lags["on"] - lags["off"] == pytest.approx(gap, rel=0.15)
+        run, _ = sweep(virtual(effects), 0, 0.3, 0.4, window=0.3)
+        lead = run.q[:, 0] - run.plant.q[:, 0]
+        acceleration = np.gradient(run.plant.qd[:, 0], run.t)
+        strong = 0.5 * np.abs(acceleration).max()
+        flank[name] = lead[acceleration > strong].mean() - lead[acceleration < -strong].mean()
+    assert flank["on"] - flank["off"] == pytest.approx(gap, rel=0.15)
 
 
 # ------------------------------------------------------------------------------- the experiments
