@@ -53,7 +53,7 @@ FLEX := $(OUT)/flexibility/flexibility.json
 # identified model with its elastic joints and "welded" on the virtual robot; then the LTV check, a
 # diagnosis of a measurement with a hidden effect, and the line at 100-500 mm/s rigid and elastic.
 all: $(OUT)/configs/rx90b.config-check.json $(OUT)/configs/puma560.config-check.json \
-     $(OUT)/friction/friction.parquet $(PARAMS) $(OUT)/validate/validation.json \
+     $(OUT)/friction/friction.parquet $(OUT)/excite/trajectory.parquet $(PARAMS) $(OUT)/validate/validation.json \
      $(foreach s,$(SEAMS),$(OUT)/simulate/$(s).summary.json $(MEAS)/seams/seam_$(s).parquet) \
      $(OUT)/ltv/line.summary.json $(OUT)/diagnose/diagnosis.json \
      $(OUT)/simulate/line_speeds/line.summary.json $(OUT)/simulate/line_speeds_flexible/line.summary.json
@@ -68,13 +68,20 @@ $(MEAS)/stribeck/stribeck.parquet: $(ROBOT) $(STAMP)
 $(OUT)/friction/friction.parquet: $(MEAS)/stribeck/stribeck.parquet $(ROBOT)
 	$(RX90) fit-friction --data $< --robot $(ROBOT) --out $(OUT)/friction
 
-# excitation trajectory (thesis 4.4.1); the demo compares with 30 random trajectories and runs 2
-# starts (the default 100 and 4 take about 2.5 minutes on a quiet 2-core machine)
+# excitation trajectory (thesis 4.4.1). The measurement runs the designed trajectory committed in
+# configs/trajectories/ (made by the `rx90 excite` line below, `make trajectory` writes it anew): the
+# optimiser's path depends on the machine's floating-point rounding, so a trajectory designed on another
+# CPU is another, equally valid one and every number after it would move. The demo designs one beside it
+# (30 random trajectories, 2 starts; the default 100 and 4 take about 2.5 minutes) to show the stage.
+TRAJECTORY := configs/trajectories/rx90b_excitation.parquet
 $(OUT)/excite/trajectory.parquet: $(ROBOT) $(STAMP)
 	$(RX90) excite --robot $(ROBOT) --random-count 30 --starts 2 --out $(OUT)/excite
 
+trajectory: $(OUT)/excite/trajectory.parquet
+	cp $< $(TRAJECTORY)
+
 # 4 periods x 8 repeats on the virtual robot (thesis 4.4.2), and a different trajectory to validate on
-$(MEAS)/excitation/excitation.parquet: $(OUT)/excite/trajectory.parquet $(ROBOT)
+$(MEAS)/excitation/excitation.parquet: $(TRAJECTORY) $(ROBOT)
 	$(RX90) measure excitation --robot $(ROBOT) $(PLANT_EFFECTS) --trajectory $< --repeats 8 --seed 2 --out $(MEAS)/excitation
 
 $(MEAS)/validation/excitation.parquet: $(ROBOT) $(STAMP)
