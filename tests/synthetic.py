@@ -112,13 +112,14 @@ def excitation_measurement(path, truth, *, seed=0, repeats=2, periods=4, rate=25
 
 def point_to_point_motion(robot, *, rate_hz=1000.0, moves=12, seed=0, fraction=0.4, dwell_s=0.4):
     """A point-to-point record with standstills: quintic moves between random poses (all joints
-    together, each move 0.8-1.6 s), each followed by a rest of ``dwell_s``; (t, q, qd, qdd)."""
+    together, each move 0.8-1.6 s), each followed by a rest of ``dwell_s``, from and back to the
+    centre pose (so the record can be repeated seamlessly); (t, q, qd, qdd)."""
     rng = np.random.default_rng(seed)
     lim = robot.config.limits
     lo, hi = np.asarray(lim.q_min), np.asarray(lim.q_max)
     centre = np.clip(0.0, lo + 0.2, hi - 0.2)
     half = fraction * np.minimum(hi - centre, centre - lo)
-    poses = [centre] + [centre + half * rng.uniform(-1, 1, 6) for _ in range(moves)]
+    poses = [centre] + [centre + half * rng.uniform(-1, 1, 6) for _ in range(moves - 1)] + [centre]  # back home: repeatable
     pieces_q, pieces_qd, pieces_qdd = [], [], []
     for a, b in zip(poses[:-1], poses[1:]):
         T = float(rng.uniform(0.8, 1.6))

@@ -11,15 +11,16 @@ each record and each candidate friction model at reversals (``modes``: "switchin
    decimation (:class:`~rx90.model.parallel_filter.ParallelFilter`, Gautier's parallel filtering),
 4. scales the rows with 1/T_max of their joint (4.67) and accumulates them, per *time block* of the
    record, into running QR factors (:class:`~rx90.model.identification.RunningLeastSquares`),
-5. keeps per-joint Gram statistics (filtered and at the raw rate) so that per-joint residuals of
-   any parameter vector follow without the samples, and a thinned copy of the filtered rows for the
-   figures.
+5. keeps per-joint Gram statistics of the filtered rows, so that per-joint residuals of any
+   parameter vector follow without the samples, and a thinned copy of the filtered rows for the
+   figures. The raw-rate residual of one parameter vector is a second, cheap pass
+   (:func:`raw_residuals`).
 
 Memory: one block of regressor rows (``block_samples`` x 6 x n_parameters) plus per time block an
 n x n factor; time: linear in the number of samples.
 
-Public API: ``Record``, ``build_problem``, ``Problem`` (``modes``, ``blocks``, ``combined``,
-``joint_residuals``, ``figure_rows``), ``JointStatistics``, ``mode_label``.
+Public API: ``Record``, ``build_problem``, ``raw_residuals``, ``Problem`` (``modes``, ``blocks``,
+``combined``, ``joint_residuals``, ``figure``), ``JointStatistics``, ``mode_label``.
 """
 
 from __future__ import annotations
@@ -83,9 +84,10 @@ class JointStatistics:
 
     def add(self, A: np.ndarray, b: np.ndarray) -> None:
         """A (samples, 6, n), b (samples, 6)."""
-        At = np.ascontiguousarray(A.transpose(1, 2, 0))  # (6, n, samples): one BLAS product per joint
-        self.gram += At @ At.transpose(0, 2, 1)
-        self.cross += (At @ b.T[:, :, None])[:, :, 0]
+        for j in range(N):  # one 2-D BLAS product per joint (a batched matmul of strided stacks is not BLAS)
+            Aj = np.ascontiguousarray(A[:, j, :])
+            self.gram[j] += Aj.T @ Aj
+            self.cross[j] += Aj.T @ b[:, j]
         self.energy += np.einsum("kj,kj->j", b, b)
         self.count += A.shape[0]
 
@@ -105,7 +107,6 @@ class Problem:
     blocks: dict[tuple[str, float], list[RunningLeastSquares]]
     reversal_blocks: list[bool]
     filtered_stats: dict[tuple[str, float], JointStatistics]
-    raw_stats: dict[tuple[str, float], JointStatistics]
     figure: dict = field(default_factory=dict)
     noise_variance_scaled: float | None = None  # expected ||noise||² of the scaled, filtered rows
     n_samples: int = 0
@@ -116,8 +117,9 @@ class Problem:
             out = out.merge(block)
         return out
 
-    def joint_residuals(self, mode, p: np.ndarray, raw: bool = False) -> list[dict]:
-        rms, ref = (self.raw_stats if raw else self.filtered_stats)[mode].residual_rms(np.asarray(p, float))
+    def joint_residuals(self, mode, p: np.ndarray) -> list[dict]:
+        """Per joint rms and relative rms residual of the filtered, decimated torques for parameters p."""
+        rms, ref = self.filtered_stats[mode].residual_rms(np.asarray(p, float))
         return [{"joint": j + 1, "rms_residual": float(rms[j]), "relative_rms": float(rms[j] / ref[j]) if ref[j] > 0 else float("nan")}
                 for j in range(N)]
 
@@ -148,7 +150,6 @@ def build_problem(robot, records: list[Record], modes: list[tuple[str, float]], 
     blocks = {m: [] for m in modes}
     reversal_blocks: list[bool] = []
     filtered_stats = {m: JointStatistics.empty(n) for m in modes}
-    raw_stats = {m: JointStatistics.empty(n) for m in modes}
     fig_t, fig_b, fig_A = [], [], {m: [] for m in modes}
     noise_scaled = 0.0
     noise_known = True
@@ -157,14 +158,7 @@ def build_problem(robot, records: list[Record], modes: list[tuple[str, float]], 
     for index, rec in enumerate(records):
         if progress:
             progress(f"record {index + 1}/{len(records)}: {len(rec)} samples, {rec.filter.describe()}")
-        factors = {}
-        for mode in modes:
-            name, factor = mode
-            if name == "switching":
-                factors[mode] = None
-            else:
-                factors[mode] = robot.presliding_factor(rec.q, rec.qd, rec.qdd, rec.sample_rate_hz, periodic=rec.periodic,
-                                                        mode=name, stiffness_factor=factor)
+        factors = {mode: _presliding(robot, rec, mode) for mode in modes}
         n_kept = kept[index]
         n_blocks_here = max(int(round(n_kept / per_block)), 1) if len(records) > 1 else max(int(n_time_blocks), 1)
         n_blocks_here = min(n_blocks_here, max(n_kept // 4, 1))  # each held-out block a few samples at least
@@ -192,7 +186,6 @@ def build_problem(robot, records: list[Record], modes: list[tuple[str, float]], 
                 phi = factors[mode]
                 friction_cols = robot.friction.linear_columns(rec.qd[sl], None if phi is None else phi[sl])
                 A_raw = np.concatenate([rigid, friction_cols], axis=2)
-                raw_stats[mode].add(A_raw[inner], rec.tau[keep_start:keep_stop])
                 A_f = rec.filter.lowpass(A_raw.reshape(A_raw.shape[0], -1))[inner].reshape(-1, N, n)[local_keep]
                 filtered_stats[mode].add(A_f, b)
                 for k in range(n_blocks_here):
@@ -213,5 +206,33 @@ def build_problem(robot, records: list[Record], modes: list[tuple[str, float]], 
             band_share = min(2.0 * rec.filter.cutoff_hz / rec.sample_rate_hz, 1.0)
             noise_scaled += float(n_kept * np.sum((np.asarray(rec.noise_std) * row_scale) ** 2) * band_share)
     figure = {"t": np.concatenate(fig_t), "b": np.concatenate(fig_b), "A": {m: np.concatenate(v) for m, v in fig_A.items()}}
-    return Problem(list(robot.parameter_names), list(modes), blocks, reversal_blocks, filtered_stats, raw_stats, figure,
+    return Problem(list(robot.parameter_names), list(modes), blocks, reversal_blocks, filtered_stats, figure,
                    noise_scaled if noise_known else None, int(sum(len(r) for r in records)))
+
+
+def _presliding(robot, rec: Record, mode):
+    """The record's pre-sliding factor for ``mode`` (None for the switching model), along the whole record."""
+    name, factor = mode
+    if name == "switching":
+        return None
+    return robot.presliding_factor(rec.q, rec.qd, rec.qdd, rec.sample_rate_hz, periodic=rec.periodic, mode=name,
+                                   stiffness_factor=factor)
+
+
+def raw_residuals(robot, records: list[Record], mode, p: np.ndarray, *, block_samples: int = BLOCK_SAMPLES) -> list[dict]:
+    """Per joint rms and relative rms of measured minus model torque at the raw rate (every sample, no
+    filter), for parameters ``p`` and friction ``mode``: one regressor pass in blocks, A p per sample."""
+    p = np.asarray(p, float)
+    residual_sq, energy, count = np.zeros(N), np.zeros(N), 0
+    for rec in records:
+        phi = _presliding(robot, rec, mode)
+        for start in range(0, len(rec), int(block_samples)):
+            sl = slice(start, min(start + int(block_samples), len(rec)))
+            A = robot.regressor(rec.q[sl], rec.qd[sl], rec.qdd[sl], presliding=None if phi is None else phi[sl])
+            d = rec.tau[sl] - (A @ p).reshape(-1, N)
+            residual_sq += np.sum(d * d, axis=0)
+            energy += np.sum(rec.tau[sl] ** 2, axis=0)
+            count += d.shape[0]
+    rms, ref = np.sqrt(residual_sq / max(count, 1)), np.sqrt(energy / max(count, 1))
+    return [{"joint": j + 1, "rms_residual": float(rms[j]), "relative_rms": float(rms[j] / ref[j]) if ref[j] > 0 else float("nan")}
+            for j in range(N)]

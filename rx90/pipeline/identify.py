@@ -20,7 +20,7 @@ from rx90.artefacts import Provenance, is_up_to_date, load_json, save_hdf5, save
 from rx90.errors import Rx90Error
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.model.identification import TruncatedSVDIdentifier, choose_rank, cross_validated_rank, link_realisability
-from rx90.model.problem import build_problem, mode_label
+from rx90.model.problem import build_problem, mode_label, raw_residuals
 from rx90.model.robot import Robot
 from rx90.pipeline.measurements import Samples, load_measurement, records_of, to_samples
 from rx90.pipeline.models import (load_appended_effects, load_friction, load_params, model_presliding, params_vector,
@@ -212,7 +212,7 @@ def run_identify(
             progress("solving with physical consistency (cvxpy + Clarabel)")
         p, consistency = _consistent(robot, combined, ident, target)
     rms = problem.joint_residuals(mode, p)
-    rms_raw = problem.joint_residuals(mode, p, raw=True)
+    rms_raw = raw_residuals(robot, records, mode, p)
     noise_std_scaled = None if problem.noise_variance_scaled is None else float(np.sqrt(problem.noise_variance_scaled / combined.n_rows))
     rule_r = None if noise_std_scaled is None else int(np.sum(ident.singular_values_[: ident.rank_] >= threshold * noise_std_scaled))
     realisability = [link_realisability(p[10 * k : 10 * k + 10], k + 1) for k in range(N)]
@@ -392,7 +392,7 @@ def run_validate(*, robot_path: Path, params: Path, data: Path, out: Path | None
     # the candidate's factor is relative to the config's c0, which the robot already scales
     problem = build_problem(robot_at_prior_scale, records, [(mode[0], 1.0)], n_time_blocks=1)
     key = (mode[0], 1.0)
-    rows = problem.joint_residuals(key, p, raw=True)
+    rows = raw_residuals(robot_at_prior_scale, records, key, p)
     filtered = problem.joint_residuals(key, p)
     summary = {"joints": rows, "joints_filtered": filtered,
                "filter": [{"record": rec.label, **rec.filter.as_dict()} for rec in records],
