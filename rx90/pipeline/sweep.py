@@ -1,0 +1,512 @@
+"""Stage ``rx90 sweep``: seams x speeds x workpiece placements on Dask, the cell-planning answer (thesis fig 1.5, step 2).
+
+Seams (seam files), path speeds (``100:500:50`` mm/s) and the placements of a cell file
+(:mod:`rx90.model.placement`: a grid or a list of workpiece poses) -> one task per combination,
+each one nonlinear closed-loop run of the moved seam (:func:`rx90.model.placement.evaluate_row`,
+thesis 5.4-5.5) with the identified model (params/1, with any effects ``rx90 diagnose`` appended)
+or the config's priors -> sweep/1 (``sweep.parquet``, one row per seam x speed x placement, in
+that fixed order, refined speeds after the grid), ``sweep.summary.json`` (highest feasible speed per
+seam and placement, the best placement, unreachable and failed tasks) and figures (``sweep_map.png``:
+highest feasible speed over the placements, a heat map for a two-axis grid; ``sweep_errors.png``:
+peak path error against speed).
+
+Where the tasks run: a local Dask cluster of ``workers`` processes with one thread each (the
+default), an existing cluster at ``scheduler`` (``tcp://host:8786``), or in this process
+(``serial``). Every task computes the same numbers wherever it runs (one BLAS thread, the same
+seed): the table is identical for any of them. The model goes to the workers as the bytes of its
+files (the robot config and the params file), so a remote cluster needs no shared file system
+for them (a URDF robot config does: its URDF is read by path). A task that fails inside the
+evaluation is a ``failed`` row with its reason; a task whose worker dies is the same, named in the
+summary; the others' rows are kept.
+
+``refine`` bisects between each (seam, placement)'s highest feasible grid speed and the next grid
+speed up that is not feasible, ``refine`` times (rows with ``refined`` true).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import math
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+import pandas as pd
+
+from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json, save_table
+from rx90.config import SeamConfig, load_seam_config, read_yaml
+from rx90.errors import ConfigError, Rx90Error
+from rx90.model import placement as pl
+from rx90.pipeline.figures import finish_figure, pyplot
+from rx90.pipeline.models import load_appended_effects, robot_from_params
+
+SWEEP_SCHEMA = "sweep/1"
+#: Default time to reach an existing scheduler [s].
+CONNECT_TIMEOUT_S = 5.0
+
+Progress = Callable[[int, int, str], None]  # (done, total, what was just finished)
+
+
+# --------------------------------------------------------------------------------------------
+# Inputs
+# --------------------------------------------------------------------------------------------
+
+
+def load_cell(path: str | Path) -> pl.Cell:
+    """Read and validate a cell file (``kind: cell``, :mod:`rx90.model.placement`)."""
+    data = read_yaml(path)
+    if data.get("kind") != "cell":
+        raise ConfigError(f"expected a cell file (kind: cell), got kind: {data.get('kind')}", file=path, field="kind")
+    return pl.parse_cell(data, str(path))
+
+
+def _check_out_writable(out: Path) -> None:
+    """Create ``out`` and prove a file can be written there, before any computation."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".rx90-write-test-"):
+            pass
+    except OSError as exc:
+        raise Rx90Error(f"the output folder is not writable ({exc.strerror or exc})", file=out, field="--out") from None
+
+
+@dataclass(frozen=True)
+class ModelFiles:
+    """The model's files as bytes (for workers on other machines) with their paths and SHA-256."""
+
+    robot_path: str
+    robot_bytes: bytes
+    params_path: str | None = None
+    params_bytes: bytes | None = None
+
+    @classmethod
+    def read(cls, robot_path: Path, params: Path | None) -> "ModelFiles":
+        return cls(str(robot_path), Path(robot_path).read_bytes(),
+                   None if params is None else str(params), None if params is None else Path(params).read_bytes())
+
+    @property
+    def key(self) -> str:
+        digest = hashlib.sha256(self.robot_bytes)
+        digest.update(b"\0" + (self.params_bytes or b""))
+        return digest.hexdigest()
+
+
+_MODELS: dict[str, tuple] = {}  # per worker process: ModelFiles.key -> (robot, effects)
+
+
+def _local_copy(path: str, content: bytes, folder: Path) -> Path:
+    """``path`` if this machine has it with the same content, else ``content`` written under ``folder``."""
+    here = Path(path)
+    try:
+        if here.is_file() and here.read_bytes() == content:
+            return here
+    except OSError:
+        pass
+    copy = folder / here.name
+    copy.write_bytes(content)
+    return copy
+
+
+def worker_model(files: ModelFiles):
+    """(robot, appended effects) of ``files``, built once per process (the worker side of a task)."""
+    model = _MODELS.get(files.key)
+    if model is None:
+        folder = Path(tempfile.mkdtemp(prefix="rx90-sweep-model-"))
+        robot_path = _local_copy(files.robot_path, files.robot_bytes, folder)
+        params = None if files.params_path is None else _local_copy(files.params_path, files.params_bytes, folder)
+        robot = robot_from_params(robot_path, params)
+        effects = [] if params is None else load_appended_effects(params, robot)
+        model = _MODELS[files.key] = (robot, effects)
+    return model
+
+
+@dataclass(frozen=True)
+class Task:
+    """One sweep/1 row to compute: a seam at a speed [m/s] with the workpiece at a placement."""
+
+    seam: SeamConfig
+    seam_index: int
+    placement: pl.Placement
+    placement_index: int
+    speed: float
+    refined: bool = False
+
+    @property
+    def name(self) -> str:
+        return f"seam {self.seam.name} at {self.speed * 1e3:g} mm/s, placement {self.placement.name}"
+
+    @property
+    def key(self) -> str:
+        """A Dask key: unique per row, readable in the dashboard."""
+        return (f"rx90-sweep-{self.seam_index}-{self.placement_index}-{self.speed * 1e3:.6g}"
+                f"{'-refined' if self.refined else ''}")
+
+    def row(self) -> dict:
+        return pl.row_template(self.seam.name, self.seam_index, self.placement, self.placement_index, self.speed,
+                               self.refined)
+
+
+def run_task(files: ModelFiles, task: Task, seed: int = 0) -> dict:
+    """Compute one row (runs on a worker, or in this process for a serial sweep)."""
+    robot, effects = worker_model(files)
+    return pl.evaluate_row(robot, task.seam, task.placement, task.speed, seam_index=task.seam_index,
+                           placement_index=task.placement_index, refined=task.refined, seed=seed, effects=effects)
+
+
+def _failed_row(task: Task, reason: str) -> dict:
+    row = task.row()
+    row.update(status="failed", reason=reason, verdict="failed")
+    return row
+
+
+# --------------------------------------------------------------------------------------------
+# Executors: in this process, or on Dask
+# --------------------------------------------------------------------------------------------
+
+
+class SerialExecutor:
+    """Rows computed one after another in this process."""
+
+    description = "serial (this process)"
+
+    def __init__(self, files: ModelFiles, seed: int):
+        self.files, self.seed = files, seed
+
+    def run(self, tasks: list[Task], progress: Progress | None, done_before: int, total: int) -> list[dict]:
+        rows = []
+        for k, task in enumerate(tasks):
+            try:
+                rows.append(run_task(self.files, task, self.seed))
+            except Exception as exc:  # noqa: BLE001 - the model failing on this row; the sweep goes on
+                rows.append(_failed_row(task, f"{type(exc).__name__}: {exc}".splitlines()[0]))
+            if progress:
+                progress(done_before + k + 1, total, task.name)
+        return rows
+
+    def close(self) -> None:
+        pass
+
+
+class DaskExecutor:
+    """Rows computed as Dask tasks: a local cluster of processes, or an existing scheduler."""
+
+    def __init__(self, files: ModelFiles, seed: int, *, workers: int | None = None, scheduler: str | None = None,
+                 connect_timeout: float = CONNECT_TIMEOUT_S):
+        from distributed import Client, LocalCluster
+
+        self.seed, self.cluster = seed, None
+        if scheduler:
+            try:
+                self.client = Client(scheduler, timeout=float(connect_timeout), set_as_default=False)
+            except (OSError, TimeoutError) as exc:
+                raise Rx90Error(f"cannot reach the Dask scheduler at {scheduler!r} within {connect_timeout:g} s "
+                                f"({type(exc).__name__}); start it (dask scheduler) or drop --scheduler for a local cluster",
+                                field="--scheduler") from None
+            except ValueError as exc:
+                raise Rx90Error(f"not a Dask scheduler address: {scheduler!r} ({exc})", field="--scheduler") from None
+            self.description = f"Dask scheduler {scheduler}"
+        else:
+            n = int(workers or os.cpu_count() or 1)
+            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                                        silence_logs=logging.ERROR)
+            self.client = Client(self.cluster, set_as_default=False)
+            self.description = f"local Dask cluster, {n} worker process{'es' if n > 1 else ''} x 1 thread"
+        self.files = self.client.scatter(files, broadcast=True)
+
+    def run(self, tasks: list[Task], progress: Progress | None, done_before: int, total: int) -> list[dict]:
+        from distributed import as_completed
+
+        futures = [self.client.submit(run_task, self.files, task, self.seed, key=task.key, pure=False, retries=0)
+                   for task in tasks]
+        index = {future.key: k for k, future in enumerate(futures)}
+        rows: list[dict | None] = [None] * len(tasks)
+        done = done_before
+        for future in as_completed(futures):
+            k = index[future.key]
+            if future.status == "finished":
+                rows[k] = future.result()
+            else:  # an exception in the task, or its worker died (KilledWorker)
+                exc = future.exception()
+                rows[k] = _failed_row(tasks[k], f"task {future.key} failed: {type(exc).__name__}: {exc}".splitlines()[0])
+            done += 1
+            future.release()
+            if progress:
+                progress(done, total, tasks[k].name)
+        return rows
+
+    def close(self) -> None:
+        self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+# --------------------------------------------------------------------------------------------
+# The stage
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class SweepResult:
+    table: pd.DataFrame
+    summary: dict
+    table_path: Path
+    summary_path: Path
+    figures: list[Path] = field(default_factory=list)
+    skipped: bool = False
+
+
+def _refinement_tasks(rows: list[dict], seams: list[SeamConfig], cell: pl.Cell) -> list[Task]:
+    """One bisection step for every (seam, placement) whose highest feasible speed has an infeasible one above it."""
+    tasks = []
+    for (s, p), best in pl.highest_feasible_speeds(rows).items():
+        if best["speed_mm_s"] is None or best["next_mm_s"] is None:
+            continue
+        speed = pl.bisection_speed(best["speed_mm_s"], best["next_mm_s"])
+        tasks.append(Task(seams[s], s, cell.placements[p], p, speed, refined=True))
+    return tasks
+
+
+def run_sweep(
+    *,
+    seam_files: Sequence[Path],
+    speeds: str,
+    cell_file: Path,
+    robot_path: Path,
+    out: Path,
+    params: Path | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    serial: bool = False,
+    connect_timeout: float = CONNECT_TIMEOUT_S,
+    refine: int = 0,
+    seed: int = 0,
+    force: bool = False,
+    command: str = "rx90 sweep",
+    progress: Progress | None = None,
+) -> SweepResult:
+    """Evaluate every seam x speed x placement, write sweep/1, its summary and the maps.
+
+    ``speeds``: ``START:STOP:STEP`` or ``V1,V2,...`` [mm/s]; ``workers``: local Dask processes
+    (default: the machine's cores); ``scheduler``: an existing Dask scheduler's address (reached
+    within ``connect_timeout`` [s] or an error); ``serial``: no Dask. All inputs are checked (seams
+    parse, non-empty speed and placement grids, the model loads, ``out`` writable, the scheduler
+    answers) before anything is computed.
+    """
+    if not seam_files:
+        raise Rx90Error("no seam files given", field="--seams")
+    if serial and scheduler:
+        raise Rx90Error("--serial runs in this process; drop it to use --scheduler", field="--serial")
+    if workers is not None and workers < 1:
+        raise Rx90Error(f"need at least one worker, got {workers}", field="--workers")
+    if refine < 0:
+        raise Rx90Error(f"the number of refinement steps must be >= 0, got {refine}", field="--refine")
+    seam_files = [Path(p) for p in seam_files]
+    seams = [load_seam_config(p) for p in seam_files]
+    speed_values = pl.speed_grid(speeds)
+    cell_file, robot_path, out = Path(cell_file), Path(robot_path), Path(out)
+    cell = load_cell(cell_file)
+    robot = robot_from_params(robot_path, params)  # the model loads here, not first on a worker
+    if params is not None:
+        load_appended_effects(params, robot)
+    _check_out_writable(out)
+    inputs = {**{f"seam{k}:{p}": p for k, p in enumerate(seam_files)}, "cell": cell_file}
+    if params is not None:
+        inputs["params"] = params
+    arguments = {"speeds_mm_s": [v * 1e3 for v in speed_values], "refine": int(refine), "seed": int(seed)}
+    table_path, summary_path = out / "sweep.parquet", out / "sweep.summary.json"
+    if not force and table_path.exists() and summary_path.exists() and is_up_to_date(summary_path, inputs, [robot_path], arguments):
+        from rx90.artefacts import load_table
+
+        table, _ = load_table(table_path, SWEEP_SCHEMA)
+        stored = load_json(summary_path)
+        return SweepResult(table, stored, table_path, summary_path, [Path(f) for f in stored.get("figures", [])], skipped=True)
+
+    files = ModelFiles.read(robot_path, params)
+    tasks = [Task(seam, s, placement, p, speed)
+             for s, seam in enumerate(seams) for p, placement in enumerate(cell.placements) for speed in speed_values]
+    start = time.perf_counter()
+    executor = SerialExecutor(files, seed) if serial else DaskExecutor(files, seed, workers=workers, scheduler=scheduler,
+                                                                     connect_timeout=connect_timeout)
+    try:
+        total = len(tasks) + refine * len(seams) * len(cell.placements)
+        rows = executor.run(tasks, progress, 0, total)
+        for _ in range(refine):
+            more = _refinement_tasks(rows, seams, cell)
+            if not more:
+                break
+            rows += executor.run(more, progress, len(rows), total)
+    finally:
+        executor.close()
+    elapsed = time.perf_counter() - start
+    table = _table(rows)
+    summary = _summary(table, rows, seams, seam_files, cell, speed_values, executor.description, elapsed,
+                       "identified model " + str(params) if params is not None else "config priors")
+    provenance = Provenance.new(SWEEP_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path],
+                                extra={"robot": robot.name, "cell": cell.name, "seams": [s.name for s in seams]})
+    save_table(table_path, table, provenance)
+    figures = [map_figure(out / "sweep_map.png", summary, cell), errors_figure(out / "sweep_errors.png", table, seams, cell)]
+    summary["figures"] = [str(f) for f in figures]
+    summary["table"] = str(table_path)
+    save_json(summary_path, summary, provenance)
+    return SweepResult(table, summary, table_path, summary_path, figures)
+
+
+def _table(rows: list[dict]) -> pd.DataFrame:
+    """The rows in their fixed order (grid rows as submitted, refined ones after), typed columns."""
+    table = pd.DataFrame(rows)
+    for column in ("seam_index", "placement_index", "margin_joint", "emergency_stop_joint"):
+        table[column] = table[column].astype("int64")
+    table["refined"] = table["refined"].astype(bool)
+    table["feasible"] = table["feasible"].astype(bool)
+    return table
+
+
+def _summary(table: pd.DataFrame, rows: list[dict], seams, seam_files, cell: pl.Cell, speeds, where: str,
+             elapsed: float, model: str) -> dict:
+    highest = pl.highest_feasible_speeds(rows)
+    best = pl.best_placement(highest, len(seams), len(cell.placements))
+    per_pair = []
+    for (s, p), h in highest.items():
+        sub = table[(table.seam_index == s) & (table.placement_index == p)]
+        per_pair.append({"seam": seams[s].name, "placement": cell.placements[p].name, "seam_index": s, "placement_index": p,
+                         "highest_feasible_mm_s": h["speed_mm_s"], "next_infeasible_mm_s": h["next_mm_s"],
+                         "limited_by": h["limited_by"], "non_monotone": h["non_monotone"],
+                         "reachable": bool((sub.status == "ok").any())})
+    counts = {status: int((table.status == status).sum()) for status in pl.STATUSES}
+    failed = [{"task": f"seam {r['seam']} at {r['speed_mm_s']:g} mm/s, placement {r['placement']}", "reason": r["reason"]}
+              for r in rows if r["status"] == "failed"]
+    unreachable = {}
+    for r in rows:
+        if r["status"] == "unreachable":
+            unreachable.setdefault((r["seam"], r["placement"]), []).append(r)
+    bp = cell.placements[best["placement_index"]]
+    return {
+        "seams": [s.name for s in seams], "seam_files": [str(p) for p in seam_files],
+        "speeds_mm_s": [v * 1e3 for v in speeds], "cell": cell.name, "cell_file": cell.source,
+        "grid_axes": cell.grid_axes,
+        "placements": [{"name": p.name, "xyz_mm": [v * 1e3 for v in p.xyz], "rpy_deg": [math.degrees(v) for v in p.rpy],
+                        "grid_index": None if p.grid_index is None else list(p.grid_index)} for p in cell.placements],
+        "model": model, "rows": len(rows), "counts": counts,
+        "highest_feasible": per_pair,
+        "best_placement": {"placement": bp.name, "placement_index": best["placement_index"],
+                           "speed_mm_s": best["speed_mm_s"] if best["speed_mm_s"] > 0 else None,
+                           "bottleneck_seam": seams[best["bottleneck_seam_index"]].name,
+                           "xyz_mm": [v * 1e3 for v in bp.xyz], "rpy_deg": [math.degrees(v) for v in bp.rpy],
+                           "part_speed_per_placement_mm_s": dict(zip([p.name for p in cell.placements], best["per_placement"]))},
+        "unreachable": [{"seam": s, "placement": p, "speeds_mm_s": [r["speed_mm_s"] for r in rs], "reason": rs[0]["reason"]}
+                        for (s, p), rs in unreachable.items()],
+        "failed_tasks": failed,
+        "executor": where, "elapsed_s": elapsed,
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# Figures
+# --------------------------------------------------------------------------------------------
+
+
+def _speed_grid_array(summary: dict, cell: pl.Cell, seam: str | None) -> tuple[np.ndarray, list[str]]:
+    """Highest feasible speed [mm/s] per placement of one seam (None: the part, the slowest seam) and its labels."""
+    if seam is None:
+        values = [summary["best_placement"]["part_speed_per_placement_mm_s"][p.name] for p in cell.placements]
+        reach = [all(h["reachable"] for h in summary["highest_feasible"] if h["placement"] == p.name) for p in cell.placements]
+    else:
+        by_name = {h["placement"]: h for h in summary["highest_feasible"] if h["seam"] == seam}
+        values = [by_name[p.name]["highest_feasible_mm_s"] or 0.0 for p in cell.placements]
+        reach = [by_name[p.name]["reachable"] for p in cell.placements]
+    labels = [f"{v:.0f}" if v > 0 else ("unreachable" if not r else "none") for v, r in zip(values, reach)]
+    return np.asarray(values, float), labels
+
+
+def map_figure(path: Path, summary: dict, cell: pl.Cell) -> Path:
+    """Highest feasible speed over the placements, per seam and for the whole part (its slowest seam).
+
+    A grid with two varying axes: heat maps over those axes; otherwise grouped bars per placement.
+    """
+    plt = pyplot()
+    seams = summary["seams"]
+    panels = seams + [None]
+    vmax = max(summary["speeds_mm_s"] + [h["highest_feasible_mm_s"] or 0.0 for h in summary["highest_feasible"]])
+    best = summary["best_placement"]
+    title = (f"Cell {cell.name}: highest feasible speed over the workpiece placements; best: {best['placement']}"
+             + (f" at {best['speed_mm_s']:.0f} mm/s (slowest seam {best['bottleneck_seam']})" if best["speed_mm_s"] else
+                " (no placement welds every seam)"))
+    if len(cell.grid_axes) == 2:
+        ax_a, ax_b = cell.grid_axes
+        va, vb = cell.grid_values[ax_a], cell.grid_values[ax_b]
+        scale = {a: (1e3, "mm") if a in ("x", "y", "z") else (180.0 / math.pi, "deg") for a in (ax_a, ax_b)}
+        cols = min(len(panels), 3)
+        rows_n = int(math.ceil(len(panels) / cols))
+        fig, axes = plt.subplots(rows_n, cols, figsize=(4.6 * cols, 3.9 * rows_n), squeeze=False)
+        image = None
+        for ax, seam in zip(axes.flat, panels):
+            values, labels = _speed_grid_array(summary, cell, seam)
+            grid = np.full((len(vb), len(va)), np.nan)
+            text = [["" for _ in va] for _ in vb]
+            for p, value, label in zip(cell.placements, values, labels):
+                i, j = p.grid_index
+                grid[j, i] = value
+                text[j][i] = label
+            image = ax.imshow(grid, origin="lower", cmap="viridis", vmin=0.0, vmax=vmax, aspect="auto")
+            for j in range(len(vb)):
+                for i in range(len(va)):
+                    ax.text(i, j, text[j][i], ha="center", va="center", fontsize=8,
+                            color="white" if (np.isnan(grid[j, i]) or grid[j, i] < 0.6 * vmax) else "black")
+            ax.set_xticks(range(len(va)), [f"{v * scale[ax_a][0]:+g}" for v in va])
+            ax.set_yticks(range(len(vb)), [f"{v * scale[ax_b][0]:+g}" for v in vb])
+            ax.set_xlabel(f"{ax_a} [{scale[ax_a][1]}]")
+            ax.set_ylabel(f"{ax_b} [{scale[ax_b][1]}]")
+            ax.set_title("whole part (slowest seam)" if seam is None else f"seam {seam}", fontsize=10)
+        for ax in list(axes.flat)[len(panels):]:
+            ax.set_visible(False)
+        fig.colorbar(image, ax=axes.ravel().tolist(), label="highest feasible speed [mm/s]")
+        fig.suptitle(title, fontsize=10)
+        return finish_figure(path, fig, tight=False)
+    fig, ax = plt.subplots(figsize=(max(7.0, 1.4 * len(cell.placements) + 3), 4.5))
+    x = np.arange(len(cell.placements))
+    width = 0.8 / len(panels)
+    for k, seam in enumerate(panels):
+        values, labels = _speed_grid_array(summary, cell, seam)
+        offset = (k - (len(panels) - 1) / 2) * width
+        bars = ax.bar(x + offset, values, width, label="whole part (slowest seam)" if seam is None else seam,
+                      color="black" if seam is None else None, alpha=0.85)
+        for bar, label, value in zip(bars, labels, values):
+            if value <= 0:
+                ax.text(bar.get_x() + bar.get_width() / 2, 0.0, label, rotation=90, ha="center", va="bottom", fontsize=7)
+    ax.set_xticks(x, [p.name for p in cell.placements], rotation=20, ha="right")
+    ax.set_ylabel("highest feasible speed [mm/s]")
+    ax.set_ylim(0, vmax * 1.15)
+    ax.grid(True, axis="y", alpha=0.3)
+    ax.legend(fontsize=8, ncol=min(len(panels), 5))
+    ax.set_title(title, fontsize=10)
+    return finish_figure(path, fig)
+
+
+def errors_figure(path: Path, table: pd.DataFrame, seams: list[SeamConfig], cell: pl.Cell) -> Path:
+    """Peak lateral and vertical path error [mm] against speed, one panel per seam, a line per placement."""
+    plt = pyplot()
+    fig, axes = plt.subplots(len(seams), 2, figsize=(10, 2.6 * len(seams) + 0.8), squeeze=False, sharex=True)
+    ok = table[table.status == "ok"].sort_values("speed_mm_s")
+    for s, seam in enumerate(seams):
+        for c, (column, name, tol) in enumerate((("peak_y_mm", "lateral |y|", seam.tolerance.lateral),
+                                                  ("peak_z_mm", "vertical |z|", seam.tolerance.vertical))):
+            ax = axes[s, c]
+            for p, placement in enumerate(cell.placements):
+                sub = ok[(ok.seam_index == s) & (ok.placement_index == p)]
+                if len(sub):
+                    ax.plot(sub.speed_mm_s, sub[column], marker="o", ms=3, lw=0.9, label=placement.name)
+            ax.axhline(tol * 1e3, color="k", ls="--", lw=0.8)
+            ax.set_ylabel(f"{seam.name}\npeak {name} [mm]", fontsize=8)
+            ax.grid(True, alpha=0.3)
+    for ax in axes[-1]:
+        ax.set_xlabel("path speed [mm/s]")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    if handles:
+        axes[0, 0].legend(handles, labels, fontsize=7, ncol=2)
+    fig.suptitle("Peak path error against speed per placement (dashed: tolerance; unreachable runs left out)", fontsize=10)
+    return finish_figure(path, fig)
