@@ -696,3 +696,69 @@ def diagnose(
             line += f"; path error measured - simulated up to {y:.3f} mm (y), {z:.3f} mm (z)"
         console.print(line, markup=False)
     console.print(f"augmented model -> {result.params_path}; figures: {', '.join(Path(p).name for p in result.figures)}")
+
+
+# --------------------------------------------------------------------------------------------
+# rx90 sweep
+# --------------------------------------------------------------------------------------------
+
+
+@app.command("sweep")
+@handles_errors
+def sweep(
+    seams: str = typer.Option(..., "--seams", help="Seam files, comma-separated (configs/seams/a.yaml,b.yaml)."),
+    speeds: str = typer.Option(..., "--speeds", help="Path speeds [mm/s]: START:STOP:STEP (stop included) or V1,V2,..."),
+    placements: Path = typer.Option(..., "--placements", help="Cell file with the workpiece placements (configs/cells/*.yaml)."),
+    robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config."),
+    params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the config's priors."),
+    workers: Optional[int] = typer.Option(None, "--workers", help="Local Dask worker processes (1 thread each); default: the cores."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler (tcp://host:8786)."),
+    connect_timeout: float = typer.Option(5.0, "--connect-timeout", help="Seconds to reach --scheduler before giving up."),
+    serial: bool = typer.Option(False, "--serial", help="Run every task in this process, without Dask."),
+    refine: int = typer.Option(0, "--refine", help="Bisection steps above each highest feasible grid speed."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise (the same for every row)."),
+    out: Path = typer.Option(Path("artefacts/sweep"), "--out", help="Folder for sweep.parquet, its summary and the maps."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Seams x speeds x workpiece placements on Dask: the highest feasible speed and the best placement."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from rx90.pipeline.sweep import run_sweep
+
+    seam_files = [Path(s.strip()) for s in seams.split(",") if s.strip()]
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn())
+    with Progress(*columns, console=err_console, transient=True, disable=as_json) as bar:
+        task = bar.add_task("sweep", total=None)
+        result = run_sweep(seam_files=seam_files, speeds=speeds, cell_file=placements, robot_path=robot, out=out, params=params,
+                           workers=workers, scheduler=scheduler, serial=serial, connect_timeout=connect_timeout, refine=refine,
+                           seed=seed, force=force,
+                           progress=lambda done, total, what: bar.update(task, completed=done, total=total, description=what))
+    s = result.summary
+    if as_json:
+        emit_json(s)
+        return
+    if result.skipped:
+        console.print("(up to date, not recomputed)")
+    c = s["counts"]
+    console.print(f"{s['rows']} runs ({c['ok']} simulated, {c['unreachable']} unreachable, {c['failed']} failed) on {s['executor']} "
+                  f"in {s['elapsed_s']:.1f} s; model: {s['model']}", markup=False)
+    table = Table("seam", *[escape(p["name"]) for p in s["placements"]], title="highest feasible speed [mm/s]", box=None)
+    for seam in s["seams"]:
+        cells = {h["placement"]: h for h in s["highest_feasible"] if h["seam"] == seam}
+        table.add_row(escape(seam), *[("unreachable" if not cells[p["name"]]["reachable"] else
+                                       f"{cells[p['name']]['highest_feasible_mm_s']:.0f}" if cells[p["name"]]["highest_feasible_mm_s"]
+                                       else "none") for p in s["placements"]])
+    console.print(table)
+    best = s["best_placement"]
+    if best["speed_mm_s"]:
+        console.print(f"best placement: {best['placement']} (every seam up to {best['speed_mm_s']:.0f} mm/s; slowest seam "
+                      f"{best['bottleneck_seam']})", markup=False)
+    else:
+        console.print("no placement welds every seam within tolerance at any of the speeds", markup=False)
+    for u in s["unreachable"]:
+        console.print(f"  unreachable: seam {u['seam']} at placement {u['placement']} "
+                      f"({', '.join(f'{v:g}' for v in u['speeds_mm_s'])} mm/s): {u['reason']}", markup=False)
+    for f in s["failed_tasks"]:
+        console.print(f"  [red]failed[/red]: {escape(f['task'])}: {escape(f['reason'])}")
+    console.print(f"table -> {result.table_path}; figures: {', '.join(Path(p).name for p in result.figures)}")

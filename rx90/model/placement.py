@@ -243,15 +243,16 @@ def speed_grid(text: str, field_name: str = "--speeds") -> list[float]:
     if ":" in text:
         match = re.fullmatch(_NUMBER + ":" + _NUMBER + ":" + _NUMBER, text)
         if not match:
-            raise Rx90Error(f"expected START:STOP:STEP in mm/s (e.g. 100:500:50), got {text!r}", field=field_name)
+            raise Rx90Error("expected START:STOP:STEP in mm/s (e.g. 100 to 500 in steps of 50: 100:500:50) or a "
+                            "comma-separated list; the range given does not parse", field=field_name)
         start, stop, step = (float(v) for v in match.groups())
         if step <= 0:
-            raise Rx90Error(f"the step must be positive, got {step:g} in {text!r}", field=field_name)
+            raise Rx90Error(f"the speed step must be positive, got {step:g} mm/s", field=field_name)
         if stop < start:
-            raise Rx90Error(f"the stop speed {stop:g} is below the start {start:g} in {text!r}: the grid is empty", field=field_name)
+            raise Rx90Error(f"the stop speed {stop:g} mm/s is below the start {start:g} mm/s: the speed grid is empty", field=field_name)
         count = int(math.floor((stop - start) / step + 1e-9)) + 1
         if count > MAX_SPEEDS:
-            raise Rx90Error(f"{text!r} gives {count} speeds, more than {MAX_SPEEDS}", field=field_name)
+            raise Rx90Error(f"the range gives {count} speeds, more than {MAX_SPEEDS}; use a larger step", field=field_name)
         values = [start + k * step for k in range(count)]
     else:
         try:

@@ -201,14 +201,20 @@ class DaskExecutor:
 
         self.seed, self.cluster = seed, None
         if scheduler:
+            from distributed.comm.addressing import get_address_host_port
+
+            try:
+                if not scheduler.startswith("inproc://"):
+                    get_address_host_port(scheduler)
+            except ValueError as exc:
+                raise Rx90Error(f"not a Dask scheduler address: {scheduler!r} ({exc}); expected e.g. tcp://host:8786",
+                                field="--scheduler") from None
             try:
                 self.client = Client(scheduler, timeout=float(connect_timeout), set_as_default=False)
             except (OSError, TimeoutError) as exc:
                 raise Rx90Error(f"cannot reach the Dask scheduler at {scheduler!r} within {connect_timeout:g} s "
                                 f"({type(exc).__name__}); start it (dask scheduler) or drop --scheduler for a local cluster",
                                 field="--scheduler") from None
-            except ValueError as exc:
-                raise Rx90Error(f"not a Dask scheduler address: {scheduler!r} ({exc})", field="--scheduler") from None
             self.description = f"Dask scheduler {scheduler}"
         else:
             n = int(workers or os.cpu_count() or 1)
@@ -226,7 +232,7 @@ class DaskExecutor:
         index = {future.key: k for k, future in enumerate(futures)}
         rows: list[dict | None] = [None] * len(tasks)
         done = done_before
-        for future in as_completed(futures):
+        for future in as_completed(futures, loop=self.client.loop):
             k = index[future.key]
             if future.status == "finished":
                 rows[k] = future.result()

@@ -1,0 +1,304 @@
+"""rx90 sweep: cell files, placements as rigid moves of the part, sweep/1 rows, serial = Dask, bad input."""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from typer.testing import CliRunner
+
+from rx90.artefacts import load_table, read_provenance
+from rx90.cli import app
+from rx90.config import load_seam_config
+from rx90.errors import ConfigError, Rx90Error
+from rx90.model import placement as pl
+from rx90.model.seam import SeamGeometry, seam_path
+from rx90.model.seam_run import joint_path
+from rx90.pipeline.sweep import run_sweep
+
+from conftest import RX90B, ROOT
+
+runner = CliRunner()
+SHORT = "profile: {kind: ramped_sine, acceleration_time: 0.1 s, rest_before: 0.1 s, rest_after: 0.1 s}\n"
+
+
+def _seam_files(folder):
+    """Two short seams (a line and a corner) where the demo seams lie, so a run takes a fraction of a second."""
+    line = folder / "short_line.yaml"
+    line.write_text("kind: seam\nname: short_line\ntype: line\nworkpiece: {xyz: [0.60, -0.05, 0.30], rpy: [0, 0, 0]}\n"
+                    'points: [["0 mm", "0 mm", "0 mm"], ["0 mm", "120 mm", "0 mm"]]\nspeed: "100 mm/s"\n' + SHORT)
+    corner = folder / "short_corner.yaml"
+    corner.write_text("kind: seam\nname: short_corner\ntype: corner\nworkpiece: {xyz: [0.50, -0.05, 0.30], rpy: [0, 0, 0]}\n"
+                      'points: [["0 mm", "0 mm", "0 mm"], ["0 mm", "80 mm", "0 mm"], ["60 mm", "80 mm", "0 mm"]]\n'
+                      'radius: "20 mm"\nspeed: "100 mm/s"\norientation: follow\n' + SHORT)
+    return [line, corner]
+
+
+def _cell_file(folder, text=None):
+    path = folder / "cell.yaml"
+    path.write_text(text or "kind: cell\nname: two\npivot: [0.6, 0.0, 0.3]\n"
+                    "placements:\n  - {name: nominal}\n  - {name: shifted, xyz: ['50 mm', '0 mm', '0 mm']}\n")
+    return path
+
+
+@pytest.fixture(scope="module")
+def small_sweep(tmp_path_factory):
+    """2 seams x 2 speeds x 2 placements, serial: the reference for the Dask runs."""
+    folder = tmp_path_factory.mktemp("sweep")
+    seams = _seam_files(folder)
+    result = run_sweep(seam_files=seams, speeds="60,200", cell_file=_cell_file(folder), robot_path=RX90B,
+                       out=folder / "serial", serial=True)
+    return folder, seams, result
+
+
+# --------------------------------------------------------------------------------------------
+# Cell files and placements (pure)
+# --------------------------------------------------------------------------------------------
+
+
+def test_cell_grid_expands_in_a_fixed_order_with_named_points():
+    cell = pl.parse_cell({"kind": "cell", "name": "g", "grid": {"x": ["-100 mm", "100 mm"],
+                                                              "yaw": {"from": "0 deg", "to": "20 deg", "count": 3}}})
+    assert cell.is_grid and cell.grid_axes == ["x", "yaw"] and len(cell.placements) == 6
+    assert [p.grid_index for p in cell.placements] == [(0, 0), (0, 1), (0, 2), (1, 0), (1, 1), (1, 2)]
+    assert cell.placements[1].name == "x=-100mm, yaw=+10deg"
+    assert cell.placements[5].xyz == (0.1, 0.0, 0.0) and cell.placements[5].rpy[2] == pytest.approx(math.radians(20))
+    shipped = [pl.parse_cell(__import__("yaml").safe_load(p.read_text()), str(p)) for p in sorted((ROOT / "configs" / "cells").glob("*.yaml"))]
+    assert {c.name: len(c.placements) for c in shipped} == {"demo_cell": 5, "table_grid": 9}
+
+
+@pytest.mark.parametrize("data, field, words", [
+    ({"grid": {}}, "grid", "no axis"),
+    ({"grid": {"x": []}}, "grid", "'x' is empty"),
+    ({"grid": {"x": {"from": 0, "to": 1, "count": 0}}}, "grid.x", "count"),
+    ({"grid": {"w": [1]}}, "grid.w", "unknown field"),
+    ({"grid": {"x": ["1 mm", "1 mm"]}}, "grid", "repeats"),
+    ({"placements": []}, "placements", "empty"),
+    ({"placements": [{"name": "a"}, {"name": "a"}]}, "placements", "unique"),
+    ({"placements": [{"name": "a", "xyz": [0, 0]}]}, "placements[0].xyz", "at least 3"),
+    ({"placements": [{"name": "a", "rpy": ["ten deg", 0, 0]}]}, "placements[0].rpy[0]", "number"),
+    ({}, "(top level)", "exactly one"),
+    ({"grid": {"x": [0]}, "placements": [{"name": "a"}]}, "(top level)", "exactly one"),
+])
+def test_bad_cell_files_name_the_field(data, field, words):
+    with pytest.raises(ConfigError) as info:
+        pl.parse_cell({"kind": "cell", "name": "c", **data}, "cell.yaml")
+    assert info.value.file == "cell.yaml" and info.value.field == field and words in info.value.message
+
+
+@given(start=st.integers(1, 400), step=st.integers(1, 100), count=st.integers(1, 30))
+@settings(max_examples=60, deadline=None)
+def test_speed_range_includes_its_stop(start, step, count):
+    stop = start + step * (count - 1)
+    speeds = pl.speed_grid(f"{start}:{stop}:{step}")
+    assert len(speeds) == count and speeds[0] == pytest.approx(start * 1e-3) and speeds[-1] == pytest.approx(stop * 1e-3)
+    assert pl.speed_grid(",".join(str(start + step * k) for k in reversed(range(count)))) == pytest.approx(speeds)
+
+
+@pytest.mark.parametrize("text, words", [("", "no speeds"), ("500:100:50", "below the start"), ("100:500:0", "positive"),
+                                         ("100:500", "START:STOP:STEP"), ("a,b", "numbers"), ("0,100", "positive"),
+                                         ("1:100000:1", "more than")])
+def test_bad_speed_grids(text, words):
+    with pytest.raises(Rx90Error) as info:
+        pl.speed_grid(text)
+    assert info.value.field == "--speeds" and words in info.value.message
+
+
+@given(st.tuples(*[st.floats(-3.0, 3.0)] * 2), st.floats(-1.5, 1.5))
+@settings(max_examples=60, deadline=None)
+def test_rpy_round_trip(roll_yaw, pitch):
+    rpy = (roll_yaw[0], pitch, roll_yaw[1])
+    assert np.allclose(pl.rpy_matrix(pl.matrix_rpy(pl.rpy_matrix(rpy))), pl.rpy_matrix(rpy), atol=1e-12)
+
+
+def test_placement_moves_every_seam_point_and_the_beam_rigidly():
+    seam = load_seam_config(ROOT / "configs" / "seams" / "corner_fixed.yaml")
+    move = pl.Placement("t", (0.01, -0.02, 0.03), (0.1, -0.2, 0.3), (0.6, 0.0, 0.3))
+    moved = pl.place_seam(seam, move)
+    R = pl.rpy_matrix(move.rpy)
+    before, after = SeamGeometry.from_config(seam).points, SeamGeometry.from_config(moved).points
+    expected = np.asarray(move.pivot) + np.asarray(move.xyz) + (before - np.asarray(move.pivot)) @ R.T
+    assert np.abs(after - expected).max() < 1e-12
+    beam_before = seam_path(seam).R_world_seam[0][:, 2]
+    assert np.allclose(seam_path(moved).R_world_seam[0][:, 2], R @ beam_before, atol=1e-12)
+    same = pl.place_seam(seam, pl.Placement("zero", (0, 0, 0), (0, 0, 0), (0.6, 0.0, 0.3)))
+    assert np.abs(SeamGeometry.from_config(same).points - before).max() < 1e-15
+
+
+def test_turning_the_part_about_axis_1_turns_only_joint_1(rx90b):
+    """Independent of the placement code: the RX90's base axis is vertical, so a yaw of the part about it
+    by psi keeps the arm's posture and adds psi to q1 along the whole seam (joint velocities unchanged)."""
+    seam = load_seam_config(ROOT / "configs" / "seams" / "corner_fixed.yaml")
+    psi = math.radians(15.0)
+    turned = pl.place_seam(seam, pl.Placement("turned", (0, 0, 0), (0, 0, psi), (0, 0, 0)))
+    q0, qd0 = joint_path(rx90b, seam, seam_path(seam))
+    q1, qd1 = joint_path(rx90b, turned, seam_path(turned))
+    assert np.abs(q1[:, 0] - q0[:, 0] - psi).max() < 1e-9
+    assert np.abs(q1[:, 1:] - q0[:, 1:]).max() < 1e-9 and np.abs(qd1 - qd0).max() < 1e-7
+
+
+def test_unreachable_placement_is_a_row_with_its_reason(rx90b, tmp_path):
+    seam = load_seam_config(_seam_files(tmp_path)[0])
+    far = pl.Placement("far", (2.0, 0.0, 0.0), (0, 0, 0))
+    row = pl.evaluate_row(rx90b, seam, far, 0.1)
+    assert row["status"] == "unreachable" and "not reachable" in row["reason"] and not row["feasible"]
+    assert math.isnan(row["peak_y_mm"])
+    fast = pl.evaluate_row(rx90b, seam, pl.Placement("nominal", (0, 0, 0), (0, 0, 0)), 3.0)
+    assert fast["status"] == "unreachable" and ("too short" in fast["reason"] or "limit" in fast["reason"])
+
+
+def test_an_exception_in_the_model_is_a_failed_row(rx90b, tmp_path, monkeypatch):
+    def broken(*args, **kwargs):
+        raise FloatingPointError("solver diverged")
+
+    monkeypatch.setattr(pl, "run_one", broken)
+    row = pl.evaluate_row(rx90b, load_seam_config(_seam_files(tmp_path)[0]), pl.Placement("n", (0, 0, 0), (0, 0, 0)), 0.1)
+    assert row["status"] == "failed" and row["reason"] == "FloatingPointError: solver diverged"
+
+
+def test_highest_feasible_speed_and_best_placement():
+    def row(s, p, v, ok, verdict="x"):
+        return {"seam_index": s, "placement_index": p, "speed_mm_s": v, "feasible": ok, "reason": "", "verdict": verdict}
+
+    rows = [row(0, 0, 100, True), row(0, 0, 200, True), row(0, 0, 300, False, "out of tolerance"),
+            row(0, 1, 100, True), row(0, 1, 200, False), row(0, 1, 300, True),
+            row(1, 0, 100, True), row(1, 0, 200, False), row(1, 0, 300, False),
+            row(1, 1, 100, True), row(1, 1, 200, True), row(1, 1, 300, True)]
+    highest = pl.highest_feasible_speeds(rows)
+    assert highest[(0, 0)] == {"speed_mm_s": 200, "next_mm_s": 300, "limited_by": "out of tolerance", "non_monotone": False}
+    assert highest[(0, 1)]["speed_mm_s"] == 300 and highest[(0, 1)]["non_monotone"]
+    assert highest[(1, 1)]["next_mm_s"] is None
+    best = pl.best_placement(highest, 2, 2)
+    assert best["per_placement"] == [100, 300] and best["placement_index"] == 1 and best["speed_mm_s"] == 300
+
+
+# --------------------------------------------------------------------------------------------
+# The stage
+# --------------------------------------------------------------------------------------------
+
+
+def test_small_sweep_rows_verdicts_and_figures(small_sweep):
+    folder, seams, result = small_sweep
+    table, prov = load_table(result.table_path, "sweep/1")
+    assert prov.schema == "sweep/1" and len(table) == 8
+    assert list(zip(table.seam, table.placement, table.speed_mm_s))[:4] == [
+        ("short_line", "nominal", 60.0), ("short_line", "nominal", 200.0), ("short_line", "shifted", 60.0),
+        ("short_line", "shifted", 200.0)]
+    ok = table[table.status == "ok"]
+    assert len(ok) == 6, table[["seam", "placement", "speed_mm_s", "reason"]]
+    # the corner of 20 mm turned by a following head at 200 mm/s asks joint 4 for more than its speed limit
+    unreachable = table[table.status == "unreachable"]
+    assert list(zip(unreachable.seam, unreachable.speed_mm_s)) == [("short_corner", 200.0)] * 2
+    assert unreachable.reason.str.contains("joint 4 at .* deg/s exceeds its 409 deg/s limit").all()
+    stops = ok[ok.emergency_stop_joint > 0]  # at 60 mm/s the head's turn trips joint 4's following-error monitor
+    assert len(stops) == 2 and (stops.following_error_margin < 0).all() and (stops.margin_joint == stops.emergency_stop_joint).all()
+    # the verdict is the tolerance band applied to the peaks (and no emergency stop), and the peak lies on the seam
+    assert (ok.feasible == ((ok.peak_y_mm <= 0.1) & (ok.peak_z_mm <= 0.1) & (ok.emergency_stop_joint == 0))).all()
+    assert ((ok.peak_y_at_mm >= 0) & (ok.peak_y_at_mm <= ok.seam_length_mm + 1e-9)).all()
+    assert ((ok.following_error_margin > -1) & (ok.following_error_margin < 1)).all() and ok.margin_joint.between(1, 6).all()
+    s = result.summary
+    assert s["counts"] == {"ok": 6, "unreachable": 2, "failed": 0} and len(s["highest_feasible"]) == 4
+    assert [(u["seam"], u["speeds_mm_s"]) for u in s["unreachable"]] == [("short_corner", [200.0])] * 2
+    for h in s["highest_feasible"]:
+        sub = ok[(ok.seam == h["seam"]) & (ok.placement == h["placement"]) & ok.feasible]
+        assert h["highest_feasible_mm_s"] == (sub.speed_mm_s.max() if len(sub) else None)
+    part = s["best_placement"]["part_speed_per_placement_mm_s"]
+    assert s["best_placement"]["placement"] == max(part, key=lambda k: (part[k], k == "nominal"))
+    assert all(p.exists() and p.stat().st_size > 10_000 for p in result.figures)
+    assert read_provenance(result.summary_path).schema == "sweep/1"
+    again = run_sweep(seam_files=seams, speeds="60,200", cell_file=folder / "cell.yaml", robot_path=RX90B,
+                      out=folder / "serial", serial=True)
+    assert again.skipped and again.table.equals(table)
+
+
+@pytest.mark.slow  # two worker processes import rx90 and load its numba kernels: about 20 s
+def test_dask_local_cluster_gives_the_serial_numbers(small_sweep):
+    folder, seams, serial = small_sweep
+    result = run_sweep(seam_files=seams, speeds="60,200", cell_file=folder / "cell.yaml", robot_path=RX90B,
+                       out=folder / "dask", workers=2)
+    assert "2 worker processes" in result.summary["executor"]
+    pd.testing.assert_frame_equal(result.table, serial.table, check_exact=True)
+
+
+def test_existing_scheduler_and_a_failed_task_keeps_the_others(small_sweep, monkeypatch):
+    from distributed import LocalCluster
+
+    folder, seams, serial = small_sweep
+    evaluate = pl.evaluate_row
+
+    def corner_crashes(robot, seam, *args, **kwargs):
+        if seam.name == "short_corner" and kwargs.get("placement_index") == 1:
+            raise RuntimeError("worker lost its model")
+        return evaluate(robot, seam, *args, **kwargs)
+
+    monkeypatch.setattr(pl, "evaluate_row", corner_crashes)  # workers are threads of this process here
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None,
+                      silence_logs=logging.CRITICAL) as cluster:
+        result = run_sweep(seam_files=seams, speeds="60,200", cell_file=folder / "cell.yaml", robot_path=RX90B,
+                           out=folder / "scheduler", scheduler=cluster.scheduler_address, force=True)
+    failed = result.table[result.table.status == "failed"]
+    assert list(zip(failed.seam, failed.placement)) == [("short_corner", "shifted")] * 2
+    assert failed.reason.str.contains("RuntimeError: worker lost its model").all()
+    assert [f["task"] for f in result.summary["failed_tasks"]] == [
+        "seam short_corner at 60 mm/s, placement shifted", "seam short_corner at 200 mm/s, placement shifted"]
+    kept = result.table.status != "failed"
+    pd.testing.assert_frame_equal(result.table[kept], serial.table[kept], check_exact=True)
+
+
+# --------------------------------------------------------------------------------------------
+# Bad input through the command line: one line, exit 2, before any computation
+# --------------------------------------------------------------------------------------------
+
+
+def _one_line_error(args):
+    result = runner.invoke(app, ["sweep", *args])
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert result.exit_code == 2 and len(lines) == 1, (result.exit_code, result.stderr, result.stdout)
+    return lines[0]
+
+
+def test_cli_empty_grid(tmp_path):
+    seams = _seam_files(tmp_path)
+    cell = _cell_file(tmp_path, "kind: cell\nname: empty\ngrid:\n  x: []\n")
+    line = _one_line_error(["--seams", str(seams[0]), "--speeds", "100", "--placements", str(cell), "--out", str(tmp_path / "o")])
+    assert "cell.yaml: grid: grid axis 'x' is empty" in line
+    line = _one_line_error(["--seams", str(seams[0]), "--speeds", "300:100:50", "--placements", str(_cell_file(tmp_path)),
+                            "--out", str(tmp_path / "o")])
+    assert "--speeds" in line and "empty" in line
+    assert not (tmp_path / "o" / "sweep.parquet").exists()
+
+
+def test_cli_seam_that_does_not_parse(tmp_path):
+    seams = _seam_files(tmp_path)
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("kind: seam\nname: [unclosed\n")
+    line = _one_line_error(["--seams", f"{seams[0]},{broken}", "--speeds", "100", "--placements", str(_cell_file(tmp_path)),
+                            "--out", str(tmp_path / "o")])
+    assert "broken.yaml: not valid YAML" in line
+    typo = tmp_path / "typo.yaml"
+    typo.write_text(seams[0].read_text().replace("speed:", "sped:"))
+    line = _one_line_error(["--seams", str(typo), "--speeds", "100", "--placements", str(_cell_file(tmp_path)),
+                            "--out", str(tmp_path / "o")])
+    assert "typo.yaml" in line and "speed" in line
+
+
+def test_cli_unreachable_scheduler_after_a_short_timeout(tmp_path):
+    import socket
+    import time
+
+    with socket.socket() as probe:  # a port nobody listens on
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    start = time.perf_counter()
+    line = _one_line_error(["--seams", str(_seam_files(tmp_path)[0]), "--speeds", "100", "--placements", str(_cell_file(tmp_path)),
+                            "--scheduler", f"tcp://127.0.0.1:{port}", "--connect-timeout", "1", "--out", str(tmp_path / "o")])
+    assert f"cannot reach the Dask scheduler at 'tcp://127.0.0.1:{port}' within 1 s" in line
+    assert time.perf_counter() - start < 15
+    line = _one_line_error(["--seams", str(_seam_files(tmp_path)[0]), "--speeds", "100", "--placements", str(_cell_file(tmp_path)),
+                            "--scheduler", "127.0.0.1", "--out", str(tmp_path / "o")])
+    assert "not a Dask scheduler address" in line and "missing port" in line
