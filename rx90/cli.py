@@ -743,12 +743,16 @@ def sweep(
     c = s["counts"]
     console.print(f"{s['rows']} runs ({c['ok']} simulated, {c['unreachable']} unreachable, {c['failed']} failed) on {s['executor']} "
                   f"in {s['elapsed_s']:.1f} s; model: {s['model']}", markup=False)
-    table = Table("seam", *[escape(p["name"]) for p in s["placements"]], title="highest feasible speed [mm/s]", box=None)
-    for seam in s["seams"]:
-        cells = {h["placement"]: h for h in s["highest_feasible"] if h["seam"] == seam}
-        table.add_row(escape(seam), *[("unreachable" if not cells[p["name"]]["reachable"] else
-                                       f"{cells[p['name']]['highest_feasible_mm_s']:.0f}" if cells[p["name"]]["highest_feasible_mm_s"]
-                                       else "none") for p in s["placements"]])
+    part = s["best_placement"]["part_speed_per_placement_mm_s"]
+    table = Table("placement", *[escape(seam) for seam in s["seams"]], "whole part", title="highest feasible speed [mm/s]", box=None)
+    cells = {(h["seam"], h["placement"]): h for h in s["highest_feasible"]}
+    for p in s["placements"]:
+        row = []
+        for seam in s["seams"]:
+            h = cells[(seam, p["name"])]
+            row.append("unreachable" if not h["reachable"] else
+                       f"{h['highest_feasible_mm_s']:.0f}" if h["highest_feasible_mm_s"] else "none")
+        table.add_row(escape(p["name"]), *row, f"{part[p['name']]:.0f}" if part[p["name"]] else "none")
     console.print(table)
     best = s["best_placement"]
     if best["speed_mm_s"]:
@@ -762,3 +766,34 @@ def sweep(
     for f in s["failed_tasks"]:
         console.print(f"  [red]failed[/red]: {escape(f['task'])}: {escape(f['reason'])}")
     console.print(f"table -> {result.table_path}; figures: {', '.join(Path(p).name for p in result.figures)}")
+
+
+# --------------------------------------------------------------------------------------------
+# rx90 report
+# --------------------------------------------------------------------------------------------
+
+
+@app.command("report")
+@handles_errors
+def report(
+    run_dir: Path = typer.Argument(..., help="A run's artefact folder (e.g. artefacts/)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="The HTML file to write; default RUN_DIR/report.html."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """One self-contained HTML page of a run: every stage's summary, seam verdicts, identification, diagnosis, sweep maps."""
+    from rx90.pipeline.report import run_report
+
+    result = run_report(run_dir=run_dir, out=out)
+    s = result.summary
+    if as_json:
+        emit_json(s)
+        return
+    console.print(f"report -> {result.path} ({s['bytes'] / 1e6:.1f} MB, {s['figures']} figures inline, {s['seam_runs']} seam runs)",
+                  markup=False)
+    console.print(f"stages: {', '.join(s['stages']) or 'none'}" + (f"; absent: {', '.join(s['absent'])}" if s["absent"] else ""),
+                  markup=False)
+    for name in s["missing_figures"]:
+        console.print(f"  [yellow]figure not found[/yellow]: {escape(name)}")
+    for u in s["unreadable"]:
+        console.print(f"  [yellow]unreadable[/yellow]: {escape(u['file'])}: {escape(u['reason'])}")

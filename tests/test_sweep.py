@@ -162,8 +162,9 @@ def test_an_exception_in_the_model_is_a_failed_row(rx90b, tmp_path, monkeypatch)
 
 
 def test_highest_feasible_speed_and_best_placement():
-    def row(s, p, v, ok, verdict="x"):
-        return {"seam_index": s, "placement_index": p, "speed_mm_s": v, "feasible": ok, "reason": "", "verdict": verdict}
+    def row(s, p, v, ok, verdict="x", peak=0.05):
+        return {"seam_index": s, "placement_index": p, "speed_mm_s": v, "feasible": ok, "reason": "", "verdict": verdict,
+                "status": "ok", "peak_y_mm": peak, "peak_z_mm": 0.01, "tolerance_y_mm": 0.1, "tolerance_z_mm": 0.1}
 
     rows = [row(0, 0, 100, True), row(0, 0, 200, True), row(0, 0, 300, False, "out of tolerance"),
             row(0, 1, 100, True), row(0, 1, 200, False), row(0, 1, 300, True),
@@ -173,8 +174,12 @@ def test_highest_feasible_speed_and_best_placement():
     assert highest[(0, 0)] == {"speed_mm_s": 200, "next_mm_s": 300, "limited_by": "out of tolerance", "non_monotone": False}
     assert highest[(0, 1)]["speed_mm_s"] == 300 and highest[(0, 1)]["non_monotone"]
     assert highest[(1, 1)]["next_mm_s"] is None
-    best = pl.best_placement(highest, 2, 2)
+    best = pl.best_placement(highest, rows, 2, 2)
     assert best["per_placement"] == [100, 300] and best["placement_index"] == 1 and best["speed_mm_s"] == 300
+    # equal part speeds: the placement whose worst seam keeps more margin to the band wins
+    tie = [row(0, 0, 100, True, peak=0.09), row(0, 1, 100, True, peak=0.06), row(0, 2, 100, True, peak=0.08)]
+    best = pl.best_placement(pl.highest_feasible_speeds(tie), tie, 1, 3)
+    assert best["placement_index"] == 1 and best["worst_error_ratio"] == pytest.approx([0.9, 0.6, 0.8])
 
 
 # --------------------------------------------------------------------------------------------
@@ -208,7 +213,7 @@ def test_small_sweep_rows_verdicts_and_figures(small_sweep):
         sub = ok[(ok.seam == h["seam"]) & (ok.placement == h["placement"]) & ok.feasible]
         assert h["highest_feasible_mm_s"] == (sub.speed_mm_s.max() if len(sub) else None)
     part = s["best_placement"]["part_speed_per_placement_mm_s"]
-    assert s["best_placement"]["placement"] == max(part, key=lambda k: (part[k], k == "nominal"))
+    assert part[s["best_placement"]["placement"]] == max(part.values())
     assert all(p.exists() and p.stat().st_size > 10_000 for p in result.figures)
     assert read_provenance(result.summary_path).schema == "sweep/1"
     again = run_sweep(seam_files=seams, speeds="60,200", cell_file=folder / "cell.yaml", robot_path=RX90B,

@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 from typing import Annotated, Literal
 
 import numpy as np
+import pinocchio as pin
 from pydantic import BeforeValidator, Field, ValidationError, field_validator, model_validator
 
 from rx90.config import Quantity, SeamConfig, Transform, Vec3, _Strict, _validation_error
@@ -273,21 +274,13 @@ def speed_grid(text: str, field_name: str = "--speeds") -> list[float]:
 
 
 def rpy_matrix(rpy) -> np.ndarray:
-    """R = Rz(yaw) Ry(pitch) Rx(roll) for ``rpy`` = (roll, pitch, yaw) [rad] (the configs' convention)."""
-    r, p, y = (float(v) for v in rpy)
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
-    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-                     [-sp, cp * sr, cp * cr]])
+    """R = Rz(yaw) Ry(pitch) Rx(roll) for ``rpy`` = (roll, pitch, yaw) [rad] (the configs' convention, Pinocchio's)."""
+    return np.asarray(pin.rpy.rpyToMatrix(*(float(v) for v in rpy)))
 
 
 def matrix_rpy(R: np.ndarray) -> tuple[float, float, float]:
-    """(roll, pitch, yaw) [rad] of a rotation matrix, the inverse of :func:`rpy_matrix` (|pitch| < pi/2)."""
-    R = np.asarray(R, float)
-    pitch = math.atan2(-R[2, 0], math.hypot(R[0, 0], R[1, 0]))
-    if math.cos(pitch) < 1e-9:  # gimbal lock: yaw and roll share one axis; put it all in roll
-        return math.atan2(-R[1, 2], R[1, 1]), pitch, 0.0
-    return math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0])
+    """(roll, pitch, yaw) [rad] of a rotation matrix, the inverse of :func:`rpy_matrix`."""
+    return tuple(float(v) for v in pin.rpy.matrixToRpy(np.asarray(R, float)))
 
 
 def place_seam(seam: SeamConfig, placement: Placement) -> SeamConfig:
@@ -323,15 +316,16 @@ def following_error_margin(robot: Robot, max_abs_joint_error: np.ndarray, emerge
     return float(1.0 - ratio.max()), joint
 
 
-def row_template(seam_name: str, seam_index: int, placement: Placement, placement_index: int, speed: float,
+def row_template(seam: SeamConfig, seam_index: int, placement: Placement, placement_index: int, speed: float,
                  refined: bool = False) -> dict:
     """The identifying columns of a sweep/1 row, the result columns empty (NaN, status to be set)."""
     return {
-        "seam": seam_name, "seam_index": seam_index, "placement": placement.name, "placement_index": placement_index,
+        "seam": seam.name, "seam_index": seam_index, "placement": placement.name, "placement_index": placement_index,
         "x_mm": placement.xyz[0] * 1e3, "y_mm": placement.xyz[1] * 1e3, "z_mm": placement.xyz[2] * 1e3,
         "roll_deg": math.degrees(placement.rpy[0]), "pitch_deg": math.degrees(placement.rpy[1]),
         "yaw_deg": math.degrees(placement.rpy[2]),
         "speed_mm_s": speed * 1e3, "refined": bool(refined),
+        "tolerance_y_mm": seam.tolerance.lateral * 1e3, "tolerance_z_mm": seam.tolerance.vertical * 1e3,
         "status": "failed", "reason": "", "feasible": False, "verdict": "",
         "peak_y_mm": math.nan, "peak_y_at_mm": math.nan, "peak_z_mm": math.nan, "peak_z_at_mm": math.nan,
         "length_out_of_tolerance_mm": math.nan, "following_error_margin": math.nan, "margin_joint": 0,
@@ -352,7 +346,7 @@ def evaluate_row(robot: Robot, seam: SeamConfig, placement: Placement, speed: fl
     the length out of tolerance [mm], the following-error margin and its joint
     (:func:`following_error_margin`), the emergency stop's joint and arc length.
     """
-    row = row_template(seam.name, seam_index, placement, placement_index, speed, refined)
+    row = row_template(seam, seam_index, placement, placement_index, speed, refined)
     try:
         run = run_one(robot, place_seam(seam, placement), speed=speed, seed=seed, effects=effects)
     except Rx90Error as exc:
@@ -411,24 +405,38 @@ def highest_feasible_speeds(rows: list[dict]) -> dict[tuple[int, int], dict]:
     return out
 
 
-def best_placement(highest: dict[tuple[int, int], dict], n_seams: int, n_placements: int) -> dict:
+def error_ratio(row: dict) -> float:
+    """The larger of peak |y| / tolerance and peak |z| / tolerance of a row (1 = on the band's edge)."""
+    return max(row["peak_y_mm"] / row["tolerance_y_mm"], row["peak_z_mm"] / row["tolerance_z_mm"])
+
+
+def best_placement(highest: dict[tuple[int, int], dict], rows: list[dict], n_seams: int, n_placements: int) -> dict:
     """The placement where the whole part welds fastest: the largest slowest-seam speed.
 
     Per placement the part's speed is the lowest of its seams' highest feasible speeds (0 when a
-    seam has none); the best placement maximises it, ties broken by the mean of the seams'
-    highest speeds, then by the first in the cell file. Returns {"placement_index", "speed_mm_s"
-    (the slowest seam's), "per_placement": [that speed per placement], "bottleneck_seam_index"}.
+    seam has none). The best placement maximises it; among equals, the one whose worst seam keeps
+    the most margin to the tolerance band at that speed (smallest :func:`error_ratio` over the
+    seams' rows at the part speed, or at their highest feasible speed when that speed was not
+    evaluated for a seam), then the first in the cell file. Returns {"placement_index",
+    "speed_mm_s" (the slowest seam's), "per_placement": [that speed per placement],
+    "worst_error_ratio": [per placement], "bottleneck_seam_index"}.
     """
-    per_placement, means, bottleneck = [], [], []
+    by_key: dict[tuple[int, int, float], dict] = {(int(r["seam_index"]), int(r["placement_index"]), float(r["speed_mm_s"])): r
+                                                 for r in rows if r.get("status", "ok") == "ok"}
+    per_placement, ratios, bottleneck = [], [], []
     for p in range(n_placements):
         speeds = [highest.get((s, p), {}).get("speed_mm_s") or 0.0 for s in range(n_seams)]
-        per_placement.append(min(speeds))
-        means.append(float(np.mean(speeds)))
+        part = min(speeds)
+        per_placement.append(part)
         bottleneck.append(int(np.argmin(speeds)))
-    order = sorted(range(n_placements), key=lambda p: (-per_placement[p], -means[p], p))
+        worst = math.inf
+        if part > 0:
+            worst = max(error_ratio(by_key.get((s, p, part)) or by_key[(s, p, speeds[s])]) for s in range(n_seams))
+        ratios.append(worst)
+    order = sorted(range(n_placements), key=lambda p: (-per_placement[p], ratios[p], p))
     best = order[0]
     return {"placement_index": best, "speed_mm_s": per_placement[best], "per_placement": per_placement,
-            "bottleneck_seam_index": bottleneck[best]}
+            "worst_error_ratio": ratios, "bottleneck_seam_index": bottleneck[best]}
 
 
 def bisection_speed(low_mm_s: float, high_mm_s: float) -> float:

@@ -147,7 +147,7 @@ class Task:
                 f"{'-refined' if self.refined else ''}")
 
     def row(self) -> dict:
-        return pl.row_template(self.seam.name, self.seam_index, self.placement, self.placement_index, self.speed,
+        return pl.row_template(self.seam, self.seam_index, self.placement, self.placement_index, self.speed,
                                self.refined)
 
 
@@ -375,7 +375,7 @@ def _table(rows: list[dict]) -> pd.DataFrame:
 def _summary(table: pd.DataFrame, rows: list[dict], seams, seam_files, cell: pl.Cell, speeds, where: str,
              elapsed: float, model: str) -> dict:
     highest = pl.highest_feasible_speeds(rows)
-    best = pl.best_placement(highest, len(seams), len(cell.placements))
+    best = pl.best_placement(highest, rows, len(seams), len(cell.placements))
     per_pair = []
     for (s, p), h in highest.items():
         sub = table[(table.seam_index == s) & (table.placement_index == p)]
@@ -403,6 +403,8 @@ def _summary(table: pd.DataFrame, rows: list[dict], seams, seam_files, cell: pl.
                            "speed_mm_s": best["speed_mm_s"] if best["speed_mm_s"] > 0 else None,
                            "bottleneck_seam": seams[best["bottleneck_seam_index"]].name,
                            "xyz_mm": [v * 1e3 for v in bp.xyz], "rpy_deg": [math.degrees(v) for v in bp.rpy],
+                           "worst_error_ratio": None if not math.isfinite(best["worst_error_ratio"][best["placement_index"]])
+                           else best["worst_error_ratio"][best["placement_index"]],
                            "part_speed_per_placement_mm_s": dict(zip([p.name for p in cell.placements], best["per_placement"]))},
         "unreachable": [{"seam": s, "placement": p, "speeds_mm_s": [r["speed_mm_s"] for r in rs], "reason": rs[0]["reason"]}
                         for (s, p), rs in unreachable.items()],
@@ -456,13 +458,15 @@ def map_figure(path: Path, summary: dict, cell: pl.Cell) -> Path:
             text = [["" for _ in va] for _ in vb]
             for p, value, label in zip(cell.placements, values, labels):
                 i, j = p.grid_index
-                grid[j, i] = value
+                grid[j, i] = np.nan if label == "unreachable" else value
                 text[j][i] = label
-            image = ax.imshow(grid, origin="lower", cmap="viridis", vmin=0.0, vmax=vmax, aspect="auto")
+            cmap = plt.get_cmap("viridis").copy()
+            cmap.set_bad("lightgrey")
+            image = ax.imshow(np.ma.masked_invalid(grid), origin="lower", cmap=cmap, vmin=0.0, vmax=vmax, aspect="auto")
             for j in range(len(vb)):
                 for i in range(len(va)):
                     ax.text(i, j, text[j][i], ha="center", va="center", fontsize=8,
-                            color="white" if (np.isnan(grid[j, i]) or grid[j, i] < 0.6 * vmax) else "black")
+                            color="black" if (np.isnan(grid[j, i]) or grid[j, i] >= 0.6 * vmax) else "white")
             ax.set_xticks(range(len(va)), [f"{v * scale[ax_a][0]:+g}" for v in va])
             ax.set_yticks(range(len(vb)), [f"{v * scale[ax_b][0]:+g}" for v in vb])
             ax.set_xlabel(f"{ax_a} [{scale[ax_a][1]}]")

@@ -1,0 +1,475 @@
+"""Stage ``rx90 report RUN_DIR``: one self-contained HTML page of a run's results.
+
+Reads every JSON summary under ``RUN_DIR`` (the ``*.summary.json`` and ``*.json`` artefacts that
+``fit-friction``, ``identify``, ``validate``, ``fit-flexibility``, ``simulate``, ``diagnose``,
+``sweep`` and ``config check`` write; ``*.truth.json``, the virtual robot's hidden truth, is never
+shown), recognises each by its ``rx90.schema`` provenance (or its name), and writes one HTML page:
+
+* the stages found and those absent (a missing stage is said, never an error);
+* the table of seam verdicts (``simulate``: every run, its peak lateral/vertical path error against
+  the tolerance, emergency stops, predicted versus measured where compared; thesis 5.4-5.5);
+* the identification quality (rank, condition number, residual per joint of identification and
+  validation, physically realisable links, payload estimate against its prior; thesis 4.4);
+* the friction fits, the joint flexibility, the diagnosis (named effects, residual before/after);
+* the sweep (highest feasible speed per seam and placement, best placement, unreachable and
+  failed tasks) with its maps;
+* under each stage every figure its summary names, inline as base64 PNG (the page needs no other
+  file), and all of its summary values in a collapsible table.
+
+Writes ``report.html`` atomically (:func:`rx90.artefacts.atomic_write`); nothing else.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rx90 import __version__
+from rx90.artefacts import atomic_write, load_json, read_provenance
+from rx90.errors import ArtefactError, Rx90Error
+
+#: Report sections in page order: stage key, title, the schemas that belong to it.
+STAGES = (
+    ("config", "Configs", ()),
+    ("fit-friction", "Joint friction (rx90 fit-friction, thesis 3.6)", ("friction",)),
+    ("identify", "Identification (rx90 identify, thesis 4.4)", ("params",)),
+    ("validate", "Validation on another trajectory (rx90 validate)", ("validation",)),
+    ("fit-flexibility", "Joint flexibility (rx90 fit-flexibility)", ("flexibility",)),
+    ("simulate", "Seam simulation (rx90 simulate, thesis 5.4-5.5)", ("simulation",)),
+    ("diagnose", "Diagnosis (rx90 diagnose)", ("diagnosis",)),
+    ("sweep", "Cell planning (rx90 sweep)", ("sweep",)),
+)
+_BY_SCHEMA = {schema: key for key, _, schemas in STAGES for schema in schemas}
+_TITLES = {key: title for key, title, _ in STAGES}
+MAX_FLAT_ROWS = 400
+
+
+@dataclass
+class Document:
+    """One JSON summary found in the run: its file, stage, contents (provenance keys removed)."""
+
+    path: Path
+    stage: str
+    data: Any
+    command: str = ""
+
+
+@dataclass
+class ReportResult:
+    path: Path
+    summary: dict
+    documents: list[Document] = field(default_factory=list)
+
+
+# --------------------------------------------------------------------------------------------
+# Finding the run's summaries
+# --------------------------------------------------------------------------------------------
+
+
+def _stage_of(path: Path) -> tuple[str | None, str]:
+    """(stage key or None, producing command) of a JSON file, from its provenance or its name."""
+    if path.name.endswith(".config-check.json"):
+        return "config", "rx90 config check"
+    try:
+        provenance = read_provenance(path)
+    except (ArtefactError, ValueError):
+        return None, ""
+    name = provenance.schema.split("/")[0]
+    return _BY_SCHEMA.get(name), provenance.command
+
+
+def find_documents(run_dir: Path) -> tuple[list[Document], list[dict]]:
+    """Every stage summary under ``run_dir`` (sorted by path) and the JSON files that could not be read."""
+    documents, unreadable = [], []
+    for path in sorted(run_dir.rglob("*.json")):
+        if path.name.endswith((".truth.json", ".rx90.json")) or not path.is_file():
+            continue
+        try:
+            data = load_json(path)
+        except Rx90Error as exc:  # truncated or corrupt: said on the page, the rest still shown
+            unreadable.append({"file": str(path.relative_to(run_dir)), "reason": exc.message})
+            continue
+        stage, command = _stage_of(path)
+        if stage is not None:
+            documents.append(Document(path, stage, data, command))
+    return documents, unreadable
+
+
+# --------------------------------------------------------------------------------------------
+# HTML pieces
+# --------------------------------------------------------------------------------------------
+
+
+def _e(value: Any) -> str:
+    return html.escape(str(value), quote=True)
+
+
+def _number(value: Any, digits: int = 4) -> str:
+    """A number for a table cell: 4 significant digits, '-' for None/NaN."""
+    if value is None:
+        return "–"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, (int, float)):
+        if isinstance(value, float) and not math.isfinite(value):
+            return "–"
+        return f"{value:.{digits}g}" if isinstance(value, float) else str(value)
+    return _e(value)
+
+
+def _table(header: list[str], rows: list[list[str]], table_id: str | None = None, caption: str | None = None) -> str:
+    """An HTML table; cells are already escaped or formatted HTML."""
+    ident = f' id="{_e(table_id)}"' if table_id else ""
+    head = "".join(f"<th>{_e(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in row) + "</tr>" for row in rows)
+    cap = f"<caption>{_e(caption)}</caption>" if caption else ""
+    return f"<table{ident}>{cap}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def _figure_paths(data: Any) -> list[str]:
+    """The figures a summary names (``figures`` lists and ``figure`` entries, at any depth)."""
+    found: list[str] = []
+
+    def walk(node: Any) -> None:
+        if isinstance(node, dict):
+            for key, value in node.items():
+                if key in ("figures", "figure"):
+                    for item in value if isinstance(value, list) else [value]:
+                        if isinstance(item, str) and item.lower().endswith(".png") and item not in found:
+                            found.append(item)
+                else:
+                    walk(value)
+        elif isinstance(node, list):
+            for item in node:
+                walk(item)
+
+    walk(data)
+    return found
+
+
+def _resolve_figure(name: str, document: Path, run_dir: Path) -> Path | None:
+    """A figure the summary names, within the run folder: beside its summary, under the run, or as recorded.
+
+    A recorded path outside ``run_dir`` (another copy of the run) is not used: the page shows this run.
+    """
+    recorded = Path(name)
+    root = run_dir.resolve()
+    for candidate in (document.parent / recorded.name, run_dir / recorded, recorded):
+        if candidate.is_file() and candidate.resolve().is_relative_to(root):
+            return candidate
+    return None
+
+
+def _png_is_valid(data: bytes) -> bool:
+    return data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 64
+
+
+def _figures_html(document: Document, run_dir: Path, state: dict) -> str:
+    parts = []
+    for name in _figure_paths(document.data):
+        path = _resolve_figure(name, document.path, run_dir)
+        key = str(path.resolve()) if path is not None else name
+        if key in state["embedded"]:
+            continue
+        data = path.read_bytes() if path is not None else b""
+        if path is None or not _png_is_valid(data):
+            state["missing"].append(name)
+            parts.append(f'<p class="missing">figure {_e(Path(name).name)}: {"not found" if path is None else "not a PNG file"}</p>')
+            continue
+        state["embedded"].add(key)
+        encoded = base64.b64encode(data).decode("ascii")
+        parts.append(f'<figure><img alt="{_e(path.name)}" src="data:image/png;base64,{encoded}">'
+                     f"<figcaption>{_e(path.resolve().relative_to(run_dir.resolve()))}</figcaption></figure>")
+    return "".join(parts)
+
+
+def _flatten(data: Any, prefix: str = "") -> list[tuple[str, Any]]:
+    """Scalars and short lists of a summary as (key path, value) rows, long lists summarised."""
+    rows: list[tuple[str, Any]] = []
+    if isinstance(data, dict):
+        for key, value in data.items():
+            rows += _flatten(value, f"{prefix}.{key}" if prefix else str(key))
+    elif isinstance(data, list):
+        if all(not isinstance(v, (dict, list)) for v in data):
+            rows.append((prefix, ", ".join(_number(v) for v in data) if len(data) <= 12 else f"list of {len(data)} values"))
+        elif len(data) <= 12:
+            for k, value in enumerate(data):
+                rows += _flatten(value, f"{prefix}[{k}]")
+        else:
+            rows.append((prefix, f"list of {len(data)} entries"))
+    else:
+        rows.append((prefix, _number(data)))
+    return rows
+
+
+def _details(document: Document, run_dir: Path) -> str:
+    rows = _flatten(document.data)
+    more = ""
+    if len(rows) > MAX_FLAT_ROWS:
+        more = f"<p>… and {len(rows) - MAX_FLAT_ROWS} more values in the file</p>"
+        rows = rows[:MAX_FLAT_ROWS]
+    table = _table(["key", "value"], [[_e(k), v] for k, v in rows])
+    return (f"<details><summary>all values of {_e(document.path.relative_to(run_dir))}"
+            f"{' (' + _e(document.command) + ')' if document.command else ''}</summary>{table}{more}</details>")
+
+
+# --------------------------------------------------------------------------------------------
+# Stage sections
+# --------------------------------------------------------------------------------------------
+
+
+def _verdict_html(run: dict) -> str:
+    if run.get("emergency_stop"):
+        return f'<span class="bad">emergency stop (joint {_e(run["emergency_stop"].get("joint"))})</span>'
+    if run.get("within_tolerance"):
+        return '<span class="good">within tolerance</span>'
+    return '<span class="bad">out of tolerance</span>'
+
+
+def seam_verdicts(documents: list[Document], run_dir: Path) -> str:
+    """The table of seam verdicts: every run of every ``simulate`` summary."""
+    rows = []
+    for doc in documents:
+        for run in doc.data.get("runs", []) if isinstance(doc.data, dict) else []:
+            tol = run.get("tolerance_mm") or [None, None]
+            comparison = run.get("comparison") or {}
+            diff = comparison.get("max_abs_difference_mm")
+            rows.append([
+                _e(run.get("seam", "")), _number(run.get("speed_mm_s")), _number(run.get("radius_mm")),
+                _e(run.get("method", "")) + (" (elastic)" if run.get("flexible") else ""),
+                _verdict_html(run),
+                _number(run.get("max_abs_error_y_mm")), _number(run.get("max_abs_error_z_mm")),
+                f"±{_number(tol[0])} / ±{_number(tol[1])}", _number(run.get("length_out_of_tolerance_mm")),
+                "–" if not diff else f"{_number(diff[0] * 1e3, 3)} / {_number(diff[1] * 1e3, 3)}",
+                _e(run.get("model", "")), _e(doc.path.relative_to(run_dir)),
+            ])
+    if not rows:
+        return '<p class="absent">No seam was simulated in this run (no simulation/1 summary): no verdicts.</p>'
+    return _table(["seam", "speed [mm/s]", "radius [mm]", "method", "verdict", "peak |y| [mm]", "peak |z| [mm]",
+                   "tolerance y / z [mm]", "length out [mm]", "predicted − measured max y / z [µm]", "model", "file"],
+                  rows, table_id="seam-verdicts")
+
+
+def _identify_section(doc: Document) -> str:
+    d = doc.data
+    parts = []
+    payload, prior = d.get("payload_mass_kg"), d.get("payload_mass_prior_kg")
+    payload_text = "–" if payload is None else f"{payload:.4g} kg" + (
+        f" (prior {prior:.4g} kg, {100 * (payload - prior) / prior:+.2f} %)" if prior else "")
+    realisable = d.get("realisable_links", [])
+    parts.append(_table(["rank", "singular values kept", "parameters", "condition number", "scaled residual std",
+                         "payload estimate", "physically realisable links"],
+                        [[_number(d.get("rank")), _number(d.get("n_singular")), _number(d.get("n_parameters")),
+                          _number(d.get("condition_number")), _number(d.get("residual_std_scaled")), _e(payload_text),
+                          _e(f"{len(realisable)} of 6: {', '.join(map(str, realisable)) or 'none'}")]],
+                        table_id="identification-quality"))
+    for link, reason in (d.get("not_realisable") or {}).items():
+        parts.append(f'<p class="bad">link {_e(link)} not physically realisable: {_e(reason)}</p>')
+    return "".join(parts)
+
+
+def joint_residuals(identify: list[Document], validate: list[Document]) -> str:
+    """Residual per joint: identification and validation, rms [N·m] and relative to the measured rms."""
+    columns, series = [], []
+    for label, docs in (("identification", identify), ("validation", validate)):
+        for doc in docs:
+            joints = doc.data.get("joints") if isinstance(doc.data, dict) else None
+            if joints:
+                columns.append(f"{label} ({doc.path.parent.name})")
+                series.append({int(j["joint"]): j for j in joints})
+    if not series:
+        return ""
+    rows = []
+    for joint in range(1, 7):
+        row = [str(joint)]
+        for s in series:
+            j = s.get(joint, {})
+            row += [_number(j.get("rms_residual")), _number(None if j.get("relative_rms") is None else 100 * j["relative_rms"], 3)]
+        rows.append(row)
+    header = ["joint"] + [h for c in columns for h in (f"{c}: rms [N·m]", f"{c}: relative [%]")]
+    return _table(header, rows, table_id="joint-residuals", caption="Torque residual per joint")
+
+
+def _friction_section(doc: Document) -> str:
+    models = doc.data.get("models") if isinstance(doc.data, dict) else None
+    if not models:
+        return ""
+    rows = [[_e(k), _e(m.get("kind", "")), _number(m.get("T_aBL")), _number(m.get("qd_s")), _number(m.get("delta_a")),
+             _number(m.get("c_v", m.get("T_vl"))), _number(m.get("rms_log_error")), _number(m.get("classic_rms_log_error"))]
+            for k, m in models.items()]
+    return _table(["model", "kind", "T_aBL [N·m]", "qd_s [rad/s]", "delta_a", "c_v or T_vl", "rms log error",
+                   "classic model rms log error"], rows, caption="Friction models (thesis 3.48, 3.50)")
+
+
+def _flexibility_section(doc: Document) -> str:
+    d = doc.data
+    if not isinstance(d, dict) or "stiffness_Nm_per_rad" not in d:
+        return ""
+    rows = [[str(j + 1), _number(k), _number((d.get("damping_Nm_s_per_rad") or [None] * 6)[j])]
+            for j, k in enumerate(d["stiffness_Nm_per_rad"])]
+    note = (f"<p>fitted lowest mode {_number(d.get('frequency_hz_candle'))} Hz, damping ratio {_number(d.get('damping_ratio'))}; "
+            f"{'rigid within the band' if d.get('rigid_within_band') else 'a transmission mode within the band'} "
+            f"{_e(d.get('band_hz'))} Hz</p>")
+    return note + _table(["joint", "stiffness [N·m/rad]", "damping [N·m·s/rad]"], rows)
+
+
+def _diagnose_section(doc: Document) -> str:
+    d = doc.data
+    if not isinstance(d, dict):
+        return ""
+    parts = [f'<p class="conclusion">{_e(d.get("conclusion", ""))}</p>']
+    rows = [[_e(e.get("name", "")), _e(", ".join(map(str, e.get("joints", [])))),
+             "<br>".join(f"{_e(t.get('term'))}: {_number(t.get('magnitude'))} ± {_number(t.get('std'), 2)} {_e(t.get('unit', ''))}"
+                         for t in e.get("terms", []))] for e in d.get("effects", [])]
+    if rows:
+        parts.append(_table(["effect", "joints", "terms"], rows, table_id="diagnosis-effects"))
+    before, after = d.get("residual_rms_before"), d.get("residual_rms_after")
+    if before and after:
+        noise = d.get("noise_floor") or [None] * len(before)
+        parts.append(_table(["joint", "residual rms before [N·m]", "after [N·m]", "noise floor [N·m]"],
+                            [[str(j + 1), _number(b), _number(a), _number(n)] for j, (b, a, n) in enumerate(zip(before, after, noise))]))
+    for u in d.get("unexplained", []):
+        parts.append(f"<p>joint {_e(u.get('joint'))}: unexplained structured residual, rms {_number(u.get('rms'))} N·m "
+                     f"(noise {_number(u.get('noise'))})</p>")
+    return "".join(parts)
+
+
+def _sweep_section(doc: Document) -> str:
+    d = doc.data
+    if not isinstance(d, dict) or "highest_feasible" not in d:
+        return ""
+    placements = [p["name"] for p in d.get("placements", [])]
+    cells = {(h["seam"], h["placement"]): h for h in d["highest_feasible"]}
+
+    def cell(seam: str, placement: str) -> str:
+        h = cells.get((seam, placement))
+        if h is None:
+            return "–"
+        if not h.get("reachable"):
+            return '<span class="bad">unreachable</span>'
+        v = h.get("highest_feasible_mm_s")
+        return _number(v) if v else '<span class="bad">none</span>'
+
+    rows = [[_e(seam)] + [cell(seam, p) for p in placements] for seam in d.get("seams", [])]
+    part = d.get("best_placement", {}).get("part_speed_per_placement_mm_s", {})
+    rows.append(["<b>whole part (slowest seam)</b>"] + [_number(part.get(p) or None) for p in placements])
+    best = d.get("best_placement", {})
+    counts = d.get("counts", {})
+    parts = [f"<p>{_e(d.get('rows'))} runs: {_e(counts.get('ok', 0))} simulated, {_e(counts.get('unreachable', 0))} unreachable, "
+             f"{_e(counts.get('failed', 0))} failed; speeds {_e(', '.join(f'{v:g}' for v in d.get('speeds_mm_s', [])))} mm/s; "
+             f"cell {_e(d.get('cell'))}; model: {_e(d.get('model'))}; {_e(d.get('executor'))}</p>",
+             _table(["seam"] + placements, rows, table_id="sweep-highest-speed", caption="Highest feasible speed [mm/s]")]
+    if best.get("speed_mm_s"):
+        parts.append(f'<p class="conclusion">Best placement: <b>{_e(best.get("placement"))}</b>, every seam within tolerance up to '
+                     f'{_number(best.get("speed_mm_s"))} mm/s (slowest seam {_e(best.get("bottleneck_seam"))}).</p>')
+    else:
+        parts.append('<p class="conclusion bad">No placement welds every seam within tolerance at any swept speed.</p>')
+    for u in d.get("unreachable", []):
+        parts.append(f"<p>unreachable: seam {_e(u['seam'])} at {_e(u['placement'])} "
+                     f"({_e(', '.join(f'{v:g}' for v in u['speeds_mm_s']))} mm/s): {_e(u['reason'])}</p>")
+    for f in d.get("failed_tasks", []):
+        parts.append(f'<p class="bad">failed: {_e(f["task"])}: {_e(f["reason"])}</p>')
+    return "".join(parts)
+
+
+def _config_section(doc: Document) -> str:
+    d = doc.data
+    if not isinstance(d, dict):
+        return ""
+    keys = [k for k in ("name", "kind", "kinematics", "payload_kg", "friction", "spring", "parameter_count") if k in d]
+    return _table(keys, [[_number(d[k]) for k in keys]])
+
+
+_SECTIONS = {"fit-friction": _friction_section, "fit-flexibility": _flexibility_section,
+             "diagnose": _diagnose_section, "sweep": _sweep_section, "config": _config_section}
+
+_STYLE = """
+body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1200px; color: #222; }
+h1 { font-size: 1.6em; } h2 { border-bottom: 1px solid #ccc; margin-top: 2em; }
+table { border-collapse: collapse; margin: 0.8em 0; font-size: 0.88em; }
+th, td { border: 1px solid #ccc; padding: 3px 7px; text-align: left; vertical-align: top; }
+th { background: #f0f0f0; } caption { text-align: left; font-weight: bold; padding: 4px 0; }
+figure { margin: 1em 0; } img { max-width: 100%; border: 1px solid #ddd; }
+figcaption { font-size: 0.8em; color: #666; }
+.good { color: #176117; font-weight: bold; } .bad { color: #a11; font-weight: bold; }
+.absent, .missing { color: #8a6d00; } .conclusion { font-size: 1.05em; }
+details { margin: 0.6em 0; } summary { cursor: pointer; color: #345; }
+"""
+
+
+def render(run_dir: Path, documents: list[Document], unreadable: list[dict]) -> tuple[str, dict]:
+    """The HTML page and its summary (stages found and absent, figures embedded and missing)."""
+    by_stage: dict[str, list[Document]] = {key: [] for key, _, _ in STAGES}
+    for doc in documents:
+        by_stage[doc.stage].append(doc)
+    state = {"embedded": set(), "missing": []}
+    absent = [key for key, docs in by_stage.items() if not docs]
+    overview = _table(["stage", "found"], [
+        [_e(_TITLES[key]), ", ".join(_e(d.path.relative_to(run_dir)) for d in docs) if docs else '<span class="absent">absent</span>']
+        for key, docs in by_stage.items()], table_id="stages")
+    body = [f"<h1>rx90 run report: {_e(run_dir.resolve().name)}</h1>",
+            f"<p>Run folder <code>{_e(run_dir)}</code>; rx90 {_e(__version__)}. Every stage summary found under it, "
+            "recognised by its rx90.schema; figures inline.</p>",
+            overview]
+    if absent:
+        body.append(f'<p class="absent">Absent from this run: {_e(", ".join(_TITLES[k] for k in absent))}.</p>')
+    for u in unreadable:
+        body.append(f'<p class="bad">unreadable: {_e(u["file"])}: {_e(u["reason"])}</p>')
+    body.append("<h2>Seam verdicts</h2>" + seam_verdicts(by_stage["simulate"], run_dir))
+    body.append("<h2>Identification quality</h2>")
+    if by_stage["identify"] or by_stage["validate"]:
+        body += [_identify_section(d) for d in by_stage["identify"]]
+        body.append(joint_residuals(by_stage["identify"], by_stage["validate"]))
+    else:
+        body.append('<p class="absent">No identification in this run (no params/1 summary): the model is the config\'s priors.</p>')
+    for key, title, _ in STAGES:
+        docs = by_stage[key]
+        body.append(f'<h2 id="stage-{_e(key)}">{_e(title)}</h2>')
+        if not docs:
+            body.append(f'<p class="absent">{_e(title)}: absent from this run.</p>')
+            continue
+        for doc in docs:
+            section = _SECTIONS.get(key)
+            body.append(f"<h3>{_e(doc.path.relative_to(run_dir))}</h3>")
+            if section is not None:
+                body.append(section(doc))
+            body.append(_figures_html(doc, run_dir, state))
+            body.append(_details(doc, run_dir))
+    page = ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<title>rx90 report: {_e(run_dir.resolve().name)}</title><style>{_STYLE}</style></head>"
+            f"<body>{''.join(body)}</body></html>\n")
+    summary = {
+        "stages": {key: [str(d.path.relative_to(run_dir)) for d in docs] for key, docs in by_stage.items() if docs},
+        "absent": absent,
+        "figures": len(state["embedded"]),
+        "missing_figures": state["missing"],
+        "unreadable": unreadable,
+        "seam_runs": sum(len(d.data.get("runs", [])) for d in by_stage["simulate"] if isinstance(d.data, dict)),
+    }
+    return page, summary
+
+
+def run_report(*, run_dir: Path, out: Path | None = None) -> ReportResult:
+    """Write the run's report page (default ``RUN_DIR/report.html``) and return its summary."""
+    run_dir = Path(run_dir)
+    if not run_dir.is_dir():
+        raise Rx90Error("not a folder of rx90 artefacts (it does not exist or is a file)", file=run_dir, field="RUN_DIR")
+    out = Path(out) if out is not None else run_dir / "report.html"
+    if out.suffix.lower() not in (".html", ".htm"):
+        raise Rx90Error(f"the report is an HTML page; give a .html file, got {out.name!r}", file=out, field="--out")
+    documents, unreadable = find_documents(run_dir)
+    page, summary = render(run_dir, documents, unreadable)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_write(out) as temporary:
+            temporary.write_text(page, encoding="utf-8")
+    except OSError as exc:
+        raise Rx90Error(f"cannot write the report ({exc.strerror or exc})", file=out, field="--out") from None
+    summary["report"] = str(out)
+    summary["bytes"] = len(page.encode("utf-8"))
+    return ReportResult(out, summary, documents)
+

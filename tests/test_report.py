@@ -1,0 +1,132 @@
+"""rx90 report: one self-contained HTML page of a run, checked in headless Chromium."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from rx90.cli import app
+from rx90.pipeline.report import run_report
+from rx90.pipeline.simulate import run_simulate
+from rx90.pipeline.sweep import run_sweep
+
+from conftest import RX90B
+from test_sweep import _cell_file, _seam_files
+
+runner = CliRunner()
+#: Records in the page's body and title how many of its images decoded (naturalWidth > 0).
+IMAGE_PROBE = ("<script>window.addEventListener('load', () => { const all = [...document.images];"
+               " const ok = all.filter(i => i.complete && i.naturalWidth > 0).length;"
+               " document.body.setAttribute('data-images', ok + '/' + all.length);"
+               " document.title = 'images ' + ok + '/' + all.length; });</script>")
+
+
+def chromium() -> str:
+    """The headless browser, or a skip (a failure in CI, where it must be installed: apt-get install -y chromium)."""
+    found = shutil.which("chromium") or shutil.which("chromium-browser")
+    if found:
+        return found
+    if os.environ.get("CI"):
+        pytest.fail("chromium is not installed (CI must run: apt-get install -y chromium)")
+    pytest.skip("chromium is not installed (Debian: apt-get install -y chromium); the page was written but not rendered")
+
+
+def render_in_chromium(page: Path, tmp_path: Path) -> str:
+    """The DOM of ``page`` after load in headless Chromium, with :data:`IMAGE_PROBE` appended."""
+    probe = tmp_path / "probed.html"
+    probe.write_text(page.read_text(encoding="utf-8").replace("</body>", IMAGE_PROBE + "</body>"), encoding="utf-8")
+    command = [chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+               "--virtual-time-budget=10000", "--dump-dom", probe.as_uri()]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return done.stdout
+
+
+def images_decoded(dom: str) -> tuple[int, int]:
+    match = re.search(r'data-images="(\d+)/(\d+)"', dom)
+    assert match, "the probe did not run: " + dom[:300]
+    return int(match.group(1)), int(match.group(2))
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    """A run with a sweep and a simulated seam (the config priors), no identification or diagnosis."""
+    folder = tmp_path_factory.mktemp("run")
+    seams = _seam_files(folder)
+    run_sweep(seam_files=seams, speeds="60,200", cell_file=_cell_file(folder), robot_path=RX90B, out=folder / "sweep", serial=True)
+    run_simulate(seam_path_file=seams[0], robot_path=RX90B, out=folder / "simulate")
+    return folder
+
+
+def test_report_page_renders_with_every_figure_and_the_verdict_table(run_dir, tmp_path):
+    result = run_report(run_dir=run_dir)
+    s = result.summary
+    assert result.path == run_dir / "report.html" and sorted(s["stages"]) == ["simulate", "sweep"]
+    assert "identify" in s["absent"] and "diagnose" in s["absent"] and s["missing_figures"] == []
+    assert s["figures"] == 5  # the sweep's map and errors, the seam's path error, joints and torques
+    text = result.path.read_text(encoding="utf-8")
+    assert 'src="http' not in text and "<link" not in text  # self-contained
+    assert "No identification in this run" in text and "Diagnosis (rx90 diagnose): absent from this run" in text
+    dom = render_in_chromium(result.path, tmp_path)
+    assert images_decoded(dom) == (5, 5)
+    table = re.search(r'<table id="seam-verdicts">.*?</table>', dom, re.S).group(0)
+    assert "short_line" in table and "within tolerance" in table
+    assert 'id="sweep-highest-speed"' in dom and "unreachable" in dom
+
+
+def test_report_says_what_is_missing_or_broken(run_dir, tmp_path):
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    for png in (copy / "simulate").glob("*_joints.png"):
+        png.unlink()
+    (copy / "sweep" / "sweep.summary.json").write_text('{"rx90.schema": "sweep/1", "rows": ')  # truncated
+    result = run_report(run_dir=copy, out=tmp_path / "page.html")
+    s = result.summary
+    assert [Path(m).name for m in s["missing_figures"]] == ["short_line_joints.png"]
+    assert s["unreadable"][0]["file"] == "sweep/sweep.summary.json" and "truncated" in s["unreadable"][0]["reason"]
+    dom = render_in_chromium(result.path, tmp_path)
+    assert images_decoded(dom) == (2, 2)  # the seam's path error and torques; a missing figure is a note, never a broken image
+    assert "short_line_joints.png: not found" in dom and "Cell planning (rx90 sweep): absent" in dom
+
+
+def test_report_of_an_empty_folder_and_bad_arguments(tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    result = runner.invoke(app, ["report", str(empty), "--json"])
+    assert result.exit_code == 0, result.output
+    assert '"absent"' in result.stdout and (empty / "report.html").exists()
+    for args, words in ([str(tmp_path / "nope")], "not a folder"), ([str(empty), "--out", str(tmp_path / "r.pdf")], "HTML"):
+        result = runner.invoke(app, ["report", *args])
+        lines = [line for line in result.stderr.splitlines() if line.strip()]
+        assert result.exit_code == 2 and len(lines) == 1 and words in lines[0], result.stderr
+
+
+@pytest.mark.slow  # identification and validation on synthetic excitation data: about 20 s
+def test_report_shows_identification_quality(run_dir, tmp_path, rx90b):
+    sys.path.insert(0, str(Path(__file__).parent))
+    from synthetic import excitation_measurement
+
+    from rx90.pipeline.identify import run_identify, run_validate
+
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    m1 = excitation_measurement(tmp_path / "m1.parquet", rx90b, seed=1, repeats=1)
+    m2 = excitation_measurement(tmp_path / "m2.parquet", rx90b, seed=2, repeats=1)
+    ident = run_identify(robot_path=RX90B, data=[m1], out=copy / "identify")
+    run_validate(robot_path=RX90B, params=ident.params_path, data=m2, out=copy / "validate")
+    result = run_report(run_dir=copy)
+    assert {"identify", "validate"} <= set(result.summary["stages"])
+    dom = render_in_chromium(result.path, tmp_path)
+    decoded, total = images_decoded(dom)
+    assert decoded == total and total >= 5 + len(ident.figures) + 1
+    quality = re.search(r'<table id="identification-quality">.*?</table>', dom, re.S).group(0)
+    assert "6 of 6" in quality and "prior 4.12 kg" in quality
+    residuals = re.search(r'<table id="joint-residuals">.*?</table>', dom, re.S).group(0)
+    assert residuals.count("<tr>") == 7 and "validation" in residuals
