@@ -60,7 +60,8 @@ def run_dir(tmp_path_factory):
     """A run with a sweep and a simulated seam (the config priors), no identification or diagnosis."""
     folder = tmp_path_factory.mktemp("run")
     seams = _seam_files(folder)
-    run_sweep(seam_files=seams, speeds="60,200", cell_file=_cell_file(folder), robot_path=RX90B, out=folder / "sweep", serial=True)
+    cell = _cell_file(folder, "kind: cell\nname: one\nplacements:\n  - {name: nominal}\n")
+    run_sweep(seam_files=seams, speeds="60,200", cell_file=cell, robot_path=RX90B, out=folder / "sweep", serial=True)
     run_simulate(seam_path_file=seams[0], robot_path=RX90B, out=folder / "simulate")
     return folder
 

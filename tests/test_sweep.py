@@ -187,6 +187,19 @@ def test_highest_feasible_speed_and_best_placement():
 # --------------------------------------------------------------------------------------------
 
 
+def test_refinement_bisects_between_the_highest_feasible_and_the_next_speed(tmp_path):
+    from rx90.pipeline.sweep import _refinement_tasks
+
+    seams = [load_seam_config(p) for p in _seam_files(tmp_path)]
+    cell = pl.parse_cell({"kind": "cell", "name": "c", "placements": [{"name": "a"}, {"name": "b"}]})
+    rows = [{"seam_index": 0, "placement_index": 0, "speed_mm_s": 100.0, "feasible": True, "reason": "", "verdict": ""},
+            {"seam_index": 0, "placement_index": 0, "speed_mm_s": 200.0, "feasible": False, "reason": "", "verdict": "out"},
+            {"seam_index": 1, "placement_index": 1, "speed_mm_s": 100.0, "feasible": False, "reason": "", "verdict": "out"},
+            {"seam_index": 0, "placement_index": 1, "speed_mm_s": 100.0, "feasible": True, "reason": "", "verdict": ""}]
+    tasks = _refinement_tasks(rows, seams, cell)
+    assert [(t.seam_index, t.placement_index, t.speed, t.refined) for t in tasks] == [(0, 0, pytest.approx(0.15), True)]
+
+
 def test_small_sweep_rows_verdicts_and_figures(small_sweep):
     folder, seams, result = small_sweep
     table, prov = load_table(result.table_path, "sweep/1")
@@ -258,6 +271,19 @@ def test_existing_scheduler_and_a_failed_task_keeps_the_others(small_sweep, monk
 # --------------------------------------------------------------------------------------------
 # Bad input through the command line: one line, exit 2, before any computation
 # --------------------------------------------------------------------------------------------
+
+
+def test_cli_sweep_summary_and_json(tmp_path):
+    seams = _seam_files(tmp_path)
+    cell = _cell_file(tmp_path, "kind: cell\nname: one\nplacements:\n  - {name: nominal}\n")
+    args = ["sweep", "--seams", str(seams[0]), "--speeds", "100", "--placements", str(cell), "--serial", "--out", str(tmp_path / "o")]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert "1 runs (1 simulated, 0 unreachable, 0 failed) on serial" in result.stdout
+    assert "best placement: nominal (every seam up to 100 mm/s" in result.stdout
+    again = runner.invoke(app, args + ["--json"])
+    summary = __import__("json").loads(again.stdout)
+    assert summary["best_placement"]["placement"] == "nominal" and summary["rows"] == 1
 
 
 def _one_line_error(args):

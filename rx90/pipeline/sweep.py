@@ -42,6 +42,7 @@ from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json, save
 from rx90.config import SeamConfig, load_seam_config, read_yaml
 from rx90.errors import ConfigError, Rx90Error
 from rx90.model import placement as pl
+from rx90.model.seam import SeamGeometry
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.models import load_appended_effects, robot_from_params
 
@@ -88,6 +89,13 @@ class ModelFiles:
     def read(cls, robot_path: Path, params: Path | None) -> "ModelFiles":
         return cls(str(robot_path), Path(robot_path).read_bytes(),
                    None if params is None else str(params), None if params is None else Path(params).read_bytes())
+
+    @property
+    def expected_seconds(self) -> float:
+        """Simulated duration of the run [s] (rests, ramps, constant speed; thesis 5.4): its cost, roughly."""
+        profile = self.seam.profile
+        length = SeamGeometry.from_config(self.seam).length
+        return profile.rest_before + length / self.speed + profile.ramp_time(self.speed) + profile.rest_after
 
     @property
     def key(self) -> str:
@@ -139,6 +147,13 @@ class Task:
     @property
     def name(self) -> str:
         return f"seam {self.seam.name} at {self.speed * 1e3:g} mm/s, placement {self.placement.name}"
+
+    @property
+    def expected_seconds(self) -> float:
+        """Simulated duration of the run [s] (rests, ramps, constant speed; thesis 5.4): its cost, roughly."""
+        profile = self.seam.profile
+        length = SeamGeometry.from_config(self.seam).length
+        return profile.rest_before + length / self.speed + profile.ramp_time(self.speed) + profile.rest_after
 
     @property
     def key(self) -> str:
@@ -218,7 +233,8 @@ class DaskExecutor:
             self.description = f"Dask scheduler {scheduler}"
         else:
             n = int(workers or os.cpu_count() or 1)
-            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+            # dashboard on a free port: several sweeps on one machine must not contend for :8787
+            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                                         silence_logs=logging.ERROR)
             self.client = Client(self.cluster, set_as_default=False)
             self.description = f"local Dask cluster, {n} worker process{'es' if n > 1 else ''} x 1 thread"
@@ -227,7 +243,9 @@ class DaskExecutor:
     def run(self, tasks: list[Task], progress: Progress | None, done_before: int, total: int) -> list[dict]:
         from distributed import as_completed
 
-        futures = [self.client.submit(run_task, self.files, task, self.seed, key=task.key, pure=False, retries=0)
+        # longest runs first (priority), so that no long run is left alone at the end: the rows' order is the tasks'
+        futures = [self.client.submit(run_task, self.files, task, self.seed, key=task.key, pure=False, retries=0,
+                                      priority=int(1000 * task.expected_seconds))
                    for task in tasks]
         index = {future.key: k for k, future in enumerate(futures)}
         rows: list[dict | None] = [None] * len(tasks)
@@ -349,7 +367,7 @@ def run_sweep(
     finally:
         executor.close()
     elapsed = time.perf_counter() - start
-    table = _table(rows)
+    table = sweep_table(rows)
     summary = _summary(table, rows, seams, seam_files, cell, speed_values, executor.description, elapsed,
                        "identified model " + str(params) if params is not None else "config priors")
     provenance = Provenance.new(SWEEP_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path],
@@ -362,7 +380,7 @@ def run_sweep(
     return SweepResult(table, summary, table_path, summary_path, figures)
 
 
-def _table(rows: list[dict]) -> pd.DataFrame:
+def sweep_table(rows: list[dict]) -> pd.DataFrame:
     """The rows in their fixed order (grid rows as submitted, refined ones after), typed columns."""
     table = pd.DataFrame(rows)
     for column in ("seam_index", "placement_index", "margin_joint", "emergency_stop_joint"):
