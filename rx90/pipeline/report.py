@@ -13,8 +13,9 @@ shown), recognises each by its ``rx90.schema`` provenance (or its name), and wri
 * the friction fits, the joint flexibility, the diagnosis (named effects, residual before/after);
 * the sweep (highest feasible speed per seam and placement, best placement, unreachable and
   failed tasks) with its maps;
-* under each stage every figure its summary names, inline as base64 PNG (the page needs no other
-  file), and all of its summary values in a collapsible table.
+* under each stage every figure its summary names, and the other PNGs of its folder that no
+  summary names, inline as base64 PNG (the page needs no other file), and all of its summary
+  values in a collapsible table.
 
 Writes ``report.html`` atomically (:func:`rx90.artefacts.atomic_write`); nothing else.
 """
@@ -168,22 +169,38 @@ def _png_is_valid(data: bytes) -> bool:
     return data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 64
 
 
-def _figures_html(document: Document, run_dir: Path, state: dict) -> str:
-    parts = []
+def _embed(path: Path, run_dir: Path) -> str:
+    encoded = base64.b64encode(path.read_bytes()).decode("ascii")
+    return (f'<figure><img alt="{_e(path.name)}" src="data:image/png;base64,{encoded}">'
+            f"<figcaption>{_e(path.resolve().relative_to(run_dir.resolve()))}</figcaption></figure>")
+
+
+def _named_figures(document: Document, run_dir: Path) -> list[tuple[str, Path | None]]:
+    """(name as recorded, file or None when missing or not a PNG) of every figure the summary names."""
+    out = []
     for name in _figure_paths(document.data):
         path = _resolve_figure(name, document.path, run_dir)
-        key = str(path.resolve()) if path is not None else name
-        if key in state["embedded"]:
-            continue
-        data = path.read_bytes() if path is not None else b""
-        if path is None or not _png_is_valid(data):
+        out.append((name, path if path is not None and _png_is_valid(path.read_bytes()) else None))
+    return out
+
+
+def _figures_html(document: Document, run_dir: Path, state: dict) -> str:
+    """The figures the summary names, then (first summary of a folder only) the folder's PNGs no summary names."""
+    parts = []
+    for name, path in _named_figures(document, run_dir):
+        if path is None:
             state["missing"].append(name)
-            parts.append(f'<p class="missing">figure {_e(Path(name).name)}: {"not found" if path is None else "not a PNG file"}</p>')
-            continue
-        state["embedded"].add(key)
-        encoded = base64.b64encode(data).decode("ascii")
-        parts.append(f'<figure><img alt="{_e(path.name)}" src="data:image/png;base64,{encoded}">'
-                     f"<figcaption>{_e(path.resolve().relative_to(run_dir.resolve()))}</figcaption></figure>")
+            parts.append(f'<p class="missing">figure {_e(Path(name).name)}: not found or not a PNG file</p>')
+        elif str(path.resolve()) not in state["embedded"]:
+            state["embedded"].add(str(path.resolve()))
+            parts.append(_embed(path, run_dir))
+    folder = document.path.parent.resolve()
+    if folder not in state["folders"]:
+        state["folders"].add(folder)
+        for path in sorted(folder.glob("*.png")):
+            if str(path.resolve()) not in state["claimed"] and _png_is_valid(path.read_bytes()):
+                state["embedded"].add(str(path.resolve()))
+                parts.append(_embed(path, run_dir))
     return "".join(parts)
 
 
@@ -406,7 +423,8 @@ def render(run_dir: Path, documents: list[Document], unreadable: list[dict]) -> 
     by_stage: dict[str, list[Document]] = {key: [] for key, _, _ in STAGES}
     for doc in documents:
         by_stage[doc.stage].append(doc)
-    state = {"embedded": set(), "missing": []}
+    claimed = {str(path.resolve()) for doc in documents for _, path in _named_figures(doc, run_dir) if path is not None}
+    state = {"embedded": set(), "missing": [], "claimed": claimed, "folders": set()}
     absent = [key for key, docs in by_stage.items() if not docs]
     overview = _table(["stage", "found"], [
         [_e(_TITLES[key]), ", ".join(_e(d.path.relative_to(run_dir)) for d in docs) if docs else '<span class="absent">absent</span>']

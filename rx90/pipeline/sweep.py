@@ -468,7 +468,7 @@ def map_figure(path: Path, summary: dict, cell: pl.Cell) -> Path:
         scale = {a: (1e3, "mm") if a in ("x", "y", "z") else (180.0 / math.pi, "deg") for a in (ax_a, ax_b)}
         cols = min(len(panels), 3)
         rows_n = int(math.ceil(len(panels) / cols))
-        fig, axes = plt.subplots(rows_n, cols, figsize=(4.6 * cols, 3.9 * rows_n), squeeze=False)
+        fig, axes = plt.subplots(rows_n, cols, figsize=(4.4 * cols + 1.2, 3.9 * rows_n), squeeze=False, layout="constrained")
         image = None
         for ax, seam in zip(axes.flat, panels):
             values, labels = _speed_grid_array(summary, cell, seam)
