@@ -759,7 +759,9 @@ def sweep(
         console.print(f"best placement: {best['placement']} (every seam up to {best['speed_mm_s']:.0f} mm/s; slowest seam "
                       f"{best['bottleneck_seam']})", markup=False)
     else:
-        console.print("no placement welds every seam within tolerance at any of the speeds", markup=False)
+        console.print(f"no placement welds every seam within tolerance at any of the speeds; the most seams at "
+                      f"{best['placement']}: {best['feasible_seams']} of {len(s['seams'])} (not: {', '.join(best['infeasible_seams'])})",
+                      markup=False)
     for u in s["unreachable"]:
         console.print(f"  unreachable: seam {u['seam']} at placement {u['placement']} "
                       f"({', '.join(f'{v:g}' for v in u['speeds_mm_s'])} mm/s): {u['reason']}", markup=False)

@@ -180,6 +180,10 @@ def test_highest_feasible_speed_and_best_placement():
     tie = [row(0, 0, 100, True, peak=0.09), row(0, 1, 100, True, peak=0.06), row(0, 2, 100, True, peak=0.08)]
     best = pl.best_placement(pl.highest_feasible_speeds(tie), tie, 1, 3)
     assert best["placement_index"] == 1 and best["worst_error_ratio"] == pytest.approx([0.9, 0.6, 0.8])
+    # a seam feasible nowhere: the placement where the most seams are feasible
+    nowhere = [row(0, 0, 100, False), row(1, 0, 100, False), row(0, 1, 100, True), row(1, 1, 100, False)]
+    best = pl.best_placement(pl.highest_feasible_speeds(nowhere), nowhere, 2, 2)
+    assert best["speed_mm_s"] == 0 and best["placement_index"] == 1 and best["feasible_seams"] == [0, 1]
 
 
 # --------------------------------------------------------------------------------------------
@@ -200,9 +204,17 @@ def test_refinement_bisects_between_the_highest_feasible_and_the_next_speed(tmp_
     assert [(t.seam_index, t.placement_index, t.speed, t.refined) for t in tasks] == [(0, 0, pytest.approx(0.15), True)]
 
 
-def test_small_sweep_rows_verdicts_and_figures(small_sweep):
+def test_small_sweep_rows_verdicts_and_figures(small_sweep, rx90b):
     folder, seams, result = small_sweep
     table, prov = load_table(result.table_path, "sweep/1")
+    # the zero placement is the seam file's own pose: its row is what rx90 simulate's evaluation gives
+    from rx90.model.seam_run import run_one
+
+    direct = run_one(rx90b, load_seam_config(seams[0]), speed=0.06).summary
+    row = table.iloc[0]
+    assert row.peak_y_mm == pytest.approx(direct["max_abs_error_y_mm"], rel=1e-6)
+    assert row.peak_z_mm == pytest.approx(direct["max_abs_error_z_mm"], rel=1e-6)
+    assert row.feasible == direct["within_tolerance"]
     assert prov.schema == "sweep/1" and len(table) == 8
     assert list(zip(table.seam, table.placement, table.speed_mm_s))[:4] == [
         ("short_line", "nominal", 60.0), ("short_line", "nominal", 200.0), ("short_line", "shifted", 60.0),

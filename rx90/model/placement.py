@@ -414,29 +414,33 @@ def best_placement(highest: dict[tuple[int, int], dict], rows: list[dict], n_sea
     """The placement where the whole part welds fastest: the largest slowest-seam speed.
 
     Per placement the part's speed is the lowest of its seams' highest feasible speeds (0 when a
-    seam has none). The best placement maximises it; among equals, the one whose worst seam keeps
-    the most margin to the tolerance band at that speed (smallest :func:`error_ratio` over the
-    seams' rows at the part speed, or at their highest feasible speed when that speed was not
-    evaluated for a seam), then the first in the cell file. Returns {"placement_index",
-    "speed_mm_s" (the slowest seam's), "per_placement": [that speed per placement],
+    seam has none). The best placement maximises it; among equals, the one where more seams have
+    a feasible speed (this ranks the placements when some seam is feasible nowhere), then the one
+    whose worst seam keeps the most margin to the tolerance band at the part speed (smallest
+    :func:`error_ratio` over the seams' rows at that speed, or at their highest feasible speed when
+    that speed was not evaluated for a seam), then the higher mean of the seams' highest speeds,
+    then the first in the cell file. Returns {"placement_index", "speed_mm_s" (the slowest seam's),
+    "per_placement": [that speed per placement], "feasible_seams": [count per placement],
     "worst_error_ratio": [per placement], "bottleneck_seam_index"}.
     """
     by_key: dict[tuple[int, int, float], dict] = {(int(r["seam_index"]), int(r["placement_index"]), float(r["speed_mm_s"])): r
                                                  for r in rows if r.get("status", "ok") == "ok"}
-    per_placement, ratios, bottleneck = [], [], []
+    per_placement, ratios, bottleneck, feasible, means = [], [], [], [], []
     for p in range(n_placements):
         speeds = [highest.get((s, p), {}).get("speed_mm_s") or 0.0 for s in range(n_seams)]
         part = min(speeds)
         per_placement.append(part)
         bottleneck.append(int(np.argmin(speeds)))
+        feasible.append(sum(v > 0 for v in speeds))
+        means.append(float(np.mean(speeds)))
         worst = math.inf
         if part > 0:
             worst = max(error_ratio(by_key.get((s, p, part)) or by_key[(s, p, speeds[s])]) for s in range(n_seams))
         ratios.append(worst)
-    order = sorted(range(n_placements), key=lambda p: (-per_placement[p], ratios[p], p))
+    order = sorted(range(n_placements), key=lambda p: (-per_placement[p], -feasible[p], ratios[p], -means[p], p))
     best = order[0]
     return {"placement_index": best, "speed_mm_s": per_placement[best], "per_placement": per_placement,
-            "worst_error_ratio": ratios, "bottleneck_seam_index": bottleneck[best]}
+            "feasible_seams": feasible, "worst_error_ratio": ratios, "bottleneck_seam_index": bottleneck[best]}
 
 
 def bisection_speed(low_mm_s: float, high_mm_s: float) -> float:

@@ -384,7 +384,9 @@ def _sweep_section(doc: Document) -> str:
         parts.append(f'<p class="conclusion">Best placement: <b>{_e(best.get("placement"))}</b>, every seam within tolerance up to '
                      f'{_number(best.get("speed_mm_s"))} mm/s (slowest seam {_e(best.get("bottleneck_seam"))}).</p>')
     else:
-        parts.append('<p class="conclusion bad">No placement welds every seam within tolerance at any swept speed.</p>')
+        parts.append('<p class="conclusion bad">No placement welds every seam within tolerance at any swept speed; '
+                     f'the most seams at <b>{_e(best.get("placement"))}</b>: {_e(best.get("feasible_seams"))} of '
+                     f'{len(d.get("seams", []))} (not: {_e(", ".join(best.get("infeasible_seams", [])))}).</p>')
     for u in d.get("unreachable", []):
         parts.append(f"<p>unreachable: seam {_e(u['seam'])} at {_e(u['placement'])} "
                      f"({_e(', '.join(f'{v:g}' for v in u['speeds_mm_s']))} mm/s): {_e(u['reason'])}</p>")

@@ -420,6 +420,9 @@ def _summary(table: pd.DataFrame, rows: list[dict], seams, seam_files, cell: pl.
         "best_placement": {"placement": bp.name, "placement_index": best["placement_index"],
                            "speed_mm_s": best["speed_mm_s"] if best["speed_mm_s"] > 0 else None,
                            "bottleneck_seam": seams[best["bottleneck_seam_index"]].name,
+                           "feasible_seams": best["feasible_seams"][best["placement_index"]],
+                           "infeasible_seams": [seams[s].name for s in range(len(seams))
+                                                if not highest[(s, best["placement_index"])]["speed_mm_s"]],
                            "xyz_mm": [v * 1e3 for v in bp.xyz], "rpy_deg": [math.degrees(v) for v in bp.rpy],
                            "worst_error_ratio": None if not math.isfinite(best["worst_error_ratio"][best["placement_index"]])
                            else best["worst_error_ratio"][best["placement_index"]],
@@ -459,9 +462,9 @@ def map_figure(path: Path, summary: dict, cell: pl.Cell) -> Path:
     panels = seams + [None]
     vmax = max(summary["speeds_mm_s"] + [h["highest_feasible_mm_s"] or 0.0 for h in summary["highest_feasible"]])
     best = summary["best_placement"]
-    title = (f"Cell {cell.name}: highest feasible speed over the workpiece placements; best: {best['placement']}"
+    title = (f"Cell {cell.name}: highest feasible speed over the workpiece placements\nbest: {best['placement']}"
              + (f" at {best['speed_mm_s']:.0f} mm/s (slowest seam {best['bottleneck_seam']})" if best["speed_mm_s"] else
-                " (no placement welds every seam)"))
+                f" for {best['feasible_seams']} of {len(seams)} seams (no placement welds every seam)"))
     if len(cell.grid_axes) == 2:
         ax_a, ax_b = cell.grid_axes
         va, vb = cell.grid_values[ax_a], cell.grid_values[ax_b]
@@ -526,15 +529,21 @@ def errors_figure(path: Path, table: pd.DataFrame, seams: list[SeamConfig], cell
             ax = axes[s, c]
             for p, placement in enumerate(cell.placements):
                 sub = ok[(ok.seam_index == s) & (ok.placement_index == p)]
+                color = f"C{p % 10}"  # one colour per placement in every panel
                 if len(sub):
-                    ax.plot(sub.speed_mm_s, sub[column], marker="o", ms=3, lw=0.9, label=placement.name)
+                    ax.plot(sub.speed_mm_s, sub[column], marker="o", ms=3, lw=0.9, color=color, label=placement.name)
+                    stopped = sub[sub.emergency_stop_joint > 0]
+                    ax.plot(stopped.speed_mm_s, stopped[column], "x", ms=7, mew=1.5, color=color)
             ax.axhline(tol * 1e3, color="k", ls="--", lw=0.8)
             ax.set_ylabel(f"{seam.name}\npeak {name} [mm]", fontsize=8)
             ax.grid(True, alpha=0.3)
     for ax in axes[-1]:
         ax.set_xlabel("path speed [mm/s]")
-    handles, labels = axes[0, 0].get_legend_handles_labels()
-    if handles:
-        axes[0, 0].legend(handles, labels, fontsize=7, ncol=2)
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=f"C{p % 10}", marker="o", ms=3, lw=0.9, label=placement.name)
+               for p, placement in enumerate(cell.placements)]
+    handles.append(Line2D([], [], color="k", marker="x", ls="none", ms=7, label="emergency stop (peak up to the stop)"))
+    axes[0, 0].legend(handles=handles, fontsize=7, ncol=2)
     fig.suptitle("Peak path error against speed per placement (dashed: tolerance; unreachable runs left out)", fontsize=10)
     return finish_figure(path, fig)
