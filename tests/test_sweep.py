@@ -191,6 +191,22 @@ def test_highest_feasible_speed_and_best_placement():
 # --------------------------------------------------------------------------------------------
 
 
+def test_refined_rows_follow_the_grid(tmp_path):
+    seams = _seam_files(tmp_path)
+    cell = _cell_file(tmp_path, "kind: cell\nname: one\nplacements:\n  - {name: nominal}\n")
+    result = run_sweep(seam_files=seams[:1], speeds="60,2000", cell_file=cell, robot_path=RX90B, out=tmp_path / "o",
+                       serial=True, refine=2)
+    t = result.table
+    assert list(t.refined) == [False, False, True, True] and list(t.feasible[:2]) == [True, False]
+    assert t.status[1] == "unreachable" and "too short to reach 2000 mm/s" in t.reason[1]
+    low, high = 60.0, 2000.0
+    for k in (2, 3):  # each refined speed halves the bracket [highest feasible, lowest infeasible above it]
+        assert t.speed_mm_s[k] == pytest.approx((low + high) / 2)
+        low, high = (t.speed_mm_s[k], high) if t.feasible[k] else (low, t.speed_mm_s[k])
+    (h,) = result.summary["highest_feasible"]
+    assert h["highest_feasible_mm_s"] == pytest.approx(low) and h["next_infeasible_mm_s"] == pytest.approx(high)
+
+
 def test_refinement_bisects_between_the_highest_feasible_and_the_next_speed(tmp_path):
     from rx90.pipeline.sweep import _refinement_tasks
 
