@@ -346,6 +346,15 @@ def test_cli_seam_that_does_not_parse(tmp_path):
     assert "typo.yaml" in line and "speed" in line
 
 
+def test_cli_two_seams_of_one_name(tmp_path):
+    seams = _seam_files(tmp_path)
+    twin = tmp_path / "twin.yaml"
+    twin.write_text(seams[1].read_text().replace("name: short_corner", "name: short_line"))
+    line = _one_line_error(["--seams", f"{seams[0]},{twin}", "--speeds", "100", "--placements", str(_cell_file(tmp_path)),
+                            "--out", str(tmp_path / "o")])
+    assert "twin.yaml: name: seam name 'short_line' is also the name of" in line
+
+
 def test_cli_unreachable_scheduler_after_a_short_timeout(tmp_path):
     import socket
     import time

@@ -38,7 +38,7 @@ from typing import Callable, Sequence
 import numpy as np
 import pandas as pd
 
-from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json, save_table
+from rx90.artefacts import Provenance, is_up_to_date, load_json, load_table, save_json, save_table
 from rx90.config import SeamConfig, load_seam_config, read_yaml
 from rx90.errors import ConfigError, Rx90Error
 from rx90.model import placement as pl
@@ -331,6 +331,11 @@ def run_sweep(
         raise Rx90Error(f"the number of refinement steps must be >= 0, got {refine}", field="--refine")
     seam_files = [Path(p) for p in seam_files]
     seams = [load_seam_config(p) for p in seam_files]
+    names = [seam.name for seam in seams]
+    for k, name in enumerate(names):
+        if name in names[:k]:
+            raise Rx90Error(f"seam name {name!r} is also the name of {seam_files[names.index(name)]}; the sweep's rows are "
+                            "named by seam: give each seam its own name", file=seam_files[k], field="name")
     speed_values = pl.speed_grid(speeds)
     cell_file, robot_path, out = Path(cell_file), Path(robot_path), Path(out)
     cell = load_cell(cell_file)
@@ -344,8 +349,6 @@ def run_sweep(
     arguments = {"speeds_mm_s": [v * 1e3 for v in speed_values], "refine": int(refine), "seed": int(seed)}
     table_path, summary_path = out / "sweep.parquet", out / "sweep.summary.json"
     if not force and table_path.exists() and summary_path.exists() and is_up_to_date(summary_path, inputs, [robot_path], arguments):
-        from rx90.artefacts import load_table
-
         table, _ = load_table(table_path, SWEEP_SCHEMA)
         stored = load_json(summary_path)
         return SweepResult(table, stored, table_path, summary_path, [Path(f) for f in stored.get("figures", [])], skipped=True)
