@@ -707,7 +707,7 @@ def diagnose(
 @handles_errors
 def sweep(
     seams: str = typer.Option(..., "--seams", help="Seam files, comma-separated (configs/seams/a.yaml,b.yaml)."),
-    speeds: str = typer.Option(..., "--speeds", help="Path speeds [mm/s]: START:STOP:STEP (stop included) or V1,V2,..."),
+    speeds: str = typer.Option(..., "--speeds", help="Path speeds in mm/s: START:STOP:STEP (stop included) or V1,V2,..."),
     placements: Path = typer.Option(..., "--placements", help="Cell file with the workpiece placements (configs/cells/*.yaml)."),
     robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config."),
     params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the config's priors."),
