@@ -124,9 +124,11 @@ class Robot:
     """
 
     def __init__(self, config: RobotConfig, *, parameters: np.ndarray | None = None, friction: JointFriction | None = None):
+        self.chain, links = build_arm(config)
+        if config.links is None:  # URDF robot: the link priors are the URDF's inertial elements
+            config = config.model_copy(update={"links": links})
         self.config = config
         self.name = config.name
-        self.chain = _build_chain(config)
         self.gear_matrix = gear_matrix(config)
         self.max_joint_torque = np.asarray(config.drive.max_joint_torque, float)
         self.friction: JointFriction = joint_friction_from_config(config.friction) if friction is None else friction
@@ -138,8 +140,9 @@ class Robot:
         self.motor_constant = np.asarray(config.drive.motor_constant, float)
         if self.has_spring:
             sp = config.spring
-            self.spring_point_link1 = np.asarray(sp.point_link1, float)
-            self.spring_point_link2 = np.asarray(sp.point_link2, float)
+            # given in the link frames of links 1 and 2; the spring geometry works in joint frames
+            self.spring_point_link1 = _point_in_joint_frame(self.chain.T_joint_link[0], sp.point_link1)
+            self.spring_point_link2 = _point_in_joint_frame(self.chain.T_joint_link[1], sp.point_link2)
             self.spring_sigma0 = float(sp.sigma0)
             self.spring_stiffness = float(sp.stiffness)
             if sp.reference_length is None:
@@ -152,6 +155,8 @@ class Robot:
         self.tcp_frame = self.model.getFrameId("tcp")
         self.parameter_names, self.parameter_groups = self._parameter_names()
         self.p_prior = self._current_parameters()
+        #: factor on the config's pre-sliding stiffness c0 (identified from the data, params/1 metadata)
+        self.presliding_scale = 1.0
         if parameters is not None:
             self._set_parameters(np.asarray(parameters, float))
 
@@ -209,6 +214,7 @@ class Robot:
         pin_vector[_PIN_FROM_DESIGN] = p_joint
         if p_joint[0] == 0.0:
             J = np.array([[p_joint[4], p_joint[7], p_joint[8]], [p_joint[7], p_joint[5], p_joint[9]], [p_joint[8], p_joint[9], p_joint[6]]])
+            J[np.abs(J) < 1e-12 * max(float(np.abs(J).max()), 1.0)] = 0.0  # round-trip dust of a rotational-only body
             return pin.Inertia(0.0, np.zeros(3), J)
         return pin.Inertia.FromDynamicParameters(pin_vector)
 
@@ -263,6 +269,7 @@ class Robot:
         """A copy of this robot whose inertias, motor inertias, spring and friction magnitudes are ``p``."""
         robot = Robot(self.config, parameters=p, friction=self.friction)
         robot.p_prior = self.p_prior.copy()
+        robot.presliding_scale = self.presliding_scale
         return robot
 
     def with_friction(self, friction: JointFriction) -> "Robot":
@@ -276,6 +283,7 @@ class Robot:
         robot = Robot(self.config, friction=friction)
         robot._set_parameters(np.concatenate([self.parameters[:n_rigid], friction.linear_values]))
         robot.p_prior = np.concatenate([self.p_prior[:n_rigid], friction.linear_values])
+        robot.presliding_scale = self.presliding_scale
         return robot
 
     @property
@@ -472,9 +480,12 @@ class Robot:
         return lugre_damping_from_ratio(c0, effective_inertia, zeta)
 
     def presliding_stiffness(self, stiffness=None) -> np.ndarray:
-        """The LuGre bristle stiffness c0 per friction model [N·m/rad] (config ``friction.presliding``)."""
+        """The LuGre bristle stiffness c0 per friction model [N·m/rad] (config ``friction.presliding``
+        times ``presliding_scale``, the factor identification chose from the data)."""
         n_models = len(self.friction.model_keys)
-        c0 = np.asarray(self.config.friction.presliding.stiffness if stiffness is None else stiffness, float).reshape(-1)
+        if stiffness is None:
+            stiffness = np.asarray(self.config.friction.presliding.stiffness, float) * self.presliding_scale
+        c0 = np.asarray(stiffness, float).reshape(-1)
         if c0.shape[0] != n_models or np.any(c0 <= 0):
             raise Rx90Error(f"need {n_models} positive pre-sliding stiffnesses c0 [N·m/rad], got {c0}",
                             field="friction.presliding.stiffness")
@@ -638,14 +649,77 @@ def joint_friction_from_config(friction: Friction) -> JointFriction:
     return JointFriction(models)
 
 
-def _build_chain(config: RobotConfig) -> kin.DHChain:
+def config_report(config: RobotConfig) -> dict:
+    """What ``rx90 config check`` adds for a robot: it builds the model as identify does.
+
+    Returns ``parameter_count`` and ``parameter_names`` (thesis 4.30, the order of params/1),
+    ``friction_models`` (keys, in order) and their ``presliding_stiffness`` c0 [N·m/rad], the
+    modified-DH table actually used (``dh``: alpha, a, d, theta_offset, derived from a URDF where
+    the config gives one), ``closed_form_ik`` (bool) and ``warnings`` (text): a coupled wrist
+    (n56 != 0) with per-joint friction models, whose motor 6 turns with q5 + q6 so that its
+    friction acts on qd5 + qd6 (thesis 3.49-3.50); models a, b, c without the coupling; no
+    closed-form IK (seams unavailable). Raises what the construction raises (:class:`Rx90Error`).
+    """
+    robot = Robot(config)
+    warnings = []
+    n56 = float(config.drive.n56)
+    if n56 != 0.0 and not config.friction.coupled_wrist:
+        warnings.append(f"coupled wrist (drive.n56 = {n56:g}) with per-joint friction models 1..6: motor 6 turns with q5 + q6, "
+                        "so its friction acts on qd5 + qd6 (thesis 3.49-3.50), which models 5 and 6 (on qd5, qd6) cannot "
+                        "represent; key the friction models 1, 2, 3, 4, a, b, c")
+    if n56 == 0.0 and config.friction.coupled_wrist:
+        warnings.append("friction models a, b, c (thesis 3.50) describe a coupled wrist, but drive.n56 = 0 (no 5-6 coupling)")
+    reason = robot.chain._ik_unsupported_reason
+    if reason is not None:
+        warnings.append(f"no closed-form inverse kinematics, so no seams (simulate --seam, measure seam): {reason}")
+    chain = robot.chain
+    return {
+        "parameter_count": robot.n_parameters,
+        "parameter_names": list(robot.parameter_names),
+        "friction_models": list(robot.friction.model_keys),
+        "presliding_stiffness": robot.presliding_stiffness().tolist(),
+        "dh": {"alpha": chain.alpha.tolist(), "a": chain.a.tolist(), "d": chain.d.tolist(),
+               "theta_offset": chain.theta_offset.tolist()},
+        "closed_form_ik": reason is None,
+        "warnings": warnings,
+    }
+
+
+def _point_in_joint_frame(T_joint_link: np.ndarray, point) -> np.ndarray:
+    return T_joint_link[:3, :3] @ np.asarray(point, float) + T_joint_link[:3, 3]
+
+
+def build_arm(config: RobotConfig) -> tuple[kin.DHChain, list[Body]]:
+    """The one construction of the arm: its chain and the six link bodies (in the link frames).
+
+    DH configs: the table (modified, or standard regrouped) and the config's ``links``. URDF
+    configs (``kinematics.convention: urdf``): the exact modified-DH description of the URDF's
+    joints and its inertial elements, in the URDF link frames (:mod:`rx90.model.urdf`); links given
+    in the config (a copy made by a Robot) take precedence. Closed-form IK is checked lazily: a
+    chain that is not of the PUMA type serves everything but seams (:func:`kin.ik` says why).
+    """
     k = config.kinematics
     if k.convention == "urdf":
-        raise Rx90Error(
-            "URDF kinematics are not supported by this version's closed-form kinematics; give a DH table",
-            file=config.source,
-            field="kinematics.convention",
+        from rx90.model.urdf import arm_from_urdf
+
+        if config.urdf_xml is None:
+            raise Rx90Error("the URDF has not been read; load the robot config with rx90.config.load_robot_config",
+                            file=config.source, field="kinematics.urdf")
+        chain, bodies = arm_from_urdf(
+            config.urdf_xml,
+            T_world_root=transform_matrix(k.base),
+            T_flange_tool=transform_matrix(config.tool.T_flange_tool),
+            q_min=np.asarray(config.limits.q_min, float),
+            q_max=np.asarray(config.limits.q_max, float),
+            source=str(config.urdf_path),
         )
+        return chain, list(config.links) if config.links is not None else bodies
+    return _build_chain(config), list(config.links)
+
+
+def _build_chain(config: RobotConfig) -> kin.DHChain:
+    """The chain of a DH config (modified, or standard regrouped into modified)."""
+    k = config.kinematics
     common = dict(
         alpha=np.asarray(k.alpha, float),
         a=np.asarray(k.a, float),
@@ -655,6 +729,7 @@ def _build_chain(config: RobotConfig) -> kin.DHChain:
         T_flange_tool=transform_matrix(config.tool.T_flange_tool),
         q_min=np.asarray(config.limits.q_min, float),
         q_max=np.asarray(config.limits.q_max, float),
+        require_closed_form_ik=False,
     )
     if k.convention == "standard":
         return kin.DHChain.from_standard_dh(**common)
