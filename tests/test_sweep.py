@@ -82,6 +82,9 @@ def test_cell_grid_expands_in_a_fixed_order_with_named_points():
     ({"placements": [{"name": "a"}, {"name": "a"}]}, "placements", "unique"),
     ({"placements": [{"name": "a", "xyz": [0, 0]}]}, "placements[0].xyz", "at least 3"),
     ({"placements": [{"name": "a", "rpy": ["ten deg", 0, 0]}]}, "placements[0].rpy[0]", "number"),
+    ({"grid": {"x": ["10 deg"]}}, "grid.x[0]", "but this field is a length"),
+    ({"grid": {"yaw": {"from": "0 mm", "to": "1 deg", "count": 2}}}, "grid.yaw", "this field is an angle"),
+    ({"placements": [{"name": "a", "rpy": ["10 mm", 0, 0]}]}, "placements[0].rpy[0]", "this field is an angle"),
     ({}, "(top level)", "exactly one"),
     ({"grid": {"x": [0]}, "placements": [{"name": "a"}]}, "(top level)", "exactly one"),
 ])

@@ -42,6 +42,7 @@ pivot); an axis left out is 0.
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from dataclasses import dataclass, field
@@ -51,7 +52,7 @@ import numpy as np
 import pinocchio as pin
 from pydantic import BeforeValidator, Field, ValidationError, field_validator, model_validator
 
-from rx90.config import Quantity, SeamConfig, Transform, Vec3, _Strict, _validation_error
+from rx90.config import Angles, Position, SeamConfig, Transform, _Strict, _validation_error, quantity
 from rx90.errors import Rx90Error
 from rx90.model.robot import Robot
 from rx90.model.seam_run import run_one
@@ -69,30 +70,36 @@ MAX_SPEEDS = 1000  # a speed grid longer than this is a typo (100:500:0.01)
 # --------------------------------------------------------------------------------------------
 
 
-class AxisRange(_Strict):
-    """``count`` values evenly spaced from ``from`` to ``to`` (both included)."""
+def _axis_range(kind: str) -> type[_Strict]:
+    """The ``{from, to, count}`` form of a grid axis of ``kind`` (length or angle)."""
+    value = quantity(kind)
 
-    start: Quantity = Field(alias="from")
-    stop: Quantity = Field(alias="to")
-    count: int = Field(ge=1, le=1000)
+    class AxisRange(_Strict):
+        """``count`` values evenly spaced from ``from`` to ``to`` (both included)."""
 
-    def values(self) -> list[float]:
-        return np.linspace(self.start, self.stop, self.count).tolist()
+        start: value = Field(alias="from")
+        stop: value = Field(alias="to")
+        count: int = Field(ge=1, le=1000)
+
+        def values(self) -> list[float]:
+            return np.linspace(self.start, self.stop, self.count).tolist()
+
+    return AxisRange
 
 
 class PlacementEntry(_Strict):
     """One listed placement: its name, shift ``xyz`` [m] and turn ``rpy`` [rad] about the pivot."""
 
     name: str = Field(min_length=1)
-    xyz: Vec3 = [0.0, 0.0, 0.0]
-    rpy: Vec3 = [0.0, 0.0, 0.0]
+    xyz: Position = [0.0, 0.0, 0.0]
+    rpy: Angles = [0.0, 0.0, 0.0]
 
 
-def _axis_values(value):
+def _axis_values(value, *, ranged: type[_Strict]):
     """A grid axis as written: a list of values, or ``{from, to, count}`` expanded to its values."""
     if isinstance(value, dict):
         try:
-            return AxisRange.model_validate(value).values()
+            return ranged.model_validate(value).values()
         except ValidationError as exc:
             err = exc.errors()[0]
             where = ".".join(str(p) for p in err["loc"]) or "range"
@@ -103,18 +110,23 @@ def _axis_values(value):
     return value
 
 
-GridAxis = Annotated[list[Quantity], BeforeValidator(_axis_values)]
+def _grid_axis(kind: str):
+    """The pydantic type of a grid axis of ``kind``: values of that kind, listed or as a range."""
+    return Annotated[list[quantity(kind)], BeforeValidator(functools.partial(_axis_values, ranged=_axis_range(kind)))]
+
+
+LengthAxis, AngleAxis = _grid_axis("length"), _grid_axis("angle")
 
 
 class PlacementGrid(_Strict):
     """Every combination of the axes' values (an axis left out is 0)."""
 
-    x: GridAxis | None = None
-    y: GridAxis | None = None
-    z: GridAxis | None = None
-    roll: GridAxis | None = None
-    pitch: GridAxis | None = None
-    yaw: GridAxis | None = None
+    x: LengthAxis | None = None
+    y: LengthAxis | None = None
+    z: LengthAxis | None = None
+    roll: AngleAxis | None = None
+    pitch: AngleAxis | None = None
+    yaw: AngleAxis | None = None
 
     @model_validator(mode="after")
     def _non_empty(self) -> "PlacementGrid":
@@ -140,7 +152,7 @@ class CellConfig(_Strict):
     kind: Literal["cell"]
     name: str
     description: str = ""
-    pivot: Vec3 = [0.0, 0.0, 0.0]
+    pivot: Position = [0.0, 0.0, 0.0]
     placements: list[PlacementEntry] | None = None
     grid: PlacementGrid | None = None
 
