@@ -1058,18 +1058,29 @@ def sweep(
     force: bool = ForceOption,
 ) -> None:
     """Seams x speeds x workpiece placements on Dask: the highest feasible speed and the best placement."""
+    from contextlib import nullcontext
+
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from rx90.pipeline.sweep import run_sweep
 
     seam_files = [Path(s.strip()) for s in seams.split(",") if s.strip()]
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn())
-    with Progress(*columns, console=err_console, transient=True, disable=as_json) as bar:
-        task = bar.add_task("sweep", total=None)
+    bar = None
+    if not as_json and progress_mode() == "bar":  # a terminal: a bar of runs done; a log: the shared notes
+        bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                       TimeRemainingColumn(), console=err_console, transient=True)
+    with (bar or nullcontext()), stage_progress("sweep", quiet=as_json or bar is not None) as note:
+        task = bar.add_task("sweep", total=None) if bar is not None else None
+
+        def progress(done: int, total: int, what: str) -> None:
+            if bar is not None:
+                bar.update(task, completed=done, total=total, description=what)
+            else:
+                note(f"{done} of {total} runs done")  # numbers only: a log gets a line every 30 s
+
         result = run_sweep(seam_files=seam_files, speeds=speeds, cell_file=placements, robot_path=robot, out=out, params=params,
                            workers=workers, scheduler=scheduler, serial=serial, connect_timeout=connect_timeout, refine=refine,
-                           seed=seed, force=force,
-                           progress=lambda done, total, what: bar.update(task, completed=done, total=total, description=what))
+                           seed=seed, force=force, progress=progress)
     s = result.summary
     if as_json:
         emit_json(s)
