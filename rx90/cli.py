@@ -1126,14 +1126,15 @@ def sweep(
 @handles_errors
 def report(
     run_dir: Path = typer.Argument(..., help="A run's artefact folder (e.g. artefacts/)."),
-    out: Optional[Path] = typer.Option(None, "--out", help="The HTML file to write; default RUN_DIR/report.html."),
+    page: Optional[Path] = typer.Option(None, "--out", help="The HTML file to write; default RUN_DIR/report.html."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
     """One self-contained HTML page of a run: every stage's summary, seam verdicts, identification, diagnosis, sweep maps."""
     from rx90.pipeline.report import run_report
 
-    result = run_report(run_dir=run_dir, out=out)
+    # --out names a file here, not a folder (hence not ``out``: the shared folder check would refuse an existing page)
+    result = run_report(run_dir=run_dir, out=page)
     s = result.summary
     if as_json:
         emit_json(s)

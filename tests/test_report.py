@@ -103,6 +103,9 @@ def test_report_of_an_empty_folder_and_bad_arguments(tmp_path):
     result = runner.invoke(app, ["report", str(empty), "--json"])
     assert result.exit_code == 0, result.output
     assert '"absent"' in result.stdout and (empty / "report.html").exists()
+    for _ in range(2):  # an existing page is replaced
+        result = runner.invoke(app, ["report", str(empty), "--out", str(tmp_path / "pages" / "run.html")])
+        assert result.exit_code == 0 and "report -> " in result.stdout, result.output
     for args, words in ([str(tmp_path / "nope")], "not a folder"), ([str(empty), "--out", str(tmp_path / "r.pdf")], "HTML"):
         result = runner.invoke(app, ["report", *args])
         lines = [line for line in result.stderr.splitlines() if line.strip()]
