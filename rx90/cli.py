@@ -1133,7 +1133,13 @@ def report(
     """One self-contained HTML page of a run: every stage's summary, seam verdicts, identification, diagnosis, sweep maps."""
     from rx90.pipeline.report import run_report
 
-    # --out names a file here, not a folder (hence not ``out``: the shared folder check would refuse an existing page)
+    # --out names a file here, not a folder (hence not ``out``: the shared folder check would refuse an existing
+    # page); its folder gets that check, first, as every command's --out
+    if page is not None:
+        try:
+            check_output_folder(Path(page).parent)
+        except Rx90Error as exc:
+            raise Rx90Error(exc.message, file=page, field="--out") from None
     result = run_report(run_dir=run_dir, out=page)
     s = result.summary
     if as_json:
