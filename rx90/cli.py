@@ -1032,3 +1032,124 @@ def diagnose(
             line += f"; path error measured - simulated up to {y:.3f} mm (y), {z:.3f} mm (z)"
         console.print(line, markup=False)
     console.print(f"augmented model -> {result.params_path}; figures: {', '.join(Path(p).name for p in result.figures)}")
+
+
+# --------------------------------------------------------------------------------------------
+# rx90 sweep
+# --------------------------------------------------------------------------------------------
+
+
+@app.command("sweep")
+@handles_errors
+def sweep(
+    seams: str = typer.Option(..., "--seams", help="Seam files, comma-separated (configs/seams/a.yaml,b.yaml)."),
+    speeds: str = typer.Option(..., "--speeds", help="Path speeds in mm/s: START:STOP:STEP (stop included) or V1,V2,..."),
+    placements: Path = typer.Option(..., "--placements", help="Cell file with the workpiece placements (configs/cells/*.yaml)."),
+    robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config."),
+    params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the config's priors."),
+    workers: Optional[int] = typer.Option(None, "--workers", help="Local Dask worker processes (1 thread each); default: the cores."),
+    scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler (tcp://host:8786)."),
+    connect_timeout: float = typer.Option(5.0, "--connect-timeout", help="Seconds to reach --scheduler before giving up."),
+    serial: bool = typer.Option(False, "--serial", help="Run every task in this process, without Dask."),
+    refine: int = typer.Option(0, "--refine", help="Bisection steps above each highest feasible grid speed."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise (the same for every row)."),
+    out: Path = typer.Option(Path("artefacts/sweep"), "--out", help="Folder for sweep.parquet, its summary and the maps."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Seams x speeds x workpiece placements on Dask: the highest feasible speed and the best placement."""
+    from contextlib import nullcontext
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    from rx90.pipeline.sweep import run_sweep
+
+    seam_files = [Path(s.strip()) for s in seams.split(",") if s.strip()]
+    bar = None
+    if not as_json and progress_mode() == "bar":  # a terminal: a bar of runs done; a log: the shared notes
+        bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                       TimeRemainingColumn(), console=err_console, transient=True)
+    with (bar or nullcontext()), stage_progress("sweep", quiet=as_json or bar is not None) as note:
+        task = bar.add_task("sweep", total=None) if bar is not None else None
+
+        def progress(done: int, total: int, what: str) -> None:
+            if bar is not None:
+                bar.update(task, completed=done, total=total, description=what)
+            else:
+                note(f"{done} of {total} runs done")  # numbers only: a log gets a line every 30 s
+
+        result = run_sweep(seam_files=seam_files, speeds=speeds, cell_file=placements, robot_path=robot, out=out, params=params,
+                           workers=workers, scheduler=scheduler, serial=serial, connect_timeout=connect_timeout, refine=refine,
+                           seed=seed, force=force, progress=progress)
+    s = result.summary
+    if as_json:
+        emit_json(s)
+        return
+    if result.skipped:
+        console.print("(up to date, not recomputed)")
+    c = s["counts"]
+    console.print(f"{s['rows']} runs ({c['ok']} simulated, {c['unreachable']} unreachable, {c['failed']} failed) on {s['executor']} "
+                  f"in {s['elapsed_s']:.1f} s; model: {s['model']}", markup=False)
+    part = s["best_placement"]["part_speed_per_placement_mm_s"]
+    table = Table("placement", *[escape(seam) for seam in s["seams"]], "whole part", title="highest feasible speed [mm/s]", box=None)
+    cells = {(h["seam"], h["placement"]): h for h in s["highest_feasible"]}
+    for p in s["placements"]:
+        row = []
+        for seam in s["seams"]:
+            h = cells[(seam, p["name"])]
+            row.append("unreachable" if not h["reachable"] else
+                       f"{h['highest_feasible_mm_s']:.0f}" if h["highest_feasible_mm_s"] else "none")
+        table.add_row(escape(p["name"]), *row, f"{part[p['name']]:.0f}" if part[p["name"]] else "none")
+    console.print(table)
+    best = s["best_placement"]
+    if best["speed_mm_s"]:
+        console.print(f"best placement: {best['placement']} (every seam up to {best['speed_mm_s']:.0f} mm/s; slowest seam "
+                      f"{best['bottleneck_seam']})", markup=False)
+    else:
+        console.print(f"no placement welds every seam within tolerance at any of the speeds; the most seams at "
+                      f"{best['placement']}: {best['feasible_seams']} of {len(s['seams'])} (not: {', '.join(best['infeasible_seams'])})",
+                      markup=False)
+    for u in s["unreachable"]:
+        console.print(f"  unreachable: seam {u['seam']} at placement {u['placement']} "
+                      f"({', '.join(f'{v:g}' for v in u['speeds_mm_s'])} mm/s): {u['reason']}", markup=False)
+    for f in s["failed_tasks"]:
+        console.print(f"  [red]failed[/red]: {escape(f['task'])}: {escape(f['reason'])}")
+    console.print(f"table -> {result.table_path}; figures: {', '.join(Path(p).name for p in result.figures)}")
+
+
+# --------------------------------------------------------------------------------------------
+# rx90 report
+# --------------------------------------------------------------------------------------------
+
+
+@app.command("report")
+@handles_errors
+def report(
+    run_dir: Path = typer.Argument(..., help="A run's artefact folder (e.g. artefacts/)."),
+    page: Optional[Path] = typer.Option(None, "--out", help="The HTML file to write; default RUN_DIR/report.html."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """One self-contained HTML page of a run: every stage's summary, seam verdicts, identification, diagnosis, sweep maps."""
+    from rx90.pipeline.report import run_report
+
+    # --out names a file here, not a folder (hence not ``out``: the shared folder check would refuse an existing
+    # page); its folder gets that check, first, as every command's --out
+    if page is not None:
+        try:
+            check_output_folder(Path(page).parent)
+        except Rx90Error as exc:
+            raise Rx90Error(exc.message, file=page, field="--out") from None
+    result = run_report(run_dir=run_dir, out=page)
+    s = result.summary
+    if as_json:
+        emit_json(s)
+        return
+    console.print(f"report -> {result.path} ({s['bytes'] / 1e6:.1f} MB, {s['figures']} figures inline, {s['seam_runs']} seam runs)",
+                  markup=False)
+    console.print(f"stages: {', '.join(s['stages']) or 'none'}" + (f"; absent: {', '.join(s['absent'])}" if s["absent"] else ""),
+                  markup=False)
+    for name in s["missing_figures"]:
+        console.print(f"  [yellow]figure not found[/yellow]: {escape(name)}")
+    for u in s["unreadable"]:
+        console.print(f"  [yellow]unreadable[/yellow]: {escape(u['file'])}: {escape(u['reason'])}")
