@@ -25,7 +25,12 @@ $(STAMP): pyproject.toml
 
 # The test files on both cores (one worker per file keeps the module fixtures shared): 4.9 min
 # instead of about 8 on 2 cores.
-test: $(STAMP)
+# The report page's test renders it in Debian's headless Chromium (the one system package the tests need).
+CHROMIUM := /usr/bin/chromium
+$(CHROMIUM):
+	apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium > /dev/null
+
+test: $(STAMP) $(CHROMIUM)
 	$(PY) -m pytest -n 2 --dist loadfile
 
 # Everything but the end-to-end tests (@pytest.mark.slow: the virtual robot or whole stages for
@@ -56,7 +61,8 @@ all: $(OUT)/configs/rx90b.config-check.json $(OUT)/configs/puma560.config-check.
      $(OUT)/friction/friction.parquet $(OUT)/excite/trajectory.parquet $(PARAMS) $(OUT)/validate/validation.json \
      $(foreach s,$(SEAMS),$(OUT)/simulate/$(s).summary.json $(MEAS)/seams/seam_$(s).parquet) \
      $(OUT)/ltv/line.summary.json $(OUT)/diagnose/diagnosis.json \
-     $(OUT)/simulate/line_speeds/line.summary.json $(OUT)/simulate/line_speeds_flexible/line.summary.json
+     $(OUT)/simulate/line_speeds/line.summary.json $(OUT)/simulate/line_speeds_flexible/line.summary.json \
+     $(OUT)/max_speed/line.max_speed.json $(OUT)/sweep/sweep.summary.json $(OUT)/report.html
 
 $(OUT)/configs/%.config-check.json: configs/robots/%.yaml $(STAMP)
 	$(RX90) config check $< --out $(OUT)/configs
@@ -129,6 +135,23 @@ $(OUT)/simulate/line_speeds/line.summary.json: configs/seams/line.yaml $(PARAMS)
 $(OUT)/simulate/line_speeds_flexible/line.summary.json: configs/seams/line.yaml $(PARAMS) $(FLEX)
 	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(PARAMS) --flexibility $(FLEX) \
 	  --speed 100,200,300,400,500 --out $(OUT)/simulate/line_speeds_flexible
+
+# the highest speed of the line within tolerance (the speed-scaled LTV model, confirmed nonlinear)
+$(OUT)/max_speed/line.max_speed.json: configs/seams/line.yaml $(PARAMS)
+	$(RX90) max-speed --seam $< --robot $(ROBOT) --params $(PARAMS) --out $(OUT)/max_speed
+
+# the cell-planning answer: the four seams x 9 speeds x 5 workpiece placements on a local Dask cluster
+empty :=
+space := $(empty) $(empty)
+SEAM_FILES := $(subst $(space),$(comma),$(foreach s,$(SEAMS),configs/seams/$(s).yaml))
+$(OUT)/sweep/sweep.summary.json: $(foreach s,$(SEAMS),configs/seams/$(s).yaml) configs/cells/cell.yaml $(PARAMS)
+	$(RX90) sweep --seams $(SEAM_FILES) --speeds 100:500:50 --placements configs/cells/cell.yaml --robot $(ROBOT) \
+	  --params $(PARAMS) --workers 2 --out $(OUT)/sweep
+
+# one self-contained page of the whole run
+$(OUT)/report.html: $(OUT)/validate/validation.json $(OUT)/diagnose/diagnosis.json $(OUT)/sweep/sweep.summary.json \
+     $(foreach s,$(SEAMS),$(OUT)/simulate/$(s).summary.json) $(OUT)/max_speed/line.max_speed.json
+	$(RX90) report $(OUT) --out $@
 
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b; done

@@ -198,7 +198,7 @@ def handles_errors(command: Callable) -> Callable:
             check_output_folder(kwargs.get("out"))
             return command(*args, **kwargs)
         except Rx90Error as exc:
-            err_console.print(f"error: {exc.one_line()}", markup=False, highlight=False, soft_wrap=True)
+            err_console.print(f"error: {exc.one_line()}", markup=False, highlight=False, emoji=False, soft_wrap=True)
             raise typer.Exit(code=2) from None
         except KeyboardInterrupt:
             err_console.print("interrupted", markup=False, highlight=False)
@@ -206,7 +206,7 @@ def handles_errors(command: Callable) -> Callable:
         except OSError as exc:
             where = exc.filename or ""
             line = Rx90Error(f"cannot read or write ({exc.strerror or exc})", file=where or None).one_line()
-            err_console.print(f"error: {line}", markup=False, highlight=False, soft_wrap=True)
+            err_console.print(f"error: {line}", markup=False, highlight=False, emoji=False, soft_wrap=True)
             raise typer.Exit(code=2) from None
 
     return wrapper
@@ -1126,7 +1126,7 @@ def sweep(
 @handles_errors
 def report(
     run_dir: Path = typer.Argument(..., help="A run's artefact folder (e.g. artefacts/)."),
-    page: Optional[Path] = typer.Option(None, "--out", help="The HTML file to write; default RUN_DIR/report.html."),
+    page: Optional[Path] = typer.Option(None, "--out", show_default="RUN_DIR/report.html", help="The HTML file to write."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
