@@ -151,7 +151,7 @@ $(OUT)/sweep/sweep.summary.json: $(foreach s,$(SEAMS),configs/seams/$(s).yaml) c
 # one self-contained page of the whole run
 $(OUT)/report.html: $(OUT)/validate/validation.json $(OUT)/diagnose/diagnosis.json $(OUT)/sweep/sweep.summary.json \
      $(foreach s,$(SEAMS),$(OUT)/simulate/$(s).summary.json) $(OUT)/max_speed/line.max_speed.json
-	$(RX90) report $(OUT) --out $@
+	$(RX90) report $(OUT) --out $@ --readme README.md
 
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b; done

@@ -981,12 +981,14 @@ def diagnose(
                                   help="Seam measurements: also diagnose the tracking error (closed loop on their references)."),
     tracking_names: bool = typer.Option(True, "--tracking-names/--no-tracking-names",
                                         help="Name effects in the tracking error (one closed-loop run per candidate column)."),
+    window: list[str] = typer.Option([], "--window", help="START:END in seconds; repeat for several. Each window is a segment of its own."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
     """Find where model and measurement disagree, name the missing effect, add it, show the gap shrink."""
     from rx90.pipeline.diagnose import list_candidates as catalogue
     from rx90.pipeline.diagnose import run_diagnose
+    from rx90.pipeline.measurements import parse_window
 
     if list_candidates:
         entries = catalogue()
@@ -1003,7 +1005,7 @@ def diagnose(
     with stage_progress("diagnose", quiet=as_json) as note:
         result = run_diagnose(robot_path=robot, params=params, data=data, out=out, force=force, max_effects=max_effects,
                               tracking=tracking, tracking_names=tracking_names,
-                              progress=note)
+                              windows=[parse_window(w) for w in window], progress=note)
     s = result.summary
     if as_json:
         emit_json(s)
@@ -1127,6 +1129,7 @@ def sweep(
 def report(
     run_dir: Path = typer.Argument(..., help="A run's artefact folder (e.g. artefacts/)."),
     page: Optional[Path] = typer.Option(None, "--out", show_default="RUN_DIR/report.html", help="The HTML file to write."),
+    readme: Optional[Path] = typer.Option(None, "--readme", help="Quote the run's summary.md in this README's demo-summary block (make demo)."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
@@ -1140,7 +1143,7 @@ def report(
             check_output_folder(Path(page).parent)
         except Rx90Error as exc:
             raise Rx90Error(exc.message, file=page, field="--out") from None
-    result = run_report(run_dir=run_dir, out=page)
+    result = run_report(run_dir=run_dir, out=page, readme=readme)
     s = result.summary
     if as_json:
         emit_json(s)

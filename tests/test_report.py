@@ -134,3 +134,43 @@ def test_report_shows_identification_quality(run_dir, tmp_path, rx90b):
     assert "6 of 6" in quality and "prior 4.12 kg" in quality
     residuals = re.search(r'<table id="joint-residuals">.*?</table>', dom, re.S).group(0)
     assert residuals.count("<tr>") == 7 and "validation" in residuals
+
+
+def test_summary_markdown_is_quoted_in_the_readme(tmp_path):
+    """#20: `make demo` writes artefacts/summary.md from the stages' summaries and quotes it in the
+    README's demo-summary block (rx90 report --readme); the numbers are never typed by hand."""
+    from rx90.artefacts import Provenance, save_json
+    from rx90.errors import Rx90Error
+    from rx90.pipeline.report import README_BEGIN, README_END, readme_quotation, run_report
+
+    run = tmp_path / "run"
+    joints = [{"joint": j, "rms_residual": 0.1 * j, "relative_rms": 0.001 * j} for j in range(1, 7)]
+    save_json(run / "identify" / "identify.summary.json",
+              {"method": "consistent", "presliding": "lugre", "presliding_stiffness_factor": 0.3, "n_singular": 49,
+               "rank": 55, "rank_selection": "time-block cross-validation", "joints": joints, "joints_raw": joints,
+               "payload_mass_kg": 4.14, "payload_mass_prior_kg": 4.12, "realisable_links": [1, 2, 3, 4, 5, 6]},
+              Provenance.new("params/1", "rx90 identify", {}))
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n\n{README_BEGIN}\nold numbers\n{README_END}\n\nrest\n")
+    result = run_report(run_dir=run, readme=readme)
+    markdown = (run / "summary.md").read_text()
+    assert "0.10 / 0.20 / 0.30 / 0.40 / 0.50 / 0.60 % filtered" in markdown
+    assert "payload 4.14 kg (prior 4.12 kg)" in markdown and "lugre friction at reversals x0.3" in markdown
+    assert result.summary["readme_updated"] and readme_quotation(readme) == markdown
+    assert readme.read_text().endswith(f"{README_END}\n\nrest\n") and "old numbers" not in readme.read_text()
+    assert not run_report(run_dir=run, readme=readme).summary["readme_updated"]  # settles
+    readme.write_text("# no block\n")
+    with pytest.raises(Rx90Error, match="demo-summary"):
+        run_report(run_dir=run, readme=readme)
+
+
+def test_the_readme_quotes_the_last_demo():
+    """The repository's README has the block; after a local `make demo` it equals artefacts/summary.md."""
+    from rx90.pipeline.report import readme_quotation
+
+    root = Path(__file__).resolve().parents[1]
+    quoted = readme_quotation(root / "README.md")
+    assert "**Identification**" in quoted and "**Validation**" in quoted
+    demo = root / "artefacts" / "summary.md"
+    if demo.is_file():  # a demo ran here: its last step quoted exactly this
+        assert quoted == demo.read_text(encoding="utf-8")

@@ -89,3 +89,17 @@ def test_bad_windows_exit_2(imported_log):
         records_of(load_robot(cad), [log], windows=[(duration + 10, duration + 20)])
     with pytest.raises(Rx90Error, match="START < END"):
         parse_window("7:3")
+
+
+@pytest.mark.slow
+def test_diagnose_on_a_window(imported_log):
+    tmp, cad, log, duration = imported_log
+    a, b = round(duration / 3, 3), round(2 * duration / 3, 3)
+    result = runner.invoke(app, ["diagnose", "--robot", str(cad), "--data", str(log), "--window", f"{a}:{b}",
+                                 "--max-effects", "1", "--out", str(tmp / "diag"), "--json"])
+    assert result.exit_code == 0, result.output
+    sources = json.loads(result.stdout)["sources"]
+    assert len(sources) == 1 and a - 1e-6 <= sources[0]["t_start"] and sources[0]["t_end"] <= b + 1e-6
+    result = runner.invoke(app, ["diagnose", "--robot", str(cad), "--data", str(log), "--window",
+                                 f"{duration + 1}:{duration + 2}", "--out", str(tmp / "diag2")])
+    assert result.exit_code == 2 and "holds no samples" in result.output

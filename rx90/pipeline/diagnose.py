@@ -126,11 +126,13 @@ def _stretches(m) -> list[tuple[np.ndarray, str]]:
 
 
 def prepare_samples(robot: Robot, paths: Sequence[Path], bandwidth_hz: float | None = None,
-                    presliding: str = "switching") -> DiagnosisSamples:
+                    presliding: str = "switching", windows: Sequence[tuple[float, float]] | None = None) -> DiagnosisSamples:
     """Read measurements and build the samples the residuals are computed on (module docstring).
 
     ``presliding``: the friction at reversals of the model (:func:`rx90.pipeline.models.model_presliding`),
-    kept for :func:`context_of` (whole periods wrap around).
+    kept for :func:`context_of` (whole periods wrap around). ``windows`` [(start, end) s]: only those
+    stretches of each file's time axis, each a segment of its own (no derivative crosses a gap; a
+    window of periodic data is differentiated as a log).
     """
     parts = {k: [] for k in ("t", "q", "q_measured", "qd", "qdd", "qdd_wide", "tau", "segment", "temperature")}
     sources, rates = [], []
@@ -151,7 +153,7 @@ def prepare_samples(robot: Robot, paths: Sequence[Path], bandwidth_hz: float | N
             f_max = float(fourier["omega0"]) * float(fourier["harmonics"]) / (2 * math.pi) * 1.0001
         else:
             f_max = FILTER_CUTOFF_HZ
-        for idx, method in _stretches(m):
+        for idx, method in _windowed(_stretches(m), m.t, windows, path):
             if idx.size < 16:
                 continue
             q_raw = m.q[idx]
@@ -191,6 +193,24 @@ def prepare_samples(robot: Robot, paths: Sequence[Path], bandwidth_hz: float | N
     return DiagnosisSamples(t=cat["t"], q=cat["q"], q_measured=cat["q_measured"], qd=cat["qd"], qdd=cat["qdd"],
                             qdd_wide=cat["qdd_wide"], tau=cat["tau"], segment=cat["segment"], temperature=temperature,
                             sample_rate_hz=float(rates[0]), sources=sources, presliding=presliding)
+
+
+def _windowed(stretches, t: np.ndarray, windows, path):
+    """The stretches cut to the time windows (each window of each stretch a stretch of its own)."""
+    if not windows:
+        yield from stretches
+        return
+    stretches = list(stretches)
+    for start, end in windows:
+        found = False
+        for idx, method in stretches:
+            inside = idx[(t[idx] >= start - 1e-9) & (t[idx] <= end + 1e-9)]
+            if inside.size:
+                found = True
+                yield inside, ("filter" if inside.size < idx.size else method)
+        if not found:
+            raise Rx90Error(f"window {start:g}:{end:g} s holds no samples; the log covers {t[0]:g} to {t[-1]:g} s",
+                            file=path, field="--window")
 
 
 def context_of(robot: Robot, samples: DiagnosisSamples) -> et.EffectContext:
@@ -668,6 +688,7 @@ def run_diagnose(
     alpha: float = 0.01,
     kinds: Sequence[str] | None = None,
     bandwidth_hz: float | None = None,
+    windows: Sequence[tuple[float, float]] | None = None,
     figures: bool = True,
     tracking: bool = True,
     tracking_names: bool = True,
@@ -690,7 +711,8 @@ def run_diagnose(
     diagnosis_path, params_out = out / DIAGNOSIS_FILE, out / PARAMS_FILE
     inputs = data + ([Path(params)] if params is not None else [])
     arguments = {"params": str(params) if params else None, "data": [str(p) for p in data], "max_effects": max_effects,
-                 "alpha": alpha, "kinds": list(kinds) if kinds else None, "tracking": tracking, "tracking_names": tracking_names}
+                 "alpha": alpha, "kinds": list(kinds) if kinds else None, "tracking": tracking, "tracking_names": tracking_names,
+                 "windows": [list(w) for w in windows or []]}
     if not force and diagnosis_path.exists() and params_out.exists() and is_up_to_date(diagnosis_path, inputs, [robot_path], arguments):
         summary = load_json(diagnosis_path)
         return DiagnoseResult(diagnosis_path, params_out, [Path(p) for p in summary.get("figures", [])], summary, skipped=True)
@@ -700,7 +722,7 @@ def run_diagnose(
     if progress:
         progress("reading measurements")
     mode = model_presliding(robot, params)
-    samples = prepare_samples(robot, data, bandwidth_hz, presliding=mode)
+    samples = prepare_samples(robot, data, bandwidth_hz, presliding=mode, windows=windows)
     if progress:
         progress(f"model torques along {len(samples)} samples ({mode} friction at reversals)")
     context = context_of(robot, samples)

@@ -247,11 +247,18 @@ def _verdict_html(run: dict) -> str:
     return '<span class="bad">out of tolerance</span>'
 
 
+def seam_runs(doc: Document) -> list[dict]:
+    """The seam runs of a simulation/1 summary (``rx90 simulate``); none for the other summaries of
+    that schema (``rx90 max-speed`` counts its runs in a mapping)."""
+    runs = doc.data.get("runs") if isinstance(doc.data, dict) else None
+    return [run for run in runs if isinstance(run, dict)] if isinstance(runs, list) else []
+
+
 def seam_verdicts(documents: list[Document], run_dir: Path) -> str:
     """The table of seam verdicts: every run of every ``simulate`` summary."""
     rows = []
     for doc in documents:
-        for run in doc.data.get("runs", []) if isinstance(doc.data, dict) else []:
+        for run in seam_runs(doc):
             tol = run.get("tolerance_mm") or [None, None]
             comparison = run.get("comparison") or {}
             diff = comparison.get("max_abs_difference_mm")
@@ -468,13 +475,121 @@ def render(run_dir: Path, documents: list[Document], unreadable: list[dict]) -> 
         "figures": len(state["embedded"]),
         "missing_figures": state["missing"],
         "unreadable": unreadable,
-        "seam_runs": sum(len(d.data.get("runs", [])) for d in by_stage["simulate"] if isinstance(d.data, dict)),
+        "seam_runs": sum(len(seam_runs(d)) for d in by_stage["simulate"]),
     }
     return page, summary
 
 
-def run_report(*, run_dir: Path, out: Path | None = None) -> ReportResult:
-    """Write the run's report page (default ``RUN_DIR/report.html``) and return its summary."""
+# --------------------------------------------------------------------------------------------
+# The run's numbers as Markdown (summary.md), and the README's quotation of them
+# --------------------------------------------------------------------------------------------
+
+README_BEGIN = "<!-- demo-summary:begin (written by `make demo` from artefacts/summary.md; do not edit) -->"
+README_END = "<!-- demo-summary:end -->"
+
+
+def _pct(rows) -> str:
+    return " / ".join(f"{100 * r['relative_rms']:.2f}" for r in rows)
+
+
+def summary_markdown(documents: list[Document]) -> str:
+    """The headline numbers of a run as Markdown: identification, validation, flexibility, seams,
+    LTV check, diagnosis, max-speed and sweep, each from its stage's summary (nothing typed by hand)."""
+    by_stage: dict[str, list[Document]] = {}
+    for doc in documents:
+        by_stage.setdefault(doc.stage, []).append(doc)
+    lines = []
+    for doc in by_stage.get("identify", []):
+        d = doc.data
+        if not isinstance(d, dict) or "joints" not in d:
+            continue
+        lines.append(f"- **Identification** ({d.get('method', 'svd')}, {d.get('presliding')} friction at reversals"
+                     + (f" x{d['presliding_stiffness_factor']:g}" if d.get("presliding") == "lugre" else "")
+                     + f", {d.get('n_singular')} of {d.get('rank')} singular values by {d.get('rank_selection', 'the 10 s rule')}): "
+                     f"relative rms residual per joint {_pct(d['joints'])} % filtered"
+                     + (f", {_pct(d['joints_raw'])} % raw" if d.get("joints_raw") else "")
+                     + (f"; payload {d['payload_mass_kg']:.2f} kg (prior {d['payload_mass_prior_kg']:.2f} kg)"
+                        if d.get("payload_mass_kg") is not None else "")
+                     + f"; realisable links {d.get('realisable_links')}.")
+    for doc in by_stage.get("validate", []):
+        d = doc.data
+        if isinstance(d, dict) and "joints" in d:
+            lines.append(f"- **Validation** on another trajectory: {_pct(d['joints'])} % raw"
+                         + (f", {_pct(d['joints_filtered'])} % filtered" if d.get("joints_filtered") else "") + ".")
+    for doc in by_stage.get("fit-flexibility", []):
+        d = doc.data
+        if isinstance(d, dict) and "stiffness_Nm_per_rad" in d:
+            k = [f"k{j + 1} {v:.4g}" for j, v in enumerate(d["stiffness_Nm_per_rad"]) if v > 0]
+            lines.append(f"- **Joint flexibility**: {', '.join(k) or 'rigid within the band'} N·m/rad, damping ratio "
+                         f"{d.get('damping_ratio', float('nan')):.3g}, candle mode {d.get('frequency_hz_candle', float('nan')):.2f} Hz.")
+    seam_rows = []
+    for doc in by_stage.get("simulate", []):
+        for run in seam_runs(doc):
+            comparison = run.get("comparison") or {}
+            check = run.get("check") or {}
+            seam_rows.append("| {seam} ({run}) | {speed:.0f} | {y:.4f} | {z:.4f} | {verdict} | {cmp} | {chk} |".format(
+                seam=run.get("seam"), run=doc.path.parent.name + (", elastic joints" if run.get("flexible") else ""),
+                speed=run.get("speed_mm_s", float("nan")), y=run.get("max_abs_error_y_mm", float("nan")),
+                z=run.get("max_abs_error_z_mm", float("nan")),
+                verdict="within" if run.get("within_tolerance") else "out", chk=(
+                    f"{check['path_error_difference_max_um']:.3f} µm" if "path_error_difference_max_um" in check else ""),
+                cmp=_comparison_text(comparison)))
+    for doc in by_stage.get("simulate", []):
+        d = doc.data
+        if isinstance(d, dict) and "max_speed_mm_s" in d:
+            lines.append(f"- **Max speed** of {d.get('seam')}: {d.get('verdict')}.")
+    if seam_rows:
+        lines += ["", "| seam | speed [mm/s] | peak lateral [mm] | peak vertical [mm] | ±tolerance | predicted - measured | LTV - nonlinear |",
+                  "|---|---|---|---|---|---|---|", *seam_rows, ""]
+    for doc in by_stage.get("diagnose", []):
+        d = doc.data
+        if isinstance(d, dict) and "conclusion" in d:
+            before, after = d.get("residual_rms_before"), d.get("residual_rms_after")
+            shrink = (", residual rms per joint " + " / ".join(f"{b:.3g}" for b in before) + " -> "
+                      + " / ".join(f"{a:.3g}" for a in after) + " N·m") if before and after else ""
+            lines.append(f"- **Diagnosis**: {d['conclusion']}{shrink}.")
+    for doc in by_stage.get("sweep", []):
+        d = doc.data
+        if isinstance(d, dict) and isinstance(d.get("best_placement"), dict):
+            b = d["best_placement"]
+            speed = "no speed at which every seam passes" if b.get("speed_mm_s") is None else f"every seam up to {b['speed_mm_s']:.0f} mm/s"
+            lines.append(f"- **Sweep** ({len(d.get('seams', []))} seams x {len(d.get('speeds_mm_s', []))} speeds x "
+                         f"{len(d.get('placements', []))} placements, {d.get('rows')} runs, {d.get('counts')}): best placement "
+                         f"{b.get('placement')} ({speed}; {b.get('feasible_seams')} seams feasible"
+                         + (f", not: {', '.join(b['infeasible_seams'])}" if b.get("infeasible_seams") else "") + ").")
+    return "\n".join(lines).strip() + "\n"
+
+
+def _comparison_text(comparison: dict) -> str:
+    """Largest |predicted - measured| path error, lateral / vertical [µm] (rx90 simulate --compare)."""
+    diff = comparison.get("max_abs_difference_mm")
+    return " / ".join(f"{1e3 * v:.1f}" for v in diff) + " µm" if diff else ""
+
+
+def quote_in_readme(readme: Path, markdown: str) -> bool:
+    """Replace the README's demo-summary block (between ``README_BEGIN`` and ``README_END``) with
+    ``markdown``; True when the text changed. A README without the markers is refused."""
+    text = readme.read_text(encoding="utf-8")
+    if README_BEGIN not in text or README_END not in text:
+        raise Rx90Error(f"has no demo-summary block ({README_BEGIN} ... {README_END})", file=readme, field="--readme")
+    head, rest = text.split(README_BEGIN, 1)
+    _, tail = rest.split(README_END, 1)
+    new = f"{head}{README_BEGIN}\n{markdown}{README_END}{tail}"
+    if new != text:
+        with atomic_write(readme) as temporary:
+            temporary.write_text(new, encoding="utf-8")
+    return new != text
+
+
+def readme_quotation(readme: Path) -> str:
+    """The README's demo-summary block as it stands."""
+    text = readme.read_text(encoding="utf-8")
+    return text.split(README_BEGIN, 1)[1].split(README_END, 1)[0].lstrip("\n")
+
+
+def run_report(*, run_dir: Path, out: Path | None = None, readme: Path | None = None) -> ReportResult:
+    """Write the run's report page (default ``RUN_DIR/report.html``) and ``summary.md`` beside it, and
+    with ``readme`` quote that summary in the README's demo-summary block; return the summary."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise Rx90Error("not a folder of rx90 artefacts (it does not exist or is a file)", file=run_dir, field="RUN_DIR")
@@ -491,5 +606,12 @@ def run_report(*, run_dir: Path, out: Path | None = None) -> ReportResult:
         raise Rx90Error(f"cannot write the report ({exc.strerror or exc})", file=out, field="--out") from None
     summary["report"] = str(out)
     summary["bytes"] = len(page.encode("utf-8"))
+    markdown = summary_markdown(documents)
+    summary_md = out.parent / "summary.md"
+    with atomic_write(summary_md) as temporary:
+        temporary.write_text(markdown, encoding="utf-8")
+    summary["summary_md"] = str(summary_md)
+    if readme is not None:
+        summary["readme_updated"] = quote_in_readme(Path(readme), markdown)
     return ReportResult(out, summary, documents)
 
