@@ -152,6 +152,7 @@ $(OUT)/sweep/sweep.summary.json: $(foreach s,$(SEAMS),configs/seams/$(s).yaml) c
 $(OUT)/report.html: $(OUT)/validate/validation.json $(OUT)/diagnose/diagnosis.json $(OUT)/sweep/sweep.summary.json \
      $(foreach s,$(SEAMS),$(OUT)/simulate/$(s).summary.json) $(OUT)/max_speed/line.max_speed.json
 	$(RX90) report $(OUT) --out $@ --readme README.md
+	cp $(OUT)/sweep/sweep_map.png docs/demo_sweep_map.png
 
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b; done
