@@ -15,7 +15,6 @@ import yaml
 
 from rx90.pipeline.identify import run_identify, run_validate
 from rx90.pipeline.measure import run_measure_excitation
-from rx90.pipeline.measurements import load_measurement
 
 from conftest import RX90B
 
@@ -41,31 +40,20 @@ def virtual_identification(tmp_path_factory):
 
 
 def test_identified_model_beats_the_priors(virtual_identification):
-    """The identified model explains the virtual robot's torques far better than the priors."""
+    """The identified model explains the virtual robot's torques far better than the priors (both
+    through the identification's own parallel filter and friction law)."""
     tmp, cad, first, result = virtual_identification
-    from rx90.pipeline.identify import _samples, _stack, per_joint_rms
+    from rx90.model.problem import build_problem
     from rx90.model.robot import load_robot
+    from rx90.pipeline.measurements import records_of
 
     robot = load_robot(cad)
-    A, b = _stack(robot, _samples(robot, [first]))
-    measured = b.reshape(-1, 6)
-    prior_rms = per_joint_rms(measured - (A @ robot.p_prior).reshape(-1, 6), measured)
+    robot.presliding_scale = result.summary["presliding_stiffness_factor"]
+    records, _ = records_of(robot, [first])
+    mode = (result.summary["presliding"], 1.0)
+    prior_rms = build_problem(robot, records, [mode], n_time_blocks=1).joint_residuals(mode, robot.p_prior)
     for before, after in zip(prior_rms, result.summary["joints"]):
-        factor = 0.5
-        assert after["relative_rms"] < factor * before["relative_rms"], (before, after)
-
-
-def _noise_floor(path):
-    """Per joint: rms over the kept periods of the repeats' deviation from their mean (the part
-    averaging cannot remove is what the model cannot predict either), divided by rms torque."""
-    m = load_measurement(path)
-    keep = (m.period_index > 0) & (m.period_index < m.period_index.max())
-    repeats = np.unique(m.repeat)
-    stacks = np.stack([m.tau[keep & (m.repeat == r)] for r in repeats])
-    deviation = stacks - stacks.mean(axis=0)
-    noise = np.sqrt(np.mean(deviation**2, axis=(0, 1)) * len(repeats) / (len(repeats) - 1))
-    averaged = noise / np.sqrt(len(repeats))  # what is left after averaging the repeats
-    return averaged / np.sqrt(np.mean(stacks.mean(axis=0) ** 2, axis=0))
+        assert after["relative_rms"] < 0.5 * before["relative_rms"], (before, after)
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,6 @@ joint (validation/1) and a figure.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
@@ -22,7 +21,7 @@ from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.model.identification import TruncatedSVDIdentifier, choose_rank, cross_validated_rank, link_realisability
 from rx90.model.problem import build_problem, mode_label, raw_residuals
 from rx90.model.robot import Robot
-from rx90.pipeline.measurements import Samples, load_measurement, records_of, to_samples
+from rx90.pipeline.measurements import records_of
 from rx90.pipeline.models import (load_appended_effects, load_friction, load_params, model_presliding, params_vector,
                                   presliding_mode, robot_from_params, save_params)
 
@@ -36,46 +35,6 @@ class IdentifyResult:
     figures: list[Path]
     summary: dict
     skipped: bool = False
-
-
-def _samples(robot: Robot, paths: Sequence[Path], bandwidth_hz: float | None = None) -> list[Samples]:
-    out = []
-    for path in paths:
-        m = load_measurement(path, robot)
-        out.append(to_samples(m, bandwidth_hz=bandwidth_hz))
-    return out
-
-
-def _presliding_factors(robot: Robot, samples: list[Samples], presliding: str) -> list:
-    """Each sample set's pre-sliding factor (None for the switching model), see :func:`_stack`."""
-    if presliding == "switching":
-        return [None] * len(samples)
-    return [robot.presliding_factor(s.q, s.qd, s.qdd, s.sample_rate_hz, periodic=s.periodic, mode=presliding)
-            for s in samples]
-
-
-def _stack(robot: Robot, samples: list[Samples], presliding: str = "switching", factors=None):
-    """Regressor and measured torques of the samples, the friction with ``presliding`` (thesis 4.29-4.30).
-
-    "switching" is the thesis's static model (3.68, 4.26); "lugre" or "arctan" put the closed
-    loop's pre-sliding (3.69, 3.70) into the friction columns along each measured motion
-    (:meth:`Robot.presliding_factor`), which removes most of the residual at velocity reversals.
-    ``factors``: precomputed :func:`_presliding_factors`.
-    """
-    factors = _presliding_factors(robot, samples, presliding) if factors is None else factors
-    A = np.concatenate([robot.regressor(s.q, s.qd, s.qdd, presliding=phi) for s, phi in zip(samples, factors)])
-    b = np.concatenate([s.tau.reshape(-1) for s in samples])
-    return A, b
-
-
-def per_joint_rms(residual: np.ndarray, measured: np.ndarray) -> list[dict]:
-    """rms residual and relative rms = rms(residual) / rms(measured), per joint."""
-    rows = []
-    for j in range(N):
-        rms = float(np.sqrt(np.mean(residual[:, j] ** 2)))
-        ref = float(np.sqrt(np.mean(measured[:, j] ** 2)))
-        rows.append({"joint": j + 1, "rms_residual": rms, "relative_rms": rms / ref if ref > 0 else math.nan})
-    return rows
 
 
 #: Friction at velocity reversals compared by default (thesis 3.68-3.70): (model, factor on the
