@@ -1,10 +1,15 @@
 """Stages ``rx90 identify`` and ``rx90 validate`` (thesis 4.3-4.4).
 
-identify: measurement/1 file(s) + robot config (+ friction/1 for the fixed nonlinear friction
-parameters) -> regressor (4.29) -> scaled truncated SVD with null-space shaping
-(:class:`~rx90.model.identification.TruncatedSVDIdentifier`) -> params/1, svd/1 (HDF5) and figures
-(figs 4.6, 4.7, 4.9, 4.10, 4.13). validate: a params/1 model on another measurement -> residual per
-joint (validation/1) and a figure.
+identify: measurement/1 file(s) (or time windows of them) + robot config (+ friction/1 for the fixed
+nonlinear friction parameters) -> records with their parallel filter
+(:func:`rx90.pipeline.measurements.records_of`) -> the filtered, decimated regressor (4.29) of every
+candidate friction law at reversals, accumulated in time blocks (:func:`rx90.model.problem.build_problem`)
+-> friction law and rank by time-block cross-validation (:func:`select_model`) -> scaled truncated
+SVD with null-space shaping (:class:`~rx90.model.identification.TruncatedSVDIdentifier`), then by
+default the physically consistent estimate (:class:`~rx90.model.consistent.ConsistentIdentifier`)
+-> params/1, svd/1 (HDF5, with the covariance) and figures (figs 4.6, 4.7, 4.9, 4.10, 4.13).
+validate: a params/1 model on another measurement -> residual per joint at the raw rate and through
+the parallel filter (validation/1) and a figure.
 """
 
 from __future__ import annotations
