@@ -299,12 +299,16 @@ def _identify_section(doc: Document) -> str:
 def joint_residuals(identify: list[Document], validate: list[Document]) -> str:
     """Residual per joint: identification and validation, rms [N·m] and relative to the measured rms."""
     columns, series = [], []
+    # identify's "joints" are through its parallel filter, validate's at the raw rate ("joints_filtered" beside)
+    keys = {"identification": (("joints", "filtered"), ("joints_raw", "raw")),
+            "validation": (("joints_filtered", "filtered"), ("joints", "raw"))}
     for label, docs in (("identification", identify), ("validation", validate)):
         for doc in docs:
-            joints = doc.data.get("joints") if isinstance(doc.data, dict) else None
-            if joints:
-                columns.append(f"{label} ({doc.path.parent.name})")
-                series.append({int(j["joint"]): j for j in joints})
+            for key, kind in keys[label]:
+                joints = doc.data.get(key) if isinstance(doc.data, dict) else None
+                if joints:
+                    columns.append(f"{label}, {kind} ({doc.path.parent.name})")
+                    series.append({int(j["joint"]): j for j in joints})
     if not series:
         return ""
     rows = []
