@@ -561,7 +561,23 @@ def summary_markdown(documents: list[Document]) -> str:
                          f"{len(d.get('placements', []))} placements, {d.get('rows')} runs, {d.get('counts')}): best placement "
                          f"{b.get('placement')} ({speed}; {b.get('feasible_seams')} seams feasible"
                          + (f", not: {', '.join(b['infeasible_seams'])}" if b.get("infeasible_seams") else "") + ").")
+            lines += _sweep_table(d)
     return "\n".join(lines).strip() + "\n"
+
+
+def _sweep_table(d: dict) -> list[str]:
+    """Highest feasible speed [mm/s] per seam (rows) and placement (columns) of a sweep summary."""
+    pairs = [p for p in d.get("highest_feasible") or [] if isinstance(p, dict)]
+    placements = [p["name"] for p in d.get("placements", []) if isinstance(p, dict)]
+    if not pairs or not placements:
+        return []
+    cells = {(p["seam"], p["placement"]): ("unreachable" if not p.get("reachable", True) else
+                                           "none" if not p.get("highest_feasible_mm_s") else f"{p['highest_feasible_mm_s']:.0f}")
+             for p in pairs}
+    out = ["", "| highest feasible speed [mm/s] | " + " | ".join(placements) + " |", "|---" * (len(placements) + 1) + "|"]
+    for seam in d.get("seams", []):
+        out.append(f"| {seam} | " + " | ".join(cells.get((seam, p), "") for p in placements) + " |")
+    return out + [""]
 
 
 def _comparison_text(comparison: dict) -> str:
