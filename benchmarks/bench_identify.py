@@ -120,7 +120,10 @@ def scale_child(path: str, out: str) -> None:
     start = time.perf_counter()
     result = run_identify(robot_path=ROBOT, data=[Path(path)], out=Path(out), presliding="switching", force=True)
     wall = time.perf_counter() - start
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    # VmHWM: this process's own peak (ru_maxrss would carry the parent's high-water mark over the exec)
+    status = Path("/proc/self/status").read_text() if Path("/proc/self/status").exists() else ""
+    hwm = [line.split()[1] for line in status.splitlines() if line.startswith("VmHWM:")]
+    peak_mb = int(hwm[0]) / 1024.0 if hwm else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     print(json.dumps({"wall_s": wall, "peak_memory_mb": peak_mb, "payload_mass_kg": result.summary["payload_mass_kg"],
                       "filter": result.summary["filter"][0]["description"]}))
 
