@@ -64,6 +64,7 @@ import pyarrow.parquet as pq
 
 from rx90 import __version__
 from rx90.errors import ArtefactError
+from rx90.schemas import ALL as ALL_SCHEMAS
 
 __all__ = [
     "SCHEMAS",
@@ -87,19 +88,9 @@ __all__ = [
     "to_jsonable",
 ]
 
-#: Artefact schema registry: schema name -> the major version this rx90 reads and writes.
-SCHEMAS: dict[str, int] = {
-    "measurement": 1,
-    "stribeck": 1,
-    "friction": 1,
-    "params": 1,
-    "trajectory": 1,
-    "svd": 1,
-    "ltv": 2,
-    "simulation": 1,
-    "diagnosis": 1,
-    "validation": 1,
-}
+#: Artefact schema registry: schema name -> the major version this rx90 reads and writes, derived
+#: from the declarations in :mod:`rx90.schemas`.
+SCHEMAS: dict[str, int] = {schema.name: schema.major for schema in ALL_SCHEMAS}
 
 PathLike = str | os.PathLike[str]
 #: Files given either as a list of paths (recorded under their normalised path) or as a mapping

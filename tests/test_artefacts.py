@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import ast
 import json
 import math
+import re
 import tempfile
 from pathlib import Path
 
@@ -15,7 +17,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rx90 import __version__, artefacts
+from rx90 import __version__, artefacts, schemas
 from rx90.artefacts import (
     SCHEMAS,
     Provenance,
@@ -96,10 +98,47 @@ def make_provenance(schema: str, measurement: Path, config: Path, /, **extra: ob
 
 def test_schema_registry_holds_the_contract_versions() -> None:
     expected = [
-        "measurement", "stribeck", "friction", "params", "trajectory",
-        "svd", "ltv", "simulation", "diagnosis", "validation",
+        "measurement", "stribeck", "friction", "params", "trajectory", "svd", "ltv", "simulation",
+        "diagnosis", "validation", "flexibility", "sweep", "truth",
     ]  # fmt: skip
     assert SCHEMAS == {name: 2 if name == "ltv" else 1 for name in expected}  # ltv/2: per-parameter tensors (issue 18)
+    assert SCHEMAS == {schema.name: schema.major for schema in schemas.ALL}  # derived from the declarations
+    assert len({schema.name for schema in schemas.ALL}) == len(schemas.ALL)
+    assert schemas.PARAMS.id == "params/1" and str(schemas.LTV) == "ltv/2"
+    assert schemas.by_name("truth") is schemas.TRUTH
+    with pytest.raises(KeyError, match="unknown schema"):
+        schemas.by_name("nope")
+
+
+def test_no_schema_string_outside_the_schema_module() -> None:
+    """Every ``name/major`` string constant in rx90/ lives in rx90/schemas.py (issue 20, "the house")."""
+    names = "|".join(sorted({s.name for s in schemas.ALL}))
+    pattern = re.compile(rf"(?:{names})s?/[0-9]+")
+    root = Path(artefacts.__file__).parent
+    found = []
+    for path in sorted(root.rglob("*.py")):
+        if path.name == "schemas.py" and path.parent == root:
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Constant) and isinstance(node.value, str) and pattern.fullmatch(node.value.strip()):
+                found.append(f"{path.relative_to(root)}:{node.lineno}: {node.value!r}")
+    assert not found, "schema strings outside rx90/schemas.py:\n" + "\n".join(found)
+    # the scan itself sees a schema string where there is one
+    assert pattern.fullmatch(ast.parse('x = "params/1"').body[0].value.value)
+
+
+def test_params_metadata_is_declared_and_checked() -> None:
+    """params/1 metadata goes through :meth:`Schema.extra`/:meth:`Schema.meta`, which refuse unknown keys."""
+    extra = schemas.PARAMS.extra(method="weighted", rank=40, presliding="lugre", presliding_stiffness_factor=1.5)
+    assert extra == {"method": "weighted", "rank": 40, "presliding": "lugre", "presliding_stiffness_factor": 1.5}
+    assert schemas.PARAMS.meta(extra, "rank") == 40
+    assert schemas.PARAMS.meta(extra, "effects", []) == []  # declared, absent (an older file): the default
+    for bad in (lambda: schemas.PARAMS.extra(presliding_factor=1.0), lambda: schemas.PARAMS.meta(extra, "ranks")):
+        with pytest.raises(KeyError, match="declares no metadata key"):
+            bad()
+    for key in ("method", "rank", "n_singular", "presliding", "presliding_stiffness_factor", "filter",
+                "friction_models", "effects"):
+        assert key in schemas.PARAMS.metadata
 
 
 def test_provenance_new_hashes_files_and_normalises(inputs: tuple[Path, Path]) -> None:

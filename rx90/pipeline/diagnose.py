@@ -61,6 +61,7 @@ from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.measurements import FILTER_CUTOFF_HZ, filtered_derivatives, fourier_derivatives, load_measurement
 from rx90.pipeline.models import (friction_to_records, load_appended_effects, load_params, model_presliding,  # noqa: F401
                                   params_frame, robot_from_params)
+from rx90.schemas import DIAGNOSIS, PARAMS
 
 N = 6
 DEFAULT_MAX_EFFECTS = 3
@@ -623,9 +624,9 @@ def _params_with_effects(robot: Robot, params, effects) -> tuple[pd.DataFrame, d
         extra = dict(prov.extra)
     else:
         base = params_frame(robot, robot.parameters, np.full(robot.n_parameters, np.nan), np.zeros(robot.n_parameters, bool))
-        extra = {"presliding": model_presliding(robot, None)}
+        extra = PARAMS.extra(presliding=model_presliding(robot, None))
     extra.setdefault("friction_models", friction_to_records(robot.friction))
-    records = list(extra.get("effects") or [])
+    records = list(PARAMS.meta(extra, "effects", []))
     rows = []
     start = int(base["index"].max()) + 1 if len(base) else 0
     for term, values, std, record in effects:
@@ -640,7 +641,7 @@ def _params_with_effects(robot: Robot, params, effects) -> tuple[pd.DataFrame, d
         records.append({"spec": term.spec(), "kind": term.kind, "values": values.tolist(), **record})
     frame = pd.concat([base, pd.DataFrame(rows, columns=base.columns)], ignore_index=True) if rows else base
     frame = frame.astype({"index": int, "identifiable": bool})
-    extra.update({"effects": records, "robot": robot.name})
+    extra.update(PARAMS.extra(effects=records, robot=robot.name))
     return frame, extra
 
 
@@ -655,7 +656,7 @@ def append_effects(path: str | Path, robot: Robot, effects, *, params: str | Pat
     effects = list(effects)
     frame, extra = _params_with_effects(robot, params, [(term, values, None, {}) for term, values in effects])
     inputs = [Path(params)] if params is not None else []
-    provenance = Provenance.new("params/1", command, {"effects": [t.label for t, _ in effects]}, inputs=inputs, extra=extra)
+    provenance = Provenance.new(PARAMS.id, command, {"effects": [t.label for t, _ in effects]}, inputs=inputs, extra=extra)
     return save_table(Path(path), frame, provenance)
 
 
@@ -747,7 +748,7 @@ def run_diagnose(
                                     "reported, not appended to the model") if tracked else "no seam measurement among the data"}
 
     out.mkdir(parents=True, exist_ok=True)
-    provenance = Provenance.new("diagnosis/1", command, arguments, inputs=inputs, configs=[robot_path],
+    provenance = Provenance.new(DIAGNOSIS.id, command, arguments, inputs=inputs, configs=[robot_path],
                                 extra={"robot": robot.name})
     version = _model_version(params, selector)
     summary["model_version"] = version
@@ -826,8 +827,8 @@ def _write_params(path: Path, robot: Robot, params, existing, selector: EffectSe
             found.append((term, summary["values"], summary["values_std"],
                           {"std": summary["values_std"], "diagnosis": str(diagnosis_path), "pass": effect.pass_index + 1}))
     frame, extra = _params_with_effects(robot, params, found)
-    extra.update({"model_version": version, "diagnosis": str(diagnosis_path)})
-    provenance = Provenance.new("params/1", command, arguments, inputs=inputs, configs=[robot_path], extra=extra)
+    extra.update(PARAMS.extra(model_version=version, diagnosis=str(diagnosis_path)))
+    provenance = Provenance.new(PARAMS.id, command, arguments, inputs=inputs, configs=[robot_path], extra=extra)
     save_table(path, frame, provenance)
 
 

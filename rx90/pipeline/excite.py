@@ -50,8 +50,9 @@ from rx90.model.excitation import (
     design_excitation,
 )
 from rx90.model.robot import load_robot
+from rx90.schemas import TRAJECTORY
 
-SCHEMA = "trajectory/1"
+SCHEMA = TRAJECTORY.id
 COMMAND = "rx90 excite"
 TRAJECTORY_FILE = "trajectory.parquet"
 TRAJECTORY_FIGURE = "trajectory.png"

@@ -26,9 +26,10 @@ from rx90.config import BearingModel, load_robot_config
 from rx90.errors import Rx90Error
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.model.friction_fit import ClassicFit, StribeckFit, WristStribeckFit, fit_temperature
+from rx90.schemas import FRICTION, STRIBECK
 
-STRIBECK_SCHEMA = "stribeck/1"
-FRICTION_SCHEMA = "friction/1"
+STRIBECK_SCHEMA = STRIBECK.id
+FRICTION_SCHEMA = FRICTION.id
 LOW_RANGE = 0.5  # rad/s: the classic low-range fit of thesis fig 3.3
 _PER_ROW_NUMERIC = ("repeat", "temperature", "tau_std")
 _WRIST_COLUMNS = ("qd5", "qd6")
@@ -57,7 +58,7 @@ class FitFrictionResult:
 
 
 def _load_plateaus(path: Path) -> pd.DataFrame:
-    df, _ = load_table(path, STRIBECK_SCHEMA, required_columns=("joint", "qd", "tau"), numeric_columns=("joint", "qd", "tau") + _PER_ROW_NUMERIC)
+    df, _ = load_table(path, STRIBECK_SCHEMA, required_columns=STRIBECK.required, numeric_columns=STRIBECK.required + _PER_ROW_NUMERIC)
     joints = df["joint"].to_numpy()
     for name in _WRIST_COLUMNS:  # wrist velocities are only defined on the wrist rows
         if name in df.columns:

@@ -25,6 +25,7 @@ from rx90.model.robot import Robot
 from rx90.pipeline.measurements import Samples, load_measurement, records_of, to_samples
 from rx90.pipeline.models import (load_appended_effects, load_friction, load_params, model_presliding, params_vector,
                                   presliding_mode, robot_from_params, save_params)
+from rx90.schemas import PARAMS, SVD, VALIDATION
 
 N = 6
 
@@ -251,14 +252,15 @@ def run_identify(
     if consistency is not None:
         summary["consistency"] = consistency
     provenance = Provenance.new(
-        "params/1", command, arguments, inputs=inputs, configs=[robot_path],
-        extra={"robot": robot.name, "rank": ident.rank_, "n_singular": ident.n_singular_, "residual_std_scaled": ident.residual_std_,
-               "joints": rms, "payload_mass_kg": payload_estimate, "presliding": mode[0],
-               "presliding_stiffness_factor": float(mode[1]), "filter": filters, "method": method},
+        PARAMS.id, command, arguments, inputs=inputs, configs=[robot_path],
+        extra=PARAMS.extra(robot=robot.name, rank=ident.rank_, n_singular=ident.n_singular_,
+                           residual_std_scaled=ident.residual_std_, joints=rms, payload_mass_kg=payload_estimate,
+                           presliding=mode[0], presliding_stiffness_factor=float(mode[1]), filter=filters,
+                           method=method),
     )
     out.mkdir(parents=True, exist_ok=True)
     save_params(params_path, robot, p, ident.std_, ident.identifiable_, provenance)
-    svd_prov = Provenance.new("svd/1", command, arguments, inputs=inputs, configs=[robot_path], extra={"robot": robot.name})
+    svd_prov = Provenance.new(SVD.id, command, arguments, inputs=inputs, configs=[robot_path], extra={"robot": robot.name})
     save_hdf5(svd_path, {
         "singular_values": ident.singular_values_, "g": ident.g_, "residual_norm_sq": ident.residual_norm_sq_,
         "V": ident.V_, "column_scale": ident.column_scale_, "parameters": p, "parameters_essential": ident.parameters_essential_,
@@ -402,7 +404,7 @@ def run_validate(*, robot_path: Path, params: Path, data: Path, out: Path | None
     report = None
     if out is not None:
         out = Path(out)
-        prov = Provenance.new("validation/1", command, {"lowpass_hz": lowpass_hz, "decimation": decimation,
+        prov = Provenance.new(VALIDATION.id, command, {"lowpass_hz": lowpass_hz, "decimation": decimation,
                                                         "windows": [list(w) for w in windows or []]},
                               inputs=[params, data], configs=[robot_path], extra={"robot": robot.name})
         report = save_json(out / "validation.json", summary, prov)

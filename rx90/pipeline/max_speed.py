@@ -35,8 +35,9 @@ from rx90.model.bands import path_error_band
 from rx90.model.speed import DEFAULT_SPEED_TOLERANCE, find_max_speed, linearise_path, speed_ltv_model, speed_reference
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.models import SVD_FILE_NAME, load_covariance, robot_from_params
+from rx90.schemas import SIMULATION
 
-MAX_SPEED_SCHEMA = "simulation/1"
+MAX_SPEED_SCHEMA = SIMULATION.id
 
 
 @dataclass

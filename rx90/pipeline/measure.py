@@ -67,11 +67,12 @@ from rx90.virtual.experiments import (
     run_tap,
 )
 from rx90.virtual.truth import truth_plant
+from rx90.schemas import MEASUREMENT, STRIBECK, TRAJECTORY, TRUTH
 
-MEASUREMENT_SCHEMA = "measurement/1"
-STRIBECK_SCHEMA = "stribeck/1"
-TRAJECTORY_SCHEMA = "trajectory/1"
-TRUTH_SCHEMA = "truth/1"
+MEASUREMENT_SCHEMA = MEASUREMENT.id
+STRIBECK_SCHEMA = STRIBECK.id
+TRAJECTORY_SCHEMA = TRAJECTORY.id
+TRUTH_SCHEMA = TRUTH.id
 
 Progress = Callable[[str], None] | None
 

@@ -6,7 +6,7 @@ joint-side torque with the robot config (thesis 2.6), repeats averaged, the firs
 of periodic excitation data dropped (thesis 4.4.2), and joint velocities and accelerations from
 the file, else by Fourier-domain differentiation for periodic data, else by a zero-phase filter.
 
-Column layout (DESIGN.md "measurement/1"): ``t`` [s], ``q1..q6`` [rad], ``tau1..tau6`` [N·m]
+Column layout (DESIGN.md, measurement/1): ``t`` [s], ``q1..q6`` [rad], ``tau1..tau6`` [N·m]
 (or ``i1..i6`` [A]), optional ``qd1..6``, ``qdd1..6``, ``qr1..6``, ``period``, ``repeat``,
 ``temperature1..6``. Metadata (provenance extra): ``robot``, ``experiment``, ``sample_rate_hz``,
 and for periodic excitation ``period_s`` and ``fourier`` (``omega0``, ``harmonics``).
@@ -22,8 +22,9 @@ import pandas as pd
 
 from rx90.artefacts import Provenance, load_table
 from rx90.errors import Rx90Error
+from rx90.schemas import MEASUREMENT
 
-MEASUREMENT_SCHEMA = "measurement/1"
+MEASUREMENT_SCHEMA = MEASUREMENT.id
 JOINTS = range(1, 7)
 Q = [f"q{j}" for j in JOINTS]
 TAU = [f"tau{j}" for j in JOINTS]

@@ -22,17 +22,17 @@ from rx90.model.friction import JointFriction, model_from_dict
 from rx90.model.identification import link_realisability
 from rx90.model.ltv import LTVModel, kinematics_hash, model_hash
 from rx90.model.robot import Robot, load_robot
+from rx90.schemas import FLEXIBILITY, FRICTION, LTV, PARAMS, PARAMS_COLUMNS, SVD
 
-PARAMS_SCHEMA = "params/1"
-FRICTION_SCHEMA = "friction/1"
-PARAMS_COLUMNS = ("index", "name", "group", "value", "prior", "std", "identifiable")
-FLEXIBILITY_SCHEMA = "flexibility/1"
+PARAMS_SCHEMA = PARAMS.id
+FRICTION_SCHEMA = FRICTION.id
+FLEXIBILITY_SCHEMA = FLEXIBILITY.id
 
 
 def load_friction(path: str | Path) -> JointFriction:
     """Friction models from a friction/1 file (the tribological fits)."""
     path = Path(path)
-    df, _ = load_table(path, FRICTION_SCHEMA, required_columns=("model", "kind", "T_aBL", "qd_s", "delta_a"))
+    df, _ = load_table(path, FRICTION_SCHEMA, required_columns=FRICTION.required)
     models = {}
     for row in df.to_dict("records"):
         try:
@@ -73,7 +73,8 @@ def params_frame(robot: Robot, values: np.ndarray, std: np.ndarray, identifiable
 
 def save_params(path: Path, robot: Robot, values, std, identifiable, provenance: Provenance) -> Path:
     """Write params/1; the friction models (nonlinear parameters) go into the metadata."""
-    provenance.extra.setdefault("friction_models", friction_to_records(robot.friction))
+    if PARAMS.meta(provenance.extra, "friction_models") is None:
+        provenance.extra.update(PARAMS.extra(friction_models=friction_to_records(robot.friction)))
     return save_table(path, params_frame(robot, values, std, identifiable), provenance)
 
 
@@ -97,7 +98,7 @@ def robot_from_params(robot_path: str | Path, params_path: str | Path | None, *,
         return robot
     params_path = Path(params_path)
     df, prov = load_params(params_path)
-    records = prov.extra.get("friction_models")
+    records = PARAMS.meta(prov.extra, "friction_models")
     if records:
         robot = robot.with_friction(friction_from_records(records, params_path))
     names = list(df["name"])
@@ -110,10 +111,10 @@ def robot_from_params(robot_path: str | Path, params_path: str | Path | None, *,
             file=params_path,
             field="name",
         )
-    model_robot = prov.extra.get("robot")
+    model_robot = PARAMS.meta(prov.extra, "robot")
     if model_robot is not None and model_robot != robot.name:
         raise Rx90Error(f"identified for robot {model_robot!r}, the config is {robot.name!r}", file=params_path, field="robot")
-    robot.presliding_scale = float(prov.extra.get("presliding_stiffness_factor") or 1.0)
+    robot.presliding_scale = float(PARAMS.meta(prov.extra, "presliding_stiffness_factor") or 1.0)
     values = df["value"].to_numpy(float)[: len(base_names)]
     if not np.all(np.isfinite(values)):
         bad = [n for n, v in zip(base_names, values) if not np.isfinite(v)]
@@ -163,7 +164,7 @@ def model_presliding(robot: Robot, params: Path | None) -> str:
     """The pre-sliding friction a params/1 model was identified with (its metadata), else the config's."""
     if params is not None:
         _, provenance = load_params(params)
-        recorded = provenance.extra.get("presliding")
+        recorded = PARAMS.meta(provenance.extra, "presliding")
         if recorded in PRESLIDING_CHOICES[1:]:
             return recorded
     return robot.config.friction.presliding.model
@@ -176,7 +177,7 @@ def load_appended_effects(params_path: str | Path, robot: Robot | None = None) -
     :func:`~rx90.model.effect_terms.appended_effect_torque`.
     """
     df, prov = load_params(params_path)
-    records = prov.extra.get("effects") or []
+    records = PARAMS.meta(prov.extra, "effects", [])
     gear = None if robot is None else robot.gear_matrix
     values_by_name = dict(zip(df["name"], df["value"].to_numpy(float)))
     out = []
@@ -205,13 +206,9 @@ def load_flexibility(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:
     return k, d, doc
 
 
-LTV_SCHEMA = "ltv/2"
-#: Datasets every ltv/2 file must have (ltv/2 = ltv/1 plus the per-parameter tensors).
-REQUIRED_DATASETS = ("grid/t", "nominal/q0", "nominal/qd0", "nominal/qdd0", "nominal/qddd0", "nominal/T0",
-                     "nominal/T0_rate", "nominal/T_world_tcp", "nominal/tip_twist", "matrices/M0", "matrices/C0",
-                     "matrices/K0", "matrices/rotor_inertia", "output/DF", "output/D2F", "reference/t_ref",
-                     "reference/q_ref", "reference/qd_ref", "tensors/M0", "tensors/C0", "tensors/K0", "tensors/T0",
-                     "tensors/rotor_inertia", "tensors/parameter_names")
+LTV_SCHEMA = LTV.id
+#: Datasets every ltv/2 file must have (declared in :mod:`rx90.schemas`).
+REQUIRED_DATASETS = LTV.required
 _UNITS = {"grid/t": "s", "nominal/q0": "rad", "nominal/qd0": "rad/s", "nominal/qdd0": "rad/s^2",
           "nominal/qddd0": "rad/s^3", "nominal/T0": "N m", "nominal/T0_rate": "N m/s", "nominal/T_world_tcp": "m",
           "nominal/tip_twist": "m/s, rad/s", "matrices/M0": "kg m^2", "matrices/C0": "N m s/rad",
@@ -248,7 +245,7 @@ def load_ltv(path: str | Path, expected_nominal_hash: str, *, robot: Robot | Non
     try:
         arrays, provenance = load_hdf5(path, LTV_SCHEMA, required=REQUIRED_DATASETS)
     except ArtefactError as exc:
-        if "ltv/1" in exc.message:
+        if f"{LTV.name}/{LTV.major - 1}" in exc.message:
             raise ArtefactError("an ltv/1 file (no per-parameter tensors); this rx90 reads ltv/2: run `rx90 preprocess` "
                                 "again", file=path, field="rx90.schema") from None
         raise
@@ -278,7 +275,7 @@ def load_ltv(path: str | Path, expected_nominal_hash: str, *, robot: Robot | Non
     return model
 
 
-SVD_SCHEMA = "svd/1"
+SVD_SCHEMA = SVD.id
 SVD_FILE_NAME = "svd.h5"
 
 

@@ -32,17 +32,18 @@ from typing import Any
 from rx90 import __version__
 from rx90.artefacts import atomic_write, load_json, read_provenance
 from rx90.errors import ArtefactError, Rx90Error
+from rx90.schemas import DIAGNOSIS, FLEXIBILITY, FRICTION, PARAMS, SIMULATION, SWEEP, VALIDATION
 
 #: Report sections in page order: stage key, title, the schemas that belong to it.
 STAGES = (
     ("config", "Configs", ()),
-    ("fit-friction", "Joint friction (rx90 fit-friction, thesis 3.6)", ("friction",)),
-    ("identify", "Identification (rx90 identify, thesis 4.4)", ("params",)),
-    ("validate", "Validation on another trajectory (rx90 validate)", ("validation",)),
-    ("fit-flexibility", "Joint flexibility (rx90 fit-flexibility)", ("flexibility",)),
-    ("simulate", "Seam simulation (rx90 simulate, thesis 5.4-5.5)", ("simulation",)),
-    ("diagnose", "Diagnosis (rx90 diagnose)", ("diagnosis",)),
-    ("sweep", "Cell planning (rx90 sweep)", ("sweep",)),
+    ("fit-friction", "Joint friction (rx90 fit-friction, thesis 3.6)", (FRICTION.name,)),
+    ("identify", "Identification (rx90 identify, thesis 4.4)", (PARAMS.name,)),
+    ("validate", "Validation on another trajectory (rx90 validate)", (VALIDATION.name,)),
+    ("fit-flexibility", "Joint flexibility (rx90 fit-flexibility)", (FLEXIBILITY.name,)),
+    ("simulate", "Seam simulation (rx90 simulate, thesis 5.4-5.5)", (SIMULATION.name,)),
+    ("diagnose", "Diagnosis (rx90 diagnose)", (DIAGNOSIS.name,)),
+    ("sweep", "Cell planning (rx90 sweep)", (SWEEP.name,)),
 )
 _BY_SCHEMA = {schema: key for key, _, schemas in STAGES for schema in schemas}
 _TITLES = {key: title for key, title, _ in STAGES}

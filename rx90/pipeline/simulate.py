@@ -45,8 +45,9 @@ from rx90.model.bands import path_error_band
 from rx90.model.speed import linearise_path, speed_ltv_model
 from rx90.pipeline.models import (SVD_FILE_NAME, load_appended_effects, load_covariance, load_flexibility, load_ltv,
                                   robot_from_params)
+from rx90.schemas import MEASUREMENT, SIMULATION
 
-SIMULATION_SCHEMA = "simulation/1"
+SIMULATION_SCHEMA = SIMULATION.id
 
 
 @dataclass
@@ -205,7 +206,7 @@ def _measured_path_error(path: Path, seam: SeamConfig):
     """A measured seam run (measurement/1 with t and path_error_y/z [m], e.g. rx90 measure seam)."""
     from rx90.artefacts import load_table
 
-    df, prov = load_table(path, "measurement/1", required_columns=("t", "path_error_y", "path_error_z"),
+    df, prov = load_table(path, MEASUREMENT.id, required_columns=("t", "path_error_y", "path_error_z"),
                           numeric_columns=("t", "path_error_y", "path_error_z"))
     measured_seam = prov.extra.get("seam")
     if measured_seam is not None and measured_seam != seam.name:

@@ -45,8 +45,9 @@ from rx90.model import placement as pl
 from rx90.model.seam import SeamGeometry
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.models import load_appended_effects, robot_from_params
+from rx90.schemas import SWEEP
 
-SWEEP_SCHEMA = "sweep/1"
+SWEEP_SCHEMA = SWEEP.id
 #: Default time to reach an existing scheduler [s].
 CONNECT_TIMEOUT_S = 5.0
 

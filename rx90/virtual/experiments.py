@@ -64,6 +64,7 @@ import pandas as pd
 import pinocchio as pin
 
 from rx90.errors import Rx90Error
+from rx90.schemas import TRAJECTORY
 from rx90.model.cartesian import joint_reference, ramped_sine_profile
 from rx90.model.closed_loop import SimulationResult, simulate
 from rx90.model.robot import Robot
@@ -473,7 +474,7 @@ class ExcitationReference:
     source: str
 
     @classmethod
-    def from_table(cls, df: pd.DataFrame, extra: dict, source: str = "trajectory/1") -> "ExcitationReference":
+    def from_table(cls, df: pd.DataFrame, extra: dict, source: str = TRAJECTORY.id) -> "ExcitationReference":
         """From a trajectory/1 table (t, q1..6, qd1..6 at 250 Hz) and its provenance extra metadata."""
         t = df["t"].to_numpy(float)
         if t.size < 3:
