@@ -328,3 +328,28 @@ def test_simulate_rejects_bad_input(rx90b, line):
         simulate(robot=rx90b, q_ref=q_ref, t_ref=path.t, scheme="rk4")
     with pytest.raises(Rx90Error, match="q0 and duration"):
         simulate(robot=rx90b, controlled=False)
+
+
+def test_short_seam_runs_reproduce_the_numbers_from_before_the_package_split(rx90b, line):
+    """closed_loop became a package and its friction laws moved to rx90.model.friction_laws (issue 20):
+    a pure move. The first 1.6 s of the thesis line (through the acceleration) with LuGre, arctan
+    with sensor noise, switching, and elastic joints 2-3 give the signals recorded (every 64th
+    sample) by the single-module closed_loop.py of main before the move; on the same machine they
+    were bit-identical (sha256 of every recorded signal), here to 1e-12 relative."""
+    from pathlib import Path
+
+    path, q_ref, qd_ref = line
+    reference = np.load(Path(__file__).parent / "data" / "closed_loop_seam_reference.npz")
+    n = int(1.6 * 250) + 1
+    runs = {"lugre": dict(presliding="lugre"), "arctan": dict(presliding="arctan", noise=True, seed=3),
+            "switching": dict(presliding="switching"),
+            "elastic": dict(presliding="lugre", joint_stiffness=[0, 2e5, 1e5, 0, 0, 0], joint_damping=[0, 50, 30, 0, 0, 0])}
+    compared = 0
+    for name, options in runs.items():
+        result = simulate(robot=rx90b, q_ref=q_ref[:n], t_ref=path.t[:n], qd_ref=qd_ref[:n], **options)
+        for key in reference.files:
+            run, signal = key.split("/")
+            if run == name:
+                np.testing.assert_allclose(result[signal][::64], reference[key], rtol=1e-12, atol=1e-15, err_msg=key)
+                compared += 1
+    assert compared == len(reference.files) == 34

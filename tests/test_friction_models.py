@@ -476,3 +476,54 @@ def test_presliding_factor_periodic_orbit(rx90b):
         presliding_factor(qd, qdd, 250.0, **kwargs)
     with pytest.raises(Rx90Error, match="lugre, arctan or switching"):
         presliding_factor(qd[:, None], qdd[:, None], 250.0, friction=single, mode="stick")
+
+
+def _kernel_robots():
+    """RX90B (gear and bearing models, coupled wrist) and a PUMA 560 whose classic models carry
+    asymmetric levels and a Stribeck term (every sliding law the kernels know)."""
+    from pathlib import Path
+
+    from rx90.model.robot import load_robot
+
+    configs = Path(__file__).resolve().parents[1] / "configs" / "robots"
+    rx90b_robot = load_robot(configs / "rx90b.yaml")
+    puma = load_robot(configs / "puma560.yaml")
+    classic = {str(j): ClassicFriction(coulomb=1.0 + j, viscous=0.3 * j, stribeck=0.5 * j, qd_s=0.05 * j,
+                                       delta=(0.5, 1.0, 2.0, 0.33, 1.7, 2.0)[j - 1],
+                                       coulomb_neg=None if j % 2 else -(0.8 + j))
+               for j in range(1, 7)}
+    return [rx90b_robot, puma, puma.with_friction(JointFriction(classic))]
+
+
+def test_closed_loop_kernels_and_vectorised_models_evaluate_the_same_laws() -> None:
+    """The friction laws exist once (rx90.model.friction_laws): the closed loop's per-model kernel
+    and the vectorised model classes agree to 1e-12 on random velocities, for g (3.72a), f
+    (3.72b/c, 3.2) and the sliding torque (switching pre-sliding, 3.68)."""
+    from rx90.model import closed_loop as cl
+    from rx90.model import friction_laws as laws
+
+    rng = np.random.default_rng(20)
+    velocities = np.concatenate([rng.uniform(-3.0, 3.0, 200), rng.uniform(-1e-3, 1e-3, 50),
+                                 np.sign(rng.uniform(-1, 1, 20)) * 10.0 ** rng.uniform(-12, -6, 20), [0.0]])
+    checked = set()
+    for robot in _kernel_robots():
+        pf = cl.friction_block(robot, presliding="switching", q0=np.zeros(6)).params
+        for m, key in enumerate(robot.friction.model_keys):
+            model = robot.friction.models[key]
+            checked.add(type(model).__name__ + ("+stribeck" if getattr(model, "has_stribeck", False) else ""))
+            torque = model.torque(velocities)  # vectorised, through the regressor columns
+            g_class = model.asperity_torque(velocities)
+            f_class = model.viscous_torque(velocities)
+            for i, w in enumerate(velocities):
+                g, term = cl._asperity_level(pf, m, w)
+                kernel_torque, _ = cl._model_friction(pf, m, w, 0.0, g, term)
+                f_abs, _ = laws.viscous_law(pf[cl.FR_VISC_KIND, m], pf[cl.FR_VISC_MAG, m], pf[cl.FR_VISC_SHAPE, m], abs(w))
+                assert kernel_torque == pytest.approx(torque[i], rel=1e-12, abs=1e-12), (key, w)
+                assert np.sign(w) * f_abs == pytest.approx(f_class[i], rel=1e-12, abs=1e-15), (key, w)
+                if w != 0.0:  # at rest the classes give the positive-direction level or 0, the kernel the floor
+                    assert g == pytest.approx(max(g_class[i], cl.G_FLOOR), rel=1e-12), (key, w)
+    assert checked == {"GearFriction", "BearingFriction", "ClassicFriction", "ClassicFriction+stribeck"}
+    # the ufuncs the classes use are the scalar kernels elementwise, NaN in gives NaN out
+    speeds = np.abs(velocities)
+    assert np.array_equal(laws.stribeck_shape(speeds, 0.1, 0.6), [laws.stribeck_decay(s, 0.1, 0.6)[0] for s in speeds])
+    assert np.isnan(laws.stribeck_shape(np.nan, 0.1, 0.6))

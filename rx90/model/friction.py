@@ -1,6 +1,7 @@
 """Joint friction models of the Staubli RX90B (thesis chapter 3): sliding, pre-sliding, temperature.
 
-Pure numpy (one numba loop), no I/O. Units are SI on the joint side: velocities in rad/s, torques in N·m,
+Pure numpy plus numba (the sliding laws are :mod:`rx90.model.friction_laws`'s, shared with the
+closed loop's kernels), no I/O. Units are SI on the joint side: velocities in rad/s, torques in N·m,
 temperatures in kelvin inside (degrees Celsius only at the edges, via :func:`celsius_to_kelvin`).
 
 The sliding models are written for q̇ > 0 and extended by odd symmetry, zero at q̇ = 0 (the
@@ -76,6 +77,7 @@ import numba
 import numpy as np
 
 from rx90.errors import Rx90Error
+from rx90.model import friction_laws as laws
 from rx90.model.interpolation import hermite_weights
 
 __all__ = [
@@ -123,14 +125,24 @@ def _check_positive(name: str, value: float) -> None:
 
 
 def _stribeck_shape(qd_abs: np.ndarray, stribeck_velocity: float, power: float) -> np.ndarray:
-    """exp(-(|q̇|/q̇_s)^δ), the asperity (Stribeck) decay of thesis (3.35), (3.40), (3.46)."""
-    return np.exp(-((qd_abs / stribeck_velocity) ** power))
+    """exp(-(|q̇|/q̇_s)^δ), the asperity (Stribeck) decay of thesis (3.35), (3.40), (3.46).
+
+    The law of :func:`rx90.model.friction_laws.stribeck_decay` (the closed loop's kernel).
+    """
+    return np.asarray(laws.stribeck_shape(qd_abs, float(stribeck_velocity), float(power)), dtype=float)
+
+
+def _viscous_shape(kind: float, qd_abs: np.ndarray, shape: float) -> np.ndarray:
+    """f(|q̇|) per unit magnitude for a viscous law of :mod:`rx90.model.friction_laws` (thesis 3.2, 3.72b/c).
+
+    0 at q̇ = 0; the closed loop's kernel evaluates the same law (:func:`~rx90.model.friction_laws.viscous_law`).
+    """
+    return np.asarray(laws.viscous_shape(kind, float(shape), qd_abs), dtype=float)
 
 
 def _power_shape(qd_abs: np.ndarray, exponent: float) -> np.ndarray:
     """|q̇|^exponent with the value 0 at q̇ = 0 (exponent > 0), thesis (3.40) viscous part."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(qd_abs > 0.0, qd_abs**exponent, 0.0)
+    return _viscous_shape(laws.VISCOUS_POWER, qd_abs, exponent)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -343,13 +355,13 @@ class BearingFriction(_StribeckAsperity, _LinearInMagnitudes):
         return (
             self._asperity_term(),
             _LinearTerm("T_vl", "T_vl",
-                        lambda v: np.sign(v) * -np.expm1(-np.abs(v) / self.qd_l)),
+                        lambda v: np.sign(v) * _viscous_shape(laws.VISCOUS_LIMITING, np.abs(v), self.qd_l)),
         )
 
     def viscous_torque(self, qd) -> np.ndarray:
         """f(q̇) = sign(q̇)·T_vl·(1 - exp(-|q̇|/q̇_l)) [N·m], odd in q̇ (thesis 3.72c)."""
         velocity = _velocity_array(qd)
-        return np.sign(velocity) * self.T_vl * -np.expm1(-np.abs(velocity) / self.qd_l)
+        return np.sign(velocity) * self.T_vl * _viscous_shape(laws.VISCOUS_LIMITING, np.abs(velocity), self.qd_l)
 
     @property
     def nonlinear(self) -> dict:

@@ -1,0 +1,249 @@
+"""Plant blocks of the closed loop (thesis 2.2, 2.6, 3.48-3.52, 3.68-3.70, 4.12-4.14): parameter
+layouts (the ``FR_*``, ``SP_*``, ``DR_*``, ``TR_*`` rows) and the builders of the drive, friction,
+spring, arm, elastic-transmission and extra-torque blocks. See :mod:`rx90.model.closed_loop`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from rx90.errors import Rx90Error
+from rx90.model import controller as ctl
+from rx90.model.controller import BUS_WIDTH, N_JOINTS, Block, ControllerSettings
+from rx90.model.friction import BearingFriction, ClassicFriction, GearFriction
+from rx90.model.friction_laws import VISCOUS_LIMITING, VISCOUS_LINEAR, VISCOUS_POWER, W_FLOOR  # noqa: F401  (API)
+from rx90.model.robot import Robot
+
+
+PRESLIDING_MODELS = ("lugre", "arctan", "switching", "off")
+_PRESLIDING_CODE = {"off": 0.0, "lugre": 1.0, "arctan": 2.0, "switching": 3.0}
+#: ROS2's gamma, 1 + 1/sqrt(2) (L-stable).
+ROS2_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
+
+KIND_FRICTION = 20
+KIND_SPRING = 21
+KIND_ARM = 22
+KIND_EXTRA_TORQUE = 23
+KIND_TRANSMISSION = 24
+
+# friction block parameter rows (columns: friction models)
+FR_LEVEL_POS, FR_LEVEL_NEG, FR_STRIBECK, FR_QD_S, FR_DELTA = 0, 1, 2, 3, 4
+FR_VISC_KIND, FR_VISC_MAG, FR_VISC_SHAPE = 5, 6, 7
+FR_C0, FR_C1, FR_ARCTAN_C, FR_ACTIVE, FR_MODE = 8, 9, 10, 11, 12
+FR_CT = 13  # rows 13..18: C^T (joint j, model m) = C[m, j]
+_FR_ROWS = (
+    "level_pos", "level_neg", "stribeck", "qd_s", "delta", "viscous_kind", "viscous_magnitude", "viscous_shape",
+    "c0", "c1", "arctan_c", "active", "mode", *(f"coupling_joint{j + 1}" for j in range(N_JOINTS)),
+)
+#: Floor of the asperity level [N·m] (keeps c0|w|/g finite); the viscous laws' codes and their
+#: velocity floor ``W_FLOOR`` [rad/s] are :mod:`rx90.model.friction_laws`'s.
+G_FLOOR = 1e-9
+
+# spring block parameter rows
+SP_A, SP_BZ, SP_R0, SP_T0, SP_SCALARS = 0, 1, 2, 5, 6  # R0 rows 2..4; scalars: offset, L_ref, sigma0, k_c, on
+# drive block parameter rows: 0..5 gear matrix T, 6 motor constants
+DR_K = 6
+# transmission block parameter rows (elastic joints, two-mass): stiffness, damping, on, rotor inertia
+TR_K, TR_D, TR_ON, TR_JR = 0, 1, 2, 3
+
+
+# --------------------------------------------------------------------------------------------
+# plant blocks
+
+
+def drive_sense_block(robot: Robot) -> Block:
+    """Drive kinematics, thesis (2.2a-b): phi = T q, phid = T qd (motor side) [rad, rad/s]."""
+    params = np.zeros((7, BUS_WIDTH))
+    params[:6, :6] = robot.gear_matrix
+    params[DR_K, :6] = robot.motor_constant
+    return Block("drive_sense", ctl.KIND_DRIVE_SENSE, inputs=("q", "qd"), outputs=("phi", "phid"),
+                 param_rows=(*(f"T_row{j + 1}" for j in range(6)), "k_m"), params=params, divider=1,
+                 description="phi = T q, phid = T qd")
+
+
+def drive_torque_block(robot: Robot) -> Block:
+    """Motor torque at the joints, thesis (2.6): T^(m) = T^T K^(m) i^(m) [N·m]."""
+    params = drive_sense_block(robot).params
+    return Block("drive_torque", ctl.KIND_DRIVE_TORQUE, inputs=("current",), outputs=("motor_torque",),
+                 param_rows=(*(f"T_row{j + 1}" for j in range(6)), "k_m"), params=params, divider=1,
+                 description="T^(m) = T^T K^(m) i^(m), held over the step")
+
+
+def friction_block(robot: Robot, *, presliding: str, q0: np.ndarray, stiffness=None, damping_ratio=None,
+                   arctan_scale=None, mass_matrix=None) -> Block:
+    """Joint friction with pre-sliding (thesis 3.48-3.52, 3.68-3.70, 3.79); one column per model.
+
+    The LuGre damping c1 = 2 zeta sqrt(c0 J_k) (3.79) uses the effective inertia of model k at q0,
+    J_k = 1 / (c_k M^N(q0)^-1 c_k^T) [kg·m²] (c_k: row k of the coupling matrix); ``mass_matrix``
+    replaces M^N(q0) (elastic joints: the friction sits on the rotor, so their rows are the rotor's).
+    """
+    friction = robot.friction
+    cfg = robot.config.friction.presliding
+    n_models = len(friction.model_keys)
+    if n_models > BUS_WIDTH:
+        raise Rx90Error(f"at most {BUS_WIDTH} friction models are supported, got {n_models}", field="friction")
+    stiffness = robot.presliding_stiffness(stiffness)
+    C = np.asarray(friction.coupling_matrix, float)
+    c1 = robot.lugre_damping(q0, stiffness=stiffness, damping_ratio=damping_ratio, mass_matrix=mass_matrix)
+    p = np.zeros((len(_FR_ROWS), BUS_WIDTH))
+    p[FR_QD_S, :] = 1.0
+    for m, key in enumerate(friction.model_keys):
+        model = friction.models[key]
+        if isinstance(model, GearFriction):
+            p[FR_STRIBECK, m], p[FR_QD_S, m], p[FR_DELTA, m] = model.T_aBL, model.qd_s, model.delta_a
+            p[FR_VISC_KIND, m], p[FR_VISC_MAG, m], p[FR_VISC_SHAPE, m] = VISCOUS_POWER, model.c_v, 1.0 - model.delta_v
+        elif isinstance(model, BearingFriction):
+            p[FR_STRIBECK, m], p[FR_QD_S, m], p[FR_DELTA, m] = model.T_aBL, model.qd_s, model.delta_a
+            p[FR_VISC_KIND, m], p[FR_VISC_MAG, m], p[FR_VISC_SHAPE, m] = VISCOUS_LIMITING, model.T_vl, model.qd_l
+        elif isinstance(model, ClassicFriction):
+            p[FR_LEVEL_POS, m] = model.coulomb
+            p[FR_LEVEL_NEG, m] = model.coulomb if model.coulomb_neg is None else -model.coulomb_neg
+            if model.has_stribeck:
+                p[FR_STRIBECK, m], p[FR_QD_S, m], p[FR_DELTA, m] = model.stribeck, model.qd_s, model.delta
+            p[FR_VISC_KIND, m], p[FR_VISC_MAG, m] = VISCOUS_LINEAR, model.viscous
+        else:  # pragma: no cover - JointFriction validates its models
+            raise Rx90Error(f"unsupported friction model {model!r}")
+        p[FR_C0, m], p[FR_C1, m] = stiffness[m], c1[m]
+        p[FR_ARCTAN_C, m] = cfg.arctan_scale if arctan_scale is None else float(arctan_scale)
+        p[FR_ACTIVE, m] = 1.0
+    p[FR_MODE, :] = _PRESLIDING_CODE[presliding]
+    p[FR_CT : FR_CT + N_JOINTS, :n_models] = C.T
+    return Block("friction", KIND_FRICTION, inputs=("qd",), outputs=("friction_torque", "presliding_state"),
+                 states=("z",), param_rows=_FR_ROWS, params=p, initial_state=np.zeros((1, BUS_WIDTH)), divider=0,
+                 description=f"friction models {','.join(friction.model_keys)} with {presliding} pre-sliding")
+
+
+def spring_block(robot: Robot) -> Block:
+    """Gravity-compensation spring torque (de_c/dq2) (sigma0 + k_c e_c) on joint 2 (thesis 4.12, 4.14)."""
+    p = np.zeros((7, BUS_WIDTH))
+    if robot.has_spring:
+        c = robot.chain
+        dh = _dh_constant_part(c.alpha[1], c.a[1])
+        p[SP_A, :3] = robot.spring_point_link1
+        p[SP_BZ, :3] = robot.spring_point_link2 + np.array([0.0, 0.0, c.d[1]])
+        p[SP_R0 : SP_R0 + 3, :3] = dh[:3, :3]
+        p[SP_T0, :3] = dh[:3, 3]
+        p[SP_SCALARS, :5] = [c.theta_offset[1], robot.spring_reference_length, robot.spring_sigma0,
+                             robot.spring_stiffness, 1.0]
+    return Block("spring", KIND_SPRING, inputs=("q",), outputs=("spring_torque",),
+                 param_rows=("A", "B_plus_d2", "R0_row1", "R0_row2", "R0_row3", "t0", "offset_Lref_sigma0_kc_on"),
+                 params=p, divider=0, description="slider-truss spring torque on joint 2")
+
+
+def _dh_constant_part(alpha: float, a: float) -> np.ndarray:
+    """Rx(alpha) Tx(a), the constant part of a modified-DH link transform (4x4)."""
+    ca, sa = math.cos(alpha), math.sin(alpha)
+    return np.array([[1.0, 0.0, 0.0, a], [0.0, ca, -sa, 0.0], [0.0, sa, ca, 0.0], [0.0, 0.0, 0.0, 1.0]])
+
+
+def arm_block(robot: Robot, q0: np.ndarray, qd0: np.ndarray, elastic: np.ndarray | None = None) -> Block:
+    """The arm, thesis (4.12)-(4.13): states q, qd; rotor inertia T^T J^(m) T in its parameters.
+
+    ``elastic`` (6 booleans): joints whose rotor sits behind an elastic transmission; their rotor
+    inertia moves to the :func:`transmission_block` (rows and columns zero here).
+    """
+    params = np.zeros((6, BUS_WIDTH))
+    rotor = robot.rotor_inertia()
+    if elastic is not None:
+        rotor[np.asarray(elastic, bool), :] = 0.0
+        rotor[:, np.asarray(elastic, bool)] = 0.0
+    params[:, :6] = rotor
+    state = np.zeros((2, BUS_WIDTH))
+    state[0, :6], state[1, :6] = q0, qd0
+    return Block("arm", KIND_ARM, inputs=("motor_torque", "friction_torque", "spring_torque", "extra_torque"),
+                 outputs=("q", "qd", "qdd"), states=("q", "qd"),
+                 param_rows=tuple(f"rotor_inertia_row{j + 1}" for j in range(6)), params=params,
+                 initial_state=state, divider=0, description="M^N(q) qdd = T^(m) + T^(x) - c - g - spring - T^(f)")
+
+
+def transmission_block(robot: Robot, stiffness: np.ndarray, damping: np.ndarray, q_motor0: np.ndarray,
+                       qd0: np.ndarray) -> Block:
+    """Elastic transmissions, two-mass model per joint j with stiffness k_j > 0 (joint side).
+
+    States theta_j, omega_j: the motor angle and velocity referred to the joint side, phi_j / n_j
+    [rad, rad/s]. The rotor J_r,j = n_j² J^(m)_j [kg·m²] carries the motor torque and the joint's
+    friction; the link sees the transmission torque::
+
+        J_r omega' = T^(m)_j - T^(f)_j(omega) - tau_t,     tau_t = k (theta - q_j) + d (omega - qd_j),
+        link j:  ... = tau_t + T^(x)_j   (instead of T^(m)_j - T^(f)_j)
+
+    Outputs: q_motor, qd_motor (theta, omega on elastic joints, q, qd on rigid ones) for the
+    resolver and the friction; transmission_torque [N·m] (zero on rigid joints). Elastic joints
+    must be uncoupled in the gear matrix and in the friction models (RX90B: joints 2, 3).
+    """
+    stiffness = np.asarray(stiffness, float)
+    damping = np.asarray(damping, float)
+    elastic = stiffness > 0.0
+    T = robot.gear_matrix
+    p = np.zeros((4, BUS_WIDTH))
+    p[TR_K, :6] = stiffness
+    p[TR_D, :6] = np.where(elastic, damping, 0.0)
+    p[TR_ON, :6] = elastic.astype(float)
+    p[TR_JR, :6] = np.where(elastic, np.diag(T) ** 2 * robot.motor_inertia, 0.0)
+    state = np.zeros((2, BUS_WIDTH))
+    state[0, :6], state[1, :6] = q_motor0, qd0
+    return Block("transmission", KIND_TRANSMISSION, inputs=("motor_torque", "q", "qd"),
+                 outputs=("q_motor", "qd_motor", "transmission_torque"), states=("theta", "omega"),
+                 param_rows=("stiffness", "damping", "elastic", "rotor_inertia"), params=p, initial_state=state,
+                 divider=0, description="two-mass elastic transmissions: rotor (motor torque, friction) - spring - link")
+
+
+def check_elasticity(robot: Robot, stiffness, damping) -> tuple[np.ndarray, np.ndarray]:
+    """Validate per-joint transmission stiffness [N·m/rad] (0: rigid) and damping [N·m·s/rad]."""
+    stiffness = np.broadcast_to(np.asarray(stiffness, float), (N_JOINTS,)).copy()
+    damping = np.zeros(N_JOINTS) if damping is None else np.broadcast_to(np.asarray(damping, float), (N_JOINTS,)).copy()
+    if not (np.all(np.isfinite(stiffness)) and np.all(stiffness >= 0) and np.all(np.isfinite(damping))
+            and np.all(damping >= 0)):
+        raise Rx90Error(f"joint stiffness and damping must be finite and >= 0, got {stiffness}, {damping}",
+                        field="joint_stiffness")
+    T = robot.gear_matrix
+    C = np.asarray(robot.friction.coupling_matrix, float)
+    for j in np.flatnonzero(stiffness > 0):
+        off_diagonal = np.abs(np.delete(T[j], j)).max() + np.abs(np.delete(T[:, j], j)).max()
+        models = np.flatnonzero(C[:, j] != 0.0)
+        shared = any(np.count_nonzero(C[m]) > 1 for m in models)
+        if off_diagonal > 0 or shared:
+            raise Rx90Error(f"joint {j + 1} is coupled to other joints (gear matrix or friction models); "
+                            "only uncoupled joints may be elastic", field="joint_stiffness")
+    return stiffness, damping
+
+
+#: Largest omega h of a transmission's rotor-spring-link mode for the integrator: the ROS2 step
+#: with the transmissions' explicit position update stays stable to about 0.65 (the 500 mm/s
+#: line trips at 0.74 on the RX90B); 0.5 keeps a margin.
+MAX_TRANSMISSION_OMEGA_H = 0.5
+
+
+def _transmission_omega(robot: Robot, stiffness: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Rotor-spring-link mode of each elastic joint, omega = sqrt(k (1/J_rotor + 1/M_jj(q))) [rad/s] (0: rigid)."""
+    stiffness = np.asarray(stiffness, float)
+    rotor = np.diag(robot.gear_matrix) ** 2 * np.asarray(robot.motor_inertia, float)
+    M = np.diag(robot.mass_matrix(np.asarray(q, float)) - robot.rotor_inertia())
+    return np.sqrt(np.maximum(stiffness, 0.0) * (1.0 / rotor + 1.0 / M))
+
+
+def transmission_substeps(robot: Robot, stiffness, q) -> int:
+    """The fewest integrator substeps per 4 kHz tick that keep omega h <= MAX_TRANSMISSION_OMEGA_H at pose q."""
+    h = ControllerSettings.from_config(robot.config).velocity_period
+    return max(int(math.ceil(float(_transmission_omega(robot, stiffness, q).max()) * h / MAX_TRANSMISSION_OMEGA_H)), 1)
+
+
+def _check_transmission_step(robot: Robot, stiffness: np.ndarray, q: np.ndarray, h: float, substeps: int) -> None:
+    """Refuse elastic joints too stiff for the step h (see :data:`MAX_TRANSMISSION_OMEGA_H`)."""
+    elastic = np.flatnonzero(stiffness > 0)
+    omega = _transmission_omega(robot, stiffness, q)[elastic]
+    worst = int(np.argmax(omega * h))
+    if omega[worst] * h > MAX_TRANSMISSION_OMEGA_H:
+        need = int(math.ceil(omega[worst] * h * substeps / MAX_TRANSMISSION_OMEGA_H))
+        raise Rx90Error(f"joint {elastic[worst] + 1}'s transmission is too stiff for the integrator step: its rotor-spring "
+                        f"mode at {omega[worst] / (2 * math.pi):.0f} Hz gives omega h = {omega[worst] * h:.2f} > "
+                        f"{MAX_TRANSMISSION_OMEGA_H}; use substeps >= {need}, or treat the joint as rigid",
+                        field="joint_stiffness")
+
+
+def extra_torque_block() -> Block:
+    """Source of the extra joint torques T^(x) [N·m] set by the hook at each integrator stage."""
+    return Block("extra_torque", KIND_EXTRA_TORQUE, inputs=(), outputs=("extra_torque",), divider=0,
+                 description="hook for hidden effects (virtual robot)")

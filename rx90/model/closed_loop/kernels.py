@@ -1,0 +1,485 @@
+"""numba kernels of the closed loop: controller tick, ROS2 stages (plant friction, spring, arm,
+transmissions), Cholesky solves and recording. The friction laws are those of
+:mod:`rx90.model.friction_laws`. See :mod:`rx90.model.closed_loop` for the integration scheme.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+
+from rx90.model import controller as ctl
+from rx90.model.controller import BUS_WIDTH, N_JOINTS
+from rx90.model.friction_laws import stribeck_decay, viscous_law
+from rx90.model.closed_loop.blocks import (
+    DR_K, FR_ACTIVE, FR_ARCTAN_C, FR_C0, FR_C1, FR_CT, FR_DELTA, FR_LEVEL_NEG, FR_LEVEL_POS, FR_MODE, FR_QD_S,
+    FR_STRIBECK, FR_VISC_KIND, FR_VISC_MAG, FR_VISC_SHAPE, G_FLOOR, KIND_ARM, KIND_FRICTION, KIND_SPRING,
+    KIND_TRANSMISSION, ROS2_GAMMA, SP_A, SP_BZ, SP_R0, SP_SCALARS, SP_T0, TR_D, TR_JR, TR_K, TR_ON
+)
+
+
+# --------------------------------------------------------------------------------------------
+# numba kernels: drive, friction, spring, arm stages, controller tick
+
+
+@numba.njit(cache=True)
+def _drive_sense_kernel(bus, io, p):
+    for i in range(N_JOINTS):
+        phi = 0.0
+        phid = 0.0
+        for j in range(N_JOINTS):
+            phi += p[i, j] * bus[io[0], j]
+            phid += p[i, j] * bus[io[1], j]
+        bus[io[2], i] = phi
+        bus[io[3], i] = phid
+
+
+@numba.njit(cache=True)
+def _drive_torque_kernel(bus, io, p):
+    for j in range(N_JOINTS):
+        torque = 0.0
+        for i in range(N_JOINTS):
+            torque += p[i, j] * p[DR_K, i] * bus[io[0], i]
+        bus[io[1], j] = torque
+
+
+@numba.njit(cache=True)
+def controller_tick(k, schedule, bus, ports, params, states, interpolator_table, noise_table):
+    """Run the discrete blocks due at velocity-loop tick k in causal order; return a tripped joint or -1.
+
+    ``schedule`` rows: 0 block kinds, 1 dividers (velocity-loop ticks per run), 2 the causal
+    order of the discrete blocks (padded with -1).
+    """
+    tripped = -1
+    for n in range(schedule.shape[1]):
+        b = schedule[SCHED_ORDER, n]
+        if b < 0:
+            break
+        divider = schedule[SCHED_DIVIDER, b]
+        if k % divider != 0:
+            continue
+        kind = schedule[SCHED_KIND, b]
+        io = ports[b]
+        p = params[b]
+        x = states[b]
+        if kind == ctl.KIND_DRIVE_SENSE:
+            _drive_sense_kernel(bus, io, p)
+        elif kind == ctl.KIND_RESOLVER:
+            ctl.resolver_kernel(bus, io, p)
+        elif kind == ctl.KIND_MICRO_INTERPOLATOR:
+            ctl.micro_interpolator_kernel(bus, io, interpolator_table, k // divider)
+        elif kind == ctl.KIND_POSITION_LOOP:
+            ctl.position_loop_kernel(bus, io, p, x)
+        elif kind == ctl.KIND_FOLLOWING_ERROR:
+            joint = ctl.following_error_kernel(bus, io, p)
+            if joint >= 0 and tripped < 0:
+                tripped = joint
+        elif kind == ctl.KIND_FEEDFORWARD:
+            ctl.feedforward_kernel(bus, io, p, x)
+        elif kind == ctl.KIND_VELOCITY_LOOP:
+            ctl.velocity_loop_kernel(bus, io, p, x)
+        elif kind == ctl.KIND_NOISE:
+            ctl.noise_kernel(bus, io, noise_table, k)
+        elif kind == ctl.KIND_AMPLIFIER:
+            ctl.amplifier_kernel(bus, io, p)
+        elif kind == ctl.KIND_DRIVE_TORQUE:
+            _drive_torque_kernel(bus, io, p)
+    return tripped
+
+
+@numba.njit(cache=True)
+def _asperity_level(pf, m, w):
+    """g(w) = level + S exp(-(|w|/qd_s)^delta) [N·m] (thesis 3.72a) and S delta x^delta e^(-x^delta).
+
+    The decay is :func:`rx90.model.friction_laws.stribeck_decay`, the law the vectorised models use.
+
+    The second value is -|w| dg/d|w|, used for the slopes.
+    """
+    level = pf[FR_LEVEL_POS, m] if w >= 0.0 else pf[FR_LEVEL_NEG, m]
+    stribeck = pf[FR_STRIBECK, m]
+    speed = abs(w)
+    if speed > 0.0 and stribeck != 0.0:
+        decay, xd = stribeck_decay(speed, pf[FR_QD_S, m], pf[FR_DELTA, m])
+    else:
+        xd = 0.0
+        decay = 1.0
+    g = level + stribeck * decay
+    if g < G_FLOOR:
+        g = G_FLOOR
+    return g, stribeck * pf[FR_DELTA, m] * xd * decay
+
+
+@numba.njit(cache=True)
+def _model_friction(pf, m, w, z, g, stribeck_term):
+    """Friction model m at velocity w [rad/s], bristle state z [rad], asperity level g = g(w).
+
+    Returns (torque [N·m], slope dT/dw at fixed z [N·m·s/rad], clipped at >= 0); viscous part
+    f of thesis (3.72b/c) or (3.2); pre-sliding per the model's mode (LuGre 3.70, arctan 3.69,
+    switching 3.68, off).
+    """
+    mode = pf[FR_MODE, m]
+    if mode == 0.0 or pf[FR_ACTIVE, m] == 0.0:
+        return 0.0, 0.0
+    speed = abs(w)
+    sign = 1.0 if w > 0.0 else (-1.0 if w < 0.0 else 0.0)
+    f_abs, f_slope = viscous_law(pf[FR_VISC_KIND, m], pf[FR_VISC_MAG, m], pf[FR_VISC_SHAPE, m], speed)
+    if mode == 1.0:  # LuGre (3.70): T = c0 z + c1 dz/dt + f, dz/dt = w - c0 |w| z / g
+        c0 = pf[FR_C0, m]
+        c1 = pf[FR_C1, m]
+        z_rate = w - c0 * speed / g * z
+        torque = c0 * z + c1 * z_rate + sign * f_abs
+        slope = c1 * (1.0 - z * c0 * sign * (g + stribeck_term) / (g * g)) + f_slope
+    elif mode == 2.0:  # arctan (3.69): (2/pi) atan(c w) (g + |f|)
+        c = pf[FR_ARCTAN_C, m]
+        magnitude_total = g + f_abs
+        torque = 2.0 / math.pi * math.atan(c * w) * magnitude_total
+        slope = 2.0 / math.pi * c / (1.0 + (c * w) ** 2) * magnitude_total
+        if speed > 0.0:
+            slope += 2.0 / math.pi * math.atan(c * speed) * (f_slope - stribeck_term / speed)
+    else:  # switching (3.68)
+        torque = sign * (g + f_abs)
+        slope = f_slope
+    if slope < 0.0:
+        slope = 0.0
+    return torque, slope
+
+
+@numba.njit(cache=True)
+def _lugre_relax(pf, m, z, displacement, g_start, g_end):
+    """LuGre state (3.70a) after a displacement [rad] of the model's coordinate.
+
+    Along the path s, (3.70a) reads dz/ds = -(c0/g) (z - z_ss(s)), z_ss = sign(ds) g / c0: a
+    relaxation towards a moving target. With the rate c0/g frozen at the mean level and z_ss
+    linear between its values at the start and end levels (exponential time differencing)::
+
+        z1 = z_ss1 + (z0 - z_ss0) e^(-x) - (z_ss1 - z_ss0) (1 - e^(-x)) / x,   x = c0 |Delta| / g_mean,
+
+    exact for constant g (then it is :func:`rx90.model.friction.lugre_step`), second order
+    otherwise and stable for any x: in sliding (x >> 1) it ends on the target minus its lag,
+    so c1 dz/dt stays the true, small bristle rate instead of an O(h) artefact.
+    """
+    if displacement == 0.0 or pf[FR_MODE, m] != 1.0 or pf[FR_ACTIVE, m] == 0.0:
+        return z
+    c0 = pf[FR_C0, m]
+    direction = 1.0 if displacement > 0.0 else -1.0
+    target_start = direction * g_start / c0
+    target_end = direction * g_end / c0
+    x = c0 * abs(displacement) / (0.5 * (g_start + g_end))
+    decay = math.exp(-x)
+    phi1 = (1.0 - decay) / x if x > 1e-8 else 1.0 - 0.5 * x
+    return target_end + (z - target_start) * decay - (target_end - target_start) * phi1
+
+
+@numba.njit(cache=True)
+def _model_velocities(pf, v, w):
+    """Model velocities w = C v [rad/s] (thesis 3.49: q̇7 = q̇5 + q̇6)."""
+    for m in range(BUS_WIDTH):
+        total = 0.0
+        for j in range(N_JOINTS):
+            total += pf[FR_CT + j, m] * v[j]
+        w[m] = total
+
+
+@numba.njit(cache=True)
+def _joint_torques(pf, model_torque, joint_torque):
+    """Joint torques C^T T_model [N·m] (thesis 3.51, 3.52)."""
+    for j in range(N_JOINTS):
+        total = 0.0
+        for m in range(BUS_WIDTH):
+            total += pf[FR_CT + j, m] * model_torque[m]
+        joint_torque[j] = total
+
+
+@numba.njit(cache=True)
+def _spring_torque_joint2(ps, q2):
+    """(de_c/dq2) (sigma0 + k_c e_c) [N·m], thesis (4.12), (4.14); 0 without a spring."""
+    if ps[SP_SCALARS, 4] == 0.0:
+        return 0.0
+    theta = q2 + ps[SP_SCALARS, 0]
+    c = math.cos(theta)
+    s = math.sin(theta)
+    bx, by, bz = ps[SP_BZ, 0], ps[SP_BZ, 1], ps[SP_BZ, 2]
+    rot0, rot1, rot2 = c * bx - s * by, s * bx + c * by, bz
+    drot0, drot1 = -s * bx - c * by, c * bx - s * by
+    length2 = 0.0
+    dot = 0.0
+    for i in range(3):
+        r = ps[SP_R0 + i, 0] * rot0 + ps[SP_R0 + i, 1] * rot1 + ps[SP_R0 + i, 2] * rot2 + ps[SP_T0, i] - ps[SP_A, i]
+        dr = ps[SP_R0 + i, 0] * drot0 + ps[SP_R0 + i, 1] * drot1
+        length2 += r * r
+        dot += r * dr
+    length = math.sqrt(length2)
+    elongation = length - ps[SP_SCALARS, 1]
+    return (ps[SP_SCALARS, 2] + ps[SP_SCALARS, 3] * elongation) * dot / length
+
+
+@numba.njit(cache=True)
+def _cholesky(A, L):
+    """Lower Cholesky factor L of the symmetric positive-definite 6x6 A."""
+    for i in range(N_JOINTS):
+        for j in range(i + 1):
+            total = A[i, j]
+            for k in range(j):
+                total -= L[i, k] * L[j, k]
+            if i == j:
+                L[i, i] = math.sqrt(total)
+            else:
+                L[i, j] = total / L[j, j]
+        for j in range(i + 1, N_JOINTS):
+            L[i, j] = 0.0
+
+
+@numba.njit(cache=True)
+def _cholesky_solve(L, b, x):
+    """Solve L L^T x = b (6)."""
+    for i in range(N_JOINTS):
+        total = b[i]
+        for k in range(i):
+            total -= L[i, k] * x[k]
+        x[i] = total / L[i, i]
+    for i in range(N_JOINTS - 1, -1, -1):
+        total = x[i]
+        for k in range(i + 1, N_JOINTS):
+            total -= L[k, i] * x[k]
+        x[i] = total / L[i, i]
+
+
+# schedule rows (int64, (3, n_blocks))
+SCHED_KIND, SCHED_DIVIDER, SCHED_ORDER = 0, 1, 2
+# scratch (float64, (5, N_SCRATCH, BUS_WIDTH)): [0] stage vectors, [1] M^N, [2] chol(W), [3] chol(M^N), [4] W
+S_VECTORS, S_MASS, S_W_FACTOR, S_MASS_FACTOR, S_W = 0, 1, 2, 3, 4
+# rows of scratch[S_VECTORS]: stage point q*, qd*, k1, z*, rhs, joint friction, model torques, slopes,
+# asperity levels at stage 1 and stage 2, model velocities at stage 1; elastic transmissions: the
+# velocities the friction sees (motor side), stage point theta*, omega*, rotor k1, rotor rhs, rotor W
+Y_Q, Y_QD, Y_K1, Y_Z, Y_RHS, Y_FRICTION, Y_MODEL, Y_SLOPE, Y_G0, Y_G1, Y_W0 = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10
+Y_VM, Y_TH, Y_OM, Y_K1M, Y_RM, Y_WM = 11, 12, 13, 14, 15, 16
+N_SCRATCH = 17
+
+
+@numba.njit(cache=True)
+def _plant_blocks(schedule):
+    """Indices of the arm, friction, spring and transmission blocks (-1: absent)."""
+    arm = friction = spring = transmission = -1
+    for b in range(schedule.shape[1]):
+        kind = schedule[SCHED_KIND, b]
+        if kind == KIND_ARM:
+            arm = b
+        elif kind == KIND_FRICTION:
+            friction = b
+        elif kind == KIND_SPRING:
+            spring = b
+        elif kind == KIND_TRANSMISSION:
+            transmission = b
+    return arm, friction, spring, transmission
+
+
+@numba.njit(cache=True)
+def step_begin(k_tick, h, bus, ports, params, states, schedule, interpolator_table, noise_table, M_pin, bias,
+               scratch, record, record_rows, k_record):
+    """Controller tick (``k_tick`` >= 0) and ROS2 stage 1 at (q0, qd0, z0); returns a tripped joint or -1.
+
+    ``M_pin`` = crba(q0) (upper triangle used), ``bias`` = rnea(q0, qd0, 0) = c + g [N·m]. Computes
+    friction, spring and qdd = M^N^-1 (T^(m) + T^(x) - c - g - spring - T^(f)) at the sample
+    instant (written to the bus), W = M^N + gamma h C^T diag(dT_model/dw) C, k1 = W^-1 (...),
+    the stage point q* = q0 + h qd0, qd* = qd0 + h k1; records
+    the bus rows ``record_rows`` in ``record[:, k_record]`` (k_record >= 0).
+
+    Elastic joints (transmission block): the motor torque and the friction (at the rotor
+    velocity omega) act on the rotor J_r, the link gets tau_t = k (theta - q) + d (omega - qd); the
+    rotor's W = J_r + gamma h (friction slope + d + h k) and the link's W gains gamma h (d + h k)
+    on the diagonal (the transmission's own slopes, positions moving by ~h v within the step:
+    any W keeps ROS2 second order, these keep stiff transmissions stable).
+    """
+    tripped = -1
+    if k_tick >= 0:
+        tripped = controller_tick(k_tick, schedule, bus, ports, params, states, interpolator_table, noise_table)
+    arm, fr, sp, tr = _plant_blocks(schedule)
+    io_arm, io_fr, io_sp = ports[arm], ports[fr], ports[sp]
+    pa, pf, ps = params[arm], params[fr], params[sp]
+    q = states[arm, 0]
+    v = states[arm, 1]
+    z = states[fr, 0]
+    b_tr = tr if tr >= 0 else arm  # (unused unless there is a transmission block)
+    pt, io_tr, theta, omega = params[b_tr], ports[b_tr], states[b_tr, 0], states[b_tr, 1]
+    Y = scratch[S_VECTORS]
+    MN = scratch[S_MASS]
+    W = scratch[S_W]
+    for i in range(N_JOINTS):
+        for j in range(N_JOINTS):
+            MN[i, j] = (M_pin[i, j] if j >= i else M_pin[j, i]) + pa[i, j]
+    spring2 = _spring_torque_joint2(ps, q[1])
+    friction = Y[Y_FRICTION]
+    w0 = Y[Y_W0]
+    vm = Y[Y_VM]
+    for j in range(N_JOINTS):
+        vm[j] = v[j]
+    if tr >= 0:
+        for j in range(N_JOINTS):
+            if pt[TR_ON, j] != 0.0:
+                vm[j] = omega[j]
+    _model_velocities(pf, vm, w0)
+    for m in range(BUS_WIDTH):
+        g, stribeck_term = _asperity_level(pf, m, w0[m])
+        Y[Y_G0, m] = g
+        Y[Y_MODEL, m], Y[Y_SLOPE, m] = _model_friction(pf, m, w0[m], z[m], g, stribeck_term)
+    _joint_torques(pf, Y[Y_MODEL], friction)
+    rhs = Y[Y_RHS]
+    for j in range(N_JOINTS):
+        bus[io_sp[1], j] = 0.0
+        bus[io_fr[1], j] = friction[j]
+        rhs[j] = bus[io_arm[0], j] + bus[io_arm[3], j] - bias[j] - friction[j]
+    bus[io_sp[1], 1] = spring2
+    rhs[1] -= spring2
+    if tr >= 0:
+        for j in range(N_JOINTS):
+            if pt[TR_ON, j] != 0.0:
+                tau_t = pt[TR_K, j] * (theta[j] - q[j]) + pt[TR_D, j] * (omega[j] - v[j])
+                bus[io_tr[5], j] = tau_t
+                Y[Y_RM, j] = bus[io_tr[0], j] - friction[j] - tau_t
+                rhs[j] += tau_t - bus[io_arm[0], j] + friction[j]
+    for m in range(BUS_WIDTH):
+        bus[io_fr[2], m] = z[m]
+    _cholesky(MN, scratch[S_MASS_FACTOR])
+    _cholesky_solve(scratch[S_MASS_FACTOR], rhs, bus[io_arm[6]])
+    slope = Y[Y_SLOPE]
+    for i in range(N_JOINTS):
+        for j in range(i + 1):
+            extra = 0.0
+            for m in range(BUS_WIDTH):
+                extra += pf[FR_CT + i, m] * slope[m] * pf[FR_CT + j, m]
+            W[i, j] = MN[i, j] + ROS2_GAMMA * h * extra
+    if tr >= 0:
+        for j in range(N_JOINTS):
+            if pt[TR_ON, j] != 0.0:  # the friction slope belongs to the rotor (uncoupled joint)
+                rotor_slope = W[j, j] - MN[j, j]
+                spring = ROS2_GAMMA * h * (pt[TR_D, j] + h * pt[TR_K, j])  # d tau_t / d(velocity), q ~ q0 + h v
+                W[j, j] = MN[j, j] + spring
+                Y[Y_WM, j] = pt[TR_JR, j] + rotor_slope + spring
+    _cholesky(W, scratch[S_W_FACTOR])
+    k1 = Y[Y_K1]
+    _cholesky_solve(scratch[S_W_FACTOR], rhs, k1)
+    for j in range(N_JOINTS):
+        Y[Y_Q, j] = q[j] + h * v[j]
+        Y[Y_QD, j] = v[j] + h * k1[j]
+    if tr >= 0:
+        for j in range(N_JOINTS):
+            if pt[TR_ON, j] != 0.0:
+                Y[Y_K1M, j] = Y[Y_RM, j] / Y[Y_WM, j]
+                Y[Y_TH, j] = theta[j] + h * omega[j]
+                Y[Y_OM, j] = omega[j] + h * Y[Y_K1M, j]
+            else:
+                Y[Y_K1M, j] = k1[j]
+                Y[Y_TH, j] = Y[Y_Q, j]
+                Y[Y_OM, j] = Y[Y_QD, j]
+    if k_record >= 0:
+        for r in range(record_rows.shape[0]):
+            for j in range(BUS_WIDTH):
+                record[r, k_record, j] = bus[record_rows[r], j]
+    return tripped
+
+
+@numba.njit(cache=True)
+def step_end(h, bus, ports, params, states, schedule, tau_rnea, scratch):
+    """ROS2 stage 2 and update: W k2 = u - M^N(q0) k1, u = T* - rnea(q*, qd*, k1) - T^T J T k1.
+
+    Stage point: z* = LuGre relaxation over h C qd0 towards the levels g(w0), g(w*); friction and
+    spring at (q*, qd*, z*). Update: qd1 = qd0 + 3/2 h k1 + 1/2 h k2, q1 = q0 + h qd0 + h²/2 k1,
+    z1 = LuGre relaxation over C (q1 - q0). Writes the new state and the bus rows q, qd (and the
+    transmission's q_motor, qd_motor). Elastic joints: the same stages for the rotor states.
+    """
+    arm, fr, sp, tr = _plant_blocks(schedule)
+    io_arm = ports[arm]
+    pa, pf, ps = params[arm], params[fr], params[sp]
+    q = states[arm, 0]
+    v = states[arm, 1]
+    z = states[fr, 0]
+    b_tr = tr if tr >= 0 else arm  # (unused unless there is a transmission block)
+    pt, io_tr, theta, omega = params[b_tr], ports[b_tr], states[b_tr, 0], states[b_tr, 1]
+    Y = scratch[S_VECTORS]
+    MN = scratch[S_MASS]
+    k1 = Y[Y_K1]
+    friction = Y[Y_FRICTION]
+    w0 = Y[Y_W0]
+    w_stage = Y[Y_SLOPE]  # scratch: model velocities at the stage point
+    _model_velocities(pf, Y[Y_OM] if tr >= 0 else Y[Y_QD], w_stage)
+    for m in range(BUS_WIDTH):
+        g, stribeck_term = _asperity_level(pf, m, w_stage[m])
+        Y[Y_G1, m] = g
+        Y[Y_Z, m] = _lugre_relax(pf, m, z[m], h * w0[m], Y[Y_G0, m], g)
+        Y[Y_MODEL, m], _ = _model_friction(pf, m, w_stage[m], Y[Y_Z, m], g, stribeck_term)
+    _joint_torques(pf, Y[Y_MODEL], friction)
+    spring2 = _spring_torque_joint2(ps, Y[Y_Q, 1])
+    rhs = Y[Y_RHS]
+    for i in range(N_JOINTS):
+        residual = bus[io_arm[0], i] + bus[io_arm[3], i] - friction[i] - tau_rnea[i]
+        for j in range(N_JOINTS):
+            residual -= (pa[i, j] + MN[i, j]) * k1[j]
+        rhs[i] = residual
+    rhs[1] -= spring2
+    if tr >= 0:
+        for j in range(N_JOINTS):
+            if pt[TR_ON, j] != 0.0:
+                tau_t = pt[TR_K, j] * (Y[Y_TH, j] - Y[Y_Q, j]) + pt[TR_D, j] * (Y[Y_OM, j] - Y[Y_QD, j])
+                rhs[j] += tau_t - bus[io_arm[0], j] + friction[j]
+                rotor_rhs = bus[io_tr[0], j] - friction[j] - tau_t - 2.0 * pt[TR_JR, j] * Y[Y_K1M, j]
+                Y[Y_RM, j] = rotor_rhs / Y[Y_WM, j]  # k2 of the rotor
+    k2 = Y[Y_MODEL]  # scratch (6 of 7 entries)
+    _cholesky_solve(scratch[S_W_FACTOR], rhs, k2)
+    for m in range(BUS_WIDTH):
+        displacement = 0.0
+        for j in range(N_JOINTS):
+            if tr >= 0 and pt[TR_ON, j] != 0.0:
+                rate, acceleration = omega[j], Y[Y_K1M, j]
+            else:
+                rate, acceleration = v[j], k1[j]
+            displacement += pf[FR_CT + j, m] * (h * rate + 0.5 * h * h * acceleration)
+        z[m] = _lugre_relax(pf, m, z[m], displacement, Y[Y_G0, m], Y[Y_G1, m])
+    if tr >= 0:
+        for j in range(N_JOINTS):
+            if pt[TR_ON, j] != 0.0:
+                theta[j] += h * omega[j] + 0.5 * h * h * Y[Y_K1M, j]
+                omega[j] += 1.5 * h * Y[Y_K1M, j] + 0.5 * h * Y[Y_RM, j]
+    for j in range(N_JOINTS):
+        q[j] += h * v[j] + 0.5 * h * h * k1[j]
+        v[j] += 1.5 * h * k1[j] + 0.5 * h * k2[j]
+        bus[io_arm[4], j] = q[j]
+        bus[io_arm[5], j] = v[j]
+    if tr >= 0:
+        for j in range(N_JOINTS):
+            if pt[TR_ON, j] != 0.0:
+                bus[io_tr[3], j] = theta[j]
+                bus[io_tr[4], j] = omega[j]
+            else:
+                theta[j] = q[j]
+                omega[j] = v[j]
+                bus[io_tr[3], j] = q[j]
+                bus[io_tr[4], j] = v[j]
+
+
+@numba.njit(cache=True)
+def arm_acceleration(bus, ports, params, schedule, M_pin, bias, q, scratch, qdd):
+    """Smooth-arm acceleration M^N^-1 (T^(m) + T^(x) - c - g - spring) (frictionless; for RK4)."""
+    arm, fr, sp, tr = _plant_blocks(schedule)
+    io_arm, io_sp = ports[arm], ports[sp]
+    pa, ps = params[arm], params[sp]
+    MN = scratch[S_MASS]
+    for i in range(N_JOINTS):
+        for j in range(N_JOINTS):
+            MN[i, j] = (M_pin[i, j] if j >= i else M_pin[j, i]) + pa[i, j]
+    rhs = scratch[S_VECTORS, Y_RHS]
+    for j in range(N_JOINTS):
+        rhs[j] = bus[io_arm[0], j] + bus[io_arm[3], j] - bias[j]
+    spring2 = _spring_torque_joint2(ps, q[1])
+    bus[io_sp[1], 1] = spring2
+    rhs[1] -= spring2
+    _cholesky(MN, scratch[S_MASS_FACTOR])
+    _cholesky_solve(scratch[S_MASS_FACTOR], rhs, qdd)
+
+
+@numba.njit(cache=True)
+def record_bus(bus, record, record_rows, k_record):
+    """Copy the bus rows ``record_rows`` into ``record[:, k_record]``."""
+    for r in range(record_rows.shape[0]):
+        for j in range(BUS_WIDTH):
+            record[r, k_record, j] = bus[record_rows[r], j]
