@@ -154,7 +154,7 @@ def build_problem(robot, records: list[Record], modes: list[tuple[str, float]], 
     noise_scaled = 0.0
     noise_known = True
     offset_t = 0.0
-    threshold = 1e-3 * float(np.max(np.abs(np.concatenate([r.qd for r in records]))))
+    threshold = 1e-3 * max(float(np.max(np.abs(r.qd))) for r in records)
     for index, rec in enumerate(records):
         if progress:
             progress(f"record {index + 1}/{len(records)}: {len(rec)} samples, {rec.filter.describe()}")

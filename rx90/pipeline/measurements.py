@@ -32,6 +32,7 @@ CURRENT = [f"i{j}" for j in JOINTS]
 QD = [f"qd{j}" for j in JOINTS]
 QDD = [f"qdd{j}" for j in JOINTS]
 FILTER_CUTOFF_HZ = 10.0  # zero-phase low-pass for non-periodic data: below the ~10 Hz arm mode
+SPECTRUM_SAMPLES = 2**19  # samples of a log's torque spectrum for its noise estimate (105 s at 5 kHz)
 
 
 @dataclass
@@ -299,8 +300,11 @@ def spectral_noise(tau: np.ndarray, sample_rate_hz: float, above_hz: float) -> n
     """(6,) torque noise std per sample from the spectrum above ``above_hz`` (taken as white noise).
 
     The median power density of the band [above_hz, 0.45 f_s] (the median ignores a few lines of
-    motion content), scaled to the whole band 0..f_s/2. None when that band is too narrow.
+    motion content), scaled to the whole band 0..f_s/2, from the first ``SPECTRUM_SAMPLES`` samples
+    at most (plenty for a median; a 10-minute 5 kHz log would otherwise need 1 GB of spectrum).
+    None when that band is too narrow.
     """
+    tau = tau[:SPECTRUM_SAMPLES]
     n = tau.shape[0]
     freq = np.fft.rfftfreq(n, d=1.0 / sample_rate_hz)
     band = (freq >= above_hz) & (freq <= 0.45 * sample_rate_hz)
@@ -309,6 +313,31 @@ def spectral_noise(tau: np.ndarray, sample_rate_hz: float, above_hz: float) -> n
     spectrum = np.abs(np.fft.rfft(tau - tau.mean(axis=0), axis=0)) ** 2
     density = np.median(spectrum[band], axis=0)  # per bin; white noise: E|X_k|^2 = n sigma^2
     return np.sqrt(density / n)
+
+
+def _rough_motion_band(m: Measurement, window, bandwidth_hz) -> float:
+    """The motion's band [Hz] of a non-periodic record, from its joint velocity at a rate of about
+    200 Hz (every k-th sample, low-passed at 10 Hz or ``bandwidth_hz``): the band is a few hertz, so
+    the decimated copy sees it whole and costs a k-th of the memory of a kHz log."""
+    from rx90.model.parallel_filter import motion_bandwidth
+
+    if window is not None:
+        rows = np.flatnonzero((m.t >= window[0] - 1e-9) & (m.t <= window[1] + 1e-9))
+    elif m.repeat is not None:
+        rows = np.flatnonzero(m.repeat == m.repeat[0])  # one repeat: their times restart
+    else:
+        rows = np.arange(m.t.size)
+    if rows.size < 10:
+        raise Rx90Error(f"window {window[0]:g}:{window[1]:g} s holds {rows.size} samples; the log covers "
+                        f"{m.t[0]:g} to {m.t[-1]:g} s", file=m.path, field="--window")
+    k = max(int(m.sample_rate_hz // 200.0), 1)
+    rate = m.sample_rate_hz / k
+    cutoff = min(FILTER_CUTOFF_HZ if bandwidth_hz is None else float(bandwidth_hz), 0.45 * rate)
+    if m.qd is not None:
+        qd = m.qd[rows[::k]]
+    else:
+        _, qd, _ = filtered_derivatives(m.q[rows[::k]], rate, cutoff)
+    return motion_bandwidth(qd, rate)
 
 
 def records_of(robot, paths, *, windows=None, bandwidth_hz: float | None = None, cutoff_hz: float | None = None,
@@ -337,8 +366,7 @@ def records_of(robot, paths, *, windows=None, bandwidth_hz: float | None = None,
                 s = to_samples(m, bandwidth_hz=bandwidth_hz)
                 band = s.motion_band_hz or motion_bandwidth(s.qd, s.sample_rate_hz)
             else:
-                rough = to_samples(m, window=window, bandwidth_hz=FILTER_CUTOFF_HZ if bandwidth_hz is None else bandwidth_hz)
-                band = motion_bandwidth(rough.qd, rough.sample_rate_hz)
+                band = _rough_motion_band(m, window, bandwidth_hz)
                 cut = cutoff_hz if cutoff_hz is not None else CUTOFF_FACTOR * band
                 derivative_band = bandwidth_hz if bandwidth_hz is not None else min(2.0 * cut, 0.45 * m.sample_rate_hz)
                 s = to_samples(m, window=window, bandwidth_hz=derivative_band)
