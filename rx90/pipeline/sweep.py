@@ -92,13 +92,6 @@ class ModelFiles:
                    None if params is None else str(params), None if params is None else Path(params).read_bytes())
 
     @property
-    def expected_seconds(self) -> float:
-        """Simulated duration of the run [s] (rests, ramps, constant speed; thesis 5.4): its cost, roughly."""
-        profile = self.seam.profile
-        length = SeamGeometry.from_config(self.seam).length
-        return profile.rest_before + length / self.speed + profile.ramp_time(self.speed) + profile.rest_after
-
-    @property
     def key(self) -> str:
         digest = hashlib.sha256(self.robot_bytes)
         digest.update(b"\0" + (self.params_bytes or b""))
