@@ -328,25 +328,33 @@ def test_hidden_effect_is_named_first_on_its_joints(virtual, effect):
 
 
 def test_named_magnitudes_agree_with_the_hidden_truth(virtual):
-    """The fitted magnitudes against the virtual robot's truth (its *.truth.json, scoring only)."""
+    """The fitted magnitudes against the virtual robot's truth (its *.truth.json, scoring only).
+
+    The magnitudes are drawn per seed (issue 17), so each expectation is read from the truth file:
+    the Coulomb level VALUE x T_max, the ripple's joint-side amplitude n_1 x its motor amplitude,
+    the head's extra mass, the motor constant's 1/(1 + VALUE) - 1 seen through the nominal K2.
+    """
     t_max = np.array([318.0, 166.0, 76.0, 34.0, 29.0, 11.0])
 
     def terms(effect):
         return {t["term"]: t for t in _summary(virtual, effect)["effects"][0]["terms"]}
 
     coulomb = terms("coulomb")
-    # every joint: the level goes through the model's LuGre bristles as it does in the plant
+    level = _truth(virtual["measurements"]["coulomb"])["effects"]["coulomb"]
     for j in range(1, 7):
-        assert coulomb[f"coulomb(joint={j})"]["magnitude"] == pytest.approx(0.01 * t_max[j - 1], rel=0.1), j
+        assert coulomb[f"coulomb(joint={j})"]["magnitude"] == pytest.approx(level * t_max[j - 1], rel=0.1), j
     truth = _truth(virtual["measurements"]["ripple"])
     ripple = terms("ripple")
     assert all(t["spec"]["order"] == 3 for t in ripple.values())  # 3 periods per motor revolution
-    assert ripple["ripple(motor=1, order=3)"]["magnitude"] == pytest.approx(0.2 * truth["friction"]["1"]["T_aBL"], rel=0.15)
+    joint_amplitude = 101.0 * truth["effect_details"]["ripple"]["motor_amplitude_Nm"][0]
+    assert ripple["ripple(motor=1, order=3)"]["magnitude"] == pytest.approx(joint_amplitude, rel=0.15)
     payload = terms("payload_error")["payload()"]
-    head = _truth(virtual["measurements"]["payload_error"])["payload"]["mass"]
-    assert payload["magnitude"] == pytest.approx(head - head / 1.1, rel=0.2)  # the head is 10 % heavier
+    truth = _truth(virtual["measurements"]["payload_error"])
+    head, error = truth["payload"]["mass"], truth["effects"]["payload_error"]
+    assert payload["magnitude"] == pytest.approx(head - head / (1 + error), rel=0.2)
     motor = terms("motor_constant")["motor_constant(motor=2)"]
-    assert motor["magnitude"] == pytest.approx(1 / 0.95 - 1, rel=0.2)  # measured with the nominal K2
+    value = _truth(virtual["measurements"]["motor_constant"])["effects"]["motor_constant"]
+    assert motor["magnitude"] == pytest.approx(1 / (1 + value) - 1, rel=0.2)  # measured with the nominal K2
     drift = list(terms("thermal").values())[0]
     assert drift["magnitude"] < 0  # warmer oil, less viscous friction (thesis 3.66)
 

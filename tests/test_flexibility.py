@@ -33,7 +33,6 @@ from rx90.pipeline.fit_flexibility import run_fit_flexibility
 from rx90.pipeline.measure import run_measure_tap
 from rx90.pipeline.simulate import run_one
 from rx90.virtual.experiments import TAP_POSES
-from rx90.virtual.truth import truth_plant
 
 from conftest import ROOT, RX90B
 
@@ -210,8 +209,9 @@ def test_tap_fit_reproduces_the_truths_modes_at_the_struck_pose(elastic_tap, rx9
     """The fitted model's lowest locked-rotor mode at the tap pose equals the truth robot's; FRF peaks agree."""
     _, measured, fit = elastic_tap
     s = fit.summary
-    truth_robot = truth_plant(rx90b).robot
-    k_true = np.asarray(load_json(measured.truth_path)["effect_details"]["elasticity"]["stiffness_Nm_per_rad"])
+    truth = load_json(measured.truth_path)
+    truth_robot = rx90b.with_parameters(np.array([truth["parameters"][n] for n in rx90b.parameter_names]))
+    k_true = np.asarray(truth["effect_details"]["elasticity"]["stiffness_Nm_per_rad"])
     pose = np.asarray(TAP_POSES[1])
     f_true = locked_rotor_frequencies(truth_robot, pose, k_true)
     f_fit = locked_rotor_frequencies(rx90b, pose, np.asarray(s["stiffness_Nm_per_rad"]))

@@ -1,9 +1,14 @@
 """Stage ``rx90 measure stribeck|excitation|seam|tap``: "measured" data from the virtual robot.
 
-The only stage that imports :mod:`rx90.virtual` (DESIGN.md): it builds the truth plant from the
-robot config, switches on the requested hidden effects, runs the experiment in closed loop and
-writes what a real robot's log would hold. Identification, simulation and diagnosis then work on
-the files alone.
+The only stage that imports :mod:`rx90.virtual` (DESIGN.md): it builds the virtual robot from the
+robot config (this robot drawn around its data sheet, its own MuJoCo plant, the requested hidden
+effects with drawn magnitudes), runs the experiment in closed loop and writes what a real robot's
+log would hold. Identification, simulation and diagnosis then work on the files alone.
+
+What an engineer plans with the data sheet's model before measuring is done here, with
+:mod:`rx90.model` (the virtual robot never imports it): the gravity-neutral base pose and the
+plateau budgets of the Stribeck runs, the seam's joint set-points by inverse kinematics (what the
+cabinet's interpolator receives) and the controller's forward kinematics of the measured angles.
 
 Outputs in ``out``
 ------------------
@@ -15,8 +20,9 @@ Outputs in ``out``
     ``period`` (0..3), ``repeat``, ``temperature1..6``; metadata ``robot``, ``experiment``,
     ``sample_rate_hz`` (250), ``period_s``, ``fourier`` {omega0, harmonics, coefficients}.
 ``seam_<name>.parquet`` (measurement/1)
-    As above without ``period``, plus ``distance``, ``tcp_x/y/z`` (fk of the measured q) and
-    ``path_error_x/y/z`` (seam frame) [m]; metadata ``emergency_stop`` (null or joint and time).
+    As above without ``period``, plus ``distance``, ``tcp_x/y/z`` (data-sheet fk of the measured q),
+    ``path_error_x/y/z`` (seam frame) [m], ``tracker_x/y/z`` and ``tracker_error_x/y/z`` (the real
+    arm's focal point, as an external tracker sees it); metadata ``emergency_stop``.
 ``tap.parquet`` (measurement/1)
     An impact test (:func:`rx90.virtual.experiments.run_tap`) at 2 kHz: ``t``, ``q1..6``,
     ``tau1..6``, ``qr1..6`` (the held pose), ``force`` [N] (hammer load cell), ``acc_x..z``
@@ -45,20 +51,26 @@ progress=None) -> MeasureResult``; ``MeasureResult`` (``measurement_path``, ``tr
 
 from __future__ import annotations
 
+import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
+import pinocchio as pin
 
 from rx90.artefacts import Provenance, is_up_to_date, load_json, load_table, save_json, save_table
 from rx90.config import load_seam_config
 from rx90.errors import Rx90Error
-from rx90.model.robot import load_robot
+from rx90.model.cartesian import joint_reference
+from rx90.model.robot import Robot, load_robot
+from rx90.model.seam import seam_path, seam_start
 from rx90.virtual.effects import CATALOGUE, VirtualRobot, parse_effects
 from rx90.virtual.experiments import (
     ExcitationReference,
+    PlateauGroup,
+    SeamPlan,
     StribeckSettings,
     TapSettings,
     run_excitation,
@@ -66,8 +78,9 @@ from rx90.virtual.experiments import (
     run_stribeck,
     run_tap,
 )
-from rx90.virtual.truth import truth_plant
 from rx90.schemas import MEASUREMENT, STRIBECK, TRAJECTORY, TRUTH
+
+N_JOINTS = 6
 
 MEASUREMENT_SCHEMA = MEASUREMENT.id
 STRIBECK_SCHEMA = STRIBECK.id
@@ -99,10 +112,136 @@ def truth_path_for(measurement: Path) -> Path:
     return measurement.with_name(measurement.stem + ".truth.json")
 
 
-def _virtual(robot_path: Path, effects) -> VirtualRobot:
-    robot_path = Path(robot_path)
-    nominal = load_robot(robot_path)
-    return VirtualRobot(truth_plant(nominal), parse_effects(effects))
+def _virtual(robot_path: Path, effects, seed: int, accelerometer: bool = False) -> tuple[VirtualRobot, Robot]:
+    """The virtual robot and the data sheet's model (for planning) from one robot config."""
+    nominal = load_robot(Path(robot_path))
+    return VirtualRobot(nominal.config, effects, seed=int(seed), accelerometer=accelerometer), nominal
+
+
+# --------------------------------------------------------------------------------------------
+# planning with the data sheet's model (what the engineer computes before measuring)
+
+
+def neutral_pose(robot: Robot, joints=(1, 2, 4), q_start=None, iterations: int = 20) -> np.ndarray:
+    """Pose near ``q_start`` (default the candle q = 0) where g + spring vanish on ``joints`` (0-based).
+
+    Newton iterations with a finite-difference Jacobian on the given robot (the nominal model:
+    the engineer plans with what is known).
+    """
+    q = np.zeros(N_JOINTS) if q_start is None else np.array(q_start, float)
+    joints = list(joints)
+
+    def holding(x):
+        return (pin.computeGeneralizedGravity(robot.model, robot.data, x) + robot.spring_torque(x))[joints]
+
+    for _ in range(iterations):
+        residual = holding(q)
+        if np.max(np.abs(residual)) < 1e-9:
+            break
+        J = np.empty((len(joints), len(joints)))
+        for k, j in enumerate(joints):
+            step = np.zeros(N_JOINTS)
+            step[j] = 1e-6
+            J[:, k] = (holding(q + step) - residual) / 1e-6
+        try:
+            delta = np.linalg.solve(J, -residual)
+        except np.linalg.LinAlgError:
+            break
+        q[joints] += np.clip(delta, -0.2, 0.2)
+    return q
+
+
+#: Preferred half travel of a sweep about the base pose [rad] (within the limits minus a margin,
+#: and shortened where the nominal gravity + spring torque would load a joint too much).
+_HALF_TRAVEL = (2.6, 1.2, 1.2, 4.0, 1.6, 1.6)
+_LIMIT_MARGIN = 0.15  # rad
+_TORQUE_SHARE = 0.35  # of T_max for the plateau acceleration
+_GRAVITY_SHARE_MOVING = 0.6  # of T_max for gravity and spring over the sweep, moving joints
+_GRAVITY_SHARE_HELD = 0.7  # the same for the joints held still
+_TOTAL_SHARE = 0.9  # gravity + inertial torque of any joint
+
+
+def _holding(robot: Robot, q: np.ndarray) -> np.ndarray:
+    return pin.computeGeneralizedGravity(robot.model, robot.data, q) + robot.spring_torque(q)
+
+
+def _gravity_limited_travel(robot: Robot, centre: np.ndarray, direction: np.ndarray, half: float) -> float:
+    """Largest half travel <= ``half`` over which the nominal gravity + spring torque stays within
+    60 % of T_max on the moving joints and 70 % on the held ones (joint 3 about the upright
+    forearm: ~0.9 rad; joint 2 is limited by joint 3's holding torque: ~1.1 rad)."""
+    limit = np.where(direction != 0, _GRAVITY_SHARE_MOVING, _GRAVITY_SHARE_HELD) * robot.max_joint_torque
+    for s in np.linspace(0.0, half, 61)[1:]:
+        for sign in (1.0, -1.0):
+            if np.any(np.abs(_holding(robot, centre + sign * s * direction)) > limit):
+                return float(s - half / 60.0)
+    return float(half)
+
+
+def _sweep_gravity(robot: Robot, centre: np.ndarray, direction: np.ndarray, half: float) -> np.ndarray:
+    """Largest |gravity + spring| per joint over the sweep [N·m] (nominal model)."""
+    return np.max([np.abs(_holding(robot, centre + s * direction)) for s in np.linspace(-half, half, 41)], axis=0)
+
+
+def plateau_groups(robot: Robot, centre: np.ndarray, settings: StribeckSettings) -> list[PlateauGroup]:
+    """Joints 1-4 alone, then the wrist combinations of thesis (3.53) (or joints 5, 6 alone)."""
+    lim = robot.config.limits
+    q_min, q_max = np.asarray(lim.q_min), np.asarray(lim.q_max)
+    qd_max, qdd_max = np.asarray(lim.qd_max), np.asarray(lim.qdd_max)
+    directions = []
+    for j in range(4):
+        d = np.zeros(N_JOINTS)
+        d[j] = 1.0
+        directions.append((f"joint{j + 1}", d))
+    if robot.friction.coupled:
+        directions.append(("wrist q6=-q5", np.array([0, 0, 0, 0, 1.0, -1.0])))
+        directions.append(("wrist q6=+q5", np.array([0, 0, 0, 0, 1.0, 1.0])))
+    else:
+        for j in (4, 5):
+            d = np.zeros(N_JOINTS)
+            d[j] = 1.0
+            directions.append((f"joint{j + 1}", d))
+    groups = []
+    wrist_cap = math.inf
+    for name, d in directions:
+        moving = np.flatnonzero(d)
+        room = min(min(q_max[j] - centre[j], centre[j] - q_min[j]) - _LIMIT_MARGIN for j in moving)
+        half = _gravity_limited_travel(robot, centre, d, min(min(_HALF_TRAVEL[j] for j in moving), room))
+        if half <= 0.05:
+            raise Rx90Error(f"{name}: no room to sweep about the base pose", field="limits")
+        # acceleration: the joint limit, and an inertial torque M^N(centre) d a of the nominal
+        # model within 35 % of every joint's T_max and within 90 % together with the sweep's
+        # gravity (joint 2 at the candle: ~3 rad/s²)
+        inertial = np.abs(robot.mass_matrix(centre) @ d)
+        T_max = robot.max_joint_torque
+        room_torque = np.minimum(_TORQUE_SHARE * T_max, _TOTAL_SHARE * T_max - _sweep_gravity(robot, centre, d, half))
+        budget = np.maximum(room_torque, 0.05 * T_max) / np.maximum(inertial, 1e-12)
+        a = float(min(min(qdd_max[j] for j in moving), budget.min()))
+        t_min = 2.0 * settings.settle_s + settings.min_window_s
+        # 2 v²/a + v t_min <= 2 half (ramped-sine acceleration at peak a)
+        travel_cap = (-t_min + math.sqrt(t_min**2 + 16.0 * half / a)) * a / 4.0
+        cap = min(settings.v_max, 0.9 * float(min(qd_max[j] for j in moving)), travel_cap)
+        groups.append(PlateauGroup(name, d, centre.copy(), half, a, cap))
+        if name.startswith("wrist"):
+            wrist_cap = min(wrist_cap, cap)
+    # both wrist combinations at the same velocities (thesis 3.53 pairs them per velocity)
+    return [replace(g, velocity_cap=wrist_cap) if g.name.startswith("wrist") else g for g in groups]
+
+
+def seam_plan(nominal: Robot, seam, *, speed: float | None = None, radius: float | None = None) -> SeamPlan:
+    """The seam's 250 Hz joint set-points by the data sheet's inverse kinematics, and its path."""
+    from rx90.virtual.experiments import SETPOINT_RATE_HZ
+
+    if abs(float(seam.rate_hz) - SETPOINT_RATE_HZ) > 1e-9:
+        raise Rx90Error(f"the seam must be sampled at the controller's {SETPOINT_RATE_HZ:g} Hz, "
+                        f"got {seam.rate_hz:g} Hz", file=seam.source, field="rate_hz")
+    sp = seam_path(seam, speed=speed, radius=radius)
+    path = sp.path
+    q_ref, qd_ref = joint_reference(nominal, path, q_start=seam_start(nominal, seam, path))
+    meta = {"seam": seam.name, "speed_m_per_s": sp.speed, "radius_m": sp.radius, "orientation": seam.orientation,
+            "tolerance_m": {"lateral": seam.tolerance.lateral, "vertical": seam.tolerance.vertical}}
+    return SeamPlan(t=path.t, q_ref=q_ref, qd_ref=qd_ref, reference_point=path.T_world_tcp[:, :3, 3],
+                    R_world_seam=sp.R_world_seam, distance=path.distance, meta=meta,
+                    controller_fk=lambda q: nominal.fk(q)[:, :3, 3])
 
 
 def _up_to_date(measurement: Path, inputs, configs, arguments, effects: dict, seed: int) -> dict | None:
@@ -116,7 +255,7 @@ def _up_to_date(measurement: Path, inputs, configs, arguments, effects: dict, se
         document = load_json(truth, TRUTH_SCHEMA)
     except Rx90Error:
         return None
-    if document.get("effects") != effects or document.get("seed") != seed:
+    if document.get("requested_effects") != effects or document.get("seed") != seed:
         return None
     return document.get("summary")
 
@@ -129,7 +268,7 @@ def _write(measurement: Path, table, schema: str, command: str, arguments: dict,
     stored = {k: v for k, v in summary.items() if k != "wall_s"}  # the wall time is not reproducible
     record.update(seed=seed, measurement=measurement.name, experiment=extra.get("experiment"), summary=stored)
     truth_provenance = Provenance.new(TRUTH_SCHEMA, command, arguments, inputs=inputs, configs=configs,
-                                      extra={"robot": virtual.robot.name, "measurement": measurement.name})
+                                      extra={"robot": virtual.name, "measurement": measurement.name})
     measurement.parent.mkdir(parents=True, exist_ok=True)
     save_json(truth, record, truth_provenance)  # the truth first, the measurement last (marks completion)
     save_table(measurement, table, provenance)
@@ -137,6 +276,7 @@ def _write(measurement: Path, table, schema: str, command: str, arguments: dict,
 
 
 def _effects_summary(virtual: VirtualRobot) -> dict:
+    """The drawn (or given) magnitudes of the effects that are on."""
     return dict(virtual.effects)
 
 
@@ -165,8 +305,6 @@ def run_measure_stribeck(
     overrides = {k: v for k, v in (("repeats", repeats), ("velocities", velocities), ("warmup_cycles", warmup_cycles))
                  if v is not None}
     if overrides:
-        from dataclasses import replace
-
         settings = replace(settings, **{k: int(v) for k, v in overrides.items()})
     settings.check()
     measurement = out / "stribeck.parquet"
@@ -176,13 +314,15 @@ def run_measure_stribeck(
         summary = _up_to_date(measurement, [], [robot], arguments, effects, int(seed))
         if summary is not None:
             return MeasureResult(measurement, truth_path_for(measurement), summary, skipped=True)
-    virtual = _virtual(robot, effects)
+    virtual, nominal = _virtual(robot, effects, int(seed))
+    centre = neutral_pose(nominal, joints=(1, 2, 4))
+    groups = plateau_groups(nominal, centre, settings)
     start = time.perf_counter()
-    result = run_stribeck(virtual, settings=settings, seed=int(seed), progress=progress)
+    result = run_stribeck(virtual, centre=centre, groups=groups, settings=settings, seed=int(seed), progress=progress)
     elapsed = time.perf_counter() - start
     table = result.table
     extra = {
-        "robot": virtual.nominal.name,
+        "robot": nominal.name,
         "experiment": "stribeck",
         "base_pose_rad": result.base_pose.tolist(),
         "groups": [{"name": g.name, "direction": g.direction.tolist(), "half_travel_rad": g.half_travel,
@@ -215,7 +355,7 @@ def run_measure_stribeck(
 
 def _trajectory(path: Path | None, nominal) -> ExcitationReference:
     if path is None:
-        return ExcitationReference.default(nominal)
+        return ExcitationReference.default(nominal.config)
     columns = ["t", *(f"q{j}" for j in range(1, 7))]
     df, provenance = load_table(path, TRAJECTORY_SCHEMA, required_columns=columns,
                                 numeric_columns=columns + [f"qd{j}" for j in range(1, 7)])
@@ -258,14 +398,14 @@ def run_measure_excitation(
         summary = _up_to_date(measurement, inputs, [robot], arguments, effects, int(seed))
         if summary is not None:
             return MeasureResult(measurement, truth_path_for(measurement), summary, skipped=True)
-    virtual = _virtual(robot, effects)
-    reference = _trajectory(None if trajectory is None else Path(trajectory), virtual.nominal)
+    virtual, nominal = _virtual(robot, effects, int(seed))
+    reference = _trajectory(None if trajectory is None else Path(trajectory), nominal)
     start = time.perf_counter()
     result = run_excitation(virtual, reference, repeats=int(repeats), seed=int(seed), progress=progress)
     elapsed = time.perf_counter() - start
-    extra = {"robot": virtual.nominal.name, **result.meta,
-             "decimation": "q sampled at the 250 Hz set-point instants; tau = centred 4 ms average of the 4 kHz "
-                           "current (17 samples, half weights at the ends) x T^T K_nominal"}
+    extra = {"robot": nominal.name, **result.meta,
+             "decimation": "q sampled at the 250 Hz set-point instants; tau = the cabinet's anti-alias mean of the "
+                           "16 current samples of the 4 ms window around each instant x T^T K_nominal"}
     table = result.table
     summary = {
         "experiment": "excitation",
@@ -316,14 +456,15 @@ def run_measure_seam(
         summary = _up_to_date(measurement, [seam], [robot], arguments, effects, int(seed))
         if summary is not None:
             return MeasureResult(measurement, truth_path_for(measurement), summary, skipped=True)
-    virtual = _virtual(robot, effects)
+    virtual, nominal = _virtual(robot, effects, int(seed))
+    plan = seam_plan(nominal, seam_config, speed=speed, radius=radius)
     start = time.perf_counter()
-    result = run_seam(virtual, seam_config, speed=speed, radius=radius, seed=int(seed))
+    result = run_seam(virtual, plan, seed=int(seed))
     elapsed = time.perf_counter() - start
     if progress is not None:
         progress(f"seam {seam_config.name}")
     table = result.table
-    extra = {"robot": virtual.nominal.name, **result.meta}
+    extra = {"robot": nominal.name, **result.meta}
     error = table[["path_error_y", "path_error_z"]].to_numpy()
     summary = {
         "experiment": "seam",
@@ -368,7 +509,7 @@ def run_measure_tap(
         summary = _up_to_date(measurement, [], [robot], arguments, effects, int(seed))
         if summary is not None:
             return MeasureResult(measurement, truth_path_for(measurement), summary, skipped=True)
-    virtual = _virtual(robot, effects)
+    virtual, nominal = _virtual(robot, effects, int(seed), accelerometer=True)
     settings = TapSettings().quick() if quick else TapSettings()
     start = time.perf_counter()
     result = run_tap(virtual, settings, seed=int(seed), progress=progress)
@@ -385,6 +526,6 @@ def run_measure_tap(
         "effects": _effects_summary(virtual),
         "seed": int(seed),
     }
-    extra = {"robot": virtual.nominal.name, **result.meta}
+    extra = {"robot": nominal.name, **result.meta}
     _write(measurement, table, MEASUREMENT_SCHEMA, command, arguments, [], [robot], extra, virtual, int(seed), summary)
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)

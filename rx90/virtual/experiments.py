@@ -1,19 +1,25 @@
 """Experiments on the virtual robot: Stribeck plateaus, excitation runs, seams (no file I/O).
 
-Every experiment drives the virtual robot's closed loop (:func:`rx90.model.closed_loop.simulate`
-on the truth plant with its hidden effects) and reads it only through its sensors, as on the real
-robot:
+Every experiment drives the virtual robot's own closed loop (:class:`rx90.virtual.plant.Plant`:
+this robot's MuJoCo arm, its Maxwell-slip friction, its cabinet, its hidden effects) and reads
+it only through its sensors, as on the real robot:
 
-* joint angles q = T^-1 phi_meas from the quantised resolvers (motor side);
-* joint-side torque tau = T^T K^(m)_nominal i^(m) from the actual (quantised, noisy) motor
-  current with the *nominal* motor constants of the robot config (thesis 2.6);
+* joint angles q = T^-1 phi_meas from the resolvers (motor side, truncated to counts), with the
+  data sheet's gear matrix;
+* joint-side torque tau = T^T K^(m)_nominal i^(m) from the measured (coloured-noise, ADC
+  quantised) motor current with the *nominal* motor constants of the robot config (thesis 2.6);
 * drive temperatures [°C], quantised to 0.1 K (constant at 20 °C unless the thermal effect
   warms the joints).
 
 Logging at 250 Hz (the set-point rate, thesis 4.4.1) from the 4 kHz signals: positions are
-sampled at the set-point instants (what the controller reports); currents are averaged over the
-4 ms centred on each instant (17 velocity-loop samples, half weights at both ends: a zero-phase
-boxcar anti-alias filter), which also lowers the current noise by about 4.
+sampled at the set-point instants (what the controller reports); currents are the cabinet's
+anti-alias average, the mean of the 16 velocity-loop samples of the 4 ms window [t - 2 ms,
+t + 2 ms) around each instant, which also lowers the white part of the noise by 4.
+
+What needs the data sheet's *model* (the gravity-neutral base pose, the plateau travel and
+acceleration budgets, the seam's joint set-points by inverse kinematics, the controller's view
+of the TCP) is planned by the ``measure`` stage and handed in: this package never imports
+:mod:`rx90.model`.
 
 Stribeck procedure (thesis 3.2.2, 3.5.2, 3.6)
 ---------------------------------------------
@@ -21,8 +27,8 @@ Stribeck procedure (thesis 3.2.2, 3.5.2, 3.6)
    cosine cycles of 5 s of all joints together, from the base pose out and back (joints 1, 4, 6
    by 0.5 pi, 5 by 1.2 rad, 2 by +0.8 rad and 3 by -0.8 rad so that the forearm stays upright).
 2. Base pose: the gravity-neutral pose of the *nominal* model near the candle (g + spring = 0 on
-   joints 2, 3, 5; joints 1, 4, 6 at 0), found by Newton iterations: what the engineer can
-   compute before measuring. Every sweep is centred on it, so the gravity and spring torques of
+   joints 2, 3, 5; joints 1, 4, 6 at 0), found by Newton iterations by the measure stage: what
+   the engineer can compute before measuring. Every sweep is centred on it, so the gravity and spring torques of
    joints 2, 3, 5 are odd about the centre of each constant-velocity stretch and average out;
    pooling both directions (sign(qd) tau) removes the rest of any constant offset.
 3. Per group (joints 1..4 alone; the wrist combinations of thesis 3.53, q̇6 = -q̇5 and
@@ -49,9 +55,10 @@ Stribeck procedure (thesis 3.2.2, 3.5.2, 3.6)
    torque at each velocity (it varies with the velocity in the closed loop; the rows are raw).
 5. ``repeats`` series of all groups (thesis 3.6: three series).
 
-Public API: ``StribeckSettings`` (``quick()``), ``run_stribeck``, ``ExcitationReference``
-(``from_table``, ``default``), ``run_excitation``, ``run_seam``, ``run_reference``,
-``MeasuredRun``, ``neutral_pose``, ``log_samples``.
+Public API: ``StribeckSettings`` (``quick()``), ``PlateauGroup``, ``run_stribeck``,
+``ExcitationReference`` (``from_table``, ``default``), ``run_excitation``, ``SeamPlan``,
+``run_seam``, ``TapSettings``, ``run_tap``, ``run_reference``, ``MeasuredRun``, ``log_samples``,
+``ramped_sine_profile``.
 """
 
 from __future__ import annotations
@@ -59,16 +66,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
+from collections.abc import Callable
+
 import numpy as np
 import pandas as pd
-import pinocchio as pin
 
+from rx90.config import RobotConfig
 from rx90.errors import Rx90Error
 from rx90.schemas import TRAJECTORY
-from rx90.model.cartesian import joint_reference, ramped_sine_profile
-from rx90.model.closed_loop import SimulationResult, simulate
-from rx90.model.robot import Robot
 from rx90.virtual.effects import TEMPERATURE_RESOLUTION_K, VirtualRobot
+from rx90.virtual.plant import PlantRun
 
 N_JOINTS = 6
 SETPOINT_RATE_HZ = 250.0
@@ -91,7 +98,7 @@ class MeasuredRun:
     angles [rad]; ``tau`` (n, 6) joint-side torque from the measured currents with the nominal
     motor constants [N·m]; ``temperature`` (n, 6) drive temperatures [°C]; ``clock0`` the
     experiment time [s] at the run's start; ``emergency_stop`` None or {"joint", "t"};
-    ``result`` the engine's full result (truth side; for tests and diagnostics only).
+    ``plant`` the plant's full record (truth side: true link angles, accelerometer; tests only).
     """
 
     t: np.ndarray
@@ -100,7 +107,7 @@ class MeasuredRun:
     temperature: np.ndarray
     clock0: float
     emergency_stop: dict | None
-    result: SimulationResult = field(repr=False)
+    plant: PlantRun = field(repr=False)
 
 
 def _seed(seed: int, index: int) -> int:
@@ -109,51 +116,69 @@ def _seed(seed: int, index: int) -> int:
 
 
 def run_reference(virtual: VirtualRobot, *, t_ref: np.ndarray, q_ref: np.ndarray, qd_ref: np.ndarray | None = None,
-                  seed: int = 0, noise: bool = True, duration: float | None = None) -> MeasuredRun:
-    """Run a 250 Hz joint reference on the virtual robot from rest and read its sensors."""
-    hook = virtual.hook
-    clock0 = hook.elapsed if hook is not None else 0.0
-    result = simulate(robot=virtual.robot, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, seed=seed, noise=noise,
-                      extra_torque=hook, duration=duration, **virtual.simulate_kwargs)
-    if hook is not None:
-        hook.finish_run()
-    nominal = virtual.nominal
-    phi = result["motor_position_measured"]
-    q = np.linalg.solve(nominal.gear_matrix, phi.T).T
-    tau = nominal.motor_torque_from_current(result["current"])
-    t = result.t - result.t[0]
-    if hook is not None and hook.thermal is not None:
-        log_t, log_temperature = hook.temperature_history()
-        clock = clock0 + t
-        temperature = np.column_stack([np.interp(clock, log_t, log_temperature[:, j]) for j in range(N_JOINTS)])
-    else:
-        temperature = np.broadcast_to(virtual.temperatures_degC(), (t.size, N_JOINTS))
-    temperature = TEMPERATURE_RESOLUTION_K * np.round(temperature / TEMPERATURE_RESOLUTION_K)
-    return MeasuredRun(t=t, q=q, tau=tau, temperature=temperature, clock0=clock0, emergency_stop=result.emergency_stop,
-                       result=result)
+                  seed: int = 0, noise: bool = True, duration: float | None = None, blow=None) -> MeasuredRun:
+    """Run a 250 Hz joint reference on the virtual robot from rest and read its sensors.
+
+    ``qd_ref`` is accepted for the interface but not sent: the cabinet's interpolator builds its
+    own tangents from the positions (:func:`rx90.virtual.plant.catmull_rom`).
+    """
+    clock0 = virtual.plant.clock
+    run = virtual.plant.run(t_ref=t_ref, q_ref=q_ref, seed=seed, noise=noise, duration=duration, blow=blow)
+    q = virtual.joint_angles(run.phi)
+    tau = virtual.nominal_torque(run.current)
+    temperature = TEMPERATURE_RESOLUTION_K * np.round(run.temperature / TEMPERATURE_RESOLUTION_K)
+    return MeasuredRun(t=run.t, q=q, tau=tau, temperature=temperature, clock0=clock0,
+                       emergency_stop=run.emergency_stop, plant=run)
 
 
-def _boxcar_weights(ticks_per_sample: int) -> np.ndarray:
-    w = np.ones(ticks_per_sample + 1)
-    w[0] = w[-1] = 0.5
-    return w / ticks_per_sample
+def _window_mean(x: np.ndarray, index: np.ndarray, ticks: int) -> np.ndarray:
+    """Mean of x over [i - ticks/2, i + ticks/2) around each index (ends held): the cabinet's anti-alias average."""
+    half = ticks // 2
+    padded = np.concatenate([np.repeat(x[:1], half, axis=0), x, np.repeat(x[-1:], half, axis=0)])
+    cumulative = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(padded, axis=0)])
+    return (cumulative[index + ticks] - cumulative[index]) / ticks
 
 
 def log_samples(run: MeasuredRun, rate_hz: float = SETPOINT_RATE_HZ) -> dict[str, np.ndarray]:
-    """The 250 Hz log of a run: t, q (sampled), tau (centred 4 ms average), temperature (sampled)."""
-    h = float(run.result.t[1] - run.result.t[0])
+    """The log of a run at ``rate_hz``: t, q (sampled), tau (window mean), temperature (sampled)."""
+    h = float(run.t[1] - run.t[0])
     ticks = int(round(1.0 / (rate_hz * h)))
     if abs(ticks * h * rate_hz - 1.0) > 1e-9:
         raise Rx90Error(f"the log rate {rate_hz:g} Hz must divide the velocity-loop rate {1 / h:g} Hz", field="rate")
     n = (run.t.size - 1) // ticks + 1
     index = np.arange(n) * ticks
-    weights = _boxcar_weights(ticks)
-    half = ticks // 2
-    padded = np.concatenate([np.repeat(run.tau[:1], half, axis=0), run.tau, np.repeat(run.tau[-1:], half, axis=0)])
-    tau = np.zeros((n, N_JOINTS))
-    for k, w in enumerate(weights):
-        tau += w * padded[index + k]
+    tau = _window_mean(run.tau, index, ticks)
     return {"t": run.t[index], "q": run.q[index], "tau": tau, "temperature": run.temperature[index]}
+
+
+def ramped_sine_profile(t, *, length: float, speed: float, acceleration_time: float, start_time: float):
+    """The cabinet's point-to-point profile: s(t), its rate and acceleration with ramped-sine start and stop.
+
+    Acceleration phase tau in [0, T_a]: s'' = (V / T_a)(1 - cos(2 pi tau / T_a)) (zero acceleration
+    and jerk at both ends; thesis fig 5.4b/c), then constant V, then the mirror image, ending after
+    ``length`` at ``start_time + length / V + T_a``.
+    """
+    t = np.asarray(t, float)
+    V, Ta, L = float(speed), float(acceleration_time), float(length)
+    if V <= 0 or Ta <= 0 or L < V * Ta:
+        raise Rx90Error(f"profile needs V, T_a > 0 and length >= V T_a, got {V:g}, {Ta:g}, {L:g}", field="profile")
+    motion = L / V + Ta
+    tau = np.clip(t - start_time, 0.0, motion)
+
+    def rising(x):
+        phase = 2.0 * math.pi * x / Ta
+        return (V * (x**2 / (2.0 * Ta) + Ta * (np.cos(phase) - 1.0) / (4.0 * math.pi**2)),
+                V * (x / Ta - np.sin(phase) / (2.0 * math.pi)), V / Ta * (1.0 - np.cos(phase)))
+
+    s, sd, sdd = np.empty_like(tau), np.empty_like(tau), np.empty_like(tau)
+    first, last = tau < Ta, tau > motion - Ta
+    middle = ~(first | last)
+    s[first], sd[first], sdd[first] = rising(tau[first])
+    s[middle], sd[middle], sdd[middle] = V * (tau[middle] - 0.5 * Ta), V, 0.0
+    back = motion - tau[last]
+    rs, rsd, rsdd = rising(back)
+    s[last], sd[last], sdd[last] = L - rs, rsd, -rsdd
+    return s, sd, sdd
 
 
 def _check_stop(run: MeasuredRun, what: str) -> None:
@@ -161,39 +186,6 @@ def _check_stop(run: MeasuredRun, what: str) -> None:
         stop = run.emergency_stop
         raise Rx90Error(f"emergency stop during {what}: following error of joint {stop['joint']} over its limit "
                         f"at t = {stop['t']:.3f} s", field="following_error_limit")
-
-
-# --------------------------------------------------------------------------------------------
-# poses
-
-
-def neutral_pose(robot: Robot, joints=(1, 2, 4), q_start=None, iterations: int = 20) -> np.ndarray:
-    """Pose near ``q_start`` (default the candle q = 0) where g + spring vanish on ``joints`` (0-based).
-
-    Newton iterations with a finite-difference Jacobian on the given robot (the nominal model:
-    the engineer plans with what is known).
-    """
-    q = np.zeros(N_JOINTS) if q_start is None else np.array(q_start, float)
-    joints = list(joints)
-
-    def holding(x):
-        return (pin.computeGeneralizedGravity(robot.model, robot.data, x) + robot.spring_torque(x))[joints]
-
-    for _ in range(iterations):
-        residual = holding(q)
-        if np.max(np.abs(residual)) < 1e-9:
-            break
-        J = np.empty((len(joints), len(joints)))
-        for k, j in enumerate(joints):
-            step = np.zeros(N_JOINTS)
-            step[j] = 1e-6
-            J[:, k] = (holding(q + step) - residual) / 1e-6
-        try:
-            delta = np.linalg.solve(J, -residual)
-        except np.linalg.LinAlgError:
-            break
-        q[joints] += np.clip(delta, -0.2, 0.2)
-    return q
 
 
 # --------------------------------------------------------------------------------------------
@@ -232,39 +224,6 @@ class StribeckSettings:
         return self
 
 
-#: Preferred half travel of a sweep about the base pose [rad] (within the limits minus a margin,
-#: and shortened where the nominal gravity + spring torque would load a joint too much).
-_HALF_TRAVEL = (2.6, 1.2, 1.2, 4.0, 1.6, 1.6)
-_LIMIT_MARGIN = 0.15  # rad
-_WARMUP_AMPLITUDE = (0.5 * math.pi, 0.8, -0.8, 0.5 * math.pi, 1.2, 0.5 * math.pi)
-_WARMUP_PERIOD_S = 5.0
-_TORQUE_SHARE = 0.35  # of T_max for the plateau acceleration
-_GRAVITY_SHARE_MOVING = 0.6  # of T_max for gravity and spring over the sweep, moving joints
-_GRAVITY_SHARE_HELD = 0.7  # the same for the joints held still
-_TOTAL_SHARE = 0.9  # gravity + inertial torque of any joint
-
-
-def _holding(robot: Robot, q: np.ndarray) -> np.ndarray:
-    return pin.computeGeneralizedGravity(robot.model, robot.data, q) + robot.spring_torque(q)
-
-
-def _gravity_limited_travel(robot: Robot, centre: np.ndarray, direction: np.ndarray, half: float) -> float:
-    """Largest half travel <= ``half`` over which the nominal gravity + spring torque stays within
-    60 % of T_max on the moving joints and 70 % on the held ones (joint 3 about the upright
-    forearm: ~0.9 rad; joint 2 is limited by joint 3's holding torque: ~1.1 rad)."""
-    limit = np.where(direction != 0, _GRAVITY_SHARE_MOVING, _GRAVITY_SHARE_HELD) * robot.max_joint_torque
-    for s in np.linspace(0.0, half, 61)[1:]:
-        for sign in (1.0, -1.0):
-            if np.any(np.abs(_holding(robot, centre + sign * s * direction)) > limit):
-                return float(s - half / 60.0)
-    return float(half)
-
-
-def _sweep_gravity(robot: Robot, centre: np.ndarray, direction: np.ndarray, half: float) -> np.ndarray:
-    """Largest |gravity + spring| per joint over the sweep [N·m] (nominal model)."""
-    return np.max([np.abs(_holding(robot, centre + s * direction)) for s in np.linspace(-half, half, 41)], axis=0)
-
-
 @dataclass(frozen=True)
 class PlateauGroup:
     """Joints moved together in a Stribeck run: direction d (q̇ = v d), centre pose, travel, limits."""
@@ -279,51 +238,6 @@ class PlateauGroup:
     @property
     def joints(self) -> list[int]:
         return [int(j) for j in np.flatnonzero(self.direction)]
-
-
-def plateau_groups(robot: Robot, centre: np.ndarray, settings: StribeckSettings) -> list[PlateauGroup]:
-    """Joints 1-4 alone, then the wrist combinations of thesis (3.53) (or joints 5, 6 alone)."""
-    lim = robot.config.limits
-    q_min, q_max = np.asarray(lim.q_min), np.asarray(lim.q_max)
-    qd_max, qdd_max = np.asarray(lim.qd_max), np.asarray(lim.qdd_max)
-    directions = []
-    for j in range(4):
-        d = np.zeros(N_JOINTS)
-        d[j] = 1.0
-        directions.append((f"joint{j + 1}", d))
-    if robot.friction.coupled:
-        directions.append(("wrist q6=-q5", np.array([0, 0, 0, 0, 1.0, -1.0])))
-        directions.append(("wrist q6=+q5", np.array([0, 0, 0, 0, 1.0, 1.0])))
-    else:
-        for j in (4, 5):
-            d = np.zeros(N_JOINTS)
-            d[j] = 1.0
-            directions.append((f"joint{j + 1}", d))
-    groups = []
-    wrist_cap = math.inf
-    for name, d in directions:
-        moving = np.flatnonzero(d)
-        room = min(min(q_max[j] - centre[j], centre[j] - q_min[j]) - _LIMIT_MARGIN for j in moving)
-        half = _gravity_limited_travel(robot, centre, d, min(min(_HALF_TRAVEL[j] for j in moving), room))
-        if half <= 0.05:
-            raise Rx90Error(f"{name}: no room to sweep about the base pose", field="limits")
-        # acceleration: the joint limit, and an inertial torque M^N(centre) d a of the nominal
-        # model within 35 % of every joint's T_max and within 90 % together with the sweep's
-        # gravity (joint 2 at the candle: ~3 rad/s²)
-        inertial = np.abs(robot.mass_matrix(centre) @ d)
-        T_max = robot.max_joint_torque
-        room_torque = np.minimum(_TORQUE_SHARE * T_max, _TOTAL_SHARE * T_max - _sweep_gravity(robot, centre, d, half))
-        budget = np.maximum(room_torque, 0.05 * T_max) / np.maximum(inertial, 1e-12)
-        a = float(min(min(qdd_max[j] for j in moving), budget.min()))
-        t_min = 2.0 * settings.settle_s + settings.min_window_s
-        # 2 v²/a + v t_min <= 2 half (ramped-sine acceleration at peak a)
-        travel_cap = (-t_min + math.sqrt(t_min**2 + 16.0 * half / a)) * a / 4.0
-        cap = min(settings.v_max, 0.9 * float(min(qd_max[j] for j in moving)), travel_cap)
-        groups.append(PlateauGroup(name, d, centre.copy(), half, a, cap))
-        if name.startswith("wrist"):
-            wrist_cap = min(wrist_cap, cap)
-    # both wrist combinations at the same velocities (thesis 3.53 pairs them per velocity)
-    return [replace(g, velocity_cap=wrist_cap) if g.name.startswith("wrist") else g for g in groups]
 
 
 @dataclass(frozen=True)
@@ -367,6 +281,11 @@ def _plateau_reference(group: PlateauGroup, plateau: Plateau, settings: Stribeck
     return t, q, qd, windows
 
 
+#: Warm-up cycles (thesis 3.7): amplitudes about the base pose [rad] and period [s].
+_WARMUP_AMPLITUDE = (0.5 * math.pi, 0.8, -0.8, 0.5 * math.pi, 1.2, 0.5 * math.pi)
+_WARMUP_PERIOD_S = 5.0
+
+
 def _warmup(virtual: VirtualRobot, centre: np.ndarray, settings: StribeckSettings, seed: int, counter: list) -> float:
     """The warm-up cycles; returns the simulated time [s]."""
     simulated = 0.0
@@ -394,13 +313,15 @@ class StribeckMeasurement:
     simulated_s: float
 
 
-def run_stribeck(virtual: VirtualRobot, *, settings: StribeckSettings | None = None, seed: int = 0,
-                 progress=None) -> StribeckMeasurement:
-    """Stribeck plateaus per joint and the wrist combinations of thesis (3.53), after a warm-up."""
+def run_stribeck(virtual: VirtualRobot, *, centre: np.ndarray, groups: list[PlateauGroup],
+                 settings: StribeckSettings | None = None, seed: int = 0, progress=None) -> StribeckMeasurement:
+    """Stribeck plateaus per joint and the wrist combinations of thesis (3.53), after a warm-up.
+
+    ``centre`` (the base pose) and ``groups`` (directions, travel, acceleration, velocity caps) are
+    planned with the data sheet's model by the measure stage.
+    """
     settings = (settings or StribeckSettings()).check()
-    nominal = virtual.nominal
-    centre = neutral_pose(nominal, joints=(1, 2, 4))
-    groups = plateau_groups(nominal, centre, settings)
+    centre = np.asarray(centre, float)
     if settings.groups is not None:
         groups = [g for g in groups if any(g.name.startswith(prefix) for prefix in settings.groups)]
         if not groups:
@@ -505,7 +426,7 @@ class ExcitationReference:
         return cls(t - t[0], q, qd, period, n_periods, fourier, source)
 
     @classmethod
-    def default(cls, robot: Robot) -> "ExcitationReference":
+    def default(cls, config: RobotConfig) -> "ExcitationReference":
         """The documented default: a faded Fourier trajectory (thesis 4.75), 5 harmonics, 8 s period.
 
         q_j = q0_j + w(t) sum_l (a_jl sin(l w0 t) + b_jl cos(l w0 t) - b_jl), coefficients drawn
@@ -521,7 +442,7 @@ class ExcitationReference:
         b = rng.standard_normal((N_JOINTS, h)) / harmonic
         omega0 = DEFAULT_OMEGA0
         period = 2 * math.pi / omega0
-        lim = robot.config.limits
+        lim = config.limits
         t_one = np.arange(int(round(period / SETPOINT_PERIOD))) * SETPOINT_PERIOD
         d, dd, ddd = _fourier(t_one, a, b, omega0)
         scale = np.asarray(DEFAULT_AMPLITUDE) / np.abs(d).max(axis=0)
@@ -633,60 +554,80 @@ class SeamMeasurement:
     simulated_s: float
 
 
-def run_seam(virtual: VirtualRobot, seam, *, speed: float | None = None, radius: float | None = None,
-             seed: int = 0) -> SeamMeasurement:
+@dataclass(frozen=True)
+class SeamPlan:
+    """A seam as the cabinet receives it: 250 Hz joint set-points and the path they were made from.
+
+    ``t`` (n,) [s], ``q_ref``/``qd_ref`` (n, 6) [rad, rad/s] (the data sheet's inverse kinematics,
+    computed by the measure stage), ``reference_point`` (n, 3) world focal point [m],
+    ``R_world_seam`` (n, 3, 3) seam frames, ``distance`` (n,) [m], ``meta`` (seam name, speed,
+    radius, orientation, tolerance), ``controller_fk``: the cabinet's forward kinematics (link
+    angles (N, 6) -> focal points (N, 3) [m], the data sheet's), used for the measured TCP.
+    """
+
+    t: np.ndarray
+    q_ref: np.ndarray
+    qd_ref: np.ndarray
+    reference_point: np.ndarray
+    R_world_seam: np.ndarray
+    distance: np.ndarray
+    meta: dict
+    controller_fk: Callable[[np.ndarray], np.ndarray] = field(repr=False)
+
+
+def run_seam(virtual: VirtualRobot, plan: SeamPlan, *, seed: int = 0) -> SeamMeasurement:
     """Weld a seam on the virtual robot: measurement/1 rows plus the measured TCP path.
 
-    The joint reference comes from the nominal model (the controller's kinematics); the measured
-    TCP is fk(q) of the resolver angles; its error in the seam frame (x along the travel, y
-    lateral, z along the beam) against the reference focal point at each set-point. An
-    emergency stop ends the table at the stop and is reported in the metadata.
+    ``tcp_x..z``/``path_error_x..z``: what the robot's own sensors say, the data sheet's forward
+    kinematics of the resolver angles against the reference focal point (seam frame: x along the
+    travel, y lateral, z along the beam); ``tracker_x..z``/``tracker_error_x..z``: the focal point
+    an external tracker would see, this robot's own kinematics (its drawn DH errors) at its true
+    link angles (transmission deflection included). An emergency stop ends the table at the stop
+    and is reported in the metadata.
     """
-    from rx90.model.seam import seam_path, seam_start
-
-    if abs(float(seam.rate_hz) - SETPOINT_RATE_HZ) > 1e-9:
-        raise Rx90Error(f"the seam must be sampled at the controller's {SETPOINT_RATE_HZ:g} Hz, "
-                        f"got {seam.rate_hz:g} Hz", file=seam.source, field="rate_hz")
-    sp = seam_path(seam, speed=speed, radius=radius)
-    path = sp.path
-    nominal = virtual.nominal
-    q_ref, qd_ref = joint_reference(nominal, path, q_start=seam_start(nominal, seam, path))
-    run = run_reference(virtual, t_ref=path.t, q_ref=q_ref, qd_ref=qd_ref, seed=_seed(seed, 0))
+    run = run_reference(virtual, t_ref=plan.t, q_ref=plan.q_ref, qd_ref=plan.qd_ref, seed=_seed(seed, 0))
     log = log_samples(run)
     n = log["t"].size
+    ticks = int(round(1.0 / (SETPOINT_RATE_HZ * (run.t[1] - run.t[0]))))
+    q_true = run.plant.q[np.arange(n) * ticks]
     frame = {"t": log["t"]}
     frame.update({name: log["q"][:, j] for j, name in enumerate(Q)})
     frame.update({name: log["tau"][:, j] for j, name in enumerate(TAU)})
-    frame.update({name: q_ref[:n, j] for j, name in enumerate(QR)})
+    frame.update({name: plan.q_ref[:n, j] for j, name in enumerate(QR)})
     frame.update({name: log["temperature"][:, j] for j, name in enumerate(TEMPERATURE)})
-    tcp = nominal.fk(log["q"])[:, :3, 3]
-    reference_point = path.T_world_tcp[:n, :3, 3]
-    error = np.einsum("nji,nj->ni", sp.R_world_seam[:n], tcp - reference_point)
-    frame["distance"] = path.distance[:n]
+    reference_point = plan.reference_point[:n]
+    R = plan.R_world_seam[:n]
+    tcp = np.asarray(plan.controller_fk(log["q"]), float)
+    tracker = virtual.plant.tcp_positions(q_true)
+    error = np.einsum("nji,nj->ni", R, tcp - reference_point)
+    tracker_error = np.einsum("nji,nj->ni", R, tracker - reference_point)
+    frame["distance"] = plan.distance[:n]
     for i, axis in enumerate("xyz"):
         frame[f"tcp_{axis}"] = tcp[:, i]
     for i, axis in enumerate("xyz"):
         frame[f"path_error_{axis}"] = error[:, i]
+    for i, axis in enumerate("xyz"):
+        frame[f"tracker_{axis}"] = tracker[:, i]
+    for i, axis in enumerate("xyz"):
+        frame[f"tracker_error_{axis}"] = tracker_error[:, i]
     frame["repeat"] = np.zeros(n, np.int64)
     table = pd.DataFrame(frame)
     meta = {
         "experiment": "seam",
         "sample_rate_hz": SETPOINT_RATE_HZ,
-        "seam": seam.name,
-        "speed_m_per_s": sp.speed,
-        "radius_m": sp.radius,
-        "orientation": seam.orientation,
-        "tolerance_m": {"lateral": seam.tolerance.lateral, "vertical": seam.tolerance.vertical},
+        **plan.meta,
         "emergency_stop": run.emergency_stop,
-        "columns": {"tcp_x..z": "fk(q) of the measured joint angles, world frame [m]",
+        "columns": {"tcp_x..z": "data-sheet fk(q) of the measured (resolver) joint angles, world frame [m]",
                     "path_error_x..z": "measured minus reference focal point in the seam frame [m]",
+                    "tracker_x..z": "focal point seen by an external tracker (the real arm), world frame [m]",
+                    "tracker_error_x..z": "tracker minus reference focal point in the seam frame [m]",
                     "distance": "travelled reference path length [m]"},
     }
     return SeamMeasurement(table, meta, run.emergency_stop, float(run.t[-1]))
 
 
 # --------------------------------------------------------------------------------------------
-# impact (tap) test: joint flexibility (rx90.model.flexibility)
+# impact (tap) test: joint flexibility (fitted by rx90 fit-flexibility)
 
 TAP_RATE_HZ = 2000.0
 #: [est] held poses [rad]: the candle and a welding pose in front of the robot (forearm forward).
@@ -731,26 +672,36 @@ def hammer_blow(settings: TapSettings, t: np.ndarray) -> np.ndarray:
     return np.where((u >= 0) & (u <= 1), settings.peak_force * np.sin(np.pi * np.clip(u, 0.0, 1.0)), 0.0)
 
 
+def _centred_mean(x: np.ndarray, rate_in: float, rate_out: float, n: int) -> np.ndarray:
+    """x at rate_in averaged over each 1/rate_out window centred on the output instants, n outputs."""
+    ticks = int(round(rate_in / rate_out))
+    index = np.clip(np.arange(n) * ticks, 0, x.shape[0] - 1)
+    if ticks <= 1:
+        return x[index]
+    return _window_mean(x, index, ticks)
+
+
 def run_tap(virtual: VirtualRobot, settings: TapSettings = TapSettings(), *, seed: int = 0, progress=None) -> TapMeasurement:
     """Strike the held welding head along world axes and log hammer, accelerometer, resolvers, currents.
 
     Per pose and axis one record (``repeat``): the controller holds the pose (a constant
-    reference), the blow J_v^T d F(t) acts on the truth arm (:func:`rx90.model.flexibility.impact_torque`)
-    together with the hidden effects; logged at 2 kHz: ``force`` [N] (the hammer's load cell),
-    ``acc_x..z`` [m/s²] (the head accelerometer, tool axes, referred to the focal point:
-    :func:`rx90.model.flexibility.accelerometer_reading` of the truth arm), q1..q6 (resolvers),
-    tau1..tau6 (currents, 0.5 ms centred average), qr1..qr6.
+    reference), the blow F(t) d acts at the focal point of the MuJoCo arm (an applied force on the
+    head's body) together with the hidden effects; logged at 2 kHz: ``force`` [N] (the hammer's
+    load cell), ``acc_x..z`` [m/s²] (MuJoCo's accelerometer at the focal point, tool axes,
+    specific force), q1..q6 (resolvers), tau1..tau6 (currents, 0.5 ms centred average), qr1..qr6.
+    The virtual robot must be built with ``accelerometer=True``.
     """
-    from rx90.model.flexibility import accelerometer_reading, impact_torque, resample_mean
-
     for name in settings.directions:
         if name not in TAP_DIRECTIONS:
             raise Rx90Error(f"unknown tap direction {name!r}; expected x, y or z", field="directions")
+    if virtual.plant.arm.model.nsensordata < 3:
+        raise Rx90Error("the tap test needs the head accelerometer: VirtualRobot(..., accelerometer=True)")
     rate = TAP_RATE_HZ
     n = int(round((settings.pre_s + settings.record_s) * rate)) + 1
     t_log = np.arange(n) / rate
     duration = float(t_log[-1])
     t_ref = np.arange(int(math.ceil(duration * SETPOINT_RATE_HZ)) + 2) / SETPOINT_RATE_HZ
+    tick_rate = virtual.robot.cabinet.velocity_rate_hz
     frames, taps, index = [], [], 0
     clock = 0.0
     for p, pose in enumerate(settings.poses):
@@ -758,23 +709,17 @@ def run_tap(virtual: VirtualRobot, settings: TapSettings = TapSettings(), *, see
         q_ref = np.broadcast_to(pose, (t_ref.size, N_JOINTS)).copy()
         for name in settings.directions:
             direction = np.asarray(TAP_DIRECTIONS[name])
-            t_fine = np.arange(int(round(duration * 4000.0)) + 1) / 4000.0
-            blow = impact_torque(virtual.robot, pose, direction, t_fine, hammer_blow(settings, t_fine))
-            from rx90.model.closed_loop import SumTorque
-
-            result = simulate(robot=virtual.robot, q_ref=q_ref, t_ref=t_ref, qd_ref=np.zeros_like(q_ref),
-                              duration=duration, seed=_seed(seed, index), noise=True,
-                              extra_torque=SumTorque(blow, virtual.hook), **virtual.simulate_kwargs)
-            if virtual.hook is not None:
-                virtual.hook.finish_run()
+            t_fine = np.arange(int(round(duration * tick_rate)) + 1) / tick_rate
+            blow = np.outer(hammer_blow(settings, t_fine), direction)
+            run = run_reference(virtual, t_ref=t_ref, q_ref=q_ref, duration=duration, seed=_seed(seed, index),
+                                blow=blow)
+            _check_stop(run, f"tap {index}")
             rng = np.random.default_rng(_seed(seed, 1000 + index))
-            acc = resample_mean(result.t, accelerometer_reading(virtual.robot, result.q, result["qd"], result["qdd"]), t_log)
+            acc = _centred_mean(run.plant.accelerometer[:, :3], tick_rate, rate, n)
             acc = acc + rng.standard_normal(acc.shape) * settings.accelerometer_noise
             force = hammer_blow(settings, t_log) + rng.standard_normal(n) * settings.force_noise
-            nominal = virtual.nominal
-            phi = resample_mean(result.t, result["motor_position_measured"], t_log)
-            q = np.linalg.solve(nominal.gear_matrix, phi.T).T
-            tau = resample_mean(result.t, nominal.motor_torque_from_current(result["current"]), t_log)
+            q = run.q[np.clip(np.arange(n) * int(round(tick_rate / rate)), 0, run.q.shape[0] - 1)]
+            tau = _centred_mean(run.tau, tick_rate, rate, n)
             frame = {"t": clock + t_log}
             frame.update({c: q[:, j] for j, c in enumerate(Q)})
             frame.update({c: tau[:, j] for j, c in enumerate(TAU)})

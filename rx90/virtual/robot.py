@@ -1,0 +1,383 @@
+""""This robot": one RX90B drawn around its data sheet (seeded), as a real arm differs from its config.
+
+Everything here is read from the robot config (``rx90.config``) and then deviated with a fixed
+robot seed (``ROBOT_SEED``: the same physical robot in every experiment; the experiment seed drives
+noise and effect magnitudes). What is drawn (all normal draws truncated at 2.5 sigma):
+
+=======================  =======================================================================
+what                     this robot versus the data sheet
+=======================  =======================================================================
+link lengths a, d        + N(0, 0.15 mm) each (machining, assembly)
+twists alpha             + N(0, 0.005 deg) (axis parallelism)
+joint offsets            + N(0, 0.01 deg) (zero-position calibration of the resolvers)
+link masses              x (1 + N(0, 5 %))
+link centres of mass     x (1 + N(0, 5 %)) + N(0, 3 mm) per axis
+link inertias            principal moments x U(0.85, 1.20), products +- 3 % of the smallest moment
+laser head               mass as weighed (4.12 kg); com + N(0, 5 mm); inertia x U(0.85, 1.2)
+rotor inertias           x U(1.15, 1.45) (thesis 4.4.2: the factory values were underestimated)
+motor constants          x (1 + N(0, 2 %)) (the cabinet converts with the nominal ones)
+spring                   sigma0 x (1 + N(0, 4 %)), k_c x (1 + N(0, 5 %)), attachment points + N(0, 1 mm)
+transmissions            every joint elastic: locked-link frequency f_j ~ U(60, 110) Hz, k_j = (2 pi f_j)²
+                         M_jj with M at the stretched pose (q2 = 90 deg, the largest M_11), damping
+                         ratio U(3 %, 8 %) (not the prior's rule k ~ M_jj at one frequency on joints
+                         2, 3; the ``elasticity`` effect softens joints 1-3)
+friction                 generalised Maxwell-slip (:mod:`rx90.virtual.gms`) per site 1-4, a, b, c:
+                         static level W = T_aBL x U(0.85, 1.2), residual r ~ U(3 %, 12 %), v_s =
+                         qd_s x U(0.7, 1.4), delta ~ U(1.2, 2.2), pre-sliding stiffness = c0 x
+                         U(0.6, 1.6) over 5 elements, lag C ~ U(150, 400) /s; viscous at 1 rad/s =
+                         c_v x U(0.85, 1.15) (gear: 10-30 % linear, power 1 - delta_v + U(-0.08, 0.08);
+                         bearing: T_vl x U(0.85, 1.15) tanh(v / (qd_l x U(0.8, 1.25)))); load gain
+                         kappa ~ U(0.05, 0.2) (worm wrist a, c: U(0.3, 0.6))
+controller               kp, ki, kv x (1 + U(-6 %, 6 %)); filter time constants x U(0.8, 1.25);
+                         current loop bandwidth U(1.0, 1.6) kHz
+=======================  =======================================================================
+
+Public API: ``ROBOT_SEED``, ``ThisRobot`` (``arm``, ``sites``, ``site_kind``, ``motor_constant``,
+``cabinet``, ``truth_parameters``, ``as_dict``), ``draw_robot(config, seed=ROBOT_SEED)``,
+``nominal_robot(config)`` (no deviations: the data sheet itself, for tests).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from rx90.config import RobotConfig
+from rx90.errors import Rx90Error
+from rx90.virtual.arm import ArmModel, ArmSpec, carried_link_parameters
+from rx90.virtual.gms import N_ELEMENTS, VISCOUS_BEARING, VISCOUS_GEAR, GmsSite
+
+N_JOINTS = 6
+ROBOT_SEED = 9017
+LINK_PARAMETER_NAMES = ("m", "msx", "msy", "msz", "Jxx", "Jyy", "Jzz", "Jxy", "Jxz", "Jyz")
+#: Worm-gear wrist sites (thesis 4.4.4): their slip limits grow more with the transmitted torque.
+WORM_SITES = ("a", "c")
+
+
+def _normal(rng, sigma, size=None, clip=2.5):
+    return np.clip(rng.standard_normal(size), -clip, clip) * sigma
+
+
+@dataclass(frozen=True)
+class SiteMap:
+    """Where friction site s acts: ``coordinate`` 'rotor' or 'joint', ``index`` (0-based), ``ratio``
+    (joint-side displacement = coordinate / ratio), ``transmission`` (tendon whose torque loads it)."""
+
+    key: str
+    coordinate: str
+    index: int
+    ratio: float
+    transmission: int
+    kind: str
+
+
+def site_map(config: RobotConfig) -> list[SiteMap]:
+    """The friction sites of the config's models: 1..4 (and 5, 6 uncoupled) on rotors 1..6; the
+    coupled wrist: a on rotor 5 (q5'), c on rotor 6 (q5' + q6' for n56 = n6, thesis 3.49), b the
+    bearing on joint 6 (link side)."""
+    keys = list(config.friction.models)
+    n = np.asarray(config.drive.gear_ratio, float)
+    out = []
+    coupled = set(keys) == {"1", "2", "3", "4", "a", "b", "c"}
+    for key in keys:
+        kind = config.friction.models[key].kind
+        if coupled and key == "a":
+            out.append(SiteMap(key, "rotor", 4, n[4], 4, kind))
+        elif coupled and key == "b":
+            out.append(SiteMap(key, "joint", 5, 1.0, 5, kind))
+        elif coupled and key == "c":
+            out.append(SiteMap(key, "rotor", 5, n[5], 5, kind))
+        elif key.isdigit() and 1 <= int(key) <= N_JOINTS:
+            j = int(key) - 1
+            out.append(SiteMap(key, "rotor", j, n[j], j, kind))
+        else:
+            raise Rx90Error(f"friction model {key!r}: the virtual robot knows models 1-6 or 1-4, a, b, c",
+                            file=config.source, field="friction.models")
+    return out
+
+
+@dataclass(frozen=True)
+class CabinetSettings:
+    """The controller as this cabinet runs it (motor side, SI): gains, filter constants, rates, sensors."""
+
+    kp: np.ndarray
+    ki: np.ndarray
+    kv: np.ndarray
+    tau_in: np.ndarray
+    tau_fb: np.ndarray
+    tau_out: np.ndarray
+    tau_ff: np.ndarray
+    k_vf: np.ndarray
+    k_af: np.ndarray
+    feedforward: str
+    following_error_limit: np.ndarray
+    setpoint_rate_hz: float
+    position_rate_hz: float
+    velocity_rate_hz: float
+    current_bandwidth_hz: np.ndarray
+    max_current: np.ndarray
+    resolver_counts_per_rev: int
+    current_lsb: np.ndarray
+    current_noise_std: np.ndarray
+
+    def as_dict(self) -> dict:
+        return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
+
+
+def cabinet_from_config(config: RobotConfig, rng=None) -> CabinetSettings:
+    """The config's controller; with ``rng``, gains and filters off nominal as in the module table."""
+    c, s = config.controller, config.sensors
+
+    def six(v):
+        return np.broadcast_to(np.asarray(v, float), (N_JOINTS,)).copy()
+
+    gain = (lambda: 1.0 + rng.uniform(-0.06, 0.06, N_JOINTS)) if rng is not None else (lambda: np.ones(N_JOINTS))
+    filt = (lambda: rng.uniform(0.8, 1.25, N_JOINTS)) if rng is not None else (lambda: np.ones(N_JOINTS))
+    return CabinetSettings(
+        kp=six(c.kp) * gain(), ki=six(c.ki) * gain(), kv=six(c.kv) * gain(),
+        tau_in=six(c.tau_in) * filt(), tau_fb=six(c.tau_fb) * filt(), tau_out=six(c.tau_out) * filt(),
+        tau_ff=six(c.tau_ff) * filt(), k_vf=six(c.k_vf), k_af=six(c.k_af), feedforward=c.acceleration_feedforward,
+        following_error_limit=six(c.following_error_limit), setpoint_rate_hz=float(c.setpoint_rate_hz),
+        position_rate_hz=float(c.position_rate_hz), velocity_rate_hz=float(c.velocity_rate_hz),
+        current_bandwidth_hz=rng.uniform(1000.0, 1600.0, N_JOINTS) if rng is not None else np.full(N_JOINTS, 1300.0),
+        max_current=six(config.drive.max_current), resolver_counts_per_rev=int(s.resolver_counts_per_rev),
+        current_lsb=six(s.current_lsb), current_noise_std=six(s.current_noise_std))
+
+
+def _draw_site(cfg_model, rng, presliding_stiffness: float, max_torque: float, worm: bool) -> GmsSite:
+    """One GMS site around a config friction model (gear, bearing or classic)."""
+    kind = cfg_model.kind
+    if kind == "classic":
+        level = float(cfg_model.coulomb + cfg_model.stribeck)
+        residual = float(cfg_model.coulomb / level) if level > 0 else 1.0
+        v_s = float(cfg_model.qd_s)
+        viscous_1 = float(cfg_model.viscous)
+    else:
+        level = float(cfg_model.T_aBL)
+        residual = float(rng.uniform(0.03, 0.12))
+        v_s = float(cfg_model.qd_s)
+        viscous_1 = float(cfg_model.c_v) if kind == "gear" else float(cfg_model.T_vl)
+    W = level * rng.uniform(0.85, 1.2)
+    K = presliding_stiffness * rng.uniform(0.6, 1.6)
+    # elements break at displacements spread over a decade around W / K; limits by a Dirichlet draw
+    share = rng.dirichlet(np.full(N_ELEMENTS, 3.0))
+    reach = np.geomspace(0.25, 3.0, N_ELEMENTS) * rng.uniform(0.85, 1.15, N_ELEMENTS)
+    limit = W * share
+    stiffness = limit / reach
+    stiffness *= K / stiffness.sum()
+    visc = viscous_1 * rng.uniform(0.85, 1.15)
+    if kind == "bearing":
+        v_l = float(cfg_model.qd_l) * rng.uniform(0.8, 1.25)
+        viscous = (visc / math.tanh(1.0 / v_l), v_l, 0.0)
+        viscous_kind = VISCOUS_BEARING
+    else:
+        linear = rng.uniform(0.1, 0.3) if kind == "gear" else 1.0
+        power = (1.0 - float(cfg_model.delta_v) + rng.uniform(-0.08, 0.08)) if kind == "gear" else 1.0
+        viscous = (visc * linear, visc * (1.0 - linear), float(power))
+        viscous_kind = VISCOUS_GEAR
+    return GmsSite(stiffness=stiffness, limit=limit, residual=residual,
+                   stribeck_velocity=v_s * rng.uniform(0.7, 1.4), stribeck_power=float(rng.uniform(1.2, 2.2)),
+                   lag_rate=float(rng.uniform(150.0, 400.0)), viscous_kind=viscous_kind, viscous=viscous,
+                   load_gain=float(rng.uniform(0.3, 0.6) if worm else rng.uniform(0.05, 0.2)),
+                   max_torque=float(max_torque))
+
+
+def link_mass_matrix(arm: ArmSpec, q=None) -> np.ndarray:
+    """Link-side mass matrix (no rotors) of the rigid arm at q (default the candle) [kg m²]."""
+    rigid = ArmModel.build(arm, rotors=False, spring=False)
+    rigid.set_state(np.zeros(N_JOINTS) if q is None else q)
+    M = np.zeros((rigid.model.nv, rigid.model.nv))
+    mujoco.mj_fullM(rigid.model, rigid.data, M)
+    return M[np.ix_(rigid.qd_adr, rigid.qd_adr)]
+
+
+#: Pose at which the transmissions' locked-link frequencies are defined: the arm stretched forward.
+STRETCHED_POSE = np.array([0.0, 0.5 * math.pi, 0.0, 0.0, 0.0, 0.0])
+
+
+def transmission_from_frequencies(arm: ArmSpec, frequency_hz, damping_ratio) -> tuple[np.ndarray, np.ndarray]:
+    """k_j = (2 pi f_j)² M_jj and d_j = 2 zeta_j sqrt(k_j M_jj), M the link-side mass matrix at the
+    stretched pose (where joint 1 carries the most inertia)."""
+    M = np.diag(link_mass_matrix(arm, STRETCHED_POSE))
+    k = (2.0 * math.pi * np.asarray(frequency_hz, float)) ** 2 * M
+    return k, 2.0 * np.asarray(damping_ratio, float) * np.sqrt(k * M)
+
+
+@dataclass
+class ThisRobot:
+    """A drawn robot: its arm (ArmSpec), friction sites, motor constants, cabinet, and the draws."""
+
+    config: RobotConfig
+    arm: ArmSpec
+    sites: list[GmsSite]
+    site_maps: list[SiteMap]
+    motor_constant: np.ndarray
+    cabinet: CabinetSettings
+    seed: int
+    draws: dict = field(default_factory=dict)
+
+    @property
+    def gear_matrix(self) -> np.ndarray:
+        T = np.diag(self.arm.gear_ratio)
+        T[5, 4] = self.arm.n56
+        return T
+
+    def parameter_names(self) -> list[str]:
+        """The model's parameter order (DESIGN.md, thesis 4.20-4.30): links, Jm, spring, friction."""
+        names = [f"{n}{k}" for k in range(1, N_JOINTS + 1) for n in LINK_PARAMETER_NAMES]
+        names += [f"Jm{k}" for k in range(1, N_JOINTS + 1)]
+        if self.arm.spring is not None:
+            names += ["sigma0", "k_c"]
+        for index, s in enumerate(self.site_maps, start=1):
+            suffix = f"_{index}" if s.key.isdigit() else f"_{index}({s.key})"
+            if s.kind == "gear":
+                names += [f"T_aBL{suffix}", f"c_v{suffix}"]
+            elif s.kind == "bearing":
+                names += [f"T_aBL{suffix}", f"T_vl{suffix}"]
+        return names
+
+    def equivalent_friction(self) -> dict[str, dict]:
+        """Per site, the model's sliding law (thesis 3.48/3.50, the config's nonlinear parameters) fitted
+        by least squares to this robot's steady GMS curve on 0.002-4 rad/s: the magnitudes a perfect
+        identification of the model's form could find. Scoring only; the plant never uses them."""
+        v = np.geomspace(2e-3, 4.0, 60)
+        out = {}
+        for site, where in zip(self.sites, self.site_maps):
+            cfg = self.config.friction.models[where.key]
+            target = site.steady_torque(v)
+            if where.kind == "gear":
+                columns = np.column_stack([np.exp(-(v / cfg.qd_s) ** cfg.delta_a), v ** (1.0 - cfg.delta_v)])
+                names = ("T_aBL", "c_v")
+            elif where.kind == "bearing":
+                columns = np.column_stack([np.exp(-(v / cfg.qd_s) ** cfg.delta_a), -np.expm1(-v / cfg.qd_l)])
+                names = ("T_aBL", "T_vl")
+            else:
+                continue
+            weights = 1.0 / np.maximum(np.abs(target), 1e-9)  # relative error, as the log fit of thesis 3.6
+            values, *_ = np.linalg.lstsq(columns * weights[:, None], target * weights, rcond=None)
+            out[where.key] = dict(zip(names, (float(x) for x in values)))
+        return out
+
+    def truth_parameters(self, payload_mass_factor: float = 1.0) -> dict[str, float]:
+        """The true parameter vector by name (model order): the carried link parameters in this robot's
+        joint frames (which differ from the model's by the drawn tenths of mm / hundredths of a
+        degree), the rotor inertias, the spring, the model-form friction equivalent."""
+        arm = self.arm
+        if payload_mass_factor != 1.0 and arm.head is not None:
+            m, c, J = arm.head
+            arm = arm.with_(head=(m * payload_mass_factor, c, J * payload_mass_factor))
+        values = list(carried_link_parameters(arm)) + list(arm.rotor_inertia)
+        if arm.spring is not None:
+            values += [arm.spring["sigma0"], arm.spring["stiffness"]]
+        friction = self.equivalent_friction()
+        for where in self.site_maps:
+            if where.key in friction:
+                values += list(friction[where.key].values())
+        names = self.parameter_names()
+        return dict(zip(names, (float(x) for x in values)))
+
+    def as_dict(self) -> dict:
+        a = self.arm
+        return {
+            "robot_seed": self.seed,
+            "kinematics": {"alpha_rad": a.alpha.tolist(), "a_m": a.a.tolist(), "d_m": a.d.tolist(),
+                           "theta_offset_rad": a.theta_offset.tolist()},
+            "links": [{"mass": float(a.link_mass[j]), "com": a.link_com[j].tolist(),
+                       "inertia_com": a.link_inertia[j].tolist()} for j in range(N_JOINTS)],
+            "head": None if a.head is None else {"mass": a.head[0], "com": list(a.head[1]),
+                                                 "inertia_com": np.asarray(a.head[2]).tolist()},
+            "rotor_inertia": a.rotor_inertia.tolist(),
+            "motor_constant": self.motor_constant.tolist(),
+            "transmission_stiffness_Nm_per_rad": a.transmission_stiffness.tolist(),
+            "transmission_damping_Nms_per_rad": a.transmission_damping.tolist(),
+            "spring": None if a.spring is None else {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                                                     for k, v in a.spring.items()},
+            "friction_sites": {w.key: {"acts_on": f"{w.coordinate}{w.index + 1}", **s.as_dict()}
+                               for s, w in zip(self.sites, self.site_maps)},
+            "cabinet": self.cabinet.as_dict(),
+            "draws": self.draws,
+        }
+
+
+def nominal_robot(config: RobotConfig) -> ThisRobot:
+    """The data sheet itself (no deviations; transmissions at 60 Hz, 5 %; GMS at the config's levels)."""
+    arm = ArmSpec.from_config(config)
+    k, d = transmission_from_frequencies(arm, np.full(N_JOINTS, 60.0), np.full(N_JOINTS, 0.05))
+    arm = arm.with_(transmission_stiffness=k, transmission_damping=d)
+    rng = np.random.default_rng(0)
+    maps = site_map(config)
+    stiffness = _presliding(config, maps)
+    sites = [_draw_site(config.friction.models[m.key], rng, stiffness[i], _site_tmax(config, m), m.key in WORM_SITES)
+             for i, m in enumerate(maps)]
+    return ThisRobot(config, arm, sites, maps, np.asarray(config.drive.motor_constant, float),
+                     cabinet_from_config(config), seed=-1)
+
+
+def _presliding(config: RobotConfig, maps) -> np.ndarray:
+    c0 = np.asarray(config.friction.presliding.stiffness, float).reshape(-1)
+    return np.resize(c0, len(maps))
+
+
+def _site_tmax(config: RobotConfig, where: SiteMap) -> float:
+    return float(config.drive.max_joint_torque[where.index])
+
+
+def draw_robot(config: RobotConfig, seed: int = ROBOT_SEED) -> ThisRobot:
+    """This robot (module table), reproducible from ``seed``."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 17]))
+    base = ArmSpec.from_config(config)
+    deg = math.pi / 180.0
+    da, dd = _normal(rng, 1.5e-4, N_JOINTS), _normal(rng, 1.5e-4, N_JOINTS)
+    dalpha, doffset = _normal(rng, 0.005 * deg, N_JOINTS), _normal(rng, 0.01 * deg, N_JOINTS)
+    mass = base.link_mass * (1.0 + _normal(rng, 0.05, N_JOINTS))
+    com = base.link_com * (1.0 + _normal(rng, 0.05, (N_JOINTS, 3))) + _normal(rng, 0.003, (N_JOINTS, 3))
+    inertia = []
+    for j in range(N_JOINTS):
+        J = base.link_inertia[j]
+        moments, axes = np.linalg.eigh(J)
+        for _ in range(50):
+            drawn = moments * rng.uniform(0.85, 1.2, 3)
+            Jn = axes @ np.diag(drawn) @ axes.T
+            products = _normal(rng, 0.03 * drawn.min(), 3)
+            Jn = Jn + np.array([[0, products[0], products[1]], [products[0], 0, products[2]], [products[1], products[2], 0]])
+            ev = np.linalg.eigvalsh(Jn)
+            if ev[0] > 0 and ev[0] + ev[1] >= ev[2]:
+                break
+        else:
+            raise Rx90Error(f"link {j + 1}: could not draw a physical inertia around the config's")
+        inertia.append(Jn)
+    head = base.head
+    if head is not None:
+        m_h, c_h, J_h = head
+        J_new = J_h * rng.uniform(0.85, 1.2)
+        head = (m_h, c_h + _normal(rng, 0.005, 3), J_new)
+    spring = None
+    if base.spring is not None:
+        s = dict(base.spring)
+        s["sigma0"] = s["sigma0"] * (1.0 + _normal(rng, 0.04))
+        s["stiffness"] = s["stiffness"] * (1.0 + _normal(rng, 0.05))
+        s["point_link1"] = s["point_link1"] + _normal(rng, 0.001, 3)
+        s["point_link2"] = s["point_link2"] + _normal(rng, 0.001, 3)
+        if s["reference_length"] is None:
+            s["reference_length"] = base.spring_rest_length()  # e_c = 0 where the data sheet says
+        spring = s
+    arm = base.with_(a=base.a + da, d=base.d + dd, alpha=base.alpha + dalpha, theta_offset=base.theta_offset + doffset,
+                     link_mass=mass, link_com=com, link_inertia=np.array(inertia), head=head, spring=spring,
+                     rotor_inertia=base.rotor_inertia * rng.uniform(1.15, 1.45, N_JOINTS))
+    frequency = rng.uniform(60.0, 110.0, N_JOINTS)
+    zeta = rng.uniform(0.03, 0.08, N_JOINTS)
+    k, d = transmission_from_frequencies(arm, frequency, zeta)
+    arm = arm.with_(transmission_stiffness=k, transmission_damping=d)
+    maps = site_map(config)
+    stiffness = _presliding(config, maps)
+    sites = [_draw_site(config.friction.models[m.key], rng, stiffness[i], _site_tmax(config, m), m.key in WORM_SITES)
+             for i, m in enumerate(maps)]
+    motor_constant = np.asarray(config.drive.motor_constant, float) * (1.0 + _normal(rng, 0.02, N_JOINTS))
+    cabinet = cabinet_from_config(config, rng)
+    draws = {"transmission_frequency_hz": frequency.tolist(), "transmission_damping_ratio": zeta.tolist(),
+             "delta_a_m": da.tolist(), "delta_d_m": dd.tolist(), "delta_alpha_rad": dalpha.tolist(),
+             "delta_theta_offset_rad": doffset.tolist()}
+    return ThisRobot(config, arm, sites, maps, motor_constant, cabinet, int(seed), draws)
