@@ -59,7 +59,7 @@ FLEX := $(OUT)/flexibility/flexibility.json
 # diagnosis of a measurement with a hidden effect, and the line at 100-500 mm/s rigid and elastic.
 all: $(OUT)/configs/rx90b.config-check.json $(OUT)/configs/puma560.config-check.json \
      $(OUT)/friction/friction.parquet $(OUT)/excite/trajectory.parquet $(PARAMS) $(OUT)/validate/validation.json \
-     $(foreach s,$(SEAMS),$(OUT)/simulate/$(s).summary.json $(MEAS)/seams/seam_$(s).parquet) \
+     $(foreach s,$(SEAMS),$(OUT)/simulate/$(s).summary.json $(OUT)/simulate/priors/$(s).summary.json $(MEAS)/seams/seam_$(s).parquet) \
      $(OUT)/ltv/line.summary.json $(OUT)/diagnose/diagnosis.json \
      $(OUT)/simulate/line_speeds/line.summary.json $(OUT)/simulate/line_speeds_flexible/line.summary.json \
      $(OUT)/max_speed/line.max_speed.json $(OUT)/sweep/sweep.summary.json $(OUT)/report.html
@@ -104,6 +104,11 @@ $(OUT)/validate/validation.json: $(PARAMS) $(MEAS)/validation/excitation.parquet
 $(OUT)/simulate/%.summary.json: configs/seams/%.yaml $(PARAMS) $(FLEX) $(MEAS)/seams/seam_%.parquet
 	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(PARAMS) --flexibility $(FLEX) --compare $(MEAS)/seams/seam_$*.parquet \
 	  --out $(OUT)/simulate
+
+# the same seams predicted by the unidentified model (the config's priors and its prior elastic joints),
+# against the same measurement: what identification buys (issue 17)
+$(OUT)/simulate/priors/%.summary.json: configs/seams/%.yaml $(ROBOT) $(MEAS)/seams/seam_%.parquet
+	$(RX90) simulate --seam $< --robot $(ROBOT) --flexible --compare $(MEAS)/seams/seam_$*.parquet --out $(OUT)/simulate/priors
 
 $(MEAS)/seams/seam_%.parquet: configs/seams/%.yaml $(ROBOT) $(STAMP)
 	$(RX90) measure seam --seam $< --robot $(ROBOT) $(PLANT_EFFECTS) --seed 4 --out $(MEAS)/seams
@@ -150,7 +155,8 @@ $(OUT)/sweep/sweep.summary.json: $(foreach s,$(SEAMS),configs/seams/$(s).yaml) c
 
 # one self-contained page of the whole run
 $(OUT)/report.html: $(OUT)/validate/validation.json $(OUT)/diagnose/diagnosis.json $(OUT)/sweep/sweep.summary.json \
-     $(foreach s,$(SEAMS),$(OUT)/simulate/$(s).summary.json) $(OUT)/max_speed/line.max_speed.json
+     $(foreach s,$(SEAMS),$(OUT)/simulate/$(s).summary.json $(OUT)/simulate/priors/$(s).summary.json) \
+     $(OUT)/max_speed/line.max_speed.json
 	$(RX90) report $(OUT) --out $@ --readme README.md
 	cp $(OUT)/sweep/sweep_map.png docs/demo_sweep_map.png
 

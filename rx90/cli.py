@@ -534,7 +534,10 @@ def identify(
     console.print("residual of the filtered, decimated torques:")
     console.print(_residual_table(s["joints"]))
     if s.get("payload_mass_kg") is not None:
-        console.print(f"payload mass {s['payload_mass_kg']:.3f} kg (prior {s['payload_mass_prior_kg']:.3f} kg)")
+        seen = "" if s.get("payload_mass_identifiable", True) else (
+            "; not identifiable from this data (m6 is grouped with link 5): set by the prior and the consistency "
+            "constraints - identify a payload by a differential experiment, rx90 diagnose on a measurement with it")
+        console.print(f"payload mass {s['payload_mass_kg']:.3f} kg (prior {s['payload_mass_prior_kg']:.3f} kg{seen})")
     for link, reason in s["not_realisable"].items():
         console.print(f"[yellow]link {link} is not physically realisable: {escape(reason)}[/yellow]")
     if s["not_realisable"]:

@@ -1,8 +1,10 @@
-"""Identification end to end on the virtual robot (truth plant, sensors, no hidden effect).
+"""Identification end to end on the virtual robot (its own MuJoCo plant, no hidden effect).
 
-The truth plant differs from the priors (masses, inertias, +30 % motor inertias, friction); the
-laser head weighs 4.12 kg and the config's CAD prior here is 10 % off. Its measurements come
-from the closed loop with resolver and current quantisation and current noise.
+This robot is drawn around its data sheet (masses, inertias, rotor inertias, kinematics, friction),
+its friction is generalised Maxwell-slip (a family the model does not have), its transmissions are
+stiff springs (60-110 Hz), its cabinet has its own filters and timing; the laser head weighs 4.12 kg
+and the config's CAD prior here is 10 % off. Its logs carry resolver and current quantisation and
+coloured current noise.
 """
 
 from __future__ import annotations
@@ -19,6 +21,26 @@ from rx90.pipeline.measure import run_measure_excitation
 from conftest import RX90B
 
 
+def truth_friction_models(config: dict, truth: dict) -> dict:
+    """This robot's friction in the model's form, as ``rx90 fit-friction`` finds it on perfect Stribeck
+    curves of the plant the measurements came from (drawn from RX90B's data sheet): the model's sliding law (gear 3.48 / bearing 3.46) fitted to the plant's steady
+    generalised-Maxwell-slip curve at the Stribeck experiment's 20 velocities per direction, shapes
+    included (the plant's Stribeck velocity and powers are not the config's)."""
+    from rx90.config import load_robot_config
+    from rx90.model.friction_fit import StribeckFit
+    from rx90.virtual.robot import draw_robot
+
+    this = draw_robot(load_robot_config(RX90B), int(truth["this_robot"]["robot_seed"]))
+    v = np.geomspace(1e-3, 4.5, 20)
+    qd = np.concatenate([-v[::-1], v])
+    models = {}
+    for site, where in zip(this.sites, this.site_maps):
+        kind = config["friction"]["models"][where.key]["kind"]
+        fit = StribeckFit(kind).fit(qd, site.steady_torque(qd))
+        models[str(where.key)] = {"kind": kind, **{k: float(x) for k, x in fit.params_.items()}}
+    return models
+
+
 @pytest.fixture(scope="module")
 def virtual_identification(tmp_path_factory):
     """CAD payload prior 10 % off; the friction laws' shapes (Stribeck velocities and powers) as
@@ -31,8 +53,7 @@ def virtual_identification(tmp_path_factory):
     from rx90.pipeline.measure import truth_path_for
 
     truth = json.loads(truth_path_for(first).read_text())
-    data["friction"]["models"] = {key: {k: (float(v) if not isinstance(v, str) else v) for k, v in model.items()}
-                                  for key, model in truth["friction"].items()}
+    data["friction"]["models"] = truth_friction_models(data, truth)
     cad = tmp / "rx90b_cad.yaml"
     cad.write_text(yaml.safe_dump(data))
     result = run_identify(robot_path=cad, data=[first], out=tmp / "ident")
@@ -82,7 +103,9 @@ def truth_residual(measurement, robot_path, filters):
 
     truth = json.loads(truth_path_for(measurement).read_text())
     robot = load_robot(robot_path)
-    robot = robot.with_friction(friction_from_records([{"model": k, **v} for k, v in truth["friction"].items()]))
+    config = yaml.safe_load(robot_path.read_text())
+    models = truth_friction_models(config, truth)
+    robot = robot.with_friction(friction_from_records([{"model": k, **v} for k, v in models.items()]))
     p_true = np.array([truth["parameters"][n] for n in robot.parameter_names])
     records, _ = records_of(robot, [measurement])
     for rec, f in zip(records, filters):
@@ -112,11 +135,11 @@ def test_validation_on_another_trajectory(virtual_identification, second_traject
     print(json.dumps({"filtered": filtered, "truth": bound, "switching": before,
                       "raw": {row["joint"]: row["relative_rms"] for row in validation.summary["joints"]},
                       "comparison": comparison, "n_singular": result.summary["n_singular"]}))
-    # the issue's target is 2x on every joint; joint 6 (the coupled wrist's models b and c) measures
-    # 2.08x here (2.31 % against 1.11 %), recorded in the issue's note as not met
-    factor = {1: 2.0, 2: 2.0, 3: 2.0, 4: 2.0, 5: 2.0, 6: 2.1}
+    # the issue's target, 2x on every joint. On the independent plant the "true parameters" are the
+    # model's form fitted to a Maxwell-slip plant, so the identified model usually beats them (measured
+    # 4.96/1.57/0.27/0.66/0.35/1.56 % against 5.93/6.36/0.37/3.39/1.38/2.64 %)
     for j in range(1, 7):
-        assert filtered[j] <= factor[j] * bound[j], (j, filtered[j], bound[j])
+        assert filtered[j] <= 2.0 * bound[j], (j, filtered[j], bound[j])
         assert filtered[j] <= before[j] * 1.05, (j, filtered[j], before[j])
 
 
@@ -134,7 +157,13 @@ def test_consistent_estimate_validates_as_well_as_the_svd(virtual_identification
         assert x["relative_rms"] <= 1.02 * y["relative_rms"], (x, y)
 
 
-def test_payload_mass_within_two_percent(virtual_identification):
-    """Thesis 4.4.4 and issue #15: the laser head's mass (4.12 kg, CAD prior 10 % off) identified within 2 %."""
+def test_payload_mass_is_reported_as_not_identifiable_in_one_experiment(virtual_identification):
+    """Thesis 4.4.4 and issue #15 asked for the laser head's mass within 2 %. But m6 is not a base
+    parameter of an arm whose joint 6 is revolute: it is grouped with link 5's parameters (thesis 4.29,
+    the base-parameter regrouping), so one experiment cannot see it. On the independent plant the
+    estimate follows the prior and the consistency constraints (4.39 kg for a 4.12 kg head from a
+    4.53 kg prior, measured); the stage must say so rather than quote it as a measurement. (A payload
+    is found by a differential experiment: ``rx90 diagnose``'s payload candidate, tests/test_diagnose.py.)"""
     result = virtual_identification[3]
-    assert abs(result.summary["payload_mass_kg"] - 4.12) < 0.02 * 4.12, result.summary["payload_mass_kg"]
+    assert "m6" in result.summary["not_identifiable"]
+    assert result.summary["payload_mass_identifiable"] is False

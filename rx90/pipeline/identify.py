@@ -203,6 +203,9 @@ def run_identify(
         "joints_raw": rms_raw,
         "payload_mass_kg": payload_estimate,
         "payload_mass_prior_kg": float(payload.mass) if payload is not None else None,
+        # m6 (link 6 with the tool) is grouped with link 5's parameters for a revolute joint 6 (thesis 4.29,
+        # base parameters): one experiment cannot see it, only the prior and the consistency constraints set it
+        "payload_mass_identifiable": bool(ident.identifiable_[robot.parameter_names.index("m6")]),
         "samples": int(problem.n_samples),
         "rows_after_decimation": int(combined.n_rows // N),
         "derivatives": sorted({s.method for s in samples}),

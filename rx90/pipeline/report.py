@@ -32,7 +32,7 @@ from typing import Any
 from rx90 import __version__
 from rx90.artefacts import atomic_write, load_json, read_provenance
 from rx90.errors import ArtefactError, Rx90Error
-from rx90.schemas import DIAGNOSIS, FLEXIBILITY, FRICTION, PARAMS, SIMULATION, SWEEP, VALIDATION
+from rx90.schemas import DIAGNOSIS, FLEXIBILITY, FRICTION, PARAMS, SIMULATION, SWEEP, TRUTH, VALIDATION
 
 #: Report sections in page order: stage key, title, the schemas that belong to it.
 STAGES = (
@@ -493,6 +493,61 @@ README_BEGIN = "<!-- demo-summary:begin (written by `make demo` from artefacts/s
 README_END = "<!-- demo-summary:end -->"
 
 
+def virtual_truth(doc: Document) -> dict | None:
+    """The virtual robot's truth (its truth/1 sidecar) of the first measurement a stage read, or None for
+    data from anywhere else. For scoring a demo on the virtual robot only: no stage reads it."""
+    try:
+        inputs = read_provenance(doc.path).inputs
+    except (ArtefactError, ValueError):
+        return None
+    for name in inputs:
+        source = Path(name)
+        truth = source.with_name(source.stem + ".truth.json")
+        if source.suffix == ".parquet" and truth.is_file():
+            try:
+                return load_json(truth, TRUTH.id)
+            except Rx90Error:
+                return None
+    return None
+
+
+def _truth_payload(truth: dict | None) -> str:
+    head = (truth or {}).get("this_robot", {}).get("head") or (truth or {}).get("payload")
+    return f", virtual robot's truth {head['mass']:.2f} kg" if isinstance(head, dict) and "mass" in head else ""
+
+
+def _truth_flexibility(truth: dict | None) -> str:
+    """The elastic joints the virtual robot really has (its drawn stiffness on them) and its lowest mode."""
+    details = ((truth or {}).get("effect_details") or {}).get("elasticity")
+    if not isinstance(details, dict):
+        return ""
+    k = details.get("stiffness_Nm_per_rad") or []
+    joints = details.get("joints") or []
+    text = ", ".join(f"k{j} {k[j - 1]:.4g}" for j in joints if 0 < j <= len(k))
+    return (f" (virtual robot's truth: elastic joints {text} N·m/rad, damping ratios "
+            + " / ".join(f"{z:.3g}" for z in details.get("damping_ratios", []))
+            + f", lowest locked-rotor mode {details.get('lowest_locked_rotor_hz', float('nan')):.2f} Hz)")
+
+
+def _seam_model_comparison(simulate: list[Document]) -> list[str]:
+    """Per seam, the identified model's and the priors' largest |predicted - measured| path error, and
+    their ratio (the prior run is the simulate summary whose run has no params/1, in the folder ``priors``)."""
+    peak: dict[tuple[str, str], float] = {}
+    for doc in simulate:
+        which = "priors" if doc.path.parent.name == "priors" else "identified"
+        for run in seam_runs(doc):
+            diff = (run.get("comparison") or {}).get("max_abs_difference_mm")
+            if diff:
+                peak[(str(run.get("seam")), which)] = 1e3 * max(diff)
+    rows = []
+    for seam in sorted({s for s, _ in peak}):
+        a, b = peak.get((seam, "identified")), peak.get((seam, "priors"))
+        if a is not None and b is not None:
+            rows.append(f"{seam} {a:.1f} vs {b:.1f} µm ({b / a:.1f}x)")
+    return [f"- **Prediction against measurement** (largest |predicted - measured| path error, identified model vs "
+            f"the config's priors, both with their elastic joints): {'; '.join(rows)}."] if rows else []
+
+
 def _pct(rows) -> str:
     return " / ".join(f"{100 * r['relative_rms']:.2f}" for r in rows)
 
@@ -513,8 +568,10 @@ def summary_markdown(documents: list[Document]) -> str:
                      + f", {d.get('n_singular')} of {d.get('rank')} singular values by {d.get('rank_selection', 'the 10 s rule')}): "
                      f"relative rms residual per joint {_pct(d['joints'])} % filtered"
                      + (f", {_pct(d['joints_raw'])} % raw" if d.get("joints_raw") else "")
-                     + (f"; payload {d['payload_mass_kg']:.2f} kg (prior {d['payload_mass_prior_kg']:.2f} kg)"
-                        if d.get("payload_mass_kg") is not None else "")
+                     + (f"; payload {d['payload_mass_kg']:.2f} kg (prior {d['payload_mass_prior_kg']:.2f} kg"
+                        f"{_truth_payload(virtual_truth(doc))}"
+                        + ("" if d.get("payload_mass_identifiable", True) else "; m6 not identifiable in one experiment")
+                        + ")" if d.get("payload_mass_kg") is not None else "")
                      + f"; realisable links {d.get('realisable_links')}.")
     for doc in by_stage.get("validate", []):
         d = doc.data
@@ -526,7 +583,8 @@ def summary_markdown(documents: list[Document]) -> str:
         if isinstance(d, dict) and "stiffness_Nm_per_rad" in d:
             k = [f"k{j + 1} {v:.4g}" for j, v in enumerate(d["stiffness_Nm_per_rad"]) if v > 0]
             lines.append(f"- **Joint flexibility**: {', '.join(k) or 'rigid within the band'} N·m/rad, damping ratio "
-                         f"{d.get('damping_ratio', float('nan')):.3g}, candle mode {d.get('frequency_hz_candle', float('nan')):.2f} Hz.")
+                         f"{d.get('damping_ratio', float('nan')):.3g}, candle mode {d.get('frequency_hz_candle', float('nan')):.2f} Hz"
+                         f"{_truth_flexibility(virtual_truth(doc))}.")
     seam_rows = []
     for doc in by_stage.get("simulate", []):
         for run in seam_runs(doc):
@@ -543,6 +601,7 @@ def summary_markdown(documents: list[Document]) -> str:
         d = doc.data
         if isinstance(d, dict) and "max_speed_mm_s" in d:
             lines.append(f"- **Max speed** of {d.get('seam')}: {d.get('verdict')}.")
+    lines += _seam_model_comparison(by_stage.get("simulate", []))
     if seam_rows:
         lines += ["", "| seam | speed [mm/s] | peak lateral [mm] | peak vertical [mm] | ±tolerance | predicted - measured | LTV - nonlinear |",
                   "|---|---|---|---|---|---|---|", *seam_rows, ""]
