@@ -293,19 +293,24 @@ def test_cogging_is_outside_the_ripple_orders():
 
 
 def test_backlash_lets_the_link_lag_the_motor_by_the_gap():
-    """Joint 1 accelerated and braked: the motor pushes the link on one flank of the dead zone while it
-    accelerates it and on the other while it brakes it, so the motor's lead over the link (resolver angle
-    minus true link angle) differs between the two phases by the gap plus the elastic part, which the run
-    without backlash measures alone. (At constant speed the free link may float anywhere in the gap.)"""
+    """Joint 1 accelerated and braked hard (10 rad/s², inertia torque well above its friction): the motor
+    pushes the link on one flank of the dead zone while it accelerates it and on the other while it
+    brakes it, so the motor's lead over the link (resolver angle minus true link angle) differs between
+    the two phases by the gap plus the elastic part, which the run without backlash measures alone.
+    (Braking gently, friction alone decelerates the link and the motor stays on the first flank; at
+    constant speed the free link may float anywhere in the gap.)"""
     gap = 4e-4
     flank = {}
+    t = np.arange(int(round(1.6 / SP)) + 1) * SP
+    s, sd, _ = ex.ramped_sine_profile(t, length=0.4, speed=1.0, acceleration_time=0.2, start_time=0.2)
+    d = np.eye(6)[0]
     for name, effects in (("off", {}), ("on", {"backlash": gap})):
-        run, _ = sweep(virtual(effects), 0, 0.3, 0.4, window=0.3)
+        run = ex.run_reference(virtual(effects), t_ref=t, q_ref=np.outer(s, d), qd_ref=np.outer(sd, d), seed=0)
         lead = run.q[:, 0] - run.plant.q[:, 0]
         acceleration = np.gradient(run.plant.qd[:, 0], run.t)
         strong = 0.5 * np.abs(acceleration).max()
         flank[name] = lead[acceleration > strong].mean() - lead[acceleration < -strong].mean()
-    assert flank["on"] - flank["off"] == pytest.approx(gap, rel=0.15)
+    assert flank["on"] - flank["off"] == pytest.approx(gap, rel=0.1)
 
 
 # ------------------------------------------------------------------------------- the experiments
