@@ -444,7 +444,8 @@ def test_measurement_records_no_truth_and_the_truth_file_does(tmp_path):
     assert "effects" not in provenance.arguments and "effects" not in provenance.extra
     truth_document = load_json(result.truth_path, "truth/1")
     assert truth_document["requested_effects"] == {"thermal": None, "ripple": 0.3, "coulomb": None, "payload_error": None}
-    assert truth_document["effects"] == draw_effects(truth_document["requested_effects"], 3)
+    # the magnitudes are this robot's (robot seed), not the experiment's
+    assert truth_document["effects"] == draw_effects(truth_document["requested_effects"], ROBOT_SEED)
     assert truth_document["effects"]["ripple"] == 0.3
     assert truth_document["seed"] == 3 and truth_document["measurement"] == result.measurement_path.name
     assert truth_document["parameters"]["m6"] > truth_document["parameters_without_effects"]["m6"]

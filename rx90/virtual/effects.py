@@ -2,7 +2,8 @@
 
 The effects are mechanisms of the plant (:mod:`rx90.virtual.hidden`), written independently of
 ``diagnose``'s candidate terms. ``--effects NAME`` draws the magnitude around the default with the
-experiment seed (``default x U(0.6, 1.5)``, never a round value or a grid point);
+robot seed (``default x U(0.6, 1.5)``, never a round value or a grid point: the same in every
+experiment on this robot);
 ``NAME=VALUE`` sets it. Two effects (``backlash``, ``cogging``) are outside the diagnosis catalogue.
 
 Public API: ``EffectSpec``, ``CATALOGUE``, ``parse_effects(spec) -> dict`` (name -> value or None
@@ -112,8 +113,8 @@ class VirtualRobot:
     """The robot the measurements come from: this robot, its effects, its plant (one experiment).
 
     ``config``: the robot config (data sheet); ``effects``: :func:`parse_effects` output or spec;
-    ``seed``: the experiment seed (effect magnitudes and their phases/ratios); ``robot_seed``:
-    which physical robot (default :data:`rx90.virtual.robot.ROBOT_SEED`, the same in every
+    ``seed``: the experiment seed (noise, runs); ``robot_seed``: which physical robot, with its hidden
+    effects' drawn magnitudes, ratios and phases (default :data:`rx90.virtual.robot.ROBOT_SEED`, the same in every
     experiment); ``thermal_time_constant`` overrides the drawn thermal time constants [s] (tests).
     """
 
@@ -121,10 +122,13 @@ class VirtualRobot:
                  thermal_time_constant: float | None = None, accelerometer: bool = False):
         self.config = config
         self.requested = parse_effects(effects)
-        self.effects = draw_effects(self.requested, int(seed))
+        # the hidden effects belong to this robot, not to the experiment: their drawn magnitudes, ratios
+        # and phases come from the robot seed, so every experiment on it meets the same robot (its
+        # stiffness, its ripple phases); the experiment seed drives the noise and the runs
+        self.effects = draw_effects(self.requested, int(robot_seed))
         self.seed = int(seed)
         self.robot = draw_robot(config, robot_seed)
-        self.plant = Plant(self.robot, self.effects, seed=int(seed), accelerometer=accelerometer,
+        self.plant = Plant(self.robot, self.effects, seed=int(robot_seed), accelerometer=accelerometer,
                            thermal_time_constant=thermal_time_constant)
         T = np.diag(np.asarray(config.drive.gear_ratio, float))
         T[5, 4] = config.drive.n56

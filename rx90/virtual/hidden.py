@@ -1,7 +1,8 @@
 """Hidden effects of the virtual robot as mechanisms of the plant, magnitudes drawn (seeded).
 
 A name alone draws its magnitude around the default, ``default x U(0.6, 1.5)`` with the
-experiment seed (never a round value, never on a diagnosis grid); ``NAME=VALUE`` sets it exactly.
+robot seed (never a round value, never on a diagnosis grid; the same robot in every experiment);
+``NAME=VALUE`` sets it exactly.
 Each effect changes this robot (:mod:`rx90.virtual.robot`) before its plant is built
 (:func:`apply_effects` -> :class:`PlantSetup`):
 
