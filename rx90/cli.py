@@ -923,6 +923,26 @@ def measure_excitation(
     _print_measure(result, as_json)
 
 
+@measure_app.command("ptp")
+@handles_errors
+def measure_ptp(
+    robot: Path = RobotOption("Robot config (the nominal robot)."),
+    moves: int = typer.Option(16, "--moves", help="Point-to-point moves between drawn poses (0.6 s standstill after each)."),
+    effects: Optional[str] = EffectsOption,
+    seed: int = SeedOption,
+    out: Path = typer.Option(Path("artefacts/measure"), "--out", help="Folder for ptp.parquet."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Run point-to-point moves with standstills, a non-periodic log as a production program gives -> measurement/1."""
+    from rx90.pipeline.measure import run_measure_ptp
+
+    with stage_progress("measure ptp", quiet=as_json) as note:
+        result = run_measure_ptp(robot=robot, out=out, moves=moves, effects=effects, seed=seed, force=force,
+                                 progress=note)
+    _print_measure(result, as_json)
+
+
 @measure_app.command("seam")
 @handles_errors
 def measure_seam(

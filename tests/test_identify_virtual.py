@@ -167,3 +167,25 @@ def test_payload_mass_is_reported_as_not_identifiable_in_one_experiment(virtual_
     result = virtual_identification[3]
     assert "m6" in result.summary["not_identifiable"]
     assert result.summary["payload_mass_identifiable"] is False
+
+
+def test_point_to_point_log_identifies_and_validates(virtual_identification, second_trajectory):
+    """Issue #15, a non-periodic record: 50 s of point-to-point moves with standstills on the virtual
+    robot (``rx90 measure ptp``: no period, no repeat; the cut-off from the motion's band), identified
+    with the defaults and validated on the other excitation trajectory through its parallel filter:
+    within 2x of what the true parameters leave there, on every joint (measured 1.06/0.49/0.25/2.29/
+    0.45/2.58 % filtered with the demo's friction fit)."""
+    from rx90.pipeline.measure import run_measure_ptp
+
+    tmp, cad = virtual_identification[:2]
+    ptp = run_measure_ptp(robot=RX90B, out=tmp / "ptp", seed=7)
+    assert ptp.summary["experiment"] == "point_to_point" and ptp.summary["samples"] > 10_000
+    result = run_identify(robot_path=cad, data=[ptp.measurement_path], out=tmp / "ident_ptp")
+    assert not result.summary["filter"][0]["periodic"]
+    assert result.summary["realisable_links"] == [1, 2, 3, 4, 5, 6]
+    validation = run_validate(robot_path=cad, params=result.params_path, data=second_trajectory)
+    filtered = {row["joint"]: row["relative_rms"] for row in validation.summary["joints_filtered"]}
+    bound = truth_residual(second_trajectory, cad, validation.summary["filter"])
+    print(json.dumps({"ptp_filtered": filtered, "truth": bound}))
+    for j in range(1, 7):
+        assert filtered[j] <= 2.0 * bound[j], (j, filtered[j], bound[j])

@@ -44,6 +44,7 @@ velocities=None, warmup_cycles=None, force=False, command=..., progress=None) ->
 force=False, command=..., progress=None) -> MeasureResult``;
 ``run_measure_seam(*, robot, seam, out, effects=None, seed=0, speed=None, radius=None,
 force=False, command=..., progress=None) -> MeasureResult``; ``list_effects() -> list[dict]``;
+``run_measure_ptp(*, robot, out, moves=16, effects=None, seed=0, force=False, command=..., progress=None)``,
 ``run_measure_tap(*, robot, out, effects=None, seed=0, quick=False, force=False, command=...,
 progress=None) -> MeasureResult``; ``MeasureResult`` (``measurement_path``, ``truth_path``,
 ``summary``, ``skipped``).
@@ -70,10 +71,12 @@ from rx90.virtual.effects import CATALOGUE, VirtualRobot, parse_effects
 from rx90.virtual.experiments import (
     ExcitationReference,
     PlateauGroup,
+    PointToPointSettings,
     SeamPlan,
     StribeckSettings,
     TapSettings,
     run_excitation,
+    run_point_to_point,
     run_seam,
     run_stribeck,
     run_tap,
@@ -426,6 +429,54 @@ def run_measure_excitation(
     }
     _write(measurement, table, MEASUREMENT_SCHEMA, command, arguments, inputs, [robot], extra, virtual, int(seed),
            summary)
+    return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
+
+
+def run_measure_ptp(
+    *,
+    robot: Path,
+    out: Path,
+    moves: int = 16,
+    effects=None,
+    seed: int = 0,
+    force: bool = False,
+    command: str = "rx90 measure ptp",
+    progress: Progress = None,
+) -> MeasureResult:
+    """Point-to-point moves between drawn poses with standstills (a non-periodic log, issue #15) ->
+    ``out/ptp.parquet``: what a production program's log gives, identified like any imported log."""
+    robot, out = Path(robot), Path(out)
+    effects = parse_effects(effects)
+    settings = PointToPointSettings(moves=int(moves))
+    settings.check()
+    measurement = out / "ptp.parquet"
+    arguments = {"experiment": "point_to_point", "seed": int(seed), "moves": int(moves)}
+    if not force:
+        summary = _up_to_date(measurement, [], [robot], arguments, effects, int(seed))
+        if summary is not None:
+            return MeasureResult(measurement, truth_path_for(measurement), summary, skipped=True)
+    virtual, nominal = _virtual(robot, effects, int(seed))
+    if progress is not None:
+        progress(f"{moves} point-to-point moves")
+    start = time.perf_counter()
+    result = run_point_to_point(virtual, settings, seed=int(seed))
+    elapsed = time.perf_counter() - start
+    extra = {"robot": nominal.name, **result.meta,
+             "decimation": "q sampled at the 250 Hz set-point instants; tau = the cabinet's anti-alias mean of the "
+                           "16 current samples of the 4 ms window around each instant x T^T K_nominal"}
+    table = result.table
+    summary = {
+        "experiment": "point_to_point",
+        "measurement": str(measurement),
+        "truth": str(truth_path_for(measurement)),
+        "samples": int(len(table)),
+        "moves": int(moves),
+        "simulated_s": round(result.simulated_s, 3),
+        "wall_s": round(elapsed, 2),
+        "effects": _effects_summary(virtual),
+        "seed": int(seed),
+    }
+    _write(measurement, table, MEASUREMENT_SCHEMA, command, arguments, [], [robot], extra, virtual, int(seed), summary)
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
 
 

@@ -57,7 +57,7 @@ Stribeck procedure (thesis 3.2.2, 3.5.2, 3.6)
 
 Public API: ``StribeckSettings`` (``quick()``), ``PlateauGroup``, ``run_stribeck``,
 ``ExcitationReference`` (``from_table``, ``default``), ``run_excitation``, ``SeamPlan``,
-``run_seam``, ``TapSettings``, ``run_tap``, ``run_reference``, ``MeasuredRun``, ``log_samples``,
+``run_seam``, ``PointToPointSettings``, ``run_point_to_point``, ``TapSettings``, ``run_tap``, ``run_reference``, ``MeasuredRun``, ``log_samples``,
 ``ramped_sine_profile``.
 """
 
@@ -540,6 +540,95 @@ def run_excitation(virtual: VirtualRobot, reference: ExcitationReference, *, rep
         "trajectory": reference.source,
     }
     return ExcitationMeasurement(table, meta, float(repeats * reference.t[-1]))
+
+
+# --------------------------------------------------------------------------------------------
+# point-to-point moves (a production-like, non-periodic log)
+
+
+@dataclass(frozen=True)
+class PointToPointSettings:
+    """Synchronous joint moves between drawn poses with standstills between them, as a robot program of
+    PTP moves logs: a non-periodic record (no period, no repeat) for identification from ordinary
+    motion. ``moves`` moves between poses drawn (seeded) within ``span`` of each joint's range about
+    the excitation's offset pose; every joint reaches at most ``speed_fraction`` of its q̇_max and
+    ``acceleration_fraction`` of its q̈_max (the data sheet's limits: the slowest joint sets the
+    move's duration, all joints start and stop together); ``hold_s`` at rest after each move."""
+
+    moves: int = 16
+    span: float = 0.45
+    speed_fraction: float = 0.5
+    acceleration_fraction: float = 0.35
+    hold_s: float = 0.6
+
+    def check(self) -> None:
+        if self.moves < 1:
+            raise Rx90Error(f"need at least one move, got {self.moves}", field="moves")
+        for name in ("span", "speed_fraction", "acceleration_fraction"):
+            value = getattr(self, name)
+            if not 0.0 < value <= 1.0:
+                raise Rx90Error(f"{name} must be in (0, 1], got {value:g}", field=name)
+        if self.hold_s < 0:
+            raise Rx90Error(f"hold_s must be >= 0, got {self.hold_s:g}", field="hold_s")
+
+
+def point_to_point_reference(virtual: VirtualRobot, settings: PointToPointSettings, seed: int):
+    """The 250 Hz set-points of the moves (t, q, qd) from rest at the offset pose, and the poses."""
+    settings.check()
+    limits = virtual.config.limits
+    lo, hi = np.asarray(limits.q_min, float), np.asarray(limits.q_max, float)
+    qd_max = settings.speed_fraction * np.asarray(limits.qd_max, float)
+    qdd_max = settings.acceleration_fraction * np.asarray(limits.qdd_max, float)
+    centre = np.clip(np.asarray(DEFAULT_OFFSET, float), lo, hi)
+    half = 0.5 * settings.span * (hi - lo)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 23]))
+    poses = [centre]
+    for _ in range(settings.moves):
+        poses.append(np.clip(centre + rng.uniform(-1.0, 1.0, N_JOINTS) * half, lo, hi))
+    pieces_q, pieces_qd = [], []
+    for a, b in zip(poses[:-1], poses[1:]):
+        d = b - a
+        # ramped sine (peak acceleration 2 V / T_a): per joint the shortest V, T_a within its limits
+        with np.errstate(divide="ignore", invalid="ignore"):
+            v = np.min(np.where(np.abs(d) > 0, qd_max / np.abs(d), np.inf))  # unit-length speed [1/s]
+            ta = np.max(np.where(np.abs(d) > 0, 2.0 * v * np.abs(d) / qdd_max, 0.0))
+        ta = max(ta, 0.1)
+        v = min(v, 1.0 / ta)  # the profile needs length >= V T_a
+        duration = 1.0 / v + ta + settings.hold_s
+        t = np.arange(int(round(duration / SETPOINT_PERIOD))) * SETPOINT_PERIOD
+        s, sd, _ = ramped_sine_profile(t, length=1.0, speed=v, acceleration_time=ta, start_time=0.0)
+        pieces_q.append(a + np.outer(s, d))
+        pieces_qd.append(np.outer(sd, d))
+    q = np.vstack([np.tile(centre, (int(round(settings.hold_s / SETPOINT_PERIOD)), 1)), *pieces_q])
+    qd = np.vstack([np.zeros((int(round(settings.hold_s / SETPOINT_PERIOD)), N_JOINTS)), *pieces_qd])
+    t = np.arange(q.shape[0]) * SETPOINT_PERIOD
+    return t, q, qd, np.array(poses)
+
+
+@dataclass
+class PointToPointMeasurement:
+    table: pd.DataFrame
+    meta: dict
+    simulated_s: float
+
+
+def run_point_to_point(virtual: VirtualRobot, settings: PointToPointSettings = PointToPointSettings(), *,
+                       seed: int = 0) -> PointToPointMeasurement:
+    """The moves from rest, logged at 250 Hz: t, q1..6, tau1..6, qr1..6 (set-points), temperature1..6;
+    no period or repeat column (the record is not periodic)."""
+    t_ref, q_ref, qd_ref, poses = point_to_point_reference(virtual, settings, seed)
+    run = run_reference(virtual, t_ref=t_ref, q_ref=q_ref, qd_ref=qd_ref, seed=_seed(seed, 0))
+    _check_stop(run, "point-to-point moves")
+    log = log_samples(run)
+    n = min(log["t"].size, t_ref.size)
+    frame = {"t": log["t"][:n]}
+    frame.update({name: log["q"][:n, j] for j, name in enumerate(Q)})
+    frame.update({name: log["tau"][:n, j] for j, name in enumerate(TAU)})
+    frame.update({name: q_ref[:n, j] for j, name in enumerate(QR)})
+    frame.update({name: log["temperature"][:n, j] for j, name in enumerate(TEMPERATURE)})
+    meta = {"experiment": "point_to_point", "sample_rate_hz": SETPOINT_RATE_HZ, "moves": settings.moves,
+            "poses_rad": poses.tolist(), "hold_s": settings.hold_s}
+    return PointToPointMeasurement(pd.DataFrame(frame), meta, float(t_ref[-1]))
 
 
 # --------------------------------------------------------------------------------------------
