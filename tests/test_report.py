@@ -174,3 +174,40 @@ def test_the_readme_quotes_the_last_demo():
     demo = root / "artefacts" / "summary.md"
     if demo.is_file():  # a demo ran here: its last step quoted exactly this
         assert quoted == demo.read_text(encoding="utf-8")
+
+
+def test_summary_scores_a_virtual_robot_run_against_its_truth(tmp_path):
+    """Issue #17: where the data came from the virtual robot, the summary says its truth beside the
+    estimate (payload, elastic joints) and the identified model's prediction against the priors' per
+    seam; data from anywhere else (no truth sidecar) gets no truth line."""
+    from rx90.artefacts import Provenance, save_json
+    from rx90.pipeline.report import summary_markdown, find_documents
+
+    run = tmp_path / "run"
+    measured = run / "measure" / "excitation.parquet"
+    measured.parent.mkdir(parents=True)
+    measured.write_bytes(b"stand-in")
+    save_json(run / "measure" / "excitation.truth.json",
+              {"this_robot": {"head": {"mass": 4.12}},
+               "effect_details": {"elasticity": {"joints": [1, 2], "stiffness_Nm_per_rad": [5e4, 4e4, 9e5, 1, 1, 1],
+                                                 "damping_ratios": [0.03, 0.04], "lowest_locked_rotor_hz": 7.4}}},
+              Provenance.new("truth/1", "rx90 measure excitation", {}))
+    joints = [{"joint": j, "rms_residual": 0.1, "relative_rms": 0.01} for j in range(1, 7)]
+    ident = {"method": "consistent", "presliding": "switching", "n_singular": 55, "rank": 55, "joints": joints,
+             "payload_mass_kg": 3.9, "payload_mass_prior_kg": 4.12, "payload_mass_identifiable": False,
+             "realisable_links": [1, 2, 3, 4, 5, 6]}
+    save_json(run / "identify" / "identify.summary.json", ident,
+              Provenance.new("params/1", "rx90 identify", {}, inputs=[measured]))
+    save_json(run / "flexibility" / "flexibility.json",
+              {"stiffness_Nm_per_rad": [4.8e4, 4.1e4, 0, 0, 0, 0], "damping_ratio": 0.035, "frequency_hz_candle": 7.2},
+              Provenance.new("flexibility/1", "rx90 fit-flexibility", {}, inputs=[measured]))
+    for folder, diff in (("simulate", [0.010, 0.004]), ("priors", [0.030, 0.012])):
+        run_ = {"seam": "line", "speed_mm_s": 100, "comparison": {"max_abs_difference_mm": diff}}
+        save_json(run / ("simulate/priors" if folder == "priors" else "simulate") / "line.summary.json",
+                  {"runs": [run_]}, Provenance.new("simulation/1", "rx90 simulate", {}))
+    markdown = summary_markdown(find_documents(run)[0])
+    assert "payload 3.90 kg (prior 4.12 kg, virtual robot's truth 4.12 kg; m6 not identifiable in one experiment)" in markdown
+    assert "virtual robot's truth: elastic joints k1 5e+04, k2 4e+04 N·m/rad" in markdown
+    assert "line 10.0 vs 30.0 µm (3.0x)" in markdown
+    (run / "measure" / "excitation.truth.json").unlink()
+    assert "truth" not in summary_markdown(find_documents(run)[0])

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from rx90 import __version__
-from rx90.artefacts import atomic_write, load_json, read_provenance
+from rx90.artefacts import atomic_write, load_json, load_table, read_provenance
 from rx90.errors import ArtefactError, Rx90Error
 from rx90.schemas import DIAGNOSIS, FLEXIBILITY, FRICTION, PARAMS, SIMULATION, SWEEP, TRUTH, VALIDATION
 
@@ -516,6 +516,26 @@ def _truth_payload(truth: dict | None) -> str:
     return f", virtual robot's truth {head['mass']:.2f} kg" if isinstance(head, dict) and "mass" in head else ""
 
 
+def _truth_parameters(d: dict, truth: dict | None) -> str:
+    """The identified spring and rotor inertias against the virtual robot's truth (parameters the data
+    sees one by one; link parameters are seen only in base combinations)."""
+    if not truth or not isinstance(truth.get("parameters"), dict) or not d.get("params"):
+        return ""
+    try:
+        table, _ = load_table(d["params"], PARAMS.id, required_columns=["name", "value"])
+    except Rx90Error:
+        return ""
+    value = dict(zip(table["name"], table["value"].astype(float)))
+    true = truth["parameters"]
+    parts = []
+    if "k_c" in value and "k_c" in true:
+        parts.append(f"spring stiffness {value['k_c']:.5g} N/m (truth {true['k_c']:.5g})")
+    rotors = [abs(value[n] / true[n] - 1.0) for n in (f"Jm{j}" for j in range(2, 7)) if n in value and true.get(n)]
+    if rotors:
+        parts.append(f"rotor inertias Jm2-Jm6 within {100 * max(rotors):.1f} % of the truth")
+    return "; " + ", ".join(parts) if parts else ""
+
+
 def _truth_flexibility(truth: dict | None) -> str:
     """The elastic joints the virtual robot really has (its drawn stiffness on them) and its lowest mode."""
     details = ((truth or {}).get("effect_details") or {}).get("elasticity")
@@ -572,6 +592,7 @@ def summary_markdown(documents: list[Document]) -> str:
                         f"{_truth_payload(virtual_truth(doc))}"
                         + ("" if d.get("payload_mass_identifiable", True) else "; m6 not identifiable in one experiment")
                         + ")" if d.get("payload_mass_kg") is not None else "")
+                     + _truth_parameters(d, virtual_truth(doc))
                      + f"; realisable links {d.get('realisable_links')}.")
     for doc in by_stage.get("validate", []):
         d = doc.data
