@@ -698,17 +698,57 @@ def load_table(
     except (pa.ArrowException, OSError, ValueError):
         raise ArtefactError("not a readable Parquet file (truncated or corrupt?)", file=file) from None
     columns = [str(c) for c in df.columns]
-    missing = [c for c in required_columns if c not in columns]
+    _check_required_columns(columns, required_columns, provenance, file)
+    for column in numeric_columns:
+        if column in columns:
+            _check_numeric_column(df, column, file)
+    return df, provenance
+
+
+def _check_required_columns(columns: Sequence[str], required: Sequence[str], provenance: Provenance, file: Path) -> None:
+    missing = [c for c in required if c not in columns]
     if missing:
         raise ArtefactError(
             f"missing required column(s) {', '.join(missing)} for a {provenance.schema} table",
             file=file,
             field=", ".join(missing),
         )
-    for column in numeric_columns:
-        if column in columns:
-            _check_numeric_column(df, column, file)
-    return df, provenance
+
+
+def table_columns(path: PathLike, schema: str, required_columns: Sequence[str] = ()) -> tuple[list[str], Provenance]:
+    """The column names and provenance of a Parquet artefact, checked as :func:`load_table` checks
+    them, without reading its data (read the columns needed with :func:`read_columns`)."""
+    file = Path(path)
+    _check_file(file)
+    metadata = _read_parquet_metadata(file)
+    provenance = Provenance.from_metadata(metadata, file=file)
+    _check_schema(provenance, schema, file)
+    try:
+        columns = [str(c) for c in pq.read_schema(file).names if not str(c).startswith("__index_level_")]
+    except (pa.ArrowException, OSError, ValueError):
+        raise ArtefactError("not a readable Parquet file (truncated or corrupt?)", file=file) from None
+    _check_required_columns(columns, required_columns, provenance, file)
+    return columns, provenance
+
+
+def read_columns(path: PathLike, columns: Sequence[str]) -> np.ndarray:
+    """(rows, len(columns)) float64 of some columns of a Parquet table, read one column at a time (a
+    long log is never held whole, nor as a DataFrame); a non-numeric value reads as NaN."""
+    file = Path(path)
+    try:
+        handle = pq.ParquetFile(file)
+        out = np.empty((handle.metadata.num_rows, len(columns)))
+        for k, name in enumerate(columns):
+            values = handle.read(columns=[name]).column(0).to_numpy(zero_copy_only=False)
+            if values.dtype == object:
+                values = pd.to_numeric(pd.Series(values), errors="coerce").to_numpy(float)
+            elif values.dtype.kind not in "biuf":
+                values = np.full(out.shape[0], np.nan)
+            out[:, k] = values
+            del values
+    except (pa.ArrowException, OSError, ValueError):
+        raise ArtefactError("not a readable Parquet file (truncated or corrupt?)", file=file) from None
+    return out
 
 
 # --------------------------------------------------------------------------------------------

@@ -43,6 +43,8 @@ NYQUIST_MARGIN = 1.25
 #: Share of the joint-velocity power below the motion's bandwidth (non-periodic records).
 POWER_SHARE = 0.999
 BUTTERWORTH_ORDER = 4
+#: Columns low-passed at once by :meth:`ParallelFilter.lowpass_rows` (a 40 000-sample block: 20 MB each).
+COLUMN_CHUNK = 64
 
 
 def motion_bandwidth(qd: np.ndarray, sample_rate_hz: float, share: float = POWER_SHARE) -> float:
@@ -126,6 +128,15 @@ class ParallelFilter:
         if n <= 3 * (2 * sos.shape[0] + 1):
             raise Rx90Error(f"a record of {n} samples is too short for the parallel filter", field="t")
         return sosfiltfilt(sos, x, axis=0, padtype="odd", padlen=min(n - 1, self.margin_samples))
+
+    def lowpass_rows(self, x: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """:meth:`lowpass` of a 2-D ``x`` (samples, columns) at ``rows`` only, filtering ``COLUMN_CHUNK``
+        columns at a time: the filter's temporaries stay a few columns wide, the result is the same."""
+        x = np.asarray(x, float)
+        out = np.empty((len(rows),) + x.shape[1:])
+        for start in range(0, x.shape[1], COLUMN_CHUNK):
+            out[:, start : start + COLUMN_CHUNK] = self.lowpass(x[:, start : start + COLUMN_CHUNK])[rows]
+        return out
 
     def apply(self, x: np.ndarray, offset: int = 0) -> np.ndarray:
         """Low-pass, then keep every K-th sample (record samples offset, offset + K, ...)."""

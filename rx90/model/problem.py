@@ -16,8 +16,8 @@ each record and each candidate friction model at reversals (``modes``: "switchin
    figures. The raw-rate residual of one parameter vector is a second, cheap pass
    (:func:`raw_residuals`).
 
-Memory: one block of regressor rows (``block_samples`` x 6 x n_parameters) plus per time block an
-n x n factor; time: linear in the number of samples.
+Memory: one block of regressor rows (``block_samples`` x 6 x n_parameters, filtered a few columns
+at a time) plus per time block an n x n factor; time: linear in the number of samples.
 
 Public API: ``Record``, ``build_problem``, ``raw_residuals``, ``Problem`` (``modes``, ``blocks``,
 ``combined``, ``joint_residuals``, ``figure``), ``JointStatistics``, ``mode_label``.
@@ -175,18 +175,17 @@ def build_problem(robot, records: list[Record], modes: list[tuple[str, float]], 
         block = max(int(block_samples), 3 * rec.filter.margin_samples)
         for load_start, load_stop, keep_start, keep_stop in filter_blocks(len(rec), rec.filter, block):
             sl = slice(load_start, load_stop)
-            rigid = robot.regressor(rec.q[sl], rec.qd[sl], rec.qdd[sl]).reshape(-1, N, robot.n_parameters)[:, :, :n_rigid]
-            inner = slice(keep_start - load_start, keep_stop - load_start)
-            tau_f = rec.filter.lowpass(rec.tau[sl])[inner]
+            # one block of raw rows; each mode overwrites its friction columns in place
+            A_raw = robot.regressor(rec.q[sl], rec.qd[sl], rec.qdd[sl]).reshape(-1, N, n)
             local_keep = rec.filter.keep_rows(keep_stop - keep_start, keep_start)
-            b = tau_f[local_keep]
+            kept_rows = keep_start - load_start + local_keep  # rows of the loaded block that decimation keeps
+            b = rec.filter.lowpass_rows(rec.tau[sl], kept_rows)
             global_rows = np.arange(kept_so_far, kept_so_far + local_keep.size)
             kept_so_far += local_keep.size
             for mode in modes:
                 phi = factors[mode]
-                friction_cols = robot.friction.linear_columns(rec.qd[sl], None if phi is None else phi[sl])
-                A_raw = np.concatenate([rigid, friction_cols], axis=2)
-                A_f = rec.filter.lowpass(A_raw.reshape(A_raw.shape[0], -1))[inner].reshape(-1, N, n)[local_keep]
+                A_raw[:, :, n_rigid:] = robot.friction.linear_columns(rec.qd[sl], None if phi is None else phi[sl])
+                A_f = rec.filter.lowpass_rows(A_raw.reshape(A_raw.shape[0], -1), kept_rows).reshape(-1, N, n)
                 filtered_stats[mode].add(A_f, b)
                 for k in range(n_blocks_here):
                     sel = (global_rows >= edges[k]) & (global_rows < edges[k + 1])

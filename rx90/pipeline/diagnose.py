@@ -143,8 +143,8 @@ def prepare_samples(robot: Robot, paths: Sequence[Path], bandwidth_hz: float | N
         m = load_measurement(path, robot)
         rates.append(m.sample_rate_hz)
         temperature = None
-        if all(c in m.frame.columns for c in TEMPERATURE):
-            temperature = m.frame[TEMPERATURE].to_numpy(float)
+        if m.has(TEMPERATURE):
+            temperature = m.read(TEMPERATURE)
             if not np.all(np.isfinite(temperature)):
                 raise Rx90Error("temperatures contain NaN or non-numeric values", file=path, field="temperature1")
         fourier = m.meta.get("fourier") or {}
@@ -249,7 +249,7 @@ RESPONSE_SHARE = 0.05
 
 def is_seam_measurement(m) -> bool:
     """A seam run with its joint references (``rx90 measure seam`` or a robot's seam log)."""
-    return m.meta.get("experiment") == "seam" and all(c in m.frame.columns for c in QR)
+    return m.meta.get("experiment") == "seam" and m.has(QR)
 
 
 @dataclass
@@ -302,7 +302,7 @@ def tracking_residual(robot: Robot, path: Path, effects=()) -> TrackingResidual:
     m = load_measurement(path, robot)
     if not is_seam_measurement(m):
         raise Rx90Error("not a seam measurement with references qr1..qr6", file=path, field="qr1")
-    q_ref = m.frame[QR].to_numpy(float)
+    q_ref = m.read(QR)
     if not np.all(np.isfinite(q_ref)):
         raise Rx90Error("references qr1..qr6 contain NaN or non-numeric values", file=path, field="qr1")
     t_ref = m.t
@@ -314,7 +314,7 @@ def tracking_residual(robot: Robot, path: Path, effects=()) -> TrackingResidual:
         raise Rx90Error(f"closed-loop simulation on the seam references: {exc.message}", file=path, field=exc.field) from None
     q_sim = _at(result, t_ref)
     difference = None
-    if all(f"tcp_{a}" in m.frame.columns for a in "xyz"):
+    if m.has([f"tcp_{a}" for a in "xyz"]):
         frames = _seam_frames_from_reference(robot, q_ref)
         delta = robot.fk(m.q)[:, :3, 3] - robot.fk(q_sim)[:, :3, 3]
         difference = np.einsum("nji,nj->ni", frames, delta)

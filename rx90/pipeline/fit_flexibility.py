@@ -47,12 +47,12 @@ def load_taps(path: Path, robot) -> list[TapRecord]:
     if m.provenance.extra.get("experiment") != "tap":
         raise Rx90Error(f"not an impact test (experiment {m.provenance.extra.get('experiment')!r}); "
                         "measure one with rx90 measure tap", file=path, field="experiment")
-    df = m.frame
-    missing = [c for c in ("force", *ACC) if c not in df.columns]
+    missing = [c for c in ("force", *ACC) if c not in m.columns]
     if missing:
         raise Rx90Error(f"an impact test needs the columns force and acc_x..z; missing {missing}", file=path, field=missing[0])
-    for column in ("force", *ACC):
-        values = df[column].to_numpy(float)
+    signals = m.read(["force", *ACC])
+    for k, column in enumerate(("force", *ACC)):
+        values = signals[:, k]
         bad = np.flatnonzero(~np.isfinite(values))
         if bad.size:
             raise Rx90Error(f"NaN or non-numeric value at row {int(bad[0])}", file=path, field=column)
@@ -73,7 +73,7 @@ def load_taps(path: Path, robot) -> list[TapRecord]:
         if np.count_nonzero(rows) < 100:
             raise Rx90Error(f"tap {k} (repeat {tap['repeat']}) has {np.count_nonzero(rows)} samples", file=path, field="repeat")
         t = m.t[rows] - m.t[rows][0]
-        taps.append(TapRecord(t, df["force"].to_numpy(float)[rows], df[list(ACC)].to_numpy(float)[rows], direction, q_pose,
+        taps.append(TapRecord(t, signals[rows, 0], signals[rows, 1:], direction, q_pose,
                               label=f"q = [{', '.join(f'{x:.0f}' for x in np.degrees(q_pose))}] deg, struck along "
                                     f"{tap.get('direction', np.round(direction, 2).tolist())}"))
     return taps

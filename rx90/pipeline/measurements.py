@@ -18,9 +18,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
-from rx90.artefacts import Provenance, load_table
+from rx90.artefacts import Provenance, read_columns, table_columns
 from rx90.errors import Rx90Error
 from rx90.schemas import MEASUREMENT
 
@@ -37,7 +36,11 @@ SPECTRUM_SAMPLES = 2**19  # samples of a log's torque spectrum for its noise est
 
 @dataclass
 class Measurement:
-    """A validated measurement: uniform samples, joint-side torques, its metadata."""
+    """A validated measurement: uniform samples, joint-side torques, its metadata.
+
+    ``columns``: the file's column names; other columns (temperatures, references, ...) are read
+    on demand with :meth:`read`, so a long log's table is never held whole.
+    """
 
     path: Path
     t: np.ndarray
@@ -49,7 +52,7 @@ class Measurement:
     repeat: np.ndarray | None
     sample_rate_hz: float
     provenance: Provenance
-    frame: pd.DataFrame = field(repr=False)
+    columns: list[str] = field(default_factory=list, repr=False)
 
     @property
     def meta(self) -> dict:
@@ -59,6 +62,14 @@ class Measurement:
     def period_s(self) -> float | None:
         value = self.meta.get("period_s")
         return None if value is None else float(value)
+
+    def has(self, names) -> bool:
+        """Whether the file has every column of ``names``."""
+        return all(c in self.columns for c in names)
+
+    def read(self, names) -> np.ndarray:
+        """(samples, len(names)) float64 of those columns of the file (non-numeric values read as NaN)."""
+        return read_columns(self.path, list(names))
 
 
 @dataclass
@@ -83,42 +94,49 @@ class Samples:
 
 
 def load_measurement(path: str | Path, robot=None) -> Measurement:
-    """Read and check a measurement/1 file; ``robot`` (a Robot) converts currents and checks the name."""
+    """Read and check a measurement/1 file; ``robot`` (a Robot) converts currents and checks the name.
+
+    Only the columns used here are read, one at a time, straight into float64 arrays (no DataFrame
+    of the whole log: a 3-million-sample log would hold it twice over).
+    """
     path = Path(path)
-    df, prov = load_table(path, MEASUREMENT_SCHEMA, required_columns=["t", *Q])
-    have_tau = all(c in df.columns for c in TAU)
-    have_current = all(c in df.columns for c in CURRENT)
+    columns, prov = table_columns(path, MEASUREMENT_SCHEMA, required_columns=["t", *Q])
+    have_tau = all(c in columns for c in TAU)
+    have_current = all(c in columns for c in CURRENT)
     if not have_tau and not have_current:
-        missing = [c for c in TAU if c not in df.columns]
+        missing = [c for c in TAU if c not in columns]
         raise Rx90Error(f"missing torque columns {missing} (or motor currents i1..i6)", file=path, field=missing[0])
-    numeric = ["t", *Q, *(TAU if have_tau else CURRENT)]
-    numeric += [c for c in (*QD, *QDD, "period", "repeat") if c in df.columns]
-    for column in numeric:
-        values = pd.to_numeric(df[column], errors="coerce").to_numpy(float) if df[column].dtype == object else df[column].to_numpy(float)
-        bad = np.flatnonzero(~np.isfinite(values))
-        if bad.size:
-            raise Rx90Error(f"NaN or non-numeric value at row {int(bad[0])} ({bad.size} bad rows)", file=path, field=column)
-    t = df["t"].to_numpy(float)
+
+    def numeric(names) -> np.ndarray | None:
+        if not all(c in columns for c in names):
+            return None
+        values = read_columns(path, names)
+        for k, column in enumerate(names):
+            bad = np.flatnonzero(~np.isfinite(values[:, k]))
+            if bad.size:
+                raise Rx90Error(f"NaN or non-numeric value at row {int(bad[0])} ({bad.size} bad rows)", file=path, field=column)
+        return values
+
+    t = numeric(["t"])[:, 0]
+    q = numeric(Q)
+    torque = numeric(TAU if have_tau else CURRENT)
+    qd, qdd = numeric(QD), numeric(QDD)
+    period_index, repeat = (None if v is None else v[:, 0].astype(int) for v in (numeric(["period"]), numeric(["repeat"])))
     if t.size < 10:
         raise Rx90Error(f"only {t.size} samples", file=path, field="t")
     name = prov.extra.get("robot")
     if robot is not None and name is not None and name != robot.name:
         raise Rx90Error(f"measured on robot {name!r}, but the robot config is {robot.name!r}", file=path, field="robot")
-    repeat = df["repeat"].to_numpy(int) if "repeat" in df.columns else None
     rate = prov.extra.get("sample_rate_hz")
     _check_uniform(path, t, repeat, rate)
     rate = float(rate) if rate is not None else float(1.0 / np.median(np.diff(t[: _first_repeat_length(repeat, t.size)])))
-    q = df[Q].to_numpy(float)
     if have_tau:
-        tau = df[TAU].to_numpy(float)
+        tau = torque
     else:
         if robot is None:
             raise Rx90Error("the file has motor currents i1..i6; give the robot config to convert them (thesis 2.6)", file=path, field="i1")
-        tau = robot.motor_torque_from_current(df[CURRENT].to_numpy(float))
-    qd = df[QD].to_numpy(float) if all(c in df.columns for c in QD) else None
-    qdd = df[QDD].to_numpy(float) if all(c in df.columns for c in QDD) else None
-    period_index = df["period"].to_numpy(int) if "period" in df.columns else None
-    return Measurement(path, t, q, tau, qd, qdd, period_index, repeat, rate, prov, df)
+        tau = robot.motor_torque_from_current(torque)
+    return Measurement(path, t, q, tau, qd, qdd, period_index, repeat, rate, prov, columns)
 
 
 def _first_repeat_length(repeat: np.ndarray | None, n: int) -> int:
@@ -166,12 +184,13 @@ def filtered_derivatives(q: np.ndarray, sample_rate_hz: float, cutoff_hz: float 
     from scipy.signal import butter, sosfiltfilt  # here: scipy.signal costs 1-4 s to import, periodic data never need it
 
     dt = 1.0 / sample_rate_hz
-    if q.shape[0] > 30 and cutoff_hz < 0.5 * sample_rate_hz:
-        sos = butter(4, cutoff_hz, fs=sample_rate_hz, output="sos")
-        q = sosfiltfilt(sos, q, axis=0)
-    qd = np.gradient(q, dt, axis=0)
-    qdd = np.gradient(qd, dt, axis=0)
-    return q, qd, qdd
+    sos = butter(4, cutoff_hz, fs=sample_rate_hz, output="sos") if q.shape[0] > 30 and cutoff_hz < 0.5 * sample_rate_hz else None
+    q_f, qd, qdd = np.empty(q.shape), np.empty(q.shape), np.empty(q.shape)
+    for j in range(q.shape[1]):  # a joint at a time: the filter's and gradient's temporaries stay one column long
+        q_f[:, j] = q[:, j] if sos is None else sosfiltfilt(sos, q[:, j])
+        qd[:, j] = np.gradient(q_f[:, j], dt)
+        qdd[:, j] = np.gradient(qd[:, j], dt)
+    return q_f, qd, qdd
 
 
 def to_samples(m: Measurement, *, drop_edge_periods: bool = True, bandwidth_hz: float | None = None,
