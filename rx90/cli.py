@@ -525,6 +525,8 @@ def identify(
         return
     console.print(f"identified {s['n_parameters']} parameters of {s['robot']} -> {result.params_path}"
                   + (" (up to date, not recomputed)" if result.skipped else ""))
+    for warning in s.get("warnings", []):
+        console.print(f"[yellow]warning[/yellow]: {escape(warning)}")
     rule = "" if s.get("n_singular_noise_rule") is None else f"; the {threshold:g} x noise rule: {s['n_singular_noise_rule']}"
     console.print(f"numerical rank {s['rank']}, singular values used {s['n_singular']} ({s.get('rank_selection', '')}{rule}), "
                   f"condition number {s['condition_number']:.3g}, {s['presliding']} friction at reversals"

@@ -349,7 +349,8 @@ class ClassicModel(_Strict):
     """Classic Coulomb + viscous (+ Stribeck) model, thesis (3.1)-(3.5); optional asymmetry.
 
     ``coulomb`` is the level for positive velocity, ``coulomb_neg`` the magnitude for negative
-    velocity (default: the same).
+    velocity (default: the same). ``offset``: the drive's constant torque, signed, the prior of the
+    identified ``tau_off`` (default 0; ``null``: no offset term; issue #15).
     """
 
     kind: Literal["classic"]
@@ -359,6 +360,7 @@ class ClassicModel(_Strict):
     stribeck: Torque = Field(default=0.0, ge=0.0)
     qd_s: AngularSpeed = Field(default=0.1, gt=0.0)
     delta: float = Field(default=2.0, gt=0.0)
+    offset: Torque | None = 0.0
 
 
 FrictionModel = Annotated[Union[GearModel, BearingModel, ClassicModel], Field(discriminator="kind")]

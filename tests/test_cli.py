@@ -25,7 +25,7 @@ def test_version_and_help():
 
 
 def test_config_check_summaries(tmp_path):
-    for path, name, count in [(RX90B, "rx90b", 82), (PUMA560, "puma560", 84)]:
+    for path, name, count in [(RX90B, "rx90b", 82), (PUMA560, "puma560", 90)]:
         result = runner.invoke(app, ["config", "check", str(path)])
         assert result.exit_code == 0, result.output
         assert name in result.stdout and f"{count} parameters" in result.stdout

@@ -95,7 +95,7 @@ def test_make_style_skip(identified, cad_prior):
 def test_puma560_identifies_without_code_change(puma560, tmp_path):
     m = excitation_measurement(tmp_path / "puma.parquet", puma560, seed=3)
     result = run_identify(robot_path=PUMA560, data=[m], out=tmp_path / "out")
-    assert result.summary["n_parameters"] == 84
+    assert result.summary["n_parameters"] == 90  # 84 of the published set + a drive offset per classic friction model
     for row in result.summary["joints"]:
         assert row["relative_rms"] < 0.05
 

@@ -378,7 +378,8 @@ class ClassicFriction(_LinearInMagnitudes):
         T(q̇) = T_c + T_stribeck·exp(-(q̇/q̇_s)^δ) + c_v·q̇
 
     and for q̇ < 0 ``-T_c`` (or the signed ``coulomb_neg``) ``- T_stribeck·exp(-(|q̇|/q̇_s)^δ) +
-    c_v·q̇``; 0 at q̇ = 0 (3.68).
+    c_v·q̇``; 0 at q̇ = 0 (3.68). With ``offset`` given, a constant torque is added at every
+    velocity, standstill included: the drive's current offset (issue #15), identified linearly.
 
     Parameters
     ----------
@@ -397,9 +398,14 @@ class ClassicFriction(_LinearInMagnitudes):
         Direction asymmetry: the **signed** Coulomb level for q̇ < 0 [N·m], normally negative, as
         published tables list it (PUMA 560: T_c+ = 0.395, T_c- = -0.435 gives
         ``coulomb=0.395, coulomb_neg=-0.435``). ``None`` (default): symmetric, level ``-coulomb``.
+    offset:
+        Constant torque [N·m], signed, at every velocity (the drive's current offset); ``None``
+        (default): no offset term. A robot's classic models carry one (prior 0, config ``offset``).
+        While sliding it is indistinguishable from an asymmetric Coulomb pair (T_c_pos + T_c_neg
+        columns sum to one); standstill and pre-sliding samples separate them.
 
     ``linear_names``: ``("T_c", "c_v")`` or ``("T_c_pos", "T_c_neg", "c_v")``, followed by
-    ``"T_stribeck"`` when the Stribeck term is present.
+    ``"T_stribeck"`` when the Stribeck term is present and ``"tau_off"`` with an offset.
     """
 
     coulomb: float
@@ -408,6 +414,7 @@ class ClassicFriction(_LinearInMagnitudes):
     qd_s: float | None = None
     delta: float = 2.0
     coulomb_neg: float | None = None
+    offset: float | None = None
 
     kind = "classic"
 
@@ -424,6 +431,8 @@ class ClassicFriction(_LinearInMagnitudes):
         _check_positive("delta", self.delta)
         if self.coulomb_neg is not None:
             _check_finite("coulomb_neg", self.coulomb_neg)
+        if self.offset is not None:
+            _check_finite("offset", self.offset)
 
     @property
     def has_stribeck(self) -> bool:
@@ -449,6 +458,8 @@ class ClassicFriction(_LinearInMagnitudes):
         terms.append(_LinearTerm("c_v", "viscous", lambda v: v * 1.0))
         if self.has_stribeck:
             terms.append(_LinearTerm("T_stribeck", "stribeck", self._stribeck_column, asperity=True))
+        if self.offset is not None:  # neither asperity nor viscous: pre-sliding leaves it alone
+            terms.append(_LinearTerm("tau_off", "offset", np.ones_like))
         return tuple(terms)
 
     def asperity_torque(self, qd) -> np.ndarray:

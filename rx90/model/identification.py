@@ -27,7 +27,8 @@ ZERO_PRIOR_SCALE = 1e-3  # thesis 4.73: zero priors are replaced by 1e-3 in the 
 
 
 def column_scale(prior: np.ndarray, zero_replacement: float = ZERO_PRIOR_SCALE) -> np.ndarray:
-    """Diagonal of H^(P) (4.73): |prior|, zeros (and tiny values) replaced by ``zero_replacement``."""
+    """Diagonal of H^(P) (4.73): |prior|, zeros (and tiny values) replaced by ``zero_replacement``
+    (a number, or one per parameter: :attr:`rx90.model.robot.Robot.zero_prior_scale`)."""
     h = np.abs(np.asarray(prior, float))
     return np.where(h > zero_replacement, h, zero_replacement)
 
@@ -133,7 +134,7 @@ class TruncatedSVDIdentifier(FittedParameters):
         return self.fit_problem(problem, prior=prior, shape_toward=shape_toward)
 
     def fit_problem(self, problem: "RunningLeastSquares", *, prior: np.ndarray,
-                    shape_toward: np.ndarray | None = None) -> "TruncatedSVDIdentifier":
+                    shape_toward: np.ndarray | None = None, zero_scale=ZERO_PRIOR_SCALE) -> "TruncatedSVDIdentifier":
         """Solve the row-scaled problem held as a running QR (:class:`RunningLeastSquares`).
 
         The SVD of the n x n factor R H has the singular values and right singular vectors of the
@@ -144,7 +145,7 @@ class TruncatedSVDIdentifier(FittedParameters):
         if problem.n_parameters != prior.shape[0]:
             raise Rx90Error(f"inconsistent problem: {problem.n_parameters} columns, prior {prior.shape}")
         target = prior if shape_toward is None else np.asarray(shape_toward, float)
-        h = column_scale(prior)
+        h = column_scale(prior, zero_scale)
         U, s, Vt = np.linalg.svd(problem.R * h[None, :], full_matrices=False)
         g = U.T @ problem.z
         rank = structural_rank(s, self.rank_rtol)
@@ -278,7 +279,7 @@ def truncated_solutions(s: np.ndarray, Vt: np.ndarray, g: np.ndarray, target_bar
 
 
 def cross_validated_rank(blocks: list[RunningLeastSquares], *, prior: np.ndarray, shape_toward: np.ndarray | None = None,
-                         rank_rtol: float = 1e-9) -> tuple[np.ndarray, int]:
+                         rank_rtol: float = 1e-9, zero_scale=ZERO_PRIOR_SCALE) -> tuple[np.ndarray, int]:
     """Held-out residual of time blocks against the number r of singular values kept.
 
     Leave one block out: solve the truncated SVD with null-space shaping on the others for every r,
@@ -290,7 +291,7 @@ def cross_validated_rank(blocks: list[RunningLeastSquares], *, prior: np.ndarray
         raise Rx90Error("the cross-validation needs at least two time blocks; measure longer", field="t")
     prior = np.asarray(prior, float)
     target = prior if shape_toward is None else np.asarray(shape_toward, float)
-    h = column_scale(prior)
+    h = column_scale(prior, zero_scale)
     folds = []
     for k, held_out in enumerate(blocks):
         train = RunningLeastSquares(prior.shape[0])

@@ -237,6 +237,23 @@ class Robot:
     def n_parameters(self) -> int:
         return len(self.parameter_names)
 
+    @property
+    def zero_prior_scale(self) -> np.ndarray:
+        """(n,) the column scale (thesis 4.73) of a parameter whose prior is zero: the thesis's 1e-3
+        (SI), but 1 % of T_max for a drive offset ``tau_off`` (a torque: at 1e-3 N·m its direction
+        would rank among the weakest whatever the data, and be truncated toward the prior)."""
+        from rx90.model.identification import ZERO_PRIOR_SCALE
+
+        scale = np.full(self.n_parameters, ZERO_PRIOR_SCALE)
+        index = self.n_parameters - len(self.friction.linear_names)
+        C = self.friction.coupling_matrix
+        for m, key in enumerate(self.friction.model_keys):
+            for name in self.friction.models[key].linear_names:
+                if name == "tau_off":
+                    scale[index] = 0.01 * float(np.max(self.max_joint_torque[C[m] != 0]))
+                index += 1
+        return scale
+
     def _link_parameters_from_model(self, j: int) -> np.ndarray:
         pin_vector = self.model.inertias[j + 1].toDynamicParameters()
         p_joint = pin_vector[_PIN_FROM_DESIGN]
@@ -649,6 +666,22 @@ def joint_friction_from_config(friction: Friction) -> JointFriction:
     return JointFriction(models)
 
 
+def friction_warnings(config: RobotConfig) -> list[str]:
+    """Where the friction models and the drive disagree (text): a coupled wrist (n56 != 0) with
+    per-joint friction models, whose motor 6 turns with q5 + q6 so that its friction acts on
+    qd5 + qd6 (thesis 3.49-3.50); models a, b, c without the coupling. ``rx90 config check`` and
+    ``rx90 identify`` report them."""
+    warnings = []
+    n56 = float(config.drive.n56)
+    if n56 != 0.0 and not config.friction.coupled_wrist:
+        warnings.append(f"coupled wrist (drive.n56 = {n56:g}) with per-joint friction models 1..6: motor 6 turns with q5 + q6, "
+                        "so its friction acts on qd5 + qd6 (thesis 3.49-3.50), which models 5 and 6 (on qd5, qd6) cannot "
+                        "represent; key the friction models 1, 2, 3, 4, a, b, c")
+    if n56 == 0.0 and config.friction.coupled_wrist:
+        warnings.append("friction models a, b, c (thesis 3.50) describe a coupled wrist, but drive.n56 = 0 (no 5-6 coupling)")
+    return warnings
+
+
 def config_report(config: RobotConfig) -> dict:
     """What ``rx90 config check`` adds for a robot: it builds the model as identify does.
 
@@ -661,14 +694,7 @@ def config_report(config: RobotConfig) -> dict:
     closed-form IK (seams unavailable). Raises what the construction raises (:class:`Rx90Error`).
     """
     robot = Robot(config)
-    warnings = []
-    n56 = float(config.drive.n56)
-    if n56 != 0.0 and not config.friction.coupled_wrist:
-        warnings.append(f"coupled wrist (drive.n56 = {n56:g}) with per-joint friction models 1..6: motor 6 turns with q5 + q6, "
-                        "so its friction acts on qd5 + qd6 (thesis 3.49-3.50), which models 5 and 6 (on qd5, qd6) cannot "
-                        "represent; key the friction models 1, 2, 3, 4, a, b, c")
-    if n56 == 0.0 and config.friction.coupled_wrist:
-        warnings.append("friction models a, b, c (thesis 3.50) describe a coupled wrist, but drive.n56 = 0 (no 5-6 coupling)")
+    warnings = friction_warnings(config)
     reason = robot.chain._ik_unsupported_reason
     if reason is not None:
         warnings.append(f"no closed-form inverse kinematics, so no seams (simulate --seam, measure seam): {reason}")

@@ -23,9 +23,10 @@ import numpy as np
 from rx90.artefacts import Provenance, is_up_to_date, load_json, save_hdf5, save_json
 from rx90.errors import Rx90Error
 from rx90.pipeline.figures import finish_figure, pyplot
-from rx90.model.identification import TruncatedSVDIdentifier, choose_rank, cross_validated_rank, link_realisability
+from rx90.model.identification import (ZERO_PRIOR_SCALE, TruncatedSVDIdentifier, choose_rank, cross_validated_rank,
+                                       link_realisability)
 from rx90.model.problem import build_problem, mode_label, raw_residuals
-from rx90.model.robot import Robot
+from rx90.model.robot import Robot, friction_warnings
 from rx90.pipeline.measurements import records_of
 from rx90.pipeline.models import (load_appended_effects, load_friction, load_params, model_presliding, params_vector,
                                   presliding_mode, robot_from_params, save_params)
@@ -57,7 +58,8 @@ def _candidates(robot: Robot, presliding: str | None) -> list[tuple[str, float]]
     return [(presliding_mode(robot, presliding), 1.0)]
 
 
-def select_model(problem, *, prior: np.ndarray, shape_toward: np.ndarray | None, n_singular: int | None) -> tuple[tuple, int, list[dict]]:
+def select_model(problem, *, prior: np.ndarray, shape_toward: np.ndarray | None, n_singular: int | None,
+                 zero_scale=ZERO_PRIOR_SCALE) -> tuple[tuple, int, list[dict]]:
     """The friction mode at reversals and the number of singular values, from the held-out residual.
 
     Per mode: the time-block cross-validation (:func:`~rx90.model.identification.cross_validated_rank`)
@@ -71,7 +73,7 @@ def select_model(problem, *, prior: np.ndarray, shape_toward: np.ndarray | None,
     if not reversal.any():
         reversal[:] = True
     for mode in problem.modes:
-        errors, rank = cross_validated_rank(problem.blocks[mode], prior=prior, shape_toward=shape_toward)
+        errors, rank = cross_validated_rank(problem.blocks[mode], prior=prior, shape_toward=shape_toward, zero_scale=zero_scale)
         r = choose_rank(errors) if n_singular is None else min(int(n_singular), errors.shape[1])
         total = problem.combined(mode).total_sum_of_squares
         rows.append({"presliding": mode_label(mode), "model": mode[0], "stiffness_factor": mode[1], "n_singular": int(r),
@@ -164,12 +166,14 @@ def run_identify(
     problem = build_problem(robot, records, modes, n_time_blocks=CV_BLOCKS, progress=progress)
     if progress:
         progress("choosing the friction at reversals and the rank by cross-validation")
-    mode, r, comparison = select_model(problem, prior=robot.p_prior, shape_toward=target, n_singular=n_singular)
+    mode, r, comparison = select_model(problem, prior=robot.p_prior, shape_toward=target, n_singular=n_singular,
+                                       zero_scale=robot.zero_prior_scale)
     robot.presliding_scale = float(mode[1])
     if progress:
         progress(f"solving (scaled truncated SVD, r = {r}, {mode_label(mode)})")
     combined = problem.combined(mode)
-    ident = TruncatedSVDIdentifier(n_singular=r, threshold=threshold).fit_problem(combined, prior=robot.p_prior, shape_toward=target)
+    ident = TruncatedSVDIdentifier(n_singular=r, threshold=threshold).fit_problem(combined, prior=robot.p_prior, shape_toward=target,
+                                                                                  zero_scale=robot.zero_prior_scale)
     p = ident.parameters_
     consistency = None
     if method == "consistent":
@@ -212,6 +216,7 @@ def run_identify(
         "identifiable": [n for n, ok in zip(robot.parameter_names, ident.identifiable_) if ok],
         "not_identifiable": [n for n, ok in zip(robot.parameter_names, ident.identifiable_) if not ok],
         "method": method,
+        "warnings": friction_warnings(robot.config),
     }
     if consistency is not None:
         summary["consistency"] = consistency

@@ -86,6 +86,7 @@ from rx90.model.closed_loop.blocks import (  # noqa: F401
     FR_C0,
     FR_C1,
     FR_CT,
+    FR_OFFSET,
     FR_DELTA,
     FR_LEVEL_NEG,
     FR_LEVEL_POS,

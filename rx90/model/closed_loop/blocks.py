@@ -33,9 +33,10 @@ FR_LEVEL_POS, FR_LEVEL_NEG, FR_STRIBECK, FR_QD_S, FR_DELTA = 0, 1, 2, 3, 4
 FR_VISC_KIND, FR_VISC_MAG, FR_VISC_SHAPE = 5, 6, 7
 FR_C0, FR_C1, FR_ARCTAN_C, FR_ACTIVE, FR_MODE = 8, 9, 10, 11, 12
 FR_CT = 13  # rows 13..18: C^T (joint j, model m) = C[m, j]
+FR_OFFSET = 19  # a classic model's constant torque (the drive's current offset), at every velocity
 _FR_ROWS = (
     "level_pos", "level_neg", "stribeck", "qd_s", "delta", "viscous_kind", "viscous_magnitude", "viscous_shape",
-    "c0", "c1", "arctan_c", "active", "mode", *(f"coupling_joint{j + 1}" for j in range(N_JOINTS)),
+    "c0", "c1", "arctan_c", "active", "mode", *(f"coupling_joint{j + 1}" for j in range(N_JOINTS)), "offset",
 )
 #: Floor of the asperity level [N·m] (keeps c0|w|/g finite); the viscous laws' codes and their
 #: velocity floor ``W_FLOOR`` [rad/s] are :mod:`rx90.model.friction_laws`'s.
@@ -103,6 +104,8 @@ def friction_block(robot: Robot, *, presliding: str, q0: np.ndarray, stiffness=N
             if model.has_stribeck:
                 p[FR_STRIBECK, m], p[FR_QD_S, m], p[FR_DELTA, m] = model.stribeck, model.qd_s, model.delta
             p[FR_VISC_KIND, m], p[FR_VISC_MAG, m] = VISCOUS_LINEAR, model.viscous
+            if model.offset is not None and presliding != "off":  # "off": the frictionless arm
+                p[FR_OFFSET, m] = model.offset
         else:  # pragma: no cover - JointFriction validates its models
             raise Rx90Error(f"unsupported friction model {model!r}")
         p[FR_C0, m], p[FR_C1, m] = stiffness[m], c1[m]

@@ -13,7 +13,7 @@ from rx90.model import controller as ctl
 from rx90.model.controller import BUS_WIDTH, N_JOINTS
 from rx90.model.friction_laws import stribeck_decay, viscous_law
 from rx90.model.closed_loop.blocks import (
-    DR_K, FR_ACTIVE, FR_ARCTAN_C, FR_C0, FR_C1, FR_CT, FR_DELTA, FR_LEVEL_NEG, FR_LEVEL_POS, FR_MODE, FR_QD_S,
+    DR_K, FR_ACTIVE, FR_ARCTAN_C, FR_C0, FR_C1, FR_CT, FR_DELTA, FR_OFFSET, FR_LEVEL_NEG, FR_LEVEL_POS, FR_MODE, FR_QD_S,
     FR_STRIBECK, FR_VISC_KIND, FR_VISC_MAG, FR_VISC_SHAPE, G_FLOOR, KIND_ARM, KIND_FRICTION, KIND_SPRING,
     KIND_TRANSMISSION, ROS2_GAMMA, SP_A, SP_BZ, SP_R0, SP_SCALARS, SP_T0, TR_D, TR_JR, TR_K, TR_ON
 )
@@ -183,11 +183,11 @@ def _model_velocities(pf, v, w):
 
 @numba.njit(cache=True)
 def _joint_torques(pf, model_torque, joint_torque):
-    """Joint torques C^T T_model [N·m] (thesis 3.51, 3.52)."""
+    """Joint torques C^T (T_model + offset) [N·m] (thesis 3.51, 3.52; a classic model's constant offset)."""
     for j in range(N_JOINTS):
         total = 0.0
         for m in range(BUS_WIDTH):
-            total += pf[FR_CT + j, m] * model_torque[m]
+            total += pf[FR_CT + j, m] * (model_torque[m] + pf[FR_OFFSET, m])
         joint_torque[j] = total
 
 
