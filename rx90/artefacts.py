@@ -689,10 +689,7 @@ def load_table(
         columns, or with non-numeric or non-finite values.
     """
     file = Path(path)
-    _check_file(file)
-    metadata = _read_parquet_metadata(file)
-    provenance = Provenance.from_metadata(metadata, file=file)
-    _check_schema(provenance, schema, file)
+    provenance = _table_provenance(file, schema)
     try:
         df = pq.read_table(file).to_pandas()
     except (pa.ArrowException, OSError, ValueError):
@@ -703,6 +700,14 @@ def load_table(
         if column in columns:
             _check_numeric_column(df, column, file)
     return df, provenance
+
+
+def _table_provenance(file: Path, schema: str) -> Provenance:
+    """The provenance of a Parquet artefact, its file and schema checked."""
+    _check_file(file)
+    provenance = Provenance.from_metadata(_read_parquet_metadata(file), file=file)
+    _check_schema(provenance, schema, file)
+    return provenance
 
 
 def _check_required_columns(columns: Sequence[str], required: Sequence[str], provenance: Provenance, file: Path) -> None:
@@ -719,10 +724,7 @@ def table_columns(path: PathLike, schema: str, required_columns: Sequence[str] =
     """The column names and provenance of a Parquet artefact, checked as :func:`load_table` checks
     them, without reading its data (read the columns needed with :func:`read_columns`)."""
     file = Path(path)
-    _check_file(file)
-    metadata = _read_parquet_metadata(file)
-    provenance = Provenance.from_metadata(metadata, file=file)
-    _check_schema(provenance, schema, file)
+    provenance = _table_provenance(file, schema)
     try:
         columns = [str(c) for c in pq.read_schema(file).names if not str(c).startswith("__index_level_")]
     except (pa.ArrowException, OSError, ValueError):

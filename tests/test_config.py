@@ -179,10 +179,10 @@ def test_config_check_reports_parameters_and_warnings(tmp_path, rx90b_data):
     path.write_text(yaml.safe_dump(_per_joint_friction(rx90b_data)))
     result = runner.invoke(app, ["config", "check", str(path), "--json"])
     summary = json.loads(result.stdout)
-    assert summary["parameter_count"] == 80 and summary["presliding_stiffness"] == [5e4] * 6
+    assert summary["parameter_count"] == 86 and summary["presliding_stiffness"] == [5e4] * 6  # 68 + per joint T_c, c_v, tau_off
     assert len(summary["warnings"]) == 1 and "qd5 + qd6" in summary["warnings"][0] and "3.50" in summary["warnings"][0]
     text = runner.invoke(app, ["config", "check", str(path)]).stdout
-    assert "80 parameters: m1 msx1" in text and "warning" in text
+    assert "86 parameters: m1 msx1" in text and "warning" in text
     wrong = copy.deepcopy(rx90b_data)
     wrong["friction"]["presliding"]["stiffness"] = [1e4] * 6
     path.write_text(yaml.safe_dump(wrong))
