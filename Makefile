@@ -14,7 +14,7 @@ STAMP := $(VENV)/.rx90-installed
 OUT := artefacts
 ROBOT := configs/robots/rx90b.yaml
 
-.PHONY: demo test test-fast all venv bench clean
+.PHONY: demo test test-fast all venv bench diagnosis-study clean
 
 venv: $(STAMP)
 
@@ -156,6 +156,11 @@ $(OUT)/report.html: $(OUT)/validate/validation.json $(OUT)/diagnose/diagnosis.js
 
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b; done
+
+# Blind diagnosis over 20 seeds (issue 17): a random hidden effect and magnitude each, plain flow
+# (identify with defaults, no friction fit), the table in README.md's diagnosis-study block.
+diagnosis-study: $(STAMP)
+	$(PY) benchmarks/study_diagnosis.py --out $(OUT)/diagnosis_study --seeds 20 --workers 2 --readme README.md
 
 clean:
 	rm -rf $(OUT)

@@ -236,6 +236,24 @@ def _finite(x) -> float | None:
     return x if math.isfinite(x) else None
 
 
+def _common_ic(fits: Sequence["CandidateFit"]) -> list[float]:
+    """Gaussian ΔIC of non-nested fits of one residual on common ground: Σ_j N_eff,j ln(SS1_j/SS0_j)
+    + k ln N̄_eff over the union of their joints, with one effective sample size per joint for all
+    (the mean of the fits'), so that a fit is not favoured for leaving a whiter residual elsewhere;
+    a joint a fit does not act on keeps SS1 = SS0."""
+    joints = sorted({j for f in fits for j in f.joints})
+    n_eff = {j: float(np.mean([f.n_eff[j] for f in fits if j in f.n_eff])) for j in joints}
+    penalty = math.log(max(float(np.mean(list(n_eff.values()))), 2.0))
+    out = []
+    for f in fits:
+        ic = f.n_values * penalty
+        for j in f.joints:
+            if f.ss_before[j] > 0 and f.ss_after[j] > 0:
+                ic += n_eff[j] * math.log(f.ss_after[j] / f.ss_before[j])
+        out.append(ic)
+    return out
+
+
 def _solve(G: np.ndarray, c: np.ndarray) -> np.ndarray:
     return np.linalg.lstsq(G, c, rcond=1e-10)[0]
 
@@ -628,6 +646,7 @@ class SelectedEffect:
     torque: np.ndarray  # (N, 6) [N·m] fitted torque on the diagnosed samples
     evidence: dict[str, Any]
     pass_index: int
+    fit: CandidateFit | None = None  # the joint fit of its terms (not serialised)
 
     @property
     def names(self) -> list[str]:
@@ -750,12 +769,20 @@ class EffectSelector:
             effect = None
             excluded: set[str] = set()
             while pass_index < self.max_effects:
-                winner = self._choose([f for f in fits if f.term.group not in excluded], weights, context)
-                if winner is None:
+                contenders = self._choose([f for f in fits if f.term.group not in excluded], weights, context)
+                if not contenders:
                     break
-                kind, chosen = winner
-                candidate = self._refit(kind, chosen, current, context, columns_of, blocks, n_blocks, weights, fits,
-                                        pass_index, fit_weights, nuisance)
+                # kinds about as large compete on their terms refitted together (one fit per kind, the
+                # Gaussian ΔIC: every joint's relative shrink weighs, not a sum over separate terms)
+                refits = [self._refit(kind, chosen, current, context, columns_of, blocks, n_blocks, weights, fits,
+                                      pass_index, fit_weights, nuisance, pool=remaining)
+                          for kind, chosen in contenders]
+                common = _common_ic([e.fit for e in refits])
+                candidate = refits[int(np.argmin(common))]
+                kind = candidate.kind
+                if len(refits) > 1:
+                    candidate.evidence["contenders"] = [{"kind": e.kind, "delta_ic_common": _finite(ic),
+                                                         "delta_ic": e.evidence["delta_ic"]} for e, ic in zip(refits, common)]
                 ev = candidate.evidence
                 if ev["window_reduction"] >= self.min_window_reduction and ev["cv_reduction"] >= self.min_effect_reduction:
                     effect = candidate
@@ -821,12 +848,16 @@ class EffectSelector:
             f.reason = "; ".join(reasons) if reasons else "significant"
 
     def _choose(self, fits: list[CandidateFit], weights: np.ndarray, context: EffectContext):
-        """The largest significant effect kind; among kinds about as large, the most parsimonious.
+        """The contenders for the largest significant effect kind, [(kind, its chosen fits)].
 
         Per kind and joint (or motor) the best grid setting by ΔIC; the kind's size is the torque
-        its terms explain, Σ_j ΔSS_j / T_max,j² (normalised torque, so joints compare); among the
-        kinds within ``SIZE_TIE`` of the largest, the best summed ΔIC wins (a nested, larger
-        candidate does not beat a smaller one that explains the same).
+        its terms explain, Σ_j ΔSS_j / T_max,j² (normalised torque, so joints compare); the kinds
+        within ``SIZE_TIE`` of the largest contend, best summed ΔIC first. The caller refits each
+        contender's terms together and keeps the most parsimonious by the Gaussian ΔIC of that
+        joint fit (a nested, larger candidate does not beat a smaller one that explains the same,
+        and a kind split into one term per joint does not beat one mechanism that explains all
+        those joints at once: a heavier head is not four motor-constant errors). Empty when
+        nothing is significant.
         """
         best_per: dict[tuple[str, tuple[int, ...], Any], CandidateFit] = {}
         for f in fits:
@@ -838,7 +869,7 @@ class EffectSelector:
             if key not in best_per or f.delta_ic < best_per[key].delta_ic:
                 best_per[key] = f
         if not best_per:
-            return None
+            return []
         size: dict[str, float] = {}
         ic: dict[str, float] = {}
         members: dict[str, list[CandidateFit]] = {}
@@ -849,21 +880,53 @@ class EffectSelector:
             ic[group] = ic.get(group, 0.0) + f.delta_ic
             members.setdefault(group, []).append(f)
         largest = max(size.values())
-        contenders = [g for g in size if size[g] >= (1.0 - SIZE_TIE) * largest]
-        kind = min(contenders, key=lambda g: ic[g])
-        # keep the kind's terms only where no other kind explains the same joints better: those
-        # joints are left to a later pass
-        chosen = []
-        for f in members[kind]:
-            rivals = [g for g in best_per.values() if g.term.group != kind and g.joints == f.joints]
-            if not any(g.delta_ic < f.delta_ic for g in rivals):
-                chosen.append(f)
-        chosen = chosen or members[kind][:1]
-        return kind, sorted(chosen, key=lambda f: f.delta_ic)
+        contenders = sorted((g for g in size if size[g] >= (1.0 - SIZE_TIE) * largest), key=lambda g: ic[g])
+        out = []
+        for kind in contenders:
+            # keep the kind's terms only where no other kind explains the same joints better: those
+            # joints are left to a later pass
+            chosen = []
+            for f in members[kind]:
+                rivals = [g for g in best_per.values() if g.term.group != kind and g.joints == f.joints]
+                if not any(g.delta_ic < f.delta_ic for g in rivals):
+                    chosen.append(f)
+            chosen = chosen or members[kind][:1]
+            out.append((kind, sorted(chosen, key=lambda f: f.delta_ic)))
+        return out
+
+    def _harmonics(self, kind, terms, current, context, columns_of, blocks, n_blocks, weights, fit_weights, nuisance,
+                   pool) -> list[EffectTerm]:
+        """``terms`` of a kind whose settings may act together (``harmonics``: a ripple's orders) with
+        the kind's further terms from ``pool`` that are significant on what the terms leave (forward
+        selection within the kind, Holm over the kind's candidates of each round, best per motor)."""
+        terms = list(terms)
+        for _ in range(3):
+            columns = np.concatenate([columns_of(t) for t in terms], axis=2)
+            fit = fit_candidate(_CompositeTerm(terms), columns, current, weights, blocks, n_blocks, self.n_folds,
+                                fit_weights, nuisance)
+            if fit is None:
+                break
+            left = current - np.einsum("njk,k->nj", columns, fit.values)
+            extra = [fit_candidate(t, columns_of(t), left, weights, blocks, n_blocks, self.n_folds, fit_weights, nuisance)
+                     for t in pool if t.group == kind and not any(t == u for u in terms)]
+            extra = [f for f in extra if f is not None]
+            self._judge(extra, context, n_blocks)
+            best: dict[Any, CandidateFit] = {}
+            for f in extra:
+                unit = f.term.spec().get("motor", f.term.spec().get("joint"))
+                if f.significant and (unit not in best or f.delta_ic < best[unit].delta_ic):
+                    best[unit] = f
+            if not best:
+                break
+            terms += [f.term for f in best.values()]
+        return terms
 
     def _refit(self, kind, chosen, current, context, columns_of, blocks, n_blocks, weights, fits, pass_index,
-               fit_weights, nuisance) -> SelectedEffect:
+               fit_weights, nuisance, pool=()) -> SelectedEffect:
         terms = [f.term for f in chosen]
+        if type(terms[0]).harmonics:
+            terms = self._harmonics(kind, terms, current, context, columns_of, blocks, n_blocks, weights, fit_weights,
+                                    nuisance, pool)
         composite = _CompositeTerm(terms)
         columns = np.concatenate([columns_of(t) for t in terms], axis=2)
         joint_fit = fit_candidate(composite, columns, current, weights, blocks, n_blocks, self.n_folds, fit_weights,
@@ -917,6 +980,7 @@ class EffectSelector:
             "p_adjusted_best_term": _finite(chosen[0].p_adjusted),
             "F": _finite(joint_fit.F),
             "delta_ic": _finite(joint_fit.delta_ic),
+            "delta_ic_gaussian": _finite(joint_fit.delta_ic_gaussian),
             "cv_reduction": _finite(joint_fit.cv_reduction),
             "fold_reductions": [_finite(v) for v in joint_fit.fold_reductions],
             "sign_agreement": _finite(joint_fit.sign_agreement),
@@ -925,6 +989,7 @@ class EffectSelector:
             "n_candidates": len(fits),
             "alpha": self.alpha,
             "terms": [f.as_dict() for f in chosen],
+            "harmonics_added": [t.label for t in terms[len(chosen):]],
             "per_joint": {str(j): v for j, v in per_joint.items()},
             "windows": windows,
             "window_rms_before": math.sqrt(ss_b / max(len(windows), 1)),
@@ -934,7 +999,7 @@ class EffectSelector:
         }
         return SelectedEffect(kind=kind, description=type(terms[0]).description, terms=terms, values=values,
                               covariance=joint_fit.covariance, joints=sorted(joints), torque=torque, evidence=evidence,
-                              pass_index=pass_index)
+                              pass_index=pass_index, fit=joint_fit)
 
     def _unexplained(self, current: np.ndarray, context: EffectContext) -> list[dict[str, Any]]:
         """Joints whose residual is still structured after the last pass, with the windows where it sits.

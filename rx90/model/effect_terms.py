@@ -527,6 +527,10 @@ class EffectTerm(abc.ABC):
         settings = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in self._settings().items())
         return f"{self.kind}({settings})"
 
+    #: Several settings of one joint or motor may act together (a gear mesh's harmonics): the
+    #: selector then adds the kind's further significant settings to a named effect.
+    harmonics: ClassVar[bool] = False
+
     @property
     def group(self) -> str:
         """Effects of one group are reported together (one effect, several joints)."""
@@ -1042,6 +1046,7 @@ class TransmissionRipple(_MotorTerm):
     kind = "ripple"
     description = "torque ripple periodic in motor angle: (a sin k phi_m + b cos k phi_m) on the joints of motor m, k per rev"
     magnitude_unit = "N·m"
+    harmonics = True  # a gear mesh ripples at its tooth order and its multiples
 
     def __init__(self, motor: int, order: int, gear_matrix=None):
         super().__init__(motor, gear_matrix)

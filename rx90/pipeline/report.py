@@ -587,15 +587,16 @@ def _comparison_text(comparison: dict) -> str:
     return " / ".join(f"{1e3 * v:.1f}" for v in diff) + " µm" if diff else ""
 
 
-def quote_in_readme(readme: Path, markdown: str) -> bool:
-    """Replace the README's demo-summary block (between ``README_BEGIN`` and ``README_END``) with
-    ``markdown``; True when the text changed. A README without the markers is refused."""
+def quote_in_readme(readme: Path, markdown: str, *, begin: str = README_BEGIN, end: str = README_END) -> bool:
+    """Replace the README's block between ``begin`` and ``end`` (default: the demo summary,
+    ``README_BEGIN`` ... ``README_END``) with ``markdown``; True when the text changed. A README
+    without the markers is refused."""
     text = readme.read_text(encoding="utf-8")
-    if README_BEGIN not in text or README_END not in text:
-        raise Rx90Error(f"has no demo-summary block ({README_BEGIN} ... {README_END})", file=readme, field="--readme")
-    head, rest = text.split(README_BEGIN, 1)
-    _, tail = rest.split(README_END, 1)
-    new = f"{head}{README_BEGIN}\n{markdown}{README_END}{tail}"
+    if begin not in text or end not in text:
+        raise Rx90Error(f"has no quotation block ({begin} ... {end})", file=readme, field="--readme")
+    head, rest = text.split(begin, 1)
+    _, tail = rest.split(end, 1)
+    new = f"{head}{begin}\n{markdown}{end}{tail}"
     if new != text:
         with atomic_write(readme) as temporary:
             temporary.write_text(new, encoding="utf-8")
