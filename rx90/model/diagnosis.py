@@ -38,7 +38,10 @@ a library of candidate terms (:func:`~rx90.model.effect_terms.candidate_terms`),
   does not beat a smaller one that explains the same); per joint the best grid setting; terms of
   joints another kind explains better are left for a later pass. Its terms are refitted together
   and it must *dominate where it acts*: in its located windows (where its torque is largest
-  against what stays unexplained on the joint) the residual shrinks to at most half, and it
+  against what stays unexplained on the joint) its fitted torque is at least √3 times what is
+  left (the residual would halve there if nothing else were; the torque is compared, since a
+  base-model error of opposite sign in the same windows, as the real plant's friction gives,
+  makes the residual before smaller than the effect), and it
   removes at least ``min_effect_reduction`` of the held-out residual on its joints; a kind that
   is significant but nowhere dominant is recorded as such and the next kind is tried. The named
   effect is subtracted (the augmented model) and the next pass runs on what is left (greedy, at
@@ -75,6 +78,7 @@ FREQUENCY_BANDS_HZ = ((0.0, 1.0), (1.0, 3.0), (3.0, 8.0), (8.0, 15.0), (15.0, 40
 REVERSAL_HALF_WIDTH_S = 0.06
 SIZE_TIE = 0.1  # kinds explaining within 10 % of the largest compete on ΔIC
 LOCAL_EXCESS = 4.0  # an unexplained window stands out at this many times the joint's median window rms
+HF_EXCESS = 2.0  # a joint's first-difference scatter this many times the sensor's (quietest joint's ratio)
 ACF_LAGS = 50
 LJUNG_BOX_LAGS = 20
 
@@ -693,8 +697,11 @@ class EffectSelector:
     refit_friction:
         Re-fit the model's asperity-friction levels as nuisance parameters with every candidate.
     min_window_reduction, min_effect_reduction:
-        Dominance of a named effect: rms reduction in its located windows, and held-out
-        reduction on its joints.
+        Dominance of a named effect: in its located windows its fitted torque must exceed what is
+        left by the ratio at which an effect uncorrelated with the rest would cut the windows' rms
+        by ``min_window_reduction`` (0.5: √3 x; judged on the torque, not on the rms before, which
+        a base-model error of opposite sign in the same windows lowers), and held-out reduction
+        on its joints.
     """
 
     def __init__(self, *, alpha: float = 0.01, n_folds: int = 5, n_blocks: int = 20, min_cv_reduction: float = 0.05,
@@ -716,8 +723,12 @@ class EffectSelector:
 
     # ------------------------------------------------------------------------------ fit
     def fit(self, residual: np.ndarray, context: EffectContext, terms: Sequence[EffectTerm], *,
-            progress=None) -> "EffectSelector":
-        """Locate, name (greedy passes) and check; sets the attributes ending in ``_``."""
+            sensor_noise: np.ndarray | None = None, progress=None) -> "EffectSelector":
+        """Locate, name (greedy passes) and check; sets the attributes ending in ``_``.
+
+        ``sensor_noise`` (6,) [N·m]: the torque-sensing noise per joint from the data sheet (e.g.
+        n K σ_i); only its ratios between joints are used (:meth:`_unexplained`).
+        """
         residual = np.asarray(residual, float)
         n = context.n_samples
         if residual.shape != (n, N_JOINTS):
@@ -784,12 +795,13 @@ class EffectSelector:
                     candidate.evidence["contenders"] = [{"kind": e.kind, "delta_ic_common": _finite(ic),
                                                          "delta_ic": e.evidence["delta_ic"]} for e, ic in zip(refits, common)]
                 ev = candidate.evidence
-                if ev["window_reduction"] >= self.min_window_reduction and ev["cv_reduction"] >= self.min_effect_reduction:
+                if ev["window_dominance"] >= self._min_dominance() and ev["cv_reduction"] >= self.min_effect_reduction:
                     effect = candidate
                     break
                 # significant, but it does not dominate anywhere: structure it only partly explains
                 record["not_dominant"].append({"kind": kind, "joints": candidate.joints,
                                                "window_reduction": ev["window_reduction"],
+                                               "window_dominance": ev["window_dominance"],
                                                "cv_reduction": ev["cv_reduction"]})
                 excluded.add(kind)
             if effect is None:
@@ -811,8 +823,15 @@ class EffectSelector:
                                             after=resolved_after)
         self.drift_before_ = drift_trend(resolved_before, context)
         self.residual_refit_ = _refit_nuisance(current, nuisance, fit_weights) * fit_weights
-        self.unexplained_ = self._unexplained(self.residual_refit_, context)
+        self.unexplained_ = self._unexplained(self.residual_refit_, context, sensor_noise)
         return self
+
+    def _min_dominance(self) -> float:
+        """Smallest window dominance (fitted torque rms / what is left, in the located windows):
+        the ratio at which an effect uncorrelated with the rest reduces the windows' rms by
+        ``min_window_reduction`` (0.5: √3)."""
+        keep = 1.0 - min(max(self.min_window_reduction, 0.0), 0.999999)
+        return math.sqrt(max(1.0 / keep**2 - 1.0, 0.0))
 
     def _judge(self, fits: list[CandidateFit], context: EffectContext, n_blocks: int) -> None:
         """Significance (Holm over the pass), relevance, held-out reduction, stability, ΔIC."""
@@ -963,6 +982,7 @@ class EffectSelector:
                                 score=before_adj - after_adj, masks=self.masks_, after=after_adj, scale=remaining_rms)
         ss_b = sum(w["rms"] ** 2 for w in windows)
         ss_a = sum(w.get("rms_after", 0.0) ** 2 for w in windows)
+        ss_e = sum(w.get("score_rms", 0.0) ** 2 for w in windows)
         ranking = sorted(fits, key=lambda f: f.delta_ic)
         competitors = []
         seen = set()
@@ -995,22 +1015,35 @@ class EffectSelector:
             "window_rms_before": math.sqrt(ss_b / max(len(windows), 1)),
             "window_rms_after": math.sqrt(ss_a / max(len(windows), 1)),
             "window_reduction": 1.0 - math.sqrt(ss_a / ss_b) if ss_b > 0 else 0.0,
+            "window_dominance": math.sqrt(ss_e / ss_a) if ss_a > 0 else (math.inf if ss_e > 0 else 0.0),
             "next_best_other_kinds": competitors,
         }
         return SelectedEffect(kind=kind, description=type(terms[0]).description, terms=terms, values=values,
                               covariance=joint_fit.covariance, joints=sorted(joints), torque=torque, evidence=evidence,
                               pass_index=pass_index, fit=joint_fit)
 
-    def _unexplained(self, current: np.ndarray, context: EffectContext) -> list[dict[str, Any]]:
+    def _unexplained(self, current: np.ndarray, context: EffectContext,
+                     sensor_noise: np.ndarray | None = None) -> list[dict[str, Any]]:
         """Joints whose residual is still structured after the last pass, with the windows where it sits.
 
         ``current``: the residual after the named effects and a re-fit of the model's asperity
-        levels, zero at unresolved samples. A joint is reported when its residual fails the
-        Ljung-Box test (at alpha/6), its variance exceeds the noise floor by the structured share
-        ``unexplained_fraction``, and some windows stand out: rms above ``LOCAL_EXCESS`` times the
-        joint's median window rms and beyond chance against the noise floor (chi², Bonferroni over
-        windows and joints). Those windows are listed; a structured but diffuse residual (the
-        model's general accuracy) is left to the whiteness report.
+        levels, zero at unresolved samples. Two ways a joint is reported:
+
+        * **windows that stand out**: its residual fails the Ljung-Box test (at alpha/6), its
+          variance exceeds the noise floor by the structured share ``unexplained_fraction``, and
+          some windows have an rms above ``LOCAL_EXCESS`` times the joint's median window rms and
+          beyond chance against the noise floor (chi², Bonferroni over windows and joints);
+        * **high-frequency residual beyond the sensor** (with ``sensor_noise``): the sample-to-sample
+          scatter of the residual (the first-difference noise floor, :func:`noise_floor`) is more
+          than ``HF_EXCESS`` times what the quietest joint shows relative to its data-sheet torque
+          noise. The log's filtering is the same on every joint, so that ratio is the sensor's;
+          a joint far above it carries torque that changes faster than any model term: impacts in
+          a backlash, cogging, a loose part. Its windows: where the first differences are largest.
+
+        The windows listed are the joint's worst, ranked, down to half the threshold, each marked
+        ``stands_out`` when above it (a burst just under the line sits beside one just over it);
+        a structured but diffuse residual (the model's general accuracy) is left to the whiteness
+        report.
         """
         out = []
         white = whiteness(current, context.segment, self.noise_)["joints"]
@@ -1019,23 +1052,45 @@ class EffectSelector:
         starts, rms = window_rms(current, context.segment, length, max(1, length // 2))
         n_windows = max(int(starts.size), 1)
         limit = stats.chi2.isf(self.alpha / (n_windows * N_JOINTS), length) / length
+        hf_ratio = np.zeros(N_JOINTS)
+        if sensor_noise is not None:
+            spec = np.asarray(sensor_noise, float)
+            scatter = noise_floor(current, context.segment)
+            ratio = np.where(spec > 0, scatter / np.where(spec > 0, spec, 1.0), np.nan)
+            if np.any(np.isfinite(ratio)) and np.nanmin(ratio) > 0:
+                hf_ratio = np.nan_to_num(ratio / np.nanmin(ratio))
         for row in white:
             j = row["joint"]
-            if not (row["p_value"] < self.alpha / N_JOINTS and row["structured_fraction"] >= self.unexplained_fraction):
-                continue
+            structured = row["p_value"] < self.alpha / N_JOINTS and row["structured_fraction"] >= self.unexplained_fraction
             base = float(np.median(rms[:, j - 1])) if rms.shape[0] else 0.0
             threshold = max(LOCAL_EXCESS * base, math.sqrt(limit) * self.noise_[j - 1])
             flagged = rms[:, j - 1] > threshold
-            if not np.any(flagged):
+            high_frequency = bool(hf_ratio[j - 1] >= HF_EXCESS)
+            if not ((structured and np.any(flagged)) or high_frequency):
                 continue
-            windows = worst_windows(current, context, self.noise_, window_s=self.window_s, n=8, joints=[j], masks=self.masks_)
-            windows = [w for w in windows if w["rms"] > threshold]
+            if structured and np.any(flagged):
+                windows = worst_windows(current, context, self.noise_, window_s=self.window_s, n=8, joints=[j],
+                                        masks=self.masks_)
+                windows = [w | {"stands_out": w["rms"] > threshold} for w in windows if w["rms"] > 0.5 * threshold]
+                kind = "windows"
+            else:
+                step = np.zeros_like(current)
+                step[1:] = np.diff(current, axis=0) / math.sqrt(2.0)
+                step[1:][context.segment[1:] != context.segment[:-1]] = 0.0
+                windows = worst_windows(step, context, self.noise_, window_s=self.window_s, n=8, joints=[j],
+                                        masks=self.masks_)
+                for w in windows:
+                    w["what"] = "rms of the first differences / sqrt(2) (high-frequency part)"
+                kind = "high_frequency"
             share = float(np.sum(rms[flagged, j - 1] ** 2) / max(np.sum(rms[:, j - 1] ** 2), 1e-300))
             out.append({"joint": j, "structured_fraction": row["structured_fraction"], "ljung_box_p": row["p_value"],
                         "rms": row["rms"], "noise": row["noise"], "window_threshold": threshold,
                         "flagged_window_share": float(np.mean(flagged)), "flagged_energy_share": share,
+                        "high_frequency_excess": float(hf_ratio[j - 1]), "found_by": kind,
                         "windows": windows,
-                        "note": "structured residual that no catalogue effect explains significantly"})
+                        "note": ("structured residual that no catalogue effect explains significantly" if kind == "windows"
+                                 else f"high-frequency residual {hf_ratio[j - 1]:.1f} x the sensor noise the quietest joint "
+                                      "shows (backlash impacts, cogging, a loose part?); no catalogue effect explains it")})
         return out
 
     # ------------------------------------------------------------------------------ results

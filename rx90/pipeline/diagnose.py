@@ -227,6 +227,18 @@ def context_of(robot: Robot, samples: DiagnosisSamples) -> et.EffectContext:
 # the model's torque along the measured motion
 
 
+def torque_sensor_noise(robot: Robot) -> np.ndarray | None:
+    """The data sheet's torque-sensing noise per joint [N·m]: the current noise σ_i,m of each motor
+    through its torque constant K_m and the gear matrix, σ_τ,j = sqrt(Σ_m (T_mj K_m σ_i,m)²)
+    (thesis 2.6: τ = Tᵀ K i); None when the config gives no current noise."""
+    sensors, drive = robot.config.sensors, robot.config.drive
+    sigma = getattr(sensors, "current_noise_std", None)
+    if sigma is None:
+        return None
+    motor = np.asarray(drive.motor_constant, float) * np.asarray(sigma, float)
+    return np.sqrt(((np.asarray(robot.gear_matrix, float) * motor[:, None]) ** 2).sum(axis=0))
+
+
 def model_torque(robot: Robot, context: et.EffectContext, effects=()) -> np.ndarray:
     """The model's joint torque [N·m] (N, 6) along the context's motion: inverse dynamics (with the
     context's pre-sliding friction) + appended effects."""
@@ -734,7 +746,8 @@ def run_diagnose(
     terms = [t for t in terms if t.spec() not in existing_specs]
     if progress:
         progress(f"fitting {len(terms)} candidates")
-    selector = EffectSelector(alpha=alpha, max_effects=max_effects).fit(residual, context, terms, progress=progress)
+    selector = EffectSelector(alpha=alpha, max_effects=max_effects).fit(residual, context, terms, progress=progress,
+                                                                        sensor_noise=torque_sensor_noise(robot))
     summary = _summary(selector, samples, residual, robot)
     summary["model"] = {"params": str(params) if params else None, "appended_before": [t.label for t, _ in existing]}
     tracked = []
