@@ -13,7 +13,7 @@ Scored per effect:
 
 * recall: the first named effect is the right kind (the selector's kind for the plant's mechanism,
   :data:`EXPECTED_KIND`); for an effect outside the catalogue, nothing is named and an unexplained
-  residual is reported;
+  residual is reported on a joint the mechanism acts on (:data:`EFFECT_JOINTS`);
 * false alarm: a wrong kind is named (first or later);
 * residual shrink: 1 - rms_after/rms_before of the torque residual on the joints the effect acts on
   (:data:`EFFECT_JOINTS`).
@@ -90,8 +90,8 @@ def score(seed: int, effect: str, magnitude: float, summary: dict) -> dict:
     named = [e["name"] for e in summary["effects"]]
     expected = EXPECTED_KIND[effect]
     unexplained = sorted(u["joint"] for u in summary["unexplained"])
-    if expected is None:
-        correct = not named and bool(unexplained)
+    if expected is None:  # reported unexplained on a joint the mechanism acts on, nothing named
+        correct = not named and bool(set(unexplained) & set(EFFECT_JOINTS[effect]))
         wrong = named
     else:
         correct = bool(named) and named[0] == expected
@@ -133,7 +133,8 @@ def markdown(rows: list[dict], runs: list[dict], meta: dict) -> str:
     total = len(runs)
     lines += ["", f"Overall: recall {np.mean([r['correct'] for r in runs]):.0%}, false alarms "
               f"{np.mean([r['false_alarm'] for r in runs]):.0%} of {total} runs. Recall: the first named effect is "
-              "the right kind (outside the catalogue: nothing named and an unexplained residual reported); false "
+              "the right kind (outside the catalogue: nothing named and an unexplained residual reported on the "
+              "effect's joints); false "
               "alarm: a wrong kind named; shrink: 1 - rms after/before of the torque residual on the joints the "
               "plant's effect acts on.", ""]
     return "\n".join(lines)

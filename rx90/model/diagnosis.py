@@ -34,8 +34,11 @@ a library of candidate terms (:func:`~rx90.model.effect_terms.candidate_terms`),
   - a practical threshold: a held-out reduction of at least ``min_cv_reduction``.
 
   Among the kinds with significant terms, the largest (explained torque normalised by T_max) is
-  named, preferring among kinds within 10 % of it the best ΔIC (so a nested, larger candidate
-  does not beat a smaller one that explains the same); per joint the best grid setting; terms of
+  named, preferring among kinds within 10 % of it the best Gaussian ΔIC of their terms refitted
+  together, on common ground (one effective sample size per joint for all: so a nested, larger
+  candidate does not beat a smaller one that explains the same, and one mechanism acting on
+  several joints is not split into a term per joint); per joint the best grid setting (a kind
+  with harmonics, the ripple, adds its further significant orders by forward selection); terms of
   joints another kind explains better are left for a later pass. Its terms are refitted together
   and it must *dominate where it acts*: in its located windows (where its torque is largest
   against what stays unexplained on the joint) its fitted torque is at least √3 times what is
@@ -48,8 +51,10 @@ a library of candidate terms (:func:`~rx90.model.effect_terms.candidate_terms`),
   most ``max_effects`` effects);
 * **checks**: a Ljung-Box whiteness test per joint before and after, and the share of the
   residual variance above the sensor-noise floor (first differences). Structured residual left
-  after the last effect (and the friction re-fit) that stands out in windows is reported as
-  *unexplained*, with those windows, rather than forced onto a wrong name.
+  after the last effect (and the friction re-fit) that stands out in windows, or a
+  high-frequency residual beyond the data sheet's torque-sensing noise (``sensor_noise``: backlash
+  impacts, cogging, a loose part), is reported as *unexplained*, with its windows, rather than
+  forced onto a wrong name.
 
 Fitted in scikit-learn's shape: ``EffectSelector(...).fit(residual, context, terms)`` sets
 ``effects_``, ``passes_``, ``residual_after_``, ``unexplained_``, ... and returns ``self``.
