@@ -3,7 +3,7 @@
 The plain user flow, defaults throughout: one clean ``rx90 measure excitation`` (no hidden effect,
 ``--repeats 2``, seed 0) and ``rx90 identify`` on it (defaults: no ``--friction``, the friction and
 its pre-sliding chosen by the stage) shared by every run; then for seed s = 1..N an effect drawn at
-random (seeded by s) from the virtual robot's whole list of hidden effects (rx90.virtual.hidden:
+random (:func:`draw_effect`: each block of ten seeds a seeded random order) from the virtual robot's whole list of hidden effects (rx90.virtual.hidden:
 the diagnosis catalogue's and backlash, cogging outside it), ``rx90 measure excitation --effects
 NAME --seed s --repeats 2`` (the plant draws the magnitude, default x U(0.6, 1.5)) and ``rx90
 diagnose`` of that measurement with the identified model (defaults). The truth sidecar
@@ -58,9 +58,13 @@ EFFECT_JOINTS = {
 
 
 def draw_effect(seed: int) -> str:
-    """The hidden effect of run ``seed``: uniform over the plant's list, seeded."""
+    """The hidden effect of run ``seed`` (1, 2, ...): seeds 1-10 are a seeded random order of the plant's
+    ten effects, 11-20 another, ... (random, and every effect as often: 20 independent draws over ten
+    effects leave some out)."""
     names = sorted(EXPECTED_KIND)
-    return names[int(np.random.default_rng(np.random.SeedSequence([int(seed), 17])).integers(len(names)))]
+    block, slot = divmod(int(seed) - 1, len(names))
+    order = np.random.default_rng(np.random.SeedSequence([block, 17])).permutation(len(names))
+    return names[int(order[slot])]
 
 
 def _run(args) -> dict:

@@ -1024,7 +1024,7 @@ def diagnose(
     console.print(table)
     for u in s.get("unexplained", []):
         windows = ", ".join(f"{w['t_start']:.2f}-{w['t_end']:.2f} s ({w['regime']})" for w in u.get("windows", [])[:3])
-        console.print(f"  joint {u['joint']}: unexplained structured residual, rms {u['rms']:.3g} N·m "
+        console.print(f"  joint {u['joint']}: unexplained: {u.get('note', 'structured residual')}, rms {u['rms']:.3g} N·m "
                       f"(noise {u['noise']:.3g}); worst windows {windows}", markup=False)
     for seam in s.get("tracking", {}).get("seams", []):
         worst = ", ".join(f"joint {w['joint']} {w['t_start']:.2f}-{w['t_end']:.2f} s" for w in seam["worst_windows"][:3])

@@ -362,7 +362,8 @@ def _diagnose_section(doc: Document) -> str:
         parts.append(_table(["joint", "residual rms before [N·m]", "after [N·m]", "noise floor [N·m]"],
                             [[str(j + 1), _number(b), _number(a), _number(n)] for j, (b, a, n) in enumerate(zip(before, after, noise))]))
     for u in d.get("unexplained", []):
-        parts.append(f"<p>joint {_e(u.get('joint'))}: unexplained structured residual, rms {_number(u.get('rms'))} N·m "
+        parts.append(f"<p>joint {_e(u.get('joint'))}: unexplained: {_e(u.get('note', 'structured residual'))}, "
+                     f"rms {_number(u.get('rms'))} N·m "
                      f"(noise {_number(u.get('noise'))})</p>")
     return "".join(parts)
 
