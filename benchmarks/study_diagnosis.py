@@ -5,7 +5,8 @@ The plain user flow, defaults throughout: one clean ``rx90 measure excitation`` 
 its pre-sliding chosen by the stage) shared by every run; then for seed s = 1..N an effect drawn at
 random (:func:`draw_effect`: each block of ten seeds a seeded random order) from the virtual robot's whole list of hidden effects (rx90.virtual.hidden:
 the diagnosis catalogue's and backlash, cogging outside it), ``rx90 measure excitation --effects
-NAME --seed s --repeats 2`` (the plant draws the magnitude, default x U(0.6, 1.5)) and ``rx90
+NAME=VALUE --seed s --repeats 2`` (VALUE drawn here per run, default x U(0.6, 1.5) seeded by s: a
+name alone would give this robot's own magnitude, the same in every run) and ``rx90
 diagnose`` of that measurement with the identified model (defaults). The truth sidecar
 (``excitation.truth.json``) is read only to score.
 
@@ -77,8 +78,12 @@ def _run(args) -> dict:
     effect = draw_effect(seed)
     folder = Path(out) / f"seed{seed:02d}_{effect}"
     start = time.perf_counter()
-    measured = run_measure_excitation(robot=ROBOT, out=folder / "measure", effects=effect, seed=seed, repeats=REPEATS,
-                                      command="rx90 measure excitation")
+    # the virtual robot draws a named effect's magnitude from its robot seed (the same robot in every
+    # experiment): a random magnitude per run is drawn here, default x U(0.6, 1.5) seeded by the run
+    from rx90.virtual.hidden import draw_effects
+
+    measured = run_measure_excitation(robot=ROBOT, out=folder / "measure", effects=draw_effects({effect: None}, seed),
+                                      seed=seed, repeats=REPEATS, command="rx90 measure excitation")
     measure_s = time.perf_counter() - start
     start = time.perf_counter()
     result = run_diagnose(robot_path=ROBOT, params=Path(params), data=[measured.measurement_path], out=folder / "diagnose",
