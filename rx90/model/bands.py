@@ -35,6 +35,7 @@ Public API: ``covariance_factor(covariance)``, ``PathErrorBand``,
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 import warnings
@@ -43,11 +44,11 @@ import numpy as np
 from scipy.special import ndtr
 
 from rx90.errors import Rx90Error
-from rx90.model.closed_loop import TimeSeriesTorque
-from rx90.model.ltv import LinearisationWarning, LTVModel, simulate_perturbation
+from rx90.model.closed_loop import TimeSeriesTorque, friction_block
+from rx90.model.ltv import LinearisationWarning, LTVModel, LTVSensitivityArm, simulate_perturbation
 from rx90.model.robot import Robot
 from rx90.model.seam import SeamPath
-from rx90.model.seam_run import check_rows, seam_path_error
+from rx90.model.seam_run import _in_seam_frame, check_rows, seam_path_error
 
 #: Residual (relative, root of the energy) of the weighted input torques left out by the k directions.
 ENERGY_TOLERANCE = 0.1
@@ -182,25 +183,42 @@ def path_error_band(robot: Robot, sp: SeamPath, q_ref: np.ndarray, qd_ref: np.nd
     directions = (factor @ right[:k].T).T  # (k, n_p): 1 σ parameter changes
     n_rigid = robot.n_parameters - len(robot.friction.linear_values)
     options = dict(simulate_kwargs, quantisation=False, seed=seed, warn=False)
+    torques = np.stack([-(rigid @ right[i]) for i in range(k)])  # T^(x) = -Φ0_rigid δp_i, (k, n, 6)
+    moved = []
+    for i in range(k):
+        friction_moved = robot.parameters.copy()
+        friction_moved[n_rigid:] += directions[i, n_rigid:]  # the friction block's magnitudes, natively
+        moved.append(robot.with_parameters(friction_moved) if np.any(directions[i, n_rigid:] != 0) else robot)
+    elastic = np.any(np.asarray(simulate_kwargs.get("joint_stiffness") or 0.0, float) > 0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", LinearisationWarning)
-        base = simulate_perturbation(robot=robot, ltv=ltv_model, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, **options)
-        rows = check_rows(base)
-        base_error = seam_path_error(robot, sp, base, rows)
-        responses = []
-        for i in range(k):
-            torque = rigid @ right[i]  # Φ0_rigid δp_i (n, 6)
-            disturbance = TimeSeriesTorque(float(t[0]), dt, -torque)
-            friction_moved = robot.parameters.copy()
-            friction_moved[n_rigid:] += directions[i, n_rigid:]  # the friction block's magnitudes, natively
-            plant = robot.with_parameters(friction_moved) if np.any(directions[i, n_rigid:] != 0) else robot
-            run = simulate_perturbation(robot=plant, ltv=ltv_model, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref,
-                                        extra_torque=disturbance, **options)
-            n = min(run.t.size, base.t.size)
-            common = rows[rows < n]
-            response = np.zeros((rows.size, 3))
-            response[: common.size] = seam_path_error(robot, sp, run, common) - base_error[: common.size]
-            responses.append(response[:, 1:])
+        if not elastic:  # all directions in one pass along the base run (LTVSensitivityArm)
+            presliding = simulate_kwargs.get("presliding") or robot.config.friction.presliding.model
+            rows_of = functools.partial(_friction_rows, presliding=presliding, q0=q_ref[0])
+            reference_rows = rows_of(robot)
+            arm = LTVSensitivityArm(ltv_model, torques, float(t[0]), dt,
+                                    np.stack([rows_of(plant) - reference_rows for plant in moved]))
+            base = simulate_perturbation(robot=robot, ltv=ltv_model, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, arm=arm,
+                                         **options)
+            rows = check_rows(base)
+            base_error = seam_path_error(robot, sp, base, rows)
+            t_rows, q_rows = base.t[rows], base.q[rows]
+            tip = ltv_model.tip_output(t_rows, q_rows)["T_world_tcp"][:, :3, 3]
+            responses = [_in_seam_frame(sp, t_rows, ltv_model.tip_output(t_rows, q_rows + arm.deviation[i, rows])
+                                        ["T_world_tcp"][:, :3, 3] - tip)[:, 1:] for i in range(k)]
+        else:  # elastic joints: one LTV run per direction, minus the base run
+            base = simulate_perturbation(robot=robot, ltv=ltv_model, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, **options)
+            rows = check_rows(base)
+            base_error = seam_path_error(robot, sp, base, rows)
+            responses = []
+            for i in range(k):
+                run = simulate_perturbation(robot=moved[i], ltv=ltv_model, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref,
+                                            extra_torque=TimeSeriesTorque(float(t[0]), dt, torques[i]), **options)
+                n = min(run.t.size, base.t.size)
+                common = rows[rows < n]
+                response = np.zeros((rows.size, 3))
+                response[: common.size] = seam_path_error(robot, sp, run, common) - base_error[: common.size]
+                responses.append(response[:, 1:])
     responses = np.stack(responses)  # (k, rows, 2)
     nominal = (base_error if nominal_error is None else np.asarray(nominal_error, float))[:, 1:]
     m = min(nominal.shape[0], responses.shape[1])
@@ -214,6 +232,11 @@ def path_error_band(robot: Robot, sp: SeamPath, q_ref: np.ndarray, qd_ref: np.nd
                          captured_energy=float(1.0 - left[k - 1]), tolerance=tolerance, probability_outside=p_any,
                          max_sample_probability=p_sample, rank=int(factor.shape[1]),
                          seconds=time.perf_counter() - start_time)
+
+
+def _friction_rows(robot: Robot, *, presliding: str, q0: np.ndarray) -> np.ndarray:
+    """The friction block's parameter rows of ``robot`` (:func:`rx90.model.closed_loop.friction_block`)."""
+    return friction_block(robot, presliding=presliding, q0=q0).params
 
 
 def _lerp_time(grid: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -108,17 +108,28 @@ from scipy.interpolate import CubicSpline
 
 from rx90.errors import Rx90Error
 from rx90.model.closed_loop import (
+    FR_CT,
     KIND_SPRING,
     N_SCRATCH,
+    S_MASS,
     S_VECTORS,
+    S_W_FACTOR,
     SP_SCALARS,
+    Y_FRICTION,
     Y_K1,
     Y_Q,
     Y_QD,
     FrictionChange,
     SimulationResult,
     TimeSeriesTorque,
+    _asperity_level,
+    _cholesky_solve,
+    _joint_torques,
+    _lugre_relax,
+    _model_friction,
+    _model_velocities,
     _plant_blocks,
+    controller_tick,
     simulate,
     step_begin,
     step_end,
@@ -954,6 +965,159 @@ def _make_ltv_loop(engine_digest: int):
 _ltv_loop = _make_ltv_loop(_kernel_sources_digest())
 
 
+def _make_sensitivity_loop(engine_digest: int):
+    @numba.njit(cache=True)
+    def sensitivity_loop(n_ticks, h, t_start, substeps, ticking, bus, ports, params, states, schedule, table,
+                         noise_table, scratch, record, record_rows, grid, mass, damping, stiffness, torque, torque_rate,
+                         coef, knot_start, knot_period, q_start, q_end, rotor, forcing_t0, forcing_dt, forcing,
+                         col_pf, col_bus, col_states, col_z, col_dq):
+        """:func:`_ltv_loop` (no extra torque) plus C perturbation columns propagated along it in one pass.
+
+        Column c is the same closed loop with the plant torque ``forcing[c]`` (a uniform (n, 6)
+        table from ``forcing_t0`` every ``forcing_dt``, as :func:`time_series_value`) and the
+        friction block's rows ``col_pf[c]``: its deviation (dq, dqd, controller states) from the base
+        run is integrated by the base run's ROS2 stages. Shared with the base (computed once per
+        step): the LTV interpolation, the W factor, M^N. Linear in the deviation: the LTV arm
+        (5.5), the controller (quantisation off: ``col_bus``, ``col_states`` are the deviations of
+        the bus and the controller states, run through the same kernels with zero reference and
+        noise tables). Friction stays the nonlinear block on the column's own velocity and bristle
+        state ``col_z[c]`` (full values), minus the base's. ``col_dq`` (C, n_ticks, 6) <- dq per tick.
+        """
+        if engine_digest < 0:  # never: keeps the engine digest in the closure (cache key)
+            return -1, -1
+        arm, fr, sp, tr = _plant_blocks(schedule)
+        io_arm = ports[arm]
+        pa, pf = params[arm], params[fr]
+        q = states[arm, 0]
+        v = states[arm, 1]
+        z = states[fr, 0]
+        Y = scratch[S_VECTORS]
+        n_cols = col_bus.shape[0]
+        matrices = np.zeros((3, N_JOINTS, N_JOINTS))
+        vectors = np.zeros((4, N_JOINTS))
+        zero_vectors = np.zeros((4, N_JOINTS))
+        mass_pin = np.zeros((N_JOINTS, N_JOINTS))
+        bias = np.zeros(N_JOINTS)
+        tau_stage = np.zeros(N_JOINTS)
+        zero = np.zeros(N_JOINTS)
+        zero_table = np.zeros((1, table.shape[1], table.shape[2]))
+        zero_noise = np.zeros((1, noise_table.shape[1]))
+        v_base = np.zeros(N_JOINTS)
+        friction_base = np.zeros(N_JOINTS)
+        dq = np.zeros((n_cols, N_JOINTS))
+        dv = np.zeros((n_cols, N_JOINTS))
+        dk1 = np.zeros((n_cols, N_JOINTS))
+        dq_stage = np.zeros((n_cols, N_JOINTS))
+        dv_stage = np.zeros((n_cols, N_JOINTS))
+        g_start = np.zeros((n_cols, BUS_WIDTH))
+        w_start = np.zeros((n_cols, BUS_WIDTH))
+        w = np.zeros(BUS_WIDTH)
+        model_torque = np.zeros(BUS_WIDTH)
+        joint_friction = np.zeros(N_JOINTS)
+        velocity = np.zeros(N_JOINTS)
+        delta = np.zeros(N_JOINTS)
+        rhs = np.zeros(N_JOINTS)
+        hs = h / substeps
+        last = n_ticks - 1
+        cursor = _locate(grid, t_start, 0)
+        ltv_interpolate(grid, mass, damping, stiffness, torque, torque_rate, coef, knot_start, knot_period, q_start,
+                        q_end, cursor, t_start, matrices, vectors)
+        for k in range(last + 1):
+            for s in range(substeps):
+                t_now = t_start + k * h + s * hs
+                for a in range(N_JOINTS):
+                    for b in range(N_JOINTS):
+                        mass_pin[a, b] = matrices[0, a, b] - rotor[a, b]
+                ltv_inverse_dynamics(matrices, vectors, q, v, zero, rotor, bias)
+                tick = k if (ticking and s == 0) else -1
+                if k == last:
+                    joint = step_begin(last if ticking else -1, hs, bus, ports, params, states, schedule, table,
+                                       noise_table, mass_pin, bias, scratch, record, record_rows, last)
+                    for c in range(n_cols):
+                        for j in range(N_JOINTS):
+                            col_dq[c, last, j] = dq[c, j]
+                    return last, joint
+                for j in range(N_JOINTS):
+                    v_base[j] = v[j]
+                joint = step_begin(tick, hs, bus, ports, params, states, schedule, table, noise_table, mass_pin, bias,
+                                   scratch, record, record_rows, k if s == 0 else -1)
+                if joint >= 0:
+                    return k, joint
+                for j in range(N_JOINTS):
+                    friction_base[j] = Y[Y_FRICTION, j]
+                # columns, stage 1 at t: controller deviation, friction at the column's state, dk1 = W^-1 du
+                for c in range(n_cols):
+                    cb = col_bus[c]
+                    pc = col_pf[c]
+                    if s == 0:
+                        for j in range(N_JOINTS):
+                            col_dq[c, k, j] = dq[c, j]
+                    if tick >= 0:
+                        controller_tick(tick, schedule, cb, ports, params, col_states[c], zero_table, zero_noise)
+                    force = time_series_value(forcing_t0, forcing_dt, forcing[c], t_now)
+                    for j in range(N_JOINTS):
+                        velocity[j] = v_base[j] + dv[c, j]
+                    _model_velocities(pc, velocity, w)
+                    for m in range(BUS_WIDTH):
+                        g, stribeck_term = _asperity_level(pc, m, w[m])
+                        g_start[c, m] = g
+                        w_start[c, m] = w[m]
+                        model_torque[m], _ = _model_friction(pc, m, w[m], col_z[c, m], g, stribeck_term)
+                    _joint_torques(pc, model_torque, joint_friction)
+                    ltv_inverse_dynamics(matrices, zero_vectors, dq[c], dv[c], zero, rotor, delta)  # C0 dqd + K0 dq
+                    for j in range(N_JOINTS):
+                        rhs[j] = cb[io_arm[0], j] + force[j] - delta[j] - (joint_friction[j] - friction_base[j])
+                    _cholesky_solve(scratch[S_W_FACTOR], rhs, dk1[c])
+                    for j in range(N_JOINTS):
+                        dq_stage[c, j] = dq[c, j] + hs * dv[c, j]
+                        dv_stage[c, j] = dv[c, j] + hs * dk1[c, j]
+                # base stage 2 at t(k, s + 1)
+                t_next = t_start + (k + 1) * h if s + 1 == substeps else t_start + k * h + (s + 1) * hs
+                cursor = _locate(grid, t_next, cursor)
+                ltv_interpolate(grid, mass, damping, stiffness, torque, torque_rate, coef, knot_start, knot_period,
+                                q_start, q_end, cursor, t_next, matrices, vectors)
+                ltv_inverse_dynamics(matrices, vectors, Y[Y_Q], Y[Y_QD], Y[Y_K1], rotor, tau_stage)
+                step_end(hs, bus, ports, params, states, schedule, tau_stage, scratch)
+                MN = scratch[S_MASS]
+                # columns, stage 2 at t_next and the update (the base's stage-2 friction is in Y_FRICTION)
+                for c in range(n_cols):
+                    cb = col_bus[c]
+                    pc = col_pf[c]
+                    force = time_series_value(forcing_t0, forcing_dt, forcing[c], t_next)
+                    for j in range(N_JOINTS):
+                        velocity[j] = Y[Y_QD, j] + dv_stage[c, j]
+                    _model_velocities(pc, velocity, w)
+                    for m in range(BUS_WIDTH):
+                        g, stribeck_term = _asperity_level(pc, m, w[m])
+                        z_stage = _lugre_relax(pc, m, col_z[c, m], hs * w_start[c, m], g_start[c, m], g)
+                        model_torque[m], _ = _model_friction(pc, m, w[m], z_stage, g, stribeck_term)
+                        # the update's bristle state: relaxation over the column's own displacement
+                        displacement = 0.0
+                        for j in range(N_JOINTS):
+                            displacement += pc[FR_CT + j, m] * (hs * (v_base[j] + dv[c, j])
+                                                               + 0.5 * hs * hs * (Y[Y_K1, j] + dk1[c, j]))
+                        col_z[c, m] = _lugre_relax(pc, m, col_z[c, m], displacement, g_start[c, m], g)
+                    _joint_torques(pc, model_torque, joint_friction)
+                    ltv_inverse_dynamics(matrices, zero_vectors, dq_stage[c], dv_stage[c], dk1[c], rotor, delta)
+                    for i in range(N_JOINTS):
+                        residual = cb[io_arm[0], i] + force[i] - (joint_friction[i] - Y[Y_FRICTION, i]) - delta[i]
+                        for j in range(N_JOINTS):
+                            residual -= (pa[i, j] + MN[i, j]) * dk1[c, j]
+                        rhs[i] = residual
+                    _cholesky_solve(scratch[S_W_FACTOR], rhs, delta)  # dk2
+                    for j in range(N_JOINTS):
+                        dq[c, j] += hs * dv[c, j] + 0.5 * hs * hs * dk1[c, j]
+                        dv[c, j] += 1.5 * hs * dk1[c, j] + 0.5 * hs * delta[j]
+                        cb[io_arm[4], j] = dq[c, j]
+                        cb[io_arm[5], j] = dv[c, j]
+        return last, -1
+
+    return sensitivity_loop
+
+
+_sensitivity_loop = _make_sensitivity_loop(_kernel_sources_digest())
+
+
 @numba.njit(cache=True)
 def _tip_output_kernel(grid, pose, twist, jac, hess, t, dq, order, out_pose, out_norms):
     """Output equation (5.11)-(5.13) per sample (visited in time ``order``); see LTVModel.tip_output."""
@@ -1100,6 +1264,50 @@ class LTVArm:
         return int(last), None
 
 
+class LTVSensitivityArm(LTVArm):
+    """The LTV arm with C perturbation columns propagated along the run in the same pass.
+
+    Column c: the plant torque ``forcing[c]`` ((C, n, 6) [N·m], uniform from ``t0`` every ``dt``,
+    linear in between) and the change ``friction_rows[c]`` of the friction block's parameter rows
+    (same layout as the block's params; zeros: none). After :meth:`run`, ``deviation`` (C, n_ticks, 6)
+    [rad] holds each column's q minus the base run's q per tick (see :func:`_sensitivity_loop`).
+    Rigid joints only (no transmission block), no extra torque on the base run.
+    """
+
+    def __init__(self, model: LTVModel, forcing: np.ndarray, t0: float, dt: float, friction_rows: np.ndarray):
+        super().__init__(model)
+        self.forcing = np.ascontiguousarray(np.asarray(forcing, float))
+        if self.forcing.ndim != 3 or self.forcing.shape[2] != N_JOINTS:
+            raise Rx90Error(f"the column forcing must be (C, n, 6), got {self.forcing.shape}", field="forcing")
+        self.t0, self.dt = float(t0), float(dt)
+        self.friction_rows = np.asarray(friction_rows, float)
+        if self.friction_rows.shape[0] != self.forcing.shape[0]:
+            raise Rx90Error("one friction change per column is needed", field="friction_rows")
+        self.deviation: np.ndarray | None = None
+
+    def run(self, loop, bus, record, record_rows, n_ticks, h, t0, substeps, table, noise_table):
+        if any(block.name == "transmission" for block in loop.blocks):
+            raise Rx90Error("the sensitivity columns take rigid joints only", field="joint_stiffness")
+        spring = int(np.flatnonzero(loop.schedule[0] == KIND_SPRING)[0])
+        loop.params[spring, SP_SCALARS, 4] = 0.0
+        scratch = np.zeros((5, N_SCRATCH, BUS_WIDTH))
+        n_cols = self.forcing.shape[0]
+        friction = loop.block_index("friction")
+        col_pf = np.ascontiguousarray(loop.params[friction][None] + self.friction_rows)
+        col_bus = np.zeros((n_cols,) + bus.shape)
+        col_states = np.zeros((n_cols,) + loop.states.shape)
+        col_z = np.ascontiguousarray(np.repeat(loop.states[friction, 0][None], n_cols, axis=0))
+        self.deviation = np.zeros((n_cols, int(n_ticks), N_JOINTS))
+        last, joint = _sensitivity_loop(int(n_ticks), float(h), float(t0), int(substeps), bool(loop.controlled), bus,
+                                        loop.ports, loop.params, loop.states, loop.schedule, table, noise_table,
+                                        scratch, record, record_rows, *self._tables, self.t0, self.dt, self.forcing,
+                                        col_pf, col_bus, col_states, col_z, self.deviation)
+        self.deviation = self.deviation[:, : int(last) + 1]
+        if joint >= 0:
+            return int(last), {"joint": int(joint) + 1, "t": float(t0 + last * h)}
+        return int(last), None
+
+
 @dataclasses.dataclass(eq=False)
 class LTVSimulationResult(SimulationResult):
     """A closed-loop run with the LTV arm: the TCP comes from the output equation (5.11)-(5.13).
@@ -1144,7 +1352,7 @@ def validity(result: LTVSimulationResult) -> dict[str, float]:
 def simulate_perturbation(*, robot: Robot, ltv: LTVModel, q_ref: np.ndarray, t_ref: np.ndarray,
                           qd_ref: np.ndarray, warn: bool = True,
                           extra_torque: TimeSeriesTorque | FrictionChange | None = None,
-                          **simulate_kwargs) -> LTVSimulationResult:
+                          arm: LTVArm | None = None, **simulate_kwargs) -> LTVSimulationResult:
     """Simulation stage of the perturbation method (thesis 5.3, fig 5.2) on the same closed loop.
 
     ``ltv`` must belong to this reference (same :func:`nominal_hash`) and robot model (same
@@ -1154,7 +1362,8 @@ def simulate_perturbation(*, robot: Robot, ltv: LTVModel, q_ref: np.ndarray, t_r
     disturbance T^(x)(t) (:class:`~rx90.model.closed_loop.TimeSeriesTorque`), an input u of the
     linearised system like the motor torque (5.6), and/or a change of the friction block
     (:class:`~rx90.model.closed_loop.FrictionChange`: it acts on the actual velocity, as all
-    friction does here). With ``warn``, a :class:`LinearisationWarning` when :func:`validity`
+    friction does here). ``arm``: a prepared arm of this model instead of ``ltv.arm(extra_torque)``
+    (e.g. :class:`LTVSensitivityArm`). With ``warn``, a :class:`LinearisationWarning` when :func:`validity`
     exceeds :data:`MAX_PERTURBATION_RATIO` or :data:`MAX_SECOND_ORDER_RATIO`.
     """
     expected = nominal_hash(t_ref, q_ref, qd_ref)
@@ -1164,7 +1373,10 @@ def simulate_perturbation(*, robot: Robot, ltv: LTVModel, q_ref: np.ndarray, t_r
     if ltv.model_sha256 != model_hash(robot):
         raise Rx90Error("the LTV model was linearised for another robot model (inertias, spring or kinematics "
                         "differ): preprocess again", field="ltv")
-    base = simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, arm=ltv.arm(extra_torque), **simulate_kwargs)
+    if arm is not None and (arm.model is not ltv or extra_torque is not None):
+        raise Rx90Error("a prepared arm must be of this LTV model and carries its own inputs", field="arm")
+    arm = ltv.arm(extra_torque) if arm is None else arm
+    base = simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, arm=arm, **simulate_kwargs)
     fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(SimulationResult)}
     result = LTVSimulationResult(**fields, ltv=ltv)
     del result.signals["spring_torque"]  # the spring is inside the LTV arm (T0^(N), K0), not a block of its own
