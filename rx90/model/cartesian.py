@@ -11,7 +11,7 @@ closed-form inverse kinematics (``Robot.ik_path``) and the joint velocities from
 Public API
 ----------
 ``ramped_sine_profile(t, *, length, speed, acceleration_time, start_time) -> (s, sd, sdd)``,
-``path_frame(tangent, beam) -> R_world_path``, ``straight_line(*, start, direction, ...) ->
+``path_frame(tangent, beam) -> R_world_path``, ``path_frames(tangents, beams)``, ``straight_line(*, start, direction, ...) ->
 CartesianPath``, ``thesis_straight_line(**overrides) -> CartesianPath``,
 ``joint_reference(robot, path, *, q_start=None) -> (q_ref, qd_ref)``,
 ``joint_velocities(robot, q_ref, twist) -> qd_ref``, ``CartesianPath``,
@@ -117,6 +117,17 @@ def path_frame(tangent, beam) -> np.ndarray:
     z = z / norm
     y = np.cross(z, x)
     return np.column_stack([x, y, z])
+
+
+def path_frames(tangent: np.ndarray, beam: np.ndarray) -> np.ndarray:
+    """:func:`path_frame` for many samples: (n, 3) tangents and beams -> (n, 3, 3)."""
+    x = tangent / np.linalg.norm(tangent, axis=1, keepdims=True)
+    z = beam - np.einsum("ni,ni->n", beam, x)[:, None] * x
+    norm = np.linalg.norm(z, axis=1, keepdims=True)
+    if np.any(norm < 1e-9):
+        raise Rx90Error("the laser beam must not be parallel to the path", field="beam")
+    z = z / norm
+    return np.stack([x, np.cross(z, x), z], axis=-1)
 
 
 def straight_line(

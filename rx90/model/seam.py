@@ -23,7 +23,7 @@ import numpy as np
 
 from rx90.config import SeamConfig
 from rx90.errors import Rx90Error
-from rx90.model.cartesian import CartesianPath, path_frame, ramped_sine_profile
+from rx90.model.cartesian import CartesianPath, path_frame, path_frames, ramped_sine_profile
 
 _SAMPLES_PER_BLEND = 2000  # arc-length table of a blend (speed error ~1e-5)
 
@@ -217,7 +217,7 @@ def seam_path(seam: SeamConfig, *, speed: float | None = None, radius: float | N
     position, tangent = geometry.evaluate(s)
     R_wp = _rpy_matrix(seam.workpiece.rpy)
     beam = R_wp @ np.asarray(seam.beam, float)
-    R_seam = np.stack([path_frame(x, beam) for x in tangent])
+    R_seam = path_frames(tangent, np.broadcast_to(beam, tangent.shape))
     if seam.orientation == "follow":
         R_tool = R_seam
     else:

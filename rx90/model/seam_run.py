@@ -31,7 +31,7 @@ import pandas as pd
 from rx90.config import SeamConfig
 from rx90.errors import Rx90Error
 from rx90.model import effect_terms as et
-from rx90.model.cartesian import joint_velocities
+from rx90.model.cartesian import joint_velocities, path_frames
 from rx90.model.closed_loop import FrictionChange, SimulationResult, TimeSeriesTorque, simulate
 from rx90.model.controller import ControllerSettings
 from rx90.model.ltv import (
@@ -113,17 +113,6 @@ def check_joint_speeds(robot: Robot, seam: SeamConfig, sp: SeamPath, qd_ref: np.
         k, j = (int(v) for v in over[0])
         raise Rx90Error(f"{_where(sp.path, k)}: joint {j + 1} at {math.degrees(abs(qd_ref[k, j])):.0f} deg/s exceeds its "
                         f"{math.degrees(qd_max[j]):.0f} deg/s limit", file=seam.source, field="speed")
-
-
-def path_frames(tangent: np.ndarray, beam: np.ndarray) -> np.ndarray:
-    """:func:`rx90.model.cartesian.path_frame` for many samples: (n, 3) tangents and beams -> (n, 3, 3)."""
-    x = tangent / np.linalg.norm(tangent, axis=1, keepdims=True)
-    z = beam - np.einsum("ni,ni->n", beam, x)[:, None] * x
-    norm = np.linalg.norm(z, axis=1, keepdims=True)
-    if np.any(norm < 1e-9):
-        raise Rx90Error("the laser beam must not be parallel to the path", field="beam")
-    z = z / norm
-    return np.stack([x, np.cross(z, x), z], axis=-1)
 
 
 def _seam_frames(sp: SeamPath, t: np.ndarray) -> np.ndarray:

@@ -243,9 +243,19 @@ def speed_reference(path: PathLinearisation, robot: Robot, speed: float) -> tupl
 
 
 def _lerp(grid: np.ndarray, values: np.ndarray, x: np.ndarray) -> np.ndarray:
-    i = np.clip(np.searchsorted(grid, x, side="right") - 1, 0, grid.size - 2)
-    w = ((x - grid[i]) / (grid[i + 1] - grid[i])).clip(0.0, 1.0).reshape((-1,) + (1,) * (values.ndim - 1))
-    return (1.0 - w) * values[i] + w * values[i + 1]
+    return _lerp_weights(grid, x)(values)
+
+
+class _lerp_weights:
+    """Linear interpolation on ``grid`` at x (n,) for many tables: the interval search done once."""
+
+    def __init__(self, grid: np.ndarray, x: np.ndarray):
+        self.index = np.clip(np.searchsorted(grid, x, side="right") - 1, 0, grid.size - 2)
+        self.weight = ((x - grid[self.index]) / (grid[self.index + 1] - grid[self.index])).clip(0.0, 1.0)
+
+    def __call__(self, values: np.ndarray) -> np.ndarray:
+        w = self.weight.reshape((-1,) + (1,) * (values.ndim - 1))
+        return (1.0 - w) * values[self.index] + w * values[self.index + 1]
 
 
 def speed_ltv_model(path: PathLinearisation, robot: Robot, sp: SeamPath, q_ref: np.ndarray,
@@ -264,21 +274,26 @@ def speed_ltv_model(path: PathLinearisation, robot: Robot, sp: SeamPath, q_ref: 
     qddd0 = nominal.knot_jerks(knots)
     s = np.clip(sp.path.distance, path.s[0], path.s[-1])
     sd = sp.path.speed
-    at = {name: _lerp(path.s, getattr(path, name), s) for name in (
-        "mass", "damping_per_speed", "stiffness_static", "stiffness_per_acceleration", "stiffness_per_speed2",
-        "torque_static", "torque_per_speed2", "tip_jacobian", "tip_hessian")}
+    lerp = _lerp_weights(path.s, s)  # one search for all tables
+    at = {name: lerp(getattr(path, name)) for name in (
+        "mass", "damping_per_speed", "stiffness_static", "stiffness_per_speed2", "torque_static", "torque_per_speed2",
+        "tip_jacobian", "tip_hessian")}
     mass = at["mass"]
     damping = sd[:, None, None] * at["damping_per_speed"]
-    stiffness = (at["stiffness_static"] + np.einsum("nabi,ni->nab", at["stiffness_per_acceleration"], qdd0)
-                 + (sd**2)[:, None, None] * at["stiffness_per_speed2"])
-    torque = at["torque_static"] + np.einsum("nab,nb->na", mass, qdd0) + (sd**2)[:, None] * at["torque_per_speed2"]
-    smooth = np.einsum("nab,nb->na", stiffness, qd0) + np.einsum("nab,nb->na", damping, qdd0)
-    torque_rate = smooth[:, None, :] + np.einsum("nab,nsb->nsa", mass, qddd0)
+    # sum_i qdd0_i Ka_i: contracted at the two bracketing path points, then interpolated (linear in both)
+    per_acceleration = path.stiffness_per_acceleration
+    i, w = lerp.index, lerp.weight[:, None, None]
+    acceleration_part = ((1.0 - w) * (per_acceleration[i] @ qdd0[:, None, :, None])[..., 0]
+                         + w * (per_acceleration[i + 1] @ qdd0[:, None, :, None])[..., 0])
+    stiffness = at["stiffness_static"] + acceleration_part + (sd**2)[:, None, None] * at["stiffness_per_speed2"]
+    torque = at["torque_static"] + (mass @ qdd0[:, :, None])[..., 0] + (sd**2)[:, None] * at["torque_per_speed2"]
+    smooth = (stiffness @ qd0[:, :, None])[..., 0] + (damping @ qdd0[:, :, None])[..., 0]
+    torque_rate = smooth[:, None, :] + np.swapaxes(mass @ np.swapaxes(qddd0, 1, 2), 1, 2)
     jacobian = at["tip_jacobian"]
     return LTVModel(t=sp.path.t.copy(), q0=q0, qd0=qd0, qdd0=qdd0, qddd0=qddd0, mass=mass, damping=damping,
                     stiffness=stiffness, T0=torque, T0_rate=torque_rate, T_world_tcp=sp.path.T_world_tcp.copy()
                     if np.array_equal(q0, q_ref) and _has_poses(sp, q_ref, robot) else robot.fk(q0),
-                    tip_twist=np.einsum("nab,nb->na", jacobian, qd0), tip_jacobian=jacobian,
+                    tip_twist=(jacobian @ qd0[:, :, None])[..., 0], tip_jacobian=jacobian,
                     tip_hessian=at["tip_hessian"], rotor_inertia=path.rotor_inertia.copy(), nominal=nominal,
                     model_sha256=path.model_sha256, robot_name=robot.name, kinematics_sha256=path.kinematics_sha256)
 
