@@ -230,11 +230,31 @@ def micro_interpolate(phi_r: np.ndarray, phid_r: np.ndarray, setpoint_period: fl
     inner = _hermite_basis(np.arange(n_sub) / n_sub, setpoint_period)
     end = _hermite_basis(np.ones(1), setpoint_period)
     out = []
-    for B_inner, B_end in zip(inner, end):
-        samples = np.einsum("cs,cnj->nsj", B_inner, knots).reshape(-1, phi_r.shape[1])
-        last = np.einsum("c,cj->j", B_end[:, 0], knots[:, -1])
-        out.append(np.vstack([samples, last]))
+    out = [np.empty(((n_points - 1) * n_sub + 1, phi_r.shape[1])) for _ in range(3)]
+    for B_inner, B_end, samples in zip(inner, end, out):
+        _hermite_samples(np.ascontiguousarray(B_inner), np.ascontiguousarray(B_end[:, 0]), np.ascontiguousarray(knots),
+                         samples)
     return out[0], out[1], out[2]
+
+
+@numba.njit(cache=True)
+def _hermite_samples(basis, basis_end, knots, out):
+    """out[n n_sub + s] = sum_c basis[c, s] knots[c, n] (interval n, sub-sample s); the last row at the end point."""
+    n_intervals = knots.shape[1]
+    n_sub = basis.shape[1]
+    for n in range(n_intervals):
+        for s in range(n_sub):
+            row = n * n_sub + s
+            for j in range(knots.shape[2]):
+                total = basis[0, s] * knots[0, n, j]
+                for c in range(1, 4):
+                    total += basis[c, s] * knots[c, n, j]
+                out[row, j] = total
+    for j in range(knots.shape[2]):
+        total = basis_end[0] * knots[0, n_intervals - 1, j]
+        for c in range(1, 4):
+            total += basis_end[c] * knots[c, n_intervals - 1, j]
+        out[n_intervals * n_sub, j] = total
 
 
 def _hermite_basis(s: np.ndarray, period: float):

@@ -152,6 +152,8 @@ MAX_PERTURBATION_RATIO = 0.02
 MAX_SECOND_ORDER_RATIO = 0.05
 #: Configuration scale [rad] used when the nominal motion does not move (M0 constant).
 DEFAULT_CONFIGURATION_SCALE = 1.0
+#: Rate [Hz] at which :func:`validity` samples a run (the 1 kHz of the path-error checks).
+VALIDITY_RATE_HZ = 1000.0
 #: First-order tip displacements below this [m] are not used for the second-order ratio.
 _RATIO_FLOOR = 1e-6
 
@@ -1331,6 +1333,12 @@ class LTVSimulationResult(SimulationResult):
         """Simulated TCP poses (n, 4, 4) by the LTV output equation (5.11)-(5.13)."""
         return self.tip["T_world_tcp"]
 
+    def tcp_position_at(self, rows: np.ndarray) -> np.ndarray:
+        """TCP position [m] at sample indices ``rows`` by the output equation (5.11)-(5.13) at those only."""
+        if "tip" in self.__dict__:
+            return self.tip["T_world_tcp"][rows, :3, 3]
+        return self.ltv.tip_output(self.t[rows], self.q[rows])["T_world_tcp"][:, :3, 3]
+
 
 def validity(result: LTVSimulationResult) -> dict[str, float]:
     """How far the run stayed within the linearisation's range (thesis 5.3).
@@ -1338,9 +1346,16 @@ def validity(result: LTVSimulationResult) -> dict[str, float]:
     ``max_abs_dq_rad``: max |q - q0(t)|; ``configuration_scale_rad``: the joint-angle scale over
     which M0 changes by 100 % (:attr:`LTVModel.configuration_scale`); ``perturbation_ratio`` their
     ratio (relative error of the linearised matrices, to first order); ``second_order_ratio``: max
-    |1/2 (D²F dq) dq| / |DF dq| of the tip position (where |DF dq| > 1 µm).
+    |1/2 (D²F dq) dq| / |DF dq| of the tip position (where |DF dq| > 1 µm). Evaluated at
+    :data:`VALIDITY_RATE_HZ` (every sample of the run when its rate is lower, or when the output
+    equation has been evaluated at every sample already).
     """
-    tip = result.tip
+    if "tip" in result.__dict__ or result.t.size < 2:
+        tip = result.tip
+    else:
+        step = max(int(round(1.0 / (VALIDITY_RATE_HZ * (result.t[1] - result.t[0])))), 1)
+        rows = np.arange(0, result.t.size, step)
+        tip = result.ltv.tip_output(result.t[rows], result.q[rows])
     max_dq = float(np.max(np.abs(tip["dq"]))) if tip["dq"].size else 0.0
     scale = result.ltv.configuration_scale
     big = tip["first_order"] > _RATIO_FLOOR

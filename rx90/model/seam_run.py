@@ -132,7 +132,7 @@ def _intervals(mask: np.ndarray) -> list[tuple[int, int]]:
 def seam_path_error(robot: Robot, sp: SeamPath, result, rows: np.ndarray, stiffness: np.ndarray | None = None) -> np.ndarray:
     """Path error [m] (rows, 3) in the seam frame (x along the travel, y lateral, z along the beam).
 
-    The simulated focal point ``result.tcp_position`` (forward kinematics of the nonlinear arm, or
+    The simulated focal point ``result.tcp_position_at(rows)`` (forward kinematics of the nonlinear arm, or
     the LTV output equation (5.11)-(5.13)) minus the reference point, expressed in the seam frame
     at that instant; see :func:`_focal_points` for the reference with elastic joints (``stiffness``).
     """
@@ -153,7 +153,7 @@ def _focal_points(robot: Robot, result, rows: np.ndarray, stiffness: np.ndarray 
     q_ref = result["q_ref"][rows]
     if stiffness is not None and np.any(np.asarray(stiffness) > 0):
         q_ref = robot.static_deflection(q_ref, stiffness)
-    return result.tcp_position[rows], robot.fk(q_ref)[:, :3, 3]
+    return result.tcp_position_at(rows), robot.fk(q_ref)[:, :3, 3]
 
 
 def static_sag(robot: Robot, sp: SeamPath, t: np.ndarray, q_ref: np.ndarray, stiffness: np.ndarray) -> dict:
@@ -299,26 +299,27 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
     tcp, tcp_ref = _focal_points(robot, result, rows, stiffness)
     error = _in_seam_frame(sp, t, tcp - tcp_ref)
     distance = np.interp(t, sp.path.t, sp.path.distance)
-    table = pd.DataFrame({"t": t, "distance": distance})
+    columns = {"t": t, "distance": distance}  # one DataFrame at the end: no column-by-column inserts
     for axis, k in zip("xyz", range(3)):
-        table[f"ref_{axis}"] = tcp_ref[:, k]
-        table[f"tcp_{axis}"] = tcp[:, k]
+        columns[f"ref_{axis}"] = tcp_ref[:, k]
+        columns[f"tcp_{axis}"] = tcp[:, k]
     for axis, k in zip("xyz", range(3)):
-        table[f"error_{axis}"] = error[:, k]
+        columns[f"error_{axis}"] = error[:, k]
     for j in range(N):
-        table[f"joint_error{j + 1}"] = result.joint_error[rows, j]
-        table[f"tau{j + 1}"] = result.motor_torque[rows, j]
-        table[f"q{j + 1}"] = q[:, j]
+        columns[f"joint_error{j + 1}"] = result.joint_error[rows, j]
+        columns[f"tau{j + 1}"] = result.motor_torque[rows, j]
+        columns[f"q{j + 1}"] = q[:, j]
     if isinstance(disturbance, TimeSeriesTorque):
         for j in range(N):
-            table[f"extra_tau{j + 1}"] = result["extra_torque"][rows, j]
+            columns[f"extra_tau{j + 1}"] = result["extra_torque"][rows, j]
     if flexible:
         q_motor = result["q_motor"][rows]
         resolver = _in_seam_frame(sp, t, robot.fk(q_motor)[:, :3, 3] - robot.fk(result["q_ref"][rows])[:, :3, 3])
         for axis, k in zip("xyz", range(3)):
-            table[f"resolver_error_{axis}"] = resolver[:, k]
+            columns[f"resolver_error_{axis}"] = resolver[:, k]
         for j in range(N):
-            table[f"q_motor{j + 1}"] = q_motor[:, j]
+            columns[f"q_motor{j + 1}"] = q_motor[:, j]
+    table = pd.DataFrame(columns)
     tol_y, tol_z = seam.tolerance.lateral, seam.tolerance.vertical
     outside = (np.abs(error[:, 1]) > tol_y) | (np.abs(error[:, 2]) > tol_z)
     qd_fine = np.interp(t, sp.path.t, np.arange(sp.path.t.size))

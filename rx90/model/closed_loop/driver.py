@@ -125,6 +125,12 @@ class SimulationResult:
         """Simulated TCP position [m], (n, 3), world frame."""
         return self.T_world_tcp[:, :3, 3]
 
+    def tcp_position_at(self, rows: np.ndarray) -> np.ndarray:
+        """Simulated TCP position [m] at sample indices ``rows``, (rows, 3): forward kinematics of those only."""
+        if "T_world_tcp" in self.__dict__:
+            return self.T_world_tcp[rows, :3, 3]
+        return self.robot.fk(self.q[rows])[:, :3, 3]
+
     def path_error(self) -> np.ndarray:
         """TCP position error [m] in the reference TCP frame (x along the path, y lateral, z beam), (n, 3).
 
