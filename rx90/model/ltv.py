@@ -135,7 +135,7 @@ from rx90.model.closed_loop import (
     step_end,
     time_series_value,
 )
-from rx90.model.controller import BUS_WIDTH, N_JOINTS
+from rx90.model.controller import BUS_WIDTH, KIND_MICRO_INTERPOLATOR, N_JOINTS
 from rx90.model.interpolation import hermite_weights
 from rx90.model.robot import Robot
 
@@ -583,6 +583,7 @@ class LTVModel:
     tensors: dict | None = dataclasses.field(default=None, repr=False)
     kinematics_sha256: str = ""
     parameter_names: tuple = ()
+    shared_start: "SharedStart | None" = dataclasses.field(default=None, repr=False, compare=False)
 
     @property
     def n_points(self) -> int:
@@ -902,8 +903,12 @@ def _make_ltv_loop(engine_digest: int):
     @numba.njit(cache=True)
     def ltv_loop(n_ticks, h, t_start, substeps, ticking, bus, ports, params, states, schedule, table, noise_table,
                  scratch, record, record_rows, grid, mass, damping, stiffness, torque, torque_rate, coef, knot_start,
-                 knot_period, q_start, q_end, rotor, extra_row, extra_t0, extra_dt, extra_values):
+                 knot_period, q_start, q_end, rotor, extra_row, extra_t0, extra_dt, extra_values, k_first, k_stop):
         """The fixed-step loop with the LTV arm; returns (last sample, tripped joint or -1).
+
+        Ticks ``k_first`` .. the end, the state (bus, states) being that at tick ``k_first``; with
+        0 <= ``k_stop`` < n_ticks - 1 it pauses before tick ``k_stop`` and returns (k_stop, -2) (the
+        state then is that at tick k_stop: :class:`SharedStart`).
 
         ``extra_row`` >= 0: the bus row of the extra torque T^(x), set at each stage from the
         uniform table ``extra_values`` (n, 6) at ``extra_t0 + i extra_dt`` (:func:`time_series_value`,
@@ -928,10 +933,13 @@ def _make_ltv_loop(engine_digest: int):
         zero = np.zeros(N_JOINTS)
         hs = h / substeps
         last = n_ticks - 1
-        cursor = _locate(grid, t_start, 0)
+        t_first = t_start + k_first * h  # the same number as the stage-2 time of the tick before
+        cursor = _locate(grid, t_first, 0)
         ltv_interpolate(grid, mass, damping, stiffness, torque, torque_rate, coef, knot_start, knot_period, q_start,
-                        q_end, cursor, t_start, matrices, vectors)
-        for k in range(last + 1):
+                        q_end, cursor, t_first, matrices, vectors)
+        for k in range(k_first, last + 1):
+            if k == k_stop:
+                return k, -2
             for s in range(substeps):
                 # stage 1 at t = t(k, s): the interpolation is already in matrices, vectors
                 for a in range(N_JOINTS):
@@ -1258,12 +1266,87 @@ class LTVArm:
             extra_args = (-1, 0.0, 1.0, np.zeros((1, N_JOINTS)))
         else:
             extra_args = (int(loop.row("extra_torque.extra_torque")), extra.t0, extra.dt, extra.values)
-        last, joint = _ltv_loop(int(n_ticks), float(h), float(t0), int(substeps), bool(loop.controlled), bus,
-                                loop.ports, loop.params, loop.states, loop.schedule, table, noise_table, scratch,
-                                record, record_rows, *self._tables, *extra_args)
+        args = (int(n_ticks), float(h), float(t0), int(substeps), bool(loop.controlled), bus, loop.ports, loop.params,
+                loop.states, loop.schedule, table, noise_table, scratch, record, record_rows, *self._tables, *extra_args)
+        shared = self.model.shared_start
+        k_first = 0
+        if shared is not None and extra is None and 0 < shared.ticks < int(n_ticks) - 1:
+            key = shared.key(self, loop, bus, args, table, noise_table)
+            k_first = shared.restore(key, loop, bus, scratch, record)
+            if k_first == 0:  # the first run of the group: run to the shared tick and keep the state there
+                last, joint = _ltv_loop(*args, 0, shared.ticks)
+                if joint >= 0:
+                    return int(last), {"joint": int(joint) + 1, "t": float(t0 + last * h)}
+                shared.keep(key, loop, bus, scratch, record)
+                k_first = shared.ticks
+        last, joint = _ltv_loop(*args, k_first, -1)
         if joint >= 0:
             return int(last), {"joint": int(joint) + 1, "t": float(t0 + last * h)}
         return int(last), None
+
+
+class SharedStart:
+    """The closed loop's state at tick ``ticks`` shared by LTV runs that agree up to it.
+
+    The runs of one seam at several speeds (:mod:`rx90.model.speed`) stand still under control
+    during the seam's rest before the motion: same robot and controller, same set-points, the
+    same LTV matrices at s = 0 - the same closed loop up to the motion's start, to rounding (the
+    nominal spline's response to the motion decays by 2 - sqrt(3) per set-point, below 1e-28
+    after the 50 set-points :func:`rx90.model.speed.shared_start` keeps clear of the motion). The
+    first run integrates ticks 0 .. ``ticks`` - 1 and keeps the state (bus, block states, the
+    recorded samples); later runs whose inputs up to that tick agree (:meth:`key`: loop tables,
+    bus and block states, set-point and noise tables exactly, the LTV tables to ``rtol`` of their
+    largest entry) start from it.
+    Runs that do not agree integrate from tick 0 as usual.
+    """
+
+    def __init__(self, ticks: int, rtol: float = 1e-12):
+        self.ticks = int(ticks)
+        self.rtol = float(rtol)
+        self._key = None
+        self._state = None
+        self.reused = 0
+
+    def key(self, arm: "LTVArm", loop, bus, args, table, noise_table) -> tuple:
+        """What the closed loop up to tick ``ticks`` depends on: (exact parts, parts equal to rounding)."""
+        h, t0, substeps, ticking = args[1], args[2], args[3], args[4]
+        t_end = t0 + (self.ticks + 1) * h
+        model = arm.model
+        grid = int(np.searchsorted(model.t, t_end, side="right")) + 1  # points the interpolation reaches
+        knots = int(np.ceil((t_end - model.nominal.start) / model.nominal.period)) + 1
+        micro = np.flatnonzero(loop.schedule[0] == KIND_MICRO_INTERPOLATOR)
+        divider = int(loop.schedule[1, micro[0]]) if micro.size else 1
+        rows = self.ticks // max(divider, 1) + 2
+        exact = (np.array([h, t0, substeps, ticking], float), loop.ports, loop.params, loop.states, loop.schedule, bus,
+                 table[:rows], noise_table[: self.ticks + 1], model.nominal.q_ref[0], model.rotor_inertia)
+        tables = (model.t, model.mass, model.damping, model.stiffness, model.T0, model.T0_rate)
+        rounding = tuple((np.array(x[:grid]), float(np.abs(x).max())) for x in tables)
+        rounding += ((np.array(model.nominal.coefficients[:, :knots]), float(np.abs(model.nominal.coefficients).max())),)
+        return tuple(np.array(x) for x in exact), rounding
+
+    def _agrees(self, key) -> bool:
+        if self._key is None:
+            return False
+        (exact, rounding), (kept_exact, kept_rounding) = key, self._key
+        return (all(a.shape == b.shape and np.array_equal(a, b) for a, b in zip(exact, kept_exact))
+                and all(a.shape == b.shape and np.all(np.abs(a - b) <= self.rtol * max(sa, sb))
+                        for (a, sa), (b, sb) in zip(rounding, kept_rounding)))
+
+    def restore(self, key, loop, bus, scratch, record) -> int:
+        """Put the kept state into this run's arrays when its key agrees: the tick to go on from, else 0."""
+        if self._state is None or not self._agrees(key):
+            return 0
+        kept_bus, kept_states, kept_scratch, kept_record = self._state
+        bus[...] = kept_bus
+        loop.states[...] = kept_states
+        scratch[...] = kept_scratch
+        record[:, : self.ticks] = kept_record
+        self.reused += 1
+        return self.ticks
+
+    def keep(self, key, loop, bus, scratch, record) -> None:
+        self._key = key
+        self._state = (bus.copy(), loop.states.copy(), scratch.copy(), record[:, : self.ticks].copy())
 
 
 class LTVSensitivityArm(LTVArm):

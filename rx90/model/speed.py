@@ -45,9 +45,11 @@ from scipy.interpolate import CubicHermiteSpline
 from rx90.config import SeamConfig
 from rx90.errors import Rx90Error
 from rx90.model.cartesian import CartesianPath, joint_velocities, ramped_sine_profile
+from rx90.model.controller import ControllerSettings
 from rx90.model.ltv import (
     LTVModel,
     NominalTrajectory,
+    SharedStart,
     dynamics_terms,
     kinematics_hash,
     model_hash,
@@ -63,6 +65,8 @@ DEFAULT_PATH_POINTS = 600
 DEFAULT_SPEED_TOLERANCE = 0.005
 #: Factor between the speeds of the max-speed scan before the bisection.
 SCAN_FACTOR = 1.5
+#: Set-points between the end of the state a sweep's runs share and the start of the motion (:func:`shared_start`).
+START_CLEARANCE_SETPOINTS = 50
 N = 6
 
 
@@ -104,6 +108,7 @@ class PathLinearisation:
     rotor_inertia: np.ndarray
     model_sha256: str
     kinematics_sha256: str
+    start: SharedStart | None = dataclasses.field(default=None, repr=False)
 
     @property
     def length(self) -> float:
@@ -258,6 +263,23 @@ class _lerp_weights:
         return (1.0 - w) * values[self.index] + w * values[self.index + 1]
 
 
+def shared_start(path: PathLinearisation, robot: Robot) -> SharedStart | None:
+    """The state the path's runs at every speed share: the closed loop at rest before the motion.
+
+    Ticks of the velocity loop up to :data:`START_CLEARANCE_SETPOINTS` set-points before the
+    seam's motion starts (``rest_before``); None when the rest is shorter. One per path
+    linearisation (:class:`rx90.model.ltv.SharedStart` checks that a run agrees before it reuses it).
+    """
+    if path.start is None:
+        seam = path.seam
+        h = ControllerSettings.from_config(robot.config).velocity_period
+        ticks = int(math.floor((seam.profile.rest_before - START_CLEARANCE_SETPOINTS / seam.rate_hz) / h))
+        if ticks < 1:
+            return None
+        path.start = SharedStart(ticks)
+    return path.start
+
+
 def speed_ltv_model(path: PathLinearisation, robot: Robot, sp: SeamPath, q_ref: np.ndarray,
                     qd_ref: np.ndarray) -> LTVModel:
     """The LTV model (thesis 5.3) of this seam reference from the s-tables: no dynamics call.
@@ -265,7 +287,7 @@ def speed_ltv_model(path: PathLinearisation, robot: Robot, sp: SeamPath, q_ref: 
     Points at every set-point knot; M0, C0, K0, T0^(N) from the module docstring's formulas with
     ṡ from the profile and q̈0 from the nominal set-point spline (as the LTV arm uses it); the
     one-sided dT0/dt = K0 q̇0 + C0 q̈0 + M0 q⃛0; the tip pose by forward kinematics of q0, DF and
-    D²F interpolated linearly in s.
+    D²F interpolated linearly in s; the path's :func:`shared_start` (the rest before the motion, integrated once per sweep).
     """
     _check_path(path, robot)
     nominal = NominalTrajectory(sp.path.t, q_ref, qd_ref)
@@ -295,7 +317,8 @@ def speed_ltv_model(path: PathLinearisation, robot: Robot, sp: SeamPath, q_ref: 
                     if np.array_equal(q0, q_ref) and _has_poses(sp, q_ref, robot) else robot.fk(q0),
                     tip_twist=(jacobian @ qd0[:, :, None])[..., 0], tip_jacobian=jacobian,
                     tip_hessian=at["tip_hessian"], rotor_inertia=path.rotor_inertia.copy(), nominal=nominal,
-                    model_sha256=path.model_sha256, robot_name=robot.name, kinematics_sha256=path.kinematics_sha256)
+                    model_sha256=path.model_sha256, robot_name=robot.name, kinematics_sha256=path.kinematics_sha256,
+                    shared_start=shared_start(path, robot))
 
 
 def _has_poses(sp: SeamPath, q_ref: np.ndarray, robot: Robot) -> bool:
