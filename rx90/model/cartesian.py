@@ -210,7 +210,5 @@ def joint_velocities(robot, q_ref: np.ndarray, twist: np.ndarray) -> np.ndarray:
     The exact derivative of the IK path (what the robot's motion generator sends with the
     set-points), not a finite difference of the sampled angles.
     """
-    qd_ref = np.empty_like(q_ref)
-    for k in range(q_ref.shape[0]):
-        qd_ref[k] = np.linalg.solve(robot.jacobian(q_ref[k]), twist[k])
-    return qd_ref
+    jacobians = np.stack([robot.jacobian(q) for q in q_ref]) if len(q_ref) else np.empty((0, 6, 6))
+    return np.linalg.solve(jacobians, np.asarray(twist, float)[..., None])[..., 0]  # one LAPACK solve per sample

@@ -28,6 +28,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+import numba
 import numpy as np
 
 from rx90.errors import Rx90Error
@@ -460,13 +461,49 @@ def joint_frames(chain: DHChain, q) -> np.ndarray:
     (Khalil & Dombre 2002, section 3.2).
     """
     q = _as_joint_array(q)
-    link_transforms = modified_dh_transforms(chain.alpha, chain.a, chain.d, q + chain.theta_offset)
     frames = np.empty(q.shape[:-1] + (6, 4, 4))
-    T_world_joint = np.broadcast_to(chain.T_world_base, q.shape[:-1] + (4, 4))
-    for j in range(6):
-        T_world_joint = T_world_joint @ link_transforms[..., j, :, :]
-        frames[..., j, :, :] = T_world_joint
+    f = np.asarray
+    _joint_frames_kernel(np.ascontiguousarray(chain.T_world_base, dtype=float), f(chain.alpha, float), f(chain.a, float),
+                         f(chain.d, float), np.ascontiguousarray((q + chain.theta_offset).reshape(-1, 6)),
+                         frames.reshape(-1, 6, 4, 4))
     return frames
+
+
+@numba.njit(cache=True)
+def _joint_frames_kernel(base, alpha, a, d, theta, out):
+    """:func:`joint_frames` per pose: the link transforms of :func:`modified_dh_transforms` chained from ``base``."""
+    link = np.zeros((4, 4))
+    link[3, 3] = 1.0
+    for n in range(theta.shape[0]):
+        for j in range(6):
+            ct, st = math.cos(theta[n, j]), math.sin(theta[n, j])
+            ca, sa = math.cos(alpha[j]), math.sin(alpha[j])
+            link[0, 0], link[0, 1], link[0, 2], link[0, 3] = ct, -st, 0.0, a[j]
+            link[1, 0], link[1, 1], link[1, 2], link[1, 3] = st * ca, ct * ca, -sa, -sa * d[j]
+            link[2, 0], link[2, 1], link[2, 2], link[2, 3] = st * sa, ct * sa, ca, ca * d[j]
+            for i in range(4):
+                for p in range(4):
+                    if j == 0:
+                        acc = base[i, 0] * link[0, p]
+                        for k in range(1, 4):
+                            acc += base[i, k] * link[k, p]
+                    else:
+                        acc = out[n, j - 1, i, 0] * link[0, p]
+                        for k in range(1, 4):
+                            acc += out[n, j - 1, i, k] * link[k, p]
+                    out[n, j, i, p] = acc
+
+
+@numba.njit(cache=True)
+def _times_constant(poses, right, out):
+    """out[n] = poses[n] @ right (4x4, per pose in a loop)."""
+    for n in range(poses.shape[0]):
+        for i in range(4):
+            for p in range(4):
+                acc = poses[n, i, 0] * right[0, p]
+                for k in range(1, 4):
+                    acc += poses[n, i, k] * right[k, p]
+                out[n, i, p] = acc
 
 
 def link_frames(chain: DHChain, q) -> np.ndarray:
@@ -483,7 +520,11 @@ def fk(chain: DHChain, q) -> np.ndarray:
 
     ``q`` (..., 6) [rad] -> (..., 4, 4), translation in m. Vectorised over leading axes.
     """
-    return joint_frames(chain, q)[..., 5, :, :] @ chain.T_flange_tool
+    frames = joint_frames(chain, q)
+    out = np.empty(frames.shape[:-3] + (4, 4))
+    _times_constant(np.ascontiguousarray(frames[..., 5, :, :]).reshape(-1, 4, 4),
+                    np.ascontiguousarray(chain.T_flange_tool, dtype=float), out.reshape(-1, 4, 4))
+    return out
 
 
 def wrist_centre(chain: DHChain, q) -> np.ndarray:
