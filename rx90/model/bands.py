@@ -203,7 +203,7 @@ def path_error_band(robot: Robot, sp: SeamPath, q_ref: np.ndarray, qd_ref: np.nd
             rows = check_rows(base)
             base_error = seam_path_error(robot, sp, base, rows)
             t_rows, q_rows = base.t[rows], base.q[rows]
-            tip = ltv_model.tip_output(t_rows, q_rows)["T_world_tcp"][:, :3, 3]
+            tip = base.tip_at(rows)["T_world_tcp"][:, :3, 3]
             responses = [_in_seam_frame(sp, t_rows, ltv_model.tip_output(t_rows, q_rows + arm.deviation[i, rows])
                                         ["T_world_tcp"][:, :3, 3] - tip)[:, 1:] for i in range(k)]
         else:  # elastic joints: one LTV run per direction, minus the base run

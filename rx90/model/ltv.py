@@ -1416,11 +1416,20 @@ class LTVSimulationResult(SimulationResult):
         """Simulated TCP poses (n, 4, 4) by the LTV output equation (5.11)-(5.13)."""
         return self.tip["T_world_tcp"]
 
+    def tip_at(self, rows: np.ndarray) -> dict[str, np.ndarray]:
+        """:meth:`LTVModel.tip_output` at sample indices ``rows`` only (the last such evaluation is kept)."""
+        rows = np.asarray(rows)
+        kept = self.__dict__.get("_tip_at")
+        if kept is None or not np.array_equal(kept[0], rows):
+            kept = (rows.copy(), self.ltv.tip_output(self.t[rows], self.q[rows]))
+            self.__dict__["_tip_at"] = kept
+        return kept[1]
+
     def tcp_position_at(self, rows: np.ndarray) -> np.ndarray:
         """TCP position [m] at sample indices ``rows`` by the output equation (5.11)-(5.13) at those only."""
         if "tip" in self.__dict__:
             return self.tip["T_world_tcp"][rows, :3, 3]
-        return self.ltv.tip_output(self.t[rows], self.q[rows])["T_world_tcp"][:, :3, 3]
+        return self.tip_at(rows)["T_world_tcp"][:, :3, 3]
 
 
 def validity(result: LTVSimulationResult) -> dict[str, float]:
@@ -1437,8 +1446,7 @@ def validity(result: LTVSimulationResult) -> dict[str, float]:
         tip = result.tip
     else:
         step = max(int(round(1.0 / (VALIDITY_RATE_HZ * (result.t[1] - result.t[0])))), 1)
-        rows = np.arange(0, result.t.size, step)
-        tip = result.ltv.tip_output(result.t[rows], result.q[rows])
+        tip = result.tip_at(np.arange(0, result.t.size, step))
     max_dq = float(np.max(np.abs(tip["dq"]))) if tip["dq"].size else 0.0
     scale = result.ltv.configuration_scale
     big = tip["first_order"] > _RATIO_FLOOR
