@@ -20,9 +20,19 @@ trajectory are nearly dependent (one motion excites few torque patterns), so the
 value decomposition D = U S W^T (rows: time and joint, weighted per joint by the tip lever
 |DF_v,j| / T_max_j) gives the same σ² with the k leading combinations, δp_i = L W_i:
 σ²(t) = Σ_i (G[Φ0 δp_i](t))², k chosen by the captured energy (:data:`ENERGY_TOLERANCE`). Each
-response is one run of the LTV closed loop (thesis 5.3) with T^(x) = -Φ0 δp_i
-(:class:`~rx90.model.closed_loop.TimeSeriesTorque`) minus the run without it, quantisation off
-(the sensitivity of the continuous dynamics; rounding is not differentiable).
+response is the LTV closed loop (thesis 5.3) with T^(x) = -Φ0 δp_i minus the loop without it,
+quantisation off (the sensitivity of the continuous dynamics; rounding is not differentiable).
+
+All k responses in one pass (:class:`rx90.model.ltv.LTVSensitivityArm`): along the base run the
+LTV arm (5.5) and the controller are linear in the deviation, so the state transition is the
+base run's - each direction only forces it differently. Its deviation (δq, δq̇ and the controller
+states) is integrated by the base run's ROS2 stages, sharing per step the interpolation of M0,
+C0, K0, the factor of W and M^N; friction stays the nonlinear block, evaluated at the
+direction's own velocity and bristle state with its moved magnitudes. The path-error response
+is the output equation (5.11)-(5.13) at q + δq minus that at q. A step costs the base run plus,
+per direction, the controller, the friction models and a few 6x6 products - not k more runs;
+it equals k separate runs minus the base to about 1e-4 of the response (the difference: the
+base run's W in the W-method, which keeps it second order). Elastic joints: k separate runs.
 
 The probability of leaving the tolerance: the nominal path error plus the Gaussian
 ε(t) = Σ_i R_i(t) z_i, z ~ N(0, I_k): per sample in closed form, and for the whole seam

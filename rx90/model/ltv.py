@@ -74,7 +74,9 @@ Public API
 qd_ref, n_points=300) -> LTVModel``, ``LTVModel`` (``interpolate``, ``tip_output``, ``arm``,
 ``A_ss``, ``B_ss``, ``C_ss``, ``G_ss``, ``to_arrays``, ``from_arrays``), ``LTVArm``,
 ``simulate_perturbation(*, robot, ltv, q_ref, t_ref, qd_ref, ...) -> LTVSimulationResult``,
-``validity(result)``, ``LinearisationWarning``, ``DEFAULT_POINTS``; per-parameter tensors:
+``validity(result)``, ``LinearisationWarning``, ``DEFAULT_POINTS``; ``LTVSensitivityArm`` (perturbation
+columns along one run, for :mod:`rx90.model.bands`), ``SharedStart`` (a state several runs share,
+for the speed sweeps of :mod:`rx90.model.speed`); per-parameter tensors:
 ``parameter_tensors(robot, q0, qd0, qdd0)``, ``LTVModel.with_parameters(robot)``,
 ``kinematics_hash(robot)``, ``tip_terms(robot, q)``, ``dynamics_terms(model, data, q, qd, qdd)``.
 
@@ -557,6 +559,7 @@ class LTVModel:
     [m/s, rad/s]; ``tip_jacobian`` DF (n, 6, 6), ``tip_hessian`` D²F (n, 6, 6, 6) [m/rad, m/rad²].
     ``rotor_inertia`` T^T J^(m) T (6, 6) [kg·m²], the part of M0 the engine's arm block carries;
     ``nominal`` the trajectory they belong to; ``model_sha256`` the robot model's hash.
+    ``shared_start`` (optional): a :class:`SharedStart` its runs may start from.
     ``tensors`` (optional, :func:`parameter_tensors`): the derivatives of mass, damping,
     stiffness, T0 and rotor_inertia with respect to the ``parameter_names`` (last axis), valid for
     robots of ``kinematics_sha256`` (:func:`kinematics_hash`); see :meth:`with_parameters`.

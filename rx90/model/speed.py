@@ -19,6 +19,8 @@ the tables into the LTV model of thesis 5.3 at that speed (matrices at every set
 linear interpolation in s, the nominal motion q̈0, q⃛0 from the set-point spline as in
 :mod:`rx90.model.ltv`) - no dynamics call per speed. :func:`run_at_speed` simulates it in the
 closed loop (:func:`rx90.model.seam_run.run_one`, same controller, drive and friction blocks).
+The runs at every speed share the closed loop at rest before the motion (:func:`shared_start`):
+it is integrated once per path, and each speed goes on from its state.
 
 :func:`find_max_speed`: the highest speed at which the seam stays within tolerance with no
 following-error trip, by a geometric scan then bisection on the fast path, confirmed by a
@@ -29,7 +31,7 @@ Public API: ``PathLinearisation``, ``linearise_path(robot, seam, *, radius=None,
 ``speed_reference(path, robot, speed) -> (SeamPath, q_ref, qd_ref)``,
 ``speed_ltv_model(path, robot, sp, q_ref, qd_ref) -> LTVModel``,
 ``run_at_speed(robot, seam, path, speed, *, method="ltv", seed=0) -> SimulationRun``,
-``kinematic_speed_limit(path, robot) -> (speed, cause)``,
+``kinematic_speed_limit(path, robot) -> (speed, cause)``, ``shared_start(path, robot)``,
 ``find_max_speed(robot, seam, *, path=None, radius=None, ...) -> MaxSpeedResult``, ``limiting_cause``.
 """
 
