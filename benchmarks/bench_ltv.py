@@ -14,15 +14,17 @@ kernels are loaded (or compiled) by a warm-up run first, not timed.
 Issue 18 (one linearisation, many answers), in the same run:
 
 * ``sweep``: a 10-speed sweep of the line (100-550 mm/s) from one path linearisation
-  (:func:`rx90.model.speed.linearise_path`, speed-scaled LTV models, no dynamics call per speed),
+  (:func:`rx90.model.speed.linearise_path`, speed-scaled LTV models, no dynamics call per speed,
+  the rest before the motion integrated once for all speeds: :func:`rx90.model.speed.shared_start`),
   each speed evaluated as ``rx90 simulate`` does (path error, stretches, trips); ratios to one
   nonlinear run of the line at 100 mm/s, bare (:func:`~rx90.model.closed_loop.simulate`) and as
   ``rx90 simulate`` evaluates it (:func:`~rx90.model.seam_run.run_one`); the speed-scaled LTV
   checked against nonlinear runs at the slowest and the fastest speed.
 * ``band``: the ±2σ path-error band of the line at 100 mm/s from the covariance of an
-  identification on synthetic data (1 % of T_max torque noise): its time against one nonlinear
-  run, and σ against the spread of 20 nonlinear runs with parameters drawn from the covariance
-  (quantisation off in both, at the peak of the path error and the largest σ).
+  identification on synthetic data (1 % of T_max torque noise; all parameter directions in one
+  pass along the base LTV run, :class:`rx90.model.ltv.LTVSensitivityArm`): its time against one
+  nonlinear run, and σ against the spread of 20 nonlinear runs with parameters drawn from the
+  covariance (quantisation off in both, at the peak of the path error and the largest σ).
 * ``max_speed``: :func:`rx90.model.speed.find_max_speed` on a 300 mm line (0.25 s ramps, ±0.05 mm
   tolerance: the path error grows smoothly with the speed) against a brute-force scan of nonlinear
   runs in 2 % steps from the seam's programmed speed until the verdict changes: the two answers
@@ -31,6 +33,19 @@ Issue 18 (one linearisation, many answers), in the same run:
   scan starts; see the report of issue 18.)
 
 Load on a shared machine changes every time; each ratio is the best of two interleaved repeats.
+
+Figures (issue 18 targets: at most 3x one nonlinear run; 2-core machine under a load average of
+about 7 from other jobs, so absolute times are 1.5-2x those of a quiet machine). Before the
+one-pass band and the sweep's shared start, interleaved with the code after them in the same
+conditions (best of 2 x 2): sweep 3.5-3.6x, band 3.5-3.8x; after: sweep 2.3-2.4x (2.5x in a
+whole run of this script; 2.2x against ``run_one``), band 2.0-2.1x (2.2x here). Band against the
+Monte Carlo at the peak: σ_y / spread 1.00, σ_z / spread 0.78 (the same as k separate runs: the
+one-pass responses equal them to 1e-4). Where the time goes now: the sweep is its LTV loops
+(about 60 %: 54 s of closed loop for the 12 s of the nonlinear run, at 0.32 of its cost per
+step), the path linearisation (IK and RNEA derivatives, about 10 %) and per speed the reference,
+the speed-scaled model and the evaluation (about 30 %); the band is the base run plus six
+perturbation columns (about 2.3 µs per column and step, 0.5 of an LTV step: the controller and
+the friction models of each column) and the path linearisation.
 
 Run: ``.venv/bin/python benchmarks/bench_ltv.py``.
 """
