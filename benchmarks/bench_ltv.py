@@ -42,9 +42,9 @@ whole run of this script; 2.2x against ``run_one``), band 2.0-2.1x (2.2x here). 
 Monte Carlo at the peak: σ_y / spread 1.00, σ_z / spread 0.78 (the same as k separate runs: the
 one-pass responses equal them to 1e-4). Where the time goes now: the sweep is its LTV loops
 (about 60 %: 54 s of closed loop for the 12 s of the nonlinear run, at 0.32 of its cost per
-step), the path linearisation (IK and RNEA derivatives, about 10 %) and per speed the reference,
-the speed-scaled model and the evaluation (about 30 %); the band is the base run plus six
-perturbation columns (about 2.3 µs per column and step, 0.5 of an LTV step: the controller and
+step), the path linearisation (IK and RNEA derivatives, about 15 %) and per speed the reference,
+the speed-scaled model and the evaluation (about 25 %); the band is the base run plus six
+perturbation columns (about half an LTV step per column: the controller and
 the friction models of each column) and the path linearisation.
 
 Run: ``.venv/bin/python benchmarks/bench_ltv.py``.
