@@ -88,6 +88,20 @@ def test_a_rank_one_band_is_the_nonlinear_response_to_that_parameter_change(iden
         assert np.max(np.abs(band.sigma[:, k] - response[:, k])) < 0.1 * response[peak, k]
 
 
+def test_the_one_pass_responses_are_those_of_one_ltv_run_per_direction(identified, line_reference):
+    """All directions along one base run (shared W, interpolation; friction per direction) against k runs."""
+    _, _, robot, covariance = identified
+    _, sp, q_ref, qd_ref, model = line_reference
+    one = bands.path_error_band(robot, sp, q_ref, qd_ref, ltv_model=model, covariance=covariance, max_directions=3)
+    runs = bands.path_error_band(robot, sp, q_ref, qd_ref, ltv_model=model, covariance=covariance, max_directions=3,
+                                 one_pass=False)
+    assert one.responses.shape == runs.responses.shape == (3,) + one.sigma.shape
+    for i in range(3):
+        peak = np.abs(runs.responses[i]).max()
+        assert peak > 1e-9 and np.abs(one.responses[i] - runs.responses[i]).max() < 2e-3 * peak
+    np.testing.assert_allclose(one.sigma.max(axis=0), runs.sigma.max(axis=0), rtol=2e-3)
+
+
 def test_band_scales_with_the_root_of_the_covariance(identified, line_reference):
     _, _, robot, covariance = identified
     _, sp, q_ref, qd_ref, model = line_reference

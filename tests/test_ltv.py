@@ -462,6 +462,35 @@ def test_speed_scaled_ltv_matches_the_nonlinear_model_at_the_slowest_and_fastest
     assert max(d["torque_difference_p95_percent_of_max"]) <= 0.1
 
 
+def test_the_speeds_of_a_sweep_share_the_rest_before_the_motion(rx90b, tmp_path):
+    """SharedStart: a second speed goes on from the first one's state at rest, as if it had run from t = 0;
+    a run whose loop differs (quantisation off) does not take it."""
+    import dataclasses
+
+    from rx90.model import speed
+    from test_bands import short_line
+
+    seam = load_seam_config(short_line(tmp_path, profile={"acceleration_time": "0.25 s", "rest_before": "0.5 s",
+                                                           "rest_after": "0.2 s"}))
+    path = speed.linearise_path(rx90b, seam, n_points=40)
+    speed.run_at_speed(rx90b, seam, path, 0.2)  # integrates the rest once and keeps the state at its end
+    shared = path.start
+    assert shared.ticks == round((0.5 - speed.START_CLEARANCE_SETPOINTS / seam.rate_hz) / 2.5e-4) and shared.reused == 0
+    second = speed.run_at_speed(rx90b, seam, path, 0.3)
+    assert shared.reused == 1
+    fresh = dataclasses.replace(path, start=None)  # a shared start of its own: the first run goes from t = 0
+    alone = speed.run_at_speed(rx90b, seam, fresh, 0.3)
+    assert fresh.start.reused == 0
+    for column in ["error_y", "error_z"] + [f"tau{j}" for j in range(1, 7)] + [f"q{j}" for j in range(1, 7)]:
+        a, b = second.table[column].to_numpy(), alone.table[column].to_numpy()
+        assert np.abs(a - b).max() <= 1e-9 * np.abs(b).max() + 1e-15, column
+    reference = speed.speed_reference(path, rx90b, 0.25)
+    model = speed.speed_ltv_model(path, rx90b, *reference)
+    ltv.simulate_perturbation(robot=rx90b, ltv=model, q_ref=reference[1], t_ref=reference[0].path.t,
+                              qd_ref=reference[2], quantisation=False, warn=False)
+    assert shared.reused == 1  # another controller (no quantisation): integrated from t = 0
+
+
 def test_an_ltv_sweep_of_rx90_simulate_scales_one_path_linearisation(tmp_path):
     """``rx90 simulate --method ltv --speed a,b``: one path linearisation, the nonlinear sweep's answers."""
     from rx90.pipeline.simulate import run_simulate

@@ -160,7 +160,7 @@ def _torque_basis(robot: Robot, ltv_model: LTVModel, t: np.ndarray, factor: np.n
 def path_error_band(robot: Robot, sp: SeamPath, q_ref: np.ndarray, qd_ref: np.ndarray, *, ltv_model: LTVModel,
                     covariance: np.ndarray, nominal_error: np.ndarray | None = None, seed: int = 0,
                     energy_tolerance: float = ENERGY_TOLERANCE, max_directions: int = MAX_DIRECTIONS,
-                    samples: int = PROBABILITY_SAMPLES, **simulate_kwargs) -> PathErrorBand:
+                    samples: int = PROBABILITY_SAMPLES, one_pass: bool = True, **simulate_kwargs) -> PathErrorBand:
     """The ±2σ band of the seam-frame path error of one seam reference (module docstring).
 
     ``ltv_model`` the LTV model of this reference (thesis 5.3; e.g.
@@ -168,6 +168,8 @@ def path_error_band(robot: Robot, sp: SeamPath, q_ref: np.ndarray, qd_ref: np.nd
     parameter vector (extra rows of appended effects are ignored); ``nominal_error`` (rows, 3)
     [m] the path error the band is drawn around at the 1 kHz rows of the run (default: the
     LTV run without quantisation). ``simulate_kwargs``: the elastic joints etc. of the run.
+    ``one_pass`` False: one LTV run per direction minus the base run (what the one pass equals;
+    elastic joints always run so).
     """
     start_time = time.perf_counter()
     covariance = np.asarray(covariance, float)
@@ -202,7 +204,7 @@ def path_error_band(robot: Robot, sp: SeamPath, q_ref: np.ndarray, qd_ref: np.nd
     elastic = np.any(np.asarray(simulate_kwargs.get("joint_stiffness") or 0.0, float) > 0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", LinearisationWarning)
-        if not elastic:  # all directions in one pass along the base run (LTVSensitivityArm)
+        if one_pass and not elastic:  # all directions in one pass along the base run (LTVSensitivityArm)
             presliding = simulate_kwargs.get("presliding") or robot.config.friction.presliding.model
             rows_of = functools.partial(_friction_rows, presliding=presliding, q0=q_ref[0])
             reference_rows = rows_of(robot)
@@ -216,7 +218,7 @@ def path_error_band(robot: Robot, sp: SeamPath, q_ref: np.ndarray, qd_ref: np.nd
             tip = base.tip_at(rows)["T_world_tcp"][:, :3, 3]
             responses = [_in_seam_frame(sp, t_rows, ltv_model.tip_output(t_rows, q_rows + arm.deviation[i, rows])
                                         ["T_world_tcp"][:, :3, 3] - tip)[:, 1:] for i in range(k)]
-        else:  # elastic joints: one LTV run per direction, minus the base run
+        else:  # one LTV run per direction, minus the base run
             base = simulate_perturbation(robot=robot, ltv=ltv_model, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, **options)
             rows = check_rows(base)
             base_error = seam_path_error(robot, sp, base, rows)
