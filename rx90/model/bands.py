@@ -20,9 +20,19 @@ trajectory are nearly dependent (one motion excites few torque patterns), so the
 value decomposition D = U S W^T (rows: time and joint, weighted per joint by the tip lever
 |DF_v,j| / T_max_j) gives the same σ² with the k leading combinations, δp_i = L W_i:
 σ²(t) = Σ_i (G[Φ0 δp_i](t))², k chosen by the captured energy (:data:`ENERGY_TOLERANCE`). Each
-response is one run of the LTV closed loop (thesis 5.3) with T^(x) = -Φ0 δp_i
-(:class:`~rx90.model.closed_loop.TimeSeriesTorque`) minus the run without it, quantisation off
-(the sensitivity of the continuous dynamics; rounding is not differentiable).
+response is the LTV closed loop (thesis 5.3) with T^(x) = -Φ0 δp_i minus the loop without it,
+quantisation off (the sensitivity of the continuous dynamics; rounding is not differentiable).
+
+All k responses in one pass (:class:`rx90.model.ltv.LTVSensitivityArm`): along the base run the
+LTV arm (5.5) and the controller are linear in the deviation, so the state transition is the
+base run's - each direction only forces it differently. Its deviation (δq, δq̇ and the controller
+states) is integrated by the base run's ROS2 stages, sharing per step the interpolation of M0,
+C0, K0, the factor of W and M^N; friction stays the nonlinear block, evaluated at the
+direction's own velocity and bristle state with its moved magnitudes. The path-error response
+is the output equation (5.11)-(5.13) at q + δq minus that at q. A step costs the base run plus,
+per direction, the controller, the friction models and a few 6x6 products - not k more runs;
+it equals k separate runs minus the base to about 1e-4 of the response (the difference: the
+base run's W in the W-method, which keeps it second order). Elastic joints: k separate runs.
 
 The probability of leaving the tolerance: the nominal path error plus the Gaussian
 ε(t) = Σ_i R_i(t) z_i, z ~ N(0, I_k): per sample in closed form, and for the whole seam
@@ -35,6 +45,7 @@ Public API: ``covariance_factor(covariance)``, ``PathErrorBand``,
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 import warnings
@@ -43,11 +54,11 @@ import numpy as np
 from scipy.special import ndtr
 
 from rx90.errors import Rx90Error
-from rx90.model.closed_loop import TimeSeriesTorque
-from rx90.model.ltv import LinearisationWarning, LTVModel, simulate_perturbation
+from rx90.model.closed_loop import TimeSeriesTorque, friction_block
+from rx90.model.ltv import LinearisationWarning, LTVModel, LTVSensitivityArm, simulate_perturbation
 from rx90.model.robot import Robot
 from rx90.model.seam import SeamPath
-from rx90.model.seam_run import check_rows, seam_path_error
+from rx90.model.seam_run import _in_seam_frame, check_rows, seam_path_error
 
 #: Residual (relative, root of the energy) of the weighted input torques left out by the k directions.
 ENERGY_TOLERANCE = 0.1
@@ -149,7 +160,7 @@ def _torque_basis(robot: Robot, ltv_model: LTVModel, t: np.ndarray, factor: np.n
 def path_error_band(robot: Robot, sp: SeamPath, q_ref: np.ndarray, qd_ref: np.ndarray, *, ltv_model: LTVModel,
                     covariance: np.ndarray, nominal_error: np.ndarray | None = None, seed: int = 0,
                     energy_tolerance: float = ENERGY_TOLERANCE, max_directions: int = MAX_DIRECTIONS,
-                    samples: int = PROBABILITY_SAMPLES, **simulate_kwargs) -> PathErrorBand:
+                    samples: int = PROBABILITY_SAMPLES, one_pass: bool = True, **simulate_kwargs) -> PathErrorBand:
     """The ±2σ band of the seam-frame path error of one seam reference (module docstring).
 
     ``ltv_model`` the LTV model of this reference (thesis 5.3; e.g.
@@ -157,6 +168,8 @@ def path_error_band(robot: Robot, sp: SeamPath, q_ref: np.ndarray, qd_ref: np.nd
     parameter vector (extra rows of appended effects are ignored); ``nominal_error`` (rows, 3)
     [m] the path error the band is drawn around at the 1 kHz rows of the run (default: the
     LTV run without quantisation). ``simulate_kwargs``: the elastic joints etc. of the run.
+    ``one_pass`` False: one LTV run per direction minus the base run (what the one pass equals;
+    elastic joints always run so).
     """
     start_time = time.perf_counter()
     covariance = np.asarray(covariance, float)
@@ -182,25 +195,42 @@ def path_error_band(robot: Robot, sp: SeamPath, q_ref: np.ndarray, qd_ref: np.nd
     directions = (factor @ right[:k].T).T  # (k, n_p): 1 σ parameter changes
     n_rigid = robot.n_parameters - len(robot.friction.linear_values)
     options = dict(simulate_kwargs, quantisation=False, seed=seed, warn=False)
+    torques = np.stack([-(rigid @ right[i]) for i in range(k)])  # T^(x) = -Φ0_rigid δp_i, (k, n, 6)
+    moved = []
+    for i in range(k):
+        friction_moved = robot.parameters.copy()
+        friction_moved[n_rigid:] += directions[i, n_rigid:]  # the friction block's magnitudes, natively
+        moved.append(robot.with_parameters(friction_moved) if np.any(directions[i, n_rigid:] != 0) else robot)
+    elastic = np.any(np.asarray(simulate_kwargs.get("joint_stiffness") or 0.0, float) > 0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", LinearisationWarning)
-        base = simulate_perturbation(robot=robot, ltv=ltv_model, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, **options)
-        rows = check_rows(base)
-        base_error = seam_path_error(robot, sp, base, rows)
-        responses = []
-        for i in range(k):
-            torque = rigid @ right[i]  # Φ0_rigid δp_i (n, 6)
-            disturbance = TimeSeriesTorque(float(t[0]), dt, -torque)
-            friction_moved = robot.parameters.copy()
-            friction_moved[n_rigid:] += directions[i, n_rigid:]  # the friction block's magnitudes, natively
-            plant = robot.with_parameters(friction_moved) if np.any(directions[i, n_rigid:] != 0) else robot
-            run = simulate_perturbation(robot=plant, ltv=ltv_model, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref,
-                                        extra_torque=disturbance, **options)
-            n = min(run.t.size, base.t.size)
-            common = rows[rows < n]
-            response = np.zeros((rows.size, 3))
-            response[: common.size] = seam_path_error(robot, sp, run, common) - base_error[: common.size]
-            responses.append(response[:, 1:])
+        if one_pass and not elastic:  # all directions in one pass along the base run (LTVSensitivityArm)
+            presliding = simulate_kwargs.get("presliding") or robot.config.friction.presliding.model
+            rows_of = functools.partial(_friction_rows, presliding=presliding, q0=q_ref[0])
+            reference_rows = rows_of(robot)
+            arm = LTVSensitivityArm(ltv_model, torques, float(t[0]), dt,
+                                    np.stack([rows_of(plant) - reference_rows for plant in moved]))
+            base = simulate_perturbation(robot=robot, ltv=ltv_model, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, arm=arm,
+                                         **options)
+            rows = check_rows(base)
+            base_error = seam_path_error(robot, sp, base, rows)
+            t_rows, q_rows = base.t[rows], base.q[rows]
+            tip = base.tip_at(rows)["T_world_tcp"][:, :3, 3]
+            responses = [_in_seam_frame(sp, t_rows, ltv_model.tip_output(t_rows, q_rows + arm.deviation[i, rows])
+                                        ["T_world_tcp"][:, :3, 3] - tip)[:, 1:] for i in range(k)]
+        else:  # one LTV run per direction, minus the base run
+            base = simulate_perturbation(robot=robot, ltv=ltv_model, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, **options)
+            rows = check_rows(base)
+            base_error = seam_path_error(robot, sp, base, rows)
+            responses = []
+            for i in range(k):
+                run = simulate_perturbation(robot=moved[i], ltv=ltv_model, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref,
+                                            extra_torque=TimeSeriesTorque(float(t[0]), dt, torques[i]), **options)
+                n = min(run.t.size, base.t.size)
+                common = rows[rows < n]
+                response = np.zeros((rows.size, 3))
+                response[: common.size] = seam_path_error(robot, sp, run, common) - base_error[: common.size]
+                responses.append(response[:, 1:])
     responses = np.stack(responses)  # (k, rows, 2)
     nominal = (base_error if nominal_error is None else np.asarray(nominal_error, float))[:, 1:]
     m = min(nominal.shape[0], responses.shape[1])
@@ -214,6 +244,11 @@ def path_error_band(robot: Robot, sp: SeamPath, q_ref: np.ndarray, qd_ref: np.nd
                          captured_energy=float(1.0 - left[k - 1]), tolerance=tolerance, probability_outside=p_any,
                          max_sample_probability=p_sample, rank=int(factor.shape[1]),
                          seconds=time.perf_counter() - start_time)
+
+
+def _friction_rows(robot: Robot, *, presliding: str, q0: np.ndarray) -> np.ndarray:
+    """The friction block's parameter rows of ``robot`` (:func:`rx90.model.closed_loop.friction_block`)."""
+    return friction_block(robot, presliding=presliding, q0=q0).params
 
 
 def _lerp_time(grid: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -74,7 +74,9 @@ Public API
 qd_ref, n_points=300) -> LTVModel``, ``LTVModel`` (``interpolate``, ``tip_output``, ``arm``,
 ``A_ss``, ``B_ss``, ``C_ss``, ``G_ss``, ``to_arrays``, ``from_arrays``), ``LTVArm``,
 ``simulate_perturbation(*, robot, ltv, q_ref, t_ref, qd_ref, ...) -> LTVSimulationResult``,
-``validity(result)``, ``LinearisationWarning``, ``DEFAULT_POINTS``; per-parameter tensors:
+``validity(result)``, ``LinearisationWarning``, ``DEFAULT_POINTS``; ``LTVSensitivityArm`` (perturbation
+columns along one run, for :mod:`rx90.model.bands`), ``SharedStart`` (a state several runs share,
+for the speed sweeps of :mod:`rx90.model.speed`); per-parameter tensors:
 ``parameter_tensors(robot, q0, qd0, qdd0)``, ``LTVModel.with_parameters(robot)``,
 ``kinematics_hash(robot)``, ``tip_terms(robot, q)``, ``dynamics_terms(model, data, q, qd, qdd)``.
 
@@ -108,23 +110,34 @@ from scipy.interpolate import CubicSpline
 
 from rx90.errors import Rx90Error
 from rx90.model.closed_loop import (
+    FR_CT,
     KIND_SPRING,
     N_SCRATCH,
+    S_MASS,
     S_VECTORS,
+    S_W_FACTOR,
     SP_SCALARS,
+    Y_FRICTION,
     Y_K1,
     Y_Q,
     Y_QD,
     FrictionChange,
     SimulationResult,
     TimeSeriesTorque,
+    _asperity_level,
+    _cholesky_solve,
+    _joint_torques,
+    _lugre_relax,
+    _model_friction,
+    _model_velocities,
     _plant_blocks,
+    controller_tick,
     simulate,
     step_begin,
     step_end,
     time_series_value,
 )
-from rx90.model.controller import BUS_WIDTH, N_JOINTS
+from rx90.model.controller import BUS_WIDTH, KIND_MICRO_INTERPOLATOR, N_JOINTS
 from rx90.model.interpolation import hermite_weights
 from rx90.model.robot import Robot
 
@@ -141,6 +154,8 @@ MAX_PERTURBATION_RATIO = 0.02
 MAX_SECOND_ORDER_RATIO = 0.05
 #: Configuration scale [rad] used when the nominal motion does not move (M0 constant).
 DEFAULT_CONFIGURATION_SCALE = 1.0
+#: Rate [Hz] at which :func:`validity` samples a run (the 1 kHz of the path-error checks).
+VALIDITY_RATE_HZ = 1000.0
 #: First-order tip displacements below this [m] are not used for the second-order ratio.
 _RATIO_FLOOR = 1e-6
 
@@ -544,6 +559,7 @@ class LTVModel:
     [m/s, rad/s]; ``tip_jacobian`` DF (n, 6, 6), ``tip_hessian`` D²F (n, 6, 6, 6) [m/rad, m/rad²].
     ``rotor_inertia`` T^T J^(m) T (6, 6) [kg·m²], the part of M0 the engine's arm block carries;
     ``nominal`` the trajectory they belong to; ``model_sha256`` the robot model's hash.
+    ``shared_start`` (optional): a :class:`SharedStart` its runs may start from.
     ``tensors`` (optional, :func:`parameter_tensors`): the derivatives of mass, damping,
     stiffness, T0 and rotor_inertia with respect to the ``parameter_names`` (last axis), valid for
     robots of ``kinematics_sha256`` (:func:`kinematics_hash`); see :meth:`with_parameters`.
@@ -570,6 +586,7 @@ class LTVModel:
     tensors: dict | None = dataclasses.field(default=None, repr=False)
     kinematics_sha256: str = ""
     parameter_names: tuple = ()
+    shared_start: "SharedStart | None" = dataclasses.field(default=None, repr=False, compare=False)
 
     @property
     def n_points(self) -> int:
@@ -889,8 +906,12 @@ def _make_ltv_loop(engine_digest: int):
     @numba.njit(cache=True)
     def ltv_loop(n_ticks, h, t_start, substeps, ticking, bus, ports, params, states, schedule, table, noise_table,
                  scratch, record, record_rows, grid, mass, damping, stiffness, torque, torque_rate, coef, knot_start,
-                 knot_period, q_start, q_end, rotor, extra_row, extra_t0, extra_dt, extra_values):
+                 knot_period, q_start, q_end, rotor, extra_row, extra_t0, extra_dt, extra_values, k_first, k_stop):
         """The fixed-step loop with the LTV arm; returns (last sample, tripped joint or -1).
+
+        Ticks ``k_first`` .. the end, the state (bus, states) being that at tick ``k_first``; with
+        0 <= ``k_stop`` < n_ticks - 1 it pauses before tick ``k_stop`` and returns (k_stop, -2) (the
+        state then is that at tick k_stop: :class:`SharedStart`).
 
         ``extra_row`` >= 0: the bus row of the extra torque T^(x), set at each stage from the
         uniform table ``extra_values`` (n, 6) at ``extra_t0 + i extra_dt`` (:func:`time_series_value`,
@@ -915,10 +936,13 @@ def _make_ltv_loop(engine_digest: int):
         zero = np.zeros(N_JOINTS)
         hs = h / substeps
         last = n_ticks - 1
-        cursor = _locate(grid, t_start, 0)
+        t_first = t_start + k_first * h  # the same number as the stage-2 time of the tick before
+        cursor = _locate(grid, t_first, 0)
         ltv_interpolate(grid, mass, damping, stiffness, torque, torque_rate, coef, knot_start, knot_period, q_start,
-                        q_end, cursor, t_start, matrices, vectors)
-        for k in range(last + 1):
+                        q_end, cursor, t_first, matrices, vectors)
+        for k in range(k_first, last + 1):
+            if k == k_stop:
+                return k, -2
             for s in range(substeps):
                 # stage 1 at t = t(k, s): the interpolation is already in matrices, vectors
                 for a in range(N_JOINTS):
@@ -952,6 +976,159 @@ def _make_ltv_loop(engine_digest: int):
 
 
 _ltv_loop = _make_ltv_loop(_kernel_sources_digest())
+
+
+def _make_sensitivity_loop(engine_digest: int):
+    @numba.njit(cache=True)
+    def sensitivity_loop(n_ticks, h, t_start, substeps, ticking, bus, ports, params, states, schedule, table,
+                         noise_table, scratch, record, record_rows, grid, mass, damping, stiffness, torque, torque_rate,
+                         coef, knot_start, knot_period, q_start, q_end, rotor, forcing_t0, forcing_dt, forcing,
+                         col_pf, col_bus, col_states, col_z, col_dq):
+        """:func:`_ltv_loop` (no extra torque) plus C perturbation columns propagated along it in one pass.
+
+        Column c is the same closed loop with the plant torque ``forcing[c]`` (a uniform (n, 6)
+        table from ``forcing_t0`` every ``forcing_dt``, as :func:`time_series_value`) and the
+        friction block's rows ``col_pf[c]``: its deviation (dq, dqd, controller states) from the base
+        run is integrated by the base run's ROS2 stages. Shared with the base (computed once per
+        step): the LTV interpolation, the W factor, M^N. Linear in the deviation: the LTV arm
+        (5.5), the controller (quantisation off: ``col_bus``, ``col_states`` are the deviations of
+        the bus and the controller states, run through the same kernels with zero reference and
+        noise tables). Friction stays the nonlinear block on the column's own velocity and bristle
+        state ``col_z[c]`` (full values), minus the base's. ``col_dq`` (C, n_ticks, 6) <- dq per tick.
+        """
+        if engine_digest < 0:  # never: keeps the engine digest in the closure (cache key)
+            return -1, -1
+        arm, fr, sp, tr = _plant_blocks(schedule)
+        io_arm = ports[arm]
+        pa, pf = params[arm], params[fr]
+        q = states[arm, 0]
+        v = states[arm, 1]
+        z = states[fr, 0]
+        Y = scratch[S_VECTORS]
+        n_cols = col_bus.shape[0]
+        matrices = np.zeros((3, N_JOINTS, N_JOINTS))
+        vectors = np.zeros((4, N_JOINTS))
+        zero_vectors = np.zeros((4, N_JOINTS))
+        mass_pin = np.zeros((N_JOINTS, N_JOINTS))
+        bias = np.zeros(N_JOINTS)
+        tau_stage = np.zeros(N_JOINTS)
+        zero = np.zeros(N_JOINTS)
+        zero_table = np.zeros((1, table.shape[1], table.shape[2]))
+        zero_noise = np.zeros((1, noise_table.shape[1]))
+        v_base = np.zeros(N_JOINTS)
+        friction_base = np.zeros(N_JOINTS)
+        dq = np.zeros((n_cols, N_JOINTS))
+        dv = np.zeros((n_cols, N_JOINTS))
+        dk1 = np.zeros((n_cols, N_JOINTS))
+        dq_stage = np.zeros((n_cols, N_JOINTS))
+        dv_stage = np.zeros((n_cols, N_JOINTS))
+        g_start = np.zeros((n_cols, BUS_WIDTH))
+        w_start = np.zeros((n_cols, BUS_WIDTH))
+        w = np.zeros(BUS_WIDTH)
+        model_torque = np.zeros(BUS_WIDTH)
+        joint_friction = np.zeros(N_JOINTS)
+        velocity = np.zeros(N_JOINTS)
+        delta = np.zeros(N_JOINTS)
+        rhs = np.zeros(N_JOINTS)
+        hs = h / substeps
+        last = n_ticks - 1
+        cursor = _locate(grid, t_start, 0)
+        ltv_interpolate(grid, mass, damping, stiffness, torque, torque_rate, coef, knot_start, knot_period, q_start,
+                        q_end, cursor, t_start, matrices, vectors)
+        for k in range(last + 1):
+            for s in range(substeps):
+                t_now = t_start + k * h + s * hs
+                for a in range(N_JOINTS):
+                    for b in range(N_JOINTS):
+                        mass_pin[a, b] = matrices[0, a, b] - rotor[a, b]
+                ltv_inverse_dynamics(matrices, vectors, q, v, zero, rotor, bias)
+                tick = k if (ticking and s == 0) else -1
+                if k == last:
+                    joint = step_begin(last if ticking else -1, hs, bus, ports, params, states, schedule, table,
+                                       noise_table, mass_pin, bias, scratch, record, record_rows, last)
+                    for c in range(n_cols):
+                        for j in range(N_JOINTS):
+                            col_dq[c, last, j] = dq[c, j]
+                    return last, joint
+                for j in range(N_JOINTS):
+                    v_base[j] = v[j]
+                joint = step_begin(tick, hs, bus, ports, params, states, schedule, table, noise_table, mass_pin, bias,
+                                   scratch, record, record_rows, k if s == 0 else -1)
+                if joint >= 0:
+                    return k, joint
+                for j in range(N_JOINTS):
+                    friction_base[j] = Y[Y_FRICTION, j]
+                # columns, stage 1 at t: controller deviation, friction at the column's state, dk1 = W^-1 du
+                for c in range(n_cols):
+                    cb = col_bus[c]
+                    pc = col_pf[c]
+                    if s == 0:
+                        for j in range(N_JOINTS):
+                            col_dq[c, k, j] = dq[c, j]
+                    if tick >= 0:
+                        controller_tick(tick, schedule, cb, ports, params, col_states[c], zero_table, zero_noise)
+                    force = time_series_value(forcing_t0, forcing_dt, forcing[c], t_now)
+                    for j in range(N_JOINTS):
+                        velocity[j] = v_base[j] + dv[c, j]
+                    _model_velocities(pc, velocity, w)
+                    for m in range(BUS_WIDTH):
+                        g, stribeck_term = _asperity_level(pc, m, w[m])
+                        g_start[c, m] = g
+                        w_start[c, m] = w[m]
+                        model_torque[m], _ = _model_friction(pc, m, w[m], col_z[c, m], g, stribeck_term)
+                    _joint_torques(pc, model_torque, joint_friction)
+                    ltv_inverse_dynamics(matrices, zero_vectors, dq[c], dv[c], zero, rotor, delta)  # C0 dqd + K0 dq
+                    for j in range(N_JOINTS):
+                        rhs[j] = cb[io_arm[0], j] + force[j] - delta[j] - (joint_friction[j] - friction_base[j])
+                    _cholesky_solve(scratch[S_W_FACTOR], rhs, dk1[c])
+                    for j in range(N_JOINTS):
+                        dq_stage[c, j] = dq[c, j] + hs * dv[c, j]
+                        dv_stage[c, j] = dv[c, j] + hs * dk1[c, j]
+                # base stage 2 at t(k, s + 1)
+                t_next = t_start + (k + 1) * h if s + 1 == substeps else t_start + k * h + (s + 1) * hs
+                cursor = _locate(grid, t_next, cursor)
+                ltv_interpolate(grid, mass, damping, stiffness, torque, torque_rate, coef, knot_start, knot_period,
+                                q_start, q_end, cursor, t_next, matrices, vectors)
+                ltv_inverse_dynamics(matrices, vectors, Y[Y_Q], Y[Y_QD], Y[Y_K1], rotor, tau_stage)
+                step_end(hs, bus, ports, params, states, schedule, tau_stage, scratch)
+                MN = scratch[S_MASS]
+                # columns, stage 2 at t_next and the update (the base's stage-2 friction is in Y_FRICTION)
+                for c in range(n_cols):
+                    cb = col_bus[c]
+                    pc = col_pf[c]
+                    force = time_series_value(forcing_t0, forcing_dt, forcing[c], t_next)
+                    for j in range(N_JOINTS):
+                        velocity[j] = Y[Y_QD, j] + dv_stage[c, j]
+                    _model_velocities(pc, velocity, w)
+                    for m in range(BUS_WIDTH):
+                        g, stribeck_term = _asperity_level(pc, m, w[m])
+                        z_stage = _lugre_relax(pc, m, col_z[c, m], hs * w_start[c, m], g_start[c, m], g)
+                        model_torque[m], _ = _model_friction(pc, m, w[m], z_stage, g, stribeck_term)
+                        # the update's bristle state: relaxation over the column's own displacement
+                        displacement = 0.0
+                        for j in range(N_JOINTS):
+                            displacement += pc[FR_CT + j, m] * (hs * (v_base[j] + dv[c, j])
+                                                               + 0.5 * hs * hs * (Y[Y_K1, j] + dk1[c, j]))
+                        col_z[c, m] = _lugre_relax(pc, m, col_z[c, m], displacement, g_start[c, m], g)
+                    _joint_torques(pc, model_torque, joint_friction)
+                    ltv_inverse_dynamics(matrices, zero_vectors, dq_stage[c], dv_stage[c], dk1[c], rotor, delta)
+                    for i in range(N_JOINTS):
+                        residual = cb[io_arm[0], i] + force[i] - (joint_friction[i] - Y[Y_FRICTION, i]) - delta[i]
+                        for j in range(N_JOINTS):
+                            residual -= (pa[i, j] + MN[i, j]) * dk1[c, j]
+                        rhs[i] = residual
+                    _cholesky_solve(scratch[S_W_FACTOR], rhs, delta)  # dk2
+                    for j in range(N_JOINTS):
+                        dq[c, j] += hs * dv[c, j] + 0.5 * hs * hs * dk1[c, j]
+                        dv[c, j] += 1.5 * hs * dk1[c, j] + 0.5 * hs * delta[j]
+                        cb[io_arm[4], j] = dq[c, j]
+                        cb[io_arm[5], j] = dv[c, j]
+        return last, -1
+
+    return sensitivity_loop
+
+
+_sensitivity_loop = _make_sensitivity_loop(_kernel_sources_digest())
 
 
 @numba.njit(cache=True)
@@ -1092,9 +1269,128 @@ class LTVArm:
             extra_args = (-1, 0.0, 1.0, np.zeros((1, N_JOINTS)))
         else:
             extra_args = (int(loop.row("extra_torque.extra_torque")), extra.t0, extra.dt, extra.values)
-        last, joint = _ltv_loop(int(n_ticks), float(h), float(t0), int(substeps), bool(loop.controlled), bus,
-                                loop.ports, loop.params, loop.states, loop.schedule, table, noise_table, scratch,
-                                record, record_rows, *self._tables, *extra_args)
+        args = (int(n_ticks), float(h), float(t0), int(substeps), bool(loop.controlled), bus, loop.ports, loop.params,
+                loop.states, loop.schedule, table, noise_table, scratch, record, record_rows, *self._tables, *extra_args)
+        shared = self.model.shared_start
+        k_first = 0
+        if shared is not None and extra is None and 0 < shared.ticks < int(n_ticks) - 1:
+            key = shared.key(self, loop, bus, args, table, noise_table)
+            k_first = shared.restore(key, loop, bus, scratch, record)
+            if k_first == 0:  # the first run of the group: run to the shared tick and keep the state there
+                last, joint = _ltv_loop(*args, 0, shared.ticks)
+                if joint >= 0:
+                    return int(last), {"joint": int(joint) + 1, "t": float(t0 + last * h)}
+                shared.keep(key, loop, bus, scratch, record)
+                k_first = shared.ticks
+        last, joint = _ltv_loop(*args, k_first, -1)
+        if joint >= 0:
+            return int(last), {"joint": int(joint) + 1, "t": float(t0 + last * h)}
+        return int(last), None
+
+
+class SharedStart:
+    """The closed loop's state at tick ``ticks`` shared by LTV runs that agree up to it.
+
+    The runs of one seam at several speeds (:mod:`rx90.model.speed`) stand still under control
+    during the seam's rest before the motion: same robot and controller, same set-points, the
+    same LTV matrices at s = 0 - the same closed loop up to the motion's start, to rounding (the
+    nominal spline's response to the motion decays by 2 - sqrt(3) per set-point, below 1e-28
+    after the 50 set-points :func:`rx90.model.speed.shared_start` keeps clear of the motion). The
+    first run integrates ticks 0 .. ``ticks`` - 1 and keeps the state (bus, block states, the
+    recorded samples); later runs whose inputs up to that tick agree (:meth:`key`: loop tables,
+    bus and block states, set-point and noise tables exactly, the LTV tables to ``rtol`` of their
+    largest entry) start from it.
+    Runs that do not agree integrate from tick 0 as usual.
+    """
+
+    def __init__(self, ticks: int, rtol: float = 1e-12):
+        self.ticks = int(ticks)
+        self.rtol = float(rtol)
+        self._key = None
+        self._state = None
+        self.reused = 0
+
+    def key(self, arm: "LTVArm", loop, bus, args, table, noise_table) -> tuple:
+        """What the closed loop up to tick ``ticks`` depends on: (exact parts, parts equal to rounding)."""
+        h, t0, substeps, ticking = args[1], args[2], args[3], args[4]
+        t_end = t0 + (self.ticks + 1) * h
+        model = arm.model
+        grid = int(np.searchsorted(model.t, t_end, side="right")) + 1  # points the interpolation reaches
+        knots = int(np.ceil((t_end - model.nominal.start) / model.nominal.period)) + 1
+        micro = np.flatnonzero(loop.schedule[0] == KIND_MICRO_INTERPOLATOR)
+        divider = int(loop.schedule[1, micro[0]]) if micro.size else 1
+        rows = self.ticks // max(divider, 1) + 2
+        exact = (np.array([h, t0, substeps, ticking], float), loop.ports, loop.params, loop.states, loop.schedule, bus,
+                 table[:rows], noise_table[: self.ticks + 1], model.nominal.q_ref[0], model.rotor_inertia)
+        tables = (model.t, model.mass, model.damping, model.stiffness, model.T0, model.T0_rate)
+        rounding = tuple((np.array(x[:grid]), float(np.abs(x).max())) for x in tables)
+        rounding += ((np.array(model.nominal.coefficients[:, :knots]), float(np.abs(model.nominal.coefficients).max())),)
+        return tuple(np.array(x) for x in exact), rounding
+
+    def _agrees(self, key) -> bool:
+        if self._key is None:
+            return False
+        (exact, rounding), (kept_exact, kept_rounding) = key, self._key
+        return (all(a.shape == b.shape and np.array_equal(a, b) for a, b in zip(exact, kept_exact))
+                and all(a.shape == b.shape and np.all(np.abs(a - b) <= self.rtol * max(sa, sb))
+                        for (a, sa), (b, sb) in zip(rounding, kept_rounding)))
+
+    def restore(self, key, loop, bus, scratch, record) -> int:
+        """Put the kept state into this run's arrays when its key agrees: the tick to go on from, else 0."""
+        if self._state is None or not self._agrees(key):
+            return 0
+        kept_bus, kept_states, kept_scratch, kept_record = self._state
+        bus[...] = kept_bus
+        loop.states[...] = kept_states
+        scratch[...] = kept_scratch
+        record[:, : self.ticks] = kept_record
+        self.reused += 1
+        return self.ticks
+
+    def keep(self, key, loop, bus, scratch, record) -> None:
+        self._key = key
+        self._state = (bus.copy(), loop.states.copy(), scratch.copy(), record[:, : self.ticks].copy())
+
+
+class LTVSensitivityArm(LTVArm):
+    """The LTV arm with C perturbation columns propagated along the run in the same pass.
+
+    Column c: the plant torque ``forcing[c]`` ((C, n, 6) [N·m], uniform from ``t0`` every ``dt``,
+    linear in between) and the change ``friction_rows[c]`` of the friction block's parameter rows
+    (same layout as the block's params; zeros: none). After :meth:`run`, ``deviation`` (C, n_ticks, 6)
+    [rad] holds each column's q minus the base run's q per tick (see :func:`_sensitivity_loop`).
+    Rigid joints only (no transmission block), no extra torque on the base run.
+    """
+
+    def __init__(self, model: LTVModel, forcing: np.ndarray, t0: float, dt: float, friction_rows: np.ndarray):
+        super().__init__(model)
+        self.forcing = np.ascontiguousarray(np.asarray(forcing, float))
+        if self.forcing.ndim != 3 or self.forcing.shape[2] != N_JOINTS:
+            raise Rx90Error(f"the column forcing must be (C, n, 6), got {self.forcing.shape}", field="forcing")
+        self.t0, self.dt = float(t0), float(dt)
+        self.friction_rows = np.asarray(friction_rows, float)
+        if self.friction_rows.shape[0] != self.forcing.shape[0]:
+            raise Rx90Error("one friction change per column is needed", field="friction_rows")
+        self.deviation: np.ndarray | None = None
+
+    def run(self, loop, bus, record, record_rows, n_ticks, h, t0, substeps, table, noise_table):
+        if any(block.name == "transmission" for block in loop.blocks):
+            raise Rx90Error("the sensitivity columns take rigid joints only", field="joint_stiffness")
+        spring = int(np.flatnonzero(loop.schedule[0] == KIND_SPRING)[0])
+        loop.params[spring, SP_SCALARS, 4] = 0.0
+        scratch = np.zeros((5, N_SCRATCH, BUS_WIDTH))
+        n_cols = self.forcing.shape[0]
+        friction = loop.block_index("friction")
+        col_pf = np.ascontiguousarray(loop.params[friction][None] + self.friction_rows)
+        col_bus = np.zeros((n_cols,) + bus.shape)
+        col_states = np.zeros((n_cols,) + loop.states.shape)
+        col_z = np.ascontiguousarray(np.repeat(loop.states[friction, 0][None], n_cols, axis=0))
+        self.deviation = np.zeros((n_cols, int(n_ticks), N_JOINTS))
+        last, joint = _sensitivity_loop(int(n_ticks), float(h), float(t0), int(substeps), bool(loop.controlled), bus,
+                                        loop.ports, loop.params, loop.states, loop.schedule, table, noise_table,
+                                        scratch, record, record_rows, *self._tables, self.t0, self.dt, self.forcing,
+                                        col_pf, col_bus, col_states, col_z, self.deviation)
+        self.deviation = self.deviation[:, : int(last) + 1]
         if joint >= 0:
             return int(last), {"joint": int(joint) + 1, "t": float(t0 + last * h)}
         return int(last), None
@@ -1123,6 +1419,21 @@ class LTVSimulationResult(SimulationResult):
         """Simulated TCP poses (n, 4, 4) by the LTV output equation (5.11)-(5.13)."""
         return self.tip["T_world_tcp"]
 
+    def tip_at(self, rows: np.ndarray) -> dict[str, np.ndarray]:
+        """:meth:`LTVModel.tip_output` at sample indices ``rows`` only (the last such evaluation is kept)."""
+        rows = np.asarray(rows)
+        kept = self.__dict__.get("_tip_at")
+        if kept is None or not np.array_equal(kept[0], rows):
+            kept = (rows.copy(), self.ltv.tip_output(self.t[rows], self.q[rows]))
+            self.__dict__["_tip_at"] = kept
+        return kept[1]
+
+    def tcp_position_at(self, rows: np.ndarray) -> np.ndarray:
+        """TCP position [m] at sample indices ``rows`` by the output equation (5.11)-(5.13) at those only."""
+        if "tip" in self.__dict__:
+            return self.tip["T_world_tcp"][rows, :3, 3]
+        return self.tip_at(rows)["T_world_tcp"][:, :3, 3]
+
 
 def validity(result: LTVSimulationResult) -> dict[str, float]:
     """How far the run stayed within the linearisation's range (thesis 5.3).
@@ -1130,9 +1441,15 @@ def validity(result: LTVSimulationResult) -> dict[str, float]:
     ``max_abs_dq_rad``: max |q - q0(t)|; ``configuration_scale_rad``: the joint-angle scale over
     which M0 changes by 100 % (:attr:`LTVModel.configuration_scale`); ``perturbation_ratio`` their
     ratio (relative error of the linearised matrices, to first order); ``second_order_ratio``: max
-    |1/2 (D²F dq) dq| / |DF dq| of the tip position (where |DF dq| > 1 µm).
+    |1/2 (D²F dq) dq| / |DF dq| of the tip position (where |DF dq| > 1 µm). Evaluated at
+    :data:`VALIDITY_RATE_HZ` (every sample of the run when its rate is lower, or when the output
+    equation has been evaluated at every sample already).
     """
-    tip = result.tip
+    if "tip" in result.__dict__ or result.t.size < 2:
+        tip = result.tip
+    else:
+        step = max(int(round(1.0 / (VALIDITY_RATE_HZ * (result.t[1] - result.t[0])))), 1)
+        tip = result.tip_at(np.arange(0, result.t.size, step))
     max_dq = float(np.max(np.abs(tip["dq"]))) if tip["dq"].size else 0.0
     scale = result.ltv.configuration_scale
     big = tip["first_order"] > _RATIO_FLOOR
@@ -1144,7 +1461,7 @@ def validity(result: LTVSimulationResult) -> dict[str, float]:
 def simulate_perturbation(*, robot: Robot, ltv: LTVModel, q_ref: np.ndarray, t_ref: np.ndarray,
                           qd_ref: np.ndarray, warn: bool = True,
                           extra_torque: TimeSeriesTorque | FrictionChange | None = None,
-                          **simulate_kwargs) -> LTVSimulationResult:
+                          arm: LTVArm | None = None, **simulate_kwargs) -> LTVSimulationResult:
     """Simulation stage of the perturbation method (thesis 5.3, fig 5.2) on the same closed loop.
 
     ``ltv`` must belong to this reference (same :func:`nominal_hash`) and robot model (same
@@ -1154,7 +1471,8 @@ def simulate_perturbation(*, robot: Robot, ltv: LTVModel, q_ref: np.ndarray, t_r
     disturbance T^(x)(t) (:class:`~rx90.model.closed_loop.TimeSeriesTorque`), an input u of the
     linearised system like the motor torque (5.6), and/or a change of the friction block
     (:class:`~rx90.model.closed_loop.FrictionChange`: it acts on the actual velocity, as all
-    friction does here). With ``warn``, a :class:`LinearisationWarning` when :func:`validity`
+    friction does here). ``arm``: a prepared arm of this model instead of ``ltv.arm(extra_torque)``
+    (e.g. :class:`LTVSensitivityArm`). With ``warn``, a :class:`LinearisationWarning` when :func:`validity`
     exceeds :data:`MAX_PERTURBATION_RATIO` or :data:`MAX_SECOND_ORDER_RATIO`.
     """
     expected = nominal_hash(t_ref, q_ref, qd_ref)
@@ -1164,7 +1482,10 @@ def simulate_perturbation(*, robot: Robot, ltv: LTVModel, q_ref: np.ndarray, t_r
     if ltv.model_sha256 != model_hash(robot):
         raise Rx90Error("the LTV model was linearised for another robot model (inertias, spring or kinematics "
                         "differ): preprocess again", field="ltv")
-    base = simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, arm=ltv.arm(extra_torque), **simulate_kwargs)
+    if arm is not None and (arm.model is not ltv or extra_torque is not None):
+        raise Rx90Error("a prepared arm must be of this LTV model and carries its own inputs", field="arm")
+    arm = ltv.arm(extra_torque) if arm is None else arm
+    base = simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, arm=arm, **simulate_kwargs)
     fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(SimulationResult)}
     result = LTVSimulationResult(**fields, ltv=ltv)
     del result.signals["spring_torque"]  # the spring is inside the LTV arm (T0^(N), K0), not a block of its own

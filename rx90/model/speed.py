@@ -19,6 +19,8 @@ the tables into the LTV model of thesis 5.3 at that speed (matrices at every set
 linear interpolation in s, the nominal motion q̈0, q⃛0 from the set-point spline as in
 :mod:`rx90.model.ltv`) - no dynamics call per speed. :func:`run_at_speed` simulates it in the
 closed loop (:func:`rx90.model.seam_run.run_one`, same controller, drive and friction blocks).
+The runs at every speed share the closed loop at rest before the motion (:func:`shared_start`):
+it is integrated once per path, and each speed goes on from its state.
 
 :func:`find_max_speed`: the highest speed at which the seam stays within tolerance with no
 following-error trip, by a geometric scan then bisection on the fast path, confirmed by a
@@ -29,7 +31,7 @@ Public API: ``PathLinearisation``, ``linearise_path(robot, seam, *, radius=None,
 ``speed_reference(path, robot, speed) -> (SeamPath, q_ref, qd_ref)``,
 ``speed_ltv_model(path, robot, sp, q_ref, qd_ref) -> LTVModel``,
 ``run_at_speed(robot, seam, path, speed, *, method="ltv", seed=0) -> SimulationRun``,
-``kinematic_speed_limit(path, robot) -> (speed, cause)``,
+``kinematic_speed_limit(path, robot) -> (speed, cause)``, ``shared_start(path, robot)``,
 ``find_max_speed(robot, seam, *, path=None, radius=None, ...) -> MaxSpeedResult``, ``limiting_cause``.
 """
 
@@ -45,9 +47,11 @@ from scipy.interpolate import CubicHermiteSpline
 from rx90.config import SeamConfig
 from rx90.errors import Rx90Error
 from rx90.model.cartesian import CartesianPath, joint_velocities, ramped_sine_profile
+from rx90.model.controller import ControllerSettings
 from rx90.model.ltv import (
     LTVModel,
     NominalTrajectory,
+    SharedStart,
     dynamics_terms,
     kinematics_hash,
     model_hash,
@@ -63,6 +67,8 @@ DEFAULT_PATH_POINTS = 600
 DEFAULT_SPEED_TOLERANCE = 0.005
 #: Factor between the speeds of the max-speed scan before the bisection.
 SCAN_FACTOR = 1.5
+#: Set-points between the end of the state a sweep's runs share and the start of the motion (:func:`shared_start`).
+START_CLEARANCE_SETPOINTS = 50
 N = 6
 
 
@@ -104,6 +110,7 @@ class PathLinearisation:
     rotor_inertia: np.ndarray
     model_sha256: str
     kinematics_sha256: str
+    start: SharedStart | None = dataclasses.field(default=None, repr=False)
 
     @property
     def length(self) -> float:
@@ -243,9 +250,36 @@ def speed_reference(path: PathLinearisation, robot: Robot, speed: float) -> tupl
 
 
 def _lerp(grid: np.ndarray, values: np.ndarray, x: np.ndarray) -> np.ndarray:
-    i = np.clip(np.searchsorted(grid, x, side="right") - 1, 0, grid.size - 2)
-    w = ((x - grid[i]) / (grid[i + 1] - grid[i])).clip(0.0, 1.0).reshape((-1,) + (1,) * (values.ndim - 1))
-    return (1.0 - w) * values[i] + w * values[i + 1]
+    return _lerp_weights(grid, x)(values)
+
+
+class _lerp_weights:
+    """Linear interpolation on ``grid`` at x (n,) for many tables: the interval search done once."""
+
+    def __init__(self, grid: np.ndarray, x: np.ndarray):
+        self.index = np.clip(np.searchsorted(grid, x, side="right") - 1, 0, grid.size - 2)
+        self.weight = ((x - grid[self.index]) / (grid[self.index + 1] - grid[self.index])).clip(0.0, 1.0)
+
+    def __call__(self, values: np.ndarray) -> np.ndarray:
+        w = self.weight.reshape((-1,) + (1,) * (values.ndim - 1))
+        return (1.0 - w) * values[self.index] + w * values[self.index + 1]
+
+
+def shared_start(path: PathLinearisation, robot: Robot) -> SharedStart | None:
+    """The state the path's runs at every speed share: the closed loop at rest before the motion.
+
+    Ticks of the velocity loop up to :data:`START_CLEARANCE_SETPOINTS` set-points before the
+    seam's motion starts (``rest_before``); None when the rest is shorter. One per path
+    linearisation (:class:`rx90.model.ltv.SharedStart` checks that a run agrees before it reuses it).
+    """
+    if path.start is None:
+        seam = path.seam
+        h = ControllerSettings.from_config(robot.config).velocity_period
+        ticks = int(math.floor((seam.profile.rest_before - START_CLEARANCE_SETPOINTS / seam.rate_hz) / h))
+        if ticks < 1:
+            return None
+        path.start = SharedStart(ticks)
+    return path.start
 
 
 def speed_ltv_model(path: PathLinearisation, robot: Robot, sp: SeamPath, q_ref: np.ndarray,
@@ -255,7 +289,7 @@ def speed_ltv_model(path: PathLinearisation, robot: Robot, sp: SeamPath, q_ref: 
     Points at every set-point knot; M0, C0, K0, T0^(N) from the module docstring's formulas with
     ṡ from the profile and q̈0 from the nominal set-point spline (as the LTV arm uses it); the
     one-sided dT0/dt = K0 q̇0 + C0 q̈0 + M0 q⃛0; the tip pose by forward kinematics of q0, DF and
-    D²F interpolated linearly in s.
+    D²F interpolated linearly in s; the path's :func:`shared_start` (the rest before the motion, integrated once per sweep).
     """
     _check_path(path, robot)
     nominal = NominalTrajectory(sp.path.t, q_ref, qd_ref)
@@ -264,23 +298,29 @@ def speed_ltv_model(path: PathLinearisation, robot: Robot, sp: SeamPath, q_ref: 
     qddd0 = nominal.knot_jerks(knots)
     s = np.clip(sp.path.distance, path.s[0], path.s[-1])
     sd = sp.path.speed
-    at = {name: _lerp(path.s, getattr(path, name), s) for name in (
-        "mass", "damping_per_speed", "stiffness_static", "stiffness_per_acceleration", "stiffness_per_speed2",
-        "torque_static", "torque_per_speed2", "tip_jacobian", "tip_hessian")}
+    lerp = _lerp_weights(path.s, s)  # one search for all tables
+    at = {name: lerp(getattr(path, name)) for name in (
+        "mass", "damping_per_speed", "stiffness_static", "stiffness_per_speed2", "torque_static", "torque_per_speed2",
+        "tip_jacobian", "tip_hessian")}
     mass = at["mass"]
     damping = sd[:, None, None] * at["damping_per_speed"]
-    stiffness = (at["stiffness_static"] + np.einsum("nabi,ni->nab", at["stiffness_per_acceleration"], qdd0)
-                 + (sd**2)[:, None, None] * at["stiffness_per_speed2"])
-    torque = at["torque_static"] + np.einsum("nab,nb->na", mass, qdd0) + (sd**2)[:, None] * at["torque_per_speed2"]
-    smooth = np.einsum("nab,nb->na", stiffness, qd0) + np.einsum("nab,nb->na", damping, qdd0)
-    torque_rate = smooth[:, None, :] + np.einsum("nab,nsb->nsa", mass, qddd0)
+    # sum_i qdd0_i Ka_i: contracted at the two bracketing path points, then interpolated (linear in both)
+    per_acceleration = path.stiffness_per_acceleration
+    i, w = lerp.index, lerp.weight[:, None, None]
+    acceleration_part = ((1.0 - w) * (per_acceleration[i] @ qdd0[:, None, :, None])[..., 0]
+                         + w * (per_acceleration[i + 1] @ qdd0[:, None, :, None])[..., 0])
+    stiffness = at["stiffness_static"] + acceleration_part + (sd**2)[:, None, None] * at["stiffness_per_speed2"]
+    torque = at["torque_static"] + (mass @ qdd0[:, :, None])[..., 0] + (sd**2)[:, None] * at["torque_per_speed2"]
+    smooth = (stiffness @ qd0[:, :, None])[..., 0] + (damping @ qdd0[:, :, None])[..., 0]
+    torque_rate = smooth[:, None, :] + np.swapaxes(mass @ np.swapaxes(qddd0, 1, 2), 1, 2)
     jacobian = at["tip_jacobian"]
     return LTVModel(t=sp.path.t.copy(), q0=q0, qd0=qd0, qdd0=qdd0, qddd0=qddd0, mass=mass, damping=damping,
                     stiffness=stiffness, T0=torque, T0_rate=torque_rate, T_world_tcp=sp.path.T_world_tcp.copy()
                     if np.array_equal(q0, q_ref) and _has_poses(sp, q_ref, robot) else robot.fk(q0),
-                    tip_twist=np.einsum("nab,nb->na", jacobian, qd0), tip_jacobian=jacobian,
+                    tip_twist=(jacobian @ qd0[:, :, None])[..., 0], tip_jacobian=jacobian,
                     tip_hessian=at["tip_hessian"], rotor_inertia=path.rotor_inertia.copy(), nominal=nominal,
-                    model_sha256=path.model_sha256, robot_name=robot.name, kinematics_sha256=path.kinematics_sha256)
+                    model_sha256=path.model_sha256, robot_name=robot.name, kinematics_sha256=path.kinematics_sha256,
+                    shared_start=shared_start(path, robot))
 
 
 def _has_poses(sp: SeamPath, q_ref: np.ndarray, robot: Robot) -> bool:
