@@ -246,7 +246,13 @@ def _measure_job(args):
         m = run_measure_stribeck(robot=RX90B, out=Path(out), quick=True, seed=seed)
         run_fit_friction(data=m.measurement_path, out=Path(out) / "friction", robot=RX90B)
         return str(Path(out) / "friction" / "friction.parquet")
-    m = run_measure_excitation(robot=RX90B, out=Path(out), effects=effects, seed=seed, repeats=1)
+    # a name alone gets a magnitude drawn for this measurement (seeded), as the blind study does: the
+    # virtual robot would give it its robot's own magnitude, the same in every test
+    from rx90.virtual.effects import parse_effects
+    from rx90.virtual.hidden import draw_effects
+
+    m = run_measure_excitation(robot=RX90B, out=Path(out), effects=draw_effects(parse_effects(effects), seed), seed=seed,
+                               repeats=1)
     return str(m.measurement_path)
 
 
