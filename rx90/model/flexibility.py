@@ -241,6 +241,10 @@ class FlexibilityFit:
     start_stiffness: np.ndarray
     frequency_hz: float
     evaluations: int
+    candidates: list[int] = field(default_factory=list)
+    fitted_stiffness: np.ndarray = field(default_factory=lambda: np.zeros(N_JOINTS))
+    mode_hz: list = field(default_factory=list)
+    unobserved: list[int] = field(default_factory=list)
     predicted: list[np.ndarray] = field(repr=False, default_factory=list)
 
 
@@ -289,31 +293,135 @@ def _window(tap: TapRecord, window_s: float) -> np.ndarray:
     return (tap.t >= t0) & (tap.t <= t0 + window_s)
 
 
-def fit_flexibility(robot: Robot, taps: list[TapRecord], joints, *, damping_ratio: float = 0.02,
+
+#: The joints the model's transmission block can make elastic (uncoupled gear and friction;
+#: 5 and 6 share the n56 coupling): the candidates when none are named.
+CANDIDATE_JOINTS = (1, 2, 3, 4)
+#: Grid of single-joint locked-rotor frequencies [Hz] (at each joint's most compliant tap pose)
+#: searched for the start; its top lies above the band: a joint may come out rigid.
+START_GRID_HZ = np.geomspace(4.0, 160.0, 11)
+START_DAMPING_RATIO = 0.03
+#: A candidate whose start moves the FRF misfit by less than this share of the most sensitive
+#: joint's is not excited by any tap (e.g. joint 1 by vertical blows): it is left rigid.
+MIN_OBSERVABILITY = 0.02
+
+
+@dataclass
+class ModalStart:
+    """Start of the output-error fit (:func:`locked_rotor_start`): per candidate (0-based
+    ``candidates``) the stiffness [N·m/rad], its single-joint mode at its most compliant tap pose
+    [Hz], whether the taps observe it, and the damping ratio; ``cost`` the log-FRF misfit."""
+
+    candidates: list[int]
+    stiffness: np.ndarray
+    mode_hz: np.ndarray
+    observed: np.ndarray
+    damping_ratio: float
+    cost: float
+
+
+def locked_rotor_accelerance(M: np.ndarray, J: np.ndarray, stiffness: np.ndarray, damping: np.ndarray,
+                             f: np.ndarray) -> np.ndarray:
+    """Accelerance along the struck axis of the locked-rotor arm: (..., nf) [1/kg].
+
+    The elastic joints' links on springs to held rotors (the other joints locked): M (n, n) their
+    link-side inertia at the pose, J (n,) = d^T J_v for the struck direction d, ``stiffness``,
+    ``damping`` (..., n); H = -w² J^T (K - w² M + i w D)^-1 J at the frequencies ``f`` [Hz].
+    """
+    w = 2.0 * math.pi * np.asarray(f, float)
+    K = np.asarray(stiffness, float)[..., None, :, None] * np.eye(M.shape[0])
+    D = np.asarray(damping, float)[..., None, :, None] * np.eye(M.shape[0])
+    A = K - (w**2)[:, None, None] * M + 1j * w[:, None, None] * D
+    x = np.linalg.solve(A, np.broadcast_to(J.astype(complex), A.shape[:-1])[..., None])[..., 0]
+    return -(w**2) * (x @ J)
+
+
+def locked_rotor_start(robot: Robot, taps: list[TapRecord], candidates, usable: list[bool]) -> ModalStart:
+    """Stiffness of every candidate joint from the measured FRFs with a locked-rotor modal model.
+
+    The accelerance FRFs (:func:`accelerance_frf`) of the taps that ring (``usable``) in the
+    band are compared in log magnitude with :func:`locked_rotor_accelerance` of the identified
+    arm: first on a grid of single-joint modes (:data:`START_GRID_HZ` per candidate, damping
+    :data:`START_DAMPING_RATIO`), then the best grid points refined by least squares in
+    (log k, log zeta). The velocity loop does not hold the rotors rigidly, so this is a start, not
+    the answer; a candidate the misfit is blind to (:data:`MIN_OBSERVABILITY`) is marked
+    unobserved. Which joints are elastic follows from the data: a joint whose mode lands above the
+    band is stiff at the frequencies the test resolves.
+    """
+    idx = sorted(int(j) for j in candidates)
+    n = len(idx)
+    measured, models = [], []
+    for tap, ok in zip(taps, usable):
+        if not ok:
+            continue
+        f, H = accelerance_frf(tap, robot.fk(tap.q_pose)[:3, :3])
+        band = (f >= MIN_PEAK_HZ) & (f <= MAX_MODE_HZ)
+        M = (robot.mass_matrix(tap.q_pose) - robot.rotor_inertia())[np.ix_(idx, idx)]
+        J = np.asarray(tap.direction, float) @ robot.jacobian(tap.q_pose)[:3][:, idx]
+        measured.append(np.log(np.abs(H[band])))
+        models.append((M, J, f[band]))
+    # each candidate's most compliant tap pose (largest M_jj) defines its "mode"
+    M_max = np.max([np.diag(M) for M, _, _ in models], axis=0)
+    M_candle = np.diag(robot.mass_matrix(np.zeros(N_JOINTS)) - robot.rotor_inertia())[idx]
+
+    def stiffness_of(mode_hz):
+        return (2.0 * math.pi * np.asarray(mode_hz, float)) ** 2 * M_max
+
+    def residual(k, zeta):
+        d = 2.0 * zeta[..., None] * np.sqrt(k * M_candle)
+        return np.concatenate([np.log(np.abs(locked_rotor_accelerance(M, J, k, d, f)) + 1e-300) - m
+                               for (M, J, f), m in zip(models, measured)], axis=-1)
+
+    grid = np.stack(np.meshgrid(*[START_GRID_HZ] * n, indexing="ij"), axis=-1).reshape(-1, n)
+    costs = np.concatenate([np.sum(residual(stiffness_of(chunk), np.full(len(chunk), START_DAMPING_RATIO)) ** 2, axis=-1)
+                            for chunk in np.array_split(grid, max(1, len(grid) // 512))])
+    best = None
+    for g in np.argsort(costs)[:4]:
+        x0 = np.concatenate([np.log(stiffness_of(grid[g])), [math.log(START_DAMPING_RATIO)]])
+        lower = np.concatenate([np.log(stiffness_of(np.full(n, 0.5 * START_GRID_HZ[0]))), [math.log(DAMPING_RATIO_BOUNDS[0])]])
+        upper = np.concatenate([np.log(stiffness_of(np.full(n, 2.0 * START_GRID_HZ[-1]))), [math.log(DAMPING_RATIO_BOUNDS[1])]])
+        solution = least_squares(lambda x: residual(np.exp(x[:-1]), np.asarray(math.exp(x[-1]))), x0,
+                                 bounds=(lower, upper), x_scale=1.0, method="trf")
+        if best is None or solution.cost < best.cost:
+            best = solution
+    k = np.exp(best.x[:-1])
+    sensitivity = np.linalg.norm(best.jac[:, :-1], axis=0)
+    observed = sensitivity >= MIN_OBSERVABILITY * sensitivity.max()
+    return ModalStart(candidates=idx, stiffness=k, mode_hz=np.sqrt(k / M_max) / (2.0 * math.pi), observed=observed,
+                      damping_ratio=float(math.exp(best.x[-1])), cost=float(2.0 * best.cost))
+
+
+def fit_flexibility(robot: Robot, taps: list[TapRecord], joints=None, *,
                     window_s: float = DEFAULT_WINDOW_S, max_evaluations: int = 60,
                     progress=None) -> FlexibilityFit:
-    """Stiffness of the elastic ``joints`` (1-based, uncoupled) and one damping ratio from taps.
+    """Which joints are elastic, their stiffness and one damping ratio, from taps.
 
-    ``robot``: the identified model (its inertia turns frequencies into stiffness);
-    ``damping_ratio``: the start value. See the module docstring for the method.
+    ``joints``: the candidate joints (1-based, uncoupled; default :data:`CANDIDATE_JOINTS`, all
+    the model can make elastic): the data choose among them. ``robot``: the identified model (its
+    inertia turns frequencies into stiffness). See the module docstring for the method.
     """
-    joints = sorted(int(j) for j in joints)
-    if not joints or any(j not in (1, 2, 3, 4) for j in joints):
-        raise Rx90Error(f"elastic joints must be among the uncoupled joints 1..4, got {joints}", field="--joints")
+    candidates = sorted(int(j) for j in (CANDIDATE_JOINTS if joints is None else joints))
+    if not candidates or any(j not in CANDIDATE_JOINTS for j in candidates):
+        raise Rx90Error(f"elastic joints must be among the uncoupled joints 1..4, got {candidates}", field="--joints")
     if not taps:
         raise Rx90Error("no taps to fit", field="measurement")
-    idx = [j - 1 for j in joints]
     snr = [response_snr(tap, robot.fk(tap.q_pose)[:3, :3]) for tap in taps]
-    measured_peaks = [_peak(robot, tap, tap.acceleration) if ratio >= MIN_RESPONSE_SNR else float("nan")
-                      for tap, ratio in zip(taps, snr)]
-    if not np.any(np.isfinite(measured_peaks)):
+    usable = [ratio >= MIN_RESPONSE_SNR for ratio in snr]
+    measured_peaks = [_peak(robot, tap, tap.acceleration) if ok else float("nan") for tap, ok in zip(taps, usable)]
+    if not any(usable):
         raise Rx90Error(f"no tap shows a resonance between {MIN_PEAK_HZ:g} and {MAX_MODE_HZ:g} Hz above "
                         f"{MIN_RESPONSE_SNR:g}x the sensor noise (best {max(snr):.3g}x): too weak a hammer blow or "
                         "too much noise", field="measurement")
-    lowest = int(np.nanargmin(measured_peaks))
-    base, _ = robot.joint_elasticity(10.0, idx, damping_ratio)
-    f_model = locked_rotor_frequencies(robot, taps[lowest].q_pose, base)[0]
-    start = base * (measured_peaks[lowest] / f_model) ** 2
+    modal = locked_rotor_start(robot, taps, [j - 1 for j in candidates], usable)
+    if progress is not None:
+        progress("locked-rotor start: " + ", ".join(f"joint {j} {f:.1f} Hz" + ("" if o else " (not excited)")
+                                                   for j, f, o in zip(candidates, modal.mode_hz, modal.observed)))
+    idx = [j for j, o in zip(modal.candidates, modal.observed) if o]
+    start = np.zeros(N_JOINTS)
+    start[modal.candidates] = modal.stiffness
+    start[[j for j in modal.candidates if j not in idx]] = 0.0
+    # each joint's most compliant tap pose (the largest link inertia it carries there)
+    M_max = np.max([np.diag(robot.mass_matrix(tap.q_pose) - robot.rotor_inertia()) for tap in taps], axis=0)
     windows = [_window(tap, window_s) for tap in taps]
     offsets = [tap.acceleration[tap.before_impact].mean(axis=0) for tap in taps]
     from scipy.signal import butter, sosfiltfilt  # here, not at import (start-up)
@@ -351,16 +459,16 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints, *, damping_rati
         return np.concatenate([low(p - p[tap.before_impact].mean(axis=0))[w].ravel()
                                for p, tap, w in zip(predicted, taps, windows)]) - measured
 
-    x0 = np.concatenate([np.log(start[idx]), [math.log(damping_ratio)]])
+    x0 = np.concatenate([np.log(start[idx]), [math.log(START_DAMPING_RATIO)]])
     lower = np.concatenate([np.full(len(idx), math.log(STIFFNESS_BOUNDS[0])), [math.log(DAMPING_RATIO_BOUNDS[0])]])
-    k_upper = np.minimum(STIFFNESS_BOUNDS[1], M_candle[idx] * (2.0 * math.pi * MAX_FITTED_MODE_HZ) ** 2)
+    k_upper = np.minimum(STIFFNESS_BOUNDS[1], M_max[idx] * (2.0 * math.pi * MAX_FITTED_MODE_HZ) ** 2)
     upper = np.concatenate([np.log(k_upper), [math.log(DAMPING_RATIO_BOUNDS[1])]])
     x0 = np.clip(x0, lower + 1e-9, upper - 1e-9)
     r0 = residual(x0)
     solution = least_squares(residual, x0, bounds=(lower, upper), x_scale=1.0, diff_step=1e-3,
                              max_nfev=max_evaluations, method="trf")
     x = solution.x
-    k, d, zeta = elastic(x)
+    fitted, _, zeta = elastic(x)
     dof = max(solution.fun.size - x.size, 1)
     sigma2 = float(solution.fun @ solution.fun) / dof
     try:
@@ -368,15 +476,25 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints, *, damping_rati
         std_x = np.sqrt(np.maximum(np.diag(cov), 0.0))
     except np.linalg.LinAlgError:
         std_x = np.full(x.size, np.inf)
+    # the data's verdict: a joint whose mode (at its most compliant tap pose) lies in the band is
+    # elastic; one above it is stiff at every frequency the test resolves and a seam excites
+    mode_hz = np.sqrt(fitted / M_max) / (2.0 * math.pi)
+    in_band = [j for j in idx if mode_hz[j] <= MAX_MODE_HZ]
+    k = np.zeros(N_JOINTS)
+    k[in_band] = fitted[in_band]
+    d = np.zeros(N_JOINTS)
+    d[in_band] = 2.0 * zeta * np.sqrt(k[in_band] * M_candle[in_band])
     k_std = np.zeros(N_JOINTS)
-    k_std[idx] = k[idx] * std_x[:-1]  # d(exp x) = exp(x) dx
+    k_std[idx] = fitted[idx] * std_x[:-1]  # d(exp x) = exp(x) dx
     predicted = predict(x)
     model_peaks = [_peak(robot, tap, p, near=m) for tap, p, m in zip(taps, predicted, measured_peaks)]
     return FlexibilityFit(
-        joints=joints, stiffness=k, damping=d, damping_ratio=zeta, stiffness_std=k_std,
+        joints=[j + 1 for j in in_band], stiffness=k, damping=d, damping_ratio=zeta, stiffness_std=k_std,
         damping_ratio_std=float(zeta * std_x[-1]), measured_peaks_hz=measured_peaks, model_peaks_hz=model_peaks,
         response_snr=snr,
         rms_residual=float(np.sqrt(np.mean(solution.fun**2))), rms_start_residual=float(np.sqrt(np.mean(r0**2))),
         rms_measured=float(np.sqrt(np.mean(measured**2))),
-        start_stiffness=start, frequency_hz=float(locked_rotor_frequencies(robot, candle, k)[0]),
-        evaluations=evaluations, predicted=predicted)
+        start_stiffness=start, frequency_hz=float(locked_rotor_frequencies(robot, candle, k if in_band else fitted)[0]),
+        evaluations=evaluations, candidates=candidates, fitted_stiffness=fitted,
+        mode_hz=[float(mode_hz[j - 1]) if j - 1 in idx else None for j in candidates],
+        unobserved=[j + 1 for j, o in zip(modal.candidates, modal.observed) if not o], predicted=predicted)

@@ -24,13 +24,12 @@ import numpy as np
 
 from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json
 from rx90.errors import Rx90Error
-from rx90.model.flexibility import MAX_MODE_HZ, TapRecord, accelerance_frf, fit_flexibility
+from rx90.model.flexibility import CANDIDATE_JOINTS, MAX_MODE_HZ, TapRecord, accelerance_frf, fit_flexibility
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.measurements import load_measurement
 from rx90.pipeline.models import FLEXIBILITY_SCHEMA, load_flexibility, robot_from_params  # noqa: F401  (API)
 
 ACC = ("acc_x", "acc_y", "acc_z")
-DEFAULT_JOINTS = (2, 3)
 
 
 @dataclass
@@ -93,13 +92,11 @@ def run_fit_flexibility(
     """Fit the elastic joints' stiffness on an impact test and write flexibility/1 and figures."""
     data, robot_path, out = Path(data), Path(robot_path), Path(out)
     robot = robot_from_params(robot_path, params)
-    if joints is None:
-        cfg = robot.config.flexibility
-        joints = cfg.joints if cfg is not None else DEFAULT_JOINTS
-    joints = sorted(int(j) for j in joints)
+    # candidates: every joint the model can make elastic unless named; the data choose among them
+    joints = sorted(int(j) for j in (CANDIDATE_JOINTS if joints is None else joints))
     path = out / "flexibility.json"
     inputs = [data] + ([Path(params)] if params is not None else [])
-    arguments = {"joints": joints}
+    arguments = {"candidates": joints}
     if not force and path.exists() and is_up_to_date(path, inputs, [robot_path], arguments):
         doc = load_json(path, FLEXIBILITY_SCHEMA)
         return FitFlexibilityResult(path, [Path(p) for p in doc.get("figures", [])], doc, skipped=True)
@@ -109,6 +106,11 @@ def run_fit_flexibility(
     figures = [_frf_figure(out / "flexibility_frf.png", robot, taps, fit), _taps_figure(out / "flexibility_taps.png", taps, fit)]
     summary = {
         "joints": fit.joints,
+        "candidates": fit.candidates,
+        # per candidate: its fitted single-joint mode at its most compliant tap pose (null: not excited)
+        "candidate_mode_hz": fit.mode_hz,
+        "fitted_stiffness_Nm_per_rad": fit.fitted_stiffness.tolist(),
+        "unobserved_joints": fit.unobserved,
         "stiffness_Nm_per_rad": fit.stiffness.tolist(),
         "stiffness_std_Nm_per_rad": fit.stiffness_std.tolist(),
         "damping_Nm_s_per_rad": fit.damping.tolist(),

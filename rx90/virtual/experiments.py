@@ -655,8 +655,9 @@ class TapSettings:
     force_noise: float = 0.3
 
     def quick(self) -> "TapSettings":
-        """One pose, two axes, shorter records (tests)."""
-        return replace(self, poses=self.poses[1:], directions=("x", "z"), record_s=1.6)
+        """One pose, two axes, shorter records (tests): the lateral blow (y) rings joints 1 and 4,
+        the vertical one (z) joints 2 and 3."""
+        return replace(self, poses=self.poses[1:], directions=("y", "z"), record_s=1.6)
 
 
 @dataclass
