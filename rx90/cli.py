@@ -805,7 +805,7 @@ def fit_flexibility(
     data: Path = typer.Option(..., "--data", help="Impact test (measurement/1 from rx90 measure tap or a real robot's log)."),
     robot: Path = RobotOption("Robot config."),
     params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1): its inertia; default: the priors."),
-    joints: Optional[str] = typer.Option(None, "--joints", help="Elastic joints, e.g. 2,3 (uncoupled 1..4; default: the config's flexibility.joints, else 2,3)."),
+    joints: Optional[str] = typer.Option(None, "--joints", help="Candidate elastic joints, e.g. 1,2,3 (uncoupled 1..4; default: all four, the data choose)."),
     out: Path = typer.Option(Path("artefacts/flexibility"), "--out", help="Folder for flexibility.json and figures."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
@@ -834,8 +834,10 @@ def fit_flexibility(
                           f"{tap['model_peak_hz']:.2f} Hz")
     console.print(f"  rms residual {s['rms_residual_m_s2']:.3g} m/s² (start {s['rms_start_residual_m_s2']:.3g}, signal {s['rms_signal_m_s2']:.3g})")
     if s.get("rigid_within_band"):
-        console.print(f"  [yellow]note[/yellow]: the fitted mode lies above the {s['band_hz'][1]:g} Hz band: no transmission mode "
-                      "was seen in it; the joints act as rigid at seam frequencies (simulate without --flexibility)")
+        console.print(f"  [yellow]note[/yellow]: at the candle every fitted mode lies above the {s['band_hz'][1]:g} Hz band"
+                      + (f"; joints {s['joints']} ring in it at the tap poses and bend under the seams' changing torques "
+                         "(simulate with --flexibility)" if s["joints"] else
+                         ": no transmission mode was seen in it; the joints act as rigid (simulate without --flexibility)"))
     console.print(f"figures: {', '.join(Path(p).name for p in result.figures)}")
 
 

@@ -179,60 +179,97 @@ def elastic_tap(tmp_path_factory):
     return tmp, measured, fit
 
 
+def _truth_robot(rx90b, truth):
+    return rx90b.with_parameters(np.array([truth["parameters"][n] for n in rx90b.parameter_names]))
+
+
+def _truth_stiffness(truth) -> np.ndarray:
+    """The plant's transmission stiffness: the elasticity effect's (joints 1-3 soft) or this robot's own."""
+    details = truth["effect_details"].get("elasticity")
+    return np.asarray(details["stiffness_Nm_per_rad"] if details else truth["this_robot"]["transmission_stiffness_Nm_per_rad"])
+
+
+def _in_band_joints(truth_robot, k_true, band_hz=40.0):
+    """Candidate joints (1-4) whose own locked-rotor mode at the tap pose lies in the band: what the test can see."""
+    M = np.diag(truth_robot.mass_matrix(np.asarray(TAP_POSES[1])) - truth_robot.rotor_inertia())
+    modes = np.sqrt(k_true / M) / (2.0 * math.pi)
+    return [j + 1 for j in range(4) if modes[j] <= band_hz]
+
+
 def test_tap_fit_recovers_the_truth_stiffness(elastic_tap, rx90b):
-    """Output-error fit of a 10 Hz elastic truth: k2, k3 near the truth and closer than the FRF-peak start."""
+    """Output-error fit of the elastic truth (joints 1-3 soft, joint 4's own transmission ringing at ~35 Hz
+    at the tap pose): the fit finds those joints among all candidates, their stiffness within the priors'
+    inertia error, closer than the locked-rotor start."""
     _, measured, fit = elastic_tap
     s = fit.summary
-    truth = load_json(measured.truth_path)["effect_details"]["elasticity"]
-    k_true = np.asarray(truth["stiffness_Nm_per_rad"])
+    truth = load_json(measured.truth_path)
+    k_true = _truth_stiffness(truth)
     k_fit = np.asarray(s["stiffness_Nm_per_rad"])
     k_start = np.asarray(s["start_stiffness_Nm_per_rad"])
-    assert s["joints"] == [2, 3] and s["model"] == "config priors"
-    assert np.all(k_fit[[0, 3, 4, 5]] == 0.0)
-    error, start_error = np.abs(k_fit[1:3] / k_true[1:3] - 1.0), np.abs(k_start[1:3] / k_true[1:3] - 1.0)
-    # measured: -4.9 % and -4.0 %, from a start 7.8 % low; the gap left is the priors' inertia error
-    assert np.all(error < 0.06), (k_fit, k_true)
-    assert np.all(error < 0.8 * start_error), (k_fit, k_start, k_true)
-    assert np.all(np.asarray(s["stiffness_std_Nm_per_rad"])[1:3] < 0.01 * k_fit[1:3])
-    assert 0.5 * truth["damping_ratio"] < s["damping_ratio"] < 2.0 * truth["damping_ratio"]  # measured 0.029 vs 0.02
-    np.testing.assert_allclose(np.asarray(s["damping_Nm_s_per_rad"])[1:3],
-                               2.0 * s["damping_ratio"] * np.sqrt(k_fit[1:3] * np.diag(
-                                   rx90b.mass_matrix(np.zeros(6)) - rx90b.rotor_inertia())[1:3]), rtol=1e-9)
-    assert s["frequency_hz_candle"] == pytest.approx(10.0, rel=0.03)
+    assert s["candidates"] == [1, 2, 3, 4] and s["model"] == "config priors"
+    expected = _in_band_joints(_truth_robot(rx90b, truth), k_true)
+    assert 1 in expected and expected[:3] == [1, 2, 3]  # the truth: joint 1 soft too, which the config prior does not name
+    assert s["joints"] == expected, (s["joints"], expected)
+    assert np.all(k_fit[[4, 5]] == 0.0)
+    j = np.asarray(expected) - 1
+    error, start_error = np.log(k_fit[j] / k_true[j]), np.log(k_start[j] / k_true[j])
+    # measured: -5.6 %, -3.9 %, -17 %, -2.3 % (log), from a start of -14 %, -3.6 %, -39 %, -2.4 %: the frequencies
+    # agree better (next test); the priors' inertia is 5-20 % off
+    assert np.all(np.abs(error) < 0.25), (k_fit, k_true)
+    assert np.sum(error**2) < 0.5 * np.sum(start_error**2), (k_fit, k_start, k_true)
+    assert np.all(np.asarray(s["stiffness_std_Nm_per_rad"])[j] < 0.02 * k_fit[j])
+    # one effective damping ratio: the truth's are 3-7 %; the fit's also holds what the plant's own cabinet
+    # and friction damp (measured 0.070)
+    zetas = truth["effect_details"]["elasticity"]["damping_ratios"]
+    assert 0.5 * min(zetas) < s["damping_ratio"] < 2.5 * max(zetas)
+    np.testing.assert_allclose(np.asarray(s["damping_Nm_s_per_rad"])[j],
+                               2.0 * s["damping_ratio"] * np.sqrt(k_fit[j] * np.diag(
+                                   rx90b.mass_matrix(np.zeros(6)) - rx90b.rotor_inertia())[j]), rtol=1e-9)
+    assert s["frequency_hz_candle"] == pytest.approx(10.0, rel=0.03)  # measured 9.83 Hz
     assert not s["rigid_within_band"]
     # the residual: well below the start's and the signal
-    assert s["rms_residual_m_s2"] < 0.6 * s["rms_start_residual_m_s2"]  # measured 0.024 vs 0.055
+    assert s["rms_residual_m_s2"] < 0.6 * s["rms_start_residual_m_s2"]  # measured 0.055 vs 0.19
     assert s["rms_residual_m_s2"] < 0.1 * s["rms_signal_m_s2"]
 
 
 def test_tap_fit_reproduces_the_truths_modes_at_the_struck_pose(elastic_tap, rx90b):
-    """The fitted model's lowest locked-rotor mode at the tap pose equals the truth robot's; FRF peaks agree."""
+    """The fitted model's locked-rotor modes at the tap pose equal the truth robot's (joints 1-4); FRF peaks agree."""
     _, measured, fit = elastic_tap
     s = fit.summary
     truth = load_json(measured.truth_path)
-    truth_robot = rx90b.with_parameters(np.array([truth["parameters"][n] for n in rx90b.parameter_names]))
-    k_true = np.asarray(truth["effect_details"]["elasticity"]["stiffness_Nm_per_rad"])
+    k_true = _truth_stiffness(truth).copy()
+    k_true[4:] = 0.0  # the coupled wrist's modes (80-120 Hz here) lie above the band
     pose = np.asarray(TAP_POSES[1])
-    f_true = locked_rotor_frequencies(truth_robot, pose, k_true)
+    f_true = locked_rotor_frequencies(_truth_robot(rx90b, truth), pose, k_true)
     f_fit = locked_rotor_frequencies(rx90b, pose, np.asarray(s["stiffness_Nm_per_rad"]))
     f_start = locked_rotor_frequencies(rx90b, pose, np.asarray(s["start_stiffness_Nm_per_rad"]))
-    assert f_fit[0] == pytest.approx(f_true[0], rel=5e-3)  # measured 13.020 vs 13.020 Hz
-    assert abs(f_start[0] - f_true[0]) > 2.0 * abs(f_fit[0] - f_true[0])  # the start (12.77 Hz) was further
+    assert f_fit.shape == f_true.shape == (4,)
+    # measured 13.68 vs 13.92, 21.12 vs 21.92, 24.12 vs 24.50, 38.54 vs 38.89 Hz
+    np.testing.assert_allclose(f_fit, f_true, rtol=0.04)
+    assert abs(f_start[0] - f_true[0]) > 2.0 * abs(f_fit[0] - f_true[0])  # the start (12.92 Hz) was further
     assert len(s["taps"]) == 2
     bin_hz = 1.0 / 1.8  # the quick record's frequency resolution (pre 0.2 s + record 1.6 s)
     for tap in s["taps"]:
-        assert abs(tap["measured_peak_hz"] - tap["model_peak_hz"]) < 0.5
-        assert abs(tap["measured_peak_hz"] - f_true[0]) < bin_hz  # the ringing is the elastic mode
+        assert abs(tap["measured_peak_hz"] - tap["model_peak_hz"]) < 1.01 * bin_hz
+        # the ringing is a transmission mode (measured 23.9 and 39.4 Hz): within 3 % of a locked-rotor one,
+        # the closed loop does not hold the rotors quite still
+        assert np.min(np.abs(tap["measured_peak_hz"] / f_true - 1.0)) < 0.03
     assert {p.name for p in fit.figures} == {"flexibility_frf.png", "flexibility_taps.png"}
     assert all(p.exists() for p in fit.figures)
 
 
-def test_rigid_virtual_robot_is_reported_rigid_within_the_band(tmp_path):
-    """No hidden elasticity: the fitted mode lies above the 40 Hz band (rigid at seam frequencies)."""
+def test_rigid_virtual_robot_is_reported_rigid_within_the_band(tmp_path, rx90b):
+    """No hidden elasticity: joints 1-3's transmissions (60-110 Hz) come out above the band; joint 4's own
+    transmission rings at ~35 Hz at the tap pose and is found; at the candle every mode lies above the band."""
     measured = run_measure_tap(robot=RX90B, out=tmp_path / "measure", seed=1, quick=True)
     s = run_fit_flexibility(data=measured.measurement_path, robot_path=RX90B, out=tmp_path / "fit").summary
+    truth = load_json(measured.truth_path)
+    k_true = _truth_stiffness(truth)
+    assert s["joints"] == _in_band_joints(_truth_robot(rx90b, truth), k_true) == [4]
+    assert np.asarray(s["stiffness_Nm_per_rad"])[3] == pytest.approx(k_true[3], rel=0.1)  # measured -2.4 %
+    assert np.all(np.asarray(s["stiffness_Nm_per_rad"])[[0, 1, 2, 4, 5]] == 0.0)
     assert s["rigid_within_band"] is True
-    assert s["frequency_hz_candle"] > s["band_hz"][1]  # measured 140 Hz
+    assert s["frequency_hz_candle"] > s["band_hz"][1]
 
 
 def test_fit_flexibility_cli_reports_the_stored_fit(elastic_tap):
@@ -243,7 +280,7 @@ def test_fit_flexibility_cli_reports_the_stored_fit(elastic_tap):
     assert result.exit_code == 0, result.output
     assert "up to date" in result.stdout, result.stdout
     k = fit.summary["stiffness_Nm_per_rad"]
-    assert f"joint 2: k = {k[1]:.4g}" in result.stdout and f"joint 3: k = {k[2]:.4g}" in result.stdout, result.stdout
+    assert all(f"joint {j}: k = {k[j - 1]:.4g}" in result.stdout for j in (1, 2, 3)), result.stdout
     assert f"{fit.summary['frequency_hz_candle']:.2f} Hz" in result.stdout
 
 

@@ -18,19 +18,28 @@ Estimation (:func:`fit_flexibility`), output error through the closed loop:
 1. Accelerance FRF per tap, H1 = conj(F) A / |F|² along the struck axis
    (:func:`accelerance_frf`), and its highest resonance peak in the band 2-40 Hz
    (:func:`frf_peaks`, :data:`MAX_MODE_HZ`).
-2. Start: the model's stiffness rule (:meth:`rx90.model.robot.Robot.joint_elasticity`, k_j
-   proportional to M_jj at the candle pose) scaled so that the lowest locked-rotor frequency of
-   the identified arm (:func:`locked_rotor_frequencies`) at the pose of the tap with the lowest
-   measured peak equals that peak.
-3. Bounded trust-region least squares on (log k_j per elastic joint, log zeta): each residual
+2. Candidates: every joint the model can make elastic (:data:`CANDIDATE_JOINTS`, the uncoupled
+   1-4), not the config's prior (``flexibility.joints``): a real arm's soft joints are not
+   known beforehand. Start (:func:`locked_rotor_start`): a locked-rotor modal model of the
+   identified arm (:func:`locked_rotor_accelerance`) fitted to the measured FRFs in log
+   magnitude, on a grid of each candidate's own mode (4-160 Hz, so it may come out stiff) and
+   refined by least squares; a candidate no tap excites is left rigid.
+3. Bounded trust-region least squares on (log k_j per observed candidate, log zeta): each residual
    evaluation simulates every tap on the model's closed loop (same controller, friction,
    drives; the measured force as input, :func:`simulate_tap`) and compares the predicted
    accelerometer signals with the measured ones over ``window_s`` after the impact, both
    low-passed at the band's top (zero-phase 4th-order Butterworth): the rotors' pre-sliding
-   rings above it belong to the friction model, not to the transmissions. The closed loop, not a
-   locked-rotor idealisation, so the velocity loop's damping of the rotor and the pose's
-   gravity are in the model. Std of the estimates from the Gauss-Newton covariance with the
-   residual's variance.
+   rings and the coupled wrist's transmissions (5, 6: 80-120 Hz on the RX90B, which the model's
+   transmission block cannot have) lie above it. The closed loop, not a locked-rotor
+   idealisation, so the velocity loop's damping of the rotor and the pose's gravity are in the
+   model. Std of the estimates from the Gauss-Newton covariance with the residual's variance.
+4. The verdict: a candidate whose fitted mode sqrt(k_j / M_jj) at its most compliant tap pose
+   lies in the band is elastic (``joints``); one above it is stiff at every frequency the test
+   resolves and stays rigid (its fit is kept as ``fitted_stiffness``). A stiff transmission
+   still matters for the path error when the torque it carries changes along a seam: joint 4's
+   (about 60 Hz at the candle, 35 Hz with the wrist bent) carries the head's gravity and moves the
+   focal point by up to 0.3 mm over a line seam, so the test's tap pose (wrist bent) shows it in
+   the band and it is fitted like the soft ones.
 
 Pure functions and small classes; no I/O (the stage is :mod:`rx90.pipeline.fit_flexibility`).
 """
@@ -52,14 +61,15 @@ GRAVITY_WORLD = np.array([0.0, 0.0, -9.81])
 MIN_PEAK_HZ = 2.0  # below: the servo's own position-loop dynamics, not a structural mode
 #: Upper end of the band searched and fitted [Hz]: the arm's joint modes (thesis 5.4.1: about
 #: 10 Hz) sit below it; above it the stuck rotors' pre-sliding springs c0 ring (about 90 Hz on
-#: the wrist), a friction effect rather than the transmission's.
+#: the wrist), a friction effect rather than the transmission's, and the coupled wrist's stiff
+#: transmissions (joints 5, 6), which the model cannot make elastic.
 MAX_MODE_HZ = 40.0
 DEFAULT_WINDOW_S = 1.5
 PRE_IMPACT_S = 0.01  # the fit window starts this long before the hammer's peak
 STIFFNESS_BOUNDS = (1e3, 1e8)  # N·m/rad
-#: A joint whose own mode (its link inertia at the candle on the spring) lies this far above the
-#: band is rigid to the 40 Hz low-passed accelerometer: the fit's stiffness stops there, so a rigid
-#: robot costs no stiffer (substep-hungry) candidates and is reported "rigid within the band".
+#: A joint whose own mode (its link inertia at its most compliant tap pose on the spring) lies this
+#: far above the band is rigid to the 40 Hz low-passed accelerometer: the fit's stiffness stops
+#: there, so stiff candidates cost no substep-hungry simulations.
 MAX_FITTED_MODE_HZ = 2.5 * MAX_MODE_HZ
 DAMPING_RATIO_BOUNDS = (1e-3, 0.5)
 #: A tap whose in-band response after the blow is below this multiple of the sensor noise before

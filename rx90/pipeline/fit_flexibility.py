@@ -2,12 +2,15 @@
 
 Beyond the thesis, whose model is rigid (it names the ~10 Hz lowest natural frequency, 5.4.1, and
 flexible joints as the cause of its 300-500 mm/s deviations, C.1, 6). The method is in
-:mod:`rx90.model.flexibility`: FRF peaks for a start, then the elastic joints' stiffness and one
-damping ratio by output error through the model's closed loop, with the identified model's
-inertia (``--params``).
+:mod:`rx90.model.flexibility`: every uncoupled joint (1-4) is a candidate unless ``--joints`` names
+some; a locked-rotor modal fit of the FRFs gives the start, the output error through the model's
+closed loop the stiffness and one damping ratio, with the identified model's inertia
+(``--params``); the joints whose fitted mode lies in the band are the elastic ones.
 
 Writes ``flexibility.json`` (flexibility/1: ``joints`` 1-based, ``stiffness_Nm_per_rad`` and
-``damping_Nm_s_per_rad`` as 6-vectors, 0 on rigid joints, ``damping_ratio``, standard deviations,
+``damping_Nm_s_per_rad`` as 6-vectors, 0 on rigid joints, ``candidates``, ``candidate_mode_hz``,
+``fitted_stiffness_Nm_per_rad`` (every observed candidate's, in band or not), ``unobserved_joints``,
+``damping_ratio``, standard deviations,
 measured and fitted FRF peaks per tap, fit residuals, the lowest locked-rotor frequency at the
 candle pose) and two figures: accelerance FRFs measured against the fitted model
 (``flexibility_frf.png``) and the low-passed accelerometer signals after each blow
