@@ -824,8 +824,8 @@ def fit_flexibility(
     console.print(f"joint flexibility -> {result.path}" + (" (up to date, not recomputed)" if result.skipped else ""))
     for j in s["joints"]:
         console.print(f"  joint {j}: k = {s['stiffness_Nm_per_rad'][j - 1]:.4g} ± {s['stiffness_std_Nm_per_rad'][j - 1]:.2g} N·m/rad, "
-                      f"d = {s['damping_Nm_s_per_rad'][j - 1]:.3g} N·m·s/rad")
-    console.print(f"  damping ratio {s['damping_ratio']:.4f}; lowest locked-rotor mode at the candle {s['frequency_hz_candle']:.2f} Hz")
+                      f"d = {s['damping_Nm_s_per_rad'][j - 1]:.3g} N·m·s/rad (ζ = {s['damping_ratio'][j - 1]:.4f})")
+    console.print(f"  lowest locked-rotor mode at the candle {s['frequency_hz_candle']:.2f} Hz")
     for tap in s["taps"]:
         if tap.get("measured_peak_hz") is None:
             console.print(f"  {tap['label']}: no response above the sensor noise ({tap['response_snr']:.1f}x): the blow excites no joint mode")

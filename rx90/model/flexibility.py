@@ -24,7 +24,7 @@ Estimation (:func:`fit_flexibility`), output error through the closed loop:
    identified arm (:func:`locked_rotor_accelerance`) fitted to the measured FRFs in log
    magnitude, on a grid of each candidate's own mode (4-160 Hz, so it may come out stiff) and
    refined by least squares; a candidate no tap excites is left rigid.
-3. Bounded trust-region least squares on (log k_j per observed candidate, log zeta): each residual
+3. Bounded trust-region least squares on (log k_j, log zeta_j per observed candidate): each residual
    evaluation simulates every tap on the model's closed loop (same controller, friction,
    drives; the measured force as input, :func:`simulate_tap`) and compares the predicted
    accelerometer signals with the measured ones over ``window_s`` after the impact, both
@@ -226,7 +226,8 @@ class FlexibilityFit:
     """Result of :func:`fit_flexibility`.
 
     ``joints`` 1-based elastic joints; ``stiffness``, ``damping`` 6-vectors [N·m/rad],
-    [N·m·s/rad] (0 on rigid joints); ``damping_ratio``; ``stiffness_std`` (6,), ``damping_ratio_std``;
+    [N·m·s/rad] (0 on rigid joints); ``damping_ratio`` (6,) per elastic joint (d_j = 2 zeta_j sqrt(k_j M_jj(candle)));
+    ``stiffness_std`` (6,), ``damping_ratio_std`` (6,);
     ``response_snr``: per tap, the in-band response over the sensor noise (:func:`response_snr`);
     ``measured_peaks_hz``: the highest FRF peak in the band per tap, NaN for a tap whose response
     is below ``MIN_RESPONSE_SNR`` x the noise; ``model_peaks_hz``: the
@@ -239,9 +240,9 @@ class FlexibilityFit:
     joints: list[int]
     stiffness: np.ndarray
     damping: np.ndarray
-    damping_ratio: float
+    damping_ratio: np.ndarray
     stiffness_std: np.ndarray
-    damping_ratio_std: float
+    damping_ratio_std: np.ndarray
     measured_peaks_hz: list[float]
     model_peaks_hz: list[float]
     response_snr: list[float]
@@ -296,6 +297,15 @@ def _peak(robot: Robot, tap: TapRecord, acceleration: np.ndarray, near: float | 
     if not peaks:
         return float("nan")
     return peaks[0] if near is None else min(peaks, key=lambda f: abs(f - near))
+
+
+FIT_MARGIN_S = 0.1  # record kept after the fit window (the zero-phase low-pass's edge stays outside it)
+
+
+def _cut(tap: TapRecord, window_s: float) -> TapRecord:
+    """The tap up to FIT_MARGIN_S after its fit window."""
+    keep = tap.t <= tap.impact_time - PRE_IMPACT_S + window_s + FIT_MARGIN_S
+    return TapRecord(tap.t[keep], tap.force[keep], tap.acceleration[keep], tap.direction, tap.q_pose, tap.label)
 
 
 def _window(tap: TapRecord, window_s: float) -> np.ndarray:
@@ -432,47 +442,49 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints=None, *,
     start[[j for j in modal.candidates if j not in idx]] = 0.0
     # each joint's most compliant tap pose (the largest link inertia it carries there)
     M_max = np.max([np.diag(robot.mass_matrix(tap.q_pose) - robot.rotor_inertia()) for tap in taps], axis=0)
-    windows = [_window(tap, window_s) for tap in taps]
-    offsets = [tap.acceleration[tap.before_impact].mean(axis=0) for tap in taps]
+    # the taps that ring, each cut FIT_MARGIN_S after its fit window (a quiet tap, no joint mode
+    # excited, adds only the sensor's noise; the closed loop is simulated no longer than compared)
+    ringing = [_cut(tap, window_s) for tap, ok in zip(taps, usable) if ok]
+    windows = [_window(tap, window_s) for tap in ringing]
+    offsets = [tap.acceleration[tap.before_impact].mean(axis=0) for tap in ringing]
     from scipy.signal import butter, sosfiltfilt  # here, not at import (start-up)
 
     sos = butter(4, MAX_MODE_HZ, fs=taps[0].sample_rate_hz, output="sos")
     low = lambda a: sosfiltfilt(sos, a, axis=0)  # noqa: E731
-    measured = np.concatenate([low(tap.acceleration - off)[w].ravel() for tap, w, off in zip(taps, windows, offsets)])
+    measured = np.concatenate([low(tap.acceleration - off)[w].ravel() for tap, w, off in zip(ringing, windows, offsets)])
     candle = np.zeros(N_JOINTS)
     M_candle = np.diag(robot.mass_matrix(candle) - robot.rotor_inertia())
     evaluations = 0
 
+    n = len(idx)
+
     def elastic(x):
         k = np.zeros(N_JOINTS)
-        k[idx] = np.exp(x[:-1])
-        zeta = math.exp(x[-1])
-        d = np.zeros(N_JOINTS)
-        d[idx] = 2.0 * zeta * np.sqrt(k[idx] * M_candle[idx])
+        k[idx] = np.exp(x[:n])
+        zeta = np.zeros(N_JOINTS)
+        zeta[idx] = np.exp(x[n:])
+        d = 2.0 * zeta * np.sqrt(k * M_candle)
         return k, d, zeta
 
-    def predict(x):
+    def predict(x, which):
         nonlocal evaluations
         evaluations += 1
         k, d, _ = elastic(x)
-        out = []
-        for tap in taps:
-            _, acc = simulate_tap(robot, tap, k, d)
-            out.append(acc)
+        out = [simulate_tap(robot, tap, k, d)[1] for tap in which]
         if progress is not None:
             progress(f"fit evaluation {evaluations}")
         return out
 
     def residual(x):
-        predicted = predict(x)
+        predicted = predict(x, ringing)
         # the accelerometer's static reading (gravity through the model's pose) is matched per tap
         return np.concatenate([low(p - p[tap.before_impact].mean(axis=0))[w].ravel()
-                               for p, tap, w in zip(predicted, taps, windows)]) - measured
+                               for p, tap, w in zip(predicted, ringing, windows)]) - measured
 
-    x0 = np.concatenate([np.log(start[idx]), [math.log(START_DAMPING_RATIO)]])
-    lower = np.concatenate([np.full(len(idx), math.log(STIFFNESS_BOUNDS[0])), [math.log(DAMPING_RATIO_BOUNDS[0])]])
+    x0 = np.concatenate([np.log(start[idx]), np.full(n, math.log(START_DAMPING_RATIO))])
+    lower = np.concatenate([np.full(n, math.log(STIFFNESS_BOUNDS[0])), np.full(n, math.log(DAMPING_RATIO_BOUNDS[0]))])
     k_upper = np.minimum(STIFFNESS_BOUNDS[1], M_max[idx] * (2.0 * math.pi * MAX_FITTED_MODE_HZ) ** 2)
-    upper = np.concatenate([np.log(k_upper), [math.log(DAMPING_RATIO_BOUNDS[1])]])
+    upper = np.concatenate([np.log(k_upper), np.full(n, math.log(DAMPING_RATIO_BOUNDS[1]))])
     x0 = np.clip(x0, lower + 1e-9, upper - 1e-9)
     r0 = residual(x0)
     solution = least_squares(residual, x0, bounds=(lower, upper), x_scale=1.0, diff_step=1e-3,
@@ -492,15 +504,18 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints=None, *,
     in_band = [j for j in idx if mode_hz[j] <= MAX_MODE_HZ]
     k = np.zeros(N_JOINTS)
     k[in_band] = fitted[in_band]
-    d = np.zeros(N_JOINTS)
-    d[in_band] = 2.0 * zeta * np.sqrt(k[in_band] * M_candle[in_band])
+    zeta_out = np.zeros(N_JOINTS)
+    zeta_out[in_band] = zeta[in_band]
+    d = 2.0 * zeta_out * np.sqrt(k * M_candle)
     k_std = np.zeros(N_JOINTS)
-    k_std[idx] = fitted[idx] * std_x[:-1]  # d(exp x) = exp(x) dx
-    predicted = predict(x)
+    k_std[idx] = fitted[idx] * std_x[:n]  # d(exp x) = exp(x) dx
+    zeta_std = np.zeros(N_JOINTS)
+    zeta_std[in_band] = zeta[in_band] * std_x[n:][[idx.index(j) for j in in_band]]
+    predicted = predict(x, taps)
     model_peaks = [_peak(robot, tap, p, near=m) for tap, p, m in zip(taps, predicted, measured_peaks)]
     return FlexibilityFit(
-        joints=[j + 1 for j in in_band], stiffness=k, damping=d, damping_ratio=zeta, stiffness_std=k_std,
-        damping_ratio_std=float(zeta * std_x[-1]), measured_peaks_hz=measured_peaks, model_peaks_hz=model_peaks,
+        joints=[j + 1 for j in in_band], stiffness=k, damping=d, damping_ratio=zeta_out, stiffness_std=k_std,
+        damping_ratio_std=zeta_std, measured_peaks_hz=measured_peaks, model_peaks_hz=model_peaks,
         response_snr=snr,
         rms_residual=float(np.sqrt(np.mean(solution.fun**2))), rms_start_residual=float(np.sqrt(np.mean(r0**2))),
         rms_measured=float(np.sqrt(np.mean(measured**2))),

@@ -117,8 +117,8 @@ def run_fit_flexibility(
         "stiffness_Nm_per_rad": fit.stiffness.tolist(),
         "stiffness_std_Nm_per_rad": fit.stiffness_std.tolist(),
         "damping_Nm_s_per_rad": fit.damping.tolist(),
-        "damping_ratio": fit.damping_ratio,
-        "damping_ratio_std": fit.damping_ratio_std,
+        "damping_ratio": fit.damping_ratio.tolist(),
+        "damping_ratio_std": fit.damping_ratio_std.tolist(),
         "frequency_hz_candle": fit.frequency_hz,
         "start_stiffness_Nm_per_rad": fit.start_stiffness.tolist(),
         # a tap below the noise criterion has no peak: null, not NaN
@@ -162,7 +162,8 @@ def _frf_figure(path: Path, robot, taps: list[TapRecord], fit) -> Path:
     axes[0, 0].legend(fontsize=8)
     axes[-1, 0].set_xlabel("frequency [Hz] (grey: above the fitted band, the rotors' pre-sliding springs)")
     k = ", ".join(f"k{j} = {fit.stiffness[j - 1]:.3g}" for j in fit.joints)
-    fig.suptitle(f"Impact test: accelerance along the struck axis\n{k} N·m/rad, ζ = {fit.damping_ratio:.3f}, "
+    z = ", ".join(f"{fit.damping_ratio[j - 1]:.3f}" for j in fit.joints)
+    fig.suptitle(f"Impact test: accelerance along the struck axis\n{k} N·m/rad, ζ = {z}, "
                  f"lowest locked-rotor mode {fit.frequency_hz:.2f} Hz (candle)", fontsize=10)
     return finish_figure(path, fig)
 
