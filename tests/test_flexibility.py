@@ -2,9 +2,11 @@
 
 Physics, not snapshots: the stiffness rule puts the lowest locked-rotor mode where it is asked
 to; the static deflection is the equilibrium the closed loop settles to; the accelerometer reads
-the focal point's specific force; an impact test on the virtual robot (hidden 10 Hz elastic
-joints 2 and 3) fitted by ``rx90 fit-flexibility`` gives back the truth's stiffness and modal
-frequency; a rigid virtual robot is reported rigid within the band; the flexible seam simulation
+the focal point's specific force; an impact test on the virtual robot (an independent plant: its
+elasticity effect softens joints 1-3 to ~10 Hz, every transmission has its own 60-110 Hz stiffness)
+fitted by ``rx90 fit-flexibility`` finds the joints that ring in the band among all candidates and
+gives back the truth's stiffness, damping and modal frequencies; without the effect only joint 4's
+own transmission rings in the band and the robot is reported rigid at the candle; the flexible seam simulation
 excludes the static sag, tends to the rigid one as the joints stiffen, shows the elastic link
 error growing with speed where the resolvers do not, and the LTV arm agrees with the nonlinear
 one. CLI errors exit 2 with one line naming the file and field.
