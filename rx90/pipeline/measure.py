@@ -499,7 +499,7 @@ def run_measure_tap(
     """Impact test of the held welding head (joint flexibility) -> ``out/tap.parquet``.
 
     Two poses (the candle and a welding pose) struck along world x, y and z; ``quick``: the welding
-    pose along x and z with shorter records (tests).
+    pose along y (rings joints 1 and 4) and z (joints 2 and 3) with shorter records (tests).
     """
     robot, out = Path(robot), Path(out)
     effects = parse_effects(effects)

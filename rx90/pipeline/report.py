@@ -338,12 +338,22 @@ def _flexibility_section(doc: Document) -> str:
     d = doc.data
     if not isinstance(d, dict) or "stiffness_Nm_per_rad" not in d:
         return ""
-    rows = [[str(j + 1), _number(k), _number((d.get("damping_Nm_s_per_rad") or [None] * 6)[j])]
+    zeta = _damping_ratios(d)
+    rows = [[str(j + 1), _number(k), _number((d.get("damping_Nm_s_per_rad") or [None] * 6)[j]), _number(zeta[j])]
             for j, k in enumerate(d["stiffness_Nm_per_rad"])]
-    note = (f"<p>fitted lowest mode {_number(d.get('frequency_hz_candle'))} Hz, damping ratio {_number(d.get('damping_ratio'))}; "
+    note = (f"<p>elastic joints {_e(d.get('joints'))} of the candidates {_e(d.get('candidates'))}; fitted lowest mode at the "
+            f"candle {_number(d.get('frequency_hz_candle'))} Hz; "
             f"{'rigid within the band' if d.get('rigid_within_band') else 'a transmission mode within the band'} "
             f"{_e(d.get('band_hz'))} Hz</p>")
-    return note + _table(["joint", "stiffness [N·m/rad]", "damping [N·m·s/rad]"], rows)
+    return note + _table(["joint", "stiffness [N·m/rad]", "damping [N·m·s/rad]", "damping ratio"], rows)
+
+
+def _damping_ratios(d: dict) -> list:
+    """flexibility/1's damping ratios per joint (a list; older files: one number for every elastic joint)."""
+    zeta = d.get("damping_ratio")
+    if isinstance(zeta, list):
+        return zeta
+    return [float(zeta) if k > 0 and zeta is not None else float("nan") for k in d["stiffness_Nm_per_rad"]]
 
 
 def _diagnose_section(doc: Document) -> str:
@@ -524,9 +534,10 @@ def summary_markdown(documents: list[Document]) -> str:
     for doc in by_stage.get("fit-flexibility", []):
         d = doc.data
         if isinstance(d, dict) and "stiffness_Nm_per_rad" in d:
-            k = [f"k{j + 1} {v:.4g}" for j, v in enumerate(d["stiffness_Nm_per_rad"]) if v > 0]
-            lines.append(f"- **Joint flexibility**: {', '.join(k) or 'rigid within the band'} N·m/rad, damping ratio "
-                         f"{d.get('damping_ratio', float('nan')):.3g}, candle mode {d.get('frequency_hz_candle', float('nan')):.2f} Hz.")
+            zeta = _damping_ratios(d)
+            k = [f"k{j + 1} {v:.4g} (ζ {zeta[j]:.3g})" for j, v in enumerate(d["stiffness_Nm_per_rad"]) if v > 0]
+            lines.append(f"- **Joint flexibility**: {', '.join(k) or 'rigid within the band'} N·m/rad, "
+                         f"candle mode {d.get('frequency_hz_candle', float('nan')):.2f} Hz.")
     seam_rows = []
     for doc in by_stage.get("simulate", []):
         for run in seam_runs(doc):
