@@ -500,3 +500,29 @@ def test_fitted_flexibility_predicts_the_logged_corner_of_an_elastic_robot(elast
         differences[name] = result.runs[0].summary["comparison"]["max_abs_difference_mm"]
     assert differences["rigid"][1] > 0.06  # measured 0.114 mm
     assert differences["flexible"][1] < 0.5 * differences["rigid"][1]  # measured 0.031 mm
+
+
+def test_joint_4s_stiff_transmission_matters_for_the_focal_point_and_is_kept(elastic_tap, rx90b):
+    """Joint 4's own transmission (60 Hz at the candle, 35 Hz with the wrist bent) is stiff, but the head's
+    changing inertial load bends it along a seam: on the arc corner at 500 mm/s the link-side path error
+    with the fitted joints 1-4 agrees with the same model given the truth's stiffness and damping, and
+    leaving joint 4 out (as a 40 Hz-band argument about 60-110 Hz transmissions would) misses by several
+    times more."""
+    _, measured, fit = elastic_tap
+    truth = load_json(measured.truth_path)
+    k_true = _truth_stiffness(truth).copy()
+    d_true = np.asarray(truth["effect_details"]["elasticity"]["damping_Nms_per_rad"]).copy()
+    k_true[4:], d_true[4:] = 0.0, 0.0  # the model cannot make the coupled wrist elastic
+    seam = load_seam_config(SEAMS / "corner_follow.yaml")
+    k_fit, d_fit = (np.asarray(fit.summary[key]) for key in ("stiffness_Nm_per_rad", "damping_Nm_s_per_rad"))
+    assert k_fit[3] > 0.0
+    without_4 = np.r_[k_fit[:3], 0.0, 0.0, 0.0], np.r_[d_fit[:3], 0.0, 0.0, 0.0]
+    reference = run_one(rx90b, seam, speed=0.5, flexibility=(k_true, d_true)).table
+
+    def miss(flexibility):
+        table = run_one(rx90b, seam, speed=0.5, flexibility=flexibility).table
+        return max(float(np.abs(table[f"error_{a}"] - reference[f"error_{a}"]).max()) for a in "yz")
+
+    fitted, dropped = miss((k_fit, d_fit)), miss(without_4)
+    assert fitted < 8e-6  # measured 4.0 µm (of a 0.2 mm lateral error)
+    assert dropped > 3.0 * fitted  # measured 21 µm

@@ -35,11 +35,18 @@ Estimation (:func:`fit_flexibility`), output error through the closed loop:
    model. Std of the estimates from the Gauss-Newton covariance with the residual's variance.
 4. The verdict: a candidate whose fitted mode sqrt(k_j / M_jj) at its most compliant tap pose
    lies in the band is elastic (``joints``); one above it is stiff at every frequency the test
-   resolves and stays rigid (its fit is kept as ``fitted_stiffness``). A stiff transmission
-   still matters for the path error when the torque it carries changes along a seam: joint 4's
-   (about 60 Hz at the candle, 35 Hz with the wrist bent) carries the head's gravity and moves the
-   focal point by up to 0.3 mm over a line seam, so the test's tap pose (wrist bent) shows it in
-   the band and it is fitted like the soft ones.
+   resolves and stays rigid (its fit is kept as ``fitted_stiffness``). Which stiff transmissions
+   matter is a question of the path error, not of the band: the seam's path error is taken
+   against the static pose (the sag is taught in), so what counts is the bending by the changing
+   inertial load. Joint 4's transmission (about 60 Hz at the candle, 35 Hz with the wrist bent
+   at the tap pose, so in the band there) carries the head: on the RX90B's arc corner at
+   500 mm/s it moves the focal point by about 17 µm; fitted with the rest, the model's corner is
+   within 4 µm of the one with the truth's stiffness, without it 21 µm off. Joints 1-3 at
+   60-110 Hz (a robot without soft joints) bend by 1-2 µm on a line and up to about 25 µm at a
+   corner by a quasi-static bound (peak inertial torque over stiffness; the same bound gives
+   84 µm for joint 4 where the closed loop shows 17 µm); the wrist's 5 and 6 (80-120 Hz) by up
+   to 60-90 µm at corners by that bound, which the model, whose coupled wrist is rigid
+   (:func:`rx90.model.closed_loop.check_elasticity`), cannot represent.
 
 Pure functions and small classes; no I/O (the stage is :mod:`rx90.pipeline.fit_flexibility`).
 """
