@@ -207,7 +207,7 @@ def test_summary_scores_a_virtual_robot_run_against_its_truth(tmp_path):
                   {"runs": [run_]}, Provenance.new("simulation/1", "rx90 simulate", {}))
     markdown = summary_markdown(find_documents(run)[0])
     assert "payload 3.90 kg (prior 4.12 kg, virtual robot's truth 4.12 kg; m6 not identifiable in one experiment)" in markdown
-    assert "virtual robot's truth: elastic joints k1 5e+04, k2 4e+04 N·m/rad" in markdown
+    assert "virtual robot's truth: k1 5e+04, k2 4e+04 N·m/rad, damping ratios 0.03 / 0.04 on joints 1, 2" in markdown
     assert "line 10.0 vs 30.0 µm (3.0x)" in markdown
     (run / "measure" / "excitation.truth.json").unlink()
     assert "truth" not in summary_markdown(find_documents(run)[0])

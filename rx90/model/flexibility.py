@@ -18,19 +18,35 @@ Estimation (:func:`fit_flexibility`), output error through the closed loop:
 1. Accelerance FRF per tap, H1 = conj(F) A / |F|² along the struck axis
    (:func:`accelerance_frf`), and its highest resonance peak in the band 2-40 Hz
    (:func:`frf_peaks`, :data:`MAX_MODE_HZ`).
-2. Start: the model's stiffness rule (:meth:`rx90.model.robot.Robot.joint_elasticity`, k_j
-   proportional to M_jj at the candle pose) scaled so that the lowest locked-rotor frequency of
-   the identified arm (:func:`locked_rotor_frequencies`) at the pose of the tap with the lowest
-   measured peak equals that peak.
-3. Bounded trust-region least squares on (log k_j per elastic joint, log zeta): each residual
+2. Candidates: every joint the model can make elastic (:data:`CANDIDATE_JOINTS`, the uncoupled
+   1-4), not the config's prior (``flexibility.joints``): a real arm's soft joints are not
+   known beforehand. Start (:func:`locked_rotor_start`): a locked-rotor modal model of the
+   identified arm (:func:`locked_rotor_accelerance`) fitted to the measured FRFs in log
+   magnitude, on a grid of each candidate's own mode (4-160 Hz, so it may come out stiff) and
+   refined by least squares; a candidate no tap excites is left rigid.
+3. Bounded trust-region least squares on (log k_j, log zeta_j per observed candidate): each residual
    evaluation simulates every tap on the model's closed loop (same controller, friction,
    drives; the measured force as input, :func:`simulate_tap`) and compares the predicted
    accelerometer signals with the measured ones over ``window_s`` after the impact, both
    low-passed at the band's top (zero-phase 4th-order Butterworth): the rotors' pre-sliding
-   rings above it belong to the friction model, not to the transmissions. The closed loop, not a
-   locked-rotor idealisation, so the velocity loop's damping of the rotor and the pose's
-   gravity are in the model. Std of the estimates from the Gauss-Newton covariance with the
-   residual's variance.
+   rings and the coupled wrist's transmissions (5, 6: 80-120 Hz on the RX90B, which the model's
+   transmission block cannot have) lie above it. The closed loop, not a locked-rotor
+   idealisation, so the velocity loop's damping of the rotor and the pose's gravity are in the
+   model. Std of the estimates from the Gauss-Newton covariance with the residual's variance.
+4. The verdict: a candidate whose fitted mode sqrt(k_j / M_jj) at its most compliant tap pose
+   lies in the band is elastic (``joints``); one above it is stiff at every frequency the test
+   resolves and stays rigid (its fit is kept as ``fitted_stiffness``). Which stiff transmissions
+   matter is a question of the path error, not of the band: the seam's path error is taken
+   against the static pose (the sag is taught in), so what counts is the bending by the changing
+   inertial load. Joint 4's transmission (about 60 Hz at the candle, 35 Hz with the wrist bent
+   at the tap pose, so in the band there) carries the head: on the RX90B's arc corner at
+   500 mm/s it moves the focal point by about 17 µm; fitted with the rest, the model's corner is
+   within 4 µm of the one with the truth's stiffness, without it 21 µm off. Joints 1-3 at
+   60-110 Hz (a robot without soft joints) bend by 1-2 µm on a line and up to about 25 µm at a
+   corner by a quasi-static bound (peak inertial torque over stiffness; the same bound gives
+   84 µm for joint 4 where the closed loop shows 17 µm); the wrist's 5 and 6 (80-120 Hz) by up
+   to 60-90 µm at corners by that bound, which the model, whose coupled wrist is rigid
+   (:func:`rx90.model.closed_loop.check_elasticity`), cannot represent.
 
 Pure functions and small classes; no I/O (the stage is :mod:`rx90.pipeline.fit_flexibility`).
 """
@@ -52,14 +68,15 @@ GRAVITY_WORLD = np.array([0.0, 0.0, -9.81])
 MIN_PEAK_HZ = 2.0  # below: the servo's own position-loop dynamics, not a structural mode
 #: Upper end of the band searched and fitted [Hz]: the arm's joint modes (thesis 5.4.1: about
 #: 10 Hz) sit below it; above it the stuck rotors' pre-sliding springs c0 ring (about 90 Hz on
-#: the wrist), a friction effect rather than the transmission's.
+#: the wrist), a friction effect rather than the transmission's, and the coupled wrist's stiff
+#: transmissions (joints 5, 6), which the model cannot make elastic.
 MAX_MODE_HZ = 40.0
 DEFAULT_WINDOW_S = 1.5
 PRE_IMPACT_S = 0.01  # the fit window starts this long before the hammer's peak
 STIFFNESS_BOUNDS = (1e3, 1e8)  # N·m/rad
-#: A joint whose own mode (its link inertia at the candle on the spring) lies this far above the
-#: band is rigid to the 40 Hz low-passed accelerometer: the fit's stiffness stops there, so a rigid
-#: robot costs no stiffer (substep-hungry) candidates and is reported "rigid within the band".
+#: A joint whose own mode (its link inertia at its most compliant tap pose on the spring) lies this
+#: far above the band is rigid to the 40 Hz low-passed accelerometer: the fit's stiffness stops
+#: there, so stiff candidates cost no substep-hungry simulations.
 MAX_FITTED_MODE_HZ = 2.5 * MAX_MODE_HZ
 DAMPING_RATIO_BOUNDS = (1e-3, 0.5)
 #: A tap whose in-band response after the blow is below this multiple of the sensor noise before
@@ -216,7 +233,8 @@ class FlexibilityFit:
     """Result of :func:`fit_flexibility`.
 
     ``joints`` 1-based elastic joints; ``stiffness``, ``damping`` 6-vectors [N·m/rad],
-    [N·m·s/rad] (0 on rigid joints); ``damping_ratio``; ``stiffness_std`` (6,), ``damping_ratio_std``;
+    [N·m·s/rad] (0 on rigid joints); ``damping_ratio`` (6,) per elastic joint (d_j = 2 zeta_j sqrt(k_j M_jj(candle)));
+    ``stiffness_std`` (6,), ``damping_ratio_std`` (6,);
     ``response_snr``: per tap, the in-band response over the sensor noise (:func:`response_snr`);
     ``measured_peaks_hz``: the highest FRF peak in the band per tap, NaN for a tap whose response
     is below ``MIN_RESPONSE_SNR`` x the noise; ``model_peaks_hz``: the
@@ -229,9 +247,9 @@ class FlexibilityFit:
     joints: list[int]
     stiffness: np.ndarray
     damping: np.ndarray
-    damping_ratio: float
+    damping_ratio: np.ndarray
     stiffness_std: np.ndarray
-    damping_ratio_std: float
+    damping_ratio_std: np.ndarray
     measured_peaks_hz: list[float]
     model_peaks_hz: list[float]
     response_snr: list[float]
@@ -241,6 +259,10 @@ class FlexibilityFit:
     start_stiffness: np.ndarray
     frequency_hz: float
     evaluations: int
+    candidates: list[int] = field(default_factory=list)
+    fitted_stiffness: np.ndarray = field(default_factory=lambda: np.zeros(N_JOINTS))
+    mode_hz: list = field(default_factory=list)
+    unobserved: list[int] = field(default_factory=list)
     predicted: list[np.ndarray] = field(repr=False, default_factory=list)
 
 
@@ -284,83 +306,198 @@ def _peak(robot: Robot, tap: TapRecord, acceleration: np.ndarray, near: float | 
     return peaks[0] if near is None else min(peaks, key=lambda f: abs(f - near))
 
 
+FIT_MARGIN_S = 0.1  # record kept after the fit window (the zero-phase low-pass's edge stays outside it)
+
+
+def _cut(tap: TapRecord, window_s: float) -> TapRecord:
+    """The tap up to FIT_MARGIN_S after its fit window."""
+    keep = tap.t <= tap.impact_time - PRE_IMPACT_S + window_s + FIT_MARGIN_S
+    return TapRecord(tap.t[keep], tap.force[keep], tap.acceleration[keep], tap.direction, tap.q_pose, tap.label)
+
+
 def _window(tap: TapRecord, window_s: float) -> np.ndarray:
     t0 = tap.impact_time - PRE_IMPACT_S
     return (tap.t >= t0) & (tap.t <= t0 + window_s)
 
 
-def fit_flexibility(robot: Robot, taps: list[TapRecord], joints, *, damping_ratio: float = 0.02,
+
+#: The joints the model's transmission block can make elastic (uncoupled gear and friction;
+#: 5 and 6 share the n56 coupling): the candidates when none are named.
+CANDIDATE_JOINTS = (1, 2, 3, 4)
+#: Grid of single-joint locked-rotor frequencies [Hz] (at each joint's most compliant tap pose)
+#: searched for the start; its top lies above the band: a joint may come out rigid.
+START_GRID_HZ = np.geomspace(4.0, 160.0, 11)
+START_DAMPING_RATIO = 0.03
+#: A candidate whose start moves the FRF misfit by less than this share of the most sensitive
+#: joint's is not excited by any tap (e.g. joint 1 by vertical blows): it is left rigid.
+MIN_OBSERVABILITY = 0.02
+
+
+@dataclass
+class ModalStart:
+    """Start of the output-error fit (:func:`locked_rotor_start`): per candidate (0-based
+    ``candidates``) the stiffness [N·m/rad], its single-joint mode at its most compliant tap pose
+    [Hz], whether the taps observe it, and the damping ratio; ``cost`` the log-FRF misfit."""
+
+    candidates: list[int]
+    stiffness: np.ndarray
+    mode_hz: np.ndarray
+    observed: np.ndarray
+    damping_ratio: float
+    cost: float
+
+
+def locked_rotor_accelerance(M: np.ndarray, J: np.ndarray, stiffness: np.ndarray, damping: np.ndarray,
+                             f: np.ndarray) -> np.ndarray:
+    """Accelerance along the struck axis of the locked-rotor arm: (..., nf) [1/kg].
+
+    The elastic joints' links on springs to held rotors (the other joints locked): M (n, n) their
+    link-side inertia at the pose, J (n,) = d^T J_v for the struck direction d, ``stiffness``,
+    ``damping`` (..., n); H = -w² J^T (K - w² M + i w D)^-1 J at the frequencies ``f`` [Hz].
+    """
+    w = 2.0 * math.pi * np.asarray(f, float)
+    K = np.asarray(stiffness, float)[..., None, :, None] * np.eye(M.shape[0])
+    D = np.asarray(damping, float)[..., None, :, None] * np.eye(M.shape[0])
+    A = K - (w**2)[:, None, None] * M + 1j * w[:, None, None] * D
+    x = np.linalg.solve(A, np.broadcast_to(J.astype(complex), A.shape[:-1])[..., None])[..., 0]
+    return -(w**2) * (x @ J)
+
+
+def locked_rotor_start(robot: Robot, taps: list[TapRecord], candidates, usable: list[bool]) -> ModalStart:
+    """Stiffness of every candidate joint from the measured FRFs with a locked-rotor modal model.
+
+    The accelerance FRFs (:func:`accelerance_frf`) of the taps that ring (``usable``) in the
+    band are compared in log magnitude with :func:`locked_rotor_accelerance` of the identified
+    arm: first on a grid of single-joint modes (:data:`START_GRID_HZ` per candidate, damping
+    :data:`START_DAMPING_RATIO`), then the best grid points refined by least squares in
+    (log k, log zeta). The velocity loop does not hold the rotors rigidly, so this is a start, not
+    the answer; a candidate the misfit is blind to (:data:`MIN_OBSERVABILITY`) is marked
+    unobserved. Which joints are elastic follows from the data: a joint whose mode lands above the
+    band is stiff at the frequencies the test resolves.
+    """
+    idx = sorted(int(j) for j in candidates)
+    n = len(idx)
+    measured, models = [], []
+    for tap, ok in zip(taps, usable):
+        if not ok:
+            continue
+        f, H = accelerance_frf(tap, robot.fk(tap.q_pose)[:3, :3])
+        band = (f >= MIN_PEAK_HZ) & (f <= MAX_MODE_HZ)
+        M = (robot.mass_matrix(tap.q_pose) - robot.rotor_inertia())[np.ix_(idx, idx)]
+        J = np.asarray(tap.direction, float) @ robot.jacobian(tap.q_pose)[:3][:, idx]
+        measured.append(np.log(np.abs(H[band])))
+        models.append((M, J, f[band]))
+    # each candidate's most compliant tap pose (largest M_jj) defines its "mode"
+    M_max = np.max([np.diag(M) for M, _, _ in models], axis=0)
+    M_candle = np.diag(robot.mass_matrix(np.zeros(N_JOINTS)) - robot.rotor_inertia())[idx]
+
+    def stiffness_of(mode_hz):
+        return (2.0 * math.pi * np.asarray(mode_hz, float)) ** 2 * M_max
+
+    def residual(k, zeta):
+        d = 2.0 * zeta[..., None] * np.sqrt(k * M_candle)
+        return np.concatenate([np.log(np.abs(locked_rotor_accelerance(M, J, k, d, f)) + 1e-300) - m
+                               for (M, J, f), m in zip(models, measured)], axis=-1)
+
+    grid = np.stack(np.meshgrid(*[START_GRID_HZ] * n, indexing="ij"), axis=-1).reshape(-1, n)
+    costs = np.concatenate([np.sum(residual(stiffness_of(chunk), np.full(len(chunk), START_DAMPING_RATIO)) ** 2, axis=-1)
+                            for chunk in np.array_split(grid, max(1, len(grid) // 512))])
+    best = None
+    for g in np.argsort(costs)[:4]:
+        x0 = np.concatenate([np.log(stiffness_of(grid[g])), [math.log(START_DAMPING_RATIO)]])
+        lower = np.concatenate([np.log(stiffness_of(np.full(n, 0.5 * START_GRID_HZ[0]))), [math.log(DAMPING_RATIO_BOUNDS[0])]])
+        upper = np.concatenate([np.log(stiffness_of(np.full(n, 2.0 * START_GRID_HZ[-1]))), [math.log(DAMPING_RATIO_BOUNDS[1])]])
+        solution = least_squares(lambda x: residual(np.exp(x[:-1]), np.asarray(math.exp(x[-1]))), x0,
+                                 bounds=(lower, upper), x_scale=1.0, method="trf")
+        if best is None or solution.cost < best.cost:
+            best = solution
+    k = np.exp(best.x[:-1])
+    sensitivity = np.linalg.norm(best.jac[:, :-1], axis=0)
+    observed = sensitivity >= MIN_OBSERVABILITY * sensitivity.max()
+    return ModalStart(candidates=idx, stiffness=k, mode_hz=np.sqrt(k / M_max) / (2.0 * math.pi), observed=observed,
+                      damping_ratio=float(math.exp(best.x[-1])), cost=float(2.0 * best.cost))
+
+
+def fit_flexibility(robot: Robot, taps: list[TapRecord], joints=None, *,
                     window_s: float = DEFAULT_WINDOW_S, max_evaluations: int = 60,
                     progress=None) -> FlexibilityFit:
-    """Stiffness of the elastic ``joints`` (1-based, uncoupled) and one damping ratio from taps.
+    """Which joints are elastic, their stiffness and one damping ratio, from taps.
 
-    ``robot``: the identified model (its inertia turns frequencies into stiffness);
-    ``damping_ratio``: the start value. See the module docstring for the method.
+    ``joints``: the candidate joints (1-based, uncoupled; default :data:`CANDIDATE_JOINTS`, all
+    the model can make elastic): the data choose among them. ``robot``: the identified model (its
+    inertia turns frequencies into stiffness). See the module docstring for the method.
     """
-    joints = sorted(int(j) for j in joints)
-    if not joints or any(j not in (1, 2, 3, 4) for j in joints):
-        raise Rx90Error(f"elastic joints must be among the uncoupled joints 1..4, got {joints}", field="--joints")
+    candidates = sorted(int(j) for j in (CANDIDATE_JOINTS if joints is None else joints))
+    if not candidates or any(j not in CANDIDATE_JOINTS for j in candidates):
+        raise Rx90Error(f"elastic joints must be among the uncoupled joints 1..4, got {candidates}", field="--joints")
     if not taps:
         raise Rx90Error("no taps to fit", field="measurement")
-    idx = [j - 1 for j in joints]
     snr = [response_snr(tap, robot.fk(tap.q_pose)[:3, :3]) for tap in taps]
-    measured_peaks = [_peak(robot, tap, tap.acceleration) if ratio >= MIN_RESPONSE_SNR else float("nan")
-                      for tap, ratio in zip(taps, snr)]
-    if not np.any(np.isfinite(measured_peaks)):
+    usable = [ratio >= MIN_RESPONSE_SNR for ratio in snr]
+    measured_peaks = [_peak(robot, tap, tap.acceleration) if ok else float("nan") for tap, ok in zip(taps, usable)]
+    if not any(usable):
         raise Rx90Error(f"no tap shows a resonance between {MIN_PEAK_HZ:g} and {MAX_MODE_HZ:g} Hz above "
                         f"{MIN_RESPONSE_SNR:g}x the sensor noise (best {max(snr):.3g}x): too weak a hammer blow or "
                         "too much noise", field="measurement")
-    lowest = int(np.nanargmin(measured_peaks))
-    base, _ = robot.joint_elasticity(10.0, idx, damping_ratio)
-    f_model = locked_rotor_frequencies(robot, taps[lowest].q_pose, base)[0]
-    start = base * (measured_peaks[lowest] / f_model) ** 2
-    windows = [_window(tap, window_s) for tap in taps]
-    offsets = [tap.acceleration[tap.before_impact].mean(axis=0) for tap in taps]
+    modal = locked_rotor_start(robot, taps, [j - 1 for j in candidates], usable)
+    if progress is not None:
+        progress("locked-rotor start: " + ", ".join(f"joint {j} {f:.1f} Hz" + ("" if o else " (not excited)")
+                                                   for j, f, o in zip(candidates, modal.mode_hz, modal.observed)))
+    idx = [j for j, o in zip(modal.candidates, modal.observed) if o]
+    start = np.zeros(N_JOINTS)
+    start[modal.candidates] = modal.stiffness
+    start[[j for j in modal.candidates if j not in idx]] = 0.0
+    # each joint's most compliant tap pose (the largest link inertia it carries there)
+    M_max = np.max([np.diag(robot.mass_matrix(tap.q_pose) - robot.rotor_inertia()) for tap in taps], axis=0)
+    # the taps that ring, each cut FIT_MARGIN_S after its fit window (a quiet tap, no joint mode
+    # excited, adds only the sensor's noise; the closed loop is simulated no longer than compared)
+    ringing = [_cut(tap, window_s) for tap, ok in zip(taps, usable) if ok]
+    windows = [_window(tap, window_s) for tap in ringing]
+    offsets = [tap.acceleration[tap.before_impact].mean(axis=0) for tap in ringing]
     from scipy.signal import butter, sosfiltfilt  # here, not at import (start-up)
 
     sos = butter(4, MAX_MODE_HZ, fs=taps[0].sample_rate_hz, output="sos")
     low = lambda a: sosfiltfilt(sos, a, axis=0)  # noqa: E731
-    measured = np.concatenate([low(tap.acceleration - off)[w].ravel() for tap, w, off in zip(taps, windows, offsets)])
+    measured = np.concatenate([low(tap.acceleration - off)[w].ravel() for tap, w, off in zip(ringing, windows, offsets)])
     candle = np.zeros(N_JOINTS)
     M_candle = np.diag(robot.mass_matrix(candle) - robot.rotor_inertia())
     evaluations = 0
 
+    n = len(idx)
+
     def elastic(x):
         k = np.zeros(N_JOINTS)
-        k[idx] = np.exp(x[:-1])
-        zeta = math.exp(x[-1])
-        d = np.zeros(N_JOINTS)
-        d[idx] = 2.0 * zeta * np.sqrt(k[idx] * M_candle[idx])
+        k[idx] = np.exp(x[:n])
+        zeta = np.zeros(N_JOINTS)
+        zeta[idx] = np.exp(x[n:])
+        d = 2.0 * zeta * np.sqrt(k * M_candle)
         return k, d, zeta
 
-    def predict(x):
+    def predict(x, which):
         nonlocal evaluations
         evaluations += 1
         k, d, _ = elastic(x)
-        out = []
-        for tap in taps:
-            _, acc = simulate_tap(robot, tap, k, d)
-            out.append(acc)
+        out = [simulate_tap(robot, tap, k, d)[1] for tap in which]
         if progress is not None:
             progress(f"fit evaluation {evaluations}")
         return out
 
     def residual(x):
-        predicted = predict(x)
+        predicted = predict(x, ringing)
         # the accelerometer's static reading (gravity through the model's pose) is matched per tap
         return np.concatenate([low(p - p[tap.before_impact].mean(axis=0))[w].ravel()
-                               for p, tap, w in zip(predicted, taps, windows)]) - measured
+                               for p, tap, w in zip(predicted, ringing, windows)]) - measured
 
-    x0 = np.concatenate([np.log(start[idx]), [math.log(damping_ratio)]])
-    lower = np.concatenate([np.full(len(idx), math.log(STIFFNESS_BOUNDS[0])), [math.log(DAMPING_RATIO_BOUNDS[0])]])
-    k_upper = np.minimum(STIFFNESS_BOUNDS[1], M_candle[idx] * (2.0 * math.pi * MAX_FITTED_MODE_HZ) ** 2)
-    upper = np.concatenate([np.log(k_upper), [math.log(DAMPING_RATIO_BOUNDS[1])]])
+    x0 = np.concatenate([np.log(start[idx]), np.full(n, math.log(START_DAMPING_RATIO))])
+    lower = np.concatenate([np.full(n, math.log(STIFFNESS_BOUNDS[0])), np.full(n, math.log(DAMPING_RATIO_BOUNDS[0]))])
+    k_upper = np.minimum(STIFFNESS_BOUNDS[1], M_max[idx] * (2.0 * math.pi * MAX_FITTED_MODE_HZ) ** 2)
+    upper = np.concatenate([np.log(k_upper), np.full(n, math.log(DAMPING_RATIO_BOUNDS[1]))])
     x0 = np.clip(x0, lower + 1e-9, upper - 1e-9)
     r0 = residual(x0)
     solution = least_squares(residual, x0, bounds=(lower, upper), x_scale=1.0, diff_step=1e-3,
                              max_nfev=max_evaluations, method="trf")
     x = solution.x
-    k, d, zeta = elastic(x)
+    fitted, _, zeta = elastic(x)
     dof = max(solution.fun.size - x.size, 1)
     sigma2 = float(solution.fun @ solution.fun) / dof
     try:
@@ -368,15 +505,28 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints, *, damping_rati
         std_x = np.sqrt(np.maximum(np.diag(cov), 0.0))
     except np.linalg.LinAlgError:
         std_x = np.full(x.size, np.inf)
+    # the data's verdict: a joint whose mode (at its most compliant tap pose) lies in the band is
+    # elastic; one above it is stiff at every frequency the test resolves and a seam excites
+    mode_hz = np.sqrt(fitted / M_max) / (2.0 * math.pi)
+    in_band = [j for j in idx if mode_hz[j] <= MAX_MODE_HZ]
+    k = np.zeros(N_JOINTS)
+    k[in_band] = fitted[in_band]
+    zeta_out = np.zeros(N_JOINTS)
+    zeta_out[in_band] = zeta[in_band]
+    d = 2.0 * zeta_out * np.sqrt(k * M_candle)
     k_std = np.zeros(N_JOINTS)
-    k_std[idx] = k[idx] * std_x[:-1]  # d(exp x) = exp(x) dx
-    predicted = predict(x)
+    k_std[idx] = fitted[idx] * std_x[:n]  # d(exp x) = exp(x) dx
+    zeta_std = np.zeros(N_JOINTS)
+    zeta_std[in_band] = zeta[in_band] * std_x[n:][[idx.index(j) for j in in_band]]
+    predicted = predict(x, taps)
     model_peaks = [_peak(robot, tap, p, near=m) for tap, p, m in zip(taps, predicted, measured_peaks)]
     return FlexibilityFit(
-        joints=joints, stiffness=k, damping=d, damping_ratio=zeta, stiffness_std=k_std,
-        damping_ratio_std=float(zeta * std_x[-1]), measured_peaks_hz=measured_peaks, model_peaks_hz=model_peaks,
+        joints=[j + 1 for j in in_band], stiffness=k, damping=d, damping_ratio=zeta_out, stiffness_std=k_std,
+        damping_ratio_std=zeta_std, measured_peaks_hz=measured_peaks, model_peaks_hz=model_peaks,
         response_snr=snr,
         rms_residual=float(np.sqrt(np.mean(solution.fun**2))), rms_start_residual=float(np.sqrt(np.mean(r0**2))),
         rms_measured=float(np.sqrt(np.mean(measured**2))),
-        start_stiffness=start, frequency_hz=float(locked_rotor_frequencies(robot, candle, k)[0]),
-        evaluations=evaluations, predicted=predicted)
+        start_stiffness=start, frequency_hz=float(locked_rotor_frequencies(robot, candle, k if in_band else fitted)[0]),
+        evaluations=evaluations, candidates=candidates, fitted_stiffness=fitted,
+        mode_hz=[float(mode_hz[j - 1]) if j - 1 in idx else None for j in candidates],
+        unobserved=[j + 1 for j, o in zip(modal.candidates, modal.observed) if not o], predicted=predicted)

@@ -2,12 +2,15 @@
 
 Beyond the thesis, whose model is rigid (it names the ~10 Hz lowest natural frequency, 5.4.1, and
 flexible joints as the cause of its 300-500 mm/s deviations, C.1, 6). The method is in
-:mod:`rx90.model.flexibility`: FRF peaks for a start, then the elastic joints' stiffness and one
-damping ratio by output error through the model's closed loop, with the identified model's
-inertia (``--params``).
+:mod:`rx90.model.flexibility`: every uncoupled joint (1-4) is a candidate unless ``--joints`` names
+some; a locked-rotor modal fit of the FRFs gives the start, the output error through the model's
+closed loop the stiffness and one damping ratio, with the identified model's inertia
+(``--params``); the joints whose fitted mode lies in the band are the elastic ones.
 
 Writes ``flexibility.json`` (flexibility/1: ``joints`` 1-based, ``stiffness_Nm_per_rad`` and
-``damping_Nm_s_per_rad`` as 6-vectors, 0 on rigid joints, ``damping_ratio``, standard deviations,
+``damping_Nm_s_per_rad`` as 6-vectors, 0 on rigid joints, ``candidates``, ``candidate_mode_hz``,
+``fitted_stiffness_Nm_per_rad`` (every observed candidate's, in band or not), ``unobserved_joints``,
+``damping_ratio``, standard deviations,
 measured and fitted FRF peaks per tap, fit residuals, the lowest locked-rotor frequency at the
 candle pose) and two figures: accelerance FRFs measured against the fitted model
 (``flexibility_frf.png``) and the low-passed accelerometer signals after each blow
@@ -24,13 +27,12 @@ import numpy as np
 
 from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json
 from rx90.errors import Rx90Error
-from rx90.model.flexibility import MAX_MODE_HZ, TapRecord, accelerance_frf, fit_flexibility
+from rx90.model.flexibility import CANDIDATE_JOINTS, MAX_MODE_HZ, TapRecord, accelerance_frf, fit_flexibility
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.measurements import load_measurement
 from rx90.pipeline.models import FLEXIBILITY_SCHEMA, load_flexibility, robot_from_params  # noqa: F401  (API)
 
 ACC = ("acc_x", "acc_y", "acc_z")
-DEFAULT_JOINTS = (2, 3)
 
 
 @dataclass
@@ -93,13 +95,11 @@ def run_fit_flexibility(
     """Fit the elastic joints' stiffness on an impact test and write flexibility/1 and figures."""
     data, robot_path, out = Path(data), Path(robot_path), Path(out)
     robot = robot_from_params(robot_path, params)
-    if joints is None:
-        cfg = robot.config.flexibility
-        joints = cfg.joints if cfg is not None else DEFAULT_JOINTS
-    joints = sorted(int(j) for j in joints)
+    # candidates: every joint the model can make elastic unless named; the data choose among them
+    joints = sorted(int(j) for j in (CANDIDATE_JOINTS if joints is None else joints))
     path = out / "flexibility.json"
     inputs = [data] + ([Path(params)] if params is not None else [])
-    arguments = {"joints": joints}
+    arguments = {"candidates": joints}
     if not force and path.exists() and is_up_to_date(path, inputs, [robot_path], arguments):
         doc = load_json(path, FLEXIBILITY_SCHEMA)
         return FitFlexibilityResult(path, [Path(p) for p in doc.get("figures", [])], doc, skipped=True)
@@ -109,11 +109,16 @@ def run_fit_flexibility(
     figures = [_frf_figure(out / "flexibility_frf.png", robot, taps, fit), _taps_figure(out / "flexibility_taps.png", taps, fit)]
     summary = {
         "joints": fit.joints,
+        "candidates": fit.candidates,
+        # per candidate: its fitted single-joint mode at its most compliant tap pose (null: not excited)
+        "candidate_mode_hz": fit.mode_hz,
+        "fitted_stiffness_Nm_per_rad": fit.fitted_stiffness.tolist(),
+        "unobserved_joints": fit.unobserved,
         "stiffness_Nm_per_rad": fit.stiffness.tolist(),
         "stiffness_std_Nm_per_rad": fit.stiffness_std.tolist(),
         "damping_Nm_s_per_rad": fit.damping.tolist(),
-        "damping_ratio": fit.damping_ratio,
-        "damping_ratio_std": fit.damping_ratio_std,
+        "damping_ratio": fit.damping_ratio.tolist(),
+        "damping_ratio_std": fit.damping_ratio_std.tolist(),
         "frequency_hz_candle": fit.frequency_hz,
         "start_stiffness_Nm_per_rad": fit.start_stiffness.tolist(),
         # a tap below the noise criterion has no peak: null, not NaN
@@ -157,7 +162,8 @@ def _frf_figure(path: Path, robot, taps: list[TapRecord], fit) -> Path:
     axes[0, 0].legend(fontsize=8)
     axes[-1, 0].set_xlabel("frequency [Hz] (grey: above the fitted band, the rotors' pre-sliding springs)")
     k = ", ".join(f"k{j} = {fit.stiffness[j - 1]:.3g}" for j in fit.joints)
-    fig.suptitle(f"Impact test: accelerance along the struck axis\n{k} N·m/rad, ζ = {fit.damping_ratio:.3f}, "
+    z = ", ".join(f"{fit.damping_ratio[j - 1]:.3f}" for j in fit.joints)
+    fig.suptitle(f"Impact test: accelerance along the struck axis\n{k} N·m/rad, ζ = {z}, "
                  f"lowest locked-rotor mode {fit.frequency_hz:.2f} Hz (candle)", fontsize=10)
     return finish_figure(path, fig)
 

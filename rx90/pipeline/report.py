@@ -338,12 +338,22 @@ def _flexibility_section(doc: Document) -> str:
     d = doc.data
     if not isinstance(d, dict) or "stiffness_Nm_per_rad" not in d:
         return ""
-    rows = [[str(j + 1), _number(k), _number((d.get("damping_Nm_s_per_rad") or [None] * 6)[j])]
+    zeta = _damping_ratios(d)
+    rows = [[str(j + 1), _number(k), _number((d.get("damping_Nm_s_per_rad") or [None] * 6)[j]), _number(zeta[j])]
             for j, k in enumerate(d["stiffness_Nm_per_rad"])]
-    note = (f"<p>fitted lowest mode {_number(d.get('frequency_hz_candle'))} Hz, damping ratio {_number(d.get('damping_ratio'))}; "
+    note = (f"<p>elastic joints {_e(d.get('joints'))} of the candidates {_e(d.get('candidates'))}; fitted lowest mode at the "
+            f"candle {_number(d.get('frequency_hz_candle'))} Hz; "
             f"{'rigid within the band' if d.get('rigid_within_band') else 'a transmission mode within the band'} "
             f"{_e(d.get('band_hz'))} Hz</p>")
-    return note + _table(["joint", "stiffness [N·m/rad]", "damping [N·m·s/rad]"], rows)
+    return note + _table(["joint", "stiffness [N·m/rad]", "damping [N·m·s/rad]", "damping ratio"], rows)
+
+
+def _damping_ratios(d: dict) -> list:
+    """flexibility/1's damping ratios per joint (a list; older files: one number for every elastic joint)."""
+    zeta = d.get("damping_ratio")
+    if isinstance(zeta, list):
+        return zeta
+    return [float(zeta) if k > 0 and zeta is not None else float("nan") for k in d["stiffness_Nm_per_rad"]]
 
 
 def _diagnose_section(doc: Document) -> str:
@@ -537,17 +547,22 @@ def _truth_parameters(d: dict, truth: dict | None) -> str:
     return "; " + ", ".join(parts) if parts else ""
 
 
-def _truth_flexibility(truth: dict | None) -> str:
-    """The elastic joints the virtual robot really has (its drawn stiffness on them) and its lowest mode."""
-    details = ((truth or {}).get("effect_details") or {}).get("elasticity")
-    if not isinstance(details, dict):
-        return ""
-    k = details.get("stiffness_Nm_per_rad") or []
-    joints = details.get("joints") or []
+def _truth_flexibility(truth: dict | None, fitted: list | None = None) -> str:
+    """The virtual robot's own stiffness on the joints its elasticity effect softened and on those the fit
+    found elastic (every transmission of the plant is a spring), and its lowest mode."""
+    truth = truth or {}
+    details = (truth.get("effect_details") or {}).get("elasticity")
+    details = details if isinstance(details, dict) else {}
+    k = details.get("stiffness_Nm_per_rad") or (truth.get("this_robot") or {}).get("transmission_stiffness_Nm_per_rad") or []
+    joints = sorted(set(details.get("joints") or []) | {j + 1 for j, v in enumerate(fitted or []) if v and v > 0})
     text = ", ".join(f"k{j} {k[j - 1]:.4g}" for j in joints if 0 < j <= len(k))
-    return (f" (virtual robot's truth: elastic joints {text} N·m/rad, damping ratios "
-            + " / ".join(f"{z:.3g}" for z in details.get("damping_ratios", []))
-            + f", lowest locked-rotor mode {details.get('lowest_locked_rotor_hz', float('nan')):.2f} Hz)")
+    if not text:
+        return ""
+    mode = details.get("lowest_locked_rotor_hz")
+    return (f" (virtual robot's truth: {text} N·m/rad"
+            + (", damping ratios " + " / ".join(f"{z:.3g}" for z in details["damping_ratios"])
+               + f" on joints {', '.join(map(str, details.get('joints', [])))}" if details.get("damping_ratios") else "")
+            + (f", lowest locked-rotor mode {mode:.2f} Hz" if mode is not None else "") + ")")
 
 
 def _seam_model_comparison(simulate: list[Document]) -> list[str]:
@@ -603,10 +618,11 @@ def summary_markdown(documents: list[Document]) -> str:
     for doc in by_stage.get("fit-flexibility", []):
         d = doc.data
         if isinstance(d, dict) and "stiffness_Nm_per_rad" in d:
-            k = [f"k{j + 1} {v:.4g}" for j, v in enumerate(d["stiffness_Nm_per_rad"]) if v > 0]
-            lines.append(f"- **Joint flexibility**: {', '.join(k) or 'rigid within the band'} N·m/rad, damping ratio "
-                         f"{d.get('damping_ratio', float('nan')):.3g}, candle mode {d.get('frequency_hz_candle', float('nan')):.2f} Hz"
-                         f"{_truth_flexibility(virtual_truth(doc))}.")
+            zeta = _damping_ratios(d)
+            k = [f"k{j + 1} {v:.4g} (ζ {zeta[j]:.3g})" for j, v in enumerate(d["stiffness_Nm_per_rad"]) if v > 0]
+            lines.append(f"- **Joint flexibility**: {', '.join(k) or 'rigid within the band'} N·m/rad, "
+                         f"candle mode {d.get('frequency_hz_candle', float('nan')):.2f} Hz"
+                         f"{_truth_flexibility(virtual_truth(doc), d.get('stiffness_Nm_per_rad'))}.")
     seam_rows = []
     for doc in by_stage.get("simulate", []):
         for run in seam_runs(doc):
