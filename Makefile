@@ -43,8 +43,9 @@ demo: $(STAMP)
 	@echo "demo: artefacts and figures in $(OUT)/"
 
 SEAMS := line corner_follow corner_follow_g2 corner_fixed
-# The virtual RX90B's hidden effects in every measurement: elastic joints 2 and 3 (10 Hz), as the real
-# arm has (thesis 5.4.1); the identified model is rigid, as the thesis's, until fit-flexibility.
+# The virtual RX90B's hidden effects in every measurement: soft joints 1-3 (lowest mode near 10 Hz, drawn
+# with this robot), as the real arm has (thesis 5.4.1); the identified model is rigid, as the thesis's,
+# until fit-flexibility.
 PLANT ?= elasticity
 comma := ,
 PLANT_EFFECTS = $(if $(PLANT),--effects $(PLANT))
@@ -127,7 +128,7 @@ $(OUT)/diagnose/diagnosis.json: $(MEAS)/hidden/excitation.parquet $(PARAMS)
 
 # joint flexibility (beyond the thesis's rigid model): an impact test on the virtual robot (its elastic
 # joints are invisible in the resolver logs above), their stiffness fitted through the identified model's
-# closed loop (about a minute), and the line at 100-500 mm/s, rigid and with the identified elastic joints
+# closed loop (the elastic joints chosen by the data; about two minutes), and the line at 100-500 mm/s, rigid and with the identified elastic joints
 $(MEAS)/tap/tap.parquet: $(ROBOT) $(STAMP)
 	$(RX90) measure tap --robot $(ROBOT) $(PLANT_EFFECTS) --seed 6 --out $(MEAS)/tap
 
