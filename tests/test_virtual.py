@@ -347,7 +347,7 @@ def test_excitation_measurement_loads_with_the_identification_reader(tmp_path, r
     assert m.sample_rate_hz == 250.0 and m.period_s == pytest.approx(8.0)
     assert set(np.unique(m.period_index)) == {0, 1, 2, 3} and set(np.unique(m.repeat)) == {0}
     assert m.meta["fourier"]["harmonics"] == 5 and m.meta["fourier"]["omega0"] == pytest.approx(math.pi / 4)
-    assert {f"qr{j}" for j in range(1, 7)} <= set(m.frame.columns)
+    assert {f"qr{j}" for j in range(1, 7)} <= set(m.columns)
     samples = to_samples(m)
     truth = load_json(result.truth_path, "truth/1")
     robot = rx90b.with_parameters(np.array([truth["parameters"][n] for n in rx90b.parameter_names]))
@@ -374,7 +374,7 @@ def test_excitation_runs_a_trajectory_file(tmp_path, rx90b):
     result = run_measure_excitation(robot=RX90B, out=tmp_path / "m", trajectory=path, repeats=1)
     m = load_measurement(result.measurement_path, robot=rx90b)
     assert m.t.size == n_periods * period / SP and m.period_s == period
-    np.testing.assert_allclose(m.frame[[f"qr{j}" for j in range(1, 7)]].to_numpy(), q[:-1])
+    np.testing.assert_allclose(m.read([f"qr{j}" for j in range(1, 7)]), q[:-1])
     assert np.abs(m.q - q[:-1]).max() < 2e-3
     bad = df.copy()
     bad["t"] = bad["t"] * 2
@@ -392,16 +392,16 @@ def test_seam_measurement_has_the_measured_and_the_tracked_tcp_path(tmp_path, rx
     result = run_measure_seam(robot=RX90B, seam=SEAMS / "corner_follow.yaml", out=tmp_path)
     m = load_measurement(result.measurement_path, robot=rx90b)
     assert m.meta["experiment"] == "seam" and m.meta["emergency_stop"] is None
-    tcp = m.frame[["tcp_x", "tcp_y", "tcp_z"]].to_numpy()
+    tcp = m.read(["tcp_x", "tcp_y", "tcp_z"])
     np.testing.assert_allclose(tcp, rx90b.fk(m.q)[:, :3, 3])  # the controller's view: data-sheet fk
-    error = m.frame[["path_error_y", "path_error_z"]].to_numpy()
+    error = m.read(["path_error_y", "path_error_z"])
     # r = 100 mm at 100 mm/s with the head following the seam: above the +-0.1 mm tolerance in the
     # corner (thesis 5.5.2: "already just above the threshold"), but not wild
     assert 1e-4 < np.abs(error).max() < 1e-3
     assert result.summary["max_abs_path_error_mm"]["lateral"] == pytest.approx(np.abs(error[:, 0]).max() * 1e3)
     # the tracker sees the real arm: its kinematic errors (tenths of mm, hundredths of a degree) as a
     # near-constant offset from the controller's view, sub-millimetre
-    tracker = m.frame[["tracker_x", "tracker_y", "tracker_z"]].to_numpy()
+    tracker = m.read(["tracker_x", "tracker_y", "tracker_z"])
     offset = np.linalg.norm(tracker - tcp, axis=1)
     assert 1e-5 < np.median(offset) < 1e-3
 

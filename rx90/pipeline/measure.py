@@ -376,6 +376,23 @@ def _trajectory(path: Path | None, nominal) -> ExcitationReference:
     return reference
 
 
+LOG_DECIMATION = ("q sampled at the 250 Hz set-point instants; tau = the cabinet's anti-alias mean of the 16 current "
+                  "samples of the 4 ms window around each instant x T^T K_nominal")
+
+
+def _log_extra(nominal: Robot, meta: dict) -> dict:
+    """The metadata of a 250 Hz log (excitation, point-to-point): the robot, the experiment's, the decimation."""
+    return {"robot": nominal.name, **meta, "decimation": LOG_DECIMATION}
+
+
+def _log_summary(experiment: str, measurement: Path, table, virtual: VirtualRobot, seed: int, simulated_s: float,
+                 elapsed: float, **fields) -> dict:
+    """The summary every measurement shares, with the experiment's own ``fields`` after its sample count."""
+    return {"experiment": experiment, "measurement": str(measurement), "truth": str(truth_path_for(measurement)),
+            "samples": int(len(table)), **fields, "simulated_s": round(simulated_s, 3), "wall_s": round(elapsed, 2),
+            "effects": _effects_summary(virtual), "seed": int(seed)}
+
+
 def run_measure_excitation(
     *,
     robot: Path,
@@ -406,23 +423,12 @@ def run_measure_excitation(
     start = time.perf_counter()
     result = run_excitation(virtual, reference, repeats=int(repeats), seed=int(seed), progress=progress)
     elapsed = time.perf_counter() - start
-    extra = {"robot": nominal.name, **result.meta,
-             "decimation": "q sampled at the 250 Hz set-point instants; tau = the cabinet's anti-alias mean of the "
-                           "16 current samples of the 4 ms window around each instant x T^T K_nominal"}
+    extra = _log_extra(nominal, result.meta)
     table = result.table
     summary = {
-        "experiment": "excitation",
-        "measurement": str(measurement),
-        "truth": str(truth_path_for(measurement)),
-        "samples": int(len(table)),
-        "repeats": int(repeats),
-        "periods": reference.n_periods,
-        "period_s": reference.period,
-        "trajectory": reference.source,
-        "simulated_s": round(result.simulated_s, 3),
-        "wall_s": round(elapsed, 2),
-        "effects": _effects_summary(virtual),
-        "seed": int(seed),
+        **_log_summary("excitation", measurement, table, virtual, seed, result.simulated_s, elapsed,
+                       repeats=int(repeats), periods=reference.n_periods, period_s=reference.period,
+                       trajectory=reference.source),
         "rms_tracking_error_rad": np.sqrt(np.mean((table[[f"qr{j}" for j in range(1, 7)]].to_numpy()
                                                    - table[[f"q{j}" for j in range(1, 7)]].to_numpy()) ** 2,
                                                   axis=0)).tolist(),
@@ -461,21 +467,10 @@ def run_measure_ptp(
     start = time.perf_counter()
     result = run_point_to_point(virtual, settings, seed=int(seed))
     elapsed = time.perf_counter() - start
-    extra = {"robot": nominal.name, **result.meta,
-             "decimation": "q sampled at the 250 Hz set-point instants; tau = the cabinet's anti-alias mean of the "
-                           "16 current samples of the 4 ms window around each instant x T^T K_nominal"}
+    extra = _log_extra(nominal, result.meta)
     table = result.table
-    summary = {
-        "experiment": "point_to_point",
-        "measurement": str(measurement),
-        "truth": str(truth_path_for(measurement)),
-        "samples": int(len(table)),
-        "moves": int(moves),
-        "simulated_s": round(result.simulated_s, 3),
-        "wall_s": round(elapsed, 2),
-        "effects": _effects_summary(virtual),
-        "seed": int(seed),
-    }
+    summary = _log_summary("point_to_point", measurement, table, virtual, seed, result.simulated_s, elapsed,
+                           moves=int(moves))
     _write(measurement, table, MEASUREMENT_SCHEMA, command, arguments, [], [robot], extra, virtual, int(seed), summary)
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
 
