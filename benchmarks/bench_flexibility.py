@@ -1,7 +1,7 @@
 """Timing of the joint-flexibility fit (``rx90 fit-flexibility``) as ratios within one run.
 
 Setup (not timed): the quick impact test of ``rx90 measure tap --quick --effects elasticity``
-(one welding pose, x and z blows, 1.8 s records). Timed:
+(one welding pose, y and z blows, 1.8 s records). Timed:
 
 * one model tap (:func:`rx90.model.flexibility.simulate_tap`, the closed loop with elastic joints
   and the hammer force as a per-step extra torque) against the floor of the same closed loop held

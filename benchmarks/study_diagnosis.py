@@ -176,8 +176,12 @@ def main(argv=None) -> dict:
     meta = {"seeds": len(runs), "first_seed": args.first_seed, "repeats": REPEATS, "workers": args.workers,
             "setup_s": round(setup_s, 1), "wall_s": round(wall, 1), "params": str(params)}
     text = markdown(rows, runs, meta)
-    (out / "study.json").write_text(json.dumps({"meta": meta, "table": rows, "runs": runs}, indent=2))
-    (out / "study.md").write_text(text)
+    from rx90.artefacts import atomic_write
+
+    for name, content in (("study.json", json.dumps({"meta": meta, "table": rows, "runs": runs}, indent=2)),
+                          ("study.md", text)):
+        with atomic_write(out / name) as temporary:  # an interrupted run leaves the older file, not half of one
+            temporary.write_text(content)
     if args.readme is not None:
         quote_in_readme(args.readme, text, begin=README_BEGIN, end=README_END)
     print(text)

@@ -116,7 +116,7 @@ app = Rx90Typer(
 )
 config_app = Rx90Typer(help="Validate and summarise config files.", no_args_is_help=True)
 artefacts_app = Rx90Typer(help="Inspect artefacts (schema, provenance, contents).", no_args_is_help=True)
-measure_app = Rx90Typer(help="Measure on the virtual RX90B (truth plant, hidden effects, sensors).",
+measure_app = Rx90Typer(help="Measure on the virtual RX90B (this robot drawn around its data sheet, a MuJoCo plant, hidden effects, sensors).",
                           invoke_without_command=True)
 app.add_typer(config_app, name="config")
 app.add_typer(measure_app, name="measure")

@@ -421,7 +421,7 @@ def locked_rotor_start(robot: Robot, taps: list[TapRecord], candidates, usable: 
 def fit_flexibility(robot: Robot, taps: list[TapRecord], joints=None, *,
                     window_s: float = DEFAULT_WINDOW_S, max_evaluations: int = 60,
                     progress=None) -> FlexibilityFit:
-    """Which joints are elastic, their stiffness and one damping ratio, from taps.
+    """Which joints are elastic, their stiffness and a damping ratio per elastic joint, from taps.
 
     ``joints``: the candidate joints (1-based, uncoupled; default :data:`CANDIDATE_JOINTS`, all
     the model can make elastic): the data choose among them. ``robot``: the identified model (its
@@ -515,7 +515,7 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints=None, *,
     zeta_out[in_band] = zeta[in_band]
     d = 2.0 * zeta_out * np.sqrt(k * M_candle)
     k_std = np.zeros(N_JOINTS)
-    k_std[idx] = fitted[idx] * std_x[:n]  # d(exp x) = exp(x) dx
+    k_std[in_band] = fitted[in_band] * std_x[:n][[idx.index(j) for j in in_band]]  # d(exp x) = exp(x) dx
     zeta_std = np.zeros(N_JOINTS)
     zeta_std[in_band] = zeta[in_band] * std_x[n:][[idx.index(j) for j in in_band]]
     predicted = predict(x, taps)

@@ -1,4 +1,4 @@
-"""Stage ``rx90 measure stribeck|excitation|seam|tap``: "measured" data from the virtual robot.
+"""Stage ``rx90 measure stribeck|excitation|ptp|seam|tap``: "measured" data from the virtual robot.
 
 The only stage that imports :mod:`rx90.virtual` (DESIGN.md): it builds the virtual robot from the
 robot config (this robot drawn around its data sheet, its own MuJoCo plant, the requested hidden
@@ -23,6 +23,10 @@ Outputs in ``out``
     As above without ``period``, plus ``distance``, ``tcp_x/y/z`` (data-sheet fk of the measured q),
     ``path_error_x/y/z`` (seam frame) [m], ``tracker_x/y/z`` and ``tracker_error_x/y/z`` (the real
     arm's focal point, as an external tracker sees it); metadata ``emergency_stop``.
+``ptp.parquet`` (measurement/1)
+    Point-to-point moves with standstills (:func:`rx90.virtual.experiments.run_point_to_point`):
+    ``t``, ``q1..6``, ``tau1..6``, ``qr1..6``, ``temperature1..6``, no ``period`` or ``repeat`` (a
+    non-periodic log); metadata ``moves``, ``poses_rad``, ``hold_s``.
 ``tap.parquet`` (measurement/1)
     An impact test (:func:`rx90.virtual.experiments.run_tap`) at 2 kHz: ``t``, ``q1..6``,
     ``tau1..6``, ``qr1..6`` (the held pose), ``force`` [N] (hammer load cell), ``acc_x..z``
@@ -69,6 +73,7 @@ from rx90.model.robot import Robot, load_robot
 from rx90.model.seam import seam_path, seam_start
 from rx90.virtual.effects import CATALOGUE, VirtualRobot, parse_effects
 from rx90.virtual.experiments import (
+    DEFAULT_OFFSET,
     ExcitationReference,
     PlateauGroup,
     PointToPointSettings,
@@ -438,6 +443,29 @@ def run_measure_excitation(
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
 
 
+def _ptp_poses(nominal: Robot, settings: PointToPointSettings, seed: int) -> np.ndarray:
+    """The start (the excitation's offset pose) and ``settings.moves`` poses drawn (seeded) within
+    ``span`` of each joint's range about it, kept off the limits by the sweeps' margin and redrawn
+    where the data sheet's gravity + spring torque would load a held joint beyond its share of T_max."""
+    lim = nominal.config.limits
+    lo, hi = np.asarray(lim.q_min, float) + _LIMIT_MARGIN, np.asarray(lim.q_max, float) - _LIMIT_MARGIN
+    centre = np.clip(np.asarray(DEFAULT_OFFSET, float), lo, hi)
+    half = 0.5 * settings.span * (hi - lo)
+    limit = _GRAVITY_SHARE_HELD * nominal.max_joint_torque
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 23]))
+    poses = [centre]
+    while len(poses) <= settings.moves:
+        for _ in range(200):
+            pose = np.clip(centre + rng.uniform(-1.0, 1.0, N_JOINTS) * half, lo, hi)
+            if np.all(np.abs(_holding(nominal, pose)) <= limit):
+                break
+        else:
+            raise Rx90Error(f"no pose within {settings.span:g} of the joint ranges keeps gravity and the spring below "
+                            f"{_GRAVITY_SHARE_HELD:g} T_max in 200 draws", field="moves")
+        poses.append(pose)
+    return np.array(poses)
+
+
 def run_measure_ptp(
     *,
     robot: Path,
@@ -465,7 +493,7 @@ def run_measure_ptp(
     if progress is not None:
         progress(f"{moves} point-to-point moves")
     start = time.perf_counter()
-    result = run_point_to_point(virtual, settings, seed=int(seed))
+    result = run_point_to_point(virtual, settings, _ptp_poses(nominal, settings, int(seed)), seed=int(seed))
     elapsed = time.perf_counter() - start
     extra = _log_extra(nominal, result.meta)
     table = result.table

@@ -506,7 +506,8 @@ README_END = "<!-- demo-summary:end -->"
 
 def virtual_truth(doc: Document) -> dict | None:
     """The virtual robot's truth (its truth/1 sidecar) of the first measurement a stage read, or None for
-    data from anywhere else. For scoring a demo on the virtual robot only: no stage reads it."""
+    data from anywhere else. For scoring a demo on the virtual robot only: the report is the one command that
+    reads it, and only to print it beside the estimate; no estimating stage reads it."""
     try:
         inputs = read_provenance(doc.path).inputs
     except (ArtefactError, ValueError):
@@ -523,7 +524,7 @@ def virtual_truth(doc: Document) -> dict | None:
 
 
 def _truth_payload(truth: dict | None) -> str:
-    head = (truth or {}).get("this_robot", {}).get("head") or (truth or {}).get("payload")
+    head = (truth or {}).get("payload") or (truth or {}).get("this_robot", {}).get("head")  # effects applied first
     return f", virtual robot's truth {head['mass']:.2f} kg" if isinstance(head, dict) and "mass" in head else ""
 
 
@@ -579,7 +580,7 @@ def _seam_model_comparison(simulate: list[Document]) -> list[str]:
     for seam in sorted({s for s, _ in peak}):
         a, b = peak.get((seam, "identified")), peak.get((seam, "priors"))
         if a is not None and b is not None:
-            rows.append(f"{seam} {a:.1f} vs {b:.1f} µm ({b / a:.1f}x)")
+            rows.append(f"{seam} {a:.1f} vs {b:.1f} µm" + (f" ({b / a:.1f}x)" if a > 0 else ""))
     return [f"- **Prediction against measurement** (largest |predicted - measured| path error, identified model vs "
             f"the config's priors, both with their elastic joints): {'; '.join(rows)}."] if rows else []
 

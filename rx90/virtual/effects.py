@@ -67,7 +67,7 @@ _RANGES = {
 
 def parse_effects(spec) -> dict[str, float | None]:
     """Effects from ``"thermal,ripple=0.3"``, a list of such items, or a mapping: name -> VALUE, or
-    None for a name alone (its magnitude is drawn by the virtual robot with the seed). Unknown or
+    None for a name alone (its magnitude is drawn by the virtual robot with its robot seed, the same in every experiment). Unknown or
     repeated names, non-numeric, non-finite or out-of-range values raise :class:`Rx90Error`."""
     if spec is None:
         return {}

@@ -550,8 +550,8 @@ def run_excitation(virtual: VirtualRobot, reference: ExcitationReference, *, rep
 class PointToPointSettings:
     """Synchronous joint moves between drawn poses with standstills between them, as a robot program of
     PTP moves logs: a non-periodic record (no period, no repeat) for identification from ordinary
-    motion. ``moves`` moves between poses drawn (seeded) within ``span`` of each joint's range about
-    the excitation's offset pose; every joint reaches at most ``speed_fraction`` of its q̇_max and
+    motion. ``moves`` moves between poses drawn (seeded, by the ``measure`` stage with the data
+    sheet's model) within ``span`` of each joint's range about the excitation's offset pose; every joint reaches at most ``speed_fraction`` of its q̇_max and
     ``acceleration_fraction`` of its q̈_max (the data sheet's limits: the slowest joint sets the
     move's duration, all joints start and stop together); ``hold_s`` at rest after each move."""
 
@@ -572,19 +572,15 @@ class PointToPointSettings:
             raise Rx90Error(f"hold_s must be >= 0, got {self.hold_s:g}", field="hold_s")
 
 
-def point_to_point_reference(virtual: VirtualRobot, settings: PointToPointSettings, seed: int):
-    """The 250 Hz set-points of the moves (t, q, qd) from rest at the offset pose, and the poses."""
+def point_to_point_reference(virtual: VirtualRobot, settings: PointToPointSettings, poses: np.ndarray):
+    """The 250 Hz set-points (t, q, qd) of the moves through ``poses`` ((moves + 1, 6) [rad], the first
+    the start at rest; planned by the ``measure`` stage with the data sheet's model)."""
     settings.check()
     limits = virtual.config.limits
-    lo, hi = np.asarray(limits.q_min, float), np.asarray(limits.q_max, float)
     qd_max = settings.speed_fraction * np.asarray(limits.qd_max, float)
     qdd_max = settings.acceleration_fraction * np.asarray(limits.qdd_max, float)
-    centre = np.clip(np.asarray(DEFAULT_OFFSET, float), lo, hi)
-    half = 0.5 * settings.span * (hi - lo)
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 23]))
-    poses = [centre]
-    for _ in range(settings.moves):
-        poses.append(np.clip(centre + rng.uniform(-1.0, 1.0, N_JOINTS) * half, lo, hi))
+    poses = np.asarray(poses, float)
+    centre = poses[0]
     pieces_q, pieces_qd = [], []
     for a, b in zip(poses[:-1], poses[1:]):
         d = b - a
@@ -612,11 +608,11 @@ class PointToPointMeasurement:
     simulated_s: float
 
 
-def run_point_to_point(virtual: VirtualRobot, settings: PointToPointSettings = PointToPointSettings(), *,
+def run_point_to_point(virtual: VirtualRobot, settings: PointToPointSettings, poses: np.ndarray, *,
                        seed: int = 0) -> PointToPointMeasurement:
-    """The moves from rest, logged at 250 Hz: t, q1..6, tau1..6, qr1..6 (set-points), temperature1..6;
-    no period or repeat column (the record is not periodic)."""
-    t_ref, q_ref, qd_ref, poses = point_to_point_reference(virtual, settings, seed)
+    """The moves through ``poses`` from rest, logged at 250 Hz: t, q1..6, tau1..6, qr1..6 (set-points),
+    temperature1..6; no period or repeat column (the record is not periodic)."""
+    t_ref, q_ref, qd_ref, poses = point_to_point_reference(virtual, settings, poses)
     run = run_reference(virtual, t_ref=t_ref, q_ref=q_ref, qd_ref=qd_ref, seed=_seed(seed, 0))
     _check_stop(run, "point-to-point moves")
     log = log_samples(run)

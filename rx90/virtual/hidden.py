@@ -191,7 +191,6 @@ def apply_effects(robot: ThisRobot, effects: dict[str, float], seed: int = 0, *,
         arm = arm.with_(transmission_stiffness=k, transmission_damping=d)
         details["elasticity"] = {"joints": [j + 1 for j in ELASTIC_JOINTS], "stiffness_Nm_per_rad": k.tolist(),
                                  "damping_Nms_per_rad": d.tolist(), "damping_ratios": zeta.tolist(),
-                                 "damping_ratio": float(zeta[1]),
                                  "lowest_locked_rotor_hz": _lowest_locked_rotor_hz(arm, k)}
     if "thermal" in effects:
         rise = effects["thermal"]

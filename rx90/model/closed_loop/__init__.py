@@ -18,8 +18,8 @@ for extra torques (the virtual robot's hidden effects); a hook may also ``bind``
 loop to read signals (e.g. the motor currents) and to change slowly varying plant parameters
 between steps (e.g. a viscosity that follows a thermal state), see :class:`ExtraTorque`.
 
-Optional elastic transmissions (``joint_stiffness``, ``joint_damping``; uncoupled joints, the
-virtual robot's joints 2 and 3): a two-mass model per joint, the rotor n_j² J^(m)_j carrying the
+Optional elastic transmissions (``joint_stiffness``, ``joint_damping``; uncoupled joints 1-4,
+e.g. those ``rx90 fit-flexibility`` finds): a two-mass model per joint, the rotor n_j² J^(m)_j carrying the
 motor torque and the joint friction, a spring-damper to the link (:func:`transmission_block`);
 the resolver and the friction see the rotor. Integrated by the same ROS2 stages, the rotor's W
 including the friction slope and the transmission's own d + h k.

@@ -174,7 +174,7 @@ def transmission_block(robot: Robot, stiffness: np.ndarray, damping: np.ndarray,
 
     Outputs: q_motor, qd_motor (theta, omega on elastic joints, q, qd on rigid ones) for the
     resolver and the friction; transmission_torque [N·m] (zero on rigid joints). Elastic joints
-    must be uncoupled in the gear matrix and in the friction models (RX90B: joints 2, 3).
+    must be uncoupled in the gear matrix and in the friction models (RX90B: joints 1-4).
     """
     stiffness = np.asarray(stiffness, float)
     damping = np.asarray(damping, float)
