@@ -173,8 +173,8 @@ def test_point_to_point_log_identifies_and_validates(virtual_identification, sec
     """Issue #15, a non-periodic record: 50 s of point-to-point moves with standstills on the virtual
     robot (``rx90 measure ptp``: no period, no repeat; the cut-off from the motion's band), identified
     with the defaults and validated on the other excitation trajectory through its parallel filter:
-    within 2x of what the true parameters leave there, on every joint (measured 1.72/2.93/0.37/1.22/
-    0.43/2.07 % against the truth's 5.93/6.36/0.37/3.39/1.38/2.64 %)."""
+    within 2x of what the true parameters leave there, on every joint (measured 1.73/2.45/0.29/1.14/
+    0.51/2.97 % against the truth's 5.93/6.36/0.37/3.39/1.38/2.64 %)."""
     from rx90.pipeline.measure import run_measure_ptp
 
     tmp, cad = virtual_identification[:2]
