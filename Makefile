@@ -14,7 +14,7 @@ STAMP := $(VENV)/.rx90-installed
 OUT := artefacts
 ROBOT := configs/robots/rx90b.yaml
 
-.PHONY: demo test test-fast all venv bench diagnosis-study clean
+.PHONY: demo test test-fast all venv bench diagnosis-study seam-ceiling clean
 
 venv: $(STAMP)
 
@@ -52,11 +52,15 @@ PLANT_EFFECTS = $(if $(PLANT),--effects $(PLANT))
 MEAS := $(OUT)/measure
 PARAMS := $(OUT)/identify/params.parquet
 FLEX := $(OUT)/flexibility/flexibility.json
+# the model the simulations use: the identified parameters with c0 per friction model fitted on the
+# validation record's tracking error (rx90 fit-presliding)
+MODEL := $(OUT)/presliding/params.parquet
 
 # The pipeline on the virtual RX90B, in the order an engineer would run it on the real robot:
 # Stribeck plateaus -> friction fit; excitation design -> excitation measurement -> identification
 # -> validation on another trajectory; an impact test -> joint flexibility; seams simulated on the
-# identified model with its elastic joints and "welded" on the virtual robot; then the LTV check, a
+# identified model with its elastic joints and its pre-sliding stiffness fitted on the validation
+# record's tracking error, and "welded" on the virtual robot; then the LTV check, a
 # diagnosis of a measurement with a hidden effect, and the line at 100-500 mm/s rigid and elastic.
 all: $(OUT)/configs/rx90b.config-check.json $(OUT)/configs/puma560.config-check.json \
      $(OUT)/friction/friction.parquet $(OUT)/excite/trajectory.parquet $(PARAMS) $(OUT)/validate/validation.json \
@@ -102,8 +106,8 @@ $(OUT)/validate/validation.json: $(PARAMS) $(MEAS)/validation/excitation.parquet
 
 # seams of thesis 5.5: predicted on the identified model with its identified elastic joints (the focal
 # point on the link side), and measured on the virtual robot (resolver side, as a robot log is)
-$(OUT)/simulate/%.summary.json: configs/seams/%.yaml $(PARAMS) $(FLEX) $(MEAS)/seams/seam_%.parquet
-	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(PARAMS) --flexibility $(FLEX) --compare $(MEAS)/seams/seam_$*.parquet \
+$(OUT)/simulate/%.summary.json: configs/seams/%.yaml $(MODEL) $(FLEX) $(MEAS)/seams/seam_%.parquet
+	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(MODEL) --flexibility $(FLEX) --compare $(MEAS)/seams/seam_$*.parquet \
 	  --out $(OUT)/simulate
 
 # the same seams predicted by the unidentified model (the config's priors and its prior elastic joints),
@@ -115,9 +119,9 @@ $(MEAS)/seams/seam_%.parquet: configs/seams/%.yaml $(ROBOT) $(STAMP)
 	$(RX90) measure seam --seam $< --robot $(ROBOT) $(PLANT_EFFECTS) --seed 4 --out $(MEAS)/seams
 
 # the perturbation method (thesis 5.3) against the nonlinear model on the line
-$(OUT)/ltv/line.summary.json: configs/seams/line.yaml $(PARAMS)
-	$(RX90) preprocess --seam $< --robot $(ROBOT) --params $(PARAMS) --out $(OUT)/ltv
-	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(PARAMS) --method ltv --ltv $(OUT)/ltv/line.ltv.h5 --check --out $(OUT)/ltv
+$(OUT)/ltv/line.summary.json: configs/seams/line.yaml $(MODEL)
+	$(RX90) preprocess --seam $< --robot $(ROBOT) --params $(MODEL) --out $(OUT)/ltv
+	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(MODEL) --method ltv --ltv $(OUT)/ltv/line.ltv.h5 --check --out $(OUT)/ltv
 
 # a measurement with a hidden effect (Coulomb friction) that the identified model lacks, on the same plant
 $(MEAS)/hidden/excitation.parquet: $(ROBOT) $(STAMP)
@@ -135,24 +139,30 @@ $(MEAS)/tap/tap.parquet: $(ROBOT) $(STAMP)
 $(FLEX): $(MEAS)/tap/tap.parquet $(PARAMS)
 	$(RX90) fit-flexibility --data $< --robot $(ROBOT) --params $(PARAMS) --out $(OUT)/flexibility
 
-$(OUT)/simulate/line_speeds/line.summary.json: configs/seams/line.yaml $(PARAMS)
-	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(PARAMS) --speed 100,200,300,400,500 --out $(OUT)/simulate/line_speeds
+# the LuGre bristle stiffness c0 per friction model from the tracking error after starts, stops and
+# reversals (thesis 3.8.3 tunes it by hand): 40 s of the validation record, its speeds nearer the
+# seams' than the identification's; about 10 closed-loop runs, 30 s
+$(MODEL): $(MEAS)/validation/excitation.parquet $(PARAMS) $(FLEX)
+	$(RX90) fit-presliding --data $< --robot $(ROBOT) --params $(PARAMS) --flexibility $(FLEX) --out $(OUT)/presliding
 
-$(OUT)/simulate/line_speeds_flexible/line.summary.json: configs/seams/line.yaml $(PARAMS) $(FLEX)
-	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(PARAMS) --flexibility $(FLEX) \
+$(OUT)/simulate/line_speeds/line.summary.json: configs/seams/line.yaml $(MODEL)
+	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(MODEL) --speed 100,200,300,400,500 --out $(OUT)/simulate/line_speeds
+
+$(OUT)/simulate/line_speeds_flexible/line.summary.json: configs/seams/line.yaml $(MODEL) $(FLEX)
+	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(MODEL) --flexibility $(FLEX) \
 	  --speed 100,200,300,400,500 --out $(OUT)/simulate/line_speeds_flexible
 
 # the highest speed of the line within tolerance (the speed-scaled LTV model, confirmed nonlinear)
-$(OUT)/max_speed/line.max_speed.json: configs/seams/line.yaml $(PARAMS)
-	$(RX90) max-speed --seam $< --robot $(ROBOT) --params $(PARAMS) --out $(OUT)/max_speed
+$(OUT)/max_speed/line.max_speed.json: configs/seams/line.yaml $(MODEL)
+	$(RX90) max-speed --seam $< --robot $(ROBOT) --params $(MODEL) --out $(OUT)/max_speed
 
 # the cell-planning answer: the four seams x 9 speeds x 5 workpiece placements on a local Dask cluster
 empty :=
 space := $(empty) $(empty)
 SEAM_FILES := $(subst $(space),$(comma),$(foreach s,$(SEAMS),configs/seams/$(s).yaml))
-$(OUT)/sweep/sweep.summary.json: $(foreach s,$(SEAMS),configs/seams/$(s).yaml) configs/cells/cell.yaml $(PARAMS)
+$(OUT)/sweep/sweep.summary.json: $(foreach s,$(SEAMS),configs/seams/$(s).yaml) configs/cells/cell.yaml $(MODEL)
 	$(RX90) sweep --seams $(SEAM_FILES) --speeds 100:500:50 --placements configs/cells/cell.yaml --robot $(ROBOT) \
-	  --params $(PARAMS) --workers 2 --out $(OUT)/sweep
+	  --params $(MODEL) --workers 2 --out $(OUT)/sweep
 
 # one self-contained page of the whole run
 $(OUT)/report.html: $(OUT)/validate/validation.json $(OUT)/diagnose/diagnosis.json $(OUT)/sweep/sweep.summary.json \
@@ -168,6 +178,12 @@ bench: $(STAMP)
 # (identify with defaults, no friction fit), the table in README.md's diagnosis-study block.
 diagnosis-study: $(STAMP)
 	$(PY) benchmarks/study_diagnosis.py --out $(OUT)/diagnosis_study --seeds 20 --workers 2 --readme README.md
+
+# What limits the seam prediction (issue 17): the demo's seams predicted by the priors, the identified
+# model, the virtual robot's true parameters in the model's form, and both with friction removed from
+# plant and model; the table in README.md's seam-ceiling block. Needs a finished make demo.
+seam-ceiling: $(STAMP)
+	$(PY) benchmarks/study_seam_ceiling.py --out $(OUT)/seam_ceiling --params $(MODEL) --readme README.md
 
 clean:
 	rm -rf $(OUT)

@@ -28,6 +28,7 @@ __all__ = [
     "LTV",
     "MEASUREMENT",
     "PARAMS",
+    "PRESLIDING",
     "SIMULATION",
     "STRIBECK",
     "SVD",
@@ -123,7 +124,7 @@ PARAMS = Schema(
     required=PARAMS_COLUMNS,
     metadata=("robot", "method", "rank", "n_singular", "residual_std_scaled", "joints", "payload_mass_kg",
               "presliding", "presliding_stiffness_factor", "filter", "friction_models", "effects",
-              "model_version", "diagnosis"),
+              "model_version", "diagnosis", "presliding_model_factors", "presliding_fit"),
     description="identified parameter vector (thesis 4.20-4.30) with its identification metadata",
 )
 TRAJECTORY = Schema(
@@ -164,6 +165,12 @@ FLEXIBILITY = Schema(
     metadata=("robot",),
     description="fitted joint stiffness [N m/rad] and damping [N m s/rad]",
 )
+PRESLIDING = Schema(
+    "presliding", 1, "json",
+    required=("models", "factors", "stiffness_Nm_per_rad"),
+    metadata=("robot",),
+    description="pre-sliding stiffness c0 per friction model fitted on the tracking error at reversals",
+)
 SWEEP = Schema("sweep", 1, "table", metadata=("robot", "seam"), description="cell-planning sweep table and summary")
 TRUTH = Schema(
     "truth", 1, "json",
@@ -175,7 +182,7 @@ TRUTH = Schema(
 
 #: Every schema rx90 reads and writes.
 ALL: tuple[Schema, ...] = (MEASUREMENT, STRIBECK, FRICTION, PARAMS, TRAJECTORY, SVD, LTV, SIMULATION, DIAGNOSIS,
-                           VALIDATION, FLEXIBILITY, SWEEP, TRUTH)
+                           VALIDATION, FLEXIBILITY, PRESLIDING, SWEEP, TRUTH)
 
 
 def by_name(name: str) -> Schema:

@@ -157,6 +157,9 @@ class Robot:
         self.p_prior = self._current_parameters()
         #: factor on the config's pre-sliding stiffness c0 (identified from the data, params/1 metadata)
         self.presliding_scale = 1.0
+        #: per friction model, on top of ``presliding_scale``: fitted on the tracking error at the
+        #: reversals (``rx90 fit-presliding``, :mod:`rx90.model.presliding_fit`); ones by default
+        self.presliding_model_factors = np.ones(len(self.friction.model_keys))
         if parameters is not None:
             self._set_parameters(np.asarray(parameters, float))
 
@@ -287,6 +290,7 @@ class Robot:
         robot = Robot(self.config, parameters=p, friction=self.friction)
         robot.p_prior = self.p_prior.copy()
         robot.presliding_scale = self.presliding_scale
+        robot.presliding_model_factors = self.presliding_model_factors.copy()
         return robot
 
     def with_friction(self, friction: JointFriction) -> "Robot":
@@ -301,6 +305,7 @@ class Robot:
         robot._set_parameters(np.concatenate([self.parameters[:n_rigid], friction.linear_values]))
         robot.p_prior = np.concatenate([self.p_prior[:n_rigid], friction.linear_values])
         robot.presliding_scale = self.presliding_scale
+        robot.presliding_model_factors = self.presliding_model_factors.copy()
         return robot
 
     @property
@@ -498,10 +503,12 @@ class Robot:
 
     def presliding_stiffness(self, stiffness=None) -> np.ndarray:
         """The LuGre bristle stiffness c0 per friction model [N·m/rad] (config ``friction.presliding``
-        times ``presliding_scale``, the factor identification chose from the data)."""
+        times ``presliding_scale``, the factor identification chose from the data, times
+        ``presliding_model_factors``, fitted per model on the tracking error)."""
         n_models = len(self.friction.model_keys)
         if stiffness is None:
-            stiffness = np.asarray(self.config.friction.presliding.stiffness, float) * self.presliding_scale
+            stiffness = (np.asarray(self.config.friction.presliding.stiffness, float) * self.presliding_scale
+                         * self.presliding_model_factors)
         c0 = np.asarray(stiffness, float).reshape(-1)
         if c0.shape[0] != n_models or np.any(c0 <= 0):
             raise Rx90Error(f"need {n_models} positive pre-sliding stiffnesses c0 [N·m/rad], got {c0}",

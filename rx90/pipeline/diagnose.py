@@ -336,9 +336,7 @@ def tracking_residual(robot: Robot, path: Path, effects=()) -> TrackingResidual:
 
 def _at(result, t: np.ndarray) -> np.ndarray:
     """Simulated joint angles at the logged instants (the 4 kHz samples that coincide with them)."""
-    h = result.t[1] - result.t[0]
-    index = np.clip(np.rint((t - result.t[0]) / h).astype(int), 0, result.t.size - 1)
-    return result.q[index]
+    return result.at("q", t)
 
 
 class _TrackingResponse:

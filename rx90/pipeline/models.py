@@ -88,7 +88,8 @@ def robot_from_params(robot_path: str | Path, params_path: str | Path | None, *,
     """The robot of a config with, if given, an identified params/1 model's values and friction models.
 
     The pre-sliding stiffness factor identification chose (metadata ``presliding_stiffness_factor``)
-    scales the config's c0. A model with a link that is not physically realisable cannot be
+    scales the config's c0, and ``rx90 fit-presliding``'s factor per friction model (metadata
+    ``presliding_model_factors``) that. A model with a link that is not physically realisable cannot be
     simulated: refused with the link and what is wrong; with ``realisable=False`` the robot keeps
     the config's inertias instead and the caller evaluates the identified vector through the
     regressor (:func:`params_vector`), which needs no inertia.
@@ -115,6 +116,13 @@ def robot_from_params(robot_path: str | Path, params_path: str | Path | None, *,
     if model_robot is not None and model_robot != robot.name:
         raise Rx90Error(f"identified for robot {model_robot!r}, the config is {robot.name!r}", file=params_path, field="robot")
     robot.presliding_scale = float(PARAMS.meta(prov.extra, "presliding_stiffness_factor") or 1.0)
+    factors = PARAMS.meta(prov.extra, "presliding_model_factors")
+    if factors is not None:
+        factors = np.asarray(factors, float).reshape(-1) if isinstance(factors, list) else np.array([np.nan])
+        if factors.shape != robot.presliding_model_factors.shape or not np.all(np.isfinite(factors) & (factors > 0)):
+            raise Rx90Error(f"expected {robot.presliding_model_factors.size} positive factors, one per friction model "
+                            f"{list(robot.friction.model_keys)}", file=params_path, field="presliding_model_factors")
+        robot.presliding_model_factors = factors
     values = df["value"].to_numpy(float)[: len(base_names)]
     if not np.all(np.isfinite(values)):
         bad = [n for n, v in zip(base_names, values) if not np.isfinite(v)]

@@ -98,6 +98,13 @@ class SimulationResult:
     def joint_error(self) -> np.ndarray:
         return self["joint_error"]
 
+    def at(self, name: str, t: np.ndarray) -> np.ndarray:
+        """Signal ``name`` at the instants ``t`` [s]: the nearest 4 kHz samples (a log's 250 Hz
+        instants coincide with them), held at the ends."""
+        h = self.t[1] - self.t[0]
+        index = np.clip(np.rint((np.asarray(t, float) - self.t[0]) / h).astype(int), 0, self.t.size - 1)
+        return self[name][index]
+
     @property
     def current(self) -> np.ndarray:
         return self["current"]

@@ -1,0 +1,105 @@
+"""Pre-sliding stiffness per friction model from the tracking error (rx90.model.presliding_fit, rx90 fit-presliding)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rx90.artefacts import Provenance, save_table
+from rx90.errors import Rx90Error
+from rx90.model.closed_loop import simulate
+from rx90.model.presliding_fit import fit_presliding, reversal_windows
+from rx90.pipeline.fit_presliding import run_fit_presliding
+from rx90.pipeline.models import robot_from_params
+from rx90.schemas import MEASUREMENT
+
+RX90B = "configs/robots/rx90b.yaml"
+#: the "measured" robot's c0 on the model's, per friction model 1, 2, 3, 4, a, b, c
+TRUE_FACTORS = np.array([2.0, 0.5, 1.6, 0.6, 1.0, 1.0, 1.0])
+
+
+def _reference(seconds: float = 6.0, rate: float = 250.0):
+    """Every joint at rest for 0.5 s, then A (1 - cos(2 pi f (t - 0.5))): a start and a reversal each half period."""
+    t = np.arange(0.0, seconds, 1.0 / rate)
+    q0 = np.array([0.0, -0.3, 0.5, 0.0, 0.6, 0.0])
+    amplitude = np.array([0.08, 0.05, 0.06, 0.1, 0.08, 0.1])
+    frequency = np.array([0.4, 0.35, 0.45, 0.5, 0.4, 0.55])
+    s = np.clip(t - 0.5, 0.0, None)[:, None]
+    q = q0 + amplitude * (1.0 - np.cos(2 * np.pi * frequency * s))
+    qd = amplitude * 2 * np.pi * frequency * np.sin(2 * np.pi * frequency * s) * (t[:, None] > 0.5)
+    return t, q, qd
+
+
+@pytest.fixture(scope="module")
+def model_made():
+    """The priors' closed loop with TRUE_FACTORS on c0: the "measured" resolver angles."""
+    robot = robot_from_params(RX90B, None)
+    t, q_ref, qd_ref = _reference()
+    truth = robot.with_parameters(robot.parameters)
+    truth.presliding_model_factors = TRUE_FACTORS.copy()
+    q_measured = simulate(robot=truth, q_ref=q_ref, t_ref=t, qd_ref=qd_ref, seed=0).at("q", t)
+    return robot, t, q_ref, qd_ref, q_measured
+
+
+def test_reversal_windows_cover_starts_stops_and_reversals_only():
+    t = np.arange(0.0, 6.0, 0.004)
+    v = np.where(t < 1.0, 0.0, np.where(t < 3.0, 0.2, np.where(t < 5.0, -0.2, 0.0)))[:, None]
+    mask = reversal_windows(t, v, window_s=0.25, lead_s=0.02)[:, 0]
+    for event in (1.0, 3.0, 5.0):  # start, reversal, stop
+        assert mask[(t > event) & (t < event + 0.24)].all()
+        assert mask[(t > event - 0.018) & (t < event)].all()
+    assert not mask[(t > 1.3) & (t < 2.9)].any() and not mask[t < 0.97].any() and not mask[t > 5.3].any()
+
+
+def test_recovers_the_stiffness_of_each_joint_model_on_model_made_data(model_made):
+    robot, t, q_ref, qd_ref, q_measured = model_made
+    fit = fit_presliding(robot, t, q_ref, qd_ref, q_measured)
+    assert fit.choice == "per model"
+    # joints 1-4 each have a model of their own: their factors are recovered (the grid steps by sqrt 2)
+    np.testing.assert_allclose(fit.factors[:4], TRUE_FACTORS[:4], rtol=0.25)
+    assert np.all(fit.after[:4] < 0.5 * fit.before[:4])
+    np.testing.assert_allclose(fit.stiffness, robot.presliding_stiffness() * fit.factors)
+    # the robot passed in is not changed
+    np.testing.assert_array_equal(robot.presliding_model_factors, np.ones(7))
+
+
+def test_a_record_without_motion_is_refused(model_made):
+    robot, t, q_ref, _, _ = model_made
+    still = np.repeat(q_ref[:1], t.size, axis=0)
+    with pytest.raises(Rx90Error, match="no joint starts, stops or reverses"):
+        fit_presliding(robot, t, still, np.zeros_like(still), still)
+
+
+def _write_log(path, t, q_ref, q, robot, with_setpoints=True):
+    frame = pd.DataFrame({"t": t, **{f"q{j + 1}": q[:, j] for j in range(6)}, **{f"tau{j + 1}": np.zeros(t.size) for j in range(6)}})
+    if with_setpoints:
+        for j in range(6):
+            frame[f"qr{j + 1}"] = q_ref[:, j]
+    prov = Provenance.new(MEASUREMENT.id, "test", {}, extra={"robot": robot.name, "sample_rate_hz": 250.0})
+    return save_table(path, frame, prov)
+
+
+def test_stage_writes_the_model_with_its_factors(model_made, tmp_path):
+    robot, t, q_ref, _, q_measured = model_made
+    log = _write_log(tmp_path / "log.parquet", t, q_ref, q_measured, robot)
+    result = run_fit_presliding(robot_path=RX90B, params=None, data=log, out=tmp_path / "out", duration_s=10.0)
+    doc = json.loads((tmp_path / "out" / "presliding.json").read_text())
+    assert doc["models"] == ["1", "2", "3", "4", "a", "b", "c"] and len(doc["factors"]) == 7
+    fitted = robot_from_params(RX90B, result.params_path)
+    np.testing.assert_allclose(fitted.presliding_model_factors, result.summary["model_factors"])
+    np.testing.assert_allclose(fitted.presliding_stiffness(), result.summary["stiffness_Nm_per_rad"])
+    assert (tmp_path / "out" / "presliding.png").stat().st_size > 10_000
+    again = run_fit_presliding(robot_path=RX90B, params=None, data=log, out=tmp_path / "out", duration_s=10.0)
+    assert again.skipped
+
+
+def test_stage_refuses_a_log_without_setpoints(model_made, tmp_path):
+    robot, t, q_ref, _, q_measured = model_made
+    log = _write_log(tmp_path / "log.parquet", t, q_ref, q_measured, robot, with_setpoints=False)
+    with pytest.raises(Rx90Error, match="set-points qr1..qr6") as caught:
+        run_fit_presliding(robot_path=RX90B, params=None, data=log, out=tmp_path / "out")
+    assert caught.value.field == "qr1"
+    assert not (tmp_path / "out").exists()
