@@ -21,7 +21,7 @@ Scored per effect:
 
 Writes ``OUT/study.json`` (every run) and ``OUT/study.md`` (the table); ``--readme README.md``
 quotes the table between ``<!-- diagnosis-study:begin -->`` and ``<!-- diagnosis-study:end -->``
-(:func:`rx90.pipeline.report.quote_in_readme`). Two workers (``--workers``).
+(:func:`rx90.pipeline.report.write_study`). Two workers (``--workers``).
 
 Run: ``PYTHONPATH=. .venv/bin/python benchmarks/study_diagnosis.py --out artefacts/diagnosis_study
 [--seeds 20] [--readme README.md]`` or ``make diagnosis-study``.
@@ -30,7 +30,6 @@ Run: ``PYTHONPATH=. .venv/bin/python benchmarks/study_diagnosis.py --out artefac
 from __future__ import annotations
 
 import argparse
-import json
 import multiprocessing
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -159,7 +158,7 @@ def main(argv=None) -> dict:
     args = parser.parse_args(argv)
     from rx90.pipeline.identify import run_identify
     from rx90.pipeline.measure import run_measure_excitation
-    from rx90.pipeline.report import quote_in_readme
+    from rx90.pipeline.report import write_study
 
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -176,14 +175,7 @@ def main(argv=None) -> dict:
     meta = {"seeds": len(runs), "first_seed": args.first_seed, "repeats": REPEATS, "workers": args.workers,
             "setup_s": round(setup_s, 1), "wall_s": round(wall, 1), "params": str(params)}
     text = markdown(rows, runs, meta)
-    from rx90.artefacts import atomic_write
-
-    for name, content in (("study.json", json.dumps({"meta": meta, "table": rows, "runs": runs}, indent=2)),
-                          ("study.md", text)):
-        with atomic_write(out / name) as temporary:  # an interrupted run leaves the older file, not half of one
-            temporary.write_text(content)
-    if args.readme is not None:
-        quote_in_readme(args.readme, text, begin=README_BEGIN, end=README_END)
+    write_study(out, {"meta": meta, "table": rows, "runs": runs}, text, readme=args.readme, begin=README_BEGIN, end=README_END)
     print(text)
     return {"meta": meta, "table": rows}
 

@@ -31,7 +31,7 @@ read here only to build the what-if models and to score; the model code never re
 Writes ``OUT/study.json`` (every comparison) and ``OUT/study.md`` (the tables), the frictionless
 seams under ``OUT/frictionless/<seam>/``; ``--readme README.md`` quotes the tables between
 ``<!-- seam-ceiling:begin -->`` and ``<!-- seam-ceiling:end -->``
-(:func:`rx90.pipeline.report.quote_in_readme`). Two workers (``--workers``).
+(:func:`rx90.pipeline.report.write_study`). Two workers (``--workers``).
 
 Run: ``PYTHONPATH=. .venv/bin/python benchmarks/study_seam_ceiling.py --out artefacts/seam_ceiling
 [--readme README.md]`` (after ``make demo``) or ``make seam-ceiling``.
@@ -42,7 +42,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import json
 import multiprocessing
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -211,6 +210,11 @@ def _models(kinds, robot_path: Path, params: Path, flexibility: Path, truth: dic
     return out
 
 
+def effects_spec(effects: dict) -> str:
+    """The ``--effects`` spelling of requested effects (a name alone: this robot's own magnitude)."""
+    return ",".join(name if value is None else f"{name}={value:g}" for name, value in sorted(effects.items())) or "none"
+
+
 def _score(comparison: dict) -> dict:
     return {"peak_um": [round(x * 1e3, 2) for x in comparison["max_abs_difference_mm"]],
             "rms_um": [round(x * 1e3, 2) for x in comparison["rms_difference_mm"]],
@@ -290,8 +294,8 @@ def markdown(rows: list[dict], meta: dict) -> str:
              f"/ vertical z [µm] (issue 17: identified ≥ {RATIO:g}x better than the priors and ≤ {TARGET_UM:g} µm, peak "
              f"over y and z; `make seam-ceiling`, {meta['wall_s'] / 60:.1f} min on {meta['workers']} workers). "
              f"True params: the virtual robot's true parameters in the model's form; no friction: the seam re-welded "
-             f"with every friction site x {FRICTION_SCALE:g} (effects {meta['effects']}, seed {meta['seed']}, as the "
-             f"demo measured it) and predicted by models with their friction x {FRICTION_SCALE:g}.", ""]
+             f"with every friction site x {FRICTION_SCALE:g} (`--effects {meta['effects']} --seed {meta['seed']}`, as "
+             f"the demo measured it) and predicted by models with their friction x {FRICTION_SCALE:g}.", ""]
     for what, field in (("peak", "peak_um"), ("rms", "rms_um")):
         lines += [f"| seam, {what} y / z | " + " | ".join(heads) + (f" | {verdict_heads} |" if what == "peak" else " |"),
                   "| --- |" + " ---: |" * (len(heads) + (4 if what == "peak" else 0))]
@@ -318,8 +322,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--readme", type=Path, default=None, help="quote the tables in this README's seam-ceiling block")
     args = parser.parse_args(argv)
-    from rx90.artefacts import atomic_write
-    from rx90.pipeline.report import quote_in_readme
+    from rx90.pipeline.report import write_study
 
     names = [s.strip() for s in args.seams.split(",") if s.strip()]
     inputs = [seam_inputs(args.artefacts, name, args.robot) for name in names]  # refused here, before any run
@@ -334,19 +337,14 @@ def main(argv=None) -> dict:
         runs = list(pool.map(_run, tasks))
     wall = time.perf_counter() - start
     rows = table(runs)
-    effects = sorted({json.dumps(i.effects, sort_keys=True) for i in inputs})
+    effects = sorted({effects_spec(i.effects) for i in inputs})
     seeds = sorted({i.seed for i in inputs})
     meta = {"seams": names, "workers": args.workers, "wall_s": round(wall, 1), "artefacts": str(args.artefacts),
             "params": str(args.params), "flexibility": str(args.flexibility), "robot": str(args.robot),
             "effects": ", ".join(effects), "seed": ", ".join(map(str, seeds)), "friction_scale": FRICTION_SCALE,
             "target_um": TARGET_UM, "ratio": RATIO}
     text = markdown(rows, meta)
-    for name, content in (("study.json", json.dumps({"meta": meta, "table": rows, "runs": runs}, indent=2)),
-                          ("study.md", text)):
-        with atomic_write(out / name) as temporary:  # an interrupted run leaves the older file, not half of one
-            temporary.write_text(content)
-    if args.readme is not None:
-        quote_in_readme(args.readme, text, begin=README_BEGIN, end=README_END)
+    write_study(out, {"meta": meta, "table": rows, "runs": runs}, text, readme=args.readme, begin=README_BEGIN, end=README_END)
     print(text)
     return {"meta": meta, "table": rows}
 

@@ -53,7 +53,7 @@ def test_table_and_markdown_join_a_seams_jobs_and_quote_in_the_readme(tmp_path):
     assert [r["seam"] for r in rows] == ["line", "corner_fixed"]
     assert set(rows[0]["scores"]) == {k for k, _ in study.MODELS + study.FRICTIONLESS}
     assert rows[0]["verdict_frictionless"]["met"] and not rows[1]["verdict_frictionless"]["within_target"]
-    text = study.markdown(rows, {"wall_s": 150.0, "workers": 2, "effects": '{"elasticity": null}', "seed": "4"})
+    text = study.markdown(rows, {"wall_s": 150.0, "workers": 2, "effects": "elasticity", "seed": "4"})
     line = next(s for s in text.splitlines() if s.startswith("| line |"))
     cells = [c.strip() for c in line.strip("|").split("|")]
     assert cells == ["line", "19.0 / 9.7", "10.6 / 8.4", "10.3 / 14.2", "9.7 / 14.4", "2.7 / 10.0", "2.3 / 3.1",
@@ -64,10 +64,13 @@ def test_table_and_markdown_join_a_seams_jobs_and_quote_in_the_readme(tmp_path):
     assert header.count("|") == rule.count("|") == len(cells) + 1
     assert "Target met on the demo seams: corner_fixed; without friction: line (of 2)." in text
     readme = tmp_path / "README.md"
+    (tmp_path / "out").mkdir()
     readme.write_text(f"# x\n\n{study.README_BEGIN}\nold\n{study.README_END}\n\nafter\n")
-    from rx90.pipeline.report import quote_in_readme
+    from rx90.pipeline.report import write_study
 
-    assert quote_in_readme(readme, text, begin=study.README_BEGIN, end=study.README_END)
+    write_study(tmp_path / "out", {"table": rows}, text, readme=readme, begin=study.README_BEGIN, end=study.README_END)
+    assert json.loads((tmp_path / "out" / "study.json").read_text()) == {"table": rows}
+    assert (tmp_path / "out" / "study.md").read_text() == text
     quoted = readme.read_text()
     assert "old" not in quoted and line in quoted and quoted.endswith(f"{study.README_END}\n\nafter\n")
 
@@ -136,3 +139,9 @@ def test_seam_inputs_read_the_experiment_and_refuse_a_changed_seam_config(tmp_pa
     seam.write_text("name: line\n")
     with pytest.raises(Rx90Error, match="another robot config"):
         study.seam_inputs(tmp_path / "art", "line", other)
+
+
+def test_effects_spec_is_the_measure_commands_spelling():
+    assert study.effects_spec({"elasticity": None}) == "elasticity"
+    assert study.effects_spec({"coulomb": 0.02, "elasticity": 10.0}) == "coulomb=0.02,elasticity=10"
+    assert study.effects_spec({}) == "none"

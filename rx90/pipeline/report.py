@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import base64
 import html
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -700,6 +701,17 @@ def quote_in_readme(readme: Path, markdown: str, *, begin: str = README_BEGIN, e
             temporary.write_text(new, encoding="utf-8")
     return new != text
 
+
+
+def write_study(out: Path, document: dict, markdown: str, *, readme: Path | None = None, begin: str, end: str) -> None:
+    """A benchmark study's results: ``OUT/study.json`` (``document``) and ``OUT/study.md``
+    (``markdown``), each written atomically (an interrupted run leaves the older file, not half of
+    one); with ``readme``, ``markdown`` quoted in its block ``begin`` ... ``end`` (:func:`quote_in_readme`)."""
+    for name, content in (("study.json", json.dumps(document, indent=2)), ("study.md", markdown)):
+        with atomic_write(Path(out) / name) as temporary:
+            temporary.write_text(content, encoding="utf-8")
+    if readme is not None:
+        quote_in_readme(Path(readme), markdown, begin=begin, end=end)
 
 def readme_quotation(readme: Path) -> str:
     """The README's demo-summary block as it stands."""
