@@ -67,7 +67,7 @@ all: $(OUT)/configs/rx90b.config-check.json $(OUT)/configs/puma560.config-check.
      $(foreach s,$(SEAMS),$(OUT)/simulate/$(s).summary.json $(OUT)/simulate/priors/$(s).summary.json $(MEAS)/seams/seam_$(s).parquet) \
      $(OUT)/ltv/line.summary.json $(OUT)/diagnose/diagnosis.json \
      $(OUT)/simulate/line_speeds/line.summary.json $(OUT)/simulate/line_speeds_flexible/line.summary.json \
-     $(OUT)/max_speed/line.max_speed.json $(OUT)/sweep/sweep.summary.json $(OUT)/report.html
+     $(OUT)/max_speed/line.max_speed.json $(OUT)/sweep/sweep.summary.json $(OUT)/seam_ceiling/study.json $(OUT)/report.html
 
 $(OUT)/configs/%.config-check.json: configs/robots/%.yaml $(STAMP)
 	$(RX90) config check $< --out $(OUT)/configs
@@ -166,6 +166,7 @@ $(OUT)/sweep/sweep.summary.json: $(foreach s,$(SEAMS),configs/seams/$(s).yaml) c
 
 # one self-contained page of the whole run
 $(OUT)/report.html: $(OUT)/validate/validation.json $(OUT)/diagnose/diagnosis.json $(OUT)/sweep/sweep.summary.json \
+     $(OUT)/seam_ceiling/study.json \
      $(foreach s,$(SEAMS),$(OUT)/simulate/$(s).summary.json $(OUT)/simulate/priors/$(s).summary.json) \
      $(OUT)/max_speed/line.max_speed.json
 	$(RX90) report $(OUT) --out $@ --readme README.md
@@ -180,10 +181,13 @@ diagnosis-study: $(STAMP)
 	$(PY) benchmarks/study_diagnosis.py --out $(OUT)/diagnosis_study --seeds 20 --workers 2 --readme README.md
 
 # What limits the seam prediction (issue 17): the demo's seams predicted by the priors, the identified
-# model, the virtual robot's true parameters in the model's form, and both with friction removed from
-# plant and model; the table in README.md's seam-ceiling block. Needs a finished make demo.
-seam-ceiling: $(STAMP)
-	$(PY) benchmarks/study_seam_ceiling.py --out $(OUT)/seam_ceiling --params $(MODEL) --readme README.md
+# model, the virtual robot's true parameters in the model's form (the truth read to score only), and
+# both with friction removed from plant and model; the table in README.md's seam-ceiling block (30 s).
+seam-ceiling: $(OUT)/seam_ceiling/study.json
+
+$(OUT)/seam_ceiling/study.json: $(MODEL) $(FLEX) $(foreach s,$(SEAMS),$(MEAS)/seams/seam_$(s).parquet) benchmarks/study_seam_ceiling.py
+	$(PY) benchmarks/study_seam_ceiling.py --artefacts $(OUT) --out $(OUT)/seam_ceiling --params $(MODEL) --flexibility $(FLEX) \
+	  --readme README.md
 
 clean:
 	rm -rf $(OUT)

@@ -308,6 +308,11 @@ def markdown(rows: list[dict], meta: dict) -> str:
     met_free = [r["seam"] for r in rows if r["verdict_frictionless"]["met"]]
     lines += [f"Target met on the demo seams: {', '.join(met) or 'none'}; without friction: {', '.join(met_free) or 'none'} "
               f"(of {len(rows)}).", ""]
+    # the ceiling of the model's form: the better of the two true-parameter models against the identified one
+    ceiling = [f"{r['seam']} {min(max(r['scores'][k]['peak_um']) for k in ('true_params', 'true_params_k')):.1f} "
+               f"(identified {r['verdict']['identified_peak_um']:.1f})" for r in rows]
+    lines += ["Peak over y and z with the true parameters, the better of the two true-parameter models: "
+              + "; ".join(ceiling) + " µm.", ""]
     return "\n".join(lines)
 
 
