@@ -52,15 +52,16 @@ PLANT_EFFECTS = $(if $(PLANT),--effects $(PLANT))
 MEAS := $(OUT)/measure
 PARAMS := $(OUT)/identify/params.parquet
 FLEX := $(OUT)/flexibility/flexibility.json
-# the model the simulations use: the identified parameters with c0 per friction model fitted on the
-# validation record's tracking error (rx90 fit-presliding)
-MODEL := $(OUT)/presliding/params.parquet
+# the model the simulations use: the identified parameters with the closed loop (cabinet timing and
+# interpolation, c0 per friction model) fitted on the tracking error of the validation record and of
+# a calibration run (rx90 fit-tracking)
+MODEL := $(OUT)/tracking/params.parquet
 
 # The pipeline on the virtual RX90B, in the order an engineer would run it on the real robot:
 # Stribeck plateaus -> friction fit; excitation design -> excitation measurement -> identification
 # -> validation on another trajectory; an impact test -> joint flexibility; seams simulated on the
-# identified model with its elastic joints and its pre-sliding stiffness fitted on the validation
-# record's tracking error, and "welded" on the virtual robot; then the LTV check, a
+# identified model with its elastic joints and its closed loop fitted on the tracking error of the
+# validation record and a calibration run, and "welded" on the virtual robot; then the LTV check, a
 # diagnosis of a measurement with a hidden effect, and the line at 100-500 mm/s rigid and elastic.
 all: $(OUT)/configs/rx90b.config-check.json $(OUT)/configs/puma560.config-check.json \
      $(OUT)/friction/friction.parquet $(OUT)/excite/trajectory.parquet $(PARAMS) $(OUT)/validate/validation.json \
@@ -139,11 +140,17 @@ $(MEAS)/tap/tap.parquet: $(ROBOT) $(STAMP)
 $(FLEX): $(MEAS)/tap/tap.parquet $(PARAMS)
 	$(RX90) fit-flexibility --data $< --robot $(ROBOT) --params $(PARAMS) --out $(OUT)/flexibility
 
-# the LuGre bristle stiffness c0 per friction model from the tracking error after starts, stops and
-# reversals (thesis 3.8.3 tunes it by hand): 40 s of the validation record, its speeds nearer the
-# seams' than the identification's; about 10 closed-loop runs, 30 s
-$(MODEL): $(MEAS)/validation/excitation.parquet $(PARAMS) $(FLEX)
-	$(RX90) fit-presliding --data $< --robot $(ROBOT) --params $(PARAMS) --flexibility $(FLEX) --out $(OUT)/presliding
+# the closed loop fitted on the tracking error (thesis 2.3's cabinet and 3.8.3's hand-tuned c0): the
+# cabinet's computation delay and interpolator tangents over the whole logs, then c0 per friction model
+# after starts, stops and reversals; on 40 s of the validation record (speeds nearer the seams' than
+# the identification's) and a calibration run (configs/seams/calibration.yaml: the laser off, three
+# corners elsewhere in the cell; its wrist turns show the cabinet). About 15 closed-loop runs, 40 s
+$(MEAS)/calibration/seam_calibration.parquet: configs/seams/calibration.yaml $(ROBOT) $(STAMP)
+	$(RX90) measure seam --seam $< --robot $(ROBOT) $(PLANT_EFFECTS) --seed 8 --out $(MEAS)/calibration
+
+$(MODEL): $(MEAS)/validation/excitation.parquet $(MEAS)/calibration/seam_calibration.parquet $(PARAMS) $(FLEX)
+	$(RX90) fit-tracking --data $(MEAS)/validation/excitation.parquet --data $(MEAS)/calibration/seam_calibration.parquet \
+	  --robot $(ROBOT) --params $(PARAMS) --flexibility $(FLEX) --out $(OUT)/tracking
 
 $(OUT)/simulate/line_speeds/line.summary.json: configs/seams/line.yaml $(MODEL)
 	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(MODEL) --speed 100,200,300,400,500 --out $(OUT)/simulate/line_speeds

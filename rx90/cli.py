@@ -847,40 +847,41 @@ def fit_flexibility(
 
 
 # --------------------------------------------------------------------------------------------
-# rx90 fit-presliding
+# rx90 fit-tracking
 # --------------------------------------------------------------------------------------------
 
 
-@app.command("fit-presliding")
+@app.command("fit-tracking")
 @handles_errors
-def fit_presliding(
-    data: Path = typer.Option(..., "--data", help="A measurement with set-points qr1..6 (excitation, ptp, seam log)."),
+def fit_tracking(
+    data: list[Path] = typer.Option(..., "--data", help="Log(s) with set-points qr1..6 (excitation, ptp, seam); repeat the option for several."),
     robot: Path = RobotOption("Robot config."),
     params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the priors."),
     flexibility: Optional[Path] = typer.Option(None, "--flexibility", help="Elastic joints (flexibility/1 from rx90 fit-flexibility)."),
-    duration: float = typer.Option(40.0, "--duration", help="Seconds of the record used, from its start [s]."),
-    window: float = typer.Option(0.25, "--window", help="Window after each start, stop and reversal [s]."),
-    out: Path = typer.Option(Path("artefacts/presliding"), "--out", help="Folder for params.parquet, presliding.json, figure."),
+    duration: float = typer.Option(40.0, "--duration", help="Seconds of each log used, from its start [s]."),
+    window: float = typer.Option(0.25, "--window", help="Window after each start, stop and reversal for c0 [s]."),
+    out: Path = typer.Option(Path("artefacts/tracking"), "--out", help="Folder for params.parquet, tracking.json, figure."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
-    """Pre-sliding stiffness c0 per friction model from the tracking error at starts, stops and reversals."""
-    from rx90.pipeline.fit_presliding import run_fit_presliding
+    """The closed loop fitted on a log's tracking error: cabinet delay and interpolation, then c0 per friction model."""
+    from rx90.pipeline.fit_tracking import run_fit_tracking
 
-    with stage_progress("fit-presliding", quiet=as_json) as note:
-        result = run_fit_presliding(robot_path=robot, params=params, data=data, out=out, flexibility=flexibility,
-                                    duration_s=duration, window_s=window, force=force, progress=note)
+    with stage_progress("fit-tracking", quiet=as_json) as note:
+        result = run_fit_tracking(robot_path=robot, params=params, data=data, out=out, flexibility=flexibility,
+                                  duration_s=duration, window_s=window, force=force, progress=note)
     if as_json:
         emit_json({**result.summary, "params": str(result.params_path), "skipped": result.skipped})
         return
     s = result.summary
-    console.print(f"pre-sliding stiffness -> {result.params_path}, {result.path}"
+    console.print(f"closed loop fitted on the tracking error -> {result.params_path}, {result.path}"
                   + (" (up to date, not recomputed)" if result.skipped else ""))
-    console.print(f"  {s['choice']}: " + ", ".join(f"{k} x{f:.2f} (c0 {c:.3g} N·m/rad)" for k, f, c
-                                                  in zip(s["models"], s["factors"], s["stiffness_Nm_per_rad"])))
-    before, after = s["rms_mismatch_before_urad"], s["rms_mismatch_after_urad"]
-    console.print("  rms tracking mismatch after starts, stops, reversals [µrad]: "
-                  + ", ".join(f"j{j + 1} {b:.1f} -> {a:.1f}" for j, (b, a) in enumerate(zip(before, after)) if b is not None))
+    console.print("  cabinet: " + (", ".join(f"{k} {v}" for k, v in s["controller"].items()) or "the config's"))
+    console.print(f"  c0 ({s['choice']}): " + ", ".join(f"{k} x{f:.2f} ({c:.3g} N·m/rad)" for k, f, c
+                                                    in zip(s["models"], s["factors"], s["stiffness_Nm_per_rad"])))
+    for name, before, after in zip(s["data"], s["rms_mismatch_input_urad"], s["rms_mismatch_fitted_urad"]):
+        console.print(f"  {Path(name).name}: rms tracking mismatch after starts, stops, reversals [µrad], input -> fitted: "
+                      + ", ".join(f"j{j + 1} {b:.1f} -> {a:.1f}" for j, (b, a) in enumerate(zip(before, after))))
     console.print(f"figures: {', '.join(Path(p).name for p in result.figures)}")
 
 

@@ -482,7 +482,9 @@ class Controller(_Strict):
     Position loop: PI, gains kp [1/s] and ki [1/s²] (velocity command per position error);
     velocity loop: proportional gain kv [A·s/rad] with first-order input/feedback/output filters
     [s]; feed-forwards: velocity k_vf [A·s/rad], acceleration k_af [A·s²/rad] routed to the
-    current through G_ff (``afc``) or to the velocity loop input (``afv``).
+    current through G_ff (``afc``) or to the velocity loop input (``afv``); ``computation_delay``
+    and ``setpoint_velocity``: the cabinet's timing and interpolation, which ``rx90 fit-tracking``
+    chooses from a log.
     """
 
     setpoint_rate_hz: Frequency = 250.0
@@ -499,6 +501,12 @@ class Controller(_Strict):
     k_af: list[AccelerationGain] = _six("acceleration feed-forward [A·s^2/rad]")
     acceleration_feedforward: Literal["afc", "afv", "off"] = "afc"
     following_error_limit: list[Angle] = _six("following-error limit [rad], joint side")
+    #: velocity-loop ticks between computing a current command and applying it: 0 (the thesis's
+    #: block diagram) or 1 (a digital drive that applies in the next tick what it computed in this one)
+    computation_delay: int = Field(default=0, ge=0, le=1)
+    #: the micro-interpolator's tangents: the set-point velocities sent with the positions (thesis
+    #: 2.3, "sent"), or its own from the positions, centred differences (Catmull-Rom, "positions")
+    setpoint_velocity: Literal["sent", "positions"] = "sent"
 
 
 class Sensors(_Strict):

@@ -28,11 +28,11 @@ __all__ = [
     "LTV",
     "MEASUREMENT",
     "PARAMS",
-    "PRESLIDING",
     "SIMULATION",
     "STRIBECK",
     "SVD",
     "SWEEP",
+    "TRACKING",
     "TRAJECTORY",
     "TRUTH",
     "VALIDATION",
@@ -124,7 +124,7 @@ PARAMS = Schema(
     required=PARAMS_COLUMNS,
     metadata=("robot", "method", "rank", "n_singular", "residual_std_scaled", "joints", "payload_mass_kg",
               "presliding", "presliding_stiffness_factor", "filter", "friction_models", "effects",
-              "model_version", "diagnosis", "presliding_model_factors", "presliding_fit"),
+              "model_version", "diagnosis", "presliding_model_factors", "controller_overrides", "tracking_fit"),
     description="identified parameter vector (thesis 4.20-4.30) with its identification metadata",
 )
 TRAJECTORY = Schema(
@@ -165,11 +165,12 @@ FLEXIBILITY = Schema(
     metadata=("robot",),
     description="fitted joint stiffness [N m/rad] and damping [N m s/rad]",
 )
-PRESLIDING = Schema(
-    "presliding", 1, "json",
-    required=("models", "factors", "stiffness_Nm_per_rad"),
+TRACKING = Schema(
+    "tracking", 1, "json",
+    required=("models", "factors", "stiffness_Nm_per_rad", "controller"),
     metadata=("robot",),
-    description="pre-sliding stiffness c0 per friction model fitted on the tracking error at reversals",
+    description="the closed loop fitted on a log's tracking error: the cabinet's timing and interpolation, "
+                "the pre-sliding stiffness c0 per friction model",
 )
 SWEEP = Schema("sweep", 1, "table", metadata=("robot", "seam"), description="cell-planning sweep table and summary")
 TRUTH = Schema(
@@ -182,7 +183,7 @@ TRUTH = Schema(
 
 #: Every schema rx90 reads and writes.
 ALL: tuple[Schema, ...] = (MEASUREMENT, STRIBECK, FRICTION, PARAMS, TRAJECTORY, SVD, LTV, SIMULATION, DIAGNOSIS,
-                           VALIDATION, FLEXIBILITY, PRESLIDING, SWEEP, TRUTH)
+                           VALIDATION, FLEXIBILITY, TRACKING, SWEEP, TRUTH)
 
 
 def by_name(name: str) -> Schema:

@@ -35,6 +35,7 @@ Public API
 ``micro_interpolator_block``, ``resolver_block``, ``position_loop_block``, ``feedforward_block``,
 ``velocity_loop_block``, ``amplifier_block``, ``following_error_block``, ``noise_block``;
 ``micro_interpolate(phi_r, phid_r, setpoint_period, n_sub)`` (vectorised cubic interpolator);
+``setpoint_tangents(phi_r, phid_r, settings)`` (its tangents: sent or from the positions);
 ``first_order_filter_coefficient(tau, dt)``; the block kind codes
 ``KIND_*`` and the kernels ``*_kernel`` used by the closed-loop dispatcher.
 """
@@ -80,6 +81,8 @@ _PER_JOINT_FIELDS = (
 )
 _RATE_FIELDS = ("setpoint_rate_hz", "position_rate_hz", "velocity_rate_hz")
 _SENSOR_FIELDS = ("resolver_counts_per_rev", "current_lsb", "max_current")
+#: whole-controller choices (one value for all joints)
+_CHOICE_FIELDS = ("acceleration_feedforward", "computation_delay", "setpoint_velocity")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,7 +93,9 @@ class ControllerSettings:
     ``tau_fb``, ``tau_out``, ``tau_ff`` [s]; feed-forward ``k_vf`` [A·s/rad], ``k_af`` [A·s²/rad]
     routed by ``acceleration_feedforward`` ("afc" | "afv" | "off"); ``following_error_limit``
     [rad, joint side]; rates [Hz]; resolver counts per motor revolution; DAC ``current_lsb`` [A];
-    ``max_current`` i_max [A].
+    ``max_current`` i_max [A]; ``computation_delay`` (velocity-loop ticks, 0 or 1) between computing
+    a current command and applying it; ``setpoint_velocity`` ("sent" | "positions"): the
+    micro-interpolator's tangents, the set-point velocities or centred differences of the positions.
     """
 
     kp: np.ndarray
@@ -110,6 +115,8 @@ class ControllerSettings:
     resolver_counts_per_rev: int
     current_lsb: np.ndarray
     max_current: np.ndarray
+    computation_delay: int = 0
+    setpoint_velocity: str = "sent"
 
     @property
     def velocity_period(self) -> float:
@@ -140,7 +147,7 @@ class ControllerSettings:
         controller block is validated like a config file. Unknown names raise :class:`Rx90Error`.
         """
         overrides = dict(overrides or {})
-        known = set(_PER_JOINT_FIELDS) | set(_RATE_FIELDS) | set(_SENSOR_FIELDS) | {"acceleration_feedforward"}
+        known = set(_PER_JOINT_FIELDS) | set(_RATE_FIELDS) | set(_SENSOR_FIELDS) | set(_CHOICE_FIELDS)
         unknown = sorted(set(overrides) - known)
         if unknown:
             raise Rx90Error(f"unknown controller setting(s) {unknown}; known: {sorted(known)}", field="controller")
@@ -148,7 +155,7 @@ class ControllerSettings:
         for name in _PER_JOINT_FIELDS:
             if name in overrides:
                 merged[name] = _six(overrides[name], name)
-        for name in (*_RATE_FIELDS, "acceleration_feedforward"):
+        for name in (*_RATE_FIELDS, *_CHOICE_FIELDS):
             if name in overrides:
                 merged[name] = overrides[name]
         try:
@@ -177,6 +184,8 @@ class ControllerSettings:
             resolver_counts_per_rev=counts,
             current_lsb=current_lsb,
             max_current=max_current,
+            computation_delay=int(controller.computation_delay),
+            setpoint_velocity=controller.setpoint_velocity,
         )
         _ = (settings.position_divider, settings.setpoint_divider)  # validates the rate ratios
         return settings
@@ -211,6 +220,18 @@ def first_order_filter_coefficient(tau, dt: float) -> np.ndarray:
 
 # --------------------------------------------------------------------------------------------
 # micro-interpolator (vectorised: it depends on the set-points only)
+
+
+def setpoint_tangents(phi_r: np.ndarray, phid_r: np.ndarray, settings: "ControllerSettings") -> np.ndarray:
+    """The micro-interpolator's tangents at the set-points: the velocities sent with them (thesis 2.3,
+    ``setpoint_velocity`` "sent") or its own, centred differences of the positions, one-sided at
+    the ends (Catmull-Rom, "positions": a cabinet that receives positions only)."""
+    if settings.setpoint_velocity == "sent":
+        return np.asarray(phid_r, float)
+    phi_r = np.asarray(phi_r, float)
+    if phi_r.shape[0] < 2:
+        raise Rx90Error("the reference needs at least two set-points", field="q_ref")
+    return np.gradient(phi_r, 1.0 / settings.setpoint_rate_hz, axis=0)
 
 
 def micro_interpolate(phi_r: np.ndarray, phid_r: np.ndarray, setpoint_period: float, n_sub: int):
@@ -319,7 +340,7 @@ RES_LSB = 0
 PL_KP, PL_KI, PL_DT = 0, 1, 2
 FF_KVF, FF_KAF, FF_A, FF_KV = 0, 1, 2, 3
 VL_KV, VL_A_IN, VL_A_FB, VL_A_OUT = 0, 1, 2, 3
-AMP_IMAX, AMP_LSB = 0, 1
+AMP_IMAX, AMP_LSB, AMP_DELAY = 0, 1, 2
 FE_LIMIT = 6  # rows 0..5: T^-1
 
 
@@ -383,12 +404,14 @@ def velocity_loop_block(settings: ControllerSettings) -> Block:
 
 
 def amplifier_block(settings: ControllerSettings) -> Block:
-    """Current loop as an ideal amplifier: saturation at +-i_max, DAC quantisation, noise."""
+    """Current loop as an ideal amplifier: saturation at +-i_max, DAC quantisation, noise; with
+    ``computation_delay`` 1 the command computed in a tick is applied in the next (its state)."""
     return Block(
         "amplifier", KIND_AMPLIFIER, inputs=("current_velocity_loop", "current_vff", "current_aff", "current_noise"),
-        outputs=("current_command", "current"), param_rows=("i_max", "lsb"),
-        params=_rows(settings.max_current, settings.current_lsb), divider=1,
-        description="i = DAC(clip(i_v + i_vf + i_af, +-i_max)) + noise",
+        outputs=("current_command", "current"), states=("pending_command",), param_rows=("i_max", "lsb", "delay"),
+        params=_rows(settings.max_current, settings.current_lsb, np.full(N_JOINTS, float(settings.computation_delay))),
+        initial_state=np.zeros((1, BUS_WIDTH)), divider=1,
+        description="i = DAC(clip(i_v + i_vf + i_af, +-i_max)) (one tick late with computation_delay 1) + noise",
     )
 
 
@@ -480,8 +503,9 @@ def velocity_loop_kernel(bus, io, p, x):
 
 
 @numba.njit(cache=True)
-def amplifier_kernel(bus, io, p):
-    """i_cmd = DAC(clip(sum, +-i_max)); i = i_cmd + noise (ideal current loop, thesis 2.3)."""
+def amplifier_kernel(bus, io, p, x):
+    """i_cmd = DAC(clip(sum, +-i_max)); i = i_cmd + noise (ideal current loop, thesis 2.3); with the
+    computation delay the applied command is the one computed a tick before (held in x[0])."""
     for j in range(N_JOINTS):
         command = bus[io[0], j] + bus[io[1], j] + bus[io[2], j]
         i_max = p[AMP_IMAX, j]
@@ -492,6 +516,8 @@ def amplifier_kernel(bus, io, p):
         lsb = p[AMP_LSB, j]
         if lsb > 0.0:
             command = lsb * math.floor(command / lsb + 0.5)
+        if p[AMP_DELAY, j] > 0.0:
+            command, x[0, j] = x[0, j], command
         bus[io[4], j] = command
         bus[io[5], j] = command + bus[io[3], j]
 

@@ -158,8 +158,11 @@ class Robot:
         #: factor on the config's pre-sliding stiffness c0 (identified from the data, params/1 metadata)
         self.presliding_scale = 1.0
         #: per friction model, on top of ``presliding_scale``: fitted on the tracking error at the
-        #: reversals (``rx90 fit-presliding``, :mod:`rx90.model.presliding_fit`); ones by default
+        #: reversals (``rx90 fit-tracking``, :mod:`rx90.model.tracking_fit`); ones by default
         self.presliding_model_factors = np.ones(len(self.friction.model_keys))
+        #: controller settings that differ from the config's (``rx90 fit-tracking`` chose them from a
+        #: log: computation_delay, setpoint_velocity); the closed loop applies them over the config
+        self.controller_overrides: dict = {}
         if parameters is not None:
             self._set_parameters(np.asarray(parameters, float))
 
@@ -291,6 +294,7 @@ class Robot:
         robot.p_prior = self.p_prior.copy()
         robot.presliding_scale = self.presliding_scale
         robot.presliding_model_factors = self.presliding_model_factors.copy()
+        robot.controller_overrides = dict(self.controller_overrides)
         return robot
 
     def with_friction(self, friction: JointFriction) -> "Robot":
@@ -306,6 +310,7 @@ class Robot:
         robot.p_prior = np.concatenate([self.p_prior[:n_rigid], friction.linear_values])
         robot.presliding_scale = self.presliding_scale
         robot.presliding_model_factors = self.presliding_model_factors.copy()
+        robot.controller_overrides = dict(self.controller_overrides)
         return robot
 
     @property
@@ -500,6 +505,13 @@ class Robot:
         M = self.mass_matrix(q0) if mass_matrix is None else np.asarray(mass_matrix, float)
         effective_inertia = 1.0 / np.einsum("kj,ji,ki->k", C, np.linalg.inv(M), C)
         return lugre_damping_from_ratio(c0, effective_inertia, zeta)
+
+    def controller_settings(self, overrides=None):
+        """The closed loop's :class:`rx90.model.controller.ControllerSettings`: the config's controller,
+        then ``controller_overrides`` (fitted), then ``overrides``."""
+        from rx90.model.controller import ControllerSettings
+
+        return ControllerSettings.from_config(self.config, {**self.controller_overrides, **dict(overrides or {})})
 
     def presliding_stiffness(self, stiffness=None) -> np.ndarray:
         """The LuGre bristle stiffness c0 per friction model [N·m/rad] (config ``friction.presliding``

@@ -88,8 +88,9 @@ def robot_from_params(robot_path: str | Path, params_path: str | Path | None, *,
     """The robot of a config with, if given, an identified params/1 model's values and friction models.
 
     The pre-sliding stiffness factor identification chose (metadata ``presliding_stiffness_factor``)
-    scales the config's c0, and ``rx90 fit-presliding``'s factor per friction model (metadata
-    ``presliding_model_factors``) that. A model with a link that is not physically realisable cannot be
+    scales the config's c0, and ``rx90 fit-tracking``'s factor per friction model (metadata
+    ``presliding_model_factors``) that; its cabinet options (``controller_overrides``) override the
+    config's controller. A model with a link that is not physically realisable cannot be
     simulated: refused with the link and what is wrong; with ``realisable=False`` the robot keeps
     the config's inertias instead and the caller evaluates the identified vector through the
     regressor (:func:`params_vector`), which needs no inertia.
@@ -123,6 +124,15 @@ def robot_from_params(robot_path: str | Path, params_path: str | Path | None, *,
             raise Rx90Error(f"expected {robot.presliding_model_factors.size} positive factors, one per friction model "
                             f"{list(robot.friction.model_keys)}", file=params_path, field="presliding_model_factors")
         robot.presliding_model_factors = factors
+    overrides = PARAMS.meta(prov.extra, "controller_overrides")
+    if overrides is not None:
+        if not isinstance(overrides, dict):
+            raise Rx90Error("expected a mapping of controller settings", file=params_path, field="controller_overrides")
+        robot.controller_overrides = dict(overrides)
+        try:
+            robot.controller_settings()
+        except Rx90Error as exc:
+            raise Rx90Error(exc.message, file=params_path, field=f"controller_overrides: {exc.field}") from None
     values = df["value"].to_numpy(float)[: len(base_names)]
     if not np.all(np.isfinite(values)):
         bad = [n for n, v in zip(base_names, values) if not np.isfinite(v)]

@@ -33,7 +33,7 @@ from typing import Any
 from rx90 import __version__
 from rx90.artefacts import atomic_write, load_json, load_table, read_provenance
 from rx90.errors import ArtefactError, Rx90Error
-from rx90.schemas import DIAGNOSIS, FLEXIBILITY, FRICTION, PARAMS, PRESLIDING, SIMULATION, SWEEP, TRUTH, VALIDATION
+from rx90.schemas import DIAGNOSIS, FLEXIBILITY, FRICTION, PARAMS, TRACKING, SIMULATION, SWEEP, TRUTH, VALIDATION
 
 #: Report sections in page order: stage key, title, the schemas that belong to it.
 STAGES = (
@@ -42,7 +42,7 @@ STAGES = (
     ("identify", "Identification (rx90 identify, thesis 4.4)", (PARAMS.name,)),
     ("validate", "Validation on another trajectory (rx90 validate)", (VALIDATION.name,)),
     ("fit-flexibility", "Joint flexibility (rx90 fit-flexibility)", (FLEXIBILITY.name,)),
-    ("fit-presliding", "Pre-sliding stiffness from the tracking error (rx90 fit-presliding)", (PRESLIDING.name,)),
+    ("fit-tracking", "Pre-sliding stiffness from the tracking error (rx90 fit-tracking)", (TRACKING.name,)),
     ("simulate", "Seam simulation (rx90 simulate, thesis 5.4-5.5)", (SIMULATION.name,)),
     ("diagnose", "Diagnosis (rx90 diagnose)", (DIAGNOSIS.name,)),
     ("sweep", "Cell planning (rx90 sweep)", (SWEEP.name,)),
@@ -626,15 +626,18 @@ def summary_markdown(documents: list[Document]) -> str:
             lines.append(f"- **Joint flexibility**: {', '.join(k) or 'rigid within the band'} N·m/rad, "
                          f"candle mode {d.get('frequency_hz_candle', float('nan')):.2f} Hz"
                          f"{_truth_flexibility(virtual_truth(doc), d.get('stiffness_Nm_per_rad'))}.")
-    for doc in by_stage.get("fit-presliding", []):
+    for doc in by_stage.get("fit-tracking", []):
         d = doc.data
         if isinstance(d, dict) and "factors" in d:
-            before, after = d.get("rms_mismatch_before_urad") or [], d.get("rms_mismatch_after_urad") or []
-            change = ", ".join(f"j{j + 1} {b:.1f} -> {a:.1f}" for j, (b, a) in enumerate(zip(before, after)) if b is not None)
-            lines.append(f"- **Pre-sliding stiffness** ({d.get('choice')}, on {Path(str(d.get('data'))).parent.name}/"
-                         f"{Path(str(d.get('data'))).name}, {d.get('duration_s', float('nan')):.0f} s): c0 x "
+            logs = [Path(str(p)).name for p in (d.get("data") or [])]
+            change = "; ".join(f"{name}: " + ", ".join(f"j{j + 1} {b:.1f} -> {a:.1f}" for j, (b, a) in enumerate(zip(before, after)))
+                               for name, before, after in zip(logs, d.get("rms_mismatch_input_urad") or [],
+                                                              d.get("rms_mismatch_fitted_urad") or []))
+            cabinet = ", ".join(f"{k} {v}" for k, v in (d.get("controller") or {}).items()) or "the config's"
+            lines.append(f"- **Closed loop fitted on the tracking error** ({', '.join(logs)}): cabinet {cabinet}; c0 x "
                          + ", ".join(f"{k} {f:.2f}" for k, f in zip(d.get("models", []), d["factors"]))
-                         + f" on the identified model's; rms tracking mismatch after starts, stops and reversals {change} µrad.")
+                         + f" ({d.get('choice')}) on the identified model's; rms tracking mismatch after starts, stops "
+                           f"and reversals, identified -> fitted [µrad]: {change}.")
     seam_rows = []
     for doc in by_stage.get("simulate", []):
         for run in seam_runs(doc):

@@ -248,7 +248,7 @@ def simulate(
         raise Rx90Error(f"substeps must be a positive integer, got {substeps!r}", field="substeps")
     if initial_state not in ("steady", "zero"):
         raise Rx90Error(f"initial_state must be 'steady' or 'zero', got {initial_state!r}", field="initial_state")
-    settings = ControllerSettings.from_config(robot.config, controller)
+    settings = robot.controller_settings(controller)
     if not quantisation:
         settings = settings.without_quantisation()
     h = settings.velocity_period
@@ -294,7 +294,7 @@ def simulate(
     if controlled:
         recorded.update(RECORDED_CONTROLLER_SIGNALS)
         phi_r = q_ref @ robot.gear_matrix.T
-        phid_r = qd_ref @ robot.gear_matrix.T
+        phid_r = ctl.setpoint_tangents(phi_r, qd_ref @ robot.gear_matrix.T, settings)
         interpolated = ctl.micro_interpolate(phi_r, phid_r, 1.0 / settings.setpoint_rate_hz, settings.setpoint_divider)
         table = np.zeros((interpolated[0].shape[0], 3, BUS_WIDTH))
         for i, part in enumerate(interpolated):
@@ -334,7 +334,7 @@ def simulate(
     signals = {name: record[i, :n, : (n_models if name in _MODEL_WIDE else N_JOINTS)]
                for i, name in enumerate(recorded)}
     if controlled:
-        q_fine, qd_fine, _ = ctl.micro_interpolate(q_ref, qd_ref, 1.0 / settings.setpoint_rate_hz,
+        q_fine, qd_fine, _ = ctl.micro_interpolate(q_ref, ctl.setpoint_tangents(q_ref, qd_ref, settings), 1.0 / settings.setpoint_rate_hz,
                                                    settings.setpoint_divider * settings.position_divider)
         signals["q_ref"] = _hold(q_fine, n)
         signals["qd_ref"] = _hold(qd_fine, n, hold_value=0.0)
@@ -389,6 +389,7 @@ def _preset_holding(loop: ClosedLoop, robot: Robot, q0, qd0, phid_ref0) -> None:
     loop.state("velocity_loop")[0, :6] = velocity_command + phid_ref0
     loop.state("velocity_loop")[1, :6] = phid
     loop.state("velocity_loop")[2, :6] = settings.kv * (velocity_command + phid_ref0 - phid)
+    loop.state("amplifier")[0, :6] = current  # the command a delayed drive applies in its first tick
 
 
 def _run_ros2(loop, bus, record, record_rows, n_ticks, h, t0, substeps, hook, table, noise_table):

@@ -82,7 +82,7 @@ def controller_tick(k, schedule, bus, ports, params, states, interpolator_table,
         elif kind == ctl.KIND_NOISE:
             ctl.noise_kernel(bus, io, noise_table, k)
         elif kind == ctl.KIND_AMPLIFIER:
-            ctl.amplifier_kernel(bus, io, p)
+            ctl.amplifier_kernel(bus, io, p, x)
         elif kind == ctl.KIND_DRIVE_TORQUE:
             _drive_torque_kernel(bus, io, p)
     return tripped

@@ -119,7 +119,7 @@ def build_closed_loop(
     if presliding not in PRESLIDING_MODELS:
         raise Rx90Error(f"presliding must be one of {PRESLIDING_MODELS}, got {presliding!r}", field="presliding")
     if controlled and settings is None:
-        settings = ControllerSettings.from_config(robot.config)
+        settings = robot.controller_settings()
     q0 = np.zeros(N_JOINTS) if q0 is None else np.asarray(q0, float)
     qd0 = np.zeros(N_JOINTS) if qd0 is None else np.asarray(qd0, float)
     elastic = None

@@ -1,4 +1,4 @@
-"""Pre-sliding stiffness per friction model from the tracking error (rx90.model.presliding_fit, rx90 fit-presliding)."""
+"""The closed loop fitted on a log's tracking error: cabinet options and c0 per friction model (rx90.model.tracking_fit, rx90 fit-tracking)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import pytest
 from rx90.artefacts import Provenance, save_table
 from rx90.errors import Rx90Error
 from rx90.model.closed_loop import simulate
-from rx90.model.presliding_fit import fit_presliding, reversal_windows
-from rx90.pipeline.fit_presliding import run_fit_presliding
+from rx90.model.tracking_fit import TrackingRecord, choose_controller, fit_presliding, fit_tracking, reversal_windows
+from rx90.pipeline.fit_tracking import run_fit_tracking
 from rx90.pipeline.models import robot_from_params
 from rx90.schemas import MEASUREMENT
 
@@ -33,15 +33,23 @@ def _reference(seconds: float = 6.0, rate: float = 250.0):
     return t, q, qd
 
 
+#: the "measured" robot's cabinet: it applies a command one tick late and makes its own tangents
+TRUE_CONTROLLER = {"computation_delay": 1, "setpoint_velocity": "positions"}
+
+
+def _measure(robot, t, q_ref, qd_ref, controller=None):
+    truth = robot.with_parameters(robot.parameters)
+    truth.presliding_model_factors = TRUE_FACTORS.copy()
+    truth.controller_overrides = dict(controller or {})
+    return simulate(robot=truth, q_ref=q_ref, t_ref=t, qd_ref=qd_ref, seed=0).at("q", t)
+
+
 @pytest.fixture(scope="module")
 def model_made():
     """The priors' closed loop with TRUE_FACTORS on c0: the "measured" resolver angles."""
     robot = robot_from_params(RX90B, None)
     t, q_ref, qd_ref = _reference()
-    truth = robot.with_parameters(robot.parameters)
-    truth.presliding_model_factors = TRUE_FACTORS.copy()
-    q_measured = simulate(robot=truth, q_ref=q_ref, t_ref=t, qd_ref=qd_ref, seed=0).at("q", t)
-    return robot, t, q_ref, qd_ref, q_measured
+    return robot, t, q_ref, qd_ref, _measure(robot, t, q_ref, qd_ref)
 
 
 def test_reversal_windows_cover_starts_stops_and_reversals_only():
@@ -56,11 +64,11 @@ def test_reversal_windows_cover_starts_stops_and_reversals_only():
 
 def test_recovers_the_stiffness_of_each_joint_model_on_model_made_data(model_made):
     robot, t, q_ref, qd_ref, q_measured = model_made
-    fit = fit_presliding(robot, t, q_ref, qd_ref, q_measured)
+    fit = fit_presliding(robot, TrackingRecord(t, q_ref, qd_ref, q_measured))
     assert fit.choice == "per model"
     # joints 1-4 each have a model of their own: their factors are recovered (the grid steps by sqrt 2)
     np.testing.assert_allclose(fit.factors[:4], TRUE_FACTORS[:4], rtol=0.25)
-    assert np.all(fit.after[:4] < 0.5 * fit.before[:4])
+    assert np.all(fit.after[0, :4] < 0.5 * fit.before[0, :4])
     np.testing.assert_allclose(fit.stiffness, robot.presliding_stiffness() * fit.factors)
     # the robot passed in is not changed
     np.testing.assert_array_equal(robot.presliding_model_factors, np.ones(7))
@@ -70,7 +78,26 @@ def test_a_record_without_motion_is_refused(model_made):
     robot, t, q_ref, _, _ = model_made
     still = np.repeat(q_ref[:1], t.size, axis=0)
     with pytest.raises(Rx90Error, match="no joint starts, stops or reverses"):
-        fit_presliding(robot, t, still, np.zeros_like(still), still)
+        fit_presliding(robot, TrackingRecord(t, still, np.zeros_like(still), still))
+    with pytest.raises(Rx90Error, match="expected t"):
+        fit_presliding(robot, TrackingRecord(t, still[:, :5], np.zeros_like(still), still))
+
+
+def test_the_cabinet_options_are_told_apart_at_a_corner():
+    """A velocity kink in the set-points (a corner's wrist turn): the delayed drive with its own tangents
+    tracks differently from the thesis's controller, and the fit names the one that made the log."""
+    robot = robot_from_params(RX90B, None)
+    t = np.arange(0.0, 3.0, 0.004)
+    q0 = np.array([0.0, -0.3, 0.5, 0.0, 0.6, 0.0])
+    ramp = np.clip(t - 1.0, 0.0, None)[:, None]  # joints 4 and 6 start at 1 s with a step in velocity
+    rate = np.array([0.0, 0.0, 0.05, 0.6, 0.1, 0.9])
+    q_ref = q0 + rate * ramp
+    qd_ref = rate * (t[:, None] > 1.0)
+    measured = _measure(robot, t, q_ref, qd_ref, TRUE_CONTROLLER)
+    chosen, candidates = choose_controller(robot, TrackingRecord(t, q_ref, qd_ref, measured))
+    assert chosen == TRUE_CONTROLLER
+    costs = sorted(c["cost"] for c in candidates)
+    assert costs[1] > 1.5 * costs[0]  # not a close call
 
 
 def _write_log(path, t, q_ref, q, robot, with_setpoints=True):
@@ -85,14 +112,16 @@ def _write_log(path, t, q_ref, q, robot, with_setpoints=True):
 def test_stage_writes_the_model_with_its_factors(model_made, tmp_path):
     robot, t, q_ref, _, q_measured = model_made
     log = _write_log(tmp_path / "log.parquet", t, q_ref, q_measured, robot)
-    result = run_fit_presliding(robot_path=RX90B, params=None, data=log, out=tmp_path / "out", duration_s=10.0)
-    doc = json.loads((tmp_path / "out" / "presliding.json").read_text())
+    result = run_fit_tracking(robot_path=RX90B, params=None, data=log, out=tmp_path / "out", duration_s=10.0)
+    doc = json.loads((tmp_path / "out" / "tracking.json").read_text())
     assert doc["models"] == ["1", "2", "3", "4", "a", "b", "c"] and len(doc["factors"]) == 7
     fitted = robot_from_params(RX90B, result.params_path)
     np.testing.assert_allclose(fitted.presliding_model_factors, result.summary["model_factors"])
     np.testing.assert_allclose(fitted.presliding_stiffness(), result.summary["stiffness_Nm_per_rad"])
-    assert (tmp_path / "out" / "presliding.png").stat().st_size > 10_000
-    again = run_fit_presliding(robot_path=RX90B, params=None, data=log, out=tmp_path / "out", duration_s=10.0)
+    assert fitted.controller_overrides == doc["controller"]
+    assert fitted.controller_settings().computation_delay == doc["controller"]["computation_delay"]
+    assert (tmp_path / "out" / "tracking.png").stat().st_size > 10_000
+    again = run_fit_tracking(robot_path=RX90B, params=None, data=log, out=tmp_path / "out", duration_s=10.0)
     assert again.skipped
 
 
@@ -100,6 +129,6 @@ def test_stage_refuses_a_log_without_setpoints(model_made, tmp_path):
     robot, t, q_ref, _, q_measured = model_made
     log = _write_log(tmp_path / "log.parquet", t, q_ref, q_measured, robot, with_setpoints=False)
     with pytest.raises(Rx90Error, match="set-points qr1..qr6") as caught:
-        run_fit_presliding(robot_path=RX90B, params=None, data=log, out=tmp_path / "out")
+        run_fit_tracking(robot_path=RX90B, params=None, data=log, out=tmp_path / "out")
     assert caught.value.field == "qr1"
     assert not (tmp_path / "out").exists()

@@ -1,0 +1,347 @@
+"""The closed loop fitted on a log's tracking error: the cabinet's timing and interpolation, then the
+pre-sliding stiffness of each friction model at reversals (beyond thesis 2.3 and 3.8.3).
+
+**The cabinet** (:func:`choose_controller`). The thesis's controller receives set-point positions
+and velocities and applies each current command at once (2.3, figs 2.4/2.5). A cabinet may
+instead build its interpolator's tangents from the positions and apply a command one velocity-loop
+tick after computing it (``rx90.config.Controller``: ``setpoint_velocity``, ``computation_delay``).
+Each of :data:`CONTROLLER_CHOICES` runs the model's closed loop on the log's set-points; the one
+with the least sum_j (e_j / min e_j)² wins, e_j the rms of q_measured - q_simulated over the
+whole record on joint j.
+
+**The pre-sliding stiffness** (:func:`fit_presliding`), with the chosen cabinet:
+
+The thesis chooses the LuGre bristle stiffness c0 (3.70) by hand: "so that the rise in the simulated
+joint torque corresponds well with the measured joint torque", 1e4-1e5 N·m/rad depending on the
+joint (3.8.3), and finds in its seam experiments that "the height of the peaks in the joint position
+error is mainly determined by the interaction between the LuGre pre-sliding behaviour of the joint
+friction model and the controller performance" (5.5). ``rx90 identify`` picks one factor on the
+config's c0 for all models from the torque residual (``presliding_stiffness_factor``); the torque
+barely feels c0, the tracking error at a start or a reversal does. So here, per friction model, c0
+is chosen where it shows:
+
+1. **Windows.** For every joint, the samples from ``LEAD_S`` before to ``window_s`` after each start
+   from standstill, each stop and each sign change of its reference velocity
+   (:func:`reversal_windows`): where pre-sliding and breakaway set the error.
+2. **Common factors.** The model's closed loop follows the measured references (velocities from
+   their cubic spline) with c0 of every model times each factor of :data:`GRID` (relative to the
+   model's own c0); e_j(g) is the rms of q_measured - q_simulated (motor side, the resolver's, when
+   joints are elastic) in joint j's windows.
+3. **Per model.** Model k acts on the joints of row k of the friction coupling matrix C (the
+   RX90B's wrist models a, b, c on joints 5, 6 and both, thesis 3.49-3.52):
+   cost_k(g) = sum_j |C_kj| (e_j(g) / min_g e_j(g))²; its grid minimum refined by a parabola in
+   log g (the grid is geometric).
+4. **Check.** One run with the per-model factors: kept if its total cost sum_j (e_j / min_g e_j)²
+   is not above the best common factor's; else the best common factor for every model.
+
+The damping ratio of (3.79) stays the config's (the seams measured here showed no systematic
+dependence on it within 0.1-0.3). A model none of whose joints has a window keeps its factor
+(``excited`` False).
+
+Several logs weigh the same: every cost is a sum over the logs and joints of each one's mismatch
+over its best among the runs compared.
+
+Public API: ``CONTROLLER_CHOICES``, ``GRID``, ``WINDOW_S``, ``LEAD_S``, ``reversal_windows(t,
+qd_ref, window_s, lead_s)``, ``TrackingRecord(t, q_ref, qd_ref, q_measured, name)``,
+``PreslidingFit``, ``fit_presliding(robot, records, *, flexibility=None, window_s=WINDOW_S,
+grid=GRID, progress=None)``, ``choose_controller(robot, records, *, flexibility=None,
+choices=CONTROLLER_CHOICES, progress=None)``, ``TrackingFit``, ``fit_tracking(robot, records, ...)``
+(both in turn).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from rx90.errors import Rx90Error
+from rx90.model.robot import Robot
+
+#: the cabinet's options the fit chooses between: computation delay [ticks] x interpolator tangents
+CONTROLLER_CHOICES = tuple({"computation_delay": delay, "setpoint_velocity": tangents}
+                           for delay in (0, 1) for tangents in ("sent", "positions"))
+#: common factors tried on the model's own c0 (geometric: a parabola in log g refines the minimum)
+GRID = tuple(float(2.0 ** (k / 2.0)) for k in range(-4, 5))
+#: length of a window after a start, stop or reversal [s]
+WINDOW_S = 0.25
+#: a window starts this much before its event (the set-points' interpolation reaches ahead) [s]
+LEAD_S = 0.02
+#: how often the grid may grow by a step where a model's minimum sits at its end
+MAX_EXTENSIONS = 3
+#: fewer samples than this in a joint's windows: the joint does not take part
+MIN_WINDOW_SAMPLES = 25
+#: a reference velocity below this share of the joint's largest is standstill
+STANDSTILL_SHARE = 1e-3
+
+
+def reversal_windows(t: np.ndarray, qd_ref: np.ndarray, window_s: float = WINDOW_S, lead_s: float = LEAD_S) -> np.ndarray:
+    """(N, n) mask: samples within [event - lead_s, event + window_s] of a start, stop or sign change
+    of each joint's reference velocity ``qd_ref`` (N, n) at the instants ``t`` (N,)."""
+    t = np.asarray(t, float)
+    qd_ref = np.asarray(qd_ref, float)
+    mask = np.zeros(qd_ref.shape, bool)
+    for j in range(qd_ref.shape[1]):
+        v = qd_ref[:, j]
+        moving = np.abs(v) > max(STANDSTILL_SHARE * float(np.max(np.abs(v), initial=0.0)), 1e-9)
+        starts = np.flatnonzero(moving[1:] != moving[:-1]) + 1  # starts and stops
+        idx = np.flatnonzero(moving)
+        sign = np.sign(v[idx])
+        reversals = idx[1:][sign[1:] != sign[:-1]]
+        events = t[np.union1d(starts, reversals)]
+        if events.size == 0:
+            continue
+        lo = np.searchsorted(t, events - lead_s, side="left")
+        hi = np.searchsorted(t, events + window_s, side="right")
+        cover = np.zeros(t.size + 1, int)
+        np.add.at(cover, lo, 1)
+        np.add.at(cover, hi, -1)
+        mask[:, j] = np.cumsum(cover[:-1]) > 0
+    return mask
+
+
+@dataclass(frozen=True)
+class TrackingRecord:
+    """One log's tracking data: ``t`` (N,) [s], ``q_ref`` (N, 6) the set-points, ``qd_ref`` their
+    velocities, ``q_measured`` (N, 6) the resolver angles (joint units); ``name`` for the summaries."""
+
+    t: np.ndarray
+    q_ref: np.ndarray
+    qd_ref: np.ndarray
+    q_measured: np.ndarray
+    name: str = "log"
+
+    def checked(self, robot: Robot) -> "TrackingRecord":
+        t, q_ref, qd_ref, q = (np.asarray(x, float) for x in (self.t, self.q_ref, self.qd_ref, self.q_measured))
+        n = robot.friction.n_joints
+        if q_ref.shape != q.shape or q_ref.shape != qd_ref.shape or q_ref.ndim != 2 or q_ref.shape[0] != t.size \
+                or q_ref.shape[1] != n:
+            raise Rx90Error(f"{self.name}: expected t (N,) and references, velocities and measured angles (N, {n}); "
+                            f"got {t.shape}, {q_ref.shape}, {qd_ref.shape}, {q.shape}", field="q")
+        return TrackingRecord(t, q_ref, qd_ref, q, self.name)
+
+
+@dataclass
+class PreslidingFit:
+    """Result of :func:`fit_presliding`; factors relative to the model's c0 (``robot.presliding_stiffness()``).
+
+    Mismatches are rms of q_measured - q_simulated in the windows [rad], per log and joint."""
+
+    model_keys: list[str]
+    records: list[str]
+    factors: np.ndarray  # (n_models,) chosen, relative to the model's c0
+    stiffness: np.ndarray  # (n_models,) the new c0 [N·m/rad]
+    grid: np.ndarray  # (G,) common factors tried
+    mismatch: np.ndarray  # (G, R, n_joints)
+    before: np.ndarray  # (R, n_joints) the model's own c0
+    after: np.ndarray  # (R, n_joints) with ``factors``
+    best_common: float  # the best common factor
+    choice: str  # "per model" or "common"
+    excited: np.ndarray  # (n_models,) bool: a joint of the model had windows
+    window_samples: np.ndarray  # (R, n_joints) samples in each log's windows
+    evaluations: int
+
+    def cost_curves(self) -> np.ndarray:
+        """(G, n_joints): each joint's sum over the logs of (mismatch / its best on the grid)² per common factor."""
+        return (_normalised(self.mismatch, self.window_samples >= MIN_WINDOW_SAMPLES) ** 2).sum(axis=1)
+
+    def summary(self) -> dict:
+        def rad(x):
+            return [[None if not np.isfinite(v) else float(v) * 1e6 for v in row] for row in np.atleast_2d(x)]
+
+        return {
+            "models": self.model_keys,
+            "logs": self.records,
+            "factors": self.factors.tolist(),
+            "stiffness_Nm_per_rad": self.stiffness.tolist(),
+            "choice": self.choice,
+            "best_common_factor": self.best_common,
+            "excited": self.excited.tolist(),
+            "grid": self.grid.tolist(),
+            "window_samples": self.window_samples.tolist(),
+            "rms_mismatch_before_urad": rad(self.before),
+            "rms_mismatch_after_urad": rad(self.after),
+            "rms_mismatch_grid_urad": [rad(row) for row in self.mismatch],
+            "evaluations": self.evaluations,
+        }
+
+
+def _closed_loop_mismatch(robot: Robot, records: Sequence[TrackingRecord], masks, flexibility) -> np.ndarray:
+    """(R, joints): per log and joint, the rms of q_measured - q_simulated over the samples of its mask [rad]."""
+    from rx90.model.closed_loop import simulate
+
+    elastic = {} if flexibility is None else {"joint_stiffness": flexibility[0], "joint_damping": flexibility[1]}
+    out = []
+    for record, mask in zip(records, masks):
+        result = simulate(robot=robot, q_ref=record.q_ref, t_ref=record.t, qd_ref=record.qd_ref, seed=0, **elastic)
+        if result.emergency_stop is not None:
+            stop = result.emergency_stop
+            raise Rx90Error(f"{record.name}: the model's closed loop stops on the following-error limit of joint "
+                            f"{stop['joint']} at t = {stop['t']:.3f} s (controller {robot.controller_overrides}, c0 x"
+                            f"{robot.presliding_model_factors.round(3).tolist()})", field="presliding")
+        q_sim = result.at("q_motor" if flexibility is not None else "q", record.t)
+        d2 = (record.q_measured - q_sim) ** 2 * mask
+        counts = mask.sum(axis=0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out.append(np.where(counts > 0, np.sqrt(d2.sum(axis=0) / np.maximum(counts, 1)), np.nan))
+    return np.array(out)
+
+
+def _normalised(mismatch: np.ndarray, taking_part: np.ndarray) -> np.ndarray:
+    """(G, R, joints): each log's joint mismatch over its best of the G runs (0 where a joint of a log has no windows)."""
+    best = np.maximum(np.nanmin(mismatch, axis=0), 1e-12)  # a model-made record can match to the bit
+    return np.where(taking_part, np.nan_to_num(mismatch / np.where(taking_part, best, 1.0)), 0.0)
+
+
+def _parabola_vertex(x: np.ndarray, c: np.ndarray, i: int) -> float:
+    """Vertex of the parabola through (x[i-1..i+1], c[i-1..i+1]) (x evenly spaced), within one step of x[i]."""
+    if i == 0 or i == len(x) - 1:
+        return float(x[i])
+    a, b, d = c[i - 1], c[i], c[i + 1]
+    curvature = a - 2.0 * b + d
+    if not curvature > 0:
+        return float(x[i])
+    step = x[i + 1] - x[i]
+    return float(x[i] + np.clip(0.5 * (a - d) / curvature, -1.0, 1.0) * step)
+
+
+def _records(robot: Robot, records) -> list[TrackingRecord]:
+    records = [r.checked(robot) for r in ([records] if isinstance(records, TrackingRecord) else records)]
+    if not records:
+        raise Rx90Error("no logs to fit on", field="data")
+    return records
+
+
+def fit_presliding(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.ndarray] | None = None,
+                   window_s: float = WINDOW_S, grid=GRID, progress: Callable[[str], None] | None = None) -> PreslidingFit:
+    """The pre-sliding stiffness c0 of each friction model from measured tracking errors (module docstring).
+
+    ``records``: a :class:`TrackingRecord` or several (each log weighs the same: every joint's
+    mismatch of a log is taken over its best); ``flexibility`` (stiffness, damping) of elastic
+    joints as ``rx90 simulate`` takes them. ``robot`` is not changed.
+    """
+    records = _records(robot, records)
+    grid = np.asarray(sorted(float(g) for g in grid))
+    if grid.size < 3 or np.any(grid <= 0):
+        raise Rx90Error(f"need at least three positive factors, got {grid.tolist()}", field="grid")
+    masks = []
+    for r in records:
+        mask = reversal_windows(r.t, r.qd_ref, window_s)
+        mask[:, mask.sum(axis=0) < MIN_WINDOW_SAMPLES] = False
+        masks.append(mask)
+    samples = np.array([m.sum(axis=0) for m in masks])  # (R, joints)
+    taking_part = samples >= MIN_WINDOW_SAMPLES
+    if not np.any(taking_part):
+        raise Rx90Error("no joint starts, stops or reverses in these logs: nothing shows the pre-sliding friction",
+                        field="qr")
+    C = np.abs(np.asarray(robot.friction.coupling_matrix, float))
+    excited = (C[:, taking_part.any(axis=0)] > 0).any(axis=1)
+    trial = robot.with_parameters(robot.parameters)
+    own = robot.presliding_model_factors.copy()
+    evaluations = [0]
+
+    def run(g):
+        evaluations[0] += 1
+        trial.presliding_model_factors = own * g
+        return _closed_loop_mismatch(trial, records, masks, flexibility)
+
+    def model_cost(mismatch, k):
+        return (_normalised(mismatch, taking_part) ** 2).sum(axis=1) @ C[k]
+
+    mismatch = []
+    for i, g in enumerate(grid):
+        if progress:
+            progress(f"closed loop with c0 x{g:.3g} ({i + 1}/{grid.size})")
+        mismatch.append(run(g))
+    mismatch = np.array(mismatch)
+    # a model whose minimum sits at an end of the grid: the grid grows by a step there (MAX_EXTENSIONS)
+    for _ in range(MAX_EXTENSIONS):
+        ends = {int(np.argmin(model_cost(mismatch, k))) for k in np.flatnonzero(excited)} & {0, grid.size - 1}
+        if not ends:
+            break
+        for end in sorted(ends, reverse=True):
+            g = grid[end] * (grid[end] / grid[end - 1] if end else grid[0] / grid[1])
+            if progress:
+                progress(f"closed loop with c0 x{g:.3g} (beyond the grid)")
+            row = run(g)[None]
+            grid, mismatch = (np.append(grid, g), np.concatenate([mismatch, row])) if end else \
+                (np.insert(grid, 0, g), np.concatenate([row, mismatch]))
+    log_grid = np.log(grid)
+    factors = np.ones(C.shape[0])
+    for k in np.flatnonzero(excited):
+        cost = model_cost(mismatch, k)
+        factors[k] = math.exp(_parabola_vertex(log_grid, cost, int(np.argmin(cost))))
+    total = (_normalised(mismatch, taking_part) ** 2).sum(axis=(1, 2))
+    best_common = float(grid[int(np.argmin(total))])
+    if progress:
+        progress("closed loop with the per-model factors")
+    after = run(factors)
+    # both totals on the same scale: each log's joint over its best of the grid and this run
+    both = (_normalised(np.concatenate([mismatch, after[None]]), taking_part) ** 2).sum(axis=(1, 2))
+    choice = "per model"
+    if float(both[-1]) > float(both[:-1].min()):
+        factors = np.where(excited, best_common, 1.0)
+        after = mismatch[int(np.argmin(total))] if np.all(excited) else run(factors)
+        choice = "common"
+    before_index = int(np.argmin(np.abs(log_grid)))
+    before = mismatch[before_index] if abs(grid[before_index] - 1.0) < 1e-12 else run(1.0)
+    return PreslidingFit(model_keys=list(robot.friction.model_keys), records=[r.name for r in records], factors=factors,
+                         stiffness=robot.presliding_stiffness() * factors, grid=grid, mismatch=mismatch,
+                         before=before, after=after, best_common=best_common, choice=choice, excited=excited,
+                         window_samples=samples, evaluations=evaluations[0])
+
+
+def choose_controller(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.ndarray] | None = None,
+                      choices=CONTROLLER_CHOICES, progress: Callable[[str], None] | None = None) -> tuple[dict, list[dict]]:
+    """The cabinet option (controller overrides) whose closed loop tracks like the logs, and every
+    option's rms mismatch per log and joint over the whole record [rad] (module docstring)."""
+    records = _records(robot, records)
+    choices = [dict(c) for c in choices]
+    if not choices:
+        raise Rx90Error("no controller options to choose between", field="choices")
+    everywhere = [np.ones(r.q_ref.shape, bool) for r in records]
+    rows = []
+    for i, choice in enumerate(choices):
+        if progress:
+            progress(f"closed loop with {_label(choice)} ({i + 1}/{len(choices)})")
+        trial = robot.with_parameters(robot.parameters)
+        trial.controller_overrides = {**robot.controller_overrides, **choice}
+        rows.append(_closed_loop_mismatch(trial, records, everywhere, flexibility))
+    mismatch = np.array(rows)  # (choices, R, joints)
+    cost = (_normalised(mismatch, np.ones(mismatch.shape[1:], bool)) ** 2).sum(axis=(1, 2))
+    best = int(np.argmin(cost))
+    return choices[best], [{"controller": c, "rms_mismatch": m, "cost": float(k)} for c, m, k in zip(choices, mismatch, cost)]
+
+
+def _label(choice: dict) -> str:
+    return ", ".join(f"{k} {v}" for k, v in choice.items())
+
+
+@dataclass
+class TrackingFit:
+    """Result of :func:`fit_tracking`: the chosen controller overrides (on the robot's own), every
+    option's whole-record mismatch, and the pre-sliding fit run with the chosen controller."""
+
+    controller: dict
+    controller_candidates: list[dict]
+    presliding: PreslidingFit
+
+    def summary(self) -> dict:
+        return {**self.presliding.summary(), "controller": self.controller,
+                "controller_candidates": [{"controller": c["controller"], "cost": c["cost"],
+                                           "rms_mismatch_urad": (c["rms_mismatch"] * 1e6).tolist()}  # [log][joint]
+                                          for c in self.controller_candidates]}
+
+
+def fit_tracking(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.ndarray] | None = None,
+                 window_s: float = WINDOW_S, grid=GRID, choices=CONTROLLER_CHOICES,
+                 progress: Callable[[str], None] | None = None) -> TrackingFit:
+    """:func:`choose_controller`, then :func:`fit_presliding` with the chosen controller. ``robot`` is not changed."""
+    records = _records(robot, records)
+    choice, candidates = choose_controller(robot, records, flexibility=flexibility, choices=choices, progress=progress)
+    trial = robot.with_parameters(robot.parameters)
+    trial.controller_overrides = {**robot.controller_overrides, **choice}
+    presliding = fit_presliding(trial, records, flexibility=flexibility, window_s=window_s, grid=grid, progress=progress)
+    return TrackingFit(controller=trial.controller_overrides, controller_candidates=candidates, presliding=presliding)
