@@ -78,7 +78,13 @@ STIFFNESS_BOUNDS = (1e3, 1e8)  # N·m/rad
 #: far above the band is rigid to the 40 Hz low-passed accelerometer: the fit's stiffness stops
 #: there, so stiff candidates cost no substep-hungry simulations.
 MAX_FITTED_MODE_HZ = 2.5 * MAX_MODE_HZ
-DAMPING_RATIO_BOUNDS = (1e-3, 0.5)
+#: The transmissions' damping ratios: a gear train's few percent (harmonic drives, cycloids: 2-10 %).
+#: The upper bound keeps one heavily damped joint from standing in for two coupled modes.
+DAMPING_RATIO_BOUNDS = (5e-3, 0.2)
+#: A log-normal prior on each fitted ratio: DAMPING_PRIOR, a factor e either side per standard
+#: deviation, weighed against the sensor noise; it acts where the taps do not pin a ratio down.
+DAMPING_PRIOR = 0.03
+DAMPING_PRIOR_LOG_STD = 1.0
 #: A tap whose in-band response after the blow is below this multiple of the sensor noise before
 #: it excites no joint mode (at the candle a blow along y or z loads the links along their length
 #: or about an axis no joint turns about): its FRF "peak" would be a noise peak, so none is reported.
@@ -327,7 +333,12 @@ CANDIDATE_JOINTS = (1, 2, 3, 4)
 #: Grid of single-joint locked-rotor frequencies [Hz] (at each joint's most compliant tap pose)
 #: searched for the start; its top lies above the band: a joint may come out rigid.
 START_GRID_HZ = np.geomspace(4.0, 160.0, 11)
-START_DAMPING_RATIO = 0.03
+START_GRID_DAMPING = 0.1  # the grid's apparent damping ratio, every candidate
+#: The start's apparent damping ratios: the transmission's and the velocity loop's on the rotor.
+START_DAMPING_BOUNDS = (1e-2, 1.0)
+#: Grid points refined by least squares for the start (the best of each in-band pattern).
+START_COUNT = 4
+START_DAMPING_RATIO = 0.03  # the output-error fit's start: a transmission's few percent
 #: A candidate whose start moves the FRF misfit by less than this share of the most sensitive
 #: joint's is not excited by any tap (e.g. joint 1 by vertical blows): it is left rigid.
 MIN_OBSERVABILITY = 0.02
@@ -337,13 +348,13 @@ MIN_OBSERVABILITY = 0.02
 class ModalStart:
     """Start of the output-error fit (:func:`locked_rotor_start`): per candidate (0-based
     ``candidates``) the stiffness [N·m/rad], its single-joint mode at its most compliant tap pose
-    [Hz], whether the taps observe it, and the damping ratio; ``cost`` the log-FRF misfit."""
+    [Hz], whether the taps observe it, and its apparent damping ratio; ``cost`` the log-FRF misfit."""
 
     candidates: list[int]
     stiffness: np.ndarray
     mode_hz: np.ndarray
     observed: np.ndarray
-    damping_ratio: float
+    damping_ratio: np.ndarray
     cost: float
 
 
@@ -367,13 +378,21 @@ def locked_rotor_start(robot: Robot, taps: list[TapRecord], candidates, usable: 
     """Stiffness of every candidate joint from the measured FRFs with a locked-rotor modal model.
 
     The accelerance FRFs (:func:`accelerance_frf`) of the taps that ring (``usable``) in the
-    band are compared in log magnitude with :func:`locked_rotor_accelerance` of the identified
-    arm: first on a grid of single-joint modes (:data:`START_GRID_HZ` per candidate, damping
-    :data:`START_DAMPING_RATIO`), then the best grid points refined by least squares in
-    (log k, log zeta). The velocity loop does not hold the rotors rigidly, so this is a start, not
-    the answer; a candidate the misfit is blind to (:data:`MIN_OBSERVABILITY`) is marked
-    unobserved. Which joints are elastic follows from the data: a joint whose mode lands above the
-    band is stiff at the frequencies the test resolves.
+    band are compared in log magnitude with the model's: the rigid closed loop's accelerance
+    (the servo's compliance, the rotors held by the velocity loop; one :func:`simulate_tap` per
+    tap without elastic joints) plus the transmissions' in series,
+    :func:`locked_rotor_accelerance` of the identified arm's links on springs to held rotors.
+    Without the servo's share the low-frequency accelerance is several times too low and the
+    fit pulls every stiffness down by half (measured on the demo's impact test). First a grid of
+    single-joint modes (:data:`START_GRID_HZ` per candidate, one damping ratio
+    :data:`START_GRID_DAMPING`), then the best grid point of each of the :data:`START_COUNT`
+    best patterns of candidates in / above the band refined by least squares in (log k_j,
+    log zeta_j), a damping ratio per candidate (one shared ratio let one heavily damped joint stand
+    in for two coupled modes, joints 2 and 3 rung by the same blows, the other pushed out of the
+    band). The ratios are apparent ones (:data:`START_DAMPING_BOUNDS`); the result a start, not
+    the answer. The refinement of lowest misfit is returned; a candidate it is blind to
+    (:data:`MIN_OBSERVABILITY`) is marked unobserved. Which joints are elastic follows from the
+    data: a joint whose mode lands above the band is stiff at the frequencies the test resolves.
     """
     idx = sorted(int(j) for j in candidates)
     n = len(idx)
@@ -381,41 +400,52 @@ def locked_rotor_start(robot: Robot, taps: list[TapRecord], candidates, usable: 
     for tap, ok in zip(taps, usable):
         if not ok:
             continue
-        f, H = accelerance_frf(tap, robot.fk(tap.q_pose)[:3, :3])
+        axes = robot.fk(tap.q_pose)[:3, :3]
+        f, H = accelerance_frf(tap, axes)
+        _, servo = accelerance_frf(TapRecord(tap.t, tap.force, simulate_tap(robot, tap, None, None)[1], tap.direction,
+                                             tap.q_pose), axes)
         band = (f >= MIN_PEAK_HZ) & (f <= MAX_MODE_HZ)
         M = (robot.mass_matrix(tap.q_pose) - robot.rotor_inertia())[np.ix_(idx, idx)]
         J = np.asarray(tap.direction, float) @ robot.jacobian(tap.q_pose)[:3][:, idx]
         measured.append(np.log(np.abs(H[band])))
-        models.append((M, J, f[band]))
+        models.append((M, J, f[band], servo[band]))
     # each candidate's most compliant tap pose (largest M_jj) defines its "mode"
-    M_max = np.max([np.diag(M) for M, _, _ in models], axis=0)
+    M_max = np.max([np.diag(model[0]) for model in models], axis=0)
     M_candle = np.diag(robot.mass_matrix(np.zeros(N_JOINTS)) - robot.rotor_inertia())[idx]
 
     def stiffness_of(mode_hz):
         return (2.0 * math.pi * np.asarray(mode_hz, float)) ** 2 * M_max
 
     def residual(k, zeta):
-        d = 2.0 * zeta[..., None] * np.sqrt(k * M_candle)
-        return np.concatenate([np.log(np.abs(locked_rotor_accelerance(M, J, k, d, f)) + 1e-300) - m
-                               for (M, J, f), m in zip(models, measured)], axis=-1)
+        d = 2.0 * zeta * np.sqrt(k * M_candle)
+        return np.concatenate([np.log(np.abs(servo + locked_rotor_accelerance(M, J, k, d, f)) + 1e-300) - m
+                               for (M, J, f, servo), m in zip(models, measured)], axis=-1)
 
     grid = np.stack(np.meshgrid(*[START_GRID_HZ] * n, indexing="ij"), axis=-1).reshape(-1, n)
-    costs = np.concatenate([np.sum(residual(stiffness_of(chunk), np.full(len(chunk), START_DAMPING_RATIO)) ** 2, axis=-1)
+    costs = np.concatenate([np.sum(residual(stiffness_of(chunk), np.full((len(chunk), 1), START_GRID_DAMPING)) ** 2, axis=-1)
                             for chunk in np.array_split(grid, max(1, len(grid) // 512))])
+    seeds, patterns = [], set()  # the best grid point of each pattern of candidates in / above the band
+    for g in np.argsort(costs):
+        pattern = tuple(grid[g] <= MAX_MODE_HZ)
+        if pattern not in patterns:
+            patterns.add(pattern)
+            seeds.append(grid[g])
+            if len(seeds) == START_COUNT:
+                break
+    lower = np.concatenate([np.log(stiffness_of(np.full(n, 0.5 * START_GRID_HZ[0]))), np.full(n, math.log(START_DAMPING_BOUNDS[0]))])
+    upper = np.concatenate([np.log(stiffness_of(np.full(n, 2.0 * START_GRID_HZ[-1]))), np.full(n, math.log(START_DAMPING_BOUNDS[1]))])
     best = None
-    for g in np.argsort(costs)[:4]:
-        x0 = np.concatenate([np.log(stiffness_of(grid[g])), [math.log(START_DAMPING_RATIO)]])
-        lower = np.concatenate([np.log(stiffness_of(np.full(n, 0.5 * START_GRID_HZ[0]))), [math.log(DAMPING_RATIO_BOUNDS[0])]])
-        upper = np.concatenate([np.log(stiffness_of(np.full(n, 2.0 * START_GRID_HZ[-1]))), [math.log(DAMPING_RATIO_BOUNDS[1])]])
-        solution = least_squares(lambda x: residual(np.exp(x[:-1]), np.asarray(math.exp(x[-1]))), x0,
+    for mode in seeds:
+        x0 = np.clip(np.concatenate([np.log(stiffness_of(mode)), np.full(n, math.log(START_GRID_DAMPING))]), lower + 1e-9, upper - 1e-9)
+        solution = least_squares(lambda x: residual(np.exp(x[:n]), np.exp(x[n:])), x0,
                                  bounds=(lower, upper), x_scale=1.0, method="trf")
         if best is None or solution.cost < best.cost:
             best = solution
-    k = np.exp(best.x[:-1])
-    sensitivity = np.linalg.norm(best.jac[:, :-1], axis=0)
+    k = np.exp(best.x[:n])
+    sensitivity = np.linalg.norm(best.jac[:, :n], axis=0)
     observed = sensitivity >= MIN_OBSERVABILITY * sensitivity.max()
     return ModalStart(candidates=idx, stiffness=k, mode_hz=np.sqrt(k / M_max) / (2.0 * math.pi), observed=observed,
-                      damping_ratio=float(math.exp(best.x[-1])), cost=float(2.0 * best.cost))
+                      damping_ratio=np.exp(best.x[n:]), cost=float(2.0 * best.cost))
 
 
 def fit_flexibility(robot: Robot, taps: list[TapRecord], joints=None, *,
@@ -444,9 +474,9 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints=None, *,
         progress("locked-rotor start: " + ", ".join(f"joint {j} {f:.1f} Hz" + ("" if o else " (not excited)")
                                                    for j, f, o in zip(candidates, modal.mode_hz, modal.observed)))
     idx = [j for j, o in zip(modal.candidates, modal.observed) if o]
+    n = len(idx)
     start = np.zeros(N_JOINTS)
-    start[modal.candidates] = modal.stiffness
-    start[[j for j in modal.candidates if j not in idx]] = 0.0
+    start[idx] = modal.stiffness[modal.observed]
     # each joint's most compliant tap pose (the largest link inertia it carries there)
     M_max = np.max([np.diag(robot.mass_matrix(tap.q_pose) - robot.rotor_inertia()) for tap in taps], axis=0)
     # the taps that ring, each cut FIT_MARGIN_S after its fit window (a quiet tap, no joint mode
@@ -459,11 +489,12 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints=None, *,
     sos = butter(4, MAX_MODE_HZ, fs=taps[0].sample_rate_hz, output="sos")
     low = lambda a: sosfiltfilt(sos, a, axis=0)  # noqa: E731
     measured = np.concatenate([low(tap.acceleration - off)[w].ravel() for tap, w, off in zip(ringing, windows, offsets)])
+    # the low-passed sensor noise of the held arm before the blows: the data's weight against the damping prior
+    noise = float(np.sqrt(np.mean(np.concatenate([low(tap.acceleration - off)[tap.before_impact].ravel()
+                                                  for tap, off in zip(ringing, offsets)]) ** 2)))
     candle = np.zeros(N_JOINTS)
     M_candle = np.diag(robot.mass_matrix(candle) - robot.rotor_inertia())
     evaluations = 0
-
-    n = len(idx)
 
     def elastic(x):
         k = np.zeros(N_JOINTS)
@@ -485,14 +516,20 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints=None, *,
     def residual(x):
         predicted = predict(x, ringing)
         # the accelerometer's static reading (gravity through the model's pose) is matched per tap
-        return np.concatenate([low(p - p[tap.before_impact].mean(axis=0))[w].ravel()
+        data = np.concatenate([low(p - p[tap.before_impact].mean(axis=0))[w].ravel()
                                for p, tap, w in zip(predicted, ringing, windows)]) - measured
+        # the transmission's damping prior, log-normal about DAMPING_PRIOR (a MAP estimate with the sensor noise)
+        prior = noise * (x[n:] - math.log(DAMPING_PRIOR)) / DAMPING_PRIOR_LOG_STD
+        return np.concatenate([data, prior])
 
-    x0 = np.concatenate([np.log(start[idx]), np.full(n, math.log(START_DAMPING_RATIO))])
-    lower = np.concatenate([np.full(n, math.log(STIFFNESS_BOUNDS[0])), np.full(n, math.log(DAMPING_RATIO_BOUNDS[0]))])
-    k_upper = np.minimum(STIFFNESS_BOUNDS[1], M_max[idx] * (2.0 * math.pi * MAX_FITTED_MODE_HZ) ** 2)
-    upper = np.concatenate([np.log(k_upper), np.full(n, math.log(DAMPING_RATIO_BOUNDS[1]))])
-    x0 = np.clip(x0, lower + 1e-9, upper - 1e-9)
+    def bounds():
+        lower = np.concatenate([np.full(n, math.log(STIFFNESS_BOUNDS[0])), np.full(n, math.log(DAMPING_RATIO_BOUNDS[0]))])
+        k_upper = np.minimum(STIFFNESS_BOUNDS[1], M_max[idx] * (2.0 * math.pi * MAX_FITTED_MODE_HZ) ** 2)
+        return lower, np.concatenate([np.log(k_upper), np.full(n, math.log(DAMPING_RATIO_BOUNDS[1]))])
+
+    lower, upper = bounds()
+    # the transmissions' start: their own few percent, not the start's apparent (servo-damped) ratios
+    x0 = np.clip(np.concatenate([np.log(start[idx]), np.full(n, math.log(START_DAMPING_RATIO))]), lower + 1e-9, upper - 1e-9)
     r0 = residual(x0)
     solution = least_squares(residual, x0, bounds=(lower, upper), x_scale=1.0, diff_step=1e-3,
                              max_nfev=max_evaluations, method="trf")
@@ -524,7 +561,8 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints=None, *,
         joints=[j + 1 for j in in_band], stiffness=k, damping=d, damping_ratio=zeta_out, stiffness_std=k_std,
         damping_ratio_std=zeta_std, measured_peaks_hz=measured_peaks, model_peaks_hz=model_peaks,
         response_snr=snr,
-        rms_residual=float(np.sqrt(np.mean(solution.fun**2))), rms_start_residual=float(np.sqrt(np.mean(r0**2))),
+        rms_residual=float(np.sqrt(np.mean(solution.fun[:measured.size] ** 2))),
+        rms_start_residual=float(np.sqrt(np.mean(r0[:measured.size] ** 2))),
         rms_measured=float(np.sqrt(np.mean(measured**2))),
         start_stiffness=start, frequency_hz=float(locked_rotor_frequencies(robot, candle, k if in_band else fitted)[0]),
         evaluations=evaluations, candidates=candidates, fitted_stiffness=fitted,
