@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
@@ -30,11 +31,13 @@ from rx90.config import load_seam_config
 from rx90.errors import Rx90Error
 from rx90.model.cartesian import ramped_sine_profile
 from rx90.model.closed_loop import simulate
-from rx90.model.flexibility import MIN_RESPONSE_SNR, TapRecord, accelerometer_reading, locked_rotor_frequencies, response_snr
-from rx90.pipeline.fit_flexibility import run_fit_flexibility
+from rx90.model.flexibility import (MAX_MODE_HZ, MIN_RESPONSE_SNR, TapRecord, accelerometer_reading, locked_rotor_frequencies,
+                                    locked_rotor_start, response_snr)
+from rx90.pipeline import measure as measure_stage
+from rx90.pipeline.fit_flexibility import load_taps, run_fit_flexibility
 from rx90.pipeline.measure import run_measure_tap
 from rx90.pipeline.simulate import run_one
-from rx90.virtual.experiments import TAP_POSES
+from rx90.virtual.experiments import TAP_POSES, TapSettings
 
 from conftest import ROOT, RX90B
 
@@ -260,6 +263,40 @@ def test_tap_fit_reproduces_the_truths_modes_at_the_struck_pose(elastic_tap, rx9
         assert np.min(np.abs(tap["measured_peak_hz"] / f_true - 1.0)) < 0.03
     assert {p.name for p in fit.figures} == {"flexibility_frf.png", "flexibility_taps.png"}
     assert all(p.exists() for p in fit.figures)
+
+
+def test_start_places_the_coupled_joints_2_and_3_both_in_the_band(tmp_path, monkeypatch, rx90b):
+    """The demo's impact test (both poses, struck along x, y and z; shorter records) of the virtual
+    robot with its drawn soft joints 1-3 (seed 6, lowest mode 12.2 Hz): joints 2 and 3 are rung by
+    the same blows. The locked-rotor start with one shared damping ratio and no servo compliance
+    pushed joint 2's mode to its bound (320 Hz, "not excited") and let joint 3 absorb both modes
+    (then the output-error fit never saw joint 2); with the rigid closed loop's compliance in series
+    and a ratio per candidate every candidate lands in the band near the truth's stiffness."""
+    monkeypatch.setattr(measure_stage, "TapSettings", _ShortDemoTaps)
+    measured = run_measure_tap(robot=RX90B, out=tmp_path / "measure", effects="elasticity", seed=6, quick=True)
+    truth = load_json(measured.truth_path)
+    k_true = _truth_stiffness(truth)
+    assert truth["effect_details"]["elasticity"]["joints"] == [1, 2, 3]
+    taps = load_taps(measured.measurement_path, rx90b)
+    assert len(taps) == 6
+    usable = [response_snr(tap, rx90b.fk(tap.q_pose)[:3, :3]) >= MIN_RESPONSE_SNR for tap in taps]
+    assert usable == [True, False, False, True, True, True]  # at the candle only the x blow turns a joint
+    start = locked_rotor_start(rx90b, taps, [0, 1, 2, 3], usable)
+    assert start.candidates == [0, 1, 2, 3]
+    assert np.all(start.observed), start.observed
+    assert np.all(start.mode_hz <= MAX_MODE_HZ), start.mode_hz
+    # measured x0.78, 0.72, 0.73, 1.06 with the config priors' inertia (the servo's share is the rigid
+    # loop's, an approximation): the output-error fit takes it from there; the old start had joint 2
+    # at 320 Hz (x480, "not excited") and joint 3 at x0.23, with a shared ratio of 0.35
+    np.testing.assert_allclose(start.stiffness, k_true[:4], rtol=0.35)
+    assert start.damping_ratio.shape == (4,)
+
+
+class _ShortDemoTaps(TapSettings):
+    """The demo's impact test (both poses, x, y, z) with the quick records' length, as ``quick``."""
+
+    def quick(self) -> TapSettings:
+        return replace(self, record_s=1.6)
 
 
 def test_rigid_virtual_robot_is_reported_rigid_within_the_band(tmp_path, rx90b):

@@ -82,7 +82,8 @@ MAX_FITTED_MODE_HZ = 2.5 * MAX_MODE_HZ
 #: The upper bound keeps one heavily damped joint from standing in for two coupled modes.
 DAMPING_RATIO_BOUNDS = (5e-3, 0.2)
 #: A log-normal prior on each fitted ratio: DAMPING_PRIOR, a factor e either side per standard
-#: deviation, weighed against the sensor noise; it acts where the taps do not pin a ratio down.
+#: deviation, weighed against the output error's rms at the start (the model's error, which the
+#: sensor noise is far below); it decides where the taps do not pin a ratio down.
 DAMPING_PRIOR = 0.03
 DAMPING_PRIOR_LOG_STD = 1.0
 #: A tap whose in-band response after the blow is below this multiple of the sensor noise before
@@ -489,9 +490,6 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints=None, *,
     sos = butter(4, MAX_MODE_HZ, fs=taps[0].sample_rate_hz, output="sos")
     low = lambda a: sosfiltfilt(sos, a, axis=0)  # noqa: E731
     measured = np.concatenate([low(tap.acceleration - off)[w].ravel() for tap, w, off in zip(ringing, windows, offsets)])
-    # the low-passed sensor noise of the held arm before the blows: the data's weight against the damping prior
-    noise = float(np.sqrt(np.mean(np.concatenate([low(tap.acceleration - off)[tap.before_impact].ravel()
-                                                  for tap, off in zip(ringing, offsets)]) ** 2)))
     candle = np.zeros(N_JOINTS)
     M_candle = np.diag(robot.mass_matrix(candle) - robot.rotor_inertia())
     evaluations = 0
@@ -513,14 +511,20 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints=None, *,
             progress(f"fit evaluation {evaluations}")
         return out
 
+    last = {}  # the latest evaluation (least squares re-evaluates the start)
+
+    def output_error(x):
+        if last.get("x") is None or not np.array_equal(last["x"], x):
+            predicted = predict(x, ringing)
+            # the accelerometer's static reading (gravity through the model's pose) is matched per tap
+            last.update(x=np.array(x), error=np.concatenate([low(p - p[tap.before_impact].mean(axis=0))[w].ravel()
+                                                             for p, tap, w in zip(predicted, ringing, windows)]) - measured)
+        return last["error"]
+
     def residual(x):
-        predicted = predict(x, ringing)
-        # the accelerometer's static reading (gravity through the model's pose) is matched per tap
-        data = np.concatenate([low(p - p[tap.before_impact].mean(axis=0))[w].ravel()
-                               for p, tap, w in zip(predicted, ringing, windows)]) - measured
-        # the transmission's damping prior, log-normal about DAMPING_PRIOR (a MAP estimate with the sensor noise)
-        prior = noise * (x[n:] - math.log(DAMPING_PRIOR)) / DAMPING_PRIOR_LOG_STD
-        return np.concatenate([data, prior])
+        # the transmissions' damping prior, log-normal about DAMPING_PRIOR, weighed with the output
+        # error's rms at the start (model error, not the sensor noise, dominates it): a MAP estimate
+        return np.concatenate([output_error(x), prior_weight * (x[n:] - math.log(DAMPING_PRIOR)) / DAMPING_PRIOR_LOG_STD])
 
     def bounds():
         lower = np.concatenate([np.full(n, math.log(STIFFNESS_BOUNDS[0])), np.full(n, math.log(DAMPING_RATIO_BOUNDS[0]))])
@@ -530,6 +534,7 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints=None, *,
     lower, upper = bounds()
     # the transmissions' start: their own few percent, not the start's apparent (servo-damped) ratios
     x0 = np.clip(np.concatenate([np.log(start[idx]), np.full(n, math.log(START_DAMPING_RATIO))]), lower + 1e-9, upper - 1e-9)
+    prior_weight = float(np.sqrt(np.mean(output_error(x0) ** 2)))
     r0 = residual(x0)
     solution = least_squares(residual, x0, bounds=(lower, upper), x_scale=1.0, diff_step=1e-3,
                              max_nfev=max_evaluations, method="trf")
