@@ -20,11 +20,14 @@ Estimation (:func:`fit_flexibility`), output error through the closed loop:
    (:func:`frf_peaks`, :data:`MAX_MODE_HZ`).
 2. Candidates: every joint the model can make elastic (:data:`CANDIDATE_JOINTS`, the uncoupled
    1-4), not the config's prior (``flexibility.joints``): a real arm's soft joints are not
-   known beforehand. Start (:func:`locked_rotor_start`): a locked-rotor modal model of the
-   identified arm (:func:`locked_rotor_accelerance`) fitted to the measured FRFs in log
-   magnitude, on a grid of each candidate's own mode (4-160 Hz, so it may come out stiff) and
-   refined by least squares; a candidate no tap excites is left rigid.
-3. Bounded trust-region least squares on (log k_j, log zeta_j per observed candidate): each residual
+   known beforehand. Start (:func:`locked_rotor_start`): the rigid closed loop's accelerance (the
+   servo's compliance) plus a locked-rotor modal model of the identified arm's transmissions
+   (:func:`locked_rotor_accelerance`) fitted to the measured FRFs in log magnitude, on a grid of
+   each candidate's own mode (4-160 Hz, so it may come out stiff), the best grid points of
+   several in-band patterns refined by least squares with a damping ratio per candidate (joints
+   2 and 3, rung by the same blows, get a mode each); a candidate no tap excites is left rigid.
+3. Bounded trust-region least squares on (log k_j, log zeta_j per observed candidate; zeta_j within
+   0.5-20 %, a log-normal prior at 3 % that the data overrule, :data:`DAMPING_PRIOR`): each residual
    evaluation simulates every tap on the model's closed loop (same controller, friction,
    drives; the measured force as input, :func:`simulate_tap`) and compares the predicted
    accelerometer signals with the measured ones over ``window_s`` after the impact, both

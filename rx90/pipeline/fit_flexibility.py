@@ -3,8 +3,9 @@
 Beyond the thesis, whose model is rigid (it names the ~10 Hz lowest natural frequency, 5.4.1, and
 flexible joints as the cause of its 300-500 mm/s deviations, C.1, 6). The method is in
 :mod:`rx90.model.flexibility`: every uncoupled joint (1-4) is a candidate unless ``--joints`` names
-some; a locked-rotor modal fit of the FRFs gives the start, the output error through the model's
-closed loop the stiffness and a damping ratio per elastic joint, with the identified model's inertia
+some; a modal fit of the FRFs (the rigid closed loop's compliance plus locked-rotor transmissions,
+a damping ratio per candidate) gives the start, the output error through the model's closed loop
+the stiffness and a damping ratio per elastic joint (0.5-20 %, a prior at 3 %), with the identified model's inertia
 (``--params``); the joints whose fitted mode lies in the band are the elastic ones.
 
 Writes ``flexibility.json`` (flexibility/1: ``joints`` 1-based, ``stiffness_Nm_per_rad`` and
