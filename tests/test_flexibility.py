@@ -218,7 +218,7 @@ def test_tap_fit_recovers_the_truth_stiffness(elastic_tap, rx90b):
     assert np.all(k_fit[[4, 5]] == 0.0)
     j = np.asarray(expected) - 1
     error, start_error = np.log(k_fit[j] / k_true[j]), np.log(k_start[j] / k_true[j])
-    # measured: -5.7 %, -7.1 %, -9.7 %, -2.8 %, from a start of -13 %, -3.5 %, -32 %, -2.4 %: the frequencies
+    # measured: -5.7 %, -8.2 %, -8.4 %, -2.7 %, from a start of -17 %, -24 %, -2.7 %, +7.6 %: the frequencies
     # agree better (next test); the priors' inertia is 5-20 % off
     assert np.all(np.abs(error) < 0.2), (k_fit, k_true)
     assert np.sum(error**2) < 0.5 * np.sum(start_error**2), (k_fit, k_start, k_true)
@@ -227,15 +227,15 @@ def test_tap_fit_recovers_the_truth_stiffness(elastic_tap, rx90b):
     zeta_true = np.r_[truth["effect_details"]["elasticity"]["damping_ratios"],
                       truth["this_robot"]["draws"]["transmission_damping_ratio"][3:4]][j]
     zeta_fit = np.asarray(s["damping_ratio"])[j]
-    assert np.all((0.5 * zeta_true < zeta_fit) & (zeta_fit < 2.0 * zeta_true)), (zeta_fit, zeta_true)  # measured x0.94-1.42
+    assert np.all((0.5 * zeta_true < zeta_fit) & (zeta_fit < 2.0 * zeta_true)), (zeta_fit, zeta_true)  # measured x0.72-1.57
     assert np.all(np.asarray(s["damping_ratio"])[[4, 5]] == 0.0)
     np.testing.assert_allclose(np.asarray(s["damping_Nm_s_per_rad"])[j],
                                2.0 * zeta_fit * np.sqrt(k_fit[j] * np.diag(
                                    rx90b.mass_matrix(np.zeros(6)) - rx90b.rotor_inertia())[j]), rtol=1e-9)
-    assert s["frequency_hz_candle"] == pytest.approx(10.0, rel=0.03)  # measured 9.83 Hz
+    assert s["frequency_hz_candle"] == pytest.approx(10.0, rel=0.03)  # measured 9.81 Hz
     assert not s["rigid_within_band"]
     # the residual: well below the start's and the signal
-    assert s["rms_residual_m_s2"] < 0.6 * s["rms_start_residual_m_s2"]  # measured 0.045 vs 0.19
+    assert s["rms_residual_m_s2"] < 0.6 * s["rms_start_residual_m_s2"]  # measured 0.046 vs 0.28
     assert s["rms_residual_m_s2"] < 0.1 * s["rms_signal_m_s2"]
 
 
@@ -251,9 +251,9 @@ def test_tap_fit_reproduces_the_truths_modes_at_the_struck_pose(elastic_tap, rx9
     f_fit = locked_rotor_frequencies(rx90b, pose, np.asarray(s["stiffness_Nm_per_rad"]))
     f_start = locked_rotor_frequencies(rx90b, pose, np.asarray(s["start_stiffness_Nm_per_rad"]))
     assert f_fit.shape == f_true.shape == (4,)
-    # measured 13.75 vs 13.92, 21.35 vs 21.92, 24.10 vs 24.50, 38.45 vs 38.89 Hz
+    # measured 13.79 vs 13.97, 21.63 vs 22.15, 23.89 vs 24.30, 38.40 vs 38.82 Hz
     np.testing.assert_allclose(f_fit, f_true, rtol=0.04)
-    assert abs(f_start[0] - f_true[0]) > 2.0 * abs(f_fit[0] - f_true[0])  # the start (12.92 Hz) was further
+    assert abs(f_start[0] - f_true[0]) > 2.0 * abs(f_fit[0] - f_true[0])  # the start (13.01 Hz) was further
     assert len(s["taps"]) == 2
     bin_hz = 1.0 / 1.8  # the quick record's frequency resolution (pre 0.2 s + record 1.6 s)
     for tap in s["taps"]:
@@ -307,7 +307,7 @@ def test_rigid_virtual_robot_is_reported_rigid_within_the_band(tmp_path, rx90b):
     truth = load_json(measured.truth_path)
     k_true = _truth_stiffness(truth)
     assert s["joints"] == _in_band_joints(_truth_robot(rx90b, truth), k_true) == [4]
-    assert np.asarray(s["stiffness_Nm_per_rad"])[3] == pytest.approx(k_true[3], rel=0.1)  # measured -2.4 %
+    assert np.asarray(s["stiffness_Nm_per_rad"])[3] == pytest.approx(k_true[3], rel=0.1)  # measured -3.6 %
     assert np.all(np.asarray(s["stiffness_Nm_per_rad"])[[0, 1, 2, 4, 5]] == 0.0)
     assert s["rigid_within_band"] is True
     assert s["frequency_hz_candle"] > s["band_hz"][1]

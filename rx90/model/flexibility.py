@@ -529,12 +529,9 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints=None, *,
         # error's rms at the start (model error, not the sensor noise, dominates it): a MAP estimate
         return np.concatenate([output_error(x), prior_weight * (x[n:] - math.log(DAMPING_PRIOR)) / DAMPING_PRIOR_LOG_STD])
 
-    def bounds():
-        lower = np.concatenate([np.full(n, math.log(STIFFNESS_BOUNDS[0])), np.full(n, math.log(DAMPING_RATIO_BOUNDS[0]))])
-        k_upper = np.minimum(STIFFNESS_BOUNDS[1], M_max[idx] * (2.0 * math.pi * MAX_FITTED_MODE_HZ) ** 2)
-        return lower, np.concatenate([np.log(k_upper), np.full(n, math.log(DAMPING_RATIO_BOUNDS[1]))])
-
-    lower, upper = bounds()
+    lower = np.concatenate([np.full(n, math.log(STIFFNESS_BOUNDS[0])), np.full(n, math.log(DAMPING_RATIO_BOUNDS[0]))])
+    k_upper = np.minimum(STIFFNESS_BOUNDS[1], M_max[idx] * (2.0 * math.pi * MAX_FITTED_MODE_HZ) ** 2)
+    upper = np.concatenate([np.log(k_upper), np.full(n, math.log(DAMPING_RATIO_BOUNDS[1]))])
     # the transmissions' start: their own few percent, not the start's apparent (servo-damped) ratios
     x0 = np.clip(np.concatenate([np.log(start[idx]), np.full(n, math.log(START_DAMPING_RATIO))]), lower + 1e-9, upper - 1e-9)
     prior_weight = float(np.sqrt(np.mean(output_error(x0) ** 2)))
