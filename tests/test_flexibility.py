@@ -31,8 +31,8 @@ from rx90.config import load_seam_config
 from rx90.errors import Rx90Error
 from rx90.model.cartesian import ramped_sine_profile
 from rx90.model.closed_loop import simulate
-from rx90.model.flexibility import (MAX_MODE_HZ, MIN_RESPONSE_SNR, TapRecord, accelerometer_reading, locked_rotor_frequencies,
-                                    locked_rotor_start, response_snr)
+from rx90.model.flexibility import (DAMPING_RATIO_BOUNDS, MAX_MODE_HZ, MIN_RESPONSE_SNR, TapRecord, accelerometer_reading,
+                                    fit_flexibility, locked_rotor_frequencies, locked_rotor_start, response_snr)
 from rx90.pipeline import measure as measure_stage
 from rx90.pipeline.fit_flexibility import load_taps, run_fit_flexibility
 from rx90.pipeline.measure import run_measure_tap
@@ -265,13 +265,14 @@ def test_tap_fit_reproduces_the_truths_modes_at_the_struck_pose(elastic_tap, rx9
     assert all(p.exists() for p in fit.figures)
 
 
-def test_start_places_the_coupled_joints_2_and_3_both_in_the_band(tmp_path, monkeypatch, rx90b):
+def test_the_coupled_joints_2_and_3_are_both_found_on_the_demos_impact_test(tmp_path, monkeypatch, rx90b):
     """The demo's impact test (both poses, struck along x, y and z; shorter records) of the virtual
     robot with its drawn soft joints 1-3 (seed 6, lowest mode 12.2 Hz): joints 2 and 3 are rung by
     the same blows. The locked-rotor start with one shared damping ratio and no servo compliance
     pushed joint 2's mode to its bound (320 Hz, "not excited") and let joint 3 absorb both modes
     (then the output-error fit never saw joint 2); with the rigid closed loop's compliance in series
-    and a ratio per candidate every candidate lands in the band near the truth's stiffness."""
+    and a ratio per candidate every candidate lands in the band near the truth's stiffness, and the
+    output-error fit keeps all four."""
     monkeypatch.setattr(measure_stage, "TapSettings", _ShortDemoTaps)
     measured = run_measure_tap(robot=RX90B, out=tmp_path / "measure", effects="elasticity", seed=6, quick=True)
     truth = load_json(measured.truth_path)
@@ -290,6 +291,15 @@ def test_start_places_the_coupled_joints_2_and_3_both_in_the_band(tmp_path, monk
     # at 320 Hz (x480, "not excited") and joint 3 at x0.23, with a shared ratio of 0.35
     np.testing.assert_allclose(start.stiffness, k_true[:4], rtol=0.35)
     assert start.damping_ratio.shape == (4,)
+    # the output-error fit from there keeps joint 2 (a short window and four trust-region steps, 37
+    # closed-loop evaluations, keep the test quick; the full fit moves the stiffness by < 1 %)
+    fit = fit_flexibility(rx90b, taps, window_s=0.6, max_evaluations=4)
+    assert fit.joints == [1, 2, 3, 4] and fit.unobserved == []
+    # measured x0.93, 0.86, 0.99, 0.95 (the priors' inertia is 5-20 % off); the old fit: joints 1, 3, 4, k3 x0.63
+    np.testing.assert_allclose(fit.stiffness[:4], k_true[:4], rtol=0.2)
+    assert np.all((DAMPING_RATIO_BOUNDS[0] <= fit.damping_ratio[:4]) & (fit.damping_ratio[:4] <= DAMPING_RATIO_BOUNDS[1]))
+    # the candle's lowest locked-rotor mode: measured 11.83 Hz against the truth's 12.19 Hz (the old fit: 17.1 Hz)
+    assert fit.frequency_hz == pytest.approx(truth["effect_details"]["elasticity"]["lowest_locked_rotor_hz"], rel=0.05)
 
 
 class _ShortDemoTaps(TapSettings):
