@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
@@ -30,11 +31,13 @@ from rx90.config import load_seam_config
 from rx90.errors import Rx90Error
 from rx90.model.cartesian import ramped_sine_profile
 from rx90.model.closed_loop import simulate
-from rx90.model.flexibility import MIN_RESPONSE_SNR, TapRecord, accelerometer_reading, locked_rotor_frequencies, response_snr
-from rx90.pipeline.fit_flexibility import run_fit_flexibility
+from rx90.model.flexibility import (DAMPING_RATIO_BOUNDS, MAX_MODE_HZ, MIN_RESPONSE_SNR, TapRecord, accelerometer_reading,
+                                    fit_flexibility, locked_rotor_frequencies, locked_rotor_start, response_snr)
+from rx90.pipeline import measure as measure_stage
+from rx90.pipeline.fit_flexibility import load_taps, run_fit_flexibility
 from rx90.pipeline.measure import run_measure_tap
 from rx90.pipeline.simulate import run_one
-from rx90.virtual.experiments import TAP_POSES
+from rx90.virtual.experiments import TAP_POSES, TapSettings
 
 from conftest import ROOT, RX90B
 
@@ -215,7 +218,7 @@ def test_tap_fit_recovers_the_truth_stiffness(elastic_tap, rx90b):
     assert np.all(k_fit[[4, 5]] == 0.0)
     j = np.asarray(expected) - 1
     error, start_error = np.log(k_fit[j] / k_true[j]), np.log(k_start[j] / k_true[j])
-    # measured: -5.7 %, -7.1 %, -9.7 %, -2.8 %, from a start of -13 %, -3.5 %, -32 %, -2.4 %: the frequencies
+    # measured: -5.7 %, -8.2 %, -8.4 %, -2.7 %, from a start of -17 %, -24 %, -2.7 %, +7.6 %: the frequencies
     # agree better (next test); the priors' inertia is 5-20 % off
     assert np.all(np.abs(error) < 0.2), (k_fit, k_true)
     assert np.sum(error**2) < 0.5 * np.sum(start_error**2), (k_fit, k_start, k_true)
@@ -224,15 +227,15 @@ def test_tap_fit_recovers_the_truth_stiffness(elastic_tap, rx90b):
     zeta_true = np.r_[truth["effect_details"]["elasticity"]["damping_ratios"],
                       truth["this_robot"]["draws"]["transmission_damping_ratio"][3:4]][j]
     zeta_fit = np.asarray(s["damping_ratio"])[j]
-    assert np.all((0.5 * zeta_true < zeta_fit) & (zeta_fit < 2.0 * zeta_true)), (zeta_fit, zeta_true)  # measured x0.94-1.42
+    assert np.all((0.5 * zeta_true < zeta_fit) & (zeta_fit < 2.0 * zeta_true)), (zeta_fit, zeta_true)  # measured x0.72-1.57
     assert np.all(np.asarray(s["damping_ratio"])[[4, 5]] == 0.0)
     np.testing.assert_allclose(np.asarray(s["damping_Nm_s_per_rad"])[j],
                                2.0 * zeta_fit * np.sqrt(k_fit[j] * np.diag(
                                    rx90b.mass_matrix(np.zeros(6)) - rx90b.rotor_inertia())[j]), rtol=1e-9)
-    assert s["frequency_hz_candle"] == pytest.approx(10.0, rel=0.03)  # measured 9.83 Hz
+    assert s["frequency_hz_candle"] == pytest.approx(10.0, rel=0.03)  # measured 9.81 Hz
     assert not s["rigid_within_band"]
     # the residual: well below the start's and the signal
-    assert s["rms_residual_m_s2"] < 0.6 * s["rms_start_residual_m_s2"]  # measured 0.045 vs 0.19
+    assert s["rms_residual_m_s2"] < 0.6 * s["rms_start_residual_m_s2"]  # measured 0.046 vs 0.28
     assert s["rms_residual_m_s2"] < 0.1 * s["rms_signal_m_s2"]
 
 
@@ -248,9 +251,9 @@ def test_tap_fit_reproduces_the_truths_modes_at_the_struck_pose(elastic_tap, rx9
     f_fit = locked_rotor_frequencies(rx90b, pose, np.asarray(s["stiffness_Nm_per_rad"]))
     f_start = locked_rotor_frequencies(rx90b, pose, np.asarray(s["start_stiffness_Nm_per_rad"]))
     assert f_fit.shape == f_true.shape == (4,)
-    # measured 13.75 vs 13.92, 21.35 vs 21.92, 24.10 vs 24.50, 38.45 vs 38.89 Hz
+    # measured 13.79 vs 13.97, 21.63 vs 22.15, 23.89 vs 24.30, 38.40 vs 38.82 Hz
     np.testing.assert_allclose(f_fit, f_true, rtol=0.04)
-    assert abs(f_start[0] - f_true[0]) > 2.0 * abs(f_fit[0] - f_true[0])  # the start (12.92 Hz) was further
+    assert abs(f_start[0] - f_true[0]) > 2.0 * abs(f_fit[0] - f_true[0])  # the start (13.01 Hz) was further
     assert len(s["taps"]) == 2
     bin_hz = 1.0 / 1.8  # the quick record's frequency resolution (pre 0.2 s + record 1.6 s)
     for tap in s["taps"]:
@@ -262,6 +265,50 @@ def test_tap_fit_reproduces_the_truths_modes_at_the_struck_pose(elastic_tap, rx9
     assert all(p.exists() for p in fit.figures)
 
 
+def test_the_coupled_joints_2_and_3_are_both_found_on_the_demos_impact_test(tmp_path, monkeypatch, rx90b):
+    """The demo's impact test (both poses, struck along x, y and z; shorter records) of the virtual
+    robot with its drawn soft joints 1-3 (seed 6, lowest mode 12.2 Hz): joints 2 and 3 are rung by
+    the same blows. The locked-rotor start with one shared damping ratio and no servo compliance
+    pushed joint 2's mode to its bound (320 Hz, "not excited") and let joint 3 absorb both modes
+    (then the output-error fit never saw joint 2); with the rigid closed loop's compliance in series
+    and a ratio per candidate every candidate lands in the band near the truth's stiffness, and the
+    output-error fit keeps all four."""
+    monkeypatch.setattr(measure_stage, "TapSettings", _ShortDemoTaps)
+    measured = run_measure_tap(robot=RX90B, out=tmp_path / "measure", effects="elasticity", seed=6, quick=True)
+    truth = load_json(measured.truth_path)
+    k_true = _truth_stiffness(truth)
+    assert truth["effect_details"]["elasticity"]["joints"] == [1, 2, 3]
+    taps = load_taps(measured.measurement_path, rx90b)
+    assert len(taps) == 6
+    usable = [response_snr(tap, rx90b.fk(tap.q_pose)[:3, :3]) >= MIN_RESPONSE_SNR for tap in taps]
+    assert usable == [True, False, False, True, True, True]  # at the candle only the x blow turns a joint
+    start = locked_rotor_start(rx90b, taps, [0, 1, 2, 3], usable)
+    assert start.candidates == [0, 1, 2, 3]
+    assert np.all(start.observed), start.observed
+    assert np.all(start.mode_hz <= MAX_MODE_HZ), start.mode_hz
+    # measured x0.78, 0.72, 0.73, 1.06 with the config priors' inertia (the servo's share is the rigid
+    # loop's, an approximation): the output-error fit takes it from there; the old start had joint 2
+    # at 320 Hz (x480, "not excited") and joint 3 at x0.23, with a shared ratio of 0.35
+    np.testing.assert_allclose(start.stiffness, k_true[:4], rtol=0.35)
+    assert start.damping_ratio.shape == (4,)
+    # the output-error fit from there keeps joint 2 (a short window and four trust-region steps, 37
+    # closed-loop evaluations, keep the test quick; the full fit moves the stiffness by < 1 %)
+    fit = fit_flexibility(rx90b, taps, window_s=0.6, max_evaluations=4)
+    assert fit.joints == [1, 2, 3, 4] and fit.unobserved == []
+    # measured x0.93, 0.86, 0.99, 0.95 (the priors' inertia is 5-20 % off); the old fit: joints 1, 3, 4, k3 x0.63
+    np.testing.assert_allclose(fit.stiffness[:4], k_true[:4], rtol=0.2)
+    assert np.all((DAMPING_RATIO_BOUNDS[0] <= fit.damping_ratio[:4]) & (fit.damping_ratio[:4] <= DAMPING_RATIO_BOUNDS[1]))
+    # the candle's lowest locked-rotor mode: measured 11.83 Hz against the truth's 12.19 Hz (the old fit: 17.1 Hz)
+    assert fit.frequency_hz == pytest.approx(truth["effect_details"]["elasticity"]["lowest_locked_rotor_hz"], rel=0.05)
+
+
+class _ShortDemoTaps(TapSettings):
+    """The demo's impact test (both poses, x, y, z) with the quick records' length, as ``quick``."""
+
+    def quick(self) -> TapSettings:
+        return replace(self, record_s=1.6)
+
+
 def test_rigid_virtual_robot_is_reported_rigid_within_the_band(tmp_path, rx90b):
     """No hidden elasticity: joints 1-3's transmissions (60-110 Hz) come out above the band; joint 4's own
     transmission rings at ~35 Hz at the tap pose and is found; at the candle every mode lies above the band."""
@@ -270,7 +317,7 @@ def test_rigid_virtual_robot_is_reported_rigid_within_the_band(tmp_path, rx90b):
     truth = load_json(measured.truth_path)
     k_true = _truth_stiffness(truth)
     assert s["joints"] == _in_band_joints(_truth_robot(rx90b, truth), k_true) == [4]
-    assert np.asarray(s["stiffness_Nm_per_rad"])[3] == pytest.approx(k_true[3], rel=0.1)  # measured -2.4 %
+    assert np.asarray(s["stiffness_Nm_per_rad"])[3] == pytest.approx(k_true[3], rel=0.1)  # measured -3.6 %
     assert np.all(np.asarray(s["stiffness_Nm_per_rad"])[[0, 1, 2, 4, 5]] == 0.0)
     assert s["rigid_within_band"] is True
     assert s["frequency_hz_candle"] > s["band_hz"][1]
