@@ -14,7 +14,7 @@ from rx90.model.closed_loop import simulate
 from rx90.model.tracking_fit import TrackingRecord, choose_controller, fit_presliding, fit_tracking, reversal_windows
 from rx90.pipeline.fit_tracking import run_fit_tracking
 from rx90.pipeline.models import robot_from_params
-from rx90.schemas import MEASUREMENT
+from rx90.schemas import MEASUREMENT, PARAMS
 
 RX90B = "configs/robots/rx90b.yaml"
 #: the "measured" robot's c0 on the model's, per friction model 1, 2, 3, 4, a, b, c
@@ -132,3 +132,22 @@ def test_stage_refuses_a_log_without_setpoints(model_made, tmp_path):
         run_fit_tracking(robot_path=RX90B, params=None, data=log, out=tmp_path / "out")
     assert caught.value.field == "qr1"
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("key, value, expected", [
+    ("presliding_model_factors", ["a", 1, 1, 1, 1, 1, 1], "positive factors, one per friction model"),
+    ("presliding_model_factors", [1.0, 1.0], "positive factors, one per friction model"),
+    ("controller_overrides", {"computation_delay": 3}, "controller_overrides"),
+    ("controller_overrides", {"gain": 1.0}, "unknown controller setting"),
+])
+def test_a_model_with_bad_fitted_metadata_is_refused(model_made, tmp_path, key, value, expected):
+    from rx90.pipeline.models import load_params, params_frame
+
+    robot = model_made[0]
+    frame = params_frame(robot, robot.parameters, np.full(robot.n_parameters, np.nan), np.zeros(robot.n_parameters, bool))
+    extra = {"robot": robot.name, key: value}
+    path = save_table(tmp_path / "params.parquet", frame, Provenance.new(PARAMS.id, "test", {}, extra=extra))
+    assert load_params(path)[1].extra[key] == value
+    with pytest.raises(Rx90Error) as caught:
+        robot_from_params(RX90B, path)
+    assert expected in f"{caught.value.message} {caught.value.field}" and str(caught.value.file) == str(path)

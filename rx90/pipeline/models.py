@@ -119,7 +119,10 @@ def robot_from_params(robot_path: str | Path, params_path: str | Path | None, *,
     robot.presliding_scale = float(PARAMS.meta(prov.extra, "presliding_stiffness_factor") or 1.0)
     factors = PARAMS.meta(prov.extra, "presliding_model_factors")
     if factors is not None:
-        factors = np.asarray(factors, float).reshape(-1) if isinstance(factors, list) else np.array([np.nan])
+        try:
+            factors = np.asarray(factors, float).reshape(-1) if isinstance(factors, list) else np.array([np.nan])
+        except (TypeError, ValueError):
+            factors = np.array([np.nan])
         if factors.shape != robot.presliding_model_factors.shape or not np.all(np.isfinite(factors) & (factors > 0)):
             raise Rx90Error(f"expected {robot.presliding_model_factors.size} positive factors, one per friction model "
                             f"{list(robot.friction.model_keys)}", file=params_path, field="presliding_model_factors")
