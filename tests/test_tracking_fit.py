@@ -151,3 +151,24 @@ def test_a_model_with_bad_fitted_metadata_is_refused(model_made, tmp_path, key, 
     with pytest.raises(Rx90Error) as caught:
         robot_from_params(RX90B, path)
     assert expected in f"{caught.value.message} {caught.value.field}" and str(caught.value.file) == str(path)
+
+
+def test_a_run_that_trips_counts_as_wrong_and_a_log_nothing_follows_is_refused(model_made, monkeypatch):
+    import rx90.model.tracking_fit as tf
+
+    robot, t, q_ref, qd_ref, q_measured = model_made
+    record = TrackingRecord(t, q_ref, qd_ref, q_measured)
+    real = tf._closed_loop_mismatch
+
+    def tripping_when_soft(model, records, masks, flexibility):  # c0 below half its own: "trips"
+        if model.presliding_model_factors[0] < 0.5:
+            return np.full((len(records), 6), np.inf)
+        return real(model, records, masks, flexibility)
+
+    monkeypatch.setattr(tf, "_closed_loop_mismatch", tripping_when_soft)
+    fit = fit_presliding(robot, record)
+    assert np.all(np.isfinite(fit.factors)) and fit.factors[0] >= 0.5
+    np.testing.assert_allclose(fit.factors[0], TRUE_FACTORS[0], rtol=0.25)
+    monkeypatch.setattr(tf, "_closed_loop_mismatch", lambda *a: np.full((1, 6), np.inf))
+    with pytest.raises(Rx90Error, match="trips its following-error limit"):
+        choose_controller(robot, record)

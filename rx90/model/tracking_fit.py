@@ -169,18 +169,17 @@ class PreslidingFit:
 
 
 def _closed_loop_mismatch(robot: Robot, records: Sequence[TrackingRecord], masks, flexibility) -> np.ndarray:
-    """(R, joints): per log and joint, the rms of q_measured - q_simulated over the samples of its mask [rad]."""
+    """(R, joints): per log and joint, the rms of q_measured - q_simulated over the samples of its mask [rad];
+    infinite on a log where the model's closed loop trips its following-error limit."""
     from rx90.model.closed_loop import simulate
 
     elastic = {} if flexibility is None else {"joint_stiffness": flexibility[0], "joint_damping": flexibility[1]}
     out = []
     for record, mask in zip(records, masks):
         result = simulate(robot=robot, q_ref=record.q_ref, t_ref=record.t, qd_ref=record.qd_ref, seed=0, **elastic)
-        if result.emergency_stop is not None:
-            stop = result.emergency_stop
-            raise Rx90Error(f"{record.name}: the model's closed loop stops on the following-error limit of joint "
-                            f"{stop['joint']} at t = {stop['t']:.3f} s (controller {robot.controller_overrides}, c0 x"
-                            f"{robot.presliding_model_factors.round(3).tolist()})", field="presliding")
+        if result.emergency_stop is not None:  # the robot that made the log did not trip: this model is wrong
+            out.append(np.full(record.q_ref.shape[1], np.inf))
+            continue
         q_sim = result.at("q_motor" if flexibility is not None else "q", record.t)
         d2 = (record.q_measured - q_sim) ** 2 * mask
         counts = mask.sum(axis=0)
@@ -192,7 +191,18 @@ def _closed_loop_mismatch(robot: Robot, records: Sequence[TrackingRecord], masks
 def _normalised(mismatch: np.ndarray, taking_part: np.ndarray) -> np.ndarray:
     """(G, R, joints): each log's joint mismatch over its best of the G runs (0 where a joint of a log has no windows)."""
     best = np.maximum(np.nanmin(mismatch, axis=0), 1e-12)  # a model-made record can match to the bit
-    return np.where(taking_part, np.nan_to_num(mismatch / np.where(taking_part, best, 1.0)), 0.0)
+    with np.errstate(invalid="ignore"):
+        ratio = mismatch / np.where(taking_part, best, 1.0)
+    return np.where(taking_part, np.nan_to_num(ratio, nan=0.0, posinf=np.inf), 0.0)
+
+
+def _check_some_run_tracks(mismatch: np.ndarray, records: Sequence[TrackingRecord]) -> None:
+    """Refuse when on some log every run tripped its following-error limit (no finite mismatch)."""
+    for r, record in enumerate(records):
+        if not np.isfinite(mismatch[:, r]).any():
+            raise Rx90Error(f"{record.name}: the model's closed loop trips its following-error limit on these "
+                            "set-points whatever the cabinet option and c0: the model cannot follow this log",
+                            field="qr")
 
 
 def _parabola_vertex(x: np.ndarray, c: np.ndarray, i: int) -> float:
@@ -201,7 +211,7 @@ def _parabola_vertex(x: np.ndarray, c: np.ndarray, i: int) -> float:
         return float(x[i])
     a, b, d = c[i - 1], c[i], c[i + 1]
     curvature = a - 2.0 * b + d
-    if not curvature > 0:
+    if not (np.isfinite(a) and np.isfinite(d) and curvature > 0):  # a neighbour tripped: stay on the grid
         return float(x[i])
     step = x[i + 1] - x[i]
     return float(x[i] + np.clip(0.5 * (a - d) / curvature, -1.0, 1.0) * step)
@@ -247,8 +257,9 @@ def fit_presliding(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.n
         trial.presliding_model_factors = own * g
         return _closed_loop_mismatch(trial, records, masks, flexibility)
 
-    def model_cost(mismatch, k):
-        return (_normalised(mismatch, taking_part) ** 2).sum(axis=1) @ C[k]
+    def model_cost(mismatch, k):  # over the joints the model acts on only (a tripped run: inf, and inf x 0 is nan)
+        on = C[k] > 0
+        return ((_normalised(mismatch, taking_part) ** 2)[:, :, on] * C[k][on]).sum(axis=(1, 2))
 
     mismatch = []
     for i, g in enumerate(grid):
@@ -256,6 +267,7 @@ def fit_presliding(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.n
             progress(f"closed loop with c0 x{g:.3g} ({i + 1}/{grid.size})")
         mismatch.append(run(g))
     mismatch = np.array(mismatch)
+    _check_some_run_tracks(mismatch, records)
     # a model whose minimum sits at an end of the grid: the grid grows by a step there (MAX_EXTENSIONS)
     for _ in range(MAX_EXTENSIONS):
         ends = {int(np.argmin(model_cost(mismatch, k))) for k in np.flatnonzero(excited)} & {0, grid.size - 1}
@@ -310,6 +322,7 @@ def choose_controller(robot: Robot, records, *, flexibility: tuple[np.ndarray, n
         trial.controller_overrides = {**robot.controller_overrides, **choice}
         rows.append(_closed_loop_mismatch(trial, records, everywhere, flexibility))
     mismatch = np.array(rows)  # (choices, R, joints)
+    _check_some_run_tracks(mismatch, records)
     cost = (_normalised(mismatch, np.ones(mismatch.shape[1:], bool)) ** 2).sum(axis=(1, 2))
     best = int(np.argmin(cost))
     return choices[best], [{"controller": c, "rms_mismatch": m, "cost": float(k)} for c, m, k in zip(choices, mismatch, cost)]
