@@ -34,12 +34,13 @@ is chosen where it shows:
 4. **Check.** One run with the per-model factors: kept if its total cost sum_j (e_j / min_g e_j)²
    is not above the best common factor's; else the best common factor for every model.
 
-The damping ratio of (3.79) stays the config's (the seams measured here showed no systematic
-dependence on it within 0.1-0.3). A model none of whose joints has a window keeps its factor
-(``excited`` False).
+The damping ratio of (3.79) stays the config's (on the demo's line seam, 0.1 against 0.3 moved the
+peak predicted-minus-measured path error by 0.2 µm). A model none of whose joints has a window
+keeps its factor (``excited`` False).
 
 Several logs weigh the same: every cost is a sum over the logs and joints of each one's mismatch
-over its best among the runs compared.
+over its best among the runs compared. A run whose closed loop trips its following-error limit on
+a log counts as infinitely wrong there (the robot that made the log did not trip).
 
 Public API: ``CONTROLLER_CHOICES``, ``GRID``, ``WINDOW_S``, ``LEAD_S``, ``reversal_windows(t,
 qd_ref, window_s, lead_s)``, ``TrackingRecord(t, q_ref, qd_ref, q_measured, name)``,
