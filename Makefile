@@ -133,7 +133,7 @@ $(OUT)/diagnose/diagnosis.json: $(MEAS)/hidden/excitation.parquet $(PARAMS)
 
 # joint flexibility (beyond the thesis's rigid model): an impact test on the virtual robot (its elastic
 # joints are invisible in the resolver logs above), their stiffness fitted through the identified model's
-# closed loop (the elastic joints chosen by the data; about two minutes), and the line at 100-500 mm/s, rigid and with the identified elastic joints
+# closed loop (the elastic joints chosen by the data; about a minute), and the line at 100-500 mm/s, rigid and with the identified elastic joints
 $(MEAS)/tap/tap.parquet: $(ROBOT) $(STAMP)
 	$(RX90) measure tap --robot $(ROBOT) $(PLANT_EFFECTS) --seed 6 --out $(MEAS)/tap
 
