@@ -100,12 +100,12 @@ def test_the_cabinet_options_are_told_apart_at_a_corner():
     assert costs[1] > 1.5 * costs[0]  # not a close call
 
 
-def _write_log(path, t, q_ref, q, robot, with_setpoints=True):
+def _write_log(path, t, q_ref, q, robot, with_setpoints=True, rate_hz=250.0):
     frame = pd.DataFrame({"t": t, **{f"q{j + 1}": q[:, j] for j in range(6)}, **{f"tau{j + 1}": np.zeros(t.size) for j in range(6)}})
     if with_setpoints:
         for j in range(6):
             frame[f"qr{j + 1}"] = q_ref[:, j]
-    prov = Provenance.new(MEASUREMENT.id, "test", {}, extra={"robot": robot.name, "sample_rate_hz": 250.0})
+    prov = Provenance.new(MEASUREMENT.id, "test", {}, extra={"robot": robot.name, "sample_rate_hz": rate_hz})
     return save_table(path, frame, prov)
 
 
@@ -123,6 +123,14 @@ def test_stage_writes_the_model_with_its_factors(model_made, tmp_path):
     assert (tmp_path / "out" / "tracking.png").stat().st_size > 10_000
     again = run_fit_tracking(robot_path=RX90B, params=None, data=log, out=tmp_path / "out", duration_s=10.0)
     assert again.skipped
+
+
+def test_stage_refuses_a_log_not_at_the_setpoint_rate(model_made, tmp_path):
+    robot, t, q_ref, _, q_measured = model_made
+    log = _write_log(tmp_path / "log.parquet", t[::2], q_ref[::2], q_measured[::2], robot, rate_hz=125.0)
+    with pytest.raises(Rx90Error, match="every 4 ms; this log's samples are 8 ms apart") as caught:
+        run_fit_tracking(robot_path=RX90B, params=None, data=log, out=tmp_path / "out")
+    assert caught.value.field == "t" and not (tmp_path / "out").exists()
 
 
 def test_stage_refuses_a_log_without_setpoints(model_made, tmp_path):

@@ -82,6 +82,10 @@ def _tracking_record(path: Path, robot, duration_s: float) -> TrackingRecord:
         raise Rx90Error(f"{t.size} samples in the first {duration_s:g} s; need at least 100", file=path, field="t")
     if np.any(np.diff(t) <= 0):
         raise Rx90Error("time must increase strictly", file=path, field="t")
+    period = 1.0 / robot.controller_settings().setpoint_rate_hz
+    if not np.allclose(np.diff(t), period, rtol=1e-3, atol=1e-9):
+        raise Rx90Error(f"the set-points must be logged as the cabinet receives them, every {period * 1e3:g} ms; this log's "
+                        f"samples are {np.median(np.diff(t)) * 1e3:g} ms apart", file=path, field="t")
     return TrackingRecord(t, q_ref, CubicSpline(t, q_ref, axis=0)(t, 1), q, name=str(path))
 
 
