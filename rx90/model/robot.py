@@ -398,7 +398,7 @@ class Robot:
         elastic = k > 0.0
         q = theta.copy()
         for _ in range(iterations):
-            held = np.array([pin.computeGeneralizedGravity(self.model, self.data, x) for x in q]) + self.spring_torque(q)
+            held = self.holding_torque(q)
             q[:, elastic] = theta[:, elastic] - held[:, elastic] / k[elastic]
         return q
 
@@ -505,6 +505,14 @@ class Robot:
         M = self.mass_matrix(q0) if mass_matrix is None else np.asarray(mass_matrix, float)
         effective_inertia = 1.0 / np.einsum("kj,ji,ki->k", C, np.linalg.inv(M), C)
         return lugre_damping_from_ratio(c0, effective_inertia, zeta)
+
+    def holding_torque(self, q) -> np.ndarray:
+        """The torque the motors hold at rest at q: generalised gravity (Pinocchio) plus the spring's
+        [N·m], (6,) for one pose or (N, 6) for several."""
+        q = np.asarray(q, float)
+        poses = np.atleast_2d(q)
+        held = np.array([pin.computeGeneralizedGravity(self.model, self.data, x) for x in poses]) + self.spring_torque(poses)
+        return held[0] if q.ndim == 1 else held
 
     def controller_settings(self, overrides=None):
         """The closed loop's :class:`rx90.model.controller.ControllerSettings`: the config's controller,

@@ -63,7 +63,6 @@ from pathlib import Path
 from typing import Callable
 
 import numpy as np
-import pinocchio as pin
 
 from rx90.artefacts import Provenance, is_up_to_date, load_json, load_table, save_json, save_table
 from rx90.config import load_seam_config
@@ -140,7 +139,7 @@ def neutral_pose(robot: Robot, joints=(1, 2, 4), q_start=None, iterations: int =
     joints = list(joints)
 
     def holding(x):
-        return (pin.computeGeneralizedGravity(robot.model, robot.data, x) + robot.spring_torque(x))[joints]
+        return robot.holding_torque(x)[joints]
 
     for _ in range(iterations):
         residual = holding(q)
@@ -169,10 +168,6 @@ _GRAVITY_SHARE_HELD = 0.7  # the same for the joints held still
 _TOTAL_SHARE = 0.9  # gravity + inertial torque of any joint
 
 
-def _holding(robot: Robot, q: np.ndarray) -> np.ndarray:
-    return pin.computeGeneralizedGravity(robot.model, robot.data, q) + robot.spring_torque(q)
-
-
 def _gravity_limited_travel(robot: Robot, centre: np.ndarray, direction: np.ndarray, half: float) -> float:
     """Largest half travel <= ``half`` over which the nominal gravity + spring torque stays within
     60 % of T_max on the moving joints and 70 % on the held ones (joint 3 about the upright
@@ -180,14 +175,14 @@ def _gravity_limited_travel(robot: Robot, centre: np.ndarray, direction: np.ndar
     limit = np.where(direction != 0, _GRAVITY_SHARE_MOVING, _GRAVITY_SHARE_HELD) * robot.max_joint_torque
     for s in np.linspace(0.0, half, 61)[1:]:
         for sign in (1.0, -1.0):
-            if np.any(np.abs(_holding(robot, centre + sign * s * direction)) > limit):
+            if np.any(np.abs(robot.holding_torque(centre + sign * s * direction)) > limit):
                 return float(s - half / 60.0)
     return float(half)
 
 
 def _sweep_gravity(robot: Robot, centre: np.ndarray, direction: np.ndarray, half: float) -> np.ndarray:
     """Largest |gravity + spring| per joint over the sweep [N·m] (nominal model)."""
-    return np.max([np.abs(_holding(robot, centre + s * direction)) for s in np.linspace(-half, half, 41)], axis=0)
+    return np.max([np.abs(robot.holding_torque(centre + s * direction)) for s in np.linspace(-half, half, 41)], axis=0)
 
 
 def plateau_groups(robot: Robot, centre: np.ndarray, settings: StribeckSettings) -> list[PlateauGroup]:
@@ -457,7 +452,7 @@ def _ptp_poses(nominal: Robot, settings: PointToPointSettings, seed: int) -> np.
     while len(poses) <= settings.moves:
         for _ in range(200):
             pose = np.clip(centre + rng.uniform(-1.0, 1.0, N_JOINTS) * half, lo, hi)
-            if np.all(np.abs(_holding(nominal, pose)) <= limit):
+            if np.all(np.abs(nominal.holding_torque(pose)) <= limit):
                 break
         else:
             raise Rx90Error(f"no pose within {settings.span:g} of the joint ranges keeps gravity and the spring below "

@@ -307,7 +307,7 @@ def simulate(
             _preset_holding(loop, robot, q0, qd0, phid_r[0])
             if elastic:  # the motors hold the link through the deflected transmissions
                 tr = loop.block_index("transmission")
-                gravity = pin.computeGeneralizedGravity(robot.model, robot.data, q0) + robot.spring_torque(q0)
+                gravity = robot.holding_torque(q0)
                 on = loop.params[tr, TR_ON, :6] > 0
                 bus[loop.row("transmission.transmission_torque"), :6] = np.where(on, gravity, 0.0)
     else:
@@ -380,7 +380,7 @@ def _preset_holding(loop: ClosedLoop, robot: Robot, q0, qd0, phid_ref0) -> None:
     (i / kv) / ki. Friction states start relaxed (z = 0).
     """
     settings = loop.settings
-    gravity = pin.computeGeneralizedGravity(robot.model, robot.data, q0) + robot.spring_torque(q0)
+    gravity = robot.holding_torque(q0)
     current = robot.current_from_motor_torque(gravity)
     velocity_command = np.where(settings.kv > 0, current / np.where(settings.kv > 0, settings.kv, 1.0), 0.0)
     integral = np.where(settings.ki > 0, velocity_command / np.where(settings.ki > 0, settings.ki, 1.0), 0.0)
