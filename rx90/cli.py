@@ -881,7 +881,8 @@ def fit_tracking(
                                                     in zip(s["models"], s["factors"], s["stiffness_Nm_per_rad"])))
     for name, before, after in zip(s["data"], s["rms_mismatch_input_urad"], s["rms_mismatch_fitted_urad"]):
         console.print(f"  {Path(name).name}: rms tracking mismatch after starts, stops, reversals [µrad], input -> fitted: "
-                      + ", ".join(f"j{j + 1} {b:.1f} -> {a:.1f}" for j, (b, a) in enumerate(zip(before, after))))
+                      + ", ".join(f"j{j + 1} {b:.1f} -> {a:.1f}" for j, (b, a) in enumerate(zip(before, after))
+                                  if b is not None and a is not None))
     console.print(f"figures: {', '.join(Path(p).name for p in result.figures)}")
 
 

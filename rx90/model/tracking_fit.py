@@ -44,6 +44,7 @@ a log counts as infinitely wrong there (the robot that made the log did not trip
 
 Public API: ``CONTROLLER_CHOICES``, ``GRID``, ``WINDOW_S``, ``LEAD_S``, ``reversal_windows(t,
 qd_ref, window_s, lead_s)``, ``TrackingRecord(t, q_ref, qd_ref, q_measured, name)``,
+``windowed_mismatch(robot, records, *, flexibility=None, window_s=WINDOW_S)``, ``to_urad(x)``,
 ``PreslidingFit``, ``fit_presliding(robot, records, *, flexibility=None, window_s=WINDOW_S,
 grid=GRID, progress=None)``, ``choose_controller(robot, records, *, flexibility=None,
 choices=CONTROLLER_CHOICES, progress=None)``, ``TrackingFit``, ``fit_tracking(robot, records, ...)``
@@ -149,9 +150,7 @@ class PreslidingFit:
         return (_normalised(self.mismatch, self.window_samples >= MIN_WINDOW_SAMPLES) ** 2).sum(axis=1)
 
     def summary(self) -> dict:
-        def rad(x):
-            return [[None if not np.isfinite(v) else float(v) * 1e6 for v in row] for row in np.atleast_2d(x)]
-
+        rad = to_urad
         return {
             "models": self.model_keys,
             "logs": self.records,
@@ -218,6 +217,29 @@ def _parabola_vertex(x: np.ndarray, c: np.ndarray, i: int) -> float:
     return float(x[i] + np.clip(0.5 * (a - d) / curvature, -1.0, 1.0) * step)
 
 
+def to_urad(x) -> list:
+    """Mismatches [rad] as [log][joint] lists in µrad, null where a joint had no windows or the loop tripped."""
+    return [[float(v) * 1e6 if np.isfinite(v) else None for v in row] for row in np.atleast_2d(np.asarray(x, float))]
+
+
+def _windows(records: Sequence[TrackingRecord], window_s: float) -> list[np.ndarray]:
+    """Each log's windows (:func:`reversal_windows`), a joint with fewer than MIN_WINDOW_SAMPLES left out."""
+    masks = []
+    for r in records:
+        mask = reversal_windows(r.t, r.qd_ref, window_s)
+        mask[:, mask.sum(axis=0) < MIN_WINDOW_SAMPLES] = False
+        masks.append(mask)
+    return masks
+
+
+def windowed_mismatch(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.ndarray] | None = None,
+                      window_s: float = WINDOW_S) -> np.ndarray:
+    """(R, joints): the rms of q_measured - q_simulated in each log's windows, as :func:`fit_presliding`
+    scores it [rad] (NaN for a joint without windows, inf on a log where the closed loop trips)."""
+    records = _records(robot, records)
+    return _closed_loop_mismatch(robot, records, _windows(records, window_s), flexibility)
+
+
 def _records(robot: Robot, records) -> list[TrackingRecord]:
     records = [r.checked(robot) for r in ([records] if isinstance(records, TrackingRecord) else records)]
     if not records:
@@ -237,11 +259,7 @@ def fit_presliding(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.n
     grid = np.asarray(sorted(float(g) for g in grid))
     if grid.size < 3 or np.any(grid <= 0):
         raise Rx90Error(f"need at least three positive factors, got {grid.tolist()}", field="grid")
-    masks = []
-    for r in records:
-        mask = reversal_windows(r.t, r.qd_ref, window_s)
-        mask[:, mask.sum(axis=0) < MIN_WINDOW_SAMPLES] = False
-        masks.append(mask)
+    masks = _windows(records, window_s)
     samples = np.array([m.sum(axis=0) for m in masks])  # (R, joints)
     taking_part = samples >= MIN_WINDOW_SAMPLES
     if not np.any(taking_part):

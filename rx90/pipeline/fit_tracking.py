@@ -44,7 +44,7 @@ import numpy as np
 
 from rx90.artefacts import Provenance, atomic_write, is_up_to_date, load_json, save_json, save_table
 from rx90.errors import Rx90Error
-from rx90.model.tracking_fit import WINDOW_S, TrackingFit, TrackingRecord, fit_tracking, reversal_windows
+from rx90.model.tracking_fit import WINDOW_S, TrackingFit, TrackingRecord, fit_tracking, reversal_windows, to_urad, windowed_mismatch
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.measurements import load_measurement
 from rx90.pipeline.models import SVD_FILE_NAME, load_flexibility, load_params, robot_from_params
@@ -131,12 +131,12 @@ def run_fit_tracking(
     factors = robot.presliding_model_factors * fit.presliding.factors
     fitted = robot.with_parameters(robot.parameters)
     fitted.controller_overrides, fitted.presliding_model_factors = dict(fit.controller), factors
-    runs, windowed = _before_after(robot, fitted, records, elastic, window_s)
+    runs, windowed = _before_after(robot, fitted, fit, records, elastic, window_s)
     figures = [_figure(out / "tracking.png", fit, records[0], runs, windowed, window_s)]
     summary = {**fit.summary(), "model_factors": factors.tolist(),
                # the input model as it was (its cabinet, its c0) against the fitted one, in the windows [log][joint]
-               "rms_mismatch_input_urad": (windowed["before"] * 1e6).tolist(),
-               "rms_mismatch_fitted_urad": (windowed["after"] * 1e6).tolist(),
+               "rms_mismatch_input_urad": to_urad(windowed["before"]),
+               "rms_mismatch_fitted_urad": to_urad(windowed["after"]),
                "data": [str(p) for p in data], "duration_s": [float(r.t[-1] - r.t[0]) for r in records],
                "window_s": float(window_s), "flexibility": None if flexibility is None else str(flexibility),
                "model": "identified model " + str(params) if params is not None else "config priors",
@@ -170,23 +170,18 @@ def _write_params(path: Path, robot, params, fitted, fit_path: Path, command, ar
     return save_table(path, frame, provenance)
 
 
-def _before_after(robot, fitted, records: list[TrackingRecord], elastic, window_s):
-    """The first log's simulated angles of the input and the fitted model at its instants, and each
-    model's rms mismatch per log and joint in the windows after starts, stops and reversals [rad]."""
+def _before_after(robot, fitted, fit: TrackingFit, records: list[TrackingRecord], elastic, window_s):
+    """The first log's simulated angles of the input and the fitted model at its instants (the
+    figure), and each model's rms mismatch per log and joint in the windows [rad]: the input
+    model's by :func:`windowed_mismatch`, the fitted one's as the fit left it."""
     from rx90.model.closed_loop import simulate
 
     extra = {} if elastic is None else {"joint_stiffness": elastic[0], "joint_damping": elastic[1]}
-    runs, windowed = {}, {"before": [], "after": []}
-    for i, record in enumerate(records):
-        mask = reversal_windows(record.t, record.qd_ref, window_s)
-        for label, model in (("before", robot), ("after", fitted)):
-            q_sim = simulate(robot=model, q_ref=record.q_ref, t_ref=record.t, qd_ref=record.qd_ref, seed=0, **extra) \
-                .at("q_motor" if elastic is not None else "q", record.t)
-            windowed[label].append(np.sqrt(np.sum((record.q_measured - q_sim) ** 2 * mask, axis=0)
-                                           / np.maximum(mask.sum(axis=0), 1)))
-            if i == 0:
-                runs[label] = q_sim
-    return runs, {label: np.array(rows) for label, rows in windowed.items()}
+    first = records[0]
+    runs = {label: simulate(robot=model, q_ref=first.q_ref, t_ref=first.t, qd_ref=first.qd_ref, seed=0, **extra)
+            .at("q_motor" if elastic is not None else "q", first.t) for label, model in (("before", robot), ("after", fitted))}
+    before = windowed_mismatch(robot, records, flexibility=elastic, window_s=window_s)
+    return runs, {"before": before, "after": np.asarray(fit.presliding.after, float)}
 
 
 def _figure(path: Path, fit: TrackingFit, record: TrackingRecord, runs, windowed, window_s) -> Path:

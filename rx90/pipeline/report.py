@@ -630,7 +630,8 @@ def summary_markdown(documents: list[Document]) -> str:
         d = doc.data
         if isinstance(d, dict) and "factors" in d:
             logs = [Path(str(p)).name for p in (d.get("data") or [])]
-            change = "; ".join(f"{name}: " + ", ".join(f"j{j + 1} {b:.1f} -> {a:.1f}" for j, (b, a) in enumerate(zip(before, after)))
+            change = "; ".join(f"{name}: " + ", ".join(f"j{j + 1} {b:.1f} -> {a:.1f}" for j, (b, a) in enumerate(zip(before, after))
+                                                       if b is not None and a is not None)
                                for name, before, after in zip(logs, d.get("rms_mismatch_input_urad") or [],
                                                               d.get("rms_mismatch_fitted_urad") or []))
             cabinet = ", ".join(f"{k} {v}" for k, v in (d.get("controller") or {}).items()) or "the config's"
