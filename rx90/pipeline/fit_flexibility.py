@@ -29,11 +29,14 @@ import numpy as np
 from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json
 from rx90.errors import Rx90Error
 from rx90.model.flexibility import CANDIDATE_JOINTS, MAX_MODE_HZ, TapRecord, accelerance_frf, fit_flexibility
+from rx90.model.stiffness import StaticLoad, fit_static_stiffness, tool_displacement
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.measurements import load_measurement
 from rx90.pipeline.models import FLEXIBILITY_SCHEMA, load_flexibility, robot_from_params  # noqa: F401  (API)
 
 ACC = ("acc_x", "acc_y", "acc_z")
+WRENCH = ("fx", "fy", "fz", "mx", "my", "mz")
+REFLECTORS = tuple(f"r{i}_{axis}" for i in (1, 2, 3) for axis in "xyz")
 
 
 @dataclass
@@ -80,6 +83,50 @@ def load_taps(path: Path, robot) -> list[TapRecord]:
                               label=f"q = [{', '.join(f'{x:.0f}' for x in np.degrees(q_pose))}] deg, struck along "
                                     f"{tap.get('direction', np.round(direction, 2).tolist())}"))
     return taps
+
+
+def load_static_loads(path: Path, robot) -> list[StaticLoad]:
+    """The loaded-minus-unloaded differences of a static load test (measurement/1, experiment
+    ``static_load``; clear errors for anything else): per loaded row and its ``reference_row``, the
+    resolver change, the load cell's change (world axes at the focal point) and the head's 6-D
+    displacement from the tracker's three reflectors (:func:`rx90.model.stiffness.tool_displacement`,
+    referred to the model's focal point at the unloaded resolver angles)."""
+    path = Path(path)
+    m = load_measurement(path, robot)
+    if m.provenance.extra.get("experiment") != "static_load":
+        raise Rx90Error(f"not a static load test (experiment {m.provenance.extra.get('experiment')!r}); "
+                        "measure one with rx90 measure static-load", file=path, field="experiment")
+    needed = (*WRENCH, *REFLECTORS, "reference_row")
+    missing = [c for c in needed if c not in m.columns]
+    if missing:
+        raise Rx90Error(f"a static load test needs the columns fx..mz, r1_x..r3_z and reference_row; missing {missing}",
+                        file=path, field=missing[0])
+    values = m.read(needed)
+    for k, column in enumerate(needed):
+        bad = np.flatnonzero(~np.isfinite(values[:, k]))
+        if bad.size:
+            raise Rx90Error(f"NaN or non-numeric value at row {int(bad[0])}", file=path, field=column)
+    wrench, reflectors, reference = values[:, :6], values[:, 6:15].reshape(-1, 3, 3), values[:, 15].astype(int)
+    loaded = np.flatnonzero(reference >= 0)
+    if loaded.size == 0:
+        raise Rx90Error("no loaded row names an unloaded reference (reference_row >= 0)", file=path, field="reference_row")
+    axes = m.provenance.extra.get("axes") or []
+    loads = []
+    for row in loaded:
+        ref = int(reference[row])
+        if ref >= m.t.size or reference[ref] >= 0:
+            raise Rx90Error(f"row {int(row)}: reference_row {ref} is not an unloaded row of the table", file=path,
+                            field="reference_row")
+        focal_point = robot.fk(m.q[ref])[:3, 3]
+        dx, information = tool_displacement(reflectors[ref], reflectors[row], focal_point)
+        label = f"row {int(row)}"
+        if "axis" in m.columns and "sign" in m.columns:
+            pose, axis, sign = (int(x) for x in m.read(["pose", "axis", "sign"])[row]) if "pose" in m.columns else (0, 0, 0)
+            name = axes[axis] if 0 <= axis < len(axes) else f"axis {axis}"
+            label = f"pose {pose} {'+' if sign > 0 else '-'}{name}"
+        loads.append(StaticLoad(q=m.q[ref], dtheta=m.q[row] - m.q[ref], wrench=wrench[row] - wrench[ref],
+                                displacement=dx, information=information, label=label))
+    return loads
 
 
 def run_fit_flexibility(

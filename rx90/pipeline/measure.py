@@ -1,4 +1,4 @@
-"""Stage ``rx90 measure stribeck|excitation|ptp|seam|tap``: "measured" data from the virtual robot.
+"""Stage ``rx90 measure stribeck|excitation|ptp|seam|tap|static-load``: "measured" data from the virtual robot.
 
 The only stage that imports :mod:`rx90.virtual` (DESIGN.md): it builds the virtual robot from the
 robot config (this robot drawn around its data sheet, its own MuJoCo plant, the requested hidden
@@ -32,6 +32,13 @@ Outputs in ``out``
     ``tau1..6``, ``qr1..6`` (the held pose), ``force`` [N] (hammer load cell), ``acc_x..z``
     [m/s²] (head accelerometer, tool axes, referred to the focal point), ``repeat`` (one per
     tap); metadata ``taps`` [{repeat, pose, direction, direction_world, q_pose_rad}], ``hammer``.
+``static_load.parquet`` (measurement/1)
+    A static load test (:func:`rx90.virtual.experiments.run_static_load`): one row per held state
+    (uniform ``t``, ``sample_rate_hz`` one per state), ``q1..6`` (resolvers), ``tau1..6``, ``qr1..6``,
+    ``fx..mz`` (load cell, world axes at the focal point [N, N·m]), ``r1_x..r3_z`` (laser tracker,
+    three reflectors on the head, world [m]), ``pose``, ``axis``, ``sign``, ``reference_row`` (the
+    unloaded state a load is measured against); metadata ``poses_rad``, ``axes``, ``wrenches``,
+    ``cycle``, ``timing_s``, ``noise``.
 ``<measurement>.truth.json``
     The hidden truth for scoring tests only: truth parameters by name, friction, effects and their
     settings, seed. The measurement file itself never records it, nor which effects were on
@@ -50,7 +57,7 @@ force=False, command=..., progress=None) -> MeasureResult``;
 force=False, command=..., progress=None) -> MeasureResult``; ``list_effects() -> list[dict]``;
 ``run_measure_ptp(*, robot, out, moves=16, effects=None, seed=0, force=False, command=..., progress=None)``,
 ``run_measure_tap(*, robot, out, effects=None, seed=0, quick=False, force=False, command=...,
-progress=None) -> MeasureResult``; ``MeasureResult`` (``measurement_path``, ``truth_path``,
+progress=None) -> MeasureResult``; ``run_measure_static_load`` (the same arguments), ``static_load_plan``; ``MeasureResult`` (``measurement_path``, ``truth_path``,
 ``summary``, ``skipped``).
 """
 
@@ -76,12 +83,16 @@ from rx90.virtual.experiments import (
     ExcitationReference,
     PlateauGroup,
     PointToPointSettings,
+    STATIC_AXES,
     SeamPlan,
+    StaticLoadPlan,
+    StaticLoadSettings,
     StribeckSettings,
     TapSettings,
     run_excitation,
     run_point_to_point,
     run_seam,
+    run_static_load,
     run_stribeck,
     run_tap,
 )
@@ -595,6 +606,77 @@ def run_measure_tap(
         "effects": _effects_summary(virtual),
         "seed": int(seed),
     }
+    extra = {"robot": nominal.name, **result.meta}
+    _write(measurement, table, MEASUREMENT_SCHEMA, command, arguments, [], [robot], extra, virtual, int(seed), summary)
+    return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
+
+
+def static_load_plan(nominal: Robot, settings: StaticLoadSettings) -> StaticLoadPlan:
+    """The loads of the static test, planned with the data sheet's model: per pose and axis the unit
+    wrench (a world force at the focal point, or a moment about the nominal tool axis), scaled to
+    ``force_N``/``moment_Nm`` or lower so that holding the pose under +- the load keeps every drive's
+    current within ``current_fraction`` of its limit (i = K^-1 T^-T (h(q) - J^T w), thesis 2.6)."""
+    settings = settings.check()
+    i_max = settings.current_fraction * np.asarray(nominal.config.drive.max_current, float)
+    poses = np.array([np.asarray(p, float) for p in settings.poses])
+    wrenches = np.zeros((poses.shape[0], len(settings.axes), 6))
+    for p, pose in enumerate(poses):
+        R = nominal.fk(pose)[:3, :3]
+        J = nominal.jacobian(pose)
+        held = np.abs(nominal.current_from_motor_torque(nominal.holding_torque(pose)))
+        if np.any(held >= i_max):
+            raise Rx90Error(f"static-load pose {p} needs {np.max(held / i_max):.0%} of the allowed current to hold "
+                            "without a load", field="poses")
+        for a, name in enumerate(settings.axes):
+            k = STATIC_AXES.index(name)
+            unit = np.zeros(6)
+            if k < 3:
+                unit[k] = 1.0
+                cap = settings.force_N
+            else:
+                unit[3:] = R[:, k - 3]
+                cap = settings.moment_Nm
+            per_unit = np.abs(nominal.current_from_motor_torque(J.T @ unit))
+            with np.errstate(divide="ignore"):
+                room = np.where(per_unit > 0, (i_max - held) / per_unit, np.inf)
+            wrenches[p, a] = unit * min(cap, float(room.min()))
+    return StaticLoadPlan(poses=poses, wrenches=wrenches, axes=tuple(settings.axes))
+
+
+def run_measure_static_load(
+    *,
+    robot: Path,
+    out: Path,
+    effects=None,
+    seed: int = 0,
+    quick: bool = False,
+    force: bool = False,
+    command: str = "rx90 measure static-load",
+    progress: Progress = None,
+) -> MeasureResult:
+    """Static load test of the held welding head (joint stiffness) -> ``out/static_load.parquet``.
+
+    Three poses (``quick``: the welding pose alone, shorter holds), six load axes each (forces along
+    the world axes at the focal point, moments about the tool axes), planned with the data sheet's
+    model (:func:`static_load_plan`), run by :func:`rx90.virtual.experiments.run_static_load`.
+    """
+    robot, out = Path(robot), Path(out)
+    effects = parse_effects(effects)
+    measurement = out / "static_load.parquet"
+    arguments = {"experiment": "static_load", "seed": int(seed), "quick": bool(quick)}
+    if not force:
+        summary = _up_to_date(measurement, [], [robot], arguments, effects, int(seed))
+        if summary is not None:
+            return MeasureResult(measurement, truth_path_for(measurement), summary, skipped=True)
+    virtual, nominal = _virtual(robot, effects, int(seed))
+    settings = StaticLoadSettings().quick() if quick else StaticLoadSettings()
+    plan = static_load_plan(nominal, settings)
+    start = time.perf_counter()
+    result = run_static_load(virtual, plan, settings, seed=int(seed), progress=progress)
+    elapsed = time.perf_counter() - start
+    table = result.table
+    summary = _log_summary("static_load", measurement, table, virtual, int(seed), result.simulated_s, elapsed,
+                           poses=len(plan.poses), loads=int((table["reference_row"] >= 0).sum()))
     extra = {"robot": nominal.name, **result.meta}
     _write(measurement, table, MEASUREMENT_SCHEMA, command, arguments, [], [robot], extra, virtual, int(seed), summary)
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)

@@ -57,7 +57,8 @@ Stribeck procedure (thesis 3.2.2, 3.5.2, 3.6)
 
 Public API: ``StribeckSettings`` (``quick()``), ``PlateauGroup``, ``run_stribeck``,
 ``ExcitationReference`` (``from_table``, ``default``), ``run_excitation``, ``SeamPlan``,
-``run_seam``, ``PointToPointSettings``, ``run_point_to_point``, ``TapSettings``, ``run_tap``, ``run_reference``, ``MeasuredRun``, ``log_samples``,
+``run_seam``, ``PointToPointSettings``, ``run_point_to_point``, ``TapSettings``, ``run_tap``, ``StaticLoadSettings``,
+``StaticLoadPlan``, ``run_static_load``, ``run_reference``, ``MeasuredRun``, ``log_samples``,
 ``ramped_sine_profile``.
 """
 
@@ -829,3 +830,197 @@ def run_tap(virtual: VirtualRobot, settings: TapSettings = TapSettings(), *, see
                     "acc_x..z": "head accelerometer referred to the focal point, tool axes, specific force [m/s^2]"},
     }
     return TapMeasurement(pd.concat(frames, ignore_index=True), meta, float(index * duration))
+
+
+# --------------------------------------------------------------------------------------------
+# static load test: joint stiffness (fitted by rx90 fit-flexibility --static)
+
+#: [est] held poses [rad], spread over the workspace with the wrist bent (q5 away from 0, so that
+#: joints 5 and 6 both carry a moment about the tool axes) and the forearm inclined downwards (a
+#: horizontal forearm holds 65-75 % of joint 3's current, leaving little room for the loads): the
+#: tap test's welding pose, one to the right with the wrist turned, one to the left, low.
+STATIC_POSES = (np.radians([0.0, 30.0, 100.0, 0.0, 50.0, 0.0]),
+                np.radians([50.0, 20.0, 125.0, 90.0, -45.0, 45.0]),
+                np.radians([-50.0, 45.0, 120.0, -45.0, 70.0, -90.0]))
+#: Load axes: forces along the world axes at the focal point, moments about the tool axes.
+STATIC_AXES = ("fx", "fy", "fz", "mx", "my", "mz")
+WRENCH = ["fx", "fy", "fz", "mx", "my", "mz"]
+#: [est] three tracker reflectors (SMRs in nests on the head's fixture), tool frame [m]: a triangle
+#: of 0.1 m radius 0.12 m behind the focal point (on the head body, towards the flange).
+REFLECTORS_TOOL = ((0.10, 0.0, -0.12), (-0.05, 0.0866, -0.12), (-0.05, -0.0866, -0.12))
+REFLECTOR = [f"r{i}_{axis}" for i in (1, 2, 3) for axis in "xyz"]
+#: The cycle per load axis: sign of the load in each held state (0 unloaded). The first -1
+#: conditions the joints (it is logged but no reference pairs with it): every unloaded reference
+#: is then reached by a load step of the same sign as the load it is paired with, so the friction
+#: the last motion left on the link side (the joint-6 bearing) is the same in both and cancels.
+STATIC_CYCLE = (-1, 0, 1, 0, -1)
+
+
+@dataclass(frozen=True)
+class StaticLoadSettings:
+    """The static load test: held poses, load axes and caps, timing, sensor noise.
+
+    ``poses`` [rad]; ``axes`` from :data:`STATIC_AXES`; ``force_N``/``moment_Nm`` the load caps (a
+    jack through a 6-axis load cell: forces at the focal point, moments through a lever on the head;
+    the measure stage lowers each so that no drive exceeds ``current_fraction`` of its current limit
+    on the data sheet's model); per held state a raised-cosine ``ramp_s`` to the new load,
+    ``settle_s``, then ``average_s`` over which resolvers, currents, load cell and tracker are
+    averaged. Sensor noise of the averaged readings [est]: tracker ``tracker_noise_m`` rms per
+    coordinate and reflector (a laser tracker's static point at 2-3 m), load cell
+    ``force_noise_N``/``moment_noise_Nm`` rms.
+    """
+
+    poses: tuple = STATIC_POSES
+    axes: tuple = STATIC_AXES
+    force_N: float = 150.0
+    moment_Nm: float = 30.0
+    current_fraction: float = 0.8
+    ramp_s: float = 0.1
+    settle_s: float = 0.3
+    average_s: float = 0.1
+    tracker_noise_m: float = 10e-6
+    force_noise_N: float = 0.3
+    moment_noise_Nm: float = 0.03
+    reflectors: tuple = REFLECTORS_TOOL
+
+    def quick(self) -> "StaticLoadSettings":
+        """The welding pose alone, shorter holds (tests)."""
+        return replace(self, poses=self.poses[:1], settle_s=0.2, average_s=0.05)
+
+    @property
+    def state_s(self) -> float:
+        return self.ramp_s + self.settle_s + self.average_s
+
+    def check(self) -> "StaticLoadSettings":
+        unknown = [a for a in self.axes if a not in STATIC_AXES]
+        if unknown or not self.axes:
+            raise Rx90Error(f"unknown load axes {unknown}; expected some of {', '.join(STATIC_AXES)}", field="axes")
+        if min(self.ramp_s, self.average_s) <= 0 or self.settle_s < 0:
+            raise Rx90Error("need ramp_s, average_s > 0 and settle_s >= 0", field="ramp_s")
+        if not 0 < self.current_fraction < 1:
+            raise Rx90Error(f"current_fraction must be in (0, 1), got {self.current_fraction:g}", field="current_fraction")
+        for pose in self.poses:
+            if np.shape(pose) != (N_JOINTS,):
+                raise Rx90Error("each static-load pose needs 6 joint angles", field="poses")
+        return self
+
+
+@dataclass(frozen=True)
+class StaticLoadPlan:
+    """The loads as the measure stage planned them: ``poses`` (P, 6) [rad] and ``wrenches``
+    (P, n_axes, 6) world wrench per axis at the focal point [N, N·m] (positive sign; the cycle
+    applies it with both signs), ``axes`` their names."""
+
+    poses: np.ndarray
+    wrenches: np.ndarray
+    axes: tuple
+
+
+@dataclass
+class StaticLoadMeasurement:
+    table: pd.DataFrame
+    meta: dict
+    simulated_s: float
+
+
+def _raised_cosine(u: np.ndarray) -> np.ndarray:
+    u = np.clip(u, 0.0, 1.0)
+    return 0.5 * (1.0 - np.cos(np.pi * u))
+
+
+def run_static_load(virtual: VirtualRobot, plan: StaticLoadPlan, settings: StaticLoadSettings = StaticLoadSettings(), *,
+                    seed: int = 0, progress=None) -> StaticLoadMeasurement:
+    """Load the held welding head with known wrenches and log resolvers, currents, load cell, tracker.
+
+    Per pose one closed-loop run holding it (a constant reference, from rest); per load axis the
+    cycle :data:`STATIC_CYCLE` (-w, 0, +w, 0, -w) of held states, each a raised-cosine ramp to its
+    wrench (applied on the head's body at the focal point: the force and, for a moment axis, a
+    couple), a settling time, and an averaging window. One row per held state: ``t`` (the window's
+    centre; uniform, ``sample_rate_hz`` = 1 / state duration), ``q1..q6`` (resolver angles T^-1 phi,
+    window mean), ``tau1..tau6`` (current torque, window mean), ``qr1..qr6`` (the pose), ``fx..mz``
+    (the load cell: world axes, moment about the focal point, window mean plus noise), ``r1_x..r3_z``
+    (the laser tracker: three reflectors on the head, world frame, this robot's kinematics at its
+    true link angles averaged over the window plus noise), ``pose``, ``axis`` (index into
+    ``meta['axes']``, -1 unloaded), ``sign`` (+1, -1, 0), ``reference_row`` (the row of the unloaded
+    state a loaded one is measured against: the one before it; -1 for unloaded and conditioning
+    rows). A drive at its current limit or an emergency stop raises :class:`Rx90Error`.
+    """
+    settings = settings.check()
+    poses = np.asarray(plan.poses, float)
+    wrenches = np.asarray(plan.wrenches, float)
+    if wrenches.shape != (poses.shape[0], len(plan.axes), 6):
+        raise Rx90Error(f"the plan's wrenches must be (poses, axes, 6), got {wrenches.shape}", field="wrenches")
+    tick_rate = virtual.robot.cabinet.velocity_rate_hz
+    state_ticks = int(round(settings.state_s * tick_rate))
+    ramp_ticks = int(round(settings.ramp_s * tick_rate))
+    average_ticks = int(round(settings.average_s * tick_rate))
+    state_s = state_ticks / tick_rate
+    reflectors = np.asarray(settings.reflectors, float)
+    i_max = np.asarray(virtual.robot.cabinet.max_current, float)
+    rows, clock = [], 0.0
+    for p, pose in enumerate(poses):
+        states = [(a, s) for a in range(len(plan.axes)) for s in STATIC_CYCLE]
+        targets = np.array([s * wrenches[p, a] for a, s in states])
+        n_ticks = len(states) * state_ticks
+        duration = n_ticks / tick_rate
+        load = np.empty((n_ticks, 6))
+        previous = np.zeros(6)
+        ramp = _raised_cosine(np.arange(state_ticks) / ramp_ticks)
+        for k, target in enumerate(targets):
+            load[k * state_ticks:(k + 1) * state_ticks] = previous + np.outer(ramp, target - previous)
+            previous = target
+        t_ref = np.arange(int(math.ceil(duration * SETPOINT_RATE_HZ)) + 2) / SETPOINT_RATE_HZ
+        q_ref = np.broadcast_to(pose, (t_ref.size, N_JOINTS)).copy()
+        run = run_reference(virtual, t_ref=t_ref, q_ref=q_ref, duration=duration, seed=_seed(seed, p), blow=load)
+        _check_stop(run, f"static load, pose {p}")
+        saturated = np.flatnonzero(np.abs(run.plant.command).max(axis=0) >= i_max * (1.0 - 1e-9))
+        if saturated.size:
+            raise Rx90Error(f"static load, pose {p}: drive {int(saturated[0]) + 1} reached its current limit; "
+                            "lower the loads", field="force_N")
+        rng = np.random.default_rng(_seed(seed, 1000 + p))
+        first = len(rows)
+        for k, (a, s) in enumerate(states):
+            window = slice((k + 1) * state_ticks - average_ticks, (k + 1) * state_ticks)
+            ticks = np.arange(window.start, window.stop, max(average_ticks // 20, 1))
+            T_world_tool = virtual.plant.tcp_poses(run.plant.q[ticks])
+            points = np.einsum("nij,rj->nri", T_world_tool[:, :3, :3], reflectors) + T_world_tool[:, None, :3, 3]
+            tracker = points.mean(axis=0) + rng.standard_normal(reflectors.shape) * settings.tracker_noise_m
+            wrench = load[window].mean(axis=0)
+            wrench[:3] += rng.standard_normal(3) * settings.force_noise_N
+            wrench[3:] += rng.standard_normal(3) * settings.moment_noise_Nm
+            reference = -1
+            if s != 0 and k > 0 and states[k - 1][1] == 0:
+                reference = first + k - 1
+            row = {"t": clock + (k + 1) * state_s - 0.5 * settings.average_s}
+            row.update({c: float(x) for c, x in zip(Q, run.q[window].mean(axis=0))})
+            row.update({c: float(x) for c, x in zip(TAU, run.tau[window].mean(axis=0))})
+            row.update({c: float(x) for c, x in zip(QR, pose)})
+            row.update({c: float(x) for c, x in zip(WRENCH, wrench)})
+            row.update({c: float(x) for c, x in zip(REFLECTOR, tracker.ravel())})
+            row.update(pose=p, axis=a if s != 0 else -1, sign=int(s), reference_row=reference)
+            rows.append(row)
+        clock += duration
+        if progress is not None:
+            progress(f"static load: pose {p + 1}/{poses.shape[0]}")
+    table = pd.DataFrame(rows)
+    for c in ("pose", "axis", "sign", "reference_row"):
+        table[c] = table[c].astype(np.int64)
+    meta = {
+        "experiment": "static_load",
+        "sample_rate_hz": 1.0 / state_s,
+        "poses_rad": poses.tolist(),
+        "axes": list(plan.axes),
+        "wrenches": wrenches.tolist(),
+        "cycle": list(STATIC_CYCLE),
+        "timing_s": {"ramp": settings.ramp_s, "settle": settings.settle_s, "average": settings.average_s},
+        "reflectors_tool_m": reflectors.tolist(),
+        "noise": {"tracker_m": settings.tracker_noise_m, "force_N": settings.force_noise_N,
+                  "moment_Nm": settings.moment_noise_Nm},
+        "columns": {"q1..q6": "resolver joint angles T^-1 phi, mean over the averaging window [rad]",
+                    "fx..mz": "load cell: force [N] at the focal point and moment [N m], world axes",
+                    "r1_x..r3_z": "laser tracker: three reflectors on the head, world frame [m]",
+                    "pose": "held pose (index into poses_rad)", "axis": "load axis (index into axes), -1 unloaded",
+                    "sign": "load sign +1/-1, 0 unloaded",
+                    "reference_row": "row of the unloaded state a loaded one is measured against, -1 none"},
+    }
+    return StaticLoadMeasurement(table, meta, clock)

@@ -26,7 +26,7 @@ coloured noise (white + three first-order low-passed components at 0.6, 6 and 60
 spectrum) quantised by the ADC (``current_lsb``); drive temperatures (0.1 K).
 
 Public API: ``Plant(robot, effects, *, timestep, accelerometer)`` (``run(...) -> PlantRun``,
-``temperature_degC``, ``tcp_positions(q)``), ``PlantRun``.
+``temperature_degC``, ``tcp_positions(q)``, ``tcp_poses(q)``), ``PlantRun``.
 """
 
 from __future__ import annotations
@@ -235,7 +235,8 @@ def run_loop(step, model_address, data_address, substeps, n, qpos, qvel, ten_len
              gslip, gx, tick, log, sensor_log):
     """The closed loop for n ticks: cabinet_tick, then ``substeps`` MuJoCo steps (C mj_step). Returns
     (ticks done, tripped joint | -1 | -2 diverged). ``blow`` (n_b, 3) world force [N] at the focal
-    point on the head's body (xfrc_applied, its moment about the body's com)."""
+    point on the head's body (xfrc_applied, its moment about the body's com), or (n_b, 6) a wrench:
+    that force and a world moment [N·m] (about the focal point; a pure couple, so about any point)."""
     for k in range(n):
         tripped = cabinet_tick(k, qpos, qvel, ten_len, ten_vel, ctrl, qfrc, sensordata, cp, T, Tinv, ip, st, ref,
                                noise, gp, gk, gW, gforce, gslip, gx, tick, log, sensor_log)
@@ -244,15 +245,18 @@ def run_loop(step, model_address, data_address, substeps, n, qpos, qvel, ten_len
         if blow.shape[0] > 0:
             b = min(k, blow.shape[0] - 1)
             fx, fy, fz = blow[b, 0], blow[b, 1], blow[b, 2]
+            mx = my = mz = 0.0
+            if blow.shape[1] >= 6:
+                mx, my, mz = blow[b, 3], blow[b, 4], blow[b, 5]
             if k >= blow.shape[0]:
-                fx = fy = fz = 0.0
+                fx = fy = fz = mx = my = mz = 0.0
             rx = site_xpos[tcp_site, 0] - xipos[head_body, 0]
             ry = site_xpos[tcp_site, 1] - xipos[head_body, 1]
             rz = site_xpos[tcp_site, 2] - xipos[head_body, 2]
             xfrc[head_body, 0], xfrc[head_body, 1], xfrc[head_body, 2] = fx, fy, fz
-            xfrc[head_body, 3] = ry * fz - rz * fy
-            xfrc[head_body, 4] = rz * fx - rx * fz
-            xfrc[head_body, 5] = rx * fy - ry * fx
+            xfrc[head_body, 3] = ry * fz - rz * fy + mx
+            xfrc[head_body, 4] = rz * fx - rx * fz + my
+            xfrc[head_body, 5] = rx * fy - ry * fx + mz
         for _ in range(substeps):
             step(model_address, data_address)
         if not math.isfinite(qpos[0]):
@@ -435,7 +439,9 @@ class Plant:
             duration: float | None = None, blow=None) -> PlantRun:
         """Run a joint reference (250 Hz set-points from rest at q_ref[0]) and read the sensors at 4 kHz.
 
-        ``blow``: optional (force_world (n_ticks, 3) [N]) applied at the focal point (impact test).
+        ``blow``: optional force_world (n_ticks, 3) [N] applied at the focal point (impact test), or
+        (n_ticks, 6) a world wrench: force [N] at the focal point and moment [N·m] (static load test);
+        zero after its last tick.
         """
         t_ref = np.asarray(t_ref, float)
         q_ref = np.asarray(q_ref, float)
@@ -461,6 +467,9 @@ class Plant:
         stop = None
         body = int(m.site_bodyid[arm.tcp_site])
         blow = np.zeros((0, 3)) if blow is None else np.ascontiguousarray(blow, float)
+        if blow.ndim != 2 or blow.shape[1] not in (3, 6):
+            raise Rx90Error(f"the applied load must be (ticks, 3) forces or (ticks, 6) wrenches, got {blow.shape}",
+                            field="blow")
         done, tripped = run_loop(MJ_STEP, m._address, d._address, self.substeps, n, d.qpos, d.qvel, d.ten_length,
                                  d.ten_velocity, d.ctrl, d.qfrc_applied, d.sensordata, d.xfrc_applied, d.site_xpos,
                                  d.xipos, body, arm.tcp_site, blow, self.cp, self.T, self.Tinv, self.ip, st, ref,
@@ -479,13 +488,18 @@ class Plant:
                         temperature=log[:, L_TEMP:L_TEMP + 6],
                         accelerometer=sensor_log[:n] if m.nsensordata else None, emergency_stop=stop)
 
-    def tcp_positions(self, q: np.ndarray) -> np.ndarray:
-        """World position of the focal point [m] at link angles q (N, 6): this robot's own kinematics."""
+    def tcp_poses(self, q: np.ndarray) -> np.ndarray:
+        """World pose of the focal point (N, 4, 4) at link angles q (N, 6): this robot's own kinematics."""
         arm = self.arm
         data = mujoco.MjData(arm.model)
-        out = np.empty((q.shape[0], 3))
+        out = np.tile(np.eye(4), (np.shape(q)[0], 1, 1))
         for i, x in enumerate(np.asarray(q, float)):
             data.qpos[arm.q_adr] = x
             mujoco.mj_kinematics(arm.model, data)
-            out[i] = data.site_xpos[arm.tcp_site]
+            out[i, :3, :3] = data.site_xmat[arm.tcp_site].reshape(3, 3)
+            out[i, :3, 3] = data.site_xpos[arm.tcp_site]
         return out
+
+    def tcp_positions(self, q: np.ndarray) -> np.ndarray:
+        """World position of the focal point [m] at link angles q (N, 6): this robot's own kinematics."""
+        return self.tcp_poses(q)[:, :3, 3]
