@@ -811,6 +811,8 @@ def fit_flexibility(
     robot: Path = RobotOption("Robot config."),
     params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1): its inertia; default: the priors."),
     joints: Optional[str] = typer.Option(None, "--joints", help="Candidate elastic joints, e.g. 1,2,3 (uncoupled 1..4; default: all four, the data choose)."),
+    static: Optional[Path] = typer.Option(None, "--static", help="Static load test (measurement/1 from rx90 measure static-load): "
+                                          "every transmission's stiffness; the wrist's (5, 6) for the model."),
     out: Path = typer.Option(Path("artefacts/flexibility"), "--out", help="Folder for flexibility.json and figures."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
@@ -820,8 +822,8 @@ def fit_flexibility(
 
     chosen = None if joints is None else [int(round(j)) for j in _number_list(joints, "--joints")]
     with stage_progress("fit-flexibility", quiet=as_json) as note:
-        result = run_fit_flexibility(data=data, robot_path=robot, out=out, params=params, joints=chosen, force=force,
-                                     progress=note)
+        result = run_fit_flexibility(data=data, robot_path=robot, out=out, params=params, joints=chosen, static=static,
+                                     force=force, progress=note)
     if as_json:
         emit_json({**result.summary, "flexibility": str(result.path), "skipped": result.skipped})
         return
@@ -843,6 +845,18 @@ def fit_flexibility(
                       + (f"; joints {s['joints']} ring in it at the tap poses and bend under the seams' changing torques "
                          "(simulate with --flexibility)" if s["joints"] else
                          ": no transmission mode was seen in it; the joints act as rigid (simulate without --flexibility)"))
+    if s.get("static"):
+        st = s["static"]
+        console.print(f"  static load test ({st['loads']} loads, rms residual {st['residual_rms_m'] * 1e6:.1f} µm, "
+                      f"{st['residual_rms_rad'] * 1e6:.0f} µrad):")
+        for j in range(6):
+            k, std = st["stiffness_Nm_per_rad"][j], st["stiffness_std_Nm_per_rad"][j]
+            text = (f"k = {k:.4g} ± {std:.2g} N·m/rad" if k is not None else
+                    f"rigid at this resolution (k ≥ {st['stiffness_lower_bound_Nm_per_rad'][j]:.3g} N·m/rad)")
+            ratio = st["static_over_tap"][j]
+            console.print(f"    joint {j + 1}: {text}" + (f", static / tap {ratio:.3f}" if ratio is not None else ""))
+        console.print("  wrist (5, 6) from the static test " + ("in the model" if st["wrist_in_model"] else
+                      f"not in the model: {st['wrist_reason']}"), markup=False)
     console.print(f"figures: {', '.join(Path(p).name for p in result.figures)}")
 
 
@@ -1027,6 +1041,26 @@ def measure_tap(
     with stage_progress("measure tap", quiet=as_json) as note:
         result = run_measure_tap(robot=robot, out=out, effects=effects, seed=seed, quick=quick, force=force,
                                  progress=note)
+    _print_measure(result, as_json)
+
+
+@measure_app.command("static-load")
+@handles_errors
+def measure_static_load(
+    robot: Path = RobotOption("Robot config (the nominal robot)."),
+    effects: Optional[str] = EffectsOption,
+    seed: int = SeedOption,
+    quick: bool = typer.Option(False, "--quick", help="One pose, shorter holds (tests, previews)."),
+    out: Path = typer.Option(Path("artefacts/measure"), "--out", help="Folder for static_load.parquet."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Static load test: known wrenches on the held head, resolvers, load cell and laser tracker -> measurement/1."""
+    from rx90.pipeline.measure import run_measure_static_load
+
+    with stage_progress("measure static-load", quiet=as_json) as note:
+        result = run_measure_static_load(robot=robot, out=out, effects=effects, seed=seed, quick=quick, force=force,
+                                         progress=note)
     _print_measure(result, as_json)
 
 

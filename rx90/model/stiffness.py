@@ -210,3 +210,72 @@ def fit_static_stiffness(robot: Robot, loads: list[StaticLoad]) -> StaticStiffne
         residual_rms_m=float(np.sqrt(np.mean(error[:, :3] ** 2))),
         residual_rms_rad=float(np.sqrt(np.mean(error[:, 3:] ** 2))), sigma=float(np.sqrt(sigma2)),
         loads=len(loads), labels=[load.label for load in loads])
+
+
+#: The transmissions whose stiffness the static test supplies to the model's 6-vectors: the coupled
+#: wrist, which the impact test's band does not see. Joints 1-4 keep the tap fit's values (the
+#: static estimates are reported beside them as a cross-check).
+STATIC_JOINTS = (5, 6)
+
+
+def prior_damping(robot: Robot, stiffness: np.ndarray, joints, damping_ratio: float) -> np.ndarray:
+    """Damping [N·m·s/rad] of the transmissions ``joints`` (1-based) from a damping *ratio prior*
+    (not a measurement: a static test has no dynamics), d_j = 2 zeta sqrt(k_j m_j), m_j the inertia
+    the transmission's deflection moves with the rotors locked, (A^-T M_link A^-1)_jj at the candle
+    (M_link the link-side mass matrix, no rotor; for the uncoupled joints this is M_jj, the tap fit's
+    rule; for 5-6 it is the coupled pair's own inertia in deflection coordinates). 0 elsewhere."""
+    A_inv = np.linalg.inv(deflection_matrix(robot))
+    M = robot.mass_matrix(np.zeros(N_JOINTS)) - robot.rotor_inertia()
+    m = np.diag(A_inv.T @ M @ A_inv)
+    k = np.asarray(stiffness, float)
+    out = np.zeros(N_JOINTS)
+    for j in joints:
+        out[j - 1] = 2.0 * float(damping_ratio) * np.sqrt(max(k[j - 1], 0.0) * m[j - 1])
+    return out
+
+
+@dataclass
+class CombinedElasticity:
+    """The model's transmission 6-vectors with the static test's wrist (:func:`combine_with_static`).
+
+    ``stiffness``, ``damping`` what the model uses; ``static_stiffness``, ``static_damping`` the
+    6-vectors with the static joints filled in (what the model would use if it accepts an elastic
+    coupled wrist); ``wrist_in_model`` whether it does; ``reason`` why not; ``joints`` (1-based) the
+    elastic joints of ``stiffness``."""
+
+    stiffness: np.ndarray
+    damping: np.ndarray
+    static_stiffness: np.ndarray
+    static_damping: np.ndarray
+    wrist_in_model: bool
+    reason: str
+    joints: list[int]
+
+
+def combine_with_static(robot: Robot, stiffness, damping, fit: StaticStiffnessFit, *, damping_ratio: float,
+                        accept=None) -> CombinedElasticity:
+    """The tap fit's ``stiffness``/``damping`` 6-vectors with :data:`STATIC_JOINTS` from the static
+    ``fit`` (significant joints only; a joint rigid at the static test's resolution stays rigid),
+    damped by :func:`prior_damping` with ``damping_ratio``. The switch is the model's own check
+    (``accept``, default :func:`rx90.model.closed_loop.check_elasticity`): while it refuses an
+    elastic coupled wrist the model keeps the tap fit's vectors and the reason is reported; once it
+    accepts them (the closed loop with an elastic 5-6) they go in, with no change here."""
+    if accept is None:
+        from rx90.model.closed_loop import check_elasticity as accept
+    k = np.asarray(stiffness, float).copy()
+    d = np.asarray(damping, float).copy()
+    joints = [j for j in STATIC_JOINTS if fit.significant[j - 1]]
+    k_static, d_static = k.copy(), d.copy()
+    for j in joints:
+        k_static[j - 1] = fit.stiffness[j - 1]
+    d_static[[j - 1 for j in joints]] = prior_damping(robot, k_static, joints, damping_ratio)[[j - 1 for j in joints]]
+    try:
+        accept(robot, k_static, d_static)
+        accepted, reason = bool(joints), "" if joints else "the static test found the wrist rigid at its resolution"
+    except Rx90Error as exc:
+        accepted, reason = False, str(exc)
+    if accepted:
+        k, d = k_static, d_static
+    return CombinedElasticity(stiffness=k, damping=d, static_stiffness=k_static, static_damping=d_static,
+                              wrist_in_model=accepted, reason=reason,
+                              joints=[j + 1 for j in np.flatnonzero(k > 0)])

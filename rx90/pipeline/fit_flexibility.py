@@ -16,6 +16,20 @@ measured and fitted FRF peaks per tap, fit residuals, the lowest locked-rotor fr
 candle pose) and two figures: accelerance FRFs measured against the fitted model
 (``flexibility_frf.png``) and the low-passed accelerometer signals after each blow
 (``flexibility_taps.png``). ``rx90 simulate --flexibility flexibility.json`` uses it.
+
+``--static PATH`` (a static load test, measurement/1 experiment ``static_load``, by
+``rx90 measure static-load``): every transmission's stiffness by :mod:`rx90.model.stiffness`
+(tracker displacements loaded minus unloaded, less what the resolvers explain, against the
+compliances through the identified model's Jacobian and gravity stiffness). flexibility/1 gains a
+``static`` section (per joint stiffness, std, lower bound where rigid at the test's resolution,
+compliances, residuals, static over tap ratios) and ``flexibility_static.png`` (measured vs fitted
+displacements per load, stiffness bars static vs tap). Joints 1-4 keep the tap fit's values (the
+static ones are the cross-check); joints 5 and 6, outside the tap's band, take the static test's
+stiffness and a damping-ratio prior (:data:`rx90.model.flexibility.DAMPING_PRIOR`, 3 %, not a
+measurement) in ``stiffness_Nm_per_rad``/``damping_Nm_s_per_rad`` once the model's closed loop
+accepts an elastic coupled wrist (:func:`rx90.model.stiffness.combine_with_static`: its own
+``check_elasticity`` is the switch). Until then ``static.wrist_in_model`` is false with the reason,
+and ``static.with_wrist_stiffness_Nm_per_rad``/``..._damping_...`` hold the vectors it would use.
 """
 
 from __future__ import annotations
@@ -28,8 +42,9 @@ import numpy as np
 
 from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json
 from rx90.errors import Rx90Error
-from rx90.model.flexibility import CANDIDATE_JOINTS, MAX_MODE_HZ, TapRecord, accelerance_frf, fit_flexibility
-from rx90.model.stiffness import StaticLoad, fit_static_stiffness, tool_displacement
+from rx90.model.flexibility import CANDIDATE_JOINTS, DAMPING_PRIOR, MAX_MODE_HZ, TapRecord, accelerance_frf, fit_flexibility
+from rx90.model.stiffness import (SIGNIFICANCE, STATIC_JOINTS, StaticLoad, combine_with_static, fit_static_stiffness,
+                                  tool_displacement)
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.measurements import load_measurement
 from rx90.pipeline.models import FLEXIBILITY_SCHEMA, load_flexibility, robot_from_params  # noqa: F401  (API)
@@ -111,6 +126,8 @@ def load_static_loads(path: Path, robot) -> list[StaticLoad]:
     if loaded.size == 0:
         raise Rx90Error("no loaded row names an unloaded reference (reference_row >= 0)", file=path, field="reference_row")
     axes = m.provenance.extra.get("axes") or []
+    described = all(c in m.columns for c in ("pose", "axis", "sign"))
+    state = m.read(["pose", "axis", "sign"]).astype(int) if described else None
     loads = []
     for row in loaded:
         ref = int(reference[row])
@@ -120,8 +137,8 @@ def load_static_loads(path: Path, robot) -> list[StaticLoad]:
         focal_point = robot.fk(m.q[ref])[:3, 3]
         dx, information = tool_displacement(reflectors[ref], reflectors[row], focal_point)
         label = f"row {int(row)}"
-        if "axis" in m.columns and "sign" in m.columns:
-            pose, axis, sign = (int(x) for x in m.read(["pose", "axis", "sign"])[row]) if "pose" in m.columns else (0, 0, 0)
+        if state is not None:
+            pose, axis, sign = state[row]
             name = axes[axis] if 0 <= axis < len(axes) else f"axis {axis}"
             label = f"pose {pose} {'+' if sign > 0 else '-'}{name}"
         loads.append(StaticLoad(q=m.q[ref], dtheta=m.q[row] - m.q[ref], wrench=wrench[row] - wrench[ref],
@@ -136,35 +153,45 @@ def run_fit_flexibility(
     out: Path,
     params: Path | None = None,
     joints: Sequence[int] | None = None,
+    static: Path | None = None,
     force: bool = False,
     command: str = "rx90 fit-flexibility",
     progress: Callable[[str], None] | None = None,
 ) -> FitFlexibilityResult:
-    """Fit the elastic joints' stiffness on an impact test and write flexibility/1 and figures."""
+    """Fit the elastic joints' stiffness on an impact test (and, with ``static``, every transmission's
+    on a static load test) and write flexibility/1 and figures."""
     data, robot_path, out = Path(data), Path(robot_path), Path(out)
     robot = robot_from_params(robot_path, params)
     # candidates: every joint the model can make elastic unless named; the data choose among them
     joints = sorted(int(j) for j in (CANDIDATE_JOINTS if joints is None else joints))
     path = out / "flexibility.json"
-    inputs = [data] + ([Path(params)] if params is not None else [])
-    arguments = {"candidates": joints}
+    inputs = [data] + ([Path(params)] if params is not None else []) + ([Path(static)] if static is not None else [])
+    arguments = {"candidates": joints, **({"static": True} if static is not None else {})}
     if not force and path.exists() and is_up_to_date(path, inputs, [robot_path], arguments):
         doc = load_json(path, FLEXIBILITY_SCHEMA)
         return FitFlexibilityResult(path, [Path(p) for p in doc.get("figures", [])], doc, skipped=True)
     taps = load_taps(data, robot)
+    loads = load_static_loads(Path(static), robot) if static is not None else None  # bad input before the long fit
     fit = fit_flexibility(robot, taps, joints, progress=progress)
     out.mkdir(parents=True, exist_ok=True)
     figures = [_frf_figure(out / "flexibility_frf.png", robot, taps, fit), _taps_figure(out / "flexibility_taps.png", taps, fit)]
+    stiffness, damping, elastic, static_doc = fit.stiffness, fit.damping, fit.joints, None
+    if loads is not None:
+        static_fit = fit_static_stiffness(robot, loads)
+        combined = combine_with_static(robot, fit.stiffness, fit.damping, static_fit, damping_ratio=DAMPING_PRIOR)
+        stiffness, damping, elastic = combined.stiffness, combined.damping, combined.joints
+        figures.append(_static_figure(out / "flexibility_static.png", static_fit, fit))
+        static_doc = _static_summary(static, static_fit, fit, combined)
     summary = {
-        "joints": fit.joints,
+        "joints": elastic,
         "candidates": fit.candidates,
         # per candidate: its fitted single-joint mode at its most compliant tap pose (null: not excited)
         "candidate_mode_hz": fit.mode_hz,
         "fitted_stiffness_Nm_per_rad": fit.fitted_stiffness.tolist(),
         "unobserved_joints": fit.unobserved,
-        "stiffness_Nm_per_rad": fit.stiffness.tolist(),
+        "stiffness_Nm_per_rad": stiffness.tolist(),
         "stiffness_std_Nm_per_rad": fit.stiffness_std.tolist(),
-        "damping_Nm_s_per_rad": fit.damping.tolist(),
+        "damping_Nm_s_per_rad": damping.tolist(),
         "damping_ratio": fit.damping_ratio.tolist(),
         "damping_ratio_std": fit.damping_ratio_std.tolist(),
         "frequency_hz_candle": fit.frequency_hz,
@@ -183,6 +210,8 @@ def run_fit_flexibility(
         "model": "identified model " + str(params) if params is not None else "config priors",
         "figures": [str(f) for f in figures],
     }
+    if static_doc is not None:
+        summary["static"] = static_doc
     save_json(path, summary, Provenance.new(FLEXIBILITY_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path],
                                             extra={"robot": robot.name}))
     return FitFlexibilityResult(path, figures, summary)
@@ -236,4 +265,82 @@ def _taps_figure(path: Path, taps: list[TapRecord], fit) -> Path:
     axes[-1, 0].set_xlabel("t [s]")
     fig.suptitle(f"Head accelerometer after each blow, low-passed at {MAX_MODE_HZ:g} Hz: measured and fitted model\n"
                  f"(rms residual {fit.rms_residual:.3g} of {fit.rms_measured:.3g} m/s²)", fontsize=10)
+    return finish_figure(path, fig)
+
+
+def _finite_or_none(values) -> list:
+    return [float(v) if np.isfinite(v) else None for v in np.asarray(values, float)]
+
+
+def _static_summary(static: Path, static_fit, fit, combined) -> dict:
+    """flexibility/1's ``static`` section: the static test's estimates, the tap fit beside them, the wrist switch."""
+    tap = np.asarray(fit.stiffness, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where((tap > 0) & static_fit.significant, static_fit.stiffness / tap, np.nan)
+    return {
+        "data": str(static),
+        "method": "static load test: loaded-minus-unloaded tool displacements (tracker) less the resolvers' share, "
+                  "compliances by bounded linear least squares (rx90.model.stiffness)",
+        "loads": static_fit.loads,
+        # per joint 1..6; null where the compliance is not SIGNIFICANCE std above zero (rigid at this resolution)
+        "stiffness_Nm_per_rad": _finite_or_none(static_fit.stiffness),
+        "stiffness_std_Nm_per_rad": _finite_or_none(static_fit.stiffness_std),
+        "stiffness_lower_bound_Nm_per_rad": _finite_or_none(static_fit.stiffness_lower_bound),
+        "compliance_rad_per_Nm": static_fit.compliance.tolist(),
+        "compliance_std_rad_per_Nm": static_fit.compliance_std.tolist(),
+        "significant": [bool(x) for x in static_fit.significant],
+        "significance_std": SIGNIFICANCE,
+        "residual_rms_m": static_fit.residual_rms_m,
+        "residual_rms_rad": static_fit.residual_rms_rad,
+        "noise_scale_m": static_fit.sigma,
+        # joints 1-4: the tap fit's values stay in the model; the static ones are the cross-check
+        "static_over_tap": _finite_or_none(ratio),
+        "joints_from_static": list(STATIC_JOINTS),
+        "damping_note": f"joints {', '.join(map(str, STATIC_JOINTS))}: a damping-ratio prior of {DAMPING_PRIOR:g} "
+                        "(not a measurement: a static test has no dynamics) with the transmission's own inertia",
+        "wrist_in_model": combined.wrist_in_model,
+        "wrist_reason": combined.reason,
+        # what the 6-vectors hold once the model accepts the elastic coupled wrist
+        "with_wrist_stiffness_Nm_per_rad": combined.static_stiffness.tolist(),
+        "with_wrist_damping_Nm_s_per_rad": combined.static_damping.tolist(),
+    }
+
+
+def _static_figure(path: Path, static_fit, fit) -> Path:
+    """Measured against fitted tool displacements per load (positions, rotations) and the stiffness bars."""
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.6), gridspec_kw={"width_ratios": [1, 1, 1.3]})
+    for ax, part, scale, unit in ((axes[0], slice(0, 3), 1e6, "µm"), (axes[1], slice(3, 6), 1e6, "µrad")):
+        measured = static_fit.measured[:, part] * scale
+        predicted = static_fit.predicted[:, part] * scale
+        for k, axis in enumerate("xyz"):
+            ax.plot(measured[:, k], predicted[:, k], "o", ms=3.5, alpha=0.8, label=axis)
+        low, high = float(min(measured.min(), predicted.min())), float(max(measured.max(), predicted.max()))
+        ax.plot([low, high], [low, high], color="0.5", lw=0.8)
+        ax.set_xlabel(f"measured (tracker less resolvers) [{unit}]")
+        ax.set_ylabel(f"fitted [{unit}]")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8, title="world axis", title_fontsize=8)
+    axes[0].set_title(f"focal point shift per load (rms residual {static_fit.residual_rms_m * 1e6:.1f} µm)", fontsize=9)
+    axes[1].set_title(f"head rotation per load (rms residual {static_fit.residual_rms_rad * 1e6:.0f} µrad)", fontsize=9)
+    ax = axes[2]
+    joints = np.arange(1, 7)
+    static_k = np.where(static_fit.significant, static_fit.stiffness, static_fit.stiffness_lower_bound)
+    static_err = np.where(static_fit.significant, static_fit.stiffness_std, 0.0)
+    ax.bar(joints - 0.2, static_k, 0.4, yerr=static_err, capsize=3, label="static test (±1 std)")
+    for j in np.flatnonzero(~static_fit.significant):
+        ax.annotate("rigid ≥", (joints[j] - 0.2, static_k[j]), ha="center", va="bottom", fontsize=7)
+    tap = np.asarray(fit.stiffness, float)
+    shown = tap > 0
+    ax.bar(joints[shown] + 0.2, tap[shown], 0.4, yerr=np.asarray(fit.stiffness_std)[shown], capsize=3,
+           label="impact test (±1 std)")
+    ax.set_yscale("log")
+    ax.set_xticks(joints)
+    ax.set_xlabel("transmission (joint)")
+    ax.set_ylabel("stiffness [N·m/rad]")
+    ax.set_title("joint stiffness: static vs impact test (5, 6 outside the tap's band)", fontsize=9)
+    ax.grid(True, axis="y", which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.suptitle(f"Static load test: {static_fit.loads} loads, tool displacement measured vs fitted and the compliances",
+                 fontsize=10)
     return finish_figure(path, fig)

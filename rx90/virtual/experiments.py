@@ -884,8 +884,8 @@ class StaticLoadSettings:
     reflectors: tuple = REFLECTORS_TOOL
 
     def quick(self) -> "StaticLoadSettings":
-        """The welding pose alone, shorter holds (tests)."""
-        return replace(self, poses=self.poses[:1], settle_s=0.2, average_s=0.05)
+        """The first two poses, shorter holds (tests)."""
+        return replace(self, poses=self.poses[:2], settle_s=0.2, average_s=0.05)
 
     @property
     def state_s(self) -> float:
