@@ -137,8 +137,18 @@ $(OUT)/diagnose/diagnosis.json: $(MEAS)/hidden/excitation.parquet $(PARAMS)
 $(MEAS)/tap/tap.parquet: $(ROBOT) $(STAMP)
 	$(RX90) measure tap --robot $(ROBOT) $(PLANT_EFFECTS) --seed 6 --out $(MEAS)/tap
 
-$(FLEX): $(MEAS)/tap/tap.parquet $(PARAMS)
-	$(RX90) fit-flexibility --data $< --robot $(ROBOT) --params $(PARAMS) --out $(OUT)/flexibility
+# a static load test (every transmission's stiffness, the coupled wrist's 5 and 6 too, which the tap's
+# 40 Hz band cannot see): three held poses x six load axes (forces along the world axes at the focal
+# point, moments about the tool axes), each in the cycle -w, 0, +w, 0, -w of 0.5 s held states;
+# the laser tracker's three reflectors, load cell and resolvers averaged per state. 45 s of plant
+# time, about 4 s; the static estimates go into flexibility/1 beside the tap fit's (joints 1-4 keep
+# the tap's; 5 and 6 enter the model's vectors once its closed loop accepts an elastic coupled wrist)
+$(MEAS)/static/static_load.parquet: $(ROBOT) $(STAMP)
+	$(RX90) measure static-load --robot $(ROBOT) $(PLANT_EFFECTS) --seed 7 --out $(MEAS)/static
+
+$(FLEX): $(MEAS)/tap/tap.parquet $(MEAS)/static/static_load.parquet $(PARAMS)
+	$(RX90) fit-flexibility --data $< --robot $(ROBOT) --params $(PARAMS) --static $(MEAS)/static/static_load.parquet \
+	  --out $(OUT)/flexibility
 
 # the closed loop fitted on the tracking error (thesis 2.3's cabinet and 3.8.3's hand-tuned c0): the
 # cabinet's computation delay and interpolator tangents over the whole logs, then c0 per friction model

@@ -347,7 +347,22 @@ def _flexibility_section(doc: Document) -> str:
             f"candle {_number(d.get('frequency_hz_candle'))} Hz; "
             f"{'rigid within the band' if d.get('rigid_within_band') else 'a transmission mode within the band'} "
             f"{_e(d.get('band_hz'))} Hz</p>")
-    return note + _table(["joint", "stiffness [N·m/rad]", "damping [N·m·s/rad]", "damping ratio"], rows)
+    return note + _table(["joint", "stiffness [N·m/rad]", "damping [N·m·s/rad]", "damping ratio"], rows) + _static_table(d)
+
+
+def _static_table(d: dict) -> str:
+    """flexibility/1's static load test beside the tap fit (empty without one)."""
+    st = d.get("static")
+    if not isinstance(st, dict) or "stiffness_Nm_per_rad" not in st:
+        return ""
+    rows = []
+    for j, k in enumerate(st["stiffness_Nm_per_rad"]):
+        std = (st.get("stiffness_std_Nm_per_rad") or [None] * 6)[j]
+        shown = f"{_number(k)} ± {_number(std)}" if k is not None else f"rigid (≥ {_number(st['stiffness_lower_bound_Nm_per_rad'][j])})"
+        rows.append([str(j + 1), shown, _number((st.get("static_over_tap") or [None] * 6)[j])])
+    note = (f"<p>static load test: {_e(st.get('loads'))} loads, rms residual {_number(1e6 * st['residual_rms_m'])} µm; the wrist "
+            f"(5, 6) {'in the model' if st.get('wrist_in_model') else 'not in the model: ' + _e(st.get('wrist_reason'))}</p>")
+    return note + _table(["joint", "static stiffness [N·m/rad] (± std)", "static / tap"], rows)
 
 
 def _damping_ratios(d: dict) -> list:
