@@ -1050,7 +1050,7 @@ def measure_static_load(
     robot: Path = RobotOption("Robot config (the nominal robot)."),
     effects: Optional[str] = EffectsOption,
     seed: int = SeedOption,
-    quick: bool = typer.Option(False, "--quick", help="One pose, shorter holds (tests, previews)."),
+    quick: bool = typer.Option(False, "--quick", help="Two poses, shorter holds (tests, previews)."),
     out: Path = typer.Option(Path("artefacts/measure"), "--out", help="Folder for static_load.parquet."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,

@@ -162,8 +162,10 @@ VALIDATION = Schema("validation", 1, "json", metadata=("robot",), description="v
 FLEXIBILITY = Schema(
     "flexibility", 1, "json",
     required=("stiffness_Nm_per_rad", "damping_Nm_s_per_rad"),
+    optional=("static",),
     metadata=("robot",),
-    description="fitted joint stiffness [N m/rad] and damping [N m s/rad]",
+    description="fitted joint stiffness [N m/rad] and damping [N m s/rad]; 'static': a static load test's "
+                "per-transmission estimates (rx90 fit-flexibility --static)",
 )
 TRACKING = Schema(
     "tracking", 1, "json",

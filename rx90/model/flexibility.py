@@ -49,7 +49,9 @@ Estimation (:func:`fit_flexibility`), output error through the closed loop:
    corner by a quasi-static bound (peak inertial torque over stiffness; the same bound gives
    84 µm for joint 4 where the closed loop shows 17 µm); the wrist's 5 and 6 (80-120 Hz) by up
    to 60-90 µm at corners by that bound, which the model, whose coupled wrist is rigid
-   (:func:`rx90.model.closed_loop.check_elasticity`), cannot represent.
+   (:func:`rx90.model.closed_loop.check_elasticity`), cannot represent. Their stiffness (and, as a
+   cross-check, every joint's) comes from a static load test instead (:mod:`rx90.model.stiffness`,
+   ``rx90 fit-flexibility --static``), outside any band.
 
 Pure functions and small classes; no I/O (the stage is :mod:`rx90.pipeline.fit_flexibility`).
 """

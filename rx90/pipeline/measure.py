@@ -274,6 +274,12 @@ def _up_to_date(measurement: Path, inputs, configs, arguments, effects: dict, se
     return document.get("summary")
 
 
+def _stored(measurement: Path, robot: Path, arguments: dict, effects: dict, seed: int) -> MeasureResult | None:
+    """The stored result of an experiment that reads only the robot config, when it is up to date."""
+    summary = _up_to_date(measurement, [], [robot], arguments, effects, seed)
+    return None if summary is None else MeasureResult(measurement, truth_path_for(measurement), summary, skipped=True)
+
+
 def _write(measurement: Path, table, schema: str, command: str, arguments: dict, inputs, configs, extra: dict,
            virtual: VirtualRobot, seed: int, summary: dict) -> Path:
     provenance = Provenance.new(schema, command, arguments, inputs=inputs, configs=configs, extra=extra)
@@ -585,27 +591,17 @@ def run_measure_tap(
     effects = parse_effects(effects)
     measurement = out / "tap.parquet"
     arguments = {"experiment": "tap", "seed": int(seed), "quick": bool(quick)}
-    if not force:
-        summary = _up_to_date(measurement, [], [robot], arguments, effects, int(seed))
-        if summary is not None:
-            return MeasureResult(measurement, truth_path_for(measurement), summary, skipped=True)
+    stored = None if force else _stored(measurement, robot, arguments, effects, int(seed))
+    if stored is not None:
+        return stored
     virtual, nominal = _virtual(robot, effects, int(seed), accelerometer=True)
     settings = TapSettings().quick() if quick else TapSettings()
     start = time.perf_counter()
     result = run_tap(virtual, settings, seed=int(seed), progress=progress)
     elapsed = time.perf_counter() - start
     table = result.table
-    summary = {
-        "experiment": "tap",
-        "measurement": str(measurement),
-        "truth": str(truth_path_for(measurement)),
-        "samples": int(len(table)),
-        "taps": len(result.meta["taps"]),
-        "simulated_s": round(result.simulated_s, 3),
-        "wall_s": round(elapsed, 2),
-        "effects": _effects_summary(virtual),
-        "seed": int(seed),
-    }
+    summary = _log_summary("tap", measurement, table, virtual, int(seed), result.simulated_s, elapsed,
+                           taps=len(result.meta["taps"]))
     extra = {"robot": nominal.name, **result.meta}
     _write(measurement, table, MEASUREMENT_SCHEMA, command, arguments, [], [robot], extra, virtual, int(seed), summary)
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
@@ -656,7 +652,7 @@ def run_measure_static_load(
 ) -> MeasureResult:
     """Static load test of the held welding head (joint stiffness) -> ``out/static_load.parquet``.
 
-    Three poses (``quick``: the welding pose alone, shorter holds), six load axes each (forces along
+    Three poses (``quick``: the first two, shorter holds), six load axes each (forces along
     the world axes at the focal point, moments about the tool axes), planned with the data sheet's
     model (:func:`static_load_plan`), run by :func:`rx90.virtual.experiments.run_static_load`.
     """
@@ -664,10 +660,9 @@ def run_measure_static_load(
     effects = parse_effects(effects)
     measurement = out / "static_load.parquet"
     arguments = {"experiment": "static_load", "seed": int(seed), "quick": bool(quick)}
-    if not force:
-        summary = _up_to_date(measurement, [], [robot], arguments, effects, int(seed))
-        if summary is not None:
-            return MeasureResult(measurement, truth_path_for(measurement), summary, skipped=True)
+    stored = None if force else _stored(measurement, robot, arguments, effects, int(seed))
+    if stored is not None:
+        return stored
     virtual, nominal = _virtual(robot, effects, int(seed))
     settings = StaticLoadSettings().quick() if quick else StaticLoadSettings()
     plan = static_load_plan(nominal, settings)
