@@ -112,7 +112,6 @@ from rx90.errors import Rx90Error
 from rx90.model.closed_loop import (
     FR_CT,
     KIND_SPRING,
-    N_SCRATCH,
     S_MASS,
     S_VECTORS,
     S_W_FACTOR,
@@ -132,6 +131,7 @@ from rx90.model.closed_loop import (
     _model_velocities,
     _plant_blocks,
     controller_tick,
+    new_scratch,
     simulate,
     step_begin,
     step_end,
@@ -889,14 +889,16 @@ def ltv_inverse_dynamics(matrices, vectors, q, qd, qdd, rotor, tau):
 def _kernel_sources_digest() -> int:
     """A number that changes with the sources of the engine kernels :func:`_ltv_loop` links in.
 
-    numba's cache checks only the time stamp of this file, not of closed_loop.py and
-    controller.py whose kernels it compiles in; as a closure constant this number is part of the
-    cache key (numba hashes closure variables), so an edited engine recompiles the loop.
+    numba's cache checks only the time stamp of this file, not of the closed loop's kernels,
+    blocks (their parameter rows) and controller and the friction laws whose kernels it compiles
+    in; as a closure constant this number is part of the cache key (numba hashes closure
+    variables), so an edited engine recompiles the loop.
     """
-    from rx90.model import closed_loop, controller
+    from rx90.model import closed_loop, controller, friction_laws
+    from rx90.model.closed_loop import blocks, kernels
 
     digest = hashlib.sha256()
-    for module in (closed_loop, controller):
+    for module in (closed_loop, kernels, blocks, controller, friction_laws):
         with open(module.__file__, "rb") as handle:
             digest.update(handle.read())
     return int(digest.hexdigest()[:15], 16)
@@ -1261,7 +1263,7 @@ class LTVArm:
         """
         spring = int(np.flatnonzero(loop.schedule[0] == KIND_SPRING)[0])
         loop.params[spring, SP_SCALARS, 4] = 0.0
-        scratch = np.zeros((5, N_SCRATCH, BUS_WIDTH))
+        scratch = new_scratch()
         extra = self.extra_torque
         if extra is not None:
             extra.bind(loop, bus)
@@ -1378,7 +1380,7 @@ class LTVSensitivityArm(LTVArm):
             raise Rx90Error("the sensitivity columns take rigid joints only", field="joint_stiffness")
         spring = int(np.flatnonzero(loop.schedule[0] == KIND_SPRING)[0])
         loop.params[spring, SP_SCALARS, 4] = 0.0
-        scratch = np.zeros((5, N_SCRATCH, BUS_WIDTH))
+        scratch = new_scratch()
         n_cols = self.forcing.shape[0]
         friction = loop.block_index("friction")
         col_pf = np.ascontiguousarray(loop.params[friction][None] + self.friction_rows)

@@ -385,21 +385,84 @@ class Robot:
                             field="flexibility")
         return self.joint_elasticity(cfg.frequency, [j - 1 for j in cfg.joints], cfg.damping_ratio)
 
+    def transmission_coupling(self) -> np.ndarray:
+        """A = diag(T)^-1 T (6, 6): the transmission deflections referred to the joint side are
+        delta = A (theta - q), theta = T^-1 phi the rotor angles referred to the joint side (thesis 2.3).
+
+        Each row of the gear matrix divided by its diagonal: A = I on uncoupled joints; on the
+        RX90B's wrist delta_6 = (phi_6 - n56 q_5) / n6 - q_6. The tensions s = K delta + D delta'
+        act on the links as A^T s and on the rotors as -A^T s (joint side).
+        """
+        T = self.gear_matrix
+        return T / np.diag(T)[:, None]
+
+    def coupled_joints(self) -> np.ndarray:
+        """(6, 6) booleans: joints i != j coupled in the gear matrix T or sharing a friction model (C).
+
+        Elastic joints must be closed under this coupling (:meth:`elastic_groups`).
+        """
+        T = self.gear_matrix
+        C = np.asarray(self.friction.coupling_matrix, float) != 0.0
+        coupled = (T != 0.0) | (T.T != 0.0) | ((C.T.astype(int) @ C.astype(int)) > 0)
+        np.fill_diagonal(coupled, False)
+        return coupled
+
+    def elastic_groups(self, stiffness) -> list[np.ndarray]:
+        """The elastic joints (stiffness > 0) as groups of coupled joints (:meth:`coupled_joints`), 0-based,
+        ascending: singletons on uncoupled joints, (4, 5) for an elastic RX90B wrist.
+
+        Raises an :class:`Rx90Error` (field ``joint_stiffness``) when an elastic joint is coupled to a
+        rigid one: coupled transmissions are elastic together (5 iff 6 on the RX90B).
+        """
+        elastic = np.asarray(stiffness, float) > 0.0
+        coupled = self.coupled_joints()
+        groups, seen = [], set()
+        for start in np.flatnonzero(elastic):
+            if start in seen:
+                continue
+            group, frontier = {int(start)}, [int(start)]
+            while frontier:
+                j = frontier.pop()
+                for i in np.flatnonzero(coupled[j]):
+                    if not elastic[i]:
+                        raise Rx90Error(f"joint {j + 1} is elastic but joint {i + 1}, coupled to it (gear matrix or a "
+                                        f"shared friction model), is rigid: coupled joints are elastic together; give "
+                                        f"joints {sorted({j + 1, int(i) + 1})} both a stiffness > 0 or both 0",
+                                        field="joint_stiffness")
+                    if int(i) not in group:
+                        group.add(int(i))
+                        frontier.append(int(i))
+            seen |= group
+            groups.append(np.array(sorted(group)))
+        return groups
+
+    def transmission_stiffness(self, stiffness) -> np.ndarray:
+        """A^T K A (6, 6) [N·m/rad]: the transmissions' stiffness seen by the link (and the rotor)
+        deflection theta - q, K = diag(k) (:meth:`transmission_coupling`); diag(k) on uncoupled joints."""
+        A = self.transmission_coupling()
+        return A.T @ np.diag(np.asarray(stiffness, float)) @ A
+
     def static_deflection(self, theta: np.ndarray, stiffness: np.ndarray, iterations: int = 4) -> np.ndarray:
         """Link angles q at rest behind elastic joints held at motor angles ``theta`` (N, 6) [rad].
 
-        Static equilibrium k_j (theta_j - q_j) = g_j(q) + spring_j(q) on the elastic joints (g by
-        Pinocchio's generalised gravity), solved by fixed-point iteration from q = theta; it
-        contracts while the gravity stiffness dg/dq is small against k (a relative step of about
-        |dg/dq| / k, below 1e-2 for the RX90B). Rigid joints keep q = theta.
+        Static equilibrium A^T K A (theta - q) = g(q) + spring(q) on the elastic joints (g by
+        Pinocchio's generalised gravity; A^T K A = diag(k) on uncoupled joints, a 2x2 block on a
+        coupled wrist, :meth:`transmission_stiffness`), solved by fixed-point iteration from
+        q = theta; it contracts while the gravity stiffness dg/dq is small against k (a relative
+        step of about |dg/dq| / k, below 1e-2 for the RX90B). Rigid joints keep q = theta.
         """
         theta = np.atleast_2d(np.asarray(theta, float))
         k = np.asarray(stiffness, float)
-        elastic = k > 0.0
+        groups = self.elastic_groups(k)
+        S = self.transmission_stiffness(k)
         q = theta.copy()
         for _ in range(iterations):
             held = self.holding_torque(q)
-            q[:, elastic] = theta[:, elastic] - held[:, elastic] / k[elastic]
+            for g in groups:
+                if g.size == 1:
+                    q[:, g] = theta[:, g] - held[:, g] / k[g]
+                else:
+                    q[:, g] = theta[:, g] - np.linalg.solve(S[np.ix_(g, g)], held[:, g].T).T
         return q
 
     # ---------------------------------------------------------------------------- spring

@@ -47,7 +47,9 @@ SP_A, SP_BZ, SP_R0, SP_T0, SP_SCALARS = 0, 1, 2, 5, 6  # R0 rows 2..4; scalars: 
 # drive block parameter rows: 0..5 gear matrix T, 6 motor constants
 DR_K = 6
 # transmission block parameter rows (elastic joints, two-mass): stiffness, damping, on, rotor inertia
-TR_K, TR_D, TR_ON, TR_JR = 0, 1, 2, 3
+# J_R (rows 3..8, the elastic block of T^T J^(m) T), deflection map A = diag(T)^-1 T (rows 9..14,
+# A[k, j] in row TR_A + k, elastic block only)
+TR_K, TR_D, TR_ON, TR_JR, TR_A = 0, 1, 2, 3, 9
 
 
 # --------------------------------------------------------------------------------------------
@@ -161,55 +163,71 @@ def arm_block(robot: Robot, q0: np.ndarray, qd0: np.ndarray, elastic: np.ndarray
                  initial_state=state, divider=0, description="M^N(q) qdd = T^(m) + T^(x) - c - g - spring - T^(f)")
 
 
+def elastic_rotor_inertia(robot: Robot, elastic) -> np.ndarray:
+    """J_R (6, 6) [kg·m²]: the elastic block of the rotor inertia T^T J^(m) T (thesis 2.5), zero elsewhere.
+
+    n_j² J^(m)_j on an uncoupled elastic joint; on the RX90B's elastic wrist the full 2x2 block
+    [[n5² J5 + n56² J6, n56 n6 J6], [n56 n6 J6, n6² J6]]. Closure of the elastic set under the
+    gear coupling (:meth:`Robot.elastic_groups`) makes it block-diagonal against the rigid joints.
+    """
+    e = np.asarray(elastic, bool)
+    T = robot.gear_matrix
+    rotor = (T[:, :, None] * T[:, None, :] * np.asarray(robot.motor_inertia, float)[:, None, None]).sum(axis=0)
+    return np.where(np.outer(e, e), rotor, 0.0)
+
+
 def transmission_block(robot: Robot, stiffness: np.ndarray, damping: np.ndarray, q_motor0: np.ndarray,
                        qd0: np.ndarray) -> Block:
-    """Elastic transmissions, two-mass model per joint j with stiffness k_j > 0 (joint side).
+    """Elastic transmissions, two-mass model with per-transmission stiffness k_j > 0 and damping d_j.
 
-    States theta_j, omega_j: the motor angle and velocity referred to the joint side, phi_j / n_j
-    [rad, rad/s]. The rotor J_r,j = n_j² J^(m)_j [kg·m²] carries the motor torque and the joint's
-    friction; the link sees the transmission torque::
+    States theta, omega: the rotor angles and velocities referred to the joint side, theta = T^-1 phi
+    [rad, rad/s]. The transmission deflections (joint side) are delta = A (theta - q),
+    A = diag(T)^-1 T (:meth:`Robot.transmission_coupling`; the identity on uncoupled joints, on
+    the RX90B wrist delta_6 = (phi_6 - n56 q_5) / n6 - q_6, the plant's own tendon), their
+    tensions s = K delta + D delta'. On the elastic set E::
 
-        J_r omega' = T^(m)_j - T^(f)_j(omega) - tau_t,     tau_t = k (theta - q_j) + d (omega - qd_j),
-        link j:  ... = tau_t + T^(x)_j   (instead of T^(m)_j - T^(f)_j)
+        J_R omega' = T^(m)_E - T^(f)_E(omega) - tau_t,     tau_t = A^T s,
+        link:  ... = tau_t + T^(x)   (instead of T^(m) - T^(f) on E)
 
-    Outputs: q_motor, qd_motor (theta, omega on elastic joints, q, qd on rigid ones) for the
-    resolver and the friction; transmission_torque [N·m] (zero on rigid joints). Elastic joints
-    must be uncoupled in the gear matrix and in the friction models (RX90B: joints 1-4).
+    with J_R the elastic block of T^T J^(m) T (:func:`elastic_rotor_inertia`) and the friction of
+    the models on E at the rotor velocities w = C omega. Outputs: q_motor, qd_motor (theta, omega
+    on elastic joints, q, qd on rigid ones) for the resolver and the friction;
+    transmission_torque tau_t [N·m] (zero on rigid joints). E must be closed under the coupling
+    of the gear matrix and the friction models (:func:`check_elasticity`).
     """
     stiffness = np.asarray(stiffness, float)
     damping = np.asarray(damping, float)
     elastic = stiffness > 0.0
-    T = robot.gear_matrix
-    p = np.zeros((4, BUS_WIDTH))
+    block = np.outer(elastic, elastic)
+    p = np.zeros((TR_A + N_JOINTS, BUS_WIDTH))
     p[TR_K, :6] = stiffness
     p[TR_D, :6] = np.where(elastic, damping, 0.0)
     p[TR_ON, :6] = elastic.astype(float)
-    p[TR_JR, :6] = np.where(elastic, np.diag(T) ** 2 * robot.motor_inertia, 0.0)
+    p[TR_JR : TR_JR + N_JOINTS, :6] = elastic_rotor_inertia(robot, elastic)
+    p[TR_A : TR_A + N_JOINTS, :6] = np.where(block, robot.transmission_coupling(), 0.0)
     state = np.zeros((2, BUS_WIDTH))
     state[0, :6], state[1, :6] = q_motor0, qd0
     return Block("transmission", KIND_TRANSMISSION, inputs=("motor_torque", "q", "qd"),
                  outputs=("q_motor", "qd_motor", "transmission_torque"), states=("theta", "omega"),
-                 param_rows=("stiffness", "damping", "elastic", "rotor_inertia"), params=p, initial_state=state,
-                 divider=0, description="two-mass elastic transmissions: rotor (motor torque, friction) - spring - link")
+                 param_rows=("stiffness", "damping", "elastic", *(f"rotor_inertia_row{j + 1}" for j in range(N_JOINTS)),
+                             *(f"deflection_row{j + 1}" for j in range(N_JOINTS))),
+                 params=p, initial_state=state, divider=0,
+                 description="two-mass elastic transmissions: rotor (motor torque, friction) - spring - link")
 
 
 def check_elasticity(robot: Robot, stiffness, damping) -> tuple[np.ndarray, np.ndarray]:
-    """Validate per-joint transmission stiffness [N·m/rad] (0: rigid) and damping [N·m·s/rad]."""
+    """Validate per-transmission stiffness [N·m/rad] (0: rigid) and damping [N·m·s/rad].
+
+    Coupled joints (gear matrix, shared friction models: the RX90B's 5 and 6) are elastic
+    together, so that a friction model never mixes a rotor and a link (:meth:`Robot.elastic_groups`).
+    """
     stiffness = np.broadcast_to(np.asarray(stiffness, float), (N_JOINTS,)).copy()
     damping = np.zeros(N_JOINTS) if damping is None else np.broadcast_to(np.asarray(damping, float), (N_JOINTS,)).copy()
     if not (np.all(np.isfinite(stiffness)) and np.all(stiffness >= 0) and np.all(np.isfinite(damping))
             and np.all(damping >= 0)):
         raise Rx90Error(f"joint stiffness and damping must be finite and >= 0, got {stiffness}, {damping}",
                         field="joint_stiffness")
-    T = robot.gear_matrix
-    C = np.asarray(robot.friction.coupling_matrix, float)
-    for j in np.flatnonzero(stiffness > 0):
-        off_diagonal = np.abs(np.delete(T[j], j)).max() + np.abs(np.delete(T[:, j], j)).max()
-        models = np.flatnonzero(C[:, j] != 0.0)
-        shared = any(np.count_nonzero(C[m]) > 1 for m in models)
-        if off_diagonal > 0 or shared:
-            raise Rx90Error(f"joint {j + 1} is coupled to other joints (gear matrix or friction models); "
-                            "only uncoupled joints may be elastic", field="joint_stiffness")
+    robot.elastic_groups(stiffness)
     return stiffness, damping
 
 
@@ -220,11 +238,27 @@ MAX_TRANSMISSION_OMEGA_H = 0.5
 
 
 def _transmission_omega(robot: Robot, stiffness: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Rotor-spring-link mode of each elastic joint, omega = sqrt(k (1/J_rotor + 1/M_jj(q))) [rad/s] (0: rigid)."""
+    """Highest rotor-spring-link mode of each elastic joint's group [rad/s] (0: rigid).
+
+    The rotors J_R against the links M (link-side inertia at q, the other joints locked) on the
+    springs S = A^T K A: J_R theta'' = -S (theta - q), M q'' = S (theta - q), so the deflection
+    x = theta - q rings at the eigenvalues omega² of (J_R^-1 + M^-1) S. For an uncoupled joint
+    that is omega = sqrt(k (1/J_rotor + 1/M_jj)); a coupled group (the RX90B wrist) takes its 2x2
+    (n x n) eigenproblem's highest mode for each of its joints.
+    """
     stiffness = np.asarray(stiffness, float)
     rotor = np.diag(robot.gear_matrix) ** 2 * np.asarray(robot.motor_inertia, float)
-    M = np.diag(robot.mass_matrix(np.asarray(q, float)) - robot.rotor_inertia())
-    return np.sqrt(np.maximum(stiffness, 0.0) * (1.0 / rotor + 1.0 / M))
+    M_link = robot.mass_matrix(np.asarray(q, float)) - robot.rotor_inertia()
+    omega = np.sqrt(np.maximum(stiffness, 0.0) * (1.0 / rotor + 1.0 / np.diag(M_link)))
+    groups = [g for g in robot.elastic_groups(stiffness) if g.size > 1]
+    if groups:
+        J_R = elastic_rotor_inertia(robot, stiffness > 0)
+        S = robot.transmission_stiffness(stiffness)
+        for g in groups:
+            ix = np.ix_(g, g)
+            w2 = np.linalg.eigvals((np.linalg.inv(J_R[ix]) + np.linalg.inv(M_link[ix])) @ S[ix]).real
+            omega[g] = math.sqrt(max(float(w2.max()), 0.0))
+    return omega
 
 
 def transmission_substeps(robot: Robot, stiffness, q) -> int:

@@ -20,7 +20,7 @@ from rx90.model.robot import Robot
 from rx90.model.closed_loop.blocks import TR_ON, _check_transmission_step, check_elasticity
 from rx90.model.closed_loop.hooks import ExtraTorque, _as_hook
 from rx90.model.closed_loop.kernels import (
-    N_SCRATCH, S_VECTORS, Y_K1, Y_Q, Y_QD, arm_acceleration, record_bus, step_begin, step_end
+    S_VECTORS, Y_K1, Y_Q, Y_QD, arm_acceleration, new_scratch, record_bus, step_begin, step_end
 )
 from rx90.model.closed_loop.wiring import ClosedLoop, build_closed_loop
 
@@ -402,7 +402,7 @@ def _run_ros2(loop, bus, record, record_rows, n_ticks, h, t0, substeps, hook, ta
     schedule, states, params, ports = loop.schedule, loop.states, loop.params, loop.ports
     arm = loop.block_index("arm")
     q, v = states[arm, 0, :6], states[arm, 1, :6]
-    scratch = np.zeros((5, N_SCRATCH, BUS_WIDTH))
+    scratch = new_scratch()
     Y = scratch[S_VECTORS]
     q_stage, v_stage, k1 = Y[Y_Q, :6], Y[Y_QD, :6], Y[Y_K1, :6]
     zero = np.zeros(N_JOINTS)
@@ -456,7 +456,7 @@ def _run_rk4(loop, bus, record, record_rows, n_ticks, h, t0, substeps, hook):
     schedule, states, params, ports = loop.schedule, loop.states, loop.params, loop.ports
     arm = loop.block_index("arm")
     q, v = states[arm, 0, :6], states[arm, 1, :6]
-    scratch = np.zeros((5, N_SCRATCH, BUS_WIDTH))
+    scratch = new_scratch()
     zero = np.zeros(N_JOINTS)
     row_q, row_qd, row_qdd = loop.row("arm.q"), loop.row("arm.qd"), loop.row("arm.qdd")
     extra_row = bus[loop.row("extra_torque.extra_torque"), :6]

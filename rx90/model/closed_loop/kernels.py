@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 
 import numba
+import numpy as np
 
 from rx90.model import controller as ctl
 from rx90.model.controller import BUS_WIDTH, N_JOINTS
@@ -15,7 +16,7 @@ from rx90.model.friction_laws import stribeck_decay, viscous_law
 from rx90.model.closed_loop.blocks import (
     DR_K, FR_ACTIVE, FR_ARCTAN_C, FR_C0, FR_C1, FR_CT, FR_DELTA, FR_OFFSET, FR_LEVEL_NEG, FR_LEVEL_POS, FR_MODE, FR_QD_S,
     FR_STRIBECK, FR_VISC_KIND, FR_VISC_MAG, FR_VISC_SHAPE, G_FLOOR, KIND_ARM, KIND_FRICTION, KIND_SPRING,
-    KIND_TRANSMISSION, ROS2_GAMMA, SP_A, SP_BZ, SP_R0, SP_SCALARS, SP_T0, TR_D, TR_JR, TR_K, TR_ON
+    KIND_TRANSMISSION, ROS2_GAMMA, SP_A, SP_BZ, SP_R0, SP_SCALARS, SP_T0, TR_A, TR_D, TR_JR, TR_K, TR_ON
 )
 
 
@@ -247,14 +248,115 @@ def _cholesky_solve(L, b, x):
 
 # schedule rows (int64, (3, n_blocks))
 SCHED_KIND, SCHED_DIVIDER, SCHED_ORDER = 0, 1, 2
-# scratch (float64, (5, N_SCRATCH, BUS_WIDTH)): [0] stage vectors, [1] M^N, [2] chol(W), [3] chol(M^N), [4] W
-S_VECTORS, S_MASS, S_W_FACTOR, S_MASS_FACTOR, S_W = 0, 1, 2, 3, 4
+# scratch (float64, (N_SCRATCH_SLOTS, N_SCRATCH, BUS_WIDTH), :func:`new_scratch`): [0] stage vectors,
+# [1] M^N, [2] chol(W), [3] chol(M^N), [4] W, [5] the rotors' W_R, LDL^T-factored (elastic joints)
+S_VECTORS, S_MASS, S_W_FACTOR, S_MASS_FACTOR, S_W, S_ROTOR = 0, 1, 2, 3, 4, 5
+N_SCRATCH_SLOTS = 6
 # rows of scratch[S_VECTORS]: stage point q*, qd*, k1, z*, rhs, joint friction, model torques, slopes,
 # asperity levels at stage 1 and stage 2, model velocities at stage 1; elastic transmissions: the
-# velocities the friction sees (motor side), stage point theta*, omega*, rotor k1, rotor rhs, rotor W
+# velocities the friction sees (motor side), stage point theta*, omega*, rotor k1, rotor rhs (stage 1;
+# rotor k2 after stage 2), tensions s (then the rotor rhs of stage 2), transmission torques A^T s
 Y_Q, Y_QD, Y_K1, Y_Z, Y_RHS, Y_FRICTION, Y_MODEL, Y_SLOPE, Y_G0, Y_G1, Y_W0 = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10
-Y_VM, Y_TH, Y_OM, Y_K1M, Y_RM, Y_WM = 11, 12, 13, 14, 15, 16
-N_SCRATCH = 17
+Y_VM, Y_TH, Y_OM, Y_K1M, Y_RM, Y_S, Y_TAU = 11, 12, 13, 14, 15, 16, 17
+N_SCRATCH = 18
+
+
+def new_scratch():
+    """Zeroed scratch space of the ROS2 stage kernels (:func:`step_begin`, :func:`step_end`)."""
+    return np.zeros((N_SCRATCH_SLOTS, N_SCRATCH, BUS_WIDTH))
+
+
+@numba.njit(cache=True)
+def _transmission_torque(pt, theta, q, omega, v, tension, tau):
+    """Tensions s = K A (theta - q) + D A (omega - v) and link torques tau = A^T s [N·m] on the elastic joints.
+
+    A = diag(T)^-1 T (the transmission block's deflection rows, :meth:`Robot.transmission_coupling`);
+    on an uncoupled joint tau = k (theta - q) + d (omega - qd), the same numbers.
+    """
+    for k in range(N_JOINTS):
+        if pt[TR_ON, k] == 0.0:
+            continue
+        delta = 0.0
+        rate = 0.0
+        for j in range(N_JOINTS):
+            if pt[TR_ON, j] != 0.0:
+                delta += pt[TR_A + k, j] * (theta[j] - q[j])
+                rate += pt[TR_A + k, j] * (omega[j] - v[j])
+        tension[k] = pt[TR_K, k] * delta + pt[TR_D, k] * rate
+    for j in range(N_JOINTS):
+        if pt[TR_ON, j] == 0.0:
+            continue
+        total = 0.0
+        for k in range(N_JOINTS):
+            if pt[TR_ON, k] != 0.0:
+                total += pt[TR_A + k, j] * tension[k]
+        tau[j] = total
+
+
+@numba.njit(cache=True)
+def _transmission_stage_matrices(pt, h, MN, W, F):
+    """The elastic block's W matrices (lower triangles): the rotors' into F, LDL^T-factored, and the links' in W.
+
+    With S = gamma h A^T (D + h K) A (the transmissions' d tau_t / d velocity, positions moving
+    by ~h v within the step): W_R = J_R + (W - M^N) + S, the friction's share of W (the models
+    on elastic joints act on the rotors) moving to the rotors, and the link's W = M^N + S there.
+    Rigid rows of F are the identity (unused).
+    """
+    for i in range(N_JOINTS):
+        for j in range(N_JOINTS):
+            F[i, j] = 1.0 if i == j else 0.0
+    for i in range(N_JOINTS):
+        if pt[TR_ON, i] == 0.0:
+            continue
+        for j in range(i + 1):
+            if pt[TR_ON, j] == 0.0:
+                continue
+            total = 0.0
+            for k in range(N_JOINTS):
+                total += pt[TR_A + k, i] * (pt[TR_D, k] + h * pt[TR_K, k]) * pt[TR_A + k, j]
+            spring = ROS2_GAMMA * h * total
+            F[i, j] = pt[TR_JR + i, j] + (W[i, j] - MN[i, j]) + spring
+            W[i, j] = MN[i, j] + spring
+    # LDL^T in place over the elastic joints: L below the diagonal, D on it (a diagonal W_R stays as it is,
+    # and the solves divide by it: the uncoupled transmissions' scalar arithmetic)
+    for i in range(N_JOINTS):
+        if pt[TR_ON, i] == 0.0:
+            continue
+        for j in range(i):
+            if pt[TR_ON, j] == 0.0:
+                continue
+            total = F[i, j]
+            for k in range(j):
+                if pt[TR_ON, k] != 0.0:
+                    total -= F[i, k] * F[j, k] * F[k, k]
+            F[i, j] = total / F[j, j]
+        total = F[i, i]
+        for k in range(i):
+            if pt[TR_ON, k] != 0.0:
+                total -= F[i, k] * F[i, k] * F[k, k]
+        F[i, i] = total
+
+
+@numba.njit(cache=True)
+def _rotor_solve(pt, F, b, x):
+    """Solve W_R x = b on the elastic joints, F = LDL^T of W_R (:func:`_transmission_stage_matrices`)."""
+    for i in range(N_JOINTS):
+        if pt[TR_ON, i] != 0.0:
+            total = b[i]
+            for k in range(i):
+                if pt[TR_ON, k] != 0.0:
+                    total -= F[i, k] * x[k]
+            x[i] = total
+    for i in range(N_JOINTS):
+        if pt[TR_ON, i] != 0.0:
+            x[i] = x[i] / F[i, i]
+    for i in range(N_JOINTS - 1, -1, -1):
+        if pt[TR_ON, i] != 0.0:
+            total = x[i]
+            for k in range(i + 1, N_JOINTS):
+                if pt[TR_ON, k] != 0.0:
+                    total -= F[k, i] * x[k]
+            x[i] = total
 
 
 @numba.njit(cache=True)
@@ -286,10 +388,12 @@ def step_begin(k_tick, h, bus, ports, params, states, schedule, interpolator_tab
     the bus rows ``record_rows`` in ``record[:, k_record]`` (k_record >= 0).
 
     Elastic joints (transmission block): the motor torque and the friction (at the rotor
-    velocity omega) act on the rotor J_r, the link gets tau_t = k (theta - q) + d (omega - qd); the
-    rotor's W = J_r + gamma h (friction slope + d + h k) and the link's W gains gamma h (d + h k)
-    on the diagonal (the transmission's own slopes, positions moving by ~h v within the step:
-    any W keeps ROS2 second order, these keep stiff transmissions stable).
+    velocities omega) act on the rotors J_R, the links get tau_t = A^T s, s = K A (theta - q) +
+    D A (omega - qd) (:func:`_transmission_torque`); the rotors' W_R = J_R + gamma h (C^T diag(slope) C
+    + A^T (D + h K) A) on the elastic block, a small symmetric solve (LDL^T; a division on an
+    uncoupled joint), and the links' W gains gamma h A^T (D + h K) A there
+    (:func:`_transmission_stage_matrices`; any W keeps ROS2 second order, these keep stiff
+    transmissions stable).
     """
     tripped = -1
     if k_tick >= 0:
@@ -332,12 +436,13 @@ def step_begin(k_tick, h, bus, ports, params, states, schedule, interpolator_tab
     bus[io_sp[1], 1] = spring2
     rhs[1] -= spring2
     if tr >= 0:
+        tau = Y[Y_TAU]
+        _transmission_torque(pt, theta, q, omega, v, Y[Y_S], tau)
         for j in range(N_JOINTS):
             if pt[TR_ON, j] != 0.0:
-                tau_t = pt[TR_K, j] * (theta[j] - q[j]) + pt[TR_D, j] * (omega[j] - v[j])
-                bus[io_tr[5], j] = tau_t
-                Y[Y_RM, j] = bus[io_tr[0], j] - friction[j] - tau_t
-                rhs[j] += tau_t - bus[io_arm[0], j] + friction[j]
+                bus[io_tr[5], j] = tau[j]
+                Y[Y_RM, j] = bus[io_tr[0], j] - friction[j] - tau[j]
+                rhs[j] += tau[j] - bus[io_arm[0], j] + friction[j]
     for m in range(BUS_WIDTH):
         bus[io_fr[2], m] = z[m]
     _cholesky(MN, scratch[S_MASS_FACTOR])
@@ -350,12 +455,7 @@ def step_begin(k_tick, h, bus, ports, params, states, schedule, interpolator_tab
                 extra += pf[FR_CT + i, m] * slope[m] * pf[FR_CT + j, m]
             W[i, j] = MN[i, j] + ROS2_GAMMA * h * extra
     if tr >= 0:
-        for j in range(N_JOINTS):
-            if pt[TR_ON, j] != 0.0:  # the friction slope belongs to the rotor (uncoupled joint)
-                rotor_slope = W[j, j] - MN[j, j]
-                spring = ROS2_GAMMA * h * (pt[TR_D, j] + h * pt[TR_K, j])  # d tau_t / d(velocity), q ~ q0 + h v
-                W[j, j] = MN[j, j] + spring
-                Y[Y_WM, j] = pt[TR_JR, j] + rotor_slope + spring
+        _transmission_stage_matrices(pt, h, MN, W, scratch[S_ROTOR])
     _cholesky(W, scratch[S_W_FACTOR])
     k1 = Y[Y_K1]
     _cholesky_solve(scratch[S_W_FACTOR], rhs, k1)
@@ -363,9 +463,9 @@ def step_begin(k_tick, h, bus, ports, params, states, schedule, interpolator_tab
         Y[Y_Q, j] = q[j] + h * v[j]
         Y[Y_QD, j] = v[j] + h * k1[j]
     if tr >= 0:
+        _rotor_solve(pt, scratch[S_ROTOR], Y[Y_RM], Y[Y_K1M])
         for j in range(N_JOINTS):
             if pt[TR_ON, j] != 0.0:
-                Y[Y_K1M, j] = Y[Y_RM, j] / Y[Y_WM, j]
                 Y[Y_TH, j] = theta[j] + h * omega[j]
                 Y[Y_OM, j] = omega[j] + h * Y[Y_K1M, j]
             else:
@@ -418,12 +518,18 @@ def step_end(h, bus, ports, params, states, schedule, tau_rnea, scratch):
         rhs[i] = residual
     rhs[1] -= spring2
     if tr >= 0:
+        tau = Y[Y_TAU]
+        _transmission_torque(pt, Y[Y_TH], Y[Y_Q], Y[Y_OM], Y[Y_QD], Y[Y_S], tau)
+        rotor_rhs = Y[Y_S]  # (the tensions are spent)
         for j in range(N_JOINTS):
             if pt[TR_ON, j] != 0.0:
-                tau_t = pt[TR_K, j] * (Y[Y_TH, j] - Y[Y_Q, j]) + pt[TR_D, j] * (Y[Y_OM, j] - Y[Y_QD, j])
-                rhs[j] += tau_t - bus[io_arm[0], j] + friction[j]
-                rotor_rhs = bus[io_tr[0], j] - friction[j] - tau_t - 2.0 * pt[TR_JR, j] * Y[Y_K1M, j]
-                Y[Y_RM, j] = rotor_rhs / Y[Y_WM, j]  # k2 of the rotor
+                rhs[j] += tau[j] - bus[io_arm[0], j] + friction[j]
+                inertial = 0.0
+                for i in range(N_JOINTS):
+                    if pt[TR_ON, i] != 0.0:
+                        inertial += pt[TR_JR + j, i] * Y[Y_K1M, i]
+                rotor_rhs[j] = bus[io_tr[0], j] - friction[j] - tau[j] - 2.0 * inertial
+        _rotor_solve(pt, scratch[S_ROTOR], rotor_rhs, Y[Y_RM])  # k2 of the rotors
     k2 = Y[Y_MODEL]  # scratch (6 of 7 entries)
     _cholesky_solve(scratch[S_W_FACTOR], rhs, k2)
     for m in range(BUS_WIDTH):

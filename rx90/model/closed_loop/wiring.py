@@ -14,8 +14,8 @@ from rx90.model import controller as ctl
 from rx90.model.controller import BUS_WIDTH, N_JOINTS, Block, ControllerSettings
 from rx90.model.robot import Robot
 from rx90.model.closed_loop.blocks import (
-    PRESLIDING_MODELS, arm_block, check_elasticity, drive_sense_block, drive_torque_block, extra_torque_block,
-    friction_block, spring_block, transmission_block
+    PRESLIDING_MODELS, arm_block, check_elasticity, drive_sense_block, drive_torque_block, elastic_rotor_inertia,
+    extra_torque_block, friction_block, spring_block, transmission_block
 )
 from rx90.model.closed_loop.kernels import SCHED_DIVIDER, SCHED_KIND, SCHED_ORDER
 
@@ -130,11 +130,10 @@ def build_closed_loop(
             elastic = joint_stiffness > 0
             if not controlled:
                 raise Rx90Error("elastic joints need the controlled robot", field="joint_stiffness")
-            friction_inertia = robot.mass_matrix(q0)
-            rotor = np.diag(robot.gear_matrix) ** 2 * robot.motor_inertia
+            friction_inertia = robot.mass_matrix(q0)  # the friction of elastic joints sits on their rotors J_R
             friction_inertia[elastic, :] = 0.0
             friction_inertia[:, elastic] = 0.0
-            friction_inertia[elastic, elastic] = rotor[elastic]
+            friction_inertia += elastic_rotor_inertia(robot, elastic)
     blocks = [
         arm_block(robot, q0, qd0, elastic),
         friction_block(robot, presliding=presliding, q0=q0, stiffness=lugre_stiffness,
