@@ -240,23 +240,26 @@ MAX_TRANSMISSION_OMEGA_H = 0.5
 def _transmission_omega(robot: Robot, stiffness: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Highest rotor-spring-link mode of each elastic joint's group [rad/s] (0: rigid).
 
-    The rotors J_R against the links M (link-side inertia at q, the other joints locked) on the
-    springs S = A^T K A: J_R theta'' = -S (theta - q), M q'' = S (theta - q), so the deflection
-    x = theta - q rings at the eigenvalues omega² of (J_R^-1 + M^-1) S. For an uncoupled joint
-    that is omega = sqrt(k (1/J_rotor + 1/M_jj)); a coupled group (the RX90B wrist) takes its 2x2
-    (n x n) eigenproblem's highest mode for each of its joints.
+    The rotors J_R against the links on the springs S = A^T K A: J_R theta'' = -S (theta - q),
+    M q'' = S (theta - q), so the deflection x = theta - q rings at the eigenvalues omega² of
+    (J_R^-1 + M^-1) S. An uncoupled joint: omega = sqrt(k (1/J_rotor + 1/M_jj(q))), its link
+    alone (the other joints locked). A coupled group (the RX90B wrist: 2x2) takes for each of its
+    joints the highest mode with the links of the free arm, M^-1 = (M_arm(q)^-1)_EE (M_arm =
+    M^N - J_R): by eigenvalue interlacing an upper bound of the modes with the other joints held
+    (4-10 % above the locked links' for the wrist).
     """
     stiffness = np.asarray(stiffness, float)
     rotor = np.diag(robot.gear_matrix) ** 2 * np.asarray(robot.motor_inertia, float)
-    M_link = robot.mass_matrix(np.asarray(q, float)) - robot.rotor_inertia()
-    omega = np.sqrt(np.maximum(stiffness, 0.0) * (1.0 / rotor + 1.0 / np.diag(M_link)))
+    M = robot.mass_matrix(np.asarray(q, float))
+    omega = np.sqrt(np.maximum(stiffness, 0.0) * (1.0 / rotor + 1.0 / np.diag(M - robot.rotor_inertia())))
     groups = [g for g in robot.elastic_groups(stiffness) if g.size > 1]
     if groups:
         J_R = elastic_rotor_inertia(robot, stiffness > 0)
+        free_links = np.linalg.inv(M - J_R)
         S = robot.transmission_stiffness(stiffness)
         for g in groups:
             ix = np.ix_(g, g)
-            w2 = np.linalg.eigvals((np.linalg.inv(J_R[ix]) + np.linalg.inv(M_link[ix])) @ S[ix]).real
+            w2 = np.linalg.eigvals((np.linalg.inv(J_R[ix]) + free_links[ix]) @ S[ix]).real
             omega[g] = math.sqrt(max(float(w2.max()), 0.0))
     return omega
 
