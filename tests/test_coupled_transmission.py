@@ -222,3 +222,22 @@ def test_uncoupled_elastic_joints_give_mains_numbers(rx90b, line):
     M = np.diag(rx90b.mass_matrix(POSE) - rx90b.rotor_inertia())
     rotor = np.diag(rx90b.gear_matrix) ** 2 * rx90b.motor_inertia
     np.testing.assert_array_equal(_transmission_omega(rx90b, k, POSE), np.sqrt(k * (1 / rotor + 1 / M)))
+
+
+def test_the_ltv_arm_runs_with_the_elastic_wrist(rx90b, line):
+    """The LTV arm (thesis 5.3) feeds the same engine, so the pair plugs in: it follows the nonlinear
+    elastic run to within 1 % of what the pair's elasticity moves the wrist."""
+    from rx90.model import ltv
+
+    path, q_ref, qd_ref = line
+    n = int(1.6 * 250) + 1
+    reference = dict(q_ref=q_ref[:n], t_ref=path.t[:n], qd_ref=qd_ref[:n])
+    model = ltv.linearise_trajectory(rx90b, **reference, n_points=40)
+    k, d = wrist_elasticity(rx90b, 90.0, q_ref[0], damping_ratio=0.03)
+    result = ltv.simulate_perturbation(robot=rx90b, ltv=model, **reference, joint_stiffness=k, joint_damping=d)
+    nonlinear = simulate(robot=rx90b, **reference, joint_stiffness=k, joint_damping=d)
+    rigid = simulate(robot=rx90b, **reference)
+    moved = np.abs(nonlinear.q - rigid.q)[:, WRIST].max()
+    assert moved > 2e-5
+    assert np.abs(result.q - nonlinear.q).max() < 0.01 * moved
+    assert np.abs(result["q_motor"] - nonlinear["q_motor"]).max() < 0.01 * moved

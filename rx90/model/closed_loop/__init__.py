@@ -18,11 +18,14 @@ for extra torques (the virtual robot's hidden effects); a hook may also ``bind``
 loop to read signals (e.g. the motor currents) and to change slowly varying plant parameters
 between steps (e.g. a viscosity that follows a thermal state), see :class:`ExtraTorque`.
 
-Optional elastic transmissions (``joint_stiffness``, ``joint_damping``; uncoupled joints 1-4,
-e.g. those ``rx90 fit-flexibility`` finds): a two-mass model per joint, the rotor n_j² J^(m)_j carrying the
-motor torque and the joint friction, a spring-damper to the link (:func:`transmission_block`);
-the resolver and the friction see the rotor. Integrated by the same ROS2 stages, the rotor's W
-including the friction slope and the transmission's own d + h k.
+Optional elastic transmissions (``joint_stiffness``, ``joint_damping``: per transmission, e.g.
+those ``rx90 fit-flexibility`` finds on joints 1-4; coupled joints, the RX90B wrist 5-6, elastic
+as a pair): a two-mass model, the rotors (the elastic block J_R of T^T J^(m) T, a 2x2 block on
+the wrist) carrying the motor torque and the friction, spring-dampers on the deflections
+delta = A (theta - q), A = diag(T)^-1 T (the plant's tendons), to the links, which get A^T s
+(:func:`transmission_block`); the resolver and the friction see the rotors. Integrated by the
+same ROS2 stages, the rotors' W (a small symmetric solve; a division on an uncoupled joint)
+including the friction slope and the transmissions' own A^T (D + h K) A.
 
 Integration scheme (one step h = 250 µs per velocity-loop tick, optionally ``substeps``):
 

@@ -221,10 +221,12 @@ def simulate(
         Override the config's c0 per friction model [N·m/rad], zeta (3.79) and the arctan
         scale c [s/rad] (3.69).
     joint_stiffness, joint_damping:
-        Elastic transmissions (two-mass, :func:`transmission_block`): per joint k [N·m/rad]
-        (0: rigid) and d [N·m·s/rad], joint side; uncoupled joints only (RX90B: 2, 3). ``q0`` is
-        then the motor side (what the resolver measures); with ``initial_state="steady"`` the
-        links start deflected by the held gravity, k (theta - q) = g(q) + spring(q). Adds the
+        Elastic transmissions (two-mass, :func:`transmission_block`): per transmission k [N·m/rad]
+        (0: rigid) and d [N·m·s/rad] on the deflection A (theta - q) referred to the joint side;
+        coupled joints elastic together (RX90B: 5 and 6 as a pair). ``q0`` is then the motor side
+        theta = T^-1 phi (what the resolver measures); with ``initial_state="steady"`` the links
+        start deflected by the held gravity, A^T K A (theta - q) = g(q) + spring(q)
+        (:meth:`Robot.static_deflection`). Adds the
         signals q_motor, qd_motor and transmission_torque; "q" stays the link angles.
     arm:
         None: the nonlinear Pinocchio arm (4.12). Otherwise an arm model that integrates the plant

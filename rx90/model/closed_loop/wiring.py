@@ -111,9 +111,10 @@ def build_closed_loop(
     ``q0``, ``qd0``: initial arm state [rad, rad/s] (default zeros).
 
     ``joint_stiffness`` (6 values, 0 = rigid) [N·m/rad] and ``joint_damping`` [N·m·s/rad] make
-    joints elastic (two-mass, :func:`transmission_block`, initial motor angles ``q_motor0``)::
+    transmissions elastic (two-mass, :func:`transmission_block`; coupled joints together,
+    :func:`check_elasticity`; initial motor angles ``q_motor0``)::
 
-        drive_torque ─► transmission: rotor J_r (T^(m), friction) ─ k, d ─► arm link (tau_t)
+        drive_torque ─► transmission: rotors J_R (T^(m), friction) ─ K, D on A (theta - q) ─► arm links (A^T s)
         transmission.q_motor, qd_motor ─► drive_sense (resolver) and friction
     """
     if presliding not in PRESLIDING_MODELS:
