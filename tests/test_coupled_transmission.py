@@ -28,10 +28,16 @@ POSE = np.array([0.1, -0.5, 1.2, 0.3, 0.8, 0.2])
 
 
 @pytest.fixture(scope="module")
-def line(rx90b):
-    path = thesis_straight_line()
-    q_ref, qd_ref = joint_reference(rx90b, path)
-    return path, q_ref, qd_ref
+def line_start(rx90b):
+    """The thesis line's joint reference over its first seconds (rest, then the 1.0-1.25 s acceleration)."""
+    t = thesis_straight_line()
+    q_ref, qd_ref = joint_reference(rx90b, t)
+
+    def first(seconds):
+        n = int(round(seconds * 250)) + 1
+        return dict(q_ref=q_ref[:n], t_ref=t.t[:n], qd_ref=qd_ref[:n])
+
+    return first
 
 
 @pytest.fixture(scope="module")
@@ -90,20 +96,19 @@ def test_the_pairs_parametrisation_is_the_plants_tendon(rx90b):
     assert J_R[4, 5] != 0.0 and np.count_nonzero(J_R[:4]) == 0
 
 
-def test_a_stiff_wrist_pair_tends_to_the_rigid_closed_loop(rx90b, line):
+def test_a_stiff_wrist_pair_tends_to_the_rigid_closed_loop(rx90b, line_start):
     """The line's start and acceleration (0-1.3 s, LuGre) with the wrist pair at 250 Hz and at 1 kHz:
     the link motion's distance from the rigid run falls as 1/k (a 16x stiffer pair:
     > 8x closer) and is small against the joint errors. At twice the substeps the step bound asks for
     (omega h <= 0.25): at omega h = 0.5 the integrator's own error on the stiff pair during the
     acceleration (~2 µrad on joint 5 at 1 kHz, ~(omega h)³) would dominate the 1/k part."""
-    path, q_ref, qd_ref = line
-    n = int(1.3 * 250) + 1
-    common = dict(robot=rx90b, q_ref=q_ref[:n], t_ref=path.t[:n], qd_ref=qd_ref[:n], quantisation=False)
+    common = dict(robot=rx90b, **line_start(1.3), quantisation=False)
+    q0 = common["q_ref"][0]
     rigid = simulate(**common)  # (its own step error is far below the distances here)
     distance = []
     for f in (250.0, 1000.0):
-        k, d = wrist_elasticity(rx90b, f, q_ref[0], damping_ratio=0.05)
-        substeps = 2 * transmission_substeps(rx90b, k, q_ref[0])
+        k, d = wrist_elasticity(rx90b, f, q0, damping_ratio=0.05)
+        substeps = 2 * transmission_substeps(rx90b, k, q0)
         assert substeps >= (10 if f == 1000.0 else 4)  # the pair's upper mode above 1 kHz (free links)
         elastic = simulate(**common, joint_stiffness=k, joint_damping=d, substeps=substeps)
         assert elastic.emergency_stop is None
@@ -205,15 +210,14 @@ MAIN_UNCOUPLED = {
 }
 
 
-def test_uncoupled_elastic_joints_give_mains_numbers(rx90b, line):
+def test_uncoupled_elastic_joints_give_mains_numbers(rx90b, line_start):
     """The generalised rotor stage (a symmetric solve over the elastic joints) divides on uncoupled
     joints: the numbers of main's scalar stage (bit-identical on the machine that recorded them)."""
-    path, q_ref, qd_ref = line
-    n = int(1.3 * 250) + 1
+    reference = line_start(1.3)
     elastic = dict(joint_stiffness=[3e5, 2e5, 1e5, 2e4, 0, 0], joint_damping=[60, 50, 30, 4, 0, 0])
     options = {"lugre": dict(presliding="lugre", noise=True, seed=5), "arctan": dict(presliding="arctan", substeps=2)}
     for name, expected in MAIN_UNCOUPLED.items():
-        result = simulate(robot=rx90b, q_ref=q_ref[:n], t_ref=path.t[:n], qd_ref=qd_ref[:n], **elastic, **options[name])
+        result = simulate(robot=rx90b, **reference, **elastic, **options[name])
         for signal, values in expected.items():
             np.testing.assert_allclose(result[signal][[2000, 5200], :4], values, rtol=1e-12, atol=1e-15,
                                        err_msg=f"{name}/{signal}")
@@ -224,16 +228,14 @@ def test_uncoupled_elastic_joints_give_mains_numbers(rx90b, line):
     np.testing.assert_array_equal(_transmission_omega(rx90b, k, POSE), np.sqrt(k * (1 / rotor + 1 / M)))
 
 
-def test_the_ltv_arm_runs_with_the_elastic_wrist(rx90b, line):
+def test_the_ltv_arm_runs_with_the_elastic_wrist(rx90b, line_start):
     """The LTV arm (thesis 5.3) feeds the same engine, so the pair plugs in: it follows the nonlinear
     elastic run to within 1 % of what the pair's elasticity moves the wrist."""
     from rx90.model import ltv
 
-    path, q_ref, qd_ref = line
-    n = int(1.6 * 250) + 1
-    reference = dict(q_ref=q_ref[:n], t_ref=path.t[:n], qd_ref=qd_ref[:n])
+    reference = line_start(1.6)
     model = ltv.linearise_trajectory(rx90b, **reference, n_points=40)
-    k, d = wrist_elasticity(rx90b, 90.0, q_ref[0], damping_ratio=0.03)
+    k, d = wrist_elasticity(rx90b, 90.0, reference["q_ref"][0], damping_ratio=0.03)
     result = ltv.simulate_perturbation(robot=rx90b, ltv=model, **reference, joint_stiffness=k, joint_damping=d)
     nonlinear = simulate(robot=rx90b, **reference, joint_stiffness=k, joint_damping=d)
     rigid = simulate(robot=rx90b, **reference)
