@@ -14,8 +14,8 @@ from rx90.model import controller as ctl
 from rx90.model.controller import BUS_WIDTH, N_JOINTS, Block, ControllerSettings
 from rx90.model.robot import Robot
 from rx90.model.closed_loop.blocks import (
-    PRESLIDING_MODELS, arm_block, check_elasticity, drive_sense_block, drive_torque_block, extra_torque_block,
-    friction_block, spring_block, transmission_block
+    PRESLIDING_MODELS, arm_block, check_elasticity, drive_sense_block, drive_torque_block, elastic_rotor_inertia,
+    extra_torque_block, friction_block, spring_block, transmission_block
 )
 from rx90.model.closed_loop.kernels import SCHED_DIVIDER, SCHED_KIND, SCHED_ORDER
 
@@ -111,9 +111,10 @@ def build_closed_loop(
     ``q0``, ``qd0``: initial arm state [rad, rad/s] (default zeros).
 
     ``joint_stiffness`` (6 values, 0 = rigid) [N·m/rad] and ``joint_damping`` [N·m·s/rad] make
-    joints elastic (two-mass, :func:`transmission_block`, initial motor angles ``q_motor0``)::
+    transmissions elastic (two-mass, :func:`transmission_block`; coupled joints together,
+    :func:`check_elasticity`; initial motor angles ``q_motor0``)::
 
-        drive_torque ─► transmission: rotor J_r (T^(m), friction) ─ k, d ─► arm link (tau_t)
+        drive_torque ─► transmission: rotors J_R (T^(m), friction) ─ K, D on A (theta - q) ─► arm links (A^T s)
         transmission.q_motor, qd_motor ─► drive_sense (resolver) and friction
     """
     if presliding not in PRESLIDING_MODELS:
@@ -130,11 +131,10 @@ def build_closed_loop(
             elastic = joint_stiffness > 0
             if not controlled:
                 raise Rx90Error("elastic joints need the controlled robot", field="joint_stiffness")
-            friction_inertia = robot.mass_matrix(q0)
-            rotor = np.diag(robot.gear_matrix) ** 2 * robot.motor_inertia
+            friction_inertia = robot.mass_matrix(q0)  # the friction of elastic joints sits on their rotors J_R
             friction_inertia[elastic, :] = 0.0
             friction_inertia[:, elastic] = 0.0
-            friction_inertia[elastic, elastic] = rotor[elastic]
+            friction_inertia += elastic_rotor_inertia(robot, elastic)
     blocks = [
         arm_block(robot, q0, qd0, elastic),
         friction_block(robot, presliding=presliding, q0=q0, stiffness=lugre_stiffness,
