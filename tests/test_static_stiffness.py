@@ -24,7 +24,7 @@ from rx90.artefacts import Provenance, load_table, save_table
 from rx90.cli import app
 from rx90.errors import Rx90Error
 from rx90.model.flexibility import DAMPING_PRIOR
-from rx90.model.stiffness import (StaticLoad, combine_with_static, deflection_matrix, fit_static_stiffness,
+from rx90.model.stiffness import (StaticLoad, combine_with_static, fit_static_stiffness,
                                   gravity_stiffness, prior_damping, tool_displacement)
 from rx90.pipeline.fit_flexibility import load_static_loads
 
@@ -41,7 +41,7 @@ def _model_made_loads(robot, compliance, *, noise_m=0.0, seed=0):
     """Loads made with the linear static model dq = dtheta + C u, u = (I + H C)^-1 (J^T w - H dtheta),
     seen by three reflectors moved rigidly with the head (small-displacement kinematics), plus noise."""
     rng = np.random.default_rng(seed)
-    A_inv = np.linalg.inv(deflection_matrix(robot))
+    A_inv = np.linalg.inv(robot.transmission_coupling())
     C = A_inv @ np.diag(compliance) @ A_inv.T
     loads = []
     for q in POSES:
@@ -103,21 +103,25 @@ def test_three_reflectors_give_the_heads_displacement():
 
 
 def test_the_wrist_enters_the_model_only_when_its_check_accepts_it(rx90b):
-    """combine_with_static: the model's check_elasticity refuses an elastic 5-6 on this branch, so the
-    tap fit's vectors stay and the reason is given; a check that accepts them puts k5, k6 in with the
-    3 % damping prior on the transmission's own inertia."""
+    """combine_with_static: the model's check_elasticity takes the coupled wrist as an elastic pair,
+    so k5, k6 go in with the 3 % damping prior on the transmission's own inertia; a check that
+    refuses them leaves the tap fit's vectors and gives the reason."""
     fit = fit_static_stiffness(rx90b, _model_made_loads(rx90b, COMPLIANCE))
     k_tap = np.array([2.2e5, 1.2e5, 5.3e4, 7.8e3, 0.0, 0.0])
     d_tap = np.array([19.0, 119.0, 14.0, 2.9, 0.0, 0.0])
-    refused = combine_with_static(rx90b, k_tap, d_tap, fit, damping_ratio=DAMPING_PRIOR)
+
+    def refuse(*args):
+        raise Rx90Error("joint 5 is coupled to other joints", field="joint_stiffness")
+
+    refused = combine_with_static(rx90b, k_tap, d_tap, fit, damping_ratio=DAMPING_PRIOR, accept=refuse)
     assert not refused.wrist_in_model and "coupled" in refused.reason
     np.testing.assert_array_equal(refused.stiffness, k_tap)
     np.testing.assert_array_equal(refused.damping, d_tap)
     np.testing.assert_allclose(refused.static_stiffness[4:], 1.0 / COMPLIANCE[4:], rtol=1e-7)
-    accepted = combine_with_static(rx90b, k_tap, d_tap, fit, damping_ratio=DAMPING_PRIOR, accept=lambda *a: a)
+    accepted = combine_with_static(rx90b, k_tap, d_tap, fit, damping_ratio=DAMPING_PRIOR)
     assert accepted.wrist_in_model and accepted.joints == [1, 2, 3, 4, 5, 6]
     np.testing.assert_array_equal(accepted.stiffness[:4], k_tap[:4])  # 1-4 keep the tap fit's values
-    A_inv = np.linalg.inv(deflection_matrix(rx90b))
+    A_inv = np.linalg.inv(rx90b.transmission_coupling())
     M = rx90b.mass_matrix(np.zeros(6)) - rx90b.rotor_inertia()
     m = np.diag(A_inv.T @ M @ A_inv)
     np.testing.assert_allclose(accepted.damping[4:], 2 * DAMPING_PRIOR * np.sqrt(accepted.stiffness[4:] * m[4:]), rtol=1e-12)

@@ -52,7 +52,7 @@ the load cycle of :func:`rx90.virtual.experiments.run_static_load` pairs each lo
 unloaded reference reached by a step of the same sign, so the friction the last motion left is
 the same in both and cancels.
 
-Public API: ``deflection_matrix(robot)`` (A), ``tool_displacement``, ``StaticLoad``,
+Public API: ``tool_displacement``, ``StaticLoad``,
 ``StaticStiffnessFit``, ``fit_static_stiffness``, ``SIGNIFICANCE``.
 """
 
@@ -70,13 +70,6 @@ from rx90.model.robot import N_JOINTS, Robot
 SIGNIFICANCE = 3.0
 GRAVITY_STEP_RAD = 1e-6  # central differences of the holding torque for the gravity stiffness
 PASSES = 3  # alternations of the linear fit and the gravity stiffness's load correction
-
-
-def deflection_matrix(robot: Robot) -> np.ndarray:
-    """A = diag(T)^-1 T: transmission deflections delta = A (theta - q) (the identity but for the
-    J5-J6 coupling row, thesis 2.3)."""
-    T = np.asarray(robot.gear_matrix, float)
-    return T / np.diag(T)[:, None]
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -166,7 +159,7 @@ def fit_static_stiffness(robot: Robot, loads: list[StaticLoad]) -> StaticStiffne
     Jacobian and gravity stiffness (``robot``: the identified model)."""
     if len(loads) < 2:
         raise Rx90Error(f"need at least two loads for six compliances, got {len(loads)}", field="loads")
-    A = deflection_matrix(robot)
+    A = robot.transmission_coupling()
     A_inv = np.linalg.inv(A)
     prepared = []
     for load in loads:
@@ -224,7 +217,7 @@ def prior_damping(robot: Robot, stiffness: np.ndarray, joints, damping_ratio: fl
     the transmission's deflection moves with the rotors locked, (A^-T M_link A^-1)_jj at the candle
     (M_link the link-side mass matrix, no rotor; for the uncoupled joints this is M_jj, the tap fit's
     rule; for 5-6 it is the coupled pair's own inertia in deflection coordinates). 0 elsewhere."""
-    A_inv = np.linalg.inv(deflection_matrix(robot))
+    A_inv = np.linalg.inv(robot.transmission_coupling())
     M = robot.mass_matrix(np.zeros(N_JOINTS)) - robot.rotor_inertia()
     m = np.diag(A_inv.T @ M @ A_inv)
     k = np.asarray(stiffness, float)
@@ -256,10 +249,10 @@ def combine_with_static(robot: Robot, stiffness, damping, fit: StaticStiffnessFi
                         accept=None) -> CombinedElasticity:
     """The tap fit's ``stiffness``/``damping`` 6-vectors with :data:`STATIC_JOINTS` from the static
     ``fit`` (significant joints only; a joint rigid at the static test's resolution stays rigid),
-    damped by :func:`prior_damping` with ``damping_ratio``. The switch is the model's own check
-    (``accept``, default :func:`rx90.model.closed_loop.check_elasticity`): while it refuses an
-    elastic coupled wrist the model keeps the tap fit's vectors and the reason is reported; once it
-    accepts them (the closed loop with an elastic 5-6) they go in, with no change here."""
+    damped by :func:`prior_damping` with ``damping_ratio``, checked by the model's own
+    ``accept`` (default :func:`rx90.model.closed_loop.check_elasticity`, which takes the coupled
+    wrist 5-6 as an elastic pair): a set it refuses (e.g. only one of 5 and 6 significant, or a
+    robot whose model cannot make them elastic) leaves the tap fit's vectors, with the reason."""
     if accept is None:
         from rx90.model.closed_loop import check_elasticity as accept
     k = np.asarray(stiffness, float).copy()

@@ -26,10 +26,10 @@ compliances, residuals, static over tap ratios) and ``flexibility_static.png`` (
 displacements per load, stiffness bars static vs tap). Joints 1-4 keep the tap fit's values (the
 static ones are the cross-check); joints 5 and 6, outside the tap's band, take the static test's
 stiffness and a damping-ratio prior (:data:`rx90.model.flexibility.DAMPING_PRIOR`, 3 %, not a
-measurement) in ``stiffness_Nm_per_rad``/``damping_Nm_s_per_rad`` once the model's closed loop
-accepts an elastic coupled wrist (:func:`rx90.model.stiffness.combine_with_static`: its own
-``check_elasticity`` is the switch). Until then ``static.wrist_in_model`` is false with the reason,
-and ``static.with_wrist_stiffness_Nm_per_rad``/``..._damping_...`` hold the vectors it would use.
+measurement) in ``stiffness_Nm_per_rad``/``damping_Nm_s_per_rad``: the closed loop makes the coupled
+wrist elastic as a pair (:func:`rx90.model.stiffness.combine_with_static`, checked by the model's
+``check_elasticity``; a set it refuses, e.g. only one of 5 and 6 significant, leaves
+``static.wrist_in_model`` false with the reason, and ``static.with_wrist_*`` hold the vectors).
 """
 
 from __future__ import annotations
