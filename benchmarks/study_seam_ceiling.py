@@ -13,8 +13,8 @@ beside models that know more than any identification can, and beside a plant wit
 * ``true_params``: the identified model with the virtual robot's true parameters in the model's
   form (key ``parameters`` of the measurement's truth sidecar: links, motor inertias, spring, the
   model's sliding-law magnitudes fitted to this robot's GMS curve) and the identified flexibility;
-* ``true_params_k``: the same with the robot's true joint stiffness and damping on joints 1-4 (truth
-  ``effect_details.elasticity``; the model's elastic joints, the coupled wrist 5-6 rigid);
+* ``true_params_k``: the same with the robot's true stiffness and damping of every transmission (truth
+  ``effect_details.elasticity``; the coupled wrist 5-6 as the model's elastic pair);
 * ``frictionless``: the seam re-welded on the virtual robot with every friction site's slip limits
   and viscous law scaled by :data:`FRICTION_SCALE` (:func:`frictionless_plant`; the measurement's own
   effects and seed, read from its truth sidecar and provenance), predicted by the identified model
@@ -55,10 +55,9 @@ SEAMS = ("line", "corner_follow", "corner_follow_g2", "corner_fixed")
 TARGET_UM = 25.0  #: issue 17: identified within this peak difference [µm]
 RATIO = 2.0  #: issue 17: ... and this many times better than the priors
 FRICTION_SCALE = 1e-6  #: "no friction": the plant's sites and the model's friction magnitudes times this
-ELASTIC_JOINTS = 4  #: the model's elastic joints 1-4 (the coupled wrist 5-6 is rigid in the model)
 #: (key, column label), the models scored against the demo's measured seam
 MODELS = (("priors", "priors"), ("identified", "identified"), ("true_params", "true params"),
-          ("true_params_k", "true params + true k, d (j1-4)"))
+          ("true_params_k", "true params + true k, d"))
 #: (key, column label), the models scored against the frictionless re-weld
 FRICTIONLESS = (("frictionless_priors", "priors"), ("frictionless_identified", "identified"))
 
@@ -127,8 +126,8 @@ def true_parameters(robot, truth: dict, truth_path: Path) -> np.ndarray:
 
 
 def true_flexibility(truth: dict, truth_path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """The plant's joint stiffness and damping (truth ``effect_details.elasticity``) on the model's
-    elastic joints 1-4, zero (rigid) on the wrist 5-6."""
+    """The plant's transmission stiffness and damping (truth ``effect_details.elasticity``), all six
+    (the model's parametrisation: deflections A (theta - q), the coupled wrist as a pair)."""
     from rx90.errors import Rx90Error
 
     try:
@@ -140,8 +139,6 @@ def true_flexibility(truth: dict, truth_path: Path) -> tuple[np.ndarray, np.ndar
                         "(measure the seam with --effects elasticity)", file=truth_path, field="effect_details") from None
     if k.shape != (6,) or d.shape != (6,):
         raise Rx90Error("expected 6 stiffness and 6 damping values", file=truth_path, field="effect_details.elasticity")
-    k[ELASTIC_JOINTS:] = 0.0
-    d[ELASTIC_JOINTS:] = 0.0
     return k, d
 
 

@@ -18,8 +18,8 @@ Estimation (:func:`fit_flexibility`), output error through the closed loop:
 1. Accelerance FRF per tap, H1 = conj(F) A / |F|² along the struck axis
    (:func:`accelerance_frf`), and its highest resonance peak in the band 2-40 Hz
    (:func:`frf_peaks`, :data:`MAX_MODE_HZ`).
-2. Candidates: every joint the model can make elastic (:data:`CANDIDATE_JOINTS`, the uncoupled
-   1-4), not the config's prior (``flexibility.joints``): a real arm's soft joints are not
+2. Candidates: every joint whose mode the band can show (:data:`CANDIDATE_JOINTS`, the uncoupled
+   1-4; the coupled wrist's lie above it, the static load test measures them), not the config's prior (``flexibility.joints``): a real arm's soft joints are not
    known beforehand. Start (:func:`locked_rotor_start`): the rigid closed loop's accelerance (the
    servo's compliance) plus a locked-rotor modal model of the identified arm's transmissions
    (:func:`locked_rotor_accelerance`) fitted to the measured FRFs in log magnitude, on a grid of
@@ -32,8 +32,8 @@ Estimation (:func:`fit_flexibility`), output error through the closed loop:
    drives; the measured force as input, :func:`simulate_tap`) and compares the predicted
    accelerometer signals with the measured ones over ``window_s`` after the impact, both
    low-passed at the band's top (zero-phase 4th-order Butterworth): the rotors' pre-sliding
-   rings and the coupled wrist's transmissions (5, 6: 80-120 Hz on the RX90B, which the model's
-   transmission block cannot have) lie above it. The closed loop, not a locked-rotor
+   rings and the coupled wrist's transmissions (5, 6: 60-110 Hz on the virtual RX90B, measured by
+   the static load test instead, :mod:`rx90.model.stiffness`) lie above it. The closed loop, not a locked-rotor
    idealisation, so the velocity loop's damping of the rotor and the pose's gravity are in the
    model. Std of the estimates from the Gauss-Newton covariance with the residual's variance.
 4. The verdict: a candidate whose fitted mode sqrt(k_j / M_jj) at its most compliant tap pose
@@ -47,9 +47,10 @@ Estimation (:func:`fit_flexibility`), output error through the closed loop:
    within 4 µm of the one with the truth's stiffness, without it 21 µm off. Joints 1-3 at
    60-110 Hz (a robot without soft joints) bend by 1-2 µm on a line and up to about 25 µm at a
    corner by a quasi-static bound (peak inertial torque over stiffness; the same bound gives
-   84 µm for joint 4 where the closed loop shows 17 µm); the wrist's 5 and 6 (80-120 Hz) by up
-   to 60-90 µm at corners by that bound, which the model, whose coupled wrist is rigid
-   (:func:`rx90.model.closed_loop.check_elasticity`), cannot represent. Their stiffness (and, as a
+   84 µm for joint 4 where the closed loop shows 17 µm); the wrist's 5 and 6 (60-110 Hz) by up
+   to 60-90 µm at corners by that bound: the static load test measures them
+   (:mod:`rx90.model.stiffness`) and the closed loop makes them elastic as a pair
+   (:func:`rx90.model.closed_loop.check_elasticity`). Their stiffness (and, as a
    cross-check, every joint's) comes from a static load test instead (:mod:`rx90.model.stiffness`,
    ``rx90 fit-flexibility --static``), outside any band.
 
@@ -74,7 +75,7 @@ MIN_PEAK_HZ = 2.0  # below: the servo's own position-loop dynamics, not a struct
 #: Upper end of the band searched and fitted [Hz]: the arm's joint modes (thesis 5.4.1: about
 #: 10 Hz) sit below it; above it the stuck rotors' pre-sliding springs c0 ring (about 90 Hz on
 #: the wrist), a friction effect rather than the transmission's, and the coupled wrist's stiff
-#: transmissions (joints 5, 6), which the model cannot make elastic.
+#: transmissions (joints 5, 6), which the static load test measures (rx90.model.stiffness).
 MAX_MODE_HZ = 40.0
 DEFAULT_WINDOW_S = 1.5
 PRE_IMPACT_S = 0.01  # the fit window starts this long before the hammer's peak
@@ -333,8 +334,8 @@ def _window(tap: TapRecord, window_s: float) -> np.ndarray:
 
 
 
-#: The joints the model's transmission block can make elastic (uncoupled gear and friction;
-#: 5 and 6 share the n56 coupling): the candidates when none are named.
+#: The joints the tap's band can show (uncoupled gear and friction; the coupled wrist 5-6, elastic
+#: as a pair in the model, rings at 60-110 Hz, above the band: the static load test measures it).
 CANDIDATE_JOINTS = (1, 2, 3, 4)
 #: Grid of single-joint locked-rotor frequencies [Hz] (at each joint's most compliant tap pose)
 #: searched for the start; its top lies above the band: a joint may come out rigid.
