@@ -1,7 +1,8 @@
 """What ``rx90 fit-tracking`` costs against one closed-loop run of the same log.
 
-The fit runs the model's closed loop once per cabinet option, once per common factor on c0 (and
-per grid extension), once with the per-model factors: its cost is a count of closed-loop runs,
+The fit runs the model's closed loop once per cabinet option, once per common factor on each
+fitted gain and on c0 (and per grid extension), once with the per-joint gains and once with the
+per-model c0 factors: its cost is a count of closed-loop runs,
 plus what is not a run (windows, normalisation, parabolas). This prints (JSON) the fit's wall time
 on a model-made log (the priors' closed loop, 10 s with starts, stops and reversals on every joint,
 a velocity step on joints 4 and 6), one closed-loop run's wall time on the same log (best of
@@ -51,12 +52,13 @@ def main(repeats: int = 3) -> dict:
         start = time.perf_counter()
         fit = fit_tracking(robot, record)
         fits.append(time.perf_counter() - start)
-        evaluations = len(fit.controller_candidates) + fit.presliding.evaluations
+        evaluations = fit.closed_loop_runs
     run, whole = min(runs), min(fits)
     result = {"log_s": float(record.t[-1]), "closed_loop_run_s": round(run, 3), "fit_s": round(whole, 3),
               "fit_over_run": round(whole / run, 2), "closed_loop_runs_in_fit": evaluations,
               "overhead_per_run": round(whole / run / evaluations, 3), "controller": fit.controller,
-              "factors": np.round(fit.presliding.factors, 3).tolist()}
+              "factors": np.round(fit.presliding.factors, 3).tolist(),
+              "gain_factors": {f: np.round(x, 3).tolist() for f, x in fit.gains.factors.items()}}
     print(json.dumps(result, indent=2))
     return result
 

@@ -874,29 +874,43 @@ def fit_tracking(
     flexibility: Optional[Path] = typer.Option(None, "--flexibility", help="Elastic joints (flexibility/1 from rx90 fit-flexibility)."),
     duration: float = typer.Option(40.0, "--duration", help="Seconds of each log used, from its start [s]."),
     window: float = typer.Option(0.25, "--window", help="Window after each start, stop and reversal for c0 [s]."),
+    gains: str = typer.Option("kv,kp", "--gains", help="Cabinet settings fitted per joint on the whole logs, in this order "
+                              "(of kp, ki, kv, tau_in, tau_fb, tau_out, tau_ff); 'none': the config's."),
     out: Path = typer.Option(Path("artefacts/tracking"), "--out", help="Folder for params.parquet, tracking.json, figure."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
-    """The closed loop fitted on a log's tracking error: cabinet delay and interpolation, then c0 per friction model."""
+    """The closed loop fitted on a log's tracking error: cabinet delay and interpolation, its gains per joint, then c0 per friction model."""
     from rx90.pipeline.fit_tracking import run_fit_tracking
 
+    gain_fields = [] if gains.strip().lower() == "none" else [f.strip() for f in gains.split(",") if f.strip()]
     with stage_progress("fit-tracking", quiet=as_json) as note:
         result = run_fit_tracking(robot_path=robot, params=params, data=data, out=out, flexibility=flexibility,
-                                  duration_s=duration, window_s=window, force=force, progress=note)
+                                  duration_s=duration, window_s=window, gain_fields=gain_fields, force=force, progress=note)
     if as_json:
         emit_json({**result.summary, "params": str(result.params_path), "skipped": result.skipped})
         return
     s = result.summary
     console.print(f"closed loop fitted on the tracking error -> {result.params_path}, {result.path}"
                   + (" (up to date, not recomputed)" if result.skipped else ""))
-    console.print("  cabinet: " + (", ".join(f"{k} {v}" for k, v in s["controller"].items()) or "the config's"))
+    gains_fit = s.get("gains")
+    console.print("  cabinet: " + (", ".join(f"{k} {v}" for k, v in s["controller"].items()
+                                             if not (gains_fit and k in gains_fit["fields"])) or "the config's"))
+    if gains_fit:
+        for f in gains_fit["fields"]:
+            console.print(f"  {f} ({gains_fit['choice'][f]}) on the config's, per joint: "
+                          + ", ".join(f"x{x:.3f}" for x in gains_fit["factors_on_config"][f]))
+        for name, before, after in zip(s["data"], gains_fit["rms_mismatch_before_urad"], gains_fit["rms_mismatch_after_urad"]):
+            console.print(f"  {Path(name).name}: rms tracking mismatch over the log [µrad], the config's gains -> fitted: "
+                          + ", ".join(f"j{j + 1} {b:.1f} -> {a:.1f}" for j, (b, a) in enumerate(zip(before, after))
+                                      if b is not None and a is not None))
     console.print(f"  c0 ({s['choice']}): " + ", ".join(f"{k} x{f:.2f} ({c:.3g} N·m/rad)" for k, f, c
                                                     in zip(s["models"], s["factors"], s["stiffness_Nm_per_rad"])))
     for name, before, after in zip(s["data"], s["rms_mismatch_input_urad"], s["rms_mismatch_fitted_urad"]):
         console.print(f"  {Path(name).name}: rms tracking mismatch after starts, stops, reversals [µrad], input -> fitted: "
                       + ", ".join(f"j{j + 1} {b:.1f} -> {a:.1f}" for j, (b, a) in enumerate(zip(before, after))
                                   if b is not None and a is not None))
+    console.print(f"  {s['closed_loop_runs']} closed-loop runs")
     console.print(f"figures: {', '.join(Path(p).name for p in result.figures)}")
 
 

@@ -172,7 +172,7 @@ TRACKING = Schema(
     required=("models", "factors", "stiffness_Nm_per_rad", "controller"),
     metadata=("robot",),
     description="the closed loop fitted on a log's tracking error: the cabinet's timing and interpolation, "
-                "the pre-sliding stiffness c0 per friction model",
+                "its per-joint gains ('gains'), the pre-sliding stiffness c0 per friction model",
 )
 SWEEP = Schema("sweep", 1, "table", metadata=("robot", "seam"), description="cell-planning sweep table and summary")
 TRUTH = Schema(

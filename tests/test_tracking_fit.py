@@ -11,7 +11,7 @@ import pytest
 from rx90.artefacts import Provenance, save_table
 from rx90.errors import Rx90Error
 from rx90.model.closed_loop import simulate
-from rx90.model.tracking_fit import TrackingRecord, choose_controller, fit_presliding, fit_tracking, reversal_windows
+from rx90.model.tracking_fit import TrackingRecord, choose_controller, fit_gains, fit_presliding, fit_tracking, reversal_windows
 from rx90.pipeline.fit_tracking import run_fit_tracking
 from rx90.pipeline.models import robot_from_params
 from rx90.schemas import MEASUREMENT, PARAMS
@@ -100,6 +100,32 @@ def test_the_cabinet_options_are_told_apart_at_a_corner():
     assert costs[1] > 1.5 * costs[0]  # not a close call
 
 
+#: the "measured" cabinet's gains on the config's, per joint (kv: velocity loop, kp: position loop)
+TRUE_GAINS = {"kv": np.array([1.0, 0.95, 1.05, 1.0, 1.0, 1.0]), "kp": np.array([1.0, 1.0, 1.0, 1.04, 1.0, 1.0])}
+
+
+def test_recovers_the_cabinet_gains_of_each_joint_on_model_made_data():
+    """A cabinet whose velocity-loop gain is 5 % low on joint 2 and high on joint 3 and whose position
+    gain is 4 % high on joint 4: the whole-log fit finds each within 1.5 % (the config's are 4-5 % off)."""
+    robot = robot_from_params(RX90B, None)
+    t, q_ref, qd_ref = _reference()
+    own = robot.controller_settings()
+    truth = robot.with_parameters(robot.parameters)
+    truth.controller_overrides = {f: (getattr(own, f) * x).tolist() for f, x in TRUE_GAINS.items()}
+    measured = simulate(robot=truth, q_ref=q_ref, t_ref=t, qd_ref=qd_ref, seed=0).at("q", t)
+    fit = fit_gains(robot, TrackingRecord(t, q_ref, qd_ref, measured), fields=("kv", "kp"))
+    assert fit.choice == {"kv": "per joint", "kp": "per joint"}
+    for field, true in TRUE_GAINS.items():
+        np.testing.assert_allclose(fit.factors[field], true, atol=0.015, err_msg=field)
+        np.testing.assert_allclose(fit.values[field], getattr(own, field) * fit.factors[field])
+    assert np.all(fit.after[0, 1:4] < 0.5 * fit.before[0, 1:4])
+    assert fit.overrides()["kv"] == pytest.approx((own.kv * fit.factors["kv"]).tolist())
+    assert robot.controller_overrides == {}  # the robot passed in is not changed
+    with pytest.raises(Rx90Error, match="expected distinct fields") as caught:
+        fit_gains(robot, TrackingRecord(t, q_ref, qd_ref, measured), fields=("kv", "gain"))
+    assert caught.value.field == "gain_fields"
+
+
 def _write_log(path, t, q_ref, q, robot, with_setpoints=True, rate_hz=250.0):
     frame = pd.DataFrame({"t": t, **{f"q{j + 1}": q[:, j] for j in range(6)}, **{f"tau{j + 1}": np.zeros(t.size) for j in range(6)}})
     if with_setpoints:
@@ -120,6 +146,14 @@ def test_stage_writes_the_model_with_its_factors(model_made, tmp_path):
     np.testing.assert_allclose(fitted.presliding_stiffness(), result.summary["stiffness_Nm_per_rad"])
     assert fitted.controller_overrides == doc["controller"]
     assert fitted.controller_settings().computation_delay == doc["controller"]["computation_delay"]
+    # the cabinet's gains fitted per joint: in the model's overrides and reported as factors on the config's
+    gains = doc["gains"]
+    assert gains["fields"] == ["kv", "kp"] and "whole log" in gains["fitted_on"]
+    for field in gains["fields"]:
+        np.testing.assert_allclose(getattr(fitted.controller_settings(), field), gains["values"][field])
+        np.testing.assert_allclose(np.array(gains["values"][field]) / getattr(robot.controller_settings(), field),
+                                   gains["factors_on_config"][field])
+    assert doc["closed_loop_runs"] == len(doc["controller_candidates"]) + gains["evaluations"] + doc["evaluations"]
     assert (tmp_path / "out" / "tracking.png").stat().st_size > 10_000
     again = run_fit_tracking(robot_path=RX90B, params=None, data=log, out=tmp_path / "out", duration_s=10.0)
     assert again.skipped

@@ -1,5 +1,6 @@
-"""The closed loop fitted on a log's tracking error: the cabinet's timing and interpolation, then the
-pre-sliding stiffness of each friction model at reversals (beyond thesis 2.3 and 3.8.3).
+"""The closed loop fitted on a log's tracking error: the cabinet's timing and interpolation, its
+per-joint gains, then the pre-sliding stiffness of each friction model at reversals (beyond thesis
+2.3 and 3.8.3).
 
 **The cabinet** (:func:`choose_controller`). The thesis's controller receives set-point positions
 and velocities and applies each current command at once (2.3, figs 2.4/2.5). A cabinet may
@@ -8,6 +9,26 @@ tick after computing it (``rx90.config.Controller``: ``setpoint_velocity``, ``co
 Each of :data:`CONTROLLER_CHOICES` runs the model's closed loop on the log's set-points; the one
 with the least sum_j (e_j / min e_j)² wins, e_j the rms of q_measured - q_simulated over the
 whole record on joint j.
+
+**The gains** (:func:`fit_gains`), with the chosen option. The thesis's controller has the nominal
+gains of the drives (2.3: kp, ki of the PI position loop, fig 2.5a; kv of the velocity loop and its
+filters, fig 2.4); a real cabinet's are off by some per cent per joint. The gains act all through a
+motion, not only at reversals, so they are fitted on the whole record, as the cabinet option is:
+for each field of :data:`GAIN_FIELDS` in turn (kv, then kp with kv fitted), the scan of step 2-4
+below with one group per joint (C the identity): the closed loop with the field times each common
+factor of :data:`GAIN_GRID` on every joint, joint j's cost sum over the logs of (e_j(g) / min_g
+e_j(g))² with e_j the whole-record rms, its minimum refined by a parabola in log g, the check run
+against the best common factor. The factors go into the model's ``controller_overrides`` as values
+(factor x the model's own), so every closed loop run with the model uses them. They come before
+c0: with c0 fitted first, c0 absorbs the gains' error (model-made data with kv x0.95/x1.05 and c0
+x2/x0.5/x1.6/x0.6 on joints 1-4: c0 of joint 3 0.42 with the gains nominal, 1.34 after the gains,
+true 1.6), while the gains barely feel c0 over a whole log (kv within 1.1 % with c0 as far off).
+kp and kv (and ki) act on the same error through their products with kv (the disturbance
+response is about d / (kv (s + kp + ki / s)) below the velocity loop's bandwidth): the one fitted
+first absorbs some of the others' error. On the demo's logs the filter time constants are not
+identified (their fitted factors run to the grid's end or away from the cabinet's: they stand in
+for lags the model lacks, e.g. the current loop's), so :data:`GAIN_FIELDS_KNOWN` has them, the
+default not.
 
 **The pre-sliding stiffness** (:func:`fit_presliding`), with the chosen cabinet:
 
@@ -42,13 +63,14 @@ Several logs weigh the same: every cost is a sum over the logs and joints of eac
 over its best among the runs compared. A run whose closed loop trips its following-error limit on
 a log counts as infinitely wrong there (the robot that made the log did not trip).
 
-Public API: ``CONTROLLER_CHOICES``, ``GRID``, ``WINDOW_S``, ``LEAD_S``, ``reversal_windows(t,
-qd_ref, window_s, lead_s)``, ``TrackingRecord(t, q_ref, qd_ref, q_measured, name)``,
+Public API: ``CONTROLLER_CHOICES``, ``GRID``, ``GAIN_FIELDS``, ``GAIN_GRID``, ``GAIN_FIELDS_KNOWN``,
+``WINDOW_S``, ``LEAD_S``, ``reversal_windows(t, qd_ref, window_s, lead_s)``, ``TrackingRecord(t, q_ref, qd_ref, q_measured, name)``,
 ``windowed_mismatch(robot, records, *, flexibility=None, window_s=WINDOW_S)``, ``to_urad(x)``,
 ``PreslidingFit``, ``fit_presliding(robot, records, *, flexibility=None, window_s=WINDOW_S,
 grid=GRID, progress=None)``, ``choose_controller(robot, records, *, flexibility=None,
-choices=CONTROLLER_CHOICES, progress=None)``, ``TrackingFit``, ``fit_tracking(robot, records, ...)``
-(both in turn).
+choices=CONTROLLER_CHOICES, progress=None)``, ``GainFit``, ``fit_gains(robot, records, *,
+flexibility=None, fields=GAIN_FIELDS, grid=GAIN_GRID, progress=None)``, ``TrackingFit``,
+``fit_tracking(robot, records, ...)`` (the three in turn).
 """
 
 from __future__ import annotations
@@ -67,6 +89,12 @@ CONTROLLER_CHOICES = tuple({"computation_delay": delay, "setpoint_velocity": tan
                            for delay in (0, 1) for tangents in ("sent", "positions"))
 #: common factors tried on the model's own c0 (geometric: a parabola in log g refines the minimum)
 GRID = tuple(float(2.0 ** (k / 2.0)) for k in range(-4, 5))
+#: the cabinet's per-joint settings fitted as factors, in this order (each with the ones before fitted)
+GAIN_FIELDS = ("kv", "kp")
+#: common factors tried on each of them (geometric; the cabinet's gains are within a few per cent of nominal)
+GAIN_GRID = tuple(float(1.04 ** k) for k in (-1, 0, 1))
+#: per-joint settings a factor may be fitted on (gains and filter time constants, rx90.model.controller)
+GAIN_FIELDS_KNOWN = ("kp", "ki", "kv", "tau_in", "tau_fb", "tau_out", "tau_ff")
 #: length of a window after a start, stop or reversal [s]
 WINDOW_S = 0.25
 #: a window starts this much before its event (the set-points' interpolation reaches ahead) [s]
@@ -217,6 +245,93 @@ def _parabola_vertex(x: np.ndarray, c: np.ndarray, i: int) -> float:
     return float(x[i] + np.clip(0.5 * (a - d) / curvature, -1.0, 1.0) * step)
 
 
+def _checked_grid(grid) -> np.ndarray:
+    grid = np.asarray(sorted(float(g) for g in grid))
+    if grid.size < 3 or np.any(grid <= 0):
+        raise Rx90Error(f"need at least three positive factors, got {grid.tolist()}", field="grid")
+    return grid
+
+
+@dataclass
+class _Scan:
+    """What :func:`_scan_factors` found: the common factors tried (G,), each one's mismatch (G, R,
+    joints), the chosen factor per group, the mismatch with them, the best common factor."""
+
+    grid: np.ndarray
+    mismatch: np.ndarray
+    factors: np.ndarray
+    after: np.ndarray
+    best_common: float
+    choice: str
+    evaluations: int
+
+
+def _scan_factors(run: Callable[[np.ndarray], np.ndarray], grid: np.ndarray, weights: np.ndarray, taking_part: np.ndarray,
+                  excited: np.ndarray, records, *, what: str, per: str, progress=None) -> _Scan:
+    """One factor per group k of joints (row k of ``weights``, (K, joints)) from the closed loop's mismatch.
+
+    ``run(factors)`` (K,) -> (R, joints) mismatch. Every factor of ``grid`` is run in common for all
+    groups (the grid grows by a step, up to MAX_EXTENSIONS, where an ``excited`` group's minimum
+    sits at an end); group k's cost sum_j weights_kj (e_j / min_grid e_j)² has its grid minimum
+    refined by a parabola in log g; one run with these per-group factors is kept if its total cost
+    is not above the best common factor's, else the best common factor for every excited group.
+    """
+    n = weights.shape[0]
+    evaluations = [0]
+
+    def counted(factors):
+        evaluations[0] += 1
+        return run(factors)
+
+    def group_cost(mismatch, k):  # over the group's joints only (a tripped run: inf, and inf x 0 is nan)
+        on = weights[k] > 0
+        return ((_normalised(mismatch, taking_part) ** 2)[:, :, on] * weights[k][on]).sum(axis=(1, 2))
+
+    mismatch = []
+    for i, g in enumerate(grid):
+        if progress:
+            progress(f"closed loop with {what} x{g:.3g} ({i + 1}/{grid.size})")
+        mismatch.append(counted(np.full(n, g)))
+    mismatch = np.array(mismatch)
+    _check_some_run_tracks(mismatch, records)
+    for _ in range(MAX_EXTENSIONS):
+        ends = {int(np.argmin(group_cost(mismatch, k))) for k in np.flatnonzero(excited)} & {0, grid.size - 1}
+        if not ends:
+            break
+        for end in sorted(ends, reverse=True):
+            g = grid[end] * (grid[end] / grid[end - 1] if end else grid[0] / grid[1])
+            if progress:
+                progress(f"closed loop with {what} x{g:.3g} (beyond the grid)")
+            row = counted(np.full(n, g))[None]
+            grid, mismatch = (np.append(grid, g), np.concatenate([mismatch, row])) if end else \
+                (np.insert(grid, 0, g), np.concatenate([row, mismatch]))
+    log_grid = np.log(grid)
+    factors = np.ones(n)
+    for k in np.flatnonzero(excited):
+        cost = group_cost(mismatch, k)
+        factors[k] = math.exp(_parabola_vertex(log_grid, cost, int(np.argmin(cost))))
+    total = (_normalised(mismatch, taking_part) ** 2).sum(axis=(1, 2))
+    best_common = float(grid[int(np.argmin(total))])
+    if progress:
+        progress(f"closed loop with the per-{per} factors on {what}")
+    after = counted(factors)
+    # both totals on the same scale: each log's joint over its best of the grid and this run
+    both = (_normalised(np.concatenate([mismatch, after[None]]), taking_part) ** 2).sum(axis=(1, 2))
+    choice = f"per {per}"
+    if float(both[-1]) > float(both[:-1].min()):
+        factors = np.where(excited, best_common, 1.0)
+        after = mismatch[int(np.argmin(total))] if np.all(excited) else counted(factors)
+        choice = "common"
+    return _Scan(grid, mismatch, factors, after, best_common, choice, evaluations[0])
+
+
+def _at_one(grid: np.ndarray, mismatch: np.ndarray, run_at_one: Callable[[], np.ndarray]) -> tuple[np.ndarray, int]:
+    """The mismatch with every factor 1 (the model as it came): the grid's row when it holds 1, else
+    one more run; and the number of runs that took (0 or 1)."""
+    i = int(np.argmin(np.abs(np.log(grid))))
+    return (mismatch[i], 0) if abs(grid[i] - 1.0) < 1e-12 else (run_at_one(), 1)
+
+
 def to_urad(x) -> list:
     """Mismatches [rad] as [log][joint] lists in µrad, null where a joint had no windows or the loop tripped."""
     return [[float(v) * 1e6 if np.isfinite(v) else None for v in row] for row in np.atleast_2d(np.asarray(x, float))]
@@ -256,9 +371,7 @@ def fit_presliding(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.n
     joints as ``rx90 simulate`` takes them. ``robot`` is not changed.
     """
     records = _records(robot, records)
-    grid = np.asarray(sorted(float(g) for g in grid))
-    if grid.size < 3 or np.any(grid <= 0):
-        raise Rx90Error(f"need at least three positive factors, got {grid.tolist()}", field="grid")
+    grid = _checked_grid(grid)
     masks = _windows(records, window_s)
     samples = np.array([m.sum(axis=0) for m in masks])  # (R, joints)
     taking_part = samples >= MIN_WINDOW_SAMPLES
@@ -269,59 +382,18 @@ def fit_presliding(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.n
     excited = (C[:, taking_part.any(axis=0)] > 0).any(axis=1)
     trial = robot.with_parameters(robot.parameters)
     own = robot.presliding_model_factors.copy()
-    evaluations = [0]
 
-    def run(g):
-        evaluations[0] += 1
-        trial.presliding_model_factors = own * g
+    def run(factors):
+        trial.presliding_model_factors = own * factors
         return _closed_loop_mismatch(trial, records, masks, flexibility)
 
-    def model_cost(mismatch, k):  # over the joints the model acts on only (a tripped run: inf, and inf x 0 is nan)
-        on = C[k] > 0
-        return ((_normalised(mismatch, taking_part) ** 2)[:, :, on] * C[k][on]).sum(axis=(1, 2))
-
-    mismatch = []
-    for i, g in enumerate(grid):
-        if progress:
-            progress(f"closed loop with c0 x{g:.3g} ({i + 1}/{grid.size})")
-        mismatch.append(run(g))
-    mismatch = np.array(mismatch)
-    _check_some_run_tracks(mismatch, records)
-    # a model whose minimum sits at an end of the grid: the grid grows by a step there (MAX_EXTENSIONS)
-    for _ in range(MAX_EXTENSIONS):
-        ends = {int(np.argmin(model_cost(mismatch, k))) for k in np.flatnonzero(excited)} & {0, grid.size - 1}
-        if not ends:
-            break
-        for end in sorted(ends, reverse=True):
-            g = grid[end] * (grid[end] / grid[end - 1] if end else grid[0] / grid[1])
-            if progress:
-                progress(f"closed loop with c0 x{g:.3g} (beyond the grid)")
-            row = run(g)[None]
-            grid, mismatch = (np.append(grid, g), np.concatenate([mismatch, row])) if end else \
-                (np.insert(grid, 0, g), np.concatenate([row, mismatch]))
-    log_grid = np.log(grid)
-    factors = np.ones(C.shape[0])
-    for k in np.flatnonzero(excited):
-        cost = model_cost(mismatch, k)
-        factors[k] = math.exp(_parabola_vertex(log_grid, cost, int(np.argmin(cost))))
-    total = (_normalised(mismatch, taking_part) ** 2).sum(axis=(1, 2))
-    best_common = float(grid[int(np.argmin(total))])
-    if progress:
-        progress("closed loop with the per-model factors")
-    after = run(factors)
-    # both totals on the same scale: each log's joint over its best of the grid and this run
-    both = (_normalised(np.concatenate([mismatch, after[None]]), taking_part) ** 2).sum(axis=(1, 2))
-    choice = "per model"
-    if float(both[-1]) > float(both[:-1].min()):
-        factors = np.where(excited, best_common, 1.0)
-        after = mismatch[int(np.argmin(total))] if np.all(excited) else run(factors)
-        choice = "common"
-    before_index = int(np.argmin(np.abs(log_grid)))
-    before = mismatch[before_index] if abs(grid[before_index] - 1.0) < 1e-12 else run(1.0)
+    scan = _scan_factors(run, grid, C, taking_part, excited, records, what="c0", per="model", progress=progress)
+    grid, mismatch, factors, after = scan.grid, scan.mismatch, scan.factors, scan.after
+    before, extra = _at_one(grid, mismatch, lambda: run(np.ones(C.shape[0])))
     return PreslidingFit(model_keys=list(robot.friction.model_keys), records=[r.name for r in records], factors=factors,
                          stiffness=robot.presliding_stiffness() * factors, grid=grid, mismatch=mismatch,
-                         before=before, after=after, best_common=best_common, choice=choice, excited=excited,
-                         window_samples=samples, evaluations=evaluations[0])
+                         before=before, after=after, best_common=scan.best_common, choice=scan.choice,
+                         excited=excited, window_samples=samples, evaluations=scan.evaluations + extra)
 
 
 def choose_controller(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.ndarray] | None = None,
@@ -347,33 +419,145 @@ def choose_controller(robot: Robot, records, *, flexibility: tuple[np.ndarray, n
     return choices[best], [{"controller": c, "rms_mismatch": m, "cost": float(k)} for c, m, k in zip(choices, mismatch, cost)]
 
 
+@dataclass
+class GainFit:
+    """Result of :func:`fit_gains`: per field of ``fields``, the per-joint factor on the model's own
+    value (``factors``), the fitted values, and its scan (common factors tried, mismatch per
+    common factor, choice). Mismatches: rms of q_measured - q_simulated over the whole record [rad],
+    per log and joint; ``before`` with the model's own values, ``after`` with all fitted."""
+
+    fields: list[str]
+    records: list[str]
+    own: dict  # field -> (joints,) the model's values
+    factors: dict  # field -> (joints,) on ``own``
+    grids: dict  # field -> (G,)
+    mismatch: dict  # field -> (G, R, joints)
+    choice: dict  # field -> "per joint" | "common"
+    best_common: dict
+    before: np.ndarray
+    after: np.ndarray
+    evaluations: int
+
+    @property
+    def values(self) -> dict:
+        return {f: self.own[f] * self.factors[f] for f in self.fields}
+
+    def overrides(self) -> dict:
+        """The fitted values as controller overrides (lists, one value per joint)."""
+        return {f: [float(v) for v in self.values[f]] for f in self.fields}
+
+    def summary(self, config_values: dict | None = None) -> dict:
+        """``config_values`` (field -> the config's values): the factors reported on them too."""
+        out = {"fields": self.fields, "fitted_on": "rms of q_measured - q_simulated over each whole log, per joint: "
+                                                   + ", ".join(self.records),
+               "factors": {f: self.factors[f].tolist() for f in self.fields},
+               "values": {f: self.values[f].tolist() for f in self.fields},
+               "choice": self.choice, "best_common_factor": self.best_common,
+               "grid": {f: self.grids[f].tolist() for f in self.fields},
+               "rms_mismatch_before_urad": to_urad(self.before), "rms_mismatch_after_urad": to_urad(self.after),
+               "rms_mismatch_grid_urad": {f: [to_urad(row) for row in self.mismatch[f]] for f in self.fields},
+               "evaluations": self.evaluations}
+        if config_values is not None:
+            out["factors_on_config"] = {f: (self.values[f] / np.asarray(config_values[f], float)).tolist()
+                                        for f in self.fields}
+        return out
+
+
+def fit_gains(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.ndarray] | None = None,
+              fields=GAIN_FIELDS, grid=GAIN_GRID, progress: Callable[[str], None] | None = None) -> GainFit:
+    """The cabinet's per-joint gains (``fields`` of :data:`GAIN_FIELDS_KNOWN`) as factors on the
+    model's own (``robot.controller_settings()``), from the whole logs' tracking error.
+
+    The gains act all through a motion, not only at reversals: the mismatch is the rms of
+    q_measured - q_simulated over each whole log (as :func:`choose_controller` scores). For each
+    field in turn (the ones before it at their fitted values), :func:`_scan_factors` with one group
+    per joint: common factors of ``grid`` on that field, each joint's cost sum over the logs of
+    (e_j / min e_j)² refined by a parabola, the check against the best common factor. ``robot``
+    is not changed; its controller overrides (cabinet options) are kept.
+    """
+    records = _records(robot, records)
+    fields = [str(f) for f in fields]
+    unknown = [f for f in fields if f not in GAIN_FIELDS_KNOWN]
+    if unknown or len(set(fields)) != len(fields) or not fields:
+        raise Rx90Error(f"expected distinct fields among {list(GAIN_FIELDS_KNOWN)}, got {fields}", field="gain_fields")
+    grid = _checked_grid(grid)
+    settings = robot.controller_settings()
+    own = {f: np.asarray(getattr(settings, f), float).copy() for f in fields}
+    for f in fields:
+        if np.any(own[f] <= 0):
+            raise Rx90Error(f"a factor on {f} = {own[f].tolist()} needs every joint's value > 0", field=f"controller.{f}")
+    n = robot.friction.n_joints
+    everywhere = [np.ones(r.q_ref.shape, bool) for r in records]
+    taking_part = np.ones((len(records), n), bool)
+    trial = robot.with_parameters(robot.parameters)
+    base = dict(robot.controller_overrides)
+    factors = {f: np.ones(n) for f in fields}
+    scans = {}
+    for field in fields:
+        def run(x, field=field):
+            current = {**factors, field: factors[field] * x}
+            trial.controller_overrides = {**base, **{f: (own[f] * current[f]).tolist() for f in fields}}
+            return _closed_loop_mismatch(trial, records, everywhere, flexibility)
+
+        scans[field] = _scan_factors(run, grid, np.eye(n), taking_part, np.ones(n, bool), records, what=field,
+                                     per="joint", progress=progress)
+        factors[field] = factors[field] * scans[field].factors
+    first = scans[fields[0]]
+    before, extra = _at_one(first.grid, first.mismatch, lambda: _closed_loop_mismatch(robot, records, everywhere, flexibility))
+    return GainFit(fields=fields, records=[r.name for r in records], own=own, factors=factors,
+                   grids={f: scans[f].grid for f in fields}, mismatch={f: scans[f].mismatch for f in fields},
+                   choice={f: scans[f].choice for f in fields}, best_common={f: scans[f].best_common for f in fields},
+                   before=before, after=scans[fields[-1]].after,
+                   evaluations=sum(scan.evaluations for scan in scans.values()) + extra)
+
+
 def _label(choice: dict) -> str:
     return ", ".join(f"{k} {v}" for k, v in choice.items())
 
 
 @dataclass
 class TrackingFit:
-    """Result of :func:`fit_tracking`: the chosen controller overrides (on the robot's own), every
-    option's whole-record mismatch, and the pre-sliding fit run with the chosen controller."""
+    """Result of :func:`fit_tracking`: the controller overrides (on the robot's own: the chosen
+    cabinet option and the fitted gains), every option's whole-record mismatch, the gain fit
+    (None when no gains were fitted) and the pre-sliding fit run with both."""
 
     controller: dict
     controller_candidates: list[dict]
     presliding: PreslidingFit
+    gains: GainFit | None = None
+    config_values: dict | None = None  # field -> the config's values, for the gains' factors on them
 
     def summary(self) -> dict:
         return {**self.presliding.summary(), "controller": self.controller,
                 "controller_candidates": [{"controller": c["controller"], "cost": c["cost"],
                                            "rms_mismatch_urad": (c["rms_mismatch"] * 1e6).tolist()}  # [log][joint]
-                                          for c in self.controller_candidates]}
+                                          for c in self.controller_candidates],
+                "gains": None if self.gains is None else self.gains.summary(self.config_values),
+                "closed_loop_runs": self.closed_loop_runs}
+
+    @property
+    def closed_loop_runs(self) -> int:
+        """Closed-loop runs the fit made (each over every log)."""
+        return len(self.controller_candidates) + (self.gains.evaluations if self.gains else 0) + self.presliding.evaluations
 
 
 def fit_tracking(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.ndarray] | None = None,
-                 window_s: float = WINDOW_S, grid=GRID, choices=CONTROLLER_CHOICES,
-                 progress: Callable[[str], None] | None = None) -> TrackingFit:
-    """:func:`choose_controller`, then :func:`fit_presliding` with the chosen controller. ``robot`` is not changed."""
+                 window_s: float = WINDOW_S, grid=GRID, choices=CONTROLLER_CHOICES, gain_fields=GAIN_FIELDS,
+                 gain_grid=GAIN_GRID, progress: Callable[[str], None] | None = None) -> TrackingFit:
+    """:func:`choose_controller`, then :func:`fit_gains` (``gain_fields``; none: skipped) with the chosen
+    option, then :func:`fit_presliding` with both. ``robot`` is not changed."""
+    from rx90.model.controller import ControllerSettings
+
     records = _records(robot, records)
     choice, candidates = choose_controller(robot, records, flexibility=flexibility, choices=choices, progress=progress)
     trial = robot.with_parameters(robot.parameters)
     trial.controller_overrides = {**robot.controller_overrides, **choice}
+    gains = None
+    if gain_fields:
+        gains = fit_gains(trial, records, flexibility=flexibility, fields=gain_fields, grid=gain_grid, progress=progress)
+        trial.controller_overrides = {**trial.controller_overrides, **gains.overrides()}
     presliding = fit_presliding(trial, records, flexibility=flexibility, window_s=window_s, grid=grid, progress=progress)
-    return TrackingFit(controller=trial.controller_overrides, controller_candidates=candidates, presliding=presliding)
+    config = ControllerSettings.from_config(robot.config)
+    return TrackingFit(controller=trial.controller_overrides, controller_candidates=candidates, presliding=presliding,
+                       gains=gains, config_values=None if gains is None else
+                       {f: np.asarray(getattr(config, f), float) for f in gains.fields})

@@ -6,7 +6,8 @@ picks one factor for all friction models from the torque residual, which barely 
 stage fits what the joint position error shows, by running the model's closed loop on the log's
 set-points (:mod:`rx90.model.tracking_fit`): first the cabinet (computation delay 0 or 1
 velocity-loop tick; interpolator tangents sent or from the positions), over the whole record; then
-c0 per friction model, in the windows after starts, stops and reversals (thesis 5.5: the peaks
+its gains per joint (``gain_fields``, by default the velocity-loop gain kv and the position gain
+kp, as factors on the config's), over the whole record too; then c0 per friction model, in the windows after starts, stops and reversals (thesis 5.5: the peaks
 of the position error there are set by pre-sliding and the controller). Any measurement with the
 set-points ``qr1..6`` and the resolver angles works (an excitation, a point-to-point or a seam
 log, an imported robot log); the first ``duration`` seconds are used. A slow record (speeds near
@@ -17,20 +18,25 @@ Writes, in ``out``:
 
 ``params.parquet`` (params/1)
     The input model unchanged but for the metadata ``controller_overrides`` (the chosen cabinet
-    options), ``presliding_model_factors`` (one factor per friction model on its c0) and
+    options and the fitted gains, six values each), ``presliding_model_factors`` (one factor per friction model on its c0) and
     ``tracking_fit`` (this run's ``tracking.json``): every stage that reads the model (simulate,
     max-speed, sweep, report) then runs this closed loop. The identification's ``svd.h5`` beside
     the input model is copied beside it (its covariance holds: neither is one of the parameters),
     so the path-error bands work on it.
 ``tracking.json`` (tracking/1)
     ``controller`` (the overrides) and ``controller_candidates`` (each option's cost and rms
-    mismatch per joint [µrad]); ``models``, ``factors``, ``stiffness_Nm_per_rad`` (the new c0),
+    mismatch per joint [µrad]); ``gains`` (null when none were fitted): ``fields``, ``fitted_on``
+    (the logs, the whole-record mismatch), per field the per-joint ``factors`` (on the input
+    model's values), ``factors_on_config``, ``values``, ``choice``, ``best_common_factor``,
+    ``grid``, and the whole-record rms mismatch before, after and per common factor [µrad];
+    ``closed_loop_runs`` (the fit's count); ``models``, ``factors``, ``stiffness_Nm_per_rad`` (the new c0),
     ``choice`` (per model or a common factor), the rms mismatch in the windows before (the input
     model as it was) and after and for every common factor tried [µrad], the windows' sample
     counts, ``figures``.
 ``tracking.png``
-    The mismatch of each joint against the common factor on c0, the chosen cabinet and factors,
-    and the tracking error of the joints with the largest change: measured, before and after.
+    The fitted gains per joint (per cent off the config's) with the whole-record mismatch they
+    changed, the mismatch of each joint against the common factor on c0, the chosen cabinet and
+    factors, and the tracking error of the joints with the largest change: measured, before and after.
 """
 
 from __future__ import annotations
@@ -44,7 +50,7 @@ import numpy as np
 
 from rx90.artefacts import Provenance, atomic_write, is_up_to_date, load_json, save_json, save_table
 from rx90.errors import Rx90Error
-from rx90.model.tracking_fit import WINDOW_S, TrackingFit, TrackingRecord, fit_tracking, reversal_windows, to_urad, windowed_mismatch
+from rx90.model.tracking_fit import GAIN_FIELDS, WINDOW_S, TrackingFit, TrackingRecord, fit_tracking, reversal_windows, to_urad, windowed_mismatch
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.measurements import load_measurement
 from rx90.pipeline.models import SVD_FILE_NAME, load_flexibility, load_params, robot_from_params
@@ -98,11 +104,13 @@ def run_fit_tracking(
     flexibility: Path | None = None,
     duration_s: float = DEFAULT_DURATION_S,
     window_s: float = WINDOW_S,
+    gain_fields: Sequence[str] = GAIN_FIELDS,
     force: bool = False,
     command: str = "rx90 fit-tracking",
     progress: Callable[[str], None] | None = None,
 ) -> FitTrackingResult:
-    """Fit the cabinet options and c0 per friction model on ``data``'s tracking error; write the model, summary, figure."""
+    """Fit the cabinet options, its gains (``gain_fields``, empty: none) and c0 per friction model on ``data``'s
+    tracking error; write the model, summary, figure."""
     robot_path, out = Path(robot_path), Path(out)
     data = [Path(data)] if isinstance(data, (str, Path)) else [Path(d) for d in data]
     if not data:
@@ -115,7 +123,7 @@ def run_fit_tracking(
         raise Rx90Error("is a file, not a folder", file=out, field="--out")
     path, params_out = out / "tracking.json", out / "params.parquet"
     inputs = list(data) + [Path(p) for p in (params, flexibility) if p is not None]
-    arguments = {"duration_s": float(duration_s), "window_s": float(window_s)}
+    arguments = {"duration_s": float(duration_s), "window_s": float(window_s), "gain_fields": list(gain_fields)}
     if (not force and path.exists() and params_out.exists() and is_up_to_date(path, inputs, [robot_path], arguments)
             and is_up_to_date(params_out, inputs, [robot_path], arguments)):
         doc = load_json(path, TRACKING.id)
@@ -126,7 +134,7 @@ def run_fit_tracking(
         k, d, _ = load_flexibility(flexibility)
         elastic = (k, d)
     records = [_tracking_record(path, robot, duration_s) for path in data]
-    fit = fit_tracking(robot, records, flexibility=elastic, window_s=window_s, progress=progress)
+    fit = fit_tracking(robot, records, flexibility=elastic, window_s=window_s, gain_fields=gain_fields, progress=progress)
     out.mkdir(parents=True, exist_ok=True)
     factors = robot.presliding_model_factors * fit.presliding.factors
     fitted = robot.with_parameters(robot.parameters)
@@ -188,22 +196,26 @@ def _figure(path: Path, fit: TrackingFit, record: TrackingRecord, runs, windowed
     plt = pyplot()
     pre = fit.presliding
     t, q_ref, q = record.t, record.q_ref, record.q_measured
-    fig, axes = plt.subplots(3, 1, figsize=(10, 10))
+    gains = fit.gains
+    fig, axes = plt.subplots(3 + (gains is not None), 1, figsize=(10, 10 + 3 * (gains is not None)))
+    if gains is not None:
+        _gain_panel(axes[0], fit)
+    ax = axes[int(gains is not None)]
     curves = pre.cost_curves()
     for j in range(curves.shape[1]):
-        axes[0].semilogx(pre.grid, curves[:, j], "o-", ms=3, lw=0.9, label=f"joint {j + 1}")
-    axes[0].xaxis.set_major_formatter(plt.matplotlib.ticker.FormatStrFormatter("%g"))
-    axes[0].xaxis.set_minor_formatter(plt.matplotlib.ticker.NullFormatter())
-    axes[0].set_xticks(pre.grid)
-    axes[0].set_xlabel("common factor on the model's c0")
-    axes[0].set_ylabel(f"sum over the {len(pre.records)} log(s) of\n(rms mismatch / its best)²")
-    axes[0].grid(True, which="both", alpha=0.3)
-    axes[0].legend(fontsize=7, ncol=3)
+        ax.semilogx(pre.grid, curves[:, j], "o-", ms=3, lw=0.9, label=f"joint {j + 1}")
+    ax.xaxis.set_major_formatter(plt.matplotlib.ticker.FormatStrFormatter("%g"))
+    ax.xaxis.set_minor_formatter(plt.matplotlib.ticker.NullFormatter())
+    ax.set_xticks(pre.grid)
+    ax.set_xlabel("common factor on the model's c0")
+    ax.set_ylabel(f"sum over the {len(pre.records)} log(s) of\n(rms mismatch / its best)²")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, ncol=3)
     chosen = ", ".join(f"{k} x{f:.2f}" for k, f in zip(pre.model_keys, pre.factors))
-    cabinet = ", ".join(f"{k} {v}" for k, v in fit.controller.items()) or "the config's"
-    axes[0].set_title(f"cabinet: {cabinet}; c0 per friction model ({pre.choice}): {chosen}", fontsize=9)
+    cabinet = ", ".join(f"{k} {v}" for k, v in fit.controller.items() if k in ("computation_delay", "setpoint_velocity"))
+    ax.set_title(f"cabinet: {cabinet or 'the config'}; c0 per friction model ({pre.choice}): {chosen}", fontsize=9)
     mask = reversal_windows(t, record.qd_ref, window_s)
-    for ax, j in zip(axes[1:], np.argsort(windowed["after"][0] - windowed["before"][0])[:2]):
+    for ax, j in zip(axes[-2:], np.argsort(windowed["after"][0] - windowed["before"][0])[:2]):
         ax.plot(t, (q_ref[:, j] - q[:, j]) * 1e6, lw=0.8, label="measured")
         for label, style in (("before", "--"), ("after", "-")):
             ax.plot(t, (q_ref[:, j] - runs[label][:, j]) * 1e6, lw=0.8, ls=style, label=f"model {label}")
@@ -218,3 +230,24 @@ def _figure(path: Path, fit: TrackingFit, record: TrackingRecord, runs, windowed
     fig.suptitle("The closed loop fitted on the logs' tracking error (beyond thesis 2.3 and 3.8.3's hand tuning)", fontsize=10)
     fig.tight_layout()
     return finish_figure(path, fig)
+
+
+def _gain_panel(ax, fit: TrackingFit) -> None:
+    """The fitted per-joint factors on the config's gains, one bar group per joint, and the whole-log mismatch change."""
+    gains = fit.gains
+    on_config = {f: gains.values[f] / fit.config_values[f] for f in gains.fields}
+    joints = np.arange(1, gains.before.shape[1] + 1)
+    width = 0.8 / len(gains.fields)
+    for i, f in enumerate(gains.fields):
+        ax.bar(joints + (i - (len(gains.fields) - 1) / 2) * width, (on_config[f] - 1.0) * 100, width,
+               label=f"{f} ({gains.choice[f]})")
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_xticks(joints)
+    ax.set_xticklabels([f"joint {j}" for j in joints])
+    ax.set_ylabel("fitted gain - config's [%]")
+    ax.grid(True, axis="y", alpha=0.3)
+    ax.legend(fontsize=7, ncol=len(gains.fields))
+    change = "; ".join(f"{Path(name).name} " + ", ".join(f"{b * 1e6:.1f}->{a * 1e6:.1f}" for b, a in zip(before, after))
+                       for name, before, after in zip(gains.records, gains.before, gains.after))
+    ax.set_title(f"cabinet gains per joint, fitted on the whole logs' tracking error; rms mismatch [µrad] per joint, "
+                 f"config's gains -> fitted:\n{change}", fontsize=8)
