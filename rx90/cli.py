@@ -901,7 +901,7 @@ def fit_tracking(
             console.print(f"  {f} ({gains_fit['choice'][f]}) on the config's, per joint: "
                           + ", ".join(f"x{x:.3f}" for x in gains_fit["factors_on_config"][f]))
         for name, before, after in zip(s["data"], gains_fit["rms_mismatch_before_urad"], gains_fit["rms_mismatch_after_urad"]):
-            console.print(f"  {Path(name).name}: rms tracking mismatch over the log [µrad], the config's gains -> fitted: "
+            console.print(f"  {Path(name).name}: rms tracking mismatch over the log [µrad], input gains -> fitted: "
                           + ", ".join(f"j{j + 1} {b:.1f} -> {a:.1f}" for j, (b, a) in enumerate(zip(before, after))
                                       if b is not None and a is not None))
     console.print(f"  c0 ({s['choice']}): " + ", ".join(f"{k} x{f:.2f} ({c:.3g} N·m/rad)" for k, f, c

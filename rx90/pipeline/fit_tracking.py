@@ -247,7 +247,8 @@ def _gain_panel(ax, fit: TrackingFit) -> None:
     ax.set_ylabel("fitted gain - config's [%]")
     ax.grid(True, axis="y", alpha=0.3)
     ax.legend(fontsize=7, ncol=len(gains.fields))
-    change = "; ".join(f"{Path(name).name} " + ", ".join(f"{b * 1e6:.1f}->{a * 1e6:.1f}" for b, a in zip(before, after))
+    change = "\n".join(f"{Path(name).name}: " + ", ".join(f"j{j + 1} {b * 1e6:.1f} -> {a * 1e6:.1f}"
+                                                          for j, (b, a) in enumerate(zip(before, after)))
                        for name, before, after in zip(gains.records, gains.before, gains.after))
-    ax.set_title(f"cabinet gains per joint, fitted on the whole logs' tracking error; rms mismatch [µrad] per joint, "
-                 f"config's gains -> fitted:\n{change}", fontsize=8)
+    ax.set_title("cabinet gains per joint, fitted on the whole logs' tracking error; rms mismatch over each log "
+                 f"[µrad], the input model's gains -> fitted:\n{change}", fontsize=8)
