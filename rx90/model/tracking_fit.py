@@ -23,12 +23,17 @@ against the best common factor. The factors go into the model's ``controller_ove
 c0: with c0 fitted first, c0 absorbs the gains' error (model-made data with kv x0.95/x1.05 and c0
 x2/x0.5/x1.6/x0.6 on joints 1-4: c0 of joint 3 0.42 with the gains nominal, 1.34 after the gains,
 true 1.6), while the gains barely feel c0 over a whole log (kv within 1.1 % with c0 as far off).
-kp and kv (and ki) act on the same error through their products with kv (the disturbance
-response is about d / (kv (s + kp + ki / s)) below the velocity loop's bandwidth): the one fitted
-first absorbs some of the others' error. On the demo's logs the filter time constants are not
-identified (their fitted factors run to the grid's end or away from the cabinet's: they stand in
-for lags the model lacks, e.g. the current loop's), so :data:`GAIN_FIELDS_KNOWN` has them, the
-default not.
+One pass: on the demo's logs a second (``rx90 fit-tracking`` on its own result) moves no gain by
+more than 1.6 % and c0 by 7 % but for wrist model b (x0.8), and no seam's peak error by more than
+0.9 µm, for twice the runs.
+kp and ki act on the same error as kv, through their products with it (the position error's
+response to a disturbance torque d is about d / (kv (s + kp + ki / s)) below the velocity loop's
+bandwidth): what the logs fix best is kv kp, and the one fitted first absorbs some of the other's
+error. On the demo's logs (the validation excitation and the seam calibration): kv, kp fitted per
+joint; ki fitted after them stays within 2 % of the config's and moves no seam's peak error by
+more than 0.2 µm (not in the default); the filter time constants are not identified (fitted alone
+their factors run to the grid's end or away from the cabinet's: they stand in for lags the model
+lacks, such as the current loop's), so :data:`GAIN_FIELDS_KNOWN` has them, the default not.
 
 **The pre-sliding stiffness** (:func:`fit_presliding`), with the chosen cabinet:
 
