@@ -69,7 +69,8 @@ over its best among the runs compared. A run whose closed loop trips its followi
 a log counts as infinitely wrong there (the robot that made the log did not trip).
 
 Public API: ``CONTROLLER_CHOICES``, ``GRID``, ``GAIN_FIELDS``, ``GAIN_GRID``, ``GAIN_FIELDS_KNOWN``,
-``WINDOW_S``, ``LEAD_S``, ``reversal_windows(t, qd_ref, window_s, lead_s)``, ``TrackingRecord(t, q_ref, qd_ref, q_measured, name)``,
+``WINDOW_S``, ``LEAD_S``, ``reversal_windows(t, qd_ref, window_s, lead_s)``,
+``TrackingRecord(t, q_ref, qd_ref, q_measured, name)``,
 ``windowed_mismatch(robot, records, *, flexibility=None, window_s=WINDOW_S)``, ``to_urad(x)``,
 ``PreslidingFit``, ``fit_presliding(robot, records, *, flexibility=None, window_s=WINDOW_S,
 grid=GRID, progress=None)``, ``choose_controller(robot, records, *, flexibility=None,
@@ -271,8 +272,8 @@ class _Scan:
     evaluations: int
 
 
-def _scan_factors(run: Callable[[np.ndarray], np.ndarray], grid: np.ndarray, weights: np.ndarray, taking_part: np.ndarray,
-                  excited: np.ndarray, records, *, what: str, per: str, progress=None) -> _Scan:
+def _scan_factors(run: Callable[[np.ndarray], np.ndarray], grid: np.ndarray, weights: np.ndarray,
+                  taking_part: np.ndarray, excited: np.ndarray, records, *, what: str, per: str, progress=None) -> _Scan:
     """One factor per group k of joints (row k of ``weights``, (K, joints)) from the closed loop's mismatch.
 
     ``run(factors)`` (K,) -> (R, joints) mismatch. Every factor of ``grid`` is run in common for all
@@ -481,16 +482,14 @@ def fit_gains(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.ndarra
     is not changed; its controller overrides (cabinet options) are kept.
     """
     records = _records(robot, records)
-    fields = [str(f) for f in fields]
-    unknown = [f for f in fields if f not in GAIN_FIELDS_KNOWN]
-    if unknown or len(set(fields)) != len(fields) or not fields:
-        raise Rx90Error(f"expected distinct fields among {list(GAIN_FIELDS_KNOWN)}, got {fields}", field="gain_fields")
+    fields = _checked_fields(fields)
     grid = _checked_grid(grid)
     settings = robot.controller_settings()
     own = {f: np.asarray(getattr(settings, f), float).copy() for f in fields}
     for f in fields:
         if np.any(own[f] <= 0):
-            raise Rx90Error(f"a factor on {f} = {own[f].tolist()} needs every joint's value > 0", field=f"controller.{f}")
+            raise Rx90Error(f"a factor on {f} = {own[f].tolist()} needs every joint's value > 0",
+                            field=f"controller.{f}")
     n = robot.friction.n_joints
     everywhere = [np.ones(r.q_ref.shape, bool) for r in records]
     taking_part = np.ones((len(records), n), bool)
@@ -508,12 +507,20 @@ def fit_gains(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.ndarra
                                      per="joint", progress=progress)
         factors[field] = factors[field] * scans[field].factors
     first = scans[fields[0]]
-    before, extra = _at_one(first.grid, first.mismatch, lambda: _closed_loop_mismatch(robot, records, everywhere, flexibility))
+    before, extra = _at_one(first.grid, first.mismatch,
+                            lambda: _closed_loop_mismatch(robot, records, everywhere, flexibility))
     return GainFit(fields=fields, records=[r.name for r in records], own=own, factors=factors,
                    grids={f: scans[f].grid for f in fields}, mismatch={f: scans[f].mismatch for f in fields},
                    choice={f: scans[f].choice for f in fields}, best_common={f: scans[f].best_common for f in fields},
                    before=before, after=scans[fields[-1]].after,
                    evaluations=sum(scan.evaluations for scan in scans.values()) + extra)
+
+
+def _checked_fields(fields) -> list[str]:
+    fields = [str(f) for f in fields]
+    if not fields or len(set(fields)) != len(fields) or any(f not in GAIN_FIELDS_KNOWN for f in fields):
+        raise Rx90Error(f"expected distinct fields among {list(GAIN_FIELDS_KNOWN)}, got {fields}", field="gain_fields")
+    return fields
 
 
 def _label(choice: dict) -> str:
@@ -543,7 +550,8 @@ class TrackingFit:
     @property
     def closed_loop_runs(self) -> int:
         """Closed-loop runs the fit made (each over every log)."""
-        return len(self.controller_candidates) + (self.gains.evaluations if self.gains else 0) + self.presliding.evaluations
+        gains = self.gains.evaluations if self.gains is not None else 0
+        return len(self.controller_candidates) + gains + self.presliding.evaluations
 
 
 def fit_tracking(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.ndarray] | None = None,
@@ -554,6 +562,7 @@ def fit_tracking(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.nda
     from rx90.model.controller import ControllerSettings
 
     records = _records(robot, records)
+    gain_fields = _checked_fields(gain_fields) if gain_fields else []
     choice, candidates = choose_controller(robot, records, flexibility=flexibility, choices=choices, progress=progress)
     trial = robot.with_parameters(robot.parameters)
     trial.controller_overrides = {**robot.controller_overrides, **choice}

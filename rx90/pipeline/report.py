@@ -649,7 +649,12 @@ def summary_markdown(documents: list[Document]) -> str:
                                                        if b is not None and a is not None)
                                for name, before, after in zip(logs, d.get("rms_mismatch_input_urad") or [],
                                                               d.get("rms_mismatch_fitted_urad") or []))
-            cabinet = ", ".join(f"{k} {v}" for k, v in (d.get("controller") or {}).items()) or "the config's"
+            gains = d.get("gains") or {}
+            fields = gains.get("fields") or []
+            cabinet = ", ".join(f"{k} {v}" for k, v in (d.get("controller") or {}).items() if k not in fields) \
+                or "the config's"
+            cabinet += "".join(f"; {f} x " + ", ".join(f"{x:.3f}" for x in (gains.get("factors_on_config") or {}).get(f, []))
+                               + " on the config's per joint" for f in fields)
             lines.append(f"- **Closed loop fitted on the tracking error** ({', '.join(logs)}): cabinet {cabinet}; c0 x "
                          + ", ".join(f"{k} {f:.2f}" for k, f in zip(d.get("models", []), d["factors"]))
                          + f" ({d.get('choice')}) on the identified model's; rms tracking mismatch after starts, stops "
