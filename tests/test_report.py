@@ -211,3 +211,25 @@ def test_summary_scores_a_virtual_robot_run_against_its_truth(tmp_path):
     assert "line 10.0 vs 30.0 µm (3.0x)" in markdown
     (run / "measure" / "excitation.truth.json").unlink()
     assert "truth" not in summary_markdown(find_documents(run)[0])
+
+
+def test_a_studys_own_runs_stay_out_of_the_runs_summary(tmp_path):
+    """make diagnosis-study writes 20 seeded identify/diagnose runs under artefacts/diagnosis_study,
+    beside its study.json: they are the study's what-ifs, not the demo's stages, so the run's
+    summary (and the README block quoted from it) must not list them."""
+    from rx90.artefacts import Provenance, save_json
+    from rx90.pipeline.report import STUDY_FILE, find_documents, summary_markdown, write_study
+
+    run = tmp_path / "run"
+    joints = [{"joint": j, "rms_residual": 0.1, "relative_rms": 0.01} for j in range(1, 7)]
+    ident = {"method": "consistent", "presliding": "switching", "n_singular": 55, "rank": 55, "joints": joints,
+             "realisable_links": [1, 2, 3, 4, 5, 6]}
+    save_json(run / "identify" / "identify.summary.json", ident, Provenance.new("params/1", "rx90 identify", {}))
+    seeded = run / "diagnosis_study" / "seed01_thermal" / "identify" / "identify.summary.json"
+    save_json(seeded, {**ident, "method": "svd"}, Provenance.new("params/1", "rx90 identify", {}))
+    assert len(find_documents(run)[0]) == 2  # without the study's results file, both count
+    write_study(run / "diagnosis_study", {"rows": []}, "| study |", begin="<!-- b -->", end="<!-- e -->")
+    assert (run / "diagnosis_study" / STUDY_FILE).is_file()
+    documents = find_documents(run)[0]
+    assert [d.path for d in documents] == [run / "identify" / "identify.summary.json"]
+    assert summary_markdown(documents).count("**Identification**") == 1

@@ -176,10 +176,15 @@ def run_fit_flexibility(
     out.mkdir(parents=True, exist_ok=True)
     figures = [_frf_figure(out / "flexibility_frf.png", robot, taps, fit), _taps_figure(out / "flexibility_taps.png", taps, fit)]
     stiffness, damping, elastic, static_doc = fit.stiffness, fit.damping, fit.joints, None
+    zeta, zeta_std, prior_joints = fit.damping_ratio.tolist(), fit.damping_ratio_std.tolist(), []
     if loads is not None:
         static_fit = fit_static_stiffness(robot, loads)
         combined = combine_with_static(robot, fit.stiffness, fit.damping, static_fit, damping_ratio=DAMPING_PRIOR)
         stiffness, damping, elastic = combined.stiffness, combined.damping, combined.joints
+        if combined.wrist_in_model:  # the wrist's damping is the prior's ratio, not a measurement
+            prior_joints = [j for j in STATIC_JOINTS if combined.stiffness[j - 1] > 0]
+            for j in prior_joints:
+                zeta[j - 1], zeta_std[j - 1] = DAMPING_PRIOR, None
         figures.append(_static_figure(out / "flexibility_static.png", static_fit, fit))
         static_doc = _static_summary(static, static_fit, fit, combined)
     summary = {
@@ -192,8 +197,10 @@ def run_fit_flexibility(
         "stiffness_Nm_per_rad": stiffness.tolist(),
         "stiffness_std_Nm_per_rad": fit.stiffness_std.tolist(),
         "damping_Nm_s_per_rad": damping.tolist(),
-        "damping_ratio": fit.damping_ratio.tolist(),
-        "damping_ratio_std": fit.damping_ratio_std.tolist(),
+        "damping_ratio": zeta,
+        "damping_ratio_std": zeta_std,
+        # joints whose damping ratio is the prior DAMPING_PRIOR (the static test's wrist), not fitted
+        "damping_ratio_prior_joints": prior_joints,
         "frequency_hz_candle": fit.frequency_hz,
         "start_stiffness_Nm_per_rad": fit.start_stiffness.tolist(),
         # a tap below the noise criterion has no peak: null, not NaN

@@ -86,11 +86,22 @@ def _stage_of(path: Path) -> tuple[str | None, str]:
     return _BY_SCHEMA.get(name), provenance.command
 
 
+#: A benchmark study's results file (:func:`write_study`): its folder holds the study's own runs.
+STUDY_FILE = "study.json"
+
+
 def find_documents(run_dir: Path) -> tuple[list[Document], list[dict]]:
-    """Every stage summary under ``run_dir`` (sorted by path) and the JSON files that could not be read."""
+    """Every stage summary under ``run_dir`` (sorted by path) and the JSON files that could not be read.
+
+    A folder holding a study's results (:data:`STUDY_FILE`, e.g. ``make diagnosis-study``'s 20 seeded
+    runs or the seam-ceiling study's frictionless re-welds) is left out: its stages are the study's
+    what-ifs, not the run's, and would otherwise enter the run's summary and README block."""
     documents, unreadable = [], []
+    studies = [path.parent for path in run_dir.rglob(STUDY_FILE) if path.is_file()]
     for path in sorted(run_dir.rglob("*.json")):
         if path.name.endswith((".truth.json", ".rx90.json")) or not path.is_file():
+            continue
+        if any(folder in path.parents for folder in studies):
             continue
         try:
             data = load_json(path)
@@ -637,7 +648,9 @@ def summary_markdown(documents: list[Document]) -> str:
         d = doc.data
         if isinstance(d, dict) and "stiffness_Nm_per_rad" in d:
             zeta = _damping_ratios(d)
-            k = [f"k{j + 1} {v:.4g} (ζ {zeta[j]:.3g})" for j, v in enumerate(d["stiffness_Nm_per_rad"]) if v > 0]
+            prior = set(d.get("damping_ratio_prior_joints") or [])
+            k = [f"k{j + 1} {v:.4g} (ζ {zeta[j]:.3g}{' prior' if j + 1 in prior else ''})"
+                 for j, v in enumerate(d["stiffness_Nm_per_rad"]) if v > 0]
             lines.append(f"- **Joint flexibility**: {', '.join(k) or 'rigid within the band'} N·m/rad, "
                          f"candle mode {d.get('frequency_hz_candle', float('nan')):.2f} Hz"
                          f"{_truth_flexibility(virtual_truth(doc), d.get('stiffness_Nm_per_rad'))}.")
@@ -736,7 +749,7 @@ def write_study(out: Path, document: dict, markdown: str, *, readme: Path | None
     """A benchmark study's results: ``OUT/study.json`` (``document``) and ``OUT/study.md``
     (``markdown``), each written atomically (an interrupted run leaves the older file, not half of
     one); with ``readme``, ``markdown`` quoted in its block ``begin`` ... ``end`` (:func:`quote_in_readme`)."""
-    for name, content in (("study.json", json.dumps(document, indent=2)), ("study.md", markdown)):
+    for name, content in ((STUDY_FILE, json.dumps(document, indent=2)), ("study.md", markdown)):
         with atomic_write(Path(out) / name) as temporary:
             temporary.write_text(content, encoding="utf-8")
     if readme is not None:
