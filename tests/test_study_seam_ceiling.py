@@ -105,12 +105,13 @@ def test_frictionless_plant_scales_every_site_and_restores_the_robot():
                 np.testing.assert_array_equal(getattr(b, f.name), getattr(a, f.name))
 
 
-def test_true_flexibility_keeps_joints_1_to_4_and_refuses_a_truth_without_elasticity(tmp_path):
+def test_true_flexibility_keeps_all_six_transmissions_and_refuses_a_truth_without_elasticity(tmp_path):
+    """The model makes the coupled wrist elastic as a pair, so the truth's six transmissions go in."""
     k6, d6 = [1e5, 2e5, 3e4, 8e3, 5e4, 4e3], [40, 60, 40, 2, 15, 0.5]
     truth = {"effect_details": {"elasticity": {"stiffness_Nm_per_rad": k6, "damping_Nms_per_rad": d6}}}
     k, d = study.true_flexibility(truth, tmp_path / "t.truth.json")
-    np.testing.assert_array_equal(k, k6[:4] + [0, 0])
-    np.testing.assert_array_equal(d, d6[:4] + [0, 0])
+    np.testing.assert_array_equal(k, k6)
+    np.testing.assert_array_equal(d, d6)
     with pytest.raises(Rx90Error, match="effects elasticity"):
         study.true_flexibility({"effect_details": {}}, tmp_path / "t.truth.json")
 
