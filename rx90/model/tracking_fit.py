@@ -24,7 +24,7 @@ c0: with c0 fitted first, c0 absorbs the gains' error (model-made data with kv x
 x2/x0.5/x1.6/x0.6 on joints 1-4: c0 of joint 3 0.42 with the gains nominal, 1.34 after the gains,
 true 1.6), while the gains barely feel c0 over a whole log (kv within 1.1 % with c0 as far off).
 One pass: on the demo's logs a second (``rx90 fit-tracking`` on its own result) moves no gain by
-more than 1.6 % and c0 by 7 % but for wrist model b (x0.8), and no seam's peak error by more than
+more than 1.6 % and c0 by 9 % but for wrist model b (x0.8), and no seam's peak error by more than
 0.9 µm, for twice the runs.
 kp and ki act on the same error as kv, through their products with it (the position error's
 response to a disturbance torque d is about d / (kv (s + kp + ki / s)) below the velocity loop's
