@@ -21,7 +21,7 @@ e_j(g))² with e_j the whole-record rms, its minimum refined by a parabola in lo
 against the best common factor. The factors go into the model's ``controller_overrides`` as values
 (factor x the model's own), so every closed loop run with the model uses them. They come before
 c0: with c0 fitted first, c0 absorbs the gains' error (model-made data with kv x0.95/x1.05 and c0
-x2/x0.5/x1.6/x0.6 on joints 1-4: c0 of joint 3 0.42 with the gains nominal, 1.34 after the gains,
+x2/x0.5/x1.6/x0.6 on models 1-4: c0 of model 3 0.42 with the gains nominal, 1.34 after the gains,
 true 1.6), while the gains barely feel c0 over a whole log (kv within 1.1 % with c0 as far off).
 One pass: on the demo's logs a second (``rx90 fit-tracking`` on its own result) moves no gain by
 more than 1.6 % and c0 by 9 % but for wrist model b (x0.8), and no seam's peak error by more than
