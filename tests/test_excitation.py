@@ -242,8 +242,10 @@ def test_objective_gradient_matches_finite_differences(rx90b):
 
 @pytest.fixture(scope="module")
 def design(rx90b):
+    # SLSQP gains its factor in its first few iterations: measured sigma_min 12.3x the random median,
+    # 3.0x its best and 2.3x the best of the independent set after 4, 8 and 25 iterations alike
     return ex.design_excitation(
-        rx90b, seed=11, starts=1, random_count=20, max_iterations=25, report_samples_per_period=REPORT_SAMPLES
+        rx90b, seed=11, starts=1, random_count=20, max_iterations=8, report_samples_per_period=REPORT_SAMPLES
     )
 
 
@@ -281,9 +283,14 @@ def test_same_seed_gives_the_same_trajectory_and_progress_reports_every_phase(rx
     """Two runs with one seed agree bit for bit (one of them reporting progress); another seed differs."""
     budget = dict(starts=1, random_count=3, max_iterations=4, rank=55, report_samples_per_period=200)
     events = []
-    runs = [ex.design_excitation(rx90b, seed=3, progress=events.append, **budget),
-            ex.design_excitation(rx90b, seed=3, **budget)]
+    # seed 2: the optimiser's result fails the 1 kHz check once, passes after one cutting-plane round
+    # and is kept (14 iterations; seed 3 took three rounds, 24): the runs compare an optimised,
+    # refined trajectory, not the random start
+    runs = [ex.design_excitation(rx90b, seed=2, progress=events.append, **budget),
+            ex.design_excitation(rx90b, seed=2, **budget)]
     assert runs[0].starts[0].iterations > 0
+    assert runs[0].starts[0].rounds == 2 and runs[0].starts[0].feasible
+    assert runs[0].starts[0].final_sigma_min > runs[0].starts[0].initial_sigma_min
     np.testing.assert_array_equal(runs[0].trajectory.fourier.parameters, runs[1].trajectory.fourier.parameters)
     other = ex.design_excitation(rx90b, seed=4, **{**budget, "starts": 0})
     assert not np.array_equal(other.trajectory.fourier.parameters, runs[0].trajectory.fourier.parameters)
@@ -296,7 +303,9 @@ def test_same_seed_gives_the_same_trajectory_and_progress_reports_every_phase(rx
 
 def test_run_excite_writes_trajectory_artefact_and_skips_when_up_to_date(tmp_path):
     out = tmp_path / "excite"
-    kwargs = dict(robot_path=RX90B, out_dir=out, seed=2, starts=1, random_count=3, max_iterations=3)
+    # seed 13: the optimised trajectory passes the 1 kHz check in the first round (3 iterations; seed 2
+    # took 23 in three rounds): the stage's files and its up-to-date check are under test here
+    kwargs = dict(robot_path=RX90B, out_dir=out, seed=13, starts=1, random_count=3, max_iterations=3)
     result = run_excite(**kwargs)
     assert not result.skipped
     for key in ("sigma_min", "random_sigma_min_median", "random_sigma_min_best", "condition_number", "log_det", "rank"):

@@ -49,7 +49,10 @@ def virtual_identification(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("virtual_ident")
     data = yaml.safe_load(RX90B.read_text())
     data["tool"]["payload"]["mass"] = 4.12 * 1.10  # CAD prior 10 % off
-    first = run_measure_excitation(robot=RX90B, out=tmp / "m1", repeats=4, seed=11).measurement_path
+    # two repeats of the 4 x 8 s excitation (four before) here and on the second trajectory: the
+    # validations keep their margins (measured at worst: 0.90x the true parameters' residual where 2x
+    # is allowed, joint 3; 0.68x the switching friction's where 1.05x; consistent/SVD 1.007 where 1.02)
+    first = run_measure_excitation(robot=RX90B, out=tmp / "m1", repeats=2, seed=11).measurement_path
     from rx90.pipeline.measure import truth_path_for
 
     truth = json.loads(truth_path_for(first).read_text())
@@ -84,7 +87,7 @@ def second_trajectory(virtual_identification):
 
     tmp = virtual_identification[0]
     design = run_excite(robot_path=RX90B, out_dir=tmp / "trajectory_b", seed=5, starts=0, random_count=6)
-    return run_measure_excitation(robot=RX90B, out=tmp / "m2", trajectory=design.trajectory_path, repeats=4,
+    return run_measure_excitation(robot=RX90B, out=tmp / "m2", trajectory=design.trajectory_path, repeats=2,
                                   seed=13).measurement_path
 
 
@@ -137,7 +140,7 @@ def test_validation_on_another_trajectory(virtual_identification, second_traject
                       "comparison": comparison, "n_singular": result.summary["n_singular"]}))
     # the issue's target, 2x on every joint. On the independent plant the "true parameters" are the
     # model's form fitted to a Maxwell-slip plant, so the identified model usually beats them (measured
-    # 4.96/1.57/0.27/0.66/0.35/1.56 % against 5.93/6.36/0.37/3.39/1.38/2.64 %)
+    # 4.69/1.72/0.34/0.71/0.38/1.55 % against 6.01/6.36/0.38/3.40/1.39/2.64 %)
     for j in range(1, 7):
         assert filtered[j] <= 2.0 * bound[j], (j, filtered[j], bound[j])
         assert filtered[j] <= before[j] * 1.05, (j, filtered[j], before[j])
@@ -173,8 +176,8 @@ def test_point_to_point_log_identifies_and_validates(virtual_identification, sec
     """Issue #15, a non-periodic record: 50 s of point-to-point moves with standstills on the virtual
     robot (``rx90 measure ptp``: no period, no repeat; the cut-off from the motion's band), identified
     with the defaults and validated on the other excitation trajectory through its parallel filter:
-    within 2x of what the true parameters leave there, on every joint (measured 1.73/2.45/0.29/1.14/
-    0.51/2.97 % against the truth's 5.93/6.36/0.37/3.39/1.38/2.64 %)."""
+    within 2x of what the true parameters leave there, on every joint (measured 1.90/2.45/0.27/1.17/
+    0.52/2.95 % against the truth's 6.01/6.36/0.38/3.40/1.39/2.64 %)."""
     from rx90.pipeline.measure import run_measure_ptp
 
     tmp, cad = virtual_identification[:2]
