@@ -23,20 +23,21 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[test]'
 	touch $(STAMP)
 
-# The test files on both cores (one worker per file keeps the module fixtures shared): 4.9 min
-# instead of about 8 on 2 cores.
+# The test files on both cores (one worker per file keeps the module fixtures shared), the longest
+# files first (tests/conftest.py LONGEST_FIRST; xdist's reordering by number of tests would undo it):
+# 4.9 min instead of about 8 on 2 cores.
 # The report page's test renders it in Debian's headless Chromium (the one system package the tests need).
 CHROMIUM := /usr/bin/chromium
 $(CHROMIUM):
 	apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium > /dev/null
 
 test: $(STAMP) $(CHROMIUM)
-	$(PY) -m pytest -n 2 --dist loadfile
+	$(PY) -m pytest -n 2 --dist loadfile --no-loadscope-reorder
 
 # Everything but the end-to-end tests (@pytest.mark.slow: the virtual robot or whole stages for
 # seconds each): under a minute on 2 cores, for the edit-test loop.
 test-fast: $(STAMP)
-	$(PY) -m pytest -n 2 --dist loadfile -m "not slow"
+	$(PY) -m pytest -n 2 --dist loadfile --no-loadscope-reorder -m "not slow"
 
 demo: $(STAMP)
 	$(MAKE) --no-print-directory all

@@ -19,6 +19,35 @@ RX90B = ROOT / "configs" / "robots" / "rx90b.yaml"
 PUMA560 = ROOT / "configs" / "robots" / "puma560.yaml"
 
 
+#: The test files that take longest, longest first (seconds each on main under `make test`):
+#: `make test` hands whole files to its two workers in collection order (``--dist loadfile
+#: --no-loadscope-reorder``), so the long ones start first and only short files are left for the
+#: end, when one worker may already be idle (xdist's own order, by number of tests per file, put
+#: a 100 s file with 4 tests among the last). Stable: within a file, and for the rest, the
+#: collection order stands.
+LONGEST_FIRST = (
+    "test_flexibility.py",  # ~125 s
+    "test_diagnose.py",  # ~115 s (its module fixture measures on two processes of its own)
+    "test_diagnose_tracking.py",  # ~100 s
+    "test_identify_virtual.py",  # ~70 s
+    "test_excitation.py",  # ~60 s
+    "test_virtual.py",  # ~55 s
+    "test_drive_offset.py",
+    "test_fit_friction_stage.py",
+    "test_simulate_stage.py",
+    "test_identify.py",
+    "test_windows.py",
+    "test_tracking_fit.py",
+    "test_sweep.py",
+    "test_report.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+
 @pytest.fixture(scope="session")
 def rx90b():
     from rx90.model.robot import load_robot
