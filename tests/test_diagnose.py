@@ -256,11 +256,18 @@ def _measure_job(args):
     return str(m.measurement_path)
 
 
+#: the diagnoses whose figures are drawn: one with an effect named (its figures are checked in
+#: test_diagnosis_artefacts_and_summary_shape) and one without (the figures' no-effect branch);
+#: the others' figures (about 7 s each) are not looked at, and ``figures`` is not an argument of
+#: the up-to-date check
+FIGURES = {"none", "payload_error"}
+
+
 def _diagnose_job(args):
-    out, params, data = args
+    out, params, data, figures = args
     from rx90.pipeline.diagnose import run_diagnose
 
-    result = run_diagnose(robot_path=RX90B, params=Path(params), data=[Path(d) for d in data], out=Path(out))
+    result = run_diagnose(robot_path=RX90B, params=Path(params), data=[Path(d) for d in data], out=Path(out), figures=figures)
     return str(result.diagnosis_path)
 
 
@@ -299,7 +306,8 @@ def virtual(tmp_path_factory):
         measurements = {name: Path(job.result()) for name, job in jobs.items()}
         measurements["outside"] = _inject_outside_effect(measurements["none"], root / "outside" / "excitation.parquet")
         names = [n for n in measurements if n != "none_b"]
-        diagnosed = pool.map(_diagnose_job, [(str(root / f"diag_{n}"), str(params), [str(measurements[n])]) for n in names])
+        diagnosed = pool.map(_diagnose_job, [(str(root / f"diag_{n}"), str(params), [str(measurements[n])], n in FIGURES)
+                                             for n in names])
         diagnoses = {n: Path(p) for n, p in zip(names, diagnosed)}
     return {"root": root, "params": params, "measurements": measurements, "diagnoses": diagnoses, "friction": friction}
 

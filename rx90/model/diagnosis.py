@@ -757,7 +757,7 @@ class EffectSelector:
         self.noise_ = noise_floor(np.where(self.guard_, 0.0, residual), context.segment)
         self.masks_ = regime_masks(context)
         self.residual_before_ = residual
-        def columns_of(term):  # recomputed when needed: cheap, and (N, 6, k) per term adds up on long data
+        def columns_of(term):  # recomputed when needed (each term once a pass): (N, 6, k) per term adds up on long data
             return term.columns(context)
 
         remaining = list(terms)
@@ -774,7 +774,7 @@ class EffectSelector:
                 energy = np.einsum("njk,njk->", X, X)
                 if energy <= 0 or np.einsum("njk,njk->", X * fit_weights[:, :, None], X) < 0.5 * energy:
                     continue  # mostly where the log cannot resolve it (at reversals)
-                fit = fit_candidate(term, columns_of(term), current, weights, blocks, n_blocks, self.n_folds, fit_weights,
+                fit = fit_candidate(term, X, current, weights, blocks, n_blocks, self.n_folds, fit_weights,
                                     nuisance)
                 if fit is not None:
                     fits.append(fit)
