@@ -177,8 +177,10 @@ def simulate_tap(robot: Robot, tap: TapRecord, stiffness: np.ndarray, damping: n
     hammer = impact_torque(robot, tap.q_pose, tap.direction, tap.t - tap.t[0], tap.force)
     elastic = {} if stiffness is None else {"joint_stiffness": stiffness, "joint_damping": damping,
                                             "substeps": transmission_substeps(robot, stiffness, tap.q_pose)}
+    # the hammer alone as it is (the fit's every run): a SumTorque of one part adds a Python sum per 4 kHz step
+    extra = hammer if extra_torque is None else SumTorque(hammer, extra_torque)
     result = simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=np.zeros_like(q_ref), duration=duration,
-                      extra_torque=SumTorque(hammer, extra_torque), seed=seed, noise=noise, **elastic)
+                      extra_torque=extra, seed=seed, noise=noise, **elastic)
     acc = accelerometer_reading(robot, result.q, result["qd"], result["qdd"])
     return result, resample_mean(result.t, acc, tap.t - tap.t[0])
 
