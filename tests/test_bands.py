@@ -50,7 +50,7 @@ def identified(tmp_path_factory, rx90b):
     """params/1 + svd.h5 from synthetic excitation data with 1 % of T_max torque noise."""
     tmp = tmp_path_factory.mktemp("ident")
     data = excitation_measurement(tmp / "m.parquet", rx90b, seed=1, noise_std=0.01 * rx90b.max_joint_torque)
-    result = run_identify(robot_path=RX90B, data=[data], out=tmp / "ident", n_singular=30)  # the data come from the priors: cross-validation alone keeps r = 1, one direction
+    result = run_identify(robot_path=RX90B, data=[data], out=tmp / "ident", n_singular=30, figures=False)  # the data come from the priors: cross-validation alone keeps r = 1, one direction
     robot = robot_from_params(RX90B, result.params_path)
     return tmp, result, robot, load_covariance(result.params_path, robot)
 

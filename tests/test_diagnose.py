@@ -244,7 +244,7 @@ def _measure_job(args):
 
     if kind == "stribeck":
         m = run_measure_stribeck(robot=RX90B, out=Path(out), quick=True, seed=seed)
-        run_fit_friction(data=m.measurement_path, out=Path(out) / "friction", robot=RX90B)
+        run_fit_friction(data=m.measurement_path, out=Path(out) / "friction", robot=RX90B, figures=False)
         return str(Path(out) / "friction" / "friction.parquet")
     # a name alone gets a magnitude drawn for this measurement (seeded), as the blind study does: the
     # virtual robot would give it its robot's own magnitude, the same in every test
@@ -301,7 +301,8 @@ def virtual(tmp_path_factory):
         jobs["none_b"] = pool.submit(_measure_job, ("excitation", str(root / "none_b"), None, SECOND_NULL_SEED))
         friction = Path(friction_job.result())
         ident = Path(ident_job.result())
-        identified = run_identify(robot_path=RX90B, data=[ident], friction=friction, out=root / "identify", n_singular=40)
+        identified = run_identify(robot_path=RX90B, data=[ident], friction=friction, out=root / "identify", n_singular=40,
+                                  figures=False)
         params = identified.params_path
         measurements = {name: Path(job.result()) for name, job in jobs.items()}
         measurements["outside"] = _inject_outside_effect(measurements["none"], root / "outside" / "excitation.parquet")

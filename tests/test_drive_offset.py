@@ -97,7 +97,7 @@ def test_simulated_plant_feels_the_offset(puma560):
 
 
 def _identify(tmp_path, robot_path, data, name):
-    result = run_identify(robot_path=robot_path, data=[data], out=tmp_path / name, presliding="config", force=True)
+    result = run_identify(robot_path=robot_path, data=[data], out=tmp_path / name, presliding="config", force=True, figures=False)
     robot = robot_from_params(robot_path, result.params_path, realisable=False)
     return result, robot, params_vector(result.params_path, robot)
 
@@ -175,8 +175,9 @@ def test_identify_warns_for_a_coupled_wrist_with_per_joint_friction(tmp_path, pu
 
     assert any("n56" in w for w in config_report(load_robot_config(coupled))["warnings"])
     data = excitation_measurement(tmp_path / "m.parquet", load_robot(coupled), seed=1, repeats=1, periods=3, harmonics=3)
-    result = run_identify(robot_path=coupled, data=[data], out=tmp_path / "out", presliding="switching", method="svd")
+    result = run_identify(robot_path=coupled, data=[data], out=tmp_path / "out", presliding="switching", method="svd",
+                          figures=False)
     assert any("coupled wrist (drive.n56 = 1)" in w and "qd5 + qd6" in w for w in result.summary["warnings"])
     plain = run_identify(robot_path=_config(tmp_path, "plain"), data=[data], out=tmp_path / "plain", presliding="switching",
-                         method="svd")
+                         method="svd", figures=False)
     assert plain.summary["warnings"] == []

@@ -53,7 +53,7 @@ def test_second_run_is_skipped_and_force_recomputes(fitted):
     tmp, data, _, first = fitted
     again = run_fit_friction(data=data, out=tmp / "out", robot=RX90B)
     assert again.skipped and again.summary["models"] == first.summary["models"]
-    forced = run_fit_friction(data=data, out=tmp / "out", robot=RX90B, force=True)
+    forced = run_fit_friction(data=data, out=tmp / "out", robot=RX90B, force=True, figures=False)
     assert not forced.skipped
 
 

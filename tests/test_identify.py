@@ -75,8 +75,8 @@ def test_two_trajectories_agree_in_the_identifiable_subspace(identified, cad_pri
     """Same r on both (the thesis's 10 s rule with the repeats' noise gives 38 here): the property is
     about the identifiable subspace, not the rank selection (tested below)."""
     tmp, m1, m2, _ = identified
-    first = run_identify(robot_path=cad_prior, data=[m1], out=tmp_path / "first", n_singular=38)
-    second = run_identify(robot_path=cad_prior, data=[m2], out=tmp_path / "second", n_singular=38)
+    first = run_identify(robot_path=cad_prior, data=[m1], out=tmp_path / "first", n_singular=38, figures=False)
+    second = run_identify(robot_path=cad_prior, data=[m2], out=tmp_path / "second", n_singular=38, figures=False)
     a, _ = load_table(first.params_path, "params/1")
     b, _ = load_table(second.params_path, "params/1")
     both = (a["identifiable"] & b["identifiable"]).to_numpy()
@@ -94,7 +94,7 @@ def test_make_style_skip(identified, cad_prior):
 
 def test_puma560_identifies_without_code_change(puma560, tmp_path):
     m = excitation_measurement(tmp_path / "puma.parquet", puma560, seed=3)
-    result = run_identify(robot_path=PUMA560, data=[m], out=tmp_path / "out")
+    result = run_identify(robot_path=PUMA560, data=[m], out=tmp_path / "out", figures=False)
     assert result.summary["n_parameters"] == 90  # 84 of the published set + a drive offset per classic friction model
     for row in result.summary["joints"]:
         assert row["relative_rms"] < 0.05
@@ -183,7 +183,7 @@ def test_bad_identify_options_exit_2(identified, cad_prior, option, value, words
 def test_wider_derivative_band_and_switching_friction_are_options(identified, cad_prior):
     """--bandwidth and --presliding reach the regressor and are recorded with the model."""
     tmp, m1, m2, result = identified
-    wide = run_identify(robot_path=cad_prior, data=[m1], out=tmp / "wide", bandwidth_hz=20.0, presliding="switching")
+    wide = run_identify(robot_path=cad_prior, data=[m1], out=tmp / "wide", bandwidth_hz=20.0, presliding="switching", figures=False)
     assert wide.summary["presliding"] == "switching" and "20 Hz" in wide.summary["derivatives"][0]
     assert result.summary["presliding"] == "lugre"
     validation = run_validate(robot_path=cad_prior, params=wide.params_path, data=m2, bandwidth_hz=20.0)
@@ -196,7 +196,7 @@ def test_validate_evaluates_appended_effects(tmp_path, rx90b):
     from rx90.pipeline.models import load_params
 
     clean = excitation_measurement(tmp_path / "clean.parquet", rx90b, seed=6, repeats=1)
-    model = run_identify(robot_path=RX90B, data=[clean], out=tmp_path / "ident").params_path
+    model = run_identify(robot_path=RX90B, data=[clean], out=tmp_path / "ident", figures=False).params_path
     # the "measured" robot has 2 N·m of extra Coulomb friction on joint 1
     df, prov = load_table(clean, "measurement/1")
     qd1 = np.gradient(df["q1"].to_numpy(), df["t"].to_numpy())
@@ -233,7 +233,7 @@ def test_point_to_point_record_identifies_and_validates_with_the_defaults(cad_pr
 
     train = point_to_point_measurement(tmp_path / "a.parquet", rx90b, seed=1, moves=8)
     other = point_to_point_measurement(tmp_path / "b.parquet", rx90b, seed=2, moves=8)
-    result = run_identify(robot_path=cad_prior, data=[train], out=tmp_path / "out")
+    result = run_identify(robot_path=cad_prior, data=[train], out=tmp_path / "out", figures=False)
     assert not result.summary["filter"][0]["periodic"] and result.summary["noise_std_scaled"] > 0
     assert result.summary["payload_mass_kg"] == pytest.approx(4.12, rel=0.02)
     validation = run_validate(robot_path=cad_prior, params=result.params_path, data=other)

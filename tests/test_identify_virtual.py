@@ -59,7 +59,7 @@ def virtual_identification(tmp_path_factory):
     data["friction"]["models"] = truth_friction_models(data, truth)
     cad = tmp / "rx90b_cad.yaml"
     cad.write_text(yaml.safe_dump(data))
-    result = run_identify(robot_path=cad, data=[first], out=tmp / "ident")
+    result = run_identify(robot_path=cad, data=[first], out=tmp / "ident", figures=False)
     return tmp, cad, first, result
 
 
@@ -131,7 +131,7 @@ def test_validation_on_another_trajectory(virtual_identification, second_traject
     assert set(comparison) >= {"switching", "arctan", "lugre x1"}
     filtered = {row["joint"]: row["relative_rms"] for row in validation.summary["joints_filtered"]}
     bound = truth_residual(second_trajectory, cad, validation.summary["filter"])
-    switching = run_identify(robot_path=cad, data=[first], out=tmp / "ident_switching", presliding="switching")
+    switching = run_identify(robot_path=cad, data=[first], out=tmp / "ident_switching", presliding="switching", figures=False)
     plain = run_validate(robot_path=cad, params=switching.params_path, data=second_trajectory)
     assert plain.summary["presliding"] == "switching"  # what the params were identified with
     before = {row["joint"]: row["relative_rms"] for row in plain.summary["joints_filtered"]}
@@ -151,7 +151,7 @@ def test_consistent_estimate_validates_as_well_as_the_svd(virtual_identification
     as the truncated SVD on another trajectory (within 2 % of its residual per joint)."""
     tmp, cad, first, result = virtual_identification
     assert result.summary["method"] == "consistent" and result.summary["realisable_links"] == [1, 2, 3, 4, 5, 6]
-    svd = run_identify(robot_path=cad, data=[first], out=tmp / "ident_svd", method="svd")
+    svd = run_identify(robot_path=cad, data=[first], out=tmp / "ident_svd", method="svd", figures=False)
     a = run_validate(robot_path=cad, params=result.params_path, data=second_trajectory).summary["joints_filtered"]
     b = run_validate(robot_path=cad, params=svd.params_path, data=second_trajectory).summary["joints_filtered"]
     print(json.dumps({"consistent": [r["relative_rms"] for r in a], "svd": [r["relative_rms"] for r in b],
@@ -183,7 +183,7 @@ def test_point_to_point_log_identifies_and_validates(virtual_identification, sec
     tmp, cad = virtual_identification[:2]
     ptp = run_measure_ptp(robot=RX90B, out=tmp / "ptp", seed=7)
     assert ptp.summary["experiment"] == "point_to_point" and ptp.summary["samples"] > 10_000
-    result = run_identify(robot_path=cad, data=[ptp.measurement_path], out=tmp / "ident_ptp")
+    result = run_identify(robot_path=cad, data=[ptp.measurement_path], out=tmp / "ident_ptp", figures=False)
     assert not result.summary["filter"][0]["periodic"]
     assert result.summary["realisable_links"] == [1, 2, 3, 4, 5, 6]
     validation = run_validate(robot_path=cad, params=result.params_path, data=second_trajectory)

@@ -328,7 +328,7 @@ def test_stribeck_measurement_fitted_by_fit_friction_follows_the_true_curve(tmp_
     wrist = table["joint"].isin([5, 6])
     opposite = wrist & np.isclose(table["qd5"], -table["qd6"])
     assert np.all(np.sign(table.loc[~opposite, "qd"]) * table.loc[~opposite, "tau"] > 0)  # friction opposes
-    fit = run_fit_friction(data=result.measurement_path, out=tmp_path / "friction", robot=RX90B)
+    fit = run_fit_friction(data=result.measurement_path, out=tmp_path / "friction", robot=RX90B, figures=False)
     robot = draw_robot(CONFIG)
     sites = {w.key: s for s, w in zip(robot.sites, robot.site_maps)}
     for key in "1234":

@@ -231,10 +231,15 @@ def run_fit_friction(
     robot: Path | None = None,
     fast_velocity: float = 0.5,
     force: bool = False,
+    figures: bool = True,
     command: str = "rx90 fit-friction",
     progress: Callable[[str], None] | None = None,
 ) -> FitFrictionResult:
-    """Fit the friction models on a stribeck/1 file and write friction/1 plus figures to ``out``."""
+    """Fit the friction models on a stribeck/1 file and write friction/1 plus figures to ``out``.
+
+    ``figures``: False writes no figures (the summary lists none); figures are not part of the
+    up-to-date check.
+    """
     data, out = Path(data), Path(out)
     friction_path = out / "friction.parquet"
     summary_path = out / "friction.summary.json"
@@ -273,11 +278,11 @@ def run_fit_friction(
     extra = {"wrist_presliding_offsets": wrist_fit.presliding_offsets_} if wrist_fit is not None else {}
     provenance = Provenance.new(FRICTION_SCHEMA, command, arguments, inputs=[data], configs=configs, extra={"source": str(data), **extra})
     out.mkdir(parents=True, exist_ok=True)
-    figures = write_figures(fits, out)
+    figure_paths = write_figures(fits, out) if figures else []
     save_table(friction_path, table, provenance)
-    summary = _summary(rows, {**extra, "figures": [str(p) for p in figures], "friction": str(friction_path)})
+    summary = _summary(rows, {**extra, "figures": [str(p) for p in figure_paths], "friction": str(friction_path)})
     save_json(summary_path, summary, provenance)
-    return FitFrictionResult(friction_path, figures, summary, fits=fits)
+    return FitFrictionResult(friction_path, figure_paths, summary, fits=fits)
 
 
 # --------------------------------------------------------------------------------------------

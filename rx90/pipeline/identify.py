@@ -115,6 +115,7 @@ def run_identify(
     windows: Sequence[tuple[float, float]] | None = None,
     method: str = "consistent",
     force: bool = False,
+    figures: bool = True,
     command: str = "rx90 identify",
     progress: Callable[[str], None] | None = None,
 ) -> IdentifyResult:
@@ -129,7 +130,8 @@ def run_identify(
     thesis's scaled truncated SVD with null-space shaping) or "consistent" (default; the same problem with
     every link's pseudo-inertia positive semidefinite, signs of motor inertias, friction and spring
     stiffness, and the directions the SVD did not keep pulled toward the prior:
-    :class:`~rx90.model.consistent.ConsistentIdentifier`).
+    :class:`~rx90.model.consistent.ConsistentIdentifier`). ``figures``: False writes no figures
+    (the summary lists none); figures are not part of the up-to-date check.
     """
     if method not in IDENTIFY_METHODS:
         raise Rx90Error(f"method must be one of {list(IDENTIFY_METHODS)}, got {method!r}", field="--method")
@@ -241,11 +243,11 @@ def run_identify(
         "cv_errors": np.asarray(next(row["cv_errors"] for row in comparison if row["presliding"] == mode_label(mode))),
     }, svd_prov, attrs={"rank": ident.rank_, "n_singular": ident.n_singular_, "residual_std": ident.residual_std_,
                         "residual_std_full_rank": ident.residual_std_full_rank_})
-    figures = _identify_figures(out, robot, ident, problem, mode, comparison, noise_std_scaled, threshold)
-    summary["figures"] = [str(f) for f in figures]
+    figure_paths = _identify_figures(out, robot, ident, problem, mode, comparison, noise_std_scaled, threshold) if figures else []
+    summary["figures"] = [str(f) for f in figure_paths]
     summary["params"] = str(params_path)
     save_json(summary_path, summary, provenance)
-    return IdentifyResult(params_path, svd_path, figures, summary)
+    return IdentifyResult(params_path, svd_path, figure_paths, summary)
 
 
 def _identify_figures(out: Path, robot: Robot, ident: TruncatedSVDIdentifier, problem, mode, comparison,
