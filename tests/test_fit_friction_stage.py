@@ -55,6 +55,7 @@ def test_second_run_is_skipped_and_force_recomputes(fitted):
     assert again.skipped and again.summary["models"] == first.summary["models"]
     forced = run_fit_friction(data=data, out=tmp / "out", robot=RX90B, force=True, figures=False)
     assert not forced.skipped
+    assert forced.figures == [] and forced.summary["figures"] == []  # figures=False: none drawn, none reported
 
 
 def test_cli_json(fitted):

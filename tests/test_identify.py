@@ -96,6 +96,7 @@ def test_puma560_identifies_without_code_change(puma560, tmp_path):
     m = excitation_measurement(tmp_path / "puma.parquet", puma560, seed=3)
     result = run_identify(robot_path=PUMA560, data=[m], out=tmp_path / "out", figures=False)
     assert result.summary["n_parameters"] == 90  # 84 of the published set + a drive offset per classic friction model
+    assert result.figures == [] and result.summary["figures"] == [] and not list((tmp_path / "out").glob("*.png"))  # figures=False
     for row in result.summary["joints"]:
         assert row["relative_rms"] < 0.05
 
