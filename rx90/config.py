@@ -377,7 +377,7 @@ class PreSliding(_Strict):
     (1..6, or 1..4, a, b, c); default :data:`DEFAULT_PRESLIDING_STIFFNESS` for each model.
     """
 
-    model: Literal["lugre", "arctan", "switching"] = "lugre"
+    model: Literal["lugre", "arctan", "switching", "masing"] = "lugre"
     stiffness: list[RotationalStiffness] | None = Field(default=None, description="c0 [N·m/rad] per friction model")
     damping_ratio: float = Field(default=0.1, gt=0.0)
     arctan_scale: InverseAngularSpeed = Field(default=1e6, gt=0.0)

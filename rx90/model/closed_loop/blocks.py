@@ -17,8 +17,8 @@ from rx90.model.friction_laws import VISCOUS_LIMITING, VISCOUS_LINEAR, VISCOUS_P
 from rx90.model.robot import Robot
 
 
-PRESLIDING_MODELS = ("lugre", "arctan", "switching", "off")
-_PRESLIDING_CODE = {"off": 0.0, "lugre": 1.0, "arctan": 2.0, "switching": 3.0}
+PRESLIDING_MODELS = ("lugre", "arctan", "switching", "off", "masing")
+_PRESLIDING_CODE = {"off": 0.0, "lugre": 1.0, "arctan": 2.0, "switching": 3.0, "masing": 5.0}
 #: ROS2's gamma, 1 + 1/sqrt(2) (L-stable).
 ROS2_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
 
@@ -116,7 +116,7 @@ def friction_block(robot: Robot, *, presliding: str, q0: np.ndarray, stiffness=N
     p[FR_MODE, :] = _PRESLIDING_CODE[presliding]
     p[FR_CT : FR_CT + N_JOINTS, :n_models] = C.T
     return Block("friction", KIND_FRICTION, inputs=("qd",), outputs=("friction_torque", "presliding_state"),
-                 states=("z",), param_rows=_FR_ROWS, params=p, initial_state=np.zeros((1, BUS_WIDTH)), divider=0,
+                 states=("z", "z_reversal"), param_rows=_FR_ROWS, params=p, initial_state=np.zeros((2, BUS_WIDTH)), divider=0,
                  description=f"friction models {','.join(friction.model_keys)} with {presliding} pre-sliding")
 
 

@@ -112,7 +112,7 @@ def _asperity_level(pf, m, w):
 
 
 @numba.njit(cache=True)
-def _model_friction(pf, m, w, z, g, stribeck_term):
+def _model_friction(pf, m, w, z, g, stribeck_term, zr=0.0):
     """Friction model m at velocity w [rad/s], bristle state z [rad], asperity level g = g(w).
 
     Returns (torque [N·m], slope dT/dw at fixed z [N·m·s/rad], clipped at >= 0); viscous part
@@ -125,12 +125,23 @@ def _model_friction(pf, m, w, z, g, stribeck_term):
     speed = abs(w)
     sign = 1.0 if w > 0.0 else (-1.0 if w < 0.0 else 0.0)
     f_abs, f_slope = viscous_law(pf[FR_VISC_KIND, m], pf[FR_VISC_MAG, m], pf[FR_VISC_SHAPE, m], speed)
-    if mode == 1.0:  # LuGre (3.70): T = c0 z + c1 dz/dt + f, dz/dt = w - c0 |w| z / g
+    if mode == 1.0 or (mode == 5.0 and not _in_masing_branch(z, zr, sign, g / pf[FR_C0, m])):
+        # LuGre (3.70): T = c0 z + c1 dz/dt + f, dz/dt = w - c0 |w| z / g
         c0 = pf[FR_C0, m]
         c1 = pf[FR_C1, m]
         z_rate = w - c0 * speed / g * z
         torque = c0 * z + c1 * z_rate + sign * f_abs
         slope = c1 * (1.0 - z * c0 * sign * (g + stribeck_term) / (g * g)) + f_slope
+    elif mode == 5.0:  # Masing branch after a reversal at zr: dz/dx = 1 - dir (z - zr) c0 / (2 g)
+        c0 = pf[FR_C0, m]
+        c1 = pf[FR_C1, m]
+        zss = g / c0
+        zr_eff = min(max(zr, -zss), zss)
+        if sign * (z - zr_eff) < 0.0:
+            zr_eff = z
+        z_rate = w - speed * (z - zr_eff) * c0 / (2.0 * g)
+        torque = c0 * z + c1 * z_rate + sign * f_abs
+        slope = c1 * (1.0 - sign * (z - zr_eff) * c0 / (2.0 * g)) + f_slope
     elif mode == 2.0:  # arctan (3.69): (2/pi) atan(c w) (g + |f|)
         c = pf[FR_ARCTAN_C, m]
         magnitude_total = g + f_abs
@@ -170,6 +181,46 @@ def _lugre_relax(pf, m, z, displacement, g_start, g_end):
     decay = math.exp(-x)
     phi1 = (1.0 - decay) / x if x > 1e-8 else 1.0 - 0.5 * x
     return target_end + (z - target_start) * decay - (target_end - target_start) * phi1
+
+
+@numba.njit(cache=True)
+def _in_masing_branch(z, zr, direction, zss):
+    """Whether a motion in ``direction`` from bristle state z lies on the Masing branch from the last reversal zr."""
+    if direction == 0.0:
+        return False
+    zr_eff = min(max(zr, -zss), zss)
+    if direction * (z - zr_eff) < 0.0:
+        zr_eff = z
+    return direction * (z + zr_eff) < 0.0
+
+
+@numba.njit(cache=True)
+def _presliding_relax(pf, m, z, zr, displacement, g_start, g_end):
+    """Bristle state and reversal memory after a displacement: LuGre, or for mode 5 the Masing branch first."""
+    if pf[FR_MODE, m] != 5.0 or displacement == 0.0 or pf[FR_ACTIVE, m] == 0.0:
+        return _lugre_relax(pf, m, z, displacement, g_start, g_end), zr
+    c0 = pf[FR_C0, m]
+    direction = 1.0 if displacement > 0.0 else -1.0
+    if direction * (z - zr) < 0.0:
+        zr = z
+    zss = 0.5 * (g_start + g_end) / c0
+    zr_eff = min(max(zr, -zss), zss)
+    if direction * (z + zr_eff) < 0.0:
+        target = zr_eff + 2.0 * direction * zss
+        ratio = (-zr_eff - target) / (z - target)
+        d = abs(displacement)
+        if ratio <= 0.0:
+            d_switch = 1e300
+        else:
+            d_switch = -2.0 * zss * math.log(ratio)
+        if d <= d_switch:
+            return target + (z - target) * math.exp(-d / (2.0 * zss)), zr
+        z = -zr_eff
+        displacement = direction * (d - d_switch)
+    pf[FR_MODE, m] = 1.0
+    z = _lugre_relax(pf, m, z, displacement, g_start, g_end)
+    pf[FR_MODE, m] = 5.0
+    return z, zr
 
 
 @numba.njit(cache=True)
@@ -426,7 +477,7 @@ def step_begin(k_tick, h, bus, ports, params, states, schedule, interpolator_tab
     for m in range(BUS_WIDTH):
         g, stribeck_term = _asperity_level(pf, m, w0[m])
         Y[Y_G0, m] = g
-        Y[Y_MODEL, m], Y[Y_SLOPE, m] = _model_friction(pf, m, w0[m], z[m], g, stribeck_term)
+        Y[Y_MODEL, m], Y[Y_SLOPE, m] = _model_friction(pf, m, w0[m], z[m], g, stribeck_term, states[fr, 1, m])
     _joint_torques(pf, Y[Y_MODEL], friction)
     rhs = Y[Y_RHS]
     for j in range(N_JOINTS):
@@ -506,8 +557,8 @@ def step_end(h, bus, ports, params, states, schedule, tau_rnea, scratch):
     for m in range(BUS_WIDTH):
         g, stribeck_term = _asperity_level(pf, m, w_stage[m])
         Y[Y_G1, m] = g
-        Y[Y_Z, m] = _lugre_relax(pf, m, z[m], h * w0[m], Y[Y_G0, m], g)
-        Y[Y_MODEL, m], _ = _model_friction(pf, m, w_stage[m], Y[Y_Z, m], g, stribeck_term)
+        Y[Y_Z, m], zr_stage = _presliding_relax(pf, m, z[m], states[fr, 1, m], h * w0[m], Y[Y_G0, m], g)
+        Y[Y_MODEL, m], _ = _model_friction(pf, m, w_stage[m], Y[Y_Z, m], g, stribeck_term, zr_stage)
     _joint_torques(pf, Y[Y_MODEL], friction)
     spring2 = _spring_torque_joint2(ps, Y[Y_Q, 1])
     rhs = Y[Y_RHS]
@@ -540,7 +591,7 @@ def step_end(h, bus, ports, params, states, schedule, tau_rnea, scratch):
             else:
                 rate, acceleration = v[j], k1[j]
             displacement += pf[FR_CT + j, m] * (h * rate + 0.5 * h * h * acceleration)
-        z[m] = _lugre_relax(pf, m, z[m], displacement, Y[Y_G0, m], Y[Y_G1, m])
+        z[m], states[fr, 1, m] = _presliding_relax(pf, m, z[m], states[fr, 1, m], displacement, Y[Y_G0, m], Y[Y_G1, m])
     if tr >= 0:
         for j in range(N_JOINTS):
             if pt[TR_ON, j] != 0.0:
