@@ -116,7 +116,7 @@ def test_friction_kernels_match_the_reference_friction_functions(rx90b):
         model = friction.models[key]
         for w, z in zip(rng.uniform(-0.5, 0.5, 5), rng.uniform(-2e-5, 2e-5, 5)):
             g, stribeck_term = cl._asperity_level(pf, m, w)
-            torque, _ = cl._model_friction(pf, m, w, z, g, stribeck_term)
+            torque, _ = cl._model_friction(pf, m, w, cl.friction_state(z), g, stribeck_term)
             expected = lugre_torque(z, w, friction=model, stiffness=c0[m], damping=c1[m])
             assert torque == pytest.approx(float(expected), rel=1e-12, abs=1e-12)
             h = 2.5e-4
@@ -125,13 +125,13 @@ def test_friction_kernels_match_the_reference_friction_functions(rx90b):
                                             abs=1e-15)
             # steady sliding gives the sliding model (3.71)
             z_ss = np.sign(w) * g / c0[m]
-            steady, _ = cl._model_friction(pf, m, w, z_ss, g, stribeck_term)
+            steady, _ = cl._model_friction(pf, m, w, cl.friction_state(z_ss), g, stribeck_term)
             assert steady == pytest.approx(float(model.torque(w)), rel=1e-12)
     arctan = build_closed_loop(rx90b, presliding="arctan", q0=np.zeros(6)).params[loop.block_index("friction")]
     for m, key in enumerate(friction.model_keys):
         for w in (-0.3, -2e-6, 1e-7, 0.02):
             g, stribeck_term = cl._asperity_level(arctan, m, w)
-            torque, _ = cl._model_friction(arctan, m, w, 0.0, g, stribeck_term)
+            torque, _ = cl._model_friction(arctan, m, w, cl.friction_state(), g, stribeck_term)
             assert torque == pytest.approx(float(arctan_presliding(w, friction.models[key], c=1e6)), rel=1e-12)
 
 

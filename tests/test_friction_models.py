@@ -516,7 +516,7 @@ def test_closed_loop_kernels_and_vectorised_models_evaluate_the_same_laws() -> N
             f_class = model.viscous_torque(velocities)
             for i, w in enumerate(velocities):
                 g, term = cl._asperity_level(pf, m, w)
-                kernel_torque, _ = cl._model_friction(pf, m, w, 0.0, g, term)
+                kernel_torque, _ = cl._model_friction(pf, m, w, cl.friction_state(), g, term)
                 f_abs, _ = laws.viscous_law(pf[cl.FR_VISC_KIND, m], pf[cl.FR_VISC_MAG, m], pf[cl.FR_VISC_SHAPE, m], abs(w))
                 assert kernel_torque == pytest.approx(torque[i], rel=1e-12, abs=1e-12), (key, w)
                 assert np.sign(w) * f_abs == pytest.approx(f_class[i], rel=1e-12, abs=1e-15), (key, w)

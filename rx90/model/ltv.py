@@ -126,8 +126,9 @@ from rx90.model.closed_loop import (
     _asperity_level,
     _cholesky_solve,
     _joint_torques,
-    _lugre_relax,
+    FRICTION_STATE_ROWS,
     _model_friction,
+    _presliding_relax,
     _model_velocities,
     _plant_blocks,
     controller_tick,
@@ -985,7 +986,7 @@ def _make_sensitivity_loop(engine_digest: int):
     def sensitivity_loop(n_ticks, h, t_start, substeps, ticking, bus, ports, params, states, schedule, table,
                          noise_table, scratch, record, record_rows, grid, mass, damping, stiffness, torque, torque_rate,
                          coef, knot_start, knot_period, q_start, q_end, rotor, forcing_t0, forcing_dt, forcing,
-                         col_pf, col_bus, col_states, col_z, col_dq):
+                         col_pf, col_bus, col_states, col_fz, col_dq):
         """:func:`_ltv_loop` (no extra torque) plus C perturbation columns propagated along it in one pass.
 
         Column c is the same closed loop with the plant torque ``forcing[c]`` (a uniform (n, 6)
@@ -996,7 +997,7 @@ def _make_sensitivity_loop(engine_digest: int):
         (5.5), the controller (quantisation off: ``col_bus``, ``col_states`` are the deviations of
         the bus and the controller states, run through the same kernels with zero reference and
         noise tables). Friction stays the nonlinear block on the column's own velocity and bristle
-        state ``col_z[c]`` (full values), minus the base's. ``col_dq`` (C, n_ticks, 6) <- dq per tick.
+        state ``col_fz[c]`` (full values: z and Masing's reversal memory, rows ``FZ_*``), minus the base's. ``col_dq`` (C, n_ticks, 6) <- dq per tick.
         """
         if engine_digest < 0:  # never: keeps the engine digest in the closure (cache key)
             return -1, -1
@@ -1005,7 +1006,6 @@ def _make_sensitivity_loop(engine_digest: int):
         pa, pf = params[arm], params[fr]
         q = states[arm, 0]
         v = states[arm, 1]
-        z = states[fr, 0]
         Y = scratch[S_VECTORS]
         n_cols = col_bus.shape[0]
         matrices = np.zeros((3, N_JOINTS, N_JOINTS))
@@ -1027,6 +1027,7 @@ def _make_sensitivity_loop(engine_digest: int):
         g_start = np.zeros((n_cols, BUS_WIDTH))
         w_start = np.zeros((n_cols, BUS_WIDTH))
         w = np.zeros(BUS_WIDTH)
+        stage_state = np.zeros(FRICTION_STATE_ROWS)
         model_torque = np.zeros(BUS_WIDTH)
         joint_friction = np.zeros(N_JOINTS)
         velocity = np.zeros(N_JOINTS)
@@ -1077,7 +1078,7 @@ def _make_sensitivity_loop(engine_digest: int):
                         g, stribeck_term = _asperity_level(pc, m, w[m])
                         g_start[c, m] = g
                         w_start[c, m] = w[m]
-                        model_torque[m], _ = _model_friction(pc, m, w[m], col_z[c, m], g, stribeck_term)
+                        model_torque[m], _ = _model_friction(pc, m, w[m], col_fz[c, :, m], g, stribeck_term)
                     _joint_torques(pc, model_torque, joint_friction)
                     ltv_inverse_dynamics(matrices, zero_vectors, dq[c], dv[c], zero, rotor, delta)  # C0 dqd + K0 dq
                     for j in range(N_JOINTS):
@@ -1104,14 +1105,16 @@ def _make_sensitivity_loop(engine_digest: int):
                     _model_velocities(pc, velocity, w)
                     for m in range(BUS_WIDTH):
                         g, stribeck_term = _asperity_level(pc, m, w[m])
-                        z_stage = _lugre_relax(pc, m, col_z[c, m], hs * w_start[c, m], g_start[c, m], g)
-                        model_torque[m], _ = _model_friction(pc, m, w[m], z_stage, g, stribeck_term)
+                        for r in range(FRICTION_STATE_ROWS):
+                            stage_state[r] = col_fz[c, r, m]
+                        _presliding_relax(pc, m, stage_state, hs * w_start[c, m], g_start[c, m], g)
+                        model_torque[m], _ = _model_friction(pc, m, w[m], stage_state, g, stribeck_term)
                         # the update's bristle state: relaxation over the column's own displacement
                         displacement = 0.0
                         for j in range(N_JOINTS):
                             displacement += pc[FR_CT + j, m] * (hs * (v_base[j] + dv[c, j])
                                                                + 0.5 * hs * hs * (Y[Y_K1, j] + dk1[c, j]))
-                        col_z[c, m] = _lugre_relax(pc, m, col_z[c, m], displacement, g_start[c, m], g)
+                        _presliding_relax(pc, m, col_fz[c, :, m], displacement, g_start[c, m], g)
                     _joint_torques(pc, model_torque, joint_friction)
                     ltv_inverse_dynamics(matrices, zero_vectors, dq_stage[c], dv_stage[c], dk1[c], rotor, delta)
                     for i in range(N_JOINTS):
@@ -1386,12 +1389,12 @@ class LTVSensitivityArm(LTVArm):
         col_pf = np.ascontiguousarray(loop.params[friction][None] + self.friction_rows)
         col_bus = np.zeros((n_cols,) + bus.shape)
         col_states = np.zeros((n_cols,) + loop.states.shape)
-        col_z = np.ascontiguousarray(np.repeat(loop.states[friction, 0][None], n_cols, axis=0))
+        col_fz = np.ascontiguousarray(np.repeat(loop.states[friction, :FRICTION_STATE_ROWS][None], n_cols, axis=0))
         self.deviation = np.zeros((n_cols, int(n_ticks), N_JOINTS))
         last, joint = _sensitivity_loop(int(n_ticks), float(h), float(t0), int(substeps), bool(loop.controlled), bus,
                                         loop.ports, loop.params, loop.states, loop.schedule, table, noise_table,
                                         scratch, record, record_rows, *self._tables, self.t0, self.dt, self.forcing,
-                                        col_pf, col_bus, col_states, col_z, self.deviation)
+                                        col_pf, col_bus, col_states, col_fz, self.deviation)
         self.deviation = self.deviation[:, : int(last) + 1]
         if joint >= 0:
             return int(last), {"joint": int(joint) + 1, "t": float(t0 + last * h)}

@@ -109,6 +109,10 @@ LEAD_S = 0.02
 MAX_EXTENSIONS = 3
 #: fewer samples than this in a joint's windows: the joint does not take part
 MIN_WINDOW_SAMPLES = 25
+#: a drive at this share of its peak current or more is saturated (:func:`saturation_mask`)
+SATURATION_SHARE = 0.98
+#: after a saturation the loop recovers over this long [s]; those samples are left out too
+RECOVERY_S = 0.1
 #: a reference velocity below this share of the joint's largest is standstill
 STANDSTILL_SHARE = 1e-3
 
@@ -138,6 +142,21 @@ def reversal_windows(t: np.ndarray, qd_ref: np.ndarray, window_s: float = WINDOW
     return mask
 
 
+def saturation_mask(t: np.ndarray, current: np.ndarray, max_current, *, share: float = SATURATION_SHARE,
+                    recovery_s: float = RECOVERY_S, lead_s: float = LEAD_S) -> np.ndarray:
+    """(N,) bool: the samples away from current saturation, from the log's motor currents ``current`` (N, 6) [A].
+
+    Where a drive runs at its limit (|i| >= ``share`` i_max) the tracking error is the current
+    limit's, not the friction's or the gains': those samples, from ``lead_s`` before to
+    ``recovery_s`` after, are left out of the costs."""
+    t = np.asarray(t, float)
+    saturated = np.any(np.abs(np.asarray(current, float)) >= share * np.asarray(max_current, float), axis=1)
+    usable = np.ones(t.size, bool)
+    for start, end in zip(t[saturated & ~np.r_[False, saturated[:-1]]], t[saturated & ~np.r_[saturated[1:], False]]):
+        usable &= ~((t >= start - lead_s) & (t <= end + recovery_s))
+    return usable
+
+
 @dataclass(frozen=True)
 class TrackingRecord:
     """One log's tracking data: ``t`` (N,) [s], ``q_ref`` (N, 6) the set-points, ``qd_ref`` their
@@ -148,6 +167,7 @@ class TrackingRecord:
     qd_ref: np.ndarray
     q_measured: np.ndarray
     name: str = "log"
+    usable: np.ndarray | None = None  # (N,) bool: samples the costs take (None: all; see saturation_mask)
 
     def checked(self, robot: Robot) -> "TrackingRecord":
         t, q_ref, qd_ref, q = (np.asarray(x, float) for x in (self.t, self.q_ref, self.qd_ref, self.q_measured))
@@ -156,7 +176,15 @@ class TrackingRecord:
                 or q_ref.shape[1] != n:
             raise Rx90Error(f"{self.name}: expected t (N,) and references, velocities and measured angles (N, {n}); "
                             f"got {t.shape}, {q_ref.shape}, {qd_ref.shape}, {q.shape}", field="q")
-        return TrackingRecord(t, q_ref, qd_ref, q, self.name)
+        usable = np.ones(t.size, bool) if self.usable is None else np.asarray(self.usable, bool).reshape(-1)
+        if usable.size != t.size:
+            raise Rx90Error(f"{self.name}: expected {t.size} usable flags, got {usable.size}", field="usable")
+        return TrackingRecord(t, q_ref, qd_ref, q, self.name, usable)
+
+    @property
+    def everywhere(self) -> np.ndarray:
+        """(N, joints) mask: every usable sample."""
+        return np.repeat(self.usable[:, None], self.q_ref.shape[1], axis=1)
 
 
 @dataclass
@@ -347,7 +375,7 @@ def _windows(records: Sequence[TrackingRecord], window_s: float) -> list[np.ndar
     """Each log's windows (:func:`reversal_windows`), a joint with fewer than MIN_WINDOW_SAMPLES left out."""
     masks = []
     for r in records:
-        mask = reversal_windows(r.t, r.qd_ref, window_s)
+        mask = reversal_windows(r.t, r.qd_ref, window_s) & r.everywhere
         mask[:, mask.sum(axis=0) < MIN_WINDOW_SAMPLES] = False
         masks.append(mask)
     return masks
@@ -410,7 +438,7 @@ def choose_controller(robot: Robot, records, *, flexibility: tuple[np.ndarray, n
     choices = [dict(c) for c in choices]
     if not choices:
         raise Rx90Error("no controller options to choose between", field="choices")
-    everywhere = [np.ones(r.q_ref.shape, bool) for r in records]
+    everywhere = [r.everywhere for r in records]
     rows = []
     for i, choice in enumerate(choices):
         if progress:
@@ -491,7 +519,7 @@ def fit_gains(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.ndarra
             raise Rx90Error(f"a factor on {f} = {own[f].tolist()} needs every joint's value > 0",
                             field=f"controller.{f}")
     n = robot.friction.n_joints
-    everywhere = [np.ones(r.q_ref.shape, bool) for r in records]
+    everywhere = [r.everywhere for r in records]
     taking_part = np.ones((len(records), n), bool)
     trial = robot.with_parameters(robot.parameters)
     base = dict(robot.controller_overrides)

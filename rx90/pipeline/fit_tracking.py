@@ -50,9 +50,10 @@ import numpy as np
 
 from rx90.artefacts import Provenance, atomic_write, is_up_to_date, load_json, save_json, save_table
 from rx90.errors import Rx90Error
-from rx90.model.tracking_fit import GAIN_FIELDS, WINDOW_S, TrackingFit, TrackingRecord, fit_tracking, reversal_windows, to_urad, windowed_mismatch
+from rx90.model.tracking_fit import (GAIN_FIELDS, WINDOW_S, TrackingFit, TrackingRecord, fit_tracking, reversal_windows,
+                                    saturation_mask, to_urad, windowed_mismatch)
 from rx90.pipeline.figures import finish_figure, pyplot
-from rx90.pipeline.measurements import load_measurement
+from rx90.pipeline.measurements import TAU, load_measurement
 from rx90.pipeline.models import SVD_FILE_NAME, load_flexibility, load_params, robot_from_params
 from rx90.schemas import PARAMS, TRACKING
 
@@ -92,7 +93,11 @@ def _tracking_record(path: Path, robot, duration_s: float) -> TrackingRecord:
     if not np.allclose(np.diff(t), period, rtol=1e-3, atol=1e-9):
         raise Rx90Error(f"the set-points must be logged as the cabinet receives them, every {period * 1e3:g} ms; this log's "
                         f"samples are {np.median(np.diff(t)) * 1e3:g} ms apart", file=path, field="t")
-    return TrackingRecord(t, q_ref, CubicSpline(t, q_ref, axis=0)(t, 1), q, name=str(path))
+    usable = None
+    if m.has(TAU):
+        current = robot.current_from_motor_torque(m.read(TAU)[keep])
+        usable = saturation_mask(t, current, robot.config.drive.max_current)
+    return TrackingRecord(t, q_ref, CubicSpline(t, q_ref, axis=0)(t, 1), q, name=str(path), usable=usable)
 
 
 def run_fit_tracking(

@@ -46,6 +46,10 @@ Integration scheme (one step h = 250 µs per velocity-loop tick, optionally ``su
   the bristle rate dz/dt = w - c0 |w| z / g, which the damping c1 multiplies, at its true small
   value in sliding; a frozen target leaves an O(h) error there that made the scheme first order.
   The pre-sliding deflection follows the arm's own displacement, so c0 z is a consistent spring.
+* Masing pre-sliding (``presliding="masing"``): the same relaxation on the outer curve; after a
+  reversal the branch is the outer curve scaled by two about the reversal point, exact per piece,
+  the step split where a branch closes its loop (:func:`_masing_relax`). The state column keeps
+  the reversal points (rows ``FZ_*``).
 * Pinocchio calls per step: crba (M at q0) and rnea(q0, qd0, 0) (= c + g, cheaper than
   nonLinearEffects) for stage 1, one rnea at the stage point for stage 2: u = T - rnea(q*, qd*, k1) - T^T J^(m) T k1 is the
   exact residual M^N(q*) (f* - k1), and W k2 = u - M^N(q0) k1 replaces M^N(q*) by M^N(q0) in
@@ -123,6 +127,13 @@ from rx90.model.closed_loop.blocks import (  # noqa: F401
     VISCOUS_POWER,
     W_FLOOR,
     _FR_ROWS,
+    _FZ_ROWS,
+    FRICTION_STATE_ROWS,
+    FZ_COUNT,
+    FZ_DIRECTION,
+    FZ_MEMORY,
+    FZ_Z,
+    MASING_DEPTH,
     _PRESLIDING_CODE,
     _check_transmission_step,
     _dh_constant_part,
@@ -163,6 +174,7 @@ from rx90.model.closed_loop.kernels import (  # noqa: F401
     S_W,
     S_W_FACTOR,
     S_ROTOR,
+    S_FRICTION,
     N_SCRATCH_SLOTS,
     new_scratch,
     _transmission_torque,
@@ -193,6 +205,9 @@ from rx90.model.closed_loop.kernels import (  # noqa: F401
     _drive_torque_kernel,
     _joint_torques,
     _lugre_relax,
+    _masing_relax,
+    _presliding_relax,
+    friction_state,
     _model_friction,
     _model_velocities,
     _plant_blocks,

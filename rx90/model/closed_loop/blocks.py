@@ -38,6 +38,14 @@ _FR_ROWS = (
     "level_pos", "level_neg", "stribeck", "qd_s", "delta", "viscous_kind", "viscous_magnitude", "viscous_shape",
     "c0", "c1", "arctan_c", "active", "mode", *(f"coupling_joint{j + 1}" for j in range(N_JOINTS)), "offset",
 )
+# friction block state rows (columns: friction models): the bristle state z [rad]; for Masing
+# pre-sliding also the last direction of motion (+-1, 0 before the first), the number of remembered
+# reversals and their bristle states, innermost last (:func:`kernels._masing_relax`)
+FZ_Z, FZ_DIRECTION, FZ_COUNT, FZ_MEMORY = 0, 1, 2, 3
+#: Reversals Masing pre-sliding remembers; when full, the innermost open loop is forgotten.
+MASING_DEPTH = 8
+FRICTION_STATE_ROWS = FZ_MEMORY + MASING_DEPTH
+_FZ_ROWS = ("z", "direction", "reversals", *(f"reversal_{i + 1}" for i in range(MASING_DEPTH)))
 #: Floor of the asperity level [N·m] (keeps c0|w|/g finite); the viscous laws' codes and their
 #: velocity floor ``W_FLOOR`` [rad/s] are :mod:`rx90.model.friction_laws`'s.
 G_FLOOR = 1e-9
@@ -116,7 +124,8 @@ def friction_block(robot: Robot, *, presliding: str, q0: np.ndarray, stiffness=N
     p[FR_MODE, :] = _PRESLIDING_CODE[presliding]
     p[FR_CT : FR_CT + N_JOINTS, :n_models] = C.T
     return Block("friction", KIND_FRICTION, inputs=("qd",), outputs=("friction_torque", "presliding_state"),
-                 states=("z", "z_reversal"), param_rows=_FR_ROWS, params=p, initial_state=np.zeros((2, BUS_WIDTH)), divider=0,
+                 states=_FZ_ROWS, param_rows=_FR_ROWS, params=p,
+                 initial_state=np.zeros((FRICTION_STATE_ROWS, BUS_WIDTH)), divider=0,
                  description=f"friction models {','.join(friction.model_keys)} with {presliding} pre-sliding")
 
 

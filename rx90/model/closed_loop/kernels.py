@@ -15,7 +15,8 @@ from rx90.model.controller import BUS_WIDTH, N_JOINTS
 from rx90.model.friction_laws import stribeck_decay, viscous_law
 from rx90.model.closed_loop.blocks import (
     DR_K, FR_ACTIVE, FR_ARCTAN_C, FR_C0, FR_C1, FR_CT, FR_DELTA, FR_OFFSET, FR_LEVEL_NEG, FR_LEVEL_POS, FR_MODE, FR_QD_S,
-    FR_STRIBECK, FR_VISC_KIND, FR_VISC_MAG, FR_VISC_SHAPE, G_FLOOR, KIND_ARM, KIND_FRICTION, KIND_SPRING,
+    FR_STRIBECK, FR_VISC_KIND, FR_VISC_MAG, FR_VISC_SHAPE, FRICTION_STATE_ROWS, FZ_COUNT, FZ_DIRECTION, FZ_MEMORY,
+    FZ_Z, G_FLOOR, MASING_DEPTH, KIND_ARM, KIND_FRICTION, KIND_SPRING,
     KIND_TRANSMISSION, ROS2_GAMMA, SP_A, SP_BZ, SP_R0, SP_SCALARS, SP_T0, TR_A, TR_D, TR_JR, TR_K, TR_ON
 )
 
@@ -112,12 +113,38 @@ def _asperity_level(pf, m, w):
 
 
 @numba.njit(cache=True)
-def _model_friction(pf, m, w, z, g, stribeck_term, zr=0.0):
-    """Friction model m at velocity w [rad/s], bristle state z [rad], asperity level g = g(w).
+def _masing_branch(sf, direction, zss):
+    """(1, anchor a) if a motion in ``direction`` from the state column ``sf`` follows a Masing branch,
+    (0, 0.0) if it follows the outer (LuGre) curve.
+
+    A motion against the last direction is a reversal: a new branch from the current z, which closes
+    on the last remembered reversal (or, with none, meets the outer curve at -z). The branch's end
+    must lie ahead, else the outer curve holds (a reversal on the near side of zero)."""
+    z = sf[FZ_Z]
+    n = int(sf[FZ_COUNT])
+    if direction == 0.0:
+        return 0, 0.0
+    if sf[FZ_DIRECTION] != 0.0 and direction != sf[FZ_DIRECTION]:
+        anchor = z
+        closes = sf[FZ_MEMORY + n - 1] if n >= 1 else -z
+    elif n >= 1:
+        anchor = min(max(sf[FZ_MEMORY + n - 1], -zss), zss)
+        closes = sf[FZ_MEMORY + n - 2] if n >= 2 else -anchor
+    else:
+        return 0, 0.0
+    if direction * (min(max(closes, -zss), zss) - z) <= 0.0:
+        return 0, 0.0
+    return 1, anchor
+
+
+@numba.njit(cache=True)
+def _model_friction(pf, m, w, sf, g, stribeck_term):
+    """Friction model m at velocity w [rad/s], friction state column ``sf`` (bristle state z = sf[FZ_Z]
+    [rad] and Masing's reversal memory), asperity level g = g(w).
 
     Returns (torque [N·m], slope dT/dw at fixed z [N·m·s/rad], clipped at >= 0); viscous part
     f of thesis (3.72b/c) or (3.2); pre-sliding per the model's mode (LuGre 3.70, arctan 3.69,
-    switching 3.68, off).
+    switching 3.68, Masing :func:`_masing_relax`, off).
     """
     mode = pf[FR_MODE, m]
     if mode == 0.0 or pf[FR_ACTIVE, m] == 0.0:
@@ -125,23 +152,20 @@ def _model_friction(pf, m, w, z, g, stribeck_term, zr=0.0):
     speed = abs(w)
     sign = 1.0 if w > 0.0 else (-1.0 if w < 0.0 else 0.0)
     f_abs, f_slope = viscous_law(pf[FR_VISC_KIND, m], pf[FR_VISC_MAG, m], pf[FR_VISC_SHAPE, m], speed)
-    if mode == 1.0 or (mode == 5.0 and not _in_masing_branch(z, zr, sign, g / pf[FR_C0, m])):
-        # LuGre (3.70): T = c0 z + c1 dz/dt + f, dz/dt = w - c0 |w| z / g
+    if mode == 1.0 or mode == 5.0:
+        # LuGre (3.70): T = c0 z + c1 dz/dt + f, dz/dt = w - c0 |w| (z - a) / (s g), on the outer
+        # curve a = 0, s = 1; on a Masing branch from the reversal a, s = 2
         c0 = pf[FR_C0, m]
         c1 = pf[FR_C1, m]
-        z_rate = w - c0 * speed / g * z
+        z = sf[FZ_Z]
+        anchor, scale = 0.0, 1.0
+        if mode == 5.0:
+            on_branch, a = _masing_branch(sf, sign, g / c0)
+            if on_branch:
+                anchor, scale = a, 2.0
+        z_rate = w - c0 * speed / (scale * g) * (z - anchor)
         torque = c0 * z + c1 * z_rate + sign * f_abs
-        slope = c1 * (1.0 - z * c0 * sign * (g + stribeck_term) / (g * g)) + f_slope
-    elif mode == 5.0:  # Masing branch after a reversal at zr: dz/dx = 1 - dir (z - zr) c0 / (2 g)
-        c0 = pf[FR_C0, m]
-        c1 = pf[FR_C1, m]
-        zss = g / c0
-        zr_eff = min(max(zr, -zss), zss)
-        if sign * (z - zr_eff) < 0.0:
-            zr_eff = z
-        z_rate = w - speed * (z - zr_eff) * c0 / (2.0 * g)
-        torque = c0 * z + c1 * z_rate + sign * f_abs
-        slope = c1 * (1.0 - sign * (z - zr_eff) * c0 / (2.0 * g)) + f_slope
+        slope = c1 * (1.0 - (z - anchor) * c0 * sign * (g + stribeck_term) / (scale * g * g)) + f_slope
     elif mode == 2.0:  # arctan (3.69): (2/pi) atan(c w) (g + |f|)
         c = pf[FR_ARCTAN_C, m]
         magnitude_total = g + f_abs
@@ -158,7 +182,7 @@ def _model_friction(pf, m, w, z, g, stribeck_term, zr=0.0):
 
 
 @numba.njit(cache=True)
-def _lugre_relax(pf, m, z, displacement, g_start, g_end):
+def _lugre_state(c0, z, displacement, g_start, g_end):
     """LuGre state (3.70a) after a displacement [rad] of the model's coordinate.
 
     Along the path s, (3.70a) reads dz/ds = -(c0/g) (z - z_ss(s)), z_ss = sign(ds) g / c0: a
@@ -171,9 +195,6 @@ def _lugre_relax(pf, m, z, displacement, g_start, g_end):
     otherwise and stable for any x: in sliding (x >> 1) it ends on the target minus its lag,
     so c1 dz/dt stays the true, small bristle rate instead of an O(h) artefact.
     """
-    if displacement == 0.0 or pf[FR_MODE, m] != 1.0 or pf[FR_ACTIVE, m] == 0.0:
-        return z
-    c0 = pf[FR_C0, m]
     direction = 1.0 if displacement > 0.0 else -1.0
     target_start = direction * g_start / c0
     target_end = direction * g_end / c0
@@ -184,43 +205,83 @@ def _lugre_relax(pf, m, z, displacement, g_start, g_end):
 
 
 @numba.njit(cache=True)
-def _in_masing_branch(z, zr, direction, zss):
-    """Whether a motion in ``direction`` from bristle state z lies on the Masing branch from the last reversal zr."""
-    if direction == 0.0:
-        return False
-    zr_eff = min(max(zr, -zss), zss)
-    if direction * (z - zr_eff) < 0.0:
-        zr_eff = z
-    return direction * (z + zr_eff) < 0.0
+def _lugre_relax(pf, m, z, displacement, g_start, g_end):
+    """Model m's LuGre state after a displacement (:func:`_lugre_state`); z unchanged unless m is an active LuGre model."""
+    if displacement == 0.0 or pf[FR_MODE, m] != 1.0 or pf[FR_ACTIVE, m] == 0.0:
+        return z
+    return _lugre_state(pf[FR_C0, m], z, displacement, g_start, g_end)
 
 
 @numba.njit(cache=True)
-def _presliding_relax(pf, m, z, zr, displacement, g_start, g_end):
-    """Bristle state and reversal memory after a displacement: LuGre, or for mode 5 the Masing branch first."""
-    if pf[FR_MODE, m] != 5.0 or displacement == 0.0 or pf[FR_ACTIVE, m] == 0.0:
-        return _lugre_relax(pf, m, z, displacement, g_start, g_end), zr
-    c0 = pf[FR_C0, m]
+def _masing_relax(c0, sf, displacement, g_start, g_end):
+    """Masing pre-sliding with non-local memory: the state column ``sf`` after a displacement [rad], in place.
+
+    The outer curve is LuGre's (3.70a): from the virgin state the exponential of (3.77), the
+    stiffness c0 at first and the breakaway level g at the end. A reversal at the bristle state a
+    starts a branch that is the outer curve scaled by two about a (Masing's first rule)::
+
+        dz/dx = 1 - dir (z - a) c0 / (2 g),
+
+    so the unloading stiffness is c0, the virgin curve's, where LuGre's is up to 2 c0 -- the
+    behaviour of a Maxwell-slip or Leuven model (Swevers et al. 2000; Al-Bender et al. 2005) and
+    what a joint that creeps and reverses inside pre-sliding shows. A branch that reaches the
+    previous reversal closes its loop and the motion goes on along the curve it left (Masing's
+    second rule, the wiping-out of the memory); the first branch meets the outer curve at -a,
+    tangentially. Each piece is exact for a constant g (the mean of the step's levels); a step
+    that closes loops is split at each closure.
+    """
+    if displacement == 0.0:
+        return
     direction = 1.0 if displacement > 0.0 else -1.0
-    if direction * (z - zr) < 0.0:
-        zr = z
+    z = sf[FZ_Z]
+    n = int(sf[FZ_COUNT])
+    if sf[FZ_DIRECTION] != 0.0 and direction != sf[FZ_DIRECTION]:
+        if n >= MASING_DEPTH:  # forget the innermost open loop
+            n -= 2
+        sf[FZ_MEMORY + n] = z
+        n += 1
+    sf[FZ_DIRECTION] = direction
+    remaining = abs(displacement)
     zss = 0.5 * (g_start + g_end) / c0
-    zr_eff = min(max(zr, -zss), zss)
-    if direction * (z + zr_eff) < 0.0:
-        target = zr_eff + 2.0 * direction * zss
-        ratio = (-zr_eff - target) / (z - target)
-        d = abs(displacement)
-        if ratio <= 0.0:
-            d_switch = 1e300
-        else:
-            d_switch = -2.0 * zss * math.log(ratio)
-        if d <= d_switch:
-            return target + (z - target) * math.exp(-d / (2.0 * zss)), zr
-        z = -zr_eff
-        displacement = direction * (d - d_switch)
-    pf[FR_MODE, m] = 1.0
-    z = _lugre_relax(pf, m, z, displacement, g_start, g_end)
-    pf[FR_MODE, m] = 5.0
-    return z, zr
+    for _ in range(MASING_DEPTH + 1):
+        if n == 0:
+            z = _lugre_state(c0, z, direction * remaining, g_start, g_end)
+            break
+        anchor = min(max(sf[FZ_MEMORY + n - 1], -zss), zss)
+        closes = min(max(sf[FZ_MEMORY + n - 2] if n >= 2 else -anchor, -zss), zss)
+        if direction * (closes - z) > 0.0:
+            target = anchor + 2.0 * direction * zss
+            ratio = (closes - target) / (z - target)  # in (0, 1): the branch approaches target
+            to_close = -2.0 * zss * math.log(ratio)
+            if remaining <= to_close:
+                z = target + (z - target) * math.exp(-remaining / (2.0 * zss))
+                break
+            z = closes
+            remaining -= to_close
+        n -= 2 if n >= 2 else 1
+    sf[FZ_Z] = z
+    sf[FZ_COUNT] = n
+
+
+@numba.njit(cache=True)
+def _presliding_relax(pf, m, sf, displacement, g_start, g_end):
+    """Model m's friction state column after a displacement [rad] of its coordinate, in place: LuGre
+    (:func:`_lugre_state`) or Masing (:func:`_masing_relax`); the other modes keep no state."""
+    if displacement == 0.0 or pf[FR_ACTIVE, m] == 0.0:
+        return
+    mode = pf[FR_MODE, m]
+    if mode == 1.0:
+        sf[FZ_Z] = _lugre_state(pf[FR_C0, m], sf[FZ_Z], displacement, g_start, g_end)
+    elif mode == 5.0:
+        _masing_relax(pf[FR_C0, m], sf, displacement, g_start, g_end)
+
+
+def friction_state(z=0.0):
+    """A friction state column (one model's rows of the friction block's state) with bristle state z
+    and no reversal memory, for calling :func:`_model_friction` from Python."""
+    column = np.zeros(FRICTION_STATE_ROWS)
+    column[FZ_Z] = z
+    return column
 
 
 @numba.njit(cache=True)
@@ -300,9 +361,10 @@ def _cholesky_solve(L, b, x):
 # schedule rows (int64, (3, n_blocks))
 SCHED_KIND, SCHED_DIVIDER, SCHED_ORDER = 0, 1, 2
 # scratch (float64, (N_SCRATCH_SLOTS, N_SCRATCH, BUS_WIDTH), :func:`new_scratch`): [0] stage vectors,
-# [1] M^N, [2] chol(W), [3] chol(M^N), [4] W, [5] the rotors' W_R, LDL^T-factored (elastic joints)
-S_VECTORS, S_MASS, S_W_FACTOR, S_MASS_FACTOR, S_W, S_ROTOR = 0, 1, 2, 3, 4, 5
-N_SCRATCH_SLOTS = 6
+# [1] M^N, [2] chol(W), [3] chol(M^N), [4] W, [5] the rotors' W_R, LDL^T-factored (elastic joints),
+# [6] the friction state at the stage point (rows FZ_*, columns: friction models)
+S_VECTORS, S_MASS, S_W_FACTOR, S_MASS_FACTOR, S_W, S_ROTOR, S_FRICTION = 0, 1, 2, 3, 4, 5, 6
+N_SCRATCH_SLOTS = 7
 # rows of scratch[S_VECTORS]: stage point q*, qd*, k1, z*, rhs, joint friction, model torques, slopes,
 # asperity levels at stage 1 and stage 2, model velocities at stage 1; elastic transmissions: the
 # velocities the friction sees (motor side), stage point theta*, omega*, rotor k1, rotor rhs (stage 1;
@@ -477,7 +539,7 @@ def step_begin(k_tick, h, bus, ports, params, states, schedule, interpolator_tab
     for m in range(BUS_WIDTH):
         g, stribeck_term = _asperity_level(pf, m, w0[m])
         Y[Y_G0, m] = g
-        Y[Y_MODEL, m], Y[Y_SLOPE, m] = _model_friction(pf, m, w0[m], z[m], g, stribeck_term, states[fr, 1, m])
+        Y[Y_MODEL, m], Y[Y_SLOPE, m] = _model_friction(pf, m, w0[m], states[fr, :, m], g, stribeck_term)
     _joint_torques(pf, Y[Y_MODEL], friction)
     rhs = Y[Y_RHS]
     for j in range(N_JOINTS):
@@ -534,9 +596,9 @@ def step_begin(k_tick, h, bus, ports, params, states, schedule, interpolator_tab
 def step_end(h, bus, ports, params, states, schedule, tau_rnea, scratch):
     """ROS2 stage 2 and update: W k2 = u - M^N(q0) k1, u = T* - rnea(q*, qd*, k1) - T^T J T k1.
 
-    Stage point: z* = LuGre relaxation over h C qd0 towards the levels g(w0), g(w*); friction and
+    Stage point: z* = the pre-sliding relaxation (:func:`_presliding_relax`) over h C qd0 towards the levels g(w0), g(w*); friction and
     spring at (q*, qd*, z*). Update: qd1 = qd0 + 3/2 h k1 + 1/2 h k2, q1 = q0 + h qd0 + h²/2 k1,
-    z1 = LuGre relaxation over C (q1 - q0). Writes the new state and the bus rows q, qd (and the
+    z1 = the relaxation over C (q1 - q0). Writes the new state and the bus rows q, qd (and the
     transmission's q_motor, qd_motor). Elastic joints: the same stages for the rotor states.
     """
     arm, fr, sp, tr = _plant_blocks(schedule)
@@ -544,7 +606,6 @@ def step_end(h, bus, ports, params, states, schedule, tau_rnea, scratch):
     pa, pf, ps = params[arm], params[fr], params[sp]
     q = states[arm, 0]
     v = states[arm, 1]
-    z = states[fr, 0]
     b_tr = tr if tr >= 0 else arm  # (unused unless there is a transmission block)
     pt, io_tr, theta, omega = params[b_tr], ports[b_tr], states[b_tr, 0], states[b_tr, 1]
     Y = scratch[S_VECTORS]
@@ -553,12 +614,16 @@ def step_end(h, bus, ports, params, states, schedule, tau_rnea, scratch):
     friction = Y[Y_FRICTION]
     w0 = Y[Y_W0]
     w_stage = Y[Y_SLOPE]  # scratch: model velocities at the stage point
+    stage_state = scratch[S_FRICTION]
     _model_velocities(pf, Y[Y_OM] if tr >= 0 else Y[Y_QD], w_stage)
     for m in range(BUS_WIDTH):
         g, stribeck_term = _asperity_level(pf, m, w_stage[m])
         Y[Y_G1, m] = g
-        Y[Y_Z, m], zr_stage = _presliding_relax(pf, m, z[m], states[fr, 1, m], h * w0[m], Y[Y_G0, m], g)
-        Y[Y_MODEL, m], _ = _model_friction(pf, m, w_stage[m], Y[Y_Z, m], g, stribeck_term, zr_stage)
+        for r in range(FRICTION_STATE_ROWS):
+            stage_state[r, m] = states[fr, r, m]
+        _presliding_relax(pf, m, stage_state[:, m], h * w0[m], Y[Y_G0, m], g)
+        Y[Y_Z, m] = stage_state[FZ_Z, m]
+        Y[Y_MODEL, m], _ = _model_friction(pf, m, w_stage[m], stage_state[:, m], g, stribeck_term)
     _joint_torques(pf, Y[Y_MODEL], friction)
     spring2 = _spring_torque_joint2(ps, Y[Y_Q, 1])
     rhs = Y[Y_RHS]
@@ -591,7 +656,7 @@ def step_end(h, bus, ports, params, states, schedule, tau_rnea, scratch):
             else:
                 rate, acceleration = v[j], k1[j]
             displacement += pf[FR_CT + j, m] * (h * rate + 0.5 * h * h * acceleration)
-        z[m], states[fr, 1, m] = _presliding_relax(pf, m, z[m], states[fr, 1, m], displacement, Y[Y_G0, m], Y[Y_G1, m])
+        _presliding_relax(pf, m, states[fr, :, m], displacement, Y[Y_G0, m], Y[Y_G1, m])
     if tr >= 0:
         for j in range(N_JOINTS):
             if pt[TR_ON, j] != 0.0:
