@@ -876,17 +876,20 @@ def fit_tracking(
     window: float = typer.Option(0.25, "--window", help="Window after each start, stop and reversal for c0 [s]."),
     gains: str = typer.Option("kv,kp", "--gains", help="Cabinet settings fitted per joint on the whole logs, in this order "
                               "(of kp, ki, kv, tau_in, tau_fb, tau_out, tau_ff); 'none': the config's."),
+    laws: str = typer.Option("lugre,masing", "--laws", help="Pre-sliding laws of the closed loop compared, each with its own c0 "
+                             "fit; the one that tracks the logs best is kept (lugre, masing, arctan, switching)."),
     out: Path = typer.Option(Path("artefacts/tracking"), "--out", help="Folder for params.parquet, tracking.json, figure."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
-    """The closed loop fitted on a log's tracking error: cabinet delay and interpolation, its gains per joint, then c0 per friction model."""
+    """The closed loop fitted on a log's tracking error: cabinet delay and interpolation, its gains per joint, then the pre-sliding law and c0 per friction model."""
     from rx90.pipeline.fit_tracking import run_fit_tracking
 
     gain_fields = [] if gains.strip().lower() == "none" else [f.strip() for f in gains.split(",") if f.strip()]
     with stage_progress("fit-tracking", quiet=as_json) as note:
         result = run_fit_tracking(robot_path=robot, params=params, data=data, out=out, flexibility=flexibility,
-                                  duration_s=duration, window_s=window, gain_fields=gain_fields, force=force, progress=note)
+                                  duration_s=duration, window_s=window, gain_fields=gain_fields,
+                                  laws=[law.strip() for law in laws.split(",") if law.strip()], force=force, progress=note)
     if as_json:
         emit_json({**result.summary, "params": str(result.params_path), "skipped": result.skipped})
         return
@@ -904,6 +907,9 @@ def fit_tracking(
             console.print(f"  {Path(name).name}: rms tracking mismatch over the log [µrad], input gains -> fitted: "
                           + ", ".join(f"j{j + 1} {b:.1f} -> {a:.1f}" for j, (b, a) in enumerate(zip(before, after))
                                       if b is not None and a is not None))
+    if len(s.get("presliding_laws", {})) > 1:
+        console.print(f"  pre-sliding law: {s['presliding_law']} (tracking cost "
+                      + ", ".join(f"{law} {v['cost']:.2f}" for law, v in s["presliding_laws"].items()) + ")")
     console.print(f"  c0 ({s['choice']}): " + ", ".join(f"{k} x{f:.2f} ({c:.3g} N·m/rad)" for k, f, c
                                                     in zip(s["models"], s["factors"], s["stiffness_Nm_per_rad"])))
     for name, before, after in zip(s["data"], s["rms_mismatch_input_urad"], s["rms_mismatch_fitted_urad"]):

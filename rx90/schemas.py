@@ -124,7 +124,8 @@ PARAMS = Schema(
     required=PARAMS_COLUMNS,
     metadata=("robot", "method", "rank", "n_singular", "residual_std_scaled", "joints", "payload_mass_kg",
               "presliding", "presliding_stiffness_factor", "filter", "friction_models", "effects",
-              "model_version", "diagnosis", "presliding_model_factors", "controller_overrides", "tracking_fit"),
+              "model_version", "diagnosis", "presliding_model_factors", "controller_overrides", "tracking_fit",
+              "presliding_law"),
     description="identified parameter vector (thesis 4.20-4.30) with its identification metadata",
 )
 TRAJECTORY = Schema(

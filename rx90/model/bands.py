@@ -205,7 +205,7 @@ def path_error_band(robot: Robot, sp: SeamPath, q_ref: np.ndarray, qd_ref: np.nd
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", LinearisationWarning)
         if one_pass and not elastic:  # all directions in one pass along the base run (LTVSensitivityArm)
-            presliding = simulate_kwargs.get("presliding") or robot.config.friction.presliding.model
+            presliding = simulate_kwargs.get("presliding") or robot.presliding_law
             rows_of = functools.partial(_friction_rows, presliding=presliding, q0=q_ref[0])
             reference_rows = rows_of(robot)
             arm = LTVSensitivityArm(ltv_model, torques, float(t[0]), dt,

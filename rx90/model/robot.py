@@ -163,6 +163,9 @@ class Robot:
         #: controller settings that differ from the config's (``rx90 fit-tracking`` chose them from a
         #: log: computation_delay, setpoint_velocity); the closed loop applies them over the config
         self.controller_overrides: dict = {}
+        #: the closed loop's pre-sliding law when ``rx90 fit-tracking`` chose one (lugre or masing,
+        #: :attr:`presliding_law`); None: the config's
+        self.fitted_presliding_law: str | None = None
         if parameters is not None:
             self._set_parameters(np.asarray(parameters, float))
 
@@ -295,6 +298,7 @@ class Robot:
         robot.presliding_scale = self.presliding_scale
         robot.presliding_model_factors = self.presliding_model_factors.copy()
         robot.controller_overrides = dict(self.controller_overrides)
+        robot.fitted_presliding_law = self.fitted_presliding_law
         return robot
 
     def with_friction(self, friction: JointFriction) -> "Robot":
@@ -311,6 +315,7 @@ class Robot:
         robot.presliding_scale = self.presliding_scale
         robot.presliding_model_factors = self.presliding_model_factors.copy()
         robot.controller_overrides = dict(self.controller_overrides)
+        robot.fitted_presliding_law = self.fitted_presliding_law
         return robot
 
     @property
@@ -583,6 +588,13 @@ class Robot:
         from rx90.model.controller import ControllerSettings
 
         return ControllerSettings.from_config(self.config, {**self.controller_overrides, **dict(overrides or {})})
+
+    @property
+    def presliding_law(self) -> str:
+        """The closed loop's pre-sliding (:data:`rx90.model.closed_loop.PRESLIDING_MODELS`): the one
+        ``rx90 fit-tracking`` chose on tracking logs, else the config's ``friction.presliding.model``
+        (which the identification's regressor always takes, :meth:`presliding_factor`)."""
+        return self.fitted_presliding_law or self.config.friction.presliding.model
 
     def presliding_stiffness(self, stiffness=None) -> np.ndarray:
         """The LuGre bristle stiffness c0 per friction model [N·m/rad] (config ``friction.presliding``

@@ -219,7 +219,7 @@ def effects_in_loop(robot: Robot, effects, t_ref: np.ndarray, q_ref: np.ndarray,
     n = int(round((t_ref[-1] - t_ref[0]) / dt)) + 1
     t = t_ref[0] + dt * np.arange(n)
     q, qd, qdd = NominalTrajectory(t_ref, q_ref, qd_ref).motion(t, derivatives=2)
-    # the base model's friction at reversals as the closed loop has it (its configured pre-sliding)
+    # the base model's friction at reversals with its configured pre-sliding (the regressor's, as identified)
     tau_effect = et.effect_torque_along_motion(robot, rest, t=t, q=q, qd=qd, qdd=qdd,
                                                presliding=robot.config.friction.presliding.model)
     return TimeSeriesTorque(float(t[0]), dt, -tau_effect, friction=change)

@@ -1,6 +1,6 @@
 """The closed loop fitted on a log's tracking error: the cabinet's timing and interpolation, its
-per-joint gains, then the pre-sliding stiffness of each friction model at reversals (beyond thesis
-2.3 and 3.8.3).
+per-joint gains, then the pre-sliding law and the stiffness of each friction model at reversals
+(beyond thesis 2.3, 3.8.3 and 3.8's LuGre).
 
 **The cabinet** (:func:`choose_controller`). The thesis's controller receives set-point positions
 and velocities and applies each current command at once (2.3, figs 2.4/2.5). A cabinet may
@@ -68,15 +68,33 @@ Several logs weigh the same: every cost is a sum over the logs and joints of eac
 over its best among the runs compared. A run whose closed loop trips its following-error limit on
 a log counts as infinitely wrong there (the robot that made the log did not trip).
 
+**The pre-sliding law** (:func:`choose_law`). The thesis keeps LuGre (3.70) and recommends that
+"the pre-sliding behaviour during velocity reversals should be modelled more precisely" (6.2). After
+a reversal LuGre unloads at up to twice its virgin stiffness; a Maxwell-slip or Leuven-type joint
+unloads at the virgin stiffness and closes its hysteresis loops (Masing's rules), which the closed
+loop's ``masing`` law has on LuGre's outer curve (:func:`rx90.model.closed_loop.kernels._masing_relax`).
+Step 2-4 run for each law of :data:`PRESLIDING_LAWS` (the cabinet and the gains found once, with the
+robot's own law); the law whose fit leaves the least sum_j (e_j / min_laws e_j)² over the logs'
+windows is kept, a tie keeping the first.
+
+**Saturation.** Where a drive runs at its current limit the tracking error is the limit's: a
+small difference in when the model's and the robot's drives saturate makes an error of a
+milliradian that no gain or c0 explains (the demo's calibration run: joints 4 and 6 at 1.35 mrad
+at the wrist's fastest turn, against 20-30 µrad elsewhere). A log's samples from ``LEAD_S`` before
+to :data:`RECOVERY_S` after a motor current at :data:`SATURATION_SHARE` of its peak
+(:func:`saturation_mask`, from the logged torques through (2.6)) are left out of every cost
+(``TrackingRecord.usable``).
+
 Public API: ``CONTROLLER_CHOICES``, ``GRID``, ``GAIN_FIELDS``, ``GAIN_GRID``, ``GAIN_FIELDS_KNOWN``,
-``WINDOW_S``, ``LEAD_S``, ``reversal_windows(t, qd_ref, window_s, lead_s)``,
-``TrackingRecord(t, q_ref, qd_ref, q_measured, name)``,
+``WINDOW_S``, ``LEAD_S``, ``PRESLIDING_LAWS``, ``SATURATION_SHARE``, ``RECOVERY_S``,
+``reversal_windows(t, qd_ref, window_s, lead_s)``, ``saturation_mask(t, current, max_current, ...)``,
+``TrackingRecord(t, q_ref, qd_ref, q_measured, name, usable=None)``,
 ``windowed_mismatch(robot, records, *, flexibility=None, window_s=WINDOW_S)``, ``to_urad(x)``,
 ``PreslidingFit``, ``fit_presliding(robot, records, *, flexibility=None, window_s=WINDOW_S,
 grid=GRID, progress=None)``, ``choose_controller(robot, records, *, flexibility=None,
 choices=CONTROLLER_CHOICES, progress=None)``, ``GainFit``, ``fit_gains(robot, records, *,
 flexibility=None, fields=GAIN_FIELDS, grid=GAIN_GRID, progress=None)``, ``TrackingFit``,
-``fit_tracking(robot, records, ...)`` (the three in turn).
+``choose_law(fits)``, ``fit_tracking(robot, records, ...)`` (the three in turn, the last per law).
 """
 
 from __future__ import annotations
@@ -101,6 +119,9 @@ GAIN_FIELDS = ("kv", "kp")
 GAIN_GRID = tuple(float(1.04 ** k) for k in (-1, 0, 1))
 #: per-joint settings a factor may be fitted on (gains and filter time constants, rx90.model.controller)
 GAIN_FIELDS_KNOWN = ("kp", "ki", "kv", "tau_in", "tau_fb", "tau_out", "tau_ff")
+#: the closed loop's pre-sliding laws compared, each with its own c0 fit (:func:`fit_tracking`); on a
+#: tie the first (the thesis's LuGre) is kept
+PRESLIDING_LAWS = ("lugre", "masing")
 #: length of a window after a start, stop or reversal [s]
 WINDOW_S = 0.25
 #: a window starts this much before its event (the set-points' interpolation reaches ahead) [s]
@@ -184,7 +205,8 @@ class TrackingRecord:
     @property
     def everywhere(self) -> np.ndarray:
         """(N, joints) mask: every usable sample."""
-        return np.repeat(self.usable[:, None], self.q_ref.shape[1], axis=1)
+        usable = np.ones(len(self.t), bool) if self.usable is None else np.asarray(self.usable, bool)
+        return np.repeat(usable[:, None], np.shape(self.q_ref)[1], axis=1)
 
 
 @dataclass
@@ -566,9 +588,15 @@ class TrackingFit:
     presliding: PreslidingFit
     gains: GainFit | None = None
     config_values: dict | None = None  # field -> the config's values, for the gains' factors on them
+    presliding_law: str = "lugre"  # the law of ``presliding``
+    law_fits: dict | None = None  # law -> (PreslidingFit, cost) of every law compared
 
     def summary(self) -> dict:
-        return {**self.presliding.summary(), "controller": self.controller,
+        laws = {law: {"cost": float(cost), "factors": fit.factors.tolist(), "stiffness_Nm_per_rad": fit.stiffness.tolist(),
+                      "rms_mismatch_after_urad": to_urad(fit.after)}
+                for law, (fit, cost) in (self.law_fits or {}).items()}
+        return {**self.presliding.summary(), "presliding_law": self.presliding_law, "presliding_laws": laws,
+                "controller": self.controller,
                 "controller_candidates": [{"controller": c["controller"], "cost": c["cost"],
                                            "rms_mismatch_urad": (c["rms_mismatch"] * 1e6).tolist()}  # [log][joint]
                                           for c in self.controller_candidates],
@@ -579,18 +607,43 @@ class TrackingFit:
     def closed_loop_runs(self) -> int:
         """Closed-loop runs the fit made (each over every log)."""
         gains = self.gains.evaluations if self.gains is not None else 0
-        return len(self.controller_candidates) + gains + self.presliding.evaluations
+        laws = [fit for fit, _ in self.law_fits.values()] if self.law_fits else [self.presliding]
+        return len(self.controller_candidates) + gains + sum(fit.evaluations for fit in laws)
+
+
+def choose_law(fits: dict[str, PreslidingFit]) -> tuple[str, dict[str, float]]:
+    """The pre-sliding law whose c0 fit left the least total cost sum (e_j / min_laws e_j)² over the
+    logs and joints (e_j the windowed mismatch after each law's fit), and every law's cost; a tie
+    keeps the first."""
+    laws = list(fits)
+    first = fits[laws[0]]
+    after = np.array([fits[law].after for law in laws])
+    costs = (_normalised(after, first.window_samples >= MIN_WINDOW_SAMPLES) ** 2).sum(axis=(1, 2))
+    return laws[int(np.argmin(costs))], {law: float(c) for law, c in zip(laws, costs)}
+
+
+def _checked_laws(laws) -> list[str]:
+    from rx90.model.closed_loop import PRESLIDING_MODELS
+
+    laws = list(dict.fromkeys(laws))
+    bad = [law for law in laws if law not in PRESLIDING_MODELS or law == "off"]
+    if not laws or bad:
+        raise Rx90Error(f"pre-sliding laws must be some of {[m for m in PRESLIDING_MODELS if m != 'off']}, got {laws}",
+                        field="laws")
+    return laws
 
 
 def fit_tracking(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.ndarray] | None = None,
                  window_s: float = WINDOW_S, grid=GRID, choices=CONTROLLER_CHOICES, gain_fields=GAIN_FIELDS,
-                 gain_grid=GAIN_GRID, progress: Callable[[str], None] | None = None) -> TrackingFit:
+                 gain_grid=GAIN_GRID, laws=PRESLIDING_LAWS, progress: Callable[[str], None] | None = None) -> TrackingFit:
     """:func:`choose_controller`, then :func:`fit_gains` (``gain_fields``; none: skipped) with the chosen
-    option, then :func:`fit_presliding` with both. ``robot`` is not changed."""
+    option (both with the robot's own pre-sliding law), then :func:`fit_presliding` with both for each
+    of ``laws`` and :func:`choose_law`. ``robot`` is not changed."""
     from rx90.model.controller import ControllerSettings
 
     records = _records(robot, records)
     gain_fields = _checked_fields(gain_fields) if gain_fields else []
+    laws = _checked_laws(laws)
     choice, candidates = choose_controller(robot, records, flexibility=flexibility, choices=choices, progress=progress)
     trial = robot.with_parameters(robot.parameters)
     trial.controller_overrides = {**robot.controller_overrides, **choice}
@@ -598,8 +651,14 @@ def fit_tracking(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.nda
     if gain_fields:
         gains = fit_gains(trial, records, flexibility=flexibility, fields=gain_fields, grid=gain_grid, progress=progress)
         trial.controller_overrides = {**trial.controller_overrides, **gains.overrides()}
-    presliding = fit_presliding(trial, records, flexibility=flexibility, window_s=window_s, grid=grid, progress=progress)
+    fits = {}
+    for law in laws:
+        trial.fitted_presliding_law = law
+        fits[law] = fit_presliding(trial, records, flexibility=flexibility, window_s=window_s, grid=grid,
+                                   progress=None if progress is None else (lambda text, law=law: progress(f"{law}: {text}")))
+    law, costs = choose_law(fits)
     config = ControllerSettings.from_config(robot.config)
-    return TrackingFit(controller=trial.controller_overrides, controller_candidates=candidates, presliding=presliding,
+    return TrackingFit(controller=trial.controller_overrides, controller_candidates=candidates, presliding=fits[law],
                        gains=gains, config_values=None if gains is None else
-                       {f: np.asarray(getattr(config, f), float) for f in gains.fields})
+                       {f: np.asarray(getattr(config, f), float) for f in gains.fields},
+                       presliding_law=law, law_fits={k: (fits[k], costs[k]) for k in laws})

@@ -50,7 +50,7 @@ import numpy as np
 
 from rx90.artefacts import Provenance, atomic_write, is_up_to_date, load_json, save_json, save_table
 from rx90.errors import Rx90Error
-from rx90.model.tracking_fit import (GAIN_FIELDS, WINDOW_S, TrackingFit, TrackingRecord, fit_tracking, reversal_windows,
+from rx90.model.tracking_fit import (GAIN_FIELDS, PRESLIDING_LAWS, WINDOW_S, TrackingFit, TrackingRecord, fit_tracking, reversal_windows,
                                     saturation_mask, to_urad, windowed_mismatch)
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.measurements import TAU, load_measurement
@@ -110,6 +110,7 @@ def run_fit_tracking(
     duration_s: float = DEFAULT_DURATION_S,
     window_s: float = WINDOW_S,
     gain_fields: Sequence[str] = GAIN_FIELDS,
+    laws: Sequence[str] = PRESLIDING_LAWS,
     force: bool = False,
     command: str = "rx90 fit-tracking",
     progress: Callable[[str], None] | None = None,
@@ -128,7 +129,8 @@ def run_fit_tracking(
         raise Rx90Error("is a file, not a folder", file=out, field="--out")
     path, params_out = out / "tracking.json", out / "params.parquet"
     inputs = list(data) + [Path(p) for p in (params, flexibility) if p is not None]
-    arguments = {"duration_s": float(duration_s), "window_s": float(window_s), "gain_fields": list(gain_fields)}
+    arguments = {"duration_s": float(duration_s), "window_s": float(window_s), "gain_fields": list(gain_fields),
+                 "laws": list(laws)}
     if (not force and path.exists() and params_out.exists() and is_up_to_date(path, inputs, [robot_path], arguments)
             and is_up_to_date(params_out, inputs, [robot_path], arguments)):
         doc = load_json(path, TRACKING.id)
@@ -139,11 +141,13 @@ def run_fit_tracking(
         k, d, _ = load_flexibility(flexibility)
         elastic = (k, d)
     records = [_tracking_record(path, robot, duration_s) for path in data]
-    fit = fit_tracking(robot, records, flexibility=elastic, window_s=window_s, gain_fields=gain_fields, progress=progress)
+    fit = fit_tracking(robot, records, flexibility=elastic, window_s=window_s, gain_fields=gain_fields, laws=laws,
+                       progress=progress)
     out.mkdir(parents=True, exist_ok=True)
     factors = robot.presliding_model_factors * fit.presliding.factors
     fitted = robot.with_parameters(robot.parameters)
     fitted.controller_overrides, fitted.presliding_model_factors = dict(fit.controller), factors
+    fitted.fitted_presliding_law = fit.presliding_law
     runs, windowed = _before_after(robot, fitted, fit, records, elastic, window_s)
     figures = [_figure(out / "tracking.png", fit, records[0], runs, windowed, window_s)]
     summary = {**fit.summary(), "model_factors": factors.tolist(),
@@ -173,7 +177,8 @@ def _write_params(path: Path, robot, params, fitted, fit_path: Path, command, ar
         extra = PARAMS.extra(presliding=model_presliding(robot, None), friction_models=friction_to_records(robot.friction),
                              robot=robot.name)
     extra.update(PARAMS.extra(presliding_model_factors=[float(f) for f in fitted.presliding_model_factors],
-                              controller_overrides=dict(fitted.controller_overrides), tracking_fit=str(fit_path)))
+                              controller_overrides=dict(fitted.controller_overrides), tracking_fit=str(fit_path),
+                              presliding_law=fitted.presliding_law))
     provenance = Provenance.new(PARAMS.id, command, arguments, inputs=inputs, configs=[robot_path], extra=extra)
     if params is not None and (Path(params).parent / SVD_FILE_NAME).is_file():
         # the identification's covariance holds for this model too (c0 is not a parameter of it): beside it
@@ -218,14 +223,20 @@ def _figure(path: Path, fit: TrackingFit, record: TrackingRecord, runs, windowed
     ax.legend(fontsize=7, ncol=3)
     chosen = ", ".join(f"{k} x{f:.2f}" for k, f in zip(pre.model_keys, pre.factors))
     cabinet = ", ".join(f"{k} {v}" for k, v in fit.controller.items() if k in ("computation_delay", "setpoint_velocity"))
-    ax.set_title(f"cabinet: {cabinet or 'the config'}; c0 per friction model ({pre.choice}): {chosen}", fontsize=9)
-    mask = reversal_windows(t, record.qd_ref, window_s)
+    laws = ", ".join(f"{law} {cost:.2f}" for law, (_, cost) in (fit.law_fits or {}).items())
+    ax.set_title(f"cabinet: {cabinet or 'the config'}; pre-sliding {fit.presliding_law}"
+                 + (f" (cost {laws})" if len(fit.law_fits or {}) > 1 else "")
+                 + f"\nc0 per friction model ({pre.choice}): {chosen}", fontsize=9)
+    mask = reversal_windows(t, record.qd_ref, window_s) & record.everywhere
     for ax, j in zip(axes[-2:], np.argsort(windowed["after"][0] - windowed["before"][0])[:2]):
         ax.plot(t, (q_ref[:, j] - q[:, j]) * 1e6, lw=0.8, label="measured")
         for label, style in (("before", "--"), ("after", "-")):
             ax.plot(t, (q_ref[:, j] - runs[label][:, j]) * 1e6, lw=0.8, ls=style, label=f"model {label}")
         ax.fill_between(t, 0, 1, where=mask[:, j], color="grey", alpha=0.12, transform=ax.get_xaxis_transform(),
                         label="windows")
+        if record.usable is not None and not record.usable.all():
+            ax.fill_between(t, 0, 1, where=~record.usable, color="tab:red", alpha=0.12, transform=ax.get_xaxis_transform(),
+                            label="drive saturated: left out")
         ax.set_ylabel(f"joint {j + 1} error q_ref - q [µrad]")
         ax.set_title(f"{Path(record.name).name}, joint {j + 1}: rms in the windows {windowed['before'][0][j] * 1e6:.1f} -> "
                      f"{windowed['after'][0][j] * 1e6:.1f} µrad", fontsize=9)

@@ -127,6 +127,14 @@ def robot_from_params(robot_path: str | Path, params_path: str | Path | None, *,
             raise Rx90Error(f"expected {robot.presliding_model_factors.size} positive factors, one per friction model "
                             f"{list(robot.friction.model_keys)}", file=params_path, field="presliding_model_factors")
         robot.presliding_model_factors = factors
+    law = PARAMS.meta(prov.extra, "presliding_law")
+    if law is not None:
+        from rx90.model.closed_loop import PRESLIDING_MODELS
+
+        if law not in PRESLIDING_MODELS or law == "off":
+            raise Rx90Error(f"expected one of {[m for m in PRESLIDING_MODELS if m != 'off']}, got {law!r}",
+                            file=params_path, field="presliding_law")
+        robot.fitted_presliding_law = law
     overrides = PARAMS.meta(prov.extra, "controller_overrides")
     if overrides is not None:
         if not isinstance(overrides, dict):

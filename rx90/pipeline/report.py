@@ -668,7 +668,10 @@ def summary_markdown(documents: list[Document]) -> str:
                 or "the config's"
             cabinet += "".join(f"; {f} x " + ", ".join(f"{x:.3f}" for x in (gains.get("factors_on_config") or {}).get(f, []))
                                + " on the config's per joint" for f in fields)
-            lines.append(f"- **Closed loop fitted on the tracking error** ({', '.join(logs)}): cabinet {cabinet}; c0 x "
+            laws = d.get("presliding_laws") or {}
+            law = (f"; pre-sliding {d.get('presliding_law')} (tracking cost "
+                   + ", ".join(f"{k} {v.get('cost', float('nan')):.2f}" for k, v in laws.items()) + ")") if len(laws) > 1 else ""
+            lines.append(f"- **Closed loop fitted on the tracking error** ({', '.join(logs)}): cabinet {cabinet}{law}; c0 x "
                          + ", ".join(f"{k} {f:.2f}" for k, f in zip(d.get("models", []), d["factors"]))
                          + f" ({d.get('choice')}) on the identified model's; rms tracking mismatch after starts, stops "
                            f"and reversals, identified -> fitted [µrad]: {change}.")

@@ -238,7 +238,7 @@ def simulate(
     The extra-torque hook is not known to the controller: with ``initial_state="steady"`` the
     integrator takes it over after a transient, as on the real robot.
     """
-    presliding = robot.config.friction.presliding.model if presliding is None else presliding
+    presliding = robot.presliding_law if presliding is None else presliding
     if scheme not in ("ros2", "rk4"):
         raise Rx90Error(f"scheme must be 'ros2' or 'rk4', got {scheme!r}", field="scheme")
     if scheme == "rk4" and presliding != "off":
