@@ -153,7 +153,12 @@ def test_stage_writes_the_model_with_its_factors(model_made, tmp_path):
         np.testing.assert_allclose(getattr(fitted.controller_settings(), field), gains["values"][field])
         np.testing.assert_allclose(np.array(gains["values"][field]) / getattr(robot.controller_settings(), field),
                                    gains["factors_on_config"][field])
-    assert doc["closed_loop_runs"] == len(doc["controller_candidates"]) + gains["evaluations"] + doc["evaluations"]
+    # the pre-sliding law: LuGre-made data, LuGre kept; each law's c0 fit reported, the chosen one's in the model
+    laws = doc["presliding_laws"]
+    assert list(laws) == ["lugre", "masing"] and doc["presliding_law"] == "lugre" == fitted.presliding_law
+    assert laws["lugre"]["cost"] < laws["masing"]["cost"] and laws["lugre"]["factors"] == doc["factors"]
+    assert doc["closed_loop_runs"] == (len(doc["controller_candidates"]) + gains["evaluations"]
+                                       + sum(law["evaluations"] for law in laws.values()))
     assert (tmp_path / "out" / "tracking.png").stat().st_size > 10_000
     again = run_fit_tracking(robot_path=RX90B, params=None, data=log, out=tmp_path / "out", duration_s=10.0)
     assert again.skipped
@@ -181,6 +186,7 @@ def test_stage_refuses_a_log_without_setpoints(model_made, tmp_path):
     ("presliding_model_factors", [1.0, 1.0], "positive factors, one per friction model"),
     ("controller_overrides", {"computation_delay": 3}, "controller_overrides"),
     ("controller_overrides", {"gain": 1.0}, "unknown controller setting"),
+    ("presliding_law", "bristles", "presliding_law"),
 ])
 def test_a_model_with_bad_fitted_metadata_is_refused(model_made, tmp_path, key, value, expected):
     from rx90.pipeline.models import load_params, params_frame

@@ -274,7 +274,7 @@ def _closed_loop_mismatch(robot: Robot, records: Sequence[TrackingRecord], masks
 
 def _normalised(mismatch: np.ndarray, taking_part: np.ndarray) -> np.ndarray:
     """(G, R, joints): each log's joint mismatch over its best of the G runs (0 where a joint of a log has no windows)."""
-    best = np.maximum(np.nanmin(mismatch, axis=0), 1e-12)  # a model-made record can match to the bit
+    best = np.maximum(np.fmin.reduce(mismatch, axis=0), 1e-12)  # a model-made record can match to the bit
     with np.errstate(invalid="ignore"):
         ratio = mismatch / np.where(taking_part, best, 1.0)
     return np.where(taking_part, np.nan_to_num(ratio, nan=0.0, posinf=np.inf), 0.0)
@@ -593,7 +593,7 @@ class TrackingFit:
 
     def summary(self) -> dict:
         laws = {law: {"cost": float(cost), "factors": fit.factors.tolist(), "stiffness_Nm_per_rad": fit.stiffness.tolist(),
-                      "rms_mismatch_after_urad": to_urad(fit.after)}
+                      "rms_mismatch_after_urad": to_urad(fit.after), "evaluations": fit.evaluations}
                 for law, (fit, cost) in (self.law_fits or {}).items()}
         return {**self.presliding.summary(), "presliding_law": self.presliding_law, "presliding_laws": laws,
                 "controller": self.controller,
