@@ -103,3 +103,147 @@ def test_deep_dithering_stays_bounded():
     nested = np.concatenate([[0.0], *[[a, -a] for a in amplitudes]])
     _, s = _travel(nested)
     assert s[cl.FZ_COUNT] <= cl.MASING_DEPTH
+
+
+# -------------------------------------------------------------------------------- the closed loop with it
+
+
+@pytest.fixture(scope="module")
+def pose():
+    """The thesis line's start pose (joint 4 away from any limit, the wrist bent)."""
+    from rx90.model.cartesian import joint_reference, thesis_straight_line
+
+    from rx90.model.robot import load_robot
+    from conftest import RX90B
+
+    robot = load_robot(RX90B)
+    return robot, joint_reference(robot, thesis_straight_line())[0][0]
+
+
+def _zss_at_rest(robot, q0):
+    """z_ss = g(0) / c0 per friction model [rad]: the bristle state a start from rest tends to (3.77)."""
+    loop = cl.build_closed_loop(robot, presliding="masing", q0=q0)
+    pf = loop.params[loop.block_index("friction")]
+    return np.array([cl._asperity_level(pf, m, 0.0)[0] / pf[cl.FR_C0, m] for m in range(len(robot.friction.model_keys))])
+
+
+def _model_coordinates(robot, joint_values):
+    """Friction model coordinates C x (thesis 3.49: x7 = x5 + x6) of joint values (N, 6)."""
+    return joint_values @ np.asarray(robot.friction.coupling_matrix, float).T
+
+
+def test_closed_loop_without_reversals_is_lugre(pose):
+    """Every joint accelerating uniformly from rest: no model coordinate ever reverses, so Masing never
+    leaves its outer curve, LuGre's (3.70, 3.77), and the closed loops agree to rounding."""
+    robot, q0 = pose
+    t = np.arange(0.0, 0.3, 0.004)
+    acceleration = np.array([0.5, 0.5, 0.5, 1.0, 1.0, 1.0])  # rad/s²: joints 5, 6 the same way, so q7 too
+    q_ref = q0 + 0.5 * t[:, None] ** 2 * acceleration
+    qd_ref = t[:, None] * acceleration
+    runs = {p: cl.simulate(robot=robot, q_ref=q_ref, t_ref=t, qd_ref=qd_ref, presliding=p) for p in ("lugre", "masing")}
+    for result in runs.values():
+        assert result.emergency_stop is None
+        w = _model_coordinates(robot, result.qd)
+        x = _model_coordinates(robot, result.q)
+        # the premise: after the start from rest every model moves forwards, sample by sample
+        assert np.all(w[1:] > 0.0) and np.all(np.diff(x, axis=0) > 0.0)
+    lugre, masing = runs["lugre"], runs["masing"]
+    # the bristles went deep along the virgin curve (then the Stribeck fall of g lowers z_ss): not a trivial match
+    zss = _zss_at_rest(robot, q0)
+    z = lugre.signals["presliding_state"]
+    assert np.all(z.max(axis=0) > 0.4 * zss) and np.abs(lugre.friction_torque).max() > 1.0
+    np.testing.assert_allclose(masing.q, lugre.q, rtol=1e-12, atol=0.0)
+    np.testing.assert_allclose(masing.friction_torque, lugre.friction_torque, rtol=1e-12,
+                               atol=1e-12 * np.abs(lugre.friction_torque).max())
+    np.testing.assert_allclose(masing.signals["presliding_state"], z, rtol=1e-12, atol=1e-12 * np.abs(z).max())
+
+
+def _unloading(result, joint, model, zss, reversal_times, span=0.1):
+    """At each reversal of joint ``joint`` near ``reversal_times``: (z_rev / z_ss, the secant dz/dx over
+    the first ``span`` z_ss of travel back, that travel / z_ss, the friction torque's secant dT/dx)."""
+    x = result.q[:, joint]
+    z = result.signals["presliding_state"][:, model]
+    torque = result.friction_torque[:, joint]
+    out = []
+    for i, t_rev in enumerate(reversal_times):
+        near = np.flatnonzero(np.abs(result.t - t_rev) < 0.2)
+        k = near[np.argmax(x[near])] if i % 2 == 0 else near[np.argmin(x[near])]
+        e = k + np.flatnonzero(np.abs(x[k:] - x[k]) > span * zss)[0]
+        dx = x[e] - x[k]
+        out.append((z[k] / zss, (z[e] - z[k]) / dx, abs(dx) / zss, (torque[e] - torque[k]) / dx))
+    return np.array(out)
+
+
+def test_closed_loop_unloads_at_c0_after_a_reversal(pose):
+    """Joint 4 (model 4, a coordinate of its own) dithered by 0.15 mrad at standstill, about 2.7 z_ss:
+    after each reversal the bristles unload along the Masing branch, dz/dx = 1 at the reversal (the
+    stiffness c0), where LuGre's (3.70a) starts at 1 + |z_rev| / z_ss, nearly 2 c0 this deep in."""
+    robot, q0 = pose
+    joint = model = 3
+    c0 = robot.presliding_stiffness()[model]
+    zss = _zss_at_rest(robot, q0)[model]
+    amplitude, frequency = 1.5e-4, 1.0  # rad, Hz: at most 1 mrad/s, well inside pre-sliding's speeds
+    t = np.arange(0.0, 2.0 + 1e-9, 0.004)
+    q_ref = np.repeat(q0[None], t.size, axis=0)
+    qd_ref = np.zeros_like(q_ref)
+    q_ref[:, joint] += amplitude * (1.0 - np.cos(2 * np.pi * frequency * t))
+    qd_ref[:, joint] = amplitude * 2 * np.pi * frequency * np.sin(2 * np.pi * frequency * t)
+    reversals = (0.5, 1.0, 1.5)
+    found = {}
+    for p in ("lugre", "masing"):
+        # quantisation off: the continuous controller, no resolver-step dithering at the reversals
+        result = cl.simulate(robot=robot, q_ref=q_ref, t_ref=t, qd_ref=qd_ref, presliding=p, quantisation=False)
+        assert result.emergency_stop is None
+        found[p] = _unloading(result, joint, model, zss, reversals)
+    for name, rows in found.items():
+        assert np.all(np.abs(rows[:, 0]) > 0.6), name  # the reversals are deep in pre-sliding
+    d = found["masing"][:, 2]
+    # Masing: the branch z_rev - 2 v(d / 2) of the virgin curve v (test above), secant 2 (1 - e^(-d/2)) / d
+    np.testing.assert_allclose(found["masing"][:, 1], 2.0 * (1.0 - np.exp(-d / 2.0)) / d, rtol=0.01)
+    # LuGre: the exponential towards -z_ss, secant (1 + |z_rev| / z_ss) (1 - e^(-d)) / d, nearly twice
+    z_rev, d = np.abs(found["lugre"][:, 0]), found["lugre"][:, 2]
+    np.testing.assert_allclose(found["lugre"][:, 1], (1.0 + z_rev) * (1.0 - np.exp(-d)) / d, rtol=0.05)
+    assert np.all(found["lugre"][:, 1] > 1.6 * found["masing"][:, 1])
+    # the friction torque (c0 z + c1 dz/dt + f) shows it: Masing's unloads at ~c0, LuGre's at ~2 c0
+    masing_slope, lugre_slope = found["masing"][:, 3] / c0, found["lugre"][:, 3] / c0
+    assert np.all((masing_slope > 0.9) & (masing_slope < 1.3)), masing_slope
+    assert np.all((lugre_slope > 1.7) & (lugre_slope < 2.2)), lugre_slope
+
+
+def test_ltv_with_masing_matches_the_nonlinear_closed_loop(pose):
+    """The perturbation method (thesis 5.3) carries Masing's state columns: on the shipped line seam its
+    path error and torques agree with the nonlinear closed loop's as tightly as LuGre's do (5.4.2,
+    tests/test_ltv.py), and far more tightly than Masing's and LuGre's closed loops agree with each other."""
+    import warnings
+
+    from rx90.config import load_seam_config
+    from rx90.model import ltv
+    from rx90.model.seam import seam_path
+    from rx90.pipeline.preprocess import check_rows, compare_with_nonlinear, seam_path_error
+    from rx90.pipeline.simulate import joint_path
+    from conftest import ROOT
+
+    robot, _ = pose
+    seam = load_seam_config(ROOT / "configs" / "seams" / "line.yaml")
+    sp = seam_path(seam)
+    q_ref, qd_ref = joint_path(robot, seam, sp)
+    reference = dict(t_ref=sp.path.t, q_ref=q_ref, qd_ref=qd_ref)
+    model = ltv.linearise_trajectory(robot, **reference)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", ltv.LinearisationWarning)  # within range: no warning
+        result = ltv.simulate_perturbation(robot=robot, ltv=model, presliding="masing", **reference)
+    nonlinear = cl.simulate(robot=robot, presliding="masing", **reference)
+    lugre = cl.simulate(robot=robot, presliding="lugre", **reference)
+    assert result.emergency_stop is None and nonlinear.emergency_stop is None
+    d = compare_with_nonlinear(robot, sp, result, nonlinear)
+    assert d["path_error_difference_max_um"] <= 10.0
+    assert d["path_error_difference_median_um"] <= 2.0
+    assert max(d["torque_difference_p95_percent_of_max"]) <= 0.1
+    rows = check_rows(nonlinear)
+    error = seam_path_error(robot, sp, nonlinear, rows)
+    assert np.abs(error).max() > 20e-6  # the comparison is not trivially passed
+    # the pre-sliding law matters here (the line starts, stops and reverses joints): Masing's path error is
+    # microns off LuGre's, and the LTV follows Masing's, not LuGre's
+    law = 1e6 * np.linalg.norm(error - seam_path_error(robot, sp, lugre, rows), axis=1).max()
+    ltv_off = 1e6 * np.linalg.norm(seam_path_error(robot, sp, result, rows) - error, axis=1).max()
+    assert law > 2.0 and ltv_off < 0.1 * law, (law, ltv_off)
