@@ -375,9 +375,12 @@ class PreSliding(_Strict):
 
     ``stiffness``: c0 [N·m/rad], one per friction model in the order of ``friction.models``
     (1..6, or 1..4, a, b, c); default :data:`DEFAULT_PRESLIDING_STIFFNESS` for each model.
+    ``model`` is what the identification's regressor and, unless ``rx90 fit-tracking`` chose
+    another law on tracking logs (params/1 ``presliding_law``, e.g. Masing hysteresis on LuGre's
+    outer curve), the closed loop take.
     """
 
-    model: Literal["lugre", "arctan", "switching", "masing"] = "lugre"
+    model: Literal["lugre", "arctan", "switching"] = "lugre"
     stiffness: list[RotationalStiffness] | None = Field(default=None, description="c0 [N·m/rad] per friction model")
     damping_ratio: float = Field(default=0.1, gt=0.0)
     arctan_scale: InverseAngularSpeed = Field(default=1e6, gt=0.0)

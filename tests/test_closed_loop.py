@@ -120,7 +120,7 @@ def test_friction_kernels_match_the_reference_friction_functions(rx90b):
             expected = lugre_torque(z, w, friction=model, stiffness=c0[m], damping=c1[m])
             assert torque == pytest.approx(float(expected), rel=1e-12, abs=1e-12)
             h = 2.5e-4
-            relaxed = cl._lugre_relax(pf, m, z, w * h, g, g)  # constant g: the exact step
+            relaxed = cl._lugre_state(c0[m], z, w * h, g, g)  # constant g: the exact step
             assert relaxed == pytest.approx(float(lugre_step(z, w, h, friction=model, stiffness=c0[m])), rel=1e-9,
                                             abs=1e-15)
             # steady sliding gives the sliding model (3.71)

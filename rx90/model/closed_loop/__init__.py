@@ -41,7 +41,7 @@ Integration scheme (one step h = 250 µs per velocity-loop tick, optionally ``su
   target z_ss = sign g(w) / c0 with rate c0 / g per radian. It is solved by exponential time
   differencing over the step's own displacement Delta = C (q1 - q0) (the stage point uses
   h C qd0), with the target linear between its values at the two stage velocities
-  (:func:`_lugre_relax`): exact for constant g, stable for any stiffness c0 |w| h / g (about
+  (:func:`_lugre_state`): exact for constant g, stable for any stiffness c0 |w| h / g (about
   10 at 0.2 rad/s on joint 1, 1e6 at 4 rad/s, where the Stribeck level g has decayed), and — unlike an exponential step towards a frozen target — it keeps
   the bristle rate dz/dt = w - c0 |w| z / g, which the damping c1 multiplies, at its true small
   value in sliding; a frozen target leaves an O(h) error there that made the scheme first order.
@@ -204,7 +204,7 @@ from rx90.model.closed_loop.kernels import (  # noqa: F401
     _drive_sense_kernel,
     _drive_torque_kernel,
     _joint_torques,
-    _lugre_relax,
+    _lugre_state,
     _masing_relax,
     _presliding_relax,
     friction_state,

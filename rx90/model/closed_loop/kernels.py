@@ -205,14 +205,6 @@ def _lugre_state(c0, z, displacement, g_start, g_end):
 
 
 @numba.njit(cache=True)
-def _lugre_relax(pf, m, z, displacement, g_start, g_end):
-    """Model m's LuGre state after a displacement (:func:`_lugre_state`); z unchanged unless m is an active LuGre model."""
-    if displacement == 0.0 or pf[FR_MODE, m] != 1.0 or pf[FR_ACTIVE, m] == 0.0:
-        return z
-    return _lugre_state(pf[FR_C0, m], z, displacement, g_start, g_end)
-
-
-@numba.njit(cache=True)
 def _masing_relax(c0, sf, displacement, g_start, g_end):
     """Masing pre-sliding with non-local memory: the state column ``sf`` after a displacement [rad], in place.
 
