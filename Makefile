@@ -153,14 +153,20 @@ $(FLEX): $(MEAS)/tap/tap.parquet $(MEAS)/static/static_load.parquet $(PARAMS)
 
 # the closed loop fitted on the tracking error (thesis 2.3's cabinet and 3.8.3's hand-tuned c0): the
 # cabinet's computation delay and interpolator tangents over the whole logs, then c0 per friction model
-# after starts, stops and reversals; on 40 s of the validation record (speeds nearer the seams' than
-# the identification's) and a calibration run (configs/seams/calibration.yaml: the laser off, three
-# corners elsewhere in the cell; its wrist turns show the cabinet). About 15 closed-loop runs, 40 s
+# after starts, stops and reversals, for the pre-sliding laws LuGre and Masing; on 40 s of the
+# validation record (speeds nearer the seams' than the identification's) and two calibration runs,
+# the laser off, elsewhere in the cell (configs/seams/calibration.yaml: three tight corners, its wrist
+# turns show the cabinet; configs/seams/calibration_gentle.yaml: wide g2 corners, the wrist creeping
+# and reversing slowly). About 37 closed-loop runs, 2 min
 $(MEAS)/calibration/seam_calibration.parquet: configs/seams/calibration.yaml $(ROBOT) $(STAMP)
 	$(RX90) measure seam --seam $< --robot $(ROBOT) $(PLANT_EFFECTS) --seed 8 --out $(MEAS)/calibration
 
-$(MODEL): $(MEAS)/validation/excitation.parquet $(MEAS)/calibration/seam_calibration.parquet $(PARAMS) $(FLEX)
-	$(RX90) fit-tracking --data $(MEAS)/validation/excitation.parquet --data $(MEAS)/calibration/seam_calibration.parquet \
+$(MEAS)/calibration/seam_calibration_gentle.parquet: configs/seams/calibration_gentle.yaml $(ROBOT) $(STAMP)
+	$(RX90) measure seam --seam $< --robot $(ROBOT) $(PLANT_EFFECTS) --seed 9 --out $(MEAS)/calibration
+
+CALIBRATION := $(MEAS)/calibration/seam_calibration.parquet $(MEAS)/calibration/seam_calibration_gentle.parquet
+$(MODEL): $(MEAS)/validation/excitation.parquet $(CALIBRATION) $(PARAMS) $(FLEX)
+	$(RX90) fit-tracking --data $(MEAS)/validation/excitation.parquet $(foreach c,$(CALIBRATION),--data $(c)) \
 	  --robot $(ROBOT) --params $(PARAMS) --flexibility $(FLEX) --out $(OUT)/tracking
 
 $(OUT)/simulate/line_speeds/line.summary.json: configs/seams/line.yaml $(MODEL)
