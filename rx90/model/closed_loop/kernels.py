@@ -244,7 +244,7 @@ def _masing_relax(c0, sf, displacement, g_start, g_end):
         if direction * (closes - z) > 0.0:
             target = anchor + 2.0 * direction * zss
             ratio = (closes - target) / (z - target)  # in (0, 1): the branch approaches target
-            to_close = -2.0 * zss * math.log(ratio)
+            to_close = -2.0 * zss * math.log(ratio) if ratio > 0.0 else math.inf  # closes on target: never
             if remaining <= to_close:
                 z = target + (z - target) * math.exp(-remaining / (2.0 * zss))
                 break
