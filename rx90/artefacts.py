@@ -8,6 +8,8 @@ key                content
 ``rx90.schema``    ``name/major`` (e.g. ``measurement/1``); readers refuse another name or
                    another major version
 ``rx90.version``   the rx90 version that wrote the file
+``rx90.code``      SHA-256 (hex) over the rx90 package's own ``*.py`` sources that wrote the
+                   file (:func:`code_digest`; absent in older files = unknown code)
 ``rx90.command``   the producing command (e.g. ``rx90 fit-friction``)
 ``rx90.arguments`` JSON object: the command's arguments
 ``rx90.inputs``    JSON object: input file -> SHA-256 (hex)
@@ -28,7 +30,9 @@ Where the keys live depends on the format, chosen by the file suffix:
 All writes are atomic (:func:`atomic_write`): the file is written under a hidden temporary name in
 the target folder, flushed to disk, then renamed onto the final name, so an interrupted run never
 leaves a half-written artefact there. :func:`is_up_to_date` gives make-style skipping based on the
-recorded content hashes. Nothing in this module knows any physics.
+recorded content hashes, the code's among them: the package version stays the same through
+editable-install development, so an artefact made by other rx90 code is never taken as up to date.
+Nothing in this module knows any physics.
 
 Figures belong to their artefact: :func:`save_figure` remembers (in this process) the hash of each
 figure it writes, and every artefact written afterwards with a provenance into the same folder
@@ -44,6 +48,7 @@ round-trip exactly.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -62,6 +67,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+import rx90
 from rx90 import __version__
 from rx90.errors import ArtefactError
 from rx90.schemas import ALL as ALL_SCHEMAS
@@ -70,6 +76,7 @@ __all__ = [
     "SCHEMAS",
     "Provenance",
     "atomic_write",
+    "code_digest",
     "describe",
     "is_up_to_date",
     "load_hdf5",
@@ -105,6 +112,7 @@ SIDECAR_SUFFIX = ".rx90.json"
 _PREFIX = "rx90."
 KEY_SCHEMA = "rx90.schema"
 KEY_VERSION = "rx90.version"
+KEY_CODE = "rx90.code"
 KEY_COMMAND = "rx90.command"
 KEY_ARGUMENTS = "rx90.arguments"
 KEY_INPUTS = "rx90.inputs"
@@ -114,7 +122,8 @@ KEY_EXTRA = "rx90.extra"
 KEY_FIGURES = "rx90.figures"
 _JSON_KEYS = (KEY_ARGUMENTS, KEY_INPUTS, KEY_CONFIG, KEY_EXTRA, KEY_FIGURES)
 _OPTIONAL_JSON_KEYS = (KEY_EXTRA, KEY_FIGURES)  # older files lack them: read as {}
-_TEXT_KEYS = (KEY_SCHEMA, KEY_VERSION, KEY_COMMAND, KEY_CREATED)
+_TEXT_KEYS = (KEY_SCHEMA, KEY_VERSION, KEY_CODE, KEY_COMMAND, KEY_CREATED)
+_OPTIONAL_TEXT_KEYS = (KEY_CODE,)  # older files lack it: read as ""
 
 _HASH_CHUNK = 1 << 20  # bytes read at a time when hashing
 _COMPRESS_MIN_ELEMENTS = 256  # HDF5 datasets at least this large are gzip-compressed
@@ -190,6 +199,35 @@ def sha256_file(path: PathLike) -> str:
     return digest.hexdigest()
 
 
+def _package_digest(package_dir: PathLike) -> str:
+    """SHA-256 over every ``*.py`` under ``package_dir`` (``__pycache__`` left out), as 64 hex digits.
+
+    The files are taken in the order of their POSIX paths relative to ``package_dir``; each one
+    contributes its relative path and the SHA-256 of its bytes, so a changed, added, removed or
+    renamed source file changes the digest, and the package's location does not.
+    """
+    root = Path(package_dir)
+    sources = sorted(
+        (path.relative_to(root).as_posix(), path)
+        for path in root.rglob("*.py")
+        if "__pycache__" not in path.relative_to(root).parts and path.is_file()
+    )
+    digest = hashlib.sha256()
+    for relative, path in sources:
+        digest.update(f"{relative}\0{sha256_file(path)}\n".encode())
+    return digest.hexdigest()
+
+
+@functools.lru_cache(maxsize=1)
+def code_digest() -> str:
+    """SHA-256 of the code of this rx90 (its package's ``*.py`` sources), computed once per process.
+
+    Recorded as ``rx90.code`` in every artefact's provenance; :func:`is_up_to_date` refuses an
+    artefact made by other code.
+    """
+    return _package_digest(Path(rx90.__file__).parent)
+
+
 def _file_key(path: PathLike) -> str:
     """The key under which a file given by path is recorded: its normalised path, as given."""
     return Path(os.path.normpath(os.fspath(path))).as_posix()
@@ -258,6 +296,8 @@ class Provenance:
         ``name/major``, e.g. ``"measurement/1"``.
     rx90_version:
         Version of rx90 that wrote the file.
+    code_sha256:
+        :func:`code_digest` of the rx90 that wrote the file; ``""`` when unknown (older files).
     command:
         The producing command, e.g. ``"rx90 fit-friction"``.
     arguments:
@@ -288,6 +328,7 @@ class Provenance:
     created: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
     figures: dict[str, str] = field(default_factory=dict)
+    code_sha256: str = ""
 
     def __post_init__(self) -> None:
         parse_schema(self.schema)  # fail early on a malformed schema
@@ -335,6 +376,7 @@ class Provenance:
         return cls(
             schema=f"{name}/{major}",
             rx90_version=__version__,
+            code_sha256=code_digest(),
             command=command,
             arguments=dict(arguments or {}),
             inputs=_hash_files(inputs),
@@ -362,6 +404,7 @@ class Provenance:
         return {
             KEY_SCHEMA: self.schema,
             KEY_VERSION: self.rx90_version,
+            KEY_CODE: self.code_sha256,
             KEY_COMMAND: self.command,
             KEY_ARGUMENTS: _dumps(self.arguments),
             KEY_INPUTS: _dumps(self.inputs),
@@ -376,6 +419,7 @@ class Provenance:
         return {
             KEY_SCHEMA: self.schema,
             KEY_VERSION: self.rx90_version,
+            KEY_CODE: self.code_sha256,
             KEY_COMMAND: self.command,
             KEY_ARGUMENTS: self.arguments,
             KEY_INPUTS: self.inputs,
@@ -411,6 +455,9 @@ class Provenance:
         values: dict[str, Any] = {}
         for key in _TEXT_KEYS:
             if key not in metadata:
+                if key in _OPTIONAL_TEXT_KEYS:
+                    values[key] = ""
+                    continue
                 raise ArtefactError("missing provenance metadata", file=file, field=key)
             value = metadata[key]
             if not isinstance(value, str):
@@ -458,6 +505,7 @@ class Provenance:
         return cls(
             schema=values[KEY_SCHEMA],
             rx90_version=values[KEY_VERSION],
+            code_sha256=values[KEY_CODE],
             command=values[KEY_COMMAND],
             arguments=values[KEY_ARGUMENTS],
             inputs=values[KEY_INPUTS],
@@ -1144,11 +1192,13 @@ def is_up_to_date(
     """Make-style check: may the stage that writes ``output_path`` be skipped?
 
     True when the output exists and its provenance is readable, its schema major is the current
-    one (:data:`SCHEMAS`), the recorded input and config hashes equal those of the current files
-    (same keys: normalised paths as given, or the mapping's names), — when ``arguments`` is
-    given — the recorded arguments equal it, and every figure recorded with it (``rx90.figures``)
-    is still there with the recorded hash. A missing input gives False (the stage then reports
-    it).
+    one (:data:`SCHEMAS`), it was written by this rx90 code (its ``rx90.code`` equals
+    :func:`code_digest`; an artefact without the key is not up to date, as rx90's version does not
+    change with its code in an editable install), the recorded input and config hashes equal those
+    of the current files (same keys: normalised paths as given, or the mapping's names), — when
+    ``arguments`` is given — the recorded arguments equal it, and every figure recorded with it
+    (``rx90.figures``) is still there with the recorded hash. A missing input gives False (the
+    stage then reports it).
 
     With ``touch`` (the default), an output found up to date gets its modification time set to
     now, as ``make`` expects of a target that is current: a prerequisite touched without a change
@@ -1158,6 +1208,8 @@ def is_up_to_date(
         provenance = read_provenance(output_path)
         name, major = parse_schema(provenance.schema)
         if name in SCHEMAS and SCHEMAS[name] != major:
+            return False
+        if provenance.code_sha256 != code_digest():
             return False
         if provenance.inputs != _hash_files(inputs):
             return False

@@ -6,7 +6,9 @@ import ast
 import json
 import math
 import re
+import shutil
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import h5py
@@ -17,6 +19,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import rx90
 from rx90 import __version__, artefacts, schemas
 from rx90.artefacts import (
     SCHEMAS,
@@ -462,6 +465,119 @@ def test_is_up_to_date_tracks_inputs_configs_and_arguments(
     assert not is_up_to_date(out, [measurement], [robot], args)
     measurement.unlink()
     assert not is_up_to_date(out, [measurement], [robot], args)
+
+
+def save_any(out: Path, prov: Provenance) -> None:
+    """Write a small artefact of the format given by ``out``'s suffix."""
+    if out.suffix == ".parquet":
+        save_table(out, stribeck_frame(), prov)
+    elif out.suffix == ".h5":
+        save_hdf5(out, {"x": np.ones(2)}, prov)
+    else:
+        save_json(out, {"x": 1}, prov)
+
+
+def drop_code_key(out: Path) -> None:
+    """Remove ``rx90.code`` from an artefact, as in files written before the key existed."""
+    if out.suffix == ".parquet":
+        table = pq.read_table(out)
+        metadata = {k: v for k, v in table.schema.metadata.items() if k != b"rx90.code"}
+        pq.write_table(table.replace_schema_metadata(metadata), out)
+    elif out.suffix == ".h5":
+        with h5py.File(out, "r+") as handle:
+            del handle.attrs["rx90.code"]
+    else:
+        document = json.loads(out.read_text())
+        del document["rx90.code"]
+        out.write_text(json.dumps(document))
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".h5", ".json"])
+def test_code_digest_is_recorded_and_round_trips(
+    tmp_path: Path, inputs: tuple[Path, Path], suffix: str
+) -> None:
+    measurement, robot = inputs
+    prov = make_provenance("friction", measurement, robot)
+    assert re.fullmatch(r"[0-9a-f]{64}", prov.code_sha256)
+    assert prov.code_sha256 == artefacts.code_digest()
+    out = tmp_path / f"friction{suffix}"
+    save_any(out, prov)
+    if suffix == ".parquet":
+        raw = pq.read_schema(out).metadata[b"rx90.code"].decode()
+    elif suffix == ".h5":
+        with h5py.File(out, "r") as handle:
+            raw = handle.attrs["rx90.code"]
+    else:
+        raw = json.loads(out.read_text())["rx90.code"]
+    assert raw == prov.code_sha256
+    back = read_provenance(out)
+    assert back.code_sha256 == prov.code_sha256 and back == prov
+    assert describe(out)["provenance"]["code_sha256"] == prov.code_sha256
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".h5", ".json"])
+def test_is_up_to_date_refuses_an_artefact_of_other_code(
+    tmp_path: Path, inputs: tuple[Path, Path], suffix: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    measurement, robot = inputs
+    prov = make_provenance("friction", measurement, robot)
+    out = tmp_path / f"friction{suffix}"
+    save_any(out, prov)
+    assert is_up_to_date(out, [measurement], [robot])
+
+    # the code changed since (another digest in this process): recompute
+    monkeypatch.setattr(artefacts, "code_digest", lambda: "0" * 64)
+    assert not is_up_to_date(out, [measurement], [robot])
+    monkeypatch.undo()
+    assert is_up_to_date(out, [measurement], [robot])
+
+    # an artefact written by other code, same inputs, configs and arguments
+    other = tmp_path / f"other{suffix}"
+    save_any(other, replace(prov, code_sha256="f" * 64))
+    assert read_provenance(other).code_sha256 == "f" * 64
+    assert not is_up_to_date(other, [measurement], [robot], {"joint": 2, "out": "artefacts"})
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".h5", ".json"])
+def test_an_artefact_without_the_code_key_reads_as_unknown_code_and_is_stale(
+    tmp_path: Path, inputs: tuple[Path, Path], suffix: str
+) -> None:
+    measurement, robot = inputs
+    out = tmp_path / f"friction{suffix}"
+    save_any(out, make_provenance("friction", measurement, robot))
+    drop_code_key(out)
+    back = read_provenance(out)
+    assert back.code_sha256 == ""
+    assert back.schema == "friction/1" and back.inputs == {measurement.as_posix(): sha256_file(measurement)}
+    assert not is_up_to_date(out, [measurement], [robot])
+
+
+def test_code_digest_is_deterministic_and_follows_the_sources(tmp_path: Path) -> None:
+    assert artefacts.code_digest() == artefacts.code_digest()
+    copy = tmp_path / "elsewhere" / "rx90"
+    shutil.copytree(Path(rx90.__file__).parent, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    digest = artefacts._package_digest(copy)
+    assert digest == artefacts._package_digest(copy)  # deterministic
+    assert digest == artefacts.code_digest()  # relative paths: the location does not count
+
+    source = copy / "model" / "friction.py"
+    original = source.read_bytes()
+    source.write_bytes(original + b"# a change\n")
+    changed = artefacts._package_digest(copy)
+    assert changed != digest
+    source.write_bytes(original)
+    assert artefacts._package_digest(copy) == digest  # content, not modification time
+
+    source.rename(copy / "model" / "friction_renamed.py")
+    assert artefacts._package_digest(copy) not in (digest, changed)
+    (copy / "model" / "friction_renamed.py").rename(source)
+
+    (copy / "__pycache__").mkdir()
+    (copy / "__pycache__" / "stale.py").write_text("x = 1\n")
+    (copy / "notes.txt").write_text("not code\n")
+    assert artefacts._package_digest(copy) == digest  # only the package's own *.py count
+    (copy / "model" / "new_module.py").write_text("y = 2\n")
+    assert artefacts._package_digest(copy) != digest
 
 
 def test_describe_parquet_and_hdf5(tmp_path: Path, inputs: tuple[Path, Path]) -> None:
