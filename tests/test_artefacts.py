@@ -434,6 +434,16 @@ def test_non_finite_and_non_numeric_columns_are_named_with_row(
 # ---------------------------------------------------------------------------------------------
 
 
+def save_any(out: Path, prov: Provenance) -> None:
+    """Write a small artefact of the format given by ``out``'s suffix."""
+    if out.suffix == ".parquet":
+        save_table(out, stribeck_frame(), prov)
+    elif out.suffix == ".h5":
+        save_hdf5(out, {"x": np.ones(2)}, prov)
+    else:
+        save_json(out, {"x": 1}, prov)
+
+
 @pytest.mark.parametrize("suffix", [".parquet", ".h5", ".json"])
 def test_is_up_to_date_tracks_inputs_configs_and_arguments(
     tmp_path: Path, inputs: tuple[Path, Path], suffix: str
@@ -443,12 +453,7 @@ def test_is_up_to_date_tracks_inputs_configs_and_arguments(
     out = tmp_path / f"friction{suffix}"
     args = {"joint": 2, "out": Path("artefacts")}
     assert not is_up_to_date(out, [measurement], [robot], args)  # not written yet
-    if suffix == ".parquet":
-        save_table(out, stribeck_frame(), prov)
-    elif suffix == ".h5":
-        save_hdf5(out, {"x": np.ones(2)}, prov)
-    else:
-        save_json(out, {"x": 1}, prov)
+    save_any(out, prov)
 
     assert is_up_to_date(out, [measurement], [robot], args)
     assert is_up_to_date(out, [measurement], [robot])  # arguments not compared
@@ -467,16 +472,6 @@ def test_is_up_to_date_tracks_inputs_configs_and_arguments(
     assert not is_up_to_date(out, [measurement], [robot], args)
 
 
-def save_any(out: Path, prov: Provenance) -> None:
-    """Write a small artefact of the format given by ``out``'s suffix."""
-    if out.suffix == ".parquet":
-        save_table(out, stribeck_frame(), prov)
-    elif out.suffix == ".h5":
-        save_hdf5(out, {"x": np.ones(2)}, prov)
-    else:
-        save_json(out, {"x": 1}, prov)
-
-
 def drop_code_key(out: Path) -> None:
     """Remove ``rx90.code`` from an artefact, as in files written before the key existed."""
     if out.suffix == ".parquet":
@@ -492,19 +487,22 @@ def drop_code_key(out: Path) -> None:
         out.write_text(json.dumps(document))
 
 
-@pytest.mark.parametrize("suffix", [".parquet", ".h5", ".json"])
-def test_code_digest_is_recorded_and_round_trips(
-    tmp_path: Path, inputs: tuple[Path, Path], suffix: str
-) -> None:
-    measurement, robot = inputs
-    prov = make_provenance("friction", measurement, robot)
+@pytest.fixture(params=[".parquet", ".h5", ".json"])
+def written(request: pytest.FixtureRequest, tmp_path: Path, inputs: tuple[Path, Path]) -> tuple[Path, Provenance]:
+    """A friction artefact just written in each format, and its provenance."""
+    prov = make_provenance("friction", *inputs)
+    out = tmp_path / f"friction{request.param}"
+    save_any(out, prov)
+    return out, prov
+
+
+def test_code_digest_is_recorded_and_round_trips(written: tuple[Path, Provenance]) -> None:
+    out, prov = written
     assert re.fullmatch(r"[0-9a-f]{64}", prov.code_sha256)
     assert prov.code_sha256 == artefacts.code_digest()
-    out = tmp_path / f"friction{suffix}"
-    save_any(out, prov)
-    if suffix == ".parquet":
+    if out.suffix == ".parquet":
         raw = pq.read_schema(out).metadata[b"rx90.code"].decode()
-    elif suffix == ".h5":
+    elif out.suffix == ".h5":
         with h5py.File(out, "r") as handle:
             raw = handle.attrs["rx90.code"]
     else:
@@ -515,14 +513,11 @@ def test_code_digest_is_recorded_and_round_trips(
     assert describe(out)["provenance"]["code_sha256"] == prov.code_sha256
 
 
-@pytest.mark.parametrize("suffix", [".parquet", ".h5", ".json"])
 def test_is_up_to_date_refuses_an_artefact_of_other_code(
-    tmp_path: Path, inputs: tuple[Path, Path], suffix: str, monkeypatch: pytest.MonkeyPatch
+    written: tuple[Path, Provenance], inputs: tuple[Path, Path], monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    out, prov = written
     measurement, robot = inputs
-    prov = make_provenance("friction", measurement, robot)
-    out = tmp_path / f"friction{suffix}"
-    save_any(out, prov)
     assert is_up_to_date(out, [measurement], [robot])
 
     # the code changed since (another digest in this process): recompute
@@ -532,19 +527,18 @@ def test_is_up_to_date_refuses_an_artefact_of_other_code(
     assert is_up_to_date(out, [measurement], [robot])
 
     # an artefact written by other code, same inputs, configs and arguments
-    other = tmp_path / f"other{suffix}"
+    other = out.with_name(f"other{out.suffix}")
     save_any(other, replace(prov, code_sha256="f" * 64))
     assert read_provenance(other).code_sha256 == "f" * 64
     assert not is_up_to_date(other, [measurement], [robot], {"joint": 2, "out": "artefacts"})
 
 
-@pytest.mark.parametrize("suffix", [".parquet", ".h5", ".json"])
 def test_an_artefact_without_the_code_key_reads_as_unknown_code_and_is_stale(
-    tmp_path: Path, inputs: tuple[Path, Path], suffix: str
+    written: tuple[Path, Provenance], inputs: tuple[Path, Path]
 ) -> None:
+    out, _ = written
     measurement, robot = inputs
-    out = tmp_path / f"friction{suffix}"
-    save_any(out, make_provenance("friction", measurement, robot))
+    assert is_up_to_date(out, [measurement], [robot])
     drop_code_key(out)
     back = read_provenance(out)
     assert back.code_sha256 == ""
