@@ -64,6 +64,16 @@ MODEL := $(OUT)/tracking/params.parquet
 # identified model with its elastic joints and its closed loop fitted on the tracking error of the
 # validation record and a calibration run, and "welded" on the virtual robot; then the LTV check, a
 # diagnosis of a measurement with a hidden effect, and the line at 100-500 mm/s rigid and elastic.
+# the digest of rx90's own sources (rx90.artefacts.code_digest), rewritten only when it changes: the
+# stages' roots below depend on it, so `make all` re-runs the pipeline after a change of code (each
+# stage's own check, is_up_to_date, compares the digest its artefact recorded, too)
+CODE := $(OUT)/.rx90-code
+$(CODE): FORCE $(STAMP)
+	@mkdir -p $(OUT) && $(PY) -c "from rx90.artefacts import code_digest; print(code_digest())" > $@.tmp && \
+	  if cmp -s $@.tmp $@; then rm -f $@.tmp; else mv $@.tmp $@; fi
+FORCE:
+.PHONY: FORCE
+
 all: $(OUT)/configs/rx90b.config-check.json $(OUT)/configs/puma560.config-check.json \
      $(OUT)/friction/friction.parquet $(OUT)/excite/trajectory.parquet $(PARAMS) $(OUT)/validate/validation.json \
      $(foreach s,$(SEAMS),$(OUT)/simulate/$(s).summary.json $(OUT)/simulate/priors/$(s).summary.json $(MEAS)/seams/seam_$(s).parquet) \
@@ -71,11 +81,11 @@ all: $(OUT)/configs/rx90b.config-check.json $(OUT)/configs/puma560.config-check.
      $(OUT)/simulate/line_speeds/line.summary.json $(OUT)/simulate/line_speeds_flexible/line.summary.json \
      $(OUT)/max_speed/line.max_speed.json $(OUT)/sweep/sweep.summary.json $(OUT)/seam_ceiling/study.json $(OUT)/report.html
 
-$(OUT)/configs/%.config-check.json: configs/robots/%.yaml $(STAMP)
+$(OUT)/configs/%.config-check.json: configs/robots/%.yaml $(CODE)
 	$(RX90) config check $< --out $(OUT)/configs
 
 # joint friction (thesis 3.6): about 1 minute to measure, 15 s to fit
-$(MEAS)/stribeck/stribeck.parquet: $(ROBOT) $(STAMP)
+$(MEAS)/stribeck/stribeck.parquet: $(ROBOT) $(CODE)
 	$(RX90) measure stribeck --robot $(ROBOT) $(PLANT_EFFECTS) --seed 1 --out $(MEAS)/stribeck
 
 $(OUT)/friction/friction.parquet: $(MEAS)/stribeck/stribeck.parquet $(ROBOT)
@@ -87,7 +97,7 @@ $(OUT)/friction/friction.parquet: $(MEAS)/stribeck/stribeck.parquet $(ROBOT)
 # CPU is another, equally valid one and every number after it would move. The demo designs one beside it
 # (30 random trajectories, 2 starts; the default 100 and 4 take about 2.5 minutes) to show the stage.
 TRAJECTORY := configs/trajectories/rx90b_excitation.parquet
-$(OUT)/excite/trajectory.parquet: $(ROBOT) $(STAMP)
+$(OUT)/excite/trajectory.parquet: $(ROBOT) $(CODE)
 	$(RX90) excite --robot $(ROBOT) --random-count 30 --starts 2 --out $(OUT)/excite
 
 trajectory: $(OUT)/excite/trajectory.parquet
@@ -97,7 +107,7 @@ trajectory: $(OUT)/excite/trajectory.parquet
 $(MEAS)/excitation/excitation.parquet: $(TRAJECTORY) $(ROBOT)
 	$(RX90) measure excitation --robot $(ROBOT) $(PLANT_EFFECTS) --trajectory $< --repeats 8 --seed 2 --out $(MEAS)/excitation
 
-$(MEAS)/validation/excitation.parquet: $(ROBOT) $(STAMP)
+$(MEAS)/validation/excitation.parquet: $(ROBOT) $(CODE)
 	$(RX90) measure excitation --robot $(ROBOT) $(PLANT_EFFECTS) --repeats 4 --seed 3 --out $(MEAS)/validation
 
 $(PARAMS): $(MEAS)/excitation/excitation.parquet $(OUT)/friction/friction.parquet $(ROBOT)
@@ -117,7 +127,7 @@ $(OUT)/simulate/%.summary.json: configs/seams/%.yaml $(MODEL) $(FLEX) $(MEAS)/se
 $(OUT)/simulate/priors/%.summary.json: configs/seams/%.yaml $(ROBOT) $(MEAS)/seams/seam_%.parquet
 	$(RX90) simulate --seam $< --robot $(ROBOT) --flexible --compare $(MEAS)/seams/seam_$*.parquet --out $(OUT)/simulate/priors
 
-$(MEAS)/seams/seam_%.parquet: configs/seams/%.yaml $(ROBOT) $(STAMP)
+$(MEAS)/seams/seam_%.parquet: configs/seams/%.yaml $(ROBOT) $(CODE)
 	$(RX90) measure seam --seam $< --robot $(ROBOT) $(PLANT_EFFECTS) --seed 4 --out $(MEAS)/seams
 
 # the perturbation method (thesis 5.3) against the nonlinear model on the line
@@ -126,7 +136,7 @@ $(OUT)/ltv/line.summary.json: configs/seams/line.yaml $(MODEL)
 	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(MODEL) --method ltv --ltv $(OUT)/ltv/line.ltv.h5 --check --out $(OUT)/ltv
 
 # a measurement with a hidden effect (Coulomb friction) that the identified model lacks, on the same plant
-$(MEAS)/hidden/excitation.parquet: $(ROBOT) $(STAMP)
+$(MEAS)/hidden/excitation.parquet: $(ROBOT) $(CODE)
 	$(RX90) measure excitation --robot $(ROBOT) --repeats 2 --seed 5 --effects coulomb$(if $(PLANT),$(comma)$(PLANT)) --out $(MEAS)/hidden
 
 $(OUT)/diagnose/diagnosis.json: $(MEAS)/hidden/excitation.parquet $(PARAMS)
@@ -135,7 +145,7 @@ $(OUT)/diagnose/diagnosis.json: $(MEAS)/hidden/excitation.parquet $(PARAMS)
 # joint flexibility (beyond the thesis's rigid model): an impact test on the virtual robot (its elastic
 # joints are invisible in the resolver logs above), their stiffness fitted through the identified model's
 # closed loop (the elastic joints chosen by the data; about a minute), and the line at 100-500 mm/s, rigid and with the identified elastic joints
-$(MEAS)/tap/tap.parquet: $(ROBOT) $(STAMP)
+$(MEAS)/tap/tap.parquet: $(ROBOT) $(CODE)
 	$(RX90) measure tap --robot $(ROBOT) $(PLANT_EFFECTS) --seed 6 --out $(MEAS)/tap
 
 # a static load test (every transmission's stiffness, the coupled wrist's 5 and 6 too, which the tap's
@@ -144,7 +154,7 @@ $(MEAS)/tap/tap.parquet: $(ROBOT) $(STAMP)
 # the laser tracker's three reflectors, load cell and resolvers averaged per state. 45 s of plant
 # time, about 4 s; the static estimates go into flexibility/1 beside the tap fit's (joints 1-4 keep
 # the tap's; 5 and 6 enter the model's vectors once its closed loop accepts an elastic coupled wrist)
-$(MEAS)/static/static_load.parquet: $(ROBOT) $(STAMP)
+$(MEAS)/static/static_load.parquet: $(ROBOT) $(CODE)
 	$(RX90) measure static-load --robot $(ROBOT) $(PLANT_EFFECTS) --seed 7 --out $(MEAS)/static
 
 $(FLEX): $(MEAS)/tap/tap.parquet $(MEAS)/static/static_load.parquet $(PARAMS)
@@ -158,10 +168,10 @@ $(FLEX): $(MEAS)/tap/tap.parquet $(MEAS)/static/static_load.parquet $(PARAMS)
 # the laser off, elsewhere in the cell (configs/seams/calibration.yaml: three tight corners, its wrist
 # turns show the cabinet; configs/seams/calibration_gentle.yaml: wide g2 corners, the wrist creeping
 # and reversing slowly). About 37 closed-loop runs, 2 min
-$(MEAS)/calibration/seam_calibration.parquet: configs/seams/calibration.yaml $(ROBOT) $(STAMP)
+$(MEAS)/calibration/seam_calibration.parquet: configs/seams/calibration.yaml $(ROBOT) $(CODE)
 	$(RX90) measure seam --seam $< --robot $(ROBOT) $(PLANT_EFFECTS) --seed 8 --out $(MEAS)/calibration
 
-$(MEAS)/calibration/seam_calibration_gentle.parquet: configs/seams/calibration_gentle.yaml $(ROBOT) $(STAMP)
+$(MEAS)/calibration/seam_calibration_gentle.parquet: configs/seams/calibration_gentle.yaml $(ROBOT) $(CODE)
 	$(RX90) measure seam --seam $< --robot $(ROBOT) $(PLANT_EFFECTS) --seed 9 --out $(MEAS)/calibration
 
 CALIBRATION := $(MEAS)/calibration/seam_calibration.parquet $(MEAS)/calibration/seam_calibration_gentle.parquet
