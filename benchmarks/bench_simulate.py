@@ -5,7 +5,7 @@ floor loop of bare ``pin.aba`` calls at the same step count, measured in the sam
 ``repeats`` for both, interleaved so that machine load hits both alike). Numba kernels are compiled
 (or loaded from the cache) by a warm-up run first, which is not timed. Targets (issue 5): real-time
 factor >= 10 on the 2-core machine, ratio to the floor <= 5. The thesis needed 60 minutes for
-this run (5.4.1). Run: ``.venv/bin/python benchmarks/bench_simulate.py``.
+this run (5.4.1). Also the same run with Masing pre-sliding (its reversal memory) over LuGre's, interleaved. Run: ``.venv/bin/python benchmarks/bench_simulate.py``.
 """
 
 from __future__ import annotations
@@ -42,9 +42,10 @@ def main(repeats: int = 5) -> dict:
     q_ref, qd_ref = joint_reference(robot, path)
     start = time.perf_counter()
     simulate(robot=robot, q_ref=q_ref[:50], t_ref=path.t[:50], qd_ref=qd_ref[:50])
+    simulate(robot=robot, q_ref=q_ref[:50], t_ref=path.t[:50], qd_ref=qd_ref[:50], presliding="masing")
     warm_up = time.perf_counter() - start
     simulated_time = float(path.t[-1] - path.t[0])
-    sim_times, floor_times = [], []
+    sim_times, floor_times, masing_times = [], [], []
     n_steps = None
     for _ in range(repeats):
         start = time.perf_counter()
@@ -52,6 +53,9 @@ def main(repeats: int = 5) -> dict:
         sim_times.append(time.perf_counter() - start)
         n_steps = result.t.shape[0] - 1
         floor_times.append(floor_loop(robot, q_ref, qd_ref, n_steps))
+        start = time.perf_counter()
+        simulate(robot=robot, q_ref=q_ref, t_ref=path.t, qd_ref=qd_ref, presliding="masing")
+        masing_times.append(time.perf_counter() - start)
     t_sim, t_floor = min(sim_times), min(floor_times)
     summary = {
         "experiment": "thesis 5.4 straight line, 100 mm/s, LuGre, quantisation on",
@@ -64,6 +68,7 @@ def main(repeats: int = 5) -> dict:
         "floor_aba_s": t_floor,
         "floor_us_per_call": 1e6 * t_floor / n_steps,
         "ratio_to_floor": t_sim / t_floor,
+        "masing_over_lugre": min(masing_times) / t_sim,
         "warm_up_s (compile or cache load, not timed above)": warm_up,
         "max_abs_joint_error_rad": np.abs(result.joint_error).max(axis=0).tolist(),
     }
