@@ -144,6 +144,10 @@ def test_a_masked_stretch_weighs_nothing_in_the_windowed_mismatch(corrupted):
     # the stretch is inside every joint's start window: unmasked, the corruption dominates the cost
     unmasked = windowed_mismatch(robot, TrackingRecord(*reference, bad))
     assert np.all(unmasked > 10 * masked_clean)
+    # a sample left out weighs nothing even when it is not a number (a dropout in the log)
+    dropout = np.where(usable[:, None], clean, np.nan)
+    np.testing.assert_array_equal(windowed_mismatch(robot, TrackingRecord(*reference, dropout, usable=usable)),
+                                  masked_clean)
 
 
 def test_a_masked_stretch_changes_neither_the_cabinet_choice_nor_the_stiffness_fit(corrupted):

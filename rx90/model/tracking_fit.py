@@ -265,7 +265,7 @@ def _closed_loop_mismatch(robot: Robot, records: Sequence[TrackingRecord], masks
             out.append(np.full(record.q_ref.shape[1], np.inf))
             continue
         q_sim = result.at("q_motor" if flexibility is not None else "q", record.t)
-        d2 = (record.q_measured - q_sim) ** 2 * mask
+        d2 = np.where(mask, (record.q_measured - q_sim) ** 2, 0.0)  # a masked-out sample weighs nothing, NaN or not
         counts = mask.sum(axis=0)
         with np.errstate(invalid="ignore", divide="ignore"):
             out.append(np.where(counts > 0, np.sqrt(d2.sum(axis=0) / np.maximum(counts, 1)), np.nan))
