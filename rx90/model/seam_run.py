@@ -358,6 +358,7 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
         "max_abs_joint_error_rad": np.abs(result.joint_error).max(axis=0).tolist(),
         "method": method,
         "flexible": bool(flexible),
+        "presliding": result.presliding,  # the closed loop's pre-sliding law (the model's, or fit-tracking's choice)
     }
     if flexible:
         summary["joint_stiffness_Nm_per_rad"] = stiffness.tolist()
