@@ -623,13 +623,11 @@ def choose_law(fits: dict[str, PreslidingFit]) -> tuple[str, dict[str, float]]:
 
 
 def _checked_laws(laws) -> list[str]:
-    from rx90.model.closed_loop import PRESLIDING_MODELS
+    from rx90.model.closed_loop import CLOSED_LOOP_LAWS
 
     laws = list(dict.fromkeys(laws))
-    bad = [law for law in laws if law not in PRESLIDING_MODELS or law == "off"]
-    if not laws or bad:
-        raise Rx90Error(f"pre-sliding laws must be some of {[m for m in PRESLIDING_MODELS if m != 'off']}, got {laws}",
-                        field="laws")
+    if not laws or any(law not in CLOSED_LOOP_LAWS for law in laws):
+        raise Rx90Error(f"pre-sliding laws must be some of {list(CLOSED_LOOP_LAWS)}, got {laws}", field="laws")
     return laws
 
 

@@ -129,10 +129,10 @@ def robot_from_params(robot_path: str | Path, params_path: str | Path | None, *,
         robot.presliding_model_factors = factors
     law = PARAMS.meta(prov.extra, "presliding_law")
     if law is not None:
-        from rx90.model.closed_loop import PRESLIDING_MODELS
+        from rx90.model.closed_loop import CLOSED_LOOP_LAWS
 
-        if law not in PRESLIDING_MODELS or law == "off":
-            raise Rx90Error(f"expected one of {[m for m in PRESLIDING_MODELS if m != 'off']}, got {law!r}",
+        if law not in CLOSED_LOOP_LAWS:
+            raise Rx90Error(f"expected one of {list(CLOSED_LOOP_LAWS)}, got {law!r}",
                             file=params_path, field="presliding_law")
         robot.fitted_presliding_law = law
     overrides = PARAMS.meta(prov.extra, "controller_overrides")

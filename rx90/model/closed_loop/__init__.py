@@ -111,6 +111,7 @@ from rx90.model.closed_loop.blocks import (  # noqa: F401
     KIND_TRANSMISSION,
     MAX_TRANSMISSION_OMEGA_H,
     PRESLIDING_MODELS,
+    CLOSED_LOOP_LAWS,
     ROS2_GAMMA,
     SP_A,
     SP_BZ,

@@ -18,6 +18,8 @@ from rx90.model.robot import Robot
 
 
 PRESLIDING_MODELS = ("lugre", "arctan", "switching", "off", "masing")
+#: the pre-sliding laws a model's closed loop may be given (all but "off", the frictionless arm)
+CLOSED_LOOP_LAWS = tuple(m for m in PRESLIDING_MODELS if m != "off")
 _PRESLIDING_CODE = {"off": 0.0, "lugre": 1.0, "arctan": 2.0, "switching": 3.0, "masing": 5.0}
 #: ROS2's gamma, 1 + 1/sqrt(2) (L-stable).
 ROS2_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)
