@@ -492,6 +492,9 @@ def identify(
     robot: Path = RobotOption("Robot config (priors, drives, friction models)."),
     data: list[Path] = typer.Option(..., "--data", help="measurement/1 file(s); repeat the option for several."),
     friction: Optional[Path] = typer.Option(None, "--friction", help="friction/1 from rx90 fit-friction (fixed nonlinear friction parameters)."),
+    friction_magnitudes: str = typer.Option("combined", "--friction-magnitudes",
+                                            help="With --friction: combined (its magnitudes and standard errors join the torques as measured values) "
+                                                 "or free (the torques alone decide them, thesis 4.28)."),
     shape_toward: Optional[Path] = typer.Option(None, "--shape-toward", help="params/1 model to shape the null space toward (default: the priors)."),
     method: str = typer.Option("consistent", "--method", help="consistent (every link physically realisable, signs enforced, "
                                                              "pulled toward the priors where the data are blind) or svd (the thesis's scaled truncated SVD)."),
@@ -517,8 +520,8 @@ def identify(
     with stage_progress("identify", quiet=as_json) as note:
         result = run_identify(robot_path=robot, data=data, out=out, friction=friction, shape_toward=shape_toward,
                               n_singular=n_singular, threshold=threshold, presliding=presliding, bandwidth_hz=bandwidth,
-                              cutoff_hz=cutoff, decimation=decimate, windows=windows, method=method, force=force,
-                              progress=note)
+                              cutoff_hz=cutoff, decimation=decimate, windows=windows, method=method,
+                              friction_magnitudes=friction_magnitudes, force=force, progress=note)
     s = result.summary
     if as_json:
         emit_json({k: v for k, v in s.items() if k != "figures"} | {"skipped": result.skipped})
@@ -533,6 +536,13 @@ def identify(
                   + (f" (bristle stiffness x{s.get('presliding_stiffness_factor', 1.0):g})" if s["presliding"] == "lugre" else ""))
     for f in s.get("filter", []):
         console.print(f"parallel filter: {escape(f['description'])}")
+    if s.get("friction_measured"):
+        shifts = {n: (m["identified"] - m["value"]) / m["std"] for n, m in s["friction_measured"].items()}
+        far = max(shifts, key=lambda n: abs(shifts[n]))
+        console.print(f"friction magnitudes: friction/1's {len(shifts)} combined with the torques as measured values; "
+                      f"the farthest moved {far} {shifts[far]:+.1f} standard errors")
+    elif s.get("friction_magnitudes") == "free":
+        console.print("friction magnitudes: from the torques alone (--friction-magnitudes free)")
     console.print("residual of the filtered, decimated torques:")
     console.print(_residual_table(s["joints"]))
     if s.get("payload_mass_kg") is not None:

@@ -551,3 +551,37 @@ def test_run_diagnose_skips_when_up_to_date_and_rejects_bad_input(virtual, tmp_p
         run_diagnose(robot_path=RX90B, params=virtual["params"], data=[bad], out=tmp_path)
     with pytest.raises(Rx90Error):
         run_diagnose(robot_path=RX90B, params=virtual["friction"], data=[virtual["measurements"]["none"]], out=tmp_path)
+
+
+def test_identify_combines_the_stribeck_fits_friction_magnitudes(virtual, tmp_path):
+    """identify with friction/1 takes its magnitudes and standard errors as measured values (default
+    "combined"); "free" leaves them to the torques (thesis 4.28). Either way the summary says which."""
+    from rx90.pipeline.identify import run_identify
+    from rx90.pipeline.models import load_friction, load_friction_standard_errors
+
+    summary = load_json(virtual["root"] / "identify" / "identify.summary.json")
+    assert summary["friction_magnitudes"] == "combined"
+    measured = summary["friction_measured"]
+    friction = load_friction(virtual["friction"])
+    std = load_friction_standard_errors(virtual["friction"], friction)
+    names = [n for n in summary["identifiable"] + summary["not_identifiable"] if n.startswith(("T_aBL", "c_v", "T_vl"))]
+    assert sorted(measured) == sorted(names)  # every magnitude the Stribeck fit measured
+    assert [m["value"] for m in measured.values()] == pytest.approx(list(friction.linear_values))
+    assert [m["std"] for m in measured.values()] == pytest.approx(list(std))
+    # each level at rest, identified minus measured, in the Stribeck fit's standard errors
+    combined = {n: (m["identified"] - m["value"]) / m["std"] for n, m in measured.items() if n.startswith("T_aBL")}
+    ident = virtual["root"] / "ident" / "excitation.parquet"  # the fixture's identification data
+    free = run_identify(robot_path=RX90B, data=[ident], friction=virtual["friction"],
+                        out=tmp_path / "free", n_singular=40, figures=False, friction_magnitudes="free").summary
+    assert free["friction_magnitudes"] == "free" and "friction_measured" not in free
+    free_params, _ = load_table(tmp_path / "free" / "params.parquet", "params/1")
+    free_values = dict(zip(free_params["name"], free_params["value"]))
+    # left to the torques, the levels at rest move many standard errors off the steady-state curve
+    shifts = {n: (free_values[n] - m["value"]) / m["std"] for n, m in measured.items() if n.startswith("T_aBL")}
+    # measured here: combined at most 3.0 standard errors off (T_aBL_2), free up to 18.0 (T_aBL_1) on the same data
+    assert max(abs(v) for v in combined.values()) < 4, combined
+    assert max(abs(v) for v in shifts.values()) > 3 * max(abs(v) for v in combined.values()), (combined, shifts)
+    with pytest.raises(Rx90Error, match="friction-magnitudes|friction magnitudes"):
+        run_identify(robot_path=RX90B, data=[virtual["measurements"]["none_b"]], friction=virtual["friction"],
+                     out=tmp_path / "bad", friction_magnitudes="fixed")
+    assert not (tmp_path / "bad").exists()

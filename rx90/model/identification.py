@@ -279,11 +279,14 @@ def truncated_solutions(s: np.ndarray, Vt: np.ndarray, g: np.ndarray, target_bar
 
 
 def cross_validated_rank(blocks: list[RunningLeastSquares], *, prior: np.ndarray, shape_toward: np.ndarray | None = None,
-                         rank_rtol: float = 1e-9, zero_scale=ZERO_PRIOR_SCALE) -> tuple[np.ndarray, int]:
+                         rank_rtol: float = 1e-9, zero_scale=ZERO_PRIOR_SCALE,
+                         always: RunningLeastSquares | None = None) -> tuple[np.ndarray, int]:
     """Held-out residual of time blocks against the number r of singular values kept.
 
     Leave one block out: solve the truncated SVD with null-space shaping on the others for every r,
     and take the squared residual each solution leaves on the held-out block (row-scaled units).
+    ``always``: rows in every fold's training set and never held out (measured parameter values,
+    :meth:`rx90.model.problem.Problem.add_measured_values`).
     Returns (errors (n_blocks, r_max) with errors[k, r - 1] the residual on block k with r singular
     values, r_max the smallest fold rank; the numerical rank of the whole problem).
     """
@@ -294,7 +297,7 @@ def cross_validated_rank(blocks: list[RunningLeastSquares], *, prior: np.ndarray
     h = column_scale(prior, zero_scale)
     folds = []
     for k, held_out in enumerate(blocks):
-        train = RunningLeastSquares(prior.shape[0])
+        train = RunningLeastSquares(prior.shape[0]) if always is None else always.merge(RunningLeastSquares(prior.shape[0]))
         for j, block in enumerate(blocks):
             if j != k:
                 train = train.merge(block)
@@ -303,7 +306,7 @@ def cross_validated_rank(blocks: list[RunningLeastSquares], *, prior: np.ndarray
         solutions = truncated_solutions(s, Vt, U.T @ train.z, target / h, rank) * h[:, None]
         folds.append(held_out.residual(solutions))
     r_max = min(f.size for f in folds)
-    full = RunningLeastSquares(prior.shape[0])
+    full = RunningLeastSquares(prior.shape[0]) if always is None else always.merge(RunningLeastSquares(prior.shape[0]))
     for block in blocks:
         full = full.merge(block)
     s_full = np.linalg.svd(full.R * h[None, :], compute_uv=False)

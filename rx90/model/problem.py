@@ -20,7 +20,7 @@ Memory: one block of regressor rows (``block_samples`` x 6 x n_parameters, filte
 at a time) plus per time block an n x n factor; time: linear in the number of samples.
 
 Public API: ``Record``, ``build_problem``, ``raw_residuals``, ``Problem`` (``modes``, ``blocks``,
-``combined``, ``joint_residuals``, ``figure``), ``JointStatistics``, ``mode_label``.
+``combined``, ``add_measured_values``, ``joint_residuals``, ``figure``), ``JointStatistics``, ``mode_label``.
 """
 
 from __future__ import annotations
@@ -110,11 +110,48 @@ class Problem:
     figure: dict = field(default_factory=dict)
     noise_variance_scaled: float | None = None  # expected ||noise||² of the scaled, filtered rows
     n_samples: int = 0
+    #: per mode, measured parameter values as weighted equations (:meth:`add_measured_values`): in
+    #: every solve and every cross-validation fold, never held out
+    measured: dict = field(default_factory=dict)
 
-    def combined(self, mode) -> RunningLeastSquares:
+    def combined(self, mode, *, measured: bool = True) -> RunningLeastSquares:
+        """The whole problem of ``mode``: its time blocks (and the measured values unless ``measured=False``)."""
         out = RunningLeastSquares(len(self.names))
         for block in self.blocks[mode]:
             out = out.merge(block)
+        if measured and mode in self.measured:
+            out = out.merge(self.measured[mode])
+        return out
+
+    def add_measured_values(self, index, values, std, *, prior: np.ndarray, zero_scale) -> dict:
+        """Parameters measured by another experiment enter as weighted equations (Gautier's global identification).
+
+        Parameter ``index[i]`` was measured as ``values[i]`` with standard error ``std[i]`` (e.g. a
+        friction magnitude fitted on the steady-state Stribeck curve, ``rx90 fit-friction``). Each
+        becomes one row (s_e / std_i)(p_i - values_i) = 0, s_e the residual standard deviation of the
+        mode's full-rank estimate without them (4.65): the sum of squares is then that of the torque
+        rows plus sum_i ((p_i - values_i) / std_i)², the Gaussian combination of both experiments in
+        the torque rows' own scale. The parameters' other directions are left to the torques.
+        Returns per mode s_e (row-scaled).
+        """
+        from rx90.model.identification import TruncatedSVDIdentifier
+
+        index = np.asarray(index, int)
+        values = np.asarray(values, float)
+        std = np.asarray(std, float)
+        if not (index.shape == values.shape == std.shape) or np.any(~np.isfinite(values)) or np.any(~(std > 0)):
+            raise Rx90Error("measured parameter values need a finite value and a positive standard error each",
+                            field="std")
+        out = {}
+        n = len(self.names)
+        for mode in self.modes:
+            full = TruncatedSVDIdentifier(n_singular=1).fit_problem(self.combined(mode, measured=False), prior=prior,
+                                                                    zero_scale=zero_scale)
+            s_e = float(full.residual_std_full_rank_)
+            rows = np.zeros((index.size, n))
+            rows[np.arange(index.size), index] = s_e / std
+            self.measured[mode] = RunningLeastSquares(n).add(rows, s_e / std * values)
+            out[mode] = s_e
         return out
 
     def joint_residuals(self, mode, p: np.ndarray) -> list[dict]:

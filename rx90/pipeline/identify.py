@@ -28,8 +28,8 @@ from rx90.model.identification import (ZERO_PRIOR_SCALE, TruncatedSVDIdentifier,
 from rx90.model.problem import build_problem, mode_label, raw_residuals
 from rx90.model.robot import Robot, friction_warnings
 from rx90.pipeline.measurements import records_of
-from rx90.pipeline.models import (load_appended_effects, load_friction, load_params, model_presliding, params_vector,
-                                  presliding_mode, robot_from_params, save_params)
+from rx90.pipeline.models import (load_appended_effects, load_friction, load_friction_standard_errors, load_params,
+                                  model_presliding, params_vector, presliding_mode, robot_from_params, save_params)
 from rx90.schemas import PARAMS, SVD, VALIDATION
 
 N = 6
@@ -58,6 +58,9 @@ def _candidates(robot: Robot, presliding: str | None) -> list[tuple[str, float]]
     return [(presliding_mode(robot, presliding), 1.0)]
 
 
+FRICTION_MAGNITUDES = ("combined", "free")
+
+
 def select_model(problem, *, prior: np.ndarray, shape_toward: np.ndarray | None, n_singular: int | None,
                  zero_scale=ZERO_PRIOR_SCALE) -> tuple[tuple, int, list[dict]]:
     """The friction mode at reversals and the number of singular values, from the held-out residual.
@@ -73,9 +76,10 @@ def select_model(problem, *, prior: np.ndarray, shape_toward: np.ndarray | None,
     if not reversal.any():
         reversal[:] = True
     for mode in problem.modes:
-        errors, rank = cross_validated_rank(problem.blocks[mode], prior=prior, shape_toward=shape_toward, zero_scale=zero_scale)
+        errors, rank = cross_validated_rank(problem.blocks[mode], prior=prior, shape_toward=shape_toward, zero_scale=zero_scale,
+                                            always=problem.measured.get(mode))
         r = choose_rank(errors) if n_singular is None else min(int(n_singular), errors.shape[1])
-        total = problem.combined(mode).total_sum_of_squares
+        total = problem.combined(mode, measured=False).total_sum_of_squares
         rows.append({"presliding": mode_label(mode), "model": mode[0], "stiffness_factor": mode[1], "n_singular": int(r),
                      "rank": int(rank), "held_out_relative": float(np.sqrt(errors[:, r - 1].sum() / total)),
                      "held_out_reversal_blocks": float(errors[reversal, r - 1].sum()),
@@ -114,6 +118,7 @@ def run_identify(
     decimation: int | None = None,
     windows: Sequence[tuple[float, float]] | None = None,
     method: str = "consistent",
+    friction_magnitudes: str = "combined",
     force: bool = False,
     figures: bool = True,
     command: str = "rx90 identify",
@@ -132,16 +137,31 @@ def run_identify(
     stiffness, and the directions the SVD did not keep pulled toward the prior:
     :class:`~rx90.model.consistent.ConsistentIdentifier`). ``figures``: False writes no figures
     (the summary lists none); figures are not part of the up-to-date check.
+
+    ``friction_magnitudes`` (with ``friction``): "combined" (default) adds friction/1's magnitudes
+    (T_aBL, c_v, T_vl per model) with their standard errors as measured values to the torque rows
+    (:meth:`~rx90.model.problem.Problem.add_measured_values`, Gautier's global identification):
+    the steady-state Stribeck curve measures the level of friction at low speed directly, which the
+    excitation sees only at its reversals, through the pre-sliding law. "free": the torques alone
+    decide them, the thesis's 82-parameter solve (4.28). The thesis identifies them free; on the
+    virtual robot that moved the low-speed levels of joints 1 and 4 32-34 % above the Stribeck
+    fit's (which is within 7 % of the plant's), and every start and creeping reversal of the
+    closed loop with them (issue #17).
     """
     if method not in IDENTIFY_METHODS:
         raise Rx90Error(f"method must be one of {list(IDENTIFY_METHODS)}, got {method!r}", field="--method")
+    if friction_magnitudes not in FRICTION_MAGNITUDES:
+        raise Rx90Error(f"friction magnitudes must be one of {list(FRICTION_MAGNITUDES)}, got {friction_magnitudes!r}",
+                        field="--friction-magnitudes")
     robot_path, out = Path(robot_path), Path(out)
     data = [Path(p) for p in data]
     if not data:
         raise Rx90Error("give at least one measurement (--data)", field="--data")
     params_path, svd_path, summary_path = out / "params.parquet", out / "svd.h5", out / "identify.summary.json"
     inputs = data + [p for p in (friction, shape_toward) if p is not None]
-    arguments = {"method": method, "n_singular": n_singular, "threshold": threshold, "presliding": presliding, "bandwidth_hz": bandwidth_hz,
+    combine = friction is not None and friction_magnitudes == "combined"
+    arguments = {"method": method, "friction_magnitudes": friction_magnitudes if friction is not None else None,
+                 "n_singular": n_singular, "threshold": threshold, "presliding": presliding, "bandwidth_hz": bandwidth_hz,
                  "cutoff_hz": cutoff_hz, "decimation": decimation, "windows": [list(w) for w in windows or []],
                  "data": [str(p) for p in data],
                  "friction": str(friction) if friction else None, "shape_toward": str(shape_toward) if shape_toward else None}
@@ -150,8 +170,11 @@ def run_identify(
         return IdentifyResult(params_path, svd_path, [Path(p) for p in summary.get("figures", [])], summary, skipped=True)
 
     robot = robot_from_params(robot_path, None)
+    friction_std = None
     if friction is not None:
         robot = robot.with_friction(load_friction(friction))
+        if combine:
+            friction_std = load_friction_standard_errors(friction, robot.friction)
     target = None
     if shape_toward is not None:
         df, _ = load_params(shape_toward)
@@ -166,6 +189,15 @@ def run_identify(
     if progress:
         progress(f"building the filtered regressor ({', '.join(mode_label(m) for m in modes)} friction at reversals)")
     problem = build_problem(robot, records, modes, n_time_blocks=CV_BLOCKS, progress=progress)
+    measured_friction = None
+    if friction_std is not None:
+        n_rigid = robot.n_parameters - friction_std.size
+        known = np.flatnonzero(np.isfinite(friction_std))
+        values = robot.friction.linear_values
+        problem.add_measured_values(n_rigid + known, values[known], friction_std[known], prior=robot.p_prior,
+                                    zero_scale=robot.zero_prior_scale)
+        measured_friction = {robot.parameter_names[n_rigid + i]: {"value": float(values[i]), "std": float(friction_std[i])}
+                             for i in known}
     if progress:
         progress("choosing the friction at reversals and the rank by cross-validation")
     mode, r, comparison = select_model(problem, prior=robot.p_prior, shape_toward=target, n_singular=n_singular,
@@ -223,6 +255,13 @@ def run_identify(
         "method": method,
         "warnings": friction_warnings(robot.config),
     }
+    if measured_friction is not None:  # each magnitude: measured on the Stribeck curve, and identified
+        names = robot.parameter_names
+        summary["friction_magnitudes"] = "combined"
+        summary["friction_measured"] = {name: {**m, "identified": float(p[names.index(name)])}
+                                        for name, m in measured_friction.items()}
+    elif friction is not None:
+        summary["friction_magnitudes"] = "free"
     if consistency is not None:
         summary["consistency"] = consistency
     provenance = Provenance.new(

@@ -45,6 +45,20 @@ def load_friction(path: str | Path) -> JointFriction:
         raise Rx90Error(exc.message, file=path, field="model") from None
 
 
+def load_friction_standard_errors(path: str | Path, friction: JointFriction) -> np.ndarray:
+    """The standard errors of ``friction``'s magnitudes (``linear_names`` order) from friction/1's
+    ``<field>_std`` columns (the Stribeck fit's); NaN where the file has none."""
+    path = Path(path)
+    df, _ = load_table(path, FRICTION_SCHEMA, required_columns=FRICTION.required)
+    rows = {str(row["model"]): row for row in df.to_dict("records")}
+    out = []
+    for key, model in friction.models.items():
+        for name in model.linear_names:
+            value = rows.get(key, {}).get(f"{name}_std")
+            out.append(float(value) if value is not None and np.isfinite(value) and value > 0 else np.nan)
+    return np.array(out, float)
+
+
 def friction_to_records(friction: JointFriction) -> list[dict]:
     """JSON-able description of friction models (kind and every field) for params/1 metadata."""
     return [{"model": key, **model.as_dict()} for key, model in friction.models.items()]

@@ -613,6 +613,17 @@ def _seam_model_comparison(simulate: list[Document]) -> list[str]:
             f"the config's priors, both with their elastic joints): {'; '.join(rows)}."] if rows else []
 
 
+def _friction_measured(d: dict) -> str:
+    """How identify took the friction magnitudes: with the Stribeck fit's as measured values, and how far it moved them."""
+    measured = d.get("friction_measured")
+    if not measured:
+        return ", friction magnitudes from the torques alone" if d.get("friction_magnitudes") == "free" else ""
+    worst = max(measured.items(), key=lambda kv: abs(kv[1]["identified"] - kv[1]["value"]) / kv[1]["std"])
+    name, m = worst
+    return (f", {len(measured)} friction magnitudes combined with the Stribeck fit's, the farthest {name} "
+            f"{(m['identified'] - m['value']) / m['std']:+.1f} σ")
+
+
 def _pct(rows) -> str:
     return " / ".join(f"{100 * r['relative_rms']:.2f}" for r in rows)
 
@@ -630,7 +641,8 @@ def summary_markdown(documents: list[Document]) -> str:
             continue
         lines.append(f"- **Identification** ({d.get('method', 'svd')}, {d.get('presliding')} friction at reversals"
                      + (f" x{d['presliding_stiffness_factor']:g}" if d.get("presliding") == "lugre" else "")
-                     + f", {d.get('n_singular')} of {d.get('rank')} singular values by {d.get('rank_selection', 'the 10 s rule')}): "
+                     + f", {d.get('n_singular')} of {d.get('rank')} singular values by {d.get('rank_selection', 'the 10 s rule')}"
+                     + _friction_measured(d) + "): "
                      f"relative rms residual per joint {_pct(d['joints'])} % filtered"
                      + (f", {_pct(d['joints_raw'])} % raw" if d.get("joints_raw") else "")
                      + (f"; payload {d['payload_mass_kg']:.2f} kg (prior {d['payload_mass_prior_kg']:.2f} kg"
