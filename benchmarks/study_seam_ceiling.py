@@ -11,8 +11,11 @@ beside models that know more than any identification can, and beside a plant wit
 * ``identified``: ``--params`` (with any effects ``rx90 diagnose`` appended) and the identified
   ``--flexibility``, as ``rx90 simulate --params --flexibility`` (the demo's ``simulate``);
 * ``true_params``: the identified model with the virtual robot's true parameters in the model's
-  form (key ``parameters`` of the measurement's truth sidecar: links, motor inertias, spring, the
-  model's sliding-law magnitudes fitted to this robot's GMS curve) and the identified flexibility;
+  form (key ``parameters`` of the measurement's truth sidecar: links, motor inertias, spring) and
+  the identified flexibility; its friction magnitudes are those that fit this robot's steady GMS
+  curve (truth ``this_robot.friction_sites``) best with the identified model's own sliding-law
+  shapes (:func:`true_friction_magnitudes`; the sidecar's ``parameters`` fit the config's shapes,
+  which the Stribeck fit replaces);
 * ``true_params_k``: the same with the robot's true stiffness and damping of every transmission (truth
   ``effect_details.elasticity``; the coupled wrist 5-6 as the model's elastic pair);
 * ``frictionless``: the seam re-welded on the virtual robot with every friction site's slip limits
@@ -125,6 +128,35 @@ def true_parameters(robot, truth: dict, truth_path: Path) -> np.ndarray:
     return np.array([float(table[n]) for n in robot.parameter_names])
 
 
+def true_friction_magnitudes(robot, truth: dict, truth_path: Path) -> np.ndarray:
+    """The magnitudes (``robot.friction.linear_names`` order) of ``robot``'s sliding laws, shapes as
+    they are, fitted by relative least squares to this robot's steady GMS curves on 0.002-4 rad/s
+    (the velocities and weights of the virtual robot's ``equivalent_friction``)."""
+    from rx90.errors import Rx90Error
+    from rx90.virtual.gms import GmsSite
+
+    sites = (truth.get("this_robot") or {}).get("friction_sites") or {}
+    v = np.geomspace(2e-3, 4.0, 60)
+    out = []
+    for key, model in robot.friction.models.items():
+        if key not in sites:
+            raise Rx90Error(f"no friction site {key!r}", file=truth_path, field="this_robot.friction_sites")
+        target = GmsSite.from_dict(sites[key]).steady_torque(v)
+        weights = 1.0 / np.maximum(np.abs(target), 1e-9)
+        values, *_ = np.linalg.lstsq(model.linear_columns(v) * weights[:, None], target * weights, rcond=None)
+        out.append(values)
+    return np.concatenate(out)
+
+
+def true_model(identified, truth: dict, truth_path: Path):
+    """The identified model with the true links, motor inertias and spring and the true friction
+    magnitudes for its own sliding-law shapes."""
+    p = true_parameters(identified, truth, truth_path)
+    friction = true_friction_magnitudes(identified, truth, truth_path)
+    p[p.size - friction.size:] = friction
+    return identified.with_parameters(p)
+
+
 def true_flexibility(truth: dict, truth_path: Path) -> tuple[np.ndarray, np.ndarray]:
     """The plant's transmission stiffness and damping (truth ``effect_details.elasticity``), all six
     (the model's parametrisation: deflections A (theta - q), the coupled wrist as a pair)."""
@@ -194,10 +226,9 @@ def _models(kinds, robot_path: Path, params: Path, flexibility: Path, truth: dic
         elif kind == "identified":
             out[kind] = (identified, (k, d), load_appended_effects(params, identified))
         elif kind == "true_params":
-            out[kind] = (identified.with_parameters(true_parameters(identified, truth, truth_path)), (k, d), [])
+            out[kind] = (true_model(identified, truth, truth_path), (k, d), [])
         elif kind == "true_params_k":
-            out[kind] = (identified.with_parameters(true_parameters(identified, truth, truth_path)),
-                         true_flexibility(truth, truth_path), [])
+            out[kind] = (true_model(identified, truth, truth_path), true_flexibility(truth, truth_path), [])
         elif kind == "frictionless_priors":
             out[kind] = (without_friction(priors), priors.flexibility(), [])
         elif kind == "frictionless_identified":

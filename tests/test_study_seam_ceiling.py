@@ -105,6 +105,32 @@ def test_frictionless_plant_scales_every_site_and_restores_the_robot():
                 np.testing.assert_array_equal(getattr(b, f.name), getattr(a, f.name))
 
 
+def test_true_friction_is_the_least_squares_fit_of_the_plants_curves_in_the_models_shapes(tmp_path):
+    """A drawn robot's GMS sites through their truth record: each model's magnitudes are the relative
+    least-squares fit of the site's steady curve with the model's own shapes (the weighted residual
+    is orthogonal to its columns), the rigid parameters stay the truth's, and a missing site is refused."""
+    from rx90.config import load_robot_config
+    from rx90.pipeline.models import robot_from_params
+    from rx90.virtual.robot import draw_robot
+
+    robot = robot_from_params(ROBOT, None)
+    this = draw_robot(load_robot_config(ROBOT), 3)
+    sites = {w.key: s.as_dict() for s, w in zip(this.sites, this.site_maps)}
+    truth = {"this_robot": {"friction_sites": sites}, "parameters": dict(zip(robot.parameter_names, robot.parameters * 1.1))}
+    true = study.true_model(robot, truth, tmp_path / "t.truth.json")
+    n = len(robot.friction.linear_names)
+    np.testing.assert_allclose(true.parameters[:-n], robot.parameters[:-n] * 1.1, rtol=1e-12)
+    v = np.geomspace(2e-3, 4.0, 60)
+    for (key, model), site in zip(true.friction.models.items(), this.sites):
+        target = site.steady_torque(v)
+        columns = model.linear_columns(v) / np.abs(target)[:, None]
+        residual = (model.torque(v) - target) / np.abs(target)
+        assert np.max(np.abs(columns.T @ residual)) < 1e-9 * np.max(np.abs(columns)), key
+        assert np.sqrt(np.mean(residual**2)) < 0.3, key  # the config's shapes on a drawn GMS curve
+    with pytest.raises(Rx90Error, match="friction site"):
+        study.true_friction_magnitudes(robot, {"this_robot": {"friction_sites": {}}}, tmp_path / "t.truth.json")
+
+
 def test_true_flexibility_keeps_all_six_transmissions_and_refuses_a_truth_without_elasticity(tmp_path):
     """The model makes the coupled wrist elastic as a pair, so the truth's six transmissions go in."""
     k6, d6 = [1e5, 2e5, 3e4, 8e3, 5e4, 4e3], [40, 60, 40, 2, 15, 0.5]

@@ -125,6 +125,17 @@ def test_gms_steady_sliding_follows_its_stribeck_curve():
     assert site.steady_torque(0.2) < site.steady_torque(1e-4) < site.steady_torque(5.0)
 
 
+def test_gms_site_survives_its_truth_record():
+    """from_dict(as_dict(site)) is the same site (the seam-ceiling study rebuilds the plant's curves from it)."""
+    from rx90.virtual.gms import VISCOUS_BEARING, GmsSite
+
+    for site in (_site(), _site(viscous_kind=VISCOUS_BEARING, viscous=(0.2, 0.3, 0.0), asperity_temperature=0.002)):
+        back = GmsSite.from_dict(site.as_dict())
+        v = np.geomspace(1e-4, 5.0, 30)
+        assert np.array_equal(back.steady_torque(v), site.steady_torque(v))
+        assert back.as_dict() == site.as_dict()
+
+
 def test_gms_presliding_stiffness_and_return_point_memory():
     """Pre-sliding: dF/dx = sum k_i from rest; an inner loop closes on its reversal point (non-local memory):
     after 0 -> x1 -> x2 -> x1 the force equals that at the first x1, and further motion continues the

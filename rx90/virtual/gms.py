@@ -23,7 +23,7 @@ T_vl tanh(v / v_l). Load law: every slip limit is scaled by 1 + kappa (|tau_t| /
 the torque the transmission carries. Temperature law: f_v scaled by the Vogel factor
 exp(B / (T - T_V) - B / (T_ref - T_V)) [°C]; asperity limits by 1 - a_T (T - T_ref).
 
-Public API: ``GmsSite`` (one site's parameters, ``steady_torque``), ``gms_step`` (numba kernel,
+Public API: ``GmsSite`` (one site's parameters, ``steady_torque``, ``as_dict``/``from_dict``), ``gms_step`` (numba kernel,
 all sites of a robot, one step), ``GmsState``, ``simulate_displacement`` (a displacement history
 through one site, for tests and figures).
 """
@@ -95,6 +95,17 @@ class GmsSite:
                 "viscous": list(self.viscous), "load_gain": self.load_gain, "max_torque_Nm": self.max_torque,
                 "asperity_temperature_per_K": self.asperity_temperature,
                 "presliding_stiffness_Nm_per_rad": float(np.sum(self.stiffness))}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "GmsSite":
+        """The site :meth:`as_dict` wrote (a truth sidecar's ``this_robot.friction_sites`` entry)."""
+        return cls(stiffness=np.asarray(d["elements_stiffness_Nm_per_rad"], float),
+                   limit=np.asarray(d["elements_limit_Nm"], float), residual=float(d["residual"]),
+                   stribeck_velocity=float(d["stribeck_velocity"]), stribeck_power=float(d["stribeck_power"]),
+                   lag_rate=float(d["lag_rate_per_s"]),
+                   viscous_kind=VISCOUS_BEARING if d["viscous_kind"] == "bearing" else VISCOUS_GEAR,
+                   viscous=tuple(float(x) for x in d["viscous"]), load_gain=float(d["load_gain"]),
+                   max_torque=float(d["max_torque_Nm"]), asperity_temperature=float(d["asperity_temperature_per_K"]))
 
 
 # Packed per-site parameter rows (one column per site), read by the kernel.
