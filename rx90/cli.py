@@ -536,11 +536,10 @@ def identify(
                   + (f" (bristle stiffness x{s.get('presliding_stiffness_factor', 1.0):g})" if s["presliding"] == "lugre" else ""))
     for f in s.get("filter", []):
         console.print(f"parallel filter: {escape(f['description'])}")
-    if s.get("friction_measured"):
-        shifts = {n: (m["identified"] - m["value"]) / m["std"] for n, m in s["friction_measured"].items()}
-        far = max(shifts, key=lambda n: abs(shifts[n]))
-        console.print(f"friction magnitudes: friction/1's {len(shifts)} combined with the torques as measured values; "
-                      f"the farthest moved {far} {shifts[far]:+.1f} standard errors")
+    if s.get("friction_farthest"):
+        far = s["friction_farthest"]
+        console.print(f"friction magnitudes: friction/1's {len(s['friction_measured'])} combined with the torques as "
+                      f"measured values; the farthest moved {far['name']} {far['shift_std']:+.1f} standard errors")
     elif s.get("friction_magnitudes") == "free":
         console.print("friction magnitudes: from the torques alone (--friction-magnitudes free)")
     console.print("residual of the filtered, decimated torques:")

@@ -569,7 +569,11 @@ def test_identify_combines_the_stribeck_fits_friction_magnitudes(virtual, tmp_pa
     assert [m["value"] for m in measured.values()] == pytest.approx(list(friction.linear_values))
     assert [m["std"] for m in measured.values()] == pytest.approx(list(std))
     # each level at rest, identified minus measured, in the Stribeck fit's standard errors
-    combined = {n: (m["identified"] - m["value"]) / m["std"] for n, m in measured.items() if n.startswith("T_aBL")}
+    for m in measured.values():
+        assert m["shift_std"] == pytest.approx((m["identified"] - m["value"]) / m["std"])
+    far = max(measured, key=lambda n: abs(measured[n]["shift_std"]))
+    assert summary["friction_farthest"] == {"name": far, "shift_std": measured[far]["shift_std"]}
+    combined = {n: m["shift_std"] for n, m in measured.items() if n.startswith("T_aBL")}
     ident = virtual["root"] / "ident" / "excitation.parquet"  # the fixture's identification data
     free = run_identify(robot_path=RX90B, data=[ident], friction=virtual["friction"],
                         out=tmp_path / "free", n_singular=40, figures=False, friction_magnitudes="free").summary

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rx90.errors import Rx90Error
-from rx90.model.identification import RunningLeastSquares
+from rx90.model.identification import RunningLeastSquares, TruncatedSVDIdentifier
 from rx90.model.parallel_filter import ParallelFilter, filter_blocks
 
 N = 6
@@ -134,8 +134,6 @@ class Problem:
         the torque rows' own scale. The parameters' other directions are left to the torques.
         Returns per mode s_e (row-scaled).
         """
-        from rx90.model.identification import TruncatedSVDIdentifier
-
         index = np.asarray(index, int)
         values = np.asarray(values, float)
         std = np.asarray(std, float)

@@ -258,8 +258,11 @@ def run_identify(
     if measured_friction is not None:  # each magnitude: measured on the Stribeck curve, and identified
         names = robot.parameter_names
         summary["friction_magnitudes"] = "combined"
-        summary["friction_measured"] = {name: {**m, "identified": float(p[names.index(name)])}
+        summary["friction_measured"] = {name: {**m, "identified": float(p[names.index(name)]),
+                                               "shift_std": float((p[names.index(name)] - m["value"]) / m["std"])}
                                         for name, m in measured_friction.items()}
+        far = max(summary["friction_measured"], key=lambda n: abs(summary["friction_measured"][n]["shift_std"]))
+        summary["friction_farthest"] = {"name": far, "shift_std": summary["friction_measured"][far]["shift_std"]}
     elif friction is not None:
         summary["friction_magnitudes"] = "free"
     if consistency is not None:

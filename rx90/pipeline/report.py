@@ -615,13 +615,11 @@ def _seam_model_comparison(simulate: list[Document]) -> list[str]:
 
 def _friction_measured(d: dict) -> str:
     """How identify took the friction magnitudes: with the Stribeck fit's as measured values, and how far it moved them."""
-    measured = d.get("friction_measured")
-    if not measured:
+    far = d.get("friction_farthest")
+    if not far:
         return ", friction magnitudes from the torques alone" if d.get("friction_magnitudes") == "free" else ""
-    worst = max(measured.items(), key=lambda kv: abs(kv[1]["identified"] - kv[1]["value"]) / kv[1]["std"])
-    name, m = worst
-    return (f", {len(measured)} friction magnitudes combined with the Stribeck fit's, the farthest {name} "
-            f"{(m['identified'] - m['value']) / m['std']:+.1f} σ")
+    return (f", {len(d['friction_measured'])} friction magnitudes combined with the Stribeck fit's, the farthest "
+            f"{far['name']} {far['shift_std']:+.1f} σ")
 
 
 def _pct(rows) -> str:
