@@ -585,6 +585,16 @@ def test_identify_combines_the_stribeck_fits_friction_magnitudes(virtual, tmp_pa
     # measured here: combined at most 3.0 standard errors off (T_aBL_2), free up to 18.0 (T_aBL_1) on the same data
     assert max(abs(v) for v in combined.values()) < 4, combined
     assert max(abs(v) for v in shifts.values()) > 3 * max(abs(v) for v in combined.values()), (combined, shifts)
+    # a friction/1 without standard errors has nothing to combine: identify says so and solves free
+    table, prov = load_table(virtual["friction"], "friction/1")
+    for column in [c for c in table.columns if c.endswith("_std")]:
+        table[column] = np.nan
+    bare = tmp_path / "bare" / "friction.parquet"
+    bare.parent.mkdir()
+    save_table(bare, table, Provenance.new("friction/1", "tests.strip_std", {}, extra=prov.extra))
+    stripped = run_identify(robot_path=RX90B, data=[ident], friction=bare, out=tmp_path / "stripped", n_singular=40,
+                            figures=False).summary
+    assert stripped["friction_magnitudes"] == "free" and "friction_measured" not in stripped
     with pytest.raises(Rx90Error, match="friction-magnitudes|friction magnitudes"):
         run_identify(robot_path=RX90B, data=[virtual["measurements"]["none_b"]], friction=virtual["friction"],
                      out=tmp_path / "bad", friction_magnitudes="fixed")

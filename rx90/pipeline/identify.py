@@ -190,7 +190,7 @@ def run_identify(
         progress(f"building the filtered regressor ({', '.join(mode_label(m) for m in modes)} friction at reversals)")
     problem = build_problem(robot, records, modes, n_time_blocks=CV_BLOCKS, progress=progress)
     measured_friction = None
-    if friction_std is not None:
+    if friction_std is not None and np.any(np.isfinite(friction_std)):
         n_rigid = robot.n_parameters - friction_std.size
         known = np.flatnonzero(np.isfinite(friction_std))
         values = robot.friction.linear_values
@@ -263,7 +263,7 @@ def run_identify(
                                         for name, m in measured_friction.items()}
         far = max(summary["friction_measured"], key=lambda n: abs(summary["friction_measured"][n]["shift_std"]))
         summary["friction_farthest"] = {"name": far, "shift_std": summary["friction_measured"][far]["shift_std"]}
-    elif friction is not None:
+    elif friction is not None:  # free, or combined with a friction/1 that gives no standard errors
         summary["friction_magnitudes"] = "free"
     if consistency is not None:
         summary["consistency"] = consistency
