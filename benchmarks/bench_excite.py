@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from rx90.model import excitation as ex
-from rx90.model.robot import load_robot
+from rx90.model.identification import excitation as ex
+from rx90.model.arm.robot import load_robot
 from rx90.pipeline.excite import run_excite
 
 ROOT = Path(__file__).resolve().parents[1]

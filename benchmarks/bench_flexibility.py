@@ -3,10 +3,10 @@
 Setup (not timed): the quick impact test of ``rx90 measure tap --quick --effects elasticity``
 (one welding pose, y and z blows, 1.8 s records). Timed:
 
-* one model tap (:func:`rx90.model.flexibility.simulate_tap`, the closed loop with elastic joints
+* one model tap (:func:`rx90.model.flexibility.tap.simulate_tap`, the closed loop with elastic joints
   and the hammer force as a per-step extra torque) against the floor of the same closed loop held
   at the pose without the hammer (the engine's fast path, no Python per step);
-* the whole fit (:func:`rx90.model.flexibility.fit_flexibility`) against one residual evaluation
+* the whole fit (:func:`rx90.model.flexibility.tap.fit_flexibility`) against one residual evaluation
   (all taps simulated once): the number of evaluations the least squares needs.
 
 Prints JSON. Run: ``.venv/bin/python benchmarks/bench_flexibility.py``.
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from rx90.model.closed_loop import simulate
-from rx90.model.flexibility import fit_flexibility, simulate_tap
+from rx90.model.flexibility.tap import fit_flexibility, simulate_tap
 from rx90.pipeline.fit_flexibility import load_taps
 from rx90.pipeline.measure import run_measure_tap
 from rx90.pipeline.models import robot_from_params

@@ -35,9 +35,9 @@ sys.path.insert(0, str(ROOT / "tests"))
 from synthetic import excitation_measurement, point_to_point_motion  # noqa: E402  (test data generators, benchmark only)
 
 from rx90.artefacts import Provenance, save_table  # noqa: E402
-from rx90.model.consistent import ConsistentIdentifier, constraint_layout  # noqa: E402
-from rx90.model.identification import RunningLeastSquares, TruncatedSVDIdentifier, column_scale  # noqa: E402
-from rx90.model.robot import load_robot  # noqa: E402
+from rx90.model.identification.consistent import ConsistentIdentifier, constraint_layout  # noqa: E402
+from rx90.model.identification.solvers import RunningLeastSquares, TruncatedSVDIdentifier, column_scale  # noqa: E402
+from rx90.model.arm.robot import load_robot  # noqa: E402
 from rx90.pipeline.measurements import load_measurement, to_samples  # noqa: E402
 
 ROBOT = ROOT / "configs" / "robots" / "rx90b.yaml"

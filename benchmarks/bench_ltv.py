@@ -1,10 +1,10 @@
 """Perturbation method (thesis 5.3, 5.4.2) against the nonlinear closed loop, on the 12 s straight line.
 
 Prints (JSON), from one run: the preprocessing time (nominal inverse dynamics and linearisation
-at 300 points, :func:`rx90.model.ltv.linearise_trajectory`) and, best of ``repeats`` interleaved
+at 300 points, :func:`rx90.model.ltv.perturbation.linearise_trajectory`) and, best of ``repeats`` interleaved
 runs so that machine load hits both alike, the simulation times of the nonlinear model
 (:func:`rx90.model.closed_loop.simulate`) and of the LTV model
-(:func:`rx90.model.ltv.simulate_perturbation`, output equation and validity check included) with
+(:func:`rx90.model.ltv.perturbation.simulate_perturbation`, output equation and validity check included) with
 their ratio (target of issue 9: at least 10). A breakdown per 250 µs step says what dominates:
 the Pinocchio calls of the nonlinear arm (crba + 2 rnea, measured bare), the LTV loop (one numba
 call for all steps), within it the LTV arm terms (interpolation + LTV inverse dynamics, measured
@@ -14,18 +14,18 @@ kernels are loaded (or compiled) by a warm-up run first, not timed.
 Issue 18 (one linearisation, many answers), in the same run:
 
 * ``sweep``: a 10-speed sweep of the line (100-550 mm/s) from one path linearisation
-  (:func:`rx90.model.speed.linearise_path`, speed-scaled LTV models, no dynamics call per speed,
-  the rest before the motion integrated once for all speeds: :func:`rx90.model.speed.shared_start`),
+  (:func:`rx90.model.seam.speed.linearise_path`, speed-scaled LTV models, no dynamics call per speed,
+  the rest before the motion integrated once for all speeds: :func:`rx90.model.seam.speed.shared_start`),
   each speed evaluated as ``rx90 simulate`` does (path error, stretches, trips); ratios to one
   nonlinear run of the line at 100 mm/s, bare (:func:`~rx90.model.closed_loop.simulate`) and as
-  ``rx90 simulate`` evaluates it (:func:`~rx90.model.seam_run.run_one`); the speed-scaled LTV
+  ``rx90 simulate`` evaluates it (:func:`~rx90.model.seam.run.run_one`); the speed-scaled LTV
   checked against nonlinear runs at the slowest and the fastest speed.
 * ``band``: the ±2σ path-error band of the line at 100 mm/s from the covariance of an
   identification on synthetic data (1 % of T_max torque noise; all parameter directions in one
-  pass along the base LTV run, :class:`rx90.model.ltv.LTVSensitivityArm`): its time against one
+  pass along the base LTV run, :class:`rx90.model.ltv.perturbation.LTVSensitivityArm`): its time against one
   nonlinear run, and σ against the spread of 20 nonlinear runs with parameters drawn from the
   covariance (quantisation off in both, at the peak of the path error and the largest σ).
-* ``max_speed``: :func:`rx90.model.speed.find_max_speed` on a 300 mm line (0.25 s ramps, ±0.05 mm
+* ``max_speed``: :func:`rx90.model.seam.speed.find_max_speed` on a 300 mm line (0.25 s ramps, ±0.05 mm
   tolerance: the path error grows smoothly with the speed) against a brute-force scan of nonlinear
   runs in 2 % steps from the seam's programmed speed until the verdict changes: the two answers
   and times. (On ``corner_follow.yaml`` the verdict is not monotonic in the speed - it passes at
@@ -65,11 +65,13 @@ import numpy as np
 import pinocchio as pin
 
 from rx90.config import load_seam_config
-from rx90.model import bands, ltv, speed
+from rx90.model.seam import bands
+from rx90.model.ltv import perturbation as ltv
+from rx90.model.seam import speed
 from rx90.model.closed_loop import simulate
-from rx90.model.robot import load_robot
-from rx90.model.seam import seam_path
-from rx90.model.seam_run import check_rows, run_one, seam_path_error
+from rx90.model.arm.robot import load_robot
+from rx90.model.seam.geometry import seam_path
+from rx90.model.seam.run import check_rows, run_one, seam_path_error
 from rx90.pipeline.identify import run_identify
 from rx90.pipeline.models import load_covariance, robot_from_params
 from rx90.pipeline.preprocess import compare_with_nonlinear

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from rx90.model.robot import load_robot
+from rx90.model.arm.robot import load_robot
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from rx90.model.cartesian import joint_reference, thesis_straight_line
+from rx90.model.seam.cartesian import joint_reference, thesis_straight_line
 from rx90.model.closed_loop import simulate
-from rx90.model.robot import load_robot
+from rx90.model.arm.robot import load_robot
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -33,7 +33,7 @@ PLACEMENTS = (0, 2, 4)  # nominal, farther, turned
 def _warm_up(files):
     """On a worker: build the model and run one short seam (numba kernels loaded), untimed."""
     from rx90.config import load_seam_config
-    from rx90.model.placement import Placement, evaluate_row
+    from rx90.model.seam.placement import Placement, evaluate_row
     from rx90.pipeline.sweep import worker_model
 
     robot, _ = worker_model(files)

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from rx90.model.closed_loop import simulate
-from rx90.model.tracking_fit import TrackingRecord, fit_tracking
+from rx90.model.closed_loop.tracking_fit import TrackingRecord, fit_tracking
 from rx90.pipeline.models import robot_from_params
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -27,7 +27,7 @@ beside models that know more than any identification can, and beside a plant wit
 If the true-parameter models do no better than the identified one while the frictionless pair meets
 the target, what is left is the model's structure (the plant's generalised Maxwell-slip friction
 against the model's LuGre law, the wrist's elasticity, the cabinet's interpolator), not its
-identification. The predictions are :func:`rx90.model.seam_run.run_one` and the scores
+identification. The predictions are :func:`rx90.model.seam.run.run_one` and the scores
 :func:`rx90.pipeline.simulate.compare_with_measured` (no physics of its own). The truth sidecars are
 read here only to build the what-if models and to score; the model code never reads them.
 
@@ -255,7 +255,7 @@ def _run(task) -> dict:
     job, name, artefacts, params, flexibility, robot_path, out = task
     from rx90.artefacts import load_json
     from rx90.config import load_seam_config
-    from rx90.model.seam_run import run_one
+    from rx90.model.seam.run import run_one
     from rx90.pipeline.measure import run_measure_seam
     from rx90.pipeline.simulate import compare_with_measured
 

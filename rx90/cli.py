@@ -312,7 +312,7 @@ def config_check(
     cfg = load_config(file)
     summary = {"file": str(file), **summarise_config(cfg)}
     if isinstance(cfg, RobotConfig):
-        from rx90.model.robot import config_report
+        from rx90.model.arm.robot import config_report
 
         summary.update(config_report(cfg))
     write_summary(out, f"{summary['name']}.config-check.json", summary)

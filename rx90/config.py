@@ -214,7 +214,7 @@ class Kinematics(_Strict):
     ``convention: urdf`` with ``urdf: FILE`` (relative to the YAML file): the arm (six revolute
     joints, link frames and inertial elements) comes from the URDF; ``base`` places the URDF's
     root link in the world. The link priors are then the URDF's ``<inertial>`` elements, in the
-    URDF link frames (the YAML has no ``links`` section), see :mod:`rx90.model.urdf`.
+    URDF link frames (the YAML has no ``links`` section), see :mod:`rx90.model.arm.urdf`.
     """
 
     convention: Literal["modified", "standard", "urdf"]
@@ -444,7 +444,7 @@ class Flexibility(_Strict):
     The thesis's model is rigid; it names the arm's lowest natural frequency, about 10 Hz (5.4.1),
     and joint flexibility as the cause of its high-speed deviations (C.1, fig 6.1). ``joints``
     (1-based, uncoupled drives only: 1..4) are elastic; their stiffnesses follow
-    :meth:`rx90.model.robot.Robot.joint_elasticity`: k_j proportional to the link-side inertia
+    :meth:`rx90.model.arm.robot.Robot.joint_elasticity`: k_j proportional to the link-side inertia
     M_jj at the candle pose, scaled so that the lowest locked-rotor natural frequency is
     ``frequency``; ``damping_ratio`` per joint.
     """
@@ -619,7 +619,7 @@ class SeamConfig(_Strict):
     close to a circular arc, thesis 5.5.2) or ``polyline`` (points with ``radii`` per interior
     corner). ``blend``: ``arc`` (the cubic within 0.03 % of the circular arc; its curvature jumps
     to 1/r where it meets the lines) or ``g2`` (curvature continuous, peak curvature 1/r, see
-    :mod:`rx90.model.seam`). ``orientation``: ``follow`` (tool x along the seam tangent) or
+    :mod:`rx90.model.seam.geometry`). ``orientation``: ``follow`` (tool x along the seam tangent) or
     ``fixed`` (tool x kept along the first tangent). ``beam``: laser direction in the workpiece
     frame (default -z, onto the workpiece).
     """

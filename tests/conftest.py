@@ -51,13 +51,13 @@ def pytest_collection_modifyitems(config, items):
 
 @pytest.fixture(scope="session")
 def rx90b():
-    from rx90.model.robot import load_robot
+    from rx90.model.arm.robot import load_robot
 
     return load_robot(RX90B)
 
 
 @pytest.fixture(scope="session")
 def puma560():
-    from rx90.model.robot import load_robot
+    from rx90.model.arm.robot import load_robot
 
     return load_robot(PUMA560)

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 
 from rx90.artefacts import Provenance, save_table
-from rx90.model.friction import table31_joint_friction, viscosity_temperature_factor
+from rx90.model.friction.models import table31_joint_friction, viscosity_temperature_factor
 
 T_MAX = [318.0, 166.0, 76.0, 34.0, 29.0, 11.0]  # TX90 values (DESIGN.md)
 

@@ -554,7 +554,7 @@ def test_code_digest_is_deterministic_and_follows_the_sources(tmp_path: Path) ->
     assert digest == artefacts._package_digest(copy)  # deterministic
     assert digest == artefacts.code_digest()  # relative paths: the location does not count
 
-    source = copy / "model" / "friction.py"
+    source = copy / "model" / "friction" / "models.py"
     original = source.read_bytes()
     source.write_bytes(original + b"# a change\n")
     changed = artefacts._package_digest(copy)

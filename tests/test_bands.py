@@ -19,9 +19,10 @@ from rx90.artefacts import Provenance, load_hdf5, save_hdf5
 from rx90.cli import app
 from rx90.config import load_seam_config
 from rx90.errors import Rx90Error
-from rx90.model import bands, speed
+from rx90.model.seam import bands
+from rx90.model.seam import speed
 from rx90.model.closed_loop import simulate
-from rx90.model.seam_run import check_rows, seam_path_error
+from rx90.model.seam.run import check_rows, seam_path_error
 from rx90.pipeline.identify import run_identify
 from rx90.pipeline.models import load_covariance, robot_from_params
 from rx90.pipeline.simulate import run_simulate

@@ -16,11 +16,11 @@ import pytest
 
 from rx90.errors import Rx90Error
 from rx90.model import closed_loop as cl
-from rx90.model.cartesian import joint_reference, ramped_sine_profile, thesis_straight_line
+from rx90.model.seam.cartesian import joint_reference, ramped_sine_profile, thesis_straight_line
 from rx90.model.closed_loop import build_closed_loop, simulate
-from rx90.model.controller import ControllerSettings, micro_interpolate
-from rx90.model.friction import arctan_presliding, lugre_step, lugre_torque
-from rx90.model.robot import Robot
+from rx90.model.controller.cascade import ControllerSettings, micro_interpolate
+from rx90.model.friction.models import arctan_presliding, lugre_step, lugre_torque
+from rx90.model.arm.robot import Robot
 
 # thesis 5.4 timing: accelerate 1.0-1.25 s, decelerate 10.75-11.0 s
 ACCELERATION = (1.0, 1.25)
@@ -331,11 +331,14 @@ def test_simulate_rejects_bad_input(rx90b, line):
 
 
 def test_short_seam_runs_reproduce_the_numbers_from_before_the_package_split(rx90b, line):
-    """closed_loop became a package and its friction laws moved to rx90.model.friction_laws (issue 20):
+    """closed_loop became a package and its friction laws moved to rx90.model.friction.laws (issue 20):
     a pure move. The first 1.6 s of the thesis line (through the acceleration) with LuGre, arctan
     with sensor noise, switching, and elastic joints 2-3 give the signals recorded (every 64th
     sample) by the single-module closed_loop.py of main before the move; on the same machine they
-    were bit-identical (sha256 of every recorded signal), here to 1e-12 relative."""
+    were bit-identical (sha256 of every recorded signal). Here the tolerance is one that holds on any
+    CPU (issue 31): numba and BLAS round differently per processor, and 1.6 s of closed loop with
+    friction reversals carries a last-digit difference to about 5e-11 relative; 1e-7 of each
+    signal's scale still catches any change of the physics (which moves these signals by 1e-4 or more)."""
     from pathlib import Path
 
     path, q_ref, qd_ref = line
@@ -350,6 +353,8 @@ def test_short_seam_runs_reproduce_the_numbers_from_before_the_package_split(rx9
         for key in reference.files:
             run, signal = key.split("/")
             if run == name:
-                np.testing.assert_allclose(result[signal][::64], reference[key], rtol=1e-12, atol=1e-15, err_msg=key)
+                scale = float(np.abs(reference[key]).max())
+                np.testing.assert_allclose(result[signal][::64], reference[key], rtol=1e-7, atol=1e-7 * scale + 1e-300,
+                                           err_msg=key)
                 compared += 1
     assert compared == len(reference.files) == 34

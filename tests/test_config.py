@@ -145,7 +145,7 @@ def test_presliding_stiffness_defaults_to_one_per_friction_model(rx90b_data):
     import numpy as np
 
     from rx90.config import DEFAULT_PRESLIDING_STIFFNESS
-    from rx90.model.robot import Robot
+    from rx90.model.arm.robot import Robot
 
     per_joint = parse_robot_config(_per_joint_friction(rx90b_data), "per_joint.yaml")
     coupled = copy.deepcopy(rx90b_data)

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from rx90.errors import Rx90Error
-from rx90.model.consistent import (ConsistentIdentifier, RunningLeastSquares, consistent_prior, constraint_layout,
+from rx90.model.identification.consistent import (ConsistentIdentifier, RunningLeastSquares, consistent_prior, constraint_layout,
                                    pseudo_inertia, pseudo_inertia_scale)
-from rx90.model.identification import TruncatedSVDIdentifier, column_scale, link_realisability
+from rx90.model.identification.solvers import TruncatedSVDIdentifier, column_scale, link_realisability
 
 from synthetic import random_fourier
 
@@ -106,7 +106,7 @@ def test_pseudo_inertia_is_positive_definite_exactly_for_realisable_bodies():
     through Steiner's theorem (robot.inertial_parameters), checked against the principal-inertia
     test of identification.link_realisability.
     """
-    from rx90.model.robot import inertial_parameters
+    from rx90.model.arm.robot import inertial_parameters
 
     rng = np.random.default_rng(7)
     for trial in range(300):

@@ -14,12 +14,12 @@ import pytest
 import scipy.linalg
 
 from rx90.errors import Rx90Error
-from rx90.model.cartesian import joint_reference, thesis_straight_line
+from rx90.model.seam.cartesian import joint_reference, thesis_straight_line
 from rx90.model.closed_loop import (
     TimeSeriesTorque, _transmission_omega, build_closed_loop, check_elasticity, elastic_rotor_inertia, simulate,
     transmission_substeps
 )
-from rx90.model.robot import Robot
+from rx90.model.arm.robot import Robot
 
 WRIST = slice(4, 6)
 #: The controller switched off: no current (the rotors carry no motor torque), open loop.
@@ -231,7 +231,7 @@ def test_uncoupled_elastic_joints_give_mains_numbers(rx90b, line_start):
 def test_the_ltv_arm_runs_with_the_elastic_wrist(rx90b, line_start):
     """The LTV arm (thesis 5.3) feeds the same engine, so the pair plugs in: it follows the nonlinear
     elastic run to within 1 % of what the pair's elasticity moves the wrist."""
-    from rx90.model import ltv
+    from rx90.model.ltv import perturbation as ltv
 
     reference = line_start(1.6)
     model = ltv.linearise_trajectory(rx90b, **reference, n_points=40)

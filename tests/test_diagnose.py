@@ -34,8 +34,8 @@ import pytest
 
 from rx90.artefacts import Provenance, load_json, load_table, read_provenance, save_table
 from rx90.errors import Rx90Error
-from rx90.model import effect_terms as et
-from rx90.model.diagnosis import (
+from rx90.model.effects import terms as et
+from rx90.model.diagnosis.selector import (
     EffectSelector,
     contiguous_blocks,
     effective_sample_size,
@@ -358,7 +358,7 @@ def _added_magnitudes(virtual, effect: str, specs: list[dict]) -> tuple[list[flo
     no-effect run's). The second is the magnitude the hidden effect added; the no-effect run's fit is
     the base model's own error of that form (the identified LuGre friction is not the plant's GMS
     friction), common to both runs."""
-    from rx90.model.diagnosis import _CompositeTerm, contiguous_blocks, reversal_guard
+    from rx90.model.diagnosis.selector import _CompositeTerm, contiguous_blocks, reversal_guard
     from rx90.pipeline.diagnose import context_of, model_torque, prepare_samples
     from rx90.pipeline.models import model_presliding, robot_from_params
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import yaml
 
-from rx90.model.consistent import constraint_layout
-from rx90.model.robot import config_report, load_robot
+from rx90.model.identification.consistent import constraint_layout
+from rx90.model.arm.robot import config_report, load_robot
 from rx90.pipeline.identify import run_identify
 from rx90.pipeline.models import params_vector, robot_from_params
 

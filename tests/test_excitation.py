@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from rx90.artefacts import load_table, read_provenance
 from rx90.errors import Rx90Error
-from rx90.model import excitation as ex
+from rx90.model.identification import excitation as ex
 from rx90.pipeline.excite import COLUMNS, load_excitation_trajectory, parse_keep_out_boxes, run_excite
 
 from conftest import RX90B

@@ -29,9 +29,9 @@ from rx90.artefacts import Provenance, load_json, save_json, save_table
 from rx90.cli import app
 from rx90.config import load_seam_config
 from rx90.errors import Rx90Error
-from rx90.model.cartesian import ramped_sine_profile
+from rx90.model.seam.cartesian import ramped_sine_profile
 from rx90.model.closed_loop import simulate
-from rx90.model.flexibility import (DAMPING_RATIO_BOUNDS, MAX_MODE_HZ, MIN_RESPONSE_SNR, TapRecord, accelerometer_reading,
+from rx90.model.flexibility.tap import (DAMPING_RATIO_BOUNDS, MAX_MODE_HZ, MIN_RESPONSE_SNR, TapRecord, accelerometer_reading,
                                     fit_flexibility, locked_rotor_frequencies, locked_rotor_start, response_snr)
 from rx90.pipeline import measure as measure_stage
 from rx90.pipeline.fit_flexibility import load_taps, run_fit_flexibility

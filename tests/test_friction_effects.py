@@ -22,7 +22,7 @@ def _coupling(rx90b):
 
 
 def test_native_mapping_of_the_friction_terms(rx90b):
-    from rx90.model import effect_terms as et
+    from rx90.model.effects import terms as et
 
     C = _coupling(rx90b)
     change, rest = et.CoulombFriction(2).native_friction([3.0], C)
@@ -66,7 +66,7 @@ def test_friction_change_is_checked_at_bind(rx90b):
 
 def _classic(robot, extra_level=None):
     """The robot with classic-kind friction (a Coulomb level of its own), optionally raised on some models."""
-    from rx90.model.friction import BearingFriction, ClassicFriction, JointFriction
+    from rx90.model.friction.models import BearingFriction, ClassicFriction, JointFriction
 
     models = {}
     for m, (key, model) in enumerate(robot.friction.models.items()):
@@ -90,9 +90,9 @@ def reversing_seam(tmp_path_factory):
 @pytest.mark.parametrize("method", ["nonlinear", "ltv"])
 def test_appended_coulomb_simulates_as_the_raised_friction_level(tmp_path, rx90b, reversing_seam, method):
     from rx90.config import load_seam_config
-    from rx90.model import effect_terms as et
+    from rx90.model.effects import terms as et
     from rx90.model.closed_loop import TimeSeriesTorque
-    from rx90.model import seam_run as sim
+    from rx90.model.seam import run as sim
     from rx90.pipeline.diagnose import append_effects, load_appended_effects
     from rx90.pipeline.models import robot_from_params
 

@@ -12,13 +12,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rx90.errors import Rx90Error
-from rx90.model.friction import (
+from rx90.model.friction.models import (
     ClassicFriction,
     celsius_to_kelvin,
     table31_joint_friction,
     viscosity_temperature_factor,
 )
-from rx90.model.friction_fit import (
+from rx90.model.friction.fit import (
     ClassicFit,
     StribeckFit,
     WristStribeckFit,

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rx90.errors import Rx90Error
-from rx90.model.friction import (
+from rx90.model.friction.models import (
     BearingFriction,
     ClassicFriction,
     GearFriction,
@@ -483,7 +483,7 @@ def _kernel_robots():
     asymmetric levels and a Stribeck term (every sliding law the kernels know)."""
     from pathlib import Path
 
-    from rx90.model.robot import load_robot
+    from rx90.model.arm.robot import load_robot
 
     configs = Path(__file__).resolve().parents[1] / "configs" / "robots"
     rx90b_robot = load_robot(configs / "rx90b.yaml")
@@ -496,11 +496,11 @@ def _kernel_robots():
 
 
 def test_closed_loop_kernels_and_vectorised_models_evaluate_the_same_laws() -> None:
-    """The friction laws exist once (rx90.model.friction_laws): the closed loop's per-model kernel
+    """The friction laws exist once (rx90.model.friction.laws): the closed loop's per-model kernel
     and the vectorised model classes agree to 1e-12 on random velocities, for g (3.72a), f
     (3.72b/c, 3.2) and the sliding torque (switching pre-sliding, 3.68)."""
     from rx90.model import closed_loop as cl
-    from rx90.model import friction_laws as laws
+    from rx90.model.friction import laws
 
     rng = np.random.default_rng(20)
     velocities = np.concatenate([rng.uniform(-3.0, 3.0, 200), rng.uniform(-1e-3, 1e-3, 50),

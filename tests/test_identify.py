@@ -15,8 +15,8 @@ from typer.testing import CliRunner
 
 from rx90.artefacts import Provenance, load_hdf5, load_table, save_table
 from rx90.cli import app
-from rx90.model.identification import TruncatedSVDIdentifier, link_realisability
-from rx90.model.robot import load_robot
+from rx90.model.identification.solvers import TruncatedSVDIdentifier, link_realisability
+from rx90.model.arm.robot import load_robot
 from rx90.pipeline.identify import run_identify, run_validate
 
 from conftest import PUMA560, RX90B
@@ -193,7 +193,7 @@ def test_wider_derivative_band_and_switching_friction_are_options(identified, ca
 
 def test_validate_evaluates_appended_effects(tmp_path, rx90b):
     """A params/1 model with an effect appended (as rx90 diagnose writes it) is used by validate."""
-    from rx90.model.effect_terms import CoulombFriction
+    from rx90.model.effects.terms import CoulombFriction
     from rx90.pipeline.models import load_params
 
     clean = excitation_measurement(tmp_path / "clean.parquet", rx90b, seed=6, repeats=1)
@@ -228,8 +228,8 @@ def test_point_to_point_record_identifies_and_validates_with_the_defaults(cad_pr
     within 2x that of the true parameters through the same filter, and the payload within 2 %."""
     from synthetic import point_to_point_measurement
 
-    from rx90.model.parallel_filter import ParallelFilter
-    from rx90.model.problem import build_problem
+    from rx90.model.identification.parallel_filter import ParallelFilter
+    from rx90.model.identification.problem import build_problem
     from rx90.pipeline.measurements import records_of
 
     train = point_to_point_measurement(tmp_path / "a.parquet", rx90b, seed=1, moves=8)

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from rx90.errors import Rx90Error
-from rx90.model.identification import RunningLeastSquares, TruncatedSVDIdentifier, cross_validated_rank
-from rx90.model.problem import Problem
+from rx90.model.identification.solvers import RunningLeastSquares, TruncatedSVDIdentifier, cross_validated_rank
+from rx90.model.identification.problem import Problem
 
 N_PAR = 5
 MODE = ("lugre", 1.0)

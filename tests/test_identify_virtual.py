@@ -27,7 +27,7 @@ def truth_friction_models(config: dict, truth: dict) -> dict:
     generalised-Maxwell-slip curve at the Stribeck experiment's 20 velocities per direction, shapes
     included (the plant's Stribeck velocity and powers are not the config's)."""
     from rx90.config import load_robot_config
-    from rx90.model.friction_fit import StribeckFit
+    from rx90.model.friction.fit import StribeckFit
     from rx90.virtual.robot import draw_robot
 
     this = draw_robot(load_robot_config(RX90B), int(truth["this_robot"]["robot_seed"]))
@@ -67,8 +67,8 @@ def test_identified_model_beats_the_priors(virtual_identification):
     """The identified model explains the virtual robot's torques far better than the priors (both
     through the identification's own parallel filter and friction law)."""
     tmp, cad, first, result = virtual_identification
-    from rx90.model.problem import build_problem
-    from rx90.model.robot import load_robot
+    from rx90.model.identification.problem import build_problem
+    from rx90.model.arm.robot import load_robot
     from rx90.pipeline.measurements import records_of
 
     robot = load_robot(cad)
@@ -96,9 +96,9 @@ def truth_residual(measurement, robot_path, filters):
     parallel filter as a validation (``filters``: its summary's filter rows): the bound no estimate
     can beat on this data. The truth's friction models in the model's form (its ``truth.json``),
     the best of the candidate friction laws at reversals."""
-    from rx90.model.parallel_filter import ParallelFilter
-    from rx90.model.problem import build_problem
-    from rx90.model.robot import load_robot
+    from rx90.model.identification.parallel_filter import ParallelFilter
+    from rx90.model.identification.problem import build_problem
+    from rx90.model.arm.robot import load_robot
     from rx90.pipeline.identify import PRESLIDING_CANDIDATES
     from rx90.pipeline.measure import truth_path_for
     from rx90.pipeline.measurements import records_of

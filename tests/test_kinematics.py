@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation, Slerp
 
 from rx90.errors import Rx90Error
-from rx90.model.kinematics import (
+from rx90.model.arm.kinematics import (
     CONFIGURATIONS,
     DHChain,
     arm_configuration,

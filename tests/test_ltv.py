@@ -21,9 +21,9 @@ import yaml
 from rx90.artefacts import load_hdf5_attrs, read_provenance
 from rx90.config import load_seam_config
 from rx90.errors import Rx90Error
-from rx90.model import ltv
+from rx90.model.ltv import perturbation as ltv
 from rx90.model.closed_loop import simulate
-from rx90.model.seam import seam_path
+from rx90.model.seam.geometry import seam_path
 from rx90.pipeline.preprocess import (
     check_rows,
     compare_with_nonlinear,
@@ -369,7 +369,7 @@ def test_missing_stale_and_corrupt_ltv_files_are_refused(preprocessed, rx90b, li
     data["tool"]["T_flange_tool"]["xyz"][2] = float(data["tool"]["T_flange_tool"]["xyz"][2]) + 0.01
     longer = tmp_path / "longer_tool.yaml"
     longer.write_text(yaml.safe_dump(data))
-    from rx90.model.robot import load_robot
+    from rx90.model.arm.robot import load_robot
     with pytest.raises(Rx90Error, match="stale: linearised for another robot"):
         load_ltv(first.path, expected, robot=load_robot(longer))
     # an ltv/1 file (before the per-parameter tensors) is refused with the reason
@@ -426,7 +426,7 @@ def test_the_ltv_arm_runs_with_elastic_transmissions(rx90b, line, line_model):
 @pytest.mark.parametrize("seam", ["line", "corner"])
 def test_the_speed_scaled_reference_is_the_seam_reference(rx90b, seam, request):
     """q(s) and q'(s) ṡ from one path linearisation reproduce the per-set-point IK reference."""
-    from rx90.model import speed
+    from rx90.model.seam import speed
 
     config, sp, q_ref, qd_ref = request.getfixturevalue(seam)
     path = speed.linearise_path(rx90b, config, n_points=40)
@@ -441,7 +441,7 @@ def test_the_speed_scaled_reference_is_the_seam_reference(rx90b, seam, request):
 def test_speed_scaled_ltv_matches_the_nonlinear_model_at_the_slowest_and_fastest_speed(rx90b, tmp_path, speed_mm_s):
     """Issue 18 (3): geometry terms from s, velocity terms scaled by ṡ², no dynamics call per speed;
     thesis 5.4.2's criterion against the nonlinear model on the same reference at both ends of a sweep."""
-    from rx90.model import speed
+    from rx90.model.seam import speed
     from test_bands import short_line
 
     seam = load_seam_config(short_line(tmp_path))
@@ -467,7 +467,7 @@ def test_the_speeds_of_a_sweep_share_the_rest_before_the_motion(rx90b, tmp_path)
     a run whose loop differs (quantisation off) does not take it."""
     import dataclasses
 
-    from rx90.model import speed
+    from rx90.model.seam import speed
     from test_bands import short_line
 
     seam = load_seam_config(short_line(tmp_path, profile={"acceleration_time": "0.25 s", "rest_before": "0.5 s",

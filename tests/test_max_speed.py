@@ -15,8 +15,8 @@ from typer.testing import CliRunner
 from rx90.cli import app
 from rx90.config import load_seam_config
 from rx90.errors import Rx90Error
-from rx90.model import speed
-from rx90.model.seam_run import run_one
+from rx90.model.seam import speed
+from rx90.model.seam.run import run_one
 from rx90.pipeline.max_speed import run_max_speed
 
 from conftest import RX90B

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from rx90.errors import Rx90Error
-from rx90.model.parallel_filter import ParallelFilter, default_filter, filter_blocks, motion_bandwidth
+from rx90.model.identification.parallel_filter import ParallelFilter, default_filter, filter_blocks, motion_bandwidth
 
 
 def test_blocks_equal_the_whole_record():

@@ -111,9 +111,9 @@ def test_deep_dithering_stays_bounded():
 @pytest.fixture(scope="module")
 def pose():
     """The thesis line's start pose (joint 4 away from any limit, the wrist bent)."""
-    from rx90.model.cartesian import joint_reference, thesis_straight_line
+    from rx90.model.seam.cartesian import joint_reference, thesis_straight_line
 
-    from rx90.model.robot import load_robot
+    from rx90.model.arm.robot import load_robot
     from conftest import RX90B
 
     robot = load_robot(RX90B)
@@ -217,8 +217,8 @@ def test_ltv_with_masing_matches_the_nonlinear_closed_loop(pose):
     import warnings
 
     from rx90.config import load_seam_config
-    from rx90.model import ltv
-    from rx90.model.seam import seam_path
+    from rx90.model.ltv import perturbation as ltv
+    from rx90.model.seam.geometry import seam_path
     from rx90.pipeline.preprocess import check_rows, compare_with_nonlinear, seam_path_error
     from rx90.pipeline.simulate import joint_path
     from conftest import ROOT

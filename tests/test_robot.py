@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from rx90.model.robot import frame_change_matrix, inertial_parameters
+from rx90.model.arm.robot import frame_change_matrix, inertial_parameters
 
 
 def random_states(robot, n, seed):
@@ -192,7 +192,7 @@ def test_rotor_inertia_is_coupled(rx90b):
 @pytest.mark.parametrize("name", ["rx90b", "puma560"])
 def test_ik_of_shipped_robots_reproduces_the_pose(name, request):
     """FK(IK(x)) = x with the configured tool and limits, and the generating q is among the solutions."""
-    from rx90.model.kinematics import pose_error
+    from rx90.model.arm.kinematics import pose_error
 
     robot = request.getfixturevalue(name)
     rng = np.random.default_rng(9)

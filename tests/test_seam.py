@@ -11,8 +11,8 @@ import yaml
 
 from rx90.config import load_config, load_seam_config
 from rx90.errors import ConfigError, Rx90Error
-from rx90.model.cartesian import joint_reference
-from rx90.model.seam import SeamGeometry, _bezier, seam_path
+from rx90.model.seam.cartesian import joint_reference
+from rx90.model.seam.geometry import SeamGeometry, _bezier, seam_path
 
 from conftest import ROOT
 
@@ -56,7 +56,7 @@ def test_corner_blend_is_close_to_the_arc_and_tangent_continuous():
 @pytest.mark.parametrize("turn_deg", [90.0, 45.0, 135.0])
 def test_g2_blend_is_curvature_continuous_with_peak_curvature_one_over_r(turn_deg):
     """blend: g2 starts and ends with zero curvature (no step in a following head's yaw rate), peaks at 1/r."""
-    from rx90.model.seam import _curvature
+    from rx90.model.seam.geometry import _curvature
 
     r, turn = 0.05, math.radians(turn_deg)
     out = np.array([math.sin(turn), math.cos(turn), 0.0])

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from rx90.config import load_seam_config
-from rx90.model.seam import seam_path
+from rx90.model.seam.geometry import seam_path
 from rx90.pipeline.simulate import joint_path, run_one
 
 from conftest import ROOT

@@ -132,8 +132,8 @@ def _tau(table, prefix="tau"):
 def test_appended_effects_change_the_simulated_torques_and_path_error(tmp_path, rx90b):
     """Coulomb friction appended on joints 1 and 2: the motors supply it, the path error changes; a plain model is unchanged."""
     from rx90.model.closed_loop import simulate
-    from rx90.model.effect_terms import CoulombFriction
-    from rx90.model.seam import seam_path
+    from rx90.model.effects.terms import CoulombFriction
+    from rx90.model.seam.geometry import seam_path
     from rx90.pipeline.diagnose import append_effects, load_appended_effects
     from rx90.pipeline.models import save_params
     from rx90.pipeline.simulate import joint_path, seam_path_error
@@ -178,7 +178,7 @@ def test_ltv_takes_the_appended_effects_as_an_input(tmp_path, rx90b):
     """--method ltv gets the same effects (Coulomb natively, ripple as a disturbance table): its path-error
     change matches the nonlinear model's."""
     from rx90.config import load_seam_config
-    from rx90.model.effect_terms import CoulombFriction, TransmissionRipple
+    from rx90.model.effects.terms import CoulombFriction, TransmissionRipple
     from rx90.pipeline.simulate import run_one
 
     seam = load_seam_config(_short_line(tmp_path))

@@ -1,4 +1,4 @@
-"""Joint stiffness from a static load test (rx90.model.stiffness, rx90 measure static-load, fit-flexibility --static).
+"""Joint stiffness from a static load test (rx90.model.flexibility.static_load, rx90 measure static-load, fit-flexibility --static).
 
 * model-made loads (an identity check: the loads are made with the estimator's own linear model)
   give back the compliances exactly, with the gravity stiffness's correction; a joint no load
@@ -23,8 +23,8 @@ from typer.testing import CliRunner
 from rx90.artefacts import Provenance, load_table, save_table
 from rx90.cli import app
 from rx90.errors import Rx90Error
-from rx90.model.flexibility import DAMPING_PRIOR
-from rx90.model.stiffness import (StaticLoad, combine_with_static, fit_static_stiffness,
+from rx90.model.flexibility.tap import DAMPING_PRIOR
+from rx90.model.flexibility.static_load import (StaticLoad, combine_with_static, fit_static_stiffness,
                                   gravity_stiffness, prior_damping, tool_displacement)
 from rx90.pipeline.fit_flexibility import load_static_loads
 

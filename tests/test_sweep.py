@@ -16,9 +16,9 @@ from rx90.artefacts import load_table, read_provenance
 from rx90.cli import app
 from rx90.config import load_seam_config
 from rx90.errors import ConfigError, Rx90Error
-from rx90.model import placement as pl
-from rx90.model.seam import SeamGeometry, seam_path
-from rx90.model.seam_run import joint_path
+from rx90.model.seam import placement as pl
+from rx90.model.seam.geometry import SeamGeometry, seam_path
+from rx90.model.seam.run import joint_path
 from rx90.pipeline.sweep import run_sweep
 
 from conftest import RX90B, ROOT
@@ -227,7 +227,7 @@ def test_small_sweep_rows_verdicts_and_figures(small_sweep, rx90b):
     folder, seams, result = small_sweep
     table, prov = load_table(result.table_path, "sweep/1")
     # the zero placement is the seam file's own pose: its row is what rx90 simulate's evaluation gives
-    from rx90.model.seam_run import run_one
+    from rx90.model.seam.run import run_one
 
     direct = run_one(rx90b, load_seam_config(seams[0]), speed=0.06).summary
     row = table.iloc[0]

@@ -1,4 +1,4 @@
-"""The closed loop fitted on a log's tracking error: cabinet options and c0 per friction model (rx90.model.tracking_fit, rx90 fit-tracking)."""
+"""The closed loop fitted on a log's tracking error: cabinet options and c0 per friction model (rx90.model.closed_loop.tracking_fit, rx90 fit-tracking)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 from rx90.artefacts import Provenance, save_table
 from rx90.errors import Rx90Error
 from rx90.model.closed_loop import simulate
-from rx90.model.tracking_fit import TrackingRecord, choose_controller, fit_gains, fit_presliding, fit_tracking, reversal_windows
+from rx90.model.closed_loop.tracking_fit import TrackingRecord, choose_controller, fit_gains, fit_presliding, fit_tracking, reversal_windows
 from rx90.pipeline.fit_tracking import run_fit_tracking
 from rx90.pipeline.models import robot_from_params
 from rx90.schemas import MEASUREMENT, PARAMS
@@ -202,7 +202,7 @@ def test_a_model_with_bad_fitted_metadata_is_refused(model_made, tmp_path, key, 
 
 
 def test_a_run_that_trips_counts_as_wrong_and_a_log_nothing_follows_is_refused(model_made, monkeypatch):
-    import rx90.model.tracking_fit as tf
+    import rx90.model.closed_loop.tracking_fit as tf
 
     robot, t, q_ref, qd_ref, q_measured = model_made
     record = TrackingRecord(t, q_ref, qd_ref, q_measured)

@@ -1,4 +1,4 @@
-"""fit-tracking's choice of the closed loop's pre-sliding law (rx90.model.tracking_fit.choose_law)."""
+"""fit-tracking's choice of the closed loop's pre-sliding law (rx90.model.closed_loop.tracking_fit.choose_law)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 
 from rx90.errors import Rx90Error
 from rx90.model.closed_loop import simulate
-from rx90.model.tracking_fit import TrackingRecord, fit_tracking
+from rx90.model.closed_loop.tracking_fit import TrackingRecord, fit_tracking
 from rx90.pipeline.models import robot_from_params
 
 RX90B = "configs/robots/rx90b.yaml"

@@ -1,4 +1,4 @@
-"""Samples near drive current saturation are left out of the tracking fit (rx90.model.tracking_fit.saturation_mask,
+"""Samples near drive current saturation are left out of the tracking fit (rx90.model.closed_loop.tracking_fit.saturation_mask,
 TrackingRecord.usable, rx90.pipeline.fit_tracking's records from a log's tau columns).
 
 Where a drive runs at its current limit the tracking error is the limit's, not the friction's or the
@@ -13,7 +13,7 @@ import pytest
 
 from rx90.artefacts import Provenance, save_table
 from rx90.errors import Rx90Error
-from rx90.model.tracking_fit import (LEAD_S, RECOVERY_S, SATURATION_SHARE, TrackingRecord, choose_controller,
+from rx90.model.closed_loop.tracking_fit import (LEAD_S, RECOVERY_S, SATURATION_SHARE, TrackingRecord, choose_controller,
                                      fit_presliding, saturation_mask, windowed_mismatch)
 from rx90.pipeline.fit_tracking import _tracking_record
 from rx90.pipeline.models import robot_from_params

@@ -12,9 +12,9 @@ import yaml
 
 from rx90.config import load_robot_config
 from rx90.errors import ConfigError, Rx90Error
-from rx90.model import kinematics as kin
-from rx90.model.robot import frame_change_matrix, load_robot
-from rx90.model.urdf import urdf_from_config
+from rx90.model.arm import kinematics as kin
+from rx90.model.arm.robot import frame_change_matrix, load_robot
+from rx90.model.arm.urdf import urdf_from_config
 
 from conftest import PUMA560, RX90B
 

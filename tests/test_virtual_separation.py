@@ -45,8 +45,8 @@ def test_virtual_robot_never_imports_the_model():
 def test_the_scan_would_catch_an_import(tmp_path):
     """The scanner itself: it sees plain, from-, nested and relative imports of the model."""
     sample = tmp_path / "sample.py"
-    sample.write_text("import rx90.model.robot\nfrom rx90.model import friction\n"
+    sample.write_text("import rx90.model.arm.robot\nfrom rx90.model import friction\n"
                       "def f():\n    from ..model.robot import Robot\n    return Robot\n")
     names = [name for _, name in _imports(sample)]
-    assert "rx90.model.robot" in names and "rx90.model" in names and "rx90.model.robot" in names
-    assert any(n.startswith("rx90.model.robot") for n in names)
+    assert "rx90.model.arm.robot" in names and "rx90.model" in names and "rx90.model.arm.robot" in names
+    assert any(n.startswith("rx90.model.arm.robot") for n in names)

@@ -1,7 +1,7 @@
 # Five places where the workpiece of the demo seams can sit in the welding cell (thesis fig 1.5,
 # step 2: the placement an engineer would otherwise choose by hand). Each placement moves the whole
 # part rigidly from the pose its seam files describe: turned by rpy about the pivot, then shifted by
-# xyz, both in the robot base frame (rx90/model/placement.py; README "Planning a cell").
+# xyz, both in the robot base frame (rx90/model/seam/placement.py; README "Planning a cell").
 kind: cell
 name: demo_cell
 description: the demo seams' workpiece at its nominal place, nearer, farther, raised and turned

@@ -1,5 +1,5 @@
 # A 3 x 3 grid of workpiece positions on the table: the part shifted by x and y in the robot base
-# frame from the pose its seam files describe (rx90/model/placement.py; README "Planning a cell").
+# frame from the pose its seam files describe (rx90/model/seam/placement.py; README "Planning a cell").
 # rx90 sweep draws the highest feasible speed over it as a heat map.
 kind: cell
 name: table_grid

@@ -4,7 +4,7 @@ measurement/1 file(s) + robot config + an identified params/1 model (and any eff
 diagnosis appended to it) -> torque residuals τ_measured - τ_model along the measured motion
 (inverse dynamics with the model's sliding friction, as ``validate``, thesis 4.29) -> regimes,
 bands, worst windows -> the greedy, cross-validated selection of
-:class:`~rx90.model.diagnosis.EffectSelector` over the catalogue :mod:`rx90.model.effect_terms`
+:class:`~rx90.model.diagnosis.selector.EffectSelector` over the catalogue :mod:`rx90.model.effects.terms`
 -> writes into ``out``:
 
 ``diagnosis.json`` (``diagnosis/1``)
@@ -54,9 +54,9 @@ import pandas as pd
 
 from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json, save_table
 from rx90.errors import Rx90Error
-from rx90.model import effect_terms as et
-from rx90.model.diagnosis import REGIMES, EffectSelector
-from rx90.model.robot import Robot
+from rx90.model.effects import terms as et
+from rx90.model.diagnosis.selector import REGIMES, EffectSelector
+from rx90.model.arm.robot import Robot
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.measurements import FILTER_CUTOFF_HZ, filtered_derivatives, fourier_derivatives, load_measurement
 from rx90.pipeline.models import (friction_to_records, load_appended_effects, load_params, model_presliding,  # noqa: F401
@@ -279,11 +279,11 @@ class TrackingResidual:
 
 def _seam_frames_from_reference(robot: Robot, q_ref: np.ndarray) -> np.ndarray:
     """Seam frames (N, 3, 3) estimated from the reference: x along the reference focal point's travel,
-    z along the tool's beam axis made perpendicular (the frame of :func:`rx90.model.cartesian.path_frame`).
+    z along the tool's beam axis made perpendicular (the frame of :func:`rx90.model.seam.cartesian.path_frame`).
 
     The measurement does not carry the seam frame; at rest the nearest travelling sample's tangent is held.
     """
-    from rx90.model.cartesian import path_frame
+    from rx90.model.seam.cartesian import path_frame
 
     T = robot.fk(q_ref)
     position, beam = T[:, :3, 3], T[:, :3, 2]
@@ -300,7 +300,7 @@ def tracking_residual(robot: Robot, path: Path, effects=()) -> TrackingResidual:
     """Simulate the model's closed loop on a seam measurement's references and subtract it.
 
     The model ``robot`` with its appended ``effects`` (as ``rx90 simulate`` runs them,
-    :func:`rx90.model.seam_run.effects_in_loop`) follows the measured references ``qr1..6``
+    :func:`rx90.model.seam.run.effects_in_loop`) follows the measured references ``qr1..6``
     (the 250 Hz set-points; velocities from their cubic spline); e = q_measured - q_simulated at
     the logged instants. With ``tcp_x..z`` (fk of the measured angles), the focal-point
     difference fk(q_measured) - fk(q_simulated) in the seam frame estimated from the reference
@@ -309,7 +309,7 @@ def tracking_residual(robot: Robot, path: Path, effects=()) -> TrackingResidual:
     from scipy.interpolate import CubicSpline
 
     from rx90.model.closed_loop import simulate
-    from rx90.model.seam_run import effects_in_loop
+    from rx90.model.seam.run import effects_in_loop
 
     m = load_measurement(path, robot)
     if not is_seam_measurement(m):
@@ -383,7 +383,7 @@ def response_probes(robot: Robot, term: et.EffectTerm, columns: np.ndarray) -> l
 
     Magnitude i gets v_i = ±``PROBE_FRACTION`` T_max,j / max|c_i,j| (j the column's strongest
     joint relative to T_max: 1 % of T_max there) and is realised natively when the term's
-    :meth:`~rx90.model.effect_terms.EffectTerm.native_friction` carries v_i e_i wholly (the sign
+    :meth:`~rx90.model.effects.terms.EffectTerm.native_friction` carries v_i e_i wholly (the sign
     the native form allows: a Coulomb level is probed upwards, a negative T_- downwards), else as
     its torque column.
     """
@@ -453,14 +453,14 @@ def closed_loop_responses(robot: Robot, probes: Sequence[ResponseProbe], referen
 
     A finite-difference sensitivity to each probe's magnitude v: response = (q(v) - q(0))/v at
     ``t_out``, q(0) one base run of the model with its appended ``effects`` (as
-    :func:`rx90.model.seam_run.effects_in_loop` makes them), q(v) the same with the probe
+    :func:`rx90.model.seam.run.effects_in_loop` makes them), q(v) the same with the probe
     added — natively (its friction change on top of the base's) or as the disturbance -v c on top
     of the base's table, along ``reference`` (t_ref, q_ref, qd_ref). The runs have no
     quantisation (rounding is not continuous in the state). A native probe acts on the simulated
     motion (break-away and sticking of the lagging joint), a disturbance along the reference.
     """
     from rx90.model.closed_loop import TimeSeriesTorque, simulate
-    from rx90.model.seam_run import effects_in_loop
+    from rx90.model.seam.run import effects_in_loop
 
     t_ref, q_ref, qd_ref = reference
     t_out = t_ref if t_out is None else t_out
@@ -490,7 +490,7 @@ def closed_loop_responses(robot: Robot, probes: Sequence[ResponseProbe], referen
 
 
 def robot_velocity_period(robot: Robot) -> float:
-    from rx90.model.controller import ControllerSettings
+    from rx90.model.controller.cascade import ControllerSettings
 
     return ControllerSettings.from_config(robot.config).velocity_period
 
@@ -511,20 +511,20 @@ def diagnose_tracking(robot: Robot, path: Path, effects=(), *, kinds: Sequence[s
 
     Locates: the residual e = q_measured - q_simulated (:func:`tracking_residual`) per joint,
     per regime and in its worst windows (the torque diagnosis's machinery,
-    :func:`~rx90.model.diagnosis.worst_windows`, along the measured motion); the focal-point
+    :func:`~rx90.model.diagnosis.selector.worst_windows`, along the measured motion); the focal-point
     difference in the seam frame [mm] with its worst windows. Names (``name``): every magnitude
     of every candidate (kinds ``kinds``, default :data:`TRACKING_KINDS`) gets its closed-loop
     response, the finite-difference sensitivity of the simulated joint angles to it
     (:func:`closed_loop_responses`, one run per magnitude plus one shared base run): natively
     in the friction block where the term has a native form (Coulomb, direction-dependent level,
-    viscous offset: :func:`response_probes`, the mapping of :mod:`rx90.model.effect_terms`), so
+    viscous offset: :func:`response_probes`, the mapping of :mod:`rx90.model.effects.terms`), so
     that break-away and sticking happen on the simulated motion as in the real joint; else as its
     torque column along the reference. The same :class:`EffectSelector` fits magnitudes to e with
     these responses as columns (the model's asperity levels T_aBL re-fitted through their native
     responses as well, :func:`asperity_probes`). Returns (JSON section, arrays for the figure).
     """
-    from rx90.model.diagnosis import regime_masks, regime_rms, worst_windows, noise_floor
-    from rx90.model.ltv import NominalTrajectory
+    from rx90.model.diagnosis.selector import regime_masks, regime_rms, worst_windows, noise_floor
+    from rx90.model.ltv.perturbation import NominalTrajectory
 
     if progress:
         progress(f"tracking: closed loop on the references of {Path(path).name}")
@@ -601,7 +601,7 @@ def diagnose_tracking(robot: Robot, path: Path, effects=(), *, kinds: Sequence[s
 
 def _path_windows(d: np.ndarray, t: np.ndarray, rate_hz: float, window_s: float = 0.15, n: int = 5) -> list[dict]:
     """Worst windows of the lateral (y) and vertical (z) focal-point difference [mm], non-overlapping per axis."""
-    from rx90.model.diagnosis import window_rms
+    from rx90.model.diagnosis.selector import window_rms
 
     length = max(4, int(round(window_s * rate_hz)))
     starts, rms = window_rms(d[:, 1:3], np.zeros(t.size, int), length, max(1, length // 2))

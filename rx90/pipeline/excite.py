@@ -1,6 +1,6 @@
 """The ``excite`` stage: design an excitation trajectory and write it as ``trajectory/1``.
 
-Reads a robot config; computes with :func:`rx90.model.excitation.design_excitation` (thesis
+Reads a robot config; computes with :func:`rx90.model.identification.excitation.design_excitation` (thesis
 4.4.1: finite Fourier series, criterion 1/sigma_r of the scaled regressor (4.74), joint and
 Cartesian constraints); writes into ``out_dir``:
 
@@ -37,7 +37,7 @@ import pandas as pd
 
 from rx90.artefacts import Provenance, is_up_to_date, load_table, read_provenance, save_figure, save_table
 from rx90.errors import ArtefactError, Rx90Error
-from rx90.model.excitation import (
+from rx90.model.identification.excitation import (
     HARMONICS_DEFAULT,
     N_PERIODS_MEASURED,
     OMEGA0_DEFAULT,
@@ -49,7 +49,7 @@ from rx90.model.excitation import (
     KeepOutBox,
     design_excitation,
 )
-from rx90.model.robot import load_robot
+from rx90.model.arm.robot import load_robot
 from rx90.schemas import TRAJECTORY
 
 SCHEMA = TRAJECTORY.id

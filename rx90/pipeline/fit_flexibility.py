@@ -2,7 +2,7 @@
 
 Beyond the thesis, whose model is rigid (it names the ~10 Hz lowest natural frequency, 5.4.1, and
 flexible joints as the cause of its 300-500 mm/s deviations, C.1, 6). The method is in
-:mod:`rx90.model.flexibility`: every uncoupled joint (1-4) is a candidate unless ``--joints`` names
+:mod:`rx90.model.flexibility.tap`: every uncoupled joint (1-4) is a candidate unless ``--joints`` names
 some; a modal fit of the FRFs (the rigid closed loop's compliance plus locked-rotor transmissions,
 a damping ratio per candidate) gives the start, the output error through the model's closed loop
 the stiffness and a damping ratio per elastic joint (0.5-20 %, a prior at 3 %), with the identified model's inertia
@@ -18,16 +18,16 @@ candle pose) and two figures: accelerance FRFs measured against the fitted model
 (``flexibility_taps.png``). ``rx90 simulate --flexibility flexibility.json`` uses it.
 
 ``--static PATH`` (a static load test, measurement/1 experiment ``static_load``, by
-``rx90 measure static-load``): every transmission's stiffness by :mod:`rx90.model.stiffness`
+``rx90 measure static-load``): every transmission's stiffness by :mod:`rx90.model.flexibility.static_load`
 (tracker displacements loaded minus unloaded, less what the resolvers explain, against the
 compliances through the identified model's Jacobian and gravity stiffness). flexibility/1 gains a
 ``static`` section (per joint stiffness, std, lower bound where rigid at the test's resolution,
 compliances, residuals, static over tap ratios) and ``flexibility_static.png`` (measured vs fitted
 displacements per load, stiffness bars static vs tap). Joints 1-4 keep the tap fit's values (the
 static ones are the cross-check); joints 5 and 6, outside the tap's band, take the static test's
-stiffness and a damping-ratio prior (:data:`rx90.model.flexibility.DAMPING_PRIOR`, 3 %, not a
+stiffness and a damping-ratio prior (:data:`rx90.model.flexibility.tap.DAMPING_PRIOR`, 3 %, not a
 measurement) in ``stiffness_Nm_per_rad``/``damping_Nm_s_per_rad``: the closed loop makes the coupled
-wrist elastic as a pair (:func:`rx90.model.stiffness.combine_with_static`, checked by the model's
+wrist elastic as a pair (:func:`rx90.model.flexibility.static_load.combine_with_static`, checked by the model's
 ``check_elasticity``; a set it refuses, e.g. only one of 5 and 6 significant, leaves
 ``static.wrist_in_model`` false with the reason, and ``static.with_wrist_*`` hold the vectors).
 """
@@ -42,8 +42,8 @@ import numpy as np
 
 from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json
 from rx90.errors import Rx90Error
-from rx90.model.flexibility import CANDIDATE_JOINTS, DAMPING_PRIOR, MAX_MODE_HZ, TapRecord, accelerance_frf, fit_flexibility
-from rx90.model.stiffness import (SIGNIFICANCE, STATIC_JOINTS, StaticLoad, combine_with_static, fit_static_stiffness,
+from rx90.model.flexibility.tap import CANDIDATE_JOINTS, DAMPING_PRIOR, MAX_MODE_HZ, TapRecord, accelerance_frf, fit_flexibility
+from rx90.model.flexibility.static_load import (SIGNIFICANCE, STATIC_JOINTS, StaticLoad, combine_with_static, fit_static_stiffness,
                                   tool_displacement)
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.measurements import load_measurement
@@ -104,7 +104,7 @@ def load_static_loads(path: Path, robot) -> list[StaticLoad]:
     """The loaded-minus-unloaded differences of a static load test (measurement/1, experiment
     ``static_load``; clear errors for anything else): per loaded row and its ``reference_row``, the
     resolver change, the load cell's change (world axes at the focal point) and the head's 6-D
-    displacement from the tracker's three reflectors (:func:`rx90.model.stiffness.tool_displacement`,
+    displacement from the tracker's three reflectors (:func:`rx90.model.flexibility.static_load.tool_displacement`,
     referred to the model's focal point at the unloaded resolver angles)."""
     path = Path(path)
     m = load_measurement(path, robot)
@@ -287,7 +287,7 @@ def _static_summary(static: Path, static_fit, fit, combined) -> dict:
     return {
         "data": str(static),
         "method": "static load test: loaded-minus-unloaded tool displacements (tracker) less the resolvers' share, "
-                  "compliances by bounded linear least squares (rx90.model.stiffness)",
+                  "compliances by bounded linear least squares (rx90.model.flexibility.static_load)",
         "loads": static_fit.loads,
         # per joint 1..6; null where the compliance is not SIGNIFICANCE std above zero (rigid at this resolution)
         "stiffness_Nm_per_rad": _finite_or_none(static_fit.stiffness),

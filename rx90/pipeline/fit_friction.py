@@ -1,14 +1,14 @@
 """Stage ``rx90 fit-friction``: Stribeck plateaus (stribeck/1) -> friction parameters (friction/1).
 
 Thesis 3.6 with its hand-picked and hand-tuned steps 2 and 4 automated (see
-:mod:`rx90.model.friction_fit`): per joint 1-4 (and 5, 6 without a coupled wrist) a tribological
+:mod:`rx90.model.friction.fit`): per joint 1-4 (and 5, 6 without a coupled wrist) a tribological
 model (3.48; a bearing model 3.46 where the robot config says so), the wrist models a, b, c from
 the velocity combinations of (3.53) when the rows carry ``qd5``/``qd6``, the classic model (3.5)
 fitted beside each for comparison (full range and low range, fig 3.3), and with a
 ``temperature`` column the per-temperature magnitudes and the viscosity law c_v ∝ exp(β/T)
 (3.66/3.67, fig 3.14).
 
-Reads and writes files; the physics is in :mod:`rx90.model.friction_fit`.
+Reads and writes files; the physics is in :mod:`rx90.model.friction.fit`.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from rx90.artefacts import Provenance, is_up_to_date, load_json, load_table, sav
 from rx90.config import BearingModel, load_robot_config
 from rx90.errors import Rx90Error
 from rx90.pipeline.figures import finish_figure, pyplot
-from rx90.model.friction_fit import ClassicFit, StribeckFit, WristStribeckFit, fit_temperature
+from rx90.model.friction.fit import ClassicFit, StribeckFit, WristStribeckFit, fit_temperature
 from rx90.schemas import FRICTION, STRIBECK
 
 STRIBECK_SCHEMA = STRIBECK.id

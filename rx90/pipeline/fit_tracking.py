@@ -4,7 +4,7 @@ The thesis's controller takes set-point positions and velocities and applies eac
 at once (2.3); it tunes the LuGre bristle stiffness c0 by hand (3.8.3), and ``rx90 identify``
 picks one factor for all friction models from the torque residual, which barely feels c0. This
 stage fits what the joint position error shows, by running the model's closed loop on the log's
-set-points (:mod:`rx90.model.tracking_fit`): first the cabinet (computation delay 0 or 1
+set-points (:mod:`rx90.model.closed_loop.tracking_fit`): first the cabinet (computation delay 0 or 1
 velocity-loop tick; interpolator tangents sent or from the positions), over the whole record; then
 its gains per joint (``gain_fields``, by default the velocity-loop gain kv and the position gain
 kp, as factors on the config's), over the whole record too; then c0 per friction model, in the windows after starts, stops and reversals (thesis 5.5: the peaks
@@ -50,7 +50,7 @@ import numpy as np
 
 from rx90.artefacts import Provenance, atomic_write, is_up_to_date, load_json, save_json, save_table
 from rx90.errors import Rx90Error
-from rx90.model.tracking_fit import (GAIN_FIELDS, PRESLIDING_LAWS, WINDOW_S, TrackingFit, TrackingRecord, fit_tracking, reversal_windows,
+from rx90.model.closed_loop.tracking_fit import (GAIN_FIELDS, PRESLIDING_LAWS, WINDOW_S, TrackingFit, TrackingRecord, fit_tracking, reversal_windows,
                                     saturation_mask, to_urad, windowed_mismatch)
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.measurements import TAU, load_measurement

@@ -3,10 +3,10 @@
 identify: measurement/1 file(s) (or time windows of them) + robot config (+ friction/1 for the fixed
 nonlinear friction parameters) -> records with their parallel filter
 (:func:`rx90.pipeline.measurements.records_of`) -> the filtered, decimated regressor (4.29) of every
-candidate friction law at reversals, accumulated in time blocks (:func:`rx90.model.problem.build_problem`)
+candidate friction law at reversals, accumulated in time blocks (:func:`rx90.model.identification.problem.build_problem`)
 -> friction law and rank by time-block cross-validation (:func:`select_model`) -> scaled truncated
-SVD with null-space shaping (:class:`~rx90.model.identification.TruncatedSVDIdentifier`), then by
-default the physically consistent estimate (:class:`~rx90.model.consistent.ConsistentIdentifier`)
+SVD with null-space shaping (:class:`~rx90.model.identification.solvers.TruncatedSVDIdentifier`), then by
+default the physically consistent estimate (:class:`~rx90.model.identification.consistent.ConsistentIdentifier`)
 -> params/1, svd/1 (HDF5, with the covariance) and figures (figs 4.6, 4.7, 4.9, 4.10, 4.13).
 validate: a params/1 model on another measurement -> residual per joint at the raw rate and through
 the parallel filter (validation/1) and a figure.
@@ -23,10 +23,10 @@ import numpy as np
 from rx90.artefacts import Provenance, is_up_to_date, load_json, save_hdf5, save_json
 from rx90.errors import Rx90Error
 from rx90.pipeline.figures import finish_figure, pyplot
-from rx90.model.identification import (ZERO_PRIOR_SCALE, TruncatedSVDIdentifier, choose_rank, cross_validated_rank,
+from rx90.model.identification.solvers import (ZERO_PRIOR_SCALE, TruncatedSVDIdentifier, choose_rank, cross_validated_rank,
                                        link_realisability)
-from rx90.model.problem import build_problem, mode_label, raw_residuals
-from rx90.model.robot import Robot, friction_warnings
+from rx90.model.identification.problem import build_problem, mode_label, raw_residuals
+from rx90.model.arm.robot import Robot, friction_warnings
 from rx90.pipeline.measurements import records_of
 from rx90.pipeline.models import (load_appended_effects, load_friction, load_friction_standard_errors, load_params,
                                   model_presliding, params_vector, presliding_mode, robot_from_params, save_params)
@@ -65,9 +65,9 @@ def select_model(problem, *, prior: np.ndarray, shape_toward: np.ndarray | None,
                  zero_scale=ZERO_PRIOR_SCALE) -> tuple[tuple, int, list[dict]]:
     """The friction mode at reversals and the number of singular values, from the held-out residual.
 
-    Per mode: the time-block cross-validation (:func:`~rx90.model.identification.cross_validated_rank`)
+    Per mode: the time-block cross-validation (:func:`~rx90.model.identification.solvers.cross_validated_rank`)
     gives the held-out residual against r; r is the smallest within 1 % of the best
-    (:func:`~rx90.model.identification.choose_rank`) unless ``n_singular`` is given. The modes are
+    (:func:`~rx90.model.identification.solvers.choose_rank`) unless ``n_singular`` is given. The modes are
     compared by the held-out residual of the blocks that contain reversals (all blocks if none do).
     Returns (mode, r, the comparison rows).
     """
@@ -91,7 +91,7 @@ def select_model(problem, *, prior: np.ndarray, shape_toward: np.ndarray | None,
 def _consistent(robot: Robot, combined, ident: TruncatedSVDIdentifier, target) -> tuple[np.ndarray, dict]:
     """The consistent estimate on the accumulated problem, pulled toward the prior in the directions
     the truncated SVD did not keep (its V2, scaled): the consistent form of (4.56)-(4.60)."""
-    from rx90.model.consistent import ConsistentIdentifier, constraint_layout
+    from rx90.model.identification.consistent import ConsistentIdentifier, constraint_layout
 
     layout = constraint_layout(robot.parameter_names, robot.parameter_groups)
     prior = robot.p_prior if target is None else target
@@ -135,12 +135,12 @@ def run_identify(
     thesis's scaled truncated SVD with null-space shaping) or "consistent" (default; the same problem with
     every link's pseudo-inertia positive semidefinite, signs of motor inertias, friction and spring
     stiffness, and the directions the SVD did not keep pulled toward the prior:
-    :class:`~rx90.model.consistent.ConsistentIdentifier`). ``figures``: False writes no figures
+    :class:`~rx90.model.identification.consistent.ConsistentIdentifier`). ``figures``: False writes no figures
     (the summary lists none); figures are not part of the up-to-date check.
 
     ``friction_magnitudes`` (with ``friction``): "combined" (default) adds friction/1's magnitudes
     (T_aBL, c_v, T_vl per model) with their standard errors as measured values to the torque rows
-    (:meth:`~rx90.model.problem.Problem.add_measured_values`, Gautier's global identification):
+    (:meth:`~rx90.model.identification.problem.Problem.add_measured_values`, Gautier's global identification):
     the steady-state Stribeck curve measures the level of friction at low speed directly, which the
     excitation sees only at its reversals, through the pre-sliding law. "free": the torques alone
     decide them, the thesis's 82-parameter solve (4.28). The thesis identifies them free; on the
@@ -393,7 +393,7 @@ def run_validate(*, robot_path: Path, params: Path, data: Path, out: Path | None
     figure identification toolkits publish. Any params/1 is accepted: the model is evaluated
     through the regressor, which needs no realisable inertia.
     """
-    from rx90.model.effect_terms import appended_effect_torque, model_context
+    from rx90.model.effects.terms import appended_effect_torque, model_context
 
     robot = robot_from_params(robot_path, params, realisable=False)
     p = params_vector(params, robot)

@@ -54,7 +54,7 @@ import pyarrow.parquet as pq
 from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json, save_table
 from rx90.config import parse_quantity
 from rx90.errors import Rx90Error
-from rx90.model.robot import load_robot
+from rx90.model.arm.robot import load_robot
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.measurements import CURRENT, MEASUREMENT_SCHEMA, Q, QD, QDD, TAU
 

@@ -1,7 +1,7 @@
 """Stage ``rx90 max-speed --seam S.yaml``: the highest speed at which the seam stays within tolerance.
 
 Seam file + model (params/1 or the config's priors) -> one path linearisation
-(:func:`rx90.model.speed.linearise_path`) -> :func:`rx90.model.speed.find_max_speed`: scan and
+(:func:`rx90.model.seam.speed.linearise_path`) -> :func:`rx90.model.seam.speed.find_max_speed`: scan and
 bisection on the fast path (the speed-scaled LTV closed loop), the answer confirmed by a
 nonlinear run -> ``<seam>.max_speed.json`` (provenance, the speed, the limiting cause, every
 evaluation, the band at that speed) and a figure of the peak path error against the speed.
@@ -15,7 +15,7 @@ ramp) when the seam stays within tolerance up to it. A seam that fails at every 
 monotonically with the speed; ``failures_below_mm_s`` lists any evaluated speed below the answer
 that failed (then the seam has windows, and the answer is the boundary found from its speed).
 
-The band at the highest speed (:func:`rx90.model.bands.path_error_band`) comes with an
+The band at the highest speed (:func:`rx90.model.seam.bands.path_error_band`) comes with an
 identified model whose covariance is beside it (``svd.h5``); ``bands=True`` requires one.
 """
 
@@ -31,8 +31,8 @@ import numpy as np
 from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json
 from rx90.config import load_seam_config
 from rx90.errors import Rx90Error
-from rx90.model.bands import path_error_band
-from rx90.model.speed import DEFAULT_SPEED_TOLERANCE, find_max_speed, linearise_path, speed_ltv_model, speed_reference
+from rx90.model.seam.bands import path_error_band
+from rx90.model.seam.speed import DEFAULT_SPEED_TOLERANCE, find_max_speed, linearise_path, speed_ltv_model, speed_reference
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.models import SVD_FILE_NAME, load_covariance, robot_from_params
 from rx90.schemas import SIMULATION

@@ -74,9 +74,9 @@ import numpy as np
 from rx90.artefacts import Provenance, is_up_to_date, load_json, load_table, save_json, save_table
 from rx90.config import load_seam_config
 from rx90.errors import Rx90Error
-from rx90.model.cartesian import joint_reference
-from rx90.model.robot import Robot, load_robot
-from rx90.model.seam import seam_path, seam_start
+from rx90.model.seam.cartesian import joint_reference
+from rx90.model.arm.robot import Robot, load_robot
+from rx90.model.seam.geometry import seam_path, seam_start
 from rx90.virtual.effects import CATALOGUE, VirtualRobot, parse_effects
 from rx90.virtual.experiments import (
     DEFAULT_OFFSET,

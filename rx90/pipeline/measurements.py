@@ -338,7 +338,7 @@ def _rough_motion_band(m: Measurement, window, bandwidth_hz) -> float:
     """The motion's band [Hz] of a non-periodic record, from its joint velocity at a rate of about
     200 Hz (every k-th sample, low-passed at 10 Hz or ``bandwidth_hz``): the band is a few hertz, so
     the decimated copy sees it whole and costs a k-th of the memory of a kHz log."""
-    from rx90.model.parallel_filter import motion_bandwidth
+    from rx90.model.identification.parallel_filter import motion_bandwidth
 
     if window is not None:
         rows = np.flatnonzero((m.t >= window[0] - 1e-9) & (m.t <= window[1] + 1e-9))
@@ -364,16 +364,16 @@ def records_of(robot, paths, *, windows=None, bandwidth_hz: float | None = None,
     """The records of measurements for identification: (records with their parallel filter, samples).
 
     Every file gives one record (periodic: its averaged period), or with ``windows`` [(start, end)]
-    one record per window and file. The parallel filter (:func:`rx90.model.parallel_filter.default_filter`)
+    one record per window and file. The parallel filter (:func:`rx90.model.identification.parallel_filter.default_filter`)
     of a record: ``cutoff_hz`` or ``CUTOFF_FACTOR`` x the motion's band (periodic: the excitation's
-    highest harmonic; otherwise :func:`~rx90.model.parallel_filter.motion_bandwidth` of q̇),
+    highest harmonic; otherwise :func:`~rx90.model.identification.parallel_filter.motion_bandwidth` of q̇),
     decimated as far as the cut-off allows (or by ``decimation``). For non-periodic records the
     derivatives are filtered at twice the cut-off (``bandwidth_hz`` overrides), so the parallel
     filter, not the differentiation, sets the band. The torque noise: from the repeats where there
     are any, else from the spectrum above the filter's band.
     """
-    from rx90.model.parallel_filter import CUTOFF_FACTOR, default_filter, motion_bandwidth
-    from rx90.model.problem import Record
+    from rx90.model.identification.parallel_filter import CUTOFF_FACTOR, default_filter, motion_bandwidth
+    from rx90.model.identification.problem import Record
 
     records, all_samples = [], []
     for path in paths:

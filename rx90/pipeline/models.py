@@ -1,6 +1,6 @@
 """Model artefacts: friction/1 -> friction models, params/1 read/write, a robot built from them.
 
-The one place where an identified model becomes a :class:`~rx90.model.robot.Robot` again, so
+The one place where an identified model becomes a :class:`~rx90.model.arm.robot.Robot` again, so
 ``validate``, ``simulate`` and ``diagnose`` use it unchanged; also the readers several stages share:
 the effects a diagnosis appended to a params/1 model, flexibility/1 and ltv/2 (read and write).
 """
@@ -17,11 +17,11 @@ from typing import Any
 
 from rx90.artefacts import Provenance, load_hdf5, load_json, load_table, save_hdf5, save_table
 from rx90.errors import ArtefactError, Rx90Error
-from rx90.model import effect_terms as et
-from rx90.model.friction import JointFriction, model_from_dict
-from rx90.model.identification import link_realisability
-from rx90.model.ltv import LTVModel, kinematics_hash, model_hash
-from rx90.model.robot import Robot, load_robot
+from rx90.model.effects import terms as et
+from rx90.model.friction.models import JointFriction, model_from_dict
+from rx90.model.identification.solvers import link_realisability
+from rx90.model.ltv.perturbation import LTVModel, kinematics_hash, model_hash
+from rx90.model.arm.robot import Robot, load_robot
 from rx90.schemas import FLEXIBILITY, FRICTION, LTV, PARAMS, PARAMS_COLUMNS, SVD
 
 PARAMS_SCHEMA = PARAMS.id
@@ -217,7 +217,7 @@ def load_appended_effects(params_path: str | Path, robot: Robot | None = None) -
     """The effects a diagnosis appended to a params/1 model: [(term, values)], empty for a plain model.
 
     Evaluate them with ``term.torque(effect_context(robot, ...), values)`` or
-    :func:`~rx90.model.effect_terms.appended_effect_torque`.
+    :func:`~rx90.model.effects.terms.appended_effect_torque`.
     """
     df, prov = load_params(params_path)
     records = PARAMS.meta(prov.extra, "effects", [])

@@ -1,8 +1,8 @@
 """Stage ``rx90 preprocess --seam S.yaml``: linearise along the nominal trajectory (thesis 5.3, 5.4.2).
 
 Seam file -> 250 Hz Cartesian reference -> the same checked joint reference as ``rx90 simulate``
-(:func:`rx90.model.seam_run.joint_path`) -> nominal inverse dynamics (5.4) and linearisations
-(5.5)-(5.13) at ``--points`` instants (:func:`rx90.model.ltv.linearise_trajectory`) and the per-parameter tensors -> one ``ltv/2``
+(:func:`rx90.model.seam.run.joint_path`) -> nominal inverse dynamics (5.4) and linearisations
+(5.5)-(5.13) at ``--points`` instants (:func:`rx90.model.ltv.perturbation.linearise_trajectory`) and the per-parameter tensors -> one ``ltv/2``
 HDF5 file. ``rx90 simulate --method ltv`` then runs the closed loop with the LTV arm
 (:func:`simulate_ltv`); ``--check`` runs the nonlinear model on the same reference beside it and
 reports the differences.
@@ -42,7 +42,7 @@ dataset                               shape            content
 
 The matrices are linear in p along the fixed nominal (as the regressor, thesis 4.29): another
 parameter set (an identified or perturbed model) is a contraction ``tensors @ p``, not a new
-preprocessing (:meth:`rx90.model.ltv.LTVModel.with_parameters`); :func:`load_ltv` contracts
+preprocessing (:meth:`rx90.model.ltv.perturbation.LTVModel.with_parameters`); :func:`load_ltv` contracts
 automatically when the robot's parameters differ but its kinematics (``kinematics_sha256``) match.
 ltv/1 files (without tensors) are refused: preprocess again.
 
@@ -52,9 +52,9 @@ x0^(E) by cubic Hermite polynomials on their one-sided rates (thesis 5.3).
 
 Root attributes: the provenance (``rx90.schema`` = ``ltv/2``, command, arguments, SHA-256 of the
 seam and params files and of the robot config, time) and in ``rx90.extra``: ``nominal_sha256``
-(SHA-256 of t_ref, q_ref, qd_ref as float64, :func:`rx90.model.ltv.nominal_hash`),
-``model_sha256`` (kinematics, inertias, rotors, spring: :func:`rx90.model.ltv.model_hash`),
-``kinematics_sha256`` (:func:`rx90.model.ltv.kinematics_hash`, what the tensors depend on),
+(SHA-256 of t_ref, q_ref, qd_ref as float64, :func:`rx90.model.ltv.perturbation.nominal_hash`),
+``model_sha256`` (kinematics, inertias, rotors, spring: :func:`rx90.model.ltv.perturbation.model_hash`),
+``kinematics_sha256`` (:func:`rx90.model.ltv.perturbation.kinematics_hash`, what the tensors depend on),
 ``robot``, ``seam``, ``speed_mm_s``, ``radius_mm``, ``points``. A file whose nominal or model hash
 differs from the run's, or whose stored reference does not hash to its recorded
 ``nominal_sha256``, is refused (:func:`load_ltv`).
@@ -64,7 +64,7 @@ speed_mm_s=None, radius_mm=None, force=False, command=...) -> PreprocessResult``
 ``load_ltv(path, expected_nominal_hash, *, robot=None) -> LTVModel``; ``save_ltv``;
 ``simulate_ltv(robot, seam, sp, q_ref, qd_ref, ltv_file=None, check=False, seed=0, points=300)
 -> LTVSimulationResult``; ``compare_with_nonlinear``; ``ltv_file_name``. The path error is
-:func:`rx90.model.seam_run.seam_path_error`, the same for both arm models.
+:func:`rx90.model.seam.run.seam_path_error`, the same for both arm models.
 """
 
 from __future__ import annotations
@@ -78,11 +78,11 @@ import numpy as np
 from rx90.artefacts import Provenance, is_up_to_date, read_provenance
 from rx90.config import SeamConfig, load_seam_config
 from rx90.errors import Rx90Error
-from rx90.model import seam_run
-from rx90.model.ltv import DEFAULT_POINTS, LTVModel, LTVSimulationResult, linearise_trajectory
-from rx90.model.robot import Robot
-from rx90.model.seam import SeamPath, seam_path
-from rx90.model.seam_run import check_rows, compare_with_nonlinear, joint_path, seam_path_error  # noqa: F401  (API)
+from rx90.model.seam import run as seam_run
+from rx90.model.ltv.perturbation import DEFAULT_POINTS, LTVModel, LTVSimulationResult, linearise_trajectory
+from rx90.model.arm.robot import Robot
+from rx90.model.seam.geometry import SeamPath, seam_path
+from rx90.model.seam.run import check_rows, compare_with_nonlinear, joint_path, seam_path_error  # noqa: F401  (API)
 from rx90.pipeline.models import LTV_SCHEMA, load_ltv, robot_from_params, save_ltv
 
 
@@ -174,13 +174,13 @@ def run_preprocess(
 
 def simulate_ltv(robot: Robot, seam: SeamConfig, sp: SeamPath, q_ref: np.ndarray, qd_ref: np.ndarray,
                  ltv_file: str | Path | None = None, **options) -> LTVSimulationResult:
-    """:func:`rx90.model.seam_run.simulate_ltv` with the linearisation read from an ltv/2 file
+    """:func:`rx90.model.seam.run.simulate_ltv` with the linearisation read from an ltv/2 file
     (:func:`rx90.pipeline.models.load_ltv`: refused when missing, stale or corrupt), or computed."""
     return seam_run.simulate_ltv(robot, seam, sp, q_ref, qd_ref, ltv_loader=ltv_file_loader(ltv_file, robot), **options)
 
 
 def ltv_file_loader(ltv_file: str | Path | None, robot: Robot):
-    """The ``ltv_loader`` of :func:`rx90.model.seam_run.run_one` for an ltv/2 file (None: linearise)."""
+    """The ``ltv_loader`` of :func:`rx90.model.seam.run.run_one` for an ltv/2 file (None: linearise)."""
     if ltv_file is None:
         return None
     return lambda expected_nominal_hash: load_ltv(ltv_file, expected_nominal_hash, robot=robot)

@@ -1,6 +1,6 @@
 """Stage ``rx90 simulate --seam S.yaml``: will the focal point stay within tolerance? (thesis 5.4-5.5)
 
-Seam file -> 250 Hz Cartesian reference (:mod:`rx90.model.seam`) -> checks before any simulation
+Seam file -> 250 Hz Cartesian reference (:mod:`rx90.model.seam.geometry`) -> checks before any simulation
 (reachable, within joint position and velocity limits, away from the wrist singularity) ->
 ``ik_path`` -> closed-loop simulation (:func:`rx90.model.closed_loop.simulate`) with the identified
 model (params/1) or the config's priors -> path error of the focal point in the seam frame (x along
@@ -15,11 +15,11 @@ and an overlay figure. ``--method ltv`` replaces the arm by the linear time-vary
 thesis 5.3 (:mod:`rx90.pipeline.preprocess`); ``--check`` runs the nonlinear model beside it.
 ``--bands`` adds the ±2σ path-error band from the identification covariance (issue 18). A speed
 or radius sweep with ``--method ltv`` linearises the path once per radius and time-scales it for
-each speed (:mod:`rx90.model.speed`) instead of preprocessing every run.
+each speed (:mod:`rx90.model.seam.speed`) instead of preprocessing every run.
 
 Effects appended to the model by ``rx90 diagnose`` (params/1 rows of group ``effect``,
 :func:`rx90.pipeline.models.load_appended_effects`) are simulated with both methods
-(:func:`rx90.model.seam_run.effects_in_loop`): friction-type effects natively, as changed rows of the model's friction
+(:func:`rx90.model.seam.run.effects_in_loop`): friction-type effects natively, as changed rows of the model's friction
 block acting on the simulated motion (Coulomb and direction-dependent levels, a viscous offset
 where exact); the others as the extra torque T^(x) = -τ_effect along the reference (the motors
 must supply it: measured = model + τ_effect), unknown to the controller.
@@ -39,10 +39,10 @@ from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json, save
 from rx90.config import SeamConfig, load_seam_config
 from rx90.errors import Rx90Error
 from rx90.pipeline.figures import finish_figure, pyplot
-from rx90.model.seam import seam_path
-from rx90.model.seam_run import SimulationRun, joint_path, run_one, seam_path_error  # noqa: F401  (API)
-from rx90.model.bands import path_error_band
-from rx90.model.speed import linearise_path, speed_ltv_model
+from rx90.model.seam.geometry import seam_path
+from rx90.model.seam.run import SimulationRun, joint_path, run_one, seam_path_error  # noqa: F401  (API)
+from rx90.model.seam.bands import path_error_band
+from rx90.model.seam.speed import linearise_path, speed_ltv_model
 from rx90.pipeline.models import (SVD_FILE_NAME, load_appended_effects, load_covariance, load_flexibility, load_ltv,
                                   robot_from_params)
 from rx90.schemas import MEASUREMENT, SIMULATION
@@ -93,8 +93,8 @@ def run_simulate(
     identified flexibility/1 file (implies ``flexible``). ``bands``: the ±2σ path-error band of
     each run from the identification covariance (``svd.h5`` beside ``params``,
     :func:`rx90.pipeline.models.load_covariance`; refused without one) by the forward
-    sensitivities of :func:`rx90.model.bands.path_error_band` on the speed-scaled LTV model of the
-    run's reference (:mod:`rx90.model.speed`): table columns ``band_sigma_y``, ``band_sigma_z``
+    sensitivities of :func:`rx90.model.seam.bands.path_error_band` on the speed-scaled LTV model of the
+    run's reference (:mod:`rx90.model.seam.speed`): table columns ``band_sigma_y``, ``band_sigma_z``
     [m], summary ``band`` (σ, band peak, probability of leaving the tolerance), drawn on the
     path-error figure.
     """

@@ -1,8 +1,8 @@
 """Stage ``rx90 sweep``: seams x speeds x workpiece placements on Dask, the cell-planning answer (thesis fig 1.5, step 2).
 
 Seams (seam files), path speeds (``100:500:50`` mm/s) and the placements of a cell file
-(:mod:`rx90.model.placement`: a grid or a list of workpiece poses) -> one task per combination,
-each one nonlinear closed-loop run of the moved seam (:func:`rx90.model.placement.evaluate_row`,
+(:mod:`rx90.model.seam.placement`: a grid or a list of workpiece poses) -> one task per combination,
+each one nonlinear closed-loop run of the moved seam (:func:`rx90.model.seam.placement.evaluate_row`,
 thesis 5.4-5.5) with the identified model (params/1, with any effects ``rx90 diagnose`` appended)
 or the config's priors -> sweep/1 (``sweep.parquet``, one row per seam x speed x placement, in
 that fixed order, refined speeds after the grid), ``sweep.summary.json`` (highest feasible speed per
@@ -41,8 +41,8 @@ import pandas as pd
 from rx90.artefacts import Provenance, is_up_to_date, load_json, load_table, save_json, save_table
 from rx90.config import SeamConfig, load_seam_config, read_yaml
 from rx90.errors import ConfigError, Rx90Error
-from rx90.model import placement as pl
-from rx90.model.seam import SeamGeometry
+from rx90.model.seam import placement as pl
+from rx90.model.seam.geometry import SeamGeometry
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.models import load_appended_effects, robot_from_params
 from rx90.schemas import SWEEP
@@ -60,7 +60,7 @@ Progress = Callable[[int, int, str], None]  # (done, total, what was just finish
 
 
 def load_cell(path: str | Path) -> pl.Cell:
-    """Read and validate a cell file (``kind: cell``, :mod:`rx90.model.placement`)."""
+    """Read and validate a cell file (``kind: cell``, :mod:`rx90.model.seam.placement`)."""
     data = read_yaml(path)
     if data.get("kind") != "cell":
         raise ConfigError(f"expected a cell file (kind: cell), got kind: {data.get('kind')}", file=path, field="kind")

@@ -1,7 +1,7 @@
 """Closed-loop simulation of the robot: controller, drives, friction, spring and arm (thesis 2.2, 5.2).
 
 The closed-loop model of thesis figs 2.3 and 5.1 is a set of blocks with named signals (the
-controller's in :mod:`rx90.model.controller`, the plant's here) wired in one place,
+controller's in :mod:`rx90.model.controller.cascade`, the plant's here) wired in one place,
 :func:`build_closed_loop`, and run by :func:`simulate` with a fixed-step integrator locked to the
 4 kHz velocity loop.
 
@@ -68,8 +68,8 @@ Package layout
 --------------
 ``blocks`` (parameter rows and the plant block builders), ``hooks`` (extra-torque hooks T^(x)),
 ``wiring`` (:class:`ClosedLoop`, :func:`build_closed_loop`), ``kernels`` (the numba kernels; the
-friction laws they evaluate are :mod:`rx90.model.friction_laws`, shared with
-:mod:`rx90.model.friction`) and ``driver`` (:func:`simulate`, :class:`SimulationResult`). Every
+friction laws they evaluate are :mod:`rx90.model.friction.laws`, shared with
+:mod:`rx90.model.friction.models`) and ``driver`` (:func:`simulate`, :class:`SimulationResult`). Every
 name is re-exported here, so ``from rx90.model.closed_loop import X`` is the way to use them.
 
 Public API
@@ -85,7 +85,7 @@ parameter rows ``FR_*`` (what a binding hook may change).
 
 from __future__ import annotations
 
-from rx90.model.controller import BUS_WIDTH, N_JOINTS, Block, ControllerSettings  # noqa: F401  (reachable here before)
+from rx90.model.controller.cascade import BUS_WIDTH, N_JOINTS, Block, ControllerSettings  # noqa: F401  (reachable here before)
 from rx90.model.closed_loop.blocks import (  # noqa: F401
     DR_K,
     FR_ACTIVE,

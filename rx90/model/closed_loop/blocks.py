@@ -10,11 +10,11 @@ import math
 import numpy as np
 
 from rx90.errors import Rx90Error
-from rx90.model import controller as ctl
-from rx90.model.controller import BUS_WIDTH, N_JOINTS, Block, ControllerSettings
-from rx90.model.friction import BearingFriction, ClassicFriction, GearFriction
-from rx90.model.friction_laws import VISCOUS_LIMITING, VISCOUS_LINEAR, VISCOUS_POWER, W_FLOOR  # noqa: F401  (API)
-from rx90.model.robot import Robot
+from rx90.model.controller import cascade as ctl
+from rx90.model.controller.cascade import BUS_WIDTH, N_JOINTS, Block, ControllerSettings
+from rx90.model.friction.models import BearingFriction, ClassicFriction, GearFriction
+from rx90.model.friction.laws import VISCOUS_LIMITING, VISCOUS_LINEAR, VISCOUS_POWER, W_FLOOR  # noqa: F401  (API)
+from rx90.model.arm.robot import Robot
 
 
 PRESLIDING_MODELS = ("lugre", "arctan", "switching", "off", "masing")
@@ -49,7 +49,7 @@ MASING_DEPTH = 8
 FRICTION_STATE_ROWS = FZ_MEMORY + MASING_DEPTH
 _FZ_ROWS = ("z", "direction", "reversals", *(f"reversal_{i + 1}" for i in range(MASING_DEPTH)))
 #: Floor of the asperity level [N·m] (keeps c0|w|/g finite); the viscous laws' codes and their
-#: velocity floor ``W_FLOOR`` [rad/s] are :mod:`rx90.model.friction_laws`'s.
+#: velocity floor ``W_FLOOR`` [rad/s] are :mod:`rx90.model.friction.laws`'s.
 G_FLOOR = 1e-9
 
 # spring block parameter rows

@@ -14,9 +14,9 @@ import pinocchio as pin
 from scipy.interpolate import CubicSpline
 
 from rx90.errors import Rx90Error
-from rx90.model import controller as ctl
-from rx90.model.controller import BUS_WIDTH, N_JOINTS, ControllerSettings
-from rx90.model.robot import Robot
+from rx90.model.controller import cascade as ctl
+from rx90.model.controller.cascade import BUS_WIDTH, N_JOINTS, ControllerSettings
+from rx90.model.arm.robot import Robot
 from rx90.model.closed_loop.blocks import TR_ON, _check_transmission_step, check_elasticity
 from rx90.model.closed_loop.hooks import ExtraTorque, _as_hook
 from rx90.model.closed_loop.kernels import (
@@ -232,7 +232,7 @@ def simulate(
         None: the nonlinear Pinocchio arm (4.12). Otherwise an arm model that integrates the plant
         in its place with the same blocks, ``arm.run(loop, bus, record, record_rows, n_ticks, h, t0,
         substeps, table, noise_table) -> (last sample, e-stop or None)``, e.g. the LTV arm of the
-        perturbation method (:class:`rx90.model.ltv.LTVArm`, thesis 5.3); scheme "ros2", no
+        perturbation method (:class:`rx90.model.ltv.perturbation.LTVArm`, thesis 5.3); scheme "ros2", no
         per-step extra-torque hook.
 
     The extra-torque hook is not known to the controller: with ``initial_state="steady"`` the

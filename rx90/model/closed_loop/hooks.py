@@ -12,7 +12,7 @@ import numba
 import numpy as np
 
 from rx90.errors import Rx90Error
-from rx90.model.controller import BUS_WIDTH, N_JOINTS
+from rx90.model.controller.cascade import BUS_WIDTH, N_JOINTS
 from rx90.model.closed_loop.blocks import FR_ACTIVE, FR_LEVEL_NEG, FR_LEVEL_POS, FR_STRIBECK, FR_VISC_MAG
 
 if TYPE_CHECKING:  # the wiring imports nothing from here; only the annotations need it
@@ -45,7 +45,7 @@ class TimeSeriesTorque:
     ``values`` (n, 6) [N·m] at the uniform times ``t0 + dt * arange(n)`` [s]; linear in between,
     held at the first/last value outside. ``friction``: a :class:`FrictionChange` applied with it
     when the loop is wired (``bind``), for effects split between the friction block and a table.
-    It ignores the arm state (``torque(t, q, qd)`` depends on t only), so the nonlinear arm and the LTV arm (:class:`rx90.model.ltv.LTVArm`, which
+    It ignores the arm state (``torque(t, q, qd)`` depends on t only), so the nonlinear arm and the LTV arm (:class:`rx90.model.ltv.perturbation.LTVArm`, which
     reads ``t0``, ``dt``, ``values`` in its numba loop) see exactly the same disturbance.
     """
 

@@ -1,6 +1,6 @@
 """numba kernels of the closed loop: controller tick, ROS2 stages (plant friction, spring, arm,
 transmissions), Cholesky solves and recording. The friction laws are those of
-:mod:`rx90.model.friction_laws`. See :mod:`rx90.model.closed_loop` for the integration scheme.
+:mod:`rx90.model.friction.laws`. See :mod:`rx90.model.closed_loop` for the integration scheme.
 """
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ import math
 import numba
 import numpy as np
 
-from rx90.model import controller as ctl
-from rx90.model.controller import BUS_WIDTH, N_JOINTS
-from rx90.model.friction_laws import stribeck_decay, viscous_law
+from rx90.model.controller import cascade as ctl
+from rx90.model.controller.cascade import BUS_WIDTH, N_JOINTS
+from rx90.model.friction.laws import stribeck_decay, viscous_law
 from rx90.model.closed_loop.blocks import (
     DR_K, FR_ACTIVE, FR_ARCTAN_C, FR_C0, FR_C1, FR_CT, FR_DELTA, FR_OFFSET, FR_LEVEL_NEG, FR_LEVEL_POS, FR_MODE, FR_QD_S,
     FR_STRIBECK, FR_VISC_KIND, FR_VISC_MAG, FR_VISC_SHAPE, FRICTION_STATE_ROWS, FZ_COUNT, FZ_DIRECTION, FZ_MEMORY,
@@ -94,7 +94,7 @@ def controller_tick(k, schedule, bus, ports, params, states, interpolator_table,
 def _asperity_level(pf, m, w):
     """g(w) = level + S exp(-(|w|/qd_s)^delta) [N·m] (thesis 3.72a) and S delta x^delta e^(-x^delta).
 
-    The decay is :func:`rx90.model.friction_laws.stribeck_decay`, the law the vectorised models use.
+    The decay is :func:`rx90.model.friction.laws.stribeck_decay`, the law the vectorised models use.
 
     The second value is -|w| dg/d|w|, used for the slopes.
     """
@@ -191,7 +191,7 @@ def _lugre_state(c0, z, displacement, g_start, g_end):
 
         z1 = z_ss1 + (z0 - z_ss0) e^(-x) - (z_ss1 - z_ss0) (1 - e^(-x)) / x,   x = c0 |Delta| / g_mean,
 
-    exact for constant g (then it is :func:`rx90.model.friction.lugre_step`), second order
+    exact for constant g (then it is :func:`rx90.model.friction.models.lugre_step`), second order
     otherwise and stable for any x: in sliding (x >> 1) it ends on the target minus its lag,
     so c1 dz/dt stays the true, small bristle rate instead of an O(h) artefact.
     """

@@ -10,9 +10,9 @@ import dataclasses
 import numpy as np
 
 from rx90.errors import Rx90Error
-from rx90.model import controller as ctl
-from rx90.model.controller import BUS_WIDTH, N_JOINTS, Block, ControllerSettings
-from rx90.model.robot import Robot
+from rx90.model.controller import cascade as ctl
+from rx90.model.controller.cascade import BUS_WIDTH, N_JOINTS, Block, ControllerSettings
+from rx90.model.arm.robot import Robot
 from rx90.model.closed_loop.blocks import (
     PRESLIDING_MODELS, arm_block, check_elasticity, drive_sense_block, drive_torque_block, elastic_rotor_inertia,
     extra_torque_block, friction_block, spring_block, transmission_block
@@ -104,7 +104,7 @@ def build_closed_loop(
         resolver (quantise phi) ◄── phi, phid ◄── drive_sense: phi = T q, phid = T qd ◄─────────────────────────────────┘
           phi_meas ─► position_loop,   phid_meas ─► G_fb,   position_error ─► following_error (e-stop: joint, t)
 
-    Every block declares its inputs and outputs (:class:`rx90.model.controller.Block`); the
+    Every block declares its inputs and outputs (:class:`rx90.model.controller.cascade.Block`); the
     connection table below is the whole wiring: the acceleration feed-forward reaches either
     the amplifier (afc) or the velocity-loop input (afv), or nothing (off); without the
     controller (``controlled=False``) the arm's motor torque is the constant zero signal.

@@ -1,8 +1,8 @@
 """Where does the model disagree with the measurement, and which missing effect explains it?
 
 The selector of ``rx90 diagnose`` (no I/O). It takes joint torque residuals r = τ_measured -
-τ_model (N, 6) [N·m], the :class:`~rx90.model.effect_terms.EffectContext` of the same samples and
-a library of candidate terms (:func:`~rx90.model.effect_terms.candidate_terms`), and
+τ_model (N, 6) [N·m], the :class:`~rx90.model.effects.terms.EffectContext` of the same samples and
+a library of candidate terms (:func:`~rx90.model.effects.terms.candidate_terms`), and
 
 * **locates**: residual rms per joint and regime (velocity reversal, standstill, constant
   velocity, acceleration, high load; early/late for slow drift, with a trend test over time and,
@@ -76,7 +76,7 @@ import numpy as np
 from scipy import stats
 
 from rx90.errors import Rx90Error
-from rx90.model.effect_terms import EffectContext, EffectTerm, N_JOINTS, _segment_slices, travel_since_reversal
+from rx90.model.effects.terms import EffectContext, EffectTerm, N_JOINTS, _segment_slices, travel_since_reversal
 
 REGIMES = ("velocity_reversal", "standstill", "constant_velocity", "acceleration", "high_load", "early", "late")
 FREQUENCY_BANDS_HZ = ((0.0, 1.0), (1.0, 3.0), (3.0, 8.0), (8.0, 15.0), (15.0, 40.0), (40.0, math.inf))

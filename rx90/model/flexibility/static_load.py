@@ -1,6 +1,6 @@
 """Joint stiffness from a static load test: compliances by linear least squares (no I/O).
 
-The impact test (:mod:`rx90.model.flexibility`) sees the arm's modes below 40 Hz, joints 1-4; the
+The impact test (:mod:`rx90.model.flexibility.tap`) sees the arm's modes below 40 Hz, joints 1-4; the
 coupled wrist's transmissions (joints 5, 6) ring far above that band, yet at a seam's corner their
 elasticity moves the focal point by tens of µm. The standard method for an industrial robot's
 joint stiffness (Abele, Weigold & Rothenbücher 2007; Dumas, Caro, Garnier & Furet 2011, "Joint
@@ -18,7 +18,7 @@ at rest
 
     A^T K A (theta - q) = h(q) - J(q)^T w,
 
-h the holding torque (gravity and balancing spring, :meth:`rx90.model.robot.Robot.holding_torque`),
+h the holding torque (gravity and balancing spring, :meth:`rx90.model.arm.robot.Robot.holding_torque`),
 w the wrench at the focal point (world axes: force [N], moment [N·m] about the focal point), J the
 focal point's geometric Jacobian (world axes). Loaded minus unloaded, to first order, with
 C = A^-1 diag(c) A^-T and c_j = 1 / k_j the compliances [rad/(N·m)]:
@@ -64,7 +64,7 @@ import numpy as np
 from scipy.optimize import lsq_linear
 
 from rx90.errors import Rx90Error
-from rx90.model.robot import N_JOINTS, Robot
+from rx90.model.arm.robot import N_JOINTS, Robot
 
 #: A compliance below this many standard deviations is not distinguished from a rigid joint.
 SIGNIFICANCE = 3.0

@@ -71,8 +71,8 @@ import numpy as np
 from scipy.optimize import minimize
 
 from rx90.errors import Rx90Error
-from rx90.model import kinematics as kin
-from rx90.model.robot import Robot
+from rx90.model.arm import kinematics as kin
+from rx90.model.arm.robot import Robot
 
 N_JOINTS = 6
 #: Basic pulsation of the thesis's excitation trajectories [rad/s] (8 s period), thesis 4.4.1.

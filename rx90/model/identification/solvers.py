@@ -28,7 +28,7 @@ ZERO_PRIOR_SCALE = 1e-3  # thesis 4.73: zero priors are replaced by 1e-3 in the 
 
 def column_scale(prior: np.ndarray, zero_replacement: float = ZERO_PRIOR_SCALE) -> np.ndarray:
     """Diagonal of H^(P) (4.73): |prior|, zeros (and tiny values) replaced by ``zero_replacement``
-    (a number, or one per parameter: :attr:`rx90.model.robot.Robot.zero_prior_scale`)."""
+    (a number, or one per parameter: :attr:`rx90.model.arm.robot.Robot.zero_prior_scale`)."""
     h = np.abs(np.asarray(prior, float))
     return np.where(h > zero_replacement, h, zero_replacement)
 
@@ -286,7 +286,7 @@ def cross_validated_rank(blocks: list[RunningLeastSquares], *, prior: np.ndarray
     Leave one block out: solve the truncated SVD with null-space shaping on the others for every r,
     and take the squared residual each solution leaves on the held-out block (row-scaled units).
     ``always``: rows in every fold's training set and never held out (measured parameter values,
-    :meth:`rx90.model.problem.Problem.add_measured_values`).
+    :meth:`rx90.model.identification.problem.Problem.add_measured_values`).
     Returns (errors (n_blocks, r_max) with errors[k, r - 1] the residual on block k with r singular
     values, r_max the smallest fold rank; the numerical rank of the whole problem).
     """

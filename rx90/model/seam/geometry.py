@@ -23,7 +23,7 @@ import numpy as np
 
 from rx90.config import SeamConfig
 from rx90.errors import Rx90Error
-from rx90.model.cartesian import CartesianPath, path_frame, path_frames, ramped_sine_profile
+from rx90.model.seam.cartesian import CartesianPath, path_frame, path_frames, ramped_sine_profile
 
 _SAMPLES_PER_BLEND = 2000  # arc-length table of a blend (speed error ~1e-5)
 

@@ -1,6 +1,6 @@
 """Joint friction models of the Staubli RX90B (thesis chapter 3): sliding, pre-sliding, temperature.
 
-Pure numpy plus numba (the sliding laws are :mod:`rx90.model.friction_laws`'s, shared with the
+Pure numpy plus numba (the sliding laws are :mod:`rx90.model.friction.laws`'s, shared with the
 closed loop's kernels), no I/O. Units are SI on the joint side: velocities in rad/s, torques in N·m,
 temperatures in kelvin inside (degrees Celsius only at the edges, via :func:`celsius_to_kelvin`).
 
@@ -77,8 +77,8 @@ import numba
 import numpy as np
 
 from rx90.errors import Rx90Error
-from rx90.model import friction_laws as laws
-from rx90.model.interpolation import hermite_weights
+from rx90.model.friction import laws
+from rx90.model.numerics.interpolation import hermite_weights
 
 __all__ = [
     "GearFriction",
@@ -127,15 +127,15 @@ def _check_positive(name: str, value: float) -> None:
 def _stribeck_shape(qd_abs: np.ndarray, stribeck_velocity: float, power: float) -> np.ndarray:
     """exp(-(|q̇|/q̇_s)^δ), the asperity (Stribeck) decay of thesis (3.35), (3.40), (3.46).
 
-    The law of :func:`rx90.model.friction_laws.stribeck_decay` (the closed loop's kernel).
+    The law of :func:`rx90.model.friction.laws.stribeck_decay` (the closed loop's kernel).
     """
     return np.asarray(laws.stribeck_shape(qd_abs, float(stribeck_velocity), float(power)), dtype=float)
 
 
 def _viscous_shape(kind: float, qd_abs: np.ndarray, shape: float) -> np.ndarray:
-    """f(|q̇|) per unit magnitude for a viscous law of :mod:`rx90.model.friction_laws` (thesis 3.2, 3.72b/c).
+    """f(|q̇|) per unit magnitude for a viscous law of :mod:`rx90.model.friction.laws` (thesis 3.2, 3.72b/c).
 
-    0 at q̇ = 0; the closed loop's kernel evaluates the same law (:func:`~rx90.model.friction_laws.viscous_law`).
+    0 at q̇ = 0; the closed loop's kernel evaluates the same law (:func:`~rx90.model.friction.laws.viscous_law`).
     """
     return np.asarray(laws.viscous_shape(kind, float(shape), qd_abs), dtype=float)
 

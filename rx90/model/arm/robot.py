@@ -36,8 +36,8 @@ import pinocchio as pin
 
 from rx90.config import Body, ClassicModel, Friction, RobotConfig, Transform, load_robot_config
 from rx90.errors import Rx90Error
-from rx90.model import kinematics as kin
-from rx90.model.friction import JointFriction, lugre_damping_from_ratio, model_from_dict, presliding_factor
+from rx90.model.arm import kinematics as kin
+from rx90.model.friction.models import JointFriction, lugre_damping_from_ratio, model_from_dict, presliding_factor
 
 LINK_PARAMETER_NAMES = ("m", "msx", "msy", "msz", "Jxx", "Jyy", "Jzz", "Jxy", "Jxz", "Jyz")
 # Pinocchio's dynamic parameters are [m, mx, my, mz, Ixx, Ixy, Iyy, Ixz, Iyz, Izz]; this maps the
@@ -158,7 +158,7 @@ class Robot:
         #: factor on the config's pre-sliding stiffness c0 (identified from the data, params/1 metadata)
         self.presliding_scale = 1.0
         #: per friction model, on top of ``presliding_scale``: fitted on the tracking error at the
-        #: reversals (``rx90 fit-tracking``, :mod:`rx90.model.tracking_fit`); ones by default
+        #: reversals (``rx90 fit-tracking``, :mod:`rx90.model.closed_loop.tracking_fit`); ones by default
         self.presliding_model_factors = np.ones(len(self.friction.model_keys))
         #: controller settings that differ from the config's (``rx90 fit-tracking`` chose them from a
         #: log: computation_delay, setpoint_velocity); the closed loop applies them over the config
@@ -251,7 +251,7 @@ class Robot:
         """(n,) the column scale (thesis 4.73) of a parameter whose prior is zero: the thesis's 1e-3
         (SI), but 1 % of T_max for a drive offset ``tau_off`` (a torque: at 1e-3 N·m its direction
         would rank among the weakest whatever the data, and be truncated toward the prior)."""
-        from rx90.model.identification import ZERO_PRIOR_SCALE
+        from rx90.model.identification.solvers import ZERO_PRIOR_SCALE
 
         scale = np.full(self.n_parameters, ZERO_PRIOR_SCALE)
         index = self.n_parameters - len(self.friction.linear_names)
@@ -583,9 +583,9 @@ class Robot:
         return held[0] if q.ndim == 1 else held
 
     def controller_settings(self, overrides=None):
-        """The closed loop's :class:`rx90.model.controller.ControllerSettings`: the config's controller,
+        """The closed loop's :class:`rx90.model.controller.cascade.ControllerSettings`: the config's controller,
         then ``controller_overrides`` (fitted), then ``overrides``."""
-        from rx90.model.controller import ControllerSettings
+        from rx90.model.controller.cascade import ControllerSettings
 
         return ControllerSettings.from_config(self.config, {**self.controller_overrides, **dict(overrides or {})})
 
@@ -615,12 +615,12 @@ class Robot:
         """Pre-sliding factor φ (N, n_models) of the friction models along a sampled motion.
 
         The configured pre-sliding (``friction.presliding.model``, or ``mode``) of the closed loop,
-        for the regressor and inverse dynamics (:func:`rx90.model.friction.presliding_factor`);
+        for the regressor and inverse dynamics (:func:`rx90.model.friction.models.presliding_factor`);
         c1 from (3.79) at each stretch's first pose, as the closed loop takes it at its start.
         ``segment`` (N,) ints splits the samples into contiguous stretches; ``periodic`` (a bool,
         or a mapping segment label -> bool) says which are whole periods. ``stiffness_factor``
         scales the configured c0 (and c1 with it, 3.79); ``level_offset`` (n_models,) [N·m] adds
-        a constant level to each model's g (see :func:`rx90.model.friction.presliding_factor`).
+        a constant level to each model's g (see :func:`rx90.model.friction.models.presliding_factor`).
         """
         q, qd, qdd = _as_samples(q, qd, qdd)
         cfg = self.config.friction.presliding
@@ -822,13 +822,13 @@ def build_arm(config: RobotConfig) -> tuple[kin.DHChain, list[Body]]:
 
     DH configs: the table (modified, or standard regrouped) and the config's ``links``. URDF
     configs (``kinematics.convention: urdf``): the exact modified-DH description of the URDF's
-    joints and its inertial elements, in the URDF link frames (:mod:`rx90.model.urdf`); links given
+    joints and its inertial elements, in the URDF link frames (:mod:`rx90.model.arm.urdf`); links given
     in the config (a copy made by a Robot) take precedence. Closed-form IK is checked lazily: a
     chain that is not of the PUMA type serves everything but seams (:func:`kin.ik` says why).
     """
     k = config.kinematics
     if k.convention == "urdf":
-        from rx90.model.urdf import arm_from_urdf
+        from rx90.model.arm.urdf import arm_from_urdf
 
         if config.urdf_xml is None:
             raise Rx90Error("the URDF has not been read; load the robot config with rx90.config.load_robot_config",

@@ -2,7 +2,7 @@
 
 Scalar numba kernels that the closed loop's friction block (:mod:`rx90.model.closed_loop.kernels`)
 calls per model and step, and numpy ufuncs built from the same kernels that the vectorised models
-of :mod:`rx90.model.friction` use for their regressor columns, so both evaluate the same
+of :mod:`rx90.model.friction.models` use for their regressor columns, so both evaluate the same
 arithmetic. SI units: speeds |q̇| [rad/s], torques [N·m]. Pure, no I/O.
 
 * Stribeck (asperity) decay, thesis (3.35), (3.40), (3.46), (3.72a)::

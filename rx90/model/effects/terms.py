@@ -1,6 +1,6 @@
 """Candidate effects for ``rx90 diagnose``: identifiable augmentations of the robot model.
 
-The library of candidate terms, separate from the selector (:mod:`rx90.model.diagnosis`), in the
+The library of candidate terms, separate from the selector (:mod:`rx90.model.diagnosis.selector`), in the
 shape of pysindy's feature libraries: every term builds its column names and its columns from one
 list of :class:`EffectColumn` (name + column function), so names and columns cannot drift apart.
 Each term is an *engineer's approximation* that can be fitted to torque residuals, linear in its
@@ -256,7 +256,7 @@ def _as_2d(x, n: int | None = None, name: str = "array") -> np.ndarray:
 def effect_context(robot, *, t, q, qd, qdd, segment=None, q_measured=None, qdd_wide=None, temperature=None,
                    sample_rate_hz: float | None = None, presliding=None,
                    presliding_at: Callable[..., np.ndarray] | None = None) -> EffectContext:
-    """Build the context of the base model ``robot`` (a :class:`~rx90.model.robot.Robot`) along a motion.
+    """Build the context of the base model ``robot`` (a :class:`~rx90.model.arm.robot.Robot`) along a motion.
 
     ``t`` (N,) [s]; ``q``, ``qd``, ``qdd`` (N, 6); ``segment`` (N,) ints (default one segment);
     ``q_measured`` defaults to ``q``, ``qdd_wide`` to ``qdd``; ``temperature`` (N, 6) [°C] or None;

@@ -1,6 +1,6 @@
 """Physically consistent identification: least squares under pseudo-inertia LMIs, pulled toward priors.
 
-The companion of the scaled truncated SVD (:mod:`rx90.model.identification`, thesis 4.3). The same
+The companion of the scaled truncated SVD (:mod:`rx90.model.identification.solvers`, thesis 4.3). The same
 row-scaled least-squares problem ||A p - b||² (4.35, 4.67-4.68) is solved, but over the set of
 physically consistent parameter vectors only:
 
@@ -9,7 +9,7 @@ physically consistent parameter vectors only:
   about the link origin, I the 3x3 inertia about the origin [kg·m²], h = (msx, msy, msz) [kg·m],
   m [kg]; D a per-link scale (see :func:`pseudo_inertia_scale`). P ≻ 0 is equivalent to a
   positive mass and an inertia about the centre of mass that is positive definite and obeys the
-  strict triangle inequality, i.e. what :func:`rx90.model.identification.link_realisability` and
+  strict triangle inequality, i.e. what :func:`rx90.model.identification.solvers.link_realisability` and
   Pinocchio require. A link whose prior mass is zero (PUMA 560 link 1) stays massless: m = 0 and
   h = 0 are imposed and only Σ ⪰ margin·D² is kept.
 - motor inertias, the viscous and Coulomb/asperity friction magnitudes and the spring stiffness are
@@ -55,7 +55,7 @@ from typing import Sequence
 import numpy as np
 
 from rx90.errors import Rx90Error
-from rx90.model.identification import RunningLeastSquares, FittedParameters, link_realisability, structural_rank
+from rx90.model.identification.solvers import RunningLeastSquares, FittedParameters, link_realisability, structural_rank
 
 LINK_SIZE = 10  # m, msx, msy, msz, Jxx, Jyy, Jzz, Jxy, Jxz, Jyz (thesis 4.20)
 
@@ -350,7 +350,7 @@ class ConsistentIdentifier(FittedParameters):
 
         ``R`` (n, n) any square factor with RᵀR = AᵀA of the row-scaled regressor A (not column
         scaled), ``z`` = Qᵀb; ``prior`` (n,) SI; ``column_scale`` (n,) the diagonal of H^(P) (4.73,
-        :func:`rx90.model.identification.column_scale`); ``link_slices`` ten entries per link;
+        :func:`rx90.model.identification.solvers.column_scale`); ``link_slices`` ten entries per link;
         ``nonnegative`` / ``nonpositive`` indices; ``null_basis`` (n, k) orthonormal directions of the
         scaled space the prior decides (default: derived from R, see ``threshold``);
         ``residual_offset`` ||b||² outside the range of Q, ``n_rows`` the number of rows of A.

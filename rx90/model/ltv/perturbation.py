@@ -12,7 +12,7 @@ linearised equations of motion (5.5)::
 
 with M0 = M^N(q0) [kg·m²] (arm and rotors, 4.13), C0 = dT/dqd [N·m·s/rad] and the stiffness
 K0 + N0 + G0 = dT/dq [N·m/rad] (gravity, dynamic stiffening and the compensation spring), from
-:meth:`rx90.model.robot.Robot.linearise` (Pinocchio's analytical RNEA derivatives). Friction is not
+:meth:`rx90.model.arm.robot.Robot.linearise` (Pinocchio's analytical RNEA derivatives). Friction is not
 linearised: it stays a nonlinear block acting on the actual velocity, so the net torque is
 T^(N) = T^(m) + T^(x) - T^(f). With x_ss = (dq, dqd) and u_ss = dT^(N) the state space (5.7)-(5.10)::
 
@@ -75,8 +75,8 @@ qd_ref, n_points=300) -> LTVModel``, ``LTVModel`` (``interpolate``, ``tip_output
 ``A_ss``, ``B_ss``, ``C_ss``, ``G_ss``, ``to_arrays``, ``from_arrays``), ``LTVArm``,
 ``simulate_perturbation(*, robot, ltv, q_ref, t_ref, qd_ref, ...) -> LTVSimulationResult``,
 ``validity(result)``, ``LinearisationWarning``, ``DEFAULT_POINTS``; ``LTVSensitivityArm`` (perturbation
-columns along one run, for :mod:`rx90.model.bands`), ``SharedStart`` (a state several runs share,
-for the speed sweeps of :mod:`rx90.model.speed`); per-parameter tensors:
+columns along one run, for :mod:`rx90.model.seam.bands`), ``SharedStart`` (a state several runs share,
+for the speed sweeps of :mod:`rx90.model.seam.speed`); per-parameter tensors:
 ``parameter_tensors(robot, q0, qd0, qdd0)``, ``LTVModel.with_parameters(robot)``,
 ``kinematics_hash(robot)``, ``tip_terms(robot, q)``, ``dynamics_terms(model, data, q, qd, qdd)``.
 
@@ -138,9 +138,9 @@ from rx90.model.closed_loop import (
     step_end,
     time_series_value,
 )
-from rx90.model.controller import BUS_WIDTH, KIND_MICRO_INTERPOLATOR, N_JOINTS
-from rx90.model.interpolation import hermite_weights
-from rx90.model.robot import Robot
+from rx90.model.controller.cascade import BUS_WIDTH, KIND_MICRO_INTERPOLATOR, N_JOINTS
+from rx90.model.numerics.interpolation import hermite_weights
+from rx90.model.arm.robot import Robot
 
 #: Default number of linearisation points (thesis 5.4.2).
 DEFAULT_POINTS = 300
@@ -895,7 +895,9 @@ def _kernel_sources_digest() -> int:
     in; as a closure constant this number is part of the cache key (numba hashes closure
     variables), so an edited engine recompiles the loop.
     """
-    from rx90.model import closed_loop, controller, friction_laws
+    from rx90.model import closed_loop
+    from rx90.model.controller import cascade as controller
+    from rx90.model.friction import laws as friction_laws
     from rx90.model.closed_loop import blocks, kernels
 
     digest = hashlib.sha256()
@@ -1296,11 +1298,11 @@ class LTVArm:
 class SharedStart:
     """The closed loop's state at tick ``ticks`` shared by LTV runs that agree up to it.
 
-    The runs of one seam at several speeds (:mod:`rx90.model.speed`) stand still under control
+    The runs of one seam at several speeds (:mod:`rx90.model.seam.speed`) stand still under control
     during the seam's rest before the motion: same robot and controller, same set-points, the
     same LTV matrices at s = 0 - the same closed loop up to the motion's start, to rounding (the
     nominal spline's response to the motion decays by 2 - sqrt(3) per set-point, below 1e-28
-    after the 50 set-points :func:`rx90.model.speed.shared_start` keeps clear of the motion). The
+    after the 50 set-points :func:`rx90.model.seam.speed.shared_start` keeps clear of the motion). The
     first run integrates ticks 0 .. ``ticks`` - 1 and keeps the state (bus, block states, the
     recorded samples); later runs whose inputs up to that tick agree (:meth:`key`: loop tables,
     bus and block states, set-point and noise tables exactly, the LTV tables to ``rtol`` of their

@@ -13,7 +13,7 @@ the payload's frame is the URDF frame of link 6; spring points are in the URDF f
 and 2. The joint angles keep the URDF's zero and sign (q = 0 is the URDF's zero pose).
 
 The chain itself is the exact modified-DH description of the URDF's joint axes
-(:meth:`rx90.model.kinematics.DHChain.from_joint_frames`), so forward kinematics, the spring
+(:meth:`rx90.model.arm.kinematics.DHChain.from_joint_frames`), so forward kinematics, the spring
 geometry and the Pinocchio model are built exactly as for a DH config, and the closed-form
 inverse kinematics is available when that table is of the PUMA type (axis 1 perpendicular to
 axis 2, axes 2 and 3 parallel, three wrist axes meeting in one point); otherwise a seam exits with
@@ -35,7 +35,7 @@ from pydantic import ValidationError
 
 from rx90.config import Body, RobotConfig
 from rx90.errors import ConfigError
-from rx90.model import kinematics as kin
+from rx90.model.arm import kinematics as kin
 
 N_JOINTS = 6
 _REVOLUTE = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0), "JointModelRZ": (0.0, 0.0, 1.0)}
@@ -153,11 +153,11 @@ def urdf_from_config(cfg: RobotConfig) -> str:
     for a modified-DH config the URDF link frames are the config's link frames and the regressor
     columns are equal; for a standard-DH config (whose link frame j lies on axis j+1) the URDF's
     link parameters are those of the joint frames, p_urdf = L p_config with L =
-    :func:`rx90.model.robot.frame_change_matrix` of ``chain.T_joint_link[j]``. The payload, tool,
+    :func:`rx90.model.arm.robot.frame_change_matrix` of ``chain.T_joint_link[j]``. The payload, tool,
     drives, friction and spring are not URDF data: they stay in the YAML. Floats are written with
     17 significant digits (the round trip is exact to rounding).
     """
-    from rx90.model.robot import _build_chain  # one chain construction for DH configs
+    from rx90.model.arm.robot import _build_chain  # one chain construction for DH configs
 
     if cfg.kinematics.convention == "urdf":
         raise ConfigError("the config already takes its arm from a URDF", file=cfg.source, field="kinematics.convention")

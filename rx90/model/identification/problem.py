@@ -8,9 +8,9 @@ each record and each candidate friction model at reversals (``modes``: "switchin
 1. integrates the pre-sliding state along the whole record (:meth:`Robot.presliding_factor`),
 2. builds the regressor (4.29) block by block (overlapping blocks, :func:`filter_blocks`),
 3. passes the torque and every regressor column through the same zero-phase low-pass and
-   decimation (:class:`~rx90.model.parallel_filter.ParallelFilter`, Gautier's parallel filtering),
+   decimation (:class:`~rx90.model.identification.parallel_filter.ParallelFilter`, Gautier's parallel filtering),
 4. scales the rows with 1/T_max of their joint (4.67) and accumulates them, per *time block* of the
-   record, into running QR factors (:class:`~rx90.model.identification.RunningLeastSquares`),
+   record, into running QR factors (:class:`~rx90.model.identification.solvers.RunningLeastSquares`),
 5. keeps per-joint Gram statistics of the filtered rows, so that per-joint residuals of any
    parameter vector follow without the samples, and a thinned copy of the filtered rows for the
    figures. The raw-rate residual of one parameter vector is a second, cheap pass
@@ -30,8 +30,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rx90.errors import Rx90Error
-from rx90.model.identification import RunningLeastSquares, TruncatedSVDIdentifier
-from rx90.model.parallel_filter import ParallelFilter, filter_blocks
+from rx90.model.identification.solvers import RunningLeastSquares, TruncatedSVDIdentifier
+from rx90.model.identification.parallel_filter import ParallelFilter, filter_blocks
 
 N = 6
 #: Regressor rows built at once (samples; x 6 x n_parameters x 8 bytes: 40 MB for the RX90B).
@@ -171,7 +171,7 @@ def build_problem(robot, records: list[Record], modes: list[tuple[str, float]], 
                   block_samples: int = BLOCK_SAMPLES, progress=None) -> Problem:
     """Accumulate the filtered, decimated, row-scaled problem of ``records`` for each friction ``mode``.
 
-    ``robot``: a :class:`~rx90.model.robot.Robot` (its regressor and pre-sliding factor). The decimated rows of all records are split into
+    ``robot``: a :class:`~rx90.model.arm.robot.Robot` (its regressor and pre-sliding factor). The decimated rows of all records are split into
     ``n_time_blocks`` contiguous time blocks (none straddles two records) for the cross-validation.
     """
     if not records:

@@ -23,7 +23,7 @@ value decomposition D = U S W^T (rows: time and joint, weighted per joint by the
 response is the LTV closed loop (thesis 5.3) with T^(x) = -Φ0 δp_i minus the loop without it,
 quantisation off (the sensitivity of the continuous dynamics; rounding is not differentiable).
 
-All k responses in one pass (:class:`rx90.model.ltv.LTVSensitivityArm`): along the base run the
+All k responses in one pass (:class:`rx90.model.ltv.perturbation.LTVSensitivityArm`): along the base run the
 LTV arm (5.5) and the controller are linear in the deviation, so the state transition is the
 base run's - each direction only forces it differently. Its deviation (δq, δq̇ and the controller
 states) is integrated by the base run's ROS2 stages, sharing per step the interpolation of M0,
@@ -55,10 +55,10 @@ from scipy.special import ndtr
 
 from rx90.errors import Rx90Error
 from rx90.model.closed_loop import TimeSeriesTorque, friction_block
-from rx90.model.ltv import LinearisationWarning, LTVModel, LTVSensitivityArm, simulate_perturbation
-from rx90.model.robot import Robot
-from rx90.model.seam import SeamPath
-from rx90.model.seam_run import _in_seam_frame, check_rows, seam_path_error
+from rx90.model.ltv.perturbation import LinearisationWarning, LTVModel, LTVSensitivityArm, simulate_perturbation
+from rx90.model.arm.robot import Robot
+from rx90.model.seam.geometry import SeamPath
+from rx90.model.seam.run import _in_seam_frame, check_rows, seam_path_error
 
 #: Residual (relative, root of the energy) of the weighted input torques left out by the k directions.
 ENERGY_TOLERANCE = 0.1
@@ -164,7 +164,7 @@ def path_error_band(robot: Robot, sp: SeamPath, q_ref: np.ndarray, qd_ref: np.nd
     """The ±2σ band of the seam-frame path error of one seam reference (module docstring).
 
     ``ltv_model`` the LTV model of this reference (thesis 5.3; e.g.
-    :func:`rx90.model.speed.speed_ltv_model`); ``covariance`` (n_p, n_p) SI, of ``robot``'s
+    :func:`rx90.model.seam.speed.speed_ltv_model`); ``covariance`` (n_p, n_p) SI, of ``robot``'s
     parameter vector (extra rows of appended effects are ignored); ``nominal_error`` (rows, 3)
     [m] the path error the band is drawn around at the 1 kHz rows of the run (default: the
     LTV run without quantisation). ``simulate_kwargs``: the elastic joints etc. of the run.

@@ -17,8 +17,8 @@ time-scales the path for a speed (the set-point reference as ``rx90 simulate`` b
 q(s) from a cubic spline through one IK solution of the path) and :func:`speed_ltv_model` turns
 the tables into the LTV model of thesis 5.3 at that speed (matrices at every set-point knot by
 linear interpolation in s, the nominal motion q̈0, q⃛0 from the set-point spline as in
-:mod:`rx90.model.ltv`) - no dynamics call per speed. :func:`run_at_speed` simulates it in the
-closed loop (:func:`rx90.model.seam_run.run_one`, same controller, drive and friction blocks).
+:mod:`rx90.model.ltv.perturbation`) - no dynamics call per speed. :func:`run_at_speed` simulates it in the
+closed loop (:func:`rx90.model.seam.run.run_one`, same controller, drive and friction blocks).
 The runs at every speed share the closed loop at rest before the motion (:func:`shared_start`):
 it is integrated once per path, and each speed goes on from its state.
 
@@ -46,9 +46,9 @@ from scipy.interpolate import CubicHermiteSpline
 
 from rx90.config import SeamConfig
 from rx90.errors import Rx90Error
-from rx90.model.cartesian import CartesianPath, joint_velocities, ramped_sine_profile
-from rx90.model.controller import ControllerSettings
-from rx90.model.ltv import (
+from rx90.model.seam.cartesian import CartesianPath, joint_velocities, ramped_sine_profile
+from rx90.model.controller.cascade import ControllerSettings
+from rx90.model.ltv.perturbation import (
     LTVModel,
     NominalTrajectory,
     SharedStart,
@@ -57,9 +57,9 @@ from rx90.model.ltv import (
     model_hash,
     tip_terms,
 )
-from rx90.model.robot import Robot
-from rx90.model.seam import SeamGeometry, SeamPath, seam_path
-from rx90.model.seam_run import SimulationRun, check_joint_speeds, joint_positions, path_frames, run_one
+from rx90.model.arm.robot import Robot
+from rx90.model.seam.geometry import SeamGeometry, SeamPath, seam_path
+from rx90.model.seam.run import SimulationRun, check_joint_speeds, joint_positions, path_frames, run_one
 
 #: Path points of :func:`linearise_path` (equidistant in a mix of path length and joint arc length).
 DEFAULT_PATH_POINTS = 600
@@ -153,9 +153,9 @@ def linearise_path(robot: Robot, seam: SeamConfig, *, radius: float | None = Non
                    reference: tuple[SeamPath, np.ndarray] | None = None) -> PathLinearisation:
     """The s-tables of a seam (module docstring), valid for every speed; ``radius`` [m] for corners.
 
-    q(s): the seam's IK branch (:func:`rx90.model.seam_run.joint_positions`, checked for reach and
+    q(s): the seam's IK branch (:func:`rx90.model.seam.run.joint_positions`, checked for reach and
     the wrist singularity) at the set-points of the seam's own speed, with q'(s) = J^-1 dx/ds from
-    the set-point twist per unit of path (:func:`rx90.model.cartesian.joint_velocities`).
+    the set-point twist per unit of path (:func:`rx90.model.seam.cartesian.joint_velocities`).
     Path points: ``n_points`` equidistant in (s / L + joint arc length / total) / 2, so corners
     get dense points. Cost: ten RNEA-derivative calls and one Jacobian per point.
     ``reference``: (seam path, q_ref) of this seam and radius at any speed, already computed
@@ -219,7 +219,7 @@ def speed_reference(path: PathLinearisation, robot: Robot, speed: float) -> tupl
     """The seam's set-point reference at ``speed`` [m/s]: (seam path, q_ref, qd_ref) as ``rx90 simulate`` has it.
 
     The ramped-sine profile of the seam file at this speed (thesis 5.4; the same timing as
-    :func:`rx90.model.seam.seam_path`), q_ref = q(s(t)) and qd_ref = q'(s) ṡ from the path's joint
+    :func:`rx90.model.seam.geometry.seam_path`), q_ref = q(s(t)) and qd_ref = q'(s) ṡ from the path's joint
     Hermite spline and slopes, checked against the joint speed limits; the seam frame along s.
     """
     seam = path.seam
@@ -270,7 +270,7 @@ def shared_start(path: PathLinearisation, robot: Robot) -> SharedStart | None:
 
     Ticks of the velocity loop up to :data:`START_CLEARANCE_SETPOINTS` set-points before the
     seam's motion starts (``rest_before``); None when the rest is shorter. One per path
-    linearisation (:class:`rx90.model.ltv.SharedStart` checks that a run agrees before it reuses it).
+    linearisation (:class:`rx90.model.ltv.perturbation.SharedStart` checks that a run agrees before it reuses it).
     """
     if path.start is None:
         seam = path.seam
@@ -335,7 +335,7 @@ def run_at_speed(robot: Robot, seam: SeamConfig, path: PathLinearisation, speed:
 
     ``method`` "ltv": the LTV arm of :func:`speed_ltv_model` (the fast path); "nonlinear": the
     Pinocchio arm on the same reference. Evaluated as ``rx90 simulate`` does
-    (:func:`rx90.model.seam_run.run_one`: path error, stretches, following-error trip).
+    (:func:`rx90.model.seam.run.run_one`: path error, stretches, following-error trip).
     """
     reference = speed_reference(path, robot, speed)
     loader = None
@@ -343,7 +343,7 @@ def run_at_speed(robot: Robot, seam: SeamConfig, path: PathLinearisation, speed:
         model = speed_ltv_model(path, robot, *reference)
         loader = lambda expected_nominal_hash: model  # noqa: E731  (checked by simulate_perturbation)
     run = run_one(robot, seam, seed=seed, method=method, ltv_loader=loader, check=check, reference=reference)
-    run.summary["reference"] = "speed-scaled path (rx90.model.speed)"
+    run.summary["reference"] = "speed-scaled path (rx90.model.seam.speed)"
     return run
 
 

@@ -30,11 +30,11 @@ import pandas as pd
 
 from rx90.config import SeamConfig
 from rx90.errors import Rx90Error
-from rx90.model import effect_terms as et
-from rx90.model.cartesian import joint_velocities, path_frames
+from rx90.model.effects import terms as et
+from rx90.model.seam.cartesian import joint_velocities, path_frames
 from rx90.model.closed_loop import FrictionChange, SimulationResult, TimeSeriesTorque, simulate
-from rx90.model.controller import ControllerSettings
-from rx90.model.ltv import (
+from rx90.model.controller.cascade import ControllerSettings
+from rx90.model.ltv.perturbation import (
     DEFAULT_POINTS,
     LinearisationWarning,
     LTVModel,
@@ -45,8 +45,8 @@ from rx90.model.ltv import (
     nominal_hash,
     simulate_perturbation,
 )
-from rx90.model.robot import Robot
-from rx90.model.seam import SeamPath, seam_path, seam_start
+from rx90.model.arm.robot import Robot
+from rx90.model.seam.geometry import SeamPath, seam_path, seam_start
 
 RECORD_RATE_HZ = 1000.0  # the simulation/1 table's rate [Hz]
 #: Sample rate of the LTV-versus-nonlinear comparison (as ``rx90 simulate``'s table) [Hz].
@@ -177,8 +177,8 @@ def effects_in_loop(robot: Robot, effects, t_ref: np.ndarray, q_ref: np.ndarray,
 
     ``effects`` [(term, values)] (:func:`rx90.pipeline.models.load_appended_effects`); None when
     empty (the simulation then runs exactly as for a plain model). Two parts
-    (:func:`rx90.model.effect_terms.native_friction_split`, the mapping table in
-    :mod:`rx90.model.effect_terms`):
+    (:func:`rx90.model.effects.terms.native_friction_split`, the mapping table in
+    :mod:`rx90.model.effects.terms`):
 
     * **native**: Coulomb and direction-dependent levels, and a viscous offset where the term's
       shape is exactly a viscous magnitude, change the friction block's rows once when the loop
@@ -190,9 +190,9 @@ def effects_in_loop(robot: Robot, effects, t_ref: np.ndarray, q_ref: np.ndarray,
     * **disturbance**: the rest as a time-indexed plant torque T^(x)(t) = -τ_effect(t) [N·m]
       (:class:`~rx90.model.closed_loop.TimeSeriesTorque`, carrying the native change with it),
       τ_effect evaluated once, before the simulation, along the *reference motion*: the nominal
-      spline q0(t) through the 250 Hz set-points (:class:`rx90.model.ltv.NominalTrajectory`, the
+      spline q0(t) through the 250 Hz set-points (:class:`rx90.model.ltv.perturbation.NominalTrajectory`, the
       reference of the perturbation method) with its q̇0, q̈0, at the 4 kHz velocity-loop instants
-      (:func:`rx90.model.effect_terms.effect_torque_along_motion`, the base model's context),
+      (:func:`rx90.model.effects.terms.effect_torque_along_motion`, the base model's context),
       linear in t in between. Sign: the terms are fitted as measured = model + τ_effect, so the
       motors must supply τ_effect on top of the model: the plant gets -τ_effect.
 
@@ -266,7 +266,7 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
     (:func:`_focal_points`), the table adds the resolver-side view ``resolver_error_x..z`` (the
     focal point of the motor angles, what a robot log shows) and ``q_motor1..6``, and the
     summary the static sag (:func:`static_sag`). ``reference``: (seam path, q_ref, qd_ref) made
-    elsewhere (e.g. the speed-scaled reference of :func:`rx90.model.speed.speed_reference`) instead
+    elsewhere (e.g. the speed-scaled reference of :func:`rx90.model.seam.speed.speed_reference`) instead
     of :func:`joint_path` at ``speed``, ``radius``.
     """
     if reference is None:
@@ -440,7 +440,7 @@ def simulate_ltv(robot: Robot, seam: SeamConfig, sp: SeamPath, q_ref: np.ndarray
     q_ref, joint_error, motor_torque, ..., emergency_stop); its ``tcp_position`` comes from the
     LTV output equation. With ``check`` the nonlinear model runs on the same reference and seed:
     ``result.check`` holds :func:`compare_with_nonlinear`'s numbers plus both run times [s].
-    A :class:`~rx90.model.ltv.LinearisationWarning` is issued when the perturbation leaves the
+    A :class:`~rx90.model.ltv.perturbation.LinearisationWarning` is issued when the perturbation leaves the
     linearisation's range. ``extra_torque``: the effects a diagnosis appended to the model
     (:func:`effects_in_loop`): a time-indexed disturbance T^(x)(t)
     (:class:`~rx90.model.closed_loop.TimeSeriesTorque`, evaluated along the reference) and/or a

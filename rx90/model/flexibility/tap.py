@@ -33,7 +33,7 @@ Estimation (:func:`fit_flexibility`), output error through the closed loop:
    accelerometer signals with the measured ones over ``window_s`` after the impact, both
    low-passed at the band's top (zero-phase 4th-order Butterworth): the rotors' pre-sliding
    rings and the coupled wrist's transmissions (5, 6: 60-110 Hz on the virtual RX90B, measured by
-   the static load test instead, :mod:`rx90.model.stiffness`) lie above it. The closed loop, not a locked-rotor
+   the static load test instead, :mod:`rx90.model.flexibility.static_load`) lie above it. The closed loop, not a locked-rotor
    idealisation, so the velocity loop's damping of the rotor and the pose's gravity are in the
    model. Std of the estimates from the Gauss-Newton covariance with the residual's variance.
 4. The verdict: a candidate whose fitted mode sqrt(k_j / M_jj) at its most compliant tap pose
@@ -49,9 +49,9 @@ Estimation (:func:`fit_flexibility`), output error through the closed loop:
    corner by a quasi-static bound (peak inertial torque over stiffness; the same bound gives
    84 µm for joint 4 where the closed loop shows 17 µm); the wrist's 5 and 6 (60-110 Hz) by up
    to 60-90 µm at corners by that bound: the static load test measures them
-   (:mod:`rx90.model.stiffness`) and the closed loop makes them elastic as a pair
+   (:mod:`rx90.model.flexibility.static_load`) and the closed loop makes them elastic as a pair
    (:func:`rx90.model.closed_loop.check_elasticity`). Their stiffness (and, as a
-   cross-check, every joint's) comes from a static load test instead (:mod:`rx90.model.stiffness`,
+   cross-check, every joint's) comes from a static load test instead (:mod:`rx90.model.flexibility.static_load`,
    ``rx90 fit-flexibility --static``), outside any band.
 
 Pure functions and small classes; no I/O (the stage is :mod:`rx90.pipeline.fit_flexibility`).
@@ -68,14 +68,14 @@ from scipy.optimize import least_squares
 
 from rx90.errors import Rx90Error
 from rx90.model.closed_loop import SumTorque, TimeSeriesTorque, simulate, transmission_substeps
-from rx90.model.robot import N_JOINTS, Robot
+from rx90.model.arm.robot import N_JOINTS, Robot
 
 GRAVITY_WORLD = np.array([0.0, 0.0, -9.81])
 MIN_PEAK_HZ = 2.0  # below: the servo's own position-loop dynamics, not a structural mode
 #: Upper end of the band searched and fitted [Hz]: the arm's joint modes (thesis 5.4.1: about
 #: 10 Hz) sit below it; above it the stuck rotors' pre-sliding springs c0 ring (about 90 Hz on
 #: the wrist), a friction effect rather than the transmission's, and the coupled wrist's stiff
-#: transmissions (joints 5, 6), which the static load test measures (rx90.model.stiffness).
+#: transmissions (joints 5, 6), which the static load test measures (rx90.model.flexibility.static_load).
 MAX_MODE_HZ = 40.0
 DEFAULT_WINDOW_S = 1.5
 PRE_IMPACT_S = 0.01  # the fit window starts this long before the hammer's peak

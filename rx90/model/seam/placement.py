@@ -17,7 +17,7 @@ fixture does.
 This module is pure (no I/O): it validates a cell mapping (:func:`parse_cell`; the stage reads
 the YAML), expands it into placements, parses a speed grid (:func:`speed_grid`), moves a seam
 (:func:`place_seam`), evaluates one seam run at one speed and placement into one sweep/1 row
-(:func:`evaluate_row`, the nonlinear closed loop of :func:`rx90.model.seam_run.run_one`), and
+(:func:`evaluate_row`, the nonlinear closed loop of :func:`rx90.model.seam.run.run_one`), and
 reduces the rows to the highest feasible speed per seam and placement and the best placement
 (:func:`highest_feasible_speeds`, :func:`best_placement`).
 
@@ -54,8 +54,8 @@ from pydantic import BeforeValidator, Field, ValidationError, field_validator, m
 
 from rx90.config import Angles, Position, SeamConfig, Transform, _Strict, _validation_error, quantity
 from rx90.errors import Rx90Error
-from rx90.model.robot import Robot
-from rx90.model.seam_run import run_one
+from rx90.model.arm.robot import Robot
+from rx90.model.seam.run import run_one
 
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")
 _LENGTH_AXES = ("x", "y", "z")
@@ -349,7 +349,7 @@ def evaluate_row(robot: Robot, seam: SeamConfig, placement: Placement, speed: fl
                  placement_index: int = 0, refined: bool = False, seed: int = 0, effects=()) -> dict:
     """One sweep/1 row: ``seam`` at path speed ``speed`` [m/s] with the workpiece at ``placement``.
 
-    The moved seam goes through :func:`rx90.model.seam_run.run_one` (nonlinear closed loop; its
+    The moved seam goes through :func:`rx90.model.seam.run.run_one` (nonlinear closed loop; its
     checks before simulating: IK branch at the start, joint limits, wrist singularity, joint
     speeds). A failed check gives status ``unreachable`` and its reason; any other exception
     ``failed`` with its type and message, so one bad run never loses the sweep. Columns: verdict

@@ -106,7 +106,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from rx90.errors import Rx90Error
-from rx90.model.robot import Robot
+from rx90.model.arm.robot import Robot
 
 #: the cabinet's options the fit chooses between: computation delay [ticks] x interpolator tangents
 CONTROLLER_CHOICES = tuple({"computation_delay": delay, "setpoint_velocity": tangents}
@@ -117,7 +117,7 @@ GRID = tuple(float(2.0 ** (k / 2.0)) for k in range(-4, 5))
 GAIN_FIELDS = ("kv", "kp")
 #: common factors tried on each of them (geometric; the cabinet's gains are within a few per cent of nominal)
 GAIN_GRID = tuple(float(1.04 ** k) for k in (-1, 0, 1))
-#: per-joint settings a factor may be fitted on (gains and filter time constants, rx90.model.controller)
+#: per-joint settings a factor may be fitted on (gains and filter time constants, rx90.model.controller.cascade)
 GAIN_FIELDS_KNOWN = ("kp", "ki", "kv", "tau_in", "tau_fb", "tau_out", "tau_ff")
 #: the closed loop's pre-sliding laws compared, each with its own c0 fit (:func:`fit_tracking`); on a
 #: tie the first (the thesis's LuGre) is kept
@@ -637,7 +637,7 @@ def fit_tracking(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.nda
     """:func:`choose_controller`, then :func:`fit_gains` (``gain_fields``; none: skipped) with the chosen
     option (both with the robot's own pre-sliding law), then :func:`fit_presliding` with both for each
     of ``laws`` and :func:`choose_law`. ``robot`` is not changed."""
-    from rx90.model.controller import ControllerSettings
+    from rx90.model.controller.cascade import ControllerSettings
 
     records = _records(robot, records)
     gain_fields = _checked_fields(gain_fields) if gain_fields else []

@@ -57,7 +57,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from rx90.errors import Rx90Error
-from rx90.model.friction import (
+from rx90.model.friction.models import (
     BearingFriction,
     ClassicFriction,
     GearFriction,
