@@ -16,6 +16,8 @@ import pytest
 
 from rx90.errors import Rx90Error
 from rx90.model import closed_loop as cl
+from rx90.model.closed_loop import kernels
+from rx90.model.closed_loop import blocks
 from rx90.model.seam.cartesian import joint_reference, ramped_sine_profile, thesis_straight_line
 from rx90.model.closed_loop import build_closed_loop, simulate
 from rx90.model.controller.cascade import ControllerSettings, micro_interpolate
@@ -110,28 +112,28 @@ def test_friction_kernels_match_the_reference_friction_functions(rx90b):
     pf = loop.params[loop.block_index("friction")]
     friction = rx90b.friction
     c0 = np.asarray(rx90b.config.friction.presliding.stiffness)
-    c1 = pf[cl.FR_C1, :7]
+    c1 = pf[blocks.FR_C1, :7]
     rng = np.random.default_rng(4)
     for m, key in enumerate(friction.model_keys):
         model = friction.models[key]
         for w, z in zip(rng.uniform(-0.5, 0.5, 5), rng.uniform(-2e-5, 2e-5, 5)):
-            g, stribeck_term = cl._asperity_level(pf, m, w)
-            torque, _ = cl._model_friction(pf, m, w, cl.friction_state(z), g, stribeck_term)
+            g, stribeck_term = kernels.asperity_level(pf, m, w)
+            torque, _ = kernels.model_friction(pf, m, w, kernels.friction_state(z), g, stribeck_term)
             expected = lugre_torque(z, w, friction=model, stiffness=c0[m], damping=c1[m])
             assert torque == pytest.approx(float(expected), rel=1e-12, abs=1e-12)
             h = 2.5e-4
-            relaxed = cl._lugre_state(c0[m], z, w * h, g, g)  # constant g: the exact step
+            relaxed = kernels._lugre_state(c0[m], z, w * h, g, g)  # constant g: the exact step
             assert relaxed == pytest.approx(float(lugre_step(z, w, h, friction=model, stiffness=c0[m])), rel=1e-9,
                                             abs=1e-15)
             # steady sliding gives the sliding model (3.71)
             z_ss = np.sign(w) * g / c0[m]
-            steady, _ = cl._model_friction(pf, m, w, cl.friction_state(z_ss), g, stribeck_term)
+            steady, _ = kernels.model_friction(pf, m, w, kernels.friction_state(z_ss), g, stribeck_term)
             assert steady == pytest.approx(float(model.torque(w)), rel=1e-12)
     arctan = build_closed_loop(rx90b, presliding="arctan", q0=np.zeros(6)).params[loop.block_index("friction")]
     for m, key in enumerate(friction.model_keys):
         for w in (-0.3, -2e-6, 1e-7, 0.02):
-            g, stribeck_term = cl._asperity_level(arctan, m, w)
-            torque, _ = cl._model_friction(arctan, m, w, cl.friction_state(), g, stribeck_term)
+            g, stribeck_term = kernels.asperity_level(arctan, m, w)
+            torque, _ = kernels.model_friction(arctan, m, w, kernels.friction_state(), g, stribeck_term)
             assert torque == pytest.approx(float(arctan_presliding(w, friction.models[key], c=1e6)), rel=1e-12)
 
 
@@ -141,7 +143,7 @@ def test_spring_kernel_matches_robot_spring(rx90b):
     for q2 in np.linspace(-2.0, 2.0, 9):
         q = np.zeros(6)
         q[1] = q2
-        assert cl._spring_torque_joint2(ps, q2) == pytest.approx(rx90b.spring_torque(q)[1], rel=1e-12, abs=1e-9)
+        assert kernels._spring_torque_joint2(ps, q2) == pytest.approx(rx90b.spring_torque(q)[1], rel=1e-12, abs=1e-9)
 
 
 def test_wiring_connects_every_input_once_and_routes_the_feedforward(rx90b):

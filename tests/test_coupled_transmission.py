@@ -16,9 +16,8 @@ import scipy.linalg
 from rx90.errors import Rx90Error
 from rx90.model.seam.cartesian import joint_reference, thesis_straight_line
 from rx90.model.closed_loop import (
-    TimeSeriesTorque, _transmission_omega, build_closed_loop, check_elasticity, elastic_rotor_inertia, simulate,
-    transmission_substeps
-)
+    TimeSeriesTorque, build_closed_loop, check_elasticity, simulate, transmission_substeps)
+from rx90.model.closed_loop.blocks import _transmission_omega, elastic_rotor_inertia
 from rx90.model.arm.robot import Robot
 
 WRIST = slice(4, 6)

@@ -65,7 +65,7 @@ def test_regressor_times_parameters_is_the_inverse_dynamics_with_offsets(puma560
 
 
 def test_closed_loop_friction_carries_the_offset(puma560):
-    from rx90.model.closed_loop import FR_OFFSET, friction_block
+    from rx90.model.closed_loop.blocks import FR_OFFSET, friction_block
 
     p = puma560.p_prior.copy()
     p[_offset_index(puma560)] = OFFSETS

@@ -500,6 +500,8 @@ def test_closed_loop_kernels_and_vectorised_models_evaluate_the_same_laws() -> N
     and the vectorised model classes agree to 1e-12 on random velocities, for g (3.72a), f
     (3.72b/c, 3.2) and the sliding torque (switching pre-sliding, 3.68)."""
     from rx90.model import closed_loop as cl
+    from rx90.model.closed_loop import kernels
+    from rx90.model.closed_loop import blocks
     from rx90.model.friction import laws
 
     rng = np.random.default_rng(20)
@@ -507,7 +509,7 @@ def test_closed_loop_kernels_and_vectorised_models_evaluate_the_same_laws() -> N
                                  np.sign(rng.uniform(-1, 1, 20)) * 10.0 ** rng.uniform(-12, -6, 20), [0.0]])
     checked = set()
     for robot in _kernel_robots():
-        pf = cl.friction_block(robot, presliding="switching", q0=np.zeros(6)).params
+        pf = blocks.friction_block(robot, presliding="switching", q0=np.zeros(6)).params
         for m, key in enumerate(robot.friction.model_keys):
             model = robot.friction.models[key]
             checked.add(type(model).__name__ + ("+stribeck" if getattr(model, "has_stribeck", False) else ""))
@@ -515,13 +517,13 @@ def test_closed_loop_kernels_and_vectorised_models_evaluate_the_same_laws() -> N
             g_class = model.asperity_torque(velocities)
             f_class = model.viscous_torque(velocities)
             for i, w in enumerate(velocities):
-                g, term = cl._asperity_level(pf, m, w)
-                kernel_torque, _ = cl._model_friction(pf, m, w, cl.friction_state(), g, term)
-                f_abs, _ = laws.viscous_law(pf[cl.FR_VISC_KIND, m], pf[cl.FR_VISC_MAG, m], pf[cl.FR_VISC_SHAPE, m], abs(w))
+                g, term = kernels.asperity_level(pf, m, w)
+                kernel_torque, _ = kernels.model_friction(pf, m, w, kernels.friction_state(), g, term)
+                f_abs, _ = laws.viscous_law(pf[blocks.FR_VISC_KIND, m], pf[blocks.FR_VISC_MAG, m], pf[blocks.FR_VISC_SHAPE, m], abs(w))
                 assert kernel_torque == pytest.approx(torque[i], rel=1e-12, abs=1e-12), (key, w)
                 assert np.sign(w) * f_abs == pytest.approx(f_class[i], rel=1e-12, abs=1e-15), (key, w)
                 if w != 0.0:  # at rest the classes give the positive-direction level or 0, the kernel the floor
-                    assert g == pytest.approx(max(g_class[i], cl.G_FLOOR), rel=1e-12), (key, w)
+                    assert g == pytest.approx(max(g_class[i], blocks.G_FLOOR), rel=1e-12), (key, w)
     assert checked == {"GearFriction", "BearingFriction", "ClassicFriction", "ClassicFriction+stribeck"}
     # the ufuncs the classes use are the scalar kernels elementwise, NaN in gives NaN out
     speeds = np.abs(velocities)

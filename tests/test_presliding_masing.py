@@ -9,17 +9,21 @@ import pytest
 
 import rx90.model.closed_loop as cl
 
+from rx90.model.closed_loop import kernels
+
+from rx90.model.closed_loop import blocks
+
 C0, G = 2.0e4, 4.0  # N·m/rad, N·m: z_ss = 2e-4 rad
 ZSS = G / C0
 
 
 def _travel(path, state=None):
     """The bristle state along a piecewise-linear path of positions [rad], one kernel call per leg."""
-    state = cl.friction_state() if state is None else state
-    out = [state[cl.FZ_Z]]
+    state = kernels.friction_state() if state is None else state
+    out = [state[blocks.FZ_Z]]
     for a, b in zip(path[:-1], path[1:]):
-        cl._masing_relax(C0, state, b - a, G, G)
-        out.append(state[cl.FZ_Z])
+        kernels._masing_relax(C0, state, b - a, G, G)
+        out.append(state[blocks.FZ_Z])
     return np.array(out), state
 
 
@@ -50,11 +54,11 @@ def test_reversal_branch_is_the_virgin_curve_doubled_and_unloads_at_c0():
     on_branch = expected > -z_top
     np.testing.assert_allclose(z[1:][on_branch], expected[on_branch], rtol=1e-10, atol=1e-16)
     # unloading stiffness dz/dx at the reversal: 1 (c0, the virgin curve's); LuGre's is 1 + z/z_ss
-    s = cl.friction_state()
-    cl._masing_relax(C0, s, top, G, G)
+    s = kernels.friction_state()
+    kernels._masing_relax(C0, s, top, G, G)
     dx = 1e-4 * ZSS
-    cl._masing_relax(C0, s, -dx, G, G)
-    assert (z_top - s[cl.FZ_Z]) / dx == pytest.approx(1.0, rel=1e-3)
+    kernels._masing_relax(C0, s, -dx, G, G)
+    assert (z_top - s[blocks.FZ_Z]) / dx == pytest.approx(1.0, rel=1e-3)
     lugre = cl.kernels._lugre_state(C0, z_top, -dx, G, G)
     assert (z_top - lugre) / dx == pytest.approx(1.0 + z_top / ZSS, rel=1e-3)
     # past the meeting point, tangentially, the outer curve: LuGre's relaxation from -z_top
@@ -76,11 +80,11 @@ def test_an_inner_loop_closes_and_is_wiped_out():
     assert z_loop[-1] == pytest.approx(z_loop[-3], rel=1e-12)
     assert z_loop[-2] < z_loop[-1]
     # memory: both runs remember one reversal (the one at 0.5 z_ss) on the way up to the first
-    assert s_big[cl.FZ_COUNT] == s_inner[cl.FZ_COUNT] == 2
+    assert s_big[blocks.FZ_COUNT] == s_inner[blocks.FZ_COUNT] == 2
     # back beyond the first reversal: all loops closed, the virgin curve again
     z_on, s_on = _travel(np.array([2.5 * ZSS, 4 * ZSS]), s_inner)
     assert z_on[-1] == pytest.approx(ZSS * (1.0 - np.exp(-4.0)), rel=1e-9)
-    assert s_on[cl.FZ_COUNT] == 0
+    assert s_on[blocks.FZ_COUNT] == 0
 
 
 def test_one_step_equals_many_steps():
@@ -97,12 +101,12 @@ def test_deep_dithering_stays_bounded():
     path = np.cumsum(rng.normal(0.0, 0.3 * ZSS, 3000))
     z, s = _travel(path)
     assert np.all(np.abs(z) <= ZSS * (1 + 1e-12))
-    assert 0 <= s[cl.FZ_COUNT] <= cl.MASING_DEPTH
+    assert 0 <= s[blocks.FZ_COUNT] <= blocks.MASING_DEPTH
     # a shrinking dither (nested loops) remembers at most MASING_DEPTH reversals
     amplitudes = ZSS * 0.9 ** np.arange(40)
     nested = np.concatenate([[0.0], *[[a, -a] for a in amplitudes]])
     _, s = _travel(nested)
-    assert s[cl.FZ_COUNT] <= cl.MASING_DEPTH
+    assert s[blocks.FZ_COUNT] <= blocks.MASING_DEPTH
 
 
 # -------------------------------------------------------------------------------- the closed loop with it
@@ -124,7 +128,7 @@ def _zss_at_rest(robot, q0):
     """z_ss = g(0) / c0 per friction model [rad]: the bristle state a start from rest tends to (3.77)."""
     loop = cl.build_closed_loop(robot, presliding="masing", q0=q0)
     pf = loop.params[loop.block_index("friction")]
-    return np.array([cl._asperity_level(pf, m, 0.0)[0] / pf[cl.FR_C0, m] for m in range(len(robot.friction.model_keys))])
+    return np.array([kernels.asperity_level(pf, m, 0.0)[0] / pf[blocks.FR_C0, m] for m in range(len(robot.friction.model_keys))])
 
 
 def _model_coordinates(robot, joint_values):

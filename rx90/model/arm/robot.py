@@ -34,11 +34,14 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from rx90.config import Body, ClassicModel, Friction, RobotConfig, Transform, load_robot_config
+from rx90.config import Body, ClassicModel, Friction, RobotConfig, load_robot_config
 from rx90.errors import Rx90Error
 from rx90.model.arm import kinematics as kin
+from rx90.model.arm.chain import dh_chain, transform_matrix
+from rx90.model.arm.urdf import arm_from_urdf
 from rx90.model.friction.models import JointFriction, lugre_damping_from_ratio, model_from_dict, presliding_factor
 
+ZERO_PRIOR_SCALE = 1e-3  # thesis 4.73: zero priors are replaced by 1e-3 in the column scaling
 LINK_PARAMETER_NAMES = ("m", "msx", "msy", "msz", "Jxx", "Jyy", "Jzz", "Jxy", "Jxz", "Jyz")
 # Pinocchio's dynamic parameters are [m, mx, my, mz, Ixx, Ixy, Iyy, Ixz, Iyz, Izz]; this maps the
 # DESIGN.md order onto Pinocchio's: design[i] = pin[_PIN_FROM_DESIGN[i]].
@@ -46,14 +49,6 @@ _PIN_FROM_DESIGN = np.array([0, 1, 2, 3, 4, 6, 9, 5, 7, 8])
 N_JOINTS = 6
 _REGRESSOR_CHUNK = 1024  # samples per block of the regressor (cache-sized)
 _PIN_FROM_DESIGN_ALL = np.concatenate([10 * j + _PIN_FROM_DESIGN for j in range(N_JOINTS)])
-
-
-def transform_matrix(t: Transform) -> np.ndarray:
-    """4x4 homogeneous matrix of a config transform (R = Rz(yaw) Ry(pitch) Rx(roll))."""
-    out = np.eye(4)
-    out[:3, :3] = pin.rpy.rpyToMatrix(*t.rpy)
-    out[:3, 3] = t.xyz
-    return out
 
 
 def _se3(T: np.ndarray) -> pin.SE3:
@@ -251,8 +246,6 @@ class Robot:
         """(n,) the column scale (thesis 4.73) of a parameter whose prior is zero: the thesis's 1e-3
         (SI), but 1 % of T_max for a drive offset ``tau_off`` (a torque: at 1e-3 N·m its direction
         would rank among the weakest whatever the data, and be truncated toward the prior)."""
-        from rx90.model.identification.solvers import ZERO_PRIOR_SCALE
-
         scale = np.full(self.n_parameters, ZERO_PRIOR_SCALE)
         index = self.n_parameters - len(self.friction.linear_names)
         C = self.friction.coupling_matrix
@@ -828,8 +821,6 @@ def build_arm(config: RobotConfig) -> tuple[kin.DHChain, list[Body]]:
     """
     k = config.kinematics
     if k.convention == "urdf":
-        from rx90.model.arm.urdf import arm_from_urdf
-
         if config.urdf_xml is None:
             raise Rx90Error("the URDF has not been read; load the robot config with rx90.config.load_robot_config",
                             file=config.source, field="kinematics.urdf")
@@ -842,26 +833,7 @@ def build_arm(config: RobotConfig) -> tuple[kin.DHChain, list[Body]]:
             source=str(config.urdf_path),
         )
         return chain, list(config.links) if config.links is not None else bodies
-    return _build_chain(config), list(config.links)
-
-
-def _build_chain(config: RobotConfig) -> kin.DHChain:
-    """The chain of a DH config (modified, or standard regrouped into modified)."""
-    k = config.kinematics
-    common = dict(
-        alpha=np.asarray(k.alpha, float),
-        a=np.asarray(k.a, float),
-        d=np.asarray(k.d, float),
-        theta_offset=np.asarray(k.theta_offset, float),
-        T_world_base=transform_matrix(k.base),
-        T_flange_tool=transform_matrix(config.tool.T_flange_tool),
-        q_min=np.asarray(config.limits.q_min, float),
-        q_max=np.asarray(config.limits.q_max, float),
-        require_closed_form_ik=False,
-    )
-    if k.convention == "standard":
-        return kin.DHChain.from_standard_dh(**common)
-    return kin.DHChain(**common)
+    return dh_chain(config), list(config.links)
 
 
 def _as_samples(*arrays):

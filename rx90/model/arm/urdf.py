@@ -36,6 +36,7 @@ from pydantic import ValidationError
 from rx90.config import Body, RobotConfig
 from rx90.errors import ConfigError
 from rx90.model.arm import kinematics as kin
+from rx90.model.arm.chain import dh_chain
 
 N_JOINTS = 6
 _REVOLUTE = {"JointModelRX": (1.0, 0.0, 0.0), "JointModelRY": (0.0, 1.0, 0.0), "JointModelRZ": (0.0, 0.0, 1.0)}
@@ -157,11 +158,9 @@ def urdf_from_config(cfg: RobotConfig) -> str:
     drives, friction and spring are not URDF data: they stay in the YAML. Floats are written with
     17 significant digits (the round trip is exact to rounding).
     """
-    from rx90.model.arm.robot import _build_chain  # one chain construction for DH configs
-
     if cfg.kinematics.convention == "urdf":
         raise ConfigError("the config already takes its arm from a URDF", file=cfg.source, field="kinematics.convention")
-    chain = _build_chain(cfg)
+    chain = dh_chain(cfg)
     placements = kin.modified_dh_transforms(chain.alpha, chain.a, chain.d, chain.theta_offset)
     T_joint_link = chain.T_joint_link
     lines = ['<?xml version="1.0"?>', f"<robot name={quoteattr(cfg.name)}>",

@@ -1,6 +1,72 @@
 """numba kernels of the closed loop: controller tick, ROS2 stages (plant friction, spring, arm,
 transmissions), Cholesky solves and recording. The friction laws are those of
-:mod:`rx90.model.friction.laws`. See :mod:`rx90.model.closed_loop` for the integration scheme.
+:mod:`rx90.model.friction.laws`.
+
+Closed-loop simulation of the robot: controller, drives, friction, spring and arm (thesis 2.2, 5.2).
+
+The closed-loop model of thesis figs 2.3 and 5.1 is a set of blocks with named signals (the
+controller's in :mod:`rx90.model.controller.cascade`, the plant's here) wired in one place,
+:func:`build_closed_loop`, and run by :func:`simulate` with a fixed-step integrator locked to the
+4 kHz velocity loop.
+
+Plant (thesis 2.4, 3.8, 4.12-4.13), joint side, SI units::
+
+    M^N(q) qdd + c(q, qd) + g(q) + (de_c/dq)^T sigma(q) + T^(f) = T^(m) + T^(x),
+    M^N = M(q) + T^T J^(m) T,     T^(m) = T^T K^(m) i^(m)      (2.5, 2.6)
+
+with the friction T^(f) = C^T T_model(w, z) of the friction models (RX90B: 1-4, a, b, c on the
+model velocities w = C qd, q̇7 = q̇5 + q̇6, thesis 3.49-3.52), each with pre-sliding: LuGre
+(3.70, bristle state z per model, c1 from the damping ratio (3.79) and the model's effective
+inertia 1 / (c_k M^N(q0)^-1 c_k^T)), arctan (3.69), switching (3.68) or off. T^(x) is the hook
+for extra torques (the virtual robot's hidden effects); a hook may also ``bind`` to the wired
+loop to read signals (e.g. the motor currents) and to change slowly varying plant parameters
+between steps (e.g. a viscosity that follows a thermal state), see :class:`ExtraTorque`.
+
+Optional elastic transmissions (``joint_stiffness``, ``joint_damping``: per transmission, e.g.
+those ``rx90 fit-flexibility`` finds on joints 1-4; coupled joints, the RX90B wrist 5-6, elastic
+as a pair): a two-mass model, the rotors (the elastic block J_R of T^T J^(m) T, a 2x2 block on
+the wrist) carrying the motor torque and the friction, spring-dampers on the deflections
+delta = A (theta - q), A = diag(T)^-1 T (the plant's tendons), to the links, which get A^T s
+(:func:`transmission_block`); the resolver and the friction see the rotors. Integrated by the
+same ROS2 stages, the rotors' W (a small symmetric solve; a division on an uncoupled joint)
+including the friction slope and the transmissions' own A^T (D + h K) A.
+
+Integration scheme (one step h = 250 µs per velocity-loop tick, optionally ``substeps``):
+
+* the current is held over the step (the DSP's zero-order hold), so T^(m) is constant in it;
+* arm velocities: ROS2, the two-stage L-stable Rosenbrock-W method (Verwer et al. 1999,
+  gamma = 1 + 1/sqrt(2)) with W = M^N(q0) + gamma h C^T diag(dT_model/dw) C. Second order for
+  any W; putting the friction's velocity derivative in W makes the stiff parts (the arctan
+  transition's 1e6-scale slope, the infinite slope of c_v |w|^(1-delta_v) at w = 0, the LuGre
+  damping c1) linearly implicit, so they neither chatter nor limit the step. With that
+  derivative zero, ROS2 is Heun's method.
+* arm positions: q1 = q0 + h qd0 + h²/2 k1 (the W-method's position stage, second order);
+* LuGre states: (3.70a) is, along the model coordinate, a linear relaxation towards the moving
+  target z_ss = sign g(w) / c0 with rate c0 / g per radian. It is solved by exponential time
+  differencing over the step's own displacement Delta = C (q1 - q0) (the stage point uses
+  h C qd0), with the target linear between its values at the two stage velocities
+  (:func:`_lugre_state`): exact for constant g, stable for any stiffness c0 |w| h / g (about
+  10 at 0.2 rad/s on joint 1, 1e6 at 4 rad/s, where the Stribeck level g has decayed), and — unlike an exponential step towards a frozen target — it keeps
+  the bristle rate dz/dt = w - c0 |w| z / g, which the damping c1 multiplies, at its true small
+  value in sliding; a frozen target leaves an O(h) error there that made the scheme first order.
+  The pre-sliding deflection follows the arm's own displacement, so c0 z is a consistent spring.
+* Masing pre-sliding (``presliding="masing"``): the same relaxation on the outer curve; after a
+  reversal the branch is the outer curve scaled by two about the reversal point, exact per piece,
+  the step split where a branch closes its loop (:func:`_masing_relax`). The state column keeps
+  the reversal points (rows ``FZ_*``).
+* Pinocchio calls per step: crba (M at q0) and rnea(q0, qd0, 0) (= c + g, cheaper than
+  nonLinearEffects) for stage 1, one rnea at the stage point for stage 2: u = T - rnea(q*, qd*, k1) - T^T J^(m) T k1 is the
+  exact residual M^N(q*) (f* - k1), and W k2 = u - M^N(q0) k1 replaces M^N(q*) by M^N(q0) in
+  that O(h) residual only, which keeps second order. The 6x6 Cholesky factorisations (M^N for
+  the recorded acceleration, W for the stages) and all controller, friction and spring
+  arithmetic run in numba kernels (``cache=True``).
+* ``scheme="rk4"``: classical Runge-Kutta for the smooth (frictionless) arm, four crba + rnea
+  per step; a reference for the energy check.
+
+Why not pin.aba with ``model.armature``: the armature is diagonal, but T^T J^(m) T has the
+off-diagonal 5-6 term n56 n6 J_m6 (0.031 kg·m², the size of joint 6's own inertia), so ABA
+would need a Woodbury correction with two more columns of the inverse mass matrix per solve;
+crba plus a 6x6 Cholesky (0.1 µs in numba) is exact and cheaper.
 """
 
 from __future__ import annotations
@@ -91,7 +157,7 @@ def controller_tick(k, schedule, bus, ports, params, states, interpolator_table,
 
 
 @numba.njit(cache=True)
-def _asperity_level(pf, m, w):
+def asperity_level(pf, m, w):
     """g(w) = level + S exp(-(|w|/qd_s)^delta) [N·m] (thesis 3.72a) and S delta x^delta e^(-x^delta).
 
     The decay is :func:`rx90.model.friction.laws.stribeck_decay`, the law the vectorised models use.
@@ -138,7 +204,7 @@ def _masing_branch(sf, direction, zss):
 
 
 @numba.njit(cache=True)
-def _model_friction(pf, m, w, sf, g, stribeck_term):
+def model_friction(pf, m, w, sf, g, stribeck_term):
     """Friction model m at velocity w [rad/s], friction state column ``sf`` (bristle state z = sf[FZ_Z]
     [rad] and Masing's reversal memory), asperity level g = g(w).
 
@@ -256,7 +322,7 @@ def _masing_relax(c0, sf, displacement, g_start, g_end):
 
 
 @numba.njit(cache=True)
-def _presliding_relax(pf, m, sf, displacement, g_start, g_end):
+def presliding_relax(pf, m, sf, displacement, g_start, g_end):
     """Model m's friction state column after a displacement [rad] of its coordinate, in place: LuGre
     (:func:`_lugre_state`) or Masing (:func:`_masing_relax`); the other modes keep no state."""
     if displacement == 0.0 or pf[FR_ACTIVE, m] == 0.0:
@@ -270,14 +336,14 @@ def _presliding_relax(pf, m, sf, displacement, g_start, g_end):
 
 def friction_state(z=0.0):
     """A friction state column (one model's rows of the friction block's state) with bristle state z
-    and no reversal memory, for calling :func:`_model_friction` from Python."""
+    and no reversal memory, for calling :func:`model_friction` from Python."""
     column = np.zeros(FRICTION_STATE_ROWS)
     column[FZ_Z] = z
     return column
 
 
 @numba.njit(cache=True)
-def _model_velocities(pf, v, w):
+def model_velocities(pf, v, w):
     """Model velocities w = C v [rad/s] (thesis 3.49: q̇7 = q̇5 + q̇6)."""
     for m in range(BUS_WIDTH):
         total = 0.0
@@ -287,7 +353,7 @@ def _model_velocities(pf, v, w):
 
 
 @numba.njit(cache=True)
-def _joint_torques(pf, model_torque, joint_torque):
+def joint_torques(pf, model_torque, joint_torque):
     """Joint torques C^T (T_model + offset) [N·m] (thesis 3.51, 3.52; a classic model's constant offset)."""
     for j in range(N_JOINTS):
         total = 0.0
@@ -336,7 +402,7 @@ def _cholesky(A, L):
 
 
 @numba.njit(cache=True)
-def _cholesky_solve(L, b, x):
+def cholesky_solve(L, b, x):
     """Solve L L^T x = b (6)."""
     for i in range(N_JOINTS):
         total = b[i]
@@ -465,7 +531,7 @@ def _rotor_solve(pt, F, b, x):
 
 
 @numba.njit(cache=True)
-def _plant_blocks(schedule):
+def plant_blocks(schedule):
     """Indices of the arm, friction, spring and transmission blocks (-1: absent)."""
     arm = friction = spring = transmission = -1
     for b in range(schedule.shape[1]):
@@ -503,7 +569,7 @@ def step_begin(k_tick, h, bus, ports, params, states, schedule, interpolator_tab
     tripped = -1
     if k_tick >= 0:
         tripped = controller_tick(k_tick, schedule, bus, ports, params, states, interpolator_table, noise_table)
-    arm, fr, sp, tr = _plant_blocks(schedule)
+    arm, fr, sp, tr = plant_blocks(schedule)
     io_arm, io_fr, io_sp = ports[arm], ports[fr], ports[sp]
     pa, pf, ps = params[arm], params[fr], params[sp]
     q = states[arm, 0]
@@ -527,12 +593,12 @@ def step_begin(k_tick, h, bus, ports, params, states, schedule, interpolator_tab
         for j in range(N_JOINTS):
             if pt[TR_ON, j] != 0.0:
                 vm[j] = omega[j]
-    _model_velocities(pf, vm, w0)
+    model_velocities(pf, vm, w0)
     for m in range(BUS_WIDTH):
-        g, stribeck_term = _asperity_level(pf, m, w0[m])
+        g, stribeck_term = asperity_level(pf, m, w0[m])
         Y[Y_G0, m] = g
-        Y[Y_MODEL, m], Y[Y_SLOPE, m] = _model_friction(pf, m, w0[m], states[fr, :, m], g, stribeck_term)
-    _joint_torques(pf, Y[Y_MODEL], friction)
+        Y[Y_MODEL, m], Y[Y_SLOPE, m] = model_friction(pf, m, w0[m], states[fr, :, m], g, stribeck_term)
+    joint_torques(pf, Y[Y_MODEL], friction)
     rhs = Y[Y_RHS]
     for j in range(N_JOINTS):
         bus[io_sp[1], j] = 0.0
@@ -551,7 +617,7 @@ def step_begin(k_tick, h, bus, ports, params, states, schedule, interpolator_tab
     for m in range(BUS_WIDTH):
         bus[io_fr[2], m] = z[m]
     _cholesky(MN, scratch[S_MASS_FACTOR])
-    _cholesky_solve(scratch[S_MASS_FACTOR], rhs, bus[io_arm[6]])
+    cholesky_solve(scratch[S_MASS_FACTOR], rhs, bus[io_arm[6]])
     slope = Y[Y_SLOPE]
     for i in range(N_JOINTS):
         for j in range(i + 1):
@@ -563,7 +629,7 @@ def step_begin(k_tick, h, bus, ports, params, states, schedule, interpolator_tab
         _transmission_stage_matrices(pt, h, MN, W, scratch[S_ROTOR])
     _cholesky(W, scratch[S_W_FACTOR])
     k1 = Y[Y_K1]
-    _cholesky_solve(scratch[S_W_FACTOR], rhs, k1)
+    cholesky_solve(scratch[S_W_FACTOR], rhs, k1)
     for j in range(N_JOINTS):
         Y[Y_Q, j] = q[j] + h * v[j]
         Y[Y_QD, j] = v[j] + h * k1[j]
@@ -588,12 +654,12 @@ def step_begin(k_tick, h, bus, ports, params, states, schedule, interpolator_tab
 def step_end(h, bus, ports, params, states, schedule, tau_rnea, scratch):
     """ROS2 stage 2 and update: W k2 = u - M^N(q0) k1, u = T* - rnea(q*, qd*, k1) - T^T J T k1.
 
-    Stage point: z* = the pre-sliding relaxation (:func:`_presliding_relax`) over h C qd0 towards the levels g(w0), g(w*); friction and
+    Stage point: z* = the pre-sliding relaxation (:func:`presliding_relax`) over h C qd0 towards the levels g(w0), g(w*); friction and
     spring at (q*, qd*, z*). Update: qd1 = qd0 + 3/2 h k1 + 1/2 h k2, q1 = q0 + h qd0 + h²/2 k1,
     z1 = the relaxation over C (q1 - q0). Writes the new state and the bus rows q, qd (and the
     transmission's q_motor, qd_motor). Elastic joints: the same stages for the rotor states.
     """
-    arm, fr, sp, tr = _plant_blocks(schedule)
+    arm, fr, sp, tr = plant_blocks(schedule)
     io_arm = ports[arm]
     pa, pf, ps = params[arm], params[fr], params[sp]
     q = states[arm, 0]
@@ -607,16 +673,16 @@ def step_end(h, bus, ports, params, states, schedule, tau_rnea, scratch):
     w0 = Y[Y_W0]
     w_stage = Y[Y_SLOPE]  # scratch: model velocities at the stage point
     stage_state = scratch[S_FRICTION]
-    _model_velocities(pf, Y[Y_OM] if tr >= 0 else Y[Y_QD], w_stage)
+    model_velocities(pf, Y[Y_OM] if tr >= 0 else Y[Y_QD], w_stage)
     for m in range(BUS_WIDTH):
-        g, stribeck_term = _asperity_level(pf, m, w_stage[m])
+        g, stribeck_term = asperity_level(pf, m, w_stage[m])
         Y[Y_G1, m] = g
         for r in range(FRICTION_STATE_ROWS):
             stage_state[r, m] = states[fr, r, m]
-        _presliding_relax(pf, m, stage_state[:, m], h * w0[m], Y[Y_G0, m], g)
+        presliding_relax(pf, m, stage_state[:, m], h * w0[m], Y[Y_G0, m], g)
         Y[Y_Z, m] = stage_state[FZ_Z, m]
-        Y[Y_MODEL, m], _ = _model_friction(pf, m, w_stage[m], stage_state[:, m], g, stribeck_term)
-    _joint_torques(pf, Y[Y_MODEL], friction)
+        Y[Y_MODEL, m], _ = model_friction(pf, m, w_stage[m], stage_state[:, m], g, stribeck_term)
+    joint_torques(pf, Y[Y_MODEL], friction)
     spring2 = _spring_torque_joint2(ps, Y[Y_Q, 1])
     rhs = Y[Y_RHS]
     for i in range(N_JOINTS):
@@ -639,7 +705,7 @@ def step_end(h, bus, ports, params, states, schedule, tau_rnea, scratch):
                 rotor_rhs[j] = bus[io_tr[0], j] - friction[j] - tau[j] - 2.0 * inertial
         _rotor_solve(pt, scratch[S_ROTOR], rotor_rhs, Y[Y_RM])  # k2 of the rotors
     k2 = Y[Y_MODEL]  # scratch (6 of 7 entries)
-    _cholesky_solve(scratch[S_W_FACTOR], rhs, k2)
+    cholesky_solve(scratch[S_W_FACTOR], rhs, k2)
     for m in range(BUS_WIDTH):
         displacement = 0.0
         for j in range(N_JOINTS):
@@ -648,7 +714,7 @@ def step_end(h, bus, ports, params, states, schedule, tau_rnea, scratch):
             else:
                 rate, acceleration = v[j], k1[j]
             displacement += pf[FR_CT + j, m] * (h * rate + 0.5 * h * h * acceleration)
-        _presliding_relax(pf, m, states[fr, :, m], displacement, Y[Y_G0, m], Y[Y_G1, m])
+        presliding_relax(pf, m, states[fr, :, m], displacement, Y[Y_G0, m], Y[Y_G1, m])
     if tr >= 0:
         for j in range(N_JOINTS):
             if pt[TR_ON, j] != 0.0:
@@ -674,7 +740,7 @@ def step_end(h, bus, ports, params, states, schedule, tau_rnea, scratch):
 @numba.njit(cache=True)
 def arm_acceleration(bus, ports, params, schedule, M_pin, bias, q, scratch, qdd):
     """Smooth-arm acceleration M^N^-1 (T^(m) + T^(x) - c - g - spring) (frictionless; for RK4)."""
-    arm, fr, sp, tr = _plant_blocks(schedule)
+    arm, fr, sp, tr = plant_blocks(schedule)
     io_arm, io_sp = ports[arm], ports[sp]
     pa, ps = params[arm], params[sp]
     MN = scratch[S_MASS]
@@ -688,7 +754,7 @@ def arm_acceleration(bus, ports, params, schedule, M_pin, bias, q, scratch, qdd)
     bus[io_sp[1], 1] = spring2
     rhs[1] -= spring2
     _cholesky(MN, scratch[S_MASS_FACTOR])
-    _cholesky_solve(scratch[S_MASS_FACTOR], rhs, qdd)
+    cholesky_solve(scratch[S_MASS_FACTOR], rhs, qdd)
 
 
 @numba.njit(cache=True)

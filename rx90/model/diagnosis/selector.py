@@ -76,7 +76,7 @@ import numpy as np
 from scipy import stats
 
 from rx90.errors import Rx90Error
-from rx90.model.effects.terms import EffectContext, EffectTerm, N_JOINTS, _segment_slices, travel_since_reversal
+from rx90.model.effects.terms import EffectContext, EffectTerm, N_JOINTS, segment_slices, travel_since_reversal
 
 REGIMES = ("velocity_reversal", "standstill", "constant_velocity", "acceleration", "high_load", "early", "late")
 FREQUENCY_BANDS_HZ = ((0.0, 1.0), (1.0, 3.0), (3.0, 8.0), (8.0, 15.0), (15.0, 40.0), (40.0, math.inf))
@@ -449,7 +449,7 @@ def regime_masks(context: EffectContext) -> dict[str, np.ndarray]:
         out["constant_velocity"][:, j] = moving & (np.abs(qdd) < 0.2 * a_ref)
         t_ref = np.percentile(np.abs(tau), 99) if n else 0.0
         out["high_load"][:, j] = np.abs(tau) > 0.6 * t_ref
-    for sl in _segment_slices(context.segment):
+    for sl in segment_slices(context.segment):
         t = context.t[sl]
         if t.size < 5:
             continue
@@ -476,7 +476,7 @@ def band_rms(residual: np.ndarray, context: EffectContext, bands=FREQUENCY_BANDS
     """rms residual [N·m] per frequency band and joint from Welch PSDs (segments averaged by length)."""
     fs = context.sample_rate_hz
     psd_sum, weight, freqs = None, 0, None
-    for sl in _segment_slices(context.segment):
+    for sl in segment_slices(context.segment):
         x = residual[sl]
         if x.shape[0] < 32:
             continue
@@ -506,7 +506,7 @@ def band_rms(residual: np.ndarray, context: EffectContext, bands=FREQUENCY_BANDS
 def window_rms(x: np.ndarray, segment: np.ndarray, length: int, step: int) -> tuple[np.ndarray, np.ndarray]:
     """Windows within segments: (starts (W,), rms (W, 6)) of x (N, 6) over ``length`` samples."""
     starts = []
-    for sl in _segment_slices(segment):
+    for sl in segment_slices(segment):
         a, b = sl.start, sl.stop
         if b - a < length:
             if b - a >= max(4, length // 4):
@@ -520,7 +520,7 @@ def window_rms(x: np.ndarray, segment: np.ndarray, length: int, step: int) -> tu
     stops = np.minimum(starts + length, x.shape[0])
     # windows must not cross a segment end
     seg_end = np.empty(x.shape[0], int)
-    for sl in _segment_slices(segment):
+    for sl in segment_slices(segment):
         seg_end[sl] = sl.stop
     stops = np.minimum(stops, seg_end[starts])
     ms = (csum[stops] - csum[starts]) / np.maximum(stops - starts, 1)[:, None]

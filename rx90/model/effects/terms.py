@@ -412,7 +412,7 @@ def travel_since_reversal(context: EffectContext, joint: int) -> np.ndarray:
     return np.where(last >= start, travel, np.inf)
 
 
-def _segment_slices(segment: np.ndarray) -> list[slice]:
+def segment_slices(segment: np.ndarray) -> list[slice]:
     edges = np.flatnonzero(np.r_[True, segment[1:] != segment[:-1], True])
     return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
 
@@ -435,7 +435,7 @@ def resonance_column(signal: np.ndarray, segment: np.ndarray, sample_rate_hz: fl
     b_yd, _ = bilinear([warped * warped, 0.0], den, fs=fs)
     zi_y, zi_yd = lfilter_zi(b_y, a), lfilter_zi(b_yd, a)
     out = np.zeros(np.shape(signal), dtype=float)
-    for sl in _segment_slices(segment):
+    for sl in segment_slices(segment):
         u = np.asarray(signal[sl], float)
         if u.size == 0:
             continue

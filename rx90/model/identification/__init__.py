@@ -1,0 +1,15 @@
+"""Identification of the parameter-linear model, thesis chapter 4: the excitation trajectory (4.4.1), parallel
+filtering, the problem and its truncated SVD with null-space shaping (4.3), the physically consistent estimator."""
+
+from rx90.model.identification.excitation import ExcitationConstraints, FourierTrajectory, design_excitation
+from rx90.model.identification.parallel_filter import ParallelFilter, default_filter
+from rx90.model.identification.problem import Problem, Record, build_problem, raw_residuals
+from rx90.model.identification.solvers import (
+    RunningLeastSquares, TruncatedSVDIdentifier, choose_rank, cross_validated_rank, link_realisability)
+from rx90.model.identification.consistent import ConsistentIdentifier
+
+__all__ = [
+    "ExcitationConstraints", "FourierTrajectory", "design_excitation", "ParallelFilter",
+    "default_filter", "Problem", "Record", "build_problem", "raw_residuals", "RunningLeastSquares",
+    "TruncatedSVDIdentifier", "choose_rank", "cross_validated_rank", "link_realisability",
+    "ConsistentIdentifier"]

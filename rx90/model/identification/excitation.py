@@ -72,7 +72,7 @@ from scipy.optimize import minimize
 
 from rx90.errors import Rx90Error
 from rx90.model.arm import kinematics as kin
-from rx90.model.arm.robot import Robot
+from rx90.model.arm.robot import ZERO_PRIOR_SCALE, Robot
 
 N_JOINTS = 6
 #: Basic pulsation of the thesis's excitation trajectories [rad/s] (8 s period), thesis 4.4.1.
@@ -82,7 +82,6 @@ HARMONICS_DEFAULT = 10
 #: Periods in one measurement: fade-in, two periodic ones, fade-out (thesis 4.4.2).
 N_PERIODS_MEASURED = 4
 #: Zero priors are replaced by this value in the column scaling H, thesis (4.73).
-ZERO_PRIOR_REPLACEMENT = 1e-3
 #: Samples per period of the regressor the optimiser sees (thesis: 200, 25 Hz over 8 s, for 10
 #: harmonics), per harmonic.
 OPTIMISER_SAMPLES_PER_HARMONIC = 20
@@ -595,7 +594,7 @@ def check_constraints(
 # The criterion: scaled regressor and its singular values, thesis (4.64), (4.67)-(4.74)
 
 
-def column_scaling(p_prior: np.ndarray, zero_replacement: float = ZERO_PRIOR_REPLACEMENT) -> np.ndarray:
+def column_scaling(p_prior: np.ndarray, zero_replacement: float = ZERO_PRIOR_SCALE) -> np.ndarray:
     """Diagonal of H^(P), thesis (4.73): the prior parameter values, zeros replaced by 1e-3.
 
     Magnitudes are used (a column's sign does not change the singular values).

@@ -23,7 +23,7 @@ import numpy as np
 
 from rx90.errors import Rx90Error
 
-ZERO_PRIOR_SCALE = 1e-3  # thesis 4.73: zero priors are replaced by 1e-3 in the column scaling
+from rx90.model.arm.robot import ZERO_PRIOR_SCALE  # thesis 4.73: zero priors are replaced by 1e-3
 
 
 def column_scale(prior: np.ndarray, zero_replacement: float = ZERO_PRIOR_SCALE) -> np.ndarray:

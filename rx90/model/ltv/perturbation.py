@@ -109,35 +109,12 @@ import pinocchio as pin
 from scipy.interpolate import CubicSpline
 
 from rx90.errors import Rx90Error
-from rx90.model.closed_loop import (
-    FR_CT,
-    KIND_SPRING,
-    S_MASS,
-    S_VECTORS,
-    S_W_FACTOR,
-    SP_SCALARS,
-    Y_FRICTION,
-    Y_K1,
-    Y_Q,
-    Y_QD,
-    FrictionChange,
-    SimulationResult,
-    TimeSeriesTorque,
-    _asperity_level,
-    _cholesky_solve,
-    _joint_torques,
-    FRICTION_STATE_ROWS,
-    _model_friction,
-    _presliding_relax,
-    _model_velocities,
-    _plant_blocks,
-    controller_tick,
-    new_scratch,
-    simulate,
-    step_begin,
-    step_end,
-    time_series_value,
-)
+from rx90.model.closed_loop.blocks import FR_CT, KIND_SPRING, SP_SCALARS, FRICTION_STATE_ROWS
+from rx90.model.closed_loop.kernels import (
+    S_MASS, S_VECTORS, S_W_FACTOR, Y_FRICTION, Y_K1, Y_Q, Y_QD, asperity_level, cholesky_solve,
+    joint_torques, model_friction, presliding_relax, model_velocities, plant_blocks, controller_tick,
+    new_scratch, step_begin, step_end)
+from rx90.model.closed_loop import FrictionChange, SimulationResult, TimeSeriesTorque, simulate, time_series_value
 from rx90.model.controller.cascade import BUS_WIDTH, KIND_MICRO_INTERPOLATOR, N_JOINTS
 from rx90.model.numerics.interpolation import hermite_weights
 from rx90.model.arm.robot import Robot
@@ -929,7 +906,7 @@ def _make_ltv_loop(engine_digest: int):
         """
         if engine_digest < 0:  # never: keeps the engine digest in the closure (cache key)
             return -1, -1
-        arm = _plant_blocks(schedule)[0]
+        arm = plant_blocks(schedule)[0]
         q = states[arm, 0]
         v = states[arm, 1]
         Y = scratch[S_VECTORS]
@@ -1003,7 +980,7 @@ def _make_sensitivity_loop(engine_digest: int):
         """
         if engine_digest < 0:  # never: keeps the engine digest in the closure (cache key)
             return -1, -1
-        arm, fr, sp, tr = _plant_blocks(schedule)
+        arm, fr, sp, tr = plant_blocks(schedule)
         io_arm = ports[arm]
         pa, pf = params[arm], params[fr]
         q = states[arm, 0]
@@ -1075,17 +1052,17 @@ def _make_sensitivity_loop(engine_digest: int):
                     force = time_series_value(forcing_t0, forcing_dt, forcing[c], t_now)
                     for j in range(N_JOINTS):
                         velocity[j] = v_base[j] + dv[c, j]
-                    _model_velocities(pc, velocity, w)
+                    model_velocities(pc, velocity, w)
                     for m in range(BUS_WIDTH):
-                        g, stribeck_term = _asperity_level(pc, m, w[m])
+                        g, stribeck_term = asperity_level(pc, m, w[m])
                         g_start[c, m] = g
                         w_start[c, m] = w[m]
-                        model_torque[m], _ = _model_friction(pc, m, w[m], col_fz[c, :, m], g, stribeck_term)
-                    _joint_torques(pc, model_torque, joint_friction)
+                        model_torque[m], _ = model_friction(pc, m, w[m], col_fz[c, :, m], g, stribeck_term)
+                    joint_torques(pc, model_torque, joint_friction)
                     ltv_inverse_dynamics(matrices, zero_vectors, dq[c], dv[c], zero, rotor, delta)  # C0 dqd + K0 dq
                     for j in range(N_JOINTS):
                         rhs[j] = cb[io_arm[0], j] + force[j] - delta[j] - (joint_friction[j] - friction_base[j])
-                    _cholesky_solve(scratch[S_W_FACTOR], rhs, dk1[c])
+                    cholesky_solve(scratch[S_W_FACTOR], rhs, dk1[c])
                     for j in range(N_JOINTS):
                         dq_stage[c, j] = dq[c, j] + hs * dv[c, j]
                         dv_stage[c, j] = dv[c, j] + hs * dk1[c, j]
@@ -1104,27 +1081,27 @@ def _make_sensitivity_loop(engine_digest: int):
                     force = time_series_value(forcing_t0, forcing_dt, forcing[c], t_next)
                     for j in range(N_JOINTS):
                         velocity[j] = Y[Y_QD, j] + dv_stage[c, j]
-                    _model_velocities(pc, velocity, w)
+                    model_velocities(pc, velocity, w)
                     for m in range(BUS_WIDTH):
-                        g, stribeck_term = _asperity_level(pc, m, w[m])
+                        g, stribeck_term = asperity_level(pc, m, w[m])
                         for r in range(FRICTION_STATE_ROWS):
                             stage_state[r] = col_fz[c, r, m]
-                        _presliding_relax(pc, m, stage_state, hs * w_start[c, m], g_start[c, m], g)
-                        model_torque[m], _ = _model_friction(pc, m, w[m], stage_state, g, stribeck_term)
+                        presliding_relax(pc, m, stage_state, hs * w_start[c, m], g_start[c, m], g)
+                        model_torque[m], _ = model_friction(pc, m, w[m], stage_state, g, stribeck_term)
                         # the update's bristle state: relaxation over the column's own displacement
                         displacement = 0.0
                         for j in range(N_JOINTS):
                             displacement += pc[FR_CT + j, m] * (hs * (v_base[j] + dv[c, j])
                                                                + 0.5 * hs * hs * (Y[Y_K1, j] + dk1[c, j]))
-                        _presliding_relax(pc, m, col_fz[c, :, m], displacement, g_start[c, m], g)
-                    _joint_torques(pc, model_torque, joint_friction)
+                        presliding_relax(pc, m, col_fz[c, :, m], displacement, g_start[c, m], g)
+                    joint_torques(pc, model_torque, joint_friction)
                     ltv_inverse_dynamics(matrices, zero_vectors, dq_stage[c], dv_stage[c], dk1[c], rotor, delta)
                     for i in range(N_JOINTS):
                         residual = cb[io_arm[0], i] + force[i] - (joint_friction[i] - Y[Y_FRICTION, i]) - delta[i]
                         for j in range(N_JOINTS):
                             residual -= (pa[i, j] + MN[i, j]) * dk1[c, j]
                         rhs[i] = residual
-                    _cholesky_solve(scratch[S_W_FACTOR], rhs, delta)  # dk2
+                    cholesky_solve(scratch[S_W_FACTOR], rhs, delta)  # dk2
                     for j in range(N_JOINTS):
                         dq[c, j] += hs * dv[c, j] + 0.5 * hs * hs * dk1[c, j]
                         dv[c, j] += 1.5 * hs * dk1[c, j] + 0.5 * hs * delta[j]

@@ -54,7 +54,8 @@ import numpy as np
 from scipy.special import ndtr
 
 from rx90.errors import Rx90Error
-from rx90.model.closed_loop import TimeSeriesTorque, friction_block
+from rx90.model.closed_loop import TimeSeriesTorque
+from rx90.model.closed_loop.blocks import friction_block
 from rx90.model.ltv.perturbation import LinearisationWarning, LTVModel, LTVSensitivityArm, simulate_perturbation
 from rx90.model.arm.robot import Robot
 from rx90.model.seam.geometry import SeamPath
