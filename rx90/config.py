@@ -92,6 +92,9 @@ KINDS: dict[str, QuantityKind] = {k.name: k for k in (
     QuantityKind("integral gain", "1/s^2", {}),
     QuantityKind("velocity-loop gain", "A·s/rad", {}),
     QuantityKind("acceleration feed-forward gain", "A·s^2/rad", {}),
+    QuantityKind("volume", "m^3", {"m^3": 1.0, "l": 1e-3}),
+    QuantityKind("temperature", "K", {"k": 1.0}),
+    QuantityKind("specific gas constant", "J/(kg·K)", {}),
 )}
 #: How each unit is written in messages.
 _UNIT_SPELLING = {"hz": "Hz", "khz": "kHz", "n": "N", "n.m": "N.m", "nm": "Nm", "n/m": "N/m", "n.m/rad": "N.m/rad",
@@ -163,6 +166,9 @@ PositionGain = quantity("position-loop gain")
 IntegralGain = quantity("integral gain")
 VelocityGain = quantity("velocity-loop gain")
 AccelerationGain = quantity("acceleration feed-forward gain")
+Volume = quantity("volume")
+Temperature = quantity("temperature")
+SpecificGasConstant = quantity("specific gas constant")
 
 
 def vec3(kind: str):
@@ -309,18 +315,86 @@ class Drive(_Strict):
         return values
 
 
-class Spring(_Strict):
-    """Gravity-compensation spring: a slider truss from a point on link 1 to one on link 2.
+_SLIDER_TRUSS_FIELDS = ("point_link1", "point_link2", "reference_length", "sigma0", "stiffness")
+_SLIDER_TRUSS_REQUIRED = ("point_link1", "point_link2", "sigma0", "stiffness")
+_GAS_SPRING_FIELDS = ("anchor_distance_link1", "anchor_distance_link2", "q2_shortest", "piston_diameter", "rod_diameter",
+                      "gas_mass", "gas_volume", "temperature", "specific_gas_constant", "compressibility",
+                      "polytropic_exponent", "scale")
+_GAS_SPRING_REQUIRED = ("anchor_distance_link1", "anchor_distance_link2", "q2_shortest", "piston_diameter",
+                        "gas_mass", "gas_volume", "temperature")
 
-    Elongation e_c = |B - A| - reference_length (thesis 4.4b); internal force
+
+class Spring(_Strict):
+    """Gravity-compensation spring on joint 2: a truss from link 1 to link 2 with a constitutive law.
+
+    ``kind: slider_truss`` (default, the RX90B's): points on links 1 and 2 (link frames),
+    elongation e_c = |B - A| - reference_length (thesis 4.4b); internal force
     sigma = sigma0 + k_c e_c [N], tension positive (4.14); joint torque (de_c/dq2) sigma (4.12).
+
+    ``kind: gas`` (a hydropneumatic counterbalance, the KUKA KR 300's): anchors at distances
+    ``anchor_distance_link1`` D and ``anchor_distance_link2`` k [m] from axis 2, in the plane of
+    joint 2, the truss shortest at ``q2_shortest`` (model angle); a piston annulus
+    pi (d_piston² - d_rod²) / 4 compresses ``gas_mass`` [kg] of gas from ``gas_volume`` [m³] at the
+    shortest length, real-gas state p0 = Z m R_s T / V0 (``compressibility`` Z,
+    ``specific_gas_constant`` R_s, ``temperature`` T), polytropic p V^n = const
+    (``polytropic_exponent`` n, 1: isothermal). The model's torque is ``scale`` x tau_gas(q2), the
+    scale identified with the other parameters (:mod:`rx90.model.gas_spring`).
     """
 
-    point_link1: Position
-    point_link2: Position
+    kind: Literal["slider_truss", "gas"] = "slider_truss"
+    # slider truss (thesis 4.14)
+    point_link1: Position | None = None
+    point_link2: Position | None = None
     reference_length: Length | None = None  # default: |B - A| at q = 0
-    sigma0: Force
-    stiffness: LinearStiffness = Field(ge=0.0)
+    sigma0: Force | None = None
+    stiffness: LinearStiffness | None = Field(default=None, ge=0.0)
+    # gas spring
+    anchor_distance_link1: Length | None = Field(default=None, gt=0.0)
+    anchor_distance_link2: Length | None = Field(default=None, gt=0.0)
+    q2_shortest: Angle | None = None
+    piston_diameter: Length | None = Field(default=None, gt=0.0)
+    rod_diameter: Length = Field(default=0.0, ge=0.0)
+    gas_mass: Mass | None = Field(default=None, gt=0.0)
+    gas_volume: Volume | None = Field(default=None, gt=0.0)
+    temperature: Temperature | None = Field(default=None, gt=0.0)
+    specific_gas_constant: SpecificGasConstant = Field(default=296.8, gt=0.0)  # nitrogen, J/(kg K)
+    compressibility: float = Field(default=1.0, gt=0.0)
+    polytropic_exponent: float = Field(default=1.0, ge=1.0, le=1.7)
+    scale: float = Field(default=1.0, ge=0.0)
+
+    @model_validator(mode="after")
+    def _fields_of_kind(self) -> "Spring":
+        if self.kind == "slider_truss":
+            own, other = _SLIDER_TRUSS_REQUIRED, _GAS_SPRING_FIELDS
+        else:
+            own, other = _GAS_SPRING_REQUIRED, _SLIDER_TRUSS_FIELDS
+        missing = [name for name in own if getattr(self, name) is None]
+        if missing:
+            raise ValueError(f"a {self.kind} spring needs {', '.join(missing)}")
+        foreign = sorted(name for name in other if name in self.model_fields_set)
+        if foreign:
+            raise ValueError(f"{', '.join(foreign)} belong to the other spring kind, not to kind {self.kind}")
+        if self.kind == "gas":
+            if self.rod_diameter >= self.piston_diameter:
+                raise ValueError(f"rod_diameter {self.rod_diameter:g} m must be below piston_diameter {self.piston_diameter:g} m")
+            D, k = self.anchor_distance_link1, self.anchor_distance_link2
+            if abs(D - k) < 1e-6:
+                raise ValueError("anchor_distance_link1 and anchor_distance_link2 must differ (the anchors would meet)")
+            stroke = 2.0 * min(D, k)  # longest minus shortest truss length
+            if self.piston_area * stroke >= self.gas_volume:
+                raise ValueError(f"gas_volume {self.gas_volume:g} m^3 must exceed the volume the piston sweeps over the "
+                                 f"full stroke, {self.piston_area * stroke:.4g} m^3 (area x 2 min(D, k))")
+        return self
+
+    @property
+    def piston_area(self) -> float:
+        """Piston annulus pi (d_piston² - d_rod²) / 4 [m²] (gas spring)."""
+        return math.pi * (self.piston_diameter**2 - self.rod_diameter**2) / 4.0
+
+    @property
+    def gas_pressure_shortest(self) -> float:
+        """Gas pressure at the shortest truss, p0 = Z m R_s T / V0 [Pa] (gas spring)."""
+        return self.compressibility * self.gas_mass * self.specific_gas_constant * self.temperature / self.gas_volume
 
 
 class GearModel(_Strict):
@@ -802,7 +876,8 @@ def parameter_count(cfg: RobotConfig) -> int:
             n_friction += 2
         else:
             n_friction += (3 if model.coulomb_neg is not None else 2) + (1 if model.stribeck > 0 else 0)
-    return 60 + 6 + (2 if cfg.spring is not None else 0) + n_friction
+    n_spring = 0 if cfg.spring is None else (1 if cfg.spring.kind == "gas" else 2)
+    return 60 + 6 + n_spring + n_friction
 
 
 def summarise_config(cfg: RobotConfig | SeamConfig | ExperimentConfig) -> dict:
@@ -819,6 +894,7 @@ def summarise_config(cfg: RobotConfig | SeamConfig | ExperimentConfig) -> dict:
             "payload_kg": cfg.tool.payload.mass if cfg.tool.payload else 0.0,
             "friction": "coupled wrist (1-4, a, b, c)" if cfg.friction.coupled_wrist else "per joint",
             "spring": cfg.spring is not None,
+            "spring_kind": cfg.spring.kind if cfg.spring is not None else None,
             "parameter_count": parameter_count(cfg),
         }
     if isinstance(cfg, SeamConfig):

@@ -110,7 +110,7 @@ def constraint_layout(names: Sequence[str], groups: Sequence[str]) -> Constraint
     nonnegative, nonpositive = [], []
     for i, (name, group) in enumerate(zip(names, groups)):
         stem = _stem(name)
-        if group == "motor" or (group == "spring" and stem == "k_c") or (group == "friction" and stem in _NONNEGATIVE_STEMS):
+        if group == "motor" or (group == "spring" and stem in ("k_c", "k_gas_scale")) or (group == "friction" and stem in _NONNEGATIVE_STEMS):
             nonnegative.append(i)
         elif group == "friction" and stem in _NONPOSITIVE_STEMS:
             nonpositive.append(i)

@@ -393,7 +393,7 @@ def parameter_tensors(robot: Robot, q0: np.ndarray, qd0: np.ndarray, qdd0: np.nd
       at its origin in both, which cancels);
     * motors Jm_k: T^T e_k e_k^T T (rotor inertia, 2.5) in M0 and its torque in T0;
     * spring (4.14): sigma0 -> (de_c/dq2, d²e_c/dq2²), k_c -> (e_c de_c/dq2, (de_c/dq2)² + e_c d²e_c/dq2²)
-      in T0 and K0 of joint 2.
+      in T0 and K0 of joint 2; a gas spring's k_gas_scale -> (tau_gas, dtau_gas/dq2).
     """
     q0, qd0, qdd0 = (np.atleast_2d(np.asarray(x, float)) for x in (q0, qd0, qdd0))
     n = q0.shape[0]
@@ -431,7 +431,12 @@ def parameter_tensors(robot: Robot, q0: np.ndarray, qd0: np.ndarray, qdd0: np.nd
         out["rotor_inertia"][..., col + k] = rotor
         out["mass"][..., col + k] = rotor
         out["T0"][..., col + k] = qdd0 @ rotor.T
-    if robot.has_spring:
+    if robot.spring_kind == "gas":
+        col += N_JOINTS
+        gas_torque, _, gas_stiffness = robot.gas_spring_terms(q0[:, 1])
+        out["T0"][:, 1, col] = gas_torque
+        out["stiffness"][:, 1, 1, col] = gas_stiffness
+    elif robot.has_spring:
         col += N_JOINTS
         length, dlength, ddlength = robot._spring_length(q0[:, 1])
         length, dlength, ddlength = (np.asarray(x, float).reshape(n) for x in (length, dlength, ddlength))

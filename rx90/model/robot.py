@@ -17,7 +17,7 @@ left, consistent with the parameter-linear form (4.24), which is what is impleme
 Parameter vector, thesis (4.20)-(4.30), in this order: per link k = 1..6 the ten
 ``m, msx, msy, msz, Jxx, Jyy, Jzz, Jxy, Jxz, Jyz`` (link frame, inertia about its origin, products
 as matrix elements); the six motor inertias ``Jm1..Jm6`` (motor side); spring ``sigma0, k_c`` (if the
-robot has a spring); then the friction magnitudes of the configured friction models (RX90B: the 14
+robot has a slider-truss spring) or ``k_gas_scale`` (a gas spring, :mod:`rx90.model.gas_spring`); then the friction magnitudes of the configured friction models (RX90B: the 14
 of (4.28)). The payload (laser head) is fixed to link 6, so link 6's parameters include it.
 
 Public API: ``load_robot(path) -> Robot``, ``Robot`` (fk, jacobian, ik, ik_path, inverse_dynamics,
@@ -37,6 +37,7 @@ import pinocchio as pin
 from rx90.config import Body, ClassicModel, Friction, RobotConfig, Transform, load_robot_config
 from rx90.errors import Rx90Error
 from rx90.model import kinematics as kin
+from rx90.model.gas_spring import gas_spring_arrays
 from rx90.model.friction import JointFriction, lugre_damping_from_ratio, model_from_dict, presliding_factor
 
 LINK_PARAMETER_NAMES = ("m", "msx", "msy", "msz", "Jxx", "Jyy", "Jzz", "Jxy", "Jxz", "Jyz")
@@ -135,10 +136,19 @@ class Robot:
         if self.friction.n_joints != N_JOINTS:
             raise Rx90Error(f"friction models act on {self.friction.n_joints} joints, the robot has {N_JOINTS}", field="friction")
         self.has_spring = config.spring is not None
+        #: "slider_truss" (thesis 4.14) or "gas" (:mod:`rx90.model.gas_spring`); None without a spring
+        self.spring_kind = config.spring.kind if self.has_spring else None
         self._L_link = self._link_frame_changes()
         self.motor_inertia = np.asarray(config.drive.motor_inertia, float)
         self.motor_constant = np.asarray(config.drive.motor_constant, float)
-        if self.has_spring:
+        if self.spring_kind == "gas":
+            sp = config.spring
+            #: (D, k, q2_shortest, A_p, p0, V0, n) of :func:`rx90.model.gas_spring.gas_spring_terms`
+            self.gas_spring_packed = np.array([sp.anchor_distance_link1, sp.anchor_distance_link2, sp.q2_shortest,
+                                               sp.piston_area, sp.gas_pressure_shortest, sp.gas_volume,
+                                               sp.polytropic_exponent], float)
+            self.spring_gas_scale = float(sp.scale)
+        elif self.has_spring:
             sp = config.spring
             # given in the link frames of links 1 and 2; the spring geometry works in joint frames
             self.spring_point_link1 = _point_in_joint_frame(self.chain.T_joint_link[0], sp.point_link1)
@@ -235,7 +245,10 @@ class Robot:
             groups += ["link"] * 10
         names += [f"Jm{k}" for k in range(1, N_JOINTS + 1)]
         groups += ["motor"] * N_JOINTS
-        if self.has_spring:
+        if self.spring_kind == "gas":
+            names += ["k_gas_scale"]
+            groups += ["spring"]
+        elif self.has_spring:
             names += ["sigma0", "k_c"]
             groups += ["spring", "spring"]
         names += list(self.friction.linear_names)
@@ -272,7 +285,9 @@ class Robot:
     def _current_parameters(self) -> np.ndarray:
         parts = [self._link_parameters_from_model(j) for j in range(N_JOINTS)]
         parts.append(self.motor_inertia.copy())
-        if self.has_spring:
+        if self.spring_kind == "gas":
+            parts.append(np.array([self.spring_gas_scale]))
+        elif self.has_spring:
             parts.append(np.array([self.spring_sigma0, self.spring_stiffness]))
         parts.append(np.asarray(self.friction.linear_values, float))
         return np.concatenate(parts)
@@ -286,7 +301,10 @@ class Robot:
         offset = 10 * N_JOINTS
         self.motor_inertia = p[offset : offset + N_JOINTS].copy()
         offset += N_JOINTS
-        if self.has_spring:
+        if self.spring_kind == "gas":
+            self.spring_gas_scale = float(p[offset])
+            offset += 1
+        elif self.has_spring:
             self.spring_sigma0, self.spring_stiffness = float(p[offset]), float(p[offset + 1])
             offset += 2
         self.friction = self.friction.with_linear_values(p[offset:])
@@ -495,33 +513,52 @@ class Robot:
         ddlength = (np.einsum("...i,...i->...", dr, dr) - dlength**2) / length + np.einsum("...i,...i->...", u, ddr)
         return length, dlength, ddlength
 
+    def gas_spring_terms(self, q2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per unit scale: the gas spring's joint-2 torque tau_gas [N·m], energy [J] and dtau_gas/dq2
+        [N·m/rad] at joint angles q2 [rad] (:func:`rx90.model.gas_spring.gas_spring_terms`; the slider
+        truss of thesis 4.4b, 4.12 with a polytropic gas law in place of 4.14)."""
+        if self.spring_kind != "gas":
+            raise Rx90Error(f"the robot's spring is {self.spring_kind or 'absent'}, not a gas spring", field="spring")
+        return gas_spring_arrays(q2, self.gas_spring_packed)
+
     def spring_elongation(self, q: np.ndarray):
-        """Elongation e_c(q2) [m] and de_c/dq2 [m/rad], thesis (4.4b), (4.5b)."""
+        """Elongation e_c(q2) [m] and de_c/dq2 [m/rad], thesis (4.4b), (4.5b) (slider-truss spring)."""
+        if self.spring_kind == "gas":
+            raise Rx90Error("spring_elongation is the slider truss's; a gas spring has gas_spring_terms", field="spring")
         q = np.asarray(q, float)
         length, dlength, _ = self._spring_length(q[..., 1])
         shape = q.shape[:-1]
         return (length - self.spring_reference_length).reshape(shape), dlength.reshape(shape)
 
     def spring_torque(self, q: np.ndarray) -> np.ndarray:
-        """Joint torque of the spring (de_c/dq)^T sigma, sigma = sigma0 + k_c e_c [N·m], thesis (4.12), (4.14)."""
+        """Joint torque of the spring (de_c/dq)^T sigma, sigma = sigma0 + k_c e_c [N·m], thesis (4.12), (4.14);
+        a gas spring's is k_gas_scale x tau_gas(q2) (:mod:`rx90.model.gas_spring`)."""
         q = np.asarray(q, float)
         out = np.zeros_like(q)
         if not self.has_spring:
+            return out
+        if self.spring_kind == "gas":
+            out[..., 1] = self.spring_gas_scale * self.gas_spring_terms(q[..., 1])[0]
             return out
         e, de = self.spring_elongation(q)
         out[..., 1] = (self.spring_sigma0 + self.spring_stiffness * e) * de
         return out
 
     def spring_energy(self, q: np.ndarray) -> np.ndarray:
-        """Potential energy of the spring, V = sigma0 e + k_c e²/2 [J] (its q-gradient is the spring torque)."""
+        """Potential energy of the spring, V = sigma0 e + k_c e²/2 [J], a gas spring's k_gas_scale x W(q2)
+        (its q-gradient is the spring torque)."""
         if not self.has_spring:
             return np.zeros(np.asarray(q).shape[:-1])
+        if self.spring_kind == "gas":
+            return self.spring_gas_scale * self.gas_spring_terms(np.asarray(q, float)[..., 1])[1]
         e, _ = self.spring_elongation(q)
         return self.spring_sigma0 * e + 0.5 * self.spring_stiffness * e**2
 
     def _spring_stiffness_matrix(self, q: np.ndarray) -> np.ndarray:
         K = np.zeros((N_JOINTS, N_JOINTS))
-        if self.has_spring:
+        if self.spring_kind == "gas":
+            K[1, 1] = self.spring_gas_scale * float(self.gas_spring_terms(np.array([q[1]]))[2][0])
+        elif self.has_spring:
             length, dlength, ddlength = self._spring_length(np.array([q[1]]))
             e = length[0] - self.spring_reference_length
             sigma = self.spring_sigma0 + self.spring_stiffness * e
@@ -697,7 +734,11 @@ class Robot:
         motor_acc = qdd @ self.gear_matrix.T  # (n, 6): T qdd
         Y[:, :, col : col + N_JOINTS] = self.gear_matrix.T[None, :, :] * motor_acc[:, None, :]
         col += N_JOINTS
-        if self.has_spring:
+        if self.spring_kind == "gas":
+            Y[:, :, col] = 0.0
+            Y[:, 1, col] = self.gas_spring_terms(q[:, 1])[0]
+            col += 1
+        elif self.has_spring:
             e, de = self.spring_elongation(q)
             Y[:, :, col : col + 2] = 0.0
             Y[:, 1, col] = de

@@ -126,7 +126,11 @@ def _spring_terms(robot: Robot, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     n = q.shape[0]
     torque = np.zeros((n, N))
     stiffness = np.zeros((n, N, N))
-    if robot.has_spring:
+    if robot.spring_kind == "gas":
+        gas_torque, _, gas_stiffness = robot.gas_spring_terms(q[:, 1])
+        torque[:, 1] = robot.spring_gas_scale * gas_torque
+        stiffness[:, 1, 1] = robot.spring_gas_scale * gas_stiffness
+    elif robot.has_spring:
         length, dlength, ddlength = (np.asarray(x, float).reshape(n) for x in robot._spring_length(q[:, 1]))
         sigma = robot.spring_sigma0 + robot.spring_stiffness * (length - robot.spring_reference_length)
         torque[:, 1] = sigma * dlength

@@ -159,6 +159,10 @@ class ArmSpec:
             head = (float(p.mass), np.asarray(p.com, float),
                     np.array([[i.xx, i.xy, i.xz], [i.xy, i.yy, i.yz], [i.xz, i.yz, i.zz]], float))
         spring = None
+        if config.spring is not None and config.spring.kind != "slider_truss":
+            raise Rx90Error(f"the virtual robot builds slider-truss springs only, this config's is a {config.spring.kind} "
+                            "spring (a real robot's counterbalance: run its logs through rx90 import instead)",
+                            file=config.source, field="spring.kind")
         if config.spring is not None:
             s = config.spring
             spring = {"point_link1": np.asarray(s.point_link1, float), "point_link2": np.asarray(s.point_link2, float),

@@ -54,6 +54,10 @@ G_FLOOR = 1e-9
 
 # spring block parameter rows
 SP_A, SP_BZ, SP_R0, SP_T0, SP_SCALARS = 0, 1, 2, 5, 6  # R0 rows 2..4; scalars: offset, L_ref, sigma0, k_c, on
+# gas spring: SP_SCALARS column 5 the kind (SP_KIND_*), column 6 the identified scale; row SP_GAS the
+# packed (D, k, q2_shortest, A_p, p0, V0, n) of :func:`rx90.model.gas_spring.gas_spring_terms`
+SP_GAS = 7
+SP_KIND_SLIDER_TRUSS, SP_KIND_GAS = 0.0, 1.0
 # drive block parameter rows: 0..5 gear matrix T, 6 motor constants
 DR_K = 6
 # transmission block parameter rows (elastic joints, two-mass): stiffness, damping, on, rotor inertia
@@ -132,9 +136,13 @@ def friction_block(robot: Robot, *, presliding: str, q0: np.ndarray, stiffness=N
 
 
 def spring_block(robot: Robot) -> Block:
-    """Gravity-compensation spring torque (de_c/dq2) (sigma0 + k_c e_c) on joint 2 (thesis 4.12, 4.14)."""
-    p = np.zeros((7, BUS_WIDTH))
-    if robot.has_spring:
+    """Gravity-compensation spring torque (de_c/dq2) (sigma0 + k_c e_c) on joint 2 (thesis 4.12, 4.14),
+    or a gas spring's k_gas_scale x tau_gas(q2) (:mod:`rx90.model.gas_spring`)."""
+    p = np.zeros((8, BUS_WIDTH))
+    if robot.spring_kind == "gas":
+        p[SP_SCALARS, 4:7] = [1.0, SP_KIND_GAS, robot.spring_gas_scale]
+        p[SP_GAS, :] = robot.gas_spring_packed
+    elif robot.has_spring:
         c = robot.chain
         dh = _dh_constant_part(c.alpha[1], c.a[1])
         p[SP_A, :3] = robot.spring_point_link1
@@ -144,8 +152,10 @@ def spring_block(robot: Robot) -> Block:
         p[SP_SCALARS, :5] = [c.theta_offset[1], robot.spring_reference_length, robot.spring_sigma0,
                              robot.spring_stiffness, 1.0]
     return Block("spring", KIND_SPRING, inputs=("q",), outputs=("spring_torque",),
-                 param_rows=("A", "B_plus_d2", "R0_row1", "R0_row2", "R0_row3", "t0", "offset_Lref_sigma0_kc_on"),
-                 params=p, divider=0, description="slider-truss spring torque on joint 2")
+                 param_rows=("A", "B_plus_d2", "R0_row1", "R0_row2", "R0_row3", "t0",
+                             "offset_Lref_sigma0_kc_on_kind_scale", "gas_D_k_q2shortest_area_p0_V0_n"),
+                 params=p, divider=0,
+                 description=f"{'gas' if robot.spring_kind == 'gas' else 'slider-truss'} spring torque on joint 2")
 
 
 def _dh_constant_part(alpha: float, a: float) -> np.ndarray:

@@ -13,11 +13,13 @@ import numpy as np
 from rx90.model import controller as ctl
 from rx90.model.controller import BUS_WIDTH, N_JOINTS
 from rx90.model.friction_laws import stribeck_decay, viscous_law
+from rx90.model.gas_spring import gas_spring_terms
 from rx90.model.closed_loop.blocks import (
     DR_K, FR_ACTIVE, FR_ARCTAN_C, FR_C0, FR_C1, FR_CT, FR_DELTA, FR_OFFSET, FR_LEVEL_NEG, FR_LEVEL_POS, FR_MODE, FR_QD_S,
     FR_STRIBECK, FR_VISC_KIND, FR_VISC_MAG, FR_VISC_SHAPE, FRICTION_STATE_ROWS, FZ_COUNT, FZ_DIRECTION, FZ_MEMORY,
     FZ_Z, G_FLOOR, MASING_DEPTH, KIND_ARM, KIND_FRICTION, KIND_SPRING,
-    KIND_TRANSMISSION, ROS2_GAMMA, SP_A, SP_BZ, SP_R0, SP_SCALARS, SP_T0, TR_A, TR_D, TR_JR, TR_K, TR_ON
+    KIND_TRANSMISSION, ROS2_GAMMA, SP_A, SP_BZ, SP_GAS, SP_KIND_GAS, SP_R0, SP_SCALARS, SP_T0, TR_A, TR_D, TR_JR, TR_K,
+    TR_ON
 )
 
 
@@ -298,9 +300,13 @@ def _joint_torques(pf, model_torque, joint_torque):
 
 @numba.njit(cache=True)
 def _spring_torque_joint2(ps, q2):
-    """(de_c/dq2) (sigma0 + k_c e_c) [N·m], thesis (4.12), (4.14); 0 without a spring."""
+    """(de_c/dq2) (sigma0 + k_c e_c) [N·m], thesis (4.12), (4.14); a gas spring's scale x tau_gas(q2)
+    (:func:`rx90.model.gas_spring.gas_spring_terms`, the model's own formula); 0 without a spring."""
     if ps[SP_SCALARS, 4] == 0.0:
         return 0.0
+    if ps[SP_SCALARS, 5] == SP_KIND_GAS:
+        g = ps[SP_GAS]
+        return ps[SP_SCALARS, 6] * gas_spring_terms(q2, g[0], g[1], g[2], g[3], g[4], g[5], g[6])[0]
     theta = q2 + ps[SP_SCALARS, 0]
     c = math.cos(theta)
     s = math.sin(theta)
