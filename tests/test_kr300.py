@@ -199,3 +199,17 @@ def test_a_slider_truss_spring_still_needs_its_own_fields():
     data["spring"] = {"point_link1": [0.0, 0.0, 0.1], "point_link2": [0.3, 0.0, 0.0], "sigma0": 1500.0}
     with pytest.raises(ConfigError, match="a slider_truss spring needs stiffness"):
         parse_robot_config(data, "kr300-broken.yaml")
+
+
+def test_ltv_parameter_tensors_carry_the_gas_spring(kr300):
+    """LTV tensors (thesis 5.4, 5.5) contracted with p give the linearisation's torque and stiffness,
+    the gas spring's k_gas_scale -> (tau_gas, dtau_gas/dq2) included."""
+    from rx90.model import ltv
+
+    q, qd, qdd = _states(kr300, 3, seed=5)
+    tensors = ltv.parameter_tensors(kr300, q, qd, qdd)
+    p = kr300.parameters[: ltv.n_rigid_parameters(kr300)]
+    for k in range(3):
+        lin = kr300.linearise(q[k], qd[k], qdd[k])
+        np.testing.assert_allclose(tensors["T0"][k] @ p, lin.tau0, rtol=1e-9, atol=1e-6)
+        np.testing.assert_allclose(tensors["stiffness"][k] @ p, lin.stiffness, rtol=1e-9, atol=1e-5)

@@ -90,7 +90,8 @@ def test_right_kind_converts_to_si(tmp_path, seam_data):
 # every float-valued field of every config model declares a kind, except the dimensionless ones
 DIMENSIONLESS = {("Drive", "gear_ratio"), ("Drive", "n56"), ("GearModel", "delta_a"), ("GearModel", "delta_v"),
                  ("BearingModel", "delta_a"), ("ClassicModel", "delta"), ("PreSliding", "damping_ratio"),
-                 ("Flexibility", "damping_ratio")}
+                 ("Flexibility", "damping_ratio"), ("Spring", "compressibility"), ("Spring", "polytropic_exponent"),
+                 ("Spring", "scale")}
 
 
 def _floats_without_kind(annotation) -> bool:
