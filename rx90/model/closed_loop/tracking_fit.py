@@ -255,7 +255,7 @@ class PreslidingFit:
 def _closed_loop_mismatch(robot: Robot, records: Sequence[TrackingRecord], masks, flexibility) -> np.ndarray:
     """(R, joints): per log and joint, the rms of q_measured - q_simulated over the samples of its mask [rad];
     infinite on a log where the model's closed loop trips its following-error limit."""
-    from rx90.model.closed_loop import simulate
+    from rx90.model.closed_loop.driver import simulate
 
     elastic = {} if flexibility is None else {"joint_stiffness": flexibility[0], "joint_damping": flexibility[1]}
     out = []
@@ -623,7 +623,7 @@ def choose_law(fits: dict[str, PreslidingFit]) -> tuple[str, dict[str, float]]:
 
 
 def _checked_laws(laws) -> list[str]:
-    from rx90.model.closed_loop import CLOSED_LOOP_LAWS
+    from rx90.model.closed_loop.blocks import CLOSED_LOOP_LAWS
 
     laws = list(dict.fromkeys(laws))
     if not laws or any(law not in CLOSED_LOOP_LAWS for law in laws):
