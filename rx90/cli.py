@@ -378,29 +378,45 @@ def artefacts_show(
 @handles_errors
 def import_log(
     robot: Path = RobotOption("Robot config: its gear matrix and motor constants convert motor-side logs."),
-    positions: Path = typer.Option(..., "--positions", help="Log with the joint (or motor, --side motor) positions [rad]: CSV or Parquet."),
-    torques: Optional[Path] = typer.Option(None, "--torques", help="Log with the motor torques [N·m] (joint or motor side, --side); may be the positions file."),
+    positions: Optional[Path] = typer.Option(None, "--positions", help="Log with the joint (or motor, --side motor) positions: CSV, Parquet or FILE.mat:STRUCT.FIELD (e.g. run_A.mat:rec.act_pos_mot_deg)."),
+    torques: Optional[Path] = typer.Option(None, "--torques", help="Log with the motor torques [N·m] (joint or motor side, --torque-side); may be the positions file."),
     currents: Optional[Path] = typer.Option(None, "--currents", help="Log with the motor currents [A] instead of torques (thesis 2.6); may be the positions file."),
-    velocities: Optional[Path] = typer.Option(None, "--velocities", help="Log with the joint (or motor) velocities [rad/s], optional."),
+    velocities: Optional[Path] = typer.Option(None, "--velocities", help="Log with the joint (or motor) velocities (--velocity-unit), optional."),
+    link_positions: Optional[Path] = typer.Option(None, "--link-positions", help="Link-side joint angles (secondary encoders, joint side), optional; e.g. run_A.mat:rec.act_pos_se_deg."),
+    link_joints: Optional[str] = typer.Option(None, "--link-joints", help="The joints that have link-side encoders, e.g. 1,2,3 (default: all six); the other joints' rows are not written."),
+    references: Optional[Path] = typer.Option(None, "--references", help="The controller's reference angles (written as qr1..qr6), optional; e.g. run_A.mat:rec.ref_pos_deg."),
+    position_errors: Optional[Path] = typer.Option(None, "--position-errors", help="The controller's position error as logged (written as e1..e6, no offset), optional."),
+    rosbag: Optional[Path] = typer.Option(None, "--rosbag", help="A ROS 2 bag folder instead of --positions: sensor_msgs/JointState position, velocity, effort (rad, rad/s, N·m)."),
+    topic: str = typer.Option("/joint_states", "--topic", help="The bag's JointState topic."),
+    joint_names: Optional[str] = typer.Option(None, "--joint-names", help="The bag's names of joints 1..6, comma-separated (default: the names ending in 1..6)."),
     columns: Optional[list[str]] = typer.Option(None, "--columns",
                                                 help="[SIGNAL=]COLS: six names, 0-based indices or ranges A-B (e.g. Joint_1,...,Joint_6 or "
                                                      "torques=7-12); repeat per signal. Default: q1..q6/tau1..tau6/i1..i6/qd1..qd6, "
                                                      "else the first six numeric columns."),
     time_column: Optional[str] = typer.Option(None, "--time-column", help="Time column [s] (name or 0-based index)."),
-    sample_rate: Optional[str] = typer.Option(None, "--sample-rate", help="Sample rate when there is no time column, e.g. 5000 or '5 kHz'."),
-    side: str = typer.Option("joint", "--side", help="motor: positions, velocities and torques are motor side (q = T^-1 phi, tau = T^T tau_m, thesis 2.3); joint: joint side."),
-    joint_offsets: Optional[str] = typer.Option(None, "--joint-offsets", help="Model angle at the controller's zero, per joint, e.g. 0,-90deg,90deg,0,0,0 (q = q_log + offset)."),
+    time: Optional[Path] = typer.Option(None, "--time", help="Time vector [s] of .mat logs, FILE.mat:STRUCT.FIELD (e.g. run_A.mat:rec.time_cont); it also tells samples from joints."),
+    sample_rate: Optional[str] = typer.Option(None, "--sample-rate", help="Sample rate when there is no time column, e.g. 5000 or '5 kHz' (with --resample: the grid's rate)."),
+    resample: str = typer.Option("none", "--resample", help="Jittered time stamps onto a uniform grid at the median step: linear or cubic interpolation; none refuses them."),
+    max_gap: float = typer.Option(3.0, "--max-gap", help="With --resample: refuse a time step longer than this many nominal steps."),
+    side: str = typer.Option("joint", "--side", help="motor: positions, velocities, references and torques are motor side (q = T^-1 phi, tau = T^T tau_m, thesis 2.3); joint: joint side."),
+    torque_side: Optional[str] = typer.Option(None, "--torque-side", help="The torques' side alone, motor or joint (default: as --side); motor: tau = T^T tau_m with the config's gear ratios."),
+    position_unit: str = typer.Option("rad", "--position-unit", help="Unit of positions, link-side angles, references, position errors and bare --joint-offsets: rad or deg."),
+    velocity_unit: str = typer.Option("rad/s", "--velocity-unit", help="Unit of velocities: rad/s or deg/s."),
+    joint_offsets: Optional[str] = typer.Option(None, "--joint-offsets", "--joint-offset", help="Model angle at the controller's zero, per joint, in --position-unit or with units, e.g. 0,-90,90,0,0,0 (q = q_log + offset)."),
     experiment: Optional[str] = typer.Option(None, "--experiment", help="Experiment name (metadata and file name; default: the file's metadata, else the positions file's stem)."),
     out: Path = typer.Option(Path("artefacts/import"), "--out", help="Folder for <experiment>.parquet (measurement/1), its figure and summary."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
-    """Convert a robot controller's logs (CSV or Parquet, one file or one per signal) into measurement/1."""
+    """Convert a robot controller's logs (CSV, Parquet, MATLAB .mat fields or a ROS 2 bag) into measurement/1."""
     from rx90.pipeline.import_log import run_import
 
     result = run_import(robot_path=robot, positions=positions, torques=torques, currents=currents, velocities=velocities,
-                        columns=columns or (), time_column=time_column, sample_rate=sample_rate, side=side,
-                        joint_offsets=joint_offsets, experiment=experiment, out=out, force=force)
+                        link_positions=link_positions, link_joints=link_joints, references=references,
+                        position_errors=position_errors, rosbag=rosbag, topic=topic, joint_names=joint_names,
+                        columns=columns or (), time_column=time_column, time=time, sample_rate=sample_rate, resample=resample,
+                        max_gap=max_gap, side=side, torque_side=torque_side, position_unit=position_unit,
+                        velocity_unit=velocity_unit, joint_offsets=joint_offsets, experiment=experiment, out=out, force=force)
     s = result.summary
     if as_json:
         emit_json({**s, "skipped": result.skipped})
@@ -408,7 +424,13 @@ def import_log(
     console.print(f"{s['experiment']} measurement -> {result.measurement_path}" + (" (up to date, not recomputed)" if result.skipped else ""),
                   markup=False)
     console.print(f"{s['samples']} samples at {s['sample_rate_hz']:g} Hz ({s['duration_s']:.6g} s; time from {s['time']}), "
-                  f"{s['side']} side, torque from {s['torque_from']}", markup=False)
+                  f"{s['side']} side, torque from {s['torque_from']}"
+                  + (f" ({s['torque_side']} side)" if s.get("torque_side") not in (None, s["side"]) else ""), markup=False)
+    if s.get("resampled"):
+        r = s["resampled"]
+        steps = r["from_steps_ms"]
+        console.print(f"resampled ({r['method']}) onto a {r['step_ms']:.6g} ms grid from steps of {steps['min']:.6g}/"
+                      f"{steps['median']:.6g}/{steps['max']:.6g} ms (min/median/max)", markup=False)
     for signal, names in s["columns"].items():
         console.print(f"  {signal}: {', '.join(map(str, names))}", markup=False)
     table = Table("joint", escape("q range [deg]"), escape("tau rms [N·m]"), box=None)

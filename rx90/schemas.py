@@ -47,6 +47,9 @@ _QDD = tuple(f"qdd{j}" for j in _JOINTS)
 _TAU = tuple(f"tau{j}" for j in _JOINTS)
 _CURRENT = tuple(f"i{j}" for j in _JOINTS)
 _TEMPERATURE = tuple(f"temperature{j}" for j in _JOINTS)
+_QR = tuple(f"qr{j}" for j in _JOINTS)
+_Q_LINK = tuple(f"q_link{j}" for j in _JOINTS)
+_POSITION_ERROR = tuple(f"e{j}" for j in _JOINTS)
 
 
 @dataclass(frozen=True)
@@ -98,10 +101,12 @@ class Schema:
 MEASUREMENT = Schema(
     "measurement", 1, "table",
     required=("t", *_Q),
-    optional=(*_TAU, *_CURRENT, *_QD, *_QDD, *_TEMPERATURE, "period", "repeat",
+    optional=(*_TAU, *_CURRENT, *_QD, *_QDD, *_QR, *_Q_LINK, *_POSITION_ERROR, *_TEMPERATURE, "period", "repeat",
               "tcp_x", "tcp_y", "tcp_z", "path_error_x", "path_error_y", "path_error_z"),
-    metadata=("robot", "experiment", "sample_rate_hz", "seam"),
-    description="joint log: t [s], q1..q6 [rad], tau1..tau6 [N m] or currents i1..i6 [A]",
+    metadata=("robot", "experiment", "sample_rate_hz", "seam", "link_joints", "resampled"),
+    description="joint log: t [s], q1..q6 [rad], tau1..tau6 [N m] or currents i1..i6 [A]; optional references "
+                "qr1..qr6 [rad], link-side angles q_link<j> [rad] on the joints of link_joints only, the "
+                "controller's position error e1..e6 [rad]; resampled: how a jittered time base was made uniform",
 )
 STRIBECK = Schema(
     "stribeck", 1, "table",

@@ -1,40 +1,73 @@
-"""Stage ``rx90 import``: a robot controller's logs (CSV or Parquet) -> measurement/1 with provenance.
+"""Stage ``rx90 import``: a robot controller's logs -> measurement/1 with provenance.
+
+Formats: CSV, Parquet, MATLAB ``.mat`` fields (v5 and v7.3) and ROS 2 bags of
+``sensor_msgs/msg/JointState`` (readers for the last two in :mod:`rx90.pipeline.log_readers`).
 
 Inputs: positions (required), motor torques *or* motor currents, optionally velocities, in one
-file or one file per signal, all with the same rows. A file already in the measurement/1 layout
+file or one file per signal, all with the same rows. Optional signals: link-side joint angles
+(secondary encoders, ``--link-positions`` on the joints ``--link-joints``, e.g. 1,2,3 only), the
+controller's reference angles (``--references``) and its position error (``--position-errors``,
+as the controller logs it, on the KR 300 q_r - q). A file already in the measurement/1 layout
 (``t``, ``q1..q6``, ``tau1..tau6`` or ``i1..i6``, optional ``qd1..6``, ``qdd1..6``, ``qr1..6``,
-``period``, ``repeat``, ``temperature1..6``; a Parquet file's key-value metadata ``robot``,
-``experiment``, ``sample_rate_hz``, ``period_s``, ``fourier``) needs no other option than
-``--positions``: its layout columns are found by name.
+``q_link1..6`` (some), ``e1..6``, ``period``, ``repeat``, ``temperature1..6``; a Parquet file's
+key-value metadata ``robot``, ``experiment``, ``sample_rate_hz``, ``period_s``, ``fourier``) needs
+no other option than ``--positions``: its layout columns are found by name.
+
+A source is a file (CSV, Parquet) or ``FILE.mat:STRUCT.FIELD``, a numeric field of a MATLAB
+struct by its dotted path (``run_A.mat:rec.act_pos_mot_deg``), joints as rows or as columns: the
+axis as long as the time vector (``--time FILE.mat:FIELD``) holds the samples, else the axis with
+six joints holds the joints; a shape that fits both ways is refused. ``--rosbag DIR --topic T``
+replaces ``--positions``: its positions, velocities and efforts (when the messages carry them)
+are the positions, velocities and torques, joints mapped by ``--joint-names`` or by the names
+ending in 1..6.
 
 Columns (``--columns``, repeatable): ``[SIGNAL=]ITEM,ITEM,...`` with SIGNAL one of positions,
-torques, currents, velocities (without it: every signal that has no list of its own); an ITEM is
-a column name, a 0-based column index (the first column is 0, as pandas numbers a headerless
-file) or an inclusive index range ``A-B``. Six columns per signal, joints 1..6 in order. Default:
-the layout names, else the first six numeric columns of the file (the time column excluded).
+torques, currents, velocities, link-positions, references, position-errors (without it: every
+signal that has no list of its own); an ITEM is a column name, a 0-based column index (the first
+column is 0, as pandas numbers a headerless file; a .mat field's columns are its joints,
+``FIELD[1]..FIELD[6]``) or an inclusive index range ``A-B``. Six columns per signal, joints 1..6 in
+order (link-side: six, or one per ``--link-joints`` joint). Default: the layout names, else the
+first six numeric columns of the file (the time column excluded).
 
-Time: ``--time-column`` (name or index, seconds) or ``--sample-rate`` (``5000``, ``"5 kHz"``;
-``t = k / rate``); a layout file's ``t`` or a Parquet ``sample_rate_hz`` otherwise. Time must
-increase uniformly (relative step tolerance 1e-6, that of :mod:`rx90.pipeline.measurements`;
-per ``repeat`` when the file has repeats).
+Time: ``--time-column`` (name or index, seconds), ``--time FILE.mat:FIELD`` [s] or
+``--sample-rate`` (``5000``, ``"5 kHz"``; ``t = k / rate``); a layout file's ``t`` or a Parquet
+``sample_rate_hz`` otherwise. Time must increase (a step <= 0 is an error naming the row). A time
+base that is not uniform (relative step tolerance 1e-6, that of
+:mod:`rx90.pipeline.measurements`; per ``repeat`` when the file has repeats) is refused unless
+``--resample linear|cubic`` is given: then every signal is interpolated (``numpy.interp``, or
+``scipy.interpolate.CubicSpline``, not-a-knot) onto the uniform grid t0 + k h, h the median step
+(or 1 / ``--sample-rate``), after a check that no step exceeds ``--max-gap`` (default 3) nominal
+steps h; the metadata ``resampled`` records the method, the grid step and the source steps
+(min/median/max, ms). A uniform log passes unchanged. Files with repeats are not resampled.
 
-Conversion (thesis 2.3, 2.6), with the robot config's drive: ``--side motor`` reads positions
-and velocities as motor angles phi [rad] and rates, q = T^-1 phi, and torques as motor torques
-tau_m [N·m], tau = T^T tau_m, T the gear matrix with the 5-6 coupling n56; ``--side joint``
-(default) takes them as joint-side values. Currents [A] are motor currents on either side:
-tau = T^T K^(m) i (2.6). ``--joint-offsets`` (``0,-90deg,90deg,0,0,0``; config units, default
-rad) are the model's joint angles where the controller reads zero: q = q_controller + offset,
-applied after the gear conversion.
+Units: ``--position-unit`` (rad, deg) for positions, link-side angles, references, position
+errors and bare ``--joint-offsets`` numbers; ``--velocity-unit`` (rad/s, deg/s); torques [N·m],
+currents [A], time [s].
+
+Conversion (thesis 2.3, 2.6), with the robot config's drive: ``--side motor`` reads positions,
+velocities, references and position errors as motor angles phi and rates, q = T^-1 phi, and
+torques as motor torques tau_m [N·m], tau = T^T tau_m, T the gear matrix with the 5-6 coupling
+n56; ``--side joint`` (default) takes them as joint-side values. ``--torque-side`` (default: as
+``--side``) sets the torques' side alone: the KR 300 logs joint angles (motor encoders already
+divided by the gear ratio) beside motor torques. Link-side angles are joint side by nature.
+Currents [A] are motor currents on either side: tau = T^T K^(m) i (2.6). ``--joint-offsets``
+(``0,-90,90,0,0,0`` in the position unit, or with units ``0,-90deg,90deg,0,0,0``) are the model's
+joint angles where the controller reads zero: q = q_controller + offset, applied after the gear
+conversion to positions, link-side angles and references (not to the position error, a
+difference).
 
 Output, in ``--out``: ``<experiment>.parquet`` (measurement/1: ``t``, ``q1..6``, ``tau1..6``
-joint side, ``qd1..6`` if given, the layout extras; metadata ``robot``, ``experiment``,
-``sample_rate_hz`` and ``import``: the sources, columns, side, offsets, time base),
-``<experiment>.png`` (the imported joint angles and torques over time) and
+joint side, ``qd1..6`` if given, ``q_link<j>`` for the link-side joints only, ``qr1..6``,
+``e1..6``, the layout extras; metadata ``robot``, ``experiment``, ``sample_rate_hz``,
+``link_joints``, ``resampled`` and ``import``: the sources, columns, units, sides, offsets, time
+base), ``<experiment>.png`` (the imported joint angles and torques over time) and
 ``<experiment>.import.json`` (the summary). Bad input is one :class:`Rx90Error` naming the file,
-the row (0-based data row, and the line of a CSV file) and the column: NaN or non-numeric cells,
-time that does not increase or is not uniform, a row with the wrong number of columns, fewer
-than six columns, files of different lengths. The output folder is checked before any file is
-read; writes are atomic.
+the row (0-based data row, and the line of a CSV file; a .mat field's sample; a bag's message) and
+the column or field: NaN or non-numeric cells, time that does not increase, is not uniform (without
+``--resample``) or has a gap, a row with the wrong number of columns, fewer than six columns, files
+of different lengths, a missing struct field (the fields that exist are listed), a field of the
+wrong shape, unknown or missing joint names in a bag. The output folder is checked before any file
+is read; writes are atomic.
 """
 
 from __future__ import annotations
@@ -56,19 +89,22 @@ from rx90.config import parse_quantity
 from rx90.errors import Rx90Error
 from rx90.model.robot import load_robot
 from rx90.pipeline.figures import finish_figure, pyplot
-from rx90.pipeline.measurements import CURRENT, MEASUREMENT_SCHEMA, Q, QD, QDD, TAU
+from rx90.pipeline.log_readers import mat_variables, read_joint_states, read_mat_values, samples_by_joints, time_vector
+from rx90.pipeline.measurements import CURRENT, MEASUREMENT_SCHEMA, POSITION_ERROR, Q, Q_LINK, QD, QDD, QR, TAU
 
 N_JOINTS = 6
-SIGNALS = ("positions", "torques", "currents", "velocities")
+SIGNALS = ("positions", "torques", "currents", "velocities", "link-positions", "references", "position-errors")
 #: measurement/1 column names that identify a signal in a file already in that layout
-LAYOUT = {"positions": Q, "torques": TAU, "currents": CURRENT, "velocities": QD}
-QR = [f"qr{j}" for j in range(1, N_JOINTS + 1)]
+LAYOUT = {"positions": Q, "torques": TAU, "currents": CURRENT, "velocities": QD, "link-positions": Q_LINK,
+          "references": QR, "position-errors": POSITION_ERROR}
+RESAMPLE_METHODS = ("none", "linear", "cubic")
 TEMPERATURE = [f"temperature{j}" for j in range(1, N_JOINTS + 1)]
 #: metadata carried over from a source Parquet file (plain key-value or rx90.extra)
 CARRIED_METADATA = ("experiment", "period_s", "fourier")
 UNIFORM_RELATIVE_TOL = 1e-6  # as rx90.pipeline.measurements checks a time base
 _CSV_SUFFIXES = (".csv", ".txt", ".tsv", ".dat")
 _PARQUET_SUFFIXES = (".parquet", ".pq")
+_MAT_SUFFIXES = (".mat",)
 _NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
 
 
@@ -117,8 +153,12 @@ def parse_columns(specs: Sequence[str]) -> dict[str | None, list[str | int]]:
     return out
 
 
-def parse_joint_offsets(text: str | None) -> np.ndarray:
-    """``"0,-90deg,90deg,0,0,0"`` -> six offsets [rad] (config units: rad, deg; a bare number is rad)."""
+def parse_joint_offsets(text: str | None, unit_factor: float = 1.0) -> np.ndarray:
+    """``"0,-90,90,0,0,0"`` or ``"0,-90deg,90deg,0,0,0"`` -> six offsets [rad].
+
+    A bare number is in the position unit (``unit_factor`` [rad per unit], 1 for rad, the
+    default); a number with a unit (rad, deg) is in that unit.
+    """
     if text is None:
         return np.zeros(N_JOINTS)
     parts = [p.strip() for p in str(text).split(",")]
@@ -128,10 +168,87 @@ def parse_joint_offsets(text: str | None) -> np.ndarray:
     values = []
     for j, part in enumerate(parts, start=1):
         try:
+            bare = float(part)
+        except ValueError:
+            bare = None
+        if bare is not None and np.isfinite(bare):
+            values.append(bare * unit_factor)
+            continue
+        try:
             values.append(parse_quantity(part, "angle"))
         except ValueError as exc:
             raise Rx90Error(f"joint {j}: {exc}", field="--joint-offsets") from None
     return np.array(values)
+
+
+def parse_unit(text: str, kind: str, option: str) -> float:
+    """SI factor of a unit of ``kind`` (a :mod:`rx90.config` quantity kind): ``"deg"`` -> pi/180 for an angle."""
+    if not isinstance(text, str) or not text.strip():
+        raise Rx90Error("expected a unit, e.g. rad or deg", field=option)
+    try:
+        return parse_quantity(f"1 {text.strip()}", kind)
+    except ValueError as exc:
+        raise Rx90Error(str(exc).replace("'1 ", "'"), field=option) from None
+
+
+def parse_link_joints(text: str | None) -> list[int] | None:
+    """``"1,2,3"`` -> [1, 2, 3]: the joints (1..6, each once, any order given, sorted) with link-side encoders."""
+    if text is None:
+        return None
+    joints = []
+    for raw in str(text).split(","):
+        item = raw.strip()
+        if not re.fullmatch(r"[1-6]", item):
+            raise Rx90Error(f"expected joint numbers 1..6 separated by commas, got {item!r} in {text!r}", field="--link-joints")
+        if int(item) in joints:
+            raise Rx90Error(f"joint {item} given twice in {text!r}", field="--link-joints")
+        joints.append(int(item))
+    return sorted(joints)
+
+
+def parse_joint_names(text: str | None) -> list[str] | None:
+    """``"a,b,c,d,e,f"`` -> six distinct names, joint 1 first (a ROS bag's JointState names)."""
+    if text is None:
+        return None
+    names = [n.strip() for n in str(text).split(",")]
+    if len(names) != N_JOINTS or not all(names):
+        raise Rx90Error(f"expected {N_JOINTS} comma-separated joint names (joint 1 first), got {text!r}", field="--joint-names")
+    if len(set(names)) != N_JOINTS:
+        raise Rx90Error(f"repeated names in {text!r}", field="--joint-names")
+    return names
+
+
+@dataclass(frozen=True)
+class Source:
+    """Where one signal is read: a table file, a ``.mat`` file's struct field, or a ROS 2 bag's topic."""
+
+    path: Path
+    field: str | None = None  # the struct path of a .mat file, the topic of a bag
+    kind: str = "table"  # "table" | "mat" | "rosbag"
+
+    def __str__(self) -> str:
+        return str(self.path) if self.field is None else f"{self.path}:{self.field}"
+
+    def files(self) -> list[Path]:
+        """The files whose content the signal comes from (a bag: every file of its folder)."""
+        if self.kind == "rosbag" and self.path.is_dir():
+            return sorted(p for p in self.path.iterdir() if p.is_file())
+        return [self.path]
+
+
+def parse_source(text: str | Path, option: str) -> Source:
+    """``"log.csv"``, ``"run_A.mat:rec.act_pos_mot_deg"`` -> :class:`Source` (an existing file's name wins)."""
+    text = str(text)
+    path = Path(text)
+    if not path.exists():
+        head, sep, tail = text.rpartition(":")
+        if sep and Path(head).suffix.lower() in _MAT_SUFFIXES:
+            if not tail.strip():
+                raise Rx90Error(f"no field after ':' in {text!r} (expected FILE.mat:STRUCT.FIELD)", field=option)
+            return Source(Path(head), tail.strip(), "mat")
+    if path.suffix.lower() in _MAT_SUFFIXES:
+        return Source(path, None, "mat")
+    return Source(path)
 
 
 def parse_sample_rate(text: str | float | None) -> float | None:
@@ -161,11 +278,13 @@ class LogTable:
     metadata: dict = field(default_factory=dict)
     first_data_line: int | None = None  # CSV: 1-based line of data row 0; None for Parquet
     delimiter: str = ","
+    row_word: str = "row"  # what a row is: a .mat field's "sample", a bag's "message"
+    notes: dict = field(default_factory=dict)  # how the reader made the table (a bag: topic, time origin, names)
 
     def where(self, row: int) -> str:
         """'row R' (0-based data row) and, for a CSV file, its line number."""
         if self.first_data_line is None:
-            return f"row {row}"
+            return f"{self.row_word} {row}"
         return f"row {row} (line {row + self.first_data_line})"
 
 
@@ -259,6 +378,37 @@ def read_log(path: str | Path) -> LogTable:
                     f"Parquet ({', '.join(_PARQUET_SUFFIXES)})", file=path)
 
 
+def read_mat_signal(source: Source, *, cache: dict, n_samples: int | None = None, joint_counts: Sequence[int] = (N_JOINTS,),
+                    time_name: str | None = None, is_time: bool = False) -> LogTable:
+    """A ``.mat`` struct field as a log table: one column ``FIELD`` (the time vector, ``is_time``),
+    else one column ``FIELD[j]`` per joint j (1-based, as MATLAB counts), one row per sample."""
+    if source.field is None:
+        variables = mat_variables(source.path, cache) if source.path.is_file() else []
+        raise Rx90Error("a MATLAB file needs the field to read: FILE.mat:STRUCT.FIELD, e.g. "
+                        f"{source.path.name}:rec.act_pos_mot_deg" + (f" (its variables: {', '.join(variables)})" if variables else ""),
+                        file=source.path)
+    values = read_mat_values(source.path, source.field, cache)
+    if is_time:
+        frame = pd.DataFrame({source.field: time_vector(values, source.path, source.field)})
+    else:
+        matrix = samples_by_joints(values, source.path, source.field, n_samples=n_samples, joint_counts=joint_counts,
+                                   time_name=time_name)
+        frame = pd.DataFrame(matrix, columns=[f"{source.field}[{j + 1}]" for j in range(matrix.shape[1])])
+    return LogTable(source.path, frame, {}, None, row_word="sample")
+
+
+def read_rosbag_table(source: Source, joint_names: Sequence[str] | None) -> LogTable:
+    """A bag's JointState topic as a table in the measurement/1 layout: ``t``, ``q1..6``, and
+    ``qd1..6``, ``tau1..6`` when the messages carry velocities and efforts (ROS units: rad, rad/s, N·m)."""
+    log = read_joint_states(source.path, source.field, joint_names)
+    frame = {"t": log.t, **{c: log.position[:, j] for j, c in enumerate(Q)}}
+    if log.velocity is not None:
+        frame.update({c: log.velocity[:, j] for j, c in enumerate(QD)})
+    if log.effort is not None:
+        frame.update({c: log.effort[:, j] for j, c in enumerate(TAU)})
+    return LogTable(source.path, pd.DataFrame(frame), {}, None, row_word="message", notes=log.notes)
+
+
 def _resolve(table: LogTable, item: str | int, option: str) -> str:
     columns = list(table.frame.columns)
     if isinstance(item, str):
@@ -315,27 +465,38 @@ def _looks_numeric(series: pd.Series) -> bool:
     return values.size > 0 and np.count_nonzero(np.isfinite(values)) >= 0.9 * values.size
 
 
-def select_columns(table: LogTable, signal: str, items: list[str | int] | None, exclude: Sequence[str] = ()) -> list[str]:
-    """The six columns of ``signal`` in ``table``: ``items``, else the layout names, else the first six numeric.
+def select_columns(table: LogTable, signal: str, items: list[str | int] | None, exclude: Sequence[str] = (),
+                   joints: Sequence[int] = tuple(range(1, N_JOINTS + 1))) -> list[str]:
+    """The columns of ``signal`` for ``joints`` (1-based) in ``table``: ``items``, else the layout
+    names, else the first six numeric columns.
 
+    ``items`` and the numeric columns are six (one per joint, of which those of ``joints`` are
+    taken) or, for a subset of joints (link-side encoders), one per joint of ``joints``.
     Numeric: a number column, or one whose cells are numbers but for at most 10 % (a status or
     text column is skipped; a few bad cells are then reported with their row).
     """
     option = "--columns"
+    joints = list(joints)
+    subset = len(joints) != N_JOINTS
+    counts = f"{N_JOINTS} (one per joint)" + (f" or {len(joints)} (one per joint {','.join(map(str, joints))})" if subset else "")
     if items is not None:
         chosen = [_resolve(table, item, option) for item in items]
-        if len(chosen) != N_JOINTS:
-            raise Rx90Error(f"{signal}: {len(chosen)} columns given ({', '.join(chosen)}), expected {N_JOINTS} (one per joint)",
-                            file=table.path, field=option)
-        return chosen
-    layout = LAYOUT[signal]
+        if len(chosen) == N_JOINTS:
+            return [chosen[j - 1] for j in joints]
+        if subset and len(chosen) == len(joints):
+            return chosen
+        raise Rx90Error(f"{signal}: {len(chosen)} columns given ({', '.join(chosen)}), expected {counts}",
+                        file=table.path, field=option)
+    layout = [LAYOUT[signal][j - 1] for j in joints]
     if all(c in table.frame.columns for c in layout):
-        return list(layout)
+        return layout
     numeric = [c for c in table.frame.columns if c not in exclude and _looks_numeric(table.frame[c])]
-    if len(numeric) < N_JOINTS:
-        raise Rx90Error(f"{signal}: the file has {len(numeric)} numeric column(s) ({', '.join(numeric) or 'none'}) besides the "
-                        f"time, expected {N_JOINTS} (one per joint); choose them with --columns", file=table.path, field=option)
-    return numeric[:N_JOINTS]
+    if len(numeric) >= N_JOINTS:
+        return [numeric[j - 1] for j in joints]
+    if subset and len(numeric) == len(joints):
+        return numeric
+    raise Rx90Error(f"{signal}: the file has {len(numeric)} numeric column(s) ({', '.join(numeric) or 'none'}) besides the "
+                    f"time, expected {counts}; choose them with --columns", file=table.path, field=option)
 
 
 # --------------------------------------------------------------------------------------------
@@ -343,8 +504,13 @@ def select_columns(table: LogTable, signal: str, items: list[str | int] | None, 
 # --------------------------------------------------------------------------------------------
 
 
-def check_time(table: LogTable, t: np.ndarray, column: str, repeat: np.ndarray | None = None) -> float:
-    """Sample rate [Hz] of a time column that increases uniformly (per repeat); else an error naming the row."""
+def check_time(table: LogTable, t: np.ndarray, column: str, repeat: np.ndarray | None = None, *,
+               jitter_ok: bool = False) -> float | None:
+    """Sample rate [Hz] of a time column that increases uniformly (per repeat); else an error naming the row.
+
+    ``jitter_ok`` (no repeats): a time base that increases but not uniformly gives None (to be
+    resampled) instead of the error.
+    """
     groups = [np.arange(t.size)] if repeat is None else [np.flatnonzero(repeat == r) for r in np.unique(repeat)]
     rates = []
     for rows in groups:
@@ -359,10 +525,13 @@ def check_time(table: LogTable, t: np.ndarray, column: str, repeat: np.ndarray |
         step = (t[rows[-1]] - t[rows[0]]) / (rows.size - 1)
         off = np.abs(dt - step) > UNIFORM_RELATIVE_TOL * step + 1e-9
         if np.any(off):
+            if jitter_ok and repeat is None:
+                return None
             i = int(np.flatnonzero(off)[0])
             k = int(rows[i + 1])
+            how = "resample the log first" if repeat is not None else "give --resample linear or cubic, or resample the log first"
             raise Rx90Error(f"{table.where(k)}: time step {dt[i]:.6g} s, the log's mean step is {step:.6g} s: the samples "
-                            "are not uniform (measurement/1 needs one sample rate; resample the log first)",
+                            f"are not uniform (measurement/1 needs one sample rate; {how})",
                             file=table.path, field=f"column {column}")
         rates.append(1.0 / step)
     if not rates:
@@ -372,6 +541,49 @@ def check_time(table: LogTable, t: np.ndarray, column: str, repeat: np.ndarray |
         raise Rx90Error(f"the repeats have different sample rates ({min(rates):.6g} to {max(rates):.6g} Hz)", file=table.path,
                         field=column)
     return rate
+
+
+def uniform_grid(table: LogTable, t: np.ndarray, column: str, *, rate_hz: float | None, max_gap: float,
+                 method: str) -> tuple[np.ndarray, float, dict]:
+    """The uniform grid [s] for a jittered, increasing time base, its step [s] and its ``resampled`` record.
+
+    Step h = 1 / ``rate_hz`` if given, else the median step; grid t0 + k h up to the last time.
+    A step longer than ``max_gap`` h is an error naming its row and time (interpolating across it
+    would invent the motion).
+    """
+    dt = np.diff(t)
+    median = float(np.median(dt))
+    step = 1.0 / rate_hz if rate_hz is not None else median
+    long = np.flatnonzero(dt > max_gap * step)
+    if long.size:
+        i = int(long[0])
+        raise Rx90Error(f"{table.where(i + 1)}: a gap of {dt[i] * 1e3:.6g} ms between t = {t[i]:.9g} s and {t[i + 1]:.9g} s, "
+                        f"{dt[i] / step:.3g} nominal steps of {step * 1e3:.6g} ms, more than --max-gap {max_gap:g} "
+                        f"({long.size} such gap{'s' if long.size > 1 else ''}); split the log there or raise --max-gap",
+                        file=table.path, field=f"column {column}")
+    n = int(np.floor((t[-1] - t[0]) / step * (1.0 + 1e-12) + 1e-9)) + 1
+    grid = t[0] + step * np.arange(n)
+    record = {
+        "method": method,
+        "step_ms": step * 1e3,
+        "from_steps_ms": {"min": float(dt.min()) * 1e3, "median": median * 1e3, "max": float(dt.max()) * 1e3},
+        "max_gap_steps": float(max_gap),
+        "samples_in": int(t.size),
+        "samples_out": int(n),
+    }
+    return grid, step, record
+
+
+def resample_columns(t: np.ndarray, grid: np.ndarray, columns: dict[str, np.ndarray], method: str) -> dict[str, np.ndarray]:
+    """Every column (samples at ``t``) interpolated onto ``grid``: ``linear`` (numpy.interp) or
+    ``cubic`` (scipy.interpolate.CubicSpline, not-a-knot). Units unchanged."""
+    if method == "linear":
+        return {name: np.interp(grid, t, values) for name, values in columns.items()}
+    from scipy.interpolate import CubicSpline
+
+    names = list(columns)
+    stacked = CubicSpline(t, np.column_stack([columns[c] for c in names]), axis=0)(grid)
+    return {name: stacked[:, k] for k, name in enumerate(names)}
 
 
 # --------------------------------------------------------------------------------------------
@@ -402,99 +614,183 @@ def _check_out(out: Path, name: str) -> None:
         raise Rx90Error("exists and is not a file", file=target, field="--out")
 
 
-def _experiment_name(experiment: str | None, positions: Path) -> str:
-    """``--experiment``, else a Parquet file's ``experiment`` metadata (schema only, no data read), else the file stem."""
+def _experiment_name(experiment: str | None, positions: Source) -> str:
+    """``--experiment``, else a Parquet file's ``experiment`` metadata (schema only, no data read), else the file
+    stem (a bag: its folder's name)."""
     name = experiment
-    if name is None and positions.suffix.lower() in _PARQUET_SUFFIXES and positions.is_file():
+    path = positions.path
+    if name is None and positions.kind == "table" and path.suffix.lower() in _PARQUET_SUFFIXES and path.is_file():
         try:
-            name = _parquet_metadata(pq.read_schema(positions).metadata).get("experiment")
+            name = _parquet_metadata(pq.read_schema(path).metadata).get("experiment")
         except (pa.ArrowException, OSError, ValueError):
             name = None  # reported when the file is read
-    name = positions.stem if name is None else str(name)
+    name = (path.name if positions.kind == "rosbag" else path.stem) if name is None else str(name)
     if not _NAME.match(name):
         raise Rx90Error(f"{name!r} is not usable as a file name: letters, digits, '_', '-', '.' only", field="--experiment")
     return name
 
 
+def _read_source(source: Source, signal: str, *, cache: dict, n_samples: int | None, time_name: str | None,
+                 link_joints: Sequence[int] | None, joint_names: Sequence[str] | None) -> LogTable:
+    if source.kind == "rosbag":
+        return read_rosbag_table(source, joint_names)
+    if source.kind == "mat":
+        counts = (N_JOINTS, len(link_joints)) if signal == "link-positions" and link_joints else (N_JOINTS,)
+        return read_mat_signal(source, cache=cache, n_samples=n_samples, joint_counts=counts, time_name=time_name)
+    return read_log(source.path)
+
+
 def run_import(
     *,
     robot_path: str | Path,
-    positions: str | Path,
+    positions: str | Path | None = None,
     torques: str | Path | None = None,
     currents: str | Path | None = None,
     velocities: str | Path | None = None,
+    link_positions: str | Path | None = None,
+    link_joints: str | None = None,
+    references: str | Path | None = None,
+    position_errors: str | Path | None = None,
+    rosbag: str | Path | None = None,
+    topic: str = "/joint_states",
+    joint_names: str | None = None,
     columns: Sequence[str] = (),
     time_column: str | None = None,
+    time: str | Path | None = None,
     sample_rate: str | float | None = None,
+    resample: str = "none",
+    max_gap: float = 3.0,
     side: str = "joint",
+    torque_side: str | None = None,
+    position_unit: str = "rad",
+    velocity_unit: str = "rad/s",
     joint_offsets: str | None = None,
     experiment: str | None = None,
     out: str | Path = "artefacts/import",
     force: bool = False,
     command: str = "rx90 import",
 ) -> ImportResult:
-    """Convert controller logs into one measurement/1 file (see the module docstring)."""
-    robot_path, positions, out = Path(robot_path), Path(positions), Path(out)
+    """Convert controller logs into one measurement/1 file (see the module docstring for every option and unit)."""
+    robot_path, out = Path(robot_path), Path(out)
+    if positions is None and rosbag is None:
+        raise Rx90Error("no positions: give --positions FILE (CSV, Parquet or FILE.mat:STRUCT.FIELD) or --rosbag DIR",
+                        field="--positions")
+    if positions is not None and rosbag is not None:
+        raise Rx90Error("give --positions or --rosbag, not both (a bag's JointState positions are the positions)", field="--rosbag")
     if torques is not None and currents is not None:
         raise Rx90Error("give motor torques (--torques) or motor currents (--currents), not both", field="--currents")
-    if side not in ("motor", "joint"):
-        raise Rx90Error(f"expected motor or joint, got {side!r}", field="--side")
+    torque_side = side if torque_side is None else torque_side
+    for option, value in (("--side", side), ("--torque-side", torque_side)):
+        if value not in ("motor", "joint"):
+            raise Rx90Error(f"expected motor or joint, got {value!r}", field=option)
+    if resample not in RESAMPLE_METHODS:
+        raise Rx90Error(f"expected one of {', '.join(RESAMPLE_METHODS)}, got {resample!r}", field="--resample")
+    if not (isinstance(max_gap, (int, float)) and np.isfinite(max_gap) and max_gap >= 1.0):
+        raise Rx90Error(f"must be a number of nominal steps >= 1, got {max_gap!r}", field="--max-gap")
+    position_factor = parse_unit(position_unit, "angle", "--position-unit")  # [rad per unit]
+    velocity_factor = parse_unit(velocity_unit, "angular speed", "--velocity-unit")  # [rad/s per unit]
     column_specs = parse_columns(columns)
-    offsets = parse_joint_offsets(joint_offsets)
+    offsets = parse_joint_offsets(joint_offsets, position_factor)
+    link = parse_link_joints(link_joints)
+    if link is not None and link_positions is None:
+        raise Rx90Error("--link-joints names the joints of --link-positions, which is not given", field="--link-joints")
+    names = parse_joint_names(joint_names)
+    if names is not None and rosbag is None:
+        raise Rx90Error("--joint-names maps a ROS bag's joint names; there is no --rosbag", field="--joint-names")
     rate_option = parse_sample_rate(sample_rate)
     time_item = None if time_column is None else parse_column_list(time_column, option="--time-column")
     if time_item is not None and len(time_item) != 1:
         raise Rx90Error(f"expected one column, got {time_column!r}", field="--time-column")
-    sources = {"positions": positions}
-    if torques is not None:
-        sources["torques"] = Path(torques)
-    if currents is not None:
-        sources["currents"] = Path(currents)
-    if velocities is not None:
-        sources["velocities"] = Path(velocities)
-    name = _experiment_name(experiment, positions)
+    time_source = None
+    if time is not None:
+        if time_column is not None:
+            raise Rx90Error("give --time (a .mat field) or --time-column (a column of the positions file), not both", field="--time")
+        time_source = parse_source(time, "--time")
+        if time_source.kind != "mat":
+            raise Rx90Error(f"expected a MATLAB field FILE.mat:STRUCT.FIELD, got {str(time)!r}; the time column of a CSV or "
+                            "Parquet file is --time-column", field="--time")
+
+    sources: dict[str, Source] = {"positions": Source(Path(rosbag), topic, "rosbag") if rosbag is not None
+                                  else parse_source(positions, "--positions")}
+    for signal, given in (("torques", torques), ("currents", currents), ("velocities", velocities),
+                          ("link-positions", link_positions), ("references", references), ("position-errors", position_errors)):
+        if given is not None:
+            sources[signal] = parse_source(given, f"--{signal}")
+    main_source = sources["positions"]
+    name = _experiment_name(experiment, main_source)
     measurement_path = out / f"{name}.parquet"
     summary_path = out / f"{name}.import.json"
     _check_out(out, measurement_path.name)
-    arguments = {"positions": str(positions), "torques": None if torques is None else str(torques),
+    arguments = {"positions": None if positions is None else str(positions), "torques": None if torques is None else str(torques),
                  "currents": None if currents is None else str(currents),
                  "velocities": None if velocities is None else str(velocities), "columns": list(columns),
                  "time_column": time_column, "sample_rate": None if sample_rate is None else str(sample_rate), "side": side,
                  "joint_offsets": joint_offsets, "experiment": experiment}
-    inputs = sorted({str(p) for p in sources.values()})
+    extended = {"link_positions": link_positions, "link_joints": link_joints, "references": references,
+                "position_errors": position_errors, "rosbag": rosbag, "joint_names": joint_names, "time": time,
+                "torque_side": None if torque_side == side else torque_side, "position_unit": position_unit,
+                "velocity_unit": velocity_unit, "resample": resample, "max_gap": max_gap}
+    defaults = {"position_unit": "rad", "velocity_unit": "rad/s", "resample": "none", "max_gap": 3.0}
+    arguments.update({k: (v if isinstance(v, (int, float)) else str(v)) for k, v in extended.items()
+                      if v is not None and defaults.get(k) != v})  # a CSV import's arguments as before
+    if rosbag is not None:
+        arguments["topic"] = topic
+    inputs = sorted({str(f) for source in [*sources.values(), *([time_source] if time_source else [])] for f in source.files()})
     if not force and summary_path.is_file() and is_up_to_date(measurement_path, inputs, [robot_path], arguments):
         summary = load_json(summary_path)
         return ImportResult(measurement_path, [Path(p) for p in summary.get("figures", [])], summary, skipped=True)
 
     robot = load_robot(robot_path)
-    tables: dict[Path, LogTable] = {}
-    for path in sources.values():
-        if path not in tables:
-            tables[path] = read_log(path)
-    main = tables[positions]
+    cache: dict = {}  # a .mat file's contents, read once for all its fields
+    time_table = None
+    if time_source is not None:
+        time_table = read_mat_signal(time_source, cache=cache, is_time=True)
+    n_time = None if time_table is None else len(time_table.frame)
+    tables: dict[Source, LogTable] = {}
+    for signal, source in sources.items():
+        if source not in tables:
+            tables[source] = _read_source(source, signal, cache=cache, n_samples=n_time,
+                                          time_name=None if time_source is None else str(time_source), link_joints=link,
+                                          joint_names=names)
+    main = tables[main_source]
     n_rows = len(main.frame)
-    for signal, path in sources.items():
-        if len(tables[path].frame) != n_rows:
-            raise Rx90Error(f"{signal} has {len(tables[path].frame)} rows, the positions file {positions} has {n_rows}: the files "
-                            "must hold the same samples", file=path)
+    for signal, source in sources.items():
+        if len(tables[source].frame) != n_rows:
+            raise Rx90Error(f"{signal} has {len(tables[source].frame)} {tables[source].row_word}s, the positions {main_source} has "
+                            f"{n_rows}: the files must hold the same samples", file=source.path)
+    if n_time is not None and n_time != n_rows:
+        raise Rx90Error(f"has {n_time} samples, the positions {main_source} has {n_rows}: the files must hold the same samples",
+                        file=time_source.path, field=time_source.field)
     if n_rows < 2:
-        raise Rx90Error(f"only {n_rows} row(s)", file=positions)
+        raise Rx90Error(f"only {n_rows} {main.row_word}(s)", file=main_source.path)
     meta = main.metadata
     if meta.get("robot") is not None and str(meta["robot"]) != robot.name:
-        raise Rx90Error(f"logged on robot {meta['robot']!r}, but the robot config is {robot.name!r}", file=positions, field="robot")
+        raise Rx90Error(f"logged on robot {meta['robot']!r}, but the robot config is {robot.name!r}", file=main_source.path,
+                        field="robot")
 
     # which signal gives the torque: an option, else the positions file's layout columns
     torque_signal = "torques" if torques is not None else "currents" if currents is not None else None
+    found_by_layout: list[str] = []
     if torque_signal is None:
         if all(c in main.frame.columns for c in TAU):
-            torque_signal, sources["torques"] = "torques", positions
+            torque_signal, sources["torques"] = "torques", main_source
         elif all(c in main.frame.columns for c in CURRENT):
-            torque_signal, sources["currents"] = "currents", positions
+            torque_signal, sources["currents"] = "currents", main_source
         else:
             raise Rx90Error("no torques: give --torques FILE (motor or joint torques [N·m]) or --currents FILE (motor currents [A]), "
                             "or a positions file with columns tau1..tau6 or i1..i6", field="--torques")
     if velocities is None and all(c in main.frame.columns for c in QD):
-        sources["velocities"] = positions
+        sources["velocities"] = main_source
+    for signal, layout in (("references", QR), ("position-errors", POSITION_ERROR)):
+        if signal not in sources and all(c in main.frame.columns for c in layout):
+            sources[signal] = main_source
+            found_by_layout.append(signal)
+    if link_positions is None and any(c in main.frame.columns for c in Q_LINK):
+        sources["link-positions"] = main_source
+        found_by_layout.append("link-positions")
+        link = [j for j, c in enumerate(Q_LINK, start=1) if c in main.frame.columns]
+    elif link_positions is not None and link is None:
+        link = list(range(1, N_JOINTS + 1))
     for signal in column_specs:
         if signal is not None and signal not in sources:
             raise Rx90Error(f"columns given for {signal}, but there is no --{signal} file", field="--columns")
@@ -502,47 +798,58 @@ def run_import(
     # time base
     repeat = numeric_column(main, "repeat").astype(int) if "repeat" in main.frame.columns else None
     if repeat is not None and np.any(numeric_column(main, "repeat") != repeat):
-        raise Rx90Error("repeat numbers must be integers", file=positions, field="repeat")
+        raise Rx90Error("repeat numbers must be integers", file=main_source.path, field="repeat")
     time_name = None
-    if time_item is not None:
+    time_owner = main
+    if time_table is not None:
+        time_name, time_owner = time_source.field, time_table
+    elif time_item is not None:
         time_name = _resolve(main, time_item[0], "--time-column")
     elif "t" in main.frame.columns and rate_option is None:
         time_name = "t"
+    resampled = None
     if time_name is not None:
-        t = numeric_column(main, time_name)
-        rate = check_time(main, t, time_name, repeat)
-        if rate_option is not None and abs(rate - rate_option) > UNIFORM_RELATIVE_TOL * rate_option:
-            raise Rx90Error(f"the time column gives {rate:.9g} Hz, --sample-rate says {rate_option:.9g} Hz", file=positions,
+        t = numeric_column(time_owner, time_name)
+        rate = check_time(time_owner, t, time_name, repeat, jitter_ok=resample != "none")
+        if rate is None:
+            if "period" in main.frame.columns:
+                raise Rx90Error("a file with a period column is not resampled (periods index the samples)", file=main_source.path,
+                                field="--resample")
+        elif rate_option is not None and abs(rate - rate_option) > UNIFORM_RELATIVE_TOL * rate_option:
+            raise Rx90Error(f"the time column gives {rate:.9g} Hz, --sample-rate says {rate_option:.9g} Hz", file=time_owner.path,
                             field=f"column {time_name}")
-        if meta.get("sample_rate_hz") is not None and abs(rate - float(meta["sample_rate_hz"])) > UNIFORM_RELATIVE_TOL * rate:
+        if rate is not None and meta.get("sample_rate_hz") is not None and \
+                abs(rate - float(meta["sample_rate_hz"])) > UNIFORM_RELATIVE_TOL * rate:
             raise Rx90Error(f"the time column gives {rate:.9g} Hz, the file's metadata sample_rate_hz {meta['sample_rate_hz']}",
-                            file=positions, field=f"column {time_name}")
-        time_source = f"column {time_name!r} of {positions}"
+                            file=main_source.path, field=f"column {time_name}")
+        time_text = f"{time_source}" if time_table is not None else f"column {time_name!r} of {main_source}"
     else:
         rate = rate_option
         if rate is None and meta.get("sample_rate_hz") is not None:
             rate = parse_sample_rate(meta["sample_rate_hz"])
         if rate is None:
-            raise Rx90Error("no time base: give --time-column NAME (seconds) or --sample-rate HZ", field="--sample-rate")
+            raise Rx90Error("no time base: give --time-column NAME (seconds), --time FILE.mat:FIELD or --sample-rate HZ",
+                            field="--sample-rate")
         if repeat is not None:
-            raise Rx90Error("a file with repeats needs its time column (--time-column)", file=positions, field="repeat")
+            raise Rx90Error("a file with repeats needs its time column (--time-column)", file=main_source.path, field="repeat")
         t = np.arange(n_rows) / rate
-        time_source = f"sample rate {rate:g} Hz (t = k / rate)"
+        time_text = f"sample rate {rate:g} Hz (t = k / rate)"
 
     exclude = [c for c in (time_name, "repeat", "period") if c is not None]
     chosen: dict[str, list[str]] = {}
     raw: dict[str, np.ndarray] = {}
-    for signal, path in sources.items():
-        table = tables[path]
-        items = column_specs.get(signal, column_specs.get(None))
-        chosen[signal] = select_columns(table, signal, items, exclude=exclude if path == positions else
-                                        [c for c in (time_name,) if c is not None and c in table.frame.columns])
-        if time_name is not None and path != positions and time_name in table.frame.columns and time_name not in chosen[signal]:
+    for signal, source in sources.items():
+        table = tables[source]
+        items = column_specs.get(signal) if signal in found_by_layout else column_specs.get(signal, column_specs.get(None))
+        joints = link if signal == "link-positions" else range(1, N_JOINTS + 1)
+        chosen[signal] = select_columns(table, signal, items, exclude=exclude if source == main_source else
+                                        [c for c in (time_name,) if c is not None and c in table.frame.columns], joints=joints)
+        if time_name is not None and source != main_source and time_name in table.frame.columns and time_name not in chosen[signal]:
             t_other = numeric_column(table, time_name)
-            if np.abs(t_other - t).max() > UNIFORM_RELATIVE_TOL / rate:
+            if np.abs(t_other - t).max() > UNIFORM_RELATIVE_TOL / (rate or 1.0 / float(np.median(np.diff(t)))):
                 k = int(np.argmax(np.abs(t_other - t)))
                 raise Rx90Error(f"{table.where(k)}: time {t_other[k]:.9g} s, the positions file has {t[k]:.9g} s: the files "
-                                "must hold the same samples", file=path, field=f"column {time_name}")
+                                "must hold the same samples", file=source.path, field=f"column {time_name}")
         raw[signal] = np.column_stack([numeric_column(table, c) for c in chosen[signal]])
 
     signals = list(sources)
@@ -551,49 +858,82 @@ def run_import(
             shared = [c for c in chosen[first] if c in chosen[second]] if sources[first] == sources[second] else []
             if shared:
                 raise Rx90Error(f"{first} and {second} would both read column(s) {', '.join(shared)}: name each signal's columns, "
-                                f"e.g. --columns {first}=... --columns {second}=...", file=sources[first], field="--columns")
+                                f"e.g. --columns {first}=... --columns {second}=...", file=sources[first].path, field="--columns")
 
-    # thesis 2.3 and 2.6: motor side -> joint side
+    # units, then thesis 2.3 and 2.6: motor side -> joint side; then the controller's zero
     T = robot.gear_matrix
     motor = side == "motor"
-    q = (np.linalg.solve(T, raw["positions"].T).T if motor else raw["positions"]) + offsets
+
+    def joint_side(values: np.ndarray, factor: float) -> np.ndarray:
+        """Angles or rates in the log's unit and side -> joint side, SI (q = T^-1 phi on the motor side)."""
+        values = values * factor
+        return np.linalg.solve(T, values.T).T if motor else values
+
+    q = joint_side(raw["positions"], position_factor) + offsets
     if torque_signal == "currents":
         tau = robot.motor_torque_from_current(raw["currents"])
     else:
-        tau = raw["torques"] @ T if motor else raw["torques"]
-    frame = {"t": t}
-    frame.update({c: q[:, j] for j, c in enumerate(Q)})
-    frame.update({c: tau[:, j] for j, c in enumerate(TAU)})
+        tau = raw["torques"] @ T if torque_side == "motor" else raw["torques"]
+    columns_out: dict[str, np.ndarray] = {}
+    columns_out.update({c: q[:, j] for j, c in enumerate(Q)})
+    columns_out.update({c: tau[:, j] for j, c in enumerate(TAU)})
     if "velocities" in raw:
-        qd = np.linalg.solve(T, raw["velocities"].T).T if motor else raw["velocities"]
-        frame.update({c: qd[:, j] for j, c in enumerate(QD)})
-    carried = []
-    joint_side_extras = [(QDD, 0.0), (QR, offsets)] if not motor else []
-    for names, shift in joint_side_extras:
-        if all(c in main.frame.columns for c in names):
-            values = np.column_stack([numeric_column(main, c) for c in names]) + shift
-            frame.update({c: values[:, j] for j, c in enumerate(names)})
-            carried += names
+        qd = joint_side(raw["velocities"], velocity_factor)
+        columns_out.update({c: qd[:, j] for j, c in enumerate(QD)})
+    if "link-positions" in raw:  # link-side encoders: joint side by nature, only the joints that have them
+        for k, j in enumerate(link):
+            columns_out[Q_LINK[j - 1]] = raw["link-positions"][:, k] * position_factor + offsets[j - 1]
+    if "references" in raw:
+        qr = joint_side(raw["references"], position_factor) + offsets
+        columns_out.update({c: qr[:, j] for j, c in enumerate(QR)})
+    if "position-errors" in raw:  # a difference of angles: no offset
+        e = joint_side(raw["position-errors"], position_factor)
+        columns_out.update({c: e[:, j] for j, c in enumerate(POSITION_ERROR)})
+    carried = [c for signal in found_by_layout for c in chosen[signal]]
+    joint_side_extras = [(QDD, 0.0)] if not motor else []
+    for layout_names, shift in joint_side_extras:
+        if all(c in main.frame.columns for c in layout_names):
+            values = np.column_stack([numeric_column(main, c) for c in layout_names]) + shift
+            columns_out.update({c: values[:, j] for j, c in enumerate(layout_names)})
+            carried += layout_names
+    integer_columns = {}
     for c in ("period", "repeat", *TEMPERATURE):
         if c in main.frame.columns and c != time_name:
             values = numeric_column(main, c)
-            frame[c] = values.astype(int) if c in ("period", "repeat") else values
+            if c in ("period", "repeat"):
+                integer_columns[c] = values.astype(int)
+            else:
+                columns_out[c] = values
             carried.append(c)
-    df = pd.DataFrame(frame)
+    if rate is None:  # jittered time stamps onto a uniform grid, every signal by the same method
+        grid, step, resampled = uniform_grid(time_owner, t, time_name, rate_hz=rate_option, max_gap=float(max_gap),
+                                             method=resample)
+        columns_out = resample_columns(t, grid, columns_out, resample)
+        t, rate, n_rows = grid, (1.0 / step if rate_option is None else rate_option), grid.size
+    df = pd.DataFrame({"t": t, **columns_out, **integer_columns})
 
     import_meta = {
         "sources": {s: str(p) for s, p in sources.items()},
         "columns": chosen,
         "side": side,
+        "torque_side": torque_side if torque_signal == "torques" else None,
         "torque": "motor currents, T^T K i (thesis 2.6)" if torque_signal == "currents"
-        else ("motor torques, T^T tau_m (thesis 2.3)" if motor else "joint torques"),
+        else ("motor torques, T^T tau_m (thesis 2.3)" if torque_side == "motor" else "joint torques"),
+        "position_unit": position_unit,
+        "velocity_unit": velocity_unit,
         "joint_offsets_rad": offsets.tolist(),
-        "time": time_source,
+        "time": time_text,
         "carried_columns": carried,
     }
+    if main.notes:
+        import_meta["source_notes"] = main.notes
     extra = {k: meta[k] for k in CARRIED_METADATA if k in meta}
     extra.update({"robot": robot.name, "experiment": name,
                   "sample_rate_hz": rate, "import": import_meta})
+    if link is not None and "link-positions" in raw:
+        extra["link_joints"] = list(link)
+    if resampled is not None:
+        extra["resampled"] = resampled
     provenance = Provenance.new(MEASUREMENT_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path], extra=extra)
     save_table(measurement_path, df, provenance)
     figures = [_figure(out / f"{name}.png", df, robot.name, name)]
@@ -605,13 +945,18 @@ def run_import(
         "sample_rate_hz": rate,
         "duration_s": float(t[-1] - t[0]),
         "side": side,
+        "torque_side": import_meta["torque_side"],
         "torque_from": torque_signal,
         "columns": chosen,
-        "time": time_source,
+        "time": time_text,
+        "resampled": resampled,
         "joint_offsets_rad": offsets.tolist(),
-        "q_range_rad": [[float(q[:, j].min()), float(q[:, j].max())] for j in range(N_JOINTS)],
-        "tau_rms_Nm": [float(np.sqrt(np.mean(tau[:, j] ** 2))) for j in range(N_JOINTS)],
+        "q_range_rad": [[float(df[c].min()), float(df[c].max())] for c in Q],
+        "tau_rms_Nm": [float(np.sqrt(np.mean(df[c].to_numpy() ** 2))) for c in TAU],
         "velocities": "velocities" in raw,
+        "link_joints": extra.get("link_joints"),
+        "references": "references" in raw,
+        "position_errors": "position-errors" in raw,
         "carried_columns": carried,
         "figures": [str(p) for p in figures],
     }

@@ -7,8 +7,9 @@ of periodic excitation data dropped (thesis 4.4.2), and joint velocities and acc
 the file, else by Fourier-domain differentiation for periodic data, else by a zero-phase filter.
 
 Column layout (DESIGN.md, measurement/1): ``t`` [s], ``q1..q6`` [rad], ``tau1..tau6`` [N·m]
-(or ``i1..i6`` [A]), optional ``qd1..6``, ``qdd1..6``, ``qr1..6``, ``period``, ``repeat``,
-``temperature1..6``. Metadata (provenance extra): ``robot``, ``experiment``, ``sample_rate_hz``,
+(or ``i1..i6`` [A]), optional ``qd1..6``, ``qdd1..6``, ``qr1..6``, ``q_link1..6`` (link-side
+angles [rad], on the joints of the metadata ``link_joints`` only), ``e1..6`` (the controller's
+position error [rad]), ``period``, ``repeat``, ``temperature1..6``. Metadata (provenance extra): ``robot``, ``experiment``, ``sample_rate_hz``,
 and for periodic excitation ``period_s`` and ``fourier`` (``omega0``, ``harmonics``).
 """
 
@@ -30,6 +31,9 @@ TAU = [f"tau{j}" for j in JOINTS]
 CURRENT = [f"i{j}" for j in JOINTS]
 QD = [f"qd{j}" for j in JOINTS]
 QDD = [f"qdd{j}" for j in JOINTS]
+QR = [f"qr{j}" for j in JOINTS]  # the controller's reference angles [rad]
+Q_LINK = [f"q_link{j}" for j in JOINTS]  # link-side (secondary encoder) angles [rad], on some joints only
+POSITION_ERROR = [f"e{j}" for j in JOINTS]  # the controller's position error [rad], as it logs it
 FILTER_CUTOFF_HZ = 10.0  # zero-phase low-pass for non-periodic data: below the ~10 Hz arm mode
 SPECTRUM_SAMPLES = 2**19  # samples of a log's torque spectrum for its noise estimate (105 s at 5 kHz)
 
