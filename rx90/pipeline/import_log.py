@@ -750,7 +750,9 @@ def run_import(
     for signal, source in sources.items():
         if source not in tables:
             tables[source] = _read_source(source, signal, cache=cache, n_samples=n_time,
-                                          time_name=None if time_source is None else str(time_source), link_joints=link,
+                                          time_name=None if time_source is None else
+                                          time_source.field if time_source.path == source.path else str(time_source),
+                                          link_joints=link,
                                           joint_names=names)
     main = tables[main_source]
     n_rows = len(main.frame)

@@ -196,7 +196,9 @@ def samples_by_joints(values: np.ndarray, path: Path, name: str, *, n_samples: i
             raise Rx90Error(f"has shape {_shape_text(shape)}: neither axis has {expected} joints", file=path, field=name)
         joint_axis = joint_axes[0]
     if shape[joint_axis] not in joint_counts:
-        raise Rx90Error(f"has shape {_shape_text(shape)}: {shape[joint_axis]} joints, expected {expected}", file=path, field=name)
+        samples = f" (the time vector {time_name} has {n_samples} samples)" if n_samples is not None else ""
+        raise Rx90Error(f"has shape {_shape_text(shape)}: {shape[joint_axis]} joints{samples}, expected {expected}", file=path,
+                        field=name)
     return values if joint_axis == 1 else values.T
 
 
