@@ -394,7 +394,7 @@ def import_log(
                                                      "torques=7-12); repeat per signal. Default: q1..q6/tau1..tau6/i1..i6/qd1..qd6, "
                                                      "else the first six numeric columns."),
     time_column: Optional[str] = typer.Option(None, "--time-column", help="Time column [s] (name or 0-based index)."),
-    time: Optional[Path] = typer.Option(None, "--time", help="Time vector [s] of .mat logs, FILE.mat:STRUCT.FIELD (e.g. run_A.mat:rec.time_cont); it also tells samples from joints."),
+    time_field: Optional[Path] = typer.Option(None, "--time", help="Time vector [s] of .mat logs, FILE.mat:STRUCT.FIELD (e.g. run_A.mat:rec.time_cont); it also tells samples from joints."),
     sample_rate: Optional[str] = typer.Option(None, "--sample-rate", help="Sample rate when there is no time column, e.g. 5000 or '5 kHz' (with --resample: the grid's rate)."),
     resample: str = typer.Option("none", "--resample", help="Jittered time stamps onto a uniform grid at the median step: linear or cubic interpolation; none refuses them."),
     max_gap: float = typer.Option(3.0, "--max-gap", help="With --resample: refuse a time step longer than this many nominal steps."),
@@ -414,7 +414,7 @@ def import_log(
     result = run_import(robot_path=robot, positions=positions, torques=torques, currents=currents, velocities=velocities,
                         link_positions=link_positions, link_joints=link_joints, references=references,
                         position_errors=position_errors, rosbag=rosbag, topic=topic, joint_names=joint_names,
-                        columns=columns or (), time_column=time_column, time=time, sample_rate=sample_rate, resample=resample,
+                        columns=columns or (), time_column=time_column, time=time_field, sample_rate=sample_rate, resample=resample,
                         max_gap=max_gap, side=side, torque_side=torque_side, position_unit=position_unit,
                         velocity_unit=velocity_unit, joint_offsets=joint_offsets, experiment=experiment, out=out, force=force)
     s = result.summary
