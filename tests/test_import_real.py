@@ -98,6 +98,8 @@ def test_kr300_runs_import_as_their_mat_fields(tmp_path, kr300_dir, kr300_robot,
     provenance = read_provenance(tmp_path / f"{run}.parquet")
     assert list(provenance.inputs) == [str(mat)] and provenance.extra["import"]["torque_side"] == "motor"
     assert "resampled" not in provenance.extra  # a uniform log passes unchanged
+    again = invoke("import", "--robot", kr300_robot, *_kr300_options(mat), "--out", tmp_path, "--json")
+    assert again.exit_code == 0 and json.loads(again.stdout)["skipped"] is True  # make-style: same inputs, same arguments
 
 
 def _write_mat(path: Path, **fields) -> Path:
@@ -163,6 +165,7 @@ def test_mat_bad_inputs_are_one_line(tmp_path):
         ([f"{mat}:rec.sub", "--time", f"{mat}:rec.time"], ["rec.sub", "is a struct (fields x)"]),
         ([f"{mat}:rec.text", "--time", f"{mat}:rec.time"], ["rec.text", "holds text, expected numbers"]),
         ([str(mat), "--time", f"{mat}:rec.time"], ["needs the field to read", "FILE.mat:STRUCT.FIELD", "its variables: rec"]),
+        ([str(tmp_path / "absent.mat"), "--sample-rate", "100"], ["absent.mat", "file not found"]),
         ([f"{tmp_path / 'missing.mat'}:rec.q", "--sample-rate", "100"], ["missing.mat", "file not found"]),
     ]
     for positions, words in cases:
@@ -364,3 +367,31 @@ def test_ros2_bag_with_jitter_and_names_out_of_order_imports(tmp_path, rx90b):
         message = one_line_error(invoke("import", "--robot", RX90B, *options, "--resample", "linear", "--out", tmp_path / "o"))
         for word in words:
             assert word in str(message), (options, message)
+
+
+def test_ros2_bag_topic_type_and_a_message_missing_a_joint_are_refused(tmp_path):
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    JointState, String = store.types["sensor_msgs/msg/JointState"], store.types["std_msgs/msg/String"]
+    Header, Time = store.types["std_msgs/msg/Header"], store.types["builtin_interfaces/msg/Time"]
+    names = [f"j{j}" for j in range(1, 7)]
+    with Writer(tmp_path / "bag", version=8) as writer:
+        joints = writer.add_connection("/joint_states", JointState.__msgtype__, typestore=store)
+        chatter = writer.add_connection("/chatter", String.__msgtype__, typestore=store)
+        for k in range(5):
+            ns = 10_000_000 * (k + 1)
+            present = names if k != 3 else names[:5]  # message 3 lost joint 6
+            msg = JointState(header=Header(stamp=Time(sec=0, nanosec=ns), frame_id=""), name=present,
+                             position=np.zeros(len(present)), velocity=np.zeros(0), effort=np.ones(len(present)))
+            writer.write(joints, ns, store.serialize_cdr(msg, JointState.__msgtype__))
+            writer.write(chatter, ns, store.serialize_cdr(String(data="hi"), String.__msgtype__))
+    message = one_line_error(invoke("import", "--robot", RX90B, "--rosbag", tmp_path / "bag", "--topic", "/chatter",
+                                    "--out", tmp_path / "o"))
+    assert "topic /chatter carries std_msgs/msg/String, expected sensor_msgs/msg/JointState" in message
+    message = one_line_error(invoke("import", "--robot", RX90B, "--rosbag", tmp_path / "bag", "--out", tmp_path / "o"))
+    assert "topic /joint_states, message 3" in message and "cannot tell joints 1..6 from the names j1, j2, j3, j4, j5" in message
+    message = one_line_error(invoke("import", "--robot", RX90B, "--rosbag", tmp_path / "bag", "--joint-names", ",".join(names),
+                                    "--out", tmp_path / "o"))
+    assert "message 3: no joint 'j6'" in message

@@ -382,8 +382,10 @@ def read_mat_signal(source: Source, *, cache: dict, n_samples: int | None = None
                     time_name: str | None = None, is_time: bool = False) -> LogTable:
     """A ``.mat`` struct field as a log table: one column ``FIELD`` (the time vector, ``is_time``),
     else one column ``FIELD[j]`` per joint j (1-based, as MATLAB counts), one row per sample."""
+    if not source.path.is_file():
+        raise Rx90Error("file not found" if not source.path.exists() else "is not a file", file=source.path)
     if source.field is None:
-        variables = mat_variables(source.path, cache) if source.path.is_file() else []
+        variables = mat_variables(source.path, cache)
         raise Rx90Error("a MATLAB file needs the field to read: FILE.mat:STRUCT.FIELD, e.g. "
                         f"{source.path.name}:rec.act_pos_mot_deg" + (f" (its variables: {', '.join(variables)})" if variables else ""),
                         file=source.path)
