@@ -444,6 +444,14 @@ FrictionModel = Annotated[Union[GearModel, BearingModel, ClassicModel], Field(di
 DEFAULT_PRESLIDING_STIFFNESS = 5e4
 
 
+#: The pre-sliding laws by name, the one list that the config, the regressor, the closed loop and
+#: fit-tracking read: switching (thesis 3.68), arctan (3.69) and LuGre (3.70) are parameter-linear
+#: around their sliding curve, so the regressor (and a config's ``friction.presliding.model``) has them;
+#: Masing's hysteresis with memory on LuGre's outer curve is a closed-loop law (fit-tracking's choice).
+REGRESSOR_PRESLIDING = ("lugre", "arctan", "switching")
+CLOSED_LOOP_LAWS = REGRESSOR_PRESLIDING + ("masing",)
+
+
 class PreSliding(_Strict):
     """Pre-sliding model for simulation: LuGre (3.70) with c1 from a damping ratio (3.79), or arctan (3.69).
 
@@ -454,7 +462,7 @@ class PreSliding(_Strict):
     outer curve), the closed loop take.
     """
 
-    model: Literal["lugre", "arctan", "switching"] = "lugre"
+    model: Literal[REGRESSOR_PRESLIDING] = "lugre"
     stiffness: list[RotationalStiffness] | None = Field(default=None, description="c0 [N·m/rad] per friction model")
     damping_ratio: float = Field(default=0.1, gt=0.0)
     arctan_scale: InverseAngularSpeed = Field(default=1e6, gt=0.0)

@@ -16,6 +16,7 @@ import pandas as pd
 from typing import Any
 
 from rx90.artefacts import Provenance, load_hdf5, load_json, load_table, save_hdf5, save_table
+from rx90.config import CLOSED_LOOP_LAWS, REGRESSOR_PRESLIDING
 from rx90.errors import ArtefactError, Rx90Error
 from rx90.model.effects import terms as et
 from rx90.model.friction.models import JointFriction, model_from_dict
@@ -143,7 +144,6 @@ def robot_from_params(robot_path: str | Path, params_path: str | Path | None, *,
         robot.presliding_model_factors = factors
     law = PARAMS.meta(prov.extra, "presliding_law")
     if law is not None:
-        from rx90.model.closed_loop import CLOSED_LOOP_LAWS
 
         if law not in CLOSED_LOOP_LAWS:
             raise Rx90Error(f"expected one of {list(CLOSED_LOOP_LAWS)}, got {law!r}",
@@ -191,7 +191,7 @@ def nan_to_none(value: float):
     return None if value is None or (isinstance(value, float) and math.isnan(value)) else value
 
 
-PRESLIDING_CHOICES = ("config", "lugre", "arctan", "switching")
+PRESLIDING_CHOICES = ("config",) + REGRESSOR_PRESLIDING
 
 
 def presliding_mode(robot: Robot, presliding: str | None) -> str:

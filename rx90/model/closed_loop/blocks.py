@@ -15,11 +15,12 @@ from rx90.model.controller.cascade import BUS_WIDTH, N_JOINTS, Block, Controller
 from rx90.model.friction.models import BearingFriction, ClassicFriction, GearFriction
 from rx90.model.friction.laws import VISCOUS_LIMITING, VISCOUS_LINEAR, VISCOUS_POWER, W_FLOOR  # noqa: F401  (API)
 from rx90.model.arm.robot import Robot
+from rx90.config import CLOSED_LOOP_LAWS
 
 
-PRESLIDING_MODELS = ("lugre", "arctan", "switching", "off", "masing")
-#: the pre-sliding laws a model's closed loop may be given (all but "off", the frictionless arm)
-CLOSED_LOOP_LAWS = tuple(m for m in PRESLIDING_MODELS if m != "off")
+#: the closed loop's pre-sliding settings: its laws (:data:`rx90.config.CLOSED_LOOP_LAWS`) and "off"
+#: (sliding friction only); the kernels switch on their codes
+PRESLIDING_MODELS = CLOSED_LOOP_LAWS + ("off",)
 _PRESLIDING_CODE = {"off": 0.0, "lugre": 1.0, "arctan": 2.0, "switching": 3.0, "masing": 5.0}
 #: ROS2's gamma, 1 + 1/sqrt(2) (L-stable).
 ROS2_GAMMA = 1.0 + 1.0 / math.sqrt(2.0)

@@ -623,7 +623,7 @@ def choose_law(fits: dict[str, PreslidingFit]) -> tuple[str, dict[str, float]]:
 
 
 def _checked_laws(laws) -> list[str]:
-    from rx90.model.closed_loop.blocks import CLOSED_LOOP_LAWS
+    from rx90.config import CLOSED_LOOP_LAWS
 
     laws = list(dict.fromkeys(laws))
     if not laws or any(law not in CLOSED_LOOP_LAWS for law in laws):

@@ -3,12 +3,12 @@ error in the seam frame, the highest speed, error bands and workpiece placements
 
 from rx90.model.seam.cartesian import CartesianPath
 from rx90.model.seam.geometry import SeamGeometry, SeamPath, seam_path
-from rx90.model.seam.run import SimulationRun, run_one, seam_path_error, static_sag
+from rx90.model.seam.run import SimulationRun, in_seam_frame, run_one, seam_path_error, static_sag
 from rx90.model.seam.speed import MaxSpeedResult, find_max_speed, linearise_path
 from rx90.model.seam.bands import PathErrorBand, path_error_band
 from rx90.model.seam.placement import Cell, evaluate_row, parse_cell
 
 __all__ = [
-    "CartesianPath", "SeamGeometry", "SeamPath", "seam_path", "SimulationRun", "run_one",
+    "CartesianPath", "SeamGeometry", "SeamPath", "seam_path", "SimulationRun", "in_seam_frame", "run_one",
     "seam_path_error", "static_sag", "MaxSpeedResult", "find_max_speed", "linearise_path",
     "PathErrorBand", "path_error_band", "Cell", "evaluate_row", "parse_cell"]

@@ -59,7 +59,7 @@ from rx90.model.closed_loop.blocks import friction_block
 from rx90.model.ltv.perturbation import LinearisationWarning, LTVModel, LTVSensitivityArm, simulate_perturbation
 from rx90.model.arm.robot import Robot
 from rx90.model.seam.geometry import SeamPath
-from rx90.model.seam.run import _in_seam_frame, check_rows, seam_path_error
+from rx90.model.seam.run import in_seam_frame, check_rows, seam_path_error
 
 #: Residual (relative, root of the energy) of the weighted input torques left out by the k directions.
 ENERGY_TOLERANCE = 0.1
@@ -217,7 +217,7 @@ def path_error_band(robot: Robot, sp: SeamPath, q_ref: np.ndarray, qd_ref: np.nd
             base_error = seam_path_error(robot, sp, base, rows)
             t_rows, q_rows = base.t[rows], base.q[rows]
             tip = base.tip_at(rows)["T_world_tcp"][:, :3, 3]
-            responses = [_in_seam_frame(sp, t_rows, ltv_model.tip_output(t_rows, q_rows + arm.deviation[i, rows])
+            responses = [in_seam_frame(sp, t_rows, ltv_model.tip_output(t_rows, q_rows + arm.deviation[i, rows])
                                         ["T_world_tcp"][:, :3, 3] - tip)[:, 1:] for i in range(k)]
         else:  # one LTV run per direction, minus the base run
             base = simulate_perturbation(robot=robot, ltv=ltv_model, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, **options)

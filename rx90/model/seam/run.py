@@ -137,7 +137,7 @@ def seam_path_error(robot: Robot, sp: SeamPath, result, rows: np.ndarray, stiffn
     at that instant; see :func:`_focal_points` for the reference with elastic joints (``stiffness``).
     """
     tcp, tcp_ref = _focal_points(robot, result, rows, stiffness)
-    return _in_seam_frame(sp, result.t[rows], tcp - tcp_ref)
+    return in_seam_frame(sp, result.t[rows], tcp - tcp_ref)
 
 
 def _focal_points(robot: Robot, result, rows: np.ndarray, stiffness: np.ndarray | None = None):
@@ -162,12 +162,14 @@ def static_sag(robot: Robot, sp: SeamPath, t: np.ndarray, q_ref: np.ndarray, sti
     fk(q_static(q_ref)) - fk(q_ref) in the seam frame: its largest size in y and z, and its
     spread along the seam (max - min), which is what a seam taught at its ends still sees.
     """
-    sag = _in_seam_frame(sp, t, robot.fk(robot.static_deflection(q_ref, stiffness))[:, :3, 3] - robot.fk(q_ref)[:, :3, 3])
+    sag = in_seam_frame(sp, t, robot.fk(robot.static_deflection(q_ref, stiffness))[:, :3, 3] - robot.fk(q_ref)[:, :3, 3])
     return {"max_abs_y_mm": float(np.abs(sag[:, 1]).max() * 1e3), "max_abs_z_mm": float(np.abs(sag[:, 2]).max() * 1e3),
             "spread_y_mm": float(np.ptp(sag[:, 1]) * 1e3), "spread_z_mm": float(np.ptp(sag[:, 2]) * 1e3)}
 
 
-def _in_seam_frame(sp: SeamPath, t: np.ndarray, delta: np.ndarray) -> np.ndarray:
+def in_seam_frame(sp: SeamPath, t: np.ndarray, delta: np.ndarray) -> np.ndarray:
+    """World-frame displacements ``delta`` (n, 3) [m] at times t expressed in the seam frame (x along the
+    tangent, z along the beam, y = z x x; DESIGN "Seam frame"): the one place a path error is projected."""
     return np.einsum("nji,nj->ni", _seam_frames(sp, t), delta)
 
 
@@ -297,7 +299,7 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
     t = result.t[rows]
     q = result.q[rows]
     tcp, tcp_ref = _focal_points(robot, result, rows, stiffness)
-    error = _in_seam_frame(sp, t, tcp - tcp_ref)
+    error = in_seam_frame(sp, t, tcp - tcp_ref)
     distance = np.interp(t, sp.path.t, sp.path.distance)
     columns = {"t": t, "distance": distance}  # one DataFrame at the end: no column-by-column inserts
     for axis, k in zip("xyz", range(3)):
@@ -314,7 +316,7 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
             columns[f"extra_tau{j + 1}"] = result["extra_torque"][rows, j]
     if flexible:
         q_motor = result["q_motor"][rows]
-        resolver = _in_seam_frame(sp, t, robot.fk(q_motor)[:, :3, 3] - robot.fk(result["q_ref"][rows])[:, :3, 3])
+        resolver = in_seam_frame(sp, t, robot.fk(q_motor)[:, :3, 3] - robot.fk(result["q_ref"][rows])[:, :3, 3])
         for axis, k in zip("xyz", range(3)):
             columns[f"resolver_error_{axis}"] = resolver[:, k]
         for j in range(N):
