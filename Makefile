@@ -203,25 +203,25 @@ $(OUT)/report.html: $(OUT)/validate/validation.json $(OUT)/diagnose/diagnosis.js
      $(OUT)/seam_ceiling/study.json \
      $(foreach s,$(SEAMS),$(OUT)/simulate/$(s).summary.json $(OUT)/simulate/priors/$(s).summary.json) \
      $(OUT)/max_speed/line.max_speed.json
-	$(RX90) report $(OUT) --out $@ --readme README.md
+	$(RX90) report $(OUT) --out $@ --readme docs/demo.md --front README.md
 	cp $(OUT)/sweep/sweep_map.png docs/demo_sweep_map.png
 
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b; done
 
 # Blind diagnosis over 20 seeds (issue 17): a random hidden effect and magnitude each, plain flow
-# (identify with defaults, no friction fit), the table in README.md's diagnosis-study block.
+# (identify with defaults, no friction fit), the table in docs/diagnosis.md's diagnosis-study block.
 diagnosis-study: $(STAMP)
-	$(PY) benchmarks/study_diagnosis.py --out $(OUT)/diagnosis_study --seeds 20 --workers 2 --readme README.md
+	$(PY) benchmarks/study_diagnosis.py --out $(OUT)/diagnosis_study --seeds 20 --workers 2 --readme docs/diagnosis.md
 
 # What limits the seam prediction (issue 17): the demo's seams predicted by the priors, the identified
 # model, the virtual robot's true parameters in the model's form (the truth read to score only), and
-# both with friction removed from plant and model; the table in README.md's seam-ceiling block (30 s).
+# both with friction removed from plant and model; the table in docs/diagnosis.md's seam-ceiling block (30 s).
 seam-ceiling: $(OUT)/seam_ceiling/study.json
 
 $(OUT)/seam_ceiling/study.json: $(MODEL) $(FLEX) $(foreach s,$(SEAMS),$(MEAS)/seams/seam_$(s).parquet) benchmarks/study_seam_ceiling.py
 	$(PY) benchmarks/study_seam_ceiling.py --artefacts $(OUT) --out $(OUT)/seam_ceiling --params $(MODEL) --flexibility $(FLEX) \
-	  --readme README.md
+	  --readme docs/diagnosis.md
 
 clean:
 	rm -rf $(OUT)

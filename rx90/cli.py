@@ -1281,7 +1281,8 @@ def sweep(
 def report(
     run_dir: Path = typer.Argument(..., help="A run's artefact folder (e.g. artefacts/)."),
     page: Optional[Path] = typer.Option(None, "--out", show_default="RUN_DIR/report.html", help="The HTML file to write."),
-    readme: Optional[Path] = typer.Option(None, "--readme", help="Quote the run's summary.md in this README's demo-summary block (make demo)."),
+    readme: Optional[Path] = typer.Option(None, "--readme", help="Quote the run's summary.md in this file's demo-summary block (make demo: docs/demo.md)."),
+    front: Optional[Path] = typer.Option(None, "--front", help="Quote the seam verdicts in this file's demo-verdict block (make demo: README.md)."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
@@ -1295,7 +1296,7 @@ def report(
             check_output_folder(Path(page).parent)
         except Rx90Error as exc:
             raise Rx90Error(exc.message, file=page, field="--out") from None
-    result = run_report(run_dir=run_dir, out=page, readme=readme)
+    result = run_report(run_dir=run_dir, out=page, readme=readme, front=front)
     s = result.summary
     if as_json:
         emit_json(s)

@@ -255,7 +255,7 @@ def test_parsers_fail_only_with_a_one_line_error(text):
 
 
 def _readme_commands():
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    text = (ROOT / "docs" / "logs.md").read_text(encoding="utf-8")
     section = text.split("## Bringing your own robot's logs", 1)[1].split("\n## ", 1)[0]
     block = re.search(r"```console\n(.*?)```", section, re.S)
     assert block, "the README section has no console block"

@@ -13,6 +13,7 @@ import pytest
 from typer.testing import CliRunner
 
 from rx90.cli import app
+from rx90.errors import Rx90Error
 from rx90.pipeline.report import run_report
 from rx90.pipeline.simulate import run_simulate
 from rx90.pipeline.sweep import run_sweep
@@ -169,7 +170,7 @@ def test_the_readme_quotes_the_last_demo():
     from rx90.pipeline.report import readme_quotation
 
     root = Path(__file__).resolve().parents[1]
-    quoted = readme_quotation(root / "README.md")
+    quoted = readme_quotation(root / "docs" / "demo.md")
     assert "**Identification**" in quoted and "**Validation**" in quoted
     demo = root / "artefacts" / "summary.md"
     if demo.is_file():  # a demo ran here: its last step quoted exactly this
@@ -233,3 +234,48 @@ def test_a_studys_own_runs_stay_out_of_the_runs_summary(tmp_path):
     documents = find_documents(run)[0]
     assert [d.path for d in documents] == [run / "identify" / "identify.summary.json"]
     assert summary_markdown(documents).count("**Identification**") == 1
+
+
+def test_the_front_page_verdicts_are_the_demo_tables_seams():
+    """README.md's demo-verdict block (rx90 report --front) says, seam by seam, what docs/demo.md's
+    demo-summary table says of the identified model's elastic-joint runs: the same peaks and verdicts."""
+    import re
+
+    from rx90.pipeline.report import FRONT_BEGIN, FRONT_END
+
+    root = Path(__file__).resolve().parents[1]
+    front = (root / "README.md").read_text(encoding="utf-8")
+    assert len(front.splitlines()) <= 200, "the README is a front page"
+    block = front.split(FRONT_BEGIN, 1)[1].split(FRONT_END, 1)[0]
+    verdicts = re.findall(r"\*\*(\w+)\*\* at (\d+) mm/s: peak path error ([\d.]+) mm lateral, ([\d.]+) mm vertical: "
+                          r"\*\*(within|out of)\*\*", block)
+    table = re.findall(r"^\| (\w+) \(simulate, elastic joints\) \| (\d+) \| ([\d.]+) \| ([\d.]+) \| (within|out) \|",
+                       (root / "docs" / "demo.md").read_text(encoding="utf-8"), re.M)
+    assert len(verdicts) == len(table) >= 4
+    for (seam, speed, y, z, verdict), row in zip(verdicts, sorted(table)):
+        assert (seam, speed) == row[:2]
+        assert float(y) == pytest.approx(float(row[2]), abs=6e-4) and float(z) == pytest.approx(float(row[3]), abs=6e-4)
+        assert verdict.split()[0] == row[4]
+
+
+def test_report_quotes_the_verdicts_on_the_front_page_and_refuses_one_without_its_block(tmp_path):
+    from rx90.artefacts import Provenance, save_json
+    from rx90.pipeline.report import FRONT_BEGIN, FRONT_END, run_report
+    from rx90.schemas import SIMULATION
+
+    run = tmp_path / "run" / "simulate"
+    summary = {"seam": "line", "runs": [{"seam": "line", "speed_mm_s": 100.0, "flexible": True, "max_abs_error_y_mm": 0.0453,
+                                         "max_abs_error_z_mm": 0.1757, "within_tolerance": False,
+                                         "comparison": {"max_abs_difference_mm": [0.004, 0.0048]}}]}
+    save_json(run / "line.summary.json", summary, Provenance.new(f"{SIMULATION.name}/{SIMULATION.major}", "rx90 simulate", {}))
+    bare = tmp_path / "bare.md"
+    bare.write_text("no block\n")
+    with pytest.raises(Rx90Error, match="no quotation block"):
+        run_report(run_dir=tmp_path / "run", front=bare)
+    front = tmp_path / "front.md"
+    front.write_text(f"top\n{FRONT_BEGIN}\nold\n{FRONT_END}\nrest\n")
+    result = run_report(run_dir=tmp_path / "run", front=front)
+    text = front.read_text()
+    assert result.summary["front_updated"] and "old" not in text and text.endswith(f"{FRONT_END}\nrest\n")
+    assert "**line** at 100 mm/s: peak path error 0.045 mm lateral, 0.176 mm vertical: **out of** ±0.1 mm" in text
+    assert "4.0 / 4.8 µm" in text

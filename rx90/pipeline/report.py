@@ -530,6 +530,8 @@ def render(run_dir: Path, documents: list[Document], unreadable: list[dict]) -> 
 
 README_BEGIN = "<!-- demo-summary:begin (written by `make demo` from artefacts/summary.md; do not edit) -->"
 README_END = "<!-- demo-summary:end -->"
+FRONT_BEGIN = "<!-- demo-verdict:begin (written by `make demo`; do not edit) -->"
+FRONT_END = "<!-- demo-verdict:end -->"
 
 
 def virtual_truth(doc: Document) -> dict | None:
@@ -725,6 +727,25 @@ def summary_markdown(documents: list[Document]) -> str:
     return "\n".join(lines).strip() + "\n"
 
 
+def verdict_markdown(documents: list[Document]) -> str:
+    """The answer, one line per seam: the identified model's predicted peak path error (elastic joints),
+    against the ±tolerance, and how far the prediction was from the measured run (the front page's
+    example verdicts, ``rx90 report --front``)."""
+    lines = []
+    for doc in documents:
+        if doc.stage != "simulate" or doc.path.parent.name != "simulate":
+            continue
+        for run in seam_runs(doc):
+            if not run.get("flexible") or "max_abs_error_y_mm" not in run:
+                continue
+            comparison = _comparison_text(run.get("comparison") or {})
+            lines.append(f"- **{run.get('seam')}** at {run.get('speed_mm_s', float('nan')):.0f} mm/s: peak path error "
+                         f"{run['max_abs_error_y_mm']:.3f} mm lateral, {run.get('max_abs_error_z_mm', float('nan')):.3f} mm "
+                         f"vertical: **{'within' if run.get('within_tolerance') else 'out of'}** ±0.1 mm"
+                         + (f" (predicted - measured on the virtual robot: {comparison})" if comparison else ""))
+    return "\n".join(sorted(lines)) + "\n" if lines else ""
+
+
 def _sweep_table(d: dict) -> list[str]:
     """Highest feasible speed [mm/s] per seam (rows) and placement (columns) of a sweep summary."""
     pairs = [p for p in d.get("highest_feasible") or [] if isinstance(p, dict)]
@@ -779,9 +800,11 @@ def readme_quotation(readme: Path) -> str:
     return text.split(README_BEGIN, 1)[1].split(README_END, 1)[0].lstrip("\n")
 
 
-def run_report(*, run_dir: Path, out: Path | None = None, readme: Path | None = None) -> ReportResult:
+def run_report(*, run_dir: Path, out: Path | None = None, readme: Path | None = None,
+               front: Path | None = None) -> ReportResult:
     """Write the run's report page (default ``RUN_DIR/report.html``) and ``summary.md`` beside it, and
-    with ``readme`` quote that summary in the README's demo-summary block; return the summary."""
+    with ``readme`` quote that summary in that file's demo-summary block, with ``front`` the seam
+    verdicts (:func:`verdict_markdown`) in that file's demo-verdict block; return the summary."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise Rx90Error("not a folder of rx90 artefacts (it does not exist or is a file)", file=run_dir, field="RUN_DIR")
@@ -803,7 +826,17 @@ def run_report(*, run_dir: Path, out: Path | None = None, readme: Path | None = 
     with atomic_write(summary_md) as temporary:
         temporary.write_text(markdown, encoding="utf-8")
     summary["summary_md"] = str(summary_md)
+    if front is not None:  # checked before anything is quoted: a front page without its block is refused
+        text = Path(front).read_text(encoding="utf-8") if Path(front).is_file() else ""
+        if FRONT_BEGIN not in text or FRONT_END not in text:
+            raise Rx90Error(f"has no quotation block ({FRONT_BEGIN} ... {FRONT_END})", file=front, field="--front")
     if readme is not None:
         summary["readme_updated"] = quote_in_readme(Path(readme), markdown)
+    if front is not None:
+        verdicts = verdict_markdown(documents)
+        if not verdicts:
+            raise Rx90Error("the run has no seam simulated by the identified model with elastic joints to quote",
+                            file=run_dir, field="--front")
+        summary["front_updated"] = quote_in_readme(Path(front), verdicts, begin=FRONT_BEGIN, end=FRONT_END)
     return ReportResult(out, summary, documents)
 
