@@ -43,7 +43,6 @@ Public API: ``run_diagnose``, ``DiagnoseResult``, ``prepare_samples``, ``Diagnos
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,6 +55,7 @@ from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json, save
 from rx90.errors import Rx90Error
 from rx90.model.effects import terms as et
 from rx90.model.diagnosis.selector import REGIMES, EffectSelector
+from rx90.model.diagnosis.tracking import TrackingResidual, diagnose_tracking_residual, tracking_residual_of
 from rx90.model.arm.robot import Robot
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.measurements import FILTER_CUTOFF_HZ, filtered_derivatives, fourier_derivatives, load_measurement
@@ -249,14 +249,6 @@ def model_torque(robot: Robot, context: et.EffectContext, effects=()) -> np.ndar
 # tracking-error residuals of seam measurements (closed loop against the measured path)
 
 QR = [f"qr{j}" for j in range(1, 7)]
-#: Candidate kinds pushed through the closed loop for the tracking residual by default: the
-#: per-sample terms with few columns (one closed-loop run per column). Ripple (6 columns x 12
-#: orders x 6 motors), pre-sliding and elasticity grids are left to the torque residual.
-TRACKING_KINDS = ("coulomb", "asymmetric_friction", "viscous_drift", "load_friction", "payload", "motor_constant")
-#: Probe size of a sensitivity run: the column scaled to this share of T_max on its strongest joint.
-PROBE_FRACTION = 0.01
-#: A column's response counts on a joint when its rms there reaches this share of its largest.
-RESPONSE_SHARE = 0.05
 
 
 def is_seam_measurement(m) -> bool:
@@ -264,51 +256,17 @@ def is_seam_measurement(m) -> bool:
     return m.meta.get("experiment") == "seam" and m.has(QR)
 
 
-@dataclass
-class TrackingResidual:
-    """Measured minus simulated joint angles along one seam measurement (its samples, 250 Hz)."""
-
-    file: Path
-    t: np.ndarray
-    residual: np.ndarray  # (N, 6) [rad] q_measured - q_simulated
-    q_simulated: np.ndarray  # (N, 6) [rad]
-    path_error_difference: np.ndarray | None  # (N, 3) [m] measured - simulated focal point, seam frame
-    reference: tuple[np.ndarray, np.ndarray, np.ndarray]  # t_ref, q_ref, qd_ref
-    seam: str | None = None
-
-
-def _seam_frames_from_reference(robot: Robot, q_ref: np.ndarray) -> np.ndarray:
-    """Seam frames (N, 3, 3) estimated from the reference: x along the reference focal point's travel,
-    z along the tool's beam axis made perpendicular (the frame of :func:`rx90.model.seam.cartesian.path_frame`).
-
-    The measurement does not carry the seam frame; at rest the nearest travelling sample's tangent is held.
-    """
-    from rx90.model.seam.cartesian import path_frame
-
-    T = robot.fk(q_ref)
-    position, beam = T[:, :3, 3], T[:, :3, 2]
-    velocity = np.gradient(position, axis=0)
-    speed = np.linalg.norm(velocity, axis=1)
-    moving = np.flatnonzero(speed > 1e-3 * max(float(speed.max()), 1e-300))
-    if moving.size == 0:
-        return np.tile(np.eye(3), (q_ref.shape[0], 1, 1))
-    nearest = moving[np.clip(np.searchsorted(moving, np.arange(q_ref.shape[0])), 0, moving.size - 1)]
-    return np.stack([path_frame(velocity[k], beam[i]) for i, k in enumerate(nearest)])
-
-
 def tracking_residual(robot: Robot, path: Path, effects=()) -> TrackingResidual:
-    """Simulate the model's closed loop on a seam measurement's references and subtract it.
+    """Read a seam measurement and subtract the model's closed loop on its references from it.
 
     The model ``robot`` with its appended ``effects`` (as ``rx90 simulate`` runs them,
-    :func:`rx90.model.seam.run.effects_in_loop`) follows the measured references ``qr1..6``
-    (the 250 Hz set-points; velocities from their cubic spline); e = q_measured - q_simulated at
-    the logged instants. With ``tcp_x..z`` (fk of the measured angles), the focal-point
-    difference fk(q_measured) - fk(q_simulated) in the seam frame estimated from the reference
-    (:func:`_seam_frames_from_reference`) = measured minus simulated path error.
+    :func:`rx90.model.seam.run.effects_in_loop`) follows the measured references ``qr1..6``;
+    the physics is :func:`rx90.model.diagnosis.tracking.tracking_residual_of` (with the seam
+    frames estimated from the reference when the log has ``tcp_x..z``).
     """
     from scipy.interpolate import CubicSpline
 
-    from rx90.model.closed_loop import simulate
+    from rx90.model.seam.cartesian import reference_path_frames
     from rx90.model.seam.run import effects_in_loop
 
     m = load_measurement(path, robot)
@@ -319,306 +277,29 @@ def tracking_residual(robot: Robot, path: Path, effects=()) -> TrackingResidual:
         raise Rx90Error("references qr1..qr6 contain NaN or non-numeric values", file=path, field="qr1")
     t_ref = m.t
     qd_ref = CubicSpline(t_ref, q_ref, axis=0)(t_ref, 1)
+    frames = reference_path_frames(robot, q_ref) if m.has([f"tcp_{a}" for a in "xyz"]) else None
     try:
         disturbance = effects_in_loop(robot, effects, t_ref, q_ref, qd_ref)
-        result = simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, seed=0, extra_torque=disturbance)
+        return tracking_residual_of(robot, t_ref, q_ref, m.q, disturbance=disturbance, frames=frames, file=path,
+                                    seam=m.meta.get("seam"))
     except Rx90Error as exc:
         raise Rx90Error(f"closed-loop simulation on the seam references: {exc.message}", file=path, field=exc.field) from None
-    q_sim = _at(result, t_ref)
-    difference = None
-    if m.has([f"tcp_{a}" for a in "xyz"]):
-        frames = _seam_frames_from_reference(robot, q_ref)
-        delta = robot.fk(m.q)[:, :3, 3] - robot.fk(q_sim)[:, :3, 3]
-        difference = np.einsum("nji,nj->ni", frames, delta)
-    return TrackingResidual(file=Path(path), t=t_ref, residual=m.q - q_sim, q_simulated=q_sim,
-                            path_error_difference=difference, reference=(t_ref, q_ref, qd_ref), seam=m.meta.get("seam"))
-
-
-def _at(result, t: np.ndarray) -> np.ndarray:
-    """Simulated joint angles at the logged instants (the 4 kHz samples that coincide with them)."""
-    return result.at("q", t)
-
-
-class _TrackingResponse:
-    """Mixin: a candidate term whose columns are its closed-loop joint-angle responses [rad per unit magnitude]."""
-
-    def columns(self, context):
-        return self._response
-
-
-_RESPONSE_CLASSES: dict[type, type] = {}
-
-
-def response_term(term: et.EffectTerm, response: np.ndarray) -> et.EffectTerm:
-    """``term`` with ``columns`` replaced by ``response`` (N, 6, k): names, spec, summary and margins unchanged."""
-    cls = type(term)
-    sub = _RESPONSE_CLASSES.setdefault(cls, type(f"{cls.__name__}Response", (_TrackingResponse, cls), {}))
-    out = sub.__new__(sub)
-    out.__dict__.update(term.__dict__)
-    out._response = np.asarray(response, float)
-    return out
-
-
-@dataclass(frozen=True)
-class ResponseProbe:
-    """One magnitude pushed through the closed loop for :func:`closed_loop_responses`.
-
-    ``value``: the probe magnitude v (term units); realised either natively, ``change`` (a
-    :class:`~rx90.model.closed_loop.FrictionChange` at magnitude v, bound to the friction block),
-    or as the disturbance T^(x) = -v ``column`` ((n, 6) [N·m per unit] on the 4 kHz grid of the
-    reference, the sign of an appended effect). Exactly one of the two is set.
-    """
-
-    value: float
-    change: object = None
-    column: np.ndarray | None = None
-
-    @property
-    def native(self) -> bool:
-        return self.change is not None
-
-
-def response_probes(robot: Robot, term: et.EffectTerm, columns: np.ndarray) -> list[ResponseProbe]:
-    """The probes of the magnitudes of ``term`` (its ``columns`` (n, 6, k) along the reference).
-
-    Magnitude i gets v_i = ±``PROBE_FRACTION`` T_max,j / max|c_i,j| (j the column's strongest
-    joint relative to T_max: 1 % of T_max there) and is realised natively when the term's
-    :meth:`~rx90.model.effects.terms.EffectTerm.native_friction` carries v_i e_i wholly (the sign
-    the native form allows: a Coulomb level is probed upwards, a negative T_- downwards), else as
-    its torque column.
-    """
-    coupling = robot.friction.coupling_matrix
-    t_max = np.asarray(robot.max_joint_torque, float)
-    probes = []
-    for i in range(columns.shape[2]):
-        c = columns[:, :, i]
-        peak = np.abs(c).max(axis=0)
-        if not np.any(peak > 0):
-            probes.append(ResponseProbe(0.0, column=c))
-            continue
-        j = int(np.argmax(peak / t_max))
-        eps = PROBE_FRACTION * t_max[j] / peak[j]
-        probe = ResponseProbe(eps, column=c)
-        for value in (eps, -eps):
-            values = np.zeros(columns.shape[2])
-            values[i] = value
-            change, rest = term.native_friction(values, coupling)
-            if change is not None and not np.any(rest != 0.0):
-                probe = ResponseProbe(value, change=change)
-                break
-        probes.append(probe)
-    return probes
-
-
-def asperity_probes(robot: Robot, context: et.EffectContext) -> tuple[list[int], list[ResponseProbe]]:
-    """The model's own asperity magnitudes T_aBL (the selector's nuisance) as native probes.
-
-    Returns (indices into ``context.friction_names``, probes): model k's T_aBL column is C_kᵀ
-    sgn(w_k) ĝ_k(w_k) (thesis 4.26), realised as its Stribeck magnitude (row FR_STRIBECK) raised
-    by v = ``PROBE_FRACTION`` T_max,j / max|column| (exact in sliding, with the model's own
-    pre-sliding at reversals).
-    """
-    from rx90.model.closed_loop import FrictionChange
-
-    friction = robot.friction
-    n_models = len(friction.model_keys)
-    t_max = np.asarray(robot.max_joint_torque, float)
-    indices, probes = [], []
-    for k, key in enumerate(friction.model_keys):
-        model_names = friction.models[key].linear_names
-        if "T_aBL" not in model_names:
-            continue
-        index = _model_parameter_index(friction, k, "T_aBL")
-        c = context.friction_columns[:, :, index]
-        peak = np.abs(c).max(axis=0)
-        if not np.any(peak > 0):
-            continue
-        j = int(np.argmax(peak / t_max))
-        eps = PROBE_FRACTION * t_max[j] / peak[j]
-        row = np.zeros(n_models)
-        row[k] = eps
-        indices.append(index)
-        probes.append(ResponseProbe(eps, change=FrictionChange(n_models, stribeck=row)))
-    return indices, probes
-
-
-def _model_parameter_index(friction, model: int, name: str) -> int:
-    """Index in ``friction.linear_names`` of friction model ``model``'s magnitude ``name``."""
-    start = sum(len(friction.models[key].linear_names) for key in friction.model_keys[:model])
-    return start + list(friction.models[friction.model_keys[model]].linear_names).index(name)
-
-
-def closed_loop_responses(robot: Robot, probes: Sequence[ResponseProbe], reference, effects=(), t_out=None) -> np.ndarray:
-    """Joint-angle responses (N_out, 6, k) [rad per unit magnitude] of the closed loop to ``probes``.
-
-    A finite-difference sensitivity to each probe's magnitude v: response = (q(v) - q(0))/v at
-    ``t_out``, q(0) one base run of the model with its appended ``effects`` (as
-    :func:`rx90.model.seam.run.effects_in_loop` makes them), q(v) the same with the probe
-    added — natively (its friction change on top of the base's) or as the disturbance -v c on top
-    of the base's table, along ``reference`` (t_ref, q_ref, qd_ref). The runs have no
-    quantisation (rounding is not continuous in the state). A native probe acts on the simulated
-    motion (break-away and sticking of the lagging joint), a disturbance along the reference.
-    """
-    from rx90.model.closed_loop import TimeSeriesTorque, simulate
-    from rx90.model.seam.run import effects_in_loop
-
-    t_ref, q_ref, qd_ref = reference
-    t_out = t_ref if t_out is None else t_out
-    base = effects_in_loop(robot, effects, t_ref, q_ref, qd_ref)
-    base_values = base.values if isinstance(base, TimeSeriesTorque) else None
-    base_change = base.friction if isinstance(base, TimeSeriesTorque) else base
-    dt = robot_velocity_period(robot)
-
-    def hook(change, values):
-        if values is None:
-            return change
-        return TimeSeriesTorque(float(t_ref[0]), dt, values, friction=change)
-
-    kwargs = {"robot": robot, "q_ref": q_ref, "t_ref": t_ref, "qd_ref": qd_ref, "quantisation": False}
-    q0 = _at(simulate(**kwargs, extra_torque=base), t_out)
-    out = np.zeros((t_out.shape[0], N, len(probes)))
-    for i, probe in enumerate(probes):
-        if probe.value == 0.0:
-            continue
-        if probe.native:
-            extra = hook(probe.change if base_change is None else base_change + probe.change, base_values)
-        else:
-            offset = 0.0 if base_values is None else base_values
-            extra = hook(base_change, offset - probe.value * probe.column)
-        out[:, :, i] = (_at(simulate(**kwargs, extra_torque=extra), t_out) - q0) / probe.value
-    return out
-
-
-def robot_velocity_period(robot: Robot) -> float:
-    from rx90.model.controller.cascade import ControllerSettings
-
-    return ControllerSettings.from_config(robot.config).velocity_period
-
-
-def _localise(response: np.ndarray) -> np.ndarray:
-    """Zero the joints a response hardly reaches (below ``RESPONSE_SHARE`` of its largest rms)."""
-    out = response.copy()
-    rms = np.sqrt(np.mean(response**2, axis=0))  # (6, k)
-    for i in range(response.shape[2]):
-        out[:, rms[:, i] < RESPONSE_SHARE * max(float(rms[:, i].max()), 1e-300), i] = 0.0
-    return out
 
 
 def diagnose_tracking(robot: Robot, path: Path, effects=(), *, kinds: Sequence[str] | None = None, alpha: float = 0.01,
                       max_effects: int = DEFAULT_MAX_EFFECTS, name: bool = True, progress=None,
                       presliding: str = "switching") -> tuple[dict, dict]:
-    """The tracking section of one seam measurement: locate (and name) what the model's closed loop misses.
-
-    Locates: the residual e = q_measured - q_simulated (:func:`tracking_residual`) per joint,
-    per regime and in its worst windows (the torque diagnosis's machinery,
-    :func:`~rx90.model.diagnosis.selector.worst_windows`, along the measured motion); the focal-point
-    difference in the seam frame [mm] with its worst windows. Names (``name``): every magnitude
-    of every candidate (kinds ``kinds``, default :data:`TRACKING_KINDS`) gets its closed-loop
-    response, the finite-difference sensitivity of the simulated joint angles to it
-    (:func:`closed_loop_responses`, one run per magnitude plus one shared base run): natively
-    in the friction block where the term has a native form (Coulomb, direction-dependent level,
-    viscous offset: :func:`response_probes`, the mapping of :mod:`rx90.model.effects.terms`), so
-    that break-away and sticking happen on the simulated motion as in the real joint; else as its
-    torque column along the reference. The same :class:`EffectSelector` fits magnitudes to e with
-    these responses as columns (the model's asperity levels T_aBL re-fitted through their native
-    responses as well, :func:`asperity_probes`). Returns (JSON section, arrays for the figure).
-    """
-    from rx90.model.diagnosis.selector import regime_masks, regime_rms, worst_windows, noise_floor
-    from rx90.model.ltv.perturbation import NominalTrajectory
-
+    """The tracking section of one seam measurement: :func:`rx90.model.diagnosis.tracking.diagnose_tracking_residual`
+    on the residual of :func:`tracking_residual` with the model's context along the measured samples."""
     if progress:
         progress(f"tracking: closed loop on the references of {Path(path).name}")
     tr = tracking_residual(robot, path, effects)
     samples = prepare_samples(robot, [path], presliding=presliding)
     if len(samples) != tr.t.size or not np.allclose(samples.t, tr.t):
         raise Rx90Error("a seam measurement must be one contiguous run (one repeat)", file=path, field="repeat")
-    context = context_of(robot, samples)
-    residual = tr.residual
-    # the floor: first-difference noise, at least the resolver's quantisation (a joint at rest reads one count)
-    quantum = 2.0 * math.pi / (robot.config.sensors.resolver_counts_per_rev * np.abs(np.diag(robot.gear_matrix)))
-    noise = np.maximum(noise_floor(residual, context.segment), quantum / math.sqrt(12.0))
-    masks = regime_masks(context)
-    section: dict = {
-        "file": str(path), "seam": tr.seam, "samples": int(tr.t.size), "unit": "rad",
-        "what": "q_measured - q_simulated: the model's closed loop (with its appended effects) on the measured references",
-        "rms_rad": _rms(residual), "max_abs_rad": [float(v) for v in np.abs(residual).max(axis=0)],
-        "noise_floor_rad": [float(v) for v in noise],
-        "regimes": {k: {"rms_rad": v["rms"], "samples": v["samples"]} for k, v in regime_rms(residual, masks).items()},
-        "worst_windows": [w | {"file": str(path)} for w in worst_windows(residual, context, noise, window_s=0.15, masks=masks)],
-    }
-    arrays = {"t": tr.t, "residual": residual, "path_error_difference": tr.path_error_difference, "windows": section["worst_windows"]}
-    if tr.path_error_difference is not None:
-        d = tr.path_error_difference
-        section["path_error_difference"] = {
-            "what": "measured minus simulated focal point in the seam frame (x travel, y lateral, z beam), "
-                    "frame estimated from the reference",
-            "max_abs_mm": (np.abs(d).max(axis=0) * 1e3).tolist(), "rms_mm": (np.sqrt(np.mean(d**2, axis=0)) * 1e3).tolist(),
-            "worst_windows": _path_windows(d, tr.t, context.sample_rate_hz)}
-    if not name:
-        section["named"] = None
-        section["conclusion"] = "located only (naming off)"
-        return section, arrays
-    kinds = list(TRACKING_KINDS) if kinds is None else [k for k in kinds]
-    t_ref, q_ref, qd_ref = tr.reference
-    dt = robot_velocity_period(robot)
-    n_fine = int(round((t_ref[-1] - t_ref[0]) / dt)) + 1
-    t_fine = t_ref[0] + dt * np.arange(n_fine)
-    q, qd, qdd = NominalTrajectory(t_ref, q_ref, qd_ref).motion(t_fine, derivatives=2)
-    fine = et.model_context(robot, t=t_fine, q=q, qd=qd, qdd=qdd, presliding=presliding)
-    # along the reference (no temperature state): a viscous drift is a drift in time
-    terms = et.candidate_terms(fine, kinds=kinds, presliding_lengths=(1e-3,), elasticity_frequencies=(), ripple_orders=(3,))
-    existing = [t.spec() for t, _ in effects]
-    terms = [t for t in terms if t.spec() not in existing]
-    term_probes = [response_probes(robot, t, t.columns(fine)) for t in terms]
-    asperity, nuisance_probes = asperity_probes(robot, fine)
-    probes = [p for group in term_probes for p in group] + nuisance_probes
-    n_native = sum(p.native for p in probes)
-    if progress:
-        progress(f"tracking: {len(probes)} closed-loop sensitivity runs ({len(terms)} candidates, {n_native} native)")
-    responses = closed_loop_responses(robot, probes, tr.reference, effects, t_out=tr.t)
-    parts = np.split(responses, np.cumsum([len(g) for g in term_probes]), axis=2)
-    tracking_terms = [response_term(t, _localise(r)) for t, r in zip(terms, parts[:-1])]
-    tracking_context = dataclasses.replace(context, friction_columns=_localise(parts[-1]),
-                                           friction_names=tuple(context.friction_names[i] for i in asperity))
-    selector = EffectSelector(alpha=alpha, max_effects=max_effects).fit(residual, tracking_context, tracking_terms)
-    effects_found = selector.effects_summary()
-    for e in effects_found:
-        for w in e["evidence"]["windows"]:
-            w["file"] = str(path)
-    section.update({
-        "named": effects_found,
-        "conclusion": ("named: " + ", ".join(f"{e['name']} (joints {e['joints']})" for e in effects_found)) if effects_found
-        else "no significant missing effect found in the tracking residual",
-        "candidates": [t.label for t in terms], "sensitivity_runs": len(probes) + 1, "native_runs": n_native,
-        "rms_after_rad": _rms(selector.residual_after_),
-        "unexplained": selector.unexplained_,
-        "passes": [{k: v for k, v in p.items() if k != "ranking"} | {"ranking": p["ranking"][:5]} for p in selector.passes_],
-    })
-    arrays["after"] = selector.residual_after_
-    arrays["named"] = sum((e.torque for e in selector.effects_), np.zeros_like(residual))
-    return section, arrays
-
-
-def _path_windows(d: np.ndarray, t: np.ndarray, rate_hz: float, window_s: float = 0.15, n: int = 5) -> list[dict]:
-    """Worst windows of the lateral (y) and vertical (z) focal-point difference [mm], non-overlapping per axis."""
-    from rx90.model.diagnosis.selector import window_rms
-
-    length = max(4, int(round(window_s * rate_hz)))
-    starts, rms = window_rms(d[:, 1:3], np.zeros(t.size, int), length, max(1, length // 2))
-    rows = []
-    for k, axis in enumerate("yz"):
-        chosen = []
-        for w in np.argsort(-rms[:, k]):
-            a = int(starts[w])
-            if any(abs(a - c) < length for c in chosen):
-                continue
-            chosen.append(a)
-            b = min(a + length, t.size)
-            rows.append({"axis": axis, "t_start": float(t[a]), "t_end": float(t[b - 1]), "rms_mm": float(rms[w, k] * 1e3),
-                         "max_abs_mm": float(np.abs(d[a:b, k + 1]).max() * 1e3)})
-            if len(chosen) >= n:
-                break
-    return sorted(rows, key=lambda r: -r["rms_mm"])
+    return diagnose_tracking_residual(robot, tr, context_of(robot, samples), [t.spec() for t, _ in effects],
+                                      kinds=kinds, alpha=alpha, max_effects=max_effects, name=name, progress=progress,
+                                      presliding=presliding)
 
 
 def _params_with_effects(robot: Robot, params, effects) -> tuple[pd.DataFrame, dict]:

@@ -130,6 +130,24 @@ def path_frames(tangent: np.ndarray, beam: np.ndarray) -> np.ndarray:
     return np.stack([x, np.cross(z, x), z], axis=-1)
 
 
+def reference_path_frames(robot, q_ref: np.ndarray) -> np.ndarray:
+    """Seam frames (N, 3, 3) estimated from the reference: x along the reference focal point's travel,
+    z along the tool's beam axis made perpendicular (the frame of :func:`rx90.model.seam.cartesian.path_frame`).
+
+    The measurement does not carry the seam frame; at rest the nearest travelling sample's tangent is held.
+    """
+    T = robot.fk(q_ref)
+    position, beam = T[:, :3, 3], T[:, :3, 2]
+    velocity = np.gradient(position, axis=0)
+    speed = np.linalg.norm(velocity, axis=1)
+    moving = np.flatnonzero(speed > 1e-3 * max(float(speed.max()), 1e-300))
+    if moving.size == 0:
+        return np.tile(np.eye(3), (q_ref.shape[0], 1, 1))
+    nearest = moving[np.clip(np.searchsorted(moving, np.arange(q_ref.shape[0])), 0, moving.size - 1)]
+    return np.stack([path_frame(velocity[k], beam[i]) for i, k in enumerate(nearest)])
+
+
+
 def straight_line(
     *,
     start,
