@@ -31,6 +31,8 @@ Catalogue (``CATALOGUE``; ``list_candidates()`` for ``rx90 diagnose --list``), j
     motor_constant       ε_m T^T e_m (T^-T τ_model)_m                                joints of motor m
     ripple               (a + a1 w + a2 w²) sin kφ_m + (b + ...) cos kφ_m, on        joints of motor m
                          T^T e_m / T_mm; φ = T q, w = k φ̇_m · 1 ms, k on a grid
+    position_torque      Σ_i a_i P_i(x(q_j)), Legendre, degree on a grid, q_j's range per joint
+                         (any spring or counterbalance)
 
 with sgn_ε(q̇) the sign a friction level acts with: the base model's LuGre bristle factor φ of
 joint j's own friction model (thesis 3.70; tanh(q̇/1e-3 rad/s) for a switching base model),
@@ -82,7 +84,7 @@ Public API
 ``torque``, ``spec``, ``summary``, ``minimum_magnitude``, ``group``, ``label``), the term classes
 ``CoulombFriction``, ``AsymmetricFriction``, ``ViscousDrift``, ``LoadFriction``,
 ``PreslidingStiffness``, ``JointElasticity``, ``PayloadChange``, ``MotorConstantError``,
-``TransmissionRipple``; ``CATALOGUE`` (kind -> class), ``RELEVANCE``,
+``TransmissionRipple``, ``PositionTorque``; ``CATALOGUE`` (kind -> class), ``RELEVANCE``,
 ``term_from_spec(spec, gear_matrix)``, ``list_candidates()``, ``candidate_terms(context, ...)``
 (the default search grid), ``appended_effect_torque(context, effects)``,
 ``effect_torque_along_motion(robot, effects, *, t, q, qd, qdd)`` (a planned motion: simulate),
@@ -121,12 +123,17 @@ PRESLIDING_LENGTHS = (1e-4, 3e-4, 1e-3, 3e-3)  # q_p [rad], joint side (switchin
 PRESLIDING_FACTORS = (0.25, 0.5, 2.0, 4.0)  # c0 / c0_model (base model with LuGre pre-sliding)
 ELASTICITY_FREQUENCIES_HZ = (5.0, 7.0, 10.0, 14.0, 20.0)
 ELASTICITY_DAMPING = 0.1
+#: Degree of the position-dependent torque's Legendre series, and the least travel [rad] of a joint
+#: for the term to be a candidate (a joint that hardly moves cannot tell a function of q from a constant).
+POSITION_DEGREE = 4
+POSITION_DEGREES = (1, 2, 4)  # the search grid
+POSITION_MIN_TRAVEL = 0.1
 #: Relevance margins per kind (``minimum_magnitude``): fractions of T_max,j for torque levels,
 #: else in the headline's own unit (see each term).
 RELEVANCE: Mapping[str, float] = {
     "coulomb": 0.002, "asymmetric_friction": 0.01, "viscous_drift": 0.01, "load_friction": 0.005, "presliding": 0.005,
     "elasticity": 0.05, "payload": 0.1, "motor_constant": 0.02, "ripple": 0.001,
-    "presliding_scale": 0.3,
+    "presliding_scale": 0.3, "position_torque": 0.02,
 }
 #: Wrist joints with worm gears (load-dependent friction, thesis 4.4.4, 5.6).
 WORM_GEAR_JOINTS = (5, 6)
@@ -1103,11 +1110,79 @@ class TransmissionRipple(_MotorTerm):
                 "order_per_rev": self.order, "phase_rad": float(math.atan2(values[1], values[0]))}
 
 
+class PositionTorque(_SingleJointTerm):
+    """A torque that depends on joint j's angle alone: τ_j = Σ_i a_i P_i(x), x = (2 q_j - q_lo - q_hi)/(q_hi - q_lo).
+
+    Stands for any spring or counterbalance acting on one joint (a coil or gas spring, a
+    hydropneumatic cylinder between two links, a cable's elasticity, thesis 2.5's spring torque
+    in general): a smooth function of q_j, here a Legendre series of degree ``degree`` on the
+    range [q_lo, q_hi] [rad] the joint travelled when the term was made, continued beyond it by its
+    tangent (value and slope at the ends: a polynomial's growth outside the data is not a
+    prediction; the degree is searched on a grid, ``POSITION_DEGREES``). Not the gas law: the basis spans any smooth torque over the range to the order
+    chosen. The Legendre polynomials are orthogonal on the range, so the headline, the rms of
+    the torque over a uniformly travelled range, is sqrt(Σ_i a_i²/(2i + 1)) [N·m].
+
+    It competes with gravity: a wrong first moment of a link (a link mass or centre-of-mass error)
+    is partly a function of q_j as well. The selector penalises the term's 1 + ``degree``
+    magnitudes (ΔIC, Holm), asks its rms to exceed 2 % of T_max,j (``minimum_magnitude``:
+    larger than an essential parameter's 10 % misfit of a moderate gravity torque) and, by its
+    size rule, prefers the payload change where one heavier body explains all joints at once.
+    """
+
+    kind = "position_torque"
+    description = ("torque depending on joint j's angle alone (any spring or counterbalance): a Legendre series "
+                   "in q_j over its travelled range (degree 1, 2 or 4)")
+    magnitude_unit = "N·m"
+
+    def __init__(self, joint: int, q_lo: float, q_hi: float, degree: int = POSITION_DEGREE):
+        super().__init__(joint)
+        self.q_lo, self.q_hi, self.degree = float(q_lo), float(q_hi), int(degree)
+        if not self.q_hi > self.q_lo:
+            raise Rx90Error(f"position_torque joint {joint}: need q_hi > q_lo, got {q_lo:g}, {q_hi:g}", field="q_hi")
+        if self.degree < 0:
+            raise Rx90Error(f"position_torque joint {joint}: degree must be >= 0, got {degree}", field="degree")
+
+    def _settings(self):
+        return {"joint": self.joint, "q_lo": self.q_lo, "q_hi": self.q_hi, "degree": self.degree}
+
+    def coordinate(self, q: np.ndarray) -> np.ndarray:
+        """x of joint angles q_j [rad]: -1 at q_lo, +1 at q_hi."""
+        return (2.0 * np.asarray(q, float) - self.q_lo - self.q_hi) / (self.q_hi - self.q_lo)
+
+    def basis(self, q: np.ndarray) -> np.ndarray:
+        """(n, degree + 1) Legendre polynomials P_0 .. P_degree at the angles q_j [rad], continued
+        linearly outside [q_lo, q_hi]: P_i(x_c) + P_i'(x_c)(x - x_c), x_c = clip(x, -1, 1)."""
+        legendre = np.polynomial.legendre
+        x = self.coordinate(q)
+        xc = np.clip(x, -1.0, 1.0)
+        eye = np.eye(self.degree + 1)
+        slope = np.column_stack([legendre.legval(xc, legendre.legder(eye[i])) for i in range(self.degree + 1)])
+        return legendre.legvander(xc, self.degree) + slope * (x - xc)[:, None]
+
+    def _columns(self):
+        j = self.joint
+        return tuple(EffectColumn(f"position_{j}_P{i}", (lambda c, i=i: _on_joint(self.basis(c.q[:, j - 1])[:, i], j)))
+                     for i in range(self.degree + 1))
+
+    def minimum_magnitude(self, context):
+        """rms over the range of 2 % of T_max,j."""
+        return RELEVANCE["position_torque"] * float(context.max_joint_torque[self.joint - 1])
+
+    def summary(self, values, covariance):
+        values = np.asarray(values, float)
+        cov = np.asarray(covariance, float)
+        w = 1.0 / (2.0 * np.arange(values.size) + 1.0)
+        rms = float(math.sqrt(np.sum(w * values**2)))
+        g = w * values / rms if rms > 0 else np.zeros_like(values)
+        return {"magnitude": rms, "std": float(math.sqrt(max(g @ cov @ g, 0.0))), "unit": self.magnitude_unit,
+                "q_range_rad": [self.q_lo, self.q_hi], "legendre": values.tolist()}
+
+
 #: kind -> term class: the catalogue.
 CATALOGUE: Mapping[str, type[EffectTerm]] = {
     cls.kind: cls
     for cls in (CoulombFriction, AsymmetricFriction, ViscousDrift, LoadFriction, PreslidingStiffness, JointElasticity,
-                PayloadChange, MotorConstantError, TransmissionRipple)
+                PayloadChange, MotorConstantError, TransmissionRipple, PositionTorque)
 }
 
 
@@ -1135,6 +1210,7 @@ def list_candidates() -> list[dict[str, Any]]:
     searched = {"presliding": {"stiffness_factor": list(PRESLIDING_FACTORS),
                                "length_rad (switching base model)": list(PRESLIDING_LENGTHS)},
                 "elasticity": {"frequency_hz": list(ELASTICITY_FREQUENCIES_HZ), "damping": ELASTICITY_DAMPING},
+                "position_torque": {"degree": list(POSITION_DEGREES)},
                 "ripple": {"order_per_rev": list(RIPPLE_ORDERS)}}
     out = []
     for kind, cls in CATALOGUE.items():
@@ -1190,6 +1266,10 @@ def candidate_terms(context: EffectContext, *, kinds: Sequence[str] | None = Non
                 out.append(MotorConstantError(j, T))
             elif kind == "ripple":
                 out.extend(TransmissionRipple(j, k, T) for k in ripple_orders)
+            elif kind == "position_torque":
+                lo, hi = float(np.min(context.q[:, j - 1])), float(np.max(context.q[:, j - 1]))
+                if hi - lo >= POSITION_MIN_TRAVEL:
+                    out.extend(PositionTorque(j, lo, hi, degree) for degree in POSITION_DEGREES)
     return out
 
 
