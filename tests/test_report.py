@@ -76,6 +76,10 @@ def test_report_page_renders_with_every_figure_and_the_verdict_table(run_dir, tm
     text = result.path.read_text(encoding="utf-8")
     assert 'src="http' not in text and "<link" not in text  # self-contained
     assert "No identification in this run" in text and "Diagnosis (rx90 diagnose): absent from this run" in text
+    # the page leads with the answer (each seam's verdict and its path-error figure), then the evidence,
+    # and says what it was made from last (issue 31)
+    answer = text.index('id="seam-answer"')
+    assert answer < text.index("short_line_path_error") < text.index("Identification quality") < text.index('id="stages"')
     dom = render_in_chromium(result.path, tmp_path)
     assert images_decoded(dom) == (5, 5)
     table = re.search(r'<table id="seam-verdicts">.*?</table>', dom, re.S).group(0)

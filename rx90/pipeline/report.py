@@ -142,7 +142,7 @@ def _table(header: list[str], rows: list[list[str]], table_id: str | None = None
     head = "".join(f"<th>{_e(h)}</th>" for h in header)
     body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in row) + "</tr>" for row in rows)
     cap = f"<caption>{_e(caption)}</caption>" if caption else ""
-    return f"<table{ident}>{cap}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+    return f'<div class="scroll"><table{ident}>{cap}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table></div>'
 
 
 def _figure_paths(data: Any) -> list[str]:
@@ -290,6 +290,28 @@ def seam_verdicts(documents: list[Document], run_dir: Path) -> str:
     return _table(["seam", "speed [mm/s]", "radius [mm]", "method", "verdict", "peak |y| [mm]", "peak |z| [mm]",
                    "tolerance y / z [mm]", "length out [mm]", "predicted − measured max y / z [µm]", "model", "file"],
                   rows, table_id="seam-verdicts")
+
+
+def seam_answer(documents: list[Document], run_dir: Path, state: dict) -> str:
+    """The page's first word: each seam run's verdict against its tolerance, its peaks and how far the
+    prediction was from the measured run, then each simulation's path-error figures."""
+    rows, figures = [], []
+    for doc in documents:
+        runs = seam_runs(doc)
+        for run in runs:
+            diff = (run.get("comparison") or {}).get("max_abs_difference_mm")
+            rows.append([_e(run.get("seam", "")), _number(run.get("speed_mm_s")),
+                         _e(doc.path.parent.name) + (" (elastic)" if run.get("flexible") else ""), _verdict_html(run),
+                         _number(run.get("max_abs_error_y_mm")), _number(run.get("max_abs_error_z_mm")),
+                         "–" if not diff else f"{_number(diff[0] * 1e3, 3)} / {_number(diff[1] * 1e3, 3)}"])
+        for name, path in _named_figures(doc, run_dir) if runs else []:
+            if path is not None and "path_error" in Path(name).name and str(path.resolve()) not in state["embedded"]:
+                state["embedded"].add(str(path.resolve()))
+                figures.append(_embed(path, run_dir))
+    if not rows:
+        return '<p class="absent">No seam was simulated in this run (no simulation/1 summary): no verdicts.</p>'
+    return _table(["seam", "speed [mm/s]", "model", "verdict", "peak |y| [mm]", "peak |z| [mm]",
+                   "predicted − measured y / z [µm]"], rows, table_id="seam-answer") + "".join(figures)
 
 
 def _identify_section(doc: Document) -> str:
@@ -459,6 +481,7 @@ _SECTIONS = {"fit-friction": _friction_section, "fit-flexibility": _flexibility_
 
 _STYLE = """
 body { font-family: system-ui, sans-serif; margin: 2em auto; max-width: 1200px; color: #222; }
+.scroll { max-width: 100%; overflow-x: auto; }
 h1 { font-size: 1.6em; } h2 { border-bottom: 1px solid #ccc; margin-top: 2em; }
 table { border-collapse: collapse; margin: 0.8em 0; font-size: 0.88em; }
 th, td { border: 1px solid #ccc; padding: 3px 7px; text-align: left; vertical-align: top; }
@@ -483,14 +506,11 @@ def render(run_dir: Path, documents: list[Document], unreadable: list[dict]) -> 
         [_e(_TITLES[key]), ", ".join(_e(d.path.relative_to(run_dir)) for d in docs) if docs else '<span class="absent">absent</span>']
         for key, docs in by_stage.items()], table_id="stages")
     body = [f"<h1>rx90 run report: {_e(run_dir.resolve().name)}</h1>",
-            f"<p>Run folder <code>{_e(run_dir)}</code>; rx90 {_e(__version__)}. Every stage summary found under it, "
-            "recognised by its rx90.schema; figures inline.</p>",
-            overview]
-    if absent:
-        body.append(f'<p class="absent">Absent from this run: {_e(", ".join(_TITLES[k] for k in absent))}.</p>')
+            "<h2 id=\"answer\">The answer: each seam within its tolerance?</h2>",
+            seam_answer(by_stage["simulate"], run_dir, state)]
     for u in unreadable:
         body.append(f'<p class="bad">unreadable: {_e(u["file"])}: {_e(u["reason"])}</p>')
-    body.append("<h2>Seam verdicts</h2>" + seam_verdicts(by_stage["simulate"], run_dir))
+    body.append("<h2>Seam verdicts, every run</h2>" + seam_verdicts(by_stage["simulate"], run_dir))
     body.append("<h2>Identification quality</h2>")
     if by_stage["identify"] or by_stage["validate"]:
         body += [_identify_section(d) for d in by_stage["identify"]]
@@ -510,6 +530,11 @@ def render(run_dir: Path, documents: list[Document], unreadable: list[dict]) -> 
                 body.append(section(doc))
             body.append(_figures_html(doc, run_dir, state))
             body.append(_details(doc, run_dir))
+    body += ["<h2 id=\"sources\">What this page was made from</h2>",
+             f"<p>Run folder <code>{_e(run_dir)}</code>; rx90 {_e(__version__)}. Every stage summary found under it, "
+             "recognised by its rx90.schema; figures inline.</p>", overview]
+    if absent:
+        body.append(f'<p class="absent">Absent from this run: {_e(", ".join(_TITLES[k] for k in absent))}.</p>')
     page = ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
             f"<title>rx90 report: {_e(run_dir.resolve().name)}</title><style>{_STYLE}</style></head>"
             f"<body>{''.join(body)}</body></html>\n")
