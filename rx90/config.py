@@ -584,6 +584,15 @@ class Controller(_Strict):
     #: the micro-interpolator's tangents: the set-point velocities sent with the positions (thesis
     #: 2.3, "sent"), or its own from the positions, centred differences (Catmull-Rom, "positions")
     setpoint_velocity: Literal["sent", "positions"] = "sent"
+    #: model-based torque feed-forward (a KUKA-like cabinet): "model" adds to the current command
+    #: k_tff x the inverse dynamics of the (delayed, interpolated) reference through the model,
+    #: gravity + spring + inertia + Coriolis + sliding friction, thesis (4.12), over T^T K^(m) (2.6)
+    torque_feedforward: Literal["off", "model"] = "off"
+    #: per-joint gain of the torque feed-forward [-]
+    k_tff: list[float] = [1.0] * 6
+    #: set-point periods between a logged set-point and the loop's use of it (the cabinet's
+    #: reference timing; 0: at once)
+    setpoint_delay: int = Field(default=0, ge=0, le=25)
 
 
 class Sensors(_Strict):

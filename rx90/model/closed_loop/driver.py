@@ -298,22 +298,26 @@ def simulate(
         phi_r = q_ref @ robot.gear_matrix.T
         phid_r = ctl.setpoint_tangents(phi_r, qd_ref @ robot.gear_matrix.T, settings)
         interpolated = ctl.micro_interpolate(phi_r, phid_r, 1.0 / settings.setpoint_rate_hz, settings.setpoint_divider)
-        table = np.zeros((interpolated[0].shape[0], 3, BUS_WIDTH))
+        table = np.zeros((interpolated[0].shape[0], ctl.TABLE_ROWS, BUS_WIDTH))
         for i, part in enumerate(interpolated):
             table[:, i, :6] = part
+        if settings.torque_feedforward == "model":
+            table[:, ctl.TABLE_TORQUE_CURRENT, :6] = model_feedforward_current(robot, *interpolated)
         noise_table = np.zeros((n_ticks if noise else 1, BUS_WIDTH))
         if noise:
             rng = np.random.default_rng(seed)
             noise_table[:, :6] = rng.standard_normal((n_ticks, N_JOINTS)) * np.asarray(robot.config.sensors.current_noise_std, float)
         if initial_state == "steady":
-            _preset_holding(loop, robot, q0, qd0, phid_r[0])
+            held_by_feedforward = (settings.k_tff * table[0, ctl.TABLE_TORQUE_CURRENT, :6]
+                                   if settings.torque_feedforward == "model" else np.zeros(N_JOINTS))
+            _preset_holding(loop, robot, q0, qd0, phid_r[0], held_by_feedforward)
             if elastic:  # the motors hold the link through the deflected transmissions
                 tr = loop.block_index("transmission")
                 gravity = robot.holding_torque(q0)
                 on = loop.params[tr, TR_ON, :6] > 0
                 bus[loop.row("transmission.transmission_torque"), :6] = np.where(on, gravity, 0.0)
     else:
-        table = np.zeros((1, 3, BUS_WIDTH))
+        table = np.zeros((1, ctl.TABLE_ROWS, BUS_WIDTH))
         noise_table = np.zeros((1, BUS_WIDTH))
     record_rows = np.array([loop.row(bus_name) for bus_name in recorded.values()], np.int64)
     record = np.zeros((len(record_rows), n_ticks, BUS_WIDTH))  # (signal, sample, column)
@@ -374,17 +378,27 @@ def _check_reference(q_ref, t_ref, qd_ref, settings: ControllerSettings):
     return q_ref, t_ref, qd_ref
 
 
-def _preset_holding(loop: ClosedLoop, robot: Robot, q0, qd0, phid_ref0) -> None:
+def model_feedforward_current(robot: Robot, phi_i: np.ndarray, phid_i: np.ndarray, phidd_i: np.ndarray) -> np.ndarray:
+    """The model's torque feed-forward as currents (n, 6) [A]: tau_ff = M^N(q_r) q_r'' + c(q_r, q_r') + g(q_r) +
+    spring(q_r) + friction(q_r') (thesis 4.12, sliding friction 3.48 by the switching law 3.68) along
+    the interpolated joint reference q_r = T^-1 phi_i, then i = (T^T K^(m))^-1 tau_ff (2.6)."""
+    T_inv = np.linalg.inv(robot.gear_matrix)
+    q, qd, qdd = (np.asarray(x, float) @ T_inv.T for x in (phi_i, phid_i, phidd_i))
+    return robot.current_from_motor_torque(robot.inverse_dynamics(q, qd, qdd, friction=True))
+
+
+def _preset_holding(loop: ClosedLoop, robot: Robot, q0, qd0, phid_ref0, held_by_feedforward=None) -> None:
     """Controller states of a robot at rest under control: the motors carry gravity and spring.
 
     Holding current i = (T^T K)^-1 (g(q0) + spring(q0)); the velocity-loop output filter holds
-    it, the input filter holds the velocity command i / kv, and the position integrator holds
+    what the torque feed-forward (``held_by_feedforward`` [A]) does not, the input filter holds the velocity command i / kv, and the position integrator holds
     (i / kv) / ki. Friction states start relaxed (z = 0).
     """
     settings = loop.settings
     gravity = robot.holding_torque(q0)
     current = robot.current_from_motor_torque(gravity)
-    velocity_command = np.where(settings.kv > 0, current / np.where(settings.kv > 0, settings.kv, 1.0), 0.0)
+    loop_current = current if held_by_feedforward is None else current - held_by_feedforward
+    velocity_command = np.where(settings.kv > 0, loop_current / np.where(settings.kv > 0, settings.kv, 1.0), 0.0)
     integral = np.where(settings.ki > 0, velocity_command / np.where(settings.ki > 0, settings.ki, 1.0), 0.0)
     phid = robot.gear_matrix @ qd0
     loop.state("position_loop")[0, :6] = integral

@@ -138,7 +138,9 @@ def controller_tick(k, schedule, bus, ports, params, states, interpolator_table,
         elif kind == ctl.KIND_RESOLVER:
             ctl.resolver_kernel(bus, io, p)
         elif kind == ctl.KIND_MICRO_INTERPOLATOR:
-            ctl.micro_interpolator_kernel(bus, io, interpolator_table, k // divider)
+            ctl.micro_interpolator_kernel(bus, io, interpolator_table, k // divider - int(p[0, 0]))
+        elif kind == ctl.KIND_TORQUE_FEEDFORWARD:
+            ctl.torque_feedforward_kernel(bus, io, p, interpolator_table, k // divider)
         elif kind == ctl.KIND_POSITION_LOOP:
             ctl.position_loop_kernel(bus, io, p, x)
         elif kind == ctl.KIND_FOLLOWING_ERROR:

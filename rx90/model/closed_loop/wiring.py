@@ -95,6 +95,7 @@ def build_closed_loop(
                                                                        k_vf, k_af, G_ff                     - ▲                 │
                                                                             │                 phid_meas ─► G_fb                 │
                                                                             │ (afc) current_aff, current_vff                    │
+        (model) torque_feedforward: k_tff (T^T K)^-1 tau_ff(q_r) ── current_tff ─┤                                                   │
                                                                             ▼                                                   │
         current_noise (seeded) ───────────────────────────────────────► amplifier ◄──── current_velocity_loop ──────────────────┘
                                                    sum, clip +-i_max, DAC   │ current i^(m)
@@ -106,7 +107,9 @@ def build_closed_loop(
 
     Every block declares its inputs and outputs (:class:`rx90.model.controller.cascade.Block`); the
     connection table below is the whole wiring: the acceleration feed-forward reaches either
-    the amplifier (afc) or the velocity-loop input (afv), or nothing (off); without the
+    the amplifier (afc) or the velocity-loop input (afv), or nothing (off); the model-based torque
+    feed-forward (``torque_feedforward`` "model": the model's inverse dynamics along the reference,
+    a KUKA-like cabinet's tau_ff) reaches the amplifier or nothing (off); without the
     controller (``controlled=False``) the arm's motor torque is the constant zero signal.
     ``q0``, ``qd0``: initial arm state [rad, rad/s] (default zeros).
 
@@ -166,6 +169,7 @@ def build_closed_loop(
             ctl.position_loop_block(settings),
             ctl.following_error_block(settings, robot.gear_matrix),
             ctl.feedforward_block(settings),
+            ctl.torque_feedforward_block(settings),
             ctl.velocity_loop_block(settings),
             ctl.noise_block(),
             ctl.amplifier_block(settings),
@@ -188,6 +192,8 @@ def build_closed_loop(
             ("velocity_loop.current_velocity_loop", "amplifier.current_velocity_loop"),
             ("feedforward.current_vff", "amplifier.current_vff"),
             ("feedforward.current_aff" if mode == "afc" else "zero", "amplifier.current_aff"),
+            ("torque_feedforward.current_tff" if settings.torque_feedforward == "model" else "zero",
+             "amplifier.current_tff"),
             ("current_noise.current_noise", "amplifier.current_noise"),
             ("amplifier.current", "drive_torque.current"),
             ("drive_torque.motor_torque", "arm.motor_torque"),

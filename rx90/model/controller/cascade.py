@@ -68,8 +68,13 @@ KIND_FOLLOWING_ERROR = 7
 KIND_NOISE = 8
 KIND_DRIVE_SENSE = 9
 KIND_DRIVE_TORQUE = 10
+KIND_TORQUE_FEEDFORWARD = 11
 
 FEEDFORWARD_MODES = ("afc", "afv", "off")
+TORQUE_FEEDFORWARD_MODES = ("off", "model")
+#: rows of the interpolator table (n, rows, width): phi_i, phid_i, phidd_i, the model torque's current
+TABLE_ROWS = 4
+TABLE_TORQUE_CURRENT = 3
 
 
 # --------------------------------------------------------------------------------------------
@@ -77,12 +82,13 @@ FEEDFORWARD_MODES = ("afc", "afv", "off")
 
 
 _PER_JOINT_FIELDS = (
-    "kp", "ki", "kv", "tau_in", "tau_fb", "tau_out", "tau_ff", "k_vf", "k_af", "following_error_limit",
+    "kp", "ki", "kv", "tau_in", "tau_fb", "tau_out", "tau_ff", "k_vf", "k_af", "following_error_limit", "k_tff",
 )
 _RATE_FIELDS = ("setpoint_rate_hz", "position_rate_hz", "velocity_rate_hz")
 _SENSOR_FIELDS = ("resolver_counts_per_rev", "current_lsb", "max_current")
 #: whole-controller choices (one value for all joints)
-_CHOICE_FIELDS = ("acceleration_feedforward", "computation_delay", "setpoint_velocity")
+_CHOICE_FIELDS = ("acceleration_feedforward", "computation_delay", "setpoint_velocity", "torque_feedforward",
+                  "setpoint_delay")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,7 +101,10 @@ class ControllerSettings:
     [rad, joint side]; rates [Hz]; resolver counts per motor revolution; DAC ``current_lsb`` [A];
     ``max_current`` i_max [A]; ``computation_delay`` (velocity-loop ticks, 0 or 1) between computing
     a current command and applying it; ``setpoint_velocity`` ("sent" | "positions"): the
-    micro-interpolator's tangents, the set-point velocities or centred differences of the positions.
+    micro-interpolator's tangents, the set-point velocities or centred differences of the positions;
+    ``torque_feedforward`` ("off" | "model") with per-joint gains ``k_tff`` [-]: the current of the
+    model's inverse dynamics along the reference added to the command (a KUKA-like cabinet's
+    tau_ff); ``setpoint_delay`` [set-point periods]: the loop uses each set-point that much later.
     """
 
     kp: np.ndarray
@@ -115,8 +124,11 @@ class ControllerSettings:
     resolver_counts_per_rev: int
     current_lsb: np.ndarray
     max_current: np.ndarray
+    k_tff: np.ndarray = dataclasses.field(default_factory=lambda: np.ones(N_JOINTS))
     computation_delay: int = 0
     setpoint_velocity: str = "sent"
+    torque_feedforward: str = "off"
+    setpoint_delay: int = 0
 
     @property
     def velocity_period(self) -> float:
@@ -186,6 +198,8 @@ class ControllerSettings:
             max_current=max_current,
             computation_delay=int(controller.computation_delay),
             setpoint_velocity=controller.setpoint_velocity,
+            torque_feedforward=controller.torque_feedforward,
+            setpoint_delay=int(controller.setpoint_delay),
         )
         _ = (settings.position_divider, settings.setpoint_divider)  # validates the rate ratios
         return settings
@@ -345,11 +359,28 @@ FE_LIMIT = 6  # rows 0..5: T^-1
 
 
 def micro_interpolator_block(settings: ControllerSettings) -> Block:
-    """Cubic micro-interpolator, 250 Hz set-points -> 2 kHz (thesis 2.3). Reads its table."""
+    """Cubic micro-interpolator, 250 Hz set-points -> 2 kHz (thesis 2.3). Reads its table, each sample
+    ``setpoint_delay`` set-point periods late (the first set-point held before)."""
+    delay = settings.setpoint_delay * settings.setpoint_divider
     return Block(
         "micro_interpolator", KIND_MICRO_INTERPOLATOR, inputs=(), outputs=("phi_i", "phid_i", "phidd_i"),
+        param_rows=("delay",), params=_rows(np.full(N_JOINTS, float(delay))),
         divider=settings.position_divider,
         description="cubic interpolation of phi^(r), phid^(r) (250 Hz) to phi^(i), phid^(i), phidd^(i) (2 kHz)",
+    )
+
+
+def torque_feedforward_block(settings: ControllerSettings) -> Block:
+    """Model-based torque feed-forward (a KUKA-like cabinet): i_tff = k_tff (T^T K^(m))^-1 tau_ff, tau_ff the
+    model's inverse dynamics (thesis 4.12: rigid arm, rotor, spring, sliding friction) along the
+    interpolated reference [A], read from row ``TABLE_TORQUE_CURRENT`` of the interpolator table with
+    the micro-interpolator's delay; ``k_tff`` [-] per joint."""
+    delay = settings.setpoint_delay * settings.setpoint_divider
+    return Block(
+        "torque_feedforward", KIND_TORQUE_FEEDFORWARD, inputs=(), outputs=("current_tff",),
+        param_rows=("k_tff", "delay"), params=_rows(settings.k_tff, np.full(N_JOINTS, float(delay))),
+        divider=settings.position_divider,
+        description="i_tff = k_tff (T^T K)^-1 (M q_r'' + c + g + spring + friction)(q_r, q_r')",
     )
 
 
@@ -407,11 +438,12 @@ def amplifier_block(settings: ControllerSettings) -> Block:
     """Current loop as an ideal amplifier: saturation at +-i_max, DAC quantisation, noise; with
     ``computation_delay`` 1 the command computed in a tick is applied in the next (its state)."""
     return Block(
-        "amplifier", KIND_AMPLIFIER, inputs=("current_velocity_loop", "current_vff", "current_aff", "current_noise"),
+        "amplifier", KIND_AMPLIFIER,
+        inputs=("current_velocity_loop", "current_vff", "current_aff", "current_tff", "current_noise"),
         outputs=("current_command", "current"), states=("pending_command",), param_rows=("i_max", "lsb", "delay"),
         params=_rows(settings.max_current, settings.current_lsb, np.full(N_JOINTS, float(settings.computation_delay))),
         initial_state=np.zeros((1, BUS_WIDTH)), divider=1,
-        description="i = DAC(clip(i_v + i_vf + i_af, +-i_max)) (one tick late with computation_delay 1) + noise",
+        description="i = DAC(clip(i_v + i_vf + i_af + i_tff, +-i_max)) (one tick late with computation_delay 1) + noise",
     )
 
 
@@ -440,8 +472,26 @@ def noise_block() -> Block:
 
 
 @numba.njit(cache=True)
+def torque_feedforward_kernel(bus, io, p, table, m):
+    """current_tff = k_tff x row TABLE_TORQUE_CURRENT of the interpolator table at sample m - delay
+    (the first sample before, the last after) [A]."""
+    last = table.shape[0] - 1
+    row = m - int(p[1, 0])
+    row = 0 if row < 0 else (last if row > last else row)
+    for j in range(N_JOINTS):
+        bus[io[0], j] = p[0, j] * table[row, TABLE_TORQUE_CURRENT, j]
+
+
+@numba.njit(cache=True)
 def micro_interpolator_kernel(bus, io, table, m):
-    """Copy the 2 kHz sample m of the interpolator table (m, 3, width) to phi_i, phid_i, phidd_i."""
+    """Copy the 2 kHz sample m of the interpolator table (m, rows, width) to phi_i, phid_i, phidd_i
+    (m < 0: the first set-point, at rest)."""
+    if m < 0:
+        for j in range(N_JOINTS):
+            bus[io[0], j] = table[0, 0, j]
+            bus[io[1], j] = 0.0
+            bus[io[2], j] = 0.0
+        return
     last = table.shape[0] - 1
     if m > last:
         for j in range(N_JOINTS):
@@ -507,7 +557,7 @@ def amplifier_kernel(bus, io, p, x):
     """i_cmd = DAC(clip(sum, +-i_max)); i = i_cmd + noise (ideal current loop, thesis 2.3); with the
     computation delay the applied command is the one computed a tick before (held in x[0])."""
     for j in range(N_JOINTS):
-        command = bus[io[0], j] + bus[io[1], j] + bus[io[2], j]
+        command = bus[io[0], j] + bus[io[1], j] + bus[io[2], j] + bus[io[3], j]
         i_max = p[AMP_IMAX, j]
         if command > i_max:
             command = i_max
@@ -518,8 +568,8 @@ def amplifier_kernel(bus, io, p, x):
             command = lsb * math.floor(command / lsb + 0.5)
         if p[AMP_DELAY, j] > 0.0:
             command, x[0, j] = x[0, j], command
-        bus[io[4], j] = command
-        bus[io[5], j] = command + bus[io[3], j]
+        bus[io[5], j] = command
+        bus[io[6], j] = command + bus[io[4], j]
 
 
 @numba.njit(cache=True)
