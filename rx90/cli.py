@@ -631,10 +631,41 @@ def _number_list(text: Optional[str], option: str) -> Optional[list[float]]:
     return values
 
 
+def _simulate_trajectory(trajectory, fit_on, duration, robot, params, out, as_json) -> None:
+    from rx90.pipeline.simulate_trajectory import run_fit_cabinet, run_simulate_trajectory
+
+    if fit_on is not None:
+        summary = run_fit_cabinet(fit_on=fit_on, predict=[trajectory], robot_path=robot, out=out, params=params,
+                                  duration_s=duration)
+        shown = summary["predicted"][0]
+    else:
+        shown = summary = run_simulate_trajectory(trajectory=trajectory, robot_path=robot, out=out, params=params,
+                                                  duration_s=duration).summary
+    if as_json:
+        emit_json(summary)
+        return
+    if fit_on is not None:
+        c = summary["controller"]
+        console.print(f"cabinet fitted on {fit_on}: set-point delay {c['setpoint_delay']}, k_tff "
+                      + " ".join(f"{k:.3f}" for k in c["k_tff"]))
+    fmt = lambda xs: " ".join(f"{x:.2f}" for x in xs)  # noqa: E731
+    console.print(f"{trajectory}: following-error ratio per joint {fmt(shown['following_error_ratio'])}")
+    if "torque_ratio" in shown:
+        console.print(f"  torque ratio {fmt(shown['torque_ratio'])}")
+    b = shown["baselines"]
+    console.print(f"  baselines: kinematic lag {fmt(b['kinematic_lag'])} ({b['kinematic_lag_fitted_on']}); "
+                  f"K_pos lag {fmt(b['position_gain_lag'])}")
+
+
 @app.command("simulate")
 @handles_errors
 def simulate_seam(
-    seam: Path = typer.Option(..., "--seam", help="Seam file (configs/seams/*.yaml)."),
+    seam: Optional[Path] = typer.Option(None, "--seam", help="Seam file (configs/seams/*.yaml)."),
+    trajectory: Optional[Path] = typer.Option(None, "--trajectory", help="A logged joint reference (measurement/1 with "
+                                              "qr1..6, e.g. from rx90 import): predict its following error and torques."),
+    fit_cabinet_on: Optional[Path] = typer.Option(None, "--fit-cabinet-on", help="With --trajectory: first fit the KUKA-like "
+                                                  "cabinet (delay, torque feed-forward gains) on this log, then predict."),
+    duration: Optional[float] = typer.Option(None, "--duration", help="With --trajectory: the first this many seconds [s]."),
     robot: Path = RobotOption("Robot config."),
     params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the config's priors."),
     method: str = typer.Option("nonlinear", "--method", help="Arm model: nonlinear, or ltv (perturbation method, thesis 5.3)."),
@@ -654,8 +685,15 @@ def simulate_seam(
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
-    """Predict the focal point's path error along a seam against the tolerance (thesis 5.4-5.5)."""
+    """Predict the focal point's path error along a seam against the tolerance (thesis 5.4-5.5), or a logged
+    reference's following error and motor torques (--trajectory)."""
     from rx90.pipeline.simulate import run_simulate
+
+    if trajectory is not None:
+        _simulate_trajectory(trajectory, fit_cabinet_on, duration, robot, params, out, as_json)
+        return
+    if seam is None:
+        raise Rx90Error("give --seam or --trajectory", field="--seam")
 
     speeds, radii = _number_list(speed, "--speed"), _number_list(radius, "--radius")
     with stage_progress("simulate", quiet=as_json) as note:
