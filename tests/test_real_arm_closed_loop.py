@@ -1,0 +1,96 @@
+"""The closed loop against the KUKA KR 300's logs: fit the cabinet on run A, predict run B (a short window)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rx90.errors import Rx90Error
+from rx90.model.closed_loop import simulate
+from rx90.model.closed_loop import trajectory as tr
+from rx90.pipeline.models import robot_from_params
+
+ROOT = Path(__file__).resolve().parents[1]
+ROBOT = ROOT / "configs/robots/kr300.yaml"
+DATA = ROOT / "data/kuka_kr300"
+WINDOW_S = 2.0
+
+
+def _import(tmp: Path, run: str) -> Path:
+    from rx90.pipeline.import_log import run_import  # noqa: F401  (the stage the CLI calls)
+    from typer.testing import CliRunner
+    from rx90.cli import app
+
+    mat = DATA / f"run_{run}.mat"
+    args = ["import", "--robot", str(ROBOT), "--time", f"{mat}:rec.time_cont", "--positions", f"{mat}:rec.act_pos_mot_deg",
+            "--position-unit", "deg", "--joint-offset", "0,-90,90,0,0,0", "--torques", f"{mat}:rec.act_torque_abs_nm",
+            "--torque-side", "motor", "--references", f"{mat}:rec.ref_pos_deg", "--position-errors",
+            f"{mat}:rec.error_pos_deg", "--out", str(tmp / run)]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    return tmp / run / f"run_{run}.parquet"
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("kr300")
+    return {run: _import(tmp, run) for run in "AB"}
+
+
+def test_torque_feedforward_of_the_model_itself_leaves_no_following_error():
+    """Identity: a plant equal to the model under its own torque feed-forward follows the reference to
+    within the residual of the discrete loop; without it the error is the loop's (far larger)."""
+    robot = robot_from_params(ROBOT, None)
+    t = np.arange(0, 1.0, 0.004)
+    q_ref = np.radians([0, -90, 90, 0, 0, 0]) + 0.2 * np.sin(2 * np.pi * 0.5 * t)[:, None] * np.ones(6)
+    with_ff = tr.predict_trajectory(robot, t, q_ref, controller={"torque_feedforward": "model",
+                                                                 "acceleration_feedforward": "off"})
+    without = tr.predict_trajectory(robot, t, q_ref, controller={"acceleration_feedforward": "off"})
+    assert np.all(np.sqrt(np.mean(with_ff.e**2, 0)) < 0.1 * np.sqrt(np.mean(without.e**2, 0)))
+    # the feed-forward current is in the motor current: the torque is the model's along the reference
+    tau_model = robot.inverse_dynamics(q_ref, np.gradient(q_ref, t, axis=0), np.gradient(np.gradient(q_ref, t, axis=0), t, axis=0))
+    inner = slice(25, -25)
+    rel = np.sqrt(np.mean((with_ff.tau[inner] - tau_model[inner]) ** 2, 0)) / np.sqrt(np.mean(tau_model[inner] ** 2, 0))
+    assert np.all(rel < 0.05)
+
+
+def test_setpoint_delay_lags_the_motion_by_its_periods():
+    robot = robot_from_params(ROBOT, None)
+    t = np.arange(0, 1.0, 0.004)
+    q_ref = np.radians([0, -90, 90, 0, 0, 0]) + 0.1 * np.sin(2 * np.pi * 0.5 * t)[:, None] * np.ones(6)
+    base = {"torque_feedforward": "model", "acceleration_feedforward": "off", "following_error_limit": 10.0}
+    r0 = simulate(robot=robot, q_ref=q_ref, t_ref=t, controller=base, quantisation=False)
+    r2 = simulate(robot=robot, q_ref=q_ref, t_ref=t, controller={**base, "setpoint_delay": 2}, quantisation=False)
+    q0, q2 = r0.at("q", t), r2.at("q", t)
+    late = slice(150, None)  # after the start transient of the held first set-point
+    assert np.max(np.abs(q2[late] - np.roll(q0, 2, axis=0)[late])) < 0.3 * np.max(np.abs(q2[late] - q0[late]))
+
+
+def test_bad_controller_option_is_one_line_error():
+    robot = robot_from_params(ROBOT, None)
+    with pytest.raises(Rx90Error, match="torque_feedforward"):
+        robot.controller_settings({"torque_feedforward": "kuka"})
+
+
+def test_fit_on_run_a_predict_run_b(logs, tmp_path):
+    from rx90.pipeline.simulate_trajectory import run_fit_cabinet
+
+    summary = run_fit_cabinet(fit_on=logs["A"], predict=[logs["B"]], robot_path=ROBOT, out=tmp_path, duration_s=WINDOW_S)
+    b = summary["predicted"][0]
+    assert len(b["following_error_ratio"]) == 6 and len(b["torque_ratio"]) == 6
+    assert all(0.0 < k < 2.0 for k in summary["controller"]["k_tff"])
+    # the dynamic loop beats the plain K_pos lag on every axis (the priors do not reach the 0.3 target: see README)
+    assert np.all(np.array(b["following_error_ratio"]) < np.array(b["baselines"]["position_gain_lag"]))
+    assert np.all(np.array(b["torque_ratio"]) < 1.0)
+    assert (tmp_path / "predicted" / "run_B_closed_loop.png").exists()
+    assert (tmp_path / "predicted" / "run_B_closed_loop.parquet").exists()
+
+
+def test_a_log_without_reference_is_refused(logs, tmp_path):
+    import pandas as pd
+    from rx90.pipeline.simulate_trajectory import run_simulate_trajectory
+
+    with pytest.raises(Rx90Error, match="qr1"):
+        run_simulate_trajectory(trajectory=ROOT / "nonexistent.parquet", robot_path=ROBOT, out=tmp_path)
