@@ -18,7 +18,7 @@ DATA = ROOT / "data/kuka_kr300"
 WINDOW_S = 2.0
 
 
-def _import(tmp: Path, run: str) -> Path:
+def _import(tmp: Path, run: str, references: bool = True) -> Path:
     from rx90.pipeline.import_log import run_import  # noqa: F401  (the stage the CLI calls)
     from typer.testing import CliRunner
     from rx90.cli import app
@@ -26,8 +26,9 @@ def _import(tmp: Path, run: str) -> Path:
     mat = DATA / f"run_{run}.mat"
     args = ["import", "--robot", str(ROBOT), "--time", f"{mat}:rec.time_cont", "--positions", f"{mat}:rec.act_pos_mot_deg",
             "--position-unit", "deg", "--joint-offset", "0,-90,90,0,0,0", "--torques", f"{mat}:rec.act_torque_abs_nm",
-            "--torque-side", "motor", "--references", f"{mat}:rec.ref_pos_deg", "--position-errors",
-            f"{mat}:rec.error_pos_deg", "--out", str(tmp / run)]
+            "--torque-side", "motor", "--out", str(tmp / run)]
+    if references:
+        args += ["--references", f"{mat}:rec.ref_pos_deg", "--position-errors", f"{mat}:rec.error_pos_deg"]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     return tmp / run / f"run_{run}.parquet"
@@ -57,15 +58,29 @@ def test_torque_feedforward_of_the_model_itself_leaves_no_following_error():
 
 
 def test_setpoint_delay_lags_the_motion_by_its_periods():
+    """A delay of d set-point periods shifts the whole closed-loop response by exactly d periods when
+    the reference starts at rest (zero velocity and acceleration): the held first set-point is then
+    the undelayed run's own steady start. (A reference that starts moving does not shift exactly: the
+    arm starts at qd_ref[0] while the delayed reference is still held, a start transient that the
+    position integrator carries for seconds.)"""
     robot = robot_from_params(ROBOT, None)
     t = np.arange(0, 1.0, 0.004)
-    q_ref = np.radians([0, -90, 90, 0, 0, 0]) + 0.1 * np.sin(2 * np.pi * 0.5 * t)[:, None] * np.ones(6)
+    w = 2 * np.pi * 1.0
+    bump = 0.025 * (1 - np.cos(w * t)) ** 2  # q, qd, qdd = 0 at t = 0 [rad]
+    q_ref = np.radians([0, -90, 90, 0, 0, 0]) + bump[:, None] * np.ones(6)
+    qd_ref = (0.05 * (1 - np.cos(w * t)) * w * np.sin(w * t))[:, None] * np.ones(6)
     base = {"torque_feedforward": "model", "acceleration_feedforward": "off", "following_error_limit": 10.0}
-    r0 = simulate(robot=robot, q_ref=q_ref, t_ref=t, controller=base, quantisation=False)
-    r2 = simulate(robot=robot, q_ref=q_ref, t_ref=t, controller={**base, "setpoint_delay": 2}, quantisation=False)
+    r0 = simulate(robot=robot, q_ref=q_ref, t_ref=t, qd_ref=qd_ref, controller=base, quantisation=False)
+    r2 = simulate(robot=robot, q_ref=q_ref, t_ref=t, qd_ref=qd_ref, controller={**base, "setpoint_delay": 2},
+                  quantisation=False)
     q0, q2 = r0.at("q", t), r2.at("q", t)
-    late = slice(150, None)  # after the start transient of the held first set-point
-    assert np.max(np.abs(q2[late] - np.roll(q0, 2, axis=0)[late])) < 0.3 * np.max(np.abs(q2[late] - q0[late]))
+    i0, i2 = r0.at("current", t), r2.at("current", t)
+    moved = np.max(np.abs(q2[2:] - q0[2:]))
+    assert moved > 1e-3  # the delay matters: 8 ms at up to 0.3 rad/s
+    # exactly two set-point periods later (to the integration's 1e-7 rad: measured 7e-8)
+    assert np.max(np.abs(q2[2:] - q0[:-2])) < 1e-6
+    assert np.max(np.abs(i2[2:] - i0[:-2])) < 1e-5 * np.max(np.abs(i0))
+    assert np.max(np.abs(q2[:2] - q_ref[0])) < 1e-9  # at rest at the first set-point before
 
 
 def test_bad_controller_option_is_one_line_error():
@@ -88,9 +103,11 @@ def test_fit_on_run_a_predict_run_b(logs, tmp_path):
     assert (tmp_path / "predicted" / "run_B_closed_loop.parquet").exists()
 
 
-def test_a_log_without_reference_is_refused(logs, tmp_path):
-    import pandas as pd
+def test_a_log_without_reference_is_refused(tmp_path):
     from rx90.pipeline.simulate_trajectory import run_simulate_trajectory
 
-    with pytest.raises(Rx90Error, match="qr1"):
-        run_simulate_trajectory(trajectory=ROOT / "nonexistent.parquet", robot_path=ROBOT, out=tmp_path)
+    log = _import(tmp_path / "no_reference", "A", references=False)  # a real log: q, tau, but no qr1..6
+    with pytest.raises(Rx90Error, match="qr1") as error:
+        run_simulate_trajectory(trajectory=log, robot_path=ROBOT, out=tmp_path / "out")
+    assert "\n" not in str(error.value) and str(log) in str(error.value)
+    assert not (tmp_path / "out").exists()  # refused before anything is written
