@@ -80,7 +80,7 @@ def test_setpoint_delay_lags_the_motion_by_its_periods():
     # exactly two set-point periods later (to the integration's 1e-7 rad: measured 7e-8)
     assert np.max(np.abs(q2[2:] - q0[:-2])) < 1e-6
     assert np.max(np.abs(i2[2:] - i0[:-2])) < 1e-5 * np.max(np.abs(i0))
-    assert np.max(np.abs(q2[:2] - q_ref[0])) < 1e-9  # at rest at the first set-point before
+    assert np.max(np.abs(q2[:2] - q_ref[0])) < 1e-12  # at rest at the first set-point before (rest feed-forward)
 
 
 def test_bad_controller_option_is_one_line_error():

@@ -301,15 +301,18 @@ def simulate(
         table = np.zeros((interpolated[0].shape[0], ctl.TABLE_ROWS, BUS_WIDTH))
         for i, part in enumerate(interpolated):
             table[:, i, :6] = part
+        held_by_feedforward = np.zeros(N_JOINTS)
         if settings.torque_feedforward == "model":
             table[:, ctl.TABLE_TORQUE_CURRENT, :6] = model_feedforward_current(robot, *interpolated)
+            rest = model_feedforward_current(robot, phi_r[:1], np.zeros((1, N_JOINTS)), np.zeros((1, N_JOINTS)))[0]
+            loop.params[loop.block_index("torque_feedforward"), 2, :6] = rest
+            # what the feed-forward carries at the first tick: the rest current while a delayed reference is held
+            held_by_feedforward = settings.k_tff * (rest if settings.setpoint_delay > 0 else table[0, ctl.TABLE_TORQUE_CURRENT, :6])
         noise_table = np.zeros((n_ticks if noise else 1, BUS_WIDTH))
         if noise:
             rng = np.random.default_rng(seed)
             noise_table[:, :6] = rng.standard_normal((n_ticks, N_JOINTS)) * np.asarray(robot.config.sensors.current_noise_std, float)
         if initial_state == "steady":
-            held_by_feedforward = (settings.k_tff * table[0, ctl.TABLE_TORQUE_CURRENT, :6]
-                                   if settings.torque_feedforward == "model" else np.zeros(N_JOINTS))
             _preset_holding(loop, robot, q0, qd0, phid_r[0], held_by_feedforward)
             if elastic:  # the motors hold the link through the deflected transmissions
                 tr = loop.block_index("transmission")

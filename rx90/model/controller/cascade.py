@@ -374,11 +374,14 @@ def torque_feedforward_block(settings: ControllerSettings) -> Block:
     """Model-based torque feed-forward (a KUKA-like cabinet): i_tff = k_tff (T^T K^(m))^-1 tau_ff, tau_ff the
     model's inverse dynamics (thesis 4.12: rigid arm, rotor, spring, sliding friction) along the
     interpolated reference [A], read from row ``TABLE_TORQUE_CURRENT`` of the interpolator table with
-    the micro-interpolator's delay; ``k_tff`` [-] per joint."""
+    the micro-interpolator's delay; ``k_tff`` [-] per joint; ``rest`` [A]: the model's current at rest
+    at the first set-point (gravity + spring), used while the delayed reference is held there
+    (the driver sets it; zero here)."""
     delay = settings.setpoint_delay * settings.setpoint_divider
     return Block(
         "torque_feedforward", KIND_TORQUE_FEEDFORWARD, inputs=(), outputs=("current_tff",),
-        param_rows=("k_tff", "delay"), params=_rows(settings.k_tff, np.full(N_JOINTS, float(delay))),
+        param_rows=("k_tff", "delay", "rest"),
+        params=_rows(settings.k_tff, np.full(N_JOINTS, float(delay)), np.zeros(N_JOINTS)),
         divider=settings.position_divider,
         description="i_tff = k_tff (T^T K)^-1 (M q_r'' + c + g + spring + friction)(q_r, q_r')",
     )
@@ -474,10 +477,15 @@ def noise_block() -> Block:
 @numba.njit(cache=True)
 def torque_feedforward_kernel(bus, io, p, table, m):
     """current_tff = k_tff x row TABLE_TORQUE_CURRENT of the interpolator table at sample m - delay
-    (the first sample before, the last after) [A]."""
+    (before the first sample the rest current p[2], as the micro-interpolator holds the first
+    set-point at rest; the last sample after) [A]."""
     last = table.shape[0] - 1
     row = m - int(p[1, 0])
-    row = 0 if row < 0 else (last if row > last else row)
+    if row < 0:
+        for j in range(N_JOINTS):
+            bus[io[0], j] = p[0, j] * p[2, j]
+        return
+    row = last if row > last else row
     for j in range(N_JOINTS):
         bus[io[0], j] = p[0, j] * table[row, TABLE_TORQUE_CURRENT, j]
 
