@@ -631,7 +631,7 @@ def _number_list(text: Optional[str], option: str) -> Optional[list[float]]:
     return values
 
 
-def _simulate_trajectory(trajectory, fit_on, duration, robot, params, out, as_json) -> None:
+def _simulate_trajectory(trajectory, fit_on, duration, robot, params, out, as_json, cabinet=None) -> None:
     from rx90.pipeline.simulate_trajectory import run_fit_cabinet, run_simulate_trajectory
 
     if fit_on is not None:
@@ -640,7 +640,7 @@ def _simulate_trajectory(trajectory, fit_on, duration, robot, params, out, as_js
         shown = summary["predicted"][0]
     else:
         shown = summary = run_simulate_trajectory(trajectory=trajectory, robot_path=robot, out=out, params=params,
-                                                  duration_s=duration).summary
+                                                  duration_s=duration, cabinet=cabinet).summary
     if as_json:
         emit_json(summary)
         return
@@ -665,6 +665,8 @@ def simulate_seam(
                                               "qr1..6, e.g. from rx90 import): predict its following error and torques."),
     fit_cabinet_on: Optional[Path] = typer.Option(None, "--fit-cabinet-on", help="With --trajectory: first fit the KUKA-like "
                                                   "cabinet (delay, torque feed-forward gains) on this log, then predict."),
+    cabinet: Optional[Path] = typer.Option(None, "--cabinet", help="With --trajectory: a fitted cabinet.json "
+                                           "(from --fit-cabinet-on) to run the loop with."),
     duration: Optional[float] = typer.Option(None, "--duration", help="With --trajectory: the first this many seconds [s]."),
     robot: Path = RobotOption("Robot config."),
     params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the config's priors."),
@@ -690,7 +692,9 @@ def simulate_seam(
     from rx90.pipeline.simulate import run_simulate
 
     if trajectory is not None:
-        _simulate_trajectory(trajectory, fit_cabinet_on, duration, robot, params, out, as_json)
+        if cabinet is not None and fit_cabinet_on is not None:
+            raise Rx90Error("give --cabinet or --fit-cabinet-on, not both", field="--cabinet")
+        _simulate_trajectory(trajectory, fit_cabinet_on, duration, robot, params, out, as_json, cabinet)
         return
     if seam is None:
         raise Rx90Error("give --seam or --trajectory", field="--seam")

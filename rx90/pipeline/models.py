@@ -178,6 +178,19 @@ def robot_from_params(robot_path: str | Path, params_path: str | Path | None, *,
         raise Rx90Error(getattr(exc, "message", str(exc)), file=params_path, field=getattr(exc, "field", "value")) from None
 
 
+def load_cabinet(path: str | Path) -> dict:
+    """The controller overrides of a fitted cabinet (``cabinet.json`` of ``rx90 simulate --trajectory LOG
+    --fit-cabinet-on LOG_A``, schema tracking/1: set-point delay, torque feed-forward, k_tff)."""
+    from rx90.schemas import TRACKING
+
+    path = Path(path)
+    doc = load_json(path, TRACKING.id)  # ArtefactError (an Rx90Error): missing, not JSON, another schema
+    controller = doc.get("controller") if isinstance(doc, dict) else None
+    if not isinstance(controller, dict):
+        raise Rx90Error("expected a mapping of controller settings", file=path, field="controller")
+    return dict(controller)
+
+
 def params_vector(params_path: str | Path, robot: Robot) -> np.ndarray:
     """The identified parameter vector of a params/1 file, in the robot's order (no realisability needed)."""
     df, _ = load_params(params_path)

@@ -1,6 +1,6 @@
 """Stage ``rx90 simulate --trajectory LOG``: the closed loop on a logged joint reference, its following
 error q_r - q and motor torques beside the log's (``rx90.model.closed_loop.trajectory``), and the two
-kinematic baselines of the following error; ``rx90 fit-tracking --cabinet`` fits the KUKA-like cabinet
+kinematic baselines of the following error; ``--fit-cabinet-on LOG_A`` fits the KUKA-like cabinet
 (set-point delay, torque feed-forward gains) on one log and predicts the others from their references.
 """
 
@@ -18,7 +18,7 @@ from rx90.errors import Rx90Error
 from rx90.model.closed_loop import trajectory as tr
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.measurements import load_measurement
-from rx90.pipeline.models import robot_from_params
+from rx90.pipeline.models import load_cabinet, robot_from_params
 from rx90.schemas import SIMULATION, TRACKING
 
 QR = [f"qr{j}" for j in range(1, 7)]
@@ -66,11 +66,15 @@ def _baselines(t, q_ref, e, robot, lag_fit=None) -> tuple[dict, dict]:
 
 def run_simulate_trajectory(*, trajectory: Path, robot_path: Path, out: Path, params: Path | None = None,
                             controller: dict | None = None, duration_s: float | None = None,
-                            lag_fit: dict | None = None) -> TrajectoryResult:
+                            lag_fit: dict | None = None, cabinet: Path | None = None) -> TrajectoryResult:
     """Predict a log's following error and motor torques from its reference alone; write them beside
-    the measured (``<log>_closed_loop.parquet``), a summary JSON and a figure."""
+    the measured (``<log>_closed_loop.parquet``), a summary JSON (``following_error_ratio`` per joint)
+    and a figure. ``cabinet``: a fitted cabinet's ``cabinet.json`` (its controller settings, under
+    ``controller``'s)."""
     robot = robot_from_params(robot_path, params)
     t, q_ref, e, tau = _log(Path(trajectory), robot, duration_s)
+    if cabinet is not None:
+        controller = {**load_cabinet(cabinet), **dict(controller or {})}
     prediction = tr.predict_trajectory(robot, t, q_ref, controller=controller)
     summary = {"log": str(trajectory), "params": None if params is None else str(params),
                "controller": prediction.controller,
@@ -89,7 +93,7 @@ def run_simulate_trajectory(*, trajectory: Path, robot_path: Path, out: Path, pa
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     stem = Path(trajectory).stem
-    inputs = [Path(trajectory)] + ([Path(params)] if params else [])
+    inputs = [Path(trajectory)] + [Path(p) for p in (params, cabinet) if p is not None]
     arguments = {"trajectory": str(trajectory), "params": None if params is None else str(params),
                  "controller": controller or {}, "duration_s": duration_s}
     prov = Provenance.new(SIMULATION.id, "simulate", arguments, inputs=inputs, configs=[robot_path],
@@ -119,8 +123,10 @@ def run_fit_cabinet(*, fit_on: Path, predict: Sequence[Path], robot_path: Path, 
                "predicted": predicted, "kinematic_lag_fit": lag_fit}
     prov = Provenance.new(TRACKING.id, "fit-tracking", {"fit_on": str(fit_on), "predict": [str(p) for p in predict]},
                           inputs=[Path(fit_on), *map(Path, predict)], configs=[robot_path], extra={"robot": robot.name})
-    save_json(out / "cabinet.json", {**summary, "models": [], "factors": {}, "stiffness_Nm_per_rad": [],
-                                     "controller": fit["controller"]}, prov)
+    summary["following_error_ratio"] = {Path(p).stem: s["following_error_ratio"] for p, s in zip(predict, predicted)}
+    summary["cabinet"] = str(save_json(out / "cabinet.json", {**summary, "models": [], "factors": {},
+                                                          "stiffness_Nm_per_rad": [], "controller": fit["controller"]},
+                                   prov))
     return summary
 
 
