@@ -589,7 +589,7 @@ class Controller(_Strict):
     #: gravity + spring + inertia + Coriolis + sliding friction, thesis (4.12), over T^T K^(m) (2.6)
     torque_feedforward: Literal["off", "model"] = "off"
     #: per-joint gain of the torque feed-forward [-]
-    k_tff: list[float] = [1.0] * 6
+    k_tff: list[float] = Field(default=[1.0] * 6, min_length=6, max_length=6, description="torque feed-forward gain [-]")
     #: set-point periods between a logged set-point and the loop's use of it (the cabinet's
     #: reference timing; 0: at once)
     setpoint_delay: int = Field(default=0, ge=0, le=25)

@@ -91,7 +91,7 @@ def test_right_kind_converts_to_si(tmp_path, seam_data):
 DIMENSIONLESS = {("Drive", "gear_ratio"), ("Drive", "n56"), ("GearModel", "delta_a"), ("GearModel", "delta_v"),
                  ("BearingModel", "delta_a"), ("ClassicModel", "delta"), ("PreSliding", "damping_ratio"),
                  ("Flexibility", "damping_ratio"), ("Spring", "compressibility"), ("Spring", "polytropic_exponent"),
-                 ("Spring", "scale")}
+                 ("Spring", "scale"), ("Controller", "k_tff")}
 
 
 def _floats_without_kind(annotation) -> bool:
