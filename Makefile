@@ -14,7 +14,7 @@ STAMP := $(VENV)/.rx90-installed
 OUT := artefacts
 ROBOT := configs/robots/rx90b.yaml
 
-.PHONY: demo test test-fast all venv bench diagnosis-study seam-ceiling clean
+.PHONY: demo test test-fast all venv bench diagnosis-study seam-ceiling real-arm clean
 
 venv: $(STAMP)
 
@@ -205,6 +205,37 @@ $(OUT)/report.html: $(OUT)/validate/validation.json $(OUT)/diagnose/diagnosis.js
      $(OUT)/max_speed/line.max_speed.json
 	$(RX90) report $(OUT) --out $@ --readme docs/demo.md --front README.md
 	cp $(OUT)/sweep/sweep_map.png docs/demo_sweep_map.png
+
+# The real KUKA KR 300 R2500 ultra with 200 kg (data/kuka_kr300, TU Kaiserslautern, MIT; issue 28): its
+# controller's logs imported, the model identified on run A, validated on run B (and the config's CAD
+# priors beside it), the cabinet fitted on run A and run B's following error predicted from its
+# reference alone, the counterbalance found by diagnose on a config without it, and the report.
+# `make real-arm VALIDATION=FILE.mat` validates and predicts another run of the same kind instead of B.
+KR300 := configs/robots/kr300.yaml
+REAL := $(OUT)/real_arm
+FIT_RUN := data/kuka_kr300/run_A.mat
+VALIDATION ?= data/kuka_kr300/run_B.mat
+FIT_LOG = $(REAL)/import/fit/$(basename $(notdir $(FIT_RUN))).parquet
+PREDICT_LOG = $(REAL)/import/predict/$(basename $(notdir $(VALIDATION))).parquet
+# the KR 300 controller's .mat fields: motor-encoder and link-side angles [deg], drive torques (motor side),
+# the reference and the position error; the controller's zero differs from the DH zero on axes 2 and 3
+KR300_IMPORT = --robot $(KR300) --time $(1):rec.time_cont --positions $(1):rec.act_pos_mot_deg --position-unit deg \
+  --joint-offset 0,-90,90,0,0,0 --torques $(1):rec.act_torque_abs_nm --torque-side motor \
+  --velocities $(1):rec.act_vel_mot_deg_per_s --velocity-unit deg/s --link-positions $(1):rec.act_pos_se_deg \
+  --link-joints 1,2,3 --references $(1):rec.ref_pos_deg --position-errors $(1):rec.error_pos_deg
+
+real-arm: $(STAMP)
+	$(RX90) import $(call KR300_IMPORT,$(FIT_RUN)) --out $(REAL)/import/fit
+	$(RX90) import $(call KR300_IMPORT,$(VALIDATION)) --out $(REAL)/import/predict
+	$(RX90) identify --robot $(KR300) --data $(FIT_LOG) --out $(REAL)/identify
+	$(RX90) validate --robot $(KR300) --params $(REAL)/identify/params.parquet --data $(PREDICT_LOG) --out $(REAL)/validate
+	$(RX90) simulate --trajectory $(PREDICT_LOG) --fit-cabinet-on $(FIT_LOG) --robot $(KR300) \
+	  --params $(REAL)/identify/params.parquet --out $(REAL)/closed_loop
+	$(PY) -c "import sys, yaml; c = yaml.safe_load(open(sys.argv[1])); c.pop('spring'); yaml.safe_dump(c, open(sys.argv[2], 'w'), sort_keys=False)" \
+	  $(KR300) $(REAL)/kr300_without_counterbalance.yaml
+	$(RX90) diagnose --robot $(REAL)/kr300_without_counterbalance.yaml --data $(FIT_LOG) --out $(REAL)/diagnose
+	$(PY) benchmarks/real_arm_summary.py --artefacts $(REAL) --readme docs/real_arm.md
+	$(RX90) report $(REAL) --out $(REAL)/report.html
 
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b; done

@@ -1,0 +1,132 @@
+"""The real arm's numbers, collected from the stages of ``make real-arm`` (issue 28).
+
+Reads, under ``--artefacts`` (default ``artefacts/real_arm``), what the stages wrote: the validation
+of the identified model and of the config's priors on the predicted run (``validate/validation.json``,
+its ``validation`` block: relative rms per joint, raw and 10x decimated), the identification's
+summary (payload, counterbalance scale with their standard deviations, realisable links), the closed
+loop's prediction of the run from its reference alone (``closed_loop/predicted/*_closed_loop.json``),
+the diagnosis with the counterbalance left out and the link-side encoder stiffness fit when present.
+Writes ``summary.json`` (keys ``validation.identified.raw``, ``validation.identified.decimated``, the
+same under ``validation.priors``, ``closed_loop.following_error_ratio``: six numbers each) and
+``summary.md`` atomically, and with ``--readme FILE`` quotes the Markdown in FILE's real-arm block.
+Which run was fitted and which predicted is recorded from the stages' own inputs.
+
+Run: ``.venv/bin/python benchmarks/real_arm_summary.py --artefacts artefacts/real_arm --readme docs/real_arm.md``
+(``make real-arm`` does).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from rx90.artefacts import atomic_write, load_json  # noqa: E402
+from rx90.errors import Rx90Error  # noqa: E402
+from rx90.pipeline.report import quote_in_readme  # noqa: E402
+
+README_BEGIN = "<!-- real-arm:begin (written by `make real-arm`; do not edit) -->"
+README_END = "<!-- real-arm:end -->"
+
+
+def _read(path: Path) -> dict:
+    if not path.is_file():
+        raise Rx90Error("missing: run the real-arm stage that writes it first (make real-arm)", file=path)
+    return load_json(path)
+
+
+def _one(folder: Path, pattern: str) -> Path | None:
+    found = sorted(folder.glob(pattern))
+    return found[0] if found else None
+
+
+def collect(artefacts: Path) -> dict:
+    validation_doc = _read(artefacts / "validate" / "validation.json")
+    block = validation_doc.get("validation")
+    if not isinstance(block, dict) or "identified" not in block or "priors" not in block:
+        raise Rx90Error("has no validation block with the identified model and the priors (rx90 validate)",
+                        file=artefacts / "validate" / "validation.json", field="validation")
+    summary = {"validation": {name: {kind: [float(v) for v in block[name][kind]] for kind in ("raw", "decimated")}
+                              for name in ("identified", "priors")},
+               "predicted_log": str(validation_doc.get("data", "")), "fitted_log": ""}
+    summary["validation"]["ratio_priors_over_identified"] = {
+        kind: [p / i if i > 0 else float("inf") for p, i in zip(summary["validation"]["priors"][kind],
+                                                               summary["validation"]["identified"][kind])]
+        for kind in ("raw", "decimated")}
+    identify = artefacts / "identify" / "identify.summary.json"
+    if identify.is_file():
+        ident = _read(identify)
+        summary["identification"] = {key: ident[key] for key in (
+            "method", "n_singular", "rank", "realisable_links", "payload_mass_kg", "payload_mass_std_kg",
+            "payload_mass_prior_kg", "payload", "spring", "counterbalance") if key in ident}
+        summary["fitted_log"] = ", ".join(str(d) for d in ident.get("data", [])) if isinstance(ident.get("data"), list) else ""
+    predicted = _one(artefacts / "closed_loop" / "predicted", "*_closed_loop.json")
+    if predicted is not None:
+        loop = _read(predicted)
+        summary["closed_loop"] = {"following_error_ratio": [float(v) for v in loop["following_error_ratio"]],
+                                  "torque_ratio": [float(v) for v in loop.get("torque_ratio", [])],
+                                  "baselines": loop.get("baselines", {}), "log": loop.get("log")}
+    diagnosis = artefacts / "diagnose" / "diagnosis.json"
+    if diagnosis.is_file():
+        d = _read(diagnosis)
+        summary["diagnosis"] = {key: d.get(key) for key in ("conclusion", "residual_rms_before", "residual_rms_after")}
+    stiffness = _one(artefacts / "flexibility", "*.json")
+    if stiffness is not None:
+        summary["flexibility"] = {k: v for k, v in _read(stiffness).items() if not str(k).startswith("rx90.")}
+    return summary
+
+
+def _row(label: str, values) -> str:
+    return f"| {label} | " + " | ".join(f"{v:.3g}" for v in values) + " |"
+
+
+def markdown(summary: dict) -> str:
+    v = summary["validation"]
+    lines = ["Torque residual on the predicted run (relative rms per joint, drive torque × gear ratio; "
+             "the model identified on the fitted run, the config's CAD priors beside it):", "",
+             "| | J1 | J2 | J3 | J4 | J5 | J6 |", "|---|---|---|---|---|---|---|",
+             _row("identified, raw", v["identified"]["raw"]), _row("identified, 10x decimated", v["identified"]["decimated"]),
+             _row("priors, raw", v["priors"]["raw"]), _row("priors, 10x decimated", v["priors"]["decimated"]),
+             _row("priors / identified, raw", v["ratio_priors_over_identified"]["raw"]), ""]
+    loop = summary.get("closed_loop")
+    if loop:
+        lines += ["Closed loop on the predicted run's reference alone, rms(predicted − measured following error) / "
+                  "rms(measured following error):", "", "| | J1 | J2 | J3 | J4 | J5 | J6 |", "|---|---|---|---|---|---|---|",
+                  _row("closed loop (cabinet fitted on the fitted run)", loop["following_error_ratio"])]
+        for name, values in (loop.get("baselines") or {}).items():
+            if isinstance(values, list) and len(values) == 6:
+                lines.append(_row(f"baseline: {name.replace('_', ' ')}", values))
+        if loop.get("torque_ratio"):
+            lines.append(_row("motor torque through the loop, relative rms", loop["torque_ratio"]))
+        lines.append("")
+    d = summary.get("diagnosis")
+    if d and d.get("conclusion"):
+        lines.append(f"Diagnosis with the counterbalance left out of the config: {d['conclusion']}.")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--artefacts", type=Path, default=ROOT / "artefacts" / "real_arm")
+    parser.add_argument("--readme", type=Path, default=None, help="quote the numbers in this file's real-arm block")
+    args = parser.parse_args()
+    try:
+        summary = collect(args.artefacts)
+        text = markdown(summary)
+        for name, content in (("summary.json", json.dumps(summary, indent=2)), ("summary.md", text)):
+            with atomic_write(args.artefacts / name) as temporary:
+                temporary.write_text(content, encoding="utf-8")
+        if args.readme is not None:
+            quote_in_readme(args.readme, text, begin=README_BEGIN, end=README_END)
+    except Rx90Error as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        raise SystemExit(2) from None
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
