@@ -845,21 +845,33 @@ def fit_flexibility(
     static: Optional[Path] = typer.Option(None, "--static", help="Static load test (measurement/1 from rx90 measure static-load): "
                                           "every transmission's stiffness; the wrist's (5, 6) for the model."),
     out: Path = typer.Option(Path("artefacts/flexibility"), "--out", help="Folder for flexibility.json and figures."),
+    link_encoders: Optional[bool] = typer.Option(None, "--link-encoders/--no-link-encoders", help="Transmission stiffness "
+                                                 "from link-side encoders (q_link columns): deflection against the transmitted "
+                                                 "torque. Default: on for a log (not an impact test) with q_link columns."),
+    predict: Optional[Path] = typer.Option(None, "--predict", help="Link-encoder mode: another log whose deflection is "
+                                           "predicted with the fitted k, lag, lost motion and offset."),
+    published: Optional[str] = typer.Option(None, "--published", help="Link-encoder mode: published stiffness per "
+                                            "link-encoder joint [N·m/rad] to compare, e.g. 4.58e6,7.52e6,4.10e6."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
-    """Stiffness and damping of elastic joints from an impact test, by output error through the closed loop."""
+    """Stiffness and damping of elastic joints from an impact test, by output error through the closed loop;
+    with link-side encoders, each transmission's stiffness from its deflection."""
     from rx90.pipeline.fit_flexibility import run_fit_flexibility
 
     chosen = None if joints is None else [int(round(j)) for j in _number_list(joints, "--joints")]
     with stage_progress("fit-flexibility", quiet=as_json) as note:
         result = run_fit_flexibility(data=data, robot_path=robot, out=out, params=params, joints=chosen, static=static,
-                                     force=force, progress=note)
+                                     force=force, progress=note, link_encoders=link_encoders, predict=predict,
+                                     published=None if published is None else _number_list(published, "--published"))
     if as_json:
         emit_json({**result.summary, "flexibility": str(result.path), "skipped": result.skipped})
         return
     s = result.summary
     console.print(f"joint flexibility -> {result.path}" + (" (up to date, not recomputed)" if result.skipped else ""))
+    if s.get("mode") == "link_encoders":
+        _print_link_encoders(s)
+        return
     for j in s["joints"]:
         console.print(f"  joint {j}: k = {s['stiffness_Nm_per_rad'][j - 1]:.4g} ± {s['stiffness_std_Nm_per_rad'][j - 1]:.2g} N·m/rad, "
                       f"d = {s['damping_Nm_s_per_rad'][j - 1]:.3g} N·m·s/rad (ζ = {s['damping_ratio'][j - 1]:.4f})")
@@ -889,6 +901,36 @@ def fit_flexibility(
         console.print("  wrist (5, 6) from the static test " + ("in the model" if st["wrist_in_model"] else
                       f"not in the model: {st['wrist_reason']}"), markup=False)
     console.print(f"figures: {', '.join(Path(p).name for p in result.figures)}")
+
+
+def _print_link_encoders(s: dict) -> None:
+    enc = s["link_encoders"]
+    console.print(f"  transmission stiffness from link-side encoders on joints {s['link_joints']} ({s['data']}); "
+                  f"no estimate (0 = rigid in the model) on joints {enc['joints_without_link_encoder']}", markup=False)
+    for r in enc["per_joint"]:
+        k = (f"k = {r['stiffness_Nm_per_rad']:.3g} ± {r['stiffness_std_Nm_per_rad']:.2g} N·m/rad"
+             if r["significant"] else f"no significant compliance (k ≥ {r['stiffness_lower_bound_Nm_per_rad'] or float('inf'):.3g} N·m/rad)")
+        b = "b not identifiable (torque one-sided)" if r["backlash_b_urad"] is None else \
+            f"lost motion b = {r['backlash_b_urad']:.0f} ± {r['backlash_b_std_urad']:.0f} µrad"
+        console.print(f"  joint {r['joint']}: {k}; encoder lag {r['lag_ms']:.2f} ± {r['lag_std_ms']:.2f} ms; {b}; "
+                      f"rms residual {r['rms_residual_urad']:.0f} of {r['rms_deflection_urad']:.0f} µrad "
+                      f"(straight line without lag: k = {r['straight_line_stiffness_Nm_per_rad'] or float('inf'):.3g}, "
+                      f"{r['straight_line_rms_residual_urad']:.0f} µrad)", markup=False)
+        ls = r["link_side_estimate"]
+        console.print(f"    link-side torque estimate: k = {ls['stiffness_Nm_per_rad'] or float('nan'):.3g}; motor minus link "
+                      f"torque mean {r['motor_minus_link_torque_mean_Nm']:.0f}, rms {r['motor_minus_link_torque_rms_Nm']:.0f} "
+                      f"of {r['transmitted_torque_rms_Nm']:.0f} N·m; residual per motor revolution "
+                      f"{r['encoder_harmonics_urad']['1_per_motor_rev']:.0f} µrad", markup=False)
+        if "published_Nm_per_rad" in r:
+            console.print(f"    published {r['published_Nm_per_rad']:.3g} N·m/rad: {r['published_off_by_std']:+.1f} std of the "
+                          f"compliance away; rms residual with it held {r['rms_residual_at_published_urad']:.0f} µrad", markup=False)
+        if "prediction" in r:
+            p = r["prediction"]
+            rk = p["refit_stiffness_Nm_per_rad"]
+            console.print(f"    predicted {Path(p['data']).name}: rms error {p['rms_residual_urad']:.0f} of {p['rms_deflection_urad']:.0f} µrad; "
+                          f"refitted there k = " + (f"{rk:.3g} ± {p['refit_stiffness_std_Nm_per_rad']:.2g}" if rk else "not significant")
+                          + f", lag {p['refit_lag_ms']:.2f} ms", markup=False)
+    console.print(f"figures: {', '.join(Path(p).name for p in s['figures'])}")
 
 
 # --------------------------------------------------------------------------------------------

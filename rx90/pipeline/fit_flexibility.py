@@ -157,10 +157,27 @@ def run_fit_flexibility(
     force: bool = False,
     command: str = "rx90 fit-flexibility",
     progress: Callable[[str], None] | None = None,
+    link_encoders: bool | None = None,
+    predict: Path | None = None,
+    published: Sequence[float] | None = None,
 ) -> FitFlexibilityResult:
     """Fit the elastic joints' stiffness on an impact test (and, with ``static``, every transmission's
-    on a static load test) and write flexibility/1 and figures."""
+    on a static load test) and write flexibility/1 and figures.
+
+    ``link_encoders`` True (or None and ``data`` not an impact test with ``q_link`` columns, no
+    ``static``): the link-side encoder mode, :func:`run_fit_link_encoders` (``predict``, ``published``)."""
     data, robot_path, out = Path(data), Path(robot_path), Path(out)
+    if link_encoders is None:
+        link_encoders = static is None and has_link_encoders(data)
+    if link_encoders:
+        if static is not None or joints is not None:
+            raise Rx90Error("the link-side encoder mode takes no --static or --joints (the q_link columns name the joints)",
+                            file=data, field="q_link1")
+        return run_fit_link_encoders(data=data, robot_path=robot_path, out=out, params=params, predict=predict,
+                                     published=published, force=force, command=command)
+    if predict is not None or published is not None:
+        raise Rx90Error("--predict and --published belong to the link-side encoder mode (a log with q_link columns)",
+                        file=data, field="q_link1")
     robot = robot_from_params(robot_path, params)
     # candidates: every joint the model can make elastic unless named; the data choose among them
     joints = sorted(int(j) for j in (CANDIDATE_JOINTS if joints is None else joints))
@@ -350,4 +367,224 @@ def _static_figure(path: Path, static_fit, fit) -> Path:
     ax.legend(fontsize=8)
     fig.suptitle(f"Static load test: {static_fit.loads} loads, tool displacement measured vs fitted and the compliances",
                  fontsize=10)
+    return finish_figure(path, fig)
+
+
+# --------------------------------------------------------------------------------------------- link-side encoders
+def has_link_encoders(path: Path) -> bool:
+    """Whether a measurement/1 file has link-side angles (``q_link<j>`` columns) and is not an impact test."""
+    from rx90.artefacts import table_columns
+    from rx90.schemas import MEASUREMENT
+
+    columns, provenance = table_columns(Path(path), MEASUREMENT.id)
+    return provenance.extra.get("experiment") != "tap" and any(c.startswith("q_link") for c in columns)
+
+
+@dataclass
+class _EncoderLog:
+    path: Path
+    joints: list[int]  # 1-based joints with a link-side encoder
+    t: np.ndarray
+    q: np.ndarray  # motor encoders, joint side (N, 6) [rad]
+    qd: np.ndarray
+    q_link: np.ndarray  # (N, len(joints)) [rad]
+    tau_motor_side: np.ndarray  # (N, 6) τ_m − J_m u² q̈_m [N·m]
+    tau_link_side: np.ndarray  # (N, 6) RNEA at the link angles + spring + friction [N·m]
+    sample_rate_hz: float
+
+    @property
+    def delta(self) -> np.ndarray:
+        return self.q[:, [j - 1 for j in self.joints]] - self.q_link
+
+
+def load_encoder_log(path: Path, robot) -> _EncoderLog:
+    """A log with link-side encoders: its deflections and both estimates of the transmitted torque
+    (:mod:`rx90.model.flexibility.encoders`; derivatives by the zero-phase filter of
+    :func:`rx90.pipeline.measurements.filtered_derivatives`)."""
+    from rx90.model.flexibility.encoders import transmitted_torque_link_side, transmitted_torque_motor_side
+    from rx90.pipeline.measurements import filtered_derivatives  # noqa: E402
+
+    path = Path(path)
+    m = load_measurement(path, robot)
+    joints = [j for j in range(1, 7) if f"q_link{j}" in m.columns]
+    if not joints:
+        raise Rx90Error("no link-side angles (columns q_link1..6): a transmission's deflection needs a secondary "
+                        "encoder (rx90 import --link-positions)", file=path, field="q_link1")
+    listed = m.provenance.extra.get("link_joints")
+    if listed is not None:
+        joints = [j for j in joints if j in [int(x) for x in listed]]
+        if not joints:
+            raise Rx90Error(f"the metadata link_joints {listed} name none of the q_link columns", file=path, field="link_joints")
+    q_link = m.read([f"q_link{j}" for j in joints])
+    bad = np.argwhere(~np.isfinite(q_link))
+    if bad.size:
+        raise Rx90Error(f"NaN or non-numeric value at row {int(bad[0, 0])}", file=path, field=f"q_link{joints[bad[0, 1]]}")
+    fs = m.sample_rate_hz
+    _, qd, qdd = filtered_derivatives(m.q, fs)
+    _, qd_l, qdd_l = filtered_derivatives(q_link, fs)
+    idx = [j - 1 for j in joints]
+    Q, QD, QDD = m.q.copy(), qd.copy(), qdd.copy()
+    Q[:, idx], QD[:, idx], QDD[:, idx] = q_link, qd_l, qdd_l
+    rotor = np.diag(robot.rotor_inertia())
+    tau_motor = transmitted_torque_motor_side(m.tau, qdd, rotor)
+    tau_link = transmitted_torque_link_side(robot, Q, QD, QDD, robot.friction.torque(qd))
+    return _EncoderLog(path, joints, m.t, m.q, qd, q_link, tau_motor, tau_link, fs)
+
+
+def run_fit_link_encoders(*, data: Path, robot_path: Path, out: Path, params: Path | None = None,
+                          predict: Path | None = None, published: Sequence[float] | None = None, force: bool = False,
+                          command: str = "rx90 fit-flexibility") -> FitFlexibilityResult:
+    """Transmission stiffness from a log with link-side encoders (:mod:`rx90.model.flexibility.encoders`):
+    per joint with a secondary encoder k ± std, the encoder lag λ, the lost motion b and the offset,
+    fitted on ``data`` with the motor-side transmitted torque (the primary estimate) and, as the check
+    of the rigid model, the link-side one; ``predict`` (another log) is predicted with these
+    coefficients unchanged. Writes flexibility/1 (``stiffness_Nm_per_rad``: the fitted k where
+    significant, 0 = rigid elsewhere, as the tap fit's rigid joints; ``link_encoders``: everything,
+    null where a joint has no link-side encoder) and ``flexibility_encoders.png``."""
+    from rx90.model.flexibility.encoders import encoder_harmonics, fit_link_encoder_stiffness, predict_deflection
+
+    data, robot_path, out = Path(data), Path(robot_path), Path(out)
+    robot = robot_from_params(robot_path, params)
+    path = out / "flexibility.json"
+    inputs = [data] + ([Path(params)] if params is not None else []) + ([Path(predict)] if predict is not None else [])
+    arguments = {"mode": "link_encoders", **({"published": list(map(float, published))} if published else {})}
+    if not force and path.exists() and is_up_to_date(path, inputs, [robot_path], arguments):
+        doc = load_json(path, FLEXIBILITY_SCHEMA)
+        return FitFlexibilityResult(path, [Path(p) for p in doc.get("figures", [])], doc, skipped=True)
+    log = load_encoder_log(data, robot)
+    other = load_encoder_log(Path(predict), robot) if predict is not None else None
+    if published is not None and len(published) not in (len(log.joints), 6):
+        raise Rx90Error(f"--published needs {len(log.joints)} (joints {log.joints}) or 6 values, got {len(published)}",
+                        field="published")
+    pub = {}
+    if published is not None:
+        pub = dict(zip(log.joints if len(published) == len(log.joints) else range(1, 7), map(float, published)))
+    stiffness, k_std = np.zeros(6), [None] * 6
+    rows, fits, checks, predictions = [], [], [], []
+    for col, j in enumerate(log.joints):
+        delta = log.delta[:, col]
+        fit = fit_link_encoder_stiffness(j, delta, log.tau_motor_side[:, j - 1], log.qd[:, j - 1], log.sample_rate_hz)
+        check = fit_link_encoder_stiffness(j, delta, log.tau_link_side[:, j - 1], log.qd[:, j - 1], log.sample_rate_hz)
+        gap = log.tau_motor_side[:, j - 1] - log.tau_link_side[:, j - 1]
+        harm = encoder_harmonics(fit.residual, log.q[:, j - 1], robot.gear_matrix[j - 1, j - 1])
+        row = {
+            "joint": j,
+            "stiffness_Nm_per_rad": fit.stiffness if fit.significant else None,
+            "stiffness_std_Nm_per_rad": fit.stiffness_std if fit.significant else None,
+            "stiffness_lower_bound_Nm_per_rad": _finite(fit.stiffness_lower_bound),
+            "compliance_rad_per_Nm": fit.compliance, "compliance_std_rad_per_Nm": fit.compliance_std,
+            "significant": fit.significant,
+            "lag_ms": fit.lag_s * 1e3, "lag_std_ms": fit.lag_std_s * 1e3,
+            "backlash_b_urad": _finite(fit.backlash_rad * 1e6), "backlash_b_std_urad": _finite(fit.backlash_std_rad * 1e6),
+            "offset_mrad": fit.offset_rad * 1e3,
+            "rms_deflection_urad": fit.rms_deflection * 1e6, "rms_residual_urad": fit.rms_residual * 1e6,
+            "straight_line_stiffness_Nm_per_rad": _finite(fit.stiffness_only),
+            "straight_line_rms_residual_urad": fit.rms_residual_stiffness_only * 1e6,
+            "encoder_harmonics_urad": {f"{h}_per_motor_rev": a * 1e6 for h, a in harm.items()},
+            "link_side_estimate": {"stiffness_Nm_per_rad": _finite(check.stiffness) if check.significant else None,
+                                   "stiffness_std_Nm_per_rad": _finite(check.stiffness_std) if check.significant else None,
+                                   "lag_ms": check.lag_s * 1e3, "rms_residual_urad": check.rms_residual * 1e6},
+            "motor_minus_link_torque_mean_Nm": float(np.mean(gap)), "motor_minus_link_torque_rms_Nm": float(np.sqrt(np.mean(gap**2))),
+            "transmitted_torque_rms_Nm": float(np.std(log.tau_motor_side[:, j - 1])),
+        }
+        if j in pub:
+            held = fit_link_encoder_stiffness(j, delta, log.tau_motor_side[:, j - 1], log.qd[:, j - 1], log.sample_rate_hz,
+                                              fixed_stiffness=pub[j])
+            row["published_Nm_per_rad"] = pub[j]
+            row["rms_residual_at_published_urad"] = held.rms_residual * 1e6
+            row["published_off_by_std"] = float((1.0 / pub[j] - fit.compliance) / fit.compliance_std)
+        if other is not None and j in other.joints:
+            c2 = other.joints.index(j)
+            pred = predict_deflection(fit, other.delta[:, c2], other.tau_motor_side[:, j - 1], other.qd[:, j - 1])
+            refit = fit_link_encoder_stiffness(j, other.delta[:, c2], other.tau_motor_side[:, j - 1], other.qd[:, j - 1],
+                                               other.sample_rate_hz)
+            row["prediction"] = {"data": str(predict), "rms_residual_urad": pred.rms_residual * 1e6,
+                                 "rms_deflection_urad": pred.rms_deflection * 1e6,
+                                 "refit_stiffness_Nm_per_rad": refit.stiffness if refit.significant else None,
+                                 "refit_stiffness_std_Nm_per_rad": refit.stiffness_std if refit.significant else None,
+                                 "refit_lag_ms": refit.lag_s * 1e3, "refit_backlash_b_urad": _finite(refit.backlash_rad * 1e6)}
+            predictions.append((j, other.t, other.delta[:, c2], pred))
+        if fit.significant:
+            stiffness[j - 1], k_std[j - 1] = fit.stiffness, fit.stiffness_std
+        rows.append(row)
+        fits.append(fit)
+        checks.append(check)
+    out.mkdir(parents=True, exist_ok=True)
+    figures = [_encoder_figure(out / "flexibility_encoders.png", log, fits, predictions)]
+    elastic = [j for j in log.joints if stiffness[j - 1] > 0]
+    summary = {
+        "mode": "link_encoders",
+        "data": str(data),
+        "joints": elastic,
+        "link_joints": log.joints,
+        "stiffness_Nm_per_rad": stiffness.tolist(),
+        "stiffness_std_Nm_per_rad": k_std,
+        # no damping is measured here: the transmissions' damping stays 0 (rigid damping) in the 6-vector
+        "damping_Nm_s_per_rad": [0.0] * 6,
+        "link_encoders": {
+            "method": "δ = q − q_link against τ_t = τ_m − J_m u² q̈_m (motor side, friction assumed after the elastic "
+                      "element, i.e. carried by it): δ = τ_t/k + λ q̇ + b tanh(τ_t/τ_s) + δ₀ by least squares, "
+                      "Newey-West std (rx90.model.flexibility.encoders); the link-side estimate (RNEA at q_link + "
+                      "spring + friction, config priors or --params) is the check",
+            "friction_assumption": "all joint friction acts after the elastic element (α = 0); the motor-minus-link "
+                                   "torque difference does not depend on α",
+            "joints_without_link_encoder": [j for j in range(1, 7) if j not in log.joints],
+            "note": "stiffness_Nm_per_rad holds 0 (rigid, no estimate) on joints without a link-side encoder or "
+                    "without a significant compliance; their rows are absent or carry the lower bound",
+            "per_joint": rows,
+        },
+        "model": "identified model " + str(params) if params is not None else "config priors",
+        "figures": [str(f) for f in figures],
+    }
+    save_json(path, summary, Provenance.new(FLEXIBILITY_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path],
+                                            extra={"robot": robot.name}))
+    return FitFlexibilityResult(path, figures, summary)
+
+
+def _finite(x):
+    return float(x) if np.isfinite(x) else None
+
+
+def _encoder_figure(path: Path, log: _EncoderLog, fits, predictions) -> Path:
+    """Per joint: δ less the fitted lag and offset against τ_t with the fitted line (and lost motion);
+    the residual over time; the prediction of the other log."""
+    plt = pyplot()
+    n = len(fits)
+    cols = 3 if predictions else 2
+    fig, axes = plt.subplots(n, cols, figsize=(5 * cols, 3.2 * n), squeeze=False)
+    for row, fit in enumerate(fits):
+        j = fit.joint
+        col = log.joints.index(j)
+        tau = log.tau_motor_side[:, j - 1]
+        elastic = log.delta[:, col] - fit.lag_s * log.qd[:, j - 1] - fit.offset_rad
+        ax = axes[row, 0]
+        ax.plot(tau, elastic * 1e6, ".", ms=1.5, alpha=0.4, label="δ − λq̇ − δ₀ (measured)")
+        grid = np.linspace(tau.min(), tau.max(), 400)
+        b = 0.0 if not np.isfinite(fit.backlash_rad) else fit.backlash_rad
+        ax.plot(grid, (grid * fit.compliance + b * np.tanh(grid / fit.torque_smoothing)) * 1e6, "r", lw=1.2,
+                label=f"fit k = {fit.stiffness:.3g} N·m/rad" + (f", b = {b * 1e6:.0f} µrad" if b else ""))
+        ax.set_xlabel(f"joint {j} transmitted torque τ_m − J_m u² q̈ [N·m]")
+        ax.set_ylabel("deflection [µrad]")
+        ax.set_title(f"joint {j}: lag λ = {fit.lag_s * 1e3:.2f} ms removed", fontsize=9)
+        ax.legend(fontsize=7)
+        ax.grid(True, alpha=0.3)
+        ax = axes[row, 1]
+        ax.plot(log.t, (log.delta[:, col] - log.delta[:, col].mean()) * 1e6, lw=0.6, label="δ (about its mean)")
+        ax.plot(log.t, fit.residual * 1e6, lw=0.6, label=f"residual (rms {fit.rms_residual * 1e6:.0f} µrad)")
+        ax.set_xlabel("t [s] (fitted log)")
+        ax.set_ylabel("[µrad]")
+        ax.legend(fontsize=7)
+        ax.grid(True, alpha=0.3)
+        if predictions:
+            ax = axes[row, 2]
+            for jj, t, delta, pred in predictions:
+                if jj == j:
+                    ax.plot(t, delta * 1e6, lw=0.6, label="measured δ")
+                    ax.plot(t, pred.predicted * 1e6, lw=0.6, ls="--", label="predicted with the fitted log's k, λ, b, δ₀")
+                    ax.set_title(f"other log: rms error {pred.rms_residual * 1e6:.0f} of {pred.rms_deflection * 1e6:.0f} µrad",
+                                 fontsize=9)
+            ax.set_xlabel("t [s] (predicted log)")
+            ax.legend(fontsize=7)
+            ax.grid(True, alpha=0.3)
+    fig.suptitle(f"Transmission deflection from link-side encoders ({log.path.name})", fontsize=10)
     return finish_figure(path, fig)
