@@ -30,6 +30,15 @@ measurement) in ``stiffness_Nm_per_rad``/``damping_Nm_s_per_rad``: the closed lo
 wrist elastic as a pair (:func:`rx90.model.flexibility.static_load.combine_with_static`, checked by the model's
 ``check_elasticity``; a set it refuses, e.g. only one of 5 and 6 significant, leaves
 ``static.wrist_in_model`` false with the reason, and ``static.with_wrist_*`` hold the vectors).
+
+Link-side encoders (``--link-encoders``, the default for a log that is not an impact test and has
+``q_link<j>`` columns, e.g. the KR 300's secondary encoders on axes 1-3): each such transmission's
+stiffness from its deflection q − q_link against the transmitted torque (drive torque less the rotor's
+inertia torque; the link-side inverse dynamics as the check), with the encoders' time lag, a lost
+motion and an offset (:mod:`rx90.model.flexibility.encoders`); ``--predict`` another log with the
+fitted coefficients, ``--published`` values to compare. flexibility/1 gains ``link_encoders``;
+``stiffness_Nm_per_rad`` holds the significant k and 0 (no estimate, rigid) elsewhere, damping 0
+(not measured); figure ``flexibility_encoders.png``.
 """
 
 from __future__ import annotations
