@@ -567,10 +567,19 @@ def identify(
     console.print("residual of the filtered, decimated torques:")
     console.print(_residual_table(s["joints"]))
     if s.get("payload_mass_kg") is not None:
-        seen = "" if s.get("payload_mass_identifiable", True) else (
-            "; not identifiable from this data (m6 is grouped with link 5): set by the prior and the consistency "
-            "constraints - identify a payload by a differential experiment, rx90 diagnose on a measurement with it")
-        console.print(f"payload mass {s['payload_mass_kg']:.3f} kg (prior {s['payload_mass_prior_kg']:.3f} kg{seen})")
+        from rx90.model.identification.estimate import PAYLOAD_NOT_IDENTIFIABLE
+
+        seen = "" if s.get("payload_mass_identifiable", True) else f"; {PAYLOAD_NOT_IDENTIFIABLE}"
+        pl = s.get("payload") or {}
+        std = "" if pl.get("mass_std_kg") is None else f" ± {pl['mass_std_kg']:.3g}"
+        console.print(f"payload mass {s['payload_mass_kg']:.3f}{std} kg (prior {s['payload_mass_prior_kg']:.3f} kg{seen})")
+        if pl.get("com_m") and None not in pl["com_m"]:
+            com = ", ".join(f"{c * 1e3:.1f}" + ("" if e is None else f" ± {e * 1e3:.2g}") for c, e in zip(pl["com_m"], pl["com_std_m"]))
+            prior = ", ".join(f"{c * 1e3:.1f}" for c in pl["com_prior_m"])
+            console.print(f"payload centre of mass [mm, link-6 frame] {com} (prior {prior})")
+    for name, e in (s.get("spring") or {}).items():
+        std = "" if e.get("std") is None else f" ± {e['std']:.3g}"
+        console.print(f"spring {name} {e['value']:.4g}{std} (prior {e['prior']:.4g})")
     for link, reason in s["not_realisable"].items():
         console.print(f"[yellow]link {link} is not physically realisable: {escape(reason)}[/yellow]")
     if s["not_realisable"]:
@@ -586,7 +595,7 @@ def identify(
 @handles_errors
 def validate(
     robot: Path = RobotOption("Robot config."),
-    params: Path = typer.Option(..., "--params", help="Identified model (params/1)."),
+    params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); without it the robot config's priors are evaluated (how good is the CAD model?)."),
     data: Path = typer.Option(..., "--data", help="Another measurement (measurement/1)."),
     bandwidth: Optional[float] = typer.Option(None, "--bandwidth", help="Band limit (Hz) of the derived q̇, q̈ (default: the excitation's highest harmonic; non-periodic: twice the cut-off)."),
     lowpass: Optional[float] = typer.Option(None, "--lowpass", help="Cut-off (Hz) of the low-pass on torques and regressor for the filtered residual (default: identify's rule)."),
@@ -603,15 +612,32 @@ def validate(
     windows = [parse_window(w) for w in window]
     result = run_validate(robot_path=robot, params=params, data=data, out=out, bandwidth_hz=bandwidth, lowpass_hz=lowpass,
                           decimation=decimate, windows=windows)
+    s = result.summary
     if as_json:
-        emit_json({k: result.summary[k] for k in ("joints", "joints_filtered", "filter", "presliding")})
+        emit_json({k: s[k] for k in ("model", "joints", "joints_filtered", "joints_decimated", "validation", "filter",
+                                     "decimated_filter", "presliding")})
         return
-    console.print(f"validation of {params} on {data}")
+    console.print(f"validation of {params if params is not None else 'the config priors'} on {data}")
     console.print("raw rate:")
-    console.print(_residual_table(result.summary["joints"]))
-    for f in result.summary["filter"]:
+    console.print(_residual_table(s["joints"]))
+    for f in s["filter"]:
         console.print(f"filtered ({escape(f['description'])}):")
-    console.print(_residual_table(result.summary["joints_filtered"]))
+    console.print(_residual_table(s["joints_filtered"]))
+    console.print(f"decimated ({escape(s['decimated_filter']['description'])}):")
+    console.print(_residual_table(s["joints_decimated"]))
+    if "priors" in s["validation"] and "identified" in s["validation"]:
+        v = s["validation"]
+        table = Table("joint", "priors raw", "identified raw", "priors / identified", "priors dec.", "identified dec.",
+                      "priors / identified", box=None)
+        for j in range(len(v["identified"]["raw"])):
+            table.add_row(str(j + 1), *(f"{x:.4f}" for x in (v["priors"]["raw"][j], v["identified"]["raw"][j])),
+                          f"{v['improvement']['raw'][j]:.2f}",
+                          *(f"{x:.4f}" for x in (v["priors"]["decimated"][j], v["identified"]["decimated"][j])),
+                          f"{v['improvement']['decimated'][j]:.2f}")
+        console.print("relative rms, the config's priors against the identified model:")
+        console.print(table)
+    if out is not None:
+        console.print(f"report: {result.report_path}")
 
 
 # --------------------------------------------------------------------------------------------

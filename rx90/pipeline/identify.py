@@ -23,10 +23,12 @@ import numpy as np
 from rx90.artefacts import Provenance, is_up_to_date, load_json, save_hdf5, save_json
 from rx90.errors import Rx90Error
 from rx90.pipeline.figures import finish_figure, pyplot
-from rx90.model.identification.solvers import (ZERO_PRIOR_SCALE, TruncatedSVDIdentifier, choose_rank, cross_validated_rank,
-                                       link_realisability)
+from rx90.model.identification.estimate import (CV_BLOCKS, IDENTIFY_METHODS, PRESLIDING_CANDIDATES,  # noqa: F401 (API)
+                                                identify_parameters, parameter_estimate, payload_estimate, select_model)
+from rx90.model.identification.solvers import TruncatedSVDIdentifier, link_realisability
 from rx90.model.identification.problem import build_problem, mode_label, raw_residuals
-from rx90.model.arm.robot import Robot, friction_warnings
+from rx90.model.arm.robot import Robot, friction_warnings, load_robot
+from rx90.model.identification.parallel_filter import ParallelFilter
 from rx90.pipeline.measurements import records_of
 from rx90.pipeline.models import (load_appended_effects, load_friction, load_friction_standard_errors, load_params,
                                   model_presliding, params_vector, presliding_mode, robot_from_params, save_params)
@@ -44,14 +46,6 @@ class IdentifyResult:
     skipped: bool = False
 
 
-#: Friction at velocity reversals compared by default (thesis 3.68-3.70): (model, factor on the
-#: config's LuGre bristle stiffness c0); the held-out residual of the reversal blocks decides.
-IDENTIFY_METHODS = ("svd", "consistent")
-PRESLIDING_CANDIDATES = (("switching", 1.0), ("arctan", 1.0), ("lugre", 0.3), ("lugre", 1.0), ("lugre", 3.0))
-#: Time blocks of the cross-validation (leave one out).
-CV_BLOCKS = 8
-
-
 def _candidates(robot: Robot, presliding: str | None) -> list[tuple[str, float]]:
     if presliding in (None, "auto"):
         return list(PRESLIDING_CANDIDATES)
@@ -59,48 +53,6 @@ def _candidates(robot: Robot, presliding: str | None) -> list[tuple[str, float]]
 
 
 FRICTION_MAGNITUDES = ("combined", "free")
-
-
-def select_model(problem, *, prior: np.ndarray, shape_toward: np.ndarray | None, n_singular: int | None,
-                 zero_scale=ZERO_PRIOR_SCALE) -> tuple[tuple, int, list[dict]]:
-    """The friction mode at reversals and the number of singular values, from the held-out residual.
-
-    Per mode: the time-block cross-validation (:func:`~rx90.model.identification.solvers.cross_validated_rank`)
-    gives the held-out residual against r; r is the smallest within 1 % of the best
-    (:func:`~rx90.model.identification.solvers.choose_rank`) unless ``n_singular`` is given. The modes are
-    compared by the held-out residual of the blocks that contain reversals (all blocks if none do).
-    Returns (mode, r, the comparison rows).
-    """
-    rows = []
-    reversal = np.asarray(problem.reversal_blocks, bool)
-    if not reversal.any():
-        reversal[:] = True
-    for mode in problem.modes:
-        errors, rank = cross_validated_rank(problem.blocks[mode], prior=prior, shape_toward=shape_toward, zero_scale=zero_scale,
-                                            always=problem.measured.get(mode))
-        r = choose_rank(errors) if n_singular is None else min(int(n_singular), errors.shape[1])
-        total = problem.combined(mode, measured=False).total_sum_of_squares
-        rows.append({"presliding": mode_label(mode), "model": mode[0], "stiffness_factor": mode[1], "n_singular": int(r),
-                     "rank": int(rank), "held_out_relative": float(np.sqrt(errors[:, r - 1].sum() / total)),
-                     "held_out_reversal_blocks": float(errors[reversal, r - 1].sum()),
-                     "cv_errors": errors.sum(axis=0).tolist()})
-    best = int(np.argmin([row["held_out_reversal_blocks"] for row in rows]))
-    return problem.modes[best], rows[best]["n_singular"], rows
-
-
-def _consistent(robot: Robot, combined, ident: TruncatedSVDIdentifier, target) -> tuple[np.ndarray, dict]:
-    """The consistent estimate on the accumulated problem, pulled toward the prior in the directions
-    the truncated SVD did not keep (its V2, scaled): the consistent form of (4.56)-(4.60)."""
-    from rx90.model.identification.consistent import ConsistentIdentifier, constraint_layout
-
-    layout = constraint_layout(robot.parameter_names, robot.parameter_groups)
-    prior = robot.p_prior if target is None else target
-    fit = ConsistentIdentifier().fit(combined.R, combined.z, prior=prior, column_scale=ident.column_scale_,
-                                     null_basis=ident.V_[:, ident.n_singular_:], residual_offset=combined.residual_offset,
-                                     n_rows=combined.n_rows, names=robot.parameter_names, **layout.fit_kwargs())
-    return fit.parameters_, {"status": fit.status_, "solve_time_s": fit.solve_time_s_,
-                             "active_constraints": list(fit.active_constraints_), "prior_decided": list(fit.prior_decided_),
-                             "link_min_eigenvalues": [float(v) for v in fit.link_min_eigenvalues_]}
 
 
 def run_identify(
@@ -198,30 +150,20 @@ def run_identify(
                                     zero_scale=robot.zero_prior_scale)
         measured_friction = {robot.parameter_names[n_rigid + i]: {"value": float(values[i]), "std": float(friction_std[i])}
                              for i in known}
-    if progress:
-        progress("choosing the friction at reversals and the rank by cross-validation")
-    mode, r, comparison = select_model(problem, prior=robot.p_prior, shape_toward=target, n_singular=n_singular,
-                                       zero_scale=robot.zero_prior_scale)
+    solution = identify_parameters(robot, problem, target=target, n_singular=n_singular, threshold=threshold,
+                                   method=method, progress=progress)
+    mode, comparison, ident, p, consistency, combined = (solution.mode, solution.comparison, solution.svd,
+                                                         solution.parameters, solution.consistency, solution.combined)
     robot.presliding_scale = float(mode[1])
-    if progress:
-        progress(f"solving (scaled truncated SVD, r = {r}, {mode_label(mode)})")
-    combined = problem.combined(mode)
-    ident = TruncatedSVDIdentifier(n_singular=r, threshold=threshold).fit_problem(combined, prior=robot.p_prior, shape_toward=target,
-                                                                                  zero_scale=robot.zero_prior_scale)
-    p = ident.parameters_
-    consistency = None
-    if method == "consistent":
-        if progress:
-            progress("solving with physical consistency (cvxpy + Clarabel)")
-        p, consistency = _consistent(robot, combined, ident, target)
     rms = problem.joint_residuals(mode, p)
     rms_raw = raw_residuals(robot, records, mode, p)
     noise_std_scaled = None if problem.noise_variance_scaled is None else float(np.sqrt(problem.noise_variance_scaled / combined.n_rows))
     rule_r = None if noise_std_scaled is None else int(np.sum(ident.singular_values_[: ident.rank_] >= threshold * noise_std_scaled))
     realisability = [link_realisability(p[10 * k : 10 * k + 10], k + 1) for k in range(N)]
-    payload = robot.config.tool.payload
-    link6_mass = robot.config.links[5].mass
-    payload_estimate = float(p[50] - link6_mass) if payload is not None else None
+    payload = payload_estimate(robot, p, ident.covariance_, ident.identifiable_)
+    payload_estimate_kg = None if payload is None else payload.mass
+    spring = {name: parameter_estimate(robot.parameter_names, p, ident.covariance_, robot.p_prior, name)
+              for name, group in zip(robot.parameter_names, robot.parameter_groups) if group == "spring"}
     filters = [{"record": rec.label, **rec.filter.as_dict()} for rec in records]
     summary = {
         "robot": robot.name,
@@ -239,11 +181,13 @@ def run_identify(
         "filter": filters,
         "joints": rms,
         "joints_raw": rms_raw,
-        "payload_mass_kg": payload_estimate,
-        "payload_mass_prior_kg": float(payload.mass) if payload is not None else None,
+        "payload_mass_kg": payload_estimate_kg,
+        "payload_mass_prior_kg": None if payload is None else payload.mass_prior,
         # m6 (link 6 with the tool) is grouped with link 5's parameters for a revolute joint 6 (thesis 4.29,
         # base parameters): one experiment cannot see it, only the prior and the consistency constraints set it
         "payload_mass_identifiable": bool(ident.identifiable_[robot.parameter_names.index("m6")]),
+        "payload": None if payload is None else payload.as_dict(),
+        "spring": spring,
         "samples": int(problem.n_samples),
         "rows_after_decimation": int(combined.n_rows // N),
         "derivatives": sorted({s.method for s in samples}),
@@ -270,7 +214,7 @@ def run_identify(
     provenance = Provenance.new(
         PARAMS.id, command, arguments, inputs=inputs, configs=[robot_path],
         extra=PARAMS.extra(robot=robot.name, rank=ident.rank_, n_singular=ident.n_singular_,
-                           residual_std_scaled=ident.residual_std_, joints=rms, payload_mass_kg=payload_estimate,
+                           residual_std_scaled=ident.residual_std_, joints=rms, payload_mass_kg=payload_estimate_kg,
                            presliding=mode[0], presliding_stiffness_factor=float(mode[1]), filter=filters,
                            method=method),
     )
@@ -382,48 +326,96 @@ class ValidateResult:
     report_path: Path | None
 
 
-def run_validate(*, robot_path: Path, params: Path, data: Path, out: Path | None = None, bandwidth_hz: float | None = None,
-                 lowpass_hz: float | None = None, decimation: int | None = None,
-                 windows: Sequence[tuple[float, float]] | None = None, command: str = "rx90 validate") -> ValidateResult:
-    """Predicted versus measured torques of a params/1 model on another measurement.
+#: The fixed comparison every validation reports beside the filtered one: low-passed at 0.8 x the
+#: decimated Nyquist frequency and decimated by this factor (250 Hz -> 25 Hz, cut-off 10 Hz).
+SUMMARY_DECIMATION = 10
 
-    Two figures per joint: the raw-rate residual (every sample, derivatives from the measured
-    motion) and the residual of the torques low-passed and decimated with the regressor columns
+
+def _summary_filter(rec) -> ParallelFilter:
+    rate = rec.sample_rate_hz
+    return ParallelFilter(0.8 * 0.5 * rate / SUMMARY_DECIMATION, SUMMARY_DECIMATION, rate, rec.periodic)
+
+
+def _relative(rows: list[dict]) -> list[float]:
+    return [float(r["relative_rms"]) for r in rows]
+
+
+def _evaluate(robot: Robot, records, mode, p: np.ndarray) -> dict:
+    """Residuals of one model on the records: raw rate, through the records' parallel filter, and
+    through the fixed :data:`SUMMARY_DECIMATION` comparison. Returns the rows and the filtered problem."""
+    from dataclasses import replace
+
+    problem = build_problem(robot, records, [mode], n_time_blocks=1)
+    decimated = build_problem(robot, [replace(rec, filter=_summary_filter(rec)) for rec in records], [mode], n_time_blocks=1)
+    return {"raw": raw_residuals(robot, records, mode, p), "filtered": problem.joint_residuals(mode, p),
+            "decimated": decimated.joint_residuals(mode, p), "problem": problem}
+
+
+def run_validate(*, robot_path: Path, params: Path | None, data: Path, out: Path | None = None,
+                 bandwidth_hz: float | None = None, lowpass_hz: float | None = None, decimation: int | None = None,
+                 windows: Sequence[tuple[float, float]] | None = None, command: str = "rx90 validate") -> ValidateResult:
+    """Predicted versus measured torques of a params/1 model (or, without ``params``, the robot
+    config's priors: how good is the CAD model?) on another measurement.
+
+    Residuals per joint (rms [N·m] and relative rms): at the raw rate (every sample, derivatives
+    from the measured motion), through the parallel filter of the torques and regressor columns
     (``lowpass_hz``/``decimation``, default the rule identify uses: :func:`records_of`), the
-    figure identification toolkits publish. Any params/1 is accepted: the model is evaluated
+    figure identification toolkits publish, and through the fixed 10x decimation
+    (:data:`SUMMARY_DECIMATION`). The filter options change only how the residual is compared:
+    q̇ and q̈ are estimated the same whatever they are. With ``params`` the priors are evaluated
+    beside the model (``validation.priors``). Any params/1 is accepted: the model is evaluated
     through the regressor, which needs no realisable inertia.
     """
     from rx90.model.effects.terms import appended_effect_torque, model_context
 
-    robot = robot_from_params(robot_path, params, realisable=False)
-    p = params_vector(params, robot)
-    mode = (model_presliding(robot, params), robot.presliding_scale)
-    robot_at_prior_scale = robot
-    records, samples = records_of(robot, [Path(data)], windows=windows, bandwidth_hz=bandwidth_hz, cutoff_hz=lowpass_hz,
-                                  decimation=decimation)
-    effects = load_appended_effects(params, robot)  # appended by rx90 diagnose (empty for a plain model)
-    for rec in records:  # measured = model + effects: the effects leave the measured torque first
-        if effects:
-            rec.tau = rec.tau - appended_effect_torque(model_context(robot, t=rec.t, q=rec.q, qd=rec.qd, qdd=rec.qdd,
-                                                                    presliding=mode[0], periodic=rec.periodic,
-                                                                    sample_rate_hz=rec.sample_rate_hz), effects)
-    # the candidate's factor is relative to the config's c0, which the robot already scales
-    problem = build_problem(robot_at_prior_scale, records, [(mode[0], 1.0)], n_time_blocks=1)
-    key = (mode[0], 1.0)
-    rows = raw_residuals(robot_at_prior_scale, records, key, p)
-    filtered = problem.joint_residuals(key, p)
-    summary = {"joints": rows, "joints_filtered": filtered,
+    config_robot = load_robot(robot_path)
+    records, samples = records_of(config_robot, [Path(data)], windows=windows, bandwidth_hz=bandwidth_hz, cutoff_hz=lowpass_hz,
+                            decimation=decimation)
+    prior_key = (model_presliding(config_robot, None), 1.0)
+    priors = _evaluate(config_robot, records, prior_key, config_robot.p_prior)
+    evaluated, effects = priors, []
+    key = prior_key
+    if params is not None:
+        from dataclasses import replace
+
+        robot = robot_from_params(robot_path, params, realisable=False)
+        p = params_vector(params, robot)
+        mode = (model_presliding(robot, params), robot.presliding_scale)
+        effects = load_appended_effects(params, robot)  # appended by rx90 diagnose (empty for a plain model)
+        if effects:  # measured = model + effects: the effects leave the measured torque first
+            records = [replace(rec, tau=rec.tau - appended_effect_torque(
+                model_context(robot, t=rec.t, q=rec.q, qd=rec.qd, qdd=rec.qdd, presliding=mode[0], periodic=rec.periodic,
+                              sample_rate_hz=rec.sample_rate_hz), effects)) for rec in records]
+        # the candidate's factor is relative to the config's c0, which the robot already scales
+        key = (mode[0], 1.0)
+        evaluated = _evaluate(robot, records, key, p)
+    else:
+        robot, p, mode = config_robot, config_robot.p_prior, prior_key
+    name = "identified" if params is not None else "priors"
+    validation = {name: {"raw": _relative(evaluated["raw"]), "decimated": _relative(evaluated["decimated"]),
+                         "filtered": _relative(evaluated["filtered"])}}
+    if params is not None:
+        validation["priors"] = {"raw": _relative(priors["raw"]), "decimated": _relative(priors["decimated"]),
+                                "filtered": _relative(priors["filtered"])}
+        validation["improvement"] = {k: [float(a / b) if b > 0 else None for a, b in
+                                         zip(validation["priors"][k], validation["identified"][k])] for k in ("raw", "decimated")}
+    problem = evaluated["problem"]
+    summary = {"model": name, "joints": evaluated["raw"], "joints_filtered": evaluated["filtered"],
+               "joints_decimated": evaluated["decimated"], "validation": validation,
                "filter": [{"record": rec.label, **rec.filter.as_dict()} for rec in records],
-               "params": str(params), "data": str(data), "samples": int(problem.n_samples),
+               "decimated_filter": _summary_filter(records[0]).as_dict(),
+               "derivatives": sorted({smp.method for smp in samples}),
+               "params": None if params is None else str(params), "data": str(data), "samples": int(problem.n_samples),
                "presliding": mode[0], "presliding_stiffness_factor": float(mode[1]),
                "effects": [term.label for term, _ in effects]}
     report = None
     if out is not None:
         out = Path(out)
-        prov = Provenance.new(VALIDATION.id, command, {"lowpass_hz": lowpass_hz, "decimation": decimation,
+        prov = Provenance.new(VALIDATION.id, command, {"lowpass_hz": lowpass_hz, "decimation": decimation, "bandwidth_hz": bandwidth_hz,
                                                         "windows": [list(w) for w in windows or []]},
-                              inputs=[params, data], configs=[robot_path], extra={"robot": robot.name})
+                              inputs=[Path(x) for x in (params, data) if x is not None], configs=[robot_path],
+                              extra={"robot": robot.name})
         report = save_json(out / "validation.json", summary, prov)
         summary["figure"] = str(torque_figure(out / "validation_torques.png", problem, key, p,
-                                              f"validation on {Path(data).name}, filtered and decimated"))
+                                              f"{name} model: validation on {Path(data).name}, filtered and decimated"))
     return ValidateResult(summary, report)

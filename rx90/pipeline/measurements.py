@@ -197,6 +197,22 @@ def filtered_derivatives(q: np.ndarray, sample_rate_hz: float, cutoff_hz: float 
     return q_f, qd, qdd
 
 
+def filtered_velocity_derivative(qd: np.ndarray, sample_rate_hz: float, cutoff_hz: float = FILTER_CUTOFF_HZ):
+    """(q̇, q̈) of non-periodic samples whose velocity [rad/s] was logged: the logged q̇ through the same
+    zero-phase 4th-order Butterworth (filtfilt) as :func:`filtered_derivatives`, q̈ [rad/s²] its central
+    differences. One differentiation fewer than from q: a drive's velocity comes from its encoder at
+    the servo rate, finer than the logged angles' finite differences."""
+    from scipy.signal import butter, sosfiltfilt
+
+    dt = 1.0 / sample_rate_hz
+    sos = butter(4, cutoff_hz, fs=sample_rate_hz, output="sos") if qd.shape[0] > 30 and cutoff_hz < 0.5 * sample_rate_hz else None
+    qd_f, qdd = np.empty(qd.shape), np.empty(qd.shape)
+    for j in range(qd.shape[1]):
+        qd_f[:, j] = qd[:, j] if sos is None else sosfiltfilt(sos, qd[:, j])
+        qdd[:, j] = np.gradient(qd_f[:, j], dt)
+    return qd_f, qdd
+
+
 def to_samples(m: Measurement, *, drop_edge_periods: bool = True, bandwidth_hz: float | None = None,
                window: tuple[float, float] | None = None) -> Samples:
     """Average repeats, drop the first and last period of periodic data, derive qd and qdd.
@@ -276,6 +292,10 @@ def _non_periodic(m: Measurement, t, q, tau, qd_file, qdd_file, count: int, band
         return Samples(t, q, qd_file, qdd_file, tau, "file", count, m.sample_rate_hz, label=label)
     cutoff = FILTER_CUTOFF_HZ if bandwidth_hz is None else float(bandwidth_hz)
     cutoff = min(cutoff, 0.45 * m.sample_rate_hz)
+    if qd_file is not None:  # the drive's own velocity: filtered, and differentiated once for q̈
+        qd, qdd = filtered_velocity_derivative(qd_file, m.sample_rate_hz, cutoff)
+        return Samples(t, q, qd, qdd, tau, f"q̇ from the file, zero-phase Butterworth {cutoff:g} Hz; q̈ by central "
+                       "differences of it", count, m.sample_rate_hz, label=label)
     q_f, qd, qdd = filtered_derivatives(q, m.sample_rate_hz, cutoff)
     return Samples(t, q_f, qd, qdd, tau, f"zero-phase Butterworth {cutoff:g} Hz + central differences", count,
                    m.sample_rate_hz, label=label)
@@ -363,6 +383,14 @@ def _rough_motion_band(m: Measurement, window, bandwidth_hz) -> float:
     return motion_bandwidth(qd, rate)
 
 
+def derivative_band_hz(motion_band_hz: float, sample_rate_hz: float) -> float:
+    """Cut-off [Hz] of the zero-phase filter of q̇, q̈ for a non-periodic record: twice the parallel
+    filter's default cut-off (``CUTOFF_FACTOR`` x the motion's band), below 0.45 x the sample rate."""
+    from rx90.model.identification.parallel_filter import CUTOFF_FACTOR
+
+    return min(2.0 * CUTOFF_FACTOR * float(motion_band_hz), 0.45 * float(sample_rate_hz))
+
+
 def records_of(robot, paths, *, windows=None, bandwidth_hz: float | None = None, cutoff_hz: float | None = None,
                decimation: int | None = None) -> tuple[list, list[Samples]]:
     """The records of measurements for identification: (records with their parallel filter, samples).
@@ -372,11 +400,12 @@ def records_of(robot, paths, *, windows=None, bandwidth_hz: float | None = None,
     of a record: ``cutoff_hz`` or ``CUTOFF_FACTOR`` x the motion's band (periodic: the excitation's
     highest harmonic; otherwise :func:`~rx90.model.identification.parallel_filter.motion_bandwidth` of q̇),
     decimated as far as the cut-off allows (or by ``decimation``). For non-periodic records the
-    derivatives are filtered at twice the cut-off (``bandwidth_hz`` overrides), so the parallel
-    filter, not the differentiation, sets the band. The torque noise: from the repeats where there
+    derivatives are filtered at :func:`derivative_band_hz` of the motion's band (twice the default
+    cut-off; ``bandwidth_hz`` overrides), so the parallel filter, not the differentiation, sets the
+    band; a given ``cutoff_hz`` or ``decimation`` changes the comparison only, never q̇ and q̈. The torque noise: from the repeats where there
     are any, else from the spectrum above the filter's band.
     """
-    from rx90.model.identification.parallel_filter import CUTOFF_FACTOR, default_filter, motion_bandwidth
+    from rx90.model.identification.parallel_filter import default_filter, motion_bandwidth
     from rx90.model.identification.problem import Record
 
     records, all_samples = [], []
@@ -390,8 +419,9 @@ def records_of(robot, paths, *, windows=None, bandwidth_hz: float | None = None,
                 band = s.motion_band_hz or motion_bandwidth(s.qd, s.sample_rate_hz)
             else:
                 band = _rough_motion_band(m, window, bandwidth_hz)
-                cut = cutoff_hz if cutoff_hz is not None else CUTOFF_FACTOR * band
-                derivative_band = bandwidth_hz if bandwidth_hz is not None else min(2.0 * cut, 0.45 * m.sample_rate_hz)
+                # from the motion's band alone: ``cutoff_hz``/``decimation`` choose how the residual is
+                # compared, never how q̇ and q̈ are estimated
+                derivative_band = derivative_band_hz(band, m.sample_rate_hz) if bandwidth_hz is None else bandwidth_hz
                 s = to_samples(m, window=window, bandwidth_hz=derivative_band)
             filt = default_filter(s.sample_rate_hz, periodic=s.periodic, motion_band_hz=band, cutoff_hz=cutoff_hz,
                                   decimation=decimation)

@@ -1,0 +1,185 @@
+"""The identification solve of an accumulated problem, as one call (thesis 4.3), and what it says about
+the payload and the counterbalance.
+
+:func:`identify_parameters`: the friction law at reversals and the number of singular values by
+time-block cross-validation (:func:`select_model`), the scaled truncated SVD with null-space shaping
+toward the priors (4.56-4.60, :class:`~rx90.model.identification.solvers.TruncatedSVDIdentifier`),
+then by default the physically consistent estimate
+(:class:`~rx90.model.identification.consistent.ConsistentIdentifier`), pulled toward the priors in
+the directions the SVD did not keep. :func:`payload_estimate` reads the payload's mass [kg] and
+centre of mass [m, link-6 frame] off link 6's identified parameters, with standard deviations from
+the covariance (4.66) by first-order propagation; :func:`parameter_estimate` one named parameter
+(e.g. the counterbalance's ``k_gas_scale``). No I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from rx90.model.arm.robot import body_parameters
+from rx90.model.identification.consistent import ConsistentIdentifier, constraint_layout
+from rx90.model.identification.problem import mode_label
+from rx90.model.identification.solvers import (ZERO_PRIOR_SCALE, TruncatedSVDIdentifier, choose_rank,
+                                               cross_validated_rank)
+
+#: Friction at velocity reversals compared by default (thesis 3.68-3.70): (model, factor on the
+#: config's LuGre bristle stiffness c0); the held-out residual of the reversal blocks decides.
+PRESLIDING_CANDIDATES = (("switching", 1.0), ("arctan", 1.0), ("lugre", 0.3), ("lugre", 1.0), ("lugre", 3.0))
+#: Time blocks of the cross-validation (leave one out).
+CV_BLOCKS = 8
+IDENTIFY_METHODS = ("svd", "consistent")
+
+#: What one experiment cannot tell about the payload, worded once (CLI and report print it).
+PAYLOAD_NOT_IDENTIFIABLE = (
+    "not identifiable from this data (m6 is grouped with link 5): set by the prior and the consistency "
+    "constraints - identify a payload by a differential experiment, rx90 diagnose on a measurement with it")
+
+
+def select_model(problem, *, prior: np.ndarray, shape_toward: np.ndarray | None, n_singular: int | None,
+                 zero_scale=ZERO_PRIOR_SCALE) -> tuple[tuple, int, list[dict]]:
+    """The friction mode at reversals and the number of singular values, from the held-out residual.
+
+    Per mode: the time-block cross-validation (:func:`~rx90.model.identification.solvers.cross_validated_rank`)
+    gives the held-out residual against r; r is the smallest within 1 % of the best
+    (:func:`~rx90.model.identification.solvers.choose_rank`) unless ``n_singular`` is given. The modes are
+    compared by the held-out residual of the blocks that contain reversals (all blocks if none do).
+    Returns (mode, r, the comparison rows).
+    """
+    rows = []
+    reversal = np.asarray(problem.reversal_blocks, bool)
+    if not reversal.any():
+        reversal[:] = True
+    for mode in problem.modes:
+        errors, rank = cross_validated_rank(problem.blocks[mode], prior=prior, shape_toward=shape_toward, zero_scale=zero_scale,
+                                            always=problem.measured.get(mode))
+        r = choose_rank(errors) if n_singular is None else min(int(n_singular), errors.shape[1])
+        total = problem.combined(mode, measured=False).total_sum_of_squares
+        rows.append({"presliding": mode_label(mode), "model": mode[0], "stiffness_factor": mode[1], "n_singular": int(r),
+                     "rank": int(rank), "held_out_relative": float(np.sqrt(errors[:, r - 1].sum() / total)),
+                     "held_out_reversal_blocks": float(errors[reversal, r - 1].sum()),
+                     "cv_errors": errors.sum(axis=0).tolist()})
+    best = int(np.argmin([row["held_out_reversal_blocks"] for row in rows]))
+    return problem.modes[best], rows[best]["n_singular"], rows
+
+
+def consistent_estimate(robot, combined, ident: TruncatedSVDIdentifier, target) -> tuple[np.ndarray, dict]:
+    """The consistent estimate on the accumulated problem, pulled toward the prior in the directions
+    the truncated SVD did not keep (its V2, scaled): the consistent form of (4.56)-(4.60)."""
+    layout = constraint_layout(robot.parameter_names, robot.parameter_groups)
+    prior = robot.p_prior if target is None else target
+    fit = ConsistentIdentifier().fit(combined.R, combined.z, prior=prior, column_scale=ident.column_scale_,
+                                     null_basis=ident.V_[:, ident.n_singular_:], residual_offset=combined.residual_offset,
+                                     n_rows=combined.n_rows, names=robot.parameter_names, **layout.fit_kwargs())
+    return fit.parameters_, {"status": fit.status_, "solve_time_s": fit.solve_time_s_,
+                             "active_constraints": list(fit.active_constraints_), "prior_decided": list(fit.prior_decided_),
+                             "link_min_eigenvalues": [float(v) for v in fit.link_min_eigenvalues_]}
+
+
+@dataclass
+class Identification:
+    """One solve: the chosen friction mode and rank, the SVD identifier (its covariance, V, g), the
+    parameters (consistent or SVD), the cross-validation rows and the consistent solve's report."""
+
+    mode: tuple[str, float]
+    n_singular: int
+    comparison: list[dict]
+    svd: TruncatedSVDIdentifier
+    parameters: np.ndarray
+    method: str
+    consistency: dict | None = None
+    combined: object = field(default=None, repr=False)
+
+
+def identify_parameters(robot, problem, *, target: np.ndarray | None = None, n_singular: int | None = None,
+                        threshold: float = 10.0, method: str = "consistent", progress=None) -> Identification:
+    """Solve an accumulated :class:`~rx90.model.identification.problem.Problem` for ``robot``'s parameters.
+
+    Mode and r by :func:`select_model` (``n_singular`` overrides r); the scaled truncated SVD with the
+    null space shaped toward ``target`` (default the priors ``robot.p_prior``; thesis 4.56-4.60);
+    ``method`` "consistent" then solves the same problem with every link physically consistent
+    (:func:`consistent_estimate`), "svd" keeps the SVD's estimate. ``threshold``: the thesis's 10 s
+    rule, kept on the SVD identifier for the report.
+    """
+    if progress:
+        progress("choosing the friction at reversals and the rank by cross-validation")
+    mode, r, comparison = select_model(problem, prior=robot.p_prior, shape_toward=target, n_singular=n_singular,
+                                       zero_scale=robot.zero_prior_scale)
+    if progress:
+        progress(f"solving (scaled truncated SVD, r = {r}, {mode_label(mode)})")
+    combined = problem.combined(mode)
+    ident = TruncatedSVDIdentifier(n_singular=r, threshold=threshold).fit_problem(
+        combined, prior=robot.p_prior, shape_toward=target, zero_scale=robot.zero_prior_scale)
+    p, consistency = ident.parameters_, None
+    if method == "consistent":
+        if progress:
+            progress("solving with physical consistency (cvxpy + Clarabel)")
+        p, consistency = consistent_estimate(robot, combined, ident, target)
+    return Identification(mode, int(ident.n_singular_), comparison, ident, np.asarray(p, float), method, consistency, combined)
+
+
+@dataclass(frozen=True)
+class PayloadEstimate:
+    """The payload read off link 6's parameters: mass [kg], centre of mass [m, link-6 frame], their
+    standard deviations (NaN where the covariance does not say), and the prior's values."""
+
+    mass: float
+    mass_std: float
+    com: tuple[float, float, float]
+    com_std: tuple[float, float, float]
+    mass_prior: float
+    com_prior: tuple[float, float, float]
+    identifiable: bool
+
+    def as_dict(self) -> dict:
+        def f(v):
+            return None if not np.isfinite(v) else float(v)
+        return {"mass_kg": f(self.mass), "mass_std_kg": f(self.mass_std), "com_m": [f(v) for v in self.com],
+                "com_std_m": [f(v) for v in self.com_std], "mass_prior_kg": float(self.mass_prior),
+                "com_prior_m": [float(v) for v in self.com_prior], "identifiable": bool(self.identifiable)}
+
+
+def payload_estimate(robot, p: np.ndarray, covariance: np.ndarray, identifiable: np.ndarray) -> PayloadEstimate | None:
+    """The payload of ``robot.config.tool.payload`` as identified in ``p`` (None without a payload).
+
+    Link 6's parameters are the link's own (the config's CAD body, held fixed) plus the payload's
+    (:class:`~rx90.model.arm.robot.Robot` adds them): m_P = m6 - m_L6, h_P = ms6 - m_L6 c_L6,
+    c_P = h_P / m_P. Standard deviations by first-order propagation of the covariance (4.66) of
+    (m6, msx6, msy6, msz6): dc_P/dm6 = -h_P / m_P², dc_P/dms6 = 1 / m_P. ``identifiable``: m6 lies
+    in the kept singular directions (it does not for a revolute joint 6 in one experiment: m6
+    is grouped with link 5, thesis 4.29).
+    """
+    payload = robot.config.tool.payload
+    if payload is None:
+        return None
+    names = list(robot.parameter_names)
+    index = [names.index(n) for n in ("m6", "msx6", "msy6", "msz6")]
+    own = body_parameters(robot.config.links[5])
+    p = np.asarray(p, float)
+    mass = float(p[index[0]] - own[0])
+    h = p[index[1:]] - own[1:4]
+    cov = np.asarray(covariance, float)[np.ix_(index, index)]
+    mass_std = float(np.sqrt(max(cov[0, 0], 0.0)))
+    if mass > 0:
+        com = h / mass
+        jac = np.zeros((3, 4))
+        jac[:, 0] = -h / mass**2
+        jac[:, 1:] = np.eye(3) / mass
+        com_std = np.sqrt(np.maximum(np.diag(jac @ cov @ jac.T), 0.0))
+    else:
+        com, com_std = np.full(3, np.nan), np.full(3, np.nan)
+    return PayloadEstimate(mass, mass_std, tuple(float(v) for v in com), tuple(float(v) for v in com_std),
+                           float(payload.mass), tuple(float(v) for v in payload.com), bool(np.asarray(identifiable)[index[0]]))
+
+
+def parameter_estimate(names, p: np.ndarray, covariance: np.ndarray, prior: np.ndarray, name: str) -> dict | None:
+    """{value, std, prior} of the parameter ``name`` (None when the model has none), std from the
+    covariance's diagonal (4.66)."""
+    names = list(names)
+    if name not in names:
+        return None
+    k = names.index(name)
+    var = float(np.asarray(covariance, float)[k, k])
+    return {"value": float(p[k]), "std": float(np.sqrt(var)) if np.isfinite(var) and var >= 0 else None,
+            "prior": float(prior[k])}
