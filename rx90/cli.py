@@ -525,7 +525,7 @@ def identify(
     presliding: str = typer.Option("auto", "--presliding",
                                    help="Friction at reversals in the regressor: auto (switching, arctan and LuGre compared by the "
                                         "held-out residual), config (its friction.presliding), lugre, arctan, or switching (thesis 3.68)."),
-    bandwidth: Optional[float] = typer.Option(None, "--bandwidth", help="Band limit (Hz) of the derived q̇, q̈ (default: the excitation's highest harmonic; non-periodic: twice the cut-off)."),
+    bandwidth: Optional[float] = typer.Option(None, "--bandwidth", help="Band limit (Hz) of the derived q̇, q̈ (default: the excitation's highest harmonic; non-periodic: twice the default cut-off, whatever --cutoff/--lowpass)."),
     cutoff: Optional[float] = typer.Option(None, "--cutoff", help="Cut-off (Hz) of the parallel low-pass on torques and regressor (default: 5 x the motion's band)."),
     decimate: Optional[int] = typer.Option(None, "--decimate", help="Decimation after the parallel filter (default: as far as the cut-off allows)."),
     window: list[str] = typer.Option([], "--window", help="START:END in seconds; repeat for several. Each window is a record of its own."),
@@ -597,7 +597,7 @@ def validate(
     robot: Path = RobotOption("Robot config."),
     params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); without it the robot config's priors are evaluated (how good is the CAD model?)."),
     data: Path = typer.Option(..., "--data", help="Another measurement (measurement/1)."),
-    bandwidth: Optional[float] = typer.Option(None, "--bandwidth", help="Band limit (Hz) of the derived q̇, q̈ (default: the excitation's highest harmonic; non-periodic: twice the cut-off)."),
+    bandwidth: Optional[float] = typer.Option(None, "--bandwidth", help="Band limit (Hz) of the derived q̇, q̈ (default: the excitation's highest harmonic; non-periodic: twice the default cut-off, whatever --cutoff/--lowpass)."),
     lowpass: Optional[float] = typer.Option(None, "--lowpass", help="Cut-off (Hz) of the low-pass on torques and regressor for the filtered residual (default: identify's rule)."),
     decimate: Optional[int] = typer.Option(None, "--decimate", help="Decimation after that low-pass (default: as far as the cut-off allows)."),
     window: list[str] = typer.Option([], "--window", help="START:END in seconds; repeat for several. Each window is a record of its own."),

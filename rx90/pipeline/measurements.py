@@ -4,7 +4,8 @@ One place for what identify, validate and diagnose all need: the schema and colu
 a non-uniform time base, missing torque columns, a robot mismatch), motor currents converted to
 joint-side torque with the robot config (thesis 2.6), repeats averaged, the first and last period
 of periodic excitation data dropped (thesis 4.4.2), and joint velocities and accelerations from
-the file, else by Fourier-domain differentiation for periodic data, else by a zero-phase filter.
+the file, else by Fourier-domain differentiation for periodic data, else by a zero-phase filter
+(of the logged q̇ when the file has one, q̈ its central differences; of q otherwise).
 
 Column layout (DESIGN.md, measurement/1): ``t`` [s], ``q1..q6`` [rad], ``tau1..tau6`` [N·m]
 (or ``i1..i6`` [A]), optional ``qd1..6``, ``qdd1..6``, ``qr1..6``, ``q_link1..6`` (link-side
