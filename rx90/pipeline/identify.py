@@ -320,6 +320,25 @@ def torque_figure(path: Path, problem, mode, p: np.ndarray, title: str) -> Path:
     return finish_figure(path, fig)
 
 
+def _relative_rms_figure(path: Path, validation: dict, data_name: str) -> Path:
+    """Bars of the relative rms residual per joint, raw and 10x decimated, per model evaluated."""
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    models = [m for m in ("priors", "identified") if m in validation]
+    joints = np.arange(1, len(validation[models[0]]["raw"]) + 1)
+    width = 0.8 / len(models)
+    for ax, kind in zip(axes, ("raw", "decimated")):
+        for i, m in enumerate(models):
+            ax.bar(joints + (i - (len(models) - 1) / 2) * width, validation[m][kind], width, label=m)
+        ax.set_xlabel("joint")
+        ax.set_title(f"{kind} ({'every sample' if kind == 'raw' else f'{SUMMARY_DECIMATION}x decimated'})")
+        ax.grid(True, axis="y", alpha=0.3)
+    axes[0].set_ylabel("relative rms residual")
+    axes[0].legend()
+    fig.suptitle(f"Validation on {data_name}: residual / measured torque, rms per joint")
+    return finish_figure(path, fig)
+
+
 @dataclass
 class ValidateResult:
     summary: dict
@@ -418,4 +437,6 @@ def run_validate(*, robot_path: Path, params: Path | None, data: Path, out: Path
         report = save_json(out / "validation.json", summary, prov)
         summary["figure"] = str(torque_figure(out / "validation_torques.png", problem, key, p,
                                               f"{name} model: validation on {Path(data).name}, filtered and decimated"))
+        summary["figure_relative_rms"] = str(_relative_rms_figure(out / "validation_relative_rms.png", validation,
+                                                                   Path(data).name))
     return ValidateResult(summary, report)
