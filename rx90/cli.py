@@ -529,6 +529,8 @@ def identify(
     cutoff: Optional[float] = typer.Option(None, "--cutoff", help="Cut-off (Hz) of the parallel low-pass on torques and regressor (default: 5 x the motion's band)."),
     decimate: Optional[int] = typer.Option(None, "--decimate", help="Decimation after the parallel filter (default: as far as the cut-off allows)."),
     window: list[str] = typer.Option([], "--window", help="START:END in seconds; repeat for several. Each window is a record of its own."),
+    row_scaling: str = typer.Option("measured", "--row-scaling", help="Row balance of the joints (thesis 4.67): measured (1/rms of each joint's "
+                                                                  "measured torque) or max_joint_torque (the config's drive limits, thesis 4.68)."),
     out: Path = typer.Option(Path("artefacts/identify"), "--out", help="Folder for params.parquet, svd.h5 and figures."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
@@ -543,7 +545,7 @@ def identify(
         result = run_identify(robot_path=robot, data=data, out=out, friction=friction, shape_toward=shape_toward,
                               n_singular=n_singular, threshold=threshold, presliding=presliding, bandwidth_hz=bandwidth,
                               cutoff_hz=cutoff, decimation=decimate, windows=windows, method=method,
-                              friction_magnitudes=friction_magnitudes, force=force, progress=note)
+                              friction_magnitudes=friction_magnitudes, row_scaling=row_scaling, force=force, progress=note)
     s = result.summary
     if as_json:
         emit_json({k: v for k, v in s.items() if k != "figures"} | {"skipped": result.skipped})

@@ -1,8 +1,9 @@
 """Identification on the real KUKA KR 300 (data/kuka_kr300), with the defaults and the CLI alone.
 
 Fitted on run A, predicted on run B (never tuned to B). The issue-28 target, the identified model 2x
-better than the config's priors on every joint of run B, is not reached on joints 1, 4 and 6 (see
-``REACHED``): what the test asserts is what the defaults reach, with margins, so a regression fails.
+better than the config's priors on every joint of run B, is reached on joints 2 and 5 (raw and 10x
+decimated) and 3 (decimated), not on joints 1, 4 and 6 (see ``REACHED``): what the test asserts is
+what the defaults reach, less a margin, so that a regression fails.
 """
 
 from __future__ import annotations
@@ -26,10 +27,12 @@ KR300 = ROOT / "configs" / "robots" / "kr300.yaml"
 DATA = ROOT / "data" / "kuka_kr300"
 
 #: priors / identified relative rms on run B (raw, 10x decimated), measured with the defaults: the
-#: floors asserted below are these less a margin. Joint 4 is no better than the priors: its torque
-#: holds standstill friction and breakaway bursts that no velocity-driven friction law holds.
-REACHED = {"raw": [1.26, 2.33, 1.90, 1.03, 2.17, 1.10], "decimated": [1.46, 2.54, 2.13, 1.04, 2.19, 1.11]}
-FLOOR = {"raw": [1.15, 2.1, 1.7, 0.95, 1.95, 1.0], "decimated": [1.3, 2.3, 1.9, 0.95, 1.95, 1.0]}
+#: floors asserted below are these less about 8 %. What is left on joints 1, 4 and 6: the torque
+#: held by friction at standstill (13 % of the run; a third of joint 6's residual energy), the
+#: breakaway bursts at reversals, and on joint 1 a 117 Hz servo oscillation (a fifth of its torque
+#: above 12.5 Hz) that the band-limited motion does not carry.
+REACHED = {"raw": [1.38, 2.60, 1.83, 1.44, 2.56, 1.19], "decimated": [1.77, 2.92, 2.04, 1.89, 2.60, 1.24]}
+FLOOR = {"raw": [1.25, 2.35, 1.65, 1.3, 2.3, 1.08], "decimated": [1.6, 2.6, 1.85, 1.7, 2.35, 1.12]}
 
 
 def _import(name: str, out: Path) -> Path:
@@ -63,6 +66,22 @@ def test_lowpass_and_decimation_change_only_the_comparison_not_the_derivatives(r
     # a filter that passes (nearly) everything leaves (nearly) the raw residual, never a worse one
     for raw, filt in zip(plain["joints"], lowpassed["joints_filtered"]):
         assert filt["relative_rms"] <= raw["relative_rms"] * 1.001
+
+
+def test_rows_are_balanced_by_the_measured_torques_not_the_drive_limits(runs):
+    """Thesis 4.67: each joint's rows scaled by 1/rms of its measured torque (default), so every joint's
+    scaled torque has unit rms; the KR 300's drive limits (one 12-13 kN·m on every axis) would weight
+    joint 4 (rms 0.18 kN·m) 13 times below joint 2 (2.2 kN·m)."""
+    from rx90.model.identification.problem import row_scaling_of
+
+    files, _ = runs
+    robot = load_robot(KR300)
+    records, _ = records_of(robot, [files["run_A"]])
+    scale = row_scaling_of(robot, records)
+    np.testing.assert_allclose(np.sqrt(np.mean((records[0].tau * scale) ** 2, axis=0)), 1.0, rtol=1e-12)
+    np.testing.assert_array_equal(row_scaling_of(robot, records, "max_joint_torque"), 1.0 / robot.max_joint_torque)
+    drive = np.sqrt(np.mean((records[0].tau / robot.max_joint_torque) ** 2, axis=0))
+    assert drive[1] / drive[3] > 10.0
 
 
 def test_payload_estimate_of_the_priors_is_the_configs_payload():
@@ -112,3 +131,11 @@ def test_identified_on_run_a_predicts_run_b_better_than_the_priors(runs):
     assert priors["model"] == "priors"
     np.testing.assert_allclose(priors["validation"]["priors"]["raw"], v["priors"]["raw"], rtol=1e-12)
     np.testing.assert_allclose(priors["validation"]["priors"]["decimated"], v["priors"]["decimated"], rtol=1e-12)
+
+
+def test_an_unknown_row_scaling_is_a_one_line_error(runs):
+    files, base = runs
+    result = CliRunner().invoke(app, ["identify", "--robot", str(KR300), "--data", str(files["run_A"]), "--out",
+                                      str(base / "bad"), "--row-scaling", "torque"])
+    assert result.exit_code != 0
+    assert "row scaling must be one of" in result.output and "Traceback" not in result.output

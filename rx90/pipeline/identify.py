@@ -71,6 +71,7 @@ def run_identify(
     windows: Sequence[tuple[float, float]] | None = None,
     method: str = "consistent",
     friction_magnitudes: str = "combined",
+    row_scaling: str = "measured",
     force: bool = False,
     figures: bool = True,
     command: str = "rx90 identify",
@@ -99,6 +100,10 @@ def run_identify(
     virtual robot that moved the low-speed levels of joints 1 and 4 32-34 % above the Stribeck
     fit's (which is within 7 % of the plant's), and every start and creeping reversal of the
     closed loop with them (issue #17).
+
+    ``row_scaling``: how the six joints' rows are balanced (4.67-4.68,
+    :func:`~rx90.model.identification.problem.row_scaling_of`): "measured" (default, 1/rms of each
+    joint's measured torque) or "max_joint_torque" (the config's drive limits, as the thesis).
     """
     if method not in IDENTIFY_METHODS:
         raise Rx90Error(f"method must be one of {list(IDENTIFY_METHODS)}, got {method!r}", field="--method")
@@ -115,6 +120,7 @@ def run_identify(
     arguments = {"method": method, "friction_magnitudes": friction_magnitudes if friction is not None else None,
                  "n_singular": n_singular, "threshold": threshold, "presliding": presliding, "bandwidth_hz": bandwidth_hz,
                  "cutoff_hz": cutoff_hz, "decimation": decimation, "windows": [list(w) for w in windows or []],
+                 "row_scaling": row_scaling,
                  "data": [str(p) for p in data],
                  "friction": str(friction) if friction else None, "shape_toward": str(shape_toward) if shape_toward else None}
     if not force and params_path.exists() and is_up_to_date(summary_path, inputs, [robot_path], arguments):
@@ -140,7 +146,7 @@ def run_identify(
     modes = _candidates(robot, presliding)
     if progress:
         progress(f"building the filtered regressor ({', '.join(mode_label(m) for m in modes)} friction at reversals)")
-    problem = build_problem(robot, records, modes, n_time_blocks=CV_BLOCKS, progress=progress)
+    problem = build_problem(robot, records, modes, n_time_blocks=CV_BLOCKS, progress=progress, row_scaling=row_scaling)
     measured_friction = None
     if friction_std is not None and np.any(np.isfinite(friction_std)):
         n_rigid = robot.n_parameters - friction_std.size
@@ -179,6 +185,8 @@ def run_identify(
         "presliding_stiffness_factor": float(mode[1]),
         "presliding_comparison": [{k: v for k, v in row.items() if k != "cv_errors"} for row in comparison],
         "filter": filters,
+        "row_scaling": row_scaling,
+        "row_scale_torque": [float(1.0 / v) for v in problem.row_scale],
         "joints": rms,
         "joints_raw": rms_raw,
         "payload_mass_kg": payload_estimate_kg,

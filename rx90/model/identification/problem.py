@@ -9,7 +9,7 @@ each record and each candidate friction model at reversals (``modes``: "switchin
 2. builds the regressor (4.29) block by block (overlapping blocks, :func:`filter_blocks`),
 3. passes the torque and every regressor column through the same zero-phase low-pass and
    decimation (:class:`~rx90.model.identification.parallel_filter.ParallelFilter`, Gautier's parallel filtering),
-4. scales the rows with 1/T_max of their joint (4.67) and accumulates them, per *time block* of the
+4. scales the rows per joint (4.67; by default 1/rms of its measured torque, :func:`row_scaling_of`) and accumulates them, per *time block* of the
    record, into running QR factors (:class:`~rx90.model.identification.solvers.RunningLeastSquares`),
 5. keeps per-joint Gram statistics of the filtered rows, so that per-joint residuals of any
    parameter vector follow without the samples, and a thinned copy of the filtered rows for the
@@ -113,6 +113,8 @@ class Problem:
     #: per mode, measured parameter values as weighted equations (:meth:`add_measured_values`): in
     #: every solve and every cross-validation fold, never held out
     measured: dict = field(default_factory=dict)
+    #: (6,) the row scale per joint [1/N·m] (:func:`row_scaling_of`)
+    row_scale: np.ndarray | None = None
 
     def combined(self, mode, *, measured: bool = True) -> RunningLeastSquares:
         """The whole problem of ``mode``: its time blocks (and the measured values unless ``measured=False``)."""
@@ -167,9 +169,36 @@ def _reverses(qd: np.ndarray, threshold: float) -> bool:
     return False
 
 
+ROW_SCALINGS = ("measured", "max_joint_torque")
+
+
+def row_scaling_of(robot, records: list[Record], row_scaling: str = "measured") -> np.ndarray:
+    """(6,) the row scale L of (4.67)-(4.68), per joint [1/N·m].
+
+    The thesis balances the six joints' signals by their maximum torques (4.68). "max_joint_torque":
+    the config's drive limits ``robot.max_joint_torque``, as the thesis. "measured" (default): the
+    rms of each joint's measured torque over the records, so that every joint enters with its
+    *relative* residual, the figure of merit per joint. The two agree where the drives are sized
+    to the torques the excitation reaches; they do not on an arm whose drives share one limit while
+    its torques differ tenfold (the KR 300: 12 kN·m on every axis, rms 2.2 kN·m on joint 2,
+    0.17 kN·m on joint 4, whose rows the limits would weight 13 times too little). A joint that
+    never carries torque keeps the drive limit.
+    """
+    if row_scaling not in ROW_SCALINGS:
+        raise Rx90Error(f"row scaling must be one of {list(ROW_SCALINGS)}, got {row_scaling!r}", field="--row-scaling")
+    limits = np.asarray(robot.max_joint_torque, float)
+    if row_scaling == "max_joint_torque":
+        return 1.0 / limits
+    energy = sum(np.sum(np.asarray(r.tau, float) ** 2, axis=0) for r in records)
+    rms = np.sqrt(energy / max(sum(len(r) for r in records), 1))
+    return 1.0 / np.where(rms > 1e-9 * limits, rms, limits)
+
+
 def build_problem(robot, records: list[Record], modes: list[tuple[str, float]], *, n_time_blocks: int = 8,
-                  block_samples: int = BLOCK_SAMPLES, progress=None) -> Problem:
+                  block_samples: int = BLOCK_SAMPLES, progress=None, row_scaling: str = "measured") -> Problem:
     """Accumulate the filtered, decimated, row-scaled problem of ``records`` for each friction ``mode``.
+
+    Rows are scaled per joint by :func:`row_scaling_of` (``row_scaling``, thesis 4.67).
 
     ``robot``: a :class:`~rx90.model.arm.robot.Robot` (its regressor and pre-sliding factor). The decimated rows of all records are split into
     ``n_time_blocks`` contiguous time blocks (none straddles two records) for the cross-validation.
@@ -180,7 +209,7 @@ def build_problem(robot, records: list[Record], modes: list[tuple[str, float]], 
     kept = [r.filter.keep_rows(len(r)).size for r in records]
     total = int(sum(kept))
     per_block = max(total // max(int(n_time_blocks), 1), 1)
-    row_scale = 1.0 / np.asarray(robot.max_joint_torque, float)
+    row_scale = row_scaling_of(robot, records, row_scaling)
     n = robot.n_parameters
     blocks = {m: [] for m in modes}
     reversal_blocks: list[bool] = []
@@ -241,7 +270,7 @@ def build_problem(robot, records: list[Record], modes: list[tuple[str, float]], 
             noise_scaled += float(n_kept * np.sum((np.asarray(rec.noise_std) * row_scale) ** 2) * band_share)
     figure = {"t": np.concatenate(fig_t), "b": np.concatenate(fig_b), "A": {m: np.concatenate(v) for m, v in fig_A.items()}}
     return Problem(list(robot.parameter_names), list(modes), blocks, reversal_blocks, filtered_stats, figure,
-                   noise_scaled if noise_known else None, int(sum(len(r) for r in records)))
+                   noise_scaled if noise_known else None, int(sum(len(r) for r in records)), row_scale=row_scale)
 
 
 def _presliding(robot, rec: Record, mode):
