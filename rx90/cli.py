@@ -569,7 +569,7 @@ def identify(
     console.print("residual of the filtered, decimated torques:")
     console.print(_residual_table(s["joints"]))
     if s.get("payload_mass_kg") is not None:
-        from rx90.model.identification.estimate import PAYLOAD_NOT_IDENTIFIABLE
+        from rx90.model.identification import PAYLOAD_NOT_IDENTIFIABLE
 
         seen = "" if s.get("payload_mass_identifiable", True) else f"; {PAYLOAD_NOT_IDENTIFIABLE}"
         pl = s.get("payload") or {}

@@ -24,8 +24,8 @@ from rx90.artefacts import Provenance, is_up_to_date, load_json, save_hdf5, save
 from rx90.errors import Rx90Error
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.model.identification.estimate import (CV_BLOCKS, IDENTIFY_METHODS, PRESLIDING_CANDIDATES,  # noqa: F401 (API)
-                                                identify_parameters, parameter_estimate, payload_estimate, select_model)
-from rx90.model.identification.solvers import TruncatedSVDIdentifier, link_realisability
+                                                identify_records, select_model)  # noqa: F401 (API)
+from rx90.model.identification.solvers import TruncatedSVDIdentifier
 from rx90.model.identification.problem import build_problem, mode_label, raw_residuals
 from rx90.model.arm.robot import Robot, friction_warnings, load_robot
 from rx90.model.identification.parallel_filter import ParallelFilter
@@ -143,33 +143,16 @@ def run_identify(
         progress("reading measurements")
     records, samples = records_of(robot, data, windows=windows, bandwidth_hz=bandwidth_hz, cutoff_hz=cutoff_hz,
                                   decimation=decimation)
-    modes = _candidates(robot, presliding)
-    if progress:
-        progress(f"building the filtered regressor ({', '.join(mode_label(m) for m in modes)} friction at reversals)")
-    problem = build_problem(robot, records, modes, n_time_blocks=CV_BLOCKS, progress=progress, row_scaling=row_scaling)
-    measured_friction = None
-    if friction_std is not None and np.any(np.isfinite(friction_std)):
-        n_rigid = robot.n_parameters - friction_std.size
-        known = np.flatnonzero(np.isfinite(friction_std))
-        values = robot.friction.linear_values
-        problem.add_measured_values(n_rigid + known, values[known], friction_std[known], prior=robot.p_prior,
-                                    zero_scale=robot.zero_prior_scale)
-        measured_friction = {robot.parameter_names[n_rigid + i]: {"value": float(values[i]), "std": float(friction_std[i])}
-                             for i in known}
-    solution = identify_parameters(robot, problem, target=target, n_singular=n_singular, threshold=threshold,
-                                   method=method, progress=progress)
-    mode, comparison, ident, p, consistency, combined = (solution.mode, solution.comparison, solution.svd,
-                                                         solution.parameters, solution.consistency, solution.combined)
+    report = identify_records(robot, records, _candidates(robot, presliding), friction_std=friction_std, target=target,
+                              n_singular=n_singular, threshold=threshold, method=method, row_scaling=row_scaling,
+                              n_time_blocks=CV_BLOCKS, progress=progress)
+    solution, problem = report.solution, report.problem
+    mode, comparison, ident, p, consistency = (solution.mode, solution.comparison, solution.svd, solution.parameters,
+                                               solution.consistency)
     robot.presliding_scale = float(mode[1])
-    rms = problem.joint_residuals(mode, p)
-    rms_raw = raw_residuals(robot, records, mode, p)
-    noise_std_scaled = None if problem.noise_variance_scaled is None else float(np.sqrt(problem.noise_variance_scaled / combined.n_rows))
-    rule_r = None if noise_std_scaled is None else int(np.sum(ident.singular_values_[: ident.rank_] >= threshold * noise_std_scaled))
-    realisability = [link_realisability(p[10 * k : 10 * k + 10], k + 1) for k in range(N)]
-    payload = payload_estimate(robot, p, ident.covariance_, ident.identifiable_)
+    rms, rms_raw, noise_std_scaled, rule_r = report.joints, report.joints_raw, report.noise_std_scaled, report.n_singular_noise_rule
+    realisability, payload, spring, measured_friction = report.realisability, report.payload, report.spring, report.measured_friction
     payload_estimate_kg = None if payload is None else payload.mass
-    spring = {name: parameter_estimate(robot.parameter_names, p, ident.covariance_, robot.p_prior, name)
-              for name, group in zip(robot.parameter_names, robot.parameter_groups) if group == "spring"}
     filters = [{"record": rec.label, **rec.filter.as_dict()} for rec in records]
     summary = {
         "robot": robot.name,
@@ -197,7 +180,7 @@ def run_identify(
         "payload": None if payload is None else payload.as_dict(),
         "spring": spring,
         "samples": int(problem.n_samples),
-        "rows_after_decimation": int(combined.n_rows // N),
+        "rows_after_decimation": int(solution.combined.n_rows // N),
         "derivatives": sorted({s.method for s in samples}),
         "averaged": [s.n_averaged for s in samples],
         "realisable_links": [r.link for r in realisability if r.realisable],

@@ -1,6 +1,10 @@
 """The identification solve of an accumulated problem, as one call (thesis 4.3), and what it says about
 the payload and the counterbalance.
 
+:func:`identify_records`: records -> the filtered problem of every candidate friction mode
+(:func:`~rx90.model.identification.problem.build_problem`), the measured friction magnitudes as
+weighted rows, the solve (:func:`identify_parameters`) and its residuals, payload, spring and
+realisability: what ``rx90 identify`` reports, in one call.
 :func:`identify_parameters`: the friction law at reversals and the number of singular values by
 time-block cross-validation (:func:`select_model`), the scaled truncated SVD with null-space shaping
 toward the priors (4.56-4.60, :class:`~rx90.model.identification.solvers.TruncatedSVDIdentifier`),
@@ -20,9 +24,9 @@ import numpy as np
 
 from rx90.model.arm.robot import body_parameters
 from rx90.model.identification.consistent import ConsistentIdentifier, constraint_layout
-from rx90.model.identification.problem import mode_label
+from rx90.model.identification.problem import build_problem, mode_label, raw_residuals
 from rx90.model.identification.solvers import (ZERO_PRIOR_SCALE, TruncatedSVDIdentifier, choose_rank,
-                                               cross_validated_rank)
+                                               cross_validated_rank, link_realisability)
 
 #: Friction at velocity reversals compared by default (thesis 3.68-3.70): (model, factor on the
 #: config's LuGre bristle stiffness c0); the held-out residual of the reversal blocks decides.
@@ -183,3 +187,60 @@ def parameter_estimate(names, p: np.ndarray, covariance: np.ndarray, prior: np.n
     var = float(np.asarray(covariance, float)[k, k])
     return {"value": float(p[k]), "std": float(np.sqrt(var)) if np.isfinite(var) and var >= 0 else None,
             "prior": float(prior[k])}
+
+
+@dataclass
+class IdentificationReport:
+    """:func:`identify_records`'s result: the solve, the problem, the residuals per joint (filtered
+    rows and raw rate), the noise estimate and the 10 s rule's r, each link's realisability, the
+    payload (:func:`payload_estimate`), the spring parameters and the measured friction magnitudes."""
+
+    solution: Identification
+    problem: object
+    joints: list[dict]
+    joints_raw: list[dict]
+    noise_std_scaled: float | None
+    n_singular_noise_rule: int | None
+    realisability: list
+    payload: PayloadEstimate | None
+    spring: dict
+    measured_friction: dict | None
+
+
+def identify_records(robot, records, modes, *, friction_std: np.ndarray | None = None, target: np.ndarray | None = None,
+                     n_singular: int | None = None, threshold: float = 10.0, method: str = "consistent",
+                     row_scaling: str = "measured", n_time_blocks: int = CV_BLOCKS, progress=None) -> IdentificationReport:
+    """Identify ``robot``'s parameters from ``records`` (:class:`~rx90.model.identification.problem.Record`).
+
+    ``modes``: the candidate friction laws at reversals; ``friction_std`` (per linear friction
+    parameter, NaN where unknown): the Stribeck fit's standard errors, whose magnitudes
+    (``robot.friction.linear_values``) join the torque rows as measured values
+    (:meth:`~rx90.model.identification.problem.Problem.add_measured_values`); ``row_scaling``
+    (:func:`~rx90.model.identification.problem.row_scaling_of`); the rest as :func:`identify_parameters`.
+    """
+    if progress:
+        progress(f"building the filtered regressor ({', '.join(mode_label(m) for m in modes)} friction at reversals)")
+    problem = build_problem(robot, records, modes, n_time_blocks=n_time_blocks, progress=progress, row_scaling=row_scaling)
+    measured = None
+    if friction_std is not None and np.any(np.isfinite(friction_std)):
+        n_rigid = robot.n_parameters - friction_std.size
+        known = np.flatnonzero(np.isfinite(friction_std))
+        values = robot.friction.linear_values
+        problem.add_measured_values(n_rigid + known, values[known], friction_std[known], prior=robot.p_prior,
+                                    zero_scale=robot.zero_prior_scale)
+        measured = {robot.parameter_names[n_rigid + i]: {"value": float(values[i]), "std": float(friction_std[i])}
+                    for i in known}
+    solution = identify_parameters(robot, problem, target=target, n_singular=n_singular, threshold=threshold,
+                                   method=method, progress=progress)
+    mode, ident, p = solution.mode, solution.svd, solution.parameters
+    noise = None if problem.noise_variance_scaled is None else float(np.sqrt(problem.noise_variance_scaled / solution.combined.n_rows))
+    rule_r = None if noise is None else int(np.sum(ident.singular_values_[: ident.rank_] >= threshold * noise))
+    n_links = len(robot.config.links)
+    names = list(robot.parameter_names)
+    return IdentificationReport(
+        solution, problem, problem.joint_residuals(mode, p), raw_residuals(robot, records, mode, p), noise, rule_r,
+        [link_realisability(p[10 * k : 10 * k + 10], k + 1) for k in range(n_links)],
+        payload_estimate(robot, p, ident.covariance_, ident.identifiable_),
+        {name: parameter_estimate(names, p, ident.covariance_, robot.p_prior, name)
+         for name, group in zip(names, robot.parameter_groups) if group == "spring"},
+        measured)
