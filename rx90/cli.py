@@ -529,8 +529,9 @@ def identify(
     cutoff: Optional[float] = typer.Option(None, "--cutoff", help="Cut-off (Hz) of the parallel low-pass on torques and regressor (default: 5 x the motion's band)."),
     decimate: Optional[int] = typer.Option(None, "--decimate", help="Decimation after the parallel filter (default: as far as the cut-off allows)."),
     window: list[str] = typer.Option([], "--window", help="START:END in seconds; repeat for several. Each window is a record of its own."),
-    row_scaling: str = typer.Option("measured", "--row-scaling", help="Row balance of the joints (thesis 4.67): measured (1/rms of each joint's "
-                                                                  "measured torque) or max_joint_torque (the config's drive limits, thesis 4.68)."),
+    row_scaling: Optional[str] = typer.Option(None, "--row-scaling", help="Row balance of the joints (thesis 4.67): max_joint_torque (the config's "
+                                                                        "drive limits, thesis 4.68) or measured (1/rms of each joint's measured torque); "
+                                                                        "default: the config's drive.identification_row_scaling."),
     out: Path = typer.Option(Path("artefacts/identify"), "--out", help="Folder for params.parquet, svd.h5 and figures."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,

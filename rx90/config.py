@@ -299,6 +299,10 @@ class Drive(_Strict):
     motor_constant: list[TorqueConstant] = _six("k_m [N·m/A], motor side")
     max_current: list[Current] = _six("i_max [A]")
     max_joint_torque: list[Torque] = _six("T_max [N·m], joint side")
+    #: How identification balances the six joints' rows (thesis 4.67): "max_joint_torque" (4.68, by
+    #: T_max, where the drive limits give each axis's torque range) or "measured" (by the rms of each
+    #: joint's measured torque, where T_max is one estimate shared by axes whose torques differ).
+    identification_row_scaling: Literal["max_joint_torque", "measured"] = "max_joint_torque"
 
     @field_validator("gear_ratio")
     @classmethod

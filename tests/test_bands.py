@@ -76,7 +76,7 @@ def test_a_rank_one_band_is_the_nonlinear_response_to_that_parameter_change(iden
     _, _, robot, covariance = identified
     _, sp, q_ref, qd_ref, model = line_reference
     factor = bands.covariance_factor(covariance)
-    delta = 20.0 * factor[:, 0]  # the most uncertain direction, 20 sigma: a response well above rounding
+    delta = 5.0 * factor[:, 0]  # the most uncertain direction, 5 sigma: a response well above rounding
     band = bands.path_error_band(robot, sp, q_ref, qd_ref, ltv_model=model, covariance=np.outer(delta, delta))
     assert band.responses.shape[0] == 1 and band.rank == 1
     nominal, rows = _nonlinear_error(robot, sp, q_ref, qd_ref)

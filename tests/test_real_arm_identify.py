@@ -69,15 +69,18 @@ def test_lowpass_and_decimation_change_only_the_comparison_not_the_derivatives(r
 
 
 def test_rows_are_balanced_by_the_measured_torques_not_the_drive_limits(runs):
-    """Thesis 4.67: each joint's rows scaled by 1/rms of its measured torque (default), so every joint's
-    scaled torque has unit rms; the KR 300's drive limits (one 12-13 kN·m on every axis) would weight
-    joint 4 (rms 0.18 kN·m) 13 times below joint 2 (2.2 kN·m)."""
+    """Thesis 4.67: the KR 300's config balances each joint's rows by 1/rms of its measured torque, so
+    every joint's scaled torque has unit rms; its drive limits (one 12-13 kN·m estimate on every
+    axis) would weight joint 4 (rms 0.18 kN·m) 13 times below joint 2 (2.2 kN·m). The RX90B keeps
+    the thesis's T_max (4.68)."""
     from rx90.model.identification.problem import row_scaling_of
 
     files, _ = runs
     robot = load_robot(KR300)
+    assert robot.config.drive.identification_row_scaling == "measured"
+    assert load_robot(ROOT / "configs" / "robots" / "rx90b.yaml").config.drive.identification_row_scaling == "max_joint_torque"
     records, _ = records_of(robot, [files["run_A"]])
-    scale = row_scaling_of(robot, records)
+    scale = row_scaling_of(robot, records, robot.config.drive.identification_row_scaling)
     np.testing.assert_allclose(np.sqrt(np.mean((records[0].tau * scale) ** 2, axis=0)), 1.0, rtol=1e-12)
     np.testing.assert_array_equal(row_scaling_of(robot, records, "max_joint_torque"), 1.0 / robot.max_joint_torque)
     drive = np.sqrt(np.mean((records[0].tau / robot.max_joint_torque) ** 2, axis=0))

@@ -65,6 +65,11 @@ drive:
   # [est] u x 50 N m (para.torque_amp_limit); KUKA publishes no motor torque limits. The logs reach
   # about 20 N m motor side.
   max_joint_torque: [12842.9, 13371.4, 12616.7, 11050.0, 11981.0, 7716.2]
+  # The limits above are one estimate (50 N m) for motors of two sizes (rotor inertias 0.0118 and
+  # 0.00173 kg m^2), not the axes' torque ranges: the logs' rms torques differ 13x between axes 2
+  # and 4 where these differ 1.2x. Identification balances the joints by the measured torques
+  # instead (thesis 4.67; by T_max, 4.68, it left joint 4's friction at its prior).
+  identification_row_scaling: measured
 
 spring:
   # [doc] counterbalance file: a Bucher Hydraulics hydropneumatic cylinder between link 1 and link 2.

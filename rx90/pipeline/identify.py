@@ -71,7 +71,7 @@ def run_identify(
     windows: Sequence[tuple[float, float]] | None = None,
     method: str = "consistent",
     friction_magnitudes: str = "combined",
-    row_scaling: str = "measured",
+    row_scaling: str | None = None,
     force: bool = False,
     figures: bool = True,
     command: str = "rx90 identify",
@@ -102,8 +102,9 @@ def run_identify(
     closed loop with them (issue #17).
 
     ``row_scaling``: how the six joints' rows are balanced (4.67-4.68,
-    :func:`~rx90.model.identification.problem.row_scaling_of`): "measured" (default, 1/rms of each
-    joint's measured torque) or "max_joint_torque" (the config's drive limits, as the thesis).
+    :func:`~rx90.model.identification.problem.row_scaling_of`): "max_joint_torque" (the config's drive
+    limits, as the thesis) or "measured" (1/rms of each joint's measured torque); default the robot
+    config's ``drive.identification_row_scaling``.
     """
     if method not in IDENTIFY_METHODS:
         raise Rx90Error(f"method must be one of {list(IDENTIFY_METHODS)}, got {method!r}", field="--method")
@@ -128,6 +129,7 @@ def run_identify(
         return IdentifyResult(params_path, svd_path, [Path(p) for p in summary.get("figures", [])], summary, skipped=True)
 
     robot = robot_from_params(robot_path, None)
+    row_scaling = robot.config.drive.identification_row_scaling if row_scaling is None else row_scaling
     friction_std = None
     if friction is not None:
         robot = robot.with_friction(load_friction(friction))

@@ -209,7 +209,7 @@ class IdentificationReport:
 
 def identify_records(robot, records, modes, *, friction_std: np.ndarray | None = None, target: np.ndarray | None = None,
                      n_singular: int | None = None, threshold: float = 10.0, method: str = "consistent",
-                     row_scaling: str = "measured", n_time_blocks: int = CV_BLOCKS, progress=None) -> IdentificationReport:
+                     row_scaling: str = "max_joint_torque", n_time_blocks: int = CV_BLOCKS, progress=None) -> IdentificationReport:
     """Identify ``robot``'s parameters from ``records`` (:class:`~rx90.model.identification.problem.Record`).
 
     ``modes``: the candidate friction laws at reversals; ``friction_std`` (per linear friction

@@ -9,7 +9,7 @@ each record and each candidate friction model at reversals (``modes``: "switchin
 2. builds the regressor (4.29) block by block (overlapping blocks, :func:`filter_blocks`),
 3. passes the torque and every regressor column through the same zero-phase low-pass and
    decimation (:class:`~rx90.model.identification.parallel_filter.ParallelFilter`, Gautier's parallel filtering),
-4. scales the rows per joint (4.67; by default 1/rms of its measured torque, :func:`row_scaling_of`) and accumulates them, per *time block* of the
+4. scales the rows per joint (4.67: by 1/T_max, or 1/rms of its measured torque, :func:`row_scaling_of`) and accumulates them, per *time block* of the
    record, into running QR factors (:class:`~rx90.model.identification.solvers.RunningLeastSquares`),
 5. keeps per-joint Gram statistics of the filtered rows, so that per-joint residuals of any
    parameter vector follow without the samples, and a thinned copy of the filtered rows for the
@@ -172,11 +172,11 @@ def _reverses(qd: np.ndarray, threshold: float) -> bool:
 ROW_SCALINGS = ("measured", "max_joint_torque")
 
 
-def row_scaling_of(robot, records: list[Record], row_scaling: str = "measured") -> np.ndarray:
+def row_scaling_of(robot, records: list[Record], row_scaling: str = "max_joint_torque") -> np.ndarray:
     """(6,) the row scale L of (4.67)-(4.68), per joint [1/N·m].
 
-    The thesis balances the six joints' signals by their maximum torques (4.68). "max_joint_torque":
-    the config's drive limits ``robot.max_joint_torque``, as the thesis. "measured" (default): the
+    The thesis balances the six joints' signals by their maximum torques (4.68). "max_joint_torque"
+    (default): the config's drive limits ``robot.max_joint_torque``, as the thesis. "measured": the
     rms of each joint's measured torque over the records, so that every joint enters with its
     *relative* residual, the figure of merit per joint. The two agree where the drives are sized
     to the torques the excitation reaches; they do not on an arm whose drives share one limit while
@@ -195,7 +195,7 @@ def row_scaling_of(robot, records: list[Record], row_scaling: str = "measured") 
 
 
 def build_problem(robot, records: list[Record], modes: list[tuple[str, float]], *, n_time_blocks: int = 8,
-                  block_samples: int = BLOCK_SAMPLES, progress=None, row_scaling: str = "measured") -> Problem:
+                  block_samples: int = BLOCK_SAMPLES, progress=None, row_scaling: str = "max_joint_torque") -> Problem:
     """Accumulate the filtered, decimated, row-scaled problem of ``records`` for each friction ``mode``.
 
     Rows are scaled per joint by :func:`row_scaling_of` (``row_scaling``, thesis 4.67).
