@@ -31,6 +31,8 @@ from rx90.pipeline.report import quote_in_readme  # noqa: E402
 
 README_BEGIN = "<!-- real-arm:begin (written by `make real-arm`; do not edit) -->"
 README_END = "<!-- real-arm:end -->"
+FRONT_BEGIN = "<!-- real-arm-front:begin (written by `make real-arm`; do not edit) -->"
+FRONT_END = "<!-- real-arm-front:end -->"
 
 
 def _read(path: Path) -> dict:
@@ -103,16 +105,63 @@ def markdown(summary: dict) -> str:
         if loop.get("torque_ratio"):
             lines.append(_row("motor torque through the loop, relative rms", loop["torque_ratio"]))
         lines.append("")
+    ident = summary.get("identification") or {}
+    payload, spring = ident.get("payload") or {}, (ident.get("spring") or {})
+    facts = []
+    if "mass_kg" in payload:
+        com = payload.get("com_m") or [float("nan")] * 3
+        com_std = payload.get("com_std_m") or [float("nan")] * 3
+        facts.append(f"payload {payload['mass_kg']:.1f} ± {payload.get('mass_std_kg', float('nan')):.1f} kg "
+                     f"(prior {payload.get('mass_prior_kg', float('nan')):.0f} kg"
+                     + ("; not identifiable from one experiment, set by the prior and the constraints" if not payload.get("identifiable", True) else "")
+                     + f"), centre of mass {1e3 * com[2]:.1f} ± {1e3 * com_std[2]:.1f} mm along the flange axis")
+    for name, entry in spring.items():
+        if isinstance(entry, dict) and "value" in entry:
+            facts.append(f"{name} {entry['value']:.3f} ± {entry.get('std', float('nan')):.3f} (prior {entry.get('prior', float('nan')):.3g})")
+    if "realisable_links" in ident:
+        facts.append(f"physically consistent links {ident['realisable_links']}")
+    if facts:
+        lines += ["Identified on the fitted run: " + "; ".join(facts) + ".", ""]
     d = summary.get("diagnosis")
     if d and d.get("conclusion"):
-        lines.append(f"Diagnosis with the counterbalance left out of the config: {d['conclusion']}.")
+        before, after = d.get("residual_rms_before") or [], d.get("residual_rms_after") or []
+        shrink = (f"; joint 2's residual {before[1]:.0f} -> {after[1]:.0f} N·m ({before[1] / after[1]:.1f}x smaller)"
+                  if len(before) > 1 and len(after) > 1 and after[1] > 0 else "")
+        lines += [f"Diagnosis of the fitted run with the counterbalance left out of the config: {d['conclusion']}{shrink}.", ""]
+    per_joint = ((summary.get("flexibility") or {}).get("link_encoders") or {}).get("per_joint") or []
+    parts = []
+    for entry in per_joint:
+        k, std, published = entry.get("stiffness_Nm_per_rad"), entry.get("stiffness_std_Nm_per_rad"), entry.get("published_Nm_per_rad")
+        text = f"axis {entry.get('joint')}: " + (f"{k:.3g} ± {std:.2g}" if k else "no significant estimate")
+        text += f", encoder lag {entry.get('lag_ms', float('nan')):.2f} ms"
+        if published:
+            text += f" (published {published:.3g}, {entry.get('published_off_by_std', float('nan')):+.1f} std of the compliance away)"
+        prediction = entry.get("prediction") or {}
+        if "rms_residual_urad" in prediction:
+            text += f"; the other run's deflection predicted to {prediction['rms_residual_urad']:.0f} of {prediction.get('rms_deflection_urad', float('nan')):.0f} µrad rms"
+        parts.append(text)
+    if parts:
+        lines.append("Transmission stiffness from the link-side encoders [N·m/rad], fitted on the fitted run: " + "; ".join(parts) + ".")
     return "\n".join(lines).rstrip() + "\n"
+
+
+def front_markdown(summary: dict) -> str:
+    """Two lines for the front page: what identification buys on the other run, and the closed loop."""
+    ratio = summary["validation"]["ratio_priors_over_identified"]["decimated"]
+    lines = ["- torque residual of the CAD priors over the identified model's, on the run not fitted (10x decimated), "
+             "joints 1-6: " + " / ".join(f"{r:.2f}" for r in ratio)]
+    loop = summary.get("closed_loop")
+    if loop:
+        lines.append("- closed-loop following error from the reference alone, rms(predicted - measured) / rms(measured): "
+                     + " / ".join(f"{r:.2f}" for r in loop["following_error_ratio"]))
+    return "\n".join(lines) + "\n"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--artefacts", type=Path, default=ROOT / "artefacts" / "real_arm")
     parser.add_argument("--readme", type=Path, default=None, help="quote the numbers in this file's real-arm block")
+    parser.add_argument("--front", type=Path, default=None, help="quote two lines in this file's real-arm-front block")
     args = parser.parse_args()
     try:
         summary = collect(args.artefacts)
@@ -122,6 +171,8 @@ def main() -> None:
                 temporary.write_text(content, encoding="utf-8")
         if args.readme is not None:
             quote_in_readme(args.readme, text, begin=README_BEGIN, end=README_END)
+        if args.front is not None:
+            quote_in_readme(args.front, front_markdown(summary), begin=FRONT_BEGIN, end=FRONT_END)
     except Rx90Error as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(2) from None
