@@ -209,7 +209,8 @@ $(OUT)/report.html: $(OUT)/validate/validation.json $(OUT)/diagnose/diagnosis.js
 # The real KUKA KR 300 R2500 ultra with 200 kg (data/kuka_kr300, TU Kaiserslautern, MIT; issue 28): its
 # controller's logs imported, the model identified on run A, validated on run B (and the config's CAD
 # priors beside it), the cabinet fitted on run A and run B's following error predicted from its
-# reference alone, the counterbalance found by diagnose on a config without it, the transmission stiffness of
+# reference alone, the counterbalance found by diagnose on a config without it (and nothing named by the
+# identified model with it on the other run), the transmission stiffness of
 # axes 1-3 from the link-side encoders (against the authors' published values), and the report.
 # `make real-arm VALIDATION=FILE.mat` validates and predicts another run of the same kind instead of B.
 KR300 := configs/robots/kr300.yaml
@@ -235,6 +236,7 @@ real-arm: $(STAMP)
 	$(PY) -c "import sys, yaml; c = yaml.safe_load(open(sys.argv[1])); c.pop('spring'); yaml.safe_dump(c, open(sys.argv[2], 'w'), sort_keys=False)" \
 	  $(KR300) $(REAL)/kr300_without_counterbalance.yaml
 	$(RX90) diagnose --robot $(REAL)/kr300_without_counterbalance.yaml --data $(FIT_LOG) --out $(REAL)/diagnose
+	$(RX90) diagnose --robot $(KR300) --params $(REAL)/identify/params.parquet --data $(PREDICT_LOG) --out $(REAL)/diagnose_complete
 	$(RX90) fit-flexibility --robot $(KR300) --data $(FIT_LOG) --predict $(PREDICT_LOG) --published 4.58e6,7.52e6,4.10e6 \
 	  --out $(REAL)/flexibility
 	$(PY) benchmarks/real_arm_summary.py --artefacts $(REAL) --readme docs/real_arm.md --front README.md

@@ -76,6 +76,9 @@ def collect(artefacts: Path) -> dict:
     if diagnosis.is_file():
         d = _read(diagnosis)
         summary["diagnosis"] = {key: d.get(key) for key in ("conclusion", "residual_rms_before", "residual_rms_after")}
+    complete = artefacts / "diagnose_complete" / "diagnosis.json"
+    if complete.is_file():
+        summary["diagnosis_complete_model"] = {"conclusion": _read(complete).get("conclusion")}
     stiffness = _one(artefacts / "flexibility", "*.json")
     if stiffness is not None:
         summary["flexibility"] = {k: v for k, v in _read(stiffness).items() if not str(k).startswith("rx90.")}
@@ -128,6 +131,9 @@ def markdown(summary: dict) -> str:
         shrink = (f"; joint 2's residual {before[1]:.0f} -> {after[1]:.0f} N·m ({before[1] / after[1]:.1f}x smaller)"
                   if len(before) > 1 and len(after) > 1 and after[1] > 0 else "")
         lines += [f"Diagnosis of the fitted run with the counterbalance left out of the config: {d['conclusion']}{shrink}.", ""]
+    complete = summary.get("diagnosis_complete_model")
+    if complete and complete.get("conclusion"):
+        lines += [f"Diagnosis of the predicted run by the identified model, counterbalance included: {complete['conclusion']}.", ""]
     per_joint = ((summary.get("flexibility") or {}).get("link_encoders") or {}).get("per_joint") or []
     parts = []
     for entry in per_joint:

@@ -557,13 +557,13 @@ def test_identify_combines_the_stribeck_fits_friction_magnitudes(virtual, tmp_pa
     """identify with friction/1 takes its magnitudes and standard errors as measured values (default
     "combined"); "free" leaves them to the torques (thesis 4.28). Either way the summary says which."""
     from rx90.pipeline.identify import run_identify
-    from rx90.pipeline.models import load_friction, load_friction_standard_errors
+    from rx90.pipeline.models import read_friction
 
     summary = load_json(virtual["root"] / "identify" / "identify.summary.json")
     assert summary["friction_magnitudes"] == "combined"
     measured = summary["friction_measured"]
-    friction = load_friction(virtual["friction"])
-    std = load_friction_standard_errors(virtual["friction"], friction)
+    friction_file = read_friction(virtual["friction"])
+    friction, std = friction_file.friction, friction_file.standard_errors()
     names = [n for n in summary["identifiable"] + summary["not_identifiable"] if n.startswith(("T_aBL", "c_v", "T_vl"))]
     assert sorted(measured) == sorted(names)  # every magnitude the Stribeck fit measured
     assert [m["value"] for m in measured.values()] == pytest.approx(list(friction.linear_values))

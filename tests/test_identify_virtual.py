@@ -99,7 +99,7 @@ def truth_residual(measurement, robot_path, filters):
     from rx90.model.identification.parallel_filter import ParallelFilter
     from rx90.model.identification.problem import build_problem
     from rx90.model.arm.robot import load_robot
-    from rx90.pipeline.identify import PRESLIDING_CANDIDATES
+    from rx90.model.identification.estimate import PRESLIDING_CANDIDATES
     from rx90.pipeline.measure import truth_path_for
     from rx90.pipeline.measurements import records_of
     from rx90.pipeline.models import friction_from_records

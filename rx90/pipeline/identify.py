@@ -4,7 +4,7 @@ identify: measurement/1 file(s) (or time windows of them) + robot config (+ fric
 nonlinear friction parameters) -> records with their parallel filter
 (:func:`rx90.pipeline.measurements.records_of`) -> the filtered, decimated regressor (4.29) of every
 candidate friction law at reversals, accumulated in time blocks (:func:`rx90.model.identification.problem.build_problem`)
--> friction law and rank by time-block cross-validation (:func:`select_model`) -> scaled truncated
+-> friction law and rank by time-block cross-validation (:func:`rx90.model.identification.estimate.select_model`) -> scaled truncated
 SVD with null-space shaping (:class:`~rx90.model.identification.solvers.TruncatedSVDIdentifier`), then by
 default the physically consistent estimate (:class:`~rx90.model.identification.consistent.ConsistentIdentifier`)
 -> params/1, svd/1 (HDF5, with the covariance) and figures (figs 4.6, 4.7, 4.9, 4.10, 4.13).
@@ -23,14 +23,13 @@ import numpy as np
 from rx90.artefacts import Provenance, is_up_to_date, load_json, save_hdf5, save_json
 from rx90.errors import Rx90Error
 from rx90.pipeline.figures import finish_figure, pyplot
-from rx90.model.identification.estimate import (CV_BLOCKS, IDENTIFY_METHODS, PRESLIDING_CANDIDATES,  # noqa: F401 (API)
-                                                identify_records, select_model)  # noqa: F401 (API)
+from rx90.model.identification.estimate import CV_BLOCKS, IDENTIFY_METHODS, PRESLIDING_CANDIDATES, identify_records
 from rx90.model.identification.solvers import TruncatedSVDIdentifier
 from rx90.model.identification.problem import build_problem, mode_label, raw_residuals
 from rx90.model.arm.robot import Robot, friction_warnings, load_robot
 from rx90.model.identification.parallel_filter import ParallelFilter
 from rx90.pipeline.measurements import records_of
-from rx90.pipeline.models import (load_appended_effects, load_friction, load_friction_standard_errors, load_params,
+from rx90.pipeline.models import (load_appended_effects, load_params, read_friction,
                                   model_presliding, params_vector, presliding_mode, robot_from_params, save_params)
 from rx90.schemas import PARAMS, SVD, VALIDATION
 
@@ -132,9 +131,10 @@ def run_identify(
     row_scaling = robot.config.drive.identification_row_scaling if row_scaling is None else row_scaling
     friction_std = None
     if friction is not None:
-        robot = robot.with_friction(load_friction(friction))
+        friction_file = read_friction(friction)  # one read: the models and their standard errors
+        robot = robot.with_friction(friction_file.friction)
         if combine:
-            friction_std = load_friction_standard_errors(friction, robot.friction)
+            friction_std = friction_file.standard_errors(robot.friction)
     target = None
     if shape_toward is not None:
         df, _ = load_params(shape_toward)

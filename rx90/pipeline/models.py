@@ -8,6 +8,7 @@ the effects a diagnosis appended to a params/1 model, flexibility/1 and ltv/2 (r
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -30,34 +31,46 @@ FRICTION_SCHEMA = FRICTION.id
 FLEXIBILITY_SCHEMA = FLEXIBILITY.id
 
 
-def load_friction(path: str | Path) -> JointFriction:
-    """Friction models from a friction/1 file (the tribological fits)."""
+@dataclass(frozen=True)
+class FrictionFile:
+    """A friction/1 file read once: its friction models and, per model, the Stribeck fit's row (for the
+    ``<field>_std`` standard errors of the magnitudes)."""
+
+    path: Path
+    friction: JointFriction
+    rows: dict[str, dict]
+
+    def standard_errors(self, friction: JointFriction | None = None) -> np.ndarray:
+        """Standard errors of ``friction``'s magnitudes (``linear_names`` order; default the file's own
+        models) from the ``<field>_std`` columns; NaN where the file has none."""
+        out = []
+        for key, model in (friction or self.friction).models.items():
+            for name in model.linear_names:
+                value = self.rows.get(key, {}).get(f"{name}_std")
+                out.append(float(value) if value is not None and np.isfinite(value) and value > 0 else np.nan)
+        return np.array(out, float)
+
+
+def read_friction(path: str | Path) -> FrictionFile:
+    """The friction/1 file (the tribological fits), read and checked once."""
     path = Path(path)
     df, _ = load_table(path, FRICTION_SCHEMA, required_columns=FRICTION.required)
+    rows = {str(row["model"]): row for row in df.to_dict("records")}
     models = {}
-    for row in df.to_dict("records"):
+    for key, row in rows.items():
         try:
-            models[str(row["model"])] = model_from_dict(row)
+            models[key] = model_from_dict(row)
         except Rx90Error as exc:
-            raise Rx90Error(f"model {row['model']}: {exc.message}", file=path, field=exc.field) from None
+            raise Rx90Error(f"model {key}: {exc.message}", file=path, field=exc.field) from None
     try:
-        return JointFriction(models)
+        return FrictionFile(path, JointFriction(models), rows)
     except Rx90Error as exc:
         raise Rx90Error(exc.message, file=path, field="model") from None
 
 
-def load_friction_standard_errors(path: str | Path, friction: JointFriction) -> np.ndarray:
-    """The standard errors of ``friction``'s magnitudes (``linear_names`` order) from friction/1's
-    ``<field>_std`` columns (the Stribeck fit's); NaN where the file has none."""
-    path = Path(path)
-    df, _ = load_table(path, FRICTION_SCHEMA, required_columns=FRICTION.required)
-    rows = {str(row["model"]): row for row in df.to_dict("records")}
-    out = []
-    for key, model in friction.models.items():
-        for name in model.linear_names:
-            value = rows.get(key, {}).get(f"{name}_std")
-            out.append(float(value) if value is not None and np.isfinite(value) and value > 0 else np.nan)
-    return np.array(out, float)
+def load_friction(path: str | Path) -> JointFriction:
+    """Friction models from a friction/1 file (the tribological fits)."""
+    return read_friction(path).friction
 
 
 def friction_to_records(friction: JointFriction) -> list[dict]:
