@@ -83,6 +83,28 @@ def test_setpoint_delay_lags_the_motion_by_its_periods():
     assert np.max(np.abs(q2[:2] - q_ref[0])) < 1e-12  # at rest at the first set-point before (rest feed-forward)
 
 
+def test_reference_at_rest_holds_without_chatter():
+    """A reference that rests, then moves: the spline tangent rings at 1e-40 rad/s on the rest, which the
+    sliding law's sign turned into the full breakaway torque switching every set-point (900 N·m on
+    axis 1, measured before the fade). With the feed-forward's friction faded in, the arm holds still:
+    the torque at rest is the gravity-and-spring holding torque, constant, and the arm does not move."""
+    robot = robot_from_params(ROBOT, None)
+    t = np.arange(0, 1.0, 0.004)
+    s = np.clip((t - 0.4) / 0.6, 0.0, 1.0)
+    q_ref = np.radians([0, -90, 90, 0, 0, 0]) + 0.05 * (s**3 * (10 - 15 * s + 6 * s**2))[:, None] * np.ones(6)
+    qd = tr.CubicSpline(t, q_ref, axis=0)(t, 1)
+    assert 0 < np.max(np.abs(qd[:50])) < 1e-20  # the ringing is there
+    p = tr.predict_trajectory(robot, t, q_ref, controller={"torque_feedforward": "model", "acceleration_feedforward": "off",
+                                                           "k_tff": 0.9})
+    rest = slice(0, 90)  # t < 0.36 s
+    holding = robot.holding_torque(q_ref[0])
+    assert np.all(np.ptp(p.tau[rest], axis=0) < 1e-3 * (1.0 + np.abs(holding)))
+    # k_tff = 0.9 leaves 10 % of gravity to the P-P loop (no integrator): the arm rests, still, at its sag
+    sag = q_ref[0] - tr.resting_pose(robot, q_ref[0], p.controller)
+    assert np.max(np.abs(sag[1:3])) > 1e-3  # rad: the sag is there (5 and 7 mrad on axes 2, 3)
+    assert np.max(np.abs(p.e[rest] - sag)) < 1e-6
+
+
 def test_bad_controller_option_is_one_line_error():
     robot = robot_from_params(ROBOT, None)
     with pytest.raises(Rx90Error, match="torque_feedforward"):

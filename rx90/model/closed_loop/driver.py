@@ -55,6 +55,12 @@ RECORDED_TRANSMISSION_SIGNALS = {
     "transmission_torque": "transmission.transmission_torque",
 }
 _MODEL_WIDE = {"presliding_state"}
+#: fade-in of the friction in the model torque feed-forward, tanh(s |q_r'|) [s/rad]: full friction above
+#: about 2 mrad/s, none on a reference at rest (the KR 300 authors fade their Coulomb feed-forward as
+#: tanh(s q_r') with para.s_f_ff = 10 s/rad; on run A s = 10, 30, 100, 1000, 1e5 leave following-error
+#: ratios 1.44 1.74 2.74 / 1.30 1.20 1.73 / 1.10 1.03 1.18 / 0.98 1.01 1.01 / 1.67 1.01 0.98 on joints
+#: 1-3 at k_tff = 1 with the parameters identified on run A: 1000 is kept)
+FEEDFORWARD_FRICTION_SCALE = 1000.0
 
 
 @dataclasses.dataclass(eq=False)
@@ -384,10 +390,17 @@ def _check_reference(q_ref, t_ref, qd_ref, settings: ControllerSettings):
 def model_feedforward_current(robot: Robot, phi_i: np.ndarray, phid_i: np.ndarray, phidd_i: np.ndarray) -> np.ndarray:
     """The model's torque feed-forward as currents (n, 6) [A]: tau_ff = M^N(q_r) q_r'' + c(q_r, q_r') + g(q_r) +
     spring(q_r) + friction(q_r') (thesis 4.12, sliding friction 3.48 by the switching law 3.68) along
-    the interpolated joint reference q_r = T^-1 phi_i, then i = (T^T K^(m))^-1 tau_ff (2.6)."""
+    the interpolated joint reference q_r = T^-1 phi_i, then i = (T^T K^(m))^-1 tau_ff (2.6).
+
+    The friction part is faded in as tanh(s |q_r'|), s = ``FEEDFORWARD_FRICTION_SCALE`` [s/rad]: the
+    sliding law's sign at q_r' = 0 is discontinuous, so a reference at rest (a spline's 1e-43 rad/s
+    ringing) would switch the full breakaway torque (900 N·m on the KR 300's axis 1) on and off every
+    set-point, a standstill chatter no cabinet feeds."""
     T_inv = np.linalg.inv(robot.gear_matrix)
     q, qd, qdd = (np.asarray(x, float) @ T_inv.T for x in (phi_i, phid_i, phidd_i))
-    return robot.current_from_motor_torque(robot.inverse_dynamics(q, qd, qdd, friction=True))
+    rigid = robot.inverse_dynamics(q, qd, qdd, friction=False)
+    friction = robot.inverse_dynamics(q, qd, qdd, friction=True) - rigid
+    return robot.current_from_motor_torque(rigid + np.tanh(FEEDFORWARD_FRICTION_SCALE * np.abs(qd)) * friction)
 
 
 def _preset_holding(loop: ClosedLoop, robot: Robot, q0, qd0, phid_ref0, held_by_feedforward=None) -> None:

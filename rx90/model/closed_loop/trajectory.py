@@ -23,7 +23,7 @@ from scipy.interpolate import CubicSpline
 
 from rx90.errors import Rx90Error
 from rx90.model.arm.robot import Robot
-from rx90.model.closed_loop.driver import simulate
+from rx90.model.closed_loop.driver import model_feedforward_current, simulate
 
 #: the following-error limit the prediction runs with [rad]: a log's robot did not trip, so the
 #: prediction must not stop where the model is off
@@ -54,10 +54,32 @@ def predict_trajectory(robot: Robot, t: np.ndarray, q_ref: np.ndarray, *, contro
     """The closed loop (thesis 2.3-2.6, 4.12) on the set-points ``q_ref`` (N, 6) [rad] at ``t`` (N,) [s],
     from rest under control at q_ref[0], with quantisation off (a log's torque is not the DAC's)."""
     overrides = {"following_error_limit": NO_TRIP_RAD, **dict(controller or {})}
-    result = simulate(robot=robot, q_ref=q_ref, t_ref=t, qd_ref=qd_ref, controller=overrides, quantisation=False)
+    q0 = resting_pose(robot, np.asarray(q_ref, float)[0], overrides)
+    result = simulate(robot=robot, q_ref=q_ref, t_ref=t, qd_ref=qd_ref, controller=overrides, quantisation=False, q0=q0)
     q = result.at("q", t)
     return TrajectoryPrediction(t=np.asarray(t, float), e=np.asarray(q_ref, float) - q, tau=result.at("motor_torque", t),
                                 controller=overrides)
+
+
+def resting_pose(robot: Robot, q_ref0: np.ndarray, controller: Mapping | None = None) -> np.ndarray:
+    """Where the arm rests under control at the set-point q_ref0 [rad]: q_ref0 itself with a position
+    integrator; without one (``ki`` = 0, the KR 300's P-P cascade) the P loops carry what the torque
+    feed-forward does not, i_loop = i_hold - k_tff i_ff,rest [A] (thesis 2.6), at the motor position
+    error i_loop / (kv kp) [rad], so the arm rests at q0 = q_ref0 - T^-1 i_loop(q0) / (kv kp) (i_hold at q0).
+    Starting there, the simulated loop starts in its equilibrium."""
+    settings = robot.controller_settings(controller)
+    q_ref0 = np.asarray(q_ref0, float)
+    if np.any(settings.ki > 0) or np.any(settings.kv * settings.kp <= 0):
+        return q_ref0.copy()
+    held = np.zeros(6)
+    if settings.torque_feedforward == "model":
+        rest = model_feedforward_current(robot, (q_ref0 @ robot.gear_matrix.T)[None], np.zeros((1, 6)), np.zeros((1, 6)))[0]
+        held = settings.k_tff * rest
+    q0 = q_ref0.copy()
+    for _ in range(4):  # gravity at the sagged pose: a fixed point, contracting by the sag's gravity gradient
+        current = robot.current_from_motor_torque(robot.holding_torque(q0)) - held
+        q0 = q_ref0 - np.linalg.solve(robot.gear_matrix, current / (settings.kv * settings.kp))
+    return q0
 
 
 def compare(e_predicted: np.ndarray, e_measured: np.ndarray, tau_predicted: np.ndarray | None = None,
