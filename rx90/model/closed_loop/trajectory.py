@@ -30,8 +30,9 @@ from rx90.model.closed_loop.driver import model_feedforward_current, simulate
 NO_TRIP_RAD = 10.0
 #: set-point delays tried by the cabinet fit [set-point periods]
 CABINET_DELAYS = (0, 1, 2)
-#: torque feed-forward gains tried per joint by the cabinet fit [-]
-CABINET_GAINS = (0.7, 0.8, 0.9, 1.0, 1.1, 1.2, 1.3)
+#: torque feed-forward gains tried per joint by the cabinet fit [-]: from none (0, the P-P loop carries
+#: all torque) to 1.5 (the KR 300's wrist took the former grid's edge 1.3), finer around the model's 1
+CABINET_GAINS = (0.0, 0.25, 0.5, 0.75, 0.9, 1.0, 1.1, 1.25, 1.5)
 
 
 def _rms(x: np.ndarray) -> np.ndarray:
