@@ -114,7 +114,9 @@ def test_bad_controller_option_is_one_line_error():
 def test_fit_on_run_a_predict_run_b(logs, tmp_path):
     """Fit the cabinet on run A (2 s), predict run B from its reference alone. With the config's priors the
     following-error target 0.3 is out of reach (the measured error is set by KUKA's unobserved internal
-    feed-forward model); what holds: the predicted torque is as good as the priors' inverse dynamics on the
+    feed-forward model and loop; the oracle, run A's own torque residual of the identified model injected
+    as an extra torque under the fitted cabinet, still leaves 1.27 0.98 1.22 0.74 1.01 0.85 on run A,
+    full 10 s: the logged error is not this P-P loop's response to the torque the model misses); what holds: the predicted torque is as good as the priors' inverse dynamics on the
     measured motion (within 1.5x), the following-error ratio is finite and beats the plain K_pos lag on
     the joints where that lag is far off (ratio > 2), the fit is deterministic and read back by the stage."""
     import json
@@ -126,7 +128,7 @@ def test_fit_on_run_a_predict_run_b(logs, tmp_path):
     b = summary["predicted"][0]
     ratio, tau_ratio = np.array(b["following_error_ratio"]), np.array(b["torque_ratio"])
     assert ratio.shape == (6,) and tau_ratio.shape == (6,) and np.all(np.isfinite(ratio))
-    assert all(0.0 < k < 2.0 for k in summary["controller"]["k_tff"])
+    assert all(0.0 <= k <= max(tr.CABINET_GAINS) for k in summary["controller"]["k_tff"])
     lag = np.array(b["baselines"]["position_gain_lag"])
     assert np.all(ratio[lag > 2.0] < lag[lag > 2.0]) and np.any(lag > 2.0)
     # the inverse-dynamics residual of the priors on run B's measured motion, same window
