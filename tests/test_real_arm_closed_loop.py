@@ -83,6 +83,28 @@ def test_setpoint_delay_lags_the_motion_by_its_periods():
     assert np.max(np.abs(q2[:2] - q_ref[0])) < 1e-12  # at rest at the first set-point before (rest feed-forward)
 
 
+def test_reference_at_rest_holds_without_chatter():
+    """A reference that rests, then moves: the spline tangent rings at 1e-40 rad/s on the rest, which the
+    sliding law's sign turned into the full breakaway torque switching every set-point (900 N·m on
+    axis 1, measured before the fade). With the feed-forward's friction faded in, the arm holds still:
+    the torque at rest is the gravity-and-spring holding torque, constant, and the arm does not move."""
+    robot = robot_from_params(ROBOT, None)
+    t = np.arange(0, 1.0, 0.004)
+    s = np.clip((t - 0.4) / 0.6, 0.0, 1.0)
+    q_ref = np.radians([0, -90, 90, 0, 0, 0]) + 0.05 * (s**3 * (10 - 15 * s + 6 * s**2))[:, None] * np.ones(6)
+    qd = tr.CubicSpline(t, q_ref, axis=0)(t, 1)
+    assert 0 < np.max(np.abs(qd[:50])) < 1e-20  # the ringing is there
+    p = tr.predict_trajectory(robot, t, q_ref, controller={"torque_feedforward": "model", "acceleration_feedforward": "off",
+                                                           "k_tff": 0.9})
+    rest = slice(0, 90)  # t < 0.36 s
+    holding = robot.holding_torque(q_ref[0])
+    assert np.all(np.ptp(p.tau[rest], axis=0) < 1e-3 * (1.0 + np.abs(holding)))
+    # k_tff = 0.9 leaves 10 % of gravity to the P-P loop (no integrator): the arm rests, still, at its sag
+    sag = q_ref[0] - tr.resting_pose(robot, q_ref[0], p.controller)
+    assert np.max(np.abs(sag[1:3])) > 1e-3  # rad: the sag is there (5 and 7 mrad on axes 2, 3)
+    assert np.max(np.abs(p.e[rest] - sag)) < 1e-6
+
+
 def test_bad_controller_option_is_one_line_error():
     robot = robot_from_params(ROBOT, None)
     with pytest.raises(Rx90Error, match="torque_feedforward"):
@@ -92,7 +114,9 @@ def test_bad_controller_option_is_one_line_error():
 def test_fit_on_run_a_predict_run_b(logs, tmp_path):
     """Fit the cabinet on run A (2 s), predict run B from its reference alone. With the config's priors the
     following-error target 0.3 is out of reach (the measured error is set by KUKA's unobserved internal
-    feed-forward model); what holds: the predicted torque is as good as the priors' inverse dynamics on the
+    feed-forward model and loop; the oracle, run A's own torque residual of the identified model injected
+    as an extra torque under the fitted cabinet, still leaves 1.27 0.98 1.22 0.74 1.01 0.85 on run A,
+    full 10 s: the logged error is not this P-P loop's response to the torque the model misses); what holds: the predicted torque is as good as the priors' inverse dynamics on the
     measured motion (within 1.5x), the following-error ratio is finite and beats the plain K_pos lag on
     the joints where that lag is far off (ratio > 2), the fit is deterministic and read back by the stage."""
     import json
@@ -104,7 +128,7 @@ def test_fit_on_run_a_predict_run_b(logs, tmp_path):
     b = summary["predicted"][0]
     ratio, tau_ratio = np.array(b["following_error_ratio"]), np.array(b["torque_ratio"])
     assert ratio.shape == (6,) and tau_ratio.shape == (6,) and np.all(np.isfinite(ratio))
-    assert all(0.0 < k < 2.0 for k in summary["controller"]["k_tff"])
+    assert all(0.0 <= k <= max(tr.CABINET_GAINS) for k in summary["controller"]["k_tff"])
     lag = np.array(b["baselines"]["position_gain_lag"])
     assert np.all(ratio[lag > 2.0] < lag[lag > 2.0]) and np.any(lag > 2.0)
     # the inverse-dynamics residual of the priors on run B's measured motion, same window
