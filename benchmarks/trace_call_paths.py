@@ -4,7 +4,8 @@ path returns to a file it has left (issue 31's measure of "one place for each id
 Two paths, each followed from a stage's argument by taint: the argument object is tainted; a call
 into rx90's code is on the path when one of its arguments is tainted (directly, or as an element of
 a tuple, list or dict argument; a path or string argument naming the same file counts as the file);
-whatever such a call returns is tainted in turn. Attributes are not followed: a robot built with the
+whatever such a call returns is tainted in turn (a returned tuple's items and a returned record's
+fields too). Attributes are not followed: a robot built with the
 friction is not the friction. The visits are the files of those calls, consecutive calls in one file
 counted once.
 
@@ -64,8 +65,12 @@ def trace(call, tainted_object) -> list[str]:
         elif event == "return" and id(frame) in on_path:
             on_path.discard(id(frame))
             if arg is not None and not isinstance(arg, (bool, int, float, str)):
-                tainted.add(id(arg))
-                keep.append(arg)
+                # what the call produced: the returned object, a returned tuple's items and a returned
+                # record's fields (a file read into a record of its parts is still that file)
+                parts = list(arg) if isinstance(arg, tuple) else list(getattr(arg, "__dict__", {}).values())
+                for value in [arg] + [v for v in parts if not isinstance(v, (bool, int, float, str, type(None)))]:
+                    tainted.add(id(value))
+                    keep.append(value)
 
     sys.setprofile(profile)
     try:
