@@ -643,6 +643,30 @@ def validate(
         console.print(f"report: {result.report_path}")
 
 
+@app.command("export")
+@handles_errors
+def export(
+    robot: Path = RobotOption("Robot config (DH; frames, limits, drives)."),
+    urdf: Path = typer.Option(..., "--urdf", help="The URDF file to write."),
+    params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); without it the config's priors."),
+    out: Optional[Path] = OutOption,
+    as_json: bool = JsonOption,
+) -> None:
+    """Write the identified, physically consistent model as URDF: inertial parameters per link (payload in link 6),
+    rotor inertias and friction in the rx90 extension elements, <dynamics> for Pinocchio and MuJoCo."""
+    from rx90.pipeline.export import run_export
+
+    result = run_export(robot_path=robot, params=params, urdf=urdf)
+    summary = {"urdf": str(result.urdf_path), "robot": result.robot, "params": None if params is None else str(params),
+               "links": result.links}
+    write_summary(out, "export.summary.json", summary)
+    if as_json:
+        emit_json(summary)
+        return
+    console.print(f"URDF of {result.robot} ({params if params is not None else 'the config priors'}) -> {result.urdf_path}",
+                  markup=False)
+
+
 # --------------------------------------------------------------------------------------------
 # rx90 simulate
 # --------------------------------------------------------------------------------------------
