@@ -604,6 +604,8 @@ def validate(
     lowpass: Optional[float] = typer.Option(None, "--lowpass", help="Cut-off (Hz) of the low-pass on torques and regressor for the filtered residual (default: identify's rule)."),
     decimate: Optional[int] = typer.Option(None, "--decimate", help="Decimation after that low-pass (default: as far as the cut-off allows)."),
     window: list[str] = typer.Option([], "--window", help="START:END in seconds; repeat for several. Each window is a record of its own."),
+    verdict: bool = typer.Option(False, "--verdict", help="Pass/fail per joint with the reason: residual against the noise floor, "
+                                                          "bias over time blocks, parameters at the consistent estimator's bounds."),
     out: Optional[Path] = OutOption,
     as_json: bool = JsonOption,
     force: bool = ForceOption,
@@ -614,11 +616,11 @@ def validate(
 
     windows = [parse_window(w) for w in window]
     result = run_validate(robot_path=robot, params=params, data=data, out=out, bandwidth_hz=bandwidth, lowpass_hz=lowpass,
-                          decimation=decimate, windows=windows)
+                          decimation=decimate, windows=windows, verdict=verdict)
     s = result.summary
     if as_json:
         emit_json({k: s[k] for k in ("model", "joints", "joints_filtered", "joints_decimated", "validation", "filter",
-                                     "decimated_filter", "presliding")})
+                                     "decimated_filter", "presliding", "verdict") if k in s})
         return
     console.print(f"validation of {params if params is not None else 'the config priors'} on {data}")
     console.print("raw rate:")
@@ -638,6 +640,15 @@ def validate(
                           *(f"{x:.4f}" for x in (v["priors"]["decimated"][j], v["identified"]["decimated"][j])),
                           f"{v['improvement']['decimated'][j]:.2f}")
         console.print("relative rms, the config's priors against the identified model:")
+        console.print(table)
+    if "verdict" in s:
+        v = s["verdict"]
+        table = Table("joint", "verdict", "reason", box=None)
+        for row in v["joints"]:
+            table.add_row(str(row["joint"]), "pass" if row["pass"] else "fail", escape("; ".join(row["reasons"])))
+        console.print(f"verdict: {'pass' if v['pass'] else 'fail'}"
+                      + ("" if v["noise_assessed"] else " (noise floor unknown: not assessed)")
+                      + ("" if v["constraints_assessed"] else " (no consistent estimate: bounds not assessed)"))
         console.print(table)
     if out is not None:
         console.print(f"report: {result.report_path}")

@@ -28,6 +28,7 @@ from rx90.model.identification.solvers import TruncatedSVDIdentifier
 from rx90.model.identification.problem import build_problem, mode_label, raw_residuals
 from rx90.model.arm.robot import Robot, friction_warnings, load_robot
 from rx90.model.identification.parallel_filter import ParallelFilter
+from rx90.model.identification.verdict import joint_verdict, parameter_joints, parameter_uncertainty
 from rx90.pipeline.measurements import records_of
 from rx90.pipeline.models import (load_appended_effects, load_params, read_friction,
                                   model_presliding, params_vector, presliding_mode, robot_from_params, save_params)
@@ -204,6 +205,10 @@ def run_identify(
         summary["friction_magnitudes"] = "free"
     if consistency is not None:
         summary["consistency"] = consistency
+    # %σ of every identifiable parameter and the essential ones (on the training rows: rx90.model.identification.verdict)
+    summary["uncertainty"] = parameter_uncertainty(robot.parameter_names, p, ident.std_, ident.identifiable_,
+                                                   robot.p_prior if target is None else target, ident.covariance_,
+                                                   problem.filtered_stats[mode])
     provenance = Provenance.new(
         PARAMS.id, command, arguments, inputs=inputs, configs=[robot_path],
         extra=PARAMS.extra(robot=robot.name, rank=ident.rank_, n_singular=ident.n_singular_,
@@ -332,6 +337,35 @@ def _relative_rms_figure(path: Path, validation: dict, data_name: str) -> Path:
     return finish_figure(path, fig)
 
 
+def _verdict(robot: Robot, records, problem, key, p: np.ndarray, filtered: list[dict], params: Path | None) -> dict:
+    """The verdict's inputs: the noise through each record's filter (pooled over the records by their
+    kept samples, thesis 4.4's noise estimate), the filtered residual in time order, and the consistent
+    estimator's active constraints from identify.summary.json beside ``params``."""
+    noise, known, weight = np.zeros(N), True, 0.0
+    for rec in records:
+        if rec.noise_std is None:
+            known = False
+            break
+        share = min(2.0 * rec.filter.cutoff_hz / rec.sample_rate_hz, 1.0)
+        noise += len(rec) * np.asarray(rec.noise_std, float) ** 2 * share
+        weight += len(rec)
+    noise_std = np.sqrt(noise / weight) if known and weight > 0 else None
+    t, b = problem.figure["t"], problem.figure["b"]
+    residual = b - problem.figure["A"][key] @ p
+    active = None
+    source = None
+    if params is not None and (Path(params).parent / "identify.summary.json").exists():
+        source = Path(params).parent / "identify.summary.json"
+        doc = load_json(source)
+        consistency = doc.get("consistency") if isinstance(doc, dict) else None
+        if isinstance(consistency, dict):
+            active = list(consistency.get("active_constraints") or [])
+    out = joint_verdict(filtered, noise_std, t, residual, active, parameter_joints(robot))
+    out["noise_std_filtered"] = None if noise_std is None else [float(v) for v in noise_std]
+    out["constraints_from"] = None if source is None else str(source)
+    return out
+
+
 @dataclass
 class ValidateResult:
     summary: dict
@@ -365,7 +399,8 @@ def _evaluate(robot: Robot, records, mode, p: np.ndarray) -> dict:
 
 def run_validate(*, robot_path: Path, params: Path | None, data: Path, out: Path | None = None,
                  bandwidth_hz: float | None = None, lowpass_hz: float | None = None, decimation: int | None = None,
-                 windows: Sequence[tuple[float, float]] | None = None, command: str = "rx90 validate") -> ValidateResult:
+                 windows: Sequence[tuple[float, float]] | None = None, verdict: bool = False,
+                 command: str = "rx90 validate") -> ValidateResult:
     """Predicted versus measured torques of a params/1 model (or, without ``params``, the robot
     config's priors: how good is the CAD model?) on another measurement.
 
@@ -377,6 +412,11 @@ def run_validate(*, robot_path: Path, params: Path | None, data: Path, out: Path
     q̇ and q̈ are estimated the same whatever they are. With ``params`` the priors are evaluated
     beside the model (``validation.priors``). Any params/1 is accepted: the model is evaluated
     through the regressor, which needs no realisable inertia.
+
+    ``verdict``: pass/fail per joint with the reasons (``verdict`` in the summary and validation.json,
+    :func:`~rx90.model.identification.verdict.joint_verdict`: the filtered residual against the noise
+    floor estimated from this measurement, bias and trend over time blocks, parameters at the
+    consistent estimator's bounds, read from identify.summary.json beside ``params`` when present).
     """
     from rx90.model.effects.terms import appended_effect_torque, model_context
 
@@ -420,6 +460,8 @@ def run_validate(*, robot_path: Path, params: Path | None, data: Path, out: Path
                "params": None if params is None else str(params), "data": str(data), "samples": int(problem.n_samples),
                "presliding": mode[0], "presliding_stiffness_factor": float(mode[1]),
                "effects": [term.label for term, _ in effects]}
+    if verdict:
+        summary["verdict"] = _verdict(robot, records, problem, key, p, evaluated["filtered"], params)
     report = None
     if out is not None:
         out = Path(out)

@@ -358,6 +358,20 @@ def joint_residuals(identify: list[Document], validate: list[Document]) -> str:
     return _table(header, rows, table_id="joint-residuals", caption="Torque residual per joint")
 
 
+def verdict_table(doc: Document) -> str:
+    """rx90 validate --verdict: pass/fail per joint with the reasons (empty without a verdict)."""
+    v = doc.data.get("verdict") if isinstance(doc.data, dict) else None
+    if not isinstance(v, dict) or not v.get("joints"):
+        return ""
+    th = v.get("thresholds", {})
+    rows = [[str(r["joint"]), "pass" if r["pass"] else "fail", _number(r.get("noise_ratio")), _number(r.get("block_mean_share")),
+             _number(r.get("trend_share")), _e("; ".join(r.get("reasons", [])))] for r in v["joints"]]
+    caption = (f"Verdict on {doc.path.parent.name}: {'pass' if v.get('pass') else 'fail'} (residual ≤ {th.get('noise_ratio_max')} x noise, "
+               f"block means and trend ≤ {th.get('bias_share_max')} of the residual rms, no parameter at a bound)")
+    return _table(["joint", "verdict", "residual / noise", "block means / rms", "trend / rms", "reasons"], rows,
+                  table_id="validation-verdict", caption=caption)
+
+
 def _friction_section(doc: Document) -> str:
     models = doc.data.get("models") if isinstance(doc.data, dict) else None
     if not models:
@@ -515,6 +529,7 @@ def render(run_dir: Path, documents: list[Document], unreadable: list[dict]) -> 
     if by_stage["identify"] or by_stage["validate"]:
         body += [_identify_section(d) for d in by_stage["identify"]]
         body.append(joint_residuals(by_stage["identify"], by_stage["validate"]))
+        body += [verdict_table(d) for d in by_stage["validate"]]
     else:
         body.append('<p class="absent">No identification in this run (no params/1 summary): the model is the config\'s priors.</p>')
     for key, title, _ in STAGES:
