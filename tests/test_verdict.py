@@ -14,6 +14,7 @@ from rx90.cli import app
 from rx90.model.arm.robot import load_robot
 from rx90.model.identification.verdict import (ESSENTIAL_RMS_INCREASE, NOISE_RATIO_MAX, joint_verdict, parameter_joints)
 from rx90.pipeline.identify import run_identify, run_validate
+from rx90.pipeline.report import run_report
 
 from conftest import RX90B
 from synthetic import excitation_measurement
@@ -66,8 +67,16 @@ def test_verdict_passes_a_complete_model_and_fails_a_gravity_error(setup):
     v = json.loads(result.stdout)["verdict"]
     assert v["noise_assessed"] and v["constraints_assessed"]
     assert all(r["noise_ratio"] < NOISE_RATIO_MAX for r in v["joints"]), [r["noise_ratio"] for r in v["joints"]]
+    held_out = v["essential_held_out"]  # on m2, not the identification data
+    assert "Jm1" in held_out["essential"] and set(held_out["parameters"]) == set(ident.summary["identifiable"])
+    assert held_out["parameters"]["Jm1"]["rms_increase_joint"] == 1
+    # the complete model (identified from another motion of the same robot) passes every joint:
+    # residual at the noise (ratio <= 1.4), no significant block mean or trend (<= 3 standard errors)
+    assert v["pass"], [(r["joint"], r["reasons"]) for r in v["joints"]]
     written = load_json(tmp / "val" / "validation.json")
     assert written["verdict"]["joints"][0]["joint"] == 1
+    page = run_report(run_dir=tmp / "val", out=tmp / "report.html").path.read_text()
+    assert 'id="validation-verdict"' in page and "residual / noise" in page
     bad = run_validate(robot_path=cad, params=ident.params_path, data=m2_heavy, verdict=True).summary["verdict"]
     assert not bad["pass"]
     failed = {r["joint"] for r in bad["joints"] if not r["pass"]}
@@ -85,11 +94,12 @@ def test_active_constraints_fail_the_joints_they_act_on(rx90b):
     residual[:, 3] += 0.5 * t  # a drift on joint 4
     active = ["link 3: pseudo-inertia on its boundary (smallest scaled eigenvalue 0)",
               "link 1: massless like its prior (m = 0, first moment = 0)", "c_v_7(c): at 0 (friction)"]
-    v = joint_verdict(joints, np.full(6, 0.5), t, residual, active, parameter_joints(rx90b))
+    # 400 rows over 10 s of white noise: 40 independent samples per second, a cut-off of 20 Hz
+    v = joint_verdict(joints, np.full(6, 0.9), t, residual, active, parameter_joints(rx90b), cutoff_hz=20.0, duration_s=10.0)
     verdicts = {r["joint"]: r for r in v["joints"]}
     assert not verdicts[3]["pass"] and "at a bound: link 3" in verdicts[3]["reasons"][0]
-    assert verdicts[1]["pass"] and verdicts[2]["pass"]  # a massless link like its prior is no bound; noise ratio 2
+    assert verdicts[1]["pass"] and verdicts[2]["pass"]  # a massless link like its prior is no bound; noise ratio 1.1
     assert not verdicts[5]["pass"] and not verdicts[6]["pass"]  # model c acts on joints 5 and 6
     assert not verdicts[4]["pass"] and any(r.startswith("trend") for r in verdicts[4]["reasons"])
-    v = joint_verdict(joints, None, t, residual, None, parameter_joints(rx90b))
+    v = joint_verdict(joints, None, t, residual, None, parameter_joints(rx90b), cutoff_hz=20.0, duration_s=10.0)
     assert not v["noise_assessed"] and v["joints"][0]["noise_ratio"] is None and v["joints"][0]["pass"]

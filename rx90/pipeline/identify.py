@@ -30,7 +30,7 @@ from rx90.model.arm.robot import Robot, friction_warnings, load_robot
 from rx90.model.identification.parallel_filter import ParallelFilter
 from rx90.model.identification.verdict import joint_verdict, parameter_joints, parameter_uncertainty
 from rx90.pipeline.measurements import records_of
-from rx90.pipeline.models import (load_appended_effects, load_params, read_friction,
+from rx90.pipeline.models import (SVD_FILE_NAME, load_appended_effects, load_covariance, load_params, read_friction,
                                   model_presliding, params_vector, presliding_mode, robot_from_params, save_params)
 from rx90.schemas import PARAMS, SVD, VALIDATION
 
@@ -360,9 +360,21 @@ def _verdict(robot: Robot, records, problem, key, p: np.ndarray, filtered: list[
         consistency = doc.get("consistency") if isinstance(doc, dict) else None
         if isinstance(consistency, dict):
             active = list(consistency.get("active_constraints") or [])
-    out = joint_verdict(filtered, noise_std, t, residual, active, parameter_joints(robot))
+    duration = float(sum(len(rec) for rec in records) / records[0].sample_rate_hz)
+    cutoff = float(min(rec.filter.cutoff_hz for rec in records))
+    out = joint_verdict(filtered, noise_std, t, residual, active, parameter_joints(robot), cutoff_hz=cutoff, duration_s=duration)
     out["noise_std_filtered"] = None if noise_std is None else [float(v) for v in noise_std]
     out["constraints_from"] = None if source is None else str(source)
+    # the essential parameters on this held-out measurement: each held at its prior, the others re-adjusted
+    # through identify's covariance (svd.h5 beside params), the residual of these filtered rows
+    out["essential_held_out"] = None
+    if params is not None and (Path(params).parent / SVD_FILE_NAME).is_file():
+        df, _ = load_params(params)
+        n = robot.n_parameters
+        u = parameter_uncertainty(robot.parameter_names, p, df["std"].to_numpy(float)[:n],
+                                  df["identifiable"].to_numpy(bool)[:n], df["prior"].to_numpy(float)[:n],
+                                  load_covariance(params, robot), problem.filtered_stats[key])
+        out["essential_held_out"] = u
     return out
 
 

@@ -364,11 +364,11 @@ def verdict_table(doc: Document) -> str:
     if not isinstance(v, dict) or not v.get("joints"):
         return ""
     th = v.get("thresholds", {})
-    rows = [[str(r["joint"]), "pass" if r["pass"] else "fail", _number(r.get("noise_ratio")), _number(r.get("block_mean_share")),
-             _number(r.get("trend_share")), _e("; ".join(r.get("reasons", [])))] for r in v["joints"]]
+    rows = [[str(r["joint"]), "pass" if r["pass"] else "fail", _number(r.get("noise_ratio")), _number(r.get("block_mean_z")),
+             _number(r.get("trend_z")), _e("; ".join(r.get("reasons", [])))] for r in v["joints"]]
     caption = (f"Verdict on {doc.path.parent.name}: {'pass' if v.get('pass') else 'fail'} (residual ≤ {th.get('noise_ratio_max')} x noise, "
-               f"block means and trend ≤ {th.get('bias_share_max')} of the residual rms, no parameter at a bound)")
-    return _table(["joint", "verdict", "residual / noise", "block means / rms", "trend / rms", "reasons"], rows,
+               f"time-block means and trend within {th.get('bias_z_max')} standard errors, no parameter at a bound)")
+    return _table(["joint", "verdict", "residual / noise", "worst block mean [std. errors]", "trend [std. errors]", "reasons"], rows,
                   table_id="validation-verdict", caption=caption)
 
 

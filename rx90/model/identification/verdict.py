@@ -20,12 +20,19 @@ and why:
   spread or the spectrum above the motion's band, σ_f = σ sqrt(2 f_c / f_s)). A complete model
   leaves the noise (ratio 1); at 3 the model error's rms is sqrt(3² - 1) = 2.8 σ_f, beyond that the
   residual is mostly model error. Not assessed (reason given) when the noise is unknown.
-* bias over time, :data:`BIAS_SHARE_MAX` = 0.5: the residual is cut into :data:`BIAS_BLOCKS` time
-  blocks; the rms of the block means and the span of a straight-line trend (slope x duration),
-  each relative to the residual's rms. A zero-mean residual that decorrelates within a block has
-  block means of order rms / sqrt(samples per block) (≪ 0.5); 0.5 means a quarter of the residual's
-  power is a slow, systematic error (an offset, a drift, a wrong gravity term) that more data do
-  not average away.
+* bias over time, :data:`BIAS_Z_MAX` = 3.5: the residual is cut into :data:`BIAS_BLOCKS` time blocks;
+  each block's mean and the straight-line trend (slope) over the run are compared with their
+  standard errors under the hypothesis "the residual is the measurement noise": σ_f / sqrt(n_eff)
+  for a block mean and σ_f sqrt(12 / (n_eff T²)) for the slope, with n_eff = 2 f_c x duration the
+  number of independent samples of noise band-limited to the filter's cut-off f_c (the filtered
+  rows are correlated over 1 / (2 f_c); counting rows would overstate the significance). σ_f is
+  the noise floor above, or the residual's own rms when the noise is unknown (then only an offset
+  or drift large against the whole residual is flagged). 3.5: eight block means and one slope,
+  two-sided, about 0.5 % of pure-noise runs flag one (3.2 for 1 %), rounded up because n_eff is an
+  approximation. A significant block mean or trend is a slow, systematic error (an offset, a drift,
+  a wrong gravity or counterbalance term) that more data do not average away; it is reported
+  beside the noise ratio with its size relative to the residual's rms (``block_mean_share``,
+  ``trend_share``).
 * parameters at their bounds: an active constraint of the consistent estimator (a link on its
   pseudo-inertia boundary, a signed parameter at 0; a massless link like its prior is not counted)
   fails the joints the parameter acts on: the data pushed the estimate past physics, a sign of a
@@ -43,7 +50,7 @@ import numpy as np
 #: A parameter is essential when holding it at its prior raises some joint's rms residual by more than this (1 %).
 ESSENTIAL_RMS_INCREASE = 0.01
 NOISE_RATIO_MAX = 3.0
-BIAS_SHARE_MAX = 0.5
+BIAS_Z_MAX = 3.5
 BIAS_BLOCKS = 8
 
 
@@ -115,10 +122,13 @@ def _constraint_joints(item: str, joints_of: dict[str, list[int]]) -> list[int]:
 
 
 def joint_verdict(joints: list[dict], noise_std: np.ndarray | None, t: np.ndarray, residual: np.ndarray,
-                  active_constraints: list[str] | None, joints_of: dict[str, list[int]]) -> dict:
+                  active_constraints: list[str] | None, joints_of: dict[str, list[int]], *,
+                  cutoff_hz: float, duration_s: float) -> dict:
     """Pass/fail per joint (module docstring). ``joints``: the filtered residual rows per joint
     (``rms_residual`` [N·m]); ``noise_std`` (6,) the noise through the same filter [N·m] or None;
-    ``t`` (n,) [s] and ``residual`` (n, 6) [N·m] the filtered residual in time order;
+    ``t`` (n,) [s] and ``residual`` (n, 6) [N·m] the filtered residual in time order (rows may be
+    thinned); ``cutoff_hz`` the filter's cut-off and ``duration_s`` the measured time the rows span
+    (n_eff = 2 f_c duration);
     ``active_constraints``: the consistent estimator's items (None: not a consistent estimate)."""
     t = np.asarray(t, float)
     residual = np.asarray(residual, float)
@@ -140,23 +150,30 @@ def joint_verdict(joints: list[dict], noise_std: np.ndarray | None, t: np.ndarra
             checks["noise_ratio"] = None
         r = residual[:, j]
         r_rms = float(np.sqrt(np.mean(r**2))) if r.size else 0.0
-        if r.size >= 2 * BIAS_BLOCKS and r_rms > 0:
+        sigma = float(noise_std[j]) if checks["noise_ratio"] is not None else r_rms
+        n_eff = 2.0 * cutoff_hz * duration_s
+        if r.size >= 2 * BIAS_BLOCKS and r_rms > 0 and n_eff >= 2 * BIAS_BLOCKS:
             means = np.array([r[a:b].mean() for a, b in zip(edges[:-1], edges[1:])])
-            block_share = float(np.sqrt(np.mean(means**2)) / r_rms)
+            z_block = np.abs(means) / (sigma / np.sqrt(n_eff / BIAS_BLOCKS))
             slope = np.polyfit(t - t.mean(), r, 1)[0]
-            trend_share = float(abs(slope) * (t[-1] - t[0]) / r_rms)
-            checks |= {"block_mean_share": block_share, "trend_share": trend_share}
-            if block_share > BIAS_SHARE_MAX:
-                reasons.append(f"bias: the means of {BIAS_BLOCKS} time blocks are {block_share:.2f} of the residual rms (> {BIAS_SHARE_MAX:g})")
-            if trend_share > BIAS_SHARE_MAX:
-                reasons.append(f"trend: {trend_share:.2f} of the residual rms over the run (> {BIAS_SHARE_MAX:g})")
+            z_trend = abs(slope) / (sigma * np.sqrt(12.0 / (n_eff * duration_s**2)))
+            worst = int(np.argmax(z_block))
+            checks |= {"block_mean_z": float(z_block[worst]), "trend_z": float(z_trend),
+                       "block_mean_share": float(np.sqrt(np.mean(means**2)) / r_rms),
+                       "trend_share": float(abs(slope) * duration_s / r_rms)}
+            if z_block[worst] > BIAS_Z_MAX:
+                reasons.append(f"bias: time block {worst + 1} of {BIAS_BLOCKS} has mean {means[worst]:+.3g} N·m, "
+                               f"{z_block[worst]:.1f} standard errors (> {BIAS_Z_MAX:g})")
+            if z_trend > BIAS_Z_MAX:
+                reasons.append(f"trend: {slope * duration_s:+.3g} N·m over the run, {z_trend:.1f} standard errors (> {BIAS_Z_MAX:g})")
         else:
-            checks |= {"block_mean_share": None, "trend_share": None}
+            checks |= {"block_mean_z": None, "trend_z": None, "block_mean_share": None, "trend_share": None}
         for item in bounds.get(j + 1, []):
             reasons.append(f"at a bound: {item}")
         checks["active_constraints"] = bounds.get(j + 1, [])
         out.append({"joint": j + 1, "pass": not reasons, "reasons": reasons or ["within every threshold"], **checks})
     return {"joints": out, "pass": all(r["pass"] for r in out),
-            "thresholds": {"noise_ratio_max": NOISE_RATIO_MAX, "bias_share_max": BIAS_SHARE_MAX, "bias_blocks": BIAS_BLOCKS},
+            "thresholds": {"noise_ratio_max": NOISE_RATIO_MAX, "bias_z_max": BIAS_Z_MAX, "bias_blocks": BIAS_BLOCKS},
+            "independent_samples": 2.0 * cutoff_hz * duration_s,
             "noise_assessed": noise_std is not None,
             "constraints_assessed": active_constraints is not None}
