@@ -587,6 +587,14 @@ def identify(
         console.print(f"[yellow]link {link} is not physically realisable: {escape(reason)}[/yellow]")
     if s["not_realisable"]:
         console.print(NOT_REALISABLE_ADVICE, markup=False)
+    if s.get("uncertainty"):
+        u = s["uncertainty"]
+        loose = sorted(((n, e["relative_std_percent"]) for n, e in u["parameters"].items() if e["relative_std_percent"] is not None),
+                       key=lambda x: -x[1])[:5]
+        console.print(f"{len(u['parameters'])} identifiable parameters; the least certain: "
+                      + ", ".join(f"{n} ±{v:.3g} %" for n, v in loose), markup=False)
+        console.print(f"essential (held at the prior, a joint's rms residual rises > {100 * u['essential_threshold']:g} %): "
+                      + (", ".join(u["essential"]) or "none"), markup=False)
     if s.get("consistency"):
         c = s["consistency"]
         console.print(f"consistent estimate ({c['status']}, {c['solve_time_s']:.2f} s): active constraints "
