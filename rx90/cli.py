@@ -587,6 +587,14 @@ def identify(
         console.print(f"[yellow]link {link} is not physically realisable: {escape(reason)}[/yellow]")
     if s["not_realisable"]:
         console.print(NOT_REALISABLE_ADVICE, markup=False)
+    if s.get("uncertainty"):
+        u = s["uncertainty"]
+        loose = sorted(((n, e["relative_std_percent"]) for n, e in u["parameters"].items() if e["relative_std_percent"] is not None),
+                       key=lambda x: -x[1])[:5]
+        console.print(f"{len(u['parameters'])} identifiable parameters; the least certain: "
+                      + ", ".join(f"{n} ±{v:.3g} %" for n, v in loose), markup=False)
+        console.print(f"essential (held at the prior, a joint's rms residual rises > {100 * u['essential_threshold']:g} %): "
+                      + (", ".join(u["essential"]) or "none"), markup=False)
     if s.get("consistency"):
         c = s["consistency"]
         console.print(f"consistent estimate ({c['status']}, {c['solve_time_s']:.2f} s): active constraints "
@@ -604,6 +612,8 @@ def validate(
     lowpass: Optional[float] = typer.Option(None, "--lowpass", help="Cut-off (Hz) of the low-pass on torques and regressor for the filtered residual (default: identify's rule)."),
     decimate: Optional[int] = typer.Option(None, "--decimate", help="Decimation after that low-pass (default: as far as the cut-off allows)."),
     window: list[str] = typer.Option([], "--window", help="START:END in seconds; repeat for several. Each window is a record of its own."),
+    verdict: bool = typer.Option(False, "--verdict", help="Pass/fail per joint with the reason: residual against the noise floor, "
+                                                          "bias over time blocks, parameters at the consistent estimator's bounds."),
     out: Optional[Path] = OutOption,
     as_json: bool = JsonOption,
     force: bool = ForceOption,
@@ -614,11 +624,11 @@ def validate(
 
     windows = [parse_window(w) for w in window]
     result = run_validate(robot_path=robot, params=params, data=data, out=out, bandwidth_hz=bandwidth, lowpass_hz=lowpass,
-                          decimation=decimate, windows=windows)
+                          decimation=decimate, windows=windows, verdict=verdict)
     s = result.summary
     if as_json:
         emit_json({k: s[k] for k in ("model", "joints", "joints_filtered", "joints_decimated", "validation", "filter",
-                                     "decimated_filter", "presliding")})
+                                     "decimated_filter", "presliding", "verdict") if k in s})
         return
     console.print(f"validation of {params if params is not None else 'the config priors'} on {data}")
     console.print("raw rate:")
@@ -639,8 +649,41 @@ def validate(
                           f"{v['improvement']['decimated'][j]:.2f}")
         console.print("relative rms, the config's priors against the identified model:")
         console.print(table)
+    if "verdict" in s:
+        v = s["verdict"]
+        table = Table("joint", "verdict", "reason", box=None)
+        for row in v["joints"]:
+            table.add_row(str(row["joint"]), "pass" if row["pass"] else "fail", escape("; ".join(row["reasons"])))
+        console.print(f"verdict: {'pass' if v['pass'] else 'fail'}"
+                      + ("" if v["noise_assessed"] else " (noise floor unknown: not assessed)")
+                      + ("" if v["constraints_assessed"] else " (no consistent estimate: bounds not assessed)"))
+        console.print(table)
     if out is not None:
         console.print(f"report: {result.report_path}")
+
+
+@app.command("export")
+@handles_errors
+def export(
+    robot: Path = RobotOption("Robot config (DH; frames, limits, drives)."),
+    urdf: Path = typer.Option(..., "--urdf", help="The URDF file to write."),
+    params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); without it the config's priors."),
+    out: Optional[Path] = OutOption,
+    as_json: bool = JsonOption,
+) -> None:
+    """Write the identified, physically consistent model as URDF: inertial parameters per link (payload in link 6),
+    rotor inertias and friction in the rx90 extension elements, <dynamics> for Pinocchio and MuJoCo."""
+    from rx90.pipeline.export import run_export
+
+    result = run_export(robot_path=robot, params=params, urdf=urdf)
+    summary = {"urdf": str(result.urdf_path), "robot": result.robot, "params": None if params is None else str(params),
+               "links": result.links}
+    write_summary(out, "export.summary.json", summary)
+    if as_json:
+        emit_json(summary)
+        return
+    console.print(f"URDF of {result.robot} ({params if params is not None else 'the config priors'}) -> {result.urdf_path}",
+                  markup=False)
 
 
 # --------------------------------------------------------------------------------------------
