@@ -230,7 +230,8 @@ real-arm: $(STAMP)
 	$(RX90) import $(call KR300_IMPORT,$(FIT_RUN)) --out $(REAL)/import/fit
 	$(RX90) import $(call KR300_IMPORT,$(VALIDATION)) --out $(REAL)/import/predict
 	$(RX90) identify --robot $(KR300) --data $(FIT_LOG) --out $(REAL)/identify
-	$(RX90) validate --robot $(KR300) --params $(REAL)/identify/params.parquet --data $(PREDICT_LOG) --out $(REAL)/validate
+	$(RX90) validate --robot $(KR300) --params $(REAL)/identify/params.parquet --data $(PREDICT_LOG) --verdict --out $(REAL)/validate
+	$(RX90) export --urdf $(REAL)/export/kr300_identified.urdf --params $(REAL)/identify/params.parquet --robot $(KR300) --out $(REAL)/export
 	$(RX90) simulate --trajectory $(PREDICT_LOG) --fit-cabinet-on $(FIT_LOG) --robot $(KR300) \
 	  --params $(REAL)/identify/params.parquet --out $(REAL)/closed_loop
 	$(PY) -c "import sys, yaml; c = yaml.safe_load(open(sys.argv[1])); c.pop('spring'); yaml.safe_dump(c, open(sys.argv[2], 'w'), sort_keys=False)" \

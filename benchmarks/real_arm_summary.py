@@ -59,6 +59,10 @@ def collect(artefacts: Path) -> dict:
         kind: [p / i if i > 0 else float("inf") for p, i in zip(summary["validation"]["priors"][kind],
                                                                summary["validation"]["identified"][kind])]
         for kind in ("raw", "decimated")}
+    verdict = validation_doc.get("verdict")
+    if isinstance(verdict, dict) and isinstance(verdict.get("joints"), list):
+        summary["verdict"] = [{"joint": j.get("joint"), "pass": bool(j.get("pass")), "reasons": j.get("reasons", [])}
+                              for j in verdict["joints"]]
     identify = artefacts / "identify" / "identify.summary.json"
     if identify.is_file():
         ident = _read(identify)
@@ -97,6 +101,13 @@ def markdown(summary: dict) -> str:
              _row("identified, raw", v["identified"]["raw"]), _row("identified, 10x decimated", v["identified"]["decimated"]),
              _row("priors, raw", v["priors"]["raw"]), _row("priors, 10x decimated", v["priors"]["decimated"]),
              _row("priors / identified, raw", v["ratio_priors_over_identified"]["raw"]), ""]
+    for entry in summary.get("verdict") or []:
+        if entry is summary["verdict"][0]:
+            lines += ["`rx90 validate --verdict` on the predicted run, per joint:", ""]
+        lines.append(f"- joint {entry['joint']}: {'pass' if entry['pass'] else 'fail'}"
+                     + (f" ({'; '.join(entry['reasons'])})" if entry["reasons"] else ""))
+    if summary.get("verdict"):
+        lines.append("")
     loop = summary.get("closed_loop")
     if loop:
         lines += ["Closed loop on the predicted run's reference alone, rms(predicted − measured following error) / "
