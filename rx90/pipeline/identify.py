@@ -189,9 +189,12 @@ def run_identify(
         "not_realisable": {str(r.link): r.reason for r in realisability if not r.realisable},
         "identifiable": [n for n, ok in zip(robot.parameter_names, ident.identifiable_) if ok],
         "not_identifiable": [n for n, ok in zip(robot.parameter_names, ident.identifiable_) if not ok],
-        "method": method,
+        "method": solution.method,
+        "method_requested": method,
         "warnings": friction_warnings(robot.config),
     }
+    if solution.candidates is not None:  # wls, iv, auto: each estimator's held-out residual (and IV's iterations)
+        summary["estimators"] = solution.candidates
     if measured_friction is not None:  # each magnitude: measured on the Stribeck curve, and identified
         names = robot.parameter_names
         summary["friction_magnitudes"] = "combined"
@@ -209,7 +212,7 @@ def run_identify(
         extra=PARAMS.extra(robot=robot.name, rank=ident.rank_, n_singular=ident.n_singular_,
                            residual_std_scaled=ident.residual_std_, joints=rms, payload_mass_kg=payload_estimate_kg,
                            presliding=mode[0], presliding_stiffness_factor=float(mode[1]), filter=filters,
-                           method=method),
+                           method=solution.method),
     )
     out.mkdir(parents=True, exist_ok=True)
     save_params(params_path, robot, p, ident.std_, ident.identifiable_, provenance)

@@ -93,6 +93,7 @@ class Samples:
     noise_std: np.ndarray | None = None  # (6,) [N·m] torque noise per sample after averaging (from repeats)
     motion_band_hz: float | None = None  # highest frequency of the motion (periodic: the excitation's band)
     label: str = ""
+    q_ref: np.ndarray | None = None  # (samples, 6) [rad] the logged reference qr1..6, averaged like q; None without
 
     def __len__(self) -> int:
         return self.t.shape[0]
@@ -240,7 +241,8 @@ def to_samples(m: Measurement, *, drop_edge_periods: bool = True, bandwidth_hz: 
         keep = periods[1:-1] if drop_edge_periods and periods.size > 2 else periods
         n_per = int(round(period_s * m.sample_rate_hz))
         repeats = np.unique(m.repeat) if m.repeat is not None else np.array([0])
-        stacks_q, stacks_tau, stacks_qd, stacks_qdd = [], [], [], []
+        stacks_q, stacks_tau, stacks_qd, stacks_qdd, stacks_ref = [], [], [], [], []
+        q_ref_all = _reference_of(m)
         for r in repeats:
             for k in keep:
                 rows = (m.period_index == k) & ((m.repeat == r) if m.repeat is not None else True)
@@ -250,6 +252,8 @@ def to_samples(m: Measurement, *, drop_edge_periods: bool = True, bandwidth_hz: 
                 idx = idx[:n_per]
                 stacks_q.append(m.q[idx])
                 stacks_tau.append(m.tau[idx])
+                if q_ref_all is not None:
+                    stacks_ref.append(q_ref_all[idx])
                 if m.qd is not None and m.qdd is not None:
                     stacks_qd.append(m.qd[idx])
                     stacks_qdd.append(m.qdd[idx])
@@ -272,7 +276,8 @@ def to_samples(m: Measurement, *, drop_edge_periods: bool = True, bandwidth_hz: 
             q, qd, qdd = fourier_derivatives(q, m.sample_rate_hz, f_max)
             method = f"fourier (<= {f_max:.3g} Hz)"
         return Samples(t, q, qd, qdd, tau, method, len(stacks_q), m.sample_rate_hz, periodic=True, noise_std=noise,
-                       motion_band_hz=f_max, label=m.path.name)
+                       motion_band_hz=f_max, label=m.path.name,
+                       q_ref=np.mean(stacks_ref, axis=0) if stacks_ref else None)
     # non-periodic
     if m.repeat is not None and np.unique(m.repeat).size > 1:
         groups = [np.flatnonzero(m.repeat == r) for r in np.unique(m.repeat)]
@@ -285,7 +290,21 @@ def to_samples(m: Measurement, *, drop_edge_periods: bool = True, bandwidth_hz: 
         count = len(groups)
     else:
         q, tau, t, qd_file, qdd_file, count = m.q, m.tau, m.t - m.t[0], m.qd, m.qdd, 1
-    return _non_periodic(m, t, q, tau, qd_file, qdd_file, count, bandwidth_hz, m.path.name)
+    samples = _non_periodic(m, t, q, tau, qd_file, qdd_file, count, bandwidth_hz, m.path.name)
+    q_ref = _reference_of(m)
+    if q_ref is not None:
+        if m.repeat is not None and np.unique(m.repeat).size > 1:
+            q_ref = np.mean([q_ref[g[:n]] for g in groups], axis=0)
+        samples.q_ref = q_ref
+    return samples
+
+
+def _reference_of(m: Measurement) -> np.ndarray | None:
+    """The logged reference qr1..6 [rad] (samples, 6), or None when the file has none or it is not finite."""
+    if not m.has(QR):
+        return None
+    q_ref = m.read(QR)
+    return q_ref if np.all(np.isfinite(q_ref)) else None
 
 
 def _non_periodic(m: Measurement, t, q, tau, qd_file, qdd_file, count: int, bandwidth_hz, label: str) -> Samples:
@@ -429,7 +448,8 @@ def records_of(robot, paths, *, windows=None, bandwidth_hz: float | None = None,
             noise = s.noise_std
             if noise is None:
                 noise = spectral_noise(s.tau, s.sample_rate_hz, 2.0 * filt.cutoff_hz)
-            records.append(Record(s.t, s.q, s.qd, s.qdd, s.tau, s.sample_rate_hz, s.periodic, filt, noise, s.label))
+            records.append(Record(s.t, s.q, s.qd, s.qdd, s.tau, s.sample_rate_hz, s.periodic, filt, noise, s.label,
+                                  q_ref=s.q_ref))
             all_samples.append(s)
     return records, all_samples
 

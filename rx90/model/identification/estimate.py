@@ -22,18 +22,23 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from rx90.errors import Rx90Error
 from rx90.model.arm.robot import body_parameters
 from rx90.model.identification.consistent import ConsistentIdentifier, constraint_layout
 from rx90.model.identification.problem import build_problem, mode_label, raw_residuals
-from rx90.model.identification.solvers import (ZERO_PRIOR_SCALE, TruncatedSVDIdentifier, choose_rank,
-                                               cross_validated_rank, link_realisability)
+from rx90.model.identification.solvers import (ZERO_PRIOR_SCALE, RunningLeastSquares, TruncatedSVDIdentifier,
+                                               choose_rank, column_scale, cross_validated_rank, link_realisability)
 
 #: Friction at velocity reversals compared by default (thesis 3.68-3.70): (model, factor on the
 #: config's LuGre bristle stiffness c0); the held-out residual of the reversal blocks decides.
 PRESLIDING_CANDIDATES = (("switching", 1.0), ("arctan", 1.0), ("lugre", 0.3), ("lugre", 1.0), ("lugre", 3.0))
 #: Time blocks of the cross-validation (leave one out).
 CV_BLOCKS = 8
-IDENTIFY_METHODS = ("svd", "consistent")
+#: "svd" and "consistent" (default) as thesis 4.3; "wls" weighted by each joint's noise (Gautier &
+#: Poignet 2001); "iv" IDIM-IV on the closed loop's instruments (:mod:`.instrumental`); "auto" the
+#: one of these four of least held-out residual of the time blocks (:func:`estimate_candidates`)
+IDENTIFY_METHODS = ("svd", "consistent", "wls", "iv", "auto")
+CANDIDATE_METHODS = ("svd", "consistent", "wls", "iv")
 
 #: What one experiment cannot tell about the payload, worded once (CLI and report print it).
 PAYLOAD_NOT_IDENTIFIABLE = (
@@ -94,6 +99,8 @@ class Identification:
     method: str
     consistency: dict | None = None
     combined: object = field(default=None, repr=False)
+    #: "wls", "iv", "auto": every estimator computed, its held-out residual and how it was made
+    candidates: list[dict] | None = None
 
 
 def identify_parameters(robot, problem, *, target: np.ndarray | None = None, n_singular: int | None = None,
@@ -230,8 +237,15 @@ def identify_records(robot, records, modes, *, friction_std: np.ndarray | None =
                                     zero_scale=robot.zero_prior_scale)
         measured = {robot.parameter_names[n_rigid + i]: {"value": float(values[i]), "std": float(friction_std[i])}
                     for i in known}
-    solution = identify_parameters(robot, problem, target=target, n_singular=n_singular, threshold=threshold,
-                                   method=method, progress=progress)
+    if method not in IDENTIFY_METHODS:
+        raise Rx90Error(f"method must be one of {list(IDENTIFY_METHODS)}, got {method!r}", field="--method")
+    if method in ("svd", "consistent"):
+        solution = identify_parameters(robot, problem, target=target, n_singular=n_singular, threshold=threshold,
+                                       method=method, progress=progress)
+    else:
+        solution = estimate_candidates(robot, records, problem, method, friction_std=friction_std, target=target,
+                                       n_singular=n_singular, threshold=threshold, n_time_blocks=n_time_blocks,
+                                       progress=progress)
     mode, ident, p = solution.mode, solution.svd, solution.parameters
     noise = None if problem.noise_variance_scaled is None else float(np.sqrt(problem.noise_variance_scaled / solution.combined.n_rows))
     rule_r = None if noise is None else int(np.sum(ident.singular_values_[: ident.rank_] >= threshold * noise))
@@ -244,3 +258,120 @@ def identify_records(robot, records, modes, *, friction_std: np.ndarray | None =
         {name: parameter_estimate(names, p, ident.covariance_, robot.p_prior, name)
          for name, group in zip(names, robot.parameter_groups) if group == "spring"},
         measured)
+
+
+def _add_measured(robot, problem, friction_std) -> None:
+    """friction/1's magnitudes as weighted rows (as :func:`identify_records`), on a rebuilt problem."""
+    if friction_std is not None and np.any(np.isfinite(friction_std)):
+        n_rigid = robot.n_parameters - friction_std.size
+        known = np.flatnonzero(np.isfinite(friction_std))
+        problem.add_measured_values(n_rigid + known, robot.friction.linear_values[known], friction_std[known],
+                                    prior=robot.p_prior, zero_scale=robot.zero_prior_scale)
+
+
+def _train(problem, mode, leave_out: int) -> RunningLeastSquares:
+    """The time blocks of ``mode`` but ``leave_out`` (and the measured values, never held out)."""
+    out = problem.measured[mode].merge(RunningLeastSquares(len(problem.names))) if mode in problem.measured \
+        else RunningLeastSquares(len(problem.names))
+    for j, block in enumerate(problem.blocks[mode]):
+        if j != leave_out:
+            out = out.merge(block)
+    return out
+
+
+def held_out_of(problem, mode, solve) -> float:
+    """sqrt(sum_k ||rows of block k - their prediction by solve(training problem without k)||² / ||b||²):
+    the time-block cross-validation's figure of an estimator (row-scaled units of ``problem``)."""
+    total = problem.combined(mode, measured=False).total_sum_of_squares
+    return float(np.sqrt(sum(block.residual(solve(_train(problem, mode, k), k)) for k, block in enumerate(problem.blocks[mode]))
+                         / total))
+
+
+def weighted_problem(robot, records, problem, mode, p: np.ndarray, *, friction_std=None, n_time_blocks: int = CV_BLOCKS):
+    """The problem of ``mode`` with the rows of joint j weighted by 1/σ_j [1/N·m], σ_j the rms residual
+    of ``p`` (least squares) on joint j's filtered rows: each joint's noise (model error included)
+    enters with unit variance (Gautier & Poignet 2001, weighted least squares). Returns (problem, σ)."""
+    sigma = np.array([row["rms_residual"] for row in problem.joint_residuals(mode, p)])
+    limits = np.asarray(robot.max_joint_torque, float)
+    sigma = np.where(sigma > 1e-9 * limits, sigma, 1e-9 * limits)
+    weighted = build_problem(robot, records, [mode], n_time_blocks=n_time_blocks, row_scaling=1.0 / sigma)
+    _add_measured(robot, weighted, friction_std)
+    return weighted, sigma
+
+
+def estimate_candidates(robot, records, problem, method: str, *, friction_std=None, target=None, n_singular=None,
+                        threshold: float = 10.0, n_time_blocks: int = CV_BLOCKS, progress=None) -> Identification:
+    """"wls", "iv" or "auto" (then also "svd" and "consistent") on ``problem``: the friction mode and the
+    least-squares rank by :func:`select_model`; each estimator's held-out residual (:func:`held_out_of`,
+    on the least-squares problem's rows, the same figure for all) is listed in ``candidates``; "auto"
+    returns the estimator of least held-out residual.
+
+    "wls": :func:`weighted_problem`, its rank by its own cross-validation, the scaled truncated SVD.
+    "iv": IDIM-IV (:func:`rx90.model.identification.instrumental.identify_iv`) from the least-squares
+    estimate with its rank; its covariance and identifiability are least squares' (the ``svd`` field).
+    "consistent": its held-out figure solves the consistent estimate once per time block.
+    """
+    from rx90.model.identification.instrumental import identify_iv
+
+    ls = identify_parameters(robot, problem, target=target, n_singular=n_singular, threshold=threshold, method="svd",
+                             progress=progress)
+    mode, r = ls.mode, ls.n_singular
+    prior = robot.p_prior
+    wanted = CANDIDATE_METHODS if method == "auto" else (method,)
+    row = next(row for row in ls.comparison if row["presliding"] == mode_label(mode))
+    candidates = [{"method": "svd", "held_out_relative": row["held_out_relative"], "n_singular": r}]
+    results = {"svd": (ls.parameters, ls.svd, None)}
+
+    def svd_solver(rank):
+        return lambda train, k: TruncatedSVDIdentifier(n_singular=min(rank, train.n_parameters)).fit_problem(
+            train, prior=prior, shape_toward=target, zero_scale=robot.zero_prior_scale).parameters_
+
+    if "consistent" in wanted:
+        if progress:
+            progress("consistent estimate and its held-out residual (one solve per time block)")
+        p_c, consistency = consistent_estimate(robot, ls.combined, ls.svd, target)
+
+        def consistent_solver(train, k):
+            ident = TruncatedSVDIdentifier(n_singular=r).fit_problem(train, prior=prior, shape_toward=target,
+                                                                     zero_scale=robot.zero_prior_scale)
+            return consistent_estimate(robot, train, ident, target)[0]
+        candidates.append({"method": "consistent", "held_out_relative": held_out_of(problem, mode, consistent_solver),
+                           "n_singular": r})
+        results["consistent"] = (p_c, ls.svd, consistency)
+    if "wls" in wanted:
+        if progress:
+            progress("weighted least squares: each joint's rows by 1/sigma_j of the least-squares residual")
+        weighted, sigma = weighted_problem(robot, records, problem, mode, ls.parameters, friction_std=friction_std,
+                                           n_time_blocks=n_time_blocks)
+        errors, _ = cross_validated_rank(weighted.blocks[mode], prior=prior, shape_toward=target,
+                                         zero_scale=robot.zero_prior_scale, always=weighted.measured.get(mode))
+        r_w = choose_rank(errors) if n_singular is None else min(int(n_singular), errors.shape[1])
+        ident_w = TruncatedSVDIdentifier(n_singular=r_w, threshold=threshold).fit_problem(
+            weighted.combined(mode), prior=prior, shape_toward=target, zero_scale=robot.zero_prior_scale)
+        solve_w = svd_solver(r_w)
+        figure = float(np.sqrt(sum(block.residual(solve_w(_train(weighted, mode, k), k))
+                                   for k, block in enumerate(problem.blocks[mode]))
+                               / problem.combined(mode, measured=False).total_sum_of_squares))
+        candidates.append({"method": "wls", "held_out_relative": figure, "n_singular": int(r_w),
+                           "sigma_joint_nm": sigma.tolist()})
+        results["wls"] = (ident_w.parameters_, ident_w, None)
+    if "iv" in wanted:
+        if any(rec.q_ref is None for rec in records):
+            if method == "iv":
+                raise Rx90Error("--method iv needs the controller's reference qr1..qr6 in every measurement "
+                                "(and no --window)", field="qr1")
+            candidates.append({"method": "iv", "held_out_relative": None, "skipped": "no reference qr1..6"})
+        else:
+            iv = identify_iv(robot, records, problem, mode, ls.parameters, n_singular=r, target=target,
+                             n_time_blocks=n_time_blocks, progress=progress)
+            total = problem.combined(mode, measured=False).total_sum_of_squares
+            candidates.append({"method": "iv", "held_out_relative": float(np.sqrt(iv.held_out.sum() / total)),
+                               "n_singular": r, "iterations": iv.iterations, "converged": iv.converged})
+            results["iv"] = (iv.parameters, ls.svd, None)
+    scored = [c for c in candidates if c.get("held_out_relative") is not None and c["method"] in wanted]
+    chosen = min(scored, key=lambda c: c["held_out_relative"])["method"] if method == "auto" else method
+    for c in candidates:
+        c["chosen"] = c["method"] == chosen
+    p, ident, consistency = results[chosen]
+    return Identification(mode, int(ident.n_singular_), ls.comparison, ident, np.asarray(p, float), chosen, consistency,
+                          ls.combined, candidates)

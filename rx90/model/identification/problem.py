@@ -58,6 +58,10 @@ class Record:
     filter: ParallelFilter
     noise_std: np.ndarray | None = None
     label: str = ""
+    #: (samples, 6) [rad] the controller's reference at the record's instants (averaged like q for a
+    #: periodic record), when the measurement logs it (``qr1..6``): the closed-loop instruments'
+    #: input (:mod:`rx90.model.identification.instrumental`)
+    q_ref: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.t.shape[0]
@@ -184,6 +188,11 @@ def row_scaling_of(robot, records: list[Record], row_scaling: str = "max_joint_t
     0.17 kN·m on joint 4, whose rows the limits would weight 13 times too little). A joint that
     never carries torque keeps the drive limit.
     """
+    if not isinstance(row_scaling, str):  # an explicit scale per joint (weighted least squares)
+        scale = np.asarray(row_scaling, float)
+        if scale.shape != (N,) or not np.all(np.isfinite(scale) & (scale > 0)):
+            raise Rx90Error(f"an explicit row scale needs six positive values, got {scale}", field="--row-scaling")
+        return scale
     if row_scaling not in ROW_SCALINGS:
         raise Rx90Error(f"row scaling must be one of {list(ROW_SCALINGS)}, got {row_scaling!r}", field="--row-scaling")
     limits = np.asarray(robot.max_joint_torque, float)
@@ -192,6 +201,19 @@ def row_scaling_of(robot, records: list[Record], row_scaling: str = "max_joint_t
     energy = sum(np.sum(np.asarray(r.tau, float) ** 2, axis=0) for r in records)
     rms = np.sqrt(energy / max(sum(len(r) for r in records), 1))
     return 1.0 / np.where(rms > 1e-9 * limits, rms, limits)
+
+
+def time_block_edges(records: list[Record], n_time_blocks: int = 8) -> list[np.ndarray]:
+    """Per record, the edges of its time blocks on its decimated rows (the cross-validation's blocks:
+    contiguous, none straddling two records, about ``n_time_blocks`` in all, each a few rows at least)."""
+    kept = [r.filter.keep_rows(len(r)).size for r in records]
+    per_block = max(int(sum(kept)) // max(int(n_time_blocks), 1), 1)
+    out = []
+    for n_kept in kept:
+        n_blocks_here = max(int(round(n_kept / per_block)), 1) if len(records) > 1 else max(int(n_time_blocks), 1)
+        n_blocks_here = min(n_blocks_here, max(n_kept // 4, 1))
+        out.append(np.linspace(0, n_kept, n_blocks_here + 1).round().astype(int))
+    return out
 
 
 def build_problem(robot, records: list[Record], modes: list[tuple[str, float]], *, n_time_blocks: int = 8,
@@ -207,8 +229,7 @@ def build_problem(robot, records: list[Record], modes: list[tuple[str, float]], 
         raise Rx90Error("no records to identify from", field="--data")
     n_rigid = robot.n_parameters - len(robot.friction.linear_names)
     kept = [r.filter.keep_rows(len(r)).size for r in records]
-    total = int(sum(kept))
-    per_block = max(total // max(int(n_time_blocks), 1), 1)
+    all_edges = time_block_edges(records, n_time_blocks)
     row_scale = row_scaling_of(robot, records, row_scaling)
     n = robot.n_parameters
     blocks = {m: [] for m in modes}
@@ -224,9 +245,8 @@ def build_problem(robot, records: list[Record], modes: list[tuple[str, float]], 
             progress(f"record {index + 1}/{len(records)}: {len(rec)} samples, {rec.filter.describe()}")
         factors = {mode: _presliding(robot, rec, mode) for mode in modes}
         n_kept = kept[index]
-        n_blocks_here = max(int(round(n_kept / per_block)), 1) if len(records) > 1 else max(int(n_time_blocks), 1)
-        n_blocks_here = min(n_blocks_here, max(n_kept // 4, 1))  # each held-out block a few samples at least
-        edges = np.linspace(0, n_kept, n_blocks_here + 1).round().astype(int)
+        edges = all_edges[index]
+        n_blocks_here = edges.size - 1
         first_block = len(reversal_blocks)
         for m in modes:
             blocks[m] += [RunningLeastSquares(n) for _ in range(n_blocks_here)]
