@@ -12,7 +12,10 @@
    process: peak resident memory and wall time, and the time per sample relative to the
    0.1-million run (1.0 = linear).
 
-Run: ``.venv/bin/python benchmarks/bench_identify.py [--quick]`` (``--quick``: 0.1 and 1 million only).
+4. **IDIM-IV against least squares** (:func:`iv_against_ls`): IV's time over the LS solve's.
+
+Run: ``.venv/bin/python benchmarks/bench_identify.py [--quick]`` (``--quick``: 0.1 and 1 million only;
+``--iv``: item 4 only).
 """
 
 from __future__ import annotations
@@ -144,9 +147,39 @@ def scale(sizes) -> list[dict]:
     return rows
 
 
+def iv_against_ls() -> dict:
+    """IDIM-IV's cost as a ratio to the least-squares solve it starts from (issue 30): one repeat of the
+    virtual RX90B's 4 x 8 s excitation (closed loop, reference logged), LuGre x1 friction at reversals.
+    LS: ``identify_parameters(method="svd")`` (time-block cross-validation of the rank + scaled SVD);
+    IV: ``identify_iv`` from it (per iteration one closed-loop simulation of the averaged period twice,
+    the instruments' filtered regressor and the cross-products, then the held-out folds)."""
+    from rx90.model.identification.estimate import identify_parameters
+    from rx90.model.identification.instrumental import identify_iv
+    from rx90.model.identification.problem import build_problem
+    from rx90.pipeline.measure import run_measure_excitation
+    from rx90.pipeline.measurements import records_of
+
+    robot = load_robot(ROBOT)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = run_measure_excitation(robot=ROBOT, out=Path(tmp) / "m", repeats=1, seed=11).measurement_path
+        records, _ = records_of(robot, [path])
+    mode = ("lugre", 1.0)
+    problem, t_build = timed(lambda: build_problem(robot, records, [mode], row_scaling=robot.config.drive.identification_row_scaling))
+    ls, t_ls = timed(lambda: identify_parameters(robot, problem, method="svd"))
+    iv, t_iv = timed(lambda: identify_iv(robot, records, problem, mode, ls.parameters, n_singular=ls.n_singular))
+    return {"iv_problem_build_s": t_build, "iv_ls_solve_s": t_ls, "iv_solve_s": t_iv, "iv_over_ls_solve": t_iv / t_ls,
+            "iv_over_build_plus_ls": t_iv / (t_build + t_ls), "iv_iterations": len(iv.iterations) - 1,
+            "iv_converged": iv.converged}
+
+
 def main() -> dict:
     quick = "--quick" in sys.argv
+    if "--iv" in sys.argv:  # only IDIM-IV against least squares
+        result = iv_against_ls()
+        print(json.dumps(result, indent=2))
+        return result
     result = regressor_and_solvers()
+    result |= iv_against_ls()
     result["scale"] = scale([100_000, 1_000_000] if quick else [100_000, 1_000_000, 3_000_000])
     print(json.dumps(result, indent=2))
     return result
