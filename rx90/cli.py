@@ -535,6 +535,8 @@ def identify(
     row_scaling: Optional[str] = typer.Option(None, "--row-scaling", help="Row balance of the joints (thesis 4.67): max_joint_torque (the config's "
                                                                         "drive limits, thesis 4.68) or measured (1/rms of each joint's measured torque); "
                                                                         "default: the config's drive.identification_row_scaling."),
+    cabinet: Optional[Path] = typer.Option(None, "--cabinet", help="With --method iv/auto: a fitted cabinet.json (rx90 simulate --trajectory "
+                                                                 "--fit-cabinet-on) whose controller simulates IV's instruments (default: the config's)."),
     out: Path = typer.Option(Path("artefacts/identify"), "--out", help="Folder for params.parquet, svd.h5 and figures."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
@@ -549,7 +551,8 @@ def identify(
         result = run_identify(robot_path=robot, data=data, out=out, friction=friction, shape_toward=shape_toward,
                               n_singular=n_singular, threshold=threshold, presliding=presliding, bandwidth_hz=bandwidth,
                               cutoff_hz=cutoff, decimation=decimate, windows=windows, method=method,
-                              friction_magnitudes=friction_magnitudes, row_scaling=row_scaling, force=force, progress=note)
+                              friction_magnitudes=friction_magnitudes, row_scaling=row_scaling, cabinet=cabinet, force=force,
+                              progress=note)
     s = result.summary
     if as_json:
         emit_json({k: v for k, v in s.items() if k != "figures"} | {"skipped": result.skipped})

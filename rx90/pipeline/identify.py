@@ -29,7 +29,7 @@ from rx90.model.identification.problem import build_problem, mode_label, raw_res
 from rx90.model.arm.robot import Robot, friction_warnings, load_robot
 from rx90.model.identification.parallel_filter import ParallelFilter
 from rx90.pipeline.measurements import records_of
-from rx90.pipeline.models import (load_appended_effects, load_params, read_friction,
+from rx90.pipeline.models import (load_appended_effects, load_cabinet, load_params, read_friction,
                                   model_presliding, params_vector, presliding_mode, robot_from_params, save_params)
 from rx90.schemas import PARAMS, SVD, VALIDATION
 
@@ -71,6 +71,7 @@ def run_identify(
     method: str = "consistent",
     friction_magnitudes: str = "combined",
     row_scaling: str | None = None,
+    cabinet: Path | None = None,
     force: bool = False,
     figures: bool = True,
     command: str = "rx90 identify",
@@ -104,6 +105,11 @@ def run_identify(
     :func:`~rx90.model.identification.problem.row_scaling_of`): "max_joint_torque" (the config's drive
     limits, as the thesis) or "measured" (1/rms of each joint's measured torque); default the robot
     config's ``drive.identification_row_scaling``.
+
+    ``method`` "wls", "iv" or "auto" (:func:`~rx90.model.identification.estimate.estimate_candidates`):
+    the summary's ``estimators`` lists each one's held-out residual (IV: its iterations); ``cabinet``
+    (a fitted cabinet.json, :func:`~rx90.pipeline.models.load_cabinet`): the controller IV's
+    instruments are simulated with (default the config's).
     """
     if method not in IDENTIFY_METHODS:
         raise Rx90Error(f"method must be one of {list(IDENTIFY_METHODS)}, got {method!r}", field="--method")
@@ -115,12 +121,12 @@ def run_identify(
     if not data:
         raise Rx90Error("give at least one measurement (--data)", field="--data")
     params_path, svd_path, summary_path = out / "params.parquet", out / "svd.h5", out / "identify.summary.json"
-    inputs = data + [p for p in (friction, shape_toward) if p is not None]
+    inputs = data + [p for p in (friction, shape_toward, cabinet) if p is not None]
     combine = friction is not None and friction_magnitudes == "combined"
     arguments = {"method": method, "friction_magnitudes": friction_magnitudes if friction is not None else None,
                  "n_singular": n_singular, "threshold": threshold, "presliding": presliding, "bandwidth_hz": bandwidth_hz,
                  "cutoff_hz": cutoff_hz, "decimation": decimation, "windows": [list(w) for w in windows or []],
-                 "row_scaling": row_scaling,
+                 "row_scaling": row_scaling, "cabinet": str(cabinet) if cabinet else None,
                  "data": [str(p) for p in data],
                  "friction": str(friction) if friction else None, "shape_toward": str(shape_toward) if shape_toward else None}
     if not force and params_path.exists() and is_up_to_date(summary_path, inputs, [robot_path], arguments):
@@ -147,7 +153,8 @@ def run_identify(
                                   decimation=decimation)
     report = identify_records(robot, records, _candidates(robot, presliding), friction_std=friction_std, target=target,
                               n_singular=n_singular, threshold=threshold, method=method, row_scaling=row_scaling,
-                              n_time_blocks=CV_BLOCKS, progress=progress)
+                              n_time_blocks=CV_BLOCKS, iv_controller=None if cabinet is None else load_cabinet(cabinet),
+                              progress=progress)
     solution, problem = report.solution, report.problem
     mode, comparison, ident, p, consistency = (solution.mode, solution.comparison, solution.svd, solution.parameters,
                                                solution.consistency)

@@ -216,14 +216,17 @@ class IdentificationReport:
 
 def identify_records(robot, records, modes, *, friction_std: np.ndarray | None = None, target: np.ndarray | None = None,
                      n_singular: int | None = None, threshold: float = 10.0, method: str = "consistent",
-                     row_scaling: str = "max_joint_torque", n_time_blocks: int = CV_BLOCKS, progress=None) -> IdentificationReport:
+                     row_scaling: str = "max_joint_torque", n_time_blocks: int = CV_BLOCKS, iv_controller: dict | None = None,
+                     progress=None) -> IdentificationReport:
     """Identify ``robot``'s parameters from ``records`` (:class:`~rx90.model.identification.problem.Record`).
 
     ``modes``: the candidate friction laws at reversals; ``friction_std`` (per linear friction
     parameter, NaN where unknown): the Stribeck fit's standard errors, whose magnitudes
     (``robot.friction.linear_values``) join the torque rows as measured values
     (:meth:`~rx90.model.identification.problem.Problem.add_measured_values`); ``row_scaling``
-    (:func:`~rx90.model.identification.problem.row_scaling_of`); the rest as :func:`identify_parameters`.
+    (:func:`~rx90.model.identification.problem.row_scaling_of`); ``method`` "wls", "iv", "auto":
+    :func:`estimate_candidates` (``iv_controller``: the controller overrides IV's closed loop runs with,
+    e.g. a fitted cabinet); the rest as :func:`identify_parameters`.
     """
     if progress:
         progress(f"building the filtered regressor ({', '.join(mode_label(m) for m in modes)} friction at reversals)")
@@ -245,7 +248,7 @@ def identify_records(robot, records, modes, *, friction_std: np.ndarray | None =
     else:
         solution = estimate_candidates(robot, records, problem, method, friction_std=friction_std, target=target,
                                        n_singular=n_singular, threshold=threshold, n_time_blocks=n_time_blocks,
-                                       progress=progress)
+                                       iv_controller=iv_controller, progress=progress)
     mode, ident, p = solution.mode, solution.svd, solution.parameters
     noise = None if problem.noise_variance_scaled is None else float(np.sqrt(problem.noise_variance_scaled / solution.combined.n_rows))
     rule_r = None if noise is None else int(np.sum(ident.singular_values_[: ident.rank_] >= threshold * noise))
@@ -300,7 +303,8 @@ def weighted_problem(robot, records, problem, mode, p: np.ndarray, *, friction_s
 
 
 def estimate_candidates(robot, records, problem, method: str, *, friction_std=None, target=None, n_singular=None,
-                        threshold: float = 10.0, n_time_blocks: int = CV_BLOCKS, progress=None) -> Identification:
+                        threshold: float = 10.0, n_time_blocks: int = CV_BLOCKS, iv_controller: dict | None = None,
+                        progress=None) -> Identification:
     """"wls", "iv" or "auto" (then also "svd" and "consistent") on ``problem``: the friction mode and the
     least-squares rank by :func:`select_model`; each estimator's held-out residual (:func:`held_out_of`,
     on the least-squares problem's rows, the same figure for all) is listed in ``candidates``; "auto"
@@ -363,7 +367,7 @@ def estimate_candidates(robot, records, problem, method: str, *, friction_std=No
             candidates.append({"method": "iv", "held_out_relative": None, "skipped": "no reference qr1..6"})
         else:
             iv = identify_iv(robot, records, problem, mode, ls.parameters, n_singular=r, target=target,
-                             n_time_blocks=n_time_blocks, progress=progress)
+                             n_time_blocks=n_time_blocks, controller=iv_controller, progress=progress)
             total = problem.combined(mode, measured=False).total_sum_of_squares
             candidates.append({"method": "iv", "held_out_relative": float(np.sqrt(iv.held_out.sum() / total)),
                                "n_singular": r, "iterations": iv.iterations, "converged": iv.converged})

@@ -41,17 +41,20 @@ from rx90.model.identification.solvers import RunningLeastSquares, column_scale,
 SIMULATED_PERIODS = 2
 #: fixed point: stop when ||Δ V1ᵀ θ̄|| / ||V1ᵀ θ̄|| falls below this
 IV_TOLERANCE = 1e-3
-IV_MAX_ITERATIONS = 4
+IV_MAX_ITERATIONS = 8
+#: the damped step once the plain iteration stops contracting (``relaxation=None``)
+IV_DAMPED_RELAXATION = 0.5
 
 
-def simulated_motion(robot, rec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def simulated_motion(robot, rec, controller=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(q, q̇, q̈) [rad, rad/s, rad/s²] at ``rec``'s instants of the closed loop (thesis 2.3, the config's
     controller, no noise, no quantisation) of ``robot`` on the record's reference ``rec.q_ref``.
 
     A periodic record (one averaged period) is run over :data:`SIMULATED_PERIODS` periods from rest at
     the reference's start; the last period is returned. q̇ is the simulation's; q̈ the periodic (or
     one-sided at the ends) central difference of q̇ at the record's rate, noise-free, low-passed
-    afterwards by the record's parallel filter like every regressor column.
+    afterwards by the record's parallel filter like every regressor column. ``controller``: overrides
+    of the config's controller (e.g. a cabinet fitted by ``rx90 simulate --trajectory``'s fit).
     """
     if rec.q_ref is None:
         raise Rx90Error(f"record {rec.label or '?'}: the instrumental-variable estimate needs the controller's "
@@ -61,7 +64,7 @@ def simulated_motion(robot, rec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     periods = SIMULATED_PERIODS if rec.periodic else 1
     q_ref = np.tile(np.asarray(rec.q_ref, float), (periods, 1))
     t_ref = np.arange(q_ref.shape[0]) * dt
-    overrides = {"following_error_limit": NO_TRIP_RAD}
+    overrides = {"following_error_limit": NO_TRIP_RAD, **dict(controller or {})}
     result = simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, controller=overrides, quantisation=False,
                       q0=resting_pose(robot, q_ref[0], overrides))
     if result.emergency_stop is not None:
@@ -171,10 +174,18 @@ class IVResult:
 
 def identify_iv(robot, records, problem, mode, p_start: np.ndarray, *, n_singular: int, target: np.ndarray | None = None,
                 n_time_blocks: int = 8, tolerance: float = IV_TOLERANCE, max_iterations: int = IV_MAX_ITERATIONS,
-                motion=simulated_motion, progress=None) -> IVResult:
+                motion=simulated_motion, controller=None, relaxation: float | None = None, progress=None) -> IVResult:
     """IDIM-IV on ``problem`` (its friction ``mode``, row scale and time blocks) from the estimate ``p_start``
     (least squares), with the rank ``n_singular`` of least squares; ``motion(robot, record)`` gives the
-    instruments' motion (default :func:`simulated_motion`, the closed loop on the reference)."""
+    instruments' motion (default :func:`simulated_motion`, the closed loop on the reference, with the
+    ``controller`` overrides). ``relaxation`` β: θ_{k+1} = θ_k + β (IV(Z(θ_k)) - θ_k), 1 the plain
+    iteration of TCST 2014; below 1 it damps a map that alternates (a 2-cycle: its slope near -1).
+    ``None`` (default): 1 while each step is less than half the one before, then
+    :data:`IV_DAMPED_RELAXATION` (the KR 300's run A alternates between two estimates undamped)."""
+    adaptive = relaxation is None
+    relaxation = 1.0 if adaptive else relaxation
+    if not 0.0 < float(relaxation) <= 1.0:
+        raise Rx90Error(f"the IV relaxation must lie in (0, 1], got {relaxation}", field="relaxation")
     prior = robot.p_prior
     target = prior if target is None else np.asarray(target, float)
     h = column_scale(prior, robot.zero_prior_scale)
@@ -194,18 +205,21 @@ def identify_iv(robot, records, problem, mode, p_start: np.ndarray, *, n_singula
         if progress:
             progress(f"IDIM-IV iteration {k}: simulating the closed loop of the estimate on the reference")
         estimate = instrument_model(robot, theta)
-        motions = [motion(estimate, rec) for rec in records]
+        motions = [motion(estimate, rec) if controller is None else motion(estimate, rec, controller) for rec in records]
         blocks = instrument_blocks(robot, records, motions, mode, problem.row_scale, n_time_blocks)
         C, d = blocks.total()
-        new = iv_solve(C + always[0], d + always[1], V, r, h, target)
+        new = theta + float(relaxation) * (iv_solve(C + always[0], d + always[1], V, r, h, target) - theta)
         essential = V[:, :r].T @ (new / h)
         change = float(np.linalg.norm(essential - V[:, :r].T @ (theta / h)) / max(np.linalg.norm(essential), 1e-300))
         theta = new
-        iterations.append({"iteration": k, "relative_change": change,
+        previous = iterations[-1]["relative_change"]
+        iterations.append({"iteration": k, "relative_change": change, "relaxation": float(relaxation),
                            "relative_residual": float(np.sqrt(combined.residual(theta) / total))})
         if change < tolerance:
             converged = True
             break
+        if adaptive and previous is not None and change > 0.5 * previous:
+            relaxation = min(relaxation, IV_DAMPED_RELAXATION)
     held_out = np.zeros(len(problem.blocks[mode]))
     for k, block in enumerate(problem.blocks[mode]):
         train = RunningLeastSquares(robot.n_parameters) if measured is None else measured.merge(RunningLeastSquares(robot.n_parameters))
