@@ -521,7 +521,8 @@ def identify(
     method: str = typer.Option("consistent", "--method", help="consistent (every link physically realisable, signs enforced, "
                                                              "pulled toward the priors where the data are blind), svd (the thesis's scaled truncated SVD), "
                                                              "wls (rows weighted by 1/sigma of each joint's residual), iv (IDIM-IV: instruments "
-                                                             "from the closed loop simulated on the logged reference qr1..6) or auto (the least "
+                                                             "from the closed loop simulated on the logged reference qr1..6), didim (the closed loop's torque output error, "
+                                                             "Gauss-Newton from least squares) or auto (the least "
                                                              "held-out residual of the time blocks; every candidate's figure is listed)."),
     n_singular: Optional[int] = typer.Option(None, "--singular-values", help="Number of singular values (default: by time-block cross-validation)."),
     threshold: float = typer.Option(10.0, "--threshold", help="The thesis's rule sigma >= this x noise std, reported beside the cross-validation (thesis: 10)."),
@@ -576,7 +577,7 @@ def identify(
     for c in s.get("estimators") or []:  # --method wls / iv / auto: each estimator's held-out residual
         figure = "skipped: " + c["skipped"] if c.get("held_out_relative") is None else f"held-out residual {c['held_out_relative']:.4g}"
         iters = "" if not c.get("iterations") else \
-            f", {len(c['iterations']) - 1} IV iterations ({'converged' if c.get('converged') else 'not converged'})"
+            f", {len(c['iterations']) - 1} iterations ({'converged' if c.get('converged') else 'not converged'})"
         console.print(f"estimator {c['method']}: {figure}{iters}" + (" <- chosen" if c.get("chosen") else ""))
     console.print("residual of the filtered, decimated torques:")
     console.print(_residual_table(s["joints"]))

@@ -105,11 +105,15 @@ def test_iv_with_the_measured_motion_as_instruments_is_least_squares(virtual_exc
     held = np.sqrt(iv.held_out.sum() / problem.combined(mode, measured=False).total_sum_of_squares)
     row = next(r for r in ls.comparison if r["presliding"] == "lugre x1")
     assert held == pytest.approx(row["held_out_relative"], rel=1e-6)  # the same cross-validation as the rank's
+    # DIDIM's Gauss-Newton step on the measured motion's own regressor is least squares too
+    didim = identify_iv(robot, records, problem, mode, robot.p_prior, n_singular=ls.n_singular,
+                        motion=lambda model, rec: (rec.q, rec.qd, rec.qdd), max_iterations=2, output_error=True)
+    np.testing.assert_allclose(didim.parameters / h, ls.parameters / h, rtol=0, atol=1e-6 * np.abs(ls.parameters / h).max())
 
 
 def test_auto_lists_every_estimator_and_picks_the_least_held_out_residual(virtual_excitation):
-    """--method auto: svd, consistent, wls and iv each with the held-out residual of the same time
-    blocks; the chosen one has the least; IDIM-IV reaches its fixed point; WLS's weights are the LS
+    """--method auto: svd, consistent, wls, iv and didim each with the held-out residual of the same time
+    blocks; the chosen one has the least; IDIM-IV and DIDIM reach their fixed points; WLS's weights are the LS
     residuals per joint."""
     from rx90.model.identification.estimate import identify_records
 
@@ -117,7 +121,7 @@ def test_auto_lists_every_estimator_and_picks_the_least_held_out_residual(virtua
     report = identify_records(robot, records, [("lugre", 1.0)], method="auto",
                               row_scaling=robot.config.drive.identification_row_scaling)
     candidates = {c["method"]: c for c in report.solution.candidates}
-    assert set(candidates) == {"svd", "consistent", "wls", "iv"}
+    assert set(candidates) == {"svd", "consistent", "wls", "iv", "didim"}
     figures = {m: c["held_out_relative"] for m, c in candidates.items()}
     chosen = min(figures, key=figures.get)
     assert report.solution.method == chosen and candidates[chosen]["chosen"]
@@ -125,6 +129,7 @@ def test_auto_lists_every_estimator_and_picks_the_least_held_out_residual(virtua
     iv = candidates["iv"]
     assert iv["converged"] and 2 <= len(iv["iterations"]) <= 5
     assert iv["iterations"][-1]["relative_change"] < 1e-3
+    assert candidates["didim"]["converged"]
     assert len(candidates["wls"]["sigma_joint_nm"]) == 6 and min(candidates["wls"]["sigma_joint_nm"]) > 0
 
 

@@ -36,9 +36,10 @@ PRESLIDING_CANDIDATES = (("switching", 1.0), ("arctan", 1.0), ("lugre", 0.3), ("
 CV_BLOCKS = 8
 #: "svd" and "consistent" (default) as thesis 4.3; "wls" weighted by each joint's noise (Gautier &
 #: Poignet 2001); "iv" IDIM-IV on the closed loop's instruments (:mod:`.instrumental`); "auto" the
-#: one of these four of least held-out residual of the time blocks (:func:`estimate_candidates`)
-IDENTIFY_METHODS = ("svd", "consistent", "wls", "iv", "auto")
-CANDIDATE_METHODS = ("svd", "consistent", "wls", "iv")
+#: one of these of least held-out residual of the time blocks (:func:`estimate_candidates`); "didim"
+#: the closed loop's torque output error (Gautier, Janot, Vandanjon 2013)
+IDENTIFY_METHODS = ("svd", "consistent", "wls", "iv", "didim", "auto")
+CANDIDATE_METHODS = ("svd", "consistent", "wls", "iv", "didim")
 
 #: What one experiment cannot tell about the payload, worded once (CLI and report print it).
 PAYLOAD_NOT_IDENTIFIABLE = (
@@ -305,7 +306,7 @@ def weighted_problem(robot, records, problem, mode, p: np.ndarray, *, friction_s
 def estimate_candidates(robot, records, problem, method: str, *, friction_std=None, target=None, n_singular=None,
                         threshold: float = 10.0, n_time_blocks: int = CV_BLOCKS, iv_controller: dict | None = None,
                         progress=None) -> Identification:
-    """"wls", "iv" or "auto" (then also "svd" and "consistent") on ``problem``: the friction mode and the
+    """"wls", "iv", "didim" or "auto" (then all of :data:`CANDIDATE_METHODS`) on ``problem``: the friction mode and the
     least-squares rank by :func:`select_model`; each estimator's held-out residual (:func:`held_out_of`,
     on the least-squares problem's rows, the same figure for all) is listed in ``candidates``; "auto"
     returns the estimator of least held-out residual.
@@ -313,6 +314,7 @@ def estimate_candidates(robot, records, problem, method: str, *, friction_std=No
     "wls": :func:`weighted_problem`, its rank by its own cross-validation, the scaled truncated SVD.
     "iv": IDIM-IV (:func:`rx90.model.identification.instrumental.identify_iv`) from the least-squares
     estimate with its rank; its covariance and identifiability are least squares' (the ``svd`` field).
+    "didim": the same iteration on the torque output error (``output_error=True``).
     "consistent": its held-out figure solves the consistent estimate once per time block.
     """
     from rx90.model.identification.instrumental import identify_iv
@@ -359,19 +361,22 @@ def estimate_candidates(robot, records, problem, method: str, *, friction_std=No
         candidates.append({"method": "wls", "held_out_relative": figure, "n_singular": int(r_w),
                            "sigma_joint_nm": sigma.tolist()})
         results["wls"] = (ident_w.parameters_, ident_w, None)
-    if "iv" in wanted:
+    for name in ("iv", "didim"):
+        if name not in wanted:
+            continue
         if any(rec.q_ref is None for rec in records):
-            if method == "iv":
-                raise Rx90Error("--method iv needs the controller's reference qr1..qr6 in every measurement "
+            if method == name:
+                raise Rx90Error(f"--method {name} needs the controller's reference qr1..qr6 in every measurement "
                                 "(and no --window)", field="qr1")
-            candidates.append({"method": "iv", "held_out_relative": None, "skipped": "no reference qr1..6"})
-        else:
-            iv = identify_iv(robot, records, problem, mode, ls.parameters, n_singular=r, target=target,
-                             n_time_blocks=n_time_blocks, controller=iv_controller, progress=progress)
-            total = problem.combined(mode, measured=False).total_sum_of_squares
-            candidates.append({"method": "iv", "held_out_relative": float(np.sqrt(iv.held_out.sum() / total)),
-                               "n_singular": r, "iterations": iv.iterations, "converged": iv.converged})
-            results["iv"] = (iv.parameters, ls.svd, None)
+            candidates.append({"method": name, "held_out_relative": None, "skipped": "no reference qr1..6"})
+            continue
+        iv = identify_iv(robot, records, problem, mode, ls.parameters, n_singular=r, target=target,
+                         n_time_blocks=n_time_blocks, controller=iv_controller, output_error=name == "didim",
+                         progress=progress)
+        total = problem.combined(mode, measured=False).total_sum_of_squares
+        candidates.append({"method": name, "held_out_relative": float(np.sqrt(iv.held_out.sum() / total)),
+                           "n_singular": r, "iterations": iv.iterations, "converged": iv.converged})
+        results[name] = (iv.parameters, ls.svd, None)
     scored = [c for c in candidates if c.get("held_out_relative") is not None and c["method"] in wanted]
     chosen = min(scored, key=lambda c: c["held_out_relative"])["method"] if method == "auto" else method
     for c in candidates:

@@ -94,14 +94,18 @@ def instrument_model(robot, theta: np.ndarray):
 
 @dataclass
 class InstrumentBlocks:
-    """Per time block the IV cross-products C_k = (L Z)ᵀ (L Φ) and d_k = (L Z)ᵀ L τ (unscaled columns)."""
+    """Per time block the IV cross-products C_k = (L Z)ᵀ (L Φ) and d_k = (L Z)ᵀ L τ (unscaled columns),
+    and the instruments' Gram matrix G_k = (L Z)ᵀ (L Z) (DIDIM's normal equations)."""
 
     cross: list[np.ndarray]
     rhs: list[np.ndarray]
+    gram: list[np.ndarray]
 
-    def total(self, leave_out: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def total(self, leave_out: int | None = None, *, output_error: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """(Σ C_k, Σ d_k) over the blocks but ``leave_out``; ``output_error``: Σ G_k for Σ C_k."""
         keep = [k for k in range(len(self.cross)) if k != leave_out]
-        return sum(self.cross[k] for k in keep), sum(self.rhs[k] for k in keep)
+        left = self.gram if output_error else self.cross
+        return sum(left[k] for k in keep), sum(self.rhs[k] for k in keep)
 
 
 def instrument_blocks(robot, records, motions, mode, row_scale: np.ndarray, n_time_blocks: int,
@@ -113,13 +117,14 @@ def instrument_blocks(robot, records, motions, mode, row_scale: np.ndarray, n_ti
     instruments' pre-sliding state integrated along their own motion)."""
     n = robot.n_parameters
     n_rigid = n - len(robot.friction.linear_names)
-    cross, rhs = [], []
+    cross, rhs, gram = [], [], []
     for rec, edges, (qs, qds, qdds) in zip(records, time_block_edges(records, n_time_blocks), motions):
         sim = type(rec)(rec.t, qs, qds, qdds, rec.tau, rec.sample_rate_hz, rec.periodic, rec.filter)
         phi_m, phi_s = _presliding(robot, rec, mode), _presliding(robot, sim, mode)
         first = len(cross)
         cross += [np.zeros((n, n)) for _ in range(edges.size - 1)]
         rhs += [np.zeros(n) for _ in range(edges.size - 1)]
+        gram += [np.zeros((n, n)) for _ in range(edges.size - 1)]
         kept_so_far = 0
         block = max(int(block_samples), 3 * rec.filter.margin_samples)
         for load_start, load_stop, keep_start, keep_stop in filter_blocks(len(rec), rec.filter, block):
@@ -142,7 +147,8 @@ def instrument_blocks(robot, records, motions, mode, row_scale: np.ndarray, n_ti
                     Zk = Z_f[sel].reshape(-1, n)
                     cross[first + k] += Zk.T @ A_f[sel].reshape(-1, n)
                     rhs[first + k] += Zk.T @ b[sel].reshape(-1)
-    return InstrumentBlocks(cross, rhs)
+                    gram[first + k] += Zk.T @ Zk
+    return InstrumentBlocks(cross, rhs, gram)
 
 
 def iv_solve(C: np.ndarray, d: np.ndarray, V: np.ndarray, r: int, h: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -174,14 +180,21 @@ class IVResult:
 
 def identify_iv(robot, records, problem, mode, p_start: np.ndarray, *, n_singular: int, target: np.ndarray | None = None,
                 n_time_blocks: int = 8, tolerance: float = IV_TOLERANCE, max_iterations: int = IV_MAX_ITERATIONS,
-                motion=simulated_motion, controller=None, relaxation: float | None = None, progress=None) -> IVResult:
+                motion=simulated_motion, controller=None, relaxation: float | None = None, output_error: bool = False,
+                progress=None) -> IVResult:
     """IDIM-IV on ``problem`` (its friction ``mode``, row scale and time blocks) from the estimate ``p_start``
     (least squares), with the rank ``n_singular`` of least squares; ``motion(robot, record)`` gives the
     instruments' motion (default :func:`simulated_motion`, the closed loop on the reference, with the
     ``controller`` overrides). ``relaxation`` β: θ_{k+1} = θ_k + β (IV(Z(θ_k)) - θ_k), 1 the plain
     iteration of TCST 2014; below 1 it damps a map that alternates (a 2-cycle: its slope near -1).
     ``None`` (default): 1 while each step is less than half the one before, then
-    :data:`IV_DAMPED_RELAXATION` (the KR 300's run A alternates between two estimates undamped)."""
+    :data:`IV_DAMPED_RELAXATION` (the KR 300's run A alternates between two estimates undamped).
+
+    ``output_error``: DIDIM (Gautier, Janot, Vandanjon, IEEE TCST 21(2), 2013) instead: the torque
+    output error ||L τ - L τ_s(θ)||² with τ_s = Φ(q_s) θ, the simulated closed loop's inverse model,
+    minimised by Gauss-Newton with the Jacobian Φ(q_s) (the closed loop's stiff position loop makes
+    q_s insensitive to θ, TCST 2013 sec. III): each step the truncated least squares of τ on the
+    simulated regressor, (V1ᵀ Z̄ᵀ Z̄ V1) α = V1ᵀ Z̄ᵀ (L τ - Z̄ V2 V2ᵀ t̄)."""
     adaptive = relaxation is None
     relaxation = 1.0 if adaptive else relaxation
     if not 0.0 < float(relaxation) <= 1.0:
@@ -203,11 +216,11 @@ def identify_iv(robot, records, problem, mode, p_start: np.ndarray, *, n_singula
     converged, blocks = False, None
     for k in range(1, int(max_iterations) + 1):
         if progress:
-            progress(f"IDIM-IV iteration {k}: simulating the closed loop of the estimate on the reference")
+            progress(f"{'DIDIM' if output_error else 'IDIM-IV'} iteration {k}: simulating the closed loop of the estimate on the reference")
         estimate = instrument_model(robot, theta)
         motions = [motion(estimate, rec) if controller is None else motion(estimate, rec, controller) for rec in records]
         blocks = instrument_blocks(robot, records, motions, mode, problem.row_scale, n_time_blocks)
-        C, d = blocks.total()
+        C, d = blocks.total(output_error=output_error)
         new = theta + float(relaxation) * (iv_solve(C + always[0], d + always[1], V, r, h, target) - theta)
         essential = V[:, :r].T @ (new / h)
         change = float(np.linalg.norm(essential - V[:, :r].T @ (theta / h)) / max(np.linalg.norm(essential), 1e-300))
@@ -227,6 +240,6 @@ def identify_iv(robot, records, problem, mode, p_start: np.ndarray, *, n_singula
             if j != k:
                 train = train.merge(other)
         _, s_k, Vt_k = np.linalg.svd(train.R * h[None, :], full_matrices=False)
-        C, d = blocks.total(leave_out=k)
+        C, d = blocks.total(leave_out=k, output_error=output_error)
         held_out[k] = block.residual(iv_solve(C + always[0], d + always[1], Vt_k.T, min(r, structural_rank(s_k)), h, target))
     return IVResult(theta, iterations, converged, held_out, blocks)
