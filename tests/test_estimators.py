@@ -7,6 +7,8 @@ the whole chain on one virtual-robot excitation (its closed loop, its noise, its
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -142,3 +144,18 @@ def test_iv_without_a_reference_is_a_one_line_error(virtual_excitation):
         identify_records(robot, bare, [("lugre", 1.0)], method="iv")
     with pytest.raises(Rx90Error, match="--method"):
         identify_records(robot, bare, [("lugre", 1.0)], method="ivx")
+
+
+def test_identify_stage_lists_the_estimators_and_draws_them(virtual_excitation, tmp_path):
+    """rx90 identify --method auto: the summary's ``estimators`` (each held-out figure), the chosen
+    method, the estimators figure; an unknown method is a one-line error naming --method."""
+    from rx90.pipeline.identify import run_identify
+
+    _, _, measurement = virtual_excitation
+    result = run_identify(robot_path=RX90B, data=[measurement], out=tmp_path / "auto", method="auto", presliding="lugre")
+    methods = [c["method"] for c in result.summary["estimators"]]
+    assert methods == ["svd", "consistent", "wls", "iv", "didim"]
+    assert result.summary["method_requested"] == "auto" and result.summary["method"] in methods
+    assert any(Path(f).name == "estimators.png" and Path(f).stat().st_size > 0 for f in result.summary["figures"])
+    with pytest.raises(Rx90Error, match="--method"):
+        run_identify(robot_path=RX90B, data=[measurement], out=tmp_path / "bad", method="bogus")

@@ -233,6 +233,8 @@ def run_identify(
     }, svd_prov, attrs={"rank": ident.rank_, "n_singular": ident.n_singular_, "residual_std": ident.residual_std_,
                         "residual_std_full_rank": ident.residual_std_full_rank_})
     figure_paths = _identify_figures(out, robot, ident, problem, mode, comparison, noise_std_scaled, threshold) if figures else []
+    if figures and solution.candidates is not None:
+        figure_paths.append(estimators_figure(out / "estimators.png", solution.candidates))
     summary["figures"] = [str(f) for f in figure_paths]
     summary["params"] = str(params_path)
     save_json(summary_path, summary, provenance)
@@ -301,6 +303,35 @@ def _identify_figures(out: Path, robot: Robot, ident: TruncatedSVDIdentifier, pr
     paths.append(torque_figure(out / "torques.png", problem, mode, ident.parameters_,
                                "identification trajectory, filtered and decimated (thesis fig 4.10)"))
     return paths
+
+
+def estimators_figure(path: Path, candidates: list[dict]) -> Path:
+    """Left: each estimator's held-out residual of the time blocks (the chosen one filled); right: the
+    iterations of IDIM-IV and DIDIM, their relative step ||Δ V1ᵀ θ̄|| / ||V1ᵀ θ̄|| against the tolerance."""
+    from rx90.model.identification.instrumental import IV_TOLERANCE
+
+    plt = pyplot()
+    fig, (ax, ax_it) = plt.subplots(1, 2, figsize=(11, 4))
+    scored = [c for c in candidates if c.get("held_out_relative") is not None]
+    x = np.arange(len(scored))
+    ax.bar(x, [c["held_out_relative"] for c in scored], color=["C0" if c.get("chosen") else "0.75" for c in scored])
+    ax.set_xticks(x, [c["method"] for c in scored])
+    ax.set_ylabel("held-out relative residual")
+    ax.set_title("Estimators by time-block cross-validation (chosen in blue)")
+    lo = min(c["held_out_relative"] for c in scored) if scored else 0.0
+    ax.set_ylim(0.9 * lo, None)
+    ax.grid(True, axis="y", alpha=0.3)
+    for c in candidates:
+        steps = [it["relative_change"] for it in c.get("iterations") or [] if it["relative_change"] is not None]
+        if steps:
+            ax_it.semilogy(np.arange(1, len(steps) + 1), steps, "o-", label=c["method"])
+    ax_it.axhline(IV_TOLERANCE, ls="--", color="k", lw=1, label="tolerance")
+    ax_it.set_xlabel("iteration")
+    ax_it.set_ylabel("relative step of the essential parameters")
+    ax_it.set_title("Closed-loop iterations to the fixed point")
+    ax_it.legend(fontsize=8)
+    ax_it.grid(True, which="both", alpha=0.3)
+    return finish_figure(path, fig, tight=False)
 
 
 def torque_figure(path: Path, problem, mode, p: np.ndarray, title: str) -> Path:
