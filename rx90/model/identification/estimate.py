@@ -13,7 +13,10 @@ then by default the physically consistent estimate
 the directions the SVD did not keep. :func:`payload_estimate` reads the payload's mass [kg] and
 centre of mass [m, link-6 frame] off link 6's identified parameters, with standard deviations from
 the covariance (4.66) by first-order propagation; :func:`parameter_estimate` one named parameter
-(e.g. the counterbalance's ``k_gas_scale``). No I/O.
+(e.g. the counterbalance's ``k_gas_scale``). :func:`estimate_candidates`: the estimators made for
+closed-loop data ("wls" Gautier & Poignet's weighted least squares, "iv" IDIM-IV, "didim" the torque
+output error, :mod:`~rx90.model.identification.instrumental`) and "auto", the least held-out residual of
+the time blocks among them and "svd"/"consistent". No I/O.
 """
 
 from __future__ import annotations

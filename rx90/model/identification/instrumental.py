@@ -18,6 +18,12 @@ to the identifiable directions. With Z = Φ it is the truncated SVD's estimate e
 θ_{k+1} = IV(Z(θ_k)) from θ_0 = least squares until the relative change of the essential
 coordinates V1ᵀ θ̄ falls below a tolerance (a fixed point; TCST 2014 reports 2-4 iterations).
 
+The instruments' model clips friction magnitudes, motor inertias and spring parameters at 0
+(:func:`instrument_model`: least squares can return a negative Coulomb level on a weakly excited
+joint, and its simulated loop then runs away). A step that is not less than half the one before
+switches to a damped step (β = 0.5): the KR 300's run A alternates between two estimates undamped.
+DIDIM (``output_error=True``) runs the same loop on the torque output error.
+
 Measured parameter values (friction magnitudes, :meth:`Problem.add_measured_values`) are their own
 instruments. The held-out figure: per time block, the IV solve without that block (its rows'
 instruments from the final iterate), scored on the block's least-squares rows.
