@@ -519,7 +519,11 @@ def identify(
                                                  "or free (the torques alone decide them, thesis 4.28)."),
     shape_toward: Optional[Path] = typer.Option(None, "--shape-toward", help="params/1 model to shape the null space toward (default: the priors)."),
     method: str = typer.Option("consistent", "--method", help="consistent (every link physically realisable, signs enforced, "
-                                                             "pulled toward the priors where the data are blind) or svd (the thesis's scaled truncated SVD)."),
+                                                             "pulled toward the priors where the data are blind), svd (the thesis's scaled truncated SVD), "
+                                                             "wls (rows weighted by 1/sigma of each joint's residual), iv (IDIM-IV: instruments "
+                                                             "from the closed loop simulated on the logged reference qr1..6), didim (the closed loop's torque output error, "
+                                                             "Gauss-Newton from least squares) or auto (the least "
+                                                             "held-out residual of the time blocks; every candidate's figure is listed)."),
     n_singular: Optional[int] = typer.Option(None, "--singular-values", help="Number of singular values (default: by time-block cross-validation)."),
     threshold: float = typer.Option(10.0, "--threshold", help="The thesis's rule sigma >= this x noise std, reported beside the cross-validation (thesis: 10)."),
     presliding: str = typer.Option("auto", "--presliding",
@@ -532,6 +536,8 @@ def identify(
     row_scaling: Optional[str] = typer.Option(None, "--row-scaling", help="Row balance of the joints (thesis 4.67): max_joint_torque (the config's "
                                                                         "drive limits, thesis 4.68) or measured (1/rms of each joint's measured torque); "
                                                                         "default: the config's drive.identification_row_scaling."),
+    cabinet: Optional[Path] = typer.Option(None, "--cabinet", help="With --method iv/auto: a fitted cabinet.json (rx90 simulate --trajectory "
+                                                                 "--fit-cabinet-on) whose controller simulates IV's instruments (default: the config's)."),
     out: Path = typer.Option(Path("artefacts/identify"), "--out", help="Folder for params.parquet, svd.h5 and figures."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
@@ -546,7 +552,8 @@ def identify(
         result = run_identify(robot_path=robot, data=data, out=out, friction=friction, shape_toward=shape_toward,
                               n_singular=n_singular, threshold=threshold, presliding=presliding, bandwidth_hz=bandwidth,
                               cutoff_hz=cutoff, decimation=decimate, windows=windows, method=method,
-                              friction_magnitudes=friction_magnitudes, row_scaling=row_scaling, force=force, progress=note)
+                              friction_magnitudes=friction_magnitudes, row_scaling=row_scaling, cabinet=cabinet, force=force,
+                              progress=note)
     s = result.summary
     if as_json:
         emit_json({k: v for k, v in s.items() if k != "figures"} | {"skipped": result.skipped})
@@ -567,6 +574,11 @@ def identify(
                       f"measured values; the farthest moved {far['name']} {far['shift_std']:+.1f} standard errors")
     elif s.get("friction_magnitudes") == "free":
         console.print("friction magnitudes: from the torques alone (--friction-magnitudes free)")
+    for c in s.get("estimators") or []:  # --method wls / iv / auto: each estimator's held-out residual
+        figure = "skipped: " + c["skipped"] if c.get("held_out_relative") is None else f"held-out residual {c['held_out_relative']:.4g}"
+        iters = "" if not c.get("iterations") else \
+            f", {len(c['iterations']) - 1} iterations ({'converged' if c.get('converged') else 'not converged'})"
+        console.print(f"estimator {c['method']}: {figure}{iters}" + (" <- chosen" if c.get("chosen") else ""))
     console.print("residual of the filtered, decimated torques:")
     console.print(_residual_table(s["joints"]))
     if s.get("payload_mass_kg") is not None:

@@ -30,7 +30,7 @@ from rx90.model.arm.robot import Robot, friction_warnings, load_robot
 from rx90.model.identification.parallel_filter import ParallelFilter
 from rx90.model.identification.verdict import joint_verdict, parameter_joints, parameter_uncertainty
 from rx90.pipeline.measurements import records_of
-from rx90.pipeline.models import (SVD_FILE_NAME, load_appended_effects, load_covariance, load_params, read_friction,
+from rx90.pipeline.models import (SVD_FILE_NAME, load_appended_effects, load_cabinet, load_covariance, load_params, read_friction,
                                   model_presliding, params_vector, presliding_mode, robot_from_params, save_params)
 from rx90.schemas import PARAMS, SVD, VALIDATION
 
@@ -72,6 +72,7 @@ def run_identify(
     method: str = "consistent",
     friction_magnitudes: str = "combined",
     row_scaling: str | None = None,
+    cabinet: Path | None = None,
     force: bool = False,
     figures: bool = True,
     command: str = "rx90 identify",
@@ -105,6 +106,11 @@ def run_identify(
     :func:`~rx90.model.identification.problem.row_scaling_of`): "max_joint_torque" (the config's drive
     limits, as the thesis) or "measured" (1/rms of each joint's measured torque); default the robot
     config's ``drive.identification_row_scaling``.
+
+    ``method`` "wls", "iv" or "auto" (:func:`~rx90.model.identification.estimate.estimate_candidates`):
+    the summary's ``estimators`` lists each one's held-out residual (IV: its iterations); ``cabinet``
+    (a fitted cabinet.json, :func:`~rx90.pipeline.models.load_cabinet`): the controller IV's
+    instruments are simulated with (default the config's).
     """
     if method not in IDENTIFY_METHODS:
         raise Rx90Error(f"method must be one of {list(IDENTIFY_METHODS)}, got {method!r}", field="--method")
@@ -116,12 +122,12 @@ def run_identify(
     if not data:
         raise Rx90Error("give at least one measurement (--data)", field="--data")
     params_path, svd_path, summary_path = out / "params.parquet", out / "svd.h5", out / "identify.summary.json"
-    inputs = data + [p for p in (friction, shape_toward) if p is not None]
+    inputs = data + [p for p in (friction, shape_toward, cabinet) if p is not None]
     combine = friction is not None and friction_magnitudes == "combined"
     arguments = {"method": method, "friction_magnitudes": friction_magnitudes if friction is not None else None,
                  "n_singular": n_singular, "threshold": threshold, "presliding": presliding, "bandwidth_hz": bandwidth_hz,
                  "cutoff_hz": cutoff_hz, "decimation": decimation, "windows": [list(w) for w in windows or []],
-                 "row_scaling": row_scaling,
+                 "row_scaling": row_scaling, "cabinet": str(cabinet) if cabinet else None,
                  "data": [str(p) for p in data],
                  "friction": str(friction) if friction else None, "shape_toward": str(shape_toward) if shape_toward else None}
     if not force and params_path.exists() and is_up_to_date(summary_path, inputs, [robot_path], arguments):
@@ -148,7 +154,8 @@ def run_identify(
                                   decimation=decimation)
     report = identify_records(robot, records, _candidates(robot, presliding), friction_std=friction_std, target=target,
                               n_singular=n_singular, threshold=threshold, method=method, row_scaling=row_scaling,
-                              n_time_blocks=CV_BLOCKS, progress=progress)
+                              n_time_blocks=CV_BLOCKS, iv_controller=None if cabinet is None else load_cabinet(cabinet),
+                              progress=progress)
     solution, problem = report.solution, report.problem
     mode, comparison, ident, p, consistency = (solution.mode, solution.comparison, solution.svd, solution.parameters,
                                                solution.consistency)
@@ -190,9 +197,12 @@ def run_identify(
         "not_realisable": {str(r.link): r.reason for r in realisability if not r.realisable},
         "identifiable": [n for n, ok in zip(robot.parameter_names, ident.identifiable_) if ok],
         "not_identifiable": [n for n, ok in zip(robot.parameter_names, ident.identifiable_) if not ok],
-        "method": method,
+        "method": solution.method,
+        "method_requested": method,
         "warnings": friction_warnings(robot.config),
     }
+    if solution.candidates is not None:  # wls, iv, auto: each estimator's held-out residual (and IV's iterations)
+        summary["estimators"] = solution.candidates
     if measured_friction is not None:  # each magnitude: measured on the Stribeck curve, and identified
         names = robot.parameter_names
         summary["friction_magnitudes"] = "combined"
@@ -214,7 +224,7 @@ def run_identify(
         extra=PARAMS.extra(robot=robot.name, rank=ident.rank_, n_singular=ident.n_singular_,
                            residual_std_scaled=ident.residual_std_, joints=rms, payload_mass_kg=payload_estimate_kg,
                            presliding=mode[0], presliding_stiffness_factor=float(mode[1]), filter=filters,
-                           method=method),
+                           method=solution.method),
     )
     out.mkdir(parents=True, exist_ok=True)
     save_params(params_path, robot, p, ident.std_, ident.identifiable_, provenance)
@@ -228,6 +238,8 @@ def run_identify(
     }, svd_prov, attrs={"rank": ident.rank_, "n_singular": ident.n_singular_, "residual_std": ident.residual_std_,
                         "residual_std_full_rank": ident.residual_std_full_rank_})
     figure_paths = _identify_figures(out, robot, ident, problem, mode, comparison, noise_std_scaled, threshold) if figures else []
+    if figures and solution.candidates is not None:
+        figure_paths.append(estimators_figure(out / "estimators.png", solution.candidates))
     summary["figures"] = [str(f) for f in figure_paths]
     summary["params"] = str(params_path)
     save_json(summary_path, summary, provenance)
@@ -296,6 +308,35 @@ def _identify_figures(out: Path, robot: Robot, ident: TruncatedSVDIdentifier, pr
     paths.append(torque_figure(out / "torques.png", problem, mode, ident.parameters_,
                                "identification trajectory, filtered and decimated (thesis fig 4.10)"))
     return paths
+
+
+def estimators_figure(path: Path, candidates: list[dict]) -> Path:
+    """Left: each estimator's held-out residual of the time blocks (the chosen one filled); right: the
+    iterations of IDIM-IV and DIDIM, their relative step ||Δ V1ᵀ θ̄|| / ||V1ᵀ θ̄|| against the tolerance."""
+    from rx90.model.identification.instrumental import IV_TOLERANCE
+
+    plt = pyplot()
+    fig, (ax, ax_it) = plt.subplots(1, 2, figsize=(11, 4))
+    scored = [c for c in candidates if c.get("held_out_relative") is not None]
+    x = np.arange(len(scored))
+    ax.bar(x, [c["held_out_relative"] for c in scored], color=["C0" if c.get("chosen") else "0.75" for c in scored])
+    ax.set_xticks(x, [c["method"] for c in scored])
+    ax.set_ylabel("held-out relative residual")
+    ax.set_title("Estimators by time-block cross-validation (chosen in blue)")
+    lo = min(c["held_out_relative"] for c in scored) if scored else 0.0
+    ax.set_ylim(0.9 * lo, None)
+    ax.grid(True, axis="y", alpha=0.3)
+    for c in candidates:
+        steps = [it["relative_change"] for it in c.get("iterations") or [] if it["relative_change"] is not None]
+        if steps:
+            ax_it.semilogy(np.arange(1, len(steps) + 1), steps, "o-", label=c["method"])
+    ax_it.axhline(IV_TOLERANCE, ls="--", color="k", lw=1, label="tolerance")
+    ax_it.set_xlabel("iteration")
+    ax_it.set_ylabel("relative step of the essential parameters")
+    ax_it.set_title("Closed-loop iterations to the fixed point")
+    ax_it.legend(fontsize=8)
+    ax_it.grid(True, which="both", alpha=0.3)
+    return finish_figure(path, fig, tight=False)
 
 
 def torque_figure(path: Path, problem, mode, p: np.ndarray, title: str) -> Path:
