@@ -18,6 +18,7 @@ from rx90.errors import Rx90Error
 from rx90.model import closed_loop as cl
 from rx90.model.closed_loop import kernels
 from rx90.model.closed_loop import blocks
+from rx90.model.friction import laws
 from rx90.model.seam.cartesian import joint_reference, ramped_sine_profile, thesis_straight_line
 from rx90.model.closed_loop import build_closed_loop, simulate
 from rx90.model.controller.cascade import ControllerSettings, micro_interpolate
@@ -122,7 +123,7 @@ def test_friction_kernels_match_the_reference_friction_functions(rx90b):
             expected = lugre_torque(z, w, friction=model, stiffness=c0[m], damping=c1[m])
             assert torque == pytest.approx(float(expected), rel=1e-12, abs=1e-12)
             h = 2.5e-4
-            relaxed = kernels._lugre_state(c0[m], z, w * h, g, g)  # constant g: the exact step
+            relaxed = laws.lugre_relax(c0[m], z, w * h, g, g)  # constant g: the exact step
             assert relaxed == pytest.approx(float(lugre_step(z, w, h, friction=model, stiffness=c0[m])), rel=1e-9,
                                             abs=1e-15)
             # steady sliding gives the sliding model (3.71)

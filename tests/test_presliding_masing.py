@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import rx90.model.closed_loop as cl
+from rx90.model.friction import laws
 
 from rx90.model.closed_loop import kernels
 
@@ -39,7 +40,7 @@ def test_virgin_curve_is_lugres_exponential():
     np.testing.assert_allclose(z, ZSS * (1.0 - np.exp(-x / ZSS)), rtol=1e-12, atol=1e-18)  # (3.77)
     lugre = [0.0]
     for a, b in zip(x[:-1], x[1:]):
-        lugre.append(cl.kernels._lugre_state(C0, lugre[-1], b - a, G, G))
+        lugre.append(laws.lugre_relax(C0, lugre[-1], b - a, G, G))
     np.testing.assert_allclose(z, lugre, rtol=1e-12, atol=1e-18)
 
 
@@ -59,7 +60,7 @@ def test_reversal_branch_is_the_virgin_curve_doubled_and_unloads_at_c0():
     dx = 1e-4 * ZSS
     kernels._masing_relax(C0, s, -dx, G, G)
     assert (z_top - s[blocks.FZ_Z]) / dx == pytest.approx(1.0, rel=1e-3)
-    lugre = cl.kernels._lugre_state(C0, z_top, -dx, G, G)
+    lugre = laws.lugre_relax(C0, z_top, -dx, G, G)
     assert (z_top - lugre) / dx == pytest.approx(1.0 + z_top / ZSS, rel=1e-3)
     # past the meeting point, tangentially, the outer curve: LuGre's relaxation from -z_top
     target = z_top - 2.0 * ZSS

@@ -45,7 +45,7 @@ Integration scheme (one step h = 250 µs per velocity-loop tick, optionally ``su
   target z_ss = sign g(w) / c0 with rate c0 / g per radian. It is solved by exponential time
   differencing over the step's own displacement Delta = C (q1 - q0) (the stage point uses
   h C qd0), with the target linear between its values at the two stage velocities
-  (:func:`_lugre_state`): exact for constant g, stable for any stiffness c0 |w| h / g (about
+  (:func:`rx90.model.friction.laws.lugre_relax`): exact for constant g, stable for any stiffness c0 |w| h / g (about
   10 at 0.2 rad/s on joint 1, 1e6 at 4 rad/s, where the Stribeck level g has decayed), and — unlike an exponential step towards a frozen target — it keeps
   the bristle rate dz/dt = w - c0 |w| z / g, which the damping c1 multiplies, at its true small
   value in sliding; a frozen target leaves an O(h) error there that made the scheme first order.
@@ -79,7 +79,7 @@ import numpy as np
 from rx90.model.arm.gas_spring import gas_spring_terms
 from rx90.model.controller import cascade as ctl
 from rx90.model.controller.cascade import BUS_WIDTH, N_JOINTS
-from rx90.model.friction.laws import stribeck_decay, viscous_law
+from rx90.model.friction.laws import lugre_relax, stribeck_decay, viscous_law
 from rx90.model.closed_loop.blocks import (
     DR_K, FR_ACTIVE, FR_ARCTAN_C, FR_C0, FR_C1, FR_CT, FR_DELTA, FR_OFFSET, FR_LEVEL_NEG, FR_LEVEL_POS, FR_MODE, FR_QD_S,
     FR_STRIBECK, FR_VISC_KIND, FR_VISC_MAG, FR_VISC_SHAPE, FRICTION_STATE_ROWS, FZ_COUNT, FZ_DIRECTION, FZ_MEMORY,
@@ -252,29 +252,6 @@ def model_friction(pf, m, w, sf, g, stribeck_term):
 
 
 @numba.njit(cache=True)
-def _lugre_state(c0, z, displacement, g_start, g_end):
-    """LuGre state (3.70a) after a displacement [rad] of the model's coordinate.
-
-    Along the path s, (3.70a) reads dz/ds = -(c0/g) (z - z_ss(s)), z_ss = sign(ds) g / c0: a
-    relaxation towards a moving target. With the rate c0/g frozen at the mean level and z_ss
-    linear between its values at the start and end levels (exponential time differencing)::
-
-        z1 = z_ss1 + (z0 - z_ss0) e^(-x) - (z_ss1 - z_ss0) (1 - e^(-x)) / x,   x = c0 |Delta| / g_mean,
-
-    exact for constant g (then it is :func:`rx90.model.friction.models.lugre_step`), second order
-    otherwise and stable for any x: in sliding (x >> 1) it ends on the target minus its lag,
-    so c1 dz/dt stays the true, small bristle rate instead of an O(h) artefact.
-    """
-    direction = 1.0 if displacement > 0.0 else -1.0
-    target_start = direction * g_start / c0
-    target_end = direction * g_end / c0
-    x = c0 * abs(displacement) / (0.5 * (g_start + g_end))
-    decay = math.exp(-x)
-    phi1 = (1.0 - decay) / x if x > 1e-8 else 1.0 - 0.5 * x
-    return target_end + (z - target_start) * decay - (target_end - target_start) * phi1
-
-
-@numba.njit(cache=True)
 def _masing_relax(c0, sf, displacement, g_start, g_end):
     """Masing pre-sliding with non-local memory: the state column ``sf`` after a displacement [rad], in place.
 
@@ -307,7 +284,7 @@ def _masing_relax(c0, sf, displacement, g_start, g_end):
     zss = 0.5 * (g_start + g_end) / c0
     for _ in range(MASING_DEPTH + 1):
         if n == 0:
-            z = _lugre_state(c0, z, direction * remaining, g_start, g_end)
+            z = lugre_relax(c0, z, direction * remaining, g_start, g_end)
             break
         anchor = min(max(sf[FZ_MEMORY + n - 1], -zss), zss)
         closes = min(max(sf[FZ_MEMORY + n - 2] if n >= 2 else -anchor, -zss), zss)
@@ -328,12 +305,12 @@ def _masing_relax(c0, sf, displacement, g_start, g_end):
 @numba.njit(cache=True)
 def presliding_relax(pf, m, sf, displacement, g_start, g_end):
     """Model m's friction state column after a displacement [rad] of its coordinate, in place: LuGre
-    (:func:`_lugre_state`) or Masing (:func:`_masing_relax`); the other modes keep no state."""
+    (:func:`rx90.model.friction.laws.lugre_relax`) or Masing (:func:`_masing_relax`); the other modes keep no state."""
     if displacement == 0.0 or pf[FR_ACTIVE, m] == 0.0:
         return
     mode = pf[FR_MODE, m]
     if mode == 1.0:
-        sf[FZ_Z] = _lugre_state(pf[FR_C0, m], sf[FZ_Z], displacement, g_start, g_end)
+        sf[FZ_Z] = lugre_relax(pf[FR_C0, m], sf[FZ_Z], displacement, g_start, g_end)
     elif mode == 5.0:
         _masing_relax(pf[FR_C0, m], sf, displacement, g_start, g_end)
 

@@ -16,6 +16,9 @@ arithmetic. SI units: speeds |q̇| [rad/s], torques [N·m]. Pure, no I/O.
   ``VISCOUS_LINEAR``   m·|q̇| (classic viscous friction, thesis 3.2),
 
   with its slope df/d|q̇| (the power law's infinite slope at 0 is evaluated at ``W_FLOOR``).
+
+* the LuGre bristle state's relaxation (3.70a) over a displacement, :func:`lugre_relax`: the
+  closed loop's step, and (constant level) :func:`rx90.model.friction.models.lugre_step`'s.
 """
 
 from __future__ import annotations
@@ -29,6 +32,8 @@ __all__ = [
     "VISCOUS_LINEAR",
     "VISCOUS_POWER",
     "W_FLOOR",
+    "lugre_relax",
+    "lugre_relax_array",
     "power",
     "stribeck_decay",
     "stribeck_shape",
@@ -91,6 +96,37 @@ def viscous_law(kind, magnitude, shape, speed):
     return f_abs, f_slope
 
 
+@numba.njit(cache=True)
+def lugre_relax(c0, z, displacement, g_start, g_end):
+    """LuGre state (3.70a) after a displacement [rad] of the model's coordinate.
+
+    Along the path s, (3.70a) reads dz/ds = -(c0/g) (z - z_ss(s)), z_ss = sign(ds) g / c0: a
+    relaxation towards a moving target. With the rate c0/g frozen at the mean level and z_ss
+    linear between its values at the start and end levels (exponential time differencing)::
+
+        z1 = z_ss1 + (z0 - z_ss0) e^(-x) - (z_ss1 - z_ss0) (1 - e^(-x)) / x,   x = c0 |Delta| / g_mean,
+
+    exact for constant g (what :func:`rx90.model.friction.models.lugre_step` evaluates), second order
+    otherwise and stable for any x: in sliding (x >> 1) it ends on the target minus its lag,
+    so c1 dz/dt stays the true, small bristle rate instead of an O(h) artefact.
+    """
+    direction = 1.0 if displacement > 0.0 else -1.0
+    target_start = direction * g_start / c0
+    target_end = direction * g_end / c0
+    x = c0 * abs(displacement) / (0.5 * (g_start + g_end))
+    decay = math.exp(-x)
+    phi1 = (1.0 - decay) / x if x > 1e-8 else 1.0 - 0.5 * x
+    return target_end + (z - target_start) * decay - (target_end - target_start) * phi1
+
+
+@numba.vectorize(["float64(float64, float64, float64, float64, float64)"], cache=True)
+def lugre_relax_array(c0, z, displacement, g_start, g_end):
+    """ufunc: :func:`lugre_relax` elementwise (a state at rest, displacement 0, stays put)."""
+    if displacement == 0.0:
+        return z
+    return lugre_relax(c0, z, displacement, g_start, g_end)
+
+
 @numba.vectorize(["float64(float64, float64, float64)"], cache=True)
 def stribeck_shape(speed, qd_s, delta):
     """ufunc: exp(-(speed/q̇_s)^δ) elementwise (:func:`stribeck_decay`), speed = |q̇| [rad/s]."""
@@ -107,3 +143,4 @@ def viscous_shape(kind, shape, speed):
 # call, which the scalar calls of fine integrations (lugre_step in a loop) would pay.
 stribeck_shape = stribeck_shape.ufunc
 viscous_shape = viscous_shape.ufunc
+lugre_relax_array = lugre_relax_array.ufunc

@@ -833,9 +833,8 @@ def lugre_step(z, qd, h: float, *, friction: Friction, stiffness) -> np.ndarray:
     velocity, g, _, _ = _per_model(friction, qd)
     stiffness = np.asarray(stiffness, dtype=float)
     z = np.asarray(z, dtype=float)
-    decay_rate = stiffness * np.abs(velocity) / g
-    steady = np.sign(velocity) * g / stiffness
-    return steady + (z - steady) * np.exp(-decay_rate * h)
+    # the closed loop's relaxation kernel at a constant level: one formula for both
+    return laws.lugre_relax_array(stiffness, z, velocity * h, g, g)
 
 
 @numba.njit(cache=True)
