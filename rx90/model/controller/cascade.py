@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import typing
 from collections.abc import Mapping
 
 import numba
@@ -81,14 +82,12 @@ TABLE_TORQUE_CURRENT = 3
 # settings
 
 
-_PER_JOINT_FIELDS = (
-    "kp", "ki", "kv", "tau_in", "tau_fb", "tau_out", "tau_ff", "k_vf", "k_af", "following_error_limit", "k_tff",
-)
+#: the config's controller fields, read off :class:`rx90.config.Controller` (the one list of them): per
+#: joint (six values), the three loop rates, and the whole-controller choices (one value for all joints)
 _RATE_FIELDS = ("setpoint_rate_hz", "position_rate_hz", "velocity_rate_hz")
+_PER_JOINT_FIELDS = tuple(name for name, f in Controller.model_fields.items() if typing.get_origin(f.annotation) is list)
+_CHOICE_FIELDS = tuple(name for name in Controller.model_fields if name not in _PER_JOINT_FIELDS + _RATE_FIELDS)
 _SENSOR_FIELDS = ("resolver_counts_per_rev", "current_lsb", "max_current")
-#: whole-controller choices (one value for all joints)
-_CHOICE_FIELDS = ("acceleration_feedforward", "computation_delay", "setpoint_velocity", "torque_feedforward",
-                  "setpoint_delay")
 
 
 @dataclasses.dataclass(frozen=True)
