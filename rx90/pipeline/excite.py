@@ -52,7 +52,6 @@ from rx90.model.identification.excitation import (
 from rx90.model.arm.robot import load_robot
 from rx90.schemas import TRAJECTORY
 
-SCHEMA = TRAJECTORY.id
 COMMAND = "rx90 excite"
 TRAJECTORY_FILE = "trajectory.parquet"
 TRAJECTORY_FIGURE = "trajectory.png"
@@ -255,7 +254,7 @@ def run_excite(
         "random_sigma_min": [q.sigma_min for q in design.random_qualities],
         "settings": design.settings,
     }
-    provenance = Provenance.new(SCHEMA, COMMAND, arguments, configs=configs, extra=extra)
+    provenance = Provenance.new(TRAJECTORY.id, COMMAND, arguments, configs=configs, extra=extra)
     out_dir.mkdir(parents=True, exist_ok=True)
     # figures first, the table last: the table's provenance is what marks the outputs complete
     save_figure(figure_paths[0], trajectory_figure(design.trajectory, constraints))
@@ -282,7 +281,7 @@ def load_excitation_trajectory(path: str | Path) -> tuple[pd.DataFrame, FadedTra
     Raises ArtefactError (an Rx90Error) for a missing file, another schema, missing columns or
     missing Fourier metadata.
     """
-    table, provenance = load_table(path, SCHEMA, required_columns=COLUMNS, numeric_columns=COLUMNS)
+    table, provenance = load_table(path, TRAJECTORY.id, required_columns=COLUMNS, numeric_columns=COLUMNS)
     extra = provenance.extra
     try:
         fourier = FourierTrajectory(

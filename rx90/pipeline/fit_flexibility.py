@@ -56,7 +56,8 @@ from rx90.model.flexibility.static_load import (SIGNIFICANCE, STATIC_JOINTS, Sta
                                   tool_displacement)
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.measurements import load_measurement
-from rx90.pipeline.models import FLEXIBILITY_SCHEMA, load_flexibility, robot_from_params  # noqa: F401  (API)
+from rx90.pipeline.models import load_flexibility, robot_from_params  # noqa: F401  (API)
+from rx90.schemas import FLEXIBILITY
 
 ACC = ("acc_x", "acc_y", "acc_z")
 WRENCH = ("fx", "fy", "fz", "mx", "my", "mz")
@@ -194,7 +195,7 @@ def run_fit_flexibility(
     inputs = [data] + ([Path(params)] if params is not None else []) + ([Path(static)] if static is not None else [])
     arguments = {"candidates": joints, **({"static": True} if static is not None else {})}
     if not force and path.exists() and is_up_to_date(path, inputs, [robot_path], arguments):
-        doc = load_json(path, FLEXIBILITY_SCHEMA)
+        doc = load_json(path, FLEXIBILITY.id)
         return FitFlexibilityResult(path, [Path(p) for p in doc.get("figures", [])], doc, skipped=True)
     taps = load_taps(data, robot)
     loads = load_static_loads(Path(static), robot) if static is not None else None  # bad input before the long fit
@@ -245,7 +246,7 @@ def run_fit_flexibility(
     }
     if static_doc is not None:
         summary["static"] = static_doc
-    save_json(path, summary, Provenance.new(FLEXIBILITY_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path],
+    save_json(path, summary, Provenance.new(FLEXIBILITY.id, command, arguments, inputs=inputs, configs=[robot_path],
                                             extra={"robot": robot.name}))
     return FitFlexibilityResult(path, figures, summary)
 
@@ -458,7 +459,7 @@ def run_fit_link_encoders(*, data: Path, robot_path: Path, out: Path, params: Pa
     inputs = [data] + ([Path(params)] if params is not None else []) + ([Path(predict)] if predict is not None else [])
     arguments = {"mode": "link_encoders", **({"published": list(map(float, published))} if published else {})}
     if not force and path.exists() and is_up_to_date(path, inputs, [robot_path], arguments):
-        doc = load_json(path, FLEXIBILITY_SCHEMA)
+        doc = load_json(path, FLEXIBILITY.id)
         return FitFlexibilityResult(path, [Path(p) for p in doc.get("figures", [])], doc, skipped=True)
     log = load_encoder_log(data, robot)
     other = load_encoder_log(Path(predict), robot) if predict is not None else None
@@ -545,7 +546,7 @@ def run_fit_link_encoders(*, data: Path, robot_path: Path, out: Path, params: Pa
         "model": "identified model " + str(params) if params is not None else "config priors",
         "figures": [str(f) for f in figures],
     }
-    save_json(path, summary, Provenance.new(FLEXIBILITY_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path],
+    save_json(path, summary, Provenance.new(FLEXIBILITY.id, command, arguments, inputs=inputs, configs=[robot_path],
                                             extra={"robot": robot.name}))
     return FitFlexibilityResult(path, figures, summary)
 

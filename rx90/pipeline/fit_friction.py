@@ -28,8 +28,6 @@ from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.model.friction.fit import ClassicFit, StribeckFit, WristStribeckFit, fit_temperature
 from rx90.schemas import FRICTION, STRIBECK
 
-STRIBECK_SCHEMA = STRIBECK.id
-FRICTION_SCHEMA = FRICTION.id
 LOW_RANGE = 0.5  # rad/s: the classic low-range fit of thesis fig 3.3
 _PER_ROW_NUMERIC = ("repeat", "temperature", "tau_std")
 _WRIST_COLUMNS = ("qd5", "qd6")
@@ -58,7 +56,7 @@ class FitFrictionResult:
 
 
 def _load_plateaus(path: Path) -> pd.DataFrame:
-    df, _ = load_table(path, STRIBECK_SCHEMA, required_columns=STRIBECK.required, numeric_columns=STRIBECK.required + _PER_ROW_NUMERIC)
+    df, _ = load_table(path, STRIBECK.id, required_columns=STRIBECK.required, numeric_columns=STRIBECK.required + _PER_ROW_NUMERIC)
     joints = df["joint"].to_numpy()
     for name in _WRIST_COLUMNS:  # wrist velocities are only defined on the wrist rows
         if name in df.columns:
@@ -276,7 +274,7 @@ def run_fit_friction(
     rows = [_row(key, result) for key, result in fits.items()]
     table = pd.DataFrame(rows)
     extra = {"wrist_presliding_offsets": wrist_fit.presliding_offsets_} if wrist_fit is not None else {}
-    provenance = Provenance.new(FRICTION_SCHEMA, command, arguments, inputs=[data], configs=configs, extra={"source": str(data), **extra})
+    provenance = Provenance.new(FRICTION.id, command, arguments, inputs=[data], configs=configs, extra={"source": str(data), **extra})
     out.mkdir(parents=True, exist_ok=True)
     figure_paths = write_figures(fits, out) if figures else []
     save_table(friction_path, table, provenance)

@@ -90,7 +90,8 @@ from rx90.errors import Rx90Error
 from rx90.model.arm.robot import load_robot
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.log_readers import mat_variables, read_joint_states, read_mat_values, samples_by_joints, time_vector
-from rx90.pipeline.measurements import CURRENT, MEASUREMENT_SCHEMA, POSITION_ERROR, Q, Q_LINK, QD, QDD, QR, TAU
+from rx90.pipeline.measurements import CURRENT, POSITION_ERROR, Q, Q_LINK, QD, QDD, QR, TAU
+from rx90.schemas import MEASUREMENT
 
 N_JOINTS = 6
 SIGNALS = ("positions", "torques", "currents", "velocities", "link-positions", "references", "position-errors")
@@ -938,7 +939,7 @@ def run_import(
         extra["link_joints"] = list(link)
     if resampled is not None:
         extra["resampled"] = resampled
-    provenance = Provenance.new(MEASUREMENT_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path], extra=extra)
+    provenance = Provenance.new(MEASUREMENT.id, command, arguments, inputs=inputs, configs=[robot_path], extra=extra)
     save_table(measurement_path, df, provenance)
     figures = [_figure(out / f"{name}.png", df, robot.name, name)]
     summary = {

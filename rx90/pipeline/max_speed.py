@@ -37,7 +37,6 @@ from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.models import SVD_FILE_NAME, load_covariance, robot_from_params
 from rx90.schemas import SIMULATION
 
-MAX_SPEED_SCHEMA = SIMULATION.id
 
 
 @dataclass
@@ -130,7 +129,7 @@ def run_max_speed(*, seam_path_file: Path, robot_path: Path, out: Path, params: 
     out.mkdir(parents=True, exist_ok=True)
     figures = [_speed_figure(out / f"{seam.name}_max_speed.png", summary)]
     summary["figures"] = [str(f) for f in figures]
-    prov = Provenance.new(MAX_SPEED_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path],
+    prov = Provenance.new(SIMULATION.id, command, arguments, inputs=inputs, configs=[robot_path],
                           extra={"robot": robot.name, "seam": seam.name, "kind": "max_speed"})
     save_json(summary_path, summary, prov)
     return MaxSpeedStageResult(summary, summary_path, figures)

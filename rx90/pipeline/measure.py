@@ -100,10 +100,6 @@ from rx90.schemas import MEASUREMENT, STRIBECK, TRAJECTORY, TRUTH
 
 N_JOINTS = 6
 
-MEASUREMENT_SCHEMA = MEASUREMENT.id
-STRIBECK_SCHEMA = STRIBECK.id
-TRAJECTORY_SCHEMA = TRAJECTORY.id
-TRUTH_SCHEMA = TRUTH.id
 
 Progress = Callable[[str], None] | None
 
@@ -266,7 +262,7 @@ def _up_to_date(measurement: Path, inputs, configs, arguments, effects: dict, se
     if not is_up_to_date(measurement, inputs, configs, arguments):
         return None
     try:
-        document = load_json(truth, TRUTH_SCHEMA)
+        document = load_json(truth, TRUTH.id)
     except Rx90Error:
         return None
     if document.get("requested_effects") != effects or document.get("seed") != seed:
@@ -287,7 +283,7 @@ def _write(measurement: Path, table, schema: str, command: str, arguments: dict,
     record = virtual.truth_record()
     stored = {k: v for k, v in summary.items() if k != "wall_s"}  # the wall time is not reproducible
     record.update(seed=seed, measurement=measurement.name, experiment=extra.get("experiment"), summary=stored)
-    truth_provenance = Provenance.new(TRUTH_SCHEMA, command, arguments, inputs=inputs, configs=configs,
+    truth_provenance = Provenance.new(TRUTH.id, command, arguments, inputs=inputs, configs=configs,
                                       extra={"robot": virtual.name, "measurement": measurement.name})
     measurement.parent.mkdir(parents=True, exist_ok=True)
     save_json(truth, record, truth_provenance)  # the truth first, the measurement last (marks completion)
@@ -369,7 +365,7 @@ def run_measure_stribeck(
         "seed": int(seed),
         "temperature_range_degC": [float(table["temperature"].min()), float(table["temperature"].max())],
     }
-    _write(measurement, table, STRIBECK_SCHEMA, command, arguments, [], [robot], extra, virtual, int(seed), summary)
+    _write(measurement, table, STRIBECK.id, command, arguments, [], [robot], extra, virtual, int(seed), summary)
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
 
 
@@ -377,7 +373,7 @@ def _trajectory(path: Path | None, nominal) -> ExcitationReference:
     if path is None:
         return ExcitationReference.default(nominal.config)
     columns = ["t", *(f"q{j}" for j in range(1, 7))]
-    df, provenance = load_table(path, TRAJECTORY_SCHEMA, required_columns=columns,
+    df, provenance = load_table(path, TRAJECTORY.id, required_columns=columns,
                                 numeric_columns=columns + [f"qd{j}" for j in range(1, 7)])
     robot_name = provenance.extra.get("robot")
     if robot_name is not None and robot_name != nominal.name:
@@ -450,7 +446,7 @@ def run_measure_excitation(
                                                    - table[[f"q{j}" for j in range(1, 7)]].to_numpy()) ** 2,
                                                   axis=0)).tolist(),
     }
-    _write(measurement, table, MEASUREMENT_SCHEMA, command, arguments, inputs, [robot], extra, virtual, int(seed),
+    _write(measurement, table, MEASUREMENT.id, command, arguments, inputs, [robot], extra, virtual, int(seed),
            summary)
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
 
@@ -511,7 +507,7 @@ def run_measure_ptp(
     table = result.table
     summary = _log_summary("point_to_point", measurement, table, virtual, seed, result.simulated_s, elapsed,
                            moves=int(moves))
-    _write(measurement, table, MEASUREMENT_SCHEMA, command, arguments, [], [robot], extra, virtual, int(seed), summary)
+    _write(measurement, table, MEASUREMENT.id, command, arguments, [], [robot], extra, virtual, int(seed), summary)
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
 
 
@@ -566,7 +562,7 @@ def run_measure_seam(
         "effects": _effects_summary(virtual),
         "seed": int(seed),
     }
-    _write(measurement, table, MEASUREMENT_SCHEMA, command, arguments, [seam], [robot], extra, virtual, int(seed),
+    _write(measurement, table, MEASUREMENT.id, command, arguments, [seam], [robot], extra, virtual, int(seed),
            summary)
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
 
@@ -603,7 +599,7 @@ def run_measure_tap(
     summary = _log_summary("tap", measurement, table, virtual, int(seed), result.simulated_s, elapsed,
                            taps=len(result.meta["taps"]))
     extra = {"robot": nominal.name, **result.meta}
-    _write(measurement, table, MEASUREMENT_SCHEMA, command, arguments, [], [robot], extra, virtual, int(seed), summary)
+    _write(measurement, table, MEASUREMENT.id, command, arguments, [], [robot], extra, virtual, int(seed), summary)
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
 
 
@@ -673,5 +669,5 @@ def run_measure_static_load(
     summary = _log_summary("static_load", measurement, table, virtual, int(seed), result.simulated_s, elapsed,
                            poses=len(plan.poses), loads=int((table["reference_row"] >= 0).sum()))
     extra = {"robot": nominal.name, **result.meta}
-    _write(measurement, table, MEASUREMENT_SCHEMA, command, arguments, [], [robot], extra, virtual, int(seed), summary)
+    _write(measurement, table, MEASUREMENT.id, command, arguments, [], [robot], extra, virtual, int(seed), summary)
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)

@@ -25,7 +25,6 @@ from rx90.artefacts import Provenance, read_columns, table_columns
 from rx90.errors import Rx90Error
 from rx90.schemas import MEASUREMENT
 
-MEASUREMENT_SCHEMA = MEASUREMENT.id
 JOINTS = range(1, 7)
 Q = [f"q{j}" for j in JOINTS]
 TAU = [f"tau{j}" for j in JOINTS]
@@ -106,7 +105,7 @@ def load_measurement(path: str | Path, robot=None) -> Measurement:
     of the whole log: a 3-million-sample log would hold it twice over).
     """
     path = Path(path)
-    columns, prov = table_columns(path, MEASUREMENT_SCHEMA, required_columns=["t", *Q])
+    columns, prov = table_columns(path, MEASUREMENT.id, required_columns=["t", *Q])
     have_tau = all(c in columns for c in TAU)
     have_current = all(c in columns for c in CURRENT)
     if not have_tau and not have_current:

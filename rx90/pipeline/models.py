@@ -26,9 +26,6 @@ from rx90.model.ltv.perturbation import LTVModel, kinematics_hash, model_hash
 from rx90.model.arm.robot import Robot, load_robot
 from rx90.schemas import FLEXIBILITY, FRICTION, LTV, PARAMS, PARAMS_COLUMNS, SVD
 
-PARAMS_SCHEMA = PARAMS.id
-FRICTION_SCHEMA = FRICTION.id
-FLEXIBILITY_SCHEMA = FLEXIBILITY.id
 
 
 @dataclass(frozen=True)
@@ -54,7 +51,7 @@ class FrictionFile:
 def read_friction(path: str | Path) -> FrictionFile:
     """The friction/1 file (the tribological fits), read and checked once."""
     path = Path(path)
-    df, _ = load_table(path, FRICTION_SCHEMA, required_columns=FRICTION.required)
+    df, _ = load_table(path, FRICTION.id, required_columns=FRICTION.required)
     rows = {str(row["model"]): row for row in df.to_dict("records")}
     models = {}
     for key, row in rows.items():
@@ -108,7 +105,7 @@ def save_params(path: Path, robot: Robot, values, std, identifiable, provenance:
 
 def load_params(path: str | Path) -> tuple[pd.DataFrame, Provenance]:
     path = Path(path)
-    df, prov = load_table(path, PARAMS_SCHEMA, required_columns=PARAMS_COLUMNS, numeric_columns=("index", "value", "prior"))
+    df, prov = load_table(path, PARAMS.id, required_columns=PARAMS_COLUMNS, numeric_columns=("index", "value", "prior"))
     return df, prov
 
 
@@ -263,7 +260,7 @@ def load_appended_effects(params_path: str | Path, robot: Robot | None = None) -
 def load_flexibility(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:
     """(stiffness, damping, document) of a flexibility/1 file, checked."""
     path = Path(path)
-    doc = load_json(path, FLEXIBILITY_SCHEMA)
+    doc = load_json(path, FLEXIBILITY.id)
     try:
         k = np.asarray(doc["stiffness_Nm_per_rad"], float)
         d = np.asarray(doc["damping_Nm_s_per_rad"], float)
@@ -275,7 +272,6 @@ def load_flexibility(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:
     return k, d, doc
 
 
-LTV_SCHEMA = LTV.id
 #: Datasets every ltv/2 file must have (declared in :mod:`rx90.schemas`).
 REQUIRED_DATASETS = LTV.required
 _UNITS = {"grid/t": "s", "nominal/q0": "rad", "nominal/qd0": "rad/s", "nominal/qdd0": "rad/s^2",
@@ -312,7 +308,7 @@ def load_ltv(path: str | Path, expected_nominal_hash: str, *, robot: Robot | Non
     if not path.is_file():
         raise Rx90Error("no LTV file here: run `rx90 preprocess` for this seam first", file=path)
     try:
-        arrays, provenance = load_hdf5(path, LTV_SCHEMA, required=REQUIRED_DATASETS)
+        arrays, provenance = load_hdf5(path, LTV.id, required=REQUIRED_DATASETS)
     except ArtefactError as exc:
         if f"{LTV.name}/{LTV.major - 1}" in exc.message:
             raise ArtefactError("an ltv/1 file (no per-parameter tensors); this rx90 reads ltv/2: run `rx90 preprocess` "
@@ -344,7 +340,6 @@ def load_ltv(path: str | Path, expected_nominal_hash: str, *, robot: Robot | Non
     return model
 
 
-SVD_SCHEMA = SVD.id
 SVD_FILE_NAME = "svd.h5"
 
 
@@ -365,7 +360,7 @@ def load_covariance(params_path: str | Path | None, robot: Robot) -> np.ndarray:
     if not svd_path.is_file():
         raise Rx90Error(f"no covariance for this model: {SVD_FILE_NAME} (svd/1, written by rx90 identify) is missing "
                         f"beside it", file=params_path, field="covariance")
-    arrays, _ = load_hdf5(svd_path, SVD_SCHEMA)
+    arrays, _ = load_hdf5(svd_path, SVD.id)
     if "covariance" not in arrays:
         raise Rx90Error("has no dataset 'covariance' (an older rx90 identify?): identify again for a band",
                         file=svd_path, field="covariance")

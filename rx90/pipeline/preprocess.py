@@ -83,7 +83,8 @@ from rx90.model.ltv.perturbation import DEFAULT_POINTS, LTVModel, LTVSimulationR
 from rx90.model.arm.robot import Robot
 from rx90.model.seam.geometry import SeamPath, seam_path
 from rx90.model.seam.run import check_rows, compare_with_nonlinear, joint_path, seam_path_error  # noqa: F401  (API)
-from rx90.pipeline.models import LTV_SCHEMA, load_ltv, robot_from_params, save_ltv
+from rx90.pipeline.models import load_ltv, robot_from_params, save_ltv
+from rx90.schemas import LTV
 
 
 
@@ -165,7 +166,7 @@ def run_preprocess(
     extra = {"robot": robot.name, "seam": seam.name, "nominal_sha256": model.nominal_sha256,
              "model_sha256": model.model_sha256, "speed_mm_s": summary["speed_mm_s"],
              "radius_mm": summary["radius_mm"], "points": model.n_points, "summary": summary}
-    provenance = Provenance.new(LTV_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path], extra=extra)
+    provenance = Provenance.new(LTV.id, command, arguments, inputs=inputs, configs=[robot_path], extra=extra)
     out.mkdir(parents=True, exist_ok=True)
     save_ltv(path, model, provenance)
     seam_run.remember_ltv_model(model)

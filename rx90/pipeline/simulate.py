@@ -47,7 +47,6 @@ from rx90.pipeline.models import (SVD_FILE_NAME, load_appended_effects, load_cov
                                   robot_from_params)
 from rx90.schemas import MEASUREMENT, SIMULATION
 
-SIMULATION_SCHEMA = SIMULATION.id
 
 
 @dataclass
@@ -179,7 +178,7 @@ def run_simulate(
                 run.table[f"band_sigma_{axis}"] = column
             run.summary["band"] = band.summary()
         tag = seam.name if len(combos) == 1 else f"{seam.name}_v{run.speed * 1e3:.0f}" + (f"_r{run.radius * 1e3:g}" if radius else "")
-        prov = Provenance.new(SIMULATION_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path],
+        prov = Provenance.new(SIMULATION.id, command, arguments, inputs=inputs, configs=[robot_path],
                               extra={"robot": robot.name, "seam": seam.name, "summary": run.summary})
         run.path = save_table(out / f"{tag}.parquet", run.table, prov)
         runs.append(run)
@@ -191,8 +190,8 @@ def run_simulate(
     figures.append(_joint_figure(out / f"{seam.name}_torques.png", runs[0], "tau", "motor torque [N·m]"))
     if len(runs) > 1:
         sweep = pd.DataFrame([{k: v for k, v in r.summary.items() if not isinstance(v, (list, dict))} | {"emergency_stop": r.summary["emergency_stop"] is not None} for r in runs])
-        save_table(out / f"{seam.name}_sweep.parquet", sweep, Provenance.new(SIMULATION_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path], extra={"seam": seam.name}))
-    prov = Provenance.new(SIMULATION_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path], extra={"seam": seam.name})
+        save_table(out / f"{seam.name}_sweep.parquet", sweep, Provenance.new(SIMULATION.id, command, arguments, inputs=inputs, configs=[robot_path], extra={"seam": seam.name}))
+    prov = Provenance.new(SIMULATION.id, command, arguments, inputs=inputs, configs=[robot_path], extra={"seam": seam.name})
     save_json(summary_path, {"runs": [r.summary for r in runs], "figures": [str(f) for f in figures]}, prov)
     return SimulateResult(runs, figures, summary_path)
 

@@ -47,7 +47,6 @@ from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.models import load_appended_effects, robot_from_params
 from rx90.schemas import SWEEP
 
-SWEEP_SCHEMA = SWEEP.id
 #: Default time to reach an existing scheduler [s].
 CONNECT_TIMEOUT_S = 5.0
 
@@ -343,7 +342,7 @@ def run_sweep(
     arguments = {"speeds_mm_s": [v * 1e3 for v in speed_values], "refine": int(refine), "seed": int(seed)}
     table_path, summary_path = out / "sweep.parquet", out / "sweep.summary.json"
     if not force and table_path.exists() and summary_path.exists() and is_up_to_date(summary_path, inputs, [robot_path], arguments):
-        table, _ = load_table(table_path, SWEEP_SCHEMA)
+        table, _ = load_table(table_path, SWEEP.id)
         stored = load_json(summary_path)
         return SweepResult(table, stored, table_path, summary_path, [Path(f) for f in stored.get("figures", [])], skipped=True)
 
@@ -367,7 +366,7 @@ def run_sweep(
     table = sweep_table(rows)
     summary = _summary(table, rows, seams, seam_files, cell, speed_values, executor.description, elapsed,
                        "identified model " + str(params) if params is not None else "config priors")
-    provenance = Provenance.new(SWEEP_SCHEMA, command, arguments, inputs=inputs, configs=[robot_path],
+    provenance = Provenance.new(SWEEP.id, command, arguments, inputs=inputs, configs=[robot_path],
                                 extra={"robot": robot.name, "cell": cell.name, "seams": [s.name for s in seams]})
     save_table(table_path, table, provenance)
     figures = [map_figure(out / "sweep_map.png", summary, cell), errors_figure(out / "sweep_errors.png", table, seams, cell)]
