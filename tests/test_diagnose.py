@@ -321,6 +321,7 @@ def _truth(measurement: Path) -> dict:
     return load_json(measurement.with_name(measurement.stem + ".truth.json"))
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_no_effect_switched_on_names_nothing(virtual):
     summary = _summary(virtual, "none")
     assert summary["effects"] == []
@@ -331,6 +332,7 @@ def test_no_effect_switched_on_names_nothing(virtual):
 @pytest.mark.parametrize("effect", [pytest.param(e, marks=pytest.mark.xfail(
     strict=True, reason="below the base model's friction error on the independent plant (issue 17)"))
     if e in BELOW_DETECTION else e for e in sorted(EXPECTED)])
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_hidden_effect_is_named_first_on_its_joints(virtual, effect):
     kind, required, allowed = EXPECTED[effect]
     summary = _summary(virtual, effect)
@@ -383,6 +385,7 @@ def _added_magnitudes(virtual, effect: str, specs: list[dict]) -> tuple[list[flo
     return list(out[0]), list(out[0] - out[1])
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_named_magnitudes_agree_with_the_hidden_truth(virtual):
     """The fitted magnitudes against the virtual robot's truth (its *.truth.json, scoring only).
 
@@ -430,6 +433,7 @@ def test_named_magnitudes_agree_with_the_hidden_truth(virtual):
     assert drift["spec"]["joint"] == int(np.argmax(warming)) + 1, warming
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_effect_below_the_base_error_is_not_named_wrongly(virtual):
     """An effect the data cannot resolve against the base model's error is not named as something else."""
     for effect in BELOW_DETECTION:
@@ -437,6 +441,7 @@ def test_effect_below_the_base_error_is_not_named_wrongly(virtual):
         assert named in ([], [EXPECTED[effect][0]]), (effect, named)
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_two_effects_larger_first_second_on_a_second_pass(virtual):
     summary = _summary(virtual, "two")
     names = [e["name"] for e in summary["effects"]]
@@ -445,6 +450,7 @@ def test_two_effects_larger_first_second_on_a_second_pass(virtual):
     assert summary["passes"][0]["named"] == "payload" and summary["passes"][1]["named"] == "ripple"
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_effect_outside_the_catalogue_is_reported_unexplained(virtual):
     summary = _summary(virtual, "outside")
     assert not any(3 in e["joints"] for e in summary["effects"]), summary["effects"]
@@ -455,6 +461,7 @@ def test_effect_outside_the_catalogue_is_reported_unexplained(virtual):
         assert any(w["t_start"] - 0.05 <= t0 + 0.3 and w["t_end"] >= t0 for w in windows[:4]), (t0, windows)
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_false_positive_rate_over_20_noise_realisations(virtual, rx90b):
     """No effect in >= 19 of 20 residual sets: the virtual robot's no-effect structure + 20 noise draws."""
     from rx90.pipeline.diagnose import context_of, model_torque, prepare_samples
@@ -482,6 +489,7 @@ def test_false_positive_rate_over_20_noise_realisations(virtual, rx90b):
     assert false_positives <= 1, named
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_augmented_params_evaluate_the_appended_effect(virtual):
     """params_augmented: identified rows, then group-"effect" rows; the effect re-evaluates from the file."""
     from rx90.pipeline.diagnose import context_of, load_appended_effects, model_torque, prepare_samples
@@ -516,6 +524,7 @@ def test_augmented_params_evaluate_the_appended_effect(virtual):
     assert again.summary["model"]["appended_before"]
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_diagnosis_artefacts_and_summary_shape(virtual):
     out = virtual["diagnoses"]["payload_error"].parent
     prov = read_provenance(out / "diagnosis.json")
@@ -535,6 +544,7 @@ def test_diagnosis_artefacts_and_summary_shape(virtual):
         assert (out / name).stat().st_size > 10_000
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_run_diagnose_skips_when_up_to_date_and_rejects_bad_input(virtual, tmp_path):
     from rx90.pipeline.diagnose import run_diagnose
 
@@ -553,6 +563,7 @@ def test_run_diagnose_skips_when_up_to_date_and_rejects_bad_input(virtual, tmp_p
         run_diagnose(robot_path=RX90B, params=virtual["friction"], data=[virtual["measurements"]["none"]], out=tmp_path)
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_identify_combines_the_stribeck_fits_friction_magnitudes(virtual, tmp_path):
     """identify with friction/1 takes its magnitudes and standard errors as measured values (default
     "combined"); "free" leaves them to the torques (thesis 4.28). Either way the summary says which."""

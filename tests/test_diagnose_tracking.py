@@ -31,6 +31,7 @@ def seams(tmp_path_factory):
             for name, effects in (("none", None), ("coulomb", "coulomb=0.05"))} | {"tmp": tmp}
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_tracking_residual_is_measured_minus_simulated(seams, rx90b):
     from rx90.pipeline.diagnose import tracking_residual
 
@@ -44,6 +45,7 @@ def test_tracking_residual_is_measured_minus_simulated(seams, rx90b):
     assert np.abs(tr.path_error_difference).max() < 0.05e-3  # measured 0.023 mm, mostly the wrist's
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_tracking_section_locates_the_hidden_friction(seams, rx90b):
     from rx90.pipeline.diagnose import diagnose_tracking, run_diagnose
 
@@ -83,6 +85,7 @@ def reversing_seams(tmp_path_factory):
             for name, effects in (("none", None), ("coulomb", "coulomb"))}
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_tracking_names_nothing_without_a_hidden_effect(reversing_seams, rx90b):
     from rx90.pipeline.diagnose import diagnose_tracking
 
@@ -92,6 +95,7 @@ def test_tracking_names_nothing_without_a_hidden_effect(reversing_seams, rx90b):
 
 @pytest.mark.xfail(strict=True, reason="issue 17: against the independent plant the priors' wrist friction error "
                    "(0.036 mrad rms on joint 6) hides a 1 % Coulomb level in the tracking residual")
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_tracking_names_the_hidden_coulomb_friction(reversing_seams, rx90b):
     """Native sensitivities (the level raised in the model's friction block) name Coulomb first, on the
     joints where it shows, at the true magnitude within a factor of 2; nothing without a hidden effect."""

@@ -249,6 +249,7 @@ def design(rx90b):
     )
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement or a full excitation design (DESIGN, Tests)
 def test_optimised_trajectory_satisfies_every_constraint_at_1khz(rx90b, design):
     check = ex.check_constraints(rx90b, design.constraints, design.trajectory, rate_hz=1000.0)
     assert check.feasible, check.violated
@@ -263,6 +264,7 @@ def test_optimised_trajectory_satisfies_every_constraint_at_1khz(rx90b, design):
         assert ex.check_constraints(rx90b, design.constraints, ex.FadedTrajectory(trajectory)).feasible
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement or a full excitation design (DESIGN, Tests)
 def test_optimised_beats_random_trajectories(rx90b, design):
     summary = design.summary()
     assert summary["rank"] == 55
@@ -279,6 +281,7 @@ def test_optimised_beats_random_trajectories(rx90b, design):
     assert design.quality.log_det > np.median([q.log_det for q in qualities])
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement or a full excitation design (DESIGN, Tests)
 def test_same_seed_gives_the_same_trajectory_and_progress_reports_every_phase(rx90b):
     """Two runs with one seed agree bit for bit (one of them reporting progress); another seed differs."""
     budget = dict(starts=1, random_count=3, max_iterations=4, rank=55, report_samples_per_period=200)

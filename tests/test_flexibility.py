@@ -201,6 +201,7 @@ def _in_band_joints(truth_robot, k_true, band_hz=40.0):
     return [j + 1 for j in range(4) if modes[j] <= band_hz]
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_tap_fit_recovers_the_truth_stiffness(elastic_tap, rx90b):
     """Output-error fit of the elastic truth (joints 1-3 soft, joint 4's own transmission ringing at ~35 Hz
     at the tap pose): the fit finds those joints among all candidates, their stiffness within the priors'
@@ -239,6 +240,7 @@ def test_tap_fit_recovers_the_truth_stiffness(elastic_tap, rx90b):
     assert s["rms_residual_m_s2"] < 0.1 * s["rms_signal_m_s2"]
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_tap_fit_reproduces_the_truths_modes_at_the_struck_pose(elastic_tap, rx90b):
     """The fitted model's locked-rotor modes at the tap pose equal the truth robot's (joints 1-4); FRF peaks agree."""
     _, measured, fit = elastic_tap
@@ -265,6 +267,7 @@ def test_tap_fit_reproduces_the_truths_modes_at_the_struck_pose(elastic_tap, rx9
     assert all(p.exists() for p in fit.figures)
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_the_coupled_joints_2_and_3_are_both_found_on_the_demos_impact_test(tmp_path, monkeypatch, rx90b):
     """The demo's impact test (both poses, struck along x, y and z; shorter records) of the virtual
     robot with its drawn soft joints 1-3 (seed 6, lowest mode 12.2 Hz): joints 2 and 3 are rung by
@@ -309,6 +312,7 @@ class _ShortDemoTaps(TapSettings):
         return replace(self, record_s=1.6)
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_rigid_virtual_robot_is_reported_rigid_within_the_band(tmp_path, rx90b):
     """No hidden elasticity: joints 1-3's transmissions (60-110 Hz) come out above the band; joint 4's own
     transmission rings at ~35 Hz at the tap pose and is found; at the candle every mode lies above the band."""
@@ -323,6 +327,7 @@ def test_rigid_virtual_robot_is_reported_rigid_within_the_band(tmp_path, rx90b):
     assert s["frequency_hz_candle"] > s["band_hz"][1]
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_fit_flexibility_cli_reports_the_stored_fit(elastic_tap):
     """rx90 fit-flexibility on an up-to-date result prints the stiffness per joint without refitting."""
     tmp, measured, fit = elastic_tap
@@ -509,6 +514,7 @@ def test_simulate_refuses_a_file_that_is_not_flexibility_1(tmp_path, kind):
     assert not out.exists() or not any(out.iterdir())
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_simulate_with_the_identified_flexibility(elastic_tap, tmp_path):
     """rx90 simulate --flexibility flexibility.json runs the seam with the fitted stiffness (link side, sag apart)."""
     _, _, fit = elastic_tap
@@ -526,6 +532,7 @@ def test_simulate_with_the_identified_flexibility(elastic_tap, tmp_path):
     assert "identified" in summary["model"] and summary["static_sag"]["max_abs_z_mm"] > 0.5
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_fitted_flexibility_predicts_the_logged_corner_of_an_elastic_robot(elastic_tap, tmp_path):
     """Arc corner welded by the elastic virtual robot: the resolver-logged vertical error is predicted with the fit.
 
@@ -549,6 +556,7 @@ def test_fitted_flexibility_predicts_the_logged_corner_of_an_elastic_robot(elast
     assert differences["flexible"][1] < 0.5 * differences["rigid"][1]  # measured 0.031 mm
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_joint_4s_stiff_transmission_matters_for_the_focal_point_and_is_kept(elastic_tap, rx90b):
     """Joint 4's own transmission (60 Hz at the candle, 35 Hz with the wrist bent) is stiff, but the head's
     changing inertial load bends it along a seam: on the arc corner at 500 mm/s the link-side path error

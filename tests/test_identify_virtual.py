@@ -63,6 +63,7 @@ def virtual_identification(tmp_path_factory):
     return tmp, cad, first, result
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement or a full excitation design (DESIGN, Tests)
 def test_identified_model_beats_the_priors(virtual_identification):
     """The identified model explains the virtual robot's torques far better than the priors (both
     through the identification's own parallel filter and friction law)."""
@@ -119,6 +120,7 @@ def truth_residual(measurement, robot_path, filters):
     return {r["joint"]: r["relative_rms"] for r in problem.joint_residuals(best, p_true)}
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement or a full excitation design (DESIGN, Tests)
 def test_validation_on_another_trajectory(virtual_identification, second_trajectory):
     """Issue #15: validated on a different trajectory, through the same parallel filter, the
     residual is at most 2x what the true parameters leave; the friction at reversals and the rank
@@ -146,6 +148,7 @@ def test_validation_on_another_trajectory(virtual_identification, second_traject
         assert filtered[j] <= before[j] * 1.05, (j, filtered[j], before[j])
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement or a full excitation design (DESIGN, Tests)
 def test_consistent_estimate_validates_as_well_as_the_svd(virtual_identification, second_trajectory):
     """The default estimator (consistent) has all six links realisable and validates at least as well
     as the truncated SVD on another trajectory (within 2 % of its residual per joint)."""
@@ -160,6 +163,7 @@ def test_consistent_estimate_validates_as_well_as_the_svd(virtual_identification
         assert x["relative_rms"] <= 1.02 * y["relative_rms"], (x, y)
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement or a full excitation design (DESIGN, Tests)
 def test_payload_mass_is_reported_as_not_identifiable_in_one_experiment(virtual_identification):
     """Thesis 4.4.4 and issue #15 asked for the laser head's mass within 2 %. But m6 is not a base
     parameter of an arm whose joint 6 is revolute: it is grouped with link 5's parameters (thesis 4.29,
@@ -172,6 +176,7 @@ def test_payload_mass_is_reported_as_not_identifiable_in_one_experiment(virtual_
     assert result.summary["payload_mass_identifiable"] is False
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement or a full excitation design (DESIGN, Tests)
 def test_point_to_point_log_identifies_and_validates(virtual_identification, second_trajectory):
     """Issue #15, a non-periodic record: 50 s of point-to-point moves with standstills on the virtual
     robot (``rx90 measure ptp``: no period, no repeat; the cut-off from the motion's band), identified

@@ -135,6 +135,7 @@ def _write_log(path, t, q_ref, q, robot, with_setpoints=True, rate_hz=250.0):
     return save_table(path, frame, prov)
 
 
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_stage_writes_the_model_with_its_factors(model_made, tmp_path):
     robot, t, q_ref, _, q_measured = model_made
     log = _write_log(tmp_path / "log.parquet", t, q_ref, q_measured, robot)
