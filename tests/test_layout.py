@@ -58,11 +58,16 @@ def test_no_import_circle_among_pipeline_modules():
     graph = {m: {mod.split(".")[2] for _, mod in _imports(ROOT / "pipeline" / f"{m}.py")
                  if mod.startswith("rx90.pipeline.") and mod.split(".")[2] in modules and mod.split(".")[2] != m}
              for m in modules}
+    assert_acyclic(graph)
+
+
+def assert_acyclic(graph: dict[str, set[str]]) -> None:
+    """Depth-first search of an import graph; the first circle found fails, spelled out."""
     state: dict[str, int] = {}
 
     def visit(node, trail):
         state[node] = 1
-        for nxt in graph[node]:
+        for nxt in sorted(graph[node]):
             assert state.get(nxt) != 1, f"import circle: {' -> '.join(trail + [node, nxt])}"
             if nxt not in state:
                 visit(nxt, trail + [node])
@@ -181,16 +186,4 @@ def test_no_import_circle_in_rx90():
     modules = _modules()
     graph = {m: {t for _, t, _ in _targets(p, modules) if t in modules and t != m}
              for m, p in modules.items()}
-    state: dict[str, int] = {}
-
-    def visit(node, trail):
-        state[node] = 1
-        for nxt in sorted(graph[node]):
-            assert state.get(nxt) != 1, f"import circle: {' -> '.join(trail + [node, nxt])}"
-            if nxt not in state:
-                visit(nxt, trail + [node])
-        state[node] = 2
-
-    for module in sorted(graph):
-        if module not in state:
-            visit(module, [])
+    assert_acyclic(graph)

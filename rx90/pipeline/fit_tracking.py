@@ -53,7 +53,7 @@ from rx90.errors import Rx90Error
 from rx90.model.closed_loop.tracking_fit import (GAIN_FIELDS, PRESLIDING_LAWS, WINDOW_S, TrackingFit, TrackingRecord, fit_tracking, reversal_windows,
                                     saturation_mask, to_urad, windowed_mismatch)
 from rx90.pipeline.figures import finish_figure, pyplot
-from rx90.pipeline.measurements import TAU, load_measurement
+from rx90.pipeline.measurements import TAU, check_finite, load_measurement
 from rx90.pipeline.models import SVD_FILE_NAME, load_flexibility, load_params, robot_from_params
 from rx90.schemas import PARAMS, TRACKING
 
@@ -81,10 +81,7 @@ def _tracking_record(path: Path, robot, duration_s: float) -> TrackingRecord:
                         file=path, field=missing[0])
     keep = m.t <= m.t[0] + duration_s
     t, q_ref, q = m.t[keep], m.read(QR)[keep], m.q[keep]
-    for name, values in (("qr", q_ref), ("q", q)):
-        bad = np.argwhere(~np.isfinite(values))
-        if bad.size:
-            raise Rx90Error(f"NaN or non-numeric value at row {int(bad[0, 0])}", file=path, field=f"{name}{int(bad[0, 1]) + 1}")
+    check_finite(path, {"qr": q_ref, "q": q})
     if t.size < 100:
         raise Rx90Error(f"{t.size} samples in the first {duration_s:g} s; need at least 100", file=path, field="t")
     if np.any(np.diff(t) <= 0):

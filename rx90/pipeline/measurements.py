@@ -144,6 +144,15 @@ def load_measurement(path: str | Path, robot=None) -> Measurement:
     return Measurement(path, t, q, tau, qd, qdd, period_index, repeat, rate, prov, columns)
 
 
+def check_finite(path: str | Path, signals: dict[str, np.ndarray]) -> None:
+    """Refuse the first NaN or non-numeric value of the per-joint ``signals`` (name -> (n, 6)), naming
+    its row and column (``name`` + joint number)."""
+    for name, values in signals.items():
+        bad = np.argwhere(~np.isfinite(values))
+        if bad.size:
+            raise Rx90Error(f"NaN or non-numeric value at row {int(bad[0, 0])}", file=path, field=f"{name}{int(bad[0, 1]) + 1}")
+
+
 def _first_repeat_length(repeat: np.ndarray | None, n: int) -> int:
     if repeat is None:
         return n

@@ -17,7 +17,7 @@ from rx90.artefacts import Provenance, save_json, save_table
 from rx90.errors import Rx90Error
 from rx90.model.closed_loop import trajectory as tr
 from rx90.pipeline.figures import finish_figure, pyplot
-from rx90.pipeline.measurements import load_measurement
+from rx90.pipeline.measurements import check_finite, load_measurement
 from rx90.pipeline.models import load_cabinet, robot_from_params
 from rx90.schemas import SIMULATION, TRACKING
 
@@ -44,10 +44,7 @@ def _log(path: Path, robot, duration_s: float | None):
     t, q_ref = m.t[keep], m.read(QR)[keep]
     e = m.read(E)[keep] if m.has(E) else q_ref - m.q[keep]
     tau = m.read(TAU)[keep] if m.has(TAU) else None
-    for name, values in (("qr", q_ref), ("e", e)):
-        bad = np.argwhere(~np.isfinite(values))
-        if bad.size:
-            raise Rx90Error(f"NaN or non-numeric value at row {int(bad[0, 0])}", file=path, field=f"{name}{int(bad[0, 1]) + 1}")
+    check_finite(path, {"qr": q_ref, "e": e})
     if t.size < 10:
         raise Rx90Error(f"{t.size} samples; need at least 10", file=path, field="t")
     period = 1.0 / robot.controller_settings().setpoint_rate_hz
