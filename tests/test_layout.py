@@ -17,7 +17,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1] / "rx90"
 #: Shared helpers of the stages, not stages themselves.
-PIPELINE_SHARED = {"__init__", "models", "figures", "measurements", "log_readers"}
+PIPELINE_SHARED = {"__init__", "models", "figures", "measurements"}
 
 
 def _imports(path: Path) -> list[tuple[int, str]]:

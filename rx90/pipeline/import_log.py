@@ -1,7 +1,7 @@
 """Stage ``rx90 import``: a robot controller's logs -> measurement/1 with provenance.
 
 Formats: CSV, Parquet, MATLAB ``.mat`` fields (v5 and v7.3) and ROS 2 bags of
-``sensor_msgs/msg/JointState`` (readers for the last two in :mod:`rx90.pipeline.log_readers`).
+``sensor_msgs/msg/JointState`` (readers for the last two in :mod:`rx90.pipeline.measurements`).
 
 Inputs: positions (required), motor torques *or* motor currents, optionally velocities, in one
 file or one file per signal, all with the same rows. Optional signals: link-side joint angles
@@ -89,8 +89,8 @@ from rx90.config import parse_quantity
 from rx90.errors import Rx90Error
 from rx90.model.arm.robot import load_robot
 from rx90.pipeline.figures import finish_figure, pyplot
-from rx90.pipeline.log_readers import mat_variables, read_joint_states, read_mat_values, samples_by_joints, time_vector
-from rx90.pipeline.measurements import CURRENT, POSITION_ERROR, Q, Q_LINK, QD, QDD, QR, TAU
+from rx90.pipeline.measurements import (CURRENT, POSITION_ERROR, Q, Q_LINK, QD, QDD, QR, TAU, mat_variables,
+                                        read_joint_states, read_mat_values, samples_by_joints, time_vector)
 from rx90.schemas import MEASUREMENT
 
 N_JOINTS = 6
