@@ -240,6 +240,28 @@ def test_a_studys_own_runs_stay_out_of_the_runs_summary(tmp_path):
     assert summary_markdown(documents).count("**Identification**") == 1
 
 
+def test_another_runs_report_folder_stays_out_of_the_runs_summary(tmp_path):
+    """make real-arm writes the KR 300's run, with its own report, under artefacts/real_arm: after it,
+    make demo's summary of artefacts/ must not quote the KR 300's identification as the demo's."""
+    from rx90.artefacts import Provenance, save_json
+    from rx90.pipeline.report import SUMMARY_MD, find_documents, run_report, summary_markdown
+
+    run = tmp_path / "run"
+    joints = [{"joint": j, "rms_residual": 0.1, "relative_rms": 0.01} for j in range(1, 7)]
+    ident = {"method": "consistent", "presliding": "switching", "n_singular": 55, "rank": 55, "joints": joints,
+             "realisable_links": [1, 2, 3, 4, 5, 6]}
+    save_json(run / "identify" / "identify.summary.json", ident, Provenance.new("params/1", "rx90 identify", {}))
+    other = run / "real_arm"
+    save_json(other / "identify" / "identify.summary.json", {**ident, "n_singular": 23}, Provenance.new("params/1", "rx90 identify", {}))
+    assert len(find_documents(run)[0]) == 2  # before the other run has its report, both count
+    run_report(run_dir=other, out=other / "report.html")
+    assert (other / SUMMARY_MD).is_file()
+    documents = find_documents(run)[0]
+    assert [d.path for d in documents] == [run / "identify" / "identify.summary.json"]
+    assert summary_markdown(documents).count("**Identification**") == 1
+    assert len(find_documents(other)[0]) == 1  # the other run's own report still sees its stages
+
+
 def test_the_front_page_verdicts_are_the_demo_tables_seams():
     """README.md's demo-verdict block (rx90 report --front) says, seam by seam, what docs/demo.md's
     demo-summary table says of the identified model's elastic-joint runs: the same peaks and verdicts."""

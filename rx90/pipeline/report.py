@@ -88,6 +88,8 @@ def _stage_of(path: Path) -> tuple[str | None, str]:
 
 #: A benchmark study's results file (:func:`write_study`): its folder holds the study's own runs.
 STUDY_FILE = "study.json"
+#: The Markdown summary a report writes beside its page (:func:`run_report`): its folder is one run.
+SUMMARY_MD = "summary.md"
 
 
 def find_documents(run_dir: Path) -> tuple[list[Document], list[dict]]:
@@ -95,9 +97,12 @@ def find_documents(run_dir: Path) -> tuple[list[Document], list[dict]]:
 
     A folder holding a study's results (:data:`STUDY_FILE`, e.g. ``make diagnosis-study``'s 20 seeded
     runs or the seam-ceiling study's frictionless re-welds) is left out: its stages are the study's
-    what-ifs, not the run's, and would otherwise enter the run's summary and README block."""
+    what-ifs, not the run's, and would otherwise enter the run's summary and README block. So is a
+    subfolder with a report of its own (its :data:`SUMMARY_MD`, e.g. ``make real-arm``'s
+    ``artefacts/real_arm``): another run, on another robot."""
     documents, unreadable = [], []
     studies = [path.parent for path in run_dir.rglob(STUDY_FILE) if path.is_file()]
+    studies += [path.parent for path in run_dir.rglob(SUMMARY_MD) if path.is_file() and path.parent != run_dir]
     for path in sorted(run_dir.rglob("*.json")):
         if path.name.endswith((".truth.json", ".rx90.json")) or not path.is_file():
             continue
@@ -862,7 +867,7 @@ def run_report(*, run_dir: Path, out: Path | None = None, readme: Path | None = 
     summary["report"] = str(out)
     summary["bytes"] = len(page.encode("utf-8"))
     markdown = summary_markdown(documents)
-    summary_md = out.parent / "summary.md"
+    summary_md = out.parent / SUMMARY_MD
     with atomic_write(summary_md) as temporary:
         temporary.write_text(markdown, encoding="utf-8")
     summary["summary_md"] = str(summary_md)
