@@ -62,7 +62,7 @@ def _plain_param(param: Any) -> Any:
         param.metavar = ""
     elif param.metavar is None and getattr(param, "multiple", False):
         listed = re.fullmatch(r"list\[(.+)\]", param.bare_type())
-        param.metavar = f"<{(listed.group(1) if listed else 'value').lower()}>..."
+        param.metavar = f"<{(listed.group(1) if listed else 'value').lower()}>, repeatable"
     default = getattr(param, "default", None)
     if isinstance(default, float) and getattr(param, "show_default", None) in (None, True) and len(repr(default)) > 8:
         param.show_default = f"{default:.6g}"
@@ -86,9 +86,17 @@ class Rx90Command(_PlainHelpMixin, TyperCommand):
 
     Rich takes a lowercase ``[unit]`` for a markup tag and drops it; every help text is escaped
     here once, for all commands. Flags get an empty type column instead of ``<bool>``, repeatable
-    options ``<type>...`` instead of ``<list[type]>``, and float defaults with a long
+    options ``<type>, repeatable`` instead of ``<list[type]>`` (``<str>...`` read as several values after one flag), and float defaults with a long
     representation (``0.7853981633974483``) show rounded unless the option states its own.
+    Old spellings of renamed options (:data:`rx90.options.DEPRECATED`) are rewritten to the new
+    ones, with one warning line each, before the arguments are parsed.
     """
+
+    def parse_args(self, ctx: Any, args: list[str]) -> list[str]:
+        from rx90.options import rewrite_deprecated
+
+        return super().parse_args(ctx, rewrite_deprecated(self.name, args, warn=lambda line: err_console.print(
+            line, markup=False, highlight=False)))
 
 
 class Rx90Group(_PlainHelpMixin, TyperGroup):
@@ -181,6 +189,22 @@ def check_output_folder(out: Optional[Path], option: str = "--out") -> None:
         raise Rx90Error(f"{where} (permission denied)", file=target, field=option)
 
 
+def robot_config_path(robot: Path) -> Path:
+    """The ``--robot`` file: as given; the default (:data:`DEFAULT_ROBOT`, relative to the current folder)
+    from this checkout when the current folder has none; a missing file is refused naming ``--robot``."""
+    robot = Path(robot)
+    if robot == DEFAULT_ROBOT and not robot.exists():
+        shipped = Path(__file__).resolve().parents[1] / DEFAULT_ROBOT
+        if shipped.is_file():
+            return shipped
+        raise Rx90Error(f"the default robot config is not in the current folder ({Path.cwd()}); give --robot PATH "
+                        "(e.g. configs/robots/rx90b.yaml of an rx90 checkout)", file=robot, field="--robot")
+    if not robot.is_file():
+        raise Rx90Error("file not found (the robot config, YAML)" if not robot.exists() else "is not a file (the robot config, YAML)",
+                        file=robot, field="--robot")
+    return robot
+
+
 def handles_errors(command: Callable) -> Callable:
     """The shared error handling of every command.
 
@@ -196,6 +220,8 @@ def handles_errors(command: Callable) -> Callable:
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             check_output_folder(kwargs.get("out"))
+            if isinstance(kwargs.get("robot"), Path):
+                kwargs["robot"] = robot_config_path(kwargs["robot"])
             return command(*args, **kwargs)
         except Rx90Error as exc:
             err_console.print(f"error: {exc.one_line()}", markup=False, highlight=False, emoji=False, soft_wrap=True)
@@ -395,7 +421,8 @@ def import_log(
                                                      "else the first six numeric columns."),
     time_column: Optional[str] = typer.Option(None, "--time-column", help="Time column [s] (name or 0-based index)."),
     time_field: Optional[Path] = typer.Option(None, "--time", help="Time vector [s] of .mat logs, FILE.mat:STRUCT.FIELD (e.g. run_A.mat:rec.time_cont); it also tells samples from joints."),
-    sample_rate: Optional[str] = typer.Option(None, "--sample-rate", help="Sample rate when there is no time column, e.g. 5000 or '5 kHz' (with --resample: the grid's rate)."),
+    sample_rate: Optional[str] = typer.Option(None, "--sample-rate", help="Sample rate when there is no time column, e.g. 5000 or '5 kHz' (with --resample: the grid's rate; with a time column: checked against it)."),
+    time_unit: str = typer.Option("s", "--time-unit", help="Unit of the time column or field: s, ms, us or ns."),
     resample: str = typer.Option("none", "--resample", help="Jittered time stamps onto a uniform grid at the median step: linear or cubic interpolation; none refuses them."),
     max_gap: float = typer.Option(3.0, "--max-gap", help="With --resample: refuse a time step longer than this many nominal steps."),
     side: str = typer.Option("joint", "--side", help="motor: positions, velocities, references and torques are motor side (q = T^-1 phi, tau = T^T tau_m, thesis 2.3); joint: joint side."),
@@ -414,7 +441,7 @@ def import_log(
     result = run_import(robot_path=robot, positions=positions, torques=torques, currents=currents, velocities=velocities,
                         link_positions=link_positions, link_joints=link_joints, references=references,
                         position_errors=position_errors, rosbag=rosbag, topic=topic, joint_names=joint_names,
-                        columns=columns or (), time_column=time_column, time=time_field, sample_rate=sample_rate, resample=resample,
+                        columns=columns or (), time_column=time_column, time=time_field, sample_rate=sample_rate, time_unit=time_unit, resample=resample,
                         max_gap=max_gap, side=side, torque_side=torque_side, position_unit=position_unit,
                         velocity_unit=velocity_unit, joint_offsets=joint_offsets, experiment=experiment, out=out, force=force)
     s = result.summary
@@ -529,10 +556,10 @@ def identify(
     presliding: str = typer.Option("auto", "--presliding",
                                    help="Friction at reversals in the regressor: auto (switching, arctan and LuGre compared by the "
                                         "held-out residual), config (its friction.presliding), lugre, arctan, or switching (thesis 3.68)."),
-    bandwidth: Optional[float] = typer.Option(None, "--bandwidth", help="Band limit (Hz) of the derived q̇, q̈ (default: the excitation's highest harmonic; non-periodic: twice the default cut-off, whatever --cutoff/--lowpass)."),
-    cutoff: Optional[float] = typer.Option(None, "--cutoff", help="Cut-off (Hz) of the parallel low-pass on torques and regressor (default: 5 x the motion's band)."),
+    bandwidth: Optional[float] = typer.Option(None, "--bandwidth", help="Band limit (Hz) of the derived q̇, q̈ (default: the excitation's highest harmonic; non-periodic: twice the default cut-off, whatever --cutoff)."),
+    cutoff: Optional[str] = typer.Option(None, "--cutoff", help="Cut-off of the parallel low-pass on torques and regressor [Hz], e.g. 20 or '20 Hz' (default: 5 x the motion's band)."),
     decimate: Optional[int] = typer.Option(None, "--decimate", help="Decimation after the parallel filter (default: as far as the cut-off allows)."),
-    window: list[str] = typer.Option([], "--window", help="START:END in seconds; repeat for several. Each window is a record of its own."),
+    window: list[str] = typer.Option([], "--window", help="START:END [s], e.g. 12.5:40 or '20 s:50 s'; repeat for several, disjoint. Each window is a record of its own."),
     row_scaling: Optional[str] = typer.Option(None, "--row-scaling", help="Row balance of the joints (thesis 4.67): max_joint_torque (the config's "
                                                                         "drive limits, thesis 4.68) or measured (1/rms of each joint's measured torque); "
                                                                         "default: the config's drive.identification_row_scaling."),
@@ -544,10 +571,11 @@ def identify(
 ) -> None:
     """Identify the robot's parameters (links, motor inertias, spring, friction magnitudes; rx90 config check lists
     them): parallel-filtered regressor, rank by cross-validation, physically consistent (thesis 4.3)."""
+    from rx90 import options
     from rx90.pipeline.identify import run_identify
-    from rx90.pipeline.measurements import parse_window
 
-    windows = [parse_window(w) for w in window]
+    windows = options.windows(window)
+    cutoff = options.frequency(cutoff, "--cutoff")
     with stage_progress("identify", quiet=as_json) as note:
         result = run_identify(robot_path=robot, data=data, out=out, friction=friction, shape_toward=shape_toward,
                               n_singular=n_singular, threshold=threshold, presliding=presliding, bandwidth_hz=bandwidth,
@@ -620,10 +648,10 @@ def validate(
     robot: Path = RobotOption("Robot config."),
     params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); without it the robot config's priors are evaluated (how good is the CAD model?)."),
     data: Path = typer.Option(..., "--data", help="Another measurement (measurement/1)."),
-    bandwidth: Optional[float] = typer.Option(None, "--bandwidth", help="Band limit (Hz) of the derived q̇, q̈ (default: the excitation's highest harmonic; non-periodic: twice the default cut-off, whatever --cutoff/--lowpass)."),
-    lowpass: Optional[float] = typer.Option(None, "--lowpass", help="Cut-off (Hz) of the low-pass on torques and regressor for the filtered residual (default: identify's rule)."),
+    bandwidth: Optional[float] = typer.Option(None, "--bandwidth", help="Band limit (Hz) of the derived q̇, q̈ (default: the excitation's highest harmonic; non-periodic: twice the default cut-off, whatever --cutoff)."),
+    lowpass: Optional[str] = typer.Option(None, "--cutoff", help="Cut-off of the parallel low-pass on torques and regressor for the filtered residual [Hz], e.g. 20 or '20 Hz' (default: identify's rule; --lowpass is its old name)."),
     decimate: Optional[int] = typer.Option(None, "--decimate", help="Decimation after that low-pass (default: as far as the cut-off allows)."),
-    window: list[str] = typer.Option([], "--window", help="START:END in seconds; repeat for several. Each window is a record of its own."),
+    window: list[str] = typer.Option([], "--window", help="START:END [s], e.g. 12.5:40 or '20 s:50 s'; repeat for several, disjoint. Each window is a record of its own."),
     verdict: bool = typer.Option(False, "--verdict", help="Pass/fail per joint with the reason: residual against the noise floor, "
                                                           "bias over time blocks, parameters at the consistent estimator's bounds."),
     out: Optional[Path] = OutOption,
@@ -631,10 +659,11 @@ def validate(
     force: bool = ForceOption,
 ) -> None:
     """Predicted versus measured torques of an identified model on another measurement, raw and filtered."""
+    from rx90 import options
     from rx90.pipeline.identify import run_validate
-    from rx90.pipeline.measurements import parse_window
 
-    windows = [parse_window(w) for w in window]
+    windows = options.windows(window)
+    lowpass = options.frequency(lowpass, "--cutoff")
     result = run_validate(robot_path=robot, params=params, data=data, out=out, bandwidth_hz=bandwidth, lowpass_hz=lowpass,
                           decimation=decimate, windows=windows, verdict=verdict)
     s = result.summary
@@ -703,18 +732,6 @@ def export(
 # --------------------------------------------------------------------------------------------
 
 
-def _number_list(text: Optional[str], option: str) -> Optional[list[float]]:
-    if text is None:
-        return None
-    try:
-        values = [float(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise Rx90Error(f"expected comma-separated numbers, got {text!r}", field=option) from None
-    if not values or any(v <= 0 for v in values):
-        raise Rx90Error(f"expected positive numbers, got {text!r}", field=option)
-    return values
-
-
 def _simulate_trajectory(trajectory, fit_on, duration, robot, params, out, as_json, cabinet=None) -> None:
     from rx90.pipeline.simulate_trajectory import run_fit_cabinet, run_simulate_trajectory
 
@@ -762,8 +779,8 @@ def simulate_seam(
                                   "the path error is then the link-side focal point's, the static sag reported apart."),
     flexibility: Optional[Path] = typer.Option(None, "--flexibility", help="Elastic joints identified by rx90 fit-flexibility "
                                                "(flexibility/1); implies --flexible."),
-    speed: Optional[str] = typer.Option(None, "--speed", help="Speed sweep [mm/s], e.g. 100,200,300."),
-    radius: Optional[str] = typer.Option(None, "--radius", help="Corner radius sweep [mm], e.g. 100,50,25."),
+    speed: Optional[str] = typer.Option(None, "--speed", help="Path speed(s) [mm/s]: V1,V2,... or START:STOP:STEP, e.g. 100,200,300, 100:500:100 or '0.2 m/s' (default: the seam's)."),
+    radius: Optional[str] = typer.Option(None, "--radius", help="Corner radius (radii) [mm]: R1,R2,... or START:STOP:STEP, e.g. 100,50,25 or '25 mm' (default: the seam's)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise."),
     out: Path = typer.Option(Path("artefacts/simulate"), "--out", help="Folder for simulation/1 files and figures."),
     bands: bool = typer.Option(False, "--bands", help="±2σ path-error band and probability of leaving the tolerance "
@@ -783,7 +800,10 @@ def simulate_seam(
     if seam is None:
         raise Rx90Error("give --seam or --trajectory", field="--seam")
 
-    speeds, radii = _number_list(speed, "--speed"), _number_list(radius, "--radius")
+    from rx90 import options
+
+    speeds = None if speed is None else [v * 1e3 for v in options.quantity_list(speed, "speed", "--speed", unit="mm/s")]
+    radii = None if radius is None else [v * 1e3 for v in options.quantity_list(radius, "length", "--radius", unit="mm")]
     with stage_progress("simulate", quiet=as_json) as note:
         result = run_simulate(seam_path_file=seam, robot_path=robot, out=out, params=params, method=method,
                               speeds_mm_s=speeds, radii_mm=radii, seed=seed, ltv_file=ltv, check=check, compare=compare, force=force,
@@ -892,8 +912,8 @@ def preprocess(
     robot: Path = RobotOption("Robot config."),
     params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the config's priors."),
     points: int = typer.Option(300, "--points", help="Linearisation points along the nominal trajectory."),
-    speed: Optional[float] = typer.Option(None, "--speed", help="Speed [mm/s] (default: the seam's)."),
-    radius: Optional[float] = typer.Option(None, "--radius", help="Corner radius [mm] (default: the seam's)."),
+    speed: Optional[str] = typer.Option(None, "--speed", help="Path speed [mm/s], e.g. 200 or '0.2 m/s' (default: the seam's)."),
+    radius: Optional[str] = typer.Option(None, "--radius", help="Corner radius [mm], e.g. 25 or '25 mm' (default: the seam's)."),
     out: Path = typer.Option(Path("artefacts/ltv"), "--out", help="Folder for the ltv/2 HDF5 file."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
@@ -901,8 +921,12 @@ def preprocess(
     """Linearise the arm along the seam's nominal trajectory into ltv/2 (thesis 5.3)."""
     from rx90.pipeline.preprocess import run_preprocess
 
+    from rx90 import options
+
+    speed, radius = options.speed(speed), options.radius(radius)
     result = run_preprocess(seam_path_file=seam, robot_path=robot, out=out, params=params, points=points,
-                            speed_mm_s=speed, radius_mm=radius, force=force)
+                            speed_mm_s=None if speed is None else speed * 1e3,
+                            radius_mm=None if radius is None else radius * 1e3, force=force)
     if as_json:
         emit_json({**result.summary, "ltv": str(result.path), "skipped": result.skipped})
         return
@@ -921,9 +945,9 @@ def max_speed(
     seam: Path = typer.Option(..., "--seam", help="Seam file (configs/seams/*.yaml)."),
     robot: Path = RobotOption("Robot config."),
     params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the config's priors."),
-    radius: Optional[float] = typer.Option(None, "--radius", help="Corner radius (mm; default: the seam's)."),
-    min_speed: float = typer.Option(10.0, "--min-speed", help="Lowest speed to search (mm/s); failing there means failing at every speed."),
-    max_speed_mm_s: Optional[float] = typer.Option(None, "--max-speed", help="Highest speed to search (mm/s; default: the seam's kinematic limit)."),
+    radius: Optional[str] = typer.Option(None, "--radius", help="Corner radius [mm], e.g. 25 or '25 mm' (default: the seam's)."),
+    min_speed: str = typer.Option("10", "--min-speed", help="Lowest speed to search [mm/s], e.g. 10 or '0.01 m/s'; failing there means failing at every speed."),
+    max_speed_mm_s: Optional[str] = typer.Option(None, "--max-speed", help="Highest speed to search [mm/s] (default: the seam's kinematic limit)."),
     speed_tolerance: float = typer.Option(0.005, "--speed-tolerance", help="Relative width of the final bisection bracket."),
     bands: bool = typer.Option(False, "--bands", help="Require the path-error band at the answer (needs --params with svd.h5 beside it)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise."),
@@ -932,11 +956,16 @@ def max_speed(
     force: bool = ForceOption,
 ) -> None:
     """Highest speed within tolerance with no following-error trip (fast LTV search, nonlinear check)."""
+    from rx90 import options
     from rx90.pipeline.max_speed import run_max_speed
 
+    radius, low, high = options.radius(radius), options.speed(min_speed, "--min-speed"), options.speed(max_speed_mm_s, "--max-speed")
+    if high is not None and high <= low:
+        raise Rx90Error(f"must be above --min-speed ({low * 1e3:g} mm/s), got {max_speed_mm_s!r}", field="--max-speed")
     with stage_progress("max-speed", quiet=as_json) as note:
-        result = run_max_speed(seam_path_file=seam, robot_path=robot, out=out, params=params, radius_mm=radius,
-                               min_speed_mm_s=min_speed, max_speed_mm_s=max_speed_mm_s, tolerance=speed_tolerance,
+        result = run_max_speed(seam_path_file=seam, robot_path=robot, out=out, params=params,
+                               radius_mm=None if radius is None else radius * 1e3, min_speed_mm_s=low * 1e3,
+                               max_speed_mm_s=None if high is None else high * 1e3, tolerance=speed_tolerance,
                                bands=bands, seed=seed, force=force, progress=note)
     s = result.summary
     if as_json:
@@ -985,11 +1014,13 @@ def fit_flexibility(
     with link-side encoders, each transmission's stiffness from its deflection."""
     from rx90.pipeline.fit_flexibility import run_fit_flexibility
 
-    chosen = None if joints is None else [int(round(j)) for j in _number_list(joints, "--joints")]
+    from rx90 import options
+
+    chosen = None if joints is None else [int(j) for j in options.number_list(joints, "--joints", integer=True)]
     with stage_progress("fit-flexibility", quiet=as_json) as note:
         result = run_fit_flexibility(data=data, robot_path=robot, out=out, params=params, joints=chosen, static=static,
                                      force=force, progress=note, link_encoders=link_encoders, predict=predict,
-                                     published=None if published is None else _number_list(published, "--published"))
+                                     published=options.number_list(published, "--published"))
     if as_json:
         emit_json({**result.summary, "flexibility": str(result.path), "skipped": result.skipped})
         return
@@ -1072,7 +1103,7 @@ def fit_tracking(
     params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the priors."),
     flexibility: Optional[Path] = typer.Option(None, "--flexibility", help="Elastic joints (flexibility/1 from rx90 fit-flexibility)."),
     duration: float = typer.Option(40.0, "--duration", help="Seconds of each log used, from its start [s]."),
-    window: float = typer.Option(0.25, "--window", help="Window after each start, stop and reversal for c0 [s]."),
+    window: float = typer.Option(0.25, "--reversal-window", help="Window after each start, stop and reversal for c0 [s] (a duration; --window is its old name)."),
     gains: str = typer.Option("kv,kp", "--gains", help="Cabinet settings fitted per joint on the whole logs, in this order "
                               "(of kp, ki, kv, tau_in, tau_fb, tau_out, tau_ff); 'none': the config's."),
     laws: str = typer.Option("lugre,masing", "--laws", help="Pre-sliding laws of the closed loop compared, each with its own c0 "
@@ -1225,8 +1256,8 @@ def measure_ptp(
 def measure_seam(
     seam: Path = typer.Option(..., "--seam", help="Seam file."),
     robot: Path = RobotOption("Robot config (the nominal robot)."),
-    speed: Optional[float] = typer.Option(None, "--speed", help="Speed [mm/s] (default: the seam's)."),
-    radius: Optional[float] = typer.Option(None, "--radius", help="Corner radius [mm] (default: the seam's)."),
+    speed: Optional[str] = typer.Option(None, "--speed", help="Path speed [mm/s], e.g. 200 or '0.2 m/s' (default: the seam's)."),
+    radius: Optional[str] = typer.Option(None, "--radius", help="Corner radius [mm], e.g. 25 or '25 mm' (default: the seam's)."),
     effects: Optional[str] = EffectsOption,
     seed: int = SeedOption,
     out: Path = typer.Option(Path("artefacts/measure"), "--out", help="Folder for seam_<name>.parquet."),
@@ -1234,12 +1265,12 @@ def measure_seam(
     force: bool = ForceOption,
 ) -> None:
     """Weld a seam on the virtual robot: measured joints, currents and focal-point path -> measurement/1."""
+    from rx90 import options
     from rx90.pipeline.measure import run_measure_seam
 
     with stage_progress("measure seam", quiet=as_json) as note:
         result = run_measure_seam(robot=robot, seam=seam, out=out, effects=effects, seed=seed,
-                                  speed=None if speed is None else speed * 1e-3,
-                                  radius=None if radius is None else radius * 1e-3, force=force, progress=note)
+                                  speed=options.speed(speed), radius=options.radius(radius), force=force, progress=note)
     _print_measure(result, as_json)
 
 
@@ -1301,14 +1332,14 @@ def diagnose(
                                   help="Seam measurements: also diagnose the tracking error (closed loop on their references)."),
     tracking_names: bool = typer.Option(True, "--tracking-names/--no-tracking-names",
                                         help="Name effects in the tracking error (one closed-loop run per candidate column)."),
-    window: list[str] = typer.Option([], "--window", help="START:END in seconds; repeat for several. Each window is a segment of its own."),
+    window: list[str] = typer.Option([], "--window", help="START:END [s], e.g. 12.5:40 or '20 s:50 s'; repeat for several, disjoint. Each window is a segment of its own."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
     """Find where model and measurement disagree, name the missing effect, add it, show the gap shrink."""
     from rx90.pipeline.diagnose import list_candidates as catalogue
+    from rx90 import options
     from rx90.pipeline.diagnose import run_diagnose
-    from rx90.pipeline.measurements import parse_window
 
     if list_candidates:
         entries = catalogue()
@@ -1325,7 +1356,7 @@ def diagnose(
     with stage_progress("diagnose", quiet=as_json) as note:
         result = run_diagnose(robot_path=robot, params=params, data=data, out=out, force=force, max_effects=max_effects,
                               tracking=tracking, tracking_names=tracking_names,
-                              windows=[parse_window(w) for w in window], progress=note)
+                              windows=options.windows(window), progress=note)
     s = result.summary
     if as_json:
         emit_json(s)
@@ -1364,7 +1395,7 @@ def diagnose(
 @app.command("sweep")
 @handles_errors
 def sweep(
-    seams: str = typer.Option(..., "--seams", help="Seam files, comma-separated (configs/seams/a.yaml,b.yaml)."),
+    seams: str = typer.Option(..., "--seams", help="Seam files, comma-separated; a bare name takes the first's folder (configs/seams/line.yaml,corner_fixed.yaml)."),
     speeds: str = typer.Option(..., "--speeds", help="Path speeds in mm/s: START:STOP:STEP (stop included) or V1,V2,..."),
     placements: Path = typer.Option(..., "--placements", help="Cell file with the workpiece placements (configs/cells/*.yaml)."),
     robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config."),
@@ -1386,7 +1417,9 @@ def sweep(
 
     from rx90.pipeline.sweep import run_sweep
 
-    seam_files = [Path(s.strip()) for s in seams.split(",") if s.strip()]
+    from rx90.options import path_list
+
+    seam_files = path_list(seams)
     bar = None
     if not as_json and progress_mode() == "bar":  # a terminal: a bar of runs done; a log: the shared notes
         bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),

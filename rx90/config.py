@@ -75,7 +75,7 @@ KINDS: dict[str, QuantityKind] = {k.name: k for k in (
     QuantityKind("acceleration", "m/s^2", {"m/s^2": 1.0, "mm/s^2": 1e-3}),
     QuantityKind("angular speed", "rad/s", {"rad/s": 1.0, "deg/s": _DEG}),
     QuantityKind("angular acceleration", "rad/s^2", {"rad/s^2": 1.0, "deg/s^2": _DEG}),
-    QuantityKind("time", "s", {"s": 1.0, "ms": 1e-3}),
+    QuantityKind("time", "s", {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}),
     QuantityKind("frequency", "Hz", {"hz": 1.0, "khz": 1e3}),
     QuantityKind("force", "N", {"n": 1.0}),
     QuantityKind("torque", "N·m", {"n.m": 1.0, "nm": 1.0}),

@@ -202,7 +202,7 @@ def test_parquet_robot_mismatch_and_unknown_format(tmp_path, rx90b, measured):
     result = invoke("import", "--robot", RX90B, "--positions", tmp_path / "other.parquet", "--out", tmp_path / "o")
     assert result.exit_code == 2 and "puma560" in result.stderr and "rx90b" in result.stderr
     (tmp_path / "log.xlsx").write_text("x")
-    result = invoke("import", "--robot", RX90B, "--positions", tmp_path / "log.xlsx", "--sample-rate", "1", "--out", tmp_path / "o")
+    result = invoke("import", "--robot", RX90B, "--positions", tmp_path / "log.xlsx", "--sample-rate", "250", "--out", tmp_path / "o")
     assert result.exit_code == 2 and "unknown log format" in result.stderr
 
 

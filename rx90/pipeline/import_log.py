@@ -30,7 +30,7 @@ order (link-side: six, or one per ``--link-joints`` joint). Default: the layout 
 first six numeric columns of the file (the time column excluded).
 
 Time: ``--time-column`` (name or index, seconds), ``--time FILE.mat:FIELD`` [s] or
-``--sample-rate`` (``5000``, ``"5 kHz"``; ``t = k / rate``); a layout file's ``t`` or a Parquet
+``--sample-rate`` (``5000``, ``"5 kHz"``; ``t = k / rate``; 10 Hz to 20 kHz), with ``--time-unit`` (s, ms, us, ns); a layout file's ``t`` or a Parquet
 ``sample_rate_hz`` otherwise. Time must increase (a step <= 0 is an error naming the row). A time
 base that is not uniform (relative step tolerance 1e-6, that of
 :mod:`rx90.pipeline.measurements`; per ``repeat`` when the file has repeats) is refused unless
@@ -89,8 +89,9 @@ from rx90.config import parse_quantity
 from rx90.errors import Rx90Error
 from rx90.model.arm.robot import load_robot
 from rx90.pipeline.figures import finish_figure, pyplot
-from rx90.pipeline.measurements import (CURRENT, POSITION_ERROR, Q, Q_LINK, QD, QDD, QR, TAU, mat_variables,
-                                        read_joint_states, read_mat_values, samples_by_joints, time_vector)
+from rx90.pipeline.measurements import (CURRENT, POSITION_ERROR, Q, Q_LINK, QD, QDD, QR, TAU, UNIFORM_RELATIVE_TOL,
+                                        mat_variables, read_joint_states, read_mat_values, samples_by_joints, time_base,
+                                        time_vector)
 from rx90.schemas import MEASUREMENT
 
 N_JOINTS = 6
@@ -102,11 +103,24 @@ RESAMPLE_METHODS = ("none", "linear", "cubic")
 TEMPERATURE = [f"temperature{j}" for j in range(1, N_JOINTS + 1)]
 #: metadata carried over from a source Parquet file (plain key-value or rx90.extra)
 CARRIED_METADATA = ("experiment", "period_s", "fourier")
-UNIFORM_RELATIVE_TOL = 1e-6  # as rx90.pipeline.measurements checks a time base
 _CSV_SUFFIXES = (".csv", ".txt", ".tsv", ".dat")
 _PARQUET_SUFFIXES = (".parquet", ".pq")
 _MAT_SUFFIXES = (".mat",)
 _NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
+#: Sample rates robot controllers log at [Hz] (a slow PLC trace to a fast drive trace)
+SAMPLE_RATE_HZ = (10.0, 20000.0)
+#: The time units --time-unit takes, [s per unit]
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
+#: Stamps beyond this [s] are a clock's (epoch seconds), not a log's time: the log is written from 0
+EPOCH_S = 1e6
+#: Plausibility of imported signals against the robot config (:func:`check_plausible`): angles within the
+#: limits widened by this share of each joint's range; speeds within this many qd_max (the virtual
+#: RX90B's excitation reaches 0.98 qd_max, the KR 300's logs 0.24); torques within this many
+#: max_joint_torque (the virtual robot's calibration seam reaches 1.38 on joint 5 at its current limit)
+POSITION_MARGIN = 0.10
+SPEED_MARGIN = 1.5
+SPEED_WINDOW_S = 0.01
+TORQUE_MARGIN = 2.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -252,17 +266,130 @@ def parse_source(text: str | Path, option: str) -> Source:
     return Source(path)
 
 
-def parse_sample_rate(text: str | float | None) -> float | None:
-    """``"5 kHz"``, ``"5000"`` -> 5000.0 [Hz]; must be positive."""
+def parse_sample_rate(text: str | float | None, *, field: str = "--sample-rate", file: Path | None = None) -> float | None:
+    """``"5 kHz"``, ``"5000"`` -> 5000.0 [Hz]; within what controllers log (:data:`SAMPLE_RATE_HZ`)."""
     if text is None:
         return None
     try:
         rate = parse_quantity(text, "frequency")
     except ValueError as exc:
-        raise Rx90Error(str(exc), field="--sample-rate") from None
+        raise Rx90Error(str(exc), field=field, file=file) from None
     if rate <= 0:
-        raise Rx90Error(f"must be positive, got {text!r}", field="--sample-rate")
+        raise Rx90Error(f"must be positive, got {text!r}", field=field, file=file)
+    lo, hi = SAMPLE_RATE_HZ
+    if not lo <= rate <= hi:
+        raise Rx90Error(f"{rate:.6g} Hz is outside what robot controllers log ({lo:g} Hz to {hi / 1e3:g} kHz); "
+                        "write the unit, e.g. '250 Hz' or '5 kHz'", field=field, file=file)
     return rate
+
+
+def check_sample_rate(rate: float, time_unit: str, *, file: Path, field: str) -> None:
+    """Refuse a time column whose rate lies outside :data:`SAMPLE_RATE_HZ`, naming the time unit that
+    would put it inside (stamps in ms read as seconds give a 250 Hz log as 0.25 Hz)."""
+    lo, hi = SAMPLE_RATE_HZ
+    if lo <= rate <= hi:
+        return
+    factor = parse_unit(time_unit, "time", "--time-unit")
+    likely = [u for u, f in TIME_UNITS.items() if u != time_unit and lo <= rate * factor / f <= hi]
+    hint = (f"the stamps look like {likely[0]}: pass --time-unit {likely[0]}" if likely
+            else "check the time column and its unit (--time-unit s, ms, us or ns)")
+    raise Rx90Error(f"the time stamps (in {time_unit}) give {rate:.6g} Hz, outside what robot controllers log "
+                    f"({lo:g} Hz to {hi / 1e3:g} kHz); {hint}", file=file, field=field)
+
+
+def _first_outside(values: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[int, int] | None:
+    """(row, joint index) of the first sample outside [lo, hi] per joint (the earliest row of any joint), or None."""
+    outside = (values < lo) | (values > hi)
+    if not outside.any():
+        return None
+    rows = np.where(outside.any(axis=0), outside.argmax(axis=0), values.shape[0])
+    j = int(np.argmin(rows))
+    return int(rows[j]), j
+
+
+def check_plausible(robot, columns: dict[str, np.ndarray], rate: float, *, sources: dict, chosen: dict, position_unit: str,
+                    velocity_unit: str, side: str, torque_side: str, offsets: np.ndarray, offsets_given: bool) -> None:
+    """Refuse imported signals no robot of this config produces, naming the likely cause.
+
+    Joint angles within the config's ``limits.q_min``/``q_max`` widened by :data:`POSITION_MARGIN` of
+    each joint's range; joint speeds (the logged velocities, else the positions' difference over
+    :data:`SPEED_WINDOW_S`) within :data:`SPEED_MARGIN` x ``limits.qd_max``; joint torques within
+    :data:`TORQUE_MARGIN` x ``drive.max_joint_torque``. The causes tried: degrees read as radians
+    (``--position-unit deg``), offsets in degrees read as radians, motor-side angles read as joint
+    side (``--side motor``), deg/s read as rad/s.
+    """
+    limits, drive = robot.config.limits, robot.config.drive
+    lo, hi = np.asarray(limits.q_min), np.asarray(limits.q_max)
+    margin = POSITION_MARGIN * (hi - lo)
+    band = (lo - margin, hi + margin)
+    deg = np.pi / 180.0
+    T = robot.gear_matrix
+    q = np.column_stack([columns[c] for c in Q])
+
+    def inside(values: np.ndarray) -> bool:
+        return np.all(np.isfinite(values)) and _first_outside(values, *band) is None
+
+    def hint_angles(values: np.ndarray, signal: str) -> str:
+        raw = values - offsets
+        if position_unit == "rad":
+            if offsets_given and np.any(np.abs(offsets) > 2 * np.pi) and inside(raw + offsets * deg):
+                return "the --joint-offsets look like degrees: write their unit (e.g. 0,-90deg,90deg,0,0,0) or pass --position-unit deg"
+            if inside(raw * deg + (offsets * deg if offsets_given and np.any(np.abs(offsets) > 2 * np.pi) else offsets)):
+                return "the angles look like degrees: pass --position-unit deg"
+        if side == "joint" and inside(np.linalg.solve(T, raw.T).T + offsets):
+            return "the angles look like motor-side angles: pass --side motor (q = T^-1 phi, thesis 2.3)"
+        if offsets_given and inside(raw):
+            return "the --joint-offsets put them there: check their signs and unit"
+        return f"check --position-unit ({position_unit}), --side ({side}), --joint-offsets and the robot config's limits"
+
+    for signal, names in (("positions", Q), ("references", QR)):
+        if not all(c in columns for c in names):
+            continue
+        values = np.column_stack([columns[c] for c in names])
+        where = _first_outside(values, *band)
+        if where is not None:
+            row, j = where
+            raise Rx90Error(f"row {row}: joint {j + 1} at {values[row, j] / deg:.6g} deg, outside the robot config's limits "
+                            f"{lo[j] / deg:g} .. {hi[j] / deg:g} deg (+{100 * POSITION_MARGIN:g} % of the range); "
+                            f"{hint_angles(values, signal)}", file=sources[signal].path, field=f"column {chosen[signal][j]}")
+    qd_max = SPEED_MARGIN * np.asarray(limits.qd_max)
+    if all(c in columns for c in QD):
+        qd = np.column_stack([columns[c] for c in QD])
+        where = _first_outside(qd, -qd_max, qd_max)
+        if where is not None:
+            row, j = where
+            if velocity_unit == "rad/s" and _first_outside(qd * deg, -qd_max, qd_max) is None:
+                hint = "the velocities look like deg/s: pass --velocity-unit deg/s"
+            elif side == "joint" and _first_outside(np.linalg.solve(T, qd.T).T, -qd_max, qd_max) is None:
+                hint = "the velocities look like motor-side rates: pass --side motor"
+            else:
+                hint = f"check --velocity-unit ({velocity_unit}) and --side ({side})"
+            raise Rx90Error(f"row {row}: joint {j + 1} at {qd[row, j] / deg:.6g} deg/s, more than {SPEED_MARGIN:g} x the robot "
+                            f"config's qd_max {limits.qd_max[j] / deg:g} deg/s; {hint}", file=sources["velocities"].path,
+                            field=f"column {chosen['velocities'][j]}")
+    else:
+        w = max(1, int(round(SPEED_WINDOW_S * rate)))
+        if q.shape[0] > w:
+            qd = (q[w:] - q[:-w]) * (rate / w)
+            where = _first_outside(qd, -qd_max, qd_max)
+            if where is not None:
+                row, j = where
+                raise Rx90Error(f"rows {row}..{row + w}: joint {j + 1} moves at {qd[row, j] / deg:.6g} deg/s, more than "
+                                f"{SPEED_MARGIN:g} x the robot config's qd_max {limits.qd_max[j] / deg:g} deg/s: a jump in the "
+                                f"angles or a wrong time base ({rate:g} Hz; check --sample-rate or the time column)",
+                                file=sources["positions"].path, field=f"column {chosen['positions'][j]}")
+    tau = np.column_stack([columns[c] for c in TAU])
+    t_max = TORQUE_MARGIN * np.asarray(drive.max_joint_torque)
+    where = _first_outside(tau, -t_max, t_max)
+    if where is not None:
+        row, j = where
+        signal = "currents" if "currents" in sources else "torques"
+        hint = ("check the currents' unit (A) and the config's motor constants" if signal == "currents" else
+                "joint-side torques in N·m expected: a log in mN·m, or motor currents passed as --torques?"
+                + (" Motor-side torques need --torque-side motor" if torque_side == "joint" else ""))
+        raise Rx90Error(f"row {row}: joint {j + 1} torque {tau[row, j]:.6g} N·m, more than {TORQUE_MARGIN:g} x the robot "
+                        f"config's max_joint_torque {drive.max_joint_torque[j]:g} N·m; {hint}", file=sources[signal].path,
+                        field=f"column {chosen[signal][j]}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -484,6 +611,15 @@ def select_columns(table: LogTable, signal: str, items: list[str | int] | None, 
     counts = f"{N_JOINTS} (one per joint)" + (f" or {len(joints)} (one per joint {','.join(map(str, joints))})" if subset else "")
     if items is not None:
         chosen = [_resolve(table, item, option) for item in items]
+        twice = sorted({c for c in chosen if chosen.count(c) > 1})
+        if twice:
+            raise Rx90Error(f"{signal}: column(s) {', '.join(twice)} given for more than one joint; each joint reads a column "
+                            "of its own", file=table.path, field=option)
+        excluded = [c for c in chosen if c in exclude]
+        if excluded:
+            raise Rx90Error(f"{signal}: column {excluded[0]!r} is the {excluded[0] if excluded[0] in ('repeat', 'period') else 'time'} "
+                            f"column, not a joint signal; choose the joints' columns (e.g. --columns {signal}=1-6)",
+                            file=table.path, field=option)
         if len(chosen) == N_JOINTS:
             return [chosen[j - 1] for j in joints]
         if subset and len(chosen) == len(joints):
@@ -493,6 +629,12 @@ def select_columns(table: LogTable, signal: str, items: list[str | int] | None, 
     layout = [LAYOUT[signal][j - 1] for j in joints]
     if all(c in table.frame.columns for c in layout):
         return layout
+    present = [c for c in layout if c in table.frame.columns]
+    if present and signal != "link-positions":
+        missing = [c for c in layout if c not in table.frame.columns]
+        raise Rx90Error(f"{signal}: the file has {', '.join(present)} but not {', '.join(missing)}; measurement/1 names six "
+                        f"columns {layout[0]}..{layout[-1]} (or choose them with --columns {signal}=...)", file=table.path,
+                        field=f"column {missing[0]}")
     numeric = [c for c in table.frame.columns if c not in exclude and _looks_numeric(table.frame[c])]
     if len(numeric) >= N_JOINTS:
         return [numeric[j - 1] for j in joints]
@@ -508,8 +650,10 @@ def select_columns(table: LogTable, signal: str, items: list[str | int] | None, 
 
 
 def check_time(table: LogTable, t: np.ndarray, column: str, repeat: np.ndarray | None = None, *,
-               jitter_ok: bool = False) -> float | None:
-    """Sample rate [Hz] of a time column that increases uniformly (per repeat); else an error naming the row.
+               jitter_ok: bool = False, single_precision: bool = False) -> float | None:
+    """Sample rate [Hz] of a time column [s] that increases uniformly (per repeat) at the stamps' own
+    resolution (:func:`rx90.pipeline.measurements.time_base`: their decimal rounding, float32 or float64
+    precision); else an error naming the first irregular row.
 
     ``jitter_ok`` (no repeats): a time base that increases but not uniformly gives None (to be
     resampled) instead of the error.
@@ -525,18 +669,18 @@ def check_time(table: LogTable, t: np.ndarray, column: str, repeat: np.ndarray |
             k = int(rows[back[0] + 1])
             raise Rx90Error(f"{table.where(k)}: time {t[k]:.9g} s does not increase (previous row {t[rows[back[0]]]:.9g} s)",
                             file=table.path, field=f"column {column}")
-        step = (t[rows[-1]] - t[rows[0]]) / (rows.size - 1)
-        off = np.abs(dt - step) > UNIFORM_RELATIVE_TOL * step + 1e-9
-        if np.any(off):
+        base = time_base(t[rows], single_precision=single_precision)
+        if not base.uniform:
             if jitter_ok and repeat is None:
                 return None
-            i = int(np.flatnonzero(off)[0])
+            i = base.first_bad
             k = int(rows[i + 1])
-            how = "resample the log first" if repeat is not None else "give --resample linear or cubic, or resample the log first"
-            raise Rx90Error(f"{table.where(k)}: time step {dt[i]:.6g} s, the log's mean step is {step:.6g} s: the samples "
-                            f"are not uniform (measurement/1 needs one sample rate; {how})",
-                            file=table.path, field=f"column {column}")
-        rates.append(1.0 / step)
+            how = ("resample the log first" if repeat is not None else
+                   "give --resample linear or cubic (onto a uniform grid at the median step, or at --sample-rate)")
+            raise Rx90Error(f"{table.where(k)}: time step {dt[i]:.6g} s, the log's step is {base.step:.6g} s and its stamps "
+                            f"resolve {base.resolution:.3g} s: the samples are not uniform (measurement/1 needs one sample rate; "
+                            f"{how})", file=table.path, field=f"column {column}")
+        rates.append(1.0 / base.step)
     if not rates:
         raise Rx90Error(f"only {t.size} sample(s)", file=table.path, field=f"column {column}")
     rate = float(np.mean(rates))
@@ -544,6 +688,16 @@ def check_time(table: LogTable, t: np.ndarray, column: str, repeat: np.ndarray |
         raise Rx90Error(f"the repeats have different sample rates ({min(rates):.6g} to {max(rates):.6g} Hz)", file=table.path,
                         field=column)
     return rate
+
+
+def on_grid(t: np.ndarray, rate: float, repeat: np.ndarray | None = None) -> np.ndarray:
+    """The stamps [s] of a uniform log written exactly on its grid, t_0 + k / rate (per repeat): stamps that
+    are uniform at their resolution (rounded, float32) pass into measurement/1 as the clock that made them."""
+    out = np.array(t, float)
+    groups = [np.arange(t.size)] if repeat is None else [np.flatnonzero(repeat == r) for r in np.unique(repeat)]
+    for rows in groups:
+        out[rows] = t[rows[0]] + np.arange(rows.size) / rate
+    return out
 
 
 def uniform_grid(table: LogTable, t: np.ndarray, column: str, *, rate_hz: float | None, max_gap: float,
@@ -661,6 +815,7 @@ def run_import(
     time_column: str | None = None,
     time: str | Path | None = None,
     sample_rate: str | float | None = None,
+    time_unit: str = "s",
     resample: str = "none",
     max_gap: float = 3.0,
     side: str = "joint",
@@ -692,6 +847,7 @@ def run_import(
         raise Rx90Error(f"must be a number of nominal steps >= 1, got {max_gap!r}", field="--max-gap")
     position_factor = parse_unit(position_unit, "angle", "--position-unit")  # [rad per unit]
     velocity_factor = parse_unit(velocity_unit, "angular speed", "--velocity-unit")  # [rad/s per unit]
+    time_factor = parse_unit(time_unit, "time", "--time-unit")  # [s per unit]
     column_specs = parse_columns(columns)
     offsets = parse_joint_offsets(joint_offsets, position_factor)
     link = parse_link_joints(link_joints)
@@ -732,8 +888,8 @@ def run_import(
     extended = {"link_positions": link_positions, "link_joints": link_joints, "references": references,
                 "position_errors": position_errors, "rosbag": rosbag, "joint_names": joint_names, "time": time,
                 "torque_side": None if torque_side == side else torque_side, "position_unit": position_unit,
-                "velocity_unit": velocity_unit, "resample": resample, "max_gap": max_gap}
-    defaults = {"position_unit": "rad", "velocity_unit": "rad/s", "resample": "none", "max_gap": 3.0}
+                "velocity_unit": velocity_unit, "resample": resample, "max_gap": max_gap, "time_unit": time_unit}
+    defaults = {"position_unit": "rad", "velocity_unit": "rad/s", "resample": "none", "max_gap": 3.0, "time_unit": "s"}
     arguments.update({k: (v if isinstance(v, (int, float)) else str(v)) for k, v in extended.items()
                       if v is not None and defaults.get(k) != v})  # a CSV import's arguments as before
     if rosbag is not None:
@@ -781,6 +937,12 @@ def run_import(
             torque_signal, sources["torques"] = "torques", main_source
         elif all(c in main.frame.columns for c in CURRENT):
             torque_signal, sources["currents"] = "currents", main_source
+        elif any(c in main.frame.columns for c in TAU + CURRENT):
+            layout = TAU if any(c in main.frame.columns for c in TAU) else CURRENT
+            missing = [c for c in layout if c not in main.frame.columns]
+            raise Rx90Error(f"has {', '.join(c for c in layout if c in main.frame.columns)} but not {', '.join(missing)}: "
+                            "measurement/1 needs all six joints' torques (or give --torques FILE with --columns torques=...)",
+                            file=main_source.path, field=f"column {missing[0]}")
         else:
             raise Rx90Error("no torques: give --torques FILE (motor or joint torques [N·m]) or --currents FILE (motor currents [A]), "
                             "or a positions file with columns tau1..tau6 or i1..i6", field="--torques")
@@ -810,12 +972,17 @@ def run_import(
         time_name, time_owner = time_source.field, time_table
     elif time_item is not None:
         time_name = _resolve(main, time_item[0], "--time-column")
-    elif "t" in main.frame.columns and rate_option is None:
+    elif "t" in main.frame.columns:  # a layout file's time, checked against --sample-rate if that is given too
         time_name = "t"
     resampled = None
+    time_origin = None
     if time_name is not None:
-        t = numeric_column(time_owner, time_name)
-        rate = check_time(time_owner, t, time_name, repeat, jitter_ok=resample != "none")
+        t = numeric_column(time_owner, time_name) * time_factor
+        single = str(time_owner.frame[time_name].dtype) == "float32"
+        rate = check_time(time_owner, t, time_name, repeat, jitter_ok=resample != "none", single_precision=single)
+        if rate is not None:
+            check_sample_rate(rate, time_unit, file=time_owner.path, field=f"column {time_name}")
+            t = on_grid(t, rate, repeat)
         if rate is None:
             if "period" in main.frame.columns:
                 raise Rx90Error("a file with a period column is not resampled (periods index the samples)", file=main_source.path,
@@ -833,8 +1000,8 @@ def run_import(
         if rate is None and meta.get("sample_rate_hz") is not None:
             rate = parse_sample_rate(meta["sample_rate_hz"])
         if rate is None:
-            raise Rx90Error("no time base: give --time-column NAME (seconds), --time FILE.mat:FIELD or --sample-rate HZ",
-                            field="--sample-rate")
+            raise Rx90Error("no time base: give --time-column NAME (seconds, or --time-unit), --time FILE.mat:FIELD or "
+                            "--sample-rate HZ", field="--sample-rate")
         if repeat is not None:
             raise Rx90Error("a file with repeats needs its time column (--time-column)", file=main_source.path, field="repeat")
         t = np.arange(n_rows) / rate
@@ -915,6 +1082,12 @@ def run_import(
                                              method=resample)
         columns_out = resample_columns(t, grid, columns_out, resample)
         t, rate, n_rows = grid, (1.0 / step if rate_option is None else rate_option), grid.size
+        check_sample_rate(rate, time_unit, file=time_owner.path, field=f"column {time_name}")
+    if repeat is None and abs(t[0]) > EPOCH_S:  # a clock's stamps (epoch seconds): the log starts at 0
+        time_origin, t = float(t[0]), t - t[0]
+    check_plausible(robot, columns_out, rate, sources=sources, chosen=chosen, position_unit=position_unit,
+                    velocity_unit=velocity_unit, side=side, torque_side=torque_side, offsets=offsets,
+                    offsets_given=joint_offsets is not None)
     df = pd.DataFrame({"t": t, **columns_out, **integer_columns})
 
     import_meta = {
@@ -928,8 +1101,11 @@ def run_import(
         "velocity_unit": velocity_unit,
         "joint_offsets_rad": offsets.tolist(),
         "time": time_text,
+        "time_unit": time_unit,
         "carried_columns": carried,
     }
+    if time_origin is not None:
+        import_meta["time_origin_s"] = time_origin
     if main.notes:
         import_meta["source_notes"] = main.notes
     extra = {k: meta[k] for k in CARRIED_METADATA if k in meta}

@@ -164,18 +164,80 @@ def _first_repeat_length(repeat: np.ndarray | None, n: int) -> int:
     return int(np.sum(repeat == repeat[0]))
 
 
-def _check_uniform(path: Path, t: np.ndarray, repeat: np.ndarray | None, rate) -> None:
-    groups = [t] if repeat is None else [t[repeat == r] for r in np.unique(repeat)]
-    for times in groups:
-        dt = np.diff(times)
-        if dt.size == 0:
+#: Relative step tolerance of a time base computed in floating point (k / rate, no rounding of its own).
+UNIFORM_RELATIVE_TOL = 1e-6
+
+
+@dataclass
+class TimeBase:
+    """How uniform a column of time stamps is, judged against the stamps' own resolution.
+
+    ``step`` [the stamps' unit]: the least-squares step of t_k = t_0 + k h (a gap or a few jittered
+    stamps barely move it, unlike the mean step); ``resolution``: the decimal quantum the stamps are
+    rounded to (the coarsest power of ten they are all multiples of, not coarser than the step) or
+    the floating-point precision at their magnitude (float32 stamps: float32's), whichever is
+    larger; ``first_bad``: the first step (index into ``diff(t)``) that differs from ``step`` by as
+    much as one quantum (a uniform clock rounded to the quantum never does), or whose stamp lies
+    more than the quantum from the fitted grid; None when uniform.
+    """
+
+    step: float
+    resolution: float
+    first_bad: int | None
+
+    @property
+    def uniform(self) -> bool:
+        return self.first_bad is None
+
+
+def time_base(t: np.ndarray, *, single_precision: bool = False) -> TimeBase:
+    """Judge the uniformity of increasing stamps ``t`` (any unit) at their resolution (see :class:`TimeBase`)."""
+    t = np.asarray(t, float)
+    n = t.size
+    k = np.arange(n, dtype=float)
+    rel = t - t[0]
+    h = float(np.dot(k - k.mean(), rel - rel.mean()) / np.dot(k - k.mean(), k - k.mean())) if n > 2 else float(rel[-1])
+    eps = np.finfo(np.float32 if single_precision else np.float64).eps
+    ulp = 4.0 * eps * float(np.max(np.abs(t)))
+    quantum = 0.0
+    for exponent in range(9, -13, -1):
+        q = 10.0 ** exponent
+        if q > h * (1 + 1e-9):
             continue
-        expected = 1.0 / float(rate) if rate is not None else float(np.median(dt))
-        if expected <= 0 or np.any(np.abs(dt - expected) > 1e-6 * max(expected, 1e-9) + 1e-9):
-            k = int(np.argmax(np.abs(dt - expected)))
-            raise Rx90Error(
-                f"time base is not uniform: step {dt[k]:.6g} s at row {k + 1}, expected {expected:.6g} s", file=path, field="t"
-            )
+        r = t / q
+        if np.all(np.abs(r - np.round(r)) * q <= ulp + 1e-9 * q):
+            quantum = q
+            break
+    resolution = max(quantum, ulp)
+    dt = np.diff(t)
+    step_tol = (quantum * (1 - 1e-6) if quantum > ulp else 2.0 * ulp) + UNIFORM_RELATIVE_TOL * h
+    bad = np.flatnonzero(np.abs(dt - h) >= step_tol) if quantum > ulp else np.flatnonzero(np.abs(dt - h) > step_tol)
+    if not bad.size:
+        offset = rel - k * h
+        drift = np.abs(offset - np.mean(offset))
+        far = np.flatnonzero(drift > resolution + UNIFORM_RELATIVE_TOL * h + 2 * ulp)
+        if far.size:
+            bad = np.array([max(int(far[0]) - 1, 0)])
+    return TimeBase(h, resolution, int(bad[0]) if bad.size else None)
+
+
+def _check_uniform(path: Path, t: np.ndarray, repeat: np.ndarray | None, rate) -> None:
+    groups = [np.arange(t.size)] if repeat is None else [np.flatnonzero(repeat == r) for r in np.unique(repeat)]
+    for rows in groups:
+        times = t[rows]
+        if times.size < 2:
+            continue
+        dt = np.diff(times)
+        back = np.flatnonzero(dt <= 0)
+        if back.size:
+            k = int(rows[back[0] + 1])
+            raise Rx90Error(f"time does not increase at row {k} ({t[k]:.9g} s after {t[k - 1]:.9g} s)", file=path, field="t")
+        base = time_base(times)
+        expected = 1.0 / float(rate) if rate is not None else base.step
+        if base.first_bad is not None or abs(base.step - expected) > UNIFORM_RELATIVE_TOL * expected + base.resolution / times.size:
+            i = base.first_bad if base.first_bad is not None else int(np.argmax(np.abs(dt - expected)))
+            raise Rx90Error(f"time base is not uniform: step {dt[i]:.6g} s at row {int(rows[i + 1])}, expected {expected:.6g} s "
+                            "(measurement/1 holds one sample rate; rx90 import --resample puts a log on one)", file=path, field="t")
 
 
 def fourier_derivatives(q: np.ndarray, sample_rate_hz: float, max_frequency_hz: float | None = None):
