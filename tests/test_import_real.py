@@ -50,12 +50,14 @@ def _read_mat(path: Path):
 @pytest.fixture(scope="module")
 def kr300_robot(tmp_path_factory, kr300_dir) -> Path:
     """A robot config with the KR 300's gear ratios (the .mat's para.u, no wrist coupling): the
-    import converts motor torques with it. The arm itself is the RX90B's (kinematics do not enter
-    the import)."""
+    import converts motor torques with it, and the KR 300's drive limits (the import checks the torques
+    against max_joint_torque). The arm itself is the RX90B's (kinematics do not enter the import)."""
     u = _read_mat(kr300_dir / "run_A.mat")["para"].u
     text = RX90B.read_text(encoding="utf-8").replace("name: rx90b", "name: kr300-import-test", 1)
     text = re.sub(r"gear_ratio: \[[^\]]*\]", "gear_ratio: [" + ", ".join(repr(float(v)) for v in u) + "]", text, count=1)
     text = re.sub(r"\n  n56: [0-9.eE+-]+", "\n  n56: 0.0", text, count=1)
+    kr300_torque = re.search(r"max_joint_torque: \[[^\]]*\]", (RX90B.parent / "kr300.yaml").read_text(encoding="utf-8")).group(0)
+    text = re.sub(r"max_joint_torque: \[[^\]]*\]", kr300_torque, text, count=1)
     path = tmp_path_factory.mktemp("kr300") / "kr300.yaml"
     path.write_text(text, encoding="utf-8")
     return path
@@ -108,10 +110,11 @@ def _write_mat(path: Path, **fields) -> Path:
 
 
 def _logged(n=200, rate=100.0):
-    """A small log: time [s], positions [deg] 6 × n, torques [N·m] 6 × n (MATLAB's joints-as-rows layout)."""
+    """A small log: time [s], positions [deg] 6 × n, torques [N·m] 6 × n (MATLAB's joints-as-rows layout),
+    within the RX90B's limits."""
     t = np.arange(n) / rate
     joints = np.arange(1, 7)[:, None]
-    return t, 10.0 * joints * np.sin(t[None, :] + joints), 5.0 * joints + t[None, :]
+    return t, 10.0 * joints * np.sin(t[None, :] + joints), 0.5 * joints + t[None, :]
 
 
 def test_mat_joints_as_columns_and_v73_read_like_rows(tmp_path, rx90b):
@@ -229,7 +232,7 @@ def _polynomial_log(t, degree=3):
     q = 0.1 * joints + 0.02 * joints * t[:, None]
     if degree == 3:
         q = q + 0.003 * t[:, None] ** 2 - 0.001 * joints * t[:, None] ** 3
-    tau = 10.0 * joints - 2.0 * t[:, None]
+    tau = 1.0 * joints - 0.2 * t[:, None]  # within the RX90B's max_joint_torque
     return q, tau
 
 

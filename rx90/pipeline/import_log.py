@@ -696,6 +696,8 @@ def on_grid(t: np.ndarray, rate: float, repeat: np.ndarray | None = None) -> np.
     out = np.array(t, float)
     groups = [np.arange(t.size)] if repeat is None else [np.flatnonzero(repeat == r) for r in np.unique(repeat)]
     for rows in groups:
+        if np.all(np.abs(np.diff(t[rows]) * rate - 1.0) <= 0.1 * UNIFORM_RELATIVE_TOL):
+            continue  # uniform in float64 already: unchanged
         out[rows] = t[rows[0]] + np.arange(rows.size) / rate
     return out
 
