@@ -105,6 +105,12 @@ def test_report_says_what_is_missing_or_broken(run_dir, tmp_path):
 def test_report_of_an_empty_folder_and_bad_arguments(tmp_path):
     empty = tmp_path / "empty"
     empty.mkdir()
+    result = runner.invoke(app, ["report", str(empty), "--json"])  # nothing to report: refused, nothing written (issue 34)
+    assert result.exit_code == 2 and "RUN_DIR" in result.stderr and "no rx90 stage summary" in result.stderr, result.output
+    assert list(empty.iterdir()) == []
+    check = runner.invoke(app, ["config", "check", str(Path(__file__).resolve().parents[1] / "configs" / "robots" / "rx90b.yaml"),
+                                  "--out", str(empty)])
+    assert check.exit_code == 0, check.output
     result = runner.invoke(app, ["report", str(empty), "--json"])
     assert result.exit_code == 0, result.output
     assert '"absent"' in result.stdout and (empty / "report.html").exists()

@@ -19,7 +19,7 @@ from typer.testing import CliRunner
 
 from rx90.cli import app
 from rx90.model.arm.robot import load_robot
-from rx90.pipeline.measurements import parse_window
+from rx90.options import window as parse_window
 from rx90.errors import Rx90Error
 
 from conftest import RX90B

@@ -55,6 +55,21 @@ def _candidates(robot: Robot, presliding: str | None) -> list[tuple[str, float]]
 FRICTION_MAGNITUDES = ("combined", "free")
 
 
+def check_numbers(*, n_singular: int | None = None, threshold: float | None = None, bandwidth_hz: float | None = None,
+                  decimation: int | None = None) -> None:
+    """Refuse numeric options that no data can make sense of, before anything is read."""
+    import math
+
+    if n_singular is not None and n_singular < 1:
+        raise Rx90Error(f"must be at least 1 (or left out: chosen by cross-validation), got {n_singular}", field="--singular-values")
+    if threshold is not None and not (math.isfinite(threshold) and threshold > 0):
+        raise Rx90Error(f"must be a positive multiple of the noise std, got {threshold:g}", field="--threshold")
+    if bandwidth_hz is not None and not (math.isfinite(bandwidth_hz) and bandwidth_hz > 0):
+        raise Rx90Error(f"must be a positive frequency [Hz], got {bandwidth_hz:g}", field="--bandwidth")
+    if decimation is not None and decimation < 1:
+        raise Rx90Error(f"must be a whole number >= 1, got {decimation}", field="--decimate")
+
+
 def run_identify(
     *,
     robot_path: Path,
@@ -121,6 +136,7 @@ def run_identify(
     data = [Path(p) for p in data]
     if not data:
         raise Rx90Error("give at least one measurement (--data)", field="--data")
+    check_numbers(n_singular=n_singular, threshold=threshold, bandwidth_hz=bandwidth_hz, decimation=decimation)
     params_path, svd_path, summary_path = out / "params.parquet", out / "svd.h5", out / "identify.summary.json"
     inputs = data + [p for p in (friction, shape_toward, cabinet) if p is not None]
     combine = friction is not None and friction_magnitudes == "combined"
@@ -227,22 +243,35 @@ def run_identify(
                            method=solution.method),
     )
     out.mkdir(parents=True, exist_ok=True)
-    save_params(params_path, robot, p, ident.std_, ident.identifiable_, provenance)
-    svd_prov = Provenance.new(SVD.id, command, arguments, inputs=inputs, configs=[robot_path], extra={"robot": robot.name})
-    save_hdf5(svd_path, {
-        "singular_values": ident.singular_values_, "g": ident.g_, "residual_norm_sq": ident.residual_norm_sq_,
-        "V": ident.V_, "column_scale": ident.column_scale_, "parameters": p, "parameters_essential": ident.parameters_essential_,
-        "prior": robot.p_prior, "parameter_names": np.array(robot.parameter_names),
-        "covariance": ident.covariance_,
-        "cv_errors": np.asarray(next(row["cv_errors"] for row in comparison if row["presliding"] == mode_label(mode))),
-    }, svd_prov, attrs={"rank": ident.rank_, "n_singular": ident.n_singular_, "residual_std": ident.residual_std_,
-                        "residual_std_full_rank": ident.residual_std_full_rank_})
+    # the figures first (seconds), then the three artefacts in quick succession as one set: an older summary
+    # never vouches for newer parameters, and an interruption (Ctrl-C, a full disk) leaves the whole set or none
     figure_paths = _identify_figures(out, robot, ident, problem, mode, comparison, noise_std_scaled, threshold) if figures else []
     if figures and solution.candidates is not None:
         figure_paths.append(estimators_figure(out / "estimators.png", solution.candidates))
     summary["figures"] = [str(f) for f in figure_paths]
     summary["params"] = str(params_path)
-    save_json(summary_path, summary, provenance)
+    svd_prov = Provenance.new(SVD.id, command, arguments, inputs=inputs, configs=[robot_path], extra={"robot": robot.name})
+    svd_arrays = {
+        "singular_values": ident.singular_values_, "g": ident.g_, "residual_norm_sq": ident.residual_norm_sq_,
+        "V": ident.V_, "column_scale": ident.column_scale_, "parameters": p, "parameters_essential": ident.parameters_essential_,
+        "prior": robot.p_prior, "parameter_names": np.array(robot.parameter_names),
+        "covariance": ident.covariance_,
+        "cv_errors": np.asarray(next(row["cv_errors"] for row in comparison if row["presliding"] == mode_label(mode))),
+    }
+    svd_attrs = {"rank": ident.rank_, "n_singular": ident.n_singular_, "residual_std": ident.residual_std_,
+                 "residual_std_full_rank": ident.residual_std_full_rank_}
+    summary_path.unlink(missing_ok=True)
+    written: list[Path] = []
+    try:
+        save_params(params_path, robot, p, ident.std_, ident.identifiable_, provenance)
+        written.append(params_path)
+        save_hdf5(svd_path, svd_arrays, svd_prov, attrs=svd_attrs)
+        written.append(svd_path)
+        save_json(summary_path, summary, provenance)
+    except BaseException:
+        for path in written:
+            path.unlink(missing_ok=True)
+        raise
     return IdentifyResult(params_path, svd_path, figure_paths, summary)
 
 
@@ -474,6 +503,7 @@ def run_validate(*, robot_path: Path, params: Path | None, data: Path, out: Path
     from rx90.model.effects.terms import appended_effect_torque, model_context
 
     config_robot = load_robot(robot_path)
+    check_numbers(bandwidth_hz=bandwidth_hz, decimation=decimation)
     records, samples = records_of(config_robot, [Path(data)], windows=windows, bandwidth_hz=bandwidth_hz, cutoff_hz=lowpass_hz,
                             decimation=decimation)
     prior_key = (model_presliding(config_robot, None), 1.0)

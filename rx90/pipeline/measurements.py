@@ -396,16 +396,20 @@ def _non_periodic(m: Measurement, t, q, tau, qd_file, qdd_file, count: int, band
                    m.sample_rate_hz, label=label)
 
 
-def parse_window(text: str) -> tuple[float, float]:
-    """``START:END`` in seconds (e.g. ``12.5:40``) -> (start, end), end > start >= 0."""
-    parts = str(text).split(":")
-    try:
-        start, end = (float(v) for v in parts)
-    except ValueError:
-        raise Rx90Error(f"expected START:END in seconds, e.g. 12.5:40, got {text!r}", field="--window") from None
-    if not (np.isfinite(start) and np.isfinite(end)) or start < 0 or end <= start:
-        raise Rx90Error(f"a window needs 0 <= START < END, got {text!r}", field="--window")
-    return start, end
+def window_rows(m: Measurement, window: tuple[float, float]) -> np.ndarray:
+    """The rows of ``m`` in ``window`` (start, end) [s]; a window that holds under 10 samples, or reaches more
+    than one sample step beyond either end of the log (it would be cut to the log without a word), is refused."""
+    start, end = window
+    rows = np.flatnonzero((m.t >= start - 1e-9) & (m.t <= end + 1e-9))
+    if rows.size < 10:
+        raise Rx90Error(f"window {start:g}:{end:g} s holds {rows.size} samples; the log covers "
+                        f"{m.t[0]:g} to {m.t[-1]:g} s", file=m.path, field="--window")
+    step = 1.0 / m.sample_rate_hz
+    if start < m.t[0] - step - 1e-9 or end > m.t[-1] + step + 1e-9:
+        raise Rx90Error(f"window {start:g}:{end:g} s reaches beyond the log, which covers {m.t[0]:g} to {m.t[-1]:g} s; "
+                        f"give a window inside it (e.g. {max(start, m.t[0]):g}:{min(end, m.t[-1]):g})", file=m.path,
+                        field="--window")
+    return rows
 
 
 def _window_samples(m: Measurement, window: tuple[float, float], bandwidth_hz) -> Samples:
@@ -413,10 +417,7 @@ def _window_samples(m: Measurement, window: tuple[float, float], bandwidth_hz) -
     if m.repeat is not None and np.unique(m.repeat).size > 1:
         raise Rx90Error("time windows select stretches of one continuous log; this file has repeats (their times "
                         "restart), split it first", file=m.path, field="--window")
-    rows = np.flatnonzero((m.t >= start - 1e-9) & (m.t <= end + 1e-9))
-    if rows.size < 10:
-        raise Rx90Error(f"window {start:g}:{end:g} s holds {rows.size} samples; the log covers "
-                        f"{m.t[0]:g} to {m.t[-1]:g} s", file=m.path, field="--window")
+    rows = window_rows(m, window)
     sel = slice(rows[0], rows[-1] + 1)
     qd = None if m.qd is None else m.qd[sel]
     qdd = None if m.qdd is None else m.qdd[sel]
@@ -460,14 +461,11 @@ def _rough_motion_band(m: Measurement, window, bandwidth_hz) -> float:
     from rx90.model.identification.parallel_filter import motion_bandwidth
 
     if window is not None:
-        rows = np.flatnonzero((m.t >= window[0] - 1e-9) & (m.t <= window[1] + 1e-9))
+        rows = window_rows(m, window)
     elif m.repeat is not None:
         rows = np.flatnonzero(m.repeat == m.repeat[0])  # one repeat: their times restart
     else:
         rows = np.arange(m.t.size)
-    if rows.size < 10:
-        raise Rx90Error(f"window {window[0]:g}:{window[1]:g} s holds {rows.size} samples; the log covers "
-                        f"{m.t[0]:g} to {m.t[-1]:g} s", file=m.path, field="--window")
     k = max(int(m.sample_rate_hz // 200.0), 1)
     rate = m.sample_rate_hz / k
     cutoff = min(FILTER_CUTOFF_HZ if bandwidth_hz is None else float(bandwidth_hz), 0.45 * rate)
@@ -520,6 +518,11 @@ def records_of(robot, paths, *, windows=None, bandwidth_hz: float | None = None,
                 s = to_samples(m, window=window, bandwidth_hz=derivative_band)
             filt = default_filter(s.sample_rate_hz, periodic=s.periodic, motion_band_hz=band, cutoff_hz=cutoff_hz,
                                   decimation=decimation)
+            if window is not None and s.t.size < filt.margin_samples:
+                raise Rx90Error(f"window {window[0]:g}:{window[1]:g} s holds {s.t.size} samples ({s.t.size / s.sample_rate_hz:.3g} s); "
+                                f"the parallel filter at {filt.cutoff_hz:.3g} Hz needs at least {filt.margin_samples} "
+                                f"({filt.margin_samples / s.sample_rate_hz:.3g} s, 8 periods of its cut-off): give a longer window",
+                                file=path, field="--window")
             noise = s.noise_std
             if noise is None:
                 noise = spectral_noise(s.tau, s.sample_rate_hz, 2.0 * filt.cutoff_hz)

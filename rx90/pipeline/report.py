@@ -851,7 +851,25 @@ def run_report(*, run_dir: Path, out: Path | None = None, readme: Path | None = 
     out = Path(out) if out is not None else run_dir / "report.html"
     if out.suffix.lower() not in (".html", ".htm"):
         raise Rx90Error(f"the report is an HTML page; give a .html file, got {out.name!r}", file=out, field="--out")
+    # every quotation target is checked before anything is written: a README or front page without its
+    # block is refused with no page, no summary.md and no quotation half done
+    for target, option, begin, end in ((readme, "--readme", README_BEGIN, README_END), (front, "--front", FRONT_BEGIN, FRONT_END)):
+        if target is None:
+            continue
+        if not Path(target).is_file():
+            raise Rx90Error("file not found" if not Path(target).exists() else "is not a file", file=target, field=option)
+        text = Path(target).read_text(encoding="utf-8")
+        if begin not in text or end not in text:
+            raise Rx90Error(f"has no quotation block ({begin} ... {end}); add the two marker lines where the quotation goes",
+                            file=target, field=option)
     documents, unreadable = find_documents(run_dir)
+    if not documents:
+        raise Rx90Error("holds no rx90 stage summary (*.summary.json, *.import.json, ...; unreadable: "
+                        f"{len(unreadable)}): nothing to report; give the folder a stage wrote with --out (e.g. artefacts/)",
+                        file=run_dir, field="RUN_DIR")
+    if front is not None and not verdict_markdown(documents):
+        raise Rx90Error("the run has no seam simulated by the identified model with elastic joints to quote",
+                        file=run_dir, field="--front")
     page, summary = render(run_dir, documents, unreadable)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -866,17 +884,9 @@ def run_report(*, run_dir: Path, out: Path | None = None, readme: Path | None = 
     with atomic_write(summary_md) as temporary:
         temporary.write_text(markdown, encoding="utf-8")
     summary["summary_md"] = str(summary_md)
-    if front is not None:  # checked before anything is quoted: a front page without its block is refused
-        text = Path(front).read_text(encoding="utf-8") if Path(front).is_file() else ""
-        if FRONT_BEGIN not in text or FRONT_END not in text:
-            raise Rx90Error(f"has no quotation block ({FRONT_BEGIN} ... {FRONT_END})", file=front, field="--front")
     if readme is not None:
         summary["readme_updated"] = quote_in_readme(Path(readme), markdown)
     if front is not None:
-        verdicts = verdict_markdown(documents)
-        if not verdicts:
-            raise Rx90Error("the run has no seam simulated by the identified model with elastic joints to quote",
-                            file=run_dir, field="--front")
-        summary["front_updated"] = quote_in_readme(Path(front), verdicts, begin=FRONT_BEGIN, end=FRONT_END)
+        summary["front_updated"] = quote_in_readme(Path(front), verdict_markdown(documents), begin=FRONT_BEGIN, end=FRONT_END)
     return ReportResult(out, summary, documents)
 

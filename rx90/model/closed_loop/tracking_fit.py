@@ -569,7 +569,8 @@ def fit_gains(robot: Robot, records, *, flexibility: tuple[np.ndarray, np.ndarra
 def _checked_fields(fields) -> list[str]:
     fields = [str(f) for f in fields]
     if not fields or len(set(fields)) != len(fields) or any(f not in GAIN_FIELDS_KNOWN for f in fields):
-        raise Rx90Error(f"expected distinct fields among {list(GAIN_FIELDS_KNOWN)}, got {fields}", field="gain_fields")
+        raise Rx90Error(f"expected distinct cabinet settings among {', '.join(GAIN_FIELDS_KNOWN)} (or none), got "
+                        f"{','.join(fields) or 'nothing'}", field="--gains")
     return fields
 
 

@@ -50,6 +50,14 @@ PAYLOAD_NOT_IDENTIFIABLE = (
     "constraints - identify a payload by a differential experiment, rx90 diagnose on a measurement with it")
 
 
+def given_rank(n_singular: int, rank: int) -> int:
+    """The number of singular values asked for, checked against the numerical rank (never silently capped)."""
+    if not 1 <= int(n_singular) <= rank:
+        raise Rx90Error(f"{n_singular} singular values asked for, but the data's numerical rank is {rank}: give 1..{rank}, "
+                        "or leave it to the time blocks' cross-validation", field="--singular-values")
+    return int(n_singular)
+
+
 def select_model(problem, *, prior: np.ndarray, shape_toward: np.ndarray | None, n_singular: int | None,
                  zero_scale=ZERO_PRIOR_SCALE) -> tuple[tuple, int, list[dict]]:
     """The friction mode at reversals and the number of singular values, from the held-out residual.
@@ -67,7 +75,7 @@ def select_model(problem, *, prior: np.ndarray, shape_toward: np.ndarray | None,
     for mode in problem.modes:
         errors, rank = cross_validated_rank(problem.blocks[mode], prior=prior, shape_toward=shape_toward, zero_scale=zero_scale,
                                             always=problem.measured.get(mode))
-        r = choose_rank(errors) if n_singular is None else min(int(n_singular), errors.shape[1])
+        r = choose_rank(errors) if n_singular is None else given_rank(n_singular, errors.shape[1])
         total = problem.combined(mode, measured=False).total_sum_of_squares
         rows.append({"presliding": mode_label(mode), "model": mode[0], "stiffness_factor": mode[1], "n_singular": int(r),
                      "rank": int(rank), "held_out_relative": float(np.sqrt(errors[:, r - 1].sum() / total)),
@@ -354,7 +362,7 @@ def estimate_candidates(robot, records, problem, method: str, *, friction_std=No
                                            n_time_blocks=n_time_blocks)
         errors, _ = cross_validated_rank(weighted.blocks[mode], prior=prior, shape_toward=target,
                                          zero_scale=robot.zero_prior_scale, always=weighted.measured.get(mode))
-        r_w = choose_rank(errors) if n_singular is None else min(int(n_singular), errors.shape[1])
+        r_w = choose_rank(errors) if n_singular is None else given_rank(n_singular, errors.shape[1])
         ident_w = TruncatedSVDIdentifier(n_singular=r_w, threshold=threshold).fit_problem(
             weighted.combined(mode), prior=prior, shape_toward=target, zero_scale=robot.zero_prior_scale)
         solve_w = svd_solver(r_w)

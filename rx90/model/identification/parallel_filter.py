@@ -64,6 +64,14 @@ def motion_bandwidth(qd: np.ndarray, sample_rate_hz: float, share: float = POWER
     return float(max(freq[min(k, freq.size - 1)], 2.0 * freq[1]))
 
 
+def check_cutoff(cutoff_hz: float, sample_rate_hz: float) -> None:
+    """Refuse a cut-off [Hz] that is not strictly between 0 and the record's Nyquist frequency."""
+    nyquist = 0.5 * float(sample_rate_hz)
+    if not (math.isfinite(cutoff_hz) and 0.0 < cutoff_hz < nyquist):
+        raise Rx90Error(f"the parallel-filter cut-off must lie strictly between 0 and the record's Nyquist frequency "
+                        f"{nyquist:g} Hz (sampled at {float(sample_rate_hz):g} Hz), got {cutoff_hz:g} Hz", field="--cutoff")
+
+
 @dataclass(frozen=True)
 class ParallelFilter:
     """The one low-pass + decimation applied to the torque and to every regressor column.
@@ -80,9 +88,7 @@ class ParallelFilter:
 
     def __post_init__(self):
         nyquist = 0.5 * self.sample_rate_hz
-        if not (0.0 < self.cutoff_hz < nyquist):
-            raise Rx90Error(f"the parallel-filter cut-off must lie between 0 and the Nyquist frequency {nyquist:g} Hz, "
-                            f"got {self.cutoff_hz:g} Hz", field="--cutoff")
+        check_cutoff(self.cutoff_hz, self.sample_rate_hz)
         if int(self.decimation) != self.decimation or self.decimation < 1:
             raise Rx90Error(f"the decimation must be a whole number >= 1, got {self.decimation}", field="--decimate")
         if self.cutoff_hz * self.decimation > nyquist * (1 + 1e-9):
@@ -150,6 +156,9 @@ def default_filter(sample_rate_hz: float, *, periodic: bool, motion_band_hz: flo
     capped below the Nyquist frequency, and the largest decimation that keeps ``NYQUIST_MARGIN``."""
     nyquist = 0.5 * sample_rate_hz
     cutoff = float(cutoff_hz) if cutoff_hz is not None else min(CUTOFF_FACTOR * float(motion_band_hz), 0.8 * nyquist)
+    check_cutoff(cutoff, sample_rate_hz)
+    if decimation is not None and (int(decimation) != decimation or decimation < 1):
+        raise Rx90Error(f"the decimation must be a whole number >= 1, got {decimation}", field="--decimate")
     if decimation is None:
         decimation = max(int(math.floor(nyquist / (NYQUIST_MARGIN * cutoff))), 1)
     return ParallelFilter(cutoff, int(decimation), float(sample_rate_hz), bool(periodic))

@@ -160,7 +160,8 @@ class TruncatedSVDIdentifier(FittedParameters):
         else:
             r = int(self.n_singular)
             if not 0 < r <= rank:
-                raise Rx90Error(f"n_singular must be in 1..{rank} (the numerical rank), got {r}", field="n_singular")
+                raise Rx90Error(f"{r} singular values asked for, but the data's numerical rank is {rank}: give 1..{rank}",
+                              field="--singular-values")
         r = max(r, 1)
         V = Vt.T
         V1, V2 = V[:, :r], V[:, r:]
