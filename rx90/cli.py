@@ -338,14 +338,17 @@ def config_check(
     cfg = load_config(file)
     summary = {"file": str(file), **summarise_config(cfg)}
     if isinstance(cfg, RobotConfig):
+        from rx90.config import inertia_warnings
         from rx90.model.arm.robot import config_report
 
         summary.update(config_report(cfg))
+        summary["warnings"] = inertia_warnings(cfg) + summary.get("warnings", [])
     write_summary(out, f"{summary['name']}.config-check.json", summary)
     if as_json:
         emit_json(summary)
         return
-    console.print(f"[bold]{file}[/bold]: valid {summary['kind']} config [cyan]{summary['name']}[/cyan]")
+    warned = f" ({len(summary['warnings'])} warning{'s' if len(summary['warnings']) > 1 else ''}, below)" if summary.get("warnings") else ""
+    console.print(f"[bold]{file}[/bold]: valid {summary['kind']} config [cyan]{summary['name']}[/cyan]{warned}")
     if summary["kind"] == "robot":
         table = Table("joint", escape("q_min [deg]"), escape("q_max [deg]"), escape("qd_max [deg/s]"), box=None)
         for j, ((lo, hi), vmax) in enumerate(zip(summary["limits_deg"], summary["qd_max_deg_s"]), start=1):

@@ -565,6 +565,12 @@ class Limits(_Strict):
         return self
 
 
+#: The rates motion controllers run their loops at [Hz] (interpolation 10 Hz-4 kHz; the RX90's cabinet:
+#: 250 Hz set-points, a 2 kHz position loop, a 4 kHz velocity loop, thesis 2.3)
+CONTROLLER_RATES_HZ = {"setpoint_rate_hz": (10.0, 4000.0), "position_rate_hz": (100.0, 40000.0),
+                       "velocity_rate_hz": (100.0, 40000.0)}
+
+
 class Controller(_Strict):
     """Cascaded motion controller (thesis 2.3, figs 2.4/2.5), per joint on the motor side.
 
@@ -579,6 +585,20 @@ class Controller(_Strict):
     setpoint_rate_hz: Frequency = 250.0
     position_rate_hz: Frequency = 2000.0
     velocity_rate_hz: Frequency = 4000.0
+
+    @model_validator(mode="after")
+    def _rates(self) -> "Controller":
+        for name in ("setpoint_rate_hz", "position_rate_hz", "velocity_rate_hz"):
+            lo, hi = CONTROLLER_RATES_HZ[name]
+            value = getattr(self, name)
+            if not lo <= value <= hi:
+                raise ValueError(f"{name} {value:g} Hz is outside what motion controllers run ({lo:g} Hz to {hi / 1e3:g} kHz); "
+                                 "write the unit, e.g. '250 Hz' or '4 kHz'")
+        if not self.setpoint_rate_hz <= self.position_rate_hz <= self.velocity_rate_hz:
+            raise ValueError(f"the loops must run at least as fast as the loop around them: set-points "
+                             f"{self.setpoint_rate_hz:g} Hz <= position loop {self.position_rate_hz:g} Hz <= velocity loop "
+                             f"{self.velocity_rate_hz:g} Hz")
+        return self
     kp: list[PositionGain] = _six("kp [1/s]")
     ki: list[IntegralGain] = _six("ki [1/s^2]")
     kv: list[VelocityGain] = _six("kv [A·s/rad]")
@@ -805,10 +825,26 @@ def _validation_error(exc: ValidationError, source: str) -> ConfigError:
         message = "unknown field (typo?)"
     elif err["type"] == "union_tag_invalid" or err["type"] == "union_tag_not_found":
         message = "unknown friction model kind; expected one of gear, bearing, classic"
-    extra = len(exc.errors()) - 1
-    if extra:
-        message += f" (and {extra} more error{'s' if extra > 1 else ''})"
+    others = exc.errors()[1:]
+    if others:
+        listed = "; ".join(f"{_location(tuple(p for p in e['loc'] if p not in ('gear', 'bearing', 'classic'))) or '(top level)'}: "
+                           f"{_short_message(e)}" for e in others[:MORE_ERRORS_LISTED])
+        more = len(others) - MORE_ERRORS_LISTED
+        message += f" (and {len(others)} more: {listed}" + (f"; {more} further" if more > 0 else "") + ")"
     return ConfigError(message, file=source, field=field)
+
+
+#: How many further validation errors a config error lists after the first (all on its one line).
+MORE_ERRORS_LISTED = 5
+
+
+def _short_message(err: dict) -> str:
+    if err["type"] == "missing":
+        return "required field is missing"
+    if err["type"] == "extra_forbidden":
+        return "unknown field (typo?)"
+    message = err["msg"]
+    return message[len("Value error, "):] if message.startswith("Value error, ") else message
 
 
 def read_yaml(path: str | Path) -> dict:
@@ -899,6 +935,26 @@ def parameter_count(cfg: RobotConfig) -> int:
             n_friction += (3 if model.coulomb_neg is not None else 2) + (1 if model.stribeck > 0 else 0)
     n_spring = 0 if cfg.spring is None else (1 if cfg.spring.kind == "gas" else 2)
     return 60 + 6 + n_spring + n_friction
+
+
+def inertia_warnings(cfg: RobotConfig) -> list[str]:
+    """Link priors whose inertia about the centre of mass breaks the triangle inequality (each principal
+    moment at most the sum of the other two): no rigid body has such an inertia. Warned, not refused:
+    published sets give just the inertia about the joint axis (the PUMA 560's link 1, thesis-era tables),
+    or lump parts (its link 3: 0.086 > 0.066 + 0.0125 kg·m²)."""
+    import numpy as np
+
+    out = []
+    for k, body in enumerate(cfg.links or [], start=1):
+        i = body.inertia
+        moments = np.linalg.eigvalsh(np.array([[i.xx, i.xy, i.xz], [i.xy, i.yy, i.yz], [i.xz, i.yz, i.zz]]))
+        big = float(moments[-1])
+        rest = float(moments[0] + moments[1])
+        if big > rest * (1 + 1e-9) + 1e-12:
+            out.append(f"links[{k - 1}].inertia (link {k}): principal moments {', '.join(f'{m:.4g}' for m in moments)} kg·m² "
+                       f"break the triangle inequality ({big:.4g} > {rest:.4g}): no rigid body has this inertia about its "
+                       "centre of mass (a published set giving only the joint-axis inertia may; a CAD estimate should not)")
+    return out
 
 
 def summarise_config(cfg: RobotConfig | SeamConfig | ExperimentConfig) -> dict:
