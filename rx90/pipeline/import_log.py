@@ -331,13 +331,16 @@ def check_plausible(robot, columns: dict[str, np.ndarray], rate: float, *, sourc
 
     def hint_angles(values: np.ndarray, signal: str) -> str:
         raw = values - offsets
-        if position_unit == "rad":
-            if offsets_given and np.any(np.abs(offsets) > 2 * np.pi) and inside(raw + offsets * deg):
-                return "the --joint-offsets look like degrees: write their unit (e.g. 0,-90deg,90deg,0,0,0) or pass --position-unit deg"
-            if inside(raw * deg + (offsets * deg if offsets_given and np.any(np.abs(offsets) > 2 * np.pi) else offsets)):
-                return "the angles look like degrees: pass --position-unit deg"
+        offsets_in_degrees = offsets_given and np.any(np.abs(offsets) > 2 * np.pi)
+        if position_unit == "rad" and offsets_in_degrees and inside(raw + offsets * deg):
+            return "the --joint-offsets look like degrees: write their unit (e.g. 0,-90deg,90deg,0,0,0) or pass --position-unit deg"
+        causes = []  # each reading that puts every sample inside the limits (degrees and a gear of ~100 can both)
+        if position_unit == "rad" and inside(raw * deg + (offsets * deg if offsets_in_degrees else offsets)):
+            causes.append("degrees (pass --position-unit deg)")
         if side == "joint" and inside(np.linalg.solve(T, raw.T).T + offsets):
-            return "the angles look like motor-side angles: pass --side motor (q = T^-1 phi, thesis 2.3)"
+            causes.append("motor-side angles (pass --side motor: q = T^-1 phi, thesis 2.3)")
+        if causes:
+            return "the angles look like " + " or ".join(causes)
         if offsets_given and inside(raw):
             return "the --joint-offsets put them there: check their signs and unit"
         return f"check --position-unit ({position_unit}), --side ({side}), --joint-offsets and the robot config's limits"
@@ -650,7 +653,7 @@ def select_columns(table: LogTable, signal: str, items: list[str | int] | None, 
 
 
 def check_time(table: LogTable, t: np.ndarray, column: str, repeat: np.ndarray | None = None, *,
-               jitter_ok: bool = False, single_precision: bool = False) -> float | None:
+               jitter_ok: bool = False, single_precision: bool = False, magnitude: float = 0.0) -> float | None:
     """Sample rate [Hz] of a time column [s] that increases uniformly (per repeat) at the stamps' own
     resolution (:func:`rx90.pipeline.measurements.time_base`: their decimal rounding, float32 or float64
     precision); else an error naming the first irregular row.
@@ -669,7 +672,7 @@ def check_time(table: LogTable, t: np.ndarray, column: str, repeat: np.ndarray |
             k = int(rows[back[0] + 1])
             raise Rx90Error(f"{table.where(k)}: time {t[k]:.9g} s does not increase (previous row {t[rows[back[0]]]:.9g} s)",
                             file=table.path, field=f"column {column}")
-        base = time_base(t[rows], single_precision=single_precision)
+        base = time_base(t[rows], single_precision=single_precision, magnitude=magnitude)
         if not base.uniform:
             if jitter_ok and repeat is None:
                 return None
@@ -979,9 +982,16 @@ def run_import(
     resampled = None
     time_origin = None
     if time_name is not None:
-        t = numeric_column(time_owner, time_name) * time_factor
+        stamps = numeric_column(time_owner, time_name)
+        magnitude = float(np.max(np.abs(stamps))) * time_factor
+        if repeat is None and abs(stamps[0]) * time_factor > EPOCH_S:  # a clock's stamps (epoch): relative to the first,
+            time_origin = float(stamps[0]) * time_factor               # in their own unit first, so no digit is lost
+            t = (stamps - stamps[0]) * time_factor
+        else:
+            t = stamps * time_factor
         single = str(time_owner.frame[time_name].dtype) == "float32"
-        rate = check_time(time_owner, t, time_name, repeat, jitter_ok=resample != "none", single_precision=single)
+        rate = check_time(time_owner, t, time_name, repeat, jitter_ok=resample != "none", single_precision=single,
+                          magnitude=magnitude)
         if rate is not None:
             check_sample_rate(rate, time_unit, file=time_owner.path, field=f"column {time_name}")
             t = on_grid(t, rate, repeat)
@@ -1085,8 +1095,6 @@ def run_import(
         columns_out = resample_columns(t, grid, columns_out, resample)
         t, rate, n_rows = grid, (1.0 / step if rate_option is None else rate_option), grid.size
         check_sample_rate(rate, time_unit, file=time_owner.path, field=f"column {time_name}")
-    if repeat is None and abs(t[0]) > EPOCH_S:  # a clock's stamps (epoch seconds): the log starts at 0
-        time_origin, t = float(t[0]), t - t[0]
     check_plausible(robot, columns_out, rate, sources=sources, chosen=chosen, position_unit=position_unit,
                     velocity_unit=velocity_unit, side=side, torque_side=torque_side, offsets=offsets,
                     offsets_given=joint_offsets is not None)

@@ -19,6 +19,7 @@ The readers of controller logs that are not tables (``rx90 import``'s MATLAB ``.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -190,15 +191,17 @@ class TimeBase:
         return self.first_bad is None
 
 
-def time_base(t: np.ndarray, *, single_precision: bool = False) -> TimeBase:
-    """Judge the uniformity of increasing stamps ``t`` (any unit) at their resolution (see :class:`TimeBase`)."""
+def time_base(t: np.ndarray, *, single_precision: bool = False, magnitude: float = 0.0) -> TimeBase:
+    """Judge the uniformity of increasing stamps ``t`` (any unit) at their resolution (see :class:`TimeBase`);
+    ``magnitude``: the size of the stamps as stored, when ``t`` is taken relative to the first (a clock's
+    epoch stamps keep the precision of their stored magnitude)."""
     t = np.asarray(t, float)
     n = t.size
     k = np.arange(n, dtype=float)
     rel = t - t[0]
     h = float(np.dot(k - k.mean(), rel - rel.mean()) / np.dot(k - k.mean(), k - k.mean())) if n > 2 else float(rel[-1])
     eps = np.finfo(np.float32 if single_precision else np.float64).eps
-    ulp = 4.0 * eps * float(np.max(np.abs(t)))
+    ulp = 4.0 * eps * max(float(np.max(np.abs(t))), float(magnitude))
     quantum = 0.0
     for exponent in range(9, -13, -1):
         q = 10.0 ** exponent
@@ -425,6 +428,22 @@ def _window_samples(m: Measurement, window: tuple[float, float], bandwidth_hz) -
                          f"{m.path.name} [{start:g}, {end:g}] s")
 
 
+#: Torque rows (decimated samples x 6 joints) a window must give per model parameter: the rule of thumb of
+#: ten observations per unknown for a least-squares fit that says something
+ROWS_PER_PARAMETER = 10
+
+
+def _check_window_length(window, s: Samples, filt, n_parameters: int, path) -> None:
+    """Refuse a window too short to identify from: under 8 periods of the parallel filter's cut-off, or under
+    :data:`ROWS_PER_PARAMETER` decimated torque rows per parameter (named here, not later by the solver)."""
+    needed = max(filt.margin_samples, int(math.ceil(ROWS_PER_PARAMETER * n_parameters / 6.0)) * filt.decimation)
+    if s.t.size < needed:
+        raise Rx90Error(f"window {window[0]:g}:{window[1]:g} s holds {s.t.size} samples ({s.t.size / s.sample_rate_hz:.3g} s); "
+                        f"identification needs at least {needed} ({needed / s.sample_rate_hz:.3g} s: 8 periods of the "
+                        f"{filt.cutoff_hz:.3g} Hz cut-off and {ROWS_PER_PARAMETER} torque rows per parameter of the "
+                        f"{n_parameters}): give a longer window", file=path, field="--window")
+
+
 def _repeat_noise(stacks_tau: np.ndarray) -> np.ndarray | None:
     """(6,) noise std per sample of the average of K stacked periods (K, n, 6), or None for K < 2."""
     K = stacks_tau.shape[0]
@@ -518,11 +537,8 @@ def records_of(robot, paths, *, windows=None, bandwidth_hz: float | None = None,
                 s = to_samples(m, window=window, bandwidth_hz=derivative_band)
             filt = default_filter(s.sample_rate_hz, periodic=s.periodic, motion_band_hz=band, cutoff_hz=cutoff_hz,
                                   decimation=decimation)
-            if window is not None and s.t.size < filt.margin_samples:
-                raise Rx90Error(f"window {window[0]:g}:{window[1]:g} s holds {s.t.size} samples ({s.t.size / s.sample_rate_hz:.3g} s); "
-                                f"the parallel filter at {filt.cutoff_hz:.3g} Hz needs at least {filt.margin_samples} "
-                                f"({filt.margin_samples / s.sample_rate_hz:.3g} s, 8 periods of its cut-off): give a longer window",
-                                file=path, field="--window")
+            if window is not None:
+                _check_window_length(window, s, filt, robot.n_parameters, path)
             noise = s.noise_std
             if noise is None:
                 noise = spectral_noise(s.tau, s.sample_rate_hz, 2.0 * filt.cutoff_hz)
