@@ -673,6 +673,11 @@ def check_time(table: LogTable, t: np.ndarray, column: str, repeat: np.ndarray |
             raise Rx90Error(f"{table.where(k)}: time {t[k]:.9g} s does not increase (previous row {t[rows[back[0]]]:.9g} s)",
                             file=table.path, field=f"column {column}")
         base = time_base(t[rows], single_precision=single_precision, magnitude=magnitude)
+        if base.precision_limited:
+            raise Rx90Error(f"the stamps ({'float32' if single_precision else 'float64'}, up to {magnitude:.6g} s) resolve only "
+                            f"{base.resolution:.3g} s, more than a quarter of the {base.step:.3g} s step: they cannot tell the "
+                            "samples apart; store the time as float64 (or import without the time column, with --sample-rate)", file=table.path,
+                            field=f"column {column}")
         if not base.uniform:
             if jitter_ok and repeat is None:
                 return None

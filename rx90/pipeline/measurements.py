@@ -173,18 +173,23 @@ UNIFORM_RELATIVE_TOL = 1e-6
 class TimeBase:
     """How uniform a column of time stamps is, judged against the stamps' own resolution.
 
-    ``step`` [the stamps' unit]: the least-squares step of t_k = t_0 + k h (a gap or a few jittered
-    stamps barely move it, unlike the mean step); ``resolution``: the decimal quantum the stamps are
-    rounded to (the coarsest power of ten they are all multiples of, not coarser than the step) or
-    the floating-point precision at their magnitude (float32 stamps: float32's), whichever is
-    larger; ``first_bad``: the first step (index into ``diff(t)``) that differs from ``step`` by as
-    much as one quantum (a uniform clock rounded to the quantum never does), or whose stamp lies
-    more than the quantum from the fitted grid; None when uniform.
+    ``step`` [the stamps' unit]: the least-squares step of t_k = t_0 + k h; ``resolution``: the decimal
+    quantum the stamps are rounded to (the coarsest power of ten they are all multiples of, not
+    coarser than the step) or the floating-point precision at their stored magnitude (float32
+    stamps: float32's), whichever is larger; ``first_bad``: the first step (index into ``diff(t)``)
+    that differs from the typical step by more than the resolution (a uniform clock rounded to a
+    quantum q never moves a step by q or more), else the step before the first stamp that lies more
+    than half the resolution off the fitted grid; None when uniform. The typical step is the median
+    of the steps over a quarter of the log, which a gap or a few jittered stamps do not move (the
+    mean step does: a gap at row 1000 used to be reported at row 1). ``precision_limited``: the
+    stamps' floating-point precision is coarser than a quarter of the step (float32 stamps of a
+    long fast log cannot tell the samples apart).
     """
 
     step: float
     resolution: float
     first_bad: int | None
+    precision_limited: bool = False
 
     @property
     def uniform(self) -> bool:
@@ -199,29 +204,62 @@ def time_base(t: np.ndarray, *, single_precision: bool = False, magnitude: float
     n = t.size
     k = np.arange(n, dtype=float)
     rel = t - t[0]
-    h = float(np.dot(k - k.mean(), rel - rel.mean()) / np.dot(k - k.mean(), k - k.mean())) if n > 2 else float(rel[-1])
-    eps = np.finfo(np.float32 if single_precision else np.float64).eps
+    if n > 2:
+        kc = k - k.mean()
+        h = float(np.dot(kc, rel - rel.mean()) / np.dot(kc, kc))
+    else:
+        h = float(rel[-1])
+    lag = max(1, (n - 1) // 4)
+    typical = float(np.median((t[lag:] - t[:-lag]) / lag))
+    eps = float(np.finfo(np.float32 if single_precision else np.float64).eps)
     ulp = 4.0 * eps * max(float(np.max(np.abs(t))), float(magnitude))
-    quantum = 0.0
+    quantum, off_grid = 0.0, np.zeros(0, int)
+    slack_q = 2.0 * ulp + UNIFORM_RELATIVE_TOL * typical
+    allowed = max(1, n // 100)  # a stamp or 1 % off the quantum: those stamps are the bad ones, not the resolution
     for exponent in range(9, -13, -1):
         q = 10.0 ** exponent
-        if q > h * (1 + 1e-9):
+        if q > typical + slack_q:
             continue
+        if q < 3.0 * ulp:  # finer than the floating point resolves: no rounding to tell
+            break
         r = t / q
-        if np.all(np.abs(r - np.round(r)) * q <= ulp + 1e-9 * q):
-            quantum = q
+        off = np.flatnonzero(np.abs(r - np.round(r)) * q > ulp + 1e-9 * q)
+        if off.size <= allowed and off.size < n - 1:
+            quantum, off_grid = q, off
             break
     resolution = max(quantum, ulp)
+    slack = 2.0 * ulp + UNIFORM_RELATIVE_TOL * typical
     dt = np.diff(t)
-    step_tol = (quantum * (1 - 1e-6) if quantum > ulp else 2.0 * ulp) + UNIFORM_RELATIVE_TOL * h
-    bad = np.flatnonzero(np.abs(dt - h) >= step_tol) if quantum > ulp else np.flatnonzero(np.abs(dt - h) > step_tol)
-    if not bad.size:
+    if quantum > ulp and quantum >= typical - slack:
+        tolerance = 0.5 * quantum + slack  # stamps on whole steps: a step off by one is a missing sample, not rounding
+    else:
+        tolerance = resolution + quantum / lag + slack  # rounding dithers a step by less than one quantum
+    bad = np.flatnonzero(np.abs(dt - typical) > tolerance)
+    if off_grid.size and quantum > ulp:  # a stamp off the grid all the others are rounded to
+        bad = np.union1d(bad, [max(int(off_grid[0]) - 1, 0)])
+    if not bad.size and n > 2:
         offset = rel - k * h
         drift = np.abs(offset - np.mean(offset))
-        far = np.flatnonzero(drift > resolution + UNIFORM_RELATIVE_TOL * h + 2 * ulp)
-        if far.size:
+        bound = 0.5 * resolution + slack
+        far = np.flatnonzero(drift > bound + 3.0 * resolution / math.sqrt(n))
+        if far.size and not _on_some_grid(rel, bound):
             bad = np.array([max(int(far[0]) - 1, 0)])
-    return TimeBase(h, resolution, int(bad[0]) if bad.size else None)
+    return TimeBase(h, resolution, int(bad[0]) if bad.size else None, ulp > 0.25 * typical)
+
+
+def _on_some_grid(rel: np.ndarray, bound: float) -> bool:
+    """Whether some line a + b k passes within ``bound`` of every stamp (a uniform clock rounded to a quantum:
+    least squares may prefer the line through most stamps, a rounded clock is within half a quantum of its own)."""
+    from scipy.optimize import linprog
+
+    k = np.arange(rel.size, dtype=float)
+    scale = max(float(rel[-1]), 1e-300)
+    y = rel / scale
+    ones = np.ones_like(k)
+    a_ub = np.concatenate([np.column_stack([-ones, -k]), np.column_stack([ones, k])])
+    b_ub = np.concatenate([bound / scale - y, bound / scale + y])
+    result = linprog(np.zeros(2), A_ub=a_ub, b_ub=b_ub, bounds=[(None, None), (None, None)], method="highs")
+    return bool(result.status == 0)
 
 
 def _check_uniform(path: Path, t: np.ndarray, repeat: np.ndarray | None, rate) -> None:
