@@ -592,8 +592,8 @@ class Controller(_Strict):
             lo, hi = CONTROLLER_RATES_HZ[name]
             value = getattr(self, name)
             if not lo <= value <= hi:
-                raise ValueError(f"{name} {value:g} Hz is outside what motion controllers run ({lo:g} Hz to {hi / 1e3:g} kHz); "
-                                 "write the unit, e.g. '250 Hz' or '4 kHz'")
+                raise ValueError(f"{name} {value:g} Hz is outside what motion controllers run ({lo:g} Hz to {hi / 1e3:g} kHz; "
+                                 "the RX90's: 250 Hz set-points, 2 kHz position, 4 kHz velocity loop)")
         if not self.setpoint_rate_hz <= self.position_rate_hz <= self.velocity_rate_hz:
             raise ValueError(f"the loops must run at least as fast as the loop around them: set-points "
                              f"{self.setpoint_rate_hz:g} Hz <= position loop {self.position_rate_hz:g} Hz <= velocity loop "
