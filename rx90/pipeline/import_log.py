@@ -31,14 +31,23 @@ first six numeric columns of the file (the time column excluded).
 
 Time: ``--time-column`` (name or index, seconds), ``--time FILE.mat:FIELD`` [s] or
 ``--sample-rate`` (``5000``, ``"5 kHz"``; ``t = k / rate``; 10 Hz to 20 kHz), with ``--time-unit`` (s, ms, us, ns); a layout file's ``t`` or a Parquet
-``sample_rate_hz`` otherwise. Time must increase (a step <= 0 is an error naming the row). A time
-base that is not uniform (relative step tolerance 1e-6, that of
-:mod:`rx90.pipeline.measurements`; per ``repeat`` when the file has repeats) is refused unless
+``sample_rate_hz`` otherwise (a time column wins over ``--sample-rate``, which is then checked against it).
+Time must increase (a step <= 0 is an error naming the row). Uniformity is judged at the stamps'
+own resolution (:func:`rx90.pipeline.measurements.time_base`: the decimal quantum they are rounded
+to, or their float32/float64 precision at their magnitude), and a time base uniform at it is
+written on its grid t0 + k / rate (epoch stamps beyond 10^6 s from 0, the origin in the metadata).
+A time base that is not uniform (the first irregular row named; per ``repeat`` when the file has
+repeats) is refused unless
 ``--resample linear|cubic`` is given: then every signal is interpolated (``numpy.interp``, or
 ``scipy.interpolate.CubicSpline``, not-a-knot) onto the uniform grid t0 + k h, h the median step
 (or 1 / ``--sample-rate``), after a check that no step exceeds ``--max-gap`` (default 3) nominal
 steps h; the metadata ``resampled`` records the method, the grid step and the source steps
 (min/median/max, ms). A uniform log passes unchanged. Files with repeats are not resampled.
+
+Plausibility (:func:`check_plausible`, :func:`check_sample_rate`): angles within the config's limits,
+speeds within its qd_max, torques within its drives and the sample rate within 10 Hz-20 kHz, each
+with a margin (``docs/cli.md``); otherwise refused naming the likely cause (degrees read as
+radians, a time column in ms, motor-side values read as joint side, ...).
 
 Units: ``--position-unit`` (rad, deg) for positions, link-side angles, references, position
 errors and bare ``--joint-offsets`` numbers; ``--velocity-unit`` (rad/s, deg/s); torques [N·m],
