@@ -805,8 +805,8 @@ def simulate_seam(
 
     from rx90 import options
 
-    speeds = None if speed is None else [v * 1e3 for v in options.quantity_list(speed, "speed", "--speed", unit="mm/s")]
-    radii = None if radius is None else [v * 1e3 for v in options.quantity_list(radius, "length", "--radius", unit="mm")]
+    speeds = None if speed is None else options.quantity_list(speed, "speed", "--speed", unit="mm/s")
+    radii = None if radius is None else options.quantity_list(radius, "length", "--radius", unit="mm")
     with stage_progress("simulate", quiet=as_json) as note:
         result = run_simulate(seam_path_file=seam, robot_path=robot, out=out, params=params, method=method,
                               speeds_mm_s=speeds, radii_mm=radii, seed=seed, ltv_file=ltv, check=check, compare=compare, force=force,
@@ -926,10 +926,8 @@ def preprocess(
 
     from rx90 import options
 
-    speed, radius = options.speed(speed), options.radius(radius)
     result = run_preprocess(seam_path_file=seam, robot_path=robot, out=out, params=params, points=points,
-                            speed_mm_s=None if speed is None else speed * 1e3,
-                            radius_mm=None if radius is None else radius * 1e3, force=force)
+                            speed_mm_s=options.speed_mm_s(speed), radius_mm=options.radius_mm(radius), force=force)
     if as_json:
         emit_json({**result.summary, "ltv": str(result.path), "skipped": result.skipped})
         return
@@ -962,13 +960,13 @@ def max_speed(
     from rx90 import options
     from rx90.pipeline.max_speed import run_max_speed
 
-    radius, low, high = options.radius(radius), options.speed(min_speed, "--min-speed"), options.speed(max_speed_mm_s, "--max-speed")
+    radius = options.radius_mm(radius)
+    low, high = options.speed_mm_s(min_speed, "--min-speed"), options.speed_mm_s(max_speed_mm_s, "--max-speed")
     if high is not None and high <= low:
-        raise Rx90Error(f"must be above --min-speed ({low * 1e3:g} mm/s), got {max_speed_mm_s!r}", field="--max-speed")
+        raise Rx90Error(f"must be above --min-speed ({low:g} mm/s), got {max_speed_mm_s!r}", field="--max-speed")
     with stage_progress("max-speed", quiet=as_json) as note:
         result = run_max_speed(seam_path_file=seam, robot_path=robot, out=out, params=params,
-                               radius_mm=None if radius is None else radius * 1e3, min_speed_mm_s=low * 1e3,
-                               max_speed_mm_s=None if high is None else high * 1e3, tolerance=speed_tolerance,
+                               radius_mm=radius, min_speed_mm_s=low, max_speed_mm_s=high, tolerance=speed_tolerance,
                                bands=bands, seed=seed, force=force, progress=note)
     s = result.summary
     if as_json:
@@ -1273,7 +1271,8 @@ def measure_seam(
 
     with stage_progress("measure seam", quiet=as_json) as note:
         result = run_measure_seam(robot=robot, seam=seam, out=out, effects=effects, seed=seed,
-                                  speed=options.speed(speed), radius=options.radius(radius), force=force, progress=note)
+                                  speed=None if speed is None else options.speed_mm_s(speed) * 1e-3,
+                                  radius=None if radius is None else options.radius_mm(radius) * 1e-3, force=force, progress=note)
     _print_measure(result, as_json)
 
 
@@ -1399,7 +1398,7 @@ def diagnose(
 @handles_errors
 def sweep(
     seams: str = typer.Option(..., "--seams", help="Seam files, comma-separated; a bare name takes the first's folder (configs/seams/line.yaml,corner_fixed.yaml)."),
-    speeds: str = typer.Option(..., "--speeds", help="Path speeds in mm/s: START:STOP:STEP (stop included) or V1,V2,..."),
+    speeds: str = typer.Option(..., "--speeds", help="Path speeds [mm/s]: START:STOP:STEP (stop included) or V1,V2,..., e.g. 100:500:50 or '0.1 m/s,0.2 m/s'."),
     placements: Path = typer.Option(..., "--placements", help="Cell file with the workpiece placements (configs/cells/*.yaml)."),
     robot: Path = typer.Option(Path("configs/robots/rx90b.yaml"), "--robot", help="Robot config."),
     params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the config's priors."),
@@ -1420,9 +1419,10 @@ def sweep(
 
     from rx90.pipeline.sweep import run_sweep
 
-    from rx90.options import path_list
+    from rx90.options import path_list, quantity_list
 
     seam_files = path_list(seams)
+    speeds = ",".join(f"{v:.12g}" for v in quantity_list(speeds, "speed", "--speeds", unit="mm/s"))  # [mm/s], units read
     bar = None
     if not as_json and progress_mode() == "bar":  # a terminal: a bar of runs done; a log: the shared notes
         bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),

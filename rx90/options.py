@@ -38,39 +38,39 @@ def _unit_factor(kind: str, unit: str) -> float:
     return KINDS[kind].units[unit.lower().replace("·", ".")]
 
 
-def quantity(text: str | float, kind: str, option: str, *, unit: str, positive: bool = False,
-             minimum: float | None = None) -> float:
-    """One option value of ``kind`` in SI: ``"100"`` (in ``unit``, the option's stated unit) or ``"0.1 m/s"``.
-
-    ``positive``: must be > 0; ``minimum``: must be >= that (SI). Refuses infinities and NaN.
-    """
+def in_unit(text: str | float, kind: str, option: str, *, unit: str, positive: bool = False) -> float:
+    """One option value of ``kind`` in the option's stated ``unit``: ``"100"`` is 100 (exactly), ``"0.1 m/s"``
+    is 100 for a unit of mm/s. ``positive``: must be > 0. Refuses infinities, NaN and units of another kind."""
     if isinstance(text, (int, float)) and not isinstance(text, bool):
-        value = float(text) * _unit_factor(kind, unit)
+        value = float(text)
     else:
         raw = str(text).strip()
         try:
             if _BARE.match(raw):
-                value = float(raw) * _unit_factor(kind, unit)
+                value = float(raw)
             else:
                 from rx90.config import parse_quantity
 
-                value = parse_quantity(raw, kind)
+                value = parse_quantity(raw, kind) / _unit_factor(kind, unit)
         except ValueError as exc:
             raise Rx90Error(f"{exc}; a bare number is in {unit}", field=option) from None
     if not math.isfinite(value):
         raise Rx90Error(f"expected a finite number, got {text!r}", field=option)
-    scale = _unit_factor(kind, unit)
     if positive and value <= 0.0:
         raise Rx90Error(f"must be positive, got {text!r}", field=option)
-    if minimum is not None and value < minimum:
-        raise Rx90Error(f"must be at least {minimum / scale:g} {unit}, got {text!r}", field=option)
     return value
+
+
+def quantity(text: str | float, kind: str, option: str, *, unit: str, positive: bool = False) -> float:
+    """One option value of ``kind`` in SI (:func:`in_unit` times the unit's factor)."""
+    return in_unit(text, kind, option, unit=unit, positive=positive) * _unit_factor(kind, unit)
 
 
 def quantity_list(text: str, kind: str, option: str, *, unit: str, positive: bool = True,
                   max_items: int = 10000) -> list[float]:
     """``"100,200,300"``, ``"100 mm/s,0.3 m/s"`` or ``"100:500:50"`` (stop included; ``"100:500:50 mm/s"``)
-    -> the values in SI, in the order given; each positive unless ``positive=False``; no repeats."""
+    -> the values in the option's ``unit`` (bare numbers exactly as written), in the order given; each
+    positive unless ``positive=False``; no repeats."""
     raw = str(text).strip()
     if not raw:
         raise Rx90Error(f"expected V1,V2,... or START:STOP:STEP (in {unit}), got an empty value", field=option)
@@ -82,7 +82,7 @@ def quantity_list(text: str, kind: str, option: str, *, unit: str, positive: boo
         parts = raw.split(":")
         if len(parts) != 3 or "," in raw:
             raise Rx90Error(f"expected START:STOP:STEP (stop included), e.g. 100:500:50, got {text!r}", field=option)
-        start, stop, step = (quantity(f"{p.strip()} {shared}".strip(), kind, option, unit=unit) for p in parts)
+        start, stop, step = (in_unit(f"{p.strip()} {shared}".strip(), kind, option, unit=unit) for p in parts)
         if step <= 0:
             raise Rx90Error(f"the step of {text!r} must be positive", field=option)
         if stop < start:
@@ -90,32 +90,31 @@ def quantity_list(text: str, kind: str, option: str, *, unit: str, positive: boo
         count = int(math.floor((stop - start) / step * (1 + 1e-12) + 1e-9)) + 1
         if count > max_items:
             raise Rx90Error(f"{text!r} gives {count} values, more than {max_items}; take a larger step", field=option)
-        values = [start + k * step for k in range(count)]
+        values = [round(start + k * step, 9) for k in range(count)]
     else:
         items = [p.strip() for p in raw.split(",")]
         if any(not p for p in items):
             raise Rx90Error(f"empty item in {text!r} (two commas, or a trailing comma?)", field=option)
-        values = [quantity(p, kind, option, unit=unit) for p in items]
+        values = [in_unit(p, kind, option, unit=unit) for p in items]
     if positive and any(v <= 0 for v in values):
         raise Rx90Error(f"expected positive values, got {text!r}", field=option)
-    scale = _unit_factor(kind, unit)
     seen = set()
     for v in values:
-        key = round(v / scale, 9)
+        key = round(v, 9)
         if key in seen:
-            raise Rx90Error(f"{v / scale:g} {unit} is given twice in {text!r}", field=option)
+            raise Rx90Error(f"{v:g} {unit} is given twice in {text!r}", field=option)
         seen.add(key)
     return values
 
 
-def speed(text: str | float | None, option: str = "--speed") -> float | None:
-    """A path speed [m/s] from ``"100"`` (mm/s) or ``"0.1 m/s"``; None stays None."""
-    return None if text is None else quantity(text, "speed", option, unit="mm/s", positive=True)
+def speed_mm_s(text: str | float | None, option: str = "--speed") -> float | None:
+    """A path speed [mm/s] from ``"100"`` or ``"0.1 m/s"``; positive; None stays None."""
+    return None if text is None else in_unit(text, "speed", option, unit="mm/s", positive=True)
 
 
-def radius(text: str | float | None, option: str = "--radius") -> float | None:
-    """A corner radius [m] from ``"25"`` (mm) or ``"0.025 m"``; None stays None."""
-    return None if text is None else quantity(text, "length", option, unit="mm", positive=True)
+def radius_mm(text: str | float | None, option: str = "--radius") -> float | None:
+    """A corner radius [mm] from ``"25"`` or ``"0.025 m"``; positive; None stays None."""
+    return None if text is None else in_unit(text, "length", option, unit="mm", positive=True)
 
 
 def frequency(text: str | float | None, option: str) -> float | None:

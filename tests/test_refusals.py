@@ -292,11 +292,12 @@ def test_speed_of_another_kind_is_refused_naming_the_units(tmp_path):
 
 
 def test_speeds_with_units_and_ranges_parse_alike():
-    assert options.quantity_list("100,200", "speed", "--speed", unit="mm/s") == pytest.approx([0.1, 0.2])
-    assert options.quantity_list("0.1 m/s,200 mm/s", "speed", "--speed", unit="mm/s") == pytest.approx([0.1, 0.2])
-    assert options.quantity_list("100:300:100", "speed", "--speed", unit="mm/s") == pytest.approx([0.1, 0.2, 0.3])
-    assert options.quantity_list("100:300:100 mm/s", "speed", "--speed", unit="mm/s") == pytest.approx([0.1, 0.2, 0.3])
-    assert options.speed("0.2 m/s") == pytest.approx(0.2) and options.radius("25") == pytest.approx(0.025)
+    assert options.quantity_list("100,200", "speed", "--speed", unit="mm/s") == [100.0, 200.0]  # bare numbers exactly
+    assert options.quantity_list("0.1 m/s,200 mm/s", "speed", "--speed", unit="mm/s") == pytest.approx([100.0, 200.0])
+    assert options.quantity_list("100:300:100", "speed", "--speed", unit="mm/s") == [100.0, 200.0, 300.0]
+    assert options.quantity_list("0.1:0.3:0.1 m/s", "speed", "--speed", unit="mm/s") == pytest.approx([100.0, 200.0, 300.0])
+    assert options.speed_mm_s("0.2 m/s") == pytest.approx(200.0) and options.radius_mm("25") == 25.0
+    assert options.quantity("20", "time", "--window", unit="s") == 20.0 and options.frequency("0.5 kHz", "--cutoff") == 500.0
 
 
 @pytest.mark.parametrize("text, words", [("0", "positive"), ("100,100", "twice"), ("300:100:50", "empty"), ("100:200:0", "step"),
@@ -483,3 +484,10 @@ def test_an_interrupted_identify_leaves_no_parameters_without_their_summary(tmp_
     assert result.exit_code == 130 and "interrupted" in result.stderr
     assert not (out / "params.parquet").exists() and not (out / "svd.h5").exists()
     assert not (out / "identify.summary.json").exists()
+
+
+def test_sweep_speeds_take_units_and_refuse_another_kind(tmp_path):
+    refused(invoke("sweep", "--seams", SEAMS / "line.yaml", "--speeds", "100 deg", "--placements", tmp_path / "cell.yaml",
+                   "--out", tmp_path / "o"), "--speeds", "mm/s")
+    refused(invoke("sweep", "--seams", SEAMS / "line.yaml", "--speeds", "0.1 m/s,100", "--placements", tmp_path / "cell.yaml",
+                   "--out", tmp_path / "o"), "--speeds", "twice")

@@ -121,9 +121,9 @@ def test_recovers_the_cabinet_gains_of_each_joint_on_model_made_data():
     assert np.all(fit.after[0, 1:4] < 0.5 * fit.before[0, 1:4])
     assert fit.overrides()["kv"] == pytest.approx((own.kv * fit.factors["kv"]).tolist())
     assert robot.controller_overrides == {}  # the robot passed in is not changed
-    with pytest.raises(Rx90Error, match="expected distinct fields") as caught:
+    with pytest.raises(Rx90Error, match="expected distinct cabinet settings") as caught:
         fit_gains(robot, TrackingRecord(t, q_ref, qd_ref, measured), fields=("kv", "gain"))
-    assert caught.value.field == "gain_fields"
+    assert caught.value.field == "--gains"  # the option, not the internal name (issue 34)
 
 
 def _write_log(path, t, q_ref, q, robot, with_setpoints=True, rate_hz=250.0):

@@ -55,8 +55,7 @@ def _candidates(robot: Robot, presliding: str | None) -> list[tuple[str, float]]
 FRICTION_MAGNITUDES = ("combined", "free")
 
 
-def check_numbers(*, n_singular: int | None = None, threshold: float | None = None, bandwidth_hz: float | None = None,
-                  decimation: int | None = None) -> None:
+def check_numbers(*, n_singular: int | None = None, threshold: float | None = None, decimation: int | None = None) -> None:
     """Refuse numeric options that no data can make sense of, before anything is read."""
     import math
 
@@ -64,8 +63,6 @@ def check_numbers(*, n_singular: int | None = None, threshold: float | None = No
         raise Rx90Error(f"must be at least 1 (or left out: chosen by cross-validation), got {n_singular}", field="--singular-values")
     if threshold is not None and not (math.isfinite(threshold) and threshold > 0):
         raise Rx90Error(f"must be a positive multiple of the noise std, got {threshold:g}", field="--threshold")
-    if bandwidth_hz is not None and not (math.isfinite(bandwidth_hz) and bandwidth_hz > 0):
-        raise Rx90Error(f"must be a positive frequency [Hz], got {bandwidth_hz:g}", field="--bandwidth")
     if decimation is not None and decimation < 1:
         raise Rx90Error(f"must be a whole number >= 1, got {decimation}", field="--decimate")
 
@@ -136,7 +133,7 @@ def run_identify(
     data = [Path(p) for p in data]
     if not data:
         raise Rx90Error("give at least one measurement (--data)", field="--data")
-    check_numbers(n_singular=n_singular, threshold=threshold, bandwidth_hz=bandwidth_hz, decimation=decimation)
+    check_numbers(n_singular=n_singular, threshold=threshold, decimation=decimation)
     params_path, svd_path, summary_path = out / "params.parquet", out / "svd.h5", out / "identify.summary.json"
     inputs = data + [p for p in (friction, shape_toward, cabinet) if p is not None]
     combine = friction is not None and friction_magnitudes == "combined"
@@ -503,7 +500,7 @@ def run_validate(*, robot_path: Path, params: Path | None, data: Path, out: Path
     from rx90.model.effects.terms import appended_effect_torque, model_context
 
     config_robot = load_robot(robot_path)
-    check_numbers(bandwidth_hz=bandwidth_hz, decimation=decimation)
+    check_numbers(decimation=decimation)
     records, samples = records_of(config_robot, [Path(data)], windows=windows, bandwidth_hz=bandwidth_hz, cutoff_hz=lowpass_hz,
                             decimation=decimation)
     prior_key = (model_presliding(config_robot, None), 1.0)

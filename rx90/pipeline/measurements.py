@@ -214,11 +214,11 @@ def time_base(t: np.ndarray, *, single_precision: bool = False, magnitude: float
     eps = float(np.finfo(np.float32 if single_precision else np.float64).eps)
     ulp = 4.0 * eps * max(float(np.max(np.abs(t))), float(magnitude))
     quantum, off_grid = 0.0, np.zeros(0, int)
-    slack_q = 2.0 * ulp + UNIFORM_RELATIVE_TOL * typical
+    slack = 2.0 * ulp + UNIFORM_RELATIVE_TOL * typical
     allowed = max(1, n // 100)  # a stamp or 1 % off the quantum: those stamps are the bad ones, not the resolution
     for exponent in range(9, -13, -1):
         q = 10.0 ** exponent
-        if q > typical + slack_q:
+        if q > typical + slack:
             continue
         if q < 3.0 * ulp:  # finer than the floating point resolves: no rounding to tell
             break
@@ -228,15 +228,25 @@ def time_base(t: np.ndarray, *, single_precision: bool = False, magnitude: float
             quantum, off_grid = q, off
             break
     resolution = max(quantum, ulp)
-    slack = 2.0 * ulp + UNIFORM_RELATIVE_TOL * typical
     dt = np.diff(t)
-    if quantum > ulp and quantum >= typical - slack:
-        tolerance = 0.5 * quantum + slack  # stamps on whole steps: a step off by one is a missing sample, not rounding
+    if quantum > ulp and quantum >= typical - slack:  # stamps resolving whole steps only: each step counts samples
+        bad = np.flatnonzero(np.abs(dt - typical) > 0.5 * quantum + slack)
+    elif quantum > ulp:
+        deviation = np.abs(dt - typical)
+        bad = np.flatnonzero(deviation > quantum + quantum / lag + slack)  # more than rounding can move a step
+        if not bad.size:
+            dithered = np.flatnonzero(deviation > 0.5 * quantum + slack)
+            # a step of whole quanta that (nearly) every step keeps exactly: its clock's stamps keep strictly inside
+            # half a quantum of their line (one stamp moved by a quantum touches the bound, a slow drift does not)
+            whole = (abs(typical / quantum - round(typical / quantum)) < 1e-6
+                     and np.count_nonzero(deviation <= slack) >= dt.size - allowed)
+            bound = 0.5 * quantum * (1 - 1e-6) if whole else 0.5 * quantum + slack
+            if dithered.size and not _on_some_grid(rel, bound):  # no rounded clock gives these stamps
+                bad = dithered
     else:
-        tolerance = resolution + quantum / lag + slack  # rounding dithers a step by less than one quantum
-    bad = np.flatnonzero(np.abs(dt - typical) > tolerance)
-    if off_grid.size and quantum > ulp:  # a stamp off the grid all the others are rounded to
-        bad = np.union1d(bad, [max(int(off_grid[0]) - 1, 0)])
+        bad = np.flatnonzero(np.abs(dt - typical) > resolution + slack)
+    if quantum > ulp and off_grid.size:  # a stamp off the grid all the others are rounded to
+        bad = np.union1d(bad, [max(int(off_grid[0]) - 1, 0)]).astype(int)
     if not bad.size and n > 2:
         offset = rel - k * h
         drift = np.abs(offset - np.mean(offset))
@@ -249,17 +259,30 @@ def time_base(t: np.ndarray, *, single_precision: bool = False, magnitude: float
 
 def _on_some_grid(rel: np.ndarray, bound: float) -> bool:
     """Whether some line a + b k passes within ``bound`` of every stamp (a uniform clock rounded to a quantum:
-    least squares may prefer the line through most stamps, a rounded clock is within half a quantum of its own)."""
-    from scipy.optimize import linprog
+    least squares may prefer the line through most stamps, a rounded clock is within half a quantum of its own).
 
-    k = np.arange(rel.size, dtype=float)
-    scale = max(float(rel[-1]), 1e-300)
-    y = rel / scale
-    ones = np.ones_like(k)
-    a_ub = np.concatenate([np.column_stack([-ones, -k]), np.column_stack([ones, k])])
-    b_ub = np.concatenate([bound / scale - y, bound / scale + y])
-    result = linprog(np.zeros(2), A_ub=a_ub, b_ub=b_ub, bounds=[(None, None), (None, None)], method="highs")
-    return bool(result.status == 0)
+    For a slope b the best intercept leaves a band of width w(b) = max_k(t_k - b k) - min_k(t_k - b k), a
+    convex function of b: minimised by ternary search around the least-squares slope, on the residuals from
+    it (small numbers, no cancellation)."""
+    n = rel.size
+    k = np.arange(n, dtype=float)
+    kc = k - k.mean()
+    h = float(np.dot(kc, rel - rel.mean()) / np.dot(kc, kc))
+    r = rel - h * k
+
+    def width(b: float) -> float:
+        d = r - b * k
+        return float(d.max() - d.min())
+
+    span = (float(np.ptp(r)) + 2.0 * bound) / max(n - 1, 1) * 4.0
+    lo, hi = -span, span
+    for _ in range(100):
+        m1, m2 = lo + (hi - lo) / 3.0, hi - (hi - lo) / 3.0
+        if width(m1) <= width(m2):
+            hi = m2
+        else:
+            lo = m1
+    return width(0.5 * (lo + hi)) <= 2.0 * bound * (1 + 1e-9)
 
 
 def _check_uniform(path: Path, t: np.ndarray, repeat: np.ndarray | None, rate) -> None:
