@@ -53,7 +53,11 @@ def in_unit(text: str | float, kind: str, option: str, *, unit: str, positive: b
 
                 value = parse_quantity(raw, kind) / _unit_factor(kind, unit)
         except ValueError as exc:
-            raise Rx90Error(f"{exc}; a bare number is in {unit}", field=option) from None
+            from rx90.config import KINDS
+
+            # the config's wording says a bare number is SI; for an option it is in the option's unit
+            reason = str(exc).replace(f"a bare number is {KINDS[kind].si})", f"a bare number is {unit})")
+            raise Rx90Error(reason, field=option) from None
     if not math.isfinite(value):
         raise Rx90Error(f"expected a finite number, got {text!r}", field=option)
     if positive and value <= 0.0:
@@ -132,7 +136,11 @@ def window(text: str, option: str = "--window") -> tuple[float, float]:
     parts = str(text).split(":")
     if len(parts) != 2 or not all(p.strip() for p in parts):
         raise Rx90Error(f"expected START:END in seconds, e.g. 12.5:40 or '20 s:50 s', got {text!r}", field=option)
-    start, end = (quantity(p, "time", option, unit="s") for p in parts)
+    try:
+        start, end = (quantity(p, "time", option, unit="s") for p in parts)
+    except Rx90Error as exc:
+        raise Rx90Error(f"expected START:END in seconds, e.g. 12.5:40 or '20 s:50 s', got {text!r} ({exc.message})",
+                        field=option) from None
     if start < 0 or end <= start:
         raise Rx90Error(f"a window needs 0 <= START < END, got {text!r}", field=option)
     return start, end
