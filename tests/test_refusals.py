@@ -491,3 +491,25 @@ def test_sweep_speeds_take_units_and_refuse_another_kind(tmp_path):
                    "--out", tmp_path / "o"), "--speeds", "mm/s")
     refused(invoke("sweep", "--seams", SEAMS / "line.yaml", "--speeds", "0.1 m/s,100", "--placements", tmp_path / "cell.yaml",
                    "--out", tmp_path / "o"), "--speeds", "twice")
+
+
+def test_a_measurement_in_degrees_is_refused_where_identify_reads_it(tmp_path, rx90b):
+    """A measurement/1 written by another tool with its angles in degrees: identify, validate and diagnose read
+    it through load_measurement, which checks it against the robot config (it used to be identified, with
+    residuals over 100 % and a negative payload)."""
+    from synthetic import excitation_measurement
+
+    from rx90.artefacts import Provenance, read_provenance, save_table
+    from rx90.pipeline.measurements import load_measurement
+
+    good = excitation_measurement(tmp_path / "m.parquet", rx90b, seed=1, repeats=1)
+    load_measurement(good, rx90b)
+    frame = pd.read_parquet(good)
+    for j in range(1, 7):
+        frame[f"q{j}"] = np.rad2deg(frame[f"q{j}"])
+    prov = read_provenance(good)
+    bad = tmp_path / "deg.parquet"
+    save_table(bad, frame, Provenance.new(prov.schema, "test", {}, extra=prov.extra))
+    with pytest.raises(Rx90Error, match="look like degrees") as info:
+        load_measurement(bad, rx90b)
+    assert info.value.field.startswith("q") and "deg.parquet" in info.value.one_line()

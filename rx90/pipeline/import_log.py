@@ -98,9 +98,9 @@ from rx90.config import parse_quantity
 from rx90.errors import Rx90Error
 from rx90.model.arm.robot import load_robot
 from rx90.pipeline.figures import finish_figure, pyplot
-from rx90.pipeline.measurements import (CURRENT, POSITION_ERROR, Q, Q_LINK, QD, QDD, QR, TAU, UNIFORM_RELATIVE_TOL,
-                                        mat_variables, read_joint_states, read_mat_values, samples_by_joints, time_base,
-                                        time_vector)
+from rx90.pipeline.measurements import (CURRENT, POSITION_ERROR, POSITION_MARGIN, Q, Q_LINK, QD, QDD, QR, TAU,
+                                        TORQUE_MARGIN, UNIFORM_RELATIVE_TOL, first_outside, mat_variables, read_joint_states,
+                                        read_mat_values, samples_by_joints, time_base, time_vector)
 from rx90.schemas import MEASUREMENT
 
 N_JOINTS = 6
@@ -122,14 +122,11 @@ SAMPLE_RATE_HZ = (10.0, 20000.0)
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "ns": 1e-9}
 #: Stamps beyond this [s] are a clock's (epoch seconds), not a log's time: the log is written from 0
 EPOCH_S = 1e6
-#: Plausibility of imported signals against the robot config (:func:`check_plausible`): angles within the
-#: limits widened by this share of each joint's range; speeds within this many qd_max (the virtual
-#: RX90B's excitation reaches 0.98 qd_max, the KR 300's logs 0.24); torques within this many
-#: max_joint_torque (the virtual robot's calibration seam reaches 1.38 on joint 5 at its current limit)
-POSITION_MARGIN = 0.10
+#: Plausibility of imported speeds (:func:`check_plausible`; angles and torques: POSITION_MARGIN and
+#: TORQUE_MARGIN of :mod:`rx90.pipeline.measurements`): within this many qd_max (the virtual RX90B's
+#: excitation reaches 0.98 qd_max, the KR 300's logs 0.24), from the positions over SPEED_WINDOW_S [s]
 SPEED_MARGIN = 1.5
 SPEED_WINDOW_S = 0.01
-TORQUE_MARGIN = 2.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -306,16 +303,6 @@ def check_sample_rate(rate: float, time_unit: str, *, file: Path, field: str) ->
                     f"({lo:g} Hz to {hi / 1e3:g} kHz); {hint}", file=file, field=field)
 
 
-def _first_outside(values: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[int, int] | None:
-    """(row, joint index) of the first sample outside [lo, hi] per joint (the earliest row of any joint), or None."""
-    outside = (values < lo) | (values > hi)
-    if not outside.any():
-        return None
-    rows = np.where(outside.any(axis=0), outside.argmax(axis=0), values.shape[0])
-    j = int(np.argmin(rows))
-    return int(rows[j]), j
-
-
 def check_plausible(robot, columns: dict[str, np.ndarray], rate: float, *, sources: dict, chosen: dict, position_unit: str,
                     velocity_unit: str, side: str, torque_side: str, offsets: np.ndarray, offsets_given: bool) -> None:
     """Refuse imported signals no robot of this config produces, naming the likely cause.
@@ -336,7 +323,7 @@ def check_plausible(robot, columns: dict[str, np.ndarray], rate: float, *, sourc
     q = np.column_stack([columns[c] for c in Q])
 
     def inside(values: np.ndarray) -> bool:
-        return np.all(np.isfinite(values)) and _first_outside(values, *band) is None
+        return np.all(np.isfinite(values)) and first_outside(values, *band) is None
 
     def hint_angles(values: np.ndarray, signal: str) -> str:
         raw = values - offsets
@@ -358,7 +345,7 @@ def check_plausible(robot, columns: dict[str, np.ndarray], rate: float, *, sourc
         if not all(c in columns for c in names):
             continue
         values = np.column_stack([columns[c] for c in names])
-        where = _first_outside(values, *band)
+        where = first_outside(values, *band)
         if where is not None:
             row, j = where
             raise Rx90Error(f"row {row}: joint {j + 1} at {values[row, j] / deg:.6g} deg, outside the robot config's limits "
@@ -367,12 +354,12 @@ def check_plausible(robot, columns: dict[str, np.ndarray], rate: float, *, sourc
     qd_max = SPEED_MARGIN * np.asarray(limits.qd_max)
     if all(c in columns for c in QD):
         qd = np.column_stack([columns[c] for c in QD])
-        where = _first_outside(qd, -qd_max, qd_max)
+        where = first_outside(qd, -qd_max, qd_max)
         if where is not None:
             row, j = where
-            if velocity_unit == "rad/s" and _first_outside(qd * deg, -qd_max, qd_max) is None:
+            if velocity_unit == "rad/s" and first_outside(qd * deg, -qd_max, qd_max) is None:
                 hint = "the velocities look like deg/s: pass --velocity-unit deg/s"
-            elif side == "joint" and _first_outside(np.linalg.solve(T, qd.T).T, -qd_max, qd_max) is None:
+            elif side == "joint" and first_outside(np.linalg.solve(T, qd.T).T, -qd_max, qd_max) is None:
                 hint = "the velocities look like motor-side rates: pass --side motor"
             else:
                 hint = f"check --velocity-unit ({velocity_unit}) and --side ({side})"
@@ -383,7 +370,7 @@ def check_plausible(robot, columns: dict[str, np.ndarray], rate: float, *, sourc
         w = max(1, int(round(SPEED_WINDOW_S * rate)))
         if q.shape[0] > w:
             qd = (q[w:] - q[:-w]) * (rate / w)
-            where = _first_outside(qd, -qd_max, qd_max)
+            where = first_outside(qd, -qd_max, qd_max)
             if where is not None:
                 row, j = where
                 raise Rx90Error(f"rows {row}..{row + w}: joint {j + 1} moves at {qd[row, j] / deg:.6g} deg/s, more than "
@@ -392,7 +379,7 @@ def check_plausible(robot, columns: dict[str, np.ndarray], rate: float, *, sourc
                                 file=sources["positions"].path, field=f"column {chosen['positions'][j]}")
     tau = np.column_stack([columns[c] for c in TAU])
     t_max = TORQUE_MARGIN * np.asarray(drive.max_joint_torque)
-    where = _first_outside(tau, -t_max, t_max)
+    where = first_outside(tau, -t_max, t_max)
     if where is not None:
         row, j = where
         signal = "currents" if "currents" in sources else "torques"

@@ -147,7 +147,50 @@ def load_measurement(path: str | Path, robot=None) -> Measurement:
         if robot is None:
             raise Rx90Error("the file has motor currents i1..i6; give the robot config to convert them (thesis 2.6)", file=path, field="i1")
         tau = robot.motor_torque_from_current(torque)
+    if robot is not None:
+        check_in_limits(path, robot, q, tau, TAU if have_tau else CURRENT)
     return Measurement(path, t, q, tau, qd, qdd, period_index, repeat, rate, prov, columns)
+
+
+#: Plausibility against the robot config (``rx90 import`` and every measurement identify, validate and diagnose
+#: read): joint angles within ``limits.q_min``/``q_max`` widened by this share of each joint's range, joint
+#: torques within this many ``drive.max_joint_torque`` (the virtual robot's calibration seam reaches 1.38 on
+#: joint 5 at its current limit; the KR 300's logs 0.39)
+POSITION_MARGIN = 0.10
+TORQUE_MARGIN = 2.0
+
+
+def first_outside(values: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[int, int] | None:
+    """(row, joint index) of the first sample outside [lo, hi] per joint (the earliest row of any joint), or None."""
+    outside = (values < lo) | (values > hi)
+    if not outside.any():
+        return None
+    rows = np.where(outside.any(axis=0), outside.argmax(axis=0), values.shape[0])
+    j = int(np.argmin(rows))
+    return int(rows[j]), j
+
+
+def check_in_limits(path: Path, robot, q: np.ndarray, tau: np.ndarray, torque_column: Sequence[str] = TAU) -> None:
+    """Refuse a measurement whose joint angles leave the robot config's limits or whose torques exceed its drives
+    (with :data:`POSITION_MARGIN`, :data:`TORQUE_MARGIN`): a log in degrees written as radians would otherwise be
+    identified, with residuals over 100 %."""
+    limits, drive = robot.config.limits, robot.config.drive
+    lo, hi = np.asarray(limits.q_min), np.asarray(limits.q_max)
+    margin = POSITION_MARGIN * (hi - lo)
+    where = first_outside(q, lo - margin, hi + margin)
+    if where is not None:
+        row, j = where
+        deg = np.pi / 180.0
+        hint = "; the angles look like degrees (rx90 import --position-unit deg)" if first_outside(q * deg, lo - margin, hi + margin) is None else ""
+        raise Rx90Error(f"row {row}: joint {j + 1} at {q[row, j] / deg:.6g} deg, outside the robot config's limits "
+                        f"{lo[j] / deg:g} .. {hi[j] / deg:g} deg (+{100 * POSITION_MARGIN:g} % of the range){hint}",
+                        file=path, field=Q[j])
+    t_max = TORQUE_MARGIN * np.asarray(drive.max_joint_torque)
+    where = first_outside(tau, -t_max, t_max)
+    if where is not None:
+        row, j = where
+        raise Rx90Error(f"row {row}: joint {j + 1} torque {tau[row, j]:.6g} N·m, more than {TORQUE_MARGIN:g} x the robot "
+                        f"config's max_joint_torque {drive.max_joint_torque[j]:g} N·m", file=path, field=torque_column[j])
 
 
 def check_finite(path: str | Path, signals: dict[str, np.ndarray]) -> None:
