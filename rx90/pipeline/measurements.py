@@ -19,6 +19,7 @@ The readers of controller logs that are not tables (``rx90 import``'s MATLAB ``.
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -146,7 +147,50 @@ def load_measurement(path: str | Path, robot=None) -> Measurement:
         if robot is None:
             raise Rx90Error("the file has motor currents i1..i6; give the robot config to convert them (thesis 2.6)", file=path, field="i1")
         tau = robot.motor_torque_from_current(torque)
+    if robot is not None:
+        check_in_limits(path, robot, q, tau, TAU if have_tau else CURRENT)
     return Measurement(path, t, q, tau, qd, qdd, period_index, repeat, rate, prov, columns)
+
+
+#: Plausibility against the robot config (``rx90 import`` and every measurement identify, validate and diagnose
+#: read): joint angles within ``limits.q_min``/``q_max`` widened by this share of each joint's range, joint
+#: torques within this many ``drive.max_joint_torque`` (the virtual robot's calibration seam reaches 1.38 on
+#: joint 5 at its current limit; the KR 300's logs 0.39)
+POSITION_MARGIN = 0.10
+TORQUE_MARGIN = 2.0
+
+
+def first_outside(values: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[int, int] | None:
+    """(row, joint index) of the first sample outside [lo, hi] per joint (the earliest row of any joint), or None."""
+    outside = (values < lo) | (values > hi)
+    if not outside.any():
+        return None
+    rows = np.where(outside.any(axis=0), outside.argmax(axis=0), values.shape[0])
+    j = int(np.argmin(rows))
+    return int(rows[j]), j
+
+
+def check_in_limits(path: Path, robot, q: np.ndarray, tau: np.ndarray, torque_column: Sequence[str] = TAU) -> None:
+    """Refuse a measurement whose joint angles leave the robot config's limits or whose torques exceed its drives
+    (with :data:`POSITION_MARGIN`, :data:`TORQUE_MARGIN`): a log in degrees written as radians would otherwise be
+    identified, with residuals over 100 %."""
+    limits, drive = robot.config.limits, robot.config.drive
+    lo, hi = np.asarray(limits.q_min), np.asarray(limits.q_max)
+    margin = POSITION_MARGIN * (hi - lo)
+    where = first_outside(q, lo - margin, hi + margin)
+    if where is not None:
+        row, j = where
+        deg = np.pi / 180.0
+        hint = "; the angles look like degrees (rx90 import --position-unit deg)" if first_outside(q * deg, lo - margin, hi + margin) is None else ""
+        raise Rx90Error(f"row {row}: joint {j + 1} at {q[row, j] / deg:.6g} deg, outside the robot config's limits "
+                        f"{lo[j] / deg:g} .. {hi[j] / deg:g} deg (+{100 * POSITION_MARGIN:g} % of the range){hint}",
+                        file=path, field=Q[j])
+    t_max = TORQUE_MARGIN * np.asarray(drive.max_joint_torque)
+    where = first_outside(tau, -t_max, t_max)
+    if where is not None:
+        row, j = where
+        raise Rx90Error(f"row {row}: joint {j + 1} torque {tau[row, j]:.6g} N·m, more than {TORQUE_MARGIN:g} x the robot "
+                        f"config's max_joint_torque {drive.max_joint_torque[j]:g} N·m", file=path, field=torque_column[j])
 
 
 def check_finite(path: str | Path, signals: dict[str, np.ndarray]) -> None:
@@ -164,18 +208,143 @@ def _first_repeat_length(repeat: np.ndarray | None, n: int) -> int:
     return int(np.sum(repeat == repeat[0]))
 
 
-def _check_uniform(path: Path, t: np.ndarray, repeat: np.ndarray | None, rate) -> None:
-    groups = [t] if repeat is None else [t[repeat == r] for r in np.unique(repeat)]
-    for times in groups:
-        dt = np.diff(times)
-        if dt.size == 0:
+#: Relative step tolerance of a time base computed in floating point (k / rate, no rounding of its own).
+UNIFORM_RELATIVE_TOL = 1e-6
+
+
+@dataclass
+class TimeBase:
+    """How uniform a column of time stamps is, judged against the stamps' own resolution.
+
+    ``step`` [the stamps' unit]: the least-squares step of t_k = t_0 + k h; ``resolution``: the decimal
+    quantum the stamps are rounded to (the coarsest power of ten they are all multiples of, not
+    coarser than the step) or the floating-point precision at their stored magnitude (float32
+    stamps: float32's), whichever is larger; ``first_bad``: the first step (index into ``diff(t)``)
+    that differs from the typical step by more than the resolution (a uniform clock rounded to a
+    quantum q never moves a step by q or more), else the step before the first stamp that lies more
+    than half the resolution off the fitted grid; None when uniform. The typical step is the median
+    of the steps over a quarter of the log, which a gap or a few jittered stamps do not move (the
+    mean step does: a gap at row 1000 used to be reported at row 1). ``precision_limited``: the
+    stamps' floating-point precision is coarser than a quarter of the step (float32 stamps of a
+    long fast log cannot tell the samples apart).
+    """
+
+    step: float
+    resolution: float
+    first_bad: int | None
+    precision_limited: bool = False
+
+    @property
+    def uniform(self) -> bool:
+        return self.first_bad is None
+
+
+def time_base(t: np.ndarray, *, single_precision: bool = False, magnitude: float = 0.0) -> TimeBase:
+    """Judge the uniformity of increasing stamps ``t`` (any unit) at their resolution (see :class:`TimeBase`);
+    ``magnitude``: the size of the stamps as stored, when ``t`` is taken relative to the first (a clock's
+    epoch stamps keep the precision of their stored magnitude)."""
+    t = np.asarray(t, float)
+    n = t.size
+    k = np.arange(n, dtype=float)
+    rel = t - t[0]
+    if n > 2:
+        kc = k - k.mean()
+        h = float(np.dot(kc, rel - rel.mean()) / np.dot(kc, kc))
+    else:
+        h = float(rel[-1])
+    lag = max(1, (n - 1) // 4)
+    typical = float(np.median((t[lag:] - t[:-lag]) / lag))
+    eps = float(np.finfo(np.float32 if single_precision else np.float64).eps)
+    ulp = 4.0 * eps * max(float(np.max(np.abs(t))), float(magnitude))
+    quantum, off_grid = 0.0, np.zeros(0, int)
+    slack = 2.0 * ulp + UNIFORM_RELATIVE_TOL * typical
+    allowed = max(1, n // 100)  # a stamp or 1 % off the quantum: those stamps are the bad ones, not the resolution
+    for exponent in range(9, -13, -1):
+        q = 10.0 ** exponent
+        if q > typical + slack:
             continue
-        expected = 1.0 / float(rate) if rate is not None else float(np.median(dt))
-        if expected <= 0 or np.any(np.abs(dt - expected) > 1e-6 * max(expected, 1e-9) + 1e-9):
-            k = int(np.argmax(np.abs(dt - expected)))
-            raise Rx90Error(
-                f"time base is not uniform: step {dt[k]:.6g} s at row {k + 1}, expected {expected:.6g} s", file=path, field="t"
-            )
+        if q < 3.0 * ulp:  # finer than the floating point resolves: no rounding to tell
+            break
+        r = t / q
+        off = np.flatnonzero(np.abs(r - np.round(r)) * q > ulp + 1e-9 * q)
+        if off.size <= allowed and off.size < n - 1:
+            quantum, off_grid = q, off
+            break
+    resolution = max(quantum, ulp)
+    dt = np.diff(t)
+    if quantum > ulp and quantum >= typical - slack:  # stamps resolving whole steps only: each step counts samples
+        bad = np.flatnonzero(np.abs(dt - typical) > 0.5 * quantum + slack)
+    elif quantum > ulp:
+        deviation = np.abs(dt - typical)
+        bad = np.flatnonzero(deviation > quantum + quantum / lag + slack)  # more than rounding can move a step
+        if not bad.size:
+            dithered = np.flatnonzero(deviation > 0.5 * quantum + slack)
+            # a step of whole quanta that (nearly) every step keeps exactly: its clock's stamps keep strictly inside
+            # half a quantum of their line (one stamp moved by a quantum touches the bound, a slow drift does not)
+            whole = (abs(typical / quantum - round(typical / quantum)) < 1e-6
+                     and np.count_nonzero(deviation <= slack) >= dt.size - allowed)
+            bound = 0.5 * quantum * (1 - 1e-6) if whole else 0.5 * quantum + slack
+            if dithered.size and not _on_some_grid(rel, bound):  # no rounded clock gives these stamps
+                bad = dithered
+    else:
+        bad = np.flatnonzero(np.abs(dt - typical) > resolution + slack)
+    if quantum > ulp and off_grid.size:  # a stamp off the grid all the others are rounded to
+        bad = np.union1d(bad, [max(int(off_grid[0]) - 1, 0)]).astype(int)
+    if not bad.size and n > 2:
+        offset = rel - k * h
+        drift = np.abs(offset - np.mean(offset))
+        bound = 0.5 * resolution + slack
+        far = np.flatnonzero(drift > bound + 3.0 * resolution / math.sqrt(n))
+        if far.size and not _on_some_grid(rel, bound):
+            bad = np.array([max(int(far[0]) - 1, 0)])
+    return TimeBase(h, resolution, int(bad[0]) if bad.size else None, ulp > 0.25 * typical)
+
+
+def _on_some_grid(rel: np.ndarray, bound: float) -> bool:
+    """Whether some line a + b k passes within ``bound`` of every stamp (a uniform clock rounded to a quantum:
+    least squares may prefer the line through most stamps, a rounded clock is within half a quantum of its own).
+
+    For a slope b the best intercept leaves a band of width w(b) = max_k(t_k - b k) - min_k(t_k - b k), a
+    convex function of b: minimised by ternary search around the least-squares slope, on the residuals from
+    it (small numbers, no cancellation)."""
+    n = rel.size
+    k = np.arange(n, dtype=float)
+    kc = k - k.mean()
+    h = float(np.dot(kc, rel - rel.mean()) / np.dot(kc, kc))
+    r = rel - h * k
+
+    def width(b: float) -> float:
+        d = r - b * k
+        return float(d.max() - d.min())
+
+    span = (float(np.ptp(r)) + 2.0 * bound) / max(n - 1, 1) * 4.0
+    lo, hi = -span, span
+    for _ in range(100):
+        m1, m2 = lo + (hi - lo) / 3.0, hi - (hi - lo) / 3.0
+        if width(m1) <= width(m2):
+            hi = m2
+        else:
+            lo = m1
+    return width(0.5 * (lo + hi)) <= 2.0 * bound * (1 + 1e-9)
+
+
+def _check_uniform(path: Path, t: np.ndarray, repeat: np.ndarray | None, rate) -> None:
+    groups = [np.arange(t.size)] if repeat is None else [np.flatnonzero(repeat == r) for r in np.unique(repeat)]
+    for rows in groups:
+        times = t[rows]
+        if times.size < 2:
+            continue
+        dt = np.diff(times)
+        back = np.flatnonzero(dt <= 0)
+        if back.size:
+            k = int(rows[back[0] + 1])
+            raise Rx90Error(f"time does not increase at row {k} ({t[k]:.9g} s after {t[k - 1]:.9g} s)", file=path, field="t")
+        base = time_base(times)
+        expected = 1.0 / float(rate) if rate is not None else base.step
+        if base.first_bad is not None or abs(base.step - expected) > UNIFORM_RELATIVE_TOL * expected + base.resolution / times.size:
+            i = base.first_bad if base.first_bad is not None else int(np.argmax(np.abs(dt - expected)))
+            raise Rx90Error(f"time base is not uniform: step {dt[i]:.6g} s at row {int(rows[i + 1])}, expected {expected:.6g} s "
+                            "(measurement/1 holds one sample rate; rx90 import --resample puts a log on one)", file=path, field="t")
 
 
 def fourier_derivatives(q: np.ndarray, sample_rate_hz: float, max_frequency_hz: float | None = None):
@@ -334,16 +503,20 @@ def _non_periodic(m: Measurement, t, q, tau, qd_file, qdd_file, count: int, band
                    m.sample_rate_hz, label=label)
 
 
-def parse_window(text: str) -> tuple[float, float]:
-    """``START:END`` in seconds (e.g. ``12.5:40``) -> (start, end), end > start >= 0."""
-    parts = str(text).split(":")
-    try:
-        start, end = (float(v) for v in parts)
-    except ValueError:
-        raise Rx90Error(f"expected START:END in seconds, e.g. 12.5:40, got {text!r}", field="--window") from None
-    if not (np.isfinite(start) and np.isfinite(end)) or start < 0 or end <= start:
-        raise Rx90Error(f"a window needs 0 <= START < END, got {text!r}", field="--window")
-    return start, end
+def window_rows(m: Measurement, window: tuple[float, float]) -> np.ndarray:
+    """The rows of ``m`` in ``window`` (start, end) [s]; a window that holds under 10 samples, or reaches more
+    than one sample step beyond either end of the log (it would be cut to the log without a word), is refused."""
+    start, end = window
+    rows = np.flatnonzero((m.t >= start - 1e-9) & (m.t <= end + 1e-9))
+    if rows.size < 10:
+        raise Rx90Error(f"window {start:g}:{end:g} s holds {rows.size} samples; the log covers "
+                        f"{m.t[0]:g} to {m.t[-1]:g} s", file=m.path, field="--window")
+    step = 1.0 / m.sample_rate_hz
+    if start < m.t[0] - step - 1e-9 or end > m.t[-1] + step + 1e-9:
+        raise Rx90Error(f"window {start:g}:{end:g} s reaches beyond the log, which covers {m.t[0]:g} to {m.t[-1]:g} s; "
+                        f"give a window inside it (e.g. {max(start, m.t[0]):g}:{min(end, m.t[-1]):g})", file=m.path,
+                        field="--window")
+    return rows
 
 
 def _window_samples(m: Measurement, window: tuple[float, float], bandwidth_hz) -> Samples:
@@ -351,15 +524,28 @@ def _window_samples(m: Measurement, window: tuple[float, float], bandwidth_hz) -
     if m.repeat is not None and np.unique(m.repeat).size > 1:
         raise Rx90Error("time windows select stretches of one continuous log; this file has repeats (their times "
                         "restart), split it first", file=m.path, field="--window")
-    rows = np.flatnonzero((m.t >= start - 1e-9) & (m.t <= end + 1e-9))
-    if rows.size < 10:
-        raise Rx90Error(f"window {start:g}:{end:g} s holds {rows.size} samples; the log covers "
-                        f"{m.t[0]:g} to {m.t[-1]:g} s", file=m.path, field="--window")
+    rows = window_rows(m, window)
     sel = slice(rows[0], rows[-1] + 1)
     qd = None if m.qd is None else m.qd[sel]
     qdd = None if m.qdd is None else m.qdd[sel]
     return _non_periodic(m, m.t[sel] - m.t[rows[0]], m.q[sel], m.tau[sel], qd, qdd, 1, bandwidth_hz,
                          f"{m.path.name} [{start:g}, {end:g}] s")
+
+
+#: Torque rows (decimated samples x 6 joints) a window must give per model parameter: the rule of thumb of
+#: ten observations per unknown for a least-squares fit that says something
+ROWS_PER_PARAMETER = 10
+
+
+def _check_window_length(window, s: Samples, filt, n_parameters: int, path) -> None:
+    """Refuse a window too short to identify from: under 8 periods of the parallel filter's cut-off, or under
+    :data:`ROWS_PER_PARAMETER` decimated torque rows per parameter (named here, not later by the solver)."""
+    needed = max(filt.margin_samples, int(math.ceil(ROWS_PER_PARAMETER * n_parameters / 6.0)) * filt.decimation)
+    if s.t.size < needed:
+        raise Rx90Error(f"window {window[0]:g}:{window[1]:g} s holds {s.t.size} samples ({s.t.size / s.sample_rate_hz:.3g} s); "
+                        f"identification needs at least {needed} ({needed / s.sample_rate_hz:.3g} s: 8 periods of the "
+                        f"{filt.cutoff_hz:.3g} Hz cut-off and {ROWS_PER_PARAMETER} torque rows per parameter of the "
+                        f"{n_parameters}): give a longer window", file=path, field="--window")
 
 
 def _repeat_noise(stacks_tau: np.ndarray) -> np.ndarray | None:
@@ -398,14 +584,11 @@ def _rough_motion_band(m: Measurement, window, bandwidth_hz) -> float:
     from rx90.model.identification.parallel_filter import motion_bandwidth
 
     if window is not None:
-        rows = np.flatnonzero((m.t >= window[0] - 1e-9) & (m.t <= window[1] + 1e-9))
+        rows = window_rows(m, window)
     elif m.repeat is not None:
         rows = np.flatnonzero(m.repeat == m.repeat[0])  # one repeat: their times restart
     else:
         rows = np.arange(m.t.size)
-    if rows.size < 10:
-        raise Rx90Error(f"window {window[0]:g}:{window[1]:g} s holds {rows.size} samples; the log covers "
-                        f"{m.t[0]:g} to {m.t[-1]:g} s", file=m.path, field="--window")
     k = max(int(m.sample_rate_hz // 200.0), 1)
     rate = m.sample_rate_hz / k
     cutoff = min(FILTER_CUTOFF_HZ if bandwidth_hz is None else float(bandwidth_hz), 0.45 * rate)
@@ -458,6 +641,8 @@ def records_of(robot, paths, *, windows=None, bandwidth_hz: float | None = None,
                 s = to_samples(m, window=window, bandwidth_hz=derivative_band)
             filt = default_filter(s.sample_rate_hz, periodic=s.periodic, motion_band_hz=band, cutoff_hz=cutoff_hz,
                                   decimation=decimation)
+            if window is not None:
+                _check_window_length(window, s, filt, robot.n_parameters, path)
             noise = s.noise_std
             if noise is None:
                 noise = spectral_noise(s.tau, s.sample_rate_hz, 2.0 * filt.cutoff_hz)
