@@ -768,6 +768,10 @@ def simulate_seam(
     out: Path = typer.Option(Path("artefacts/simulate"), "--out", help="Folder for simulation/1 files and figures."),
     bands: bool = typer.Option(False, "--bands", help="±2σ path-error band and probability of leaving the tolerance "
                                "from the identification covariance (needs --params with svd.h5 beside it)."),
+    program: Optional[Path] = typer.Option(None, "--program", help="With --seam: a program for this seam and speed "
+                                           "(program/1, e.g. from rx90 compensate) run instead of the seam's joint path."),
+    taught: bool = typer.Option(False, "--taught", help="A taught program's view: the static sag left out of the path "
+                                "error (default: an off-line program's, everything on the seam less the start-point offset)."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
@@ -787,7 +791,8 @@ def simulate_seam(
     with stage_progress("simulate", quiet=as_json) as note:
         result = run_simulate(seam_path_file=seam, robot_path=robot, out=out, params=params, method=method,
                               speeds_mm_s=speeds, radii_mm=radii, seed=seed, ltv_file=ltv, check=check, compare=compare, force=force,
-                              flexible=flexible, flexibility=flexibility, bands=bands, progress=note)
+                              flexible=flexible, flexibility=flexibility, bands=bands, program=program, taught=taught,
+                              progress=note)
     if as_json:
         emit_json(result.summary)
         return
@@ -797,12 +802,19 @@ def simulate_seam(
         verdict = "[green]within tolerance[/green]" if s["within_tolerance"] else "[red]OUT OF TOLERANCE[/red]"
         console.print(f"{head}: {verdict}; peak |y| {s['max_abs_error_y_mm']:.4f} mm, |z| {s['max_abs_error_z_mm']:.4f} mm "
                       f"(tolerance ±{s['tolerance_mm'][0]:g}/±{s['tolerance_mm'][1]:g} mm)")
+        if s.get("view"):
+            console.print(f"  {s['view']}{', compensated program' if s.get('compensated') else ''}: static part peak "
+                          f"|y| {s['static_max_abs_y_mm']:.4f} mm, |z| {s['static_max_abs_z_mm']:.4f} mm; dynamic part "
+                          f"|y| {s['dynamic_max_abs_y_mm']:.4f} mm, |z| {s['dynamic_max_abs_z_mm']:.4f} mm; start-point "
+                          f"offset taken out y {s['located_offset_mm'][1]:.4f} mm, z {s['located_offset_mm'][2]:.4f} mm")
         if s.get("flexible"):
             sag = s["static_sag"]
+            counted = "not counted in the path error (--taught)" if s.get("view", "").startswith("taught") else \
+                "its variation along the seam counted in the path error"
             console.print(f"  elastic joints: resolver-side peak |y| {s['max_abs_resolver_error_y_mm']:.4f} mm, "
                           f"|z| {s['max_abs_resolver_error_z_mm']:.4f} mm; static sag up to {sag['max_abs_y_mm']:.3f} / "
                           f"{sag['max_abs_z_mm']:.3f} mm (y/z), spread along the seam {sag['spread_y_mm']:.3f} / "
-                          f"{sag['spread_z_mm']:.3f} mm, not counted in the path error")
+                          f"{sag['spread_z_mm']:.3f} mm, {counted}")
         if s["emergency_stop"]:
             e = s["emergency_stop"]
             console.print(f"  [red]emergency stop[/red]: joint {e['joint']} following-error limit at t = {e['t']:.3f} s, {e['distance_mm']:.1f} mm along the seam")
@@ -811,6 +823,10 @@ def simulate_seam(
             console.print(f"  predicted vs measured: max difference y {c['max_abs_difference_mm'][0] * 1e3:.1f} um, "
                           f"z {c['max_abs_difference_mm'][1] * 1e3:.1f} um (rms {c['rms_difference_mm'][0] * 1e3:.1f}, "
                           f"{c['rms_difference_mm'][1] * 1e3:.1f} um)")
+            if "true_max_abs_difference_mm" in c:
+                console.print(f"  true focal point (tracker, located): measured peak |y| {c['true_max_abs_measured_mm'][0]:.4f} mm, "
+                              f"|z| {c['true_max_abs_measured_mm'][1]:.4f} mm; predicted minus measured max "
+                              f"{c['true_max_abs_difference_mm'][0] * 1e3:.1f} / {c['true_max_abs_difference_mm'][1] * 1e3:.1f} um (y/z)")
         for warning in s.get("linearisation_warnings", []):
             console.print(f"  [yellow]warning[/yellow]: {escape(warning)}")
         if s.get("band"):
@@ -913,6 +929,46 @@ def preprocess(
 # --------------------------------------------------------------------------------------------
 # rx90 max-speed
 # --------------------------------------------------------------------------------------------
+
+
+@app.command("compensate")
+@handles_errors
+def compensate(
+    seam: Path = typer.Option(..., "--seam", help="Seam file (configs/seams/*.yaml)."),
+    robot: Path = RobotOption("Robot config."),
+    params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the config's priors."),
+    flexibility: Optional[Path] = typer.Option(None, "--flexibility", help="Elastic joints identified by rx90 "
+                                               "fit-flexibility (flexibility/1): the static sag is compensated."),
+    flexible: bool = typer.Option(False, "--flexible", help="Elastic joints from the robot config's 'flexibility' section."),
+    speed: Optional[float] = typer.Option(None, "--speed", help="Speed [mm/s] (default: the seam's)."),
+    radius: Optional[float] = typer.Option(None, "--radius", help="Corner radius [mm] (default: the seam's)."),
+    iterations: int = typer.Option(3, "--iterations", help="Iterative-learning updates after the static correction."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise."),
+    out: Path = typer.Option(Path("artefacts/compensate"), "--out", help="Folder for <seam>.program.parquet, summary and figure."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Write a compensated program: the seam's joint reference pre-distorted so that the model's focal point lies on
+    the seam (static deflection by the exact inverse, then iterative learning on the simulated closed loop)."""
+    from rx90.pipeline.compensate import run_compensate
+
+    with stage_progress("compensate", quiet=as_json) as note:
+        result = run_compensate(seam_path_file=seam, robot_path=robot, out=out, params=params, flexibility=flexibility,
+                                flexible=flexible, speed_mm_s=speed, radius_mm=radius, iterations=iterations, seed=seed,
+                                force=force, progress=note)
+    s = result.summary
+    if as_json:
+        emit_json({**s, "skipped": result.skipped})
+        return
+    console.print(f"{s['seam']} at {s['speed_mm_s']:.0f} mm/s, {escape(s['model'])}: predicted peak path error "
+                  f"(start point located) per step:")
+    for step in s["steps"]:
+        console.print(f"  {step['step']:<14} |y| {step['max_abs_error_y_mm']:.4f} mm, |z| {step['max_abs_error_z_mm']:.4f} mm "
+                      f"(static part {step['static_max_abs_y_mm']:.4f} / {step['static_max_abs_z_mm']:.4f}, dynamic "
+                      f"{step['dynamic_max_abs_y_mm']:.4f} / {step['dynamic_max_abs_z_mm']:.4f} mm)")
+    verdict = "[green]within tolerance[/green]" if s["within_tolerance"] else "[red]OUT OF TOLERANCE[/red]"
+    console.print(f"compensated: {verdict}, {s['reduction']:.1f}x smaller than uncompensated; program -> {s['program']}"
+                  + (" (up to date, not recomputed)" if result.skipped else ""))
 
 
 @app.command("max-speed")
@@ -1230,6 +1286,8 @@ def measure_seam(
     effects: Optional[str] = EffectsOption,
     seed: int = SeedOption,
     out: Path = typer.Option(Path("artefacts/measure"), "--out", help="Folder for seam_<name>.parquet."),
+    program: Optional[Path] = typer.Option(None, "--program", help="A program for this seam and speed (program/1, e.g. "
+                                           "from rx90 compensate) run instead of the seam's joint path."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
@@ -1239,7 +1297,8 @@ def measure_seam(
     with stage_progress("measure seam", quiet=as_json) as note:
         result = run_measure_seam(robot=robot, seam=seam, out=out, effects=effects, seed=seed,
                                   speed=None if speed is None else speed * 1e-3,
-                                  radius=None if radius is None else radius * 1e-3, force=force, progress=note)
+                                  radius=None if radius is None else radius * 1e-3, program=program, force=force,
+                                  progress=note)
     _print_measure(result, as_json)
 
 

@@ -28,6 +28,7 @@ __all__ = [
     "LTV",
     "MEASUREMENT",
     "PARAMS",
+    "PROGRAM",
     "SIMULATION",
     "STRIBECK",
     "SVD",
@@ -163,6 +164,14 @@ SIMULATION = Schema(
     metadata=("seam", "robot", "speed", "model"),
     description="closed-loop seam run (thesis 5.4-5.5); also its JSON summary and max-speed results",
 )
+PROGRAM = Schema(
+    "program", 1, "table",
+    required=("t", *_Q, *_QD),
+    optional=tuple(f"q_seam{j}" for j in _JOINTS),
+    metadata=("robot", "seam", "speed_m_per_s", "radius_m", "summary"),
+    description="a seam's joint program as the controller runs it (250 Hz set-points q [rad], qd [rad/s]), "
+                "e.g. compensated by rx90 compensate; q_seam: the seam's own joint path",
+)
 DIAGNOSIS = Schema("diagnosis", 1, "json", metadata=("robot",), description="diagnose summary")
 VALIDATION = Schema("validation", 1, "json", metadata=("robot",), description="validation on another trajectory")
 FLEXIBILITY = Schema(
@@ -191,7 +200,7 @@ TRUTH = Schema(
 
 #: Every schema rx90 reads and writes.
 ALL: tuple[Schema, ...] = (MEASUREMENT, STRIBECK, FRICTION, PARAMS, TRAJECTORY, SVD, LTV, SIMULATION, DIAGNOSIS,
-                           VALIDATION, FLEXIBILITY, TRACKING, SWEEP, TRUTH)
+                           VALIDATION, FLEXIBILITY, TRACKING, SWEEP, TRUTH, PROGRAM)
 
 
 def by_name(name: str) -> Schema:

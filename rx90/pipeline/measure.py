@@ -21,8 +21,9 @@ Outputs in ``out``
     ``sample_rate_hz`` (250), ``period_s``, ``fourier`` {omega0, harmonics, coefficients}.
 ``seam_<name>.parquet`` (measurement/1)
     As above without ``period``, plus ``distance``, ``tcp_x/y/z`` (data-sheet fk of the measured q),
-    ``path_error_x/y/z`` (seam frame) [m], ``tracker_x/y/z`` and ``tracker_error_x/y/z`` (the real
-    arm's focal point, as an external tracker sees it); metadata ``emergency_stop``.
+    ``path_error_x/y/z`` (seam frame, against the commanded set-points) [m], ``tracker_x/y/z`` and
+    ``tracker_error_x/y/z`` (the real arm's focal point, as an external tracker sees it, against the
+    seam); metadata ``emergency_stop`` (and ``program`` when a program file ran).
 ``ptp.parquet`` (measurement/1)
     Point-to-point moves with standstills (:func:`rx90.virtual.experiments.run_point_to_point`):
     ``t``, ``q1..6``, ``tau1..6``, ``qr1..6``, ``temperature1..6``, no ``period`` or ``repeat`` (a
@@ -77,6 +78,7 @@ from rx90.errors import Rx90Error
 from rx90.model.seam.cartesian import joint_reference
 from rx90.model.arm.robot import Robot, load_robot
 from rx90.model.seam.geometry import seam_path, seam_start
+from rx90.pipeline.models import load_program
 from rx90.virtual.effects import CATALOGUE, VirtualRobot, parse_effects
 from rx90.virtual.experiments import (
     DEFAULT_OFFSET,
@@ -520,26 +522,40 @@ def run_measure_seam(
     seed: int = 0,
     speed: float | None = None,
     radius: float | None = None,
+    program: Path | None = None,
     force: bool = False,
     command: str = "rx90 measure seam",
     progress: Progress = None,
 ) -> MeasureResult:
     """Weld a seam file on the virtual robot -> ``out/seam_<name>.parquet`` with the measured TCP path.
 
-    ``speed`` [m/s] and ``radius`` [m] override the seam's. An emergency stop is not an error:
-    the file ends at the stop and its metadata and the summary report it.
+    ``speed`` [m/s] and ``radius`` [m] override the seam's. ``program``: a program/1 file for this
+    seam at this speed (e.g. ``rx90 compensate``'s) that the cabinet runs instead of the seam's
+    joint path. An emergency stop is not an error: the file ends at the stop and its metadata and
+    the summary report it. The summary (and the truth sidecar) give the true focal point's peak
+    error, as a laser tracker sees it (:func:`true_path_error`): ``true_max_abs_error_y_mm``,
+    ``true_max_abs_error_z_mm``; and ``true_data_sheet_kinematics_max_abs_error_y_mm`` / ``_z_mm``: the
+    true link angles through the data sheet's kinematics instead of this robot's (located the same
+    way), what is left when the drawn kinematic errors are taken out — the part a dynamic model
+    with the data sheet's geometry can predict and compensate.
     """
     robot, seam, out = Path(robot), Path(seam), Path(out)
     effects = parse_effects(effects)
     seam_config = load_seam_config(seam)
     measurement = out / f"seam_{seam_config.name}.parquet"
     arguments = {"experiment": "seam", "seed": int(seed), "speed": speed, "radius": radius}
+    inputs = [seam] + ([Path(program)] if program is not None else [])
+    if program is not None:
+        arguments["program"] = True
     if not force:
-        summary = _up_to_date(measurement, [seam], [robot], arguments, effects, int(seed))
+        summary = _up_to_date(measurement, inputs, [robot], arguments, effects, int(seed))
         if summary is not None:
             return MeasureResult(measurement, truth_path_for(measurement), summary, skipped=True)
     virtual, nominal = _virtual(robot, effects, int(seed))
     plan = seam_plan(nominal, seam_config, speed=speed, radius=radius)
+    if program is not None:
+        q_program, qd_program, _ = load_program(program, seam_config.name, plan.t)
+        plan = replace(plan, q_ref=q_program, qd_ref=qd_program, meta={**plan.meta, "program": Path(program).name})
     start = time.perf_counter()
     result = run_seam(virtual, plan, seed=int(seed))
     elapsed = time.perf_counter() - start
@@ -548,6 +564,12 @@ def run_measure_seam(
     table = result.table
     extra = {"robot": nominal.name, **result.meta}
     error = table[["path_error_y", "path_error_z"]].to_numpy()
+    true_error, start_offset = true_path_error(table)
+    # the same link angles through the data sheet's kinematics: the focal point a model with exact
+    # dynamics but the data sheet's geometry predicts (truth only: the split needs the true link angles)
+    data_sheet = np.einsum("nji,nj->ni", plan.R_world_seam[: len(table)],
+                           plan.controller_fk(result.link_angles) - plan.reference_point[: len(table)])
+    data_sheet -= data_sheet[0]
     summary = {
         "experiment": "seam",
         "seam": seam_config.name,
@@ -559,12 +581,31 @@ def run_measure_seam(
         "emergency_stop": result.emergency_stop,
         "max_abs_path_error_mm": {"lateral": float(np.max(np.abs(error[:, 0])) * 1e3),
                                   "vertical": float(np.max(np.abs(error[:, 1])) * 1e3)},
+        "true_max_abs_error_y_mm": float(np.max(np.abs(true_error[:, 1])) * 1e3),
+        "true_max_abs_error_z_mm": float(np.max(np.abs(true_error[:, 2])) * 1e3),
+        "true_start_offset_mm": (start_offset * 1e3).tolist(),
+        "true_data_sheet_kinematics_max_abs_error_y_mm": float(np.max(np.abs(data_sheet[:, 1])) * 1e3),
+        "true_data_sheet_kinematics_max_abs_error_z_mm": float(np.max(np.abs(data_sheet[:, 2])) * 1e3),
+        "program": None if program is None else str(program),
         "effects": _effects_summary(virtual),
         "seed": int(seed),
     }
-    _write(measurement, table, MEASUREMENT.id, command, arguments, [seam], [robot], extra, virtual, int(seed),
+    _write(measurement, table, MEASUREMENT.id, command, arguments, inputs, [robot], extra, virtual, int(seed),
            summary)
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
+
+
+def true_path_error(table) -> tuple[np.ndarray, np.ndarray]:
+    """The true focal point's path error (n, 3) [m] in the seam frame, as the verdict counts it, and the
+    start-point offset (3,) [m] taken out.
+
+    The tracker's view (``tracker_error_x..z``: this robot's own kinematics at its true link angles
+    against the seam, :func:`rx90.virtual.experiments.run_seam`) less what locating the workpiece
+    removes: its value at the first sample, where the robot rests on the start point (touch-sensing
+    the workpiece there measures exactly this offset; DESIGN "Seam frame").
+    """
+    tracker = table[[f"tracker_error_{axis}" for axis in "xyz"]].to_numpy(float)
+    return tracker - tracker[0], tracker[0].copy()
 
 
 def run_measure_tap(

@@ -24,7 +24,7 @@ from rx90.model.friction.models import JointFriction, model_from_dict
 from rx90.model.identification.solvers import link_realisability
 from rx90.model.ltv.perturbation import LTVModel, kinematics_hash, model_hash
 from rx90.model.arm.robot import Robot, load_robot
-from rx90.schemas import FLEXIBILITY, FRICTION, LTV, PARAMS, PARAMS_COLUMNS, SVD
+from rx90.schemas import FLEXIBILITY, FRICTION, LTV, PARAMS, PARAMS_COLUMNS, PROGRAM, SVD
 
 
 
@@ -270,6 +270,40 @@ def load_flexibility(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:
     if k.shape != (6,) or d.shape != (6,) or not (np.all(np.isfinite(k)) and np.all(np.isfinite(d))) or np.any(k < 0) or np.any(d < 0):
         raise Rx90Error("stiffness and damping must be 6 finite numbers >= 0", file=path, field="stiffness_Nm_per_rad")
     return k, d, doc
+
+
+def save_program(path: Path, t: np.ndarray, q: np.ndarray, qd: np.ndarray, q_seam: np.ndarray | None,
+                 provenance: Provenance) -> Path:
+    """Write a seam's joint program (program/1: ``t``, ``q1..6`` [rad], ``qd1..6`` [rad/s], optional
+    ``q_seam1..6``), atomically."""
+    columns = {"t": np.asarray(t, float)}
+    columns.update({f"q{j + 1}": q[:, j] for j in range(6)})
+    columns.update({f"qd{j + 1}": qd[:, j] for j in range(6)})
+    if q_seam is not None:
+        columns.update({f"q_seam{j + 1}": q_seam[:, j] for j in range(6)})
+    return save_table(path, pd.DataFrame(columns), provenance)
+
+
+def load_program(path: str | Path, seam_name: str, t_seam: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
+    """(q, qd, provenance extra) of a program/1 file made for this seam on its set-point instants ``t_seam``.
+
+    Refused with a one-line reason when it is another seam's, has another number of set-points or
+    other instants (another speed or radius); non-finite values are refused by :func:`load_table`.
+    """
+    path = Path(path)
+    names = ("t", *(f"q{j}" for j in range(1, 7)), *(f"qd{j}" for j in range(1, 7)))
+    df, prov = load_table(path, PROGRAM.id, required_columns=names, numeric_columns=names)
+    seam = PROGRAM.meta(prov.extra, "seam")
+    if seam is not None and seam != seam_name:
+        raise Rx90Error(f"a program for seam {seam!r}, not {seam_name!r}", file=path, field="seam")
+    t = df["t"].to_numpy(float)
+    if t.shape != np.shape(t_seam) or not np.allclose(t, t_seam, rtol=0.0, atol=1e-9):
+        raise Rx90Error(f"{t.size} set-points over {t[-1] - t[0]:.3f} s; the seam at this speed and radius has "
+                        f"{np.size(t_seam)} over {t_seam[-1] - t_seam[0]:.3f} s (made for another speed or radius?)",
+                        file=path, field="t")
+    q = df[[f"q{j}" for j in range(1, 7)]].to_numpy(float)
+    qd = df[[f"qd{j}" for j in range(1, 7)]].to_numpy(float)
+    return q, qd, prov.extra  # finite: load_table checked the numeric columns
 
 
 #: Datasets every ltv/2 file must have (declared in :mod:`rx90.schemas`).

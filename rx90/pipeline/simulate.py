@@ -44,7 +44,7 @@ from rx90.model.seam.run import SimulationRun, joint_path, run_one, seam_path_er
 from rx90.model.seam.bands import path_error_band
 from rx90.model.seam.speed import linearise_path, speed_ltv_model
 from rx90.pipeline.models import (SVD_FILE_NAME, load_appended_effects, load_covariance, load_flexibility, load_ltv,
-                                  robot_from_params)
+                                  load_program, robot_from_params)
 from rx90.schemas import MEASUREMENT, SIMULATION
 
 
@@ -83,6 +83,8 @@ def run_simulate(
     flexibility: Path | None = None,
     force: bool = False,
     bands: bool = False,
+    program: Path | None = None,
+    taught: bool = False,
     command: str = "rx90 simulate",
     progress: Callable[[str], None] | None = None,
 ) -> SimulateResult:
@@ -105,13 +107,16 @@ def run_simulate(
     seam = load_seam_config(seam_path_file)
     if radii_mm and seam.type == "line":
         raise Rx90Error("a line seam has no corner radius to sweep", file=seam_path_file, field="--radius")
-    inputs = [seam_path_file] + [p for p in (params, ltv_file, compare, flexibility) if p is not None]
+    if program is not None and (speeds_mm_s or radii_mm or method != "nonlinear" or bands):
+        raise Rx90Error("a program holds the set-points of one speed and radius, run by the nonlinear model; "
+                        "drop the sweep, --method ltv and --bands", field="--program")
+    inputs = [seam_path_file] + [p for p in (params, ltv_file, compare, flexibility, program) if p is not None]
     if bands and params is not None and (Path(params).parent / SVD_FILE_NAME).is_file():
         inputs.append(Path(params).parent / SVD_FILE_NAME)
     if compare is not None and (speeds_mm_s or radii_mm):
         raise Rx90Error("a measured seam run is compared with one simulation; drop the sweep", field="--compare")
     arguments = {"method": method, "speeds_mm_s": list(speeds_mm_s or []), "radii_mm": list(radii_mm or []), "seed": seed,
-                 "check": check, "flexible": flexible or flexibility is not None, "bands": bands}
+                 "check": check, "flexible": flexible or flexibility is not None, "bands": bands, "taught": taught}
     if ltv_file is not None and (speeds_mm_s or radii_mm):
         raise Rx90Error("an LTV file holds one nominal trajectory; sweep without --ltv (it linearises the path once and scales it per speed)", field="--ltv")
     summary_path = out / f"{seam.name}.summary.json"
@@ -140,6 +145,11 @@ def run_simulate(
     for speed, radius in combos:
         sp = seam_path(seam, speed=speed, radius=radius)
         references[speed, radius] = (sp, *joint_path(robot, seam, sp))
+    programmed = None
+    if program is not None:
+        sp = references[speeds[0], radii[0]][0]
+        q_program, qd_program, _ = load_program(program, seam.name, sp.path.t)
+        programmed = (q_program, qd_program)
     path_models = {}
     runs = []
     out.mkdir(parents=True, exist_ok=True)
@@ -160,8 +170,11 @@ def run_simulate(
             scaled = speed_ltv_model(path_models[radius], robot, sp, q_ref, qd_ref)
             loader = lambda expected_nominal_hash, scaled=scaled: scaled  # noqa: E731  (hash checked downstream)
         run = run_one(robot, seam, speed=speed, radius=radius, seed=seed, method=method, ltv_loader=loader, check=check,
-                      effects=effects, flexibility=elastic, reference=references[speed, radius])
+                      effects=effects, flexibility=elastic, reference=references[speed, radius], program=programmed,
+                      taught=taught)
         run.summary["model"] = model
+        if program is not None:
+            run.summary["program"] = str(program)
         if covariance is not None:
             if progress:
                 progress(f"{seam.name}: path-error band")
@@ -201,8 +214,9 @@ def _label(run: SimulationRun) -> str:
     return text + (f", r = {run.radius * 1e3:g} mm" if run.radius is not None else "")
 
 
-def _measured_path_error(path: Path, seam: SeamConfig):
-    """A measured seam run (measurement/1 with t and path_error_y/z [m], e.g. rx90 measure seam)."""
+def _measured_path_error(path: Path, seam: SeamConfig, columns=("path_error_y", "path_error_z")):
+    """A measured seam run (measurement/1 with t and ``columns`` [m], e.g. rx90 measure seam); None when the
+    file lacks optional ``columns`` other than the resolver-side path error."""
     from rx90.artefacts import load_table
 
     df, prov = load_table(path, MEASUREMENT.id, required_columns=("t", "path_error_y", "path_error_z"),
@@ -210,7 +224,9 @@ def _measured_path_error(path: Path, seam: SeamConfig):
     measured_seam = prov.extra.get("seam")
     if measured_seam is not None and measured_seam != seam.name:
         raise Rx90Error(f"measured on seam {measured_seam!r}, not {seam.name!r}", file=path, field="seam")
-    return df["t"].to_numpy(float), df[["path_error_y", "path_error_z"]].to_numpy(float)
+    if not all(c in df for c in columns):
+        return None
+    return df["t"].to_numpy(float), df[list(columns)].to_numpy(float)
 
 
 def _as_logged(run: SimulationRun) -> str:
@@ -234,21 +250,46 @@ def compare_with_measured(run: SimulationRun, measured: Path, seam: SeamConfig) 
     prefix = _as_logged(run)
     predicted = np.column_stack([np.interp(t_meas[inside], t_sim, run.table[f"{prefix}{a}"]) for a in "yz"])
     difference = predicted - e_meas[inside]
-    return {
+    out = {
         "measured": str(measured),
         "max_abs_difference_mm": (np.abs(difference).max(axis=0) * 1e3).tolist(),
         "rms_difference_mm": (np.sqrt(np.mean(difference**2, axis=0)) * 1e3).tolist(),
         "max_abs_measured_mm": (np.abs(e_meas).max(axis=0) * 1e3).tolist(),
     }
+    tracker = _measured_path_error(measured, seam, ("tracker_error_y", "tracker_error_z"))
+    if tracker is not None and not run.summary.get("view", "").startswith("taught"):
+        out.update(_true_comparison(run, *tracker))
+    return out
+
+
+def _true_comparison(run: SimulationRun, t_meas: np.ndarray, e_true: np.ndarray) -> dict:
+    """The verdict's path error (link side, start point located) against the measured true focal point's
+    (the tracker's, located the same way: less its value at the first sample, the robot at rest on
+    the start point) [mm]."""
+    located = e_true - e_true[0]
+    t_sim = run.table["t"].to_numpy()
+    inside = (t_meas >= t_sim[0]) & (t_meas <= t_sim[-1])
+    predicted = np.column_stack([np.interp(t_meas[inside], t_sim, run.table[f"error_{a}"]) for a in "yz"])
+    difference = predicted - located[inside]
+    return {"true_max_abs_difference_mm": (np.abs(difference).max(axis=0) * 1e3).tolist(),
+            "true_rms_difference_mm": (np.sqrt(np.mean(difference**2, axis=0)) * 1e3).tolist(),
+            "true_max_abs_measured_mm": (np.abs(located).max(axis=0) * 1e3).tolist(),
+            "true_max_abs_predicted_mm": (np.abs(predicted).max(axis=0) * 1e3).tolist()}
 
 
 def _comparison_figure(path: Path, run: SimulationRun, measured: Path, seam: SeamConfig) -> Path:
     plt = pyplot()
     t_meas, e_meas = _measured_path_error(measured, seam)
     fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    tracker = _measured_path_error(measured, seam, ("tracker_error_y", "tracker_error_z"))
+    true_view = tracker is not None and "true_max_abs_difference_mm" in run.summary["comparison"]
     for k, (ax, axis, tol) in enumerate(zip(axes, "yz", (seam.tolerance.lateral, seam.tolerance.vertical))):
-        ax.plot(t_meas, e_meas[:, k] * 1e3, lw=0.9, label="measured (virtual robot)")
-        ax.plot(run.table["t"], run.table[f"{_as_logged(run)}{axis}"] * 1e3, lw=0.9, label="predicted (model)")
+        ax.plot(t_meas, e_meas[:, k] * 1e3, lw=0.9, label="measured, resolver side (virtual robot's log)")
+        ax.plot(run.table["t"], run.table[f"{_as_logged(run)}{axis}"] * 1e3, lw=0.9, label="predicted, resolver side")
+        if true_view:
+            ax.plot(tracker[0], (tracker[1][:, k] - tracker[1][0, k]) * 1e3, lw=0.9,
+                    label="measured true focal point (tracker, start point located)")
+            ax.plot(run.table["t"], run.table[f"error_{axis}"] * 1e3, lw=0.9, ls="--", label="predicted, link side (the verdict)")
         for sign in (1, -1):
             ax.axhline(sign * tol * 1e3, color="k", ls="--", lw=0.8)
         ax.set_ylabel(f"{axis} error [mm]")
@@ -285,6 +326,12 @@ def _path_error_figure(path: Path, runs: list[SimulationRun], seam: SeamConfig) 
             if len(runs) == 1 and _as_logged(run) != "error_":
                 ax.plot(run.table["distance"] * 1e3, run.table[f"resolver_error_{axis}"] * 1e3, lw=0.7, ls="--",
                         color=line.get_color(), alpha=0.7, label="resolver side (what the log shows)")
+            if len(runs) == 1 and not run.summary.get("view", "").startswith("taught"):
+                offset = run.summary["located_offset_mm"][1 if axis == "y" else 2]
+                ax.plot(run.table["distance"] * 1e3, run.table[f"static_error_{axis}"] * 1e3 - offset, lw=0.8, ls=":",
+                        color="tab:green", label="static part (at rest on the program, located)")
+                ax.plot(run.table["distance"] * 1e3, run.table[f"dynamic_error_{axis}"] * 1e3, lw=0.8, ls="-.",
+                        color="tab:purple", label="dynamic part (what the motion adds)")
             for from_mm, to_mm in run.summary["out_of_tolerance"]:
                 ax.axvspan(from_mm, to_mm, color="red", alpha=0.08)
         ax.axhline(tol * 1e3, color="k", ls="--", lw=0.8)
@@ -294,8 +341,11 @@ def _path_error_figure(path: Path, runs: list[SimulationRun], seam: SeamConfig) 
     axes[0].legend(fontsize=7, ncol=2)
     axes[-1].set_xlabel("travelled distance along the seam [mm]")
     verdict = "within tolerance" if all(r.summary["within_tolerance"] for r in runs) else "OUT OF TOLERANCE"
-    elastic = " with elastic joints, link side, static sag excluded" if runs[0].summary.get("flexible") else ""
-    fig.suptitle(f"Seam {seam.name}: focal-point path error{elastic} ({verdict})")
+    view = runs[0].summary.get("view", "")
+    elastic = (" with elastic joints, link side" if runs[0].summary.get("flexible") else "") + \
+        (", taught (static sag excluded)" if view.startswith("taught") else ", start point located")
+    compensated = ", compensated program" if runs[0].summary.get("compensated") else ""
+    fig.suptitle(f"Seam {seam.name}: focal-point path error{elastic}{compensated} ({verdict})")
     return finish_figure(path, fig)
 
 

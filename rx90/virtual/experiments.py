@@ -638,6 +638,7 @@ class SeamMeasurement:
     meta: dict
     emergency_stop: dict | None
     simulated_s: float
+    link_angles: np.ndarray | None = None  # the true link angles at the log's instants (truth, not in the table)
 
 
 @dataclass(frozen=True)
@@ -665,11 +666,14 @@ def run_seam(virtual: VirtualRobot, plan: SeamPlan, *, seed: int = 0) -> SeamMea
     """Weld a seam on the virtual robot: measurement/1 rows plus the measured TCP path.
 
     ``tcp_x..z``/``path_error_x..z``: what the robot's own sensors say, the data sheet's forward
-    kinematics of the resolver angles against the reference focal point (seam frame: x along the
-    travel, y lateral, z along the beam); ``tracker_x..z``/``tracker_error_x..z``: the focal point
-    an external tracker would see, this robot's own kinematics (its drawn DH errors) at its true
-    link angles (transmission deflection included). An emergency stop ends the table at the stop
-    and is reported in the metadata.
+    kinematics of the resolver angles against that of the commanded set-points (seam frame: x along
+    the travel, y lateral, z along the beam; for the seam's own joint path that is the seam's
+    reference point, for a compensated program the point it commands); ``tracker_x..z``/
+    ``tracker_error_x..z``: the focal point an external tracker would see against the seam's
+    reference point: this robot's own kinematics (:meth:`Plant.tcp_positions`, the MuJoCo arm built
+    from the drawn robot's description, kinematic errors included) at its true link angles
+    (transmission deflection included). An emergency stop ends the table at the stop and is
+    reported in the metadata.
     """
     run = run_reference(virtual, t_ref=plan.t, q_ref=plan.q_ref, qd_ref=plan.qd_ref, seed=_seed(seed, 0))
     log = log_samples(run)
@@ -684,8 +688,9 @@ def run_seam(virtual: VirtualRobot, plan: SeamPlan, *, seed: int = 0) -> SeamMea
     reference_point = plan.reference_point[:n]
     R = plan.R_world_seam[:n]
     tcp = np.asarray(plan.controller_fk(log["q"]), float)
+    commanded = np.asarray(plan.controller_fk(plan.q_ref[:n]), float)
     tracker = virtual.plant.tcp_positions(q_true)
-    error = np.einsum("nji,nj->ni", R, tcp - reference_point)
+    error = np.einsum("nji,nj->ni", R, tcp - commanded)
     tracker_error = np.einsum("nji,nj->ni", R, tracker - reference_point)
     frame["distance"] = plan.distance[:n]
     for i, axis in enumerate("xyz"):
@@ -704,12 +709,13 @@ def run_seam(virtual: VirtualRobot, plan: SeamPlan, *, seed: int = 0) -> SeamMea
         **plan.meta,
         "emergency_stop": run.emergency_stop,
         "columns": {"tcp_x..z": "data-sheet fk(q) of the measured (resolver) joint angles, world frame [m]",
-                    "path_error_x..z": "measured minus reference focal point in the seam frame [m]",
+                    "path_error_x..z": "measured minus commanded focal point (data-sheet fk of the set-points) "
+                                       "in the seam frame [m]",
                     "tracker_x..z": "focal point seen by an external tracker (the real arm), world frame [m]",
                     "tracker_error_x..z": "tracker minus reference focal point in the seam frame [m]",
                     "distance": "travelled reference path length [m]"},
     }
-    return SeamMeasurement(table, meta, run.emergency_stop, float(run.t[-1]))
+    return SeamMeasurement(table, meta, run.emergency_stop, float(run.t[-1]), link_angles=q_true)
 
 
 # --------------------------------------------------------------------------------------------

@@ -33,6 +33,7 @@ from rx90.errors import Rx90Error
 from rx90.model.effects import terms as et
 from rx90.model.seam.cartesian import joint_velocities, path_frames
 from rx90.model.closed_loop import FrictionChange, SimulationResult, TimeSeriesTorque, simulate
+from rx90.model.controller import cascade as ctl
 from rx90.model.controller.cascade import ControllerSettings
 from rx90.model.ltv.perturbation import (
     DEFAULT_POINTS,
@@ -66,6 +67,7 @@ class SimulationRun:
     table: pd.DataFrame
     summary: dict
     path: Path | None = None
+    result: object = None  # the closed loop's 4 kHz signals, when run_one was asked to keep them
 
 
 
@@ -141,19 +143,50 @@ def seam_path_error(robot: Robot, sp: SeamPath, result, rows: np.ndarray, stiffn
 
 
 def _focal_points(robot: Robot, result, rows: np.ndarray, stiffness: np.ndarray | None = None):
-    """Simulated and reference focal point [m], (rows, 3) each, world frame.
+    """Simulated and reference focal point [m], (rows, 3) each, world frame: the *taught* view.
 
     Rigid joints: the reference is fk(q_ref) of the micro-interpolated joint reference. Elastic
     joints (``stiffness``): the focal point is that of the link angles, and the reference is the
     focal point of the same robot at rest at each reference pose, fk(q_static(q_ref))
-    (:meth:`Robot.static_deflection`): the static sag under gravity, which teach-in and
-    calibration absorb and which :func:`static_sag` reports apart, is not part of the path error;
-    what the motion adds to it is.
+    (:meth:`Robot.static_deflection`): the static sag under gravity, which teach-in absorbs, is
+    left out; what the motion adds to it is (the dynamic part of :func:`seam_error_parts`).
     """
     q_ref = result["q_ref"][rows]
     if stiffness is not None and np.any(np.asarray(stiffness) > 0):
         q_ref = robot.static_deflection(q_ref, stiffness)
     return result.tcp_position_at(rows), robot.fk(q_ref)[:, :3, 3]
+
+
+def seam_reference_at(result, q_seam: np.ndarray, qd_seam: np.ndarray,
+                      rows: np.ndarray) -> np.ndarray:
+    """The seam's own joint path (N, 6) [rad] at the simulation's sample ``rows``, micro-interpolated as
+    the cabinet interpolates a program (:func:`rx90.model.controller.cascade.micro_interpolate`, the
+    tangents of :func:`~rx90.model.controller.cascade.setpoint_tangents`): where the links should be.
+    Equal to ``result["q_ref"]`` when the program run is the seam's joint path itself."""
+    settings = result.settings
+    fine, _, _ = ctl.micro_interpolate(q_seam, ctl.setpoint_tangents(q_seam, qd_seam, settings),
+                                       1.0 / settings.setpoint_rate_hz,
+                                       settings.setpoint_divider * settings.position_divider)
+    return fine[np.clip(np.asarray(rows), 0, fine.shape[0] - 1)]  # row 0 is t_ref[0], held after the last
+
+
+def seam_error_parts(robot: Robot, sp: SeamPath, result, rows: np.ndarray, q_seam_rows: np.ndarray,
+                     stiffness: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(static, dynamic) parts [m], (rows, 3) each in the seam frame, of what lands on the seam.
+
+    static = fk(q_static(q_prog)) - fk(q_seam): where the robot would rest on the program
+    ``result["q_ref"]`` (link angles behind the elastic joints under gravity and spring,
+    :meth:`Robot.static_deflection`; the program itself on rigid joints) against the seam's joint
+    path ``q_seam_rows`` (:func:`seam_reference_at`) — for the uncompensated program the static
+    sag, for a compensated one what is left of it. dynamic = fk(q) - fk(q_static(q_prog)): what
+    the motion adds (the taught view of :func:`_focal_points`). Their sum is the link-side focal
+    point relative to the seam (DESIGN "Seam frame": the path error of an off-line program before
+    locating the workpiece).
+    """
+    tcp, tcp_static = _focal_points(robot, result, rows, stiffness)
+    t = result.t[rows]
+    static = in_seam_frame(sp, t, tcp_static - robot.fk(q_seam_rows)[:, :3, 3])
+    return static, in_seam_frame(sp, t, tcp - tcp_static)
 
 
 def static_sag(robot: Robot, sp: SeamPath, t: np.ndarray, q_ref: np.ndarray, stiffness: np.ndarray) -> dict:
@@ -252,7 +285,9 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
             seed: int = 0, method: str = "nonlinear", ltv_loader: Callable[[str], LTVModel] | None = None,
             check: bool = False,
             effects=(), flexibility: tuple[np.ndarray, np.ndarray] | None = None,
-            reference: tuple[SeamPath, np.ndarray, np.ndarray] | None = None) -> SimulationRun:
+            reference: tuple[SeamPath, np.ndarray, np.ndarray] | None = None,
+            program: tuple[np.ndarray, np.ndarray] | None = None, taught: bool = False,
+            keep_result: bool = False) -> SimulationRun:
     """Simulate one seam at one speed/radius and evaluate the path error against the tolerance.
 
     ``method``: "nonlinear" (Pinocchio arm) or "ltv" (the perturbation method of thesis 5.3,
@@ -270,12 +305,30 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
     summary the static sag (:func:`static_sag`). ``reference``: (seam path, q_ref, qd_ref) made
     elsewhere (e.g. the speed-scaled reference of :func:`rx90.model.seam.speed.speed_reference`) instead
     of :func:`joint_path` at ``speed``, ``radius``.
+
+    The verdict (``error_x..z``, ``max_abs_error_*``, ``within_tolerance``) is what lands on the seam
+    (DESIGN "Seam frame"): the link-side focal point relative to the seam's own joint path, static
+    and dynamic parts together (:func:`seam_error_parts`; table ``static_error_*``,
+    ``dynamic_error_*``, summary ``static_max_abs_*``, ``dynamic_max_abs_*``), less only what locating
+    the workpiece removes: the start-point correction, the error at the first sample where the
+    robot rests on the start point (summary ``located_offset_mm``), as touch-sensing or seam finding
+    at the start point measures it. ``taught``: a taught program's view instead, the dynamic part
+    alone (teach-in absorbs the static sag along the whole seam). ``program``: (q, qd) set-points
+    (n, 6) [rad, rad/s] the controller runs instead of the seam's joint path, e.g. a compensated
+    program (:func:`rx90.model.seam.compensate.compensate_program`) on the same 250 Hz instants;
+    the path error stays against the seam.
     """
     if reference is None:
         sp = seam_path(seam, speed=speed, radius=radius)
         q_ref, qd_ref = joint_path(robot, seam, sp)
     else:
         sp, q_ref, qd_ref = reference
+    q_seam, qd_seam = q_ref, qd_ref
+    if program is not None:
+        q_ref, qd_ref = (np.asarray(x, float) for x in program)
+        if q_ref.shape != q_seam.shape or qd_ref.shape != q_seam.shape:
+            raise Rx90Error(f"the program has {q_ref.shape[0]} set-points, the seam {q_seam.shape[0]} at "
+                            f"{sp.speed * 1e3:g} mm/s; expected a program made for this seam and speed", field="program")
     disturbance = effects_in_loop(robot, effects, sp.path.t, q_ref, qd_ref)
     flexible = flexibility is not None
     stiffness, elastic = None, {}
@@ -299,7 +352,12 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
     t = result.t[rows]
     q = result.q[rows]
     tcp, tcp_ref = _focal_points(robot, result, rows, stiffness)
-    error = in_seam_frame(sp, t, tcp - tcp_ref)
+    q_seam_rows = result["q_ref"][rows] if program is None else seam_reference_at(result, q_seam, qd_seam, rows)
+    static, dynamic = seam_error_parts(robot, sp, result, rows, q_seam_rows, stiffness)
+    located_offset = np.zeros(3) if taught else static[0] + dynamic[0]
+    error = dynamic if taught else static + dynamic - located_offset
+    if not taught:
+        tcp_ref = robot.fk(q_seam_rows)[:, :3, 3] + np.einsum("nij,j->ni", _seam_frames(sp, t), located_offset)
     distance = np.interp(t, sp.path.t, sp.path.distance)
     columns = {"t": t, "distance": distance}  # one DataFrame at the end: no column-by-column inserts
     for axis, k in zip("xyz", range(3)):
@@ -307,6 +365,9 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
         columns[f"tcp_{axis}"] = tcp[:, k]
     for axis, k in zip("xyz", range(3)):
         columns[f"error_{axis}"] = error[:, k]
+    for axis, k in zip("xyz", range(3)):
+        columns[f"static_error_{axis}"] = static[:, k]
+        columns[f"dynamic_error_{axis}"] = dynamic[:, k]
     for j in range(N):
         columns[f"joint_error{j + 1}"] = result.joint_error[rows, j]
         columns[f"tau{j + 1}"] = result.motor_torque[rows, j]
@@ -358,6 +419,14 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
         "emergency_stop": estop,
         "seam_length_mm": sp.geometry.length * 1e3,
         "max_abs_joint_error_rad": np.abs(result.joint_error).max(axis=0).tolist(),
+        "max_abs_current_A": np.abs(result.current).max(axis=0).tolist(),
+        "view": "taught" if taught else "off-line program, start point located",
+        "located_offset_mm": (located_offset * 1e3).tolist(),
+        "static_max_abs_y_mm": float(np.abs(static[:, 1]).max() * 1e3),
+        "static_max_abs_z_mm": float(np.abs(static[:, 2]).max() * 1e3),
+        "dynamic_max_abs_y_mm": float(np.abs(dynamic[:, 1]).max() * 1e3),
+        "dynamic_max_abs_z_mm": float(np.abs(dynamic[:, 2]).max() * 1e3),
+        "compensated": program is not None,
         "method": method,
         "flexible": bool(flexible),
         "presliding": result.presliding,  # the closed loop's pre-sliding law (the model's, or fit-tracking's choice)
@@ -373,7 +442,7 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
         summary["linearisation_warnings"] = linearisation_warnings
     if check_summary is not None:
         summary["check"] = check_summary
-    return SimulationRun(sp.speed, sp.radius, table, summary)
+    return SimulationRun(sp.speed, sp.radius, table, summary, result=result if keep_result else None)
 
 
 
