@@ -943,6 +943,8 @@ def compensate(
     speed: Optional[float] = typer.Option(None, "--speed", help="Speed [mm/s] (default: the seam's)."),
     radius: Optional[float] = typer.Option(None, "--radius", help="Corner radius [mm] (default: the seam's)."),
     iterations: int = typer.Option(3, "--iterations", help="Iterative-learning updates after the static correction."),
+    cutoff: float = typer.Option(8.0, "--cutoff", help="Learning filter cut-off [Hz] (keep it below the arm's lowest mode "
+                                 "with elastic joints)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise."),
     out: Path = typer.Option(Path("artefacts/compensate"), "--out", help="Folder for <seam>.program.parquet, summary and figure."),
     as_json: bool = JsonOption,
@@ -954,7 +956,7 @@ def compensate(
 
     with stage_progress("compensate", quiet=as_json) as note:
         result = run_compensate(seam_path_file=seam, robot_path=robot, out=out, params=params, flexibility=flexibility,
-                                flexible=flexible, speed_mm_s=speed, radius_mm=radius, iterations=iterations, seed=seed,
+                                flexible=flexible, speed_mm_s=speed, radius_mm=radius, iterations=iterations, cutoff_hz=cutoff, seed=seed,
                                 force=force, progress=note)
     s = result.summary
     if as_json:

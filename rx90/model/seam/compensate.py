@@ -233,7 +233,8 @@ def compensate_program(robot: Robot, seam: SeamConfig, sp: SeamPath, q_seam: np.
 
 def compensate_seam(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radius: float | None = None,
                     flexibility: tuple[np.ndarray, np.ndarray] | None, effects=(), iterations: int = ITERATIONS,
-                    seed: int = 0, check_limits: bool = True, progress=None) -> CompensatedProgram:
+                    cutoff_hz: float = CUTOFF_HZ, seed: int = 0, check_limits: bool = True,
+                    progress=None) -> CompensatedProgram:
     """A seam compensated for a model at ``speed`` [m/s] and ``radius`` [m] (default: the seam's): the seam's
     path and checked joint reference (:func:`rx90.model.seam.run.joint_path`), then :func:`compensate_program`.
 
@@ -246,7 +247,8 @@ def compensate_seam(robot: Robot, seam: SeamConfig, *, speed: float | None = Non
     sp = seam_path(seam, speed=speed, radius=radius)
     q_seam, qd_seam = joint_path(robot, seam, sp)
     return compensate_program(robot, seam, sp, q_seam, qd_seam, flexibility=flexibility, effects=effects,
-                              iterations=iterations, seed=seed, check_limits=check_limits, progress=progress)
+                              iterations=iterations, cutoff_hz=cutoff_hz, seed=seed, check_limits=check_limits,
+                              progress=progress)
 
 
 def seam_reference_fine(run: SimulationRun, q_seam: np.ndarray, qd_seam: np.ndarray) -> np.ndarray:
