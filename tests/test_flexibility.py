@@ -350,12 +350,13 @@ def line():
 
 @pytest.fixture(scope="module")
 def seam_runs(rx90b, line):
-    """The line seam at 100 and 500 mm/s, rigid and with the config's elastic joints (k, d)."""
+    """The line seam at 100 and 500 mm/s, rigid and with the config's elastic joints (k, d); the taught view
+    (the dynamic part of the path error: the static sag's variation along the seam left out)."""
     k, d = rx90b.flexibility()
     runs = {}
     for speed in (0.1, 0.5):
-        runs["rigid", speed] = run_one(rx90b, line, speed=speed)
-        runs["flexible", speed] = run_one(rx90b, line, speed=speed, flexibility=(k, d))
+        runs["rigid", speed] = run_one(rx90b, line, speed=speed, taught=True)
+        runs["flexible", speed] = run_one(rx90b, line, speed=speed, flexibility=(k, d), taught=True)
     return runs
 
 
@@ -400,7 +401,7 @@ def test_stiff_joints_tend_to_the_rigid_path_error(seam_runs, rx90b, line):
 
     gaps = {1: gap(seam_runs["flexible", 0.5].table)}
     for factor in (10, 50):
-        run = run_one(rx90b, line, speed=0.5, flexibility=(k * factor, d * math.sqrt(factor)))
+        run = run_one(rx90b, line, speed=0.5, flexibility=(k * factor, d * math.sqrt(factor)), taught=True)
         assert run.summary["emergency_stop"] is None
         gaps[factor] = gap(run.table)
     assert gaps[1] > 20e-6  # measured 45 µm: elasticity is visible at all
@@ -572,10 +573,10 @@ def test_joint_4s_stiff_transmission_matters_for_the_focal_point_and_is_kept(ela
     k_fit, d_fit = (np.asarray(fit.summary[key]) for key in ("stiffness_Nm_per_rad", "damping_Nm_s_per_rad"))
     assert k_fit[3] > 0.0
     without_4 = np.r_[k_fit[:3], 0.0, 0.0, 0.0], np.r_[d_fit[:3], 0.0, 0.0, 0.0]
-    reference = run_one(rx90b, seam, speed=0.5, flexibility=(k_true, d_true)).table
+    reference = run_one(rx90b, seam, speed=0.5, flexibility=(k_true, d_true), taught=True).table
 
     def miss(flexibility):
-        table = run_one(rx90b, seam, speed=0.5, flexibility=flexibility).table
+        table = run_one(rx90b, seam, speed=0.5, flexibility=flexibility, taught=True).table
         return max(float(np.abs(table[f"error_{a}"] - reference[f"error_{a}"]).max()) for a in "yz")
 
     fitted, dropped = miss((k_fit, d_fit)), miss(without_4)
