@@ -564,12 +564,6 @@ def run_measure_seam(
     table = result.table
     extra = {"robot": nominal.name, **result.meta}
     error = table[["path_error_y", "path_error_z"]].to_numpy()
-    true_error, start_offset = true_path_error(table)
-    # the same link angles through the data sheet's kinematics: the focal point a model with exact
-    # dynamics but the data sheet's geometry predicts (truth only: the split needs the true link angles)
-    data_sheet = np.einsum("nji,nj->ni", plan.R_world_seam[: len(table)],
-                           plan.controller_fk(result.link_angles) - plan.reference_point[: len(table)])
-    data_sheet -= data_sheet[0]
     summary = {
         "experiment": "seam",
         "seam": seam_config.name,
@@ -581,11 +575,7 @@ def run_measure_seam(
         "emergency_stop": result.emergency_stop,
         "max_abs_path_error_mm": {"lateral": float(np.max(np.abs(error[:, 0])) * 1e3),
                                   "vertical": float(np.max(np.abs(error[:, 1])) * 1e3)},
-        "true_max_abs_error_y_mm": float(np.max(np.abs(true_error[:, 1])) * 1e3),
-        "true_max_abs_error_z_mm": float(np.max(np.abs(true_error[:, 2])) * 1e3),
-        "true_start_offset_mm": (start_offset * 1e3).tolist(),
-        "true_data_sheet_kinematics_max_abs_error_y_mm": float(np.max(np.abs(data_sheet[:, 1])) * 1e3),
-        "true_data_sheet_kinematics_max_abs_error_z_mm": float(np.max(np.abs(data_sheet[:, 2])) * 1e3),
+        **true_seam_errors(plan, result),
         "program": None if program is None else str(program),
         "effects": _effects_summary(virtual),
         "seed": int(seed),
@@ -606,6 +596,28 @@ def true_path_error(table) -> tuple[np.ndarray, np.ndarray]:
     """
     tracker = table[[f"tracker_error_{axis}" for axis in "xyz"]].to_numpy(float)
     return tracker - tracker[0], tracker[0].copy()
+
+
+def true_seam_errors(plan: SeamPlan, result) -> dict:
+    """The true focal point's peaks [mm] of a seam run (summary and truth sidecar keys).
+
+    ``true_max_abs_error_y_mm``, ``_z_mm``: the tracker's view located at the start point
+    (:func:`true_path_error`), with ``true_start_offset_mm`` (x, y, z) taken out;
+    ``true_data_sheet_kinematics_max_abs_error_y_mm``, ``_z_mm``: the same true link angles through
+    the data sheet's kinematics (``plan.controller_fk``) instead of this robot's, located the same
+    way: what is left when the drawn kinematic errors are taken out, the part a dynamic model with
+    the data sheet's geometry can predict and compensate (truth only: it needs the true link angles).
+    """
+    table = result.table
+    n = len(table)
+    true_error, start_offset = true_path_error(table)
+    data_sheet = np.einsum("nji,nj->ni", plan.R_world_seam[:n], plan.controller_fk(result.link_angles) - plan.reference_point[:n])
+    data_sheet -= data_sheet[0]
+    peak = lambda e, k: float(np.max(np.abs(e[:, k])) * 1e3)  # noqa: E731
+    return {"true_max_abs_error_y_mm": peak(true_error, 1), "true_max_abs_error_z_mm": peak(true_error, 2),
+            "true_start_offset_mm": (start_offset * 1e3).tolist(),
+            "true_data_sheet_kinematics_max_abs_error_y_mm": peak(data_sheet, 1),
+            "true_data_sheet_kinematics_max_abs_error_z_mm": peak(data_sheet, 2)}
 
 
 def run_measure_tap(

@@ -53,7 +53,8 @@ class CompensatedProgram:
     ``t`` (n,) [s] set-point instants (the seam's, 250 Hz); ``q``, ``qd`` (n, 6) [rad, rad/s] the
     program; ``q_seam``, ``qd_seam`` the seam's own joint path; ``steps``: one summary per program
     evaluated ("uncompensated", "static", "ilc 1", ...; :func:`step_summary`); ``lead_s`` the
-    learning lead; ``runs``: the simulated runs in that order (the last is the program's).
+    learning lead; ``runs``: the simulated runs in that order (the last is the program's);
+    ``programs``: the (q, qd) set-points of each step in that order.
     """
 
     t: np.ndarray
@@ -65,6 +66,7 @@ class CompensatedProgram:
     lead_s: float
     cutoff_hz: float
     runs: list[SimulationRun] = field(default_factory=list, repr=False)
+    programs: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list, repr=False)
 
     @property
     def correction(self) -> np.ndarray:
@@ -202,11 +204,13 @@ def compensate_program(robot: Robot, seam: SeamConfig, sp: SeamPath, q_seam: np.
             check_run(robot, seam, run, label, baseline)  # the baseline may saturate (recorded), not stop
         return run
 
+    programs = [(q_seam, qd_seam)]
     runs = [evaluate(q_seam, qd_seam, "uncompensated")]
     baseline.extend(saturated_joints(robot, runs[0]))
     steps = [step_summary("uncompensated", runs[0]) | {"saturated_joints": list(baseline)}]
     q = static_program(robot, q_seam, stiffness) if stiffness is not None else q_seam.copy()
     qd = program_velocities(t, q, q_seam, qd_seam)
+    programs.append((q, qd))
     runs.append(evaluate(q, qd, "static"))
     steps.append(step_summary("static", runs[-1]))
     rate = 1.0 / float(t[1] - t[0])
@@ -224,11 +228,13 @@ def compensate_program(robot: Robot, seam: SeamConfig, sp: SeamPath, q_seam: np.
         q = q - update
         qd = program_velocities(t, q, q_seam, qd_seam)
         label = f"ilc {k}"
+        programs.append((q, qd))
         runs.append(evaluate(q, qd, label))
         steps.append(step_summary(label, runs[-1]))
     runs[-1].result = None
     return CompensatedProgram(t=t.copy(), q=q, qd=qd, q_seam=q_seam, qd_seam=qd_seam, steps=steps,
-                              lead_s=float(lead_s or 0.0), cutoff_hz=float(cutoff_hz), runs=runs)
+                              lead_s=float(lead_s or 0.0), cutoff_hz=float(cutoff_hz), runs=runs,
+                              programs=programs)
 
 
 def compensate_seam(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radius: float | None = None,

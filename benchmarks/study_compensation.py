@@ -1,0 +1,131 @@
+"""Compensation study (issue 33): does a compensated program put the virtual robot's true focal point on the seam?
+
+For each seam at its speed (the demo seams at 100 mm/s), with one model (``--params``, the demo's
+identified model with its closed loop fitted by ``rx90 fit-tracking``, and ``--flexibility``, its
+identified elastic joints):
+
+1. :func:`rx90.model.seam.compensate.compensate_seam` predicts the path error of the uncompensated
+   program, of the static correction and after each learning iteration (the verdict: link-side
+   focal point against the seam, start point located; static and dynamic parts);
+2. every one of those programs is welded on the virtual robot (``rx90.virtual``, the demo's hidden
+   ``elasticity`` effect; the robot drawn by ``--robot-seeds``, the demo's is
+   :data:`rx90.virtual.robot.ROBOT_SEED`), and the true focal point is scored as a laser tracker
+   sees it (:func:`rx90.pipeline.measure.true_seam_errors`: this robot's own kinematics at its
+   true link angles, start point located), and beside it with the data sheet's kinematics (the
+   drawn kinematic errors taken out: what a dynamic model can compensate at all);
+3. prediction against measurement for the compensated program.
+
+The model is fitted on the demo robot only (the full identification flow per robot is the demo's
+8 minutes); on other robot seeds the same model is applied, so those rows say how a model of one
+robot compensates another. No physics here: the stage functions and the virtual robot's API.
+
+Writes ``OUT/study.json`` and ``OUT/study.md``. Run (after ``make demo``):
+``PYTHONPATH=. .venv/bin/python benchmarks/study_compensation.py --params artefacts/tracking/params.parquet
+--flexibility artefacts/flexibility/flexibility.json --out artefacts/compensation [--robot-seeds 9017,11,12]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+
+SEAMS = ("line", "corner_follow", "corner_follow_g2", "corner_fixed")
+MEASURE_SEED = 4  #: the demo's seam measurements' experiment seed (Makefile)
+TARGET_RATIO = 3.0
+TARGET_MM = 0.1
+
+
+def study_seam(seam_file: Path, robot_file: Path, params: Path, flexibility: Path, robot_seeds, iterations: int) -> dict:
+    from rx90.config import load_seam_config
+    from rx90.errors import Rx90Error
+    from rx90.model.seam.compensate import compensate_seam
+    from rx90.pipeline.measure import seam_plan, true_seam_errors
+    from rx90.pipeline.models import load_appended_effects, load_flexibility, robot_from_params
+    from rx90.model.arm.robot import load_robot
+    from rx90.virtual.effects import VirtualRobot, parse_effects
+    from rx90.virtual.experiments import run_seam
+
+    seam = load_seam_config(seam_file)
+    model = robot_from_params(robot_file, params)
+    k, d, _ = load_flexibility(flexibility)
+    effects = load_appended_effects(params, model)
+    row = {"seam": seam.name, "speed_mm_s": seam.speed * 1e3}
+    try:
+        compensated = compensate_seam(model, seam, flexibility=(k, d), effects=effects, iterations=iterations)
+        row["refused"] = None
+    except Rx90Error as exc:  # a refusal is a result: say why, and show what the unchecked learning reaches
+        row["refused"] = exc.message
+        compensated = compensate_seam(model, seam, flexibility=(k, d), effects=effects, iterations=iterations,
+                                      check_limits=False)
+    row["predicted"] = compensated.steps
+    nominal = load_robot(robot_file)
+    plan = seam_plan(nominal, seam)
+    row["measured"] = {}
+    for robot_seed in robot_seeds:
+        virtual = VirtualRobot(nominal.config, parse_effects("elasticity"), seed=MEASURE_SEED, robot_seed=int(robot_seed))
+        measured = []
+        for step, (q, qd) in zip(compensated.steps, compensated.programs):
+            result = run_seam(virtual, replace(plan, q_ref=q, qd_ref=qd), seed=MEASURE_SEED)
+            measured.append({"step": step["step"], "emergency_stop": result.emergency_stop,
+                             **true_seam_errors(plan, result)})
+        row["measured"][str(robot_seed)] = measured
+    return row
+
+
+def _peak(entry: dict, prefix: str) -> float:
+    return max(entry[f"{prefix}y_mm"], entry[f"{prefix}z_mm"])
+
+
+def tables(rows: list[dict]) -> str:
+    lines = ["| seam | robot | step | predicted y / z [mm] | measured true y / z [mm] | measured, data-sheet kinematics y / z [mm] |",
+             "|---|---|---|---|---|---|"]
+    for row in rows:
+        for seed, measured in row["measured"].items():
+            for p, m in zip(row["predicted"], measured):
+                lines.append(f"| {row['seam']} | {seed} | {p['step']} | {p['max_abs_error_y_mm']:.4f} / {p['max_abs_error_z_mm']:.4f} "
+                             f"| {m['true_max_abs_error_y_mm']:.4f} / {m['true_max_abs_error_z_mm']:.4f} "
+                             f"| {m['true_data_sheet_kinematics_max_abs_error_y_mm']:.4f} / "
+                             f"{m['true_data_sheet_kinematics_max_abs_error_z_mm']:.4f} |")
+    lines += ["", "| seam | robot | true peak uncompensated -> compensated [mm] | ratio | within ±0.1 mm | "
+              "data-sheet kinematics: uncompensated -> compensated [mm] | ratio | within | refused |", "|---|---|---|---|---|---|---|---|---|"]
+    for row in rows:
+        for seed, measured in row["measured"].items():
+            a, b = measured[0], measured[-1]
+            t0, t1 = _peak(a, "true_max_abs_error_"), _peak(b, "true_max_abs_error_")
+            k0, k1 = _peak(a, "true_data_sheet_kinematics_max_abs_error_"), _peak(b, "true_data_sheet_kinematics_max_abs_error_")
+            lines.append(f"| {row['seam']} | {seed} | {t0:.4f} -> {t1:.4f} | {t0 / t1:.1f} | {'yes' if t1 <= TARGET_MM else 'no'} "
+                         f"| {k0:.4f} -> {k1:.4f} | {k0 / k1:.1f} | {'yes' if k1 <= TARGET_MM else 'no'} "
+                         f"| {row['refused'] or ''} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--params", type=Path, required=True)
+    parser.add_argument("--flexibility", type=Path, required=True)
+    parser.add_argument("--robot", type=Path, default=Path("configs/robots/rx90b.yaml"))
+    parser.add_argument("--seams", default=",".join(SEAMS))
+    parser.add_argument("--robot-seeds", default="9017", help="virtual robots to weld on (9017: the demo's)")
+    parser.add_argument("--iterations", type=int, default=3)
+    parser.add_argument("--out", type=Path, default=Path("artefacts/compensation"))
+    args = parser.parse_args(argv)
+    seeds = [int(s) for s in args.robot_seeds.split(",")]
+    rows = []
+    for name in args.seams.split(","):
+        start = time.perf_counter()
+        rows.append(study_seam(Path("configs/seams") / f"{name}.yaml", args.robot, args.params, args.flexibility, seeds,
+                               args.iterations))
+        print(f"{name}: {time.perf_counter() - start:.0f} s", flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    study = {"params": str(args.params), "flexibility": str(args.flexibility), "robot_seeds": seeds, "rows": rows}
+    (args.out / "study.json").write_text(json.dumps(study, indent=1))
+    (args.out / "study.md").write_text(tables(rows))
+    print(tables(rows))
+    return study
+
+
+if __name__ == "__main__":
+    main()
