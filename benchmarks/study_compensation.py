@@ -15,9 +15,13 @@ identified elastic joints):
    drawn kinematic errors taken out: what a dynamic model can compensate at all);
 3. prediction against measurement for the compensated program.
 
-The model is fitted on the demo robot only (the full identification flow per robot is the demo's
-8 minutes); on other robot seeds the same model is applied, so those rows say how a model of one
-robot compensates another. No physics here: the stage functions and the virtual robot's API.
+The rigid-body, friction and closed-loop model is fitted on the demo robot only (the full
+identification flow per robot is the demo's 8 minutes). On other robot seeds either the same
+model is applied (those rows say how a model of one robot compensates another), or, with
+``--identified`` (the demo's ``identify/params.parquet``), the elastic joints are refitted on each
+robot by the demo's flexibility flow (impact test and static load test on that robot,
+``rx90 fit-flexibility --static``; :func:`refit_flexibility`) and the rest kept. No physics here:
+the stage functions and the virtual robot's API.
 
 Writes ``OUT/study.json`` and ``OUT/study.md``. Run (after ``make demo``):
 ``PYTHONPATH=. .venv/bin/python benchmarks/study_compensation.py --params artefacts/tracking/params.parquet
@@ -27,6 +31,8 @@ Writes ``OUT/study.json`` and ``OUT/study.md``. Run (after ``make demo``):
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
 import json
 import time
 from dataclasses import replace
@@ -38,7 +44,9 @@ TARGET_RATIO = 3.0
 TARGET_MM = 0.1
 
 
-def study_seam(seam_file: Path, robot_file: Path, params: Path, flexibility: Path, robot_seeds, iterations: int) -> dict:
+def study_seam(seam_file: Path, robot_file: Path, params: Path, flexibilities: dict, iterations: int) -> dict:
+    """One seam: per robot seed, compensated for the model (``params`` with that robot's entry of
+    ``flexibilities``) and every step's program welded on that robot."""
     from rx90.config import load_seam_config
     from rx90.errors import Rx90Error
     from rx90.model.seam.compensate import compensate_seam
@@ -50,29 +58,59 @@ def study_seam(seam_file: Path, robot_file: Path, params: Path, flexibility: Pat
 
     seam = load_seam_config(seam_file)
     model = robot_from_params(robot_file, params)
-    k, d, _ = load_flexibility(flexibility)
     effects = load_appended_effects(params, model)
-    row = {"seam": seam.name, "speed_mm_s": seam.speed * 1e3}
-    try:
-        compensated = compensate_seam(model, seam, flexibility=(k, d), effects=effects, iterations=iterations)
-        row["refused"] = None
-    except Rx90Error as exc:  # a refusal is a result: say why, and show what the unchecked learning reaches
-        row["refused"] = exc.message
-        compensated = compensate_seam(model, seam, flexibility=(k, d), effects=effects, iterations=iterations,
-                                      check_limits=False)
-    row["predicted"] = compensated.steps
     nominal = load_robot(robot_file)
     plan = seam_plan(nominal, seam)
-    row["measured"] = {}
-    for robot_seed in robot_seeds:
+    row = {"seam": seam.name, "speed_mm_s": seam.speed * 1e3, "refused": {}, "predicted": {}, "measured": {}}
+    for robot_seed, flexibility in flexibilities.items():
+        k, d, _ = load_flexibility(flexibility)
+        try:
+            compensated = compensate_seam(model, seam, flexibility=(k, d), effects=effects, iterations=iterations)
+            row["refused"][robot_seed] = None
+        except Rx90Error as exc:  # a refusal is a result: say why, and show what the unchecked learning reaches
+            row["refused"][robot_seed] = exc.message
+            compensated = compensate_seam(model, seam, flexibility=(k, d), effects=effects, iterations=iterations,
+                                          check_limits=False)
+        row["predicted"][robot_seed] = compensated.steps
         virtual = VirtualRobot(nominal.config, parse_effects("elasticity"), seed=MEASURE_SEED, robot_seed=int(robot_seed))
         measured = []
         for step, (q, qd) in zip(compensated.steps, compensated.programs):
             result = run_seam(virtual, replace(plan, q_ref=q, qd_ref=qd), seed=MEASURE_SEED)
             measured.append({"step": step["step"], "emergency_stop": result.emergency_stop,
                              **true_seam_errors(plan, result)})
-        row["measured"][str(robot_seed)] = measured
+        row["measured"][robot_seed] = measured
     return row
+
+
+@contextlib.contextmanager
+def drawn_robot(robot_seed: int):
+    """Within the block the measure stage's virtual robot is robot ``robot_seed`` (the stage's own
+    ``--robot-seed`` is another engineer's: this patches the class the stage builds it with)."""
+    import rx90.pipeline.measure as measure
+    from rx90.virtual.effects import VirtualRobot
+
+    original = measure.VirtualRobot
+    measure.VirtualRobot = functools.partial(VirtualRobot, robot_seed=int(robot_seed))
+    try:
+        yield
+    finally:
+        measure.VirtualRobot = original
+
+
+def refit_flexibility(robot_seed: int, robot_file: Path, identified: Path, out: Path) -> Path:
+    """The demo's flexibility flow on robot ``robot_seed``: impact test and static load test (the Makefile's
+    seeds 6, 7 and effects), fitted with the demo robot's identified rigid-body model (``identified``)."""
+    from rx90.pipeline.fit_flexibility import run_fit_flexibility
+    from rx90.pipeline.measure import run_measure_static_load, run_measure_tap
+
+    folder = out / f"robot_{robot_seed}"
+    with drawn_robot(robot_seed):
+        tap = run_measure_tap(robot=robot_file, out=folder / "tap", effects="elasticity", seed=6).measurement_path
+        static = run_measure_static_load(robot=robot_file, out=folder / "static", effects="elasticity",
+                                         seed=7).measurement_path
+    fit = run_fit_flexibility(data=tap, robot_path=robot_file, out=folder / "flexibility", params=identified,
+                              static=static)
+    return fit.path
 
 
 def _peak(entry: dict, prefix: str) -> float:
@@ -84,7 +122,7 @@ def tables(rows: list[dict]) -> str:
              "|---|---|---|---|---|---|"]
     for row in rows:
         for seed, measured in row["measured"].items():
-            for p, m in zip(row["predicted"], measured):
+            for p, m in zip(row["predicted"][seed], measured):
                 lines.append(f"| {row['seam']} | {seed} | {p['step']} | {p['max_abs_error_y_mm']:.4f} / {p['max_abs_error_z_mm']:.4f} "
                              f"| {m['true_max_abs_error_y_mm']:.4f} / {m['true_max_abs_error_z_mm']:.4f} "
                              f"| {m['true_data_sheet_kinematics_max_abs_error_y_mm']:.4f} / "
@@ -98,7 +136,7 @@ def tables(rows: list[dict]) -> str:
             k0, k1 = _peak(a, "true_data_sheet_kinematics_max_abs_error_"), _peak(b, "true_data_sheet_kinematics_max_abs_error_")
             lines.append(f"| {row['seam']} | {seed} | {t0:.4f} -> {t1:.4f} | {t0 / t1:.1f} | {'yes' if t1 <= TARGET_MM else 'no'} "
                          f"| {k0:.4f} -> {k1:.4f} | {k0 / k1:.1f} | {'yes' if k1 <= TARGET_MM else 'no'} "
-                         f"| {row['refused'] or ''} |")
+                         f"| {row['refused'][seed] or ''} |")
     return "\n".join(lines) + "\n"
 
 
@@ -110,17 +148,31 @@ def main(argv=None) -> dict:
     parser.add_argument("--seams", default=",".join(SEAMS))
     parser.add_argument("--robot-seeds", default="9017", help="virtual robots to weld on (9017: the demo's)")
     parser.add_argument("--iterations", type=int, default=3)
+    parser.add_argument("--identified", type=Path, default=None,
+                        help="the demo's identify/params.parquet: refit the flexibility (tap + static load) on every "
+                             "robot seed but the demo's with it; without, every robot gets --flexibility")
     parser.add_argument("--out", type=Path, default=Path("artefacts/compensation"))
     args = parser.parse_args(argv)
     seeds = [int(s) for s in args.robot_seeds.split(",")]
+    from rx90.virtual.robot import ROBOT_SEED
+
+    flexibilities = {}
+    for seed in seeds:
+        if args.identified is not None and seed != ROBOT_SEED:
+            start = time.perf_counter()
+            flexibilities[str(seed)] = refit_flexibility(seed, args.robot, args.identified, args.out)
+            print(f"robot {seed}: flexibility refitted in {time.perf_counter() - start:.0f} s", flush=True)
+        else:
+            flexibilities[str(seed)] = args.flexibility
     rows = []
     for name in args.seams.split(","):
         start = time.perf_counter()
-        rows.append(study_seam(Path("configs/seams") / f"{name}.yaml", args.robot, args.params, args.flexibility, seeds,
+        rows.append(study_seam(Path("configs/seams") / f"{name}.yaml", args.robot, args.params, flexibilities,
                                args.iterations))
         print(f"{name}: {time.perf_counter() - start:.0f} s", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
-    study = {"params": str(args.params), "flexibility": str(args.flexibility), "robot_seeds": seeds, "rows": rows}
+    study = {"params": str(args.params), "flexibility": {k: str(v) for k, v in flexibilities.items()}, "robot_seeds": seeds,
+             "rows": rows}
     (args.out / "study.json").write_text(json.dumps(study, indent=1))
     (args.out / "study.md").write_text(tables(rows))
     print(tables(rows))

@@ -4,7 +4,12 @@ Seam file -> 250 Hz Cartesian reference (:mod:`rx90.model.seam.geometry`) -> che
 (reachable, within joint position and velocity limits, away from the wrist singularity) ->
 ``ik_path`` -> closed-loop simulation (:func:`rx90.model.closed_loop.simulate`) with the identified
 model (params/1) or the config's priors -> path error of the focal point in the seam frame (x along
-the travel, y lateral, z along the beam) against the tolerance band; stretches out of tolerance
+the travel, y lateral, z along the beam) against the tolerance band — what lands on the seam: the
+link-side focal point against the seam, the elastic joints' static sag included, less only the
+start-point offset that locating the workpiece removes (``--taught``: a taught program's view, the
+sag left out; :func:`rx90.model.seam.run.run_one`), its static and dynamic parts beside it in the
+table, summary and figure; ``--program`` runs a compensated program (``rx90 compensate``) instead
+of the seam's joint path; stretches out of tolerance
 with their peak and the joints that reverse velocity or reach a limit there; sweeps over speed and
 corner radius.
 
