@@ -14,7 +14,7 @@ STAMP := $(VENV)/.rx90-installed
 OUT := artefacts
 ROBOT := configs/robots/rx90b.yaml
 
-.PHONY: demo test test-fast all venv bench diagnosis-study seam-ceiling real-arm clean
+.PHONY: demo test test-fast all venv bench diagnosis-study seam-ceiling compensation real-arm clean
 
 venv: $(STAMP)
 
@@ -255,6 +255,15 @@ diagnosis-study: $(STAMP)
 # model, the virtual robot's true parameters in the model's form (the truth read to score only), and
 # both with friction removed from plant and model; the table in docs/diagnosis.md's seam-ceiling block (30 s).
 seam-ceiling: $(OUT)/seam_ceiling/study.json
+
+# issue 33: the demo seams compensated for the demo's model (rx90 compensate's functions) and every step's
+# program welded on the demo robot and on two other robots whose elastic joints are refitted (tap + static
+# load) with the demo robot's rigid-body model: about 6 minutes on 2 cores
+compensation: $(OUT)/compensation/study.json
+
+$(OUT)/compensation/study.json: $(MODEL) $(FLEX) $(PARAMS) benchmarks/study_compensation.py
+	$(PY) benchmarks/study_compensation.py --params $(MODEL) --flexibility $(FLEX) --identified $(PARAMS) \
+	  --robot-seeds 9017,101,202 --out $(OUT)/compensation
 
 $(OUT)/seam_ceiling/study.json: $(MODEL) $(FLEX) $(foreach s,$(SEAMS),$(MEAS)/seams/seam_$(s).parquet) benchmarks/study_seam_ceiling.py
 	$(PY) benchmarks/study_seam_ceiling.py --artefacts $(OUT) --out $(OUT)/seam_ceiling --params $(MODEL) --flexibility $(FLEX) \

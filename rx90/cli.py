@@ -927,7 +927,7 @@ def preprocess(
 
 
 # --------------------------------------------------------------------------------------------
-# rx90 max-speed
+# rx90 compensate
 # --------------------------------------------------------------------------------------------
 
 
@@ -971,6 +971,11 @@ def compensate(
     verdict = "[green]within tolerance[/green]" if s["within_tolerance"] else "[red]OUT OF TOLERANCE[/red]"
     console.print(f"compensated: {verdict}, {s['reduction']:.1f}x smaller than uncompensated; program -> {s['program']}"
                   + (" (up to date, not recomputed)" if result.skipped else ""))
+
+
+# --------------------------------------------------------------------------------------------
+# rx90 max-speed
+# --------------------------------------------------------------------------------------------
 
 
 @app.command("max-speed")
