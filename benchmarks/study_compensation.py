@@ -61,7 +61,8 @@ def study_seam(seam_file: Path, robot_file: Path, params: Path, flexibilities: d
     effects = load_appended_effects(params, model)
     nominal = load_robot(robot_file)
     plan = seam_plan(nominal, seam)
-    row = {"seam": seam.name, "speed_mm_s": seam.speed * 1e3, "refused": {}, "predicted": {}, "measured": {}}
+    row = {"seam": seam.name, "speed_mm_s": seam.speed * 1e3, "refused": {}, "predicted": {}, "measured": {},
+           "best": {}, "lowest_mode_hz": {}, "cutoff_hz": {}}
     for robot_seed, flexibility in flexibilities.items():
         k, d, _ = load_flexibility(flexibility)
         try:
@@ -72,6 +73,9 @@ def study_seam(seam_file: Path, robot_file: Path, params: Path, flexibilities: d
             compensated = compensate_seam(model, seam, flexibility=(k, d), effects=effects, iterations=iterations,
                                           check_limits=False)
         row["predicted"][robot_seed] = compensated.steps
+        row["best"][robot_seed] = compensated.best
+        row["lowest_mode_hz"][robot_seed] = compensated.lowest_mode_hz
+        row["cutoff_hz"][robot_seed] = compensated.cutoff_hz
         virtual = VirtualRobot(nominal.config, parse_effects("elasticity"), seed=MEASURE_SEED, robot_seed=int(robot_seed))
         measured = []
         for step, (q, qd) in zip(compensated.steps, compensated.programs):
@@ -123,7 +127,8 @@ def tables(rows: list[dict]) -> str:
     for row in rows:
         for seed, measured in row["measured"].items():
             for p, m in zip(row["predicted"][seed], measured):
-                lines.append(f"| {row['seam']} | {seed} | {p['step']} | {p['max_abs_error_y_mm']:.4f} / {p['max_abs_error_z_mm']:.4f} "
+                step = p["step"] + ("" if p.get("kept", True) else " (not kept)")
+                lines.append(f"| {row['seam']} | {seed} | {step} | {p['max_abs_error_y_mm']:.4f} / {p['max_abs_error_z_mm']:.4f} "
                              f"| {m['true_max_abs_error_y_mm']:.4f} / {m['true_max_abs_error_z_mm']:.4f} "
                              f"| {m['true_data_sheet_kinematics_max_abs_error_y_mm']:.4f} / "
                              f"{m['true_data_sheet_kinematics_max_abs_error_z_mm']:.4f} |")
@@ -131,7 +136,8 @@ def tables(rows: list[dict]) -> str:
               "data-sheet kinematics: uncompensated -> compensated [mm] | ratio | within | refused |", "|---|---|---|---|---|---|---|---|---|"]
     for row in rows:
         for seed, measured in row["measured"].items():
-            a, b = measured[0], measured[-1]
+            best = row["best"][seed]
+            a, b = measured[0], measured[best]
             t0, t1 = _peak(a, "true_max_abs_error_"), _peak(b, "true_max_abs_error_")
             k0, k1 = _peak(a, "true_data_sheet_kinematics_max_abs_error_"), _peak(b, "true_data_sheet_kinematics_max_abs_error_")
             lines.append(f"| {row['seam']} | {seed} | {t0:.4f} -> {t1:.4f} | {t0 / t1:.1f} | {'yes' if t1 <= TARGET_MM else 'no'} "

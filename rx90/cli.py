@@ -943,8 +943,8 @@ def compensate(
     speed: Optional[float] = typer.Option(None, "--speed", help="Speed [mm/s] (default: the seam's)."),
     radius: Optional[float] = typer.Option(None, "--radius", help="Corner radius [mm] (default: the seam's)."),
     iterations: int = typer.Option(3, "--iterations", help="Iterative-learning updates after the static correction."),
-    cutoff: float = typer.Option(8.0, "--cutoff", help="Learning filter cut-off [Hz] (keep it below the arm's lowest mode "
-                                 "with elastic joints)."),
+    cutoff: Optional[float] = typer.Option(None, "--cutoff", help="Learning filter cut-off [Hz] (default 8 Hz, at most "
+                                           "0.7 x the model's lowest locked-rotor mode with elastic joints)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise."),
     out: Path = typer.Option(Path("artefacts/compensate"), "--out", help="Folder for <seam>.program.parquet, summary and figure."),
     as_json: bool = JsonOption,
@@ -965,11 +965,12 @@ def compensate(
     console.print(f"{s['seam']} at {s['speed_mm_s']:.0f} mm/s, {escape(s['model'])}: predicted peak path error "
                   f"(start point located) per step:")
     for step in s["steps"]:
-        console.print(f"  {step['step']:<14} |y| {step['max_abs_error_y_mm']:.4f} mm, |z| {step['max_abs_error_z_mm']:.4f} mm "
+        console.print(f"  {step['step'] + ('' if step.get('kept', True) else ' (not kept)'):<14} |y| {step['max_abs_error_y_mm']:.4f} mm, |z| {step['max_abs_error_z_mm']:.4f} mm "
                       f"(static part {step['static_max_abs_y_mm']:.4f} / {step['static_max_abs_z_mm']:.4f}, dynamic "
                       f"{step['dynamic_max_abs_y_mm']:.4f} / {step['dynamic_max_abs_z_mm']:.4f} mm)")
     verdict = "[green]within tolerance[/green]" if s["within_tolerance"] else "[red]OUT OF TOLERANCE[/red]"
-    console.print(f"compensated: {verdict}, {s['reduction']:.1f}x smaller than uncompensated; program -> {s['program']}"
+    console.print(f"compensated ({s['compensated_step']}, learning filter {s['cutoff_hz']:.1f} Hz): {verdict}, "
+                  f"{s['reduction']:.1f}x smaller than uncompensated; program -> {s['program']}"
                   + (" (up to date, not recomputed)" if result.skipped else ""))
 
 

@@ -97,6 +97,31 @@ def test_static_correction_removes_the_models_sag_and_the_verdict_counts_it(tmp_
     assert static.summary["static_max_abs_y_mm"] < 1e-6 and static.summary["static_max_abs_z_mm"] < 1e-6
 
 
+def test_the_learning_stays_below_a_soft_models_lowest_mode_and_keeps_only_what_helps(tmp_path, rx90b):
+    """Joints 4x softer halve the lowest locked-rotor mode (sqrt(k/M)); the learning filter's cut-off follows it
+    (at most 0.7 of it), no kept step raises the predicted peak, and the program returned is the best one."""
+    import scipy.linalg
+
+    from rx90.model.seam.compensate import MODE_FRACTION, lowest_elastic_mode
+
+    k, d = rx90b.flexibility()
+    seam = load_seam_config(_short_line(tmp_path))
+    sp = seam_path(seam)
+    q, _ = joint_path(rx90b, seam, sp)
+    elastic = np.flatnonzero(k > 0)
+    M = rx90b.mass_matrix(q[0])[np.ix_(elastic, elastic)]
+    w2 = scipy.linalg.eigh(np.diag(k[elastic]), M, eigvals_only=True).min()
+    assert lowest_elastic_mode(rx90b, q[:1], k) == pytest.approx(np.sqrt(w2) / (2 * np.pi), rel=1e-9)
+    soft = lowest_elastic_mode(rx90b, q, k / 4)
+    assert soft == pytest.approx(0.5 * lowest_elastic_mode(rx90b, q, k), rel=1e-9)
+    compensated = compensate_seam(rx90b, seam, flexibility=(k / 4, d / 2), iterations=3)
+    assert compensated.cutoff_hz == pytest.approx(min(8.0, MODE_FRACTION * soft))
+    peak = [max(s["max_abs_error_y_mm"], s["max_abs_error_z_mm"]) for s in compensated.steps]
+    kept = [p for p, s in zip(peak[1:], compensated.steps[1:]) if s.get("kept", True)]
+    assert all(later <= earlier for earlier, later in zip(kept, kept[1:]))
+    assert peak[compensated.best] == min(peak[1:]) and peak[compensated.best] < 0.5 * peak[0]
+
+
 def _config_with(tmp_path, **drive):
     data = yaml.safe_load(RX90B.read_text())
     data["drive"].update(drive)
@@ -163,7 +188,8 @@ def test_compensate_writes_a_program_that_simulate_runs_to_the_same_prediction(c
                                  "--program", summary["program"], "--out", str(tmp / "sim"), "--json"])
     assert result.exit_code == 0, result.output
     s = json.loads(result.output)
-    assert s["compensated"] and s["max_abs_error_y_mm"] == pytest.approx(summary["steps"][-1]["max_abs_error_y_mm"], rel=1e-9)
+    kept = next(step for step in summary["steps"] if step["step"] == summary["compensated_step"])
+    assert s["compensated"] and s["max_abs_error_y_mm"] == pytest.approx(kept["max_abs_error_y_mm"], rel=1e-9)
 
 
 def test_a_program_for_another_seam_or_speed_is_refused(compensated_line):

@@ -26,7 +26,7 @@ import numpy as np
 from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json
 from rx90.config import load_seam_config
 from rx90.errors import Rx90Error
-from rx90.model.seam.compensate import CUTOFF_HZ, ITERATIONS, compensate_program
+from rx90.model.seam.compensate import ITERATIONS, compensate_program
 from rx90.model.seam.geometry import seam_path
 from rx90.model.seam.run import joint_path
 from rx90.pipeline.figures import finish_figure, pyplot
@@ -45,7 +45,7 @@ class CompensateResult:
 
 def run_compensate(*, seam_path_file: Path, robot_path: Path, out: Path, params: Path | None = None,
                    flexibility: Path | None = None, flexible: bool = False, speed_mm_s: float | None = None,
-                   radius_mm: float | None = None, iterations: int = ITERATIONS, cutoff_hz: float = CUTOFF_HZ,
+                   radius_mm: float | None = None, iterations: int = ITERATIONS, cutoff_hz: float | None = None,
                    seed: int = 0, force: bool = False, command: str = "rx90 compensate",
                    progress: Callable[[str], None] | None = None) -> CompensateResult:
     """Compensate a seam for a model and write its program, summary and figure to ``out``."""
@@ -55,7 +55,7 @@ def run_compensate(*, seam_path_file: Path, robot_path: Path, out: Path, params:
         raise Rx90Error("a line seam has no corner radius", file=seam_path_file, field="--radius")
     inputs = [seam_path_file] + [p for p in (params, flexibility) if p is not None]
     arguments = {"speed_mm_s": speed_mm_s, "radius_mm": radius_mm, "iterations": int(iterations),
-                 "cutoff_hz": float(cutoff_hz), "seed": int(seed), "flexible": bool(flexible or flexibility is not None)}
+                 "cutoff_hz": cutoff_hz, "seed": int(seed), "flexible": bool(flexible or flexibility is not None)}
     summary_path = out / f"{seam.name}.compensate.json"
     program_path = out / f"{seam.name}.program.parquet"
     if not force and summary_path.exists() and program_path.exists() and \
@@ -77,14 +77,15 @@ def run_compensate(*, seam_path_file: Path, robot_path: Path, out: Path, params:
                    radius=None if radius_mm is None else radius_mm * 1e-3)
     q_seam, qd_seam = joint_path(robot, seam, sp)
     compensated = compensate_program(robot, seam, sp, q_seam, qd_seam, flexibility=elastic, effects=effects,
-                                     iterations=int(iterations), cutoff_hz=float(cutoff_hz), seed=int(seed),
+                                     iterations=int(iterations), cutoff_hz=cutoff_hz, seed=int(seed),
                                      progress=progress)
-    first, last = compensated.steps[0], compensated.steps[-1]
+    first, last = compensated.steps[0], compensated.steps[compensated.best]
     peak = lambda step: max(step["max_abs_error_y_mm"], step["max_abs_error_z_mm"])  # noqa: E731
     summary = {
         "seam": seam.name, "speed_mm_s": sp.speed * 1e3, "radius_mm": None if sp.radius is None else sp.radius * 1e3,
-        "model": model, "iterations": int(iterations), "cutoff_hz": float(cutoff_hz), "lead_s": compensated.lead_s,
-        "steps": compensated.steps,
+        "model": model, "iterations": int(iterations), "cutoff_hz": compensated.cutoff_hz, "lead_s": compensated.lead_s,
+        "lowest_mode_hz": compensated.lowest_mode_hz if np.isfinite(compensated.lowest_mode_hz) else None,
+        "steps": compensated.steps, "compensated_step": last["step"],
         "uncompensated_peak_mm": peak(first), "compensated_peak_mm": peak(last),
         "reduction": peak(first) / peak(last) if peak(last) > 0 else float("inf"),
         "within_tolerance": bool(last["within_tolerance"]),
@@ -110,13 +111,15 @@ def _compensation_figure(path: Path, compensated, seam, summary: dict) -> Path:
         for step, run in zip(compensated.steps, compensated.runs):
             table = run.table
             ax.plot(table["distance"] * 1e3, table[f"error_{axis}"] * 1e3, lw=0.9,
-                    label=f"{step['step']} (peak {step[f'max_abs_error_{axis}_mm']:.3f} mm)")
+                    ls="-" if step.get("kept", True) else ":",
+                    label=f"{step['step']} (peak {step[f'max_abs_error_{axis}_mm']:.3f} mm)"
+                    + ("" if step.get("kept", True) else ", not kept"))
         for sign in (1, -1):
             ax.axhline(sign * tol * 1e3, color="k", ls="--", lw=0.8)
         ax.set_ylabel(f"predicted {axis} error [mm]")
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=7, ncol=2)
-    distance = np.interp(compensated.t, compensated.runs[-1].table["t"], compensated.runs[-1].table["distance"])
+    distance = np.interp(compensated.t, compensated.runs[0].table["t"], compensated.runs[0].table["distance"])
     for j in range(6):
         axes[2].plot(distance * 1e3, compensated.correction[:, j] * 1e3, lw=0.9, label=f"joint {j + 1}")
     axes[2].set_ylabel("program - seam [mrad]")

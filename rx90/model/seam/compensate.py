@@ -41,6 +41,10 @@ from rx90.model.seam.run import SimulationRun, joint_path, run_one, seam_referen
 #: learning filter cut-off [Hz]: below the lowest arm mode (about 10 Hz, DESIGN "RX90B data") the
 #: closed loop follows its set-points with unit gain and a delay, which the lead takes out.
 CUTOFF_HZ = 8.0
+#: with elastic joints the cut-off is at most this fraction of the model's lowest locked-rotor mode along
+#: the seam (:func:`lowest_elastic_mode`): the demo model's 11.6 Hz keeps 8 Hz; at 8 Hz the learning on a
+#: model with its lowest mode at 6.0 Hz grew the error from the second iteration (line: 0.26 -> 2.4 mm)
+MODE_FRACTION = 0.7
 #: leads tried when fitting the loop's delay [s] (0 to 20 ms, on the 4 kHz grid)
 LEAD_RANGE_S = 0.020
 ITERATIONS = 3
@@ -54,7 +58,9 @@ class CompensatedProgram:
     program; ``q_seam``, ``qd_seam`` the seam's own joint path; ``steps``: one summary per program
     evaluated ("uncompensated", "static", "ilc 1", ...; :func:`step_summary`); ``lead_s`` the
     learning lead; ``runs``: the simulated runs in that order (the last is the program's);
-    ``programs``: the (q, qd) set-points of each step in that order.
+    ``programs``: the (q, qd) set-points of each step in that order; ``best``: the index of the
+    returned program (the lowest predicted peak); ``lowest_mode_hz``: the model's lowest
+    locked-rotor mode along the seam (:func:`lowest_elastic_mode`).
     """
 
     t: np.ndarray
@@ -67,6 +73,8 @@ class CompensatedProgram:
     cutoff_hz: float
     runs: list[SimulationRun] = field(default_factory=list, repr=False)
     programs: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list, repr=False)
+    best: int = -1  # the index of the returned program in steps/runs/programs
+    lowest_mode_hz: float = math.inf
 
     @property
     def correction(self) -> np.ndarray:
@@ -167,28 +175,51 @@ def loop_lead(run_t: np.ndarray, q_link: np.ndarray, q_static: np.ndarray, max_l
     return best * h
 
 
+def lowest_elastic_mode(robot: Robot, q: np.ndarray, stiffness: np.ndarray, every: int = 50) -> float:
+    """The lowest locked-rotor natural frequency [Hz] of the elastic joints along the joint path ``q``
+    (every ``every``-th pose): min over poses of sqrt(lambda_min(A^T K A, M(q))) / 2 pi on the
+    elastic joints (M the link-side mass matrix, the motors held; thesis 5.4.1's lowest arm mode)."""
+    k = np.asarray(stiffness, float)
+    elastic = np.flatnonzero(k > 0)
+    if elastic.size == 0:
+        return math.inf
+    S = robot.transmission_stiffness(k)[np.ix_(elastic, elastic)]
+    lowest = math.inf
+    for x in np.asarray(q, float)[::max(int(every), 1)]:
+        M = robot.mass_matrix(x)[np.ix_(elastic, elastic)]
+        w2 = float(np.min(np.real(np.linalg.eigvals(np.linalg.solve(M, S)))))
+        lowest = min(lowest, math.sqrt(max(w2, 0.0)) / (2.0 * math.pi))
+    return lowest
+
+
 def _learning_filter(cutoff_hz: float, rate_hz: float):
     return butter(2, cutoff_hz / (0.5 * rate_hz))
 
 
 def compensate_program(robot: Robot, seam: SeamConfig, sp: SeamPath, q_seam: np.ndarray, qd_seam: np.ndarray, *,
                        flexibility: tuple[np.ndarray, np.ndarray] | None, iterations: int = ITERATIONS,
-                       cutoff_hz: float = CUTOFF_HZ, lead_s: float | None = None, seed: int = 0, effects=(),
+                       cutoff_hz: float | None = None, lead_s: float | None = None, seed: int = 0, effects=(),
                        progress=None, check_limits: bool = True) -> CompensatedProgram:
     """Compensate a seam's joint path (``q_seam``, ``qd_seam`` on ``sp``'s 250 Hz instants) for the model.
 
     Evaluates (:func:`rx90.model.seam.run.run_one`, the nonlinear closed loop with ``flexibility``
     and ``effects`` as ``rx90 simulate`` runs them) the uncompensated program, the static
     correction (:func:`static_program`), then ``iterations`` learning updates (module docstring),
-    each checked (:func:`check_program`, :func:`check_run`). Returns the last program with the
-    predicted peaks after each step.
+    each checked (:func:`check_program`, :func:`check_run`). ``cutoff_hz``: the learning filter's
+    cut-off; default :data:`CUTOFF_HZ`, at most :data:`MODE_FRACTION` of the model's lowest
+    locked-rotor mode along the seam (:func:`lowest_elastic_mode`). An update that raises the
+    predicted peak (y, z) is not kept: the learning goes on from the best program with half the
+    cut-off. Returns the best program with the predicted peaks after each step.
     """
     if int(iterations) != iterations or iterations < 0:
         raise Rx90Error(f"iterations must be a whole number >= 0, got {iterations!r}", field="--iterations")
-    if not cutoff_hz > 0:
+    if cutoff_hz is not None and not cutoff_hz > 0:
         raise Rx90Error(f"the learning filter's cut-off must be positive, got {cutoff_hz!r} Hz", field="--cutoff")
     t = sp.path.t
     stiffness = None if flexibility is None else np.asarray(flexibility[0], float)
+    mode_hz = math.inf if stiffness is None else lowest_elastic_mode(robot, q_seam, stiffness)
+    if cutoff_hz is None:
+        cutoff_hz = min(CUTOFF_HZ, MODE_FRACTION * mode_hz)
     reference = (sp, q_seam, qd_seam)
 
     baseline: list[int] = []  # the joints the uncompensated program saturates
@@ -214,39 +245,49 @@ def compensate_program(robot: Robot, seam: SeamConfig, sp: SeamPath, q_seam: np.
     runs.append(evaluate(q, qd, "static"))
     steps.append(step_summary("static", runs[-1]))
     rate = 1.0 / float(t[1] - t[0])
-    b, a = _learning_filter(min(cutoff_hz, 0.45 * rate), rate)
+    cutoff = float(cutoff_hz)
+    best = 1  # the step whose program the learning goes on from (and which is returned)
+    peak = lambda step: max(step["max_abs_error_y_mm"], step["max_abs_error_z_mm"])  # noqa: E731
     for k in range(1, int(iterations) + 1):
-        result = runs[-1].result
-        q_seam_fine = seam_reference_fine(runs[-1], q_seam, qd_seam)
+        result = runs[best].result
+        q_best = programs[best][0]
+        q_seam_fine = seam_reference_fine(runs[best], q_seam, qd_seam)
         if lead_s is None:
             q_rest = result["q_ref"] if stiffness is None else robot.static_deflection(result["q_ref"], stiffness)
             lead_s = loop_lead(result.t, result.q, q_rest)
         error = result.q - q_seam_fine  # link-side joint error against the seam [rad], 4 kHz
         at = np.clip(np.rint((t + lead_s - result.t[0]) / (result.t[1] - result.t[0])).astype(int), 0, result.t.size - 1)
-        update = filtfilt(b, a, error[at], axis=0, padtype="constant")
-        runs[-1].result = None  # the 4 kHz signals are not kept
-        q = q - update
+        b, a = _learning_filter(min(cutoff, 0.45 * rate), rate)
+        q = q_best - filtfilt(b, a, error[at], axis=0, padtype="constant")
         qd = program_velocities(t, q, q_seam, qd_seam)
         label = f"ilc {k}"
         programs.append((q, qd))
         runs.append(evaluate(q, qd, label))
-        steps.append(step_summary(label, runs[-1]))
-    runs[-1].result = None
+        steps.append(step_summary(label, runs[-1]) | {"cutoff_hz": cutoff})
+        if peak(steps[-1]) <= peak(steps[best]):
+            runs[best].result = None  # the 4 kHz signals are not kept
+            best = len(runs) - 1
+        else:  # not kept: go on from the best program with a slower learning
+            runs[-1].result = None
+            steps[-1]["kept"] = False
+            cutoff *= 0.5
+    runs[best].result = None
+    q, qd = programs[best]
     return CompensatedProgram(t=t.copy(), q=q, qd=qd, q_seam=q_seam, qd_seam=qd_seam, steps=steps,
                               lead_s=float(lead_s or 0.0), cutoff_hz=float(cutoff_hz), runs=runs,
-                              programs=programs)
+                              programs=programs, best=best, lowest_mode_hz=mode_hz)
 
 
 def compensate_seam(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radius: float | None = None,
                     flexibility: tuple[np.ndarray, np.ndarray] | None, effects=(), iterations: int = ITERATIONS,
-                    cutoff_hz: float = CUTOFF_HZ, seed: int = 0, check_limits: bool = True,
+                    cutoff_hz: float | None = None, seed: int = 0, check_limits: bool = True,
                     progress=None) -> CompensatedProgram:
     """A seam compensated for a model at ``speed`` [m/s] and ``radius`` [m] (default: the seam's): the seam's
     path and checked joint reference (:func:`rx90.model.seam.run.joint_path`), then :func:`compensate_program`.
 
     The one call for a stage that wants the compensated verdict beside the plain one (``rx90
     max-speed`` / ``rx90 sweep --compensated``): ``result.steps[0]`` is the uncompensated run's
-    summary, ``result.steps[-1]`` the compensated program's, ``result.runs[-1].summary`` its full
+    summary, ``result.steps[result.best]`` the compensated program's, ``result.runs[result.best].summary`` its full
     :func:`~rx90.model.seam.run.run_one` summary (``within_tolerance``); with ``check_limits``
     a program outside the limits raises :class:`~rx90.errors.Rx90Error` (field ``limits``).
     """
