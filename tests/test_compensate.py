@@ -53,6 +53,7 @@ def test_static_program_is_the_exact_inverse_of_the_static_deflection(rx90b):
     np.testing.assert_array_equal(static_program(rx90b, q, np.zeros(6)), q)  # rigid joints: the program is the path
 
 
+@pytest.mark.slow
 def test_compensated_program_of_an_ideal_rigid_robot_lands_on_the_seam_to_the_integrators_accuracy(tmp_path):
     """A rigid, frictionless, perfectly known robot: the learning contracts the error every iteration, down to
     the integrator's own error in y and z (the focal point at step h against h/2 on the same program) and
@@ -97,6 +98,7 @@ def test_static_correction_removes_the_models_sag_and_the_verdict_counts_it(tmp_
     assert static.summary["static_max_abs_y_mm"] < 1e-6 and static.summary["static_max_abs_z_mm"] < 1e-6
 
 
+@pytest.mark.slow
 def test_the_learning_stays_below_a_soft_models_lowest_mode_and_keeps_only_what_helps(tmp_path, rx90b):
     """Joints 4x softer halve the lowest locked-rotor mode (sqrt(k/M)); the learning filter's cut-off follows it
     (at most 0.7 of it), no kept step raises the predicted peak, and the program returned is the best one."""
@@ -130,6 +132,7 @@ def _config_with(tmp_path, **drive):
     return path
 
 
+@pytest.mark.slow
 def test_a_program_beyond_the_current_limit_is_refused_in_one_line(tmp_path):
     """corner_follow's curvature step kicks the wrist: at 100 mm/s the drives saturate (the seam asks more than
     they give, so no program can follow it); the refusal names the step, the joint and the limit."""
@@ -179,6 +182,7 @@ def compensated_line(tmp_path_factory):
     return tmp, seam, json.loads(result.output)
 
 
+@pytest.mark.slow
 def test_compensate_writes_a_program_that_simulate_runs_to_the_same_prediction(compensated_line):
     tmp, seam, summary = compensated_line
     assert [s["step"] for s in summary["steps"]] == ["uncompensated", "static", "ilc 1", "ilc 2"]
@@ -192,6 +196,7 @@ def test_compensate_writes_a_program_that_simulate_runs_to_the_same_prediction(c
     assert s["compensated"] and s["max_abs_error_y_mm"] == pytest.approx(kept["max_abs_error_y_mm"], rel=1e-9)
 
 
+@pytest.mark.slow
 def test_a_program_for_another_seam_or_speed_is_refused(compensated_line):
     tmp, seam, summary = compensated_line
     other = _short_line(tmp, name="other")
