@@ -118,6 +118,7 @@ from rx90.model.closed_loop import FrictionChange, SimulationResult, TimeSeriesT
 from rx90.model.controller.cascade import BUS_WIDTH, KIND_MICRO_INTERPOLATOR, N_JOINTS
 from rx90.model.numerics.interpolation import hermite_weights
 from rx90.model.arm.robot import Robot
+from rx90.model.ltv.discrete import block_slots, discrete_loop, discretise, fast_path_reason
 
 #: Default number of linearisation points (thesis 5.4.2).
 DEFAULT_POINTS = 300
@@ -670,11 +671,21 @@ class LTVModel:
         return dataclasses.replace(self, **{TENSOR_FIELDS[k]: v for k, v in values.items() if k in TENSOR_FIELDS},
                                    T0_rate=values["T0_rate"], model_sha256=model_hash(robot))
 
-    def arm(self, extra_torque: TimeSeriesTorque | FrictionChange | None = None) -> "LTVArm":
+    def arm(self, extra_torque: TimeSeriesTorque | FrictionChange | None = None,
+            scheme: str = "discrete") -> "LTVArm":
         """The LTV arm block for :func:`rx90.model.closed_loop.simulate` (``arm=``), optionally
         with a time-indexed extra torque T^(x) (:class:`~rx90.model.closed_loop.TimeSeriesTorque`) and/or a
-        change of the friction block (:class:`~rx90.model.closed_loop.FrictionChange`)."""
-        return LTVArm(self, extra_torque)
+        change of the friction block (:class:`~rx90.model.closed_loop.FrictionChange`); ``scheme``
+        see :class:`LTVArm`."""
+        return LTVArm(self, extra_torque, scheme=scheme)
+
+    def discretisation(self, h: float) -> dict[str, np.ndarray]:
+        """The zero-order-hold discretisation over h [s] per segment (:func:`rx90.model.ltv.discrete.discretise`),
+        computed once per model and period."""
+        kept = self.__dict__.setdefault("_discretisation", {})
+        if float(h) not in kept:
+            kept[float(h)] = discretise(self.t, self.mass, self.damping, self.stiffness, float(h))
+        return kept[float(h)]
 
     # ------------------------------------------------------------------ arrays (for the ltv/2 file)
     def to_arrays(self) -> dict[str, Any]:
@@ -1223,12 +1234,23 @@ def _rotate(tx, ty, tz, R0, out):
 class LTVArm:
     """The LTV arm (thesis fig 5.2) as the ``arm=`` of :func:`rx90.model.closed_loop.simulate`.
 
-    Holds the interpolation tables as contiguous arrays; :meth:`run` integrates the closed loop
-    with the engine's controller, drive and friction blocks and the ROS2 stages
+    Holds the interpolation tables as contiguous arrays; :meth:`run` integrates the closed loop.
+    ``scheme="discrete"`` (default): the lean loop of :mod:`rx90.model.ltv.discrete` (the arm
+    discretised exactly over the control period, the cascade's kernels in their fixed order,
+    friction once per tick) wherever :func:`~rx90.model.ltv.discrete.fast_path_reason` allows,
+    else ``"ros2"``: the engine's controller, drive and friction blocks and the ROS2 stages
     (``step_begin``/``step_end``) fed by :func:`ltv_inverse_dynamics` instead of Pinocchio.
+    After a run, ``path`` says which one ran and ``saturated_ticks`` how many ticks the
+    amplifier clipped (discrete path; -1 on the other).
     """
 
-    def __init__(self, model: LTVModel, extra_torque: TimeSeriesTorque | FrictionChange | None = None):
+    def __init__(self, model: LTVModel, extra_torque: TimeSeriesTorque | FrictionChange | None = None,
+                 scheme: str = "discrete"):
+        if scheme not in ("discrete", "ros2"):
+            raise Rx90Error(f"the LTV scheme must be 'discrete' or 'ros2', got {scheme!r}", field="scheme")
+        self.scheme = scheme
+        self.path = ""
+        self.saturated_ticks = -1
         self.model = model
         if extra_torque is not None and not isinstance(extra_torque, (TimeSeriesTorque, FrictionChange)):
             raise Rx90Error("the LTV arm takes a time-indexed extra torque (TimeSeriesTorque) or a friction change "
@@ -1260,18 +1282,35 @@ class LTVArm:
             extra_args = (int(loop.row("extra_torque.extra_torque")), extra.t0, extra.dt, extra.values)
         args = (int(n_ticks), float(h), float(t0), int(substeps), bool(loop.controlled), bus, loop.ports, loop.params,
                 loop.states, loop.schedule, table, noise_table, scratch, record, record_rows, *self._tables, *extra_args)
+        reason = fast_path_reason(loop, substeps) if self.scheme == "discrete" else "the ros2 scheme was asked for"
+        self.path = "discrete" if reason is None else "ros2"
+        if reason is None:
+            d = self.model.discretisation(h)
+            counters = np.zeros(1, np.int64)
+            tables = self._tables
+            fast = (int(n_ticks), float(h), float(t0), bus, loop.ports, loop.params, loop.states, loop.schedule, table,
+                    noise_table, record, record_rows, block_slots(loop), tables[0], tables[4], tables[5], *tables[6:11],
+                    d["Phi"], d["Gamma"], d["accel_state"], d["accel_input"], *extra_args)
+
+            def integrate(k_first, k_stop):
+                return discrete_loop(*fast, k_first, k_stop, counters)
+        else:
+            def integrate(k_first, k_stop):
+                return _ltv_loop(*args, k_first, k_stop)
         shared = self.model.shared_start
         k_first = 0
         if shared is not None and extra is None and 0 < shared.ticks < int(n_ticks) - 1:
             key = shared.key(self, loop, bus, args, table, noise_table)
             k_first = shared.restore(key, loop, bus, scratch, record)
             if k_first == 0:  # the first run of the group: run to the shared tick and keep the state there
-                last, joint = _ltv_loop(*args, 0, shared.ticks)
+                last, joint = integrate(0, shared.ticks)
                 if joint >= 0:
                     return int(last), {"joint": int(joint) + 1, "t": float(t0 + last * h)}
                 shared.keep(key, loop, bus, scratch, record)
                 k_first = shared.ticks
-        last, joint = _ltv_loop(*args, k_first, -1)
+        last, joint = integrate(k_first, -1)
+        if reason is None:
+            self.saturated_ticks = int(counters[0])
         if joint >= 0:
             return int(last), {"joint": int(joint) + 1, "t": float(t0 + last * h)}
         return int(last), None
@@ -1309,7 +1348,7 @@ class SharedStart:
         micro = np.flatnonzero(loop.schedule[0] == KIND_MICRO_INTERPOLATOR)
         divider = int(loop.schedule[1, micro[0]]) if micro.size else 1
         rows = self.ticks // max(divider, 1) + 2
-        exact = (np.array([h, t0, substeps, ticking], float), loop.ports, loop.params, loop.states, loop.schedule, bus,
+        exact = (np.array([h, t0, substeps, ticking, arm.path == "discrete"], float), loop.ports, loop.params, loop.states, loop.schedule, bus,
                  table[:rows], noise_table[: self.ticks + 1], model.nominal.q_ref[0], model.rotor_inertia)
         tables = (model.t, model.mass, model.damping, model.stiffness, model.T0, model.T0_rate)
         rounding = tuple((np.array(x[:grid]), float(np.abs(x).max())) for x in tables)

@@ -1,0 +1,322 @@
+"""The LTV closed loop at the promised speed: exact discretisation over the control period (issue 32 item 5).
+
+The perturbation method (thesis 5.3) replaces the nonlinear arm by the linearised equations of
+motion (5.5) along the nominal motion q0(t)::
+
+    M0 dqdd + C0 dqd + K0 dq = u,   u = T^(m) + T^(x) - T^(f) - T0^(N)(t),          (5.5, 5.6)
+
+x = (dq, dqd) the state of (5.7)-(5.10), x' = A x + B u. :class:`LTVArm` of
+:mod:`rx90.model.ltv.perturbation` integrates it with the engine's ROS2 stages and the engine's
+generic controller dispatch, which cost 0.35 of a nonlinear step per LTV step (issue 32). This
+module runs the same closed loop in one lean numba loop:
+
+* Arm: exact zero-order-hold discretisation over the velocity-loop period h (250 µs, the DSP's
+  current hold, thesis 2.3) per segment between two linearisation points, the matrices held at
+  the segment's mean: with the augmented matrix [[A, B], [0, 0]] h,
+  expm = [[Phi, Gamma], [0, I]], x_(k+1) = Phi x_k + Gamma u_k (:func:`discretise`). u_k: the
+  motor torque held over the tick (exact: the current is held), T0^(N) at the tick's midpoint
+  (its cubic Hermite, thesis 5.3), the friction torque at the tick's start (held).
+* Controller: the cascade's own kernels (:mod:`rx90.model.controller.cascade`) called in their
+  causal order with their rows of the bus, params and states fixed before the loop (the generic
+  dispatch per tick, :func:`rx90.model.closed_loop.kernels.controller_tick`, reslices them every
+  tick: 0.45 µs of its 0.5 µs). Between saturations the cascade is linear; the amplifier's clip
+  and the resolver's and DAC's quantisation are applied exactly by those kernels, and ticks on
+  which the amplifier clips are counted (``saturated_ticks``: the run then left the linear
+  range of the controller, as a validity flag beside :func:`rx90.model.ltv.perturbation.validity`).
+* Friction: the only nonlinearity of the plant, per friction model (thesis 3.49-3.52, pre-sliding
+  3.70): the engine's laws (asperity level, model torque, pre-sliding relaxation) on the actual
+  velocity qd0 + dqd and bristle state, once per tick; the bristle state relaxes over each
+  tick's own displacement between the levels at both ends (exponential time differencing,
+  :func:`rx90.model.friction.laws.lugre_relax`).
+
+Conditions of this path (:func:`fast_path_reason` says which one fails; the run then takes
+:class:`~rx90.model.ltv.perturbation.LTVArm`'s loop): one integrator step per tick, rigid joints,
+the standard cascade's blocks in their causal order, no per-step hook.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import scipy.linalg
+
+from rx90.model.closed_loop.blocks import DR_K, FR_CT, FZ_Z, KIND_ARM, KIND_FRICTION, KIND_SPRING, SP_SCALARS
+from rx90.model.closed_loop.hooks import time_series_value
+from rx90.model.closed_loop.kernels import (
+    SCHED_DIVIDER, SCHED_KIND, SCHED_ORDER, asperity_level, joint_torques, model_friction, model_velocities,
+    presliding_relax, record_bus)
+from rx90.model.controller import cascade as ctl
+from rx90.model.controller.cascade import BUS_WIDTH, N_JOINTS
+
+#: The cascade's discrete blocks in their causal order (the tick order of
+#: :func:`rx90.model.closed_loop.build_closed_loop`); the torque feed-forward is optional.
+CASCADE_ORDER = (ctl.KIND_DRIVE_SENSE, ctl.KIND_RESOLVER, ctl.KIND_MICRO_INTERPOLATOR, ctl.KIND_POSITION_LOOP,
+                 ctl.KIND_FOLLOWING_ERROR, ctl.KIND_FEEDFORWARD, ctl.KIND_TORQUE_FEEDFORWARD,
+                 ctl.KIND_VELOCITY_LOOP, ctl.KIND_NOISE, ctl.KIND_AMPLIFIER, ctl.KIND_DRIVE_TORQUE)
+#: Slots of the block-index table the loop reads: the cascade in order, then the plant blocks.
+SLOT_ARM, SLOT_FRICTION, SLOT_SPRING = len(CASCADE_ORDER), len(CASCADE_ORDER) + 1, len(CASCADE_ORDER) + 2
+N_SLOTS = len(CASCADE_ORDER) + 3
+
+
+def discretise(t: np.ndarray, mass: np.ndarray, damping: np.ndarray, stiffness: np.ndarray, h: float) -> dict:
+    """Zero-order-hold discretisation of (5.7)-(5.10) over h [s] per segment [t_i, t_i+1].
+
+    The matrices are held at the mean of the segment's two linearisation points; A = [[0, I],
+    [-M^-1 K, -M^-1 C]], B = [[0], [M^-1]]; exp([[A, B], [0, 0]] h) = [[Phi, Gamma], [0, I]] exactly
+    (Van Loan). Returns ``Phi`` (n-1, 12, 12), ``Gamma`` (n-1, 12, 6) [per N·m] and, for the
+    recorded acceleration at a tick, ``accel_state`` = rows 6-11 of A (n-1, 6, 12) and
+    ``accel_input`` = M^-1 (n-1, 6, 6).
+    """
+    M = 0.5 * (mass[1:] + mass[:-1])
+    C = 0.5 * (damping[1:] + damping[:-1])
+    K = 0.5 * (stiffness[1:] + stiffness[:-1])
+    M_inv = np.linalg.inv(M)
+    n = M.shape[0]
+    aug = np.zeros((n, 18, 18))
+    aug[:, :6, 6:12] = np.eye(6)
+    aug[:, 6:12, :6] = -M_inv @ K
+    aug[:, 6:12, 6:12] = -M_inv @ C
+    aug[:, 6:12, 12:] = M_inv
+    E = scipy.linalg.expm(aug * float(h))
+    c = np.ascontiguousarray
+    return {"Phi": c(E[:, :12, :12]), "Gamma": c(E[:, :12, 12:]), "accel_state": c(aug[:, 6:12, :12]),
+            "accel_input": c(M_inv), "h": float(h)}
+
+
+def block_slots(loop) -> np.ndarray | None:
+    """Block indices of the cascade (in :data:`CASCADE_ORDER`, -1 for an absent torque feed-forward)
+    and of the arm, friction and spring; None when the tick order is not the standard cascade's."""
+    schedule = loop.schedule
+    order = [int(b) for b in schedule[SCHED_ORDER] if b >= 0]
+    kinds = [int(schedule[SCHED_KIND, b]) for b in order]
+    expected = [k for k in CASCADE_ORDER if k != ctl.KIND_TORQUE_FEEDFORWARD or k in kinds]
+    if kinds != expected:
+        return None
+    slots = np.full(N_SLOTS, -1, np.int64)
+    for b, kind in zip(order, kinds):
+        slots[CASCADE_ORDER.index(kind)] = b
+    for slot, kind in ((SLOT_ARM, KIND_ARM), (SLOT_FRICTION, KIND_FRICTION), (SLOT_SPRING, KIND_SPRING)):
+        found = np.flatnonzero(schedule[SCHED_KIND] == kind)
+        if found.size != 1:
+            return None
+        slots[slot] = int(found[0])
+    return slots
+
+
+def fast_path_reason(loop, substeps: int) -> str | None:
+    """Why the lean loop cannot run this closed loop (None: it can)."""
+    if int(substeps) != 1:
+        return "substeps > 1"
+    if not loop.controlled:
+        return "no controller"
+    if any(block.name == "transmission" for block in loop.blocks):
+        return "elastic joints"
+    if block_slots(loop) is None:
+        return "not the standard cascade"
+    return None
+
+
+@numba.njit(cache=True)
+def _hermite_torque(grid, torque, rate, i, t, out):
+    """T0^(N)(t) in grid interval i: cubic Hermite on the values and one-sided rates (thesis 5.3)."""
+    dt = grid[i + 1] - grid[i]
+    s = (t - grid[i]) / dt
+    if s < 0.0:
+        s = 0.0
+    elif s > 1.0:
+        s = 1.0
+    s2 = s * s
+    s3 = s2 * s
+    h00, h10, h01, h11 = 2.0 * s3 - 3.0 * s2 + 1.0, (s3 - 2.0 * s2 + s) * dt, -2.0 * s3 + 3.0 * s2, (s3 - s2) * dt
+    for a in range(N_JOINTS):
+        out[a] = h00 * torque[i, a] + h10 * rate[i, 1, a] + h01 * torque[i + 1, a] + h11 * rate[i + 1, 0, a]
+
+
+@numba.njit(cache=True)
+def _segment(grid, t, cursor):
+    """Index i with grid[i] <= t < grid[i+1] (clamped to [0, n-2]), searching from ``cursor``."""
+    n = grid.shape[0]
+    i = min(cursor, n - 2)
+    while i > 0 and t < grid[i]:
+        i -= 1
+    while i < n - 2 and t >= grid[i + 1]:
+        i += 1
+    return i
+
+
+@numba.njit(cache=True)
+def _spline_motion(coef, knot_start, knot_period, q_start, q_end, t, out):
+    """q0, qd0, qdd0 (rows of ``out``) of the nominal spline at t; held at rest outside."""
+    n_int = coef.shape[1]
+    k = int((t - knot_start) / knot_period) if t > knot_start else -1
+    if k < 0 or k >= n_int:
+        for j in range(N_JOINTS):
+            out[0, j] = q_start[j] if k < 0 else q_end[j]
+            out[1, j] = 0.0
+            out[2, j] = 0.0
+        return
+    x = t - (knot_start + k * knot_period)
+    for j in range(N_JOINTS):
+        c0, c1, c2, c3 = coef[0, k, j], coef[1, k, j], coef[2, k, j], coef[3, k, j]
+        out[0, j] = ((c0 * x + c1) * x + c2) * x + c3
+        out[1, j] = (3.0 * c0 * x + 2.0 * c1) * x + c2
+        out[2, j] = 6.0 * c0 * x + 2.0 * c1
+
+
+@numba.njit(cache=True)
+def discrete_loop(n_ticks, h, t_start, bus, ports, params, states, schedule, table, noise_table, record, record_rows,
+                  slots, grid, torque, torque_rate, coef, knot_start, knot_period, q_start, q_end, Phi, Gamma,
+                  accel_state, accel_input, extra_row, extra_t0, extra_dt, extra_values, k_first, k_stop, counters):
+    """The closed loop with the discretised LTV arm; returns (last sample, tripped joint or -1).
+
+    Ticks ``k_first`` .. the end from the state (bus, states: the arm's absolute q, qd, the friction
+    and controller states) at tick ``k_first``; with 0 <= ``k_stop`` < n_ticks - 1 it pauses before
+    tick ``k_stop`` and returns (k_stop, -2), the state then that at tick k_stop (as the engine's
+    loops, for :class:`rx90.model.ltv.perturbation.SharedStart`). Per tick k: arm outputs q =
+    q0 + dq, qd = qd0 + dqd; the controller blocks due at k (their kernels, rows fixed by ``slots``);
+    friction on qd with the bristle state relaxed over the last tick's displacement; records; then
+    x_(k+1) = Phi x_k + Gamma u_k (:func:`discretise`). ``counters[0]`` += ticks on which the
+    amplifier clipped its command.
+    """
+    b_ds, b_res, b_mi, b_pl, b_fe, b_ff, b_tff = slots[0], slots[1], slots[2], slots[3], slots[4], slots[5], slots[6]
+    b_vl, b_noise, b_amp, b_dt = slots[7], slots[8], slots[9], slots[10]
+    arm, fr, sp = slots[SLOT_ARM], slots[SLOT_FRICTION], slots[SLOT_SPRING]
+    io_ds, p_ds = ports[b_ds], params[b_ds]
+    io_res, p_res = ports[b_res], params[b_res]
+    io_mi, p_mi = ports[b_mi], params[b_mi]
+    io_pl, p_pl, x_pl = ports[b_pl], params[b_pl], states[b_pl]
+    io_fe, p_fe = ports[b_fe], params[b_fe]
+    io_ff, p_ff, x_ff = ports[b_ff], params[b_ff], states[b_ff]
+    has_tff = b_tff >= 0
+    b_tff_safe = b_tff if has_tff else b_ds
+    io_tff, p_tff = ports[b_tff_safe], params[b_tff_safe]
+    io_vl, p_vl, x_vl = ports[b_vl], params[b_vl], states[b_vl]
+    io_noise = ports[b_noise]
+    io_amp, p_amp, x_amp = ports[b_amp], params[b_amp], states[b_amp]
+    io_dt, p_dt = ports[b_dt], params[b_dt]
+    io_arm, io_fr, io_sp = ports[arm], ports[fr], ports[sp]
+    pf = params[fr]
+    fz = states[fr]
+    d_mi, d_pl, d_fe = schedule[SCHED_DIVIDER, b_mi], schedule[SCHED_DIVIDER, b_pl], schedule[SCHED_DIVIDER, b_fe]
+    d_ff, d_tff = schedule[SCHED_DIVIDER, b_ff], schedule[SCHED_DIVIDER, b_tff_safe]
+    mi_delay = int(p_mi[0, 0])
+    q = states[arm, 0]
+    v = states[arm, 1]
+    motion = np.zeros((3, N_JOINTS))
+    x = np.zeros(12)
+    x_new = np.zeros(12)
+    u = np.zeros(N_JOINTS)
+    t0_now = np.zeros(N_JOINTS)
+    t0_mid = np.zeros(N_JOINTS)
+    q_prev = np.zeros(N_JOINTS)
+    w = np.zeros(BUS_WIDTH)
+    g = np.zeros(BUS_WIDTH)
+    g_prev = np.zeros(BUS_WIDTH)
+    stribeck = np.zeros(BUS_WIDTH)
+    model_torque = np.zeros(BUS_WIDTH)
+    friction = np.zeros(N_JOINTS)
+    extra = np.zeros(N_JOINTS)
+    last = n_ticks - 1
+    t = t_start + k_first * h
+    _spline_motion(coef, knot_start, knot_period, q_start, q_end, t, motion)
+    for j in range(N_JOINTS):
+        x[j] = q[j] - motion[0, j]
+        x[6 + j] = v[j] - motion[1, j]
+    cursor = _segment(grid, t, 0)
+    for k in range(k_first, last + 1):
+        t = t_start + k * h
+        if k > k_first:
+            _spline_motion(coef, knot_start, knot_period, q_start, q_end, t, motion)
+        for j in range(N_JOINTS):
+            q_prev[j] = q[j]
+            q[j] = motion[0, j] + x[j]
+            v[j] = motion[1, j] + x[6 + j]
+            bus[io_arm[4], j] = q[j]
+            bus[io_arm[5], j] = v[j]
+        # friction levels at the tick's velocity; the bristle state relaxed over the last tick's displacement
+        model_velocities(pf, v, w)
+        for m in range(BUS_WIDTH):
+            g[m], stribeck[m] = asperity_level(pf, m, w[m])
+            if k > k_first:
+                displacement = 0.0
+                for j in range(N_JOINTS):
+                    displacement += pf[FR_CT + j, m] * (q[j] - q_prev[j])
+                presliding_relax(pf, m, fz[:, m], displacement, g_prev[m], g[m])
+            g_prev[m] = g[m]
+        if k == k_stop:
+            return k, -2
+        # controller: the cascade's kernels in causal order
+        for i in range(N_JOINTS):
+            phi = 0.0
+            phid = 0.0
+            for j in range(N_JOINTS):
+                phi += p_ds[i, j] * q[j]
+                phid += p_ds[i, j] * v[j]
+            bus[io_ds[2], i] = phi
+            bus[io_ds[3], i] = phid
+        ctl.resolver_kernel(bus, io_res, p_res)
+        if k % d_mi == 0:
+            ctl.micro_interpolator_kernel(bus, io_mi, table, k // d_mi - mi_delay)
+        if k % d_pl == 0:
+            ctl.position_loop_kernel(bus, io_pl, p_pl, x_pl)
+        tripped = -1
+        if k % d_fe == 0:
+            tripped = ctl.following_error_kernel(bus, io_fe, p_fe)
+        if k % d_ff == 0:
+            ctl.feedforward_kernel(bus, io_ff, p_ff, x_ff)
+        if has_tff and k % d_tff == 0:
+            ctl.torque_feedforward_kernel(bus, io_tff, p_tff, table, k // d_tff)
+        ctl.velocity_loop_kernel(bus, io_vl, p_vl, x_vl)
+        ctl.noise_kernel(bus, io_noise, noise_table, k)
+        ctl.amplifier_kernel(bus, io_amp, p_amp, x_amp)
+        for j in range(N_JOINTS):
+            command = bus[io_amp[0], j] + bus[io_amp[1], j] + bus[io_amp[2], j] + bus[io_amp[3], j]
+            if abs(command) > p_amp[ctl.AMP_IMAX, j]:
+                counters[0] += 1
+                break
+        for j in range(N_JOINTS):
+            total = 0.0
+            for i in range(N_JOINTS):
+                total += p_dt[i, j] * p_dt[DR_K, i] * bus[io_dt[0], i]
+            bus[io_dt[1], j] = total
+        for m in range(BUS_WIDTH):
+            model_torque[m], _ = model_friction(pf, m, w[m], fz[:, m], g[m], stribeck[m])
+            bus[io_fr[2], m] = fz[FZ_Z, m]
+        joint_torques(pf, model_torque, friction)
+        if extra_row >= 0:
+            extra = time_series_value(extra_t0, extra_dt, extra_values, t)
+            for j in range(N_JOINTS):
+                bus[extra_row, j] = extra[j]
+        # the input u (5.6) and the recorded acceleration qdd0 + A x + M0^-1 u at t
+        cursor = _segment(grid, t, cursor)
+        _hermite_torque(grid, torque, torque_rate, cursor, t, t0_now)
+        for j in range(N_JOINTS):
+            u[j] = bus[io_arm[0], j] + extra[j] - friction[j] - t0_now[j]
+            bus[io_fr[1], j] = friction[j]
+            bus[io_sp[1], j] = 0.0
+        for a in range(N_JOINTS):
+            total = motion[2, a]
+            for b in range(12):
+                total += accel_state[cursor, a, b] * x[b]
+            for b in range(N_JOINTS):
+                total += accel_input[cursor, a, b] * u[b]
+            bus[io_arm[6], a] = total
+        record_bus(bus, record, record_rows, k)
+        if tripped >= 0 or k == last:
+            return k, tripped
+        # x_(k+1) = Phi x_k + Gamma u_k, T0^(N) at the tick's midpoint
+        t_mid = t + 0.5 * h
+        seg = _segment(grid, t_mid, cursor)
+        _hermite_torque(grid, torque, torque_rate, seg, t_mid, t0_mid)
+        for j in range(N_JOINTS):
+            u[j] += t0_now[j] - t0_mid[j]
+        for a in range(12):
+            total = 0.0
+            for b in range(12):
+                total += Phi[seg, a, b] * x[b]
+            for b in range(N_JOINTS):
+                total += Gamma[seg, a, b] * u[b]
+            x_new[a] = total
+        for a in range(12):
+            x[a] = x_new[a]
+    return last, -1
