@@ -40,13 +40,16 @@ import numba
 import numpy as np
 import scipy.linalg
 
-from rx90.model.closed_loop.blocks import DR_K, FR_CT, FZ_Z, KIND_ARM, KIND_FRICTION, KIND_SPRING, SP_SCALARS
+from rx90.model.closed_loop.blocks import (
+    DR_K, FR_ACTIVE, FR_C0, FR_C1, FR_CT, FR_MODE, FR_VISC_KIND, FR_VISC_MAG, FR_VISC_SHAPE, FZ_Z, KIND_ARM,
+    KIND_FRICTION, KIND_SPRING)
 from rx90.model.closed_loop.hooks import time_series_value
 from rx90.model.closed_loop.kernels import (
     SCHED_DIVIDER, SCHED_KIND, SCHED_ORDER, asperity_level, joint_torques, model_friction, model_velocities,
     presliding_relax, record_bus)
 from rx90.model.controller import cascade as ctl
 from rx90.model.controller.cascade import BUS_WIDTH, N_JOINTS
+from rx90.model.friction.laws import viscous_law
 
 #: The cascade's discrete blocks in their causal order (the tick order of
 #: :func:`rx90.model.closed_loop.build_closed_loop`); the torque feed-forward is optional.
@@ -163,10 +166,93 @@ def _spline_motion(coef, knot_start, knot_period, q_start, q_end, t, out):
         out[2, j] = 6.0 * c0 * x + 2.0 * c1
 
 
+#: A friction model runs linearised about the nominal over a set-point interval where its nominal
+#: velocity keeps one sign and (LuGre) its bristles relax within this time [s], g / (c0 |w0|) (the
+#: lag term of :func:`sliding_table` is first order in it), and at a tick where the perturbation
+#: |w - w0| stays below :data:`SLIDING_PERTURBATION` |w0| (the dropped term, 1/2 T'' dw², is then
+#: about 1/200 of the kept slope term S dw for the power laws of 3.72); elsewhere the full law
+#: (pre-sliding, reversals, rest).
+SLIDING_RELAXATION_TIME = 2e-3
+SLIDING_PERTURBATION = 1e-2
+
+
+@numba.njit(cache=True)
+def sliding_friction(pf, m, w):
+    """Steady sliding torque of model m at velocity w != 0 and its slope dT/dw [N·m, N·m·s/rad].
+
+    sign(w) (g(w) + f(|w|)) (thesis 3.72: LuGre's bristles at rest on z_ss = sign g / c0, c0 z_ss =
+    sign g, and the switching law alike), slope f' + dg/d|w| (the Stribeck decay's is negative),
+    and the level g.
+    """
+    g, stribeck_term = asperity_level(pf, m, w)
+    speed = abs(w)
+    f_abs, f_slope = viscous_law(pf[FR_VISC_KIND, m], pf[FR_VISC_MAG, m], pf[FR_VISC_SHAPE, m], speed)
+    sign = 1.0 if w > 0.0 else -1.0
+    return sign * (g + f_abs), f_slope - stribeck_term / speed, g
+
+
+@numba.njit(cache=True)
+def sliding_table(pf, coef, knot_start, knot_period, n_knots, table, usable):
+    """The friction models linearised along the nominal motion at the set-point knots.
+
+    ``table`` (n_knots, 4, BUS_WIDTH) <- per knot and model: steady sliding torque T_f0, its time
+    rate S0 w0' (w0 = C qd0, w0' = C qdd0), the slope S0 and the bristle state z_ss = sign g / c0.
+    LuGre's T_f0 carries the bristles' lag behind z_ss while the level moves: with z = z_ss + e,
+    (3.70a) gives e = -(g / (c0 |w|)) dz_ss/dt to first order, so T = c0 z + c1 dz/dt + sign f =
+    sign (g + f) + (c1 - g / |w|) dz_ss/dt, dz_ss/dt = sign(w) (dg/dt) / c0;
+    ``usable`` (n_knots - 1, BUS_WIDTH) <- 1 where the model may run linearised over the interval
+    (LuGre or switching law, active, one sign of w0 and, LuGre, g / (c0 |w0|) <=
+    :data:`SLIDING_RELAXATION_TIME` at both knots), else 0.
+    """
+    motion = np.zeros((3, N_JOINTS))
+    w0 = np.zeros(BUS_WIDTH)
+    rate = np.zeros(BUS_WIDTH)
+    q_dummy = np.zeros(N_JOINTS)
+    for i in range(n_knots):
+        _spline_motion(coef, knot_start, knot_period, q_dummy, q_dummy, knot_start + i * knot_period, motion)
+        if i == n_knots - 1:  # the last knot: the spline's end (the motion helper holds beyond it)
+            _spline_end(coef, knot_period, motion)
+        model_velocities(pf, motion[1], w0)
+        model_velocities(pf, motion[2], rate)
+        for m in range(BUS_WIDTH):
+            mode = pf[FR_MODE, m]
+            ok = pf[FR_ACTIVE, m] != 0.0 and (mode == 1.0 or mode == 3.0) and w0[m] != 0.0
+            if ok:
+                torque, slope, g = sliding_friction(pf, m, w0[m])
+                if mode == 1.0:  # LuGre's bristle lag behind z_ss as g(w) moves (first order in dg/dt)
+                    speed = abs(w0[m])
+                    level_rate = -asperity_level(pf, m, w0[m])[1] / speed * (rate[m] if w0[m] > 0.0 else -rate[m])
+                    torque += level_rate * (pf[FR_C1, m] - g / speed) / pf[FR_C0, m] * (1.0 if w0[m] > 0.0 else -1.0)
+                table[i, 0, m] = torque
+                table[i, 1, m] = slope * rate[m]
+                table[i, 2, m] = slope
+                table[i, 3, m] = (g if w0[m] > 0.0 else -g) / pf[FR_C0, m] if mode == 1.0 else 0.0
+            else:
+                g = 0.0
+            fast = ok and (mode == 3.0 or g <= SLIDING_RELAXATION_TIME * pf[FR_C0, m] * abs(w0[m]))
+            if i < n_knots - 1:
+                usable[i, m] = 1 if fast else 0
+            if i > 0 and not (fast and table[i - 1, 0, m] * table[i, 0, m] > 0.0):
+                usable[i - 1, m] = 0
+
+
+@numba.njit(cache=True)
+def _spline_end(coef, knot_period, out):
+    """q0, qd0, qdd0 at the spline's last knot (the end of its last interval)."""
+    k = coef.shape[1] - 1
+    x = knot_period
+    for j in range(N_JOINTS):
+        c0, c1, c2, c3 = coef[0, k, j], coef[1, k, j], coef[2, k, j], coef[3, k, j]
+        out[0, j] = ((c0 * x + c1) * x + c2) * x + c3
+        out[1, j] = (3.0 * c0 * x + 2.0 * c1) * x + c2
+        out[2, j] = 6.0 * c0 * x + 2.0 * c1
+
+
 @numba.njit(cache=True)
 def discrete_loop(n_ticks, h, t_start, bus, ports, params, states, schedule, table, noise_table, record, record_rows,
                   slots, grid, torque, torque_rate, coef, knot_start, knot_period, q_start, q_end, Phi, Gamma,
-                  accel_state, accel_input, extra_row, extra_t0, extra_dt, extra_values, k_first, k_stop, counters):
+                  accel_state, accel_input, sliding, usable, extra_row, extra_t0, extra_dt, extra_values, k_first, k_stop,
+                  counters):
     """The closed loop with the discretised LTV arm; returns (last sample, tripped joint or -1).
 
     Ticks ``k_first`` .. the end from the state (bus, states: the arm's absolute q, qd, the friction
@@ -175,8 +261,13 @@ def discrete_loop(n_ticks, h, t_start, bus, ports, params, states, schedule, tab
     loops, for :class:`rx90.model.ltv.perturbation.SharedStart`). Per tick k: arm outputs q =
     q0 + dq, qd = qd0 + dqd; the controller blocks due at k (their kernels, rows fixed by ``slots``);
     friction on qd with the bristle state relaxed over the last tick's displacement; records; then
-    x_(k+1) = Phi x_k + Gamma u_k (:func:`discretise`). ``counters[0]`` += ticks on which the
-    amplifier clipped its command.
+    x_(k+1) = Phi x_k + Gamma u_k (:func:`discretise`). A friction model on a set-point interval
+    that ``usable`` (:func:`sliding_table`) marks, with |w - w0| <= :data:`SLIDING_PERTURBATION` |w0|,
+    takes T_f0 + S0 (w - w0) from the table ``sliding`` (T_f0 cubic Hermite, S0 and z_ss linear
+    between the knots) and its bristle state is left at rest; back on the full law it restarts
+    from z_ss(w) (in sliding the bristles sit there to e^(-c0 |displacement| / g)).
+    ``counters[0]`` += ticks on which the amplifier clipped its command, ``counters[1]`` += model
+    ticks on the full friction law.
     """
     b_ds, b_res, b_mi, b_pl, b_fe, b_ff, b_tff = slots[0], slots[1], slots[2], slots[3], slots[4], slots[5], slots[6]
     b_vl, b_noise, b_amp, b_dt = slots[7], slots[8], slots[9], slots[10]
@@ -213,6 +304,9 @@ def discrete_loop(n_ticks, h, t_start, bus, ports, params, states, schedule, tab
     g = np.zeros(BUS_WIDTH)
     g_prev = np.zeros(BUS_WIDTH)
     stribeck = np.zeros(BUS_WIDTH)
+    w0 = np.zeros(BUS_WIDTH)
+    on_table = np.zeros(BUS_WIDTH, np.bool_)
+    n_intervals = usable.shape[0]
     model_torque = np.zeros(BUS_WIDTH)
     friction = np.zeros(N_JOINTS)
     extra = np.zeros(N_JOINTS)
@@ -233,16 +327,37 @@ def discrete_loop(n_ticks, h, t_start, bus, ports, params, states, schedule, tab
             v[j] = motion[1, j] + x[6 + j]
             bus[io_arm[4], j] = q[j]
             bus[io_arm[5], j] = v[j]
-        # friction levels at the tick's velocity; the bristle state relaxed over the last tick's displacement
+        # friction: linearised about the nominal in sliding, else the full law on the bristle state
+        # relaxed over the last tick's displacement
         model_velocities(pf, v, w)
+        model_velocities(pf, motion[1], w0)
+        knot = int((t - knot_start) / knot_period) if t >= knot_start else -1
+        s_knot = (t - knot_start) / knot_period - knot
         for m in range(BUS_WIDTH):
+            linear = 0 <= knot < n_intervals and usable[knot, m] == 1 and abs(w[m] - w0[m]) <= SLIDING_PERTURBATION * abs(w0[m])
+            if linear:
+                s2 = s_knot * s_knot
+                s3 = s2 * s_knot
+                model_torque[m] = ((2.0 * s3 - 3.0 * s2 + 1.0) * sliding[knot, 0, m]
+                                   + (s3 - 2.0 * s2 + s_knot) * knot_period * sliding[knot, 1, m]
+                                   + (-2.0 * s3 + 3.0 * s2) * sliding[knot + 1, 0, m]
+                                   + (s3 - s2) * knot_period * sliding[knot + 1, 1, m]
+                                   + ((1.0 - s_knot) * sliding[knot, 2, m] + s_knot * sliding[knot + 1, 2, m]) * (w[m] - w0[m]))
+                fz[FZ_Z, m] = (1.0 - s_knot) * sliding[knot, 3, m] + s_knot * sliding[knot + 1, 3, m]
+                on_table[m] = True
+                continue
+            counters[1] += 1
             g[m], stribeck[m] = asperity_level(pf, m, w[m])
-            if k > k_first:
+            if on_table[m] and pf[FR_MODE, m] == 1.0:  # back from the table: the bristles on z_ss(w)
+                fz[FZ_Z, m] = (g[m] if w[m] > 0.0 else -g[m]) / pf[FR_C0, m]
+            elif k > k_first:
                 displacement = 0.0
                 for j in range(N_JOINTS):
                     displacement += pf[FR_CT + j, m] * (q[j] - q_prev[j])
                 presliding_relax(pf, m, fz[:, m], displacement, g_prev[m], g[m])
+            on_table[m] = False
             g_prev[m] = g[m]
+            model_torque[m], _ = model_friction(pf, m, w[m], fz[:, m], g[m], stribeck[m])
         if k == k_stop:
             return k, -2
         # controller: the cascade's kernels in causal order
@@ -280,7 +395,6 @@ def discrete_loop(n_ticks, h, t_start, bus, ports, params, states, schedule, tab
                 total += p_dt[i, j] * p_dt[DR_K, i] * bus[io_dt[0], i]
             bus[io_dt[1], j] = total
         for m in range(BUS_WIDTH):
-            model_torque[m], _ = model_friction(pf, m, w[m], fz[:, m], g[m], stribeck[m])
             bus[io_fr[2], m] = fz[FZ_Z, m]
         joint_torques(pf, model_torque, friction)
         if extra_row >= 0:

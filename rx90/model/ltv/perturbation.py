@@ -118,7 +118,8 @@ from rx90.model.closed_loop import FrictionChange, SimulationResult, TimeSeriesT
 from rx90.model.controller.cascade import BUS_WIDTH, KIND_MICRO_INTERPOLATOR, N_JOINTS
 from rx90.model.numerics.interpolation import hermite_weights
 from rx90.model.arm.robot import Robot
-from rx90.model.ltv.discrete import block_slots, discrete_loop, discretise, fast_path_reason
+from rx90.model.ltv.discrete import (
+    SLOT_FRICTION, block_slots, discrete_loop, discretise, fast_path_reason, sliding_table)
 
 #: Default number of linearisation points (thesis 5.4.2).
 DEFAULT_POINTS = 300
@@ -1286,11 +1287,16 @@ class LTVArm:
         self.path = "discrete" if reason is None else "ros2"
         if reason is None:
             d = self.model.discretisation(h)
-            counters = np.zeros(1, np.int64)
+            counters = np.zeros(2, np.int64)
             tables = self._tables
+            slots = block_slots(loop)
+            n_knots = tables[6].shape[1] + 1
+            sliding = np.zeros((n_knots, 4, BUS_WIDTH))
+            usable = np.zeros((n_knots - 1, BUS_WIDTH), np.int8)
+            sliding_table(loop.params[slots[SLOT_FRICTION]], *tables[6:9], n_knots, sliding, usable)
             fast = (int(n_ticks), float(h), float(t0), bus, loop.ports, loop.params, loop.states, loop.schedule, table,
-                    noise_table, record, record_rows, block_slots(loop), tables[0], tables[4], tables[5], *tables[6:11],
-                    d["Phi"], d["Gamma"], d["accel_state"], d["accel_input"], *extra_args)
+                    noise_table, record, record_rows, slots, tables[0], tables[4], tables[5], *tables[6:11], d["Phi"],
+                    d["Gamma"], d["accel_state"], d["accel_input"], sliding, usable, *extra_args)
 
             def integrate(k_first, k_stop):
                 return discrete_loop(*fast, k_first, k_stop, counters)
@@ -1311,6 +1317,7 @@ class LTVArm:
         last, joint = integrate(k_first, -1)
         if reason is None:
             self.saturated_ticks = int(counters[0])
+            self.full_friction_fraction = float(counters[1]) / max(BUS_WIDTH * (int(last) + 1 - k_first), 1)
         if joint >= 0:
             return int(last), {"joint": int(joint) + 1, "t": float(t0 + last * h)}
         return int(last), None
