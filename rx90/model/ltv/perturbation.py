@@ -1525,6 +1525,8 @@ def simulate_perturbation(*, robot: Robot, ltv: LTVModel, q_ref: np.ndarray, t_r
     result = LTVSimulationResult(**fields, ltv=ltv)
     del result.signals["spring_torque"]  # the spring is inside the LTV arm (T0^(N), K0), not a block of its own
     result.validity = validity(result)
+    result.validity.update(scheme=arm.path, saturated_ticks=arm.saturated_ticks,
+                           full_friction_fraction=getattr(arm, "full_friction_fraction", 1.0))
     if warn and (result.validity["perturbation_ratio"] > MAX_PERTURBATION_RATIO
                  or result.validity["second_order_ratio"] > MAX_SECOND_ORDER_RATIO):
         v = result.validity
