@@ -1,15 +1,22 @@
 """Perturbation method (thesis 5.3, 5.4.2) against the nonlinear closed loop, on the 12 s straight line.
 
-Prints (JSON), from one run: the preprocessing time (nominal inverse dynamics and linearisation
-at 300 points, :func:`rx90.model.ltv.perturbation.linearise_trajectory`) and, best of ``repeats`` interleaved
-runs so that machine load hits both alike, the simulation times of the nonlinear model
-(:func:`rx90.model.closed_loop.simulate`) and of the LTV model
-(:func:`rx90.model.ltv.perturbation.simulate_perturbation`, output equation and validity check included) with
-their ratio (target of issue 9: at least 10). A breakdown per 250 µs step says what dominates:
-the Pinocchio calls of the nonlinear arm (crba + 2 rnea, measured bare), the LTV loop (one numba
-call for all steps), within it the LTV arm terms (interpolation + LTV inverse dynamics, measured
-bare) and the engine's shared controller, friction and ROS2-stage kernels (the rest). Numba
-kernels are loaded (or compiled) by a warm-up run first, not timed.
+Issue 32 item 5 (``single``, run alone with ``--single``): one LTV run of the line against one
+nonlinear run (:func:`rx90.model.closed_loop.simulate`), best of ``repeats`` interleaved runs so
+that machine load hits all alike, in wall-clock and in CPU time (``time.process_time``: the
+machine is shared, CPU time is the steadier ratio). The LTV run is
+:func:`rx90.model.ltv.perturbation.simulate_perturbation` with output equation and validity
+check, on the default ``discrete`` loop (:mod:`rx90.model.ltv.discrete`: the arm's exact
+zero-order-hold discretisation per segment, the cascade's kernels in fixed order, friction
+linearised about the nominal in sliding) and on the former ``ros2`` loop (the engine's stages
+and dispatch). Ratios excluding and including the one-off preprocessing (linearisation at 300
+points and the discretisation), the peak and median path-error difference to the nonlinear run
+[µm], and where the discrete loop's time goes (its numba loop; within it the driver's recording
+of 15 signals at 4 kHz, measured bare; the rest outside the loop: driver set-up, output
+equation, validity).
+
+``--sweep BEFORE_CHECKOUT --params PARAMS`` times the demo's 180-row sweep (``make demo``'s
+``rx90 sweep`` of 4 seams x 9 speeds x 5 placements, 2 workers) with the code of another checkout
+(before) and of this one (after), interleaved.
 
 Issue 18 (one linearisation, many answers), in the same run:
 
@@ -47,7 +54,7 @@ the speed-scaled model and the evaluation (about 25 %); the band is the base run
 perturbation columns (about half an LTV step per column: the controller and
 the friction models of each column) and the path linearisation.
 
-Run: ``.venv/bin/python benchmarks/bench_ltv.py``.
+Run: ``.venv/bin/python benchmarks/bench_ltv.py [--single | --sweep BEFORE_CHECKOUT --params PARAMS]``.
 """
 
 from __future__ import annotations
@@ -55,6 +62,7 @@ from __future__ import annotations
 import rx90  # noqa: F401  first: its one-BLAS-thread default must act before numpy loads
 
 import json
+import subprocess
 import sys
 import tempfile
 import time
@@ -69,6 +77,7 @@ from rx90.model.seam import bands
 from rx90.model.ltv import perturbation as ltv
 from rx90.model.seam import speed
 from rx90.model.closed_loop import simulate
+from rx90.model.closed_loop.kernels import record_bus
 from rx90.model.arm.robot import load_robot
 from rx90.model.seam.geometry import seam_path
 from rx90.model.seam.run import check_rows, run_one, seam_path_error
@@ -81,37 +90,23 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 class _TimedArm(ltv.LTVArm):
-    """The LTV arm, recording the time of its numba loop."""
+    """The LTV arm, recording the wall and CPU time of its numba loop."""
 
-    loop_s = 0.0
+    loop_s = loop_cpu_s = 0.0
 
     def run(self, loop, *args):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         out = super().run(loop, *args)
-        self.loop_s = time.perf_counter() - start
+        self.loop_s, self.loop_cpu_s = time.perf_counter() - start, time.process_time() - cpu
         return out
 
 
 @numba.njit(cache=False)
-def _arm_terms(n_steps, h, grid, mass, damping, stiffness, torque, torque_rate, coef, knot_start, knot_period,
-               q_start, q_end, rotor, q):
-    """Per step what the LTV loop adds to the engine: one interpolation and two LTV inverse dynamics."""
-    matrices = np.zeros((3, 6, 6))
-    vectors = np.zeros((4, 6))
-    tau = np.zeros(6)
-    zero = np.zeros(6)
-    total = 0.0
-    cursor = 0
-    for k in range(n_steps):
-        t = knot_start + k * h
-        cursor = ltv._locate(grid, t, cursor)
-        ltv.ltv_interpolate(grid, mass, damping, stiffness, torque, torque_rate, coef, knot_start, knot_period,
-                            q_start, q_end, cursor, t, matrices, vectors)
-        ltv.ltv_inverse_dynamics(matrices, vectors, q[k], q[k], zero, rotor, tau)
-        total += tau[0]
-        ltv.ltv_inverse_dynamics(matrices, vectors, q[k], q[k], q[k], rotor, tau)
-        total += tau[1]
-    return total
+def _record_only(n_ticks, bus, record, record_rows):
+    """The driver's recording of the bus rows at every tick, bare (what every closed-loop run pays)."""
+    for k in range(n_ticks):
+        bus[0, 0] = k
+        record_bus(bus, record, record_rows, k)
 
 
 def _pinocchio_per_step(robot, q: np.ndarray, qd: np.ndarray) -> float:
@@ -126,66 +121,99 @@ def _pinocchio_per_step(robot, q: np.ndarray, qd: np.ndarray) -> float:
     return (time.perf_counter() - start) / q.shape[0]
 
 
-def main(repeats: int = 5, points: int = ltv.DEFAULT_POINTS) -> dict:
+def _timed(call):
+    start, cpu = time.perf_counter(), time.process_time()
+    out = call()
+    return out, time.perf_counter() - start, time.process_time() - cpu
+
+
+def single(repeats: int = 5, points: int = ltv.DEFAULT_POINTS) -> dict:
+    """Issue 32 item 5: one LTV run of the line against one nonlinear run (see the module docstring)."""
     robot = load_robot(ROOT / "configs" / "robots" / "rx90b.yaml")
     seam = load_seam_config(ROOT / "configs" / "seams" / "line.yaml")
     sp = seam_path(seam)
     q_ref, qd_ref = joint_path(robot, seam, sp)
     t_ref = sp.path.t
-    start = time.perf_counter()
-    model = ltv.linearise_trajectory(robot, t_ref=t_ref, q_ref=q_ref, qd_ref=qd_ref, n_points=points)
-    preprocess_s = time.perf_counter() - start
+    reference = {"q_ref": q_ref, "t_ref": t_ref, "qd_ref": qd_ref}
+    h = robot.controller_settings().velocity_period
+    one_off = []
+    for _ in range(2):
+        model, wall_lin, cpu_lin = _timed(lambda: ltv.linearise_trajectory(robot, **reference, n_points=points))
+        _, wall_dis, cpu_dis = _timed(lambda: model.discretisation(h))
+        one_off.append((wall_lin + wall_dis, cpu_lin + cpu_dis, wall_dis))
+    one_off_wall, one_off_cpu, discretise_wall = (min(x) for x in zip(*one_off))
 
-    start = time.perf_counter()  # warm-up: load or compile the kernels of both engines
-    simulate(robot=robot, q_ref=q_ref[:50], t_ref=t_ref[:50], qd_ref=qd_ref[:50])
-    simulate(robot=robot, q_ref=q_ref[:50], t_ref=t_ref[:50], qd_ref=qd_ref[:50], arm=model.arm())
+    start = time.perf_counter()  # warm-up: load or compile the kernels of both engines and both LTV loops
+    short = {k: v[:50] for k, v in reference.items()}
+    simulate(robot=robot, **short)
+    simulate(robot=robot, **short, arm=model.arm())
+    simulate(robot=robot, **short, arm=model.arm(scheme="ros2"))
     model.tip_output(t_ref[:2], q_ref[:2])
     warm_up_s = time.perf_counter() - start
 
-    nonlinear_times, ltv_times, loop_times = [], [], []
-    arm = _TimedArm(model)
+    times = {"nonlinear": [], "discrete": [], "ros2": [], "loop": []}
     for _ in range(repeats):
-        start = time.perf_counter()
-        nonlinear = simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref)
-        nonlinear_times.append(time.perf_counter() - start)
-        start = time.perf_counter()
-        result = ltv.simulate_perturbation(robot=robot, ltv=model, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref)
-        ltv_times.append(time.perf_counter() - start)
-        simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, arm=arm)
-        loop_times.append(arm.loop_s)
+        nonlinear, wall, cpu = _timed(lambda: simulate(robot=robot, **reference))
+        times["nonlinear"].append((wall, cpu))
+        arm = _TimedArm(model)
+        result, wall, cpu = _timed(lambda: ltv.simulate_perturbation(robot=robot, ltv=model, **reference, arm=arm))
+        times["discrete"].append((wall, cpu))
+        times["loop"].append((arm.loop_s, arm.loop_cpu_s))
+        ros2, wall, cpu = _timed(lambda: ltv.simulate_perturbation(robot=robot, ltv=model, **reference,
+                                                                   arm=model.arm(scheme="ros2")))
+        times["ros2"].append((wall, cpu))
+    best = {k: tuple(min(x) for x in zip(*v)) for k, v in times.items()}
     n_steps = nonlinear.t.size - 1
-    fine_q = model.nominal.motion(t_ref[0] + np.arange(n_steps) * 2.5e-4, 0)[0]
-    tables = arm._tables
-    _arm_terms(10, 2.5e-4, *tables, fine_q)
-    start = time.perf_counter()
-    _arm_terms(n_steps, 2.5e-4, *tables, fine_q)
-    arm_terms_s = time.perf_counter() - start
-    pinocchio_s = _pinocchio_per_step(robot, fine_q[::4], fine_q[::4] * 0.0 + qd_ref[0])
-    t_nonlinear, t_ltv, t_loop = min(nonlinear_times), min(ltv_times), min(loop_times)
+    bus = np.zeros((40, 7))
+    rows = np.arange(15, dtype=np.int64)
+    _record_only(10, bus, np.zeros((15, 10, 7)), rows)  # compile
+    record = np.zeros((15, n_steps + 1, 7))
+    _, record_s, _ = _timed(lambda: _record_only(n_steps + 1, bus, record, rows))
+    fine_q = model.nominal.motion(t_ref[0] + np.arange(0, n_steps, 4) * h, 0)[0]
+    pinocchio_s = _pinocchio_per_step(robot, fine_q, fine_q * 0.0 + qd_ref[0])
     accuracy = compare_with_nonlinear(robot, sp, result, nonlinear)
-    summary = {
+    accuracy_ros2 = compare_with_nonlinear(robot, sp, ros2, nonlinear)
+    (nl_wall, nl_cpu), (lt_wall, lt_cpu), (r2_wall, r2_cpu) = best["nonlinear"], best["discrete"], best["ros2"]
+    return {
         "experiment": "configs/seams/line.yaml (thesis 5.4 straight line, 100 mm/s, 12 s), LuGre, quantisation on",
-        "points": model.n_points,
-        "steps": n_steps,
-        "preprocess_s": preprocess_s,
-        "nonlinear_simulate_s": t_nonlinear,
-        "ltv_simulate_s": t_ltv,
-        "ratio_nonlinear_to_ltv": t_nonlinear / t_ltv,
+        "points": model.n_points, "segments": model.n_points - 1, "steps": n_steps, "repeats": repeats,
+        "one_off_s (linearisation at the points + ZOH discretisation; wall, cpu)": [one_off_wall, one_off_cpu],
+        "discretisation_s (wall)": discretise_wall,
+        "nonlinear_simulate_s (wall, cpu)": [nl_wall, nl_cpu],
+        "ltv_discrete_simulate_s (wall, cpu)": [lt_wall, lt_cpu],
+        "ltv_ros2_simulate_s (wall, cpu)": [r2_wall, r2_cpu],
+        "ratio_nonlinear_to_ltv_excluding_one_off (wall, cpu)": [nl_wall / lt_wall, nl_cpu / lt_cpu],
+        "ratio_nonlinear_to_ltv_including_one_off (wall, cpu)": [nl_wall / (lt_wall + one_off_wall),
+                                                                 nl_cpu / (lt_cpu + one_off_cpu)],
+        "ratio_nonlinear_to_ltv_ros2_loop (wall, cpu)": [nl_wall / r2_wall, nl_cpu / r2_cpu],
         "target_ratio": 10.0,
-        "per_step_us": {
-            "nonlinear_total": 1e6 * t_nonlinear / n_steps,
+        "per_step_us (wall)": {
+            "nonlinear_total": 1e6 * nl_wall / n_steps,
             "nonlinear_pinocchio_crba_2rnea_bare": 1e6 * pinocchio_s,
-            "ltv_total": 1e6 * t_ltv / n_steps,
-            "ltv_loop": 1e6 * t_loop / n_steps,
-            "ltv_arm_terms_bare": 1e6 * arm_terms_s / n_steps,
-            "engine_kernels_controller_friction_ros2 (ltv_loop - arm terms)": 1e6 * (t_loop - arm_terms_s) / n_steps,
+            "ltv_ros2_total": 1e6 * r2_wall / n_steps,
+            "ltv_discrete_total": 1e6 * lt_wall / n_steps,
+            "ltv_discrete_loop": 1e6 * best["loop"][0] / n_steps,
+            "driver_recording_15_signals_bare (inside both loops)": 1e6 * record_s / n_steps,
         },
-        "ltv_outside_loop_s (setup, micro-interpolation, output equation, validity)": t_ltv - t_loop,
+        "ltv_discrete_outside_loop_s (driver set-up, micro-interpolation, friction table, output equation, validity)":
+            lt_wall - best["loop"][0],
         "warm_up_s (kernel load or compile, not timed above)": warm_up_s,
         "path_error_difference_max_um": accuracy["path_error_difference_max_um"],
         "path_error_difference_median_um": accuracy["path_error_difference_median_um"],
         "torque_difference_p95_percent_of_max": accuracy["torque_difference_p95_percent_of_max"],
+        "ros2_loop_path_error_difference_max_um": accuracy_ros2["path_error_difference_max_um"],
+        "validity": result.validity,
     }
+
+
+def main(repeats: int = 5, points: int = ltv.DEFAULT_POINTS) -> dict:
+    summary = single(repeats, points)
+    robot = load_robot(ROOT / "configs" / "robots" / "rx90b.yaml")
+    seam = load_seam_config(ROOT / "configs" / "seams" / "line.yaml")
+    sp = seam_path(seam)
+    q_ref, qd_ref = joint_path(robot, seam, sp)
+    t_ref = sp.path.t
+
     def nonlinear_once() -> float:
         start = time.perf_counter()
         simulate(robot=robot, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref)
@@ -196,6 +224,30 @@ def main(repeats: int = 5, points: int = ltv.DEFAULT_POINTS) -> dict:
     summary["max_speed"] = max_speed(robot)
     print(json.dumps(summary, indent=2))
     return summary
+
+
+def demo_sweep(before: Path, params: Path, repeats: int = 1) -> dict:
+    """Wall time of the demo's 180-row ``rx90 sweep`` on 2 workers with another checkout's code and this one's."""
+    seams = ",".join(f"configs/seams/{s}.yaml" for s in ("line", "corner_follow", "corner_follow_g2", "corner_fixed"))
+    out = {"before": [], "after": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(repeats):
+            for name, checkout in (("before", Path(before)), ("after", ROOT)):
+                command = [sys.executable, "-m", "rx90", "sweep", "--seams", seams, "--speeds", "100:500:50",
+                           "--placements", "configs/cells/cell.yaml", "--robot", "configs/robots/rx90b.yaml",
+                           "--params", str(params), "--workers", "2", "--out", str(Path(tmp) / name), "--force",
+                           "--json"]
+                start = time.perf_counter()
+                done = subprocess.run(command, cwd=checkout, capture_output=True, text=True)
+                wall = time.perf_counter() - start
+                if done.returncode != 0:
+                    raise SystemExit(f"{name}: rx90 sweep failed: {done.stderr.strip().splitlines()[-1:]}")
+                summary = json.loads(done.stdout)
+                out[name].append({"wall_s": wall, "elapsed_s": summary.get("elapsed_s"), "rows": summary.get("rows"),
+                                  "counts": summary.get("counts")})
+    best = {k: min(r["wall_s"] for r in v) for k, v in out.items()}
+    return {"runs": out, "before_s": best["before"], "after_s": best["after"], "ratio": best["before"] / best["after"],
+            "before_checkout": str(before), "params": str(params)}
 
 
 SWEEP_MM_S = tuple(100.0 + 50.0 * k for k in range(10))
@@ -349,4 +401,12 @@ def max_speed(robot, tolerance: float = speed.DEFAULT_SPEED_TOLERANCE, step: flo
 
 
 if __name__ == "__main__":
-    main()
+    arguments = sys.argv[1:]
+    if "--sweep" in arguments:
+        i = arguments.index("--sweep")
+        params = Path(arguments[arguments.index("--params") + 1])
+        print(json.dumps(demo_sweep(Path(arguments[i + 1]), params), indent=2))
+    elif "--single" in arguments:
+        print(json.dumps(single(), indent=2))
+    else:
+        main()
