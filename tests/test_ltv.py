@@ -420,6 +420,163 @@ def test_the_ltv_arm_runs_with_elastic_transmissions(rx90b, line, line_model):
     assert compare_with_nonlinear(rx90b, sp, result, nonlinear)["path_error_difference_max_um"] < 1.0
 
 
+# -------------------------------------------------------------------------------- the discrete loop (issue 32)
+
+
+def _rk4_response(A, B, u, h, steps=2000):
+    """x(h) of x' = A x + B u from x(0) = 0 for each column of u, by classical RK4 in ``steps`` steps."""
+    x = np.zeros((A.shape[0], u.shape[1]))
+    dt = h / steps
+    f = lambda y: A @ y + B @ u  # noqa: E731
+    for _ in range(steps):
+        k1 = f(x)
+        k2 = f(x + 0.5 * dt * k1)
+        k3 = f(x + 0.5 * dt * k2)
+        k4 = f(x + dt * k3)
+        x = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+def test_the_zero_order_hold_is_the_exact_solution_over_the_control_period(line_model):
+    """Phi, Gamma of (5.7)-(5.10) over h against a fine RK4 of the held system, and Gamma = A^-1 (Phi - I) B."""
+    from rx90.model.ltv.discrete import discretise
+
+    h = 2.5e-4
+    d = discretise(line_model.t, line_model.mass, line_model.damping, line_model.stiffness, h)
+    assert d["Phi"].shape == (line_model.n_points - 1, 12, 12) and d["Gamma"].shape == (line_model.n_points - 1, 12, 6)
+    for i in (0, line_model.n_points // 2, line_model.n_points - 2):
+        M = 0.5 * (line_model.mass[i] + line_model.mass[i + 1])
+        C = 0.5 * (line_model.damping[i] + line_model.damping[i + 1])
+        K = 0.5 * (line_model.stiffness[i] + line_model.stiffness[i + 1])
+        A = np.block([[np.zeros((6, 6)), np.eye(6)], [-np.linalg.solve(M, K), -np.linalg.solve(M, C)]])
+        B = np.vstack([np.zeros((6, 6)), np.linalg.inv(M)])
+        # free response: the columns of Phi; forced response to unit torques: the columns of Gamma
+        free = np.eye(12)
+        x = free.copy()
+        dt = h / 2000
+        for _ in range(2000):
+            k1 = A @ x
+            k2 = A @ (x + 0.5 * dt * k1)
+            k3 = A @ (x + 0.5 * dt * k2)
+            k4 = A @ (x + dt * k3)
+            x = x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+        assert np.allclose(d["Phi"][i], x, rtol=1e-9, atol=1e-12)
+        forced = _rk4_response(A, B, np.eye(6), h)
+        assert np.allclose(d["Gamma"][i], forced, rtol=1e-8, atol=1e-9 * np.abs(forced).max())
+        assert np.allclose(A @ d["Gamma"][i], (d["Phi"][i] - np.eye(12)) @ B, rtol=1e-8,
+                           atol=1e-10 * np.abs(B).max())
+        assert np.allclose(d["accel_state"][i], A[6:], rtol=1e-12) and np.allclose(d["accel_input"][i], B[6:])
+
+
+def test_the_linearised_sliding_friction_is_the_law_to_first_order(rx90b, line, line_model):
+    """The table's slope is the steady sliding law's derivative (central differences), its torque the law's,
+    and LuGre's lag term the bristle lag of (3.70a) integrated along a ramp."""
+    from rx90.model.closed_loop import build_closed_loop
+    from rx90.model.closed_loop.blocks import FR_C0, FR_C1
+    from rx90.model.closed_loop.kernels import asperity_level, friction_state, model_friction, presliding_relax
+    from rx90.model.ltv.discrete import sliding_friction, sliding_table
+
+    loop = build_closed_loop(rx90b, settings=rx90b.controller_settings(), presliding="lugre", q0=line[2][0],
+                             qd0=np.zeros(6))
+    pf = loop.params[loop.block_index("friction")]
+    for m in range(7):
+        for w in (0.02, 0.1, -0.3):
+            torque, slope, g = sliding_friction(pf, m, w)
+            z_ss = np.sign(w) * g / pf[FR_C0, m]
+            state = friction_state(z_ss)
+            g_law, term = asperity_level(pf, m, w)
+            assert np.isclose(g, g_law, rtol=1e-14)
+            law, _ = model_friction(pf, m, w, state, g_law, term)  # bristles at rest on z_ss: dz/dt = 0
+            assert np.isclose(torque, law, rtol=1e-12, atol=1e-12)
+            eps = 1e-6 * abs(w)
+            numeric = (sliding_friction(pf, m, w + eps)[0] - sliding_friction(pf, m, w - eps)[0]) / (2 * eps)
+            assert np.isclose(slope, numeric, rtol=1e-5, atol=1e-9)
+    # the lag: LuGre along a slow ramp w(t) = w0 + a t relaxed tick by tick vs the table's first-order torque
+    m, w0, a, h = 0, 0.05, 0.5, 2.5e-5
+    state = friction_state(np.sign(w0) * asperity_level(pf, m, w0)[0] / pf[FR_C0, m])
+    g_prev = asperity_level(pf, m, w0)[0]
+    for k in range(1, 4001):  # 0.1 s: many relaxation times g / (c0 w)
+        w = w0 + a * k * h
+        g, term = asperity_level(pf, m, w)
+        presliding_relax(pf, m, state, (w - 0.5 * a * h) * h, g_prev, g)
+        g_prev = g
+    law, _ = model_friction(pf, m, w, state, g, term)
+    steady, _, _ = sliding_friction(pf, m, w)
+    level_rate = -term / w * a
+    lag = level_rate * (pf[FR_C1, m] - g / w) / pf[FR_C0, m]
+    assert abs(law - steady) > 10 * abs(law - steady - lag)  # the lag term takes most of the difference
+    # the table at the knots: usable only where the bristles relax within SLIDING_RELAXATION_TIME, one sign
+    nominal = line_model.nominal
+    n_knots = nominal.coefficients.shape[1] + 1
+    table = np.zeros((n_knots, 4, 7))
+    usable = np.zeros((n_knots - 1, 7), np.int8)
+    sliding_table(pf, nominal.coefficients, nominal.start, nominal.period, n_knots, table, usable)
+    w_knots = nominal.motion(nominal.t_ref, 1)[1] @ pf[13:19]  # rows FR_CT..: C^T
+    assert not usable[:200].any()  # the seam's rest before the motion: the full law
+    assert usable.any(axis=0)[:4].all()
+    both = usable.astype(bool)
+    assert np.all(w_knots[:-1][both] * w_knots[1:][both] > 0)
+
+
+def test_the_discrete_loop_is_within_1_um_of_the_nonlinear_model_and_flags_its_path(rx90b, line, line_runs):
+    """One LTV run of the line on the discrete loop: within 1 µm (peak) of the nonlinear run (issue 32)."""
+    result, nonlinear = line_runs
+    assert result.validity["scheme"] == "discrete" and result.validity["saturated_ticks"] == 0
+    assert 0.0 < result.validity["full_friction_fraction"] < 0.5  # sliding on the table, rest and reversals on the law
+    d = _differences(rx90b, line, line_runs)
+    assert d["path_error_difference_max_um"] < 1.0
+    assert d["path_error_difference_median_um"] < 0.2
+    assert np.abs(result.q - nonlinear.q).max() < 5e-6
+
+
+def test_the_discrete_loop_runs_the_cascade_s_own_kernels(rx90b, line, line_model):
+    """Replaying the recorded arm outputs through the engine's generic controller dispatch gives the
+    discrete loop's controller signals bit for bit (its kernels in fixed order are the cascade's)."""
+    from rx90.model.closed_loop.kernels import controller_tick
+
+    class Capturing(ltv.LTVArm):
+        def run(self, loop, bus, *args):
+            self.start = (loop, loop.params.copy(), loop.states.copy(), bus.copy(), args)
+            return super().run(loop, bus, *args)
+
+    _, sp, q_ref, qd_ref = line
+    arm = Capturing(line_model)
+    result = ltv.simulate_perturbation(robot=rx90b, ltv=line_model, q_ref=q_ref, t_ref=sp.path.t, qd_ref=qd_ref,
+                                       arm=arm, duration=3.0)
+    assert result.validity["scheme"] == "discrete"
+    loop, params, states, bus, args = arm.start
+    table, noise_table = args[6], args[7]
+    rows = {name: loop.row(signal) for name, signal in (("motor_torque", "drive_torque.motor_torque"),
+                                                          ("current", "amplifier.current"),
+                                                          ("velocity_command", "position_loop.velocity_command"))}
+    q_row, qd_row = loop.row("arm.q"), loop.row("arm.qd")
+    for k in range(result.t.size):
+        bus[q_row, :6] = result.q[k]
+        bus[qd_row, :6] = result.qd[k]
+        assert controller_tick(k, loop.schedule, bus, loop.ports, params, states, table, noise_table) < 0
+        for name, row in rows.items():
+            assert np.array_equal(bus[row, :6], result.signals[name][k]), (name, k)
+
+
+def test_the_discrete_loop_counts_saturation_and_falls_back_where_it_cannot_run(rx90b, line, line_model):
+    _, sp, q_ref, qd_ref = line
+    kwargs = {"q_ref": q_ref, "t_ref": sp.path.t, "qd_ref": qd_ref, "duration": 1.6, "warn": False}
+    base = ltv.simulate_perturbation(robot=rx90b, ltv=line_model, **kwargs)
+    limit = 0.5 * np.abs(base.signals["current"]).max(axis=0) + 1e-3
+    clipped = ltv.simulate_perturbation(robot=rx90b, ltv=line_model, controller={"max_current": limit}, **kwargs)
+    assert clipped.validity["scheme"] == "discrete" and clipped.validity["saturated_ticks"] > 0
+    lsb = np.asarray(rx90b.controller_settings().current_lsb, float)  # the DAC rounds after the clip
+    assert np.all(np.abs(clipped.signals["current_command"]) <= limit + 0.5 * lsb + 1e-12)
+    substeps = ltv.simulate_perturbation(robot=rx90b, ltv=line_model, substeps=2, **kwargs)
+    assert substeps.validity["scheme"] == "ros2" and substeps.validity["saturated_ticks"] == -1
+    asked = ltv.simulate_perturbation(robot=rx90b, ltv=line_model, arm=line_model.arm(scheme="ros2"), **kwargs)
+    assert asked.validity["scheme"] == "ros2"
+    # both loops integrate the same closed loop: the discrete one's exact hold against ROS2's second order
+    assert np.abs(asked.q - base.q).max() < 2e-6
+    with pytest.raises(Rx90Error, match="scheme"):
+        line_model.arm(scheme="euler")
+
+
 # -------------------------------------------------------------------------------- speed-scaled (issue 18)
 
 
