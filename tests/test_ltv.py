@@ -264,8 +264,11 @@ def test_the_ltv_arm_refuses_what_it_cannot_run(rx90b, line, line_model):
 
 def test_the_cached_loop_is_keyed_on_the_engine_sources():
     """numba checks only ltv.py's stamp; the engine digest in the loop's closure keys its cache."""
-    cells = [c.cell_contents for c in ltv._ltv_loop.py_func.__closure__]
-    assert ltv._kernel_sources_digest() in cells
+    from rx90.model.ltv import discrete
+
+    for kernel in (ltv._ltv_loop, discrete.discrete_loop, discrete.sliding_table):
+        cells = [c.cell_contents for c in kernel.py_func.__closure__]
+        assert ltv._kernel_sources_digest() in cells
 
 
 # -------------------------------------------------------------------------------- the ltv/2 file

@@ -24,10 +24,13 @@ module runs the same closed loop in one lean numba loop:
   which the amplifier clips are counted (``saturated_ticks``: the run then left the linear
   range of the controller, as a validity flag beside :func:`rx90.model.ltv.perturbation.validity`).
 * Friction: the only nonlinearity of the plant, per friction model (thesis 3.49-3.52, pre-sliding
-  3.70): the engine's laws (asperity level, model torque, pre-sliding relaxation) on the actual
-  velocity qd0 + dqd and bristle state, once per tick; the bristle state relaxes over each
-  tick's own displacement between the levels at both ends (exponential time differencing,
-  :func:`rx90.model.friction.laws.lugre_relax`).
+  3.70). In steady sliding about the nominal (:func:`sliding_table`): T_f0 + S0 (w - w0), the
+  sliding law and its slope along the nominal velocity w0 = C qd0 tabulated at the set-points,
+  with LuGre's first-order bristle lag. Elsewhere (rest, reversals, pre-sliding, a perturbation
+  beyond :data:`SLIDING_PERTURBATION` |w0|) the engine's laws (asperity level, model torque,
+  pre-sliding relaxation) on the actual velocity qd0 + dqd and bristle state, once per tick; the
+  bristle state relaxes over each tick's own displacement between the levels at both ends
+  (exponential time differencing, :func:`rx90.model.friction.laws.lugre_relax`).
 
 Conditions of this path (:func:`fast_path_reason` says which one fails; the run then takes
 :class:`~rx90.model.ltv.perturbation.LTVArm`'s loop): one integrator step per tick, rigid joints,
@@ -191,49 +194,54 @@ def sliding_friction(pf, m, w):
     return sign * (g + f_abs), f_slope - stribeck_term / speed, g
 
 
-@numba.njit(cache=True)
-def sliding_table(pf, coef, knot_start, knot_period, n_knots, table, usable):
-    """The friction models linearised along the nominal motion at the set-point knots.
+def _make_sliding_table(engine_digest: int):
+    @numba.njit(cache=True)
+    def sliding_table(pf, coef, knot_start, knot_period, n_knots, table, usable):
+        """The friction models linearised along the nominal motion at the set-point knots.
 
-    ``table`` (n_knots, 4, BUS_WIDTH) <- per knot and model: steady sliding torque T_f0, its time
-    rate S0 w0' (w0 = C qd0, w0' = C qdd0), the slope S0 and the bristle state z_ss = sign g / c0.
-    LuGre's T_f0 carries the bristles' lag behind z_ss while the level moves: with z = z_ss + e,
-    (3.70a) gives e = -(g / (c0 |w|)) dz_ss/dt to first order, so T = c0 z + c1 dz/dt + sign f =
-    sign (g + f) + (c1 - g / |w|) dz_ss/dt, dz_ss/dt = sign(w) (dg/dt) / c0;
-    ``usable`` (n_knots - 1, BUS_WIDTH) <- 1 where the model may run linearised over the interval
-    (LuGre or switching law, active, one sign of w0 and, LuGre, g / (c0 |w0|) <=
-    :data:`SLIDING_RELAXATION_TIME` at both knots), else 0.
-    """
-    motion = np.zeros((3, N_JOINTS))
-    w0 = np.zeros(BUS_WIDTH)
-    rate = np.zeros(BUS_WIDTH)
-    q_dummy = np.zeros(N_JOINTS)
-    for i in range(n_knots):
-        _spline_motion(coef, knot_start, knot_period, q_dummy, q_dummy, knot_start + i * knot_period, motion)
-        if i == n_knots - 1:  # the last knot: the spline's end (the motion helper holds beyond it)
-            _spline_end(coef, knot_period, motion)
-        model_velocities(pf, motion[1], w0)
-        model_velocities(pf, motion[2], rate)
-        for m in range(BUS_WIDTH):
-            mode = pf[FR_MODE, m]
-            ok = pf[FR_ACTIVE, m] != 0.0 and (mode == 1.0 or mode == 3.0) and w0[m] != 0.0
-            if ok:
-                torque, slope, g = sliding_friction(pf, m, w0[m])
-                if mode == 1.0:  # LuGre's bristle lag behind z_ss as g(w) moves (first order in dg/dt)
-                    speed = abs(w0[m])
-                    level_rate = -asperity_level(pf, m, w0[m])[1] / speed * (rate[m] if w0[m] > 0.0 else -rate[m])
-                    torque += level_rate * (pf[FR_C1, m] - g / speed) / pf[FR_C0, m] * (1.0 if w0[m] > 0.0 else -1.0)
-                table[i, 0, m] = torque
-                table[i, 1, m] = slope * rate[m]
-                table[i, 2, m] = slope
-                table[i, 3, m] = (g if w0[m] > 0.0 else -g) / pf[FR_C0, m] if mode == 1.0 else 0.0
-            else:
-                g = 0.0
-            fast = ok and (mode == 3.0 or g <= SLIDING_RELAXATION_TIME * pf[FR_C0, m] * abs(w0[m]))
-            if i < n_knots - 1:
-                usable[i, m] = 1 if fast else 0
-            if i > 0 and not (fast and table[i - 1, 0, m] * table[i, 0, m] > 0.0):
-                usable[i - 1, m] = 0
+        ``table`` (n_knots, 4, BUS_WIDTH) <- per knot and model: steady sliding torque T_f0, its time
+        rate S0 w0' (w0 = C qd0, w0' = C qdd0), the slope S0 and the bristle state z_ss = sign g / c0.
+        LuGre's T_f0 carries the bristles' lag behind z_ss while the level moves: with z = z_ss + e,
+        (3.70a) gives e = -(g / (c0 |w|)) dz_ss/dt to first order, so T = c0 z + c1 dz/dt + sign f =
+        sign (g + f) + (c1 - g / |w|) dz_ss/dt, dz_ss/dt = sign(w) (dg/dt) / c0;
+        ``usable`` (n_knots - 1, BUS_WIDTH) <- 1 where the model may run linearised over the interval
+        (LuGre or switching law, active, one sign of w0 and, LuGre, g / (c0 |w0|) <=
+        :data:`SLIDING_RELAXATION_TIME` at both knots), else 0.
+        """
+        if engine_digest < 0:  # never: keeps the engine digest in the closure (cache key)
+            return
+        motion = np.zeros((3, N_JOINTS))
+        w0 = np.zeros(BUS_WIDTH)
+        rate = np.zeros(BUS_WIDTH)
+        q_dummy = np.zeros(N_JOINTS)
+        for i in range(n_knots):
+            _spline_motion(coef, knot_start, knot_period, q_dummy, q_dummy, knot_start + i * knot_period, motion)
+            if i == n_knots - 1:  # the last knot: the spline's end (the motion helper holds beyond it)
+                _spline_end(coef, knot_period, motion)
+            model_velocities(pf, motion[1], w0)
+            model_velocities(pf, motion[2], rate)
+            for m in range(BUS_WIDTH):
+                mode = pf[FR_MODE, m]
+                ok = pf[FR_ACTIVE, m] != 0.0 and (mode == 1.0 or mode == 3.0) and w0[m] != 0.0
+                if ok:
+                    torque, slope, g = sliding_friction(pf, m, w0[m])
+                    if mode == 1.0:  # LuGre's bristle lag behind z_ss as g(w) moves (first order in dg/dt)
+                        speed = abs(w0[m])
+                        level_rate = -asperity_level(pf, m, w0[m])[1] / speed * (rate[m] if w0[m] > 0.0 else -rate[m])
+                        torque += level_rate * (pf[FR_C1, m] - g / speed) / pf[FR_C0, m] * (1.0 if w0[m] > 0.0 else -1.0)
+                    table[i, 0, m] = torque
+                    table[i, 1, m] = slope * rate[m]
+                    table[i, 2, m] = slope
+                    table[i, 3, m] = (g if w0[m] > 0.0 else -g) / pf[FR_C0, m] if mode == 1.0 else 0.0
+                else:
+                    g = 0.0
+                fast = ok and (mode == 3.0 or g <= SLIDING_RELAXATION_TIME * pf[FR_C0, m] * abs(w0[m]))
+                if i < n_knots - 1:
+                    usable[i, m] = 1 if fast else 0
+                if i > 0 and not (fast and table[i - 1, 0, m] * table[i, 0, m] > 0.0):
+                    usable[i - 1, m] = 0
+
+    return sliding_table
 
 
 @numba.njit(cache=True)
@@ -248,189 +256,220 @@ def _spline_end(coef, knot_period, out):
         out[2, j] = 6.0 * c0 * x + 2.0 * c1
 
 
-@numba.njit(cache=True)
-def discrete_loop(n_ticks, h, t_start, bus, ports, params, states, schedule, table, noise_table, record, record_rows,
-                  slots, grid, torque, torque_rate, coef, knot_start, knot_period, q_start, q_end, Phi, Gamma,
-                  accel_state, accel_input, sliding, usable, extra_row, extra_t0, extra_dt, extra_values, k_first, k_stop,
-                  counters):
-    """The closed loop with the discretised LTV arm; returns (last sample, tripped joint or -1).
+def kernel_sources_digest() -> int:
+    """A number that changes with the sources of the engine kernels the LTV loops link in.
 
-    Ticks ``k_first`` .. the end from the state (bus, states: the arm's absolute q, qd, the friction
-    and controller states) at tick ``k_first``; with 0 <= ``k_stop`` < n_ticks - 1 it pauses before
-    tick ``k_stop`` and returns (k_stop, -2), the state then that at tick k_stop (as the engine's
-    loops, for :class:`rx90.model.ltv.perturbation.SharedStart`). Per tick k: arm outputs q =
-    q0 + dq, qd = qd0 + dqd; the controller blocks due at k (their kernels, rows fixed by ``slots``);
-    friction on qd with the bristle state relaxed over the last tick's displacement; records; then
-    x_(k+1) = Phi x_k + Gamma u_k (:func:`discretise`). A friction model on a set-point interval
-    that ``usable`` (:func:`sliding_table`) marks, with |w - w0| <= :data:`SLIDING_PERTURBATION` |w0|,
-    takes T_f0 + S0 (w - w0) from the table ``sliding`` (T_f0 cubic Hermite, S0 and z_ss linear
-    between the knots) and its bristle state is left at rest; back on the full law it restarts
-    from z_ss(w) (in sliding the bristles sit there to e^(-c0 |displacement| / g)).
-    ``counters[0]`` += ticks on which the amplifier clipped its command, ``counters[1]`` += model
-    ticks on the full friction law.
+    numba's cache checks only the time stamp of the file of the function it compiles, not of the
+    closed loop's kernels, blocks (their parameter rows) and controller and the friction laws
+    whose kernels it compiles in; as a closure constant this number is part of the cache key
+    (numba hashes closure variables), so an edited engine recompiles the loop.
     """
-    b_ds, b_res, b_mi, b_pl, b_fe, b_ff, b_tff = slots[0], slots[1], slots[2], slots[3], slots[4], slots[5], slots[6]
-    b_vl, b_noise, b_amp, b_dt = slots[7], slots[8], slots[9], slots[10]
-    arm, fr, sp = slots[SLOT_ARM], slots[SLOT_FRICTION], slots[SLOT_SPRING]
-    io_ds, p_ds = ports[b_ds], params[b_ds]
-    io_res, p_res = ports[b_res], params[b_res]
-    io_mi, p_mi = ports[b_mi], params[b_mi]
-    io_pl, p_pl, x_pl = ports[b_pl], params[b_pl], states[b_pl]
-    io_fe, p_fe = ports[b_fe], params[b_fe]
-    io_ff, p_ff, x_ff = ports[b_ff], params[b_ff], states[b_ff]
-    has_tff = b_tff >= 0
-    b_tff_safe = b_tff if has_tff else b_ds
-    io_tff, p_tff = ports[b_tff_safe], params[b_tff_safe]
-    io_vl, p_vl, x_vl = ports[b_vl], params[b_vl], states[b_vl]
-    io_noise = ports[b_noise]
-    io_amp, p_amp, x_amp = ports[b_amp], params[b_amp], states[b_amp]
-    io_dt, p_dt = ports[b_dt], params[b_dt]
-    io_arm, io_fr, io_sp = ports[arm], ports[fr], ports[sp]
-    pf = params[fr]
-    fz = states[fr]
-    d_mi, d_pl, d_fe = schedule[SCHED_DIVIDER, b_mi], schedule[SCHED_DIVIDER, b_pl], schedule[SCHED_DIVIDER, b_fe]
-    d_ff, d_tff = schedule[SCHED_DIVIDER, b_ff], schedule[SCHED_DIVIDER, b_tff_safe]
-    mi_delay = int(p_mi[0, 0])
-    q = states[arm, 0]
-    v = states[arm, 1]
-    motion = np.zeros((3, N_JOINTS))
-    x = np.zeros(12)
-    x_new = np.zeros(12)
-    u = np.zeros(N_JOINTS)
-    t0_now = np.zeros(N_JOINTS)
-    t0_mid = np.zeros(N_JOINTS)
-    q_prev = np.zeros(N_JOINTS)
-    w = np.zeros(BUS_WIDTH)
-    g = np.zeros(BUS_WIDTH)
-    g_prev = np.zeros(BUS_WIDTH)
-    stribeck = np.zeros(BUS_WIDTH)
-    w0 = np.zeros(BUS_WIDTH)
-    on_table = np.zeros(BUS_WIDTH, np.bool_)
-    n_intervals = usable.shape[0]
-    model_torque = np.zeros(BUS_WIDTH)
-    friction = np.zeros(N_JOINTS)
-    extra = np.zeros(N_JOINTS)
-    last = n_ticks - 1
-    t = t_start + k_first * h
-    _spline_motion(coef, knot_start, knot_period, q_start, q_end, t, motion)
-    for j in range(N_JOINTS):
-        x[j] = q[j] - motion[0, j]
-        x[6 + j] = v[j] - motion[1, j]
-    cursor = _segment(grid, t, 0)
-    for k in range(k_first, last + 1):
-        t = t_start + k * h
-        if k > k_first:
-            _spline_motion(coef, knot_start, knot_period, q_start, q_end, t, motion)
+    import hashlib
+
+    from rx90.model import closed_loop
+    from rx90.model.closed_loop import blocks, kernels
+    from rx90.model.friction import laws as friction_laws
+
+    digest = hashlib.sha256()
+    for module in (closed_loop, kernels, blocks, ctl, friction_laws):
+        with open(module.__file__, "rb") as handle:
+            digest.update(handle.read())
+    return int(digest.hexdigest()[:15], 16)
+
+
+def _make_discrete_loop(engine_digest: int):
+    @numba.njit(cache=True)
+    def discrete_loop(n_ticks, h, t_start, bus, ports, params, states, schedule, table, noise_table, record, record_rows,
+                      slots, grid, torque, torque_rate, coef, knot_start, knot_period, q_start, q_end, Phi, Gamma,
+                      accel_state, accel_input, sliding, usable, extra_row, extra_t0, extra_dt, extra_values, k_first, k_stop,
+                      counters):
+        """The closed loop with the discretised LTV arm; returns (last sample, tripped joint or -1).
+
+        Ticks ``k_first`` .. the end from the state (bus, states: the arm's absolute q, qd, the friction
+        and controller states) at tick ``k_first``; with 0 <= ``k_stop`` < n_ticks - 1 it pauses before
+        tick ``k_stop`` and returns (k_stop, -2), the state then that at tick k_stop (as the engine's
+        loops, for :class:`rx90.model.ltv.perturbation.SharedStart`). Per tick k: arm outputs q =
+        q0 + dq, qd = qd0 + dqd; the controller blocks due at k (their kernels, rows fixed by ``slots``);
+        friction on qd with the bristle state relaxed over the last tick's displacement; records; then
+        x_(k+1) = Phi x_k + Gamma u_k (:func:`discretise`). A friction model on a set-point interval
+        that ``usable`` (:func:`sliding_table`) marks, with |w - w0| <= :data:`SLIDING_PERTURBATION` |w0|,
+        takes T_f0 + S0 (w - w0) from the table ``sliding`` (T_f0 cubic Hermite, S0 and z_ss linear
+        between the knots) and its bristle state is left at rest; back on the full law it restarts
+        from z_ss(w) (in sliding the bristles sit there to e^(-c0 |displacement| / g)).
+        ``counters[0]`` += ticks on which the amplifier clipped its command, ``counters[1]`` += model
+        ticks on the full friction law.
+        """
+        if engine_digest < 0:  # never: keeps the engine digest in the closure (cache key)
+            return -1, -1
+        b_ds, b_res, b_mi, b_pl, b_fe, b_ff, b_tff = slots[0], slots[1], slots[2], slots[3], slots[4], slots[5], slots[6]
+        b_vl, b_noise, b_amp, b_dt = slots[7], slots[8], slots[9], slots[10]
+        arm, fr, sp = slots[SLOT_ARM], slots[SLOT_FRICTION], slots[SLOT_SPRING]
+        io_ds, p_ds = ports[b_ds], params[b_ds]
+        io_res, p_res = ports[b_res], params[b_res]
+        io_mi, p_mi = ports[b_mi], params[b_mi]
+        io_pl, p_pl, x_pl = ports[b_pl], params[b_pl], states[b_pl]
+        io_fe, p_fe = ports[b_fe], params[b_fe]
+        io_ff, p_ff, x_ff = ports[b_ff], params[b_ff], states[b_ff]
+        has_tff = b_tff >= 0
+        b_tff_safe = b_tff if has_tff else b_ds
+        io_tff, p_tff = ports[b_tff_safe], params[b_tff_safe]
+        io_vl, p_vl, x_vl = ports[b_vl], params[b_vl], states[b_vl]
+        io_noise = ports[b_noise]
+        io_amp, p_amp, x_amp = ports[b_amp], params[b_amp], states[b_amp]
+        io_dt, p_dt = ports[b_dt], params[b_dt]
+        io_arm, io_fr, io_sp = ports[arm], ports[fr], ports[sp]
+        pf = params[fr]
+        fz = states[fr]
+        d_mi, d_pl, d_fe = schedule[SCHED_DIVIDER, b_mi], schedule[SCHED_DIVIDER, b_pl], schedule[SCHED_DIVIDER, b_fe]
+        d_ff, d_tff = schedule[SCHED_DIVIDER, b_ff], schedule[SCHED_DIVIDER, b_tff_safe]
+        mi_delay = int(p_mi[0, 0])
+        q = states[arm, 0]
+        v = states[arm, 1]
+        motion = np.zeros((3, N_JOINTS))
+        x = np.zeros(12)
+        x_new = np.zeros(12)
+        u = np.zeros(N_JOINTS)
+        t0_now = np.zeros(N_JOINTS)
+        t0_mid = np.zeros(N_JOINTS)
+        q_prev = np.zeros(N_JOINTS)
+        w = np.zeros(BUS_WIDTH)
+        g = np.zeros(BUS_WIDTH)
+        g_prev = np.zeros(BUS_WIDTH)
+        stribeck = np.zeros(BUS_WIDTH)
+        w0 = np.zeros(BUS_WIDTH)
+        on_table = np.zeros(BUS_WIDTH, np.bool_)
+        n_intervals = usable.shape[0]
+        model_torque = np.zeros(BUS_WIDTH)
+        friction = np.zeros(N_JOINTS)
+        extra = np.zeros(N_JOINTS)
+        last = n_ticks - 1
+        t = t_start + k_first * h
+        _spline_motion(coef, knot_start, knot_period, q_start, q_end, t, motion)
         for j in range(N_JOINTS):
-            q_prev[j] = q[j]
-            q[j] = motion[0, j] + x[j]
-            v[j] = motion[1, j] + x[6 + j]
-            bus[io_arm[4], j] = q[j]
-            bus[io_arm[5], j] = v[j]
-        # friction: linearised about the nominal in sliding, else the full law on the bristle state
-        # relaxed over the last tick's displacement
-        model_velocities(pf, v, w)
-        model_velocities(pf, motion[1], w0)
-        knot = int((t - knot_start) / knot_period) if t >= knot_start else -1
-        s_knot = (t - knot_start) / knot_period - knot
-        for m in range(BUS_WIDTH):
-            linear = 0 <= knot < n_intervals and usable[knot, m] == 1 and abs(w[m] - w0[m]) <= SLIDING_PERTURBATION * abs(w0[m])
-            if linear:
-                s2 = s_knot * s_knot
-                s3 = s2 * s_knot
-                model_torque[m] = ((2.0 * s3 - 3.0 * s2 + 1.0) * sliding[knot, 0, m]
-                                   + (s3 - 2.0 * s2 + s_knot) * knot_period * sliding[knot, 1, m]
-                                   + (-2.0 * s3 + 3.0 * s2) * sliding[knot + 1, 0, m]
-                                   + (s3 - s2) * knot_period * sliding[knot + 1, 1, m]
-                                   + ((1.0 - s_knot) * sliding[knot, 2, m] + s_knot * sliding[knot + 1, 2, m]) * (w[m] - w0[m]))
-                fz[FZ_Z, m] = (1.0 - s_knot) * sliding[knot, 3, m] + s_knot * sliding[knot + 1, 3, m]
-                on_table[m] = True
-                continue
-            counters[1] += 1
-            g[m], stribeck[m] = asperity_level(pf, m, w[m])
-            if on_table[m] and pf[FR_MODE, m] == 1.0:  # back from the table: the bristles on z_ss(w)
-                fz[FZ_Z, m] = (g[m] if w[m] > 0.0 else -g[m]) / pf[FR_C0, m]
-            elif k > k_first:
-                displacement = 0.0
-                for j in range(N_JOINTS):
-                    displacement += pf[FR_CT + j, m] * (q[j] - q_prev[j])
-                presliding_relax(pf, m, fz[:, m], displacement, g_prev[m], g[m])
-            on_table[m] = False
-            g_prev[m] = g[m]
-            model_torque[m], _ = model_friction(pf, m, w[m], fz[:, m], g[m], stribeck[m])
-        if k == k_stop:
-            return k, -2
-        # controller: the cascade's kernels in causal order
-        for i in range(N_JOINTS):
-            phi = 0.0
-            phid = 0.0
+            x[j] = q[j] - motion[0, j]
+            x[6 + j] = v[j] - motion[1, j]
+        cursor = _segment(grid, t, 0)
+        for k in range(k_first, last + 1):
+            t = t_start + k * h
+            if k > k_first:
+                _spline_motion(coef, knot_start, knot_period, q_start, q_end, t, motion)
             for j in range(N_JOINTS):
-                phi += p_ds[i, j] * q[j]
-                phid += p_ds[i, j] * v[j]
-            bus[io_ds[2], i] = phi
-            bus[io_ds[3], i] = phid
-        ctl.resolver_kernel(bus, io_res, p_res)
-        if k % d_mi == 0:
-            ctl.micro_interpolator_kernel(bus, io_mi, table, k // d_mi - mi_delay)
-        if k % d_pl == 0:
-            ctl.position_loop_kernel(bus, io_pl, p_pl, x_pl)
-        tripped = -1
-        if k % d_fe == 0:
-            tripped = ctl.following_error_kernel(bus, io_fe, p_fe)
-        if k % d_ff == 0:
-            ctl.feedforward_kernel(bus, io_ff, p_ff, x_ff)
-        if has_tff and k % d_tff == 0:
-            ctl.torque_feedforward_kernel(bus, io_tff, p_tff, table, k // d_tff)
-        ctl.velocity_loop_kernel(bus, io_vl, p_vl, x_vl)
-        ctl.noise_kernel(bus, io_noise, noise_table, k)
-        ctl.amplifier_kernel(bus, io_amp, p_amp, x_amp)
-        for j in range(N_JOINTS):
-            command = bus[io_amp[0], j] + bus[io_amp[1], j] + bus[io_amp[2], j] + bus[io_amp[3], j]
-            if abs(command) > p_amp[ctl.AMP_IMAX, j]:
-                counters[0] += 1
-                break
-        for j in range(N_JOINTS):
-            total = 0.0
+                q_prev[j] = q[j]
+                q[j] = motion[0, j] + x[j]
+                v[j] = motion[1, j] + x[6 + j]
+                bus[io_arm[4], j] = q[j]
+                bus[io_arm[5], j] = v[j]
+            # friction: linearised about the nominal in sliding, else the full law on the bristle state
+            # relaxed over the last tick's displacement
+            model_velocities(pf, v, w)
+            model_velocities(pf, motion[1], w0)
+            knot = int((t - knot_start) / knot_period) if t >= knot_start else -1
+            s_knot = (t - knot_start) / knot_period - knot
+            for m in range(BUS_WIDTH):
+                linear = 0 <= knot < n_intervals and usable[knot, m] == 1 and abs(w[m] - w0[m]) <= SLIDING_PERTURBATION * abs(w0[m])
+                if linear:
+                    s2 = s_knot * s_knot
+                    s3 = s2 * s_knot
+                    model_torque[m] = ((2.0 * s3 - 3.0 * s2 + 1.0) * sliding[knot, 0, m]
+                                       + (s3 - 2.0 * s2 + s_knot) * knot_period * sliding[knot, 1, m]
+                                       + (-2.0 * s3 + 3.0 * s2) * sliding[knot + 1, 0, m]
+                                       + (s3 - s2) * knot_period * sliding[knot + 1, 1, m]
+                                       + ((1.0 - s_knot) * sliding[knot, 2, m] + s_knot * sliding[knot + 1, 2, m]) * (w[m] - w0[m]))
+                    fz[FZ_Z, m] = (1.0 - s_knot) * sliding[knot, 3, m] + s_knot * sliding[knot + 1, 3, m]
+                    on_table[m] = True
+                    continue
+                counters[1] += 1
+                g[m], stribeck[m] = asperity_level(pf, m, w[m])
+                if on_table[m] and pf[FR_MODE, m] == 1.0:  # back from the table: the bristles on z_ss(w)
+                    fz[FZ_Z, m] = (g[m] if w[m] > 0.0 else -g[m]) / pf[FR_C0, m]
+                elif k > k_first:
+                    displacement = 0.0
+                    for j in range(N_JOINTS):
+                        displacement += pf[FR_CT + j, m] * (q[j] - q_prev[j])
+                    presliding_relax(pf, m, fz[:, m], displacement, g_prev[m], g[m])
+                on_table[m] = False
+                g_prev[m] = g[m]
+                model_torque[m], _ = model_friction(pf, m, w[m], fz[:, m], g[m], stribeck[m])
+            if k == k_stop:
+                return k, -2
+            # controller: the cascade's kernels in causal order
             for i in range(N_JOINTS):
-                total += p_dt[i, j] * p_dt[DR_K, i] * bus[io_dt[0], i]
-            bus[io_dt[1], j] = total
-        for m in range(BUS_WIDTH):
-            bus[io_fr[2], m] = fz[FZ_Z, m]
-        joint_torques(pf, model_torque, friction)
-        if extra_row >= 0:
-            extra = time_series_value(extra_t0, extra_dt, extra_values, t)
+                phi = 0.0
+                phid = 0.0
+                for j in range(N_JOINTS):
+                    phi += p_ds[i, j] * q[j]
+                    phid += p_ds[i, j] * v[j]
+                bus[io_ds[2], i] = phi
+                bus[io_ds[3], i] = phid
+            ctl.resolver_kernel(bus, io_res, p_res)
+            if k % d_mi == 0:
+                ctl.micro_interpolator_kernel(bus, io_mi, table, k // d_mi - mi_delay)
+            if k % d_pl == 0:
+                ctl.position_loop_kernel(bus, io_pl, p_pl, x_pl)
+            tripped = -1
+            if k % d_fe == 0:
+                tripped = ctl.following_error_kernel(bus, io_fe, p_fe)
+            if k % d_ff == 0:
+                ctl.feedforward_kernel(bus, io_ff, p_ff, x_ff)
+            if has_tff and k % d_tff == 0:
+                ctl.torque_feedforward_kernel(bus, io_tff, p_tff, table, k // d_tff)
+            ctl.velocity_loop_kernel(bus, io_vl, p_vl, x_vl)
+            ctl.noise_kernel(bus, io_noise, noise_table, k)
+            ctl.amplifier_kernel(bus, io_amp, p_amp, x_amp)
             for j in range(N_JOINTS):
-                bus[extra_row, j] = extra[j]
-        # the input u (5.6) and the recorded acceleration qdd0 + A x + M0^-1 u at t
-        cursor = _segment(grid, t, cursor)
-        _hermite_torque(grid, torque, torque_rate, cursor, t, t0_now)
-        for j in range(N_JOINTS):
-            u[j] = bus[io_arm[0], j] + extra[j] - friction[j] - t0_now[j]
-            bus[io_fr[1], j] = friction[j]
-            bus[io_sp[1], j] = 0.0
-        for a in range(N_JOINTS):
-            total = motion[2, a]
-            for b in range(12):
-                total += accel_state[cursor, a, b] * x[b]
-            for b in range(N_JOINTS):
-                total += accel_input[cursor, a, b] * u[b]
-            bus[io_arm[6], a] = total
-        record_bus(bus, record, record_rows, k)
-        if tripped >= 0 or k == last:
-            return k, tripped
-        # x_(k+1) = Phi x_k + Gamma u_k, T0^(N) at the tick's midpoint
-        t_mid = t + 0.5 * h
-        seg = _segment(grid, t_mid, cursor)
-        _hermite_torque(grid, torque, torque_rate, seg, t_mid, t0_mid)
-        for j in range(N_JOINTS):
-            u[j] += t0_now[j] - t0_mid[j]
-        for a in range(12):
-            total = 0.0
-            for b in range(12):
-                total += Phi[seg, a, b] * x[b]
-            for b in range(N_JOINTS):
-                total += Gamma[seg, a, b] * u[b]
-            x_new[a] = total
-        for a in range(12):
-            x[a] = x_new[a]
-    return last, -1
+                command = bus[io_amp[0], j] + bus[io_amp[1], j] + bus[io_amp[2], j] + bus[io_amp[3], j]
+                if abs(command) > p_amp[ctl.AMP_IMAX, j]:
+                    counters[0] += 1
+                    break
+            for j in range(N_JOINTS):
+                total = 0.0
+                for i in range(N_JOINTS):
+                    total += p_dt[i, j] * p_dt[DR_K, i] * bus[io_dt[0], i]
+                bus[io_dt[1], j] = total
+            for m in range(BUS_WIDTH):
+                bus[io_fr[2], m] = fz[FZ_Z, m]
+            joint_torques(pf, model_torque, friction)
+            if extra_row >= 0:
+                extra = time_series_value(extra_t0, extra_dt, extra_values, t)
+                for j in range(N_JOINTS):
+                    bus[extra_row, j] = extra[j]
+            # the input u (5.6) and the recorded acceleration qdd0 + A x + M0^-1 u at t
+            cursor = _segment(grid, t, cursor)
+            _hermite_torque(grid, torque, torque_rate, cursor, t, t0_now)
+            for j in range(N_JOINTS):
+                u[j] = bus[io_arm[0], j] + extra[j] - friction[j] - t0_now[j]
+                bus[io_fr[1], j] = friction[j]
+                bus[io_sp[1], j] = 0.0
+            for a in range(N_JOINTS):
+                total = motion[2, a]
+                for b in range(12):
+                    total += accel_state[cursor, a, b] * x[b]
+                for b in range(N_JOINTS):
+                    total += accel_input[cursor, a, b] * u[b]
+                bus[io_arm[6], a] = total
+            record_bus(bus, record, record_rows, k)
+            if tripped >= 0 or k == last:
+                return k, tripped
+            # x_(k+1) = Phi x_k + Gamma u_k, T0^(N) at the tick's midpoint
+            t_mid = t + 0.5 * h
+            seg = _segment(grid, t_mid, cursor)
+            _hermite_torque(grid, torque, torque_rate, seg, t_mid, t0_mid)
+            for j in range(N_JOINTS):
+                u[j] += t0_now[j] - t0_mid[j]
+            for a in range(12):
+                total = 0.0
+                for b in range(12):
+                    total += Phi[seg, a, b] * x[b]
+                for b in range(N_JOINTS):
+                    total += Gamma[seg, a, b] * u[b]
+                x_new[a] = total
+            for a in range(12):
+                x[a] = x_new[a]
+        return last, -1
+
+    return discrete_loop
+
+
+_ENGINE_DIGEST = kernel_sources_digest()
+discrete_loop = _make_discrete_loop(_ENGINE_DIGEST)
+sliding_table = _make_sliding_table(_ENGINE_DIGEST)

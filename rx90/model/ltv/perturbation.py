@@ -120,6 +120,7 @@ from rx90.model.numerics.interpolation import hermite_weights
 from rx90.model.arm.robot import Robot
 from rx90.model.ltv.discrete import (
     SLOT_FRICTION, block_slots, discrete_loop, discretise, fast_path_reason, sliding_table)
+from rx90.model.ltv.discrete import kernel_sources_digest as _kernel_sources_digest
 
 #: Default number of linearisation points (thesis 5.4.2).
 DEFAULT_POINTS = 300
@@ -879,26 +880,6 @@ def ltv_inverse_dynamics(matrices, vectors, q, qd, qdd, rotor, tau):
             total += (matrices[0, a, b] * (qdd[b] - vectors[2, b]) + matrices[1, a, b] * (qd[b] - vectors[1, b])
                       + matrices[2, a, b] * (q[b] - vectors[0, b]) - rotor[a, b] * qdd[b])
         tau[a] = total
-
-
-def _kernel_sources_digest() -> int:
-    """A number that changes with the sources of the engine kernels :func:`_ltv_loop` links in.
-
-    numba's cache checks only the time stamp of this file, not of the closed loop's kernels,
-    blocks (their parameter rows) and controller and the friction laws whose kernels it compiles
-    in; as a closure constant this number is part of the cache key (numba hashes closure
-    variables), so an edited engine recompiles the loop.
-    """
-    from rx90.model import closed_loop
-    from rx90.model.controller import cascade as controller
-    from rx90.model.friction import laws as friction_laws
-    from rx90.model.closed_loop import blocks, kernels
-
-    digest = hashlib.sha256()
-    for module in (closed_loop, kernels, blocks, controller, friction_laws):
-        with open(module.__file__, "rb") as handle:
-            digest.update(handle.read())
-    return int(digest.hexdigest()[:15], 16)
 
 
 def _make_ltv_loop(engine_digest: int):

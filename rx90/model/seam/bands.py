@@ -169,7 +169,7 @@ def path_error_band(robot: Robot, sp: SeamPath, q_ref: np.ndarray, qd_ref: np.nd
     parameter vector (extra rows of appended effects are ignored); ``nominal_error`` (rows, 3)
     [m] the path error the band is drawn around at the 1 kHz rows of the run (default: the
     LTV run without quantisation). ``simulate_kwargs``: the elastic joints etc. of the run.
-    ``one_pass`` False: one LTV run per direction minus the base run (what the one pass equals;
+    ``one_pass`` False: one LTV run per direction minus the base run, on the same ros2 loop (what the one pass equals;
     elastic joints always run so).
     """
     start_time = time.perf_counter()
@@ -219,14 +219,16 @@ def path_error_band(robot: Robot, sp: SeamPath, q_ref: np.ndarray, qd_ref: np.nd
             tip = base.tip_at(rows)["T_world_tcp"][:, :3, 3]
             responses = [in_seam_frame(sp, t_rows, ltv_model.tip_output(t_rows, q_rows + arm.deviation[i, rows])
                                         ["T_world_tcp"][:, :3, 3] - tip)[:, 1:] for i in range(k)]
-        else:  # one LTV run per direction, minus the base run
-            base = simulate_perturbation(robot=robot, ltv=ltv_model, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref, **options)
+        else:  # one LTV run per direction, minus the base run, on the loop of the one pass (its check)
+            base = simulate_perturbation(robot=robot, ltv=ltv_model, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref,
+                                         arm=ltv_model.arm(scheme="ros2"), **options)
             rows = check_rows(base)
             base_error = seam_path_error(robot, sp, base, rows)
             responses = []
             for i in range(k):
                 run = simulate_perturbation(robot=moved[i], ltv=ltv_model, q_ref=q_ref, t_ref=t_ref, qd_ref=qd_ref,
-                                            extra_torque=TimeSeriesTorque(float(t[0]), dt, torques[i]), **options)
+                                            arm=ltv_model.arm(TimeSeriesTorque(float(t[0]), dt, torques[i]), "ros2"),
+                                            **options)
                 n = min(run.t.size, base.t.size)
                 common = rows[rows < n]
                 response = np.zeros((rows.size, 3))
