@@ -123,8 +123,12 @@ def fast_path_reason(loop, substeps: int) -> str | None:
 
 
 @numba.njit(cache=True)
-def _hermite_torque(grid, torque, rate, i, t, out):
-    """T0^(N)(t) in grid interval i: cubic Hermite on the values and one-sided rates (thesis 5.3)."""
+def _hermite_basis(grid, i, t):
+    """Position s in [0, 1] of t in grid interval i (clamped) and the cubic Hermite basis there.
+
+    Returns (s, h00, h10, h01, h11), the derivative weights h10, h11 already times the interval
+    length: value = h00 y_i + h10 y'_i + h01 y_i+1 + h11 y'_i+1.
+    """
     dt = grid[i + 1] - grid[i]
     s = (t - grid[i]) / dt
     if s < 0.0:
@@ -133,16 +137,16 @@ def _hermite_torque(grid, torque, rate, i, t, out):
         s = 1.0
     s2 = s * s
     s3 = s2 * s
-    h00, h10, h01, h11 = 2.0 * s3 - 3.0 * s2 + 1.0, (s3 - 2.0 * s2 + s) * dt, -2.0 * s3 + 3.0 * s2, (s3 - s2) * dt
-    for a in range(N_JOINTS):
-        out[a] = h00 * torque[i, a] + h10 * rate[i, 1, a] + h01 * torque[i + 1, a] + h11 * rate[i + 1, 0, a]
+    return s, 2.0 * s3 - 3.0 * s2 + 1.0, (s3 - 2.0 * s2 + s) * dt, -2.0 * s3 + 3.0 * s2, (s3 - s2) * dt
 
 
 @numba.njit(cache=True)
-def _segment(grid, t, cursor):
-    """Index i with grid[i] <= t < grid[i+1] (clamped to [0, n-2]), searching from ``cursor``."""
+def _locate(grid, t, cursor):
+    """Index i with grid[i] <= t < grid[i+1] (clamped to [0, n-2]), searching forward from ``cursor``."""
     n = grid.shape[0]
-    i = min(cursor, n - 2)
+    i = cursor
+    if i > n - 2:
+        i = n - 2
     while i > 0 and t < grid[i]:
         i -= 1
     while i < n - 2 and t >= grid[i + 1]:
@@ -151,13 +155,19 @@ def _segment(grid, t, cursor):
 
 
 @numba.njit(cache=True)
-def _spline_motion(coef, knot_start, knot_period, q_start, q_end, t, out):
-    """q0, qd0, qdd0 (rows of ``out``) of the nominal spline at t; held at rest outside."""
+def _nominal_motion(coef, knot_start, knot_period, q_start, q_end, t, out):
+    """q0, qd0, qdd0 (rows of ``out``) of the spline (PPoly coefficients (4, N-1, 6)) at t; held outside."""
     n_int = coef.shape[1]
-    k = int((t - knot_start) / knot_period) if t > knot_start else -1
-    if k < 0 or k >= n_int:
+    if t <= knot_start:
         for j in range(N_JOINTS):
-            out[0, j] = q_start[j] if k < 0 else q_end[j]
+            out[0, j] = q_start[j]
+            out[1, j] = 0.0
+            out[2, j] = 0.0
+        return
+    k = int((t - knot_start) / knot_period)
+    if k >= n_int:
+        for j in range(N_JOINTS):
+            out[0, j] = q_end[j]
             out[1, j] = 0.0
             out[2, j] = 0.0
         return
@@ -167,6 +177,14 @@ def _spline_motion(coef, knot_start, knot_period, q_start, q_end, t, out):
         out[0, j] = ((c0 * x + c1) * x + c2) * x + c3
         out[1, j] = (3.0 * c0 * x + 2.0 * c1) * x + c2
         out[2, j] = 6.0 * c0 * x + 2.0 * c1
+
+
+@numba.njit(cache=True)
+def _hermite_torque(grid, torque, rate, i, t, out):
+    """T0^(N)(t) in grid interval i: cubic Hermite on the values and one-sided rates (thesis 5.3)."""
+    _, h00, h10, h01, h11 = _hermite_basis(grid, i, t)
+    for a in range(N_JOINTS):
+        out[a] = h00 * torque[i, a] + h10 * rate[i, 1, a] + h01 * torque[i + 1, a] + h11 * rate[i + 1, 0, a]
 
 
 #: A friction model runs linearised about the nominal over a set-point interval where its nominal
@@ -215,7 +233,7 @@ def _make_sliding_table(engine_digest: int):
         rate = np.zeros(BUS_WIDTH)
         q_dummy = np.zeros(N_JOINTS)
         for i in range(n_knots):
-            _spline_motion(coef, knot_start, knot_period, q_dummy, q_dummy, knot_start + i * knot_period, motion)
+            _nominal_motion(coef, knot_start, knot_period, q_dummy, q_dummy, knot_start + i * knot_period, motion)
             if i == n_knots - 1:  # the last knot: the spline's end (the motion helper holds beyond it)
                 _spline_end(coef, knot_period, motion)
             model_velocities(pf, motion[1], w0)
@@ -344,15 +362,15 @@ def _make_discrete_loop(engine_digest: int):
         extra = np.zeros(N_JOINTS)
         last = n_ticks - 1
         t = t_start + k_first * h
-        _spline_motion(coef, knot_start, knot_period, q_start, q_end, t, motion)
+        _nominal_motion(coef, knot_start, knot_period, q_start, q_end, t, motion)
         for j in range(N_JOINTS):
             x[j] = q[j] - motion[0, j]
             x[6 + j] = v[j] - motion[1, j]
-        cursor = _segment(grid, t, 0)
+        cursor = _locate(grid, t, 0)
         for k in range(k_first, last + 1):
             t = t_start + k * h
             if k > k_first:
-                _spline_motion(coef, knot_start, knot_period, q_start, q_end, t, motion)
+                _nominal_motion(coef, knot_start, knot_period, q_start, q_end, t, motion)
             for j in range(N_JOINTS):
                 q_prev[j] = q[j]
                 q[j] = motion[0, j] + x[j]
@@ -434,7 +452,7 @@ def _make_discrete_loop(engine_digest: int):
                 for j in range(N_JOINTS):
                     bus[extra_row, j] = extra[j]
             # the input u (5.6) and the recorded acceleration qdd0 + A x + M0^-1 u at t
-            cursor = _segment(grid, t, cursor)
+            cursor = _locate(grid, t, cursor)
             _hermite_torque(grid, torque, torque_rate, cursor, t, t0_now)
             for j in range(N_JOINTS):
                 u[j] = bus[io_arm[0], j] + extra[j] - friction[j] - t0_now[j]
@@ -452,7 +470,7 @@ def _make_discrete_loop(engine_digest: int):
                 return k, tripped
             # x_(k+1) = Phi x_k + Gamma u_k, T0^(N) at the tick's midpoint
             t_mid = t + 0.5 * h
-            seg = _segment(grid, t_mid, cursor)
+            seg = _locate(grid, t_mid, cursor)
             _hermite_torque(grid, torque, torque_rate, seg, t_mid, t0_mid)
             for j in range(N_JOINTS):
                 u[j] += t0_now[j] - t0_mid[j]

@@ -120,6 +120,7 @@ from rx90.model.numerics.interpolation import hermite_weights
 from rx90.model.arm.robot import Robot
 from rx90.model.ltv.discrete import (
     SLOT_FRICTION, block_slots, discrete_loop, discretise, fast_path_reason, sliding_table)
+from rx90.model.ltv.discrete import _hermite_basis, _locate, _nominal_motion
 from rx90.model.ltv.discrete import kernel_sources_digest as _kernel_sources_digest
 
 #: Default number of linearisation points (thesis 5.4.2).
@@ -786,63 +787,6 @@ def linearise_trajectory(robot: Robot, *, t_ref: np.ndarray, q_ref: np.ndarray, 
 
 # --------------------------------------------------------------------------------------------
 # numba kernels: interpolation, LTV inverse dynamics, the time loop, the tip output
-
-
-@numba.njit(cache=True)
-def _hermite_basis(grid, i, t):
-    """Position s in [0, 1] of t in grid interval i (clamped) and the cubic Hermite basis there.
-
-    Returns (s, h00, h10, h01, h11), the derivative weights h10, h11 already times the interval
-    length: value = h00 y_i + h10 y'_i + h01 y_i+1 + h11 y'_i+1.
-    """
-    dt = grid[i + 1] - grid[i]
-    s = (t - grid[i]) / dt
-    if s < 0.0:
-        s = 0.0
-    elif s > 1.0:
-        s = 1.0
-    s2 = s * s
-    s3 = s2 * s
-    return s, 2.0 * s3 - 3.0 * s2 + 1.0, (s3 - 2.0 * s2 + s) * dt, -2.0 * s3 + 3.0 * s2, (s3 - s2) * dt
-
-
-@numba.njit(cache=True)
-def _locate(grid, t, cursor):
-    """Index i with grid[i] <= t < grid[i+1] (clamped to [0, n-2]), searching forward from ``cursor``."""
-    n = grid.shape[0]
-    i = cursor
-    if i > n - 2:
-        i = n - 2
-    while i > 0 and t < grid[i]:
-        i -= 1
-    while i < n - 2 and t >= grid[i + 1]:
-        i += 1
-    return i
-
-
-@numba.njit(cache=True)
-def _nominal_motion(coef, knot_start, knot_period, q_start, q_end, t, out):
-    """q0, qd0, qdd0 (rows of ``out``) of the spline (PPoly coefficients (4, N-1, 6)) at t; held outside."""
-    n_int = coef.shape[1]
-    if t <= knot_start:
-        for j in range(N_JOINTS):
-            out[0, j] = q_start[j]
-            out[1, j] = 0.0
-            out[2, j] = 0.0
-        return
-    k = int((t - knot_start) / knot_period)
-    if k >= n_int:
-        for j in range(N_JOINTS):
-            out[0, j] = q_end[j]
-            out[1, j] = 0.0
-            out[2, j] = 0.0
-        return
-    x = t - (knot_start + k * knot_period)
-    for j in range(N_JOINTS):
-        c0, c1, c2, c3 = coef[0, k, j], coef[1, k, j], coef[2, k, j], coef[3, k, j]
-        out[0, j] = ((c0 * x + c1) * x + c2) * x + c3
-        out[1, j] = (3.0 * c0 * x + 2.0 * c1) * x + c2
-        out[2, j] = 6.0 * c0 * x + 2.0 * c1
 
 
 @numba.njit(cache=True)
