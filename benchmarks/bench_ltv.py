@@ -62,6 +62,7 @@ from __future__ import annotations
 import rx90  # noqa: F401  first: its one-BLAS-thread default must act before numpy loads
 
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -238,7 +239,8 @@ def demo_sweep(before: Path, params: Path, repeats: int = 1) -> dict:
                            "--params", str(params), "--workers", "2", "--out", str(Path(tmp) / name), "--force",
                            "--json"]
                 start = time.perf_counter()
-                done = subprocess.run(command, cwd=checkout, capture_output=True, text=True)
+                env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}  # each checkout runs its own code
+                done = subprocess.run(command, cwd=checkout, capture_output=True, text=True, env=env)
                 wall = time.perf_counter() - start
                 if done.returncode != 0:
                     raise SystemExit(f"{name}: rx90 sweep failed: {done.stderr.strip().splitlines()[-1:]}")
