@@ -14,9 +14,15 @@ points and the discretisation), the peak and median path-error difference to the
 of 15 signals at 4 kHz, measured bare; the rest outside the loop: driver set-up, output
 equation, validity).
 
+Figures (issue 32, two whole runs under a load average of 10-16): nonlinear 0.40-0.48 s of CPU,
+LTV 0.073-0.077 s, 5.4-6.2x in CPU time (wall 6.3-7.8x), 0.45-0.74x with the one-off
+preprocessing; peak path-error difference 0.107 µm (median 0.015 µm). The target of 10x is not
+reached (see docs/ltv.md for where the time goes).
+
 ``--sweep BEFORE_CHECKOUT --params PARAMS`` times the demo's 180-row sweep (``make demo``'s
 ``rx90 sweep`` of 4 seams x 9 speeds x 5 placements, 2 workers) with the code of another checkout
-(before) and of this one (after), interleaved.
+(before) and of this one (after), interleaved. Measured against /work/main with the demo's
+identified model, one run each under a load average of 11-16: 230 s before, 204 s after (1.13x).
 
 Issue 18 (one linearisation, many answers), in the same run:
 
