@@ -118,6 +118,10 @@ from rx90.model.closed_loop import FrictionChange, SimulationResult, TimeSeriesT
 from rx90.model.controller.cascade import BUS_WIDTH, KIND_MICRO_INTERPOLATOR, N_JOINTS
 from rx90.model.numerics.interpolation import hermite_weights
 from rx90.model.arm.robot import Robot
+from rx90.model.ltv.discrete import (
+    SLOT_FRICTION, block_slots, discrete_loop, discretise, fast_path_reason, sliding_table)
+from rx90.model.ltv.discrete import _hermite_basis, _locate, _nominal_motion
+from rx90.model.ltv.discrete import kernel_sources_digest as _kernel_sources_digest
 
 #: Default number of linearisation points (thesis 5.4.2).
 DEFAULT_POINTS = 300
@@ -670,11 +674,21 @@ class LTVModel:
         return dataclasses.replace(self, **{TENSOR_FIELDS[k]: v for k, v in values.items() if k in TENSOR_FIELDS},
                                    T0_rate=values["T0_rate"], model_sha256=model_hash(robot))
 
-    def arm(self, extra_torque: TimeSeriesTorque | FrictionChange | None = None) -> "LTVArm":
+    def arm(self, extra_torque: TimeSeriesTorque | FrictionChange | None = None,
+            scheme: str = "discrete") -> "LTVArm":
         """The LTV arm block for :func:`rx90.model.closed_loop.simulate` (``arm=``), optionally
         with a time-indexed extra torque T^(x) (:class:`~rx90.model.closed_loop.TimeSeriesTorque`) and/or a
-        change of the friction block (:class:`~rx90.model.closed_loop.FrictionChange`)."""
-        return LTVArm(self, extra_torque)
+        change of the friction block (:class:`~rx90.model.closed_loop.FrictionChange`); ``scheme``
+        see :class:`LTVArm`."""
+        return LTVArm(self, extra_torque, scheme=scheme)
+
+    def discretisation(self, h: float) -> dict[str, np.ndarray]:
+        """The zero-order-hold discretisation over h [s] per segment (:func:`rx90.model.ltv.discrete.discretise`),
+        computed once per model and period."""
+        kept = self.__dict__.setdefault("_discretisation", {})
+        if float(h) not in kept:
+            kept[float(h)] = discretise(self.t, self.mass, self.damping, self.stiffness, float(h))
+        return kept[float(h)]
 
     # ------------------------------------------------------------------ arrays (for the ltv/2 file)
     def to_arrays(self) -> dict[str, Any]:
@@ -776,63 +790,6 @@ def linearise_trajectory(robot: Robot, *, t_ref: np.ndarray, q_ref: np.ndarray, 
 
 
 @numba.njit(cache=True)
-def _hermite_basis(grid, i, t):
-    """Position s in [0, 1] of t in grid interval i (clamped) and the cubic Hermite basis there.
-
-    Returns (s, h00, h10, h01, h11), the derivative weights h10, h11 already times the interval
-    length: value = h00 y_i + h10 y'_i + h01 y_i+1 + h11 y'_i+1.
-    """
-    dt = grid[i + 1] - grid[i]
-    s = (t - grid[i]) / dt
-    if s < 0.0:
-        s = 0.0
-    elif s > 1.0:
-        s = 1.0
-    s2 = s * s
-    s3 = s2 * s
-    return s, 2.0 * s3 - 3.0 * s2 + 1.0, (s3 - 2.0 * s2 + s) * dt, -2.0 * s3 + 3.0 * s2, (s3 - s2) * dt
-
-
-@numba.njit(cache=True)
-def _locate(grid, t, cursor):
-    """Index i with grid[i] <= t < grid[i+1] (clamped to [0, n-2]), searching forward from ``cursor``."""
-    n = grid.shape[0]
-    i = cursor
-    if i > n - 2:
-        i = n - 2
-    while i > 0 and t < grid[i]:
-        i -= 1
-    while i < n - 2 and t >= grid[i + 1]:
-        i += 1
-    return i
-
-
-@numba.njit(cache=True)
-def _nominal_motion(coef, knot_start, knot_period, q_start, q_end, t, out):
-    """q0, qd0, qdd0 (rows of ``out``) of the spline (PPoly coefficients (4, N-1, 6)) at t; held outside."""
-    n_int = coef.shape[1]
-    if t <= knot_start:
-        for j in range(N_JOINTS):
-            out[0, j] = q_start[j]
-            out[1, j] = 0.0
-            out[2, j] = 0.0
-        return
-    k = int((t - knot_start) / knot_period)
-    if k >= n_int:
-        for j in range(N_JOINTS):
-            out[0, j] = q_end[j]
-            out[1, j] = 0.0
-            out[2, j] = 0.0
-        return
-    x = t - (knot_start + k * knot_period)
-    for j in range(N_JOINTS):
-        c0, c1, c2, c3 = coef[0, k, j], coef[1, k, j], coef[2, k, j], coef[3, k, j]
-        out[0, j] = ((c0 * x + c1) * x + c2) * x + c3
-        out[1, j] = (3.0 * c0 * x + 2.0 * c1) * x + c2
-        out[2, j] = 6.0 * c0 * x + 2.0 * c1
-
-
-@numba.njit(cache=True)
 def ltv_interpolate(grid, mass, damping, stiffness, torque, torque_rate, coef, knot_start, knot_period, q_start,
                     q_end, i, t, matrices, vectors):
     """The LTV terms at time t [s] in grid interval i (thesis 5.3, clamped outside the grid).
@@ -867,26 +824,6 @@ def ltv_inverse_dynamics(matrices, vectors, q, qd, qdd, rotor, tau):
             total += (matrices[0, a, b] * (qdd[b] - vectors[2, b]) + matrices[1, a, b] * (qd[b] - vectors[1, b])
                       + matrices[2, a, b] * (q[b] - vectors[0, b]) - rotor[a, b] * qdd[b])
         tau[a] = total
-
-
-def _kernel_sources_digest() -> int:
-    """A number that changes with the sources of the engine kernels :func:`_ltv_loop` links in.
-
-    numba's cache checks only the time stamp of this file, not of the closed loop's kernels,
-    blocks (their parameter rows) and controller and the friction laws whose kernels it compiles
-    in; as a closure constant this number is part of the cache key (numba hashes closure
-    variables), so an edited engine recompiles the loop.
-    """
-    from rx90.model import closed_loop
-    from rx90.model.controller import cascade as controller
-    from rx90.model.friction import laws as friction_laws
-    from rx90.model.closed_loop import blocks, kernels
-
-    digest = hashlib.sha256()
-    for module in (closed_loop, kernels, blocks, controller, friction_laws):
-        with open(module.__file__, "rb") as handle:
-            digest.update(handle.read())
-    return int(digest.hexdigest()[:15], 16)
 
 
 def _make_ltv_loop(engine_digest: int):
@@ -1223,12 +1160,23 @@ def _rotate(tx, ty, tz, R0, out):
 class LTVArm:
     """The LTV arm (thesis fig 5.2) as the ``arm=`` of :func:`rx90.model.closed_loop.simulate`.
 
-    Holds the interpolation tables as contiguous arrays; :meth:`run` integrates the closed loop
-    with the engine's controller, drive and friction blocks and the ROS2 stages
+    Holds the interpolation tables as contiguous arrays; :meth:`run` integrates the closed loop.
+    ``scheme="discrete"`` (default): the lean loop of :mod:`rx90.model.ltv.discrete` (the arm
+    discretised exactly over the control period, the cascade's kernels in their fixed order,
+    friction once per tick) wherever :func:`~rx90.model.ltv.discrete.fast_path_reason` allows,
+    else ``"ros2"``: the engine's controller, drive and friction blocks and the ROS2 stages
     (``step_begin``/``step_end``) fed by :func:`ltv_inverse_dynamics` instead of Pinocchio.
+    After a run, ``path`` says which one ran and ``saturated_ticks`` how many ticks the
+    amplifier clipped (discrete path; -1 on the other).
     """
 
-    def __init__(self, model: LTVModel, extra_torque: TimeSeriesTorque | FrictionChange | None = None):
+    def __init__(self, model: LTVModel, extra_torque: TimeSeriesTorque | FrictionChange | None = None,
+                 scheme: str = "discrete"):
+        if scheme not in ("discrete", "ros2"):
+            raise Rx90Error(f"the LTV scheme must be 'discrete' or 'ros2', got {scheme!r}", field="scheme")
+        self.scheme = scheme
+        self.path = ""
+        self.saturated_ticks = -1
         self.model = model
         if extra_torque is not None and not isinstance(extra_torque, (TimeSeriesTorque, FrictionChange)):
             raise Rx90Error("the LTV arm takes a time-indexed extra torque (TimeSeriesTorque) or a friction change "
@@ -1260,18 +1208,41 @@ class LTVArm:
             extra_args = (int(loop.row("extra_torque.extra_torque")), extra.t0, extra.dt, extra.values)
         args = (int(n_ticks), float(h), float(t0), int(substeps), bool(loop.controlled), bus, loop.ports, loop.params,
                 loop.states, loop.schedule, table, noise_table, scratch, record, record_rows, *self._tables, *extra_args)
+        reason = fast_path_reason(loop, substeps) if self.scheme == "discrete" else "the ros2 scheme was asked for"
+        self.path = "discrete" if reason is None else "ros2"
+        if reason is None:
+            d = self.model.discretisation(h)
+            counters = np.zeros(2, np.int64)
+            tables = self._tables
+            slots = block_slots(loop)
+            n_knots = tables[6].shape[1] + 1
+            sliding = np.zeros((n_knots, 4, BUS_WIDTH))
+            usable = np.zeros((n_knots - 1, BUS_WIDTH), np.int8)
+            sliding_table(loop.params[slots[SLOT_FRICTION]], *tables[6:9], n_knots, sliding, usable)
+            fast = (int(n_ticks), float(h), float(t0), bus, loop.ports, loop.params, loop.states, loop.schedule, table,
+                    noise_table, record, record_rows, slots, tables[0], tables[4], tables[5], *tables[6:11], d["Phi"],
+                    d["Gamma"], d["accel_state"], d["accel_input"], sliding, usable, *extra_args)
+
+            def integrate(k_first, k_stop):
+                return discrete_loop(*fast, k_first, k_stop, counters)
+        else:
+            def integrate(k_first, k_stop):
+                return _ltv_loop(*args, k_first, k_stop)
         shared = self.model.shared_start
         k_first = 0
         if shared is not None and extra is None and 0 < shared.ticks < int(n_ticks) - 1:
             key = shared.key(self, loop, bus, args, table, noise_table)
             k_first = shared.restore(key, loop, bus, scratch, record)
             if k_first == 0:  # the first run of the group: run to the shared tick and keep the state there
-                last, joint = _ltv_loop(*args, 0, shared.ticks)
+                last, joint = integrate(0, shared.ticks)
                 if joint >= 0:
                     return int(last), {"joint": int(joint) + 1, "t": float(t0 + last * h)}
                 shared.keep(key, loop, bus, scratch, record)
                 k_first = shared.ticks
-        last, joint = _ltv_loop(*args, k_first, -1)
+        last, joint = integrate(k_first, -1)
+        if reason is None:
+            self.saturated_ticks = int(counters[0])
+            self.full_friction_fraction = float(counters[1]) / max(BUS_WIDTH * (int(last) + 1 - k_first), 1)
         if joint >= 0:
             return int(last), {"joint": int(joint) + 1, "t": float(t0 + last * h)}
         return int(last), None
@@ -1309,7 +1280,7 @@ class SharedStart:
         micro = np.flatnonzero(loop.schedule[0] == KIND_MICRO_INTERPOLATOR)
         divider = int(loop.schedule[1, micro[0]]) if micro.size else 1
         rows = self.ticks // max(divider, 1) + 2
-        exact = (np.array([h, t0, substeps, ticking], float), loop.ports, loop.params, loop.states, loop.schedule, bus,
+        exact = (np.array([h, t0, substeps, ticking, arm.path == "discrete"], float), loop.ports, loop.params, loop.states, loop.schedule, bus,
                  table[:rows], noise_table[: self.ticks + 1], model.nominal.q_ref[0], model.rotor_inertia)
         tables = (model.t, model.mass, model.damping, model.stiffness, model.T0, model.T0_rate)
         rounding = tuple((np.array(x[:grid]), float(np.abs(x).max())) for x in tables)
@@ -1479,6 +1450,8 @@ def simulate_perturbation(*, robot: Robot, ltv: LTVModel, q_ref: np.ndarray, t_r
     result = LTVSimulationResult(**fields, ltv=ltv)
     del result.signals["spring_torque"]  # the spring is inside the LTV arm (T0^(N), K0), not a block of its own
     result.validity = validity(result)
+    result.validity.update(scheme=arm.path, saturated_ticks=arm.saturated_ticks,
+                           full_friction_fraction=getattr(arm, "full_friction_fraction", 1.0))
     if warn and (result.validity["perturbation_ratio"] > MAX_PERTURBATION_RATIO
                  or result.validity["second_order_ratio"] > MAX_SECOND_ORDER_RATIO):
         v = result.validity
