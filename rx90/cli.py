@@ -1375,6 +1375,7 @@ def sweep(
     serial: bool = typer.Option(False, "--serial", help="Run every task in this process, without Dask."),
     refine: int = typer.Option(0, "--refine", help="Bisection steps above each highest feasible grid speed."),
     seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise (the same for every row)."),
+    resume: bool = typer.Option(False, "--resume", help="Take the rows an interrupted run of the same inputs checkpointed; compute only the rest."),
     out: Path = typer.Option(Path("artefacts/sweep"), "--out", help="Folder for sweep.parquet, its summary and the maps."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
@@ -1384,7 +1385,7 @@ def sweep(
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-    from rx90.pipeline.sweep import run_sweep
+    from rx90.pipeline.sweep import SweepInterrupted, run_sweep
 
     seam_files = [Path(s.strip()) for s in seams.split(",") if s.strip()]
     bar = None
@@ -1400,9 +1401,15 @@ def sweep(
             else:
                 note(f"{done} of {total} runs done")  # numbers only: a log gets a line every 30 s
 
-        result = run_sweep(seam_files=seam_files, speeds=speeds, cell_file=placements, robot_path=robot, out=out, params=params,
-                           workers=workers, scheduler=scheduler, serial=serial, connect_timeout=connect_timeout, refine=refine,
-                           seed=seed, force=force, progress=progress)
+        try:
+            result = run_sweep(seam_files=seam_files, speeds=speeds, cell_file=placements, robot_path=robot, out=out,
+                               params=params, workers=workers, scheduler=scheduler, serial=serial,
+                               connect_timeout=connect_timeout, refine=refine, seed=seed, force=force, resume=resume,
+                               progress=progress)
+        except SweepInterrupted as stop:
+            err_console.print(f"interrupted: {stop.rows} rows checkpointed in {stop.folder}; the same command with --resume "
+                              "computes only the rest", markup=False, highlight=False, soft_wrap=True)
+            raise typer.Exit(code=130) from None
     s = result.summary
     if as_json:
         emit_json(s)
@@ -1410,8 +1417,9 @@ def sweep(
     if result.skipped:
         console.print("(up to date, not recomputed)")
     c = s["counts"]
-    console.print(f"{s['rows']} runs ({c['ok']} simulated, {c['unreachable']} unreachable, {c['failed']} failed) on {s['executor']} "
-                  f"in {s['elapsed_s']:.1f} s; model: {s['model']}", markup=False)
+    reused = f", {s['reused_rows']} reused from the checkpoint" if s.get("reused_rows") else ""
+    console.print(f"{s['rows']} runs ({c['ok']} simulated, {c['unreachable']} unreachable, {c['failed']} failed{reused}) on "
+                  f"{s['executor']} in {s['elapsed_s']:.1f} s; model: {s['model']}", markup=False)
     part = s["best_placement"]["part_speed_per_placement_mm_s"]
     table = Table("placement", *[escape(seam) for seam in s["seams"]], "whole part", title="highest feasible speed [mm/s]", box=None)
     cells = {(h["seam"], h["placement"]): h for h in s["highest_feasible"]}

@@ -373,3 +373,101 @@ def test_cli_unreachable_scheduler_after_a_short_timeout(tmp_path):
     line = _one_line_error(["--seams", str(_seam_files(tmp_path)[0]), "--speeds", "100", "--placements", str(_cell_file(tmp_path)),
                             "--scheduler", "127.0.0.1", "--out", str(tmp_path / "o")])
     assert "not a Dask scheduler address" in line and "missing port" in line
+
+
+# --------------------------------------------------------------------------------------------
+# Resume: rows checkpointed as they finish, only the missing ones computed again
+# --------------------------------------------------------------------------------------------
+
+
+def _interrupt_after(rows):
+    """A progress callback that presses Ctrl-C once ``rows`` rows are done."""
+    def progress(done, total, what):
+        if done >= rows:
+            raise KeyboardInterrupt
+
+    return progress
+
+
+def _counting_run_task(monkeypatch):
+    from rx90.pipeline import sweep
+
+    computed = []
+    run_task = sweep.run_task
+
+    def counted(files, task, *args, **kwargs):
+        computed.append(task.key)
+        return run_task(files, task, *args, **kwargs)
+
+    monkeypatch.setattr(sweep, "run_task", counted)
+    return computed
+
+
+def test_resume_after_an_interrupt_computes_only_the_missing_rows(small_sweep, tmp_path, monkeypatch):
+    from rx90.pipeline.sweep import CHECKPOINT_FOLDER, SweepInterrupted
+
+    folder, seams, serial = small_sweep
+    out = tmp_path / "o"
+    args = dict(seam_files=seams, speeds="60,200", cell_file=folder / "cell.yaml", robot_path=RX90B, out=out, serial=True)
+    with pytest.raises(SweepInterrupted) as info:
+        run_sweep(**args, progress=_interrupt_after(4))
+    assert info.value.rows == 4 and info.value.folder == out / CHECKPOINT_FOLDER
+    rows = sorted(p.name for p in (out / CHECKPOINT_FOLDER).iterdir())
+    assert len(rows) == 5 and "manifest.json" in rows  # four rows and the manifest; no temporary file
+    assert not (out / "sweep.parquet").exists()
+    computed = _counting_run_task(monkeypatch)
+    result = run_sweep(**args, resume=True)
+    assert len(computed) == 4 and result.summary["reused_rows"] == 4 and result.summary["rows"] == 8
+    pd.testing.assert_frame_equal(result.table, serial.table, check_exact=True)
+    assert not (out / CHECKPOINT_FOLDER).exists()  # the table is written: the checkpoint has served
+
+
+def test_an_interrupt_inside_a_row_leaves_no_half_row(small_sweep, tmp_path, monkeypatch):
+    from rx90.pipeline import sweep
+
+    folder, seams, serial = small_sweep
+    out = tmp_path / "o"
+    run_task, calls = sweep.run_task, []
+
+    def stopped_in_the_third(files, task, *args, **kwargs):
+        calls.append(task.key)
+        if len(calls) == 3:
+            raise KeyboardInterrupt  # Ctrl-C while the third row computes
+        return run_task(files, task, *args, **kwargs)
+
+    monkeypatch.setattr(sweep, "run_task", stopped_in_the_third)
+    args = dict(seam_files=seams, speeds="60,200", cell_file=folder / "cell.yaml", robot_path=RX90B, out=out, serial=True)
+    with pytest.raises(sweep.SweepInterrupted):
+        run_sweep(**args)
+    kept = sorted(p.stem for p in (out / sweep.CHECKPOINT_FOLDER).iterdir() if p.name != "manifest.json")
+    assert kept == sorted(calls[:2])
+    monkeypatch.setattr(sweep, "run_task", run_task)
+    result = run_sweep(**args, resume=True)
+    assert result.summary["reused_rows"] == 2
+    pd.testing.assert_frame_equal(result.table, serial.table, check_exact=True)
+
+
+def test_resume_refuses_other_inputs(small_sweep, tmp_path, monkeypatch):
+    from rx90.pipeline import sweep
+
+    folder, seams, _ = small_sweep
+    out = tmp_path / "o"
+    args = dict(speeds="60,200", cell_file=folder / "cell.yaml", out=out, serial=True)
+    with pytest.raises(sweep.SweepInterrupted):
+        run_sweep(seam_files=seams, robot_path=RX90B, **args, progress=_interrupt_after(2))
+    robot = tmp_path / "rx90b.yaml"
+    robot.write_text(RX90B.read_text() + "\n# an edited copy\n")
+    moved = tmp_path / "short_line.yaml"
+    moved.write_text(seams[0].read_text().replace("0.60, -0.05", "0.61, -0.05"))
+    for change, words in ((dict(seam_files=seams, robot_path=robot), "model files"),
+                          (dict(seam_files=[moved, seams[1]], robot_path=RX90B), "seam files"),
+                          (dict(seam_files=seams, robot_path=RX90B, seed=3), "seed")):
+        with pytest.raises(Rx90Error) as info:
+            run_sweep(**change, **args, resume=True)
+        assert info.value.field == "--resume" and f"computed with other {words}" in info.value.message
+    line = _one_line_error(["--seams", ",".join(map(str, seams)), "--speeds", "60,200", "--placements",
+                            str(folder / "cell.yaml"), "--serial", "--seed", "3", "--resume", "--out", str(out)])
+    assert "sweep.rows: --resume: cannot resume: the checkpointed rows were computed with other seed" in line
+    monkeypatch.setattr(sweep, "code_digest", lambda: "0" * 64)
+    with pytest.raises(Rx90Error, match="other rx90 code"):
+        run_sweep(seam_files=seams, robot_path=RX90B, **args, resume=True)

@@ -15,9 +15,23 @@ default), an existing cluster at ``scheduler`` (``tcp://host:8786``), or in this
 (``serial``). Every task computes the same numbers wherever it runs (one BLAS thread, the same
 seed): the table is identical for any of them. The model goes to the workers as the bytes of its
 files (the robot config and the params file), so a remote cluster needs no shared file system
-for them (a URDF robot config does: its URDF is read by path). A task that fails inside the
-evaluation is a ``failed`` row with its reason; a task whose worker dies is the same, named in the
-summary; the others' rows are kept.
+for them (a URDF robot config does: its URDF is read by path). Before any task, every worker
+proves it runs this rx90 (:func:`rx90.artefacts.code_digest` of its sources): a worker that cannot
+import rx90, or runs other code, refuses the sweep with the worker's address and what it runs.
+
+Faults: a task whose worker process dies is run again on another worker by the scheduler (up to
+Dask's ``distributed.scheduler.allowed-failures`` deaths of that task; then it is a ``failed`` row,
+named in the summary); a task that raises is a ``failed`` row with its reason; the others' rows
+are kept, each row once.
+
+Resume: every finished row is checkpointed at once under ``<out>/sweep.rows/`` (one small JSON
+file per row, named by its task key, written atomically; a ``manifest.json`` beside them records
+the inputs: code digest, model files, seams, cell, speeds, refinement, seed). After Ctrl-C or a
+crash, the same command with ``resume=True`` (``--resume``) takes the checkpointed rows and
+computes only the missing ones; the table equals an uninterrupted run's, and the summary counts
+the reused rows (``reused_rows``). A checkpoint of other inputs is refused, naming what differs.
+Failed rows are not checkpointed (a resumed sweep tries them again). The checkpoint is removed
+once the table is written.
 
 ``refine`` bisects between each (seam, placement)'s highest feasible grid speed and the next grid
 speed up that is not feasible, ``refine`` times (rows with ``refined`` true).
@@ -26,9 +40,12 @@ speed up that is not feasible, ``refine`` times (rows with ``refined`` true).
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import math
 import os
+import shutil
+import signal
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -38,7 +55,8 @@ from typing import Callable, Sequence
 import numpy as np
 import pandas as pd
 
-from rx90.artefacts import Provenance, is_up_to_date, load_json, load_table, save_json, save_table
+from rx90.artefacts import (Provenance, code_digest, is_up_to_date, load_json, load_table, save_json, save_table,
+                            sha256_file)
 from rx90.config import SeamConfig, load_seam_config, read_yaml
 from rx90.errors import ConfigError, Rx90Error
 from rx90.model.seam import placement as pl
@@ -51,6 +69,9 @@ from rx90.schemas import SWEEP
 CONNECT_TIMEOUT_S = 5.0
 
 Progress = Callable[[int, int, str], None]  # (done, total, what was just finished)
+RowDone = Callable[["Task", dict], None]  # called with each finished row, as it finishes
+#: The checkpoint folder under ``out``.
+CHECKPOINT_FOLDER = "sweep.rows"
 
 
 # --------------------------------------------------------------------------------------------
@@ -159,8 +180,14 @@ class Task:
                                self.refined)
 
 
-def run_task(files: ModelFiles, task: Task, seed: int = 0) -> dict:
-    """Compute one row (runs on a worker, or in this process for a serial sweep)."""
+def run_task(files: ModelFiles, task: Task, seed: int = 0, code: str | None = None) -> dict:
+    """Compute one row (runs on a worker, or in this process for a serial sweep).
+
+    ``code``: the client's :func:`rx90.artefacts.code_digest`; a worker running other code (one that
+    joined after the check of :func:`check_workers`) raises instead of computing another rx90's row.
+    """
+    if code is not None and code_digest() != code:
+        raise Rx90Error(f"this worker runs another rx90 (code {code_digest()[:12]}, the sweep's {code[:12]})")
     robot, effects = worker_model(files)
     return pl.evaluate_row(robot, task.seam, task.placement, task.speed, seam_index=task.seam_index,
                            placement_index=task.placement_index, refined=task.refined, seed=seed, effects=effects)
@@ -185,13 +212,16 @@ class SerialExecutor:
     def __init__(self, files: ModelFiles, seed: int):
         self.files, self.seed = files, seed
 
-    def run(self, tasks: list[Task], progress: Progress | None, done_before: int, total: int) -> list[dict]:
+    def run(self, tasks: list[Task], progress: Progress | None, done_before: int, total: int,
+            on_row: RowDone | None = None) -> list[dict]:
         rows = []
         for k, task in enumerate(tasks):
             try:
                 rows.append(run_task(self.files, task, self.seed))
             except Exception as exc:  # noqa: BLE001 - the model failing on this row; the sweep goes on
                 rows.append(_failed_row(task, f"{type(exc).__name__}: {exc}".splitlines()[0]))
+            if on_row:
+                on_row(task, rows[-1])
             if progress:
                 progress(done_before + k + 1, total, task.name)
         return rows
@@ -227,18 +257,28 @@ class DaskExecutor:
         else:
             n = int(workers or os.cpu_count() or 1)
             # dashboard on a free port: several sweeps on one machine must not contend for :8787
+            # the workers ignore SIGINT: Ctrl-C in a terminal reaches the whole process group, and this process
+            # alone stops the sweep (closing the cluster), without a traceback from every worker
             self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                                        silence_logs=logging.ERROR)
+                                        silence_logs=logging.ERROR, worker_kwargs={"preload": [_IGNORE_SIGINT]})
             self.client = Client(self.cluster, set_as_default=False)
             self.description = f"local Dask cluster, {n} worker process{'es' if n > 1 else ''} x 1 thread"
-        self.files = self.client.scatter(files, broadcast=True)
+        try:
+            self.code = check_workers(self.client, connect_timeout if scheduler else None)
+            self.files = self.client.scatter(files, broadcast=True)
+        except BaseException:
+            self.close()
+            raise
 
-    def run(self, tasks: list[Task], progress: Progress | None, done_before: int, total: int) -> list[dict]:
+    def run(self, tasks: list[Task], progress: Progress | None, done_before: int, total: int,
+            on_row: RowDone | None = None) -> list[dict]:
         from distributed import as_completed
 
-        # longest runs first (priority), so that no long run is left alone at the end: the rows' order is the tasks'
-        futures = [self.client.submit(run_task, self.files, task, self.seed, key=task.key, pure=False, retries=0,
-                                      priority=int(1000 * task.expected_seconds))
+        # longest runs first (priority), so that no long run is left alone at the end: the rows' order is the tasks'.
+        # retries=0: a task that raises is a failed row at once; a task whose worker died is resubmitted by the
+        # scheduler on another worker (its allowed-failures), which needs no retry here
+        futures = [self.client.submit(run_task, self.files, task, self.seed, self.code, key=task.key, pure=False,
+                                      retries=0, priority=int(1000 * task.expected_seconds))
                    for task in tasks]
         index = {future.key: k for k, future in enumerate(futures)}
         rows: list[dict | None] = [None] * len(tasks)
@@ -252,6 +292,8 @@ class DaskExecutor:
                 rows[k] = _failed_row(tasks[k], f"task {future.key} failed: {type(exc).__name__}: {exc}".splitlines()[0])
             done += 1
             future.release()
+            if on_row:
+                on_row(tasks[k], rows[k])
             if progress:
                 progress(done, total, tasks[k].name)
         return rows
@@ -260,6 +302,134 @@ class DaskExecutor:
         self.client.close()
         if self.cluster is not None:
             self.cluster.close()
+
+
+#: Worker preload (the text of a script) of the local cluster: SIGINT ignored in the worker process.
+_IGNORE_SIGINT = ("import signal, threading  # rx90 sweep: Ctrl-C stops the client, which closes the cluster\n"
+                  "if threading.current_thread() is threading.main_thread():\n"
+                  "    signal.signal(signal.SIGINT, signal.SIG_IGN)\n")
+
+#: Evaluated on each worker by :func:`check_workers` (a builtin's call, so that it runs where rx90 does not import):
+#: (code digest, version, where rx90 lives).
+_WORKER_CODE = ("(lambda a, r: (a.code_digest(), r.__version__, r.__file__))"
+                "(__import__('rx90.artefacts', fromlist=['code_digest']), __import__('rx90'))")
+
+
+def check_workers(client, timeout: float | None) -> str:
+    """This rx90's code digest, after every connected worker has shown that it runs the same code.
+
+    ``timeout`` [s]: how long to wait for a first worker (None: the workers are ours, started with
+    the client). A worker that cannot import rx90 or runs other code (another version or an edited
+    checkout: :func:`rx90.artefacts.code_digest` differs) is refused, with its address and what it runs.
+    """
+    import rx90
+
+    code = code_digest()
+    if timeout is not None:
+        try:
+            client.wait_for_workers(1, timeout=float(timeout))
+        except (TimeoutError, OSError):
+            raise Rx90Error(f"the Dask scheduler has no worker (none connected within {timeout:g} s); start "
+                            "`dask worker <scheduler address>` on the machines that compute", field="--scheduler") from None
+    answers = client.run(eval, _WORKER_CODE, {}, on_error="return")
+    problems = []
+    for address, answer in sorted(answers.items()):
+        if isinstance(answer, BaseException):
+            problems.append(f"worker {address} cannot import rx90 ({type(answer).__name__}: {answer})".splitlines()[0])
+        elif answer[0] != code:
+            problems.append(f"worker {address} runs another rx90 (version {answer[1]}, code {answer[0][:12]}, in "
+                            f"{Path(answer[2]).parent}; this one: version {rx90.__version__}, code {code[:12]})")
+    if problems:
+        more = f" (and {len(problems) - 3} more)" if len(problems) > 3 else ""
+        raise Rx90Error(f"{'; '.join(problems[:3])}{more}: install this rx90 on every worker", field="--scheduler")
+    return code
+
+
+# --------------------------------------------------------------------------------------------
+# The checkpoint of finished rows
+# --------------------------------------------------------------------------------------------
+
+
+class Checkpoint:
+    """Finished rows on disk: ``<folder>/<task key>.json`` each, and ``manifest.json`` naming the inputs.
+
+    ``identity``: what the rows depend on ({"code", "model", "seams", "cell", "speeds_mm_s", "refine",
+    "seed"}); every row file carries its digest, so a row of other inputs is never taken.
+    """
+
+    MANIFEST = "manifest.json"
+
+    def __init__(self, folder: Path, identity: dict, rows: dict[str, dict]):
+        self.folder, self.identity, self.rows = folder, identity, rows
+        self.digest = hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
+        self.reused = 0  # rows taken from the checkpoint
+        self.saved = 0  # rows written to it by this run
+
+    @classmethod
+    def open(cls, folder: Path, identity: dict, resume: bool) -> "Checkpoint":
+        """The checkpoint in ``folder``: its rows when resuming (refused for other inputs), else a fresh one."""
+        manifest = folder / cls.MANIFEST
+        if not resume or not manifest.is_file():
+            shutil.rmtree(folder, ignore_errors=True)
+            save_json(manifest, {"identity": identity})
+            return cls(folder, identity, {})
+        stored = load_json(manifest).get("identity", {})
+        differ = [_IDENTITY_WORDS.get(k, k) for k in identity if stored.get(k) != identity[k]]
+        if differ:
+            raise Rx90Error(f"cannot resume: the checkpointed rows were computed with other {', '.join(differ)}; "
+                            "run without --resume to start again", file=folder, field="--resume")
+        checkpoint = cls(folder, identity, {})
+        for path in sorted(folder.glob("*.json")):
+            if path.name == cls.MANIFEST:
+                continue
+            try:
+                entry = json.loads(path.read_text(encoding="utf-8"))
+            except (OSError, ValueError):
+                continue  # cannot happen for files written by put (atomic); a stray file is not a row
+            if isinstance(entry, dict) and entry.get("run") == checkpoint.digest and isinstance(entry.get("row"), dict):
+                checkpoint.rows[entry["key"]] = entry["row"]
+        return checkpoint
+
+    def get(self, task: Task) -> dict | None:
+        row = self.rows.get(task.key)
+        if row is not None:
+            self.reused += 1
+        return row
+
+    def put(self, task: Task, row: dict) -> None:
+        if row["status"] != "failed":  # a failed row is tried again by a resumed sweep
+            save_json(self.folder / f"{task.key}.json", {"key": task.key, "run": self.digest, "row": row})
+            self.saved += 1
+
+    def remove(self) -> None:
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a sweep: ``rows`` finished rows are checkpointed in ``folder`` for ``--resume``."""
+
+    def __init__(self, rows: int, folder: Path):
+        super().__init__(f"{rows} rows checkpointed in {folder}")
+        self.rows, self.folder = rows, folder
+
+
+_IDENTITY_WORDS = {"code": "rx90 code (code digest)", "model": "model files (robot config, params)",
+                   "seams": "seam files", "cell": "cell file", "speeds_mm_s": "speeds", "refine": "refinement steps",
+                   "seed": "seed"}
+
+
+def _run_rows(executor, checkpoint: Checkpoint, tasks: list[Task], progress: Progress | None, done_before: int,
+              total: int) -> list[dict]:
+    """The tasks' rows in their order: checkpointed ones taken, the others computed and checkpointed as they finish."""
+    rows = [checkpoint.get(task) for task in tasks]
+    todo = [k for k, row in enumerate(rows) if row is None]
+    reused = len(tasks) - len(todo)
+    if progress and reused:
+        progress(done_before + reused, total, f"{reused} rows from the checkpoint")
+    computed = executor.run([tasks[k] for k in todo], progress, done_before + reused, total, on_row=checkpoint.put)
+    for k, row in zip(todo, computed):
+        rows[k] = row
+    return rows
 
 
 # --------------------------------------------------------------------------------------------
@@ -303,6 +473,7 @@ def run_sweep(
     refine: int = 0,
     seed: int = 0,
     force: bool = False,
+    resume: bool = False,
     command: str = "rx90 sweep",
     progress: Progress | None = None,
 ) -> SweepResult:
@@ -312,7 +483,8 @@ def run_sweep(
     (default: the machine's cores); ``scheduler``: an existing Dask scheduler's address (reached
     within ``connect_timeout`` [s] or an error); ``serial``: no Dask. All inputs are checked (seams
     parse, non-empty speed and placement grids, the model loads, ``out`` writable, the scheduler
-    answers) before anything is computed.
+    answers, every worker runs this rx90) before anything is computed. ``resume``: take the rows
+    checkpointed by an interrupted run of the same inputs (module docstring, "Resume").
     """
     if not seam_files:
         raise Rx90Error("no seam files given", field="--seams")
@@ -347,6 +519,9 @@ def run_sweep(
         return SweepResult(table, stored, table_path, summary_path, [Path(f) for f in stored.get("figures", [])], skipped=True)
 
     files = ModelFiles.read(robot_path, params)
+    identity = {"code": code_digest(), "model": files.key, "seams": [sha256_file(p) for p in seam_files],
+                "cell": sha256_file(cell_file), **arguments}
+    checkpoint = Checkpoint.open(out / CHECKPOINT_FOLDER, identity, resume)
     tasks = [Task(seam, s, placement, p, speed)
              for s, seam in enumerate(seams) for p, placement in enumerate(cell.placements) for speed in speed_values]
     start = time.perf_counter()
@@ -354,18 +529,21 @@ def run_sweep(
                                                                      connect_timeout=connect_timeout)
     try:
         total = len(tasks) + refine * len(seams) * len(cell.placements)
-        rows = executor.run(tasks, progress, 0, total)
+        rows = _run_rows(executor, checkpoint, tasks, progress, 0, total)
         for _ in range(refine):
             more = _refinement_tasks(rows, seams, cell)
             if not more:
                 break
-            rows += executor.run(more, progress, len(rows), total)
+            rows += _run_rows(executor, checkpoint, more, progress, len(rows), total)
+    except KeyboardInterrupt:
+        raise SweepInterrupted(checkpoint.reused + checkpoint.saved, checkpoint.folder) from None
     finally:
         executor.close()
     elapsed = time.perf_counter() - start
     table = sweep_table(rows)
     summary = _summary(table, rows, seams, seam_files, cell, speed_values, executor.description, elapsed,
                        "identified model " + str(params) if params is not None else "config priors")
+    summary["reused_rows"] = checkpoint.reused
     provenance = Provenance.new(SWEEP.id, command, arguments, inputs=inputs, configs=[robot_path],
                                 extra={"robot": robot.name, "cell": cell.name, "seams": [s.name for s in seams]})
     save_table(table_path, table, provenance)
@@ -373,6 +551,7 @@ def run_sweep(
     summary["figures"] = [str(f) for f in figures]
     summary["table"] = str(table_path)
     save_json(summary_path, summary, provenance)
+    checkpoint.remove()
     return SweepResult(table, summary, table_path, summary_path, figures)
 
 
