@@ -471,3 +471,127 @@ def test_resume_refuses_other_inputs(small_sweep, tmp_path, monkeypatch):
     monkeypatch.setattr(sweep, "code_digest", lambda: "0" * 64)
     with pytest.raises(Rx90Error, match="other rx90 code"):
         run_sweep(seam_files=seams, robot_path=RX90B, **args, resume=True)
+
+
+# --------------------------------------------------------------------------------------------
+# A real scheduler: `dask scheduler` and `dask worker` started as programs of their own
+# --------------------------------------------------------------------------------------------
+
+
+class _ExternalCluster:
+    """``dask scheduler`` on a free port (port 0, address from its scheduler file) and ``dask worker`` processes.
+
+    Each worker is one process without a nanny (1 thread), named ``w0``, ``w1``, ...; ``pythonpath``
+    per worker: its PYTHONPATH (this checkout: the workers run the code under test), or
+    ("-S", path) for a Python without its site (no installed rx90). Every process is ended on exit,
+    whatever happened.
+    """
+
+    def __init__(self, folder, pythonpath):
+        self.folder, self.pythonpath = folder, pythonpath
+        self.scheduler_file = folder / "scheduler.json"
+        self.processes, self.workers = [], {}
+
+    def _start(self, name, module, *args, path=None):
+        import os
+        import subprocess
+        import sys
+
+        flags, path = (path[:-1], path[-1]) if isinstance(path, tuple) else ((), path)
+        env = dict(os.environ, PYTHONPATH=str(path or ROOT), OPENBLAS_NUM_THREADS="1")
+        log = open(self.folder / f"{name}.log", "wb")
+        process = subprocess.Popen([sys.executable, *flags, "-m", module, *args], cwd=self.folder, env=env, stdout=log,
+                                   stderr=subprocess.STDOUT, start_new_session=True)
+        self.processes.append(process)
+        return process
+
+    def __enter__(self):
+        import json
+        import time
+
+        try:
+            self._start("scheduler", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
+                        "--no-dashboard", "--scheduler-file", str(self.scheduler_file))
+            deadline = time.monotonic() + 60
+            while not self.scheduler_file.exists():
+                assert time.monotonic() < deadline and self.processes[0].poll() is None, (
+                    (self.folder / "scheduler.log").read_text())
+                time.sleep(0.1)
+            time.sleep(0.2)  # the file is written whole before the scheduler listens; read it once complete
+            self.address = json.loads(self.scheduler_file.read_text())["address"]
+            for k, path in enumerate(self.pythonpath):
+                self.workers[f"w{k}"] = self._start(f"w{k}", "distributed.cli.dask_worker", self.address, "--nthreads", "1",
+                                                    "--no-nanny", "--no-dashboard", "--name", f"w{k}",
+                                                    "--local-directory", str(self.folder / f"w{k}"), path=path)
+        except BaseException:
+            self.__exit__()
+            raise
+        return self
+
+    def __exit__(self, *exc):
+        for process in reversed(self.processes):
+            if process.poll() is None:
+                process.terminate()
+        for process in self.processes:
+            try:
+                process.wait(timeout=10)
+            except Exception:  # noqa: BLE001 - still alive: end it
+                process.kill()
+                process.wait()
+
+
+@pytest.mark.slow  # a scheduler and two worker processes import rx90 and its numba kernels: about 30 s
+def test_real_scheduler_a_worker_killed_at_half_the_rows(small_sweep, tmp_path):
+    """Two `dask worker` programs; one is killed (SIGKILL) while it computes, once half the rows are done: its
+    task runs again on the other worker, every row is there once and the table is the serial one."""
+    import signal
+
+    from distributed import Client
+
+    folder, seams, serial = small_sweep
+    killed = {}
+    with _ExternalCluster(tmp_path, [ROOT, ROOT]) as cluster, Client(cluster.address, timeout=30) as watcher:
+        watcher.wait_for_workers(2, timeout=60)
+        names = {address: w["name"] for address, w in watcher.scheduler_info(n_workers=-1)["workers"].items()}
+
+        def kill_at_half(done, total, what):
+            if done == total // 2 and not killed:
+                busy = {names[a]: keys for a, keys in watcher.processing().items() if keys}
+                victim = sorted(busy)[0]
+                cluster.workers[victim].send_signal(signal.SIGKILL)
+                cluster.workers[victim].wait(timeout=10)
+                killed.update(worker=victim, at_row=done, keys=list(busy[victim]))
+
+        result = run_sweep(seam_files=seams, speeds="60,200", cell_file=folder / "cell.yaml", robot_path=RX90B,
+                           out=tmp_path / "o", scheduler=cluster.address, progress=kill_at_half)
+        survivors = watcher.scheduler_info(n_workers=-1)["workers"]
+    assert killed["at_row"] == 4 and killed["keys"], killed  # it died with a task in hand
+    assert [w["name"] for w in survivors.values()] == [n for n in ("w0", "w1") if n != killed["worker"]]
+    assert result.summary["counts"]["failed"] == 0 and len(result.table) == 8
+    assert not result.table.duplicated(["seam", "placement", "speed_mm_s"]).any()
+    pd.testing.assert_frame_equal(result.table, serial.table, check_exact=True)
+
+
+@pytest.mark.slow  # a scheduler and two workers that import (or fail to import) rx90: about 10 s
+def test_real_scheduler_refuses_workers_of_another_rx90(small_sweep, tmp_path):
+    import shutil
+
+    import sysconfig
+
+    folder, seams, _ = small_sweep
+    bare = ("-S", sysconfig.get_paths()["purelib"])  # Dask installed, rx90 not (its editable install is a site hook)
+    other = tmp_path / "other"
+    shutil.copytree(ROOT / "rx90", other / "rx90", ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
+    with open(other / "rx90" / "errors.py", "a") as edited:
+        edited.write("\n# another version of rx90\n")
+    with _ExternalCluster(tmp_path, [bare, other]) as cluster:
+        from distributed import Client
+
+        with Client(cluster.address, timeout=30) as watcher:
+            watcher.wait_for_workers(2, timeout=60)
+        line = _one_line_error(["--seams", str(seams[0]), "--speeds", "60", "--placements", str(folder / "cell.yaml"),
+                                "--scheduler", cluster.address, "--out", str(tmp_path / "o")])
+    assert f"--scheduler: worker tcp://127.0.0.1:" in line
+    assert "cannot import rx90 (ModuleNotFoundError: No module named 'rx90')" in line
+    assert f"runs another rx90 (version " in line and f"in {other / 'rx90'}; this one" in line
+    assert line.endswith("install this rx90 on every worker") and not (tmp_path / "o" / "sweep.parquet").exists()
