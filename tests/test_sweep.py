@@ -595,3 +595,48 @@ def test_real_scheduler_refuses_workers_of_another_rx90(small_sweep, tmp_path):
     assert "cannot import rx90 (ModuleNotFoundError: No module named 'rx90')" in line
     assert f"runs another rx90 (version " in line and f"in {other / 'rx90'}; this one" in line
     assert line.endswith("install this rx90 on every worker") and not (tmp_path / "o" / "sweep.parquet").exists()
+
+
+@pytest.mark.slow  # the command with a local cluster of two worker processes: about 30 s
+def test_ctrl_c_on_a_dask_sweep_exits_130_quietly_and_resume_finishes_it(small_sweep, tmp_path):
+    """Ctrl-C as a terminal sends it (SIGINT to the whole process group) once half the rows are checkpointed:
+    exit 130, one line and no worker traceback; ``--resume`` then computes only the rest, and the table is the
+    uninterrupted one."""
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from rx90.pipeline.sweep import CHECKPOINT_FOLDER
+
+    folder, seams, serial = small_sweep
+    out = tmp_path / "o"
+    args = ["sweep", "--seams", ",".join(map(str, seams)), "--speeds", "60,200", "--placements", str(folder / "cell.yaml"),
+            "--robot", str(RX90B), "--out", str(out)]
+    command = subprocess.Popen([sys.executable, "-m", "rx90", *args, "--workers", "2"], cwd=ROOT, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 240
+        while len(list((out / CHECKPOINT_FOLDER).glob("rx90-sweep-*.json"))) < 4:
+            assert command.poll() is None and time.monotonic() < deadline, command.communicate()
+            time.sleep(0.05)
+        os.killpg(command.pid, signal.SIGINT)
+        stdout, stderr = command.communicate(timeout=60)
+    finally:
+        if command.poll() is None:
+            os.killpg(command.pid, signal.SIGKILL)
+            command.wait()
+    stderr = stderr.decode()
+    assert command.returncode == 130, stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
+    kept = len(list((out / CHECKPOINT_FOLDER).glob("rx90-sweep-*.json")))
+    assert 4 <= kept < 8, kept
+    assert f"interrupted: {kept} rows checkpointed in {out / CHECKPOINT_FOLDER}; the same command with --resume" in stderr
+    assert not (out / "sweep.parquet").exists()
+    resumed = runner.invoke(app, [*args, "--serial", "--resume", "--json"])
+    assert resumed.exit_code == 0, resumed.output
+    assert json.loads(resumed.stdout)["reused_rows"] == kept
+    table, _ = load_table(out / "sweep.parquet", "sweep/1")
+    pd.testing.assert_frame_equal(table, serial.table, check_exact=True)

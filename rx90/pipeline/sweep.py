@@ -260,7 +260,7 @@ class DaskExecutor:
             # the workers ignore SIGINT: Ctrl-C in a terminal reaches the whole process group, and this process
             # alone stops the sweep (closing the cluster), without a traceback from every worker
             self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                                        silence_logs=logging.ERROR, worker_kwargs={"preload": [_IGNORE_SIGINT]})
+                                        silence_logs=logging.ERROR, preload=[_IGNORE_SIGINT])
             self.client = Client(self.cluster, set_as_default=False)
             self.description = f"local Dask cluster, {n} worker process{'es' if n > 1 else ''} x 1 thread"
         try:
