@@ -943,7 +943,8 @@ def max_speed(
         emit_json(s)
         return
     if s["max_speed_mm_s"] is None:
-        console.print(f"{s['seam']}: [red]{escape(s['verdict'])}[/red]")
+        colour = "yellow" if s.get("feasible_intervals_mm_s") else "red"  # intervals: feasible, not from the floor up
+        console.print(f"{s['seam']}: [{colour}]{escape(s['verdict'])}[/{colour}]")
     else:
         console.print(f"{s['seam']}: max speed [green]{s['max_speed_mm_s']:.1f} mm/s[/green]; {escape(s['verdict'])} "
                       f"(limiting: {s['limiting']}; {s['runs']['ltv']} LTV runs, {s['runs']['nonlinear']} nonlinear)")

@@ -2,8 +2,8 @@
 
 Seam file + model (params/1 or the config's priors) -> one path linearisation
 (:func:`rx90.model.seam.speed.linearise_path`) -> :func:`rx90.model.seam.speed.find_max_speed`: scan and
-bisection on the fast path (the speed-scaled LTV closed loop), the answer confirmed by a
-nonlinear run -> ``<seam>.max_speed.json`` (provenance, the speed, the limiting cause, every
+bisection on the fast path (the speed-scaled LTV closed loop), the last bracket of each boundary
+decided by the nonlinear model (the seam as ``rx90 simulate`` runs it) -> ``<seam>.max_speed.json`` (provenance, the speed, the limiting cause, every
 evaluation, the band at that speed) and a figure of the peak path error against the speed.
 
 The limiting cause is ``tolerance`` (with the axis, ``y`` lateral or ``z`` vertical) or
@@ -12,8 +12,13 @@ The limiting cause is ``tolerance`` (with the axis, ``y`` lateral or ``z`` verti
 ramp) when the seam stays within tolerance up to it. A seam that fails at every speed down to
 ``--min-speed`` is a result, not an error: ``max_speed_mm_s`` is null and the verdict says why
 (exit 0). Bad input (seam, robot, params, options) exits 2. The path error need not grow
-monotonically with the speed; ``failures_below_mm_s`` lists any evaluated speed below the answer
-that failed (then the seam has windows, and the answer is the boundary found from its speed).
+monotonically with the speed: the search follows every change of verdict over the whole speed
+range, and where the feasible speeds are not one interval from ``--min-speed`` up,
+``max_speed_mm_s`` is null and ``feasible_intervals_mm_s`` is the answer (always written;
+``highest_feasible_mm_s`` the top of the highest interval). Each interval's ends are nonlinear
+runs that pass, the runs just outside them fail, and the nonlinear model runs 2 % on either side
+of every boundary (:func:`rx90.model.seam.speed.find_max_speed`); ``failures_below_mm_s`` lists
+the evaluated speeds below the highest feasible one that failed.
 
 The band at the highest speed (:func:`rx90.model.seam.bands.path_error_band`) comes with an
 identified model whose covariance is beside it (``svd.h5``); ``bands=True`` requires one.
@@ -89,10 +94,10 @@ def run_max_speed(*, seam_path_file: Path, robot_path: Path, out: Path, params: 
                             seed=seed, progress=progress)
     search_s = time.perf_counter() - start
     band = None
-    if result.max_speed is not None and covariance is not None:
+    if result.highest_speed is not None and result.run is not None and covariance is not None:
         if progress:
-            progress(f"{seam.name}: path-error band at {result.max_speed * 1e3:.1f} mm/s")
-        reference = speed_reference(path, robot, result.max_speed)
+            progress(f"{seam.name}: path-error band at {result.highest_speed * 1e3:.1f} mm/s")
+        reference = speed_reference(path, robot, result.highest_speed)
         band = path_error_band(robot, *reference, ltv_model=speed_ltv_model(path, robot, *reference),
                                covariance=covariance, seed=seed,
                                nominal_error=result.run.table[["error_x", "error_y", "error_z"]].to_numpy()).summary()
@@ -107,6 +112,8 @@ def run_max_speed(*, seam_path_file: Path, robot_path: Path, out: Path, params: 
         "model": "identified model " + str(params) if params is not None else "config priors",
         "radius_mm": None if path.radius is None else float(path.radius) * 1e3,
         "max_speed_mm_s": None if result.max_speed is None else result.max_speed * 1e3,
+        "feasible_intervals_mm_s": [[a * 1e3, b * 1e3] for a, b in result.intervals],
+        "highest_feasible_mm_s": None if result.highest_speed is None else result.highest_speed * 1e3,
         "limiting": result.cause["kind"],
         "cause": result.cause,
         "failing_speed_mm_s": None if result.failing_speed is None else result.failing_speed * 1e3,
@@ -119,7 +126,7 @@ def run_max_speed(*, seam_path_file: Path, robot_path: Path, out: Path, params: 
         "band": band,
         "band_note": band_note,
         "failures_below_mm_s": sorted(e["speed_mm_s"] for e in result.evaluations if not e["within_tolerance"]
-                                      and result.max_speed is not None and e["speed_mm_s"] < result.max_speed * 1e3),
+                                      and result.highest_speed is not None and e["speed_mm_s"] < result.highest_speed * 1e3),
         "evaluations": result.evaluations,
         "runs": {"ltv": sum(e["method"] == "ltv" for e in result.evaluations),
                  "nonlinear": sum(e["method"] == "nonlinear" for e in result.evaluations)},
@@ -152,6 +159,8 @@ def _speed_figure(path: Path, summary: dict) -> Path:
             if tripped.any():
                 ax.plot(speeds[tripped], peaks[tripped], marker, ls="", color="red", label=f"{method}: following-error trip")
         ax.axhline(tol, color="k", ls="--", lw=0.8, label=f"tolerance {tol:g} mm")
+        for k, (a, b) in enumerate(summary["feasible_intervals_mm_s"]):
+            ax.axvspan(a, b, color="g", alpha=0.12, label="feasible (nonlinear ends)" if k == 0 else None)
         if summary["max_speed_mm_s"] is not None:
             ax.axvline(summary["max_speed_mm_s"], color="g", lw=1.0, label=f"max speed {summary['max_speed_mm_s']:.1f} mm/s")
         ax.set_ylabel(f"peak |{axis}| error [mm]")

@@ -22,17 +22,21 @@ closed loop (:func:`rx90.model.seam.run.run_one`, same controller, drive and fri
 The runs at every speed share the closed loop at rest before the motion (:func:`shared_start`):
 it is integrated once per path, and each speed goes on from its state.
 
-:func:`find_max_speed`: the highest speed at which the seam stays within tolerance with no
-following-error trip, by a geometric scan then bisection on the fast path, confirmed by a
-nonlinear run; the search's upper bound is the seam's kinematic limit
-(:func:`kinematic_speed_limit`: joint speed limits, and a seam long enough to reach the speed).
+:func:`find_max_speed`: the speeds at which the seam stays within tolerance with no
+following-error trip: a geometric scan of the whole speed range and bisection of every change of
+verdict on the fast path (LTV), the last bracket of each boundary decided by the nonlinear model
+and guarded by nonlinear runs 2 % on either side; one number where the seam is feasible from the
+search floor up to it, the feasible intervals where the verdict is not monotonic in the speed.
+The search's upper bound is the seam's kinematic limit (:func:`kinematic_speed_limit`: joint
+speed limits, and a seam long enough to reach the speed).
 
 Public API: ``PathLinearisation``, ``linearise_path(robot, seam, *, radius=None, n_points=600)``,
 ``speed_reference(path, robot, speed) -> (SeamPath, q_ref, qd_ref)``,
 ``speed_ltv_model(path, robot, sp, q_ref, qd_ref) -> LTVModel``,
 ``run_at_speed(robot, seam, path, speed, *, method="ltv", seed=0) -> SimulationRun``,
 ``kinematic_speed_limit(path, robot) -> (speed, cause)``, ``shared_start(path, robot)``,
-``find_max_speed(robot, seam, *, path=None, radius=None, ...) -> MaxSpeedResult``, ``limiting_cause``.
+``find_max_speed(robot, seam, *, path=None, radius=None, ..., runs=None) -> MaxSpeedResult`` (``runs``: the
+seam runs it evaluates, :func:`seam_runs` by default), ``scan_speeds``, ``limiting_cause``.
 """
 
 from __future__ import annotations
@@ -401,11 +405,15 @@ def limiting_cause(summary: dict) -> dict:
 class MaxSpeedResult:
     """Outcome of :func:`find_max_speed` (speeds in m/s).
 
-    ``max_speed`` None when the seam fails at every speed down to ``min_speed``; ``cause`` what
-    limits it (:func:`limiting_cause` of the first failing speed, or the kinematic limit);
-    ``failing_speed`` the speed just above (None when the kinematic limit bounds it);
-    ``evaluations`` every run [{speed_mm_s, method, within_tolerance, max_abs_error_y_mm, ...}];
-    ``run`` the confirming nonlinear run at ``max_speed``; ``verdict`` one sentence.
+    ``intervals`` the feasible speed intervals [(from, to)], each end a speed that passes, decided
+    by the nonlinear model (the search floor ``min_speed`` or the kinematic limit where an interval
+    reaches it); ``max_speed`` the top of the only interval when the seam is feasible from the
+    search floor up to it (one number answers), else None (no interval, or the verdict is not
+    monotonic in the speed: then ``intervals`` is the answer); ``highest_speed`` the top of the
+    highest interval (None without one); ``cause`` what limits it (:func:`limiting_cause` of the
+    failing run just above it, or the kinematic limit); ``failing_speed`` that failing speed (None
+    at the kinematic limit); ``evaluations`` every run [{speed_mm_s, method, within_tolerance,
+    max_abs_error_y_mm, ...}]; ``run`` the nonlinear run at ``highest_speed``; ``verdict`` one sentence.
     """
 
     max_speed: float | None
@@ -417,24 +425,73 @@ class MaxSpeedResult:
     run: SimulationRun | None
     verdict: str
     confirmed: bool
+    intervals: list = dataclasses.field(default_factory=list)
+    highest_speed: float | None = None
+
+
+#: Relative distance of the nonlinear guard runs on both sides of each boundary the search finds.
+GUARD = 0.02
+#: Most runs one search may take (a verdict flickering at every scale would otherwise not end).
+MAX_SEARCH_RUNS = 250
+
+#: A seam run at a speed [m/s] by a method ("ltv" or "nonlinear"): what :func:`find_max_speed` evaluates.
+SpeedRun = Callable[[float, str], SimulationRun]
+
+
+def scan_speeds(low: float, high: float, anchor: float, factor: float = SCAN_FACTOR) -> list[float]:
+    """Speeds [m/s] from ``low`` to ``high`` (both included), geometric with ``factor`` through ``anchor``."""
+    anchor = min(max(anchor, low), high)
+    speeds = {low, anchor, high}
+    v = anchor
+    while v * factor < high * (1.0 - 1e-9):
+        v *= factor
+        speeds.add(v)
+    v = anchor
+    while v / factor > low * (1.0 + 1e-9):
+        v /= factor
+        speeds.add(v)
+    return sorted(speeds)
+
+
+def seam_runs(robot: Robot, seam: SeamConfig, path: PathLinearisation, *, radius: float | None = None,
+              seed: int = 0) -> SpeedRun:
+    """The runs :func:`find_max_speed` evaluates: "ltv" the speed-scaled LTV closed loop on ``path``
+    (:func:`run_at_speed`), "nonlinear" the seam as ``rx90 simulate`` runs it (:func:`rx90.model.seam.run.run_one`:
+    its reference from the IK of every set-point, the nonlinear arm). A transformed program (another
+    seam, the same interface) is evaluated by passing its own runs."""
+
+    def run(speed: float, method: str) -> SimulationRun:
+        if method == "ltv":
+            return run_at_speed(robot, seam, path, speed, method="ltv", seed=seed)
+        return run_one(robot, seam, speed=speed, radius=radius, seed=seed)
+
+    return run
 
 
 def find_max_speed(robot: Robot, seam: SeamConfig, *, path: PathLinearisation | None = None,
                    radius: float | None = None, min_speed: float = 0.01, max_speed: float | None = None,
                    tolerance: float = DEFAULT_SPEED_TOLERANCE, seed: int = 0, confirm: bool = True,
+                   guard: float = GUARD, runs: SpeedRun | None = None,
                    progress: Callable[[str], None] | None = None) -> MaxSpeedResult:
-    """Highest speed [m/s] with the path error within the seam's tolerance and no following-error trip.
+    """The speeds [m/s] at which the seam stays within its tolerance with no following-error trip.
 
-    Fast path (LTV arm on the speed-scaled path, :func:`run_at_speed`): from the seam's own speed
-    (clipped to [min_speed, upper bound]) up or down by :data:`SCAN_FACTOR` until the verdict
-    changes, then bisection (geometric) until the bracket is narrower than ``tolerance``; the
-    answer, the largest passing speed, is confirmed by a nonlinear run (if that fails: stepping
-    down in doubling steps to a nonlinear pass, then bisecting with the nonlinear model). The
-    path error need not be monotonic in the speed (a corner can pass at a speed between two
-    failing ones): the answer is the boundary found from the seam's programmed speed, and
-    ``evaluations`` shows every speed tried. The upper bound is :func:`kinematic_speed_limit`, or
-    ``max_speed`` if lower. A seam that fails already at ``min_speed`` gets ``max_speed`` None and
-    the cause at ``min_speed``.
+    1. Scan: the LTV closed loop (fast) at :func:`scan_speeds` from ``min_speed`` to the upper
+       bound (:func:`kinematic_speed_limit`, or ``max_speed`` if lower), factor :data:`SCAN_FACTOR`
+       through the seam's programmed speed. Each change of verdict between neighbours brackets a
+       boundary; the verdict need not be monotonic (a corner can pass between two failing speeds),
+       so every bracket is followed (windows narrower than the scan's factor can be missed).
+    2. Each bracket is bisected (geometric) with the LTV model until narrower than ``tolerance``;
+       then the nonlinear model (``runs(speed, "nonlinear")``, :func:`seam_runs`) decides both
+       ends. Where it disagrees with the LTV model, the bracket moves: a pair of neighbours that
+       differ and one of which the nonlinear model has judged is bisected with the nonlinear model,
+       until every boundary is a pair of nonlinear runs within ``tolerance`` of each other.
+    3. Guards: the nonlinear model also runs at (1 - ``guard``) and (1 + ``guard``) times the passing
+       end of every boundary (below the kinematic limit where an interval reaches it); a guard
+       that contradicts the boundary is one more point of the verdict, and the search goes on
+       (a narrow window then shows as its own interval).
+    The feasible intervals are the runs of passing speeds, each end a passing nonlinear run.
+    ``confirm`` False: the LTV model alone (no nonlinear run, no guards). A seam that fails at
+    every speed tried gets no interval and the cause at ``min_speed``.
     """
     path = path if path is not None else linearise_path(robot, seam, radius=radius)
     upper, upper_cause = kinematic_speed_limit(path, robot)
@@ -443,78 +500,110 @@ def find_max_speed(robot: Robot, seam: SeamConfig, *, path: PathLinearisation | 
     if not 0 < min_speed < upper:
         raise Rx90Error(f"the lowest speed to search ({min_speed * 1e3:g} mm/s) must be positive and below the upper "
                         f"bound {upper * 1e3:.1f} mm/s ({upper_cause['kind']})", file=seam.source, field="--min-speed")
+    run_speed = runs if runs is not None else seam_runs(robot, seam, path, radius=radius, seed=seed)
     evaluations: list[dict] = []
-    runs: dict[tuple[float, str], SimulationRun] = {}
+    summaries: dict[tuple[float, str], dict] = {}
+    nonlinear_runs: dict[float, SimulationRun] = {}
+    verdicts: dict[float, dict[str, bool]] = {}  # speed -> {method: within tolerance}
 
-    def evaluate(speed: float, method: str = "ltv") -> bool:
+    def evaluate(speed: float, method: str) -> None:
+        if len(evaluations) >= MAX_SEARCH_RUNS:
+            raise Rx90Error(f"the verdict changes at more speeds than {MAX_SEARCH_RUNS} runs resolve (last tried "
+                            f"{speed * 1e3:.2f} mm/s)", file=seam.source)
         if progress:
             progress(f"{seam.name}: {speed * 1e3:.1f} mm/s ({method})")
-        run = run_at_speed(robot, seam, path, speed, method=method, seed=seed)
-        runs[(speed, method)] = run
+        run = run_speed(speed, method)
         sm = run.summary
-        evaluations.append({"speed_mm_s": speed * 1e3, "method": method, "within_tolerance": bool(sm["within_tolerance"]),
+        summaries[(speed, method)] = sm
+        if method == "nonlinear":
+            nonlinear_runs[speed] = run
+        ok = bool(sm["within_tolerance"])
+        verdicts.setdefault(speed, {})[method] = ok
+        evaluations.append({"speed_mm_s": speed * 1e3, "method": method, "within_tolerance": ok,
                             "max_abs_error_y_mm": sm["max_abs_error_y_mm"], "max_abs_error_z_mm": sm["max_abs_error_z_mm"],
                             "emergency_stop": sm["emergency_stop"]})
-        return bool(sm["within_tolerance"])
 
-    start = min(max(float(seam.speed), min_speed), upper)
-    if evaluate(start):
-        low, high = start, None
-        while high is None and low < upper:
-            nxt = min(low * SCAN_FACTOR, upper)
-            if evaluate(nxt):
-                low = nxt
-            else:
-                high = nxt
-    else:
-        low, high = None, start
-        while low is None and high > min_speed:
-            nxt = max(high / SCAN_FACTOR, min_speed)
-            if evaluate(nxt):
-                low = nxt
-            else:
-                high = nxt
-    if low is None:
-        cause = limiting_cause(runs[(high, "ltv")].summary)
-        what = (f"trips the following-error limit of joint {cause['joint']}" if cause["kind"] == "following_error"
-                else f"leaves the ±{runs[(high, 'ltv')].summary['tolerance_mm'][0 if cause['axis'] == 'y' else 1]:g} mm "
-                     f"tolerance in {cause['axis']} (peak {cause['peak_mm']:.3f} mm)")
-        return MaxSpeedResult(None, cause, high, upper, upper_cause, evaluations, None,
-                              f"fails at every speed down to {min_speed * 1e3:g} mm/s: at that speed it {what}", False)
-    while high is not None and high / low - 1.0 > tolerance:
-        mid = math.sqrt(low * high)
-        if evaluate(mid):
-            low = mid
+    def verdict(speed: float) -> bool:
+        judged = verdicts[speed]
+        return judged["nonlinear"] if "nonlinear" in judged else judged["ltv"]
+
+    def judged(speed: float) -> bool:
+        return "nonlinear" in verdicts[speed]
+
+    def next_run() -> tuple[float, str] | None:
+        """The next run the verdict needs, or None when every boundary is decided."""
+        speeds = sorted(verdicts)
+        for a, b in zip(speeds, speeds[1:]):
+            if verdict(a) == verdict(b):
+                continue
+            if b / a - 1.0 > tolerance:
+                return math.sqrt(a * b), "nonlinear" if judged(a) or judged(b) else "ltv"
+            if confirm:
+                for v in (a, b):
+                    if not judged(v):
+                        return v, "nonlinear"
+        if not confirm:
+            return None
+        ends = [v for v in (speeds[0], speeds[-1]) if verdict(v)]
+        for v in ends:  # an interval reaching the floor or the kinematic limit: its end decided by the nonlinear model
+            if not judged(v):
+                return v, "nonlinear"
+        if guard > 0:
+            edges = {v for v in ends if v == speeds[-1]}  # the kinematic limit: a guard below it (the floor: none)
+            for a, b in zip(speeds, speeds[1:]):
+                if verdict(a) != verdict(b):
+                    edges.add(a if verdict(a) else b)
+            for edge in sorted(edges):
+                for g in (edge * (1.0 - guard), edge * (1.0 + guard)):
+                    if min_speed <= g <= upper and not any(abs(g / v - 1.0) < 1e-9 and judged(v) for v in speeds):
+                        return g, "nonlinear"
+        return None
+
+    for v in scan_speeds(min_speed, upper, float(seam.speed)):
+        evaluate(v, "ltv")
+    while (step := next_run()) is not None:
+        evaluate(*step)
+
+    speeds = sorted(verdicts)
+    intervals: list[tuple[float, float]] = []
+    for v in speeds:
+        if not verdict(v):
+            continue
+        k = speeds.index(v)
+        if k > 0 and verdict(speeds[k - 1]) and intervals:
+            intervals[-1] = (intervals[-1][0], v)
         else:
-            high = mid
-    run = None
-    if confirm and not evaluate(low, "nonlinear"):
-        # the nonlinear model disagrees: step down (doubling steps) to a nonlinear pass, then bisect with it
-        step, high = tolerance, low
-        while True:
-            low = high * (1.0 - step)
-            if low < min_speed:
-                cause = limiting_cause(runs[(high, "nonlinear")].summary)
-                return MaxSpeedResult(None, cause, high, upper, upper_cause, evaluations, None,
-                                      f"fails at every speed down to {min_speed * 1e3:g} mm/s (nonlinear check)", False)
-            if evaluate(low, "nonlinear"):
-                break
-            high, step = low, 2.0 * step
-        while high / low - 1.0 > tolerance:
-            mid = math.sqrt(low * high)
-            if evaluate(mid, "nonlinear"):
-                low = mid
-            else:
-                high = mid
-    if confirm:
-        run = runs[(low, "nonlinear")]
-    if high is None:
+            intervals.append((v, v))
+
+    def summary_at(speed: float) -> dict:
+        return summaries.get((speed, "nonlinear")) or summaries[(speed, "ltv")]
+
+    if not intervals:
+        floor = speeds[0]
+        cause = limiting_cause(summary_at(floor))
+        sm = summary_at(floor)
+        what = (f"trips the following-error limit of joint {cause['joint']}" if cause["kind"] == "following_error"
+                else f"leaves the ±{sm['tolerance_mm'][0 if cause['axis'] == 'y' else 1]:g} mm "
+                     f"tolerance in {cause['axis']} (peak {cause['peak_mm']:.3f} mm)")
+        return MaxSpeedResult(None, cause, floor, upper, upper_cause, evaluations, None,
+                              f"fails at every speed down to {min_speed * 1e3:g} mm/s (scan factor {SCAN_FACTOR:g}): "
+                              f"at that speed it {what}", False, [], None)
+    top = intervals[-1][1]
+    above = [v for v in speeds if v > top]
+    failing = above[0] if above else None
+    if failing is None:
         cause = dict(upper_cause)
-        verdict = f"within tolerance up to the kinematic limit {low * 1e3:.1f} mm/s ({cause['kind']})"
+        limit = f"the kinematic limit {top * 1e3:.1f} mm/s ({cause['kind']})"
     else:
-        failing = runs.get((high, "nonlinear")) or runs[(high, "ltv")]
-        cause = limiting_cause(failing.summary)
-        verdict = (f"highest speed {low * 1e3:.1f} mm/s; above it "
-                   + (f"joint {cause['joint']} trips its following-error limit" if cause["kind"] == "following_error"
-                      else f"the path error leaves the tolerance in {cause['axis']}"))
-    return MaxSpeedResult(low, cause, high, upper, upper_cause, evaluations, run, verdict, confirm)
+        cause = limiting_cause(summary_at(failing))
+        limit = (f"{top * 1e3:.1f} mm/s; above it "
+                 + (f"joint {cause['joint']} trips its following-error limit" if cause["kind"] == "following_error"
+                    else f"the path error leaves the tolerance in {cause['axis']}"))
+    single = len(intervals) == 1 and intervals[0][0] == speeds[0]
+    if single:
+        verdict_text = (f"within tolerance up to {limit}" if failing is None else f"highest speed {limit}")
+    else:
+        verdict_text = ("feasible only in " + ", ".join(f"{a * 1e3:.1f}-{b * 1e3:.1f} mm/s" for a, b in intervals)
+                        + f" (the verdict is not monotonic in the speed); the highest: up to {limit}")
+    return MaxSpeedResult(top if single else None, cause, failing, upper, upper_cause, evaluations,
+                          nonlinear_runs.get(top), verdict_text, confirm, intervals, top)
