@@ -11,8 +11,9 @@ search's own runs:
 * one number (feasible from ``--min-speed`` up to it): the seam passes at 0.98x the answer and fails
   at 1.02x (out of tolerance, or a following-error trip); at the kinematic limit 1.02x cannot be
   run (the seam is too short or a joint too slow for it: said so);
-* intervals (the verdict is not monotonic in speed): the same at every interval end (inside
-  passes, 2 % outside fails; the search floor and the kinematic limit only from inside);
+* intervals (the verdict is not monotonic in speed): at 0.98x and 1.02x of every interval end the
+  interval list predicts the verdict (inside an interval: passes; between them: fails; the
+  search floor and the kinematic limit only from inside), at speeds the search never ran;
 * no feasible speed: the seam fails at ``--min-speed`` (checked).
 
 Writes ``OUT/study.json`` and ``OUT/study.md`` (the table) and prints the table.
@@ -58,13 +59,15 @@ def study_one(robot, seam, *, min_speed: float, seed: int = 0) -> dict:
     search_s = time.perf_counter() - start
     checks, ok = [], True
     floor, top = min_speed, found.upper_bound
+    def predicted(speed: float) -> bool:
+        return any(a <= speed <= b for a, b in found.intervals)
+
     for a, b in found.intervals:
-        ends = [(b, 1.0 - MARGIN, True)]
-        if b < top * (1.0 - 1e-9):
-            ends.append((b, 1.0 + MARGIN, False))
+        ends = [(b, 1.0 - MARGIN)] + ([(b, 1.0 + MARGIN)] if b < top * (1.0 - 1e-9) else [])
         if a > floor * (1.0 + 1e-9):
-            ends += [(a, 1.0 + MARGIN, True), (a, 1.0 - MARGIN, False)]
-        for end, factor, should_pass in ends:
+            ends += [(a, 1.0 + MARGIN), (a, 1.0 - MARGIN)]
+        for end, factor in ends:
+            should_pass = predicted(end * factor)
             c = check(robot, seam, end * factor, seed=seed)
             c.update(end_mm_s=end * 1e3, factor=factor, expected="pass" if should_pass else "fail")
             c["agrees"] = c["passes"] == should_pass

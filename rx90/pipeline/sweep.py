@@ -45,7 +45,6 @@ import logging
 import math
 import os
 import shutil
-import signal
 import tempfile
 import time
 from dataclasses import dataclass, field
