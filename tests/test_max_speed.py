@@ -175,3 +175,10 @@ def test_max_speed_at_the_kinematic_limit_and_a_narrow_window_found_by_the_guard
     found = speed.find_max_speed(rx90b, seam, path=path, min_speed=0.05, max_speed=0.5, runs=runs)
     assert found.max_speed is None and len(found.intervals) == 2, found.intervals
     assert 0.2 / 1.005 <= found.intervals[0][1] <= 0.2 and 0.2035 <= found.intervals[1][0] <= found.intervals[1][1] <= 0.2045
+
+
+def test_erratic_bands_group_fragments_closer_than_the_gap():
+    fragments = [(0.01, 0.080), (0.0811, 0.0811), (0.0827, 0.083), (0.087, 0.088), (0.2, 0.3)]
+    assert speed.erratic_bands(fragments, 0.04) == [(0.080, 0.083, 2)]  # 0.083 -> 0.087 is a gap of 4.8 %
+    assert speed.erratic_bands(fragments, 0.05) == [(0.080, 0.088, 3)]
+    assert speed.erratic_bands([(0.05, 0.1), (0.2, 0.3)], 0.04) == []

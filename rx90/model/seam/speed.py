@@ -438,6 +438,23 @@ MAX_SEARCH_RUNS = 250
 SpeedRun = Callable[[float, str], SimulationRun]
 
 
+def erratic_bands(intervals: list[tuple[float, float]], gap: float) -> list[tuple[float, float, int]]:
+    """Bands [(from, to, fragments)] where feasible intervals follow each other with gaps narrower than
+    ``gap`` (relative): there the verdict flips faster than any search resolves. Each band runs from
+    the end of its first interval to the end of its last one."""
+    bands, k = [], 0
+    while k < len(intervals) - 1:
+        if intervals[k + 1][0] / intervals[k][1] - 1.0 >= gap:
+            k += 1
+            continue
+        j = k + 1
+        while j + 1 < len(intervals) and intervals[j + 1][0] / intervals[j][1] - 1.0 < gap:
+            j += 1
+        bands.append((intervals[k][1], intervals[j][1], j - k))
+        k = j
+    return bands
+
+
 def scan_speeds(low: float, high: float, anchor: float, factor: float = SCAN_FACTOR) -> list[float]:
     """Speeds [m/s] from ``low`` to ``high`` (both included), geometric with ``factor`` through ``anchor``."""
     anchor = min(max(anchor, low), high)
@@ -605,5 +622,10 @@ def find_max_speed(robot: Robot, seam: SeamConfig, *, path: PathLinearisation | 
     else:
         verdict_text = ("feasible only in " + ", ".join(f"{a * 1e3:.1f}-{b * 1e3:.1f} mm/s" for a, b in intervals)
                         + f" (the verdict is not monotonic in the speed); the highest: up to {limit}")
+        erratic = erratic_bands(intervals, 2.0 * guard if guard > 0 else 2.0 * GUARD)
+        if erratic:
+            verdict_text += "; erratic (the verdict flips within less than {:g} % of speed, fragments not all found) in {}".format(
+                200.0 * (guard if guard > 0 else GUARD),
+                ", ".join(f"{a * 1e3:.1f}-{b * 1e3:.1f} mm/s ({n} fragments)" for a, b, n in erratic))
     return MaxSpeedResult(top if single else None, cause, failing, upper, upper_cause, evaluations,
                           nonlinear_runs.get(top), verdict_text, confirm, intervals, top)
