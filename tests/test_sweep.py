@@ -373,3 +373,270 @@ def test_cli_unreachable_scheduler_after_a_short_timeout(tmp_path):
     line = _one_line_error(["--seams", str(_seam_files(tmp_path)[0]), "--speeds", "100", "--placements", str(_cell_file(tmp_path)),
                             "--scheduler", "127.0.0.1", "--out", str(tmp_path / "o")])
     assert "not a Dask scheduler address" in line and "missing port" in line
+
+
+# --------------------------------------------------------------------------------------------
+# Resume: rows checkpointed as they finish, only the missing ones computed again
+# --------------------------------------------------------------------------------------------
+
+
+def _interrupt_after(rows):
+    """A progress callback that presses Ctrl-C once ``rows`` rows are done."""
+    def progress(done, total, what):
+        if done >= rows:
+            raise KeyboardInterrupt
+
+    return progress
+
+
+def _counting_run_task(monkeypatch):
+    from rx90.pipeline import sweep
+
+    computed = []
+    run_task = sweep.run_task
+
+    def counted(files, task, *args, **kwargs):
+        computed.append(task.key)
+        return run_task(files, task, *args, **kwargs)
+
+    monkeypatch.setattr(sweep, "run_task", counted)
+    return computed
+
+
+def test_resume_after_an_interrupt_computes_only_the_missing_rows(small_sweep, tmp_path, monkeypatch):
+    from rx90.pipeline.sweep import CHECKPOINT_FOLDER, SweepInterrupted
+
+    folder, seams, serial = small_sweep
+    out = tmp_path / "o"
+    args = dict(seam_files=seams, speeds="60,200", cell_file=folder / "cell.yaml", robot_path=RX90B, out=out, serial=True)
+    with pytest.raises(SweepInterrupted) as info:
+        run_sweep(**args, progress=_interrupt_after(4))
+    assert info.value.rows == 4 and info.value.folder == out / CHECKPOINT_FOLDER
+    rows = sorted(p.name for p in (out / CHECKPOINT_FOLDER).iterdir())
+    assert len(rows) == 5 and "manifest.json" in rows  # four rows and the manifest; no temporary file
+    assert not (out / "sweep.parquet").exists()
+    computed = _counting_run_task(monkeypatch)
+    result = run_sweep(**args, resume=True)
+    assert len(computed) == 4 and result.summary["reused_rows"] == 4 and result.summary["rows"] == 8
+    pd.testing.assert_frame_equal(result.table, serial.table, check_exact=True)
+    assert not (out / CHECKPOINT_FOLDER).exists()  # the table is written: the checkpoint has served
+
+
+def test_an_interrupt_inside_a_row_leaves_no_half_row(small_sweep, tmp_path, monkeypatch):
+    from rx90.pipeline import sweep
+
+    folder, seams, serial = small_sweep
+    out = tmp_path / "o"
+    run_task, calls = sweep.run_task, []
+
+    def stopped_in_the_third(files, task, *args, **kwargs):
+        calls.append(task.key)
+        if len(calls) == 3:
+            raise KeyboardInterrupt  # Ctrl-C while the third row computes
+        return run_task(files, task, *args, **kwargs)
+
+    monkeypatch.setattr(sweep, "run_task", stopped_in_the_third)
+    args = dict(seam_files=seams, speeds="60,200", cell_file=folder / "cell.yaml", robot_path=RX90B, out=out, serial=True)
+    with pytest.raises(sweep.SweepInterrupted):
+        run_sweep(**args)
+    kept = sorted(p.stem for p in (out / sweep.CHECKPOINT_FOLDER).iterdir() if p.name != "manifest.json")
+    assert kept == sorted(calls[:2])
+    monkeypatch.setattr(sweep, "run_task", run_task)
+    result = run_sweep(**args, resume=True)
+    assert result.summary["reused_rows"] == 2
+    pd.testing.assert_frame_equal(result.table, serial.table, check_exact=True)
+
+
+def test_resume_refuses_other_inputs(small_sweep, tmp_path, monkeypatch):
+    from rx90.pipeline import sweep
+
+    folder, seams, _ = small_sweep
+    out = tmp_path / "o"
+    args = dict(speeds="60,200", cell_file=folder / "cell.yaml", out=out, serial=True)
+    with pytest.raises(sweep.SweepInterrupted):
+        run_sweep(seam_files=seams, robot_path=RX90B, **args, progress=_interrupt_after(2))
+    robot = tmp_path / "rx90b.yaml"
+    robot.write_text(RX90B.read_text() + "\n# an edited copy\n")
+    moved = tmp_path / "short_line.yaml"
+    moved.write_text(seams[0].read_text().replace("0.60, -0.05", "0.61, -0.05"))
+    for change, words in ((dict(seam_files=seams, robot_path=robot), "model files"),
+                          (dict(seam_files=[moved, seams[1]], robot_path=RX90B), "seam files"),
+                          (dict(seam_files=seams, robot_path=RX90B, seed=3), "seed")):
+        with pytest.raises(Rx90Error) as info:
+            run_sweep(**change, **args, resume=True)
+        assert info.value.field == "--resume" and f"computed with other {words}" in info.value.message
+    line = _one_line_error(["--seams", ",".join(map(str, seams)), "--speeds", "60,200", "--placements",
+                            str(folder / "cell.yaml"), "--serial", "--seed", "3", "--resume", "--out", str(out)])
+    assert "sweep.rows: --resume: cannot resume: the checkpointed rows were computed with other seed" in line
+    monkeypatch.setattr(sweep, "code_digest", lambda: "0" * 64)
+    with pytest.raises(Rx90Error, match="other rx90 code"):
+        run_sweep(seam_files=seams, robot_path=RX90B, **args, resume=True)
+
+
+# --------------------------------------------------------------------------------------------
+# A real scheduler: `dask scheduler` and `dask worker` started as programs of their own
+# --------------------------------------------------------------------------------------------
+
+
+class _ExternalCluster:
+    """``dask scheduler`` on a free port (port 0, address from its scheduler file) and ``dask worker`` processes.
+
+    Each worker is one process without a nanny (1 thread), named ``w0``, ``w1``, ...; ``pythonpath``
+    per worker: its PYTHONPATH (this checkout: the workers run the code under test), or
+    ("-S", path) for a Python without its site (no installed rx90). Every process is ended on exit,
+    whatever happened.
+    """
+
+    def __init__(self, folder, pythonpath):
+        self.folder, self.pythonpath = folder, pythonpath
+        self.scheduler_file = folder / "scheduler.json"
+        self.processes, self.workers = [], {}
+
+    def _start(self, name, module, *args, path=None):
+        import os
+        import subprocess
+        import sys
+
+        flags, path = (path[:-1], path[-1]) if isinstance(path, tuple) else ((), path)
+        env = dict(os.environ, PYTHONPATH=str(path or ROOT), OPENBLAS_NUM_THREADS="1")
+        log = open(self.folder / f"{name}.log", "wb")
+        process = subprocess.Popen([sys.executable, *flags, "-m", module, *args], cwd=self.folder, env=env, stdout=log,
+                                   stderr=subprocess.STDOUT, start_new_session=True)
+        self.processes.append(process)
+        return process
+
+    def __enter__(self):
+        import json
+        import time
+
+        try:
+            self._start("scheduler", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
+                        "--no-dashboard", "--scheduler-file", str(self.scheduler_file))
+            deadline = time.monotonic() + 60
+            while not self.scheduler_file.exists():
+                assert time.monotonic() < deadline and self.processes[0].poll() is None, (
+                    (self.folder / "scheduler.log").read_text())
+                time.sleep(0.1)
+            time.sleep(0.2)  # the file is written whole before the scheduler listens; read it once complete
+            self.address = json.loads(self.scheduler_file.read_text())["address"]
+            for k, path in enumerate(self.pythonpath):
+                self.workers[f"w{k}"] = self._start(f"w{k}", "distributed.cli.dask_worker", self.address, "--nthreads", "1",
+                                                    "--no-nanny", "--no-dashboard", "--name", f"w{k}",
+                                                    "--local-directory", str(self.folder / f"w{k}"), path=path)
+        except BaseException:
+            self.__exit__()
+            raise
+        return self
+
+    def __exit__(self, *exc):
+        for process in reversed(self.processes):
+            if process.poll() is None:
+                process.terminate()
+        for process in self.processes:
+            try:
+                process.wait(timeout=10)
+            except Exception:  # noqa: BLE001 - still alive: end it
+                process.kill()
+                process.wait()
+
+
+@pytest.mark.slow  # a scheduler and two worker processes import rx90 and its numba kernels: about 30 s
+def test_real_scheduler_a_worker_killed_at_half_the_rows(small_sweep, tmp_path):
+    """Two `dask worker` programs; one is killed (SIGKILL) while it computes, once half the rows are done: its
+    task runs again on the other worker, every row is there once and the table is the serial one."""
+    import signal
+
+    from distributed import Client
+
+    folder, seams, serial = small_sweep
+    killed = {}
+    with _ExternalCluster(tmp_path, [ROOT, ROOT]) as cluster, Client(cluster.address, timeout=30) as watcher:
+        watcher.wait_for_workers(2, timeout=60)
+        names = {address: w["name"] for address, w in watcher.scheduler_info(n_workers=-1)["workers"].items()}
+
+        def kill_at_half(done, total, what):
+            if done == total // 2 and not killed:
+                busy = {names[a]: keys for a, keys in watcher.processing().items() if keys}
+                victim = sorted(busy)[0]
+                cluster.workers[victim].send_signal(signal.SIGKILL)
+                cluster.workers[victim].wait(timeout=10)
+                killed.update(worker=victim, at_row=done, keys=list(busy[victim]))
+
+        result = run_sweep(seam_files=seams, speeds="60,200", cell_file=folder / "cell.yaml", robot_path=RX90B,
+                           out=tmp_path / "o", scheduler=cluster.address, progress=kill_at_half)
+        survivors = watcher.scheduler_info(n_workers=-1)["workers"]
+    assert killed["at_row"] == 4 and killed["keys"], killed  # it died with a task in hand
+    assert [w["name"] for w in survivors.values()] == [n for n in ("w0", "w1") if n != killed["worker"]]
+    assert result.summary["counts"]["failed"] == 0 and len(result.table) == 8
+    assert not result.table.duplicated(["seam", "placement", "speed_mm_s"]).any()
+    pd.testing.assert_frame_equal(result.table, serial.table, check_exact=True)
+
+
+@pytest.mark.slow  # a scheduler and two workers that import (or fail to import) rx90: about 10 s
+def test_real_scheduler_refuses_workers_of_another_rx90(small_sweep, tmp_path):
+    import shutil
+
+    import sysconfig
+
+    folder, seams, _ = small_sweep
+    bare = ("-S", sysconfig.get_paths()["purelib"])  # Dask installed, rx90 not (its editable install is a site hook)
+    other = tmp_path / "other"
+    shutil.copytree(ROOT / "rx90", other / "rx90", ignore=shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc"))
+    with open(other / "rx90" / "errors.py", "a") as edited:
+        edited.write("\n# another version of rx90\n")
+    with _ExternalCluster(tmp_path, [bare, other]) as cluster:
+        from distributed import Client
+
+        with Client(cluster.address, timeout=30) as watcher:
+            watcher.wait_for_workers(2, timeout=60)
+        line = _one_line_error(["--seams", str(seams[0]), "--speeds", "60", "--placements", str(folder / "cell.yaml"),
+                                "--scheduler", cluster.address, "--out", str(tmp_path / "o")])
+    assert f"--scheduler: worker tcp://127.0.0.1:" in line
+    assert "cannot import rx90 (ModuleNotFoundError: No module named 'rx90')" in line
+    assert f"runs another rx90 (version " in line and f"in {other / 'rx90'}; this one" in line
+    assert line.endswith("install this rx90 on every worker") and not (tmp_path / "o" / "sweep.parquet").exists()
+
+
+@pytest.mark.slow  # the command with a local cluster of two worker processes: about 30 s
+def test_ctrl_c_on_a_dask_sweep_exits_130_quietly_and_resume_finishes_it(small_sweep, tmp_path):
+    """Ctrl-C as a terminal sends it (SIGINT to the whole process group) once half the rows are checkpointed:
+    exit 130, one line and no worker traceback; ``--resume`` then computes only the rest, and the table is the
+    uninterrupted one."""
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from rx90.pipeline.sweep import CHECKPOINT_FOLDER
+
+    folder, seams, serial = small_sweep
+    out = tmp_path / "o"
+    args = ["sweep", "--seams", ",".join(map(str, seams)), "--speeds", "60,200", "--placements", str(folder / "cell.yaml"),
+            "--robot", str(RX90B), "--out", str(out)]
+    command = subprocess.Popen([sys.executable, "-m", "rx90", *args, "--workers", "2"], cwd=ROOT, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 240
+        while len(list((out / CHECKPOINT_FOLDER).glob("rx90-sweep-*.json"))) < 4:
+            assert command.poll() is None and time.monotonic() < deadline, command.communicate()
+            time.sleep(0.05)
+        os.killpg(command.pid, signal.SIGINT)
+        stdout, stderr = command.communicate(timeout=60)
+    finally:
+        if command.poll() is None:
+            os.killpg(command.pid, signal.SIGKILL)
+            command.wait()
+    stderr = stderr.decode()
+    assert command.returncode == 130, stderr
+    assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
+    kept = len(list((out / CHECKPOINT_FOLDER).glob("rx90-sweep-*.json")))
+    assert 4 <= kept < 8, kept
+    assert f"interrupted: {kept} rows checkpointed in {out / CHECKPOINT_FOLDER}; the same command with --resume" in stderr
+    assert not (out / "sweep.parquet").exists()
+    resumed = runner.invoke(app, [*args, "--serial", "--resume", "--json"])
+    assert resumed.exit_code == 0, resumed.output
+    assert json.loads(resumed.stdout)["reused_rows"] == kept
+    table, _ = load_table(out / "sweep.parquet", "sweep/1")
+    pd.testing.assert_frame_equal(table, serial.table, check_exact=True)
