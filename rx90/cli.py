@@ -1018,6 +1018,8 @@ def max_speed(
     max_speed_mm_s: Optional[str] = typer.Option(None, "--max-speed", help="Highest speed to search [mm/s] (default: the seam's kinematic limit)."),
     speed_tolerance: float = typer.Option(0.005, "--speed-tolerance", help="Relative width of the final bisection bracket."),
     bands: bool = typer.Option(False, "--bands", help="Require the path-error band at the answer (needs --params with svd.h5 beside it)."),
+    compensated: bool = typer.Option(False, "--compensated", help="Also the highest speed of the program rx90 compensate "
+                                     "writes at each speed (nonlinear runs only: slower), beside the plain one."),
     seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise."),
     out: Path = typer.Option(Path("artefacts/max_speed"), "--out", help="Folder for <seam>.max_speed.json and the figure."),
     as_json: bool = JsonOption,
@@ -1034,11 +1036,16 @@ def max_speed(
     with stage_progress("max-speed", quiet=as_json) as note:
         result = run_max_speed(seam_path_file=seam, robot_path=robot, out=out, params=params,
                                radius_mm=radius, min_speed_mm_s=low, max_speed_mm_s=high, tolerance=speed_tolerance,
-                               bands=bands, seed=seed, force=force, progress=note)
+                               bands=bands, seed=seed, force=force, compensated=compensated, progress=note)
     s = result.summary
     if as_json:
         emit_json(s)
         return
+    if s.get("compensated"):
+        c = s["compensated"]
+        top = c["max_speed_mm_s"] if c["max_speed_mm_s"] is not None else c["highest_feasible_mm_s"]
+        console.print(f"{s['seam']} compensated: " + (f"highest feasible [green]{top:.1f} mm/s[/green]; " if top else "")
+                      + f"{escape(c['verdict'])} ({c['runs']['compensated']} compensated programs)")
     if s["max_speed_mm_s"] is None:
         colour = "yellow" if s.get("feasible_intervals_mm_s") else "red"  # intervals: feasible, not from the floor up
         console.print(f"{s['seam']}: [{colour}]{escape(s['verdict'])}[/{colour}]")

@@ -182,3 +182,31 @@ def test_erratic_bands_group_fragments_closer_than_the_gap():
     assert speed.erratic_bands(fragments, 0.04) == [(0.080, 0.083, 2)]  # 0.083 -> 0.087 is a gap of 4.8 %
     assert speed.erratic_bands(fragments, 0.05) == [(0.080, 0.088, 3)]
     assert speed.erratic_bands([(0.05, 0.1), (0.2, 0.3)], 0.04) == []
+
+
+@pytest.mark.slow
+def test_the_compensated_program_is_feasible_above_the_plain_answer(found, rx90b):
+    """max-speed --compensated (issue 33): the tight line's plain answer is limited by the dynamic path
+    error, which the compensated program (iterative learning on the model's loop) takes out, so the
+    compensated search passes above it; a compensated program checked independently at 1.3x the plain
+    answer is within tolerance, and the plain uncompensated run there is not."""
+    from rx90.model.seam.compensate import compensate_seam
+
+    tmp, seam_file, plain = found
+    v_plain = plain.summary["max_speed_mm_s"]
+    result = run_max_speed(seam_path_file=seam_file, robot_path=RX90B, out=tmp / "compensated", min_speed_mm_s=100.0,
+                           max_speed_mm_s=1.5 * v_plain, compensated=True)
+    c = result.summary["compensated"]
+    assert result.summary["max_speed_mm_s"] == pytest.approx(v_plain, rel=1e-9)  # the plain answer unchanged beside it
+    assert c["highest_feasible_mm_s"] > 1.3 * v_plain
+    assert c["runs"]["compensated"] == len(c["evaluations"]) >= 2
+    seam = load_seam_config(seam_file)
+    check = compensate_seam(rx90b, seam, speed=1.3 * v_plain * 1e-3, flexibility=None)
+    assert check.runs[check.best].summary["within_tolerance"]
+    assert not run_one(rx90b, seam, speed=1.3 * v_plain * 1e-3).summary["within_tolerance"]
+
+
+def test_a_compensated_program_refused_by_the_limits_is_a_failing_speed():
+    refused = {"emergency_stop": None, "refused": "ilc 1: joint 3 current reaches its 9 A limit", "tolerance_mm": [0.1, 0.1],
+               "max_abs_error_y_mm": 0.01, "max_abs_error_z_mm": 0.01}
+    assert speed.limiting_cause(refused) == {"kind": "limits", "reason": refused["refused"]}

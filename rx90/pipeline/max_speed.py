@@ -37,7 +37,8 @@ from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json
 from rx90.config import load_seam_config
 from rx90.errors import Rx90Error
 from rx90.model.seam.bands import path_error_band
-from rx90.model.seam.speed import DEFAULT_SPEED_TOLERANCE, find_max_speed, linearise_path, speed_ltv_model, speed_reference
+from rx90.model.seam.speed import (DEFAULT_SPEED_TOLERANCE, compensated_runs, find_max_speed, linearise_path, speed_ltv_model,
+                                   speed_reference)
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.models import SVD_FILE_NAME, load_covariance, robot_from_params
 from rx90.schemas import SIMULATION
@@ -55,8 +56,13 @@ class MaxSpeedStageResult:
 def run_max_speed(*, seam_path_file: Path, robot_path: Path, out: Path, params: Path | None = None,
                   radius_mm: float | None = None, min_speed_mm_s: float = 10.0, max_speed_mm_s: float | None = None,
                   tolerance: float = DEFAULT_SPEED_TOLERANCE, bands: bool = False, seed: int = 0, force: bool = False,
-                  command: str = "rx90 max-speed", progress: Callable[[str], None] | None = None) -> MaxSpeedStageResult:
-    """Find the seam's highest feasible speed and write ``<seam>.max_speed.json`` and a figure to ``out``."""
+                  compensated: bool = False, command: str = "rx90 max-speed",
+                  progress: Callable[[str], None] | None = None) -> MaxSpeedStageResult:
+    """Find the seam's highest feasible speed and write ``<seam>.max_speed.json`` and a figure to ``out``.
+
+    ``compensated``: then also the highest speed of the seam's program compensated for the model at
+    each speed (:func:`rx90.model.seam.speed.compensated_runs`, the nonlinear loop at every step;
+    ``compensated`` in the summary, the same keys as the plain answer), beside the plain one."""
     seam_path_file, robot_path, out = Path(seam_path_file), Path(robot_path), Path(out)
     seam = load_seam_config(seam_path_file)
     if radius_mm is not None and seam.type == "line":
@@ -71,7 +77,7 @@ def run_max_speed(*, seam_path_file: Path, robot_path: Path, out: Path, params: 
     svd = None if params is None else Path(params).parent / SVD_FILE_NAME
     inputs = [seam_path_file] + [p for p in (params, svd) if p is not None and Path(p).is_file()]
     arguments = {"radius_mm": radius_mm, "min_speed_mm_s": min_speed_mm_s, "max_speed_mm_s": max_speed_mm_s,
-                 "tolerance": tolerance, "bands": bands, "seed": seed}
+                 "tolerance": tolerance, "bands": bands, "seed": seed, "compensated": bool(compensated)}
     summary_path = out / f"{seam.name}.max_speed.json"
     if not force and summary_path.exists() and is_up_to_date(summary_path, inputs, [robot_path], arguments):
         stored = load_json(summary_path)
@@ -133,6 +139,22 @@ def run_max_speed(*, seam_path_file: Path, robot_path: Path, out: Path, params: 
         "path_linearisation_s": path_s,
         "search_s": search_s,
     }
+    if compensated:
+        start = time.perf_counter()
+        comp = find_max_speed(robot, seam, path=path, radius=radius, min_speed=min_speed_mm_s * 1e-3,
+                              max_speed=None if max_speed_mm_s is None else max_speed_mm_s * 1e-3, tolerance=tolerance,
+                              seed=seed, runs=compensated_runs(robot, seam, radius=radius, seed=seed), progress=progress)
+        summary["compensated"] = {
+            "max_speed_mm_s": None if comp.max_speed is None else comp.max_speed * 1e3,
+            "feasible_intervals_mm_s": [[a * 1e3, b * 1e3] for a, b in comp.intervals],
+            "highest_feasible_mm_s": None if comp.highest_speed is None else comp.highest_speed * 1e3,
+            "limiting": comp.cause["kind"], "cause": comp.cause, "verdict": comp.verdict,
+            # one compensated program per speed (the search's "ltv" and "nonlinear" runs are the same one)
+            "evaluations": sorted({e["speed_mm_s"]: {**e, "method": "compensated"} for e in comp.evaluations}.values(),
+                                  key=lambda e: e["speed_mm_s"]),
+            "runs": {"compensated": len({e["speed_mm_s"] for e in comp.evaluations})},
+            "search_s": time.perf_counter() - start,
+        }
     out.mkdir(parents=True, exist_ok=True)
     figures = [_speed_figure(out / f"{seam.name}_max_speed.png", summary)]
     summary["figures"] = [str(f) for f in figures]
@@ -159,6 +181,13 @@ def _speed_figure(path: Path, summary: dict) -> Path:
             if tripped.any():
                 ax.plot(speeds[tripped], peaks[tripped], marker, ls="", color="red", label=f"{method}: following-error trip")
         ax.axhline(tol, color="k", ls="--", lw=0.8, label=f"tolerance {tol:g} mm")
+        comp = summary.get("compensated")
+        if comp:
+            rows = sorted(comp["evaluations"], key=lambda e: e["speed_mm_s"])
+            ax.plot([e["speed_mm_s"] for e in rows], [e[f"max_abs_error_{axis}_mm"] for e in rows], "s", ls="", mfc="none",
+                    label="compensated program (nonlinear)")
+            for k, (lo, hi) in enumerate(comp["feasible_intervals_mm_s"]):
+                ax.axvspan(lo, hi, color="b", alpha=0.08, label="feasible, compensated" if k == 0 else None)
         for k, (a, b) in enumerate(summary["feasible_intervals_mm_s"]):
             ax.axvspan(a, b, color="g", alpha=0.12, label="feasible (nonlinear ends)" if k == 0 else None)
         if summary["max_speed_mm_s"] is not None:

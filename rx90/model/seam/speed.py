@@ -51,6 +51,7 @@ from scipy.interpolate import CubicHermiteSpline
 from rx90.config import SeamConfig
 from rx90.errors import Rx90Error
 from rx90.model.seam.cartesian import CartesianPath, joint_velocities, ramped_sine_profile
+from rx90.model.seam.compensate import ITERATIONS, compensate_seam
 from rx90.model.controller.cascade import ControllerSettings
 from rx90.model.ltv.perturbation import (
     LTVModel,
@@ -391,6 +392,8 @@ def limiting_cause(summary: dict) -> dict:
     stop = summary.get("emergency_stop")
     if stop is not None:
         return {"kind": "following_error", "joint": int(stop["joint"]), "distance_mm": stop.get("distance_mm")}
+    if summary.get("refused"):  # a compensated program outside the limits (:func:`compensated_runs`)
+        return {"kind": "limits", "reason": summary["refused"]}
     tol_y, tol_z = summary["tolerance_mm"]
     ratio_y = summary["max_abs_error_y_mm"] / tol_y
     ratio_z = summary["max_abs_error_z_mm"] / tol_z
@@ -481,6 +484,39 @@ def seam_runs(robot: Robot, seam: SeamConfig, path: PathLinearisation, *, radius
         if method == "ltv":
             return run_at_speed(robot, seam, path, speed, method="ltv", seed=seed)
         return run_one(robot, seam, speed=speed, radius=radius, seed=seed)
+
+    return run
+
+
+def compensated_runs(robot: Robot, seam: SeamConfig, *, radius: float | None = None, seed: int = 0,
+                     flexibility: tuple[np.ndarray, np.ndarray] | None = None, iterations: int | None = None,
+                     progress: Callable[[str], None] | None = None) -> SpeedRun:
+    """The runs :func:`find_max_speed` evaluates for a *compensated* program (``rx90 max-speed
+    --compensated``): at each speed the seam compensated for the model at that speed
+    (:func:`rx90.model.seam.compensate.compensate_seam`: the static inverse, then iterative learning
+    on the nonlinear closed loop) and its best program's nonlinear run. The learning needs the
+    nonlinear loop, so "ltv" and "nonlinear" are the same run (computed once per speed). A speed
+    at which the program would leave the joint, speed or current limits is a failing run whose
+    summary says why (``refused``; :func:`limiting_cause` kind "limits")."""
+    done: dict[float, SimulationRun] = {}
+    n = ITERATIONS if iterations is None else int(iterations)
+
+    def compensated(speed: float, check_limits: bool) -> SimulationRun:
+        result = compensate_seam(robot, seam, speed=speed, radius=radius, flexibility=flexibility, iterations=n,
+                                 seed=seed, check_limits=check_limits, progress=progress)
+        return result.runs[result.best]
+
+    def run(speed: float, method: str) -> SimulationRun:
+        if speed not in done:
+            try:
+                done[speed] = compensated(speed, True)
+            except Rx90Error as exc:
+                if exc.field != "limits":
+                    raise
+                refused = compensated(speed, False)  # the numbers beside the refusal
+                refused.summary = {**refused.summary, "within_tolerance": False, "refused": exc.message}
+                done[speed] = refused
+        return done[speed]
 
     return run
 
@@ -600,6 +636,7 @@ def find_max_speed(robot: Robot, seam: SeamConfig, *, path: PathLinearisation | 
         cause = limiting_cause(summary_at(floor))
         sm = summary_at(floor)
         what = (f"trips the following-error limit of joint {cause['joint']}" if cause["kind"] == "following_error"
+                else f"needs a program outside the limits ({cause['reason']})" if cause["kind"] == "limits"
                 else f"leaves the ±{sm['tolerance_mm'][0 if cause['axis'] == 'y' else 1]:g} mm "
                      f"tolerance in {cause['axis']} (peak {cause['peak_mm']:.3f} mm)")
         return MaxSpeedResult(None, cause, floor, upper, upper_cause, evaluations, None,
@@ -615,6 +652,7 @@ def find_max_speed(robot: Robot, seam: SeamConfig, *, path: PathLinearisation | 
         cause = limiting_cause(summary_at(failing))
         limit = (f"{top * 1e3:.1f} mm/s; above it "
                  + (f"joint {cause['joint']} trips its following-error limit" if cause["kind"] == "following_error"
+                    else f"the compensated program leaves the limits ({cause['reason']})" if cause["kind"] == "limits"
                     else f"the path error leaves the tolerance in {cause['axis']}"))
     single = len(intervals) == 1 and intervals[0][0] == speeds[0]
     if single:
