@@ -1487,6 +1487,8 @@ def sweep(
     refine: int = typer.Option(0, "--refine", help="Bisection steps above each highest feasible grid speed."),
     seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise (the same for every row)."),
     resume: bool = typer.Option(False, "--resume", help="Take the rows an interrupted run of the same inputs checkpointed; compute only the rest."),
+    compensated: bool = typer.Option(False, "--compensated", help="Also each row's program compensated for the model "
+                                     "(rx90 compensate; about five nonlinear runs a row): the speeds with compensation beside those without."),
     out: Path = typer.Option(Path("artefacts/sweep"), "--out", help="Folder for sweep.parquet, its summary and the maps."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
@@ -1519,7 +1521,7 @@ def sweep(
             result = run_sweep(seam_files=seam_files, speeds=speeds, cell_file=placements, robot_path=robot, out=out,
                                params=params, workers=workers, scheduler=scheduler, serial=serial,
                                connect_timeout=connect_timeout, refine=refine, seed=seed, force=force, resume=resume,
-                               progress=progress)
+                               compensated=compensated, progress=progress)
         except SweepInterrupted as stop:
             err_console.print(f"interrupted: {stop.rows} rows checkpointed in {stop.folder}; the same command with --resume "
                               "computes only the rest", markup=False, highlight=False, soft_wrap=True)
@@ -1545,14 +1547,15 @@ def sweep(
                        f"{h['highest_feasible_mm_s']:.0f}" if h["highest_feasible_mm_s"] else "none")
         table.add_row(escape(p["name"]), *row, f"{part[p['name']]:.0f}" if part[p["name"]] else "none")
     console.print(table)
-    best = s["best_placement"]
-    if best["speed_mm_s"]:
-        console.print(f"best placement: {best['placement']} (every seam up to {best['speed_mm_s']:.0f} mm/s; slowest seam "
-                      f"{best['bottleneck_seam']})", markup=False)
-    else:
-        console.print(f"no placement welds every seam within tolerance at any of the speeds; the most seams at "
-                      f"{best['placement']}: {best['feasible_seams']} of {len(s['seams'])} (not: {', '.join(best['infeasible_seams'])})",
-                      markup=False)
+    for label, best in (("", s["best_placement"]),) + ((("compensated: ", s["compensated"]["best_placement"]),)
+                                                       if s.get("compensated") else ()):
+        if best["speed_mm_s"]:
+            console.print(f"{label}best placement: {best['placement']} (every seam up to {best['speed_mm_s']:.0f} mm/s; "
+                          f"slowest seam {best['bottleneck_seam']})", markup=False)
+        else:
+            console.print(f"{label}no placement welds every seam within tolerance at any of the speeds; the most seams at "
+                          f"{best['placement']}: {best['feasible_seams']} of {len(s['seams'])} (not: "
+                          f"{', '.join(best['infeasible_seams'])})", markup=False)
     for u in s["unreachable"]:
         console.print(f"  unreachable: seam {u['seam']} at placement {u['placement']} "
                       f"({', '.join(f'{v:g}' for v in u['speeds_mm_s'])} mm/s): {u['reason']}", markup=False)

@@ -640,3 +640,27 @@ def test_ctrl_c_on_a_dask_sweep_exits_130_quietly_and_resume_finishes_it(small_s
     assert json.loads(resumed.stdout)["reused_rows"] == kept
     table, _ = load_table(out / "sweep.parquet", "sweep/1")
     pd.testing.assert_frame_equal(table, serial.table, check_exact=True)
+
+
+@pytest.mark.slow
+def test_a_compensated_sweep_gives_the_speeds_with_compensation_beside_those_without(tmp_path):
+    """sweep --compensated (issue 33): every row also carries its program compensated for the model; on a
+    tight line limited by the dynamic path error the compensated programs stay feasible where the plain
+    ones fail, and the plain columns are those of an uncompensated sweep."""
+    from test_bands import short_line
+
+    seam = short_line(tmp_path, name="tight_line", tolerance={"lateral": "0.05 mm", "vertical": "0.05 mm"})
+    cell = _cell_file(tmp_path, "kind: cell\nname: one\nplacements:\n  - {name: nominal}\n")
+    plain = run_sweep(seam_files=[seam], speeds="150,300,600", cell_file=cell, robot_path=RX90B, out=tmp_path / "plain",
+                      serial=True)
+    both = run_sweep(seam_files=[seam], speeds="150,300,600", cell_file=cell, robot_path=RX90B, out=tmp_path / "both",
+                     serial=True, compensated=True)
+    pd.testing.assert_frame_equal(both.table[plain.table.columns], plain.table)
+    t = both.table
+    assert list(t.feasible) == [True, True, False]  # the plain program leaves the ±0.05 mm band at 600 mm/s
+    assert t.compensated_feasible.all() and (t.compensated_peak_y_mm < 0.05).all() and (t.compensated_peak_z_mm < 0.05).all()
+    assert (t.compensated_peak_y_mm < t.peak_y_mm).all()
+    (h,) = both.summary["highest_feasible"]
+    (hc,) = both.summary["compensated"]["highest_feasible"]
+    assert (h["highest_feasible_mm_s"], hc["highest_feasible_mm_s"]) == (300.0, 600.0)
+    assert any(str(f).endswith("sweep_map_compensated.png") for f in both.summary["figures"])

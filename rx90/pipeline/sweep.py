@@ -156,6 +156,7 @@ class Task:
     placement_index: int
     speed: float
     refined: bool = False
+    compensated: bool = False  # also the compensated program's verdict (rx90 sweep --compensated)
 
     @property
     def name(self) -> str:
@@ -189,7 +190,8 @@ def run_task(files: ModelFiles, task: Task, seed: int = 0, code: str | None = No
         raise Rx90Error(f"this worker runs another rx90 (code {code_digest()[:12]}, the sweep's {code[:12]})")
     robot, effects = worker_model(files)
     return pl.evaluate_row(robot, task.seam, task.placement, task.speed, seam_index=task.seam_index,
-                           placement_index=task.placement_index, refined=task.refined, seed=seed, effects=effects)
+                           placement_index=task.placement_index, refined=task.refined, seed=seed, effects=effects,
+                           compensated=task.compensated)
 
 
 def _failed_row(task: Task, reason: str) -> dict:
@@ -446,14 +448,15 @@ class SweepResult:
     skipped: bool = False
 
 
-def _refinement_tasks(rows: list[dict], seams: list[SeamConfig], cell: pl.Cell) -> list[Task]:
-    """One bisection step for every (seam, placement) whose highest feasible speed has an infeasible one above it."""
+def _refinement_tasks(rows: list[dict], seams: list[SeamConfig], cell: pl.Cell, compensated: bool = False) -> list[Task]:
+    """One bisection step for every (seam, placement) whose highest feasible speed has an infeasible one above it
+    (of the plain program's verdict: the refinement is the plain answer's)."""
     tasks = []
     for (s, p), best in pl.highest_feasible_speeds(rows).items():
         if best["speed_mm_s"] is None or best["next_mm_s"] is None:
             continue
         speed = pl.bisection_speed(best["speed_mm_s"], best["next_mm_s"])
-        tasks.append(Task(seams[s], s, cell.placements[p], p, speed, refined=True))
+        tasks.append(Task(seams[s], s, cell.placements[p], p, speed, refined=True, compensated=compensated))
     return tasks
 
 
@@ -473,6 +476,7 @@ def run_sweep(
     seed: int = 0,
     force: bool = False,
     resume: bool = False,
+    compensated: bool = False,
     command: str = "rx90 sweep",
     progress: Progress | None = None,
 ) -> SweepResult:
@@ -483,7 +487,10 @@ def run_sweep(
     within ``connect_timeout`` [s] or an error); ``serial``: no Dask. All inputs are checked (seams
     parse, non-empty speed and placement grids, the model loads, ``out`` writable, the scheduler
     answers, every worker runs this rx90) before anything is computed. ``resume``: take the rows
-    checkpointed by an interrupted run of the same inputs (module docstring, "Resume").
+    checkpointed by an interrupted run of the same inputs (module docstring, "Resume"). ``compensated``:
+    every row also gets the verdict of its seam's program compensated for the model at that speed
+    (:func:`rx90.model.seam.placement.compensated_columns`, about five nonlinear runs a row), and the
+    summary's ``compensated`` the highest feasible speeds and best placement by that verdict.
     """
     if not seam_files:
         raise Rx90Error("no seam files given", field="--seams")
@@ -511,6 +518,8 @@ def run_sweep(
     if params is not None:
         inputs["params"] = params
     arguments = {"speeds_mm_s": [v * 1e3 for v in speed_values], "refine": int(refine), "seed": int(seed)}
+    if compensated:  # only when asked: an uncompensated sweep's identity (and resume) is what it was
+        arguments["compensated"] = True
     table_path, summary_path = out / "sweep.parquet", out / "sweep.summary.json"
     if not force and table_path.exists() and summary_path.exists() and is_up_to_date(summary_path, inputs, [robot_path], arguments):
         table, _ = load_table(table_path, SWEEP.id)
@@ -521,7 +530,7 @@ def run_sweep(
     identity = {"code": code_digest(), "model": files.key, "seams": [sha256_file(p) for p in seam_files],
                 "cell": sha256_file(cell_file), **arguments}
     checkpoint = Checkpoint.open(out / CHECKPOINT_FOLDER, identity, resume)
-    tasks = [Task(seam, s, placement, p, speed)
+    tasks = [Task(seam, s, placement, p, speed, compensated=compensated)
              for s, seam in enumerate(seams) for p, placement in enumerate(cell.placements) for speed in speed_values]
     start = time.perf_counter()
     executor = SerialExecutor(files, seed) if serial else DaskExecutor(files, seed, workers=workers, scheduler=scheduler,
@@ -530,7 +539,7 @@ def run_sweep(
         total = len(tasks) + refine * len(seams) * len(cell.placements)
         rows = _run_rows(executor, checkpoint, tasks, progress, 0, total)
         for _ in range(refine):
-            more = _refinement_tasks(rows, seams, cell)
+            more = _refinement_tasks(rows, seams, cell, compensated)
             if not more:
                 break
             rows += _run_rows(executor, checkpoint, more, progress, len(rows), total)
@@ -542,11 +551,18 @@ def run_sweep(
     table = sweep_table(rows)
     summary = _summary(table, rows, seams, seam_files, cell, speed_values, executor.description, elapsed,
                        "identified model " + str(params) if params is not None else "config priors")
+    if compensated:
+        view = pl.compensated_view(rows)
+        answered = _summary(sweep_table(view), view, seams, seam_files, cell, speed_values, executor.description, elapsed, "")
+        summary["compensated"] = {"highest_feasible": answered["highest_feasible"], "best_placement": answered["best_placement"]}
     summary["reused_rows"] = checkpoint.reused
     provenance = Provenance.new(SWEEP.id, command, arguments, inputs=inputs, configs=[robot_path],
                                 extra={"robot": robot.name, "cell": cell.name, "seams": [s.name for s in seams]})
     save_table(table_path, table, provenance)
     figures = [map_figure(out / "sweep_map.png", summary, cell), errors_figure(out / "sweep_errors.png", table, seams, cell)]
+    if compensated:
+        figures.append(map_figure(out / "sweep_map_compensated.png", {**summary, **summary["compensated"]}, cell,
+                                  what="compensated programs"))
     summary["figures"] = [str(f) for f in figures]
     summary["table"] = str(table_path)
     save_json(summary_path, summary, provenance)
@@ -561,6 +577,8 @@ def sweep_table(rows: list[dict]) -> pd.DataFrame:
         table[column] = table[column].astype("int64")
     table["refined"] = table["refined"].astype(bool)
     table["feasible"] = table["feasible"].astype(bool)
+    if "compensated_feasible" in table:
+        table["compensated_feasible"] = table["compensated_feasible"].astype(bool)
     return table
 
 
@@ -626,7 +644,7 @@ def _speed_grid_array(summary: dict, cell: pl.Cell, seam: str | None) -> tuple[n
     return np.asarray(values, float), labels
 
 
-def map_figure(path: Path, summary: dict, cell: pl.Cell) -> Path:
+def map_figure(path: Path, summary: dict, cell: pl.Cell, what: str = "") -> Path:
     """Highest feasible speed over the placements, per seam and for the whole part (its slowest seam).
 
     A grid with two varying axes: heat maps over those axes; otherwise grouped bars per placement.
@@ -636,7 +654,8 @@ def map_figure(path: Path, summary: dict, cell: pl.Cell) -> Path:
     panels = seams + [None]
     vmax = max(summary["speeds_mm_s"] + [h["highest_feasible_mm_s"] or 0.0 for h in summary["highest_feasible"]])
     best = summary["best_placement"]
-    title = (f"Cell {cell.name}: highest feasible speed over the workpiece placements\nbest: {best['placement']}"
+    title = (f"Cell {cell.name}: highest feasible speed over the workpiece placements{f' ({what})' if what else ''}"
+             f"\nbest: {best['placement']}"
              + (f" at {best['speed_mm_s']:.0f} mm/s (slowest seam {best['bottleneck_seam']})" if best["speed_mm_s"] else
                 f" for {best['feasible_seams']} of {len(seams)} seams (no placement welds every seam)"))
     if len(cell.grid_axes) == 2:

@@ -55,6 +55,7 @@ from pydantic import BeforeValidator, Field, ValidationError, field_validator, m
 from rx90.config import Angles, Position, SeamConfig, Transform, _Strict, _validation_error, quantity
 from rx90.errors import Rx90Error
 from rx90.model.arm.robot import Robot
+from rx90.model.seam.compensate import compensate_seam
 from rx90.model.seam.run import run_one
 
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -346,7 +347,8 @@ def row_template(seam: SeamConfig, seam_index: int, placement: Placement, placem
 
 
 def evaluate_row(robot: Robot, seam: SeamConfig, placement: Placement, speed: float, *, seam_index: int = 0,
-                 placement_index: int = 0, refined: bool = False, seed: int = 0, effects=()) -> dict:
+                 placement_index: int = 0, refined: bool = False, seed: int = 0, effects=(),
+                 compensated: bool = False) -> dict:
     """One sweep/1 row: ``seam`` at path speed ``speed`` [m/s] with the workpiece at ``placement``.
 
     The moved seam goes through :func:`rx90.model.seam.run.run_one` (nonlinear closed loop; its
@@ -356,9 +358,12 @@ def evaluate_row(robot: Robot, seam: SeamConfig, placement: Placement, speed: fl
     (``feasible`` = within the ±tolerance band in y and z over the whole seam with no emergency
     stop), peak |error| lateral y and vertical z [mm] and the arc length [mm] where each occurs,
     the length out of tolerance [mm], the following-error margin and its joint
-    (:func:`following_error_margin`), the emergency stop's joint and arc length.
+    (:func:`following_error_margin`), the emergency stop's joint and arc length. ``compensated``:
+    also the moved seam's program compensated for the model (:func:`compensated_columns`).
     """
     row = row_template(seam, seam_index, placement, placement_index, speed, refined)
+    if compensated:
+        row.update(COMPENSATED_TEMPLATE)
     try:
         run = run_one(robot, place_seam(seam, placement), speed=speed, seed=seed, effects=effects)
     except Rx90Error as exc:
@@ -382,7 +387,38 @@ def evaluate_row(robot: Robot, seam: SeamConfig, placement: Placement, speed: fl
                emergency_stop_joint=0 if estop is None else int(estop["joint"]),
                emergency_stop_at_mm=math.nan if estop is None else float(estop["distance_mm"]),
                seam_length_mm=float(s["seam_length_mm"]))
+    if compensated:
+        row.update(compensated_columns(robot, place_seam(seam, placement), speed, seed=seed, effects=effects))
     return row
+
+
+#: The columns a compensated sweep adds (``rx90 sweep --compensated``), empty until computed.
+COMPENSATED_TEMPLATE = {"compensated_feasible": False, "compensated_verdict": "", "compensated_peak_y_mm": math.nan,
+                        "compensated_peak_z_mm": math.nan}
+
+
+def compensated_columns(robot: Robot, seam: SeamConfig, speed: float, *, seed: int = 0, effects=()) -> dict:
+    """A row's compensated verdict: the seam's program compensated for the model at ``speed``
+    (:func:`rx90.model.seam.compensate.compensate_seam`, the rigid model as the row's plain run) and
+    its best program's nonlinear run; a program the limits refuse is infeasible with the reason."""
+    try:
+        result = compensate_seam(robot, seam, speed=speed, flexibility=None, effects=effects, seed=seed)
+    except Rx90Error as exc:
+        if exc.field != "limits":
+            raise
+        return {**COMPENSATED_TEMPLATE, "compensated_verdict": f"refused: {exc.message}"}
+    s = result.runs[result.best].summary
+    verdict = "within tolerance" if s["within_tolerance"] else "out of tolerance"
+    return {"compensated_feasible": bool(s["within_tolerance"]), "compensated_verdict": verdict,
+            "compensated_peak_y_mm": float(s["max_abs_error_y_mm"]), "compensated_peak_z_mm": float(s["max_abs_error_z_mm"])}
+
+
+def compensated_view(rows: list[dict]) -> list[dict]:
+    """The rows as the compensated programs answer them (their ``compensated_*`` columns in place of the
+    plain verdict and peaks), for :func:`highest_feasible_speeds` and :func:`best_placement`."""
+    return [{**r, "feasible": bool(r["compensated_feasible"]), "verdict": r["compensated_verdict"] or r["verdict"],
+             "reason": r["reason"] if r["status"] != "ok" else "", "peak_y_mm": r["compensated_peak_y_mm"],
+             "peak_z_mm": r["compensated_peak_z_mm"]} for r in rows]
 
 
 # --------------------------------------------------------------------------------------------
