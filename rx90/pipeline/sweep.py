@@ -402,6 +402,10 @@ class Checkpoint:
             save_json(self.folder / f"{task.key}.json", {"key": task.key, "run": self.digest, "row": row})
             self.saved += 1
 
+    def on_disk(self) -> int:
+        """Rows in the folder now (after Ctrl-C: a row's file may be in place before :meth:`put` counted it)."""
+        return sum(1 for path in self.folder.glob("*.json") if path.name != self.MANIFEST)
+
     def remove(self) -> None:
         shutil.rmtree(self.folder, ignore_errors=True)
 
@@ -544,7 +548,7 @@ def run_sweep(
                 break
             rows += _run_rows(executor, checkpoint, more, progress, len(rows), total)
     except KeyboardInterrupt:
-        raise SweepInterrupted(checkpoint.reused + checkpoint.saved, checkpoint.folder) from None
+        raise SweepInterrupted(checkpoint.on_disk(), checkpoint.folder) from None
     finally:
         executor.close()
     elapsed = time.perf_counter() - start
