@@ -1,35 +1,45 @@
-"""Blind diagnosis study (issue 17): does ``rx90 diagnose`` name the right effect on the virtual robot?
+"""Blind diagnosis study (issues 17, 29): does ``rx90 diagnose`` name the right effect on a robot nobody tuned on?
 
-The plain user flow, defaults throughout: one clean ``rx90 measure excitation`` (no hidden effect,
-``--repeats 2``, seed 0) and ``rx90 identify`` on it (defaults: no ``--friction``, the friction and
-its pre-sliding chosen by the stage) shared by every run; then for seed s = 1..N an effect drawn at
-random (:func:`draw_effect`: each block of ten seeds a seeded random order) from the virtual robot's whole list of hidden effects (rx90.virtual.hidden:
-the diagnosis catalogue's and backlash, cogging outside it), ``rx90 measure excitation --effects
-NAME=VALUE --seed s --repeats 2`` (VALUE drawn here per run, default x U(0.6, 1.5) seeded by s: a
-name alone would give this robot's own magnitude, the same in every run) and ``rx90
-diagnose`` of that measurement with the identified model (defaults). The truth sidecar
-(``excitation.truth.json``) is read only to score.
+Every run draws a NEW virtual robot (robot seed per run from the study seed, :func:`robot_seed`)
+and runs the engineer's flow on it, defaults throughout:
 
-Scored per effect:
+1. ``rx90 measure excitation --repeats 2`` without hidden effect and ``rx90 identify`` on it (the
+   model of this arm);
+2. a second clean ``rx90 measure excitation`` (another noise draw): the arm's reference run, the
+   *baseline* an engineer keeps of a healthy arm;
+3. ``rx90 measure excitation`` with the run's hidden effect (a name alone: the virtual robot draws
+   its magnitude, default x U(0.6, 1.5), and its ratios and phases from the robot seed), or none;
+4. ``rx90 diagnose --baseline`` of that run against the baseline with the identified model, and,
+   for comparison, the same diagnosis without the baseline.
 
-* recall: the first named effect is the right kind (the selector's kind for the plant's mechanism,
-  :data:`EXPECTED_KIND`); for an effect outside the catalogue, nothing is named and an unexplained
-  residual is reported on a joint the mechanism acts on (:data:`EFFECT_JOINTS`);
-* false alarm: a wrong kind is named (first or later);
-* residual shrink: 1 - rms_after/rms_before of the torque residual on the joints the effect acts on
-  (:data:`EFFECT_JOINTS`).
+The effects (:func:`plan`): the virtual robot's whole list (rx90.virtual.hidden: the diagnosis
+catalogue's, and backlash, cogging and gear_friction outside it), each block of as many runs a
+seeded random order, then the runs without effect. The truth sidecar (``excitation.truth.json``) is
+read only to score.
 
-Writes ``OUT/study.json`` (every run) and ``OUT/study.md`` (the table); ``--readme README.md``
-quotes the table between ``<!-- diagnosis-study:begin -->`` and ``<!-- diagnosis-study:end -->``
-(:func:`rx90.pipeline.report.write_study`). Two workers (``--workers``).
+Scored per run (:func:`score`):
+
+* an effect in the catalogue: recall when the first named effect is the right kind
+  (:data:`EXPECTED_KIND`); false alarm when a wrong kind is named (first or later);
+* an effect outside the catalogue: recall when nothing is named and an unexplained residual is
+  reported on a joint the mechanism acts on (:data:`EFFECT_JOINTS`); false alarm when anything is named;
+* no effect: recall when nothing is named and nothing is reported unexplained; false alarm otherwise;
+* residual shrink: 1 - rms_after/rms_before of the diagnosed residual on the effect's joints.
+
+Writes ``OUT/study.json`` (every run) and ``OUT/study.md`` (the table); ``--readme`` quotes the
+table between ``<!-- diagnosis-study:begin -->`` and ``<!-- diagnosis-study:end -->``
+(:func:`rx90.pipeline.report.write_study`). Runs in a process pool (``--workers``); every number of
+the table is a function of the study seed and the run alone (1 and 2 workers give the same table).
 
 Run: ``PYTHONPATH=. .venv/bin/python benchmarks/study_diagnosis.py --out artefacts/diagnosis_study
-[--seeds 20] [--readme README.md]`` or ``make diagnosis-study``.
+--seed S --runs 44 --clean-runs 22 [--readme docs/diagnosis.md]`` or ``make diagnosis-study``.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
+import inspect
 import multiprocessing
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -42,141 +52,213 @@ ROBOT = ROOT / "configs" / "robots" / "rx90b.yaml"
 README_BEGIN = "<!-- diagnosis-study:begin -->"
 README_END = "<!-- diagnosis-study:end -->"
 REPEATS = 2
+NONE = "none"
 
 #: the plant's hidden effect -> the kind the diagnosis should name (None: outside the catalogue)
 EXPECTED_KIND = {
     "thermal": "viscous_drift", "load_friction": "load_friction", "coulomb": "coulomb",
     "presliding_stiffness": "presliding", "elasticity": "elasticity", "payload_error": "payload",
-    "motor_constant": "motor_constant", "ripple": "ripple", "backlash": None, "cogging": None,
+    "motor_constant": "motor_constant", "ripple": "ripple", "backlash": None, "cogging": None, "gear_friction": None,
 }
-#: joints the plant's mechanism acts on (rx90.virtual.hidden), for the residual shrink
+#: joints the plant's mechanism acts on (rx90.virtual.hidden), for the residual shrink and the unexplained joints
 EFFECT_JOINTS = {
     "thermal": [1, 2, 3, 4, 5, 6], "load_friction": [5, 6], "coulomb": [1, 2, 3, 4, 5, 6],
     "presliding_stiffness": [1, 2, 3, 4, 5, 6], "elasticity": [1, 2, 3], "payload_error": [1, 2, 3, 4, 5, 6],
     "motor_constant": [2], "ripple": [1, 2, 3, 4, 5, 6], "backlash": [1], "cogging": [1, 2, 3],
+    "gear_friction": [1, 2, 3], NONE: [1, 2, 3, 4, 5, 6],
 }
 
 
-def draw_effect(seed: int) -> str:
-    """The hidden effect of run ``seed`` (1, 2, ...): seeds 1-10 are a seeded random order of the plant's
-    ten effects, 11-20 another, ... (random, and every effect as often: 20 independent draws over ten
-    effects leave some out)."""
+def robot_seed(study_seed: int, run: int) -> int:
+    """The robot of run ``run``: a 32-bit seed from the study seed and the run (never chosen by hand)."""
+    return int(np.random.SeedSequence([int(study_seed), int(run), 29]).generate_state(1, dtype=np.uint32)[0])
+
+
+def experiment_seed(study_seed: int, run: int, experiment: int) -> int:
+    """The noise seed of experiment 0 (identification), 1 (baseline) or 2 (the diagnosed run) of a run."""
+    return int(np.random.SeedSequence([int(study_seed), int(run), 17, int(experiment)]).generate_state(1)[0] % 2**31)
+
+
+def plan(study_seed: int, runs: int, clean_runs: int) -> list[str]:
+    """The hidden effect of each run: ``runs`` with effects (each block of len(EXPECTED_KIND) runs a
+    seeded random order of all effects, so every effect as often), then ``clean_runs`` with none."""
     names = sorted(EXPECTED_KIND)
-    block, slot = divmod(int(seed) - 1, len(names))
-    order = np.random.default_rng(np.random.SeedSequence([block, 17])).permutation(len(names))
-    return names[int(order[slot])]
+    out = []
+    for run in range(int(runs)):
+        block, slot = divmod(run, len(names))
+        order = np.random.default_rng(np.random.SeedSequence([int(study_seed), block, 17])).permutation(len(names))
+        out.append(names[int(order[slot])])
+    return out + [NONE] * int(clean_runs)
+
+
+def _measure(out: Path, effect: str, seed: int, robot: int):
+    """``rx90 measure excitation`` on robot ``robot`` (its seed)."""
+    import rx90.pipeline.measure as measure
+
+    effects = None if effect == NONE else {effect: None}
+    kwargs = dict(robot=ROBOT, out=out, effects=effects, seed=seed, repeats=REPEATS, force=True)
+    if "robot_seed" in inspect.signature(measure.run_measure_excitation).parameters:
+        return measure.run_measure_excitation(**kwargs, robot_seed=robot)
+    # until ``run_measure_excitation(robot_seed=...)`` (issue 29 item 1) is on this branch: the stage's
+    # virtual robot with the robot seed given (rx90.virtual.effects.VirtualRobot takes it)
+    from unittest import mock
+
+    from rx90.virtual.effects import VirtualRobot
+
+    with mock.patch.object(measure, "VirtualRobot", functools.partial(VirtualRobot, robot_seed=robot)):
+        return measure.run_measure_excitation(**kwargs)
 
 
 def _run(args) -> dict:
-    """Worker: one blind run (measure with the drawn effect, diagnose), scored against the truth."""
-    seed, out, params = args
+    """Worker: one blind run on a new robot (identify, baseline, the run, diagnose), scored against the truth."""
+    study_seed, run, effect, out = args
     from rx90.artefacts import load_json
     from rx90.pipeline.diagnose import run_diagnose
-    from rx90.pipeline.measure import run_measure_excitation
+    from rx90.pipeline.identify import run_identify
 
-    effect = draw_effect(seed)
-    folder = Path(out) / f"seed{seed:02d}_{effect}"
+    robot = robot_seed(study_seed, run)
+    folder = Path(out) / f"run{run:03d}_{effect}"
     start = time.perf_counter()
-    # the virtual robot draws a named effect's magnitude from its robot seed (the same robot in every
-    # experiment): a random magnitude per run is drawn here, default x U(0.6, 1.5) seeded by the run
-    from rx90.virtual.hidden import draw_effects
-
-    measured = run_measure_excitation(robot=ROBOT, out=folder / "measure", effects=draw_effects({effect: None}, seed),
-                                      seed=seed, repeats=REPEATS, command="rx90 measure excitation")
+    clean = _measure(folder / "identify_data", NONE, experiment_seed(study_seed, run, 0), robot)
+    params = run_identify(robot_path=ROBOT, data=[clean.measurement_path], out=folder / "identify", figures=False,
+                          force=True).params_path
+    baseline = _measure(folder / "baseline", NONE, experiment_seed(study_seed, run, 1), robot)
+    measured = _measure(folder / "measure", effect, experiment_seed(study_seed, run, 2), robot)
     measure_s = time.perf_counter() - start
     start = time.perf_counter()
-    result = run_diagnose(robot_path=ROBOT, params=Path(params), data=[measured.measurement_path], out=folder / "diagnose",
-                          figures=False)
+    paired = run_diagnose(robot_path=ROBOT, params=params, data=[measured.measurement_path], out=folder / "diagnose",
+                          baseline=[baseline.measurement_path], figures=False, force=True)
     diagnose_s = time.perf_counter() - start
+    alone = run_diagnose(robot_path=ROBOT, params=params, data=[measured.measurement_path],
+                         out=folder / "diagnose_no_baseline", figures=False, force=True)
     truth = load_json(measured.truth_path)
-    return score(seed, effect, truth["effects"][effect], result.summary) | {
-        "measure_s": round(measure_s, 1), "diagnose_s": round(diagnose_s, 1), "diagnosis": str(result.diagnosis_path)}
+    magnitude = truth["effects"].get(effect, 0.0)
+    row = score(run, effect, magnitude, paired.summary) | {"robot_seed": robot}
+    without = score(run, effect, magnitude, alone.summary)
+    row["no_baseline"] = {k: without[k] for k in ("named", "unexplained_joints", "correct", "false_alarm")}
+    return row | {"measure_s": round(measure_s, 1), "diagnose_s": round(diagnose_s, 1),
+                  "diagnosis": str(paired.diagnosis_path)}
 
 
-def score(seed: int, effect: str, magnitude: float, summary: dict) -> dict:
+def score(run: int, effect: str, magnitude: float, summary: dict) -> dict:
     """One run's score from its diagnosis summary (see the module docstring)."""
     named = [e["name"] for e in summary["effects"]]
-    expected = EXPECTED_KIND[effect]
     unexplained = sorted(u["joint"] for u in summary["unexplained"])
-    if expected is None:  # reported unexplained on a joint the mechanism acts on, nothing named
+    if effect == NONE:
+        expected = None
+        correct = not named and not unexplained
+        wrong = named + [f"unexplained {j}" for j in unexplained]
+    elif EXPECTED_KIND[effect] is None:  # reported unexplained on a joint the mechanism acts on, nothing named
+        expected = None
         correct = not named and bool(set(unexplained) & set(EFFECT_JOINTS[effect]))
         wrong = named
     else:
+        expected = EXPECTED_KIND[effect]
         correct = bool(named) and named[0] == expected
         wrong = [n for n in named if n != expected]
     joints = [j - 1 for j in EFFECT_JOINTS[effect]]
     before = np.asarray(summary["residual_rms_before"])[joints]
     after = np.asarray(summary["residual_rms_after"])[joints]
     shrink = 1.0 - float(np.sqrt(np.sum(after**2) / np.sum(before**2)))
-    return {"seed": seed, "effect": effect, "magnitude": magnitude, "expected": expected, "named": named,
+    return {"run": run, "effect": effect, "magnitude": float(magnitude), "expected": expected, "named": named,
             "named_joints": [e["joints"] for e in summary["effects"]], "unexplained_joints": unexplained,
             "correct": bool(correct), "false_alarm": bool(wrong), "wrong": wrong, "residual_shrink": shrink}
 
 
+def _should(effect: str) -> str:
+    if effect == NONE:
+        return "nothing (no effect)"
+    return EXPECTED_KIND[effect] or "unexplained (outside the catalogue)"
+
+
 def table(runs: list[dict]) -> list[dict]:
-    """Per effect: runs, recall, false-alarm rate, mean residual shrink on its joints."""
+    """Per effect: runs, recall, false-alarm rate, mean residual shrink on its joints, and without the baseline."""
     rows = []
-    for effect in sorted({r["effect"] for r in runs}):
+    for effect in sorted({r["effect"] for r in runs}, key=lambda e: (e == NONE, e)):
         mine = [r for r in runs if r["effect"] == effect]
-        rows.append({"effect": effect, "expected": EXPECTED_KIND[effect] or "unexplained (outside the catalogue)",
-                     "runs": len(mine), "recall": float(np.mean([r["correct"] for r in mine])),
+        rows.append({"effect": effect, "expected": _should(effect), "runs": len(mine),
+                     "recall": float(np.mean([r["correct"] for r in mine])),
                      "false_alarm_rate": float(np.mean([r["false_alarm"] for r in mine])),
                      "residual_shrink": float(np.mean([r["residual_shrink"] for r in mine])),
+                     "recall_no_baseline": float(np.mean([r["no_baseline"]["correct"] for r in mine])),
+                     "false_alarm_rate_no_baseline": float(np.mean([r["no_baseline"]["false_alarm"] for r in mine])),
                      "magnitudes": [round(r["magnitude"], 6) for r in mine],
-                     "named": [r["named"] for r in mine]})
+                     "named": [r["named"] + [f"unexplained {j}" for j in r["unexplained_joints"]] for r in mine]})
     return rows
 
 
+def totals(runs: list[dict]) -> dict:
+    """The headline numbers: recall per effect (worst), false alarms of the no-effect runs, outside effects named."""
+    effects = [r for r in runs if r["effect"] != NONE]
+    clean = [r for r in runs if r["effect"] == NONE]
+    outside = [r for r in effects if EXPECTED_KIND[r["effect"]] is None]
+    per = {e: float(np.mean([r["correct"] for r in effects if r["effect"] == e])) for e in sorted({r["effect"] for r in effects})}
+    return {"effect_runs": len(effects), "clean_runs": len(clean),
+            "recall": float(np.mean([r["correct"] for r in effects])) if effects else None,
+            "worst_recall": min(per.values()) if per else None,
+            "clean_false_alarm_rate": float(np.mean([r["false_alarm"] for r in clean])) if clean else None,
+            "clean_false_alarm_rate_no_baseline": (float(np.mean([r["no_baseline"]["false_alarm"] for r in clean]))
+                                                   if clean else None),
+            "outside_named": sum(bool(r["named"]) for r in outside), "outside_runs": len(outside),
+            "wrong_named": sum(bool(r["wrong"]) for r in effects)}
+
+
 def markdown(rows: list[dict], runs: list[dict], meta: dict) -> str:
-    lines = [f"Blind diagnosis on the virtual robot ({meta['seeds']} seeds, one random hidden effect each at a random "
-             f"magnitude; model from `rx90 identify` with defaults on one clean `rx90 measure excitation --repeats 2`; "
-             f"`rx90 diagnose` with defaults; `make diagnosis-study`, {meta['wall_s'] / 60:.1f} min on 2 workers):",
+    t = totals(runs)
+    lines = [f"Blind diagnosis, a new virtual robot for every run (study seed {meta['study_seed']}: {t['effect_runs']} runs "
+             f"with one hidden effect at a drawn magnitude, {t['clean_runs']} without; per robot the model from `rx90 "
+             "identify` with defaults on a clean `rx90 measure excitation --repeats 2`, a second clean run as its "
+             "baseline, `rx90 diagnose --baseline` with defaults; `make diagnosis-study`):",
              "",
-             "| hidden effect | should be named | runs | recall | false alarms | residual shrink on its joints | named |",
-             "| --- | --- | ---: | ---: | ---: | ---: | --- |"]
+             "| hidden effect | should be named | runs | recall | false alarms | residual shrink on its joints | "
+             "without baseline: recall / false alarms | named (and unexplained joints) |",
+             "| --- | --- | ---: | ---: | ---: | ---: | ---: | --- |"]
     for r in rows:
         named = "; ".join(", ".join(n) or "nothing" for n in r["named"])
         lines.append(f"| {r['effect']} | {r['expected']} | {r['runs']} | {r['recall']:.0%} | {r['false_alarm_rate']:.0%} "
-                     f"| {r['residual_shrink']:.0%} | {named} |")
-    total = len(runs)
-    lines += ["", f"Overall: recall {np.mean([r['correct'] for r in runs]):.0%}, false alarms "
-              f"{np.mean([r['false_alarm'] for r in runs]):.0%} of {total} runs. Recall: the first named effect is "
-              "the right kind (outside the catalogue: nothing named and an unexplained residual reported on the "
-              "effect's joints); false "
-              "alarm: a wrong kind named; shrink: 1 - rms after/before of the torque residual on the joints the "
-              "plant's effect acts on.", ""]
+                     f"| {r['residual_shrink']:.0%} | {r['recall_no_baseline']:.0%} / {r['false_alarm_rate_no_baseline']:.0%} "
+                     f"| {named} |")
+    lines += ["", f"Runs with an effect: recall {t['recall']:.0%} (worst effect {t['worst_recall']:.0%}), a wrong kind named "
+              f"in {t['wrong_named']} of {t['effect_runs']}; outside the catalogue named in {t['outside_named']} of "
+              f"{t['outside_runs']}. Runs without effect: false alarms {t['clean_false_alarm_rate']:.0%} of {t['clean_runs']} "
+              f"(without the baseline {t['clean_false_alarm_rate_no_baseline']:.0%}). Recall: the first named effect is the "
+              "right kind (outside the catalogue: nothing named and an unexplained residual on the effect's joints; no "
+              "effect: nothing named, nothing unexplained); false alarm: a wrong kind named (no effect: anything named or "
+              "reported unexplained); shrink: 1 - rms after/before of the diagnosed residual on the effect's joints.", ""]
     return "\n".join(lines)
 
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, required=True, help="output folder (study.json, study.md, the runs)")
-    parser.add_argument("--seeds", type=int, default=20)
-    parser.add_argument("--first-seed", type=int, default=1)
+    parser.add_argument("--seed", type=int, required=True, help="study seed: the robots, effects and noise of every run")
+    parser.add_argument("--runs", type=int, default=44, help="runs with a hidden effect")
+    parser.add_argument("--clean-runs", type=int, default=22, help="runs without hidden effect")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--readme", type=Path, default=None, help="quote the table in this README's study block")
     args = parser.parse_args(argv)
-    from rx90.pipeline.identify import run_identify
-    from rx90.pipeline.measure import run_measure_excitation
     from rx90.pipeline.report import write_study
 
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    clean = run_measure_excitation(robot=ROBOT, out=out / "clean", seed=0, repeats=REPEATS)
-    params = run_identify(robot_path=ROBOT, data=[clean.measurement_path], out=out / "identify").params_path
-    setup_s = time.perf_counter() - start
-    seeds = range(args.first_seed, args.first_seed + args.seeds)
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=args.workers, mp_context=context) as pool:
-        runs = list(pool.map(_run, [(s, str(out), str(params)) for s in seeds]))
+    effects = plan(args.seed, args.runs, args.clean_runs)
+    jobs = [(args.seed, run, effect, str(out)) for run, effect in enumerate(effects)]
+    if args.workers <= 1:
+        runs = [_run(job) for job in jobs]
+    else:
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=args.workers, mp_context=context) as pool:
+            runs = list(pool.map(_run, jobs))
     wall = time.perf_counter() - start
     rows = table(runs)
-    meta = {"seeds": len(runs), "first_seed": args.first_seed, "repeats": REPEATS, "workers": args.workers,
-            "setup_s": round(setup_s, 1), "wall_s": round(wall, 1), "params": str(params)}
+    meta = {"study_seed": args.seed, "runs": len(runs), "repeats": REPEATS, "workers": args.workers,
+            "wall_s": round(wall, 1), "totals": totals(runs)}
     text = markdown(rows, runs, meta)
-    write_study(out, {"meta": meta, "table": rows, "runs": runs}, text, readme=args.readme, begin=README_BEGIN, end=README_END)
+    write_study(out, {"meta": meta, "table": rows, "runs": runs}, text + f"\n({wall / 60:.1f} min on {args.workers} "
+                "workers)\n", readme=args.readme, begin=README_BEGIN, end=README_END)
     print(text)
+    print(f"wall {wall / 60:.1f} min on {args.workers} workers")
     return {"meta": meta, "table": rows}
 
 

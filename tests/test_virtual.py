@@ -120,9 +120,9 @@ def test_this_robot_differs_from_its_data_sheet_as_documented(rx90b):
 def test_effect_catalogue_parsing_and_drawn_magnitudes():
     names = [e["name"] for e in list_effects()]
     assert names == ["thermal", "load_friction", "coulomb", "presliding_stiffness", "elasticity", "payload_error",
-                     "motor_constant", "ripple", "backlash", "cogging"]
+                     "motor_constant", "ripple", "backlash", "cogging", "gear_friction"]
     outside = [e["name"] for e in list_effects() if not e["describable_by_diagnosis"]]
-    assert outside == ["backlash", "cogging"]
+    assert outside == ["backlash", "cogging", "gear_friction"]
     assert all(e["unit"] and e["mechanism"] for e in list_effects())
     assert parse_effects("thermal, ripple=0.3") == {"thermal": None, "ripple": 0.3}
     assert parse_effects(["coulomb=0.02", "elasticity"]) == {"coulomb": 0.02, "elasticity": None}

@@ -224,6 +224,30 @@ def context_of(robot: Robot, samples: DiagnosisSamples) -> et.EffectContext:
 
 
 # --------------------------------------------------------------------------------------------
+# a reference run of the same arm
+
+
+def baseline_residual(robot: Robot, samples: DiagnosisSamples, baseline: Sequence[Path], effects=(),
+                      bandwidth_hz: float | None = None, windows=None) -> np.ndarray:
+    """The model's torque residual (N, 6) [N·m] of the ``baseline`` runs on the samples of ``samples``.
+
+    A baseline is a reference run of the same arm before the change (an engineer's acceptance or
+    last good run): the same experiment on the same trajectory, so that its samples pair with the
+    diagnosed run's one to one. The model's own error along that motion (its friction law, its
+    inertias, the cabinet it does not know) is in both residuals; the paired difference keeps what
+    changed and the noise of two runs, which every test of the selector is then made against.
+    Raises :class:`Rx90Error` naming the baseline file when its samples do not pair (other
+    experiment, trajectory, repeats or sample times).
+    """
+    reference = prepare_samples(robot, baseline, bandwidth_hz, presliding=samples.presliding, windows=windows)
+    if len(reference) != len(samples) or not np.allclose(reference.t, samples.t, rtol=0.0, atol=0.25 / samples.sample_rate_hz):
+        raise Rx90Error(f"the baseline's samples do not pair with the data's ({len(reference)} against {len(samples)} "
+                        "samples or other sample times): expected the same experiment, trajectory and repeats",
+                        file=Path(baseline[0]), field="--baseline")
+    return reference.tau - model_torque(robot, context_of(robot, reference), effects)
+
+
+# --------------------------------------------------------------------------------------------
 # the model's torque along the measured motion
 
 
@@ -384,6 +408,7 @@ def run_diagnose(
     figures: bool = True,
     tracking: bool = True,
     tracking_names: bool = True,
+    baseline: Sequence[Path] | None = None,
     command: str = COMMAND,
     progress: Callable[[str], None] | None = None,
 ) -> DiagnoseResult:
@@ -393,6 +418,8 @@ def run_diagnose(
     ``diagnosis.json``, ``params_augmented.parquet`` and figures to ``out`` (module docstring).
     ``tracking``: seam measurements among ``data`` also get the tracking-error section
     (:func:`diagnose_tracking`; ``tracking_names`` fits the candidates' closed-loop responses).
+    ``baseline``: reference runs of the same arm before the change, one per ``data`` file, the same
+    experiment (:func:`baseline_residual`): the diagnosis is then of the paired difference.
     """
     robot_path, out = Path(robot_path), Path(out)
     data = [Path(p) for p in data]
@@ -401,8 +428,13 @@ def run_diagnose(
     if max_effects < 0:
         raise Rx90Error(f"max_effects must be >= 0, got {max_effects}", field="--max-effects")
     diagnosis_path, params_out = out / DIAGNOSIS_FILE, out / PARAMS_FILE
-    inputs = data + ([Path(params)] if params is not None else [])
-    arguments = {"params": str(params) if params else None, "data": [str(p) for p in data], "max_effects": max_effects,
+    baseline = [Path(p) for p in baseline or []]
+    if baseline and len(baseline) != len(data):
+        raise Rx90Error(f"give one baseline per measurement: {len(data)} --data, {len(baseline)} --baseline",
+                        field="--baseline")
+    inputs = data + baseline + ([Path(params)] if params is not None else [])
+    arguments = {"params": str(params) if params else None, "data": [str(p) for p in data],
+                 "baseline": [str(p) for p in baseline], "max_effects": max_effects,
                  "alpha": alpha, "kinds": list(kinds) if kinds else None, "tracking": tracking, "tracking_names": tracking_names,
                  "windows": [list(w) for w in windows or []]}
     if not force and diagnosis_path.exists() and params_out.exists() and is_up_to_date(diagnosis_path, inputs, [robot_path], arguments):
@@ -420,14 +452,23 @@ def run_diagnose(
     context = context_of(robot, samples)
     predicted = model_torque(robot, context, existing)
     residual = samples.tau - predicted
+    reference = None
+    if baseline:
+        if progress:
+            progress("the baseline's residual along the same samples")
+        reference = baseline_residual(robot, samples, baseline, existing, bandwidth_hz, windows)
     terms = et.candidate_terms(context, kinds=kinds)
     existing_specs = [t.spec() for t, _ in existing]
     terms = [t for t in terms if t.spec() not in existing_specs]
     if progress:
         progress(f"fitting {len(terms)} candidates")
-    selector = EffectSelector(alpha=alpha, max_effects=max_effects).fit(residual, context, terms, progress=progress,
-                                                                        sensor_noise=torque_sensor_noise(robot))
-    summary = _summary(selector, samples, residual, robot)
+    selector = EffectSelector(alpha=alpha, max_effects=max_effects).fit(
+        residual if reference is None else residual - reference, context, terms, progress=progress,
+        sensor_noise=torque_sensor_noise(robot), baseline=reference)
+    summary = _summary(selector, samples, selector.residual_before_, robot)
+    summary["baseline"] = None if reference is None else {
+        "files": [str(p) for p in baseline], "residual_rms_run": _rms(residual), "residual_rms_baseline": _rms(reference),
+        "note": "residuals are the run's minus the baseline's on the same samples (the model's own error cancels)"}
     summary["model"] = {"params": str(params) if params else None, "appended_before": [t.label for t, _ in existing]}
     tracked = []
     if tracking:

@@ -4,7 +4,8 @@ The effects are mechanisms of the plant (:mod:`rx90.virtual.hidden`), written in
 ``diagnose``'s candidate terms. ``--effects NAME`` draws the magnitude around the default with the
 robot seed (``default x U(0.6, 1.5)``, never a round value or a grid point: the same in every
 experiment on this robot);
-``NAME=VALUE`` sets it. Two effects (``backlash``, ``cogging``) are outside the diagnosis catalogue.
+``NAME=VALUE`` sets it. Three effects (``backlash``, ``cogging``, ``gear_friction``) are outside the
+diagnosis catalogue.
 
 Public API: ``EffectSpec``, ``CATALOGUE``, ``parse_effects(spec) -> dict`` (name -> value or None
 when drawn), ``VirtualRobot(config, effects, *, seed, robot_seed, thermal_time_constant,
@@ -23,7 +24,7 @@ import numpy as np
 
 from rx90.config import RobotConfig
 from rx90.errors import Rx90Error
-from rx90.virtual.hidden import EFFECTS, draw_effects
+from rx90.virtual.hidden import EFFECTS, OUTSIDE_CATALOGUE, draw_effects
 from rx90.virtual.plant import AMBIENT_DEGC, TEMPERATURE_RESOLUTION_K, Plant
 from rx90.virtual.robot import ROBOT_SEED, draw_robot
 
@@ -52,7 +53,7 @@ class EffectSpec:
 
 
 CATALOGUE: dict[str, EffectSpec] = {
-    name: EffectSpec(name, default, unit, magnitude, mechanism, name not in ("backlash", "cogging"))
+    name: EffectSpec(name, default, unit, magnitude, mechanism, name not in OUTSIDE_CATALOGUE)
     for name, (default, unit, magnitude, mechanism) in EFFECTS.items()
 }
 
@@ -62,6 +63,7 @@ _RANGES = {
     "elasticity": (0.5, 200.0, "in (0.5, 200] Hz"), "payload_error": (-0.99, 10.0, "> -1"),
     "motor_constant": (-0.5, 1.0, "in (-0.5, 1)"), "ripple": (0.0, 5.0, "in [0, 5] x level"),
     "backlash": (0.0, 0.01, "in [0, 0.01] rad"), "cogging": (0.0, 5.0, "in [0, 5] x level"),
+    "gear_friction": (0.0, 0.9, "in [0, 0.9] (relative modulation of the slip limits)"),
 }
 
 

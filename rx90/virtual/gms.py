@@ -110,11 +110,14 @@ class GmsSite:
 
 # Packed per-site parameter rows (one column per site), read by the kernel.
 P_RESIDUAL, P_VS, P_POWER, P_LAG, P_VKIND, P_V0, P_V1, P_V2, P_LOAD, P_TMAX, P_AT, P_LEVEL, P_COULOMB = range(13)
-N_SITE_PARAMS = 13
+# the mesh-position modulation of the slip limits (the ``gear_friction`` effect; amplitude 0: off): the
+# plant sets P_LEVEL = 1 + amplitude sin(order x + phase) from the site's joint-side position x each tick
+P_MESH_AMP, P_MESH_ORDER, P_MESH_PHASE = 13, 14, 15
+N_SITE_PARAMS = 16
 
 
 def pack_sites(sites: list[GmsSite]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(params (13, m), stiffness (m, N + 1), limit (m, N + 1)) for :func:`gms_step`.
+    """(params (N_SITE_PARAMS, m), stiffness (m, N + 1), limit (m, N + 1)) for :func:`gms_step`.
 
     ``P_LEVEL`` multiplies every slip limit (1: as drawn). The extra last element (limit
     ``P_COULOMB``, 0 unless the ``coulomb`` effect sets it) is a plain Coulomb block: its limit does
@@ -125,7 +128,8 @@ def pack_sites(sites: list[GmsSite]) -> tuple[np.ndarray, np.ndarray, np.ndarray
     W = np.zeros((m, N_ELEMENTS + 1))
     for s, site in enumerate(sites):
         params[:, s] = (site.residual, site.stribeck_velocity, site.stribeck_power, site.lag_rate, site.viscous_kind,
-                        *site.viscous, site.load_gain, site.max_torque, site.asperity_temperature, 1.0, 0.0)
+                        *site.viscous, site.load_gain, site.max_torque, site.asperity_temperature, 1.0, 0.0,
+                        0.0, 0.0, 0.0)
         k[s, :N_ELEMENTS], W[s, :N_ELEMENTS] = site.stiffness, site.limit
         k[s, N_ELEMENTS] = float(np.max(site.stiffness))
     return params, k, W

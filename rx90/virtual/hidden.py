@@ -26,10 +26,26 @@ name                       default   mechanism (VALUE)
 ``backlash``               3e-4 rad  outside the diagnosis catalogue: a dead zone of VALUE [rad, joint side]
                                      in joint 1's transmission
 ``cogging``                0.3       outside the catalogue: motor cogging at 36 periods per motor revolution on
-                                     motors 1-3, VALUE x site level / n_j [N·m]
+                                     motors 1-3, VALUE x site level / n_j [N·m] (the ripple candidates'
+                                     grid ends at 12 per motor revolution)
+``gear_friction``          0.3       outside the catalogue: the slip limits of joints 1-3's own sites vary with
+                                     the output position, x (1 + VALUE sin(k_j q_j + phase_j)), k_j drawn
+                                     U(15, 25) periods per output revolution, phases drawn
 =========================  ========  =========================================================================
 
-Public API: ``EFFECTS`` (name -> (default, unit, what VALUE is, mechanism)), ``draw_effects(spec,
+``gear_friction`` is friction that depends on where the gear stands: the mesh friction of a gear
+stage changes through each tooth's engagement (sliding speed, teeth in contact) and with the runout
+of a stage's eccentric shaft; per output revolution that is the stage's tooth count or shaft turns,
+15-25 here (Niemann & Winter, Maschinenelemente II, mesh-friction variation over the path of
+contact). It has no candidate form in the diagnosis catalogue: it averages out over the excitation's
+joint ranges (0.8-1.7 rad, 2-7 periods), so it is not a Coulomb or asymmetric level; at k_j/n_j <
+0.25 periods per motor revolution it is off the ripple's grid (1-12 per motor revolution); it is odd
+in the velocity, which the position-dependent torque (Legendre in q) is not. A once-per-revolution
+runout would not do: over these ranges it is a level change and a trend, and a Coulomb candidate
+describes its level.
+
+
+Public API: ``EFFECTS`` (name -> (default, unit, what VALUE is, mechanism)), ``OUTSIDE_CATALOGUE``, ``draw_effects(spec,
 seed) -> dict``, ``apply_effects(robot, effects) -> PlantSetup``, ``effect_details(setup)``.
 """
 
@@ -74,7 +90,14 @@ EFFECTS: dict[str, tuple[float, str, str, str]] = {
                  "gear backlash on joint 1 (no diagnosis candidate describes it)"),
     "cogging": (0.3, "x level", "cogging amplitude as a fraction of the joint's static friction level",
                 "motor cogging at 36 periods per revolution on motors 1-3 (outside the ripple catalogue)"),
+    "gear_friction": (0.3, "-", "relative amplitude of the mesh-position modulation of joints 1-3's slip limits",
+                      "gear friction varying 15-25 times per output revolution on joints 1-3 (no diagnosis "
+                      "candidate describes it)"),
 }
+#: hidden effects no diagnosis candidate describes (outside the catalogue by construction)
+OUTSIDE_CATALOGUE = ("backlash", "cogging", "gear_friction")
+MESH_JOINTS = (0, 1, 2)
+MESH_ORDERS = (15.0, 25.0)
 
 
 def draw_effects(spec, seed: int) -> dict[str, float]:
@@ -110,6 +133,7 @@ class PlantSetup:
     backlash_joint: int
     coulomb_level: np.ndarray  # (sites,)
     details: dict = field(default_factory=dict)
+    mesh_friction: np.ndarray | None = None  # (3, sites): amplitude, order per output revolution, phase
 
 
 def _own_sites(robot: ThisRobot) -> list[int]:
@@ -142,7 +166,7 @@ def apply_effects(robot: ThisRobot, effects: dict[str, float], seed: int = 0, *,
                        thermal_capacity=np.ones(N_JOINTS), ripple=np.zeros((4, N_JOINTS)), ripple_order=RIPPLE_ORDER,
                        cogging=np.zeros((2, N_JOINTS)), cogging_order=COGGING_ORDER, backlash_gap=zeros.copy(),
                        backlash_stiffness=zeros.copy(), backlash_joint=-1,
-                       coulomb_level=np.zeros(len(sites)), details=details)
+                       coulomb_level=np.zeros(len(sites)), details=details, mesh_friction=np.zeros((3, len(sites))))
     own = _own_sites(robot)
     n = arm.gear_ratio
     level = np.array([sites[s].static_torque for s in own])
@@ -221,6 +245,14 @@ def apply_effects(robot: ThisRobot, effects: dict[str, float], seed: int = 0, *,
         setup.cogging = np.array([amplitude, rng.uniform(0, 2 * math.pi, N_JOINTS)])
         details["cogging"] = {"order_per_motor_rev": COGGING_ORDER, "motor_amplitude_Nm": amplitude.tolist(),
                               "phase_rad": setup.cogging[1].tolist(), "in_catalogue": False}
+    if "gear_friction" in effects:
+        orders = rng.uniform(*MESH_ORDERS, len(MESH_JOINTS))
+        phases = rng.uniform(0.0, 2 * math.pi, len(MESH_JOINTS))
+        for i, j in enumerate(MESH_JOINTS):
+            setup.mesh_friction[:, own[j]] = (effects["gear_friction"], orders[i], phases[i])
+        details["gear_friction"] = {"joints": [j + 1 for j in MESH_JOINTS], "amplitude": effects["gear_friction"],
+                                    "orders_per_output_rev": orders.tolist(), "phase_rad": phases.tolist(),
+                                    "in_catalogue": False}
     if "backlash" in effects:
         j = BACKLASH_JOINT
         setup.backlash_joint = j

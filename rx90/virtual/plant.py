@@ -45,7 +45,7 @@ import os
 
 from rx90.errors import Rx90Error
 from rx90.virtual.arm import DEFAULT_TIMESTEP_S, ArmModel
-from rx90.virtual.gms import N_ELEMENTS, P_COULOMB, P_LEVEL, P_LOAD, pack_sites
+from rx90.virtual.gms import N_ELEMENTS, P_COULOMB, P_LEVEL, P_LOAD, P_MESH_AMP, P_MESH_ORDER, P_MESH_PHASE, pack_sites
 from rx90.virtual.gms import gms_step as _gms
 from rx90.virtual.robot import ThisRobot
 
@@ -193,6 +193,8 @@ def cabinet_tick(k, qpos, qvel, ten_len, ten_vel, ctrl, qfrc, sensordata, cp, T,
         x = qpos[ip[5, s]] / tick[3 + s]
         dx[s] = x - gx[s] if k > 0 else 0.0
         gx[s] = x
+        if gp[P_MESH_AMP, s] != 0.0:  # gear_friction: slip limits modulated by the mesh position
+            gp[P_LEVEL, s] = 1.0 + gp[P_MESH_AMP, s] * math.sin(gp[P_MESH_ORDER, s] * x + gp[P_MESH_PHASE, s])
         t_id = ip[7, s]
         j = ip[8, s]
         if j == ip[9, 1]:
@@ -398,6 +400,7 @@ class Plant:
         gp[P_COULOMB] = setup.coulomb_level
         gp[P_LOAD] = [site.load_gain for site in setup.sites]
         gp[P_LEVEL] = 1.0
+        gp[P_MESH_AMP], gp[P_MESH_ORDER], gp[P_MESH_PHASE] = setup.mesh_friction
         self.gp, self.gk, self.gW = gp, gk, gW
 
     # -------------------------------------------------------------------------------- running

@@ -62,6 +62,7 @@ Fitted in scikit-learn's shape: ``EffectSelector(...).fit(residual, context, ter
 Public API: ``EffectSelector``, ``SelectedEffect``, ``CandidateFit``, ``fit_candidate``,
 ``holm_adjust``, ``noise_floor``, ``effective_sample_size``, ``reversal_guard``, ``regime_masks``,
 ``regime_rms``, ``band_rms``, ``worst_windows``, ``window_rms``, ``whiteness``, ``drift_trend``,
+``high_frequency_excess``,
 ``REGIMES``, ``FREQUENCY_BANDS_HZ``.
 """
 
@@ -610,6 +611,43 @@ def whiteness(residual: np.ndarray, segment: np.ndarray, noise: np.ndarray, *, l
     return {"joints": rows}
 
 
+def high_frequency_excess(run: np.ndarray, baseline: np.ndarray, segment: np.ndarray, resolved: np.ndarray,
+                          blocks: np.ndarray) -> list[dict[str, Any]]:
+    """Does the run's residual change faster than the baseline's? Per joint, paired over time blocks.
+
+    ``run`` and ``baseline`` (N, 6): residuals of two runs of the same experiment on the same
+    samples; ``resolved`` (N, 6) bool: the samples the fits use; ``blocks``: contiguous block of
+    each sample. Per block b the mean square of the first differences (within a segment, both
+    samples resolved) of each run, v_run,b and v_base,b: the scatter of the sensor noise and of any
+    torque that changes from one sample to the next. Under the null (the same arm, the same motion,
+    another noise draw) l_b = ln(v_run,b / v_base,b) has mean zero in every block whatever the
+    noise's level along the trajectory, so a one-sided t-test of the mean of l_b over the blocks
+    (n_blocks - 1 degrees of freedom) tests for a fast torque the baseline does not have, robust to
+    the autocorrelation within a block. Rows: joint, ratio exp(mean l_b), t, p_value, blocks.
+    """
+    ok = resolved[1:] & resolved[:-1] & (segment[1:] == segment[:-1])[:, None]
+    d_run, d_base = np.diff(run, axis=0) ** 2, np.diff(baseline, axis=0) ** 2
+    block = blocks[1:]
+    rows = []
+    for j in range(N_JOINTS):
+        logs = []
+        for b in np.unique(block):
+            sel = (block == b) & ok[:, j]
+            if sel.sum() < 8:
+                continue
+            v_run, v_base = float(np.mean(d_run[sel, j])), float(np.mean(d_base[sel, j]))
+            if v_run > 0 and v_base > 0:
+                logs.append(math.log(v_run / v_base))
+        logs = np.asarray(logs)
+        if logs.size < 3 or np.std(logs, ddof=1) == 0:
+            rows.append({"joint": j + 1, "ratio": 1.0, "t": 0.0, "p_value": 1.0, "blocks": int(logs.size)})
+            continue
+        t = float(np.mean(logs) / (np.std(logs, ddof=1) / math.sqrt(logs.size)))
+        rows.append({"joint": j + 1, "ratio": float(math.exp(np.mean(logs))), "t": t,
+                     "p_value": float(stats.t.sf(t, logs.size - 1)), "blocks": int(logs.size)})
+    return rows
+
+
 def drift_trend(residual: np.ndarray, context: EffectContext, n_blocks: int = 20) -> list[dict[str, Any]]:
     """Slow drift per joint: the trend of the block-mean residual over time [N·m/min] and its p-value.
 
@@ -728,11 +766,16 @@ class EffectSelector:
 
     # ------------------------------------------------------------------------------ fit
     def fit(self, residual: np.ndarray, context: EffectContext, terms: Sequence[EffectTerm], *,
-            sensor_noise: np.ndarray | None = None, progress=None) -> "EffectSelector":
+            sensor_noise: np.ndarray | None = None, baseline: np.ndarray | None = None,
+            progress=None) -> "EffectSelector":
         """Locate, name (greedy passes) and check; sets the attributes ending in ``_``.
 
         ``sensor_noise`` (6,) [N·m]: the torque-sensing noise per joint from the data sheet (e.g.
         n K σ_i); only its ratios between joints are used (:meth:`_unexplained`).
+        ``baseline`` (N, 6) [N·m]: the residual of a reference run of the same arm on the same
+        samples, when ``residual`` is the run's minus it (a paired diagnosis): the high-frequency
+        check then compares the run with the baseline block by block (:func:`high_frequency_excess`)
+        instead of the joints with each other.
         """
         residual = np.asarray(residual, float)
         n = context.n_samples
@@ -828,7 +871,14 @@ class EffectSelector:
                                             after=resolved_after)
         self.drift_before_ = drift_trend(resolved_before, context)
         self.residual_refit_ = _refit_nuisance(current, nuisance, fit_weights) * fit_weights
-        self.unexplained_ = self._unexplained(self.residual_refit_, context, sensor_noise)
+        paired = None
+        if baseline is not None:
+            baseline = np.asarray(baseline, float)
+            if baseline.shape != residual.shape:
+                raise Rx90Error(f"baseline residual has shape {baseline.shape}, expected {residual.shape}", field="baseline")
+            paired = high_frequency_excess(current + baseline, baseline, context.segment, fit_weights > 0, blocks)
+        self.high_frequency_ = paired
+        self.unexplained_ = self._unexplained(self.residual_refit_, context, sensor_noise, paired)
         return self
 
     def _min_dominance(self) -> float:
@@ -922,8 +972,13 @@ class EffectSelector:
                    pool) -> list[EffectTerm]:
         """``terms`` of a kind whose settings may act together (``harmonics``: a ripple's orders) with
         the kind's further terms from ``pool`` that are significant on what the terms leave (forward
-        selection within the kind, Holm over the kind's candidates of each round, best per motor)."""
+        selection within the kind, Holm over the kind's candidates of each round, best per motor);
+        likewise the terms of its ``companions`` kinds on the effect's joints (a friction level's own
+        pre-sliding)."""
         terms = list(terms)
+        first = type(terms[0])
+        groups = ({kind} if first.harmonics else set()) | set(first.companions)
+        joints = {j for t in terms for j in t.joints}
         for _ in range(3):
             columns = np.concatenate([columns_of(t) for t in terms], axis=2)
             fit = fit_candidate(_CompositeTerm(terms), columns, current, weights, blocks, n_blocks, self.n_folds,
@@ -932,7 +987,8 @@ class EffectSelector:
                 break
             left = current - np.einsum("njk,k->nj", columns, fit.values)
             extra = [fit_candidate(t, columns_of(t), left, weights, blocks, n_blocks, self.n_folds, fit_weights, nuisance)
-                     for t in pool if t.group == kind and not any(t == u for u in terms)]
+                     for t in pool if t.group in groups and (t.group == kind or set(t.joints) <= joints)
+                     and not any(t == u for u in terms)]
             extra = [f for f in extra if f is not None]
             self._judge(extra, context, n_blocks)
             best: dict[Any, CandidateFit] = {}
@@ -948,7 +1004,7 @@ class EffectSelector:
     def _refit(self, kind, chosen, current, context, columns_of, blocks, n_blocks, weights, fits, pass_index,
                fit_weights, nuisance, pool=()) -> SelectedEffect:
         terms = [f.term for f in chosen]
-        if type(terms[0]).harmonics:
+        if type(terms[0]).harmonics or type(terms[0]).companions:
             terms = self._harmonics(kind, terms, current, context, columns_of, blocks, n_blocks, weights, fit_weights,
                                     nuisance, pool)
         composite = _CompositeTerm(terms)
@@ -1027,8 +1083,8 @@ class EffectSelector:
                               covariance=joint_fit.covariance, joints=sorted(joints), torque=torque, evidence=evidence,
                               pass_index=pass_index, fit=joint_fit)
 
-    def _unexplained(self, current: np.ndarray, context: EffectContext,
-                     sensor_noise: np.ndarray | None = None) -> list[dict[str, Any]]:
+    def _unexplained(self, current: np.ndarray, context: EffectContext, sensor_noise: np.ndarray | None = None,
+                     paired: list[dict[str, Any]] | None = None) -> list[dict[str, Any]]:
         """Joints whose residual is still structured after the last pass, with the windows where it sits.
 
         ``current``: the residual after the named effects and a re-fit of the model's asperity
@@ -1044,6 +1100,9 @@ class EffectSelector:
           noise. The log's filtering is the same on every joint, so that ratio is the sensor's;
           a joint far above it carries torque that changes faster than any model term: impacts in
           a backlash, cogging, a loose part. Its windows: where the first differences are largest.
+          With a baseline run (``paired``, :func:`high_frequency_excess`) the run's scatter is
+          compared with the baseline's on the same blocks instead: a one-sided paired t-test of
+          the blocks' log variance ratios at alpha/6 (Bonferroni over the joints).
 
         The windows listed are the joint's worst, ranked, down to half the threshold, each marked
         ``stands_out`` when above it (a burst just under the line sits beside one just over it);
@@ -1058,19 +1117,24 @@ class EffectSelector:
         n_windows = max(int(starts.size), 1)
         limit = stats.chi2.isf(self.alpha / (n_windows * N_JOINTS), length) / length
         hf_ratio = np.zeros(N_JOINTS)
-        if sensor_noise is not None:
+        hf_flag = np.zeros(N_JOINTS, bool)
+        if paired is not None:
+            hf_ratio = np.array([row["ratio"] for row in paired])
+            hf_flag = np.array([row["p_value"] < self.alpha / N_JOINTS for row in paired])
+        elif sensor_noise is not None:
             spec = np.asarray(sensor_noise, float)
             scatter = noise_floor(current, context.segment)
             ratio = np.where(spec > 0, scatter / np.where(spec > 0, spec, 1.0), np.nan)
             if np.any(np.isfinite(ratio)) and np.nanmin(ratio) > 0:
                 hf_ratio = np.nan_to_num(ratio / np.nanmin(ratio))
+                hf_flag = hf_ratio >= HF_EXCESS
         for row in white:
             j = row["joint"]
             structured = row["p_value"] < self.alpha / N_JOINTS and row["structured_fraction"] >= self.unexplained_fraction
             base = float(np.median(rms[:, j - 1])) if rms.shape[0] else 0.0
             threshold = max(LOCAL_EXCESS * base, math.sqrt(limit) * self.noise_[j - 1])
             flagged = rms[:, j - 1] > threshold
-            high_frequency = bool(hf_ratio[j - 1] >= HF_EXCESS)
+            high_frequency = bool(hf_flag[j - 1])
             if not ((structured and np.any(flagged)) or high_frequency):
                 continue
             if structured and np.any(flagged):
@@ -1094,8 +1158,10 @@ class EffectSelector:
                         "high_frequency_excess": float(hf_ratio[j - 1]), "found_by": kind,
                         "windows": windows,
                         "note": ("structured residual that no catalogue effect explains significantly" if kind == "windows"
-                                 else f"high-frequency residual {hf_ratio[j - 1]:.1f} x the sensor noise the quietest joint "
-                                      "shows (backlash impacts, cogging, a loose part?); no catalogue effect explains it")})
+                                 else (f"high-frequency residual {hf_ratio[j - 1]:.2f} x the baseline's variance (paired "
+                                       f"blocks, p = {paired[j - 1]['p_value']:.2g})" if paired is not None else
+                                       f"high-frequency residual {hf_ratio[j - 1]:.1f} x the sensor noise the quietest joint "
+                                       "shows") + " (backlash impacts, cogging, a loose part?); no catalogue effect explains it")})
         return out
 
     # ------------------------------------------------------------------------------ results

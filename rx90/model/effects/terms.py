@@ -537,6 +537,11 @@ class EffectTerm(abc.ABC):
     #: Several settings of one joint or motor may act together (a gear mesh's harmonics): the
     #: selector then adds the kind's further significant settings to a named effect.
     harmonics: ClassVar[bool] = False
+    #: Kinds whose terms on the same joints are part of this effect's own form when it is named (a
+    #: friction level that is added comes with its own pre-sliding: its elements' stiffness is not
+    #: the model's, so the transition at a reversal is part of the level's column, unknown): the
+    #: selector adds their significant terms on the effect's joints to it, as a ripple's harmonics.
+    companions: ClassVar[tuple[str, ...]] = ()
 
     @property
     def group(self) -> str:
@@ -663,6 +668,7 @@ class CoulombFriction(_SingleJointTerm):
     kind = "coulomb"
     description = "Coulomb friction T_c sgn(qd_j) missing from joint j (constant sliding level, thesis 3.1)"
     magnitude_unit = "N·m"
+    companions = ("presliding",)  # the added level's own elements reach it within their own pre-sliding length
 
     def _columns(self):
         j = self.joint
@@ -693,6 +699,7 @@ class AsymmetricFriction(_SingleJointTerm):
     kind = "asymmetric_friction"
     description = "direction-dependent friction level T+ (qd_j > 0), T- (qd_j < 0) on joint j; magnitude (T+ + T-)/2"
     magnitude_unit = "N·m"
+    companions = ("presliding",)
 
     def _columns(self):
         j = self.joint
