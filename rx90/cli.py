@@ -1302,6 +1302,9 @@ def diagnose(
     tracking_names: bool = typer.Option(True, "--tracking-names/--no-tracking-names",
                                         help="Name effects in the tracking error (one closed-loop run per candidate column)."),
     window: list[str] = typer.Option([], "--window", help="START:END in seconds; repeat for several. Each window is a segment of its own."),
+    baseline: list[Path] = typer.Option([], "--baseline",
+                                        help="Reference run of the same arm, the same experiment (one per --data, in "
+                                             "order): diagnose what changed against its noise."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
@@ -1325,7 +1328,7 @@ def diagnose(
     with stage_progress("diagnose", quiet=as_json) as note:
         result = run_diagnose(robot_path=robot, params=params, data=data, out=out, force=force, max_effects=max_effects,
                               tracking=tracking, tracking_names=tracking_names,
-                              windows=[parse_window(w) for w in window], progress=note)
+                              windows=[parse_window(w) for w in window], baseline=baseline, progress=note)
     s = result.summary
     if as_json:
         emit_json(s)

@@ -204,6 +204,29 @@ def test_selector_on_noise_alone_names_nothing(synthetic_context, rx90b):
     assert named == 0
 
 
+def test_paired_high_frequency_test_keeps_its_level_and_finds_a_fast_torque():
+    """Run against baseline, block by block: two noise draws of one nonstationary noise pass; a fast
+    torque on one joint of the run (cogging-like, 20 % of the noise) is found there only."""
+    from rx90.model.diagnosis.selector import high_frequency_excess
+
+    rng = np.random.default_rng(4)
+    n = 8000
+    level = 0.02 * (1.0 + 3.0 * np.sin(np.linspace(0, 6, n)) ** 2)[:, None]  # noise level along the motion
+    segment = np.zeros(n, int)
+    resolved = np.ones((n, 6), bool)
+    blocks = contiguous_blocks(n, 20)
+    p_null = []
+    for _ in range(20):
+        run, base = level * rng.standard_normal((n, 6)), level * rng.standard_normal((n, 6))
+        p_null += [row["p_value"] for row in high_frequency_excess(run, base, segment, resolved, blocks)]
+    assert np.mean(np.asarray(p_null) < 0.05) < 0.1  # about its level (5 %) under the null
+    run, base = level * rng.standard_normal((n, 6)), level * rng.standard_normal((n, 6))
+    run[:, 2] += 0.2 * 0.02 * 4 * np.sin(2.1 * np.arange(n))
+    rows = high_frequency_excess(run, base, segment, resolved, blocks)
+    assert rows[2]["p_value"] < 1e-4 and rows[2]["ratio"] > 1.1
+    assert all(row["p_value"] > 1e-3 for k, row in enumerate(rows) if k != 2)
+
+
 def test_noise_floor_ignores_smooth_structure():
     rng = np.random.default_rng(5)
     t = np.arange(5000) / 250

@@ -19,6 +19,13 @@ bands, worst windows -> the greedy, cross-validated selection of
     Residuals per joint over time with the worst windows marked (and the named effects' fitted
     torque); rms per joint and regime before/after; residual autocorrelation before/after.
 
+With ``baseline`` runs (``--baseline``: a reference run of the same arm before the change, the
+same experiment, one per measurement) the residual diagnosed is the run's minus the baseline's on
+the same samples (:func:`baseline_residual`): the model's own error along the motion cancels, and
+the selector's tests are against the noise of the two runs (its high-frequency check is then the
+paired :func:`~rx90.model.diagnosis.selector.high_frequency_excess`); ``diagnosis.json`` has a
+``baseline`` section with both runs' residual rms.
+
 Samples (what the model is evaluated on): periodic excitation data (metadata ``period_s``, a
 ``period`` column) keep every repeat's whole periods except the first and the last (fade-in and
 transients, thesis 4.4.2), *without* averaging repeats or periods, so that slow drifts stay
@@ -38,7 +45,7 @@ candidates natively in the friction block) and the same selector fits magnitudes
 named from the tracking error are reported there, not appended to the model.
 
 Public API: ``run_diagnose``, ``DiagnoseResult``, ``prepare_samples``, ``DiagnosisSamples``,
-``model_torque``, ``load_appended_effects``, ``append_effects``, ``list_candidates``, ``DEFAULT_MAX_EFFECTS``.
+``model_torque``, ``baseline_residual``, ``load_appended_effects``, ``append_effects``, ``list_candidates``, ``DEFAULT_MAX_EFFECTS``.
 """
 
 from __future__ import annotations

@@ -38,7 +38,8 @@ a library of candidate terms (:func:`~rx90.model.effects.terms.candidate_terms`)
   together, on common ground (one effective sample size per joint for all: so a nested, larger
   candidate does not beat a smaller one that explains the same, and one mechanism acting on
   several joints is not split into a term per joint); per joint the best grid setting (a kind
-  with harmonics, the ripple, adds its further significant orders by forward selection); terms of
+  with harmonics, the ripple, adds its further significant orders by forward selection, a friction
+  level the significant pre-sliding terms of its joints, its own elements' transition); terms of
   joints another kind explains better are left for a later pass. Its terms are refitted together
   and it must *dominate where it acts*: in its located windows (where its torque is largest
   against what stays unexplained on the joint) its fitted torque is at least √3 times what is

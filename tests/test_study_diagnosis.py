@@ -1,0 +1,70 @@
+"""The blind diagnosis study (benchmarks/study_diagnosis.py, issue 29 item 6): its plan, its scoring,
+and a two-run study end to end with 1 and 2 workers (the same table)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import study_diagnosis as study  # noqa: E402
+
+from rx90.model.effects.terms import RIPPLE_ORDERS  # noqa: E402
+from rx90.virtual.effects import CATALOGUE  # noqa: E402
+from rx90.virtual.hidden import COGGING_ORDER, MESH_ORDERS, OUTSIDE_CATALOGUE  # noqa: E402
+
+
+def test_plan_covers_every_hidden_effect_equally_and_draws_a_robot_per_run():
+    assert set(study.EXPECTED_KIND) == set(CATALOGUE)  # the study scores the virtual robot's whole list
+    assert {e for e, k in study.EXPECTED_KIND.items() if k is None} == set(OUTSIDE_CATALOGUE)
+    effects = study.plan(5, 2 * len(CATALOGUE), 3)
+    counts = {e: effects.count(e) for e in CATALOGUE}
+    assert set(counts.values()) == {2} and effects[-3:] == [study.NONE] * 3
+    assert study.plan(5, 11, 0) != study.plan(6, 11, 0)  # the order follows the study seed
+    seeds = [study.robot_seed(5, run) for run in range(len(effects))]
+    assert len(set(seeds)) == len(seeds) and study.robot_seed(6, 0) != seeds[0]
+    noise = {study.experiment_seed(5, 0, k) for k in range(3)}
+    assert len(noise) == 3
+
+
+def test_cogging_and_gear_friction_lie_off_the_candidates_grids():
+    assert COGGING_ORDER > max(RIPPLE_ORDERS)  # no ripple order reaches it, nor a multiple of one in the grid
+    # gear friction's periods per motor revolution k/n stay below the ripple grid's first order
+    from rx90.config import load_robot_config
+
+    ratios = np.asarray(load_robot_config(study.ROBOT).drive.gear_ratio, float)
+    assert MESH_ORDERS[1] / ratios[:3].min() < min(RIPPLE_ORDERS)
+
+
+def _summary(named=(), unexplained=(), before=1.0, after=0.5):
+    return {"effects": [{"name": n, "joints": [1]} for n in named], "unexplained": [{"joint": j} for j in unexplained],
+            "residual_rms_before": [before] * 6, "residual_rms_after": [after] * 6}
+
+
+def test_score_per_kind_of_run():
+    right = study.score(0, "coulomb", 0.01, _summary(["coulomb"]))
+    assert right["correct"] and not right["false_alarm"] and right["residual_shrink"] == pytest.approx(0.5)
+    both = study.score(0, "coulomb", 0.01, _summary(["coulomb", "presliding"]))
+    assert both["correct"] and both["false_alarm"] and both["wrong"] == ["presliding"]
+    outside = study.score(0, "gear_friction", 0.3, _summary([], [2]))
+    assert outside["correct"] and not outside["false_alarm"]
+    assert not study.score(0, "gear_friction", 0.3, _summary([], [5]))["correct"]  # not on its joints
+    named = study.score(0, "cogging", 0.3, _summary(["ripple"], [1]))
+    assert not named["correct"] and named["false_alarm"]
+    clean = study.score(0, study.NONE, 0.0, _summary())
+    assert clean["correct"] and not clean["false_alarm"]
+    flagged = study.score(0, study.NONE, 0.0, _summary([], [4]))
+    assert not flagged["correct"] and flagged["false_alarm"] and flagged["wrong"] == ["unexplained 4"]
+
+
+@pytest.mark.slow  # end to end: four virtual-robot measurements, identify and two diagnoses per run
+def test_two_runs_give_the_same_table_with_one_and_two_workers(tmp_path):
+    args = ["--seed", "3", "--runs", "1", "--clean-runs", "1"]
+    one = study.main([*args, "--out", str(tmp_path / "one"), "--workers", "1"])
+    two = study.main([*args, "--out", str(tmp_path / "two"), "--workers", "2"])
+    assert one["table"] == two["table"]
+    assert [r["effect"] for r in one["table"]] == [study.plan(3, 1, 1)[0], study.NONE]
+    assert (tmp_path / "two" / "study.md").read_text().startswith("Blind diagnosis, a new virtual robot")
