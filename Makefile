@@ -246,12 +246,12 @@ real-arm: $(STAMP)
 bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b; done
 
-# Blind diagnosis (issues 17, 29): a new virtual robot per run (its model identified, a clean baseline run),
-# 44 runs with a random hidden effect at a drawn magnitude and 22 without, diagnosed against the baseline;
+# Blind diagnosis (issues 17, 29): a new virtual robot per run (its model identified on a clean run, its baseline),
+# 66 runs, every third without hidden effect, the others one at a drawn magnitude, diagnosed against the baseline;
 # the table in docs/diagnosis.md's diagnosis-study block. STUDY_SEED: any seed (the robots follow from it).
 STUDY_SEED ?= 20261224
 diagnosis-study: $(STAMP)
-	$(PY) benchmarks/study_diagnosis.py --out $(OUT)/diagnosis_study --seed $(STUDY_SEED) --runs 44 --clean-runs 22 \
+	$(PY) benchmarks/study_diagnosis.py --out $(OUT)/diagnosis_study --seed $(STUDY_SEED) --runs 66 --clean-every 3 \
 	  --workers 2 --readme docs/diagnosis.md
 
 # What limits the seam prediction (issue 17): the demo's seams predicted by the priors, the identified

@@ -3,18 +3,19 @@
 Every run draws a NEW virtual robot (robot seed per run from the study seed, :func:`robot_seed`)
 and runs the engineer's flow on it, defaults throughout:
 
-1. ``rx90 measure excitation --repeats 2`` without hidden effect and ``rx90 identify`` on it (the
-   model of this arm);
-2. a second clean ``rx90 measure excitation`` (another noise draw): the arm's reference run, the
-   *baseline* an engineer keeps of a healthy arm;
-3. ``rx90 measure excitation`` with the run's hidden effect (a name alone: the virtual robot draws
-   its magnitude, default x U(0.6, 1.5), and its ratios and phases from the robot seed), or none;
-4. ``rx90 diagnose --baseline`` of that run against the baseline with the identified model, and,
+1. ``rx90 measure excitation --repeats 2`` without hidden effect and ``rx90 identify`` on it: the
+   model of this arm, and its reference run, the *baseline* an engineer keeps of a healthy arm;
+2. ``rx90 measure excitation`` with the run's hidden effect (a name alone: the virtual robot draws
+   its magnitude, default x U(0.6, 1.5), and its ratios and phases from the robot seed), or none,
+   with another noise draw;
+3. ``rx90 diagnose --baseline`` of that run against the baseline with the identified model, and,
    for comparison, the same diagnosis without the baseline.
 
-The effects (:func:`plan`): the virtual robot's whole list (rx90.virtual.hidden: the diagnosis
-catalogue's, and backlash, cogging and gear_friction outside it), each block of as many runs a
-seeded random order, then the runs without effect. The truth sidecar (``excitation.truth.json``) is
+The effects (:func:`plan`): every ``--clean-every``-th run has none; the others cycle through the
+virtual robot's whole list (rx90.virtual.hidden: the diagnosis catalogue's, and backlash, cogging
+and gear_friction outside it), each block of as many runs a seeded random order. The plan of a run
+depends on its number only, so a study cut short is the first runs of the longer one, and a run
+already in OUT (its ``run.json``, same study seed, robot and effect) is read, not run again. The truth sidecar (``excitation.truth.json``) is
 read only to score.
 
 Scored per run (:func:`score`):
@@ -32,7 +33,7 @@ table between ``<!-- diagnosis-study:begin -->`` and ``<!-- diagnosis-study:end 
 the table is a function of the study seed and the run alone (1 and 2 workers give the same table).
 
 Run: ``PYTHONPATH=. .venv/bin/python benchmarks/study_diagnosis.py --out artefacts/diagnosis_study
---seed S --runs 44 --clean-runs 22 [--readme docs/diagnosis.md]`` or ``make diagnosis-study``.
+--seed S --runs 66 [--clean-every 3] [--readme docs/diagnosis.md]`` or ``make diagnosis-study``.
 """
 
 from __future__ import annotations
@@ -75,20 +76,25 @@ def robot_seed(study_seed: int, run: int) -> int:
 
 
 def experiment_seed(study_seed: int, run: int, experiment: int) -> int:
-    """The noise seed of experiment 0 (identification), 1 (baseline) or 2 (the diagnosed run) of a run."""
+    """The noise seed of experiment 0 (identification and baseline) or 1 (the diagnosed run) of a run."""
     return int(np.random.SeedSequence([int(study_seed), int(run), 17, int(experiment)]).generate_state(1)[0] % 2**31)
 
 
-def plan(study_seed: int, runs: int, clean_runs: int) -> list[str]:
-    """The hidden effect of each run: ``runs`` with effects (each block of len(EXPECTED_KIND) runs a
-    seeded random order of all effects, so every effect as often), then ``clean_runs`` with none."""
+def plan(study_seed: int, runs: int, clean_every: int = 3) -> list[str]:
+    """The hidden effect of runs 0 .. runs-1: none in every ``clean_every``-th run (2, 5, ...), the
+    others in blocks of len(EXPECTED_KIND) runs, each block a seeded random order of all effects
+    (every effect as often). The plan of the first runs does not depend on ``runs``."""
     names = sorted(EXPECTED_KIND)
-    out = []
+    out, counter = [], 0
     for run in range(int(runs)):
-        block, slot = divmod(run, len(names))
+        if int(clean_every) > 0 and run % int(clean_every) == int(clean_every) - 1:
+            out.append(NONE)
+            continue
+        block, slot = divmod(counter, len(names))
         order = np.random.default_rng(np.random.SeedSequence([int(study_seed), block, 17])).permutation(len(names))
         out.append(names[int(order[slot])])
-    return out + [NONE] * int(clean_runs)
+        counter += 1
+    return out
 
 
 def _measure(out: Path, effect: str, seed: int, robot: int):
@@ -116,14 +122,20 @@ def _run(args) -> dict:
     from rx90.pipeline.diagnose import run_diagnose
     from rx90.pipeline.identify import run_identify
 
+    import json
+
     robot = robot_seed(study_seed, run)
     folder = Path(out) / f"run{run:03d}_{effect}"
+    done = folder / "run.json"
+    if done.is_file():
+        row = json.loads(done.read_text())
+        if (row.get("study_seed"), row.get("robot_seed"), row.get("effect")) == (study_seed, robot, effect):
+            return row
     start = time.perf_counter()
-    clean = _measure(folder / "identify_data", NONE, experiment_seed(study_seed, run, 0), robot)
-    params = run_identify(robot_path=ROBOT, data=[clean.measurement_path], out=folder / "identify", figures=False,
+    baseline = _measure(folder / "baseline", NONE, experiment_seed(study_seed, run, 0), robot)
+    params = run_identify(robot_path=ROBOT, data=[baseline.measurement_path], out=folder / "identify", figures=False,
                           force=True).params_path
-    baseline = _measure(folder / "baseline", NONE, experiment_seed(study_seed, run, 1), robot)
-    measured = _measure(folder / "measure", effect, experiment_seed(study_seed, run, 2), robot)
+    measured = _measure(folder / "measure", effect, experiment_seed(study_seed, run, 1), robot)
     measure_s = time.perf_counter() - start
     start = time.perf_counter()
     paired = run_diagnose(robot_path=ROBOT, params=params, data=[measured.measurement_path], out=folder / "diagnose",
@@ -136,8 +148,13 @@ def _run(args) -> dict:
     row = score(run, effect, magnitude, paired.summary) | {"robot_seed": robot}
     without = score(run, effect, magnitude, alone.summary)
     row["no_baseline"] = {k: without[k] for k in ("named", "unexplained_joints", "correct", "false_alarm")}
-    return row | {"measure_s": round(measure_s, 1), "diagnose_s": round(diagnose_s, 1),
-                  "diagnosis": str(paired.diagnosis_path)}
+    row |= {"study_seed": study_seed, "measure_s": round(measure_s, 1), "diagnose_s": round(diagnose_s, 1),
+            "diagnosis": str(paired.diagnosis_path)}
+    from rx90.artefacts import atomic_write
+
+    with atomic_write(done) as temporary:
+        temporary.write_text(json.dumps(row, indent=1), encoding="utf-8")
+    return row
 
 
 def score(run: int, effect: str, magnitude: float, summary: dict) -> dict:
@@ -207,8 +224,8 @@ def markdown(rows: list[dict], runs: list[dict], meta: dict) -> str:
     t = totals(runs)
     lines = [f"Blind diagnosis, a new virtual robot for every run (study seed {meta['study_seed']}: {t['effect_runs']} runs "
              f"with one hidden effect at a drawn magnitude, {t['clean_runs']} without; per robot the model from `rx90 "
-             "identify` with defaults on a clean `rx90 measure excitation --repeats 2`, a second clean run as its "
-             "baseline, `rx90 diagnose --baseline` with defaults; `make diagnosis-study`):",
+             "identify` with defaults on a clean `rx90 measure excitation --repeats 2`, that run its baseline, "
+             "`rx90 diagnose --baseline` with defaults of another run; `make diagnosis-study`):",
              "",
              "| hidden effect | should be named | runs | recall | false alarms | residual shrink on its joints | "
              "without baseline: recall / false alarms | named (and unexplained joints) |",
@@ -232,8 +249,8 @@ def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, required=True, help="output folder (study.json, study.md, the runs)")
     parser.add_argument("--seed", type=int, required=True, help="study seed: the robots, effects and noise of every run")
-    parser.add_argument("--runs", type=int, default=44, help="runs with a hidden effect")
-    parser.add_argument("--clean-runs", type=int, default=22, help="runs without hidden effect")
+    parser.add_argument("--runs", type=int, default=66, help="runs (a new robot each)")
+    parser.add_argument("--clean-every", type=int, default=3, help="every n-th run has no hidden effect")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--readme", type=Path, default=None, help="quote the table in this README's study block")
     args = parser.parse_args(argv)
@@ -242,7 +259,7 @@ def main(argv=None) -> dict:
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    effects = plan(args.seed, args.runs, args.clean_runs)
+    effects = plan(args.seed, args.runs, args.clean_every)
     jobs = [(args.seed, run, effect, str(out)) for run, effect in enumerate(effects)]
     if args.workers <= 1:
         runs = [_run(job) for job in jobs]

@@ -426,8 +426,13 @@ def test_named_magnitudes_agree_with_the_hidden_truth(virtual):
 
     coulomb = terms("coulomb")
     level = _truth(virtual["measurements"]["coulomb"])["effects"]["coulomb"]
-    named = [coulomb[f"coulomb(joint={j})"] for j in range(1, 7)]
-    fitted, added = _added_magnitudes(virtual, "coulomb", [t["spec"] for t in named])
+    # the level's own pre-sliding (its companion terms, issue 29) is fitted with it: refit them all
+    labels = [f"coulomb(joint={j})" for j in range(1, 7)]
+    companions = [label for label in coulomb if label not in labels]
+    assert all(label.startswith("presliding(") for label in companions), companions
+    named = [coulomb[label] for label in labels]
+    fitted, added = _added_magnitudes(virtual, "coulomb", [coulomb[label]["spec"] for label in labels + companions])
+    fitted, added = fitted[:6], added[:6]
     assert [t["magnitude"] for t in named] == pytest.approx(fitted, rel=1e-6)
     # joint 6 shares the wrist's coupled friction model c with joint 5 (thesis 3.49): the re-fitted
     # levels of the plant's GMS wrist and joint 5's own added level leak into it (measured +21 %)
@@ -530,7 +535,9 @@ def test_augmented_params_evaluate_the_appended_effect(virtual):
     robot = robot_from_params(RX90B, out / "params_augmented.parquet")
     assert np.allclose(robot.parameters, robot_from_params(RX90B, virtual["params"]).parameters)
     effects = load_appended_effects(out / "params_augmented.parquet", robot)
-    assert [t.kind for t, _ in effects] == ["coulomb"] * len(effects) and len(effects) >= 4
+    kinds = [t.kind for t, _ in effects]  # the levels, then their own pre-sliding (companion terms)
+    assert kinds[:kinds.count("coulomb")] == ["coulomb"] * kinds.count("coulomb") and kinds.count("coulomb") >= 4
+    assert set(kinds) <= {"coulomb", "presliding"}
     samples = prepare_samples(robot, [virtual["measurements"]["coulomb"]],
                               presliding=model_presliding(robot, out / "params_augmented.parquet"))
     ctx = context_of(robot, samples)

@@ -20,14 +20,15 @@ from rx90.virtual.hidden import COGGING_ORDER, MESH_ORDERS, OUTSIDE_CATALOGUE  #
 def test_plan_covers_every_hidden_effect_equally_and_draws_a_robot_per_run():
     assert set(study.EXPECTED_KIND) == set(CATALOGUE)  # the study scores the virtual robot's whole list
     assert {e for e, k in study.EXPECTED_KIND.items() if k is None} == set(OUTSIDE_CATALOGUE)
-    effects = study.plan(5, 2 * len(CATALOGUE), 3)
+    effects = study.plan(5, 3 * len(CATALOGUE), 3)
     counts = {e: effects.count(e) for e in CATALOGUE}
-    assert set(counts.values()) == {2} and effects[-3:] == [study.NONE] * 3
+    assert set(counts.values()) == {2} and effects.count(study.NONE) == len(CATALOGUE)
+    assert effects[2::3] == [study.NONE] * len(CATALOGUE)
+    assert study.plan(5, 10, 3) == effects[:10]  # a shorter study is the first runs of the longer one
     assert study.plan(5, 11, 0) != study.plan(6, 11, 0)  # the order follows the study seed
     seeds = [study.robot_seed(5, run) for run in range(len(effects))]
     assert len(set(seeds)) == len(seeds) and study.robot_seed(6, 0) != seeds[0]
-    noise = {study.experiment_seed(5, 0, k) for k in range(3)}
-    assert len(noise) == 3
+    assert study.experiment_seed(5, 0, 0) != study.experiment_seed(5, 0, 1)
 
 
 def test_cogging_and_gear_friction_lie_off_the_candidates_grids():
@@ -62,9 +63,9 @@ def test_score_per_kind_of_run():
 
 @pytest.mark.slow  # end to end: four virtual-robot measurements, identify and two diagnoses per run
 def test_two_runs_give_the_same_table_with_one_and_two_workers(tmp_path):
-    args = ["--seed", "3", "--runs", "1", "--clean-runs", "1"]
+    args = ["--seed", "3", "--runs", "2", "--clean-every", "2"]
     one = study.main([*args, "--out", str(tmp_path / "one"), "--workers", "1"])
     two = study.main([*args, "--out", str(tmp_path / "two"), "--workers", "2"])
     assert one["table"] == two["table"]
-    assert [r["effect"] for r in one["table"]] == [study.plan(3, 1, 1)[0], study.NONE]
+    assert [r["effect"] for r in one["table"]] == study.plan(3, 2, 2)
     assert (tmp_path / "two" / "study.md").read_text().startswith("Blind diagnosis, a new virtual robot")

@@ -292,6 +292,29 @@ def test_cogging_is_outside_the_ripple_orders():
     assert COGGING_ORDER > 12
 
 
+def test_gear_friction_follows_the_output_position():
+    """Joint 1 sliding at 0.2 rad/s over 0.6 rad: the friction with gear_friction minus without is its
+    slip limits' modulation, VALUE x (steady - viscous torque) x sin(k q + phase), k and phase from the
+    truth's details (15-25 periods per output revolution), and averages out over the periods."""
+    v, value = 0.2, 0.3
+    vr = virtual({"gear_friction": value})
+    details = vr.truth_record()["effect_details"]["gear_friction"]
+    k, phase = details["orders_per_output_rev"][0], details["phase_rad"][0]
+    assert 15.0 <= k <= 25.0 and details["joints"] == [1, 2, 3]
+    torque = {}
+    for name, effects in (("off", {}), ("on", {"gear_friction": value})):
+        run, windows = sweep(virtual(effects), 0, v, 0.6, window=2.5)
+        inside = (run.t >= windows[0][0]) & (run.t <= windows[0][1])
+        torque[name], q = run.tau[inside, 0], run.q[inside, 0]
+    site = vr.robot.sites[0]
+    asperity = float(site.steady_torque(v)) - float(site.viscous_torque(v))
+    shape = np.sin(k * q + phase)
+    difference = torque["on"] - torque["off"]
+    amplitude = float(shape @ difference / (shape @ shape))
+    assert amplitude == pytest.approx(value * asperity, rel=0.2)
+    assert np.corrcoef(shape, difference)[0, 1] > 0.8
+
+
 def test_backlash_lets_the_link_lag_the_motor_by_the_gap():
     """Joint 1 accelerated and braked hard (10 rad/s², inertia torque well above its friction): the motor
     pushes the link on one flank of the dead zone while it accelerates it and on the other while it
