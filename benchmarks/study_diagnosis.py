@@ -27,7 +27,8 @@ Scored per run (:func:`score`):
 * no effect: recall when nothing is named and nothing is reported unexplained; false alarm otherwise;
 * residual shrink: 1 - rms_after/rms_before of the diagnosed residual on the effect's joints.
 
-Writes ``OUT/study.json`` (every run) and ``OUT/study.md`` (the table); ``--readme`` quotes the
+Writes ``OUT/study.json`` (every run), ``OUT/study.md`` (the table) and ``OUT/study.png`` (recall and
+false alarms per effect, with and without the baseline); ``--readme`` quotes the
 table between ``<!-- diagnosis-study:begin -->`` and ``<!-- diagnosis-study:end -->``
 (:func:`rx90.pipeline.report.write_study`). Runs in a process pool (``--workers``); every number of
 the table is a function of the study seed and the run alone (1 and 2 workers give the same table).
@@ -245,6 +246,29 @@ def markdown(rows: list[dict], runs: list[dict], meta: dict) -> str:
     return "\n".join(lines)
 
 
+def figure(rows: list[dict], path: Path) -> Path:
+    """Per hidden effect: recall and false alarms with the baseline and without it (bars)."""
+    from rx90.pipeline.figures import finish_figure, pyplot
+
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.5), sharey=True)
+    x = np.arange(len(rows))
+    for ax, key, title in ((axes[0], "recall", "recall (the right kind first; unexplained; nothing)"),
+                           (axes[1], "false_alarm_rate", "false alarms (a wrong kind; no effect: anything)")):
+        ax.bar(x - 0.2, [r[key] for r in rows], 0.4, label="against the robot's baseline")
+        ax.bar(x + 0.2, [r[f"{key}_no_baseline"] for r in rows], 0.4, label="without baseline")
+        ax.set_xticks(x, [f"{r['effect']}\n({r['runs']})" for r in rows], rotation=60, fontsize=7)
+        ax.set_title(title, fontsize=9)
+        ax.set_ylim(0, 1.05)
+        ax.grid(True, axis="y", alpha=0.3)
+    axes[0].set_ylabel("share of the effect's runs")
+    axes[0].axhline(0.9, color="k", lw=0.8, ls="--")
+    axes[1].axhline(0.05, color="k", lw=0.8, ls="--")
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Blind diagnosis, a new robot per run (runs per effect in brackets)")
+    return finish_figure(Path(path), fig)
+
+
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, required=True, help="output folder (study.json, study.md, the runs)")
@@ -274,6 +298,7 @@ def main(argv=None) -> dict:
     text = markdown(rows, runs, meta)
     write_study(out, {"meta": meta, "table": rows, "runs": runs}, text + f"\n({wall / 60:.1f} min on {args.workers} "
                 "workers)\n", readme=args.readme, begin=README_BEGIN, end=README_END)
+    figure(rows, out / "study.png")
     print(text)
     print(f"wall {wall / 60:.1f} min on {args.workers} workers")
     return {"meta": meta, "table": rows}

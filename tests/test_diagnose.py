@@ -594,6 +594,33 @@ def test_run_diagnose_skips_when_up_to_date_and_rejects_bad_input(virtual, tmp_p
 
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
+def test_diagnosis_against_a_baseline_run(virtual, tmp_path):
+    """--baseline (issue 29): the second no-effect run against the first names nothing and leaves nothing
+    unexplained (the model's own structure cancels); the Coulomb run against it names Coulomb first, its
+    own pre-sliding inside it; a baseline whose samples do not pair is refused, naming the file."""
+    from rx90.pipeline.diagnose import run_diagnose
+
+    reference = [virtual["measurements"]["none_b"]]
+    clean = run_diagnose(robot_path=RX90B, params=virtual["params"], data=[virtual["measurements"]["none"]],
+                         baseline=reference, out=tmp_path / "clean", figures=False).summary
+    assert clean["effects"] == [] and clean["unexplained"] == [], (clean["effects"], clean["unexplained"])
+    assert clean["baseline"]["files"] == [str(reference[0])] and clean["settings"]
+    coulomb = run_diagnose(robot_path=RX90B, params=virtual["params"], data=[virtual["measurements"]["coulomb"]],
+                           baseline=reference, out=tmp_path / "coulomb", figures=False).summary
+    assert [e["name"] for e in coulomb["effects"]] == ["coulomb"], coulomb["effects"]
+    short = tmp_path / "short.parquet"
+    df, prov = load_table(reference[0], "measurement/1")
+    save_table(short, df.iloc[: int(0.6 * len(df))].reset_index(drop=True), prov)  # fewer whole periods
+    with pytest.raises(Rx90Error, match="do not pair") as info:
+        run_diagnose(robot_path=RX90B, params=virtual["params"], data=[virtual["measurements"]["none"]],
+                     baseline=[short], out=tmp_path / "short")
+    assert info.value.file == str(short)
+    with pytest.raises(Rx90Error, match="one baseline per measurement"):
+        run_diagnose(robot_path=RX90B, params=virtual["params"], data=[virtual["measurements"]["none"]],
+                     baseline=[short, short], out=tmp_path / "short")
+
+
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_identify_combines_the_stribeck_fits_friction_magnitudes(virtual, tmp_path):
     """identify with friction/1 takes its magnitudes and standard errors as measured values (default
     "combined"); "free" leaves them to the torques (thesis 4.28). Either way the summary says which."""
