@@ -131,7 +131,7 @@ def _run(args) -> dict:
     if done.is_file():
         row = json.loads(done.read_text())
         if (row.get("study_seed"), row.get("robot_seed"), row.get("effect")) == (study_seed, robot, effect):
-            return row
+            return row | {"reused": True}
     start = time.perf_counter()
     baseline = _measure(folder / "baseline", NONE, experiment_seed(study_seed, run, 0), robot)
     params = run_identify(robot_path=ROBOT, data=[baseline.measurement_path], out=folder / "identify", figures=False,
@@ -201,7 +201,7 @@ def table(runs: list[dict]) -> list[dict]:
                      "recall_no_baseline": float(np.mean([r["no_baseline"]["correct"] for r in mine])),
                      "false_alarm_rate_no_baseline": float(np.mean([r["no_baseline"]["false_alarm"] for r in mine])),
                      "magnitudes": [round(r["magnitude"], 6) for r in mine],
-                     "named": [r["named"] + [f"unexplained {j}" for j in r["unexplained_joints"]] for r in mine]})
+                     "named": [r["named"] for r in mine], "unexplained": [r["unexplained_joints"] for r in mine]})
     return rows
 
 
@@ -221,6 +221,18 @@ def totals(runs: list[dict]) -> dict:
             "wrong_named": sum(bool(r["wrong"]) for r in effects)}
 
 
+def _joints(joints: list[int]) -> str:
+    """``[1, 2, 3, 5]`` -> ``1-3, 5``."""
+    parts, start = [], None
+    for k, j in enumerate(joints):
+        if start is None:
+            start = j
+        if k + 1 == len(joints) or joints[k + 1] != j + 1:
+            parts.append(str(start) if start == j else f"{start}-{j}")
+            start = None
+    return ", ".join(parts)
+
+
 def markdown(rows: list[dict], runs: list[dict], meta: dict) -> str:
     t = totals(runs)
     lines = [f"Blind diagnosis, a new virtual robot for every run (study seed {meta['study_seed']}: {t['effect_runs']} runs "
@@ -232,7 +244,8 @@ def markdown(rows: list[dict], runs: list[dict], meta: dict) -> str:
              "without baseline: recall / false alarms | named (and unexplained joints) |",
              "| --- | --- | ---: | ---: | ---: | ---: | ---: | --- |"]
     for r in rows:
-        named = "; ".join(", ".join(n) or "nothing" for n in r["named"])
+        named = "; ".join(", ".join(n + ([f"unexplained {_joints(u)}"] if u else [])) or "nothing"
+                          for n, u in zip(r["named"], r["unexplained"]))
         lines.append(f"| {r['effect']} | {r['expected']} | {r['runs']} | {r['recall']:.0%} | {r['false_alarm_rate']:.0%} "
                      f"| {r['residual_shrink']:.0%} | {r['recall_no_baseline']:.0%} / {r['false_alarm_rate_no_baseline']:.0%} "
                      f"| {named} |")
@@ -292,15 +305,19 @@ def main(argv=None) -> dict:
         with ProcessPoolExecutor(max_workers=args.workers, mp_context=context) as pool:
             runs = list(pool.map(_run, jobs))
     wall = time.perf_counter() - start
+    reused = sum(bool(r.pop("reused", False)) for r in runs)
     rows = table(runs)
     meta = {"study_seed": args.seed, "runs": len(runs), "repeats": REPEATS, "workers": args.workers,
-            "wall_s": round(wall, 1), "totals": totals(runs)}
+            "wall_s": round(wall, 1), "runs_reused": reused, "totals": totals(runs)}
     text = markdown(rows, runs, meta)
-    write_study(out, {"meta": meta, "table": rows, "runs": runs}, text + f"\n({wall / 60:.1f} min on {args.workers} "
-                "workers)\n", readme=args.readme, begin=README_BEGIN, end=README_END)
+    timing = (f"{wall / 60:.1f} min on {args.workers} workers" if not reused else
+              f"{len(runs) - reused} runs run, {reused} read from {out.name}/ (their measure + diagnose time "
+              f"{sum(r['measure_s'] + r['diagnose_s'] for r in runs) / 60:.0f} min of one worker)")
+    write_study(out, {"meta": meta, "table": rows, "runs": runs}, text + f"\n({timing})\n", readme=args.readme,
+                begin=README_BEGIN, end=README_END)
     figure(rows, out / "study.png")
     print(text)
-    print(f"wall {wall / 60:.1f} min on {args.workers} workers")
+    print(timing)
     return {"meta": meta, "table": rows}
 
 
