@@ -204,6 +204,29 @@ def test_selector_on_noise_alone_names_nothing(synthetic_context, rx90b):
     assert named == 0
 
 
+def test_paired_high_frequency_test_keeps_its_level_and_finds_a_fast_torque():
+    """Run against baseline, block by block: two noise draws of one nonstationary noise pass; a fast
+    torque on one joint of the run (cogging-like, 20 % of the noise) is found there only."""
+    from rx90.model.diagnosis.selector import high_frequency_excess
+
+    rng = np.random.default_rng(4)
+    n = 8000
+    level = 0.02 * (1.0 + 3.0 * np.sin(np.linspace(0, 6, n)) ** 2)[:, None]  # noise level along the motion
+    segment = np.zeros(n, int)
+    resolved = np.ones((n, 6), bool)
+    blocks = contiguous_blocks(n, 20)
+    p_null = []
+    for _ in range(20):
+        run, base = level * rng.standard_normal((n, 6)), level * rng.standard_normal((n, 6))
+        p_null += [row["p_value"] for row in high_frequency_excess(run, base, segment, resolved, blocks)]
+    assert np.mean(np.asarray(p_null) < 0.05) < 0.1  # about its level (5 %) under the null
+    run, base = level * rng.standard_normal((n, 6)), level * rng.standard_normal((n, 6))
+    run[:, 2] += 0.2 * 0.02 * 4 * np.sin(2.1 * np.arange(n))
+    rows = high_frequency_excess(run, base, segment, resolved, blocks)
+    assert rows[2]["p_value"] < 1e-4 and rows[2]["ratio"] > 1.1
+    assert all(row["p_value"] > 1e-3 for k, row in enumerate(rows) if k != 2)
+
+
 def test_noise_floor_ignores_smooth_structure():
     rng = np.random.default_rng(5)
     t = np.arange(5000) / 250
@@ -403,8 +426,13 @@ def test_named_magnitudes_agree_with_the_hidden_truth(virtual):
 
     coulomb = terms("coulomb")
     level = _truth(virtual["measurements"]["coulomb"])["effects"]["coulomb"]
-    named = [coulomb[f"coulomb(joint={j})"] for j in range(1, 7)]
-    fitted, added = _added_magnitudes(virtual, "coulomb", [t["spec"] for t in named])
+    # the level's own pre-sliding (its companion terms, issue 29) is fitted with it: refit them all
+    labels = [f"coulomb(joint={j})" for j in range(1, 7)]
+    companions = [label for label in coulomb if label not in labels]
+    assert all(label.startswith("presliding(") for label in companions), companions
+    named = [coulomb[label] for label in labels]
+    fitted, added = _added_magnitudes(virtual, "coulomb", [coulomb[label]["spec"] for label in labels + companions])
+    fitted, added = fitted[:6], added[:6]
     assert [t["magnitude"] for t in named] == pytest.approx(fitted, rel=1e-6)
     # joint 6 shares the wrist's coupled friction model c with joint 5 (thesis 3.49): the re-fitted
     # levels of the plant's GMS wrist and joint 5's own added level leak into it (measured +21 %)
@@ -507,7 +535,9 @@ def test_augmented_params_evaluate_the_appended_effect(virtual):
     robot = robot_from_params(RX90B, out / "params_augmented.parquet")
     assert np.allclose(robot.parameters, robot_from_params(RX90B, virtual["params"]).parameters)
     effects = load_appended_effects(out / "params_augmented.parquet", robot)
-    assert [t.kind for t, _ in effects] == ["coulomb"] * len(effects) and len(effects) >= 4
+    kinds = [t.kind for t, _ in effects]  # the levels, then their own pre-sliding (companion terms)
+    assert kinds[:kinds.count("coulomb")] == ["coulomb"] * kinds.count("coulomb") and kinds.count("coulomb") >= 4
+    assert set(kinds) <= {"coulomb", "presliding"}
     samples = prepare_samples(robot, [virtual["measurements"]["coulomb"]],
                               presliding=model_presliding(robot, out / "params_augmented.parquet"))
     ctx = context_of(robot, samples)
@@ -561,6 +591,33 @@ def test_run_diagnose_skips_when_up_to_date_and_rejects_bad_input(virtual, tmp_p
         run_diagnose(robot_path=RX90B, params=virtual["params"], data=[bad], out=tmp_path)
     with pytest.raises(Rx90Error):
         run_diagnose(robot_path=RX90B, params=virtual["friction"], data=[virtual["measurements"]["none"]], out=tmp_path)
+
+
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
+def test_diagnosis_against_a_baseline_run(virtual, tmp_path):
+    """--baseline (issue 29): the second no-effect run against the first names nothing and leaves nothing
+    unexplained (the model's own structure cancels); the Coulomb run against it names Coulomb first, its
+    own pre-sliding inside it; a baseline whose samples do not pair is refused, naming the file."""
+    from rx90.pipeline.diagnose import run_diagnose
+
+    reference = [virtual["measurements"]["none_b"]]
+    clean = run_diagnose(robot_path=RX90B, params=virtual["params"], data=[virtual["measurements"]["none"]],
+                         baseline=reference, out=tmp_path / "clean", figures=False).summary
+    assert clean["effects"] == [] and clean["unexplained"] == [], (clean["effects"], clean["unexplained"])
+    assert clean["baseline"]["files"] == [str(reference[0])] and clean["settings"]
+    coulomb = run_diagnose(robot_path=RX90B, params=virtual["params"], data=[virtual["measurements"]["coulomb"]],
+                           baseline=reference, out=tmp_path / "coulomb", figures=False).summary
+    assert [e["name"] for e in coulomb["effects"]] == ["coulomb"], coulomb["effects"]
+    short = tmp_path / "short.parquet"
+    df, prov = load_table(reference[0], "measurement/1")
+    save_table(short, df.iloc[: int(0.6 * len(df))].reset_index(drop=True), prov)  # fewer whole periods
+    with pytest.raises(Rx90Error, match="do not pair") as info:
+        run_diagnose(robot_path=RX90B, params=virtual["params"], data=[virtual["measurements"]["none"]],
+                     baseline=[short], out=tmp_path / "short")
+    assert info.value.file == str(short)
+    with pytest.raises(Rx90Error, match="one baseline per measurement"):
+        run_diagnose(robot_path=RX90B, params=virtual["params"], data=[virtual["measurements"]["none"]],
+                     baseline=[short, short], out=tmp_path / "short")
 
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)

@@ -120,9 +120,9 @@ def test_this_robot_differs_from_its_data_sheet_as_documented(rx90b):
 def test_effect_catalogue_parsing_and_drawn_magnitudes():
     names = [e["name"] for e in list_effects()]
     assert names == ["thermal", "load_friction", "coulomb", "presliding_stiffness", "elasticity", "payload_error",
-                     "motor_constant", "ripple", "backlash", "cogging"]
+                     "motor_constant", "ripple", "backlash", "cogging", "gear_friction"]
     outside = [e["name"] for e in list_effects() if not e["describable_by_diagnosis"]]
-    assert outside == ["backlash", "cogging"]
+    assert outside == ["backlash", "cogging", "gear_friction"]
     assert all(e["unit"] and e["mechanism"] for e in list_effects())
     assert parse_effects("thermal, ripple=0.3") == {"thermal": None, "ripple": 0.3}
     assert parse_effects(["coulomb=0.02", "elasticity"]) == {"coulomb": 0.02, "elasticity": None}
@@ -290,6 +290,29 @@ def test_cogging_is_outside_the_ripple_orders():
     near = np.abs(f - expected) < 1.5
     assert on[near].max() > 10 * off[near].max()
     assert COGGING_ORDER > 12
+
+
+def test_gear_friction_follows_the_output_position():
+    """Joint 1 sliding at 0.2 rad/s over 0.6 rad: the friction with gear_friction minus without is its
+    slip limits' modulation, VALUE x (steady - viscous torque) x sin(k q + phase), k and phase from the
+    truth's details (15-25 periods per output revolution), and averages out over the periods."""
+    v, value = 0.2, 0.3
+    vr = virtual({"gear_friction": value})
+    details = vr.truth_record()["effect_details"]["gear_friction"]
+    k, phase = details["orders_per_output_rev"][0], details["phase_rad"][0]
+    assert 15.0 <= k <= 25.0 and details["joints"] == [1, 2, 3]
+    torque = {}
+    for name, effects in (("off", {}), ("on", {"gear_friction": value})):
+        run, windows = sweep(virtual(effects), 0, v, 0.6, window=2.5)
+        inside = (run.t >= windows[0][0]) & (run.t <= windows[0][1])
+        torque[name], q = run.tau[inside, 0], run.q[inside, 0]
+    site = vr.robot.sites[0]
+    asperity = float(site.steady_torque(v)) - float(site.viscous_torque(v))
+    shape = np.sin(k * q + phase)
+    difference = torque["on"] - torque["off"]
+    amplitude = float(shape @ difference / (shape @ shape))
+    assert amplitude == pytest.approx(value * asperity, rel=0.2)
+    assert np.corrcoef(shape, difference)[0, 1] > 0.8
 
 
 def test_backlash_lets_the_link_lag_the_motor_by_the_gap():
