@@ -14,7 +14,7 @@ STAMP := $(VENV)/.rx90-installed
 OUT := artefacts
 ROBOT := configs/robots/rx90b.yaml
 
-.PHONY: demo test test-fast all venv bench diagnosis-study seam-ceiling real-arm clean
+.PHONY: demo test test-fast all venv bench diagnosis-study fleet-study seam-ceiling real-arm clean
 
 venv: $(STAMP)
 
@@ -250,6 +250,16 @@ bench: $(STAMP)
 # (identify with defaults, no friction fit), the table in docs/diagnosis.md's diagnosis-study block.
 diagnosis-study: $(STAMP)
 	$(PY) benchmarks/study_diagnosis.py --out $(OUT)/diagnosis_study --seeds 20 --workers 2 --readme docs/diagnosis.md
+
+# The demo's claim on a fleet of robots nobody tuned on (issue 29): per robot seed the whole flow of `make
+# demo` (measure, fit-friction, identify, validate, fit-flexibility, fit-tracking of the identified model
+# and of the priors on the same logs, the four seams predicted and measured), one Dask task per robot;
+# the table in docs/virtual_robot.md's fleet-study block. Choose the seeds after the code is frozen, e.g.
+# `make fleet-study SEEDS=$$(date +%j)00:$$(date +%j)12`; about 8 min per robot on one core.
+SEEDS ?= 1000:1012
+WORKERS ?= 2
+fleet-study: $(STAMP)
+	$(PY) benchmarks/study_fleet.py --seeds $(SEEDS) --workers $(WORKERS) --out $(OUT)/fleet_study --readme docs/virtual_robot.md
 
 # What limits the seam prediction (issue 17): the demo's seams predicted by the priors, the identified
 # model, the virtual robot's true parameters in the model's form (the truth read to score only), and

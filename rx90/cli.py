@@ -1071,6 +1071,7 @@ def fit_tracking(
     robot: Path = RobotOption("Robot config."),
     params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1); default: the priors."),
     flexibility: Optional[Path] = typer.Option(None, "--flexibility", help="Elastic joints (flexibility/1 from rx90 fit-flexibility)."),
+    flexible: bool = typer.Option(False, "--flexible", help="Without --flexibility: the config's prior elastic joints (as simulate --flexible)."),
     duration: float = typer.Option(40.0, "--duration", help="Seconds of each log used, from its start [s]."),
     window: float = typer.Option(0.25, "--window", help="Window after each start, stop and reversal for c0 [s]."),
     gains: str = typer.Option("kv,kp", "--gains", help="Cabinet settings fitted per joint on the whole logs, in this order "
@@ -1087,7 +1088,7 @@ def fit_tracking(
     gain_fields = [] if gains.strip().lower() == "none" else [f.strip() for f in gains.split(",") if f.strip()]
     with stage_progress("fit-tracking", quiet=as_json) as note:
         result = run_fit_tracking(robot_path=robot, params=params, data=data, out=out, flexibility=flexibility,
-                                  duration_s=duration, window_s=window, gain_fields=gain_fields,
+                                  flexible=flexible, duration_s=duration, window_s=window, gain_fields=gain_fields,
                                   laws=[law.strip() for law in laws.split(",") if law.strip()], force=force, progress=note)
     if as_json:
         emit_json({**result.summary, "params": str(result.params_path), "skipped": result.skipped})
@@ -1125,6 +1126,9 @@ def fit_tracking(
 
 EffectsOption = typer.Option(None, "--effects", help="Hidden effects NAME=VALUE,... (see rx90 measure --list-effects).")
 SeedOption = typer.Option(0, "--seed", help="Seed of the sensor noise (same seed, same file).")
+RobotSeedOption = typer.Option(None, "--robot-seed", min=0,
+                               help="Which virtual robot (drawn around the data sheet; default: the config's "
+                                    "virtual.robot_seed, else the demo's robot).")
 
 
 @measure_app.callback()
@@ -1166,6 +1170,7 @@ def measure_stribeck(
     robot: Path = RobotOption("Robot config (the nominal robot)."),
     effects: Optional[str] = EffectsOption,
     seed: int = SeedOption,
+    robot_seed: Optional[int] = RobotSeedOption,
     quick: bool = typer.Option(False, "--quick", help="Fewer velocities and repeats (tests, previews)."),
     out: Path = typer.Option(Path("artefacts/measure"), "--out", help="Folder for stribeck.parquet."),
     as_json: bool = JsonOption,
@@ -1175,7 +1180,7 @@ def measure_stribeck(
     from rx90.pipeline.measure import run_measure_stribeck
 
     with stage_progress("measure stribeck", quiet=as_json) as note:
-        result = run_measure_stribeck(robot=robot, out=out, effects=effects, seed=seed, quick=quick, force=force, progress=note)
+        result = run_measure_stribeck(robot=robot, out=out, robot_seed=robot_seed, effects=effects, seed=seed, quick=quick, force=force, progress=note)
     _print_measure(result, as_json)
 
 
@@ -1187,6 +1192,7 @@ def measure_excitation(
     repeats: int = typer.Option(8, "--repeats", help="Repeats of the 4-period run (thesis: 8)."),
     effects: Optional[str] = EffectsOption,
     seed: int = SeedOption,
+    robot_seed: Optional[int] = RobotSeedOption,
     out: Path = typer.Option(Path("artefacts/measure"), "--out", help="Folder for excitation.parquet."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
@@ -1195,7 +1201,7 @@ def measure_excitation(
     from rx90.pipeline.measure import run_measure_excitation
 
     with stage_progress("measure excitation", quiet=as_json) as note:
-        result = run_measure_excitation(robot=robot, out=out, trajectory=trajectory, effects=effects, seed=seed,
+        result = run_measure_excitation(robot=robot, out=out, robot_seed=robot_seed, trajectory=trajectory, effects=effects, seed=seed,
                                         repeats=repeats, force=force, progress=note)
     _print_measure(result, as_json)
 
@@ -1207,6 +1213,7 @@ def measure_ptp(
     moves: int = typer.Option(16, "--moves", help="Point-to-point moves between drawn poses (0.6 s standstill after each)."),
     effects: Optional[str] = EffectsOption,
     seed: int = SeedOption,
+    robot_seed: Optional[int] = RobotSeedOption,
     out: Path = typer.Option(Path("artefacts/measure"), "--out", help="Folder for ptp.parquet."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
@@ -1215,7 +1222,7 @@ def measure_ptp(
     from rx90.pipeline.measure import run_measure_ptp
 
     with stage_progress("measure ptp", quiet=as_json) as note:
-        result = run_measure_ptp(robot=robot, out=out, moves=moves, effects=effects, seed=seed, force=force,
+        result = run_measure_ptp(robot=robot, out=out, robot_seed=robot_seed, moves=moves, effects=effects, seed=seed, force=force,
                                  progress=note)
     _print_measure(result, as_json)
 
@@ -1229,6 +1236,7 @@ def measure_seam(
     radius: Optional[float] = typer.Option(None, "--radius", help="Corner radius [mm] (default: the seam's)."),
     effects: Optional[str] = EffectsOption,
     seed: int = SeedOption,
+    robot_seed: Optional[int] = RobotSeedOption,
     out: Path = typer.Option(Path("artefacts/measure"), "--out", help="Folder for seam_<name>.parquet."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
@@ -1237,7 +1245,7 @@ def measure_seam(
     from rx90.pipeline.measure import run_measure_seam
 
     with stage_progress("measure seam", quiet=as_json) as note:
-        result = run_measure_seam(robot=robot, seam=seam, out=out, effects=effects, seed=seed,
+        result = run_measure_seam(robot=robot, seam=seam, out=out, robot_seed=robot_seed, effects=effects, seed=seed,
                                   speed=None if speed is None else speed * 1e-3,
                                   radius=None if radius is None else radius * 1e-3, force=force, progress=note)
     _print_measure(result, as_json)
@@ -1249,6 +1257,7 @@ def measure_tap(
     robot: Path = RobotOption("Robot config (the nominal robot)."),
     effects: Optional[str] = EffectsOption,
     seed: int = SeedOption,
+    robot_seed: Optional[int] = RobotSeedOption,
     quick: bool = typer.Option(False, "--quick", help="One pose, two axes, shorter records (tests, previews)."),
     out: Path = typer.Option(Path("artefacts/measure"), "--out", help="Folder for tap.parquet."),
     as_json: bool = JsonOption,
@@ -1258,7 +1267,7 @@ def measure_tap(
     from rx90.pipeline.measure import run_measure_tap
 
     with stage_progress("measure tap", quiet=as_json) as note:
-        result = run_measure_tap(robot=robot, out=out, effects=effects, seed=seed, quick=quick, force=force,
+        result = run_measure_tap(robot=robot, out=out, robot_seed=robot_seed, effects=effects, seed=seed, quick=quick, force=force,
                                  progress=note)
     _print_measure(result, as_json)
 
@@ -1269,6 +1278,7 @@ def measure_static_load(
     robot: Path = RobotOption("Robot config (the nominal robot)."),
     effects: Optional[str] = EffectsOption,
     seed: int = SeedOption,
+    robot_seed: Optional[int] = RobotSeedOption,
     quick: bool = typer.Option(False, "--quick", help="Two poses, shorter holds (tests, previews)."),
     out: Path = typer.Option(Path("artefacts/measure"), "--out", help="Folder for static_load.parquet."),
     as_json: bool = JsonOption,
@@ -1278,7 +1288,7 @@ def measure_static_load(
     from rx90.pipeline.measure import run_measure_static_load
 
     with stage_progress("measure static-load", quiet=as_json) as note:
-        result = run_measure_static_load(robot=robot, out=out, effects=effects, seed=seed, quick=quick, force=force,
+        result = run_measure_static_load(robot=robot, out=out, robot_seed=robot_seed, effects=effects, seed=seed, quick=quick, force=force,
                                          progress=note)
     _print_measure(result, as_json)
 

@@ -615,6 +615,14 @@ class Sensors(_Strict):
     current_noise_std: list[Current] = [0.002] * 6
 
 
+class Virtual(_Strict):
+    """Which robot ``rx90 measure`` draws when this config stands for the virtual robot: ``robot_seed``
+    picks one physical arm around the data sheet (:func:`rx90.virtual.robot.draw_robot`; unset: the
+    demo's robot). ``rx90 measure --robot-seed N`` overrides it. Read by the measure stage only."""
+
+    robot_seed: int | None = Field(default=None, ge=0, description="seed of the drawn virtual robot")
+
+
 class RobotConfig(_Strict):
     """A robot: kinematics, tool, link priors, drives, spring, friction, limits, controller, sensors."""
 
@@ -632,6 +640,7 @@ class RobotConfig(_Strict):
     controller: Controller
     sensors: Sensors = Sensors()
     flexibility: Flexibility | None = None
+    virtual: Virtual | None = None
     gravity: vec3("acceleration") = [0.0, 0.0, -9.81]
 
     source: str | None = Field(default=None, exclude=True)  # path it was read from

@@ -35,6 +35,7 @@ from rx90.virtual import experiments as ex
 from rx90.virtual.effects import CATALOGUE, VirtualRobot, parse_effects
 from rx90.virtual.gms import vogel_factor
 from rx90.virtual.hidden import COGGING_ORDER, draw_effects
+from rx90.virtual.arm import ArmSpec
 from rx90.virtual.robot import ROBOT_SEED, draw_robot
 
 from conftest import RX90B, ROOT
@@ -83,38 +84,73 @@ def amplitude_spectrum(x, dt):
 # ------------------------------------------------------------------------------------- this robot
 
 
-def test_this_robot_differs_from_its_data_sheet_as_documented(rx90b):
+def test_this_robot_is_a_physical_arm_in_the_models_parameter_order(rx90b):
+    """The drawn robot's truth is the model's 82 parameters in its order, reproducible from the seed,
+    another seed another robot, and physical: a positive definite mass matrix anywhere."""
     robot = draw_robot(CONFIG)
-    arm, draws = robot.arm, robot.draws
-    # kinematics: tenths of a millimetre, hundredths of a degree (2.5 sigma truncation)
-    assert 0 < np.max(np.abs(draws["delta_a_m"] + draws["delta_d_m"])) and np.max(np.abs(draws["delta_a_m"])) <= 3.75e-4
-    assert np.all(np.abs(draws["delta_theta_offset_rad"]) <= math.radians(0.025))
-    assert np.any(np.abs(draws["delta_theta_offset_rad"]) > math.radians(0.002))
-    prior = dict(zip(rx90b.parameter_names, rx90b.p_prior))
     truth = robot.truth_parameters()
-    assert list(truth) == rx90b.parameter_names  # the model's order and names: 82 entries
-    for k in range(1, 7):
-        assert 1.15 <= truth[f"Jm{k}"] / prior[f"Jm{k}"] <= 1.45 + 1e-9  # thesis 4.4.2: underestimated
-    masses = np.array([arm.link_mass[j] / CONFIG.links[j].mass for j in range(6)])
-    assert np.all(np.abs(masses - 1) <= 0.125 + 1e-9) and np.any(np.abs(masses - 1) > 0.02)
-    assert arm.head[0] == pytest.approx(4.12)  # weighed
-    assert np.all((60 <= np.array(draws["transmission_frequency_hz"])) & (np.array(draws["transmission_frequency_hz"]) <= 110))
-    # friction from another family: Maxwell-slip elements, its own pre-sliding stiffness and viscous law
-    for site, where in zip(robot.sites, robot.site_maps):
-        c0 = CONFIG.friction.presliding.stiffness[list(CONFIG.friction.models).index(where.key)]
-        assert 0.6 * c0 <= site.stiffness.sum() <= 1.6 * c0
-        assert 0.85 <= site.static_torque / CONFIG.friction.models[where.key].T_aBL <= 1.2
-    # the controller is this cabinet's: gains a few % off
-    kp = robot.cabinet.kp / np.asarray(CONFIG.controller.kp)
-    assert np.all(np.abs(kp - 1) <= 0.06) and np.any(np.abs(kp - 1) > 0.005)
-    # reproducible, and another robot seed is another robot
+    assert list(truth) == rx90b.parameter_names
     again, other = draw_robot(CONFIG), draw_robot(CONFIG, ROBOT_SEED + 1)
     assert again.truth_parameters() == truth and other.truth_parameters()["m2"] != truth["m2"]
-    # physical bodies: the true parameters give a positive definite mass matrix anywhere
     true_model = rx90b.with_parameters(np.array([truth[n] for n in rx90b.parameter_names]))
     rng = np.random.default_rng(0)
     for _ in range(10):
         assert np.linalg.eigvalsh(true_model.mass_matrix(rng.uniform(-2, 2, 6))).min() > 0
+
+
+def test_a_fleet_is_as_far_from_the_priors_as_real_arms_are(rx90b):
+    """Issue 29: over 40 robot seeds the wrist links' inertias (about their centres of mass, as the plant
+    builds them) miss the CAD priors by tens of per cent both ways, the friction levels spread beyond
+    x0.75-1.35 between units, and every robot's true parameters are physical."""
+    prior = [np.trace(ArmSpec.from_config(CONFIG).link_inertia[j]) for j in range(6)]
+    wrist, level = [], []
+    for seed in range(40):
+        robot = draw_robot(CONFIG, 1000 + seed)
+        wrist.append([np.trace(robot.arm.link_inertia[j]) / prior[j] for j in (3, 4, 5)])
+        level.append([site.static_torque / CONFIG.friction.models[w.key].T_aBL
+                      for site, w in zip(robot.sites, robot.site_maps)])
+        truth = robot.truth_parameters()
+        model = rx90b.with_parameters(np.array([truth[n] for n in rx90b.parameter_names]))
+        assert np.linalg.eigvalsh(model.mass_matrix(np.zeros(6))).min() > 0
+    wrist, level = np.array(wrist), np.array(level)
+    assert np.all(np.quantile(wrist, 0.1, axis=0) < 0.8) and np.all(np.quantile(wrist, 0.9, axis=0) > 1.25)
+    assert np.quantile(level, 0.05) < 0.75 and np.quantile(level, 0.95) > 1.35
+
+
+def test_the_cabinet_is_tuned_on_the_arm_not_read_from_the_config():
+    """The plant's gains and filters do not move when the config's controller section does (the model's
+    values never reach the plant); the data sheet's current limits do."""
+    controller = {name: [3.0 * x for x in getattr(CONFIG.controller, name)]
+                  for name in ("kp", "ki", "kv", "tau_in", "tau_fb", "tau_out", "tau_ff", "k_af")}
+    changed = CONFIG.model_copy(update={
+        "controller": CONFIG.controller.model_copy(update=controller),
+        "drive": CONFIG.drive.model_copy(update={"max_current": [1.1 * x for x in CONFIG.drive.max_current]})})
+    mine, theirs = draw_robot(CONFIG).cabinet, draw_robot(changed).cabinet
+    for name in ("kp", "ki", "kv", "tau_in", "tau_fb", "tau_out", "tau_ff", "k_af", "current_bandwidth_hz"):
+        np.testing.assert_array_equal(getattr(mine, name), getattr(theirs, name), err_msg=name)
+    np.testing.assert_allclose(theirs.max_current, 1.1 * mine.max_current)
+
+
+def test_the_kinematic_errors_are_in_the_plants_true_focal_point():
+    """The drawn kinematic errors live in the arm the plant is built from: its focal point differs from
+    the data sheet's by calibration size (0.05-3 mm over a few poses), and a robot drawn with the same
+    seed but without them (the data sheet's DH and tool) puts the focal point back on the data sheet's."""
+    from rx90.virtual.plant import Plant
+    from rx90.virtual.robot import nominal_robot
+
+    robot, sheet = draw_robot(CONFIG, 4242), nominal_robot(CONFIG)
+    q = np.random.default_rng(1).uniform(-1.0, 1.0, (5, 6))
+    drawn = Plant(robot).tcp_positions(q)
+    nominal = Plant(sheet).tcp_positions(q)
+    gap = np.linalg.norm(drawn - nominal, axis=1)
+    assert np.all(gap > 5e-5) and np.all(gap < 3e-3)
+    base = sheet.arm
+    undone = robot.arm.with_(a=base.a, d=base.d, alpha=base.alpha, theta_offset=base.theta_offset,
+                             T_flange_tool=base.T_flange_tool)
+    from dataclasses import replace
+
+    back = Plant(replace(robot, arm=undone)).tcp_positions(q)
+    np.testing.assert_allclose(back, nominal, atol=1e-9)
 
 
 def test_effect_catalogue_parsing_and_drawn_magnitudes():

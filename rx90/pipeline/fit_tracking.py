@@ -104,6 +104,7 @@ def run_fit_tracking(
     data: Path | Sequence[Path],
     out: Path,
     flexibility: Path | None = None,
+    flexible: bool = False,
     duration_s: float = DEFAULT_DURATION_S,
     window_s: float = WINDOW_S,
     gain_fields: Sequence[str] = GAIN_FIELDS,
@@ -113,7 +114,9 @@ def run_fit_tracking(
     progress: Callable[[str], None] | None = None,
 ) -> FitTrackingResult:
     """Fit the cabinet options, its gains (``gain_fields``, empty: none) and c0 per friction model on ``data``'s
-    tracking error; write the model, summary, figure."""
+    tracking error; write the model, summary, figure. ``flexible`` (without ``flexibility``): the
+    config's prior elastic joints, as ``rx90 simulate --flexible`` predicts with them (the priors'
+    model fitted on the same logs as the identified one: the fair yardstick of issue 29)."""
     robot_path, out = Path(robot_path), Path(out)
     data = [Path(data)] if isinstance(data, (str, Path)) else [Path(d) for d in data]
     if not data:
@@ -127,7 +130,7 @@ def run_fit_tracking(
     path, params_out = out / "tracking.json", out / "params.parquet"
     inputs = list(data) + [Path(p) for p in (params, flexibility) if p is not None]
     arguments = {"duration_s": float(duration_s), "window_s": float(window_s), "gain_fields": list(gain_fields),
-                 "laws": list(laws)}
+                 "laws": list(laws), "flexible": bool(flexible or flexibility is not None)}
     if (not force and path.exists() and params_out.exists() and is_up_to_date(path, inputs, [robot_path], arguments)
             and is_up_to_date(params_out, inputs, [robot_path], arguments)):
         doc = load_json(path, TRACKING.id)
@@ -137,6 +140,8 @@ def run_fit_tracking(
     if flexibility is not None:
         k, d, _ = load_flexibility(flexibility)
         elastic = (k, d)
+    elif flexible:
+        elastic = robot.flexibility()  # the config's prior elastic joints (a config without them fails here)
     records = [_tracking_record(path, robot, duration_s) for path in data]
     fit = fit_tracking(robot, records, flexibility=elastic, window_s=window_s, gain_fields=gain_fields, laws=laws,
                        progress=progress)
@@ -152,7 +157,8 @@ def run_fit_tracking(
                "rms_mismatch_input_urad": to_urad(windowed["before"]),
                "rms_mismatch_fitted_urad": to_urad(windowed["after"]),
                "data": [str(p) for p in data], "duration_s": [float(r.t[-1] - r.t[0]) for r in records],
-               "window_s": float(window_s), "flexibility": None if flexibility is None else str(flexibility),
+               "window_s": float(window_s),
+               "flexibility": str(flexibility) if flexibility is not None else ("config" if flexible else None),
                "model": "identified model " + str(params) if params is not None else "config priors",
                "figures": [str(f) for f in figures]}
     provenance = Provenance.new(TRACKING.id, command, arguments, inputs=inputs, configs=[robot_path],

@@ -72,12 +72,13 @@ from typing import Callable
 import numpy as np
 
 from rx90.artefacts import Provenance, is_up_to_date, load_json, load_table, save_json, save_table
-from rx90.config import load_seam_config
+from rx90.config import load_robot_config, load_seam_config
 from rx90.errors import Rx90Error
 from rx90.model.seam.cartesian import joint_reference
 from rx90.model.arm.robot import Robot, load_robot
 from rx90.model.seam.geometry import seam_path, seam_start
 from rx90.virtual.effects import CATALOGUE, VirtualRobot, parse_effects
+from rx90.virtual.robot import ROBOT_SEED
 from rx90.virtual.experiments import (
     DEFAULT_OFFSET,
     ExcitationReference,
@@ -126,10 +127,25 @@ def truth_path_for(measurement: Path) -> Path:
     return measurement.with_name(measurement.stem + ".truth.json")
 
 
-def _virtual(robot_path: Path, effects, seed: int, accelerometer: bool = False) -> tuple[VirtualRobot, Robot]:
-    """The virtual robot and the data sheet's model (for planning) from one robot config."""
+def robot_seed_of(robot_path: Path, robot_seed: int | None = None) -> int:
+    """Which virtual robot a measurement draws: ``robot_seed`` (``--robot-seed``), else the config's
+    ``virtual.robot_seed``, else the demo's robot (:data:`rx90.virtual.robot.ROBOT_SEED`)."""
+    if robot_seed is not None:
+        if int(robot_seed) < 0:
+            raise Rx90Error(f"the robot seed must be >= 0, got {robot_seed}", field="robot_seed")
+        return int(robot_seed)
+    config = load_robot_config(Path(robot_path))
+    if config.virtual is not None and config.virtual.robot_seed is not None:
+        return int(config.virtual.robot_seed)
+    return ROBOT_SEED
+
+
+def _virtual(robot_path: Path, effects, seed: int, robot_seed: int,
+             accelerometer: bool = False) -> tuple[VirtualRobot, Robot]:
+    """The virtual robot ``robot_seed`` and the data sheet's model (for planning) from one robot config."""
     nominal = load_robot(Path(robot_path))
-    return VirtualRobot(nominal.config, effects, seed=int(seed), accelerometer=accelerometer), nominal
+    return VirtualRobot(nominal.config, effects, seed=int(seed), robot_seed=int(robot_seed),
+                        accelerometer=accelerometer), nominal
 
 
 # --------------------------------------------------------------------------------------------
@@ -278,6 +294,8 @@ def _stored(measurement: Path, robot: Path, arguments: dict, effects: dict, seed
 
 def _write(measurement: Path, table, schema: str, command: str, arguments: dict, inputs, configs, extra: dict,
            virtual: VirtualRobot, seed: int, summary: dict) -> Path:
+    # which robot it was measured on (a seed, as a robot's serial number), never its truth
+    extra = {**extra, "robot_seed": int(virtual.robot.seed)}
     provenance = Provenance.new(schema, command, arguments, inputs=inputs, configs=configs, extra=extra)
     truth = truth_path_for(measurement)
     record = virtual.truth_record()
@@ -302,6 +320,7 @@ def run_measure_stribeck(
     out: Path,
     effects=None,
     seed: int = 0,
+    robot_seed: int | None = None,
     quick: bool = False,
     repeats: int | None = None,
     velocities: int | None = None,
@@ -324,13 +343,14 @@ def run_measure_stribeck(
         settings = replace(settings, **{k: int(v) for k, v in overrides.items()})
     settings.check()
     measurement = out / "stribeck.parquet"
-    arguments = {"experiment": "stribeck", "seed": int(seed), "velocities": settings.velocities,
+    arguments = {"experiment": "stribeck", "seed": int(seed), "robot_seed": robot_seed_of(robot, robot_seed),
+                 "velocities": settings.velocities,
                  "repeats": settings.repeats, "warmup_cycles": settings.warmup_cycles, "window_s": settings.window_s}
     if not force:
         summary = _up_to_date(measurement, [], [robot], arguments, effects, int(seed))
         if summary is not None:
             return MeasureResult(measurement, truth_path_for(measurement), summary, skipped=True)
-    virtual, nominal = _virtual(robot, effects, int(seed))
+    virtual, nominal = _virtual(robot, effects, int(seed), arguments["robot_seed"])
     centre = neutral_pose(nominal, joints=(1, 2, 4))
     groups = plateau_groups(nominal, centre, settings)
     start = time.perf_counter()
@@ -344,6 +364,7 @@ def run_measure_stribeck(
         "groups": [{"name": g.name, "direction": g.direction.tolist(), "half_travel_rad": g.half_travel,
                     "acceleration_rad_s2": g.acceleration, "max_velocity_rad_s": g.velocity_cap}
                    for g in result.groups],
+        "ended_early": result.ended,
         "procedure": "warm-up, then per joint (1-4) and wrist combination (thesis 3.53) constant-velocity plateaus "
                      "of a trapezoidal profile in both directions, centred on the gravity-neutral pose; tau = mean "
                      "torque over the window minus the mean of both directions (position-dependent torques "
@@ -364,9 +385,23 @@ def run_measure_stribeck(
         "effects": _effects_summary(virtual),
         "seed": int(seed),
         "temperature_range_degC": [float(table["temperature"].min()), float(table["temperature"].max())],
+        "adapted": _stribeck_choices(result),
     }
     _write(measurement, table, STRIBECK.id, command, arguments, [], [robot], extra, virtual, int(seed), summary)
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
+
+
+def _stribeck_choices(result) -> dict:
+    """What the Stribeck plan chose per group (planned on the data sheet's limits: travel within the joint
+    limits, acceleration within the torque shares, fastest plateau within 90 % of qd_max and the travel)
+    and where a series ended early on this arm (a drive at its current limit, a following-error stop)."""
+    groups = {g.name: {"max_velocity_rad_s": round(g.velocity_cap, 4), "acceleration_rad_s2": round(g.acceleration, 3),
+                       "half_travel_rad": round(g.half_travel, 3)} for g in result.groups}
+    for name, end in result.ended.items():
+        groups[name].update(ended_at_rad_s=round(end["fastest_rad_s"], 4), because=end["why"])
+    text = "; ".join(f"{name} up to {g.get('ended_at_rad_s', g['max_velocity_rad_s']):.3g} rad/s"
+                     + (f" ({g['because']})" if "because" in g else "") for name, g in groups.items())
+    return {"groups": groups, "text": text}
 
 
 def _trajectory(path: Path | None, nominal) -> ExcitationReference:
@@ -413,6 +448,7 @@ def run_measure_excitation(
     trajectory: Path | None = None,
     effects=None,
     seed: int = 0,
+    robot_seed: int | None = None,
     repeats: int = 8,
     force: bool = False,
     command: str = "rx90 measure excitation",
@@ -425,13 +461,14 @@ def run_measure_excitation(
         raise Rx90Error(f"need at least one repeat, got {repeats}", field="repeats")
     measurement = out / "excitation.parquet"
     inputs = [Path(trajectory)] if trajectory is not None else []
-    arguments = {"experiment": "excitation", "seed": int(seed), "repeats": int(repeats),
+    arguments = {"experiment": "excitation", "seed": int(seed), "robot_seed": robot_seed_of(robot, robot_seed),
+                 "repeats": int(repeats),
                  "trajectory": None if trajectory is None else str(trajectory)}
     if not force:
         summary = _up_to_date(measurement, inputs, [robot], arguments, effects, int(seed))
         if summary is not None:
             return MeasureResult(measurement, truth_path_for(measurement), summary, skipped=True)
-    virtual, nominal = _virtual(robot, effects, int(seed))
+    virtual, nominal = _virtual(robot, effects, int(seed), arguments["robot_seed"])
     reference = _trajectory(None if trajectory is None else Path(trajectory), nominal)
     start = time.perf_counter()
     result = run_excitation(virtual, reference, repeats=int(repeats), seed=int(seed), progress=progress)
@@ -481,6 +518,7 @@ def run_measure_ptp(
     moves: int = 16,
     effects=None,
     seed: int = 0,
+    robot_seed: int | None = None,
     force: bool = False,
     command: str = "rx90 measure ptp",
     progress: Progress = None,
@@ -492,12 +530,13 @@ def run_measure_ptp(
     settings = PointToPointSettings(moves=int(moves))
     settings.check()
     measurement = out / "ptp.parquet"
-    arguments = {"experiment": "point_to_point", "seed": int(seed), "moves": int(moves)}
+    arguments = {"experiment": "point_to_point", "seed": int(seed), "robot_seed": robot_seed_of(robot, robot_seed),
+                 "moves": int(moves)}
     if not force:
         summary = _up_to_date(measurement, [], [robot], arguments, effects, int(seed))
         if summary is not None:
             return MeasureResult(measurement, truth_path_for(measurement), summary, skipped=True)
-    virtual, nominal = _virtual(robot, effects, int(seed))
+    virtual, nominal = _virtual(robot, effects, int(seed), arguments["robot_seed"])
     if progress is not None:
         progress(f"{moves} point-to-point moves")
     start = time.perf_counter()
@@ -518,6 +557,7 @@ def run_measure_seam(
     out: Path,
     effects=None,
     seed: int = 0,
+    robot_seed: int | None = None,
     speed: float | None = None,
     radius: float | None = None,
     force: bool = False,
@@ -533,12 +573,13 @@ def run_measure_seam(
     effects = parse_effects(effects)
     seam_config = load_seam_config(seam)
     measurement = out / f"seam_{seam_config.name}.parquet"
-    arguments = {"experiment": "seam", "seed": int(seed), "speed": speed, "radius": radius}
+    arguments = {"experiment": "seam", "seed": int(seed), "robot_seed": robot_seed_of(robot, robot_seed),
+                 "speed": speed, "radius": radius}
     if not force:
         summary = _up_to_date(measurement, [seam], [robot], arguments, effects, int(seed))
         if summary is not None:
             return MeasureResult(measurement, truth_path_for(measurement), summary, skipped=True)
-    virtual, nominal = _virtual(robot, effects, int(seed))
+    virtual, nominal = _virtual(robot, effects, int(seed), arguments["robot_seed"])
     plan = seam_plan(nominal, seam_config, speed=speed, radius=radius)
     start = time.perf_counter()
     result = run_seam(virtual, plan, seed=int(seed))
@@ -573,6 +614,7 @@ def run_measure_tap(
     out: Path,
     effects=None,
     seed: int = 0,
+    robot_seed: int | None = None,
     quick: bool = False,
     force: bool = False,
     command: str = "rx90 measure tap",
@@ -586,11 +628,12 @@ def run_measure_tap(
     robot, out = Path(robot), Path(out)
     effects = parse_effects(effects)
     measurement = out / "tap.parquet"
-    arguments = {"experiment": "tap", "seed": int(seed), "quick": bool(quick)}
+    arguments = {"experiment": "tap", "seed": int(seed), "robot_seed": robot_seed_of(robot, robot_seed),
+                 "quick": bool(quick)}
     stored = None if force else _stored(measurement, robot, arguments, effects, int(seed))
     if stored is not None:
         return stored
-    virtual, nominal = _virtual(robot, effects, int(seed), accelerometer=True)
+    virtual, nominal = _virtual(robot, effects, int(seed), arguments["robot_seed"], accelerometer=True)
     settings = TapSettings().quick() if quick else TapSettings()
     start = time.perf_counter()
     result = run_tap(virtual, settings, seed=int(seed), progress=progress)
@@ -635,12 +678,26 @@ def static_load_plan(nominal: Robot, settings: StaticLoadSettings) -> StaticLoad
     return StaticLoadPlan(poses=poses, wrenches=wrenches, axes=tuple(settings.axes))
 
 
+def _static_choices(plan: StaticLoadPlan, settings: StaticLoadSettings, load_scale) -> dict:
+    """What the static test chose for this robot: per pose the largest force and moment applied, the caps,
+    and the factor the loads were lowered by where a drive reached its current limit on the arm."""
+    w = np.asarray(plan.wrenches, float) * np.asarray(load_scale, float)[:, None, None]
+    force = np.linalg.norm(w[:, :, :3], axis=2).max(axis=1)
+    moment = np.linalg.norm(w[:, :, 3:], axis=2).max(axis=1)
+    text = [f"pose {p}: up to {force[p]:.0f} N, {moment[p]:.1f} N m" + (f" (lowered to {s:.0%} on the arm)" if s < 1 else "")
+            for p, s in enumerate(load_scale)]
+    return {"force_cap_N": settings.force_N, "moment_cap_Nm": settings.moment_Nm,
+            "current_fraction_planned": settings.current_fraction, "max_force_N": force.tolist(),
+            "max_moment_Nm": moment.tolist(), "load_scale": [float(x) for x in load_scale], "text": "; ".join(text)}
+
+
 def run_measure_static_load(
     *,
     robot: Path,
     out: Path,
     effects=None,
     seed: int = 0,
+    robot_seed: int | None = None,
     quick: bool = False,
     force: bool = False,
     command: str = "rx90 measure static-load",
@@ -655,11 +712,12 @@ def run_measure_static_load(
     robot, out = Path(robot), Path(out)
     effects = parse_effects(effects)
     measurement = out / "static_load.parquet"
-    arguments = {"experiment": "static_load", "seed": int(seed), "quick": bool(quick)}
+    arguments = {"experiment": "static_load", "seed": int(seed), "robot_seed": robot_seed_of(robot, robot_seed),
+                 "quick": bool(quick)}
     stored = None if force else _stored(measurement, robot, arguments, effects, int(seed))
     if stored is not None:
         return stored
-    virtual, nominal = _virtual(robot, effects, int(seed))
+    virtual, nominal = _virtual(robot, effects, int(seed), arguments["robot_seed"])
     settings = StaticLoadSettings().quick() if quick else StaticLoadSettings()
     plan = static_load_plan(nominal, settings)
     start = time.perf_counter()
@@ -667,7 +725,8 @@ def run_measure_static_load(
     elapsed = time.perf_counter() - start
     table = result.table
     summary = _log_summary("static_load", measurement, table, virtual, int(seed), result.simulated_s, elapsed,
-                           poses=len(plan.poses), loads=int((table["reference_row"] >= 0).sum()))
+                           poses=len(plan.poses), loads=int((table["reference_row"] >= 0).sum()),
+                           adapted=_static_choices(plan, settings, result.meta["load_scale"]))
     extra = {"robot": nominal.name, **result.meta}
     _write(measurement, table, MEASUREMENT.id, command, arguments, [], [robot], extra, virtual, int(seed), summary)
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)

@@ -312,6 +312,7 @@ class StribeckMeasurement:
     groups: list[PlateauGroup]
     settings: StribeckSettings
     simulated_s: float
+    ended: dict = field(default_factory=dict)  # group -> fastest plateau reached and why the series ended there
 
 
 def run_stribeck(virtual: VirtualRobot, *, centre: np.ndarray, groups: list[PlateauGroup],
@@ -330,16 +331,33 @@ def run_stribeck(virtual: VirtualRobot, *, centre: np.ndarray, groups: list[Plat
     counter = [0]
     simulated = _warmup(virtual, centre, settings, seed, counter)
     rows = []
+    i_max = np.asarray(virtual.robot.cabinet.max_current, float)
+    # the fastest plateau each group reached: a plateau at which a drive reaches its current limit or the
+    # cabinet stops on its following error (this arm's friction or inertia above the data sheet's) ends
+    # the group's series there, in every repeat, as an engineer would stop before the drive's limit
+    reached = {g.name: math.inf for g in groups}
+    stopped: dict[str, str] = {}
     for repeat in range(settings.repeats):
         for group in groups:
             velocities = np.geomspace(settings.v_min, group.velocity_cap, settings.velocities)
             for v in velocities:
+                if v > reached[group.name] * (1.0 + 1e-9):
+                    break
                 plateau = _plateau(group, float(v), settings)
                 t, q, qd, windows = _plateau_reference(group, plateau, settings)
                 run = run_reference(virtual, t_ref=t, q_ref=q, qd_ref=qd, seed=_seed(seed, counter[0]))
                 counter[0] += 1
                 simulated += float(t[-1])
-                _check_stop(run, f"the {group.name} plateau at {v:.4g} rad/s")
+                saturated = np.flatnonzero(np.abs(run.plant.command).max(axis=0) >= i_max * (1.0 - 1e-9))
+                if run.emergency_stop is not None or saturated.size:
+                    if v == velocities[0]:
+                        _check_stop(run, f"the {group.name} plateau at {v:.4g} rad/s")
+                        raise Rx90Error(f"the {group.name} plateau at {v:.4g} rad/s: drive {int(saturated[0]) + 1} "
+                                        "reached its current limit at the slowest plateau", field="v_min")
+                    stopped[group.name] = (f"drive {int(saturated[0]) + 1} at its current limit" if saturated.size
+                                           else f"following-error stop of joint {run.emergency_stop['joint']}")
+                    reached[group.name] = float(velocities[np.flatnonzero(velocities < v)[-1]])
+                    break
                 log = log_samples(run)
                 inside = [(log["t"] >= w0 - 1e-9) & (log["t"] <= w1 + 1e-9) for w0, w1 in windows]
                 for j in group.joints:
@@ -361,7 +379,8 @@ def run_stribeck(virtual: VirtualRobot, *, centre: np.ndarray, groups: list[Plat
     table = pd.DataFrame(rows, columns=["joint", "qd", "tau", "qd5", "qd6", "repeat", "tau_std", "temperature"])
     table["joint"] = table["joint"].astype(np.int64)
     table["repeat"] = table["repeat"].astype(np.int64)
-    return StribeckMeasurement(table, centre, groups, settings, simulated)
+    return StribeckMeasurement(table, centre, groups, settings, simulated,
+                               ended={name: {"fastest_rad_s": reached[name], "why": why} for name, why in stopped.items()})
 
 
 # --------------------------------------------------------------------------------------------
@@ -867,7 +886,9 @@ class StaticLoadSettings:
     ``settle_s``, then ``average_s`` over which resolvers, currents, load cell and tracker are
     averaged. Sensor noise of the averaged readings [est]: tracker ``tracker_noise_m`` rms per
     coordinate and reflector (a laser tracker's static point at 2-3 m), load cell
-    ``force_noise_N``/``moment_noise_Nm`` rms.
+    ``force_noise_N``/``moment_noise_Nm`` rms. A pose at which a drive still reaches its current limit
+    (this arm heavier or its motors weaker than the data sheet's) is run again with its loads x
+    ``lower_by``, up to ``attempts`` runs.
     """
 
     poses: tuple = STATIC_POSES
@@ -875,6 +896,8 @@ class StaticLoadSettings:
     force_N: float = 150.0
     moment_Nm: float = 30.0
     current_fraction: float = 0.8
+    attempts: int = 4
+    lower_by: float = 0.7
     ramp_s: float = 0.1
     settle_s: float = 0.3
     average_s: float = 0.1
@@ -899,6 +922,9 @@ class StaticLoadSettings:
             raise Rx90Error("need ramp_s, average_s > 0 and settle_s >= 0", field="ramp_s")
         if not 0 < self.current_fraction < 1:
             raise Rx90Error(f"current_fraction must be in (0, 1), got {self.current_fraction:g}", field="current_fraction")
+        if self.attempts < 1 or not 0 < self.lower_by < 1:
+            raise Rx90Error(f"need attempts >= 1 and lower_by in (0, 1), got {self.attempts}, {self.lower_by:g}",
+                            field="attempts")
         for pose in self.poses:
             if np.shape(pose) != (N_JOINTS,):
                 raise Rx90Error("each static-load pose needs 6 joint angles", field="poses")
@@ -943,7 +969,9 @@ def run_static_load(virtual: VirtualRobot, plan: StaticLoadPlan, settings: Stati
     true link angles averaged over the window plus noise), ``pose``, ``axis`` (index into
     ``meta['axes']``, -1 unloaded), ``sign`` (+1, -1, 0), ``reference_row`` (the row of the unloaded
     state a loaded one is measured against: the one before it; -1 for unloaded and conditioning
-    rows). A drive at its current limit or an emergency stop raises :class:`Rx90Error`.
+    rows). A drive at its current limit lowers that pose's loads (``settings.lower_by``) and runs it
+    again (meta ``load_scale`` per pose); still at its limit after ``settings.attempts`` runs, or an
+    emergency stop, raises :class:`Rx90Error`.
     """
     settings = settings.check()
     poses = np.asarray(plan.poses, float)
@@ -958,25 +986,37 @@ def run_static_load(virtual: VirtualRobot, plan: StaticLoadPlan, settings: Stati
     reflectors = np.asarray(settings.reflectors, float)
     i_max = np.asarray(virtual.robot.cabinet.max_current, float)
     rows, clock = [], 0.0
+    wrenches = wrenches.copy()
+    load_scale = np.ones(poses.shape[0])
     for p, pose in enumerate(poses):
         states = [(a, s) for a in range(len(plan.axes)) for s in STATIC_CYCLE]
-        targets = np.array([s * wrenches[p, a] for a, s in states])
-        n_ticks = len(states) * state_ticks
-        duration = n_ticks / tick_rate
-        load = np.empty((n_ticks, 6))
-        previous = np.zeros(6)
-        ramp = _raised_cosine(np.arange(state_ticks) / ramp_ticks)
-        for k, target in enumerate(targets):
-            load[k * state_ticks:(k + 1) * state_ticks] = previous + np.outer(ramp, target - previous)
-            previous = target
-        t_ref = np.arange(int(math.ceil(duration * SETPOINT_RATE_HZ)) + 2) / SETPOINT_RATE_HZ
-        q_ref = np.broadcast_to(pose, (t_ref.size, N_JOINTS)).copy()
-        run = run_reference(virtual, t_ref=t_ref, q_ref=q_ref, duration=duration, seed=_seed(seed, p), blow=load)
-        _check_stop(run, f"static load, pose {p}")
-        saturated = np.flatnonzero(np.abs(run.plant.command).max(axis=0) >= i_max * (1.0 - 1e-9))
-        if saturated.size:
-            raise Rx90Error(f"static load, pose {p}: drive {int(saturated[0]) + 1} reached its current limit; "
-                            "lower the loads", field="force_N")
+        # as at the real arm: a drive that reaches its current limit under the planned loads (this robot
+        # is heavier or its motors weaker than the data sheet's) -> lower this pose's loads and run it again
+        for attempt in range(settings.attempts):
+            targets = np.array([s * wrenches[p, a] for a, s in states])
+            n_ticks = len(states) * state_ticks
+            duration = n_ticks / tick_rate
+            load = np.empty((n_ticks, 6))
+            previous = np.zeros(6)
+            ramp = _raised_cosine(np.arange(state_ticks) / ramp_ticks)
+            for k, target in enumerate(targets):
+                load[k * state_ticks:(k + 1) * state_ticks] = previous + np.outer(ramp, target - previous)
+                previous = target
+            t_ref = np.arange(int(math.ceil(duration * SETPOINT_RATE_HZ)) + 2) / SETPOINT_RATE_HZ
+            q_ref = np.broadcast_to(pose, (t_ref.size, N_JOINTS)).copy()
+            run = run_reference(virtual, t_ref=t_ref, q_ref=q_ref, duration=duration, seed=_seed(seed, p), blow=load)
+            _check_stop(run, f"static load, pose {p}")
+            saturated = np.flatnonzero(np.abs(run.plant.command).max(axis=0) >= i_max * (1.0 - 1e-9))
+            if not saturated.size:
+                break
+            if attempt == settings.attempts - 1:
+                raise Rx90Error(f"static load, pose {p}: drive {int(saturated[0]) + 1} reached its current limit with "
+                                f"the loads lowered to {load_scale[p]:.0%} of the plan; lower the loads", field="force_N")
+            wrenches[p] *= settings.lower_by
+            load_scale[p] *= settings.lower_by
+            if progress is not None:
+                progress(f"static load, pose {p + 1}: drive {int(saturated[0]) + 1} at its current limit, loads lowered "
+                         f"to {load_scale[p]:.0%} of the plan")
         rng = np.random.default_rng(_seed(seed, 1000 + p))
         first = len(rows)
         for k, (a, s) in enumerate(states):
@@ -1011,6 +1051,7 @@ def run_static_load(virtual: VirtualRobot, plan: StaticLoadPlan, settings: Stati
         "poses_rad": poses.tolist(),
         "axes": list(plan.axes),
         "wrenches": wrenches.tolist(),
+        "load_scale": load_scale.tolist(),
         "cycle": list(STATIC_CYCLE),
         "timing_s": {"ramp": settings.ramp_s, "settle": settings.settle_s, "average": settings.average_s},
         "reflectors_tool_m": reflectors.tolist(),

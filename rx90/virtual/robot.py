@@ -5,35 +5,41 @@ robot seed (``ROBOT_SEED``: the same physical robot in every experiment; the exp
 noise and effect magnitudes). What is drawn (all normal draws truncated at 2.5 sigma):
 
 =======================  =======================================================================
-what                     this robot versus the data sheet
+what                     this robot versus the data sheet (sources: :func:`draw_robot`)
 =======================  =======================================================================
-link lengths a, d        + N(0, 0.15 mm) each (machining, assembly)
-twists alpha             + N(0, 0.005 deg) (axis parallelism)
-joint offsets            + N(0, 0.01 deg) (zero-position calibration of the resolvers)
-link masses              x (1 + N(0, 5 %))
-link centres of mass     x (1 + N(0, 5 %)) + N(0, 3 mm) per axis
-link inertias            principal moments x U(0.85, 1.20), products +- 3 % of the smallest moment
-laser head               mass as weighed (4.12 kg); com + N(0, 5 mm); inertia x U(0.85, 1.2)
-rotor inertias           x U(1.15, 1.45) (thesis 4.4.2: the factory values were underestimated)
-motor constants          x (1 + N(0, 2 %)) (the cabinet converts with the nominal ones)
-spring                   sigma0 x (1 + N(0, 4 %)), k_c x (1 + N(0, 5 %)), attachment points + N(0, 1 mm)
+link lengths a, d        + N(0, 0.2 mm) each (calibration size)
+twists alpha             + N(0, 0.02 deg) (axis parallelism)
+joint offsets            + N(0, 0.03 deg) (zero-position calibration of the resolvers)
+tool (focal point)       + N(0, 0.1 mm) per axis
+main links 1-3           mass x (1 + N(0, 5 %)), com x (1 + N(0, 10 %)) + N(0, 10 mm),
+                         principal moments x logU(0.8, 1.25), products +- 3 % of the smallest
+wrist links 4-6          mass x (1 + N(0, 10 %)), com + N(0, 10 mm), moments x logU(0.5, 2)
+laser head               mass as weighed x (1 + N(0, 2 %)); com + N(0, 10 mm); moments x logU(0.5, 2)
+rotor inertias           x U(0.9, 1.6) (thesis 4.4.2: the factory values were underestimated)
+motor constants          x (1 + N(0, 4 %)) (the cabinet converts with the nominal ones)
+spring                   sigma0 x (1 + N(0, 10 %)), k_c x (1 + N(0, 6 %)), attachment points + N(0, 2 mm)
 transmissions            every joint elastic: locked-link frequency f_j ~ U(60, 110) Hz, k_j = (2 pi f_j)²
                          M_jj with M at the stretched pose (q2 = 90 deg, the largest M_11), damping
                          ratio U(3 %, 8 %) (not the prior's rule k ~ M_jj at one frequency on joints
                          2, 3; the ``elasticity`` effect softens joints 1-3)
 friction                 generalised Maxwell-slip (:mod:`rx90.virtual.gms`) per site 1-4, a, b, c:
-                         static level W = T_aBL x U(0.85, 1.2), residual r ~ U(3 %, 12 %), v_s =
+                         static level W = T_aBL x logU(0.6, 1.8), residual r ~ U(3 %, 12 %), v_s =
                          qd_s x U(0.7, 1.4), delta ~ U(1.2, 2.2), pre-sliding stiffness = c0 x
                          U(0.6, 1.6) over 5 elements, lag C ~ U(150, 400) /s; viscous at 1 rad/s =
-                         c_v x U(0.85, 1.15) (gear: 10-30 % linear, power 1 - delta_v + U(-0.08, 0.08);
-                         bearing: T_vl x U(0.85, 1.15) tanh(v / (qd_l x U(0.8, 1.25)))); load gain
-                         kappa ~ U(0.05, 0.2) (worm wrist a, c: U(0.3, 0.6))
-controller               kp, ki, kv x (1 + U(-6 %, 6 %)); filter time constants x U(0.8, 1.25);
-                         current loop bandwidth U(1.0, 1.6) kHz
+                         c_v x logU(0.6, 1.8) x the Vogel factor at this robot's lubricant temperature
+                         U(18, 28) °C (gear: 10-30 % linear, power 1 - delta_v + U(-0.08, 0.08);
+                         bearing: T_vl (same factors) tanh(v / (qd_l x U(0.8, 1.25)))); load gain
+                         kappa ~ U(0.05, 0.2) (worm wrist a, c: U(0.3, 0.6)); asperity temperature
+                         coefficient U(0.5, 3) x 1e-3 /K
+cabinet                  drawn by tuning rules on this arm, never from the config's gains
+                         (:func:`draw_cabinet`): velocity-loop bandwidth U(40, 90) Hz, position loop
+                         U(3.5, 7) Hz, integral x U(4, 10) /s, filters logU over 0.1-2 ms, k_af off
+                         the auto-tuned inertia by U(0.85, 1.15), current loop U(0.8, 2) kHz; from the
+                         data sheet only rates, resolver counts, current limits and ADC, modes
 =======================  =======================================================================
 
 Public API: ``ROBOT_SEED``, ``ThisRobot`` (``arm``, ``sites``, ``site_kind``, ``motor_constant``,
-``cabinet``, ``truth_parameters``, ``as_dict``), ``draw_robot(config, seed=ROBOT_SEED)``,
+``cabinet``, ``truth_parameters``, ``as_dict``), ``draw_robot(config, seed=ROBOT_SEED)``, ``draw_cabinet``,
 ``nominal_robot(config)`` (no deviations: the data sheet itself, for tests).
 """
 
@@ -48,7 +54,7 @@ import numpy as np
 from rx90.config import RobotConfig
 from rx90.errors import Rx90Error
 from rx90.virtual.arm import ArmModel, ArmSpec, carried_link_parameters
-from rx90.virtual.gms import N_ELEMENTS, VISCOUS_BEARING, VISCOUS_GEAR, GmsSite
+from rx90.virtual.gms import N_ELEMENTS, REFERENCE_DEGC, VISCOUS_BEARING, VISCOUS_GEAR, GmsSite, vogel_factor
 
 N_JOINTS = 6
 ROBOT_SEED = 9017
@@ -127,28 +133,28 @@ class CabinetSettings:
         return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in self.__dict__.items()}
 
 
-def cabinet_from_config(config: RobotConfig, rng=None) -> CabinetSettings:
-    """The config's controller; with ``rng``, gains and filters off nominal as in the module table."""
+def cabinet_from_config(config: RobotConfig) -> CabinetSettings:
+    """The config's controller as it stands (the nominal robot, tests); a drawn robot's cabinet is
+    :func:`draw_cabinet`'s, which never reads these gains and filters."""
     c, s = config.controller, config.sensors
 
     def six(v):
         return np.broadcast_to(np.asarray(v, float), (N_JOINTS,)).copy()
 
-    gain = (lambda: 1.0 + rng.uniform(-0.06, 0.06, N_JOINTS)) if rng is not None else (lambda: np.ones(N_JOINTS))
-    filt = (lambda: rng.uniform(0.8, 1.25, N_JOINTS)) if rng is not None else (lambda: np.ones(N_JOINTS))
     return CabinetSettings(
-        kp=six(c.kp) * gain(), ki=six(c.ki) * gain(), kv=six(c.kv) * gain(),
-        tau_in=six(c.tau_in) * filt(), tau_fb=six(c.tau_fb) * filt(), tau_out=six(c.tau_out) * filt(),
-        tau_ff=six(c.tau_ff) * filt(), k_vf=six(c.k_vf), k_af=six(c.k_af), feedforward=c.acceleration_feedforward,
+        kp=six(c.kp), ki=six(c.ki), kv=six(c.kv), tau_in=six(c.tau_in), tau_fb=six(c.tau_fb), tau_out=six(c.tau_out),
+        tau_ff=six(c.tau_ff), k_vf=six(c.k_vf), k_af=six(c.k_af), feedforward=c.acceleration_feedforward,
         following_error_limit=six(c.following_error_limit), setpoint_rate_hz=float(c.setpoint_rate_hz),
         position_rate_hz=float(c.position_rate_hz), velocity_rate_hz=float(c.velocity_rate_hz),
-        current_bandwidth_hz=rng.uniform(1000.0, 1600.0, N_JOINTS) if rng is not None else np.full(N_JOINTS, 1300.0),
+        current_bandwidth_hz=np.full(N_JOINTS, 1300.0),
         max_current=six(config.drive.max_current), resolver_counts_per_rev=int(s.resolver_counts_per_rev),
         current_lsb=six(s.current_lsb), current_noise_std=six(s.current_noise_std))
 
 
-def _draw_site(cfg_model, rng, presliding_stiffness: float, max_torque: float, worm: bool) -> GmsSite:
-    """One GMS site around a config friction model (gear, bearing or classic)."""
+def _draw_site(cfg_model, rng, presliding_stiffness: float, max_torque: float, worm: bool,
+               spread=(0.85, 1.2), operating_degC: float = REFERENCE_DEGC) -> GmsSite:
+    """One GMS site around a config friction model (gear, bearing or classic): static level and viscous
+    terms each x logU(``spread``), the viscous ones then at ``operating_degC`` (Vogel law)."""
     kind = cfg_model.kind
     if kind == "classic":
         level = float(cfg_model.coulomb + cfg_model.stribeck)
@@ -160,7 +166,7 @@ def _draw_site(cfg_model, rng, presliding_stiffness: float, max_torque: float, w
         residual = float(rng.uniform(0.03, 0.12))
         v_s = float(cfg_model.qd_s)
         viscous_1 = float(cfg_model.c_v) if kind == "gear" else float(cfg_model.T_vl)
-    W = level * rng.uniform(0.85, 1.2)
+    W = level * _log_uniform(rng, *spread)
     K = presliding_stiffness * rng.uniform(0.6, 1.6)
     # elements break at displacements spread over a decade around W / K; limits by a Dirichlet draw
     share = rng.dirichlet(np.full(N_ELEMENTS, 3.0))
@@ -168,7 +174,7 @@ def _draw_site(cfg_model, rng, presliding_stiffness: float, max_torque: float, w
     limit = W * share
     stiffness = limit / reach
     stiffness *= K / stiffness.sum()
-    visc = viscous_1 * rng.uniform(0.85, 1.15)
+    visc = viscous_1 * _log_uniform(rng, *spread) * vogel_factor(operating_degC)
     if kind == "bearing":
         v_l = float(cfg_model.qd_l) * rng.uniform(0.8, 1.25)
         viscous = (visc / math.tanh(1.0 / v_l), v_l, 0.0)
@@ -182,7 +188,7 @@ def _draw_site(cfg_model, rng, presliding_stiffness: float, max_torque: float, w
                    stribeck_velocity=v_s * rng.uniform(0.7, 1.4), stribeck_power=float(rng.uniform(1.2, 2.2)),
                    lag_rate=float(rng.uniform(150.0, 400.0)), viscous_kind=viscous_kind, viscous=viscous,
                    load_gain=float(rng.uniform(0.3, 0.6) if worm else rng.uniform(0.05, 0.2)),
-                   max_torque=float(max_torque))
+                   max_torque=float(max_torque), asperity_temperature=float(rng.uniform(0.5e-3, 3e-3)))
 
 
 def link_mass_matrix(arm: ArmSpec, q=None) -> np.ndarray:
@@ -325,59 +331,158 @@ def _site_tmax(config: RobotConfig, where: SiteMap) -> float:
     return float(config.drive.max_joint_torque[where.index])
 
 
+def _log_uniform(rng, low: float, high: float, size=None):
+    """exp(U(ln low, ln high)): a factor as likely halved as doubled (x0.5-2 is symmetric in log)."""
+    return np.exp(rng.uniform(math.log(low), math.log(high), size))
+
+
+def _drawn_inertia(rng, J: np.ndarray, low: float, high: float, joint: int) -> np.ndarray:
+    """J's principal moments x logU(low, high) each, products +- 3 % of the smallest, physical."""
+    moments, axes = np.linalg.eigh(J)
+    for _ in range(50):
+        drawn = moments * _log_uniform(rng, low, high, 3)
+        Jn = axes @ np.diag(drawn) @ axes.T
+        products = _normal(rng, 0.03 * drawn.min(), 3)
+        Jn = Jn + np.array([[0, products[0], products[1]], [products[0], 0, products[2]], [products[1], products[2], 0]])
+        ev = np.linalg.eigvalsh(Jn)
+        if ev[0] > 0 and ev[0] + ev[1] >= ev[2]:
+            return Jn
+    raise Rx90Error(f"link {joint + 1}: could not draw a physical inertia around the config's")
+
+
+#: Pose at which the cabinet's commissioning auto-tune measures each drive's load inertia: between the
+#: candle and the stretched arm (q2 = 45 deg), so joint 1's inertia is neither its smallest nor largest.
+COMMISSIONING_POSE = np.array([0.0, 0.25 * math.pi, 0.0, 0.0, 0.0, 0.0])
+
+
+def draw_cabinet(config: RobotConfig, arm: ArmSpec, rng) -> CabinetSettings:
+    """The cabinet as the maker tuned it on this arm, drawn WITHOUT reading the config's gains or filters.
+
+    From the data sheet the plant takes only what a data sheet states: the loop rates, the resolver
+    counts, the current limits and ADC, the feed-forward mode and the following-error limits (safety
+    settings the user sets). The rest follows a servo drive's commissioning (tuning rules, with this
+    arm's own inertia as an auto-tune measures it at :data:`COMMISSIONING_POSE`):
+
+    * velocity loop (P, A·s/rad motor side): kv = 2 pi f_v J / k_m with the bandwidth f_v ~ U(40, 90) Hz
+      (servo practice: a velocity loop 5-20x faster than the position loop, below the current loop and
+      the transmission modes) and J = rotor + M_jj / n² the auto-tuned inertia, k_m the motor's rating;
+    * position loop (PI on the motor angle): kp = 2 pi f_p, f_p ~ U(3.5, 7) Hz (below the arm's lowest
+      ~10 Hz mode, thesis 5.4.1), integral ki = kp x U(4, 10) /s;
+    * velocity and feedback filters: tau_in ~ logU(0.25, 1) ms, tau_fb and tau_out ~ logU(0.1, 0.5) ms
+      (one to four velocity-loop periods: resolver-to-digital smoothing), the acceleration
+      feed-forward's tau_ff ~ logU(0.5, 2) ms;
+    * acceleration feed-forward k_af = J / k_m x U(0.85, 1.15) (the auto-tune's inertia, off by its
+      own error), the viscous feed-forward k_vf as configured (a mode: 0 = off);
+    * current loop bandwidth U(0.8, 2) kHz (PWM drives of this size).
+    """
+    c, s = config.controller, config.sensors
+
+    def six(v):
+        return np.broadcast_to(np.asarray(v, float), (N_JOINTS,)).copy()
+
+    n = np.asarray(arm.gear_ratio, float)
+    k_m = np.asarray(config.drive.motor_constant, float)
+    M = np.diag(link_mass_matrix(arm, COMMISSIONING_POSE))
+    n_load = n.copy()
+    J = np.asarray(arm.rotor_inertia, float) + M / n_load**2
+    f_v = rng.uniform(40.0, 90.0, N_JOINTS)
+    kp = 2.0 * math.pi * rng.uniform(3.5, 7.0, N_JOINTS)
+    ki = kp * rng.uniform(4.0, 10.0, N_JOINTS)
+    return CabinetSettings(
+        kp=kp, ki=ki, kv=2.0 * math.pi * f_v * J / k_m,
+        tau_in=_log_uniform(rng, 2.5e-4, 1e-3, N_JOINTS), tau_fb=_log_uniform(rng, 1e-4, 5e-4, N_JOINTS),
+        tau_out=_log_uniform(rng, 1e-4, 5e-4, N_JOINTS), tau_ff=_log_uniform(rng, 5e-4, 2e-3, N_JOINTS),
+        k_vf=six(c.k_vf), k_af=J / k_m * rng.uniform(0.85, 1.15, N_JOINTS), feedforward=c.acceleration_feedforward,
+        following_error_limit=six(c.following_error_limit), setpoint_rate_hz=float(c.setpoint_rate_hz),
+        position_rate_hz=float(c.position_rate_hz), velocity_rate_hz=float(c.velocity_rate_hz),
+        current_bandwidth_hz=rng.uniform(800.0, 2000.0, N_JOINTS),
+        max_current=six(config.drive.max_current), resolver_counts_per_rev=int(s.resolver_counts_per_rev),
+        current_lsb=six(s.current_lsb), current_noise_std=six(s.current_noise_std))
+
+
+#: The robot's lubricant temperature in its cell at work [°C] (a robot warm from production, the
+#: cell's season): U(18, 28); the plant's Vogel law (rx90.virtual.gms) scales its viscous terms by
+#: about x1.1 at 18 °C to x0.67 at 28 °C (mineral gear oil halves its viscosity per ~15 K).
+OPERATING_DEGC = (18.0, 28.0)
+
+
 def draw_robot(config: RobotConfig, seed: int = ROBOT_SEED) -> ThisRobot:
-    """This robot (module table), reproducible from ``seed``."""
+    """This robot (module table), reproducible from ``seed``.
+
+    The spreads and their sources (each a draw around the data sheet; normal draws truncated at 2.5 sigma):
+
+    * kinematics: link lengths a, d + N(0, 0.2 mm), twists + N(0, 0.02 deg), joint zeros + N(0, 0.03
+      deg), the tool's focal point + N(0, 0.1 mm) per axis. Calibration size: the deviations a
+      kinematic calibration of a 6-axis arm typically finds are tenths of a millimetre and hundredths
+      of a degree (Mooring, Roth & Driels, Fundamentals of manipulator calibration, 1991; an RX90's
+      absolute accuracy uncalibrated is about 10x its +-0.02 mm repeatability). They live in this
+      robot's ArmSpec (``arm``: a, d, alpha, theta_offset, T_flange_tool), the one description the
+      plant's MuJoCo arm (its dynamics and ``tcp_poses``, the true focal point) is built from.
+    * main links 1-3 (cast structure, CAD-modelled): mass x (1 + N(0, 5 %)), centre of mass x (1 +
+      N(0, 10 %)) + N(0, 10 mm), principal moments x logU(0.8, 1.25): CAD omits cables, grease,
+      paint and casting tolerances; identified inertias of industrial arms differ from CAD by 10-30 %.
+    * wrist links 4-6 and the welding head: mass x (1 + N(0, 10 %)) (head as weighed, + N(0, 2 %)),
+      centre of mass + N(0, 10 mm), principal moments x logU(0.5, 2): small bodies where the hose and
+      cable package, the head's optics and its mount dominate and CAD misses them by up to 2x.
+    * rotor inertias x U(0.9, 1.6): motor + brake + gear input stage; the thesis found the factory
+      values underestimated (4.4.2).
+    * motor constants x (1 + N(0, 4 %)): servo-motor data sheets give k_t within +-5-10 %.
+    * spring: pre-stress sigma0 x (1 + N(0, 10 %)) (set by hand at assembly), rate k_c x (1 + N(0, 6 %)),
+      attachment points + N(0, 2 mm).
+    * transmissions: locked-link frequency U(60, 110) Hz at the stretched pose, damping U(3 %, 8 %).
+    * friction (GMS per site, :func:`_draw_site`): static level and viscous terms each x logU(0.6,
+      1.8) between units (as gear friction differs by +-30-50 % between units of one type), the
+      viscous terms then at this robot's lubricant temperature (:data:`OPERATING_DEGC`, Vogel law),
+      the asperity temperature coefficient U(0.5, 3) x 1e-3 /K (Bittencourt & Gunnarsson, Static
+      friction in a robot joint: modeling and identification of load and temperature effects, J.
+      Dyn. Syst. Meas. Control 2012: friction of one joint falling by tens of per cent with temperature).
+    * the cabinet: :func:`draw_cabinet` (tuning rules on this arm; nothing read from the config's gains).
+    """
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 17]))
     base = ArmSpec.from_config(config)
     deg = math.pi / 180.0
-    da, dd = _normal(rng, 1.5e-4, N_JOINTS), _normal(rng, 1.5e-4, N_JOINTS)
-    dalpha, doffset = _normal(rng, 0.005 * deg, N_JOINTS), _normal(rng, 0.01 * deg, N_JOINTS)
-    mass = base.link_mass * (1.0 + _normal(rng, 0.05, N_JOINTS))
-    com = base.link_com * (1.0 + _normal(rng, 0.05, (N_JOINTS, 3))) + _normal(rng, 0.003, (N_JOINTS, 3))
-    inertia = []
-    for j in range(N_JOINTS):
-        J = base.link_inertia[j]
-        moments, axes = np.linalg.eigh(J)
-        for _ in range(50):
-            drawn = moments * rng.uniform(0.85, 1.2, 3)
-            Jn = axes @ np.diag(drawn) @ axes.T
-            products = _normal(rng, 0.03 * drawn.min(), 3)
-            Jn = Jn + np.array([[0, products[0], products[1]], [products[0], 0, products[2]], [products[1], products[2], 0]])
-            ev = np.linalg.eigvalsh(Jn)
-            if ev[0] > 0 and ev[0] + ev[1] >= ev[2]:
-                break
-        else:
-            raise Rx90Error(f"link {j + 1}: could not draw a physical inertia around the config's")
-        inertia.append(Jn)
+    da, dd = _normal(rng, 2e-4, N_JOINTS), _normal(rng, 2e-4, N_JOINTS)
+    dalpha, doffset = _normal(rng, 0.02 * deg, N_JOINTS), _normal(rng, 0.03 * deg, N_JOINTS)
+    dtool = _normal(rng, 1e-4, 3)
+    wrist = np.arange(N_JOINTS) >= 3
+    mass = base.link_mass * (1.0 + np.where(wrist, _normal(rng, 0.10, N_JOINTS), _normal(rng, 0.05, N_JOINTS)))
+    com = base.link_com * (1.0 + np.where(wrist[:, None], 0.0, _normal(rng, 0.10, (N_JOINTS, 3)))) \
+        + _normal(rng, 0.010, (N_JOINTS, 3))
+    inertia = np.array([_drawn_inertia(rng, base.link_inertia[j], *((0.5, 2.0) if wrist[j] else (0.8, 1.25)), j)
+                        for j in range(N_JOINTS)])
     head = base.head
     if head is not None:
         m_h, c_h, J_h = head
-        J_new = J_h * rng.uniform(0.85, 1.2)
-        head = (m_h, c_h + _normal(rng, 0.005, 3), J_new)
+        head = (m_h * (1.0 + _normal(rng, 0.02)), c_h + _normal(rng, 0.010, 3), _drawn_inertia(rng, J_h, 0.5, 2.0, 5))
     spring = None
     if base.spring is not None:
         s = dict(base.spring)
-        s["sigma0"] = s["sigma0"] * (1.0 + _normal(rng, 0.04))
-        s["stiffness"] = s["stiffness"] * (1.0 + _normal(rng, 0.05))
-        s["point_link1"] = s["point_link1"] + _normal(rng, 0.001, 3)
-        s["point_link2"] = s["point_link2"] + _normal(rng, 0.001, 3)
+        s["sigma0"] = s["sigma0"] * (1.0 + _normal(rng, 0.10))
+        s["stiffness"] = s["stiffness"] * (1.0 + _normal(rng, 0.06))
+        s["point_link1"] = s["point_link1"] + _normal(rng, 0.002, 3)
+        s["point_link2"] = s["point_link2"] + _normal(rng, 0.002, 3)
         if s["reference_length"] is None:
             s["reference_length"] = base.spring_rest_length()  # e_c = 0 where the data sheet says
         spring = s
+    tool = base.T_flange_tool.copy()
+    tool[:3, 3] += dtool
     arm = base.with_(a=base.a + da, d=base.d + dd, alpha=base.alpha + dalpha, theta_offset=base.theta_offset + doffset,
-                     link_mass=mass, link_com=com, link_inertia=np.array(inertia), head=head, spring=spring,
-                     rotor_inertia=base.rotor_inertia * rng.uniform(1.15, 1.45, N_JOINTS))
+                     T_flange_tool=tool, link_mass=mass, link_com=com, link_inertia=inertia, head=head, spring=spring,
+                     rotor_inertia=base.rotor_inertia * rng.uniform(0.9, 1.6, N_JOINTS))
     frequency = rng.uniform(60.0, 110.0, N_JOINTS)
     zeta = rng.uniform(0.03, 0.08, N_JOINTS)
     k, d = transmission_from_frequencies(arm, frequency, zeta)
     arm = arm.with_(transmission_stiffness=k, transmission_damping=d)
     maps = site_map(config)
     stiffness = _presliding(config, maps)
-    sites = [_draw_site(config.friction.models[m.key], rng, stiffness[i], _site_tmax(config, m), m.key in WORM_SITES)
+    operating = float(rng.uniform(*OPERATING_DEGC))
+    sites = [_draw_site(config.friction.models[m.key], rng, stiffness[i], _site_tmax(config, m), m.key in WORM_SITES,
+                        spread=(0.6, 1.8), operating_degC=operating)
              for i, m in enumerate(maps)]
-    motor_constant = np.asarray(config.drive.motor_constant, float) * (1.0 + _normal(rng, 0.02, N_JOINTS))
-    cabinet = cabinet_from_config(config, rng)
+    motor_constant = np.asarray(config.drive.motor_constant, float) * (1.0 + _normal(rng, 0.04, N_JOINTS))
+    cabinet = draw_cabinet(config, arm, rng)
     draws = {"transmission_frequency_hz": frequency.tolist(), "transmission_damping_ratio": zeta.tolist(),
              "delta_a_m": da.tolist(), "delta_d_m": dd.tolist(), "delta_alpha_rad": dalpha.tolist(),
-             "delta_theta_offset_rad": doffset.tolist()}
+             "delta_theta_offset_rad": doffset.tolist(), "delta_tool_m": dtool.tolist(),
+             "operating_temperature_degC": operating}
     return ThisRobot(config, arm, sites, maps, motor_constant, cabinet, int(seed), draws)

@@ -519,7 +519,9 @@ class WristStribeckFit:
 
     Attributes after ``fit``: ``models_`` ({"a","b","c"} -> model), ``fits_`` (the three
     StribeckFit objects), ``params_``/``std_``/``rms_log_error_`` by model key,
-    ``presliding_offsets_`` and ``presliding_offsets_std_`` ({"qd5>0", "qd5<0"} -> Tc0 [N·m]).
+    ``presliding_offsets_`` and ``presliding_offsets_std_`` ({"qd5>0", "qd5<0"} -> Tc0 [N·m]),
+    ``excluded_plateaus_`` (by model key: derived plateaus left out of its fit because their torque
+    does not oppose the motion yet lies within 2 ``tau_std`` of zero; only with ``tau_std``).
     """
 
     def __init__(self, *, fast_velocity: float = 0.5,
@@ -590,6 +592,19 @@ class WristStribeckFit:
             own = self.presliding_offset_per_velocity_.get(float(v))
             tc0[k] = own if own is not None and self.presliding_offset_varies_.get(direction) else mean
 
+        self.excluded_plateaus_ = {}
+
+        def signed(key, rows, velocity, torque):
+            """``rows`` without the plateaus whose derived torque does not oppose the motion but lies within
+            2 tau_std of zero (a difference of plateau means: a site whose friction is below the noise at
+            that speed carries no sign there); counted in ``excluded_plateaus_``. One beyond 2 sigma
+            still fails the fit."""
+            if tau_std is None:
+                return rows
+            keep = (np.sign(velocity) * torque > 0.0) | (np.abs(torque) > 2.0 * tau_std)
+            self.excluded_plateaus_[key] = int(np.count_nonzero(rows & ~keep))
+            return rows & keep
+
         def sub_fit(key, velocity, torque, std, what):
             try:
                 return StribeckFit(kinds[key], fast_velocity=self.fast_velocity,
@@ -598,15 +613,15 @@ class WristStribeckFit:
                 raise Rx90Error(f"model {key} ({what}): {exc.message}", field=exc.field) from exc
 
         std = (lambda mask: None) if tau_std is None else (lambda mask: tau_std[mask])
-        rows_a = opposite & (joint == 5)
+        rows_a = signed("a", opposite & (joint == 5), qd5, tau - tc0)
         fit_a = sub_fit("a", qd5[rows_a], tau[rows_a] - tc0[rows_a], std(rows_a),
                         "joint 5, qd6 = -qd5, minus Tc0")
-        rows_b = opposite & (joint == 6)
+        rows_b = signed("b", opposite & (joint == 6), qd6, tau - tc0)
         fit_b = sub_fit("b", qd6[rows_b], tau[rows_b] - tc0[rows_b], std(rows_b),
                         "joint 6, qd6 = -qd5, minus Tc0")
-        rows_c = equal
-        own_torque = np.where(joint[rows_c] == 5, fit_a.model_.torque(qd5[rows_c]),
-                              fit_b.model_.torque(qd6[rows_c]))
+        own_all = np.where(joint == 5, fit_a.model_.torque(qd5), fit_b.model_.torque(qd6))
+        rows_c = signed("c", equal, qd5 + qd6, tau - own_all)
+        own_torque = own_all[rows_c]
         weights_c = np.abs(tau[rows_c]) if tau_std is None else tau_std[rows_c]
         fit_c = sub_fit("c", qd5[rows_c] + qd6[rows_c], tau[rows_c] - own_torque,
                         weights_c, "qd6 = qd5 plateaus minus Ta(qd5) or Tb(qd6), at qd7 = 2 qd5")

@@ -1,0 +1,343 @@
+"""Fleet study (issue 29): does the demo's claim hold on robots nobody tuned on?
+
+Per robot seed (``--seeds A,B,...``, chosen on the command line after the code is frozen) the demo's
+whole flow, as ``make demo`` runs it, on that virtual robot (a copy of ``configs/robots/rx90b.yaml``
+with ``virtual.robot_seed: N``; the stages read nothing else of it): ``measure stribeck`` ->
+``fit-friction``; ``measure excitation`` (the committed excitation trajectory) -> ``identify`` ->
+``validate`` on another excitation; ``measure tap`` and ``measure static-load`` -> ``fit-flexibility``;
+two calibration seams and the validation record -> ``fit-tracking`` twice, once on the identified
+model and once on the config's priors with their prior elastic joints (the same closed-loop fit on
+the same logs: the fair yardstick, so the comparison measures what identifying the dynamics buys);
+then the four seams measured on the robot and predicted by both fitted models. The hidden effect
+is the demo's (``elasticity``). The truth sidecars are read only to score.
+
+Per robot and seam: peak |predicted - measured| of the path error (the larger of lateral and
+vertical, :func:`rx90.pipeline.simulate.compare_with_measured`) for the identified model and for the
+priors; per robot the validation residual (relative rms per joint, raw), and the identified rotor
+inertias and spring (sigma0, k_c) against the robot's truth.
+
+One Dask task per robot (a local cluster of ``--workers`` processes, or ``--scheduler ADDR``); each
+robot's numbers depend on its seed alone, so 1 and 2 workers give the same table. Writes
+``OUT/fleet.parquet`` (one row per robot and seam), ``OUT/study.json``, ``OUT/study.md``,
+``OUT/fleet.png`` (the distributions) and, with ``--readme``, the table between
+``<!-- fleet-study:begin -->`` and ``<!-- fleet-study:end -->``. ``--quick``: short records
+(tests, previews; its numbers are not the study's).
+
+Run: ``python benchmarks/study_fleet.py --seeds 11,12,13 --workers 2 --out artefacts/fleet_study
+[--readme docs/fleet.md]`` or ``make fleet-study SEEDS=...``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # this checkout's rx90 (the workers inherit the path), not an installed one
+    sys.path.insert(0, str(ROOT))
+ROBOT = ROOT / "configs" / "robots" / "rx90b.yaml"
+TRAJECTORY = ROOT / "configs" / "trajectories" / "rx90b_excitation.parquet"
+SEAMS = ("line", "corner_follow", "corner_follow_g2", "corner_fixed")
+CALIBRATION = ("calibration", "calibration_gentle")
+EFFECTS = "elasticity"  # the demo's plant (Makefile PLANT)
+README_BEGIN = "<!-- fleet-study:begin -->"
+README_END = "<!-- fleet-study:end -->"
+#: the issue's targets
+TARGET_RATIO = 2.0
+TARGET_UM = 25.0
+TARGET_SHARE = 0.8
+
+
+def robot_config(folder: Path, robot_seed: int) -> Path:
+    """The demo's robot config with ``virtual.robot_seed`` set: robot ``robot_seed`` stands in front of the model."""
+    import yaml
+
+    data = yaml.safe_load(ROBOT.read_text())
+    data["virtual"] = {"robot_seed": int(robot_seed)}
+    # relative paths of the config (a URDF) resolve against its folder: keep the config beside the original's
+    path = folder / "rx90b.yaml"
+    folder.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def run_robot(robot_seed: int, out: str, quick: bool) -> dict:
+    """One robot through the demo's flow (module docstring); its rows, per-stage wall times and truth scores."""
+    from rx90.artefacts import load_json
+    from rx90.pipeline.fit_flexibility import run_fit_flexibility
+    from rx90.pipeline.fit_friction import run_fit_friction
+    from rx90.pipeline.fit_tracking import run_fit_tracking
+    from rx90.pipeline.identify import run_identify, run_validate
+    from rx90.pipeline.measure import (run_measure_excitation, run_measure_seam, run_measure_static_load,
+                                       run_measure_stribeck, run_measure_tap)
+    from rx90.pipeline.models import load_params
+    from rx90.pipeline.simulate import run_simulate
+
+    logging.getLogger("distributed").setLevel(logging.ERROR)
+    folder = Path(out) / f"robot{robot_seed}"
+    robot = robot_config(folder, robot_seed)
+    seams = ROOT / "configs" / "seams"
+    meas = folder / "measure"
+    walls: dict[str, float] = {}
+
+    def timed(name, call, **kwargs):
+        start = time.perf_counter()
+        result = call(**kwargs)
+        walls[name] = round(time.perf_counter() - start, 1)
+        return result
+
+    record: dict = {"robot_seed": int(robot_seed), "quick": bool(quick)}
+    try:
+        stribeck = timed("measure stribeck", run_measure_stribeck, robot=robot, out=meas / "stribeck", effects=EFFECTS,
+                         seed=1, quick=quick)
+        friction = timed("fit-friction", run_fit_friction, data=stribeck.measurement_path, robot=robot,
+                         out=folder / "friction", figures=False)
+        excitation = timed("measure excitation", run_measure_excitation, robot=robot, out=meas / "excitation",
+                           trajectory=TRAJECTORY, effects=EFFECTS, seed=2, repeats=2 if quick else 8)
+        validation = timed("measure validation", run_measure_excitation, robot=robot, out=meas / "validation",
+                           effects=EFFECTS, seed=3, repeats=1 if quick else 4)
+        identified = timed("identify", run_identify, robot_path=robot, data=[excitation.measurement_path],
+                           friction=friction.friction_path, out=folder / "identify", figures=False)
+        validated = timed("validate", run_validate, robot_path=robot, params=identified.params_path,
+                          data=validation.measurement_path, out=None)
+        tap = timed("measure tap", run_measure_tap, robot=robot, out=meas / "tap", effects=EFFECTS, seed=6, quick=quick)
+        static = timed("measure static-load", run_measure_static_load, robot=robot, out=meas / "static",
+                       effects=EFFECTS, seed=7, quick=quick)
+        flexibility = timed("fit-flexibility", run_fit_flexibility, data=tap.measurement_path, robot_path=robot,
+                            params=identified.params_path, static=static.measurement_path, out=folder / "flexibility")
+        logs = [validation.measurement_path]
+        for k, name in enumerate(CALIBRATION):
+            logs.append(timed(f"measure {name}", run_measure_seam, robot=robot, seam=seams / f"{name}.yaml",
+                              out=meas / "calibration", effects=EFFECTS, seed=8 + k).measurement_path)
+        duration = 10.0 if quick else 40.0
+        tracked = timed("fit-tracking identified", run_fit_tracking, robot_path=robot, params=identified.params_path,
+                        data=logs, out=folder / "tracking", flexibility=flexibility.path, duration_s=duration)
+        priors = timed("fit-tracking priors", run_fit_tracking, robot_path=robot, params=None, data=logs,
+                       out=folder / "tracking_priors", flexible=True, duration_s=duration)
+        rows = []
+        for name in (SEAMS[:1] if quick else SEAMS):
+            seam = seams / f"{name}.yaml"
+            measured = timed(f"measure seam {name}", run_measure_seam, robot=robot, seam=seam, out=meas / "seams",
+                             effects=EFFECTS, seed=4)
+            row = {"robot_seed": int(robot_seed), "seam": name,
+                   "measured_peak_um": 1e3 * max(measured.summary["max_abs_path_error_mm"].values()),
+                   "emergency_stop": measured.summary["emergency_stop"] is not None}
+            for label, params, extra in (("identified", tracked.params_path, {"flexibility": flexibility.path}),
+                                         ("priors", priors.params_path, {"flexible": True})):
+                sim = timed(f"simulate {name} {label}", run_simulate, seam_path_file=seam, robot_path=robot,
+                            params=params, compare=measured.measurement_path, out=folder / "simulate" / label, **extra)
+                comparison = sim.runs[0].summary["comparison"]
+                row[f"{label}_peak_um"] = 1e3 * max(comparison["max_abs_difference_mm"])
+                row[f"{label}_rms_um"] = 1e3 * max(comparison["rms_difference_mm"])
+            rows.append(row)
+        record["rows"] = rows
+        truth = load_json(excitation.truth_path)["parameters_without_effects"]
+        frame, _ = load_params(identified.params_path)
+        value = dict(zip(frame["name"], frame["value"]))
+        record["truth"] = {name: {"identified": float(value[name]), "truth": float(truth[name])}
+                           for name in [f"Jm{j}" for j in range(1, 7)] + ["sigma0", "k_c"] if name in value}
+        record["validation_relative_rms"] = _validation_rms(validated.summary)
+        record["choices"] = {"stribeck": stribeck.summary.get("adapted"), "static_load": static.summary.get("adapted"),
+                             "tap": tap.summary.get("adapted")}
+    except Exception as exc:  # a robot the flow cannot handle is a finding of the study, not a crash of it
+        record["error"] = f"{type(exc).__name__}: {exc}"
+        record.setdefault("rows", [])
+    record["wall_s"] = walls
+    return record
+
+
+def _validation_rms(summary: dict) -> list[float] | None:
+    """Relative rms residual per joint (raw rate) of the identified model on the validation record."""
+    validation = summary.get("validation") or {}
+    for name, entry in validation.items():
+        if name != "priors" and isinstance(entry, dict) and "raw" in entry:
+            return [float(x) for x in entry["raw"]]
+    return None
+
+
+def _table(records: list[dict]):
+    import pandas as pd
+
+    rows = [row for r in records for row in r["rows"]]
+    columns = ["robot_seed", "seam", "measured_peak_um", "emergency_stop", "identified_peak_um", "identified_rms_um",
+               "priors_peak_um", "priors_rms_um"]
+    frame = pd.DataFrame(rows, columns=columns)
+    frame["ratio"] = frame["priors_peak_um"] / frame["identified_peak_um"]
+    return frame.sort_values(["robot_seed", "seam"], kind="stable").reset_index(drop=True)
+
+
+def seam_summary(frame) -> list[dict]:
+    """Per seam: median and worst peak |predicted - measured| of both models, the median ratio, the share
+    of robots with the identified model within :data:`TARGET_UM`, and whether the targets hold."""
+    out = []
+    for seam in [s for s in SEAMS if s in set(frame["seam"])]:
+        f = frame[frame["seam"] == seam]
+        share = float(np.mean(f["identified_peak_um"] <= TARGET_UM))
+        ratio = float(np.median(f["ratio"]))
+        out.append({"seam": seam, "robots": int(len(f)),
+                    "identified_median_um": float(np.median(f["identified_peak_um"])),
+                    "identified_worst_um": float(f["identified_peak_um"].max()),
+                    "identified_worst_robot": int(f.loc[f["identified_peak_um"].idxmax(), "robot_seed"]),
+                    "priors_median_um": float(np.median(f["priors_peak_um"])),
+                    "priors_worst_um": float(f["priors_peak_um"].max()),
+                    "median_ratio": ratio, "share_within_target": share,
+                    "targets_met": bool(ratio >= TARGET_RATIO and share >= TARGET_SHARE)})
+    return out
+
+
+def truth_summary(records: list[dict]) -> dict:
+    """Identified / true per parameter over the robots: median and range of the ratio."""
+    out = {}
+    names = sorted({n for r in records for n in r.get("truth", {})}, key=lambda n: (n[:2] != "Jm", n))
+    for name in names:
+        ratios = [r["truth"][name]["identified"] / r["truth"][name]["truth"] for r in records if name in r.get("truth", {})]
+        out[name] = {"median": float(np.median(ratios)), "min": float(np.min(ratios)), "max": float(np.max(ratios)),
+                     "robots": len(ratios)}
+    return out
+
+
+def markdown(seams: list[dict], truth: dict, records: list[dict], meta: dict) -> str:
+    failed = [r for r in records if "error" in r]
+    lines = [f"Fleet of {meta['robots']} virtual robots (seeds {meta['seeds_text']}, chosen after the code was frozen; "
+             f"each drawn around the data sheet as far as real arms are from their CAD model), the demo's whole flow on "
+             f"each (`make fleet-study`, {meta['wall_s'] / 60:.1f} min on {meta['workers']} workers"
+             + (", --quick: short records, not the study's numbers" if meta["quick"] else "") + "). Peak |predicted - "
+             "measured| path error per seam, both models with their closed loop fitted on the same logs:", "",
+             "| seam | robots | identified median | identified worst (robot) | priors median | priors worst "
+             "| median ratio priors/identified | identified within 25 µm | targets |",
+             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
+    for s in seams:
+        lines.append(f"| {s['seam']} | {s['robots']} | {s['identified_median_um']:.0f} µm | {s['identified_worst_um']:.0f} µm "
+                     f"({s['identified_worst_robot']}) | {s['priors_median_um']:.0f} µm | {s['priors_worst_um']:.0f} µm "
+                     f"| {s['median_ratio']:.1f}x | {s['share_within_target']:.0%} | "
+                     f"{'met' if s['targets_met'] else 'NOT met'} |")
+    lines += ["", f"Targets (issue 29): median ratio >= {TARGET_RATIO:g}x and the identified model within "
+              f"{TARGET_UM:g} µm on >= {TARGET_SHARE:.0%} of the robots, on every seam.", ""]
+    if truth:
+        lines += ["Identified against each robot's truth (identified / true over the fleet):", "",
+                  "| parameter | median | min | max |", "| --- | ---: | ---: | ---: |"]
+        lines += [f"| {n} | {v['median']:.3f} | {v['min']:.3f} | {v['max']:.3f} |" for n, v in truth.items()]
+        residual = [max(r["validation_relative_rms"]) for r in records if r.get("validation_relative_rms")]
+        if residual:
+            lines += ["", f"Validation residual (largest relative rms over the joints, raw rate): median "
+                      f"{np.median(residual):.1%}, worst {np.max(residual):.1%}.", ""]
+    if failed:
+        lines += ["Robots the flow stopped on:", ""] + [f"- {r['robot_seed']}: {r['error']}" for r in failed] + [""]
+    return "\n".join(lines)
+
+
+def figure(path: Path, frame, meta: dict) -> Path:
+    from rx90.pipeline.figures import finish_figure, pyplot
+
+    plt = pyplot()
+    seams = [s for s in SEAMS if s in set(frame["seam"])]
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for k, seam in enumerate(seams):
+        f = frame[frame["seam"] == seam]
+        for offset, (label, colour) in ((-0.15, ("identified", "C0")), (0.15, ("priors", "C3"))):
+            y = f[f"{label}_peak_um"].to_numpy()
+            axes[0].scatter(np.full(y.size, k + offset), y, s=14, color=colour, label=label if k == 0 else None)
+            axes[0].plot([k + offset - 0.1, k + offset + 0.1], [np.median(y)] * 2, color=colour, lw=2)
+        axes[1].scatter(np.full(len(f), k), f["ratio"], s=14, color="C2")
+        axes[1].plot([k - 0.15, k + 0.15], [np.median(f["ratio"])] * 2, color="C2", lw=2)
+    axes[0].axhline(TARGET_UM, color="k", ls="--", lw=0.8)
+    axes[0].set_yscale("log")
+    axes[0].set_ylabel("peak |predicted - measured| [µm]")
+    axes[0].legend(fontsize=8)
+    axes[1].axhline(TARGET_RATIO, color="k", ls="--", lw=0.8)
+    axes[1].set_yscale("log")
+    axes[1].set_ylabel("priors / identified")
+    for ax in axes:
+        ax.set_xticks(range(len(seams)), seams, fontsize=8)
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(f"Fleet of {meta['robots']} robots: path-error prediction per seam (bars: medians; dashed: targets)")
+    return finish_figure(path, fig)
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"11,12,20:23"`` -> [11, 12, 20, 21, 22] (A:B is B exclusive)."""
+    seeds: list[int] = []
+    for item in str(text).split(","):
+        item = item.strip()
+        if not item:
+            continue
+        if ":" in item:
+            a, b = (int(x) for x in item.split(":", 1))
+            seeds += list(range(a, b))
+        else:
+            seeds.append(int(item))
+    if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
+        raise SystemExit(f"--seeds: expected distinct seeds >= 0, got {text!r}")
+    return seeds
+
+
+def run_fleet(seeds: list[int], out: Path, *, workers: int = 2, scheduler: str | None = None,
+              quick: bool = False) -> list[dict]:
+    """One Dask task per robot; the records in seed order."""
+    from distributed import Client, LocalCluster
+
+    cluster = None
+    if scheduler:
+        client = Client(scheduler, timeout=30, set_as_default=False)
+    else:
+        cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True, dashboard_address=":0",
+                               silence_logs=logging.ERROR)
+        client = Client(cluster, set_as_default=False)
+    try:
+        futures = [client.submit(run_robot, s, str(out), quick, key=f"robot-{s}", pure=False, retries=0) for s in seeds]
+        records = client.gather(futures)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return sorted(records, key=lambda r: r["robot_seed"])
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seeds", required=True, help="robot seeds, e.g. 11,12,13 or 100:112")
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--scheduler", default=None, help="a running Dask scheduler (tcp://host:8786) instead of a local cluster")
+    parser.add_argument("--quick", action="store_true", help="short records and the line seam only (tests, previews)")
+    parser.add_argument("--readme", type=Path, default=None, help="quote the table in this page's fleet-study block")
+    args = parser.parse_args(argv)
+    from rx90.artefacts import save_table
+    from rx90.pipeline.report import write_study
+
+    seeds = parse_seeds(args.seeds)
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+    records = run_fleet(seeds, out, workers=args.workers, scheduler=args.scheduler, quick=args.quick)
+    wall = time.perf_counter() - start
+    frame = _table(records)
+    seams = seam_summary(frame) if len(frame) else []
+    truth = truth_summary(records)
+    meta = {"robots": len(seeds), "seeds": seeds, "seeds_text": args.seeds, "workers": args.workers,
+            "scheduler": args.scheduler, "quick": bool(args.quick), "wall_s": round(wall, 1),
+            "failed": [r["robot_seed"] for r in records if "error" in r]}
+    save_table(out / "fleet.parquet", frame, _provenance(meta))
+    if len(frame):
+        meta["figure"] = str(figure(out / "fleet.png", frame, meta))
+    text = markdown(seams, truth, records, meta)
+    write_study(out, {"meta": meta, "seams": seams, "truth": truth, "robots": records}, text, readme=args.readme,
+                begin=README_BEGIN, end=README_END)
+    print(text)
+    return {"meta": meta, "seams": seams, "truth": truth, "records": records, "frame": frame}
+
+
+def _provenance(meta: dict):
+    from rx90.artefacts import Provenance
+
+    return Provenance.new("fleet/1", "benchmarks/study_fleet.py", {"seeds": meta["seeds"], "quick": meta["quick"]},
+                          inputs=[], configs=[ROBOT], extra={"robot": "rx90b"})
+
+
+if __name__ == "__main__":
+    main()
