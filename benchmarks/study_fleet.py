@@ -142,8 +142,10 @@ def run_robot(robot_seed: int, out: str, quick: bool) -> dict:
         record["truth"] = {name: {"identified": float(value[name]), "truth": float(truth[name])}
                            for name in [f"Jm{j}" for j in range(1, 7)] + ["sigma0", "k_c"] if name in value}
         record["validation_relative_rms"] = _validation_rms(validated.summary)
-        record["choices"] = {"stribeck": stribeck.summary.get("adapted"), "static_load": static.summary.get("adapted"),
-                             "tap": tap.summary.get("adapted")}
+        record["choices"] = {"stribeck": (stribeck.summary.get("adapted") or {}).get("text"),
+                             "static_load": (static.summary.get("adapted") or {}).get("text"),
+                             "excitation_margins": excitation.summary.get("margins"),
+                             "friction_excluded_plateaus": friction.summary.get("excluded_plateaus")}
     except Exception as exc:  # a robot the flow cannot handle is a finding of the study, not a crash of it
         record["error"] = f"{type(exc).__name__}: {exc}"
         record.setdefault("rows", [])
@@ -203,7 +205,8 @@ def truth_summary(records: list[dict]) -> dict:
 
 def markdown(seams: list[dict], truth: dict, records: list[dict], meta: dict) -> str:
     failed = [r for r in records if "error" in r]
-    lines = [f"Fleet of {meta['robots']} virtual robots (seeds {meta['seeds_text']}, chosen after the code was frozen; "
+    partial = "" if meta.get("complete", True) else f" ({meta['finished']} of them finished so far)"
+    lines = [f"Fleet of {meta['robots']} virtual robots{partial} (seeds {meta['seeds_text']}, chosen after the code was frozen; "
              f"each drawn around the data sheet as far as real arms are from their CAD model), the demo's whole flow on "
              f"each (`make fleet-study`, {meta['wall_s'] / 60:.1f} min on {meta['workers']} workers"
              + (", --quick: short records, not the study's numbers" if meta["quick"] else "") + "). Peak |predicted - "
@@ -276,10 +279,11 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def run_fleet(seeds: list[int], out: Path, *, workers: int = 2, scheduler: str | None = None,
-              quick: bool = False) -> list[dict]:
-    """One Dask task per robot; the records in seed order."""
-    from distributed import Client, LocalCluster
+def run_fleet(seeds: list[int], out: Path, *, workers: int = 2, scheduler: str | None = None, quick: bool = False,
+              on_record=None) -> list[dict]:
+    """One Dask task per robot; the records in seed order. ``on_record(records so far)`` after each robot
+    (the study's files are rewritten with what has finished: a run stopped early leaves its robots' table)."""
+    from distributed import Client, LocalCluster, as_completed
 
     cluster = None
     if scheduler:
@@ -288,14 +292,37 @@ def run_fleet(seeds: list[int], out: Path, *, workers: int = 2, scheduler: str |
         cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True, dashboard_address=":0",
                                silence_logs=logging.ERROR)
         client = Client(cluster, set_as_default=False)
+    records = []
     try:
         futures = [client.submit(run_robot, s, str(out), quick, key=f"robot-{s}", pure=False, retries=0) for s in seeds]
-        records = client.gather(futures)
+        for future in as_completed(futures):
+            records.append(future.result())
+            records.sort(key=lambda r: r["robot_seed"])
+            if on_record is not None:
+                on_record(records)
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
-    return sorted(records, key=lambda r: r["robot_seed"])
+    return records
+
+
+def write_outputs(records: list[dict], out: Path, meta: dict, readme: Path | None = None) -> dict:
+    """The table, figure, study.json, study.md (and the page's block) of the robots in ``records``."""
+    from rx90.artefacts import save_table
+    from rx90.pipeline.report import write_study
+
+    frame = _table(records)
+    seams = seam_summary(frame) if len(frame) else []
+    truth = truth_summary(records)
+    meta = {**meta, "finished": len(records), "failed": [r["robot_seed"] for r in records if "error" in r]}
+    save_table(out / "fleet.parquet", frame, _provenance(meta))
+    if len(frame):
+        meta["figure"] = str(figure(out / "fleet.png", frame, meta))
+    text = markdown(seams, truth, records, meta)
+    write_study(out, {"meta": meta, "seams": seams, "truth": truth, "robots": records}, text, readme=readme,
+                begin=README_BEGIN, end=README_END)
+    return {"meta": meta, "seams": seams, "truth": truth, "records": records, "frame": frame, "text": text}
 
 
 def main(argv=None) -> dict:
@@ -307,29 +334,24 @@ def main(argv=None) -> dict:
     parser.add_argument("--quick", action="store_true", help="short records and the line seam only (tests, previews)")
     parser.add_argument("--readme", type=Path, default=None, help="quote the table in this page's fleet-study block")
     args = parser.parse_args(argv)
-    from rx90.artefacts import save_table
-    from rx90.pipeline.report import write_study
 
     seeds = parse_seeds(args.seeds)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    records = run_fleet(seeds, out, workers=args.workers, scheduler=args.scheduler, quick=args.quick)
-    wall = time.perf_counter() - start
-    frame = _table(records)
-    seams = seam_summary(frame) if len(frame) else []
-    truth = truth_summary(records)
     meta = {"robots": len(seeds), "seeds": seeds, "seeds_text": args.seeds, "workers": args.workers,
-            "scheduler": args.scheduler, "quick": bool(args.quick), "wall_s": round(wall, 1),
-            "failed": [r["robot_seed"] for r in records if "error" in r]}
-    save_table(out / "fleet.parquet", frame, _provenance(meta))
-    if len(frame):
-        meta["figure"] = str(figure(out / "fleet.png", frame, meta))
-    text = markdown(seams, truth, records, meta)
-    write_study(out, {"meta": meta, "seams": seams, "truth": truth, "robots": records}, text, readme=args.readme,
-                begin=README_BEGIN, end=README_END)
-    print(text)
-    return {"meta": meta, "seams": seams, "truth": truth, "records": records, "frame": frame}
+            "scheduler": args.scheduler, "quick": bool(args.quick)}
+
+    def progress(records):  # what has finished so far (the page's block only at the end)
+        write_outputs(records, out, {**meta, "wall_s": round(time.perf_counter() - start, 1), "complete": False})
+        print(f"fleet: {len(records)}/{len(seeds)} robots after {(time.perf_counter() - start) / 60:.1f} min", flush=True)
+
+    records = run_fleet(seeds, out, workers=args.workers, scheduler=args.scheduler, quick=args.quick,
+                        on_record=progress)
+    result = write_outputs(records, out, {**meta, "wall_s": round(time.perf_counter() - start, 1), "complete": True},
+                           readme=args.readme)
+    print(result["text"])
+    return result
 
 
 def _provenance(meta: dict):

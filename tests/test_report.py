@@ -169,13 +169,53 @@ def test_summary_markdown_is_quoted_in_the_readme(tmp_path):
         run_report(run_dir=run, readme=readme)
 
 
-def test_the_readme_quotes_the_last_demo():
-    """The repository's README has the block; after a local `make demo` it equals artefacts/summary.md."""
-    from rx90.pipeline.report import readme_quotation
+def _demo_rows(quoted: str) -> list[dict]:
+    """The seam rows of docs/demo.md's quoted table that compare a prediction with a measurement."""
+    rows = []
+    for line in quoted.splitlines():
+        m = re.match(r"\| (\w+) \((simulate|priors), elastic joints\) \| (\d+) \| ([\d.]+) \| ([\d.]+) \| (within|out) "
+                     r"\| ([\d.]+) / ([\d.]+) µm \|", line)
+        if m:
+            rows.append({"seam": m[1], "folder": m[2], "speed_mm_s": float(m[3]), "max_abs_error_y_mm": float(m[4]),
+                         "max_abs_error_z_mm": float(m[5]), "within_tolerance": m[6] == "within",
+                         "comparison": {"max_abs_difference_mm": [float(m[7]) * 1e-3, float(m[8]) * 1e-3]}})
+    return rows
+
+
+def test_the_front_page_and_the_demo_page_quote_one_run(tmp_path):
+    """The front page's verdicts and the demo page's prediction line are what rx90 report writes from
+    the seam rows of the demo page's own table (all three are written by one `make demo`): a summary
+    generated here from those rows must reproduce both exactly. Fails on a hand-edited number, on a
+    page regenerated without the other, and on a format change not carried to the pages; after a local
+    `make demo` the block also equals artefacts/summary.md."""
+    from rx90.artefacts import Provenance, save_json
+    from rx90.pipeline.report import (FRONT_BEGIN, FRONT_END, find_documents, readme_quotation, summary_markdown,
+                                      verdict_markdown)
 
     root = Path(__file__).resolve().parents[1]
     quoted = readme_quotation(root / "docs" / "demo.md")
     assert "**Identification**" in quoted and "**Validation**" in quoted
+    rows = _demo_rows(quoted)
+    assert {r["folder"] for r in rows} == {"simulate", "priors"} and len(rows) >= 8, rows
+    run = tmp_path / "run"
+    for r in rows:
+        folder = run / "simulate" / ("priors" if r["folder"] == "priors" else "")
+        entry = {k: v for k, v in r.items() if k != "folder"} | {"flexible": True}
+        save_json(folder / f"{r['seam']}.summary.json", {"runs": [entry]}, Provenance.new("simulation/1", "rx90 simulate", {}))
+    documents = find_documents(run)[0]
+    generated = summary_markdown(documents)
+    prediction = [line for line in generated.splitlines() if line.startswith("- **Prediction against measurement**")]
+    assert len(prediction) == 1
+    line = [q for q in quoted.splitlines() if q.startswith("- **Prediction against measurement**")]
+    ratio = re.compile(r" \(([\d.]+)x\)")
+    assert len(line) == 1 and ratio.sub("", line[0]) == ratio.sub("", prediction[0])
+    # the page's ratios are of the unrounded peaks: within the table's 0.05 µm rounding of the two
+    for seam, a, b, x in re.findall(r"(\w+) ([\d.]+) vs ([\d.]+) µm \(([\d.]+)x\)", line[0]):
+        a, b, x = float(a), float(b), float(x)
+        assert (b - 0.05) / (a + 0.05) - 0.05 <= x <= (b + 0.05) / (a - 0.05) + 0.05, seam
+    front = (root / "README.md").read_text(encoding="utf-8")
+    block = front.split(FRONT_BEGIN, 1)[1].split(FRONT_END, 1)[0].strip("\n")
+    assert block == verdict_markdown(documents).strip("\n")
     demo = root / "artefacts" / "summary.md"
     if demo.is_file():  # a demo ran here: its last step quoted exactly this
         assert quoted == demo.read_text(encoding="utf-8")

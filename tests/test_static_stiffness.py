@@ -208,3 +208,29 @@ def test_fit_flexibility_refuses_a_static_log_that_is_not_one(tmp_path, rx90b):
     assert result.exit_code == 2, result.output
     lines = [line for line in result.stderr.splitlines() if line.strip()]
     assert len(lines) == 1 and "seam.parquet" in lines[0] and "static load" in lines[0], result.stderr
+
+
+@pytest.mark.slow
+def test_a_load_the_drives_cannot_hold_is_lowered_and_run_again():
+    """Issue 29: planned loads a drive cannot hold on this arm (here twice what the data sheet allows) are
+    lowered by the procedure's factor and the pose run again until no drive reaches its current limit;
+    the applied loads and the factor are what the log's metadata says."""
+    from rx90.config import load_robot_config
+    from rx90.pipeline.measure import static_load_plan
+    from rx90.model.arm.robot import load_robot
+    from rx90.virtual.effects import VirtualRobot
+    from rx90.virtual.experiments import StaticLoadPlan, StaticLoadSettings, run_static_load
+
+    nominal = load_robot(RX90B)
+    settings = StaticLoadSettings(poses=StaticLoadSettings().poses[:1], axes=("fz",), settle_s=0.2, average_s=0.05)
+    plan = static_load_plan(nominal, settings)
+    heavy = StaticLoadPlan(poses=plan.poses, wrenches=2.0 * plan.wrenches, axes=plan.axes)
+    virtual = VirtualRobot(load_robot_config(RX90B), {}, seed=0)
+    result = run_static_load(virtual, heavy, settings, seed=0)
+    scale = result.meta["load_scale"][0]
+    assert scale < 1.0 and any(abs(scale - settings.lower_by**k) < 1e-12 for k in range(1, settings.attempts))
+    np.testing.assert_allclose(result.meta["wrenches"][0], scale * heavy.wrenches[0])
+    loaded = result.table[result.table["sign"] != 0]
+    assert np.abs(loaded["fz"]).max() == pytest.approx(scale * np.abs(heavy.wrenches[0, 0, 2]), rel=0.02)
+    with pytest.raises(Rx90Error, match="current limit"):  # beyond what lowering three times can fix
+        run_static_load(virtual, StaticLoadPlan(plan.poses, 100.0 * plan.wrenches, plan.axes), settings, seed=0)

@@ -391,6 +391,27 @@ def run_measure_stribeck(
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
 
 
+def _margins(nominal: Robot, table) -> dict:
+    """How close the run came to the robot's limits (the data sheet's): per joint the peak |tau| of the log
+    over T_max and the peak set-point speed over qd_max, and the joints above 90 % of either."""
+    torque = np.abs(table[[f"tau{j}" for j in range(1, 7)]].to_numpy()).max(axis=0) / nominal.max_joint_torque
+    t = table["t"].to_numpy()
+    q_ref = table[[f"qr{j}" for j in range(1, 7)]].to_numpy()
+    speed = np.abs(np.gradient(q_ref, t, axis=0)).max(axis=0) / np.asarray(nominal.config.limits.qd_max, float)
+    close = [j + 1 for j in range(N_JOINTS) if max(torque[j], speed[j]) > 0.9]
+    return {"peak_torque_share": [round(float(x), 3) for x in torque],
+            "peak_speed_share": [round(float(x), 3) for x in speed], "joints_above_90_percent": close}
+
+
+def _check_plan_speeds(nominal: Robot, t: np.ndarray, q_ref: np.ndarray, what: str, field: str, speed=None) -> None:
+    """Refuse a plan whose set-points exceed a joint's qd_max (the data sheet's), naming the speed that fits."""
+    peak = np.abs(np.gradient(q_ref, t, axis=0)).max(axis=0) / np.asarray(nominal.config.limits.qd_max, float)
+    j = int(np.argmax(peak))
+    if peak[j] > 1.0:
+        hint = f"; at most {speed / peak[j] * 1e3:.0f} mm/s fits" if speed else ""
+        raise Rx90Error(f"{what}: joint {j + 1} would need {peak[j]:.0%} of its maximum speed{hint}", field=field)
+
+
 def _stribeck_choices(result) -> dict:
     """What the Stribeck plan chose per group (planned on the data sheet's limits: travel within the joint
     limits, acceleration within the torque shares, fastest plateau within 90 % of qd_max and the travel)
@@ -479,6 +500,7 @@ def run_measure_excitation(
         **_log_summary("excitation", measurement, table, virtual, seed, result.simulated_s, elapsed,
                        repeats=int(repeats), periods=reference.n_periods, period_s=reference.period,
                        trajectory=reference.source),
+        "margins": _margins(nominal, table),
         "rms_tracking_error_rad": np.sqrt(np.mean((table[[f"qr{j}" for j in range(1, 7)]].to_numpy()
                                                    - table[[f"q{j}" for j in range(1, 7)]].to_numpy()) ** 2,
                                                   axis=0)).tolist(),
@@ -581,6 +603,7 @@ def run_measure_seam(
             return MeasureResult(measurement, truth_path_for(measurement), summary, skipped=True)
     virtual, nominal = _virtual(robot, effects, int(seed), arguments["robot_seed"])
     plan = seam_plan(nominal, seam_config, speed=speed, radius=radius)
+    _check_plan_speeds(nominal, plan.t, plan.q_ref, f"seam {seam_config.name}", "speed", plan.meta["speed_m_per_s"])
     start = time.perf_counter()
     result = run_seam(virtual, plan, seed=int(seed))
     elapsed = time.perf_counter() - start
@@ -598,6 +621,7 @@ def run_measure_seam(
         "simulated_s": round(result.simulated_s, 3),
         "wall_s": round(elapsed, 2),
         "emergency_stop": result.emergency_stop,
+        "margins": _margins(nominal, table),
         "max_abs_path_error_mm": {"lateral": float(np.max(np.abs(error[:, 0])) * 1e3),
                                   "vertical": float(np.max(np.abs(error[:, 1])) * 1e3)},
         "effects": _effects_summary(virtual),

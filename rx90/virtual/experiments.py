@@ -888,7 +888,7 @@ class StaticLoadSettings:
     coordinate and reflector (a laser tracker's static point at 2-3 m), load cell
     ``force_noise_N``/``moment_noise_Nm`` rms. A pose at which a drive still reaches its current limit
     (this arm heavier or its motors weaker than the data sheet's) is run again with its loads x
-    ``lower_by``, up to ``attempts`` runs.
+    ``lower_by``, up to ``attempts`` runs (also one the cabinet stopped on its following error).
     """
 
     poses: tuple = STATIC_POSES
@@ -969,9 +969,9 @@ def run_static_load(virtual: VirtualRobot, plan: StaticLoadPlan, settings: Stati
     true link angles averaged over the window plus noise), ``pose``, ``axis`` (index into
     ``meta['axes']``, -1 unloaded), ``sign`` (+1, -1, 0), ``reference_row`` (the row of the unloaded
     state a loaded one is measured against: the one before it; -1 for unloaded and conditioning
-    rows). A drive at its current limit lowers that pose's loads (``settings.lower_by``) and runs it
-    again (meta ``load_scale`` per pose); still at its limit after ``settings.attempts`` runs, or an
-    emergency stop, raises :class:`Rx90Error`.
+    rows). A drive at its current limit or a following-error stop lowers that pose's loads
+    (``settings.lower_by``) and runs it again (meta ``load_scale`` per pose); still so after
+    ``settings.attempts`` runs raises :class:`Rx90Error`.
     """
     settings = settings.check()
     poses = np.asarray(plan.poses, float)
@@ -1005,18 +1005,18 @@ def run_static_load(virtual: VirtualRobot, plan: StaticLoadPlan, settings: Stati
             t_ref = np.arange(int(math.ceil(duration * SETPOINT_RATE_HZ)) + 2) / SETPOINT_RATE_HZ
             q_ref = np.broadcast_to(pose, (t_ref.size, N_JOINTS)).copy()
             run = run_reference(virtual, t_ref=t_ref, q_ref=q_ref, duration=duration, seed=_seed(seed, p), blow=load)
-            _check_stop(run, f"static load, pose {p}")
             saturated = np.flatnonzero(np.abs(run.plant.command).max(axis=0) >= i_max * (1.0 - 1e-9))
-            if not saturated.size:
+            if run.emergency_stop is None and not saturated.size:
                 break
+            why = (f"drive {int(saturated[0]) + 1} reached its current limit" if saturated.size else
+                   f"the following error of joint {run.emergency_stop['joint']} stopped the cabinet")
             if attempt == settings.attempts - 1:
-                raise Rx90Error(f"static load, pose {p}: drive {int(saturated[0]) + 1} reached its current limit with "
-                                f"the loads lowered to {load_scale[p]:.0%} of the plan; lower the loads", field="force_N")
+                raise Rx90Error(f"static load, pose {p}: {why} with the loads lowered to {load_scale[p]:.0%} of the "
+                                "plan; lower the loads", field="force_N")
             wrenches[p] *= settings.lower_by
             load_scale[p] *= settings.lower_by
             if progress is not None:
-                progress(f"static load, pose {p + 1}: drive {int(saturated[0]) + 1} at its current limit, loads lowered "
-                         f"to {load_scale[p]:.0%} of the plan")
+                progress(f"static load, pose {p + 1}: {why}, loads lowered to {load_scale[p]:.0%} of the plan")
         rng = np.random.default_rng(_seed(seed, 1000 + p))
         first = len(rows)
         for k, (a, s) in enumerate(states):

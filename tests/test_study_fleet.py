@@ -1,0 +1,74 @@
+"""benchmarks/study_fleet.py (issue 29): the fleet study's scoring, and its whole flow on one robot (--quick)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rx90.config import load_robot_config
+
+from conftest import ROOT
+
+spec = importlib.util.spec_from_file_location("study_fleet", ROOT / "benchmarks" / "study_fleet.py")
+study = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(study)
+
+
+def test_seeds_are_a_command_line_choice():
+    assert study.parse_seeds("11,12,20:23") == [11, 12, 20, 21, 22]
+    for bad in ("", "3,3", "-1"):
+        with pytest.raises(SystemExit):
+            study.parse_seeds(bad)
+
+
+def test_each_robot_gets_the_demo_config_with_its_seed(tmp_path):
+    path = study.robot_config(tmp_path / "r", 4711)
+    config = load_robot_config(path)
+    assert config.virtual.robot_seed == 4711
+    demo = load_robot_config(study.ROBOT)
+    assert config.model_dump(exclude={"virtual"}) == demo.model_dump(exclude={"virtual"})
+
+
+def test_the_seam_summary_scores_medians_worst_robots_and_targets():
+    """Medians, the worst robot, the share within 25 µm and the verdict per seam, from a table whose
+    answer is known: on 'line' 4 of 5 robots within 25 µm and a median ratio 3 (met), on 'corner_fixed'
+    the median ratio 1.5 (not met)."""
+    rows = []
+    for k, (ident, ratio) in enumerate(zip([10, 20, 24, 30, 12], [3, 3, 2, 4, 5])):
+        rows.append({"robot_seed": k, "seam": "line", "identified_peak_um": ident, "priors_peak_um": ident * ratio})
+        rows.append({"robot_seed": k, "seam": "corner_fixed", "identified_peak_um": 5.0, "priors_peak_um": 5.0 * (1 + k % 2)})
+    frame = pd.DataFrame(rows)
+    frame["ratio"] = frame["priors_peak_um"] / frame["identified_peak_um"]
+    line, corner = study.seam_summary(frame)
+    assert line["seam"] == "line" and corner["seam"] == "corner_fixed"
+    assert line["identified_median_um"] == 20 and line["identified_worst_um"] == 30 and line["identified_worst_robot"] == 3
+    assert line["share_within_target"] == pytest.approx(0.8) and line["median_ratio"] == 3 and line["targets_met"]
+    assert corner["median_ratio"] == 1.0 and not corner["targets_met"]
+
+
+@pytest.mark.slow
+def test_the_whole_flow_on_one_robot_quick(tmp_path):
+    """--quick on one robot: every stage of the demo's flow runs, the table, figure, study.json and the
+    page's block are written, and the scores are the simulate stage's comparisons."""
+    page = tmp_path / "page.md"
+    page.write_text(f"# x\n\n{study.README_BEGIN}\nold\n{study.README_END}\n")
+    result = study.main(["--seeds", "101", "--workers", "1", "--quick", "--out", str(tmp_path / "out"),
+                         "--readme", str(page)])
+    record = result["records"][0]
+    assert "error" not in record, record.get("error")
+    frame = pd.read_parquet(tmp_path / "out" / "fleet.parquet")
+    assert list(frame["seam"]) == ["line"] and list(frame["robot_seed"]) == [101]
+    assert np.all(frame[["identified_peak_um", "priors_peak_um"]].to_numpy() > 0)
+    for label in ("identified", "priors"):
+        summary = json.loads((tmp_path / "out" / "robot101" / "simulate" / label / "line.summary.json").read_text())
+        peak = 1e3 * max(summary["runs"][0]["comparison"]["max_abs_difference_mm"])
+        assert frame[f"{label}_peak_um"].iloc[0] == pytest.approx(peak)
+    assert (tmp_path / "out" / "fleet.png").stat().st_size > 10_000
+    assert "old" not in page.read_text() and "| line | 1 |" in page.read_text()
+    truth = record["truth"]
+    assert {"Jm1", "Jm6", "sigma0", "k_c"} <= set(truth)
+    assert record["validation_relative_rms"] is not None and len(record["validation_relative_rms"]) == 6
