@@ -295,8 +295,15 @@ def run_fleet(seeds: list[int], out: Path, *, workers: int = 2, scheduler: str |
     records = []
     try:
         futures = [client.submit(run_robot, s, str(out), quick, key=f"robot-{s}", pure=False, retries=0) for s in seeds]
-        for future in as_completed(futures):
-            records.append(future.result())
+        for future in as_completed(futures, loop=client.loop):
+            seed = int(str(future.key).split("-", 1)[1])
+            if future.status == "finished":
+                records.append(future.result())
+            else:  # the task raised outside run_robot's own handling, or its worker died (KilledWorker)
+                exc = future.exception()
+                records.append({"robot_seed": seed, "rows": [], "wall_s": {},
+                                "error": f"task failed: {type(exc).__name__}: {exc}".splitlines()[0]})
+            future.release()
             records.sort(key=lambda r: r["robot_seed"])
             if on_record is not None:
                 on_record(records)
