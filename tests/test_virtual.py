@@ -498,3 +498,35 @@ def test_measure_skips_when_up_to_date_and_reruns_for_other_effects(tmp_path):
     assert not other.skipped and other.summary["effects"] == {"coulomb": 0.01}
     with pytest.raises(Rx90Error, match="unknown effect"):
         run_measure_seam(robot=RX90B, seam=SEAMS / "line.yaml", out=tmp_path, effects="gremlins")
+
+
+def test_any_robot_by_seed_from_the_config_or_the_command_line(tmp_path):
+    """Issue 29: `virtual.robot_seed` in the config or `--robot-seed` (which wins) picks the robot; the
+    measurement's metadata records the seed, the truth sidecar that robot's truth, and another seed
+    measures another arm."""
+    import yaml
+    from typer.testing import CliRunner
+
+    from rx90.cli import app
+
+    data = yaml.safe_load(RX90B.read_text())
+    data["virtual"] = {"robot_seed": 4242}
+    config = tmp_path / "rx90b.yaml"
+    config.write_text(yaml.safe_dump(data, sort_keys=False))
+    mine = run_measure_seam(robot=config, seam=SEAMS / "line.yaml", out=tmp_path / "config")
+    provenance = read_provenance(mine.measurement_path)
+    assert provenance.extra["robot_seed"] == 4242 and provenance.arguments["robot_seed"] == 4242
+    truth = load_json(mine.truth_path, "truth/1")
+    assert truth["this_robot"]["robot_seed"] == 4242
+    assert truth["parameters_without_effects"] == draw_robot(load_robot_config(config), 4242).truth_parameters()
+    result = CliRunner().invoke(app, ["measure", "seam", "--seam", str(SEAMS / "line.yaml"), "--robot", str(config),
+                                      "--robot-seed", "77", "--out", str(tmp_path / "cli")])
+    assert result.exit_code == 0, result.output
+    other = tmp_path / "cli" / "seam_line.parquet"
+    assert read_provenance(other).extra["robot_seed"] == 77
+    a, _ = load_table(mine.measurement_path, "measurement/1")
+    b, _ = load_table(other, "measurement/1")
+    assert not np.allclose(a["tau2"], b["tau2"], rtol=0.01)
+    bad = CliRunner().invoke(app, ["measure", "seam", "--seam", str(SEAMS / "line.yaml"), "--robot", str(config),
+                                   "--robot-seed", "-3", "--out", str(tmp_path / "bad")])
+    assert bad.exit_code == 2
