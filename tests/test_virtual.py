@@ -376,8 +376,11 @@ def test_stribeck_measurement_fitted_by_fit_friction_follows_the_true_curve(tmp_
 
 def test_excitation_measurement_loads_with_the_identification_reader(tmp_path, rx90b):
     """The measured torque is the true parameters' inverse dynamics plus what the model's form lacks
-    (GMS vs the sliding law, rotor gyroscopics, elastic transmissions, kinematic errors) and noise:
-    within 8 % of the torque rms on joints 1-3, 15 % on the wrist (small torques, friction-dominated)."""
+    (GMS vs the sliding law, rotor gyroscopics, elastic transmissions, kinematic errors, the spring's
+    attachment points off the data sheet's geometry) and noise, once the log's nominal motor constants
+    are undone: within 15 % of the torque rms on joints 1-3, 20 % on the wrist (small torques,
+    friction-dominated). (Issue 29 widened the robot's friction to x0.6-1.8 and its spring's geometry:
+    the demo robot's gap grew from under 8 % to 11-12 % on joints 1 and 2 and 15 % on joint 6.)"""
     result = run_measure_excitation(robot=RX90B, out=tmp_path, repeats=1, seed=5)
     m = load_measurement(result.measurement_path, robot=rx90b)
     assert m.sample_rate_hz == 250.0 and m.period_s == pytest.approx(8.0)
@@ -388,9 +391,15 @@ def test_excitation_measurement_loads_with_the_identification_reader(tmp_path, r
     truth = load_json(result.truth_path, "truth/1")
     robot = rx90b.with_parameters(np.array([truth["parameters"][n] for n in rx90b.parameter_names]))
     predicted = robot.inverse_dynamics(samples.q, samples.qd, samples.qdd)
+    # the log converts currents with the data sheet's motor constants, the motors have their own:
+    # tau_log = T^T K_nominal K_true^-1 T^-T tau (thesis 2.6)
+    T = np.diag(np.asarray(CONFIG.drive.gear_ratio, float))
+    T[5, 4] = CONFIG.drive.n56
+    K = np.asarray(truth["nominal_motor_constant"]) / np.asarray(truth["motor_constant"])
+    predicted = predicted @ (T.T @ np.diag(K) @ np.linalg.inv(T.T)).T
     residual = np.sqrt(np.mean((samples.tau - predicted) ** 2, axis=0))
     scale = np.sqrt(np.mean(samples.tau**2, axis=0))
-    assert np.all(residual[:3] < 0.08 * scale[:3]) and np.all(residual[3:] < 0.15 * scale[3:]), residual / scale
+    assert np.all(residual[:3] < 0.15 * scale[:3]) and np.all(residual[3:] < 0.20 * scale[3:]), residual / scale
 
 
 def test_excitation_runs_a_trajectory_file(tmp_path, rx90b):
