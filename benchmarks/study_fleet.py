@@ -20,8 +20,8 @@ One Dask task per robot (a local cluster of ``--workers`` processes, or ``--sche
 robot's numbers depend on its seed alone, so 1 and 2 workers give the same table. Writes
 ``OUT/fleet.parquet`` (one row per robot and seam), ``OUT/study.json``, ``OUT/study.md``,
 ``OUT/fleet.png`` (the distributions) and, with ``--readme``, the table between
-``<!-- fleet-study:begin -->`` and ``<!-- fleet-study:end -->``. ``--quick``: short records
-(tests, previews; its numbers are not the study's).
+``<!-- fleet-study:begin -->`` and ``<!-- fleet-study:end -->``. ``--records full|short|quick``
+(:data:`PROFILES`; ``--quick``: the test's) sets how long each experiment records.
 
 Run: ``python benchmarks/study_fleet.py --seeds 11,12,13 --workers 2 --out artefacts/fleet_study
 [--readme docs/fleet.md]`` or ``make fleet-study SEEDS=...``.
@@ -47,6 +47,18 @@ CALIBRATION = ("calibration", "calibration_gentle")
 EFFECTS = "elasticity"  # the demo's plant (Makefile PLANT)
 README_BEGIN = "<!-- fleet-study:begin -->"
 README_END = "<!-- fleet-study:end -->"
+#: How long each experiment records. ``full``: the demo's (Makefile); ``short``: the same flow with shorter
+#: records for a machine that cannot give each robot ten CPU-minutes (12 Stribeck velocities in two
+#: series, 4 excitation repeats, 2 validation repeats, the tap and static tests' quick forms, 20 s of each
+#: log for fit-tracking, all four seams); ``quick``: shorter still, the line seam only (the test).
+PROFILES = {
+    "full": {"stribeck": {}, "excitation": 8, "validation": 4, "quick_tests": False, "tracking_s": 40.0,
+             "seams": SEAMS},
+    "short": {"stribeck": {"quick": True, "repeats": 2}, "excitation": 4, "validation": 2, "quick_tests": True,
+              "tracking_s": 20.0, "seams": SEAMS},
+    "quick": {"stribeck": {"quick": True, "repeats": 2}, "excitation": 2, "validation": 1, "quick_tests": True,
+              "tracking_s": 10.0, "seams": SEAMS[:1]},
+}
 #: the issue's targets
 TARGET_RATIO = 2.0
 TARGET_UM = 25.0
@@ -66,7 +78,7 @@ def robot_config(folder: Path, robot_seed: int) -> Path:
     return path
 
 
-def run_robot(robot_seed: int, out: str, quick: bool) -> dict:
+def run_robot(robot_seed: int, out: str, records: str) -> dict:
     """One robot through the demo's flow (module docstring); its rows, per-stage wall times and truth scores."""
     from rx90.artefacts import load_json
     from rx90.pipeline.fit_flexibility import run_fit_flexibility
@@ -91,16 +103,18 @@ def run_robot(robot_seed: int, out: str, quick: bool) -> dict:
         walls[name] = round(time.perf_counter() - start, 1)
         return result
 
-    record: dict = {"robot_seed": int(robot_seed), "quick": bool(quick)}
+    profile = PROFILES[records]
+    quick = profile["quick_tests"]
+    record: dict = {"robot_seed": int(robot_seed), "records": records}
     try:
         stribeck = timed("measure stribeck", run_measure_stribeck, robot=robot, out=meas / "stribeck", effects=EFFECTS,
-                         seed=1, quick=quick)
+                         seed=1, **profile["stribeck"])
         friction = timed("fit-friction", run_fit_friction, data=stribeck.measurement_path, robot=robot,
                          out=folder / "friction", figures=False)
         excitation = timed("measure excitation", run_measure_excitation, robot=robot, out=meas / "excitation",
-                           trajectory=TRAJECTORY, effects=EFFECTS, seed=2, repeats=2 if quick else 8)
+                           trajectory=TRAJECTORY, effects=EFFECTS, seed=2, repeats=profile["excitation"])
         validation = timed("measure validation", run_measure_excitation, robot=robot, out=meas / "validation",
-                           effects=EFFECTS, seed=3, repeats=1 if quick else 4)
+                           effects=EFFECTS, seed=3, repeats=profile["validation"])
         identified = timed("identify", run_identify, robot_path=robot, data=[excitation.measurement_path],
                            friction=friction.friction_path, out=folder / "identify", figures=False)
         validated = timed("validate", run_validate, robot_path=robot, params=identified.params_path,
@@ -114,13 +128,13 @@ def run_robot(robot_seed: int, out: str, quick: bool) -> dict:
         for k, name in enumerate(CALIBRATION):
             logs.append(timed(f"measure {name}", run_measure_seam, robot=robot, seam=seams / f"{name}.yaml",
                               out=meas / "calibration", effects=EFFECTS, seed=8 + k).measurement_path)
-        duration = 10.0 if quick else 40.0
+        duration = profile["tracking_s"]
         tracked = timed("fit-tracking identified", run_fit_tracking, robot_path=robot, params=identified.params_path,
                         data=logs, out=folder / "tracking", flexibility=flexibility.path, duration_s=duration)
         priors = timed("fit-tracking priors", run_fit_tracking, robot_path=robot, params=None, data=logs,
                        out=folder / "tracking_priors", flexible=True, duration_s=duration)
         rows = []
-        for name in (SEAMS[:1] if quick else SEAMS):
+        for name in profile["seams"]:
             seam = seams / f"{name}.yaml"
             measured = timed(f"measure seam {name}", run_measure_seam, robot=robot, seam=seam, out=meas / "seams",
                              effects=EFFECTS, seed=4)
@@ -209,7 +223,8 @@ def markdown(seams: list[dict], truth: dict, records: list[dict], meta: dict) ->
     lines = [f"Fleet of {meta['robots']} virtual robots{partial} (seeds {meta['seeds_text']}, chosen after the code was frozen; "
              f"each drawn around the data sheet as far as real arms are from their CAD model), the demo's whole flow on "
              f"each (`make fleet-study`, {meta['wall_s'] / 60:.1f} min on {meta['workers']} workers"
-             + (", --quick: short records, not the study's numbers" if meta["quick"] else "") + "). Peak |predicted - "
+             + ("" if meta["records"] == "full" else f", --records {meta['records']}: shorter records than the demo's")
+             + "). Peak |predicted - "
              "measured| path error per seam, both models with their closed loop fitted on the same logs:", "",
              "| seam | robots | identified median | identified worst (robot) | priors median | priors worst "
              "| median ratio priors/identified | identified within 25 µm | targets |",
@@ -279,7 +294,7 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def run_fleet(seeds: list[int], out: Path, *, workers: int = 2, scheduler: str | None = None, quick: bool = False,
+def run_fleet(seeds: list[int], out: Path, *, workers: int = 2, scheduler: str | None = None, records: str = "full",
               on_record=None) -> list[dict]:
     """One Dask task per robot; the records in seed order. ``on_record(records so far)`` after each robot
     (the study's files are rewritten with what has finished: a run stopped early leaves its robots' table)."""
@@ -294,7 +309,8 @@ def run_fleet(seeds: list[int], out: Path, *, workers: int = 2, scheduler: str |
         client = Client(cluster, set_as_default=False)
     records = []
     try:
-        futures = [client.submit(run_robot, s, str(out), quick, key=f"robot-{s}", pure=False, retries=0) for s in seeds]
+        futures = [client.submit(run_robot, s, str(out), records, key=f"robot-{s}", pure=False, retries=0)
+                   for s in seeds]
         for future in as_completed(futures, loop=client.loop):
             seed = int(str(future.key).split("-", 1)[1])
             if future.status == "finished":
@@ -338,7 +354,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--out", type=Path, required=True, help="output folder")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--scheduler", default=None, help="a running Dask scheduler (tcp://host:8786) instead of a local cluster")
-    parser.add_argument("--quick", action="store_true", help="short records and the line seam only (tests, previews)")
+    parser.add_argument("--records", choices=sorted(PROFILES), default="full",
+                        help="how long each experiment records (PROFILES: full is the demo's)")
+    parser.add_argument("--quick", action="store_true", help="--records quick: the line seam only (tests, previews)")
     parser.add_argument("--readme", type=Path, default=None, help="quote the table in this page's fleet-study block")
     args = parser.parse_args(argv)
 
@@ -347,13 +365,13 @@ def main(argv=None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     meta = {"robots": len(seeds), "seeds": seeds, "seeds_text": args.seeds, "workers": args.workers,
-            "scheduler": args.scheduler, "quick": bool(args.quick)}
+            "scheduler": args.scheduler, "records": "quick" if args.quick else args.records}
 
     def progress(records):  # what has finished so far (the page's block only at the end)
         write_outputs(records, out, {**meta, "wall_s": round(time.perf_counter() - start, 1), "complete": False})
         print(f"fleet: {len(records)}/{len(seeds)} robots after {(time.perf_counter() - start) / 60:.1f} min", flush=True)
 
-    records = run_fleet(seeds, out, workers=args.workers, scheduler=args.scheduler, quick=args.quick,
+    records = run_fleet(seeds, out, workers=args.workers, scheduler=args.scheduler, records=meta["records"],
                         on_record=progress)
     result = write_outputs(records, out, {**meta, "wall_s": round(time.perf_counter() - start, 1), "complete": True},
                            readme=args.readme)
@@ -364,7 +382,7 @@ def main(argv=None) -> dict:
 def _provenance(meta: dict):
     from rx90.artefacts import Provenance
 
-    return Provenance.new("fleet/1", "benchmarks/study_fleet.py", {"seeds": meta["seeds"], "quick": meta["quick"]},
+    return Provenance.new("fleet/1", "benchmarks/study_fleet.py", {"seeds": meta["seeds"], "records": meta["records"]},
                           inputs=[], configs=[ROBOT], extra={"robot": "rx90b"})
 
 
