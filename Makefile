@@ -255,11 +255,14 @@ diagnosis-study: $(STAMP)
 # demo` (measure, fit-friction, identify, validate, fit-flexibility, fit-tracking of the identified model
 # and of the priors on the same logs, the four seams predicted and measured), one Dask task per robot;
 # the table in docs/virtual_robot.md's fleet-study block. Choose the seeds after the code is frozen, e.g.
-# `make fleet-study SEEDS=$$(date +%j)00:$$(date +%j)12`; about 8 min per robot on one core.
+# `make fleet-study SEEDS=$$(date +%j)00:$$(date +%j)12`; about ten CPU-minutes per robot with the demo's
+# records (RECORDS=short: about a third of that, shorter records).
 SEEDS ?= 1000:1012
 WORKERS ?= 2
+RECORDS ?= full
 fleet-study: $(STAMP)
-	$(PY) benchmarks/study_fleet.py --seeds $(SEEDS) --workers $(WORKERS) --out $(OUT)/fleet_study --readme docs/virtual_robot.md
+	$(PY) benchmarks/study_fleet.py --seeds $(SEEDS) --workers $(WORKERS) --records $(RECORDS) --out $(OUT)/fleet_study \
+	  --readme docs/virtual_robot.md
 
 # What limits the seam prediction (issue 17): the demo's seams predicted by the priors, the identified
 # model, the virtual robot's true parameters in the model's form (the truth read to score only), and

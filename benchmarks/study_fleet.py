@@ -358,10 +358,21 @@ def main(argv=None) -> dict:
                         help="how long each experiment records (PROFILES: full is the demo's)")
     parser.add_argument("--quick", action="store_true", help="--records quick: the line seam only (tests, previews)")
     parser.add_argument("--readme", type=Path, default=None, help="quote the table in this page's fleet-study block")
+    parser.add_argument("--collect", action="store_true",
+                        help="run nothing: the outputs (and the page's block) from the robots OUT/study.json holds")
     args = parser.parse_args(argv)
 
     seeds = parse_seeds(args.seeds)
     out = args.out
+    if args.collect:  # a run stopped early: its finished robots, said so in the block
+        import json
+
+        document = json.loads((out / "study.json").read_text(encoding="utf-8"))
+        records = [r for r in document["robots"] if r["robot_seed"] in seeds]
+        result = write_outputs(records, out, {**document["meta"], "complete": len(records) == len(seeds)},
+                               readme=args.readme)
+        print(result["text"])
+        return result
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     meta = {"robots": len(seeds), "seeds": seeds, "seeds_text": args.seeds, "workers": args.workers,
