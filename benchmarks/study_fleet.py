@@ -169,11 +169,8 @@ def run_robot(robot_seed: int, out: str, records: str) -> dict:
 
 def _validation_rms(summary: dict) -> list[float] | None:
     """Relative rms residual per joint (raw rate) of the identified model on the validation record."""
-    validation = summary.get("validation") or {}
-    for name, entry in validation.items():
-        if name != "priors" and isinstance(entry, dict) and "raw" in entry:
-            return [float(x) for x in entry["raw"]]
-    return None
+    entry = (summary.get("validation") or {}).get("identified") or {}
+    return [float(x) for x in entry["raw"]] if "raw" in entry else None
 
 
 def _table(records: list[dict]):
