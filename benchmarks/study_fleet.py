@@ -304,27 +304,27 @@ def run_fleet(seeds: list[int], out: Path, *, workers: int = 2, scheduler: str |
         cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True, dashboard_address=":0",
                                silence_logs=logging.ERROR)
         client = Client(cluster, set_as_default=False)
-    records = []
+    done: list[dict] = []
     try:
         futures = [client.submit(run_robot, s, str(out), records, key=f"robot-{s}", pure=False, retries=0)
                    for s in seeds]
         for future in as_completed(futures, loop=client.loop):
             seed = int(str(future.key).split("-", 1)[1])
             if future.status == "finished":
-                records.append(future.result())
+                done.append(future.result())
             else:  # the task raised outside run_robot's own handling, or its worker died (KilledWorker)
                 exc = future.exception()
-                records.append({"robot_seed": seed, "rows": [], "wall_s": {},
-                                "error": f"task failed: {type(exc).__name__}: {exc}".splitlines()[0]})
+                done.append({"robot_seed": seed, "rows": [], "wall_s": {},
+                         "error": f"task failed: {type(exc).__name__}: {exc}".splitlines()[0]})
             future.release()
-            records.sort(key=lambda r: r["robot_seed"])
+            done.sort(key=lambda r: r["robot_seed"])
             if on_record is not None:
-                on_record(records)
+                on_record(done)
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
-    return records
+    return done
 
 
 def write_outputs(records: list[dict], out: Path, meta: dict, readme: Path | None = None) -> dict:
