@@ -664,7 +664,7 @@ def run_measure_tap(
     elapsed = time.perf_counter() - start
     table = result.table
     summary = _log_summary("tap", measurement, table, virtual, int(seed), result.simulated_s, elapsed,
-                           taps=len(result.meta["taps"]))
+                           taps=len(result.meta["taps"]), margins=_margins(nominal, table))
     extra = {"robot": nominal.name, **result.meta}
     _write(measurement, table, MEASUREMENT.id, command, arguments, [], [robot], extra, virtual, int(seed), summary)
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
