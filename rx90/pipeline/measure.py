@@ -391,16 +391,21 @@ def run_measure_stribeck(
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
 
 
-def _margins(nominal: Robot, table) -> dict:
+def _margins(nominal: Robot, table, speeds: bool = True) -> dict:
     """How close the run came to the robot's limits (the data sheet's): per joint the peak |tau| of the log
-    over T_max and the peak set-point speed over qd_max, and the joints above 90 % of either."""
+    over T_max and (``speeds``: a moving reference) the peak set-point speed over qd_max, and the joints
+    above 90 % of either."""
     torque = np.abs(table[[f"tau{j}" for j in range(1, 7)]].to_numpy()).max(axis=0) / nominal.max_joint_torque
-    t = table["t"].to_numpy()
-    q_ref = table[[f"qr{j}" for j in range(1, 7)]].to_numpy()
-    speed = np.abs(np.gradient(q_ref, t, axis=0)).max(axis=0) / np.asarray(nominal.config.limits.qd_max, float)
-    close = [j + 1 for j in range(N_JOINTS) if max(torque[j], speed[j]) > 0.9]
-    return {"peak_torque_share": [round(float(x), 3) for x in torque],
-            "peak_speed_share": [round(float(x), 3) for x in speed], "joints_above_90_percent": close}
+    out = {"peak_torque_share": [round(float(x), 3) for x in torque]}
+    share = torque
+    if speeds:
+        t = table["t"].to_numpy()
+        q_ref = table[[f"qr{j}" for j in range(1, 7)]].to_numpy()
+        speed = np.abs(np.gradient(q_ref, t, axis=0)).max(axis=0) / np.asarray(nominal.config.limits.qd_max, float)
+        out["peak_speed_share"] = [round(float(x), 3) for x in speed]
+        share = np.maximum(torque, speed)
+    out["joints_above_90_percent"] = [j + 1 for j in range(N_JOINTS) if share[j] > 0.9]
+    return out
 
 
 def _check_plan_speeds(nominal: Robot, t: np.ndarray, q_ref: np.ndarray, what: str, field: str, speed=None) -> None:
@@ -664,7 +669,7 @@ def run_measure_tap(
     elapsed = time.perf_counter() - start
     table = result.table
     summary = _log_summary("tap", measurement, table, virtual, int(seed), result.simulated_s, elapsed,
-                           taps=len(result.meta["taps"]), margins=_margins(nominal, table))
+                           taps=len(result.meta["taps"]), margins=_margins(nominal, table, speeds=False))
     extra = {"robot": nominal.name, **result.meta}
     _write(measurement, table, MEASUREMENT.id, command, arguments, [], [robot], extra, virtual, int(seed), summary)
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
