@@ -581,3 +581,21 @@ def test_joint_4s_stiff_transmission_matters_for_the_focal_point_and_is_kept(ela
     fitted, dropped = miss((k_fit, d_fit)), miss(without_4)
     assert fitted < 8e-6  # measured 4.0 µm (of a 0.2 mm lateral error)
     assert dropped > 3.0 * fitted  # measured 21 µm
+
+
+@pytest.mark.slow
+def test_a_blow_that_saturates_a_drive_is_struck_again_softer():
+    """Issue 29: a hammer blow under which a drive reaches its current limit is repeated softer; the
+    log's force column and its metadata say the force used, and the last blow left no drive at its limit."""
+    from dataclasses import replace
+
+    from rx90.config import load_robot_config
+    from rx90.virtual.effects import VirtualRobot
+    from rx90.virtual.experiments import run_tap
+
+    settings = replace(TapSettings().quick(), directions=("z",), record_s=0.4, peak_force=500.0)
+    virtual = VirtualRobot(load_robot_config(RX90B), {}, seed=0, accelerometer=True)
+    result = run_tap(virtual, settings, seed=0)
+    tap = result.meta["taps"][0]
+    assert tap["peak_force_N"] < 500.0 and tap["drives_at_current_limit"] == []
+    assert result.table["force"].max() == pytest.approx(tap["peak_force_N"], rel=0.01)

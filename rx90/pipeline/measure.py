@@ -31,7 +31,8 @@ Outputs in ``out``
     An impact test (:func:`rx90.virtual.experiments.run_tap`) at 2 kHz: ``t``, ``q1..6``,
     ``tau1..6``, ``qr1..6`` (the held pose), ``force`` [N] (hammer load cell), ``acc_x..z``
     [m/s²] (head accelerometer, tool axes, referred to the focal point), ``repeat`` (one per
-    tap); metadata ``taps`` [{repeat, pose, direction, direction_world, q_pose_rad}], ``hammer``.
+    tap); metadata ``taps`` [{repeat, pose, direction, direction_world, q_pose_rad, peak_force_N (lowered where a
+    drive reached its current limit), drives_at_current_limit}], ``hammer``.
 ``static_load.parquet`` (measurement/1)
     A static load test (:func:`rx90.virtual.experiments.run_static_load`): one row per held state
     (uniform ``t``, ``sample_rate_hz`` one per state), ``q1..6`` (resolvers), ``tau1..6``, ``qr1..6``,

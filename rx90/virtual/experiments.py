@@ -747,7 +747,9 @@ class TapSettings:
 
     ``peak_force`` [N] and ``pulse_s`` of a half-sine blow (a rubber-tipped 1 kg hammer: about
     4 ms, content to about 250 Hz); ``pre_s`` before and ``record_s`` after the blow; sensor noise
-    [est]: accelerometer 0.01 m/s² rms per sample (a 100 mV/g ICP sensor), load cell 0.3 N rms.
+    [est]: accelerometer 0.01 m/s² rms per sample (a 100 mV/g ICP sensor), load cell 0.3 N rms. A
+    blow under which a drive reaches its current limit is struck again with the force x ``lower_by``,
+    up to ``attempts`` blows (the last one is kept; its taps entry lists the drives still at the limit).
     """
 
     poses: tuple = TAP_POSES
@@ -758,6 +760,8 @@ class TapSettings:
     record_s: float = 2.3
     accelerometer_noise: float = 0.01
     force_noise: float = 0.3
+    attempts: int = 4
+    lower_by: float = 0.6
 
     def quick(self) -> "TapSettings":
         """One pose, two axes, shorter records (tests): the lateral blow (y) rings joints 1 and 4,
@@ -772,10 +776,12 @@ class TapMeasurement:
     simulated_s: float
 
 
-def hammer_blow(settings: TapSettings, t: np.ndarray) -> np.ndarray:
-    """The half-sine force of the blow at times ``t`` [s] from the record's start [N]."""
+def hammer_blow(settings: TapSettings, t: np.ndarray, peak_force: float | None = None) -> np.ndarray:
+    """The half-sine force of the blow at times ``t`` [s] from the record's start [N] (peak
+    ``peak_force``, default the settings')."""
+    peak = settings.peak_force if peak_force is None else float(peak_force)
     u = (t - settings.pre_s) / settings.pulse_s
-    return np.where((u >= 0) & (u <= 1), settings.peak_force * np.sin(np.pi * np.clip(u, 0.0, 1.0)), 0.0)
+    return np.where((u >= 0) & (u <= 1), peak * np.sin(np.pi * np.clip(u, 0.0, 1.0)), 0.0)
 
 
 def _centred_mean(x: np.ndarray, rate_in: float, rate_out: float, n: int) -> np.ndarray:
@@ -808,6 +814,7 @@ def run_tap(virtual: VirtualRobot, settings: TapSettings = TapSettings(), *, see
     duration = float(t_log[-1])
     t_ref = np.arange(int(math.ceil(duration * SETPOINT_RATE_HZ)) + 2) / SETPOINT_RATE_HZ
     tick_rate = virtual.robot.cabinet.velocity_rate_hz
+    i_max = np.asarray(virtual.robot.cabinet.max_current, float)
     frames, taps, index = [], [], 0
     clock = 0.0
     for p, pose in enumerate(settings.poses):
@@ -816,14 +823,22 @@ def run_tap(virtual: VirtualRobot, settings: TapSettings = TapSettings(), *, see
         for name in settings.directions:
             direction = np.asarray(TAP_DIRECTIONS[name])
             t_fine = np.arange(int(round(duration * tick_rate)) + 1) / tick_rate
-            blow = np.outer(hammer_blow(settings, t_fine), direction)
-            run = run_reference(virtual, t_ref=t_ref, q_ref=q_ref, duration=duration, seed=_seed(seed, index),
-                                blow=blow)
-            _check_stop(run, f"tap {index}")
+            # a blow under which a drive reaches its current limit rings a clipped, nonlinear loop: the
+            # engineer strikes again softer (x lower_by, up to ``attempts`` blows) and logs the force used
+            peak = settings.peak_force
+            for attempt in range(settings.attempts):
+                blow = np.outer(hammer_blow(settings, t_fine, peak), direction)
+                run = run_reference(virtual, t_ref=t_ref, q_ref=q_ref, duration=duration, seed=_seed(seed, index),
+                                    blow=blow)
+                _check_stop(run, f"tap {index}")
+                saturated = np.abs(run.plant.command).max(axis=0) >= i_max * (1.0 - 1e-9)
+                if not saturated.any() or attempt == settings.attempts - 1:
+                    break
+                peak *= settings.lower_by
             rng = np.random.default_rng(_seed(seed, 1000 + index))
             acc = _centred_mean(run.plant.accelerometer[:, :3], tick_rate, rate, n)
             acc = acc + rng.standard_normal(acc.shape) * settings.accelerometer_noise
-            force = hammer_blow(settings, t_log) + rng.standard_normal(n) * settings.force_noise
+            force = hammer_blow(settings, t_log, peak) + rng.standard_normal(n) * settings.force_noise
             q = run.q[np.clip(np.arange(n) * int(round(tick_rate / rate)), 0, run.q.shape[0] - 1)]
             tau = _centred_mean(run.tau, tick_rate, rate, n)
             frame = {"t": clock + t_log}
@@ -835,7 +850,8 @@ def run_tap(virtual: VirtualRobot, settings: TapSettings = TapSettings(), *, see
             frame["repeat"] = np.full(n, index, np.int64)
             frames.append(pd.DataFrame(frame))
             taps.append({"repeat": index, "pose": p, "direction": name, "direction_world": direction.tolist(),
-                         "q_pose_rad": pose.tolist()})
+                         "q_pose_rad": pose.tolist(), "peak_force_N": float(peak),
+                         "drives_at_current_limit": [int(j) + 1 for j in np.flatnonzero(saturated)]})
             clock += duration + 1.0 / rate
             index += 1
             if progress is not None:
