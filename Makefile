@@ -14,7 +14,7 @@ STAMP := $(VENV)/.rx90-installed
 OUT := artefacts
 ROBOT := configs/robots/rx90b.yaml
 
-.PHONY: demo test test-fast all venv bench diagnosis-study seam-ceiling compensation real-arm clean
+.PHONY: demo test test-fast all venv bench diagnosis-study fleet-study seam-ceiling compensation real-arm clean
 
 venv: $(STAMP)
 
@@ -253,6 +253,19 @@ STUDY_SEED ?= 20261224
 diagnosis-study: $(STAMP)
 	$(PY) benchmarks/study_diagnosis.py --out $(OUT)/diagnosis_study --seed $(STUDY_SEED) --runs 66 --clean-every 3 \
 	  --workers 2 --readme docs/diagnosis.md
+
+# The demo's claim on a fleet of robots nobody tuned on (issue 29): per robot seed the whole flow of `make
+# demo` (measure, fit-friction, identify, validate, fit-flexibility, fit-tracking of the identified model
+# and of the priors on the same logs, the four seams predicted and measured), one Dask task per robot;
+# the table in docs/virtual_robot.md's fleet-study block. Choose the seeds after the code is frozen, e.g.
+# `make fleet-study SEEDS=$$(date +%j)00:$$(date +%j)12`; about ten CPU-minutes per robot with the demo's
+# records (RECORDS=short: about a third of that, shorter records).
+SEEDS ?= 1000:1012
+WORKERS ?= 2
+RECORDS ?= full
+fleet-study: $(STAMP)
+	$(PY) benchmarks/study_fleet.py --seeds $(SEEDS) --workers $(WORKERS) --records $(RECORDS) --out $(OUT)/fleet_study \
+	  --readme docs/virtual_robot.md
 
 # What limits the seam prediction (issue 17): the demo's seams predicted by the priors, the identified
 # model, the virtual robot's true parameters in the model's form (the truth read to score only), and

@@ -31,8 +31,6 @@ Writes ``OUT/study.json`` and ``OUT/study.md``. Run (after ``make demo``):
 from __future__ import annotations
 
 import argparse
-import contextlib
-import functools
 import json
 import time
 from dataclasses import replace
@@ -86,21 +84,6 @@ def study_seam(seam_file: Path, robot_file: Path, params: Path, flexibilities: d
     return row
 
 
-@contextlib.contextmanager
-def drawn_robot(robot_seed: int):
-    """Within the block the measure stage's virtual robot is robot ``robot_seed`` (the stage's own
-    ``--robot-seed`` is another engineer's: this patches the class the stage builds it with)."""
-    import rx90.pipeline.measure as measure
-    from rx90.virtual.effects import VirtualRobot
-
-    original = measure.VirtualRobot
-    measure.VirtualRobot = functools.partial(VirtualRobot, robot_seed=int(robot_seed))
-    try:
-        yield
-    finally:
-        measure.VirtualRobot = original
-
-
 def refit_flexibility(robot_seed: int, robot_file: Path, identified: Path, out: Path) -> Path:
     """The demo's flexibility flow on robot ``robot_seed``: impact test and static load test (the Makefile's
     seeds 6, 7 and effects), fitted with the demo robot's identified rigid-body model (``identified``)."""
@@ -108,10 +91,10 @@ def refit_flexibility(robot_seed: int, robot_file: Path, identified: Path, out: 
     from rx90.pipeline.measure import run_measure_static_load, run_measure_tap
 
     folder = out / f"robot_{robot_seed}"
-    with drawn_robot(robot_seed):
-        tap = run_measure_tap(robot=robot_file, out=folder / "tap", effects="elasticity", seed=6).measurement_path
-        static = run_measure_static_load(robot=robot_file, out=folder / "static", effects="elasticity",
-                                         seed=7).measurement_path
+    tap = run_measure_tap(robot=robot_file, out=folder / "tap", effects="elasticity", seed=6,
+                          robot_seed=int(robot_seed)).measurement_path
+    static = run_measure_static_load(robot=robot_file, out=folder / "static", effects="elasticity", seed=7,
+                                     robot_seed=int(robot_seed)).measurement_path
     fit = run_fit_flexibility(data=tap, robot_path=robot_file, out=folder / "flexibility", params=identified,
                               static=static)
     return fit.path

@@ -40,8 +40,6 @@ Run: ``PYTHONPATH=. .venv/bin/python benchmarks/study_diagnosis.py --out artefac
 from __future__ import annotations
 
 import argparse
-import functools
-import inspect
 import multiprocessing
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -103,17 +101,8 @@ def _measure(out: Path, effect: str, seed: int, robot: int):
     import rx90.pipeline.measure as measure
 
     effects = None if effect == NONE else {effect: None}
-    kwargs = dict(robot=ROBOT, out=out, effects=effects, seed=seed, repeats=REPEATS, force=True)
-    if "robot_seed" in inspect.signature(measure.run_measure_excitation).parameters:
-        return measure.run_measure_excitation(**kwargs, robot_seed=robot)
-    # until ``run_measure_excitation(robot_seed=...)`` (issue 29 item 1) is on this branch: the stage's
-    # virtual robot with the robot seed given (rx90.virtual.effects.VirtualRobot takes it)
-    from unittest import mock
-
-    from rx90.virtual.effects import VirtualRobot
-
-    with mock.patch.object(measure, "VirtualRobot", functools.partial(VirtualRobot, robot_seed=robot)):
-        return measure.run_measure_excitation(**kwargs)
+    return measure.run_measure_excitation(robot=ROBOT, out=out, effects=effects, seed=seed, repeats=REPEATS, force=True,
+                                          robot_seed=robot)
 
 
 def _run(args) -> dict:

@@ -312,6 +312,7 @@ class StribeckMeasurement:
     groups: list[PlateauGroup]
     settings: StribeckSettings
     simulated_s: float
+    ended: dict = field(default_factory=dict)  # group -> fastest plateau reached and why the series ended there
 
 
 def run_stribeck(virtual: VirtualRobot, *, centre: np.ndarray, groups: list[PlateauGroup],
@@ -330,16 +331,33 @@ def run_stribeck(virtual: VirtualRobot, *, centre: np.ndarray, groups: list[Plat
     counter = [0]
     simulated = _warmup(virtual, centre, settings, seed, counter)
     rows = []
+    i_max = np.asarray(virtual.robot.cabinet.max_current, float)
+    # the fastest plateau each group reached: a plateau at which a drive reaches its current limit or the
+    # cabinet stops on its following error (this arm's friction or inertia above the data sheet's) ends
+    # the group's series there, in every repeat, as an engineer would stop before the drive's limit
+    reached = {g.name: math.inf for g in groups}
+    stopped: dict[str, str] = {}
     for repeat in range(settings.repeats):
         for group in groups:
             velocities = np.geomspace(settings.v_min, group.velocity_cap, settings.velocities)
             for v in velocities:
+                if v > reached[group.name] * (1.0 + 1e-9):
+                    break
                 plateau = _plateau(group, float(v), settings)
                 t, q, qd, windows = _plateau_reference(group, plateau, settings)
                 run = run_reference(virtual, t_ref=t, q_ref=q, qd_ref=qd, seed=_seed(seed, counter[0]))
                 counter[0] += 1
                 simulated += float(t[-1])
-                _check_stop(run, f"the {group.name} plateau at {v:.4g} rad/s")
+                saturated = np.flatnonzero(np.abs(run.plant.command).max(axis=0) >= i_max * (1.0 - 1e-9))
+                if run.emergency_stop is not None or saturated.size:
+                    if v == velocities[0]:
+                        _check_stop(run, f"the {group.name} plateau at {v:.4g} rad/s")
+                        raise Rx90Error(f"the {group.name} plateau at {v:.4g} rad/s: drive {int(saturated[0]) + 1} "
+                                        "reached its current limit at the slowest plateau", field="v_min")
+                    stopped[group.name] = (f"drive {int(saturated[0]) + 1} at its current limit" if saturated.size
+                                           else f"following-error stop of joint {run.emergency_stop['joint']}")
+                    reached[group.name] = float(velocities[np.flatnonzero(velocities < v)[-1]])
+                    break
                 log = log_samples(run)
                 inside = [(log["t"] >= w0 - 1e-9) & (log["t"] <= w1 + 1e-9) for w0, w1 in windows]
                 for j in group.joints:
@@ -361,7 +379,8 @@ def run_stribeck(virtual: VirtualRobot, *, centre: np.ndarray, groups: list[Plat
     table = pd.DataFrame(rows, columns=["joint", "qd", "tau", "qd5", "qd6", "repeat", "tau_std", "temperature"])
     table["joint"] = table["joint"].astype(np.int64)
     table["repeat"] = table["repeat"].astype(np.int64)
-    return StribeckMeasurement(table, centre, groups, settings, simulated)
+    return StribeckMeasurement(table, centre, groups, settings, simulated,
+                               ended={name: {"fastest_rad_s": reached[name], "why": why} for name, why in stopped.items()})
 
 
 # --------------------------------------------------------------------------------------------
@@ -734,7 +753,9 @@ class TapSettings:
 
     ``peak_force`` [N] and ``pulse_s`` of a half-sine blow (a rubber-tipped 1 kg hammer: about
     4 ms, content to about 250 Hz); ``pre_s`` before and ``record_s`` after the blow; sensor noise
-    [est]: accelerometer 0.01 m/s² rms per sample (a 100 mV/g ICP sensor), load cell 0.3 N rms.
+    [est]: accelerometer 0.01 m/s² rms per sample (a 100 mV/g ICP sensor), load cell 0.3 N rms. A
+    blow under which a drive reaches its current limit is struck again with the force x ``lower_by``,
+    up to ``attempts`` blows (the last one is kept; its taps entry lists the drives still at the limit).
     """
 
     poses: tuple = TAP_POSES
@@ -745,6 +766,8 @@ class TapSettings:
     record_s: float = 2.3
     accelerometer_noise: float = 0.01
     force_noise: float = 0.3
+    attempts: int = 4
+    lower_by: float = 0.6
 
     def quick(self) -> "TapSettings":
         """One pose, two axes, shorter records (tests): the lateral blow (y) rings joints 1 and 4,
@@ -759,10 +782,12 @@ class TapMeasurement:
     simulated_s: float
 
 
-def hammer_blow(settings: TapSettings, t: np.ndarray) -> np.ndarray:
-    """The half-sine force of the blow at times ``t`` [s] from the record's start [N]."""
+def hammer_blow(settings: TapSettings, t: np.ndarray, peak_force: float | None = None) -> np.ndarray:
+    """The half-sine force of the blow at times ``t`` [s] from the record's start [N] (peak
+    ``peak_force``, default the settings')."""
+    peak = settings.peak_force if peak_force is None else float(peak_force)
     u = (t - settings.pre_s) / settings.pulse_s
-    return np.where((u >= 0) & (u <= 1), settings.peak_force * np.sin(np.pi * np.clip(u, 0.0, 1.0)), 0.0)
+    return np.where((u >= 0) & (u <= 1), peak * np.sin(np.pi * np.clip(u, 0.0, 1.0)), 0.0)
 
 
 def _centred_mean(x: np.ndarray, rate_in: float, rate_out: float, n: int) -> np.ndarray:
@@ -795,6 +820,7 @@ def run_tap(virtual: VirtualRobot, settings: TapSettings = TapSettings(), *, see
     duration = float(t_log[-1])
     t_ref = np.arange(int(math.ceil(duration * SETPOINT_RATE_HZ)) + 2) / SETPOINT_RATE_HZ
     tick_rate = virtual.robot.cabinet.velocity_rate_hz
+    i_max = np.asarray(virtual.robot.cabinet.max_current, float)
     frames, taps, index = [], [], 0
     clock = 0.0
     for p, pose in enumerate(settings.poses):
@@ -803,14 +829,22 @@ def run_tap(virtual: VirtualRobot, settings: TapSettings = TapSettings(), *, see
         for name in settings.directions:
             direction = np.asarray(TAP_DIRECTIONS[name])
             t_fine = np.arange(int(round(duration * tick_rate)) + 1) / tick_rate
-            blow = np.outer(hammer_blow(settings, t_fine), direction)
-            run = run_reference(virtual, t_ref=t_ref, q_ref=q_ref, duration=duration, seed=_seed(seed, index),
-                                blow=blow)
-            _check_stop(run, f"tap {index}")
+            # a blow under which a drive reaches its current limit rings a clipped, nonlinear loop: the
+            # engineer strikes again softer (x lower_by, up to ``attempts`` blows) and logs the force used
+            peak = settings.peak_force
+            for attempt in range(settings.attempts):
+                blow = np.outer(hammer_blow(settings, t_fine, peak), direction)
+                run = run_reference(virtual, t_ref=t_ref, q_ref=q_ref, duration=duration, seed=_seed(seed, index),
+                                    blow=blow)
+                _check_stop(run, f"tap {index}")
+                saturated = np.abs(run.plant.command).max(axis=0) >= i_max * (1.0 - 1e-9)
+                if not saturated.any() or attempt == settings.attempts - 1:
+                    break
+                peak *= settings.lower_by
             rng = np.random.default_rng(_seed(seed, 1000 + index))
             acc = _centred_mean(run.plant.accelerometer[:, :3], tick_rate, rate, n)
             acc = acc + rng.standard_normal(acc.shape) * settings.accelerometer_noise
-            force = hammer_blow(settings, t_log) + rng.standard_normal(n) * settings.force_noise
+            force = hammer_blow(settings, t_log, peak) + rng.standard_normal(n) * settings.force_noise
             q = run.q[np.clip(np.arange(n) * int(round(tick_rate / rate)), 0, run.q.shape[0] - 1)]
             tau = _centred_mean(run.tau, tick_rate, rate, n)
             frame = {"t": clock + t_log}
@@ -822,7 +856,8 @@ def run_tap(virtual: VirtualRobot, settings: TapSettings = TapSettings(), *, see
             frame["repeat"] = np.full(n, index, np.int64)
             frames.append(pd.DataFrame(frame))
             taps.append({"repeat": index, "pose": p, "direction": name, "direction_world": direction.tolist(),
-                         "q_pose_rad": pose.tolist()})
+                         "q_pose_rad": pose.tolist(), "peak_force_N": float(peak),
+                         "drives_at_current_limit": [int(j) + 1 for j in np.flatnonzero(saturated)]})
             clock += duration + 1.0 / rate
             index += 1
             if progress is not None:
@@ -873,7 +908,9 @@ class StaticLoadSettings:
     ``settle_s``, then ``average_s`` over which resolvers, currents, load cell and tracker are
     averaged. Sensor noise of the averaged readings [est]: tracker ``tracker_noise_m`` rms per
     coordinate and reflector (a laser tracker's static point at 2-3 m), load cell
-    ``force_noise_N``/``moment_noise_Nm`` rms.
+    ``force_noise_N``/``moment_noise_Nm`` rms. A pose at which a drive still reaches its current limit
+    (this arm heavier or its motors weaker than the data sheet's) is run again with its loads x
+    ``lower_by``, up to ``attempts`` runs (also one the cabinet stopped on its following error).
     """
 
     poses: tuple = STATIC_POSES
@@ -881,6 +918,8 @@ class StaticLoadSettings:
     force_N: float = 150.0
     moment_Nm: float = 30.0
     current_fraction: float = 0.8
+    attempts: int = 4
+    lower_by: float = 0.7
     ramp_s: float = 0.1
     settle_s: float = 0.3
     average_s: float = 0.1
@@ -905,6 +944,9 @@ class StaticLoadSettings:
             raise Rx90Error("need ramp_s, average_s > 0 and settle_s >= 0", field="ramp_s")
         if not 0 < self.current_fraction < 1:
             raise Rx90Error(f"current_fraction must be in (0, 1), got {self.current_fraction:g}", field="current_fraction")
+        if self.attempts < 1 or not 0 < self.lower_by < 1:
+            raise Rx90Error(f"need attempts >= 1 and lower_by in (0, 1), got {self.attempts}, {self.lower_by:g}",
+                            field="attempts")
         for pose in self.poses:
             if np.shape(pose) != (N_JOINTS,):
                 raise Rx90Error("each static-load pose needs 6 joint angles", field="poses")
@@ -949,7 +991,9 @@ def run_static_load(virtual: VirtualRobot, plan: StaticLoadPlan, settings: Stati
     true link angles averaged over the window plus noise), ``pose``, ``axis`` (index into
     ``meta['axes']``, -1 unloaded), ``sign`` (+1, -1, 0), ``reference_row`` (the row of the unloaded
     state a loaded one is measured against: the one before it; -1 for unloaded and conditioning
-    rows). A drive at its current limit or an emergency stop raises :class:`Rx90Error`.
+    rows). A drive at its current limit or a following-error stop lowers that pose's loads
+    (``settings.lower_by``) and runs it again (meta ``load_scale`` per pose); still so after
+    ``settings.attempts`` runs raises :class:`Rx90Error`.
     """
     settings = settings.check()
     poses = np.asarray(plan.poses, float)
@@ -964,25 +1008,37 @@ def run_static_load(virtual: VirtualRobot, plan: StaticLoadPlan, settings: Stati
     reflectors = np.asarray(settings.reflectors, float)
     i_max = np.asarray(virtual.robot.cabinet.max_current, float)
     rows, clock = [], 0.0
+    wrenches = wrenches.copy()
+    load_scale = np.ones(poses.shape[0])
     for p, pose in enumerate(poses):
         states = [(a, s) for a in range(len(plan.axes)) for s in STATIC_CYCLE]
-        targets = np.array([s * wrenches[p, a] for a, s in states])
-        n_ticks = len(states) * state_ticks
-        duration = n_ticks / tick_rate
-        load = np.empty((n_ticks, 6))
-        previous = np.zeros(6)
-        ramp = _raised_cosine(np.arange(state_ticks) / ramp_ticks)
-        for k, target in enumerate(targets):
-            load[k * state_ticks:(k + 1) * state_ticks] = previous + np.outer(ramp, target - previous)
-            previous = target
-        t_ref = np.arange(int(math.ceil(duration * SETPOINT_RATE_HZ)) + 2) / SETPOINT_RATE_HZ
-        q_ref = np.broadcast_to(pose, (t_ref.size, N_JOINTS)).copy()
-        run = run_reference(virtual, t_ref=t_ref, q_ref=q_ref, duration=duration, seed=_seed(seed, p), blow=load)
-        _check_stop(run, f"static load, pose {p}")
-        saturated = np.flatnonzero(np.abs(run.plant.command).max(axis=0) >= i_max * (1.0 - 1e-9))
-        if saturated.size:
-            raise Rx90Error(f"static load, pose {p}: drive {int(saturated[0]) + 1} reached its current limit; "
-                            "lower the loads", field="force_N")
+        # as at the real arm: a drive that reaches its current limit under the planned loads (this robot
+        # is heavier or its motors weaker than the data sheet's) -> lower this pose's loads and run it again
+        for attempt in range(settings.attempts):
+            targets = np.array([s * wrenches[p, a] for a, s in states])
+            n_ticks = len(states) * state_ticks
+            duration = n_ticks / tick_rate
+            load = np.empty((n_ticks, 6))
+            previous = np.zeros(6)
+            ramp = _raised_cosine(np.arange(state_ticks) / ramp_ticks)
+            for k, target in enumerate(targets):
+                load[k * state_ticks:(k + 1) * state_ticks] = previous + np.outer(ramp, target - previous)
+                previous = target
+            t_ref = np.arange(int(math.ceil(duration * SETPOINT_RATE_HZ)) + 2) / SETPOINT_RATE_HZ
+            q_ref = np.broadcast_to(pose, (t_ref.size, N_JOINTS)).copy()
+            run = run_reference(virtual, t_ref=t_ref, q_ref=q_ref, duration=duration, seed=_seed(seed, p), blow=load)
+            saturated = np.flatnonzero(np.abs(run.plant.command).max(axis=0) >= i_max * (1.0 - 1e-9))
+            if run.emergency_stop is None and not saturated.size:
+                break
+            why = (f"drive {int(saturated[0]) + 1} reached its current limit" if saturated.size else
+                   f"the following error of joint {run.emergency_stop['joint']} stopped the cabinet")
+            if attempt == settings.attempts - 1:
+                raise Rx90Error(f"static load, pose {p}: {why} with the loads lowered to {load_scale[p]:.0%} of the "
+                                "plan; lower the loads", field="force_N")
+            wrenches[p] *= settings.lower_by
+            load_scale[p] *= settings.lower_by
+            if progress is not None:
+                progress(f"static load, pose {p + 1}: {why}, loads lowered to {load_scale[p]:.0%} of the plan")
         rng = np.random.default_rng(_seed(seed, 1000 + p))
         first = len(rows)
         for k, (a, s) in enumerate(states):
@@ -1017,6 +1073,7 @@ def run_static_load(virtual: VirtualRobot, plan: StaticLoadPlan, settings: Stati
         "poses_rad": poses.tolist(),
         "axes": list(plan.axes),
         "wrenches": wrenches.tolist(),
+        "load_scale": load_scale.tolist(),
         "cycle": list(STATIC_CYCLE),
         "timing_s": {"ramp": settings.ramp_s, "settle": settings.settle_s, "average": settings.average_s},
         "reflectors_tool_m": reflectors.tolist(),
