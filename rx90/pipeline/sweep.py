@@ -260,8 +260,10 @@ class DaskExecutor:
             # dashboard on a free port: several sweeps on one machine must not contend for :8787
             # the workers ignore SIGINT: Ctrl-C in a terminal reaches the whole process group, and this process
             # alone stops the sweep (closing the cluster), without a traceback from every worker
+            # the local workers' own log stays quiet: a task's failure reaches the client as its row's reason,
+            # and a worker whose heartbeat meets the scheduler closing (Ctrl-C, under load) logs a traceback
             self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                                        silence_logs=logging.ERROR, preload=[_IGNORE_SIGINT])
+                                        silence_logs=logging.CRITICAL, preload=[_IGNORE_SIGINT])
             self.client = Client(self.cluster, set_as_default=False)
             self.description = f"local Dask cluster, {n} worker process{'es' if n > 1 else ''} x 1 thread"
         try:
