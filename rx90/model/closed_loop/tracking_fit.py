@@ -252,6 +252,10 @@ class PreslidingFit:
         }
 
 
+#: Integrator substeps per 4 kHz tick of the re-run that confirms a trip (see :func:`_closed_loop_mismatch`).
+FINE_SUBSTEPS = 4
+
+
 def _closed_loop_mismatch(robot: Robot, records: Sequence[TrackingRecord], masks, flexibility) -> np.ndarray:
     """(R, joints): per log and joint, the rms of q_measured - q_simulated over the samples of its mask [rad];
     infinite on a log where the model's closed loop trips its following-error limit."""
@@ -261,6 +265,12 @@ def _closed_loop_mismatch(robot: Robot, records: Sequence[TrackingRecord], masks
     out = []
     for record, mask in zip(records, masks):
         result = simulate(robot=robot, q_ref=record.q_ref, t_ref=record.t, qd_ref=record.qd_ref, seed=0, **elastic)
+        if result.emergency_stop is not None:
+            # A trip the 4x finer step does not reproduce is the integrator's at the edge of its 4 kHz step, not
+            # the model's (robot 101 of the fleet: the identified model tripped at 2.524 s of its calibration log,
+            # on a wrist move from -0.04 to -1.46 rad/s in 28 ms, and followed it with 4 substeps).
+            result = simulate(robot=robot, q_ref=record.q_ref, t_ref=record.t, qd_ref=record.qd_ref, seed=0,
+                              substeps=FINE_SUBSTEPS, **elastic)
         if result.emergency_stop is not None:  # the robot that made the log did not trip: this model is wrong
             out.append(np.full(record.q_ref.shape[1], np.inf))
             continue
