@@ -20,12 +20,17 @@ identification flow per robot is the demo's 8 minutes). On other robot seeds eit
 model is applied (those rows say how a model of one robot compensates another), or, with
 ``--identified`` (the demo's ``identify/params.parquet``), the elastic joints are refitted on each
 robot by the demo's flexibility flow (impact test and static load test on that robot,
-``rx90 fit-flexibility --static``; :func:`refit_flexibility`) and the rest kept. No physics here:
+``rx90 fit-flexibility --static``; :func:`refit_flexibility`) and the rest kept. With ``--fleet DIR`` (the
+output of benchmarks/study_fleet.py) every robot that finished the fleet's flow is compensated with
+its own model: identified on it, its closed loop fitted on its calibration logs, its elastic joints
+fitted on its tap and static tests (:func:`fleet_models`): the planner's situation on a robot nobody
+tuned on. No physics here:
 the stage functions and the virtual robot's API.
 
 Writes ``OUT/study.json`` and ``OUT/study.md``. Run (after ``make demo``):
 ``PYTHONPATH=. .venv/bin/python benchmarks/study_compensation.py --params artefacts/tracking/params.parquet
---flexibility artefacts/flexibility/flexibility.json --out artefacts/compensation [--robot-seeds 9017,11,12]``.
+--flexibility artefacts/flexibility/flexibility.json --out artefacts/compensation [--robot-seeds 9017,11,12]``
+or ``... --fleet artefacts/fleet_study --out artefacts/compensation_fleet``.
 """
 
 from __future__ import annotations
@@ -42,9 +47,9 @@ TARGET_RATIO = 3.0
 TARGET_MM = 0.1
 
 
-def study_seam(seam_file: Path, robot_file: Path, params: Path, flexibilities: dict, iterations: int) -> dict:
-    """One seam: per robot seed, compensated for the model (``params`` with that robot's entry of
-    ``flexibilities``) and every step's program welded on that robot."""
+def study_seam(seam_file: Path, robot_file: Path, models: dict, iterations: int) -> dict:
+    """One seam: per robot seed, compensated for that robot's entry of ``models`` (``(params, flexibility)``)
+    and every step's program welded on that robot."""
     from rx90.config import load_seam_config
     from rx90.errors import Rx90Error
     from rx90.model.seam.compensate import compensate_seam
@@ -55,13 +60,13 @@ def study_seam(seam_file: Path, robot_file: Path, params: Path, flexibilities: d
     from rx90.virtual.experiments import run_seam
 
     seam = load_seam_config(seam_file)
-    model = robot_from_params(robot_file, params)
-    effects = load_appended_effects(params, model)
     nominal = load_robot(robot_file)
     plan = seam_plan(nominal, seam)
     row = {"seam": seam.name, "speed_mm_s": seam.speed * 1e3, "refused": {}, "predicted": {}, "measured": {},
            "best": {}, "lowest_mode_hz": {}, "cutoff_hz": {}}
-    for robot_seed, flexibility in flexibilities.items():
+    for robot_seed, (params, flexibility) in models.items():
+        model = robot_from_params(robot_file, params)
+        effects = load_appended_effects(params, model)
         k, d, _ = load_flexibility(flexibility)
         try:
             compensated = compensate_seam(model, seam, flexibility=(k, d), effects=effects, iterations=iterations)
@@ -129,10 +134,27 @@ def tables(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def fleet_models(folder: Path) -> dict:
+    """``{seed: (params, flexibility)}`` of a fleet study's output (benchmarks/study_fleet.py): every robot that
+    finished its identification, closed-loop fit and flexibility fit, with its OWN model
+    (``robotN/tracking/params.parquet``, ``robotN/flexibility/flexibility.json``)."""
+    models = {}
+    for robot in sorted(folder.glob("robot*")):
+        params, flexibility = robot / "tracking" / "params.parquet", robot / "flexibility" / "flexibility.json"
+        if robot.name[5:].isdigit() and params.is_file() and flexibility.is_file():
+            models[robot.name[5:]] = (params, flexibility)
+    if not models:
+        raise SystemExit(f"{folder}: no robotN folder with tracking/params.parquet and flexibility/flexibility.json")
+    return models
+
+
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--params", type=Path, required=True)
-    parser.add_argument("--flexibility", type=Path, required=True)
+    parser.add_argument("--params", type=Path, default=None)
+    parser.add_argument("--flexibility", type=Path, default=None)
+    parser.add_argument("--fleet", type=Path, default=None,
+                        help="a fleet study's output folder: every finished robot compensated with its own identified, "
+                             "fitted model (instead of --params/--flexibility/--robot-seeds)")
     parser.add_argument("--robot", type=Path, default=Path("configs/robots/rx90b.yaml"))
     parser.add_argument("--seams", default=",".join(SEAMS))
     parser.add_argument("--robot-seeds", default="9017", help="virtual robots to weld on (9017: the demo's)")
@@ -142,26 +164,30 @@ def main(argv=None) -> dict:
                              "robot seed but the demo's with it; without, every robot gets --flexibility")
     parser.add_argument("--out", type=Path, default=Path("artefacts/compensation"))
     args = parser.parse_args(argv)
-    seeds = [int(s) for s in args.robot_seeds.split(",")]
     from rx90.virtual.robot import ROBOT_SEED
 
-    flexibilities = {}
-    for seed in seeds:
-        if args.identified is not None and seed != ROBOT_SEED:
-            start = time.perf_counter()
-            flexibilities[str(seed)] = refit_flexibility(seed, args.robot, args.identified, args.out)
-            print(f"robot {seed}: flexibility refitted in {time.perf_counter() - start:.0f} s", flush=True)
-        else:
-            flexibilities[str(seed)] = args.flexibility
+    if args.fleet is not None:
+        models = fleet_models(args.fleet)
+        seeds = [int(s) for s in models]
+    else:
+        if args.params is None or args.flexibility is None:
+            parser.error("give --fleet DIR, or --params and --flexibility")
+        seeds = [int(s) for s in args.robot_seeds.split(",")]
+        models = {}
+        for seed in seeds:
+            if args.identified is not None and seed != ROBOT_SEED:
+                start = time.perf_counter()
+                models[str(seed)] = (args.params, refit_flexibility(seed, args.robot, args.identified, args.out))
+                print(f"robot {seed}: flexibility refitted in {time.perf_counter() - start:.0f} s", flush=True)
+            else:
+                models[str(seed)] = (args.params, args.flexibility)
     rows = []
     for name in args.seams.split(","):
         start = time.perf_counter()
-        rows.append(study_seam(Path("configs/seams") / f"{name}.yaml", args.robot, args.params, flexibilities,
-                               args.iterations))
+        rows.append(study_seam(Path("configs/seams") / f"{name}.yaml", args.robot, models, args.iterations))
         print(f"{name}: {time.perf_counter() - start:.0f} s", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
-    study = {"params": str(args.params), "flexibility": {k: str(v) for k, v in flexibilities.items()}, "robot_seeds": seeds,
-             "rows": rows}
+    study = {"models": {k: [str(p), str(f)] for k, (p, f) in models.items()}, "robot_seeds": seeds, "rows": rows}
     (args.out / "study.json").write_text(json.dumps(study, indent=1))
     (args.out / "study.md").write_text(tables(rows))
     print(tables(rows))
