@@ -51,10 +51,6 @@ def test_the_seam_summary_scores_medians_worst_robots_and_targets():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="issue 29, open: on robot 101 (and 23883 of the fleet) the identified model with its identified "
-                          "elastic joints trips its own following-error limit on the calibration seam in fit-tracking "
-                          "(rigid or with the priors it does not); cause not found yet. Not strict: whether a marginal "
-                          "trip happens can differ with another CPU's rounding", strict=False)
 def test_the_whole_flow_on_one_robot_quick(tmp_path):
     """--quick on one robot: every stage of the demo's flow runs, the table, figure, study.json and the
     page's block are written, and the scores are the simulate stage's comparisons."""
