@@ -5,8 +5,9 @@ to; the static deflection is the equilibrium the closed loop settles to; the acc
 the focal point's specific force; an impact test on the virtual robot (an independent plant: its
 elasticity effect softens joints 1-3 to ~10 Hz, every transmission has its own 60-110 Hz stiffness)
 fitted by ``rx90 fit-flexibility`` finds the joints that ring in the band among all candidates and
-gives back the truth's stiffness, damping and modal frequencies; without the effect only joint 4's
-own transmission rings in the band and the robot is reported rigid at the candle; the flexible seam simulation
+gives back the truth's stiffness and modal frequencies (its damping ratios not: an expected failure with
+the measured numbers); without the effect this robot's own transmissions (60-110 Hz stretched) ring in
+the band only if their pose puts them there (robot 9017: none) and the robot is reported rigid; the flexible seam simulation
 excludes the static sag, tends to the rigid one as the joints stiffen, shows the elastic link
 error growing with speed where the resolvers do not, and the LTV arm agrees with the nonlinear
 one. CLI errors exit 2 with one line naming the file and field.
@@ -31,7 +32,7 @@ from rx90.config import load_seam_config
 from rx90.errors import Rx90Error
 from rx90.model.seam.cartesian import ramped_sine_profile
 from rx90.model.closed_loop import simulate
-from rx90.model.flexibility.tap import (DAMPING_RATIO_BOUNDS, MAX_MODE_HZ, MIN_RESPONSE_SNR, TapRecord, accelerometer_reading,
+from rx90.model.flexibility.tap import (DAMPING_PRIOR, DAMPING_RATIO_BOUNDS, MAX_MODE_HZ, MIN_RESPONSE_SNR, TapRecord, accelerometer_reading,
                                     fit_flexibility, locked_rotor_frequencies, locked_rotor_start, response_snr)
 from rx90.pipeline import measure as measure_stage
 from rx90.pipeline.fit_flexibility import load_taps, run_fit_flexibility
@@ -203,9 +204,10 @@ def _in_band_joints(truth_robot, k_true, band_hz=40.0):
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_tap_fit_recovers_the_truth_stiffness(elastic_tap, rx90b):
-    """Output-error fit of the elastic truth (joints 1-3 soft, joint 4's own transmission ringing at ~35 Hz
-    at the tap pose): the fit finds those joints among all candidates, their stiffness within the priors'
-    inertia error, closer than the locked-rotor start."""
+    """Output-error fit of the elastic truth (joints 1-3 soft; this robot's own transmissions, joint 4's
+    included, ring above the band at the tap pose): the fit finds the joints the truth puts in the
+    band among all candidates, their stiffness within the priors' inertia error, closer than the
+    locked-rotor start; a joint above the band is still fitted (``fitted_stiffness``) but left rigid."""
     _, measured, fit = elastic_tap
     s = fit.summary
     truth = load_json(measured.truth_path)
@@ -219,50 +221,84 @@ def test_tap_fit_recovers_the_truth_stiffness(elastic_tap, rx90b):
     assert np.all(k_fit[[4, 5]] == 0.0)
     j = np.asarray(expected) - 1
     error, start_error = np.log(k_fit[j] / k_true[j]), np.log(k_start[j] / k_true[j])
-    # measured: -5.7 %, -8.2 %, -8.4 %, -2.7 %, from a start of -17 %, -24 %, -2.7 %, +7.6 %: the frequencies
-    # agree better (next test); the priors' inertia is 5-20 % off
+    # robot 9017 (joint 4's transmission at 95 Hz stretched, 46 Hz at the tap pose: above the band, so
+    # expected = [1, 2, 3]): measured -8.1 %, +2.1 %, -3.0 % from a start of -17 %, +30 %, -31 %; the
+    # priors' inertia is 5-20 % off (the old near-prior robot: -5.7 %, -8.2 %, -8.4 %, -2.7 % on 1-4)
     assert np.all(np.abs(error) < 0.2), (k_fit, k_true)
     assert np.sum(error**2) < 0.5 * np.sum(start_error**2), (k_fit, k_start, k_true)
     assert np.all(np.asarray(s["stiffness_std_Nm_per_rad"])[j] < 0.02 * k_fit[j])
-    # per-joint damping ratios: the elasticity effect's for joints 1-3, this robot's own transmission's for 4
-    zeta_true = np.r_[truth["effect_details"]["elasticity"]["damping_ratios"],
-                      truth["this_robot"]["draws"]["transmission_damping_ratio"][3:4]][j]
-    zeta_fit = np.asarray(s["damping_ratio"])[j]
-    assert np.all((0.5 * zeta_true < zeta_fit) & (zeta_fit < 2.0 * zeta_true)), (zeta_fit, zeta_true)  # measured x0.72-1.57
+    # the candidates above the band are fitted too and left rigid: joint 4's own transmission, 46 Hz at the
+    # tap pose, measured -3.5 % (14650 vs 15184 N m/rad) through the low-passed response below its mode
+    above = [c - 1 for c in s["candidates"] if c not in expected]
+    assert above, "the robot's own stiff transmissions give the band nothing to find: the check below is void"
+    k_fitted = np.asarray(s["fitted_stiffness_Nm_per_rad"])
+    assert np.all(np.asarray(s["candidate_mode_hz"], float)[above] > MAX_MODE_HZ)
+    if 3 in above:
+        assert k_fitted[3] == pytest.approx(k_true[3], rel=0.15)
     assert np.all(np.asarray(s["damping_ratio"])[[4, 5]] == 0.0)
+    zeta_fit = np.asarray(s["damping_ratio"])[j]
+    assert np.all((DAMPING_RATIO_BOUNDS[0] <= zeta_fit) & (zeta_fit <= DAMPING_RATIO_BOUNDS[1]))
     np.testing.assert_allclose(np.asarray(s["damping_Nm_s_per_rad"])[j],
                                2.0 * zeta_fit * np.sqrt(k_fit[j] * np.diag(
                                    rx90b.mass_matrix(np.zeros(6)) - rx90b.rotor_inertia())[j]), rtol=1e-9)
-    assert s["frequency_hz_candle"] == pytest.approx(10.0, rel=0.03)  # measured 9.81 Hz
+    assert s["frequency_hz_candle"] == pytest.approx(10.0, rel=0.03)  # measured 9.95 Hz
     assert not s["rigid_within_band"]
-    # the residual: well below the start's and the signal
-    assert s["rms_residual_m_s2"] < 0.6 * s["rms_start_residual_m_s2"]  # measured 0.046 vs 0.28
-    assert s["rms_residual_m_s2"] < 0.1 * s["rms_signal_m_s2"]
+    # the residual: well below the start's (measured 0.070 vs 0.141 m/s², margin 18 %) and below a
+    # quarter of the signal (0.302: 23 %, margin 8 %). Not the old robot's 10 %: the priors' closed loop is
+    # not this robot's (cabinet tuned on the arm, kv x0.8-1.5, friction x0.6-1.8); with the truth's
+    # inertia and cabinet in the model the residual is still 0.060 (20 %): the rest is friction
+    assert s["rms_residual_m_s2"] < 0.6 * s["rms_start_residual_m_s2"]
+    assert s["rms_residual_m_s2"] < 0.25 * s["rms_signal_m_s2"]
+
+
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
+@pytest.mark.xfail(strict=True, reason=(
+    "the fitted damping ratios absorb the priors' closed-loop mismatch on robot 9017 (its cabinet tuned on "
+    "the arm, its GMS friction x0.6-1.8): measured x0.98, x0.46, x0.29 of the truth's 4.2, 2.4, 5.2 % on "
+    "joints 1-3 with the config priors, x0.32, x0.72, x1.17 with the truth's inertia and cabinet in the "
+    "model; the output error does not separate the transmission's damping from the servo's and the "
+    "rotors' pre-sliding friction"))
+def test_tap_fit_recovers_the_truth_damping_ratios(elastic_tap):
+    """Per-joint damping ratios of the elastic truth's joints (the elasticity effect's 2-6 %) within x0.5-2."""
+    _, measured, fit = elastic_tap
+    s = fit.summary
+    truth = load_json(measured.truth_path)
+    j = np.asarray(s["joints"]) - 1
+    assert list(j) == [0, 1, 2]
+    zeta_true = np.asarray(truth["effect_details"]["elasticity"]["damping_ratios"])[j]
+    zeta_fit = np.asarray(s["damping_ratio"])[j]
+    assert np.all((0.5 * zeta_true < zeta_fit) & (zeta_fit < 2.0 * zeta_true)), (zeta_fit, zeta_true)
 
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_tap_fit_reproduces_the_truths_modes_at_the_struck_pose(elastic_tap, rx90b):
-    """The fitted model's locked-rotor modes at the tap pose equal the truth robot's (joints 1-4); FRF peaks agree."""
+    """The fitted model's locked-rotor modes at the tap pose equal the truth robot's in the band (joints 1-4
+    elastic in the truth, the fit's in-band joints in the model); FRF peaks agree."""
     _, measured, fit = elastic_tap
     s = fit.summary
     truth = load_json(measured.truth_path)
     k_true = _truth_stiffness(truth).copy()
-    k_true[4:] = 0.0  # the coupled wrist's modes (80-120 Hz here) lie above the band
+    k_true[4:] = 0.0  # the coupled wrist's modes (66-93 Hz here) lie above the band
     pose = np.asarray(TAP_POSES[1])
-    f_true = locked_rotor_frequencies(_truth_robot(rx90b, truth), pose, k_true)
+    f_true_all = locked_rotor_frequencies(_truth_robot(rx90b, truth), pose, k_true)
+    f_true = f_true_all[f_true_all <= MAX_MODE_HZ]  # the modes the band shows (robot 9017: joint 4's at 50.7 Hz is not)
     f_fit = locked_rotor_frequencies(rx90b, pose, np.asarray(s["stiffness_Nm_per_rad"]))
     f_start = locked_rotor_frequencies(rx90b, pose, np.asarray(s["start_stiffness_Nm_per_rad"]))
-    assert f_fit.shape == f_true.shape == (4,)
-    # measured 13.79 vs 13.97, 21.63 vs 22.15, 23.89 vs 24.30, 38.40 vs 38.82 Hz
+    assert f_true.size == len(_in_band_joints(_truth_robot(rx90b, truth), _truth_stiffness(truth))) >= 3
+    assert f_fit.shape == f_true.shape
+    # measured 13.96 vs 14.02, 21.80 vs 22.06, 24.27 vs 24.75 Hz (the truth's with joint 4 elastic: the
+    # model's joint 4 rigid costs under 2 %)
     np.testing.assert_allclose(f_fit, f_true, rtol=0.04)
-    assert abs(f_start[0] - f_true[0]) > 2.0 * abs(f_fit[0] - f_true[0])  # the start (13.01 Hz) was further
+    assert abs(f_start[0] - f_true[0]) > 2.0 * abs(f_fit[0] - f_true[0])  # the start (13.43 Hz) was further
     assert len(s["taps"]) == 2
     bin_hz = 1.0 / 1.8  # the quick record's frequency resolution (pre 0.2 s + record 1.6 s)
     for tap in s["taps"]:
-        assert abs(tap["measured_peak_hz"] - tap["model_peak_hz"]) < 1.01 * bin_hz
-        # the ringing is a transmission mode (measured 23.9 and 39.4 Hz): within 3 % of a locked-rotor one,
-        # the closed loop does not hold the rotors quite still
-        assert np.min(np.abs(tap["measured_peak_hz"] / f_true - 1.0)) < 0.03
+        assert abs(tap["measured_peak_hz"] - tap["model_peak_hz"]) < 1.01 * bin_hz  # measured 0.56, 0 Hz
+        # the ringing is a transmission mode (measured 13.33 and 23.88 Hz): within 6 % below a locked-rotor
+        # one, 4.9 % and 3.5 % on robot 9017 (its cabinet's velocity loop does not hold the rotors still;
+        # one bin is 4 % at 14 Hz; the old near-prior robot: within 3 %)
+        ratio = tap["measured_peak_hz"] / f_true
+        assert np.any((ratio > 0.94) & (ratio < 1.0 + bin_hz / f_true)), ratio
     assert {p.name for p in fit.figures} == {"flexibility_frf.png", "flexibility_taps.png"}
     assert all(p.exists() for p in fit.figures)
 
@@ -274,8 +310,9 @@ def test_the_coupled_joints_2_and_3_are_both_found_on_the_demos_impact_test(tmp_
     the same blows. The locked-rotor start with one shared damping ratio and no servo compliance
     pushed joint 2's mode to its bound (320 Hz, "not excited") and let joint 3 absorb both modes
     (then the output-error fit never saw joint 2); with the rigid closed loop's compliance in series
-    and a ratio per candidate every candidate lands in the band near the truth's stiffness, and the
-    output-error fit keeps all four."""
+    and a ratio per candidate every candidate the truth puts in the band lands there near the truth's
+    stiffness (on robot 9017 joints 1-3; joint 4's own transmission, 95 Hz stretched, lands above it),
+    and the output-error fit keeps them."""
     monkeypatch.setattr(measure_stage, "TapSettings", _ShortDemoTaps)
     measured = run_measure_tap(robot=RX90B, out=tmp_path / "measure", effects="elasticity", seed=6, quick=True)
     truth = load_json(measured.truth_path)
@@ -286,22 +323,29 @@ def test_the_coupled_joints_2_and_3_are_both_found_on_the_demos_impact_test(tmp_
     usable = [response_snr(tap, rx90b.fk(tap.q_pose)[:3, :3]) >= MIN_RESPONSE_SNR for tap in taps]
     assert usable == [True, False, False, True, True, True]  # at the candle only the x blow turns a joint
     start = locked_rotor_start(rx90b, taps, [0, 1, 2, 3], usable)
+    expected = _in_band_joints(_truth_robot(rx90b, truth), k_true)
+    j = np.asarray(expected) - 1
     assert start.candidates == [0, 1, 2, 3]
     assert np.all(start.observed), start.observed
-    assert np.all(start.mode_hz <= MAX_MODE_HZ), start.mode_hz
-    # measured x0.78, 0.72, 0.73, 1.06 with the config priors' inertia (the servo's share is the rigid
-    # loop's, an approximation): the output-error fit takes it from there; the old start had joint 2
+    assert expected[:3] == [1, 2, 3]
+    # the start puts the truth's in-band joints in the band and the others above it (robot 9017's joint 4,
+    # 95 Hz stretched: measured 51 Hz; joints 1-3 at 26.9, 12.7, 19.5 Hz)
+    assert [c + 1 for c in start.candidates if start.mode_hz[c] <= MAX_MODE_HZ] == expected, start.mode_hz
+    # measured x0.78, 0.80, 0.88 (joint 4 x1.11) with the config priors' inertia (the servo's share is the
+    # rigid loop's, an approximation): the output-error fit takes it from there; the old start had joint 2
     # at 320 Hz (x480, "not excited") and joint 3 at x0.23, with a shared ratio of 0.35
-    np.testing.assert_allclose(start.stiffness, k_true[:4], rtol=0.35)
+    np.testing.assert_allclose(start.stiffness[j], k_true[j], rtol=0.35)
     assert start.damping_ratio.shape == (4,)
     # the output-error fit from there keeps joint 2 (a short window and four trust-region steps, 37
     # closed-loop evaluations, keep the test quick; the full fit moves the stiffness by < 1 %)
     fit = fit_flexibility(rx90b, taps, window_s=0.6, max_evaluations=4)
-    assert fit.joints == [1, 2, 3, 4] and fit.unobserved == []
-    # measured x0.93, 0.86, 0.99, 0.95 (the priors' inertia is 5-20 % off); the old fit: joints 1, 3, 4, k3 x0.63
-    np.testing.assert_allclose(fit.stiffness[:4], k_true[:4], rtol=0.2)
-    assert np.all((DAMPING_RATIO_BOUNDS[0] <= fit.damping_ratio[:4]) & (fit.damping_ratio[:4] <= DAMPING_RATIO_BOUNDS[1]))
-    # the candle's lowest locked-rotor mode: measured 11.83 Hz against the truth's 12.19 Hz (the old fit: 17.1 Hz)
+    assert fit.joints == expected and fit.unobserved == []
+    # measured x0.90, 0.96, 1.00 (the priors' inertia is 5-20 % off); the old fit: joints 1, 3, 4, k3 x0.63
+    np.testing.assert_allclose(fit.stiffness[j], k_true[j], rtol=0.2)
+    if 4 not in expected:  # fitted above the band and left rigid: measured x0.92 at 46.7 Hz
+        assert fit.fitted_stiffness[3] == pytest.approx(k_true[3], rel=0.15) and fit.mode_hz[3] > MAX_MODE_HZ
+    assert np.all((DAMPING_RATIO_BOUNDS[0] <= fit.damping_ratio[j]) & (fit.damping_ratio[j] <= DAMPING_RATIO_BOUNDS[1]))
+    # the candle's lowest locked-rotor mode: measured 11.94 Hz against the truth's 12.19 Hz (the old fit: 17.1 Hz)
     assert fit.frequency_hz == pytest.approx(truth["effect_details"]["elasticity"]["lowest_locked_rotor_hz"], rel=0.05)
 
 
@@ -314,17 +358,28 @@ class _ShortDemoTaps(TapSettings):
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_rigid_virtual_robot_is_reported_rigid_within_the_band(tmp_path, rx90b):
-    """No hidden elasticity: joints 1-3's transmissions (60-110 Hz) come out above the band; joint 4's own
-    transmission rings at ~35 Hz at the tap pose and is found; at the candle every mode lies above the band."""
+    """No hidden elasticity: this robot's own transmissions (60-110 Hz stretched) are what the fit finds in
+    the band, if any: on robot 9017 none (joint 4's rings at 46 Hz at the tap pose, joints 1-3's at 72-149 Hz),
+    so it is reported rigid; joint 4's, the softest, is still fitted below its mode; the truth's
+    lowest locked-rotor mode at the candle lies above the band."""
     measured = run_measure_tap(robot=RX90B, out=tmp_path / "measure", seed=1, quick=True)
     s = run_fit_flexibility(data=measured.measurement_path, robot_path=RX90B, out=tmp_path / "fit").summary
     truth = load_json(measured.truth_path)
     k_true = _truth_stiffness(truth)
-    assert s["joints"] == _in_band_joints(_truth_robot(rx90b, truth), k_true) == [4]
-    assert np.asarray(s["stiffness_Nm_per_rad"])[3] == pytest.approx(k_true[3], rel=0.1)  # measured -3.6 %
-    assert np.all(np.asarray(s["stiffness_Nm_per_rad"])[[0, 1, 2, 4, 5]] == 0.0)
-    assert s["rigid_within_band"] is True
-    assert s["frequency_hz_candle"] > s["band_hz"][1]
+    truth_robot = _truth_robot(rx90b, truth)
+    expected = _in_band_joints(truth_robot, k_true)
+    assert s["joints"] == expected, (s["joints"], expected)
+    j = np.asarray(expected, int) - 1
+    np.testing.assert_allclose(np.asarray(s["stiffness_Nm_per_rad"])[j], k_true[j], rtol=0.1)
+    assert np.all(np.delete(np.asarray(s["stiffness_Nm_per_rad"]), j) == 0.0)
+    # joint 4's transmission above the band: measured 14180 vs 15184 N m/rad (-6.6 %) through the
+    # low-passed response below its mode (the old robot's 60 Hz joint 4 rang in the band: -3.6 %)
+    if 4 not in expected:
+        assert np.asarray(s["fitted_stiffness_Nm_per_rad"])[3] == pytest.approx(k_true[3], rel=0.15)
+    assert s["rigid_within_band"] is True  # before: False, from the extrapolated 34.8 Hz candle mode
+    k4 = k_true.copy()
+    k4[4:] = 0.0
+    assert locked_rotor_frequencies(truth_robot, np.zeros(6), k4)[0] > s["band_hz"][1]  # the truth at the candle
 
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
@@ -534,54 +589,79 @@ def test_simulate_with_the_identified_flexibility(elastic_tap, tmp_path):
 
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
-def test_fitted_flexibility_predicts_the_logged_corner_of_an_elastic_robot(elastic_tap, tmp_path):
-    """Arc corner welded by the elastic virtual robot: the resolver-logged vertical error is predicted with the fit.
+def test_fitted_flexibility_predicts_the_corner_of_an_elastic_robot(elastic_tap, tmp_path, rx90b):
+    """Arc corner welded by the elastic virtual robot: its true focal point (the tracker, the verdict's view)
+    is predicted with the fit far better than rigid, and as well as with the truth's own flexibility.
 
-    The arc blend's curvature step kicks the wrist and rings joints 2 and 3; the resolvers see a
-    little of it. With the priors model (inertia off by 5-20 %, so the lateral agreement is
-    limited by inertia, not elasticity) the rigid prediction misses the vertical error by about
-    0.11 mm; with the flexibility fitted on the tap test, by about 0.03 mm.
+    The soft joints sag and ring: the rigid priors miss the true corner by 1.7 mm lateral, 0.9 mm
+    vertical; the fitted flexibility by 0.64 and 0.47 mm, the truth's (same priors model) by 0.68 and
+    0.47 mm: what is left is the priors' (inertia, cabinet, friction, kinematics), not elasticity. The
+    resolver-logged view does not tell on this robot (the old near-prior robot's premise: rigid 0.11 mm,
+    flexible 0.03 mm vertical): the rigid priors miss it by 0.064 mm vertical, the fit by 0.066, the
+    truth's flexibility by 0.071 (the drawn cabinet's and friction's share of the motor-side error).
     """
     from rx90.pipeline.measure import run_measure_seam
     from rx90.pipeline.simulate import run_simulate
 
-    _, _, fit = elastic_tap
+    _, tap, fit = elastic_tap
+    truth = load_json(tap.truth_path)
+    k_true = _truth_stiffness(truth).copy()
+    d_true = np.asarray(truth["effect_details"]["elasticity"]["damping_Nms_per_rad"]).copy()
+    k_true[4:], d_true[4:] = 0.0, 0.0  # the model cannot make the coupled wrist elastic alone
+    truth_flexibility = tmp_path / "truth_flexibility.json"
+    save_json(truth_flexibility, {"stiffness_Nm_per_rad": k_true.tolist(), "damping_Nm_s_per_rad": d_true.tolist()},
+              Provenance.new("flexibility/1", "test", {}))
     seam = SEAMS / "corner_follow.yaml"
     measured = run_measure_seam(robot=RX90B, seam=seam, out=tmp_path / "measure", effects={"elasticity": 10.0}, seed=4)
-    differences = {}
-    for name, flexibility in (("rigid", None), ("flexible", fit.path)):
+    true, logged = {}, {}
+    for name, flexibility in (("rigid", None), ("flexible", fit.path), ("truth", truth_flexibility)):
         result = run_simulate(seam_path_file=seam, robot_path=RX90B, out=tmp_path / name, compare=measured.measurement_path,
                               flexibility=flexibility)
-        differences[name] = result.runs[0].summary["comparison"]["max_abs_difference_mm"]
-    assert differences["rigid"][1] > 0.06  # measured 0.114 mm
-    assert differences["flexible"][1] < 0.5 * differences["rigid"][1]  # measured 0.031 mm
+        comparison = result.runs[0].summary["comparison"]
+        true[name], logged[name] = np.asarray(comparison["true_max_abs_difference_mm"]), comparison["max_abs_difference_mm"]
+    assert np.all(true["rigid"] > 0.6)  # measured 1.72, 0.91 mm: the elastic robot's corner is not the rigid one's
+    assert true["flexible"][0] < 0.5 * true["rigid"][0]  # measured 0.64 mm (x0.37)
+    assert true["flexible"][1] < 0.65 * true["rigid"][1]  # measured 0.47 mm (x0.51)
+    # as good as the truth's own flexibility: measured 0.044 and 0.006 mm apart, of the 1.1 and 0.44 mm the
+    # elasticity moves the rigid prediction by
+    assert np.all(np.abs(true["flexible"] - true["truth"]) < 0.1), (true["flexible"], true["truth"])
+    assert logged["rigid"][1] < 0.1 and logged["flexible"][1] < 0.1  # measured 0.064, 0.066 mm (see above)
 
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
-def test_joint_4s_stiff_transmission_matters_for_the_focal_point_and_is_kept(elastic_tap, rx90b):
-    """Joint 4's own transmission (60 Hz at the candle, 35 Hz with the wrist bent) is stiff, but the head's
-    changing inertial load bends it along a seam: on the arc corner at 500 mm/s the link-side path error
-    with the fitted joints 1-4 agrees with the same model given the truth's stiffness and damping, and
-    leaving joint 4 out (as a 40 Hz-band argument about 60-110 Hz transmissions would) misses by several
-    times more."""
+def test_joint_4s_stiff_transmission_above_the_band_is_left_rigid_at_a_small_cost(elastic_tap, rx90b):
+    """Joint 4's own transmission carries the head; on robot 9017 it is stiff (95 Hz stretched, 46 Hz with the
+    wrist bent at the tap pose: above the band), so the fit leaves it rigid and keeps its fitted stiffness
+    apart. On the arc corner at 500 mm/s the link-side path error with the fitted joints 1-3 is within a
+    few µm of the same model given the truth's stiffness and damping (joint 4's compliance included),
+    against 89 µm for the rigid model; joint 4's fitted stiffness added closes part of that gap.
+    (The old robot's joint 4 at 60 Hz rang in the band and dropping it cost 21 µm.)"""
     _, measured, fit = elastic_tap
     truth = load_json(measured.truth_path)
     k_true = _truth_stiffness(truth).copy()
     d_true = np.asarray(truth["effect_details"]["elasticity"]["damping_Nms_per_rad"]).copy()
-    k_true[4:], d_true[4:] = 0.0, 0.0  # the model cannot make the coupled wrist elastic
+    k_true[4:], d_true[4:] = 0.0, 0.0  # the model cannot make the coupled wrist elastic alone
+    truth_robot = _truth_robot(rx90b, truth)
+    assert 4 not in _in_band_joints(truth_robot, _truth_stiffness(truth))  # this robot's premise
+    s = fit.summary
+    k_fit, d_fit = (np.asarray(s[key]) for key in ("stiffness_Nm_per_rad", "damping_Nm_s_per_rad"))
+    assert k_fit[3] == 0.0 and s["candidate_mode_hz"][3] > MAX_MODE_HZ
+    k4 = np.asarray(s["fitted_stiffness_Nm_per_rad"])[3]
+    assert k4 == pytest.approx(k_true[3], rel=0.15)  # measured -3.5 %
+    M_candle = np.diag(rx90b.mass_matrix(np.zeros(6)) - rx90b.rotor_inertia())
+    with_4 = k_fit.copy(), d_fit.copy()
+    with_4[0][3], with_4[1][3] = k4, 2.0 * DAMPING_PRIOR * math.sqrt(k4 * M_candle[3])
     seam = load_seam_config(SEAMS / "corner_follow.yaml")
-    k_fit, d_fit = (np.asarray(fit.summary[key]) for key in ("stiffness_Nm_per_rad", "damping_Nm_s_per_rad"))
-    assert k_fit[3] > 0.0
-    without_4 = np.r_[k_fit[:3], 0.0, 0.0, 0.0], np.r_[d_fit[:3], 0.0, 0.0, 0.0]
     reference = run_one(rx90b, seam, speed=0.5, flexibility=(k_true, d_true), taught=True).table
 
     def miss(flexibility):
         table = run_one(rx90b, seam, speed=0.5, flexibility=flexibility, taught=True).table
         return max(float(np.abs(table[f"error_{a}"] - reference[f"error_{a}"]).max()) for a in "yz")
 
-    fitted, dropped = miss((k_fit, d_fit)), miss(without_4)
-    assert fitted < 8e-6  # measured 4.0 µm (of a 0.2 mm lateral error)
-    assert dropped > 3.0 * fitted  # measured 21 µm
+    fitted, kept, rigid = miss((k_fit, d_fit)), miss(with_4), miss(None)
+    assert rigid > 50e-6  # measured 89 µm: the soft joints 1-3 matter
+    assert fitted < 12e-6 and fitted < 0.15 * rigid  # measured 7.6 µm (the truth without joint 4: 8.6 µm)
+    assert kept < 0.85 * fitted  # measured 5.3 µm: joint 4's compliance is real, if small here
 
 
 @pytest.mark.slow

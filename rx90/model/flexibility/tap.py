@@ -256,7 +256,9 @@ class FlexibilityFit:
     fitted model's simulated FRF peak nearest to it; ``rms_residual``, ``rms_start_residual`` [m/s²]: fit residual
     after and before (start values); ``start_stiffness``; ``frequency_hz``: the fitted model's
     lowest locked-rotor frequency at the candle pose (the config's ``flexibility.frequency``
-    convention); ``predicted`` the fitted model's accelerometer signal per tap; ``evaluations``.
+    convention) with the in-band joints; where none is in the band, with every fitted candidate's
+    stiffness, an extrapolation from stiffness the band does not resolve (it may come out below the
+    band: the candle loads joint 2 more than the struck poses do); ``predicted`` the fitted model's accelerometer signal per tap; ``evaluations``.
     """
 
     joints: list[int]
