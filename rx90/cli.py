@@ -1108,19 +1108,22 @@ def fit_flexibility(
     for j in s["joints"]:
         console.print(f"  joint {j}: k = {s['stiffness_Nm_per_rad'][j - 1]:.4g} ± {s['stiffness_std_Nm_per_rad'][j - 1]:.2g} N·m/rad, "
                       f"d = {s['damping_Nm_s_per_rad'][j - 1]:.3g} N·m·s/rad (ζ = {s['damping_ratio'][j - 1]:.4f})")
-    console.print(f"  lowest locked-rotor mode at the candle {s['frequency_hz_candle']:.2f} Hz")
+    console.print(f"  lowest locked-rotor mode at the candle {s['frequency_hz_candle']:.2f} Hz"
+                  + ("" if s["joints"] else " (extrapolated from the stiffness fitted above the band)"))
     for tap in s["taps"]:
         if tap.get("measured_peak_hz") is None:
             console.print(f"  {tap['label']}: no response above the sensor noise ({tap['response_snr']:.1f}x): the blow excites no joint mode")
         else:
+            model = tap.get("model_peak_hz")
             console.print(f"  {tap['label']}: highest FRF peak in the band {tap['measured_peak_hz']:.2f} Hz, the model's nearest "
-                          f"{tap['model_peak_hz']:.2f} Hz")
+                          + (f"{model:.2f} Hz" if model is not None else "none (no joint of the model rings in the band)"))
     console.print(f"  rms residual {s['rms_residual_m_s2']:.3g} m/s² (start {s['rms_start_residual_m_s2']:.3g}, signal {s['rms_signal_m_s2']:.3g})")
     if s.get("rigid_within_band"):
-        console.print(f"  [yellow]note[/yellow]: at the candle every fitted mode lies above the {s['band_hz'][1]:g} Hz band"
-                      + (f"; joints {s['joints']} ring in it at the tap poses and bend under the seams' changing torques "
-                         "(simulate with --flexibility)" if s["joints"] else
-                         ": no transmission mode was seen in it; the joints act as rigid (simulate without --flexibility)"))
+        console.print(f"  [yellow]note[/yellow]: at the candle every fitted mode lies above the {s['band_hz'][1]:g} Hz band; "
+                      f"joints {s['joints']} ring in it at the tap poses and bend under the seams' changing torques "
+                      "(simulate with --flexibility)" if s["joints"] else
+                      f"  [yellow]note[/yellow]: no candidate's fitted locked-rotor mode lies in the {s['band_hz'][1]:g} Hz band at "
+                      "the tap poses; the joints act as rigid (simulate without --flexibility)")
     if s.get("static"):
         st = s["static"]
         console.print(f"  static load test ({st['loads']} loads, rms residual {st['residual_rms_m'] * 1e6:.1f} µm, "

@@ -359,9 +359,11 @@ class _ShortDemoTaps(TapSettings):
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_rigid_virtual_robot_is_reported_rigid_within_the_band(tmp_path, rx90b):
     """No hidden elasticity: this robot's own transmissions (60-110 Hz stretched) are what the fit finds in
-    the band, if any: on robot 9017 none (joint 4's rings at 46 Hz at the tap pose, joints 1-3's at 72-149 Hz),
+    the band, if any: on robot 9017 none (joint 4's locked-rotor mode at the tap pose 46 Hz, joints 1-3's
+    72-149 Hz; the closed loop's FRF peaks at 31 and 36 Hz, the servo not holding the wrist's rotor still),
     so it is reported rigid; joint 4's, the softest, is still fitted below its mode; the truth's
-    lowest locked-rotor mode at the candle lies above the band."""
+    lowest locked-rotor mode at the candle (48 Hz) lies above the band, the fit's extrapolated one
+    (35 Hz, from joint 2 fitted at x0.31 above the band) is not asserted."""
     measured = run_measure_tap(robot=RX90B, out=tmp_path / "measure", seed=1, quick=True)
     s = run_fit_flexibility(data=measured.measurement_path, robot_path=RX90B, out=tmp_path / "fit").summary
     truth = load_json(measured.truth_path)

@@ -238,8 +238,8 @@ def run_fit_flexibility(
         "rms_start_residual_m_s2": fit.rms_start_residual,
         "rms_signal_m_s2": fit.rms_measured,
         "band_hz": [2.0, MAX_MODE_HZ],
-        # no candidate's fitted mode in the band at the struck poses (no transmission mode was seen in it),
-        # or the in-band joints' lowest mode above it at the candle: rigid at seam frequencies. Where no
+        # no candidate's fitted locked-rotor mode in the band at the struck poses, or the in-band joints'
+        # lowest mode above it at the candle: rigid at seam frequencies. Where no
         # joint is in the band the candle frequency is an extrapolation from unresolved stiffness (robot
         # 9017 without soft joints: joint 2 fitted at 47 Hz at the tap pose, x0.31 of its transmission's,
         # 35 Hz at the candle), not a mode the test saw
