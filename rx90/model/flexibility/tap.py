@@ -41,10 +41,13 @@ Estimation (:func:`fit_flexibility`), output error through the closed loop:
    resolves and stays rigid (its fit is kept as ``fitted_stiffness``). Which stiff transmissions
    matter is a question of the path error, not of the band: the seam's path error is taken
    against the static pose (the sag is taught in), so what counts is the bending by the changing
-   inertial load. Joint 4's transmission (about 60 Hz at the candle, 35 Hz with the wrist bent
-   at the tap pose, so in the band there) carries the head: on the RX90B's arc corner at
-   500 mm/s it moves the focal point by about 17 µm; fitted with the rest, the model's corner is
-   within 4 µm of the one with the truth's stiffness, without it 21 µm off. Joints 1-3 at
+   inertial load. Joint 4's transmission carries the head; whether the band shows it depends on the
+   robot: a 60 Hz one (stretched) rings at about 35 Hz with the wrist bent at the tap pose, in the
+   band, and on the RX90B's arc corner at 500 mm/s moves the focal point by about 17 µm (fitted
+   with the rest, the model's corner within 4 µm of the truth's, without it 21 µm off); robot
+   9017's, 95 Hz stretched, 46 Hz at the tap pose, lies above the band and is left rigid (its
+   fitted stiffness, kept apart, within 4 % of the truth's): the truth without it is 8.6 µm off at
+   that corner, the fitted joints 1-3 alone 7.6 µm. Joints 1-3 at
    60-110 Hz (a robot without soft joints) bend by 1-2 µm on a line and up to about 25 µm at a
    corner by a quasi-static bound (peak inertial torque over stiffness; the same bound gives
    84 µm for joint 4 where the closed loop shows 17 µm); the wrist's 5 and 6 (60-110 Hz) by up
