@@ -251,7 +251,9 @@ EXPECTED = {
 }
 #: below the base model's own friction error on this plant (issue 17: the GMS wrist friction leaves
 #: 0.047 N·m rms on joint 5, the drawn load friction adds 0.017 N·m rms there): not named, and never
-#: named as something else (test_effect_below_the_base_error_is_not_named_wrongly)
+#: named as something else (test_effect_below_the_base_error_is_not_named_wrongly); against the
+#: baseline run it is below what one pair of 32 s runs resolves (measured on robot 9017: load_friction
+#: (motor=5) 0.36 N·m, Wald p 0.019, beyond its 0.145 margin p 0.094; Holm over the pass: p 1)
 BELOW_DETECTION = {"load_friction"}
 TWO_EFFECTS = "payload_error,ripple"  # the heavier head (3 N·m on joint 2) is the larger
 DIAGNOSED_SEED = 2
@@ -287,10 +289,11 @@ FIGURES = {"none", "payload_error"}
 
 
 def _diagnose_job(args):
-    out, params, data, figures = args
+    out, params, data, figures, baseline = args
     from rx90.pipeline.diagnose import run_diagnose
 
-    result = run_diagnose(robot_path=RX90B, params=Path(params), data=[Path(d) for d in data], out=Path(out), figures=figures)
+    result = run_diagnose(robot_path=RX90B, params=Path(params), data=[Path(d) for d in data], out=Path(out), figures=figures,
+                          baseline=[Path(b) for b in baseline] if baseline else None)
     return str(result.diagnosis_path)
 
 
@@ -330,14 +333,26 @@ def virtual(tmp_path_factory):
         measurements = {name: Path(job.result()) for name, job in jobs.items()}
         measurements["outside"] = _inject_outside_effect(measurements["none"], root / "outside" / "excitation.parquet")
         names = [n for n in measurements if n != "none_b"]
-        diagnosed = pool.map(_diagnose_job, [(str(root / f"diag_{n}"), str(params), [str(measurements[n])], n in FIGURES)
-                                             for n in names])
+        # each run alone (the model's own error included) and, for the runs with something hidden, against
+        # the robot's own no-effect run of the same excitation (none_b, another noise seed): PAIRED
+        paired = [n for n in names if n != "none"]
+        jobs = [(str(root / f"diag_{n}"), str(params), [str(measurements[n])], n in FIGURES, None) for n in names]
+        jobs += [(str(root / f"paired_{n}"), str(params), [str(measurements[n])], False, [str(measurements["none_b"])])
+                 for n in paired]
+        diagnosed = list(pool.map(_diagnose_job, jobs))
         diagnoses = {n: Path(p) for n, p in zip(names, diagnosed)}
-    return {"root": root, "params": params, "measurements": measurements, "diagnoses": diagnoses, "friction": friction}
+        against = {n: Path(p) for n, p in zip(paired, diagnosed[len(names):])}
+    return {"root": root, "params": params, "measurements": measurements, "diagnoses": diagnoses, "paired": against,
+            "friction": friction}
 
 
 def _summary(virtual, name):
     return load_json(virtual["diagnoses"][name], "diagnosis/1")
+
+
+def _paired(virtual, name):
+    """The diagnosis of run ``name`` against the robot's own no-effect run (``--baseline``, issue 29)."""
+    return load_json(virtual["paired"][name], "diagnosis/1")
 
 
 def _truth(measurement: Path) -> dict:
@@ -353,12 +368,19 @@ def test_no_effect_switched_on_names_nothing(virtual):
 
 
 @pytest.mark.parametrize("effect", [pytest.param(e, marks=pytest.mark.xfail(
-    strict=True, reason="below the base model's friction error on the independent plant (issue 17)"))
+    strict=True, reason="against the robot's own baseline, one 32 s pair does not resolve it: load_friction(motor=5) "
+    "0.36 N·m, Wald p 0.019, Holm p 1 (robot 9017); alone, below the base model's friction error (issue 17)"))
     if e in BELOW_DETECTION else e for e in sorted(EXPECTED)])
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_hidden_effect_is_named_first_on_its_joints(virtual, effect):
+    """Each hidden effect, its run judged against the robot's own no-effect run of the same excitation
+    (``--baseline``, issue 29 item 6: the study scores every run so). Alone, the run's residual carries the
+    identified model's own error on robot 9017 (n_singular = 40 leaves 2.2 N·m rms on joint 2, a smooth
+    function of q2 and the joint-2 torque scale: position_torque(joint=2) 1.9-2.4 N·m in every run, below its
+    3.32 N·m margin), which hid Coulomb on joint 2, the motor constant (nothing named), the thermal drift
+    (nothing) and the heavier head (named motor_constant)."""
     kind, required, allowed = EXPECTED[effect]
-    summary = _summary(virtual, effect)
+    summary = _paired(virtual, effect)
     assert summary["effects"], f"{effect}: nothing named; passes {summary['passes'][0]['ranking'][:3]}"
     first = summary["effects"][0]
     assert first["name"] == kind, [e["name"] for e in summary["effects"]]
@@ -377,14 +399,14 @@ def test_hidden_effect_is_named_first_on_its_joints(virtual, effect):
     assert sum(a**2 for a in after) < sum(b**2 for b in before)
 
 
-def _added_magnitudes(virtual, effect: str, specs: list[dict]) -> tuple[list[float], list[float]]:
+def _paired_magnitudes(virtual, effect: str, specs: list[dict]) -> list[float]:
     """The selector's first-pass joint fit of the terms ``specs`` (a named effect's) on the effect's run
-    and the same fit (same weights) on the no-effect run of the seed: (fitted, fitted minus the
-    no-effect run's). The second is the magnitude the hidden effect added; the no-effect run's fit is
-    the base model's own error of that form (the identified LuGre friction is not the plant's GMS
-    friction), common to both runs."""
+    against the robot's no-effect run (residual minus the baseline's on the same samples, the selector's
+    weights and nuisance): the magnitude the hidden effect added, which the paired diagnosis names. The
+    base model's own error of the candidate's form (the identified LuGre friction is not the plant's GMS
+    friction; the joint-2 torque scale) is in both runs and cancels."""
     from rx90.model.diagnosis.selector import _CompositeTerm, contiguous_blocks, reversal_guard
-    from rx90.pipeline.diagnose import context_of, model_torque, prepare_samples
+    from rx90.pipeline.diagnose import baseline_residual, context_of, model_torque, prepare_samples
     from rx90.pipeline.models import model_presliding, robot_from_params
 
     robot = robot_from_params(RX90B, virtual["params"])
@@ -392,20 +414,16 @@ def _added_magnitudes(virtual, effect: str, specs: list[dict]) -> tuple[list[flo
     terms = [et.term_from_spec(spec, robot.gear_matrix) for spec in specs]
     composite = _CompositeTerm(terms)
     k = np.cumsum([0] + [t.n_values for t in terms])
-    weights, out = None, []
-    for name in (effect, "none"):
-        samples = prepare_samples(robot, [virtual["measurements"][name]], presliding=mode)
-        ctx = context_of(robot, samples)
-        residual = samples.tau - model_torque(robot, ctx)
-        keep = (~reversal_guard(ctx, 1, 3)).astype(float)
-        if weights is None:
-            weights = 1.0 / np.sqrt(np.mean((residual * keep) ** 2, axis=0))
-        asperity = [i for i, n in enumerate(ctx.friction_names) if n.startswith("T_aBL")]
-        fit = fit_candidate(composite, composite.columns(ctx), residual, weights, contiguous_blocks(ctx.n_samples, 20),
-                            20, 5, keep, ctx.friction_columns[:, :, asperity])
-        out.append(np.array([t.summary(v, fit.covariance[a:b, a:b])["magnitude"]
-                             for t, v, a, b in zip(terms, composite.split(fit.values), k[:-1], k[1:])]))
-    return list(out[0]), list(out[0] - out[1])
+    samples = prepare_samples(robot, [virtual["measurements"][effect]], presliding=mode)
+    ctx = context_of(robot, samples)
+    residual = samples.tau - model_torque(robot, ctx) - baseline_residual(robot, samples, [virtual["measurements"]["none_b"]])
+    keep = (~reversal_guard(ctx, 1, 3)).astype(float)
+    weights = 1.0 / np.sqrt(np.mean((residual * keep) ** 2, axis=0))
+    asperity = [i for i, n in enumerate(ctx.friction_names) if n.startswith("T_aBL")]
+    fit = fit_candidate(composite, composite.columns(ctx), residual, weights, contiguous_blocks(ctx.n_samples, 20),
+                        20, 5, keep, ctx.friction_columns[:, :, asperity])
+    return [t.summary(v, fit.covariance[a:b, a:b])["magnitude"]
+            for t, v, a, b in zip(terms, composite.split(fit.values), k[:-1], k[1:])]
 
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
@@ -416,13 +434,14 @@ def test_named_magnitudes_agree_with_the_hidden_truth(virtual):
     the Coulomb level VALUE x T_max, the ripple's joint-side amplitudes n_1 x its motor amplitudes
     (3 and 6 periods per motor revolution), the head's extra mass, the motor constant's
     1/(1 + VALUE) - 1 seen through the nominal K2. Where the base model's own error has the
-    candidate's form (a friction level, a torque scale on the spring-loaded joint 2), the added
-    magnitude is the fit on the effect's run minus the same fit on the no-effect run of the seed.
+    candidate's form (a friction level, a torque scale on the spring-loaded joint 2), it is in the
+    robot's no-effect run too: each run is diagnosed against it (``--baseline``), and the named
+    magnitude is what the hidden effect added.
     """
     t_max = np.array([318.0, 166.0, 76.0, 34.0, 29.0, 11.0])
 
     def terms(effect):
-        return {t["term"]: t for t in _summary(virtual, effect)["effects"][0]["terms"]}
+        return {t["term"]: t for t in _paired(virtual, effect)["effects"][0]["terms"]}
 
     coulomb = terms("coulomb")
     level = _truth(virtual["measurements"]["coulomb"])["effects"]["coulomb"]
@@ -431,12 +450,13 @@ def test_named_magnitudes_agree_with_the_hidden_truth(virtual):
     companions = [label for label in coulomb if label not in labels]
     assert all(label.startswith("presliding(") for label in companions), companions
     named = [coulomb[label] for label in labels]
-    fitted, added = _added_magnitudes(virtual, "coulomb", [coulomb[label]["spec"] for label in labels + companions])
-    fitted, added = fitted[:6], added[:6]
-    assert [t["magnitude"] for t in named] == pytest.approx(fitted, rel=1e-6)
+    added = _paired_magnitudes(virtual, "coulomb", [coulomb[label]["spec"] for label in labels + companions])[:6]
+    assert [t["magnitude"] for t in named] == pytest.approx(added, rel=1e-6)
     # joint 6 shares the wrist's coupled friction model c with joint 5 (thesis 3.49): the re-fitted
-    # levels of the plant's GMS wrist and joint 5's own added level leak into it (measured +21 %)
-    for j, rel in zip(range(1, 7), (0.1, 0.1, 0.1, 0.1, 0.1, 0.3)):
+    # levels of the plant's GMS wrist and joint 5's own added level leak into it. Measured against the
+    # baseline on robot 9017: named/true 1.025, 1.014, 1.056, 0.992, 1.037, 0.920 on joints 1-6 (alone,
+    # before the baseline, joint 6 was +21 % on the old robot)
+    for j, rel in zip(range(1, 7), (0.1, 0.1, 0.1, 0.1, 0.1, 0.2)):
         assert added[j - 1] == pytest.approx(level * t_max[j - 1], rel=rel), (j, named[j - 1]["magnitude"], added[j - 1])
     truth = _truth(virtual["measurements"]["ripple"])
     ripple = terms("ripple")
@@ -450,15 +470,18 @@ def test_named_magnitudes_agree_with_the_hidden_truth(virtual):
     assert payload["magnitude"] == pytest.approx(head - head / (1 + error), rel=0.2)
     motor = terms("motor_constant")["motor_constant(motor=2)"]
     value = _truth(virtual["measurements"]["motor_constant"])["effects"]["motor_constant"]
-    fitted, added = _added_magnitudes(virtual, "motor_constant", [motor["spec"]])
-    assert motor["magnitude"] == pytest.approx(fitted[0], rel=1e-6)
-    assert added[0] == pytest.approx(1 / (1 + value) - 1, rel=0.2), motor["magnitude"]  # measured with the nominal K2
-    drift = list(terms("thermal").values())[0]
-    assert drift["magnitude"] < 0  # warmer oil, less viscous friction (thesis 3.66)
-    # on the joint that warmed most in the log (what the engineer sees, not the truth)
+    added = _paired_magnitudes(virtual, "motor_constant", [motor["spec"]])
+    assert motor["magnitude"] == pytest.approx(added[0], rel=1e-6)
+    # measured with the nominal K2; against the baseline 0.983 x the truth on robot 9017
+    assert added[0] == pytest.approx(1 / (1 + value) - 1, rel=0.2), motor["magnitude"]
+    drifts = list(terms("thermal").values())
+    assert all(d["magnitude"] < 0 for d in drifts)  # warmer oil, less viscous friction (thesis 3.66)
+    # on the joint that warmed most in the log (what the engineer sees, not the truth), and on other
+    # warming joints only: every thermal node of the plant warms with its joint's friction power
     df, _ = load_table(virtual["measurements"]["thermal"], "measurement/1")
     warming = [df[f"temperature{j}"].iloc[-1] - df[f"temperature{j}"].iloc[0] for j in range(1, 7)]
-    assert drift["spec"]["joint"] == int(np.argmax(warming)) + 1, warming
+    joints = {d["spec"]["joint"] for d in drifts}
+    assert int(np.argmax(warming)) + 1 in joints and all(warming[j - 1] > 0 for j in joints), (joints, warming)
 
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
@@ -471,7 +494,7 @@ def test_effect_below_the_base_error_is_not_named_wrongly(virtual):
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_two_effects_larger_first_second_on_a_second_pass(virtual):
-    summary = _summary(virtual, "two")
+    summary = _paired(virtual, "two")
     names = [e["name"] for e in summary["effects"]]
     assert names[:2] == ["payload", "ripple"], names
     assert summary["effects"][0]["passes"] == [1] and summary["effects"][1]["passes"][0] == 2
@@ -480,7 +503,7 @@ def test_two_effects_larger_first_second_on_a_second_pass(virtual):
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_effect_outside_the_catalogue_is_reported_unexplained(virtual):
-    summary = _summary(virtual, "outside")
+    summary = _paired(virtual, "outside")
     assert not any(3 in e["joints"] for e in summary["effects"]), summary["effects"]
     rows = [u for u in summary["unexplained"] if u["joint"] == 3]
     assert rows, summary["unexplained"]
