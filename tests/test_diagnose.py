@@ -12,8 +12,14 @@ Two kinds of tests, kept apart:
   thermal state warmed by friction power, worm-gear asperities growing with the motor current,
   LuGre bristles, cogging through T^T, ...). The model comes from the pipeline: Stribeck plateaus
   -> ``fit-friction`` -> ``identify`` (``n_singular=40``) on an excitation run *without* effects,
-  then ``diagnose`` on another run *with* the effect. Measurements are short (one repeat of the
-  default 4 x 8 s excitation) and made once per module, two at a time.
+  then ``diagnose`` on another run *with* the effect, alone and against the robot's own no-effect
+  run of the same excitation (``--baseline``: how issue 29 scores a diagnosis; the naming, magnitude,
+  two-effect and out-of-catalogue tests read that one). Alone, the residual also carries the
+  identified model's own error: on robot 9017 the identification with ``n_singular=40`` leaves
+  2.2 N·m rms on joint 2 (a smooth function of q2 and the joint-2 torque scale, inside the span of
+  the model's own gravity and spring columns: the cross-validated rank, 51 of 55, leaves 0.23 N·m),
+  which hides effects on joint 2. Measurements are short (one repeat of the default 4 x 8 s
+  excitation) and made once per module, two at a time.
 
 The false-positive rate (no effect switched on, 20 seeds) is tested on a cheaper equivalent of 20
 virtual-robot seeds: the deterministic part of the virtual robot's no-effect residual, (r_A + r_B)/2

@@ -4,6 +4,15 @@ A short line seam welded on the virtual robot without and with a hidden extra Co
 (5 % of T_max per joint, inside the LuGre friction of the truth plant: rx90.virtual.effects); the
 model is the config's priors. The tracking section must locate the larger residual and not name
 an effect where none was switched on.
+
+On the realistic robot 9017 (issue 29: friction x0.6-1.8, a cabinet tuned independently of the
+config) the priors' own closed-loop error is as large as the hidden friction's footprint on joints
+1-2, and alone it is named: on the reversing seam without an effect, coulomb on joint 2, -3.5 ± 0.35
+N·m, where this robot's equivalent level is 0.95 N·m *above* the prior (T_aBL_2 8.39 against 7.44;
+its viscous c_v_2 is 24 % below, its cabinet another): a false alarm, also after fit-tracking the
+priors' cabinet on a calibration seam. So each seam is diagnosed against the robot's own run of the
+same seam without the effect (``--baseline``, as issue 29 scores diagnoses): the model's closed loop
+is then the same simulation for both and its error cancels.
 """
 
 from __future__ import annotations
@@ -27,8 +36,8 @@ def seams(tmp_path_factory):
     data["profile"] = {"acceleration_time": "0.25 s", "rest_before": "0.2 s", "rest_after": "0.3 s"}
     seam = tmp / "line.yaml"
     seam.write_text(yaml.safe_dump(data))
-    return {name: run_measure_seam(robot=RX90B, seam=seam, out=tmp / name, effects=effects, seed=5).measurement_path
-            for name, effects in (("none", None), ("coulomb", "coulomb=0.05"))} | {"tmp": tmp}
+    return {name: run_measure_seam(robot=RX90B, seam=seam, out=tmp / name, effects=effects, seed=seed).measurement_path
+            for name, effects, seed in (("none", None, 5), ("coulomb", "coulomb=0.05", 5), ("none_b", None, 6))} | {"tmp": tmp}
 
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
@@ -49,21 +58,30 @@ def test_tracking_residual_is_measured_minus_simulated(seams, rx90b):
 def test_tracking_section_locates_the_hidden_friction(seams, rx90b):
     from rx90.pipeline.diagnose import diagnose_tracking, run_diagnose
 
-    none_tracking, _ = diagnose_tracking(rx90b, seams["none"])
+    none_tracking, _ = diagnose_tracking(rx90b, seams["none"], baseline=seams["none_b"])
     assert none_tracking["named"] == []  # nothing switched on: nothing named from the tracking error
-    result = run_diagnose(robot_path=RX90B, params=None, data=[seams["coulomb"]], out=seams["tmp"] / "diag", max_effects=1)
+    result = run_diagnose(robot_path=RX90B, params=None, data=[seams["coulomb"]], baseline=[seams["none_b"]],
+                          out=seams["tmp"] / "diag", max_effects=1)
     summary = load_json(result.diagnosis_path, "diagnosis/1")
     section = summary["tracking"]["seams"][0]
     assert section["file"] == str(seams["coulomb"]) and section["unit"] == "rad"
-    # the extra friction of joints 1-3 shows as a larger tracking residual there ...
-    ratio = np.array(section["rms_rad"][:3]) / np.array(none_tracking["rms_rad"][:3])
-    assert np.all(ratio > 2.0), ratio
+    assert section["baseline"]["file"] == str(seams["none_b"])
+    # the extra friction of joints 1-3 shows as a tracking residual there, and its closed-loop response
+    # named as Coulomb explains most of it. Measured on robot 9017: named on joints 1-4; against the
+    # baseline rms 11.6, 4.4, 6.5 µrad on joints 1-3 -> 3.3, 1.3, 0.6 after (0.29, 0.31, 0.10 x); the
+    # priors' own error alone is 9.1, 4.4, 2.9 µrad: not 2 x below the friction's on joints 1-2 as on
+    # the old robot (the run alone against the no-effect run alone: 1.35, 0.69, 2.60 x), hence the baseline
+    assert section["named"] and section["named"][0]["name"] == "coulomb", section["conclusion"]
+    assert {1, 2, 3} <= set(section["named"][0]["joints"]), section["named"][0]["joints"]
+    before, after = np.array(section["rms_rad"][:3]), np.array(section["rms_after_rad"][:3])
+    assert np.all(after < 0.5 * before), (before, after)
     # ... located in windows while the joints move (not at rest), and in the path error (mm, seam frame)
     windows = section["worst_windows"]
     assert windows and {"joint", "t_start", "t_end", "rms", "regime", "file"} <= set(windows[0])
     assert all(w["regime"] != "standstill" for w in windows[:5]), windows[:5]
-    # (the no-effect run's own difference is the priors' error against the plant, 0.016 mm; the friction adds 0.03 mm)
-    assert max(section["path_error_difference"]["max_abs_mm"][1:]) > 2 * max(none_tracking["path_error_difference"]["max_abs_mm"][1:])
+    # the friction's footprint in the path error, measured 0.030 mm lateral (the run's own path-error
+    # difference against the priors is 0.045, 0.012, 0.019 mm on x, y, z: the priors' error is in it)
+    assert max(section["path_error_difference"]["max_abs_mm"][1:]) > 0.02
     assert section["path_error_difference"]["worst_windows"][0]["axis"] in ("y", "z")
     assert section["sensitivity_runs"] > 20 and "named" in section and section["conclusion"]
     assert (seams["tmp"] / "diag" / "tracking.png").stat().st_size > 10_000
@@ -81,16 +99,30 @@ def reversing_seams(tmp_path_factory):
     data["profile"] = {"acceleration_time": "0.25 s", "rest_before": "0.2 s", "rest_after": "0.3 s"}
     seam = tmp / "line.yaml"
     seam.write_text(yaml.safe_dump(data))
-    return {name: run_measure_seam(robot=RX90B, seam=seam, out=tmp / name, effects=effects, seed=5)
-            for name, effects in (("none", None), ("coulomb", "coulomb"))}
+    return {name: run_measure_seam(robot=RX90B, seam=seam, out=tmp / name, effects=effects, seed=seed)
+            for name, effects, seed in (("none", None, 5), ("coulomb", "coulomb", 5), ("none_b", None, 6))} | {"tmp": tmp}
 
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
-def test_tracking_names_nothing_without_a_hidden_effect(reversing_seams, rx90b):
+def test_tracking_names_nothing_without_a_hidden_effect(reversing_seams, seams, rx90b):
+    """Against the robot's own earlier run of the seam, the torque and the tracking sections name nothing;
+    alone, the priors' error on joint 2 is named as Coulomb (the module docstring): not asserted here."""
+    from rx90.pipeline.diagnose import run_diagnose
+
+    run, reference = reversing_seams["none"].measurement_path, reversing_seams["none_b"].measurement_path
+    summary = run_diagnose(robot_path=RX90B, params=None, data=[run], baseline=[reference],
+                           out=reversing_seams["tmp"] / "none", figures=False).summary
+    assert summary["effects"] == [], summary["conclusion"]
+    section = summary["tracking"]["seams"][0]
+    assert section["baseline"]["file"] == str(reference)
+    assert section["named"] == [], section["conclusion"]
+    # a baseline of another seam does not pair: refused, naming its file
+    from rx90.errors import Rx90Error
     from rx90.pipeline.diagnose import diagnose_tracking
 
-    none, _ = diagnose_tracking(rx90b, reversing_seams["none"].measurement_path)
-    assert none["named"] == [], none["conclusion"]
+    with pytest.raises(Rx90Error, match="does not pair") as info:
+        diagnose_tracking(rx90b, run, baseline=seams["none_b"], name=False)
+    assert info.value.file == str(seams["none_b"])
 
 
 @pytest.mark.xfail(strict=True, reason="issue 17: against the independent plant the priors' wrist friction error "

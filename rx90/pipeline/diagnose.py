@@ -24,7 +24,10 @@ same experiment, one per measurement) the residual diagnosed is the run's minus 
 the same samples (:func:`baseline_residual`): the model's own error along the motion cancels, and
 the selector's tests are against the noise of the two runs (its high-frequency check is then the
 paired :func:`~rx90.model.diagnosis.selector.high_frequency_excess`); ``diagnosis.json`` has a
-``baseline`` section with both runs' residual rms.
+``baseline`` section with both runs' residual rms. A seam's tracking section is then paired too
+(:func:`~rx90.model.diagnosis.tracking.paired_tracking_residual`: the same references, so the
+model's closed loop is one simulation and its error cancels; the section's ``baseline`` has both
+runs' rms).
 
 Samples (what the model is evaluated on): periodic excitation data (metadata ``period_s``, a
 ``period`` column) keep every repeat's whole periods except the first and the last (fade-in and
@@ -62,7 +65,8 @@ from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json, save
 from rx90.errors import Rx90Error
 from rx90.model.effects import terms as et
 from rx90.model.diagnosis.selector import REGIMES, EffectSelector
-from rx90.model.diagnosis.tracking import TrackingResidual, diagnose_tracking_residual, tracking_residual_of
+from rx90.model.diagnosis.tracking import (TrackingResidual, diagnose_tracking_residual, paired_tracking_residual,
+                                           tracking_residual_of)
 from rx90.model.arm.robot import Robot
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.measurements import FILTER_CUTOFF_HZ, filtered_derivatives, fourier_derivatives, load_measurement
@@ -319,18 +323,29 @@ def tracking_residual(robot: Robot, path: Path, effects=()) -> TrackingResidual:
 
 def diagnose_tracking(robot: Robot, path: Path, effects=(), *, kinds: Sequence[str] | None = None, alpha: float = 0.01,
                       max_effects: int = DEFAULT_MAX_EFFECTS, name: bool = True, progress=None,
-                      presliding: str = "switching") -> tuple[dict, dict]:
+                      presliding: str = "switching", baseline: Path | None = None) -> tuple[dict, dict]:
     """The tracking section of one seam measurement: :func:`rx90.model.diagnosis.tracking.diagnose_tracking_residual`
-    on the residual of :func:`tracking_residual` with the model's context along the measured samples."""
+    on the residual of :func:`tracking_residual` with the model's context along the measured samples.
+    ``baseline``: the same seam welded by the same arm before the change: the residual diagnosed is
+    then the run's minus the baseline's (:func:`~rx90.model.diagnosis.tracking.paired_tracking_residual`),
+    and the section has ``baseline`` (its file and both runs' rms)."""
     if progress:
         progress(f"tracking: closed loop on the references of {Path(path).name}")
     tr = tracking_residual(robot, path, effects)
     samples = prepare_samples(robot, [path], presliding=presliding)
     if len(samples) != tr.t.size or not np.allclose(samples.t, tr.t):
         raise Rx90Error("a seam measurement must be one contiguous run (one repeat)", file=path, field="repeat")
-    return diagnose_tracking_residual(robot, tr, context_of(robot, samples), [t.spec() for t, _ in effects],
-                                      kinds=kinds, alpha=alpha, max_effects=max_effects, name=name, progress=progress,
-                                      presliding=presliding)
+    paired = None
+    if baseline is not None:
+        reference = tracking_residual(robot, Path(baseline), effects)
+        paired = {"file": str(baseline), "rms_rad_run": _rms(tr.residual), "rms_rad_baseline": _rms(reference.residual),
+                  "note": "the residual is the run's minus the baseline's on the same references (the model's own error cancels)"}
+        tr = paired_tracking_residual(tr, reference)
+    section, arrays = diagnose_tracking_residual(robot, tr, context_of(robot, samples), [t.spec() for t, _ in effects],
+                                                 kinds=kinds, alpha=alpha, max_effects=max_effects, name=name,
+                                                 progress=progress, presliding=presliding)
+    section["baseline"] = paired
+    return section, arrays
 
 
 def _params_with_effects(robot: Robot, params, effects) -> tuple[pd.DataFrame, dict]:
@@ -479,10 +494,11 @@ def run_diagnose(
     summary["model"] = {"params": str(params) if params else None, "appended_before": [t.label for t, _ in existing]}
     tracked = []
     if tracking:
-        for path in data:
+        for k, path in enumerate(data):
             if is_seam_measurement(load_measurement(path, robot)):
                 tracked.append(diagnose_tracking(robot, path, existing, kinds=kinds, alpha=alpha, max_effects=max_effects,
-                                                 name=tracking_names, progress=progress, presliding=mode))
+                                                 name=tracking_names, progress=progress, presliding=mode,
+                                                 baseline=baseline[k] if baseline else None))
     summary["tracking"] = {"seams": [section for section, _ in tracked],
                            "note": ("tracking-error residuals of the seam measurements; effects named there are "
                                     "reported, not appended to the model") if tracked else "no seam measurement among the data"}

@@ -83,6 +83,29 @@ def tracking_residual_of(robot: Robot, t_ref: np.ndarray, q_ref: np.ndarray, q_m
                             disturbance=disturbance)
 
 
+def paired_tracking_residual(tr: TrackingResidual, reference: TrackingResidual) -> TrackingResidual:
+    """The run's tracking residual minus a reference run's on the same references (a paired diagnosis).
+
+    ``reference``: the same seam welded by the same arm before the change (its baseline run), its
+    residual from the same model. Both runs follow the same set-points, so the model's closed loop
+    is the same simulation and e_run - e_reference = q_measured,run - q_measured,reference: the model's
+    own error along the seam (its friction law, its cabinet, the spring and gravity it does not know)
+    cancels, what changed and the two runs' noise stay. Raises :class:`Rx90Error` naming the
+    reference's file when the runs do not pair (other sample times or references).
+    """
+    from rx90.errors import Rx90Error
+
+    t_ref, q_ref, _ = tr.reference
+    t_b, q_b, _ = reference.reference
+    if t_ref.shape != t_b.shape or not np.allclose(t_ref, t_b, rtol=0.0, atol=1e-6) or not np.allclose(q_ref, q_b, rtol=0.0, atol=1e-9):
+        raise Rx90Error(f"the baseline's seam does not pair with the data's ({t_b.size} against {t_ref.size} samples, or "
+                        "other references): expected the same seam welded again", file=reference.file, field="--baseline")
+    difference = None
+    if tr.path_error_difference is not None and reference.path_error_difference is not None:
+        difference = tr.path_error_difference - reference.path_error_difference
+    return dataclasses.replace(tr, residual=tr.residual - reference.residual, path_error_difference=difference)
+
+
 def _at(result, t: np.ndarray) -> np.ndarray:
     """Simulated joint angles at the logged instants (the 4 kHz samples that coincide with them)."""
     return result.at("q", t)
