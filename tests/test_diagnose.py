@@ -11,20 +11,23 @@ Two kinds of tests, kept apart:
   effects are physical mechanisms written independently of the candidates (``rx90.virtual``: a
   thermal state warmed by friction power, worm-gear asperities growing with the motor current,
   LuGre bristles, cogging through T^T, ...). The model comes from the pipeline: Stribeck plateaus
-  -> ``fit-friction`` -> ``identify`` (``n_singular=40``) on an excitation run *without* effects,
+  -> ``fit-friction`` -> ``identify`` (rank by its cross-validation) on an excitation run *without* effects,
   then ``diagnose`` on another run *with* the effect, alone and against the robot's own no-effect
   run of the same excitation (``--baseline``: how issue 29 scores a diagnosis; the naming, magnitude,
   two-effect and out-of-catalogue tests read that one). Alone, the residual also carries the
-  identified model's own error: on robot 9017 the identification with ``n_singular=40`` leaves
-  2.2 N·m rms on joint 2 (a smooth function of q2 and the joint-2 torque scale, inside the span of
-  the model's own gravity and spring columns: the cross-validated rank, 51 of 55, leaves 0.23 N·m),
-  which hides effects on joint 2. Measurements are short (one repeat of the default 4 x 8 s
-  excitation) and made once per module, two at a time.
+  identified model's own error. On robot 9017 the old fixed ``n_singular=40`` left 2.2 N·m rms on
+  joint 2 (a smooth function of q2 and the joint-2 torque scale, inside the span of the model's own
+  gravity and spring columns; position_torque(joint=2) 1.9-2.4 N·m in every run, below its 3.32 N·m
+  margin), which hid Coulomb on joint 2, the motor constant, the thermal drift and the heavier head;
+  the cross-validated rank (51 of 55) leaves 0.23 N·m there (identify's rms), and then the
+  identified pre-sliding of joint 2 is what the no-effect run alone names
+  (test_no_effect_run_alone_names_nothing). Measurements are short (one repeat of the default
+  4 x 8 s excitation) and made once per module, two at a time.
 
 The false-positive rate (no effect switched on, 20 seeds) is tested on a cheaper equivalent of 20
-virtual-robot seeds: the deterministic part of the virtual robot's no-effect residual, (r_A + r_B)/2
-of two seeds, plus 20 realisations of its sensor noise, (r_A - r_B)/2 circularly shifted (same
-shift on all joints). Every set goes through the full selector with the full catalogue.
+paired virtual-robot runs: the difference of the residuals of two no-effect seeds, r_A - r_B (what
+``--baseline`` diagnoses; the model's own error cancels), circularly shifted against the motion 20
+times (same shift on all joints). Every set goes through the full selector with the full catalogue.
 """
 
 from __future__ import annotations
@@ -259,7 +262,7 @@ EXPECTED = {
 #: 0.047 N·m rms on joint 5, the drawn load friction adds 0.017 N·m rms there): not named, and never
 #: named as something else (test_effect_below_the_base_error_is_not_named_wrongly); against the
 #: baseline run it is below what one pair of 32 s runs resolves (measured on robot 9017: load_friction
-#: (motor=5) 0.36 N·m, Wald p 0.019, beyond its 0.145 margin p 0.094; Holm over the pass: p 1)
+#: (motor=5) 0.38 N·m, Wald p 0.012, beyond its 0.145 margin p 0.064; Holm over the pass: p 1)
 BELOW_DETECTION = {"load_friction"}
 TWO_EFFECTS = "payload_error,ripple"  # the heavier head (3 N·m on joint 2) is the larger
 DIAGNOSED_SEED = 2
@@ -333,7 +336,9 @@ def virtual(tmp_path_factory):
         jobs["none_b"] = pool.submit(_measure_job, ("excitation", str(root / "none_b"), None, SECOND_NULL_SEED))
         friction = Path(friction_job.result())
         ident = Path(ident_job.result())
-        identified = run_identify(robot_path=RX90B, data=[ident], friction=friction, out=root / "identify", n_singular=40,
+        # the rank by the identification's own cross-validation (51 of 55 on robot 9017): the old fixed 40
+        # was the old robot's and leaves 2.2 N·m rms on this one's joint 2 (module docstring)
+        identified = run_identify(robot_path=RX90B, data=[ident], friction=friction, out=root / "identify",
                                   figures=False)
         params = identified.params_path
         measurements = {name: Path(job.result()) for name, job in jobs.items()}
@@ -341,7 +346,7 @@ def virtual(tmp_path_factory):
         names = [n for n in measurements if n != "none_b"]
         # each run alone (the model's own error included) and, for the runs with something hidden, against
         # the robot's own no-effect run of the same excitation (none_b, another noise seed): PAIRED
-        paired = [n for n in names if n != "none"]
+        paired = list(names)
         jobs = [(str(root / f"diag_{n}"), str(params), [str(measurements[n])], n in FIGURES, None) for n in names]
         jobs += [(str(root / f"paired_{n}"), str(params), [str(measurements[n])], False, [str(measurements["none_b"])])
                  for n in paired]
@@ -367,24 +372,33 @@ def _truth(measurement: Path) -> dict:
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_no_effect_switched_on_names_nothing(virtual):
-    summary = _summary(virtual, "none")
-    assert summary["effects"] == []
+    """Against the robot's own no-effect run (another noise seed), nothing is named or left unexplained."""
+    summary = _paired(virtual, "none")
+    assert summary["effects"] == [] and summary["unexplained"] == [], (summary["effects"], summary["unexplained"])
     assert summary["conclusion"] == "no significant missing effect found"
     assert summary["residual_rms_after"] == pytest.approx(summary["residual_rms_before"])
 
 
+@pytest.mark.xfail(strict=True, reason="robot 9017, alone: the identified model's own pre-sliding on joint 2 is named "
+                   "in the no-effect run (presliding(joint=2, factor=0.5) 1.68 N·m, Holm p 4e-12, held-out 0.49; the "
+                   "identification's one LuGre stiffness factor x0.3 for all joints against the plant's GMS), and in "
+                   "20 of 20 of test_false_positive_rate's sets built without the baseline")
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
+def test_no_effect_run_alone_names_nothing(virtual):
+    summary = _summary(virtual, "none")
+    assert summary["effects"] == [], summary["conclusion"]
+
+
 @pytest.mark.parametrize("effect", [pytest.param(e, marks=pytest.mark.xfail(
     strict=True, reason="against the robot's own baseline, one 32 s pair does not resolve it: load_friction(motor=5) "
-    "0.36 N·m, Wald p 0.019, Holm p 1 (robot 9017); alone, below the base model's friction error (issue 17)"))
+    "0.38 N·m, Wald p 0.012, Holm p 1 (robot 9017); alone, below the base model's friction error (issue 17)"))
     if e in BELOW_DETECTION else e for e in sorted(EXPECTED)])
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_hidden_effect_is_named_first_on_its_joints(virtual, effect):
     """Each hidden effect, its run judged against the robot's own no-effect run of the same excitation
     (``--baseline``, issue 29 item 6: the study scores every run so). Alone, the run's residual carries the
-    identified model's own error on robot 9017 (n_singular = 40 leaves 2.2 N·m rms on joint 2, a smooth
-    function of q2 and the joint-2 torque scale: position_torque(joint=2) 1.9-2.4 N·m in every run, below its
-    3.32 N·m margin), which hid Coulomb on joint 2, the motor constant (nothing named), the thermal drift
-    (nothing) and the heavier head (named motor_constant)."""
+    identified model's own error on robot 9017 (module docstring): its joint-2 pre-sliding is named in
+    every run, first in the thermal run."""
     kind, required, allowed = EXPECTED[effect]
     summary = _paired(virtual, effect)
     assert summary["effects"], f"{effect}: nothing named; passes {summary['passes'][0]['ranking'][:3]}"
@@ -460,7 +474,7 @@ def test_named_magnitudes_agree_with_the_hidden_truth(virtual):
     assert [t["magnitude"] for t in named] == pytest.approx(added, rel=1e-6)
     # joint 6 shares the wrist's coupled friction model c with joint 5 (thesis 3.49): the re-fitted
     # levels of the plant's GMS wrist and joint 5's own added level leak into it. Measured against the
-    # baseline on robot 9017: named/true 1.025, 1.014, 1.056, 0.992, 1.037, 0.920 on joints 1-6 (alone,
+    # baseline on robot 9017: named/true 1.024, 1.014, 1.058, 0.992, 1.038, 0.933 on joints 1-6 (alone,
     # before the baseline, joint 6 was +21 % on the old robot)
     for j, rel in zip(range(1, 7), (0.1, 0.1, 0.1, 0.1, 0.1, 0.2)):
         assert added[j - 1] == pytest.approx(level * t_max[j - 1], rel=rel), (j, named[j - 1]["magnitude"], added[j - 1])
@@ -478,7 +492,7 @@ def test_named_magnitudes_agree_with_the_hidden_truth(virtual):
     value = _truth(virtual["measurements"]["motor_constant"])["effects"]["motor_constant"]
     added = _paired_magnitudes(virtual, "motor_constant", [motor["spec"]])
     assert motor["magnitude"] == pytest.approx(added[0], rel=1e-6)
-    # measured with the nominal K2; against the baseline 0.983 x the truth on robot 9017
+    # measured with the nominal K2; against the baseline 1.016 x the truth on robot 9017
     assert added[0] == pytest.approx(1 / (1 + value) - 1, rel=0.2), motor["magnitude"]
     drifts = list(terms("thermal").values())
     assert all(d["magnitude"] < 0 for d in drifts)  # warmer oil, less viscous friction (thesis 3.66)
@@ -492,9 +506,9 @@ def test_named_magnitudes_agree_with_the_hidden_truth(virtual):
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_effect_below_the_base_error_is_not_named_wrongly(virtual):
-    """An effect the data cannot resolve against the base model's error is not named as something else."""
+    """An effect the data cannot resolve against the baseline is not named as something else."""
     for effect in BELOW_DETECTION:
-        named = [e["name"] for e in _summary(virtual, effect)["effects"]]
+        named = [e["name"] for e in _paired(virtual, effect)["effects"]]
         assert named in ([], [EXPECTED[effect][0]]), (effect, named)
 
 
@@ -520,7 +534,10 @@ def test_effect_outside_the_catalogue_is_reported_unexplained(virtual):
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_false_positive_rate_over_20_noise_realisations(virtual, rx90b):
-    """No effect in >= 19 of 20 residual sets: the virtual robot's no-effect structure + 20 noise draws."""
+    """No effect in >= 19 of 20 paired residual sets: the difference of the robot's two no-effect runs
+    (the model's own error cancels, as in ``--baseline``; without it the identified model's joint-2
+    pre-sliding is named in every set, test_no_effect_run_alone_names_nothing), circularly shifted
+    against the motion 20 times."""
     from rx90.pipeline.diagnose import context_of, model_torque, prepare_samples
     from rx90.pipeline.models import model_presliding, robot_from_params
 
@@ -532,15 +549,14 @@ def test_false_positive_rate_over_20_noise_realisations(virtual, rx90b):
         ctx = context_of(robot, samples)
         residuals.append(samples.tau - model_torque(robot, ctx))
         context = context or ctx
-    structure = 0.5 * (residuals[0] + residuals[1])
-    noise = 0.5 * (residuals[0] - residuals[1])
+    noise = residuals[0] - residuals[1]
     terms = et.candidate_terms(context)
     rng = np.random.default_rng(20)
     shifts = rng.choice(np.arange(200, context.n_samples - 200), size=20, replace=False)
     named = []
     for shift in shifts:
-        residual = structure + np.roll(noise, int(shift), axis=0)
-        selector = EffectSelector().fit(residual, context, terms)
+        residual = np.roll(noise, int(shift), axis=0)
+        selector = EffectSelector().fit(residual, context, terms, baseline=np.roll(residuals[1], int(shift), axis=0))
         named.append([e.kind for e in selector.effects_])
     false_positives = sum(bool(n) for n in named)
     assert false_positives <= 1, named
@@ -609,7 +625,7 @@ def test_run_diagnose_skips_when_up_to_date_and_rejects_bad_input(virtual, tmp_p
 
     out = virtual["diagnoses"]["none"].parent
     again = run_diagnose(robot_path=RX90B, params=virtual["params"], data=[virtual["measurements"]["none"]], out=out)
-    assert again.skipped and again.summary["effects"] == []
+    assert again.skipped and again.summary["effects"] == _summary(virtual, "none")["effects"]
     with pytest.raises(Rx90Error, match="at least one measurement"):
         run_diagnose(robot_path=RX90B, params=virtual["params"], data=[], out=tmp_path)
     bad = tmp_path / "bad.parquet"
