@@ -380,8 +380,9 @@ def test_no_effect_switched_on_names_nothing(virtual):
 
 
 @pytest.mark.xfail(strict=True, reason="robot 9017, alone: the identified model's own pre-sliding on joint 2 is named "
-                   "in the no-effect run (presliding(joint=2, factor=0.5) 1.68 N·m, Holm p 4e-12, held-out 0.49; the "
-                   "identification's one LuGre stiffness factor x0.3 for all joints against the plant's GMS), and in "
+                   "in the no-effect run (presliding(joint=2, factor=0.5), magnitude 1.68 [-], Holm p 4e-12, held-out "
+                   "0.49; the identification's one LuGre stiffness factor x0.3 for all joints against the plant's "
+                   "5-element GMS), and in "
                    "20 of 20 of test_false_positive_rate's sets built without the baseline")
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_no_effect_run_alone_names_nothing(virtual):
