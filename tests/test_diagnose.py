@@ -11,14 +11,23 @@ Two kinds of tests, kept apart:
   effects are physical mechanisms written independently of the candidates (``rx90.virtual``: a
   thermal state warmed by friction power, worm-gear asperities growing with the motor current,
   LuGre bristles, cogging through T^T, ...). The model comes from the pipeline: Stribeck plateaus
-  -> ``fit-friction`` -> ``identify`` (``n_singular=40``) on an excitation run *without* effects,
-  then ``diagnose`` on another run *with* the effect. Measurements are short (one repeat of the
-  default 4 x 8 s excitation) and made once per module, two at a time.
+  -> ``fit-friction`` -> ``identify`` (rank by its cross-validation) on an excitation run *without* effects,
+  then ``diagnose`` on another run *with* the effect, alone and against the robot's own no-effect
+  run of the same excitation (``--baseline``: how issue 29 scores a diagnosis; the naming, magnitude,
+  two-effect and out-of-catalogue tests read that one). Alone, the residual also carries the
+  identified model's own error. On robot 9017 the old fixed ``n_singular=40`` left 2.2 N·m rms on
+  joint 2 (a smooth function of q2 and the joint-2 torque scale, inside the span of the model's own
+  gravity and spring columns; position_torque(joint=2) 1.9-2.4 N·m in every run, below its 3.32 N·m
+  margin), which hid Coulomb on joint 2, the motor constant, the thermal drift and the heavier head;
+  the cross-validated rank (51 of 55) leaves 0.23 N·m there (identify's rms), and then the
+  identified pre-sliding of joint 2 is what the no-effect run alone names
+  (test_no_effect_run_alone_names_nothing). Measurements are short (one repeat of the default
+  4 x 8 s excitation) and made once per module, two at a time.
 
 The false-positive rate (no effect switched on, 20 seeds) is tested on a cheaper equivalent of 20
-virtual-robot seeds: the deterministic part of the virtual robot's no-effect residual, (r_A + r_B)/2
-of two seeds, plus 20 realisations of its sensor noise, (r_A - r_B)/2 circularly shifted (same
-shift on all joints). Every set goes through the full selector with the full catalogue.
+paired virtual-robot runs: the difference of the residuals of two no-effect seeds, r_A - r_B (what
+``--baseline`` diagnoses; the model's own error cancels), circularly shifted against the motion 20
+times (same shift on all joints). Every set goes through the full selector with the full catalogue.
 """
 
 from __future__ import annotations
@@ -251,7 +260,9 @@ EXPECTED = {
 }
 #: below the base model's own friction error on this plant (issue 17: the GMS wrist friction leaves
 #: 0.047 N·m rms on joint 5, the drawn load friction adds 0.017 N·m rms there): not named, and never
-#: named as something else (test_effect_below_the_base_error_is_not_named_wrongly)
+#: named as something else (test_effect_below_the_base_error_is_not_named_wrongly); against the
+#: baseline run it is below what one pair of 32 s runs resolves (measured on robot 9017: load_friction
+#: (motor=5) 0.38 N·m, Wald p 0.012, beyond its 0.145 margin p 0.064; Holm over the pass: p 1)
 BELOW_DETECTION = {"load_friction"}
 TWO_EFFECTS = "payload_error,ripple"  # the heavier head (3 N·m on joint 2) is the larger
 DIAGNOSED_SEED = 2
@@ -287,10 +298,11 @@ FIGURES = {"none", "payload_error"}
 
 
 def _diagnose_job(args):
-    out, params, data, figures = args
+    out, params, data, figures, baseline = args
     from rx90.pipeline.diagnose import run_diagnose
 
-    result = run_diagnose(robot_path=RX90B, params=Path(params), data=[Path(d) for d in data], out=Path(out), figures=figures)
+    result = run_diagnose(robot_path=RX90B, params=Path(params), data=[Path(d) for d in data], out=Path(out), figures=figures,
+                          baseline=[Path(b) for b in baseline] if baseline else None)
     return str(result.diagnosis_path)
 
 
@@ -324,20 +336,34 @@ def virtual(tmp_path_factory):
         jobs["none_b"] = pool.submit(_measure_job, ("excitation", str(root / "none_b"), None, SECOND_NULL_SEED))
         friction = Path(friction_job.result())
         ident = Path(ident_job.result())
-        identified = run_identify(robot_path=RX90B, data=[ident], friction=friction, out=root / "identify", n_singular=40,
+        # the rank by the identification's own cross-validation (51 of 55 on robot 9017): the old fixed 40
+        # was the old robot's and leaves 2.2 N·m rms on this one's joint 2 (module docstring)
+        identified = run_identify(robot_path=RX90B, data=[ident], friction=friction, out=root / "identify",
                                   figures=False)
         params = identified.params_path
         measurements = {name: Path(job.result()) for name, job in jobs.items()}
         measurements["outside"] = _inject_outside_effect(measurements["none"], root / "outside" / "excitation.parquet")
         names = [n for n in measurements if n != "none_b"]
-        diagnosed = pool.map(_diagnose_job, [(str(root / f"diag_{n}"), str(params), [str(measurements[n])], n in FIGURES)
-                                             for n in names])
+        # each run alone (the model's own error included) and, for the runs with something hidden, against
+        # the robot's own no-effect run of the same excitation (none_b, another noise seed): PAIRED
+        paired = list(names)
+        jobs = [(str(root / f"diag_{n}"), str(params), [str(measurements[n])], n in FIGURES, None) for n in names]
+        jobs += [(str(root / f"paired_{n}"), str(params), [str(measurements[n])], False, [str(measurements["none_b"])])
+                 for n in paired]
+        diagnosed = list(pool.map(_diagnose_job, jobs))
         diagnoses = {n: Path(p) for n, p in zip(names, diagnosed)}
-    return {"root": root, "params": params, "measurements": measurements, "diagnoses": diagnoses, "friction": friction}
+        against = {n: Path(p) for n, p in zip(paired, diagnosed[len(names):])}
+    return {"root": root, "params": params, "measurements": measurements, "diagnoses": diagnoses, "paired": against,
+            "friction": friction}
 
 
 def _summary(virtual, name):
     return load_json(virtual["diagnoses"][name], "diagnosis/1")
+
+
+def _paired(virtual, name):
+    """The diagnosis of run ``name`` against the robot's own no-effect run (``--baseline``, issue 29)."""
+    return load_json(virtual["paired"][name], "diagnosis/1")
 
 
 def _truth(measurement: Path) -> dict:
@@ -346,19 +372,36 @@ def _truth(measurement: Path) -> dict:
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_no_effect_switched_on_names_nothing(virtual):
-    summary = _summary(virtual, "none")
-    assert summary["effects"] == []
+    """Against the robot's own no-effect run (another noise seed), nothing is named or left unexplained."""
+    summary = _paired(virtual, "none")
+    assert summary["effects"] == [] and summary["unexplained"] == [], (summary["effects"], summary["unexplained"])
     assert summary["conclusion"] == "no significant missing effect found"
     assert summary["residual_rms_after"] == pytest.approx(summary["residual_rms_before"])
 
 
+@pytest.mark.xfail(strict=True, reason="robot 9017, alone: the identified model's own pre-sliding on joint 2 is named "
+                   "in the no-effect run (presliding(joint=2, factor=0.5), magnitude 1.68 [-], Holm p 4e-12, held-out "
+                   "0.49; the identification's one LuGre stiffness factor x0.3 for all joints against the plant's "
+                   "5-element GMS), and in "
+                   "20 of 20 of test_false_positive_rate's sets built without the baseline")
+@pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
+def test_no_effect_run_alone_names_nothing(virtual):
+    summary = _summary(virtual, "none")
+    assert summary["effects"] == [], summary["conclusion"]
+
+
 @pytest.mark.parametrize("effect", [pytest.param(e, marks=pytest.mark.xfail(
-    strict=True, reason="below the base model's friction error on the independent plant (issue 17)"))
+    strict=True, reason="against the robot's own baseline, one 32 s pair does not resolve it: load_friction(motor=5) "
+    "0.38 N·m, Wald p 0.012, Holm p 1 (robot 9017); alone, below the base model's friction error (issue 17)"))
     if e in BELOW_DETECTION else e for e in sorted(EXPECTED)])
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_hidden_effect_is_named_first_on_its_joints(virtual, effect):
+    """Each hidden effect, its run judged against the robot's own no-effect run of the same excitation
+    (``--baseline``, issue 29 item 6: the study scores every run so). Alone, the run's residual carries the
+    identified model's own error on robot 9017 (module docstring): its joint-2 pre-sliding is named in
+    every run, first in the thermal run."""
     kind, required, allowed = EXPECTED[effect]
-    summary = _summary(virtual, effect)
+    summary = _paired(virtual, effect)
     assert summary["effects"], f"{effect}: nothing named; passes {summary['passes'][0]['ranking'][:3]}"
     first = summary["effects"][0]
     assert first["name"] == kind, [e["name"] for e in summary["effects"]]
@@ -377,14 +420,14 @@ def test_hidden_effect_is_named_first_on_its_joints(virtual, effect):
     assert sum(a**2 for a in after) < sum(b**2 for b in before)
 
 
-def _added_magnitudes(virtual, effect: str, specs: list[dict]) -> tuple[list[float], list[float]]:
+def _paired_magnitudes(virtual, effect: str, specs: list[dict]) -> list[float]:
     """The selector's first-pass joint fit of the terms ``specs`` (a named effect's) on the effect's run
-    and the same fit (same weights) on the no-effect run of the seed: (fitted, fitted minus the
-    no-effect run's). The second is the magnitude the hidden effect added; the no-effect run's fit is
-    the base model's own error of that form (the identified LuGre friction is not the plant's GMS
-    friction), common to both runs."""
+    against the robot's no-effect run (residual minus the baseline's on the same samples, the selector's
+    weights and nuisance): the magnitude the hidden effect added, which the paired diagnosis names. The
+    base model's own error of the candidate's form (the identified LuGre friction is not the plant's GMS
+    friction; the joint-2 torque scale) is in both runs and cancels."""
     from rx90.model.diagnosis.selector import _CompositeTerm, contiguous_blocks, reversal_guard
-    from rx90.pipeline.diagnose import context_of, model_torque, prepare_samples
+    from rx90.pipeline.diagnose import baseline_residual, context_of, model_torque, prepare_samples
     from rx90.pipeline.models import model_presliding, robot_from_params
 
     robot = robot_from_params(RX90B, virtual["params"])
@@ -392,20 +435,16 @@ def _added_magnitudes(virtual, effect: str, specs: list[dict]) -> tuple[list[flo
     terms = [et.term_from_spec(spec, robot.gear_matrix) for spec in specs]
     composite = _CompositeTerm(terms)
     k = np.cumsum([0] + [t.n_values for t in terms])
-    weights, out = None, []
-    for name in (effect, "none"):
-        samples = prepare_samples(robot, [virtual["measurements"][name]], presliding=mode)
-        ctx = context_of(robot, samples)
-        residual = samples.tau - model_torque(robot, ctx)
-        keep = (~reversal_guard(ctx, 1, 3)).astype(float)
-        if weights is None:
-            weights = 1.0 / np.sqrt(np.mean((residual * keep) ** 2, axis=0))
-        asperity = [i for i, n in enumerate(ctx.friction_names) if n.startswith("T_aBL")]
-        fit = fit_candidate(composite, composite.columns(ctx), residual, weights, contiguous_blocks(ctx.n_samples, 20),
-                            20, 5, keep, ctx.friction_columns[:, :, asperity])
-        out.append(np.array([t.summary(v, fit.covariance[a:b, a:b])["magnitude"]
-                             for t, v, a, b in zip(terms, composite.split(fit.values), k[:-1], k[1:])]))
-    return list(out[0]), list(out[0] - out[1])
+    samples = prepare_samples(robot, [virtual["measurements"][effect]], presliding=mode)
+    ctx = context_of(robot, samples)
+    residual = samples.tau - model_torque(robot, ctx) - baseline_residual(robot, samples, [virtual["measurements"]["none_b"]])
+    keep = (~reversal_guard(ctx, 1, 3)).astype(float)
+    weights = 1.0 / np.sqrt(np.mean((residual * keep) ** 2, axis=0))
+    asperity = [i for i, n in enumerate(ctx.friction_names) if n.startswith("T_aBL")]
+    fit = fit_candidate(composite, composite.columns(ctx), residual, weights, contiguous_blocks(ctx.n_samples, 20),
+                        20, 5, keep, ctx.friction_columns[:, :, asperity])
+    return [t.summary(v, fit.covariance[a:b, a:b])["magnitude"]
+            for t, v, a, b in zip(terms, composite.split(fit.values), k[:-1], k[1:])]
 
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
@@ -416,13 +455,14 @@ def test_named_magnitudes_agree_with_the_hidden_truth(virtual):
     the Coulomb level VALUE x T_max, the ripple's joint-side amplitudes n_1 x its motor amplitudes
     (3 and 6 periods per motor revolution), the head's extra mass, the motor constant's
     1/(1 + VALUE) - 1 seen through the nominal K2. Where the base model's own error has the
-    candidate's form (a friction level, a torque scale on the spring-loaded joint 2), the added
-    magnitude is the fit on the effect's run minus the same fit on the no-effect run of the seed.
+    candidate's form (a friction level, a torque scale on the spring-loaded joint 2), it is in the
+    robot's no-effect run too: each run is diagnosed against it (``--baseline``), and the named
+    magnitude is what the hidden effect added.
     """
     t_max = np.array([318.0, 166.0, 76.0, 34.0, 29.0, 11.0])
 
     def terms(effect):
-        return {t["term"]: t for t in _summary(virtual, effect)["effects"][0]["terms"]}
+        return {t["term"]: t for t in _paired(virtual, effect)["effects"][0]["terms"]}
 
     coulomb = terms("coulomb")
     level = _truth(virtual["measurements"]["coulomb"])["effects"]["coulomb"]
@@ -431,12 +471,13 @@ def test_named_magnitudes_agree_with_the_hidden_truth(virtual):
     companions = [label for label in coulomb if label not in labels]
     assert all(label.startswith("presliding(") for label in companions), companions
     named = [coulomb[label] for label in labels]
-    fitted, added = _added_magnitudes(virtual, "coulomb", [coulomb[label]["spec"] for label in labels + companions])
-    fitted, added = fitted[:6], added[:6]
-    assert [t["magnitude"] for t in named] == pytest.approx(fitted, rel=1e-6)
+    added = _paired_magnitudes(virtual, "coulomb", [coulomb[label]["spec"] for label in labels + companions])[:6]
+    assert [t["magnitude"] for t in named] == pytest.approx(added, rel=1e-6)
     # joint 6 shares the wrist's coupled friction model c with joint 5 (thesis 3.49): the re-fitted
-    # levels of the plant's GMS wrist and joint 5's own added level leak into it (measured +21 %)
-    for j, rel in zip(range(1, 7), (0.1, 0.1, 0.1, 0.1, 0.1, 0.3)):
+    # levels of the plant's GMS wrist and joint 5's own added level leak into it. Measured against the
+    # baseline on robot 9017: named/true 1.024, 1.014, 1.058, 0.992, 1.038, 0.933 on joints 1-6 (alone,
+    # before the baseline, joint 6 was +21 % on the old robot)
+    for j, rel in zip(range(1, 7), (0.1, 0.1, 0.1, 0.1, 0.1, 0.2)):
         assert added[j - 1] == pytest.approx(level * t_max[j - 1], rel=rel), (j, named[j - 1]["magnitude"], added[j - 1])
     truth = _truth(virtual["measurements"]["ripple"])
     ripple = terms("ripple")
@@ -450,28 +491,31 @@ def test_named_magnitudes_agree_with_the_hidden_truth(virtual):
     assert payload["magnitude"] == pytest.approx(head - head / (1 + error), rel=0.2)
     motor = terms("motor_constant")["motor_constant(motor=2)"]
     value = _truth(virtual["measurements"]["motor_constant"])["effects"]["motor_constant"]
-    fitted, added = _added_magnitudes(virtual, "motor_constant", [motor["spec"]])
-    assert motor["magnitude"] == pytest.approx(fitted[0], rel=1e-6)
-    assert added[0] == pytest.approx(1 / (1 + value) - 1, rel=0.2), motor["magnitude"]  # measured with the nominal K2
-    drift = list(terms("thermal").values())[0]
-    assert drift["magnitude"] < 0  # warmer oil, less viscous friction (thesis 3.66)
-    # on the joint that warmed most in the log (what the engineer sees, not the truth)
+    added = _paired_magnitudes(virtual, "motor_constant", [motor["spec"]])
+    assert motor["magnitude"] == pytest.approx(added[0], rel=1e-6)
+    # measured with the nominal K2; against the baseline 1.016 x the truth on robot 9017
+    assert added[0] == pytest.approx(1 / (1 + value) - 1, rel=0.2), motor["magnitude"]
+    drifts = list(terms("thermal").values())
+    assert all(d["magnitude"] < 0 for d in drifts)  # warmer oil, less viscous friction (thesis 3.66)
+    # on the joint that warmed most in the log (what the engineer sees, not the truth), and on other
+    # warming joints only: every thermal node of the plant warms with its joint's friction power
     df, _ = load_table(virtual["measurements"]["thermal"], "measurement/1")
     warming = [df[f"temperature{j}"].iloc[-1] - df[f"temperature{j}"].iloc[0] for j in range(1, 7)]
-    assert drift["spec"]["joint"] == int(np.argmax(warming)) + 1, warming
+    joints = {d["spec"]["joint"] for d in drifts}
+    assert int(np.argmax(warming)) + 1 in joints and all(warming[j - 1] > 0 for j in joints), (joints, warming)
 
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_effect_below_the_base_error_is_not_named_wrongly(virtual):
-    """An effect the data cannot resolve against the base model's error is not named as something else."""
+    """An effect the data cannot resolve against the baseline is not named as something else."""
     for effect in BELOW_DETECTION:
-        named = [e["name"] for e in _summary(virtual, effect)["effects"]]
+        named = [e["name"] for e in _paired(virtual, effect)["effects"]]
         assert named in ([], [EXPECTED[effect][0]]), (effect, named)
 
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_two_effects_larger_first_second_on_a_second_pass(virtual):
-    summary = _summary(virtual, "two")
+    summary = _paired(virtual, "two")
     names = [e["name"] for e in summary["effects"]]
     assert names[:2] == ["payload", "ripple"], names
     assert summary["effects"][0]["passes"] == [1] and summary["effects"][1]["passes"][0] == 2
@@ -480,7 +524,7 @@ def test_two_effects_larger_first_second_on_a_second_pass(virtual):
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_effect_outside_the_catalogue_is_reported_unexplained(virtual):
-    summary = _summary(virtual, "outside")
+    summary = _paired(virtual, "outside")
     assert not any(3 in e["joints"] for e in summary["effects"]), summary["effects"]
     rows = [u for u in summary["unexplained"] if u["joint"] == 3]
     assert rows, summary["unexplained"]
@@ -491,7 +535,10 @@ def test_effect_outside_the_catalogue_is_reported_unexplained(virtual):
 
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_false_positive_rate_over_20_noise_realisations(virtual, rx90b):
-    """No effect in >= 19 of 20 residual sets: the virtual robot's no-effect structure + 20 noise draws."""
+    """No effect in >= 19 of 20 paired residual sets: the difference of the robot's two no-effect runs
+    (the model's own error cancels, as in ``--baseline``; without it the identified model's joint-2
+    pre-sliding is named in every set, test_no_effect_run_alone_names_nothing), circularly shifted
+    against the motion 20 times."""
     from rx90.pipeline.diagnose import context_of, model_torque, prepare_samples
     from rx90.pipeline.models import model_presliding, robot_from_params
 
@@ -503,15 +550,14 @@ def test_false_positive_rate_over_20_noise_realisations(virtual, rx90b):
         ctx = context_of(robot, samples)
         residuals.append(samples.tau - model_torque(robot, ctx))
         context = context or ctx
-    structure = 0.5 * (residuals[0] + residuals[1])
-    noise = 0.5 * (residuals[0] - residuals[1])
+    noise = residuals[0] - residuals[1]
     terms = et.candidate_terms(context)
     rng = np.random.default_rng(20)
     shifts = rng.choice(np.arange(200, context.n_samples - 200), size=20, replace=False)
     named = []
     for shift in shifts:
-        residual = structure + np.roll(noise, int(shift), axis=0)
-        selector = EffectSelector().fit(residual, context, terms)
+        residual = np.roll(noise, int(shift), axis=0)
+        selector = EffectSelector().fit(residual, context, terms, baseline=np.roll(residuals[1], int(shift), axis=0))
         named.append([e.kind for e in selector.effects_])
     false_positives = sum(bool(n) for n in named)
     assert false_positives <= 1, named
@@ -580,7 +626,7 @@ def test_run_diagnose_skips_when_up_to_date_and_rejects_bad_input(virtual, tmp_p
 
     out = virtual["diagnoses"]["none"].parent
     again = run_diagnose(robot_path=RX90B, params=virtual["params"], data=[virtual["measurements"]["none"]], out=out)
-    assert again.skipped and again.summary["effects"] == []
+    assert again.skipped and again.summary["effects"] == _summary(virtual, "none")["effects"]
     with pytest.raises(Rx90Error, match="at least one measurement"):
         run_diagnose(robot_path=RX90B, params=virtual["params"], data=[], out=tmp_path)
     bad = tmp_path / "bad.parquet"
