@@ -242,3 +242,17 @@ def test_the_ltv_arm_runs_with_the_elastic_wrist(rx90b, line_start):
     assert moved > 2e-5
     assert np.abs(result.q - nonlinear.q).max() < 0.01 * moved
     assert np.abs(result["q_motor"] - nonlinear["q_motor"]).max() < 0.01 * moved
+
+
+def test_an_elastic_joint_without_a_rotor_is_refused(rx90b):
+    """A two-mass transmission needs a rotor: with Jm1 on its bound 0 (as the consistent estimator put it on fleet
+    robot 54516) the step check refuses by name, where 1/J_rotor used to overflow into a traceback."""
+    robot = rx90b.with_parameters(rx90b.parameters.copy())
+    robot.motor_inertia = robot.motor_inertia.copy()
+    robot.motor_inertia[0] = 0.0
+    k = np.zeros(6)
+    k[0] = 2.0e6
+    with pytest.raises(Rx90Error, match=r"joint\(s\) \[1\] cannot be elastic"):
+        transmission_substeps(robot, k, POSE)
+    k[0], k[1] = 0.0, 2.0e6  # the other joints are not affected
+    assert transmission_substeps(robot, k, POSE) >= 1

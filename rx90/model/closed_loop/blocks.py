@@ -272,8 +272,16 @@ def _transmission_omega(robot: Robot, stiffness: np.ndarray, q: np.ndarray) -> n
     """
     stiffness = np.asarray(stiffness, float)
     rotor = np.diag(robot.gear_matrix) ** 2 * np.asarray(robot.motor_inertia, float)
+    massless = np.flatnonzero((stiffness > 0) & ~(rotor > 0))
+    if massless.size:  # a two-mass transmission needs a rotor (an identification can put Jm on its bound 0)
+        raise Rx90Error(f"joint(s) {(massless + 1).tolist()} cannot be elastic: the model's rotor inertia Jm there is "
+                        f"{np.asarray(robot.motor_inertia, float)[massless].tolist()} kg·m² (a spring between the link and "
+                        "no rotor); identify put it on its bound 0 if these are identified parameters: check the "
+                        "identification (its consistency summary) or treat the joint as rigid", field="motor_inertia")
     M = robot.mass_matrix(np.asarray(q, float))
-    omega = np.sqrt(np.maximum(stiffness, 0.0) * (1.0 / rotor + 1.0 / np.diag(M - robot.rotor_inertia())))
+    elastic = stiffness > 0
+    omega = np.zeros(stiffness.shape)
+    omega[elastic] = np.sqrt(stiffness[elastic] * (1.0 / rotor[elastic] + 1.0 / np.diag(M - robot.rotor_inertia())[elastic]))
     groups = [g for g in robot.elastic_groups(stiffness) if g.size > 1]
     if groups:
         J_R = elastic_rotor_inertia(robot, stiffness > 0)
