@@ -41,6 +41,11 @@ Outputs in ``out``
     three reflectors on the head, world [m]), ``pose``, ``axis``, ``sign``, ``reference_row`` (the
     unloaded state a load is measured against); metadata ``poses_rad``, ``axes``, ``wrenches``,
     ``cycle``, ``timing_s``, ``noise``.
+``poses.parquet`` (measurement/1)
+    Laser-tracker poses for a kinematic calibration (:func:`rx90.virtual.experiments.run_tracker_poses`):
+    one row per held pose, ``t``, ``q1..6`` (resolvers), ``tau1..6``, ``qr1..6``, ``tracker_x/y/z``
+    (the focal point in the tracker's frame [m]), ``pose``; metadata ``poses_rad``, ``nests``
+    (world positions of the cell's reference nests and their readings), ``noise``, ``timing_s``.
 ``<measurement>.truth.json``
     The hidden truth for scoring tests only: truth parameters by name, friction, effects and their
     settings, seed. The measurement file itself never records it, nor which effects were on
@@ -93,12 +98,14 @@ from rx90.virtual.experiments import (
     StaticLoadSettings,
     StribeckSettings,
     TapSettings,
+    TrackerPoseSettings,
     run_excitation,
     run_point_to_point,
     run_seam,
     run_static_load,
     run_stribeck,
     run_tap,
+    run_tracker_poses,
 )
 from rx90.schemas import MEASUREMENT, STRIBECK, TRAJECTORY, TRUTH
 
@@ -296,7 +303,7 @@ def _stored(measurement: Path, robot: Path, arguments: dict, effects: dict, seed
 
 
 def _write(measurement: Path, table, schema: str, command: str, arguments: dict, inputs, configs, extra: dict,
-           virtual: VirtualRobot, seed: int, summary: dict) -> Path:
+           virtual: VirtualRobot, seed: int, summary: dict, truth_extra: dict | None = None) -> Path:
     # which robot it was measured on (a seed, as a robot's serial number), never its truth
     extra = {**extra, "robot_seed": int(virtual.robot.seed)}
     provenance = Provenance.new(schema, command, arguments, inputs=inputs, configs=configs, extra=extra)
@@ -304,6 +311,7 @@ def _write(measurement: Path, table, schema: str, command: str, arguments: dict,
     record = virtual.truth_record()
     stored = {k: v for k, v in summary.items() if k != "wall_s"}  # the wall time is not reproducible
     record.update(seed=seed, measurement=measurement.name, experiment=extra.get("experiment"), summary=stored)
+    record.update(truth_extra or {})
     truth_provenance = Provenance.new(TRUTH.id, command, arguments, inputs=inputs, configs=configs,
                                       extra={"robot": virtual.name, "measurement": measurement.name})
     measurement.parent.mkdir(parents=True, exist_ok=True)
@@ -812,4 +820,107 @@ def run_measure_static_load(
                            adapted=_static_choices(plan, settings, result.meta["load_scale"]))
     extra = {"robot": nominal.name, **result.meta}
     _write(measurement, table, MEASUREMENT.id, command, arguments, [], [robot], extra, virtual, int(seed), summary)
+    return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)
+
+
+# --------------------------------------------------------------------------------------------
+# laser-tracker poses (kinematic calibration)
+
+#: [est] where the seams lie (configs/seams: workpieces at x 0.35-0.95 m, y -0.41-0.56 m, z 0.30-0.35 m
+#: in the base frame): the focal points of the calibration poses are drawn in this box around them
+#: [m], with the beam within ``POSE_CONE_RAD`` of straight down and turned about itself by up to
+#: ``POSE_TWIST_RAD`` (a wrist spread that separates the tool's offset from the links').
+POSE_BOX = ((0.30, 1.00), (-0.60, 0.70), (0.10, 0.60))
+POSE_CONE_RAD = math.radians(40.0)
+POSE_TWIST_RAD = math.radians(90.0)
+#: held poses use at most this share of each drive's current limit on the data sheet's model
+POSE_CURRENT_SHARE = 0.8
+
+
+def tracker_poses_plan(nominal: Robot, n: int, seed: int, box=POSE_BOX) -> np.ndarray:
+    """``n`` poses (n, 6) [rad] whose focal points are drawn uniformly in ``box`` with the beam drawn in a
+    cone about straight down, solved by the data sheet's inverse kinematics on the seams' branch
+    (right shoulder, elbow up, no flip) and kept when within the joint limits (by the sweeps' margin)
+    and held by every drive below :data:`POSE_CURRENT_SHARE` of its current limit (g + spring,
+    thesis 2.6); redrawn otherwise."""
+    lim = nominal.config.limits
+    lo, hi = np.asarray(lim.q_min, float) + _LIMIT_MARGIN, np.asarray(lim.q_max, float) - _LIMIT_MARGIN
+    i_max = POSE_CURRENT_SHARE * np.asarray(nominal.config.drive.max_current, float)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 29]))
+    box = np.asarray(box, float)
+    poses = []
+    for _ in range(200 * max(n, 1)):
+        if len(poses) == n:
+            break
+        p = box[:, 0] + rng.uniform(0.0, 1.0, 3) * (box[:, 1] - box[:, 0])
+        # beam (tool z) within the cone about -z_world, then a turn about the beam
+        tilt = POSE_CONE_RAD * math.sqrt(rng.uniform())
+        azimuth = rng.uniform(-math.pi, math.pi)
+        z = np.array([math.sin(tilt) * math.cos(azimuth), math.sin(tilt) * math.sin(azimuth), -math.cos(tilt)])
+        x0 = np.cross([0.0, 1.0, 0.0], z)
+        x0 /= np.linalg.norm(x0)
+        y0 = np.cross(z, x0)
+        twist = rng.uniform(-POSE_TWIST_RAD, POSE_TWIST_RAD)
+        x = math.cos(twist) * x0 + math.sin(twist) * y0
+        T = np.eye(4)
+        T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, np.cross(z, x), z, p
+        try:
+            solutions = nominal.ik(T)
+        except Rx90Error:
+            continue
+        branch = [s for s in solutions if (s.shoulder, s.elbow, s.wrist) == ("right", "up", "noflip")]
+        if not branch:
+            continue
+        q = np.asarray(branch[0].q, float)
+        if np.any(q < lo) or np.any(q > hi):
+            continue
+        if np.any(np.abs(nominal.current_from_motor_torque(nominal.holding_torque(q))) > i_max):
+            continue
+        poses.append(q)
+    if len(poses) < n:
+        raise Rx90Error(f"only {len(poses)} of {n} tracker poses in the seams' box are reachable and held within "
+                        f"{POSE_CURRENT_SHARE:.0%} of the current limits", field="poses")
+    return np.array(poses)
+
+
+def run_measure_poses(
+    *,
+    robot: Path,
+    out: Path,
+    poses: int = 40,
+    effects=None,
+    seed: int = 0,
+    robot_seed: int | None = None,
+    force: bool = False,
+    command: str = "rx90 measure poses",
+    progress: Progress = None,
+) -> MeasureResult:
+    """Laser-tracker poses for a kinematic calibration -> ``out/poses.parquet`` (module docstring).
+
+    ``poses`` held poses planned with the data sheet's model (:func:`tracker_poses_plan`), each held at
+    rest on the virtual robot and read by a laser tracker (:class:`rx90.virtual.experiments.TrackerPoseSettings`).
+    The truth sidecar holds the tracker's true placement (scoring only).
+    """
+    robot, out = Path(robot), Path(out)
+    if int(poses) < 1:
+        raise Rx90Error(f"need at least one pose, got {poses}", field="--poses")
+    effects = parse_effects(effects)
+    measurement = out / "poses.parquet"
+    arguments = {"experiment": "poses", "seed": int(seed), "robot_seed": robot_seed_of(robot, robot_seed),
+                 "poses": int(poses)}
+    stored = None if force else _stored(measurement, robot, arguments, effects, int(seed))
+    if stored is not None:
+        return stored
+    virtual, nominal = _virtual(robot, effects, int(seed), arguments["robot_seed"])
+    plan = tracker_poses_plan(nominal, int(poses), int(seed))
+    start = time.perf_counter()
+    result = run_tracker_poses(virtual, plan, TrackerPoseSettings(), seed=int(seed), progress=progress)
+    elapsed = time.perf_counter() - start
+    table = result.table
+    summary = _log_summary("poses", measurement, table, virtual, int(seed), result.simulated_s, elapsed,
+                           poses=int(len(table)), nests=len(result.meta["nests"]["world_m"]),
+                           margins=_margins(nominal, table, speeds=False))
+    extra = {"robot": nominal.name, **result.meta}
+    _write(measurement, table, MEASUREMENT.id, command, arguments, [], [robot], extra, virtual, int(seed), summary,
+           truth_extra={"tracker_T_tracker_world": result.T_tracker_world.tolist()})
     return MeasureResult(measurement, truth_path_for(measurement), summary, table=table)

@@ -1087,3 +1087,131 @@ def run_static_load(virtual: VirtualRobot, plan: StaticLoadPlan, settings: Stati
                     "reference_row": "row of the unloaded state a loaded one is measured against, -1 none"},
     }
     return StaticLoadMeasurement(table, meta, clock)
+
+
+# --------------------------------------------------------------------------------------------
+# laser-tracker poses: kinematic calibration (fitted by rx90 fit-kinematics)
+
+#: [est] reference nests of the cell (tracker targets on the floor and the fixture table around the
+#: seams' workpieces), world frame [m]: the cell's surveyed frame, the one the seams are given in.
+#: Their world coordinates are taken as exact (they define the world frame).
+CELL_NESTS = ((1.20, -0.90, 0.0), (1.20, 0.90, 0.0), (0.30, -1.10, 0.20), (0.30, 1.10, 0.20), (0.90, 0.0, -0.30))
+TRACKER_COLUMNS = ["tracker_x", "tracker_y", "tracker_z"]
+
+
+@dataclass(frozen=True)
+class TrackerPoseSettings:
+    """Held poses read by a laser tracker (an SMR in a nest at the focal point), at rest.
+
+    Per pose one closed-loop run from rest holding it (:func:`run_reference`, the plant starts in its
+    static equilibrium): ``hold_s`` in all, the last ``average_s`` averaged (resolvers, currents and
+    the tracker's point). The tracker stands ``tracker_distance_m`` from the robot base at a drawn
+    azimuth, levelled to ``tracker_tilt_std_rad`` with a drawn heading (its frame is unknown to the
+    fit). Noise per coordinate: half the data sheet's MPE, 15 µm + 6 µm/m x the distance to the
+    point (a Leica AT960-class tracker; MPE taken as 2 sigma), independent per point. ``nests``:
+    reference nests of the cell read once each (:data:`CELL_NESTS`).
+    """
+
+    hold_s: float = 0.3
+    average_s: float = 0.1
+    tracker_distance_m: float = 2.5
+    tracker_height_m: float = 0.8
+    tracker_tilt_std_rad: float = 1e-3
+    mpe_constant_m: float = 15e-6
+    mpe_per_m: float = 6e-6
+    nests: tuple = CELL_NESTS
+
+    def noise_std(self, distance_m) -> np.ndarray:
+        return 0.5 * (self.mpe_constant_m + self.mpe_per_m * np.asarray(distance_m, float))
+
+
+@dataclass
+class TrackerPoseMeasurement:
+    table: pd.DataFrame
+    meta: dict
+    simulated_s: float
+    T_tracker_world: np.ndarray  # truth: where the tracker stood (never in the measurement file)
+
+
+def _tracker_placement(settings: TrackerPoseSettings, rng) -> np.ndarray:
+    """World -> tracker frame (4x4): the tracker at a drawn azimuth around the robot, its heading drawn."""
+    azimuth = rng.uniform(-0.75 * math.pi, 0.75 * math.pi)
+    position = np.array([settings.tracker_distance_m * math.cos(azimuth), settings.tracker_distance_m * math.sin(azimuth),
+                         settings.tracker_height_m])
+    heading = rng.uniform(-math.pi, math.pi)
+    tilt = rng.standard_normal(2) * settings.tracker_tilt_std_rad
+    c, s = math.cos(heading), math.sin(heading)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    Rx = np.array([[1.0, 0.0, 0.0], [0.0, math.cos(tilt[0]), -math.sin(tilt[0])], [0.0, math.sin(tilt[0]), math.cos(tilt[0])]])
+    Ry = np.array([[math.cos(tilt[1]), 0.0, math.sin(tilt[1])], [0.0, 1.0, 0.0], [-math.sin(tilt[1]), 0.0, math.cos(tilt[1])]])
+    R_world_tracker = Rz @ Ry @ Rx
+    T = np.eye(4)
+    T[:3, :3] = R_world_tracker.T
+    T[:3, 3] = -R_world_tracker.T @ position
+    return T
+
+
+def run_tracker_poses(virtual: VirtualRobot, poses: np.ndarray, settings: TrackerPoseSettings = TrackerPoseSettings(), *,
+                      seed: int = 0, progress=None) -> TrackerPoseMeasurement:
+    """Hold each pose at rest and read the resolvers, currents and the tracker's point at the focal point.
+
+    One row per pose: ``t`` (the window's centre on a uniform clock), ``q1..q6`` (resolver angles T^-1 phi,
+    window mean), ``tau1..tau6`` (current torque, window mean), ``qr1..qr6`` (the pose),
+    ``tracker_x/y/z`` (the focal point in the tracker's frame: this robot's own kinematics at its true
+    link angles, averaged over the window, plus noise) [m], ``pose``. A pose at which the cabinet stops
+    (following error) or a drive reaches its current limit raises :class:`Rx90Error` (the measure
+    stage plans poses the data sheet's drives hold with margin).
+    """
+    poses = np.atleast_2d(np.asarray(poses, float))
+    rng = np.random.default_rng(_seed(seed, 7001))
+    T_tracker_world = _tracker_placement(settings, rng)
+    tick_rate = virtual.robot.cabinet.velocity_rate_hz
+    hold_ticks = int(round(settings.hold_s * tick_rate))
+    average_ticks = int(round(settings.average_s * tick_rate))
+    if not 0 < average_ticks <= hold_ticks:
+        raise Rx90Error("need 0 < average_s <= hold_s", field="average_s")
+    duration = hold_ticks / tick_rate
+    i_max = np.asarray(virtual.robot.cabinet.max_current, float)
+    rows = []
+    for p, pose in enumerate(poses):
+        t_ref = np.arange(int(math.ceil(duration * SETPOINT_RATE_HZ)) + 2) / SETPOINT_RATE_HZ
+        q_ref = np.broadcast_to(pose, (t_ref.size, N_JOINTS)).copy()
+        run = run_reference(virtual, t_ref=t_ref, q_ref=q_ref, duration=duration, seed=_seed(seed, p))
+        if run.emergency_stop is not None:
+            raise Rx90Error(f"tracker pose {p}: the following error of joint {run.emergency_stop['joint']} stopped the "
+                            "cabinet", field="poses")
+        saturated = np.flatnonzero(np.abs(run.plant.command).max(axis=0) >= i_max * (1.0 - 1e-9))
+        if saturated.size:
+            raise Rx90Error(f"tracker pose {p}: drive {int(saturated[0]) + 1} reached its current limit", field="poses")
+        window = slice(hold_ticks - average_ticks, hold_ticks)
+        ticks = np.arange(window.start, window.stop, max(average_ticks // 20, 1))
+        point_world = virtual.plant.tcp_positions(run.plant.q[ticks]).mean(axis=0)
+        point = T_tracker_world[:3, :3] @ point_world + T_tracker_world[:3, 3]
+        point = point + rng.standard_normal(3) * settings.noise_std(np.linalg.norm(point))
+        row = {"t": (p + 1) * duration - 0.5 * settings.average_s}
+        row.update({c: float(x) for c, x in zip(Q, run.q[window].mean(axis=0))})
+        row.update({c: float(x) for c, x in zip(TAU, run.tau[window].mean(axis=0))})
+        row.update({c: float(x) for c, x in zip(QR, pose)})
+        row.update({c: float(x) for c, x in zip(TRACKER_COLUMNS, point)})
+        row["pose"] = p
+        rows.append(row)
+        if progress is not None and (p + 1) % 10 == 0:
+            progress(f"tracker poses: {p + 1}/{poses.shape[0]}")
+    nests_world = np.asarray(settings.nests, float).reshape(-1, 3)
+    nests = nests_world @ T_tracker_world[:3, :3].T + T_tracker_world[:3, 3]
+    nests = nests + rng.standard_normal(nests.shape) * settings.noise_std(np.linalg.norm(nests, axis=1))[:, None]
+    table = pd.DataFrame(rows)
+    table["pose"] = table["pose"].astype(np.int64)
+    meta = {
+        "experiment": "poses",
+        "sample_rate_hz": 1.0 / duration,
+        "poses_rad": poses.tolist(),
+        "timing_s": {"hold": settings.hold_s, "average": settings.average_s},
+        "nests": {"world_m": nests_world.tolist(), "tracker_m": nests.tolist()},
+        "noise": {"tracker_mpe_constant_m": settings.mpe_constant_m, "tracker_mpe_per_m": settings.mpe_per_m,
+                  "std": "MPE / 2 per coordinate"},
+        "columns": {"q1..q6": "resolver joint angles T^-1 phi, mean over the averaging window [rad]",
+                    "tracker_x..z": "laser tracker: the focal point (SMR in a nest at it), tracker frame [m]",
+                    "pose": "held pose (index into poses_rad)"},
+    }
+    return TrackerPoseMeasurement(table, meta, float(poses.shape[0] * duration), T_tracker_world)
