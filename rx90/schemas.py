@@ -25,6 +25,7 @@ __all__ = [
     "DIAGNOSIS",
     "FLEXIBILITY",
     "FRICTION",
+    "KINEMATICS",
     "LTV",
     "MEASUREMENT",
     "PARAMS",
@@ -182,6 +183,14 @@ FLEXIBILITY = Schema(
     description="fitted joint stiffness [N m/rad] and damping [N m s/rad]; 'static': a static load test's "
                 "per-transmission estimates (rx90 fit-flexibility --static)",
 )
+KINEMATICS = Schema(
+    "kinematics", 1, "json",
+    required=("geometry", "parameters", "summary"),
+    optional=("dropped", "singular_values", "tracker", "link_angles"),
+    metadata=("robot",),
+    description="calibrated kinematics (rx90 fit-kinematics): modified-DH table and focal point ('geometry': alpha, "
+                "a, d, theta_offset [rad, m], tool_xyz [m]), per-parameter estimate and std, residuals before/after",
+)
 TRACKING = Schema(
     "tracking", 1, "json",
     required=("models", "factors", "stiffness_Nm_per_rad", "controller"),
@@ -200,7 +209,7 @@ TRUTH = Schema(
 
 #: Every schema rx90 reads and writes.
 ALL: tuple[Schema, ...] = (MEASUREMENT, STRIBECK, FRICTION, PARAMS, TRAJECTORY, SVD, LTV, SIMULATION, DIAGNOSIS,
-                           VALIDATION, FLEXIBILITY, TRACKING, SWEEP, TRUTH, PROGRAM)
+                           VALIDATION, FLEXIBILITY, TRACKING, SWEEP, TRUTH, PROGRAM, KINEMATICS)
 
 
 def by_name(name: str) -> Schema:

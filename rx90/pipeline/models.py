@@ -17,14 +17,15 @@ import pandas as pd
 from typing import Any
 
 from rx90.artefacts import Provenance, load_hdf5, load_json, load_table, save_hdf5, save_table
-from rx90.config import CLOSED_LOOP_LAWS, REGRESSOR_PRESLIDING
+from rx90.config import CLOSED_LOOP_LAWS, REGRESSOR_PRESLIDING, load_robot_config
 from rx90.errors import ArtefactError, Rx90Error
 from rx90.model.effects import terms as et
 from rx90.model.friction.models import JointFriction, model_from_dict
 from rx90.model.identification.solvers import link_realisability
 from rx90.model.ltv.perturbation import LTVModel, kinematics_hash, model_hash
+from rx90.model.arm.calibration import config_with_geometry
 from rx90.model.arm.robot import Robot, load_robot
-from rx90.schemas import FLEXIBILITY, FRICTION, LTV, PARAMS, PARAMS_COLUMNS, PROGRAM, SVD
+from rx90.schemas import FLEXIBILITY, FRICTION, KINEMATICS, LTV, PARAMS, PARAMS_COLUMNS, PROGRAM, SVD
 
 
 
@@ -109,8 +110,13 @@ def load_params(path: str | Path) -> tuple[pd.DataFrame, Provenance]:
     return df, prov
 
 
-def robot_from_params(robot_path: str | Path, params_path: str | Path | None, *, realisable: bool = True) -> Robot:
+def robot_from_params(robot_path: str | Path, params_path: str | Path | None, *, realisable: bool = True,
+                      kinematics: str | Path | None = None) -> Robot:
     """The robot of a config with, if given, an identified params/1 model's values and friction models.
+
+    ``kinematics``: a calibrated geometry (kinematics/1 from ``rx90 fit-kinematics``) replaces the
+    config's modified-DH table and focal point before the model is built
+    (:func:`rx90.model.arm.calibration.config_with_geometry`); everything else is the config's.
 
     The pre-sliding stiffness factor identification chose (metadata ``presliding_stiffness_factor``)
     scales the config's c0, and ``rx90 fit-tracking``'s factor per friction model (metadata
@@ -120,7 +126,16 @@ def robot_from_params(robot_path: str | Path, params_path: str | Path | None, *,
     the config's inertias instead and the caller evaluates the identified vector through the
     regressor (:func:`params_vector`), which needs no inertia.
     """
-    robot = load_robot(robot_path)
+    if kinematics is None:
+        robot = load_robot(robot_path)
+    else:
+        try:
+            config = config_with_geometry(load_robot_config(robot_path), load_kinematics(kinematics))
+        except Rx90Error as exc:
+            if exc.file is not None:
+                raise
+            raise Rx90Error(exc.message, file=Path(kinematics), field=exc.field) from None
+        robot = Robot(config)
     if params_path is None:
         return robot
     params_path = Path(params_path)
@@ -255,6 +270,16 @@ def load_appended_effects(params_path: str | Path, robot: Robot | None = None) -
             raise Rx90Error(f"effect {term.label}: row {exc.args[0]!r} missing", file=params_path, field="name") from None
         out.append((term, values))
     return out
+
+
+def load_kinematics(path: str | Path) -> dict:
+    """The calibrated geometry of a kinematics/1 file (``rx90 fit-kinematics``): its ``geometry`` mapping, checked."""
+    path = Path(path)
+    doc = load_json(path, KINEMATICS.id)
+    geometry = doc.get("geometry") if isinstance(doc, dict) else None
+    if not isinstance(geometry, dict):
+        raise Rx90Error("expected a 'geometry' mapping (alpha, a, d, theta_offset, tool_xyz)", file=path, field="geometry")
+    return geometry
 
 
 def load_flexibility(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:

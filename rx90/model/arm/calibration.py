@@ -351,3 +351,36 @@ def calibrate(q: np.ndarray, measured: np.ndarray, nominal: Geometry, *, sigma=N
 def position_errors(geometry: Geometry, T_tracker_world: np.ndarray, q: np.ndarray, measured: np.ndarray) -> np.ndarray:
     """|reading - prediction| per pose (N,) [m]."""
     return np.linalg.norm(np.asarray(measured, float) - tracker_readings(focal_points(geometry, q), T_tracker_world), axis=1)
+
+
+def geometry_document(geometry: Geometry) -> dict:
+    """The calibrated geometry as kinematics/1 holds it: the modified-DH table and the focal point [m, rad]."""
+    return {"convention": "modified", "alpha": geometry.alpha.tolist(), "a": geometry.a.tolist(), "d": geometry.d.tolist(),
+            "theta_offset": geometry.theta_offset.tolist(), "tool_xyz": geometry.p_tool.tolist()}
+
+
+def config_with_geometry(config, document: dict):
+    """A robot config (:class:`rx90.config.RobotConfig`) with a calibrated modified-DH table and focal point.
+
+    ``document``: :func:`geometry_document`'s keys. The base placement and the tool's orientation stay
+    the config's (a position-only calibration does not see the tool's orientation; the base is the
+    world frame's definition). Only modified-DH configs are calibrated (the fit works on their table).
+    """
+    from rx90.errors import Rx90Error
+
+    k = config.kinematics
+    if k.convention != "modified":
+        raise Rx90Error(f"calibrated kinematics apply to a modified-DH config, this one is {k.convention!r}",
+                        file=config.source, field="kinematics.convention")
+    values = {}
+    for name in ("alpha", "a", "d", "theta_offset"):
+        v = np.asarray(document.get(name), float).reshape(-1)
+        if v.shape != (N_JOINTS,) or not np.all(np.isfinite(v)):
+            raise Rx90Error(f"calibrated kinematics: {name} must be 6 finite numbers", field=name)
+        values[name] = v.tolist()
+    tool = np.asarray(document.get("tool_xyz"), float).reshape(-1)
+    if tool.shape != (3,) or not np.all(np.isfinite(tool)):
+        raise Rx90Error("calibrated kinematics: tool_xyz must be 3 finite numbers", field="tool_xyz")
+    kinematics = k.model_copy(update=values)
+    T = config.tool.T_flange_tool.model_copy(update={"xyz": tool.tolist()})
+    return config.model_copy(update={"kinematics": kinematics, "tool": config.tool.model_copy(update={"T_flange_tool": T})})
