@@ -24,7 +24,10 @@ robot by the demo's flexibility flow (impact test and static load test on that r
 output of benchmarks/study_fleet.py) every robot that finished the fleet's flow is compensated with
 its own model: identified on it, its closed loop fitted on its calibration logs, its elastic joints
 fitted on its tap and static tests (:func:`fleet_models`): the planner's situation on a robot nobody
-tuned on. No physics here:
+tuned on. With ``--calibrate`` each robot's kinematics are calibrated first (40 laser-tracker poses,
+``rx90 measure poses``; ``rx90 fit-kinematics`` with its own model and elastic joints;
+:func:`calibrate_kinematics`) and the model is built with the calibrated geometry (issue 33: the drawn
+kinematic errors no dynamic model sees). No physics here:
 the stage functions and the virtual robot's API.
 
 Writes ``OUT/study.json`` and ``OUT/study.md``. Run (after ``make demo``):
@@ -47,9 +50,10 @@ TARGET_RATIO = 3.0
 TARGET_MM = 0.1
 
 
-def study_seam(seam_file: Path, robot_file: Path, models: dict, iterations: int) -> dict:
+def study_seam(seam_file: Path, robot_file: Path, models: dict, iterations: int, kinematics: dict | None = None) -> dict:
     """One seam: per robot seed, compensated for that robot's entry of ``models`` (``(params, flexibility)``)
-    and every step's program welded on that robot."""
+    and every step's program welded on that robot; ``kinematics`` {seed: kinematics/1 file}: the model's
+    geometry calibrated on that robot (:func:`calibrate_kinematics`)."""
     from rx90.config import load_seam_config
     from rx90.errors import Rx90Error
     from rx90.model.seam.compensate import compensate_seam
@@ -65,7 +69,7 @@ def study_seam(seam_file: Path, robot_file: Path, models: dict, iterations: int)
     row = {"seam": seam.name, "speed_mm_s": seam.speed * 1e3, "refused": {}, "predicted": {}, "measured": {},
            "best": {}, "lowest_mode_hz": {}, "cutoff_hz": {}}
     for robot_seed, (params, flexibility) in models.items():
-        model = robot_from_params(robot_file, params)
+        model = robot_from_params(robot_file, params, kinematics=(kinematics or {}).get(robot_seed))
         effects = load_appended_effects(params, model)
         k, d, _ = load_flexibility(flexibility)
         try:
@@ -103,6 +107,25 @@ def refit_flexibility(robot_seed: int, robot_file: Path, identified: Path, out: 
     fit = run_fit_flexibility(data=tap, robot_path=robot_file, out=folder / "flexibility", params=identified,
                               static=static)
     return fit.path
+
+
+#: the tracker-pose measurement's experiment seed and pose count (--calibrate)
+POSES_SEED = 11
+POSES = 40
+
+
+def calibrate_kinematics(robot_seed: str, robot_file: Path, params: Path, flexibility: Path, out: Path) -> tuple[Path, dict]:
+    """``rx90 measure poses`` (40 poses, the demo's ``elasticity`` plant) and ``rx90 fit-kinematics`` (8 held
+    out) on robot ``robot_seed`` with its own model: the calibrated kinematics/1 file and its summary."""
+    from rx90.pipeline.fit_kinematics import run_fit_kinematics
+    from rx90.pipeline.measure import run_measure_poses
+
+    folder = out / f"robot_{robot_seed}"
+    poses = run_measure_poses(robot=robot_file, out=folder / "poses", poses=POSES, effects="elasticity", seed=POSES_SEED,
+                              robot_seed=int(robot_seed)).measurement_path
+    fit = run_fit_kinematics(data=poses, robot_path=robot_file, out=folder / "kinematics", params=params,
+                             flexibility=flexibility)
+    return fit.path, fit.summary
 
 
 def _peak(entry: dict, prefix: str) -> float:
@@ -162,12 +185,19 @@ def main(argv=None) -> dict:
     parser.add_argument("--identified", type=Path, default=None,
                         help="the demo's identify/params.parquet: refit the flexibility (tap + static load) on every "
                              "robot seed but the demo's with it; without, every robot gets --flexibility")
+    parser.add_argument("--fleet-robots", default=None, help="with --fleet: only these robot seeds (comma list)")
+    parser.add_argument("--calibrate", action="store_true",
+                        help="per robot: measure 40 tracker poses and fit its kinematics (rx90 measure poses, "
+                             "rx90 fit-kinematics) before compensating; the model then has the calibrated geometry")
     parser.add_argument("--out", type=Path, default=Path("artefacts/compensation"))
     args = parser.parse_args(argv)
     from rx90.virtual.robot import ROBOT_SEED
 
     if args.fleet is not None:
         models = fleet_models(args.fleet)
+        if args.fleet_robots:
+            wanted = args.fleet_robots.split(",")
+            models = {k: v for k, v in models.items() if k in wanted}
         seeds = [int(s) for s in models]
     else:
         if args.params is None or args.flexibility is None:
@@ -181,13 +211,24 @@ def main(argv=None) -> dict:
                 print(f"robot {seed}: flexibility refitted in {time.perf_counter() - start:.0f} s", flush=True)
             else:
                 models[str(seed)] = (args.params, args.flexibility)
+    kinematics, calibration = None, {}
+    if args.calibrate:
+        kinematics = {}
+        for seed, (params, flexibility) in models.items():
+            start = time.perf_counter()
+            kinematics[seed], calibration[seed] = calibrate_kinematics(seed, args.robot, params, flexibility, args.out)
+            c = calibration[seed]
+            print(f"robot {seed}: kinematics calibrated in {time.perf_counter() - start:.0f} s, held-out focal point "
+                  f"rms {c['held_out_before']['rms_mm']:.4f} -> {c['held_out_after']['rms_mm']:.4f} mm, max "
+                  f"{c['held_out_before']['max_mm']:.4f} -> {c['held_out_after']['max_mm']:.4f} mm", flush=True)
     rows = []
     for name in args.seams.split(","):
         start = time.perf_counter()
-        rows.append(study_seam(Path("configs/seams") / f"{name}.yaml", args.robot, models, args.iterations))
+        rows.append(study_seam(Path("configs/seams") / f"{name}.yaml", args.robot, models, args.iterations, kinematics))
         print(f"{name}: {time.perf_counter() - start:.0f} s", flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
-    study = {"models": {k: [str(p), str(f)] for k, (p, f) in models.items()}, "robot_seeds": seeds, "rows": rows}
+    study = {"models": {k: [str(p), str(f)] for k, (p, f) in models.items()}, "robot_seeds": seeds, "rows": rows,
+             "kinematics": {k: str(v) for k, v in (kinematics or {}).items()}, "calibration": calibration}
     (args.out / "study.json").write_text(json.dumps(study, indent=1))
     (args.out / "study.md").write_text(tables(rows))
     print(tables(rows))

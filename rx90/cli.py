@@ -792,6 +792,8 @@ def simulate_seam(
                                            "(program/1, e.g. from rx90 compensate) run instead of the seam's joint path."),
     taught: bool = typer.Option(False, "--taught", help="A taught program's view: the static sag left out of the path "
                                 "error (default: an off-line program's, everything on the seam less the start-point offset)."),
+    kinematics: Optional[Path] = typer.Option(None, "--kinematics", help="Calibrated kinematics (kinematics/1 from rx90 "
+                                              "fit-kinematics): the model's DH table and focal point."),
     as_json: bool = JsonOption,
     force: bool = ForceOption,
 ) -> None:
@@ -815,7 +817,7 @@ def simulate_seam(
         result = run_simulate(seam_path_file=seam, robot_path=robot, out=out, params=params, method=method,
                               speeds_mm_s=speeds, radii_mm=radii, seed=seed, ltv_file=ltv, check=check, compare=compare, force=force,
                               flexible=flexible, flexibility=flexibility, bands=bands, program=program, taught=taught,
-                              progress=note)
+                              kinematics=kinematics, progress=note)
     if as_json:
         emit_json(result.summary)
         return
@@ -965,6 +967,8 @@ def compensate(
     flexibility: Optional[Path] = typer.Option(None, "--flexibility", help="Elastic joints identified by rx90 "
                                                "fit-flexibility (flexibility/1): the static sag is compensated."),
     flexible: bool = typer.Option(False, "--flexible", help="Elastic joints from the robot config's 'flexibility' section."),
+    kinematics: Optional[Path] = typer.Option(None, "--kinematics", help="Calibrated kinematics (kinematics/1 from rx90 "
+                                              "fit-kinematics): the model's DH table and focal point."),
     speed: Optional[str] = typer.Option(None, "--speed", help="Path speed [mm/s], e.g. 100 or '0.1 m/s' (default: the seam's)."),
     radius: Optional[str] = typer.Option(None, "--radius", help="Corner radius [mm], e.g. 25 or '25 mm' (default: the seam's)."),
     iterations: int = typer.Option(3, "--iterations", help="Iterative-learning updates after the static correction."),
@@ -984,7 +988,7 @@ def compensate(
     cutoff = options.frequency(cutoff, "--cutoff")
     with stage_progress("compensate", quiet=as_json) as note:
         result = run_compensate(seam_path_file=seam, robot_path=robot, out=out, params=params, flexibility=flexibility,
-                                flexible=flexible, speed_mm_s=speed, radius_mm=radius, iterations=iterations, cutoff_hz=cutoff, seed=seed,
+                                flexible=flexible, kinematics=kinematics, speed_mm_s=speed, radius_mm=radius, iterations=iterations, cutoff_hz=cutoff, seed=seed,
                                 force=force, progress=note)
     s = result.summary
     if as_json:
@@ -1402,6 +1406,67 @@ def measure_static_load(
         result = run_measure_static_load(robot=robot, out=out, robot_seed=robot_seed, effects=effects, seed=seed, quick=quick, force=force,
                                          progress=note)
     _print_measure(result, as_json)
+
+
+@measure_app.command("poses")
+@handles_errors
+def measure_poses(
+    robot: Path = RobotOption("Robot config (the nominal robot)."),
+    poses: int = typer.Option(40, "--poses", help="Held poses, spread over the seams' workspace."),
+    effects: Optional[str] = EffectsOption,
+    seed: int = SeedOption,
+    robot_seed: Optional[int] = RobotSeedOption,
+    out: Path = typer.Option(Path("artefacts/measure"), "--out", help="Folder for poses.parquet."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Laser-tracker poses: the focal point held at rest in N poses, read by a tracker -> measurement/1 (rx90 fit-kinematics)."""
+    from rx90.pipeline.measure import run_measure_poses
+
+    with stage_progress("measure poses", quiet=as_json) as note:
+        result = run_measure_poses(robot=robot, out=out, poses=poses, robot_seed=robot_seed, effects=effects, seed=seed,
+                                   force=force, progress=note)
+    _print_measure(result, as_json)
+
+
+# --------------------------------------------------------------------------------------------
+# rx90 fit-kinematics
+# --------------------------------------------------------------------------------------------
+
+
+@app.command("fit-kinematics")
+@handles_errors
+def fit_kinematics(
+    data: Path = typer.Option(..., "--data", help="Laser-tracker poses (measurement/1 from rx90 measure poses)."),
+    robot: Path = RobotOption("Robot config."),
+    params: Optional[Path] = typer.Option(None, "--params", help="Identified model (params/1): its gravity for the sag; default: the priors."),
+    flexibility: Optional[Path] = typer.Option(None, "--flexibility", help="Elastic joints (flexibility/1 from rx90 fit-flexibility): "
+                                               "the link angles are the resolvers' less the static sag."),
+    flexible: bool = typer.Option(False, "--flexible", help="Elastic joints from the robot config's 'flexibility' section."),
+    holdout: int = typer.Option(8, "--holdout", help="The last N poses are left out of the fit and score it."),
+    out: Path = typer.Option(Path("artefacts/kinematics"), "--out", help="Folder for kinematics.json and its figure."),
+    as_json: bool = JsonOption,
+    force: bool = ForceOption,
+) -> None:
+    """Kinematic calibration: the modified-DH table and the focal point from laser-tracker poses -> kinematics/1."""
+    from rx90.pipeline.fit_kinematics import run_fit_kinematics
+
+    with stage_progress("fit-kinematics", quiet=as_json) as note:
+        result = run_fit_kinematics(data=data, robot_path=robot, out=out, params=params, flexibility=flexibility,
+                                    flexible=flexible, holdout=holdout, force=force, progress=note)
+    s = result.summary
+    if as_json:
+        emit_json({**s, "kinematics": str(result.path), "skipped": result.skipped})
+        return
+    console.print(f"calibrated kinematics -> {result.path}" + (" (up to date, not recomputed)" if result.skipped else ""))
+    console.print(f"  {escape(s['model'])}; link angles: {s['link_angles']}")
+    console.print(f"  rank {s['rank']} of {s['parameters']} (identifiable only in combination, the dropped combinations at the data sheet's: "
+                  f"{', '.join(s['unidentifiable']) or 'none'})")
+    for key, label in (("fit", f"fit poses ({s['poses_fit']})"), ("held_out", f"held-out poses ({s['poses_held_out']})")):
+        b, a = s[f"{key}_before"], s[f"{key}_after"]
+        if b["n"]:
+            console.print(f"  {label}: rms {b['rms_mm']:.4f} -> {a['rms_mm']:.4f} mm, max {b['max_mm']:.4f} -> {a['max_mm']:.4f} mm")
+    console.print(f"  figure: {s['figures'][0]}")
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,7 +1,7 @@
 """Stage ``rx90 compensate --seam S.yaml``: a seam program pre-distorted so that the model's focal point lies on the seam.
 
 Seam file + model (params/1 or the config's priors, with its elastic joints: ``--flexibility`` or
-the config's ``--flexible``) -> the seam's checked joint path (:func:`rx90.model.seam.run.joint_path`)
+the config's ``--flexible``; its geometry calibrated by ``rx90 fit-kinematics`` with ``--kinematics``) -> the seam's checked joint path (:func:`rx90.model.seam.run.joint_path`)
 -> :func:`rx90.model.seam.compensate.compensate_program` (the exact static inverse through the
 elastic joints, then iterative learning on the model's closed loop) -> ``<seam>.program.parquet``
 (program/1: the 250 Hz set-points the controller runs, and the seam's own joint path beside them),
@@ -44,7 +44,8 @@ class CompensateResult:
 
 
 def run_compensate(*, seam_path_file: Path, robot_path: Path, out: Path, params: Path | None = None,
-                   flexibility: Path | None = None, flexible: bool = False, speed_mm_s: float | None = None,
+                   flexibility: Path | None = None, flexible: bool = False, kinematics: Path | None = None,
+                   speed_mm_s: float | None = None,
                    radius_mm: float | None = None, iterations: int = ITERATIONS, cutoff_hz: float | None = None,
                    seed: int = 0, force: bool = False, command: str = "rx90 compensate",
                    progress: Callable[[str], None] | None = None) -> CompensateResult:
@@ -53,7 +54,7 @@ def run_compensate(*, seam_path_file: Path, robot_path: Path, out: Path, params:
     seam = load_seam_config(seam_path_file)
     if radius_mm is not None and seam.type == "line":
         raise Rx90Error("a line seam has no corner radius", file=seam_path_file, field="--radius")
-    inputs = [seam_path_file] + [p for p in (params, flexibility) if p is not None]
+    inputs = [seam_path_file] + [p for p in (params, flexibility, kinematics) if p is not None]
     arguments = {"speed_mm_s": speed_mm_s, "radius_mm": radius_mm, "iterations": int(iterations),
                  "cutoff_hz": cutoff_hz, "seed": int(seed), "flexible": bool(flexible or flexibility is not None)}
     summary_path = out / f"{seam.name}.compensate.json"
@@ -63,8 +64,10 @@ def run_compensate(*, seam_path_file: Path, robot_path: Path, out: Path, params:
         stored = load_json(summary_path)
         return CompensateResult(stored, program_path, summary_path, [Path(p) for p in stored.get("figures", [])],
                                 skipped=True)
-    robot = robot_from_params(robot_path, params)
+    robot = robot_from_params(robot_path, params, kinematics=kinematics)
     elastic, model = None, "identified model " + str(params) if params is not None else "config priors"
+    if kinematics is not None:
+        model += f", calibrated kinematics {kinematics}"
     if flexibility is not None:
         k, d, _ = load_flexibility(flexibility)
         elastic = (k, d)

@@ -1,4 +1,4 @@
-"""Stage ``rx90 measure stribeck|excitation|ptp|seam|tap|static-load``: "measured" data from the virtual robot.
+"""Stage ``rx90 measure stribeck|excitation|ptp|seam|tap|static-load|poses``: "measured" data from the virtual robot.
 
 The only stage that imports :mod:`rx90.virtual` (DESIGN.md): it builds the virtual robot from the
 robot config (this robot drawn around its data sheet, its own MuJoCo plant, the requested hidden

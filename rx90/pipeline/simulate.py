@@ -90,6 +90,7 @@ def run_simulate(
     bands: bool = False,
     program: Path | None = None,
     taught: bool = False,
+    kinematics: Path | None = None,
     command: str = "rx90 simulate",
     progress: Callable[[str], None] | None = None,
 ) -> SimulateResult:
@@ -102,7 +103,8 @@ def run_simulate(
     sensitivities of :func:`rx90.model.seam.bands.path_error_band` on the speed-scaled LTV model of the
     run's reference (:mod:`rx90.model.seam.speed`): table columns ``band_sigma_y``, ``band_sigma_z``
     [m], summary ``band`` (σ, band peak, probability of leaving the tolerance), drawn on the
-    path-error figure.
+    path-error figure. ``kinematics``: the model's geometry calibrated by ``rx90 fit-kinematics``
+    (kinematics/1; :func:`rx90.pipeline.models.robot_from_params`).
     """
     if method not in ("nonlinear", "ltv"):
         raise Rx90Error(f"unknown method {method!r}; expected 'nonlinear' or 'ltv'", field="--method")
@@ -115,7 +117,7 @@ def run_simulate(
     if program is not None and (speeds_mm_s or radii_mm or method != "nonlinear" or bands):
         raise Rx90Error("a program holds the set-points of one speed and radius, run by the nonlinear model; "
                         "drop the sweep, --method ltv and --bands", field="--program")
-    inputs = [seam_path_file] + [p for p in (params, ltv_file, compare, flexibility, program) if p is not None]
+    inputs = [seam_path_file] + [p for p in (params, ltv_file, compare, flexibility, program, kinematics) if p is not None]
     if bands and params is not None and (Path(params).parent / SVD_FILE_NAME).is_file():
         inputs.append(Path(params).parent / SVD_FILE_NAME)
     if compare is not None and (speeds_mm_s or radii_mm):
@@ -129,7 +131,7 @@ def run_simulate(
         stored = load_json(summary_path)
         runs = [SimulationRun(r["speed_mm_s"] * 1e-3, r["radius_mm"], pd.DataFrame(), r) for r in stored["runs"]]
         return SimulateResult(runs, [Path(p) for p in stored.get("figures", [])], summary_path, skipped=True)
-    robot = robot_from_params(robot_path, params)
+    robot = robot_from_params(robot_path, params, kinematics=kinematics)
     covariance = load_covariance(params, robot) if bands else None  # refused here, before any simulation
     elastic = None
     if flexibility is not None:

@@ -231,6 +231,13 @@ class Calibration:
     iterations: int
     cost_history: list[float] = field(default_factory=list)
     T_tracker_world_before: np.ndarray | None = None
+    kept_basis: np.ndarray | None = None   # (33, rank) orthonormal basis of the kept directions, scaled parameters
+
+    def kept_projection(self, vector: np.ndarray) -> np.ndarray:
+        """The part of a (33,) SI parameter vector the data determine (projected on the kept directions in
+        the scaled space, returned in SI units): what a calibration can be checked on."""
+        u = np.asarray(vector, float) / SCALE
+        return (self.kept_basis @ (self.kept_basis.T @ u)) * SCALE
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -345,7 +352,7 @@ def calibrate(q: np.ndarray, measured: np.ndarray, nominal: Geometry, *, sigma=N
         covariance=covariance, singular_values=s / s[0], rank=rank, dropped=dropped,
         residual_before=r_before[:n], residual_after=r_after[:n],
         nest_residual_before=r_before[n:], nest_residual_after=r_after[n:], sigma=sigma0,
-        iterations=iterations, cost_history=history, T_tracker_world_before=T_before)
+        iterations=iterations, cost_history=history, T_tracker_world_before=T_before, kept_basis=Vk)
 
 
 def position_errors(geometry: Geometry, T_tracker_world: np.ndarray, q: np.ndarray, measured: np.ndarray) -> np.ndarray:

@@ -227,6 +227,10 @@ class DHChain:
     require_closed_form_ik: bool = True
     _ik_geometry: "PumaGeometry | None" = field(init=False, repr=False, default=None)
     _ik_unsupported_reason: str | None = field(init=False, repr=False, default=None)
+    #: a calibrated chain (a PUMA-type table moved by tenths of a millimetre and hundredths of a
+    #: degree, :mod:`rx90.model.arm.calibration`) has no closed form; its nearest PUMA-type table
+    #: (:func:`_closed_form_neighbour`) gives the start and branch that Newton refines on this chain
+    _ik_start: "DHChain | None" = field(init=False, repr=False, default=None)
 
     def __post_init__(self) -> None:
         set_field = object.__setattr__
@@ -261,6 +265,7 @@ class DHChain:
             if self.require_closed_form_ik:
                 raise
             set_field(self, "_ik_unsupported_reason", error.message)
+            set_field(self, "_ik_start", _closed_form_neighbour(self))
 
     @classmethod
     def from_standard_dh(
@@ -670,6 +675,85 @@ class PumaGeometry:
         return abs(self.upper_arm - self.forearm), self.upper_arm + self.forearm
 
 
+#: a chain counts as a calibrated PUMA-type one when rounding its twists to multiples of 90 deg
+#: (each within ``_NEIGHBOUR_ANGLE``) and its lengths below ``_NEIGHBOUR_LENGTH`` to zero makes it
+#: PUMA-type; Newton on the pose from the neighbour's closed form then stops at ``_NEWTON_TOL``
+_NEIGHBOUR_ANGLE = math.radians(1.0)
+_NEIGHBOUR_LENGTH = 5e-3
+_NEWTON_TOL = 1e-13
+_NEWTON_ITERATIONS = 12
+
+
+def _closed_form_neighbour(chain: DHChain) -> "DHChain | None":
+    """The nearest PUMA-type chain (twists rounded to multiples of 90 deg, lengths under 5 mm zeroed; same
+    offsets, base, tool, limits), or None when there is none this close."""
+    quarter = 0.5 * math.pi
+    alpha = np.round(np.asarray(chain.alpha) / quarter) * quarter
+    if np.max(np.abs(alpha - chain.alpha)) > _NEIGHBOUR_ANGLE:
+        return None
+    a = np.where(np.abs(chain.a) < _NEIGHBOUR_LENGTH, 0.0, chain.a)
+    d = np.where(np.abs(chain.d) < _NEIGHBOUR_LENGTH, 0.0, chain.d)
+    try:
+        return DHChain(alpha=alpha, a=a, d=d, theta_offset=chain.theta_offset, T_world_base=chain.T_world_base,
+                       T_flange_tool=chain.T_flange_tool, q_min=chain.q_min, q_max=chain.q_max,
+                       convention=chain.convention, T_joint_link=chain.T_joint_link, require_closed_form_ik=True)
+    except Rx90Error:
+        return None
+
+
+def _closed_form(chain: DHChain) -> DHChain:
+    """The chain whose closed form starts the IK: the chain itself, or its PUMA-type neighbour."""
+    if chain._ik_geometry is None and chain._ik_start is not None:
+        return chain._ik_start
+    return chain
+
+
+def tcp_jacobian(chain: DHChain, q) -> np.ndarray:
+    """Geometric Jacobian (..., 6, 6) of the TCP at q (..., 6): rows v (world axes), then omega;
+    column j = [z_j x (p - o_j); z_j] (Khalil & Dombre 2002, section 5.5)."""
+    frames = joint_frames(chain, q)
+    p = fk(chain, q)[..., :3, 3]
+    z = frames[..., :3, 2]
+    o = frames[..., :3, 3]
+    J = np.empty(np.shape(q)[:-1] + (6, 6))
+    J[..., :3, :] = np.swapaxes(np.cross(z, p[..., None, :] - o), -1, -2)
+    J[..., 3:, :] = np.swapaxes(z, -1, -2)
+    return J
+
+
+def _rotation_error(R_target: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Rotation vector (..., 3) [rad] turning R into R_target (world axes), from the log of R_target R^T."""
+    E = R_target @ np.swapaxes(R, -1, -2)
+    skew = 0.5 * np.stack([E[..., 2, 1] - E[..., 1, 2], E[..., 0, 2] - E[..., 2, 0], E[..., 1, 0] - E[..., 0, 1]], axis=-1)
+    sin = np.linalg.norm(skew, axis=-1)
+    cos = 0.5 * (np.trace(E, axis1=-2, axis2=-1) - 1.0)
+    angle = np.arctan2(sin, cos)
+    factor = np.where(sin > 1e-12, angle / np.maximum(sin, 1e-300), 1.0)
+    return skew * factor[..., None]
+
+
+def refine_ik(chain: DHChain, q, T_world_tool) -> np.ndarray:
+    """Newton on the TCP pose from ``q`` (..., 6) to ``T_world_tool`` (..., 4, 4) on ``chain``: dq = J^+ e with
+    e the position and rotation-vector error (pseudo-inverse, so the wrist singularity keeps q4 and
+    moves q6); rows with NaN stay NaN. Quadratic from a start a few tenths of a mm away."""
+    q = np.array(q, dtype=float)
+    T = np.broadcast_to(np.asarray(T_world_tool, float), q.shape[:-1] + (4, 4))
+    ok = np.all(np.isfinite(q), axis=-1)
+    if not np.any(ok):
+        return q
+    x, target = q[ok], T[ok]
+    for _ in range(_NEWTON_ITERATIONS):
+        current = fk(chain, x)
+        error = np.concatenate([target[:, :3, 3] - current[:, :3, 3], _rotation_error(target[:, :3, :3], current[:, :3, :3])],
+                               axis=-1)
+        if np.max(np.abs(error)) < _NEWTON_TOL:
+            break
+        dq = np.einsum("nij,nj->ni", np.linalg.pinv(tcp_jacobian(chain, x), rcond=1e-10), error)
+        x = x + dq
+    q[ok] = x
+    return q
+
+
 def _geometry(chain: DHChain) -> PumaGeometry:
     if chain._ik_geometry is None:
         raise Rx90Error(f"this chain has no closed-form IK: {chain._ik_unsupported_reason}", field="kinematics")
@@ -841,6 +925,12 @@ def _as_poses(T, name: str) -> np.ndarray:
 def ik_array(chain: DHChain, T_world_tool, *, q4_singular: float = 0.0) -> IKArrays:
     """All eight closed-form IK configurations of TCP poses (..., 4, 4), vectorised; never raises
     for unreachable poses (see ``reachable``). Same solution rules as :func:`ik`."""
+    if _closed_form(chain) is not chain:
+        start = ik_array(chain._ik_start, T_world_tool, q4_singular=q4_singular)
+        T_world_tool = _as_poses(T_world_tool, "T_world_tool")
+        q = refine_ik(chain, start.q, np.broadcast_to(T_world_tool[..., None, :, :], start.q.shape[:-1] + (4, 4)))
+        return IKArrays(q=q, reachable=start.reachable, within_limits=chain.within_limits(q) & start.reachable,
+                        singular=start.singular)
     geometry = _geometry(chain)
     T_world_tool = _as_poses(T_world_tool, "T_world_tool")
     candidates = _solve(
@@ -918,9 +1008,10 @@ def ik(
         raise Rx90Error(f"ik solves one pose (4x4); use ik_array for {T_world_tool.shape}", field="T_world_tool")
     solutions = ik_array(chain, T_world_tool, q4_singular=q4_singular)
     if not np.any(solutions.reachable):
-        P_arm = _geometry(chain).T_arm_world @ T_world_tool @ _geometry(chain).T_tool_flange
-        P = P_arm[:3, 3] - _geometry(chain).flange_distance * P_arm[:3, 2]
-        raise Rx90Error(f"pose unreachable: {_unreachable_reason(_geometry(chain), P)}", field="T_world_tool")
+        g = _geometry(_closed_form(chain))
+        P_arm = g.T_arm_world @ T_world_tool @ g.T_tool_flange
+        P = P_arm[:3, 3] - g.flange_distance * P_arm[:3, 2]
+        raise Rx90Error(f"pose unreachable: {_unreachable_reason(g, P)}", field="T_world_tool")
     result = []
     for index, (shoulder, elbow, wrist) in enumerate(CONFIGURATIONS):
         if not solutions.reachable[index]:
@@ -954,6 +1045,7 @@ def ik(
 
 def arm_configuration(chain: DHChain, q) -> tuple[ShoulderLabel, ElbowLabel, WristLabel]:
     """The (shoulder, elbow, wrist) branch of joint positions q (6,) [rad], as labelled by :func:`ik`."""
+    chain = _closed_form(chain)
     g = _geometry(chain)
     q = _as_joint_array(q)
     if q.shape != (6,):
@@ -1007,7 +1099,20 @@ def ik_path(
         ``max_joint_step`` [rad] in some joint from the previous pose (the path forces a change
         of configuration, e.g. the wrist centre crossing axis 1, or comes too close to a
         singularity for this sampling), or that violates a joint limit (joint and value in deg).
+
+    A calibrated chain (no closed form, a PUMA-type neighbour): the neighbour's path, refined pose by
+    pose by Newton on this chain (:func:`refine_ik`), then its limits checked.
     """
+    if _closed_form(chain) is not chain:
+        q_path = refine_ik(chain, ik_path(chain._ik_start, poses, q_start, max_joint_step=max_joint_step),
+                           _as_poses(poses, "poses").reshape(-1, 4, 4))
+        outside = (q_path < chain.q_min - LIMIT_TOL) | (q_path > chain.q_max + LIMIT_TOL)
+        if np.any(outside):
+            row, joint = (int(x[0]) for x in np.nonzero(outside))
+            raise Rx90Error(f"pose {row} of {q_path.shape[0]}: joint {joint + 1} at {np.rad2deg(q_path[row, joint]):.2f} deg "
+                            f"is outside its range [{np.rad2deg(chain.q_min[joint]):.1f}, "
+                            f"{np.rad2deg(chain.q_max[joint]):.1f}] deg", field="poses")
+        return q_path
     g = _geometry(chain)
     poses = _as_poses(poses, "poses")
     if poses.ndim == 2:

@@ -832,7 +832,7 @@ def config_report(config: RobotConfig) -> dict:
     robot = Robot(config)
     warnings = friction_warnings(config)
     reason = robot.chain._ik_unsupported_reason
-    if reason is not None:
+    if reason is not None and robot.chain._ik_start is None:
         warnings.append(f"no closed-form inverse kinematics, so no seams (simulate --seam, measure seam): {reason}")
     chain = robot.chain
     return {
