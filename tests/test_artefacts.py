@@ -102,7 +102,7 @@ def make_provenance(schema: str, measurement: Path, config: Path, /, **extra: ob
 def test_schema_registry_holds_the_contract_versions() -> None:
     expected = [
         "measurement", "stribeck", "friction", "params", "trajectory", "svd", "ltv", "simulation",
-        "diagnosis", "validation", "flexibility", "tracking", "sweep", "truth", "program",
+        "diagnosis", "validation", "flexibility", "tracking", "sweep", "truth", "program", "kinematics",
     ]  # fmt: skip
     assert SCHEMAS == {name: 2 if name == "ltv" else 1 for name in expected}  # ltv/2: per-parameter tensors (issue 18)
     assert SCHEMAS == {schema.name: schema.major for schema in schemas.ALL}  # derived from the declarations

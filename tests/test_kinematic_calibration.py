@@ -83,8 +83,23 @@ def test_noise_free_synthetic_chain_is_recovered(robot):
     assert result.rank == 30
     assert set(cal.PARAMETER_NAMES[i] for i in np.flatnonzero(~result.identifiable)) == \
         {"d2", "d3", "theta_offset6", "tool_x", "d6", "tool_z"}
+    # the parameters outside the three redundancies come back to 1e-9 [m, rad]; inside them what the
+    # positions determine: d2 + d3 and theta_offset2 + theta_offset3 (two nearly parallel axes, the twist
+    # between them drawn), d6 + tool_z (both along axis 6), and the focal point's radius and angle about
+    # axis 6 (theta_offset6 turns tool_x, tool_y on a circle)
     error = result.delta[:27] - truth[:27]
-    assert np.abs(result.kept_projection(np.concatenate([error, np.zeros(6)]))[:27]).max() < 1e-9
+    names = list(cal.PARAMETER_NAMES[:27])
+    coupled = {"d2", "d3", "theta_offset2", "theta_offset3", "d6", "tool_z", "theta_offset6", "tool_x", "tool_y"}
+    assert max(abs(error[i]) for i, name in enumerate(names) if name not in coupled) < 1e-9
+    g, t = result.geometry, true_geometry
+    invariants = [
+        (g.d[1] + g.d[2]) - (t.d[1] + t.d[2]),
+        (g.theta_offset[1] + g.theta_offset[2]) - (t.theta_offset[1] + t.theta_offset[2]),
+        (g.d[5] + g.p_tool[2]) - (t.d[5] + t.p_tool[2]),
+        np.hypot(*g.p_tool[:2]) - np.hypot(*t.p_tool[:2]),
+        (np.arctan2(g.p_tool[1], g.p_tool[0]) + g.theta_offset[5]) - (np.arctan2(t.p_tool[1], t.p_tool[0]) + t.theta_offset[5]),
+    ]
+    assert np.abs(invariants).max() < 1e-9
     assert np.abs(result.T_tracker_world - T).max() < 1e-9
     q_held = _poses(rng, 30)
     predicted = cal.tracker_readings(cal.focal_points(result.geometry, q_held), result.T_tracker_world)
@@ -116,3 +131,70 @@ def test_noisy_synthetic_chain_is_recovered_within_three_std(robot):
         [(cal.PARAMETER_NAMES[i], error[i], result.std[i]) for i in np.flatnonzero(ok) if abs(error[i]) >= 3 * result.std[i]]
     # and the std are a calibration's, not a blow-up: lengths below 0.1 mm, angles below 0.1 mrad
     assert np.all(result.std[:27][ok] < 1e-4)
+
+
+def test_calibrated_chain_inverse_kinematics_is_exact(robot):
+    """A calibrated table is not PUMA-type (alpha2 off 90 deg by 0.02 deg): its IK is the data sheet-like
+    neighbour's closed form refined by Newton, exact on the calibrated chain, on the same branch."""
+    from rx90.model.arm import kinematics as kin
+
+    rng = np.random.default_rng(4)
+    geometry = cal.Geometry.from_chain(robot.chain).with_deltas(_truth(rng)[:27])
+    c = robot.chain
+    chain = kin.DHChain(alpha=geometry.alpha, a=geometry.a, d=geometry.d, theta_offset=geometry.theta_offset,
+                        T_world_base=c.T_world_base, T_flange_tool=np.block([[c.T_flange_tool[:3, :3], geometry.p_tool[:, None]],
+                                                                             [np.zeros((1, 3)), np.ones((1, 1))]]),
+                        q_min=c.q_min, q_max=c.q_max, require_closed_form_ik=False)
+    assert chain._ik_geometry is None and chain._ik_start is not None
+    q = np.array([0.3, -0.6, 1.7, 0.4, 0.9, -0.5])
+    target = kin.fk(chain, q)
+    solutions = kin.ik(chain, target)
+    assert len(solutions) >= 2  # this pose: the noflip and flip wrists of one arm branch inside the limits
+    assert min(np.abs(s.q - q).max() for s in solutions) < 1e-10
+    for s in solutions:
+        position, angle = kin.pose_error(kin.fk(chain, s.q), target)
+        assert position < 1e-12 and angle < 1e-12
+    # a path: a straight 0.3 m line, the branch of q kept
+    poses = np.repeat(target[None], 50, axis=0)
+    poses[:, 1, 3] += np.linspace(0.0, 0.3, 50)
+    path = kin.ik_path(chain, poses, q)
+    position, angle = kin.pose_error(kin.fk(chain, path), poses)
+    assert position.max() < 1e-12 and angle.max() < 1e-12
+    assert kin.arm_configuration(chain, path[-1]) == kin.arm_configuration(chain, q)
+
+
+def test_end_to_end_held_out_poses_on_a_drawn_robot(tmp_path):
+    """rx90 measure poses + rx90 fit-kinematics on the demo's drawn robot (seed 9017, no hidden effect; the
+    config's priors, rigid link angles: the plant's own stiff transmissions sag by tens of µrad): the
+    focal point's error on the 8 held-out poses falls from the data sheet's geometry to the tracker's
+    noise (std about 15 µm per coordinate, 26 µm in 3D).
+    Measured: held-out rms 0.604 -> 0.0396 mm, max 1.050 -> 0.0526 mm (fit poses rms 0.578 -> 0.0262 mm).
+    Bounds: before above 0.3 mm (the drawn errors; half the measured), after rms below 0.06 mm and max
+    below 0.08 mm (1.5x the measured each), and the model built with the calibrated file predicts what
+    the fit did."""
+    from rx90.pipeline.fit_kinematics import run_fit_kinematics
+    from rx90.pipeline.measure import run_measure_poses
+    from rx90.pipeline.models import robot_from_params
+
+    poses = run_measure_poses(robot=ROBOT, out=tmp_path / "poses", poses=40, seed=1, robot_seed=9017)
+    fit = run_fit_kinematics(data=poses.measurement_path, robot_path=ROBOT, out=tmp_path / "kinematics", holdout=8)
+    s = fit.summary
+    assert s["held_out_before"]["rms_mm"] > 0.3
+    assert s["held_out_after"]["rms_mm"] < 0.06
+    assert s["held_out_after"]["max_mm"] < 0.08
+    assert s["rank"] == 30
+    calibrated = robot_from_params(ROBOT, None, kinematics=fit.path)
+    import pandas as pd
+
+    table = pd.read_parquet(poses.measurement_path)
+    q = table[[f"q{j}" for j in range(1, 7)]].to_numpy()
+    from rx90.artefacts import load_json
+
+    doc = load_json(fit.path)
+    geometry = cal.Geometry.from_chain(calibrated.chain)
+    assert np.allclose(geometry.alpha, doc["geometry"]["alpha"], atol=0, rtol=0)
+    T = np.asarray(doc["tracker"]["T_tracker_world"])
+    predicted = cal.tracker_readings(calibrated.fk(q)[:, :3, 3], T)
+    measured = table[["tracker_x", "tracker_y", "tracker_z"]].to_numpy()
+    held = np.linalg.norm(measured[-8:] - predicted[-8:], axis=1)
+    assert abs(np.sqrt(np.mean(held**2)) * 1e3 - s["held_out_after"]["rms_mm"]) < 1e-9
