@@ -33,7 +33,7 @@ the stage functions and the virtual robot's API.
 Writes ``OUT/study.json`` and ``OUT/study.md``. Run (after ``make demo``):
 ``PYTHONPATH=. .venv/bin/python benchmarks/study_compensation.py --params artefacts/tracking/params.parquet
 --flexibility artefacts/flexibility/flexibility.json --out artefacts/compensation [--robot-seeds 9017,11,12]``
-or ``... --fleet artefacts/fleet_study --out artefacts/compensation_fleet``.
+or ``... --fleet artefacts/fleet_study --out artefacts/compensation_fleet [--calibrate] [--fleet-robots 18624,8992]``.
 """
 
 from __future__ import annotations

@@ -1466,6 +1466,12 @@ def fit_kinematics(
         b, a = s[f"{key}_before"], s[f"{key}_after"]
         if b["n"]:
             console.print(f"  {label}: rms {b['rms_mm']:.4f} -> {a['rms_mm']:.4f} mm, max {b['max_mm']:.4f} -> {a['max_mm']:.4f} mm")
+    from rx90.artefacts import load_json
+
+    for p in load_json(result.path)["parameters"]:
+        scale, unit = (1e3, "mm") if p["unit"] == "m" else (180.0 / 3.141592653589793 * 1e3, "mdeg")
+        console.print(f"    {p['name']:<14} delta {p['delta'] * scale:+9.4f} ± {p['std'] * scale:.4f} {unit}"
+                      + ("" if p["identifiable"] else " (in a dropped combination)"))
     console.print(f"  figure: {s['figures'][0]}")
 
 
