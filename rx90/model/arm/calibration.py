@@ -17,14 +17,16 @@ Estimation (Mooring, Roth & Driels, Fundamentals of manipulator calibration, 199
 Gauss-Newton on the weighted position residuals (weights 1 / the tracker's noise std), each step
 the truncated-SVD solution of the column-scaled Jacobian: lengths in mm, angles in mrad (1 mrad is
 1 mm at 1 m, the arm's reach), directions with singular value below ``rcond`` x the largest are
-dropped (:data:`RCOND`: structural redundancies lie at 1e-12 and below, a weakly excited but real
-direction above 1e-4); the estimate is the minimum-norm one in the scaled space, so a dropped
+dropped (:data:`RCOND` = 1e-6: on the RX90B the structural redundancies lie at 1e-9 (d2 - d3, the
+axes 2, 3 parallel up to the drawn twist) and 1e-16 (d6 - tool_z; theta_offset6 with tool_x), the
+smallest real direction of 40 poses in the seams' box at 6.5e-3); the estimate is the minimum-norm one in the scaled space, so a dropped
 combination keeps its data-sheet value. A step that raises the cost is halved (at most 20 times).
 Covariance sigma^2 V_k S_k^-2 V_k^T (scaled, then unscaled), sigma^2 = weighted residual sum / (m - rank).
 
 Public API: ``Geometry`` (``from_chain``, ``with_deltas``), ``PARAMETER_NAMES``, ``focal_points``,
-``tracker_readings``, ``measurement_jacobian``, ``best_fit_transform``, ``calibrate`` ->
-``Calibration``, ``tracker_noise_std``.
+``tracker_readings``, ``predicted_readings``, ``measurement_jacobian``, ``update_tracker``,
+``best_fit_transform``, ``calibrate`` -> ``Calibration``, ``position_errors``, ``tracker_noise_std``,
+``geometry_document``, ``config_with_geometry``.
 """
 
 from __future__ import annotations
@@ -288,7 +290,6 @@ def calibrate(q: np.ndarray, measured: np.ndarray, nominal: Geometry, *, sigma=N
         r = residual(geometry, T)
         cost = float(r @ r)
         history.append(cost)
-        info = None
         it = 0
         for it in range(1, iterations + 1):
             J = measurement_jacobian(geometry, T, q, nests_world) * w_rows[:, None]
