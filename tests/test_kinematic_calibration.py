@@ -178,6 +178,13 @@ def test_end_to_end_held_out_poses_on_a_drawn_robot(tmp_path):
 
     poses = run_measure_poses(robot=ROBOT, out=tmp_path / "poses", poses=40, seed=1, robot_seed=9017)
     fit = run_fit_kinematics(data=poses.measurement_path, robot_path=ROBOT, out=tmp_path / "kinematics", holdout=8)
+    from rx90.artefacts import load_json, read_provenance
+
+    provenance = read_provenance(poses.measurement_path)
+    assert provenance.schema == "measurement/1" and len(provenance.extra["nests"]["tracker_m"]) == 5
+    truth = load_json(poses.truth_path)
+    assert "tracker_T_tracker_world" in truth and "this_robot" in truth  # the placement and the drawn robot, truth only
+    assert "tracker_T_tracker_world" not in provenance.extra
     s = fit.summary
     assert s["held_out_before"]["rms_mm"] > 0.3
     assert s["held_out_after"]["rms_mm"] < 0.06
@@ -188,8 +195,6 @@ def test_end_to_end_held_out_poses_on_a_drawn_robot(tmp_path):
 
     table = pd.read_parquet(poses.measurement_path)
     q = table[[f"q{j}" for j in range(1, 7)]].to_numpy()
-    from rx90.artefacts import load_json
-
     doc = load_json(fit.path)
     geometry = cal.Geometry.from_chain(calibrated.chain)
     assert np.allclose(geometry.alpha, doc["geometry"]["alpha"], atol=0, rtol=0)
