@@ -41,14 +41,19 @@ Stribeck procedure (thesis 3.2.2, 3.5.2, 3.6)
    The window is ``window_s`` long, shorter (down to ``min_window_s``) where the travel does not
    allow more, centred on the sweep centre between two ``settle_s`` stretches; L = v (T_acc +
    2 settle + window). A 1e-3 rad/s plateau run (both directions, rests) takes about 4 s.
-4. Each plateau row: the mean of the 250 Hz torque over its window minus the mean of the two
-   directions' windows. The windows of the +v and -v runs cover the same positions (centred on
-   the sweep centre, after ``settle_s`` at speed), so the position-dependent torques (gravity and
-   spring of the real robot, which is not exactly neutral where the model says, ripple) are the
-   same in both and this removes them; what stays is the odd part, the friction (and, for the
+4. Each plateau row: the 250 Hz torque of its window at the sweep centre (the window mean where its
+   samples sit symmetrically about the centre: a straight line in the measured position along the
+   sweep, its value at the centre) minus the mean of the two directions' values. Acceleration time,
+   settle, window and rest are whole set-point periods, so the windows of the +v and -v runs sample
+   the same positions (centred on the sweep centre, after ``settle_s`` at speed); the line takes out
+   what the position loop's lead or lag leaves of the gravity slope. The position-dependent torques
+   (gravity and spring of the real robot, which is not exactly neutral where the model says, ripple)
+   are the same in both directions and the difference removes them; what stays is the odd part, the friction (and, for the
    wrist combination q̇6 = -q̇5, half the difference of model c's held torque per direction,
-   which the wrist fit estimates). ``tau_std``: the sample std of the window's samples (thesis
-   3.65 with n - 1); ``qd`` the commanded velocity of the row's joint
+   which the wrist fit estimates). ``tau_std``: the sample std of the window's samples about that
+   line (n - 2): the torque's noise, not the gravity's sweep across the window (which on joint 3
+   reached 6.5 N·m at 1.2 rad/s against 0.06 N·m of noise, and so weighted the fast plateaus
+   ~100x below the slow ones in the friction fit); ``qd`` the commanded velocity of the row's joint
    (the position loop's integrator makes the measured mean velocity equal to it), ``qd5``,
    ``qd6`` the wrist velocities (0 outside the wrist groups), the joint's mean temperature.
    Both wrist combinations use the same velocities, so the fit can separate model c's held
@@ -251,19 +256,34 @@ class Plateau:
     length: float
 
 
+def _on_grid(x: float, rounding=math.ceil) -> float:
+    """``x`` [s] as a whole number of set-point periods (``rounding``: math.ceil, math.floor or round)."""
+    n = x / SETPOINT_PERIOD
+    return float(round(n) if abs(n - round(n)) < 1e-6 else rounding(n)) * SETPOINT_PERIOD
+
+
 def _plateau(group: PlateauGroup, v: float, settings: StribeckSettings) -> Plateau:
-    """Constant part: settle, window centred on the sweep centre, settle; L = v (T_acc + 2 settle + window)."""
-    t_acc = max(2.0 * v / group.acceleration, settings.min_acceleration_time_s)
-    available = (2.0 * group.half_travel - v * t_acc) / v - 2.0 * settings.settle_s
-    window = float(np.clip(available, settings.min_window_s, settings.window_s))
-    return Plateau(v, t_acc, window, v * (t_acc + 2.0 * settings.settle_s + window))
+    """Constant part: settle, window centred on the sweep centre, settle; L = v (T_acc + 2 settle + window).
+
+    T_acc and the window are whole set-point periods (as settle and rest, see :func:`_plateau_reference`),
+    so both windows start and end on a 250 Hz sample and the +v and -v windows' samples sit at the same
+    positions (mirrored in time). Off the grid, the two windows' samples were shifted against each other
+    by up to a period: on joint 3 (gravity slope ~60 N·m/rad about the base pose) that moved the windows'
+    mean torques by +-0.06-0.08 N·m of odd, gravity-made "friction" at 0.6-1.2 rad/s (7-10 % of it).
+    """
+    t_acc = _on_grid(max(2.0 * v / group.acceleration, settings.min_acceleration_time_s))
+    settle = _on_grid(settings.settle_s, round)
+    available = (2.0 * group.half_travel - v * t_acc) / v - 2.0 * settle
+    window = _on_grid(float(np.clip(available, settings.min_window_s, settings.window_s)), math.floor)
+    window = max(window, _on_grid(settings.min_window_s))
+    return Plateau(v, t_acc, window, v * (t_acc + 2.0 * settle + window))
 
 
 def _plateau_reference(group: PlateauGroup, plateau: Plateau, settings: StribeckSettings):
     """250 Hz reference: rest, +v plateau, rest, -v plateau, rest; and the two windows [s]."""
     v, L, t_acc = plateau.velocity, plateau.length, plateau.acceleration_time
     move = L / v + t_acc
-    rest = settings.rest_s
+    rest, settle = _on_grid(settings.rest_s, round), _on_grid(settings.settle_s, round)
     start_forward = rest
     start_backward = rest + move + rest
     end = start_backward + move + 0.5 * rest
@@ -277,7 +297,7 @@ def _plateau_reference(group: PlateauGroup, plateau: Plateau, settings: Stribeck
     qd = np.outer(sd, group.direction)
     windows = []
     for start in (start_forward, start_backward):  # both windows cover the same positions
-        w_start = start + t_acc + settings.settle_s
+        w_start = start + t_acc + settle
         windows.append((w_start, w_start + plateau.window))
     return t, q, qd, windows
 
@@ -301,6 +321,23 @@ def _warmup(virtual: VirtualRobot, centre: np.ndarray, settings: StribeckSetting
         simulated += float(t[-1])
         _check_stop(run, "the warm-up")
     return simulated
+
+
+def _window_torque(tau: np.ndarray, path: np.ndarray) -> tuple[float, float]:
+    """A window's torque at the sweep centre and its samples' spread about the window's trend.
+
+    ``tau`` (n,) the window's 250 Hz torques [N·m], ``path`` (n,) the measured positions along the
+    sweep from the centre [rad]. Straight-line least squares tau = a + b path: ``a`` (the torque at the
+    centre; the window mean where the samples sit symmetrically about it) and the residuals' sample std
+    (n - 2). The line takes out the gravity and spring slope across the window (joint 3 about the base
+    pose: ~60 N·m/rad, 6 N·m of spread over a 0.2 rad window) where the +v and -v windows' measured
+    positions are not mirror images (the position loop leads or lags the reference by ~0.1 mrad at
+    1 rad/s: 0.007 N·m of odd gravity on joint 3).
+    """
+    A = np.column_stack([np.ones_like(path), path])
+    coef, *_ = np.linalg.lstsq(A, tau, rcond=None)
+    residual = tau - A @ coef
+    return float(coef[0]), float(np.sqrt(residual @ residual / max(tau.size - 2, 1)))
 
 
 @dataclass
@@ -360,10 +397,12 @@ def run_stribeck(virtual: VirtualRobot, *, centre: np.ndarray, groups: list[Plat
                     break
                 log = log_samples(run)
                 inside = [(log["t"] >= w0 - 1e-9) & (log["t"] <= w1 + 1e-9) for w0, w1 in windows]
+                path = (log["q"] - group.centre) @ group.direction / float(group.direction @ group.direction)
                 for j in group.joints:
-                    means = [float(np.mean(log["tau"][rows_in, j])) for rows_in in inside]
+                    fits = [_window_torque(log["tau"][rows_in, j], path[rows_in]) for rows_in in inside]
+                    means = [mean for mean, _ in fits]
                     offset = 0.5 * (means[0] + means[1])  # gravity, spring, ripple: same in both directions
-                    for sign, rows_in, mean in zip((1.0, -1.0), inside, means):
+                    for sign, rows_in, (mean, spread) in zip((1.0, -1.0), inside, fits):
                         rows.append({
                             "joint": j + 1,
                             "qd": sign * v * group.direction[j],
@@ -371,7 +410,7 @@ def run_stribeck(virtual: VirtualRobot, *, centre: np.ndarray, groups: list[Plat
                             "qd5": sign * v * group.direction[4],
                             "qd6": sign * v * group.direction[5],
                             "repeat": repeat,
-                            "tau_std": float(np.std(log["tau"][rows_in, j], ddof=1)),
+                            "tau_std": spread,
                             "temperature": float(np.mean(log["temperature"][rows_in, j])),
                         })
                 if progress is not None:
