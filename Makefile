@@ -79,7 +79,8 @@ all: $(OUT)/configs/rx90b.config-check.json $(OUT)/configs/puma560.config-check.
      $(foreach s,$(SEAMS),$(OUT)/simulate/$(s).summary.json $(OUT)/simulate/priors/$(s).summary.json $(MEAS)/seams/seam_$(s).parquet) \
      $(OUT)/ltv/line.summary.json $(OUT)/diagnose/diagnosis.json \
      $(OUT)/simulate/line_speeds/line.summary.json $(OUT)/simulate/line_speeds_flexible/line.summary.json \
-     $(OUT)/max_speed/line.max_speed.json $(OUT)/sweep/sweep.summary.json $(OUT)/seam_ceiling/study.json $(OUT)/report.html
+     $(OUT)/max_speed/line.max_speed.json $(OUT)/sweep/sweep.summary.json $(OUT)/seam_ceiling/study.json \
+     $(MEAS)/compensated/seam_$(COMPENSATED).parquet $(OUT)/report.html
 
 $(OUT)/configs/%.config-check.json: configs/robots/%.yaml $(CODE)
 	$(RX90) config check $< --out $(OUT)/configs
@@ -129,6 +130,25 @@ $(OUT)/simulate/priors/%.summary.json: configs/seams/%.yaml $(ROBOT) $(MEAS)/sea
 
 $(MEAS)/seams/seam_%.parquet: configs/seams/%.yaml $(ROBOT) $(CODE)
 	$(RX90) measure seam --seam $< --robot $(ROBOT) $(PLANT_EFFECTS) --seed 4 --out $(MEAS)/seams
+
+# issue 33, a program that passes: the arm's geometry calibrated on 40 held poses read by a (virtual) laser
+# tracker, less the identified static sag (rx90 measure poses, rx90 fit-kinematics); the seam's program
+# compensated for the static sag and the closed loop's path error with that geometry (rx90 compensate),
+# and welded on the robot (rx90 measure seam --program: its true focal point, as the tracker sees it)
+COMPENSATED := corner_fixed
+$(MEAS)/poses/poses.parquet: $(ROBOT) $(CODE)
+	$(RX90) measure poses --robot $(ROBOT) $(PLANT_EFFECTS) --seed 12 --out $(MEAS)/poses
+
+$(OUT)/kinematics/kinematics.json: $(MEAS)/poses/poses.parquet $(PARAMS) $(FLEX)
+	$(RX90) fit-kinematics --data $< --robot $(ROBOT) --params $(PARAMS) --flexibility $(FLEX) --out $(OUT)/kinematics
+
+$(OUT)/compensate/$(COMPENSATED).program.parquet: configs/seams/$(COMPENSATED).yaml $(MODEL) $(FLEX) $(OUT)/kinematics/kinematics.json
+	$(RX90) compensate --seam $< --robot $(ROBOT) --params $(MODEL) --flexibility $(FLEX) \
+	  --kinematics $(OUT)/kinematics/kinematics.json --out $(OUT)/compensate
+
+$(MEAS)/compensated/seam_$(COMPENSATED).parquet: configs/seams/$(COMPENSATED).yaml $(OUT)/compensate/$(COMPENSATED).program.parquet
+	$(RX90) measure seam --seam $< --program $(OUT)/compensate/$(COMPENSATED).program.parquet --robot $(ROBOT) \
+	  $(PLANT_EFFECTS) --seed 4 --out $(MEAS)/compensated
 
 # the perturbation method (thesis 5.3) against the nonlinear model on the line
 $(OUT)/ltv/line.summary.json: configs/seams/line.yaml $(MODEL)
@@ -202,7 +222,7 @@ $(OUT)/sweep/sweep.summary.json: $(foreach s,$(SEAMS),configs/seams/$(s).yaml) c
 $(OUT)/report.html: $(OUT)/validate/validation.json $(OUT)/diagnose/diagnosis.json $(OUT)/sweep/sweep.summary.json \
      $(OUT)/seam_ceiling/study.json \
      $(foreach s,$(SEAMS),$(OUT)/simulate/$(s).summary.json $(OUT)/simulate/priors/$(s).summary.json) \
-     $(OUT)/max_speed/line.max_speed.json
+     $(OUT)/max_speed/line.max_speed.json $(MEAS)/compensated/seam_$(COMPENSATED).parquet
 	$(RX90) report $(OUT) --out $@ --readme docs/demo.md --front README.md
 	cp $(OUT)/sweep/sweep_map.png docs/demo_sweep_map.png
 
