@@ -59,7 +59,7 @@ import numpy as np
 from rx90.errors import Rx90Error
 from rx90.virtual.arm import ArmSpec
 from rx90.virtual.gms import GmsSite
-from rx90.virtual.robot import STRETCHED_POSE, ThisRobot, link_mass_matrix
+from rx90.virtual.robot import STRETCHED_POSE, CabinetSettings, ThisRobot, commission_velocity_loop, link_mass_matrix
 
 N_JOINTS = 6
 DRAW_RANGE = (0.6, 1.5)
@@ -134,6 +134,7 @@ class PlantSetup:
     coulomb_level: np.ndarray  # (sites,)
     details: dict = field(default_factory=dict)
     mesh_friction: np.ndarray | None = None  # (3, sites): amplitude, order per output revolution, phase
+    cabinet: CabinetSettings | None = None  # the cabinet as commissioned on this arm (None: the robot's)
 
 
 def _own_sites(robot: ThisRobot) -> list[int]:
@@ -213,6 +214,12 @@ def apply_effects(robot: ThisRobot, effects: dict[str, float], seed: int = 0, *,
         for i, j in enumerate(ELASTIC_JOINTS):
             d[j] = 2 * zeta[i] * math.sqrt(k[j] * M[j])
         arm = arm.with_(transmission_stiffness=k, transmission_damping=d)
+        # the soft transmissions are this robot's as built: its cabinet was commissioned on them
+        # (the auto-tune's stability check from the drawn bandwidths, robot.commission_velocity_loop)
+        drawn = replace(robot.cabinet, kv=np.asarray(robot.draws.get("cabinet_kv_drawn", robot.cabinet.kv), float))
+        setup.cabinet, commissioning = commission_velocity_loop(drawn, arm, robot.motor_constant)
+        details["elasticity_commissioning"] = {"kv": setup.cabinet.kv.tolist(),
+                                               "kv_factor": commissioning["kv_factor"]}
         details["elasticity"] = {"joints": [j + 1 for j in ELASTIC_JOINTS], "stiffness_Nm_per_rad": k.tolist(),
                                  "damping_Nms_per_rad": d.tolist(), "damping_ratios": zeta.tolist(),
                                  "lowest_locked_rotor_hz": _lowest_locked_rotor_hz(arm, k)}

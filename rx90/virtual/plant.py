@@ -357,7 +357,8 @@ class Plant:
 
     # -------------------------------------------------------------------------------- packing
     def _pack(self, setup) -> None:
-        robot, cab, arm = self.robot, self.robot.cabinet, self.arm
+        robot, arm = self.robot, self.arm
+        cab = setup.cabinet if setup.cabinet is not None else robot.cabinet  # as commissioned on this arm
         h, hp = self.h, self.h * self.divider
         cp = np.zeros((N_CP, N_JOINTS))
         cp[C_KP], cp[C_KI], cp[C_KV] = cab.kp, cab.ki, cab.kv

@@ -355,7 +355,7 @@ def _drawn_inertia(rng, J: np.ndarray, low: float, high: float, joint: int) -> n
 COMMISSIONING_POSE = np.array([0.0, 0.25 * math.pi, 0.0, 0.0, 0.0, 0.0])
 
 
-def draw_cabinet(config: RobotConfig, arm: ArmSpec, rng) -> CabinetSettings:
+def draw_cabinet(config: RobotConfig, arm: ArmSpec, rng, motor_constant=None, *, commission: bool = True) -> CabinetSettings:
     """The cabinet as the maker tuned it on this arm, drawn WITHOUT reading the config's gains or filters.
 
     From the data sheet the plant takes only what a data sheet states: the loop rates, the resolver
@@ -388,7 +388,7 @@ def draw_cabinet(config: RobotConfig, arm: ArmSpec, rng) -> CabinetSettings:
     f_v = rng.uniform(40.0, 90.0, N_JOINTS)
     kp = 2.0 * math.pi * rng.uniform(3.5, 7.0, N_JOINTS)
     ki = kp * rng.uniform(4.0, 10.0, N_JOINTS)
-    return CabinetSettings(
+    cabinet = CabinetSettings(
         kp=kp, ki=ki, kv=2.0 * math.pi * f_v * J / k_m,
         tau_in=_log_uniform(rng, 2.5e-4, 1e-3, N_JOINTS), tau_fb=_log_uniform(rng, 1e-4, 5e-4, N_JOINTS),
         tau_out=_log_uniform(rng, 1e-4, 5e-4, N_JOINTS), tau_ff=_log_uniform(rng, 5e-4, 2e-3, N_JOINTS),
@@ -398,6 +398,73 @@ def draw_cabinet(config: RobotConfig, arm: ArmSpec, rng) -> CabinetSettings:
         current_bandwidth_hz=rng.uniform(800.0, 2000.0, N_JOINTS),
         max_current=six(config.drive.max_current), resolver_counts_per_rev=int(s.resolver_counts_per_rev),
         current_lsb=six(s.current_lsb), current_noise_std=six(s.current_noise_std))
+    if not commission:
+        return cabinet
+    return commission_velocity_loop(cabinet, arm, k_m if motor_constant is None else motor_constant)[0]
+
+
+#: The poses the auto-tune checks its velocity loop at: where it measures the inertia
+#: (:data:`COMMISSIONING_POSE`) and the stretched pose (the largest link inertias of joints 1-3, the
+#: lowest transmission modes: the most compliant pose).
+CHECK_POSES = (COMMISSIONING_POSE, STRETCHED_POSE)
+#: The auto-tune's step when a margin fails: kv (so f_v) x 0.9, at most 40 steps (f_v x 0.015).
+COMMISSIONING_STEP, COMMISSIONING_MAX_STEPS = 0.9, 40
+
+
+def velocity_loop_joints(cabinet: CabinetSettings, arm: ArmSpec, motor_constant, pose) -> list:
+    """Each joint's velocity loop as :class:`rx90.virtual.commissioning.LoopJoint` on this arm at ``pose``:
+    rotor J_R, link M_jj / n², the transmission's k / n² and d / n² (gear coupling n56 left out)."""
+    from rx90.virtual.commissioning import LoopJoint
+
+    n = np.asarray(arm.gear_ratio, float)
+    M = np.diag(link_mass_matrix(arm, pose))
+    h = 1.0 / cabinet.velocity_rate_hz
+    return [LoopJoint(J_R=float(arm.rotor_inertia[j]), M_L=float(M[j] / n[j] ** 2),
+                      k_s=float(arm.transmission_stiffness[j] / n[j] ** 2),
+                      d_s=float(arm.transmission_damping[j] / n[j] ** 2), kv=float(cabinet.kv[j]),
+                      k_t=float(np.asarray(motor_constant, float)[j]), tau_fb=float(cabinet.tau_fb[j]),
+                      tau_out=float(cabinet.tau_out[j]), current_bandwidth_hz=float(cabinet.current_bandwidth_hz[j]),
+                      h=h) for j in range(N_JOINTS)]
+
+
+def commission_velocity_loop(cabinet: CabinetSettings, arm: ArmSpec, motor_constant) -> tuple[CabinetSettings, dict]:
+    """The auto-tune's stability check on the arm as built: each joint's velocity loop on its two-mass
+    joint (:mod:`rx90.virtual.commissioning`: this cabinet's filters, current loop, ZOH and one tick of
+    computation delay), at every pose of :data:`CHECK_POSES`; where the margins
+    (:data:`~rx90.virtual.commissioning.MARGIN_GM_DB`, :data:`~rx90.virtual.commissioning.MARGIN_PM_DEG`)
+    or stability fail, kv (the bandwidth f_v) is lowered by :data:`COMMISSIONING_STEP` until they hold.
+    A loop that holds them already is left as drawn. Returns the cabinet and, per joint, the factor on
+    kv and the worst margins before and after."""
+    from dataclasses import replace as _replace
+
+    from rx90.virtual.commissioning import acceptable, margins
+
+    kv = np.asarray(cabinet.kv, float).copy()
+    factor = np.ones(N_JOINTS)
+    before, after = [None] * N_JOINTS, [None] * N_JOINTS
+
+    def worst(c, j):
+        ms = [margins(velocity_loop_joints(c, arm, motor_constant, pose)[j]) for pose in CHECK_POSES]
+        return {"gain_margin_dB": min(m["gain_margin_dB"] for m in ms),
+                "phase_margin_deg": min(m["phase_margin_deg"] for m in ms),
+                "crossover_hz": max(m["crossover_hz"] for m in ms), "radius": max(m["radius"] for m in ms),
+                "damping": min(m["damping"] for m in ms)}
+
+    for j in range(N_JOINTS):
+        m = worst(cabinet, j)
+        before[j] = m
+        steps = 0
+        while not acceptable(m) and steps < COMMISSIONING_MAX_STEPS:
+            steps += 1
+            factor[j] *= COMMISSIONING_STEP
+            trial = kv.copy()
+            trial[j] = cabinet.kv[j] * factor[j]
+            m = worst(_replace(cabinet, kv=trial), j)
+        if not acceptable(m):
+            raise Rx90Error(f"the velocity loop of joint {j + 1} cannot be commissioned on this arm")
+        kv[j] = cabinet.kv[j] * factor[j]
+        after[j] = m
+    return _replace(cabinet, kv=kv), {"kv_factor": factor.tolist(), "before": before, "after": after}
 
 
 #: The robot's lubricant temperature in its cell at work [°C] (a robot warm from production, the
@@ -480,9 +547,10 @@ def draw_robot(config: RobotConfig, seed: int = ROBOT_SEED) -> ThisRobot:
                         spread=(0.6, 1.8), operating_degC=operating)
              for i, m in enumerate(maps)]
     motor_constant = np.asarray(config.drive.motor_constant, float) * (1.0 + _normal(rng, 0.04, N_JOINTS))
-    cabinet = draw_cabinet(config, arm, rng)
+    drawn = draw_cabinet(config, arm, rng, motor_constant, commission=False)
+    cabinet, _ = commission_velocity_loop(drawn, arm, motor_constant)
     draws = {"transmission_frequency_hz": frequency.tolist(), "transmission_damping_ratio": zeta.tolist(),
              "delta_a_m": da.tolist(), "delta_d_m": dd.tolist(), "delta_alpha_rad": dalpha.tolist(),
              "delta_theta_offset_rad": doffset.tolist(), "delta_tool_m": dtool.tolist(),
-             "operating_temperature_degC": operating}
+             "operating_temperature_degC": operating, "cabinet_kv_drawn": drawn.kv.tolist()}
     return ThisRobot(config, arm, sites, maps, motor_constant, cabinet, int(seed), draws)
