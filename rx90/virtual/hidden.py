@@ -18,7 +18,9 @@ name                       default   mechanism (VALUE)
 ``presliding_stiffness``   0.25      every site's pre-sliding (element) stiffness x VALUE
 ``elasticity``             10 Hz     joints 1, 2, 3 soft (their own ratios and 2-6 % damping): joint 1 at
                                      U(1.2, 1.6) x VALUE locked-link with the arm stretched, joints 2, 3 scaled
-                                     so that the lowest locked-rotor frequency at the candle is VALUE [Hz]
+                                     so that the lowest locked-rotor frequency at the candle is VALUE [Hz];
+                                     the cabinet is commissioned on these transmissions (the robot as
+                                     built: kv from the drawn bandwidths, ``PlantSetup.cabinet``)
 ``payload_error``          0.10      laser head (1 + VALUE) x as heavy (mass, first moment, inertia)
 ``motor_constant``         -0.05     motor 2's torque constant x (1 + VALUE)
 ``ripple``                 0.2       gear-mesh ripple on every motor, 3 and 6 periods per motor revolution

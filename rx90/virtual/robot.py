@@ -35,11 +35,14 @@ cabinet                  drawn by tuning rules on this arm, never from the confi
                          (:func:`draw_cabinet`): velocity-loop bandwidth U(40, 90) Hz, position loop
                          U(3.5, 7) Hz, integral x U(4, 10) /s, filters logU over 0.1-2 ms, k_af off
                          the auto-tuned inertia by U(0.85, 1.15), current loop U(0.8, 2) kHz; from the
-                         data sheet only rates, resolver counts, current limits and ADC, modes
+                         data sheet only rates, resolver counts, current limits and ADC, modes;
+                         then the auto-tune's stability check on the two-mass joints lowers f_v
+                         (kv x 0.9 steps) until GM >= 6 dB, PM >= 30 deg (:func:`commission_velocity_loop`)
 =======================  =======================================================================
 
 Public API: ``ROBOT_SEED``, ``ThisRobot`` (``arm``, ``sites``, ``site_kind``, ``motor_constant``,
 ``cabinet``, ``truth_parameters``, ``as_dict``), ``draw_robot(config, seed=ROBOT_SEED)``, ``draw_cabinet``,
+``commission_velocity_loop``, ``velocity_loop_joints``, ``CHECK_POSES``,
 ``nominal_robot(config)`` (no deviations: the data sheet itself, for tests).
 """
 
@@ -373,7 +376,14 @@ def draw_cabinet(config: RobotConfig, arm: ArmSpec, rng, motor_constant=None, *,
       feed-forward's tau_ff ~ logU(0.5, 2) ms;
     * acceleration feed-forward k_af = J / k_m x U(0.85, 1.15) (the auto-tune's inertia, off by its
       own error), the viscous feed-forward k_vf as configured (a mode: 0 = off);
-    * current loop bandwidth U(0.8, 2) kHz (PWM drives of this size).
+    * current loop bandwidth U(0.8, 2) kHz (PWM drives of this size);
+    * then the auto-tune's stability check on the arm (``commission``, :func:`commission_velocity_loop`):
+      a velocity loop tuned on the rigid J drives the rotor alone above the transmission's mode, where
+      its crossover is about f_v J / J_R (up to ~400 Hz) and the filters' and sampling's lag leave no
+      margin (robots 101-103: limit cycles of joint 2 at 270-360 Hz). Each joint's loop is checked on
+      its two-mass joint (:mod:`rx90.virtual.commissioning`, the kernel's own discrete loop, with the
+      true motor constant ``motor_constant`` when given) and kv lowered by x0.9 until gain margin
+      >= 6 dB and phase margin >= 30 deg hold; a loop that holds them already stays as drawn.
     """
     c, s = config.controller, config.sensors
 
@@ -404,8 +414,10 @@ def draw_cabinet(config: RobotConfig, arm: ArmSpec, rng, motor_constant=None, *,
 
 
 #: The poses the auto-tune checks its velocity loop at: where it measures the inertia
-#: (:data:`COMMISSIONING_POSE`) and the stretched pose (the largest link inertias of joints 1-3, the
-#: lowest transmission modes: the most compliant pose).
+#: (:data:`COMMISSIONING_POSE`) and the stretched pose (the largest link inertias of joint 1, the
+#: lowest transmission modes: the most compliant pose); the worse margin of the two counts. The check
+#: is on the arm as built: with the ``elasticity`` effect (rx90.virtual.hidden.apply_effects) the soft
+#: transmissions are this robot's, and the cabinet is commissioned on them from the drawn kv.
 CHECK_POSES = (COMMISSIONING_POSE, STRETCHED_POSE)
 #: The auto-tune's step when a margin fails: kv (so f_v) x 0.9, at most 40 steps (f_v x 0.015).
 COMMISSIONING_STEP, COMMISSIONING_MAX_STEPS = 0.9, 40
