@@ -79,6 +79,16 @@ def test_the_cabinet_is_commissioned_stable_on_its_arm_and_the_elastic_one(seed)
             assert report["kv_factor"][j] < 1.0
     if seed == 101:
         assert report["before"][1]["radius"] > 1.0 and report["kv_factor"][1] < 0.5
+        # the model's unstable pole is the plant's limit cycle: 356 Hz against 362 Hz measured in the
+        # kernel with the drawn kv (102: 321 vs 328, 103: 272 vs 273 Hz); 5 % bound
+        from rx90.virtual.commissioning import closed_loop_poles
+        from rx90.virtual.robot import COMMISSIONING_POSE, velocity_loop_joints
+
+        loop = velocity_loop_joints(drawn, robot.arm, robot.motor_constant, COMMISSIONING_POSE)[1]
+        z = closed_loop_poles(loop)
+        z = z[np.argmax(np.abs(z))]
+        assert abs(z) > 1.0
+        assert abs(np.angle(z)) / (2 * math.pi * loop.h) == pytest.approx(362.0, rel=0.05)
     setup = apply_effects(robot, {"elasticity": 10.0}, 0)
     assert setup.cabinet is not None
     _, elastic = commission_velocity_loop(setup.cabinet, setup.arm, robot.motor_constant)
