@@ -93,7 +93,7 @@ def open_loop(p: LoopJoint, f_hz) -> np.ndarray:
     G_out = np.ones_like(z) if p.tau_out <= 0 else b_o * (1 + zi) / (1 - a_o * zi)
     G_cur = (1 - a_c) / (1 - a_c * zi)
     nx = len(Bd)
-    P = np.array([np.linalg.solve(zk * np.eye(nx) - Ad, Bd)[0] for zk in z])
+    P = np.linalg.solve(z[:, None, None] * np.eye(nx) - Ad, np.broadcast_to(Bd[:, None], (z.size, nx, 1)))[:, 0, 0]
     D = (1 - zi) / p.h
     return p.kv * p.k_t * G_out * zi * G_cur * P * D * G_fb
 
