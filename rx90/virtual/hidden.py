@@ -18,7 +18,9 @@ name                       default   mechanism (VALUE)
 ``presliding_stiffness``   0.25      every site's pre-sliding (element) stiffness x VALUE
 ``elasticity``             10 Hz     joints 1, 2, 3 soft (their own ratios and 2-6 % damping): joint 1 at
                                      U(1.2, 1.6) x VALUE locked-link with the arm stretched, joints 2, 3 scaled
-                                     so that the lowest locked-rotor frequency at the candle is VALUE [Hz]
+                                     so that the lowest locked-rotor frequency at the candle is VALUE [Hz];
+                                     the cabinet is commissioned on these transmissions (the robot as
+                                     built: kv from the drawn bandwidths, ``PlantSetup.cabinet``)
 ``payload_error``          0.10      laser head (1 + VALUE) x as heavy (mass, first moment, inertia)
 ``motor_constant``         -0.05     motor 2's torque constant x (1 + VALUE)
 ``ripple``                 0.2       gear-mesh ripple on every motor, 3 and 6 periods per motor revolution
@@ -59,7 +61,7 @@ import numpy as np
 from rx90.errors import Rx90Error
 from rx90.virtual.arm import ArmSpec
 from rx90.virtual.gms import GmsSite
-from rx90.virtual.robot import STRETCHED_POSE, ThisRobot, link_mass_matrix
+from rx90.virtual.robot import STRETCHED_POSE, CabinetSettings, ThisRobot, commission_velocity_loop, link_mass_matrix
 
 N_JOINTS = 6
 DRAW_RANGE = (0.6, 1.5)
@@ -134,6 +136,7 @@ class PlantSetup:
     coulomb_level: np.ndarray  # (sites,)
     details: dict = field(default_factory=dict)
     mesh_friction: np.ndarray | None = None  # (3, sites): amplitude, order per output revolution, phase
+    cabinet: CabinetSettings | None = None  # the cabinet as commissioned on this arm (None: the robot's)
 
 
 def _own_sites(robot: ThisRobot) -> list[int]:
@@ -213,6 +216,12 @@ def apply_effects(robot: ThisRobot, effects: dict[str, float], seed: int = 0, *,
         for i, j in enumerate(ELASTIC_JOINTS):
             d[j] = 2 * zeta[i] * math.sqrt(k[j] * M[j])
         arm = arm.with_(transmission_stiffness=k, transmission_damping=d)
+        # the soft transmissions are this robot's as built: its cabinet was commissioned on them
+        # (the auto-tune's stability check from the drawn bandwidths, robot.commission_velocity_loop)
+        drawn = replace(robot.cabinet, kv=np.asarray(robot.draws.get("cabinet_kv_drawn", robot.cabinet.kv), float))
+        setup.cabinet, commissioning = commission_velocity_loop(drawn, arm, robot.motor_constant)
+        details["elasticity_commissioning"] = {"kv": setup.cabinet.kv.tolist(),
+                                               "kv_factor": commissioning["kv_factor"]}
         details["elasticity"] = {"joints": [j + 1 for j in ELASTIC_JOINTS], "stiffness_Nm_per_rad": k.tolist(),
                                  "damping_Nms_per_rad": d.tolist(), "damping_ratios": zeta.tolist(),
                                  "lowest_locked_rotor_hz": _lowest_locked_rotor_hz(arm, k)}
