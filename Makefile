@@ -44,6 +44,8 @@ demo: $(STAMP)
 	@echo "demo: artefacts and figures in $(OUT)/"
 
 SEAMS := line corner_follow corner_follow_g2 corner_fixed
+# the seam make demo compensates and welds (issue 33)
+COMPENSATED := corner_fixed
 # The virtual RX90B's hidden effects in every measurement: soft joints 1-3 (lowest mode near 10 Hz, drawn
 # with this robot), as the real arm has (thesis 5.4.1); the identified model is rigid, as the thesis's,
 # until fit-flexibility.
@@ -135,7 +137,6 @@ $(MEAS)/seams/seam_%.parquet: configs/seams/%.yaml $(ROBOT) $(CODE)
 # tracker, less the identified static sag (rx90 measure poses, rx90 fit-kinematics); the seam's program
 # compensated for the static sag and the closed loop's path error with that geometry (rx90 compensate),
 # and welded on the robot (rx90 measure seam --program: its true focal point, as the tracker sees it)
-COMPENSATED := corner_fixed
 $(MEAS)/poses/poses.parquet: $(ROBOT) $(CODE)
 	$(RX90) measure poses --robot $(ROBOT) $(PLANT_EFFECTS) --seed 12 --out $(MEAS)/poses
 
