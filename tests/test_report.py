@@ -188,6 +188,17 @@ def _demo_rows(quoted: str) -> list[dict]:
     return rows
 
 
+def _same_but_for_double_rounding(page: str, generated: str) -> None:
+    """``page`` (written from the unrounded summaries) and ``generated`` (from the demo table's rows, rounded
+    to 4 decimals) say the same: identical text, each number within one unit of its last printed digit (a
+    value at a rounding boundary, e.g. 0.61849 printed 0.618 by the page and 0.619 from the row's 0.6185)."""
+    number = re.compile(r"\d+\.\d+")
+    assert number.sub("#", page) == number.sub("#", generated)
+    for a, b in zip(number.findall(page), number.findall(generated)):
+        unit = 10.0 ** -len(a.split(".")[1])
+        assert abs(float(a) - float(b)) <= unit * 1.001, (a, b)
+
+
 def test_the_front_page_and_the_demo_page_quote_one_run(tmp_path):
     """The front page's verdicts and the demo page's prediction line are what rx90 report writes from
     the seam rows of the demo page's own table (all three are written by one `make demo`): a summary
@@ -214,14 +225,15 @@ def test_the_front_page_and_the_demo_page_quote_one_run(tmp_path):
     assert len(prediction) == 1
     line = [q for q in quoted.splitlines() if q.startswith("- **Prediction against measurement**")]
     ratio = re.compile(r" \(([\d.]+)x\)")
-    assert len(line) == 1 and ratio.sub("", line[0]) == ratio.sub("", prediction[0])
+    assert len(line) == 1
+    _same_but_for_double_rounding(ratio.sub("", line[0]), ratio.sub("", prediction[0]))
     # the page's ratios are of the unrounded peaks: within the table's 0.05 µm rounding of the two
     for seam, a, b, x in re.findall(r"(\w+) ([\d.]+) vs ([\d.]+) µm \(([\d.]+)x\)", line[0]):
         a, b, x = float(a), float(b), float(x)
         assert (b - 0.05) / (a + 0.05) - 0.05 <= x <= (b + 0.05) / (a - 0.05) + 0.05, seam
     front = (root / "README.md").read_text(encoding="utf-8")
     block = front.split(FRONT_BEGIN, 1)[1].split(FRONT_END, 1)[0].strip("\n")
-    assert block == verdict_markdown(documents).strip("\n")
+    _same_but_for_double_rounding(block, verdict_markdown(documents).strip("\n"))
     demo = root / "artefacts" / "summary.md"
     if demo.is_file():  # a demo ran here: its last step quoted exactly this
         assert quoted == demo.read_text(encoding="utf-8")
