@@ -676,9 +676,11 @@ def test_a_blow_that_saturates_a_drive_is_struck_again_softer():
     from rx90.virtual.effects import VirtualRobot
     from rx90.virtual.experiments import run_tap
 
-    settings = replace(TapSettings().quick(), directions=("z",), record_s=0.4, peak_force=500.0)
+    # with the commissioned cabinet (lower velocity gains on joints 1-3) a 500 N blow no longer saturates a
+    # drive of robot 9017; 1000 N does and is struck again at 360 N (measured)
+    settings = replace(TapSettings().quick(), directions=("z",), record_s=0.4, peak_force=1000.0)
     virtual = VirtualRobot(load_robot_config(RX90B), {}, seed=0, accelerometer=True)
     result = run_tap(virtual, settings, seed=0)
     tap = result.meta["taps"][0]
-    assert tap["peak_force_N"] < 500.0 and tap["drives_at_current_limit"] == []
+    assert tap["peak_force_N"] < 1000.0 and tap["drives_at_current_limit"] == []
     assert result.table["force"].max() == pytest.approx(tap["peak_force_N"], rel=0.01)
