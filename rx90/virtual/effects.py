@@ -111,6 +111,23 @@ def effect_names() -> Sequence[str]:
     return tuple(CATALOGUE)
 
 
+#: Robots drawn so far, by (config, seed): a draw is deterministic and its cabinet's commissioning check
+#: costs about 0.5 s, while every experiment builds its VirtualRobot anew. Each caller gets its own copy.
+_DRAWN: dict = {}
+
+
+def _drawn(config, robot_seed: int):
+    """``draw_robot(config, robot_seed)``, computed once per config content and seed (a deep copy each call)."""
+    import copy
+
+    key = (config.model_dump_json(), robot_seed)
+    if key not in _DRAWN:
+        if len(_DRAWN) >= 64:
+            _DRAWN.clear()
+        _DRAWN[key] = draw_robot(config, robot_seed)
+    return copy.deepcopy(_DRAWN[key])
+
+
 class VirtualRobot:
     """The robot the measurements come from: this robot, its effects, its plant (one experiment).
 
@@ -129,7 +146,7 @@ class VirtualRobot:
         # stiffness, its ripple phases); the experiment seed drives the noise and the runs
         self.effects = draw_effects(self.requested, int(robot_seed))
         self.seed = int(seed)
-        self.robot = draw_robot(config, robot_seed)
+        self.robot = _drawn(config, int(robot_seed))
         self.plant = Plant(self.robot, self.effects, seed=int(robot_seed), accelerometer=accelerometer,
                            thermal_time_constant=thermal_time_constant)
         T = np.diag(np.asarray(config.drive.gear_ratio, float))
