@@ -8,12 +8,17 @@ with ``virtual.robot_seed: N``; the stages read nothing else of it): ``measure s
 two calibration seams and the validation record -> ``fit-tracking`` twice, once on the identified
 model and once on the config's priors with their prior elastic joints (the same closed-loop fit on
 the same logs: the fair yardstick, so the comparison measures what identifying the dynamics buys);
-then the four seams measured on the robot and predicted by both fitted models. The hidden effect
-is the demo's (``elasticity``). The truth sidecars are read only to score.
+40 tracker poses (``measure poses``) -> ``fit-kinematics`` twice, each model calibrating the arm's
+geometry less its own static sag; then the four seams measured on the robot and predicted by both
+fitted models. The hidden effect is the demo's (``elasticity``). The truth sidecars are read only to
+score.
 
 Per robot and seam: peak |predicted - measured| of the path error (the larger of lateral and
 vertical, :func:`rx90.pipeline.simulate.compare_with_measured`) for the identified model and for the
-priors; per robot the validation residual (relative rms per joint, raw), and the identified rotor
+priors, in two views (issue 29 item 3): the resolver's (the log's motor angles through the data
+sheet's geometry, against the prediction's resolver side) and the laser tracker's (the plant's true
+focal point, start point located, against the link-side prediction with that model's calibrated
+geometry: ``*_true_peak_um``); per robot the validation residual (relative rms per joint, raw), and the identified rotor
 inertias and spring (sigma0, k_c) against the robot's truth.
 
 One Dask task per robot (a local cluster of ``--workers`` processes, or ``--scheduler ADDR``); each
@@ -85,8 +90,9 @@ def run_robot(robot_seed: int, out: str, records: str) -> dict:
     from rx90.pipeline.fit_friction import run_fit_friction
     from rx90.pipeline.fit_tracking import run_fit_tracking
     from rx90.pipeline.identify import run_identify, run_validate
-    from rx90.pipeline.measure import (run_measure_excitation, run_measure_seam, run_measure_static_load,
-                                       run_measure_stribeck, run_measure_tap)
+    from rx90.pipeline.fit_kinematics import run_fit_kinematics
+    from rx90.pipeline.measure import (run_measure_excitation, run_measure_poses, run_measure_seam,
+                                       run_measure_static_load, run_measure_stribeck, run_measure_tap)
     from rx90.pipeline.models import load_params
     from rx90.pipeline.simulate import run_simulate
 
@@ -133,11 +139,24 @@ def run_robot(robot_seed: int, out: str, records: str) -> dict:
                         data=logs, out=folder / "tracking", flexibility=flexibility.path, duration_s=duration)
         priors = timed("fit-tracking priors", run_fit_tracking, robot_path=robot, params=None, data=logs,
                        out=folder / "tracking_priors", flexible=True, duration_s=duration)
+        # the tracker's view needs the arm's geometry: calibrated on 40 held poses (rx90 measure poses,
+        # rx90 fit-kinematics, as make demo does), once per model with that model's static sag
+        poses = timed("measure poses", run_measure_poses, robot=robot, out=meas / "poses", effects=EFFECTS,
+                      seed=12).measurement_path
+        kinematics = {
+            "identified": timed("fit-kinematics identified", run_fit_kinematics, data=poses, robot_path=robot,
+                                params=identified.params_path, flexibility=flexibility.path,
+                                out=folder / "kinematics").path,
+            "priors": timed("fit-kinematics priors", run_fit_kinematics, data=poses, robot_path=robot, flexible=True,
+                            out=folder / "kinematics_priors").path}
         rows = []
         for name in profile["seams"]:
             seam = seams / f"{name}.yaml"
             measured = timed(f"measure seam {name}", run_measure_seam, robot=robot, seam=seam, out=meas / "seams",
                              effects=EFFECTS, seed=4)
+            # the program the robot ran (the controller's data-sheet inverse kinematics): a model with the
+            # calibrated geometry predicts that program, not the one its own inverse kinematics would write
+            program = nominal_program(robot, seam, folder / "programs")
             row = {"robot_seed": int(robot_seed), "seam": name,
                    "measured_peak_um": 1e3 * max(measured.summary["max_abs_path_error_mm"].values()),
                    "emergency_stop": measured.summary["emergency_stop"] is not None}
@@ -148,6 +167,14 @@ def run_robot(robot_seed: int, out: str, records: str) -> dict:
                 comparison = sim.runs[0].summary["comparison"]
                 row[f"{label}_peak_um"] = 1e3 * max(comparison["max_abs_difference_mm"])
                 row[f"{label}_rms_um"] = 1e3 * max(comparison["rms_difference_mm"])
+                # the laser tracker's view: the link-side focal point of the calibrated geometry against the
+                # plant's true focal point (start point located), issue 29 item 3
+                true = timed(f"simulate {name} {label} calibrated", run_simulate, seam_path_file=seam, robot_path=robot,
+                             params=params, compare=measured.measurement_path, kinematics=kinematics[label],
+                             program=program, out=folder / "simulate" / f"{label}_calibrated",
+                             **extra).runs[0].summary["comparison"]
+                row[f"{label}_true_peak_um"] = 1e3 * max(true["true_max_abs_difference_mm"])
+            row["measured_true_peak_um"] = 1e3 * max(true["true_max_abs_measured_mm"])
             rows.append(row)
         record["rows"] = rows
         truth = load_json(excitation.truth_path)["parameters_without_effects"]
@@ -167,6 +194,25 @@ def run_robot(robot_seed: int, out: str, records: str) -> dict:
     return record
 
 
+def nominal_program(robot: Path, seam: Path, out: Path) -> Path:
+    """The seam's program as the robot's controller runs it (program/1: its 250 Hz set-points by the data
+    sheet's inverse kinematics, :func:`rx90.pipeline.measure.seam_plan`, what ``rx90 measure seam`` runs)."""
+    from rx90.artefacts import Provenance
+    from rx90.config import load_seam_config
+    from rx90.model.arm.robot import load_robot
+    from rx90.pipeline.measure import seam_plan
+    from rx90.pipeline.models import save_program
+    from rx90.schemas import PROGRAM
+
+    nominal, config = load_robot(robot), load_seam_config(seam)
+    plan = seam_plan(nominal, config)
+    provenance = Provenance.new(PROGRAM.id, "study_fleet nominal program", {}, inputs=[seam], configs=[robot],
+                                extra=PROGRAM.extra(robot=nominal.name, seam=config.name,
+                                                    speed_m_per_s=plan.meta["speed_m_per_s"],
+                                                    radius_m=plan.meta["radius_m"]))
+    return save_program(out / f"{config.name}.program.parquet", plan.t, plan.q_ref, plan.qd_ref, None, provenance)
+
+
 def _validation_rms(summary: dict) -> list[float] | None:
     """Relative rms residual per joint (raw rate) of the identified model on the validation record."""
     entry = (summary.get("validation") or {}).get("identified") or {}
@@ -178,26 +224,39 @@ def _table(records: list[dict]):
 
     rows = [row for r in records for row in r["rows"]]
     columns = ["robot_seed", "seam", "measured_peak_um", "emergency_stop", "identified_peak_um", "identified_rms_um",
-               "priors_peak_um", "priors_rms_um"]
+               "priors_peak_um", "priors_rms_um", "measured_true_peak_um", "identified_true_peak_um",
+               "priors_true_peak_um"]
     frame = pd.DataFrame(rows, columns=columns)
     frame["ratio"] = frame["priors_peak_um"] / frame["identified_peak_um"]
+    frame["true_ratio"] = frame["priors_true_peak_um"] / frame["identified_true_peak_um"]
     return frame.sort_values(["robot_seed", "seam"], kind="stable").reset_index(drop=True)
 
 
-def seam_summary(frame) -> list[dict]:
-    """Per seam: median and worst peak |predicted - measured| of both models, the median ratio, the share
-    of robots with the identified model within :data:`TARGET_UM`, and whether the targets hold."""
+#: the two views of the path error (issue 29 item 3): the resolver's (the robot's own log, data-sheet
+#: geometry, motor side) and the laser tracker's (the plant's true focal point, link side, against the
+#: prediction with the geometry calibrated on tracker poses); column prefix in the table
+VIEWS = {"resolver": "", "tracker": "true_"}
+
+
+def seam_summary(frame, view: str = "resolver") -> list[dict]:
+    """Per seam, in ``view`` (:data:`VIEWS`): median and worst peak |predicted - measured| of both models,
+    the median ratio, the share of robots with the identified model within :data:`TARGET_UM`, and whether
+    the targets hold."""
+    prefix = VIEWS[view]
+    identified, priors, ratio_column = f"identified_{prefix}peak_um", f"priors_{prefix}peak_um", f"{prefix}ratio"
     out = []
     for seam in [s for s in SEAMS if s in set(frame["seam"])]:
-        f = frame[frame["seam"] == seam]
-        share = float(np.mean(f["identified_peak_um"] <= TARGET_UM))
-        ratio = float(np.median(f["ratio"]))
-        out.append({"seam": seam, "robots": int(len(f)),
-                    "identified_median_um": float(np.median(f["identified_peak_um"])),
-                    "identified_worst_um": float(f["identified_peak_um"].max()),
-                    "identified_worst_robot": int(f.loc[f["identified_peak_um"].idxmax(), "robot_seed"]),
-                    "priors_median_um": float(np.median(f["priors_peak_um"])),
-                    "priors_worst_um": float(f["priors_peak_um"].max()),
+        f = frame[(frame["seam"] == seam) & frame[identified].notna()]
+        if f.empty:
+            continue
+        share = float(np.mean(f[identified] <= TARGET_UM))
+        ratio = float(np.median(f[ratio_column]))
+        out.append({"seam": seam, "view": view, "robots": int(len(f)),
+                    "identified_median_um": float(np.median(f[identified])),
+                    "identified_worst_um": float(f[identified].max()),
+                    "identified_worst_robot": int(f.loc[f[identified].idxmax(), "robot_seed"]),
+                    "priors_median_um": float(np.median(f[priors])),
+                    "priors_worst_um": float(f[priors].max()),
                     "median_ratio": ratio, "share_within_target": share,
                     "targets_met": bool(ratio >= TARGET_RATIO and share >= TARGET_SHARE)})
     return out
@@ -222,15 +281,24 @@ def markdown(seams: list[dict], truth: dict, records: list[dict], meta: dict) ->
              f"each (`make fleet-study`, {meta['wall_s'] / 60:.1f} min on {meta['workers']} workers"
              + ("" if meta["records"] == "full" else f", --records {meta['records']}: shorter records than the demo's")
              + "). Peak |predicted - "
-             "measured| path error per seam, both models with their closed loop fitted on the same logs:", "",
-             "| seam | robots | identified median | identified worst (robot) | priors median | priors worst "
-             "| median ratio priors/identified | identified within 25 µm | targets |",
-             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
-    for s in seams:
-        lines.append(f"| {s['seam']} | {s['robots']} | {s['identified_median_um']:.0f} µm | {s['identified_worst_um']:.0f} µm "
-                     f"({s['identified_worst_robot']}) | {s['priors_median_um']:.0f} µm | {s['priors_worst_um']:.0f} µm "
-                     f"| {s['median_ratio']:.1f}x | {s['share_within_target']:.0%} | "
-                     f"{'met' if s['targets_met'] else 'NOT met'} |")
+             "measured| path error per seam, both models with their closed loop fitted on the same logs, in two "
+             "views: the resolver's (the robot's own log: motor angles, data-sheet geometry) and the laser "
+             "tracker's (the plant's true focal point, start point located, against the link-side prediction "
+             "with the geometry each model calibrated on 40 tracker poses):"]
+    titles = {"resolver": "Resolver view", "tracker": "Tracker view (true focal point)"}
+    for view in VIEWS:
+        rows = [s for s in seams if s.get("view", "resolver") == view]
+        if not rows:
+            continue
+        lines += ["", f"{titles[view]}:", "",
+                  "| seam | robots | identified median | identified worst (robot) | priors median | priors worst "
+                  "| median ratio priors/identified | identified within 25 µm | targets |",
+                  "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
+        for s in rows:
+            lines.append(f"| {s['seam']} | {s['robots']} | {s['identified_median_um']:.0f} µm | {s['identified_worst_um']:.0f} µm "
+                         f"({s['identified_worst_robot']}) | {s['priors_median_um']:.0f} µm | {s['priors_worst_um']:.0f} µm "
+                         f"| {s['median_ratio']:.1f}x | {s['share_within_target']:.0%} | "
+                         f"{'met' if s['targets_met'] else 'NOT met'} |")
     lines += ["", f"Targets (issue 29): median ratio >= {TARGET_RATIO:g}x and the identified model within "
               f"{TARGET_UM:g} µm on >= {TARGET_SHARE:.0%} of the robots, on every seam.", ""]
     if truth:
@@ -251,22 +319,30 @@ def figure(path: Path, frame, meta: dict) -> Path:
 
     plt = pyplot()
     seams = [s for s in SEAMS if s in set(frame["seam"])]
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.5))
     for k, seam in enumerate(seams):
         f = frame[frame["seam"] == seam]
-        for offset, (label, colour) in ((-0.15, ("identified", "C0")), (0.15, ("priors", "C3"))):
-            y = f[f"{label}_peak_um"].to_numpy()
-            axes[0].scatter(np.full(y.size, k + offset), y, s=14, color=colour, label=label if k == 0 else None)
-            axes[0].plot([k + offset - 0.1, k + offset + 0.1], [np.median(y)] * 2, color=colour, lw=2)
-        axes[1].scatter(np.full(len(f), k), f["ratio"], s=14, color="C2")
-        axes[1].plot([k - 0.15, k + 0.15], [np.median(f["ratio"])] * 2, color="C2", lw=2)
-    axes[0].axhline(TARGET_UM, color="k", ls="--", lw=0.8)
-    axes[0].set_yscale("log")
-    axes[0].set_ylabel("peak |predicted - measured| [µm]")
-    axes[0].legend(fontsize=8)
-    axes[1].axhline(TARGET_RATIO, color="k", ls="--", lw=0.8)
-    axes[1].set_yscale("log")
-    axes[1].set_ylabel("priors / identified")
+        for ax, prefix in zip(axes[:2], VIEWS.values()):
+            for offset, (label, colour) in ((-0.15, ("identified", "C0")), (0.15, ("priors", "C3"))):
+                y = f[f"{label}_{prefix}peak_um"].dropna().to_numpy()
+                if y.size:
+                    ax.scatter(np.full(y.size, k + offset), y, s=14, color=colour, label=label if k == 0 else None)
+                    ax.plot([k + offset - 0.1, k + offset + 0.1], [np.median(y)] * 2, color=colour, lw=2)
+        for offset, (column, colour, label) in ((-0.15, ("ratio", "C2", "resolver")), (0.15, ("true_ratio", "C4", "tracker"))):
+            y = f[column].dropna().to_numpy()
+            if y.size:
+                axes[2].scatter(np.full(y.size, k + offset), y, s=14, color=colour, label=label if k == 0 else None)
+                axes[2].plot([k + offset - 0.1, k + offset + 0.1], [np.median(y)] * 2, color=colour, lw=2)
+    for ax, title in zip(axes[:2], ("resolver view", "tracker view (true focal point)")):
+        ax.axhline(TARGET_UM, color="k", ls="--", lw=0.8)
+        ax.set_yscale("log")
+        ax.set_ylabel("peak |predicted - measured| [µm]")
+        ax.set_title(title, fontsize=9)
+        ax.legend(fontsize=8)
+    axes[2].axhline(TARGET_RATIO, color="k", ls="--", lw=0.8)
+    axes[2].set_yscale("log")
+    axes[2].set_ylabel("priors / identified")
+    axes[2].legend(fontsize=8)
     for ax in axes:
         ax.set_xticks(range(len(seams)), seams, fontsize=8)
         ax.grid(True, alpha=0.3)
@@ -333,7 +409,7 @@ def write_outputs(records: list[dict], out: Path, meta: dict, readme: Path | Non
     from rx90.pipeline.report import write_study
 
     frame = _table(records)
-    seams = seam_summary(frame) if len(frame) else []
+    seams = [s for view in VIEWS for s in seam_summary(frame, view)] if len(frame) else []
     truth = truth_summary(records)
     meta = {**meta, "finished": len(records), "failed": [r["robot_seed"] for r in records if "error" in r]}
     save_table(out / "fleet.parquet", frame, _provenance(meta))

@@ -26,6 +26,7 @@ PUMA560 = ROOT / "configs" / "robots" / "puma560.yaml"
 #: a 100 s file with 4 tests among the last). Stable: within a file, and for the rest, the
 #: collection order stands.
 LONGEST_FIRST = (
+    "test_study_fleet.py",  # its whole flow on one robot: the longest single test
     "test_flexibility.py",  # ~125 s
     "test_diagnose.py",  # ~115 s (its module fixture measures on two processes of its own)
     "test_diagnose_tracking.py",  # ~100 s

@@ -274,6 +274,19 @@ def test_no_fast_plateau():
         StribeckFit("gear").fit(qd, model.torque(qd))
 
 
+def test_bearing_model_needs_one_fast_plateau():
+    """The bearing model (3.46) has no step-1 slope: one fast plateau fixes T_vl (the wrist's model b
+    on fleet robots whose bearing friction at 0.6-1.3 rad/s is within the noise); none does not."""
+    model = TABLE.models["b"]
+    slow = np.logspace(-3, np.log10(0.4), 11)
+    qd, tau = plateaus(model, seed=5, qd=np.tile(np.concatenate([slow, [2.6], -slow, [-2.6]]), 3), noise=0.005)
+    fitted = StribeckFit("bearing").fit(qd, tau)
+    assert abs(fitted.params_["T_vl"] / model.T_vl - 1.0) < 0.05  # measured 0.010 with 0.5 % noise
+    assert fitted.rms_log_error_ < 0.01
+    with pytest.raises(Rx90Error, match=r"no plateau fast enough.*bearing model.*at least 1.*fastest 0\.4"):
+        StribeckFit("bearing").fit(np.concatenate([slow, -slow]), model.torque(np.concatenate([slow, -slow])))
+
+
 def test_nan_in_input():
     qd, tau = plateaus(TABLE.models["1"], seed=1)
     tau[7] = np.nan

@@ -43,11 +43,20 @@ def test_the_seam_summary_scores_medians_worst_robots_and_targets():
         rows.append({"robot_seed": k, "seam": "corner_fixed", "identified_peak_um": 5.0, "priors_peak_um": 5.0 * (1 + k % 2)})
     frame = pd.DataFrame(rows)
     frame["ratio"] = frame["priors_peak_um"] / frame["identified_peak_um"]
+    # the tracker view: the same numbers doubled (the medians and the verdicts follow), one robot without it
+    for label in ("identified", "priors"):
+        frame[f"{label}_true_peak_um"] = 2.0 * frame[f"{label}_peak_um"]
+    frame.loc[frame["robot_seed"] == 4, "identified_true_peak_um"] = np.nan
+    frame["true_ratio"] = frame["priors_true_peak_um"] / frame["identified_true_peak_um"]
     line, corner = study.seam_summary(frame)
     assert line["seam"] == "line" and corner["seam"] == "corner_fixed"
     assert line["identified_median_um"] == 20 and line["identified_worst_um"] == 30 and line["identified_worst_robot"] == 3
     assert line["share_within_target"] == pytest.approx(0.8) and line["median_ratio"] == 3 and line["targets_met"]
     assert corner["median_ratio"] == 1.0 and not corner["targets_met"]
+    line, corner = study.seam_summary(frame, "tracker")
+    assert line["view"] == "tracker" and line["robots"] == 4  # robot 4 has no tracker view
+    assert line["identified_median_um"] == 44 and line["identified_worst_um"] == 60
+    assert line["share_within_target"] == pytest.approx(0.25) and not line["targets_met"]  # 20 of 20, 40, 48, 60
 
 
 @pytest.mark.slow
@@ -62,11 +71,17 @@ def test_the_whole_flow_on_one_robot_quick(tmp_path):
     assert "error" not in record, record.get("error")
     frame = pd.read_parquet(tmp_path / "out" / "fleet.parquet")
     assert list(frame["seam"]) == ["line"] and list(frame["robot_seed"]) == [101]
-    assert np.all(frame[["identified_peak_um", "priors_peak_um"]].to_numpy() > 0)
+    assert np.all(frame[["identified_peak_um", "priors_peak_um", "identified_true_peak_um", "priors_true_peak_um",
+                         "measured_true_peak_um"]].to_numpy() > 0)
     for label in ("identified", "priors"):
         summary = json.loads((tmp_path / "out" / "robot101" / "simulate" / label / "line.summary.json").read_text())
         peak = 1e3 * max(summary["runs"][0]["comparison"]["max_abs_difference_mm"])
         assert frame[f"{label}_peak_um"].iloc[0] == pytest.approx(peak)
+        # the tracker view's prediction has the geometry that model calibrated on the tracker poses
+        summary = json.loads((tmp_path / "out" / "robot101" / "simulate" / f"{label}_calibrated" / "line.summary.json").read_text())
+        assert summary["runs"][0]["comparison"]["true_max_abs_difference_mm"]
+        assert (tmp_path / "out" / "robot101" / ("kinematics" if label == "identified" else "kinematics_priors")
+                / "kinematics.json").is_file()
     assert (tmp_path / "out" / "fleet.png").stat().st_size > 10_000
     assert "old" not in page.read_text() and "| line | 1 |" in page.read_text()
     truth = record["truth"]

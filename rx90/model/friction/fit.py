@@ -146,12 +146,22 @@ def _check_enough_plateaus(speeds: np.ndarray, n_parameters: int, model: str) ->
     return n_distinct
 
 
-def _check_fast_plateaus(speeds: np.ndarray, fast_velocity: float) -> np.ndarray:
+#: Distinct plateaus with |q̇| >= fast_velocity each model needs to fix its viscous part. The gear
+#: model's step 1 (3.54-3.59) fits the slope 1 - δv of ln T against ln q̇ on them: two at least. The
+#: bearing model (3.46) has no such step: its saturating viscous term T_vl (1 - exp(-q̇/q̇_l)) is
+#: fitted with the rest, and one fast plateau fixes its level T_vl against the slower ones that
+#: fix the Stribeck part (a wrist bearing whose friction at 0.6-1.3 rad/s lies within the noise
+#: leaves only one fast plateau with a sign: fleet robots 1982, 5947, 6211).
+_FAST_PLATEAUS_NEEDED = {"gear": 2, "bearing": 1}
+
+
+def _check_fast_plateaus(speeds: np.ndarray, fast_velocity: float, kind: str = "gear") -> np.ndarray:
     fast = speeds >= fast_velocity
-    if _count_distinct(speeds[fast]) < 2:
+    needed = _FAST_PLATEAUS_NEEDED[kind]
+    if _count_distinct(speeds[fast]) < needed:
         raise Rx90Error(
-            f"no plateau fast enough to fix the viscous part: need at least 2 distinct "
-            f"|qd| >= {fast_velocity:g} rad/s, found {_count_distinct(speeds[fast])} "
+            f"no plateau fast enough to fix the viscous part of the {kind} model: need at least "
+            f"{needed} distinct |qd| >= {fast_velocity:g} rad/s, found {_count_distinct(speeds[fast])} "
             f"(fastest {speeds.max():g} rad/s)", field="qd")
     return fast
 
@@ -294,7 +304,7 @@ class StribeckFit:
         qd, tau, tau_std = _validate_plateaus(qd, tau, tau_std)
         speeds = np.abs(qd)
         self.n_plateaus_ = _check_enough_plateaus(speeds, 5, self.kind)
-        fast = _check_fast_plateaus(speeds, self.fast_velocity)
+        fast = _check_fast_plateaus(speeds, self.fast_velocity, self.kind)
         _check_opposes_motion(qd, tau)
         weights = 1.0 / tau_std if tau_std is not None else 1.0 / np.abs(tau)
 
