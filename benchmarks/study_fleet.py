@@ -55,14 +55,15 @@ README_END = "<!-- fleet-study:end -->"
 #: How long each experiment records. ``full``: the demo's (Makefile); ``short``: the same flow with shorter
 #: records for a machine that cannot give each robot ten CPU-minutes (12 Stribeck velocities in two
 #: series, 4 excitation repeats, 2 validation repeats, the tap and static tests' quick forms, 20 s of each
-#: log for fit-tracking, all four seams); ``quick``: shorter still, the line seam only (the test).
+#: log for fit-tracking, all four seams); ``quick``: shorter still, one Stribeck series, fit-tracking with one
+#: pre-sliding law (LuGre), the line seam only (the test).
 PROFILES = {
     "full": {"stribeck": {}, "excitation": 8, "validation": 4, "quick_tests": False, "tracking_s": 40.0,
              "seams": SEAMS},
     "short": {"stribeck": {"quick": True, "repeats": 2}, "excitation": 4, "validation": 2, "quick_tests": True,
               "tracking_s": 20.0, "seams": SEAMS},
-    "quick": {"stribeck": {"quick": True, "repeats": 2}, "excitation": 2, "validation": 1, "quick_tests": True,
-              "tracking_s": 10.0, "seams": SEAMS[:1]},
+    "quick": {"stribeck": {"quick": True, "repeats": 1}, "excitation": 2, "validation": 1, "quick_tests": True,
+              "tracking_s": 10.0, "seams": SEAMS[:1], "laws": ("lugre",)},
 }
 #: the issue's targets
 TARGET_RATIO = 2.0
@@ -134,11 +135,11 @@ def run_robot(robot_seed: int, out: str, records: str) -> dict:
         for k, name in enumerate(CALIBRATION):
             logs.append(timed(f"measure {name}", run_measure_seam, robot=robot, seam=seams / f"{name}.yaml",
                               out=meas / "calibration", effects=EFFECTS, seed=8 + k).measurement_path)
-        duration = profile["tracking_s"]
+        fitting = {"duration_s": profile["tracking_s"], **({"laws": profile["laws"]} if "laws" in profile else {})}
         tracked = timed("fit-tracking identified", run_fit_tracking, robot_path=robot, params=identified.params_path,
-                        data=logs, out=folder / "tracking", flexibility=flexibility.path, duration_s=duration)
+                        data=logs, out=folder / "tracking", flexibility=flexibility.path, **fitting)
         priors = timed("fit-tracking priors", run_fit_tracking, robot_path=robot, params=None, data=logs,
-                       out=folder / "tracking_priors", flexible=True, duration_s=duration)
+                       out=folder / "tracking_priors", flexible=True, **fitting)
         # the tracker's view needs the arm's geometry: calibrated on 40 held poses (rx90 measure poses,
         # rx90 fit-kinematics, as make demo does), once per model with that model's static sag
         poses = timed("measure poses", run_measure_poses, robot=robot, out=meas / "poses", effects=EFFECTS,
