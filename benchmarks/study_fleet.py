@@ -25,7 +25,7 @@ One Dask task per robot (a local cluster of ``--workers`` processes, or ``--sche
 robot's numbers depend on its seed alone, so 1 and 2 workers give the same table. Writes
 ``OUT/fleet.parquet`` (one row per robot and seam), ``OUT/study.json``, ``OUT/study.md``,
 ``OUT/fleet.png`` (the distributions) and, with ``--readme``, the table between
-``<!-- fleet-study:begin -->`` and ``<!-- fleet-study:end -->``. ``--records full|short|quick``
+``<!-- fleet-study:begin -->`` and ``<!-- fleet-study:end -->``. ``--records full|short|lean|quick``
 (:data:`PROFILES`; ``--quick``: the test's) sets how long each experiment records.
 
 Run: ``python benchmarks/study_fleet.py --seeds 11,12,13 --workers 2 --out artefacts/fleet_study
@@ -55,13 +55,16 @@ README_END = "<!-- fleet-study:end -->"
 #: How long each experiment records. ``full``: the demo's (Makefile); ``short``: the same flow with shorter
 #: records for a machine that cannot give each robot ten CPU-minutes (12 Stribeck velocities in two
 #: series, 4 excitation repeats, 2 validation repeats, the tap and static tests' quick forms, 20 s of each
-#: log for fit-tracking, all four seams); ``quick``: shorter still, one Stribeck series, fit-tracking with one
+#: log for fit-tracking, all four seams); ``lean``: ``short`` with fit-tracking of one pre-sliding law (LuGre; the
+#: demo also tries Masing and keeps the better), for a machine shared with other work; ``quick``: shorter still, one Stribeck series, fit-tracking with one
 #: pre-sliding law (LuGre), the line seam only (the test).
 PROFILES = {
     "full": {"stribeck": {}, "excitation": 8, "validation": 4, "quick_tests": False, "tracking_s": 40.0,
              "seams": SEAMS},
     "short": {"stribeck": {"quick": True, "repeats": 2}, "excitation": 4, "validation": 2, "quick_tests": True,
               "tracking_s": 20.0, "seams": SEAMS},
+    "lean": {"stribeck": {"quick": True, "repeats": 2}, "excitation": 4, "validation": 2, "quick_tests": True,
+             "tracking_s": 20.0, "seams": SEAMS, "laws": ("lugre",)},
     "quick": {"stribeck": {"quick": True, "repeats": 1}, "excitation": 2, "validation": 1, "quick_tests": True,
               "tracking_s": 10.0, "seams": SEAMS[:1], "laws": ("lugre",)},
 }
