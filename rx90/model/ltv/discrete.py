@@ -42,6 +42,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 import scipy.linalg
+from llvmlite import ir as _llvm_ir
+from numba.core.extending import intrinsic
 
 from rx90.model.closed_loop.blocks import (
     DR_K, FR_ACTIVE, FR_C0, FR_C1, FR_CT, FR_MODE, FR_VISC_KIND, FR_VISC_MAG, FR_VISC_SHAPE, FZ_Z, KIND_ARM,
@@ -54,12 +56,33 @@ from rx90.model.controller import cascade as ctl
 from rx90.model.controller.cascade import BUS_WIDTH, N_JOINTS
 from rx90.model.friction.laws import viscous_law
 
+@intrinsic
+def borrowed(typingctx, array):
+    """``array`` as a view without numba's reference count (its NRT meminfo and parent set to null).
+
+    numba counts the references to an array's memory with atomic increments and decrements; in a
+    loop that passes arrays (or slices of them) to its helpers it pays them at every call - the
+    discrete loop's tick spent about a third of its time in them. A borrowed view carries no
+    count: valid only while its owner lives (the caller's arrays, alive for the whole call); the
+    values read and written are the same.
+    """
+    def codegen(context, builder, signature, args):
+        value = args[0]
+        fields = value.type.elements
+        value = builder.insert_value(value, _llvm_ir.Constant(fields[0], None), 0)
+        return builder.insert_value(value, _llvm_ir.Constant(fields[1], None), 1)
+
+    return array(array), codegen
+
+
 #: The cascade's discrete blocks in their causal order (the tick order of
 #: :func:`rx90.model.closed_loop.build_closed_loop`); the torque feed-forward is optional.
 CASCADE_ORDER = (ctl.KIND_DRIVE_SENSE, ctl.KIND_RESOLVER, ctl.KIND_MICRO_INTERPOLATOR, ctl.KIND_POSITION_LOOP,
                  ctl.KIND_FOLLOWING_ERROR, ctl.KIND_FEEDFORWARD, ctl.KIND_TORQUE_FEEDFORWARD,
                  ctl.KIND_VELOCITY_LOOP, ctl.KIND_NOISE, ctl.KIND_AMPLIFIER, ctl.KIND_DRIVE_TORQUE)
 #: Slots of the block-index table the loop reads: the cascade in order, then the plant blocks.
+#: Rows of the discrete loop's scratch array ``work`` (q0, qd0, qdd0 and T0^(N) at two instants).
+WORK_ROWS = 5
 SLOT_ARM, SLOT_FRICTION, SLOT_SPRING = len(CASCADE_ORDER), len(CASCADE_ORDER) + 1, len(CASCADE_ORDER) + 2
 N_SLOTS = len(CASCADE_ORDER) + 3
 
@@ -122,7 +145,7 @@ def fast_path_reason(loop, substeps: int) -> str | None:
     return None
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _hermite_basis(grid, i, t):
     """Position s in [0, 1] of t in grid interval i (clamped) and the cubic Hermite basis there.
 
@@ -140,7 +163,7 @@ def _hermite_basis(grid, i, t):
     return s, 2.0 * s3 - 3.0 * s2 + 1.0, (s3 - 2.0 * s2 + s) * dt, -2.0 * s3 + 3.0 * s2, (s3 - s2) * dt
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _locate(grid, t, cursor):
     """Index i with grid[i] <= t < grid[i+1] (clamped to [0, n-2]), searching forward from ``cursor``."""
     n = grid.shape[0]
@@ -154,7 +177,7 @@ def _locate(grid, t, cursor):
     return i
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _nominal_motion(coef, knot_start, knot_period, q_start, q_end, t, out):
     """q0, qd0, qdd0 (rows of ``out``) of the spline (PPoly coefficients (4, N-1, 6)) at t; held outside."""
     n_int = coef.shape[1]
@@ -179,7 +202,7 @@ def _nominal_motion(coef, knot_start, knot_period, q_start, q_end, t, out):
         out[2, j] = 6.0 * c0 * x + 2.0 * c1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _hermite_torque(grid, torque, rate, i, t, out):
     """T0^(N)(t) in grid interval i: cubic Hermite on the values and one-sided rates (thesis 5.3)."""
     _, h00, h10, h01, h11 = _hermite_basis(grid, i, t)
@@ -300,7 +323,7 @@ def _make_discrete_loop(engine_digest: int):
     def discrete_loop(n_ticks, h, t_start, bus, ports, params, states, schedule, table, noise_table, record, record_rows,
                       slots, grid, torque, torque_rate, coef, knot_start, knot_period, q_start, q_end, Phi, Gamma,
                       accel_state, accel_input, sliding, usable, extra_row, extra_t0, extra_dt, extra_values, k_first, k_stop,
-                      counters):
+                      counters, work):
         """The closed loop with the discretised LTV arm; returns (last sample, tripped joint or -1).
 
         Ticks ``k_first`` .. the end from the state (bus, states: the arm's absolute q, qd, the friction
@@ -315,10 +338,18 @@ def _make_discrete_loop(engine_digest: int):
         between the knots) and its bristle state is left at rest; back on the full law it restarts
         from z_ss(w) (in sliding the bristles sit there to e^(-c0 |displacement| / g)).
         ``counters[0]`` += ticks on which the amplifier clipped its command, ``counters[1]`` += model
-        ticks on the full friction law.
+        ticks on the full friction law. ``work`` (:data:`WORK_ROWS`, 6): scratch rows (any values).
+
+        Every array is used through a :func:`borrowed` view: no reference counting per tick.
         """
         if engine_digest < 0:  # never: keeps the engine digest in the closure (cache key)
             return -1, -1
+        bus, ports, params, states, schedule = borrowed(bus), borrowed(ports), borrowed(params), borrowed(states), borrowed(schedule)
+        table, noise_table, record, record_rows = borrowed(table), borrowed(noise_table), borrowed(record), borrowed(record_rows)
+        slots, grid, torque, torque_rate, coef = borrowed(slots), borrowed(grid), borrowed(torque), borrowed(torque_rate), borrowed(coef)
+        q_start, q_end, Phi, Gamma = borrowed(q_start), borrowed(q_end), borrowed(Phi), borrowed(Gamma)
+        accel_state, accel_input, sliding, usable = borrowed(accel_state), borrowed(accel_input), borrowed(sliding), borrowed(usable)
+        extra_values, counters, work = borrowed(extra_values), borrowed(counters), borrowed(work)
         b_ds, b_res, b_mi, b_pl, b_fe, b_ff, b_tff = slots[0], slots[1], slots[2], slots[3], slots[4], slots[5], slots[6]
         b_vl, b_noise, b_amp, b_dt = slots[7], slots[8], slots[9], slots[10]
         arm, fr, sp = slots[SLOT_ARM], slots[SLOT_FRICTION], slots[SLOT_SPRING]
@@ -343,12 +374,12 @@ def _make_discrete_loop(engine_digest: int):
         mi_delay = int(p_mi[0, 0])
         q = states[arm, 0]
         v = states[arm, 1]
-        motion = np.zeros((3, N_JOINTS))
+        motion = work[0:3]
+        t0_now = work[3]
+        t0_mid = work[4]
         x = np.zeros(12)
         x_new = np.zeros(12)
         u = np.zeros(N_JOINTS)
-        t0_now = np.zeros(N_JOINTS)
-        t0_mid = np.zeros(N_JOINTS)
         q_prev = np.zeros(N_JOINTS)
         w = np.zeros(BUS_WIDTH)
         g = np.zeros(BUS_WIDTH)

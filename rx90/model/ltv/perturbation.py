@@ -119,7 +119,7 @@ from rx90.model.controller.cascade import BUS_WIDTH, KIND_MICRO_INTERPOLATOR, N_
 from rx90.model.numerics.interpolation import hermite_weights
 from rx90.model.arm.robot import Robot
 from rx90.model.ltv.discrete import (
-    SLOT_FRICTION, block_slots, discrete_loop, discretise, fast_path_reason, sliding_table)
+    SLOT_FRICTION, WORK_ROWS, block_slots, discrete_loop, discretise, fast_path_reason, sliding_table)
 from rx90.model.ltv.discrete import _hermite_basis, _locate, _nominal_motion
 from rx90.model.ltv.discrete import kernel_sources_digest as _kernel_sources_digest
 
@@ -1213,6 +1213,7 @@ class LTVArm:
         if reason is None:
             d = self.model.discretisation(h)
             counters = np.zeros(2, np.int64)
+            work = np.zeros((WORK_ROWS, N_JOINTS))
             tables = self._tables
             slots = block_slots(loop)
             n_knots = tables[6].shape[1] + 1
@@ -1224,7 +1225,7 @@ class LTVArm:
                     d["Gamma"], d["accel_state"], d["accel_input"], sliding, usable, *extra_args)
 
             def integrate(k_first, k_stop):
-                return discrete_loop(*fast, k_first, k_stop, counters)
+                return discrete_loop(*fast, k_first, k_stop, counters, work)
         else:
             def integrate(k_first, k_stop):
                 return _ltv_loop(*args, k_first, k_stop)
