@@ -50,11 +50,11 @@ from rx90.model.closed_loop.blocks import (
     KIND_FRICTION, KIND_SPRING)
 from rx90.model.closed_loop.hooks import time_series_value
 from rx90.model.closed_loop.kernels import (
-    SCHED_DIVIDER, SCHED_KIND, SCHED_ORDER, asperity_level, joint_torques, model_friction, model_velocities,
-    presliding_relax, record_bus)
+    SCHED_DIVIDER, SCHED_KIND, SCHED_ORDER, asperity_level, joint_torques, model_velocities, record_bus)
 from rx90.model.controller import cascade as ctl
 from rx90.model.controller.cascade import BUS_WIDTH, N_JOINTS
 from rx90.model.friction.laws import viscous_law
+from rx90.model.closed_loop import kernels as _kernels
 
 @intrinsic
 def borrowed(typingctx, array):
@@ -73,6 +73,18 @@ def borrowed(typingctx, array):
         return builder.insert_value(value, _llvm_ir.Constant(fields[1], None), 1)
 
     return array(array), codegen
+
+
+def _inlined(kernel):
+    """The engine kernel ``kernel`` (the same Python function) compiled into its caller (numba's
+    inline="always"): the friction law at rest and reversals runs in the discrete loop's own code,
+    without a call per model and tick; the arithmetic is the kernel's own."""
+    return numba.njit(inline="always")(kernel.py_func)
+
+
+_asperity_level = _inlined(_kernels.asperity_level)
+_model_friction = _inlined(_kernels.model_friction)
+_presliding_relax = _inlined(_kernels.presliding_relax)
 
 
 #: The cascade's discrete blocks in their causal order (the tick order of
@@ -428,17 +440,17 @@ def _make_discrete_loop(engine_digest: int):
                     on_table[m] = True
                     continue
                 counters[1] += 1
-                g[m], stribeck[m] = asperity_level(pf, m, w[m])
+                g[m], stribeck[m] = _asperity_level(pf, m, w[m])
                 if on_table[m] and pf[FR_MODE, m] == 1.0:  # back from the table: the bristles on z_ss(w)
                     fz[FZ_Z, m] = (g[m] if w[m] > 0.0 else -g[m]) / pf[FR_C0, m]
                 elif k > k_first:
                     displacement = 0.0
                     for j in range(N_JOINTS):
                         displacement += pf[FR_CT + j, m] * (q[j] - q_prev[j])
-                    presliding_relax(pf, m, fz[:, m], displacement, g_prev[m], g[m])
+                    _presliding_relax(pf, m, fz[:, m], displacement, g_prev[m], g[m])
                 on_table[m] = False
                 g_prev[m] = g[m]
-                model_torque[m], _ = model_friction(pf, m, w[m], fz[:, m], g[m], stribeck[m])
+                model_torque[m], _ = _model_friction(pf, m, w[m], fz[:, m], g[m], stribeck[m])
             if k == k_stop:
                 return k, -2
             # controller: the cascade's kernels in causal order

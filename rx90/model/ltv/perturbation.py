@@ -120,7 +120,7 @@ from rx90.model.numerics.interpolation import hermite_weights
 from rx90.model.arm.robot import Robot
 from rx90.model.ltv.discrete import (
     SLOT_FRICTION, WORK_ROWS, block_slots, discrete_loop, discretise, fast_path_reason, sliding_table)
-from rx90.model.ltv.discrete import _hermite_basis, _locate, _nominal_motion
+from rx90.model.ltv.discrete import _hermite_basis, _locate, _nominal_motion, borrowed
 from rx90.model.ltv.discrete import kernel_sources_digest as _kernel_sources_digest
 
 #: Default number of linearisation points (thesis 5.4.2).
@@ -138,6 +138,8 @@ MAX_SECOND_ORDER_RATIO = 0.05
 DEFAULT_CONFIGURATION_SCALE = 1.0
 #: Rate [Hz] at which :func:`validity` samples a run (the 1 kHz of the path-error checks).
 VALIDITY_RATE_HZ = 1000.0
+#: Friction parameter sets whose sliding tables an LTV model keeps (:meth:`LTVModel.sliding_friction`).
+_SLIDING_KEPT = 8
 #: First-order tip displacements below this [m] are not used for the second-order ratio.
 _RATIO_FLOOR = 1e-6
 
@@ -641,7 +643,7 @@ class LTVModel:
         norms = np.empty((t.size, 2))
         _tip_output_kernel(self.t, np.ascontiguousarray(self.T_world_tcp), np.ascontiguousarray(self.tip_twist),
                            np.ascontiguousarray(self.tip_jacobian), np.ascontiguousarray(self.tip_hessian),
-                           t, np.ascontiguousarray(dq), order.astype(np.int64), pose, norms)
+                           t, np.ascontiguousarray(dq), order.astype(np.int64), pose, norms, np.zeros((5, 6)))
         return {"T_world_tcp": pose, "dq": dq, "first_order": norms[:, 0], "second_order": norms[:, 1]}
 
     @functools.cached_property
@@ -689,6 +691,25 @@ class LTVModel:
         if float(h) not in kept:
             kept[float(h)] = discretise(self.t, self.mass, self.damping, self.stiffness, float(h))
         return kept[float(h)]
+
+    def sliding_friction(self, friction_params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The friction block's models linearised along this nominal motion (the discrete loop's
+        ``sliding`` and ``usable`` tables, :func:`rx90.model.ltv.discrete.sliding_table`) for the block's
+        parameter rows ``friction_params``; kept per parameter set (the last few), read-only."""
+        kept = self.__dict__.setdefault("_sliding_friction", {})
+        pf = np.ascontiguousarray(friction_params, float)
+        key = (pf.shape, pf.tobytes())
+        if key not in kept:
+            n_knots = self.nominal.coefficients.shape[1] + 1
+            sliding = np.zeros((n_knots, 4, BUS_WIDTH))
+            usable = np.zeros((n_knots - 1, BUS_WIDTH), np.int8)
+            sliding_table(pf, np.ascontiguousarray(self.nominal.coefficients), float(self.nominal.start),
+                          float(self.nominal.period), n_knots, sliding, usable)
+            sliding.flags.writeable = usable.flags.writeable = False
+            while len(kept) >= _SLIDING_KEPT:
+                kept.pop(next(iter(kept)))
+            kept[key] = (sliding, usable)
+        return kept[key]
 
     # ------------------------------------------------------------------ arrays (for the ltv/2 file)
     def to_arrays(self) -> dict[str, Any]:
@@ -1058,11 +1079,18 @@ _sensitivity_loop = _make_sensitivity_loop(_kernel_sources_digest())
 
 
 @numba.njit(cache=True)
-def _tip_output_kernel(grid, pose, twist, jac, hess, t, dq, order, out_pose, out_norms):
-    """Output equation (5.11)-(5.13) per sample (visited in time ``order``); see LTVModel.tip_output."""
-    x0 = np.zeros(3)
-    R0 = np.zeros((3, 3))
-    first = np.zeros(6)
+def _tip_output_kernel(grid, pose, twist, jac, hess, t, dq, order, out_pose, out_norms, work):
+    """Output equation (5.11)-(5.13) per sample (visited in time ``order``); see LTVModel.tip_output.
+
+    ``work`` (5, 6): scratch; the arrays are used through borrowed views (no reference counting per
+    sample, :func:`rx90.model.ltv.discrete.borrowed`).
+    """
+    grid, pose, twist, jac, hess = borrowed(grid), borrowed(pose), borrowed(twist), borrowed(jac), borrowed(hess)
+    t, dq, order, out_pose, out_norms = borrowed(t), borrowed(dq), borrowed(order), borrowed(out_pose), borrowed(out_norms)
+    work = borrowed(work)
+    x0 = work[0, :3]
+    R0 = work[1:4, :3]
+    first = work[4, :6]
     second = np.zeros(6)
     cursor = 0
     for idx in range(order.shape[0]):
@@ -1111,7 +1139,7 @@ def _tip_output_kernel(grid, pose, twist, jac, hess, t, dq, order, out_pose, out
         out_pose[m, 3, 3] = 1.0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _orthonormalise(R):
     """Gram-Schmidt on the columns x, y of R; z = x x y (in place)."""
     norm = math.sqrt(R[0, 0] ** 2 + R[1, 0] ** 2 + R[2, 0] ** 2)
@@ -1128,7 +1156,7 @@ def _orthonormalise(R):
     R[2, 2] = R[0, 0] * R[1, 1] - R[1, 0] * R[0, 1]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _rotate(tx, ty, tz, R0, out):
     """out[:3, :3] = exp([theta]x) R0 (Rodrigues: I + a [theta]x + b [theta]x²)."""
     angle2 = tx * tx + ty * ty + tz * tz
@@ -1138,19 +1166,20 @@ def _rotate(tx, ty, tz, R0, out):
         angle = math.sqrt(angle2)
         a_coef = math.sin(angle) / angle
         b_coef = (1.0 - math.cos(angle)) / angle2
-    E = np.empty((3, 3))
-    E[0, 0] = 1.0 - b_coef * (ty * ty + tz * tz)
-    E[1, 1] = 1.0 - b_coef * (tx * tx + tz * tz)
-    E[2, 2] = 1.0 - b_coef * (tx * tx + ty * ty)
-    E[0, 1] = -a_coef * tz + b_coef * tx * ty
-    E[1, 0] = a_coef * tz + b_coef * tx * ty
-    E[0, 2] = a_coef * ty + b_coef * tx * tz
-    E[2, 0] = -a_coef * ty + b_coef * tx * tz
-    E[1, 2] = -a_coef * tx + b_coef * ty * tz
-    E[2, 1] = a_coef * tx + b_coef * ty * tz
-    for a in range(3):
-        for b in range(3):
-            out[a, b] = E[a, 0] * R0[0, b] + E[a, 1] * R0[1, b] + E[a, 2] * R0[2, b]
+    e00 = 1.0 - b_coef * (ty * ty + tz * tz)
+    e11 = 1.0 - b_coef * (tx * tx + tz * tz)
+    e22 = 1.0 - b_coef * (tx * tx + ty * ty)
+    e01 = -a_coef * tz + b_coef * tx * ty
+    e10 = a_coef * tz + b_coef * tx * ty
+    e02 = a_coef * ty + b_coef * tx * tz
+    e20 = -a_coef * ty + b_coef * tx * tz
+    e12 = -a_coef * tx + b_coef * ty * tz
+    e21 = a_coef * tx + b_coef * ty * tz
+    for b in range(3):
+        r0, r1, r2 = R0[0, b], R0[1, b], R0[2, b]
+        out[0, b] = e00 * r0 + e01 * r1 + e02 * r2
+        out[1, b] = e10 * r0 + e11 * r1 + e12 * r2
+        out[2, b] = e20 * r0 + e21 * r1 + e22 * r2
 
 
 # --------------------------------------------------------------------------------------------
@@ -1216,10 +1245,7 @@ class LTVArm:
             work = np.zeros((WORK_ROWS, N_JOINTS))
             tables = self._tables
             slots = block_slots(loop)
-            n_knots = tables[6].shape[1] + 1
-            sliding = np.zeros((n_knots, 4, BUS_WIDTH))
-            usable = np.zeros((n_knots - 1, BUS_WIDTH), np.int8)
-            sliding_table(loop.params[slots[SLOT_FRICTION]], *tables[6:9], n_knots, sliding, usable)
+            sliding, usable = self.model.sliding_friction(loop.params[slots[SLOT_FRICTION]])
             fast = (int(n_ticks), float(h), float(t0), bus, loop.ports, loop.params, loop.states, loop.schedule, table,
                     noise_table, record, record_rows, slots, tables[0], tables[4], tables[5], *tables[6:11], d["Phi"],
                     d["Gamma"], d["accel_state"], d["accel_input"], sliding, usable, *extra_args)
