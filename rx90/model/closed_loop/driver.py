@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import pickle
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -239,7 +240,10 @@ def simulate(
         in its place with the same blocks, ``arm.run(loop, bus, record, record_rows, n_ticks, h, t0,
         substeps, table, noise_table) -> (last sample, e-stop or None)``, e.g. the LTV arm of the
         perturbation method (:class:`rx90.model.ltv.perturbation.LTVArm`, thesis 5.3); scheme "ros2", no
-        per-step extra-torque hook.
+        per-step extra-torque hook. An arm with a ``reference_cache`` dict keeps there the
+        micro-interpolated set-points of its last reference and controller settings (they do not
+        depend on the run; an LTV model's runs share its reference) and reuses them when both are
+        the same (without the model torque feed-forward, whose table depends on the robot).
 
     The extra-torque hook is not known to the controller: with ``initial_state="steady"`` the
     integrator takes it over after a transient, as on the real robot.
@@ -299,14 +303,21 @@ def simulate(
         bus[loop.row("transmission.q_motor"), :6] = q_motor0
         bus[loop.row("transmission.qd_motor"), :6] = qd0
         recorded.update(RECORDED_TRANSMISSION_SIGNALS)
+    kept = None
     if controlled:
         recorded.update(RECORDED_CONTROLLER_SIGNALS)
-        phi_r = q_ref @ robot.gear_matrix.T
-        phid_r = ctl.setpoint_tangents(phi_r, qd_ref @ robot.gear_matrix.T, settings)
-        interpolated = ctl.micro_interpolate(phi_r, phid_r, 1.0 / settings.setpoint_rate_hz, settings.setpoint_divider)
-        table = np.zeros((interpolated[0].shape[0], ctl.TABLE_ROWS, BUS_WIDTH))
-        for i, part in enumerate(interpolated):
-            table[:, i, :6] = part
+        cache = getattr(arm, "reference_cache", None) if settings.torque_feedforward != "model" else None
+        kept = _kept_reference(cache, robot, settings, q_ref, t_ref, qd_ref)
+        if kept is not None:
+            table, phid_r0 = kept["table"], kept["phid_r0"]
+        else:
+            phi_r = q_ref @ robot.gear_matrix.T
+            phid_r = ctl.setpoint_tangents(phi_r, qd_ref @ robot.gear_matrix.T, settings)
+            phid_r0 = phid_r[0]
+            interpolated = ctl.micro_interpolate(phi_r, phid_r, 1.0 / settings.setpoint_rate_hz, settings.setpoint_divider)
+            table = np.zeros((interpolated[0].shape[0], ctl.TABLE_ROWS, BUS_WIDTH))
+            for i, part in enumerate(interpolated):
+                table[:, i, :6] = part
         held_by_feedforward = np.zeros(N_JOINTS)
         if settings.torque_feedforward == "model":
             table[:, ctl.TABLE_TORQUE_CURRENT, :6] = model_feedforward_current(robot, *interpolated)
@@ -319,7 +330,7 @@ def simulate(
             rng = np.random.default_rng(seed)
             noise_table[:, :6] = rng.standard_normal((n_ticks, N_JOINTS)) * np.asarray(robot.config.sensors.current_noise_std, float)
         if initial_state == "steady":
-            _preset_holding(loop, robot, q0, qd0, phid_r[0], held_by_feedforward)
+            _preset_holding(loop, robot, q0, qd0, phid_r0, held_by_feedforward)
             if elastic:  # the motors hold the link through the deflected transmissions
                 tr = loop.block_index("transmission")
                 gravity = robot.holding_torque(q0)
@@ -349,13 +360,41 @@ def simulate(
     signals = {name: record[i, :n, : (n_models if name in _MODEL_WIDE else N_JOINTS)]
                for i, name in enumerate(recorded)}
     if controlled:
-        q_fine, qd_fine, _ = ctl.micro_interpolate(q_ref, ctl.setpoint_tangents(q_ref, qd_ref, settings), 1.0 / settings.setpoint_rate_hz,
-                                                   settings.setpoint_divider * settings.position_divider)
+        if kept is not None:
+            q_fine, qd_fine = kept["q_fine"], kept["qd_fine"]
+        else:
+            q_fine, qd_fine, _ = ctl.micro_interpolate(q_ref, ctl.setpoint_tangents(q_ref, qd_ref, settings),
+                                                       1.0 / settings.setpoint_rate_hz,
+                                                       settings.setpoint_divider * settings.position_divider)
+            if cache is not None:
+                _keep_reference(cache, robot, settings, q_ref, t_ref, qd_ref, table=table, phid_r0=phid_r0,
+                                q_fine=q_fine, qd_fine=qd_fine)
         signals["q_ref"] = _hold(q_fine, n)
         signals["qd_ref"] = _hold(qd_fine, n, hold_value=0.0)
         signals["joint_error"] = signals["q_ref"] - signals["q"]
     return SimulationResult(t=t, signals=signals, emergency_stop=stop, robot=robot, presliding=presliding,
                             settings=settings if controlled else None)
+
+
+def _reference_key(robot: Robot, settings: ControllerSettings) -> bytes:
+    return pickle.dumps((settings, robot.gear_matrix))
+
+
+def _kept_reference(cache: dict | None, robot: Robot, settings: ControllerSettings, q_ref, t_ref, qd_ref) -> dict | None:
+    """The set-point tables ``cache`` keeps for exactly this reference, gear matrix and settings, else None."""
+    kept = None if cache is None else cache.get("reference")
+    if kept is None or kept["key"] != _reference_key(robot, settings):
+        return None
+    if not all(np.array_equal(a, b) for a, b in zip((q_ref, t_ref, qd_ref), kept["reference"])):
+        return None
+    return kept
+
+
+def _keep_reference(cache: dict, robot: Robot, settings: ControllerSettings, q_ref, t_ref, qd_ref, **tables) -> None:
+    for name in ("phid_r0", "q_fine", "qd_fine"):  # shared by the runs (_hold copies them); the loops only read the table
+        tables[name].flags.writeable = False
+    cache["reference"] = {"key": _reference_key(robot, settings),
+                          "reference": tuple(np.array(x, float) for x in (q_ref, t_ref, qd_ref)), **tables}
 
 
 def _hold(samples: np.ndarray, n: int, hold_value: float | None = None) -> np.ndarray:

@@ -101,6 +101,7 @@ import functools
 import hashlib
 import math
 import warnings
+import weakref
 from typing import Any
 
 import numba
@@ -138,6 +139,8 @@ MAX_SECOND_ORDER_RATIO = 0.05
 DEFAULT_CONFIGURATION_SCALE = 1.0
 #: Rate [Hz] at which :func:`validity` samples a run (the 1 kHz of the path-error checks).
 VALIDITY_RATE_HZ = 1000.0
+#: Per LTV model, the driver's set-point tables of its last reference (:attr:`LTVArm.reference_cache`).
+_REFERENCE_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 #: Friction parameter sets whose sliding tables an LTV model keeps (:meth:`LTVModel.sliding_friction`).
 _SLIDING_KEPT = 8
 #: First-order tip displacements below this [m] are not used for the second-order ratio.
@@ -1216,6 +1219,12 @@ class LTVArm:
                         c(model.T0_rate), c(model.nominal.coefficients), float(model.nominal.start),
                         float(model.nominal.period), c(model.nominal.q_ref[0]), c(model.nominal.q_ref[-1]),
                         c(model.rotor_inertia))
+
+    @property
+    def reference_cache(self) -> dict:
+        """Where :func:`~rx90.model.closed_loop.simulate` keeps the micro-interpolated set-points of this
+        model's runs (one per model, not pickled with it: the runs of a model share its reference)."""
+        return _REFERENCE_CACHE.setdefault(self.model, {})
 
     def run(self, loop, bus, record, record_rows, n_ticks, h, t0, substeps, table, noise_table):
         """Integrate ``n_ticks`` velocity-loop ticks; returns (last sample, e-stop dict or None).
