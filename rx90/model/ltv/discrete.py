@@ -313,19 +313,21 @@ def kernel_sources_digest() -> int:
     """A number that changes with the sources of the engine kernels the LTV loops link in.
 
     numba's cache checks only the time stamp of the file of the function it compiles, not of the
-    closed loop's kernels, blocks (their parameter rows) and controller and the friction laws
-    whose kernels it compiles in; as a closure constant this number is part of the cache key
-    (numba hashes closure variables), so an edited engine recompiles the loop.
+    closed loop's kernels, blocks (their parameter rows), hooks and controller, the friction laws
+    and this module's helpers (which the loops of :mod:`rx90.model.ltv.perturbation` inline) whose
+    kernels it compiles in; as a closure constant this number is part of the cache key (numba
+    hashes closure variables), so an edited engine recompiles the loop.
     """
     import hashlib
 
     from rx90.model import closed_loop
-    from rx90.model.closed_loop import blocks, kernels
+    from rx90.model.closed_loop import blocks, hooks, kernels
     from rx90.model.friction import laws as friction_laws
 
     digest = hashlib.sha256()
-    for module in (closed_loop, kernels, blocks, ctl, friction_laws):
-        with open(module.__file__, "rb") as handle:
+    for path in (closed_loop.__file__, kernels.__file__, blocks.__file__, hooks.__file__, ctl.__file__,
+                 friction_laws.__file__, __file__):
+        with open(path, "rb") as handle:
             digest.update(handle.read())
     return int(digest.hexdigest()[:15], 16)
 
