@@ -143,20 +143,22 @@ def single(repeats: int = 5, points: int = ltv.DEFAULT_POINTS) -> dict:
     t_ref = sp.path.t
     reference = {"q_ref": q_ref, "t_ref": t_ref, "qd_ref": qd_ref}
     h = robot.controller_settings().velocity_period
-    one_off = []
-    for _ in range(2):
-        model, wall_lin, cpu_lin = _timed(lambda: ltv.linearise_trajectory(robot, **reference, n_points=points))
-        _, wall_dis, cpu_dis = _timed(lambda: model.discretisation(h))
-        one_off.append((wall_lin + wall_dis, cpu_lin + cpu_dis, wall_dis))
-    one_off_wall, one_off_cpu, discretise_wall = (min(x) for x in zip(*one_off))
-
     start = time.perf_counter()  # warm-up: load or compile the kernels of both engines and both LTV loops
+    model = ltv.linearise_trajectory(robot, **reference, n_points=points)
     short = {k: v[:50] for k, v in reference.items()}
     simulate(robot=robot, **short)
     simulate(robot=robot, **short, arm=model.arm())
     simulate(robot=robot, **short, arm=model.arm(scheme="ros2"))
     model.tip_output(t_ref[:2], q_ref[:2])
     warm_up_s = time.perf_counter() - start
+
+    one_off = []  # per fresh model: linearisation, discretisation and its first LTV run (which fills the
+    for _ in range(2):  # model's friction table and set-point tables that its later runs reuse)
+        model, wall_lin, cpu_lin = _timed(lambda: ltv.linearise_trajectory(robot, **reference, n_points=points))
+        _, wall_dis, cpu_dis = _timed(lambda: model.discretisation(h))
+        _, wall_first, cpu_first = _timed(lambda: ltv.simulate_perturbation(robot=robot, ltv=model, **reference))
+        one_off.append((wall_lin + wall_dis, cpu_lin + cpu_dis, wall_dis, wall_first, cpu_first))
+    one_off_wall, one_off_cpu, discretise_wall, first_wall, first_cpu = (min(x) for x in zip(*one_off))
 
     times = {"nonlinear": [], "discrete": [], "ros2": [], "loop": []}
     for _ in range(repeats):
@@ -190,8 +192,9 @@ def single(repeats: int = 5, points: int = ltv.DEFAULT_POINTS) -> dict:
         "ltv_discrete_simulate_s (wall, cpu)": [lt_wall, lt_cpu],
         "ltv_ros2_simulate_s (wall, cpu)": [r2_wall, r2_cpu],
         "ratio_nonlinear_to_ltv_excluding_one_off (wall, cpu)": [nl_wall / lt_wall, nl_cpu / lt_cpu],
-        "ratio_nonlinear_to_ltv_including_one_off (wall, cpu)": [nl_wall / (lt_wall + one_off_wall),
-                                                                 nl_cpu / (lt_cpu + one_off_cpu)],
+        "ltv_first_run_of_a_model_s (wall, cpu)": [first_wall, first_cpu],
+        "ratio_nonlinear_to_ltv_including_one_off (first run of a fresh model; wall, cpu)": [
+            nl_wall / (first_wall + one_off_wall), nl_cpu / (first_cpu + one_off_cpu)],
         "ratio_nonlinear_to_ltv_ros2_loop (wall, cpu)": [nl_wall / r2_wall, nl_cpu / r2_cpu],
         "target_ratio": 10.0,
         "per_step_us (wall)": {
@@ -200,10 +203,11 @@ def single(repeats: int = 5, points: int = ltv.DEFAULT_POINTS) -> dict:
             "ltv_ros2_total": 1e6 * r2_wall / n_steps,
             "ltv_discrete_total": 1e6 * lt_wall / n_steps,
             "ltv_discrete_loop": 1e6 * best["loop"][0] / n_steps,
+            "ltv_discrete_loop (cpu)": 1e6 * best["loop"][1] / n_steps,
+            "ltv_discrete_total (cpu)": 1e6 * lt_cpu / n_steps,
             "driver_recording_15_signals_bare (inside both loops)": 1e6 * record_s / n_steps,
         },
-        "ltv_discrete_outside_loop_s (driver set-up, micro-interpolation, friction table, output equation, validity)":
-            lt_wall - best["loop"][0],
+        "ltv_discrete_outside_loop_s (driver set-up, output equation, validity; wall)": lt_wall - best["loop"][0],
         "warm_up_s (kernel load or compile, not timed above)": warm_up_s,
         "path_error_difference_max_um": accuracy["path_error_difference_max_um"],
         "path_error_difference_median_um": accuracy["path_error_difference_median_um"],

@@ -30,7 +30,13 @@ module runs the same closed loop in one lean numba loop:
   beyond :data:`SLIDING_PERTURBATION` |w0|) the engine's laws (asperity level, model torque,
   pre-sliding relaxation) on the actual velocity qd0 + dqd and bristle state, once per tick; the
   bristle state relaxes over each tick's own displacement between the levels at both ends
-  (exponential time differencing, :func:`rx90.model.friction.laws.lugre_relax`).
+  (exponential time differencing, :func:`rx90.model.friction.laws.lugre_relax`). The engine's
+  friction kernels are compiled into the loop (:func:`_inlined`: the same Python functions).
+* Cost: the loop reads and writes its arrays through :func:`borrowed` views (numba's atomic
+  reference counting of the arrays and slices passed to the helpers was about a third of a tick)
+  and inlines its interpolation helpers; the sliding table is kept per model and friction
+  parameters (:meth:`rx90.model.ltv.perturbation.LTVModel.sliding_friction`). None of this changes
+  a result: every recorded signal is the same to the bit.
 
 Conditions of this path (:func:`fast_path_reason` says which one fails; the run then takes
 :class:`~rx90.model.ltv.perturbation.LTVArm`'s loop): one integrator step per tick, rigid joints,
