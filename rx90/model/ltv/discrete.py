@@ -112,7 +112,8 @@ def discretise(t: np.ndarray, mass: np.ndarray, damping: np.ndarray, stiffness: 
     [-M^-1 K, -M^-1 C]], B = [[0], [M^-1]]; exp([[A, B], [0, 0]] h) = [[Phi, Gamma], [0, I]] exactly
     (Van Loan). Returns ``Phi`` (n-1, 12, 12), ``Gamma`` (n-1, 12, 6) [per N·m] and, for the
     recorded acceleration at a tick, ``accel_state`` = rows 6-11 of A (n-1, 6, 12) and
-    ``accel_input`` = M^-1 (n-1, 6, 6).
+    ``accel_input`` = M^-1 (n-1, 6, 6); for the loop, ``step_T`` = [Phi Gamma]^T (n-1, 18, 12) and
+    ``accel_T`` = [accel_state accel_input]^T (n-1, 18, 6).
     """
     M = 0.5 * (mass[1:] + mass[:-1])
     C = 0.5 * (damping[1:] + damping[:-1])
@@ -127,7 +128,8 @@ def discretise(t: np.ndarray, mass: np.ndarray, damping: np.ndarray, stiffness: 
     E = scipy.linalg.expm(aug * float(h))
     c = np.ascontiguousarray
     return {"Phi": c(E[:, :12, :12]), "Gamma": c(E[:, :12, 12:]), "accel_state": c(aug[:, 6:12, :12]),
-            "accel_input": c(M_inv), "h": float(h)}
+            "accel_input": c(M_inv), "step_T": c(E[:, :12, :].transpose(0, 2, 1)),
+            "accel_T": c(aug[:, 6:12, :].transpose(0, 2, 1)), "h": float(h)}
 
 
 def block_slots(loop) -> np.ndarray | None:
@@ -341,8 +343,8 @@ def kernel_sources_digest() -> int:
 def _make_discrete_loop(engine_digest: int):
     @numba.njit(cache=True)
     def discrete_loop(n_ticks, h, t_start, bus, ports, params, states, schedule, table, noise_table, record, record_rows,
-                      slots, grid, torque, torque_rate, coef, knot_start, knot_period, q_start, q_end, Phi, Gamma,
-                      accel_state, accel_input, sliding, usable, extra_row, extra_t0, extra_dt, extra_values, k_first, k_stop,
+                      slots, grid, torque, torque_rate, coef, knot_start, knot_period, q_start, q_end, step_T, accel_T,
+                      sliding, usable, extra_row, extra_t0, extra_dt, extra_values, k_first, k_stop,
                       counters, work):
         """The closed loop with the discretised LTV arm; returns (last sample, tripped joint or -1).
 
@@ -352,7 +354,9 @@ def _make_discrete_loop(engine_digest: int):
         loops, for :class:`rx90.model.ltv.perturbation.SharedStart`). Per tick k: arm outputs q =
         q0 + dq, qd = qd0 + dqd; the controller blocks due at k (their kernels, rows fixed by ``slots``);
         friction on qd with the bristle state relaxed over the last tick's displacement; records; then
-        x_(k+1) = Phi x_k + Gamma u_k (:func:`discretise`). A friction model on a set-point interval
+        x_(k+1) = Phi x_k + Gamma u_k (:func:`discretise`; ``step_T`` = [Phi Gamma]^T and ``accel_T`` =
+        [A_rows M0^-1]^T per segment, read one column b at a time into all rows, each row summed in
+        its own order). A friction model on a set-point interval
         that ``usable`` (:func:`sliding_table`) marks, with |w - w0| <= :data:`SLIDING_PERTURBATION` |w0|,
         takes T_f0 + S0 (w - w0) from the table ``sliding`` (T_f0 cubic Hermite, S0 and z_ss linear
         between the knots) and its bristle state is left at rest; back on the full law it restarts
@@ -367,8 +371,8 @@ def _make_discrete_loop(engine_digest: int):
         bus, ports, params, states, schedule = borrowed(bus), borrowed(ports), borrowed(params), borrowed(states), borrowed(schedule)
         table, noise_table, record, record_rows = borrowed(table), borrowed(noise_table), borrowed(record), borrowed(record_rows)
         slots, grid, torque, torque_rate, coef = borrowed(slots), borrowed(grid), borrowed(torque), borrowed(torque_rate), borrowed(coef)
-        q_start, q_end, Phi, Gamma = borrowed(q_start), borrowed(q_end), borrowed(Phi), borrowed(Gamma)
-        accel_state, accel_input, sliding, usable = borrowed(accel_state), borrowed(accel_input), borrowed(sliding), borrowed(usable)
+        q_start, q_end, step_T, accel_T = borrowed(q_start), borrowed(q_end), borrowed(step_T), borrowed(accel_T)
+        sliding, usable = borrowed(sliding), borrowed(usable)
         extra_values, counters, work = borrowed(extra_values), borrowed(counters), borrowed(work)
         b_ds, b_res, b_mi, b_pl, b_fe, b_ff, b_tff = slots[0], slots[1], slots[2], slots[3], slots[4], slots[5], slots[6]
         b_vl, b_noise, b_amp, b_dt = slots[7], slots[8], slots[9], slots[10]
@@ -397,7 +401,8 @@ def _make_discrete_loop(engine_digest: int):
         motion = work[0:3]
         t0_now = work[3]
         t0_mid = work[4]
-        x = np.zeros(12)
+        z = np.zeros(18)  # (dq, dqd, u): the state x and the input
+        x = z
         x_new = np.zeros(12)
         u = np.zeros(N_JOINTS)
         q_prev = np.zeros(N_JOINTS)
@@ -509,13 +514,21 @@ def _make_discrete_loop(engine_digest: int):
                 u[j] = bus[io_arm[0], j] + extra[j] - friction[j] - t0_now[j]
                 bus[io_fr[1], j] = friction[j]
                 bus[io_sp[1], j] = 0.0
-            for a in range(N_JOINTS):
-                total = motion[2, a]
-                for b in range(12):
-                    total += accel_state[cursor, a, b] * x[b]
-                for b in range(N_JOINTS):
-                    total += accel_input[cursor, a, b] * u[b]
-                bus[io_arm[6], a] = total
+            # (row a: qdd0_a + sum_b A_ab x_b + sum_b M0^-1_ab u_b in this order; 6 rows at once)
+            for b in range(N_JOINTS):
+                z[12 + b] = u[b]
+            c0, c1, c2, c3, c4, c5 = motion[2, 0], motion[2, 1], motion[2, 2], motion[2, 3], motion[2, 4], motion[2, 5]
+            for b in range(18):
+                zb = z[b]
+                row = accel_T[cursor, b]
+                c0 += row[0] * zb
+                c1 += row[1] * zb
+                c2 += row[2] * zb
+                c3 += row[3] * zb
+                c4 += row[4] * zb
+                c5 += row[5] * zb
+            acc_row = bus[io_arm[6]]
+            acc_row[0], acc_row[1], acc_row[2], acc_row[3], acc_row[4], acc_row[5] = c0, c1, c2, c3, c4, c5
             record_bus(bus, record, record_rows, k)
             if tripped >= 0 or k == last:
                 return k, tripped
@@ -523,17 +536,29 @@ def _make_discrete_loop(engine_digest: int):
             t_mid = t + 0.5 * h
             seg = _locate(grid, t_mid, cursor)
             _hermite_torque(grid, torque, torque_rate, seg, t_mid, t0_mid)
+            # (row a: sum_b Phi_ab x_b + sum_b Gamma_ab u_b in this order; 12 rows at once)
             for j in range(N_JOINTS):
-                u[j] += t0_now[j] - t0_mid[j]
+                z[12 + j] = u[j] + (t0_now[j] - t0_mid[j])
+            p0 = p1 = p2 = p3 = p4 = p5 = p6 = p7 = p8 = p9 = p10 = p11 = 0.0
+            for b in range(18):
+                zb = z[b]
+                row = step_T[seg, b]
+                p0 += row[0] * zb
+                p1 += row[1] * zb
+                p2 += row[2] * zb
+                p3 += row[3] * zb
+                p4 += row[4] * zb
+                p5 += row[5] * zb
+                p6 += row[6] * zb
+                p7 += row[7] * zb
+                p8 += row[8] * zb
+                p9 += row[9] * zb
+                p10 += row[10] * zb
+                p11 += row[11] * zb
+            x_new[0], x_new[1], x_new[2], x_new[3], x_new[4], x_new[5] = p0, p1, p2, p3, p4, p5
+            x_new[6], x_new[7], x_new[8], x_new[9], x_new[10], x_new[11] = p6, p7, p8, p9, p10, p11
             for a in range(12):
-                total = 0.0
-                for b in range(12):
-                    total += Phi[seg, a, b] * x[b]
-                for b in range(N_JOINTS):
-                    total += Gamma[seg, a, b] * u[b]
-                x_new[a] = total
-            for a in range(12):
-                x[a] = x_new[a]
+                z[a] = x_new[a]
         return last, -1
 
     return discrete_loop

@@ -1256,8 +1256,8 @@ class LTVArm:
             slots = block_slots(loop)
             sliding, usable = self.model.sliding_friction(loop.params[slots[SLOT_FRICTION]])
             fast = (int(n_ticks), float(h), float(t0), bus, loop.ports, loop.params, loop.states, loop.schedule, table,
-                    noise_table, record, record_rows, slots, tables[0], tables[4], tables[5], *tables[6:11], d["Phi"],
-                    d["Gamma"], d["accel_state"], d["accel_input"], sliding, usable, *extra_args)
+                    noise_table, record, record_rows, slots, tables[0], tables[4], tables[5], *tables[6:11], d["step_T"],
+                    d["accel_T"], sliding, usable, *extra_args)
 
             def integrate(k_first, k_stop):
                 return discrete_loop(*fast, k_first, k_stop, counters, work)
