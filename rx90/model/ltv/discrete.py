@@ -56,7 +56,7 @@ from rx90.model.closed_loop.blocks import (
     KIND_FRICTION, KIND_SPRING)
 from rx90.model.closed_loop.hooks import time_series_value
 from rx90.model.closed_loop.kernels import (
-    SCHED_DIVIDER, SCHED_KIND, SCHED_ORDER, asperity_level, joint_torques, model_velocities, record_bus)
+    SCHED_DIVIDER, SCHED_KIND, SCHED_ORDER, asperity_level, joint_torques, model_velocities)
 from rx90.model.controller import cascade as ctl
 from rx90.model.controller.cascade import BUS_WIDTH, N_JOINTS
 from rx90.model.friction.laws import viscous_law
@@ -150,6 +150,22 @@ def block_slots(loop) -> np.ndarray | None:
             return None
         slots[slot] = int(found[0])
     return slots
+
+
+def constant_record_rows(loop, bus, record_rows: np.ndarray, extra_row: int) -> np.ndarray:
+    """``record_rows`` for the discrete loop: -1 for the recorded signals that stay zero in it.
+
+    The spring torque (the loop writes zeros: the spring is inside the LTV arm) and, without a
+    time-series extra torque, the extra torque (nothing writes it), where their bus rows start at
+    zero; the driver's record of them keeps its zeros, so every signal is the same as recorded,
+    and the loop does not stream 2 of the 15 signals to memory.
+    """
+    rows = np.array(record_rows, np.int64)
+    constant = [loop.row("spring.spring_torque")] + ([loop.row("extra_torque.extra_torque")] if extra_row < 0 else [])
+    for row in constant:
+        if np.all(bus[row] == 0.0):
+            rows[rows == row] = -1
+    return rows
 
 
 def fast_path_reason(loop, substeps: int) -> str | None:
@@ -362,7 +378,8 @@ def _make_discrete_loop(engine_digest: int):
         between the knots) and its bristle state is left at rest; back on the full law it restarts
         from z_ss(w) (in sliding the bristles sit there to e^(-c0 |displacement| / g)).
         ``counters[0]`` += ticks on which the amplifier clipped its command, ``counters[1]`` += model
-        ticks on the full friction law. ``work`` (:data:`WORK_ROWS`, 6): scratch rows (any values).
+        ticks on the full friction law. ``record_rows`` as the driver's, a row < 0 not recorded (a
+        signal that stays at its zeros, :func:`constant_record_rows`). ``work`` (:data:`WORK_ROWS`, 6): scratch rows (any values).
 
         Every array is used through a :func:`borrowed` view: no reference counting per tick.
         """
@@ -529,7 +546,11 @@ def _make_discrete_loop(engine_digest: int):
                 c5 += row[5] * zb
             acc_row = bus[io_arm[6]]
             acc_row[0], acc_row[1], acc_row[2], acc_row[3], acc_row[4], acc_row[5] = c0, c1, c2, c3, c4, c5
-            record_bus(bus, record, record_rows, k)
+            for r in range(record_rows.shape[0]):  # the driver's recording (record_bus), rows < 0 left as they are
+                row = record_rows[r]
+                if row >= 0:
+                    for j in range(BUS_WIDTH):
+                        record[r, k, j] = bus[row, j]
             if tripped >= 0 or k == last:
                 return k, tripped
             # x_(k+1) = Phi x_k + Gamma u_k, T0^(N) at the tick's midpoint

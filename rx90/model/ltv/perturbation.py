@@ -120,7 +120,8 @@ from rx90.model.controller.cascade import BUS_WIDTH, KIND_MICRO_INTERPOLATOR, N_
 from rx90.model.numerics.interpolation import hermite_weights
 from rx90.model.arm.robot import Robot
 from rx90.model.ltv.discrete import (
-    SLOT_FRICTION, WORK_ROWS, block_slots, discrete_loop, discretise, fast_path_reason, sliding_table)
+    SLOT_FRICTION, WORK_ROWS, block_slots, constant_record_rows, discrete_loop, discretise, fast_path_reason,
+    sliding_table)
 from rx90.model.ltv.discrete import _hermite_basis, _locate, _nominal_motion, borrowed
 from rx90.model.ltv.discrete import kernel_sources_digest as _kernel_sources_digest
 
@@ -1256,7 +1257,8 @@ class LTVArm:
             slots = block_slots(loop)
             sliding, usable = self.model.sliding_friction(loop.params[slots[SLOT_FRICTION]])
             fast = (int(n_ticks), float(h), float(t0), bus, loop.ports, loop.params, loop.states, loop.schedule, table,
-                    noise_table, record, record_rows, slots, tables[0], tables[4], tables[5], *tables[6:11], d["step_T"],
+                    noise_table, record, constant_record_rows(loop, bus, record_rows, extra_args[0]), slots, tables[0],
+                    tables[4], tables[5], *tables[6:11], d["step_T"],
                     d["accel_T"], sliding, usable, *extra_args)
 
             def integrate(k_first, k_stop):
