@@ -9,15 +9,18 @@ check, on the default ``discrete`` loop (:mod:`rx90.model.ltv.discrete`: the arm
 zero-order-hold discretisation per segment, the cascade's kernels in fixed order, friction
 linearised about the nominal in sliding) and on the former ``ros2`` loop (the engine's stages
 and dispatch). Ratios excluding and including the one-off preprocessing (linearisation at 300
-points and the discretisation), the peak and median path-error difference to the nonlinear run
-[µm], and where the discrete loop's time goes (its numba loop; within it the driver's recording
-of 15 signals at 4 kHz, measured bare; the rest outside the loop: driver set-up, output
-equation, validity).
+points and the discretisation, plus the first LTV run of a fresh model, which fills the model's
+friction table and set-point tables that its later runs reuse), the peak and median path-error
+difference to the nonlinear run [µm], and where the discrete loop's time goes (its numba loop
+in wall and CPU time; the driver's recording of 15 signals at 4 kHz, measured bare; the rest
+outside the loop: driver set-up, output equation, validity).
 
-Figures (issue 32, two whole runs under a load average of 10-16): nonlinear 0.40-0.48 s of CPU,
-LTV 0.073-0.077 s, 5.4-6.2x in CPU time (wall 6.3-7.8x), 0.45-0.74x with the one-off
-preprocessing; peak path-error difference 0.107 µm (median 0.015 µm). The target of 10x is not
-reached (see docs/ltv.md for where the time goes).
+Figures (issue 32, four whole runs of the final code under a load average of 5.7-7.0 from other
+jobs): nonlinear 0.44-0.64 s of CPU, LTV 0.036-0.060 s, **10.7-13.8x** in CPU time (wall
+11.2-14.1x); the first run of a fresh model 0.050-0.075 s, 0.73-0.88 with the one-off
+preprocessing; peak path-error difference 0.107 µm (median 0.015 µm), the same to the bit as
+before. Before (the same benchmark): LTV 0.073-0.083 s against 0.40-0.48 s, 5.4-6.2x. See
+docs/ltv.md for what changed and where the time goes.
 
 ``--sweep BEFORE_CHECKOUT --params PARAMS`` times the demo's 180-row sweep (``make demo``'s
 ``rx90 sweep`` of 4 seams x 9 speeds x 5 placements, 2 workers) with the code of another checkout
