@@ -30,7 +30,13 @@ module runs the same closed loop in one lean numba loop:
   beyond :data:`SLIDING_PERTURBATION` |w0|) the engine's laws (asperity level, model torque,
   pre-sliding relaxation) on the actual velocity qd0 + dqd and bristle state, once per tick; the
   bristle state relaxes over each tick's own displacement between the levels at both ends
-  (exponential time differencing, :func:`rx90.model.friction.laws.lugre_relax`).
+  (exponential time differencing, :func:`rx90.model.friction.laws.lugre_relax`). The engine's
+  friction kernels are compiled into the loop (:func:`_inlined`: the same Python functions).
+* Cost: the loop reads and writes its arrays through :func:`borrowed` views (numba's atomic
+  reference counting of the arrays and slices passed to the helpers was about a third of a tick)
+  and inlines its interpolation helpers; the sliding table is kept per model and friction
+  parameters (:meth:`rx90.model.ltv.perturbation.LTVModel.sliding_friction`). None of this changes
+  a result: every recorded signal is the same to the bit.
 
 Conditions of this path (:func:`fast_path_reason` says which one fails; the run then takes
 :class:`~rx90.model.ltv.perturbation.LTVArm`'s loop): one integrator step per tick, rigid joints,
@@ -42,17 +48,50 @@ from __future__ import annotations
 import numba
 import numpy as np
 import scipy.linalg
+from llvmlite import ir as _llvm_ir
+from numba.core.extending import intrinsic
 
 from rx90.model.closed_loop.blocks import (
     DR_K, FR_ACTIVE, FR_C0, FR_C1, FR_CT, FR_MODE, FR_VISC_KIND, FR_VISC_MAG, FR_VISC_SHAPE, FZ_Z, KIND_ARM,
     KIND_FRICTION, KIND_SPRING)
 from rx90.model.closed_loop.hooks import time_series_value
 from rx90.model.closed_loop.kernels import (
-    SCHED_DIVIDER, SCHED_KIND, SCHED_ORDER, asperity_level, joint_torques, model_friction, model_velocities,
-    presliding_relax, record_bus)
+    SCHED_DIVIDER, SCHED_KIND, SCHED_ORDER, asperity_level, joint_torques, model_velocities)
 from rx90.model.controller import cascade as ctl
 from rx90.model.controller.cascade import BUS_WIDTH, N_JOINTS
 from rx90.model.friction.laws import viscous_law
+from rx90.model.closed_loop import kernels as _kernels
+
+@intrinsic
+def borrowed(typingctx, array):
+    """``array`` as a view without numba's reference count (its NRT meminfo and parent set to null).
+
+    numba counts the references to an array's memory with atomic increments and decrements; in a
+    loop that passes arrays (or slices of them) to its helpers it pays them at every call - the
+    discrete loop's tick spent about a third of its time in them. A borrowed view carries no
+    count: valid only while its owner lives (the caller's arrays, alive for the whole call); the
+    values read and written are the same.
+    """
+    def codegen(context, builder, signature, args):
+        value = args[0]
+        fields = value.type.elements
+        value = builder.insert_value(value, _llvm_ir.Constant(fields[0], None), 0)
+        return builder.insert_value(value, _llvm_ir.Constant(fields[1], None), 1)
+
+    return array(array), codegen
+
+
+def _inlined(kernel):
+    """The engine kernel ``kernel`` (the same Python function) compiled into its caller (numba's
+    inline="always"): the friction law at rest and reversals runs in the discrete loop's own code,
+    without a call per model and tick; the arithmetic is the kernel's own."""
+    return numba.njit(inline="always")(kernel.py_func)
+
+
+_asperity_level = _inlined(_kernels.asperity_level)
+_model_friction = _inlined(_kernels.model_friction)
+_presliding_relax = _inlined(_kernels.presliding_relax)
+
 
 #: The cascade's discrete blocks in their causal order (the tick order of
 #: :func:`rx90.model.closed_loop.build_closed_loop`); the torque feed-forward is optional.
@@ -60,6 +99,8 @@ CASCADE_ORDER = (ctl.KIND_DRIVE_SENSE, ctl.KIND_RESOLVER, ctl.KIND_MICRO_INTERPO
                  ctl.KIND_FOLLOWING_ERROR, ctl.KIND_FEEDFORWARD, ctl.KIND_TORQUE_FEEDFORWARD,
                  ctl.KIND_VELOCITY_LOOP, ctl.KIND_NOISE, ctl.KIND_AMPLIFIER, ctl.KIND_DRIVE_TORQUE)
 #: Slots of the block-index table the loop reads: the cascade in order, then the plant blocks.
+#: Rows of the discrete loop's scratch array ``work`` (q0, qd0, qdd0 and T0^(N) at two instants).
+WORK_ROWS = 5
 SLOT_ARM, SLOT_FRICTION, SLOT_SPRING = len(CASCADE_ORDER), len(CASCADE_ORDER) + 1, len(CASCADE_ORDER) + 2
 N_SLOTS = len(CASCADE_ORDER) + 3
 
@@ -71,7 +112,8 @@ def discretise(t: np.ndarray, mass: np.ndarray, damping: np.ndarray, stiffness: 
     [-M^-1 K, -M^-1 C]], B = [[0], [M^-1]]; exp([[A, B], [0, 0]] h) = [[Phi, Gamma], [0, I]] exactly
     (Van Loan). Returns ``Phi`` (n-1, 12, 12), ``Gamma`` (n-1, 12, 6) [per N·m] and, for the
     recorded acceleration at a tick, ``accel_state`` = rows 6-11 of A (n-1, 6, 12) and
-    ``accel_input`` = M^-1 (n-1, 6, 6).
+    ``accel_input`` = M^-1 (n-1, 6, 6); for the loop, ``step_T`` = [Phi Gamma]^T (n-1, 18, 12) and
+    ``accel_T`` = [accel_state accel_input]^T (n-1, 18, 6).
     """
     M = 0.5 * (mass[1:] + mass[:-1])
     C = 0.5 * (damping[1:] + damping[:-1])
@@ -86,7 +128,8 @@ def discretise(t: np.ndarray, mass: np.ndarray, damping: np.ndarray, stiffness: 
     E = scipy.linalg.expm(aug * float(h))
     c = np.ascontiguousarray
     return {"Phi": c(E[:, :12, :12]), "Gamma": c(E[:, :12, 12:]), "accel_state": c(aug[:, 6:12, :12]),
-            "accel_input": c(M_inv), "h": float(h)}
+            "accel_input": c(M_inv), "step_T": c(E[:, :12, :].transpose(0, 2, 1)),
+            "accel_T": c(aug[:, 6:12, :].transpose(0, 2, 1)), "h": float(h)}
 
 
 def block_slots(loop) -> np.ndarray | None:
@@ -109,6 +152,22 @@ def block_slots(loop) -> np.ndarray | None:
     return slots
 
 
+def constant_record_rows(loop, bus, record_rows: np.ndarray, extra_row: int) -> np.ndarray:
+    """``record_rows`` for the discrete loop: -1 for the recorded signals that stay zero in it.
+
+    The spring torque (the loop writes zeros: the spring is inside the LTV arm) and, without a
+    time-series extra torque, the extra torque (nothing writes it), where their bus rows start at
+    zero; the driver's record of them keeps its zeros, so every signal is the same as recorded,
+    and the loop does not stream 2 of the 15 signals to memory.
+    """
+    rows = np.array(record_rows, np.int64)
+    constant = [loop.row("spring.spring_torque")] + ([loop.row("extra_torque.extra_torque")] if extra_row < 0 else [])
+    for row in constant:
+        if np.all(bus[row] == 0.0):
+            rows[rows == row] = -1
+    return rows
+
+
 def fast_path_reason(loop, substeps: int) -> str | None:
     """Why the lean loop cannot run this closed loop (None: it can)."""
     if int(substeps) != 1:
@@ -122,7 +181,7 @@ def fast_path_reason(loop, substeps: int) -> str | None:
     return None
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _hermite_basis(grid, i, t):
     """Position s in [0, 1] of t in grid interval i (clamped) and the cubic Hermite basis there.
 
@@ -140,7 +199,7 @@ def _hermite_basis(grid, i, t):
     return s, 2.0 * s3 - 3.0 * s2 + 1.0, (s3 - 2.0 * s2 + s) * dt, -2.0 * s3 + 3.0 * s2, (s3 - s2) * dt
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _locate(grid, t, cursor):
     """Index i with grid[i] <= t < grid[i+1] (clamped to [0, n-2]), searching forward from ``cursor``."""
     n = grid.shape[0]
@@ -154,7 +213,7 @@ def _locate(grid, t, cursor):
     return i
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _nominal_motion(coef, knot_start, knot_period, q_start, q_end, t, out):
     """q0, qd0, qdd0 (rows of ``out``) of the spline (PPoly coefficients (4, N-1, 6)) at t; held outside."""
     n_int = coef.shape[1]
@@ -179,7 +238,7 @@ def _nominal_motion(coef, knot_start, knot_period, q_start, q_end, t, out):
         out[2, j] = 6.0 * c0 * x + 2.0 * c1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _hermite_torque(grid, torque, rate, i, t, out):
     """T0^(N)(t) in grid interval i: cubic Hermite on the values and one-sided rates (thesis 5.3)."""
     _, h00, h10, h01, h11 = _hermite_basis(grid, i, t)
@@ -278,19 +337,21 @@ def kernel_sources_digest() -> int:
     """A number that changes with the sources of the engine kernels the LTV loops link in.
 
     numba's cache checks only the time stamp of the file of the function it compiles, not of the
-    closed loop's kernels, blocks (their parameter rows) and controller and the friction laws
-    whose kernels it compiles in; as a closure constant this number is part of the cache key
-    (numba hashes closure variables), so an edited engine recompiles the loop.
+    closed loop's kernels, blocks (their parameter rows), hooks and controller, the friction laws
+    and this module's helpers (which the loops of :mod:`rx90.model.ltv.perturbation` inline) whose
+    kernels it compiles in; as a closure constant this number is part of the cache key (numba
+    hashes closure variables), so an edited engine recompiles the loop.
     """
     import hashlib
 
     from rx90.model import closed_loop
-    from rx90.model.closed_loop import blocks, kernels
+    from rx90.model.closed_loop import blocks, hooks, kernels
     from rx90.model.friction import laws as friction_laws
 
     digest = hashlib.sha256()
-    for module in (closed_loop, kernels, blocks, ctl, friction_laws):
-        with open(module.__file__, "rb") as handle:
+    for path in (closed_loop.__file__, kernels.__file__, blocks.__file__, hooks.__file__, ctl.__file__,
+                 friction_laws.__file__, __file__):
+        with open(path, "rb") as handle:
             digest.update(handle.read())
     return int(digest.hexdigest()[:15], 16)
 
@@ -298,9 +359,9 @@ def kernel_sources_digest() -> int:
 def _make_discrete_loop(engine_digest: int):
     @numba.njit(cache=True)
     def discrete_loop(n_ticks, h, t_start, bus, ports, params, states, schedule, table, noise_table, record, record_rows,
-                      slots, grid, torque, torque_rate, coef, knot_start, knot_period, q_start, q_end, Phi, Gamma,
-                      accel_state, accel_input, sliding, usable, extra_row, extra_t0, extra_dt, extra_values, k_first, k_stop,
-                      counters):
+                      slots, grid, torque, torque_rate, coef, knot_start, knot_period, q_start, q_end, step_T, accel_T,
+                      sliding, usable, extra_row, extra_t0, extra_dt, extra_values, k_first, k_stop,
+                      counters, work):
         """The closed loop with the discretised LTV arm; returns (last sample, tripped joint or -1).
 
         Ticks ``k_first`` .. the end from the state (bus, states: the arm's absolute q, qd, the friction
@@ -309,16 +370,27 @@ def _make_discrete_loop(engine_digest: int):
         loops, for :class:`rx90.model.ltv.perturbation.SharedStart`). Per tick k: arm outputs q =
         q0 + dq, qd = qd0 + dqd; the controller blocks due at k (their kernels, rows fixed by ``slots``);
         friction on qd with the bristle state relaxed over the last tick's displacement; records; then
-        x_(k+1) = Phi x_k + Gamma u_k (:func:`discretise`). A friction model on a set-point interval
+        x_(k+1) = Phi x_k + Gamma u_k (:func:`discretise`; ``step_T`` = [Phi Gamma]^T and ``accel_T`` =
+        [A_rows M0^-1]^T per segment, read one column b at a time into all rows, each row summed in
+        its own order). A friction model on a set-point interval
         that ``usable`` (:func:`sliding_table`) marks, with |w - w0| <= :data:`SLIDING_PERTURBATION` |w0|,
         takes T_f0 + S0 (w - w0) from the table ``sliding`` (T_f0 cubic Hermite, S0 and z_ss linear
         between the knots) and its bristle state is left at rest; back on the full law it restarts
         from z_ss(w) (in sliding the bristles sit there to e^(-c0 |displacement| / g)).
         ``counters[0]`` += ticks on which the amplifier clipped its command, ``counters[1]`` += model
-        ticks on the full friction law.
+        ticks on the full friction law. ``record_rows`` as the driver's, a row < 0 not recorded (a
+        signal that stays at its zeros, :func:`constant_record_rows`). ``work`` (:data:`WORK_ROWS`, 6): scratch rows (any values).
+
+        Every array is used through a :func:`borrowed` view: no reference counting per tick.
         """
         if engine_digest < 0:  # never: keeps the engine digest in the closure (cache key)
             return -1, -1
+        bus, ports, params, states, schedule = borrowed(bus), borrowed(ports), borrowed(params), borrowed(states), borrowed(schedule)
+        table, noise_table, record, record_rows = borrowed(table), borrowed(noise_table), borrowed(record), borrowed(record_rows)
+        slots, grid, torque, torque_rate, coef = borrowed(slots), borrowed(grid), borrowed(torque), borrowed(torque_rate), borrowed(coef)
+        q_start, q_end, step_T, accel_T = borrowed(q_start), borrowed(q_end), borrowed(step_T), borrowed(accel_T)
+        sliding, usable = borrowed(sliding), borrowed(usable)
+        extra_values, counters, work = borrowed(extra_values), borrowed(counters), borrowed(work)
         b_ds, b_res, b_mi, b_pl, b_fe, b_ff, b_tff = slots[0], slots[1], slots[2], slots[3], slots[4], slots[5], slots[6]
         b_vl, b_noise, b_amp, b_dt = slots[7], slots[8], slots[9], slots[10]
         arm, fr, sp = slots[SLOT_ARM], slots[SLOT_FRICTION], slots[SLOT_SPRING]
@@ -343,12 +415,13 @@ def _make_discrete_loop(engine_digest: int):
         mi_delay = int(p_mi[0, 0])
         q = states[arm, 0]
         v = states[arm, 1]
-        motion = np.zeros((3, N_JOINTS))
-        x = np.zeros(12)
+        motion = work[0:3]
+        t0_now = work[3]
+        t0_mid = work[4]
+        z = np.zeros(18)  # (dq, dqd, u): the state x and the input
+        x = z
         x_new = np.zeros(12)
         u = np.zeros(N_JOINTS)
-        t0_now = np.zeros(N_JOINTS)
-        t0_mid = np.zeros(N_JOINTS)
         q_prev = np.zeros(N_JOINTS)
         w = np.zeros(BUS_WIDTH)
         g = np.zeros(BUS_WIDTH)
@@ -397,17 +470,17 @@ def _make_discrete_loop(engine_digest: int):
                     on_table[m] = True
                     continue
                 counters[1] += 1
-                g[m], stribeck[m] = asperity_level(pf, m, w[m])
+                g[m], stribeck[m] = _asperity_level(pf, m, w[m])
                 if on_table[m] and pf[FR_MODE, m] == 1.0:  # back from the table: the bristles on z_ss(w)
                     fz[FZ_Z, m] = (g[m] if w[m] > 0.0 else -g[m]) / pf[FR_C0, m]
                 elif k > k_first:
                     displacement = 0.0
                     for j in range(N_JOINTS):
                         displacement += pf[FR_CT + j, m] * (q[j] - q_prev[j])
-                    presliding_relax(pf, m, fz[:, m], displacement, g_prev[m], g[m])
+                    _presliding_relax(pf, m, fz[:, m], displacement, g_prev[m], g[m])
                 on_table[m] = False
                 g_prev[m] = g[m]
-                model_torque[m], _ = model_friction(pf, m, w[m], fz[:, m], g[m], stribeck[m])
+                model_torque[m], _ = _model_friction(pf, m, w[m], fz[:, m], g[m], stribeck[m])
             if k == k_stop:
                 return k, -2
             # controller: the cascade's kernels in causal order
@@ -458,31 +531,55 @@ def _make_discrete_loop(engine_digest: int):
                 u[j] = bus[io_arm[0], j] + extra[j] - friction[j] - t0_now[j]
                 bus[io_fr[1], j] = friction[j]
                 bus[io_sp[1], j] = 0.0
-            for a in range(N_JOINTS):
-                total = motion[2, a]
-                for b in range(12):
-                    total += accel_state[cursor, a, b] * x[b]
-                for b in range(N_JOINTS):
-                    total += accel_input[cursor, a, b] * u[b]
-                bus[io_arm[6], a] = total
-            record_bus(bus, record, record_rows, k)
+            # (row a: qdd0_a + sum_b A_ab x_b + sum_b M0^-1_ab u_b in this order; 6 rows at once)
+            for b in range(N_JOINTS):
+                z[12 + b] = u[b]
+            c0, c1, c2, c3, c4, c5 = motion[2, 0], motion[2, 1], motion[2, 2], motion[2, 3], motion[2, 4], motion[2, 5]
+            for b in range(18):
+                zb = z[b]
+                row = accel_T[cursor, b]
+                c0 += row[0] * zb
+                c1 += row[1] * zb
+                c2 += row[2] * zb
+                c3 += row[3] * zb
+                c4 += row[4] * zb
+                c5 += row[5] * zb
+            acc_row = bus[io_arm[6]]
+            acc_row[0], acc_row[1], acc_row[2], acc_row[3], acc_row[4], acc_row[5] = c0, c1, c2, c3, c4, c5
+            for r in range(record_rows.shape[0]):  # the driver's recording (record_bus), rows < 0 left as they are
+                row = record_rows[r]
+                if row >= 0:
+                    for j in range(BUS_WIDTH):
+                        record[r, k, j] = bus[row, j]
             if tripped >= 0 or k == last:
                 return k, tripped
             # x_(k+1) = Phi x_k + Gamma u_k, T0^(N) at the tick's midpoint
             t_mid = t + 0.5 * h
             seg = _locate(grid, t_mid, cursor)
             _hermite_torque(grid, torque, torque_rate, seg, t_mid, t0_mid)
+            # (row a: sum_b Phi_ab x_b + sum_b Gamma_ab u_b in this order; 12 rows at once)
             for j in range(N_JOINTS):
-                u[j] += t0_now[j] - t0_mid[j]
+                z[12 + j] = u[j] + (t0_now[j] - t0_mid[j])
+            p0 = p1 = p2 = p3 = p4 = p5 = p6 = p7 = p8 = p9 = p10 = p11 = 0.0
+            for b in range(18):
+                zb = z[b]
+                row = step_T[seg, b]
+                p0 += row[0] * zb
+                p1 += row[1] * zb
+                p2 += row[2] * zb
+                p3 += row[3] * zb
+                p4 += row[4] * zb
+                p5 += row[5] * zb
+                p6 += row[6] * zb
+                p7 += row[7] * zb
+                p8 += row[8] * zb
+                p9 += row[9] * zb
+                p10 += row[10] * zb
+                p11 += row[11] * zb
+            x_new[0], x_new[1], x_new[2], x_new[3], x_new[4], x_new[5] = p0, p1, p2, p3, p4, p5
+            x_new[6], x_new[7], x_new[8], x_new[9], x_new[10], x_new[11] = p6, p7, p8, p9, p10, p11
             for a in range(12):
-                total = 0.0
-                for b in range(12):
-                    total += Phi[seg, a, b] * x[b]
-                for b in range(N_JOINTS):
-                    total += Gamma[seg, a, b] * u[b]
-                x_new[a] = total
-            for a in range(12):
-                x[a] = x_new[a]
+                z[a] = x_new[a]
         return last, -1
 
     return discrete_loop
