@@ -128,6 +128,94 @@ def calibrate_kinematics(robot_seed: str, robot_file: Path, params: Path, flexib
     return fit.path, fit.summary
 
 
+#: --speeds: the search's floor [mm/s] and bracket width (rx90 max-speed --min-speed, --speed-tolerance)
+SPEEDS_FLOOR_MM_S = 50.0
+SPEEDS_TOLERANCE = 0.01
+#: --speeds: seams searched from a lower floor [mm/s]: corner_follow's curvature step saturates a wrist drive
+#: from about 20 mm/s on (robot 18624, identified model with its elastic joints: no joint at i_max at 10 mm/s,
+#: joint 4 at 20 mm/s, joints 4 and 6 at 35 mm/s), so above 50 mm/s no program is feasible at all
+SEAM_FLOORS_MM_S = {"corner_follow": 10.0}
+#: --speeds: the seams whose compensated program is welded at its compensated highest speed
+WELDED_SEAMS = SEAMS
+
+
+def _top(answer: dict) -> float | None:
+    """The highest feasible speed of a max-speed answer (or of its ``compensated`` block) [mm/s]."""
+    return answer["max_speed_mm_s"] if answer["max_speed_mm_s"] is not None else answer["highest_feasible_mm_s"]
+
+
+def study_speeds(seam_file: Path, robot_file: Path, robot_seed: str, params: Path, flexibility: Path,
+                 kinematics: Path | None, out: Path, min_speed_mm_s: float = SPEEDS_FLOOR_MM_S,
+                 tolerance: float = SPEEDS_TOLERANCE, weld: bool = False) -> dict:
+    """The highest feasible speed of one seam on one robot, uncompensated and compensated (``rx90 max-speed
+    --compensated`` with the robot's identified model, fitted elastic joints and calibrated kinematics);
+    with ``weld``, the compensated program at the compensated highest speed (``rx90 compensate --speed``)
+    welded on that virtual robot (``rx90 measure seam --program``, the demo's ``elasticity`` plant) and its
+    true focal point's peak (the tracker's view, start point located)."""
+    from rx90.errors import Rx90Error
+    from rx90.pipeline.compensate import run_compensate
+    from rx90.pipeline.max_speed import run_max_speed
+    from rx90.pipeline.measure import run_measure_seam
+
+    folder = out / f"robot_{robot_seed}" / "max_speed"
+    start = time.perf_counter()
+    found = run_max_speed(seam_path_file=seam_file, robot_path=robot_file, out=folder, params=params,
+                          flexibility=flexibility, kinematics=kinematics, compensated=True,
+                          min_speed_mm_s=min_speed_mm_s, tolerance=tolerance,
+                          command="benchmarks/study_compensation.py --speeds").summary
+    c = found["compensated"]
+    row = {"seam": found["seam"], "robot": robot_seed, "model": found["model"], "min_speed_mm_s": min_speed_mm_s,
+           "uncompensated_mm_s": _top(found), "uncompensated_intervals_mm_s": found["feasible_intervals_mm_s"],
+           "uncompensated_verdict": found["verdict"], "uncompensated_limiting": found["limiting"],
+           "compensated_mm_s": _top(c), "compensated_intervals_mm_s": c["feasible_intervals_mm_s"],
+           "compensated_verdict": c["verdict"], "compensated_limiting": c["limiting"], "compensated_cause": c["cause"],
+           "runs": {**found["runs"], **c["runs"]}, "search_s": time.perf_counter() - start, "welded": None}
+    v = row["compensated_mm_s"]
+    if weld and v is not None:
+        weld_folder = out / f"robot_{robot_seed}" / f"weld_{found['seam']}"
+        try:
+            comp = run_compensate(seam_path_file=seam_file, robot_path=robot_file, out=weld_folder / "program",
+                                  params=params, flexibility=flexibility, kinematics=kinematics, speed_mm_s=v,
+                                  command="benchmarks/study_compensation.py --speeds").summary
+        except Rx90Error as exc:  # the search's program passed at this speed: a refusal here is a finding
+            row["welded"] = {"speed_mm_s": v, "refused": exc.message}
+            return row
+        measured = run_measure_seam(robot=robot_file, seam=seam_file, out=weld_folder / "measure", effects="elasticity",
+                                    seed=MEASURE_SEED, robot_seed=int(robot_seed), speed=v * 1e-3,
+                                    program=Path(comp["program"]), command="benchmarks/study_compensation.py --speeds").summary
+        row["welded"] = {"speed_mm_s": v, "predicted_peak_mm": comp["compensated_peak_mm"], "compensated_step": comp["compensated_step"],
+                         "emergency_stop": measured["emergency_stop"],
+                         "true_max_abs_error_y_mm": measured["true_max_abs_error_y_mm"],
+                         "true_max_abs_error_z_mm": measured["true_max_abs_error_z_mm"],
+                         "within": bool(measured["emergency_stop"] is None and max(
+                             measured["true_max_abs_error_y_mm"], measured["true_max_abs_error_z_mm"]) <= TARGET_MM),
+                         "program": comp["program"], "measurement": measured["measurement"]}
+    return row
+
+
+def speeds_table(rows: list[dict]) -> str:
+    def fmt(v, row):
+        return f"none (fails down to {row['min_speed_mm_s']:g})" if v is None else f"{v:.1f}"
+
+    lines = ["| robot | seam | highest feasible, uncompensated [mm/s] | compensated [mm/s] | compensated: limited by | "
+             "welded at that speed: predicted / true y / z [mm] | within ±0.1 mm |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        cause = r["compensated_cause"]
+        limit = cause["kind"] + (f" {cause['axis']}" if cause.get("axis") else "") + \
+            (f" joint {cause['joint']}" if cause.get("joint") else "") + (f": {cause['reason']}" if cause.get("reason") else "")
+        w = r["welded"]
+        welded = within = ""
+        if w is not None and w.get("refused"):
+            welded, within = f"refused: {w['refused']}", "no"
+        elif w is not None:
+            welded = (f"{w['predicted_peak_mm']:.4f} / {w['true_max_abs_error_y_mm']:.4f} / {w['true_max_abs_error_z_mm']:.4f}"
+                      + (" (emergency stop)" if w["emergency_stop"] else ""))
+            within = "yes" if w["within"] else "no"
+        lines.append(f"| {r['robot']} | {r['seam']} | {fmt(r['uncompensated_mm_s'], r)} | {fmt(r['compensated_mm_s'], r)} | "
+                     f"{limit} | {welded} | {within} |")
+    return "\n".join(lines) + "\n"
+
+
 def _peak(entry: dict, prefix: str) -> float:
     return max(entry[f"{prefix}y_mm"], entry[f"{prefix}z_mm"])
 
@@ -189,6 +277,12 @@ def main(argv=None) -> dict:
     parser.add_argument("--calibrate", action="store_true",
                         help="per robot: measure 40 tracker poses and fit its kinematics (rx90 measure poses, "
                              "rx90 fit-kinematics) before compensating; the model then has the calibrated geometry")
+    parser.add_argument("--speeds", action="store_true",
+                        help="instead of the 100 mm/s study: per robot and seam the highest feasible speed uncompensated "
+                             "and compensated (rx90 max-speed --compensated with the robot's model, elastic joints and, "
+                             "with --calibrate, kinematics), and corner_follow's compensated program welded at its "
+                             "compensated highest speed -> OUT/speeds.json, OUT/speeds.md")
+    parser.add_argument("--min-speed", type=float, default=SPEEDS_FLOOR_MM_S, help="with --speeds: the search's floor [mm/s]")
     parser.add_argument("--out", type=Path, default=Path("artefacts/compensation"))
     args = parser.parse_args(argv)
     from rx90.virtual.robot import ROBOT_SEED
@@ -221,6 +315,8 @@ def main(argv=None) -> dict:
             print(f"robot {seed}: kinematics calibrated in {time.perf_counter() - start:.0f} s, held-out focal point "
                   f"rms {c['held_out_before']['rms_mm']:.4f} -> {c['held_out_after']['rms_mm']:.4f} mm, max "
                   f"{c['held_out_before']['max_mm']:.4f} -> {c['held_out_after']['max_mm']:.4f} mm", flush=True)
+    if args.speeds:
+        return _speeds(args, models, kinematics, calibration)
     rows = []
     for name in args.seams.split(","):
         start = time.perf_counter()
@@ -232,6 +328,33 @@ def main(argv=None) -> dict:
     (args.out / "study.json").write_text(json.dumps(study, indent=1))
     (args.out / "study.md").write_text(tables(rows))
     print(tables(rows))
+    return study
+
+
+def _speeds(args, models: dict, kinematics: dict | None, calibration: dict) -> dict:
+    """--speeds: robot by robot (each row written as it finishes: an interrupted run keeps its rows)."""
+    import subprocess
+
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for seed, (params, flexibility) in models.items():
+        for name in args.seams.split(","):
+            rows.append(study_speeds(Path("configs/seams") / f"{name}.yaml", args.robot, seed, params, flexibility,
+                                     (kinematics or {}).get(seed), args.out,
+                                     min_speed_mm_s=min(args.min_speed, SEAM_FLOORS_MM_S.get(name, args.min_speed)),
+                                     weld=name in WELDED_SEAMS))
+            r = rows[-1]
+            print(f"robot {seed} {name}: uncompensated {r['uncompensated_mm_s']}, compensated {r['compensated_mm_s']} mm/s "
+                  f"({r['search_s']:.0f} s)" + (f"; welded {r['welded']}" if r["welded"] else ""), flush=True)
+            study = {"commit": commit, "min_speed_mm_s": args.min_speed, "seam_floors_mm_s": SEAM_FLOORS_MM_S,
+                     "speed_tolerance": SPEEDS_TOLERANCE,
+                     "models": {k: [str(p), str(f)] for k, (p, f) in models.items()},
+                     "kinematics": {k: str(v) for k, v in (kinematics or {}).items()}, "calibration": calibration,
+                     "rows": rows}
+            (args.out / "speeds.json").write_text(json.dumps(study, indent=1))
+            (args.out / "speeds.md").write_text(speeds_table(rows))
+    print(speeds_table(rows))
     return study
 
 

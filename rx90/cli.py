@@ -1024,6 +1024,11 @@ def max_speed(
     bands: bool = typer.Option(False, "--bands", help="Require the path-error band at the answer (needs --params with svd.h5 beside it)."),
     compensated: bool = typer.Option(False, "--compensated", help="Also the highest speed of the program rx90 compensate "
                                      "writes at each speed (nonlinear runs only: slower), beside the plain one."),
+    flexibility: Optional[Path] = typer.Option(None, "--flexibility", help="Elastic joints identified by rx90 "
+                                               "fit-flexibility (flexibility/1): the verdict includes the static sag."),
+    flexible: bool = typer.Option(False, "--flexible", help="Elastic joints from the robot config's 'flexibility' section."),
+    kinematics: Optional[Path] = typer.Option(None, "--kinematics", help="Calibrated kinematics (kinematics/1 from rx90 "
+                                              "fit-kinematics): the model's DH table and focal point."),
     seed: int = typer.Option(0, "--seed", help="Seed of the sensor noise."),
     out: Path = typer.Option(Path("artefacts/max_speed"), "--out", help="Folder for <seam>.max_speed.json and the figure."),
     as_json: bool = JsonOption,
@@ -1040,7 +1045,8 @@ def max_speed(
     with stage_progress("max-speed", quiet=as_json) as note:
         result = run_max_speed(seam_path_file=seam, robot_path=robot, out=out, params=params,
                                radius_mm=radius, min_speed_mm_s=low, max_speed_mm_s=high, tolerance=speed_tolerance,
-                               bands=bands, seed=seed, force=force, compensated=compensated, progress=note)
+                               bands=bands, seed=seed, force=force, compensated=compensated, flexibility=flexibility,
+                               flexible=flexible, kinematics=kinematics, progress=note)
     s = result.summary
     if as_json:
         emit_json(s)
@@ -1062,6 +1068,7 @@ def max_speed(
                       f"probability of leaving the tolerance {b['probability_outside_tolerance']:.3g}")
     elif s.get("band_note"):
         console.print(f"  no band: {escape(s['band_note'])}")
+    console.print(f"  model: {escape(s['model'])}")
     console.print(f"-> {result.summary_path}" + (" (up to date, not recomputed)" if result.skipped else ""))
 
 

@@ -30,7 +30,7 @@ from rx90.model.seam.compensate import ITERATIONS, compensate_program
 from rx90.model.seam.geometry import seam_path
 from rx90.model.seam.run import joint_path
 from rx90.pipeline.figures import finish_figure, pyplot
-from rx90.pipeline.models import load_appended_effects, load_flexibility, robot_from_params, save_program
+from rx90.pipeline.models import elastic_joints, load_appended_effects, model_text, robot_from_params, save_program
 from rx90.schemas import PROGRAM, SIMULATION
 
 
@@ -65,16 +65,8 @@ def run_compensate(*, seam_path_file: Path, robot_path: Path, out: Path, params:
         return CompensateResult(stored, program_path, summary_path, [Path(p) for p in stored.get("figures", [])],
                                 skipped=True)
     robot = robot_from_params(robot_path, params, kinematics=kinematics)
-    elastic, model = None, "identified model " + str(params) if params is not None else "config priors"
-    if kinematics is not None:
-        model += f", calibrated kinematics {kinematics}"
-    if flexibility is not None:
-        k, d, _ = load_flexibility(flexibility)
-        elastic = (k, d)
-        model += f" with elastic joints {[int(j) + 1 for j in np.flatnonzero(k > 0)]} (identified, {flexibility})"
-    elif flexible:
-        elastic = robot.flexibility()
-        model += f" with elastic joints (config, {robot.config.flexibility.frequency:g} Hz)"
+    elastic, source = elastic_joints(robot, flexibility, flexible)
+    model = model_text(params, kinematics=kinematics, elastic=elastic, source=source)
     effects = load_appended_effects(params, robot) if params is not None else []
     sp = seam_path(seam, speed=None if speed_mm_s is None else speed_mm_s * 1e-3,
                    radius=None if radius_mm is None else radius_mm * 1e-3)

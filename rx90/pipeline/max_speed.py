@@ -40,7 +40,8 @@ from rx90.model.seam.bands import path_error_band
 from rx90.model.seam.speed import (DEFAULT_SPEED_TOLERANCE, compensated_runs, find_max_speed, linearise_path, speed_ltv_model,
                                    speed_reference)
 from rx90.pipeline.figures import finish_figure, pyplot
-from rx90.pipeline.models import SVD_FILE_NAME, load_covariance, robot_from_params
+from rx90.pipeline.models import (SVD_FILE_NAME, elastic_joints, load_appended_effects, load_covariance, model_text,
+                                  robot_from_params)
 from rx90.schemas import SIMULATION
 
 
@@ -56,13 +57,20 @@ class MaxSpeedStageResult:
 def run_max_speed(*, seam_path_file: Path, robot_path: Path, out: Path, params: Path | None = None,
                   radius_mm: float | None = None, min_speed_mm_s: float = 10.0, max_speed_mm_s: float | None = None,
                   tolerance: float = DEFAULT_SPEED_TOLERANCE, bands: bool = False, seed: int = 0, force: bool = False,
-                  compensated: bool = False, command: str = "rx90 max-speed",
+                  compensated: bool = False, flexibility: Path | None = None, flexible: bool = False,
+                  kinematics: Path | None = None, command: str = "rx90 max-speed",
                   progress: Callable[[str], None] | None = None) -> MaxSpeedStageResult:
     """Find the seam's highest feasible speed and write ``<seam>.max_speed.json`` and a figure to ``out``.
 
     ``compensated``: then also the highest speed of the seam's program compensated for the model at
     each speed (:func:`rx90.model.seam.speed.compensated_runs`, the nonlinear loop at every step;
-    ``compensated`` in the summary, the same keys as the plain answer), beside the plain one."""
+    ``compensated`` in the summary, the same keys as the plain answer), beside the plain one.
+
+    ``flexibility`` (flexibility/1) or ``flexible`` (the config's), ``kinematics`` (kinematics/1):
+    the model's elastic joints and calibrated geometry, taken as ``rx90 compensate`` and ``rx90
+    simulate`` take them (:func:`rx90.pipeline.models.elastic_joints`, :func:`robot_from_params`),
+    in the plain and the compensated search alike; the summary's ``model``, ``flexibility`` and
+    ``kinematics`` say which were used, and both files are inputs of the up-to-date check."""
     seam_path_file, robot_path, out = Path(seam_path_file), Path(robot_path), Path(out)
     seam = load_seam_config(seam_path_file)
     if radius_mm is not None and seam.type == "line":
@@ -75,14 +83,18 @@ def run_max_speed(*, seam_path_file: Path, robot_path: Path, out: Path, params: 
     if not 0 < tolerance < 0.2:
         raise Rx90Error(f"--speed-tolerance must be in (0, 0.2), got {tolerance:g}", field="--speed-tolerance")
     svd = None if params is None else Path(params).parent / SVD_FILE_NAME
-    inputs = [seam_path_file] + [p for p in (params, svd) if p is not None and Path(p).is_file()]
+    inputs = [seam_path_file] + [p for p in (params, svd) if p is not None and Path(p).is_file()] + \
+        [p for p in (flexibility, kinematics) if p is not None]
     arguments = {"radius_mm": radius_mm, "min_speed_mm_s": min_speed_mm_s, "max_speed_mm_s": max_speed_mm_s,
-                 "tolerance": tolerance, "bands": bands, "seed": seed, "compensated": bool(compensated)}
+                 "tolerance": tolerance, "bands": bands, "seed": seed, "compensated": bool(compensated),
+                 "flexible": bool(flexible or flexibility is not None)}
     summary_path = out / f"{seam.name}.max_speed.json"
     if not force and summary_path.exists() and is_up_to_date(summary_path, inputs, [robot_path], arguments):
         stored = load_json(summary_path)
         return MaxSpeedStageResult(stored, summary_path, [Path(p) for p in stored.get("figures", [])], skipped=True)
-    robot = robot_from_params(robot_path, params)
+    robot = robot_from_params(robot_path, params, kinematics=kinematics)
+    elastic, source = elastic_joints(robot, flexibility, flexible)  # a bad file is refused here, before any run
+    effects = load_appended_effects(params, robot) if params is not None else []
     covariance, band_note = None, "no covariance: config priors" if params is None else None
     if bands or params is not None:
         try:
@@ -97,7 +109,7 @@ def run_max_speed(*, seam_path_file: Path, robot_path: Path, out: Path, params: 
     path_s = time.perf_counter() - start
     result = find_max_speed(robot, seam, path=path, radius=radius, min_speed=min_speed_mm_s * 1e-3,
                             max_speed=None if max_speed_mm_s is None else max_speed_mm_s * 1e-3, tolerance=tolerance,
-                            seed=seed, progress=progress)
+                            seed=seed, flexibility=elastic, effects=effects, progress=progress)
     search_s = time.perf_counter() - start
     band = None
     if result.highest_speed is not None and result.run is not None and covariance is not None:
@@ -106,7 +118,9 @@ def run_max_speed(*, seam_path_file: Path, robot_path: Path, out: Path, params: 
         reference = speed_reference(path, robot, result.highest_speed)
         band = path_error_band(robot, *reference, ltv_model=speed_ltv_model(path, robot, *reference),
                                covariance=covariance, seed=seed,
-                               nominal_error=result.run.table[["error_x", "error_y", "error_z"]].to_numpy()).summary()
+                               nominal_error=result.run.table[["error_x", "error_y", "error_z"]].to_numpy(),
+                               **({} if elastic is None else {"joint_stiffness": elastic[0], "joint_damping": elastic[1]})
+                               ).summary()
     confirm = None
     if result.run is not None:
         s = result.run.summary
@@ -115,7 +129,9 @@ def run_max_speed(*, seam_path_file: Path, robot_path: Path, out: Path, params: 
     summary = {
         "seam": seam.name,
         "robot": robot.name,
-        "model": "identified model " + str(params) if params is not None else "config priors",
+        "model": model_text(params, kinematics=kinematics, elastic=elastic, source=source),
+        "flexibility": None if elastic is None else source,
+        "kinematics": None if kinematics is None else str(kinematics),
         "radius_mm": None if path.radius is None else float(path.radius) * 1e3,
         "max_speed_mm_s": None if result.max_speed is None else result.max_speed * 1e3,
         "feasible_intervals_mm_s": [[a * 1e3, b * 1e3] for a, b in result.intervals],
@@ -143,7 +159,8 @@ def run_max_speed(*, seam_path_file: Path, robot_path: Path, out: Path, params: 
         start = time.perf_counter()
         comp = find_max_speed(robot, seam, path=path, radius=radius, min_speed=min_speed_mm_s * 1e-3,
                               max_speed=None if max_speed_mm_s is None else max_speed_mm_s * 1e-3, tolerance=tolerance,
-                              seed=seed, runs=compensated_runs(robot, seam, radius=radius, seed=seed), progress=progress)
+                              seed=seed, runs=compensated_runs(robot, seam, radius=radius, seed=seed, flexibility=elastic,
+                                                               effects=effects), progress=progress)
         summary["compensated"] = {
             "max_speed_mm_s": None if comp.max_speed is None else comp.max_speed * 1e3,
             "feasible_intervals_mm_s": [[a * 1e3, b * 1e3] for a, b in comp.intervals],

@@ -297,6 +297,35 @@ def load_flexibility(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:
     return k, d, doc
 
 
+def elastic_joints(robot: Robot, flexibility: str | Path | None = None, flexible: bool = False
+                   ) -> tuple[tuple[np.ndarray, np.ndarray] | None, str | None]:
+    """The model's elastic joints as the stages take them (``--flexibility F`` / ``--flexible``):
+    ``((stiffness, damping), source)``, or ``(None, None)`` for a rigid model.
+
+    ``flexibility``: an identified flexibility/1 file (:func:`load_flexibility`; a bad file is
+    refused naming it); else ``flexible``: the robot config's ``flexibility`` section
+    (:meth:`Robot.flexibility`; a config without one is refused). ``source`` names which, for the
+    summaries' ``model`` text (:func:`model_text`)."""
+    if flexibility is not None:
+        k, d, _ = load_flexibility(flexibility)
+        return (k, d), f"identified, {flexibility}"
+    if flexible:
+        elastic = robot.flexibility()
+        return elastic, f"config, {robot.config.flexibility.frequency:g} Hz"
+    return None, None
+
+
+def model_text(params: str | Path | None, *, kinematics: str | Path | None = None,
+               elastic: tuple[np.ndarray, np.ndarray] | None = None, source: str | None = None) -> str:
+    """The summaries' ``model``: which parameters, calibrated kinematics and elastic joints were used."""
+    model = "identified model " + str(params) if params is not None else "config priors"
+    if kinematics is not None:
+        model += f", calibrated kinematics {kinematics}"
+    if elastic is not None:
+        model += f" with elastic joints {[int(j) + 1 for j in np.flatnonzero(np.asarray(elastic[0]) > 0)]} ({source})"
+    return model
+
+
 def save_program(path: Path, t: np.ndarray, q: np.ndarray, qd: np.ndarray, q_seam: np.ndarray | None,
                  provenance: Provenance) -> Path:
     """Write a seam's joint program (program/1: ``t``, ``q1..6`` [rad], ``qd1..6`` [rad/s], optional

@@ -48,8 +48,8 @@ from rx90.model.seam.geometry import seam_path
 from rx90.model.seam.run import SimulationRun, joint_path, run_one, seam_path_error  # noqa: F401  (API)
 from rx90.model.seam.bands import path_error_band
 from rx90.model.seam.speed import linearise_path, speed_ltv_model
-from rx90.pipeline.models import (SVD_FILE_NAME, load_appended_effects, load_covariance, load_flexibility, load_ltv,
-                                  load_program, robot_from_params)
+from rx90.pipeline.models import (SVD_FILE_NAME, load_appended_effects, elastic_joints, load_covariance, load_ltv,
+                                  load_program, model_text, robot_from_params)
 from rx90.schemas import MEASUREMENT, SIMULATION
 
 
@@ -133,14 +133,7 @@ def run_simulate(
         return SimulateResult(runs, [Path(p) for p in stored.get("figures", [])], summary_path, skipped=True)
     robot = robot_from_params(robot_path, params, kinematics=kinematics)
     covariance = load_covariance(params, robot) if bands else None  # refused here, before any simulation
-    elastic = None
-    if flexibility is not None:
-        k, d, _ = load_flexibility(flexibility)
-        elastic, source = (k, d), f"identified, {flexibility}"
-    elif flexible:
-        elastic = robot.flexibility()  # a config without elastic joints fails here, before any simulation
-        cfg = robot.config.flexibility
-        source = f"config, {cfg.frequency:g} Hz"
+    elastic, source = elastic_joints(robot, flexibility, flexible)  # a bad file or config fails here, before any run
     effects = []
     if params is not None:
         effects = load_appended_effects(params, robot)  # appended by rx90 diagnose (empty for a plain model)
@@ -161,9 +154,7 @@ def run_simulate(
     runs = []
     out.mkdir(parents=True, exist_ok=True)
     ltv_loader = None if ltv_file is None else (lambda nominal: load_ltv(ltv_file, nominal, robot=robot))
-    model = "identified model " + str(params) if params is not None else "config priors"
-    if elastic is not None:
-        model += f" with elastic joints {[int(j) + 1 for j in np.flatnonzero(elastic[0] > 0)]} ({source})"
+    model = model_text(params, kinematics=kinematics, elastic=elastic, source=source)
     if effects:
         model += " with appended effects " + ", ".join(term.label for term, _ in effects)
     for speed, radius in combos:

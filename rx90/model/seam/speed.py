@@ -339,19 +339,24 @@ def _has_poses(sp: SeamPath, q_ref: np.ndarray, robot: Robot) -> bool:
 
 
 def run_at_speed(robot: Robot, seam: SeamConfig, path: PathLinearisation, speed: float, *, method: str = "ltv",
-                 seed: int = 0, check: bool = False) -> SimulationRun:
+                 seed: int = 0, check: bool = False, flexibility: tuple[np.ndarray, np.ndarray] | None = None,
+                 effects=()) -> SimulationRun:
     """One closed-loop seam run at ``speed`` [m/s] on the speed-scaled reference.
 
     ``method`` "ltv": the LTV arm of :func:`speed_ltv_model` (the fast path); "nonlinear": the
     Pinocchio arm on the same reference. Evaluated as ``rx90 simulate`` does
     (:func:`rx90.model.seam.run.run_one`: path error, stretches, following-error trip).
+    ``flexibility`` (stiffness, damping), ``effects``: as :func:`rx90.model.seam.run.run_one` takes
+    them (elastic joints: the LTV arm runs in the former ros2 loop, docs/ltv.md, and the verdict is
+    the link-side focal point, the static sag included).
     """
     reference = speed_reference(path, robot, speed)
     loader = None
     if method == "ltv":
         model = speed_ltv_model(path, robot, *reference)
         loader = lambda expected_nominal_hash: model  # noqa: E731  (checked by simulate_perturbation)
-    run = run_one(robot, seam, seed=seed, method=method, ltv_loader=loader, check=check, reference=reference)
+    run = run_one(robot, seam, seed=seed, method=method, ltv_loader=loader, check=check, reference=reference,
+                  flexibility=flexibility, effects=effects)
     run.summary["reference"] = "speed-scaled path (rx90.model.seam.speed)"
     return run
 
@@ -474,22 +479,24 @@ def scan_speeds(low: float, high: float, anchor: float, factor: float = SCAN_FAC
 
 
 def seam_runs(robot: Robot, seam: SeamConfig, path: PathLinearisation, *, radius: float | None = None,
-              seed: int = 0) -> SpeedRun:
+              seed: int = 0, flexibility: tuple[np.ndarray, np.ndarray] | None = None, effects=()) -> SpeedRun:
     """The runs :func:`find_max_speed` evaluates: "ltv" the speed-scaled LTV closed loop on ``path``
     (:func:`run_at_speed`), "nonlinear" the seam as ``rx90 simulate`` runs it (:func:`rx90.model.seam.run.run_one`:
     its reference from the IK of every set-point, the nonlinear arm). A transformed program (another
-    seam, the same interface) is evaluated by passing its own runs."""
+    seam, the same interface) is evaluated by passing its own runs. ``flexibility``, ``effects``: the
+    model's elastic joints and appended effects, in both (as ``rx90 simulate --flexibility``)."""
 
     def run(speed: float, method: str) -> SimulationRun:
         if method == "ltv":
-            return run_at_speed(robot, seam, path, speed, method="ltv", seed=seed)
-        return run_one(robot, seam, speed=speed, radius=radius, seed=seed)
+            return run_at_speed(robot, seam, path, speed, method="ltv", seed=seed, flexibility=flexibility,
+                                effects=effects)
+        return run_one(robot, seam, speed=speed, radius=radius, seed=seed, flexibility=flexibility, effects=effects)
 
     return run
 
 
 def compensated_runs(robot: Robot, seam: SeamConfig, *, radius: float | None = None, seed: int = 0,
-                     flexibility: tuple[np.ndarray, np.ndarray] | None = None, iterations: int | None = None,
+                     flexibility: tuple[np.ndarray, np.ndarray] | None = None, effects=(), iterations: int | None = None,
                      progress: Callable[[str], None] | None = None) -> SpeedRun:
     """The runs :func:`find_max_speed` evaluates for a *compensated* program (``rx90 max-speed
     --compensated``): at each speed the seam compensated for the model at that speed
@@ -502,8 +509,8 @@ def compensated_runs(robot: Robot, seam: SeamConfig, *, radius: float | None = N
     n = ITERATIONS if iterations is None else int(iterations)
 
     def compensated(speed: float, check_limits: bool) -> SimulationRun:
-        result = compensate_seam(robot, seam, speed=speed, radius=radius, flexibility=flexibility, iterations=n,
-                                 seed=seed, check_limits=check_limits, progress=progress)
+        result = compensate_seam(robot, seam, speed=speed, radius=radius, flexibility=flexibility, effects=effects,
+                                 iterations=n, seed=seed, check_limits=check_limits, progress=progress)
         return result.runs[result.best]
 
     def run(speed: float, method: str) -> SimulationRun:
@@ -525,6 +532,7 @@ def find_max_speed(robot: Robot, seam: SeamConfig, *, path: PathLinearisation | 
                    radius: float | None = None, min_speed: float = 0.01, max_speed: float | None = None,
                    tolerance: float = DEFAULT_SPEED_TOLERANCE, seed: int = 0, confirm: bool = True,
                    guard: float = GUARD, runs: SpeedRun | None = None,
+                   flexibility: tuple[np.ndarray, np.ndarray] | None = None, effects=(),
                    progress: Callable[[str], None] | None = None) -> MaxSpeedResult:
     """The speeds [m/s] at which the seam stays within its tolerance with no following-error trip.
 
@@ -544,7 +552,15 @@ def find_max_speed(robot: Robot, seam: SeamConfig, *, path: PathLinearisation | 
        (a narrow window then shows as its own interval).
     The feasible intervals are the runs of passing speeds, each end a passing nonlinear run.
     ``confirm`` False: the LTV model alone (no nonlinear run, no guards). A seam that fails at
-    every speed tried gets no interval and the cause at ``min_speed``.
+    every speed tried gets no interval and the cause at ``min_speed``, decided by the nonlinear
+    model there (a pass there is a boundary the search then follows).
+
+    ``flexibility`` (stiffness, damping), ``effects``: the model's elastic joints and appended
+    effects, in the LTV and the nonlinear runs alike (:func:`seam_runs`; ignored with ``runs``,
+    which carry their own model). With elastic joints the verdict is the link-side focal point,
+    static sag included; the LTV arm then runs in the former ros2 loop (docs/ltv.md: on
+    corner_follow at 100 mm/s 0.77 s against 1.20 s for a nonlinear run, peak error within 1 µm),
+    and every boundary is still decided by nonlinear runs of the elastic model.
     """
     path = path if path is not None else linearise_path(robot, seam, radius=radius)
     upper, upper_cause = kinematic_speed_limit(path, robot)
@@ -553,7 +569,8 @@ def find_max_speed(robot: Robot, seam: SeamConfig, *, path: PathLinearisation | 
     if not 0 < min_speed < upper:
         raise Rx90Error(f"the lowest speed to search ({min_speed * 1e3:g} mm/s) must be positive and below the upper "
                         f"bound {upper * 1e3:.1f} mm/s ({upper_cause['kind']})", file=seam.source, field="--min-speed")
-    run_speed = runs if runs is not None else seam_runs(robot, seam, path, radius=radius, seed=seed)
+    run_speed = runs if runs is not None else seam_runs(robot, seam, path, radius=radius, seed=seed,
+                                                        flexibility=flexibility, effects=effects)
     evaluations: list[dict] = []
     summaries: dict[tuple[float, str], dict] = {}
     nonlinear_runs: dict[float, SimulationRun] = {}
@@ -597,6 +614,8 @@ def find_max_speed(robot: Robot, seam: SeamConfig, *, path: PathLinearisation | 
                         return v, "nonlinear"
         if not confirm:
             return None
+        if not judged(speeds[0]) and not any(verdict(v) for v in speeds):  # fails everywhere: the floor decided
+            return speeds[0], "nonlinear"
         ends = [v for v in (speeds[0], speeds[-1]) if verdict(v)]
         for v in ends:  # an interval reaching the floor or the kinematic limit: its end decided by the nonlinear model
             if not judged(v):
