@@ -30,10 +30,18 @@ tuned on. With ``--calibrate`` each robot's kinematics are calibrated first (40 
 kinematic errors no dynamic model sees). No physics here:
 the stage functions and the virtual robot's API.
 
+With ``--speeds`` (issue 33, "the highest feasible speed with and without compensation") instead: per robot
+and seam ``rx90 max-speed --compensated`` with that robot's model, elastic joints and (``--calibrate``)
+kinematics (:func:`study_speeds`; from ``--min-speed``, 50 mm/s, corner_follow from
+:data:`SEAM_FLOORS_MM_S`), then each seam's program compensated at its compensated highest speed
+(``rx90 compensate --speed``) welded on that virtual robot (``rx90 measure seam --program``) and its true
+focal point scored: ``OUT/speeds.json``, ``OUT/speeds.md`` (rewritten after every row).
+
 Writes ``OUT/study.json`` and ``OUT/study.md``. Run (after ``make demo``):
 ``PYTHONPATH=. .venv/bin/python benchmarks/study_compensation.py --params artefacts/tracking/params.parquet
 --flexibility artefacts/flexibility/flexibility.json --out artefacts/compensation [--robot-seeds 9017,11,12]``
-or ``... --fleet artefacts/fleet_study --out artefacts/compensation_fleet [--calibrate] [--fleet-robots 18624,8992]``.
+or ``... --fleet artefacts/fleet_study --out artefacts/compensation_fleet [--calibrate] [--fleet-robots 18624,8992]
+[--speeds]``.
 """
 
 from __future__ import annotations

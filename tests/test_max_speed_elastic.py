@@ -27,7 +27,8 @@ runner = CliRunner()
 #: lateral ±0.5 mm takes the config's static sag (0.34-0.38 mm in y on this line, 100-400 mm/s), vertical
 #: ±0.1 mm the dynamic z error the elastic joints add: measured on the 300 mm line, elastic (config's
 #: joints) z 0.048 / 0.067 / 0.088 / 0.110 mm at 100 / 200 / 300 / 400 mm/s, rigid 0.019 / 0.023 / 0.028 /
-#: 0.034 mm and y below 0.04 mm: the elastic answer is near 380 mm/s, the rigid one far above it
+#: 0.034 mm and y below 0.04 mm. Measured answers (200-600 mm/s, bracket 2 %): elastic 349.3 mm/s (z), rigid
+#: the 600 mm/s search limit
 WIDE_Y = {"tolerance": {"lateral": "0.5 mm", "vertical": "0.1 mm"}}
 
 

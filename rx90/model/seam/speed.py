@@ -559,7 +559,8 @@ def find_max_speed(robot: Robot, seam: SeamConfig, *, path: PathLinearisation | 
     effects, in the LTV and the nonlinear runs alike (:func:`seam_runs`; ignored with ``runs``,
     which carry their own model). With elastic joints the verdict is the link-side focal point,
     static sag included; the LTV arm then runs in the former ros2 loop (docs/ltv.md: on
-    corner_follow at 100 mm/s 0.77 s against 1.20 s for a nonlinear run, peak error within 1 µm),
+    corner_follow of fleet robot 18624 at 100 mm/s 0.77 s against 1.20 s for a nonlinear run, the
+    peak path error 0.7 µm apart; at 50 mm/s 12 µm apart, 1.780 against 1.768 mm),
     and every boundary is still decided by nonlinear runs of the elastic model.
     """
     path = path if path is not None else linearise_path(robot, seam, radius=radius)
