@@ -125,3 +125,16 @@ def test_a_seam_the_fast_model_fails_everywhere_is_decided_by_the_nonlinear_mode
     found = speed.find_max_speed(rx90b, seam, path=path, min_speed=0.05, max_speed=0.5, runs=runs)
     assert (0.05, "nonlinear") in calls
     assert found.intervals and 0.2 / 1.005 <= found.highest_speed <= 0.2, found.verdict
+
+
+def test_a_speed_the_seam_itself_refuses_is_a_failing_run_not_the_end_of_the_search(rx90b, tmp_path):
+    """The search's kinematic bound comes from the path linearisation's points; the IK of every set-point can
+    exceed a joint's speed limit just below it (robot 51740's corner_follow_g2 at 786.8 mm/s: joint 4 at its
+    409 deg/s ended the compensated search). A speed the seam's joint path refuses (field "speed": here 3 m/s,
+    which the 300 mm line cannot reach with its ramp) fails with cause "limits", plain and compensated."""
+    seam = load_seam_config(short_line(tmp_path))
+    path = speed.linearise_path(rx90b, seam, n_points=40)
+    for runs in (speed.seam_runs(rx90b, seam, path), speed.compensated_runs(rx90b, seam)):
+        refused = runs(3.0, "nonlinear").summary
+        assert not refused["within_tolerance"] and speed.limiting_cause(refused)["kind"] == "limits"
+        assert "too short to reach 3000 mm/s" in refused["refused"], refused["refused"]

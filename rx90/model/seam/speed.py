@@ -46,6 +46,7 @@ import math
 from typing import Callable
 
 import numpy as np
+import pandas as pd
 from scipy.interpolate import CubicHermiteSpline
 
 from rx90.config import SeamConfig
@@ -490,9 +491,27 @@ def seam_runs(robot: Robot, seam: SeamConfig, path: PathLinearisation, *, radius
         if method == "ltv":
             return run_at_speed(robot, seam, path, speed, method="ltv", seed=seed, flexibility=flexibility,
                                 effects=effects)
-        return run_one(robot, seam, speed=speed, radius=radius, seed=seed, flexibility=flexibility, effects=effects)
+        try:
+            return run_one(robot, seam, speed=speed, radius=radius, seed=seed, flexibility=flexibility, effects=effects)
+        except Rx90Error as exc:
+            if exc.field != "speed":
+                raise
+            return refused_run(seam, speed, radius, exc.message)
 
     return run
+
+
+def refused_run(seam: SeamConfig, speed: float, radius: float | None, reason: str) -> SimulationRun:
+    """A failing run without a simulation: at ``speed`` the seam's own joint path (the IK of every 250 Hz
+    set-point, :func:`rx90.model.seam.run.joint_path`) leaves a joint's speed limit. The kinematic
+    bound of the search (:func:`kinematic_speed_limit`) comes from the path linearisation's points and
+    can lie a fraction of a per cent above it (robot 51740's corner_follow_g2: joint 4 at its 409 deg/s);
+    such a speed is infeasible, its cause ``limits`` with the reason (:func:`limiting_cause`)."""
+    nan = float("nan")
+    return SimulationRun(speed, radius, pd.DataFrame(), {
+        "within_tolerance": False, "refused": reason, "emergency_stop": None, "max_abs_error_y_mm": nan,
+        "max_abs_error_z_mm": nan, "tolerance_mm": [seam.tolerance.lateral * 1e3, seam.tolerance.vertical * 1e3],
+        "stretches": []})
 
 
 def compensated_runs(robot: Robot, seam: SeamConfig, *, radius: float | None = None, seed: int = 0,
@@ -518,6 +537,9 @@ def compensated_runs(robot: Robot, seam: SeamConfig, *, radius: float | None = N
             try:
                 done[speed] = compensated(speed, True)
             except Rx90Error as exc:
+                if exc.field == "speed":  # the seam's own joint path leaves a joint's speed limit
+                    done[speed] = refused_run(seam, speed, radius, exc.message)
+                    return done[speed]
                 if exc.field != "limits":
                     raise
                 refused = compensated(speed, False)  # the numbers beside the refusal
