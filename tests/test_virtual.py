@@ -562,3 +562,27 @@ def test_any_robot_by_seed_from_the_config_or_the_command_line(tmp_path):
     bad = CliRunner().invoke(app, ["measure", "seam", "--seam", str(SEAMS / "line.yaml"), "--robot", str(config),
                                    "--robot-seed", "-3", "--out", str(tmp_path / "bad")])
     assert bad.exit_code == 2
+
+
+@pytest.mark.slow  # joint 3's Stribeck series on a fleet robot, one repeat (about 10 s)
+def test_a_series_ended_at_a_drive_limit_is_filled_in_below_it():
+    """Issue 29: on fleet robot 9189 (and 10355, 57578, 63839: 4 of the 12-robot fleet at 6223222) joint 3's
+    series reaches its current limit at 1.22 rad/s, after one plateau (0.64 rad/s) at or above the 0.5 rad/s
+    fit-friction needs two of. The series now tries plateaus between the last one reached and the one that
+    failed (2/3 and 1/3 of the way in log v), as an engineer would, and fit-friction fits it."""
+    from rx90.model.arm.robot import load_robot
+    from rx90.pipeline.measure import neutral_pose, plateau_groups
+
+    nominal = load_robot(RX90B)
+    settings = ex.StribeckSettings.quick(groups=("joint3",))
+    centre = neutral_pose(nominal, joints=(1, 2, 4))
+    measured = ex.run_stribeck(virtual(robot_seed=9189), centre=centre,
+                               groups=plateau_groups(nominal, centre, settings), settings=settings, seed=1)
+    assert "current limit" in measured.ended["joint3"]["why"]
+    planned = np.geomspace(settings.v_min, measured.groups[0].velocity_cap, settings.velocities)
+    speeds = np.unique(np.round(np.abs(measured.table["qd"]), 9))
+    fast = speeds[speeds >= ex.FAST_VELOCITY]
+    assert fast.size >= ex.FAST_PLATEAUS, speeds  # measured: 0.639 and 0.984 rad/s (the failed one 1.22)
+    filled = [v for v in speeds if not np.any(np.isclose(v, planned, rtol=1e-6))]
+    assert len(filled) == 1 and planned[planned < filled[0]].max() < filled[0] < planned[planned > filled[0]].min()
+    assert measured.ended["joint3"]["fastest_rad_s"] == pytest.approx(fast.max())

@@ -352,6 +352,14 @@ class StribeckMeasurement:
     ended: dict = field(default_factory=dict)  # group -> fastest plateau reached and why the series ended there
 
 
+#: fit-friction's rule (rx90.model.friction.fit): at least this many plateaus at or above this velocity
+FAST_PLATEAUS = 2
+FAST_VELOCITY = 0.5  # rad/s
+#: where a series ends at a limit, plateaus tried between the last reached and the failed one, as
+#: fractions of the way in log v, fastest first
+FILL_FRACTIONS = (2.0 / 3.0, 1.0 / 3.0)
+
+
 def run_stribeck(virtual: VirtualRobot, *, centre: np.ndarray, groups: list[PlateauGroup],
                  settings: StribeckSettings | None = None, seed: int = 0, progress=None) -> StribeckMeasurement:
     """Stribeck plateaus per joint and the wrist combinations of thesis (3.53), after a warm-up.
@@ -374,47 +382,74 @@ def run_stribeck(virtual: VirtualRobot, *, centre: np.ndarray, groups: list[Plat
     # the group's series there, in every repeat, as an engineer would stop before the drive's limit
     reached = {g.name: math.inf for g in groups}
     stopped: dict[str, str] = {}
+    # and, as the engineer would, plateaus filled in between the last one reached and the one that failed
+    # (FILL_FRACTIONS of the way in log v, the fastest that holds first) so that the series keeps
+    # FAST_PLATEAUS plateaus at or above FAST_VELOCITY to fix the viscous part (fit-friction's rule)
+    filled: dict[str, list[float]] = {g.name: [] for g in groups}
+
+    def plateau_rows(group, v, repeat) -> str | None:
+        """Run one plateau and append its rows; the reason when a drive's limit or a stop ends it."""
+        nonlocal simulated
+        plateau = _plateau(group, float(v), settings)
+        t, q, qd, windows = _plateau_reference(group, plateau, settings)
+        run = run_reference(virtual, t_ref=t, q_ref=q, qd_ref=qd, seed=_seed(seed, counter[0]))
+        counter[0] += 1
+        simulated += float(t[-1])
+        saturated = np.flatnonzero(np.abs(run.plant.command).max(axis=0) >= i_max * (1.0 - 1e-9))
+        if run.emergency_stop is not None or saturated.size:
+            return (f"drive {int(saturated[0]) + 1} at its current limit" if saturated.size
+                    else f"following-error stop of joint {run.emergency_stop['joint']}"), run, saturated
+        log = log_samples(run)
+        inside = [(log["t"] >= w0 - 1e-9) & (log["t"] <= w1 + 1e-9) for w0, w1 in windows]
+        path = (log["q"] - group.centre) @ group.direction / float(group.direction @ group.direction)
+        for j in group.joints:
+            fits = [_window_torque(log["tau"][rows_in, j], path[rows_in]) for rows_in in inside]
+            means = [mean for mean, _ in fits]
+            offset = 0.5 * (means[0] + means[1])  # gravity, spring, ripple: same in both directions
+            for sign, rows_in, (mean, spread) in zip((1.0, -1.0), inside, fits):
+                rows.append({
+                    "joint": j + 1,
+                    "qd": sign * v * group.direction[j],
+                    "tau": mean - offset,
+                    "qd5": sign * v * group.direction[4],
+                    "qd6": sign * v * group.direction[5],
+                    "repeat": repeat,
+                    "tau_std": spread,
+                    "temperature": float(np.mean(log["temperature"][rows_in, j])),
+                })
+        if progress is not None:
+            progress(f"repeat {repeat + 1}/{settings.repeats} {group.name} {v:.4g} rad/s")
+        return None
+
     for repeat in range(settings.repeats):
         for group in groups:
             velocities = np.geomspace(settings.v_min, group.velocity_cap, settings.velocities)
-            for v in velocities:
-                if v > reached[group.name] * (1.0 + 1e-9):
-                    break
-                plateau = _plateau(group, float(v), settings)
-                t, q, qd, windows = _plateau_reference(group, plateau, settings)
-                run = run_reference(virtual, t_ref=t, q_ref=q, qd_ref=qd, seed=_seed(seed, counter[0]))
-                counter[0] += 1
-                simulated += float(t[-1])
-                saturated = np.flatnonzero(np.abs(run.plant.command).max(axis=0) >= i_max * (1.0 - 1e-9))
-                if run.emergency_stop is not None or saturated.size:
-                    if v == velocities[0]:
-                        _check_stop(run, f"the {group.name} plateau at {v:.4g} rad/s")
-                        raise Rx90Error(f"the {group.name} plateau at {v:.4g} rad/s: drive {int(saturated[0]) + 1} "
-                                        "reached its current limit at the slowest plateau", field="v_min")
-                    stopped[group.name] = (f"drive {int(saturated[0]) + 1} at its current limit" if saturated.size
-                                           else f"following-error stop of joint {run.emergency_stop['joint']}")
-                    reached[group.name] = float(velocities[np.flatnonzero(velocities < v)[-1]])
-                    break
-                log = log_samples(run)
-                inside = [(log["t"] >= w0 - 1e-9) & (log["t"] <= w1 + 1e-9) for w0, w1 in windows]
-                path = (log["q"] - group.centre) @ group.direction / float(group.direction @ group.direction)
-                for j in group.joints:
-                    fits = [_window_torque(log["tau"][rows_in, j], path[rows_in]) for rows_in in inside]
-                    means = [mean for mean, _ in fits]
-                    offset = 0.5 * (means[0] + means[1])  # gravity, spring, ripple: same in both directions
-                    for sign, rows_in, (mean, spread) in zip((1.0, -1.0), inside, fits):
-                        rows.append({
-                            "joint": j + 1,
-                            "qd": sign * v * group.direction[j],
-                            "tau": mean - offset,
-                            "qd5": sign * v * group.direction[4],
-                            "qd6": sign * v * group.direction[5],
-                            "repeat": repeat,
-                            "tau_std": spread,
-                            "temperature": float(np.mean(log["temperature"][rows_in, j])),
-                        })
-                if progress is not None:
-                    progress(f"repeat {repeat + 1}/{settings.repeats} {group.name} {v:.4g} rad/s")
+            planned = sorted([float(v) for v in velocities if v <= reached[group.name] * (1.0 + 1e-9)]
+                             + filled[group.name])
+            for v in planned:
+                failed = plateau_rows(group, v, repeat)
+                if failed is None:
+                    continue
+                why, run, saturated = failed
+                if v == velocities[0]:
+                    _check_stop(run, f"the {group.name} plateau at {v:.4g} rad/s")
+                    raise Rx90Error(f"the {group.name} plateau at {v:.4g} rad/s: drive {int(saturated[0]) + 1} "
+                                    "reached its current limit at the slowest plateau", field="v_min")
+                stopped[group.name] = why
+                below = [u for u in planned if u < v]
+                reached[group.name] = float(below[-1])
+                if repeat == 0:
+                    fast = sum(u >= FAST_VELOCITY for u in below)
+                    for fraction in FILL_FRACTIONS:
+                        if fast >= FAST_PLATEAUS:
+                            break
+                        u = float(below[-1] * (v / below[-1]) ** fraction)
+                        if u < FAST_VELOCITY or plateau_rows(group, u, repeat) is not None:
+                            continue
+                        filled[group.name].append(u)
+                        reached[group.name] = max(reached[group.name], u)
+                        fast += 1
+                break
     table = pd.DataFrame(rows, columns=["joint", "qd", "tau", "qd5", "qd6", "repeat", "tau_std", "temperature"])
     table["joint"] = table["joint"].astype(np.int64)
     table["repeat"] = table["repeat"].astype(np.int64)
