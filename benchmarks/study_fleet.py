@@ -266,6 +266,71 @@ def seam_summary(frame, view: str = "resolver") -> list[dict]:
     return out
 
 
+#: the parts of a seam run: ``moving`` from the start to the end of the cruise (the seam's speed within 5 %),
+#: ``stop`` from there on (the deceleration at the seam's end and the arm coming to rest)
+PHASES = ("moving", "stop")
+
+
+def phase_peaks(measured: Path, predicted: Path, view: str) -> dict:
+    """Peak |predicted - measured| [µm] (the larger of y and z) per :data:`PHASES` of one seam run, in
+    ``view``: the resolver's (``resolver_error_*`` of an elastic prediction, else ``error_*``, against the
+    log's ``path_error_*``) or the tracker's (``error_*`` against ``tracker_error_*`` located at the first
+    sample), as :func:`rx90.pipeline.simulate.compare_with_measured` compares them."""
+    import pandas as pd
+
+    m, s = pd.read_parquet(measured), pd.read_parquet(predicted)
+    t = m["t"].to_numpy()
+    speed = np.gradient(m["distance"].to_numpy(), t)
+    cruise = np.flatnonzero(speed >= 0.95 * speed.max())
+    stop = t > t[cruise[-1]]
+    if view == "tracker":
+        target = m[["tracker_error_y", "tracker_error_z"]].to_numpy()
+        target, columns = target - target[0], ["error_y", "error_z"]
+    else:
+        target = m[["path_error_y", "path_error_z"]].to_numpy()
+        columns = [f"resolver_error_{a}" if f"resolver_error_{a}" in s else f"error_{a}" for a in "yz"]
+    difference = np.max([np.abs(np.interp(t, s["t"], s[c]) - target[:, k]) for k, c in enumerate(columns)], axis=0)
+    return {"moving": 1e6 * float(difference[~stop].max()), "stop": 1e6 * float(difference[stop].max())}
+
+
+def add_phases(frame, out: Path):
+    """The table with ``{label}_{prefix}{phase}_peak_um`` for both models, views and :data:`PHASES`, read
+    from each robot's files under ``out`` (NaN where they are missing)."""
+    frame = frame.copy()
+    for index, row in frame.iterrows():
+        folder = Path(out) / f"robot{int(row['robot_seed'])}"
+        measured = folder / "measure" / "seams" / f"seam_{row['seam']}.parquet"
+        for label in ("identified", "priors"):
+            for view, prefix in VIEWS.items():
+                predicted = folder / "simulate" / (label if view == "resolver" else f"{label}_calibrated") / f"{row['seam']}.parquet"
+                if measured.is_file() and predicted.is_file():
+                    for phase, value in phase_peaks(measured, predicted, view).items():
+                        frame.loc[index, f"{label}_{prefix}{phase}_peak_um"] = value
+    return frame
+
+
+def phase_summary(frame) -> list[dict]:
+    """Per seam and view: the median of both models' peaks while moving and at the stop, the median ratio
+    while moving, and the share of robots with the identified model within :data:`TARGET_UM` while moving."""
+    out = []
+    for seam in [s for s in SEAMS if s in set(frame["seam"])]:
+        for view, prefix in VIEWS.items():
+            columns = {(label, phase): f"{label}_{prefix}{phase}_peak_um" for label in ("identified", "priors")
+                       for phase in PHASES}
+            if not all(c in frame for c in columns.values()):
+                continue
+            f = frame[(frame["seam"] == seam)].dropna(subset=list(columns.values()))
+            if f.empty:
+                continue
+            entry = {"seam": seam, "view": view, "robots": int(len(f))}
+            entry.update({f"{label}_{phase}_median_um": float(np.median(f[c])) for (label, phase), c in columns.items()})
+            moving = f[columns["identified", "moving"]]
+            entry["moving_ratio"] = float(np.median(f[columns["priors", "moving"]] / moving))
+            entry["moving_within_target"] = float(np.mean(moving <= TARGET_UM))
+            out.append(entry)
+    return out
+
+
 def truth_summary(records: list[dict]) -> dict:
     """Identified / true per parameter over the robots: median and range of the ratio."""
     out = {}
@@ -277,7 +342,7 @@ def truth_summary(records: list[dict]) -> dict:
     return out
 
 
-def markdown(seams: list[dict], truth: dict, records: list[dict], meta: dict) -> str:
+def markdown(seams: list[dict], truth: dict, records: list[dict], meta: dict, phases: list[dict] = ()) -> str:
     failed = [r for r in records if "error" in r]
     partial = "" if meta.get("complete", True) else f" ({meta['finished']} of them finished so far)"
     lines = [f"Fleet of {meta['robots']} virtual robots{partial} (seeds {meta['seeds_text']}, chosen after the code was frozen; "
@@ -305,6 +370,18 @@ def markdown(seams: list[dict], truth: dict, records: list[dict], meta: dict) ->
                          f"{'met' if s['targets_met'] else 'NOT met'} |")
     lines += ["", f"Targets (issue 29): median ratio >= {TARGET_RATIO:g}x and the identified model within "
               f"{TARGET_UM:g} µm on >= {TARGET_SHARE:.0%} of the robots, on every seam.", ""]
+    if phases:
+        lines += ["Where the peak is: while moving (start and cruise at the seam's speed) and at the stop (the "
+                  "deceleration at the seam's end and the arm coming to rest), medians over the robots:", "",
+                  "| seam | view | identified moving | identified stop | priors moving | priors stop "
+                  "| median ratio moving | identified within 25 µm moving |",
+                  "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+        for p in phases:
+            lines.append(f"| {p['seam']} | {p['view']} | {p['identified_moving_median_um']:.0f} µm "
+                         f"| {p['identified_stop_median_um']:.0f} µm | {p['priors_moving_median_um']:.0f} µm "
+                         f"| {p['priors_stop_median_um']:.0f} µm | {p['moving_ratio']:.1f}x "
+                         f"| {p['moving_within_target']:.0%} |")
+        lines.append("")
     if truth:
         lines += ["Identified against each robot's truth (identified / true over the fleet):", "",
                   "| parameter | median | min | max |", "| --- | ---: | ---: | ---: |"]
@@ -412,17 +489,19 @@ def write_outputs(records: list[dict], out: Path, meta: dict, readme: Path | Non
     from rx90.artefacts import save_table
     from rx90.pipeline.report import write_study
 
-    frame = _table(records)
+    frame = add_phases(_table(records), out) if records else _table(records)
     seams = [s for view in VIEWS for s in seam_summary(frame, view)] if len(frame) else []
+    phases = phase_summary(frame) if len(frame) else []
     truth = truth_summary(records)
     meta = {**meta, "finished": len(records), "failed": [r["robot_seed"] for r in records if "error" in r]}
     save_table(out / "fleet.parquet", frame, _provenance(meta))
     if len(frame):
         meta["figure"] = str(figure(out / "fleet.png", frame, meta))
-    text = markdown(seams, truth, records, meta)
-    write_study(out, {"meta": meta, "seams": seams, "truth": truth, "robots": records}, text, readme=readme,
-                begin=README_BEGIN, end=README_END)
-    return {"meta": meta, "seams": seams, "truth": truth, "records": records, "frame": frame, "text": text}
+    text = markdown(seams, truth, records, meta, phases)
+    write_study(out, {"meta": meta, "seams": seams, "phases": phases, "truth": truth, "robots": records}, text,
+                readme=readme, begin=README_BEGIN, end=README_END)
+    return {"meta": meta, "seams": seams, "phases": phases, "truth": truth, "records": records, "frame": frame,
+            "text": text}
 
 
 def main(argv=None) -> dict:

@@ -82,6 +82,12 @@ def test_the_whole_flow_on_one_robot_quick(tmp_path):
         assert summary["runs"][0]["comparison"]["true_max_abs_difference_mm"]
         assert (tmp_path / "out" / "robot101" / ("kinematics" if label == "identified" else "kinematics_priors")
                 / "kinematics.json").is_file()
+    # the peak split at the end of the cruise: the larger part is the whole run's peak, in both views
+    for label in ("identified", "priors"):
+        for prefix in ("", "true_"):
+            parts = frame[[f"{label}_{prefix}moving_peak_um", f"{label}_{prefix}stop_peak_um"]].to_numpy()
+            assert parts.max() == pytest.approx(frame[f"{label}_{prefix}peak_um"].iloc[0], rel=1e-9)
+    assert {p["view"] for p in result["phases"]} == {"resolver", "tracker"}
     assert (tmp_path / "out" / "fleet.png").stat().st_size > 10_000
     assert "old" not in page.read_text() and "| line | 1 |" in page.read_text()
     truth = record["truth"]

@@ -387,8 +387,9 @@ def run_stribeck(virtual: VirtualRobot, *, centre: np.ndarray, groups: list[Plat
     # FAST_PLATEAUS plateaus at or above FAST_VELOCITY to fix the viscous part (fit-friction's rule)
     filled: dict[str, list[float]] = {g.name: [] for g in groups}
 
-    def plateau_rows(group, v, repeat) -> str | None:
-        """Run one plateau and append its rows; the reason when a drive's limit or a stop ends it."""
+    def plateau_rows(group, v, repeat) -> tuple | None:
+        """Run one plateau and append its rows (None); when a drive's limit or a stop ends it, nothing is
+        appended and (why, the run, the saturated drives) comes back."""
         nonlocal simulated
         plateau = _plateau(group, float(v), settings)
         t, q, qd, windows = _plateau_reference(group, plateau, settings)
