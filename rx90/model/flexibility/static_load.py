@@ -234,6 +234,16 @@ def prior_damping(robot: Robot, stiffness: np.ndarray, joints, damping_ratio: fl
     return out
 
 
+def _with_static(robot: Robot, stiffness, damping, fit: StaticStiffnessFit, joints, damping_ratio: float):
+    """Copies of the ``stiffness``/``damping`` 6-vectors with ``joints`` (1-based) taken from the static
+    ``fit``, each damped by :func:`prior_damping` with ``damping_ratio``."""
+    k, d = np.asarray(stiffness, float).copy(), np.asarray(damping, float).copy()
+    index = [j - 1 for j in joints]
+    k[index] = fit.stiffness[index]
+    d[index] = prior_damping(robot, k, joints, damping_ratio)[index]
+    return k, d
+
+
 @dataclass
 class CombinedElasticity:
     """The model's transmission 6-vectors with the static test's wrist (:func:`combine_with_static`).
@@ -273,20 +283,14 @@ def combine_with_static(robot: Robot, stiffness, damping, fit: StaticStiffnessFi
     filled = [j for j in FILLED_JOINTS if not k[j - 1] > 0 and fit.significant[j - 1] and np.isfinite(fit.stiffness[j - 1])]
     filled_reason = ""
     if filled:
-        k_fill, d_fill = k.copy(), d.copy()
-        for j in filled:
-            k_fill[j - 1] = fit.stiffness[j - 1]
-        d_fill[[j - 1 for j in filled]] = prior_damping(robot, k_fill, filled, damping_ratio)[[j - 1 for j in filled]]
+        k_fill, d_fill = _with_static(robot, k, d, fit, filled, damping_ratio)
         try:
             accept(robot, k_fill, d_fill)
             k, d = k_fill, d_fill
         except Rx90Error as exc:
             filled, filled_reason = [], str(exc)
     joints = [j for j in STATIC_JOINTS if fit.significant[j - 1]]
-    k_static, d_static = k.copy(), d.copy()
-    for j in joints:
-        k_static[j - 1] = fit.stiffness[j - 1]
-    d_static[[j - 1 for j in joints]] = prior_damping(robot, k_static, joints, damping_ratio)[[j - 1 for j in joints]]
+    k_static, d_static = _with_static(robot, k, d, fit, joints, damping_ratio)
     try:
         accept(robot, k_static, d_static)
         accepted, reason = bool(joints), "" if joints else "the static test found the wrist rigid at its resolution"
