@@ -125,7 +125,21 @@ def _measure_tap(out: Path, effect: str, seed: int, robot: int, tap: str):
 
 
 def _run(args) -> dict:
-    """Worker: one blind run on a new robot (identify, baseline, the run, diagnose), scored against the truth."""
+    """Worker: :func:`_blind_run`; a run the flow cannot finish (an rx90 error: e.g. the drawn robot's
+    emergency stop in the excitation) is a finding of the study, not a crash of it: its row carries the
+    ``error`` and is left out of the scores (and not stored as done, so a later study runs it again)."""
+    from rx90.errors import Rx90Error
+
+    study_seed, run, effect = args[0], args[1], args[2]
+    try:
+        return _blind_run(args)
+    except Rx90Error as exc:
+        return {"run": run, "effect": effect, "robot_seed": robot_seed(study_seed, run), "study_seed": study_seed,
+                "error": str(exc)}
+
+
+def _blind_run(args) -> dict:
+    """One blind run on a new robot (identify, baseline, the run, diagnose), scored against the truth."""
     study_seed, run, effect, out, repeats, tap = args
     from rx90.artefacts import load_json
     from rx90.pipeline.diagnose import run_diagnose
@@ -330,11 +344,16 @@ def main(argv=None) -> dict:
             runs = list(pool.map(_run, jobs))
     wall = time.perf_counter() - start
     reused = sum(bool(r.pop("reused", False)) for r in runs)
+    failed = [r for r in runs if "error" in r]
+    runs = [r for r in runs if "error" not in r]
     rows = table(runs)
     meta = {"study_seed": args.seed, "runs": len(runs), "repeats": args.repeats, "tap": args.tap, "effects": chosen,
             "workers": args.workers,
-            "wall_s": round(wall, 1), "runs_reused": reused, "totals": totals(runs)}
+            "wall_s": round(wall, 1), "runs_reused": reused, "totals": totals(runs), "failed": failed}
     text = markdown(rows, runs, meta)
+    if failed:
+        text += ("\nRuns the flow could not finish (left out of the scores): "
+                 + "; ".join(f"run {r['run']} ({r['effect']}, robot {r['robot_seed']}): {r['error']}" for r in failed) + "\n")
     timing = (f"{wall / 60:.1f} min on {args.workers} workers" if not reused else
               f"{len(runs) - reused} runs run, {reused} read from {out.name}/ (their measure + diagnose time "
               f"{sum(r['measure_s'] + r['diagnose_s'] for r in runs) / 60:.0f} min of one worker)")
