@@ -133,7 +133,7 @@ $(OUT)/simulate/priors/%.summary.json: configs/seams/%.yaml $(ROBOT) $(MEAS)/sea
 $(MEAS)/seams/seam_%.parquet: configs/seams/%.yaml $(ROBOT) $(CODE)
 	$(RX90) measure seam --seam $< --robot $(ROBOT) $(PLANT_EFFECTS) --seed 4 --out $(MEAS)/seams
 
-# issue 33, a program that passes: the arm's geometry calibrated on 40 held poses read by a (virtual) laser
+# issue 33, a program that passes: the arm's geometry calibrated on 160 held poses (CALIBRATION_POSES) read by a (virtual) laser
 # tracker, less the identified static sag (rx90 measure poses, rx90 fit-kinematics); the seam's program
 # compensated for the static sag and the closed loop's path error with that geometry (rx90 compensate),
 # and welded on the robot (rx90 measure seam --program: its true focal point, as the tracker sees it)

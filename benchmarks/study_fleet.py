@@ -8,8 +8,9 @@ with ``virtual.robot_seed: N``; the stages read nothing else of it): ``measure s
 two calibration seams and the validation record -> ``fit-tracking`` twice, once on the identified
 model and once on the config's priors with their prior elastic joints (the same closed-loop fit on
 the same logs: the fair yardstick, so the comparison measures what identifying the dynamics buys);
-40 tracker poses (``measure poses``) -> ``fit-kinematics`` twice, each model calibrating the arm's
-geometry less its own static sag; then the four seams measured on the robot and predicted by both
+``CALIBRATION_POSES`` (160) tracker poses (``measure poses``; measured again in a rescore, seconds of
+CPU, so a rescore's tracker view uses the current pose count) -> ``fit-kinematics`` twice, each model
+calibrating the arm's geometry less its own static sag; then the four seams measured on the robot and predicted by both
 fitted models. The hidden effect is the demo's (``elasticity``). The truth sidecars are read only to
 score.
 
@@ -42,6 +43,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from rx90.pipeline.measure import CALIBRATION_POSES
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # this checkout's rx90 (the workers inherit the path), not an installed one
@@ -128,7 +131,7 @@ def run_robot(robot_seed: int, out: str, records: str, rescore: str | None = Non
             reused = _reused(Path(rescore), folder, robot_seed)
             robot, record = reused["robot"], {**record, **reused["record"]}
             identified_params, logs, measured_seams = reused["params"], reused["logs"], reused["seams"]
-            tap_path, static_path, poses = reused["tap"], reused["static"], reused["poses"]
+            tap_path, static_path = reused["tap"], reused["static"]
         else:
             robot = robot_config(folder, robot_seed)
             stribeck = timed("measure stribeck", run_measure_stribeck, robot=robot, out=meas / "stribeck", effects=EFFECTS,
@@ -158,11 +161,11 @@ def run_robot(robot_seed: int, out: str, records: str, rescore: str | None = Non
                         data=logs, out=folder / "tracking", flexibility=flexibility_path, **fitting)
         priors = timed("fit-tracking priors", run_fit_tracking, robot_path=robot, params=None, data=logs,
                        out=folder / "tracking_priors", flexible=True, **fitting)
-        # the tracker's view needs the arm's geometry: calibrated on 40 held poses (rx90 measure poses,
-        # rx90 fit-kinematics, as make demo does), once per model with that model's static sag
-        if rescore is None:
-            poses = timed("measure poses", run_measure_poses, robot=robot, out=meas / "poses", effects=EFFECTS,
-                          seed=12).measurement_path
+        # the tracker's view needs the arm's geometry: calibrated on CALIBRATION_POSES held poses (rx90
+        # measure poses, rx90 fit-kinematics, as make demo does), once per model with that model's static
+        # sag; measured in a rescore too (seconds), so that it uses the current pose count
+        poses = timed("measure poses", run_measure_poses, robot=robot, out=meas / "poses", effects=EFFECTS,
+                      seed=12).measurement_path
         kinematics = {
             "identified": timed("fit-kinematics identified", run_fit_kinematics, data=poses, robot_path=robot,
                                 params=identified_params, flexibility=flexibility_path,
@@ -418,7 +421,7 @@ def markdown(seams: list[dict], truth: dict, records: list[dict], meta: dict, ph
              "measured| path error per seam, both models with their closed loop fitted on the same logs, in two "
              "views: the resolver's (the robot's own log: motor angles, data-sheet geometry) and the laser "
              "tracker's (the plant's true focal point, start point located, against the link-side prediction "
-             "with the geometry each model calibrated on 40 tracker poses):"]
+             f"with the geometry each model calibrated on {meta.get('calibration_poses', 40)} tracker poses):"]
     titles = {"resolver": "Resolver view", "tracker": "Tracker view (true focal point)"}
     for view in VIEWS:
         rows = [s for s in seams if s.get("view", "resolver") == view]
@@ -600,7 +603,8 @@ def main(argv=None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     meta = {"robots": len(seeds), "seeds": seeds, "seeds_text": args.seeds, "workers": args.workers,
-            "scheduler": args.scheduler, "records": "quick" if args.quick else args.records}
+            "scheduler": args.scheduler, "records": "quick" if args.quick else args.records,
+            "calibration_poses": CALIBRATION_POSES}
     if args.rescore is not None:
         if args.rescore.resolve() == out.resolve():
             raise SystemExit("--rescore: give another folder than --out (the earlier study is read, not written)")

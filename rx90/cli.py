@@ -1452,7 +1452,8 @@ def measure_static_load(
 @handles_errors
 def measure_poses(
     robot: Path = RobotOption("Robot config (the nominal robot)."),
-    poses: int = typer.Option(40, "--poses", help="Held poses, spread over the seams' workspace."),
+    poses: Optional[int] = typer.Option(None, "--poses", help="Held poses, spread over the seams' workspace "
+                                        "(default 160: the calibration's own error falls as 1/sqrt(poses))."),
     effects: Optional[str] = EffectsOption,
     seed: int = SeedOption,
     robot_seed: Optional[int] = RobotSeedOption,
@@ -1464,8 +1465,8 @@ def measure_poses(
     from rx90.pipeline.measure import run_measure_poses
 
     with stage_progress("measure poses", quiet=as_json) as note:
-        result = run_measure_poses(robot=robot, out=out, poses=poses, robot_seed=robot_seed, effects=effects, seed=seed,
-                                   force=force, progress=note)
+        result = run_measure_poses(robot=robot, out=out, **({} if poses is None else {"poses": poses}),
+                                   robot_seed=robot_seed, effects=effects, seed=seed, force=force, progress=note)
     _print_measure(result, as_json)
 
 

@@ -133,6 +133,46 @@ def test_noisy_synthetic_chain_is_recovered_within_three_std(robot):
     assert np.all(result.std[:27][ok] < 1e-4)
 
 
+def _calibrated_errors(robot, n, draws=20):
+    """Per draw of a virtual-robot-sized chain, tracker and noise: the calibrated focal point's true error
+    and its predicted std (:func:`cal.focal_point_std`) on 50 test poses, absolute and located at the fit
+    poses' mean: (true mean square, predicted mean variance) (2,) each, over the draws [m²]."""
+    nominal = cal.Geometry.from_chain(robot.chain)
+    true, predicted = np.zeros(2), np.zeros(2)
+    for draw in range(draws):
+        rng = np.random.default_rng([draw, n])
+        geometry = nominal.with_deltas(_truth(rng)[:27])
+        T = _tracker(rng)
+        q = _poses(rng, n)
+        points = cal.tracker_readings(cal.focal_points(geometry, q), T)
+        sigma = cal.tracker_noise_std(np.linalg.norm(points, axis=1))
+        nests = cal.tracker_readings(NESTS, T)
+        nest_sigma = cal.tracker_noise_std(np.linalg.norm(nests, axis=1))
+        result = cal.calibrate(q, points + rng.standard_normal(points.shape) * sigma[:, None], nominal, sigma=sigma,
+                               nests_world=NESTS, nests_measured=nests + rng.standard_normal(nests.shape) * nest_sigma[:, None],
+                               nest_sigma=nest_sigma)
+        test, centre = _poses(rng, 50), q.mean(axis=0)
+        error = cal.focal_points(result.geometry, test) - cal.focal_points(geometry, test)
+        error_centre = (cal.focal_points(result.geometry, centre[None]) - cal.focal_points(geometry, centre[None]))[0]
+        true += [np.mean(np.sum(error**2, axis=1)), np.mean(np.sum((error - error_centre) ** 2, axis=1))]
+        predicted += [np.mean(cal.focal_point_std(result, test) ** 2), np.mean(cal.focal_point_std(result, test, centre) ** 2)]
+    return true / draws, predicted / draws
+
+
+def test_focal_point_std_predicts_the_calibrations_own_error(robot):
+    """The covariance's focal-point std is the calibrated focal point's true error (absolute and located at
+    the fit poses' mean), and it falls with the pose count as 1/sqrt(poses).
+    Measured (20 draws): 40 poses, true/predicted rms 25.5/25.0 µm absolute (ratio 1.02), 13.7/13.7
+    located (1.00); 160 poses located 7.2/7.1 (1.01). Bounds: the ratio within 0.8-1.25 (20 draws: its
+    spread about 5 %), and 160 poses' located error below 0.65 of 40's (sqrt(40/160) = 0.5; measured 0.52)."""
+    true40, predicted40 = _calibrated_errors(robot, 40)
+    ratio = np.sqrt(true40 / predicted40)
+    assert np.all((0.8 < ratio) & (ratio < 1.25)), ratio
+    true160, predicted160 = _calibrated_errors(robot, 160, draws=8)
+    assert 0.8 < np.sqrt(true160[1] / predicted160[1]) < 1.25
+    assert np.sqrt(predicted160[1] / predicted40[1]) < 0.65
+
+
 def test_calibrated_chain_inverse_kinematics_is_exact(robot):
     """A calibrated table is not PUMA-type (alpha2 off 90 deg by 0.02 deg): its IK is the data sheet-like
     neighbour's closed form refined by Newton, exact on the calibrated chain, on the same branch."""
@@ -190,6 +230,9 @@ def test_end_to_end_held_out_poses_on_a_drawn_robot(tmp_path):
     assert s["held_out_after"]["rms_mm"] < 0.06
     assert s["held_out_after"]["max_mm"] < 0.08
     assert s["rank"] == 30
+    # the calibration's own error lies below the held-out residual, which adds the tracker's noise
+    own = s["focal_point_std_mm"]
+    assert 0.0 < own["held_out_located_rms"] < own["held_out_rms"] < s["held_out_after"]["rms_mm"]
     calibrated = robot_from_params(ROBOT, None, kinematics=fit.path)
     import pandas as pd
 

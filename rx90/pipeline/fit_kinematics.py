@@ -118,6 +118,14 @@ def run_fit_kinematics(*, data: Path, robot_path: Path, out: Path, params: Path 
         "fit_before": _stats(result.residual_before), "fit_after": _stats(result.residual_after),
         "held_out_before": _stats(held_before), "held_out_after": _stats(held_after),
         "nest_residual_after_mm": _stats(result.nest_residual_after) if nests_world is not None else None,
+        # the calibration's own error (its covariance, first order), apart from the tracker's noise that
+        # dominates the held-out residual: absolute, and located at the fit poses' mean (as a seam's start)
+        "focal_point_std_mm": None if not holdout else {
+            "held_out_rms": float(np.sqrt(np.mean(cal.focal_point_std(result, q[held]) ** 2))) * 1e3,
+            "held_out_located_rms": float(np.sqrt(np.mean(cal.focal_point_std(result, q[held], q[fit].mean(axis=0)) ** 2))) * 1e3,
+            "meaning": "1-std 3-D error of the calibrated focal point from the geometry's covariance at the held-out poses; "
+                       "located: of its displacement from the fit poses' mean pose (a seam's start located); "
+                       "falls as 1/sqrt(poses) (more poses: rx90 measure poses --poses)"},
         "sigma_unit_weight": result.sigma, "iterations": result.iterations,
         "tracker_noise": "std = (15 um + 6 um/m x distance) / 2 per coordinate (AT960-class MPE as 2 sigma)",
     }
@@ -155,6 +163,9 @@ def _figure(path: Path, result: cal.Calibration, held_before: np.ndarray, held_a
         ax.semilogy(index_held, np.linalg.norm(held_after, axis=1) * 1e3, "s", mfc="none", color="tab:blue", ms=5,
                     label=f"calibrated, held out (rms {summary['held_out_after']['rms_mm']:.4f} mm)")
         ax.axvline(nf - 0.5, color="k", lw=0.8, ls=":")
+        own = summary["focal_point_std_mm"]
+        ax.axhline(own["held_out_rms"], color="tab:green", lw=1.0, ls="--",
+                   label=f"calibration's own error, 1 std (covariance; located {own['held_out_located_rms']:.4f} mm)")
     ax.set_xlabel("pose")
     ax.set_ylabel("|tracker - model| [mm]")
     ax.grid(True, which="both", alpha=0.3)

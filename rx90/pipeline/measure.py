@@ -835,6 +835,13 @@ POSE_CONE_RAD = math.radians(40.0)
 POSE_TWIST_RAD = math.radians(90.0)
 #: held poses use at most this share of each drive's current limit on the data sheet's model
 POSE_CURRENT_SHARE = 0.8
+#: [est] poses of a calibration (``--poses``). With the tracker's noise (13-20 µm per coordinate) the
+#: calibrated focal point's own error (its covariance, :func:`rx90.model.arm.calibration.focal_point_std`),
+#: located at a seam's start, is about 14 µm from 40 poses and 7 µm from 160 (1/sqrt(poses)); on fleet
+#: robots 63293, 64664, 63839 and 2396 (issue 29) 40 -> 160 poses took the tracker view's line error
+#: from 52/48/59/60 to 25/28/38/48 µm, 400 poses gave no more. An automated tracker reads a held
+#: pose in seconds: 160 poses are a few minutes of cell time.
+CALIBRATION_POSES = 160
 
 
 def tracker_poses_plan(nominal: Robot, n: int, seed: int, box=POSE_BOX) -> np.ndarray:
@@ -887,7 +894,7 @@ def run_measure_poses(
     *,
     robot: Path,
     out: Path,
-    poses: int = 40,
+    poses: int = CALIBRATION_POSES,
     effects=None,
     seed: int = 0,
     robot_seed: int | None = None,

@@ -25,7 +25,7 @@ Covariance sigma^2 V_k S_k^-2 V_k^T (scaled, then unscaled), sigma^2 = weighted 
 
 Public API: ``Geometry`` (``from_chain``, ``with_deltas``), ``PARAMETER_NAMES``, ``focal_points``,
 ``tracker_readings``, ``predicted_readings``, ``measurement_jacobian``, ``update_tracker``,
-``best_fit_transform``, ``calibrate`` -> ``Calibration``, ``position_errors``, ``tracker_noise_std``,
+``best_fit_transform``, ``calibrate`` -> ``Calibration``, ``focal_point_std``, ``position_errors``, ``tracker_noise_std``,
 ``geometry_document``, ``config_with_geometry``.
 """
 
@@ -354,6 +354,27 @@ def calibrate(q: np.ndarray, measured: np.ndarray, nominal: Geometry, *, sigma=N
         residual_before=r_before[:n], residual_after=r_after[:n],
         nest_residual_before=r_before[n:], nest_residual_after=r_after[n:], sigma=sigma0,
         iterations=iterations, cost_history=history, T_tracker_world_before=T_before, kept_basis=Vk)
+
+
+def focal_point_std(calibration: Calibration, q: np.ndarray, located_at: np.ndarray | None = None) -> np.ndarray:
+    """The calibrated focal point's own error at link angles ``q`` (N, 6): 3-D std [m] (N,) from the
+    geometry's covariance (first order, world frame): sqrt(trace(J_g C_g J_g^T)) per pose, J_g the
+    focal point's derivative by the 27 geometry deltas (:func:`measurement_jacobian` with the tracker
+    at the world frame), C_g their covariance. It falls as 1/sqrt(poses) while the tracker's noise
+    sets the residual; a held-out pose's residual is sqrt(noise² + this²), so the held-out rms alone
+    cannot tell an adequate calibration from a noisy tracker (Mooring, Roth & Driels 1991, ch. 8).
+    ``located_at`` (6,): the std of the focal point's displacement from that pose instead (a seam
+    whose start point is located: what is common to both, the base's registration, drops out)."""
+    q = np.atleast_2d(np.asarray(q, float))
+
+    def jacobian(x):
+        return measurement_jacobian(calibration.geometry, np.eye(4), x).reshape(x.shape[0], 3, N_PARAMETERS)[:, :, :N_GEOMETRY]
+
+    J = jacobian(q)
+    if located_at is not None:
+        J = J - jacobian(np.atleast_2d(np.asarray(located_at, float)))
+    C = calibration.covariance[:N_GEOMETRY, :N_GEOMETRY]
+    return np.sqrt(np.maximum(np.einsum("nik,kl,nil->n", J, C, J), 0.0))
 
 
 def position_errors(geometry: Geometry, T_tracker_world: np.ndarray, q: np.ndarray, measured: np.ndarray) -> np.ndarray:
