@@ -106,13 +106,13 @@ def plan(study_seed: int, runs: int, clean_every: int = 3, effects=None) -> list
     return out
 
 
-def _measure(out: Path, effect: str, seed: int, robot: int, repeats: int):
-    """``rx90 measure excitation --repeats`` on robot ``robot`` (its seed)."""
+def _measure(out: Path, effect: str, seed: int, robot: int, repeats: int, slowed: float | None = None):
+    """``rx90 measure excitation --repeats [--slowed]`` on robot ``robot`` (its seed)."""
     import rx90.pipeline.measure as measure
 
     effects = None if effect == NONE else {effect: None}
     return measure.run_measure_excitation(robot=ROBOT, out=out, effects=effects, seed=seed, repeats=repeats, force=True,
-                                          robot_seed=robot)
+                                          robot_seed=robot, slowed=slowed)
 
 
 def _measure_tap(out: Path, effect: str, seed: int, robot: int, tap: str):
@@ -159,7 +159,9 @@ def _blind_run(args) -> dict:
     baseline = _measure(folder / "baseline", NONE, experiment_seed(study_seed, run, 0), robot, repeats)
     params = run_identify(robot_path=ROBOT, data=[baseline.measurement_path], out=folder / "identify", figures=False,
                           force=True).params_path
-    measured = _measure(folder / "measure", effect, experiment_seed(study_seed, run, 1), robot, repeats)
+    # the run the baseline's way: a baseline the robot could follow only slowed is repeated as slow
+    measured = _measure(folder / "measure", effect, experiment_seed(study_seed, run, 1), robot, repeats,
+                        slowed=baseline.summary["slowed"])
     data, reference = [measured.measurement_path], [baseline.measurement_path]
     if tap != "none":  # the impact test of the arm before (with the baseline) and now
         reference.append(_measure_tap(folder / "baseline_tap", NONE, experiment_seed(study_seed, run, 0), robot,

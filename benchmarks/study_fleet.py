@@ -188,7 +188,8 @@ def run_robot(robot_seed: int, out: str, records: str, rescore: str | None = Non
             # the program the robot ran (the controller's data-sheet inverse kinematics): a model with the
             # calibrated geometry predicts that program, not the one its own inverse kinematics would write
             program = nominal_program(robot, seam, folder / "programs")
-            row = {"robot_seed": int(robot_seed), "seam": name, **measured_row}
+            row = {"robot_seed": int(robot_seed), "seam": name, **measured_row,
+                   "drives_at_current_limit": drives_at_current_limit(robot, measured_path)}
             for label, params, extra in (("identified", tracked.params_path, {"flexibility": flexibility_path}),
                                          ("priors", priors.params_path, {"flexible": True})):
                 sim = timed(f"simulate {name} {label}", run_simulate, seam_path_file=seam, robot_path=robot,
@@ -262,6 +263,24 @@ def _reused(source: Path, folder: Path, robot_seed: int) -> dict:
                       | {"rescored_from": str(source)}}
 
 
+#: a drive "at its current limit" in a 250 Hz log: its torque's peak at this share of T_max or above (the
+#: log's torque is the 4 ms anti-alias mean of the current: a limit held for a few ms reads just under it)
+AT_LIMIT_SHARE = 0.99
+
+
+def drives_at_current_limit(robot: Path, measured: Path) -> list[int]:
+    """The joints (1-based) whose drive reached its current limit in the measured log (peak |tau| /
+    T_max >= :data:`AT_LIMIT_SHARE`, the data sheet's T_max, as ``rx90 measure``'s margins): a seam the
+    drives cannot follow, whose deviation is the saturated servo's, not the program's."""
+    import pandas as pd
+
+    from rx90.model.arm.robot import load_robot
+
+    tau = pd.read_parquet(measured, columns=[f"tau{j}" for j in range(1, 7)]).to_numpy()
+    share = np.abs(tau).max(axis=0) / load_robot(robot).max_joint_torque
+    return [j + 1 for j in range(6) if share[j] >= AT_LIMIT_SHARE]
+
+
 def nominal_program(robot: Path, seam: Path, out: Path) -> Path:
     """The seam's program as the robot's controller runs it (program/1: its 250 Hz set-points by the data
     sheet's inverse kinematics, :func:`rx90.pipeline.measure.seam_plan`, what ``rx90 measure seam`` runs)."""
@@ -293,8 +312,10 @@ def _table(records: list[dict]):
     rows = [row for r in records for row in r["rows"]]
     columns = ["robot_seed", "seam", "measured_peak_um", "emergency_stop", "identified_peak_um", "identified_rms_um",
                "priors_peak_um", "priors_rms_um", "measured_true_peak_um", "identified_true_peak_um",
-               "priors_true_peak_um"]
+               "priors_true_peak_um", "drives_at_current_limit"]
     frame = pd.DataFrame(rows, columns=columns)
+    frame["at_current_limit"] = [bool(j) if isinstance(j, list) else None for j in frame["drives_at_current_limit"]]
+    frame = frame.drop(columns="drives_at_current_limit")
     frame["ratio"] = frame["priors_peak_um"] / frame["identified_peak_um"]
     frame["true_ratio"] = frame["priors_true_peak_um"] / frame["identified_true_peak_um"]
     return frame.sort_values(["robot_seed", "seam"], kind="stable").reset_index(drop=True)
@@ -326,6 +347,9 @@ def seam_summary(frame, view: str = "resolver") -> list[dict]:
                     "priors_median_um": float(np.median(f[priors])),
                     "priors_worst_um": float(f[priors].max()),
                     "median_ratio": ratio, "share_within_target": share,
+                    # robots whose measured run had a drive at its current limit (None: not recorded)
+                    "at_current_limit": (int(f["at_current_limit"].fillna(False).astype(bool).sum())
+                                         if "at_current_limit" in f and f["at_current_limit"].notna().any() else None),
                     "targets_met": bool(ratio >= TARGET_RATIO and share >= TARGET_SHARE)})
     return out
 
@@ -429,13 +453,14 @@ def markdown(seams: list[dict], truth: dict, records: list[dict], meta: dict, ph
             continue
         lines += ["", f"{titles[view]}:", "",
                   "| seam | robots | identified median | identified worst (robot) | priors median | priors worst "
-                  "| median ratio priors/identified | identified within 25 µm | targets |",
-                  "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
+                  "| median ratio priors/identified | identified within 25 µm | targets | runs with a drive at its current limit |",
+                  "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: |"]
         for s in rows:
+            limit = "-" if s.get("at_current_limit") is None else f"{s['at_current_limit']} of {s['robots']}"
             lines.append(f"| {s['seam']} | {s['robots']} | {s['identified_median_um']:.0f} µm | {s['identified_worst_um']:.0f} µm "
                          f"({s['identified_worst_robot']}) | {s['priors_median_um']:.0f} µm | {s['priors_worst_um']:.0f} µm "
                          f"| {s['median_ratio']:.1f}x | {s['share_within_target']:.0%} | "
-                         f"{'met' if s['targets_met'] else 'NOT met'} |")
+                         f"{'met' if s['targets_met'] else 'NOT met'} | {limit} |")
     lines += ["", f"Targets (issue 29): median ratio >= {TARGET_RATIO:g}x and the identified model within "
               f"{TARGET_UM:g} µm on >= {TARGET_SHARE:.0%} of the robots, on every seam.", ""]
     if phases:

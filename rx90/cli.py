@@ -1341,6 +1341,8 @@ def measure_excitation(
     robot: Path = RobotOption("Robot config (the nominal robot)."),
     trajectory: Optional[Path] = typer.Option(None, "--trajectory", help="trajectory/1 from rx90 excite (default: a documented Fourier trajectory)."),
     repeats: int = typer.Option(8, "--repeats", help="Repeats of the 4-period run (thesis: 8)."),
+    slowed: Optional[float] = typer.Option(None, "--slowed", help="Run the trajectory this many times slower (>= 1; "
+                                           "default: as designed, slowed x1.25 up to 3 times if the robot cannot follow it)."),
     effects: Optional[str] = EffectsOption,
     seed: int = SeedOption,
     robot_seed: Optional[int] = RobotSeedOption,
@@ -1353,7 +1355,7 @@ def measure_excitation(
 
     with stage_progress("measure excitation", quiet=as_json) as note:
         result = run_measure_excitation(robot=robot, out=out, robot_seed=robot_seed, trajectory=trajectory, effects=effects, seed=seed,
-                                        repeats=repeats, force=force, progress=note)
+                                        repeats=repeats, slowed=slowed, force=force, progress=note)
     _print_measure(result, as_json)
 
 

@@ -49,6 +49,10 @@ def test_the_seam_summary_scores_medians_worst_robots_and_targets():
     frame.loc[frame["robot_seed"] == 4, "identified_true_peak_um"] = np.nan
     frame["true_ratio"] = frame["priors_true_peak_um"] / frame["identified_true_peak_um"]
     line, corner = study.seam_summary(frame)
+    assert line["at_current_limit"] is None  # not recorded
+    frame["at_current_limit"] = [k == 1 and seam == "line" for k, seam in zip(frame["robot_seed"], frame["seam"])]
+    line, corner = study.seam_summary(frame)
+    assert line["at_current_limit"] == 1 and corner["at_current_limit"] == 0
     assert line["seam"] == "line" and corner["seam"] == "corner_fixed"
     assert line["identified_median_um"] == 20 and line["identified_worst_um"] == 30 and line["identified_worst_robot"] == 3
     assert line["share_within_target"] == pytest.approx(0.8) and line["median_ratio"] == 3 and line["targets_met"]

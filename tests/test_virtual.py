@@ -456,6 +456,36 @@ def test_excitation_runs_a_trajectory_file(tmp_path, rx90b):
         run_measure_excitation(robot=RX90B, out=tmp_path / "x", repeats=0)
 
 
+def test_a_slowed_excitation_is_the_same_path_at_a_lower_speed(rx90b):
+    reference = ex.ExcitationReference.default(CONFIG)
+    slow = reference.slowed(1.25)
+    assert slow.period == pytest.approx(1.25 * reference.period) and slow.n_periods == reference.n_periods
+    assert slow.t[-1] == pytest.approx(1.25 * reference.t[-1]) and slow.fourier["omega0"] == pytest.approx(math.pi / 5)
+    # every 5th slowed set-point is every 4th of the original (1.25 = 5/4): the same pose, rates / 1.25
+    np.testing.assert_allclose(slow.q[::5], reference.q[::4], atol=1e-12)
+    np.testing.assert_allclose(slow.qd[::5], reference.qd[::4] / 1.25, atol=1e-12)
+    assert reference.slowed(1.0) is reference
+    with pytest.raises(Rx90Error, match="factor >= 1"):
+        reference.slowed(0.8)
+
+
+def test_an_excitation_the_robot_cannot_follow_is_run_slower(tmp_path, rx90b):
+    """Issue 29 item 4, the excitation: a drawn robot (diagnosis study seed 64187256, run 4: robot
+    247623626) whose joint 3 sits at its current limit for 0.3 s of the default trajectory and stops on
+    its following error at t = 13.263 s. The stage runs it x1.25 slower, says so, and the log is the
+    slowed trajectory (period 10 s). Measured: peak torque share of joint 3 0.985 at x1.25."""
+    result = run_measure_excitation(robot=RX90B, out=tmp_path, repeats=1, seed=1449099551, robot_seed=247623626)
+    s = result.summary
+    assert s["slowed"] == 1.25 and "joint 3" in s["adapted"]["text"] and "x1.25 slower" in s["adapted"]["text"]
+    m = load_measurement(result.measurement_path, robot=rx90b)
+    assert m.period_s == pytest.approx(10.0) and set(np.unique(m.period_index)) == {0, 1, 2, 3}
+    slow = ex.ExcitationReference.default(CONFIG).slowed(1.25)
+    np.testing.assert_allclose(m.read([f"qr{j}" for j in range(1, 7)]), slow.q[: m.t.size], atol=1e-12)
+    with pytest.raises(Rx90Error, match="factor >= 1"):
+        run_measure_excitation(robot=RX90B, out=tmp_path / "x", repeats=1, slowed=0.5)
+    assert not (tmp_path / "x").exists()
+
+
 def test_seam_measurement_has_the_measured_and_the_tracked_tcp_path(tmp_path, rx90b):
     result = run_measure_seam(robot=RX90B, seam=SEAMS / "corner_follow.yaml", out=tmp_path)
     m = load_measurement(result.measurement_path, robot=rx90b)

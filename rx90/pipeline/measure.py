@@ -478,6 +478,14 @@ def _log_summary(experiment: str, measurement: Path, table, virtual: VirtualRobo
             "effects": _effects_summary(virtual), "seed": int(seed)}
 
 
+#: [est] An excitation the robot cannot follow (emergency stop) runs this much slower, at most
+#: EXCITATION_SLOW_TRIES times (x1.25 .. x1.95: speeds to 51 %, accelerations to 26 %): a drawn robot
+#: (diagnosis study seed 64187256, robot 247623626) whose joint 3 sat at its current limit for 0.3 s of
+#: the default trajectory at t = 13.3 s and stopped on its following error.
+EXCITATION_SLOW_STEP = 1.25
+EXCITATION_SLOW_TRIES = 3
+
+
 def run_measure_excitation(
     *,
     robot: Path,
@@ -487,20 +495,31 @@ def run_measure_excitation(
     seed: int = 0,
     robot_seed: int | None = None,
     repeats: int = 8,
+    slowed: float | None = None,
     force: bool = False,
     command: str = "rx90 measure excitation",
     progress: Progress = None,
 ) -> MeasureResult:
-    """An excitation trajectory (trajectory/1, or the default) run ``repeats`` times -> ``out/excitation.parquet``."""
+    """An excitation trajectory (trajectory/1, or the default) run ``repeats`` times -> ``out/excitation.parquet``.
+
+    ``slowed``: run it that many times slower (:meth:`ExcitationReference.slowed`; a diagnosis run on the
+    baseline's factor). Without it the stage fits the trajectory to the robot in front of it (issue 29
+    item 4): a robot that cannot follow it (an emergency stop: a following error over its limit, a
+    drive at its current limit) runs it :data:`EXCITATION_SLOW_STEP` times slower, up to
+    :data:`EXCITATION_SLOW_TRIES` times, and the summary's ``adapted`` says what it chose and why."""
     robot, out = Path(robot), Path(out)
     effects = parse_effects(effects)
     if int(repeats) < 1:
         raise Rx90Error(f"need at least one repeat, got {repeats}", field="repeats")
+    if slowed is not None and not (np.isfinite(float(slowed)) and float(slowed) >= 1.0):
+        raise Rx90Error(f"--slowed must be a factor >= 1, got {slowed}", field="--slowed")
     measurement = out / "excitation.parquet"
     inputs = [Path(trajectory)] if trajectory is not None else []
     arguments = {"experiment": "excitation", "seed": int(seed), "robot_seed": robot_seed_of(robot, robot_seed),
                  "repeats": int(repeats),
                  "trajectory": None if trajectory is None else str(trajectory)}
+    if slowed is not None:
+        arguments["slowed"] = float(slowed)
     if not force:
         summary = _up_to_date(measurement, inputs, [robot], arguments, effects, int(seed))
         if summary is not None:
@@ -508,14 +527,35 @@ def run_measure_excitation(
     virtual, nominal = _virtual(robot, effects, int(seed), arguments["robot_seed"])
     reference = _trajectory(None if trajectory is None else Path(trajectory), nominal)
     start = time.perf_counter()
-    result = run_excitation(virtual, reference, repeats=int(repeats), seed=int(seed), progress=progress)
+    factors = [float(slowed)] if slowed is not None else [EXCITATION_SLOW_STEP**k for k in range(EXCITATION_SLOW_TRIES + 1)]
+    stops = []
+    for k, factor in enumerate(factors):
+        if k:  # a new attempt on the robot as it was (rest, its thermal state), not on the stopped one
+            virtual, nominal = _virtual(robot, effects, int(seed), arguments["robot_seed"])
+        try:
+            result = run_excitation(virtual, reference.slowed(factor), repeats=int(repeats), seed=int(seed),
+                                    progress=progress)
+            break
+        except Rx90Error as exc:
+            if exc.field != "following_error_limit" or k + 1 == len(factors):
+                if stops:
+                    raise Rx90Error(f"{exc.message} (slowed x{factor:.3g} after: {'; '.join(stops)})", field=exc.field) from None
+                raise
+            stops.append(f"x{factor:.3g}: {exc.message}")
+            if progress is not None:
+                progress(f"the robot cannot follow the excitation at x{factor:.3g} ({exc.message}); "
+                         f"slowing it x{EXCITATION_SLOW_STEP:g}")
     elapsed = time.perf_counter() - start
     extra = _log_extra(nominal, result.meta)
     table = result.table
     summary = {
         **_log_summary("excitation", measurement, table, virtual, seed, result.simulated_s, elapsed,
-                       repeats=int(repeats), periods=reference.n_periods, period_s=reference.period,
+                       repeats=int(repeats), periods=reference.n_periods, period_s=reference.period * factor,
                        trajectory=reference.source),
+        "slowed": factor,
+        **({"adapted": {"slowed": factor, "text": f"excitation run x{factor:.3g} slower (speeds / {factor:.3g}, "
+                                                  f"accelerations / {factor**2:.3g}): " + "; ".join(stops)}}
+           if stops else {}),
         "margins": _margins(nominal, table),
         "rms_tracking_error_rad": np.sqrt(np.mean((table[[f"qr{j}" for j in range(1, 7)]].to_numpy()
                                                    - table[[f"q{j}" for j in range(1, 7)]].to_numpy()) ** 2,

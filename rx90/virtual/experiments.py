@@ -520,6 +520,29 @@ class ExcitationReference:
             qd = np.gradient(q, t, axis=0)
         return cls(t - t[0], q, qd, period, n_periods, fourier, source)
 
+    def slowed(self, factor: float) -> "ExcitationReference":
+        """This reference run ``factor`` (>= 1) times slower: q'(t) = q(t / factor) on the 250 Hz grid
+        (cubic Hermite on the set-points and their rates), qd' = qd / factor, the period x factor and
+        omega0 / factor (the Fourier coefficients, functions of the phase, unchanged). Speeds fall by
+        the factor, accelerations by its square: the inertial torque with them, gravity not."""
+        factor = float(factor)
+        if not (np.isfinite(factor) and factor >= 1.0):
+            raise Rx90Error(f"an excitation can be slowed by a factor >= 1, got {factor}", field="slowed")
+        if factor == 1.0:
+            return self
+        from scipy.interpolate import CubicHermiteSpline
+
+        n = int(round(self.n_periods * self.period * factor / SETPOINT_PERIOD)) + 1
+        t = np.arange(n) * SETPOINT_PERIOD
+        spline = CubicHermiteSpline(self.t, self.q, self.qd, axis=0)
+        phase = np.minimum(t / factor, self.t[-1])
+        fourier = dict(self.fourier)
+        if fourier.get("omega0") is not None:
+            fourier["omega0"] = float(fourier["omega0"]) / factor
+        fourier["slowed"] = factor
+        return ExcitationReference(t, spline(phase), spline(phase, 1) / factor, self.period * factor, self.n_periods,
+                                   fourier, f"{self.source}, slowed x{factor:.4g}")
+
     @classmethod
     def default(cls, config: RobotConfig) -> "ExcitationReference":
         """The documented default: a faded Fourier trajectory (thesis 4.75), 5 harmonics, 8 s period.
