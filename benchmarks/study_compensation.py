@@ -124,19 +124,19 @@ def refit_flexibility(robot_seed: int, robot_file: Path, identified: Path, out: 
     return fit.path
 
 
-#: the tracker-pose measurement's experiment seed and pose count (--calibrate)
+#: the tracker-pose measurement's experiment seed (--calibrate); its pose count is the stage's default,
+#: CALIBRATION_POSES (160; the docs' tables measured before that change say 40)
 POSES_SEED = 11
-POSES = 40
 
 
 def calibrate_kinematics(robot_seed: str, robot_file: Path, params: Path, flexibility: Path, out: Path) -> tuple[Path, dict]:
-    """``rx90 measure poses`` (40 poses, the demo's ``elasticity`` plant) and ``rx90 fit-kinematics`` (8 held
+    """``rx90 measure poses`` (CALIBRATION_POSES, the demo's ``elasticity`` plant) and ``rx90 fit-kinematics`` (8 held
     out) on robot ``robot_seed`` with its own model: the calibrated kinematics/1 file and its summary."""
     from rx90.pipeline.fit_kinematics import run_fit_kinematics
     from rx90.pipeline.measure import run_measure_poses
 
     folder = out / f"robot_{robot_seed}"
-    poses = run_measure_poses(robot=robot_file, out=folder / "poses", poses=POSES, effects="elasticity", seed=POSES_SEED,
+    poses = run_measure_poses(robot=robot_file, out=folder / "poses", effects="elasticity", seed=POSES_SEED,
                               robot_seed=int(robot_seed)).measurement_path
     fit = run_fit_kinematics(data=poses, robot_path=robot_file, out=folder / "kinematics", params=params,
                              flexibility=flexibility)
@@ -422,7 +422,7 @@ def main(argv=None) -> dict:
                              "robot seed but the demo's with it; without, every robot gets --flexibility")
     parser.add_argument("--fleet-robots", default=None, help="with --fleet: only these robot seeds (comma list)")
     parser.add_argument("--calibrate", action="store_true",
-                        help="per robot: measure 40 tracker poses and fit its kinematics (rx90 measure poses, "
+                        help="per robot: measure tracker poses (160) and fit its kinematics (rx90 measure poses, "
                              "rx90 fit-kinematics) before compensating; the model then has the calibrated geometry")
     parser.add_argument("--speeds", action="store_true",
                         help="instead of the 100 mm/s study: per robot and seam the highest feasible speed uncompensated "
