@@ -478,14 +478,6 @@ def _log_summary(experiment: str, measurement: Path, table, virtual: VirtualRobo
             "effects": _effects_summary(virtual), "seed": int(seed)}
 
 
-#: [est] An excitation the robot cannot follow (emergency stop) runs this much slower, at most
-#: EXCITATION_SLOW_TRIES times (x1.25 .. x1.95: speeds to 51 %, accelerations to 26 %): a drawn robot
-#: (diagnosis study seed 64187256, robot 247623626) whose joint 3 sat at its current limit for 0.3 s of
-#: the default trajectory at t = 13.3 s and stopped on its following error.
-EXCITATION_SLOW_STEP = 1.25
-EXCITATION_SLOW_TRIES = 3
-
-
 def run_measure_excitation(
     *,
     robot: Path,
@@ -503,10 +495,9 @@ def run_measure_excitation(
     """An excitation trajectory (trajectory/1, or the default) run ``repeats`` times -> ``out/excitation.parquet``.
 
     ``slowed``: run it that many times slower (:meth:`ExcitationReference.slowed`; a diagnosis run on the
-    baseline's factor). Without it the stage fits the trajectory to the robot in front of it (issue 29
-    item 4): a robot that cannot follow it (an emergency stop: a following error over its limit, a
-    drive at its current limit) runs it :data:`EXCITATION_SLOW_STEP` times slower, up to
-    :data:`EXCITATION_SLOW_TRIES` times, and the summary's ``adapted`` says what it chose and why."""
+    baseline's factor). Without it the experiment fits the trajectory to the robot in front of it (issue
+    29 item 4, :func:`rx90.virtual.experiments.run_excitation`): a robot that cannot follow it (an
+    emergency stop) runs it slower, and the summary's ``slowed`` and ``adapted`` say what it chose and why."""
     robot, out = Path(robot), Path(out)
     effects = parse_effects(effects)
     if int(repeats) < 1:
@@ -527,25 +518,10 @@ def run_measure_excitation(
     virtual, nominal = _virtual(robot, effects, int(seed), arguments["robot_seed"])
     reference = _trajectory(None if trajectory is None else Path(trajectory), nominal)
     start = time.perf_counter()
-    factors = [float(slowed)] if slowed is not None else [EXCITATION_SLOW_STEP**k for k in range(EXCITATION_SLOW_TRIES + 1)]
-    stops = []
-    for k, factor in enumerate(factors):
-        if k:  # a new attempt on the robot as it was (rest, its thermal state), not on the stopped one
-            virtual, nominal = _virtual(robot, effects, int(seed), arguments["robot_seed"])
-        try:
-            result = run_excitation(virtual, reference.slowed(factor), repeats=int(repeats), seed=int(seed),
-                                    progress=progress)
-            break
-        except Rx90Error as exc:
-            if exc.field != "following_error_limit" or k + 1 == len(factors):
-                if stops:
-                    raise Rx90Error(f"{exc.message} (slowed x{factor:.3g} after: {'; '.join(stops)})", field=exc.field) from None
-                raise
-            stops.append(f"x{factor:.3g}: {exc.message}")
-            if progress is not None:
-                progress(f"the robot cannot follow the excitation at x{factor:.3g} ({exc.message}); "
-                         f"slowing it x{EXCITATION_SLOW_STEP:g}")
+    result = run_excitation(virtual, reference, repeats=int(repeats), seed=int(seed), progress=progress,
+                            slowed=None if slowed is None else float(slowed))
     elapsed = time.perf_counter() - start
+    factor, stops = result.meta["slowed"], result.meta["stops"]
     extra = _log_extra(nominal, result.meta)
     table = result.table
     summary = {

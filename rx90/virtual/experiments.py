@@ -61,7 +61,7 @@ Stribeck procedure (thesis 3.2.2, 3.5.2, 3.6)
 5. ``repeats`` series of all groups (thesis 3.6: three series).
 
 Public API: ``StribeckSettings`` (``quick()``), ``PlateauGroup``, ``run_stribeck``,
-``ExcitationReference`` (``from_table``, ``default``), ``run_excitation``, ``SeamPlan``,
+``ExcitationReference`` (``from_table``, ``default``, ``slowed``), ``run_excitation``, ``SeamPlan``,
 ``run_seam``, ``PointToPointSettings``, ``run_point_to_point``, ``TapSettings``, ``run_tap``, ``StaticLoadSettings``,
 ``StaticLoadPlan``, ``run_static_load``, ``run_reference``, ``MeasuredRun``, ``log_samples``,
 ``ramped_sine_profile``.
@@ -616,9 +616,23 @@ class ExcitationMeasurement:
     simulated_s: float
 
 
+#: [est] An excitation the robot cannot follow (the cabinet's emergency stop) is run this much slower, at
+#: most EXCITATION_SLOW_TRIES times (x1.25 .. x1.95: speeds to 51 %, accelerations to 26 %): a drawn
+#: robot (diagnosis study seed 64187256, run 4: robot 247623626) held joint 3 at its current limit for
+#: 0.3 s of the default trajectory and stopped on its following error at t = 13.263 s; at x1.25 its
+#: peak is 98.5 % of T_max.
+EXCITATION_SLOW_STEP = 1.25
+EXCITATION_SLOW_TRIES = 3
+
+
 def run_excitation(virtual: VirtualRobot, reference: ExcitationReference, *, repeats: int = 8, seed: int = 0,
-                   progress=None) -> ExcitationMeasurement:
-    """Run the excitation reference ``repeats`` times (thesis 4.4.2: 4 periods, 8 repeats).
+                   progress=None, slowed: float | None = None) -> ExcitationMeasurement:
+    """Run the excitation reference ``repeats`` times (thesis 4.4.2: 4 periods, 8 repeats), fitted to the
+    robot: ``slowed`` None runs it as designed and, where the robot cannot follow it (an emergency
+    stop), again :data:`EXCITATION_SLOW_STEP` times slower, up to :data:`EXCITATION_SLOW_TRIES` times
+    (on the same robot, its clock and thermal state going on, as a real arm's would); a factor runs it
+    that much slower, once (:meth:`ExcitationReference.slowed`). meta ``slowed`` the factor run,
+    ``stops`` the attempts that stopped.
 
     Each repeat starts from rest at the reference's first set-point; repeats follow each other
     on one clock (``t`` continues), the thermal state carries over. Rows: the 250 Hz log from
@@ -626,6 +640,29 @@ def run_excitation(virtual: VirtualRobot, reference: ExcitationReference, *, rep
     """
     if repeats < 1:
         raise Rx90Error(f"need at least one repeat, got {repeats}", field="repeats")
+    factors = [float(slowed)] if slowed is not None else [EXCITATION_SLOW_STEP**k for k in range(EXCITATION_SLOW_TRIES + 1)]
+    stops = []
+    for k, factor in enumerate(factors):
+        try:
+            result = _run_excitation(virtual, reference.slowed(factor), repeats, seed, progress)
+            break
+        except Rx90Error as exc:
+            if exc.field != "following_error_limit" or k + 1 == len(factors):
+                if stops:
+                    raise Rx90Error(f"{exc.message} (slowed x{factor:.3g}, after {'; '.join(stops)})",
+                                    field=exc.field) from None
+                raise
+            stops.append(f"x{factor:.3g}: {exc.message}")
+            if progress is not None:
+                progress(f"the robot cannot follow the excitation at x{factor:.3g} ({exc.message}); "
+                         f"slowing it x{EXCITATION_SLOW_STEP:g}")
+    result.meta.update(slowed=factor, stops=stops)
+    return result
+
+
+def _run_excitation(virtual: VirtualRobot, reference: ExcitationReference, repeats: int, seed: int,
+                    progress) -> ExcitationMeasurement:
+    """:func:`run_excitation` of ``reference`` as given."""
     n_keep = int(round(reference.n_periods * reference.period / SETPOINT_PERIOD))
     frames = []
     clock = 0.0
