@@ -280,10 +280,13 @@ def markdown(rows: list[dict], runs: list[dict], meta: dict) -> str:
         lines.append(f"| {r['effect']} | {r['expected']} | {r['runs']} | {r['recall']:.0%} | {r['false_alarm_rate']:.0%} "
                      f"| {r['residual_shrink']:.0%} | {r['recall_no_baseline']:.0%} / {r['false_alarm_rate_no_baseline']:.0%} "
                      f"| {named} |")
-    lines += ["", f"Runs with an effect: recall {t['recall']:.0%} (worst effect {t['worst_recall']:.0%}), a wrong kind named "
+    def share(x):  # a rate of no runs (a study without effect runs, or without clean ones) is "-"
+        return "-" if x is None else f"{x:.0%}"
+
+    lines += ["", f"Runs with an effect: recall {share(t['recall'])} (worst effect {share(t['worst_recall'])}), a wrong kind named "
               f"in {t['wrong_named']} of {t['effect_runs']}; outside the catalogue named in {t['outside_named']} of "
-              f"{t['outside_runs']}. Runs without effect: false alarms {t['clean_false_alarm_rate']:.0%} of {t['clean_runs']} "
-              f"(without the baseline {t['clean_false_alarm_rate_no_baseline']:.0%}). Recall: the first named effect is the "
+              f"{t['outside_runs']}. Runs without effect: false alarms {share(t['clean_false_alarm_rate'])} of {t['clean_runs']} "
+              f"(without the baseline {share(t['clean_false_alarm_rate_no_baseline'])}). Recall: the first named effect is the "
               "right kind (outside the catalogue: nothing named and an unexplained residual on the effect's joints; no "
               "effect: nothing named, nothing unexplained); false alarm: a wrong kind named (no effect: anything named or "
               "reported unexplained); shrink: 1 - rms after/before of the diagnosed residual on the effect's joints.", ""]

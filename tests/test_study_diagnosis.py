@@ -71,3 +71,29 @@ def test_two_runs_give_the_same_table_with_one_and_two_workers(tmp_path):
     assert one["table"] == two["table"] and one["meta"]["repeats"] == 1
     assert [r["effect"] for r in one["table"]] == study.plan(3, 2, 2)
     assert (tmp_path / "two" / "study.md").read_text().startswith("Blind diagnosis, a new virtual robot")
+
+
+def test_a_run_the_flow_cannot_finish_is_reported_not_a_crash(tmp_path, monkeypatch):
+    """A run whose flow stops on an rx90 error (a drawn robot's emergency stop) is listed with its error,
+    left out of the scores, and not stored as done; the other runs are scored as usual."""
+    from rx90.errors import Rx90Error
+
+    def blind_run(args):
+        study_seed, run, effect = args[:3]
+        if run == 1:
+            raise Rx90Error("emergency stop during excitation repeat 0: following error of joint 3 over its limit",
+                            field="following_error_limit")
+        return study.score(run, effect, 0.0, _summary()) | {"robot_seed": study.robot_seed(study_seed, run),
+                                                             "no_baseline": {"named": [], "unexplained_joints": [],
+                                                                             "correct": True, "false_alarm": False},
+                                                             "measure_s": 1.0, "diagnose_s": 1.0}
+
+    monkeypatch.setattr(study, "_blind_run", blind_run)
+    result = study.main(["--seed", "3", "--runs", "2", "--clean-every", "1", "--tap", "none", "--workers", "1",
+                         "--out", str(tmp_path)])
+    failed = result["meta"]["failed"]
+    assert [r["run"] for r in failed] == [1] and "joint 3" in failed[0]["error"]
+    assert result["meta"]["runs"] == 1 and result["meta"]["totals"]["clean_runs"] == 1
+    text = (tmp_path / "study.md").read_text()
+    assert "Runs the flow could not finish" in text and f"robot {study.robot_seed(3, 1)}" in text
+    assert not list(tmp_path.glob("run001_*/run.json"))
