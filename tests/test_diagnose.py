@@ -183,6 +183,42 @@ def test_reversal_guard_and_regimes(synthetic_context):
     assert not (masks["acceleration"] & masks["constant_velocity"]).any()
 
 
+def test_grid_setting_is_the_one_that_explains_most_not_the_most_surely_nonzero():
+    """Per kind and joint the selector keeps the grid setting that explains the residual best
+    (issue 29: a pre-sliding change x0.31 whose factor-4 column, held-out reduction 0.15, beat the
+    factor 0.25, 0.61, on the robust ΔIC; the effect was then not named). Residual 3 (u + v) on
+    joint 2: u alike in every block, v from block to block (orthogonal to u in each block). Setting
+    "4" is u (fits a third, its leftover 3 v is orthogonal to it block by block: a huge Wald W),
+    setting "0.25" is u + 2 v (fits 9/10, with a misfit that changes from block to block)."""
+    import types
+
+    n, n_blocks = 8000, 20
+    i = np.arange(n)
+    rng = np.random.default_rng(7)
+    u = np.sin(2 * np.pi * 10 * i / 400)
+    v = np.sin(2 * np.pi * 3 * i / 400) * np.repeat(rng.uniform(0.0, 2.0, n_blocks), n // n_blocks)
+    residual = np.zeros((n, N))
+    residual[:, 1] = 3.0 * (u + v) + 0.05 * rng.standard_normal(n)
+
+    def column(x):
+        X = np.zeros((n, N, 1))
+        X[:, 1, 0] = x
+        return X
+
+    blocks, weights = contiguous_blocks(n, n_blocks), np.ones(N)
+    surely = fit_candidate(et.PreslidingStiffness(2, factor=4.0), column(u), residual, weights, blocks, n_blocks, 5)
+    most = fit_candidate(et.PreslidingStiffness(2, factor=0.25), column(u + 2 * v), residual, weights, blocks, n_blocks, 5)
+    context = types.SimpleNamespace(max_joint_torque=np.ones(N))  # all _judge and _choose read of it
+    selector = EffectSelector()
+    selector._judge([surely, most], context, n_blocks)
+    assert surely.significant and most.significant
+    # the premise: the robust ΔIC prefers the setting that explains less (measured -1.4e7 against
+    # -3.3e3; held-out reductions 0.38 and 0.92)
+    assert surely.delta_ic < most.delta_ic and most.cv_reduction > surely.cv_reduction + 0.3
+    [(kind, chosen)] = selector._choose([surely, most], weights, context)
+    assert kind == "presliding" and [f.term.factor for f in chosen] == [0.25]
+
+
 def _synthetic_noise(ctx, rng, scale):
     return rng.standard_normal((ctx.n_samples, N)) * scale
 
