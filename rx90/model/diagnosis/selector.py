@@ -37,9 +37,8 @@ a library of candidate terms (:func:`~rx90.model.effects.terms.candidate_terms`)
   named, preferring among kinds within 10 % of it the best Gaussian ΔIC of their terms refitted
   together, on common ground (one effective sample size per joint for all: so a nested, larger
   candidate does not beat a smaller one that explains the same, and one mechanism acting on
-  several joints is not split into a term per joint); per joint the best grid setting by the
-  Gaussian ΔIC, the one that explains most for its parameters (the robust ΔIC ranks how surely a
-  magnitude is nonzero, not how much it explains; :meth:`EffectSelector._choose`) (a kind
+  several joints is not split into a term per joint); per joint the best grid setting (of
+  settings with as many magnitudes the one that leaves the least residual, :func:`_better_setting`) (a kind
   with harmonics, the ripple, adds its further significant orders by forward selection, a friction
   level the significant pre-sliding terms of its joints, its own elements' transition); terms of
   joints another kind explains better are left for a later pass. Its terms are refitted together
@@ -247,6 +246,25 @@ class CandidateFit:
 def _finite(x) -> float | None:
     x = float(x)
     return x if math.isfinite(x) else None
+
+
+def _better_setting(f: CandidateFit, incumbent: CandidateFit) -> bool:
+    """Whether ``f`` is a better grid setting of its kind on its joints than ``incumbent``.
+
+    With as many magnitudes (a stiffness factor, a ripple order, a frequency, a pre-sliding length:
+    one nonlinear setting of the same linear form) the one that leaves the least residual on the
+    joints, Σ_j SS1_j (the fits of a pass share their weights and nuisance, so their SS0 are one):
+    the least-squares estimate of the setting on its grid (profile). Not the robust ΔIC -W + k ln N,
+    which ranks how surely a magnitude is nonzero, not how much it explains: a setting that fits
+    a small part of the residual alike in every block has the larger Wald W (issue 29: on a
+    pre-sliding change x0.31 of diag66 run003 joint 2's stiffness factor 4, negative magnitude,
+    held-out reduction 0.15, beat the factor 0.25, 0.61; window dominance 1.45 < √3, not named;
+    2.58 and named with 0.25). Settings with more magnitudes (the position torque's degrees)
+    by the robust ΔIC, as every nested comparison of the significance tests.
+    """
+    if f.values.size == incumbent.values.size and set(f.ss_after) == set(incumbent.ss_after):
+        return sum(f.ss_after.values()) < sum(incumbent.ss_after.values())
+    return f.delta_ic < incumbent.delta_ic
 
 
 def _common_ic(fits: Sequence["CandidateFit"]) -> list[float]:
@@ -927,14 +945,9 @@ class EffectSelector:
     def _choose(self, fits: list[CandidateFit], weights: np.ndarray, context: EffectContext):
         """The contenders for the largest significant effect kind, [(kind, its chosen fits)].
 
-        Per kind and joint (or motor) the best grid setting by the Gaussian ΔIC (the setting that
-        explains the residual best, penalised by its parameter count: the profile fit of the grid's
-        nonlinear setting), not by the robust ΔIC -W + k ln n, which ranks how surely a magnitude is
-        nonzero: a setting that fits a small part of the residual alike in every block has the larger
-        Wald W (issue 29: on a pre-sliding change x0.31 the stiffness factor 4 with a negative
-        magnitude, held-out reduction 0.15, beat the factor 0.25, 0.61: window dominance 1.45, below
-        √3, not named; 2.58 with the factor 0.25). The kind's size is the torque
-        its terms explain, Σ_j ΔSS_j / T_max,j² (normalised torque, so joints compare); the kinds
+        Per kind and joint (or motor) the best grid setting (:func:`_better_setting`: of settings
+        with as many magnitudes the one that leaves the least residual, else the robust ΔIC); the
+        kind's size is the torque its terms explain, Σ_j ΔSS_j / T_max,j² (normalised torque, so joints compare); the kinds
         within ``SIZE_TIE`` of the largest contend, best summed ΔIC first. The caller refits each
         contender's terms together and keeps the most parsimonious by the Gaussian ΔIC of that
         joint fit (a nested, larger candidate does not beat a smaller one that explains the same,
@@ -949,7 +962,7 @@ class EffectSelector:
             settings = f.term.spec()
             unit = settings.get("joint", settings.get("motor", None))
             key = (f.term.group, f.joints, unit)
-            if key not in best_per or f.delta_ic_gaussian < best_per[key].delta_ic_gaussian:
+            if key not in best_per or _better_setting(f, best_per[key]):
                 best_per[key] = f
         if not best_per:
             return []
