@@ -155,13 +155,25 @@ def _blind_run(args) -> dict:
         if ((row.get("study_seed"), row.get("robot_seed"), row.get("effect"), row.get("repeats", REPEATS),
              row.get("tap", "none")) == (study_seed, robot, effect, repeats, tap)):
             return row | {"reused": True}
+    from rx90.errors import Rx90Error
+    from rx90.virtual.experiments import EXCITATION_SLOW_STEP, EXCITATION_SLOW_TRIES
+
     start = time.perf_counter()
-    baseline = _measure(folder / "baseline", NONE, experiment_seed(study_seed, run, 0), robot, repeats)
-    params = run_identify(robot_path=ROBOT, data=[baseline.measurement_path], out=folder / "identify", figures=False,
-                          force=True).params_path
-    # the run the baseline's way: a baseline the robot could follow only slowed is repeated as slow
-    measured = _measure(folder / "measure", effect, experiment_seed(study_seed, run, 1), robot, repeats,
-                        slowed=baseline.summary["slowed"])
+    slowed = None  # the baseline as the robot can follow it (the experiment slows it where it cannot)
+    for attempt in range(EXCITATION_SLOW_TRIES + 1):
+        baseline = _measure(folder / "baseline", NONE, experiment_seed(study_seed, run, 0), robot, repeats, slowed=slowed)
+        params = run_identify(robot_path=ROBOT, data=[baseline.measurement_path], out=folder / "identify",
+                              figures=False, force=True).params_path
+        # the run the baseline's way; where the arm with its effect cannot follow that (a heavier head
+        # stops on joint 3's following error), both again slower, as an engineer would re-record them
+        try:
+            measured = _measure(folder / "measure", effect, experiment_seed(study_seed, run, 1), robot, repeats,
+                                slowed=baseline.summary["slowed"])
+            break
+        except Rx90Error as exc:
+            if exc.field != "following_error_limit" or attempt == EXCITATION_SLOW_TRIES:
+                raise
+            slowed = baseline.summary["slowed"] * EXCITATION_SLOW_STEP
     data, reference = [measured.measurement_path], [baseline.measurement_path]
     if tap != "none":  # the impact test of the arm before (with the baseline) and now
         reference.append(_measure_tap(folder / "baseline_tap", NONE, experiment_seed(study_seed, run, 0), robot,
