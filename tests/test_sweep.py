@@ -555,8 +555,10 @@ def test_real_scheduler_a_worker_killed_at_half_the_rows(small_sweep, tmp_path):
         names = {address: w["name"] for address, w in watcher.scheduler_info(n_workers=-1)["workers"].items()}
 
         def kill_at_half(done, total, what):
-            if done == total // 2 and not killed:
+            if done >= total // 2 and not killed:
                 busy = {names[a]: keys for a, keys in watcher.processing().items() if keys}
+                if not busy:  # between two tasks (a loaded machine: CI at 4 of 8 rows, 2026-12-25): the next row
+                    return
                 victim = sorted(busy)[0]
                 cluster.workers[victim].send_signal(signal.SIGKILL)
                 cluster.workers[victim].wait(timeout=10)
@@ -565,7 +567,7 @@ def test_real_scheduler_a_worker_killed_at_half_the_rows(small_sweep, tmp_path):
         result = run_sweep(seam_files=seams, speeds="60,200", cell_file=folder / "cell.yaml", robot_path=RX90B,
                            out=tmp_path / "o", scheduler=cluster.address, progress=kill_at_half)
         survivors = watcher.scheduler_info(n_workers=-1)["workers"]
-    assert killed["at_row"] == 4 and killed["keys"], killed  # it died with a task in hand
+    assert killed and 4 <= killed["at_row"] < 8 and killed["keys"], killed  # it died with a task in hand, from half on
     assert [w["name"] for w in survivors.values()] == [n for n in ("w0", "w1") if n != killed["worker"]]
     assert result.summary["counts"]["failed"] == 0 and len(result.table) == 8, result.summary["failed_tasks"]
     assert not result.table.duplicated(["seam", "placement", "speed_mm_s"]).any()
