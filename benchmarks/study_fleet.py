@@ -61,7 +61,8 @@ README_END = "<!-- fleet-study:end -->"
 #: series, 4 excitation repeats, 2 validation repeats, the tap and static tests' quick forms, 20 s of each
 #: log for fit-tracking, all four seams); ``lean``: ``short`` with fit-tracking of one pre-sliding law (LuGre; the
 #: demo also tries Masing and keeps the better), for a machine shared with other work; ``quick``: shorter still, one Stribeck series, fit-tracking with one
-#: pre-sliding law (LuGre), the line seam only (the test).
+#: pre-sliding law (LuGre) and without the joint gain refinement (its 16 runs per model: tests/test_tracking_fit.py
+#: tests it), the line seam only (the test).
 PROFILES = {
     "full": {"stribeck": {}, "excitation": 8, "validation": 4, "quick_tests": False, "tracking_s": 40.0,
              "seams": SEAMS},
@@ -70,7 +71,7 @@ PROFILES = {
     "lean": {"stribeck": {"quick": True, "repeats": 2}, "excitation": 4, "validation": 2, "quick_tests": True,
              "tracking_s": 20.0, "seams": SEAMS, "laws": ("lugre",)},
     "quick": {"stribeck": {"quick": True, "repeats": 1}, "excitation": 2, "validation": 1, "quick_tests": True,
-              "tracking_s": 10.0, "seams": SEAMS[:1], "laws": ("lugre",)},
+              "tracking_s": 10.0, "seams": SEAMS[:1], "laws": ("lugre",), "refine_fields": ()},
 }
 #: the issue's targets
 TARGET_RATIO = 2.0
@@ -156,7 +157,7 @@ def run_robot(robot_seed: int, out: str, records: str, rescore: str | None = Non
                                   out=meas / "calibration", effects=EFFECTS, seed=8 + k).measurement_path)
         flexibility_path = timed("fit-flexibility", run_fit_flexibility, data=tap_path, robot_path=robot,
                                  params=identified_params, static=static_path, out=folder / "flexibility").path
-        fitting = {"duration_s": profile["tracking_s"], **({"laws": profile["laws"]} if "laws" in profile else {})}
+        fitting = {"duration_s": profile["tracking_s"], **{k: profile[k] for k in ("laws", "refine_fields") if k in profile}}
         tracked = timed("fit-tracking identified", run_fit_tracking, robot_path=robot, params=identified_params,
                         data=logs, out=folder / "tracking", flexibility=flexibility_path, **fitting)
         priors = timed("fit-tracking priors", run_fit_tracking, robot_path=robot, params=None, data=logs,
