@@ -71,7 +71,7 @@ PROFILES = {
     "lean": {"stribeck": {"quick": True, "repeats": 2}, "excitation": 4, "validation": 2, "quick_tests": True,
              "tracking_s": 20.0, "seams": SEAMS, "laws": ("lugre",)},
     "quick": {"stribeck": {"quick": True, "repeats": 1}, "excitation": 2, "validation": 1, "quick_tests": True,
-              "tracking_s": 10.0, "seams": SEAMS[:1], "laws": ("lugre",), "refine_fields": ()},
+              "tracking_s": 5.0, "seams": SEAMS[:1], "laws": ("lugre",), "refine_fields": ()},
 }
 #: the issue's targets
 TARGET_RATIO = 2.0
