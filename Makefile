@@ -55,6 +55,9 @@ PLANT_EFFECTS = $(if $(PLANT),--effects $(PLANT))
 MEAS := $(OUT)/measure
 PARAMS := $(OUT)/identify/params.parquet
 FLEX := $(OUT)/flexibility/flexibility.json
+# the tap fit's first pass, through the identified model with the config's cabinet (the closed loop
+# fit-tracking needs elastic joints to fit; FLEX is the tap fitted again through the fitted closed loop)
+FLEX_FIRST := $(OUT)/flexibility_first/flexibility.json
 # the model the simulations use: the identified parameters with the closed loop (cabinet timing and
 # interpolation, c0 per friction model) fitted on the tracking error of the validation record and of
 # a calibration run (rx90 fit-tracking)
@@ -178,8 +181,17 @@ $(MEAS)/tap/tap.parquet: $(ROBOT) $(CODE)
 $(MEAS)/static/static_load.parquet: $(ROBOT) $(CODE)
 	$(RX90) measure static-load --robot $(ROBOT) $(PLANT_EFFECTS) --seed 7 --out $(MEAS)/static
 
-$(FLEX): $(MEAS)/tap/tap.parquet $(MEAS)/static/static_load.parquet $(PARAMS)
+# Two passes: the tap's output error runs through the model's closed loop, whose velocity loop damps the
+# rotors the blow sets ringing; with the config's cabinet gains (a real cabinet's differ by tens of
+# percent) the fit moves that difference into the joints' stiffness and damping. So a first pass with
+# the config's cabinet gives fit-tracking its elastic joints, and the tap is fitted again through the
+# closed loop fit-tracking found (MODEL: its gains, delay, pre-sliding), which every later stage uses.
+$(FLEX_FIRST): $(MEAS)/tap/tap.parquet $(MEAS)/static/static_load.parquet $(PARAMS)
 	$(RX90) fit-flexibility --data $< --robot $(ROBOT) --params $(PARAMS) --static $(MEAS)/static/static_load.parquet \
+	  --out $(OUT)/flexibility_first
+
+$(FLEX): $(MEAS)/tap/tap.parquet $(MEAS)/static/static_load.parquet $(MODEL)
+	$(RX90) fit-flexibility --data $< --robot $(ROBOT) --params $(MODEL) --static $(MEAS)/static/static_load.parquet \
 	  --out $(OUT)/flexibility
 
 # the closed loop fitted on the tracking error (thesis 2.3's cabinet and 3.8.3's hand-tuned c0): the
@@ -196,9 +208,9 @@ $(MEAS)/calibration/seam_calibration_gentle.parquet: configs/seams/calibration_g
 	$(RX90) measure seam --seam $< --robot $(ROBOT) $(PLANT_EFFECTS) --seed 9 --out $(MEAS)/calibration
 
 CALIBRATION := $(MEAS)/calibration/seam_calibration.parquet $(MEAS)/calibration/seam_calibration_gentle.parquet
-$(MODEL): $(MEAS)/validation/excitation.parquet $(CALIBRATION) $(PARAMS) $(FLEX)
+$(MODEL): $(MEAS)/validation/excitation.parquet $(CALIBRATION) $(PARAMS) $(FLEX_FIRST)
 	$(RX90) fit-tracking --data $(MEAS)/validation/excitation.parquet $(foreach c,$(CALIBRATION),--data $(c)) \
-	  --robot $(ROBOT) --params $(PARAMS) --flexibility $(FLEX) --out $(OUT)/tracking
+	  --robot $(ROBOT) --params $(PARAMS) --flexibility $(FLEX_FIRST) --out $(OUT)/tracking
 
 $(OUT)/simulate/line_speeds/line.summary.json: configs/seams/line.yaml $(MODEL)
 	$(RX90) simulate --seam $< --robot $(ROBOT) --params $(MODEL) --speed 100,200,300,400,500 --out $(OUT)/simulate/line_speeds

@@ -71,7 +71,8 @@ PROFILES = {
     "lean": {"stribeck": {"quick": True, "repeats": 2}, "excitation": 4, "validation": 2, "quick_tests": True,
              "tracking_s": 20.0, "seams": SEAMS, "laws": ("lugre",)},
     "quick": {"stribeck": {"quick": True, "repeats": 1}, "excitation": 2, "validation": 1, "quick_tests": True,
-              "tracking_s": 5.0, "seams": SEAMS[:1], "laws": ("lugre",), "refine_fields": ()},
+              "tracking_s": 5.0, "seams": SEAMS[:1], "laws": ("lugre",), "refine_fields": (),
+              "refit_flexibility": False},
 }
 #: the issue's targets
 TARGET_RATIO = 2.0
@@ -155,11 +156,18 @@ def run_robot(robot_seed: int, out: str, records: str, rescore: str | None = Non
             for k, name in enumerate(CALIBRATION):
                 logs.append(timed(f"measure {name}", run_measure_seam, robot=robot, seam=seams / f"{name}.yaml",
                                   out=meas / "calibration", effects=EFFECTS, seed=8 + k).measurement_path)
-        flexibility_path = timed("fit-flexibility", run_fit_flexibility, data=tap_path, robot_path=robot,
-                                 params=identified_params, static=static_path, out=folder / "flexibility").path
+        # the tap fitted twice, as make demo does: through the config's cabinet for fit-tracking, then
+        # again through the closed loop fit-tracking found (the Makefile's FLEX_FIRST and FLEX)
+        first_flexibility = timed("fit-flexibility first", run_fit_flexibility, data=tap_path, robot_path=robot,
+                                  params=identified_params, static=static_path, out=folder / "flexibility_first").path
         fitting = {"duration_s": profile["tracking_s"], **{k: profile[k] for k in ("laws", "refine_fields") if k in profile}}
         tracked = timed("fit-tracking identified", run_fit_tracking, robot_path=robot, params=identified_params,
-                        data=logs, out=folder / "tracking", flexibility=flexibility_path, **fitting)
+                        data=logs, out=folder / "tracking", flexibility=first_flexibility, **fitting)
+        flexibility_path = first_flexibility
+        if profile.get("refit_flexibility", True):
+            flexibility_path = timed("fit-flexibility", run_fit_flexibility, data=tap_path, robot_path=robot,
+                                     params=tracked.params_path, static=static_path, out=folder / "flexibility").path
+        record["stiffness"] = _stiffness_against_truth(folder, first_flexibility, flexibility_path)
         priors = timed("fit-tracking priors", run_fit_tracking, robot_path=robot, params=None, data=logs,
                        out=folder / "tracking_priors", flexible=True, **fitting)
         # the tracker's view needs the arm's geometry: calibrated on CALIBRATION_POSES held poses (rx90
@@ -224,6 +232,22 @@ def run_robot(robot_seed: int, out: str, records: str, rescore: str | None = Non
         record.setdefault("rows", [])
     record["wall_s"] = walls
     return record
+
+
+def _stiffness_against_truth(folder: Path, first: Path, final: Path) -> dict | None:
+    """Per transmission the fitted stiffness over the robot's true one (truth sidecar, effect
+    ``elasticity``; scoring only), for the tap's first pass and the final fit; None without that truth."""
+    from rx90.artefacts import load_json
+
+    truth_file = folder / "measure" / "tap" / "tap.truth.json"
+    if not truth_file.exists():
+        return None
+    elastic = (load_json(truth_file).get("effect_details") or {}).get("elasticity")
+    if not elastic:
+        return None
+    true_k = np.asarray(elastic["stiffness_Nm_per_rad"], float)
+    return {name: (np.asarray(load_json(path)["stiffness_Nm_per_rad"], float) / true_k).round(4).tolist()
+            for name, path in (("first", first), ("final", final))}
 
 
 #: what a rescore copies from the earlier study's robot folder: the measurements and the rigid-body model
