@@ -32,7 +32,7 @@ $(CHROMIUM):
 	apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium > /dev/null
 
 test: $(STAMP) $(CHROMIUM)
-	$(PY) -m pytest -n 2 --dist loadfile --no-loadscope-reorder
+	$(PY) -m pytest -n 2 --dist loadfile --no-loadscope-reorder --durations=15
 
 # Everything but the end-to-end tests (@pytest.mark.slow: the virtual robot or whole stages for
 # seconds each): under a minute on 2 cores, for the edit-test loop.

@@ -357,3 +357,40 @@ def test_wrist_plateau_without_a_sign_within_the_noise_of_its_derived_torque_is_
     tau[r] = base.presliding_offsets_["qd5>0"] + np.sign(qd5[r]) * 20.0 * spread
     with pytest.raises(Rx90Error, match="model b.*oppose the motion"):
         WristStribeckFit().fit(joint, qd5, qd6, tau, std)
+
+
+def _wrist_with_moving_hold(seed, extra):
+    """wrist_plateaus with the held torque Tc0 raised by ``extra`` x T_aBL_7 on the (3.53a) plateaus of
+    the second and third highest positive speeds (both joints: one torque acting on both, 3.51-3.52);
+    back at the fastest, as robot 5185's (0.39 N·m at 1.28 rad/s, 0.06 at 2.6)."""
+    rows = wrist_plateaus(seed=seed)
+    top = np.sort(np.unique(rows[:, 1][rows[:, 1] > 0]))[-3:-1]
+    moved = np.isin(rows[:, 1], top) & (rows[:, 2] == -rows[:, 1])
+    rows[moved, 3] += extra * TABLE.models["c"].T_aBL
+    return rows, top
+
+
+def test_wrist_hold_that_moves_at_the_fastest_plateaus_alone_is_taken_per_velocity(monkeypatch):
+    """Fleet robots 5185 and 54704: Tc0 flat over most speeds and higher at a few fast ones, so the
+    ratio test calls it constant, and the mean left joint 6's derived torque there with the wrong sign.
+    The repeats' scatter (not tau_std, inflated by a ripple the repeats share) shows the departure;
+    those velocities take their own Tc0 and model b comes out right. Without the rule it does not."""
+    parts = [_wrist_with_moving_hold(seed, 0.6) for seed in (41, 42)]
+    rows, top = np.concatenate([p[0] for p in parts]), parts[0][1]
+    # joint 5's torque spread within each plateau a ripple's, far above its means' noise (robot 54704)
+    tau_std = np.where(rows[:, 0] == 5, 0.3 * np.abs(rows[:, 3]) + 0.05, NOISE * np.abs(rows[:, 3]) + 1e-3)
+    args = (rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], tau_std)
+    fit = WristStribeckFit().fit(*args)
+    assert set(np.round(top, 9)) <= set(fit.presliding_offset_departs_)
+    v = -top  # model b at q̇6 = -v, where the hold moved
+    truth_b = TABLE.models["b"].torque(v)
+    assert np.allclose(fit.models_["b"].torque(v), truth_b, rtol=0.08)
+    import rx90.model.friction.fit as fit_module
+
+    monkeypatch.setattr(fit_module, "OFFSET_DEPARTURE", np.inf)  # the mean everywhere, as before
+    try:
+        old = WristStribeckFit().fit(*args)
+    except Rx90Error as exc:
+        assert "oppose the motion" in exc.message
+    else:
+        assert not np.allclose(old.models_["b"].torque(v), truth_b, rtol=0.08)

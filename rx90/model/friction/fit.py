@@ -497,6 +497,23 @@ def _plateau_means(keys: np.ndarray, tau: np.ndarray, tau_var: np.ndarray):
     return unique, means, variances
 
 
+def _repeat_variance(keys: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """Per distinct key row (the order of :func:`_plateau_means`) the variance of the mean torque from
+    the scatter of its repeats, s² / n; nan for a plateau measured once."""
+    _, inverse = np.unique(keys, axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    counts = np.bincount(inverse)
+    means = np.bincount(inverse, weights=tau) / counts
+    squares = np.bincount(inverse, weights=(tau - means[inverse]) ** 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(counts > 1, squares / np.maximum(counts - 1, 1) / counts, np.nan)
+
+
+#: a wrist velocity whose own held torque Tc0 departs from its direction's mean by more than this many
+#: combined standard deviations uses its own (:meth:`WristStribeckFit.fit`)
+OFFSET_DEPARTURE = 4.0
+
+
 class WristStribeckFit:
     """Fit the RX90B wrist models a, b, c from the velocity combinations of thesis (3.53).
 
@@ -520,7 +537,10 @@ class WristStribeckFit:
        per run direction (sign of q̇5) the inverse-variance weighted mean of Tc0(v) over the
        matched velocities, used for rows without all four plateaus (variance from ``tau_std``, else 2 % of each |tau|: only the ratios
        matter). It is assumed constant per direction (the c bristles rest where the previous
-       motion left them); ``presliding_offsets_std_`` gives its spread-based std.
+       motion left them); ``presliding_offsets_std_`` gives its spread-based std. A velocity whose
+       own Tc0 departs from that mean by more than :data:`OFFSET_DEPARTURE` std (its repeats'
+       scatter where repeated) keeps its own (``presliding_offset_departs_``), as do all of a
+       direction whose estimates trend with the speed (``presliding_offset_varies_``).
     2. a: :class:`StribeckFit` (``kinds["a"]``) on the joint-5 (3.53a) rows minus Tc0, at q̇5.
     3. b: :class:`StribeckFit` (``kinds["b"]``) on the joint-6 (3.53a) rows minus Tc0, at q̇6.
     4. c: the (3.53b) rows minus the fitted Ta(q̇5) (joint 5) or Tb(q̇6) (joint 6) are samples of
@@ -587,7 +607,7 @@ class WristStribeckFit:
         # is needed, so it holds whatever a file's tau_std means.
         self.presliding_offset_varies_ = {}
         for direction, sign in (("qd5>0", 1.0), ("qd5<0", -1.0)):
-            items = sorted((abs(v), e) for v, (e, _) in per_velocity.items() if np.sign(v) == sign)
+            items = sorted((abs(v), e) for v, (e, _, _) in per_velocity.items() if np.sign(v) == sign)
             if len(items) < 4 or direction not in self.presliding_offsets_:
                 self.presliding_offset_varies_[direction] = False
                 continue
@@ -595,16 +615,34 @@ class WristStribeckFit:
             spread = float(np.sum((est - est.mean()) ** 2))
             ratio = float(np.sum(np.diff(est) ** 2)) / spread if spread > 0 else 2.0
             self.presliding_offset_varies_[direction] = ratio < 0.5  # H0 (constant): mean 2, std ~ 2/sqrt(n)
-        self.presliding_offset_per_velocity_ = {v: e for v, (e, _) in per_velocity.items()}
+        self.presliding_offset_per_velocity_ = {v: e for v, (e, _, _) in per_velocity.items()}
+        # A velocity whose own Tc0 departs from the direction's mean by more than OFFSET_DEPARTURE combined
+        # std uses its own even where the ratio calls the rest constant: the held torque can move at the
+        # fastest plateaus alone (fleet robot 5185, joint 6: Tc0 0.15-0.17 N·m up to 0.31 rad/s, 0.22 at
+        # 0.63, 0.39 at 1.28, mean 0.165 +- 0.013; with the mean, joint 6's derived torque at 1.28 rad/s
+        # came out +0.064 N·m, not opposing the motion, and stopped the fit). The own estimate's std is
+        # the scatter of its repeats where the plateaus were repeated: tau_std is the torque's spread
+        # within a plateau, which a position ripple the repeats share inflates without moving the mean
+        # (robot 54704, joint 5: tau_std 0.25-0.31 N·m at 0.6-1.3 rad/s, repeats' means within 0.006;
+        # Tc0 0.245 at 0.63 rad/s against the mean 0.133 +- 0.003). A needless switch costs only
+        # noise: the own estimate is unbiased.
+        self.presliding_offset_departs_ = {}
         tc0, tc0_var = np.empty(qd5.shape), np.empty(qd5.shape)  # the offset each row uses, and its variance
         for k, v in enumerate(np.round(qd5, 9)):
             direction = "qd5>0" if v > 0.0 else "qd5<0"
             own = per_velocity.get(float(v))
-            if own is not None and self.presliding_offset_varies_.get(direction):
-                tc0[k], tc0_var[k] = own
+            mean = self.presliding_offsets_.get(direction, math.nan)
+            mean_var = self.presliding_offsets_std_.get(direction, 0.0) ** 2
+            departs = False
+            if own is not None:
+                own_var = own[2] if np.isfinite(own[2]) else own[1]
+                departs = abs(own[0] - mean) > OFFSET_DEPARTURE * math.sqrt(own_var + mean_var)
+            if departs:
+                self.presliding_offset_departs_[float(v)] = float(own[0])
+            if own is not None and (departs or self.presliding_offset_varies_.get(direction)):
+                tc0[k], tc0_var[k] = own[:2]
             else:
-                tc0[k] = self.presliding_offsets_.get(direction, math.nan)
-                tc0_var[k] = self.presliding_offsets_std_.get(direction, 0.0) ** 2
+                tc0[k], tc0_var[k] = mean, mean_var
 
         self.excluded_plateaus_ = {}
 
@@ -664,10 +702,11 @@ class WristStribeckFit:
         speed_key = np.round(qd5, 9)  # plateaus share the commanded velocity
         keys = np.stack([opposite.astype(float), joint, speed_key], axis=-1)
         unique, means, variances = _plateau_means(keys, tau, variance)
-        table = {(bool(row[0]), int(row[1]), float(row[2])): (mean, var)
-                 for row, mean, var in zip(unique, means, variances)}
+        repeat_var = _repeat_variance(keys, tau)
+        table = {(bool(row[0]), int(row[1]), float(row[2])): (mean, var, rvar)
+                 for row, mean, var, rvar in zip(unique, means, variances, repeat_var)}
         estimates = {"qd5>0": [], "qd5<0": []}
-        per_velocity: dict[float, tuple[float, float]] = {}
+        per_velocity: dict[float, tuple[float, float, float]] = {}  # Tc0, its variance, the repeats' (or nan)
         for (is_opposite, joint_number, velocity) in table:
             if not (is_opposite and joint_number == 5):
                 continue
@@ -675,11 +714,12 @@ class WristStribeckFit:
                      table.get((False, 5, velocity)), table.get((False, 6, velocity))]
             if any(part is None for part in parts):
                 continue
-            (t5a, v5a), (t6a, v6a), (t5b, v5b), (t6b, v6b) = parts
+            (t5a, v5a, r5a), (t6a, v6a, r6a), (t5b, v5b, r5b), (t6b, v6b, r6b) = parts
             direction = "qd5>0" if velocity > 0.0 else "qd5<0"
             estimates[direction].append(((t5a + t6a - t5b + t6b) / 2.0,
                                          (v5a + v6a + v5b + v6b) / 4.0))
-            per_velocity[velocity] = ((t5a + t6a - t5b + t6b) / 2.0, (v5a + v6a + v5b + v6b) / 4.0)
+            per_velocity[velocity] = ((t5a + t6a - t5b + t6b) / 2.0, (v5a + v6a + v5b + v6b) / 4.0,
+                                      (r5a + r6a + r5b + r6b) / 4.0)
         result = {"per_velocity": per_velocity}
         for direction, values in estimates.items():
             has_rows = np.any(opposite & (joint == 5) & ((qd5 > 0) == (direction == "qd5>0")))
