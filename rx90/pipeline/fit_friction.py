@@ -275,7 +275,11 @@ def run_fit_friction(
     table = pd.DataFrame(rows)
     extra = {"wrist_presliding_offsets": wrist_fit.presliding_offsets_,
              # derived wrist plateaus without a sign (within 2 sigma of zero: tau_std and the subtracted Tc0 estimate), left out per model
-             "excluded_plateaus": wrist_fit.excluded_plateaus_} if wrist_fit is not None else {}
+             "excluded_plateaus": wrist_fit.excluded_plateaus_,
+             # wrist velocities [rad/s] whose own Tc0 departed from their direction's mean and was used instead
+             "wrist_presliding_offset_departs": {f"{v:g}": tc0 for v, tc0 in
+                                                 sorted(wrist_fit.presliding_offset_departs_.items())}} \
+        if wrist_fit is not None else {}
     provenance = Provenance.new(FRICTION.id, command, arguments, inputs=[data], configs=configs, extra={"source": str(data), **extra})
     out.mkdir(parents=True, exist_ok=True)
     figure_paths = write_figures(fits, out) if figures else []
