@@ -452,6 +452,13 @@ def truth_summary(records: list[dict]) -> dict:
         ratios = [r["truth"][name]["identified"] / r["truth"][name]["truth"] for r in records if name in r.get("truth", {})]
         out[name] = {"median": float(np.median(ratios)), "min": float(np.min(ratios)), "max": float(np.max(ratios)),
                      "robots": len(ratios)}
+    # the transmissions' stiffness (joints 1-4, the tap's candidates), the tap's first pass and the final fit
+    for j in range(4):
+        for stage, label in (("first", "first pass, config cabinet"), ("final", "final")):
+            ratios = [r["stiffness"][stage][j] for r in records if r.get("stiffness") and r["stiffness"][stage][j] > 0]
+            if ratios:
+                out[f"k{j + 1} ({label})"] = {"median": float(np.median(ratios)), "min": float(np.min(ratios)),
+                                              "max": float(np.max(ratios)), "robots": len(ratios)}
     return out
 
 

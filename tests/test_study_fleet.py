@@ -97,6 +97,11 @@ def test_the_whole_flow_on_one_robot_quick(tmp_path):
     truth = record["truth"]
     assert {"Jm1", "Jm6", "sigma0", "k_c"} <= set(truth)
     assert record["validation_relative_rms"] is not None and len(record["validation_relative_rms"]) == 6
+    # the transmissions' stiffness scored against the robot's truth (--quick fits the tap once: both equal)
+    stiffness = record["stiffness"]
+    assert stiffness["first"] == stiffness["final"] and len(stiffness["final"]) == 6
+    assert all(0.5 < k < 2.0 for k in stiffness["final"][:3])  # joints 1-3, the plant's soft ones
+    assert {"k1 (final)", "k3 (first pass, config cabinet)"} <= set(result["truth"])
 
 
 def test_a_rescore_takes_the_earlier_robots_measurements_and_models(tmp_path):
