@@ -210,6 +210,9 @@ def run_fit_flexibility(
         "rigid_within_band": bool(not fit.joints or fit.frequency_hz > MAX_MODE_HZ),
         "evaluations": fit.evaluations,
         "model": "identified model " + str(params) if params is not None else "config priors",
+        # the closed loop the taps were simulated on: a model's fitted cabinet (rx90 fit-tracking's
+        # controller_overrides, make demo's second pass) or the config's (docs/flexibility.md)
+        "closed_loop": "fitted cabinet" if robot.controller_overrides else "config cabinet",
         "figures": [str(f) for f in figures],
     }
     if static_doc is not None:

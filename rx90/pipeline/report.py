@@ -708,7 +708,9 @@ def summary_markdown(documents: list[Document]) -> str:
             prior = set(d.get("damping_ratio_prior_joints") or [])
             k = [f"k{j + 1} {v:.4g} (ζ {zeta[j]:.3g}{' prior' if j + 1 in prior else ''})"
                  for j, v in enumerate(d["stiffness_Nm_per_rad"]) if v > 0]
-            lines.append(f"- **Joint flexibility**: {', '.join(k) or 'rigid within the band'} N·m/rad, "
+            loop = {"fitted cabinet": " (the tap through the fitted closed loop)",
+                    "config cabinet": " (first pass, the tap through the config's cabinet)"}.get(d.get("closed_loop"), "")
+            lines.append(f"- **Joint flexibility**{loop}: {', '.join(k) or 'rigid within the band'} N·m/rad, "
                          f"candle mode {d.get('frequency_hz_candle', float('nan')):.2f} Hz"
                          f"{_truth_flexibility(virtual_truth(doc), d.get('stiffness_Nm_per_rad'))}.")
     for doc in by_stage.get("fit-tracking", []):
