@@ -348,6 +348,14 @@ def test_the_coupled_joints_2_and_3_are_both_found_on_the_demos_impact_test(tmp_
     assert np.all((DAMPING_RATIO_BOUNDS[0] <= fit.damping_ratio[j]) & (fit.damping_ratio[j] <= DAMPING_RATIO_BOUNDS[1]))
     # the candle's lowest locked-rotor mode: measured 11.94 Hz against the truth's 12.19 Hz (the old fit: 17.1 Hz)
     assert fit.frequency_hz == pytest.approx(truth["effect_details"]["elasticity"]["lowest_locked_rotor_hz"], rel=0.05)
+    # a second start (the stage's: the static load test's stiffness) runs the output-error fit again and the
+    # lower cost is kept: from joint 3 at a third of its stiffness (the basin fleet robots 38730 and 44289's
+    # modal starts fell into) the fit ends worse, and the modal start's solution stands unchanged
+    bad = np.where(np.arange(6) < 4, k_true, 0.0)
+    bad[2] /= 3.0
+    again = fit_flexibility(rx90b, taps, window_s=0.6, max_evaluations=4, extra_start=bad)
+    assert again.start_used == "modal"
+    np.testing.assert_allclose(again.stiffness, fit.stiffness, rtol=1e-12)
 
 
 class _ShortDemoTaps(TapSettings):

@@ -161,13 +161,18 @@ def run_fit_flexibility(
         return FitFlexibilityResult(path, [Path(p) for p in doc.get("figures", [])], doc, skipped=True)
     taps = load_taps(data, robot)
     loads = load_static_loads(Path(static), robot) if static is not None else None  # bad input before the long fit
-    fit = fit_flexibility(robot, taps, joints, progress=progress)
+    # the static test's stiffness (seconds) is the tap fit's second start: the output error from both,
+    # the lower kept (fit_flexibility's extra_start: joints 2 and 3 can trade their modes otherwise)
+    static_fit = fit_static_stiffness(robot, loads) if loads is not None else None
+    extra_start = None
+    if static_fit is not None:
+        extra_start = np.where(static_fit.significant & np.isfinite(static_fit.stiffness), static_fit.stiffness, 0.0)
+    fit = fit_flexibility(robot, taps, joints, extra_start=extra_start, progress=progress)
     out.mkdir(parents=True, exist_ok=True)
     figures = [_frf_figure(out / "flexibility_frf.png", robot, taps, fit), _taps_figure(out / "flexibility_taps.png", taps, fit)]
     stiffness, damping, elastic, static_doc = fit.stiffness, fit.damping, fit.joints, None
     zeta, zeta_std, prior_joints = fit.damping_ratio.tolist(), fit.damping_ratio_std.tolist(), []
     if loads is not None:
-        static_fit = fit_static_stiffness(robot, loads)
         combined = combine_with_static(robot, fit.stiffness, fit.damping, static_fit, damping_ratio=DAMPING_PRIOR)
         stiffness, damping, elastic = combined.stiffness, combined.damping, combined.joints
         if combined.wrist_in_model:  # the wrist's damping is the prior's ratio, not a measurement
@@ -194,6 +199,8 @@ def run_fit_flexibility(
         "damping_ratio_prior_joints": prior_joints,
         "frequency_hz_candle": fit.frequency_hz,
         "start_stiffness_Nm_per_rad": fit.start_stiffness.tolist(),
+        # the start whose output-error fit was kept: the modal start, or the static test's stiffness
+        "start_used": {"modal": "modal", "extra": "static test"}[fit.start_used],
         # a tap below the noise criterion has no peak: null, not NaN
         "taps": [{"label": tap.label, "response_snr": snr, "measured_peak_hz": m if np.isfinite(m) else None,
                   "model_peak_hz": p if np.isfinite(p) else None}

@@ -36,6 +36,10 @@ Estimation (:func:`fit_flexibility`), output error through the closed loop:
    the static load test instead, :mod:`rx90.model.flexibility.static_load`) lie above it. The closed loop, not a locked-rotor
    idealisation, so the velocity loop's damping of the rotor and the pose's gravity are in the
    model. Std of the estimates from the Gauss-Newton covariance with the residual's variance.
+   With a second start (``extra_start``; ``rx90 fit-flexibility --static`` gives the static load
+   test's stiffness) that disagrees with the first fit by more than :data:`START_DISAGREEMENT`,
+   the fit runs from it as well and the lower cost is kept: joints 2 and 3 ring in the same blows,
+   and from the modal start alone they can trade modes (beyond the thesis, 6).
 4. The verdict: a candidate whose fitted mode sqrt(k_j / M_jj) at its most compliant tap pose
    lies in the band is elastic (``joints``); one above it is stiff at every frequency the test
    resolves and stays rigid (its fit is kept as ``fitted_stiffness``). Which stiff transmissions
@@ -284,6 +288,7 @@ class FlexibilityFit:
     mode_hz: list = field(default_factory=list)
     unobserved: list[int] = field(default_factory=list)
     predicted: list[np.ndarray] = field(repr=False, default_factory=list)
+    start_used: str = "modal"  # which start the output-error fit kept: "modal", or "extra" (fit_flexibility)
 
 
 def response_snr(tap: TapRecord, axes: np.ndarray | None = None) -> float:
@@ -353,6 +358,9 @@ START_DAMPING_BOUNDS = (1e-2, 1.0)
 #: Grid points refined by least squares for the start (the best of each in-band pattern).
 START_COUNT = 4
 START_DAMPING_RATIO = 0.03  # the output-error fit's start: a transmission's few percent
+#: fit_flexibility's second start runs where its stiffness and the first fit's differ by more than this
+#: factor on a joint (the static test's bias is 2-7 %, the identified inertia's error a few percent more)
+START_DISAGREEMENT = 1.2
 #: A candidate whose start moves the FRF misfit by less than this share of the most sensitive
 #: joint's is not excited by any tap (e.g. joint 1 by vertical blows): it is left rigid.
 MIN_OBSERVABILITY = 0.02
@@ -464,12 +472,19 @@ def locked_rotor_start(robot: Robot, taps: list[TapRecord], candidates, usable: 
 
 def fit_flexibility(robot: Robot, taps: list[TapRecord], joints=None, *,
                     window_s: float = DEFAULT_WINDOW_S, max_evaluations: int = 60,
-                    progress=None) -> FlexibilityFit:
+                    extra_start: np.ndarray | None = None, progress=None) -> FlexibilityFit:
     """Which joints are elastic, their stiffness and a damping ratio per elastic joint, from taps.
 
     ``joints``: the candidate joints (1-based, uncoupled; default :data:`CANDIDATE_JOINTS`, all
     the model can make elastic): the data choose among them. ``robot``: the identified model (its
     inertia turns frequencies into stiffness). See the module docstring for the method.
+    ``extra_start``: a second start (6-vector of stiffness [N·m/rad], 0 where it has none: those
+    joints start at the modal start's), e.g. the static load test's; where the first fit's stiffness
+    differs from it by more than :data:`START_DISAGREEMENT` on a joint, the output-error fit runs from
+    it too and the lower cost is kept (``start_used``). Joints 2 and 3, rung by the same blows, can
+    trade their modes from the modal start alone: on fresh fleet robots 38730 and 44289 it left
+    joint 2 rigid (50-65 Hz) and joint 3 at 0.65 and 0.62 of its stiffness, where the static test
+    reads 0.98 / 1.01 and 0.94 / 1.02.
     """
     candidates = sorted(int(j) for j in (CANDIDATE_JOINTS if joints is None else joints))
     if not candidates or any(j not in CANDIDATE_JOINTS for j in candidates):
@@ -548,6 +563,22 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints=None, *,
     r0 = residual(x0)
     solution = least_squares(residual, x0, bounds=(lower, upper), x_scale=1.0, diff_step=1e-3,
                              max_nfev=max_evaluations, method="trf")
+    start_used = "modal"
+    if extra_start is not None:
+        other = np.asarray(extra_start, float).reshape(-1)[idx]
+        x1 = x0.copy()
+        given = np.isfinite(other) & (other > 0)
+        x1[:n][given] = np.log(other[given])
+        x1 = np.clip(x1, lower + 1e-9, upper - 1e-9)
+        # only where the two disagree (the same basin otherwise: the second run would cost a fit for nothing)
+        apart = np.abs(solution.x[:n][given] - x1[:n][given]) > math.log(START_DISAGREEMENT)
+        if given.any() and apart.any():
+            if progress is not None:
+                progress("output-error fit from the second start")
+            second = least_squares(residual, x1, bounds=(lower, upper), x_scale=1.0, diff_step=1e-3,
+                                   max_nfev=max_evaluations, method="trf")
+            if second.cost < solution.cost:
+                solution, start_used = second, "extra"
     x = solution.x
     fitted, _, zeta = elastic(x)
     dof = max(solution.fun.size - x.size, 1)
@@ -582,4 +613,5 @@ def fit_flexibility(robot: Robot, taps: list[TapRecord], joints=None, *,
         start_stiffness=start, frequency_hz=float(locked_rotor_frequencies(robot, candle, k if in_band else fitted)[0]),
         evaluations=evaluations, candidates=candidates, fitted_stiffness=fitted,
         mode_hz=[float(mode_hz[j - 1]) if j - 1 in idx else None for j in candidates],
-        unobserved=[j + 1 for j, o in zip(modal.candidates, modal.observed) if not o], predicted=predicted)
+        unobserved=[j + 1 for j, o in zip(modal.candidates, modal.observed) if not o], predicted=predicted,
+        start_used=start_used)
