@@ -20,8 +20,8 @@ Two kinds of tests, kept apart:
   gravity and spring columns; position_torque(joint=2) 1.9-2.4 N·m in every run, below its 3.32 N·m
   margin), which hid Coulomb on joint 2, the motor constant, the thermal drift and the heavier head;
   the cross-validated rank (51 of 55) leaves 0.23 N·m there (identify's rms), and then the
-  identified pre-sliding of joint 2 is what the no-effect run alone names
-  (test_no_effect_run_alone_names_nothing). Measurements are short (one repeat of the default
+  identified pre-sliding of joint 2 was what the no-effect run alone named, until the wrist fit's
+  change of session 17 (test_no_effect_run_alone_names_nothing). Measurements are short (one repeat of the default
   4 x 8 s excitation) and made once per module, two at a time.
 
 The false-positive rate (no effect switched on, 20 seeds) is tested on a cheaper equivalent of 20
@@ -419,13 +419,13 @@ def test_no_effect_switched_on_names_nothing(virtual):
     assert summary["residual_rms_after"] == pytest.approx(summary["residual_rms_before"])
 
 
-@pytest.mark.xfail(strict=True, reason="robot 9017, alone: the identified model's own pre-sliding on joint 2 is named "
-                   "in the no-effect run (presliding(joint=2, factor=0.5), magnitude 1.68 [-], Holm p 4e-12, held-out "
-                   "0.49; the identification's one LuGre stiffness factor x0.3 for all joints against the plant's "
-                   "5-element GMS), and in "
-                   "20 of 20 of test_false_positive_rate's sets built without the baseline")
 @pytest.mark.slow  # end to end: a virtual-robot measurement and whole stages (DESIGN, Tests)
 def test_no_effect_run_alone_names_nothing(virtual):
+    """Alone (the model's own error in the residual) the no-effect run names nothing. Until session 17 it
+    named the identified model's own pre-sliding on joint 2 (presliding(joint=2, factor=0.5), Holm p
+    4e-12; a strict xfail): with the wrist's held torque taken per velocity where it departs from its
+    mean (rx90.model.friction.fit.WristStribeckFit) the identified model changed and that candidate is
+    no longer among the first three; joint 2's structured residual is reported unexplained instead."""
     summary = _summary(virtual, "none")
     assert summary["effects"] == [], summary["conclusion"]
 
@@ -438,8 +438,8 @@ def test_no_effect_run_alone_names_nothing(virtual):
 def test_hidden_effect_is_named_first_on_its_joints(virtual, effect):
     """Each hidden effect, its run judged against the robot's own no-effect run of the same excitation
     (``--baseline``, issue 29 item 6: the study scores every run so). Alone, the run's residual carries the
-    identified model's own error on robot 9017 (module docstring): its joint-2 pre-sliding is named in
-    every run, first in the thermal run."""
+    identified model's own error on robot 9017 (module docstring): its joint-2 pre-sliding was named in
+    every run before session 17, first in the thermal run."""
     kind, required, allowed = EXPECTED[effect]
     summary = _paired(virtual, effect)
     assert summary["effects"], f"{effect}: nothing named; passes {summary['passes'][0]['ranking'][:3]}"
