@@ -541,9 +541,11 @@ class _ExternalCluster:
 
 
 @pytest.mark.slow  # a scheduler and two worker processes import rx90 and its numba kernels: about 30 s
-def test_real_scheduler_a_worker_killed_at_half_the_rows(small_sweep, tmp_path):
-    """Two `dask worker` programs; one is killed (SIGKILL) while it computes, once half the rows are done: its
-    task runs again on the other worker, every row is there once and the table is the serial one."""
+def test_real_scheduler_a_worker_killed_mid_sweep(small_sweep, tmp_path):
+    """Two `dask worker` programs; one is killed (SIGKILL) while it computes, at the first finished row where a
+    worker holds a task: its task runs again on the other worker, every row is there once and the table is
+    the serial one. (From half the rows on, CI twice found no worker holding a task when a row came in:
+    on a loaded machine the rows arrive in bursts, the last ones after every task has ended.)"""
     import signal
 
     from distributed import Client
@@ -554,10 +556,10 @@ def test_real_scheduler_a_worker_killed_at_half_the_rows(small_sweep, tmp_path):
         watcher.wait_for_workers(2, timeout=60)
         names = {address: w["name"] for address, w in watcher.scheduler_info(n_workers=-1)["workers"].items()}
 
-        def kill_at_half(done, total, what):
-            if done >= total // 2 and not killed:
+        def kill_while_busy(done, total, what):
+            if not killed:
                 busy = {names[a]: keys for a, keys in watcher.processing().items() if keys}
-                if not busy:  # between two tasks (a loaded machine: CI at 4 of 8 rows, 2026-12-25): the next row
+                if not busy:  # between two tasks: the next row
                     return
                 victim = sorted(busy)[0]
                 cluster.workers[victim].send_signal(signal.SIGKILL)
@@ -565,9 +567,9 @@ def test_real_scheduler_a_worker_killed_at_half_the_rows(small_sweep, tmp_path):
                 killed.update(worker=victim, at_row=done, keys=list(busy[victim]))
 
         result = run_sweep(seam_files=seams, speeds="60,200", cell_file=folder / "cell.yaml", robot_path=RX90B,
-                           out=tmp_path / "o", scheduler=cluster.address, progress=kill_at_half)
+                           out=tmp_path / "o", scheduler=cluster.address, progress=kill_while_busy)
         survivors = watcher.scheduler_info(n_workers=-1)["workers"]
-    assert killed and 4 <= killed["at_row"] < 8 and killed["keys"], killed  # it died with a task in hand, from half on
+    assert killed and 1 <= killed["at_row"] < 8 and killed["keys"], killed  # it died with a task in hand, mid-sweep
     assert [w["name"] for w in survivors.values()] == [n for n in ("w0", "w1") if n != killed["worker"]]
     assert result.summary["counts"]["failed"] == 0 and len(result.table) == 8, result.summary["failed_tasks"]
     assert not result.table.duplicated(["seam", "placement", "speed_mm_s"]).any()
