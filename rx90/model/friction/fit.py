@@ -488,25 +488,17 @@ class ClassicFit:
 
 
 def _plateau_means(keys: np.ndarray, tau: np.ndarray, tau_var: np.ndarray):
-    """Mean torque and its variance per distinct key row (repeats of one plateau averaged)."""
+    """Per distinct key row (repeats of one plateau averaged): the mean torque, its variance from
+    ``tau_var``, and its variance from the scatter of the repeats, s² / n (nan for a plateau measured once)."""
     unique, inverse = np.unique(keys, axis=0, return_inverse=True)
     inverse = inverse.reshape(-1)
     counts = np.bincount(inverse)
     means = np.bincount(inverse, weights=tau) / counts
     variances = np.bincount(inverse, weights=tau_var) / counts**2
-    return unique, means, variances
-
-
-def _repeat_variance(keys: np.ndarray, tau: np.ndarray) -> np.ndarray:
-    """Per distinct key row (the order of :func:`_plateau_means`) the variance of the mean torque from
-    the scatter of its repeats, s² / n; nan for a plateau measured once."""
-    _, inverse = np.unique(keys, axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    counts = np.bincount(inverse)
-    means = np.bincount(inverse, weights=tau) / counts
     squares = np.bincount(inverse, weights=(tau - means[inverse]) ** 2)
     with np.errstate(divide="ignore", invalid="ignore"):
-        return np.where(counts > 1, squares / np.maximum(counts - 1, 1) / counts, np.nan)
+        repeat_variances = np.where(counts > 1, squares / np.maximum(counts - 1, 1) / counts, np.nan)
+    return unique, means, variances, repeat_variances
 
 
 #: a wrist velocity whose own held torque Tc0 departs from its direction's mean by more than this many
@@ -701,8 +693,7 @@ class WristStribeckFit:
         variance = np.maximum(variance, 1e-12 * float(np.max(variance)) + 1e-300)
         speed_key = np.round(qd5, 9)  # plateaus share the commanded velocity
         keys = np.stack([opposite.astype(float), joint, speed_key], axis=-1)
-        unique, means, variances = _plateau_means(keys, tau, variance)
-        repeat_var = _repeat_variance(keys, tau)
+        unique, means, variances, repeat_var = _plateau_means(keys, tau, variance)
         table = {(bool(row[0]), int(row[1]), float(row[2])): (mean, var, rvar)
                  for row, mean, var, rvar in zip(unique, means, variances, repeat_var)}
         estimates = {"qd5>0": [], "qd5<0": []}
