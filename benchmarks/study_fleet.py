@@ -61,8 +61,9 @@ README_END = "<!-- fleet-study:end -->"
 #: series, 4 excitation repeats, 2 validation repeats, the tap and static tests' quick forms, 20 s of each
 #: log for fit-tracking, all four seams); ``lean``: ``short`` with fit-tracking of one pre-sliding law (LuGre; the
 #: demo also tries Masing and keeps the better), for a machine shared with other work; ``quick``: shorter still, one Stribeck series, fit-tracking with one
-#: pre-sliding law (LuGre) and without the joint gain refinement (its 16 runs per model: tests/test_tracking_fit.py
-#: tests it), the line seam only (the test).
+#: pre-sliding law (LuGre), without the gains' fit (its 30 closed-loop runs per model, two thirds of the stage's
+#: time) and the joint gain refinement (its 16 runs per model; tests/test_tracking_fit.py tests both), the line
+#: seam only (the test).
 PROFILES = {
     "full": {"stribeck": {}, "excitation": 8, "validation": 4, "quick_tests": False, "tracking_s": 40.0,
              "seams": SEAMS},
@@ -71,7 +72,7 @@ PROFILES = {
     "lean": {"stribeck": {"quick": True, "repeats": 2}, "excitation": 4, "validation": 2, "quick_tests": True,
              "tracking_s": 20.0, "seams": SEAMS, "laws": ("lugre",)},
     "quick": {"stribeck": {"quick": True, "repeats": 1}, "excitation": 2, "validation": 1, "quick_tests": True,
-              "tracking_s": 5.0, "seams": SEAMS[:1], "laws": ("lugre",), "refine_fields": (),
+              "tracking_s": 5.0, "seams": SEAMS[:1], "laws": ("lugre",), "gain_fields": (), "refine_fields": (),
               "refit_flexibility": False},
 }
 #: the issue's targets
@@ -93,14 +94,16 @@ def robot_config(folder: Path, robot_seed: int) -> Path:
     return path
 
 
-def run_robot(robot_seed: int, out: str, records: str, rescore: str | None = None) -> dict:
+def run_robot(robot_seed: int, out: str, records: str, rescore: str | None = None, reidentify: bool = False) -> dict:
     """One robot through the demo's flow (module docstring); its rows, per-stage wall times and truth scores.
 
     ``rescore``: a folder of an earlier study (its ``study.json`` and ``robot<seed>/``): the robot's
     measurements, friction fit and identification are copied from there and not made again;
     everything after them (fit-flexibility, fit-tracking and fit-kinematics of both models, the seams'
     predictions) runs anew with this code against the same measurements (:func:`_reused`). For a
-    change to those stages, scored on robots measured before it."""
+    change to those stages, scored on robots measured before it. ``reidentify``: only the measurements
+    and the friction fit are copied; the robot config is today's demo config with the seed, and the
+    identification, its validation and the truth scores are made again (a change to the identification)."""
 
     from rx90.artefacts import load_json
     from rx90.pipeline.fit_flexibility import run_fit_flexibility
@@ -130,10 +133,16 @@ def run_robot(robot_seed: int, out: str, records: str, rescore: str | None = Non
     record: dict = {"robot_seed": int(robot_seed), "records": records}
     try:
         if rescore is not None:
-            reused = _reused(Path(rescore), folder, robot_seed)
+            reused = _reused(Path(rescore), folder, robot_seed, reidentify=reidentify)
             robot, record = reused["robot"], {**record, **reused["record"]}
             identified_params, logs, measured_seams = reused["params"], reused["logs"], reused["seams"]
             tap_path, static_path = reused["tap"], reused["static"]
+            if reidentify:
+                identified = timed("identify", run_identify, robot_path=robot, data=[meas / "excitation" / "excitation.parquet"],
+                                   friction=folder / "friction" / "friction.parquet", out=folder / "identify", figures=False)
+                validated = timed("validate", run_validate, robot_path=robot, params=identified.params_path,
+                                  data=meas / "validation" / "excitation.parquet", out=None)
+                identified_params = identified.params_path
         else:
             robot = robot_config(folder, robot_seed)
             stribeck = timed("measure stribeck", run_measure_stribeck, robot=robot, out=meas / "stribeck", effects=EFFECTS,
@@ -160,7 +169,8 @@ def run_robot(robot_seed: int, out: str, records: str, rescore: str | None = Non
         # again through the closed loop fit-tracking found (the Makefile's FLEX_FIRST and FLEX)
         first_flexibility = timed("fit-flexibility first", run_fit_flexibility, data=tap_path, robot_path=robot,
                                   params=identified_params, static=static_path, out=folder / "flexibility_first").path
-        fitting = {"duration_s": profile["tracking_s"], **{k: profile[k] for k in ("laws", "refine_fields") if k in profile}}
+        fitting = {"duration_s": profile["tracking_s"],
+                   **{k: profile[k] for k in ("laws", "gain_fields", "refine_fields") if k in profile}}
         tracked = timed("fit-tracking identified", run_fit_tracking, robot_path=robot, params=identified_params,
                         data=logs, out=folder / "tracking", flexibility=first_flexibility, **fitting)
         flexibility_path = first_flexibility
@@ -216,13 +226,14 @@ def run_robot(robot_seed: int, out: str, records: str, rescore: str | None = Non
             row["measured_true_peak_um"] = 1e3 * max(true["true_max_abs_measured_mm"])
             rows.append(row)
         record["rows"] = rows
-        if rescore is None:
-            truth = load_json(excitation.truth_path)["parameters_without_effects"]
+        if rescore is None or reidentify:
+            truth = load_json(meas / "excitation" / "excitation.truth.json")["parameters_without_effects"]
             frame, _ = load_params(identified_params)
             value = dict(zip(frame["name"], frame["value"]))
             record["truth"] = {name: {"identified": float(value[name]), "truth": float(truth[name])}
                                for name in [f"Jm{j}" for j in range(1, 7)] + ["sigma0", "k_c"] if name in value}
             record["validation_relative_rms"] = _validation_rms(validated.summary)
+        if rescore is None:
             record["choices"] = {"stribeck": (stribeck.summary.get("adapted") or {}).get("text"),
                                  "static_load": (static.summary.get("adapted") or {}).get("text"),
                                  "excitation_margins": excitation.summary.get("margins"),
@@ -254,12 +265,13 @@ def _stiffness_against_truth(folder: Path, first: Path, final: Path) -> dict | N
 REUSED_FOLDERS = ("measure", "friction", "identify")
 
 
-def _reused(source: Path, folder: Path, robot_seed: int) -> dict:
+def _reused(source: Path, folder: Path, robot_seed: int, reidentify: bool = False) -> dict:
     """An earlier study's robot (``source/robot<seed>``, its record in ``source/study.json``) copied into
     ``folder`` for :func:`run_robot`'s ``rescore``: the robot config, :data:`REUSED_FOLDERS`, the paths
     the flow needs after the identification (the tap, static-load, pose and calibration measurements),
     and the record's measured and identified parts (truth, validation, choices, the measured seams'
-    peaks)."""
+    peaks). ``reidentify``: the identification is not copied (nor its record's parts), and the robot
+    config is today's demo config with the seed (:func:`robot_config`)."""
     import shutil
 
     origin = source / f"robot{robot_seed}"
@@ -268,8 +280,11 @@ def _reused(source: Path, folder: Path, robot_seed: int) -> dict:
     if earlier is None or "error" in earlier or not origin.is_dir():
         raise FileNotFoundError(f"{source}: robot {robot_seed} did not finish there (or is not in its study.json)")
     folder.mkdir(parents=True, exist_ok=True)
-    shutil.copy2(origin / "rx90b.yaml", folder / "rx90b.yaml")
-    for name in REUSED_FOLDERS:
+    if reidentify:
+        robot_config(folder, robot_seed)
+    else:
+        shutil.copy2(origin / "rx90b.yaml", folder / "rx90b.yaml")
+    for name in REUSED_FOLDERS[:2] if reidentify else REUSED_FOLDERS:
         target = folder / name
         if target.exists():
             shutil.rmtree(target)
@@ -284,8 +299,8 @@ def _reused(source: Path, folder: Path, robot_seed: int) -> dict:
             "logs": [meas / "validation" / "excitation.parquet"]
                     + [meas / "calibration" / f"seam_{name}.parquet" for name in CALIBRATION],
             "seams": seams,
-            "record": {key: earlier[key] for key in ("truth", "validation_relative_rms", "choices") if key in earlier}
-                      | {"rescored_from": str(source)}}
+            "record": {key: earlier[key] for key in (("choices",) if reidentify else ("truth", "validation_relative_rms", "choices"))
+                       if key in earlier} | {"rescored_from": str(source), "reidentified": bool(reidentify)}}
 
 
 #: a drive "at its current limit" in a 250 Hz log: its torque's peak at this share of T_max or above (the
@@ -469,7 +484,11 @@ def markdown(seams: list[dict], truth: dict, records: list[dict], meta: dict, ph
             if not meta.get("rescored_from") else
             f"rescored (`--rescore`): each robot's measurements, friction fit and identification those of an earlier "
             f"run of the flow, every stage after them (fit-flexibility, fit-tracking, fit-kinematics, the "
-            f"predictions) run again, {meta['wall_s'] / 60:.1f} min on {meta['workers']} workers")
+            f"predictions) run again, {meta['wall_s'] / 60:.1f} min on {meta['workers']} workers"
+            if not meta.get("reidentified") else
+            f"rescored (`--rescore --reidentify`): each robot's measurements and friction fit those of an earlier run "
+            f"of the flow, the identification and every stage after it run again, {meta['wall_s'] / 60:.1f} min on "
+            f"{meta['workers']} workers")
     lines = [f"Fleet of {meta['robots']} virtual robots{partial} (seeds {meta['seeds_text']}, chosen after the code was frozen; "
              f"each drawn around the data sheet as far as real arms are from their CAD model), {flow}"
              + ("" if meta["records"] == "full" else f", --records {meta['records']}: shorter records than the demo's")
@@ -574,7 +593,7 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def run_fleet(seeds: list[int], out: Path, *, workers: int = 2, scheduler: str | None = None, records: str = "full",
-              on_record=None, rescore: Path | None = None) -> list[dict]:
+              on_record=None, rescore: Path | None = None, reidentify: bool = False) -> list[dict]:
     """One Dask task per robot; the records in seed order. ``on_record(records so far)`` after each robot
     (the study's files are rewritten with what has finished: a run stopped early leaves its robots' table)."""
     from distributed import Client, LocalCluster, as_completed
@@ -588,7 +607,7 @@ def run_fleet(seeds: list[int], out: Path, *, workers: int = 2, scheduler: str |
         client = Client(cluster, set_as_default=False)
     done: list[dict] = []
     try:
-        futures = [client.submit(run_robot, s, str(out), records, None if rescore is None else str(rescore),
+        futures = [client.submit(run_robot, s, str(out), records, None if rescore is None else str(rescore), reidentify,
                                  key=f"robot-{s}", pure=False, retries=0) for s in seeds]
         for future in as_completed(futures, loop=client.loop):
             seed = int(str(future.key).split("-", 1)[1])
@@ -644,6 +663,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--rescore", type=Path, default=None,
                         help="an earlier study's OUT: its robots' measurements, friction fit and identification are "
                              "reused; the stages after them run anew (run_robot)")
+    parser.add_argument("--reidentify", action="store_true",
+                        help="with --rescore: reuse only the measurements and the friction fit; identify again with "
+                             "today's code and demo config")
     parser.add_argument("--collect", action="store_true",
                         help="run nothing: the outputs (and the page's block) from the robots OUT/study.json holds")
     args = parser.parse_args(argv)
@@ -662,11 +684,13 @@ def main(argv=None) -> dict:
     meta = {"robots": len(seeds), "seeds": seeds, "seeds_text": args.seeds, "workers": args.workers,
             "scheduler": args.scheduler, "records": "quick" if args.quick else args.records,
             "calibration_poses": CALIBRATION_POSES}
+    if args.reidentify and args.rescore is None:
+        raise SystemExit("--reidentify: give --rescore, the earlier study whose measurements are identified again")
     if args.rescore is not None:
         if args.rescore.resolve() == out.resolve():
             raise SystemExit("--rescore: give another folder than --out (the earlier study is read, not written)")
         earlier = json.loads((args.rescore / "study.json").read_text(encoding="utf-8"))["meta"]
-        meta |= {"rescored_from": str(args.rescore), "records": earlier["records"],
+        meta |= {"rescored_from": str(args.rescore), "records": earlier["records"], "reidentified": bool(args.reidentify),
                  "measured_with": {k: earlier.get(k) for k in ("seeds_text", "records", "wall_s")}}
 
     def progress(records):  # what has finished so far (the page's block only at the end)
@@ -674,7 +698,7 @@ def main(argv=None) -> dict:
         print(f"fleet: {len(records)}/{len(seeds)} robots after {(time.perf_counter() - start) / 60:.1f} min", flush=True)
 
     records = run_fleet(seeds, out, workers=args.workers, scheduler=args.scheduler, records=meta["records"],
-                        on_record=progress, rescore=args.rescore)
+                        on_record=progress, rescore=args.rescore, reidentify=args.reidentify)
     result = write_outputs(records, out, {**meta, "wall_s": round(time.perf_counter() - start, 1), "complete": True},
                            readme=args.readme)
     print(result["text"])

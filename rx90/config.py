@@ -547,6 +547,33 @@ class Flexibility(_Strict):
         return sorted(joints)
 
 
+class PriorUncertainty(_Strict):
+    """How far this robot may be from its link and rotor priors: one standard deviation each.
+
+    Read by the consistent estimator as a Gaussian prior on every link and rotor parameter
+    (:mod:`rx90.model.identification.consistent`, a maximum a posteriori estimate); without this
+    section only the directions the data cannot see are pulled toward the priors (thesis
+    4.56-4.60). Relative to the prior's value unless a unit is given. Links 1..``main_links`` are
+    the arm's large cast links, the rest the wrist, flange and tool. For parameters the regressor
+    writes about the link frame (first moments m c, inertias about the origin):
+
+    * mass m: ``main_link_mass`` / ``wrist_link_mass`` of the prior's;
+    * first moment m c, per axis: hypot(``com_relative`` |m c|, m ``com`` [m]);
+    * inertias about the origin: ``main_link_inertia`` / ``wrist_link_inertia`` of the prior's moment,
+      its products the same share of the link's mean moment;
+    * rotor inertia Jm: ``motor_inertia`` of the data sheet's.
+    """
+
+    main_links: int = Field(default=3, ge=0, le=6)
+    main_link_mass: float = Field(default=0.05, gt=0.0)
+    wrist_link_mass: float = Field(default=0.10, gt=0.0)
+    com: Length = Field(default=0.010, gt=0.0)
+    com_relative: float = Field(default=0.10, gt=0.0)
+    main_link_inertia: float = Field(default=0.25, gt=0.0)
+    wrist_link_inertia: float = Field(default=0.7, gt=0.0)
+    motor_inertia: float = Field(default=0.3, gt=0.0)
+
+
 class Limits(_Strict):
     """Joint limits: position [rad], velocity [rad/s], acceleration [rad/s²]."""
 
@@ -660,6 +687,7 @@ class RobotConfig(_Strict):
     controller: Controller
     sensors: Sensors = Sensors()
     flexibility: Flexibility | None = None
+    prior_uncertainty: PriorUncertainty | None = None
     virtual: Virtual | None = None
     gravity: vec3("acceleration") = [0.0, 0.0, -9.81]
 

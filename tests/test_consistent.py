@@ -41,7 +41,7 @@ def row_scaled_problem(robot, *, seed, n_samples=400, duration=8.0, fraction=0.5
     return A * row_scale[:, None], tau * row_scale
 
 
-def consistent_fit(robot, A, b, *, null_basis=None, prior=None, **settings):
+def consistent_fit(robot, A, b, *, null_basis=None, prior=None, prior_std=None, noise_std=None, **settings):
     prior = robot.p_prior if prior is None else prior
     acc = RunningLeastSquares(A.shape[1])
     for start in range(0, A.shape[0], 600):
@@ -49,7 +49,8 @@ def consistent_fit(robot, A, b, *, null_basis=None, prior=None, **settings):
     layout = constraint_layout(robot.parameter_names, robot.parameter_groups)
     return ConsistentIdentifier(**settings).fit(acc.R, acc.z, prior=prior, column_scale=column_scale(prior),
                                                 null_basis=null_basis, residual_offset=acc.residual_offset,
-                                                n_rows=acc.n_rows, names=robot.parameter_names, **layout.fit_kwargs())
+                                                n_rows=acc.n_rows, names=robot.parameter_names, prior_std=prior_std,
+                                                noise_std=noise_std, **layout.fit_kwargs())
 
 
 def assert_consistent(robot, p):
@@ -218,6 +219,57 @@ def test_directions_the_data_do_not_see_stay_at_the_prior(puma560):
     # the pull acts in the unseen directions only: the excited arm's motor inertia combination is data-decided
     assert "Jm2" not in est.prior_decided_
     assert est.n_pulled_ == est.null_basis_.shape[1] and np.allclose(est.null_basis_.T @ est.null_basis_, np.eye(est.n_pulled_))
+
+
+def test_a_gaussian_prior_splits_a_grouped_inertia_by_the_prior_variances(rx90b):
+    """Link 1's ZZ1 and its rotor's n1² Jm1 act only as their sum (one column up to n1²): the data fix
+    the sum, and with ``prior_std`` (no null-space pull) the split is the Gaussian posterior's: each part
+    takes its share of the prior variance, ΔZZ1 : n1² ΔJm1 = σ_ZZ1² : (n1² σ_Jm1)². Without it the
+    pull in the column-scaled space gives nearly all of it to the rotor (its column is 5x the link's)."""
+    names = rx90b.parameter_names
+    iz, im = names.index("Jzz1"), names.index("Jm1")
+    n1 = rx90b.config.drive.gear_ratio[0]
+    truth = rx90b.p_prior.copy()
+    truth[iz] += 0.15
+    truth[im] *= 1.2
+    A, b = row_scaled_problem(rx90b, seed=1, noise=1e-4, truth=truth)
+    assert np.allclose(A[:, im], n1**2 * A[:, iz], atol=1e-9 * np.abs(A[:, im]).max())  # one base parameter
+    # every other parameter known (a prior far tighter than the data), so that only these two can take the sum
+    std = 1e-6 * column_scale(rx90b.p_prior)
+    std[iz], std[im] = 0.6, 0.3 * rx90b.p_prior[im]
+    est = consistent_fit(rx90b, A, b, prior_weight=0.0, prior_std=std, noise_std=1e-4)
+    moved = est.parameters_ - rx90b.p_prior
+    total = (truth - rx90b.p_prior)[iz] + n1**2 * (truth - rx90b.p_prior)[im]
+    share = std[iz] ** 2 / (std[iz] ** 2 + (n1**2 * std[im]) ** 2)  # 0.30
+    assert moved[iz] + n1**2 * moved[im] == pytest.approx(total, rel=5e-3)  # the data fix the sum
+    assert moved[iz] == pytest.approx(share * total, rel=0.02)
+    assert est.map_weights_[iz] > 0
+    # a parameter without a prior of its own (inf) is left to the data
+    free = std.copy()
+    free[names.index("c_v_1")] = np.inf
+    assert consistent_fit(rx90b, A, b, prior_std=free, noise_std=1e-4).map_weights_[names.index("c_v_1")] == 0.0
+    with pytest.raises(Rx90Error, match="noise_std"):
+        consistent_fit(rx90b, A, b, prior_std=std)
+    with pytest.raises(Rx90Error, match="prior_std has shape"):
+        consistent_fit(rx90b, A, b, prior_std=std[:-1], noise_std=1e-4)
+    with pytest.raises(Rx90Error, match="prior_std must be positive"):
+        consistent_fit(rx90b, A, b, prior_std=np.where(np.isfinite(std), np.nan, np.inf), noise_std=1e-4)
+
+
+def test_prior_std_comes_from_the_configs_prior_uncertainty(rx90b, puma560):
+    """rx90b.yaml states its CAD and data-sheet errors; the PUMA 560 config does not (no prior of its own)."""
+    std = dict(zip(rx90b.parameter_names, rx90b.prior_std))
+    prior = dict(zip(rx90b.parameter_names, rx90b.p_prior))
+    spec = rx90b.config.prior_uncertainty
+    assert std["m1"] == pytest.approx(spec.main_link_mass * prior["m1"])
+    assert std["m4"] == pytest.approx(spec.wrist_link_mass * prior["m4"])
+    assert std["msx1"] == pytest.approx(spec.com * prior["m1"])  # a zero first moment: the centre of mass's spread
+    assert std["Jzz2"] == pytest.approx(spec.main_link_inertia * prior["Jzz2"])
+    assert std["Jxx5"] == pytest.approx(spec.wrist_link_inertia * prior["Jxx5"])
+    assert std["Jm3"] == pytest.approx(spec.motor_inertia * prior["Jm3"])
+    assert np.isinf(std["k_c"]) and np.isinf(std["c_v_1"])
+    assert np.all(rx90b.prior_std > 0)
+    assert puma560.prior_std is None
 
 
 # ---------------------------------------------------------------------------------- (e) running QR

@@ -90,6 +90,19 @@ flexibility:
   frequency: "10 Hz"
   damping_ratio: 0.02
 
+prior_uncertainty:
+  # How far this arm may be from the link and rotor priors above (one standard deviation): the
+  # consistent identification's Gaussian prior (rx90.config.PriorUncertainty). [est] all, from the
+  # errors CAD models and data sheets are known to carry:
+  main_links: 3                 # the shoulder column, upper arm and elbow castings
+  main_link_mass: 0.05          # castings weighed against CAD: a few per cent
+  wrist_link_mass: 0.10         # small bodies where cables, hoses and the head's mount count
+  com: 0.010                    # centre of mass, per axis [m], plus com_relative of the first moment
+  com_relative: 0.10
+  main_link_inertia: 0.25       # identified inertias of industrial arms differ from CAD by 10-30 %
+  wrist_link_inertia: 0.7       # CAD misses the wrist and the head by up to 2x
+  motor_inertia: 0.3            # rotor + brake + gear input stage; factory values underestimated (thesis 4.4.2)
+
 limits:
   q_min: ["-160 deg", "-137.5 deg", "-142.5 deg", "-270 deg", "-105 deg", "-270 deg"]   # [doc] third-party, unverified
   q_max: ["160 deg", "137.5 deg", "142.5 deg", "270 deg", "120 deg", "270 deg"]

@@ -269,6 +269,32 @@ class Robot:
                 index += 1
         return scale
 
+    @property
+    def prior_std(self) -> np.ndarray | None:
+        """(n,) one standard deviation of each parameter's prior [SI] from the config's
+        ``prior_uncertainty`` (:class:`rx90.config.PriorUncertainty`), inf where a parameter has no
+        prior of its own (spring, friction, offsets); None without that section."""
+        spec = self.config.prior_uncertainty
+        if spec is None:
+            return None
+        prior = np.asarray(self.p_prior, float)
+        std = np.full(prior.size, np.inf)
+        for j in range(N_JOINTS):
+            base = 10 * j
+            m, ms, J = abs(prior[base]), prior[base + 1:base + 4], prior[base + 4:base + 10]
+            main = j < spec.main_links
+            std[base] = (spec.main_link_mass if main else spec.wrist_link_mass) * m
+            std[base + 1:base + 4] = np.hypot(spec.com_relative * np.abs(ms), m * spec.com)
+            share = spec.main_link_inertia if main else spec.wrist_link_inertia
+            mean_moment = float(np.mean(np.abs(J[:3])))
+            std[base + 4:base + 7] = share * np.abs(J[:3])
+            std[base + 7:base + 10] = share * mean_moment
+        index = 10 * N_JOINTS
+        std[index:index + N_JOINTS] = spec.motor_inertia * np.abs(prior[index:index + N_JOINTS])
+        # a prior of exactly zero (a massless link, a product of inertia of a symmetric body) is
+        # held no tighter than the smallest column scale (thesis 4.73) says it can be resolved
+        return np.where(std > 0.0, std, ZERO_PRIOR_SCALE)
+
     def _link_parameters_from_model(self, j: int) -> np.ndarray:
         pin_vector = self.model.inertias[j + 1].toDynamicParameters()
         p_joint = pin_vector[_PIN_FROM_DESIGN]

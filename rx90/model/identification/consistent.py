@@ -19,7 +19,7 @@ physically consistent parameter vectors only:
 Priors (the consistent form of the thesis's null-space shaping, 4.56-4.60): in the column-scaled
 variables p̄ = p / H^(P) (4.69-4.73) the objective is
 
-    ||R_s p̄ - z||² + w ||Nᵀ(p̄ - p̄_prior)||² + ε ||p̄ - p̄_prior||²,   R_s = R H^(P),
+    ||R_s p̄ - z||² + w ||Nᵀ(p̄ - p̄_prior)||² + ε ||p̄ - p̄_prior||² + Σ_i (s (p_i - p_prior,i) / σ_i)²,   R_s = R H^(P),
 
 p̄_prior the prior made consistent (:func:`consistent_prior`; unchanged when it already is), N the orthonormal directions the data cannot see (the right singular vectors the truncated SVD did
 not keep), w = ``prior_weight`` · σ_r², σ_r the smallest singular value of R_s that the data
@@ -29,6 +29,19 @@ as the least precise direction the data fix: the data decide a direction exactly
 curvature σ_i² exceeds the prior's, the smooth form of the thesis's cut (4.65-4.66). In the
 directions the data see, only ε acts, so a well-excited problem whose least-squares solution is
 already consistent returns that solution (to ``ridge``·(σ_r/σ_i)² relative).
+
+The last term (``prior_std`` σ_i per parameter, the robot's :class:`rx90.config.PriorUncertainty`;
+absent by default) is a Gaussian prior in every direction: with s the residual standard deviation of
+the row-scaled torques (4.65), the objective is s² times the negative log posterior of
+p ~ N(p_prior, diag σ²), the maximum a posteriori estimate (Ting, Mistry, Peters, Schaal & Nakanishi,
+A Bayesian approach to nonlinear parameter identification for rigid body dynamics, RSS 2006). Beyond
+the thesis: the null-space pull acts only where the data are blind, but a direction they see weakly
+is kept and can carry a bias. On the RX90B a rotor and its link share one grouped inertia about a
+vertical or otherwise uncoupled axis (ZZ1 + n1² Jm1): the data fix the sum, and with the rotor's
+column far larger in the scaled space, a weak kept direction set the split: on two of 24 virtual
+robots the rotors of joints 1 and 2 came out at 0.45-0.76 of the truth and the links about those
+axes 1.2-1.3x heavy, which makes the tap test's stiffness as much too high. A prior as loose as a CAD
+model's and a motor data sheet's errors puts the split where they say, at the same validation residual.
 
 The data enter through a square factor (R, z) with ||A p - b||² = ||R p - z||² + residual_offset
 (e.g. accumulated in blocks by :class:`RunningLeastSquares`): the cost never depends on the
@@ -245,8 +258,8 @@ class ConsistentIdentifier(FittedParameters):
     at (:func:`consistent_prior`: the given prior with impossible links repaired) and
     prior_repaired_links_ (1-based); unconstrained_parameters_ the regularised least-squares
     minimiser without constraints; null_basis_, n_pulled_ the pulled directions (scaled space);
-    sigma_kept_min_ σ_r; prior_weight_, ridge_weight_ w and ε; singular_values_ of R H^(P);
-    column_scale_.
+    sigma_kept_min_ σ_r; prior_weight_, ridge_weight_ w and ε; map_weights_ (n,) the Gaussian
+    prior's (scaled space, 0 without one); singular_values_ of R H^(P); column_scale_.
     """
 
     def __init__(self, *, prior_weight: float = 1.0, ridge: float = 1e-6, margin: float = 1e-3,
@@ -341,11 +354,28 @@ class ConsistentIdentifier(FittedParameters):
                 raise Rx90Error(f"no singular value reaches {self.threshold} times the noise ({noise_std:.3g}): the data determine nothing", field="R")
         return Vt[~kept].T, float(s[kept][-1]), s
 
+    @staticmethod
+    def _map_weights(prior_std, noise_std, h) -> np.ndarray:
+        """(n,) the Gaussian prior's weights in the scaled space: (s h_i / σ_i)², 0 without a prior."""
+        n = h.size
+        if prior_std is None:
+            return np.zeros(n)
+        std = np.asarray(prior_std, float)
+        if std.shape != (n,):
+            raise Rx90Error(f"prior_std has shape {std.shape}, expected ({n},)", field="prior_std")
+        if np.any(np.isnan(std)) or np.any(std <= 0.0):
+            raise Rx90Error("prior_std must be positive (inf: no prior of its own)", field="prior_std")
+        if noise_std is None or not np.isfinite(noise_std) or noise_std <= 0.0:
+            raise Rx90Error(f"a prior_std needs the residual's standard deviation, got noise_std = {noise_std}",
+                            field="noise_std")
+        return np.where(np.isfinite(std), (noise_std * h / std) ** 2, 0.0)
+
     # ------------------------------------------------------------------------------ fit
     def fit(self, R: np.ndarray, z: np.ndarray, *, prior: np.ndarray, column_scale: np.ndarray,
             link_slices: Sequence, nonnegative: Sequence[int], nonpositive: Sequence[int] = (),
             null_basis: np.ndarray | None = None, residual_offset: float = 0.0, n_rows: int | None = None,
-            names: Sequence[str] | None = None) -> "ConsistentIdentifier":
+            names: Sequence[str] | None = None, prior_std: np.ndarray | None = None,
+            noise_std: float | None = None) -> "ConsistentIdentifier":
         """Minimise ||R p - z||² (+ the prior terms) over consistent p; R, z, p in SI (module docstring).
 
         ``R`` (n, n) any square factor with RᵀR = AᵀA of the row-scaled regressor A (not column
@@ -354,6 +384,9 @@ class ConsistentIdentifier(FittedParameters):
         ``nonnegative`` / ``nonpositive`` indices; ``null_basis`` (n, k) orthonormal directions of the
         scaled space the prior decides (default: derived from R, see ``threshold``);
         ``residual_offset`` ||b||² outside the range of Q, ``n_rows`` the number of rows of A.
+        ``prior_std`` (n,) SI, inf where a parameter has no prior of its own, with ``noise_std`` s the
+        residual standard deviation of the row-scaled torques: the Gaussian prior of the module
+        docstring's last term.
         """
         import cvxpy as cp
 
@@ -367,8 +400,9 @@ class ConsistentIdentifier(FittedParameters):
         N, sigma_kept, singular_values = self._pulled_directions(Rs, z, null_basis, residual_offset, n_rows)
         w_prior = self.prior_weight * sigma_kept**2
         w_ridge = self.ridge * sigma_kept**2
-        # the prior term as rows: ||sqrt(W)(x - x0)||², W = w N Nᵀ + ε 1
-        prior_rows = np.vstack([np.sqrt(w_prior) * N.T, np.sqrt(w_ridge) * np.eye(n)])
+        w_map = self._map_weights(prior_std, noise_std, h)
+        # the prior term as rows: ||sqrt(W)(x - x0)||², W = w N Nᵀ + ε 1 + diag(w_map)
+        prior_rows = np.vstack([np.sqrt(w_prior) * N.T, np.sqrt(w_ridge) * np.eye(n), np.diag(np.sqrt(w_map))[w_map > 0]])
         G_full = np.vstack([Rs, prior_rows])
         rhs = np.concatenate([z, prior_rows @ x0])
         x_center = np.linalg.lstsq(G_full, rhs, rcond=None)[0]  # the unconstrained minimiser
@@ -452,7 +486,7 @@ class ConsistentIdentifier(FittedParameters):
             if massless:
                 pinned[idx[:4]] = True
 
-        W = w_prior * (N @ N.T) + w_ridge * np.eye(n)
+        W = w_prior * (N @ N.T) + w_ridge * np.eye(n) + np.diag(w_map)
         H = Rs.T @ Rs + W
         prior_share = np.clip(np.diag(np.linalg.solve(H, W)), 0.0, 1.0)
         decided = np.flatnonzero((prior_share >= self.prior_decided_share) & ~pinned)
@@ -478,5 +512,6 @@ class ConsistentIdentifier(FittedParameters):
         self.singular_values_ = singular_values
         self.prior_weight_ = w_prior
         self.ridge_weight_ = w_ridge
+        self.map_weights_ = w_map
         self.column_scale_ = h
         return self

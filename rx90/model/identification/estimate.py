@@ -87,13 +87,17 @@ def select_model(problem, *, prior: np.ndarray, shape_toward: np.ndarray | None,
 
 def consistent_estimate(robot, combined, ident: TruncatedSVDIdentifier, target) -> tuple[np.ndarray, dict]:
     """The consistent estimate on the accumulated problem, pulled toward the prior in the directions
-    the truncated SVD did not keep (its V2, scaled): the consistent form of (4.56)-(4.60)."""
+    the truncated SVD did not keep (its V2, scaled): the consistent form of (4.56)-(4.60); with the
+    robot's ``prior_uncertainty`` also a Gaussian prior on every link and rotor parameter
+    (:attr:`rx90.model.arm.robot.Robot.prior_std`), weighed against the SVD's residual (4.65)."""
     layout = constraint_layout(robot.parameter_names, robot.parameter_groups)
     prior = robot.p_prior if target is None else target
     fit = ConsistentIdentifier().fit(combined.R, combined.z, prior=prior, column_scale=ident.column_scale_,
                                      null_basis=ident.V_[:, ident.n_singular_:], residual_offset=combined.residual_offset,
-                                     n_rows=combined.n_rows, names=robot.parameter_names, **layout.fit_kwargs())
+                                     n_rows=combined.n_rows, names=robot.parameter_names, prior_std=robot.prior_std,
+                                     noise_std=ident.residual_std_, **layout.fit_kwargs())
     return fit.parameters_, {"status": fit.status_, "solve_time_s": fit.solve_time_s_,
+                             "gaussian_prior": robot.config.prior_uncertainty is not None,
                              "active_constraints": list(fit.active_constraints_), "prior_decided": list(fit.prior_decided_),
                              "link_min_eigenvalues": [float(v) for v in fit.link_min_eigenvalues_]}
 
