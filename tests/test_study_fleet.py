@@ -132,3 +132,15 @@ def test_a_rescore_takes_the_earlier_robots_measurements_and_models(tmp_path):
     assert reused["record"]["validation_relative_rms"] == [0.05] * 6 and reused["record"]["rescored_from"] == str(source)
     with pytest.raises(FileNotFoundError, match="robot 8 did not finish"):
         study._reused(source, tmp_path / "new" / "robot8", 8)
+    # --reidentify: the measurements and the friction fit only, today's demo config with the seed, and
+    # nothing of the earlier identification's record
+    again = study._reused(source, tmp_path / "again" / "robot7", 7, reidentify=True)
+    folder = tmp_path / "again" / "robot7"
+    assert (folder / "measure" / "marker.txt").is_file() and (folder / "friction" / "marker.txt").is_file()
+    assert not (folder / "identify").exists()
+    config = load_robot_config(again["robot"])
+    assert config.virtual.robot_seed == 7 and config.prior_uncertainty == load_robot_config(study.ROBOT).prior_uncertainty
+    assert "truth" not in again["record"] and "validation_relative_rms" not in again["record"]
+    assert again["record"]["choices"] == {"stribeck": "x"} and again["record"]["reidentified"] is True
+    with pytest.raises(SystemExit, match="--reidentify: give --rescore"):
+        study.main(["--seeds", "7", "--reidentify", "--out", str(tmp_path / "x")])
