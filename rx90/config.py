@@ -561,7 +561,9 @@ class PriorUncertainty(_Strict):
     * first moment m c, per axis: hypot(``com_relative`` |m c|, m ``com`` [m]);
     * inertias about the origin: ``main_link_inertia`` / ``wrist_link_inertia`` of the prior's moment,
       its products the same share of the link's mean moment;
-    * rotor inertia Jm: ``motor_inertia`` of the data sheet's.
+    * rotor inertia Jm: ``motor_inertia`` of the data sheet's;
+    * the tool's payload (in link 6's mass): ``payload_mass`` of the config's ``tool.payload.mass``
+      where it was weighed (default: as the wrist links'), the flange beside it as a wrist link.
     """
 
     main_links: int = Field(default=3, ge=0, le=6)
@@ -572,6 +574,7 @@ class PriorUncertainty(_Strict):
     main_link_inertia: float = Field(default=0.25, gt=0.0)
     wrist_link_inertia: float = Field(default=0.7, gt=0.0)
     motor_inertia: float = Field(default=0.3, gt=0.0)
+    payload_mass: float | None = Field(default=None, gt=0.0)
 
 
 class Limits(_Strict):

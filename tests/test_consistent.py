@@ -267,6 +267,9 @@ def test_prior_std_comes_from_the_configs_prior_uncertainty(rx90b, puma560):
     assert std["Jzz2"] == pytest.approx(spec.main_link_inertia * prior["Jzz2"])
     assert std["Jxx5"] == pytest.approx(spec.wrist_link_inertia * prior["Jxx5"])
     assert std["Jm3"] == pytest.approx(spec.motor_inertia * prior["Jm3"])
+    # link 6 carries the weighed head: the flange as a wrist link, the head at payload_mass
+    head = rx90b.config.tool.payload.mass
+    assert std["m6"] == pytest.approx(np.hypot(spec.wrist_link_mass * (prior["m6"] - head), spec.payload_mass * head))
     assert np.isinf(std["k_c"]) and np.isinf(std["c_v_1"])
     assert np.all(rx90b.prior_std > 0)
     assert puma560.prior_std is None

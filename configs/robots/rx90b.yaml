@@ -102,6 +102,7 @@ prior_uncertainty:
   main_link_inertia: 0.25       # identified inertias of industrial arms differ from CAD by 10-30 %
   wrist_link_inertia: 0.7       # CAD misses the wrist and the head by up to 2x
   motor_inertia: 0.3            # rotor + brake + gear input stage; factory values underestimated (thesis 4.4.2)
+  payload_mass: 0.02            # the laser head, weighed on scales (thesis 4.4.4)
 
 limits:
   q_min: ["-160 deg", "-137.5 deg", "-142.5 deg", "-270 deg", "-105 deg", "-270 deg"]   # [doc] third-party, unverified

@@ -284,6 +284,10 @@ class Robot:
             m, ms, J = abs(prior[base]), prior[base + 1:base + 4], prior[base + 4:base + 10]
             main = j < spec.main_links
             std[base] = (spec.main_link_mass if main else spec.wrist_link_mass) * m
+            payload = self.config.tool.payload
+            if j == N_JOINTS - 1 and payload is not None and spec.payload_mass is not None:
+                # link 6 carries the tool (body_parameters): the flange as a wrist link, the payload as weighed
+                std[base] = np.hypot(spec.wrist_link_mass * max(m - payload.mass, 0.0), spec.payload_mass * payload.mass)
             std[base + 1:base + 4] = np.hypot(spec.com_relative * np.abs(ms), m * spec.com)
             share = spec.main_link_inertia if main else spec.wrist_link_inertia
             mean_moment = float(np.mean(np.abs(J[:3])))
