@@ -33,7 +33,9 @@ def _trajectory(seed=3, n=25):
 @pytest.fixture(scope="module")
 def rx90b_identified(tmp_path_factory, rx90b):
     tmp = tmp_path_factory.mktemp("export")
-    m1 = excitation_measurement(tmp / "m1.parquet", rx90b, seed=1)
+    # a robot 10 % heavier than its priors: what is exported is the identified model, not the priors
+    heavier = rx90b.with_parameters(np.where(np.array(rx90b.parameter_groups) == "link", 1.1, 1.0) * rx90b.p_prior)
+    m1 = excitation_measurement(tmp / "m1.parquet", heavier, seed=1, robot_name=rx90b.name)
     return run_identify(robot_path=RX90B, data=[m1], out=tmp / "ident", figures=False).params_path
 
 

@@ -91,7 +91,11 @@ def test_right_kind_converts_to_si(tmp_path, seam_data):
 DIMENSIONLESS = {("Drive", "gear_ratio"), ("Drive", "n56"), ("GearModel", "delta_a"), ("GearModel", "delta_v"),
                  ("BearingModel", "delta_a"), ("ClassicModel", "delta"), ("PreSliding", "damping_ratio"),
                  ("Flexibility", "damping_ratio"), ("Spring", "compressibility"), ("Spring", "polytropic_exponent"),
-                 ("Spring", "scale"), ("Controller", "k_tff")}
+                 ("Spring", "scale"), ("Controller", "k_tff"),
+                 # the prior's standard deviations as shares of the prior's values
+                 *{("PriorUncertainty", name) for name in ("main_link_mass", "wrist_link_mass", "com_relative",
+                                                          "main_link_inertia", "wrist_link_inertia", "motor_inertia",
+                                                          "payload_mass")}}
 
 
 def _floats_without_kind(annotation) -> bool:
