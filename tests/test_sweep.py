@@ -603,9 +603,9 @@ def test_real_scheduler_refuses_workers_of_another_rx90(small_sweep, tmp_path):
 
 @pytest.mark.slow  # the command with a local cluster of two worker processes: about 30 s
 def test_ctrl_c_on_a_dask_sweep_exits_130_quietly_and_resume_finishes_it(small_sweep, tmp_path):
-    """Ctrl-C as a terminal sends it (SIGINT to the whole process group) once half the rows are checkpointed:
-    exit 130, one line and no worker traceback; ``--resume`` then computes only the rest, and the table is the
-    uninterrupted one."""
+    """Ctrl-C as a terminal sends it (SIGINT to the whole process group) once 2 of the 8 rows are checkpointed
+    (at half of them, CI once saw the other half arrive before the signal: exit 0): exit 130, one line and no
+    worker traceback; ``--resume`` then computes only the rest, and the table is the uninterrupted one."""
     import json
     import os
     import signal
@@ -623,7 +623,7 @@ def test_ctrl_c_on_a_dask_sweep_exits_130_quietly_and_resume_finishes_it(small_s
                                stderr=subprocess.PIPE, start_new_session=True)
     try:
         deadline = time.monotonic() + 240
-        while len(list((out / CHECKPOINT_FOLDER).glob("rx90-sweep-*.json"))) < 4:
+        while len(list((out / CHECKPOINT_FOLDER).glob("rx90-sweep-*.json"))) < 2:
             assert command.poll() is None and time.monotonic() < deadline, command.communicate()
             time.sleep(0.05)
         os.killpg(command.pid, signal.SIGINT)
@@ -636,7 +636,7 @@ def test_ctrl_c_on_a_dask_sweep_exits_130_quietly_and_resume_finishes_it(small_s
     assert command.returncode == 130, stderr
     assert "Traceback" not in stderr and "KeyboardInterrupt" not in stderr, stderr
     kept = len(list((out / CHECKPOINT_FOLDER).glob("rx90-sweep-*.json")))
-    assert 4 <= kept < 8, kept
+    assert 2 <= kept < 8, kept
     assert f"interrupted: {kept} rows checkpointed in {out / CHECKPOINT_FOLDER}; the same command with --resume" in stderr
     assert not (out / "sweep.parquet").exists()
     resumed = runner.invoke(app, [*args, "--serial", "--resume", "--json"])

@@ -34,6 +34,9 @@ def imported_log(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("windows")
     data = yaml.safe_load(RX90B.read_text())
     data["tool"]["payload"]["mass"] = 4.12 * 1.10  # the CAD prior; the robot's head weighs 4.12 kg
+    # a CAD mass, not weighed: the head's mass no surer than a wrist link's (rx90b.yaml's weighed 2 % would
+    # hold the estimate at the wrong mass)
+    data["prior_uncertainty"].pop("payload_mass")
     cad = tmp / "rx90b_cad.yaml"
     cad.write_text(yaml.safe_dump(data))
     robot = load_robot(RX90B)
