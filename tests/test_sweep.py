@@ -603,9 +603,10 @@ def test_real_scheduler_refuses_workers_of_another_rx90(small_sweep, tmp_path):
 
 @pytest.mark.slow  # the command with a local cluster of two worker processes: about 30 s
 def test_ctrl_c_on_a_dask_sweep_exits_130_quietly_and_resume_finishes_it(small_sweep, tmp_path):
-    """Ctrl-C as a terminal sends it (SIGINT to the whole process group) once 2 of the 8 rows are checkpointed
-    (at half of them, CI once saw the other half arrive before the signal: exit 0): exit 130, one line and no
-    worker traceback; ``--resume`` then computes only the rest, and the table is the uninterrupted one."""
+    """Ctrl-C as a terminal sends it (SIGINT to the whole process group) once 2 of the 8 rows are checkpointed:
+    exit 130, one line and no worker traceback; ``--resume`` then computes only the rest, and the table is the
+    uninterrupted one. At 60 and 200 mm/s a row takes about 0.1 s and all 8 arrive within 0.25 s once the
+    workers are up, faster than the signal (CI saw exit 0 twice); at 6 and 20 mm/s a row runs about 0.5 s."""
     import json
     import os
     import signal
@@ -615,9 +616,12 @@ def test_ctrl_c_on_a_dask_sweep_exits_130_quietly_and_resume_finishes_it(small_s
 
     from rx90.pipeline.sweep import CHECKPOINT_FOLDER
 
-    folder, seams, serial = small_sweep
+    folder, seams, _ = small_sweep
     out = tmp_path / "o"
-    args = ["sweep", "--seams", ",".join(map(str, seams)), "--speeds", "60,200", "--placements", str(folder / "cell.yaml"),
+    slow = "6,20"
+    serial = run_sweep(seam_files=seams, speeds=slow, cell_file=folder / "cell.yaml", robot_path=RX90B,
+                       out=tmp_path / "serial", serial=True)
+    args = ["sweep", "--seams", ",".join(map(str, seams)), "--speeds", slow, "--placements", str(folder / "cell.yaml"),
             "--robot", str(RX90B), "--out", str(out)]
     command = subprocess.Popen([sys.executable, "-m", "rx90", *args, "--workers", "2"], cwd=ROOT, stdout=subprocess.PIPE,
                                stderr=subprocess.PIPE, start_new_session=True)
