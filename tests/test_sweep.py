@@ -606,7 +606,7 @@ def test_ctrl_c_on_a_dask_sweep_exits_130_quietly_and_resume_finishes_it(small_s
     """Ctrl-C as a terminal sends it (SIGINT to the whole process group) once 2 of the 8 rows are checkpointed:
     exit 130, one line and no worker traceback; ``--resume`` then computes only the rest, and the table is the
     uninterrupted one. At 60 and 200 mm/s a row takes about 0.1 s and all 8 arrive within 0.25 s once the
-    workers are up, faster than the signal (CI saw exit 0 twice); at 6 and 20 mm/s a row runs about 0.5 s."""
+    workers are up; at 6 and 20 mm/s a row runs about 0.5 s, which leaves the signal time to arrive."""
     import json
     import os
     import signal
@@ -623,8 +623,11 @@ def test_ctrl_c_on_a_dask_sweep_exits_130_quietly_and_resume_finishes_it(small_s
                        out=tmp_path / "serial", serial=True)
     args = ["sweep", "--seams", ",".join(map(str, seams)), "--speeds", slow, "--placements", str(folder / "cell.yaml"),
             "--robot", str(RX90B), "--out", str(out)]
+    # a terminal's foreground command has SIGINT at its default; one started from a background job inherits it
+    # ignored (and Python then keeps it so): CI's runs failed with exit 0 so, reproduced with an ignoring parent
     command = subprocess.Popen([sys.executable, "-m", "rx90", *args, "--workers", "2"], cwd=ROOT, stdout=subprocess.PIPE,
-                               stderr=subprocess.PIPE, start_new_session=True)
+                               stderr=subprocess.PIPE, start_new_session=True,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 240
         while len(list((out / CHECKPOINT_FOLDER).glob("rx90-sweep-*.json"))) < 2:
