@@ -137,12 +137,6 @@ def run_robot(robot_seed: int, out: str, records: str, rescore: str | None = Non
             robot, record = reused["robot"], {**record, **reused["record"]}
             identified_params, logs, measured_seams = reused["params"], reused["logs"], reused["seams"]
             tap_path, static_path = reused["tap"], reused["static"]
-            if reidentify:
-                identified = timed("identify", run_identify, robot_path=robot, data=[meas / "excitation" / "excitation.parquet"],
-                                   friction=folder / "friction" / "friction.parquet", out=folder / "identify", figures=False)
-                validated = timed("validate", run_validate, robot_path=robot, params=identified.params_path,
-                                  data=meas / "validation" / "excitation.parquet", out=None)
-                identified_params = identified.params_path
         else:
             robot = robot_config(folder, robot_seed)
             stribeck = timed("measure stribeck", run_measure_stribeck, robot=robot, out=meas / "stribeck", effects=EFFECTS,
@@ -153,18 +147,20 @@ def run_robot(robot_seed: int, out: str, records: str, rescore: str | None = Non
                                trajectory=TRAJECTORY, effects=EFFECTS, seed=2, repeats=profile["excitation"])
             validation = timed("measure validation", run_measure_excitation, robot=robot, out=meas / "validation",
                                effects=EFFECTS, seed=3, repeats=profile["validation"])
-            identified = timed("identify", run_identify, robot_path=robot, data=[excitation.measurement_path],
-                               friction=friction.friction_path, out=folder / "identify", figures=False)
-            validated = timed("validate", run_validate, robot_path=robot, params=identified.params_path,
-                              data=validation.measurement_path, out=None)
             tap = timed("measure tap", run_measure_tap, robot=robot, out=meas / "tap", effects=EFFECTS, seed=6, quick=quick)
             static = timed("measure static-load", run_measure_static_load, robot=robot, out=meas / "static",
                            effects=EFFECTS, seed=7, quick=quick)
-            identified_params, tap_path, static_path = identified.params_path, tap.measurement_path, static.measurement_path
+            tap_path, static_path = tap.measurement_path, static.measurement_path
             logs = [validation.measurement_path]
             for k, name in enumerate(CALIBRATION):
                 logs.append(timed(f"measure {name}", run_measure_seam, robot=robot, seam=seams / f"{name}.yaml",
                                   out=meas / "calibration", effects=EFFECTS, seed=8 + k).measurement_path)
+        if rescore is None or reidentify:  # the measurements' own paths (a rescore's copies keep them)
+            identified = timed("identify", run_identify, robot_path=robot, data=[meas / "excitation" / "excitation.parquet"],
+                               friction=folder / "friction" / "friction.parquet", out=folder / "identify", figures=False)
+            validated = timed("validate", run_validate, robot_path=robot, params=identified.params_path,
+                              data=meas / "validation" / "excitation.parquet", out=None)
+            identified_params = identified.params_path
         # the tap fitted twice, as make demo does: through the config's cabinet for fit-tracking, then
         # again through the closed loop fit-tracking found (the Makefile's FLEX_FIRST and FLEX)
         first_flexibility = timed("fit-flexibility first", run_fit_flexibility, data=tap_path, robot_path=robot,
@@ -262,7 +258,9 @@ def _stiffness_against_truth(folder: Path, first: Path, final: Path) -> dict | N
 
 
 #: what a rescore copies from the earlier study's robot folder: the measurements and the rigid-body model
-REUSED_FOLDERS = ("measure", "friction", "identify")
+#: (``--reidentify``: the measurements and the friction fit only)
+REIDENTIFY_FOLDERS = ("measure", "friction")
+REUSED_FOLDERS = REIDENTIFY_FOLDERS + ("identify",)
 
 
 def _reused(source: Path, folder: Path, robot_seed: int, reidentify: bool = False) -> dict:
@@ -284,7 +282,7 @@ def _reused(source: Path, folder: Path, robot_seed: int, reidentify: bool = Fals
         robot_config(folder, robot_seed)
     else:
         shutil.copy2(origin / "rx90b.yaml", folder / "rx90b.yaml")
-    for name in REUSED_FOLDERS[:2] if reidentify else REUSED_FOLDERS:
+    for name in REIDENTIFY_FOLDERS if reidentify else REUSED_FOLDERS:
         target = folder / name
         if target.exists():
             shutil.rmtree(target)
