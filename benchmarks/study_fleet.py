@@ -210,6 +210,9 @@ def run_robot(robot_seed: int, out: str, records: str, rescore: str | None = Non
                 sim = timed(f"simulate {name} {label}", run_simulate, seam_path_file=seam, robot_path=robot,
                             params=params, compare=measured_path, out=folder / "simulate" / label, **extra)
                 comparison = sim.runs[0].summary["comparison"]
+                if label == "identified":  # the verdict's own answer: which amplifiers saturate (none recorded: None)
+                    row["predicted_at_current_limit"] = [c["joint"] for c in sim.runs[0].summary.get("current_limit", [])] \
+                        if "current_limit" in sim.runs[0].summary else None
                 row[f"{label}_peak_um"] = 1e3 * max(comparison["max_abs_difference_mm"])
                 row[f"{label}_rms_um"] = 1e3 * max(comparison["rms_difference_mm"])
                 # the laser tracker's view: the link-side focal point of the calibrated geometry against the
@@ -350,9 +353,11 @@ def _table(records: list[dict]):
     rows = [row for r in records for row in r["rows"]]
     columns = ["robot_seed", "seam", "measured_peak_um", "emergency_stop", "identified_peak_um", "identified_rms_um",
                "priors_peak_um", "priors_rms_um", "measured_true_peak_um", "identified_true_peak_um",
-               "priors_true_peak_um", "drives_at_current_limit"]
+               "priors_true_peak_um", "drives_at_current_limit", "predicted_at_current_limit"]
     frame = pd.DataFrame(rows, columns=columns)
-    frame["at_current_limit"] = [bool(j) if isinstance(j, list) else None for j in frame["drives_at_current_limit"]]
+    for name in ("drives_at_current_limit", "predicted_at_current_limit"):  # joints -> any (None: not recorded)
+        target = "at_current_limit" if name.startswith("drives") else name
+        frame[target] = pd.array([bool(j) if isinstance(j, list) else None for j in frame[name]], dtype="boolean")
     frame = frame.drop(columns="drives_at_current_limit")
     frame["ratio"] = frame["priors_peak_um"] / frame["identified_peak_um"]
     frame["true_ratio"] = frame["priors_true_peak_um"] / frame["identified_true_peak_um"]
@@ -363,6 +368,13 @@ def _table(records: list[dict]):
 #: geometry, motor side) and the laser tracker's (the plant's true focal point, link side, against the
 #: prediction with the geometry calibrated on tracker poses); column prefix in the table
 VIEWS = {"resolver": "", "tracker": "true_"}
+
+
+def _count(frame, column: str) -> int | None:
+    """How many rows of ``frame`` have ``column`` true; None where the column is absent or never recorded."""
+    if column not in frame or not frame[column].notna().any():
+        return None
+    return int(frame[column].fillna(False).astype(bool).sum())
 
 
 def seam_summary(frame, view: str = "resolver") -> list[dict]:
@@ -386,8 +398,9 @@ def seam_summary(frame, view: str = "resolver") -> list[dict]:
                     "priors_worst_um": float(f[priors].max()),
                     "median_ratio": ratio, "share_within_target": share,
                     # robots whose measured run had a drive at its current limit (None: not recorded)
-                    "at_current_limit": (int(f["at_current_limit"].fillna(False).astype(bool).sum())
-                                         if "at_current_limit" in f and f["at_current_limit"].notna().any() else None),
+                    "at_current_limit": _count(f, "at_current_limit"),
+                    # robots whose identified model's verdict named a saturated amplifier (None: not recorded)
+                    "predicted_at_current_limit": _count(f, "predicted_at_current_limit"),
                     "targets_met": bool(ratio >= TARGET_RATIO and share >= TARGET_SHARE)})
     return out
 
@@ -502,10 +515,12 @@ def markdown(seams: list[dict], truth: dict, records: list[dict], meta: dict, ph
             continue
         lines += ["", f"{titles[view]}:", "",
                   "| seam | robots | identified median | identified worst (robot) | priors median | priors worst "
-                  "| median ratio priors/identified | identified within 25 µm | targets | runs with a drive at its current limit |",
+                  "| median ratio priors/identified | identified within 25 µm | targets | runs with a drive at its current "
+                  "limit, measured / predicted |",
                   "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: |"]
         for s in rows:
-            limit = "-" if s.get("at_current_limit") is None else f"{s['at_current_limit']} of {s['robots']}"
+            limit = " / ".join("-" if s.get(k) is None else f"{s[k]}" for k in ("at_current_limit", "predicted_at_current_limit"))
+            limit = "-" if limit == "- / -" else f"{limit} of {s['robots']}"
             lines.append(f"| {s['seam']} | {s['robots']} | {s['identified_median_um']:.0f} µm | {s['identified_worst_um']:.0f} µm "
                          f"({s['identified_worst_robot']}) | {s['priors_median_um']:.0f} µm | {s['priors_worst_um']:.0f} µm "
                          f"| {s['median_ratio']:.1f}x | {s['share_within_target']:.0%} | "

@@ -843,6 +843,13 @@ def simulate_seam(
         if s["emergency_stop"]:
             e = s["emergency_stop"]
             console.print(f"  [red]emergency stop[/red]: joint {e['joint']} following-error limit at t = {e['t']:.3f} s, {e['distance_mm']:.1f} mm along the seam")
+        if s.get("current_limit"):
+            spans = "; ".join(f"joint {c['joint']} at {c['i_max_A']:g} A for {c['duration_ms']:.0f} ms, {c['from_mm']:.1f}-"
+                              f"{c['to_mm']:.1f} mm" for c in s["current_limit"])
+            console.print(f"  [red]amplifier at its current limit[/red] ({spans}): the program asks more than the drive "
+                          "gives, the deviation there is the saturated servo's"
+                          + ("; the arc blend's curvature steps to 1/r where it meets the lines, a curvature-continuous "
+                             "blend (blend: g2) has no step" if s.get("curvature_step") else ""))
         if s.get("comparison"):
             c = s["comparison"]
             console.print(f"  predicted vs measured: max difference y {c['max_abs_difference_mm'][0] * 1e3:.1f} um, "
@@ -871,6 +878,9 @@ def simulate_seam(
                 why.append("joints " + ", ".join(map(str, st["reversing_joints"])) + " reverse velocity")
             if st["joints_at_limit"]:
                 why.append("joints " + ", ".join(map(str, st["joints_at_limit"])) + " at a limit")
+            if st.get("joints_at_current_limit"):
+                at = st["joints_at_current_limit"]
+                why.append(f"joint{'s' if len(at) > 1 else ''} " + ", ".join(map(str, at)) + " at the current limit")
             console.print(f"  out of tolerance {st['from_mm']:.1f}-{st['to_mm']:.1f} mm: peak y {st['peak_y_mm']:.3f} mm, "
                           f"z {st['peak_z_mm']:.3f} mm" + (f" ({'; '.join(why)})" if why else ""))
     if result.skipped:

@@ -190,3 +190,44 @@ def test_ltv_takes_the_appended_effects_as_an_input(tmp_path, rx90b):
     assert np.abs(change["nonlinear"]).max() > 5e-6
     assert np.abs(change["ltv"] - change["nonlinear"]).max() < 0.05 * np.abs(change["nonlinear"]).max()
     assert np.allclose(_tau(runs[("ltv", True)].table, "extra_tau"), _tau(runs[("nonlinear", True)].table, "extra_tau"))
+
+
+def test_current_limit_intervals_give_each_saturated_joint_where_and_how_long():
+    from rx90.model.seam.run import current_limit_intervals
+
+    t = np.arange(0.0, 1.0, 1e-3)
+    current = np.zeros((t.size, 6))
+    current[100:105, 3] = -1.55  # joint 4 at -i_max for 5 ms, then again for 2 ms
+    current[300:302, 3] = 1.55
+    current[:, 5] = 2.2899  # joint 6 just under its limit: not saturated
+    out = current_limit_intervals(t, current, [5.25, 2.74, 1.57, 1.55, 1.55, 2.29], distance=0.1 * t)
+    assert out == [{"joint": 4, "i_max_A": 1.55, "from_mm": pytest.approx(10.0), "to_mm": pytest.approx(30.1),
+                    "duration_ms": pytest.approx(7.0), "intervals": 2}]
+    assert current_limit_intervals(t, np.zeros((t.size, 6)), [1.0] * 6, distance=t) == []
+
+
+def _short_corner(tmp_path, blend):
+    data = yaml.safe_load((SEAMS / "corner_follow.yaml").read_text())
+    data["points"] = [["0 mm", "0 mm", "0 mm"], ["0 mm", "150 mm", "0 mm"], ["150 mm", "150 mm", "0 mm"]]
+    data["profile"] = {"acceleration_time": "0.25 s", "rest_before": "0.2 s", "rest_after": "0.3 s"}
+    data.update(blend=blend, name=f"short_corner_{blend}")
+    path = tmp_path / f"{data['name']}.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def test_a_curvature_step_that_saturates_the_wrist_is_named_in_the_verdict(tmp_path):
+    """The arc blend's curvature step at 100 mm/s (r = 100 mm, head following the seam) asks a step of the
+    wrist's speed: joints 4 and 6 reach their current limit where the corner begins (50 mm) and the
+    verdict says so; the curvature-continuous blend of the same corner saturates nothing."""
+    arc = runner.invoke(app, ["simulate", "--seam", str(_short_corner(tmp_path, "arc")), "--robot", str(RX90B),
+                              "--out", str(tmp_path / "arc"), "--json"])
+    assert arc.exit_code == 0, arc.output
+    limits = {c["joint"]: c for c in json.loads(arc.stdout)["current_limit"]}
+    assert {4, 6} <= set(limits), limits
+    assert all(48.0 < limits[j]["from_mm"] < 52.0 and limits[j]["duration_ms"] < 50.0 for j in (4, 6)), limits
+    text = runner.invoke(app, ["simulate", "--seam", str(_short_corner(tmp_path, "arc")), "--robot", str(RX90B),
+                               "--out", str(tmp_path / "arc")])
+    assert "amplifier at its current limit (joint" in text.output and "blend: g2" in text.output, text.output
+    g2 = run_simulate(seam_path_file=_short_corner(tmp_path, "g2"), robot_path=RX90B, out=tmp_path / "g2")
+    assert g2.runs[0].summary["current_limit"] == [] and not g2.runs[0].summary["curvature_step"]

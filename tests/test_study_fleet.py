@@ -53,6 +53,12 @@ def test_the_seam_summary_scores_medians_worst_robots_and_targets():
     frame["at_current_limit"] = [k == 1 and seam == "line" for k, seam in zip(frame["robot_seed"], frame["seam"])]
     line, corner = study.seam_summary(frame)
     assert line["at_current_limit"] == 1 and corner["at_current_limit"] == 0
+    assert line["predicted_at_current_limit"] is None  # the verdict's saturation not recorded
+    frame["predicted_at_current_limit"] = [k in (1, 2) and seam == "line" for k, seam in zip(frame["robot_seed"], frame["seam"])]
+    line, corner = study.seam_summary(frame)
+    assert line["predicted_at_current_limit"] == 2 and corner["predicted_at_current_limit"] == 0
+    assert "| 1 / 2 of 5 |" in study.markdown([line, corner], {}, [], {"robots": 5, "seeds_text": "0:5", "wall_s": 60,
+                                                                     "workers": 1, "records": "full"})
     assert line["seam"] == "line" and corner["seam"] == "corner_fixed"
     assert line["identified_median_um"] == 20 and line["identified_worst_um"] == 30 and line["identified_worst_robot"] == 3
     assert line["share_within_target"] == pytest.approx(0.8) and line["median_ratio"] == 3 and line["targets_met"]
@@ -75,6 +81,8 @@ def test_the_whole_flow_on_one_robot_quick(tmp_path):
     assert "error" not in record, record.get("error")
     frame = pd.read_parquet(tmp_path / "out" / "fleet.parquet")
     assert list(frame["seam"]) == ["line"] and list(frame["robot_seed"]) == [101]
+    # the line saturates no drive: neither in the measured log nor in the identified model's verdict
+    assert frame["at_current_limit"].iloc[0] == False and frame["predicted_at_current_limit"].iloc[0] == False  # noqa: E712
     assert np.all(frame[["identified_peak_um", "priors_peak_um", "identified_true_peak_um", "priors_true_peak_um",
                          "measured_true_peak_um"]].to_numpy() > 0)
     for label in ("identified", "priors"):

@@ -332,6 +332,11 @@ def _path_error_figure(path: Path, runs: list[SimulationRun], seam: SeamConfig) 
                         color="tab:purple", label="dynamic part (what the motion adds)")
             for from_mm, to_mm in run.summary["out_of_tolerance"]:
                 ax.axvspan(from_mm, to_mm, color="red", alpha=0.08)
+            saturated = run.summary.get("current_limit", []) if len(runs) == 1 else []
+            for k, at in enumerate(sorted({round(c[end], 1) for c in saturated for end in ("from_mm", "to_mm")})):
+                joints = ", ".join(str(c["joint"]) for c in saturated)
+                ax.axvline(at, color="tab:orange", lw=0.8, ls=(0, (1, 1)),
+                           label=None if k else f"a current limit reached, first and last (joints {joints})")
         ax.axhline(tol * 1e3, color="k", ls="--", lw=0.8)
         ax.axhline(-tol * 1e3, color="k", ls="--", lw=0.8, label=f"tolerance ±{tol * 1e3:g} mm")
         ax.set_ylabel(f"{name} error [mm]")

@@ -125,10 +125,9 @@ def check_program(robot: Robot, seam: SeamConfig, sp: SeamPath, q: np.ndarray, q
 
 
 def saturated_joints(robot: Robot, run: SimulationRun) -> list[int]:
-    """Joints (1-based) whose current reached the amplifier's i_max in the run (the clip is active)."""
-    i_max = np.asarray(robot.config.drive.max_current, float)
-    peak = np.asarray(run.summary["max_abs_current_A"], float)
-    return [j + 1 for j in range(6) if peak[j] >= i_max[j] * (1.0 - 1e-9)]
+    """Joints (1-based) whose current reached the amplifier's i_max in the run (the clip is active;
+    the run's ``current_limit``, :func:`rx90.model.seam.run.current_limit_intervals`)."""
+    return [c["joint"] for c in run.summary["current_limit"]]
 
 
 def check_run(robot: Robot, seam: SeamConfig, run: SimulationRun, what: str, baseline: list[int] = ()) -> None:

@@ -131,6 +131,26 @@ def _intervals(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(starts.tolist(), stops.tolist()))
 
 
+def current_limit_intervals(t: np.ndarray, current: np.ndarray, max_current, distance: np.ndarray) -> list[dict]:
+    """Where a drive's amplifier saturates in a run: per joint whose current reaches its i_max (the
+    clip of the cascade, thesis fig. 5.1, is active), ``joint`` (1-based), ``i_max_A``, ``from_mm`` /
+    ``to_mm`` (distance along the seam of the first and last sample at the limit), ``duration_ms``
+    (time at the limit, summed) and ``intervals`` (how many separate stretches). ``t`` (N,) [s],
+    ``current`` (N, 6) [A], ``distance`` (N,) [m] at the same samples. There the deviation is the
+    saturated servo's, the least predictable part of a run: the program asks more than the drive
+    gives (a curvature step, a corner taken too fast), whatever the tolerance says."""
+    i_max = np.asarray(max_current, float)
+    at_limit = np.abs(np.asarray(current, float)) >= i_max * (1.0 - 1e-9)
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    out = []
+    for j in np.flatnonzero(at_limit.any(axis=0)):
+        k = np.flatnonzero(at_limit[:, j])
+        out.append({"joint": int(j + 1), "i_max_A": float(i_max[j]), "from_mm": float(distance[k[0]] * 1e3),
+                    "to_mm": float(distance[k[-1]] * 1e3), "duration_ms": float(k.size * dt * 1e3),
+                    "intervals": len(_intervals(at_limit[:, j]))})
+    return out
+
+
 def seam_path_error(robot: Robot, sp: SeamPath, result, rows: np.ndarray, stiffness: np.ndarray | None = None) -> np.ndarray:
     """Path error [m] (rows, 3) in the seam frame (x along the travel, y lateral, z along the beam).
 
@@ -386,6 +406,8 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
     tol_y, tol_z = seam.tolerance.lateral, seam.tolerance.vertical
     outside = (np.abs(error[:, 1]) > tol_y) | (np.abs(error[:, 2]) > tol_z)
     qd_fine = np.interp(t, sp.path.t, np.arange(sp.path.t.size))
+    current_limit = current_limit_intervals(result.t, result.current, robot.config.drive.max_current,
+                                            np.interp(result.t, sp.path.t, sp.path.distance))
     stretches = []
     for start, stop in _intervals(outside):
         span = slice(start, stop + 1)
@@ -396,9 +418,11 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
         q_window = q[span]
         at_limit = [j + 1 for j in range(N) if np.any(q_window[:, j] < lim.q_min[j] + 1e-3) or np.any(q_window[:, j] > lim.q_max[j] - 1e-3)]
         peak_y, peak_z = float(np.abs(error[span, 1]).max()), float(np.abs(error[span, 2]).max())
-        stretches.append({"from_mm": float(distance[start] * 1e3), "to_mm": float(distance[stop] * 1e3),
-                          "peak_y_mm": peak_y * 1e3, "peak_z_mm": peak_z * 1e3,
-                          "reversing_joints": reversing, "joints_at_limit": at_limit})
+        from_mm, to_mm = float(distance[start] * 1e3), float(distance[stop] * 1e3)
+        saturated = [c["joint"] for c in current_limit if c["from_mm"] <= to_mm and c["to_mm"] >= from_mm]
+        stretches.append({"from_mm": from_mm, "to_mm": to_mm, "peak_y_mm": peak_y * 1e3, "peak_z_mm": peak_z * 1e3,
+                          "reversing_joints": reversing, "joints_at_limit": at_limit,
+                          "joints_at_current_limit": saturated})
     estop = result.emergency_stop
     if estop is not None:
         estop = {"joint": int(estop["joint"]), "t": float(estop["t"]),
@@ -420,6 +444,8 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
         "seam_length_mm": sp.geometry.length * 1e3,
         "max_abs_joint_error_rad": np.abs(result.joint_error).max(axis=0).tolist(),
         "max_abs_current_A": np.abs(result.current).max(axis=0).tolist(),
+        "current_limit": current_limit,
+        "curvature_step": seam.type != "line" and seam.blend == "arc",  # the arc blend's curvature jumps to 1/r
         "view": "taught" if taught else "off-line program, start point located",
         "located_offset_mm": (located_offset * 1e3).tolist(),
         "static_max_abs_y_mm": float(np.abs(static[:, 1]).max() * 1e3),
