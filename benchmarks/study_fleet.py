@@ -20,7 +20,10 @@ priors, in two views (issue 29 item 3): the resolver's (the log's motor angles t
 sheet's geometry, against the prediction's resolver side) and the laser tracker's (the plant's true
 focal point, start point located, against the link-side prediction with that model's calibrated
 geometry: ``*_true_peak_um``); per robot the validation residual (relative rms per joint, raw), and the identified rotor
-inertias and spring (sigma0, k_c) against the robot's truth.
+inertias and spring (sigma0, k_c) against the robot's truth. Per seam run whether a drive reached its
+current limit, in the measured log and in the identified model's verdict (``rx90 simulate``'s
+``current_limit``); where the verdict names one, :func:`saturation_scan`: the same verdict at
+:data:`SATURATION_SPEEDS_MM_S`, the speed the program would need for the drives to follow it.
 
 One Dask task per robot (a local cluster of ``--workers`` processes, or ``--scheduler ADDR``); each
 robot's numbers depend on its seed alone, so 1 and 2 workers give the same table. Writes
@@ -223,6 +226,10 @@ def run_robot(robot_seed: int, out: str, records: str, rescore: str | None = Non
                              **extra).runs[0].summary["comparison"]
                 row[f"{label}_true_peak_um"] = 1e3 * max(true["true_max_abs_difference_mm"])
             row["measured_true_peak_um"] = 1e3 * max(true["true_max_abs_measured_mm"])
+            if row.get("predicted_at_current_limit"):  # how slow the program would have to be for the drives
+                row["saturation_scan"] = timed(f"saturation scan {name}", saturation_scan, seam=seam, robot=robot,
+                                               params=tracked.params_path, flexibility=flexibility_path,
+                                               out=folder / "simulate" / "saturation")
             rows.append(row)
         record["rows"] = rows
         if rescore is None or reidentify:
@@ -320,6 +327,35 @@ def drives_at_current_limit(robot: Path, measured: Path) -> list[int]:
     tau = pd.read_parquet(measured, columns=[f"tau{j}" for j in range(1, 7)]).to_numpy()
     share = np.abs(tau).max(axis=0) / load_robot(robot).max_joint_torque
     return [j + 1 for j in range(6) if share[j] >= AT_LIMIT_SHARE]
+
+
+#: the speeds [mm/s] at which :func:`saturation_scan` asks the identified model's verdict whether a drive saturates
+SATURATION_SPEEDS_MM_S = (100.0, 50.0, 32.0, 20.0, 16.0, 12.0, 10.0, 8.0)
+
+
+def saturation_scan(*, seam: Path, robot: Path, params: Path, flexibility: Path, out: Path) -> dict:
+    """The identified model's verdict on a seam at :data:`SATURATION_SPEEDS_MM_S` (``rx90 simulate --speed``):
+    per speed the joints whose amplifier reaches its current limit, and ``followable_mm_s``, the highest
+    speed of the grid below which no drive saturates (None: every speed saturates one). For a seam whose
+    drives saturate at its own speed: the speed the program would need for the servo to follow it."""
+    from rx90.pipeline.simulate import run_simulate
+
+    runs = run_simulate(seam_path_file=seam, robot_path=robot, params=params, flexibility=flexibility,
+                        speeds_mm_s=list(SATURATION_SPEEDS_MM_S), out=out).runs
+    joints = {float(r.summary["speed_mm_s"]): [c["joint"] for c in r.summary["current_limit"]] for r in runs}
+    return {"joints_by_speed_mm_s": {f"{v:g}": j for v, j in sorted(joints.items(), reverse=True)},
+            "followable_mm_s": followable_speed(joints)}
+
+
+def followable_speed(joints: dict[float, list[int]]) -> float | None:
+    """Up from the slowest speed of ``joints`` (speed -> saturated joints): the last speed before the first
+    one at which a drive saturates (None: the slowest already saturates one)."""
+    followable = None
+    for speed in sorted(joints):
+        if joints[speed]:
+            break
+        followable = speed
+    return followable
 
 
 def nominal_program(robot: Path, seam: Path, out: Path) -> Path:
@@ -527,6 +563,7 @@ def markdown(seams: list[dict], truth: dict, records: list[dict], meta: dict, ph
                          f"{'met' if s['targets_met'] else 'NOT met'} | {limit} |")
     lines += ["", f"Targets (issue 29): median ratio >= {TARGET_RATIO:g}x and the identified model within "
               f"{TARGET_UM:g} µm on >= {TARGET_SHARE:.0%} of the robots, on every seam.", ""]
+    lines += saturation_lines(records)
     if phases:
         lines += ["Where the peak is: while moving (start and cruise at the seam's speed) and at the stop (the "
                   "deceleration at the seam's end and the arm coming to rest), medians over the robots:", "",
@@ -550,6 +587,26 @@ def markdown(seams: list[dict], truth: dict, records: list[dict], meta: dict, ph
     if failed:
         lines += ["Robots the flow stopped on:", ""] + [f"- {r['robot_seed']}: {r['error']}" for r in failed] + [""]
     return "\n".join(lines)
+
+
+def saturation_lines(records: list[dict]) -> list[str]:
+    """Per seam with a :func:`saturation_scan`: on how many robots the identified model saturates a drive at
+    each speed of the grid, and the range of the highest speed at which it saturates none."""
+    lines = []
+    for seam in SEAMS:
+        scans = [row["saturation_scan"] for r in records for row in r.get("rows", [])
+                 if row["seam"] == seam and row.get("saturation_scan")]
+        if not scans:
+            continue
+        speeds = list(scans[0]["joints_by_speed_mm_s"])
+        counts = ", ".join(f"{v} mm/s {sum(bool(s['joints_by_speed_mm_s'].get(v)) for s in scans)}" for v in speeds)
+        followable = [s["followable_mm_s"] for s in scans if s["followable_mm_s"] is not None]
+        slowest = (f"the highest speed at which it saturates none: {min(followable):g}-{max(followable):g} mm/s "
+                   f"(median {np.median(followable):g})" if followable else "it saturates one at every speed of the grid")
+        slowest += "" if len(followable) == len(scans) else f" (on {len(scans) - len(followable)} robot{'s' if len(scans) - len(followable) > 1 else ''} even the slowest saturates one)"
+        lines += [f"{seam}: the identified model's verdict names a drive at its current limit on {len(scans)} robots; "
+                  f"robots with one, per speed: {counts}; {slowest}.", ""]
+    return lines
 
 
 def figure(path: Path, frame, meta: dict) -> Path:

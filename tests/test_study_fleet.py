@@ -69,6 +69,23 @@ def test_the_seam_summary_scores_medians_worst_robots_and_targets():
     assert line["share_within_target"] == pytest.approx(0.25) and not line["targets_met"]  # 20 of 20, 40, 48, 60
 
 
+def test_the_saturation_scan_gives_the_speed_below_which_no_drive_saturates():
+    """The highest speed before the first saturated one counting up from the slowest (a faster speed that
+    happens to pass above a saturated one does not count), and the block's line over the robots."""
+    assert study.followable_speed({100.0: [4, 6], 32.0: [4], 20.0: [], 16.0: [4], 12.0: [], 8.0: []}) == 12.0
+    assert study.followable_speed({100.0: [4], 8.0: [4]}) is None
+    assert study.followable_speed({100.0: [], 50.0: []}) == 100.0
+    scans = [{"joints_by_speed_mm_s": {"100": [4, 6], "20": [], "8": []}, "followable_mm_s": 20.0},
+             {"joints_by_speed_mm_s": {"100": [4], "20": [4], "8": []}, "followable_mm_s": 8.0},
+             {"joints_by_speed_mm_s": {"100": [4], "20": [4], "8": [4]}, "followable_mm_s": None}]
+    records = [{"rows": [{"seam": "corner_follow", "saturation_scan": scan}, {"seam": "line"}]} for scan in scans]
+    text = " ".join(study.saturation_lines(records))
+    assert "names a drive at its current limit on 3 robots" in text
+    assert "100 mm/s 3, 20 mm/s 2, 8 mm/s 1" in text
+    assert "8-20 mm/s (median 14)" in text and "on 1 robot even the slowest" in text
+    assert study.saturation_lines([{"rows": [{"seam": "line"}]}]) == []
+
+
 @pytest.mark.slow
 def test_the_whole_flow_on_one_robot_quick(tmp_path):
     """--quick on one robot: every stage of the demo's flow runs, the table, figure, study.json and the
