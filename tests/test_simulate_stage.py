@@ -202,7 +202,8 @@ def test_current_limit_intervals_give_each_saturated_joint_where_and_how_long():
     current[:, 5] = 2.2899  # joint 6 just under its limit: not saturated
     out = current_limit_intervals(t, current, [5.25, 2.74, 1.57, 1.55, 1.55, 2.29], distance=0.1 * t)
     assert out == [{"joint": 4, "i_max_A": 1.55, "from_mm": pytest.approx(10.0), "to_mm": pytest.approx(30.1),
-                    "duration_ms": pytest.approx(7.0), "intervals": 2}]
+                    "duration_ms": pytest.approx(7.0), "intervals": 2,
+                    "spans_s": [[pytest.approx(0.1), pytest.approx(0.104)], [pytest.approx(0.3), pytest.approx(0.301)]]}]
     assert current_limit_intervals(t, np.zeros((t.size, 6)), [1.0] * 6, distance=t) == []
 
 

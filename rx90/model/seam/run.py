@@ -135,7 +135,8 @@ def current_limit_intervals(t: np.ndarray, current: np.ndarray, max_current, dis
     """Where a drive's amplifier saturates in a run: per joint whose current reaches its i_max (the
     clip of the cascade, thesis fig. 5.1, is active), ``joint`` (1-based), ``i_max_A``, ``from_mm`` /
     ``to_mm`` (distance along the seam of the first and last sample at the limit), ``duration_ms``
-    (time at the limit, summed) and ``intervals`` (how many separate stretches). ``t`` (N,) [s],
+    (time at the limit, summed), ``intervals`` (how many separate stretches) and ``spans_s`` (each
+    stretch's first and last time [s]). ``t`` (N,) [s],
     ``current`` (N, 6) [A], ``distance`` (N,) [m] at the same samples. There the deviation is the
     saturated servo's, the least predictable part of a run: the program asks more than the drive
     gives (a curvature step, a corner taken too fast), whatever the tolerance says."""
@@ -147,8 +148,14 @@ def current_limit_intervals(t: np.ndarray, current: np.ndarray, max_current, dis
         k = np.flatnonzero(at_limit[:, j])
         out.append({"joint": int(j + 1), "i_max_A": float(i_max[j]), "from_mm": float(distance[k[0]] * 1e3),
                     "to_mm": float(distance[k[-1]] * 1e3), "duration_ms": round(float(k.size * dt * 1e3), 3),
-                    "intervals": len(_intervals(at_limit[:, j]))})
+                    "intervals": len(_intervals(at_limit[:, j])),
+                    "spans_s": [[float(t[a]), float(t[b])] for a, b in _intervals(at_limit[:, j])]})
     return out
+
+
+#: a stretch out of tolerance names a joint at its current limit from this long before it [s] (the
+#: deviation follows the saturation: the servo recovers after the clip)
+CURRENT_LIMIT_LEAD_S = 0.1
 
 
 def seam_path_error(robot: Robot, sp: SeamPath, result, rows: np.ndarray, stiffness: np.ndarray | None = None) -> np.ndarray:
@@ -419,7 +426,8 @@ def run_one(robot: Robot, seam: SeamConfig, *, speed: float | None = None, radiu
         at_limit = [j + 1 for j in range(N) if np.any(q_window[:, j] < lim.q_min[j] + 1e-3) or np.any(q_window[:, j] > lim.q_max[j] - 1e-3)]
         peak_y, peak_z = float(np.abs(error[span, 1]).max()), float(np.abs(error[span, 2]).max())
         from_mm, to_mm = float(distance[start] * 1e3), float(distance[stop] * 1e3)
-        saturated = [c["joint"] for c in current_limit if c["from_mm"] <= to_mm and c["to_mm"] >= from_mm]
+        t0, t1 = float(t[start]) - CURRENT_LIMIT_LEAD_S, float(t[stop])
+        saturated = [c["joint"] for c in current_limit if any(b >= t0 and a <= t1 for a, b in c["spans_s"])]
         stretches.append({"from_mm": from_mm, "to_mm": to_mm, "peak_y_mm": peak_y * 1e3, "peak_z_mm": peak_z * 1e3,
                           "reversing_joints": reversing, "joints_at_limit": at_limit,
                           "joints_at_current_limit": saturated})
