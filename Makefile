@@ -280,12 +280,13 @@ bench: $(STAMP)
 	for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b; done
 
 # Blind diagnosis (issues 17, 29): a new virtual robot per run (its model identified on a clean run, its baseline),
-# 66 runs, every third without hidden effect, the others one at a drawn magnitude, diagnosed against the baseline;
+# 66 runs, every third without hidden effect, the others one at a drawn magnitude, diagnosed against the baseline
+# (an impact test in each, its quick form: about an hour on 2 workers);
 # the table in docs/diagnosis.md's diagnosis-study block. STUDY_SEED: any seed (the robots follow from it).
 STUDY_SEED ?= 20261224
 diagnosis-study: $(STAMP)
 	$(PY) benchmarks/study_diagnosis.py --out $(OUT)/diagnosis_study --seed $(STUDY_SEED) --runs 66 --clean-every 3 \
-	  --workers 2 --readme docs/diagnosis.md
+	  --workers 2 --tap quick --readme docs/diagnosis.md
 
 # The demo's claim on a fleet of robots nobody tuned on (issue 29): per robot seed the whole flow of `make
 # demo` (measure, fit-friction, identify, validate, fit-flexibility, fit-tracking of the identified model
