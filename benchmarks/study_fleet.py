@@ -214,8 +214,9 @@ def run_robot(robot_seed: int, out: str, records: str, rescore: str | None = Non
                             params=params, compare=measured_path, out=folder / "simulate" / label, **extra)
                 comparison = sim.runs[0].summary["comparison"]
                 if label == "identified":  # the verdict's own answer: which amplifiers saturate (none recorded: None)
-                    row["predicted_at_current_limit"] = [c["joint"] for c in sim.runs[0].summary.get("current_limit", [])] \
-                        if "current_limit" in sim.runs[0].summary else None
+                    verdict = sim.runs[0].summary
+                    row["predicted_at_current_limit"] = ([c["joint"] for c in verdict["current_limit"]]
+                                                         if "current_limit" in verdict else None)
                 row[f"{label}_peak_um"] = 1e3 * max(comparison["max_abs_difference_mm"])
                 row[f"{label}_rms_um"] = 1e3 * max(comparison["rms_difference_mm"])
                 # the laser tracker's view: the link-side focal point of the calibrated geometry against the
@@ -391,9 +392,9 @@ def _table(records: list[dict]):
                "priors_peak_um", "priors_rms_um", "measured_true_peak_um", "identified_true_peak_um",
                "priors_true_peak_um", "drives_at_current_limit", "predicted_at_current_limit"]
     frame = pd.DataFrame(rows, columns=columns)
-    for name in ("drives_at_current_limit", "predicted_at_current_limit"):  # joints -> any (None: not recorded)
-        target = "at_current_limit" if name.startswith("drives") else name
-        frame[target] = pd.array([bool(j) if isinstance(j, list) else None for j in frame[name]], dtype="boolean")
+    for source, target in (("drives_at_current_limit", "at_current_limit"),  # joints -> any (None: not recorded)
+                           ("predicted_at_current_limit", "predicted_at_current_limit")):
+        frame[target] = pd.array([bool(j) if isinstance(j, list) else None for j in frame[source]], dtype="boolean")
     frame = frame.drop(columns="drives_at_current_limit")
     frame["ratio"] = frame["priors_peak_um"] / frame["identified_peak_um"]
     frame["true_ratio"] = frame["priors_true_peak_um"] / frame["identified_true_peak_um"]
