@@ -19,6 +19,16 @@ RX90B = ROOT / "configs" / "robots" / "rx90b.yaml"
 PUMA560 = ROOT / "configs" / "robots" / "puma560.yaml"
 
 
+def cad_head_prior(data: dict) -> dict:
+    """The RX90B config ``data`` (rx90b.yaml read as a dict) with the laser head's CAD mass 10 % off
+    (4.532 kg where the robot's head weighs 4.12 kg), changed in place and returned. A CAD mass, not
+    weighed: its prior no surer than a wrist link's, so the weighed head's 2 % (``payload_mass`` of
+    ``prior_uncertainty``) goes (it would hold the estimate at the wrong mass)."""
+    data["tool"]["payload"]["mass"] = 4.12 * 1.10
+    data["prior_uncertainty"].pop("payload_mass")
+    return data
+
+
 #: The test files that take longest, longest first (seconds each on main under `make test`):
 #: `make test` hands whole files to its two workers in collection order (``--dist loadfile
 #: --no-loadscope-reorder``), so the long ones start first and only short files are left for the

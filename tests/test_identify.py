@@ -19,7 +19,7 @@ from rx90.model.identification.solvers import TruncatedSVDIdentifier, link_reali
 from rx90.model.arm.robot import load_robot
 from rx90.pipeline.identify import run_identify, run_validate
 
-from conftest import PUMA560, RX90B
+from conftest import PUMA560, RX90B, cad_head_prior
 from synthetic import excitation_measurement
 
 runner = CliRunner()
@@ -28,11 +28,7 @@ runner = CliRunner()
 @pytest.fixture(scope="module")
 def cad_prior(tmp_path_factory):
     """The RX90B config with the laser head's CAD mass 10 % off (4.532 kg instead of 4.12 kg)."""
-    data = yaml.safe_load(RX90B.read_text())
-    data["tool"]["payload"]["mass"] = 4.12 * 1.10
-    # a CAD mass, not weighed: the head's mass no surer than a wrist link's (rx90b.yaml's weighed 2 % would
-    # hold the estimate at the wrong mass)
-    data["prior_uncertainty"].pop("payload_mass")
+    data = cad_head_prior(yaml.safe_load(RX90B.read_text()))
     path = tmp_path_factory.mktemp("cfg") / "rx90b_cad.yaml"
     path.write_text(yaml.safe_dump(data))
     return path

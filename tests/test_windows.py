@@ -22,7 +22,7 @@ from rx90.model.arm.robot import load_robot
 from rx90.options import window as parse_window
 from rx90.errors import Rx90Error
 
-from conftest import RX90B
+from conftest import RX90B, cad_head_prior
 from synthetic import point_to_point_motion
 
 runner = CliRunner()
@@ -32,11 +32,7 @@ RATE_HZ = 1000.0
 @pytest.fixture(scope="module")
 def imported_log(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("windows")
-    data = yaml.safe_load(RX90B.read_text())
-    data["tool"]["payload"]["mass"] = 4.12 * 1.10  # the CAD prior; the robot's head weighs 4.12 kg
-    # a CAD mass, not weighed: the head's mass no surer than a wrist link's (rx90b.yaml's weighed 2 % would
-    # hold the estimate at the wrong mass)
-    data["prior_uncertainty"].pop("payload_mass")
+    data = cad_head_prior(yaml.safe_load(RX90B.read_text()))  # the CAD prior; the robot's head weighs 4.12 kg
     cad = tmp / "rx90b_cad.yaml"
     cad.write_text(yaml.safe_dump(data))
     robot = load_robot(RX90B)

@@ -146,10 +146,10 @@ def current_limit_intervals(t: np.ndarray, current: np.ndarray, max_current, dis
     out = []
     for j in np.flatnonzero(at_limit.any(axis=0)):
         k = np.flatnonzero(at_limit[:, j])
+        spans = _intervals(at_limit[:, j])
         out.append({"joint": int(j + 1), "i_max_A": float(i_max[j]), "from_mm": float(distance[k[0]] * 1e3),
                     "to_mm": float(distance[k[-1]] * 1e3), "duration_ms": round(float(k.size * dt * 1e3), 3),
-                    "intervals": len(_intervals(at_limit[:, j])),
-                    "spans_s": [[float(t[a]), float(t[b])] for a, b in _intervals(at_limit[:, j])]})
+                    "intervals": len(spans), "spans_s": [[float(t[a]), float(t[b])] for a, b in spans]})
     return out
 
 
