@@ -11,6 +11,13 @@ and runs the engineer's flow on it, defaults throughout:
 3. ``rx90 diagnose --baseline`` of that run against the baseline with the identified model, and,
    for comparison, the same diagnosis without the baseline.
 
+With ``--test-mass KG`` (default :data:`TEST_MASS_KG`; 0: none) each run also measures the same
+excitation with a known mass clamped to the head (``rx90 measure excitation --test-mass``, at
+:data:`TEST_MASS_COM`), once without and once with the effect, and both loaded logs go to the
+diagnosis beside the others, each with its baseline (thesis 4.4.4: a friction level that changes
+between runs does not move with the wrist's load, load friction does; ``rx90 diagnose`` adds the mass
+to link 6 for those logs). A robot that cannot run it is loaded with half, then a quarter of it.
+
 With ``--tap full`` (the default) or ``quick`` each run also measures ``rx90 measure tap`` with the
 baseline and with the run, and both go to the diagnosis (its tap section, where joint elasticity is
 observable; docs/diagnosis.md "Elasticity and load friction"): about 2 x 70 s of tap fits per
@@ -59,6 +66,16 @@ README_BEGIN = "<!-- diagnosis-study:begin -->"
 README_END = "<!-- diagnosis-study:end -->"
 #: excitation periods per measurement (``--repeats``; the demo's 2: the test runs 1, half the CPU)
 REPEATS = 2
+#: the loaded excitation's test mass [kg] (``--test-mass``): the RX90B's rated 6 kg less the 4.12 kg
+#: head, rounded down (the loaded-wrist experiment of thesis 4.4.4)
+TEST_MASS_KG = 1.8
+#: where it is clamped [m, flange frame]: on the head's side 0.10 m off the flange axis, 0.11 m out
+#: (the head's centre is 0.03 m off it): its weight loads joint 6 as well as joint 5 (1.8 kg x g x
+#: 0.10 m = 1.8 N·m, 16 % of joint 6's T_max, against the head's own 1.2 N·m)
+TEST_MASS_COM = (0.0, 0.10, 0.11)
+#: a robot that cannot run the loaded excitation even slowed (its joint 3 near its limit) is loaded
+#: with half the mass, then a quarter; below that the run goes without the loaded pair
+TEST_MASS_TRIES = 3
 NONE = "none"
 
 #: the plant's hidden effect -> the kind the diagnosis should name (None: outside the catalogue)
@@ -82,7 +99,8 @@ def robot_seed(study_seed: int, run: int) -> int:
 
 
 def experiment_seed(study_seed: int, run: int, experiment: int) -> int:
-    """The noise seed of experiment 0 (identification and baseline) or 1 (the diagnosed run) of a run."""
+    """The noise seed of experiment 0 (identification and baseline) or 1 (the diagnosed run) of a run
+    (2 and 3: the same with the test mass on the head)."""
     return int(np.random.SeedSequence([int(study_seed), int(run), 17, int(experiment)]).generate_state(1)[0] % 2**31)
 
 
@@ -106,13 +124,55 @@ def plan(study_seed: int, runs: int, clean_every: int = 3, effects=None) -> list
     return out
 
 
-def _measure(out: Path, effect: str, seed: int, robot: int, repeats: int, slowed: float | None = None):
-    """``rx90 measure excitation --repeats [--slowed]`` on robot ``robot`` (its seed)."""
+def _measure(out: Path, effect: str, seed: int, robot: int, repeats: int, slowed: float | None = None,
+             test_mass: float | None = None):
+    """``rx90 measure excitation --repeats [--slowed] [--test-mass]`` on robot ``robot`` (its seed)."""
     import rx90.pipeline.measure as measure
 
     effects = None if effect == NONE else {effect: None}
     return measure.run_measure_excitation(robot=ROBOT, out=out, effects=effects, seed=seed, repeats=repeats, force=True,
-                                          robot_seed=robot, slowed=slowed)
+                                          robot_seed=robot, slowed=slowed, test_mass=test_mass,
+                                          test_mass_com=None if test_mass is None else list(TEST_MASS_COM))
+
+
+def _measure_pair(folder: Path, effect: str, study_seed: int, run: int, robot: int, repeats: int,
+                  test_mass: float | None = None, name: str = "", first: int = 0) -> tuple:
+    """The baseline (no effect, experiment ``first``) and the run (``effect``, experiment ``first`` + 1)
+    of one excitation, the run at the baseline's pace; where the arm with its effect cannot follow that
+    (a heavier head stops on joint 3's following error) both again slower, as an engineer would
+    re-record them. Each experiment its own noise draw (a loaded pair: experiments 2, 3)."""
+    from rx90.errors import Rx90Error
+    from rx90.virtual.experiments import EXCITATION_SLOW_STEP, EXCITATION_SLOW_TRIES
+
+    slowed = None  # the baseline as the robot can follow it (the experiment slows it where it cannot)
+    for attempt in range(EXCITATION_SLOW_TRIES + 1):
+        baseline = _measure(folder / f"baseline{name}", NONE, experiment_seed(study_seed, run, first), robot, repeats,
+                            slowed=slowed, test_mass=test_mass)
+        try:
+            measured = _measure(folder / f"measure{name}", effect, experiment_seed(study_seed, run, first + 1), robot, repeats,
+                                slowed=baseline.summary["slowed"], test_mass=test_mass)
+            return baseline, measured
+        except Rx90Error as exc:
+            if exc.field != "following_error_limit" or attempt == EXCITATION_SLOW_TRIES:
+                raise
+            slowed = baseline.summary["slowed"] * EXCITATION_SLOW_STEP
+    raise AssertionError("unreachable")
+
+
+def _loaded_pair(folder: Path, effect: str, study_seed: int, run: int, robot: int, repeats: int, mass: float):
+    """The loaded pair (thesis 4.4.4: the excitation with ``mass`` on the head, baseline and run) and the
+    mass it ran with: halved where the robot cannot follow the loaded excitation even slowed
+    (:data:`TEST_MASS_TRIES` masses); None where it cannot with any."""
+    from rx90.errors import Rx90Error
+
+    for attempt in range(TEST_MASS_TRIES):
+        clamped = float(mass) / 2**attempt
+        try:
+            return (*_measure_pair(folder, effect, study_seed, run, robot, repeats, clamped, "_loaded", 2), clamped)
+        except Rx90Error as exc:
+            if exc.field != "following_error_limit":
+                raise
+    return None
 
 
 def _measure_tap(out: Path, effect: str, seed: int, robot: int, tap: str):
@@ -140,7 +200,7 @@ def _run(args) -> dict:
 
 def _blind_run(args) -> dict:
     """One blind run on a new robot (identify, baseline, the run, diagnose), scored against the truth."""
-    study_seed, run, effect, out, repeats, tap = args
+    study_seed, run, effect, out, repeats, tap, test_mass = args
     from rx90.artefacts import load_json
     from rx90.pipeline.diagnose import run_diagnose
     from rx90.pipeline.identify import run_identify
@@ -153,28 +213,19 @@ def _blind_run(args) -> dict:
     if done.is_file():
         row = json.loads(done.read_text())
         if ((row.get("study_seed"), row.get("robot_seed"), row.get("effect"), row.get("repeats", REPEATS),
-             row.get("tap", "none")) == (study_seed, robot, effect, repeats, tap)):
+             row.get("tap", "none"), row.get("test_mass_kg")) == (study_seed, robot, effect, repeats, tap, test_mass)):
             return row | {"reused": True}
-    from rx90.errors import Rx90Error
-    from rx90.virtual.experiments import EXCITATION_SLOW_STEP, EXCITATION_SLOW_TRIES
 
     start = time.perf_counter()
-    slowed = None  # the baseline as the robot can follow it (the experiment slows it where it cannot)
-    for attempt in range(EXCITATION_SLOW_TRIES + 1):
-        baseline = _measure(folder / "baseline", NONE, experiment_seed(study_seed, run, 0), robot, repeats, slowed=slowed)
-        params = run_identify(robot_path=ROBOT, data=[baseline.measurement_path], out=folder / "identify",
-                              figures=False, force=True).params_path
-        # the run the baseline's way; where the arm with its effect cannot follow that (a heavier head
-        # stops on joint 3's following error), both again slower, as an engineer would re-record them
-        try:
-            measured = _measure(folder / "measure", effect, experiment_seed(study_seed, run, 1), robot, repeats,
-                                slowed=baseline.summary["slowed"])
-            break
-        except Rx90Error as exc:
-            if exc.field != "following_error_limit" or attempt == EXCITATION_SLOW_TRIES:
-                raise
-            slowed = baseline.summary["slowed"] * EXCITATION_SLOW_STEP
+    baseline, measured = _measure_pair(folder, effect, study_seed, run, robot, repeats)
+    params = run_identify(robot_path=ROBOT, data=[baseline.measurement_path], out=folder / "identify",
+                          figures=False, force=True).params_path
     data, reference = [measured.measurement_path], [baseline.measurement_path]
+    clamped = _loaded_pair(folder, effect, study_seed, run, robot, repeats, test_mass) if test_mass else None
+    if clamped is not None:  # the same excitation with a known mass clamped to the head, before and now
+        loaded_baseline, loaded, clamped = clamped
+        data.append(loaded.measurement_path)
+        reference.append(loaded_baseline.measurement_path)
     if tap != "none":  # the impact test of the arm before (with the baseline) and now
         reference.append(_measure_tap(folder / "baseline_tap", NONE, experiment_seed(study_seed, run, 0), robot,
                                       tap).measurement_path)
@@ -192,7 +243,8 @@ def _blind_run(args) -> dict:
     row = score(run, effect, magnitude, paired.summary) | {"robot_seed": robot}
     without = score(run, effect, magnitude, alone.summary)
     row["no_baseline"] = {k: without[k] for k in ("named", "unexplained_joints", "correct", "false_alarm")}
-    row |= {"study_seed": study_seed, "repeats": repeats, "tap": tap, "measure_s": round(measure_s, 1), "diagnose_s": round(diagnose_s, 1),
+    row |= {"study_seed": study_seed, "repeats": repeats, "tap": tap, "test_mass_kg": test_mass, "clamped_kg": clamped,
+            "measure_s": round(measure_s, 1), "diagnose_s": round(diagnose_s, 1),
             "diagnosis": str(paired.diagnosis_path)}
     from rx90.artefacts import atomic_write
 
@@ -276,12 +328,26 @@ def _joints(joints: list[int]) -> str:
     return ", ".join(parts)
 
 
+def _clamped(runs: list[dict], mass: float) -> str:
+    """How many runs carried the full test mass, a smaller one, or none (their robot could not run it)."""
+    masses = [r.get("clamped_kg") for r in runs]
+    full = sum(m is not None and m == mass for m in masses)
+    less = sum(m is not None and m < mass for m in masses)
+    return f"{full} runs with it, {less} with less, {sum(m is None for m in masses)} without"
+
+
 def markdown(rows: list[dict], runs: list[dict], meta: dict) -> str:
     t = totals(runs)
     lines = [f"Blind diagnosis, a new virtual robot for every run (study seed {meta['study_seed']}: {t['effect_runs']} runs "
              f"with one hidden effect at a drawn magnitude, {t['clean_runs']} without; per robot the model from `rx90 "
              f"identify` with defaults on a clean `rx90 measure excitation --repeats {meta['repeats']}`, that run its baseline, "
-             "`rx90 diagnose --baseline` with defaults of another run; `make diagnosis-study`):",
+             "`rx90 diagnose --baseline` with defaults of another run"
+             + (f", and the same excitation with a {meta['test_mass_kg']:g} kg test mass on the head "
+                f"(`--test-mass`, at {', '.join(f'{x:g}' for x in TEST_MASS_COM)} m on the flange; halved where a robot "
+                f"cannot run it: {_clamped(runs, meta['test_mass_kg'])}) before and after, diagnosed together"
+                if meta.get("test_mass_kg") else "")
+             + (f", a {meta['tap']} impact test before and after" if meta.get("tap", "none") != "none" else "")
+             + "; `make diagnosis-study`):",
              "",
              "| hidden effect | should be named | runs | recall | false alarms | residual shrink on its joints | "
              "without baseline: recall / false alarms | named (and unexplained joints) |",
@@ -342,6 +408,9 @@ def main(argv=None) -> dict:
                              "transmissions (quick: two blows, shorter records, less CPU; none: excitation only)")
     parser.add_argument("--effects", default=None,
                         help="comma-separated hidden effects the plan cycles through (default all)")
+    parser.add_argument("--test-mass", type=float, default=TEST_MASS_KG,
+                        help="kg: each run also measures the excitation with this known mass on the head, "
+                             "with the baseline and with the run, diagnosed together (thesis 4.4.4; 0: none)")
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error(f"--repeats must be at least 1, got {args.repeats}")
@@ -352,7 +421,10 @@ def main(argv=None) -> dict:
     start = time.perf_counter()
     chosen = [e.strip() for e in args.effects.split(",") if e.strip()] if args.effects else None
     effects = plan(args.seed, args.runs, args.clean_every, chosen)
-    jobs = [(args.seed, run, effect, str(out), args.repeats, args.tap) for run, effect in enumerate(effects)]
+    if args.test_mass < 0:
+        parser.error(f"--test-mass must be a mass >= 0 kg, got {args.test_mass}")
+    test_mass = float(args.test_mass) or None
+    jobs = [(args.seed, run, effect, str(out), args.repeats, args.tap, test_mass) for run, effect in enumerate(effects)]
     if args.workers <= 1:
         runs = [_run(job) for job in jobs]
     else:
@@ -364,7 +436,8 @@ def main(argv=None) -> dict:
     failed = [r for r in runs if "error" in r]
     runs = [r for r in runs if "error" not in r]
     rows = table(runs)
-    meta = {"study_seed": args.seed, "runs": len(runs), "repeats": args.repeats, "tap": args.tap, "effects": chosen,
+    meta = {"study_seed": args.seed, "runs": len(runs), "repeats": args.repeats, "tap": args.tap,
+            "test_mass_kg": test_mass, "effects": chosen,
             "workers": args.workers,
             "wall_s": round(wall, 1), "runs_reused": reused, "totals": totals(runs), "failed": failed}
     text = markdown(rows, runs, meta)

@@ -1353,6 +1353,10 @@ def measure_excitation(
     repeats: int = typer.Option(8, "--repeats", help="Repeats of the 4-period run (thesis: 8)."),
     slowed: Optional[float] = typer.Option(None, "--slowed", help="Run the trajectory this many times slower (>= 1; "
                                            "default: as designed, slowed x1.25 up to 3 times if the robot cannot follow it)."),
+    test_mass: Optional[float] = typer.Option(None, "--test-mass", help="A known mass [kg] clamped to the head for this run "
+                                              "(thesis 4.4.4; rx90 diagnose adds it to link 6 for this log)."),
+    test_mass_com: Optional[str] = typer.Option(None, "--test-mass-com", help="Its centre x,y,z [m] in the flange frame "
+                                                "(default: the payload's centre)."),
     effects: Optional[str] = EffectsOption,
     seed: int = SeedOption,
     robot_seed: Optional[int] = RobotSeedOption,
@@ -1361,11 +1365,13 @@ def measure_excitation(
     force: bool = ForceOption,
 ) -> None:
     """Run an excitation trajectory in closed loop (4 periods x repeats) -> measurement/1."""
+    from rx90.options import vector3
     from rx90.pipeline.measure import run_measure_excitation
 
     with stage_progress("measure excitation", quiet=as_json) as note:
         result = run_measure_excitation(robot=robot, out=out, robot_seed=robot_seed, trajectory=trajectory, effects=effects, seed=seed,
-                                        repeats=repeats, slowed=slowed, force=force, progress=note)
+                                        repeats=repeats, slowed=slowed, test_mass=test_mass,
+                                        test_mass_com=vector3(test_mass_com, "--test-mass-com"), force=force, progress=note)
     _print_measure(result, as_json)
 
 

@@ -200,6 +200,20 @@ def number_list(text: str | None, option: str, *, integer: bool = False) -> list
     return values
 
 
+def vector3(text: str | None, option: str) -> list[float] | None:
+    """``"0,0.03,0.11"`` -> [0.0, 0.03, 0.11]: three finite numbers, comma-separated (signed)."""
+    if text is None:
+        return None
+    items = [p.strip() for p in str(text).split(",")]
+    try:
+        values = [float(p) for p in items]
+    except ValueError:
+        raise Rx90Error(f"expected three comma-separated numbers x,y,z, got {text!r}", field=option) from None
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise Rx90Error(f"expected three finite numbers x,y,z, got {text!r}", field=option)
+    return values
+
+
 def path_list(value: str) -> list[Path]:
     """``configs/seams/line.yaml,corner_fixed.yaml`` -> the comma-separated paths; a bare file name after
     the first that does not exist here but beside the first file is taken from the first file's folder."""

@@ -84,12 +84,20 @@ def random_fourier(robot, seed=0, harmonics=5, omega0=np.pi / 4, fraction=0.5):
     return lambda tt: evaluate(tt, scale), {"omega0": omega0, "harmonics": harmonics}
 
 
-def excitation_measurement(path, truth, *, seed=0, repeats=2, periods=4, rate=250.0, noise_std=None, robot_name=None, harmonics=5):
+def excitation_measurement(path, truth, *, seed=0, repeats=2, periods=4, rate=250.0, noise_std=None, robot_name=None, harmonics=5,
+                           test_mass=None):
     """measurement/1 from inverse dynamics of ``truth`` along a random Fourier trajectory, with noise.
 
     The friction has the config's pre-sliding along the (periodic) motion, as the model has.
+    ``test_mass``: a Body clamped to the flange (link 6 carries it; the log's metadata says so).
     """
     rng = np.random.default_rng(seed + 1000)
+    extra_meta = {}
+    if test_mass is not None:
+        from rx90.model.arm.robot import extra_mass_parameters
+
+        truth = truth.with_parameters(truth.parameters + extra_mass_parameters(test_mass, truth.n_parameters))
+        extra_meta["test_mass"] = test_mass.model_dump()
     trajectory, fourier = random_fourier(truth, seed=seed, harmonics=harmonics)
     period_s = 2 * np.pi / fourier["omega0"]
     n = int(round(period_s * rate))
@@ -105,7 +113,8 @@ def excitation_measurement(path, truth, *, seed=0, repeats=2, periods=4, rate=25
             frame[f"tau{j + 1}"] = tau[:, j] + noise[j] * rng.standard_normal(t.size)
         frames.append(pd.DataFrame(frame))
     df = pd.concat(frames, ignore_index=True)
-    extra = {"robot": robot_name or truth.name, "experiment": "excitation", "sample_rate_hz": rate, "period_s": period_s, "fourier": fourier}
+    extra = {"robot": robot_name or truth.name, "experiment": "excitation", "sample_rate_hz": rate, "period_s": period_s, "fourier": fourier,
+             **extra_meta}
     save_table(path, df, Provenance.new("measurement/1", "tests.synthetic", {}, extra=extra))
     return path
 

@@ -65,7 +65,8 @@ def test_score_per_kind_of_run():
 def test_two_runs_give_the_same_table_with_one_and_two_workers(tmp_path):
     # one period (half the CPU) and no impact test (its tap fits would triple it; the tap's diagnosis
     # has its own tests, test_diagnose_flexibility.py)
-    args = ["--seed", "3", "--runs", "2", "--clean-every", "2", "--repeats", "1", "--tap", "none"]
+    # and no loaded pair (four more excitations; its pieces: test_loaded_wrist.py and the test below)
+    args = ["--seed", "3", "--runs", "2", "--clean-every", "2", "--repeats", "1", "--tap", "none", "--test-mass", "0"]
     one = study.main([*args, "--out", str(tmp_path / "one"), "--workers", "1"])
     two = study.main([*args, "--out", str(tmp_path / "two"), "--workers", "2"])
     assert one["table"] == two["table"] and one["meta"]["repeats"] == 1
@@ -97,3 +98,31 @@ def test_a_run_the_flow_cannot_finish_is_reported_not_a_crash(tmp_path, monkeypa
     text = (tmp_path / "study.md").read_text()
     assert "Runs the flow could not finish" in text and f"robot {study.robot_seed(3, 1)}" in text
     assert not list(tmp_path.glob("run001_*/run.json"))
+
+
+def test_a_robot_that_cannot_carry_the_test_mass_gets_half_then_none(tmp_path, monkeypatch):
+    """The loaded pair: the study's mass where the robot follows it, half and a quarter where its loaded
+    excitation stops on the following error even slowed, none below; other errors are not hidden."""
+    from rx90.errors import Rx90Error
+
+    tried = []
+
+    def pair(folder, effect, study_seed, run, robot, repeats, mass, name, first):
+        tried.append(mass)
+        assert name == "_loaded" and first == 2  # its own noise draws, not the unloaded pair's
+        if mass > limit:
+            raise Rx90Error("emergency stop", field="following_error_limit")
+        return "baseline", "run"
+
+    monkeypatch.setattr(study, "_measure_pair", pair)
+    for limit, expected, masses in ((2.0, 1.8, [1.8]), (1.0, 0.9, [1.8, 0.9]), (0.1, None, [1.8, 0.9, 0.45])):
+        tried.clear()
+        out = study._loaded_pair(tmp_path, "none", 1, 0, 7, 1, 1.8)
+        assert (out if out is None else out[2]) == expected and tried == masses
+
+    def broken(*args):
+        raise Rx90Error("no such file", field="--robot")
+
+    monkeypatch.setattr(study, "_measure_pair", broken)
+    with pytest.raises(Rx90Error):
+        study._loaded_pair(tmp_path, "none", 1, 0, 7, 1, 1.8)

@@ -67,8 +67,10 @@ from typing import Callable, Sequence
 
 import numpy as np
 import pandas as pd
+from pydantic import ValidationError
 
 from rx90.artefacts import Provenance, is_up_to_date, load_json, save_json, save_table
+from rx90.config import Body
 from rx90.errors import Rx90Error
 from rx90.model.effects import terms as et
 from rx90.model.diagnosis.selector import REGIMES, EffectSelector
@@ -76,7 +78,7 @@ from rx90.model.diagnosis.flexibility import STIFFNESS_LOSS, stiffness_change
 from rx90.model.flexibility.tap import fit_flexibility
 from rx90.model.diagnosis.tracking import (TrackingResidual, diagnose_tracking_residual, paired_tracking_residual,
                                            tracking_residual_of)
-from rx90.model.arm.robot import Robot
+from rx90.model.arm.robot import Robot, body_parameters
 from rx90.pipeline.figures import finish_figure, pyplot
 from rx90.pipeline.measurements import (FILTER_CUTOFF_HZ, filtered_derivatives, fourier_derivatives, is_tap_measurement,
                                        load_measurement, load_taps)
@@ -118,6 +120,7 @@ class DiagnosisSamples:
     sample_rate_hz: float
     sources: list[dict] = field(default_factory=list)
     presliding: str = "switching"  # the model's friction at reversals (its pre-sliding along each segment)
+    added_link6: np.ndarray | None = None  # (N, 10) link 6's change by a test mass in a log's metadata, or None
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -156,13 +159,15 @@ def prepare_samples(robot: Robot, paths: Sequence[Path], bandwidth_hz: float | N
     stretches of each file's time axis, each a segment of its own (no derivative crosses a gap; a
     window of periodic data is differentiated as a log).
     """
-    parts = {k: [] for k in ("t", "q", "q_measured", "qd", "qdd", "qdd_wide", "tau", "segment", "temperature")}
+    parts = {k: [] for k in ("t", "q", "q_measured", "qd", "qdd", "qdd_wide", "tau", "segment", "temperature",
+                             "added_link6")}
     sources, rates = [], []
     segment = 0
     have_temperature = True
     for path in paths:
         m = load_measurement(path, robot)
         rates.append(m.sample_rate_hz)
+        added = _test_mass_parameters(m.meta, path)
         temperature = None
         if m.has(TEMPERATURE):
             temperature = m.read(TEMPERATURE)
@@ -198,13 +203,15 @@ def prepare_samples(robot: Robot, paths: Sequence[Path], bandwidth_hz: float | N
             parts["qdd_wide"].append(qdd_wide)
             parts["tau"].append(m.tau[idx])
             parts["segment"].append(np.full(idx.size, segment))
+            parts["added_link6"].append(np.broadcast_to(added, (idx.size, 10)))
             if temperature is None:
                 have_temperature = False
             else:
                 parts["temperature"].append(temperature[idx])
             sources.append({"file": str(path), "segment": segment, "samples": int(idx.size), "derivatives": how,
                             "periodic": method == "fourier",
-                            "experiment": m.meta.get("experiment"), "t_start": float(m.t[idx[0]]), "t_end": float(m.t[idx[-1]])})
+                            "experiment": m.meta.get("experiment"), "t_start": float(m.t[idx[0]]), "t_end": float(m.t[idx[-1]]),
+                            **({"test_mass_kg": float(added[0])} if added.any() else {})})
             segment += 1
     if not parts["t"]:
         raise Rx90Error("no usable samples in the measurements (too short?)", field="--data")
@@ -212,9 +219,24 @@ def prepare_samples(robot: Robot, paths: Sequence[Path], bandwidth_hz: float | N
         raise Rx90Error(f"measurements have different sample rates {sorted(set(rates))} Hz", field="sample_rate_hz")
     cat = {k: np.concatenate(v) for k, v in parts.items() if k != "temperature" and v}
     temperature = np.concatenate(parts["temperature"]) if have_temperature and parts["temperature"] else None
+    added = cat["added_link6"] if np.any(cat["added_link6"] != 0.0) else None
     return DiagnosisSamples(t=cat["t"], q=cat["q"], q_measured=cat["q_measured"], qd=cat["qd"], qdd=cat["qdd"],
                             qdd_wide=cat["qdd_wide"], tau=cat["tau"], segment=cat["segment"], temperature=temperature,
-                            sample_rate_hz=float(rates[0]), sources=sources, presliding=presliding)
+                            sample_rate_hz=float(rates[0]), sources=sources, presliding=presliding, added_link6=added)
+
+
+def _test_mass_parameters(meta: dict, path: Path) -> np.ndarray:
+    """Link 6's ten inertial parameters of the test mass a log was measured with (its metadata's
+    ``test_mass``, ``rx90 measure excitation --test-mass``; thesis 4.4.4), zeros without one."""
+    body = meta.get("test_mass")
+    if body is None:
+        return np.zeros(10)
+    try:
+        body = Body.model_validate(body)
+    except ValidationError as exc:
+        raise Rx90Error(f"the log's test_mass is not a body (mass, com, inertia): {exc.errors()[0]['msg']}",
+                        file=Path(path), field="test_mass") from None
+    return body_parameters(body)
 
 
 def _windowed(stretches, t: np.ndarray, windows, path):
@@ -238,7 +260,7 @@ def _windowed(stretches, t: np.ndarray, windows, path):
 def context_of(robot: Robot, samples: DiagnosisSamples) -> et.EffectContext:
     """The effect context of the model ``robot`` along the samples (its friction with the samples' pre-sliding)."""
     return et.model_context(robot, t=samples.t, q=samples.q, qd=samples.qd, qdd=samples.qdd, segment=samples.segment,
-                            presliding=samples.presliding,
+                            presliding=samples.presliding, added_link6=samples.added_link6,
                             periodic={source["segment"]: source["periodic"] for source in samples.sources},
                             q_measured=samples.q_measured, qdd_wide=samples.qdd_wide, temperature=samples.temperature,
                             sample_rate_hz=samples.sample_rate_hz)
@@ -264,6 +286,12 @@ def baseline_residual(robot: Robot, samples: DiagnosisSamples, baseline: Sequenc
     if len(reference) != len(samples) or not np.allclose(reference.t, samples.t, rtol=0.0, atol=0.25 / samples.sample_rate_hz):
         raise Rx90Error(f"the baseline's samples do not pair with the data's ({len(reference)} against {len(samples)} "
                         "samples or other sample times): expected the same experiment, trajectory and repeats",
+                        file=Path(baseline[0]), field="--baseline")
+    run_mass = np.zeros((len(samples), 10)) if samples.added_link6 is None else samples.added_link6
+    reference_mass = np.zeros((len(reference), 10)) if reference.added_link6 is None else reference.added_link6
+    if not np.allclose(run_mass, reference_mass, rtol=1e-9, atol=1e-12):
+        raise Rx90Error("the baseline's test masses do not pair with the data's: give each loaded log (measure "
+                        "excitation --test-mass) a baseline measured with the same test mass, in the same order",
                         file=Path(baseline[0]), field="--baseline")
     return reference.tau - model_torque(robot, context_of(robot, reference), effects)
 

@@ -79,10 +79,10 @@ from typing import Callable
 import numpy as np
 
 from rx90.artefacts import Provenance, is_up_to_date, load_json, load_table, save_json, save_table
-from rx90.config import load_robot_config, load_seam_config
+from rx90.config import Body, load_robot_config, load_seam_config
 from rx90.errors import Rx90Error
 from rx90.model.seam.cartesian import joint_reference
-from rx90.model.arm.robot import Robot, load_robot
+from rx90.model.arm.robot import Robot, extra_mass_body, load_robot
 from rx90.model.seam.geometry import seam_path, seam_start
 from rx90.pipeline.models import load_program
 from rx90.virtual.effects import CATALOGUE, VirtualRobot, parse_effects
@@ -151,11 +151,29 @@ def robot_seed_of(robot_path: Path, robot_seed: int | None = None) -> int:
 
 
 def _virtual(robot_path: Path, effects, seed: int, robot_seed: int,
-             accelerometer: bool = False) -> tuple[VirtualRobot, Robot]:
-    """The virtual robot ``robot_seed`` and the data sheet's model (for planning) from one robot config."""
+             accelerometer: bool = False, test_mass: Body | None = None) -> tuple[VirtualRobot, Robot]:
+    """The virtual robot ``robot_seed`` and the data sheet's model (for planning) from one robot config;
+    ``test_mass`` clamped to its head (:func:`rx90.model.arm.robot.extra_mass_body`)."""
     nominal = load_robot(Path(robot_path))
+    clamped = None
+    if test_mass is not None:
+        i = test_mass.inertia
+        clamped = (float(test_mass.mass), np.asarray(test_mass.com, float),
+                   np.array([[i.xx, i.xy, i.xz], [i.xy, i.yy, i.yz], [i.xz, i.yz, i.zz]], float))
     return VirtualRobot(nominal.config, effects, seed=int(seed), robot_seed=int(robot_seed),
-                        accelerometer=accelerometer), nominal
+                        accelerometer=accelerometer, test_mass=clamped), nominal
+
+
+def clamped_test_mass(robot_path: Path, mass: float | None, com=None) -> Body | None:
+    """The test mass an excitation is run with (``--test-mass KG [--test-mass-com X,Y,Z]``): None
+    without a mass; its centre defaults to the payload's (the block strapped to the laser head),
+    the flange's origin without a payload. Checked before anything runs."""
+    if mass is None:
+        return None
+    if com is None:
+        payload = load_robot_config(Path(robot_path)).tool.payload
+        com = [0.0, 0.0, 0.0] if payload is None else list(payload.com)
+    return extra_mass_body(mass, com)
 
 
 # --------------------------------------------------------------------------------------------
@@ -488,6 +506,8 @@ def run_measure_excitation(
     robot_seed: int | None = None,
     repeats: int = 8,
     slowed: float | None = None,
+    test_mass: float | None = None,
+    test_mass_com=None,
     force: bool = False,
     command: str = "rx90 measure excitation",
     progress: Progress = None,
@@ -497,9 +517,13 @@ def run_measure_excitation(
     ``slowed``: run it that many times slower (:meth:`ExcitationReference.slowed`; a diagnosis run on the
     baseline's factor). Without it the experiment fits the trajectory to the robot in front of it (issue
     29 item 4, :func:`rx90.virtual.experiments.run_excitation`): a robot that cannot follow it (an
-    emergency stop) runs it slower, and the summary's ``slowed`` and ``adapted`` say what it chose and why."""
+    emergency stop) runs it slower, and the summary's ``slowed`` and ``adapted`` say what it chose and why.
+    ``test_mass`` [kg] (centre ``test_mass_com`` [m], flange frame, default the payload's): a known mass
+    clamped to the head for this run (thesis 4.4.4); the log's metadata carries it (``test_mass``), and
+    ``rx90 diagnose`` adds it to the model's link 6 for this log."""
     robot, out = Path(robot), Path(out)
     effects = parse_effects(effects)
+    clamped = clamped_test_mass(robot, test_mass, test_mass_com)
     if int(repeats) < 1:
         raise Rx90Error(f"need at least one repeat, got {repeats}", field="repeats")
     if slowed is not None and not (np.isfinite(float(slowed)) and float(slowed) >= 1.0):
@@ -511,11 +535,13 @@ def run_measure_excitation(
                  "trajectory": None if trajectory is None else str(trajectory)}
     if slowed is not None:
         arguments["slowed"] = float(slowed)
+    if clamped is not None:
+        arguments["test_mass"] = clamped.model_dump()
     if not force:
         summary = _up_to_date(measurement, inputs, [robot], arguments, effects, int(seed))
         if summary is not None:
             return MeasureResult(measurement, truth_path_for(measurement), summary, skipped=True)
-    virtual, nominal = _virtual(robot, effects, int(seed), arguments["robot_seed"])
+    virtual, nominal = _virtual(robot, effects, int(seed), arguments["robot_seed"], test_mass=clamped)
     reference = _trajectory(None if trajectory is None else Path(trajectory), nominal)
     start = time.perf_counter()
     result = run_excitation(virtual, reference, repeats=int(repeats), seed=int(seed), progress=progress,
@@ -523,12 +549,15 @@ def run_measure_excitation(
     elapsed = time.perf_counter() - start
     factor, stops = result.meta["slowed"], result.meta["stops"]
     extra = _log_extra(nominal, result.meta)
+    if clamped is not None:
+        extra["test_mass"] = clamped.model_dump()
     table = result.table
     summary = {
         **_log_summary("excitation", measurement, table, virtual, seed, result.simulated_s, elapsed,
                        repeats=int(repeats), periods=reference.n_periods, period_s=reference.period * factor,
                        trajectory=reference.source),
         "slowed": factor,
+        **({"test_mass": clamped.model_dump()} if clamped is not None else {}),
         **({"adapted": {"slowed": factor, "text": f"excitation run x{factor:.3g} slower (speeds / {factor:.3g}, "
                                                   f"accelerations / {factor**2:.3g}): " + "; ".join(stops)}}
            if stops else {}),

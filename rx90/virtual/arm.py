@@ -183,6 +183,20 @@ class ArmSpec:
     def with_(self, **changes) -> "ArmSpec":
         return replace(self, **changes)
 
+    def with_test_mass(self, mass: float, com, inertia_com) -> "ArmSpec":
+        """This arm with a rigid test mass clamped to the flange (thesis 4.4.4's extra mass): ``mass``
+        [kg] with its centre ``com`` [m] and inertia about it ``inertia_com`` (3, 3) [kg m²], flange
+        frame; the head becomes the one rigid body of both (their inertial vectors add)."""
+        p = inertial_vector(float(mass), com, inertia_com)
+        if self.head is not None:
+            p = p + inertial_vector(*self.head)
+        m = float(p[0])
+        c = p[1:4] / m
+        J = np.array([[p[4], p[7], p[8]], [p[7], p[5], p[9]], [p[8], p[9], p[6]]])
+        J_com = J - m * (c @ c * np.eye(3) - np.outer(c, c))
+        _check_inertia(J_com, "head with its test mass")
+        return replace(self, head=(m, c, J_com))
+
     def placements(self) -> np.ndarray:
         """(6, 4, 4): joint frame j in its parent at q_j = 0 (link 1 in the world, base included)."""
         out = np.array([dh_placement(self.alpha[j], self.a[j], self.theta_offset[j], self.d[j]) for j in range(N_JOINTS)])

@@ -134,11 +134,14 @@ class VirtualRobot:
     ``config``: the robot config (data sheet); ``effects``: :func:`parse_effects` output or spec;
     ``seed``: the experiment seed (noise, runs); ``robot_seed``: which physical robot, with its hidden
     effects' drawn magnitudes, ratios and phases (default :data:`rx90.virtual.robot.ROBOT_SEED`, the same in every
-    experiment); ``thermal_time_constant`` overrides the drawn thermal time constants [s] (tests).
+    experiment); ``thermal_time_constant`` overrides the drawn thermal time constants [s] (tests);
+    ``test_mass`` (mass [kg], com (3,) [m], inertia about it (3, 3) [kg m²], flange frame): a known
+    mass clamped to the head for this experiment (thesis 4.4.4), the arm otherwise the same.
     """
 
     def __init__(self, config: RobotConfig, effects=None, *, seed: int = 0, robot_seed: int = ROBOT_SEED,
-                 thermal_time_constant: float | None = None, accelerometer: bool = False):
+                 thermal_time_constant: float | None = None, accelerometer: bool = False,
+                 test_mass: tuple | None = None):
         self.config = config
         self.requested = parse_effects(effects)
         # the hidden effects belong to this robot, not to the experiment: their drawn magnitudes, ratios
@@ -147,8 +150,9 @@ class VirtualRobot:
         self.effects = draw_effects(self.requested, int(robot_seed))
         self.seed = int(seed)
         self.robot = _drawn(config, int(robot_seed))
+        self.test_mass = test_mass
         self.plant = Plant(self.robot, self.effects, seed=int(robot_seed), accelerometer=accelerometer,
-                           thermal_time_constant=thermal_time_constant)
+                           thermal_time_constant=thermal_time_constant, test_mass=test_mass)
         T = np.diag(np.asarray(config.drive.gear_ratio, float))
         T[5, 4] = config.drive.n56
         self.nominal_gear_matrix = T
@@ -193,6 +197,10 @@ class VirtualRobot:
             "nominal_motor_constant": self.nominal_motor_constant.tolist(),
             "payload": None if head is None else {"mass": head[0] * factor, "com": list(head[1]),
                                                   "inertia_com": (np.asarray(head[2]) * factor).tolist()},
+            "test_mass": None if self.test_mass is None else {
+                "mass": float(self.test_mass[0]), "com": [float(x) for x in self.test_mass[1]],
+                "inertia_com": np.asarray(self.test_mass[2], float).tolist(),
+                "note": "clamped to the head for this experiment; not in parameters (the arm's own)"},
             "this_robot": robot.as_dict(),
             "effect_details": self.plant.setup.details,
             "temperature": {"ambient_degC": AMBIENT_DEGC, "final_degC": self.plant.temperature_degC.tolist()},

@@ -154,11 +154,12 @@ def _lowest_locked_rotor_hz(arm: ArmSpec, stiffness: np.ndarray) -> float:
 
 
 def apply_effects(robot: ThisRobot, effects: dict[str, float], seed: int = 0, *,
-                  thermal_time_constant: float | None = None) -> PlantSetup:
+                  thermal_time_constant: float | None = None, test_mass: tuple | None = None) -> PlantSetup:
     """This robot with ``effects`` (name -> magnitude, :func:`draw_effects`) as a :class:`PlantSetup`.
 
     ``seed`` draws the effects' own ratios and phases; ``thermal_time_constant`` [s] replaces the
-    drawn thermal time constants (tests)."""
+    drawn thermal time constants (tests); ``test_mass`` (mass [kg], com (3,) [m], inertia about it (3, 3)
+    [kg m²], flange frame) is clamped to the head for this experiment (:meth:`ArmSpec.with_test_mass`)."""
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 99]))
     arm = robot.arm
     sites = list(robot.sites)
@@ -269,6 +270,10 @@ def apply_effects(robot: ThisRobot, effects: dict[str, float], seed: int = 0, *,
         setup.backlash_stiffness[j] = arm.transmission_stiffness[j]
         arm = arm.with_(backlash_joint=j)
         details["backlash"] = {"joint": j + 1, "gap_rad": effects["backlash"], "in_catalogue": False}
+    if test_mass is not None:
+        # a known mass clamped on for one experiment (thesis 4.4.4): not an effect (the engineer weighed
+        # it) and added last, so the arm's stiffness draws and its commissioned cabinet stay the same
+        arm = arm.with_test_mass(*test_mass)
     setup.arm = arm
     setup.sites = sites
     setup.motor_constant = motor_constant

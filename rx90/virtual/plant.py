@@ -336,7 +336,8 @@ class Plant:
     """
 
     def __init__(self, robot: ThisRobot, effects=None, *, seed: int = 0, timestep: float = DEFAULT_TIMESTEP_S,
-                 accelerometer: bool = False, thermal_time_constant: float | None = None):
+                 accelerometer: bool = False, thermal_time_constant: float | None = None,
+                 test_mass: tuple | None = None):
         from rx90.virtual.hidden import apply_effects
 
         self.robot = robot
@@ -348,7 +349,8 @@ class Plant:
             raise Rx90Error(f"the plant step {timestep:g} s must divide the velocity-loop period {self.h:g} s")
         self.divider = int(round(cab.velocity_rate_hz / cab.position_rate_hz))
         self.setpoint_sub = int(round(cab.position_rate_hz / cab.setpoint_rate_hz))
-        setup = apply_effects(robot, self.effects, seed, thermal_time_constant=thermal_time_constant)
+        setup = apply_effects(robot, self.effects, seed, thermal_time_constant=thermal_time_constant,
+                              test_mass=test_mass)
         self.setup = setup
         self.arm = ArmModel.build(setup.arm, timestep=timestep, accelerometer=accelerometer)
         self._pack(setup)

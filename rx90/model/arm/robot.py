@@ -27,6 +27,7 @@ forward_dynamics, mass_matrix, spring_torque, regressor, linearise, with_paramet
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -61,6 +62,36 @@ def body_parameters(body: Body) -> np.ndarray:
     i = body.inertia
     inertia_com = np.array([[i.xx, i.xy, i.xz], [i.xy, i.yy, i.yz], [i.xz, i.yz, i.zz]])
     return inertial_parameters(body.mass, np.asarray(body.com, float), inertia_com)
+
+
+#: density of a test mass [kg/m³]: a steel block (its inertia is that of a solid steel cube)
+EXTRA_MASS_DENSITY = 7850.0
+
+
+def extra_mass_body(mass: float, com) -> Body:
+    """A known test mass clamped to the flange (thesis 4.4.4's extra mass on the arm): ``mass`` [kg]
+    centred at ``com`` [m] (flange frame), a solid steel cube about its centre (side (m/ρ)^(1/3),
+    J = m s²/6 about each axis; a 2 kg block: 6.4 cm, 1.4e-3 kg·m²). Rx90Error for a mass that is
+    not positive and finite or a position that is not three finite numbers."""
+    mass = float(mass)
+    com = np.asarray(com, float).reshape(-1)
+    if not (math.isfinite(mass) and mass > 0.0):
+        raise Rx90Error(f"the test mass must be a positive mass in kg, got {mass}", field="--test-mass")
+    if com.shape != (3,) or not np.all(np.isfinite(com)):
+        raise Rx90Error(f"the test mass's centre must be three finite numbers x,y,z [m] in the flange frame, got {com}",
+                        field="--test-mass-com")
+    side = (mass / EXTRA_MASS_DENSITY) ** (1.0 / 3.0)
+    moment = mass * side**2 / 6.0
+    return Body.model_validate({"mass": mass, "com": com.tolist(), "inertia": {"xx": moment, "yy": moment, "zz": moment}})
+
+
+def extra_mass_parameters(body: Body, n_parameters: int) -> np.ndarray:
+    """The model's parameter vector change (``n_parameters``, DESIGN.md order) of a test mass ``body``
+    clamped to the flange: link 6's ten inertial parameters (which carry the tool, thesis 4.28), zero
+    elsewhere. The rigid-body torque is linear in them: Y (p + Δp) = Y p + Y_6 Δp_6."""
+    out = np.zeros(int(n_parameters))
+    out[10 * (N_JOINTS - 1) : 10 * N_JOINTS] = body_parameters(body)
+    return out
 
 
 def inertial_parameters(mass: float, com: np.ndarray, inertia_com: np.ndarray) -> np.ndarray:

@@ -253,16 +253,17 @@ class EffectContext:
         return EffectContext(**fields)
 
 
-def _as_2d(x, n: int | None = None, name: str = "array") -> np.ndarray:
+def _as_2d(x, n: int | None = None, name: str = "array", width: int = N_JOINTS) -> np.ndarray:
     x = np.asarray(x, float)
-    if x.ndim != 2 or x.shape[1] != N_JOINTS or (n is not None and x.shape[0] != n):
-        raise Rx90Error(f"{name} must have shape (N, 6), got {x.shape}", field=name)
+    if x.ndim != 2 or x.shape[1] != width or (n is not None and x.shape[0] != n):
+        raise Rx90Error(f"{name} must have shape (N, {width}), got {x.shape}", field=name)
     return x
 
 
 def effect_context(robot, *, t, q, qd, qdd, segment=None, q_measured=None, qdd_wide=None, temperature=None,
                    sample_rate_hz: float | None = None, presliding=None,
-                   presliding_at: Callable[..., np.ndarray] | None = None) -> EffectContext:
+                   presliding_at: Callable[..., np.ndarray] | None = None,
+                   added_link6: np.ndarray | None = None) -> EffectContext:
     """Build the context of the base model ``robot`` (a :class:`~rx90.model.arm.robot.Robot`) along a motion.
 
     ``t`` (N,) [s]; ``q``, ``qd``, ``qdd`` (N, 6); ``segment`` (N,) ints (default one segment);
@@ -271,7 +272,10 @@ def effect_context(robot, *, t, q, qd, qdd, segment=None, q_measured=None, qdd_w
     factor of the model's friction along the motion (:meth:`Robot.presliding_factor`), None for
     the switching model; ``presliding_at(k, level_offset=None)`` gives it for the bristle
     stiffness c0 x k and levels g + offset (LuGre: for the friction-level and pre-sliding
-    candidates; default: the kinematic φ itself).
+    candidates; default: the kinematic φ itself). ``added_link6`` (N, 10): a known mass clamped to
+    the flange in some samples (:func:`rx90.model.arm.robot.extra_mass_parameters`, the loaded log of
+    thesis 4.4.4), link 6's parameter change per sample: the model of those samples is the arm with
+    it (torque Y p + Y_6 Δp_6, transmitted torque and mass matrix likewise).
     """
     t = np.asarray(t, float).reshape(-1)
     n = t.shape[0]
@@ -290,12 +294,26 @@ def effect_context(robot, *, t, q, qd, qdd, segment=None, q_measured=None, qdd_w
     i6 = names.index("m6")
     link6 = Y[:, :, i6 : i6 + 10].copy()
     tau_link = Y[:, :, : 10 * N_JOINTS] @ p[: 10 * N_JOINTS] + robot.spring_torque(q)
+    loaded = np.zeros(n, bool)
+    if added_link6 is not None:
+        added_link6 = _as_2d(added_link6, n, "added_link6", width=10)
+        loaded = np.any(added_link6 != 0.0, axis=1)
+        extra = np.einsum("njk,nk->nj", link6, added_link6)
+        tau_model = tau_model + extra
+        tau_link = tau_link + extra
     level = _asperity_levels(robot.friction, qd)
     asperity, viscous = _friction_parts(robot.friction, qd, level, presliding)
     rotor = np.diag(robot.rotor_inertia())
     mass_diagonal = np.empty((n, N_JOINTS))
-    for k in range(n):
+    for k in np.flatnonzero(~loaded):
         mass_diagonal[k] = np.diag(_crba(robot, q[k]))
+    if loaded.any():  # the arm with its test mass, one model per distinct mass
+        for row in np.unique(added_link6[loaded], axis=0):
+            change = np.zeros(robot.n_parameters)
+            change[i6 : i6 + 10] = row
+            carrying = robot.with_parameters(p + change)
+            for k in np.flatnonzero(loaded & np.all(added_link6 == row, axis=1)):
+                mass_diagonal[k] = np.diag(_crba(carrying, q[k]))
     mass_diagonal += rotor[None, :]
     own_phi = own_delta = own_c0 = None
     if presliding is not None:
