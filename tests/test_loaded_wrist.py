@@ -131,3 +131,34 @@ def test_diagnose_models_the_block_identify_refuses_it_and_a_baseline_must_carry
     with pytest.raises(Rx90Error) as err:
         records_of(rx90b, [loaded])
     assert err.value.field == "test_mass" and "1.8 kg" in str(err.value)
+
+
+def test_load_friction_moves_a_level_through_the_models_own_bristles(rx90b):
+    """With a LuGre base model the load-dependent level changes sign at a reversal as the model's
+    friction does when its level is raised (d(φ g)/dF, thesis 3.70), the same response the
+    friction-level candidates use; with a switching model, smooth sgn w."""
+    from rx90.model.effects.terms import LoadFriction, direction, model_context, own_friction_model
+
+    from synthetic import random_fourier
+
+    trajectory, _ = random_fourier(rx90b, seed=4)
+    t = np.arange(0.0, 8.0, 0.004)
+    q, qd, qdd = trajectory(t)
+    lugre = model_context(rx90b, t=t, q=q, qd=qd, qdd=qdd, presliding="lugre", periodic=True)
+    switching = model_context(rx90b, t=t, q=q, qd=qd, qdd=qdd)
+    C = np.asarray(lugre.friction_coupling, float)
+    own = [own_friction_model(C, j) for j in range(1, 7)]
+    assert np.allclose(lugre.level_response[:, own], lugre.presliding_own)  # one response, every model
+    assert switching.level_response is None
+    term = LoadFriction(6, lugre.gear_matrix)
+    (k,) = term._worm_models(lugre)
+    load = term._load(lugre)
+    columns = term.columns(lugre)  # (N, 6, 2): asperity, coulomb
+    assert np.allclose(columns[:, :, 1], (lugre.level_response[:, k] * load)[:, None] * C[k][None, :])
+    assert np.allclose(columns[:, :, 0], (lugre.asperity_shape[:, k] * lugre.level_response[:, k] * load)[:, None]
+                       * C[k][None, :])
+    w = qd @ C[k]
+    assert np.allclose(term.columns(switching)[:, :, 1], (direction(w) * term._load(switching))[:, None] * C[k][None, :])
+    # away from reversals the response is the sliding sign, and the shape times the parameter is the level
+    sliding = np.abs(w) > 0.2
+    assert np.allclose(lugre.level_response[sliding, k], np.sign(w[sliding]), atol=0.05)

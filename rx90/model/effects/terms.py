@@ -194,6 +194,13 @@ class EffectContext:
         Change of that model's asperity torque (φ_k - φ) g when its bristle stiffness is c0 x k.
     presliding_stiffness : (6,) or None [N·m/rad]
         c0 of each joint's own friction model.
+    level_response : (N, n_models) or None
+        ``presliding_own`` for every friction model (coupled ones too): the response of model k's
+        asperity torque to a level added to its g, d(φ_k g_k)/dF (LuGre), φ_k (arctan); None for a
+        switching base model.
+    asperity_shape : (N, n_models) or None
+        ĝ_k(w_k) >= 0: model k's asperity level per unit of its T_aBL parameter (the Stribeck shape
+        of its regressor column, thesis 4.26); None where the model has no such parameter set.
     """
 
     t: np.ndarray
@@ -219,6 +226,8 @@ class EffectContext:
     presliding_own: np.ndarray | None = None
     presliding_delta: np.ndarray | None = None
     presliding_stiffness: np.ndarray | None = None
+    level_response: np.ndarray | None = None
+    asperity_shape: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.t.shape[0])
@@ -315,7 +324,7 @@ def effect_context(robot, *, t, q, qd, qdd, segment=None, q_measured=None, qdd_w
             for k in np.flatnonzero(loaded & np.all(added_link6 == row, axis=1)):
                 mass_diagonal[k] = np.diag(_crba(carrying, q[k]))
     mass_diagonal += rotor[None, :]
-    own_phi = own_delta = own_c0 = None
+    own_phi = own_delta = own_c0 = response = None
     if presliding is not None:
         presliding = np.asarray(presliding, float)
         coupling = robot.friction.coupling_matrix
@@ -331,7 +340,10 @@ def effect_context(robot, *, t, q, qd, qdd, segment=None, q_measured=None, qdd_w
             rest = _asperity_levels(robot.friction, np.zeros((1, N_JOINTS)))[0]
             step = 1e-3 * np.maximum(rest, 1e-6)
             raised = np.asarray(presliding_at(1.0, level_offset=step), float) * (level + step)
-            own_phi = ((raised - presliding * level) / step)[:, own]
+            response = (raised - presliding * level) / step
+            own_phi = response[:, own]
+        else:
+            response = presliding
     return EffectContext(t=t, segment=segment, q=q, qd=qd, qdd=qdd, q_measured=q_measured, qdd_wide=qdd_wide,
                          tau_model=tau_model, tau_link=tau_link, friction_asperity=asperity, friction_viscous=viscous,
                          link6_columns=link6, mass_diagonal=mass_diagonal, gear_matrix=np.asarray(robot.gear_matrix, float),
@@ -339,6 +351,7 @@ def effect_context(robot, *, t, q, qd, qdd, segment=None, q_measured=None, qdd_w
                          temperature=temperature, friction_coupling=np.asarray(robot.friction.coupling_matrix, float),
                          friction_columns=Y[:, :, robot.n_parameters - len(robot.friction.linear_names):].copy(),
                          friction_names=tuple(robot.friction.linear_names), presliding_own=own_phi,
+                         level_response=response, asperity_shape=_asperity_shape(robot.friction, level),
                          presliding_delta=own_delta, presliding_stiffness=own_c0)
 
 
@@ -378,6 +391,17 @@ def _asperity_levels(friction, qd) -> np.ndarray:
     velocity = friction.model_velocities(qd)
     return np.stack([friction.models[key].asperity_torque(velocity[:, i]) for i, key in enumerate(friction.model_keys)],
                     axis=-1)
+
+
+def _asperity_shape(friction, level) -> np.ndarray | None:
+    """ĝ_k = g_k(w) / T_aBL_k of each friction model (N, n_models), its asperity level per unit of its
+    T_aBL parameter; None unless every model has one (the parameters in model order) that is not zero."""
+    names = list(friction.linear_names)
+    values = np.asarray(friction.linear_values, float)
+    asperity = [values[i] for i, name in enumerate(names) if name.startswith("T_aBL")]
+    if len(asperity) != level.shape[1] or not all(abs(v) > 0.0 for v in asperity):
+        return None
+    return level / np.asarray(asperity)[None, :]
 
 
 def _crba(robot, q):
@@ -850,7 +874,14 @@ class LoadFriction(_MotorTerm):
         return np.abs(T[m, m] * motor_torque[:, m]) / c.max_joint_torque[m]
 
     def _asperity(self, c: EffectContext) -> np.ndarray:
-        """Σ_k (T_aBL column of model k) (N, 6): the Stribeck shape ĝ_k sgn w_k on model k's joints."""
+        """Σ_k ĝ_k s_k C_k (N, 6): the Stribeck shape on model k's joints, with the sign s_k a level
+        change of model k acts with (:meth:`_sign`); for a switching base model the T_aBL columns
+        themselves (ĝ_k sgn w_k C_k)."""
+        if c.level_response is not None and c.asperity_shape is not None:
+            out = np.zeros((c.n_samples, N_JOINTS))
+            for k in self._worm_models(c):
+                out += (c.asperity_shape[:, k] * c.level_response[:, k])[:, None] * np.asarray(c.friction_coupling, float)[k][None, :]
+            return out
         if c.friction_columns is None:
             raise Rx90Error("the load-friction term needs the regressor's friction columns in the context",
                             field="friction_columns")
@@ -859,10 +890,14 @@ class LoadFriction(_MotorTerm):
         return c.friction_columns[:, :, cols].sum(axis=2) if cols else np.zeros((c.n_samples, N_JOINTS))
 
     def _direction(self, c: EffectContext) -> np.ndarray:
+        """Σ_k s_k C_k: the sign a level change of model k acts with, through the model's own bristles
+        (``level_response``, thesis 3.70, as the friction-level candidates: a load-dependent level is a
+        level that moves) or the smooth sgn w_k of a switching base model."""
         C = np.asarray(c.friction_coupling, float)
         out = np.zeros((c.n_samples, N_JOINTS))
         for k in self._worm_models(c):
-            out += direction(c.qd @ C[k])[:, None] * C[k][None, :]
+            sign = c.level_response[:, k] if c.level_response is not None else direction(c.qd @ C[k])
+            out += sign[:, None] * C[k][None, :]
         return out
 
     def _columns(self):
