@@ -23,7 +23,7 @@ Catalogue (``CATALOGUE``; ``list_candidates()`` for ``rx90 diagnose --list``), j
     coulomb              T_c sgn_ε(q̇_j)                                            per joint
     asymmetric_friction  T_+ H(q̇_j) + T_- H(-q̇_j)                                  per joint
     viscous_drift        (b s + a) f_j(q̇),  s = (t - t0)/60 s or (T_j - T_ref)/10 K  per joint
-    load_friction        (ΔT_a ĝ_k(w_k) + ΔT_c sgn w_k) |τ_out,m|/T_max,m            worm motors 5, 6
+    load_friction        (ΔT_a ĝ_k(w_k) + ΔT_c) s_k |τ_out,m|/T_max,m               worm motors 5, 6
     presliding           LuGre base model: A (φ_k - φ) g_j, c0 x k on a grid          per joint
                          switching base model: -A sgn(q̇_j) exp(-d_j/q_p), q_p on a grid
     elasticity           -(μ/ω²) d²/dt² H_ω[τ_link,j], f_n on a grid                 per joint
@@ -843,11 +843,18 @@ class LoadFriction(_MotorTerm):
     the friction models that turn with motor m (model velocity w_k parallel to row m of the gear
     matrix: the RX90B's model a with motor 5, model c with motor 6, thesis 3.49) get
 
-        ΔT = (ΔT_a ĝ_k(w_k) + ΔT_c sgn w_k)·|τ_out,m|/T_max,m,     τ_out,m = T_mm (T^-T τ_model)_m,
+        ΔT = (ΔT_a ĝ_k(w_k) + ΔT_c) s_k ·|τ_out,m|/T_max,m,     τ_out,m = T_mm (T^-T τ_link)_m,
 
     mapped to the joints by C_kᵀ, ĝ_k the model's Stribeck shape (its T_aBL column, 4.26) and
-    τ_out the worm's output torque from the model torque. Headline: ΔT_a [N·m], the asperity
-    friction added at full load (κ T_aBL in a T_aBL (1 + κ |τ|/T_max) law).
+    τ_out the torque the worm transmits to its wheel: the link-side torque the transmission carries
+    (``tau_link``: the rigid arm and the spring, not the motor's own friction; linear in it, the
+    number of asperities in contact proportional to the load, Greenwood and Williamson, thesis 3.3).
+    s_k is the sign a level change of model k acts with: through the model's own bristles
+    (``level_response``, d(φ_k g_k)/dF for a LuGre model, thesis 3.70, as the friction-level
+    candidates), smooth sgn w_k for a switching one. Headline: ΔT_a [N·m], the asperity friction
+    added at full load (κ T_aBL in a T_aBL (1 + κ |τ|/T_max) law). Its change with the load is
+    what tells it from a friction level: a log with a known test mass on the head (``rx90 measure
+    excitation --test-mass``) changes |τ_out| and nothing else.
     """
 
     kind = "load_friction"
@@ -870,7 +877,7 @@ class LoadFriction(_MotorTerm):
     def _load(self, c: EffectContext) -> np.ndarray:
         m = self.motor - 1
         T = c.gear_matrix
-        motor_torque = np.linalg.solve(T.T, c.tau_model.T).T
+        motor_torque = np.linalg.solve(T.T, c.tau_link.T).T
         return np.abs(T[m, m] * motor_torque[:, m]) / c.max_joint_torque[m]
 
     def _asperity(self, c: EffectContext) -> np.ndarray:
