@@ -627,8 +627,10 @@ def records_of(robot, paths, *, windows=None, bandwidth_hz: float | None = None,
     records, all_samples = [], []
     for path in paths:
         m = load_measurement(path, robot)
-        if m.meta.get("test_mass") is not None:
-            raise Rx90Error(f"this log was measured with a {float(m.meta['test_mass'].get('mass', float('nan'))):g} kg test mass "
+        clamped = m.meta.get("test_mass")
+        if clamped is not None:
+            mass = clamped.get("mass") if isinstance(clamped, dict) else None
+            raise Rx90Error(f"this log was measured with a {mass if mass is not None else '(unstated)'} kg test mass "
                             "on the head (measure excitation --test-mass), which the robot config does not carry; "
                             "it is for rx90 diagnose (which adds the mass to link 6 for it), not for identification",
                             file=path, field="test_mass")

@@ -882,7 +882,7 @@ class LoadFriction(_MotorTerm):
 
     def _asperity(self, c: EffectContext) -> np.ndarray:
         """Σ_k ĝ_k s_k C_k (N, 6): the Stribeck shape on model k's joints, with the sign s_k a level
-        change of model k acts with (:meth:`_sign`); for a switching base model the T_aBL columns
+        change of model k acts with (:meth:`_direction`); for a switching base model the T_aBL columns
         themselves (ĝ_k sgn w_k C_k)."""
         if c.level_response is not None and c.asperity_shape is not None:
             out = np.zeros((c.n_samples, N_JOINTS))
