@@ -260,6 +260,12 @@ class Inertia(_Strict):
     xz: InertiaValue = 0.0
     yz: InertiaValue = 0.0
 
+    def matrix(self) -> np.ndarray:
+        """The symmetric 3x3 inertia matrix [[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]] [kg·m²]."""
+        import numpy as np
+
+        return np.array([[self.xx, self.xy, self.xz], [self.xy, self.yy, self.yz], [self.xz, self.yz, self.zz]], float)
+
     @model_validator(mode="after")
     def _physical(self) -> "Inertia":
         import numpy as np
@@ -987,7 +993,7 @@ def inertia_warnings(cfg: RobotConfig) -> list[str]:
     out = []
     for k, body in enumerate(cfg.links or [], start=1):
         i = body.inertia
-        moments = np.linalg.eigvalsh(np.array([[i.xx, i.xy, i.xz], [i.xy, i.yy, i.yz], [i.xz, i.yz, i.zz]]))
+        moments = np.linalg.eigvalsh(i.matrix())
         big = float(moments[-1])
         rest = float(moments[0] + moments[1])
         if big > rest * (1 + 1e-9) + 1e-12:

@@ -24,8 +24,7 @@ ROBOT = ROOT / "configs" / "robots" / "rx90b.yaml"
 
 
 def _matrix(body):
-    i = body.inertia
-    return np.array([[i.xx, i.xy, i.xz], [i.xy, i.yy, i.yz], [i.xz, i.yz, i.zz]])
+    return body.inertia.matrix()
 
 
 def test_a_test_mass_is_a_steel_block_and_bad_ones_are_refused():

@@ -157,9 +157,7 @@ def _virtual(robot_path: Path, effects, seed: int, robot_seed: int,
     nominal = load_robot(Path(robot_path))
     clamped = None
     if test_mass is not None:
-        i = test_mass.inertia
-        clamped = (float(test_mass.mass), np.asarray(test_mass.com, float),
-                   np.array([[i.xx, i.xy, i.xz], [i.xy, i.yy, i.yz], [i.xz, i.yz, i.zz]], float))
+        clamped = (float(test_mass.mass), np.asarray(test_mass.com, float), test_mass.inertia.matrix())
     return VirtualRobot(nominal.config, effects, seed=int(seed), robot_seed=int(robot_seed),
                         accelerometer=accelerometer, test_mass=clamped), nominal
 

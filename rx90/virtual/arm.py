@@ -148,16 +148,11 @@ class ArmSpec:
                             file=config.source, field="kinematics.convention")
         base = _homogeneous(_rpy(*k.base.rpy), k.base.xyz)
         tool = _homogeneous(_rpy(*config.tool.T_flange_tool.rpy), config.tool.T_flange_tool.xyz)
-        inertia = []
-        for link in config.links:
-            i = link.inertia
-            inertia.append(np.array([[i.xx, i.xy, i.xz], [i.xy, i.yy, i.yz], [i.xz, i.yz, i.zz]], float))
+        inertia = [link.inertia.matrix() for link in config.links]
         head = None
         if config.tool.payload is not None:
             p = config.tool.payload
-            i = p.inertia
-            head = (float(p.mass), np.asarray(p.com, float),
-                    np.array([[i.xx, i.xy, i.xz], [i.xy, i.yy, i.yz], [i.xz, i.yz, i.zz]], float))
+            head = (float(p.mass), np.asarray(p.com, float), p.inertia.matrix())
         spring = None
         if config.spring is not None and config.spring.kind != "slider_truss":
             raise Rx90Error(f"the virtual robot builds slider-truss springs only, this config's is a {config.spring.kind} "

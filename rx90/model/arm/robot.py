@@ -59,8 +59,7 @@ def _se3(T: np.ndarray) -> pin.SE3:
 
 def body_parameters(body: Body) -> np.ndarray:
     """The ten inertial parameters (DESIGN.md order) of a body given by mass, com, inertia about the com."""
-    i = body.inertia
-    inertia_com = np.array([[i.xx, i.xy, i.xz], [i.xy, i.yy, i.yz], [i.xz, i.yz, i.zz]])
+    inertia_com = body.inertia.matrix()
     return inertial_parameters(body.mass, np.asarray(body.com, float), inertia_com)
 
 
